@@ -1,0 +1,274 @@
+"""Swarm patterns: probability distributions on the plane with exact moments.
+
+Every pattern draws samples (``sample(n, rng) -> (n, 2)``) and reports its raw moments
+``E[x^k1 y^k2]`` EXACTLY, in :func:`momentctl.moments.multi_indices` order: in closed form
+(circle, disk) or by Gauss--Legendre rules of a degree that integrates the polynomial
+integrands exactly (segment, rectangle). Monte Carlo is never used for a pattern's moments.
+
+A user's own pattern subclasses :class:`Pattern` and implements ``sample`` and ``_moments``;
+curve-like patterns (whose points are indexed by a parameter ``s`` in [0, 1]) also implement
+``curve`` so that the swarm's *monotone* beta coupling can use them.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from ._validation import check_finite_array, check_order, check_point, check_positive, check_positive_int
+from .moments import central_second_moments, multi_indices, sample_moments, translate_moments, weighted_moments
+
+__all__ = ["Pattern", "Circle", "Segment", "Disk", "Rectangle", "Mixture", "Empirical"]
+
+
+def _check_rng(rng) -> np.random.Generator:
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator (e.g. numpy.random.default_rng(seed)), got {type(rng).__name__}")
+    return rng
+
+
+class Pattern(ABC):
+    """A probability distribution of robot positions on the plane."""
+
+    #: True when the pattern is a curve ``s -> curve(s)``, s in [0, 1] (monotone coupling).
+    is_curve: bool = False
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """Draw ``n`` independent positions, shape (n, 2)."""
+        n = check_positive_int(n, "n")
+        return self._sample(n, _check_rng(rng))
+
+    def moments(self, order: int) -> np.ndarray:
+        """Exact raw moments of total degree 1..order, shape (K,)."""
+        return self._moments(check_order(order))
+
+    def curve(self, s: np.ndarray) -> np.ndarray:
+        """Point at curve parameter ``s`` in [0, 1] (uniform law on s gives this pattern), shape s.shape + (2,)."""
+        raise ValueError(f"{type(self).__name__} is not a curve pattern; monotone coupling needs Circle or Segment")
+
+    def mean(self) -> np.ndarray:
+        """Mean position, shape (2,)."""
+        return self.moments(1)
+
+    def covariance(self) -> np.ndarray:
+        """Covariance matrix of the position, shape (2, 2)."""
+        _, _, vxx, vxy, vyy = central_second_moments(self.moments(2))
+        return np.array([[vxx, vxy], [vxy, vyy]])
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Axis-aligned box containing the support: (lower (2,), upper (2,))."""
+        raise NotImplementedError
+
+    @abstractmethod
+    def _sample(self, n: int, rng: np.random.Generator) -> np.ndarray: ...
+
+    @abstractmethod
+    def _moments(self, order: int) -> np.ndarray: ...
+
+
+def _unit_circle_moments(order: int) -> np.ndarray:
+    """``E[cos^a(phi) sin^b(phi)]`` for phi ~ U[0, 2 pi): ``(a-1)!! (b-1)!! / (a+b)!!`` for even a, b, else 0."""
+
+    def dfact(n: int) -> int:
+        out = 1
+        while n > 1:
+            out *= n
+            n -= 2
+        return out
+
+    k = multi_indices(order)
+    vals = [0.0 if (a % 2 or b % 2) else dfact(a - 1) * dfact(b - 1) / dfact(a + b) for a, b in k]
+    return np.array(vals)
+
+
+def _gauss_legendre_01(n: int) -> tuple[np.ndarray, np.ndarray]:
+    x, w = np.polynomial.legendre.leggauss(n)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+@dataclass(frozen=True)
+class Circle(Pattern):
+    """Uniform distribution on the circle of ``radius`` around ``center``."""
+
+    center: Sequence[float] = (0.0, 0.0)
+    radius: float = 1.0
+    is_curve = True
+
+    def __post_init__(self):
+        object.__setattr__(self, "center", tuple(check_point(self.center, "center")))
+        object.__setattr__(self, "radius", check_positive(self.radius, "radius"))
+
+    def curve(self, s):
+        phi = 2.0 * np.pi * np.asarray(s, dtype=float)
+        return np.asarray(self.center) + self.radius * np.stack([np.cos(phi), np.sin(phi)], axis=-1)
+
+    def _sample(self, n, rng):
+        return self.curve(rng.random(n))
+
+    def _moments(self, order):
+        k = multi_indices(order)
+        centered = _unit_circle_moments(order) * self.radius ** k.sum(axis=1)
+        return translate_moments(centered, np.asarray(self.center), order)
+
+    def bounds(self):
+        c = np.asarray(self.center)
+        return c - self.radius, c + self.radius
+
+
+@dataclass(frozen=True)
+class Disk(Pattern):
+    """Uniform distribution on the closed disk of ``radius`` around ``center``."""
+
+    center: Sequence[float] = (0.0, 0.0)
+    radius: float = 1.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "center", tuple(check_point(self.center, "center")))
+        object.__setattr__(self, "radius", check_positive(self.radius, "radius"))
+
+    def _sample(self, n, rng):
+        # sqrt of a uniform gives the radius density 2 rho on [0, 1]: uniform in area.
+        rho = self.radius * np.sqrt(rng.random(n))
+        phi = 2.0 * np.pi * rng.random(n)
+        return np.asarray(self.center) + rho[:, None] * np.stack([np.cos(phi), np.sin(phi)], axis=-1)
+
+    def _moments(self, order):
+        k = multi_indices(order)
+        deg = k.sum(axis=1)
+        # E[rho^d] = 2 / (d + 2) for the area-uniform radius on the unit disk.
+        centered = _unit_circle_moments(order) * 2.0 / (deg + 2.0) * self.radius**deg
+        return translate_moments(centered, np.asarray(self.center), order)
+
+    def bounds(self):
+        c = np.asarray(self.center)
+        return c - self.radius, c + self.radius
+
+
+@dataclass(frozen=True)
+class Segment(Pattern):
+    """Uniform distribution on the straight segment from ``start`` to ``end``."""
+
+    start: Sequence[float] = (0.0, 0.0)
+    end: Sequence[float] = (1.0, 0.0)
+    is_curve = True
+
+    def __post_init__(self):
+        a = check_point(self.start, "start")
+        b = check_point(self.end, "end")
+        if np.allclose(a, b):
+            raise ValueError("start and end must differ (a segment of zero length is a point mass; use Empirical)")
+        object.__setattr__(self, "start", tuple(a))
+        object.__setattr__(self, "end", tuple(b))
+
+    def curve(self, s):
+        s = np.asarray(s, dtype=float)[..., None]
+        a, b = np.asarray(self.start), np.asarray(self.end)
+        return a + s * (b - a)
+
+    def _sample(self, n, rng):
+        return self.curve(rng.random(n))
+
+    def _moments(self, order):
+        # n-point Gauss-Legendre is exact for polynomials of degree <= 2n - 1 in s.
+        s, w = _gauss_legendre_01(order // 2 + 1)
+        return weighted_moments(self.curve(s), w, order)
+
+    def bounds(self):
+        a, b = np.asarray(self.start), np.asarray(self.end)
+        return np.minimum(a, b), np.maximum(a, b)
+
+
+@dataclass(frozen=True)
+class Rectangle(Pattern):
+    """Uniform distribution on the axis-aligned rectangle ``[lower_x, upper_x] x [lower_y, upper_y]``."""
+
+    lower: Sequence[float] = (0.0, 0.0)
+    upper: Sequence[float] = (1.0, 1.0)
+
+    def __post_init__(self):
+        lo = check_point(self.lower, "lower")
+        hi = check_point(self.upper, "upper")
+        if np.any(hi <= lo):
+            raise ValueError(f"upper must exceed lower in both coordinates, got lower={lo.tolist()}, upper={hi.tolist()}")
+        object.__setattr__(self, "lower", tuple(lo))
+        object.__setattr__(self, "upper", tuple(hi))
+
+    def _sample(self, n, rng):
+        lo, hi = np.asarray(self.lower), np.asarray(self.upper)
+        return lo + (hi - lo) * rng.random((n, 2))
+
+    def _moments(self, order):
+        s, w = _gauss_legendre_01(order // 2 + 1)
+        lo, hi = np.asarray(self.lower), np.asarray(self.upper)
+        sx, sy = np.meshgrid(s, s, indexing="ij")
+        pts = lo + (hi - lo) * np.stack([sx.ravel(), sy.ravel()], axis=-1)
+        return weighted_moments(pts, np.outer(w, w).ravel(), order)
+
+    def bounds(self):
+        return np.asarray(self.lower, dtype=float), np.asarray(self.upper, dtype=float)
+
+
+@dataclass(frozen=True)
+class Mixture(Pattern):
+    """Finite mixture ``sum_j w_j mu_j`` of patterns (e.g. two clusters)."""
+
+    components: Sequence[Pattern] = field(default_factory=tuple)
+    weights: Sequence[float] | None = None
+
+    def __post_init__(self):
+        comps = tuple(self.components)
+        if len(comps) == 0:
+            raise ValueError("components must hold at least one Pattern")
+        for c in comps:
+            if not isinstance(c, Pattern):
+                raise TypeError(f"components must be Pattern instances, got {type(c).__name__}")
+        w = np.full(len(comps), 1.0 / len(comps)) if self.weights is None else check_finite_array(self.weights, "weights", ndim=1)
+        if w.shape != (len(comps),) or np.any(w < 0) or not np.isclose(w.sum(), 1.0, atol=1e-12):
+            raise ValueError(f"weights must be {len(comps)} non-negative numbers summing to 1, got {w.tolist()}")
+        object.__setattr__(self, "components", comps)
+        object.__setattr__(self, "weights", tuple(float(x) for x in w))
+
+    def _sample(self, n, rng):
+        counts = rng.multinomial(n, np.asarray(self.weights))
+        parts = [c.sample(int(m), rng) for c, m in zip(self.components, counts) if m > 0]
+        return rng.permutation(np.concatenate(parts, axis=0))
+
+    def _moments(self, order):
+        return sum(w * c.moments(order) for c, w in zip(self.components, self.weights))
+
+    def bounds(self):
+        boxes = [c.bounds() for c in self.components]
+        return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
+
+
+class Empirical(Pattern):
+    """A user's target given as a point cloud: the uniform measure on ``points``.
+
+    Parameters
+    ----------
+    points : array_like, shape (n, 2)
+        At least one finite point. Sampling draws from them with replacement.
+    """
+
+    def __init__(self, points):
+        pts = check_finite_array(points, "points", shape_tail=(2,), ndim=2)
+        if pts.shape[0] == 0:
+            raise ValueError("points must hold at least one point, got an empty array")
+        pts = pts.copy()
+        pts.setflags(write=False)
+        self.points = pts
+
+    def __repr__(self):
+        return f"Empirical(<{self.points.shape[0]} points>)"
+
+    def _sample(self, n, rng):
+        return self.points[rng.integers(0, self.points.shape[0], size=n)]
+
+    def _moments(self, order):
+        return sample_moments(self.points, order)
+
+    def bounds(self):
+        return self.points.min(axis=0), self.points.max(axis=0)

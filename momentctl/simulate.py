@@ -1,0 +1,131 @@
+"""Kinematic simulation of the swarm under broadcast controls, finite and infinite.
+
+The unicycle of eq. (1) with constant ``(u, v)`` over a step of length ``h`` has the exact
+solution (``w = beta u``)::
+
+    theta(h) = theta + w h
+    x(h)     = x + beta v h sinc(w h / 2) cos(theta + w h / 2)
+    y(h)     = y + beta v h sinc(w h / 2) sin(theta + w h / 2)
+
+with ``sinc(z) = sin(z) / z``; this form has no 1/u singularity, so it is exact and stable for
+u -> 0. Everything is vectorized: robots (and batches of swarms) are array rows.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._validation import check_finite_array, check_order, check_positive_int
+from .controls import ControlSignal
+from .swarm import Robots, Swarm
+
+__all__ = ["unicycle_step", "simulate", "simulate_robots", "ensemble_moments", "ensemble_positions"]
+
+
+def unicycle_step(states: np.ndarray, beta: np.ndarray, u, v, dt) -> np.ndarray:
+    """Advance states exactly over one step of constant broadcast input.
+
+    Parameters
+    ----------
+    states : ndarray, shape (..., n, 3)
+        ``[x, y, theta]``.
+    beta : ndarray, shape (..., n)
+    u, v : float or ndarray broadcastable to (..., n)
+        Angular and linear input; per-batch inputs have shape (..., 1).
+    dt : float
+        Step length.
+
+    Returns
+    -------
+    ndarray, shape (..., n, 3)
+    """
+    theta = states[..., 2]
+    w_h = beta * u * dt
+    half = theta + 0.5 * w_h
+    # np.sinc(x) = sin(pi x) / (pi x)
+    dist = beta * v * dt * np.sinc(w_h / (2.0 * np.pi))
+    out = np.empty(np.broadcast_shapes(states.shape, np.shape(dist) + (3,)))
+    out[..., 0] = states[..., 0] + dist * np.cos(half)
+    out[..., 1] = states[..., 1] + dist * np.sin(half)
+    out[..., 2] = theta + w_h
+    return out
+
+
+def _check_controls(controls) -> ControlSignal:
+    if not isinstance(controls, ControlSignal):
+        raise TypeError(f"controls must be a ControlSignal, got {type(controls).__name__}")
+    return controls
+
+
+def simulate(states0: np.ndarray, beta: np.ndarray, controls: ControlSignal) -> np.ndarray:
+    """Open-loop trajectory of robots under a broadcast :class:`ControlSignal`.
+
+    Parameters
+    ----------
+    states0 : ndarray, shape (..., n, 3)
+    beta : ndarray, shape (..., n)
+    controls : ControlSignal
+        N intervals.
+
+    Returns
+    -------
+    ndarray, shape (N + 1, ..., n, 3)
+        States at every grid time, the initial ones first.
+    """
+    controls = _check_controls(controls)
+    s = check_finite_array(states0, "states0", shape_tail=(3,))
+    b = check_finite_array(beta, "beta")
+    if b.shape != s.shape[:-1]:
+        raise ValueError(f"beta must have shape {s.shape[:-1]} to match states0 {s.shape}, got {b.shape}")
+    if np.any(b <= 0):
+        raise ValueError("beta must be positive")
+    out = np.empty((controls.n_steps + 1,) + s.shape)
+    out[0] = s
+    for l, (u, v, h) in enumerate(zip(controls.u, controls.v, controls.dt)):
+        out[l + 1] = unicycle_step(out[l], b, u, v, h)
+    return out
+
+
+def simulate_robots(robots: Robots, controls: ControlSignal) -> np.ndarray:
+    """:func:`simulate` for a :class:`Robots` set; shape (N + 1, n, 3)."""
+    return simulate(robots.states, robots.beta, controls)
+
+
+def ensemble_positions(swarm: Swarm, controls: ControlSignal, n_nodes: int = 16, n_heading_nodes: int = 16):
+    """Virtual-robot positions of the infinite swarm's quadrature ensemble.
+
+    Returns
+    -------
+    positions : ndarray, shape (N + 1, q, 2)
+    ensemble : QuadratureEnsemble
+    """
+    ens = swarm.quadrature(n_nodes, n_heading_nodes)
+    traj = simulate(ens.states0, ens.beta, _check_controls(controls))
+    return traj[..., :2], ens
+
+
+def ensemble_moments(swarm: Swarm, controls: ControlSignal, order: int, n_nodes: int = 16, n_heading_nodes: int = 16) -> np.ndarray:
+    """Moment trajectory of the infinite swarm (beta over its whole support), deterministic.
+
+    Independent coupling: ``X_t = X_0 + D_t(beta, theta_0)`` with ``D_t`` independent of
+    ``X_0``, so ``m(t)`` is the binomial convolution of the initial pattern's exact moments
+    with the moments of ``D_t``, integrated by Gauss--Legendre over beta (and over the heading
+    when it is random). Monotone coupling integrates over the curve parameter.
+    The error decays exponentially in ``n_nodes`` (D is analytic in beta).
+
+    Parameters
+    ----------
+    swarm : Swarm
+    controls : ControlSignal
+    order : int
+    n_nodes, n_heading_nodes : int
+        Quadrature sizes (see :meth:`Swarm.quadrature`).
+
+    Returns
+    -------
+    ndarray, shape (N + 1, K)
+    """
+    order = check_order(order)
+    check_positive_int(n_nodes, "n_nodes")
+    pos, ens = ensemble_positions(swarm, controls, n_nodes, n_heading_nodes)
+    return ens.moments(pos, order)

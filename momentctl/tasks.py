@@ -1,0 +1,157 @@
+"""Pattern-control tasks: a swarm, a target pattern, a moment order, a horizon and bounds.
+
+The paper's four numerical tasks (Sec. V-B) are registered under their names; each reading of
+the paper's text is stated in the task's ``notes``. A user builds a task from any swarm,
+pattern and order with :class:`Task`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ._validation import check_order, check_positive
+from .controls import uniform_grid
+from .patterns import Circle, Disk, Mixture, Pattern, Rectangle, Segment
+from .swarm import Swarm
+
+__all__ = ["Task", "get", "names", "all_tasks", "register"]
+
+
+@dataclass(frozen=True)
+class Task:
+    """Everything a solver or learner needs to know about one pattern-control problem.
+
+    Parameters
+    ----------
+    name : str
+    swarm : Swarm
+        Initial pattern, beta law, heading, coupling.
+    target : Pattern
+        Desired final pattern ``mu_F``.
+    order : int
+        Moment order ``M`` of the latent space (the RKHS truncation).
+    T : float, default 10.0
+        Horizon (paper: 10).
+    tau : float, default 0.05
+        Control / sampling interval (paper: 0.05, i.e. 200 steps).
+    u_max : float, default 3.0
+        Bound on ``|u|`` (angular input).
+    v_max : float, default 2.0
+        Bound on ``|v|`` (linear input).
+    notes : str
+        How the paper's description was read.
+    """
+
+    name: str
+    swarm: Swarm
+    target: Pattern
+    order: int
+    T: float = 10.0
+    tau: float = 0.05
+    u_max: float = 3.0
+    v_max: float = 2.0
+    notes: str = ""
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def __post_init__(self):
+        if not isinstance(self.swarm, Swarm):
+            raise TypeError(f"swarm must be a Swarm, got {type(self.swarm).__name__}")
+        if not isinstance(self.target, Pattern):
+            raise TypeError(f"target must be a Pattern, got {type(self.target).__name__}")
+        check_order(self.order)
+        check_positive(self.u_max, "u_max")
+        check_positive(self.v_max, "v_max")
+        uniform_grid(self.T, self.tau)  # validates T and tau
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.T / self.tau))
+
+    @property
+    def times(self) -> np.ndarray:
+        """Control grid ``0, tau, ..., T``, shape (N + 1,)."""
+        return uniform_grid(self.T, self.tau)
+
+    def target_moments(self, order: int | None = None) -> np.ndarray:
+        """Exact target moments at ``order`` (default the task's), shape (K,)."""
+        order = self.order if order is None else check_order(order)
+        key = ("target", order)
+        if key not in self._cache:
+            self._cache[key] = self.target.moments(order)
+        return self._cache[key]
+
+    def initial_moments(self, order: int | None = None) -> np.ndarray:
+        """Exact moments of the initial pattern, shape (K,) (monotone coupling: same pattern)."""
+        order = self.order if order is None else check_order(order)
+        return self.swarm.initial.moments(order)
+
+    def with_(self, **changes) -> "Task":
+        """A copy with some fields changed (e.g. ``task.with_(order=8)``)."""
+        return replace(self, _cache={}, **changes)
+
+
+_REGISTRY: dict[str, Task] = {}
+
+
+def register(task: Task) -> Task:
+    """Make ``task`` available through :func:`get` under ``task.name``."""
+    if not isinstance(task, Task):
+        raise TypeError(f"task must be a Task, got {type(task).__name__}")
+    _REGISTRY[task.name] = task
+    return task
+
+
+def get(name: str) -> Task:
+    """The registered task called ``name`` (see :func:`names`)."""
+    if isinstance(name, Task):
+        return name
+    try:
+        return _REGISTRY[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown task {name!r}; known tasks: {', '.join(names())}") from None
+
+
+def names() -> list[str]:
+    """Names of the registered tasks, paper tasks first."""
+    return list(_REGISTRY)
+
+
+def all_tasks() -> list[Task]:
+    return list(_REGISTRY.values())
+
+
+register(Task(
+    "circle-to-circle",
+    Swarm(Circle((-1.0, 1.0), 1.0)),
+    Circle((0.0, 1.0), 1.0),
+    order=4,
+    notes="Sec. V-B.1: uniform on the unit circle at (-1, 1) -> unit circle at (0, 1); moments up to order 4.",
+))
+register(Task(
+    "line-to-cluster",
+    Swarm(Segment((-2.0, 1.0), (-1.0, 1.0))),
+    Disk((1.0, 1.0), 1.0),
+    order=6,
+    notes="Sec. V-B.2: uniform on {-2 <= x <= -1, y = 1} -> uniform on the unit disk at (1, 1); order 6.",
+))
+register(Task(
+    "cluster-to-two-clusters",
+    Swarm(Disk((0.0, -2.0), 1.0)),
+    Mixture((Disk((-0.5, 0.5), 1.0), Disk((0.5, 1.5), 1.0)), (0.5, 0.5)),
+    order=4,
+    notes="Sec. V-B.3: unit disk at (0, -2) -> the paper's 'uniform distribution on the disjoint union' of the unit "
+    "disks at (-0.5, 0.5) and (0.5, 1.5). These disks overlap as sets (centre distance sqrt(2) < 2), so the union "
+    "is not disjoint; read as the 50/50 mixture of the two uniform disks (the overlap has double density). Order 4.",
+))
+register(Task(
+    "line-to-rectangle",
+    Swarm(Segment((-1.2, -1.0), (1.8, -1.0))),
+    Rectangle((0.8, 0.0), (1.2, 1.5)),
+    order=6,
+    notes="Sec. V-B.4: segment [-1.2, 1.8] x {-1} -> the paper's garbled '[0.8, 0] x [1.2, 1.5]', read as the "
+    "rectangle with corners (0.8, 0) and (1.2, 1.5), i.e. [0.8, 1.2] x [0, 1.5]. Order 6. With independent coupling "
+    "and a common initial heading this target is unreachable (the x-variance would have to fall from 0.75 to 0.013); "
+    "see momentctl.compare's reachability bound.",
+))
