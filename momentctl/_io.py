@@ -15,7 +15,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any, Iterator
 
-__all__ = ["atomic_open", "write_json", "read_json", "FormatError"]
+__all__ = ["atomic_open", "write_json", "read_json", "FormatError", "run_metadata"]
 
 
 class FormatError(ValueError):
@@ -74,3 +74,26 @@ def read_json(path: str | os.PathLike, fmt: str, max_version: int) -> dict[str, 
     if not isinstance(version, int) or not 1 <= version <= max_version:
         raise FormatError(f"{path}: format_version {version!r} not supported (1..{max_version})")
     return doc
+
+
+def run_metadata(seed: int | None = None, argv: list[str] | None = None) -> dict[str, Any]:
+    """Provenance stored with every result file: package versions, seed, command line, time."""
+    import datetime
+    import platform
+    import sys
+    from importlib import metadata
+
+    versions = {}
+    for pkg in ("momentctl", "numpy", "scipy", "casadi", "torch", "stable-baselines3", "gymnasium", "cvxpy", "control", "POT", "mujoco"):
+        try:
+            versions[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            versions[pkg] = None
+    return {
+        "versions": versions,
+        "python": platform.python_version(),
+        "machine": f"{platform.machine()} {os.cpu_count()} cores",
+        "seed": seed,
+        "command": " ".join(sys.argv if argv is None else argv),
+        "time_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    }
