@@ -328,7 +328,7 @@ def torch_sample_moments(points, order: int):
     px = points[..., 0:1] ** exps
     py = points[..., 1:2] ** exps
     P = torch.einsum("...ia,...ib->...ab", px, py) / points.shape[-2]
-    k = torch.as_tensor(_indices(order), device=points.device)
+    k = torch.as_tensor(np.array(_indices(order)), device=points.device)
     return P[..., k[:, 0], k[:, 1]]
 
 
@@ -336,5 +336,5 @@ def torch_rkhs_sq_error(m, m_target, order: int):
     """Torch version of :func:`rkhs_sq_error`, shape (...)."""
     import torch
 
-    w = torch.as_tensor(rkhs_weights(order), dtype=m.dtype, device=m.device)
+    w = torch.as_tensor(np.array(rkhs_weights(order)), dtype=m.dtype, device=m.device)
     return torch.sum(w * (m - m_target) ** 2, dim=-1)
