@@ -63,10 +63,10 @@ def write_json(path: str | os.PathLike, fmt: str, version: int, payload: dict[st
 
 def read_json(path: str | os.PathLike, fmt: str, max_version: int) -> dict[str, Any]:
     """Read a JSON file written by :func:`write_json`, checking its format and version."""
-    with open(path) as fh:
+    with open(path, encoding="utf-8") as fh:
         try:
             doc = json.load(fh)
-        except json.JSONDecodeError as exc:
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise FormatError(f"{path}: not a valid JSON file ({exc})") from exc
     if not isinstance(doc, dict) or doc.get("format") != fmt:
         raise FormatError(f"{path}: expected format {fmt!r}, found {doc.get('format') if isinstance(doc, dict) else type(doc).__name__!r}")

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io import read_json, write_json
+from ._io import FormatError, read_json, write_json
 from ._validation import check_finite_array, check_positive, check_positive_int
 
 __all__ = ["ControlSignal"]
@@ -143,7 +143,11 @@ class ControlSignal:
     def load(cls, path: str | os.PathLike) -> "ControlSignal":
         """Read a signal written by :meth:`save`."""
         doc = read_json(path, _FORMAT, _VERSION)
-        return cls(np.array(doc["times"]), np.array(doc["u"]), np.array(doc["v"]), doc.get("metadata") or {})
+        try:
+            return cls(np.array(doc["times"]), np.array(doc["u"]), np.array(doc["v"]), doc.get("metadata") or {})
+        except (KeyError, TypeError, ValueError) as exc:
+            # A file that passed the format check but cannot be a signal is corrupted, not bad input.
+            raise FormatError(f"{path}: not a valid {_FORMAT} file ({type(exc).__name__}: {exc})") from exc
 
 
 def uniform_grid(T: float, tau: float) -> np.ndarray:
