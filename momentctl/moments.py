@@ -151,6 +151,13 @@ def sample_moments(points: Any, order: int) -> np.ndarray:
     return from_moment_matrix(moment_matrix(pts, order), order)
 
 
+def _broadcast_weights(w: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    try:
+        return np.broadcast_to(w, shape)
+    except ValueError:
+        raise ValueError(f"weights must have shape (n,) or {shape} to match the points, got {w.shape}") from None
+
+
 def weighted_moments(points: Any, weights: Any, order: int) -> np.ndarray:
     """Moments of the discrete measure ``sum_i w_i delta_{points_i}`` (quadrature rules).
 
@@ -167,8 +174,7 @@ def weighted_moments(points: Any, weights: Any, order: int) -> np.ndarray:
     """
     order = check_order(order)
     pts = check_finite_array(points, "points", shape_tail=(2,))
-    w = check_finite_array(weights, "weights")
-    w = np.broadcast_to(w, pts.shape[:-1])
+    w = _broadcast_weights(check_finite_array(weights, "weights"), pts.shape[:-1])
     return from_moment_matrix(moment_matrix(pts, order, w), order)
 
 
@@ -192,6 +198,8 @@ def rkhs_sq_error(m: Any, m_target: Any, order: int) -> np.ndarray:
     for name, arr in (("m", m), ("m_target", m_target)):
         if arr.shape[-1:] != w.shape:
             raise ValueError(f"{name} must have trailing length K={w.size} for order {order}, got shape {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} must contain only finite values (found NaN or inf)")
     return np.sum(w * (m - m_target) ** 2, axis=-1)
 
 
@@ -245,6 +253,9 @@ def convolve_moments(m_a: Any, m_b: Any, order: int) -> np.ndarray:
     m_b = np.asarray(m_b, dtype=float)
     if m_a.shape[-1:] != (K,) or m_b.shape[-1:] != (K,):
         raise ValueError(f"m_a and m_b must have trailing length K={K}, got {m_a.shape} and {m_b.shape}")
+    for name, arr in (("m_a", m_a), ("m_b", m_b)):
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} must contain only finite values (found NaN or inf)")
     out_idx, a_idx, b_idx, coef = _convolution_terms(order)
     a1, b1 = _with_one(m_a), _with_one(m_b)
     terms = coef * a1[..., a_idx] * b1[..., b_idx]

@@ -39,6 +39,10 @@ def unicycle_step(states: np.ndarray, beta: np.ndarray, u, v, dt) -> np.ndarray:
     -------
     ndarray, shape (..., n, 3)
     """
+    for name, val in (("u", u), ("v", v), ("dt", dt)):
+        # cheap (scalars or per-batch arrays); a NaN input would silently turn every state into NaN
+        if not np.all(np.isfinite(val)):
+            raise ValueError(f"{name} must be finite (found NaN or inf)")
     theta = states[..., 2]
     w_h = beta * u * dt
     half = theta + 0.5 * w_h
