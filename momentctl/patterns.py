@@ -98,7 +98,7 @@ class Circle(Pattern):
     is_curve = True
 
     def __post_init__(self):
-        object.__setattr__(self, "center", tuple(check_point(self.center, "center")))
+        object.__setattr__(self, "center", tuple(check_point(self.center, "center").tolist()))
         object.__setattr__(self, "radius", check_positive(self.radius, "radius"))
 
     def curve(self, s):
@@ -126,7 +126,7 @@ class Disk(Pattern):
     radius: float = 1.0
 
     def __post_init__(self):
-        object.__setattr__(self, "center", tuple(check_point(self.center, "center")))
+        object.__setattr__(self, "center", tuple(check_point(self.center, "center").tolist()))
         object.__setattr__(self, "radius", check_positive(self.radius, "radius"))
 
     def _sample(self, n, rng):
@@ -160,8 +160,8 @@ class Segment(Pattern):
         b = check_point(self.end, "end")
         if np.allclose(a, b):
             raise ValueError("start and end must differ (a segment of zero length is a point mass; use Empirical)")
-        object.__setattr__(self, "start", tuple(a))
-        object.__setattr__(self, "end", tuple(b))
+        object.__setattr__(self, "start", tuple(a.tolist()))
+        object.__setattr__(self, "end", tuple(b.tolist()))
 
     def curve(self, s):
         s = np.asarray(s, dtype=float)[..., None]
@@ -193,8 +193,8 @@ class Rectangle(Pattern):
         hi = check_point(self.upper, "upper")
         if np.any(hi <= lo):
             raise ValueError(f"upper must exceed lower in both coordinates, got lower={lo.tolist()}, upper={hi.tolist()}")
-        object.__setattr__(self, "lower", tuple(lo))
-        object.__setattr__(self, "upper", tuple(hi))
+        object.__setattr__(self, "lower", tuple(lo.tolist()))
+        object.__setattr__(self, "upper", tuple(hi.tolist()))
 
     def _sample(self, n, rng):
         lo, hi = np.asarray(self.lower), np.asarray(self.upper)
