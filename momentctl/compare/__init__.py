@@ -1,0 +1,39 @@
+"""Controller comparison with a reachability bound and robustness scenarios.
+
+>>> from momentctl import tasks
+>>> from momentctl.compare import compare, ZeroController, CentroidController
+>>> res = compare(tasks.get("circle-to-circle"), [ZeroController(), CentroidController()],
+...               n_eval=2000, seeds=(0,), w2_n=300)            # doctest: +SKIP
+>>> res.aggregate()                                               # doctest: +SKIP
+
+Modules: :mod:`~momentctl.compare.core` (protocol, :func:`compare`),
+:mod:`~momentctl.compare.builtin` (built-in controllers), :mod:`~momentctl.compare.bound`
+(reachability bound), :mod:`~momentctl.compare.scenarios` (robustness scenarios),
+:mod:`~momentctl.compare.figures` (matplotlib figures; imports matplotlib on use).
+Heavy dependencies (cvxpy, casadi, torch, matplotlib) are imported inside functions only.
+"""
+
+from . import scenarios
+from .bound import (
+    BoundNotApplicableError,
+    BoundResult,
+    CovarianceCheck,
+    Quantization,
+    ReachabilityWarning,
+    covariance_check,
+    gelbrich_bound,
+    quantize,
+    reachability_bound,
+)
+from .builtin import CentroidController, CentroidPolicy, OCPController, PPO, ZeroController
+from .core import COLUMNS, METRIC_COLUMNS, ComparisonResult, Controller, FunctionController, Prepared, Rollout, as_controller, compare
+from .scenarios import NOMINAL, Scenario, default_scenarios
+
+__all__ = [
+    "compare", "ComparisonResult", "Rollout", "Controller", "Prepared", "FunctionController", "as_controller",
+    "COLUMNS", "METRIC_COLUMNS",
+    "ZeroController", "CentroidController", "CentroidPolicy", "OCPController", "PPO",
+    "reachability_bound", "BoundResult", "BoundNotApplicableError", "ReachabilityWarning", "covariance_check",
+    "CovarianceCheck", "gelbrich_bound", "quantize", "Quantization",
+    "Scenario", "NOMINAL", "default_scenarios", "scenarios",
+]

@@ -1,0 +1,269 @@
+"""Built-in controllers for comparisons.
+
+* :class:`ZeroController` -- no input: the swarm keeps its initial pattern (the reference a
+  controller must beat).
+* :class:`CentroidController` -- what a user without this toolbox would do: turn toward the
+  target's mean and drive there at nominal beta. Closed loop by default (it re-aims at the
+  tracked robots' centroid every step and dead-reckons the nominal heading); open loop on
+  request (one turn, one straight run, planned from the initial pattern's mean).
+* :class:`OCPController` -- :func:`momentctl.ocp.solve_ocp` on ``n_robots`` sampled robots
+  (``ensemble="samples"``) or on the infinite swarm (``ensemble="quadrature"``).
+* :class:`PPO` -- :func:`momentctl.rl.train_ppo`, cold or warm-started from an OCP solution;
+  or a pre-trained :class:`momentctl.rl.PPOController` (object or saved file) evaluated as is.
+
+The OCP and PPO modules are imported only when such a controller is prepared, so this module
+(and ``import momentctl.compare``) stays free of casadi and torch.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..controls import ControlSignal
+from ..tasks import Task
+from .core import Controller, Prepared
+
+__all__ = ["ZeroController", "CentroidController", "CentroidPolicy", "OCPController", "PPO"]
+
+
+def _wrap(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def _nominal(task: Task) -> tuple[float, float]:
+    """Nominal beta (the law's mean) and the circular mean of the initial heading."""
+    beta = task.swarm.beta.mean()
+    th, w = task.swarm.heading.quadrature(64)
+    c, s = float(np.dot(w, np.cos(th))), float(np.dot(w, np.sin(th)))
+    heading = float(np.arctan2(s, c)) if np.hypot(c, s) > 1e-9 else 0.0
+    return float(beta), heading
+
+
+class ZeroController(Controller):
+    """``u = v = 0`` throughout: the final pattern is the initial one."""
+
+    name = "zero"
+
+    def __init__(self, name: str = "zero"):
+        self.name = name
+
+    def prepare(self, task, seed):
+        return Prepared(ControlSignal.zeros(task.T, task.tau), 0.0)
+
+
+@dataclass
+class CentroidPolicy:
+    """Closed-loop centroid steering (see :class:`CentroidController`).
+
+    Each step: aim at ``target_mean - centroid(tracked)``; turn the dead-reckoned nominal
+    heading toward it as fast as ``u_max`` allows; drive at ``gain * distance / (beta tau)``
+    (saturated at ``v_max``) scaled by ``cos(heading error)`` and only when that error is below
+    ``drive_angle``; stop inside ``tolerance``.
+    """
+
+    gain: float = 0.5
+    drive_angle: float = np.pi / 6
+    tolerance: float = 0.02
+    name: str = "centroid"
+
+    def reset(self, task, rng) -> None:
+        self._task = task
+        self._beta, self._theta = _nominal(task)
+        self._goal = np.asarray(task.target.mean(), dtype=float)
+
+    def act(self, step, t, tracked_positions):
+        task, b = self._task, self._beta
+        d = self._goal - np.mean(tracked_positions, axis=0)
+        dist = float(np.hypot(*d))
+        if dist < self.tolerance:
+            return 0.0, 0.0
+        err = float(_wrap(np.arctan2(d[1], d[0]) - self._theta))
+        u = float(np.clip(err / (b * task.tau), -task.u_max, task.u_max))
+        # Dead reckoning: the sensors see positions only, so the nominal heading is integrated.
+        self._theta = float(_wrap(self._theta + b * u * task.tau))
+        rem = float(_wrap(err - b * u * task.tau))
+        v = 0.0
+        if abs(rem) < self.drive_angle:
+            v = float(np.clip(self.gain * dist * np.cos(rem) / (b * task.tau), 0.0, task.v_max))
+        return u, v
+
+
+class CentroidController(Controller):
+    """Naive steering of the swarm's centroid to the target's mean, at nominal beta.
+
+    Parameters
+    ----------
+    closed_loop : bool, default True
+        True: :class:`CentroidPolicy`, feedback on the tracked robots' centroid (with a
+        dead-reckoned nominal heading: the robots' headings are not observed). False: an open
+        loop plan from the exact initial mean -- turn at ``u_max`` to face the target mean
+        (nominal beta), then drive the distance at ``v_max``, then stop.
+    gain : float, default 0.5
+        Closed loop: fraction of the remaining distance covered per step (before saturation).
+    name : str, default "centroid" (closed loop) / "centroid-open" (open loop)
+    """
+
+    def __init__(self, closed_loop: bool = True, gain: float = 0.5, name: str | None = None):
+        self.closed_loop = bool(closed_loop)
+        if not 0 < gain <= 1:
+            raise ValueError(f"gain must lie in (0, 1], got {gain}")
+        self.gain = float(gain)
+        self.name = name or ("centroid" if self.closed_loop else "centroid-open")
+
+    def prepare(self, task, seed):
+        if self.closed_loop:
+            return Prepared(CentroidPolicy(gain=self.gain, name=self.name), 0.0)
+        t0 = time.perf_counter()
+        sig = self.plan(task)
+        return Prepared(sig, time.perf_counter() - t0)
+
+    @staticmethod
+    def plan(task: Task) -> ControlSignal:
+        """The open-loop turn-then-drive signal for ``task`` (nominal beta, exact initial mean)."""
+        b, th0 = _nominal(task)
+        d = np.asarray(task.target.mean()) - np.asarray(task.swarm.initial.mean())
+        N, tau = task.n_steps, task.tau
+        u, v = np.zeros(N), np.zeros(N)
+        dist = float(np.hypot(*d))
+        if dist > 0:
+            turn = float(_wrap(np.arctan2(d[1], d[0]) - th0))
+            # Whole steps at u_max, then one partial step: the nominal robot ends exactly aligned.
+            rate = task.u_max * b * tau
+            n_full = int(abs(turn) // rate)
+            l = min(n_full, N)
+            u[:l] = np.sign(turn) * task.u_max
+            rest = abs(turn) - n_full * rate
+            if l < N and rest > 1e-12:
+                u[l] = np.sign(turn) * rest / (b * tau)
+                l += 1
+            step = task.v_max * b * tau
+            n_drive = int(dist // step)
+            e = min(l + n_drive, N)
+            v[l:e] = task.v_max
+            rest = dist - (e - l) * step
+            if e < N and rest > 1e-12:
+                v[e] = rest / (b * tau)
+        return ControlSignal(task.times, u, v, {"name": "centroid-open"})
+
+
+class OCPController(Controller):
+    """The optimal-control baseline, :func:`momentctl.ocp.solve_ocp`.
+
+    Parameters
+    ----------
+    ensemble : {"samples", "quadrature"}, default "samples"
+        ``"samples"``: the OCP on ``n_robots`` robots drawn with the prepare seed;
+        ``"quadrature"``: on the infinite swarm (beta integrated by quadrature).
+    n_robots : int, default 30
+    name : str, optional
+        Default ``"ocp-30"`` / ``"ocp-inf"``.
+    **solve_kwargs
+        Passed to ``solve_ocp``.
+
+    Notes
+    -----
+    The compute time is ``build_time + solve_time`` reported by the solver. The solution of
+    each (task, seed) is kept in :attr:`solutions` so that :class:`PPO` can warm-start from it
+    without solving twice.
+    """
+
+    def __init__(self, ensemble: str = "samples", n_robots: int = 30, name: str | None = None, **solve_kwargs):
+        if ensemble not in ("samples", "quadrature"):
+            raise ValueError(f"ensemble must be 'samples' or 'quadrature', got {ensemble!r}")
+        self.ensemble = ensemble
+        self.n_robots = int(n_robots)
+        self.solve_kwargs = solve_kwargs
+        self.name = name or (f"ocp-{self.n_robots}" if ensemble == "samples" else "ocp-inf")
+        self.solutions: dict = {}
+
+    def solution(self, task: Task, seed: int):
+        """The (cached) OCPSolution for ``(task, seed)``."""
+        key = (id(task), int(seed))
+        hit = self.solutions.get(key)
+        if hit is not None and hit[0] is task:
+            return hit[1]
+        from ..ocp import solve_ocp  # lazy: casadi
+
+        sol = solve_ocp(task, ensemble=self.ensemble, n_robots=self.n_robots, seed=int(seed), **self.solve_kwargs)
+        self.solutions[key] = (task, sol)
+        return sol
+
+    def prepare(self, task, seed):
+        sol = self.solution(task, seed)
+        info = {"solve_time": float(getattr(sol, "solve_time", np.nan)), "build_time": float(getattr(sol, "build_time", np.nan))}
+        for attr in ("status", "success", "objective"):
+            if hasattr(sol, attr):
+                val = getattr(sol, attr)
+                info[attr] = val if isinstance(val, (str, bool, int, float)) else str(val)
+        ct = np.nansum([info["solve_time"], info["build_time"]])
+        return Prepared(sol.controls, float(ct), info)
+
+
+class PPO(Controller):
+    """Moment-latent PPO (:func:`momentctl.rl.train_ppo`), trained per seed or pre-trained.
+
+    Parameters
+    ----------
+    total_timesteps : int, default 200_000
+        Training budget per seed (paper: 1000 episodes of 200 steps).
+    warm_start : None, OCPController, OCPSolution or ControlSignal, default None
+        None: cold start. An :class:`OCPController` is solved for the same (task, seed) (its
+        cached solution is reused if it is also in the comparison).
+    pretrained : PPOController, path, or dict seed -> (PPOController or path), optional
+        Skip training and evaluate this policy (its compute time is 0, or the training time it
+        recorded as ``train_time``).
+    name : str, optional
+        Default ``"ppo-cold"`` / ``"ppo-warm"`` / ``"ppo"`` (pre-trained).
+    **train_kwargs
+        Passed to ``train_ppo``.
+
+    Notes
+    -----
+    The compute time of a warm start includes the warm-start OCP's solve time (when it is
+    solved here).
+    """
+
+    def __init__(self, total_timesteps: int = 200_000, warm_start: Any = None, pretrained: Any = None,
+                 name: str | None = None, **train_kwargs):
+        self.total_timesteps = int(total_timesteps)
+        self.warm_start = warm_start
+        self.pretrained = pretrained
+        self.train_kwargs = train_kwargs
+        self.name = name or ("ppo" if pretrained is not None else ("ppo-cold" if warm_start is None else "ppo-warm"))
+
+    @staticmethod
+    def _load(obj):
+        if isinstance(obj, (str, os.PathLike)):
+            from ..rl import PPOController  # lazy: torch
+
+            return PPOController.load(obj)
+        return obj
+
+    def prepare(self, task, seed):
+        if self.pretrained is not None:
+            pre = self.pretrained
+            if isinstance(pre, dict):
+                if seed not in pre:
+                    raise ValueError(f"{self.name}: no pre-trained policy for seed {seed}; have seeds {sorted(pre)}")
+                pre = pre[seed]
+            pol = self._load(pre)
+            return Prepared(pol, float(getattr(pol, "train_time", 0.0) or 0.0), {"pretrained": True})
+        from ..rl import train_ppo  # lazy: torch, stable_baselines3
+
+        extra = 0.0
+        ws = self.warm_start
+        if isinstance(ws, OCPController):
+            cached = (id(task), int(seed)) in ws.solutions
+            sol = ws.solution(task, seed)
+            if not cached:
+                extra = float(getattr(sol, "solve_time", 0.0)) + float(getattr(sol, "build_time", 0.0))
+            ws = sol
+        t0 = time.perf_counter()
+        pol = train_ppo(task, self.total_timesteps, warm_start=ws, seed=int(seed), **self.train_kwargs)
+        wall = time.perf_counter() - t0
+        return Prepared(pol, wall + extra, {"train_time": wall, "warm_start_time": extra, "total_timesteps": self.total_timesteps})

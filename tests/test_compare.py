@@ -1,0 +1,253 @@
+"""Tests of momentctl.compare: protocol, table, scenarios, reachability bound, figures."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from momentctl import Circle, ControlSignal, Disk, Robots, Segment, Swarm, Uniform, tasks
+from momentctl.compare import (
+    COLUMNS,
+    BoundNotApplicableError,
+    CentroidController,
+    Controller,
+    Prepared,
+    ReachabilityWarning,
+    ZeroController,
+    compare,
+    covariance_check,
+    gelbrich_bound,
+    quantize,
+    reachability_bound,
+)
+from momentctl.compare.scenarios import Scenario
+from momentctl.metrics import wasserstein2
+from momentctl.simulate import simulate_robots
+
+QUICK = dict(n_eval=2000, w2_n=300, seeds=(0, 1), progress=False)
+C2C = tasks.get("circle-to-circle")
+L2R = tasks.get("line-to-rectangle")
+
+
+class Spin(Controller):
+    """A user's controller in a few lines: a constant turn-and-drive."""
+
+    name = "spin"
+
+    def prepare(self, task, seed):
+        return ControlSignal.constant(0.5, 1.0, task.T, task.tau)
+
+
+@pytest.fixture(scope="module")
+def quick_c2c():
+    return compare(C2C, [ZeroController(), CentroidController(), Spin()], **QUICK)
+
+
+@pytest.fixture(scope="module")
+def quick_l2r():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ReachabilityWarning)
+        return compare(L2R, [ZeroController(), CentroidController(), CentroidController(closed_loop=False), Spin()], **QUICK)
+
+
+def test_columns_documented_and_finite(quick_c2c):
+    t = quick_c2c.table
+    assert list(t.columns) == list(COLUMNS)
+    assert len(t) == 3 * 2  # controllers x seeds (nominal scenario only)
+    num = t.select_dtypes("number")
+    assert np.all(np.isfinite(num.to_numpy(dtype=float)))
+    assert set(t["kind"]) == {"open-loop", "closed-loop"}
+    assert (t["collision_robots"] == 200).all() and (t["w2_n"] == 300).all()
+    agg = quick_c2c.aggregate()
+    assert agg.loc[("spin", "nominal"), "n_seeds"] == 2
+    # Aggregate mean is the mean over seeds of the table.
+    rows = t[t.controller == "centroid"]
+    assert agg.loc[("centroid", "nominal"), "w2_mean"] == pytest.approx(rows["w2"].mean())
+    assert agg.loc[("centroid", "nominal"), "w2_spread"] == pytest.approx(rows["w2"].std(ddof=1))
+    md = quick_c2c.to_markdown()
+    assert "spin" in md and "Reachability bound" in md
+
+
+def test_user_controller_matches_independent_simulation(quick_c2c):
+    # The rollout of a bare open-loop signal equals the exact simulator on the same robots.
+    r = quick_c2c.rollouts[("spin", "nominal", 0)]
+    robots = C2C.swarm.sample(2000, np.random.default_rng([0, 0]))
+    ref = simulate_robots(robots, ControlSignal.constant(0.5, 1.0, C2C.T, C2C.tau))
+    np.testing.assert_allclose(r.positions, ref[:, :300, :2].astype(np.float32), atol=1e-5)
+    row = quick_c2c.table.query("controller == 'spin' and seed == 0").iloc[0]
+    assert row["effort"] == pytest.approx((0.5**2 + 1.0**2) * C2C.T)
+    # Other ways to plug in: a bare ControlSignal, a function, a Prepared with its own cost.
+    sig = ControlSignal.constant(0.5, 1.0, C2C.T, C2C.tau)
+    res = compare(C2C, {"bare": sig, "fn": lambda task, seed: Prepared(sig, 1.5)}, bound=False, **QUICK)
+    t = res.table.set_index(["controller", "seed"])
+    assert t.loc[("fn", 0), "compute_time"] == 1.5 and t.loc[("bare", 0), "compute_time"] == 0.0
+    assert t.loc[("bare", 1), "w2"] == pytest.approx(quick_c2c.table.set_index(["controller", "seed"]).loc[("spin", 1), "w2"])
+    assert np.isnan(t["w2_bound"]).all()
+
+
+def test_bad_controllers_rejected():
+    with pytest.raises(TypeError, match="controllers must be"):
+        compare(C2C, [42], **QUICK)
+    with pytest.raises(ValueError, match="unique"):
+        compare(C2C, [ZeroController(), ZeroController()], **QUICK)
+    with pytest.raises(ValueError, match="steps"):
+        compare(C2C, {"short": ControlSignal.zeros(T=1.0)}, bound=False, **QUICK)
+    with pytest.raises(ValueError, match="unknown scenario"):
+        compare(C2C, [ZeroController()], scenarios=["nope"], **QUICK)
+
+
+def test_zero_controller_keeps_initial_pattern(quick_c2c):
+    t = quick_c2c.table
+    z = t[t.controller == "zero"]
+    assert (z["rkhs_ratio"] == 1.0).all() and (z["rkhs_ratio_hi"] == 1.0).all() and (z["effort"] == 0).all()
+    r = quick_c2c.rollouts[("zero", "nominal", 0)]
+    np.testing.assert_array_equal(r.positions[-1], r.positions[0])
+    # Its final pattern is the initial pattern: W2 against the initial pattern is at the sampling floor.
+    robots = C2C.swarm.sample(2000, np.random.default_rng([0, 0]))
+    w = wasserstein2(robots.positions, C2C.swarm.initial, np.random.default_rng(5), n=300)
+    assert 0.5 * w.floor < w.value < 1.6 * w.floor
+    # ... and far from the target (unit shift).
+    assert z["w2"].min() > 0.8
+
+
+def test_same_seed_same_table():
+    a = compare(C2C, [ZeroController(), CentroidController()], bound=False, **QUICK).table
+    b = compare(C2C, [ZeroController(), CentroidController()], bound=False, **QUICK).table
+    pd.testing.assert_frame_equal(a.drop(columns="compute_time"), b.drop(columns="compute_time"))
+    c = compare(C2C, [ZeroController(), CentroidController()], bound=False, **{**QUICK, "seeds": (2, 3)}).table
+    assert not np.allclose(a["w2"].to_numpy(), c["w2"].to_numpy())
+
+
+def test_centroid_open_loop_moves_nominal_robot_to_target_mean():
+    for name in tasks.names():
+        task = tasks.get(name)
+        sig = CentroidController.plan(task)
+        beta = task.swarm.beta.mean()
+        start = np.array([[*task.swarm.initial.mean(), 0.0]])
+        end = simulate_robots(Robots(start, np.array([beta])), sig)[-1, 0, :2]
+        np.testing.assert_allclose(end, task.target.mean(), atol=1e-9)
+        assert np.all(np.abs(sig.u) <= task.u_max + 1e-12) and np.all(np.abs(sig.v) <= task.v_max + 1e-12)
+
+
+def test_centroid_beats_zero(quick_c2c):
+    agg = quick_c2c.aggregate()
+    assert agg.loc[("centroid", "nominal"), "w2_mean"] < 0.5 * agg.loc[("zero", "nominal"), "w2_mean"]
+    assert agg.loc[("centroid", "nominal"), "rkhs_ratio_mean"] < 0.2
+
+
+# --------------------------------------------------------------------------- scenarios
+def test_scenarios_apply_to_open_and_closed_loop():
+    scen = ["nominal", "beta-wide", "act-noise", "tracked-5", "dropout"]
+    res = compare(C2C, [ZeroController(), CentroidController(), CentroidController(closed_loop=False), Spin()], scenarios=scen,
+                  bound=False, **{**QUICK, "seeds": (0,)})
+    t = res.table.set_index(["controller", "scenario"])
+    assert len(t) == 4 * len(scen)
+    # Zero input: no scenario can move the swarm.
+    assert np.allclose(t.loc["zero", "rkhs_ratio"], 1.0)
+    # A beta shift changes the evaluation swarm, not the open-loop design.
+    assert t.loc[("centroid-open", "beta-wide"), "w2"] != t.loc[("centroid-open", "nominal"), "w2"]
+    assert np.array_equal(res.controls("centroid-open", "beta-wide").u, res.controls("centroid-open", "nominal").u)
+    assert t.loc[("centroid", "tracked-5"), "n_tracked"] == 5 and t.loc[("centroid", "nominal"), "n_tracked"] == 30
+    # Dropout: 20 % of the robots freeze at half time.
+    r = res.rollouts[("spin", "dropout", 0)]
+    frozen = np.all(r.positions[-1] == r.positions[C2C.n_steps // 2 + 1], axis=1)
+    assert 0.1 < frozen.mean() < 0.3
+    with pytest.raises(ValueError, match="dropout_fraction"):
+        Scenario("bad", dropout_fraction=1.5)
+
+
+# --------------------------------------------------------------------------- bound
+def test_bound_below_every_controller(quick_l2r):
+    t = quick_l2r.table
+    b = quick_l2r.bound
+    assert b.lower > 0.5
+    assert (t["w2"] >= t["w2_bound"]).all()
+    assert np.allclose(t["w2_bound"], b.lower)
+    # Gelbrich bound for segment [-1.2, 1.8] -> rectangle [0.8, 1.2] x [0, 1.5] by hand:
+    # optimal Cov(Z) = diag(0, 1.5^2 / 12): only the x std mismatch remains.
+    assert b.gelbrich == pytest.approx(np.sqrt(0.75) - np.sqrt(0.4**2 / 12), abs=1e-4)
+    assert any("unreachable" in n for n in quick_l2r.notes)
+
+
+def test_covariance_check_flags_line_to_rectangle():
+    with pytest.warns(ReachabilityWarning, match="unreachable"):
+        chk = covariance_check(L2R, warn=True)
+    assert not chk.reachable
+    assert abs(chk.direction[0]) == pytest.approx(1.0, abs=1e-9)
+    assert chk.initial_var == pytest.approx(3.0**2 / 12) and chk.target_var == pytest.approx(0.4**2 / 12)
+    assert covariance_check(C2C).reachable
+
+
+def test_bound_zero_for_translate():
+    # Circle moved by (1, 0): nu = point mass at (1, 0) is in the relaxation, so the bound vanishes.
+    b = reachability_bound(C2C, n_initial_atoms=64, n_target_atoms=64)
+    assert b.lower == 0.0 and b.gelbrich == pytest.approx(0.0, abs=1e-3)
+    # Matching quantizations are exact translates: the LP reaches (numerically) 0.
+    assert b.lp_value < 1e-8
+    assert b.upper < 0.3
+
+
+def test_random_heading_fixes_the_mean():
+    task = C2C.with_(swarm=Swarm(Circle((-1.0, 1.0), 1.0), heading=Uniform(-np.pi, np.pi)))
+    chk = covariance_check(task)
+    assert not chk.reachable and chk.mean_fixed and "centroid cannot move" in chk.message
+    # Same covariance, mean stuck 1 away: the exact bound is the mean shift.
+    assert gelbrich_bound(task) == pytest.approx(1.0, abs=1e-3)
+
+
+def test_lp_bound_positive_and_below_a_feasible_law():
+    # Disk -> ring: covariance allows it (Gelbrich 0), but a convolution of a disk is never thin.
+    task = tasks.Task("disk-to-ring", Swarm(Disk((0.0, 0.0), 1.0)), Circle((1.0, 0.0), 2.0), order=4)
+    b = reachability_bound(task, n_target_atoms=48, n_grid=24)
+    assert b.gelbrich < 1e-3 and b.lp_lower > 0.1
+    rng = np.random.default_rng(0)
+    # A feasible nu (uniform on the target ring's shape) gives an achievable W2 above the bound.
+    pts = task.swarm.initial.sample(2000, rng) + Circle((1.0, 0.0), 2.0).sample(2000, rng) - np.array([0.0, 0.0])
+    assert wasserstein2(pts, task.target, rng, n=2000).value > b.lower
+
+
+def test_monotone_coupling_not_applicable():
+    task = C2C.with_(swarm=Swarm(Circle((-1.0, 1.0), 1.0), coupling="monotone"))
+    with pytest.raises(BoundNotApplicableError, match="monotone"):
+        reachability_bound(task)
+    with pytest.raises(ValueError, match="independent"):
+        covariance_check(task)
+    with pytest.warns(UserWarning, match="no reachability bound"):
+        res = compare(task, [ZeroController()], **{**QUICK, "seeds": (0,)})
+    assert np.isnan(res.table["w2_bound"]).all() and res.bound is None
+    assert any("monotone" in n for n in res.notes)
+
+
+@pytest.mark.parametrize("pattern", [Segment((-1.2, -1.0), (1.8, -1.0)), Circle((0.5, -1.0), 2.0), Disk((1.0, 1.0), 1.5),
+                                     tasks.get("cluster-to-two-clusters").target, L2R.target])
+def test_quantization_exact_mean_and_weights(pattern):
+    q = quantize(pattern, 40)
+    assert q.weights.sum() == pytest.approx(1.0) and np.all(q.weights > 0) and q.certified
+    # Atoms are cell centroids with exact cell masses: the quantization keeps the mean exactly.
+    np.testing.assert_allclose(q.weights @ q.atoms, pattern.mean(), atol=1e-12)
+    lo, hi = pattern.bounds()
+    assert np.all(q.atoms >= lo - 1e-12) and np.all(q.atoms <= hi + 1e-12)
+
+
+def test_quantization_error_is_an_upper_bound_on_w2():
+    import ot
+
+    # Segment: W2 to equal pieces' midpoints is known exactly, L / (n sqrt 12).
+    seg = Segment((0.0, 0.0), (3.0, 0.0))
+    q = quantize(seg, 10)
+    assert q.error == pytest.approx(3.0 / 10 / np.sqrt(12))
+    fine = seg.curve((np.arange(5000) + 0.5) / 5000)
+    w2 = np.sqrt(ot.emd2(np.full(5000, 1 / 5000), q.weights, ot.dist(fine, q.atoms)))
+    assert w2 == pytest.approx(q.error, rel=1e-3)
+    # Disk: exact W2 to a fine polar grid is below the stated error.
+    disk = Disk((0.0, 0.0), 1.0)
+    qd = quantize(disk, 30)
+    r = np.sqrt((np.arange(60) + 0.5) / 60)
+    phi = 2 * np.pi * (np.arange(120) + 0.5) / 120
+    fine = np.stack(np.meshgrid(r, phi, indexing="ij"), -1).reshape(-1, 2)
+    fine = np.column_stack([fine[:, 0] * np.cos(fine[:, 1]), fine[:, 0] * np.sin(fine[:, 1])])
+    w2 = np.sqrt(ot.emd2(np.full(len(fine), 1 / len(fine)), qd.weights, ot.dist(fine, qd.atoms)))
+    assert w2 <= qd.error + 0.01
