@@ -16,6 +16,7 @@ from .patterns import Circle, Disk, Empirical, Mixture, Pattern, Rectangle, Segm
 from .simulate import ensemble_moments, simulate as simulate_states
 from .swarm import Robots, Swarm
 from .tasks import Task
+from .rl import registration as _rl_registration  # gymnasium ids; imports gymnasium only
 
 __version__ = "0.1.0"
 

@@ -1,0 +1,36 @@
+"""Moment-latent reinforcement learning (paper Sec. IV-V): environment, batched VecEnv, PPO.
+
+Importing this package is light (numpy and gymnasium); torch and stable-baselines3 are
+imported on first use of :func:`train_ppo`, :class:`PPOController`, :class:`MomentLatentVecEnv`
+or the warm-start helpers.
+
+* :class:`MomentLatentEnv` -- the gymnasium environment (one episode = one fresh tracked set);
+* :class:`MomentLatentVecEnv` -- many such environments stepped in one numpy call (SB3 VecEnv);
+* :func:`train_ppo` -- stable-baselines3 PPO with the paper's settings, optional OCP warm start;
+* :class:`PPOController` -- the trained policy as a closed-loop Policy or an open-loop signal.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from .env import MomentLatentEnv, ObservationScaling
+from .registration import ENV_IDS
+
+__all__ = ["MomentLatentEnv", "ObservationScaling", "ENV_IDS", "MomentLatentVecEnv", "train_ppo", "PPOController",
+           "behaviour_clone", "ocp_rollouts", "evaluate_on_swarm"]
+
+_LAZY = {
+    "MomentLatentVecEnv": "vec_env",
+    "train_ppo": "train",
+    "PPOController": "controller",
+    "behaviour_clone": "warmstart",
+    "ocp_rollouts": "warmstart",
+    "evaluate_on_swarm": "evaluate",
+}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

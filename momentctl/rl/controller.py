@@ -1,0 +1,199 @@
+"""A trained moment-latent PPO policy as a momentctl controller.
+
+:class:`PPOController` implements the closed-loop :class:`momentctl.controllers.Policy`
+protocol: at each step it computes its own observation (the sample moments of the
+``n_tracked`` robots it is shown, scaled exactly as in training, plus the normalized time)
+and returns the broadcast input ``(u, v)`` of the policy's mean action (deterministic by
+default). :meth:`PPOController.to_control_signal` replays it on one freshly drawn tracked
+set and returns the open-loop :class:`~momentctl.controls.ControlSignal` it produced (the
+paper replays learned inputs open loop on TurtleBot3s).
+
+Files: :meth:`PPOController.save` writes ONE zip archive (atomically) holding the SB3 model
+zip (``sb3_model.zip``) and ``momentctl.json`` (format ``momentctl.PPOController``, version
+1: task name and bounds, observation scaling, n_tracked, training history).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._io import FormatError, atomic_open
+from .._validation import check_positive_int
+from ..controls import ControlSignal
+from ..tasks import Task, get as get_task
+from .env import ObservationScaling
+
+__all__ = ["PPOController"]
+
+_FORMAT = "momentctl.PPOController"
+_VERSION = 1
+
+
+def _jsonable(obj):
+    from ..controls import _jsonable as j
+
+    return j(obj)
+
+
+class PPOController:
+    """A stable-baselines3 PPO policy acting on moment observations.
+
+    Parameters
+    ----------
+    model : stable_baselines3.PPO
+        The trained model (only ``model.policy`` is used to act).
+    task : Task
+        The task it was trained on (grid, bounds, swarm for :meth:`to_control_signal`).
+    scaling : ObservationScaling
+        The observation map used in training.
+    n_tracked : int
+        Robots observed in training (used by :meth:`to_control_signal`).
+    deterministic : bool, default True
+        Act with the policy's mean action (``False``: sample from its Gaussian).
+    history : dict, optional
+        Learning curve and training metadata (stored in saved files).
+    """
+
+    def __init__(self, model, task: Task, scaling: ObservationScaling, n_tracked: int = 30, *,
+                 deterministic: bool = True, history: dict | None = None):
+        if not isinstance(task, Task):
+            raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
+        if not isinstance(scaling, ObservationScaling):
+            raise TypeError(f"scaling must be an ObservationScaling, got {type(scaling).__name__}")
+        self.model = model
+        self.task = task
+        self.scaling = scaling
+        self.n_tracked = check_positive_int(n_tracked, "n_tracked")
+        self.deterministic = bool(deterministic)
+        self.history: dict = dict(history or {})
+
+    @property
+    def policy(self):
+        return self.model.policy
+
+    # ------------------------------------------------------------------ acting
+    def normalized_actions(self, obs: np.ndarray, deterministic: bool | None = None) -> np.ndarray:
+        """Policy actions in [-1, 1]^2 (clipped) for observations ``(..., K + 1)``, shape (..., 2)."""
+        det = self.deterministic if deterministic is None else deterministic
+        obs = np.asarray(obs, dtype=np.float32)
+        flat = obs.reshape(-1, obs.shape[-1])
+        act, _ = self.model.policy.predict(flat, deterministic=det)
+        return np.clip(act, -1.0, 1.0).reshape(obs.shape[:-1] + (2,))
+
+    def actions(self, tracked_positions: np.ndarray, step, deterministic: bool | None = None) -> np.ndarray:
+        """Physical ``(u, v)`` for tracked positions ``(..., n, 2)`` at ``step``, shape (..., 2)."""
+        a = self.normalized_actions(self.scaling.observe(tracked_positions, step), deterministic)
+        return a * np.array([self.task.u_max, self.task.v_max])
+
+    def reset(self, task, rng: np.random.Generator) -> None:
+        """Policy protocol: check the task is compatible (same grid and moment scaling)."""
+        if task.n_steps != self.scaling.n_steps:
+            raise ValueError(f"controller was trained for {self.scaling.n_steps} steps, task {task.name!r} has {task.n_steps}")
+        if task.u_max != self.task.u_max or task.v_max != self.task.v_max:
+            raise ValueError(f"controller was trained with bounds u_max={self.task.u_max}, v_max={self.task.v_max}; "
+                             f"task {task.name!r} has u_max={task.u_max}, v_max={task.v_max}")
+
+    def act(self, step: int, t: float, tracked_positions: np.ndarray) -> tuple[float, float]:
+        """Policy protocol: broadcast ``(u, v)`` from the tracked robots' positions (n_tracked, 2)."""
+        u, v = self.actions(np.asarray(tracked_positions, dtype=float), step)
+        return float(u), float(v)
+
+    def to_control_signal(self, task: Task | None = None, rng: np.random.Generator | None = None) -> ControlSignal:
+        """The open-loop signal this policy produces on one freshly drawn tracked set.
+
+        Parameters
+        ----------
+        task : Task, optional
+            Default: the training task.
+        rng : numpy.random.Generator
+            Draws the ``n_tracked`` robots.
+
+        Returns
+        -------
+        ControlSignal
+            On ``task.times``, with metadata naming the controller.
+        """
+        from ..controllers import run_closed_loop
+
+        task = self.task if task is None else task
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        robots = task.swarm.sample(self.n_tracked, rng)
+        res = run_closed_loop(task, robots, self, rng, n_tracked=self.n_tracked)
+        c = res.controls
+        return ControlSignal(c.times, c.u, c.v, {"controller": "momentctl.rl.PPOController", "task": task.name,
+                                                  "n_tracked": self.n_tracked})
+
+    # ------------------------------------------------------------------ files
+    def _meta(self) -> dict[str, Any]:
+        t = self.task
+        return {
+            "format": _FORMAT,
+            "format_version": _VERSION,
+            "task": {"name": t.name, "order": t.order, "T": t.T, "tau": t.tau, "u_max": t.u_max, "v_max": t.v_max},
+            "scaling": self.scaling.to_dict(),
+            "n_tracked": self.n_tracked,
+            "deterministic": self.deterministic,
+            "history": _jsonable(self.history),
+        }
+
+    def save_to(self, fileobj) -> None:
+        """Write the archive to an open binary file object."""
+        buf = io.BytesIO()
+        self.model.save(buf)
+        with zipfile.ZipFile(fileobj, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+            zf.writestr("momentctl.json", json.dumps(self._meta(), indent=1, allow_nan=False))
+            zf.writestr("sb3_model.zip", buf.getvalue())
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the controller as one zip archive, atomically (temporary file + rename). Returns the path."""
+        with atomic_open(path, "wb") as fh:
+            self.save_to(fh)
+        return Path(path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, task: Task | None = None, *, env=None, **load_kwargs) -> "PPOController":
+        """Read a controller written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : path-like
+        task : Task, optional
+            The task to attach; default the registered task of the stored name (with the stored
+            order, horizon and bounds). Needed for a task that is not registered.
+        env : VecEnv, optional
+            Environment to attach to the SB3 model (to continue training).
+        **load_kwargs
+            Passed to ``PPO.load``.
+        """
+        from .train import _ppo_class
+
+        with zipfile.ZipFile(path, "r") as zf:
+            names = zf.namelist()
+            if "momentctl.json" not in names or "sb3_model.zip" not in names:
+                raise FormatError(f"{path}: not a momentctl PPOController archive (members: {names})")
+            meta = json.loads(zf.read("momentctl.json"))
+            model_bytes = zf.read("sb3_model.zip")
+        if meta.get("format") != _FORMAT:
+            raise FormatError(f"{path}: expected format {_FORMAT!r}, found {meta.get('format')!r}")
+        version = meta.get("format_version")
+        if not isinstance(version, int) or not 1 <= version <= _VERSION:
+            raise FormatError(f"{path}: format_version {version!r} not supported (1..{_VERSION})")
+        tm = meta["task"]
+        if task is None:
+            try:
+                base = get_task(tm["name"])
+            except ValueError:
+                raise ValueError(f"{path}: task {tm['name']!r} is not registered; pass task=") from None
+            changes = {k: tm[k] for k in ("order", "T", "tau", "u_max", "v_max") if getattr(base, k) != tm[k]}
+            task = base.with_(**changes) if changes else base
+        model = _ppo_class().load(io.BytesIO(model_bytes), env=env, device="cpu", **load_kwargs)
+        return cls(model, task, ObservationScaling.from_dict(meta["scaling"]), int(meta["n_tracked"]),
+                   deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {})

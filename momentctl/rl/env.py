@@ -1,0 +1,271 @@
+"""The moment-latent environment of paper Sec. IV-B as a :class:`gymnasium.Env`.
+
+One episode is one pass of the paper's *episodic latent space--workspace interaction*:
+
+1. ``reset`` draws a FRESH set of ``n_tracked`` robots (states and factors beta) from the
+   task's swarm with the environment's seeded generator (optionally the first ``n_tracked``
+   of a larger, unobserved population of ``n_population`` robots: robots are i.i.d., so the
+   first ones are a uniformly random subset);
+2. each ``step`` applies one broadcast input ``(u, v)`` to every robot for ``task.tau`` with the
+   exact unicycle step (:func:`momentctl.simulate.unicycle_step`);
+3. the agent observes the tracked robots' sample moments (eq. (4)) up to ``order`` and the
+   normalized time, and is rewarded with ``-||m_hat(t) - m_F||_H^2`` (eq. (7));
+4. after ``task.n_steps`` (paper: 200) steps the episode is *truncated* (the horizon is a
+   time limit, not a terminal state).
+
+Observation (float32, shape (K + 1,), ``K = order (order + 3) / 2``)
+    ``obs[k] = clip((m_hat_k - m_F_k) / s_k, -obs_clip, obs_clip)`` for the moments in
+    :func:`momentctl.moments.multi_indices` order and ``obs[K] = t / T`` in [0, 1]. The
+    scales are ``s_k = max(|m0_k - m_F_k|, 0.1 L^|k|)`` with ``m0`` the initial pattern's
+    exact moments, ``m_F`` the target's, and ``L = max(1, largest |coordinate| of the two
+    patterns' bounding boxes)``: each moment's distance to go is O(1) at the start and 0 at
+    the target, and the floor keeps moments that do not need to change (``m0_k = m_F_k``)
+    on the same footing as a displacement of a tenth of the workspace size. See
+    :class:`ObservationScaling`.
+
+Action (float32, shape (2,), in [-1, 1]^2)
+    ``u = clip(a_0, -1, 1) u_max`` (angular), ``v = clip(a_1, -1, 1) v_max`` (linear), the
+    task's bounds.
+
+Reward
+    ``r = -reward_scale * (||m_hat(t_{l+1}) - m_F||_H^2 - p sum_{|r|=2} m_hat_r(t_{l+1})^2)``
+    with the RKHS error of :func:`momentctl.moments.rkhs_sq_error` at ``order`` and the
+    Remark-1 collision term (raw second moments, as in the paper; ``p = collision_penalty``,
+    default 0). ``reward_scale="initial"`` (default) is ``1 / ||m0 - m_F||_H^2`` with the
+    exact initial moments, so a step at the start costs about 1 and a perfect match 0, on
+    every task alike.
+"""
+
+from __future__ import annotations
+
+import numbers
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .._validation import check_order, check_positive, check_positive_int
+from ..moments import multi_indices, rkhs_sq_error, sample_moments
+from ..simulate import unicycle_step
+from ..tasks import Task, get as get_task
+
+__all__ = ["MomentLatentEnv", "ObservationScaling", "resolve_task", "resolve_reward_scale"]
+
+
+def resolve_task(task: Task | str) -> Task:
+    """A :class:`Task` from a task or a registered task name."""
+    if isinstance(task, Task):
+        return task
+    if isinstance(task, str):
+        return get_task(task)
+    raise TypeError(f"task must be a momentctl.tasks.Task or a registered task name, got {type(task).__name__}")
+
+
+@dataclass(frozen=True)
+class ObservationScaling:
+    """Map from sample moments and time to the O(1) observation (see the module docstring).
+
+    Attributes
+    ----------
+    order : int
+        Moment order of the observation.
+    center : ndarray, shape (K,)
+        Subtracted from the moments (the target's exact moments).
+    scale : ndarray, shape (K,)
+        Positive per-moment divisors.
+    obs_clip : float
+        Moment features are clipped to ``[-obs_clip, obs_clip]``.
+    n_steps : int
+        Steps per episode; the time feature is ``step / n_steps``.
+    """
+
+    order: int
+    center: np.ndarray
+    scale: np.ndarray
+    obs_clip: float
+    n_steps: int
+
+    @classmethod
+    def for_task(cls, task: Task, order: int | None = None, obs_clip: float = 10.0) -> "ObservationScaling":
+        """The default scaling of ``task`` at ``order`` (default the task's order)."""
+        order = task.order if order is None else check_order(order)
+        m0 = task.initial_moments(order)
+        mF = task.target_moments(order)
+        lo0, hi0 = task.swarm.initial.bounds()
+        loF, hiF = task.target.bounds()
+        L = max(1.0, float(np.max(np.abs(np.concatenate([lo0, hi0, loF, hiF])))))
+        deg = multi_indices(order).sum(axis=1)
+        scale = np.maximum(np.abs(m0 - mF), 0.1 * L**deg)
+        return cls(order, np.asarray(mF, dtype=float), scale, check_positive(obs_clip, "obs_clip"), task.n_steps)
+
+    @property
+    def n_moments(self) -> int:
+        return self.center.size
+
+    @property
+    def obs_dim(self) -> int:
+        return self.center.size + 1
+
+    def observe_moments(self, m: np.ndarray, step) -> np.ndarray:
+        """Observation from moments ``(..., K)`` and step index (int or array ``(...)``), float32 ``(..., K + 1)``."""
+        feats = np.clip((m - self.center) / self.scale, -self.obs_clip, self.obs_clip)
+        t = np.broadcast_to(np.asarray(step, dtype=float) / self.n_steps, feats.shape[:-1])
+        return np.concatenate([feats, t[..., None]], axis=-1).astype(np.float32)
+
+    def observe(self, positions: np.ndarray, step) -> np.ndarray:
+        """Observation from tracked positions ``(..., n, 2)``, float32 ``(..., K + 1)``."""
+        return self.observe_moments(sample_moments(positions, self.order), step)
+
+    def to_dict(self) -> dict:
+        return {"order": self.order, "center": self.center.tolist(), "scale": self.scale.tolist(),
+                "obs_clip": self.obs_clip, "n_steps": self.n_steps}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ObservationScaling":
+        return cls(int(d["order"]), np.array(d["center"], dtype=float), np.array(d["scale"], dtype=float),
+                   float(d["obs_clip"]), int(d["n_steps"]))
+
+
+def resolve_reward_scale(reward_scale: float | str, task: Task, order: int) -> float:
+    """``"initial"`` -> ``1 / ||m0 - m_F||_H^2`` (exact moments); a positive number is used as is."""
+    if isinstance(reward_scale, str):
+        if reward_scale != "initial":
+            raise ValueError(f"reward_scale must be 'initial' or a positive number, got {reward_scale!r}")
+        e0 = float(rkhs_sq_error(task.initial_moments(order), task.target_moments(order), order))
+        return 1.0 / e0 if e0 > 0 else 1.0
+    return check_positive(reward_scale, "reward_scale")
+
+
+def check_collision_penalty(p: Any) -> float:
+    if isinstance(p, bool) or not isinstance(p, numbers.Real) or not np.isfinite(p) or p < 0:
+        raise ValueError(f"collision_penalty must be a finite number >= 0, got {p!r}")
+    return float(p)
+
+
+def step_reward(m: np.ndarray, target: np.ndarray, order: int, reward_scale: float, collision_penalty: float) -> np.ndarray:
+    """Reward from moments ``(..., K)`` (see the module docstring), shape (...)."""
+    cost = rkhs_sq_error(m, target, order)
+    if collision_penalty > 0:
+        # Remark 1: moments of total degree 2 sit at positions 2, 3, 4 of multi_indices order.
+        cost = cost - collision_penalty * np.sum(m[..., 2:5] ** 2, axis=-1)
+    return -reward_scale * cost
+
+
+def scale_actions(actions: np.ndarray, u_max: float, v_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """Normalized actions ``(..., 2)`` -> clipped physical ``u``, ``v`` of shape (...)."""
+    a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
+    return a[..., 0] * u_max, a[..., 1] * v_max
+
+
+class MomentLatentEnv(gym.Env):
+    """Paper Sec. IV-B environment: fresh tracked robots per episode, moments as the state.
+
+    Parameters
+    ----------
+    task : Task or str
+        The pattern-control task (or a registered name such as ``"circle-to-circle"``).
+    n_tracked : int, default 30
+        Robots observed (and, without ``n_population``, simulated) per episode (paper: 30).
+    order : int, optional
+        Moment order of observation and reward (default ``task.order``).
+    n_population : int, optional
+        Simulate a population of this many robots of which the first ``n_tracked`` are
+        observed; the rest are unobserved (their RKHS error is reported in ``info``).
+    reward_scale : float or "initial", default "initial"
+        Multiplier of the cost; ``"initial"`` is ``1 / ||m0 - m_F||_H^2``.
+    collision_penalty : float, default 0.0
+        Remark-1 coefficient ``p`` of ``sum_{|r|=2} m_r^2``.
+    obs_clip : float, default 10.0
+        Bound of the scaled moment features.
+    render_mode : None
+        No rendering is implemented.
+
+    Notes
+    -----
+    ``info`` holds ``"rkhs_error"`` (unscaled ``||m_hat - m_F||_H^2`` of the tracked robots),
+    ``"u"``, ``"v"`` (applied inputs) and, with a population, ``"population_rkhs_error"``.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        task: Task | str = "circle-to-circle",
+        n_tracked: int = 30,
+        order: int | None = None,
+        n_population: int | None = None,
+        reward_scale: float | str = "initial",
+        collision_penalty: float = 0.0,
+        obs_clip: float = 10.0,
+        render_mode: str | None = None,
+    ):
+        super().__init__()
+        if render_mode is not None:
+            raise ValueError(f"render_mode must be None (no rendering is implemented), got {render_mode!r}")
+        self.render_mode = None
+        self.task = resolve_task(task)
+        self.n_tracked = check_positive_int(n_tracked, "n_tracked")
+        if n_population is not None:
+            n_population = check_positive_int(n_population, "n_population")
+            if n_population < self.n_tracked:
+                raise ValueError(f"n_population must be >= n_tracked={self.n_tracked}, got {n_population}")
+        self.n_population = n_population
+        self.scaling = ObservationScaling.for_task(self.task, order, obs_clip)
+        self.order = self.scaling.order
+        self.target_moments = self.task.target_moments(self.order)
+        self.reward_scale = resolve_reward_scale(reward_scale, self.task, self.order)
+        self.collision_penalty = check_collision_penalty(collision_penalty)
+        clip = self.scaling.obs_clip
+        low = np.full(self.scaling.obs_dim, -clip, dtype=np.float32)
+        high = np.full(self.scaling.obs_dim, clip, dtype=np.float32)
+        low[-1], high[-1] = 0.0, 1.0
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self.states: np.ndarray | None = None
+        self.beta: np.ndarray | None = None
+        self.step_index = 0
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def tracked_positions(self) -> np.ndarray:
+        """Positions of the tracked robots, shape (n_tracked, 2)."""
+        return self.states[: self.n_tracked, :2]
+
+    def set_robots(self, states: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        """Start the episode from given robots (the first ``n_tracked`` tracked); returns the observation."""
+        states = np.array(states, dtype=float)
+        beta = np.array(beta, dtype=float)
+        if states.ndim != 2 or states.shape[1] != 3 or states.shape[0] < self.n_tracked:
+            raise ValueError(f"states must have shape (n, 3) with n >= n_tracked={self.n_tracked}, got {states.shape}")
+        if beta.shape != states.shape[:1]:
+            raise ValueError(f"beta must have shape {states.shape[:1]}, got {beta.shape}")
+        self.states, self.beta, self.step_index = states, beta, 0
+        return self.scaling.observe(self.tracked_positions, 0)
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        robots = self.task.swarm.sample(self.n_population or self.n_tracked, self.np_random)
+        obs = self.set_robots(robots.states, robots.beta)
+        return obs, {}
+
+    def step(self, action):
+        if self.states is None:
+            raise RuntimeError("call reset() before step()")
+        if self.step_index >= self.task.n_steps:
+            raise RuntimeError("episode is over (truncated at the horizon); call reset()")
+        u, v = scale_actions(action, self.task.u_max, self.task.v_max)
+        u, v = float(u), float(v)
+        self.states = unicycle_step(self.states, self.beta, u, v, self.task.tau)
+        self.step_index += 1
+        m = sample_moments(self.tracked_positions, self.order)
+        reward = float(step_reward(m, self.target_moments, self.order, self.reward_scale, self.collision_penalty))
+        obs = self.scaling.observe_moments(m, self.step_index)
+        info = {"rkhs_error": float(rkhs_sq_error(m, self.target_moments, self.order)), "u": u, "v": v}
+        if self.n_population is not None and self.n_population > self.n_tracked:
+            info["population_rkhs_error"] = float(rkhs_sq_error(sample_moments(self.states[:, :2], self.order),
+                                                                self.target_moments, self.order))
+        truncated = self.step_index >= self.task.n_steps
+        return obs, reward, False, truncated, info

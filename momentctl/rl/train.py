@@ -1,0 +1,477 @@
+"""Moment-latent PPO training (paper Sec. IV-B, V-A) on stable-baselines3.
+
+:func:`train_ppo` trains a PPO agent on a batched
+:class:`~momentctl.rl.vec_env.MomentLatentVecEnv` (one fresh tracked set per environment per
+episode) with the paper's settings as defaults -- actor and critic multilayer perceptrons of
+three hidden layers, ``gamma = 0.995``, ``gae_lambda = 0.95``, ``clip_range = 0.2``, 1000
+episodes x 200 steps = 200k steps -- and returns a :class:`~momentctl.rl.controller.PPOController`.
+
+Optionally it starts from an OCP solution (``warm_start``): behaviour cloning of the actor
+and the critic on OCP rollouts (:mod:`momentctl.rl.warmstart`), then PPO fine-tuning with a
+lower initial exploration and a cloning term that keeps the policy near the OCP actions.
+
+Checkpoints (``checkpoint_freq``) hold the model, its optimizer, the environments' robots and
+generators and the torch / numpy generator states, taken between rollouts, so
+``resume=checkpoint`` continues bit-for-bit as if training had not stopped.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import time
+import zipfile
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .._validation import check_positive_int
+from ..tasks import Task
+from .controller import PPOController
+from .env import resolve_task
+from .warmstart import as_control_signal, behaviour_clone, concat, ocp_rollouts
+
+__all__ = ["train_ppo", "evaluate_policy_batch", "DEFAULTS"]
+
+#: Defaults of :func:`train_ppo` that are not the paper's; chosen by measurement (see
+#: benchmarks/results/rl.md and /work/notes/issue-4.md).
+DEFAULTS = {
+    "learning_rate": 1e-4,
+    "log_std_init": -2.0,
+    "warm_log_std_init": -3.0,
+    "warm_learning_rate": 3e-5,
+    "bc_coef": 1.0,
+}
+
+
+@lru_cache(maxsize=None)
+def _ppo_class():
+    """PPO with an optional behaviour-cloning term, interleaved with the PPO epochs.
+
+    After every PPO ``train()`` call, ``bc_steps`` minibatch steps of
+    ``bc_coef * mean ||mu(obs) - a_OCP||^2`` are taken on the demonstrations with the PPO
+    optimizer: the clipped surrogate moves the policy where the advantage points, the cloning
+    term pulls it back toward the OCP where the advantage is flat or noisy.
+    """
+    import torch as th
+    from stable_baselines3 import PPO
+
+    class MomentPPO(PPO):
+        bc_obs = None
+        bc_actions = None
+        bc_coef = 0.0
+        bc_steps = 0
+        bc_batch_size = 512
+        bc_rng = None
+
+        def _excluded_save_params(self):
+            return super()._excluded_save_params() + ["bc_obs", "bc_actions", "bc_rng"]
+
+        def set_cloning(self, obs, actions, coef, steps, batch_size, seed):
+            self.bc_obs = th.as_tensor(obs)
+            self.bc_actions = th.as_tensor(actions)
+            self.bc_coef, self.bc_steps, self.bc_batch_size = float(coef), int(steps), int(batch_size)
+            self.bc_rng = np.random.default_rng(seed)
+
+        def train(self) -> None:
+            super().train()
+            if self.bc_obs is None or self.bc_coef <= 0 or self.bc_steps <= 0:
+                return
+            self.policy.set_training_mode(True)
+            n = self.bc_obs.shape[0]
+            losses = []
+            for _ in range(self.bc_steps):
+                idx = th.as_tensor(self.bc_rng.integers(0, n, self.bc_batch_size))
+                mean = self.policy.get_distribution(self.bc_obs[idx]).distribution.mean
+                loss = self.bc_coef * th.mean((mean - self.bc_actions[idx]) ** 2)
+                self.policy.optimizer.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                self.policy.optimizer.step()
+                losses.append(loss.item())
+            self.policy.set_training_mode(False)
+            self.logger.record("train/bc_loss", float(np.mean(losses)))
+
+    return MomentPPO
+
+
+def evaluate_policy_batch(controller: PPOController, n_sets: int = 32, seed: int = 10_000, **env_kwargs) -> dict:
+    """Deterministic episodes of ``controller`` on ``n_sets`` tracked sets in one batched pass.
+
+    Returns
+    -------
+    dict
+        ``return`` (mean episode return), ``returns`` (per set), ``final_ratio`` (mean over sets of the tracked
+        robots' final ``||m_hat(T) - m_F||^2 / ||m0 - m_F||^2`` with exact ``m0``) and
+        ``final_ratio_median``.
+    """
+    from .vec_env import MomentLatentVecEnv
+
+    env = MomentLatentVecEnv(controller.task, n_envs=n_sets, seed=seed, n_tracked=controller.n_tracked, **env_kwargs)
+    obs = env.reset()
+    ret = np.zeros(n_sets)
+    infos = None
+    for _ in range(controller.task.n_steps):
+        obs, r, _, infos = env.step(controller.normalized_actions(obs, deterministic=True))
+        ret += r
+    t = env.template
+    e0 = 1.0 / t.reward_scale if t.reward_scale else 1.0
+    final = np.array([i["rkhs_error"] for i in infos]) / e0
+    return {"return": float(ret.mean()), "returns": ret.tolist(), "final_ratio": float(final.mean()), "final_ratio_median": float(np.median(final))}
+
+
+def _callbacks():
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class History(BaseCallback):
+        """Learning curve: training returns per rollout, deterministic evaluations every ``eval_freq`` rollouts."""
+
+        def __init__(self, controller: PPOController, eval_freq: int, eval_sets: int, eval_seed: int, env_kwargs: dict,
+                     history: dict):
+            super().__init__()
+            self.controller, self.eval_freq, self.eval_sets, self.eval_seed = controller, eval_freq, eval_sets, eval_seed
+            self.env_kwargs = env_kwargs
+            self.h = history
+            self.h.setdefault("rollouts", [])
+            self.h.setdefault("evals", [])
+            self._returns: list[float] = []
+            self._n_rollouts = len(self.h["rollouts"])
+
+        def _eval(self):
+            if self.eval_freq > 0:
+                res = evaluate_policy_batch(self.controller, self.eval_sets, self.eval_seed, **self.env_kwargs)
+                res.pop("returns")
+                self.h["evals"].append({"timesteps": int(self.num_timesteps), **res})
+
+        def _on_training_start(self):
+            if not self.h["evals"]:
+                self._eval()
+
+        def _on_step(self):
+            for info in self.locals.get("infos", ()):
+                ep = info.get("episode")
+                if ep is not None:
+                    self._returns.append(ep["r"])
+            return True
+
+        def _on_rollout_end(self):
+            self._n_rollouts += 1
+            if self._returns:
+                self.h["rollouts"].append({"timesteps": int(self.num_timesteps), "return": float(np.mean(self._returns))})
+            self._returns = []
+
+        def _on_rollout_start(self):
+            # Evaluations happen between rollouts, i.e. after the previous PPO update.
+            if self.eval_freq > 0 and self._n_rollouts > 0 and self._n_rollouts % self.eval_freq == 0:
+                if not self.h["evals"] or self.h["evals"][-1]["timesteps"] != self.num_timesteps:
+                    self._eval()
+
+        def _on_training_end(self):
+            if self.eval_freq > 0 and (not self.h["evals"] or self.h["evals"][-1]["timesteps"] != self.num_timesteps):
+                self._eval()
+
+    class Checkpoint(BaseCallback):
+        """Save a resumable checkpoint between rollouts every ``freq`` timesteps."""
+
+        def __init__(self, controller: PPOController, folder: Path, freq: int, config: dict):
+            super().__init__()
+            self.controller, self.folder, self.freq, self.config = controller, folder, freq, config
+            self._last = None
+
+        def _on_training_start(self):
+            self._last = self.num_timesteps
+
+        def _on_rollout_start(self):
+            if self.num_timesteps - self._last >= self.freq:
+                self._last = self.num_timesteps
+                save_checkpoint(self.controller, self.folder / f"step_{self.num_timesteps:09d}.zip", self.config)
+
+        def _on_step(self):
+            return True
+
+    return History, Checkpoint
+
+
+def save_checkpoint(controller: PPOController, path: Path, config: dict) -> Path:
+    """Controller archive plus ``train_state.json`` (env, generators, config) -- see :func:`train_ppo`'s ``resume``."""
+    import torch as th
+
+    from .._io import atomic_open
+
+    model = controller.model
+    state = {
+        "num_timesteps": int(model.num_timesteps),
+        "env": model.get_env().get_state(),
+        "torch_rng": th.get_rng_state().tolist(),
+        "numpy_global_rng": _np_global_state(),
+        "bc_rng": model.bc_rng.bit_generator.state if getattr(model, "bc_rng", None) is not None else None,
+        "config": config,
+    }
+    # Write the controller to memory, then add the training state, then move into place atomically.
+    buf = io.BytesIO()
+    controller.save_to(buf)
+    with zipfile.ZipFile(buf, "a", compression=zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("train_state.json", json.dumps(state))
+        if getattr(model, "bc_obs", None) is not None:
+            # The cloning data include DAgger rounds of the cloned policy, which a resume cannot re-create.
+            npz = io.BytesIO()
+            np.savez(npz, obs=model.bc_obs.numpy(), actions=model.bc_actions.numpy())
+            zf.writestr("bc_data.npz", npz.getvalue())
+    with atomic_open(path, "wb") as fh:
+        fh.write(buf.getvalue())
+    return path
+
+
+def _np_global_state():
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    return [name, keys.tolist(), int(pos), int(has_gauss), float(cached)]
+
+
+def _set_np_global_state(s):
+    np.random.set_state((s[0], np.array(s[1], dtype=np.uint32), s[2], s[3], s[4]))
+
+
+def _clone(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, dagger, noise, history, *,
+           progress_bar: bool):
+    """Cloning data (OCP, OCP + noise, then ``dagger`` rounds of the cloned policy) and the fits."""
+    import torch as th
+
+    base = seed + 1_000_000
+    kw = dict(gamma=gamma, n_tracked=n_tracked, **env_kwargs)
+    half = max(1, n_sets // 2)
+    parts = [ocp_rollouts(task, signal, half, seed=base, **kw),
+             ocp_rollouts(task, signal, half, seed=base + half, action_noise=noise, **kw)]
+    th.manual_seed(seed)
+    history["bc"] = behaviour_clone(model, concat(parts), epochs=epochs, seed=seed, progress_bar=progress_bar)
+    for r in range(dagger):
+        pol = lambda o: ctrl.normalized_actions(o, deterministic=True)  # noqa: E731
+        parts.append(ocp_rollouts(task, signal, half, seed=base + (2 + r) * half, policy=pol, **kw))
+        history[f"bc_dagger_{r + 1}"] = behaviour_clone(model, concat(parts), epochs=max(1, epochs // 2),
+                                                        seed=seed + r + 1, critic=False, progress_bar=progress_bar)
+    return concat(parts)
+
+
+def train_ppo(
+    task: Task | str,
+    total_timesteps: int = 200_000,
+    *,
+    warm_start=None,
+    seed: int = 0,
+    n_envs: int = 16,
+    callback=None,
+    progress_bar: bool = True,
+    log_dir: str | os.PathLike | None = None,
+    checkpoint_freq: int | None = None,
+    resume: str | os.PathLike | None = None,
+    tensorboard: bool = False,
+    n_tracked: int = 30,
+    env_kwargs: dict | None = None,
+    learning_rate: float | Callable | None = None,
+    log_std_init: float | None = None,
+    net_arch: tuple[int, ...] = (64, 64, 64),
+    n_steps: int | None = None,
+    batch_size: int = 400,
+    n_epochs: int = 10,
+    gamma: float = 0.995,
+    gae_lambda: float = 0.95,
+    clip_range: float = 0.2,
+    bc_coef: float | None = None,
+    bc_n_sets: int = 256,
+    bc_epochs: int = 30,
+    bc_steps: int = 20,
+    bc_dagger: int = 2,
+    bc_action_noise: float = 0.1,
+    eval_freq: int = 4,
+    eval_sets: int = 32,
+    verbose: int = 0,
+    **ppo_kwargs: Any,
+) -> PPOController:
+    """Train moment-latent PPO on ``task``.
+
+    Parameters
+    ----------
+    task : Task or str
+    total_timesteps : int, default 200_000
+        Environment steps (paper: 1000 episodes x 200 steps). Rounded up to whole rollouts
+        of ``n_envs * n_steps``.
+    warm_start : ControlSignal or OCPSolution, optional
+        Open-loop OCP inputs to clone before PPO (see :mod:`momentctl.rl.warmstart`).
+    seed : int, default 0
+        Seeds PPO (torch, numpy, action sampling) and the environments (env ``i``: ``seed + i``).
+    n_envs : int, default 16
+        Tracked sets stepped together in the batched VecEnv.
+    callback : SB3 callback, optional
+        Extra callback(s) passed to ``PPO.learn``.
+    progress_bar : bool, default True
+    log_dir : path-like, optional
+        Folder for checkpoints, TensorBoard logs, ``final.zip`` and ``history.json``.
+    checkpoint_freq : int, optional
+        Save a resumable checkpoint every this many timesteps (needs ``log_dir``), under
+        ``log_dir/checkpoints/step_<timesteps>.zip``.
+    resume : path-like, optional
+        Continue from such a checkpoint up to ``total_timesteps`` (pass the same task, seed,
+        ``warm_start`` and hyperparameters: they are not stored, except the environment
+        configuration, which is checked).
+    tensorboard : bool, default False
+        Log to ``log_dir/tb`` (needs the ``tensorboard`` package and ``log_dir``).
+    n_tracked : int, default 30
+        Robots tracked per episode (paper: 30).
+    env_kwargs : dict, optional
+        Further :class:`~momentctl.rl.env.MomentLatentEnv` options (``order``,
+        ``reward_scale``, ``collision_penalty``, ``n_population``, ``obs_clip``).
+    learning_rate : float or schedule, optional
+        Adam step size; default ``DEFAULTS["learning_rate"]`` (1e-4) cold and
+        ``DEFAULTS["warm_learning_rate"]`` (3e-5) after a warm start.
+    log_std_init : float, optional
+        Initial log standard deviation of the Gaussian policy (in normalized action units);
+        default ``DEFAULTS["log_std_init"]`` (-2) cold and ``DEFAULTS["warm_log_std_init"]``
+        (-3) after a warm start. SB3's own default 0 is a Gaussian as wide as the action box.
+    net_arch : tuple of int, default (64, 64, 64)
+        Hidden layers of both the actor and the critic (separate networks, tanh).
+    n_steps : int, optional
+        Steps per environment per rollout; default ``task.n_steps`` (one episode).
+    batch_size : int, default 400
+        PPO minibatch size.
+    n_epochs : int, default 10
+    gamma : float, default 0.995
+    gae_lambda : float, default 0.95
+    clip_range : float, default 0.2
+    bc_coef : float, optional
+        Weight of the cloning term during fine-tuning (warm start only); default
+        ``DEFAULTS["bc_coef"]``; 0 disables it.
+    bc_n_sets : int, default 256
+        Tracked sets of OCP rollouts to clone from.
+    bc_epochs : int, default 30
+        Cloning passes over those rollouts.
+    bc_steps : int, default 20
+        Cloning minibatch steps after every PPO update.
+    bc_dagger : int, default 2
+        DAgger rounds: roll out the cloned policy on ``bc_n_sets / 2`` fresh sets, label the
+        visited observations with the OCP's actions, add them and refit (``bc_epochs / 2``).
+    bc_action_noise : float, default 0.1
+        Half of the first cloning sets execute the OCP's action plus this much Gaussian noise.
+    eval_freq : int, default 4
+        Deterministic evaluation on ``eval_sets`` fixed tracked sets every this many rollouts
+        (0: never); stored in ``controller.history["evals"]``.
+    eval_sets : int, default 32
+    verbose : int, default 0
+    **ppo_kwargs
+        Passed to ``stable_baselines3.PPO`` (e.g. ``ent_coef``, ``vf_coef``, ``max_grad_norm``,
+        ``target_kl``).
+
+    Returns
+    -------
+    PPOController
+        ``controller.history`` holds the learning curve (``rollouts``, ``evals``), the cloning
+        losses and the wall time.
+    """
+    import torch as th
+
+    from .vec_env import MomentLatentVecEnv
+
+    t_start = time.perf_counter()
+    th.set_num_threads(1)
+    task = resolve_task(task)
+    total_timesteps = check_positive_int(total_timesteps, "total_timesteps")
+    n_envs = check_positive_int(n_envs, "n_envs")
+    env_kwargs = dict(env_kwargs or {})
+    if "n_tracked" in env_kwargs:
+        raise TypeError("pass n_tracked as train_ppo's own argument, not in env_kwargs")
+    warm = warm_start is not None
+    lr = learning_rate if learning_rate is not None else DEFAULTS["warm_learning_rate" if warm else "learning_rate"]
+    log_std = log_std_init if log_std_init is not None else DEFAULTS["warm_log_std_init" if warm else "log_std_init"]
+    bc_coef = DEFAULTS["bc_coef"] if bc_coef is None else float(bc_coef)
+    n_steps = task.n_steps if n_steps is None else check_positive_int(n_steps, "n_steps")
+    log_dir = Path(log_dir) if log_dir is not None else None
+    if checkpoint_freq is not None:
+        checkpoint_freq = check_positive_int(checkpoint_freq, "checkpoint_freq")
+        if log_dir is None:
+            raise ValueError("checkpoint_freq needs log_dir (the checkpoints go to log_dir/checkpoints)")
+    tb_log = None
+    if tensorboard:
+        if log_dir is None:
+            raise ValueError("tensorboard=True needs log_dir (the logs go to log_dir/tb)")
+        try:
+            import tensorboard as _tb  # noqa: F401
+        except ImportError:
+            raise ImportError("tensorboard=True needs the 'tensorboard' package, which is not installed "
+                              "(pip install tensorboard)") from None
+        tb_log = str(log_dir / "tb")
+
+    env = MomentLatentVecEnv(task, n_envs=n_envs, seed=seed, n_tracked=n_tracked, **env_kwargs)
+    config = {"task": task.name, "n_envs": n_envs, "n_tracked": n_tracked, "env_kwargs": env_kwargs, "seed": seed,
+              "warm_start": warm, "n_steps": n_steps}
+    cls = _ppo_class()
+    history: dict = {}
+    resume_state = None
+    if resume is not None:
+        with zipfile.ZipFile(resume) as zf:
+            resume_state = json.loads(zf.read("train_state.json"))
+        saved = resume_state["config"]
+        for key in ("task", "n_envs", "n_tracked", "env_kwargs", "n_steps", "warm_start"):
+            if saved.get(key) != config[key]:
+                raise ValueError(f"resume: checkpoint was trained with {key}={saved.get(key)!r}, this call has {config[key]!r}")
+        ctrl = PPOController.load(resume, task, env=env, tensorboard_log=tb_log, verbose=verbose)
+        model = ctrl.model
+        history = ctrl.history
+    else:
+        policy_kwargs = dict(net_arch=dict(pi=list(net_arch), vf=list(net_arch)), log_std_init=log_std)
+        policy_kwargs.update(ppo_kwargs.pop("policy_kwargs", {}))
+        # A minibatch larger than the rollout would only be truncated (and SB3 warns).
+        batch_size = min(batch_size, n_envs * n_steps)
+        model = cls("MlpPolicy", env, learning_rate=lr, n_steps=n_steps, batch_size=batch_size, n_epochs=n_epochs,
+                    gamma=gamma, gae_lambda=gae_lambda, clip_range=clip_range, seed=seed, device="cpu",
+                    policy_kwargs=policy_kwargs, tensorboard_log=tb_log, verbose=verbose, **ppo_kwargs)
+    scaling = env.scaling
+    ctrl = PPOController(model, task, scaling, n_tracked, history=history)
+    history = ctrl.history
+    history.setdefault("config", {**config, "learning_rate": lr if not callable(lr) else "schedule", "log_std_init": log_std,
+                                  "net_arch": list(net_arch), "batch_size": batch_size, "n_epochs": n_epochs,
+                                  "gamma": gamma, "gae_lambda": gae_lambda, "clip_range": clip_range,
+                                  "bc_coef": bc_coef if warm else None})
+
+    if warm and resume is None:
+        signal = as_control_signal(warm_start, task)
+        demos = _clone(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, bc_n_sets, bc_epochs, bc_dagger,
+                       bc_action_noise, history, progress_bar=progress_bar)
+        obs, acts, _ = demos.flat()
+        model.set_cloning(obs, acts, bc_coef, bc_steps, 512, seed)
+    elif warm:
+        with zipfile.ZipFile(resume) as zf:
+            if "bc_data.npz" in zf.namelist():
+                with np.load(io.BytesIO(zf.read("bc_data.npz"))) as d:
+                    model.set_cloning(d["obs"], d["actions"], bc_coef, bc_steps, 512, seed)
+
+    if resume_state is not None:
+        obs = env.set_state(resume_state["env"])
+        model._last_obs = obs
+        model._last_episode_starts = np.ones(n_envs, dtype=bool)
+        model.num_timesteps = int(resume_state["num_timesteps"])
+        th.set_rng_state(th.tensor(resume_state["torch_rng"], dtype=th.uint8))
+        _set_np_global_state(resume_state["numpy_global_rng"])
+        if resume_state.get("bc_rng") is not None and getattr(model, "bc_rng", None) is not None:
+            model.bc_rng.bit_generator.state = resume_state["bc_rng"]
+
+    History, Checkpoint = _callbacks()
+    eval_seed = seed + 2_000_000
+    cbs = [History(ctrl, eval_freq, eval_sets, eval_seed, env_kwargs, history)]
+    if checkpoint_freq is not None:
+        cbs.append(Checkpoint(ctrl, log_dir / "checkpoints", checkpoint_freq, config))
+    if callback is not None:
+        cbs.extend(callback if isinstance(callback, list) else [callback])
+    done = int(model.num_timesteps)
+    remaining = max(0, total_timesteps - done)
+    if remaining > 0:
+        model.learn(remaining, callback=cbs, progress_bar=progress_bar, reset_num_timesteps=resume is None,
+                    tb_log_name="ppo")
+    history["wall_s"] = history.get("wall_s", 0.0) + time.perf_counter() - t_start
+    history["timesteps"] = int(model.num_timesteps)
+    if log_dir is not None:
+        ctrl.save(log_dir / "final.zip")
+        from .._io import write_json
+
+        write_json(log_dir / "history.json", "momentctl.rl.history", 1, {"history": history})
+    return ctrl

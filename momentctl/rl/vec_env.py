@@ -1,0 +1,176 @@
+"""Many moment-latent environments stepped in ONE numpy call (a stable-baselines3 VecEnv).
+
+The robots of all environments are one array of shape ``(n_envs, n_robots, 3)``; a step is
+one :func:`momentctl.simulate.unicycle_step` with per-environment inputs of shape
+``(n_envs, 1)`` and one batched :func:`momentctl.moments.sample_moments`. Environment ``i``
+is the same as a :class:`~momentctl.rl.env.MomentLatentEnv` seeded with ``seed + i`` (the
+SB3 convention): it draws the same tracked sets, episode after episode, and produces the same
+observations and rewards (up to float32 rounding of the observation, identical in practice).
+
+Every environment has the same horizon, so all of them end their episodes on the same step;
+they are then reset automatically (each from its own generator) and the last observation of
+the finished episode is returned in ``infos[i]["terminal_observation"]`` with
+``infos[i]["TimeLimit.truncated"] = True``, as SB3 expects.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+from gymnasium.utils import seeding
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
+
+from .._validation import check_positive_int
+from ..moments import rkhs_sq_error, sample_moments
+from ..simulate import unicycle_step
+from ..tasks import Task
+from .env import MomentLatentEnv, scale_actions, step_reward
+
+__all__ = ["MomentLatentVecEnv"]
+
+
+class MomentLatentVecEnv(VecEnv):
+    """Batched :class:`~momentctl.rl.env.MomentLatentEnv` (all keyword arguments are the env's).
+
+    Parameters
+    ----------
+    task : Task or str
+    n_envs : int, default 16
+        Number of parallel environments (tracked sets per batch).
+    seed : int, optional
+        Environment ``i`` is seeded with ``seed + i`` at the first reset (like
+        :meth:`VecEnv.seed`); without a seed, fresh OS entropy.
+    **env_kwargs
+        ``n_tracked``, ``order``, ``n_population``, ``reward_scale``, ``collision_penalty``,
+        ``obs_clip`` as for :class:`~momentctl.rl.env.MomentLatentEnv`.
+    """
+
+    def __init__(self, task: Task | str = "circle-to-circle", n_envs: int = 16, seed: int | None = None, **env_kwargs: Any):
+        n_envs = check_positive_int(n_envs, "n_envs")
+        # One template env validates the arguments and holds the spaces, scaling and reward.
+        self.template = MomentLatentEnv(task, **env_kwargs)
+        self.render_mode = None
+        super().__init__(n_envs, self.template.observation_space, self.template.action_space)
+        t = self.template
+        self.task, self.n_tracked, self.order = t.task, t.n_tracked, t.order
+        self.n_robots = t.n_population or t.n_tracked
+        self.scaling = t.scaling
+        self._rngs: list[np.random.Generator] = [None] * n_envs  # type: ignore[list-item]
+        self.states = np.zeros((n_envs, self.n_robots, 3))
+        self.beta = np.ones((n_envs, self.n_robots))
+        self.step_index = 0
+        self._actions: np.ndarray | None = None
+        self._returns = np.zeros(n_envs)
+        if seed is not None:
+            self.seed(seed)
+
+    # ------------------------------------------------------------------ episodes
+    def _draw(self, i: int) -> None:
+        robots = self.task.swarm.sample(self.n_robots, self._rngs[i])
+        self.states[i] = robots.states
+        self.beta[i] = robots.beta
+
+    def _observe(self) -> np.ndarray:
+        return self.scaling.observe(self.states[:, : self.n_tracked, :2], self.step_index)
+
+    def set_robots(self, states: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        """Start all environments from given robots ``(n_envs, n, 3)``, ``(n_envs, n)``; returns observations."""
+        states = np.array(states, dtype=float)
+        beta = np.array(beta, dtype=float)
+        if states.shape != self.states.shape or beta.shape != self.beta.shape:
+            raise ValueError(f"states/beta must have shapes {self.states.shape}/{self.beta.shape}, got {states.shape}/{beta.shape}")
+        self.states, self.beta, self.step_index = states, beta, 0
+        return self._observe()
+
+    def reset(self) -> np.ndarray:
+        for i in range(self.num_envs):
+            if self._seeds[i] is not None or self._rngs[i] is None:
+                self._rngs[i], _ = seeding.np_random(self._seeds[i])
+            self._draw(i)
+        self._reset_seeds()
+        self._reset_options()
+        self.step_index = 0
+        self._returns[:] = 0.0
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return self._observe()
+
+    # ------------------------------------------------------------------ stepping
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self):
+        if self._actions is None:
+            raise RuntimeError("step_async must be called before step_wait")
+        t = self.template
+        if self._rngs[0] is None:
+            raise RuntimeError("call reset() before step()")
+        u, v = scale_actions(self._actions.reshape(self.num_envs, 2), self.task.u_max, self.task.v_max)
+        self._actions = None
+        self.states = unicycle_step(self.states, self.beta, u[:, None], v[:, None], self.task.tau)
+        self.step_index += 1
+        m = sample_moments(self.states[:, : self.n_tracked, :2], self.order)
+        rewards = step_reward(m, t.target_moments, self.order, t.reward_scale, t.collision_penalty).astype(np.float32)
+        obs = self.scaling.observe_moments(m, self.step_index)
+        self._returns += rewards
+        errors = rkhs_sq_error(m, t.target_moments, self.order)
+        infos: list[dict] = [{"rkhs_error": float(e), "u": float(a), "v": float(b)} for e, a, b in zip(errors, u, v)]
+        done = self.step_index >= self.task.n_steps
+        dones = np.full(self.num_envs, done)
+        if done:
+            for i in range(self.num_envs):
+                infos[i]["terminal_observation"] = obs[i]
+                infos[i]["TimeLimit.truncated"] = True
+                # What SB3's Monitor wrapper would add (episode statistics for the logger).
+                infos[i]["episode"] = {"r": float(self._returns[i]), "l": self.step_index, "t": 0.0}
+                self._draw(i)
+            self.step_index = 0
+            self._returns[:] = 0.0
+            obs = self._observe()
+        return obs, rewards, dones, infos
+
+    # ------------------------------------------------------------------ VecEnv plumbing
+    def close(self) -> None:
+        pass
+
+    def _indices(self, indices: VecEnvIndices) -> Sequence[int]:
+        if indices is None:
+            return range(self.num_envs)
+        if isinstance(indices, int):
+            return [indices]
+        return list(indices)
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        # Every sub-environment shares the template's configuration.
+        if attr_name == "render_mode":
+            return [None for _ in self._indices(indices)]
+        return [getattr(self.template, attr_name) for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        raise AttributeError("MomentLatentVecEnv sub-environments share one configuration; build a new VecEnv instead")
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+        raise AttributeError("MomentLatentVecEnv has no per-environment objects to call methods on")
+
+    def env_is_wrapped(self, wrapper_class, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._indices(indices)]
+
+    def get_images(self):
+        raise NotImplementedError("MomentLatentVecEnv does not render")
+
+    # Generator state, for checkpoints that resume bit-for-bit.
+    def get_state(self) -> dict:
+        return {"rng": [r.bit_generator.state if r is not None else None for r in self._rngs],
+                "states": self.states.tolist(), "beta": self.beta.tolist(), "step_index": self.step_index,
+                "returns": self._returns.tolist()}
+
+    def set_state(self, state: dict) -> np.ndarray:
+        for i, s in enumerate(state["rng"]):
+            if s is not None:
+                self._rngs[i] = np.random.Generator(np.random.PCG64())
+                self._rngs[i].bit_generator.state = s
+        self.states = np.array(state["states"], dtype=float)
+        self.beta = np.array(state["beta"], dtype=float)
+        self.step_index = int(state["step_index"])
+        self._returns = np.array(state["returns"], dtype=float)
+        return self._observe()

@@ -1,0 +1,324 @@
+"""Tests of momentctl.rl: the moment-latent environment, the batched VecEnv, PPO training and its controller."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import momentctl
+from momentctl import tasks
+from momentctl.controls import ControlSignal
+from momentctl.metrics import rkhs_error
+from momentctl.moments import rkhs_sq_error, sample_moments
+from momentctl.rl import ENV_IDS, MomentLatentEnv
+from momentctl.simulate import unicycle_step
+
+pytest.importorskip("stable_baselines3")
+
+
+def _short(name="circle-to-circle", T=1.0):
+    """The task on a shorter horizon (same tau), for fast tests."""
+    return tasks.get(name).with_(T=T)
+
+
+# ---------------------------------------------------------------------------- import and registration
+def test_import_momentctl_does_not_import_torch_or_sb3():
+    code = ("import sys, momentctl, gymnasium; "
+            "assert 'momentctl/CircleToCircle-v0' in gymnasium.registry; "
+            "bad = [m for m in ('torch', 'stable_baselines3') if m in sys.modules]; "
+            "assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.parametrize("env_id", sorted(ENV_IDS))
+def test_env_checkers_pass_without_warnings(env_id):
+    from gymnasium.utils.env_checker import check_env as gym_check
+    from stable_baselines3.common.env_checker import check_env as sb3_check
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = gym.make(env_id)
+        gym_check(env.unwrapped)
+        sb3_check(gym.make(env_id, n_tracked=12).unwrapped, warn=True)
+    assert env.unwrapped.task.name == ENV_IDS[env_id]
+
+
+def test_make_passes_kwargs():
+    env = gym.make("momentctl/LineToCluster-v0", n_tracked=7, order=2, collision_penalty=0.5)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (6,)  # 5 moments of order <= 2, plus time
+    assert env.unwrapped.tracked_positions.shape == (7, 2)
+    assert env.unwrapped.collision_penalty == 0.5
+
+
+@pytest.mark.parametrize("kwargs", [dict(n_tracked=0), dict(order=0), dict(reward_scale="bogus"),
+                                    dict(reward_scale=-1.0), dict(collision_penalty=-0.1), dict(n_tracked=10, n_population=5)])
+def test_bad_arguments_raise(kwargs):
+    with pytest.raises((ValueError, TypeError)):
+        MomentLatentEnv("circle-to-circle", **kwargs)
+
+
+# ---------------------------------------------------------------------------- episodes
+def test_reset_draws_fresh_tracked_sets():
+    env = MomentLatentEnv("circle-to-circle")
+    env.reset(seed=3)
+    a = env.states.copy()
+    env.reset(seed=3)
+    assert np.array_equal(env.states, a)  # same seed, same set
+    env.reset()
+    assert not np.allclose(env.states[:, :2], a[:, :2])  # next episode: a fresh set
+    env.reset(seed=4)
+    assert not np.allclose(env.states[:, :2], a[:, :2])  # other seed, other set
+    # The set is a draw from the swarm: on the initial circle, factors in [0.8, 1.2].
+    r = np.linalg.norm(env.states[:, :2] - np.array([-1.0, 1.0]), axis=1)
+    assert np.allclose(r, 1.0) and np.all((env.beta >= 0.8) & (env.beta <= 1.2))
+
+
+def test_reward_equals_rkhs_error_and_observation_matches_moments():
+    task = tasks.get("line-to-cluster")
+    env = MomentLatentEnv(task, collision_penalty=0.0)
+    env.reset(seed=0)
+    e0 = rkhs_sq_error(task.initial_moments(), task.target_moments(), task.order)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        obs, r, term, trunc, info = env.step(rng.uniform(-1, 1, 2).astype(np.float32))
+        err = rkhs_error(env.tracked_positions, task.target_moments(), task.order)
+        assert r == pytest.approx(-err / e0, rel=1e-12)
+        assert info["rkhs_error"] == pytest.approx(err, rel=1e-12)
+        m = sample_moments(env.tracked_positions, task.order)
+        expected = np.clip((m - env.scaling.center) / env.scaling.scale, -10, 10)
+        np.testing.assert_allclose(obs[:-1], expected, rtol=1e-5, atol=1e-6)
+        assert not term and not trunc
+    # The Remark-1 term: reward = -scale * (err - p * sum of raw second moments^2).
+    env_p = MomentLatentEnv(task, collision_penalty=0.3, reward_scale=2.0)
+    env_p.reset(seed=1)
+    _, r, *_ = env_p.step(np.array([0.2, 0.5], dtype=np.float32))
+    m = sample_moments(env_p.tracked_positions, task.order)
+    second = m[2] ** 2 + m[3] ** 2 + m[4] ** 2  # (2,0), (1,1), (0,2)
+    assert r == pytest.approx(-2.0 * (rkhs_error(env_p.tracked_positions, task.target_moments(), task.order) - 0.3 * second))
+
+
+def test_actions_scaled_and_clipped_to_bounds():
+    task = tasks.get("circle-to-circle")
+    env = MomentLatentEnv(task)
+    env.reset(seed=0)
+    s0, b = env.states.copy(), env.beta.copy()
+    _, _, _, _, info = env.step(np.array([5.0, -7.0], dtype=np.float32))
+    assert (info["u"], info["v"]) == (task.u_max, -task.v_max)
+    np.testing.assert_allclose(env.states, unicycle_step(s0, b, task.u_max, -task.v_max, task.tau))
+    s1 = env.states.copy()
+    _, _, _, _, info = env.step(np.array([0.5, 0.25], dtype=np.float32))
+    assert info["u"] == pytest.approx(0.5 * task.u_max) and info["v"] == pytest.approx(0.25 * task.v_max)
+    np.testing.assert_allclose(env.states, unicycle_step(s1, b, 0.5 * task.u_max, 0.25 * task.v_max, task.tau))
+
+
+def test_truncation_at_horizon():
+    env = MomentLatentEnv(_short(T=0.5))
+    env.reset(seed=0)
+    flags = [env.step(np.zeros(2, dtype=np.float32))[3] for _ in range(10)]
+    assert flags == [False] * 9 + [True]
+    with pytest.raises(RuntimeError):
+        env.step(np.zeros(2, dtype=np.float32))
+
+
+def test_population_tracks_first_robots():
+    env = MomentLatentEnv("circle-to-circle", n_tracked=5, n_population=50)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([0.3, 0.3], dtype=np.float32))
+    assert env.states.shape == (50, 3)
+    tf = tasks.get("circle-to-circle").target_moments()
+    assert info["population_rkhs_error"] == pytest.approx(rkhs_error(env.states[:, :2], tf, 4))
+    assert info["rkhs_error"] == pytest.approx(rkhs_error(env.states[:5, :2], tf, 4))
+
+
+# ---------------------------------------------------------------------------- batched VecEnv
+def test_vec_env_matches_single_envs_step_for_step():
+    from momentctl.rl import MomentLatentVecEnv
+
+    task = _short("cluster-to-two-clusters", T=0.5)  # 10 steps per episode
+    n_envs, seed = 3, 11
+    venv = MomentLatentVecEnv(task, n_envs=n_envs, seed=seed, n_tracked=9, collision_penalty=0.1)
+    envs = [MomentLatentEnv(task, n_tracked=9, collision_penalty=0.1) for _ in range(n_envs)]
+    vobs = venv.reset()
+    sobs = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)])
+    np.testing.assert_array_equal(vobs, sobs)
+    rng = np.random.default_rng(0)
+    for step in range(25):  # crosses two automatic resets
+        acts = rng.uniform(-1.3, 1.3, (n_envs, 2)).astype(np.float32)
+        vobs, vrew, vdone, vinfo = venv.step(acts)
+        for i, e in enumerate(envs):
+            o, r, term, trunc, info = e.step(acts[i])
+            assert vdone[i] == (term or trunc)
+            assert vrew[i] == pytest.approx(r, rel=1e-6)
+            if trunc:
+                np.testing.assert_array_equal(vinfo[i]["terminal_observation"], o)
+                assert vinfo[i]["TimeLimit.truncated"]
+                o, _ = e.reset()
+            np.testing.assert_array_equal(vobs[i], o)
+
+
+def test_vec_env_sb3_checks():
+    from stable_baselines3.common.vec_env import VecEnv
+
+    from momentctl.rl import MomentLatentVecEnv
+
+    venv = MomentLatentVecEnv("circle-to-circle", n_envs=4, seed=0)
+    assert isinstance(venv, VecEnv)
+    obs = venv.reset()
+    assert obs.shape == (4, 15) and obs.dtype == np.float32
+    assert venv.observation_space.contains(obs[0])
+    assert venv.get_attr("n_tracked") == [30] * 4
+
+
+# ---------------------------------------------------------------------------- training
+def _random_returns(task, n_sets, seed):
+    from momentctl.rl import MomentLatentVecEnv
+
+    venv = MomentLatentVecEnv(task, n_envs=n_sets, seed=seed)
+    venv.reset()
+    rng = np.random.default_rng(seed)
+    ret = np.zeros(n_sets)
+    for _ in range(task.n_steps):
+        _, r, _, _ = venv.step(rng.uniform(-1, 1, (n_sets, 2)))
+        ret += r
+    return ret
+
+
+def test_short_training_beats_random_policy():
+    from momentctl.rl.train import evaluate_policy_batch, train_ppo
+
+    task = tasks.get("circle-to-circle")
+    ctrl = train_ppo(task, 9600, seed=0, progress_bar=False, eval_freq=0)
+    n_sets = 64
+    trained = np.array(evaluate_policy_batch(ctrl, n_sets=n_sets, seed=123)["returns"])
+    rand = _random_returns(task, n_sets, 123)  # uniform actions on the same tracked sets
+    # Returns of random actions are heavy-tailed; compare log-costs pairwise, set by set.
+    gain = np.log(-rand) - np.log(-trained)
+    noise = gain.std(ddof=1) / np.sqrt(n_sets)
+    assert gain.mean() > 10 * noise and gain.mean() > np.log(3), (gain.mean(), noise)
+    # Standing still costs about one unit per step (reward scale 1/||m0 - m_F||^2): -200.
+    assert np.mean(trained) > 0.6 * -task.n_steps, np.mean(trained)
+
+
+def test_training_is_deterministic_and_resumes_bit_for_bit(tmp_path):
+    import torch as th
+
+    from momentctl.rl.train import train_ppo
+
+    task = _short(T=0.5)  # 10 steps; 4 envs -> 40 steps per rollout
+    kw = dict(seed=5, n_envs=4, progress_bar=False, eval_freq=1, eval_sets=4, batch_size=20, n_epochs=2)
+    a = train_ppo(task, 120, log_dir=tmp_path / "a", checkpoint_freq=40, **kw)
+    b = train_ppo(task, 120, **kw)
+    pa, pb = a.policy.state_dict(), b.policy.state_dict()
+    assert all(th.equal(pa[k], pb[k]) for k in pa)
+    ckpts = sorted((tmp_path / "a" / "checkpoints").glob("step_*.zip"))
+    assert [c.name for c in ckpts] == ["step_000000040.zip", "step_000000080.zip"]
+    r = train_ppo(task, 120, resume=ckpts[0], **kw)
+    pr = r.policy.state_dict()
+    assert all(th.equal(pa[k], pr[k]) for k in pa)
+    assert (tmp_path / "a" / "final.zip").exists() and (tmp_path / "a" / "history.json").exists()
+
+
+def test_tensorboard_needs_package(tmp_path):
+    from momentctl.rl.train import train_ppo
+
+    try:
+        import tensorboard  # noqa: F401
+    except ImportError:
+        with pytest.raises(ImportError, match="tensorboard"):
+            train_ppo(_short(), 40, tensorboard=True, log_dir=tmp_path, progress_bar=False)
+    else:
+        train_ppo(_short(), 40, n_envs=4, tensorboard=True, log_dir=tmp_path, progress_bar=False)
+        assert any((tmp_path / "tb").rglob("events.*"))
+
+
+def test_save_load_identical_actions(tmp_path):
+    from momentctl._io import FormatError
+    from momentctl.rl import PPOController
+    from momentctl.rl.train import train_ppo
+
+    task = _short(T=0.5)
+    ctrl = train_ppo(task, 80, seed=1, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20)
+    path = ctrl.save(tmp_path / "ctrl.zip")
+    back = PPOController.load(path, task)
+    rng = np.random.default_rng(0)
+    pos = task.swarm.sample(30, rng).positions + rng.normal(scale=0.3, size=(30, 2))
+    for step in range(task.n_steps):
+        assert back.act(step, step * task.tau, pos) == ctrl.act(step, step * task.tau, pos)
+    np.testing.assert_array_equal(back.scaling.scale, ctrl.scaling.scale)
+    # Registered task name + stored horizon is enough to rebuild the task.
+    assert PPOController.load(path).task.T == 0.5
+    # A signal file is not a controller archive.
+    sig = ControlSignal.zeros(T=0.5).save(tmp_path / "sig.json")
+    with pytest.raises(Exception):
+        PPOController.load(sig)
+    import zipfile
+    with zipfile.ZipFile(tmp_path / "bad.zip", "w") as zf:
+        zf.writestr("x.txt", "x")
+    with pytest.raises(FormatError):
+        PPOController.load(tmp_path / "bad.zip")
+
+
+def test_controller_policy_protocol_and_open_loop_signal():
+    from momentctl.controllers import Policy, run_closed_loop
+    from momentctl.rl.train import train_ppo
+
+    task = _short(T=0.5)
+    ctrl = train_ppo(task, 40, seed=2, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20)
+    assert isinstance(ctrl, Policy)
+    sig = ctrl.to_control_signal(rng=np.random.default_rng(7))
+    assert isinstance(sig, ControlSignal) and sig.n_steps == task.n_steps
+    # Replaying on the same tracked set reproduces the closed-loop inputs exactly.
+    rng = np.random.default_rng(7)
+    robots = task.swarm.sample(30, rng)
+    res = run_closed_loop(task, robots, ctrl, rng, n_tracked=30)
+    np.testing.assert_allclose(res.controls.u, sig.u)
+    np.testing.assert_allclose(res.controls.v, sig.v)
+    assert np.all(np.abs(sig.u) <= task.u_max) and np.all(np.abs(sig.v) <= task.v_max)
+    with pytest.raises(ValueError):
+        ctrl.reset(tasks.get("circle-to-circle"), np.random.default_rng(0))  # other horizon
+
+
+def _smooth_signal(task):
+    """A hand-made stand-in for an OCP solution: a smooth turn-and-drive signal."""
+    t = task.times[:-1] / task.T
+    return ControlSignal(task.times, 0.8 * np.sin(2 * np.pi * t), 0.15 + 0.1 * np.cos(np.pi * t))
+
+
+def test_behaviour_cloning_reproduces_ocp_controls():
+    from momentctl.rl.train import train_ppo
+
+    task = tasks.get("circle-to-circle")
+    ref = _smooth_signal(task)
+    # One short rollout at a negligible learning rate after cloning: this measures the cloning itself.
+    ctrl = train_ppo(task, 200, warm_start=ref, n_envs=1, seed=0, progress_bar=False, eval_freq=0,
+                     learning_rate=1e-12, bc_coef=0.0, bc_n_sets=64, bc_epochs=40, bc_dagger=2)
+    h = ctrl.history
+    assert h["bc_dagger_2"]["actor_mse"] < 1e-3 * h["bc"]["actor_mse_start"]
+    for seed in (0, 1, 2):  # fresh tracked sets, closed loop on the policy's own rollouts
+        sig = ctrl.to_control_signal(rng=np.random.default_rng(100 + seed))
+        du, dv = (sig.u - ref.u) / task.u_max, (sig.v - ref.v) / task.v_max
+        assert np.sqrt(np.mean(du**2)) < 0.02 and np.sqrt(np.mean(dv**2)) < 0.02
+        assert np.max(np.abs(du)) < 0.05 and np.max(np.abs(dv)) < 0.05
+
+
+def test_warm_start_accepts_solution_like_object():
+    from momentctl.rl.warmstart import as_control_signal
+
+    task = _short(T=0.5)
+    sig = ControlSignal.constant(0.5, 1.0, T=0.5)
+
+    class Sol:
+        controls = sig
+
+    assert as_control_signal(Sol(), task) is sig
+    with pytest.raises(TypeError):
+        as_control_signal(object(), task)
+    # A signal on another grid is resampled onto the task's grid.
+    fine = ControlSignal.constant(0.5, 1.0, T=0.5, tau=0.025)
+    assert as_control_signal(fine, task).n_steps == task.n_steps
