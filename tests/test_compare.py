@@ -251,3 +251,123 @@ def test_quantization_error_is_an_upper_bound_on_w2():
     fine = np.column_stack([fine[:, 0] * np.cos(fine[:, 1]), fine[:, 0] * np.sin(fine[:, 1])])
     w2 = np.sqrt(ot.emd2(np.full(len(fine), 1 / len(fine)), qd.weights, ot.dist(fine, qd.atoms)))
     assert w2 <= qd.error + 0.01
+
+
+# --------------------------------------------------------------------------- OCP / PPO wrappers
+class _FakeSolution:
+    def __init__(self, task, seed, ensemble, n_robots):
+        self.controls = ControlSignal.constant(0.1 * (seed + 1), 0.5, task.T, task.tau)
+        self.solve_time, self.build_time = 2.0, 0.5
+        self.status, self.success = "Solve_Succeeded", True
+        self.ensemble, self.n_robots, self.seed = ensemble, n_robots, seed
+
+
+class _FakePolicy:
+    """A Policy (reset/act) standing in for a trained PPOController."""
+
+    def __init__(self, u=0.2, v=0.4, warm_start=None):
+        self.u, self.v, self.warm_start, self.train_time = u, v, warm_start, 0.0
+
+    def reset(self, task, rng):
+        pass
+
+    def act(self, step, t, tracked_positions):
+        return self.u, self.v
+
+    @classmethod
+    def load(cls, path):
+        return cls(0.3, 0.3)
+
+
+@pytest.fixture
+def fake_backends(monkeypatch):
+    import sys
+    import types
+
+    calls = {"ocp": [], "ppo": []}
+    ocp = types.ModuleType("momentctl.ocp")
+
+    def solve_ocp(task, *, ensemble, n_robots, seed, **kw):
+        calls["ocp"].append((ensemble, n_robots, seed))
+        return _FakeSolution(task, seed, ensemble, n_robots)
+
+    ocp.solve_ocp = solve_ocp
+    rl = types.ModuleType("momentctl.rl")
+
+    def train_ppo(task, total_timesteps, *, warm_start=None, seed=0, **kw):
+        calls["ppo"].append((total_timesteps, warm_start, seed, kw))
+        return _FakePolicy(warm_start=warm_start)
+
+    rl.train_ppo, rl.PPOController = train_ppo, _FakePolicy
+    monkeypatch.setitem(sys.modules, "momentctl.ocp", ocp)
+    monkeypatch.setitem(sys.modules, "momentctl.rl", rl)
+    return calls
+
+
+def test_ocp_and_ppo_wrappers(fake_backends, tmp_path):
+    from momentctl.compare import PPO, OCPController
+
+    ocp = OCPController("quadrature")
+    ctrls = [OCPController("samples", 30), ocp, PPO(1000, name="ppo-cold", progress_bar=False),
+             PPO(1000, warm_start=ocp, name="ppo-warm"), PPO(pretrained=str(tmp_path / "p.zip"), name="ppo-file"),
+             PPO(pretrained={0: _FakePolicy(), 1: _FakePolicy()}, name="ppo-obj")]
+    res = compare(C2C, ctrls, bound=False, **QUICK)
+    t = res.table.set_index(["controller", "seed"])
+    assert [c[:3] for c in fake_backends["ocp"]] == [("samples", 30, 0), ("quadrature", 30, 0), ("samples", 30, 1), ("quadrature", 30, 1)]
+    assert t.loc[("ocp-30", 0), "compute_time"] == 2.5 and t.loc[("ocp-inf", 1), "kind"] == "open-loop"
+    # The OCP signal is what got evaluated (seed-dependent u in the fake).
+    assert res.controls("ocp-inf", seed=1).u[0] == pytest.approx(0.2)
+    # Warm start reuses the cached OCP solution of the same (task, seed) and passes it on.
+    ppo_calls = fake_backends["ppo"]
+    assert len(ppo_calls) == 4 and ppo_calls[0][1] is None and ppo_calls[0][3] == {"progress_bar": False}
+    assert isinstance(ppo_calls[1][1], _FakeSolution) and ppo_calls[1][1].ensemble == "quadrature" and ppo_calls[1][2] == 0
+    assert res.rollouts[("ppo-warm", "nominal", 0)].info["warm_start_time"] == 0.0
+    assert t.loc[("ppo-warm", 0), "kind"] == "closed-loop"
+    assert res.controls("ppo-file").u[0] == pytest.approx(0.3) and t.loc[("ppo-obj", 0), "compute_time"] == 0.0
+    with pytest.raises(ValueError, match="no pre-trained policy for seed 5"):
+        compare(C2C, [PPO(pretrained={0: _FakePolicy()})], bound=False, **{**QUICK, "seeds": (5,)})
+
+
+def test_real_ocp_if_available():
+    pytest.importorskip("casadi")
+    try:
+        import momentctl.ocp  # noqa: F401
+    except ImportError:
+        pytest.skip("momentctl.ocp not importable")
+    from momentctl.compare import OCPController
+
+    res = compare(C2C, [ZeroController(), OCPController("quadrature")], **{**QUICK, "seeds": (0,)})
+    t = res.table.set_index("controller")
+    # The infinite-swarm OCP forms the translated circle: far better than doing nothing.
+    assert t.loc["ocp-inf", "rkhs_ratio"] < 0.05 and t.loc["ocp-inf", "w2"] < 0.5 * t.loc["zero", "w2"]
+    assert t.loc["ocp-inf", "compute_time"] > 0
+
+
+# --------------------------------------------------------------------------- figures
+def test_figures(quick_l2r, tmp_path):
+    from matplotlib.figure import Figure
+
+    from momentctl.compare import figures
+
+    paths = figures.save_all(quick_l2r, tmp_path / "figs")
+    assert set(paths) == {"patterns", "rkhs_over_time", "w2_over_time", "controls", "summary_w2", "summary_rkhs_ratio"}
+    for p in paths.values():
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not list((tmp_path / "figs").glob(".*tmp"))  # atomic writes leave no temporaries
+    fig = figures.summary(quick_l2r, metric="collisions")
+    assert isinstance(fig, Figure)
+    # The bound is drawn on the W2 charts.
+    ys = [ln.get_ydata()[0] for ln in figures.summary(quick_l2r).axes[0].lines]
+    assert any(y == pytest.approx(quick_l2r.bound.lower) for y in ys)
+    with pytest.raises(ValueError, match="scenario"):
+        figures.patterns(quick_l2r, scenario="dropout")
+    with pytest.raises(ValueError, match="metric"):
+        figures.summary(quick_l2r, metric="nope")
+
+
+def test_csv_roundtrip(quick_c2c, tmp_path):
+    p = tmp_path / "r.csv"
+    quick_c2c.to_csv(p)
+    back = pd.read_csv(p, comment="#")
+    assert list(back.columns) == list(COLUMNS)
+    np.testing.assert_allclose(back["w2"], quick_c2c.table["w2"])

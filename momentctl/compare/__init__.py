@@ -13,7 +13,7 @@ Modules: :mod:`~momentctl.compare.core` (protocol, :func:`compare`),
 Heavy dependencies (cvxpy, casadi, torch, matplotlib) are imported inside functions only.
 """
 
-from . import scenarios
+from . import figures, scenarios
 from .bound import (
     BoundNotApplicableError,
     BoundResult,
@@ -35,5 +35,5 @@ __all__ = [
     "ZeroController", "CentroidController", "CentroidPolicy", "OCPController", "PPO",
     "reachability_bound", "BoundResult", "BoundNotApplicableError", "ReachabilityWarning", "covariance_check",
     "CovarianceCheck", "gelbrich_bound", "quantize", "Quantization",
-    "Scenario", "NOMINAL", "default_scenarios", "scenarios",
+    "Scenario", "NOMINAL", "default_scenarios", "scenarios", "figures",
 ]

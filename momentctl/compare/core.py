@@ -13,17 +13,16 @@ A controller in a comparison is anything :func:`as_controller` accepts:
 and rolls every prepared controller out with :func:`momentctl.controllers.run_closed_loop`
 on the SAME evaluation swarm: for seed ``s`` the ``n_eval`` robots are drawn from the
 (scenario's) swarm with ``default_rng([s, 0])``, the tracked set and all noise with
-``default_rng([s, 1, crc32(scenario)])`` and the W2 subsamples with
-``default_rng([s, 2, crc32(scenario)])``, identically for every controller. Scenarios that
-only change the beta law reuse the same uniform draws (common random numbers), so their rows
-differ by the law alone. Same seeds, same table.
+``default_rng([s, 1])`` and the W2 subsamples with ``default_rng([s, 2])``, identically for
+every controller and every scenario (common random numbers: a scenario that only changes the
+beta law reuses the same uniform draws, so its rows differ from the nominal ones by the law
+alone, and two runs with the same final pattern get the same W2). Same seeds, same table.
 """
 
 from __future__ import annotations
 
 import time
 import warnings
-import zlib
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
@@ -329,10 +328,6 @@ class ComparisonResult:
             raise ValueError(f"no run ({controller!r}, {scenario!r}, seed {seed}); runs: {sorted(self.rollouts)}") from None
 
 
-def _key(name: str) -> int:
-    return zlib.crc32(name.encode("utf8"))
-
-
 def _rkhs_curve(traj: np.ndarray, m_target: np.ndarray, order: int, chunk: int = 16) -> np.ndarray:
     # Time-chunked: the full (N+1, n, order+1) power tables would not fit for n = 10^4.
     out = np.empty(traj.shape[0])
@@ -467,11 +462,11 @@ def compare(
             m0_hi = sample_moments(robots.positions, high_order)
             for c in ctrls:
                 p = prepared[c.name]
-                res = run_closed_loop(task, robots, p.control, np.random.default_rng([seed, 1, _key(sc.name)]), **kw)
+                res = run_closed_loop(task, robots, p.control, np.random.default_rng([seed, 1]), **kw)
                 traj = res.trajectory
                 fin = traj[-1, :, :2]
                 m1, m1_hi = sample_moments(fin, order), sample_moments(fin, high_order)
-                w2 = wasserstein2(fin, task.target, np.random.default_rng([seed, 2, _key(sc.name)]), n=w2_n)
+                w2 = wasserstein2(fin, task.target, np.random.default_rng([seed, 2]), n=w2_n)
                 coll = count_collisions(traj[:, :collision_robots], d_min)
                 rows.append({
                     "controller": c.name,
