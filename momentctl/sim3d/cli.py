@@ -1,0 +1,146 @@
+"""The ``momentctl sim3d`` subcommand: run a controller on TurtleBot3 Burgers in MuJoCo.
+
+    momentctl sim3d TASK --controller (zero | ocp | SIGNAL.json | PPO.zip) --robots 10 --out DIR --seed S
+
+Writes into DIR: ``run.json`` (the physics run, :class:`~momentctl.sim3d.sim.Sim3DResult`),
+``controls.json`` (the requested :class:`~momentctl.controls.ControlSignal`), ``metrics.json``
+(physics vs kinematic model, :class:`~momentctl.sim3d.sim.Deviation`), ``figure.png`` (initial,
+final, paths), ``initial.png`` / ``final.png`` (plain MuJoCo renders with the target marked)
+and, with ``--video``, ``run.gif``. Nothing here imports MuJoCo until the command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+__all__ = ["add_subparser", "run", "load_controller"]
+
+
+def add_subparser(subparsers) -> argparse.ArgumentParser:
+    """Add ``sim3d`` to an argparse ``subparsers`` object; its handler is ``args.func``."""
+    p = subparsers.add_parser(
+        "sim3d",
+        help="run a controller on simulated TurtleBot3 Burgers (MuJoCo physics)",
+        description=__doc__.split("\n\n")[0] + " Paper units map to the robots through --length-scale "
+        "(m per unit) and --time-scale (s per time unit); commands beyond the Burger's limits are saturated "
+        "and counted unless --no-saturate.",
+    )
+    p.add_argument("task", help="registered task name (see momentctl.tasks.names())")
+    p.add_argument("--controller", default="zero",
+                   help="'zero', 'ocp' (solve with momentctl.ocp), a ControlSignal .json file, or a PPO model .zip "
+                        "(closed loop; needs momentctl.rl) [default: zero]")
+    p.add_argument("--robots", type=int, default=10, help="number of robots [default: 10]")
+    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--seed", type=int, default=0, help="seed for robots, tracked set and metrics [default: 0]")
+    p.add_argument("--length-scale", type=float, default=2.0, help="metres per pattern unit [default: 2]")
+    p.add_argument("--time-scale", type=float, default=20.0, help="seconds per task time unit [default: 20]")
+    p.add_argument("--no-saturate", action="store_true", help="fail on commands beyond the Burger's limits")
+    p.add_argument("--placement", choices=("auto", "stratified", "sample"), default="auto",
+                   help="initial placement (see momentctl.sim3d.place_robots) [default: auto]")
+    p.add_argument("--n-tracked", type=int, default=30, help="robots a closed-loop policy observes [default: 30]")
+    p.add_argument("--video", action="store_true", help="also write an animated GIF (a few seconds of rendering)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+    return p
+
+
+def load_controller(spec: str, task, seed: int = 0):
+    """A ControlSignal or Policy from the ``--controller`` argument."""
+    from ..controls import ControlSignal
+
+    if spec == "zero":
+        return ControlSignal.zeros(task.T, task.tau)
+    if spec == "ocp":
+        try:
+            from ..ocp import solve_ocp
+        except ImportError as exc:
+            raise SystemExit(f"--controller ocp needs momentctl.ocp, which is not available here ({exc})") from exc
+        return solve_ocp(task, seed=seed).controls
+    path = Path(spec)
+    if not path.exists():
+        raise SystemExit(f"--controller: {spec!r} is neither 'zero', 'ocp' nor an existing file")
+    if path.suffix == ".json":
+        return ControlSignal.load(path)
+    if path.suffix == ".zip":
+        try:
+            from ..rl import PPOController
+        except ImportError as exc:
+            raise SystemExit(f"a PPO model needs momentctl.rl, which is not available here ({exc})") from exc
+        return PPOController.load(path)
+    raise SystemExit(f"--controller: unknown file type {path.suffix!r} (expected .json ControlSignal or .zip PPO model)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Handler of ``momentctl sim3d``. Returns the exit status."""
+    import numpy as np
+
+    from .. import tasks
+    from .._io import write_json
+    from ..controls import ControlSignal
+    from .render import save_gif, save_render, save_snapshot, snapshot_figure, view_extent
+    from .scale import Scale
+    from .sim import TurtleBotSwarm, compare_kinematic, place_robots, replay, run_policy
+
+    try:
+        task = tasks.get(args.task)
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from exc
+    scale = Scale(args.length_scale, args.time_scale)
+    rng = np.random.default_rng(args.seed)
+    robots = place_robots(task.swarm, args.robots, rng, scale=scale, method=args.placement)
+    ctrl = load_controller(args.controller, task, args.seed)
+    progress = not args.no_progress
+    if isinstance(ctrl, ControlSignal):
+        result = replay(robots, ctrl, scale=scale, saturate=not args.no_saturate, progress=progress)
+    else:
+        result = run_policy(task, robots, ctrl, rng, n_tracked=args.n_tracked, scale=scale,
+                            saturate=not args.no_saturate, progress=progress)
+    dev = compare_kinematic(result, task, np.random.default_rng(args.seed + 1))
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    result.save(out / "run.json")
+    result.requested.save(out / "controls.json")
+    metrics = dev.as_dict()
+    metrics.update(real_time_factor=result.real_time_factor, robot_seconds=result.robot_seconds,
+                   wall_time=result.wall_time, tipped=int(result.tipped.sum()))
+    write_json(out / "metrics.json", "momentctl.sim3d.metrics", 1, {
+        "task": task.name, "controller": args.controller, "robots": args.robots, "seed": args.seed,
+        "scale": {"length_m_per_unit": scale.length, "time_s_per_unit": scale.time}, "metrics": metrics})
+    fig, backend = snapshot_figure(result, task, kinematic=dev.kinematic_trajectory,
+                                   title=f"{task.name}, controller {args.controller}")
+    save_snapshot(fig, out / "figure.png")
+    if backend == "mujoco":
+        cloud = task.target.sample(400, np.random.default_rng(12345))
+        sim = TurtleBotSwarm(robots, scale=scale, target_points=cloud)
+        ext = view_extent(result.trajectory[..., :2], cloud)
+        save_render(sim, result.trajectory[0], ext, out / "initial.png")
+        save_render(sim, result.trajectory[-1], ext, out / "final.png")
+        if args.video:
+            save_gif(result, out / "run.gif", task, sim=sim)
+    elif args.video:
+        print("no MuJoCo renderer available: --video skipped", file=sys.stderr)
+    print(f"{task.name}: {args.robots} robots, controller {args.controller}; renderer {backend}")
+    print(f"  saturated steps {result.n_saturated}, physical contact onsets {result.contact_onsets}, "
+          f"tipped {int(result.tipped.sum())}, {result.real_time_factor:.0f}x real time")
+    print(f"  final position gap physics vs kinematic: RMS {dev.rms_final:.4f} units ({dev.rms_final_m:.3f} m), "
+          f"max {dev.max_final:.4f}")
+    print(f"  RKHS error (order {task.order}): physics {dev.rkhs_physics:.4g}, kinematic {dev.rkhs_kinematic:.4g} "
+          f"(initial {dev.rkhs_initial:.4g})")
+    print(f"  W2 to target: physics {dev.w2_physics.value:.4f}, kinematic {dev.w2_kinematic.value:.4f} "
+          f"(floor for {dev.w2_physics.n} robots {dev.w2_physics.floor:.4f})")
+    print(f"  wrote {out}/")
+    return 0
+
+
+def main(argv=None) -> int:  # pragma: no cover - standalone use until the lead wires momentctl/cli.py
+    parser = argparse.ArgumentParser(prog="momentctl")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_subparser(sub)
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
