@@ -13,6 +13,8 @@ u -> 0. Everything is vectorized: robots (and batches of swarms) are array rows.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ._validation import check_finite_array, check_order, check_positive_int
@@ -40,8 +42,9 @@ def unicycle_step(states: np.ndarray, beta: np.ndarray, u, v, dt) -> np.ndarray:
     ndarray, shape (..., n, 3)
     """
     for name, val in (("u", u), ("v", v), ("dt", dt)):
-        # cheap (scalars or per-batch arrays); a NaN input would silently turn every state into NaN
-        if not np.all(np.isfinite(val)):
+        # A NaN input would silently turn every state into NaN. Scalars (the common case, called
+        # once per step) take the fast math.isfinite path.
+        if not (math.isfinite(val) if isinstance(val, (float, int)) else np.all(np.isfinite(val))):
             raise ValueError(f"{name} must be finite (found NaN or inf)")
     theta = states[..., 2]
     w_h = beta * u * dt

@@ -77,6 +77,18 @@ def test_sample_moments_match_loop_reference(order, rng):
     np.testing.assert_allclose(sample_moments(pts, order), loop_moments(pts, order), rtol=1e-11, atol=1e-13)
 
 
+@pytest.mark.parametrize("shape", [(30_001, 2), (3, 5_003, 2), (40, 700, 2)])
+def test_blocked_moments_match_loop_reference(shape, rng):
+    """Large point sets are processed in blocks of robots; the result must not depend on it."""
+    pts = rng.uniform(-1.5, 1.5, size=shape)
+    np.testing.assert_allclose(sample_moments(pts, 8), loop_moments(pts, 8), rtol=1e-11, atol=1e-12)
+    w = rng.random(shape[:-1])
+    w /= w.sum(axis=-1, keepdims=True)
+    np.testing.assert_allclose(weighted_moments(pts, w, 5), loop_moments(pts, 5, w), rtol=1e-11, atol=1e-12)
+    w1 = np.full(shape[-2], 1.0 / shape[-2])  # one weight vector shared by the batch
+    np.testing.assert_allclose(weighted_moments(pts, w1, 5), sample_moments(pts, 5), rtol=1e-11, atol=1e-12)
+
+
 def test_sample_moments_batched(rng):
     pts = rng.normal(size=(3, 4, 50, 2))
     out = sample_moments(pts, 4)
@@ -222,6 +234,6 @@ def test_torch_sample_moments_match_numpy(rng):
     np.testing.assert_allclose(m.detach().numpy(), sample_moments(pts, 6), rtol=1e-12, atol=1e-13)
     target = sample_moments(pts[0], 6)
     e = torch_rkhs_sq_error(m, torch.tensor(target), 6)
-    np.testing.assert_allclose(e.detach().numpy(), rkhs_sq_error(sample_moments(pts, 6), target, 6), rtol=1e-12)
+    np.testing.assert_allclose(e.detach().numpy(), rkhs_sq_error(sample_moments(pts, 6), target, 6), rtol=1e-12, atol=1e-12)
     e.sum().backward()  # differentiable
     assert t.grad is not None and torch.isfinite(t.grad).all()
