@@ -1,0 +1,806 @@
+"""Optimal-control baseline: direct collocation of the swarm's moment dynamics, solved by IPOPT.
+
+The decision variables are the broadcast inputs ``u`` (angular) and ``v`` (linear), piecewise
+constant on the task's grid (paper: 200 intervals of ``tau = 0.05``), so a solution applies
+unchanged to any swarm and can be replayed as PPO actions. The robots carrying the moments are
+either
+
+* ``ensemble="quadrature"`` (default): the *infinite* swarm, through the quadrature ensemble of
+  :meth:`momentctl.swarm.Swarm.quadrature`. With independent coupling the virtual robots start
+  at the origin and carry the displacement ``D(beta, theta_0)``; the swarm's moments are the
+  binomial convolution of the initial pattern's exact moments with their weighted moments,
+  which for a fixed initial pattern is the constant matrix of
+  :func:`momentctl.moments.convolution_operator`: ``m = C @ [1, m_virtual]``. With monotone
+  coupling the virtual robots start at their real positions and their weighted moments are the
+  swarm's.
+* ``ensemble="samples"``: ``n_robots`` robots drawn with the seed (the paper's 30 observed
+  robots of eqs. (5)-(6)); their sample moments are optimized, so the solution can overfit the
+  sample.
+
+**Transcription.** Robot states ``[x, y, theta]`` at the N + 1 grid times are decision
+variables; each control interval is one Hermite--Simpson collocation interval in compressed
+form (the midpoint state is eliminated), i.e. the state trajectory is a cubic per interval and
+the dynamics defect is enforced with Simpson's rule. The heading equation is linear in time on
+an interval, so it is integrated exactly; the position error is ``O(tau^5)`` per interval
+(measured: re-simulating with the exact simulator reproduces the predicted moments to ~1e-8).
+The NLP is built from CasADi SX: one interval's defect and one grid point's moments are
+``casadi.Function`` objects mapped over the grid (``Function.map``), so the graph contains no
+Python loop over robots and IPOPT (MUMPS) receives a sparse problem with exact first and
+second derivatives.
+
+**Objective** (all weights in :class:`OCPWeights`)::
+
+    J = w_T ||m(T) - m_F||_H^2 + w_run * mean_{l=0..N} ||m(t_l) - m_F||_H^2
+        + w_u * int (u^2 + v^2) dt
+        - p * mean_l sum_{|r|=2} c_r(t_l)^2          (paper Remark 1, c = central 2nd moments)
+        + w_sep * mean_{l, i<j} max(0, 1 - |p_i - p_j|^2 / d_min^2)^2   (samples only)
+
+subject to ``|u| <= u_max``, ``|v| <= v_max`` and the collocated dynamics.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import time
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any, Literal, Mapping, Sequence
+
+import numpy as np
+
+from ._validation import check_order, check_positive_int
+from .controls import ControlSignal
+from .moments import convolution_operator, n_moments, rkhs_weights
+from .simulate import simulate
+from .swarm import Robots
+from .tasks import Task, get as get_task
+
+__all__ = [
+    "OCPWeights",
+    "OCPSolution",
+    "OCPSolveError",
+    "StartInfo",
+    "solve_ocp",
+    "solve_ocp_continuation",
+    "default_initial_guess",
+    "ENSEMBLES",
+]
+
+ENSEMBLES = ("quadrature", "samples")
+
+_DEFAULT_NODES = 16
+
+
+class OCPSolveError(RuntimeError):
+    """IPOPT did not converge; ``status`` holds its return status, ``solution`` the last iterate.
+
+    Attributes
+    ----------
+    status : str
+        IPOPT's return status, e.g. ``"Maximum_Iterations_Exceeded"``.
+    solution : OCPSolution
+        The (unconverged) best iterate, flagged ``success=False``; never use it as a control
+        without checking.
+    """
+
+    def __init__(self, message: str, status: str, solution: "OCPSolution | None" = None):
+        super().__init__(message)
+        self.status = status
+        self.solution = solution
+
+
+@dataclass(frozen=True)
+class OCPWeights:
+    """Weights of the objective terms (see the module docstring).
+
+    Parameters
+    ----------
+    final : float, default 1.0
+        ``w_T`` on the final-time squared RKHS error.
+    running : float, default 0.0
+        ``w_run`` on the mean over the grid of the squared RKHS error. Measured on
+        circle-to-circle, a running term pulls the swarm early toward a compromise shape and
+        worsens the final pattern (see benchmarks/results/ocp.md), so it is off by default.
+    effort : float, default 1e-4
+        ``w_u`` on ``int (u^2 + v^2) dt``; small, to regularize the controls without trading
+        away final accuracy.
+    spread : float, default 0.0
+        ``p`` of paper Remark 1: reward for the squared central second moments (needs order >= 2).
+    separation : float, default 0.0
+        Weight of the soft pairwise-separation penalty (``ensemble="samples"`` only).
+    d_min : float, default 0.1
+        Contact distance used by the separation penalty (pattern length units).
+    """
+
+    final: float = 1.0
+    running: float = 0.0
+    effort: float = 1e-4
+    spread: float = 0.0
+    separation: float = 0.0
+    d_min: float = 0.1
+
+    def __post_init__(self):
+        for f in fields(self):
+            val = getattr(self, f.name)
+            if isinstance(val, bool) or not isinstance(val, numbers.Real) or not math.isfinite(float(val)):
+                raise TypeError(f"weights.{f.name} must be a finite number, got {val!r}")
+            if val < 0:
+                raise ValueError(f"weights.{f.name} must be >= 0, got {val}")
+            object.__setattr__(self, f.name, float(val))
+        if self.d_min <= 0:
+            raise ValueError(f"weights.d_min must be > 0, got {self.d_min}")
+        if self.final == 0 and self.running == 0:
+            raise ValueError("weights.final and weights.running cannot both be 0 (nothing to steer toward)")
+
+
+@dataclass(frozen=True)
+class StartInfo:
+    """One IPOPT run of a multi-start or continuation."""
+
+    objective: float
+    status: str
+    success: bool
+    iterations: int
+    solve_time: float
+    label: str = ""
+
+
+@dataclass(frozen=True)
+class OCPSolution:
+    """Result of :func:`solve_ocp`.
+
+    Attributes
+    ----------
+    controls : ControlSignal
+        The optimal broadcast inputs on the task grid (N intervals); ``metadata`` records the
+        solver, task, ensemble, order, weights, seed and IPOPT status.
+    moments : ndarray, shape (N + 1, K)
+        Swarm moments predicted by the transcription at the grid times (order ``order``).
+    states : ndarray, shape (N + 1, q, 3)
+        Predicted states of the ensemble's (virtual) robots.
+    times : ndarray, shape (N + 1,)
+    objective : float
+        Value of the objective at the returned point.
+    terms : dict[str, float]
+        Unweighted objective terms: ``final_error`` (``||m(T) - m_F||_H^2``), ``running_error``
+        (its mean over the grid), ``effort`` (``int u^2 + v^2 dt``), ``spread``
+        (``mean_l sum c_r^2``), ``separation`` (mean soft overlap).
+    weights : OCPWeights
+    status : str
+        IPOPT's return status (e.g. ``"Solve_Succeeded"``).
+    success : bool
+    iterations : int
+        IPOPT iterations of the returned start.
+    n_variables, n_constraints, jac_nnz : int
+        Problem size: decision variables, equality constraints, nonzeros of the constraint
+        Jacobian.
+    build_time : float
+        Seconds to build the NLP and the IPOPT instance (symbolic derivatives included).
+    solve_time : float
+        Seconds spent in IPOPT over all starts.
+    starts : tuple of StartInfo
+        Every start that was run (multi-start); :attr:`objective_spread` summarizes them.
+    task_name, ensemble, order : str, str, int
+    robots : Robots or None
+        The sampled robots (``ensemble="samples"``).
+    quadrature : QuadratureEnsemble or None
+        The virtual robots (``ensemble="quadrature"``).
+    """
+
+    controls: ControlSignal
+    moments: np.ndarray
+    states: np.ndarray
+    times: np.ndarray
+    objective: float
+    terms: dict
+    weights: OCPWeights
+    status: str
+    success: bool
+    iterations: int
+    n_variables: int
+    n_constraints: int
+    jac_nnz: int
+    build_time: float
+    solve_time: float
+    starts: tuple = ()
+    task_name: str = ""
+    ensemble: str = "quadrature"
+    order: int = 1
+    robots: Robots | None = None
+    quadrature: Any = None
+    _warm: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def objective_spread(self) -> dict:
+        """Summary of the multi-start objectives: ``n``, ``n_success``, ``best``, ``worst``, ``median``."""
+        obj = np.array([s.objective for s in self.starts if s.success])
+        out = {"n": len(self.starts), "n_success": int(obj.size)}
+        if obj.size:
+            out.update(best=float(obj.min()), worst=float(obj.max()), median=float(np.median(obj)))
+        return out
+
+    @property
+    def final_moments(self) -> np.ndarray:
+        """Predicted ``m(T)``, shape (K,)."""
+        return self.moments[-1]
+
+    def summary(self) -> dict:
+        """Flat dict of the scalar results (for tables and logs)."""
+        return {
+            "task": self.task_name, "ensemble": self.ensemble, "order": self.order,
+            "objective": self.objective, **self.terms, "status": self.status, "success": self.success,
+            "iterations": self.iterations, "n_variables": self.n_variables, "n_constraints": self.n_constraints,
+            "jac_nnz": self.jac_nnz, "build_time": self.build_time, "solve_time": self.solve_time,
+            **{f"starts_{k}": v for k, v in self.objective_spread.items()},
+        }
+
+
+# ---------------------------------------------------------------------------- argument checks
+def _as_task(task) -> Task:
+    if isinstance(task, Task):
+        return task
+    if isinstance(task, str):
+        return get_task(task)
+    raise TypeError(f"task must be a momentctl.tasks.Task or a registered task name, got {type(task).__name__}")
+
+
+def _as_weights(weights) -> OCPWeights:
+    if weights is None:
+        return OCPWeights()
+    if isinstance(weights, OCPWeights):
+        return weights
+    if isinstance(weights, Mapping):
+        known = {f.name for f in fields(OCPWeights)}
+        bad = set(weights) - known
+        if bad:
+            raise ValueError(f"unknown weight(s) {sorted(bad)}; known: {sorted(known)}")
+        return OCPWeights(**weights)
+    raise TypeError(f"weights must be None, an OCPWeights or a dict, got {type(weights).__name__}")
+
+
+def _as_bounds(bounds, task: Task) -> tuple[float, float]:
+    if bounds is None:
+        return float(task.u_max), float(task.v_max)
+    if isinstance(bounds, Mapping):
+        bad = set(bounds) - {"u", "v", "u_max", "v_max"}
+        if bad:
+            raise ValueError(f"bounds keys must be 'u_max' and 'v_max', got {sorted(bad)}")
+        pair = (bounds.get("u_max", bounds.get("u", task.u_max)), bounds.get("v_max", bounds.get("v", task.v_max)))
+    elif isinstance(bounds, Sequence) and not isinstance(bounds, str) and len(bounds) == 2:
+        pair = tuple(bounds)
+    else:
+        raise TypeError(f"bounds must be None, (u_max, v_max) or a dict with 'u_max'/'v_max', got {bounds!r}")
+    out = []
+    for name, val in zip(("u_max", "v_max"), pair):
+        if isinstance(val, bool) or not isinstance(val, numbers.Real):
+            raise TypeError(f"bounds {name} must be a positive number, got {val!r}")
+        if not math.isfinite(float(val)) or val <= 0:
+            raise ValueError(f"bounds {name} must be a positive finite number (|input| <= {name}), got {val}")
+        out.append(float(val))
+    return out[0], out[1]
+
+
+def _as_nodes(nodes) -> tuple[int, int]:
+    if nodes is None:
+        return _DEFAULT_NODES, _DEFAULT_NODES
+    if isinstance(nodes, Sequence) and len(nodes) == 2:
+        return check_positive_int(nodes[0], "nodes[0]"), check_positive_int(nodes[1], "nodes[1]")
+    return check_positive_int(nodes, "nodes"), _DEFAULT_NODES
+
+
+# ---------------------------------------------------------------------------- initial guess
+def default_initial_guess(task: Task, bounds: tuple[float, float] | None = None, wiggle: float = 0.05) -> ControlSignal:
+    """Turn toward the target's mean, then drive there at constant speed.
+
+    The turn (at most 90 degrees: a target behind the swarm is reached by backing up) uses half
+    the angular bound; the drive spreads the distance over the remaining time, for the mean
+    factor ``E[beta]`` and the mean initial heading.
+
+    Parameters
+    ----------
+    task : Task
+    bounds : (u_max, v_max), optional
+        Default: the task's.
+    wiggle : float, default 0.05
+        Amplitude, as a fraction of ``u_max``, of one period of a sine added to ``u`` to break
+        the mirror symmetry of the straight drive (a saddle point of symmetric tasks).
+
+    Returns
+    -------
+    ControlSignal
+        On ``task.times``.
+    """
+    task = _as_task(task)
+    u_max, v_max = _as_bounds(bounds, task)
+    N, tau = task.n_steps, task.tau
+    delta = np.asarray(task.target.mean(), float) - np.asarray(task.swarm.initial.mean(), float)
+    dist = float(np.hypot(*delta))
+    beta = task.swarm.beta.mean()
+    heading = task.swarm.heading.mean()
+    u = np.zeros(N)
+    v = np.zeros(N)
+    if dist < 1e-9:
+        # No translation needed; a tiny forward speed keeps the derivatives w.r.t. u non-zero.
+        v[:] = 1e-3
+    else:
+        turn = math.remainder(math.atan2(delta[1], delta[0]) - heading, 2 * math.pi)
+        sign = 1.0
+        if abs(turn) > math.pi / 2:
+            turn = math.remainder(turn - math.pi, 2 * math.pi)
+            sign = -1.0
+        rate = 0.5 * u_max * beta
+        n_turn = min(int(math.ceil(abs(turn) / (rate * tau))), N // 2) if abs(turn) > 1e-12 else 0
+        if n_turn:
+            u[:n_turn] = turn / (beta * n_turn * tau)
+        v[n_turn:] = sign * dist / (beta * (N - n_turn) * tau)
+    if wiggle:
+        # A straight drive is mirror-symmetric, and for mirror-symmetric tasks that symmetric
+        # point is a saddle IPOPT can stop on (circle-to-circle: W2 0.096 there, 0.063 = the
+        # floor from a wiggled start); a small zero-mean wiggle in u breaks the symmetry.
+        t_mid = (np.arange(N) + 0.5) * tau
+        u += wiggle * u_max * np.sin(2 * np.pi * t_mid / task.T)
+    u = np.clip(u, -u_max, u_max)
+    v = np.clip(v, -v_max, v_max)
+    return ControlSignal(task.times, u, v, {"controller": "ocp-default-guess", "task": task.name})
+
+
+def _perturbed(guess: ControlSignal, rng: np.random.Generator, u_max: float, v_max: float, scale: float) -> ControlSignal:
+    """Guess plus smooth random noise (cubic interpolation of 9 random knots), clipped to the bounds."""
+    from scipy.interpolate import CubicSpline
+
+    t = guess.times
+    mid = 0.5 * (t[:-1] + t[1:])
+    knots = np.linspace(t[0], t[-1], 9)
+    noise = CubicSpline(knots, rng.standard_normal((knots.size, 2)), axis=0)(mid)
+    u = np.clip(guess.u + scale * u_max * noise[:, 0], -u_max, u_max)
+    v = np.clip(guess.v + scale * v_max * noise[:, 1], -v_max, v_max)
+    return ControlSignal(t, u, v, dict(guess.metadata))
+
+
+# ---------------------------------------------------------------------------- NLP construction
+@dataclass
+class _Problem:
+    solver: Any
+    lbx: np.ndarray
+    ubx: np.ndarray
+    n_var: int
+    n_con: int
+    jac_nnz: int
+    N: int
+    q: int
+    K: int
+    states0: np.ndarray
+    beta: np.ndarray
+    outputs: Any  # casadi Function z -> (moments K x N+1, terms 5 x 1)
+    signature: tuple
+    build_time: float
+    hess_lag: Any = None
+
+
+def _ensemble(task: Task, ensemble: str, n_robots: int, nodes, seed: int, robots: Robots | None):
+    """States0 (q, 3), beta (q,), weights (q,), convolution matrix or None, Robots, quadrature."""
+    if ensemble == "quadrature":
+        nb, nh = _as_nodes(nodes)
+        ens = task.swarm.quadrature(nb, nh)
+        return ens.states0, ens.beta, ens.weights, ens.initial, None, ens
+    if robots is None:
+        robots = task.swarm.sample(check_positive_int(n_robots, "n_robots"), np.random.default_rng(seed))
+    elif not isinstance(robots, Robots):
+        raise TypeError(f"robots must be a momentctl.swarm.Robots, got {type(robots).__name__}")
+    n = robots.n
+    return np.asarray(robots.states, float), np.asarray(robots.beta, float), np.full(n, 1.0 / n), None, robots, None
+
+
+def _build(task: Task, order: int, states0, beta, wts, initial, weights: OCPWeights, u_max, v_max,
+           ipopt_options: dict, separation_pairs: bool) -> _Problem:
+    import casadi as ca
+
+    from .moments import casadi_weighted_moments
+
+    t0 = time.perf_counter()
+    N, tau = task.n_steps, float(task.tau)
+    q = beta.size
+    K = n_moments(order)
+    n_x = 3 * q
+    n_z = 2 * N + n_x * N
+
+    # ---- one robot on one collocation interval (Hermite-Simpson, compressed form)
+    xa, xb = ca.SX.sym("xa", 3), ca.SX.sym("xb", 3)
+    us, vs, bs = ca.SX.sym("u"), ca.SX.sym("v"), ca.SX.sym("beta")
+
+    def f(x):
+        return ca.vertcat(bs * vs * ca.cos(x[2]), bs * vs * ca.sin(x[2]), bs * us)
+
+    fa, fb = f(xa), f(xb)
+    xm = 0.5 * (xa + xb) + (tau / 8.0) * (fa - fb)
+    defect = xb - xa - (tau / 6.0) * (fa + 4.0 * f(xm) + fb)
+    F_int = ca.Function("hs_defect", [xa, xb, us, vs, bs], [defect])
+    lam3 = ca.SX.sym("lam", 3)
+    loc = ca.vertcat(xa, xb, us, vs)
+    H_int = ca.Function("hs_hess", [xa, xb, us, vs, bs, lam3], [ca.hessian(ca.dot(lam3, defect), loc)[0]])
+
+    # ---- one grid point's objective: c_err ||m - m_F||_H^2 - c_spread sum c_r^2 + c_sep overlap
+    xs = ca.SX.sym("x", n_x)
+    P = ca.reshape(xs, 3, q).T  # (q, 3): robot rows
+    m = casadi_weighted_moments(P[:, :2], wts, order)
+    if initial is not None:
+        C = convolution_operator(initial.moments(order), order)
+        m = ca.DM(C[:, 0]) + ca.DM(C[:, 1:]) @ m
+    e = m - ca.DM(task.target_moments(order))
+    err = ca.dot(ca.DM(rkhs_weights(order)) * e, e)
+    if order >= 2:
+        c2 = ca.vertcat(m[2] - m[0] ** 2, m[3] - m[0] * m[1], m[4] - m[1] ** 2)
+        spread = ca.sumsqr(c2)
+    else:
+        spread = ca.SX(0)
+    if separation_pairs and q > 1:  # samples: always reported, in the objective only if weighted
+        I, J = (ix.tolist() for ix in np.triu_indices(q, 1))
+        d2 = (P[I, 0] - P[J, 0]) ** 2 + (P[I, 1] - P[J, 1]) ** 2
+        sep = ca.sumsqr(ca.fmax(0, 1 - d2 / weights.d_min**2)) / len(I)
+    else:
+        sep = ca.SX(0)
+    cw = ca.SX.sym("cw", 3)  # coefficients of (err, spread, sep) at this grid point
+    psi = cw[0] * err - cw[1] * spread + (cw[2] * sep if weights.separation > 0 else 0)
+    F_node = ca.Function("node", [xs], [m, ca.vertcat(err, spread, sep)])
+    H_node = ca.Function("node_hess", [xs, cw], [ca.hessian(psi, xs)[0]])
+
+    # ---- decision vector z = [u (N), v (N), x_1 .. x_N]; x_l = robot-major [x_i, y_i, theta_i]
+    z = ca.SX.sym("z", n_z)
+    U = z[:N].T
+    V = z[N:2 * N].T
+    X = ca.horzcat(ca.DM(_pack(states0[None])[:, 0]), ca.reshape(z[2 * N:], n_x, N))
+    R = ca.reshape(X, 3, q * (N + 1))  # column l * q + i: robot i at time l
+    Urep = ca.reshape(ca.repmat(U, q, 1), 1, q * N)
+    Vrep = ca.reshape(ca.repmat(V, q, 1), 1, q * N)
+    Brep = ca.DM(np.tile(beta, N)).T
+    g = ca.vec(F_int.map(q * N)(R[:, :q * N], R[:, q:], Urep, Vrep, Brep))  # ordered (l, i, component)
+
+    M, node_terms = F_node.map(N + 1)(X)  # K x (N + 1), 3 x (N + 1)
+    err_t = node_terms[0, :]
+    final_err = err_t[N]
+    run_err = ca.sum2(err_t) / (N + 1)
+    effort = tau * (ca.sumsqr(U) + ca.sumsqr(V))
+    spread_m = ca.sum2(node_terms[1, :]) / (N + 1)
+    sep_m = ca.sum2(node_terms[2, :]) / (N + 1)
+    # Only weighted terms enter J, so the objective's graph holds only the grid points it needs.
+    J_obj = weights.effort * effort
+    if weights.final > 0:
+        J_obj += weights.final * final_err
+    if weights.running > 0:
+        J_obj += weights.running * run_err
+    if weights.spread > 0:
+        J_obj -= weights.spread * spread_m
+    if weights.separation > 0:
+        J_obj += weights.separation * sep_m
+
+    # ---- exact Hessian of the Lagrangian, assembled from the per-block Hessians. CasADi's
+    # generic SX Hessian of the whole NLP takes seconds (colouring a graph of ~1e6 nodes); the
+    # blocks are tiny and their structure is known, so we scatter them with one sparse product.
+    lam_f = ca.SX.sym("lam_f")
+    lam_g = ca.SX.sym("lam_g", g.numel())
+    Lg = ca.reshape(lam_g, 3, q * N)
+    Hb = H_int.map(q * N)(R[:, :q * N], R[:, q:], Urep, Vrep, Brep, Lg)  # 8 x (8 q N)
+    li, ii = np.divmod(np.arange(q * N), q)  # interval, robot of each block
+    cidx = np.arange(3)
+    ga = np.where(li[:, None] > 0, 2 * N + (li[:, None] - 1) * n_x + 3 * ii[:, None] + cidx, -1)  # -1: fixed x_0
+    gb = 2 * N + li[:, None] * n_x + 3 * ii[:, None] + cidx
+    gidx = np.hstack([ga, gb, li[:, None], N + li[:, None]])  # (qN, 8) global index of each local variable
+    blocks = [(gidx, H_int.sparsity_out(0), Hb.nz[:])]
+    coef = np.zeros((N, 3))
+    coef[:, 0] = weights.running / (N + 1)
+    coef[:, 1] = weights.spread / (N + 1)
+    coef[:, 2] = weights.separation / (N + 1)
+    coef[-1, 0] += weights.final
+    active = np.flatnonzero(np.any(coef != 0, axis=1))  # grid points 1..N whose objective is not constant
+    Xn = X[:, (active + 1).tolist()]
+    Hn = H_node.map(active.size)(Xn, ca.DM(coef[active].T))  # n_x x (n_x * n_active)
+    blocks.append((2 * N + active[:, None] * n_x + np.arange(n_x), H_node.sparsity_out(0), lam_f * Hn.nz[:]))
+    blocks.append((np.arange(2 * N)[:, None], ca.Sparsity.dense(1, 1), lam_f * ca.DM.ones(2 * N) * (2 * tau * weights.effort)))
+    H_triu = _scatter_triu(blocks, n_z)
+    hess_lag = ca.Function("nlp_hess_l", [z, ca.SX.sym("p", 0), lam_f, lam_g], [H_triu],
+                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+
+    opts = {
+        "print_time": False,
+        "hess_lag": hess_lag,
+        "ipopt": {"print_level": 0, "sb": "yes", "linear_solver": "mumps", "max_iter": 1000, **ipopt_options},
+    }
+    solver = ca.nlpsol("ocp", "ipopt", {"x": z, "f": J_obj, "g": g}, opts)
+    outputs = ca.Function("outputs", [z], [M, ca.vertcat(final_err, run_err, effort, spread_m, sep_m), J_obj])
+    jac_nnz = ca.Function("g", [z], [g]).sparsity_jac(0, 0).nnz()
+
+    lbx = np.full(n_z, -np.inf)
+    ubx = np.full(n_z, np.inf)
+    lbx[:N], ubx[:N] = -u_max, u_max
+    lbx[N:2 * N], ubx[N:2 * N] = -v_max, v_max
+    sig = _signature(N, tau, order, states0, beta)
+    return _Problem(solver, lbx, ubx, int(n_z), int(g.numel()), int(jac_nnz), N, q, K,
+                    np.asarray(states0, float), np.asarray(beta, float), outputs, sig, time.perf_counter() - t0,
+                    hess_lag)
+
+
+def _scatter_triu(blocks, n: int):
+    """Sum sparse symmetric blocks into one upper-triangular sparse SX matrix.
+
+    Parameters
+    ----------
+    blocks : list of (gidx, sparsity, values)
+        ``gidx`` (nb, b) int: global variable index of each block's b local variables (-1: not
+        a variable, dropped); ``sparsity``: the b x b pattern shared by the nb blocks;
+        ``values``: SX column of their nonzeros, block after block (CasADi's order).
+    n : int
+        Number of variables.
+    """
+    import casadi as ca
+
+    rows, cols, src, vals = [], [], [], []
+    offset = 0
+    for gidx, sp, v in blocks:
+        lr, lc = (np.asarray(a, dtype=np.int64) for a in sp.get_triplet())
+        r, c = gidx[:, lr], gidx[:, lc]  # (nb, nnz of the block)
+        keep = (r >= 0) & (c >= 0) & (r <= c)
+        rows.append(r[keep])
+        cols.append(c[keep])
+        src.append(offset + np.flatnonzero(keep.ravel()))
+        vals.append(v)
+        offset += v.numel()
+    rows, cols, src = np.concatenate(rows), np.concatenate(cols), np.concatenate(src)
+    key = cols.astype(np.int64) * n + rows  # column-major order = CasADi's nonzero order
+    uniq, dest = np.unique(key, return_inverse=True)
+    S = ca.DM.triplet(dest.tolist(), src.tolist(), ca.DM.ones(src.size), uniq.size, offset)
+    nz = ca.mtimes(S, ca.vertcat(*vals))
+    sp = ca.Sparsity.triplet(n, n, (uniq % n).tolist(), (uniq // n).tolist())
+    return ca.SX(sp, nz)
+
+
+def _signature(N, tau, order, states0, beta) -> tuple:
+    """Identity of an NLP layout and its robots: a previous iterate is reusable only if equal."""
+    return (int(N), float(tau), int(order), np.asarray(states0, float).tobytes(), np.asarray(beta, float).tobytes())
+
+
+def _pack(traj: np.ndarray) -> np.ndarray:
+    """States (L, q, 3) -> columns (3q, L), robot-major: [x_1, y_1, theta_1, x_2, ...]."""
+    return traj.reshape(traj.shape[0], -1).T
+
+
+def _unpack(cols: np.ndarray, q: int) -> np.ndarray:
+    """Inverse of :func:`_pack`: (3q, L) -> (L, q, 3)."""
+    return cols.T.reshape(-1, q, 3)
+
+
+def _z_from_controls(prob: _Problem, controls: ControlSignal) -> np.ndarray:
+    traj = simulate(prob.states0, prob.beta, controls)
+    return np.concatenate([controls.u, controls.v, _pack(traj[1:]).ravel(order="F")])
+
+
+# ---------------------------------------------------------------------------- public solver
+def solve_ocp(
+    task: Task | str,
+    *,
+    ensemble: Literal["quadrature", "samples"] = "quadrature",
+    n_robots: int = 30,
+    nodes: int | tuple[int, int] | None = None,
+    weights: OCPWeights | Mapping[str, float] | None = None,
+    bounds: tuple[float, float] | Mapping[str, float] | None = None,
+    initial_guess: "OCPSolution | ControlSignal | None" = None,
+    solver_options: Mapping[str, Any] | None = None,
+    seed: int = 0,
+    order: int | None = None,
+    robots: Robots | None = None,
+    n_starts: int = 1,
+    perturbation: float = 0.3,
+    allow_unconverged: bool = False,
+) -> OCPSolution:
+    """Solve the pattern-control OCP of ``task`` by Hermite--Simpson collocation and IPOPT.
+
+    Parameters
+    ----------
+    task : Task or str
+        The task (or a registered name); its grid (``T``, ``tau``), bounds and order are used.
+    ensemble : {"quadrature", "samples"}, default "quadrature"
+        Infinite swarm through quadrature nodes, or ``n_robots`` sampled robots.
+    n_robots : int, default 30
+        Sample size for ``ensemble="samples"`` (drawn with ``numpy.random.default_rng(seed)``).
+    nodes : int or (int, int), optional
+        Quadrature nodes over beta (and over a random initial heading); default 16 (and 16).
+        With a fixed heading the ensemble has ``nodes`` virtual robots.
+    weights : OCPWeights or dict, optional
+        Objective weights; default ``OCPWeights()`` (final-time error, effort 1e-4).
+    bounds : (u_max, v_max) or dict, optional
+        Input bounds ``|u| <= u_max``, ``|v| <= v_max``; default the task's.
+    initial_guess : OCPSolution or ControlSignal, optional
+        Warm start. A ControlSignal (any grid) is resampled onto the task grid, clipped to the
+        bounds, and the states are initialized by simulating it exactly. An OCPSolution of the
+        same problem size also passes its multipliers to IPOPT (warm-start mode). Default:
+        :func:`default_initial_guess`.
+    solver_options : dict, optional
+        IPOPT options (e.g. ``{"max_iter": 200, "tol": 1e-6}``); override the defaults
+        (MUMPS, ``max_iter`` 1000, silent).
+    seed : int, default 0
+        Seeds the robot sample and the multi-start perturbations.
+    order : int, optional
+        Moment order (default the task's), in ``[1, MAX_ORDER]``.
+    robots : Robots, optional
+        Explicit robots for ``ensemble="samples"`` (overrides ``n_robots`` / ``seed`` drawing).
+    n_starts : int, default 1
+        Number of IPOPT starts: the guess, then ``n_starts - 1`` smooth random perturbations of
+        it; the best converged objective is returned and the spread reported in ``starts``.
+    perturbation : float, default 0.3
+        Size of the multi-start perturbations, as a fraction of the bounds.
+    allow_unconverged : bool, default False
+        Return a non-converged iterate (flagged ``success=False``) instead of raising.
+
+    Returns
+    -------
+    OCPSolution
+
+    Raises
+    ------
+    OCPSolveError
+        If no start converged (and ``allow_unconverged`` is False); carries IPOPT's status.
+    ValueError, TypeError
+        On bad arguments.
+    """
+    task = _as_task(task)
+    if ensemble not in ENSEMBLES:
+        raise ValueError(f"ensemble must be one of {ENSEMBLES}, got {ensemble!r}")
+    order = task.order if order is None else check_order(order)
+    w = _as_weights(weights)
+    u_max, v_max = _as_bounds(bounds, task)
+    n_starts = check_positive_int(n_starts, "n_starts")
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+        raise TypeError(f"seed must be an integer, got {type(seed).__name__}")
+    if not (isinstance(perturbation, numbers.Real) and 0 <= perturbation < math.inf):
+        raise ValueError(f"perturbation must be a number >= 0, got {perturbation!r}")
+    if w.spread > 0 and order < 2:
+        raise ValueError("weights.spread needs order >= 2 (it acts on the second central moments)")
+    if w.separation > 0 and ensemble != "samples":
+        raise ValueError("weights.separation applies to ensemble='samples' only (virtual quadrature robots do not collide)")
+    ipopt_options = dict(solver_options or {})
+    if initial_guess is not None and not isinstance(initial_guess, (OCPSolution, ControlSignal)):
+        raise TypeError(f"initial_guess must be an OCPSolution, a ControlSignal or None, got {type(initial_guess).__name__}")
+
+    states0, beta, wts, initial, robots_used, quad = _ensemble(task, ensemble, n_robots, nodes, int(seed), robots)
+
+    # Warm start with multipliers only when the previous problem has the same layout.
+    warm = initial_guess._warm if isinstance(initial_guess, OCPSolution) else {}
+    use_mult = bool(warm) and warm.get("signature") == _signature(task.n_steps, task.tau, order, states0, beta)
+    if use_mult:
+        ipopt_options = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
+                         "warm_start_mult_bound_push": 1e-9, "mu_init": 1e-6, **ipopt_options}
+    prob = _build(task, order, states0, beta, wts, initial, w, u_max, v_max, ipopt_options, ensemble == "samples")
+
+    if initial_guess is None:
+        guess = default_initial_guess(task, (u_max, v_max))
+    else:
+        sig = initial_guess.controls if isinstance(initial_guess, OCPSolution) else initial_guess
+        guess = sig.resample(task.times).clipped(u_max, v_max)
+
+    rng = np.random.default_rng([int(seed), 7919])
+    starts: list[StartInfo] = []
+    best = None
+    solve_time = 0.0
+    for k in range(n_starts):
+        ctrl = guess if k == 0 else _perturbed(guess, rng, u_max, v_max, perturbation)
+        args = {"x0": _z_from_controls(prob, ctrl), "lbx": prob.lbx, "ubx": prob.ubx, "lbg": 0.0, "ubg": 0.0}
+        if k == 0 and use_mult:
+            args["x0"] = np.asarray(warm["x"]) if warm["x"].size == prob.n_var else args["x0"]
+            args["lam_x0"] = warm["lam_x"]
+            args["lam_g0"] = warm["lam_g"]
+        t0 = time.perf_counter()
+        res = prob.solver(**args)
+        dt = time.perf_counter() - t0
+        solve_time += dt
+        st = prob.solver.stats()
+        info = StartInfo(float(res["f"]), str(st["return_status"]), bool(st["success"]), int(st["iter_count"]), dt,
+                         "guess" if k == 0 else f"perturbed-{k}")
+        starts.append(info)
+        # Best = converged with the lowest objective; an unconverged iterate only if none converged.
+        key = (not info.success, info.objective)
+        if best is None or key < best[0]:
+            best = (key, info, res)
+
+    _, info, res = best
+    sol = _solution(task, prob, res, info, w, tuple(starts), solve_time, ensemble, order, robots_used, quad, seed,
+                    (u_max, v_max))
+    if not info.success and not allow_unconverged:
+        raise OCPSolveError(
+            f"IPOPT did not converge on task {task.name!r} ({ensemble}, order {order}): status {info.status!r} "
+            f"after {info.iterations} iterations in each of {n_starts} start(s); pass allow_unconverged=True to get the "
+            "iterate, or raise solver_options['max_iter'] / try other initial guesses.",
+            info.status, sol)
+    return sol
+
+
+def _solution(task, prob: _Problem, res, info: StartInfo, w: OCPWeights, starts, solve_time, ensemble, order,
+              robots, quad, seed, bounds) -> OCPSolution:
+    z = np.asarray(res["x"]).ravel()
+    N, q = prob.N, prob.q
+    M, terms, J = prob.outputs(z)
+    u, v = z[:N].copy(), z[N:2 * N].copy()
+    # IPOPT may step a hair outside the bounds (bound_relax_factor); the returned signal obeys them.
+    u = np.clip(u, -bounds[0], bounds[0])
+    v = np.clip(v, -bounds[1], bounds[1])
+    states = np.concatenate([prob.states0[None], _unpack(z[2 * N:].reshape(3 * q, N, order="F"), q)])
+    terms = np.asarray(terms).ravel()
+    meta = {
+        "controller": "ocp-ipopt-hermite-simpson", "task": task.name, "ensemble": ensemble, "order": order,
+        "n_ensemble": q, "seed": int(seed), "weights": asdict(w), "status": info.status, "success": info.success,
+        "objective": info.objective,
+    }
+    return OCPSolution(
+        controls=ControlSignal(task.times, u, v, meta),
+        moments=np.asarray(M).T.copy(),
+        states=states,
+        times=task.times,
+        objective=float(J),
+        terms=dict(zip(("final_error", "running_error", "effort", "spread", "separation"), map(float, terms))),
+        weights=w,
+        status=info.status,
+        success=info.success,
+        iterations=info.iterations,
+        n_variables=prob.n_var,
+        n_constraints=prob.n_con,
+        jac_nnz=prob.jac_nnz,
+        build_time=prob.build_time,
+        solve_time=solve_time,
+        starts=starts,
+        task_name=task.name,
+        ensemble=ensemble,
+        order=order,
+        robots=robots,
+        quadrature=quad,
+        _warm={"x": z, "lam_x": np.asarray(res["lam_x"]).ravel(), "lam_g": np.asarray(res["lam_g"]).ravel(),
+               "signature": prob.signature},
+    )
+
+
+def solve_ocp_continuation(
+    task: Task | str,
+    stages: Sequence[Mapping[str, Any]],
+    *,
+    initial_guess: "OCPSolution | ControlSignal | None" = None,
+    **common: Any,
+) -> OCPSolution:
+    """Solve a sequence of OCPs, each warm-started from the previous one.
+
+    Typical continuations: over the moment order (``[{"order": 2}, {"order": 4}]``), over the
+    weights (a running term first, then final-time only) or over the node count. The last
+    stage is the problem asked for; its solution is returned, with every stage's run in
+    ``starts`` (labels ``stage-i``) and the total solve and build times.
+
+    Parameters
+    ----------
+    task : Task or str
+    stages : sequence of dict
+        Keyword arguments of :func:`solve_ocp` per stage, on top of ``common``.
+    initial_guess : OCPSolution or ControlSignal, optional
+        Guess for the first stage.
+    **common
+        Keyword arguments of :func:`solve_ocp` shared by all stages.
+
+    Returns
+    -------
+    OCPSolution
+    """
+    if not isinstance(stages, Sequence) or not stages or not all(isinstance(s, Mapping) for s in stages):
+        raise TypeError("stages must be a non-empty sequence of dicts of solve_ocp keyword arguments")
+    if "initial_guess" in common:
+        raise TypeError("pass initial_guess as its own keyword")
+    guess = initial_guess
+    runs: list[StartInfo] = []
+    build = solve = 0.0
+    sol = None
+    for i, stage in enumerate(stages):
+        kwargs = {**common, **stage}
+        # Intermediate stages may stop unconverged; only the last one must converge.
+        last = i == len(stages) - 1
+        kwargs.setdefault("allow_unconverged", not last and common.get("allow_unconverged", True))
+        if last:
+            kwargs["allow_unconverged"] = common.get("allow_unconverged", False)
+        sol = solve_ocp(task, initial_guess=guess, **kwargs)
+        runs.extend(replace(s, label=f"stage-{i}:{s.label}") for s in sol.starts)
+        build += sol.build_time
+        solve += sol.solve_time
+        guess = sol
+    return replace(sol, starts=tuple(runs), build_time=build, solve_time=solve)
