@@ -162,10 +162,12 @@ def count_collisions(trajectory, d_min: float = 0.1) -> CollisionCount:
     if traj.shape[-1] not in (2, 3):
         raise ValueError(f"trajectory must have shape (N + 1, n, 2 or 3), got {traj.shape}")
     n = traj.shape[1]
+    r_below = float(np.nextafter(d_min, 0.0))
     prev = np.empty(0, dtype=np.int64)
     count = 0
     for l in range(traj.shape[0]):
-        pairs = cKDTree(traj[l, :, :2]).query_pairs(d_min, output_type="ndarray")
+        # query_pairs includes distance == r; contact is distance < d_min, hence the next float down.
+        pairs = cKDTree(traj[l, :, :2]).query_pairs(r_below, output_type="ndarray")
         keys = np.sort(pairs[:, 0].astype(np.int64) * n + pairs[:, 1]) if pairs.size else np.empty(0, dtype=np.int64)
         if l > 0:
             count += int(keys.size - np.count_nonzero(np.isin(keys, prev, assume_unique=True)))

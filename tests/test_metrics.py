@@ -106,6 +106,15 @@ def test_separate_contacts_count_separately():
     assert count_collisions(traj, d_min=0.1).count == 2
 
 
+def test_contact_means_strictly_closer_than_d_min():
+    traj = np.zeros((3, 2, 2))
+    traj[:, 1, 0] = [1.0, 0.5, 0.25]  # apart, exactly 0.5 apart, then 0.25 apart
+    assert count_collisions(traj, d_min=0.5).count == 1  # the onset is at 0.25, not at 0.5
+    assert count_collisions(traj[:2], d_min=0.5).count == 0  # touching at exactly d_min is no contact
+    assert count_collisions(traj, d_min=0.25).count == 0
+    assert count_collisions(traj, d_min=0.2500001).count == 1
+
+
 def test_three_robots_meeting_count_three_pairs():
     traj = np.array([[[-1.0, 0.0], [1.0, 0.0], [0.0, 1.0]], [[0.0, 0.0], [0.01, 0.0], [0.0, 0.01]]])
     assert count_collisions(traj, d_min=0.1).count == 3
