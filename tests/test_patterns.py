@@ -129,3 +129,37 @@ def test_monte_carlo_check_has_power(rng):
     mc, se = mc_moments(pts, ORDER)
     with pytest.raises(AssertionError, match="standard errors"):
         assert_within_se(Disk((0.5, 0.7), 0.808).moments(ORDER), mc, se)
+
+
+def _polar_reference(center, radius, order, disk: bool):
+    """Independent quadrature: trapezoid in the angle (exact for trig polynomials of degree < 64) and,
+    for the disk, 40-point Gauss-Legendre in the radius with the area weight 2 r / R^2."""
+    phi = 2 * np.pi * np.arange(64) / 64
+    if disk:
+        t, w = np.polynomial.legendre.leggauss(40)
+        r = radius * 0.5 * (t + 1)
+        wr = 0.5 * w * 2 * r / radius  # density of the radius is 2 r / R^2 on [0, R], times dr = R/2 dt
+    else:
+        r, wr = np.array([radius]), np.array([1.0])
+    R, PHI = np.meshgrid(r, phi, indexing="ij")
+    W = np.outer(wr, np.full(64, 1 / 64))
+    x, y = center[0] + R * np.cos(PHI), center[1] + R * np.sin(PHI)
+    return np.array([np.sum(W * x**a * y**b) for a, b in multi_indices(order)])
+
+
+@pytest.mark.parametrize("order", [3, 8, 12])
+def test_exact_moments_match_independent_quadrature(order):
+    """Exact to ~1e-12 (relative), far beyond what Monte Carlo can check."""
+    c, r = (0.7, -1.3), 1.4
+    scale = (np.abs(c).max() + r) ** multi_indices(order).sum(axis=1)
+    np.testing.assert_allclose(Circle(c, r).moments(order) / scale, _polar_reference(c, r, order, False) / scale, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(Disk(c, r).moments(order) / scale, _polar_reference(c, r, order, True) / scale, rtol=0, atol=1e-12)
+    lo, hi = np.array([-0.4, 0.3]), np.array([1.1, 2.0])
+    k = multi_indices(order)
+    rect = [(hi[0] ** (a + 1) - lo[0] ** (a + 1)) / ((a + 1) * (hi[0] - lo[0])) * (hi[1] ** (b + 1) - lo[1] ** (b + 1)) / ((b + 1) * (hi[1] - lo[1])) for a, b in k]
+    np.testing.assert_allclose(Rectangle(lo, hi).moments(order), rect, rtol=1e-12)
+    a, b = np.array([-2.0, 1.0]), np.array([0.5, -0.5])
+    t, w = np.polynomial.legendre.leggauss(30)
+    pts = a + 0.5 * (t[:, None] + 1) * (b - a)
+    seg = [np.sum(0.5 * w * pts[:, 0] ** p * pts[:, 1] ** q) for p, q in k]
+    np.testing.assert_allclose(Segment(a, b).moments(order), seg, rtol=1e-12, atol=1e-14)
