@@ -144,7 +144,7 @@ class Discrete(ScalarLaw):
         if vals.size == 0:
             raise ValueError("values must hold at least one value")
         p = np.full(vals.size, 1.0 / vals.size) if self.probs is None else check_finite_array(self.probs, "probs", ndim=1)
-        if p.shape != vals.shape or np.any(p < 0) or not np.isclose(p.sum(), 1.0, atol=1e-12):
+        if p.shape != vals.shape or np.any(p < 0) or not np.isclose(p.sum(), 1.0, rtol=0.0, atol=1e-12):
             raise ValueError(f"probs must be {vals.size} non-negative numbers summing to 1")
         object.__setattr__(self, "values", tuple(vals.tolist()))
         object.__setattr__(self, "probs", tuple(p.tolist()))

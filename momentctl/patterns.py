@@ -226,7 +226,7 @@ class Mixture(Pattern):
             if not isinstance(c, Pattern):
                 raise TypeError(f"components must be Pattern instances, got {type(c).__name__}")
         w = np.full(len(comps), 1.0 / len(comps)) if self.weights is None else check_finite_array(self.weights, "weights", ndim=1)
-        if w.shape != (len(comps),) or np.any(w < 0) or not np.isclose(w.sum(), 1.0, atol=1e-12):
+        if w.shape != (len(comps),) or np.any(w < 0) or not np.isclose(w.sum(), 1.0, rtol=0.0, atol=1e-12):
             raise ValueError(f"weights must be {len(comps)} non-negative numbers summing to 1, got {w.tolist()}")
         object.__setattr__(self, "components", comps)
         object.__setattr__(self, "weights", tuple(float(x) for x in w))

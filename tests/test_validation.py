@@ -43,6 +43,8 @@ def test_radius_of_wrong_type():
         (lambda: Rectangle((0.0, 0.0), (1.0, 0.0)), "upper must exceed lower"),
         (lambda: Mixture((Disk(), Disk()), (0.3, 0.3)), "weights must be 2 non-negative numbers summing to 1"),
         (lambda: Mixture((Disk(), Disk()), (1.5, -0.5)), "weights must be"),
+        # off by 4e-6: the check must not use numpy's default rtol (moments would not be normalized)
+        (lambda: Mixture((Disk(), Disk()), (0.5, 0.500004)), "weights must be 2 non-negative numbers summing to 1"),
         (lambda: Mixture(()), "components must hold at least one"),
         (lambda: Empirical(np.empty((0, 2))), "points must hold at least one point"),
         (lambda: Empirical([]), "points must have 2 dimensions"),
@@ -181,6 +183,7 @@ def test_beta_support_must_be_positive(beta):
         (lambda: Uniform(1.2, 0.8), ValueError, "low <= high"),
         (lambda: TruncatedNormal(1.0, 0.0), ValueError, "std must be a positive finite number"),
         (lambda: Discrete((0.9, 1.1), (0.9, 0.9)), ValueError, "probs must be 2 non-negative numbers summing to 1"),
+        (lambda: Discrete((0.9, 1.1), (0.5, 0.500004)), ValueError, "probs must be 2 non-negative numbers summing to 1"),
         (lambda: Discrete(()), ValueError, "values must hold at least one"),
         (lambda: Swarm(Disk()).sample(-1, RNG), ValueError, "n must be an integer >= 1"),
         (lambda: Swarm(Disk()).quadrature(n_heading_nodes=0), ValueError, "n_heading_nodes must be an integer >= 1"),
