@@ -371,3 +371,20 @@ def test_csv_roundtrip(quick_c2c, tmp_path):
     back = pd.read_csv(p, comment="#")
     assert list(back.columns) == list(COLUMNS)
     np.testing.assert_allclose(back["w2"], quick_c2c.table["w2"])
+
+
+def test_failing_controller_raise_or_skip():
+    class Fails(Controller):
+        name = "fails"
+
+        def prepare(self, task, seed):
+            err = RuntimeError("IPOPT gave up")
+            err.status = "Maximum_Iterations_Exceeded"
+            raise err
+
+    with pytest.raises(RuntimeError, match="IPOPT gave up"):
+        compare(C2C, [ZeroController(), Fails()], bound=False, **QUICK)
+    with pytest.warns(UserWarning, match="Maximum_Iterations_Exceeded"):
+        res = compare(C2C, [ZeroController(), Fails()], bound=False, on_error="skip", **QUICK)
+    assert set(res.table["controller"]) == {"zero"} and len(res.table) == 2
+    assert sum("fails" in n for n in res.notes) == 2

@@ -628,7 +628,8 @@ def reachability_bound(
     if prob.status != "optimal":
         raise RuntimeError(f"reachability LP not solved: solver {solver} status {prob.status!r}")
     xv = np.maximum(np.asarray(x.value), 0.0)
-    lp = max(float(prob.value), 0.0)
+    # Solver tolerance: a small margin keeps the optimum's value on the safe side.
+    lp = max(float(prob.value) - 1e-7, 0.0)
     plain = float(c_plain @ xv)
     lp_lower = max(0.0, float(np.sqrt(lp)) - e0 - qF.error)
     wv = np.maximum(np.asarray(w.value), 0.0)

@@ -288,7 +288,7 @@ class ComparisonResult:
         out.attrs = dict(df.attrs)
         return out
 
-    def summary(self, metrics: Sequence[str] = ("rkhs_ratio", "rkhs_ratio_hi", "w2", "w2_bound", "effort", "collisions", "compute_time"), digits: int = 3):
+    def summary(self, metrics: Sequence[str] = ("rkhs_ratio", "rkhs_ratio_hi", "w2", "w2_floor", "w2_bound", "effort", "collisions", "compute_time"), digits: int = 3):
         """A compact text table ``mean ± spread`` per (controller, scenario) (pandas.DataFrame of str)."""
         agg = self.aggregate()
         import pandas as pd
@@ -351,6 +351,7 @@ def compare(
     bound: Any = True,
     bound_kwargs: dict | None = None,
     keep_robots: int = 300,
+    on_error: str = "raise",
     progress: bool = True,
 ) -> ComparisonResult:
     """Evaluate controllers on the same swarms under the same scenarios.
@@ -386,6 +387,10 @@ def compare(
         Passed to :func:`~momentctl.compare.bound.reachability_bound`.
     keep_robots : int, default 300
         Robots whose whole trajectory is kept in each :class:`Rollout` (figures).
+    on_error : {"raise", "skip"}, default "raise"
+        What to do when a controller's ``prepare`` raises (e.g. a solver failure): re-raise, or
+        leave that controller's rows for that seed out, with the error (and the solver's
+        status, if it carries one) in ``notes`` and a warning.
     progress : bool, default True
         Show a tqdm progress bar.
 
@@ -418,6 +423,8 @@ def compare(
     d_min = check_positive(d_min, "d_min")
     high_order = check_order(high_order, "high_order")
     keep_robots = min(check_positive_int(keep_robots, "keep_robots"), n_eval)
+    if on_error not in ("raise", "skip"):
+        raise ValueError(f"on_error must be 'raise' or 'skip', got {on_error!r}")
 
     notes: list[str] = []
     bres = None
@@ -453,7 +460,17 @@ def compare(
     for seed in seeds:
         prepared = {}
         for c in ctrls:
-            prepared[c.name] = _prepare(c, task, seed)
+            try:
+                prepared[c.name] = _prepare(c, task, seed)
+            except Exception as exc:
+                if on_error == "raise":
+                    raise
+                status = getattr(exc, "status", None)
+                msg = f"controller {c.name!r} failed to prepare for seed {seed} ({type(exc).__name__}: {exc}" + (
+                    f"; solver status {status!r})" if status is not None else ")") + "; its rows are left out"
+                notes.append(msg)
+                warnings.warn(msg, stacklevel=2)
+                bar.update(len(scen))
         for sc in scen:
             swarm = sc.eval_swarm(task.swarm)
             robots = swarm.sample(n_eval, np.random.default_rng([seed, 0]))
@@ -461,6 +478,8 @@ def compare(
             m0 = sample_moments(robots.positions, order)
             m0_hi = sample_moments(robots.positions, high_order)
             for c in ctrls:
+                if c.name not in prepared:
+                    continue
                 p = prepared[c.name]
                 res = run_closed_loop(task, robots, p.control, np.random.default_rng([seed, 1]), **kw)
                 traj = res.trajectory
