@@ -321,7 +321,9 @@ def test_ocp_and_ppo_wrappers(fake_backends, tmp_path):
     ppo_calls = fake_backends["ppo"]
     assert len(ppo_calls) == 4 and ppo_calls[0][1] is None and ppo_calls[0][3] == {"progress_bar": False}
     assert isinstance(ppo_calls[1][1], _FakeSolution) and ppo_calls[1][1].ensemble == "quadrature" and ppo_calls[1][2] == 0
-    assert res.rollouts[("ppo-warm", "nominal", 0)].info["warm_start_time"] == 0.0
+    # Its cost includes the warm start's solve (2.5 s in the fake), solved once for both rows.
+    assert res.rollouts[("ppo-warm", "nominal", 0)].info["warm_start_time"] == 2.5
+    assert t.loc[("ppo-warm", 0), "compute_time"] >= 2.5
     assert t.loc[("ppo-warm", 0), "kind"] == "closed-loop"
     assert res.controls("ppo-file").u[0] == pytest.approx(0.3) and t.loc[("ppo-obj", 0), "compute_time"] == 0.0
     with pytest.raises(ValueError, match="no pre-trained policy for seed 5"):
@@ -388,3 +390,22 @@ def test_failing_controller_raise_or_skip():
         res = compare(C2C, [ZeroController(), Fails()], bound=False, on_error="skip", **QUICK)
     assert set(res.table["controller"]) == {"zero"} and len(res.table) == 2
     assert sum("fails" in n for n in res.notes) == 2
+
+
+@pytest.mark.slow
+def test_real_ppo_if_available():
+    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("casadi")
+    import torch
+
+    torch.set_num_threads(1)
+    from momentctl.compare import PPO, OCPController
+
+    ocp = OCPController("quadrature")
+    res = compare(C2C, [ZeroController(), ocp, PPO(3200, progress_bar=False), PPO(3200, warm_start=ocp, progress_bar=False)],
+                  scenarios=["nominal", "meas-noise"], **{**QUICK, "seeds": (0,)})
+    t = res.table.set_index(["controller", "scenario"])
+    assert t.loc[("ppo-warm", "nominal"), "kind"] == "closed-loop"
+    # Cloning the OCP gives (close to) its pattern; a 3200-step cold PPO does not.
+    assert t.loc[("ppo-warm", "nominal"), "w2"] < 1.5 * t.loc[("ocp-inf", "nominal"), "w2"]
+    assert t.loc[("ppo-warm", "nominal"), "compute_time"] > t.loc[("ocp-inf", "nominal"), "compute_time"]

@@ -224,8 +224,10 @@ class PPO(Controller):
 
     Notes
     -----
-    The compute time of a warm start includes the warm-start OCP's solve time (when it is
-    solved here).
+    The compute time of a warm-started PPO is its training wall time plus the warm-start
+    OCP's ``build_time + solve_time`` (an OCPSolution's; 0 for a bare ControlSignal), also when
+    that OCP is in the comparison too (it is solved once and cached, see
+    :attr:`OCPController.solutions`). ``info`` splits the two.
     """
 
     def __init__(self, total_timesteps: int = 200_000, warm_start: Any = None, pretrained: Any = None,
@@ -255,14 +257,13 @@ class PPO(Controller):
             return Prepared(pol, float(getattr(pol, "train_time", 0.0) or 0.0), {"pretrained": True})
         from ..rl import train_ppo  # lazy: torch, stable_baselines3
 
-        extra = 0.0
         ws = self.warm_start
         if isinstance(ws, OCPController):
-            cached = (id(task), int(seed)) in ws.solutions
-            sol = ws.solution(task, seed)
-            if not cached:
-                extra = float(getattr(sol, "solve_time", 0.0)) + float(getattr(sol, "build_time", 0.0))
-            ws = sol
+            ws = ws.solution(task, seed)
+        # The warm start's own solve is part of this controller's cost (even when the same
+        # OCP also appears, with that cost, in its own row).
+        extra = 0.0 if isinstance(ws, ControlSignal) or ws is None else (
+            float(getattr(ws, "solve_time", 0.0) or 0.0) + float(getattr(ws, "build_time", 0.0) or 0.0))
         t0 = time.perf_counter()
         pol = train_ppo(task, self.total_timesteps, warm_start=ws, seed=int(seed), **self.train_kwargs)
         wall = time.perf_counter() - t0
