@@ -1,7 +1,9 @@
 """Figures of a comparison (matplotlib, no pyplot state: safe on headless machines).
 
 Every function takes a :class:`~momentctl.compare.ComparisonResult`, returns a
-``matplotlib.figure.Figure`` and, given ``path``, also writes it as PNG atomically.
+``matplotlib.figure.Figure`` and, given ``path``, also writes it as PNG atomically. If
+``matplotlib.pyplot`` is already imported the figure is a pyplot figure (``plt.show()``
+shows it); otherwise it is a bare Figure with no global state (batch runs).
 
 * :func:`patterns` -- initial / final / target scatter per controller (the paper's Figs. 2-5);
 * :func:`rkhs_over_time` -- RKHS error at the task's order along the horizon (all robots);
@@ -15,6 +17,7 @@ Every function takes a :class:`~momentctl.compare.ComparisonResult`, returns a
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 from typing import Sequence
 
@@ -27,9 +30,18 @@ __all__ = ["patterns", "rkhs_over_time", "w2_over_time", "controls", "summary", 
 
 
 def _figure(w: float, h: float):
+    # With pyplot already in use (notebooks, scripts calling plt.show) the figure joins it;
+    # otherwise a bare Figure keeps no global state (headless batch runs, Agg).
+    if "matplotlib.pyplot" in sys.modules:
+        return sys.modules["matplotlib.pyplot"].figure(figsize=(w, h), layout="constrained")
     from matplotlib.figure import Figure
 
     return Figure(figsize=(w, h), layout="constrained")
+
+
+def _close(fig) -> None:
+    if "matplotlib.pyplot" in sys.modules:
+        sys.modules["matplotlib.pyplot"].close(fig)
 
 
 def save_png(fig, path: str | os.PathLike, dpi: int = 110) -> Path:
@@ -237,6 +249,6 @@ def save_all(res, folder: str | os.PathLike, *, seed: int | None = None) -> dict
     }
     for role, job in jobs.items():
         p = folder / f"{role}.png"
-        job(p)
+        _close(job(p))
         out[role] = p
     return out
