@@ -180,6 +180,13 @@ class OCPSolution:
         Seconds spent in IPOPT over all starts.
     starts : tuple of StartInfo
         Every start that was run (multi-start); :attr:`objective_spread` summarizes them.
+    solve_cpu_time : float
+        CPU seconds of the solves (IPOPT is single-threaded here; on a shared machine this is
+        the steadier number).
+    check_error : float
+        ``||m(T) - m_F||_H^2`` of the returned controls re-simulated by the foundation's exact
+        simulator: for ``"quadrature"`` with twice the nodes (so a value far from
+        ``terms["final_error"]`` means too few nodes), for ``"samples"`` on the same robots.
     task_name, ensemble, order : str, str, int
     robots : Robots or None
         The sampled robots (``ensemble="samples"``).
@@ -203,6 +210,8 @@ class OCPSolution:
     build_time: float
     solve_time: float
     starts: tuple = ()
+    solve_cpu_time: float = 0.0
+    check_error: float = float("nan")
     task_name: str = ""
     ensemble: str = "quadrature"
     order: int = 1
@@ -231,6 +240,7 @@ class OCPSolution:
             "objective": self.objective, **self.terms, "status": self.status, "success": self.success,
             "iterations": self.iterations, "n_variables": self.n_variables, "n_constraints": self.n_constraints,
             "jac_nnz": self.jac_nnz, "build_time": self.build_time, "solve_time": self.solve_time,
+            "solve_cpu_time": self.solve_cpu_time, "check_error": self.check_error,
             **{f"starts_{k}": v for k, v in self.objective_spread.items()},
         }
 
@@ -433,14 +443,14 @@ def _build(task: Task, order: int, states0, beta, wts, initial, weights: OCPWeig
         spread = ca.sumsqr(c2)
     else:
         spread = ca.SX(0)
-    if separation_pairs and q > 1:  # samples: always reported, in the objective only if weighted
+    if separation_pairs and q > 1:
         I, J = (ix.tolist() for ix in np.triu_indices(q, 1))
         d2 = (P[I, 0] - P[J, 0]) ** 2 + (P[I, 1] - P[J, 1]) ** 2
         sep = ca.sumsqr(ca.fmax(0, 1 - d2 / weights.d_min**2)) / len(I)
     else:
         sep = ca.SX(0)
     cw = ca.SX.sym("cw", 3)  # coefficients of (err, spread, sep) at this grid point
-    psi = cw[0] * err - cw[1] * spread + (cw[2] * sep if weights.separation > 0 else 0)
+    psi = cw[0] * err - cw[1] * spread + cw[2] * sep
     F_node = ca.Function("node", [xs], [m, ca.vertcat(err, spread, sep)])
     H_node = ca.Function("node_hess", [xs, cw], [ca.hessian(psi, xs)[0]])
 
@@ -668,7 +678,7 @@ def solve_ocp(
     if use_mult:
         ipopt_options = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
                          "warm_start_mult_bound_push": 1e-9, "mu_init": 1e-6, **ipopt_options}
-    prob = _build(task, order, states0, beta, wts, initial, w, u_max, v_max, ipopt_options, ensemble == "samples")
+    prob = _build(task, order, states0, beta, wts, initial, w, u_max, v_max, ipopt_options, w.separation > 0)
 
     if initial_guess is None:
         guess = default_initial_guess(task, (u_max, v_max))
@@ -679,7 +689,7 @@ def solve_ocp(
     rng = np.random.default_rng([int(seed), 7919])
     starts: list[StartInfo] = []
     best = None
-    solve_time = 0.0
+    solve_time = solve_cpu = 0.0
     for k in range(n_starts):
         ctrl = guess if k == 0 else _perturbed(guess, rng, u_max, v_max, perturbation)
         args = {"x0": _z_from_controls(prob, ctrl), "lbx": prob.lbx, "ubx": prob.ubx, "lbg": 0.0, "ubg": 0.0}
@@ -687,10 +697,11 @@ def solve_ocp(
             args["x0"] = np.asarray(warm["x"]) if warm["x"].size == prob.n_var else args["x0"]
             args["lam_x0"] = warm["lam_x"]
             args["lam_g0"] = warm["lam_g"]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = prob.solver(**args)
         dt = time.perf_counter() - t0
         solve_time += dt
+        solve_cpu += time.process_time() - c0
         st = prob.solver.stats()
         info = StartInfo(float(res["f"]), str(st["return_status"]), bool(st["success"]), int(st["iter_count"]), dt,
                          "guess" if k == 0 else f"perturbed-{k}")
@@ -703,6 +714,7 @@ def solve_ocp(
     _, info, res = best
     sol = _solution(task, prob, res, info, w, tuple(starts), solve_time, ensemble, order, robots_used, quad, seed,
                     (u_max, v_max))
+    sol = replace(sol, solve_cpu_time=solve_cpu, check_error=_check_error(task, sol, order, nodes))
     if not info.success and not allow_unconverged:
         raise OCPSolveError(
             f"IPOPT did not converge on task {task.name!r} ({ensemble}, order {order}): status {info.status!r} "
@@ -723,6 +735,9 @@ def _solution(task, prob: _Problem, res, info: StartInfo, w: OCPWeights, starts,
     v = np.clip(v, -bounds[1], bounds[1])
     states = np.concatenate([prob.states0[None], _unpack(z[2 * N:].reshape(3 * q, N, order="F"), q)])
     terms = np.asarray(terms).ravel()
+    if ensemble == "samples" and w.separation == 0:
+        # Not in the graph (it would cost build time); reported from the predicted states.
+        terms[4] = _soft_overlap(states[..., :2], w.d_min)
     meta = {
         "controller": "ocp-ipopt-hermite-simpson", "task": task.name, "ensemble": ensemble, "order": order,
         "n_ensemble": q, "seed": int(seed), "weights": asdict(w), "status": info.status, "success": info.success,
@@ -753,6 +768,29 @@ def _solution(task, prob: _Problem, res, info: StartInfo, w: OCPWeights, starts,
         _warm={"x": z, "lam_x": np.asarray(res["lam_x"]).ravel(), "lam_g": np.asarray(res["lam_g"]).ravel(),
                "signature": prob.signature},
     )
+
+
+def _check_error(task: Task, sol: OCPSolution, order: int, nodes) -> float:
+    from .moments import sample_moments
+    from .simulate import ensemble_moments, simulate_robots
+
+    if sol.robots is not None:
+        m = sample_moments(simulate_robots(sol.robots, sol.controls)[-1, :, :2], order)
+    else:
+        nb, nh = _as_nodes(nodes)
+        m = ensemble_moments(task.swarm, sol.controls, order, n_nodes=2 * nb, n_heading_nodes=2 * nh)[-1]
+    e = m - task.target_moments(order)
+    return float(np.sum(rkhs_weights(order) * e * e))
+
+
+def _soft_overlap(pos: np.ndarray, d_min: float) -> float:
+    """The separation penalty, in numpy: mean over grid times and pairs of max(0, 1 - d^2/d_min^2)^2."""
+    q = pos.shape[1]
+    if q < 2:
+        return 0.0
+    I, J = np.triu_indices(q, 1)
+    d2 = np.sum((pos[:, I] - pos[:, J]) ** 2, axis=-1)
+    return float(np.mean(np.maximum(0.0, 1.0 - d2 / d_min**2) ** 2))
 
 
 def solve_ocp_continuation(
@@ -789,7 +827,7 @@ def solve_ocp_continuation(
         raise TypeError("pass initial_guess as its own keyword")
     guess = initial_guess
     runs: list[StartInfo] = []
-    build = solve = 0.0
+    build = solve = cpu = 0.0
     sol = None
     for i, stage in enumerate(stages):
         kwargs = {**common, **stage}
@@ -802,5 +840,6 @@ def solve_ocp_continuation(
         runs.extend(replace(s, label=f"stage-{i}:{s.label}") for s in sol.starts)
         build += sol.build_time
         solve += sol.solve_time
+        cpu += sol.solve_cpu_time
         guess = sol
-    return replace(sol, starts=tuple(runs), build_time=build, solve_time=solve)
+    return replace(sol, starts=tuple(runs), build_time=build, solve_time=solve, solve_cpu_time=cpu)

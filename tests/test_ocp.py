@@ -228,3 +228,58 @@ def test_controls_respect_bounds_and_metadata(small_circle):
     md = sol.controls.metadata
     assert md["task"] == small_circle.name and md["ensemble"] == "quadrature" and md["status"] == sol.status
     assert sol.n_variables == 2 * 20 + 3 * 6 * 20 and sol.n_constraints == 3 * 6 * 20 and sol.jac_nnz > 0
+
+
+def test_reported_overlap_matches_penalty_definition(small_circle):
+    """The post-hoc overlap (numpy) equals the in-graph penalty's value at the same point."""
+    kw = dict(ensemble="samples", n_robots=6, seed=0)
+    base = ocp.solve_ocp(small_circle, weights={"d_min": 0.6}, **kw)
+    tiny = ocp.solve_ocp(small_circle, weights={"d_min": 0.6, "separation": 1e-12}, initial_guess=base, **kw)
+    assert base.terms["separation"] > 0
+    assert tiny.terms["separation"] == pytest.approx(base.terms["separation"], rel=1e-4)
+
+
+def test_check_error_is_exact_resimulation(small_circle, small_solution):
+    m = ensemble_moments(small_circle.swarm, small_solution.controls, small_circle.order, n_nodes=12)
+    ref = rkhs_sq_error(m[-1], small_circle.target_moments(), small_circle.order)
+    assert small_solution.check_error == pytest.approx(ref, rel=1e-12)
+    assert small_solution.check_error == pytest.approx(small_solution.terms["final_error"], rel=1e-2, abs=1e-8)
+
+
+# ---------------------------------------------------------------------------- interop
+def test_swarm_iosystem_matches_exact_simulator():
+    control = pytest.importorskip("control")
+    from momentctl import interop
+    from momentctl.simulate import simulate
+
+    t = tasks.get("circle-to-circle")
+    robots = t.swarm.sample(3, np.random.default_rng(0))
+    sig = ControlSignal(np.linspace(0, 1, 11), np.linspace(-1, 2, 10), np.linspace(1, 0.5, 10))
+    ref = simulate(robots.states, robots.beta, sig)
+    dsys = interop.swarm_iosystem(robots, dt=0.1)
+    assert dsys.ninputs == 2 and dsys.nstates == 9 and dsys.isdtime()
+    resp = control.input_output_response(dsys, np.arange(11) * 0.1, np.vstack([np.r_[sig.u, 0], np.r_[sig.v, 0]]),
+                                         robots.states.ravel())
+    np.testing.assert_allclose(resp.states.T.reshape(11, 3, 3), ref, atol=1e-12)
+    csys = interop.swarm_iosystem(3, robots.beta)
+    x0 = robots.states.ravel()
+    dx = csys.updfcn(0.0, x0, np.array([0.7, 1.3]), {})
+    np.testing.assert_allclose(dx.reshape(3, 3)[:, 0], robots.beta * 1.3 * np.cos(robots.states[:, 2]))
+    np.testing.assert_allclose(dx.reshape(3, 3)[:, 2], robots.beta * 0.7)
+    with pytest.raises(ValueError):
+        interop.swarm_iosystem(2, [1.0, -1.0])
+
+
+def test_python_control_peer_runs_and_is_scored_exactly():
+    pytest.importorskip("control")
+    from momentctl import interop
+
+    t = tasks.get("circle-to-circle").with_(T=0.5, tau=0.1, order=2)
+    robots = t.swarm.sample(2, np.random.default_rng(1))
+    res = interop.solve_with_python_control(t, robots, maxiter=3)
+    assert res.controls.n_steps == t.n_steps
+    ours = ocp.solve_ocp(t, ensemble="samples", robots=robots)
+    ours_obj = interop.sample_objective(robots, ours.controls, t.target_moments(), t.order)
+    # Same objective definition: the IPOPT optimum scores what IPOPT predicted, up to transcription.
+    assert ours_obj == pytest.approx(ours.objective, rel=1e-6, abs=1e-10)
+    assert ours_obj <= res.objective + 1e-9
