@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
-from scipy import stats
 
 from ._validation import check_finite_array, check_positive, check_positive_int
 
@@ -113,6 +112,8 @@ class TruncatedNormal(ScalarLaw):
         check_positive(self.std, "std")
         if not (np.isfinite(self.low) and np.isfinite(self.high)) or self.high <= self.low:
             raise ValueError(f"TruncatedNormal needs finite low < high, got low={self.low}, high={self.high}")
+        from scipy import stats  # lazy: scipy.stats costs ~1 s at import
+
         object.__setattr__(self, "_dist", stats.truncnorm((self.low - self.loc) / self.std, (self.high - self.loc) / self.std, loc=self.loc, scale=self.std))
 
     def _sample(self, n, rng):
