@@ -1,0 +1,85 @@
+"""The momentctl command and the reproduce workflow."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from momentctl import tasks
+from momentctl.cli import main
+from momentctl.controls import ControlSignal
+from momentctl.workflows import ReproduceConfig, reproduce_task
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "momentctl.cli", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_tasks_lists_the_paper_tasks(capsys):
+    assert main(["tasks"]) == 0
+    out = capsys.readouterr().out
+    for name in tasks.names():
+        assert name in out
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["solve", "no-such-task", "--quick"], "unknown task 'no-such-task'"),
+        (["compare", "circle-to-circle", "--controllers", "bogus", "--quick"], "unknown controller 'bogus'"),
+        (["reproduce", "circle-to-circle", "not-a-task", "--quick"], "unknown task 'not-a-task'"),
+        (["compare", "circle-to-circle", "--controllers", "zero", "--n-eval", "1", "--quick"], "n_eval"),
+    ],
+)
+def test_bad_arguments_print_one_line_and_fail(args, needle, tmp_path):
+    r = run_cli(*args, "--out", str(tmp_path / "o"))
+    assert r.returncode == 2, r.stderr
+    lines = [l for l in r.stderr.strip().splitlines() if l.strip()]
+    assert len(lines) == 1, r.stderr  # one clear line, no traceback
+    assert needle in lines[0]
+    assert "Traceback" not in r.stderr
+
+
+def test_argparse_errors_exit_nonzero():
+    r = run_cli("solve")  # missing TASK
+    assert r.returncode != 0
+    assert "Traceback" not in r.stderr
+
+
+def test_compare_cli_writes_report_and_replayable_controls(tmp_path):
+    out = tmp_path / "cmp"
+    sig = ControlSignal.constant(0.0, 0.1, 10.0, 0.05)
+    sig.save(tmp_path / "east.json")
+    r = run_cli("compare", "circle-to-circle", "--controllers", "zero", str(tmp_path / "east.json"),
+                "--n-eval", "300", "--seeds", "3", "--quick", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    table = pd.read_csv(out / "results.csv", comment="#")
+    assert set(table["controller"]) == {"zero", "east"}
+    assert (out / "report.md").read_text().count("| zero |") == 1
+    replay = ControlSignal.load(out / "controls" / "east__nominal__seed3.json")
+    np.testing.assert_array_equal(replay.v, sig.v)
+
+
+def _tiny_config():
+    return ReproduceConfig(ppo_timesteps=640, seeds=(0,), n_eval=300, w2_n=100)
+
+
+def test_reproduce_is_deterministic(tmp_path):
+    # A short-horizon variant keeps the whole solve/train/compare pipeline to seconds.
+    task = tasks.get("circle-to-circle").with_(T=2.0, tau=0.1)
+    a = reproduce_task(task, tmp_path / "a", _tiny_config(), progress=False)
+    b = reproduce_task(task, tmp_path / "b", _tiny_config(), progress=False)
+    ta = pd.read_csv(a["csv"], comment="#").drop(columns=["compute_time"])
+    tb = pd.read_csv(b["csv"], comment="#").drop(columns=["compute_time"])
+    assert list(ta["controller"]) == ["zero", "centroid", "ocp-30", "ocp-inf", "ppo-cold", "ppo-warm"]
+    pd.testing.assert_frame_equal(ta, tb)
+    numeric = ta.select_dtypes("number").drop(columns=["w2_bound"])
+    assert np.isfinite(numeric.to_numpy()).all()
+    report = a["report"].read_text()
+    assert "Reachability bound" in report and "ppo-warm" in report
+    for ctrl in ta["controller"]:
+        assert (a["csv"].parent / "controls" / f"{ctrl}__nominal__seed0.json").exists()
