@@ -151,6 +151,7 @@ def swarm_mjcf(
     target_points=None,
     target_marker_radius: float = 0.03,
     camera_height: float = 30.0,
+    robot_contacts: bool = True,
 ) -> str:
     """MJCF text of ``n`` Burgers on a floor.
 
@@ -171,6 +172,9 @@ def swarm_mjcf(
     target_marker_radius : float, default 0.03
     camera_height : float, default 30.0
         Height of the top-down orthographic camera ``"top"`` (m); render code moves it.
+    robot_contacts : bool, default True
+        False makes robots pass through each other (they still roll on the floor), to separate
+        the effect of collisions from the rest of the physics.
 
     Returns
     -------
@@ -187,6 +191,9 @@ def swarm_mjcf(
         raise ValueError(f"states must have shape ({n}, 3) to match beta, got {states.shape}")
     timestep = check_positive(timestep, "timestep")
     rgba = _beta_rgba(beta)
+    # contype/conaffinity bits: bit 0 = floor contact, bit 1 = robot-robot contact
+    body_bits = 'contype="2" conaffinity="3"' if robot_contacts else 'contype="0" conaffinity="1"'
+    bump_bits = 'contype="2" conaffinity="2"' if robot_contacts else 'contype="0" conaffinity="0"'
     L, W, H = spec.base_size
     y_w = spec.wheel_separation / 2
 
@@ -205,7 +212,6 @@ def swarm_mjcf(
         f'    <material name="floor" texture="grid" texrepeat="{_f(floor_half_size)} {_f(floor_half_size)}"/>',
         '  </asset>',
         '  <default>',
-        # bits: contype/conaffinity bit 0 = floor contact, bit 1 = robot-robot contact
         f'    <joint damping="0" frictionloss="{_f(spec.joint_friction)}" armature="{_f(spec.motor_armature)}"/>',
         '  </default>',
         '  <worldbody>',
@@ -230,7 +236,7 @@ def swarm_mjcf(
             f'      <freejoint name="robot{i}_root"/>',
             f'      <geom name="robot{i}_base" type="box" size="{_f(L / 2)} {_f(W / 2)} {_f(H / 2)}" '
             f'pos="{_f(spec.base_offset)} 0 {_f(base_z)}" mass="{_f(spec.base_mass)}" rgba="{c}" '
-            f'contype="2" conaffinity="3" friction="{_f(spec.robot_friction)} 0.005 0.0001"/>',
+            f'{body_bits} friction="{_f(spec.robot_friction)} 0.005 0.0001"/>',
             # heading marker and the LDS lidar turret: drawn only
             f'      <geom type="box" size="0.012 0.05 0.003" pos="{_f(spec.base_offset + L / 2 - 0.015)} 0 '
             f'{_f(base_z + H / 2 + 0.003)}" rgba="0.1 0.1 0.1 1" contype="0" conaffinity="0" mass="0"/>',
@@ -248,7 +254,7 @@ def swarm_mjcf(
                 f'contype="0" conaffinity="1" condim="3" priority="1" solref="{_f(2 * timestep)} 1" friction="{_f(spec.wheel_friction)} 0.005 0.0001" '
                 'group="3"/>',
                 f'        <geom name="robot{i}_{side}_wheel" type="cylinder" size="{_f(r)} {_f(spec.wheel_width / 2)}" '
-                'zaxis="0 1 0" mass="0" contype="2" conaffinity="2" rgba="0.12 0.12 0.12 1"/>',
+                f'zaxis="0 1 0" mass="0" {bump_bits} rgba="0.12 0.12 0.12 1"/>',
                 '      </body>',
             ]
         out.append('    </body>')

@@ -160,6 +160,11 @@ class TurtleBotSwarm:
         Physics step (s).
     target_points : array_like, shape (m, 2), optional
         Paper-unit points drawn as floor markers (for renders).
+    robot_contacts : bool, default True
+        False: robots pass through each other ("ghost" robots), all other physics unchanged.
+    calibrate_tyres : bool, default True
+        Compensate the soft contact's resting penetration so the rolling radius is exactly
+        ``0.033 beta`` (see :meth:`_calibrate_tyres`); ``tyre_penetration`` holds the depth.
 
     Attributes
     ----------
@@ -167,7 +172,8 @@ class TurtleBotSwarm:
     """
 
     def __init__(self, robots: Robots, *, scale: Scale = DEFAULT_SCALE, spec: BurgerSpec = BURGER,
-                 timestep: float = 0.005, target_points=None):
+                 timestep: float = 0.005, target_points=None, robot_contacts: bool = True,
+                 calibrate_tyres: bool = True):
         mujoco = _mujoco()
         robots = _check_robots(robots)
         if not isinstance(scale, Scale):
@@ -181,7 +187,8 @@ class TurtleBotSwarm:
         hi = np.max(world[:, :2], axis=0) if tp is None else np.maximum(world[:, :2].max(0), tp.max(0))
         floor = float(max(20.0, 2 * np.max(np.abs(np.concatenate([lo, hi]))) + 5))
         self.xml = swarm_mjcf(robots.beta, world, spec=spec, timestep=timestep, floor_half_size=floor,
-                              target_points=tp)
+                              target_points=tp, robot_contacts=robot_contacts)
+        self.robot_contacts = bool(robot_contacts)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         m, n = self.model, self.n
@@ -199,7 +206,32 @@ class TurtleBotSwarm:
             body_robot[b] = i
             body_robot[np.flatnonzero(m.body_parentid == b)] = i
         self._geom_robot = body_robot[m.geom_bodyid]
+        self.tyre_penetration = self._calibrate_tyres() if calibrate_tyres else 0.0
         mujoco.mj_forward(m, self.data)
+
+    def _calibrate_tyres(self) -> float:
+        """Enlarge the tyre spheres by their resting contact penetration; returns it (m).
+
+        MuJoCo's contacts are soft: a loaded tyre sinks ~0.1 mm (5 ms step) to ~0.3 mm (10 ms)
+        into the floor, which would make the rolling radius, hence every distance, 0.3-1 %
+        short of ``0.033 beta``. Settling the robots once at rest and growing the tyres by the
+        measured depth restores the nominal rolling radius.
+        """
+        mujoco = _mujoco()
+        m, d = self.model, self.data
+        tyres = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"robot{i}_{side}_tyre")
+                          for i in range(self.n) for side in ("left", "right")])
+        mujoco.mj_step(m, d, nstep=max(1, int(round(0.3 / m.opt.timestep))))
+        g = np.asarray(d.contact.geom[: d.ncon])
+        dist = np.asarray(d.contact.dist[: d.ncon])
+        on = np.isin(g, tyres).any(axis=1)
+        depth = float(max(0.0, -np.median(dist[on]))) if on.any() else 0.0
+        m.geom_size[tyres, 0] += depth
+        m.geom_rbound[tyres] += depth
+        # start with the tyres touching: lift every robot by the same amount
+        m.qpos0[self._qadr + 2] += depth
+        mujoco.mj_resetData(m, d)
+        return depth
 
     @property
     def n(self) -> int:
@@ -426,6 +458,7 @@ def replay(
     saturate: bool = True,
     max_timestep: float = 0.005,
     target_points=None,
+    robot_contacts: bool = True,
     progress: bool = False,
 ) -> Sim3DResult:
     """Replay a broadcast :class:`ControlSignal` open loop on physical Burgers.
@@ -445,6 +478,8 @@ def replay(
         Largest physics step (s); the step used divides the control interval.
     target_points : array_like (m, 2), optional
         Paper-unit target samples drawn as floor markers.
+    robot_contacts : bool, default True
+        False: robots pass through each other (isolates the effect of collisions).
     progress : bool, default False
         tqdm bar.
 
@@ -459,9 +494,11 @@ def replay(
         for l, (u, v) in enumerate(zip(*scale.to_robot(signal.u, signal.v))):
             robot_command(u, v, spec, saturate=False, where=f"step {l} (t={signal.times[l]:.4g})")
     h, k = _substeps(signal.times, scale, check_positive(max_timestep, "max_timestep"))
-    sim = TurtleBotSwarm(robots, scale=scale, spec=spec, timestep=h, target_points=target_points)
+    sim = TurtleBotSwarm(robots, scale=scale, spec=spec, timestep=h, target_points=target_points,
+                         robot_contacts=robot_contacts)
     return _run(sim, signal.times, lambda l, t, s: (signal.u[l], signal.v[l]), saturate=saturate, substeps=k,
-                progress=progress, metadata={**signal.metadata, "mode": "open-loop replay"})
+                progress=progress, metadata={**signal.metadata, "mode": "open-loop replay",
+                                             "robot_contacts": bool(robot_contacts)})
 
 
 def run_policy(
@@ -477,6 +514,7 @@ def run_policy(
     saturate: bool = True,
     max_timestep: float = 0.005,
     target_points=None,
+    robot_contacts: bool = True,
     progress: bool = False,
 ) -> Sim3DResult:
     """Run a closed-loop :class:`~momentctl.controllers.Policy` that observes robots in the physics.
@@ -496,7 +534,7 @@ def run_policy(
     n_tracked : int, default 30
     measurement_noise : float, default 0
         Std of Gaussian noise on observed positions (paper units).
-    scale, spec, saturate, max_timestep, target_points, progress
+    scale, spec, saturate, max_timestep, target_points, robot_contacts, progress
         As in :func:`replay`.
 
     Returns
@@ -516,7 +554,8 @@ def run_policy(
     tracked = np.sort(rng.choice(n, min(check_positive_int(n_tracked, "n_tracked"), n), replace=False))
     times = task.times
     h, k = _substeps(times, scale, check_positive(max_timestep, "max_timestep"))
-    sim = TurtleBotSwarm(robots, scale=scale, spec=spec, timestep=h, target_points=target_points)
+    sim = TurtleBotSwarm(robots, scale=scale, spec=spec, timestep=h, target_points=target_points,
+                         robot_contacts=robot_contacts)
     policy.reset(task, rng)
 
     def decide(l, t, states):
@@ -530,7 +569,8 @@ def run_policy(
         return float(np.clip(u, -task.u_max, task.u_max)), float(np.clip(v, -task.v_max, task.v_max))
 
     res = _run(sim, times, decide, saturate=saturate, substeps=k, progress=progress,
-               metadata={"mode": "closed loop", "policy": type(policy).__name__, "task": task.name})
+               metadata={"mode": "closed loop", "policy": type(policy).__name__, "task": task.name,
+                         "robot_contacts": bool(robot_contacts)})
     return Sim3DResult(res.trajectory, res.requested, res.applied, res.saturated, res.robots, res.scale, tracked,
                        res.contact_onsets, res.tipped, res.wall_time, res.physics_steps)
 
