@@ -93,6 +93,10 @@ def test_robots_driven_into_each_other_collide():
     assert res.trajectory[-1, 0, 0] < res.trajectory[-1, 1, 0]
     assert res.contact_onsets >= 1
     assert not res.tipped.any()
+    # the same run with robot-robot contacts disabled follows the kinematic model through the other robot
+    ghost = replay(r, sig, scale=sc, robot_contacts=False)
+    assert ghost.contact_onsets == 0
+    np.testing.assert_allclose(ghost.trajectory[-1, :, :2], kin[-1, :, :2], atol=0.01)
 
 
 def test_robots_apart_do_not_touch():
@@ -227,6 +231,25 @@ def test_topdown_render_shows_robots_where_they_are():
     assert xs.size > 0
     # robot at the image centre (its body sits a little behind the axle, i.e. to the left)
     assert abs(xs.mean() - 100) < 6 and abs(ys.mean() - 100) < 4
+
+
+def test_cli_replays_a_control_signal_file(tmp_path):
+    import argparse
+
+    from momentctl.sim3d.cli import add_subparser
+
+    sig = ControlSignal.constant(0.0, 0.5, T=10.0, tau=0.05)
+    sig.save(tmp_path / "sig.json")
+    parser = argparse.ArgumentParser()
+    add_subparser(parser.add_subparsers(dest="cmd"))
+    args = parser.parse_args(["sim3d", "circle-to-circle", "--controller", str(tmp_path / "sig.json"), "--robots", "2",
+                              "--out", str(tmp_path / "out"), "--no-progress", "--seed", "3"])
+    assert args.func(args) == 0
+    back = Sim3DResult.load(tmp_path / "out" / "run.json")
+    r = place_robots(tasks.get("circle-to-circle").swarm, 2, np.random.default_rng(3))
+    np.testing.assert_allclose(back.robots.beta, r.beta)  # the seed fixes the robots
+    kin = simulate(r.states, r.beta, sig)
+    np.testing.assert_allclose(back.trajectory[-1, :, :2], kin[-1, :, :2], atol=0.01)
 
 
 def test_cli_zero_controller(tmp_path):

@@ -40,6 +40,11 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--placement", choices=("auto", "stratified", "sample"), default="auto",
                    help="initial placement (see momentctl.sim3d.place_robots) [default: auto]")
     p.add_argument("--n-tracked", type=int, default=30, help="robots a closed-loop policy observes [default: 30]")
+    p.add_argument("--open-loop", action="store_true",
+                   help="PPO model: replay the open-loop signal it produces on a kinematic tracked set (as the paper "
+                        "replays learned inputs) instead of running it closed loop on the physics")
+    p.add_argument("--no-contacts", action="store_true",
+                   help="robots pass through each other (isolates collisions from the rest of the physics)")
     p.add_argument("--video", action="store_true", help="also write an animated GIF (a few seconds of rendering)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -92,11 +97,17 @@ def run(args: argparse.Namespace) -> int:
     robots = place_robots(task.swarm, args.robots, rng, scale=scale, method=args.placement)
     ctrl = load_controller(args.controller, task, args.seed)
     progress = not args.no_progress
+    if args.open_loop and not isinstance(ctrl, ControlSignal):
+        if not hasattr(ctrl, "to_control_signal"):
+            raise SystemExit(f"--open-loop: {type(ctrl).__name__} cannot produce an open-loop signal")
+        ctrl = ctrl.to_control_signal(task, np.random.default_rng(args.seed + 2))
+    contacts = not args.no_contacts
     if isinstance(ctrl, ControlSignal):
-        result = replay(robots, ctrl, scale=scale, saturate=not args.no_saturate, progress=progress)
+        result = replay(robots, ctrl, scale=scale, saturate=not args.no_saturate, robot_contacts=contacts,
+                        progress=progress)
     else:
         result = run_policy(task, robots, ctrl, rng, n_tracked=args.n_tracked, scale=scale,
-                            saturate=not args.no_saturate, progress=progress)
+                            saturate=not args.no_saturate, robot_contacts=contacts, progress=progress)
     dev = compare_kinematic(result, task, np.random.default_rng(args.seed + 1))
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -113,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
     save_snapshot(fig, out / "figure.png")
     if backend == "mujoco":
         cloud = task.target.sample(400, np.random.default_rng(12345))
-        sim = TurtleBotSwarm(robots, scale=scale, target_points=cloud)
+        sim = TurtleBotSwarm(robots, scale=scale, target_points=cloud, calibrate_tyres=False)
         ext = view_extent(result.trajectory[..., :2], cloud)
         save_render(sim, result.trajectory[0], ext, out / "initial.png")
         save_render(sim, result.trajectory[-1], ext, out / "final.png")

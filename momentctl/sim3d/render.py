@@ -159,7 +159,7 @@ def snapshot_figure(result: Sim3DResult, task=None, *, kinematic=None, title: st
     if backend not in ("auto", "mujoco", "matplotlib"):
         raise ValueError(f"backend must be 'auto', 'mujoco' or 'matplotlib', got {backend!r}")
     if sim is None:
-        sim = TurtleBotSwarm(result.robots, scale=result.scale)
+        sim = TurtleBotSwarm(result.robots, scale=result.scale, calibrate_tyres=False)
     traj = result.trajectory
     sets = [traj[..., :2]] + ([_target_cloud(task, 400)] if task is not None else [])
     if kinematic is not None:
@@ -226,7 +226,7 @@ def save_gif(result: Sim3DResult, path, task=None, *, every: int = 4, width: int
     from PIL import Image
 
     if sim is None:
-        sim = TurtleBotSwarm(result.robots, scale=result.scale,
+        sim = TurtleBotSwarm(result.robots, scale=result.scale, calibrate_tyres=False,
                              target_points=None if task is None else _target_cloud(task, 300))
     traj = result.trajectory
     sets = [traj[..., :2]] + ([_target_cloud(task, 400)] if task is not None else [])
