@@ -77,7 +77,8 @@ def _w2_equal(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sqrt(max(ot.emd2(w, w, M, numItermax=10_000_000), 0.0)))
 
 
-def wasserstein2(points, target: Pattern | np.ndarray, rng: np.random.Generator, n: int = 2000) -> W2Result:
+def wasserstein2(points, target: Pattern | np.ndarray, rng: np.random.Generator, n: int = 2000,
+                 floor: float | None = None) -> W2Result:
     """Exact W2 between robot positions and a target, with its sampling floor.
 
     Parameters
@@ -89,6 +90,10 @@ def wasserstein2(points, target: Pattern | np.ndarray, rng: np.random.Generator,
     rng : numpy.random.Generator
     n : int, default 2000
         Subsample size (cost grows like n^3; 2000 takes about a second).
+    floor : float, optional
+        A floor already computed for this target and ``n`` (it depends on neither the points
+        nor the controller): reused instead of solving a second transport problem, which halves
+        the cost when many controllers are scored against one target.
 
     Returns
     -------
@@ -107,8 +112,13 @@ def wasserstein2(points, target: Pattern | np.ndarray, rng: np.random.Generator,
         cloud = check_finite_array(target, "target", shape_tail=(2,), ndim=2)
         return cloud[rng.choice(cloud.shape[0], n, replace=cloud.shape[0] < n)]
 
-    t1, t2 = draw(), draw()
-    return W2Result(_w2_equal(pts, t1), _w2_equal(t1, t2), n)
+    t1 = draw()
+    value = _w2_equal(pts, t1)
+    if floor is None:
+        floor = _w2_equal(t1, draw())
+    elif not (np.isfinite(floor) and floor >= 0):
+        raise ValueError(f"floor must be a finite number >= 0, got {floor}")
+    return W2Result(value, float(floor), n)
 
 
 def control_effort(controls: ControlSignal) -> float:

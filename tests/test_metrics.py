@@ -126,3 +126,14 @@ def test_collisions_match_brute_force(rng):
         res = count_collisions(traj, d_min=d_min)
         assert res.count == _brute_force_onsets(traj, d_min), d_min
     assert _brute_force_onsets(traj, 0.1) > 0  # the random walk does produce contacts
+
+
+def test_w2_reused_floor_gives_identical_results():
+    from momentctl.patterns import Disk
+
+    pts = Disk((0.3, 0.0), 1.0).sample(800, np.random.default_rng(5))
+    full = wasserstein2(pts, Disk(), np.random.default_rng(9), n=300)
+    reused = wasserstein2(pts, Disk(), np.random.default_rng(9), n=300, floor=full.floor)
+    assert reused == full
+    with pytest.raises(ValueError, match="floor"):
+        wasserstein2(pts, Disk(), np.random.default_rng(9), n=300, floor=float("nan"))

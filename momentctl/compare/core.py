@@ -455,6 +455,7 @@ def compare(
     order = task.order
     mF, mF_hi = task.target_moments(), task.target_moments(high_order)
     rows, rollouts = [], {}
+    floors: dict[int, float] = {}
     total = len(seeds) * len(ctrls) * len(scen)
     bar = tqdm(total=total, desc=f"compare {task.name}", disable=not progress, leave=False)
     for seed in seeds:
@@ -485,7 +486,10 @@ def compare(
                 traj = res.trajectory
                 fin = traj[-1, :, :2]
                 m1, m1_hi = sample_moments(fin, order), sample_moments(fin, high_order)
-                w2 = wasserstein2(fin, task.target, np.random.default_rng([seed, 2]), n=w2_n)
+                # The floor depends only on the target, w2_n and this seed's stream, not on the
+                # controller: solve it once per seed (identical numbers, half the transport cost).
+                w2 = wasserstein2(fin, task.target, np.random.default_rng([seed, 2]), n=w2_n, floor=floors.get(seed))
+                floors.setdefault(seed, w2.floor)
                 coll = count_collisions(traj[:, :collision_robots], d_min)
                 rows.append({
                     "controller": c.name,
