@@ -97,3 +97,32 @@ def run_metadata(seed: int | None = None, argv: list[str] | None = None) -> dict
         "command": " ".join(sys.argv if argv is None else argv),
         "time_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
     }
+
+
+@contextmanager
+def quiet_c_stdout() -> Iterator[None]:
+    """Silence writes to file descriptor 1 by C libraries (HiGHS prints a banner no option stops).
+
+    Python-level ``sys.stdout`` is flushed first; if descriptor 1 cannot be duplicated (an
+    unusual embedding) the block runs unsilenced.
+    """
+    import sys
+
+    try:
+        sys.stdout.flush()
+        saved = os.dup(1)
+    except (OSError, ValueError, AttributeError):
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        try:
+            sys.stdout.flush()
+        except (OSError, ValueError):
+            pass
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)

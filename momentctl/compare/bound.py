@@ -620,8 +620,11 @@ def reachability_bound(
     cons = [M_l @ x - Cconv @ w == 0, M_j @ x == qF.weights]
     prob = cp.Problem(cp.Minimize(c_hinge @ x), cons)
     t0 = time.perf_counter()
+    from .._io import quiet_c_stdout
+
     try:
-        prob.solve(solver=solver)
+        with quiet_c_stdout():
+            prob.solve(solver=solver)
     except cp.error.SolverError as exc:
         raise RuntimeError(f"reachability LP failed in {solver}: {exc}") from exc
     dt = time.perf_counter() - t0
