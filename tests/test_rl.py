@@ -126,6 +126,20 @@ def test_truncation_at_horizon():
         env.step(np.zeros(2, dtype=np.float32))
 
 
+def test_population_reward_and_terminal_weight():
+    task = _short(T=0.5)
+    env = MomentLatentEnv(task, n_tracked=5, n_population=60, reward_on="population", terminal_weight=4.0, reward_scale=1.0)
+    env.reset(seed=2)
+    tf = task.target_moments()
+    for step in range(task.n_steps):
+        _, r, _, trunc, info = env.step(np.array([0.4, 0.6], dtype=np.float32))
+        pop = rkhs_error(env.states[:, :2], tf, task.order)
+        assert info["population_rkhs_error"] == pytest.approx(pop)
+        assert r == pytest.approx(-(5.0 if trunc else 1.0) * pop)
+    with pytest.raises(ValueError, match="n_population"):
+        MomentLatentEnv(task, reward_on="population")
+
+
 def test_population_tracks_first_robots():
     env = MomentLatentEnv("circle-to-circle", n_tracked=5, n_population=50)
     env.reset(seed=0)
@@ -142,8 +156,9 @@ def test_vec_env_matches_single_envs_step_for_step():
 
     task = _short("cluster-to-two-clusters", T=0.5)  # 10 steps per episode
     n_envs, seed = 3, 11
-    venv = MomentLatentVecEnv(task, n_envs=n_envs, seed=seed, n_tracked=9, collision_penalty=0.1)
-    envs = [MomentLatentEnv(task, n_tracked=9, collision_penalty=0.1) for _ in range(n_envs)]
+    kw = dict(n_tracked=9, collision_penalty=0.1, n_population=40, reward_on="population", terminal_weight=3.0)
+    venv = MomentLatentVecEnv(task, n_envs=n_envs, seed=seed, **kw)
+    envs = [MomentLatentEnv(task, **kw) for _ in range(n_envs)]
     vobs = venv.reset()
     sobs = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)])
     np.testing.assert_array_equal(vobs, sobs)

@@ -31,7 +31,12 @@ Reward
     ``r = -reward_scale * (||m_hat(t_{l+1}) - m_F||_H^2 - p sum_{|r|=2} m_hat_r(t_{l+1})^2)``
     with the RKHS error of :func:`momentctl.moments.rkhs_sq_error` at ``order`` and the
     Remark-1 collision term (raw second moments, as in the paper; ``p = collision_penalty``,
-    default 0). ``reward_scale="initial"`` (default) is ``1 / ||m0 - m_F||_H^2`` with the
+    default 0). ``m_hat`` is the tracked robots' sample moments (the paper's reward); with
+    ``reward_on="population"`` it is the whole simulated population's (``n_population``
+    robots, of which the agent still observes only ``n_tracked``): the reward then no longer
+    pays the policy for fitting the particular 30 robots it sees, only the swarm.
+    ``terminal_weight = w`` (default 0, the paper's running cost) adds ``w`` times the last
+    step's cost to the last step's reward, for a final-pattern objective like the OCP's. ``reward_scale="initial"`` (default) is ``1 / ||m0 - m_F||_H^2`` with the
     exact initial moments, so a step at the start costs about 1 and a perfect match 0, on
     every task alike.
 """
@@ -51,7 +56,9 @@ from ..moments import multi_indices, rkhs_sq_error, sample_moments
 from ..simulate import unicycle_step
 from ..tasks import Task, get as get_task
 
-__all__ = ["MomentLatentEnv", "ObservationScaling", "resolve_task", "resolve_reward_scale"]
+REWARD_ON = ("tracked", "population")
+
+__all__ = ["MomentLatentEnv", "REWARD_ON", "ObservationScaling", "resolve_task", "resolve_reward_scale"]
 
 
 def resolve_task(task: Task | str) -> Task:
@@ -177,6 +184,11 @@ class MomentLatentEnv(gym.Env):
         Multiplier of the cost; ``"initial"`` is ``1 / ||m0 - m_F||_H^2``.
     collision_penalty : float, default 0.0
         Remark-1 coefficient ``p`` of ``sum_{|r|=2} m_r^2``.
+    reward_on : {"tracked", "population"}, default "tracked"
+        Whose moments the reward scores (see the module docstring); ``"population"`` needs
+        ``n_population``.
+    terminal_weight : float, default 0.0
+        Extra weight of the final step's cost (see the module docstring).
     obs_clip : float, default 10.0
         Bound of the scaled moment features.
     render_mode : None
@@ -199,6 +211,8 @@ class MomentLatentEnv(gym.Env):
         reward_scale: float | str = "initial",
         collision_penalty: float = 0.0,
         obs_clip: float = 10.0,
+        reward_on: str = "tracked",
+        terminal_weight: float = 0.0,
         render_mode: str | None = None,
     ):
         super().__init__()
@@ -212,6 +226,15 @@ class MomentLatentEnv(gym.Env):
             if n_population < self.n_tracked:
                 raise ValueError(f"n_population must be >= n_tracked={self.n_tracked}, got {n_population}")
         self.n_population = n_population
+        if reward_on not in REWARD_ON:
+            raise ValueError(f"reward_on must be one of {REWARD_ON}, got {reward_on!r}")
+        if reward_on == "population" and n_population is None:
+            raise ValueError("reward_on='population' needs n_population (the unobserved robots to score)")
+        self.reward_on = reward_on
+        tw = terminal_weight
+        if isinstance(tw, bool) or not isinstance(tw, numbers.Real) or not np.isfinite(tw) or tw < 0:
+            raise ValueError(f"terminal_weight must be a finite number >= 0, got {tw!r}")
+        self.terminal_weight = float(tw)
         self.scaling = ObservationScaling.for_task(self.task, order, obs_clip)
         self.order = self.scaling.order
         self.target_moments = self.task.target_moments(self.order)
@@ -261,11 +284,13 @@ class MomentLatentEnv(gym.Env):
         self.states = unicycle_step(self.states, self.beta, u, v, self.task.tau)
         self.step_index += 1
         m = sample_moments(self.tracked_positions, self.order)
-        reward = float(step_reward(m, self.target_moments, self.order, self.reward_scale, self.collision_penalty))
+        m_pop = sample_moments(self.states[:, :2], self.order) if self.n_population is not None else m
+        m_rew = m_pop if self.reward_on == "population" else m
+        truncated = self.step_index >= self.task.n_steps
+        weight = 1.0 + self.terminal_weight if truncated else 1.0
+        reward = weight * float(step_reward(m_rew, self.target_moments, self.order, self.reward_scale, self.collision_penalty))
         obs = self.scaling.observe_moments(m, self.step_index)
         info = {"rkhs_error": float(rkhs_sq_error(m, self.target_moments, self.order)), "u": u, "v": v}
-        if self.n_population is not None and self.n_population > self.n_tracked:
-            info["population_rkhs_error"] = float(rkhs_sq_error(sample_moments(self.states[:, :2], self.order),
-                                                                self.target_moments, self.order))
-        truncated = self.step_index >= self.task.n_steps
+        if self.n_population is not None:
+            info["population_rkhs_error"] = float(rkhs_sq_error(m_pop, self.target_moments, self.order))
         return obs, reward, False, truncated, info

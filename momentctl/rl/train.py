@@ -98,42 +98,67 @@ def _ppo_class():
     return MomentPPO
 
 
-def evaluate_policy_batch(controller: PPOController, n_sets: int = 32, seed: int = 10_000, **env_kwargs) -> dict:
+def evaluate_policy_batch(controller: PPOController, n_sets: int = 32, seed: int = 10_000, *,
+                          n_population: int | None = None, **env_kwargs) -> dict:
     """Deterministic episodes of ``controller`` on ``n_sets`` tracked sets in one batched pass.
+
+    Parameters
+    ----------
+    controller : PPOController
+    n_sets : int, default 32
+        Episodes (environment ``i`` seeded ``seed + i``).
+    seed : int, default 10_000
+    n_population : int, optional
+        Simulate this many robots per episode, of which the controller sees ``n_tracked``;
+        the population's final error is then reported too.
+    **env_kwargs
+        Other :class:`~momentctl.rl.env.MomentLatentEnv` options (reward definition).
 
     Returns
     -------
     dict
-        ``return`` (mean episode return), ``returns`` (per set), ``final_ratio`` (mean over sets of the tracked
-        robots' final ``||m_hat(T) - m_F||^2 / ||m0 - m_F||^2`` with exact ``m0``) and
-        ``final_ratio_median``.
+        ``mean_return``, ``returns`` (per set), ``final_ratio`` (mean over sets of the tracked
+        robots' ``||m_hat(T) - m_F||^2 / ||m0 - m_F||^2``, exact ``m0``), ``final_ratio_median``
+        and, with a population, ``population_final_ratio`` (mean over sets).
     """
+    from ..moments import rkhs_sq_error
     from .vec_env import MomentLatentVecEnv
 
-    env = MomentLatentVecEnv(controller.task, n_envs=n_sets, seed=seed, n_tracked=controller.n_tracked, **env_kwargs)
+    env = MomentLatentVecEnv(controller.task, n_envs=n_sets, seed=seed, n_tracked=controller.n_tracked,
+                             n_population=n_population, **env_kwargs)
     obs = env.reset()
     ret = np.zeros(n_sets)
-    infos = None
+    t = env.template
     for _ in range(controller.task.n_steps):
         obs, r, _, infos = env.step(controller.normalized_actions(obs, deterministic=True))
         ret += r
-    t = env.template
-    e0 = 1.0 / t.reward_scale if t.reward_scale else 1.0
+    e0 = float(rkhs_sq_error(controller.task.initial_moments(t.order), t.target_moments, t.order))
     final = np.array([i["rkhs_error"] for i in infos]) / e0
-    return {"return": float(ret.mean()), "returns": ret.tolist(), "final_ratio": float(final.mean()), "final_ratio_median": float(np.median(final))}
+    out = {"mean_return": float(ret.mean()), "returns": ret.tolist(), "final_ratio": float(final.mean()),
+           "final_ratio_median": float(np.median(final))}
+    if n_population is not None:
+        out["population_final_ratio"] = float(np.mean([i["population_rkhs_error"] for i in infos]) / e0)
+    return out
 
 
 def _callbacks():
     from stable_baselines3.common.callbacks import BaseCallback
 
     class History(BaseCallback):
-        """Learning curve: training returns per rollout, deterministic evaluations every ``eval_freq`` rollouts."""
+        """Learning curve: training returns per rollout, deterministic evaluations every ``eval_freq`` rollouts.
+
+        Each evaluation runs ``eval_sets`` fixed tracked sets inside populations of
+        ``eval_population`` robots; with ``select_best`` the policy parameters of the evaluation
+        with the lowest population final error are kept (and restored at the end).
+        """
 
         def __init__(self, controller: PPOController, eval_freq: int, eval_sets: int, eval_seed: int, env_kwargs: dict,
-                     history: dict):
+                     history: dict, eval_population: int, select_best: bool):
             super().__init__()
             self.controller, self.eval_freq, self.eval_sets, self.eval_seed = controller, eval_freq, eval_sets, eval_seed
-            self.env_kwargs = env_kwargs
+            self.env_kwargs = {k: v for k, v in env_kwargs.items() if k != "n_population"}
+            self.eval_population = max(eval_population, env_kwargs.get("n_population") or 0, controller.n_tracked)
+            self.select_best = select_best
             self.h = history
             self.h.setdefault("rollouts", [])
             self.h.setdefault("evals", [])
@@ -142,9 +167,17 @@ def _callbacks():
 
         def _eval(self):
             if self.eval_freq > 0:
-                res = evaluate_policy_batch(self.controller, self.eval_sets, self.eval_seed, **self.env_kwargs)
+                res = evaluate_policy_batch(self.controller, self.eval_sets, self.eval_seed,
+                                            n_population=self.eval_population, **self.env_kwargs)
                 res.pop("returns")
                 self.h["evals"].append({"timesteps": int(self.num_timesteps), **res})
+                score = res["population_final_ratio"]
+                best = getattr(self.controller, "_best", None)
+                if self.select_best and (best is None or score < best[0]):
+                    import copy
+
+                    # Kept on the controller so checkpoints carry it (resume selects the same policy).
+                    self.controller._best = (score, int(self.num_timesteps), copy.deepcopy(self.controller.policy.state_dict()))
 
         def _on_training_start(self):
             if not self.h["evals"]:
@@ -160,7 +193,7 @@ def _callbacks():
         def _on_rollout_end(self):
             self._n_rollouts += 1
             if self._returns:
-                self.h["rollouts"].append({"timesteps": int(self.num_timesteps), "return": float(np.mean(self._returns))})
+                self.h["rollouts"].append({"timesteps": int(self.num_timesteps), "mean_return": float(np.mean(self._returns))})
             self._returns = []
 
         def _on_rollout_start(self):
@@ -172,6 +205,10 @@ def _callbacks():
         def _on_training_end(self):
             if self.eval_freq > 0 and (not self.h["evals"] or self.h["evals"][-1]["timesteps"] != self.num_timesteps):
                 self._eval()
+            best = getattr(self.controller, "_best", None)
+            if self.select_best and best is not None:
+                self.controller.policy.load_state_dict(best[2])
+                self.h["selected"] = {"timesteps": best[1], "population_final_ratio": best[0]}
 
     class Checkpoint(BaseCallback):
         """Save a resumable checkpoint between rollouts every ``freq`` timesteps."""
@@ -215,6 +252,11 @@ def save_checkpoint(controller: PPOController, path: Path, config: dict) -> Path
     controller.save_to(buf)
     with zipfile.ZipFile(buf, "a", compression=zipfile.ZIP_DEFLATED) as zf:
         zf.writestr("train_state.json", json.dumps(state))
+        best = getattr(controller, "_best", None)
+        if best is not None:
+            pt = io.BytesIO()
+            th.save({"score": best[0], "timesteps": best[1], "state_dict": best[2]}, pt)
+            zf.writestr("best_policy.pt", pt.getvalue())
         if getattr(model, "bc_obs", None) is not None:
             # The cloning data include DAgger rounds of the cloned policy, which a resume cannot re-create.
             npz = io.BytesIO()
@@ -285,7 +327,9 @@ def train_ppo(
     bc_dagger: int = 2,
     bc_action_noise: float = 0.1,
     eval_freq: int = 4,
-    eval_sets: int = 32,
+    eval_sets: int = 16,
+    eval_population: int = 1000,
+    select_best: bool = True,
     verbose: int = 0,
     **ppo_kwargs: Any,
 ) -> PPOController:
@@ -321,7 +365,7 @@ def train_ppo(
         Robots tracked per episode (paper: 30).
     env_kwargs : dict, optional
         Further :class:`~momentctl.rl.env.MomentLatentEnv` options (``order``,
-        ``reward_scale``, ``collision_penalty``, ``n_population``, ``obs_clip``).
+        ``reward_scale``, ``collision_penalty``, ``n_population``, ``reward_on``, ``obs_clip``).
     learning_rate : float or schedule, optional
         Adam step size; default ``DEFAULTS["learning_rate"]`` (1e-4) cold and
         ``DEFAULTS["warm_learning_rate"]`` (3e-5) after a warm start.
@@ -356,7 +400,16 @@ def train_ppo(
     eval_freq : int, default 4
         Deterministic evaluation on ``eval_sets`` fixed tracked sets every this many rollouts
         (0: never); stored in ``controller.history["evals"]``.
-    eval_sets : int, default 32
+    eval_sets : int, default 16
+        Fixed tracked sets of each evaluation.
+    eval_population : int, default 1000
+        Robots simulated per evaluation episode (the controller sees ``n_tracked`` of them).
+    select_best : bool, default True
+        Return the policy of the evaluation with the lowest POPULATION final error
+        ``||m(T) - m_F||^2 / ||m0 - m_F||^2`` (the warm start's own evaluation at step 0
+        included), not necessarily the last one: PPO's updates near a good policy are mostly
+        noise, and this makes "never worse than where it started, on the evaluation sets" hold
+        by construction. Needs ``eval_freq > 0``.
     verbose : int, default 0
     **ppo_kwargs
         Passed to ``stable_baselines3.PPO`` (e.g. ``ent_coef``, ``vf_coef``, ``max_grad_norm``,
@@ -451,13 +504,17 @@ def train_ppo(
         model._last_episode_starts = np.ones(n_envs, dtype=bool)
         model.num_timesteps = int(resume_state["num_timesteps"])
         th.set_rng_state(th.tensor(resume_state["torch_rng"], dtype=th.uint8))
+        with zipfile.ZipFile(resume) as zf:
+            if "best_policy.pt" in zf.namelist():
+                b = th.load(io.BytesIO(zf.read("best_policy.pt")), weights_only=True)
+                ctrl._best = (float(b["score"]), int(b["timesteps"]), b["state_dict"])
         _set_np_global_state(resume_state["numpy_global_rng"])
         if resume_state.get("bc_rng") is not None and getattr(model, "bc_rng", None) is not None:
             model.bc_rng.bit_generator.state = resume_state["bc_rng"]
 
     History, Checkpoint = _callbacks()
     eval_seed = seed + 2_000_000
-    cbs = [History(ctrl, eval_freq, eval_sets, eval_seed, env_kwargs, history)]
+    cbs = [History(ctrl, eval_freq, eval_sets, eval_seed, env_kwargs, history, eval_population, select_best)]
     if checkpoint_freq is not None:
         cbs.append(Checkpoint(ctrl, log_dir / "checkpoints", checkpoint_freq, config))
     if callback is not None:

@@ -43,7 +43,7 @@ class MomentLatentVecEnv(VecEnv):
         :meth:`VecEnv.seed`); without a seed, fresh OS entropy.
     **env_kwargs
         ``n_tracked``, ``order``, ``n_population``, ``reward_scale``, ``collision_penalty``,
-        ``obs_clip`` as for :class:`~momentctl.rl.env.MomentLatentEnv`.
+        ``obs_clip``, ``reward_on``, ``terminal_weight`` as for :class:`~momentctl.rl.env.MomentLatentEnv`.
     """
 
     def __init__(self, task: Task | str = "circle-to-circle", n_envs: int = 16, seed: int | None = None, **env_kwargs: Any):
@@ -110,12 +110,18 @@ class MomentLatentVecEnv(VecEnv):
         self.states = unicycle_step(self.states, self.beta, u[:, None], v[:, None], self.task.tau)
         self.step_index += 1
         m = sample_moments(self.states[:, : self.n_tracked, :2], self.order)
-        rewards = step_reward(m, t.target_moments, self.order, t.reward_scale, t.collision_penalty).astype(np.float32)
+        m_pop = sample_moments(self.states[..., :2], self.order) if t.n_population is not None else m
+        m_rew = m_pop if t.reward_on == "population" else m
+        done = self.step_index >= self.task.n_steps
+        weight = 1.0 + t.terminal_weight if done else 1.0
+        rewards = (weight * step_reward(m_rew, t.target_moments, self.order, t.reward_scale, t.collision_penalty)).astype(np.float32)
         obs = self.scaling.observe_moments(m, self.step_index)
         self._returns += rewards
         errors = rkhs_sq_error(m, t.target_moments, self.order)
         infos: list[dict] = [{"rkhs_error": float(e), "u": float(a), "v": float(b)} for e, a, b in zip(errors, u, v)]
-        done = self.step_index >= self.task.n_steps
+        if t.n_population is not None:
+            for info, e in zip(infos, rkhs_sq_error(m_pop, t.target_moments, self.order)):
+                info["population_rkhs_error"] = float(e)
         dones = np.full(self.num_envs, done)
         if done:
             for i in range(self.num_envs):
