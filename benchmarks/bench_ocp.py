@@ -42,7 +42,7 @@ from tqdm import tqdm  # noqa: E402
 from momentctl import interop, metrics, ocp, tasks  # noqa: E402
 from momentctl._io import atomic_open, run_metadata  # noqa: E402
 from momentctl.moments import sample_moments  # noqa: E402
-from momentctl.simulate import simulate_robots  # noqa: E402
+from momentctl.simulate import simulate, simulate_robots  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 FORMAT_VERSION = 1
@@ -57,7 +57,7 @@ MULTISTART = {"stages": [{"nodes": 8, "n_starts": 6, "perturbation": 1.0, "solve
                          {"nodes": 16}]}
 STUDY = {
     "circle-to-circle": [
-        ("effort 1e-3", {"weights": {"effort": 1e-3}}),
+        ("effort 1e-4", {"weights": {"effort": 1e-4}}),
         ("effort 1e-5", {"weights": {"effort": 1e-5}}),
         ("running 0.1 + final", {"weights": {"running": 0.1}}),
         ("running only", {"weights": {"running": 1.0, "final": 0.0}}),
@@ -72,13 +72,13 @@ STUDY = {
         ("IPOPT mu_init 1e-4", {"solver_options": {"mu_init": 1e-4}}),
         ("order 4", {"order": 4}),
         ("order 8", {"order": 8}),
-        ("effort 1e-3", {"weights": {"effort": 1e-3}}),
+        ("effort 1e-4", {"weights": {"effort": 1e-4}}),
     ],
     "cluster-to-two-clusters": [
         ("nodes 8", {"nodes": 8}),
         ("multi-start 6 (nodes 8, perturbation 1.0) -> nodes 16", MULTISTART),
         ("order 6", {"order": 6}),
-        ("effort 1e-3", {"weights": {"effort": 1e-3}}),
+        ("effort 1e-4", {"weights": {"effort": 1e-4}}),
     ],
     "line-to-rectangle": [
         ("nodes 8", {"nodes": 8}),
@@ -104,7 +104,7 @@ def evaluate(task, controls, fresh, w2_n: int, w2_reps: int) -> dict:
     vals = np.array([w.value for w in w2])
     floors = np.array([w.floor for w in w2])
     coll = metrics.count_collisions(traj[:, :COLLISION_ROBOTS], d_min=D_MIN)
-    return {
+    return {"w2_bound": translation_bound(task, controls),
         "ratio": metrics.rkhs_error_ratio(m_T, m_0, mF, task.order),
         "w2": float(vals.mean()), "w2_sd": float(vals.std(ddof=1)) if vals.size > 1 else 0.0,
         "floor": float(floors.mean()), "floor_sd": float(floors.std(ddof=1)) if floors.size > 1 else 0.0,
@@ -112,6 +112,19 @@ def evaluate(task, controls, fresh, w2_n: int, w2_reps: int) -> dict:
         "effort": metrics.control_effort(controls),
         "collisions": coll.count,
     }
+
+
+def translation_bound(task, controls) -> float:
+    """For a target that is the initial pattern translated by c (circle-to-circle, independent
+    coupling): sqrt(E_beta |D(beta) - c|^2) over 64 quadrature nodes, an upper bound on the true
+    W2 between the infinite swarm and the target (move each robot by its displacement error),
+    free of the sampling noise of the W2 estimate. NaN for other tasks."""
+    if task.name != "circle-to-circle":
+        return float("nan")
+    ens = task.swarm.quadrature(64)
+    D = simulate(ens.states0, ens.beta, controls)[-1, :, :2]
+    c = np.asarray(task.target.mean()) - np.asarray(task.swarm.initial.mean())
+    return float(np.sqrt(np.sum(ens.weights * np.sum((D - c) ** 2, axis=1))))
 
 
 def run_variant(task, kwargs: dict):
@@ -135,24 +148,28 @@ def row(label, sol, ev) -> dict:
 
 
 # ----------------------------------------------------------------------------- markdown
+def _opt(x: float) -> str:
+    return "-" if not np.isfinite(x) else f"{x:.3f}"
+
+
 def fmt_main(rows) -> list[str]:
     out = ["| task | ensemble | build s | solve s (wall) | solve s (CPU) | iters | status | vars / cons / jac nnz | "
-           "RKHS ratio | W2 | floor | W2/floor | effort | collisions |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "RKHS ratio | W2 | floor | W2/floor | W2 bound | effort | collisions |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         s = r["sol"]
         out.append(
             f"| {r['task']} | {r['label']} | {s.build_time:.2f} | {s.solve_time:.2f} | {s.solve_cpu_time:.2f} | {s.iterations} | "
             f"{s.status} | {s.n_variables} / {s.n_constraints} / {s.jac_nnz} | {r['ratio']:.2e} | "
             f"{r['w2']:.3f} ± {r['w2_sd']:.3f} | {r['floor']:.3f} ± {r['floor_sd']:.3f} | {r['w2_over_floor']:.2f} | "
-            f"{r['effort']:.2f} | {r['collisions']} |")
+            f"{_opt(r['w2_bound'])} | {r['effort']:.2f} | {r['collisions']} |")
     return out
 
 
 def fmt_study(rows) -> list[str]:
     out = ["| task | variant | objective | predicted final error | build s | solve s (CPU) | iters | status | starts (best / worst) | "
-           "RKHS ratio | W2 | floor | W2/floor | effort |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "RKHS ratio | W2 | floor | W2/floor | W2 bound | effort |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         s = r["sol"]
         sp = s.objective_spread
@@ -160,7 +177,8 @@ def fmt_study(rows) -> list[str]:
         out.append(
             f"| {r['task']} | {r['label']} | {s.objective:.3e} | {s.terms['final_error']:.2e} | {s.build_time:.2f} | "
             f"{s.solve_cpu_time:.2f} | {s.iterations} | {s.status} | {spread} | {r['ratio']:.2e} | "
-            f"{r['w2']:.3f} ± {r['w2_sd']:.3f} | {r['floor']:.3f} | {r['w2_over_floor']:.2f} | {r['effort']:.2f} |")
+            f"{r['w2']:.3f} ± {r['w2_sd']:.3f} | {r['floor']:.3f} | {r['w2_over_floor']:.2f} | {_opt(r['w2_bound'])} | "
+            f"{r['effort']:.2f} |")
     return out
 
 
@@ -175,7 +193,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     quick = args.quick
     n_fresh = 2000 if quick else 10_000
-    w2_n, w2_reps = (1000, 2) if quick else (2000, 3)
+    w2_n, w2_reps = (1000, 2) if quick else (2000, 5)
     peer_maxiter = args.peer_maxiter or (5 if quick else 40)
     names = args.tasks or ["circle-to-circle", "line-to-cluster", "cluster-to-two-clusters", "line-to-rectangle"]
     out_path = args.out or (None if quick else ROOT / "benchmarks" / "results" / "ocp.md")
@@ -194,12 +212,13 @@ def main(argv=None) -> int:
         task = tasks.get(name)
         fresh = task.swarm.sample(n_fresh, np.random.default_rng(EVAL_SEED))
         sol, _ = run_variant(task, kw)
-        ev = evaluate(task, sol.controls, fresh, w2_n, w2_reps)
+        is_main = (name, label, kw) in jobs
+        ev = evaluate(task, sol.controls, fresh, w2_n, w2_reps if is_main else max(2, w2_reps // 2))
         r = {"task": name, **row(label, sol, ev)}
-        (main_rows if (name, label, kw) in jobs else study_rows).append(r)
+        (main_rows if is_main else study_rows).append(r)
         tqdm.write(f"{name:24s} {label:32s} build {sol.build_time:5.2f}s solve {sol.solve_time:6.2f}s "
                    f"(cpu {sol.solve_cpu_time:6.2f}s) it {sol.iterations:4d} {sol.status:28s} ratio {ev['ratio']:.2e} "
-                   f"W2 {ev['w2']:.3f}±{ev['w2_sd']:.3f} floor {ev['floor']:.3f} (x{ev['w2_over_floor']:.2f}) eff {ev['effort']:.2f} coll {ev['collisions']}")
+                   f"W2 {ev['w2']:.3f}±{ev['w2_sd']:.3f} floor {ev['floor']:.3f} (x{ev['w2_over_floor']:.2f}) bound {_opt(ev['w2_bound'])} eff {ev['effort']:.2f} coll {ev['collisions']}")
 
     # ---- python-control peer on a reduced problem
     peer_task = tasks.get("circle-to-circle").with_(T=2.5, tau=0.05)
@@ -223,10 +242,13 @@ def main(argv=None) -> int:
         f"python-control {meta['versions']['control']}, IPOPT with MUMPS.",
         "",
         "Transcription: Hermite-Simpson collocation (compressed) on the task grid (200 intervals of 0.05), piecewise-constant "
-        "u, v; structured exact Hessian. Default objective: final-time RKHS error + 1e-4 effort; 16 quadrature nodes over beta.",
+        "u, v; structured exact Hessian. Default objective: final-time RKHS error + 1e-6 effort; 16 quadrature nodes over beta.",
         f"Quality on {n_fresh} fresh robots (seed {EVAL_SEED}); W2 = exact OT on {w2_n}-point subsamples, mean ± sd over "
-        f"{w2_reps} draws (seed {W2_SEED}), floor = W2 between two target samples of that size; collisions = contact onsets "
-        f"(d_min {D_MIN}) among the first {COLLISION_ROBOTS} fresh robots over the 201 grid times.",
+        f"{w2_reps} draws in section 1, {max(2, w2_reps // 2)} in section 2 (seed {W2_SEED}), floor = W2 between two target samples of that size; collisions = contact onsets "
+        f"(d_min {D_MIN}) among the first {COLLISION_ROBOTS} fresh robots over the 201 grid times. `W2 bound` "
+        "(circle-to-circle only): sqrt(E_beta |D(beta) - c|^2) over 64 quadrature nodes, where D is a robot's displacement and "
+        "c = (1, 0) the translation that maps the initial circle onto the target; it bounds the true W2 of the infinite swarm "
+        "from above without sampling noise (W2 estimates from 2000-point samples carry a floor of ~0.04-0.06 and +-30 % noise).",
         "",
         "## 1. Paper tasks",
         "",
@@ -241,7 +263,7 @@ def main(argv=None) -> int:
         "## 3. python-control peer (reduced problem)",
         "",
         f"circle-to-circle with T = 2.5, tau = 0.05 (50 intervals), 5 sampled robots (seed 0), order 4, objective "
-        "final-time RKHS error + 1e-4 effort, |u| <= 3, |v| <= 2, both from the same default guess; both controls scored by "
+        "final-time RKHS error + 1e-6 effort, |u| <= 3, |v| <= 2, both from the same default guess; both controls scored by "
         "exact simulation (`momentctl.interop.sample_objective`).",
         "",
         "| solver | objective | wall s | notes |",

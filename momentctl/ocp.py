@@ -101,9 +101,10 @@ class OCPWeights:
         ``w_run`` on the mean over the grid of the squared RKHS error. Measured on
         circle-to-circle, a running term pulls the swarm early toward a compromise shape and
         worsens the final pattern (see benchmarks/results/ocp.md), so it is off by default.
-    effort : float, default 1e-4
-        ``w_u`` on ``int (u^2 + v^2) dt``; small, to regularize the controls without trading
-        away final accuracy.
+    effort : float, default 1e-6
+        ``w_u`` on ``int (u^2 + v^2) dt``; tiny, to regularize the controls without trading
+        away final accuracy. Measured on circle-to-circle (RMS over beta of the displacement
+        error, an upper bound on the true W2): 0.052 at 1e-4, 0.029 at 1e-5, 0.021 at 1e-6.
     spread : float, default 0.0
         ``p`` of paper Remark 1: reward for the squared central second moments (needs order >= 2).
     separation : float, default 0.0
@@ -114,7 +115,7 @@ class OCPWeights:
 
     final: float = 1.0
     running: float = 0.0
-    effort: float = 1e-4
+    effort: float = 1e-6
     spread: float = 0.0
     separation: float = 0.0
     d_min: float = 0.1
@@ -615,7 +616,7 @@ def solve_ocp(
         Quadrature nodes over beta (and over a random initial heading); default 16 (and 16).
         With a fixed heading the ensemble has ``nodes`` virtual robots.
     weights : OCPWeights or dict, optional
-        Objective weights; default ``OCPWeights()`` (final-time error, effort 1e-4).
+        Objective weights; default ``OCPWeights()`` (final-time error, effort 1e-6).
     bounds : (u_max, v_max) or dict, optional
         Input bounds ``|u| <= u_max``, ``|v| <= v_max``; default the task's.
     initial_guess : OCPSolution or ControlSignal, optional

@@ -205,8 +205,10 @@ def test_spread_reward_spreads(small_circle):
 def test_separation_penalty_reduces_overlap(small_circle):
     t = small_circle
     kw = dict(ensemble="samples", n_robots=6, seed=0)
-    base = ocp.solve_ocp(t, weights={"d_min": 0.6}, **kw)
-    sep = ocp.solve_ocp(t, weights={"separation": 1.0, "d_min": 0.6}, initial_guess=base, **kw)
+    # 6 robots, 9 moments: the final error alone has a manifold of minimizers; a real effort
+    # weight makes the problem well posed.
+    base = ocp.solve_ocp(t, weights={"d_min": 0.6, "effort": 1e-3}, **kw)
+    sep = ocp.solve_ocp(t, weights={"separation": 1.0, "d_min": 0.6, "effort": 1e-3}, initial_guess=base, **kw)
     # The unpenalized solution's overlap, measured with the penalty's own definition.
     assert sep.terms["separation"] < base.terms["separation"]
 
@@ -233,8 +235,8 @@ def test_controls_respect_bounds_and_metadata(small_circle):
 def test_reported_overlap_matches_penalty_definition(small_circle):
     """The post-hoc overlap (numpy) equals the in-graph penalty's value at the same point."""
     kw = dict(ensemble="samples", n_robots=6, seed=0)
-    base = ocp.solve_ocp(small_circle, weights={"d_min": 0.6}, **kw)
-    tiny = ocp.solve_ocp(small_circle, weights={"d_min": 0.6, "separation": 1e-12}, initial_guess=base, **kw)
+    base = ocp.solve_ocp(small_circle, weights={"d_min": 0.6, "effort": 1e-3}, **kw)
+    tiny = ocp.solve_ocp(small_circle, weights={"d_min": 0.6, "effort": 1e-3, "separation": 1e-12}, initial_guess=base, **kw)
     assert base.terms["separation"] > 0
     assert tiny.terms["separation"] == pytest.approx(base.terms["separation"], rel=1e-4)
 
