@@ -140,6 +140,20 @@ def test_population_reward_and_terminal_weight():
         MomentLatentEnv(task, reward_on="population")
 
 
+def test_swarm_reward_is_the_infinite_swarms_error():
+    from momentctl.simulate import ensemble_moments
+
+    task = _short("line-to-cluster", T=0.5)
+    env = MomentLatentEnv(task, reward_on="swarm", reward_scale=1.0)
+    env.reset(seed=0)
+    rng = np.random.default_rng(1)
+    acts = rng.uniform(-1, 1, (task.n_steps, 2)).astype(np.float32)
+    rewards = [env.step(a)[1] for a in acts]
+    sig = ControlSignal(task.times, acts[:, 0] * task.u_max, acts[:, 1] * task.v_max)
+    m = ensemble_moments(task.swarm, sig, task.order)  # independent reference: the foundation's infinite swarm
+    np.testing.assert_allclose(rewards, -rkhs_sq_error(m[1:], task.target_moments(), task.order), rtol=1e-9)
+
+
 def test_population_tracks_first_robots():
     env = MomentLatentEnv("circle-to-circle", n_tracked=5, n_population=50)
     env.reset(seed=0)

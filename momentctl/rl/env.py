@@ -33,8 +33,12 @@ Reward
     Remark-1 collision term (raw second moments, as in the paper; ``p = collision_penalty``,
     default 0). ``m_hat`` is the tracked robots' sample moments (the paper's reward); with
     ``reward_on="population"`` it is the whole simulated population's (``n_population``
-    robots, of which the agent still observes only ``n_tracked``): the reward then no longer
-    pays the policy for fitting the particular 30 robots it sees, only the swarm.
+    robots, of which the agent still observes only ``n_tracked``); with ``reward_on="swarm"``
+    it is the INFINITE swarm's exact moments under the same broadcast inputs, from the
+    swarm's quadrature ensemble (:meth:`momentctl.swarm.Swarm.quadrature`, ``swarm_nodes``
+    virtual robots stepped alongside). The last two no longer pay the policy for fitting the
+    particular 30 robots it sees, only for the pattern of the swarm. Every step reports the
+    infinite swarm's error in ``info["swarm_rkhs_error"]`` whatever the reward.
     ``terminal_weight = w`` (default 0, the paper's running cost) adds ``w`` times the last
     step's cost to the last step's reward, for a final-pattern objective like the OCP's. ``reward_scale="initial"`` (default) is ``1 / ||m0 - m_F||_H^2`` with the
     exact initial moments, so a step at the start costs about 1 and a perfect match 0, on
@@ -56,7 +60,7 @@ from ..moments import multi_indices, rkhs_sq_error, sample_moments
 from ..simulate import unicycle_step
 from ..tasks import Task, get as get_task
 
-REWARD_ON = ("tracked", "population")
+REWARD_ON = ("tracked", "population", "swarm")
 
 __all__ = ["MomentLatentEnv", "REWARD_ON", "ObservationScaling", "resolve_task", "resolve_reward_scale"]
 
@@ -184,9 +188,11 @@ class MomentLatentEnv(gym.Env):
         Multiplier of the cost; ``"initial"`` is ``1 / ||m0 - m_F||_H^2``.
     collision_penalty : float, default 0.0
         Remark-1 coefficient ``p`` of ``sum_{|r|=2} m_r^2``.
-    reward_on : {"tracked", "population"}, default "tracked"
+    reward_on : {"tracked", "population", "swarm"}, default "tracked"
         Whose moments the reward scores (see the module docstring); ``"population"`` needs
         ``n_population``.
+    swarm_nodes : int, default 16
+        Quadrature nodes of the infinite-swarm moments.
     terminal_weight : float, default 0.0
         Extra weight of the final step's cost (see the module docstring).
     obs_clip : float, default 10.0
@@ -213,6 +219,7 @@ class MomentLatentEnv(gym.Env):
         obs_clip: float = 10.0,
         reward_on: str = "tracked",
         terminal_weight: float = 0.0,
+        swarm_nodes: int = 16,
         render_mode: str | None = None,
     ):
         super().__init__()
@@ -235,6 +242,8 @@ class MomentLatentEnv(gym.Env):
         if isinstance(tw, bool) or not isinstance(tw, numbers.Real) or not np.isfinite(tw) or tw < 0:
             raise ValueError(f"terminal_weight must be a finite number >= 0, got {tw!r}")
         self.terminal_weight = float(tw)
+        self.ensemble = self.task.swarm.quadrature(check_positive_int(swarm_nodes, "swarm_nodes"))
+        self.swarm_states = self.ensemble.states0.copy()
         self.scaling = ObservationScaling.for_task(self.task, order, obs_clip)
         self.order = self.scaling.order
         self.target_moments = self.task.target_moments(self.order)
@@ -265,6 +274,7 @@ class MomentLatentEnv(gym.Env):
         if beta.shape != states.shape[:1]:
             raise ValueError(f"beta must have shape {states.shape[:1]}, got {beta.shape}")
         self.states, self.beta, self.step_index = states, beta, 0
+        self.swarm_states = self.ensemble.states0.copy()
         return self.scaling.observe(self.tracked_positions, 0)
 
     # ------------------------------------------------------------------ gymnasium API
@@ -282,15 +292,18 @@ class MomentLatentEnv(gym.Env):
         u, v = scale_actions(action, self.task.u_max, self.task.v_max)
         u, v = float(u), float(v)
         self.states = unicycle_step(self.states, self.beta, u, v, self.task.tau)
+        self.swarm_states = unicycle_step(self.swarm_states, self.ensemble.beta, u, v, self.task.tau)
         self.step_index += 1
         m = sample_moments(self.tracked_positions, self.order)
         m_pop = sample_moments(self.states[:, :2], self.order) if self.n_population is not None else m
-        m_rew = m_pop if self.reward_on == "population" else m
+        m_swarm = self.ensemble.moments(self.swarm_states[:, :2], self.order)
+        m_rew = {"tracked": m, "population": m_pop, "swarm": m_swarm}[self.reward_on]
         truncated = self.step_index >= self.task.n_steps
         weight = 1.0 + self.terminal_weight if truncated else 1.0
         reward = weight * float(step_reward(m_rew, self.target_moments, self.order, self.reward_scale, self.collision_penalty))
         obs = self.scaling.observe_moments(m, self.step_index)
-        info = {"rkhs_error": float(rkhs_sq_error(m, self.target_moments, self.order)), "u": u, "v": v}
+        info = {"rkhs_error": float(rkhs_sq_error(m, self.target_moments, self.order)), "u": u, "v": v,
+                "swarm_rkhs_error": float(rkhs_sq_error(m_swarm, self.target_moments, self.order))}
         if self.n_population is not None:
             info["population_rkhs_error"] = float(rkhs_sq_error(m_pop, self.target_moments, self.order))
         return obs, reward, False, truncated, info

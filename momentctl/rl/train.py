@@ -44,6 +44,7 @@ DEFAULTS = {
     "warm_log_std_init": -3.0,
     "warm_learning_rate": 3e-5,
     "bc_coef": 1.0,
+    "warm_env_kwargs": {"reward_on": "swarm", "terminal_weight": 100.0},
 }
 
 
@@ -119,7 +120,9 @@ def evaluate_policy_batch(controller: PPOController, n_sets: int = 32, seed: int
     dict
         ``mean_return``, ``returns`` (per set), ``final_ratio`` (mean over sets of the tracked
         robots' ``||m_hat(T) - m_F||^2 / ||m0 - m_F||^2``, exact ``m0``), ``final_ratio_median``
-        and, with a population, ``population_final_ratio`` (mean over sets).
+        ``swarm_final_ratio`` (mean over sets of the INFINITE swarm's final error ratio under the
+        inputs the controller chose, exact by quadrature) and, with a population,
+        ``population_final_ratio``.
     """
     from ..moments import rkhs_sq_error
     from .vec_env import MomentLatentVecEnv
@@ -135,7 +138,8 @@ def evaluate_policy_batch(controller: PPOController, n_sets: int = 32, seed: int
     e0 = float(rkhs_sq_error(controller.task.initial_moments(t.order), t.target_moments, t.order))
     final = np.array([i["rkhs_error"] for i in infos]) / e0
     out = {"mean_return": float(ret.mean()), "returns": ret.tolist(), "final_ratio": float(final.mean()),
-           "final_ratio_median": float(np.median(final))}
+           "final_ratio_median": float(np.median(final)),
+           "swarm_final_ratio": float(np.mean([i["swarm_rkhs_error"] for i in infos]) / e0)}
     if n_population is not None:
         out["population_final_ratio"] = float(np.mean([i["population_rkhs_error"] for i in infos]) / e0)
     return out
@@ -147,17 +151,16 @@ def _callbacks():
     class History(BaseCallback):
         """Learning curve: training returns per rollout, deterministic evaluations every ``eval_freq`` rollouts.
 
-        Each evaluation runs ``eval_sets`` fixed tracked sets inside populations of
-        ``eval_population`` robots; with ``select_best`` the policy parameters of the evaluation
-        with the lowest population final error are kept (and restored at the end).
+        Each evaluation runs ``eval_sets`` fixed tracked sets; with ``select_best`` the policy
+        parameters of the evaluation with the lowest final error of the infinite swarm (under the
+        inputs chosen from the tracked robots) are kept and restored at the end.
         """
 
         def __init__(self, controller: PPOController, eval_freq: int, eval_sets: int, eval_seed: int, env_kwargs: dict,
-                     history: dict, eval_population: int, select_best: bool):
+                     history: dict, select_best: bool):
             super().__init__()
             self.controller, self.eval_freq, self.eval_sets, self.eval_seed = controller, eval_freq, eval_sets, eval_seed
-            self.env_kwargs = {k: v for k, v in env_kwargs.items() if k != "n_population"}
-            self.eval_population = max(eval_population, env_kwargs.get("n_population") or 0, controller.n_tracked)
+            self.env_kwargs = env_kwargs
             self.select_best = select_best
             self.h = history
             self.h.setdefault("rollouts", [])
@@ -167,11 +170,10 @@ def _callbacks():
 
         def _eval(self):
             if self.eval_freq > 0:
-                res = evaluate_policy_batch(self.controller, self.eval_sets, self.eval_seed,
-                                            n_population=self.eval_population, **self.env_kwargs)
+                res = evaluate_policy_batch(self.controller, self.eval_sets, self.eval_seed, **self.env_kwargs)
                 res.pop("returns")
                 self.h["evals"].append({"timesteps": int(self.num_timesteps), **res})
-                score = res["population_final_ratio"]
+                score = res["swarm_final_ratio"]
                 best = getattr(self.controller, "_best", None)
                 if self.select_best and (best is None or score < best[0]):
                     import copy
@@ -208,7 +210,7 @@ def _callbacks():
             best = getattr(self.controller, "_best", None)
             if self.select_best and best is not None:
                 self.controller.policy.load_state_dict(best[2])
-                self.h["selected"] = {"timesteps": best[1], "population_final_ratio": best[0]}
+                self.h["selected"] = {"timesteps": best[1], "swarm_final_ratio": best[0]}
 
     class Checkpoint(BaseCallback):
         """Save a resumable checkpoint between rollouts every ``freq`` timesteps."""
@@ -328,7 +330,6 @@ def train_ppo(
     bc_action_noise: float = 0.1,
     eval_freq: int = 4,
     eval_sets: int = 16,
-    eval_population: int = 1000,
     select_best: bool = True,
     verbose: int = 0,
     **ppo_kwargs: Any,
@@ -365,7 +366,13 @@ def train_ppo(
         Robots tracked per episode (paper: 30).
     env_kwargs : dict, optional
         Further :class:`~momentctl.rl.env.MomentLatentEnv` options (``order``,
-        ``reward_scale``, ``collision_penalty``, ``n_population``, ``reward_on``, ``obs_clip``).
+        ``reward_scale``, ``collision_penalty``, ``n_population``, ``reward_on``,
+        ``terminal_weight``, ``obs_clip``). Default: the paper's environment (reward from the
+        tracked robots' running error) cold, and ``DEFAULTS["warm_env_kwargs"]`` =
+        ``{"reward_on": "swarm", "terminal_weight": 100}`` after a warm start: the OCP
+        minimizes the FINAL error of the whole swarm, and fine-tuning it on the paper's running
+        reward of the 30 tracked robots trades final accuracy for a faster transfer (measured:
+        that is what destroys the warm start); the aligned reward keeps and improves it.
     learning_rate : float or schedule, optional
         Adam step size; default ``DEFAULTS["learning_rate"]`` (1e-4) cold and
         ``DEFAULTS["warm_learning_rate"]`` (3e-5) after a warm start.
@@ -402,12 +409,11 @@ def train_ppo(
         (0: never); stored in ``controller.history["evals"]``.
     eval_sets : int, default 16
         Fixed tracked sets of each evaluation.
-    eval_population : int, default 1000
-        Robots simulated per evaluation episode (the controller sees ``n_tracked`` of them).
     select_best : bool, default True
-        Return the policy of the evaluation with the lowest POPULATION final error
-        ``||m(T) - m_F||^2 / ||m0 - m_F||^2`` (the warm start's own evaluation at step 0
-        included), not necessarily the last one: PPO's updates near a good policy are mostly
+        Return the policy of the evaluation with the lowest final error of the infinite swarm
+        ``||m(T) - m_F||^2 / ||m0 - m_F||^2`` (exact by quadrature under the inputs the policy
+        chose from its tracked robots; the warm start's own evaluation at step 0 included),
+        not necessarily the last one: PPO's updates near a good policy are mostly
         noise, and this makes "never worse than where it started, on the evaluation sets" hold
         by construction. Needs ``eval_freq > 0``.
     verbose : int, default 0
@@ -430,10 +436,12 @@ def train_ppo(
     task = resolve_task(task)
     total_timesteps = check_positive_int(total_timesteps, "total_timesteps")
     n_envs = check_positive_int(n_envs, "n_envs")
-    env_kwargs = dict(env_kwargs or {})
+    warm = warm_start is not None
+    if env_kwargs is None:
+        env_kwargs = dict(DEFAULTS["warm_env_kwargs"]) if warm else {}
+    env_kwargs = dict(env_kwargs)
     if "n_tracked" in env_kwargs:
         raise TypeError("pass n_tracked as train_ppo's own argument, not in env_kwargs")
-    warm = warm_start is not None
     lr = learning_rate if learning_rate is not None else DEFAULTS["warm_learning_rate" if warm else "learning_rate"]
     log_std = log_std_init if log_std_init is not None else DEFAULTS["warm_log_std_init" if warm else "log_std_init"]
     bc_coef = DEFAULTS["bc_coef"] if bc_coef is None else float(bc_coef)
@@ -514,7 +522,7 @@ def train_ppo(
 
     History, Checkpoint = _callbacks()
     eval_seed = seed + 2_000_000
-    cbs = [History(ctrl, eval_freq, eval_sets, eval_seed, env_kwargs, history, eval_population, select_best)]
+    cbs = [History(ctrl, eval_freq, eval_sets, eval_seed, env_kwargs, history, select_best)]
     if checkpoint_freq is not None:
         cbs.append(Checkpoint(ctrl, log_dir / "checkpoints", checkpoint_freq, config))
     if callback is not None:

@@ -43,7 +43,7 @@ class MomentLatentVecEnv(VecEnv):
         :meth:`VecEnv.seed`); without a seed, fresh OS entropy.
     **env_kwargs
         ``n_tracked``, ``order``, ``n_population``, ``reward_scale``, ``collision_penalty``,
-        ``obs_clip``, ``reward_on``, ``terminal_weight`` as for :class:`~momentctl.rl.env.MomentLatentEnv`.
+        ``obs_clip``, ``reward_on``, ``terminal_weight``, ``swarm_nodes`` as for :class:`~momentctl.rl.env.MomentLatentEnv`.
     """
 
     def __init__(self, task: Task | str = "circle-to-circle", n_envs: int = 16, seed: int | None = None, **env_kwargs: Any):
@@ -59,6 +59,8 @@ class MomentLatentVecEnv(VecEnv):
         self._rngs: list[np.random.Generator] = [None] * n_envs  # type: ignore[list-item]
         self.states = np.zeros((n_envs, self.n_robots, 3))
         self.beta = np.ones((n_envs, self.n_robots))
+        self.ensemble = t.ensemble
+        self.swarm_states = np.broadcast_to(t.ensemble.states0, (n_envs,) + t.ensemble.states0.shape).copy()
         self.step_index = 0
         self._actions: np.ndarray | None = None
         self._returns = np.zeros(n_envs)
@@ -70,6 +72,7 @@ class MomentLatentVecEnv(VecEnv):
         robots = self.task.swarm.sample(self.n_robots, self._rngs[i])
         self.states[i] = robots.states
         self.beta[i] = robots.beta
+        self.swarm_states[i] = self.ensemble.states0
 
     def _observe(self) -> np.ndarray:
         return self.scaling.observe(self.states[:, : self.n_tracked, :2], self.step_index)
@@ -81,6 +84,7 @@ class MomentLatentVecEnv(VecEnv):
         if states.shape != self.states.shape or beta.shape != self.beta.shape:
             raise ValueError(f"states/beta must have shapes {self.states.shape}/{self.beta.shape}, got {states.shape}/{beta.shape}")
         self.states, self.beta, self.step_index = states, beta, 0
+        self.swarm_states[:] = self.ensemble.states0
         return self._observe()
 
     def reset(self) -> np.ndarray:
@@ -108,17 +112,21 @@ class MomentLatentVecEnv(VecEnv):
         u, v = scale_actions(self._actions.reshape(self.num_envs, 2), self.task.u_max, self.task.v_max)
         self._actions = None
         self.states = unicycle_step(self.states, self.beta, u[:, None], v[:, None], self.task.tau)
+        self.swarm_states = unicycle_step(self.swarm_states, self.ensemble.beta, u[:, None], v[:, None], self.task.tau)
         self.step_index += 1
         m = sample_moments(self.states[:, : self.n_tracked, :2], self.order)
         m_pop = sample_moments(self.states[..., :2], self.order) if t.n_population is not None else m
-        m_rew = m_pop if t.reward_on == "population" else m
+        m_swarm = self.ensemble.moments(self.swarm_states[..., :2], self.order)
+        m_rew = {"tracked": m, "population": m_pop, "swarm": m_swarm}[t.reward_on]
         done = self.step_index >= self.task.n_steps
         weight = 1.0 + t.terminal_weight if done else 1.0
         rewards = (weight * step_reward(m_rew, t.target_moments, self.order, t.reward_scale, t.collision_penalty)).astype(np.float32)
         obs = self.scaling.observe_moments(m, self.step_index)
         self._returns += rewards
         errors = rkhs_sq_error(m, t.target_moments, self.order)
-        infos: list[dict] = [{"rkhs_error": float(e), "u": float(a), "v": float(b)} for e, a, b in zip(errors, u, v)]
+        sw_errors = rkhs_sq_error(m_swarm, t.target_moments, self.order)
+        infos: list[dict] = [{"rkhs_error": float(e), "u": float(a), "v": float(b), "swarm_rkhs_error": float(es)}
+                             for e, a, b, es in zip(errors, u, v, sw_errors)]
         if t.n_population is not None:
             for info, e in zip(infos, rkhs_sq_error(m_pop, t.target_moments, self.order)):
                 info["population_rkhs_error"] = float(e)
@@ -168,6 +176,7 @@ class MomentLatentVecEnv(VecEnv):
     def get_state(self) -> dict:
         return {"rng": [r.bit_generator.state if r is not None else None for r in self._rngs],
                 "states": self.states.tolist(), "beta": self.beta.tolist(), "step_index": self.step_index,
+                "swarm_states": self.swarm_states.tolist(),
                 "returns": self._returns.tolist()}
 
     def set_state(self, state: dict) -> np.ndarray:
@@ -178,5 +187,6 @@ class MomentLatentVecEnv(VecEnv):
         self.states = np.array(state["states"], dtype=float)
         self.beta = np.array(state["beta"], dtype=float)
         self.step_index = int(state["step_index"])
+        self.swarm_states = np.array(state["swarm_states"], dtype=float)
         self._returns = np.array(state["returns"], dtype=float)
         return self._observe()

@@ -1,0 +1,247 @@
+"""Benchmark of moment-latent PPO (momentctl.rl): speed of the batched env, cold and warm PPO vs the OCP.
+
+1. Speed, side by side in one run (the machine is shared, so read the RATIOS): environment
+   steps per second of the batched :class:`MomentLatentVecEnv` and of SB3's plain
+   ``DummyVecEnv`` over the same number of :class:`MomentLatentEnv` copies, under random
+   actions; then the wall time of the same short PPO training on each.
+2. Quality: for each task, the OCP (``momentctl.ocp.solve_ocp``, infinite swarm by quadrature)
+   replayed open loop, cold PPO and PPO warm-started from that OCP, each trained with
+   several seeds; every controller is evaluated on fresh swarms of ``--robots`` robots
+   (default 10^4), closed loop (the policy observes 30 tracked robots of the evaluated swarm,
+   drawn afresh per episode): W2 to the target (exact OT on 2000-point subsamples, with its
+   sampling floor) and the RKHS error ratio ``||m(T) - m_F||^2 / ||m(0) - m_F||^2``.
+   Learning curves (deterministic evaluations during training) go to ``rl_curves.csv``.
+
+Results accumulate in ``benchmarks/results/rl.json`` (one record per task, seed and budget),
+so runs can be split across invocations; ``rl.md`` is rewritten from all records each time.
+
+Run:
+    .venv/bin/python benchmarks/bench_rl.py --quick                 # minutes: all tasks, small budgets
+    .venv/bin/python benchmarks/bench_rl.py --tasks circle-to-circle --seeds 0 1 2   # paper budget (200k)
+    .venv/bin/python benchmarks/bench_rl.py --speed-only
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from momentctl import tasks  # noqa: E402
+from momentctl._io import atomic_open, read_json, write_json  # noqa: E402
+from momentctl.controls import ControlSignal  # noqa: E402
+from momentctl.rl import MomentLatentEnv  # noqa: E402
+from momentctl.rl.evaluate import evaluate_on_swarm  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
+FORMAT, VERSION = "momentctl.bench_rl", 1
+
+
+# ---------------------------------------------------------------------------- speed
+def env_steps_per_s(n_envs: int, n_steps: int, task_name: str = "circle-to-circle") -> dict:
+    """Random-action steps/s of the batched VecEnv and of DummyVecEnv, same envs, same run."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from momentctl.rl import MomentLatentVecEnv
+
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(-1, 1, (n_steps, n_envs, 2)).astype(np.float32)
+    out = {}
+    for name, make in (("batched MomentLatentVecEnv", lambda: MomentLatentVecEnv(task_name, n_envs=n_envs, seed=0)),
+                       ("DummyVecEnv(MomentLatentEnv)", lambda: DummyVecEnv([lambda: MomentLatentEnv(task_name)] * n_envs))):
+        env = make()
+        env.seed(0)
+        env.reset()
+        t = time.perf_counter()
+        for a in acts:
+            env.step(a)
+        dt = time.perf_counter() - t
+        out[name] = n_steps * n_envs / dt
+    return out
+
+
+def training_wall(n_envs: int, total: int, task_name: str = "circle-to-circle") -> dict:
+    """Wall time of the same PPO training (no evaluations) on each env kind."""
+    import torch as th
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from momentctl.rl.train import _ppo_class
+
+    th.set_num_threads(1)
+    task = tasks.get(task_name)
+    out = {}
+    from momentctl.rl import MomentLatentVecEnv
+
+    for name, make in (("batched MomentLatentVecEnv", lambda: MomentLatentVecEnv(task, n_envs=n_envs, seed=0)),
+                       ("DummyVecEnv(MomentLatentEnv)", lambda: DummyVecEnv([lambda: MomentLatentEnv(task)] * n_envs))):
+        env = make()
+        model = _ppo_class()("MlpPolicy", env, learning_rate=1e-4, n_steps=task.n_steps, batch_size=400, gamma=0.995,
+                             policy_kwargs=dict(net_arch=dict(pi=[64] * 3, vf=[64] * 3), log_std_init=-2.0), seed=0,
+                             device="cpu")
+        t = time.perf_counter()
+        model.learn(total, progress_bar=False)
+        out[name] = time.perf_counter() - t
+    return out
+
+
+# ---------------------------------------------------------------------------- quality
+def reference_controls(task, seed: int = 0):
+    """The OCP solution of the task (infinite swarm by quadrature), with its solve time."""
+    from momentctl.ocp import solve_ocp
+
+    t = time.perf_counter()
+    sol = solve_ocp(task, ensemble="quadrature", seed=seed)
+    return sol.controls, time.perf_counter() - t, sol.status
+
+
+def run_task(task_name: str, seeds, steps: int, n_robots: int, episodes: int, records: dict, progress: bool) -> None:
+    from momentctl.rl import train_ppo
+
+    task = tasks.get(task_name)
+    key_ocp = f"{task_name}|ocp"
+    if key_ocp not in records:
+        controls, solve_s, status = reference_controls(task)
+        s = evaluate_on_swarm(controls, task, n_robots=n_robots, n_episodes=episodes, seed=12345)
+        records[key_ocp] = {"task": task_name, "kind": "ocp", "solve_s": solve_s, "status": status, "n_robots": n_robots,
+                            "episodes": episodes, **s.as_dict(), "controls": {"u": controls.u.tolist(), "v": controls.v.tolist()}}
+        print(f"{task_name}: OCP W2 {s.mean_w2:.4f} RKHS ratio {s.mean_rkhs_ratio:.2e} ({status}, {solve_s:.1f}s)", flush=True)
+    ocp = ControlSignal(task.times, np.array(records[key_ocp]["controls"]["u"]), np.array(records[key_ocp]["controls"]["v"]))
+    for seed in seeds:
+        for kind in ("cold", "warm"):
+            key = f"{task_name}|{kind}|{seed}|{steps}"
+            if key in records:
+                continue
+            t = time.perf_counter()
+            ctrl = train_ppo(task, steps, seed=seed, warm_start=ocp if kind == "warm" else None, progress_bar=progress)
+            train_s = time.perf_counter() - t
+            t = time.perf_counter()
+            s = evaluate_on_swarm(ctrl, task, n_robots=n_robots, n_episodes=episodes, seed=12345 + seed)
+            eval_s = time.perf_counter() - t
+            h = ctrl.history
+            records[key] = {"task": task_name, "kind": kind, "seed": seed, "steps": steps, "train_s": train_s,
+                            "eval_s": eval_s, "n_robots": n_robots, "episodes": episodes, **s.as_dict(),
+                            "evals": h.get("evals", []), "selected": h.get("selected"),
+                            "bc": {k: v for k, v in h.items() if k.startswith("bc")}, "config": h.get("config")}
+            print(f"{task_name}: {kind} seed {seed}: W2 {s.mean_w2:.4f} RKHS ratio {s.mean_rkhs_ratio:.2e} "
+                  f"train {train_s:.1f}s eval {eval_s:.1f}s selected@{(h.get('selected') or {}).get('timesteps')}", flush=True)
+
+
+# ---------------------------------------------------------------------------- report
+def _ms(values) -> str:
+    v = np.asarray(values, dtype=float)
+    if v.size == 1:
+        return f"{v[0]:.4f}"
+    return f"{v.mean():.4f} ± {v.std(ddof=1):.4f}"
+
+
+def _ms_sci(values) -> str:
+    v = np.asarray(values, dtype=float)
+    if v.size == 1:
+        return f"{v[0]:.2e}"
+    return f"{v.mean():.2e} ± {v.std(ddof=1):.1e}"
+
+
+def write_report(records: dict, speed: dict | None) -> None:
+    lines = ["# Moment-latent PPO benchmark (benchmarks/bench_rl.py)", "",
+             f"Machine: {platform.machine()}, {os.cpu_count()} cores SHARED with other agents (wall times are noisy; "
+             "compare ratios measured in the same run). One torch thread.", ""]
+    if speed:
+        lines += ["## Speed: batched VecEnv vs DummyVecEnv (same run)", "",
+                  f"{speed['n_envs']} environments of 30 tracked robots, circle-to-circle.", "",
+                  "| env | random-action env steps/s | PPO training of "
+                  f"{speed['train_steps']} steps, wall s |", "|---|---|---|"]
+        for name in speed["steps_per_s"]:
+            lines.append(f"| {name} | {speed['steps_per_s'][name]:,.0f} | {speed['train_s'][name]:.1f} |")
+        names = list(speed["steps_per_s"])
+        lines += ["", f"Batched / Dummy: env steps/s x{speed['steps_per_s'][names[0]] / speed['steps_per_s'][names[1]]:.1f}, "
+                  f"training wall x{speed['train_s'][names[1]] / speed['train_s'][names[0]]:.2f} faster.", ""]
+    lines += ["## Quality on fresh swarms", "",
+              "Closed loop: the PPO policy sees 30 tracked robots of the evaluated swarm (fresh per episode); the OCP is "
+              "replayed open loop. W2: exact OT on 2000-point subsamples (floor = W2 between two target samples). "
+              "RKHS ratio: ||m(T)-m_F||^2 / ||m(0)-m_F||^2 of the whole evaluated swarm. PPO rows: mean ± std over "
+              "training seeds (each seed's score is itself a mean over the evaluation episodes).", "",
+              "| task | controller | budget (steps) | seeds | W2 | W2 floor | RKHS ratio | train wall s (incl. cloning) |",
+              "|---|---|---|---|---|---|---|---|"]
+    task_names = [t for t in tasks.names() if any(r["task"] == t for r in records.values())]
+    for tn in task_names:
+        o = records.get(f"{tn}|ocp")
+        if o:
+            lines.append(f"| {tn} | OCP (open loop, {o['n_robots']} robots x {o['episodes']} episodes) | - | - | "
+                         f"{_ms([o['mean_w2']])} | {np.mean(o['w2_floor']):.4f} | {_ms_sci([o['mean_rkhs_ratio']])} | "
+                         f"solve {o['solve_s']:.1f} |")
+        budgets = sorted({r["steps"] for r in records.values() if r["task"] == tn and "steps" in r}, reverse=True)
+        for steps in budgets:
+            for kind in ("warm", "cold"):
+                rs = [r for r in records.values() if r["task"] == tn and r.get("kind") == kind and r.get("steps") == steps]
+                if not rs:
+                    continue
+                rs.sort(key=lambda r: r["seed"])
+                lines.append(f"| {tn} | PPO {kind} | {steps:,} | {','.join(str(r['seed']) for r in rs)} | "
+                             f"{_ms([r['mean_w2'] for r in rs])} | {np.mean([np.mean(r['w2_floor']) for r in rs]):.4f} | "
+                             f"{_ms_sci([r['mean_rkhs_ratio'] for r in rs])} | {_ms([r['train_s'] for r in rs])[:12]} |")
+    lines += ["", "Learning curves (deterministic evaluation on 16 fixed tracked sets during training: mean return and the "
+              "INFINITE swarm's final RKHS ratio under the inputs chosen) are in `rl_curves.csv`.", ""]
+    with atomic_open(RESULTS / "rl.md", "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+    rows = ["task,kind,seed,steps,timesteps,mean_return,swarm_final_ratio,tracked_final_ratio"]
+    for r in records.values():
+        for e in r.get("evals", []):
+            rows.append(f"{r['task']},{r['kind']},{r['seed']},{r['steps']},{e['timesteps']},{e['mean_return']:.6g},"
+                        f"{e['swarm_final_ratio']:.6g},{e['final_ratio']:.6g}")
+    with atomic_open(RESULTS / "rl_curves.csv", "w") as fh:
+        fh.write("\n".join(rows) + "\n")
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="small budgets: 20k steps, 2000 robots, 3 episodes, seed 0")
+    p.add_argument("--tasks", nargs="+", default=None)
+    p.add_argument("--seeds", nargs="+", type=int, default=None)
+    p.add_argument("--steps", type=int, default=None)
+    p.add_argument("--robots", type=int, default=None)
+    p.add_argument("--episodes", type=int, default=None)
+    p.add_argument("--speed-only", action="store_true")
+    p.add_argument("--no-speed", action="store_true")
+    p.add_argument("--fresh", action="store_true", help="ignore stored records")
+    p.add_argument("--progress", action="store_true")
+    a = p.parse_args(argv)
+    steps = a.steps or (20_000 if a.quick else 200_000)
+    n_robots = a.robots or (2000 if a.quick else 10_000)
+    episodes = a.episodes or (3 if a.quick else 10)
+    seeds = a.seeds if a.seeds is not None else ([0] if a.quick else [0, 1, 2])
+    task_names = a.tasks or tasks.names()[:4]
+    store = RESULTS / "rl.json"
+    doc = read_json(store, FORMAT, VERSION) if store.exists() and not a.fresh else {"records": {}, "speed": None}
+    records, speed = doc["records"], doc.get("speed")
+    if not a.no_speed:
+        n_envs = 16
+        n_env_steps = 200 if a.quick else 1000
+        train_steps = 16_000 if a.quick else 48_000
+        sps = env_steps_per_s(n_envs, n_env_steps)
+        tw = training_wall(n_envs, train_steps)
+        speed = {"n_envs": n_envs, "env_steps": n_env_steps, "train_steps": train_steps, "steps_per_s": sps, "train_s": tw}
+        for k in sps:
+            print(f"{k}: {sps[k]:,.0f} env steps/s; PPO {train_steps} steps: {tw[k]:.1f} s", flush=True)
+    if not a.speed_only:
+        for tn in task_names:
+            run_task(tn, seeds, steps, n_robots, episodes, records, a.progress)
+            write_json(store, FORMAT, VERSION, {"records": records, "speed": speed})
+    write_json(store, FORMAT, VERSION, {"records": records, "speed": speed})
+    write_report(records, speed)
+    print(f"wrote {RESULTS / 'rl.md'}")
+
+
+if __name__ == "__main__":
+    main()
