@@ -175,6 +175,24 @@ def main(argv=None) -> int:
         "",
         *fi,
         "",
+        "## Reading",
+        "",
+        "- Without robot-robot contacts (ghost rows) the physics reproduces eq. (1): wheel speeds from the nominal "
+        "radius plus rolling wheels of radius 0.033 beta give final gaps of millimetres (circle-to-circle) to about "
+        "2 cm after ~20 m of looping paths (line-to-cluster), and the same RKHS error and W2 as the kinematic model.",
+        "- Circle-to-circle: the robots stay > 1 m apart, never touch, and the physics run equals the kinematic one "
+        "(contacts on or off), open loop (OCP) and closed loop (PPO observing the simulated robots).",
+        "- Line-to-cluster: 10 Burgers 0.2 m apart on the line. The OCP starts by reversing while turning, and robots "
+        "with different beta run into each other within the first command periods (the kinematic model itself has "
+        "centres within 0.2 m several times per run). With contacts, the open-loop replay then diverges: collisions "
+        "turn the robots, and every later command drives them in the wrong direction (final gap ~20 m RMS, W2 ~10 vs "
+        "~0.6 kinematic). The infinite-swarm controls are collision-blind; closing the loop on the physical swarm, or a "
+        "plan with a separation term on the real robots, is needed.",
+        "- The PPO row uses a quickly trained model (OCP warm start + 3200 PPO steps, `sim3d_ppo_circle-to-circle.zip`); "
+        "it shows the closed loop running on the physics, not a tuned learner.",
+        "- Speed: 10 robots run at well above 20x real time without contacts; contact-rich runs (line-to-cluster "
+        "pile-ups, box-box contacts) cost about 3x more.",
+        "",
         "## Figures",
         "",
         *figs,

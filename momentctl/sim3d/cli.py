@@ -52,7 +52,7 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
 
 
 def load_controller(spec: str, task, seed: int = 0):
-    """A ControlSignal or Policy from the ``--controller`` argument."""
+    """A ControlSignal or Policy from the ``--controller`` argument; ValueError if it cannot be had."""
     from ..controls import ControlSignal
 
     if spec == "zero":
@@ -61,20 +61,20 @@ def load_controller(spec: str, task, seed: int = 0):
         try:
             from ..ocp import solve_ocp
         except ImportError as exc:
-            raise SystemExit(f"--controller ocp needs momentctl.ocp, which is not available here ({exc})") from exc
+            raise ValueError(f"--controller ocp needs momentctl.ocp, which is not available here ({exc})") from exc
         return solve_ocp(task, seed=seed).controls
     path = Path(spec)
     if not path.exists():
-        raise SystemExit(f"--controller: {spec!r} is neither 'zero', 'ocp' nor an existing file")
+        raise ValueError(f"--controller: {spec!r} is neither 'zero', 'ocp' nor an existing file")
     if path.suffix == ".json":
         return ControlSignal.load(path)
     if path.suffix == ".zip":
         try:
             from ..rl import PPOController
         except ImportError as exc:
-            raise SystemExit(f"a PPO model needs momentctl.rl, which is not available here ({exc})") from exc
+            raise ValueError(f"a PPO model needs momentctl.rl, which is not available here ({exc})") from exc
         return PPOController.load(path)
-    raise SystemExit(f"--controller: unknown file type {path.suffix!r} (expected .json ControlSignal or .zip PPO model)")
+    raise ValueError(f"--controller: unknown file type {path.suffix!r} (expected .json ControlSignal or .zip PPO model)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -88,10 +88,7 @@ def run(args: argparse.Namespace) -> int:
     from .scale import Scale
     from .sim import TurtleBotSwarm, compare_kinematic, place_robots, replay, run_policy
 
-    try:
-        task = tasks.get(args.task)
-    except ValueError as exc:
-        raise SystemExit(str(exc)) from exc
+    task = tasks.get(args.task)
     scale = Scale(args.length_scale, args.time_scale)
     rng = np.random.default_rng(args.seed)
     robots = place_robots(task.swarm, args.robots, rng, scale=scale, method=args.placement)
@@ -99,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     progress = not args.no_progress
     if args.open_loop and not isinstance(ctrl, ControlSignal):
         if not hasattr(ctrl, "to_control_signal"):
-            raise SystemExit(f"--open-loop: {type(ctrl).__name__} cannot produce an open-loop signal")
+            raise ValueError(f"--open-loop: {type(ctrl).__name__} cannot produce an open-loop signal")
         ctrl = ctrl.to_control_signal(task, np.random.default_rng(args.seed + 2))
     contacts = not args.no_contacts
     if isinstance(ctrl, ControlSignal):

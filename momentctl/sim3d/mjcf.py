@@ -12,14 +12,16 @@ unicycle of eq. (1) and the position momentctl reports. Geometry in the robot fr
 * base box 0.14 x 0.14 x 0.10, centred 0.032 m behind the axle (as on the Burger, whose axle
   sits near the front of the base), bottom 0.01 m above the floor;
 * two wheels at y = +-0.080, each a sphere of the wheel radius for the floor contact (one
-  contact point straight below the axle, so rolling is clean) and a 0.018 m wide cylinder of
-  the same radius that is drawn and that bumps into other robots;
-* a frictionless ball caster of radius 0.01 m, 0.081 m behind the axle, touching the floor.
+  contact point straight below the axle, so rolling is clean) and a drawn 0.018 m wide
+  cylinder;
+* a frictionless ball caster of radius 0.01 m, 0.081 m behind the axle, touching the floor;
+* an invisible box hull over the whole footprint (base and wheels, 0.142 x 0.178 m at
+  beta = 1) that carries the robot-robot contacts.
 
-Contacts: wheels and caster touch only the floor; bases and wheel cylinders touch other
-robots (and bases the floor, should a robot tip). Wheels are hinges with Coulomb friction
-(``frictionloss``) driven by velocity actuators ``torque = kv (omega_cmd - omega)`` clipped to
-the motor's torque range. Friction cones are elliptic: the default pyramidal cone is
+Contacts: wheels and caster touch only the floor; hulls touch other robots' hulls (and the
+base the floor, should a robot tip). Wheels are hinges with Coulomb friction
+(``frictionloss``) driven by velocity actuators ``torque = kv (omega_cmd - omega)`` (optionally clipped to a
+motor torque, see ``BurgerSpec.motor_torque``). Friction cones are elliptic: the default pyramidal cone is
 anisotropic (its edges follow the world axes), which turns a robot driving off-axis by a few
 milliradians at every start. The caster is frictionless (``condim=1`` with a higher ``priority``
 than the floor, so its contact ignores the floor's friction).
@@ -192,8 +194,8 @@ def swarm_mjcf(
     timestep = check_positive(timestep, "timestep")
     rgba = _beta_rgba(beta)
     # contype/conaffinity bits: bit 0 = floor contact, bit 1 = robot-robot contact
-    body_bits = 'contype="2" conaffinity="3"' if robot_contacts else 'contype="0" conaffinity="1"'
-    bump_bits = 'contype="2" conaffinity="2"' if robot_contacts else 'contype="0" conaffinity="0"'
+    hull_bits = 'contype="2" conaffinity="2"' if robot_contacts else 'contype="0" conaffinity="0"'
+    x_min, _, _, y_max = spec.footprint
     L, W, H = spec.base_size
     y_w = spec.wheel_separation / 2
 
@@ -231,12 +233,18 @@ def swarm_mjcf(
         c = " ".join(_f(c) for c in rgba[i])
         qw, qz = np.cos(th / 2), np.sin(th / 2)
         base_z = spec.base_clearance + H / 2 - r  # base centre relative to the axle
+        x_hi = max(spec.base_offset + L / 2, r)  # front of the base or of the wheels
         out += [
             f'    <body name="robot{i}" pos="{_f(x)} {_f(y)} {_f(r)}" quat="{_f(qw)} 0 0 {_f(qz)}">',
             f'      <freejoint name="robot{i}_root"/>',
             f'      <geom name="robot{i}_base" type="box" size="{_f(L / 2)} {_f(W / 2)} {_f(H / 2)}" '
             f'pos="{_f(spec.base_offset)} 0 {_f(base_z)}" mass="{_f(spec.base_mass)}" rgba="{c}" '
-            f'{body_bits} friction="{_f(spec.robot_friction)} 0.005 0.0001"/>',
+            'contype="0" conaffinity="1"/>',
+            # one box hull over the whole footprint (base and wheels) for robot-robot contacts:
+            # box-box is MuJoCo's cheapest convex pair, so pile-ups of robots stay fast
+            f'      <geom name="robot{i}_hull" type="box" size="{_f((x_hi - x_min) / 2)} {_f(y_max)} {_f(H / 2)}" '
+            f'pos="{_f((x_hi + x_min) / 2)} 0 {_f(base_z)}" mass="0" group="3" rgba="1 1 1 0" {hull_bits} '
+            f'friction="{_f(spec.robot_friction)} 0.005 0.0001"/>',
             # heading marker and the LDS lidar turret: drawn only
             f'      <geom type="box" size="0.012 0.05 0.003" pos="{_f(spec.base_offset + L / 2 - 0.015)} 0 '
             f'{_f(base_z + H / 2 + 0.003)}" rgba="0.1 0.1 0.1 1" contype="0" conaffinity="0" mass="0"/>',
@@ -254,7 +262,7 @@ def swarm_mjcf(
                 f'contype="0" conaffinity="1" condim="3" priority="1" solref="{_f(2 * timestep)} 1" friction="{_f(spec.wheel_friction)} 0.005 0.0001" '
                 'group="3"/>',
                 f'        <geom name="robot{i}_{side}_wheel" type="cylinder" size="{_f(r)} {_f(spec.wheel_width / 2)}" '
-                f'zaxis="0 1 0" mass="0" {bump_bits} rgba="0.12 0.12 0.12 1"/>',
+                f'zaxis="0 1 0" mass="0" contype="0" conaffinity="0" rgba="0.12 0.12 0.12 1"/>',
                 '      </body>',
             ]
         out.append('    </body>')

@@ -119,7 +119,7 @@ def place_robots(
         closed = isinstance(pattern, Circle)
         s = ((np.arange(n) + rng.uniform()) / n) % 1.0 if closed else (np.arange(n) + 0.5) / n
         if swarm.coupling == "monotone":
-            beta = swarm.beta.ppf(s) if closed else swarm.beta.ppf(s)
+            beta = swarm.beta.ppf(s)  # X_0 = curve(F_beta(beta))
         else:
             beta = swarm.beta.sample(n, rng)
         pos = pattern.curve(s)
