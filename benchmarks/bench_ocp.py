@@ -57,8 +57,9 @@ MULTISTART = {"stages": [{"nodes": 8, "n_starts": 6, "perturbation": 1.0, "solve
                          {"nodes": 16}]}
 STUDY = {
     "circle-to-circle": [
-        ("effort 1e-4", {"weights": {"effort": 1e-4}}),
         ("effort 1e-5", {"weights": {"effort": 1e-5}}),
+        ("effort 1e-6", {"weights": {"effort": 1e-6}}),
+        ("effort continuation 1e-4 -> 1e-6", {"stages": [{}, {"weights": {"effort": 1e-6}}]}),
         ("running 0.1 + final", {"weights": {"running": 0.1}}),
         ("running only", {"weights": {"running": 1.0, "final": 0.0}}),
         ("no symmetry-breaking wiggle", {"initial_guess": "straight"}),
@@ -72,13 +73,13 @@ STUDY = {
         ("IPOPT mu_init 1e-4", {"solver_options": {"mu_init": 1e-4}}),
         ("order 4", {"order": 4}),
         ("order 8", {"order": 8}),
-        ("effort 1e-4", {"weights": {"effort": 1e-4}}),
+        ("effort 1e-6", {"weights": {"effort": 1e-6}}),
     ],
     "cluster-to-two-clusters": [
         ("nodes 8", {"nodes": 8}),
         ("multi-start 6 (nodes 8, perturbation 1.0) -> nodes 16", MULTISTART),
         ("order 6", {"order": 6}),
-        ("effort 1e-4", {"weights": {"effort": 1e-4}}),
+        ("effort 1e-6", {"weights": {"effort": 1e-6}}),
     ],
     "line-to-rectangle": [
         ("nodes 8", {"nodes": 8}),
@@ -193,7 +194,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     quick = args.quick
     n_fresh = 2000 if quick else 10_000
-    w2_n, w2_reps = (1000, 2) if quick else (2000, 5)
+    w2_n, w2_reps = (1000, 2) if quick else (2000, 8)
     peer_maxiter = args.peer_maxiter or (5 if quick else 40)
     names = args.tasks or ["circle-to-circle", "line-to-cluster", "cluster-to-two-clusters", "line-to-rectangle"]
     out_path = args.out or (None if quick else ROOT / "benchmarks" / "results" / "ocp.md")
@@ -213,7 +214,7 @@ def main(argv=None) -> int:
         fresh = task.swarm.sample(n_fresh, np.random.default_rng(EVAL_SEED))
         sol, _ = run_variant(task, kw)
         is_main = (name, label, kw) in jobs
-        ev = evaluate(task, sol.controls, fresh, w2_n, w2_reps if is_main else max(2, w2_reps // 2))
+        ev = evaluate(task, sol.controls, fresh, w2_n, w2_reps if is_main else 3)
         r = {"task": name, **row(label, sol, ev)}
         (main_rows if is_main else study_rows).append(r)
         tqdm.write(f"{name:24s} {label:32s} build {sol.build_time:5.2f}s solve {sol.solve_time:6.2f}s "
@@ -242,9 +243,9 @@ def main(argv=None) -> int:
         f"python-control {meta['versions']['control']}, IPOPT with MUMPS.",
         "",
         "Transcription: Hermite-Simpson collocation (compressed) on the task grid (200 intervals of 0.05), piecewise-constant "
-        "u, v; structured exact Hessian. Default objective: final-time RKHS error + 1e-6 effort; 16 quadrature nodes over beta.",
+        "u, v; structured exact Hessian. Default objective: final-time RKHS error + 1e-4 effort; 16 quadrature nodes over beta.",
         f"Quality on {n_fresh} fresh robots (seed {EVAL_SEED}); W2 = exact OT on {w2_n}-point subsamples, mean ± sd over "
-        f"{w2_reps} draws in section 1, {max(2, w2_reps // 2)} in section 2 (seed {W2_SEED}), floor = W2 between two target samples of that size; collisions = contact onsets "
+        f"{w2_reps} draws in section 1, 3 in section 2 (seed {W2_SEED}), floor = W2 between two target samples of that size; collisions = contact onsets "
         f"(d_min {D_MIN}) among the first {COLLISION_ROBOTS} fresh robots over the 201 grid times. `W2 bound` "
         "(circle-to-circle only): sqrt(E_beta |D(beta) - c|^2) over 64 quadrature nodes, where D is a robot's displacement and "
         "c = (1, 0) the translation that maps the initial circle onto the target; it bounds the true W2 of the infinite swarm "
@@ -263,7 +264,7 @@ def main(argv=None) -> int:
         "## 3. python-control peer (reduced problem)",
         "",
         f"circle-to-circle with T = 2.5, tau = 0.05 (50 intervals), 5 sampled robots (seed 0), order 4, objective "
-        "final-time RKHS error + 1e-6 effort, |u| <= 3, |v| <= 2, both from the same default guess; both controls scored by "
+        "final-time RKHS error + 1e-4 effort, |u| <= 3, |v| <= 2, both from the same default guess; both controls scored by "
         "exact simulation (`momentctl.interop.sample_objective`).",
         "",
         "| solver | objective | wall s | notes |",

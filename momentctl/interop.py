@@ -88,7 +88,7 @@ def swarm_iosystem(robots: Robots | int, beta: Any = None, *, dt: float | None =
 
 
 def sample_objective(robots: Robots, controls: ControlSignal, target_moments, order: int,
-                     final: float = 1.0, effort: float = 1e-6) -> float:
+                     final: float = 1.0, effort: float = 1e-4) -> float:
     """``final * ||m_hat(T) - m_F||_H^2 + effort * int (u^2 + v^2) dt`` by exact simulation.
 
     The common yardstick for solutions of different solvers (each solver's own objective
@@ -126,7 +126,7 @@ class PeerResult:
 
 
 def solve_with_python_control(task, robots: Robots, *, order: int | None = None, final: float = 1.0,
-                              effort: float = 1e-6, initial_guess: ControlSignal | None = None,
+                              effort: float = 1e-4, initial_guess: ControlSignal | None = None,
                               maxiter: int = 100) -> PeerResult:
     """Solve the sample-moment OCP with ``control.optimal.solve_optimal_trajectory``.
 

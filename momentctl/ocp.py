@@ -101,10 +101,15 @@ class OCPWeights:
         ``w_run`` on the mean over the grid of the squared RKHS error. Measured on
         circle-to-circle, a running term pulls the swarm early toward a compromise shape and
         worsens the final pattern (see benchmarks/results/ocp.md), so it is off by default.
-    effort : float, default 1e-6
-        ``w_u`` on ``int (u^2 + v^2) dt``; tiny, to regularize the controls without trading
-        away final accuracy. Measured on circle-to-circle (RMS over beta of the displacement
-        error, an upper bound on the true W2): 0.052 at 1e-4, 0.029 at 1e-5, 0.021 at 1e-6.
+    effort : float, default 1e-4
+        ``w_u`` on ``int (u^2 + v^2) dt``. Measured (benchmarks/results/ocp.md): smaller weights
+        fit the final pattern more closely but leave the problem nearly degenerate, and IPOPT's
+        iterations grow several-fold (line-to-cluster: 127 iterations at 1e-4, 870 at 1e-5,
+        906 at 1e-6; 30-sample circle-to-circle: 45 at 1e-4, 516 at 1e-6), with effort 3-10x
+        larger. 1e-4 keeps every paper task fast; for the last bit of accuracy on
+        circle-to-circle (RMS displacement error over beta, an upper bound on the true W2:
+        0.052 at 1e-4, 0.029 at 1e-5, 0.021 at 1e-6) pass a smaller weight or continue from
+        the 1e-4 solution (:func:`solve_ocp_continuation`).
     spread : float, default 0.0
         ``p`` of paper Remark 1: reward for the squared central second moments (needs order >= 2).
     separation : float, default 0.0
@@ -115,7 +120,7 @@ class OCPWeights:
 
     final: float = 1.0
     running: float = 0.0
-    effort: float = 1e-6
+    effort: float = 1e-4
     spread: float = 0.0
     separation: float = 0.0
     d_min: float = 0.1
@@ -616,7 +621,7 @@ def solve_ocp(
         Quadrature nodes over beta (and over a random initial heading); default 16 (and 16).
         With a fixed heading the ensemble has ``nodes`` virtual robots.
     weights : OCPWeights or dict, optional
-        Objective weights; default ``OCPWeights()`` (final-time error, effort 1e-6).
+        Objective weights; default ``OCPWeights()`` (final-time error, effort 1e-4).
     bounds : (u_max, v_max) or dict, optional
         Input bounds ``|u| <= u_max``, ``|v| <= v_max``; default the task's.
     initial_guess : OCPSolution or ControlSignal, optional
