@@ -184,6 +184,11 @@ def test_closed_loop_policy_observes_the_physics():
     np.testing.assert_allclose(obs, res.trajectory[:-1, res.tracked, :2])
     # the swarm's x-mean moved toward the target's (0) from -1
     assert res.trajectory[-1, :, 0].mean() > res.trajectory[0, :, 0].mean() + 0.3
+    # tracking every robot, the same policy closed loop on the kinematic model ends close by
+    full = run_policy(task.with_(T=2.0), r, pol, np.random.default_rng(2), n_tracked=6)
+    dev = compare_kinematic(full, task.with_(T=2.0), np.random.default_rng(0), w2_draws=2, policy=pol)
+    assert dev.rms_final < 0.01
+    assert 0.1 < np.abs(full.trajectory[-1, :, 0] - full.trajectory[0, :, 0]).min()  # they did move
     # an open-loop signal through run_policy equals replay (determinism)
     sig = res.applied
     a = run_policy(task.with_(T=2.0), r, sig, np.random.default_rng(5)).trajectory

@@ -599,6 +599,8 @@ class Deviation:
     contact_onsets : int
         Physical body contacts in the physics run.
     n_saturated : int
+    kinematic_trajectory : ndarray, shape (N + 1, n, 3)
+        The kinematic run the physics was compared with.
     """
 
     rms_final: float
@@ -635,7 +637,7 @@ def _w2_mean(points, target, seeds, n):
 
 
 def compare_kinematic(result: Sim3DResult, task, rng: np.random.Generator, *, n_w2: int = 2000,
-                      w2_draws: int = 20) -> Deviation:
+                      w2_draws: int = 20, policy=None) -> Deviation:
     """Run the same robots (beta, initial states) through :func:`momentctl.simulate.simulate`
     under the controls the physics applied, and score both runs.
 
@@ -651,6 +653,11 @@ def compare_kinematic(result: Sim3DResult, task, rng: np.random.Generator, *, n_
     w2_draws : int, default 20
         W2 of 10 robots against 10 target samples varies by tens of percent from draw to
         draw; the value and floor reported are means over this many target draws.
+    policy : Policy, optional
+        For a closed-loop run: rerun this policy closed loop on the kinematic model
+        (:func:`momentctl.controllers.run_closed_loop`, same robots, as many tracked robots;
+        the tracked SET is redrawn unless every robot is tracked). Default: the kinematic model
+        replays the controls the physics applied, which isolates the physics from feedback.
 
     Returns
     -------
@@ -662,7 +669,13 @@ def compare_kinematic(result: Sim3DResult, task, rng: np.random.Generator, *, n_
     if not isinstance(result, Sim3DResult):
         raise TypeError(f"result must be a Sim3DResult, got {type(result).__name__}")
     seeds = rng.integers(0, 2**63 - 1, size=check_positive_int(w2_draws, "w2_draws"))
-    kin = simulate(result.robots.states, result.robots.beta, result.applied)
+    if policy is None:
+        kin = simulate(result.robots.states, result.robots.beta, result.applied)
+    else:
+        from ..controllers import run_closed_loop
+
+        n_tr = result.robots.n if result.tracked is None else result.tracked.size
+        kin = run_closed_loop(task, result.robots, policy, np.random.default_rng(int(seeds[0])), n_tracked=n_tr).trajectory
     phys = result.trajectory
     gap = np.linalg.norm(phys[-1, :, :2] - kin[-1, :, :2], axis=1)
     dth = (phys[-1, :, 2] - kin[-1, :, 2] + np.pi) % (2 * np.pi) - np.pi
