@@ -839,9 +839,10 @@ def solve_ocp_continuation(
         kwargs = {**common, **stage}
         # Intermediate stages may stop unconverged; only the last one must converge.
         last = i == len(stages) - 1
-        kwargs.setdefault("allow_unconverged", not last and common.get("allow_unconverged", True))
         if last:
-            kwargs["allow_unconverged"] = common.get("allow_unconverged", False)
+            kwargs["allow_unconverged"] = {**common, **stage}.get("allow_unconverged", False)
+        else:
+            kwargs["allow_unconverged"] = stage.get("allow_unconverged", True)
         sol = solve_ocp(task, initial_guess=guess, **kwargs)
         runs.extend(replace(s, label=f"stage-{i}:{s.label}") for s in sol.starts)
         build += sol.build_time

@@ -285,3 +285,10 @@ def test_python_control_peer_runs_and_is_scored_exactly():
     # Same objective definition: the IPOPT optimum scores what IPOPT predicted, up to transcription.
     assert ours_obj == pytest.approx(ours.objective, rel=1e-6, abs=1e-10)
     assert ours_obj <= res.objective + 1e-9
+
+
+def test_continuation_tolerates_unconverged_intermediate_stage(small_circle):
+    sol = ocp.solve_ocp_continuation(small_circle, [{"solver_options": {"max_iter": 2}}, {}], nodes=6)
+    assert sol.success and not sol.starts[0].success and sol.starts[0].status == "Maximum_Iterations_Exceeded"
+    with pytest.raises(ocp.OCPSolveError):
+        ocp.solve_ocp_continuation(small_circle, [{}, {"order": 4, "solver_options": {"max_iter": 1}}], nodes=6)
