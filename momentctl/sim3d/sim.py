@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import time as _time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -129,6 +130,9 @@ def place_robots(
                 raise ValueError(f"{n} robots on this {type(pattern).__name__} are {gaps.min() * scale.length:.3f} m apart, "
                                  f"less than min_distance={min_distance} m; use fewer robots or a larger length scale")
     else:
+        if swarm.coupling != "independent":
+            raise ValueError("method='sample' is for independent coupling; monotone coupling ties beta to a curve "
+                             "(use method='stratified')")
         pos = np.empty((n, 2))
         for i in range(n):
             for _ in range(max_tries):
@@ -140,9 +144,7 @@ def place_robots(
                                  f"{max_tries} draws; the pattern is too small for {n} robots at length scale "
                                  f"{scale.length} m per unit")
             pos[i] = p
-        beta = swarm.beta.sample(n, rng) if swarm.coupling == "independent" else None
-        if beta is None:
-            raise ValueError("method='sample' is for independent coupling; monotone coupling ties beta to a curve")
+        beta = swarm.beta.sample(n, rng)
     theta = swarm.heading.sample(n, rng)
     return Robots(np.column_stack([pos, theta]), np.asarray(beta, dtype=float))
 
@@ -355,7 +357,7 @@ class Sim3DResult:
         """Simulated robot seconds per wall-clock second."""
         return self.robot_seconds / self.wall_time if self.wall_time > 0 else float("inf")
 
-    def save(self, path) -> "Path":
+    def save(self, path) -> Path:
         """Write the run as versioned JSON (atomically)."""
         return write_json(path, _FORMAT, _VERSION, {
             "description": "physics run of TurtleBot3 Burgers (MuJoCo); trajectory (N+1, n, 3) [x, y, theta] in paper "
