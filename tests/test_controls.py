@@ -109,3 +109,15 @@ def test_at_resample_and_clip():
 def test_arrays_are_read_only(signal):
     with pytest.raises(ValueError):
         signal.u[0] = 1.0
+
+
+def test_saved_files_get_ordinary_permissions(tmp_path):
+    import os
+    import stat
+
+    from momentctl.controls import ControlSignal
+
+    p = ControlSignal.constant(0.1, 0.2, 1.0, 0.5).save(tmp_path / "c.json")
+    mask = os.umask(0)
+    os.umask(mask)
+    assert stat.S_IMODE(os.stat(p).st_mode) == 0o666 & ~mask
