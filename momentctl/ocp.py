@@ -17,16 +17,22 @@ either
   robots of eqs. (5)-(6)); their sample moments are optimized, so the solution can overfit the
   sample.
 
-**Transcription.** Robot states ``[x, y, theta]`` at the N + 1 grid times are decision
-variables; each control interval is one Hermite--Simpson collocation interval in compressed
-form (the midpoint state is eliminated), i.e. the state trajectory is a cubic per interval and
-the dynamics defect is enforced with Simpson's rule. The heading equation is linear in time on
-an interval, so it is integrated exactly; the position error is ``O(tau^5)`` per interval
-(measured: re-simulating with the exact simulator reproduces the predicted moments to ~1e-8).
-The NLP is built from CasADi SX: one interval's defect and one grid point's moments are
-``casadi.Function`` objects mapped over the grid (``Function.map``), so the graph contains no
-Python loop over robots and IPOPT (MUMPS) receives a sparse problem with exact first and
-second derivatives.
+**Transcription.** Direct collocation, Hermite--Simpson in compressed form, one collocation
+interval per control interval. The states at the N + 1 grid times are decision variables:
+every robot's position ``(x_i, y_i)`` and one shared heading integral ``phi`` with
+``phi' = u``, from which every heading follows exactly, ``theta_i = theta0_i + beta_i phi``
+(so the heading needs one state per grid time instead of one per robot; with 30 robots this
+cuts the KKT factorization, IPOPT's dominant cost, about 3x). The collocation defects are
+``phi_{l+1} - phi_l - tau u_l`` (exact, linear) and, per robot, Hermite--Simpson's
+``p_{l+1} - p_l - tau/6 (f_l + 4 f_m + f_{l+1})``; because ``f`` does not depend on the position,
+the Hermite midpoint state enters only through ``theta_m = theta0 + beta (phi_l + phi_{l+1})/2``.
+The position error is ``O(tau^4)`` globally (measured: re-simulating with the exact simulator
+reproduces the predicted moments to ~1e-10 on the paper grid). The NLP is built from CasADi SX:
+one robot-interval's defect and one grid point's objective are ``casadi.Function`` objects
+mapped over the grid (``Function.map``), so the graph has no Python loop over robots, and IPOPT
+(MUMPS) gets a sparse problem with exact derivatives. The Hessian of the Lagrangian is
+assembled from the per-block Hessians (tested against CasADi's own); CasADi's generic Hessian of
+the whole graph took 6 s to build for 30 robots.
 
 **Objective** (all weights in :class:`OCPWeights`)::
 
@@ -417,28 +423,31 @@ def _build(task: Task, order: int, states0, beta, wts, initial, weights: OCPWeig
     N, tau = task.n_steps, float(task.tau)
     q = beta.size
     K = n_moments(order)
-    n_x = 3 * q
-    n_z = 2 * N + n_x * N
+    n_s = 1 + 2 * q  # state per grid time: [phi, x_1, y_1, ..., x_q, y_q]
+    n_z = 2 * N + n_s * N
+    theta0 = np.asarray(states0, float)[:, 2]
 
-    # ---- one robot on one collocation interval (Hermite-Simpson, compressed form)
-    xa, xb = ca.SX.sym("xa", 3), ca.SX.sym("xb", 3)
-    us, vs, bs = ca.SX.sym("u"), ca.SX.sym("v"), ca.SX.sym("beta")
+    # ---- one robot on one collocation interval (Hermite-Simpson, compressed form). The
+    # heading theta_i = theta0_i + beta_i phi is carried by the one shared state phi' = u (exact,
+    # a linear defect), and x, y do not enter the right-hand side, so the Hermite midpoint state
+    # reduces to theta_m = theta0 + beta (phi_a + phi_b) / 2 and the position defect is Simpson's rule.
+    pa, pb = ca.SX.sym("pa", 2), ca.SX.sym("pb", 2)
+    phia, phib, vs, bs, th0 = (ca.SX.sym(n) for n in ("phia", "phib", "v", "beta", "theta0"))
 
-    def f(x):
-        return ca.vertcat(bs * vs * ca.cos(x[2]), bs * vs * ca.sin(x[2]), bs * us)
+    def f(phi):
+        th = th0 + bs * phi
+        return ca.vertcat(bs * vs * ca.cos(th), bs * vs * ca.sin(th))
 
-    fa, fb = f(xa), f(xb)
-    xm = 0.5 * (xa + xb) + (tau / 8.0) * (fa - fb)
-    defect = xb - xa - (tau / 6.0) * (fa + 4.0 * f(xm) + fb)
-    F_int = ca.Function("hs_defect", [xa, xb, us, vs, bs], [defect])
-    lam3 = ca.SX.sym("lam", 3)
-    loc = ca.vertcat(xa, xb, us, vs)
-    H_int = ca.Function("hs_hess", [xa, xb, us, vs, bs, lam3], [ca.hessian(ca.dot(lam3, defect), loc)[0]])
+    defect = pb - pa - (tau / 6.0) * (f(phia) + 4.0 * f(0.5 * (phia + phib)) + f(phib))
+    F_int = ca.Function("hs_defect", [pa, pb, phia, phib, vs, bs, th0], [defect])
+    lam2 = ca.SX.sym("lam", 2)
+    loc = ca.vertcat(pa, pb, phia, phib, vs)
+    H_int = ca.Function("hs_hess", [pa, pb, phia, phib, vs, bs, th0, lam2], [ca.hessian(ca.dot(lam2, defect), loc)[0]])
 
     # ---- one grid point's objective: c_err ||m - m_F||_H^2 - c_spread sum c_r^2 + c_sep overlap
-    xs = ca.SX.sym("x", n_x)
-    P = ca.reshape(xs, 3, q).T  # (q, 3): robot rows
-    m = casadi_weighted_moments(P[:, :2], wts, order)
+    xs = ca.SX.sym("s", n_s)
+    P = ca.reshape(xs[1:], 2, q).T  # (q, 2): robot rows
+    m = casadi_weighted_moments(P, wts, order)
     if initial is not None:
         C = convolution_operator(initial.moments(order), order)
         m = ca.DM(C[:, 0]) + ca.DM(C[:, 1:]) @ m
@@ -460,16 +469,21 @@ def _build(task: Task, order: int, states0, beta, wts, initial, weights: OCPWeig
     F_node = ca.Function("node", [xs], [m, ca.vertcat(err, spread, sep)])
     H_node = ca.Function("node_hess", [xs, cw], [ca.hessian(psi, xs)[0]])
 
-    # ---- decision vector z = [u (N), v (N), x_1 .. x_N]; x_l = robot-major [x_i, y_i, theta_i]
+    # ---- decision vector z = [u (N), v (N), s_1 .. s_N]
     z = ca.SX.sym("z", n_z)
     U = z[:N].T
     V = z[N:2 * N].T
-    X = ca.horzcat(ca.DM(_pack(states0[None])[:, 0]), ca.reshape(z[2 * N:], n_x, N))
-    R = ca.reshape(X, 3, q * (N + 1))  # column l * q + i: robot i at time l
-    Urep = ca.reshape(ca.repmat(U, q, 1), 1, q * N)
+    X = ca.horzcat(ca.DM(_pack(np.asarray(states0, float)[None], np.zeros(1))[:, 0]), ca.reshape(z[2 * N:], n_s, N))
+    Phi = X[0, :]
+    R = ca.reshape(X[1:, :], 2, q * (N + 1))  # column l * q + i: robot i at time l
+    Pa_rep = ca.reshape(ca.repmat(Phi[:, :-1], q, 1), 1, q * N)
+    Pb_rep = ca.reshape(ca.repmat(Phi[:, 1:], q, 1), 1, q * N)
     Vrep = ca.reshape(ca.repmat(V, q, 1), 1, q * N)
     Brep = ca.DM(np.tile(beta, N)).T
-    g = ca.vec(F_int.map(q * N)(R[:, :q * N], R[:, q:], Urep, Vrep, Brep))  # ordered (l, i, component)
+    Trep = ca.DM(np.tile(theta0, N)).T
+    args = (R[:, :q * N], R[:, q:], Pa_rep, Pb_rep, Vrep, Brep, Trep)
+    g = ca.vertcat(ca.vec(F_int.map(q * N)(*args)),  # ordered (l, i, component)
+                   (Phi[:, 1:] - Phi[:, :-1] - tau * U).T)
 
     M, node_terms = F_node.map(N + 1)(X)  # K x (N + 1), 3 x (N + 1)
     err_t = node_terms[0, :]
@@ -494,13 +508,16 @@ def _build(task: Task, order: int, states0, beta, wts, initial, weights: OCPWeig
     # blocks are tiny and their structure is known, so we scatter them with one sparse product.
     lam_f = ca.SX.sym("lam_f")
     lam_g = ca.SX.sym("lam_g", g.numel())
-    Lg = ca.reshape(lam_g, 3, q * N)
-    Hb = H_int.map(q * N)(R[:, :q * N], R[:, q:], Urep, Vrep, Brep, Lg)  # 8 x (8 q N)
+    Lg = ca.reshape(lam_g[:2 * q * N], 2, q * N)
+    Hb = H_int.map(q * N)(*args, Lg)
     li, ii = np.divmod(np.arange(q * N), q)  # interval, robot of each block
-    cidx = np.arange(3)
-    ga = np.where(li[:, None] > 0, 2 * N + (li[:, None] - 1) * n_x + 3 * ii[:, None] + cidx, -1)  # -1: fixed x_0
-    gb = 2 * N + li[:, None] * n_x + 3 * ii[:, None] + cidx
-    gidx = np.hstack([ga, gb, li[:, None], N + li[:, None]])  # (qN, 8) global index of each local variable
+    li, ii = li[:, None], ii[:, None]
+
+    def sidx(l, comp):  # global index of state component comp at grid time l (-1 at l = 0: fixed)
+        return np.where(l > 0, 2 * N + (l - 1) * n_s + comp, -1)
+
+    xy = 1 + 2 * ii + np.arange(2)
+    gidx = np.hstack([sidx(li, xy), sidx(li + 1, xy), sidx(li, 0), sidx(li + 1, 0), N + li])  # (qN, 7)
     blocks = [(gidx, H_int.sparsity_out(0), Hb.nz[:])]
     coef = np.zeros((N, 3))
     coef[:, 0] = weights.running / (N + 1)
@@ -508,9 +525,8 @@ def _build(task: Task, order: int, states0, beta, wts, initial, weights: OCPWeig
     coef[:, 2] = weights.separation / (N + 1)
     coef[-1, 0] += weights.final
     active = np.flatnonzero(np.any(coef != 0, axis=1))  # grid points 1..N whose objective is not constant
-    Xn = X[:, (active + 1).tolist()]
-    Hn = H_node.map(active.size)(Xn, ca.DM(coef[active].T))  # n_x x (n_x * n_active)
-    blocks.append((2 * N + active[:, None] * n_x + np.arange(n_x), H_node.sparsity_out(0), lam_f * Hn.nz[:]))
+    Hn = H_node.map(active.size)(X[:, (active + 1).tolist()], ca.DM(coef[active].T))
+    blocks.append((2 * N + active[:, None] * n_s + np.arange(n_s), H_node.sparsity_out(0), lam_f * Hn.nz[:]))
     blocks.append((np.arange(2 * N)[:, None], ca.Sparsity.dense(1, 1), lam_f * ca.DM.ones(2 * N) * (2 * tau * weights.effort)))
     H_triu = _scatter_triu(blocks, n_z)
     hess_lag = ca.Function("nlp_hess_l", [z, ca.SX.sym("p", 0), lam_f, lam_g], [H_triu],
@@ -574,19 +590,22 @@ def _signature(N, tau, order, states0, beta) -> tuple:
     return (int(N), float(tau), int(order), np.asarray(states0, float).tobytes(), np.asarray(beta, float).tobytes())
 
 
-def _pack(traj: np.ndarray) -> np.ndarray:
-    """States (L, q, 3) -> columns (3q, L), robot-major: [x_1, y_1, theta_1, x_2, ...]."""
-    return traj.reshape(traj.shape[0], -1).T
+def _pack(traj: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """States (L, q, 3) and heading integrals phi (L,) -> columns (1 + 2q, L): [phi, x_1, y_1, ...]."""
+    return np.column_stack([phi, traj[..., :2].reshape(traj.shape[0], -1)]).T
 
 
-def _unpack(cols: np.ndarray, q: int) -> np.ndarray:
-    """Inverse of :func:`_pack`: (3q, L) -> (L, q, 3)."""
-    return cols.T.reshape(-1, q, 3)
+def _unpack(cols: np.ndarray, q: int, theta0: np.ndarray, beta: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`_pack`: (1 + 2q, L) -> states (L, q, 3), theta = theta0 + beta phi."""
+    phi = cols[0]
+    pos = cols[1:].T.reshape(-1, q, 2)
+    return np.concatenate([pos, (theta0 + beta * phi[:, None])[..., None]], axis=-1)
 
 
 def _z_from_controls(prob: _Problem, controls: ControlSignal) -> np.ndarray:
     traj = simulate(prob.states0, prob.beta, controls)
-    return np.concatenate([controls.u, controls.v, _pack(traj[1:]).ravel(order="F")])
+    phi = np.concatenate([[0.0], np.cumsum(controls.u * controls.dt)])
+    return np.concatenate([controls.u, controls.v, _pack(traj[1:], phi[1:]).ravel(order="F")])
 
 
 # ---------------------------------------------------------------------------- public solver
@@ -739,7 +758,8 @@ def _solution(task, prob: _Problem, res, info: StartInfo, w: OCPWeights, starts,
     # IPOPT may step a hair outside the bounds (bound_relax_factor); the returned signal obeys them.
     u = np.clip(u, -bounds[0], bounds[0])
     v = np.clip(v, -bounds[1], bounds[1])
-    states = np.concatenate([prob.states0[None], _unpack(z[2 * N:].reshape(3 * q, N, order="F"), q)])
+    states = np.concatenate([prob.states0[None],
+                             _unpack(z[2 * N:].reshape(1 + 2 * q, N, order="F"), q, prob.states0[:, 2], prob.beta)])
     terms = np.asarray(terms).ravel()
     if ensemble == "samples" and w.separation == 0:
         # Not in the graph (it would cost build time); reported from the predicted states.

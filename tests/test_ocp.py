@@ -229,7 +229,7 @@ def test_controls_respect_bounds_and_metadata(small_circle):
     assert u <= 0.5 and v <= 0.3
     md = sol.controls.metadata
     assert md["task"] == small_circle.name and md["ensemble"] == "quadrature" and md["status"] == sol.status
-    assert sol.n_variables == 2 * 20 + 3 * 6 * 20 and sol.n_constraints == 3 * 6 * 20 and sol.jac_nnz > 0
+    assert sol.n_variables == 2 * 20 + (1 + 2 * 6) * 20 and sol.n_constraints == (1 + 2 * 6) * 20 and sol.jac_nnz > 0
 
 
 def test_reported_overlap_matches_penalty_definition(small_circle):
