@@ -26,8 +26,9 @@ cuts the KKT factorization, IPOPT's dominant cost, about 3x). The collocation de
 ``phi_{l+1} - phi_l - tau u_l`` (exact, linear) and, per robot, Hermite--Simpson's
 ``p_{l+1} - p_l - tau/6 (f_l + 4 f_m + f_{l+1})``; because ``f`` does not depend on the position,
 the Hermite midpoint state enters only through ``theta_m = theta0 + beta (phi_l + phi_{l+1})/2``.
-The position error is ``O(tau^4)`` globally (measured: re-simulating with the exact simulator
-reproduces the predicted moments to ~1e-10 on the paper grid). The NLP is built from CasADi SX:
+The position error is ``O(tau^4)`` globally; at IPOPT's default tolerance the converged
+defects (~1e-9 per interval) dominate it (measured on circle-to-circle, paper grid: predicted
+and exactly re-simulated states agree to 1.4e-7, moments to 2e-6). The NLP is built from CasADi SX:
 one robot-interval's defect and one grid point's objective are ``casadi.Function`` objects
 mapped over the grid (``Function.map``), so the graph has no Python loop over robots, and IPOPT
 (MUMPS) gets a sparse problem with exact derivatives. The Hessian of the Lagrangian is
