@@ -106,7 +106,8 @@ def reference_controls(task, seed: int = 0):
     return sol.controls, time.perf_counter() - t, sol.status
 
 
-def run_task(task_name: str, seeds, steps: int, n_robots: int, episodes: int, records: dict, progress: bool) -> None:
+def run_task(task_name: str, seeds, steps: int, n_robots: int, episodes: int, records: dict, progress: bool,
+             kinds=("cold", "warm"), redo: bool = False) -> None:
     from momentctl.rl import train_ppo
 
     task = tasks.get(task_name)
@@ -119,15 +120,16 @@ def run_task(task_name: str, seeds, steps: int, n_robots: int, episodes: int, re
         print(f"{task_name}: OCP W2 {s.mean_w2:.4f} RKHS ratio {s.mean_rkhs_ratio:.2e} ({status}, {solve_s:.1f}s)", flush=True)
     ocp = ControlSignal(task.times, np.array(records[key_ocp]["controls"]["u"]), np.array(records[key_ocp]["controls"]["v"]))
     for seed in seeds:
-        for kind in ("cold", "warm"):
+        for kind in kinds:
             key = f"{task_name}|{kind}|{seed}|{steps}"
-            if key in records:
+            if key in records and not redo:
                 continue
             t = time.perf_counter()
             ctrl = train_ppo(task, steps, seed=seed, warm_start=ocp if kind == "warm" else None, progress_bar=progress)
             train_s = time.perf_counter() - t
             t = time.perf_counter()
-            s = evaluate_on_swarm(ctrl, task, n_robots=n_robots, n_episodes=episodes, seed=12345 + seed)
+            # Same evaluation seed as the OCP: the same swarms and W2 samples (paired comparison).
+            s = evaluate_on_swarm(ctrl, task, n_robots=n_robots, n_episodes=episodes, seed=12345)
             eval_s = time.perf_counter() - t
             h = ctrl.history
             records[key] = {"task": task_name, "kind": kind, "seed": seed, "steps": steps, "train_s": train_s,
@@ -139,11 +141,11 @@ def run_task(task_name: str, seeds, steps: int, n_robots: int, episodes: int, re
 
 
 # ---------------------------------------------------------------------------- report
-def _ms(values) -> str:
+def _ms(values, fmt: str = ".4f") -> str:
     v = np.asarray(values, dtype=float)
     if v.size == 1:
-        return f"{v[0]:.4f}"
-    return f"{v.mean():.4f} ± {v.std(ddof=1):.4f}"
+        return f"{v[0]:{fmt}}"
+    return f"{v.mean():{fmt}} ± {v.std(ddof=1):{fmt}}"
 
 
 def _ms_sci(values) -> str:
@@ -172,15 +174,15 @@ def write_report(records: dict, speed: dict | None) -> None:
               "replayed open loop. W2: exact OT on 2000-point subsamples (floor = W2 between two target samples). "
               "RKHS ratio: ||m(T)-m_F||^2 / ||m(0)-m_F||^2 of the whole evaluated swarm. PPO rows: mean ± std over "
               "training seeds (each seed's score is itself a mean over the evaluation episodes).", "",
-              "| task | controller | budget (steps) | seeds | W2 | W2 floor | RKHS ratio | train wall s (incl. cloning) |",
-              "|---|---|---|---|---|---|---|---|"]
+              "| task | controller | budget (steps) | seeds | W2 | W2 floor | RKHS ratio | RKHS floor | train wall s (incl. cloning) |",
+              "|---|---|---|---|---|---|---|---|---|"]
     task_names = [t for t in tasks.names() if any(r["task"] == t for r in records.values())]
     for tn in task_names:
         o = records.get(f"{tn}|ocp")
         if o:
             lines.append(f"| {tn} | OCP (open loop, {o['n_robots']} robots x {o['episodes']} episodes) | - | - | "
                          f"{_ms([o['mean_w2']])} | {np.mean(o['w2_floor']):.4f} | {_ms_sci([o['mean_rkhs_ratio']])} | "
-                         f"solve {o['solve_s']:.1f} |")
+                         f"{np.mean(o['rkhs_floor']):.1e} | solve {o['solve_s']:.1f} |")
         budgets = sorted({r["steps"] for r in records.values() if r["task"] == tn and "steps" in r}, reverse=True)
         for steps in budgets:
             for kind in ("warm", "cold"):
@@ -190,7 +192,8 @@ def write_report(records: dict, speed: dict | None) -> None:
                 rs.sort(key=lambda r: r["seed"])
                 lines.append(f"| {tn} | PPO {kind} | {steps:,} | {','.join(str(r['seed']) for r in rs)} | "
                              f"{_ms([r['mean_w2'] for r in rs])} | {np.mean([np.mean(r['w2_floor']) for r in rs]):.4f} | "
-                             f"{_ms_sci([r['mean_rkhs_ratio'] for r in rs])} | {_ms([r['train_s'] for r in rs])[:12]} |")
+                             f"{_ms_sci([r['mean_rkhs_ratio'] for r in rs])} | {np.mean([np.mean(r['rkhs_floor']) for r in rs]):.1e} | "
+                             f"{_ms([r['train_s'] for r in rs], '.1f')} |")
     lines += ["", "Learning curves (deterministic evaluation on 16 fixed tracked sets during training: mean return and the "
               "INFINITE swarm's final RKHS ratio under the inputs chosen) are in `rl_curves.csv`.", ""]
     with atomic_open(RESULTS / "rl.md", "w") as fh:
@@ -216,6 +219,8 @@ def main(argv=None) -> None:
     p.add_argument("--no-speed", action="store_true")
     p.add_argument("--fresh", action="store_true", help="ignore stored records")
     p.add_argument("--progress", action="store_true")
+    p.add_argument("--kinds", nargs="+", default=["cold", "warm"], choices=["cold", "warm"])
+    p.add_argument("--redo", action="store_true", help="retrain records that exist")
     a = p.parse_args(argv)
     steps = a.steps or (20_000 if a.quick else 200_000)
     n_robots = a.robots or (2000 if a.quick else 10_000)
@@ -236,7 +241,7 @@ def main(argv=None) -> None:
             print(f"{k}: {sps[k]:,.0f} env steps/s; PPO {train_steps} steps: {tw[k]:.1f} s", flush=True)
     if not a.speed_only:
         for tn in task_names:
-            run_task(tn, seeds, steps, n_robots, episodes, records, a.progress)
+            run_task(tn, seeds, steps, n_robots, episodes, records, a.progress, a.kinds, a.redo)
             write_json(store, FORMAT, VERSION, {"records": records, "speed": speed})
     write_json(store, FORMAT, VERSION, {"records": records, "speed": speed})
     write_report(records, speed)

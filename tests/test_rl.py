@@ -325,7 +325,7 @@ def test_behaviour_cloning_reproduces_ocp_controls():
     task = tasks.get("circle-to-circle")
     ref = _smooth_signal(task)
     # One short rollout at a negligible learning rate after cloning: this measures the cloning itself.
-    ctrl = train_ppo(task, 200, warm_start=ref, n_envs=1, seed=0, progress_bar=False, eval_freq=0,
+    ctrl = train_ppo(task, 200, warm_start=ref, warm_mode="clone", n_envs=1, seed=0, progress_bar=False, eval_freq=0,
                      learning_rate=1e-12, bc_coef=0.0, bc_n_sets=64, bc_epochs=40, bc_dagger=2)
     h = ctrl.history
     assert h["bc_dagger_2"]["actor_mse"] < 1e-3 * h["bc"]["actor_mse_start"]
@@ -334,6 +334,31 @@ def test_behaviour_cloning_reproduces_ocp_controls():
         du, dv = (sig.u - ref.u) / task.u_max, (sig.v - ref.v) / task.v_max
         assert np.sqrt(np.mean(du**2)) < 0.02 and np.sqrt(np.mean(dv**2)) < 0.02
         assert np.max(np.abs(du)) < 0.05 and np.max(np.abs(dv)) < 0.05
+
+
+def test_residual_warm_start_starts_at_the_ocp_and_round_trips(tmp_path):
+    from momentctl.rl import PPOController
+    from momentctl.rl.train import train_ppo
+
+    task = _short(T=1.0)
+    ref = _smooth_signal(task)
+    ctrl = train_ppo(task, 20, warm_start=ref, warm_mode="residual", n_envs=1, seed=0, progress_bar=False, eval_freq=0,
+                     learning_rate=1e-12, bc_n_sets=8, bc_epochs=2)
+    sig = ctrl.to_control_signal(rng=np.random.default_rng(0))
+    np.testing.assert_allclose(sig.u, ref.u, atol=1e-6)
+    np.testing.assert_allclose(sig.v, ref.v, atol=1e-6)
+    back = PPOController.load(ctrl.save(tmp_path / "res.zip"), task)
+    np.testing.assert_array_equal(back.base_controls.u, ctrl.base_controls.u)
+    pos = task.swarm.sample(30, np.random.default_rng(1)).positions
+    assert back.act(3, 0.15, pos) == ctrl.act(3, 0.15, pos)
+    # The environment adds residual actions to the base signal and clips the sum to the bounds.
+    env = MomentLatentEnv(task, base_controls=ref)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([0.1, 1.0], dtype=np.float32))
+    assert info["u"] == pytest.approx(ref.u[0] + 0.1 * task.u_max)
+    assert info["v"] == pytest.approx(min(ref.v[0] + task.v_max, task.v_max))
+    with pytest.raises(ValueError, match="grid"):
+        MomentLatentEnv(task, base_controls=ControlSignal.zeros(T=2.0))
 
 
 def test_warm_start_accepts_solution_like_object():

@@ -28,7 +28,7 @@ from .._io import FormatError, atomic_open
 from .._validation import check_positive_int
 from ..controls import ControlSignal
 from ..tasks import Task, get as get_task
-from .env import ObservationScaling
+from .env import ObservationScaling, check_base_controls, scale_actions
 
 __all__ = ["PPOController"]
 
@@ -59,10 +59,13 @@ class PPOController:
         Act with the policy's mean action (``False``: sample from its Gaussian).
     history : dict, optional
         Learning curve and training metadata (stored in saved files).
+    base_controls : ControlSignal, optional
+        For a residual policy: the open-loop signal its actions are added to (see
+        :class:`~momentctl.rl.env.MomentLatentEnv`).
     """
 
     def __init__(self, model, task: Task, scaling: ObservationScaling, n_tracked: int = 30, *,
-                 deterministic: bool = True, history: dict | None = None):
+                 deterministic: bool = True, history: dict | None = None, base_controls: ControlSignal | None = None):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         if not isinstance(scaling, ObservationScaling):
@@ -73,6 +76,7 @@ class PPOController:
         self.n_tracked = check_positive_int(n_tracked, "n_tracked")
         self.deterministic = bool(deterministic)
         self.history: dict = dict(history or {})
+        self.base_controls = check_base_controls(base_controls, task)
 
     @property
     def policy(self):
@@ -90,7 +94,8 @@ class PPOController:
     def actions(self, tracked_positions: np.ndarray, step, deterministic: bool | None = None) -> np.ndarray:
         """Physical ``(u, v)`` for tracked positions ``(..., n, 2)`` at ``step``, shape (..., 2)."""
         a = self.normalized_actions(self.scaling.observe(tracked_positions, step), deterministic)
-        return a * np.array([self.task.u_max, self.task.v_max])
+        u, v = scale_actions(a, self.task.u_max, self.task.v_max, self.base_controls, int(step))
+        return np.stack([u, v], axis=-1)
 
     def reset(self, task, rng: np.random.Generator) -> None:
         """Policy protocol: check the task is compatible (same grid and moment scaling)."""
@@ -142,6 +147,8 @@ class PPOController:
             "n_tracked": self.n_tracked,
             "deterministic": self.deterministic,
             "history": _jsonable(self.history),
+            "base_controls": None if self.base_controls is None else
+            {"times": self.base_controls.times.tolist(), "u": self.base_controls.u.tolist(), "v": self.base_controls.v.tolist()},
         }
 
     def save_to(self, fileobj) -> None:
@@ -195,5 +202,8 @@ class PPOController:
             changes = {k: tm[k] for k in ("order", "T", "tau", "u_max", "v_max") if getattr(base, k) != tm[k]}
             task = base.with_(**changes) if changes else base
         model = _ppo_class().load(io.BytesIO(model_bytes), env=env, device="cpu", **load_kwargs)
+        b = meta.get("base_controls")
+        base = None if b is None else ControlSignal(np.array(b["times"]), np.array(b["u"]), np.array(b["v"]))
         return cls(model, task, ObservationScaling.from_dict(meta["scaling"]), int(meta["n_tracked"]),
-                   deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {})
+                   deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {},
+                   base_controls=base)

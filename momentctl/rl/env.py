@@ -25,7 +25,9 @@ Observation (float32, shape (K + 1,), ``K = order (order + 3) / 2``)
 
 Action (float32, shape (2,), in [-1, 1]^2)
     ``u = clip(a_0, -1, 1) u_max`` (angular), ``v = clip(a_1, -1, 1) v_max`` (linear), the
-    task's bounds.
+    task's bounds. With ``base_controls`` (a residual policy on an open-loop signal, e.g. the
+    OCP's) the action is added to the signal's input of the step and the sum is clipped to
+    the bounds: action 0 replays the signal.
 
 Reward
     ``r = -reward_scale * (||m_hat(t_{l+1}) - m_F||_H^2 - p sum_{|r|=2} m_hat_r(t_{l+1})^2)``
@@ -164,10 +166,32 @@ def step_reward(m: np.ndarray, target: np.ndarray, order: int, reward_scale: flo
     return -reward_scale * cost
 
 
-def scale_actions(actions: np.ndarray, u_max: float, v_max: float) -> tuple[np.ndarray, np.ndarray]:
-    """Normalized actions ``(..., 2)`` -> clipped physical ``u``, ``v`` of shape (...)."""
+def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, step: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Normalized actions ``(..., 2)`` -> clipped physical ``u``, ``v`` of shape (...).
+
+    With a ``base`` ControlSignal the action is a residual: ``u = clip(u_base[step] + a_0 u_max)``
+    (and likewise ``v``), clipped to the bounds.
+    """
     a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
-    return a[..., 0] * u_max, a[..., 1] * v_max
+    u, v = a[..., 0] * u_max, a[..., 1] * v_max
+    if base is not None:
+        u = np.clip(base.u[step] + u, -u_max, u_max)
+        v = np.clip(base.v[step] + v, -v_max, v_max)
+    return u, v
+
+
+def check_base_controls(base, task: Task):
+    """``None`` or a ControlSignal on the task's grid, clipped to its bounds."""
+    if base is None:
+        return None
+    from ..controls import ControlSignal
+
+    if not isinstance(base, ControlSignal):
+        raise TypeError(f"base_controls must be a ControlSignal, got {type(base).__name__}")
+    if base.n_steps != task.n_steps or not np.allclose(base.times, task.times):
+        raise ValueError(f"base_controls must be on the task's grid ({task.n_steps} steps of {task.tau}); "
+                         f"got {base.n_steps} steps (use ControlSignal.resample(task.times))")
+    return base.clipped(task.u_max, task.v_max)
 
 
 class MomentLatentEnv(gym.Env):
@@ -193,6 +217,8 @@ class MomentLatentEnv(gym.Env):
         ``n_population``.
     swarm_nodes : int, default 16
         Quadrature nodes of the infinite-swarm moments.
+    base_controls : ControlSignal, optional
+        Make the action a residual on this signal (on the task's grid).
     terminal_weight : float, default 0.0
         Extra weight of the final step's cost (see the module docstring).
     obs_clip : float, default 10.0
@@ -220,6 +246,7 @@ class MomentLatentEnv(gym.Env):
         reward_on: str = "tracked",
         terminal_weight: float = 0.0,
         swarm_nodes: int = 16,
+        base_controls=None,
         render_mode: str | None = None,
     ):
         super().__init__()
@@ -242,6 +269,7 @@ class MomentLatentEnv(gym.Env):
         if isinstance(tw, bool) or not isinstance(tw, numbers.Real) or not np.isfinite(tw) or tw < 0:
             raise ValueError(f"terminal_weight must be a finite number >= 0, got {tw!r}")
         self.terminal_weight = float(tw)
+        self.base_controls = check_base_controls(base_controls, self.task)
         self.ensemble = self.task.swarm.quadrature(check_positive_int(swarm_nodes, "swarm_nodes"))
         self.swarm_states = self.ensemble.states0.copy()
         self.scaling = ObservationScaling.for_task(self.task, order, obs_clip)
@@ -289,7 +317,7 @@ class MomentLatentEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         if self.step_index >= self.task.n_steps:
             raise RuntimeError("episode is over (truncated at the horizon); call reset()")
-        u, v = scale_actions(action, self.task.u_max, self.task.v_max)
+        u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index)
         u, v = float(u), float(v)
         self.states = unicycle_step(self.states, self.beta, u, v, self.task.tau)
         self.swarm_states = unicycle_step(self.swarm_states, self.ensemble.beta, u, v, self.task.tau)

@@ -36,11 +36,15 @@ class SwarmScore:
         Wasserstein-2 of the final positions to the target and its sampling floor.
     rkhs_ratio : ndarray
         ``||m(T) - m_F||_H^2 / ||m(0) - m_F||_H^2`` of the whole swarm at the task's order.
+    rkhs_floor : ndarray
+        The same ratio for ``n_robots`` points drawn from the target itself: the sampling
+        floor below which a finite swarm cannot be told from a perfect one.
     """
 
     w2: np.ndarray
     w2_floor: np.ndarray
     rkhs_ratio: np.ndarray
+    rkhs_floor: np.ndarray
 
     @property
     def mean_w2(self) -> float:
@@ -52,7 +56,7 @@ class SwarmScore:
 
     def as_dict(self) -> dict:
         return {"w2": self.w2.tolist(), "w2_floor": self.w2_floor.tolist(), "rkhs_ratio": self.rkhs_ratio.tolist(),
-                "mean_w2": self.mean_w2, "mean_rkhs_ratio": self.mean_rkhs_ratio}
+                "rkhs_floor": self.rkhs_floor.tolist(), "mean_w2": self.mean_w2, "mean_rkhs_ratio": self.mean_rkhs_ratio}
 
 
 def evaluate_on_swarm(controller, task: Task, *, n_robots: int = 10_000, n_episodes: int = 3, seed: int = 0,
@@ -67,6 +71,10 @@ def evaluate_on_swarm(controller, task: Task, *, n_robots: int = 10_000, n_episo
     n_episodes : int, default 3
         Fresh swarm and fresh tracked set per episode.
     seed : int, default 0
+        Episode ``e`` draws its swarm, its tracked set and loop noise, and its W2 samples from
+        three separate streams ``default_rng([seed, e, 0 | 1 | 2])``: two controllers evaluated
+        with the same seed face the SAME swarms and the same W2 target samples (paired
+        comparison; the W2 floor is identical).
     n_tracked : int, default 30
         Robots the controller observes.
     w2_n : int, default 2000
@@ -78,16 +86,17 @@ def evaluate_on_swarm(controller, task: Task, *, n_robots: int = 10_000, n_episo
     """
     n_robots = check_positive_int(n_robots, "n_robots")
     n_episodes = check_positive_int(n_episodes, "n_episodes")
-    rng = np.random.default_rng(seed)
     mF = task.target_moments()
-    w2, floor, ratio = [], [], []
-    for _ in range(n_episodes):
-        robots = task.swarm.sample(n_robots, rng)
-        res = run_closed_loop(task, robots, controller, rng, n_tracked=n_tracked)
+    w2, floor, ratio, rfloor = [], [], [], []
+    for e in range(n_episodes):
+        robots = task.swarm.sample(n_robots, np.random.default_rng([seed, e, 0]))
+        res = run_closed_loop(task, robots, controller, np.random.default_rng([seed, e, 1]), n_tracked=n_tracked)
         final = res.trajectory[-1, :, :2]
-        w = wasserstein2(final, task.target, rng, n=w2_n)
+        w = wasserstein2(final, task.target, np.random.default_rng([seed, e, 2]), n=w2_n)
         w2.append(w.value)
         floor.append(w.floor)
-        ratio.append(rkhs_error_ratio(sample_moments(final, task.order), sample_moments(robots.positions, task.order),
-                                      mF, task.order))
-    return SwarmScore(np.array(w2), np.array(floor), np.array(ratio))
+        m0 = sample_moments(robots.positions, task.order)
+        ratio.append(rkhs_error_ratio(sample_moments(final, task.order), m0, mF, task.order))
+        ideal = task.target.sample(n_robots, np.random.default_rng([seed, e, 3]))
+        rfloor.append(rkhs_error_ratio(sample_moments(ideal, task.order), m0, mF, task.order))
+    return SwarmScore(np.array(w2), np.array(floor), np.array(ratio), np.array(rfloor))

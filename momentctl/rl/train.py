@@ -45,6 +45,7 @@ DEFAULTS = {
     "warm_learning_rate": 3e-5,
     "bc_coef": 1.0,
     "warm_env_kwargs": {"reward_on": "swarm", "terminal_weight": 100.0},
+    "warm_mode": "residual",
 }
 
 
@@ -128,7 +129,7 @@ def evaluate_policy_batch(controller: PPOController, n_sets: int = 32, seed: int
     from .vec_env import MomentLatentVecEnv
 
     env = MomentLatentVecEnv(controller.task, n_envs=n_sets, seed=seed, n_tracked=controller.n_tracked,
-                             n_population=n_population, **env_kwargs)
+                             n_population=n_population, base_controls=controller.base_controls, **env_kwargs)
     obs = env.reset()
     ret = np.zeros(n_sets)
     t = env.template
@@ -289,13 +290,37 @@ def _clone(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets
     parts = [ocp_rollouts(task, signal, half, seed=base, **kw),
              ocp_rollouts(task, signal, half, seed=base + half, action_noise=noise, **kw)]
     th.manual_seed(seed)
-    history["bc"] = behaviour_clone(model, concat(parts), epochs=epochs, seed=seed, progress_bar=progress_bar)
+    history["bc"] = behaviour_clone(model, concat(parts), epochs=epochs, seed=seed, critic=False, progress_bar=progress_bar)
     for r in range(dagger):
         pol = lambda o: ctrl.normalized_actions(o, deterministic=True)  # noqa: E731
         parts.append(ocp_rollouts(task, signal, half, seed=base + (2 + r) * half, policy=pol, **kw))
         history[f"bc_dagger_{r + 1}"] = behaviour_clone(model, concat(parts), epochs=max(1, epochs // 2),
                                                         seed=seed + r + 1, critic=False, progress_bar=progress_bar)
+    # The critic learns the values of the policy PPO starts from: the cloned policy's own rollouts
+    # (the last DAgger round) and the clean OCP's, not the noise-injected ones.
+    critic_parts = [parts[0]] + (parts[-1:] if dagger else [])
+    history["bc_critic"] = behaviour_clone(model, concat(critic_parts), epochs=epochs, seed=seed + 99, actor=False,
+                                           progress_bar=progress_bar)
     return concat(parts)
+
+
+def _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history, *,
+                    progress_bar: bool):
+    """Zero the actor's output layer (the residual policy starts as the OCP) and fit the critic on OCP rollouts."""
+    import torch as th
+
+    from .warmstart import Demonstrations
+
+    with th.no_grad():
+        model.policy.action_net.weight.zero_()
+        model.policy.action_net.bias.zero_()
+    zeros = lambda o: np.zeros((o.shape[0], 2), dtype=np.float32)  # noqa: E731
+    d = ocp_rollouts(task, signal, n_sets, seed=seed + 1_000_000, gamma=gamma, policy=zeros, n_tracked=n_tracked,
+                     base_controls=signal, **env_kwargs)
+    d = Demonstrations(d.obs, np.zeros_like(d.actions), d.rewards, d.returns)  # residual labels: 0 = the OCP
+    th.manual_seed(seed)
+    history["bc_critic"] = behaviour_clone(model, d, epochs=epochs, seed=seed, actor=False, progress_bar=progress_bar)
+    return d
 
 
 def train_ppo(
@@ -328,6 +353,7 @@ def train_ppo(
     bc_steps: int = 20,
     bc_dagger: int = 2,
     bc_action_noise: float = 0.1,
+    warm_mode: str | None = None,
     eval_freq: int = 4,
     eval_sets: int = 16,
     select_best: bool = True,
@@ -404,6 +430,12 @@ def train_ppo(
         visited observations with the OCP's actions, add them and refit (``bc_epochs / 2``).
     bc_action_noise : float, default 0.1
         Half of the first cloning sets execute the OCP's action plus this much Gaussian noise.
+    warm_mode : {"clone", "residual"}, optional
+        How ``warm_start`` enters: ``"clone"`` -- behaviour cloning of the actor (and DAgger),
+        the policy then acts alone; ``"residual"`` -- the policy's action is ADDED to the OCP
+        signal (its output layer starts at zero, so the start is the OCP exactly), the critic is
+        fitted on the OCP's rollouts and the cloning term pulls the residual toward 0. Default
+        ``DEFAULTS["warm_mode"]``.
     eval_freq : int, default 4
         Deterministic evaluation on ``eval_sets`` fixed tracked sets every this many rollouts
         (0: never); stored in ``controller.history["evals"]``.
@@ -462,9 +494,14 @@ def train_ppo(
                               "(pip install tensorboard)") from None
         tb_log = str(log_dir / "tb")
 
-    env = MomentLatentVecEnv(task, n_envs=n_envs, seed=seed, n_tracked=n_tracked, **env_kwargs)
+    warm_mode = (warm_mode or DEFAULTS["warm_mode"]) if warm else None
+    if warm_mode not in (None, "clone", "residual"):
+        raise ValueError(f"warm_mode must be 'clone' or 'residual', got {warm_mode!r}")
+    signal = as_control_signal(warm_start, task) if warm else None
+    base = signal if warm_mode == "residual" else None
+    env = MomentLatentVecEnv(task, n_envs=n_envs, seed=seed, n_tracked=n_tracked, base_controls=base, **env_kwargs)
     config = {"task": task.name, "n_envs": n_envs, "n_tracked": n_tracked, "env_kwargs": env_kwargs, "seed": seed,
-              "warm_start": warm, "n_steps": n_steps}
+              "warm_start": warm, "warm_mode": warm_mode, "n_steps": n_steps}
     cls = _ppo_class()
     history: dict = {}
     resume_state = None
@@ -472,7 +509,7 @@ def train_ppo(
         with zipfile.ZipFile(resume) as zf:
             resume_state = json.loads(zf.read("train_state.json"))
         saved = resume_state["config"]
-        for key in ("task", "n_envs", "n_tracked", "env_kwargs", "n_steps", "warm_start"):
+        for key in ("task", "n_envs", "n_tracked", "env_kwargs", "n_steps", "warm_start", "warm_mode"):
             if saved.get(key) != config[key]:
                 raise ValueError(f"resume: checkpoint was trained with {key}={saved.get(key)!r}, this call has {config[key]!r}")
         ctrl = PPOController.load(resume, task, env=env, tensorboard_log=tb_log, verbose=verbose)
@@ -487,15 +524,19 @@ def train_ppo(
                     gamma=gamma, gae_lambda=gae_lambda, clip_range=clip_range, seed=seed, device="cpu",
                     policy_kwargs=policy_kwargs, tensorboard_log=tb_log, verbose=verbose, **ppo_kwargs)
     scaling = env.scaling
-    ctrl = PPOController(model, task, scaling, n_tracked, history=history)
+    ctrl = PPOController(model, task, scaling, n_tracked, history=history, base_controls=base)
     history = ctrl.history
     history.setdefault("config", {**config, "learning_rate": lr if not callable(lr) else "schedule", "log_std_init": log_std,
                                   "net_arch": list(net_arch), "batch_size": batch_size, "n_epochs": n_epochs,
                                   "gamma": gamma, "gae_lambda": gae_lambda, "clip_range": clip_range,
                                   "bc_coef": bc_coef if warm else None})
 
-    if warm and resume is None:
-        signal = as_control_signal(warm_start, task)
+    if warm_mode == "residual" and resume is None:
+        demos = _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, bc_n_sets, bc_epochs, history,
+                                progress_bar=progress_bar)
+        obs, acts, _ = demos.flat()
+        model.set_cloning(obs, acts, bc_coef, bc_steps, 512, seed)
+    elif warm and resume is None:
         demos = _clone(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, bc_n_sets, bc_epochs, bc_dagger,
                        bc_action_noise, history, progress_bar=progress_bar)
         obs, acts, _ = demos.flat()

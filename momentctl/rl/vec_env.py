@@ -43,7 +43,7 @@ class MomentLatentVecEnv(VecEnv):
         :meth:`VecEnv.seed`); without a seed, fresh OS entropy.
     **env_kwargs
         ``n_tracked``, ``order``, ``n_population``, ``reward_scale``, ``collision_penalty``,
-        ``obs_clip``, ``reward_on``, ``terminal_weight``, ``swarm_nodes`` as for :class:`~momentctl.rl.env.MomentLatentEnv`.
+        ``obs_clip``, ``reward_on``, ``terminal_weight``, ``swarm_nodes``, ``base_controls`` as for :class:`~momentctl.rl.env.MomentLatentEnv`.
     """
 
     def __init__(self, task: Task | str = "circle-to-circle", n_envs: int = 16, seed: int | None = None, **env_kwargs: Any):
@@ -109,7 +109,8 @@ class MomentLatentVecEnv(VecEnv):
         t = self.template
         if self._rngs[0] is None:
             raise RuntimeError("call reset() before step()")
-        u, v = scale_actions(self._actions.reshape(self.num_envs, 2), self.task.u_max, self.task.v_max)
+        u, v = scale_actions(self._actions.reshape(self.num_envs, 2), self.task.u_max, self.task.v_max,
+                             t.base_controls, self.step_index)
         self._actions = None
         self.states = unicycle_step(self.states, self.beta, u[:, None], v[:, None], self.task.tau)
         self.swarm_states = unicycle_step(self.swarm_states, self.ensemble.beta, u[:, None], v[:, None], self.task.tau)

@@ -70,11 +70,14 @@ def as_control_signal(warm_start, task: Task) -> ControlSignal:
     return signal
 
 
-def discounted_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
-    """Critic targets from rewards ``(S, N)`` with the truncation tail; shape (S, N)."""
+def discounted_returns(rewards: np.ndarray, gamma: float, terminal_weight: float = 0.0) -> np.ndarray:
+    """Critic targets from rewards ``(S, N)`` with the truncation tail; shape (S, N).
+
+    The tail holds the last step's RUNNING cost (its reward without the terminal weight) forever.
+    """
     S, N = rewards.shape
     out = np.empty_like(rewards, dtype=float)
-    g = rewards[:, -1] / (1.0 - gamma) if gamma < 1 else np.zeros(S)
+    g = rewards[:, -1] / (1.0 + terminal_weight) / (1.0 - gamma) if gamma < 1 else np.zeros(S)
     for l in range(N - 1, -1, -1):  # a loop over time steps, not robots
         g = rewards[:, l] + gamma * g
         out[:, l] = g
@@ -142,11 +145,11 @@ def ocp_rollouts(task: Task, signal: ControlSignal, n_sets: int = 256, *, seed: 
         obs, r, _, _ = env.step(executed)
         rewards[:, l] = r
     actions = np.broadcast_to(acts, (n_sets, N, 2)).copy()
-    return Demonstrations(all_obs, actions, rewards, discounted_returns(rewards, gamma))
+    return Demonstrations(all_obs, actions, rewards, discounted_returns(rewards, gamma, env.template.terminal_weight))
 
 
 def behaviour_clone(model, demos: Demonstrations, *, epochs: int = 30, batch_size: int = 512,
-                    learning_rate: float = 1e-3, critic: bool = True, seed: int = 0,
+                    learning_rate: float = 1e-3, critic: bool = True, actor: bool = True, seed: int = 0,
                     progress_bar: bool = False) -> dict:
     """Fit the actor's mean action to the OCP actions and (optionally) the critic to the returns.
 
@@ -163,6 +166,8 @@ def behaviour_clone(model, demos: Demonstrations, *, epochs: int = 30, batch_siz
     critic : bool, default True
         Also fit the value network (its output bias is first set to the mean return, so the
         fit does not spend its steps on the offset).
+    actor : bool, default True
+        Fit the actor (``False``: critic only).
     seed : int, default 0
         Shuffling seed.
     progress_bar : bool, default False
@@ -208,7 +213,7 @@ def behaviour_clone(model, demos: Demonstrations, *, epochs: int = 30, batch_siz
         perm = rng.permutation(n)
         for start in range(0, n, batch_size):
             idx = th.as_tensor(perm[start:start + batch_size])
-            loss = th.mean((mean_action(obs_t[idx]) - acts_t[idx]) ** 2)
+            loss = th.mean((mean_action(obs_t[idx]) - acts_t[idx]) ** 2) if actor else 0.0
             if critic:
                 loss = loss + th.mean((policy.predict_values(obs_t[idx]).flatten() - rets_t[idx]) ** 2) / max(1.0, float(rets_t.var()))
             opt.zero_grad()
