@@ -536,7 +536,7 @@ def _build(task: Task, order: int, states0, beta, wts, initial, weights: OCPWeig
     opts = {
         "print_time": False,
         "hess_lag": hess_lag,
-        "ipopt": {"print_level": 0, "sb": "yes", "linear_solver": "mumps", "max_iter": 1000, **ipopt_options},
+        "ipopt": {"print_level": 0, "sb": "yes", "linear_solver": "mumps", "max_iter": 500, **ipopt_options},
     }
     solver = ca.nlpsol("ocp", "ipopt", {"x": z, "f": J_obj, "g": g}, opts)
     outputs = ca.Function("outputs", [z], [M, ca.vertcat(final_err, run_err, effort, spread_m, sep_m), J_obj])
@@ -624,6 +624,7 @@ def solve_ocp(
     order: int | None = None,
     robots: Robots | None = None,
     n_starts: int = 1,
+    retries: int = 2,
     perturbation: float = 0.3,
     allow_unconverged: bool = False,
 ) -> OCPSolution:
@@ -651,7 +652,7 @@ def solve_ocp(
         :func:`default_initial_guess`.
     solver_options : dict, optional
         IPOPT options (e.g. ``{"max_iter": 200, "tol": 1e-6}``); override the defaults
-        (MUMPS, ``max_iter`` 1000, silent).
+        (MUMPS, ``max_iter`` 500, silent).
     seed : int, default 0
         Seeds the robot sample and the multi-start perturbations.
     order : int, optional
@@ -661,6 +662,10 @@ def solve_ocp(
     n_starts : int, default 1
         Number of IPOPT starts: the guess, then ``n_starts - 1`` smooth random perturbations of
         it; the best converged objective is returned and the spread reported in ``starts``.
+    retries : int, default 2
+        Extra perturbed starts tried only if none of the ``n_starts`` converged (measured:
+        the 30-sample line-to-rectangle OCP, seed 0, stalls from the default guess and
+        converges from a perturbed one).
     perturbation : float, default 0.3
         Size of the multi-start perturbations, as a fraction of the bounds.
     allow_unconverged : bool, default False
@@ -684,6 +689,7 @@ def solve_ocp(
     w = _as_weights(weights)
     u_max, v_max = _as_bounds(bounds, task)
     n_starts = check_positive_int(n_starts, "n_starts")
+    retries = check_positive_int(retries, "retries", minimum=0)
     if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
         raise TypeError(f"seed must be an integer, got {type(seed).__name__}")
     if not (isinstance(perturbation, numbers.Real) and 0 <= perturbation < math.inf):
@@ -716,7 +722,9 @@ def solve_ocp(
     starts: list[StartInfo] = []
     best = None
     solve_time = solve_cpu = 0.0
-    for k in range(n_starts):
+    for k in range(n_starts + retries):
+        if k >= n_starts and best is not None and best[1].success:
+            break  # retries only when no start converged
         ctrl = guess if k == 0 else _perturbed(guess, rng, u_max, v_max, perturbation)
         args = {"x0": _z_from_controls(prob, ctrl), "lbx": prob.lbx, "ubx": prob.ubx, "lbg": 0.0, "ubg": 0.0}
         if k == 0 and use_mult:
@@ -729,8 +737,8 @@ def solve_ocp(
         solve_time += dt
         solve_cpu += time.process_time() - c0
         st = prob.solver.stats()
-        info = StartInfo(float(res["f"]), str(st["return_status"]), bool(st["success"]), int(st["iter_count"]), dt,
-                         "guess" if k == 0 else f"perturbed-{k}")
+        label = "guess" if k == 0 else (f"perturbed-{k}" if k < n_starts else f"retry-{k - n_starts + 1}")
+        info = StartInfo(float(res["f"]), str(st["return_status"]), bool(st["success"]), int(st["iter_count"]), dt, label)
         starts.append(info)
         # Best = converged with the lowest objective; an unconverged iterate only if none converged.
         key = (not info.success, info.objective)
@@ -744,7 +752,7 @@ def solve_ocp(
     if not info.success and not allow_unconverged:
         raise OCPSolveError(
             f"IPOPT did not converge on task {task.name!r} ({ensemble}, order {order}): status {info.status!r} "
-            f"after {info.iterations} iterations in each of {n_starts} start(s); pass allow_unconverged=True to get the "
+            f"after {info.iterations} iterations (best of {len(starts)} start(s)); pass allow_unconverged=True to get the "
             "iterate, or raise solver_options['max_iter'] / try other initial guesses.",
             info.status, sol)
     return sol

@@ -138,6 +138,10 @@ def test_max_iter_raises_with_status(small_circle):
     assert isinstance(exc.value, RuntimeError) and "Maximum_Iterations_Exceeded" in str(exc.value)
     sol = ocp.solve_ocp(small_circle, nodes=6, solver_options={"max_iter": 2}, allow_unconverged=True)
     assert not sol.success and sol.status == "Maximum_Iterations_Exceeded"
+    # No start converged, so the two default retries (perturbed starts) were tried too.
+    assert [s.label for s in sol.starts] == ["guess", "retry-1", "retry-2"]
+    one = ocp.solve_ocp(small_circle, nodes=6, solver_options={"max_iter": 2}, retries=0, allow_unconverged=True)
+    assert len(one.starts) == 1
     assert sol.controls.metadata["success"] is False
 
 
