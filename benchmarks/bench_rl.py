@@ -185,12 +185,13 @@ def write_report(records: dict, speed: dict | None) -> None:
                          f"{np.mean(o['rkhs_floor']):.1e} | solve {o['solve_s']:.1f} |")
         budgets = sorted({r["steps"] for r in records.values() if r["task"] == tn and "steps" in r}, reverse=True)
         for steps in budgets:
-            for kind in ("warm", "cold"):
+            for kind in ("warm", "warm-clone", "cold"):
                 rs = [r for r in records.values() if r["task"] == tn and r.get("kind") == kind and r.get("steps") == steps]
                 if not rs:
                     continue
                 rs.sort(key=lambda r: r["seed"])
-                lines.append(f"| {tn} | PPO {kind} | {steps:,} | {','.join(str(r['seed']) for r in rs)} | "
+                label = {"warm": "PPO warm (residual on OCP)", "warm-clone": "PPO warm (cloned actor)", "cold": "PPO cold"}[kind]
+                lines.append(f"| {tn} | {label} | {steps:,} | {','.join(str(r['seed']) for r in rs)} | "
                              f"{_ms([r['mean_w2'] for r in rs])} | {np.mean([np.mean(r['w2_floor']) for r in rs]):.4f} | "
                              f"{_ms_sci([r['mean_rkhs_ratio'] for r in rs])} | {np.mean([np.mean(r['rkhs_floor']) for r in rs]):.1e} | "
                              f"{_ms([r['train_s'] for r in rs], '.1f')} |")
