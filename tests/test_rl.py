@@ -234,13 +234,16 @@ def test_short_training_beats_random_policy():
     assert np.mean(trained) > 0.6 * -task.n_steps, np.mean(trained)
 
 
-def test_training_is_deterministic_and_resumes_bit_for_bit(tmp_path):
+@pytest.mark.parametrize("warm_mode", [None, "residual", "clone"])
+def test_training_is_deterministic_and_resumes_bit_for_bit(tmp_path, warm_mode):
     import torch as th
 
     from momentctl.rl.train import train_ppo
 
     task = _short(T=0.5)  # 10 steps; 4 envs -> 40 steps per rollout
     kw = dict(seed=5, n_envs=4, progress_bar=False, eval_freq=1, eval_sets=4, batch_size=20, n_epochs=2)
+    if warm_mode is not None:
+        kw.update(warm_start=_smooth_signal(task), warm_mode=warm_mode, bc_n_sets=8, bc_epochs=2, bc_dagger=1)
     a = train_ppo(task, 120, log_dir=tmp_path / "a", checkpoint_freq=40, **kw)
     b = train_ppo(task, 120, **kw)
     pa, pb = a.policy.state_dict(), b.policy.state_dict()

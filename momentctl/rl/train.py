@@ -6,9 +6,16 @@ episode) with the paper's settings as defaults -- actor and critic multilayer pe
 three hidden layers, ``gamma = 0.995``, ``gae_lambda = 0.95``, ``clip_range = 0.2``, 1000
 episodes x 200 steps = 200k steps -- and returns a :class:`~momentctl.rl.controller.PPOController`.
 
-Optionally it starts from an OCP solution (``warm_start``): behaviour cloning of the actor
-and the critic on OCP rollouts (:mod:`momentctl.rl.warmstart`), then PPO fine-tuning with a
-lower initial exploration and a cloning term that keeps the policy near the OCP actions.
+Optionally it starts from an OCP solution (``warm_start``), in one of two ways
+(``warm_mode``): ``"residual"`` (default) -- the policy's action is added to the OCP signal and
+its output layer starts at zero, so training starts from the OCP exactly, with the critic
+fitted on OCP rollouts; ``"clone"`` -- behaviour cloning of the actor on OCP rollouts (with
+noise injection and DAgger rounds, :mod:`momentctl.rl.warmstart`). Fine-tuning then uses a
+lower exploration and learning rate, a cloning term toward the OCP actions, a reward aligned
+with the OCP's objective (the infinite swarm's error, with a terminal weight), and returns
+the policy of the best periodic evaluation (``select_best``) -- each of these chosen by
+measurement (benchmarks/results/rl_tuning.md): fine-tuning on the paper's running reward of
+the 30 tracked robots trades the OCP's final accuracy for a faster transfer.
 
 Checkpoints (``checkpoint_freq``) hold the model, its optimizer, the environments' robots and
 generators and the torch / numpy generator states, taken between rollouts, so
