@@ -188,14 +188,14 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="reduced run: fewer variants, 2000 fresh robots, short peer run")
     ap.add_argument("--tasks", nargs="*", default=None, help="subset of task names (default: the four paper tasks)")
     ap.add_argument("--no-study", action="store_true", help="skip section 2")
-    ap.add_argument("--peer-maxiter", type=int, default=None, help="SLSQP iterations for python-control (default 40; quick 5)")
+    ap.add_argument("--peer-maxiter", type=int, default=None, help="SLSQP iterations for python-control (default 120; quick 5)")
     ap.add_argument("--out", type=Path, default=None,
                     help="markdown output (default benchmarks/results/ocp.md; with --quick: print only unless --out is given)")
     args = ap.parse_args(argv)
     quick = args.quick
     n_fresh = 2000 if quick else 10_000
     w2_n, w2_reps = (1000, 2) if quick else (2000, 8)
-    peer_maxiter = args.peer_maxiter or (5 if quick else 40)
+    peer_maxiter = args.peer_maxiter or (5 if quick else 120)
     names = args.tasks or ["circle-to-circle", "line-to-cluster", "cluster-to-two-clusters", "line-to-rectangle"]
     out_path = args.out or (None if quick else ROOT / "benchmarks" / "results" / "ocp.md")
     warnings.filterwarnings("ignore", category=UserWarning, module="control")

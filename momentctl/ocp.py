@@ -536,7 +536,7 @@ def _build(task: Task, order: int, states0, beta, wts, initial, weights: OCPWeig
     opts = {
         "print_time": False,
         "hess_lag": hess_lag,
-        "ipopt": {"print_level": 0, "sb": "yes", "linear_solver": "mumps", "max_iter": 500, **ipopt_options},
+        "ipopt": {"print_level": 0, "sb": "yes", "linear_solver": "mumps", "max_iter": 300, **ipopt_options},
     }
     solver = ca.nlpsol("ocp", "ipopt", {"x": z, "f": J_obj, "g": g}, opts)
     outputs = ca.Function("outputs", [z], [M, ca.vertcat(final_err, run_err, effort, spread_m, sep_m), J_obj])
@@ -652,7 +652,7 @@ def solve_ocp(
         :func:`default_initial_guess`.
     solver_options : dict, optional
         IPOPT options (e.g. ``{"max_iter": 200, "tol": 1e-6}``); override the defaults
-        (MUMPS, ``max_iter`` 500, silent).
+        (MUMPS, ``max_iter`` 300, silent: every converged paper-task solve measured took < 200).
     seed : int, default 0
         Seeds the robot sample and the multi-start perturbations.
     order : int, optional
