@@ -196,7 +196,18 @@ def write_report(records: dict, speed: dict | None) -> None:
                              f"{_ms_sci([r['mean_rkhs_ratio'] for r in rs])} | {np.mean([np.mean(r['rkhs_floor']) for r in rs]):.1e} | "
                              f"{_ms([r['train_s'] for r in rs], '.1f')} |")
     lines += ["", "Learning curves (deterministic evaluation on 16 fixed tracked sets during training: mean return and the "
-              "INFINITE swarm's final RKHS ratio under the inputs chosen) are in `rl_curves.csv`.", ""]
+              "INFINITE swarm's final RKHS ratio under the inputs chosen) are in `rl_curves.csv`; `selected` in `rl.json` "
+              "is the evaluation whose policy `train_ppo` returned (`select_best`).", "",
+              "## Reading", "",
+              "- PPO warm (residual on OCP), the default warm start, starts EXACTLY at the OCP (zeroed output layer) and "
+              "returns the best periodic evaluation on the infinite swarm's final error; where that is the start "
+              "(`selected` at 0) it scores exactly as the OCP. Its fine-tuning updates, on a reward aligned with the OCP's "
+              "objective, did not beat the OCP, which is the optimum of that objective (solved by IPOPT).",
+              "- PPO warm (cloned actor): behaviour cloning + DAgger, then the same fine-tuning; cloning is not exact, so "
+              "it starts a little worse than the OCP. The circle-to-circle clone rows were trained before the critic fit "
+              "was moved to the start policy's own rollouts; the other tasks' clone rows after.",
+              "- PPO cold: the paper's environment (running RKHS error of the 30 tracked robots as reward).",
+              "- Tuning runs (learning rate, exploration, fine-tuning variants): `rl_tuning.md`.", ""]
     with atomic_open(RESULTS / "rl.md", "w") as fh:
         fh.write("\n".join(lines) + "\n")
     rows = ["task,kind,seed,steps,timesteps,mean_return,swarm_final_ratio,tracked_final_ratio"]
