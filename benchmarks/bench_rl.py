@@ -196,7 +196,7 @@ def write_report(records: dict, speed: dict | None) -> None:
                              f"{_ms_sci([r['mean_rkhs_ratio'] for r in rs])} | {np.mean([np.mean(r['rkhs_floor']) for r in rs]):.1e} | "
                              f"{_ms([r['train_s'] for r in rs], '.1f')} |")
     lines += ["", "Learning curves (deterministic evaluation on 16 fixed tracked sets during training: mean return and the "
-              "INFINITE swarm's final RKHS ratio under the inputs chosen) are in `rl_curves.csv`; `selected` in `rl.json` "
+              "INFINITE swarm's final RKHS ratio under the inputs chosen) are in `rl_curves.csv` (circle-to-circle plotted in `rl_curves.png`); `selected` in `rl.json` "
               "is the evaluation whose policy `train_ppo` returned (`select_best`).", "",
               "## Reading", "",
               "- PPO warm (residual on OCP), the default warm start, starts EXACTLY at the OCP (zeroed output layer) and "
@@ -217,6 +217,39 @@ def write_report(records: dict, speed: dict | None) -> None:
                         f"{e['swarm_final_ratio']:.6g},{e['final_ratio']:.6g}")
     with atomic_open(RESULTS / "rl_curves.csv", "w") as fh:
         fh.write("\n".join(rows) + "\n")
+    plot_curves(records)
+
+
+def plot_curves(records: dict, task_name: str = "circle-to-circle") -> None:
+    """Learning curves of one task: the infinite swarm's final error ratio during training, per run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [r for r in records.values() if r["task"] == task_name and r.get("evals")]
+    if not runs:
+        return
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    colors = {"cold": "tab:blue", "warm": "tab:green", "warm-clone": "tab:orange"}
+    for r in sorted(runs, key=lambda r: (r["kind"], r["seed"])):
+        ts = [e["timesteps"] for e in r["evals"]]
+        lab = f"{r['kind']} seed {r['seed']} ({r['steps'] // 1000}k)"
+        axes[0].semilogy(ts, [e["swarm_final_ratio"] for e in r["evals"]], color=colors.get(r["kind"]), alpha=0.8, label=lab)
+        axes[1].plot(ts, [e["mean_return"] for e in r["evals"]], color=colors.get(r["kind"]), alpha=0.8)
+    o = records.get(f"{task_name}|ocp")
+    if o:
+        axes[0].axhline(o["mean_rkhs_ratio"], color="k", ls="--", label="OCP (10^4 robots)")
+    axes[0].set_xlabel("timesteps")
+    axes[0].set_ylabel("infinite swarm final RKHS ratio (16 eval sets)")
+    axes[1].set_xlabel("timesteps")
+    axes[1].set_ylabel("mean episode return (training reward)")
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"{task_name}: deterministic evaluations during training")
+    fig.tight_layout()
+    with atomic_open(RESULTS / "rl_curves.png", "wb") as fh:
+        fig.savefig(fh, format="png", dpi=110)
+    plt.close(fig)
 
 
 def main(argv=None) -> None:
