@@ -266,7 +266,12 @@ def main(argv=None) -> None:
     p.add_argument("--progress", action="store_true")
     p.add_argument("--kinds", nargs="+", default=["cold", "warm"], choices=["cold", "warm"])
     p.add_argument("--redo", action="store_true", help="retrain records that exist")
+    p.add_argument("--results", type=Path, default=None, help="results folder (default benchmarks/results)")
     a = p.parse_args(argv)
+    global RESULTS
+    if a.results is not None:
+        RESULTS = a.results
+        RESULTS.mkdir(parents=True, exist_ok=True)
     steps = a.steps or (20_000 if a.quick else 200_000)
     n_robots = a.robots or (2000 if a.quick else 10_000)
     episodes = a.episodes or (3 if a.quick else 10)
