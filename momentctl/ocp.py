@@ -648,11 +648,13 @@ def solve_ocp(
     initial_guess : OCPSolution or ControlSignal, optional
         Warm start. A ControlSignal (any grid) is resampled onto the task grid, clipped to the
         bounds, and the states are initialized by simulating it exactly. An OCPSolution of the
-        same problem size also passes its multipliers to IPOPT (warm-start mode). Default:
+        same problem (grid, order, robots) also passes its iterate and multipliers to IPOPT
+        (warm-start mode). Default:
         :func:`default_initial_guess`.
     solver_options : dict, optional
         IPOPT options (e.g. ``{"max_iter": 200, "tol": 1e-6}``); override the defaults
-        (MUMPS, ``max_iter`` 300, silent: every converged paper-task solve measured took < 200).
+        (MUMPS, ``max_iter`` 300, silent; measured: every default-weight paper-task solve that
+        converged took < 200 iterations; tiny effort weights can need more).
     seed : int, default 0
         Seeds the robot sample and the multi-start perturbations.
     order : int, optional
