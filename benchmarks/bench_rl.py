@@ -125,7 +125,8 @@ def run_task(task_name: str, seeds, steps: int, n_robots: int, episodes: int, re
             if key in records and not redo:
                 continue
             t = time.perf_counter()
-            ctrl = train_ppo(task, steps, seed=seed, warm_start=ocp if kind == "warm" else None, progress_bar=progress)
+            warm = dict(warm_start=ocp, warm_mode="clone" if kind == "warm-clone" else "residual") if kind != "cold" else {}
+            ctrl = train_ppo(task, steps, seed=seed, progress_bar=progress, **warm)
             train_s = time.perf_counter() - t
             t = time.perf_counter()
             # Same evaluation seed as the OCP: the same swarms and W2 samples (paired comparison).
@@ -204,8 +205,7 @@ def write_report(records: dict, speed: dict | None) -> None:
               "(`selected` at 0) it scores exactly as the OCP. Its fine-tuning updates, on a reward aligned with the OCP's "
               "objective, did not beat the OCP, which is the optimum of that objective (solved by IPOPT).",
               "- PPO warm (cloned actor): behaviour cloning + DAgger, then the same fine-tuning; cloning is not exact, so "
-              "it starts a little worse than the OCP. The circle-to-circle clone rows were trained before the critic fit "
-              "was moved to the start policy's own rollouts; the other tasks' clone rows after.",
+              "it starts a little worse than the OCP (and its fine-tuning did not beat that start either).",
               "- PPO cold: the paper's environment (running RKHS error of the 30 tracked robots as reward).",
               "- Tuning runs (learning rate, exploration, fine-tuning variants): `rl_tuning.md`.", ""]
     with atomic_open(RESULTS / "rl.md", "w") as fh:
@@ -264,7 +264,8 @@ def main(argv=None) -> None:
     p.add_argument("--no-speed", action="store_true")
     p.add_argument("--fresh", action="store_true", help="ignore stored records")
     p.add_argument("--progress", action="store_true")
-    p.add_argument("--kinds", nargs="+", default=["cold", "warm"], choices=["cold", "warm"])
+    p.add_argument("--kinds", nargs="+", default=["cold", "warm"], choices=["cold", "warm", "warm-clone"],
+                   help="warm: residual on the OCP (train_ppo's default warm start); warm-clone: cloned actor")
     p.add_argument("--redo", action="store_true", help="retrain records that exist")
     p.add_argument("--results", type=Path, default=None, help="results folder (default benchmarks/results)")
     a = p.parse_args(argv)
