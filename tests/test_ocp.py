@@ -276,6 +276,8 @@ def test_swarm_iosystem_matches_exact_simulator():
         interop.swarm_iosystem(2, [1.0, -1.0])
 
 
+# The peer is run with a small iteration cap on purpose; its "iteration limit" warning is expected.
+@pytest.mark.filterwarnings("ignore:unable to solve optimal control problem:UserWarning")
 def test_python_control_peer_runs_and_is_scored_exactly():
     pytest.importorskip("control")
     from momentctl import interop
