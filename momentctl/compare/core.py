@@ -461,6 +461,8 @@ def compare(
     for seed in seeds:
         prepared = {}
         for c in ctrls:
+            # Solving / training dominates the wall time: say which controller is being prepared.
+            bar.set_postfix_str(f"seed {seed}: preparing {c.name}", refresh=True)
             try:
                 prepared[c.name] = _prepare(c, task, seed)
             except Exception as exc:
@@ -472,6 +474,7 @@ def compare(
                 notes.append(msg)
                 warnings.warn(msg, stacklevel=2)
                 bar.update(len(scen))
+        bar.set_postfix_str(f"seed {seed}: evaluating", refresh=True)
         for sc in scen:
             swarm = sc.eval_swarm(task.swarm)
             robots = swarm.sample(n_eval, np.random.default_rng([seed, 0]))
