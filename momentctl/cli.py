@@ -40,7 +40,29 @@ def _cmd_tasks(args) -> int:
         print(f"    initial {t.swarm.initial!r}, beta {t.swarm.beta!r}, heading {t.swarm.heading!r}, coupling {t.swarm.coupling}")
         print(f"    target  {t.target!r}")
         print(f"    {t.notes}")
+    if args.out is not None:
+        path = _tasks_figure(tasks.all_tasks(), args.out / "tasks.png", args.seed)
+        print(f"wrote {path}")
     return 0
+
+
+def _tasks_figure(task_list, path: Path, seed: int) -> Path:
+    """Initial (grey) and target (colour) samples of each task, side by side."""
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    from .compare.figures import save_png
+
+    rng = np.random.default_rng(seed)
+    fig = Figure(figsize=(4 * len(task_list), 4.2), layout="constrained")
+    for i, t in enumerate(task_list):
+        ax = fig.add_subplot(1, len(task_list), i + 1)
+        ax.scatter(*t.swarm.initial.sample(400, rng).T, s=3, c="0.6", label="initial")
+        ax.scatter(*t.target.sample(400, rng).T, s=3, c="C1", label="target")
+        ax.set_title(f"{t.name} (order {t.order})", fontsize=10)
+        ax.set_aspect("equal")
+    fig.axes[0].legend(loc="best", fontsize=8)
+    return save_png(fig, path)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,7 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
         sp.add_argument("--quick", action="store_true", help="reduced sizes: finishes in minutes on 2 cores")
 
-    sp = sub.add_parser("tasks", help="list the registered tasks")
+    sp = sub.add_parser("tasks", help="list the registered tasks (with --out: also draw them)")
+    sp.add_argument("--out", type=Path, default=None, help="folder for tasks.png (initial vs target patterns)")
+    sp.add_argument("--seed", type=int, default=0, help="seed of the drawn samples (default 0)")
     sp.set_defaults(func=_cmd_tasks)
 
     from . import workflows

@@ -26,6 +26,12 @@ def test_tasks_lists_the_paper_tasks(capsys):
         assert name in out
 
 
+def test_tasks_out_draws_the_patterns(tmp_path, capsys):
+    assert main(["tasks", "--out", str(tmp_path)]) == 0
+    png = tmp_path / "tasks.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 @pytest.mark.parametrize(
     "args, needle",
     [
