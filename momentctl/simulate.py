@@ -86,10 +86,24 @@ def simulate(states0: np.ndarray, beta: np.ndarray, controls: ControlSignal) -> 
         raise ValueError(f"beta must have shape {s.shape[:-1]} to match states0 {s.shape}, got {b.shape}")
     if np.any(b <= 0):
         raise ValueError("beta must be positive")
+    # The exact step is an increment that depends only on the heading at the step's start, so
+    # the whole trajectory is three cumulative sums over time. The initial state is the first
+    # summand, so the additions happen in the same order as step-by-step unicycle_step calls.
+    shape = (-1,) + (1,) * b.ndim
+    u = controls.u.reshape(shape)
+    v = controls.v.reshape(shape)
+    h = controls.dt.reshape(shape)
+    w_h = b * u * h                                            # (N, ..., n) heading increments
     out = np.empty((controls.n_steps + 1,) + s.shape)
     out[0] = s
-    for l, (u, v, h) in enumerate(zip(controls.u, controls.v, controls.dt)):
-        out[l + 1] = unicycle_step(out[l], b, u, v, h)
+    out[1:, ..., 2] = w_h
+    np.cumsum(out[..., 2], axis=0, out=out[..., 2])
+    half = out[:-1, ..., 2] + 0.5 * w_h
+    dist = b * v * h * np.sinc(w_h / (2.0 * np.pi))
+    out[1:, ..., 0] = dist * np.cos(half)
+    out[1:, ..., 1] = dist * np.sin(half)
+    np.cumsum(out[..., 0], axis=0, out=out[..., 0])
+    np.cumsum(out[..., 1], axis=0, out=out[..., 1])
     return out
 
 

@@ -239,3 +239,19 @@ def test_sample_moments_converge_to_ensemble_moments_as_n_grows(rng):
         assert lo < ratio < hi, (n, ratio)
         assert err.mean() < prev
         prev = err.mean()
+
+
+def test_simulate_equals_step_by_step_unicycle_steps():
+    # simulate() is written as cumulative sums over time; it must equal chaining the exact step.
+    import momentctl as mc
+    from momentctl.simulate import simulate, unicycle_step
+
+    rng = np.random.default_rng(11)
+    t = np.linspace(0.0, 4.0, 81)
+    c = mc.ControlSignal(t, rng.uniform(-3, 3, 80), rng.uniform(-2, 2, 80))
+    s0 = rng.normal(size=(3, 7, 3))
+    b = rng.uniform(0.8, 1.2, size=(3, 7))
+    ref = [s0]
+    for u, v, h in zip(c.u, c.v, c.dt):
+        ref.append(unicycle_step(ref[-1], b, u, v, h))
+    np.testing.assert_array_equal(simulate(s0, b, c), np.stack(ref))
