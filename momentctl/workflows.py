@@ -189,7 +189,7 @@ def _cfg(args) -> ReproduceConfig:
 
 def _cmd_solve(args) -> int:
     from . import tasks
-    from .compare import compare, as_controller
+    from .compare import Prepared, as_controller, compare
     from .ocp import solve_ocp
 
     task = tasks.get(args.task)
@@ -199,7 +199,8 @@ def _cmd_solve(args) -> int:
     sol = solve_ocp(task, ensemble=args.ensemble, n_robots=args.n_robots, seed=args.seed, n_starts=starts)
     print(f"IPOPT: {sol.status}; build {sol.build_time:.2f} s, solve {sol.solve_time:.2f} s; objective {sol.objective:.4g}")
     sol.controls.save(out / "controls.json")
-    res = compare(task, {f"ocp-{args.ensemble}": as_controller(sol.controls)}, n_eval=2000 if args.quick else 10_000,
+    solved = Prepared(sol.controls, sol.build_time + sol.solve_time, {"status": sol.status, "iterations": sol.iterations})
+    res = compare(task, {f"ocp-{args.ensemble}": as_controller(lambda task, seed: solved)}, n_eval=2000 if args.quick else 10_000,
                   seeds=(args.seed,), w2_n=500 if args.quick else 2000, progress=False)
     paths = write_comparison(res, out, title=f"OCP ({args.ensemble}) on {task.name}", seed=args.seed)
     print(res.summary().to_string())
