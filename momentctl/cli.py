@@ -99,6 +99,13 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         return int(args.func(args) or 0)
+    except RuntimeError as exc:
+        # A solver that did not converge (OCPSolveError carries IPOPT's status) is a result to
+        # report in one line, not a crash; other RuntimeErrors are bugs and keep their traceback.
+        if type(exc).__name__ != "OCPSolveError":
+            raise
+        print(f"momentctl {args.command}: solver failed: {exc}", file=sys.stderr)
+        return 3
     except (CLIError, ValueError, TypeError, FileNotFoundError, FormatError) as exc:
         print(f"momentctl {args.command}: error: {exc}", file=sys.stderr)
         return 2

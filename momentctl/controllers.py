@@ -44,8 +44,10 @@ class OpenLoopPolicy:
     signal: ControlSignal
 
     def reset(self, task, rng) -> None:
-        if self.signal.n_steps != task.n_steps:
-            raise ValueError(f"signal has {self.signal.n_steps} steps, task {task.name!r} needs {task.n_steps}")
+        if self.signal.n_steps != task.n_steps or not np.allclose(self.signal.times, task.times):
+            raise ValueError(f"signal's grid ({self.signal.n_steps} steps over [{self.signal.times[0]:g}, {self.signal.times[-1]:g}]) "
+                             f"differs from task {task.name!r}'s ({task.n_steps} steps of {task.tau:g} up to {task.T:g}); "
+                             "use ControlSignal.resample(task.times)")
 
     def act(self, step, t, tracked_positions):
         return float(self.signal.u[step]), float(self.signal.v[step])
@@ -124,6 +126,8 @@ def run_closed_loop(
         raise ValueError(f"dropout_fraction must lie in [0, 1), got {dropout_fraction}")
     N, tau = task.n_steps, task.tau
     dropout_step = N // 2 if dropout_step is None else int(dropout_step)
+    if dropout_fraction > 0 and not 0 <= dropout_step < N:
+        raise ValueError(f"dropout_step must lie in [0, {N - 1}] (the task's steps), got {dropout_step}")
 
     tracked = rng.choice(n, n_tracked, replace=False)
     active = np.ones(n, dtype=bool)

@@ -96,7 +96,10 @@ class Uniform(ScalarLaw):
         return self.low + (self.high - self.low) * np.asarray(q, dtype=float)
 
     def cdf(self, x):
-        return np.clip((np.asarray(x, dtype=float) - self.low) / (self.high - self.low), 0.0, 1.0)
+        x = np.asarray(x, dtype=float)
+        if self.high == self.low:  # a point mass: a step, not 0/0
+            return (x >= self.low).astype(float)
+        return np.clip((x - self.low) / (self.high - self.low), 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -110,6 +113,8 @@ class TruncatedNormal(ScalarLaw):
 
     def __post_init__(self):
         check_positive(self.std, "std")
+        if not np.isfinite(self.loc):
+            raise ValueError(f"loc must be a finite number, got {self.loc}")
         if not (np.isfinite(self.low) and np.isfinite(self.high)) or self.high <= self.low:
             raise ValueError(f"TruncatedNormal needs finite low < high, got low={self.low}, high={self.high}")
         from scipy import stats  # lazy: scipy.stats costs ~1 s at import

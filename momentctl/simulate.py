@@ -115,6 +115,11 @@ def simulate_robots(robots: Robots, controls: ControlSignal) -> np.ndarray:
 def ensemble_positions(swarm: Swarm, controls: ControlSignal, n_nodes: int = 16, n_heading_nodes: int = 16):
     """Virtual-robot positions of the infinite swarm's quadrature ensemble.
 
+    With independent coupling the virtual robots start at the origin: these are the
+    displacements ``D_t(beta, theta_0)``, turned into the swarm's moments by
+    ``ensemble.moments`` (convolution with the initial pattern); with monotone coupling they
+    are the robots' actual positions.
+
     Returns
     -------
     positions : ndarray, shape (N + 1, q, 2)

@@ -127,8 +127,8 @@ class Swarm:
         if self.coupling == "monotone":
             if not self.initial.is_curve:
                 raise ValueError(f"monotone coupling needs a curve initial pattern (Circle, Segment), got {type(self.initial).__name__}")
-            if not self.beta.continuous:
-                raise ValueError("monotone coupling needs a continuous beta law (Uniform, TruncatedNormal)")
+            if not self.beta.continuous or not self.beta.high > self.beta.low:
+                raise ValueError("monotone coupling needs a continuous beta law with low < high (Uniform, TruncatedNormal)")
 
     def sample(self, n: int, rng: np.random.Generator) -> Robots:
         """Draw ``n`` robots: states (n, 3), beta (n,)."""

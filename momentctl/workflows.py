@@ -174,13 +174,16 @@ def _resolve_controller(spec: str, cfg: ReproduceConfig):
 def _cfg(args) -> ReproduceConfig:
     cfg = ReproduceConfig.quick(args.seed) if args.quick else ReproduceConfig.paper(args.seed)
     changes = {}
-    if getattr(args, "seeds", None):
+    # `is not None`, not truthiness: an explicit 0 must reach the validators and fail there.
+    if getattr(args, "seeds", None) is not None:
         changes["seeds"] = tuple(args.seeds)
-    if getattr(args, "timesteps", None):
+    if getattr(args, "timesteps", None) is not None:
+        if args.timesteps < 1:
+            raise ValueError(f"--timesteps must be >= 1, got {args.timesteps}")
         changes["ppo_timesteps"] = args.timesteps
-    if getattr(args, "n_eval", None):
+    if getattr(args, "n_eval", None) is not None:
         changes["n_eval"] = args.n_eval
-    if getattr(args, "scenarios", None):
+    if getattr(args, "scenarios", None) is not None:
         changes["scenarios"] = args.scenarios
     from dataclasses import replace
 
@@ -215,7 +218,9 @@ def _cmd_train(args) -> int:
 
     task = tasks.get(args.task)
     out = Path(args.out or f"runs/train/{task.name}")
-    steps = args.timesteps or (20_000 if args.quick else 200_000)
+    if args.timesteps is not None and args.timesteps < 1:
+        raise ValueError(f"--timesteps must be >= 1, got {args.timesteps}")
+    steps = args.timesteps if args.timesteps is not None else (20_000 if args.quick else 200_000)
     ws = None
     if args.warm_start == "ocp":
         print("solving the OCP for the warm start ...", flush=True)

@@ -89,3 +89,10 @@ def test_reproduce_is_deterministic(tmp_path):
     assert "Reachability bound" in report and "ppo-warm" in report
     for ctrl in ta["controller"]:
         assert (a["csv"].parent / "controls" / f"{ctrl}__nominal__seed0.json").exists()
+
+
+def test_zero_values_are_rejected_not_ignored(tmp_path):
+    r = run_cli("compare", "circle-to-circle", "--controllers", "zero", "--n-eval", "0", "--quick", "--out", str(tmp_path))
+    assert r.returncode == 2 and "n_eval" in r.stderr
+    r = run_cli("train", "circle-to-circle", "--timesteps", "0", "--quick", "--out", str(tmp_path))
+    assert r.returncode == 2 and "--timesteps" in r.stderr

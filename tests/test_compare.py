@@ -409,3 +409,33 @@ def test_real_ppo_if_available():
     # Cloning the OCP gives (close to) its pattern; a 3200-step cold PPO does not.
     assert t.loc[("ppo-warm", "nominal"), "w2"] < 1.5 * t.loc[("ocp-inf", "nominal"), "w2"]
     assert t.loc[("ppo-warm", "nominal"), "compute_time"] > t.loc[("ocp-inf", "nominal"), "compute_time"]
+
+
+def test_review_fixes_grid_skip_and_dropout(tmp_path):
+    import numpy as np
+    import pytest
+
+    from momentctl import tasks
+    from momentctl.compare import ZeroController, compare
+    from momentctl.controllers import run_closed_loop
+    from momentctl.controls import ControlSignal
+    from momentctl.workflows import write_comparison
+
+    task = tasks.get("circle-to-circle")
+    # A signal on another grid (same step count, other tau) is refused, not replayed at task.tau.
+    other = ControlSignal.constant(1.0, 1.0, T=20.0, tau=0.1)
+    with pytest.raises(ValueError, match="grid"):
+        compare(task, {"other": other}, n_eval=50, seeds=(0,), w2_n=20, bound=False, progress=False)
+    robots = task.swarm.sample(20, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="dropout_step"):
+        run_closed_loop(task, robots, ControlSignal.zeros(), np.random.default_rng(0), dropout_fraction=0.2, dropout_step=250)
+
+    # A controller that fails to prepare is skipped, and the report and figures still get written.
+    def broken(task, seed):
+        raise RuntimeError("no luck")
+
+    with pytest.warns(UserWarning, match="no luck"):
+        res = compare(task, {"zero": ZeroController(), "bad": broken}, n_eval=60, seeds=(0,), w2_n=20,
+                      bound=False, progress=False, on_error="skip")
+    paths = write_comparison(res, tmp_path, title="t")
+    assert paths["report"].exists() and "bad" not in set(res.table["controller"])

@@ -283,6 +283,10 @@ def test_save_load_identical_actions(tmp_path):
     for step in range(task.n_steps):
         assert back.act(step, step * task.tau, pos) == ctrl.act(step, step * task.tau, pos)
     np.testing.assert_array_equal(back.scaling.scale, ctrl.scaling.scale)
+    # It refuses a task with another target (its observation would be meaningless there).
+    other = task.with_(target=tasks.get("line-to-cluster").target, order=task.order)
+    with pytest.raises(ValueError, match="trained on task"):
+        back.reset(other, rng)
     # Registered task name + stored horizon is enough to rebuild the task.
     assert PPOController.load(path).task.T == 0.5
     # A signal file is not a controller archive.

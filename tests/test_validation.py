@@ -224,3 +224,20 @@ def test_no_nan_escapes_from_the_pipeline():
     traj = simulate.simulate_robots(robots, ControlSignal(task.times, np.zeros(task.n_steps), np.full(task.n_steps, -2.0)))
     assert np.all(np.isfinite(traj))
     assert np.all(np.isfinite(dynamics.moment_rates(traj[-1], robots.beta, 0.0, 2.0, task.order)))
+
+
+def test_review_fixes_laws_and_env():
+    import pytest
+
+    from momentctl.distributions import TruncatedNormal, Uniform
+    from momentctl.patterns import Segment
+    from momentctl.rl import MomentLatentEnv
+    from momentctl.swarm import Swarm
+
+    with pytest.raises(ValueError, match="loc"):
+        TruncatedNormal(loc=float("nan"))
+    with pytest.raises(ValueError, match="monotone"):
+        Swarm(Segment((0, 0), (1, 0)), beta=Uniform(1.0, 1.0), coupling="monotone")
+    assert Uniform(1.0, 1.0).cdf([0.5, 1.0, 2.0]).tolist() == [0.0, 1.0, 1.0]
+    with pytest.raises(ValueError, match="collision_penalty"):
+        MomentLatentEnv("circle-to-circle", order=1, collision_penalty=1.0)

@@ -254,7 +254,8 @@ class PPO(Controller):
                     raise ValueError(f"{self.name}: no pre-trained policy for seed {seed}; have seeds {sorted(pre)}")
                 pre = pre[seed]
             pol = self._load(pre)
-            return Prepared(pol, float(getattr(pol, "train_time", 0.0) or 0.0), {"pretrained": True})
+            wall = (getattr(pol, "history", None) or {}).get("wall_s", 0.0)  # recorded by train_ppo
+            return Prepared(pol, float(wall or 0.0), {"pretrained": True})
         from ..rl import train_ppo  # lazy: torch, stable_baselines3
 
         ws = self.warm_start

@@ -192,8 +192,9 @@ def _prepare(ctrl: Controller, task: Task, seed: int) -> Prepared:
         out = Prepared(out, None)
     if not isinstance(out.control, (ControlSignal, Policy)):
         raise TypeError(f"controller {ctrl.name!r}: prepare must return a ControlSignal or a Policy (reset/act), got {type(out.control).__name__}")
-    if isinstance(out.control, ControlSignal) and out.control.n_steps != task.n_steps:
-        raise ValueError(f"controller {ctrl.name!r}: its signal has {out.control.n_steps} steps, task {task.name!r} needs {task.n_steps}")
+    if isinstance(out.control, ControlSignal) and (out.control.n_steps != task.n_steps or not np.allclose(out.control.times, task.times)):
+        raise ValueError(f"controller {ctrl.name!r}: its signal's grid ({out.control.n_steps} steps over [{out.control.times[0]:g}, "
+                         f"{out.control.times[-1]:g}]) differs from task {task.name!r}'s ({task.n_steps} steps of {task.tau:g} up to {task.T:g})")
     ct = wall if out.compute_time is None else float(out.compute_time)
     return Prepared(out.control, ct, dict(out.info))
 

@@ -58,7 +58,11 @@ def _pick(res, scenario: str, seed: int | None, controllers: Sequence[str] | Non
         raise ValueError(f"scenario {scenario!r} is not in this comparison; have {res.config['scenarios']}")
     if seed not in res.config["seeds"]:
         raise ValueError(f"seed {seed} is not in this comparison; have {res.config['seeds']}")
-    names = list(res.config["controllers"]) if controllers is None else list(controllers)
+    if controllers is None:
+        # Controllers that failed to prepare (on_error="skip") have no rollouts: leave them out.
+        names = [n for n in res.config["controllers"] if (n, scenario, seed) in res.rollouts]
+    else:
+        names = list(controllers)
     for n in names:
         if n not in res.config["controllers"]:
             raise ValueError(f"controller {n!r} is not in this comparison; have {res.config['controllers']}")
@@ -205,7 +209,7 @@ def summary(res, *, metric: str = "w2", scenarios: Sequence[str] | None = None, 
         raise ValueError(f"metric must be one of {METRIC_COLUMNS}, got {metric!r}")
     agg = res.aggregate()
     scen = list(res.config["scenarios"]) if scenarios is None else list(scenarios)
-    names = list(res.config["controllers"])
+    names = [n for n in res.config["controllers"] if n in set(res.table["controller"])]
     log = metric.startswith("rkhs") if log is None else bool(log)
     fig = _figure(max(6.0, 1.1 * len(scen) * max(len(names), 2) * 0.45 + 2), 3.8)
     ax = fig.subplots()

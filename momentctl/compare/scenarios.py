@@ -36,7 +36,7 @@ class Scenario:
     Parameters
     ----------
     name : str
-        Unique label (used as the table's ``scenario`` column and to seed its random draws).
+        Unique label (used as the table's ``scenario`` column; all scenarios share the seed's random draws).
     beta : ScalarLaw or None, default None
         Law of beta in the evaluation swarm; None keeps the task's.
     measurement_noise : float, default 0

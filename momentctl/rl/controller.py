@@ -104,6 +104,18 @@ class PPOController:
         if task.u_max != self.task.u_max or task.v_max != self.task.v_max:
             raise ValueError(f"controller was trained with bounds u_max={self.task.u_max}, v_max={self.task.v_max}; "
                              f"task {task.name!r} has u_max={task.u_max}, v_max={task.v_max}")
+        # Its observation is the moment error to ITS target at ITS order: on another target or
+        # grid the policy would act on a meaningless input.
+        if (task.order != self.task.order or not np.isclose(task.tau, self.task.tau)
+                or not np.allclose(task.target_moments(), self.task.target_moments())):
+            raise ValueError(f"controller was trained on task {self.task.name!r} (order {self.task.order}, tau {self.task.tau}); "
+                             f"task {task.name!r} (order {task.order}, tau {task.tau}) has another target, order or grid")
+        if not self.deterministic:
+            # Stochastic actions come from torch's generator: seed it from the episode's
+            # generator so that the same seeds give the same rollouts.
+            import torch
+
+            torch.manual_seed(int(rng.integers(2**62)))
 
     def act(self, step: int, t: float, tracked_positions: np.ndarray) -> tuple[float, float]:
         """Policy protocol: broadcast ``(u, v)`` from the tracked robots' positions (n_tracked, 2)."""

@@ -277,6 +277,8 @@ class MomentLatentEnv(gym.Env):
         self.target_moments = self.task.target_moments(self.order)
         self.reward_scale = resolve_reward_scale(reward_scale, self.task, self.order)
         self.collision_penalty = check_collision_penalty(collision_penalty)
+        if self.collision_penalty > 0 and self.order < 2:
+            raise ValueError(f"collision_penalty acts on the order-2 moments and needs order >= 2, got order {self.order}")
         clip = self.scaling.obs_clip
         low = np.full(self.scaling.obs_dim, -clip, dtype=np.float32)
         high = np.full(self.scaling.obs_dim, clip, dtype=np.float32)
