@@ -146,18 +146,27 @@ def reproduce(task_names: Sequence[str] | None, out: Path, cfg: ReproduceConfig,
 
 
 # ------------------------------------------------------------------------------ CLI handlers
-def _resolve_controller(spec: str, cfg: ReproduceConfig):
-    """A controller from a CLI word: a built-in name or a file (ControlSignal JSON, PPO zip)."""
+def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = None):
+    """A controller from a CLI word: a built-in name or a file (ControlSignal JSON, PPO zip).
+
+    ``shared`` holds the infinite-swarm OCPController so that ``ocp-inf`` and ``ppo-warm`` in
+    one comparison solve the OCP once per seed (its solutions are cached).
+    """
     from .compare import CentroidController, OCPController, PPO, ZeroController
     from .controls import ControlSignal
+
+    shared = {} if shared is None else shared
+
+    def ocp_inf():
+        return shared.setdefault("ocp-inf", OCPController("quadrature"))
 
     builtins = {
         "zero": lambda: ZeroController(),
         "centroid": lambda: CentroidController(),
         "ocp-30": lambda: OCPController("samples", 30),
-        "ocp-inf": lambda: OCPController("quadrature"),
+        "ocp-inf": ocp_inf,
         "ppo-cold": lambda: PPO(cfg.ppo_timesteps, name="ppo-cold", progress_bar=False),
-        "ppo-warm": lambda: PPO(cfg.ppo_timesteps, warm_start=OCPController("quadrature"), name="ppo-warm", progress_bar=False),
+        "ppo-warm": lambda: PPO(cfg.ppo_timesteps, warm_start=ocp_inf(), name="ppo-warm", progress_bar=False),
     }
     if spec in builtins:
         return builtins[spec]()
@@ -241,7 +250,8 @@ def _cmd_compare(args) -> int:
 
     task = tasks.get(args.task)
     cfg = _cfg(args)
-    ctrls = [_resolve_controller(c, cfg) for c in args.controllers]
+    shared: dict = {}
+    ctrls = [_resolve_controller(c, cfg, shared) for c in args.controllers]
     out = Path(args.out or f"runs/compare/{task.name}")
     res = compare(task, ctrls, n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=cfg.scenarios, w2_n=cfg.w2_n)
     paths = write_comparison(res, out, title=f"Comparison on {task.name}", seed=cfg.seeds[0])
