@@ -3,6 +3,11 @@
 Every subcommand takes ``--out DIR``, ``--seed`` and ``--quick`` where they make sense, writes
 its files atomically with provenance metadata, and reports bad arguments as one clear line
 (exit status 2) rather than a traceback.
+
+Errors: ``--out`` is checked before any work; every expected failure (a bad argument, an
+unreadable or corrupt input file, an output that cannot be written, not enough memory) is one
+line on stderr naming the option or file, exit status 2; a solver that fails is exit status 3;
+``--debug`` (anywhere on the command line) shows the traceback instead.
 """
 
 from __future__ import annotations
@@ -17,6 +22,43 @@ __all__ = ["main", "build_parser"]
 
 class CLIError(Exception):
     """A user-facing error: printed as one line, exit status 2."""
+
+
+def check_seed(value, name: str = "--seed") -> int:
+    """numpy generators need seeds >= 0: refuse others naming the option, before any work."""
+    if value is not None and value < 0:
+        raise CLIError(f"{name} must be an integer >= 0, got {value}")
+    return value
+
+
+def check_count(value, name: str, minimum: int = 1):
+    """An integer option (``None``: its default) must be >= ``minimum``."""
+    if value is not None and value < minimum:
+        raise CLIError(f"{name} must be an integer >= {minimum}, got {value}")
+    return value
+
+
+def check_memory(n_bytes: float, what: str) -> None:
+    """Refuse a size whose arrays cannot fit in this machine's memory, before allocating them."""
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # not available on this platform
+        return
+    if n_bytes > 0.5 * total:
+        raise CLIError(f"{what} needs about {n_bytes / 2**30:.3g} GiB of memory, more than half of this "
+                       f"machine's {total / 2**30:.3g} GiB; use a smaller value")
+
+
+def _check_common(args) -> None:
+    """Checks every subcommand shares, made before its handler runs (and does any work)."""
+    out = getattr(args, "out", None)
+    if out is not None:
+        if str(out).strip() == "":
+            raise CLIError("--out must be a folder path, got an empty string")
+        args.out = Path(out)
+    check_seed(getattr(args, "seed", None))
+    for s in getattr(args, "seeds", None) or ():
+        check_seed(s, "--seeds")
 
 
 def _set_threads() -> None:
@@ -41,6 +83,10 @@ def _cmd_tasks(args) -> int:
         print(f"    target  {t.target!r}")
         print(f"    {t.notes}")
     if args.out is not None:
+        from ._io import check_out_dir
+
+        # Only tasks.png is written: the folder may hold other files, so it is not swapped.
+        check_out_dir(args.out, replace=False)
         path = _tasks_figure(tasks.all_tasks(), args.out / "tasks.png", args.seed)
         print(f"wrote {path}")
     return 0
@@ -67,15 +113,18 @@ def _tasks_figure(task_list, path: Path, seed: int) -> Path:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="momentctl", description=__doc__.splitlines()[0])
+    # Read by main() wherever it appears; declared here for --help.
+    p.add_argument("--debug", action="store_true", help="show the traceback of an error (anywhere on the command line)")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def common(sp, out_default=None):
-        sp.add_argument("--out", type=Path, default=out_default, help="output folder")
+        # str, not Path: Path("") is "." and an empty --out must be refused, not written to the cwd.
+        sp.add_argument("--out", type=str, default=out_default, help="output folder (replaced as a whole by the new run)")
         sp.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
         sp.add_argument("--quick", action="store_true", help="reduced sizes: finishes in minutes on 2 cores")
 
     sp = sub.add_parser("tasks", help="list the registered tasks (with --out: also draw them)")
-    sp.add_argument("--out", type=Path, default=None, help="folder for tasks.png (initial vs target patterns)")
+    sp.add_argument("--out", type=str, default=None, help="folder for tasks.png (initial vs target patterns)")
     sp.add_argument("--seed", type=int, default=0, help="seed of the drawn samples (default 0)")
     sp.set_defaults(func=_cmd_tasks)
 
@@ -91,27 +140,43 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _one_line(exc: BaseException) -> str:
+    if isinstance(exc, OSError) and exc.filename is not None:
+        what = exc.strerror or str(exc)
+        return f"cannot use {str(exc.filename)!r}: {what}" + (f" (errno {exc.errno})" if exc.errno else "")
+    if isinstance(exc, MemoryError):
+        return f"out of memory ({exc or 'MemoryError'}); use smaller sizes (--n-eval, --robots, --timesteps)"
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text
+
+
 def main(argv: list[str] | None = None) -> int:
     _set_threads()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    argv = [a for a in argv if a != "--debug"]
     parser = build_parser()
     args = parser.parse_args(argv)
     from ._io import FormatError
 
     try:
+        _check_common(args)
         return int(args.func(args) or 0)
-    except RuntimeError as exc:
-        # A solver that did not converge (OCPSolveError carries IPOPT's status) is a result to
-        # report in one line, not a crash; other RuntimeErrors are bugs and keep their traceback.
-        if type(exc).__name__ != "OCPSolveError":
-            raise
-        print(f"momentctl {args.command}: solver failed: {exc}", file=sys.stderr)
-        return 3
-    except (CLIError, ValueError, TypeError, FileNotFoundError, FormatError) as exc:
-        print(f"momentctl {args.command}: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print("momentctl: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:
+        if debug:
+            raise
+        if type(exc).__name__ == "OCPSolveError":
+            # A solver that did not converge (OCPSolveError carries IPOPT's status) is a result
+            # to report in one line, not a crash.
+            print(f"momentctl {args.command}: solver failed: {_one_line(exc)}", file=sys.stderr)
+            return 3
+        if isinstance(exc, (CLIError, ValueError, TypeError, OSError, MemoryError, FormatError)):
+            print(f"momentctl {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+            return 2
+        raise  # anything else is a bug: keep its traceback
 
 
 if __name__ == "__main__":  # pragma: no cover

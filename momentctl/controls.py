@@ -17,7 +17,7 @@ import numpy as np
 from ._io import FormatError, read_json, write_json
 from ._validation import check_finite_array, check_positive, check_positive_int
 
-__all__ = ["ControlSignal"]
+__all__ = ["ControlSignal", "check_grid"]
 
 _FORMAT = "momentctl.ControlSignal"
 _VERSION = 1
@@ -148,6 +148,22 @@ class ControlSignal:
         except (KeyError, TypeError, ValueError) as exc:
             # A file that passed the format check but cannot be a signal is corrupted, not bad input.
             raise FormatError(f"{path}: not a valid {_FORMAT} file ({type(exc).__name__}: {exc})") from exc
+
+
+def check_grid(signal: "ControlSignal", task, name: str = "signal") -> "ControlSignal":
+    """Refuse a signal on another time grid than ``task``'s (the one check every consumer makes).
+
+    A signal on another grid would be scored at the wrong times or stretched silently; the
+    message names ``name`` and says how to convert it. Returns ``signal``.
+    """
+    if not isinstance(signal, ControlSignal):
+        raise TypeError(f"{name} must be a ControlSignal, got {type(signal).__name__}")
+    times = np.asarray(task.times, dtype=float)
+    if signal.n_steps != times.size - 1 or not np.allclose(signal.times, times):
+        raise ValueError(f"{name}: its signal's grid ({signal.n_steps} steps over [{signal.times[0]:g}, {signal.times[-1]:g}]) "
+                         f"differs from task {task.name!r}'s ({task.n_steps} steps of {task.tau:g} up to {task.T:g}); "
+                         "resample it with signal.resample(task.times)")
+    return signal
 
 
 def uniform_grid(T: float, tau: float) -> np.ndarray:

@@ -69,12 +69,31 @@ class W2Result:
         return self.value / self.floor if self.floor > 0 else float("inf")
 
 
+# Coordinates beyond 2**480 (~1e144) overflow the squared distances (inf: POT then reports an
+# "infeasible problem" and returns 0); below 2**-480 they underflow to 0. Such inputs are
+# rescaled by a power of two, which W2 commutes with exactly (W2(s a, s b) = s W2(a, b)).
+_W2_SAFE = 2.0**480
+
+
+def _w2_scale(*arrays: np.ndarray) -> float:
+    big = max(float(np.max(np.abs(x))) if x.size else 0.0 for x in arrays)
+    if big == 0.0 or 1.0 / _W2_SAFE <= big <= _W2_SAFE:
+        return 1.0
+    return float(2.0 ** np.round(np.log2(big)))
+
+
 def _w2_equal(a: np.ndarray, b: np.ndarray) -> float:
     import ot
 
+    s = _w2_scale(a, b)
+    if s != 1.0:
+        a, b = a / s, b / s
     M = ot.dist(a, b)  # squared Euclidean
+    if not np.all(np.isfinite(M)):
+        raise ValueError("wasserstein2: squared distances overflow even after rescaling (coordinates span too many "
+                         "orders of magnitude)")
     w = np.full(a.shape[0], 1.0 / a.shape[0])
-    return float(np.sqrt(max(ot.emd2(w, w, M, numItermax=10_000_000), 0.0)))
+    return s * float(np.sqrt(max(ot.emd2(w, w, M, numItermax=10_000_000), 0.0)))
 
 
 def wasserstein2(points, target: Pattern | np.ndarray, rng: np.random.Generator, n: int = 2000,

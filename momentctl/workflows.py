@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-from ._io import atomic_open, run_metadata, write_json
+from ._io import atomic_open, check_out_dir, run_metadata, staged_run_dir, write_json
 from .tasks import Task
 
 __all__ = ["ReproduceConfig", "reproduce", "reproduce_task", "write_comparison", "add_subparsers"]
@@ -70,11 +70,25 @@ def default_controllers(cfg: ReproduceConfig):
     ]
 
 
-def write_comparison(res, out: Path, *, title: str, seed: int | None = None, extra_md: str = "") -> dict[str, Path]:
+def write_comparison(res, out: Path, *, title: str, seed: int | None = None, extra_md: str = "",
+                     also: dict | None = None) -> dict[str, Path]:
     """Write a :class:`~momentctl.compare.ComparisonResult`: table, report, figures, control files.
 
-    Returns the written paths by role.
+    The files go to a staging folder beside ``out`` that replaces ``out`` as a whole at the end
+    (:func:`momentctl._io.staged_run_dir`): ``out`` always holds exactly one run, whose
+    ``results.csv``, ``report.md`` and ``metadata.json`` agree, even after a kill. ``also``:
+    further ``{file name: object with .save(path)}`` to write into the same run folder.
+    Returns the written paths (under ``out``) by role.
     """
+    with staged_run_dir(out) as stage:
+        paths = _write_comparison(res, stage, title=title, seed=seed, extra_md=extra_md)
+        for name, obj in (also or {}).items():
+            paths[name] = obj.save(stage / name)
+    out = Path(out)
+    return {k: out / Path(v).relative_to(stage) for k, v in paths.items()}
+
+
+def _write_comparison(res, out: Path, *, title: str, seed: int | None = None, extra_md: str = "") -> dict[str, Path]:
     from .compare import figures
 
     out = Path(out)
@@ -96,6 +110,8 @@ def write_comparison(res, out: Path, *, title: str, seed: int | None = None, ext
         f"Order {task.order}, T = {task.T}, tau = {task.tau}, |u| <= {task.u_max}, |v| <= {task.v_max}; "
         f"evaluated on {res.config['n_eval']} fresh robots per seed, seeds {list(res.config['seeds'])}; mean ± std over seeds.",
         "",
+        *(["**Nothing ran: no controller produced a result** (each one failed; see the notes below).", ""]
+          if len(res.table) == 0 else []),
         res.to_markdown(),
         extra_md,
         "## Figures",
@@ -191,6 +207,8 @@ def _cfg(args) -> ReproduceConfig:
             raise ValueError(f"--timesteps must be >= 1, got {args.timesteps}")
         changes["ppo_timesteps"] = args.timesteps
     if getattr(args, "n_eval", None) is not None:
+        if args.n_eval < 2:
+            raise ValueError(f"--n-eval (n_eval) must be an integer >= 2, got {args.n_eval}")
         changes["n_eval"] = args.n_eval
     if getattr(args, "scenarios", None) is not None:
         changes["scenarios"] = args.scenarios
@@ -199,22 +217,34 @@ def _cfg(args) -> ReproduceConfig:
     return replace(cfg, **changes)
 
 
+def _check_sizes(cfg: ReproduceConfig, task_list) -> None:
+    """Refuse an --n-eval whose trajectories (float64 states, kept positions) cannot fit in memory."""
+    from .cli import check_memory
+
+    steps = max(t.n_steps for t in task_list) + 1
+    check_memory(cfg.n_eval * steps * (3 + 2) * 8 * 2, f"--n-eval {cfg.n_eval}")
+
+
 def _cmd_solve(args) -> int:
     from . import tasks
     from .compare import Prepared, as_controller, compare
     from .ocp import solve_ocp
 
+    from .cli import check_count
+
     task = tasks.get(args.task)
-    out = Path(args.out or f"runs/solve/{task.name}")
+    check_count(args.n_robots, "--n-robots")
+    check_count(args.starts, "--starts")
+    out = check_out_dir(args.out or f"runs/solve/{task.name}")  # before the solve, not after it
     starts = 1 if args.quick else args.starts
     print(f"solving the OCP of {task.name} ({args.ensemble}) ...", flush=True)
     sol = solve_ocp(task, ensemble=args.ensemble, n_robots=args.n_robots, seed=args.seed, n_starts=starts)
     print(f"IPOPT: {sol.status}; build {sol.build_time:.2f} s, solve {sol.solve_time:.2f} s; objective {sol.objective:.4g}")
-    sol.controls.save(out / "controls.json")
     solved = Prepared(sol.controls, sol.build_time + sol.solve_time, {"status": sol.status, "iterations": sol.iterations})
     res = compare(task, {f"ocp-{args.ensemble}": as_controller(lambda task, seed: solved)}, n_eval=2000 if args.quick else 10_000,
                   seeds=(args.seed,), w2_n=500 if args.quick else 2000, progress=False)
-    paths = write_comparison(res, out, title=f"OCP ({args.ensemble}) on {task.name}", seed=args.seed)
+    paths = write_comparison(res, out, title=f"OCP ({args.ensemble}) on {task.name}", seed=args.seed,
+                             also={"controls.json": sol.controls})
     print(res.summary().to_string())
     print(f"wrote {out / 'controls.json'} and {paths['report']}")
     return 0
@@ -225,20 +255,37 @@ def _cmd_train(args) -> int:
     from .ocp import solve_ocp
     from .rl import train_ppo
 
+    from ._io import clean_temp_files
+    from .cli import check_count
+
     task = tasks.get(args.task)
-    out = Path(args.out or f"runs/train/{task.name}")
     if args.timesteps is not None and args.timesteps < 1:
         raise ValueError(f"--timesteps must be >= 1, got {args.timesteps}")
+    check_count(args.checkpoint_freq, "--checkpoint-freq")
+    # Not swapped as a whole: its checkpoints must survive a kill so that --resume can use them.
+    out = check_out_dir(args.out or f"runs/train/{task.name}", replace=False)
+    resume = None
+    if args.resume is not None:
+        resume = Path(args.resume)
+        if not resume.is_file():
+            raise ValueError(f"--resume {str(resume)!r}: no such checkpoint file")
     steps = args.timesteps if args.timesteps is not None else (20_000 if args.quick else 200_000)
     ws = None
+    if args.warm_start not in (None, "none", "ocp"):
+        from .controls import ControlSignal, check_grid
+
+        ws = check_grid(ControlSignal.load(args.warm_start), task, f"--warm-start {args.warm_start}")
+    clean_temp_files(out)
+    ckpt_dir = out / "log" / "checkpoints"
+    if resume is None and ckpt_dir.is_dir():
+        # A fresh run: the previous run's checkpoints would mix two runs in one folder.
+        for old in ckpt_dir.glob("step_*.zip"):
+            old.unlink()
     if args.warm_start == "ocp":
         print("solving the OCP for the warm start ...", flush=True)
         ws = solve_ocp(task, seed=args.seed)
-    elif args.warm_start not in (None, "none"):
-        from .controls import ControlSignal
-
-        ws = ControlSignal.load(args.warm_start)
-    pol = train_ppo(task, steps, warm_start=ws, seed=args.seed, log_dir=out / "log", progress_bar=True)
+    pol = train_ppo(task, steps, warm_start=ws, seed=args.seed, log_dir=out / "log", progress_bar=True,
+                    checkpoint_freq=args.checkpoint_freq, resume=resume)
     path = pol.save(out / "ppo.zip")
     print(f"wrote {path}")
     return 0
@@ -250,9 +297,10 @@ def _cmd_compare(args) -> int:
 
     task = tasks.get(args.task)
     cfg = _cfg(args)
+    _check_sizes(cfg, [task])
+    out = check_out_dir(args.out or f"runs/compare/{task.name}")  # before any controller is prepared
     shared: dict = {}
     ctrls = [_resolve_controller(c, cfg, shared) for c in args.controllers]
-    out = Path(args.out or f"runs/compare/{task.name}")
     res = compare(task, ctrls, n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=cfg.scenarios, w2_n=cfg.w2_n)
     paths = write_comparison(res, out, title=f"Comparison on {task.name}", seed=cfg.seeds[0])
     print(res.summary().to_string())
@@ -261,8 +309,14 @@ def _cmd_compare(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
+    from . import tasks
+
     cfg = _cfg(args)
-    out = Path(args.out or ("runs/quick" if args.quick else "runs/paper"))
+    _check_sizes(cfg, [tasks.get(n) for n in (args.tasks or tasks.names())])
+    # The folder holds one staged run folder per task and README.md: it is not swapped as a whole.
+    out = check_out_dir(args.out or ("runs/quick" if args.quick else "runs/paper"), replace=False)
+    for n in args.tasks or tasks.names():
+        check_out_dir(out / tasks.get(n).name)
     reproduce(args.tasks, out, cfg)
     print(f"wrote {out / 'README.md'}")
     return 0
@@ -282,6 +336,10 @@ def add_subparsers(sub, common) -> None:
     sp.add_argument("task")
     sp.add_argument("--timesteps", type=int, default=None, help="PPO steps (default 200000; --quick 20000)")
     sp.add_argument("--warm-start", default="none", help="'none', 'ocp', or a ControlSignal .json file")
+    sp.add_argument("--checkpoint-freq", type=int, default=None,
+                    help="save a resumable checkpoint every N timesteps under OUT/log/checkpoints/")
+    sp.add_argument("--resume", default=None,
+                    help="continue from such a checkpoint (same task, seed, --warm-start and settings; checked)")
     common(sp)
     sp.set_defaults(func=_cmd_train)
 

@@ -21,6 +21,7 @@ alone, and two runs with the same final pattern get the same W2). Same seeds, sa
 
 from __future__ import annotations
 
+import numbers
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -30,7 +31,7 @@ import numpy as np
 
 from .._validation import check_order, check_positive, check_positive_int
 from ..controllers import Policy, run_closed_loop
-from ..controls import ControlSignal
+from ..controls import ControlSignal, check_grid
 from ..metrics import count_collisions, rkhs_error_ratio, wasserstein2
 from ..moments import rkhs_sq_error, sample_moments
 from ..tasks import Task
@@ -192,9 +193,8 @@ def _prepare(ctrl: Controller, task: Task, seed: int) -> Prepared:
         out = Prepared(out, None)
     if not isinstance(out.control, (ControlSignal, Policy)):
         raise TypeError(f"controller {ctrl.name!r}: prepare must return a ControlSignal or a Policy (reset/act), got {type(out.control).__name__}")
-    if isinstance(out.control, ControlSignal) and (out.control.n_steps != task.n_steps or not np.allclose(out.control.times, task.times)):
-        raise ValueError(f"controller {ctrl.name!r}: its signal's grid ({out.control.n_steps} steps over [{out.control.times[0]:g}, "
-                         f"{out.control.times[-1]:g}]) differs from task {task.name!r}'s ({task.n_steps} steps of {task.tau:g} up to {task.T:g})")
+    if isinstance(out.control, ControlSignal):
+        check_grid(out.control, task, f"controller {ctrl.name!r}")
     ct = wall if out.compute_time is None else float(out.compute_time)
     return Prepared(out.control, ct, dict(out.info))
 
@@ -391,7 +391,8 @@ def compare(
     on_error : {"raise", "skip"}, default "raise"
         What to do when a controller's ``prepare`` raises (e.g. a solver failure): re-raise, or
         leave that controller's rows for that seed out, with the error (and the solver's
-        status, if it carries one) in ``notes`` and a warning.
+        status, if it carries one) in ``notes`` and a warning. ``"skip"`` also covers a
+        policy that raises during a rollout (that row is left out).
     progress : bool, default True
         Show a tqdm progress bar.
 
@@ -413,6 +414,11 @@ def compare(
     ctrls = _as_controllers(controllers)
     scen = as_scenarios(scenarios)
     n_eval = check_positive_int(n_eval, "n_eval", minimum=2)
+    seeds = list(seeds)
+    for s in seeds:
+        # int(0.7) would silently be seed 0.
+        if isinstance(s, bool) or not isinstance(s, numbers.Integral) or s < 0:
+            raise ValueError(f"seeds must be integers >= 0, got {s!r}")
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise ValueError("seeds must hold at least one seed")
@@ -486,7 +492,18 @@ def compare(
                 if c.name not in prepared:
                     continue
                 p = prepared[c.name]
-                res = run_closed_loop(task, robots, p.control, np.random.default_rng([seed, 1]), **kw)
+                try:
+                    res = run_closed_loop(task, robots, p.control, np.random.default_rng([seed, 1]), **kw)
+                except Exception as exc:
+                    # A policy that raises while acting is a failed controller too.
+                    if on_error == "raise":
+                        raise
+                    msg = (f"controller {c.name!r} failed in the rollout of scenario {sc.name!r}, seed {seed} "
+                           f"({type(exc).__name__}: {exc}); its row is left out")
+                    notes.append(msg)
+                    warnings.warn(msg, stacklevel=2)
+                    bar.update(1)
+                    continue
                 traj = res.trajectory
                 fin = traj[-1, :, :2]
                 m1, m1_hi = sample_moments(fin, order), sample_moments(fin, high_order)

@@ -63,6 +63,8 @@ def _pick(res, scenario: str, seed: int | None, controllers: Sequence[str] | Non
         names = [n for n in res.config["controllers"] if (n, scenario, seed) in res.rollouts]
     else:
         names = list(controllers)
+    if not names:
+        raise ValueError(f"no controller has a rollout for scenario {scenario!r}, seed {seed} (nothing ran): no figure to draw")
     for n in names:
         if n not in res.config["controllers"]:
             raise ValueError(f"controller {n!r} is not in this comparison; have {res.config['controllers']}")
@@ -213,6 +215,12 @@ def summary(res, *, metric: str = "w2", scenarios: Sequence[str] | None = None, 
     log = metric.startswith("rkhs") if log is None else bool(log)
     fig = _figure(max(6.0, 1.1 * len(scen) * max(len(names), 2) * 0.45 + 2), 3.8)
     ax = fig.subplots()
+    if not names:  # every controller failed (on_error="skip"): say so instead of dividing by zero
+        ax.text(0.5, 0.5, "nothing ran: no controller produced a result", ha="center", va="center", transform=ax.transAxes)
+        ax.set_axis_off()
+        if path is not None:
+            save_png(fig, path)
+        return fig
     width = 0.8 / len(names)
     x = np.arange(len(scen))
     for i, (name, col) in enumerate(zip(names, _colors(len(names)))):
@@ -238,11 +246,14 @@ def save_all(res, folder: str | os.PathLike, *, seed: int | None = None) -> dict
     """Write every figure of ``res`` as PNG under ``folder``; returns ``{role: path}``.
 
     Per-run figures use the nominal scenario if present (else the first) and ``seed``
-    (default the first); a summary chart is written for W2 and for the RKHS ratio.
+    (default the first); a summary chart is written for W2 and for the RKHS ratio. A result
+    without any rollout (every controller failed) has no figures: ``{}``.
     """
     folder = Path(folder)
     scen = "nominal" if "nominal" in res.config["scenarios"] else res.config["scenarios"][0]
     out = {}
+    if not res.rollouts:
+        return out  # nothing ran (every controller failed): no figure to draw
     jobs = {
         "patterns": lambda p: patterns(res, scenario=scen, seed=seed, path=p),
         "rkhs_over_time": lambda p: rkhs_over_time(res, scenario=scen, seed=seed, path=p),

@@ -194,17 +194,7 @@ class PPOController:
         """
         from .train import _ppo_class
 
-        with zipfile.ZipFile(path, "r") as zf:
-            names = zf.namelist()
-            if "momentctl.json" not in names or "sb3_model.zip" not in names:
-                raise FormatError(f"{path}: not a momentctl PPOController archive (members: {names})")
-            meta = json.loads(zf.read("momentctl.json"))
-            model_bytes = zf.read("sb3_model.zip")
-        if meta.get("format") != _FORMAT:
-            raise FormatError(f"{path}: expected format {_FORMAT!r}, found {meta.get('format')!r}")
-        version = meta.get("format_version")
-        if not isinstance(version, int) or not 1 <= version <= _VERSION:
-            raise FormatError(f"{path}: format_version {version!r} not supported (1..{_VERSION})")
+        meta, model_bytes = _read_archive(path)
         tm = meta["task"]
         if task is None:
             try:
@@ -213,9 +203,116 @@ class PPOController:
                 raise ValueError(f"{path}: task {tm['name']!r} is not registered; pass task=") from None
             changes = {k: tm[k] for k in ("order", "T", "tau", "u_max", "v_max") if getattr(base, k) != tm[k]}
             task = base.with_(**changes) if changes else base
-        model = _ppo_class().load(io.BytesIO(model_bytes), env=env, device="cpu", **load_kwargs)
+        try:
+            model = _ppo_class().load(io.BytesIO(model_bytes), env=env, device="cpu", **load_kwargs)
+        except (ValueError, KeyError, TypeError, RuntimeError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+            raise FormatError(f"{path}: member sb3_model.zip is not a loadable SB3 model ({type(exc).__name__}: "
+                              f"{_short(exc)})") from exc
+        _check_finite_parameters(model, path)
         b = meta.get("base_controls")
-        base = None if b is None else ControlSignal(np.array(b["times"]), np.array(b["u"]), np.array(b["v"]))
+        try:
+            base = None if b is None else ControlSignal(np.array(b["times"]), np.array(b["u"]), np.array(b["v"]))
+        except (TypeError, ValueError) as exc:
+            raise FormatError(f"{path}: field base_controls is not a valid control signal ({exc})") from exc
         return cls(model, task, ObservationScaling.from_dict(meta["scaling"]), int(meta["n_tracked"]),
                    deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {},
                    base_controls=base)
+
+
+# ------------------------------------------------------------------ archive validation
+def _short(exc: BaseException, n: int = 200) -> str:
+    text = " ".join(str(exc).split())
+    return text if len(text) <= n else text[: n - 3] + "..."
+
+
+def _read_archive(path) -> tuple[dict, bytes]:
+    """Members of a controller archive, every field :meth:`PPOController.load` reads checked.
+
+    Raises FormatError naming the file and the member or field at fault.
+    """
+    try:
+        with zipfile.ZipFile(path, "r") as zf:
+            names = zf.namelist()
+            if "momentctl.json" not in names or "sb3_model.zip" not in names:
+                raise FormatError(f"{path}: not a momentctl PPOController archive (members: {names})")
+            raw_meta = zf.read("momentctl.json")
+            model_bytes = zf.read("sb3_model.zip")
+    except (zipfile.BadZipFile, EOFError, zipfile.LargeZipFile) as exc:  # truncated, or not a zip at all
+        raise FormatError(f"{path}: not a valid zip archive ({_short(exc)})") from exc
+    except (OSError, ValueError) as exc:
+        if isinstance(exc, (FileNotFoundError, IsADirectoryError, PermissionError, FormatError)):
+            raise
+        raise FormatError(f"{path}: cannot read the archive ({type(exc).__name__}: {_short(exc)})") from exc
+    try:
+        meta = json.loads(raw_meta)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise FormatError(f"{path}: member momentctl.json is not valid JSON ({exc})") from exc
+    if not isinstance(meta, dict):
+        raise FormatError(f"{path}: member momentctl.json must hold a JSON object, found {type(meta).__name__}")
+    if meta.get("format") != _FORMAT:
+        raise FormatError(f"{path}: expected format {_FORMAT!r}, found {meta.get('format')!r}")
+    version = meta.get("format_version")
+    if isinstance(version, bool) or not isinstance(version, int) or not 1 <= version <= _VERSION:
+        raise FormatError(f"{path}: format_version {version!r} not supported (1..{_VERSION})")
+
+    def field(obj, key, where, kind):
+        if not isinstance(obj, dict) or key not in obj:
+            raise FormatError(f"{path}: field {where}{key} is missing")
+        v = obj[key]
+        ok = {"int": isinstance(v, int) and not isinstance(v, bool) and v >= 1,
+              "pos": isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and v > 0,
+              "str": isinstance(v, str),
+              "dict": isinstance(v, dict),
+              "bool": isinstance(v, bool)}[kind]
+        if not ok:
+            want = {"int": "an integer >= 1", "pos": "a positive finite number", "str": "a string", "dict": "an object",
+                    "bool": "true or false"}[kind]
+            raise FormatError(f"{path}: field {where}{key} must be {want}, got {v!r:.80}")
+        return v
+
+    tm = field(meta, "task", "", "dict")
+    field(tm, "name", "task.", "str")
+    for k in ("order", ):
+        field(tm, k, "task.", "int")
+    for k in ("T", "tau", "u_max", "v_max"):
+        field(tm, k, "task.", "pos")
+    sc = field(meta, "scaling", "", "dict")
+    field(sc, "order", "scaling.", "int")
+    field(sc, "n_steps", "scaling.", "int")
+    field(sc, "obs_clip", "scaling.", "pos")
+    arrays = {}
+    for k in ("center", "scale"):
+        if k not in sc:
+            raise FormatError(f"{path}: field scaling.{k} is missing")
+        try:
+            arrays[k] = np.asarray(sc[k], dtype=float)
+        except (TypeError, ValueError):
+            raise FormatError(f"{path}: field scaling.{k} must be a list of numbers") from None
+        if arrays[k].ndim != 1 or not np.all(np.isfinite(arrays[k])):
+            raise FormatError(f"{path}: field scaling.{k} must be a flat list of finite numbers")
+    if arrays["center"].shape != arrays["scale"].shape:
+        raise FormatError(f"{path}: fields scaling.center and scaling.scale differ in length")
+    if not np.all(arrays["scale"] > 0):
+        raise FormatError(f"{path}: field scaling.scale must be positive (observations are divided by it), "
+                          f"found {int(np.sum(arrays['scale'] <= 0))} entries <= 0")
+    field(meta, "n_tracked", "", "int")
+    if "deterministic" in meta:
+        field(meta, "deterministic", "", "bool")
+    h = meta.get("history")
+    if h is not None and not isinstance(h, dict):
+        raise FormatError(f"{path}: field history must be an object, got {type(h).__name__}")
+    b = meta.get("base_controls")
+    if b is not None and not (isinstance(b, dict) and all(k in b for k in ("times", "u", "v"))):
+        raise FormatError(f"{path}: field base_controls must be null or an object with times, u, v")
+    if not zipfile.is_zipfile(io.BytesIO(model_bytes)):
+        raise FormatError(f"{path}: member sb3_model.zip is not a zip archive (SB3 model files are zips)")
+    return meta, model_bytes
+
+
+def _check_finite_parameters(model, path) -> None:
+    """NaN/inf weights load without complaint and only fail (or act as NaN) on first use."""
+    import torch as th
+
+    for name, t in model.policy.state_dict().items():
+        if t.is_floating_point() and not bool(th.isfinite(t).all()):
+            raise FormatError(f"{path}: member sb3_model.zip: policy parameter {name!r} holds NaN or inf")

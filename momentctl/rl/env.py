@@ -180,6 +180,19 @@ def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, st
     return u, v
 
 
+def _check_action(action) -> np.ndarray:
+    """One normalized action of shape (2,) (a (3,) would silently drop a value; (1,) or a scalar cannot be one)."""
+    try:
+        a = np.asarray(action, dtype=float)
+    except (TypeError, ValueError):
+        raise TypeError(f"action must be an array of shape (2,) (u, v in [-1, 1]), got {type(action).__name__}") from None
+    if a.shape != (2,):
+        raise ValueError(f"action must have shape (2,) (u, v in [-1, 1]), got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"action must be finite, got {a.tolist()}")
+    return a
+
+
 def check_base_controls(base, task: Task):
     """``None`` or a ControlSignal on the task's grid, clipped to its bounds."""
     if base is None:
@@ -319,6 +332,7 @@ class MomentLatentEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         if self.step_index >= self.task.n_steps:
             raise RuntimeError("episode is over (truncated at the horizon); call reset()")
+        action = _check_action(action)
         u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index)
         u, v = float(u), float(v)
         self.states = unicycle_step(self.states, self.beta, u, v, self.task.tau)

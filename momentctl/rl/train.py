@@ -174,7 +174,9 @@ def _callbacks():
             self.h.setdefault("rollouts", [])
             self.h.setdefault("evals", [])
             self._returns: list[float] = []
-            self._n_rollouts = len(self.h["rollouts"])
+            # Counted, not len(rollouts): a rollout shorter than an episode ends no episode and adds
+            # no entry there, and a resumed run must keep the evaluation schedule of the original.
+            self._n_rollouts = int(self.h.get("n_rollouts", len(self.h["rollouts"])))
 
         def _eval(self):
             if self.eval_freq > 0:
@@ -202,6 +204,7 @@ def _callbacks():
 
         def _on_rollout_end(self):
             self._n_rollouts += 1
+            self.h["n_rollouts"] = self._n_rollouts
             if self._returns:
                 self.h["rollouts"].append({"timesteps": int(self.num_timesteps), "mean_return": float(np.mean(self._returns))})
             self._returns = []
@@ -252,6 +255,7 @@ def save_checkpoint(controller: PPOController, path: Path, config: dict) -> Path
     state = {
         "num_timesteps": int(model.num_timesteps),
         "env": model.get_env().get_state(),
+        "last_episode_starts": np.asarray(model._last_episode_starts, dtype=bool).tolist(),
         "torch_rng": th.get_rng_state().tolist(),
         "numpy_global_rng": _np_global_state(),
         "bc_rng": model.bc_rng.bit_generator.state if getattr(model, "bc_rng", None) is not None else None,
@@ -275,6 +279,53 @@ def save_checkpoint(controller: PPOController, path: Path, config: dict) -> Path
     with atomic_open(path, "wb") as fh:
         fh.write(buf.getvalue())
     return path
+
+
+_TRAIN_STATE_KEYS = ("num_timesteps", "env", "torch_rng", "numpy_global_rng", "config")
+
+
+def _read_train_state(path) -> dict:
+    """``train_state.json`` of a checkpoint, its keys checked (FormatError naming the file and field)."""
+    from .._io import FormatError
+
+    try:
+        with zipfile.ZipFile(path) as zf:
+            if "train_state.json" not in zf.namelist():
+                raise FormatError(f"{path}: not a training checkpoint (no train_state.json; a final controller "
+                                  "archive cannot be resumed)")
+            state = json.loads(zf.read("train_state.json"))
+    except (zipfile.BadZipFile, EOFError) as exc:
+        raise FormatError(f"{path}: not a valid zip archive ({exc})") from exc
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise FormatError(f"{path}: member train_state.json is not valid JSON ({exc})") from exc
+    if not isinstance(state, dict):
+        raise FormatError(f"{path}: member train_state.json must hold an object, found {type(state).__name__}")
+    for k in _TRAIN_STATE_KEYS:
+        if k not in state:
+            raise FormatError(f"{path}: field train_state.{k} is missing")
+    if not isinstance(state["config"], dict) or not isinstance(state["env"], dict):
+        raise FormatError(f"{path}: fields train_state.config and train_state.env must be objects")
+    n = state["num_timesteps"]
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        raise FormatError(f"{path}: field train_state.num_timesteps must be an integer >= 0, got {n!r}")
+    return state
+
+
+def _check_resume_settings(path, saved_config: dict, saved_settings: dict, settings: dict) -> None:
+    """A resume continues ONE run: refuse another seed, environment or hyperparameter, naming it."""
+    saved = {**saved_settings, **saved_config}
+    for key, value in settings.items():
+        if key not in saved:
+            continue  # a checkpoint written before this setting was stored
+        from ..controls import _jsonable
+
+        old, value = saved[key], json.loads(json.dumps(_jsonable(value)))
+        same = old == value
+        if not same and isinstance(old, (int, float)) and isinstance(value, (int, float)):
+            same = float(old) == float(value)
+        if not same:
+            raise ValueError(f"resume {path}: the checkpoint was trained with {key}={old!r}, this call has "
+                             f"{key}={value!r}; pass the same settings to continue it")
 
 
 def _np_global_state():
@@ -512,31 +563,28 @@ def train_ppo(
     cls = _ppo_class()
     history: dict = {}
     resume_state = None
+    # A minibatch larger than the rollout would only be truncated (and SB3 warns).
+    batch_size = min(batch_size, n_envs * n_steps)
+    settings = {**config, "learning_rate": lr if not callable(lr) else "schedule", "log_std_init": log_std,
+                "net_arch": list(net_arch), "batch_size": batch_size, "n_epochs": n_epochs,
+                "gamma": gamma, "gae_lambda": gae_lambda, "clip_range": clip_range,
+                "bc_coef": bc_coef if warm else None}
     if resume is not None:
-        with zipfile.ZipFile(resume) as zf:
-            resume_state = json.loads(zf.read("train_state.json"))
-        saved = resume_state["config"]
-        for key in ("task", "n_envs", "n_tracked", "env_kwargs", "n_steps", "warm_start", "warm_mode"):
-            if saved.get(key) != config[key]:
-                raise ValueError(f"resume: checkpoint was trained with {key}={saved.get(key)!r}, this call has {config[key]!r}")
+        resume_state = _read_train_state(resume)
         ctrl = PPOController.load(resume, task, env=env, tensorboard_log=tb_log, verbose=verbose)
+        _check_resume_settings(resume, resume_state["config"], ctrl.history.get("config") or {}, settings)
         model = ctrl.model
         history = ctrl.history
     else:
         policy_kwargs = dict(net_arch=dict(pi=list(net_arch), vf=list(net_arch)), log_std_init=log_std)
         policy_kwargs.update(ppo_kwargs.pop("policy_kwargs", {}))
-        # A minibatch larger than the rollout would only be truncated (and SB3 warns).
-        batch_size = min(batch_size, n_envs * n_steps)
         model = cls("MlpPolicy", env, learning_rate=lr, n_steps=n_steps, batch_size=batch_size, n_epochs=n_epochs,
                     gamma=gamma, gae_lambda=gae_lambda, clip_range=clip_range, seed=seed, device="cpu",
                     policy_kwargs=policy_kwargs, tensorboard_log=tb_log, verbose=verbose, **ppo_kwargs)
     scaling = env.scaling
     ctrl = PPOController(model, task, scaling, n_tracked, history=history, base_controls=base)
     history = ctrl.history
-    history.setdefault("config", {**config, "learning_rate": lr if not callable(lr) else "schedule", "log_std_init": log_std,
-                                  "net_arch": list(net_arch), "batch_size": batch_size, "n_epochs": n_epochs,
-                                  "gamma": gamma, "gae_lambda": gae_lambda, "clip_range": clip_range,
-                                  "bc_coef": bc_coef if warm else None})
+    history.setdefault("config", settings)
 
     if warm_mode == "residual" and resume is None:
         demos = _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, bc_n_sets, bc_epochs, history,
@@ -557,7 +605,8 @@ def train_ppo(
     if resume_state is not None:
         obs = env.set_state(resume_state["env"])
         model._last_obs = obs
-        model._last_episode_starts = np.ones(n_envs, dtype=bool)
+        starts = resume_state.get("last_episode_starts")
+        model._last_episode_starts = np.ones(n_envs, dtype=bool) if starts is None else np.array(starts, dtype=bool)
         model.num_timesteps = int(resume_state["num_timesteps"])
         th.set_rng_state(th.tensor(resume_state["torch_rng"], dtype=th.uint8))
         with zipfile.ZipFile(resume) as zf:
