@@ -76,17 +76,17 @@ def _task(name: str):
 
 def _cmd_tasks(args) -> int:
     from . import tasks
+    from ._io import check_out_dir
 
+    if args.out is not None:
+        # Only tasks.png is written: the folder may hold other files, so it is not swapped.
+        check_out_dir(args.out, replace=False)
     for t in tasks.all_tasks():
         print(f"{t.name}: order {t.order}, T={t.T}, tau={t.tau}, |u|<={t.u_max}, |v|<={t.v_max}")
         print(f"    initial {t.swarm.initial!r}, beta {t.swarm.beta!r}, heading {t.swarm.heading!r}, coupling {t.swarm.coupling}")
         print(f"    target  {t.target!r}")
         print(f"    {t.notes}")
     if args.out is not None:
-        from ._io import check_out_dir
-
-        # Only tasks.png is written: the folder may hold other files, so it is not swapped.
-        check_out_dir(args.out, replace=False)
         path = _tasks_figure(tasks.all_tasks(), args.out / "tasks.png", args.seed)
         print(f"wrote {path}")
     return 0

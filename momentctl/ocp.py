@@ -538,7 +538,13 @@ def _build(task: Task, order: int, states0, beta, wts, initial, weights: OCPWeig
         "hess_lag": hess_lag,
         "ipopt": {"print_level": 0, "sb": "yes", "linear_solver": "mumps", "max_iter": 300, **ipopt_options},
     }
-    solver = ca.nlpsol("ocp", "ipopt", {"x": z, "f": J_obj, "g": g}, opts)
+    try:
+        solver = ca.nlpsol("ocp", "ipopt", {"x": z, "f": J_obj, "g": g}, opts)
+    except RuntimeError as exc:
+        # An unknown or ill-typed option reaches us as CasADi's raw RuntimeError: name it.
+        lines = [l.strip() for l in str(exc).strip().splitlines() if l.strip()]
+        last = lines[-1].split(": ", 1)[-1] if lines else str(exc)
+        raise ValueError(f"solver_options {sorted(ipopt_options)}: IPOPT refused them ({last})") from exc
     outputs = ca.Function("outputs", [z], [M, ca.vertcat(final_err, run_err, effort, spread_m, sep_m), J_obj])
     jac_nnz = ca.Function("g", [z], [g]).sparsity_jac(0, 0).nnz()
 

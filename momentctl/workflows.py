@@ -162,7 +162,7 @@ def reproduce(task_names: Sequence[str] | None, out: Path, cfg: ReproduceConfig,
 
 
 # ------------------------------------------------------------------------------ CLI handlers
-def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = None):
+def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = None, task: Task | None = None):
     """A controller from a CLI word: a built-in name or a file (ControlSignal JSON, PPO zip).
 
     ``shared`` holds the infinite-swarm OCPController so that ``ocp-inf`` and ``ppo-warm`` in
@@ -190,7 +190,12 @@ def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = N
     if p.suffix == ".json" and p.exists():
         from .compare import as_controller
 
-        return as_controller(ControlSignal.load(p), name=p.stem)
+        sig = ControlSignal.load(p)
+        if task is not None:  # refused before anything is solved or trained, not mid-comparison
+            from .controls import check_grid
+
+            check_grid(sig, task, f"--controllers {spec}")
+        return as_controller(sig, name=p.stem)
     if p.suffix == ".zip" and p.exists():
         return PPO(pretrained=str(p), name=p.stem)
     raise ValueError(f"unknown controller {spec!r}: use one of {', '.join(builtins)} or a ControlSignal .json / PPO .zip file")
@@ -300,7 +305,7 @@ def _cmd_compare(args) -> int:
     _check_sizes(cfg, [task])
     out = check_out_dir(args.out or f"runs/compare/{task.name}")  # before any controller is prepared
     shared: dict = {}
-    ctrls = [_resolve_controller(c, cfg, shared) for c in args.controllers]
+    ctrls = [_resolve_controller(c, cfg, shared, task) for c in args.controllers]
     res = compare(task, ctrls, n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=cfg.scenarios, w2_n=cfg.w2_n)
     paths = write_comparison(res, out, title=f"Comparison on {task.name}", seed=cfg.seeds[0])
     print(res.summary().to_string())

@@ -32,7 +32,8 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
                    help="'zero', 'ocp' (solve with momentctl.ocp), a ControlSignal .json file, or a PPO model .zip "
                         "(closed loop; needs momentctl.rl) [default: zero]")
     p.add_argument("--robots", type=int, default=10, help="number of robots [default: 10]")
-    p.add_argument("--out", required=True, type=Path, help="output folder")
+    # str, not Path: an empty --out must be refused (Path("") is the current folder).
+    p.add_argument("--out", required=True, type=str, help="output folder (replaced as a whole by the new run)")
     p.add_argument("--seed", type=int, default=0, help="seed for robots, tracked set and metrics [default: 0]")
     p.add_argument("--length-scale", type=float, default=2.0, help="metres per pattern unit [default: 2]")
     p.add_argument("--time-scale", type=float, default=20.0, help="seconds per task time unit [default: 20]")
@@ -51,6 +52,26 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
     return p
 
 
+MAX_ROBOTS = 1000
+"""Largest ``--robots``: MuJoCo's model (one body, two wheel joints and contacts per robot) and
+the per-step contact search grow with the robot count; 10 Burgers run at ~50x real time."""
+
+
+def check_args(args: argparse.Namespace) -> None:
+    """Check the numeric options, naming them, before any model is built (ValueError)."""
+    import math
+
+    if not 1 <= args.robots <= MAX_ROBOTS:
+        raise ValueError(f"--robots must be an integer in [1, {MAX_ROBOTS}], got {args.robots}")
+    if args.seed < 0:
+        raise ValueError(f"--seed must be an integer >= 0, got {args.seed}")
+    if args.n_tracked < 1:
+        raise ValueError(f"--n-tracked must be an integer >= 1, got {args.n_tracked}")
+    for opt, v in (("--length-scale", args.length_scale), ("--time-scale", args.time_scale)):
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"{opt} must be a positive finite number, got {v}")
+
+
 def load_controller(spec: str, task, seed: int = 0):
     """A ControlSignal or Policy from the ``--controller`` argument; ValueError if it cannot be had."""
     from ..controls import ControlSignal
@@ -67,7 +88,10 @@ def load_controller(spec: str, task, seed: int = 0):
     if not path.exists():
         raise ValueError(f"--controller: {spec!r} is neither 'zero', 'ocp' nor an existing file")
     if path.suffix == ".json":
-        return ControlSignal.load(path)
+        from ..controls import check_grid
+
+        # Another grid would be replayed for its own duration (e.g. scored at t = 5 for T = 10).
+        return check_grid(ControlSignal.load(path), task, f"--controller {spec}")
     if path.suffix == ".zip":
         try:
             from ..rl import PPOController
@@ -82,17 +106,20 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .. import tasks
-    from .._io import write_json
+    from .._io import check_out_dir, staged_run_dir
     from ..controls import ControlSignal
-    from .render import save_gif, save_render, save_snapshot, snapshot_figure, view_extent
     from .scale import Scale
-    from .sim import TurtleBotSwarm, compare_kinematic, place_robots, replay, run_policy
+    from .sim import compare_kinematic, place_robots, replay, run_policy
 
     task = tasks.get(args.task)
+    check_args(args)
+    check_out_dir(args.out)  # before the physics run, not after it
     scale = Scale(args.length_scale, args.time_scale)
+    # The controller first: a bad file must be refused before any robot is placed (and it draws
+    # nothing from rng, so the order does not change the run).
+    ctrl = load_controller(args.controller, task, args.seed)
     rng = np.random.default_rng(args.seed)
     robots = place_robots(task.swarm, args.robots, rng, scale=scale, method=args.placement)
-    ctrl = load_controller(args.controller, task, args.seed)
     progress = not args.no_progress
     if args.open_loop and not isinstance(ctrl, ControlSignal):
         if not hasattr(ctrl, "to_control_signal"):
@@ -106,8 +133,30 @@ def run(args: argparse.Namespace) -> int:
         result = run_policy(task, robots, ctrl, rng, n_tracked=args.n_tracked, scale=scale,
                             saturate=not args.no_saturate, robot_contacts=contacts, progress=progress)
     dev = compare_kinematic(result, task, np.random.default_rng(args.seed + 1))
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    with staged_run_dir(args.out) as out:
+        backend = _write(args, task, scale, robots, result, dev, out)
+    out = Path(args.out)
+    print(f"{task.name}: {args.robots} robots, controller {args.controller}; renderer {backend}")
+    print(f"  saturated steps {result.n_saturated}, physical contact onsets {result.contact_onsets}, "
+          f"tipped {int(result.tipped.sum())}, {result.real_time_factor:.0f}x real time")
+    print(f"  final position gap physics vs kinematic: RMS {dev.rms_final:.4f} units ({dev.rms_final_m:.3f} m), "
+          f"max {dev.max_final:.4f}")
+    print(f"  RKHS error (order {task.order}): physics {dev.rkhs_physics:.4g}, kinematic {dev.rkhs_kinematic:.4g} "
+          f"(initial {dev.rkhs_initial:.4g})")
+    print(f"  W2 to target: physics {dev.w2_physics.value:.4f}, kinematic {dev.w2_kinematic.value:.4f} "
+          f"(floor for {dev.w2_physics.n} robots {dev.w2_physics.floor:.4f})")
+    print(f"  wrote {out}/")
+    return 0
+
+
+def _write(args, task, scale, robots, result, dev, out: Path) -> str:
+    """Write the run's files into ``out`` (the staging folder); returns the renderer used."""
+    import numpy as np
+
+    from .._io import write_json
+    from .render import save_gif, save_render, save_snapshot, snapshot_figure, view_extent
+    from .sim import TurtleBotSwarm
+
     result.save(out / "run.json")
     result.requested.save(out / "controls.json")
     metrics = dev.as_dict()
@@ -129,17 +178,7 @@ def run(args: argparse.Namespace) -> int:
             save_gif(result, out / "run.gif", task, sim=sim)
     elif args.video:
         print("no MuJoCo renderer available: --video skipped", file=sys.stderr)
-    print(f"{task.name}: {args.robots} robots, controller {args.controller}; renderer {backend}")
-    print(f"  saturated steps {result.n_saturated}, physical contact onsets {result.contact_onsets}, "
-          f"tipped {int(result.tipped.sum())}, {result.real_time_factor:.0f}x real time")
-    print(f"  final position gap physics vs kinematic: RMS {dev.rms_final:.4f} units ({dev.rms_final_m:.3f} m), "
-          f"max {dev.max_final:.4f}")
-    print(f"  RKHS error (order {task.order}): physics {dev.rkhs_physics:.4g}, kinematic {dev.rkhs_kinematic:.4g} "
-          f"(initial {dev.rkhs_initial:.4g})")
-    print(f"  W2 to target: physics {dev.w2_physics.value:.4f}, kinematic {dev.w2_kinematic.value:.4f} "
-          f"(floor for {dev.w2_physics.n} robots {dev.w2_physics.floor:.4f})")
-    print(f"  wrote {out}/")
-    return 0
+    return backend
 
 
 def main(argv=None) -> int:  # pragma: no cover - standalone use until the lead wires momentctl/cli.py
