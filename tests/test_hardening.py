@@ -278,3 +278,204 @@ def test_cli_train_passes_checkpoint_and_resume(tmp_path, capsys, monkeypatch):
     assert code == 0, err
     assert seen["checkpoint_freq"] == 320 and Path(seen["resume"]) == ck and seen["steps"] == 640
     assert Path(seen["log_dir"]) == tmp_path / "o" / "log"
+
+
+# ------------------------------------------------------------------------------ archives
+@pytest.fixture(scope="module")
+def archive(tmp_path_factory):
+    """A small untrained PPOController archive (loading, not learning, is under test)."""
+    from momentctl.rl import PPOController
+    from momentctl.rl.train import _ppo_class
+    from momentctl.rl.vec_env import MomentLatentVecEnv
+
+    task = tasks.get("circle-to-circle")
+    env = MomentLatentVecEnv(task, n_envs=1, seed=0)
+    model = _ppo_class()("MlpPolicy", env, n_steps=16, batch_size=16, device="cpu", seed=0,
+                         policy_kwargs=dict(net_arch=[8]))
+    path = tmp_path_factory.mktemp("arch") / "ppo.zip"
+    PPOController(model, task, env.scaling).save(path)
+    return path
+
+
+def _rewrite(src, dst, meta=None, members=None):
+    """Copy an archive, changing its metadata (a function of the dict) or replacing members."""
+    with zipfile.ZipFile(src) as zf:
+        items = {n: zf.read(n) for n in zf.namelist()}
+    if meta is not None:
+        items["momentctl.json"] = json.dumps(meta(json.loads(items["momentctl.json"]))).encode()
+    items.update(members or {})
+    with zipfile.ZipFile(dst, "w") as zf:
+        for n, b in items.items():
+            if b is not None:
+                zf.writestr(n, b)
+    return dst
+
+
+def _set(d, path, value):
+    *head, last = path.split(".")
+    for k in head:
+        d = d[k]
+    if value is KeyError:
+        del d[last]
+    else:
+        d[last] = value
+    return d
+
+
+def _nan_weights(src, dst):
+    from momentctl.rl import PPOController
+
+    c = PPOController.load(src)
+    import torch as th
+
+    with th.no_grad():
+        next(iter(c.policy.parameters())).view(-1)[0] = float("nan")
+    return c.save(dst)
+
+
+CORRUPTIONS = {
+    "truncated zip": (lambda s, d: d.write_bytes(s.read_bytes()[:300]) and d, "not a valid zip archive"),
+    "json renamed .zip": (lambda s, d: d.write_text('{"format": "momentctl.PPOController"}') and d, "not a valid zip archive"),
+    "metadata an array": (lambda s, d: _rewrite(s, d, members={"momentctl.json": b"[1, 2]"}),
+                          "member momentctl.json must hold a JSON object, found list"),
+    "metadata not json": (lambda s, d: _rewrite(s, d, members={"momentctl.json": b"{nope"}),
+                          "member momentctl.json is not valid JSON"),
+    "missing member": (lambda s, d: _rewrite(s, d, members={"sb3_model.zip": None}), "not a momentctl PPOController archive"),
+    "missing task": (lambda s, d: _rewrite(s, d, meta=lambda m: (m.pop("task"), m)[1]), "field task is missing"),
+    "missing task.tau": (lambda s, d: _rewrite(s, d, meta=lambda m: (_set(m, "task.tau", KeyError), m)[1]),
+                         "field task.tau is missing"),
+    "task.order a string": (lambda s, d: _rewrite(s, d, meta=lambda m: (_set(m, "task.order", "4"), m)[1]),
+                            "field task.order must be an integer >= 1"),
+    "missing scaling.scale": (lambda s, d: _rewrite(s, d, meta=lambda m: (_set(m, "scaling.scale", KeyError), m)[1]),
+                              "field scaling.scale is missing"),
+    "zero scale": (lambda s, d: _rewrite(s, d, meta=lambda m: (_set(m, "scaling.scale", [0.0] * len(m["scaling"]["scale"])), m)[1]),
+                   "field scaling.scale must be positive"),
+    "n_tracked 0": (lambda s, d: _rewrite(s, d, meta=lambda m: (_set(m, "n_tracked", 0), m)[1]),
+                    "field n_tracked must be an integer >= 1"),
+    "format_version true": (lambda s, d: _rewrite(s, d, meta=lambda m: (_set(m, "format_version", True), m)[1]),
+                            "format_version True not supported"),
+    "garbage inner model": (lambda s, d: _rewrite(s, d, members={"sb3_model.zip": b"garbage" * 10}),
+                            "member sb3_model.zip is not a zip archive"),
+    "inner zip not a model": (lambda s, d: _rewrite(s, d, members={"sb3_model.zip": _zip_of({"x": b"1"})}),
+                              "member sb3_model.zip is not a loadable SB3 model"),
+    "NaN weights": (_nan_weights, "holds NaN or inf"),
+}
+
+
+def _zip_of(members):
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        for n, b in members.items():
+            zf.writestr(n, b)
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize("case", list(CORRUPTIONS))
+def test_corrupt_archive_is_a_format_error_naming_file_and_field(case, archive, tmp_path):
+    from momentctl.rl import PPOController
+
+    make, needle = CORRUPTIONS[case]
+    bad = tmp_path / "bad.zip"
+    make(archive, bad)
+    with pytest.raises(FormatError) as info:
+        PPOController.load(bad)
+    assert str(bad) in str(info.value) and needle in str(info.value), str(info.value)
+    assert "BytesIO" not in str(info.value)
+
+
+def test_intact_archive_still_loads(archive):
+    from momentctl.rl import PPOController
+
+    c = PPOController.load(archive)
+    assert c.scaling.scale.min() > 0 and c.n_tracked == 30
+
+
+# ------------------------------------------------------------------------------ API checks
+def test_format_version_bool_is_refused(tmp_path):
+    p = write_json(tmp_path / "x.json", "momentctl.Thing", 1, {})
+    doc = json.loads(p.read_text())
+    doc["format_version"] = True
+    p.write_text(json.dumps(doc))
+    with pytest.raises(FormatError, match="format_version True not supported"):
+        read_json(p, "momentctl.Thing", 1)
+
+
+@pytest.mark.parametrize("seeds", [[0.7], [True], [-1], ["1"]])
+def test_compare_refuses_non_integer_seeds(seeds):
+    from momentctl.compare import ZeroController, compare
+
+    with pytest.raises(ValueError, match="seeds must be integers >= 0"):
+        compare(_tiny(), [ZeroController()], seeds=seeds, n_eval=10, bound=False, progress=False)
+
+
+def test_wasserstein2_survives_huge_and_tiny_coordinates():
+    from momentctl.metrics import wasserstein2
+
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(40, 2)), rng.normal(size=(40, 2)) + [1.0, 0.0]
+    ref = wasserstein2(a, b, np.random.default_rng(1), n=40).value
+    assert ref > 0.5
+    for s in (1e160, 1e-160, 1e300):
+        # Homogeneous: W2(s a, s b) = s W2(a, b); before, 1e160 gave 0.0 (POT: "infeasible").
+        got = wasserstein2(a * s, b * s, np.random.default_rng(1), n=40).value
+        assert got / s == pytest.approx(ref, rel=1e-12)
+    assert wasserstein2(a, b, np.random.default_rng(1), n=40).value == ref  # ordinary inputs: bit-identical path
+
+
+@pytest.mark.parametrize("action, err", [([0.1, 0.2, 0.3], "got shape (3,)"), ([0.1], "got shape (1,)"),
+                                         (0.5, "got shape ()"), (None, "got shape ()"), ([np.nan, 0.0], "finite")])
+def test_env_validates_the_action(action, err):
+    from momentctl.rl.env import MomentLatentEnv
+
+    env = MomentLatentEnv(_tiny())
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=f"action must .*{err.replace('(', '[(]').replace(')', '[)]')}"):
+        env.step(action)
+    env.step(np.array([0.1, 0.2], dtype=np.float32))  # a valid one still steps
+
+
+def test_unknown_ipopt_option_is_named():
+    from momentctl.ocp import solve_ocp
+
+    with pytest.raises(ValueError, match=r"solver_options \['bogus_option'\]: IPOPT refused them \(No such IPOPT option: bogus_option\)"):
+        solve_ocp(_tiny(), solver_options={"bogus_option": 1})
+
+
+class _Raises:
+    """A policy that fails while acting (after its reset succeeded)."""
+
+    def reset(self, task, rng):
+        pass
+
+    def act(self, step, t, tracked):
+        if step == 3:
+            raise RuntimeError("sensor died")
+        return 0.0, 0.1
+
+
+def test_skip_covers_rollout_failures_and_empty_results_write_a_report(tmp_path):
+    from momentctl.compare import ZeroController, as_controller, compare
+    from momentctl.workflows import write_comparison
+
+    task = _tiny()
+    with pytest.warns(UserWarning, match="failed in the rollout"):
+        res = compare(task, {"zero": ZeroController(), "flaky": as_controller(lambda t, s: _Raises())},
+                      seeds=(0,), n_eval=20, w2_n=10, bound=False, progress=False, on_error="skip")
+    assert list(res.table["controller"]) == ["zero"]
+    assert any("'flaky' failed in the rollout" in n and "sensor died" in n for n in res.notes)
+    with pytest.raises(RuntimeError, match="sensor died"):
+        compare(task, {"flaky": as_controller(lambda t, s: _Raises())}, seeds=(0,), n_eval=20, w2_n=10,
+                bound=False, progress=False)
+
+    def broken(t, s):
+        raise RuntimeError("no solution")
+
+    with pytest.warns(UserWarning):
+        empty = compare(task, {"a": as_controller(broken), "b": as_controller(lambda t, s: _Raises())}, seeds=(0,),
+                        n_eval=20, w2_n=10, bound=False, progress=False, on_error="skip")
+    assert len(empty.table) == 0
+    paths = write_comparison(empty, tmp_path / "run", title="empty")
+    report = paths["report"].read_text()
+    assert "Nothing ran: no controller produced a result" in report and "no solution" in report
+    assert len(pd.read_csv(paths["csv"], comment="#")) == 0
+    assert not (tmp_path / "run" / "figures").exists()

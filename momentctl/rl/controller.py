@@ -205,7 +205,8 @@ class PPOController:
             task = base.with_(**changes) if changes else base
         try:
             model = _ppo_class().load(io.BytesIO(model_bytes), env=env, device="cpu", **load_kwargs)
-        except (ValueError, KeyError, TypeError, RuntimeError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+        except (ValueError, KeyError, TypeError, RuntimeError, EOFError, AssertionError, zipfile.BadZipFile) as exc:
+            # (SB3 reports a zip without its "data" member by an assert.)
             raise FormatError(f"{path}: member sb3_model.zip is not a loadable SB3 model ({type(exc).__name__}: "
                               f"{_short(exc)})") from exc
         _check_finite_parameters(model, path)
