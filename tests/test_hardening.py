@@ -479,3 +479,147 @@ def test_skip_covers_rollout_failures_and_empty_results_write_a_report(tmp_path)
     assert "Nothing ran: no controller produced a result" in report and "no solution" in report
     assert len(pd.read_csv(paths["csv"], comment="#")) == 0
     assert not (tmp_path / "run" / "figures").exists()
+
+
+# ------------------------------------------------------------------------------ kills during the write phase
+def _run_state(out: Path):
+    """(seed, controllers, files) of the run in ``out``, asserting its three records agree."""
+    files = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
+    assert not [f for f in files if f.endswith(".tmp")], files
+    table = pd.read_csv(out / "results.csv", comment="#")
+    meta = read_json(out / "metadata.json", "momentctl.RunMetadata", 1)
+    report = (out / "report.md").read_text()
+    seeds = sorted(set(table["seed"]))
+    assert seeds == meta["config"]["seeds"] == [meta["seed"]], (seeds, meta["config"])
+    assert f"seeds {seeds}" in report
+    ctrls = list(table["controller"])
+    assert ctrls == meta["config"]["controllers"]
+    controls = sorted(f for f in files if f.startswith("controls/"))
+    assert controls == sorted(f"controls/{c}__nominal__seed{seeds[0]}.json" for c in ctrls)
+    return seeds[0], ctrls, files
+
+
+def _leftovers(parent: Path):
+    return sorted(p.name for p in parent.iterdir() if p.name.startswith(".")) + \
+        sorted(str(p) for p in parent.rglob("*.tmp"))
+
+
+@pytest.fixture(scope="module")
+def two_runs():
+    from momentctl.compare import CentroidController, ZeroController, compare
+
+    task = _tiny()
+    kw = dict(n_eval=20, w2_n=10, bound=False, progress=False)
+    a = compare(task, [ZeroController(), CentroidController()], seeds=(0,), **kw)
+    b = compare(task, [ZeroController()], seeds=(1,), **kw)  # fewer controllers, another seed
+    return a, b
+
+
+def _quick_figures(monkeypatch):
+    """Same figure files through the same atomic writes, without drawing them (seconds each on 2 cores)."""
+    from momentctl._io import atomic_open
+    from momentctl.compare import figures
+
+    def save_all(res, folder, *, seed=None):
+        out = {}
+        for role in ("patterns", "rkhs_over_time", "w2_over_time", "controls", "summary_w2", "summary_rkhs_ratio"):
+            with atomic_open(Path(folder) / f"{role}.png", "wb") as fh:
+                fh.write(b"\x89PNG placeholder")
+            out[role] = Path(folder) / f"{role}.png"
+        return out
+
+    monkeypatch.setattr(figures, "save_all", save_all)
+
+
+def test_kill_at_every_write_point_leaves_one_consistent_run(tmp_path, two_runs, monkeypatch, capsys):
+    from momentctl.workflows import write_comparison
+
+    _quick_figures(monkeypatch)
+    a, b = two_runs
+    out = tmp_path / "run"
+    write_comparison(a, out, title="A", seed=0)
+    state_a = _run_state(out)
+    import shutil
+
+    import momentctl._io
+
+    shutil.copytree(out, tmp_path / "count" / "run")
+    monkeypatch.setenv("MOMENTCTL_KILL_AT", "count")
+    monkeypatch.setattr(momentctl._io, "_KILL_POINTS", 0)
+    write_comparison(b, tmp_path / "count" / "run", title="B", seed=1)
+    points = capsys.readouterr().out.count("MOMENTCTL_KILL_POINT")  # every file, before and after the swap
+    assert points >= 8
+    monkeypatch.delenv("MOMENTCTL_KILL_AT")
+    seen = set()
+    for k in range(1, points + 1):
+        pid = os.fork()
+        if pid == 0:  # child: write run B and die at write point k
+            try:
+                momentctl._io._KILL_POINTS = 0
+                os.environ["MOMENTCTL_KILL_AT"] = str(k)
+                write_comparison(b, out, title="B", seed=1)
+            finally:
+                os._exit(0)
+        _, status = os.waitpid(pid, 0)
+        assert os.WIFSIGNALED(status) and os.WTERMSIG(status) == signal.SIGKILL, (k, status)
+        state = _run_state(out)  # exactly one run, consistent, whichever it is
+        assert state == state_a or state[:2] == (1, ["zero"]), (k, state)
+        seen.add(state[0])
+        if state[0] == 1:
+            write_comparison(a, out, title="A", seed=0)  # back to A for the next kill point
+    assert seen == {0, 1}  # killed before the swap: still A; after it: B
+    # A rerun cleans what the kills left beside the folder and leaves no temporary file.
+    write_comparison(b, out, title="B", seed=1)
+    assert _run_state(out)[:2] == (1, ["zero"])
+    shutil.rmtree(tmp_path / "count")
+    assert _leftovers(tmp_path) == []
+
+
+def test_failed_write_keeps_the_previous_run(tmp_path, two_runs, monkeypatch):
+    from momentctl.compare.core import ComparisonResult
+    from momentctl.workflows import write_comparison
+
+    _quick_figures(monkeypatch)
+    a, b = two_runs
+    out = tmp_path / "run"
+    write_comparison(a, out, title="A", seed=0)
+
+    def full(self, path):
+        raise OSError(28, "No space left on device", str(path))
+
+    monkeypatch.setattr(ComparisonResult, "to_csv", full)
+    with pytest.raises(OSError, match="No space"):
+        write_comparison(b, out, title="B", seed=1)
+    assert _run_state(out)[:2] == (0, ["zero", "centroid"])
+    assert _leftovers(tmp_path) == []
+
+
+def test_staged_run_dir_cleans_stale_staging_and_tmp(tmp_path):
+    out = tmp_path / "run"
+    with staged_run_dir(out) as s:
+        (s / "a.txt").write_text("1")
+    (tmp_path / ".run.staging-999999999").mkdir()  # a killed run's staging (no such process)
+    (out / ".a.txt.x1.tmp").write_text("half")
+    with staged_run_dir(out) as s:
+        (s / "b.txt").write_text("2")
+    assert sorted(p.name for p in out.iterdir()) == [".momentctl-run", "b.txt"]
+    assert _leftovers(tmp_path) == []
+
+
+@pytest.mark.slow
+def test_cli_compare_killed_mid_write_then_rerun(tmp_path):
+    """The real command, SIGKILLed at write points of its second run into the same folder."""
+    out = tmp_path / "cmp"
+    cmd = [sys.executable, "-m", "momentctl.cli", "compare", "circle-to-circle", "--n-eval", "50", "--quick", "--out", str(out)]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    r = subprocess.run(cmd + ["--controllers", "zero", "centroid", "--seeds", "0"], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    for k in (1, 6, 11, 12):
+        r = subprocess.run(cmd + ["--controllers", "zero", "--seeds", "1"], capture_output=True, text=True,
+                           env=dict(env, MOMENTCTL_KILL_AT=str(k)))
+        assert r.returncode == -signal.SIGKILL, (k, r.returncode, r.stderr[-500:])
+        seed, ctrls, _ = _run_state(out)
+        assert (seed, ctrls) in ((0, ["zero", "centroid"]), (1, ["zero"])), k
+    r = subprocess.run(cmd + ["--controllers", "zero", "--seeds", "1"], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    assert _run_state(out)[:2] == (1, ["zero"]) and _leftovers(tmp_path) == []
