@@ -111,8 +111,15 @@ def _tasks_figure(task_list, path: Path, seed: int) -> Path:
     return save_png(fig, path)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (no usage block), exit status 2 as before."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="momentctl", description=__doc__.splitlines()[0])
+    p = _Parser(prog="momentctl", description=__doc__.splitlines()[0])
     # Read by main() wherever it appears; declared here for --help.
     p.add_argument("--debug", action="store_true", help="show the traceback of an error (anywhere on the command line)")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")

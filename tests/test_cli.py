@@ -39,10 +39,13 @@ def test_tasks_out_draws_the_patterns(tmp_path, capsys):
         (["compare", "circle-to-circle", "--controllers", "bogus", "--quick"], "unknown controller 'bogus'"),
         (["reproduce", "circle-to-circle", "not-a-task", "--quick"], "unknown task 'not-a-task'"),
         (["compare", "circle-to-circle", "--controllers", "zero", "--n-eval", "1", "--quick"], "n_eval"),
+        (["solve", "circle-to-circle", "--quick", "--out", "{file}/sub"], "is a file, so no folder can be made under it"),
     ],
 )
 def test_bad_arguments_print_one_line_and_fail(args, needle, tmp_path):
-    r = run_cli(*args, "--out", str(tmp_path / "o"))
+    (tmp_path / "f").write_text("a file")
+    args = [a.format(file=tmp_path / "f") for a in args]
+    r = run_cli(*args, *([] if "--out" in args else ["--out", str(tmp_path / "o")]))
     assert r.returncode == 2, r.stderr
     lines = [l for l in r.stderr.strip().splitlines() if l.strip()]
     assert len(lines) == 1, r.stderr  # one clear line, no traceback

@@ -623,3 +623,31 @@ def test_cli_compare_killed_mid_write_then_rerun(tmp_path):
     r = subprocess.run(cmd + ["--controllers", "zero", "--seeds", "1"], capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr
     assert _run_state(out)[:2] == (1, ["zero"]) and _leftovers(tmp_path) == []
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["compare", "circle-to-circle", "--n-eval", "1e9"], "argument --n-eval: invalid int value: '1e9'"),
+    (["solve"], "the following arguments are required: task"),
+    (["sim3d", "circle-to-circle", "--robots", "many", "--out", "x"], "argument --robots: invalid int value"),
+])
+def test_argparse_errors_are_one_line(argv, needle, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    err = [l for l in capsys.readouterr().err.splitlines() if l.strip()]
+    assert info.value.code == 2 and len(err) == 1 and needle in err[0], err
+
+
+@pytest.mark.slow
+def test_cli_train_resume_equals_uninterrupted(tmp_path):
+    import torch as th
+
+    from momentctl.rl import PPOController
+
+    base = ["train", "circle-to-circle", "--timesteps", "6400", "--seed", "1"]
+    assert main(base + ["--checkpoint-freq", "3200", "--out", str(tmp_path / "a")]) == 0
+    ckpt = tmp_path / "a" / "log" / "checkpoints" / "step_000003200.zip"
+    assert main(base + ["--resume", str(ckpt), "--out", str(tmp_path / "b")]) == 0
+    assert main(base[:-1] + ["2", "--resume", str(ckpt), "--out", str(tmp_path / "c")]) == 2  # another seed
+    pa = PPOController.load(tmp_path / "a" / "ppo.zip").policy.state_dict()
+    pb = PPOController.load(tmp_path / "b" / "ppo.zip").policy.state_dict()
+    assert all(th.equal(pa[k], pb[k]) for k in pa)
