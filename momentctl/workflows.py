@@ -281,11 +281,12 @@ def _cmd_train(args) -> int:
 
         ws = check_grid(ControlSignal.load(args.warm_start), task, f"--warm-start {args.warm_start}")
     clean_temp_files(out)
-    ckpt_dir = out / "log" / "checkpoints"
-    if resume is None and ckpt_dir.is_dir():
-        # A fresh run: the previous run's checkpoints would mix two runs in one folder.
-        for old in ckpt_dir.glob("step_*.zip"):
-            old.unlink()
+    if resume is None:
+        # A fresh run: the previous run's model and checkpoints would mix two runs in one folder.
+        stale = [out / "ppo.zip", out / "log" / "final.zip", out / "log" / "history.json",
+                 *(out / "log" / "checkpoints").glob("step_*.zip")]
+        for old in stale:
+            old.unlink(missing_ok=True)
     if args.warm_start == "ocp":
         print("solving the OCP for the warm start ...", flush=True)
         ws = solve_ocp(task, seed=args.seed)
