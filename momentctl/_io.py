@@ -206,7 +206,7 @@ def check_out_dir(path: str | os.PathLike | None, name: str = "--out", *, replac
     if not anc.is_dir():
         raise OutputError(f"{name} {str(path)!r}: {str(anc)!r} is a file, so no folder can be made under it")
     try:
-        parent = path.resolve().parent if path.exists() else path.parent
+        parent = Path(os.path.abspath(path)).parent
         parent.mkdir(parents=True, exist_ok=True)
         _probe_writable(parent)
         if path.exists():
@@ -291,7 +291,8 @@ def staged_run_dir(out: str | os.PathLike, name: str = "--out") -> Iterator[Path
         The staging folder to write into (instead of ``out``).
     """
     out = check_out_dir(out, name)
-    out = Path(os.path.abspath(out))
+    # A symlinked --out: swap the folder it points to (swapping the link would orphan the run).
+    out = out.resolve() if out.is_symlink() else Path(os.path.abspath(out))
     _clean_stale_staging(out)
     clean_temp_files(out)
     stage = out.parent / f".{out.name}.staging-{os.getpid()}"

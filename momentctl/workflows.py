@@ -197,6 +197,9 @@ def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = N
             check_grid(sig, task, f"--controllers {spec}")
         return as_controller(sig, name=p.stem)
     if p.suffix == ".zip" and p.exists():
+        from .rl.controller import _read_archive
+
+        _read_archive(p)  # a corrupt archive is refused now, not after the other controllers ran
         return PPO(pretrained=str(p), name=p.stem)
     raise ValueError(f"unknown controller {spec!r}: use one of {', '.join(builtins)} or a ControlSignal .json / PPO .zip file")
 

@@ -246,6 +246,8 @@ def test_corrupt_input_files_are_one_line_naming_the_file(tmp_path, capsys, no_w
     bad.write_text('{"not": "a zip"}')
     code, err, _ = run_main(capsys, "sim3d", "circle-to-circle", "--controller", bad, "--out", tmp_path / "o")
     assert_one_line(code, err, f"{bad}: not a valid zip archive")
+    code, err, _ = run_main(capsys, "compare", "circle-to-circle", "--controllers", "zero", bad, "--out", tmp_path / "o")
+    assert_one_line(code, err, f"{bad}: not a valid zip archive")
     sig = tmp_path / "sig.json"
     ControlSignal.zeros().save(sig)
     doc = json.loads(sig.read_text())
