@@ -1,4 +1,4 @@
-"""The ``momentctl`` command: tasks, solve, train, compare, reproduce, sim3d.
+"""The ``momentctl`` command: tasks, solve, train, compare, reproduce, sim3d, export-ros2.
 
 Every subcommand takes ``--out DIR``, ``--seed`` and ``--quick`` where they make sense, writes
 its files atomically with provenance metadata, and reports bad arguments as one clear line
@@ -88,6 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
         _add_sim3d = None
     if _add_sim3d is not None:
         _add_sim3d(sub)
+    from .ros2.cli import add_subparser as _add_ros2  # light: rosbags is imported when the command runs
+
+    _add_ros2(sub)
     return p
 
 

@@ -1,0 +1,17 @@
+"""Take a momentctl controller to real TurtleBot3s under ROS 2, without ROS installed here.
+
+Import explicitly (``import momentctl.ros2``); ``import momentctl`` does not load it.
+
+* :mod:`.bag` writes an open-loop broadcast as a rosbag2 (MCAP storage): one
+  ``geometry_msgs/msg/Twist`` stream per robot (``/tb3_<i>/cmd_vel``), in robot units through
+  :mod:`momentctl.sim3d.scale`'s firmware mapping, plus a JSON sidecar (scale, the robots'
+  nominal parameters, expected final positions). Needs ``rosbags`` (``pip install
+  'momentctl[ros2]'``), a pure-Python rosbag2 reader/writer.
+* :mod:`.node_logic` is the ROS-free logic of a closed-loop node: robot poses (metres) ->
+  tracked positions (pattern units) -> ``policy.act`` -> one Twist broadcast to every robot.
+  ``scripts/ros2_swarm_node.py`` wraps it in a minimal rclpy node.
+"""
+
+from .node_logic import BroadcastTwist, SwarmCommander, twist_for
+
+__all__ = ["BroadcastTwist", "SwarmCommander", "twist_for"]
