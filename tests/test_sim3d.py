@@ -284,3 +284,54 @@ def test_paper_scale_circle_to_circle_replay():
     dev = compare_kinematic(res, task, np.random.default_rng(0))
     assert dev.rms_final_m < 0.02
     assert res.n_saturated == 0
+
+
+def test_mp4_video_has_every_frame_at_an_even_size(tmp_path):
+    iio = pytest.importorskip("imageio.v2")
+    pytest.importorskip("imageio_ffmpeg")
+    from momentctl.sim3d.render import render_topdown, save_mp4
+
+    r = robots([[0.0, 0.0, 0.0], [0.0, 0.5, 0.0]], [1.0, 1.1])
+    res = replay(r, ControlSignal.constant(0.5, 1.0, T=0.5, tau=0.05))  # 10 steps
+    try:
+        render_topdown(TurtleBotSwarm(r), r.states, (-1.0, 1.0, -1.0, 1.0), width=32)
+    except RuntimeError as exc:
+        pytest.skip(f"no headless GL here: {exc}")
+    n = save_mp4(res, tmp_path / "run.mp4", every=2, width=100, fps=10)
+    assert n == 6  # steps 0, 2, ..., 10
+    rd = iio.get_reader(tmp_path / "run.mp4", format="FFMPEG")
+    try:
+        meta = rd.get_meta_data()
+        frames = [f for f in rd]
+    finally:
+        rd.close()
+    assert meta["codec"] == "h264" and meta["fps"] == pytest.approx(10)
+    assert len(frames) == 6
+    h, w, c = frames[0].shape
+    assert (w, c) == (96, 3) and h % 16 == 0 and h > 0  # width 100 rounded to a multiple of 16
+    # the robots moved: first and last frames differ where they drove
+    assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).max() > 50
+
+
+def test_cli_video_writes_gif_and_mp4(tmp_path):
+    pytest.importorskip("imageio_ffmpeg")
+    import argparse
+
+    from PIL import Image
+
+    from momentctl.sim3d.cli import add_subparser
+
+    sig = ControlSignal.constant(0.3, 0.5, T=1.0, tau=0.05)  # 20 steps: an open-loop replay keeps its own grid
+    sig.save(tmp_path / "sig.json")
+    parser = argparse.ArgumentParser()
+    add_subparser(parser.add_subparsers(dest="cmd"))
+    args = parser.parse_args(["sim3d", "circle-to-circle", "--controller", str(tmp_path / "sig.json"), "--robots", "2",
+                              "--out", str(tmp_path / "out"), "--no-progress", "--video"])
+    assert args.func(args) == 0
+    if not (tmp_path / "out" / "final.png").exists():
+        pytest.skip("no headless GL here: renders skipped")
+    import imageio.v2 as iio
+
+    with iio.get_reader(tmp_path / "out" / "run.mp4", format="FFMPEG") as rd:
+        assert rd.count_frames() == 21  # every control step, the last included
+    assert Image.open(tmp_path / "out" / "run.gif").n_frames == 6  # every 4th step, the last included

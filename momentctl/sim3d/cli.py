@@ -6,7 +6,8 @@ Writes into DIR: ``run.json`` (the physics run, :class:`~momentctl.sim3d.sim.Sim
 ``controls.json`` (the requested :class:`~momentctl.controls.ControlSignal`), ``metrics.json``
 (physics vs kinematic model, :class:`~momentctl.sim3d.sim.Deviation`), ``figure.png`` (initial,
 final, paths), ``initial.png`` / ``final.png`` (plain MuJoCo renders with the target marked)
-and, with ``--video``, ``run.gif``. Nothing here imports MuJoCo until the command runs.
+and, with ``--video``, ``run.gif`` and ``run.mp4`` (H.264 through imageio-ffmpeg). Nothing here
+imports MuJoCo until the command runs.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
                         "replays learned inputs) instead of running it closed loop on the physics")
     p.add_argument("--no-contacts", action="store_true",
                    help="robots pass through each other (isolates collisions from the rest of the physics)")
-    p.add_argument("--video", action="store_true", help="also write an animated GIF (a few seconds of rendering)")
+    p.add_argument("--video", action="store_true", help="also write an animated GIF and an MP4 video (H.264; needs imageio-ffmpeg)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
@@ -84,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     from .. import tasks
     from .._io import write_json
     from ..controls import ControlSignal
-    from .render import save_gif, save_render, save_snapshot, snapshot_figure, view_extent
+    from .render import save_gif, save_mp4, save_render, save_snapshot, snapshot_figure, view_extent
     from .scale import Scale
     from .sim import TurtleBotSwarm, compare_kinematic, place_robots, replay, run_policy
 
@@ -127,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
         save_render(sim, result.trajectory[-1], ext, out / "final.png")
         if args.video:
             save_gif(result, out / "run.gif", task, sim=sim)
+            save_mp4(result, out / "run.mp4", task, sim=sim)
     elif args.video:
         print("no MuJoCo renderer available: --video skipped", file=sys.stderr)
     print(f"{task.name}: {args.robots} robots, controller {args.controller}; renderer {backend}")

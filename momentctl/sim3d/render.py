@@ -17,7 +17,7 @@ import numpy as np
 from .._io import atomic_open
 from .sim import Sim3DResult, TurtleBotSwarm
 
-__all__ = ["render_topdown", "view_extent", "snapshot_figure", "save_snapshot", "save_render", "save_gif"]
+__all__ = ["render_topdown", "view_extent", "snapshot_figure", "save_snapshot", "save_render", "save_gif", "save_mp4"]
 
 
 def view_extent(*point_sets, margin: float = 0.3, square: bool = True) -> tuple[float, float, float, float]:
@@ -220,11 +220,9 @@ def save_render(sim: TurtleBotSwarm, states, extent, path, *, width: int = 640) 
         fh.write(buf.getvalue())
 
 
-def save_gif(result: Sim3DResult, path, task=None, *, every: int = 4, width: int = 320, fps: int = 12,
-             sim: TurtleBotSwarm | None = None) -> int:
-    """Animated top-down GIF of a run (MuJoCo frames every ``every`` control steps). Returns frames written."""
-    from PIL import Image
-
+def _frames(result: Sim3DResult, task=None, *, every: int = 4, width: int = 320,
+            sim: TurtleBotSwarm | None = None, even: bool = False) -> list:
+    """MuJoCo top-down frames (uint8 (h, w, 3)) every ``every`` control steps, the last one included."""
     if sim is None:
         sim = TurtleBotSwarm(result.robots, scale=result.scale, calibrate_tyres=False,
                              target_points=None if task is None else _target_cloud(task, 300))
@@ -237,11 +235,76 @@ def save_gif(result: Sim3DResult, path, task=None, *, every: int = 4, width: int
     import mujoco
 
     height = max(1, int(round(width * (extent[3] - extent[2]) / (extent[1] - extent[0]))))
+    if even:  # H.264 in yuv420p needs even sides; 16 avoids the encoder's resize
+        width, height = max(16, 16 * round(width / 16)), max(16, 16 * round(height / 16))
+        c, h = (extent[2] + extent[3]) / 2, (extent[1] - extent[0]) * height / width / 2
+        extent = (extent[0], extent[1], c - h, c + h)
     with mujoco.Renderer(sim.model, height, width) as r:
-        frames = [Image.fromarray(render_topdown(sim, traj[k], extent, width=width, height=height, renderer=r))
-                  .convert("P", palette=Image.ADAPTIVE) for k in idx]
+        return [render_topdown(sim, traj[k], extent, width=width, height=height, renderer=r) for k in idx]
+
+
+def save_gif(result: Sim3DResult, path, task=None, *, every: int = 4, width: int = 320, fps: int = 12,
+             sim: TurtleBotSwarm | None = None) -> int:
+    """Animated top-down GIF of a run (MuJoCo frames every ``every`` control steps). Returns frames written."""
+    from PIL import Image
+
+    frames = [Image.fromarray(f).convert("P", palette=Image.ADAPTIVE)
+              for f in _frames(result, task, every=every, width=width, sim=sim)]
     buf = io.BytesIO()
     frames[0].save(buf, format="GIF", save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
     with atomic_open(path, "wb") as fh:
         fh.write(buf.getvalue())
+    return len(frames)
+
+
+def save_mp4(result: Sim3DResult, path, task=None, *, every: int = 1, width: int = 480, fps: int = 20,
+             sim: TurtleBotSwarm | None = None, frames: list | None = None) -> int:
+    """Top-down MP4 video (H.264, yuv420p) of a run through imageio-ffmpeg, written atomically.
+
+    Parameters
+    ----------
+    result : Sim3DResult
+    path : path-like
+    task : Task, optional
+        Draws the target cloud on the floor.
+    every : int, default 1
+        A frame every ``every`` control steps (the last state always included).
+    width : int, default 480
+        Pixels; rounded to a multiple of 16 (so is the height), as H.264 in yuv420p needs.
+    fps : int, default 20
+        At the default scale and ``every=1`` (1 s command period) that is 20x real time.
+    sim : TurtleBotSwarm, optional
+        Reuse a built model.
+    frames : list of ndarray, optional
+        Frames already rendered (all the same even size); ``every``/``width``/``sim`` are ignored.
+
+    Returns
+    -------
+    int
+        Frames written.
+    """
+    import os
+    import tempfile
+    from pathlib import Path
+
+    try:
+        import imageio.v2 as iio
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise ImportError("MP4 video needs imageio and imageio-ffmpeg: pip install 'momentctl[video]'") from exc
+    if frames is None:
+        frames = _frames(result, task, every=every, width=width, sim=sim, even=True)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".mp4")
+    os.close(fd)
+    try:
+        with iio.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264", pixelformat="yuv420p",
+                            macro_block_size=16, ffmpeg_log_level="error") as w:
+            for f in frames:
+                w.append_data(f)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
     return len(frames)
