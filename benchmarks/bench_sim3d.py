@@ -3,7 +3,9 @@
 Runs the paper's Sec. V-C experiment: 10 TurtleBot3 Burgers, wheel radii 0.033 m x beta with
 beta ~ U[0.8, 1.2], replaying open loop the optimal controls of circle-to-circle and
 line-to-cluster (momentctl.ocp, infinite-swarm OCP; cached as JSON next to the results), with
-and without robot-robot contacts, over several seeds; optionally a closed-loop PPO model.
+and without robot-robot contacts, over several seeds; then line-to-cluster on the roomy scale
+(4 m, 40 s per unit) with the infinite-swarm controls and with momentctl.sim3d.plan_separated's
+plan for each seed's robots (cached per seed); optionally a closed-loop PPO model.
 Prints and writes a markdown table and the figures (Figs. 6-7 analogues).
 
     .venv/bin/python benchmarks/bench_sim3d.py [--seeds 5] [--ppo TASK=PATH.zip ...] [--quick]
@@ -35,6 +37,21 @@ from momentctl.sim3d.render import save_snapshot, snapshot_figure  # noqa: E402
 RESULTS = Path(__file__).resolve().parent / "results"
 TASKS = ("circle-to-circle", "line-to-cluster")
 FIGS = {"circle-to-circle": "sim3d_fig6_circle_to_circle", "line-to-cluster": "sim3d_fig7_line_to_cluster"}
+SEPARATED = "OCP + separation on the robots (open loop)"
+
+
+def separated_for(name: str, seed: int, robots) -> ControlSignal:
+    """plan_separated's controls for one seed's robots (roomy scale), solved once and cached as JSON."""
+    path = RESULTS / f"sim3d_controls_{name}_separated_seed{seed}.json"
+    if path.exists():
+        return ControlSignal.load(path)
+    from momentctl.sim3d.plan import plan_separated
+
+    p = plan_separated(tasks.get(name), robots, initial_guess=controls_for(name))
+    print(f"  separated plan seed {seed}: {p.status} after {p.iterations} iterations, {p.solve_time:.0f} s, "
+          f"min distance {p.min_distance_initial_m:.3f} -> {p.min_distance_m:.3f} m", flush=True)
+    p.controls.save(path)
+    return p.controls
 
 
 def controls_for(name: str) -> ControlSignal:
@@ -80,54 +97,104 @@ def fmt(vals, p=3):
     return f"{vals.mean():.{p}g}" if vals.size == 1 else f"{vals.mean():.{p}g} ± {vals.std(ddof=1):.2g}"
 
 
-def fidelity(seeds: int, ppo: dict[str, str]) -> tuple[list[str], dict]:
-    rows = ["| task | controller | robot contacts | seeds | final RMS gap phys-kin (m) | RKHS err physics | RKHS err kinematic | "
+def _runs(ppo: dict[str, str]) -> list[tuple]:
+    from momentctl.sim3d.plan import ROOMY_SCALE
+
+    dflt = s3.DEFAULT_SCALE
+    runs = [(name, "OCP (open loop)", contacts, dflt) for name in TASKS for contacts in (True, False)]
+    runs += [("line-to-cluster", "OCP (open loop)", True, ROOMY_SCALE)]
+    runs += [("line-to-cluster", SEPARATED, contacts, ROOMY_SCALE) for contacts in (True, False)]
+    runs += [("circle-to-circle", "OCP (open loop)", True, ROOMY_SCALE)]
+    runs += [(name, "PPO (closed loop)", True, dflt) for name in ppo]
+    return runs
+
+
+def _label(run) -> str:
+    name, ctrl, contacts, sc = run
+    return f"{name} | {ctrl} | {sc.length:g}, {sc.time:g} | {'on' if contacts else 'off (ghosts)'}"
+
+
+def fidelity(seeds: int, ppo: dict[str, str], only: set[int] | None = None) -> tuple[list[str], dict]:
+    """Rows of the fidelity table; with ``only``, just those runs are (re)computed and the others
+    are taken from the row cache ``sim3d_rows.json`` (so the table can be built in chunks)."""
+    import json
+
+    cache_path = RESULTS / "sim3d_rows.json"
+    cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}
+    from momentctl.sim3d.plan import min_separation
+
+    rows = ["| task | controller | scale (m, s per unit) | robot contacts | seeds | final RMS gap phys-kin (m) | RKHS err physics | RKHS err kinematic | "
             "W2 physics | W2 kinematic | W2 floor (10 robots) | contact onsets (physics) | close approaches kin / phys | "
-            "saturated steps |",
-            "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+            "min centre distance kin / phys (m) | saturated steps |",
+            "|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     keep = {}
-    runs = [(name, "OCP (open loop)", contacts) for name in TASKS for contacts in (True, False)]
-    runs += [(name, "PPO (closed loop)", True) for name in ppo]
-    for name, ctrl, contacts in runs:
+    for k, run in enumerate(_runs(ppo)):
+        name, ctrl, contacts, sc = run
+        if only is not None and k not in only:
+            rows.append(cache.get(_label(run), f"| {_label(run)} | (not run) |"))
+            continue
         task = tasks.get(name)
-        recs = []
+        recs, kins, phys = [], [], []
         for seed in range(seeds):
             rng = np.random.default_rng(seed)
-            r = s3.place_robots(task.swarm, 10, rng)
-            if ctrl.startswith("OCP"):
-                res = s3.replay(r, controls_for(name), robot_contacts=contacts)
+            r = s3.place_robots(task.swarm, 10, rng, scale=sc)
+            if ctrl == SEPARATED:
+                res = s3.replay(r, separated_for(name, seed, r), scale=sc, robot_contacts=contacts)
+            elif ctrl.startswith("OCP"):
+                res = s3.replay(r, controls_for(name), scale=sc, robot_contacts=contacts)
             else:
                 from momentctl.rl import PPOController
 
                 res = s3.run_policy(task, r, PPOController.load(ppo[name]), np.random.default_rng(100 + seed))
             dev = s3.compare_kinematic(res, task, np.random.default_rng(1000 + seed))
             recs.append(dev)
+            kins.append(dev.kinematic_trajectory)
+            phys.append(res.trajectory)
             if seed == 0:
-                keep[(name, ctrl, contacts)] = (res, dev)
+                keep[(name, ctrl, contacts, sc)] = (res, dev)
         g = lambda f: [f(d) for d in recs]  # noqa: E731
         rows.append(
-            f"| {name} | {ctrl} | {'on' if contacts else 'off (ghosts)'} | {seeds} | {fmt(g(lambda d: d.rms_final_m))} | "
+            f"| {name} | {ctrl} | {sc.length:g}, {sc.time:g} | {'on' if contacts else 'off (ghosts)'} | {seeds} | {fmt(g(lambda d: d.rms_final_m))} | "
             f"{fmt(g(lambda d: d.rkhs_physics))} | {fmt(g(lambda d: d.rkhs_kinematic))} | "
             f"{fmt(g(lambda d: d.w2_physics.value))} | {fmt(g(lambda d: d.w2_kinematic.value))} | "
             f"{fmt(g(lambda d: d.w2_physics.floor))} | {fmt(g(lambda d: d.contact_onsets))} | "
             f"{fmt(g(lambda d: d.collisions_kinematic.count))} / {fmt(g(lambda d: d.collisions_physics.count))} | "
+            f"{fmt([min_separation(k)[0] * sc.length for k in kins])} / {fmt([min_separation(p)[0] * sc.length for p in phys])} | "
             f"{int(sum(g(lambda d: d.n_saturated)))} |")
         print(rows[-1], flush=True)
+        cache[_label(run)] = rows[-1]
+        cache_path.write_text(json.dumps(cache, indent=1))
     return rows, keep
 
 
 def figures(keep: dict) -> list[str]:
     lines = []
-    for (name, ctrl, contacts), (res, dev) in keep.items():
-        stem = FIGS[name] + ("" if ctrl.startswith("OCP") else "_ppo") + ("" if contacts else "_ghosts")
+    for (name, ctrl, contacts, sc), (res, dev) in keep.items():
+        stem = (FIGS[name] + ("" if ctrl.startswith("OCP") else "_ppo") + ("_separated" if ctrl == SEPARATED else "")
+                + ("" if sc == s3.DEFAULT_SCALE else f"_{sc.length:g}m") + ("" if contacts else "_ghosts"))
         fig, backend = snapshot_figure(res, tasks.get(name), kinematic=dev.kinematic_trajectory,
-                                       title=f"{name}: {ctrl}, robot contacts {'on' if contacts else 'off'}, seed 0")
+                                       title=f"{name}: {ctrl}, {sc.length:g} m / {sc.time:g} s per unit, "
+                                             f"robot contacts {'on' if contacts else 'off'}, seed 0")
         path = RESULTS / f"{stem}.png"
         save_snapshot(fig, path)
         lines.append(f"- `{path.name}` ({path.stat().st_size // 1024} KB, renderer {backend}): {name}, {ctrl}, "
-                     f"contacts {'on' if contacts else 'off'}")
+                     f"{sc.length:g} m / {sc.time:g} s per unit, contacts {'on' if contacts else 'off'}")
         print(lines[-1], flush=True)
     return lines
+
+
+def _old_speed_table(path: Path) -> list[str]:
+    """The speed table of an earlier report (``--no-speed``)."""
+    lines = path.read_text().split("\n") if path.exists() else []
+    if "## Speed" not in lines:
+        return ["(speed table not run)"]
+    table = []
+    for ln in lines[lines.index("## Speed") + 1:]:
+        if ln.startswith("|"):
+            table.append(ln)
+        elif table:
+            break
+    return table or ["(speed table not run)"]
 
 
 def main(argv=None) -> int:
@@ -136,25 +203,45 @@ def main(argv=None) -> int:
     ap.add_argument("--reps", type=int, default=3, help="timing repetitions (best kept)")
     ap.add_argument("--ppo", action="append", default=[], metavar="TASK=PATH", help="closed-loop PPO model per task")
     ap.add_argument("--quick", action="store_true", help="1 seed, 1 repetition")
+    ap.add_argument("--rows", default=None, help="comma-separated fidelity runs to compute (0-based); the others "
+                    "come from the row cache sim3d_rows.json [default: all]")
+    ap.add_argument("--no-speed", action="store_true", help="skip the speed table (keeps the one in --out)")
     ap.add_argument("--out", type=Path, default=RESULTS / "sim3d.md")
     a = ap.parse_args(argv)
     if a.quick:
         a.seeds, a.reps = 1, 1
     ppo = dict(s.split("=", 1) for s in a.ppo)
+    import json
+
     t0 = time.perf_counter()
-    print("speed", flush=True)
-    sp = speed(a.reps)
+    if a.no_speed:
+        sp = _old_speed_table(a.out)
+    else:
+        print("speed", flush=True)
+        sp = speed(a.reps)
     print("fidelity", flush=True)
-    fi, keep = fidelity(a.seeds, ppo)
+    only = None if a.rows is None else {int(x) for x in a.rows.split(",")}
+    fi, keep = fidelity(a.seeds, ppo, only)
     print("figures", flush=True)
-    figs = figures(keep)
+    cache_path = RESULTS / "sim3d_rows.json"
+    cache = json.loads(cache_path.read_text())
+    figs_done = cache.get("_figures", {})
+    for line in figures(keep):
+        figs_done[line.split("`")[1]] = line
+    cmd = " ".join(["benchmarks/bench_sim3d.py", *(argv if argv is not None else sys.argv[1:])])
+    runs_done = cache.get("_commands", []) + [f"`.venv/bin/python {cmd}` ({time.perf_counter() - t0:.0f} s)"]
+    if only is None:
+        runs_done = runs_done[-1:]
+    cache.update(_figures=figs_done, _commands=runs_done)
+    cache_path.write_text(json.dumps(cache, indent=1))
+    figs = list(figs_done.values())
     sc = s3.DEFAULT_SCALE
     text = "\n".join([
         "# sim3d: TurtleBot3 Burger swarms in MuJoCo (paper Sec. V-C)",
         "",
-        f"Generated by `.venv/bin/python benchmarks/bench_sim3d.py --seeds {a.seeds}"
-        + "".join(f" --ppo {k}={v}" for k, v in ppo.items()) + f"` in {time.perf_counter() - t0:.0f} s "
-        f"(mujoco {__import__('mujoco').__version__}, 2-core machine shared with other jobs: wall times are noisy).",
+        "Generated by " + ", then ".join(runs_done) + " "
+        f"(mujoco {__import__('mujoco').__version__}, 2-core machine shared with other jobs: wall times are noisy; "
+        "rows computed by one command are cached in `sim3d_rows.json` and reused by the next).",
         "",
         f"Scale: 1 pattern unit = {sc.length:g} m, 1 time unit = {sc.time:g} s (T = 10 -> {10 * sc.time:g} s on the robots, "
         f"tau = 0.05 -> {0.05 * sc.time:g} s command period); physics step 5 ms. Robots placed evenly on the initial "

@@ -335,3 +335,24 @@ def test_cli_video_writes_gif_and_mp4(tmp_path):
     with iio.get_reader(tmp_path / "out" / "run.mp4", format="FFMPEG") as rd:
         assert rd.count_frames() == 21  # every control step, the last included
     assert Image.open(tmp_path / "out" / "run.gif").n_frames == 6  # every 4th step, the last included
+
+
+def test_plan_separated_keeps_robots_apart_where_the_guess_collides():
+    """Three Burgers nose to tail 0.4 m apart, the fastest (beta 1.2) behind: driving straight it
+    rear-ends the others (kinematic centres 0 m apart); the plan must keep >= ~0.3 m."""
+    from momentctl.sim3d.plan import ROOMY_SCALE, min_separation, plan_separated
+
+    task = tasks.get("line-to-cluster").with_(T=1.5)
+    r = robots([[-1.6, 1.0, 0.0], [-1.5, 1.0, 0.0], [-1.4, 1.0, 0.0]], [1.2, 1.0, 0.8])
+    guess = ControlSignal.constant(0.0, 2.0, T=1.5, tau=0.05)
+    kin0 = simulate(r.states, r.beta, guess)
+    assert min_separation(kin0)[0] * ROOMY_SCALE.length < 0.05
+    plan = plan_separated(task, r, initial_guess=guess, max_iter=150)
+    kin = simulate(r.states, r.beta, plan.controls)
+    d = min_separation(kin)[0] * ROOMY_SCALE.length
+    assert d == pytest.approx(plan.min_distance_m)
+    assert d > 0.27  # soft penalty at 0.3 m
+    assert plan.min_distance_initial_m < 0.05
+    assert np.all(np.abs(plan.controls.u) <= task.u_max + 1e-6) and np.all(np.abs(plan.controls.v) <= task.v_max + 1e-6)
+    with pytest.raises(ValueError, match="clearance"):
+        plan_separated(task, r, initial_guess=guess, clearance=0.5)

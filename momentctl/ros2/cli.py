@@ -36,6 +36,10 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-saturate", action="store_true", help="fail on commands beyond the Burger's limits")
     p.add_argument("--placement", choices=("auto", "stratified", "sample"), default="auto",
                    help="initial placement (see momentctl.sim3d.place_robots) [default: auto]")
+    p.add_argument("--separate", type=float, nargs="?", const=0.3, default=None, metavar="CLEARANCE_M",
+                   help="replan the open-loop controls for these robots with a pairwise separation penalty "
+                        "(momentctl.sim3d.plan.plan_separated; clearance in m, default 0.3; use with "
+                        "--length-scale 4 --time-scale 40 on line-to-cluster)")
     p.add_argument("--topic", default="/tb3_{i}/cmd_vel", help="topic of robot i [default: /tb3_{i}/cmd_vel]")
     p.add_argument("--rate-hz", type=float, default=10.0,
                    help="republish each command at this rate within its period; 0: once per period [default: 10]")
@@ -66,6 +70,10 @@ def run(args: argparse.Namespace) -> int:
     robots = place_robots(task.swarm, args.robots, np.random.default_rng(args.seed), scale=scale,
                           method=args.placement)
     ctrl = load_controller(args.controller, task, args.seed)
+    if args.separate is not None:
+        from ..sim3d.cli import separated
+
+        ctrl = separated(task, robots, ctrl, scale, args.separate)
     ex = export_ros2(task, ctrl, robots, args.out, scale=scale, saturate=not args.no_saturate, topic=args.topic,
                      rate_hz=args.rate_hz or None, physics=args.physics, n_tracked=args.n_tracked,
                      rng=np.random.default_rng(args.seed + 2), controller_name=args.controller,

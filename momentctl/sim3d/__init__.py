@@ -8,7 +8,8 @@ neither does importing this package: MuJoCo is imported when a simulator is buil
 * :mod:`.scale` maps paper units to metres and seconds and applies the firmware's limits;
 * :mod:`.sim` replays a :class:`~momentctl.controls.ControlSignal`, runs a closed-loop
   :class:`~momentctl.controllers.Policy`, and compares a physics run with the kinematic model;
-* :mod:`.render` draws headless top-down snapshots;
+* :mod:`.plan` plans broadcast controls for the actual robots that keep them apart (Fig. 7);
+* :mod:`.render` draws headless top-down snapshots and videos (GIF, MP4);
 * :mod:`.cli` is the ``momentctl sim3d`` subcommand.
 """
 
@@ -20,10 +21,11 @@ _os.environ.setdefault("MUJOCO_GL", "egl")
 
 from .mjcf import BURGER, BurgerSpec, swarm_mjcf
 from .scale import DEFAULT_SCALE, Command, Scale, robot_command
+from .plan import ROOMY_SCALE, SeparationPlan, min_separation, plan_separated
 from .sim import ROBOT_SIZE, Deviation, Sim3DResult, TurtleBotSwarm, compare_kinematic, place_robots, replay, run_policy
 
 __all__ = [
     "BURGER", "BurgerSpec", "swarm_mjcf", "DEFAULT_SCALE", "Scale", "Command", "robot_command",
     "ROBOT_SIZE", "TurtleBotSwarm", "Sim3DResult", "Deviation", "replay", "run_policy", "compare_kinematic",
-    "place_robots",
+    "place_robots", "ROOMY_SCALE", "SeparationPlan", "plan_separated", "min_separation",
 ]

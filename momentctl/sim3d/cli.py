@@ -44,6 +44,10 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--open-loop", action="store_true",
                    help="PPO model: replay the open-loop signal it produces on a kinematic tracked set (as the paper "
                         "replays learned inputs) instead of running it closed loop on the physics")
+    p.add_argument("--separate", type=float, nargs="?", const=0.3, default=None, metavar="CLEARANCE_M",
+                   help="replan the open-loop controls for these robots with a pairwise separation penalty "
+                        "(momentctl.sim3d.plan.plan_separated; clearance in m, default 0.3; use with "
+                        "--length-scale 4 --time-scale 40 on line-to-cluster)")
     p.add_argument("--no-contacts", action="store_true",
                    help="robots pass through each other (isolates collisions from the rest of the physics)")
     p.add_argument("--video", action="store_true", help="also write an animated GIF and an MP4 video (H.264; needs imageio-ffmpeg)")
@@ -78,6 +82,19 @@ def load_controller(spec: str, task, seed: int = 0):
     raise ValueError(f"--controller: unknown file type {path.suffix!r} (expected .json ControlSignal or .zip PPO model)")
 
 
+def separated(task, robots, ctrl, scale, clearance: float):
+    """``--separate``: :func:`~momentctl.sim3d.plan.plan_separated` warm-started from ``ctrl``."""
+    from ..controls import ControlSignal
+    from .plan import plan_separated
+
+    if not isinstance(ctrl, ControlSignal):
+        raise ValueError("--separate replans an open-loop signal ('ocp', 'zero' or a .json), not a closed-loop policy")
+    p = plan_separated(task, robots, scale=scale, clearance=clearance, initial_guess=ctrl)
+    print(f"  separated plan: {p.status} after {p.iterations} iterations ({p.solve_time:.0f} s); kinematic minimum "
+          f"centre distance {p.min_distance_initial_m:.3f} m -> {p.min_distance_m:.3f} m (clearance {clearance} m)")
+    return p.controls
+
+
 def run(args: argparse.Namespace) -> int:
     """Handler of ``momentctl sim3d``. Returns the exit status."""
     import numpy as np
@@ -99,6 +116,8 @@ def run(args: argparse.Namespace) -> int:
         if not hasattr(ctrl, "to_control_signal"):
             raise ValueError(f"--open-loop: {type(ctrl).__name__} cannot produce an open-loop signal")
         ctrl = ctrl.to_control_signal(task, np.random.default_rng(args.seed + 2))
+    if args.separate is not None:
+        ctrl = separated(task, robots, ctrl, scale, args.separate)
     contacts = not args.no_contacts
     if isinstance(ctrl, ControlSignal):
         result = replay(robots, ctrl, scale=scale, saturate=not args.no_saturate, robot_contacts=contacts,

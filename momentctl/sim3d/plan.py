@@ -1,0 +1,153 @@
+"""Collision-aware broadcast plans for a few physical robots (paper Fig. 7 without pile-ups).
+
+Why the infinite-swarm OCP piles Burgers up on line-to-cluster (measured, benchmarks/results/sim3d.md):
+the robots start nose to tail on the segment, and under a broadcast input two robots with wheel
+factors ``beta_i != beta_j`` drift apart by ``|beta_i - beta_j|`` times the ~20 units of path, so
+neighbours MUST pass each other; the infinite-swarm controls do not know where the 10 actual
+robots are, and their kinematic paths already bring centres within 0.05-0.1 m. A larger length
+scale alone does not remove it (4 m and 40 s per unit: 6-22 contact onsets per seed; 6 m, 60 s:
+1-3), because the crossings are in the paths themselves.
+
+What works: plan for the ACTUAL robots (their beta and start poses are known before the run)
+with :func:`momentctl.ocp.solve_ocp`'s pairwise separation penalty (``ensemble="samples"``),
+warm-started from the infinite-swarm solution, on a scale with room for a clearance larger than
+the start spacing: :data:`ROOMY_SCALE` (4 m and 40 s per unit keep today's wheel speeds and
+double the spacing to 0.4 m), clearance 0.3 m between axle centres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._validation import check_positive, check_positive_int
+from ..controls import ControlSignal
+from ..swarm import Robots
+from .scale import Scale
+
+__all__ = ["ROOMY_SCALE", "SeparationPlan", "plan_separated", "min_separation"]
+
+ROOMY_SCALE = Scale(length=4.0, time=40.0)
+"""4 m per pattern unit and 40 s per time unit: the same wheel speeds as the default scale
+(``v L / S`` unchanged, yaw rates halved) and twice the room: 10 Burgers on line-to-cluster's
+unit segment start 0.4 m apart instead of 0.2 m; T = 10 lasts 400 s, commands every 2 s."""
+
+
+def min_separation(trajectory) -> tuple[float, int, tuple[int, int]]:
+    """Smallest pairwise centre distance over a trajectory (same units), its step and pair.
+
+    Parameters
+    ----------
+    trajectory : array_like, shape (N + 1, n, 2 or 3)
+    """
+    x = np.asarray(trajectory, dtype=float)[..., :2]
+    n = x.shape[1]
+    if n < 2:
+        return float("inf"), 0, (0, 0)
+    i, j = np.triu_indices(n, 1)
+    d = np.linalg.norm(x[:, i] - x[:, j], axis=-1)  # (N + 1, pairs)
+    k = int(np.argmin(d))
+    step, p = divmod(k, d.shape[1])
+    return float(d.flat[k]), int(step), (int(i[p]), int(j[p]))
+
+
+@dataclass(frozen=True)
+class SeparationPlan:
+    """A broadcast plan for specific robots that keeps them apart.
+
+    Attributes
+    ----------
+    controls : ControlSignal
+        Paper units, on the task's grid.
+    min_distance_m : float
+        Smallest centre distance of the kinematic model under ``controls`` (m).
+    min_distance_initial_m : float
+        The same under the warm start (e.g. the infinite-swarm controls).
+    clearance_m : float
+        Requested clearance.
+    status : str
+        IPOPT's status; ``success`` whether it converged (an unconverged iterate is returned
+        when it keeps the robots apart: separation is the point, not the last digit).
+    iterations : int
+    solve_time : float
+        Seconds (build + solve).
+    final_error : float
+        ``||m_hat(T) - m_F||_H^2`` of the robots' final empirical moments.
+    """
+
+    controls: ControlSignal
+    min_distance_m: float
+    min_distance_initial_m: float
+    clearance_m: float
+    status: str
+    success: bool
+    iterations: int
+    solve_time: float
+    final_error: float
+
+
+def plan_separated(
+    task,
+    robots: Robots,
+    *,
+    scale: Scale = ROOMY_SCALE,
+    clearance: float = 0.3,
+    weight: float = 1e4,
+    initial_guess: ControlSignal | None = None,
+    max_iter: int = 300,
+) -> SeparationPlan:
+    """Broadcast controls for these robots that reach the task's pattern and keep them apart.
+
+    Solves :func:`momentctl.ocp.solve_ocp` on the robots themselves (``ensemble="samples"``:
+    their moments, not the infinite swarm's) with the soft pairwise separation penalty
+    ``weight * mean_{t, pairs} max(0, 1 - d^2 / d_min^2)^2``, ``d_min = clearance / L``.
+
+    Parameters
+    ----------
+    task : Task
+    robots : Robots
+        Start states (paper units) and beta of the physical robots.
+    scale : Scale, default ROOMY_SCALE (4 m, 40 s per unit)
+        Only its length matters here (it turns ``clearance`` into pattern units).
+    clearance : float, default 0.3
+        Centre distance (m) the penalty keeps robots beyond: a Burger is 0.2 m across its
+        corners, plus a margin for the physics' slip. Must be below the start spacing.
+    weight : float, default 1e4
+        Penalty weight (measured: 300 leaves neighbours 0.12 m apart at 2 m per unit).
+    initial_guess : ControlSignal, optional
+        Warm start (default: the infinite-swarm OCP, :func:`solve_ocp` defaults).
+    max_iter : int, default 300
+        IPOPT iterations.
+
+    Returns
+    -------
+    SeparationPlan
+    """
+    from ..ocp import solve_ocp
+    from ..simulate import simulate
+
+    if not isinstance(robots, Robots):
+        raise TypeError(f"robots must be a momentctl.swarm.Robots, got {type(robots).__name__}")
+    if robots.n < 2:
+        raise ValueError(f"plan_separated needs at least 2 robots, got {robots.n}")
+    clearance = check_positive(clearance, "clearance")
+    weight = check_positive(weight, "weight")
+    max_iter = check_positive_int(max_iter, "max_iter")
+    d0, _, pair = min_separation(robots.states[None])
+    if clearance >= d0 * scale.length:
+        raise ValueError(f"clearance={clearance} m is not below the robots' start spacing "
+                         f"({d0 * scale.length:.3f} m, robots {pair}); use a larger length scale or a smaller clearance")
+    if initial_guess is None:
+        initial_guess = solve_ocp(task).controls
+    sol = solve_ocp(task, ensemble="samples", robots=robots, initial_guess=initial_guess,
+                    weights={"separation": weight, "d_min": clearance / scale.length},
+                    solver_options={"max_iter": max_iter}, allow_unconverged=True, retries=0)
+    c = sol.controls
+    c = ControlSignal(c.times, c.u, c.v, {**c.metadata, "planner": "momentctl.sim3d.plan.plan_separated",
+                                          "clearance_m": clearance, "scale_length": scale.length,
+                                          "separation_weight": weight})
+    m_after = min_separation(simulate(robots.states, robots.beta, c))[0] * scale.length
+    m_before = min_separation(simulate(robots.states, robots.beta, initial_guess))[0] * scale.length
+    return SeparationPlan(c, m_after, m_before, clearance, sol.status, bool(sol.success), int(sol.iterations),
+                          float(sol.build_time + sol.solve_time), float(sol.terms["final_error"]))
