@@ -127,7 +127,7 @@ def fidelity(seeds: int, ppo: dict[str, str], only: set[int] | None = None) -> t
             "W2 physics | W2 kinematic | W2 floor (10 robots) | contact onsets (physics) | close approaches kin / phys | "
             "min centre distance kin / phys (m) | saturated steps |",
             "|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    keep = {}
+    keep, mine = {}, {}
     for k, run in enumerate(_runs(ppo)):
         name, ctrl, contacts, sc = run
         if only is not None and k not in only:
@@ -162,7 +162,9 @@ def fidelity(seeds: int, ppo: dict[str, str], only: set[int] | None = None) -> t
             f"{fmt([min_separation(k)[0] * sc.length for k in kins])} / {fmt([min_separation(p)[0] * sc.length for p in phys])} | "
             f"{int(sum(g(lambda d: d.n_saturated)))} |")
         print(rows[-1], flush=True)
-        cache[_label(run)] = rows[-1]
+        mine[_label(run)] = rows[-1]
+        cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}  # another chunk may have written
+        cache.update(mine)
         cache_path.write_text(json.dumps(cache, indent=1))
     return rows, keep
 
@@ -181,6 +183,37 @@ def figures(keep: dict) -> list[str]:
                      f"{sc.length:g} m / {sc.time:g} s per unit, contacts {'on' if contacts else 'off'}")
         print(lines[-1], flush=True)
     return lines
+
+
+def diagnosis(seeds: int) -> list[str]:
+    """Kinematic model only: where line-to-cluster's infinite-swarm controls bring robots together."""
+    from momentctl.sim3d.plan import ROOMY_SCALE, min_separation
+
+    task, sig = tasks.get("line-to-cluster"), controls_for("line-to-cluster")
+    rows = ["| scale (m, s per unit) | start spacing (m) | min centre distance (m) | step of it | pairs ever < 0.2 m | "
+            "of which line neighbours | first step < 0.2 m | beta gap of those pairs |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for sc in (s3.DEFAULT_SCALE, ROOMY_SCALE):
+        acc = {k: [] for k in ("sp", "dmin", "step", "pairs", "nb", "first", "db")}
+        for seed in range(seeds):
+            r = s3.place_robots(task.swarm, 10, np.random.default_rng(seed), scale=sc)
+            kin = simulate(r.states, r.beta, sig)
+            i, j = np.triu_indices(10, 1)
+            d = np.linalg.norm(kin[:, i, :2] - kin[:, j, :2], axis=-1) * sc.length
+            close = np.flatnonzero((d < s3.ROBOT_SIZE).any(axis=0))
+            rank = np.argsort(np.argsort(r.states[:, 0]))
+            dm, st, _ = min_separation(kin)
+            acc["sp"].append(min_separation(kin[:1])[0] * sc.length)
+            acc["dmin"].append(dm * sc.length)
+            acc["step"].append(st)
+            acc["pairs"].append(close.size)
+            acc["nb"].append(int(np.sum(np.abs(rank[i[close]] - rank[j[close]]) == 1)))
+            acc["first"].append(int(np.flatnonzero((d < s3.ROBOT_SIZE).any(axis=1)).min()) if close.size else -1)
+            acc["db"].extend(np.abs(r.beta[i[close]] - r.beta[j[close]]).tolist())
+        rows.append(f"| {sc.length:g}, {sc.time:g} | {fmt(acc['sp'])} | {fmt(acc['dmin'])} | {fmt(acc['step'])} | "
+                    f"{fmt(acc['pairs'])} | {fmt(acc['nb'])} | {fmt(acc['first'])} | {fmt(acc['db'], 2)} |")
+        print(rows[-1], flush=True)
+    return rows
 
 
 def _old_speed_table(path: Path) -> list[str]:
@@ -219,8 +252,10 @@ def main(argv=None) -> int:
     else:
         print("speed", flush=True)
         sp = speed(a.reps)
+    print("diagnosis", flush=True)
+    diag = diagnosis(a.seeds)
     print("fidelity", flush=True)
-    only = None if a.rows is None else {int(x) for x in a.rows.split(",")}
+    only = None if a.rows is None else {int(x) for x in a.rows.split(",") if x.strip()}  # "": reassemble only
     fi, keep = fidelity(a.seeds, ppo, only)
     print("figures", flush=True)
     cache_path = RESULTS / "sim3d_rows.json"
@@ -229,7 +264,8 @@ def main(argv=None) -> int:
     for line in figures(keep):
         figs_done[line.split("`")[1]] = line
     cmd = " ".join(["benchmarks/bench_sim3d.py", *(argv if argv is not None else sys.argv[1:])])
-    runs_done = cache.get("_commands", []) + [f"`.venv/bin/python {cmd}` ({time.perf_counter() - t0:.0f} s)"]
+    runs_done = cache.get("_commands", []) + ([f"`.venv/bin/python {cmd}` ({time.perf_counter() - t0:.0f} s)"]
+                                              if only != set() else [])
     if only is None:
         runs_done = runs_done[-1:]
     cache.update(_figures=figs_done, _commands=runs_done)
@@ -246,7 +282,20 @@ def main(argv=None) -> int:
         f"Scale: 1 pattern unit = {sc.length:g} m, 1 time unit = {sc.time:g} s (T = 10 -> {10 * sc.time:g} s on the robots, "
         f"tau = 0.05 -> {0.05 * sc.time:g} s command period); physics step 5 ms. Robots placed evenly on the initial "
         "curve (`place_robots`, 0.2 m apart on the line), beta ~ U[0.8, 1.2] by seed. Controls: the infinite-swarm "
-        "OCP (`momentctl.ocp.solve_ocp` defaults), cached in `sim3d_controls_<task>.json`.",
+        "OCP (`momentctl.ocp.solve_ocp` defaults), cached in `sim3d_controls_<task>.json`. Rows at scale 4, 40 use "
+        "`momentctl.sim3d.ROOMY_SCALE` (4 m and 40 s per unit: the same wheel speeds, twice the room; robots 0.4 m "
+        "apart on the line, T = 10 -> 400 s, 2 s command period); 'separation on the robots' is "
+        "`momentctl.sim3d.plan_separated` (the OCP on each seed's 10 actual robots, `ensemble='samples'`, separation "
+        "penalty weight 1e4 at 0.3 m, warm-started from the infinite-swarm controls, 300 IPOPT iterations), cached in "
+        "`sim3d_controls_line-to-cluster_separated_seed<k>.json`.",
+        "",
+        "## Why line-to-cluster piles up (kinematic model, infinite-swarm controls, same robots as below)",
+        "",
+        "Mean ± sd over seeds. The controls start by reversing while turning (v = -1.2, u = +1.2: every robot on a "
+        "circle of the same radius |v/u| ~ 1 unit, beta cancels, the circles offset by the start spacing), so "
+        "neighbours on the line, whose beta differ, run into each other within the first command periods.",
+        "",
+        *diag,
         "",
         "## Speed",
         "",

@@ -147,7 +147,10 @@ def run(args: argparse.Namespace) -> int:
         save_render(sim, result.trajectory[-1], ext, out / "final.png")
         if args.video:
             save_gif(result, out / "run.gif", task, sim=sim)
-            save_mp4(result, out / "run.mp4", task, sim=sim)
+            try:
+                save_mp4(result, out / "run.mp4", task, sim=sim)
+            except ImportError as exc:
+                print(f"--video: run.gif written, run.mp4 skipped ({exc})", file=sys.stderr)
     elif args.video:
         print("no MuJoCo renderer available: --video skipped", file=sys.stderr)
     print(f"{task.name}: {args.robots} robots, controller {args.controller}; renderer {backend}")
