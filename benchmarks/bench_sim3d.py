@@ -318,16 +318,32 @@ def main(argv=None) -> int:
         "2 cm after ~20 m of looping paths (line-to-cluster), and the same RKHS error and W2 as the kinematic model.",
         "- Circle-to-circle: the robots stay > 1 m apart, never touch, and the physics run equals the kinematic one "
         "(contacts on or off), open loop (OCP) and closed loop (PPO observing the simulated robots).",
-        "- Line-to-cluster: 10 Burgers 0.2 m apart on the line. The OCP starts by reversing while turning, and robots "
-        "with different beta run into each other within the first command periods (the kinematic model itself has "
-        "centres within 0.2 m several times per run). With contacts, the open-loop replay then diverges: collisions "
-        "turn the robots, and every later command drives them in the wrong direction (final gap ~20 m RMS, W2 ~10 vs "
-        "~0.6 kinematic). The infinite-swarm controls are collision-blind; closing the loop on the physical swarm, or a "
-        "plan with a separation term on the real robots, is needed.",
+        "- Line-to-cluster with the infinite-swarm controls: 10 Burgers 0.2 m apart on the line. The OCP starts by "
+        "reversing while turning; every robot then runs on a circle of the same radius (beta cancels in v/u) offset by "
+        "the start spacing, and line neighbours with different beta (|beta_i - beta_j| ~ 0.17) meet within the first "
+        "command periods: the kinematic model itself brings centres to 5 cm (table above; 9 of the ~10 pairs closer "
+        "than 0.2 m are line neighbours). With contacts, the open-loop replay then diverges: collisions turn the "
+        "robots, and every later command drives them in the wrong direction (final gap ~20 m RMS, W2 ~10 vs ~0.6 "
+        "kinematic).",
+        "- More room alone does not fix it: at 4 m and 40 s per unit (same wheel speeds, 0.4 m spacing) the same "
+        "controls still bring centres to 11 cm, 10 ± 7 contact onsets per run, and the replay still diverges. The "
+        "crossings are in the paths, which the infinite-swarm controls choose without knowing where the 10 robots "
+        "are.",
+        "- Fix (`plan_separated`): plan for the actual robots (beta and start poses are known before the run) with the "
+        "OCP's pairwise separation penalty at 0.3 m, on the 4 m / 40 s scale, warm-started from the infinite-swarm "
+        "controls. Kinematic minimum centre distance 0.30 m for every seed; with contacts ON: zero contact onsets on "
+        "all 5 seeds, final physics-vs-kinematics gap 3.5 cm RMS (< 5 cm; the ghost row is the same, so it is rolling "
+        "physics, not contacts), W2 to the target equal to the kinematic model's (and below the infinite-swarm "
+        "controls' 0.57, since the plan fits these 10 robots' own moments). IPOPT stops at its 300-iteration cap "
+        "(status Maximum_Iterations_Exceeded; 45-120 s per seed on this loaded machine): the iterate is already "
+        "separated and on target, which is what the replay needs.",
+        "- Circle-to-circle on the 4 m / 40 s scale stays as on the default scale (no contacts, millimetre gaps scale "
+        "with L): the roomy scale is not needed there but costs nothing but time (400 s runs).",
         "- The PPO row uses a quickly trained model (OCP warm start + 3200 PPO steps, `sim3d_ppo_circle-to-circle.zip`); "
         "it shows the closed loop running on the physics, not a tuned learner.",
-        "- Speed: 10 robots run at well above 20x real time without contacts; contact-rich runs (line-to-cluster "
-        "pile-ups, box-box contacts) cost about 3x more.",
+        "- Speed: this speed table was measured while other jobs loaded the 2 cores (load average ~8); an earlier run "
+        "of the same code on a quieter machine gave 462x / 49x / 19x / 27x real time for the four rows. Contact-rich "
+        "runs (line-to-cluster pile-ups, box-box contacts) cost more than contact-free ones in both.",
         "",
         "## Figures",
         "",
