@@ -163,6 +163,10 @@ def fidelity(seeds: int, ppo: dict[str, str], only: set[int] | None = None) -> t
             f"{int(sum(g(lambda d: d.n_saturated)))} |")
         print(rows[-1], flush=True)
         mine[_label(run)] = rows[-1]
+        if ctrl == SEPARATED and contacts:  # the goal, seed by seed
+            mine["_goal"] = [f"| {k} | {d.contact_onsets} | {d.rms_final_m:.4f} | {d.w2_physics.value:.4f} | "
+                             f"{d.w2_kinematic.value:.4f} | {d.w2_physics.value / d.w2_kinematic.value:.3f} |"
+                             for k, d in enumerate(recs)]
         cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}  # another chunk may have written
         cache.update(mine)
         cache_path.write_text(json.dumps(cache, indent=1))
@@ -310,6 +314,13 @@ def main(argv=None) -> int:
         "contacts disabled, everything else identical.",
         "",
         *fi,
+        "",
+        "Fig. 7 goal, seed by seed (line-to-cluster, separated plan, 4 m / 40 s, contacts on; goal: 0 onsets, gap "
+        "<= 5 cm, W2 physics <= 1.2x kinematic):",
+        "",
+        "| seed | contact onsets | final RMS gap (m) | W2 physics | W2 kinematic | ratio |",
+        "|---:|---:|---:|---:|---:|---:|",
+        *json.loads(cache_path.read_text()).get("_goal", ["| (not run) |"]),
         "",
         "## Reading",
         "",
