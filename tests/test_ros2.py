@@ -235,3 +235,20 @@ def test_twist_and_commander_validate():
         node.command(task.n_steps, np.zeros((3, 3)))
     with pytest.raises(ValueError, match="elapsed_s"):
         node.step_at(-1.0)
+
+
+def test_closed_loop_policy_is_recorded_as_its_kinematic_run(tmp_path, short_task):
+    from momentctl.controllers import run_closed_loop
+
+    task, sc = short_task, Scale()
+    robots = place_robots(task.swarm, 4, np.random.default_rng(7))
+    ex = export_ros2(task, _Recorder(), robots, tmp_path, scale=sc, rate_hz=None, n_tracked=3,
+                     rng=np.random.default_rng(8))
+    ref = run_closed_loop(task, robots, _Recorder(), np.random.default_rng(8), n_tracked=3)
+    np.testing.assert_allclose(ex.signal.v, ref.controls.v)
+    msgs, _ = _read_bag(ex.bag)
+    ur, vr = sc.to_robot(ref.controls.u, ref.controls.v)
+    np.testing.assert_allclose(msgs["/tb3_3/cmd_vel"][:-1, 1], vr, atol=1e-12)
+    np.testing.assert_allclose(msgs["/tb3_3/cmd_vel"][:-1, 6], ur, atol=1e-12)
+    np.testing.assert_allclose(ex.final_kinematic[:, :2], ref.trajectory[-1, :, :2] * sc.length, atol=1e-9)
+    assert "closed loop" in read_sidecar(ex.sidecar)["controller_mode"]
