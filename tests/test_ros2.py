@@ -252,3 +252,24 @@ def test_closed_loop_policy_is_recorded_as_its_kinematic_run(tmp_path, short_tas
     np.testing.assert_allclose(msgs["/tb3_3/cmd_vel"][:-1, 6], ur, atol=1e-12)
     np.testing.assert_allclose(ex.final_kinematic[:, :2], ref.trajectory[-1, :, :2] * sc.length, atol=1e-9)
     assert "closed loop" in read_sidecar(ex.sidecar)["controller_mode"]
+
+
+def test_cli_export_ros2_separated_plan_keeps_robots_apart(tmp_path):
+    from momentctl.cli import main
+    from momentctl.sim3d.plan import min_separation
+
+    assert main(["export-ros2", "line-to-cluster", "--controller", "zero", "--separate", "--length-scale", "4",
+                 "--time-scale", "40", "--robots", "3", "--out", str(tmp_path), "--rate-hz", "0"]) == 0
+    doc = read_sidecar(tmp_path / "export.json")
+    L, S = doc["scale"]["length_m_per_unit"], doc["scale"]["time_s_per_unit"]
+    msgs, _ = _read_bag(tmp_path / "cmd_vel")
+    m = msgs["/tb3_0/cmd_vel"][:-1]
+    task = tasks.get("line-to-cluster")
+    sig = ControlSignal(task.times, m[:, 6] * S, m[:, 1] * S / L)  # back to paper units, from the bag alone
+    start = np.array([r["initial_pose"] for r in doc["robots"]])
+    start[:, :2] /= L
+    kin = simulate(start, np.array([r["beta"] for r in doc["robots"]]), sig)
+    assert min_separation(kin)[0] * L > 0.27
+    np.testing.assert_allclose(kin[-1, :, :2] * L, [r["expected_final_pose_kinematic"][:2] for r in doc["robots"]],
+                               atol=1e-6)
+    assert np.abs(sig.v).max() > 0.5  # it did drive somewhere
