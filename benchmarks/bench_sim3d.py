@@ -346,15 +346,16 @@ def main(argv=None) -> int:
         "all 5 seeds, final physics-vs-kinematics gap 3.5 cm RMS (< 5 cm; the ghost row is the same, so it is rolling "
         "physics, not contacts), W2 to the target equal to the kinematic model's (and below the infinite-swarm "
         "controls' 0.57, since the plan fits these 10 robots' own moments). IPOPT stops at its 300-iteration cap "
-        "(status Maximum_Iterations_Exceeded; 45-120 s per seed on this loaded machine): the iterate is already "
+        "(status Maximum_Iterations_Exceeded; 45-120 s per seed on this loaded machine when the cache was made): the iterate is already "
         "separated and on target, which is what the replay needs.",
         "- Circle-to-circle on the 4 m / 40 s scale stays as on the default scale (no contacts, millimetre gaps scale "
         "with L): the roomy scale is not needed there but costs nothing but time (400 s runs).",
         "- The PPO row uses a quickly trained model (OCP warm start + 3200 PPO steps, `sim3d_ppo_circle-to-circle.zip`); "
         "it shows the closed loop running on the physics, not a tuned learner.",
-        "- Speed: this speed table was measured while other jobs loaded the 2 cores (load average ~8); an earlier run "
-        "of the same code on a quieter machine gave 462x / 49x / 19x / 27x real time for the four rows. Contact-rich "
-        "runs (line-to-cluster pile-ups, box-box contacts) cost more than contact-free ones in both.",
+        "- Speed: the table is the previous report's (same speed code, quieter machine; `--no-speed` keeps it). "
+        "Re-measured in this session's first command while other jobs loaded the 2 cores (load average 8-12) it "
+        "gave 73x / 10x / 3x / 6x real time for the four rows: read wall times here as rough. Contact-rich runs "
+        "(line-to-cluster pile-ups) cost more than contact-free ones in both.",
         "",
         "## Figures",
         "",
