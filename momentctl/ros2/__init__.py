@@ -12,6 +12,8 @@ Import explicitly (``import momentctl.ros2``); ``import momentctl`` does not loa
   ``scripts/ros2_swarm_node.py`` wraps it in a minimal rclpy node.
 """
 
+from .bag import ROS2Export, broadcast_commands, export_ros2, read_sidecar, write_command_bag
 from .node_logic import BroadcastTwist, SwarmCommander, twist_for
 
-__all__ = ["BroadcastTwist", "SwarmCommander", "twist_for"]
+__all__ = ["BroadcastTwist", "SwarmCommander", "twist_for", "ROS2Export", "export_ros2", "broadcast_commands",
+           "write_command_bag", "read_sidecar"]
