@@ -360,6 +360,10 @@ def main(argv=None) -> int:
         "## Figures",
         "",
         *figs,
+        "- `sim3d_fig7_line_to_cluster_separated_seed0.mp4` (H.264, 201 frames, 20 fps): seed 0's separated plan, "
+        "contacts on, written by `momentctl sim3d line-to-cluster --controller "
+        "benchmarks/results/sim3d_controls_line-to-cluster_separated_seed0.json --length-scale 4 --time-scale 40 "
+        "--seed 0 --video --out DIR` (which printed: 0 contact onsets, final gap 0.042 m RMS).",
         "",
     ])
     with atomic_open(a.out, "w") as fh:

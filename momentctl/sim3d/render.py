@@ -14,7 +14,7 @@ import warnings
 
 import numpy as np
 
-from .._io import atomic_open
+from .._io import _UMASK, atomic_open
 from .sim import Sim3DResult, TurtleBotSwarm
 
 __all__ = ["render_topdown", "view_extent", "snapshot_figure", "save_snapshot", "save_render", "save_gif", "save_mp4"]
@@ -296,6 +296,7 @@ def save_mp4(result: Sim3DResult, path, task=None, *, every: int = 1, width: int
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".mp4")
+    os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600 files; give what a plain open() would
     os.close(fd)
     try:
         with iio.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264", pixelformat="yuv420p",
