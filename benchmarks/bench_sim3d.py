@@ -285,7 +285,7 @@ def main(argv=None) -> int:
         "",
         f"Scale: 1 pattern unit = {sc.length:g} m, 1 time unit = {sc.time:g} s (T = 10 -> {10 * sc.time:g} s on the robots, "
         f"tau = 0.05 -> {0.05 * sc.time:g} s command period); physics step 5 ms. Robots placed evenly on the initial "
-        "curve (`place_robots`, 0.2 m apart on the line), beta ~ U[0.8, 1.2] by seed. Controls: the infinite-swarm "
+        "curve (`place_robots`, 0.2 m apart on the line), beta ~ U[0.8, 1.2] by seed, independent of position (the tasks' default \"independent\" reading). Controls: the infinite-swarm "
         "OCP (`momentctl.ocp.solve_ocp` defaults), cached in `sim3d_controls_<task>.json`. Rows at scale 4, 40 use "
         "`momentctl.sim3d.ROOMY_SCALE` (4 m and 40 s per unit: the same wheel speeds, twice the room; robots 0.4 m "
         "apart on the line, T = 10 -> 400 s, 2 s command period); 'separation on the robots' is "
