@@ -16,6 +16,10 @@ either
 * ``ensemble="samples"``: ``n_robots`` robots drawn with the seed (the paper's 30 observed
   robots of eqs. (5)-(6)); their sample moments are optimized, so the solution can overfit the
   sample.
+* ``ensemble=QuadratureEnsemble(...)``: a given ensemble (any states, beta nodes, weights and
+  initial pattern), e.g. the infinite swarm under an *estimated* beta law at the state it has
+  reached at a re-planning time; with ``task.with_(T=remaining)`` this is the shrinking-horizon
+  re-plan of :mod:`momentctl.mpc`.
 
 **Transcription.** Direct collocation, Hermite--Simpson in compressed form, one collocation
 interval per control interval. The states at the N + 1 grid times are decision variables:
@@ -59,7 +63,7 @@ from ._validation import check_order, check_positive_int
 from .controls import ControlSignal
 from .moments import convolution_operator, n_moments, rkhs_weights
 from .simulate import simulate
-from .swarm import Robots
+from .swarm import QuadratureEnsemble, Robots
 from .tasks import Task, get as get_task
 
 __all__ = [
@@ -402,6 +406,9 @@ class _Problem:
 
 def _ensemble(task: Task, ensemble: str, n_robots: int, nodes, seed: int, robots: Robots | None):
     """States0 (q, 3), beta (q,), weights (q,), convolution matrix or None, Robots, quadrature."""
+    if isinstance(ensemble, QuadratureEnsemble):
+        return (np.asarray(ensemble.states0, float), np.asarray(ensemble.beta, float), np.asarray(ensemble.weights, float),
+                ensemble.initial, None, ensemble)
     if ensemble == "quadrature":
         nb, nh = _as_nodes(nodes)
         ens = task.swarm.quadrature(nb, nh)
@@ -613,7 +620,7 @@ def _z_from_controls(prob: _Problem, controls: ControlSignal) -> np.ndarray:
 def solve_ocp(
     task: Task | str,
     *,
-    ensemble: Literal["quadrature", "samples"] = "quadrature",
+    ensemble: "Literal['quadrature', 'samples'] | QuadratureEnsemble" = "quadrature",
     n_robots: int = 30,
     nodes: int | tuple[int, int] | None = None,
     weights: OCPWeights | Mapping[str, float] | None = None,
@@ -634,8 +641,14 @@ def solve_ocp(
     ----------
     task : Task or str
         The task (or a registered name); its grid (``T``, ``tau``), bounds and order are used.
-    ensemble : {"quadrature", "samples"}, default "quadrature"
-        Infinite swarm through quadrature nodes, or ``n_robots`` sampled robots.
+    ensemble : {"quadrature", "samples"} or QuadratureEnsemble, default "quadrature"
+        Infinite swarm through quadrature nodes, or ``n_robots`` sampled robots, or a given
+        ensemble (``nodes`` is then ignored): its ``states0`` (q, 3) are the states at the
+        start of this task's horizon, ``beta`` (q,), ``weights`` (q,) and ``initial`` (the
+        pattern the nodes' displacements are convolved with; None when the nodes carry real
+        positions). To re-plan from a reached state over the remaining horizon, pass that
+        ensemble and ``task.with_(T=remaining_time)``; the solution is labelled
+        ``ensemble="quadrature"`` and its ``check_error`` re-simulates the same nodes.
     n_robots : int, default 30
         Sample size for ``ensemble="samples"`` (drawn with ``numpy.random.default_rng(seed)``).
     nodes : int or (int, int), optional
@@ -685,8 +698,9 @@ def solve_ocp(
         On bad arguments.
     """
     task = _as_task(task)
-    if ensemble not in ENSEMBLES:
-        raise ValueError(f"ensemble must be one of {ENSEMBLES}, got {ensemble!r}")
+    given = ensemble if isinstance(ensemble, QuadratureEnsemble) else None
+    if given is None and ensemble not in ENSEMBLES:
+        raise ValueError(f"ensemble must be one of {ENSEMBLES} or a QuadratureEnsemble, got {ensemble!r}")
     order = task.order if order is None else check_order(order)
     w = _as_weights(weights)
     u_max, v_max = _as_bounds(bounds, task)
@@ -705,6 +719,8 @@ def solve_ocp(
         raise TypeError(f"initial_guess must be an OCPSolution, a ControlSignal or None, got {type(initial_guess).__name__}")
 
     states0, beta, wts, initial, robots_used, quad = _ensemble(task, ensemble, n_robots, nodes, int(seed), robots)
+    if given is not None:
+        ensemble = "quadrature"
 
     # Warm start with multipliers only when the previous problem has the same layout.
     warm = initial_guess._warm if isinstance(initial_guess, OCPSolution) else {}
@@ -750,7 +766,7 @@ def solve_ocp(
     _, info, res = best
     sol = _solution(task, prob, res, info, w, tuple(starts), solve_time, ensemble, order, robots_used, quad, seed,
                     (u_max, v_max))
-    sol = replace(sol, solve_cpu_time=solve_cpu, check_error=_check_error(task, sol, order, nodes))
+    sol = replace(sol, solve_cpu_time=solve_cpu, check_error=_check_error(task, sol, order, nodes, given))
     if not info.success and not allow_unconverged:
         raise OCPSolveError(
             f"IPOPT did not converge on task {task.name!r} ({ensemble}, order {order}): status {info.status!r} "
@@ -807,11 +823,13 @@ def _solution(task, prob: _Problem, res, info: StartInfo, w: OCPWeights, starts,
     )
 
 
-def _check_error(task: Task, sol: OCPSolution, order: int, nodes) -> float:
+def _check_error(task: Task, sol: OCPSolution, order: int, nodes, given: QuadratureEnsemble | None = None) -> float:
     from .moments import sample_moments
     from .simulate import ensemble_moments, simulate_robots
 
-    if sol.robots is not None:
+    if given is not None:
+        m = given.moments(simulate(given.states0, given.beta, sol.controls)[-1, :, :2], order)
+    elif sol.robots is not None:
         m = sample_moments(simulate_robots(sol.robots, sol.controls)[-1, :, :2], order)
     else:
         nb, nh = _as_nodes(nodes)

@@ -1,0 +1,384 @@
+"""Identification of the wheel factor beta from tracked robots, and of the swarm's beta law.
+
+Under broadcast inputs that are known, a robot's trajectory depends on its own parameters only:
+with initial position ``x0``, heading ``theta0`` and factor ``beta``, its position after ``l``
+steps is ``x0 + D_l(beta, theta0)`` with ``D`` the exact unicycle flow of
+:func:`momentctl.simulate.simulate` (heading ``theta0 + beta phi_l``, displacement scaled by
+``beta``). From observed positions ``p_0 ... p_L`` (with noise) :func:`identify_beta` fits, per
+robot and vectorized over robots,
+
+    min_{beta, x0 [, theta0]}  sum_l |p_l - x0 - D_l(beta, theta0)|^2 / sigma^2 + (beta - mu0)^2 / s0^2
+
+``x0`` (and an unknown ``theta0``, by 2-D Procrustes) is profiled out in closed form, so the fit
+is one-dimensional in beta: a grid over a widened support, then golden-section refinement. The
+Gaussian prior ``N(mu0, s0^2)`` (the design law's mean and std) only matters where the motion
+carries no information (``v = 0`` so far, a pure turn): there the estimate is ``mu0`` with
+posterior std ``s0``, instead of an arbitrary point of a flat objective. ``sigma`` is the
+measurement noise, estimated from the pooled residuals when not given.
+
+:func:`estimate_beta_law` turns the per-robot estimates into a law of the whole swarm
+(:class:`EstimatedBetaLaw`): a mixture of the design law and a Gaussian-kernel smoothing of
+the estimates, weighted by how strongly the data reject the design law (see its docstring for
+why).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._validation import check_finite_array
+from .controls import ControlSignal
+from .distributions import ScalarLaw
+from .simulate import simulate
+
+__all__ = ["BetaEstimate", "identify_beta", "EstimatedBetaLaw", "estimate_beta_law"]
+
+_GOLDEN = 0.5 * (np.sqrt(5.0) - 1.0)
+_SIGMA_FLOOR = 1e-6  # position units: below it the prior's pull on an informative fit is < 1e-8
+
+
+@dataclass(frozen=True)
+class BetaEstimate:
+    """Result of :func:`identify_beta`.
+
+    Attributes
+    ----------
+    beta : ndarray, shape (n,)
+        MAP estimate of each tracked robot's factor.
+    std : ndarray, shape (n,)
+        Posterior std (Gauss--Newton: ``(I / sigma^2 + 1 / s0^2)^(-1/2)`` with ``I`` the
+        information of the trajectory about beta); ``s0`` for a robot that has not moved.
+    information : ndarray, shape (n,)
+        ``sum_l |d D_l / d beta|^2`` (centred over time: ``x0`` is unknown), length^2.
+    noise_std : float
+        The measurement noise used (given, or estimated from the pooled residuals).
+    theta0 : ndarray, shape (n,)
+        Initial headings (given, or estimated).
+    x0 : ndarray, shape (n, 2)
+        Fitted initial positions.
+    """
+
+    beta: np.ndarray
+    std: np.ndarray
+    information: np.ndarray
+    noise_std: float
+    theta0: np.ndarray
+    x0: np.ndarray
+
+
+def _profile(b, obs, ctrl: ControlSignal, theta0):
+    """RSS of the best (x0 [, theta0]) for each beta; b (..., n) -> rss (..., n), D (L+1, ..., n, 2), theta (..., n)."""
+    known = theta0 is not None
+    th = np.broadcast_to(theta0 if known else 0.0, b.shape)
+    s0 = np.zeros(b.shape + (3,))
+    s0[..., 2] = th
+    D = simulate(s0, b, ctrl)[..., :2]                       # (L+1, ..., n, 2)
+    P = obs.reshape((obs.shape[0],) + (1,) * (b.ndim - 1) + obs.shape[1:])
+    Pc = P - P.mean(axis=0)
+    Dc = D - D.mean(axis=0)
+    if known:
+        rss = np.sum((Pc - Dc) ** 2, axis=(0, -1))
+        return rss, D, th
+    # 2-D Procrustes: the rotation that best maps the centred displacement onto the observation.
+    dot = np.sum(Dc[..., 0] * Pc[..., 0] + Dc[..., 1] * Pc[..., 1], axis=0)
+    crs = np.sum(Dc[..., 0] * Pc[..., 1] - Dc[..., 1] * Pc[..., 0], axis=0)
+    rss = np.sum(Pc ** 2, axis=(0, -1)) + np.sum(Dc ** 2, axis=(0, -1)) - 2.0 * np.hypot(dot, crs)
+    return np.maximum(rss, 0.0), D, np.arctan2(crs, dot)
+
+
+def _fit(obs, ctrl, theta0, grid, sigma, mu0, s0, iters):
+    def obj(b):
+        rss = _profile(b, obs, ctrl, theta0)[0]
+        return rss / sigma**2 + ((b - mu0) / s0) ** 2
+
+    n = obs.shape[1]
+    G = np.broadcast_to(grid[:, None], (grid.size, n))
+    f = obj(np.ascontiguousarray(G))
+    k = np.argmin(f, axis=0)
+    lo = np.maximum(grid[np.maximum(k - 1, 0)], grid[0])
+    hi = np.minimum(grid[np.minimum(k + 1, grid.size - 1)], grid[-1])
+    lo = np.where(k == 0, grid[0], lo)
+    hi = np.where(k == grid.size - 1, grid[-1], hi)
+    # Vectorized golden-section search on each robot's bracket (one local minimum at grid scale).
+    c = hi - _GOLDEN * (hi - lo)
+    d = lo + _GOLDEN * (hi - lo)
+    fc, fd = obj(c), obj(d)
+    for _ in range(iters):
+        left = fc < fd
+        hi = np.where(left, d, hi)
+        lo = np.where(left, lo, c)
+        new_c = hi - _GOLDEN * (hi - lo)
+        new_d = lo + _GOLDEN * (hi - lo)
+        c, d = np.where(left, new_c, d), np.where(left, c, new_d)
+        fnew = obj(np.where(left, c, d))
+        fc, fd = np.where(left, fnew, fd), np.where(left, fc, fnew)
+        if np.all(hi - lo < 1e-12):
+            break
+    return 0.5 * (lo + hi)
+
+
+def identify_beta(
+    positions: np.ndarray,
+    u: np.ndarray,
+    v: np.ndarray,
+    tau: float,
+    *,
+    theta0: float | np.ndarray | None = 0.0,
+    prior: tuple[float, float] = (1.0, 0.2),
+    noise_std: float | None = None,
+    beta_range: tuple[float, float] | None = None,
+    grid_points: int = 81,
+) -> BetaEstimate:
+    """Least-squares (MAP) estimate of each robot's beta from its observed positions.
+
+    Parameters
+    ----------
+    positions : ndarray, shape (L + 1, n, 2)
+        Observed positions of the n robots at steps 0..L (noisy measurements allowed).
+    u, v : ndarray, shape (L,)
+        Broadcast inputs applied over steps 0..L-1 (after saturation).
+    tau : float
+        Step length (s).
+    theta0 : float, ndarray (n,) or None, default 0.0
+        Known initial headings (rad); None estimates them too (Procrustes).
+    prior : (mean, std), default (1.0, 0.2)
+        Gaussian prior on beta, typically the design law's mean and std; it decides the
+        estimate only where the motion is uninformative.
+    noise_std : float, optional
+        Std of the position noise (length units). Default: estimated from the pooled residuals
+        of a first, prior-free fit (floored at 1e-6).
+    beta_range : (low, high), optional
+        Search interval; default ``prior mean -+ 5 prior std`` (clipped to beta > 0.01).
+    grid_points : int, default 81
+        Grid over the search interval before the golden-section refinement.
+
+    Returns
+    -------
+    BetaEstimate
+
+    Notes
+    -----
+    Accuracy (tests/test_identification.py): without noise the estimate is exact to < 1e-6
+    (golden section to a 1e-12 bracket); with noise the error is Gaussian with the reported
+    ``std`` to first order.
+    """
+    obs = check_finite_array(positions, "positions", shape_tail=(2,))
+    if obs.ndim != 3:
+        raise ValueError(f"positions must have shape (L + 1, n, 2), got {obs.shape}")
+    L = obs.shape[0] - 1
+    u = check_finite_array(u, "u", ndim=1)
+    v = check_finite_array(v, "v", ndim=1)
+    if u.shape != (L,) or v.shape != (L,):
+        raise ValueError(f"u and v must have shape ({L},) to match positions {obs.shape}, got {u.shape}, {v.shape}")
+    if not (np.isfinite(tau) and tau > 0):
+        raise ValueError(f"tau must be a positive number, got {tau}")
+    mu0, s0 = float(prior[0]), float(prior[1])
+    if not (mu0 > 0 and s0 > 0):
+        raise ValueError(f"prior must be (mean > 0, std > 0), got {prior}")
+    n = obs.shape[1]
+    th = None if theta0 is None else np.broadcast_to(np.asarray(theta0, float), (n,)).copy()
+    if L == 0:
+        return BetaEstimate(np.full(n, mu0), np.full(n, s0), np.zeros(n), float("nan"),
+                            np.zeros(n) if th is None else th, obs[0].copy())
+    lo, hi = beta_range if beta_range is not None else (max(mu0 - 5 * s0, 0.01), mu0 + 5 * s0)
+    if not 0 < lo < hi:
+        raise ValueError(f"beta_range must satisfy 0 < low < high, got ({lo}, {hi})")
+    grid = np.linspace(lo, hi, int(grid_points))
+    ctrl = ControlSignal(np.arange(L + 1) * float(tau), u, v)
+    dof = max(obs[..., 0].size * 2 - n * (3 if th is not None else 4), 1)
+    if noise_std is None:
+        b1 = _fit(obs, ctrl, th, grid, _SIGMA_FLOOR, mu0, 1e12, 80)
+        rss = _profile(b1, obs, ctrl, th)[0]
+        sigma = float(np.sqrt(np.sum(rss) / dof))
+    else:
+        sigma = float(noise_std)
+        if not (np.isfinite(sigma) and sigma >= 0):
+            raise ValueError(f"noise_std must be a finite number >= 0, got {noise_std}")
+    sig = max(sigma, _SIGMA_FLOOR)
+    b = _fit(obs, ctrl, th, grid, sig, mu0, s0, 80)
+    th_hat = _profile(b, obs, ctrl, th)[2]
+    D = _profile(b, obs, ctrl, th_hat)[1]
+    # Information by central differences of the centred displacement (x0 is profiled out).
+    h = 1e-6
+    Dp = _profile(b + h, obs, ctrl, th_hat)[1]
+    Dm = _profile(b - h, obs, ctrl, th_hat)[1]
+    dD = (Dp - Dm) / (2 * h)
+    dD = dD - dD.mean(axis=0)
+    info = np.sum(dD ** 2, axis=(0, -1))
+    std = 1.0 / np.sqrt(info / sig**2 + 1.0 / s0**2)
+    x0 = np.mean(obs - D, axis=0)
+    return BetaEstimate(b, std, info, sigma, th_hat, x0)
+
+
+@dataclass(frozen=True, eq=False)
+class EstimatedBetaLaw(ScalarLaw):
+    """A beta law estimated from tracked robots: ``pi * design + (1 - pi) * smoothed empirical``.
+
+    The smoothed empirical part is a Gaussian kernel density of the informative estimates,
+    truncated to ``[min - h, max + h]`` (``h`` the bandwidth). Quadrature: the design law's own
+    rule and Gauss--Legendre against the kernel density, half the nodes each (each weighted by
+    its component's share); only the needed component when ``pi`` is 0 or 1, so ``pi = 1``
+    reproduces the design law's quadrature exactly.
+
+    Attributes
+    ----------
+    design : ScalarLaw
+    design_weight : float
+        ``pi`` in [0, 1].
+    samples : ndarray, shape (m,)
+        The informative per-robot estimates used.
+    bandwidth : float
+    p_value : float
+        Kolmogorov--Smirnov p-value of the samples under the design law (NaN if not tested).
+    reason : str
+        Why this ``pi``.
+    """
+
+    design: ScalarLaw
+    design_weight: float
+    samples: np.ndarray
+    bandwidth: float
+    p_value: float = float("nan")
+    reason: str = ""
+
+    def __post_init__(self):
+        lo, hi = float(self.design.low), float(self.design.high)
+        if self.design_weight < 1 and self.samples.size:
+            klo = max(float(self.samples.min()) - self.bandwidth, 1e-3)
+            khi = float(self.samples.max()) + self.bandwidth
+            lo = klo if self.design_weight == 0 else min(lo, klo)
+            hi = khi if self.design_weight == 0 else max(hi, khi)
+            object.__setattr__(self, "_klo", klo)
+            object.__setattr__(self, "_khi", khi)
+        object.__setattr__(self, "low", lo)
+        object.__setattr__(self, "high", hi)
+
+    # -- kernel part
+    def _kpdf(self, x):
+        z = (np.asarray(x, float)[..., None] - self.samples) / self.bandwidth
+        p = np.exp(-0.5 * z * z).sum(-1)
+        inside = (x >= self._klo) & (x <= self._khi)
+        return np.where(inside, p, 0.0)
+
+    def _kcdf(self, x):
+        from scipy.special import ndtr
+
+        def raw(t):
+            return ndtr((np.asarray(t, float)[..., None] - self.samples) / self.bandwidth).mean(-1)
+
+        a, b = raw(self._klo), raw(self._khi)
+        return np.clip((raw(np.clip(x, self._klo, self._khi)) - a) / (b - a), 0.0, 1.0)
+
+    def _kquad(self, n):
+        x, w = np.polynomial.legendre.leggauss(n)
+        x = self._klo + (self._khi - self._klo) * 0.5 * (x + 1.0)
+        w = w * self._kpdf(x)
+        return x, w / w.sum()
+
+    def _quadrature(self, n):
+        pi = self.design_weight
+        if pi >= 1.0 or self.samples.size == 0:
+            return self.design.quadrature(n)
+        if pi <= 0.0:
+            return self._kquad(n)
+        m = max((n + 1) // 2, 1)
+        xd, wd = self.design.quadrature(m)
+        xk, wk = self._kquad(m)
+        x = np.concatenate([xd, xk])
+        w = np.concatenate([pi * wd, (1 - pi) * wk])
+        order = np.argsort(x, kind="stable")
+        return x[order], w[order]
+
+    def cdf(self, x):
+        x = np.asarray(x, float)
+        pi = self.design_weight
+        out = np.zeros(x.shape)
+        if pi > 0:
+            out = out + pi * np.asarray(self.design.cdf(x), float)
+        if pi < 1 and self.samples.size:
+            out = out + (1 - pi) * self._kcdf(x)
+        return out
+
+    def ppf(self, q):
+        q = np.asarray(q, float)
+        if self.design_weight >= 1.0 or self.samples.size == 0:
+            return self.design.ppf(q)
+        grid = np.linspace(self.low, self.high, 4001)
+        F = np.maximum.accumulate(self.cdf(grid))
+        return np.interp(q, F, grid)
+
+    def _sample(self, n, rng):
+        return self.ppf(rng.random(n))
+
+
+def estimate_beta_law(
+    est: BetaEstimate,
+    design: ScalarLaw,
+    *,
+    alpha: float = 0.05,
+    min_informative: int = 5,
+    informative_std: float = 0.25,
+) -> EstimatedBetaLaw:
+    """The swarm's beta law from the tracked robots' estimates, with the design law as prior.
+
+    Why a design-law prior and this weighting: the tracked robots are a sample of ~30, so any
+    law fitted to them carries a sampling error of its own (its mean is off by ~std/sqrt(30),
+    ~0.02 for U(0.8, 1.2), which moves a 3-unit displacement by ~0.06, as much as the OCP's
+    whole nominal W2). Planning on a fitted law when the design law is right therefore costs
+    accuracy (the OCP on 30 samples overfits them: W2 0.279 vs 0.183 on circle-to-circle).
+    So the design law is kept unless the data reject it: ``pi = 1`` while the
+    Kolmogorov--Smirnov p-value of the estimates under the design law is >= ``alpha``, falling
+    linearly to 0 as the p-value falls to 0, and ``pi = 0`` at once if an estimate lies outside
+    the design support by more than 3 of its posterior std (impossible under the design law:
+    the wider batch of the ``beta-wide`` scenario is caught this way even when the KS test,
+    with 30 samples, is not yet sure). The empirical part is a Gaussian kernel density
+    (Silverman's bandwidth) of the informative estimates, so the re-planned OCP sees a smooth
+    law rather than 30 atoms.
+
+    Parameters
+    ----------
+    est : BetaEstimate
+    design : ScalarLaw
+        The task's beta law.
+    alpha : float, default 0.05
+        KS level below which the design law starts to be abandoned.
+    min_informative : int, default 5
+        Fewer informative estimates than this keep the design law.
+    informative_std : float, default 0.25
+        An estimate is informative when its posterior std is below this fraction of the design
+        law's std (robots that barely moved say nothing about beta).
+
+    Returns
+    -------
+    EstimatedBetaLaw
+    """
+    if not isinstance(est, BetaEstimate):
+        raise TypeError(f"est must be a BetaEstimate, got {type(est).__name__}")
+    if not isinstance(design, ScalarLaw):
+        raise TypeError(f"design must be a ScalarLaw, got {type(design).__name__}")
+    if not 0 < alpha < 1:
+        raise ValueError(f"alpha must lie in (0, 1), got {alpha}")
+    x, w = design.quadrature(64)
+    s_design = float(np.sqrt(np.dot(w, (x - np.dot(w, x)) ** 2)))
+    keep = est.std < informative_std * max(s_design, 1e-12)
+    b, s = est.beta[keep], est.std[keep]
+    if b.size < min_informative:
+        return EstimatedBetaLaw(design, 1.0, b, 0.0, reason=f"{b.size} informative estimates (< {min_informative}): design law kept")
+    sd = float(np.std(b, ddof=1))
+    iqr = float(np.subtract(*np.percentile(b, [75, 25])))
+    spread = min(sd, iqr / 1.34) if iqr > 0 else sd
+    h = max(0.9 * spread * b.size ** (-0.2), 1e-3 * float(np.mean(b)))
+    outside = (b < design.low - 3 * s - 1e-9) | (b > design.high + 3 * s + 1e-9)
+    if np.any(outside):
+        return EstimatedBetaLaw(design, 0.0, b, h, reason=f"{int(outside.sum())} estimate(s) outside the design support")
+    if not design.continuous or not design.high > design.low:
+        return EstimatedBetaLaw(design, 1.0, b, h, reason="design law not continuous: kept (support consistent)")
+    from scipy import stats
+
+    p = float(stats.kstest(b, lambda t: np.asarray(design.cdf(t), float)).pvalue)
+    pi = float(min(1.0, p / alpha))
+    if pi < 0.01:  # a sliver of the design law would cost half the quadrature nodes
+        pi = 0.0
+    return EstimatedBetaLaw(design, pi, b, h, p_value=p, reason=f"KS p-value {p:.3g} under the design law")

@@ -1,0 +1,285 @@
+"""Adaptive shrinking-horizon MPC: identify beta from the tracked robots, re-plan the infinite-swarm OCP.
+
+The open-loop OCP (:func:`momentctl.ocp.solve_ocp`) is designed for the task's beta law; a
+batch of robots with another law ends far from the target. Under broadcast inputs that are
+known, each tracked robot's beta is identifiable from its own motion
+(:func:`momentctl.identification.identify_beta`), the tracked robots together estimate the
+swarm's law (:func:`momentctl.identification.estimate_beta_law`), and the state of the whole
+(infinite) swarm at time ``t_k`` is then predictable from the inputs applied so far: the
+quadrature nodes of the estimated law, simulated exactly under those inputs. Every
+``replan_every`` steps :class:`AdaptiveMPCPolicy`
+
+1. identifies the tracked robots' beta from all positions seen so far,
+2. estimates the swarm's beta law (design law kept unless the data reject it),
+3. re-solves the OCP over the remaining horizon ``T - t_k`` from the reached ensemble state
+   (:func:`replan`), warm-started from the remaining part of the current plan,
+
+and applies the current plan between re-plans. A re-plan that fails (IPOPT not converged, any
+exception) is logged and the current plan is kept: the swarm never stops because of the solver.
+When the estimated law is the one the current plan was made for, the re-plan is skipped: by
+the principle of optimality it would return the remaining part of the same plan (tested).
+
+Both couplings work through :meth:`momentctl.swarm.Swarm.quadrature` of the swarm with the
+estimated law: under independent coupling the nodes carry displacements convolved with the
+initial pattern, otherwise (monotone / functional) real positions.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any, Mapping
+
+import numpy as np
+
+from ._validation import check_positive_int
+from .controls import ControlSignal
+from .distributions import Fixed, ScalarLaw
+from .identification import BetaEstimate, EstimatedBetaLaw, estimate_beta_law, identify_beta
+from .simulate import simulate
+from .swarm import QuadratureEnsemble
+
+__all__ = ["AdaptiveMPCPolicy", "ReplanRecord", "replan", "reached_ensemble", "DEFAULT_REPLAN_OPTIONS"]
+
+log = logging.getLogger(__name__)
+
+#: IPOPT options of a re-plan (the first plan uses solve_ocp's defaults). A warm-started re-plan
+#: starts near the optimum, so a smaller initial barrier parameter saves iterations; the
+#: iteration cap bounds the time of a bad re-plan (it then fails and the plan is kept).
+DEFAULT_REPLAN_OPTIONS: dict = {"max_iter": 150, "mu_init": 1e-3}
+
+
+@dataclass(frozen=True)
+class ReplanRecord:
+    """One re-planning event of an episode.
+
+    Attributes
+    ----------
+    step : int
+        Control step at which it happened (the new plan applies from this step on).
+    compute_time : float
+        Wall seconds: identification, law estimate, NLP build and IPOPT.
+    action : str
+        ``"replanned"``, ``"skipped"`` (law unchanged) or ``"failed"`` (plan kept).
+    status : str
+        IPOPT's status, or the reason for a skip / failure.
+    iterations : int
+    design_weight : float
+        Weight of the design law in the estimated law.
+    beta_mean : float
+        Mean of the estimated law.
+    """
+
+    step: int
+    compute_time: float
+    action: str
+    status: str
+    iterations: int = 0
+    design_weight: float = float("nan")
+    beta_mean: float = float("nan")
+
+
+def reached_ensemble(swarm, law: ScalarLaw, past: ControlSignal, nodes: int = 16, heading_nodes: int = 16) -> QuadratureEnsemble:
+    """The infinite swarm under beta law ``law``, at the end of the inputs ``past``.
+
+    Parameters
+    ----------
+    swarm : Swarm
+        The task's swarm (initial pattern, heading law, coupling); its beta law is replaced.
+    law : ScalarLaw
+    past : ControlSignal
+        The inputs applied so far (any number of steps, possibly 0 intervals is not allowed:
+        pass at least one).
+    nodes, heading_nodes : int
+        Quadrature sizes.
+
+    Returns
+    -------
+    QuadratureEnsemble
+        ``states0`` are the nodes' states at ``past``'s end.
+    """
+    ens = replace(swarm, beta=law).quadrature(nodes, heading_nodes)
+    states = simulate(ens.states0, ens.beta, past)[-1]
+    return QuadratureEnsemble(states, ens.beta, ens.weights, ens.initial)
+
+
+def replan(task, law: ScalarLaw, past: ControlSignal, guess: ControlSignal, *, nodes: int = 16, heading_nodes: int = 16,
+           solver_options: Mapping[str, Any] | None = None, **solve_kwargs):
+    """Solve the OCP over the remaining horizon from the state reached under ``past``.
+
+    Parameters
+    ----------
+    task : Task
+        The full task; the remaining horizon is ``task.T - past.times[-1]``.
+    law : ScalarLaw
+        Beta law to plan for.
+    past : ControlSignal
+        Inputs applied over steps ``0 .. k-1`` (on ``task.times[:k + 1]``).
+    guess : ControlSignal
+        Warm start on the remaining grid (``k`` shifted to 0).
+    nodes, heading_nodes : int
+    solver_options : dict, optional
+        IPOPT options (default :data:`DEFAULT_REPLAN_OPTIONS`).
+    **solve_kwargs
+        Passed to :func:`momentctl.ocp.solve_ocp` (weights, bounds, ...).
+
+    Returns
+    -------
+    OCPSolution
+        On the remaining grid (``task.n_steps - k`` intervals starting at 0).
+
+    Raises
+    ------
+    OCPSolveError
+        If IPOPT does not converge.
+    """
+    from .ocp import solve_ocp
+
+    k = past.n_steps
+    rest = task.n_steps - k
+    if rest < 1:
+        raise ValueError(f"nothing left to plan: past has {k} steps of the task's {task.n_steps}")
+    sub = task.with_(T=rest * task.tau)
+    ens = reached_ensemble(task.swarm, law, past, nodes, heading_nodes)
+    opts = dict(DEFAULT_REPLAN_OPTIONS if solver_options is None else solver_options)
+    kw = {"retries": 0, **solve_kwargs}
+    return solve_ocp(sub, ensemble=ens, initial_guess=guess, solver_options=opts, **kw)
+
+
+@dataclass
+class AdaptiveMPCPolicy:
+    """Closed-loop policy: beta identification + shrinking-horizon re-planning (see the module docstring).
+
+    Parameters
+    ----------
+    plan : ControlSignal
+        The initial plan on the task grid (the infinite-swarm OCP under the design law).
+    replan_every : int, default 40
+        Steps between re-plans (at steps ``replan_every, 2 replan_every, ...``).
+    min_remaining : int, default 10
+        No re-plan when fewer steps than this remain.
+    nodes, heading_nodes : int, default 16, 16
+        Quadrature of the re-plans.
+    solver_options : dict, optional
+        IPOPT options of the re-plans (default :data:`DEFAULT_REPLAN_OPTIONS`).
+    solve_kwargs : dict
+        Further :func:`momentctl.ocp.solve_ocp` arguments of the re-plans (weights, ...).
+    law_kwargs : dict
+        Arguments of :func:`momentctl.identification.estimate_beta_law`.
+    name : str, default "mpc"
+
+    Attributes
+    ----------
+    records : list of ReplanRecord
+        This episode's re-planning events.
+    episode_compute_time : float
+        Seconds spent re-planning in this episode (``compare`` adds it to the compute column).
+    last_estimate : BetaEstimate or None
+    last_law : EstimatedBetaLaw or None
+    """
+
+    plan: ControlSignal
+    replan_every: int = 40
+    min_remaining: int = 10
+    nodes: int = 16
+    heading_nodes: int = 16
+    solver_options: Mapping[str, Any] | None = None
+    solve_kwargs: dict = field(default_factory=dict)
+    law_kwargs: dict = field(default_factory=dict)
+    name: str = "mpc"
+
+    def __post_init__(self):
+        if not isinstance(self.plan, ControlSignal):
+            raise TypeError(f"plan must be a ControlSignal, got {type(self.plan).__name__}")
+        self.replan_every = check_positive_int(self.replan_every, "replan_every")
+        self.min_remaining = check_positive_int(self.min_remaining, "min_remaining")
+        self.records: list[ReplanRecord] = []
+        self.episode_compute_time = 0.0
+        self.last_estimate: BetaEstimate | None = None
+        self.last_law: EstimatedBetaLaw | None = None
+
+    # -- Policy protocol
+    def reset(self, task, rng) -> None:
+        if self.plan.n_steps != task.n_steps or not np.allclose(self.plan.times, task.times):
+            raise ValueError(f"plan's grid ({self.plan.n_steps} steps) differs from task {task.name!r}'s ({task.n_steps} steps)")
+        self._task = task
+        self._u = self.plan.u.copy()
+        self._v = self.plan.v.copy()
+        self._obs: list[np.ndarray] = []
+        self._us: list[float] = []
+        self._vs: list[float] = []
+        self._plan_law = task.swarm.beta  # the law the current plan was made for
+        self.records = []
+        self.episode_compute_time = 0.0
+        self.last_estimate = None
+        self.last_law = None
+        h = task.swarm.heading
+        self._theta0 = h.value if isinstance(h, Fixed) else None
+        x, w = task.swarm.beta.quadrature(64)
+        mu = float(np.dot(w, x))
+        self._prior = (mu, max(float(np.sqrt(np.dot(w, (x - mu) ** 2))), 1e-3 * mu))
+
+    def act(self, step, t, tracked_positions):
+        task = self._task
+        self._obs.append(np.array(tracked_positions, dtype=float, copy=True))
+        if step > 0 and step % self.replan_every == 0 and task.n_steps - step >= self.min_remaining:
+            self._replan(step)
+        u = float(np.clip(self._u[step], -task.u_max, task.u_max))
+        v = float(np.clip(self._v[step], -task.v_max, task.v_max))
+        self._us.append(u)
+        self._vs.append(v)
+        return u, v
+
+    # -- re-planning
+    def _same_law(self, law: EstimatedBetaLaw) -> bool:
+        old = self._plan_law
+        return law.design_weight >= 1.0 and (old is self._task.swarm.beta or
+                                            (isinstance(old, EstimatedBetaLaw) and old.design_weight >= 1.0))
+
+    def _replan(self, step: int) -> None:
+        task = self._task
+        t0 = time.perf_counter()
+        law = None
+        try:
+            est = identify_beta(np.stack(self._obs), np.asarray(self._us), np.asarray(self._vs), task.tau,
+                                theta0=self._theta0, prior=self._prior)
+            law = estimate_beta_law(est, task.swarm.beta, **self.law_kwargs)
+            self.last_estimate, self.last_law = est, law
+            if self._same_law(law):
+                self._record(step, t0, "skipped", f"law unchanged ({law.reason})", 0, law)
+                return
+            past = ControlSignal(task.times[:step + 1], np.asarray(self._us), np.asarray(self._vs))
+            rest = task.n_steps - step
+            guess = ControlSignal(task.times[:rest + 1], self._u[step:], self._v[step:])
+            sol = replan(task, law, past, guess, nodes=self.nodes, heading_nodes=self.heading_nodes,
+                         solver_options=self.solver_options, **self.solve_kwargs)
+        except Exception as exc:  # never stop the swarm because of the solver: keep the plan
+            status = getattr(exc, "status", type(exc).__name__)
+            sol_it = getattr(getattr(exc, "solution", None), "iterations", 0)
+            log.warning("mpc re-plan at step %d failed (%s: %s); keeping the current plan", step, status, exc)
+            self._record(step, t0, "failed", str(status), int(sol_it or 0), law)
+            return
+        self._u[step:] = sol.controls.u
+        self._v[step:] = sol.controls.v
+        self._plan_law = law
+        self._record(step, t0, "replanned", sol.status, sol.iterations, law)
+
+    def _record(self, step, t0, action, status, iterations, law) -> None:
+        dt = time.perf_counter() - t0
+        self.episode_compute_time += dt
+        self.records.append(ReplanRecord(
+            step, dt, action, status, iterations,
+            float(law.design_weight) if law is not None else float("nan"),
+            float(law.mean()) if law is not None else float("nan")))
+
+    def episode_info(self) -> dict:
+        """Summary of this episode's re-plans (kept in a comparison's Rollout.info)."""
+        times = [r.compute_time for r in self.records]
+        return {
+            "replans": [asdict(r) for r in self.records],
+            "replan_compute_time": float(sum(times)),
+            "replan_time_max": float(max(times)) if times else 0.0,
+            "n_replanned": sum(r.action == "replanned" for r in self.records),
+            "n_failed": sum(r.action == "failed" for r in self.records),
+        }
