@@ -36,6 +36,8 @@ class ReproduceConfig:
         W2 subsample size.
     scenarios : str or None
         Robustness scenarios for :func:`momentctl.compare.compare` (None: nominal only).
+    mpc_replan_every : int
+        Steps between the adaptive MPC's re-plans (quick: 100, i.e. one re-plan per episode).
     """
 
     ppo_timesteps: int = 200_000
@@ -43,11 +45,12 @@ class ReproduceConfig:
     n_eval: int = 10_000
     w2_n: int = 2000
     scenarios: str | None = None
+    mpc_replan_every: int = 40
 
     @classmethod
     def quick(cls, seed: int = 0) -> "ReproduceConfig":
         """Minutes on 2 cores: one seed, 20k PPO steps, 2000 evaluation robots."""
-        return cls(ppo_timesteps=20_000, seeds=(seed,), n_eval=2000, w2_n=500)
+        return cls(ppo_timesteps=20_000, seeds=(seed,), n_eval=2000, w2_n=500, mpc_replan_every=100)
 
     @classmethod
     def paper(cls, seed: int = 0) -> "ReproduceConfig":
@@ -56,8 +59,8 @@ class ReproduceConfig:
 
 
 def default_controllers(cfg: ReproduceConfig):
-    """The built-in line-up: zero, centroid, OCP on 30 samples, OCP on the infinite swarm, PPO cold and warm."""
-    from .compare import CentroidController, OCPController, PPO, ZeroController
+    """The built-in line-up: zero, centroid, OCP on 30 samples, OCP on the infinite swarm, PPO cold and warm, adaptive MPC, ensemble steering."""
+    from .compare import AdaptiveMPC, CentroidController, EnsembleSteering, OCPController, PPO, ZeroController
 
     ocp_inf = OCPController("quadrature")
     return [
@@ -67,6 +70,8 @@ def default_controllers(cfg: ReproduceConfig):
         ocp_inf,
         PPO(cfg.ppo_timesteps, name="ppo-cold", progress_bar=False),
         PPO(cfg.ppo_timesteps, warm_start=ocp_inf, name="ppo-warm", progress_bar=False),
+        AdaptiveMPC(cfg.mpc_replan_every, initial=ocp_inf),
+        EnsembleSteering(),
     ]
 
 
@@ -152,7 +157,7 @@ def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = N
     ``shared`` holds the infinite-swarm OCPController so that ``ocp-inf`` and ``ppo-warm`` in
     one comparison solve the OCP once per seed (its solutions are cached).
     """
-    from .compare import CentroidController, OCPController, PPO, ZeroController
+    from .compare import AdaptiveMPC, CentroidController, EnsembleSteering, OCPController, PPO, ZeroController
     from .controls import ControlSignal
 
     shared = {} if shared is None else shared
@@ -167,6 +172,8 @@ def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = N
         "ocp-inf": ocp_inf,
         "ppo-cold": lambda: PPO(cfg.ppo_timesteps, name="ppo-cold", progress_bar=False),
         "ppo-warm": lambda: PPO(cfg.ppo_timesteps, warm_start=ocp_inf(), name="ppo-warm", progress_bar=False),
+        "mpc": lambda: AdaptiveMPC(cfg.mpc_replan_every, initial=ocp_inf()),
+        "steering": lambda: EnsembleSteering(),
     }
     if spec in builtins:
         return builtins[spec]()
@@ -288,7 +295,7 @@ def add_subparsers(sub, common) -> None:
     sp = sub.add_parser("compare", help="score controllers on the same fresh swarms, with the reachability bound")
     sp.add_argument("task")
     sp.add_argument("--controllers", nargs="+", default=["zero", "centroid", "ocp-inf"],
-                    help="built-ins (zero centroid ocp-30 ocp-inf ppo-cold ppo-warm) or files (.json ControlSignal, .zip PPO)")
+                    help="built-ins (zero centroid ocp-30 ocp-inf ppo-cold ppo-warm mpc steering) or files (.json ControlSignal, .zip PPO)")
     sp.add_argument("--seeds", type=int, nargs="+", default=None)
     sp.add_argument("--n-eval", type=int, default=None)
     sp.add_argument("--scenarios", default=None, help="'all' or a scenario name (momentctl.compare.scenarios)")

@@ -81,7 +81,7 @@ def test_reproduce_is_deterministic(tmp_path):
     b = reproduce_task(task, tmp_path / "b", _tiny_config(), progress=False)
     ta = pd.read_csv(a["csv"], comment="#").drop(columns=["compute_time"])
     tb = pd.read_csv(b["csv"], comment="#").drop(columns=["compute_time"])
-    assert list(ta["controller"]) == ["zero", "centroid", "ocp-30", "ocp-inf", "ppo-cold", "ppo-warm"]
+    assert list(ta["controller"]) == ["zero", "centroid", "ocp-30", "ocp-inf", "ppo-cold", "ppo-warm", "mpc", "steering"]
     pd.testing.assert_frame_equal(ta, tb)
     numeric = ta.select_dtypes("number").drop(columns=["w2_bound"])
     assert np.isfinite(numeric.to_numpy()).all()

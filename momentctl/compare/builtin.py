@@ -10,6 +10,10 @@
   (``ensemble="samples"``) or on the infinite swarm (``ensemble="quadrature"``).
 * :class:`PPO` -- :func:`momentctl.rl.train_ppo`, cold or warm-started from an OCP solution;
   or a pre-trained :class:`momentctl.rl.PPOController` (object or saved file) evaluated as is.
+* :class:`AdaptiveMPC` -- :mod:`momentctl.mpc`: beta identification from the tracked robots and
+  shrinking-horizon re-planning of the infinite-swarm OCP (closed loop).
+* :class:`EnsembleSteering` -- :mod:`momentctl.steering`: Becker & Bretl's turn-then-drive
+  baseline (open loop).
 
 The OCP and PPO modules are imported only when such a controller is prepared, so this module
 (and ``import momentctl.compare``) stays free of casadi and torch.
@@ -28,7 +32,7 @@ from ..controls import ControlSignal
 from ..tasks import Task
 from .core import Controller, Prepared
 
-__all__ = ["ZeroController", "CentroidController", "CentroidPolicy", "OCPController", "PPO"]
+__all__ = ["ZeroController", "CentroidController", "CentroidPolicy", "OCPController", "PPO", "AdaptiveMPC", "EnsembleSteering"]
 
 
 def _wrap(a):
@@ -269,3 +273,71 @@ class PPO(Controller):
         pol = train_ppo(task, self.total_timesteps, warm_start=ws, seed=int(seed), **self.train_kwargs)
         wall = time.perf_counter() - t0
         return Prepared(pol, wall + extra, {"train_time": wall, "warm_start_time": extra, "total_timesteps": self.total_timesteps})
+
+
+class AdaptiveMPC(Controller):
+    """Adaptive shrinking-horizon MPC (:class:`momentctl.mpc.AdaptiveMPCPolicy`, CLI ``mpc``).
+
+    ``prepare`` solves the infinite-swarm OCP under the design law (the first plan); the
+    returned policy identifies the tracked robots' beta, estimates the swarm's law and
+    re-plans the remaining horizon every ``replan_every`` steps (see :mod:`momentctl.mpc`).
+
+    Parameters
+    ----------
+    replan_every : int, default 40
+        Steps between re-plans (200-step episode: re-plans at 40, 80, 120, 160). Measured
+        (benchmarks/results/mpc.md): re-planning every 20 steps reached the same W2 on
+        cluster-to-two-clusters / beta-skewed at twice the compute.
+    initial : OCPController, optional
+        Source of the first plan (share the comparison's ``ocp-inf`` to solve it once per seed);
+        default a private ``OCPController("quadrature")``.
+    name : str, default "mpc"
+    **policy_kwargs
+        Passed to :class:`~momentctl.mpc.AdaptiveMPCPolicy` (``nodes``, ``solver_options``,
+        ``min_remaining``, ``law_kwargs``, ``solve_kwargs``).
+
+    Notes
+    -----
+    The compute column is the first plan's ``build_time + solve_time`` plus, per episode, the
+    re-plans' wall time (:func:`compare` adds the policy's ``episode_compute_time``); each
+    re-plan's time is in the rollout's ``info["replans"]``.
+    """
+
+    def __init__(self, replan_every: int = 40, initial: "OCPController | None" = None, name: str = "mpc", **policy_kwargs):
+        self.replan_every = int(replan_every)
+        if self.replan_every < 1:
+            raise ValueError(f"replan_every must be a positive integer, got {replan_every}")
+        self.initial = initial if initial is not None else OCPController("quadrature")
+        self.name = name
+        self.policy_kwargs = policy_kwargs
+
+    def prepare(self, task, seed):
+        from ..mpc import AdaptiveMPCPolicy  # lazy: casadi on the first re-plan
+
+        sol = self.initial.solution(task, seed)
+        ct = float(getattr(sol, "solve_time", 0.0) or 0.0) + float(getattr(sol, "build_time", 0.0) or 0.0)
+        pol = AdaptiveMPCPolicy(sol.controls, replan_every=self.replan_every, name=self.name, **self.policy_kwargs)
+        return Prepared(pol, ct, {"initial_plan_time": ct, "replan_every": self.replan_every})
+
+
+class EnsembleSteering(Controller):
+    """Becker & Bretl's turn-then-drive ensemble steering (:func:`momentctl.steering.ensemble_steering`, CLI ``steering``).
+
+    Parameters
+    ----------
+    name : str, default "steering"
+    **kwargs
+        Passed to ``ensemble_steering`` (``n_primitives``, ``turn_angle``, ``nodes``, ``ridge``).
+    """
+
+    def __init__(self, name: str = "steering", **kwargs):
+        self.name = name
+        self.kwargs = kwargs
+
+    def prepare(self, task, seed):
+        from ..steering import ensemble_steering
+
+        t0 = time.perf_counter()
+        sol = ensemble_steering(task, **self.kwargs)
+        return Prepared(sol.controls, time.perf_counter() - t0,
+                        {"residual_rms": sol.residual, "ridge": sol.ridge, "steps_used": sol.steps_used})

@@ -69,7 +69,7 @@ COLUMNS: dict[str, str] = {
     "effort": "int (u^2 + v^2) dt of the inputs actually commanded (after saturation)",
     "collisions": "contact onsets (centre distance < d_min) among the first collision_robots robots of the evaluation swarm",
     "collision_robots": "robots the collision count was made on (the count grows like its square)",
-    "compute_time": "seconds the controller needed to be prepared (solve / training time; wall clock, shared machine)",
+    "compute_time": "seconds the controller needed to be prepared (solve / training time; wall clock, shared machine), plus what a policy spent computing during this episode (MPC re-plans)",
 }
 METRIC_COLUMNS = [
     "rkhs_initial", "rkhs_final", "rkhs_ratio", "rkhs_initial_hi", "rkhs_final_hi", "rkhs_ratio_hi",
@@ -487,6 +487,9 @@ def compare(
                     continue
                 p = prepared[c.name]
                 res = run_closed_loop(task, robots, p.control, np.random.default_rng([seed, 1]), **kw)
+                # A policy that computes during the episode (re-planning MPC) reports that time too.
+                episode_ct = float(getattr(p.control, "episode_compute_time", 0.0) or 0.0)
+                episode_info = p.control.episode_info() if hasattr(p.control, "episode_info") else {}
                 traj = res.trajectory
                 fin = traj[-1, :, :2]
                 m1, m1_hi = sample_moments(fin, order), sample_moments(fin, high_order)
@@ -515,7 +518,7 @@ def compare(
                     "effort": res.controls.effort(),
                     "collisions": coll.count,
                     "collision_robots": coll.n_robots,
-                    "compute_time": p.compute_time,
+                    "compute_time": p.compute_time + episode_ct,
                 })
                 rollouts[(c.name, sc.name, seed)] = Rollout(
                     c.name, sc.name, seed,
@@ -523,7 +526,7 @@ def compare(
                                   {"name": c.name, "task": task.name, "scenario": sc.name, "seed": seed}),
                     _rkhs_curve(traj, mF, order),
                     traj[:, :keep_robots, :2].astype(np.float32),
-                    dict(p.info),
+                    {**p.info, **episode_info},
                 )
                 bar.update(1)
     bar.close()
