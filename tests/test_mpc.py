@@ -1,0 +1,160 @@
+"""Adaptive shrinking-horizon MPC: re-planning from the reached state, fallback, compare integration."""
+
+import logging
+
+import numpy as np
+import pytest
+
+pytest.importorskip("casadi")
+
+import momentctl as mc  # noqa: E402
+from momentctl import ocp  # noqa: E402
+from momentctl.compare import AdaptiveMPC, OCPController, compare  # noqa: E402
+from momentctl.controllers import Policy, run_closed_loop  # noqa: E402
+from momentctl.controls import ControlSignal  # noqa: E402
+from momentctl.distributions import TruncatedNormal  # noqa: E402
+from momentctl.moments import rkhs_sq_error, sample_moments  # noqa: E402
+from momentctl.mpc import AdaptiveMPCPolicy, reached_ensemble, replan  # noqa: E402
+from momentctl.patterns import Segment  # noqa: E402
+from momentctl.swarm import Swarm  # noqa: E402
+
+TOL = {"tol": 1e-10}
+SKEWED = TruncatedNormal(1.15, 0.03, 0.8, 1.2)
+
+
+@pytest.fixture(scope="module")
+def small():
+    """circle-to-circle on a 20-step grid, 8 nodes: an OCP in about a second."""
+    task = mc.tasks.get("circle-to-circle").with_(T=2.0, tau=0.1)
+    return task, ocp.solve_ocp(task, nodes=8, solver_options=TOL)
+
+
+@pytest.fixture(scope="module")
+def monotone():
+    task = mc.tasks.get("circle-to-circle").with_(
+        T=2.0, tau=0.1, order=2, swarm=Swarm(Segment((-2.0, 1.0), (-1.0, 1.0)), coupling="monotone"))
+    return task, ocp.solve_ocp(task, nodes=8, solver_options=TOL)
+
+
+def _tail(task, sig, k):
+    past = ControlSignal(task.times[:k + 1], sig.u[:k], sig.v[:k])
+    rest = task.n_steps - k
+    return past, ControlSignal(task.times[:rest + 1], sig.u[k:], sig.v[k:])
+
+
+@pytest.mark.parametrize("which", ["small", "monotone"])
+def test_replan_under_design_law_reproduces_open_loop_ocp(which, request):
+    # Principle of optimality: from the state the plan reaches at step k, the remaining part of
+    # the plan is optimal for the remaining horizon. The guess is perturbed so the solver works.
+    task, full = request.getfixturevalue(which)
+    k = 8
+    past, tail = _tail(task, full.controls, k)
+    guess = ControlSignal(tail.times, 0.9 * tail.u, 0.9 * tail.v)
+    sol = replan(task, task.swarm.beta, past, guess, nodes=8, solver_options=TOL)
+    assert sol.success and sol.controls.n_steps == task.n_steps - k
+    np.testing.assert_allclose(sol.controls.u, full.controls.u[k:], atol=1e-6)
+    np.testing.assert_allclose(sol.controls.v, full.controls.v[k:], atol=1e-6)
+    np.testing.assert_allclose(sol.final_moments, full.final_moments, atol=1e-7)
+
+
+def test_reached_ensemble_is_the_exact_state(small):
+    task, full = small
+    past, _ = _tail(task, full.controls, 8)
+    ens = reached_ensemble(task.swarm, task.swarm.beta, past, nodes=8)
+    np.testing.assert_allclose(ens.states0, full.states[8], atol=1e-6)  # collocated vs exact states
+
+
+def test_design_law_skips_replans_and_keeps_the_plan(small):
+    task, full = small
+    robots = task.swarm.sample(500, np.random.default_rng(0))
+    pol = AdaptiveMPCPolicy(full.controls, replan_every=5, min_remaining=5)
+    res = run_closed_loop(task, robots, pol, np.random.default_rng(1))
+    assert isinstance(pol, Policy)
+    np.testing.assert_array_equal(res.controls.u, full.controls.u)
+    assert [r.action for r in pol.records] == ["skipped"] * 3   # steps 5, 10, 15 (min_remaining 5)
+    assert all(r.design_weight == 1.0 for r in pol.records)
+
+
+def test_skewed_batch_triggers_replans_that_improve_the_pattern(small):
+    task, full = small
+    robots = Swarm(task.swarm.initial, beta=SKEWED).sample(2000, np.random.default_rng(0))
+    pol = AdaptiveMPCPolicy(full.controls, replan_every=5, nodes=8, min_remaining=5)
+    res = run_closed_loop(task, robots, pol, np.random.default_rng(1))
+    ol = run_closed_loop(task, robots, full.controls, np.random.default_rng(1))
+    assert any(r.action == "replanned" for r in pol.records), pol.records
+    assert pol.last_law.design_weight == 0.0 and pol.last_law.mean() == pytest.approx(1.15, abs=0.01)
+    mF = task.target_moments()
+
+    def err(r):
+        return rkhs_sq_error(sample_moments(r.trajectory[-1, :, :2], task.order), mF, task.order)
+
+    assert err(res) < 0.5 * err(ol)
+    assert pol.episode_compute_time == pytest.approx(sum(r.compute_time for r in pol.records))
+
+
+def test_monotone_coupling_replans(monotone):
+    task, full = monotone
+    robots = Swarm(task.swarm.initial, beta=SKEWED, coupling="monotone").sample(2000, np.random.default_rng(0))
+    pol = AdaptiveMPCPolicy(full.controls, replan_every=5, nodes=8, min_remaining=5)
+    res = run_closed_loop(task, robots, pol, np.random.default_rng(1))
+    ol = run_closed_loop(task, robots, full.controls, np.random.default_rng(1))
+    assert any(r.action == "replanned" for r in pol.records), pol.records
+    mF = task.target_moments()
+
+    def err(r):
+        return rkhs_sq_error(sample_moments(r.trajectory[-1, :, :2], task.order), mF, task.order)
+
+    assert err(res) < err(ol)
+
+
+def test_failed_replan_keeps_the_swarm_moving(small, monkeypatch, caplog):
+    task, full = small
+
+    def failing(*args, **kwargs):
+        raise ocp.OCPSolveError("mock: IPOPT did not converge", "Maximum_Iterations_Exceeded")
+
+    monkeypatch.setattr(ocp, "solve_ocp", failing)
+    robots = Swarm(task.swarm.initial, beta=SKEWED).sample(300, np.random.default_rng(0))
+    pol = AdaptiveMPCPolicy(full.controls, replan_every=5, min_remaining=5)
+    with caplog.at_level(logging.WARNING, logger="momentctl.mpc"):
+        res = run_closed_loop(task, robots, pol, np.random.default_rng(1))
+    assert [r.action for r in pol.records] == ["failed"] * 3
+    assert all(r.status == "Maximum_Iterations_Exceeded" for r in pol.records)
+    assert "keeping the current plan" in caplog.text
+    np.testing.assert_array_equal(res.controls.u, full.controls.u)  # the plan went on
+    assert np.linalg.norm(res.trajectory[-1, :, :2] - res.trajectory[0, :, :2], axis=1).min() > 0.1
+
+
+def test_compare_reports_replan_time(small):
+    task, _ = small
+    init = OCPController("quadrature", nodes=8)
+    mpc = AdaptiveMPC(5, initial=init, nodes=8, min_remaining=5)
+    res = compare(task, [init, mpc], n_eval=300, seeds=(0,), scenarios=["nominal", "beta-skewed"], w2_n=100,
+                  bound=False, progress=False)
+    t = res.table.set_index(["controller", "scenario"])["compute_time"]
+    info = res.rollouts[("mpc", "beta-skewed", 0)].info
+    assert info["replans"] and info["n_replanned"] >= 1
+    assert t[("mpc", "beta-skewed")] == pytest.approx(t[("ocp-inf", "beta-skewed")] + info["replan_compute_time"])
+
+
+def test_bad_arguments():
+    sig = ControlSignal.zeros(1.0, 0.1)
+    with pytest.raises(ValueError, match="replan_every"):
+        AdaptiveMPCPolicy(sig, replan_every=0)
+    with pytest.raises(TypeError, match="plan"):
+        AdaptiveMPCPolicy("plan")
+    with pytest.raises(ValueError, match="replan_every"):
+        AdaptiveMPC(replan_every=0)
+
+
+@pytest.mark.slow
+def test_cluster_to_two_clusters_beta_skewed_close_to_nominal():
+    # Done-when of issue 10 at paper scale (10^4 robots, one seed here): the MPC under the skewed
+    # batch is close to its own nominal; the open-loop OCP is not (measured: 0.573 vs 0.108).
+    task = mc.tasks.get("cluster-to-two-clusters")
+    init = OCPController("quadrature")
+    res = compare(task, [init, AdaptiveMPC(initial=init)], n_eval=10_000, seeds=(0,), scenarios=["nominal", "beta-skewed"],
+                  bound=False, progress=False)
+    w2 = res.table.set_index(["controller", "scenario"])["w2"]
+    assert w2[("mpc", "beta-skewed")] < 0.5 * w2[("ocp-inf", "beta-skewed")]
+    assert w2[("mpc", "beta-skewed")] <= 1.5 * w2[("mpc", "nominal")]
