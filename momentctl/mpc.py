@@ -16,8 +16,9 @@ quadrature nodes of the estimated law, simulated exactly under those inputs. Eve
 
 and applies the current plan between re-plans. A re-plan that fails (IPOPT not converged, any
 exception) is logged and the current plan is kept: the swarm never stops because of the solver.
-When the estimated law is the one the current plan was made for, the re-plan is skipped: by
-the principle of optimality it would return the remaining part of the same plan (tested).
+When the estimated law is (within ``law_tol``) the one the current plan was made for, the
+re-plan is skipped: by the principle of optimality it would return the remaining part of the
+same plan (tested).
 
 Both couplings work through :meth:`momentctl.swarm.Swarm.quadrature` of the swarm with the
 estimated law: under independent coupling the nodes carry displacements convolved with the
@@ -167,6 +168,11 @@ class AdaptiveMPCPolicy:
         Further :func:`momentctl.ocp.solve_ocp` arguments of the re-plans (weights, ...).
     law_kwargs : dict
         Arguments of :func:`momentctl.identification.estimate_beta_law`.
+    law_tol : float, default 2e-3
+        A re-plan is skipped when the estimated law's quantiles (2 % ... 98 %) moved by less
+        than this since the current plan was made (measured on cluster-to-two-clusters: after
+        the first re-plan at step 40 the estimates move by ~1e-4, and re-solving returned the
+        same plan at 2-5 s each).
     name : str, default "mpc"
 
     Attributes
@@ -187,6 +193,7 @@ class AdaptiveMPCPolicy:
     solver_options: Mapping[str, Any] | None = None
     solve_kwargs: dict = field(default_factory=dict)
     law_kwargs: dict = field(default_factory=dict)
+    law_tol: float = 2e-3
     name: str = "mpc"
 
     def __post_init__(self):
@@ -233,9 +240,15 @@ class AdaptiveMPCPolicy:
 
     # -- re-planning
     def _same_law(self, law: EstimatedBetaLaw) -> bool:
+        """Is ``law`` the one the current plan was made for (so a re-plan would return the same plan)?"""
         old = self._plan_law
-        return law.design_weight >= 1.0 and (old is self._task.swarm.beta or
-                                            (isinstance(old, EstimatedBetaLaw) and old.design_weight >= 1.0))
+        old_design = old is self._task.swarm.beta or (isinstance(old, EstimatedBetaLaw) and old.design_weight >= 1.0)
+        if law.design_weight >= 1.0:
+            return old_design
+        if old_design:
+            return False
+        q = np.linspace(0.02, 0.98, 25)
+        return float(np.max(np.abs(law.ppf(q) - old.ppf(q)))) < self.law_tol
 
     def _replan(self, step: int) -> None:
         task = self._task
