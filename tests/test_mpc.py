@@ -158,3 +158,18 @@ def test_cluster_to_two_clusters_beta_skewed_close_to_nominal():
     w2 = res.table.set_index(["controller", "scenario"])["w2"]
     assert w2[("mpc", "beta-skewed")] < 0.5 * w2[("ocp-inf", "beta-skewed")]
     assert w2[("mpc", "beta-skewed")] <= 1.5 * w2[("mpc", "nominal")]
+
+
+def test_unchanged_law_is_not_replanned(small):
+    task, full = small
+    pol = AdaptiveMPCPolicy(full.controls, law_tol=2e-3)
+    pol.reset(task, np.random.default_rng(0))
+    from momentctl.identification import EstimatedBetaLaw
+
+    b = np.random.default_rng(1).uniform(1.05, 1.15, 30)
+    law = EstimatedBetaLaw(task.swarm.beta, 0.0, b, 0.02)
+    assert not pol._same_law(law)                        # plan made for the design law
+    pol._plan_law = law
+    assert pol._same_law(EstimatedBetaLaw(task.swarm.beta, 0.0, b + 1e-4, 0.02))
+    assert not pol._same_law(EstimatedBetaLaw(task.swarm.beta, 0.0, b + 0.01, 0.02))
+    assert not pol._same_law(EstimatedBetaLaw(task.swarm.beta, 1.0, b, 0.02))  # back to the design law
