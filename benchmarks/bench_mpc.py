@@ -35,8 +35,6 @@ SCENARIOS = ["nominal", "beta-skewed", "beta-wide", "meas-noise"]
 
 
 def run_task(name: str, seeds, n_eval: int, replan_every: int, reading: str) -> Path:
-    import pandas as pd
-
     from momentctl import tasks
     from momentctl.compare import AdaptiveMPC, EnsembleSteering, OCPController, compare
 
