@@ -70,7 +70,7 @@ def report() -> Path:
              "`compare(task, [ocp-inf, mpc, steering], n_eval=10_000, scenarios=" + str(SCENARIOS) + ")`; "
              "W2 on 2000-point subsamples, mean ± std over seeds; wall clock on a shared 2-core machine.", ""]
     for (task, reading), d in df.groupby(["task", "reading"], sort=False):
-        seeds = sorted(d["seed"].unique())
+        seeds = sorted(int(x) for x in d["seed"].unique())
         lines += [f"## {task} ({reading} reading; seeds {seeds}; mpc replan_every {int(d['replan_every'].iloc[0])})", "",
                   "| controller | scenario | W2 | W2 floor | x OCP-inf | x own nominal | effort | compute s/episode |",
                   "|---|---|---|---|---|---|---|---|"]
