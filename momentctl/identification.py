@@ -58,6 +58,9 @@ class BetaEstimate:
         Initial headings (given, or estimated).
     x0 : ndarray, shape (n, 2)
         Fitted initial positions.
+    residual_rms : ndarray, shape (n,)
+        Per-robot RMS fit residual per coordinate (length units); far above ``noise_std``
+        means the robot did not follow the model (stopped, slipped, collided).
     """
 
     beta: np.ndarray
@@ -66,6 +69,7 @@ class BetaEstimate:
     noise_std: float
     theta0: np.ndarray
     x0: np.ndarray
+    residual_rms: np.ndarray | None = None
 
 
 def _profile(b, obs, ctrl: ControlSignal, theta0):
@@ -187,11 +191,12 @@ def identify_beta(
         raise ValueError(f"beta_range must satisfy 0 < low < high, got ({lo}, {hi})")
     grid = np.linspace(lo, hi, int(grid_points))
     ctrl = ControlSignal(np.arange(L + 1) * float(tau), u, v)
-    dof = max(obs[..., 0].size * 2 - n * (3 if th is not None else 4), 1)
+    dof = max(2 * (L + 1) - (3 if th is not None else 4), 1)  # per robot
     if noise_std is None:
         b1 = _fit(obs, ctrl, th, grid, _SIGMA_FLOOR, mu0, 1e12, 80)
         rss = _profile(b1, obs, ctrl, th)[0]
-        sigma = float(np.sqrt(np.sum(rss) / dof))
+        # Median over robots: a robot that stopped (dropout) must not inflate the noise estimate.
+        sigma = float(np.sqrt(np.median(rss) / dof))
     else:
         sigma = float(noise_std)
         if not (np.isfinite(sigma) and sigma >= 0):
@@ -209,7 +214,8 @@ def identify_beta(
     info = np.sum(dD ** 2, axis=(0, -1))
     std = 1.0 / np.sqrt(info / sig**2 + 1.0 / s0**2)
     x0 = np.mean(obs - D, axis=0)
-    return BetaEstimate(b, std, info, sigma, th_hat, x0)
+    rms = np.sqrt(np.sum((obs - x0 - D) ** 2, axis=(0, -1)) / (2 * dof))
+    return BetaEstimate(b, std, info, sigma, th_hat, x0, rms)
 
 
 @dataclass(frozen=True, eq=False)
@@ -348,7 +354,8 @@ def estimate_beta_law(
         Fewer informative estimates than this keep the design law.
     informative_std : float, default 0.25
         An estimate is informative when its posterior std is below this fraction of the design
-        law's std (robots that barely moved say nothing about beta).
+        law's std (robots that barely moved say nothing about beta). Robots whose fit residual
+        exceeds twice the noise level (not following the model) are left out as well.
 
     Returns
     -------
@@ -363,6 +370,11 @@ def estimate_beta_law(
     x, w = design.quadrature(64)
     s_design = float(np.sqrt(np.dot(w, (x - np.dot(w, x)) ** 2)))
     keep = est.std < informative_std * max(s_design, 1e-12)
+    if est.residual_rms is not None and np.isfinite(est.noise_std):
+        # Robots that did not follow the unicycle model (residual far above the noise: stopped,
+        # collided) say nothing about the swarm's law. Measured on cluster-to-two-clusters,
+        # dropout scenario: without this the frozen tracked robots read as slow ones.
+        keep &= est.residual_rms <= 2.0 * max(est.noise_std, 1e-6) + 1e-9
     b, s = est.beta[keep], est.std[keep]
     if b.size < min_informative:
         return EstimatedBetaLaw(design, 1.0, b, 0.0, reason=f"{b.size} informative estimates (< {min_informative}): design law kept")

@@ -121,3 +121,17 @@ def test_law_with_uninformative_estimates_is_the_design_law():
     pos, u, v = _run(beta, L=10, idle=10)
     law = estimate_beta_law(identify_beta(pos, u, v, TAU, prior=PRIOR), design)
     assert law.design_weight == 1.0 and "informative" in law.reason
+
+
+def test_robots_that_stop_are_left_out_of_the_law():
+    # Dropout: a third of the tracked robots freeze half-way; their fit is off the model (large
+    # residual) and they must not be read as slow robots.
+    design = Uniform(0.8, 1.2)
+    beta = design.sample(30, np.random.default_rng(8))
+    pos, u, v = _run(beta, L=40)
+    pos[20:, :10] = pos[20, :10]
+    est = identify_beta(pos, u, v, TAU, prior=PRIOR)
+    assert est.residual_rms[:10].min() > 10 * est.residual_rms[10:].max()
+    assert np.max(np.abs(est.beta[10:] - beta[10:])) < 1e-6  # the others are unaffected
+    law = estimate_beta_law(est, design)
+    assert law.samples.size == 20 and law.design_weight == 1.0
