@@ -25,14 +25,14 @@ from .bound import (
     quantize,
     reachability_bound,
 )
-from .builtin import CentroidController, CentroidPolicy, OCPController, PPO, ZeroController
+from .builtin import APG, CentroidController, CentroidPolicy, OCPController, PPO, ZeroController
 from .core import COLUMNS, METRIC_COLUMNS, ComparisonResult, Controller, FunctionController, Prepared, Rollout, as_controller, compare
 from .scenarios import NOMINAL, Scenario, default_scenarios
 
 __all__ = [
     "compare", "ComparisonResult", "Rollout", "Controller", "Prepared", "FunctionController", "as_controller",
     "COLUMNS", "METRIC_COLUMNS",
-    "ZeroController", "CentroidController", "CentroidPolicy", "OCPController", "PPO",
+    "ZeroController", "CentroidController", "CentroidPolicy", "OCPController", "PPO", "APG",
     "reachability_bound", "BoundResult", "BoundNotApplicableError", "ReachabilityWarning", "covariance_check",
     "CovarianceCheck", "gelbrich_bound", "quantize", "Quantization",
     "Scenario", "NOMINAL", "default_scenarios", "scenarios", "figures",

@@ -28,7 +28,7 @@ from ..controls import ControlSignal
 from ..tasks import Task
 from .core import Controller, Prepared
 
-__all__ = ["ZeroController", "CentroidController", "CentroidPolicy", "OCPController", "PPO"]
+__all__ = ["ZeroController", "CentroidController", "CentroidPolicy", "OCPController", "PPO", "APG"]
 
 
 def _wrap(a):
@@ -269,3 +269,59 @@ class PPO(Controller):
         pol = train_ppo(task, self.total_timesteps, warm_start=ws, seed=int(seed), **self.train_kwargs)
         wall = time.perf_counter() - t0
         return Prepared(pol, wall + extra, {"train_time": wall, "warm_start_time": extra, "total_timesteps": self.total_timesteps})
+
+
+class APG(Controller):
+    """Analytic policy gradients through the exact swarm (:func:`momentctl.apg.train_apg`).
+
+    Parameters
+    ----------
+    iterations : int, default 150
+        Gradient steps per seed.
+    warm_start : None, OCPController, OCPSolution or ControlSignal, default None
+        Open-loop base of the policy; an :class:`OCPController` is solved for the same
+        (task, seed) (its cached solution is reused when it is also in the comparison).
+    pretrained : APGController, path, or dict seed -> (APGController or path), optional
+        Skip training and evaluate this policy.
+    name : str, optional
+        Default ``"apg"`` (warm), ``"apg-cold"`` or ``"apg"`` (pre-trained).
+    **train_kwargs
+        Passed to ``train_apg`` (``randomize``, ``batch``, ``lr``, ...).
+
+    Notes
+    -----
+    The compute time is the training wall time plus the warm-start OCP's build and solve time.
+    """
+
+    def __init__(self, iterations: int = 150, warm_start: Any = None, pretrained: Any = None, name: str | None = None,
+                 **train_kwargs):
+        self.iterations = int(iterations)
+        self.warm_start = warm_start
+        self.pretrained = pretrained
+        self.train_kwargs = train_kwargs
+        self.name = name or ("apg-cold" if warm_start is None and pretrained is None else "apg")
+
+    def prepare(self, task, seed):
+        if self.pretrained is not None:
+            pre = self.pretrained
+            if isinstance(pre, dict):
+                if seed not in pre:
+                    raise ValueError(f"{self.name}: no pre-trained policy for seed {seed}; have seeds {sorted(pre)}")
+                pre = pre[seed]
+            if isinstance(pre, (str, os.PathLike)):
+                from ..apg import APGController  # lazy: torch
+
+                pre = APGController.load(pre)
+            return Prepared(pre, float((getattr(pre, "history", None) or {}).get("wall_s", 0.0) or 0.0), {"pretrained": True})
+        from ..apg import train_apg  # lazy: torch
+
+        ws = self.warm_start
+        if isinstance(ws, OCPController):
+            ws = ws.solution(task, seed)
+        extra = 0.0 if isinstance(ws, ControlSignal) or ws is None else (
+            float(getattr(ws, "solve_time", 0.0) or 0.0) + float(getattr(ws, "build_time", 0.0) or 0.0))
+        t0 = time.perf_counter()
+        pol = train_apg(task, self.iterations, warm_start=ws, seed=int(seed), **self.train_kwargs)
+        wall = time.perf_counter() - t0
+        return Prepared(pol, wall + extra, {"train_time": wall, "warm_start_time": extra, "iterations": self.iterations,
+                                            "best_iteration": pol.history.get("best_iteration")})

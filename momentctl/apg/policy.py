@@ -1,0 +1,84 @@
+"""The APG policy network: an MLP on PPO's observation, acting once per step, tanh-bounded.
+
+Input: the tracked robots' sample moments scaled exactly as PPO's observation
+(:class:`momentctl.rl.env.ObservationScaling`: ``clip((m - m_F) / s, -c, c)``) and the time
+``step / n_steps``. Output: ``u = u_max tanh(b_u[step] + z_u)``, ``v = v_max tanh(b_v[step] + z_v)``
+with ``z`` the network's output and ``b`` an optional open-loop base in logit space
+(``atanh`` of a warm-start signal over its bound). With a base and a zero last layer the policy
+replays the base signal exactly (up to the clip of ``|u| / u_max`` at 0.995); without one it
+starts near ``u = v = 0``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from .torch_sim import sample_moments
+
+__all__ = ["APGNet", "BASE_CLIP"]
+
+BASE_CLIP = 0.995
+"""A warm-start input is clipped to this fraction of its bound before ``atanh``."""
+
+
+class APGNet(nn.Module):
+    """MLP policy (float64).
+
+    Parameters
+    ----------
+    center, scale : ndarray, shape (K,)
+        Observation scaling (target moments, per-moment divisors).
+    obs_clip : float
+    order : int
+    n_steps : int
+    u_max, v_max : float
+    hidden : tuple of int
+    base_logits : ndarray, shape (n_steps, 2), optional
+    """
+
+    def __init__(self, center, scale, obs_clip: float, order: int, n_steps: int, u_max: float, v_max: float,
+                 hidden: tuple[int, ...] = (64, 64), base_logits=None):
+        super().__init__()
+        self.order, self.n_steps, self.obs_clip = int(order), int(n_steps), float(obs_clip)
+        self.hidden = tuple(int(h) for h in hidden)
+        self.register_buffer("center", torch.as_tensor(np.asarray(center, float)))
+        self.register_buffer("scale", torch.as_tensor(np.asarray(scale, float)))
+        self.register_buffer("bounds", torch.tensor([float(u_max), float(v_max)], dtype=torch.float64))
+        base = np.zeros((self.n_steps, 2)) if base_logits is None else np.asarray(base_logits, float)
+        if base.shape != (self.n_steps, 2):
+            raise ValueError(f"base_logits must have shape ({self.n_steps}, 2), got {base.shape}")
+        self.register_buffer("base_logits", torch.as_tensor(base))
+        sizes = (center.shape[-1] + 1,) + self.hidden + (2,)
+        layers: list[nn.Module] = []
+        for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+            layers.append(nn.Linear(a, b, dtype=torch.float64))
+            if i < len(sizes) - 2:
+                layers.append(nn.Tanh())
+        self.mlp = nn.Sequential(*layers)
+
+    def init_weights(self, generator: torch.Generator, last_scale: float = 0.0) -> None:
+        """Seeded initialization: LeCun-normal hidden layers, last layer times ``last_scale`` (0: replay the base)."""
+        lin = [m for m in self.mlp if isinstance(m, nn.Linear)]
+        with torch.no_grad():
+            for i, m in enumerate(lin):
+                m.weight.normal_(0.0, 1.0 / np.sqrt(m.in_features), generator=generator)
+                m.bias.zero_()
+                if i == len(lin) - 1:
+                    m.weight.mul_(last_scale)
+
+    def observe(self, tracked_positions: torch.Tensor, step: int) -> torch.Tensor:
+        """PPO's observation from tracked positions ``(..., n, 2)``, ``(..., K + 1)`` (float64)."""
+        m = sample_moments(tracked_positions, self.order)
+        feats = torch.clamp((m - self.center) / self.scale, -self.obs_clip, self.obs_clip)
+        t = torch.full(feats.shape[:-1] + (1,), step / self.n_steps, dtype=feats.dtype)
+        return torch.cat([feats, t], dim=-1)
+
+    def forward(self, obs: torch.Tensor, step: int) -> torch.Tensor:
+        """Physical ``(u, v)`` from observations ``(..., K + 1)`` at ``step``, shape (..., 2)."""
+        return self.bounds * torch.tanh(self.base_logits[step] + self.mlp(obs))
+
+    def config(self) -> dict:
+        return {"order": self.order, "n_steps": self.n_steps, "obs_clip": self.obs_clip, "hidden": list(self.hidden),
+                "u_max": float(self.bounds[0]), "v_max": float(self.bounds[1])}

@@ -1,0 +1,342 @@
+"""Analytic policy gradients: train a feedback policy by backpropagating through the exact swarm.
+
+Each iteration rolls out ``batch`` episodes of the task at once, all in one float64 torch graph:
+
+1. each episode gets a beta law (the task's, or with ``randomize`` one drawn from a family of
+   Uniform and TruncatedNormal laws, see :class:`Randomization`), FRESH tracked robots drawn
+   from the swarm under that law (:meth:`momentctl.swarm.Swarm.sample`) and the law's
+   quadrature ensemble of the infinite swarm (:meth:`momentctl.swarm.Swarm.quadrature`);
+2. every step the policy sees the tracked robots' sample moments (PPO's observation, optionally
+   with measurement noise) and time, and broadcasts one ``(u, v)`` to the tracked robots and
+   the quadrature nodes, which all advance by the exact unicycle step;
+3. the loss is the infinite swarm's final squared RKHS error to the target (quadrature moments,
+   convolved with the initial pattern's exact moments under independent coupling) plus
+   ``effort * sum (u^2 + v^2) tau`` (the OCP's effort term) and optionally ``running`` times
+   the mean error over the grid, all divided by the initial error ``||m0 - m_F||_H^2``;
+4. one Adam step on the gradient of the batch mean, clipped to ``max_grad_norm``.
+
+Every ``eval_every`` iterations the policy is scored on a fixed validation batch (same draws
+every time) and the best one is returned: with a warm start the result is never worse on
+validation than the start.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .._validation import check_positive_int
+from ..controls import ControlSignal
+from ..distributions import ScalarLaw, TruncatedNormal, Uniform
+from ..tasks import Task
+
+__all__ = ["Randomization", "train_apg"]
+
+
+@dataclass(frozen=True)
+class Randomization:
+    """Family of beta laws and measurement noise for training episodes.
+
+    Each randomized episode draws a centre ``c ~ U(centre)`` and half-width ``h ~ U(halfwidth)``;
+    with probability ``truncnormal_fraction`` its law is ``TruncatedNormal(loc, std)`` on
+    ``[c - h, c + h]`` with ``loc ~ U(c - h, c + h)`` and ``std ~ U(std)``, otherwise
+    ``Uniform(c - h, c + h)``. A fraction ``nominal_fraction`` of the episodes keeps the task's
+    own law. Measurement noise of std ``~ U(0, measurement_noise)`` is added to the tracked
+    positions the policy sees.
+
+    Parameters
+    ----------
+    centre : (float, float), default (0.9, 1.1)
+    halfwidth : (float, float), default (0.1, 0.35)
+    std : (float, float), default (0.04, 0.2)
+    truncnormal_fraction : float, default 0.5
+    nominal_fraction : float, default 0.25
+    measurement_noise : float, default 0.0
+        Largest std (pattern units).
+    pool : int, default 256
+        Distinct laws drawn once per training (episodes pick from them; tracked robots are
+        still fresh every episode).
+    """
+
+    centre: tuple[float, float] = (0.9, 1.1)
+    halfwidth: tuple[float, float] = (0.1, 0.35)
+    std: tuple[float, float] = (0.04, 0.2)
+    truncnormal_fraction: float = 0.5
+    nominal_fraction: float = 0.25
+    measurement_noise: float = 0.0
+    pool: int = 256
+
+    def __post_init__(self):
+        for name in ("centre", "halfwidth", "std"):
+            lo, hi = getattr(self, name)
+            if not (np.isfinite(lo) and np.isfinite(hi) and 0 <= lo <= hi):
+                raise ValueError(f"{name} must be a range (lo, hi) with 0 <= lo <= hi, got {(lo, hi)}")
+        if self.centre[0] - self.halfwidth[1] <= 0:
+            raise ValueError(f"centre[0] - halfwidth[1] must be > 0 (beta is positive), got {self.centre[0] - self.halfwidth[1]}")
+        for name in ("truncnormal_fraction", "nominal_fraction"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}")
+        if not (np.isfinite(self.measurement_noise) and self.measurement_noise >= 0):
+            raise ValueError(f"measurement_noise must be a finite number >= 0, got {self.measurement_noise}")
+        check_positive_int(self.pool, "pool")
+
+    def draw_laws(self, rng: np.random.Generator) -> list[ScalarLaw]:
+        """``pool`` random laws."""
+        laws: list[ScalarLaw] = []
+        for _ in range(self.pool):
+            c = rng.uniform(*self.centre)
+            h = max(rng.uniform(*self.halfwidth), 1e-3)
+            if rng.random() < self.truncnormal_fraction:
+                laws.append(TruncatedNormal(float(rng.uniform(c - h, c + h)), float(max(rng.uniform(*self.std), 1e-3)), c - h, c + h))
+            else:
+                laws.append(Uniform(c - h, c + h))
+        return laws
+
+
+def _as_randomization(randomize) -> Randomization | None:
+    if randomize is None or randomize is False:
+        return None
+    if randomize is True:
+        return Randomization()
+    if isinstance(randomize, Randomization):
+        return randomize
+    if isinstance(randomize, dict):
+        return Randomization(**randomize)
+    raise TypeError(f"randomize must be None, a bool, a Randomization or a dict of its fields, got {type(randomize).__name__}")
+
+
+def _base_signal(warm_start, task: Task) -> ControlSignal | None:
+    if warm_start is None:
+        return None
+    sig = warm_start if isinstance(warm_start, ControlSignal) else getattr(warm_start, "controls", None)
+    if not isinstance(sig, ControlSignal):
+        raise TypeError(f"warm_start must be None, a ControlSignal or an OCPSolution, got {type(warm_start).__name__}")
+    if sig.n_steps != task.n_steps or not np.allclose(sig.times, task.times):
+        raise ValueError(f"warm_start must be on the task's grid ({task.n_steps} steps of {task.tau}), got {sig.n_steps} steps")
+    return sig
+
+
+class _Episodes:
+    """Draws batches of episodes (tracked robots + quadrature ensemble) as torch tensors."""
+
+    def __init__(self, task: Task, laws: list[ScalarLaw], nominal_fraction: float, n_tracked: int, nodes: int, noise: float):
+        import torch
+
+        self.torch = torch
+        self.task, self.n_tracked, self.noise = task, n_tracked, noise
+        self.swarms = [task.swarm] + [replace(task.swarm, beta=law) for law in laws]
+        self.nominal_fraction = nominal_fraction if laws else 1.0
+        ens = [s.quadrature(nodes) for s in self.swarms]
+        self.q_states = torch.as_tensor(np.stack([e.states0 for e in ens]))
+        self.q_beta = torch.as_tensor(np.stack([e.beta for e in ens]))
+        self.q_w = torch.as_tensor(np.stack([e.weights for e in ens]))
+        self.initial = ens[0].initial
+
+    def draw(self, batch: int, rng: np.random.Generator):
+        torch = self.torch
+        nominal = rng.random(batch) < self.nominal_fraction
+        idx = np.where(nominal, 0, rng.integers(1, len(self.swarms), batch)) if len(self.swarms) > 1 else np.zeros(batch, int)
+        robots = [self.swarms[i].sample(self.n_tracked, rng) for i in idx]
+        states = torch.as_tensor(np.stack([r.states for r in robots]))
+        beta = torch.as_tensor(np.stack([r.beta for r in robots]))
+        sig = torch.as_tensor(rng.uniform(0.0, self.noise, batch) if self.noise > 0 else np.zeros(batch))
+        noise = sig[:, None, None] * torch.as_tensor(rng.standard_normal((batch, self.task.n_steps, self.n_tracked, 2)).transpose(1, 0, 2, 3)) \
+            if self.noise > 0 else None
+        it = torch.as_tensor(idx)
+        return (torch.cat([states, self.q_states[it]], dim=1), torch.cat([beta, self.q_beta[it]], dim=1), self.q_w[it], noise)
+
+
+def rollout_loss(net, swarm_moments, task: Task, batch_tensors, n_tracked: int, e0: float, effort: float,
+                 running: float = 0.0, detach_obs: bool = False, truncate: int | None = None):
+    """Mean loss of a batch of episodes (see the module docstring) and the mean final error (unscaled).
+
+    ``truncate`` detaches the state every ``truncate`` steps (truncated backpropagation).
+    """
+    import torch
+
+    S, b, w, noise = batch_tensors
+    N, tau = task.n_steps, task.tau
+    eff = torch.zeros(S.shape[0], dtype=S.dtype)
+    run = torch.zeros(S.shape[0], dtype=S.dtype)
+    for l in range(N):
+        obs_pos = S[:, :n_tracked, :2]
+        if noise is not None:
+            obs_pos = obs_pos + noise[l]
+        obs = net.observe(obs_pos.detach() if detach_obs else obs_pos, l)
+        a = net(obs, l)
+        u, v = a[:, 0:1], a[:, 1:2]
+        S = _step(S, b, u, v, tau)
+        eff = eff + (a * a).sum(-1) * tau
+        if running > 0:
+            run = run + swarm_moments.sq_error(swarm_moments.moments(S[:, n_tracked:, :2], w)) / N
+        if truncate and (l + 1) % truncate == 0:
+            S = S.detach()
+    final = swarm_moments.sq_error(swarm_moments.moments(S[:, n_tracked:, :2], w))
+    loss = (final + effort * eff + running * run) / e0
+    return loss.mean(), final.detach()
+
+
+def _step(S, b, u, v, tau):
+    from .torch_sim import unicycle_step
+
+    return unicycle_step(S, b, u, v, tau)
+
+
+def train_apg(
+    task: Task,
+    iterations: int = 150,
+    *,
+    warm_start=None,
+    randomize=True,
+    batch: int = 16,
+    n_tracked: int = 30,
+    nodes: int = 16,
+    lr: float = 3e-3,
+    effort: float = 1e-4,
+    running: float = 0.0,
+    max_grad_norm: float = 1.0,
+    hidden: tuple[int, ...] = (64, 64),
+    detach_obs: bool = False,
+    truncate: int | None = None,
+    eval_every: int = 10,
+    eval_batch: int = 32,
+    seed: int = 0,
+    progress: bool = False,
+):
+    """Train an :class:`~momentctl.apg.APGController` on ``task`` by analytic policy gradients.
+
+    Parameters
+    ----------
+    task : Task
+    iterations : int, default 150
+        Gradient steps (each on ``batch`` episodes of ``task.n_steps`` steps).
+    warm_start : None, ControlSignal or OCPSolution
+        Open-loop base of the policy (see :mod:`momentctl.apg.policy`): with a zero last layer
+        the untrained policy replays it. None: cold start from ``u = v = 0``.
+    randomize : bool, Randomization or dict, default True
+        Train under randomized beta laws (and noise); False: the task's law only.
+    batch : int, default 16
+        Episodes per gradient step.
+    n_tracked : int, default 30
+        Tracked robots per episode (fresh each episode).
+    nodes : int, default 16
+        Quadrature nodes over beta of the infinite swarm.
+    lr : float, default 3e-3
+        Adam step size (cosine-decayed to 0 over ``iterations``).
+    effort : float, default 1e-4
+        Weight of ``sum (u^2 + v^2) tau`` (the OCP's default).
+    running : float, default 0.0
+        Weight of the mean squared RKHS error over the grid.
+    max_grad_norm : float, default 1.0
+    hidden : tuple of int, default (64, 64)
+    detach_obs : bool, default False
+        Stop gradients through the observation (treat the feedback as given).
+    truncate : int, optional
+        Truncated backpropagation window in steps.
+    eval_every, eval_batch : int
+        Validation period and size (fixed draws); the best validated policy is returned.
+    seed : int, default 0
+        Seeds the initialization and every draw: same seed, identical weights.
+    progress : bool, default False
+        Show a tqdm bar.
+
+    Returns
+    -------
+    APGController
+        ``history`` holds the losses, validation scores and ``wall_s``.
+    """
+    import torch
+
+    from ..rl.env import ObservationScaling
+    from .controller import APGController
+    from .policy import BASE_CLIP, APGNet
+    from .torch_sim import SwarmMoments
+
+    if not isinstance(task, Task):
+        raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
+    iterations = check_positive_int(iterations, "iterations")
+    batch = check_positive_int(batch, "batch")
+    n_tracked = check_positive_int(n_tracked, "n_tracked")
+    nodes = check_positive_int(nodes, "nodes")
+    eval_every = check_positive_int(eval_every, "eval_every")
+    eval_batch = check_positive_int(eval_batch, "eval_batch")
+    for name, val in (("lr", lr), ("max_grad_norm", max_grad_norm)):
+        if not (np.isfinite(val) and val > 0):
+            raise ValueError(f"{name} must be a finite number > 0, got {val}")
+    for name, val in (("effort", effort), ("running", running)):
+        if not (np.isfinite(val) and val >= 0):
+            raise ValueError(f"{name} must be a finite number >= 0, got {val}")
+    if truncate is not None:
+        truncate = check_positive_int(truncate, "truncate")
+    rnd = _as_randomization(randomize)
+    base = _base_signal(warm_start, task)
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    try:
+        rng = np.random.default_rng(seed)
+        gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
+        scaling = ObservationScaling.for_task(task)
+        base_logits = None
+        if base is not None:
+            b = base.clipped(task.u_max, task.v_max)
+            frac = np.column_stack([b.u / task.u_max, b.v / task.v_max])
+            base_logits = np.arctanh(np.clip(frac, -BASE_CLIP, BASE_CLIP))
+        net = APGNet(scaling.center, scaling.scale, scaling.obs_clip, scaling.order, task.n_steps, task.u_max, task.v_max,
+                     hidden, base_logits)
+        net.init_weights(gen, last_scale=0.0 if base is not None else 0.1)
+        laws = rnd.draw_laws(rng) if rnd is not None else []
+        eps = _Episodes(task, laws, rnd.nominal_fraction if rnd else 1.0, n_tracked, nodes, rnd.measurement_noise if rnd else 0.0)
+        ens = task.swarm.quadrature(nodes)
+        sm = SwarmMoments(None if ens.initial is None else ens.initial.moments(task.order), task.target_moments(), task.order)
+        e0 = float(np.sum(np.array(sm.w) * (task.initial_moments() - task.target_moments()) ** 2)) or 1.0
+        val = eps.draw(eval_batch, np.random.default_rng([seed, 1]))
+        opt = torch.optim.Adam(net.parameters(), lr=lr)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=iterations)
+
+        def validate() -> float:
+            with torch.no_grad():
+                loss, _ = rollout_loss(net, sm, task, val, n_tracked, e0, effort, running)
+            return float(loss)
+
+        hist = {"loss": [], "final_error": [], "grad_norm": [], "val_iteration": [], "val_loss": []}
+        best = (validate(), 0, {k: v.clone() for k, v in net.state_dict().items()})
+        hist["val_iteration"].append(0)
+        hist["val_loss"].append(best[0])
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=iterations, desc=f"apg {task.name}")
+        for it in range(1, iterations + 1):
+            loss, final = rollout_loss(net, sm, task, eps.draw(batch, rng), n_tracked, e0, effort, running, detach_obs, truncate)
+            opt.zero_grad()
+            loss.backward()
+            gn = float(torch.nn.utils.clip_grad_norm_(net.parameters(), max_grad_norm))
+            opt.step()
+            sched.step()
+            hist["loss"].append(float(loss.detach()))
+            hist["final_error"].append(float(final.mean()))
+            hist["grad_norm"].append(gn)
+            if it % eval_every == 0 or it == iterations:
+                vl = validate()
+                hist["val_iteration"].append(it)
+                hist["val_loss"].append(vl)
+                if vl < best[0]:
+                    best = (vl, it, {k: v.clone() for k, v in net.state_dict().items()})
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{float(loss):.3g}", best=f"{best[0]:.3g}")
+        if bar is not None:
+            bar.close()
+        net.load_state_dict(best[2])
+    finally:
+        torch.set_num_threads(threads)
+    wall = time.perf_counter() - t0
+    hist.update({"best_iteration": best[1], "best_val_loss": best[0], "wall_s": wall, "seed": int(seed),
+                 "iterations": iterations, "batch": batch, "randomize": None if rnd is None else rnd.__dict__,
+                 "warm_start": base is not None, "lr": lr, "effort": effort, "running": running})
+    return APGController(net, task, scaling, n_tracked, history=hist)
