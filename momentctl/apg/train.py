@@ -30,6 +30,7 @@ import numpy as np
 from .._validation import check_positive_int
 from ..controls import ControlSignal
 from ..distributions import ScalarLaw, TruncatedNormal, Uniform
+from ..moments import rkhs_sq_error
 from ..tasks import Task
 
 __all__ = ["Randomization", "train_apg"]
@@ -292,7 +293,7 @@ def train_apg(
         eps = _Episodes(task, laws, rnd.nominal_fraction if rnd else 1.0, n_tracked, nodes, rnd.measurement_noise if rnd else 0.0)
         ens = task.swarm.quadrature(nodes)
         sm = SwarmMoments(None if ens.initial is None else ens.initial.moments(task.order), task.target_moments(), task.order)
-        e0 = float(np.sum(np.array(sm.w) * (task.initial_moments() - task.target_moments()) ** 2)) or 1.0
+        e0 = float(rkhs_sq_error(task.initial_moments(), task.target_moments(), task.order)) or 1.0
         val = eps.draw(eval_batch, np.random.default_rng([seed, 1]))
         opt = torch.optim.Adam(net.parameters(), lr=lr)
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=iterations)

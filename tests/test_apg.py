@@ -1,0 +1,190 @@
+"""Tests of momentctl.apg: the torch exact swarm model against numpy and finite differences, training, save/load."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from momentctl import tasks  # noqa: E402
+from momentctl.apg import APGController, Randomization, train_apg  # noqa: E402
+from momentctl.apg.torch_sim import SwarmMoments, sinc, unicycle_step, weighted_moments  # noqa: E402
+from momentctl.controllers import run_closed_loop  # noqa: E402
+from momentctl.controls import ControlSignal  # noqa: E402
+from momentctl.moments import weighted_moments as np_weighted_moments  # noqa: E402
+from momentctl.simulate import ensemble_moments, simulate, unicycle_step as np_unicycle_step  # noqa: E402
+
+
+def _short(name="circle-to-circle", T=1.0):
+    return tasks.get(name).with_(T=T)
+
+
+def _tiny(**kw):
+    args = dict(iterations=3, batch=2, hidden=(8,), eval_batch=2, eval_every=1, nodes=6, n_tracked=10)
+    args.update(kw)
+    return args
+
+
+# ---------------------------------------------------------------------------- exact step
+@pytest.mark.parametrize("u", [0.0, 1e-9, 1e-4, 0.7, -3.0])
+def test_torch_step_equals_numpy_step(u):
+    rng = np.random.default_rng(0)
+    states = rng.normal(size=(4, 50, 3))
+    beta = rng.uniform(0.7, 1.3, size=(4, 50))
+    for v, dt in ((1.3, 0.05), (-2.0, 0.3)):
+        ref = np_unicycle_step(states, beta, u, v, dt)
+        got = unicycle_step(torch.as_tensor(states), torch.as_tensor(beta), u, v, dt).numpy()
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-10)
+
+
+def test_torch_step_per_episode_inputs_match_numpy():
+    rng = np.random.default_rng(1)
+    states, beta = rng.normal(size=(3, 20, 3)), rng.uniform(0.8, 1.2, size=(3, 20))
+    u, v = rng.normal(size=(3, 1)), rng.normal(size=(3, 1))
+    ref = np_unicycle_step(states, beta, u, v, 0.05)
+    got = unicycle_step(torch.as_tensor(states), torch.as_tensor(beta), torch.as_tensor(u), torch.as_tensor(v), 0.05)
+    np.testing.assert_allclose(got.numpy(), ref, rtol=0, atol=1e-10)
+
+
+def test_sinc_value_and_derivative_near_zero():
+    z = torch.tensor([0.0, 1e-12, 1e-6, 9.9e-4, 1.01e-3, 0.5, 3.0], dtype=torch.float64, requires_grad=True)
+    s = sinc(z)
+    (g,) = torch.autograd.grad(s.sum(), z)
+    zn = z.detach().numpy()
+    np.testing.assert_allclose(s.detach().numpy(), np.sinc(zn / np.pi), rtol=0, atol=1e-15)
+    # d/dz sin(z)/z = (z cos z - sin z) / z^2 = -z/3 + z^3/30 - ...; series for small z, closed form otherwise.
+    ref = np.where(np.abs(zn) < 1e-2, -zn / 3 + zn**3 / 30, (zn * np.cos(zn) - np.sin(zn)) / np.where(zn == 0, 1, zn) ** 2)
+    np.testing.assert_allclose(g.numpy(), ref, rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.parametrize("u0", [0.0, 1e-7, 0.8])
+def test_step_gradcheck(u0):
+    rng = np.random.default_rng(2)
+    states = torch.tensor(rng.normal(size=(5, 3)), requires_grad=True)
+    beta = torch.tensor(rng.uniform(0.8, 1.2, size=5), requires_grad=True)
+    u = torch.tensor([u0], dtype=torch.float64, requires_grad=True)
+    v = torch.tensor([1.1], dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda s, b, uu, vv: unicycle_step(s, b, uu, vv, 0.3), (states, beta, u, v), eps=1e-6, atol=1e-7)
+
+
+# ---------------------------------------------------------------------------- infinite-swarm moments
+@pytest.mark.parametrize("name", ["circle-to-circle", "line-to-cluster"])
+def test_swarm_moments_equal_ensemble_moments(name):
+    task = _short(name, T=2.0)
+    rng = np.random.default_rng(3)
+    sig = ControlSignal(task.times, rng.uniform(-3, 3, task.n_steps), rng.uniform(-2, 2, task.n_steps))
+    ref = ensemble_moments(task.swarm, sig, task.order, n_nodes=12)
+    ens = task.swarm.quadrature(12)
+    sm = SwarmMoments(ens.initial.moments(task.order), task.target_moments(), task.order)
+    S, b = torch.as_tensor(ens.states0), torch.as_tensor(ens.beta)
+    for l in range(task.n_steps):
+        S = unicycle_step(S, b, float(sig.u[l]), float(sig.v[l]), task.tau)
+    got = sm.moments(S[:, :2], torch.as_tensor(ens.weights)).numpy()
+    np.testing.assert_allclose(got, ref[-1], rtol=1e-10, atol=1e-10)
+    # the trajectory of the torch steps also equals numpy's simulate
+    np.testing.assert_allclose(S.numpy(), simulate(ens.states0, ens.beta, sig)[-1], rtol=0, atol=1e-10)
+
+
+def test_torch_weighted_moments_match_numpy():
+    rng = np.random.default_rng(4)
+    pts, w = rng.normal(size=(3, 40, 2)), rng.dirichlet(np.ones(40), size=3)
+    np.testing.assert_allclose(weighted_moments(torch.as_tensor(pts), torch.as_tensor(w), 6).numpy(),
+                               np_weighted_moments(pts, w, 6), rtol=1e-12, atol=1e-12)
+
+
+def test_final_error_gradient_matches_finite_differences():
+    """d(final RKHS error of the infinite swarm)/d(controls) through 6 exact steps, by gradcheck."""
+    task = tasks.get("cluster-to-two-clusters")
+    ens = task.swarm.quadrature(8)
+    sm = SwarmMoments(ens.initial.moments(task.order), task.target_moments(), task.order)
+    S0, b, w = torch.as_tensor(ens.states0), torch.as_tensor(ens.beta), torch.as_tensor(ens.weights)
+
+    def err(u, v):
+        S = S0
+        for l in range(u.shape[0]):
+            S = unicycle_step(S, b, u[l], v[l], 0.5)
+        return sm.sq_error(sm.moments(S[:, :2], w))
+
+    rng = np.random.default_rng(5)
+    u = torch.tensor(np.r_[0.0, rng.uniform(-2, 2, 5)], requires_grad=True)
+    v = torch.tensor(rng.uniform(-1, 2, 6), requires_grad=True)
+    assert torch.autograd.gradcheck(err, (u, v), eps=1e-6, atol=1e-6, rtol=1e-5)
+
+
+# ---------------------------------------------------------------------------- training
+def test_training_is_reproducible_per_seed():
+    task = _short()
+    a = train_apg(task, seed=7, **_tiny())
+    b = train_apg(task, seed=7, **_tiny())
+    c = train_apg(task, seed=8, **_tiny())
+    sa, sb, sc = (x.net.state_dict() for x in (a, b, c))
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert a.history["loss"] == b.history["loss"]
+    assert not all(torch.equal(sa[k], sc[k]) for k in sa)
+
+
+def test_warm_started_untrained_policy_replays_the_base_signal():
+    task = _short()
+    rng = np.random.default_rng(6)
+    sig = ControlSignal(task.times, rng.uniform(-3.5, 3.5, task.n_steps), rng.uniform(-1, 1, task.n_steps))
+    pol = train_apg(task, warm_start=sig, **_tiny(iterations=1, lr=1e-12))
+    robots = task.swarm.sample(200, rng)
+    res = run_closed_loop(task, robots, pol, rng, n_tracked=10)
+    clip = sig.clipped(task.u_max, task.v_max)
+    np.testing.assert_allclose(res.controls.u, np.clip(clip.u, -0.995 * task.u_max, 0.995 * task.u_max), atol=1e-9)
+    np.testing.assert_allclose(res.controls.v, clip.v, atol=1e-9)
+
+
+def test_training_lowers_the_swarm_error():
+    """Cold APG on a 1 s circle-to-circle: the validation loss (infinite swarm) falls well below the start's."""
+    task = _short()
+    pol = train_apg(task, iterations=15, batch=4, hidden=(16,), eval_every=5, eval_batch=4, nodes=8, randomize=False, lr=1e-2)
+    h = pol.history
+    assert h["best_val_loss"] < 0.7 * h["val_loss"][0]
+    assert h["best_iteration"] > 0
+
+
+def test_save_load_round_trip_gives_identical_actions(tmp_path):
+    task = _short()
+    pol = train_apg(task, randomize=Randomization(pool=4, measurement_noise=0.05), **_tiny())
+    path = pol.save(tmp_path / "apg.json")
+    back = APGController.load(path)
+    rng = np.random.default_rng(9)
+    pos = rng.normal(size=(5, 10, 2))
+    for step in (0, 7, task.n_steps - 1):
+        np.testing.assert_array_equal(back.actions(pos, step), pol.actions(pos, step))
+    assert back.history["loss"] == pol.history["loss"]
+    r1 = run_closed_loop(task, task.swarm.sample(100, np.random.default_rng(1)), pol, np.random.default_rng(2), n_tracked=10)
+    r2 = run_closed_loop(task, task.swarm.sample(100, np.random.default_rng(1)), back, np.random.default_rng(2), n_tracked=10)
+    np.testing.assert_array_equal(r1.trajectory, r2.trajectory)
+
+
+def test_load_refuses_other_formats(tmp_path):
+    from momentctl._io import FormatError, write_json
+
+    p = write_json(tmp_path / "x.json", "momentctl.ControlSignal", 1, {})
+    with pytest.raises(FormatError):
+        APGController.load(p)
+
+
+def test_policy_refuses_another_task():
+    pol = train_apg(_short(), **_tiny(iterations=1))
+    with pytest.raises(ValueError, match="trained on task"):
+        pol.reset(tasks.get("circle-to-circle"), np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("kw, match", [({"iterations": 0}, "iterations"), ({"lr": -1.0}, "lr"), ({"effort": -1.0}, "effort"),
+                                       ({"randomize": 3}, "randomize"), ({"warm_start": 3}, "warm_start"),
+                                       ({"randomize": {"halfwidth": (0.2, 0.1)}}, "halfwidth")])
+def test_bad_arguments_are_refused(kw, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        train_apg(_short(), **{**_tiny(), **kw})
+
+
+def test_compare_builtin_apg_runs():
+    from momentctl.compare import APG, compare
+
+    task = _short()
+    res = compare(task, [APG(name="apg-cold", **_tiny())], n_eval=300, seeds=(0,), w2_n=100, bound=False, progress=False)
+    assert "apg-cold" in res.summary().index.get_level_values(0)
