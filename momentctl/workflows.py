@@ -36,6 +36,8 @@ class ReproduceConfig:
         W2 subsample size.
     scenarios : str or None
         Robustness scenarios for :func:`momentctl.compare.compare` (None: nominal only).
+    apg_iterations : int
+        Gradient steps of the ``apg`` controller (:class:`momentctl.compare.APG`).
     """
 
     ppo_timesteps: int = 200_000
@@ -43,11 +45,12 @@ class ReproduceConfig:
     n_eval: int = 10_000
     w2_n: int = 2000
     scenarios: str | None = None
+    apg_iterations: int = 150
 
     @classmethod
     def quick(cls, seed: int = 0) -> "ReproduceConfig":
         """Minutes on 2 cores: one seed, 20k PPO steps, 2000 evaluation robots."""
-        return cls(ppo_timesteps=20_000, seeds=(seed,), n_eval=2000, w2_n=500)
+        return cls(ppo_timesteps=20_000, seeds=(seed,), n_eval=2000, w2_n=500, apg_iterations=40)
 
     @classmethod
     def paper(cls, seed: int = 0) -> "ReproduceConfig":
@@ -152,7 +155,7 @@ def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = N
     ``shared`` holds the infinite-swarm OCPController so that ``ocp-inf`` and ``ppo-warm`` in
     one comparison solve the OCP once per seed (its solutions are cached).
     """
-    from .compare import CentroidController, OCPController, PPO, ZeroController
+    from .compare import APG, CentroidController, OCPController, PPO, ZeroController
     from .controls import ControlSignal
 
     shared = {} if shared is None else shared
@@ -167,10 +170,14 @@ def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = N
         "ocp-inf": ocp_inf,
         "ppo-cold": lambda: PPO(cfg.ppo_timesteps, name="ppo-cold", progress_bar=False),
         "ppo-warm": lambda: PPO(cfg.ppo_timesteps, warm_start=ocp_inf(), name="ppo-warm", progress_bar=False),
+        "apg": lambda: APG(cfg.apg_iterations, warm_start=ocp_inf(), name="apg"),
+        "apg-cold": lambda: APG(cfg.apg_iterations, name="apg-cold"),
     }
     if spec in builtins:
         return builtins[spec]()
     p = Path(spec)
+    if p.suffix == ".json" and p.exists() and '"momentctl.APGController"' in p.read_text(encoding="utf-8")[:200]:
+        return APG(pretrained=str(p), name=p.stem)
     if p.suffix == ".json" and p.exists():
         from .compare import as_controller
 

@@ -124,10 +124,14 @@ class APGController:
             task = base.with_(**changes) if changes else base
         scaling = ObservationScaling.from_dict(doc["scaling"])
         cfg = doc["net"]
+        K = scaling.n_moments
         sd = {k: torch.tensor(v, dtype=torch.float64) for k, v in doc["state_dict"].items()}
+        if "ref_features" in sd and sd["ref_features"].numel() == 0:
+            sd["ref_features"] = sd["ref_features"].reshape(0, K)
         if "base_logits" not in sd:
             raise FormatError(f"{path}: state_dict lacks base_logits")
         net = APGNet(scaling.center, scaling.scale, cfg["obs_clip"], cfg["order"], cfg["n_steps"], cfg["u_max"], cfg["v_max"],
-                     tuple(cfg["hidden"]), sd["base_logits"].numpy())
+                     tuple(cfg["hidden"]), sd["base_logits"].numpy(),
+                     sd["ref_features"].numpy() if "ref_features" in sd and sd["ref_features"].shape[0] else None)
         net.load_state_dict(sd)
         return cls(net, task, scaling, int(doc["n_tracked"]), history=doc.get("history") or {})

@@ -7,6 +7,12 @@ with ``z`` the network's output and ``b`` an optional open-loop base in logit sp
 (``atanh`` of a warm-start signal over its bound). With a base and a zero last layer the policy
 replays the base signal exactly (up to the clip of ``|u| / u_max`` at 0.995); without one it
 starts near ``u = v = 0``.
+
+With a reference (``ref_features``: the observation the base signal produces on the infinite
+swarm at each step, a deterministic function of time) the network sees the *deviation* of the
+observed moment features from it, and its output is ``g(dev, t) - g(0, t)``: the correction
+is exactly zero whenever the tracked robots are where the base expects them, so the policy is
+pure feedback on top of the warm start and cannot bias the nominal solution on average.
 """
 
 from __future__ import annotations
@@ -15,7 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .torch_sim import sample_moments
+from .torch_sim import weighted_moments_xy
 
 __all__ = ["APGNet", "BASE_CLIP"]
 
@@ -36,10 +42,12 @@ class APGNet(nn.Module):
     u_max, v_max : float
     hidden : tuple of int
     base_logits : ndarray, shape (n_steps, 2), optional
+    ref_features : ndarray, shape (n_steps, K), optional
+        Reference moment features per step (see the module docstring).
     """
 
     def __init__(self, center, scale, obs_clip: float, order: int, n_steps: int, u_max: float, v_max: float,
-                 hidden: tuple[int, ...] = (64, 64), base_logits=None):
+                 hidden: tuple[int, ...] = (64, 64), base_logits=None, ref_features=None):
         super().__init__()
         self.order, self.n_steps, self.obs_clip = int(order), int(n_steps), float(obs_clip)
         self.hidden = tuple(int(h) for h in hidden)
@@ -50,6 +58,11 @@ class APGNet(nn.Module):
         if base.shape != (self.n_steps, 2):
             raise ValueError(f"base_logits must have shape ({self.n_steps}, 2), got {base.shape}")
         self.register_buffer("base_logits", torch.as_tensor(base))
+        K = center.shape[-1]
+        ref = np.zeros((0, K)) if ref_features is None else np.asarray(ref_features, float)
+        if ref_features is not None and ref.shape != (self.n_steps, K):
+            raise ValueError(f"ref_features must have shape ({self.n_steps}, {K}), got {ref.shape}")
+        self.register_buffer("ref_features", torch.as_tensor(ref))
         sizes = (center.shape[-1] + 1,) + self.hidden + (2,)
         layers: list[nn.Module] = []
         for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
@@ -70,14 +83,24 @@ class APGNet(nn.Module):
 
     def observe(self, tracked_positions: torch.Tensor, step: int) -> torch.Tensor:
         """PPO's observation from tracked positions ``(..., n, 2)``, ``(..., K + 1)`` (float64)."""
-        m = sample_moments(tracked_positions, self.order)
+        return self.observe_xy(tracked_positions[..., 0], tracked_positions[..., 1], step)
+
+    def observe_xy(self, x: torch.Tensor, y: torch.Tensor, step: int) -> torch.Tensor:
+        """:meth:`observe` from coordinate tensors (..., n)."""
+        m = weighted_moments_xy(x, y, None, self.order)
         feats = torch.clamp((m - self.center) / self.scale, -self.obs_clip, self.obs_clip)
         t = torch.full(feats.shape[:-1] + (1,), step / self.n_steps, dtype=feats.dtype)
         return torch.cat([feats, t], dim=-1)
 
     def forward(self, obs: torch.Tensor, step: int) -> torch.Tensor:
         """Physical ``(u, v)`` from observations ``(..., K + 1)`` at ``step``, shape (..., 2)."""
-        return self.bounds * torch.tanh(self.base_logits[step] + self.mlp(obs))
+        if self.ref_features.shape[0]:
+            ref = self.ref_features[step]
+            z = (self.mlp(torch.cat([obs[..., :-1] - ref, obs[..., -1:]], dim=-1))
+                 - self.mlp(torch.cat([torch.zeros_like(ref), ref.new_tensor([step / self.n_steps])])))
+        else:
+            z = self.mlp(obs)
+        return self.bounds * torch.tanh(self.base_logits[step] + z)
 
     def config(self) -> dict:
         return {"order": self.order, "n_steps": self.n_steps, "obs_clip": self.obs_clip, "hidden": list(self.hidden),

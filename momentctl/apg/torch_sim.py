@@ -21,7 +21,7 @@ import torch
 
 from ..moments import _indices, convolution_operator, rkhs_weights
 
-__all__ = ["sinc", "unicycle_step", "weighted_moments", "sample_moments", "SwarmMoments"]
+__all__ = ["sinc", "step_xyt", "unicycle_step", "weighted_moments", "weighted_moments_xy", "sample_moments", "SwarmMoments"]
 
 _TAYLOR = 1e-3
 """Below this |z| sinc uses 1 - z^2/6 + z^4/120 (truncation error < z^6/5040 ~ 2e-22)."""
@@ -33,6 +33,14 @@ def sinc(z: torch.Tensor) -> torch.Tensor:
     safe = torch.where(small, torch.ones_like(z), z)
     z2 = z * z
     return torch.where(small, 1.0 - z2 / 6.0 + z2 * z2 / 120.0, torch.sin(safe) / safe)
+
+
+def step_xyt(x: torch.Tensor, y: torch.Tensor, theta: torch.Tensor, beta: torch.Tensor, u, v, dt: float):
+    """:func:`unicycle_step` on separate coordinate tensors (the training loop's form): ``(x, y, theta)`` after the step."""
+    w_h = beta * u * dt
+    half = theta + 0.5 * w_h
+    dist = beta * v * dt * sinc(0.5 * w_h)
+    return x + dist * torch.cos(half), y + dist * torch.sin(half), theta + w_h
 
 
 def unicycle_step(states: torch.Tensor, beta: torch.Tensor, u, v, dt: float) -> torch.Tensor:
@@ -51,19 +59,34 @@ def unicycle_step(states: torch.Tensor, beta: torch.Tensor, u, v, dt: float) -> 
     -------
     Tensor, shape (..., n, 3)
     """
-    theta = states[..., 2]
-    w_h = beta * u * dt
-    half = theta + 0.5 * w_h
-    dist = beta * v * dt * sinc(0.5 * w_h)
-    return torch.stack([states[..., 0] + dist * torch.cos(half), states[..., 1] + dist * torch.sin(half), theta + w_h], dim=-1)
+    return torch.stack(step_xyt(states[..., 0], states[..., 1], states[..., 2], beta, u, v, dt), dim=-1)
 
 
 def _power_table(c: torch.Tensor, order: int) -> torch.Tensor:
-    """``c^a`` for ``a = 0..order`` by repeated products (no pow: gradient exact at 0), (..., n, order + 1)."""
-    cols = [torch.ones_like(c), c]
-    for _ in range(2, order + 1):
-        cols.append(cols[-1] * c)
-    return torch.stack(cols[: order + 1], dim=-1)
+    """``c^a`` for ``a = 0..order``, shape (..., n, order + 1) (torch's pow gradient is exact at c = 0)."""
+    return c[..., None] ** torch.arange(order + 1, dtype=c.dtype, device=c.device)
+
+
+def weighted_moments_xy(x: torch.Tensor, y: torch.Tensor, weights: torch.Tensor | None, order: int) -> torch.Tensor:
+    """:func:`weighted_moments` from coordinate tensors ``x, y`` of shape (..., n)."""
+    px = _power_table(x, order)
+    py = _power_table(y, order)
+    if weights is None:
+        P = torch.einsum("...ia,...ib->...ab", px, py) / x.shape[-1]
+    else:
+        P = torch.einsum("...i,...ia,...ib->...ab", weights, px, py)
+    k = _gather_index(order)
+    return P[..., k[0], k[1]]
+
+
+_GATHER: dict = {}
+
+
+def _gather_index(order: int):
+    if order not in _GATHER:
+        k = np.array(_indices(order))
+        _GATHER[order] = (torch.as_tensor(k[:, 0]), torch.as_tensor(k[:, 1]))
+    return _GATHER[order]
 
 
 def weighted_moments(points: torch.Tensor, weights: torch.Tensor | None, order: int) -> torch.Tensor:
@@ -71,14 +94,7 @@ def weighted_moments(points: torch.Tensor, weights: torch.Tensor | None, order: 
 
     Same multi-index order as :func:`momentctl.moments.multi_indices`.
     """
-    px = _power_table(points[..., 0], order)
-    py = _power_table(points[..., 1], order)
-    if weights is None:
-        P = torch.einsum("...ia,...ib->...ab", px, py) / points.shape[-2]
-    else:
-        P = torch.einsum("...i,...ia,...ib->...ab", weights, px, py)
-    k = torch.as_tensor(np.array(_indices(order)), device=points.device)
-    return P[..., k[:, 0], k[:, 1]]
+    return weighted_moments_xy(points[..., 0], points[..., 1], weights, order)
 
 
 def sample_moments(points: torch.Tensor, order: int) -> torch.Tensor:
@@ -106,11 +122,14 @@ class SwarmMoments:
 
     def moments(self, positions: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
         """``(..., q, 2)`` node positions, ``(..., q)`` weights -> ``(..., K)`` swarm moments."""
-        m = weighted_moments(positions, weights, self.order)
+        return self.moments_xy(positions[..., 0], positions[..., 1], weights)
+
+    def moments_xy(self, x: torch.Tensor, y: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+        """:meth:`moments` from coordinate tensors (..., q)."""
+        m = weighted_moments_xy(x, y, weights, self.order)
         if self.conv is None:
             return m
-        ones = torch.ones(m.shape[:-1] + (1,), dtype=m.dtype)
-        return torch.cat([ones, m], dim=-1) @ self.conv.T
+        return self.conv[:, 0] + m @ self.conv[:, 1:].T
 
     def sq_error(self, m: torch.Tensor) -> torch.Tensor:
         """``||m - m_F||_H^2``, shape (...)."""

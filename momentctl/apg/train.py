@@ -9,10 +9,11 @@ Each iteration rolls out ``batch`` episodes of the task at once, all in one floa
 2. every step the policy sees the tracked robots' sample moments (PPO's observation, optionally
    with measurement noise) and time, and broadcasts one ``(u, v)`` to the tracked robots and
    the quadrature nodes, which all advance by the exact unicycle step;
-3. the loss is the infinite swarm's final squared RKHS error to the target (quadrature moments,
-   convolved with the initial pattern's exact moments under independent coupling) plus
+3. the episode's cost is the infinite swarm's final squared RKHS error to the target (quadrature
+   moments, convolved with the initial pattern's exact moments under independent coupling) plus
    ``effort * sum (u^2 + v^2) tau`` (the OCP's effort term) and optionally ``running`` times
-   the mean error over the grid, all divided by the initial error ``||m0 - m_F||_H^2``;
+   the mean error over the grid, all divided by the initial error ``||m0 - m_F||_H^2``; the
+   loss is the batch mean of its logarithm (default) or of the cost itself;
 4. one Adam step on the gradient of the batch mean, clipped to ``max_grad_norm``.
 
 Every ``eval_every`` iterations the policy is scored on a fixed validation batch (same draws
@@ -56,7 +57,7 @@ class Randomization:
     nominal_fraction : float, default 0.25
     measurement_noise : float, default 0.0
         Largest std (pattern units).
-    pool : int, default 256
+    pool : int, default 64
         Distinct laws drawn once per training (episodes pick from them; tracked robots are
         still fresh every episode).
     """
@@ -67,7 +68,7 @@ class Randomization:
     truncnormal_fraction: float = 0.5
     nominal_fraction: float = 0.25
     measurement_noise: float = 0.0
-    pool: int = 256
+    pool: int = 64
 
     def __post_init__(self):
         for name in ("centre", "halfwidth", "std"):
@@ -150,39 +151,37 @@ class _Episodes:
 
 
 def rollout_loss(net, swarm_moments, task: Task, batch_tensors, n_tracked: int, e0: float, effort: float,
-                 running: float = 0.0, detach_obs: bool = False, truncate: int | None = None):
-    """Mean loss of a batch of episodes (see the module docstring) and the mean final error (unscaled).
+                 running: float = 0.0, detach_obs: bool = False, truncate: int | None = None, power: float = 0.5):
+    """Mean loss of a batch of episodes (see the module docstring) and the final errors (unscaled), shape (batch,).
 
-    ``truncate`` detaches the state every ``truncate`` steps (truncated backpropagation).
+    ``truncate`` detaches the state every ``truncate`` steps (truncated backpropagation);
+    ``power`` is the exponent applied to each episode's cost (0: its logarithm).
     """
     import torch
 
+    from .torch_sim import step_xyt
+
     S, b, w, noise = batch_tensors
-    N, tau = task.n_steps, task.tau
+    X, Y, TH = S[..., 0], S[..., 1], S[..., 2]
+    N, tau, n = task.n_steps, task.tau, n_tracked
     eff = torch.zeros(S.shape[0], dtype=S.dtype)
     run = torch.zeros(S.shape[0], dtype=S.dtype)
     for l in range(N):
-        obs_pos = S[:, :n_tracked, :2]
+        ox, oy = X[:, :n], Y[:, :n]
         if noise is not None:
-            obs_pos = obs_pos + noise[l]
-        obs = net.observe(obs_pos.detach() if detach_obs else obs_pos, l)
-        a = net(obs, l)
-        u, v = a[:, 0:1], a[:, 1:2]
-        S = _step(S, b, u, v, tau)
+            ox, oy = ox + noise[l, ..., 0], oy + noise[l, ..., 1]
+        if detach_obs:
+            ox, oy = ox.detach(), oy.detach()
+        a = net(net.observe_xy(ox, oy, l), l)
+        X, Y, TH = step_xyt(X, Y, TH, b, a[:, 0:1], a[:, 1:2], tau)
         eff = eff + (a * a).sum(-1) * tau
         if running > 0:
-            run = run + swarm_moments.sq_error(swarm_moments.moments(S[:, n_tracked:, :2], w)) / N
+            run = run + swarm_moments.sq_error(swarm_moments.moments_xy(X[:, n:], Y[:, n:], w)) / N
         if truncate and (l + 1) % truncate == 0:
-            S = S.detach()
-    final = swarm_moments.sq_error(swarm_moments.moments(S[:, n_tracked:, :2], w))
-    loss = (final + effort * eff + running * run) / e0
-    return loss.mean(), final.detach()
-
-
-def _step(S, b, u, v, tau):
-    from .torch_sim import unicycle_step
-
-    return unicycle_step(S, b, u, v, tau)
+            X, Y, TH = X.detach(), Y.detach(), TH.detach()
+    final = swarm_moments.sq_error(swarm_moments.moments_xy(X[:, n:], Y[:, n:], w))
+    cost = (final + effort * eff + running * run) / e0
+    return (torch.log(cost) if power == 0 else cost ** power).mean(), final.detach()
 
 
 def train_apg(
@@ -197,8 +196,10 @@ def train_apg(
     lr: float = 3e-3,
     effort: float = 1e-4,
     running: float = 0.0,
+    loss_power: float = 0.5,
     max_grad_norm: float = 1.0,
     hidden: tuple[int, ...] = (64, 64),
+    feedback: str = "deviation",
     detach_obs: bool = False,
     truncate: int | None = None,
     eval_every: int = 10,
@@ -230,8 +231,18 @@ def train_apg(
         Weight of ``sum (u^2 + v^2) tau`` (the OCP's default).
     running : float, default 0.0
         Weight of the mean squared RKHS error over the grid.
+    loss_power : float, default 0.5
+        Minimize the batch mean of ``cost ** loss_power`` (0: ``log(cost)``). 0.5 averages RKHS
+        *distances* (like W2, a length) rather than squared distances, so that episodes of hard
+        beta laws (large unavoidable error) do not drown the nominal ones; 0 weighs every episode
+        by its relative improvement, which in measurements froze the nominal (OCP) solution.
     max_grad_norm : float, default 1.0
     hidden : tuple of int, default (64, 64)
+    feedback : {"deviation", "observation"}, default "deviation"
+        With a warm start, ``"deviation"`` feeds the network the deviation of the observation
+        from what the base signal produces on the infinite swarm and makes the correction zero
+        at zero deviation (pure feedback, see :mod:`momentctl.apg.policy`); ``"observation"``
+        feeds PPO's observation as is. Without a warm start it is always ``"observation"``.
     detach_obs : bool, default False
         Stop gradients through the observation (treat the feedback as given).
     truncate : int, optional
@@ -266,11 +277,13 @@ def train_apg(
     for name, val in (("lr", lr), ("max_grad_norm", max_grad_norm)):
         if not (np.isfinite(val) and val > 0):
             raise ValueError(f"{name} must be a finite number > 0, got {val}")
-    for name, val in (("effort", effort), ("running", running)):
+    for name, val in (("effort", effort), ("running", running), ("loss_power", loss_power)):
         if not (np.isfinite(val) and val >= 0):
             raise ValueError(f"{name} must be a finite number >= 0, got {val}")
     if truncate is not None:
         truncate = check_positive_int(truncate, "truncate")
+    if feedback not in ("deviation", "observation"):
+        raise ValueError(f"feedback must be 'deviation' or 'observation', got {feedback!r}")
     rnd = _as_randomization(randomize)
     base = _base_signal(warm_start, task)
 
@@ -286,8 +299,15 @@ def train_apg(
             b = base.clipped(task.u_max, task.v_max)
             frac = np.column_stack([b.u / task.u_max, b.v / task.v_max])
             base_logits = np.arctanh(np.clip(frac, -BASE_CLIP, BASE_CLIP))
+        ref = None
+        if base is not None and feedback == "deviation":
+            from ..simulate import ensemble_moments
+
+            replay = ControlSignal(task.times, task.u_max * np.tanh(base_logits[:, 0]), task.v_max * np.tanh(base_logits[:, 1]))
+            m_ref = ensemble_moments(task.swarm, replay, scaling.order, n_nodes=nodes)[:-1]
+            ref = np.clip((m_ref - scaling.center) / scaling.scale, -scaling.obs_clip, scaling.obs_clip)
         net = APGNet(scaling.center, scaling.scale, scaling.obs_clip, scaling.order, task.n_steps, task.u_max, task.v_max,
-                     hidden, base_logits)
+                     hidden, base_logits, ref)
         net.init_weights(gen, last_scale=0.0 if base is not None else 0.1)
         laws = rnd.draw_laws(rng) if rnd is not None else []
         eps = _Episodes(task, laws, rnd.nominal_fraction if rnd else 1.0, n_tracked, nodes, rnd.measurement_noise if rnd else 0.0)
@@ -300,7 +320,7 @@ def train_apg(
 
         def validate() -> float:
             with torch.no_grad():
-                loss, _ = rollout_loss(net, sm, task, val, n_tracked, e0, effort, running)
+                loss, _ = rollout_loss(net, sm, task, val, n_tracked, e0, effort, running, power=loss_power)
             return float(loss)
 
         hist = {"loss": [], "final_error": [], "grad_norm": [], "val_iteration": [], "val_loss": []}
@@ -313,7 +333,7 @@ def train_apg(
 
             bar = tqdm(total=iterations, desc=f"apg {task.name}")
         for it in range(1, iterations + 1):
-            loss, final = rollout_loss(net, sm, task, eps.draw(batch, rng), n_tracked, e0, effort, running, detach_obs, truncate)
+            loss, final = rollout_loss(net, sm, task, eps.draw(batch, rng), n_tracked, e0, effort, running, detach_obs, truncate, loss_power)
             opt.zero_grad()
             loss.backward()
             gn = float(torch.nn.utils.clip_grad_norm_(net.parameters(), max_grad_norm))
@@ -339,5 +359,5 @@ def train_apg(
     wall = time.perf_counter() - t0
     hist.update({"best_iteration": best[1], "best_val_loss": best[0], "wall_s": wall, "seed": int(seed),
                  "iterations": iterations, "batch": batch, "randomize": None if rnd is None else rnd.__dict__,
-                 "warm_start": base is not None, "lr": lr, "effort": effort, "running": running})
+                 "warm_start": base is not None, "lr": lr, "effort": effort, "running": running, "loss_power": loss_power, "feedback": feedback if base is not None else "observation"})
     return APGController(net, task, scaling, n_tracked, history=hist)

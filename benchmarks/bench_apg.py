@@ -1,0 +1,137 @@
+"""Benchmark of analytic policy gradients (momentctl.apg) against the infinite-swarm OCP (and PPO).
+
+For each task and seed: the OCP on the infinite swarm (``OCPController("quadrature")``), APG
+warm-started from it (``momentctl.compare.APG``, randomized beta laws), optionally cold APG and
+PPO warm-started from the same OCP with a step budget matched to APG's training wall time
+(``--ppo``: the PPO rate is measured on a short run first). All are scored by
+``momentctl.compare.compare`` on ``--n-eval`` fresh robots per seed under the nominal,
+beta-skewed and beta-wide scenarios (W2 on 2000-point subsamples).
+
+Results accumulate in ``benchmarks/results/apg.json`` (one record per task), and
+``benchmarks/results/apg.md`` is rewritten from all records each time, so tasks can be run in
+separate invocations.
+
+Run:
+    .venv/bin/python benchmarks/bench_apg.py --tasks cluster-to-two-clusters --seeds 0 1 2
+    .venv/bin/python benchmarks/bench_apg.py --quick          # 1 seed, 2000 robots, 30 iterations
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from momentctl import tasks  # noqa: E402
+from momentctl._io import atomic_open, read_json, write_json  # noqa: E402
+from momentctl.compare import APG, PPO, OCPController, compare  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
+FORMAT, VERSION = "momentctl.bench_apg", 1
+SCENARIOS = ["nominal", "beta-skewed", "beta-wide"]
+DEFAULT_TASKS = ["circle-to-circle", "line-to-cluster", "cluster-to-two-clusters"]
+
+
+def ppo_rate(task) -> float:
+    """PPO env steps per second of wall time, from a 4096-step warm-started run."""
+    from momentctl.rl import train_ppo
+
+    t0 = time.perf_counter()
+    train_ppo(task, 4096, seed=0, progress_bar=False)
+    return 4096 / (time.perf_counter() - t0)
+
+
+def run_task(name: str, seeds, iterations: int, n_eval: int, cold: bool, ppo: bool, apg_kwargs: dict) -> dict:
+    task = tasks.get(name)
+    ocp = OCPController("quadrature")
+    ctrls = [ocp, APG(iterations, warm_start=ocp, name="apg", **apg_kwargs)]
+    if cold:
+        ctrls.append(APG(iterations, name="apg-cold", **apg_kwargs))
+    res = compare(task, ctrls, n_eval=n_eval, seeds=seeds, scenarios=SCENARIOS, bound=False, progress=False)
+    rows = res.table
+    rec = {"task": name, "seeds": list(seeds), "iterations": iterations, "n_eval": n_eval, "apg_kwargs": apg_kwargs, "rows": []}
+    if ppo:
+        apg_train = float(rows[(rows.controller == "apg") & (rows.scenario == "nominal")].compute_time.mean())
+        rate = ppo_rate(task)
+        steps = max(2048, int(round(apg_train * rate / 2048)) * 2048)
+        rec["ppo"] = {"rate_steps_per_s": rate, "timesteps": steps}
+        res2 = compare(task, [ocp, PPO(steps, warm_start=ocp, name="ppo-warm-eqtime", progress_bar=False)], n_eval=n_eval,
+                       seeds=seeds, scenarios=SCENARIOS, bound=False, progress=False)
+        t2 = res2.table
+        rows = rows._append(t2[t2.controller != "ocp-inf"], ignore_index=True) if hasattr(rows, "_append") else rows
+    for _, r in rows.iterrows():
+        rec["rows"].append({"controller": r.controller, "scenario": r.scenario, "seed": int(r.seed), "w2": float(r.w2),
+                            "w2_floor": float(r.w2_floor), "rkhs_ratio": float(r.rkhs_ratio), "effort": float(r.effort),
+                            "compute_time": float(r.compute_time)})
+    return rec
+
+
+def write_md(records: dict, command: str) -> Path:
+    lines = ["# Analytic policy gradients (momentctl.apg) vs the infinite-swarm OCP", "",
+             f"Command: `{command}` (results of all runs so far, one record per task; machine: {platform.machine()}, "
+             f"{os.cpu_count()} cores shared with other jobs, so times are wall clock and noisy).", "",
+             "W2 (mean ± std over seeds, 2000-point subsamples of 10^4 fresh robots per seed unless stated); `vs OCP`: APG's "
+             "W2 over OCP-inf's (goal: <= 1.1 nominal, <= 0.75 under beta-skewed / beta-wide); `train s`: APG training wall "
+             "time per seed (without the OCP warm-start solve, which is `ocp s`).", "",
+             "| task | scenario | n_eval | seeds | OCP-inf W2 | APG W2 | vs OCP | APG-cold W2 | PPO-warm (equal time) W2 | train s | ocp s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, rec in records.items():
+        rows = rec["rows"]
+        for scen in SCENARIOS:
+            def stat(ctrl, key="w2"):
+                v = np.array([r[key] for r in rows if r["controller"] == ctrl and r["scenario"] == scen])
+                return v
+            o, a, c, p = stat("ocp-inf"), stat("apg"), stat("apg-cold"), stat("ppo-warm-eqtime")
+            fmt = lambda v: "–" if v.size == 0 else f"{v.mean():.3f} ± {v.std():.3f}"
+            ratio = "–" if a.size == 0 or o.size == 0 else f"{a.mean() / o.mean():.2f}"
+            ct = stat("apg", "compute_time")
+            ot = stat("ocp-inf", "compute_time")
+            lines.append(f"| {name} | {scen} | {rec['n_eval']} | {len(rec['seeds'])} | {fmt(o)} | {fmt(a)} | {ratio} | {fmt(c)} | "
+                         f"{fmt(p)} | {ct.mean() - ot.mean():.0f} | {ot.mean():.1f} |")
+    extra = [f"- {n}: {r['iterations']} iterations, kwargs {r['apg_kwargs']}" + (f"; PPO {r['ppo']['timesteps']} steps "
+             f"({r['ppo']['rate_steps_per_s']:.0f} steps/s)" if "ppo" in r else "") for n, r in records.items()]
+    lines += ["", "Settings per task:", ""] + extra
+    path = RESULTS / "apg.md"
+    with atomic_open(path, "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+    return path
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tasks", nargs="+", default=DEFAULT_TASKS)
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    ap.add_argument("--iterations", type=int, default=150)
+    ap.add_argument("--n-eval", type=int, default=10_000)
+    ap.add_argument("--cold", action="store_true", help="also train cold APG")
+    ap.add_argument("--ppo", action="store_true", help="also train warm PPO at APG's wall time")
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--fresh", action="store_true", help="forget earlier records")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.seeds, args.iterations, args.n_eval = [0], 30, 2000
+    store = RESULTS / "apg.json"
+    records = {} if args.fresh or not store.exists() else read_json(store, FORMAT, VERSION)["records"]
+    for name in args.tasks:
+        t0 = time.perf_counter()
+        records[name] = run_task(name, tuple(args.seeds), args.iterations, args.n_eval, args.cold, args.ppo, {})
+        print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)
+        write_json(store, FORMAT, VERSION, {"records": records})
+    cmd = ".venv/bin/python benchmarks/bench_apg.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    print(write_md(records, cmd).read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
