@@ -60,7 +60,8 @@ def run_task(name: str, seeds, iterations: int, n_eval: int, cold: bool, ppo: bo
         ctrls.append(APG(iterations, name="apg-cold", **apg_kwargs))
     res = compare(task, ctrls, n_eval=n_eval, seeds=seeds, scenarios=SCENARIOS, bound=False, progress=False)
     rows = res.table
-    rec = {"task": name, "seeds": list(seeds), "iterations": iterations, "n_eval": n_eval, "apg_kwargs": apg_kwargs, "rows": []}
+    rec = {"task": name, "seeds": list(seeds), "iterations": iterations, "n_eval": n_eval, "apg_kwargs": apg_kwargs, "rows": [],
+           "command": ".venv/bin/python benchmarks/bench_apg.py " + " ".join(sys.argv[1:])}
     if ppo:
         apg_train = float(rows[(rows.controller == "apg") & (rows.scenario == "nominal")].compute_time.mean())
         rate = ppo_rate(task)
@@ -79,8 +80,8 @@ def run_task(name: str, seeds, iterations: int, n_eval: int, cold: bool, ppo: bo
 
 def write_md(records: dict, command: str) -> Path:
     lines = ["# Analytic policy gradients (momentctl.apg) vs the infinite-swarm OCP", "",
-             f"Command: `{command}` (results of all runs so far, one record per task; machine: {platform.machine()}, "
-             f"{os.cpu_count()} cores shared with other jobs, so times are wall clock and noisy).", "",
+             f"Results of all runs so far, one record per task (its command below); machine: {platform.machine()}, "
+             f"{os.cpu_count()} cores shared with other jobs, so times are wall clock and noisy.", "",
              "W2 (mean ± std over seeds, 2000-point subsamples of 10^4 fresh robots per seed unless stated); `vs OCP`: APG's "
              "W2 over OCP-inf's (goal: <= 1.1 nominal, <= 0.75 under beta-skewed / beta-wide); `train s`: APG training wall "
              "time per seed (without the OCP warm-start solve, which is `ocp s`).", "",
@@ -99,7 +100,7 @@ def write_md(records: dict, command: str) -> Path:
             ot = stat("ocp-inf", "compute_time")
             lines.append(f"| {name} | {scen} | {rec['n_eval']} | {len(rec['seeds'])} | {fmt(o)} | {fmt(a)} | {ratio} | {fmt(c)} | "
                          f"{fmt(p)} | {ct.mean() - ot.mean():.0f} | {ot.mean():.1f} |")
-    extra = [f"- {n}: {r['iterations']} iterations, kwargs {r['apg_kwargs']}" + (f"; PPO {r['ppo']['timesteps']} steps "
+    extra = [f"- {n}: `{r.get('command', command)}`: {r['iterations']} iterations, kwargs {r['apg_kwargs']}" + (f"; PPO {r['ppo']['timesteps']} steps "
              f"({r['ppo']['rate_steps_per_s']:.0f} steps/s)" if "ppo" in r else "") for n, r in records.items()]
     lines += ["", "Settings per task:", ""] + extra
     path = RESULTS / "apg.md"
@@ -112,7 +113,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", nargs="+", default=DEFAULT_TASKS)
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    ap.add_argument("--iterations", type=int, default=150)
+    ap.add_argument("--iterations", type=int, default=60)
     ap.add_argument("--n-eval", type=int, default=10_000)
     ap.add_argument("--cold", action="store_true", help="also train cold APG")
     ap.add_argument("--ppo", action="store_true", help="also train warm PPO at APG's wall time")

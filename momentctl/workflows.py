@@ -45,12 +45,12 @@ class ReproduceConfig:
     n_eval: int = 10_000
     w2_n: int = 2000
     scenarios: str | None = None
-    apg_iterations: int = 150
+    apg_iterations: int = 60
 
     @classmethod
     def quick(cls, seed: int = 0) -> "ReproduceConfig":
         """Minutes on 2 cores: one seed, 20k PPO steps, 2000 evaluation robots."""
-        return cls(ppo_timesteps=20_000, seeds=(seed,), n_eval=2000, w2_n=500, apg_iterations=40)
+        return cls(ppo_timesteps=20_000, seeds=(seed,), n_eval=2000, w2_n=500, apg_iterations=20)
 
     @classmethod
     def paper(cls, seed: int = 0) -> "ReproduceConfig":

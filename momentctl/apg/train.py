@@ -136,9 +136,11 @@ class _Episodes:
         self.q_w = torch.as_tensor(np.stack([e.weights for e in ens]))
         self.initial = ens[0].initial
 
-    def draw(self, batch: int, rng: np.random.Generator):
+    def draw(self, batch: int, rng: np.random.Generator, nominal=None):
+        """Tensors (states, beta, node weights, noise) of ``batch`` episodes; ``nominal`` (bool, (batch,)) forces the task's law."""
         torch = self.torch
-        nominal = rng.random(batch) < self.nominal_fraction
+        if nominal is None:
+            nominal = rng.random(batch) < self.nominal_fraction
         idx = np.where(nominal, 0, rng.integers(1, len(self.swarms), batch)) if len(self.swarms) > 1 else np.zeros(batch, int)
         robots = [self.swarms[i].sample(self.n_tracked, rng) for i in idx]
         states = torch.as_tensor(np.stack([r.states for r in robots]))
@@ -186,7 +188,7 @@ def rollout_loss(net, swarm_moments, task: Task, batch_tensors, n_tracked: int, 
 
 def train_apg(
     task: Task,
-    iterations: int = 150,
+    iterations: int = 60,
     *,
     warm_start=None,
     randomize=True,
@@ -196,14 +198,15 @@ def train_apg(
     lr: float = 3e-3,
     effort: float = 1e-4,
     running: float = 0.0,
-    loss_power: float = 0.5,
+    loss_power: float = 1.0,
     max_grad_norm: float = 1.0,
     hidden: tuple[int, ...] = (64, 64),
-    feedback: str = "deviation",
+    feedback: str = "observation",
     detach_obs: bool = False,
     truncate: int | None = None,
     eval_every: int = 10,
     eval_batch: int = 32,
+    nominal_tolerance: float | None = None,
     seed: int = 0,
     progress: bool = False,
 ):
@@ -212,7 +215,7 @@ def train_apg(
     Parameters
     ----------
     task : Task
-    iterations : int, default 150
+    iterations : int, default 60
         Gradient steps (each on ``batch`` episodes of ``task.n_steps`` steps).
     warm_start : None, ControlSignal or OCPSolution
         Open-loop base of the policy (see :mod:`momentctl.apg.policy`): with a zero last layer
@@ -231,14 +234,14 @@ def train_apg(
         Weight of ``sum (u^2 + v^2) tau`` (the OCP's default).
     running : float, default 0.0
         Weight of the mean squared RKHS error over the grid.
-    loss_power : float, default 0.5
-        Minimize the batch mean of ``cost ** loss_power`` (0: ``log(cost)``). 0.5 averages RKHS
-        *distances* (like W2, a length) rather than squared distances, so that episodes of hard
-        beta laws (large unavoidable error) do not drown the nominal ones; 0 weighs every episode
-        by its relative improvement, which in measurements froze the nominal (OCP) solution.
+    loss_power : float, default 1.0
+        Minimize the batch mean of ``cost ** loss_power`` (0: ``log(cost)``). Smaller powers weigh
+        the nominal episodes (small error) more; measured on cluster-to-two-clusters, 0 froze the
+        warm start (no checkpoint improved on validation) and 0.5 / 0.25 traded the nominal error
+        as much as 1 did.
     max_grad_norm : float, default 1.0
     hidden : tuple of int, default (64, 64)
-    feedback : {"deviation", "observation"}, default "deviation"
+    feedback : {"observation", "deviation"}, default "observation"
         With a warm start, ``"deviation"`` feeds the network the deviation of the observation
         from what the base signal produces on the infinite swarm and makes the correction zero
         at zero deviation (pure feedback, see :mod:`momentctl.apg.policy`); ``"observation"``
@@ -248,7 +251,15 @@ def train_apg(
     truncate : int, optional
         Truncated backpropagation window in steps.
     eval_every, eval_batch : int
-        Validation period and size (fixed draws); the best validated policy is returned.
+        Validation period and size (fixed draws, half of them under the task's own law); the
+        best validated policy is returned.
+    nominal_tolerance : float, optional
+        With a warm start, a checkpoint is eligible only if its mean final error on the nominal
+        half of the validation batch is at most this multiple of the warm start's: robustness
+        is not bought with the nominal solution (measured: randomized training trades a ~100x
+        larger nominal RKHS error for a 5-8x smaller one under shifted beta laws, and even a
+        learning rate of 1e-4 leaves the nominal error 37x larger after 5 steps, so a tight cap
+        returns the warm start). None: no cap.
     seed : int, default 0
         Seeds the initialization and every draw: same seed, identical weights.
     progress : bool, default False
@@ -277,7 +288,8 @@ def train_apg(
     for name, val in (("lr", lr), ("max_grad_norm", max_grad_norm)):
         if not (np.isfinite(val) and val > 0):
             raise ValueError(f"{name} must be a finite number > 0, got {val}")
-    for name, val in (("effort", effort), ("running", running), ("loss_power", loss_power)):
+    for name, val in (("effort", effort), ("running", running), ("loss_power", loss_power),
+                      ("nominal_tolerance", 0.0 if nominal_tolerance is None else nominal_tolerance)):
         if not (np.isfinite(val) and val >= 0):
             raise ValueError(f"{name} must be a finite number >= 0, got {val}")
     if truncate is not None:
@@ -314,19 +326,24 @@ def train_apg(
         ens = task.swarm.quadrature(nodes)
         sm = SwarmMoments(None if ens.initial is None else ens.initial.moments(task.order), task.target_moments(), task.order)
         e0 = float(rkhs_sq_error(task.initial_moments(), task.target_moments(), task.order)) or 1.0
-        val = eps.draw(eval_batch, np.random.default_rng([seed, 1]))
+        # Validation: fixed draws, the first half under the task's own law (the nominal check).
+        val_nominal = np.arange(eval_batch) < max(1, eval_batch // 2)
+        val = eps.draw(eval_batch, np.random.default_rng([seed, 1]), nominal=val_nominal)
         opt = torch.optim.Adam(net.parameters(), lr=lr)
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=iterations)
 
-        def validate() -> float:
+        def validate() -> tuple[float, float]:
             with torch.no_grad():
-                loss, _ = rollout_loss(net, sm, task, val, n_tracked, e0, effort, running, power=loss_power)
-            return float(loss)
+                loss, final = rollout_loss(net, sm, task, val, n_tracked, e0, effort, running, power=loss_power)
+            return float(loss), float(final[torch.as_tensor(val_nominal)].mean()) / e0
 
-        hist = {"loss": [], "final_error": [], "grad_norm": [], "val_iteration": [], "val_loss": []}
-        best = (validate(), 0, {k: v.clone() for k, v in net.state_dict().items()})
+        hist = {"loss": [], "final_error": [], "grad_norm": [], "val_iteration": [], "val_loss": [], "val_nominal": []}
+        vl, vn = validate()
+        nominal_cap = vn * nominal_tolerance if base is not None and nominal_tolerance is not None else np.inf
+        best = (vl, 0, {k: v.clone() for k, v in net.state_dict().items()})
         hist["val_iteration"].append(0)
-        hist["val_loss"].append(best[0])
+        hist["val_loss"].append(vl)
+        hist["val_nominal"].append(vn)
         bar = None
         if progress:
             from tqdm.auto import tqdm
@@ -343,10 +360,11 @@ def train_apg(
             hist["final_error"].append(float(final.mean()))
             hist["grad_norm"].append(gn)
             if it % eval_every == 0 or it == iterations:
-                vl = validate()
+                vl, vn = validate()
                 hist["val_iteration"].append(it)
                 hist["val_loss"].append(vl)
-                if vl < best[0]:
+                hist["val_nominal"].append(vn)
+                if vl < best[0] and vn <= nominal_cap:
                     best = (vl, it, {k: v.clone() for k, v in net.state_dict().items()})
             if bar is not None:
                 bar.update(1)
@@ -359,5 +377,5 @@ def train_apg(
     wall = time.perf_counter() - t0
     hist.update({"best_iteration": best[1], "best_val_loss": best[0], "wall_s": wall, "seed": int(seed),
                  "iterations": iterations, "batch": batch, "randomize": None if rnd is None else rnd.__dict__,
-                 "warm_start": base is not None, "lr": lr, "effort": effort, "running": running, "loss_power": loss_power, "feedback": feedback if base is not None else "observation"})
+                 "warm_start": base is not None, "lr": lr, "effort": effort, "running": running, "loss_power": loss_power, "nominal_tolerance": nominal_tolerance, "feedback": feedback if base is not None else "observation"})
     return APGController(net, task, scaling, n_tracked, history=hist)
