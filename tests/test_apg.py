@@ -188,3 +188,31 @@ def test_compare_builtin_apg_runs():
     task = _short()
     res = compare(task, [APG(name="apg-cold", **_tiny())], n_eval=300, seeds=(0,), w2_n=100, bound=False, progress=False)
     assert "apg-cold" in res.summary().index.get_level_values(0)
+
+
+def test_deviation_feedback_round_trip_and_zero_correction_on_reference(tmp_path):
+    """Deviation features: the correction is exactly 0 on the reference features; save/load keeps them."""
+    task = _short()
+    rng = np.random.default_rng(10)
+    sig = ControlSignal(task.times, rng.uniform(-2, 2, task.n_steps), rng.uniform(-1, 1, task.n_steps))
+    pol = train_apg(task, warm_start=sig, feedback="deviation", **_tiny(iterations=2, lr=1e-2))
+    net = pol.net
+    assert net.ref_features.shape == (task.n_steps, net.center.shape[0])
+    step = 5
+    obs = torch.cat([net.ref_features[step], torch.tensor([step / task.n_steps], dtype=torch.float64)])
+    with torch.no_grad():
+        got = net(obs, step).numpy()
+    np.testing.assert_allclose(got, net.bounds.numpy() * np.tanh(net.base_logits[step].numpy()), rtol=0, atol=1e-15)
+    back = APGController.load(pol.save(tmp_path / "dev.json"))
+    pos = rng.normal(size=(3, 10, 2))
+    np.testing.assert_array_equal(back.actions(pos, step), pol.actions(pos, step))
+
+
+def test_nominal_tolerance_cap_keeps_the_warm_start_when_nothing_qualifies():
+    task = _short()
+    rng = np.random.default_rng(11)
+    sig = ControlSignal(task.times, rng.uniform(-2, 2, task.n_steps), rng.uniform(-1, 1, task.n_steps))
+    free = train_apg(task, warm_start=sig, **_tiny(iterations=3, lr=1e-2))
+    assert free.history["best_iteration"] > 0  # training does improve on validation without the cap
+    pol = train_apg(task, warm_start=sig, nominal_tolerance=0.0, **_tiny(iterations=3, lr=1e-2))
+    assert pol.history["best_iteration"] == 0

@@ -10,8 +10,11 @@
   (``ensemble="samples"``) or on the infinite swarm (``ensemble="quadrature"``).
 * :class:`PPO` -- :func:`momentctl.rl.train_ppo`, cold or warm-started from an OCP solution;
   or a pre-trained :class:`momentctl.rl.PPOController` (object or saved file) evaluated as is.
+* :class:`APG` -- :func:`momentctl.apg.train_apg`, analytic policy gradients through the exact
+  swarm model, optionally warm-started from an OCP solution; or a pre-trained
+  :class:`momentctl.apg.APGController`.
 
-The OCP and PPO modules are imported only when such a controller is prepared, so this module
+The OCP, PPO and APG modules are imported only when such a controller is prepared, so this module
 (and ``import momentctl.compare``) stays free of casadi and torch.
 """
 
