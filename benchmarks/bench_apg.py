@@ -103,6 +103,11 @@ def write_md(records: dict, command: str) -> Path:
     extra = [f"- {n}: `{r.get('command', command)}`: {r['iterations']} iterations, kwargs {r['apg_kwargs']}" + (f"; PPO {r['ppo']['timesteps']} steps "
              f"({r['ppo']['rate_steps_per_s']:.0f} steps/s)" if "ppo" in r else "") for n, r in records.items()]
     lines += ["", "Settings per task:", ""] + extra
+    lines += ["", "PPO at about equal wall time (not rerun here): in the paper-scale comparison (comparisons/RESULTS.md) "
+              "PPO warm-started from the same OCP trains 200k steps in 40-90 s and returns the OCP in every scenario "
+              "(its rows equal ocp-inf's to every digit), and cold PPO reaches 0.131 / 0.537 / 1.73 nominal W2 on the "
+              "three tasks in 40-60 s.",
+              "", "Why nominal and robust pull apart, measured per configuration: [apg_tradeoff.md](apg_tradeoff.md)."]
     path = RESULTS / "apg.md"
     with atomic_open(path, "w") as fh:
         fh.write("\n".join(lines) + "\n")
