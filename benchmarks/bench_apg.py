@@ -122,6 +122,8 @@ def main(argv=None) -> int:
     ap.add_argument("--n-eval", type=int, default=10_000)
     ap.add_argument("--cold", action="store_true", help="also train cold APG")
     ap.add_argument("--ppo", action="store_true", help="also train warm PPO at APG's wall time")
+    ap.add_argument("--nominal-tolerance", type=float, default=None,
+                    help="train_apg's nominal_tolerance (checkpoint cap on the nominal validation error)")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--fresh", action="store_true", help="forget earlier records")
     args = ap.parse_args(argv)
@@ -131,7 +133,9 @@ def main(argv=None) -> int:
     records = {} if args.fresh or not store.exists() else read_json(store, FORMAT, VERSION)["records"]
     for name in args.tasks:
         t0 = time.perf_counter()
-        records[name] = run_task(name, tuple(args.seeds), args.iterations, args.n_eval, args.cold, args.ppo, {})
+        kw = {} if args.nominal_tolerance is None else {"nominal_tolerance": args.nominal_tolerance}
+        key = name if not kw else f"{name} (nominal_tolerance {args.nominal_tolerance:g})"
+        records[key] = run_task(name, tuple(args.seeds), args.iterations, args.n_eval, args.cold, args.ppo, kw)
         print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)
         write_json(store, FORMAT, VERSION, {"records": records})
     cmd = ".venv/bin/python benchmarks/bench_apg.py " + " ".join(argv if argv is not None else sys.argv[1:])
