@@ -216,3 +216,17 @@ def test_nominal_tolerance_cap_keeps_the_warm_start_when_nothing_qualifies():
     assert free.history["best_iteration"] > 0  # training does improve on validation without the cap
     pol = train_apg(task, warm_start=sig, nominal_tolerance=0.0, **_tiny(iterations=3, lr=1e-2))
     assert pol.history["best_iteration"] == 0
+
+
+def test_cli_names_resolve_to_apg(tmp_path):
+    from momentctl.compare import APG
+    from momentctl.workflows import ReproduceConfig, _resolve_controller
+
+    cfg = ReproduceConfig.quick()
+    shared: dict = {}
+    warm = _resolve_controller("apg", cfg, shared)
+    assert isinstance(warm, APG) and warm.iterations == cfg.apg_iterations and warm.warm_start is shared["ocp-inf"]
+    assert _resolve_controller("apg-cold", cfg).warm_start is None
+    path = train_apg(_short(), **_tiny(iterations=1)).save(tmp_path / "mine.json")
+    pre = _resolve_controller(str(path), cfg)
+    assert isinstance(pre, APG) and pre.pretrained == str(path) and pre.name == "mine"
