@@ -38,6 +38,8 @@ class ReproduceConfig:
         Robustness scenarios for :func:`momentctl.compare.compare` (None: nominal only).
     mpc_replan_every : int
         Steps between the adaptive MPC's re-plans (quick: 100, i.e. one re-plan per episode).
+    apg_iterations : int
+        Gradient steps of the ``apg`` controller (:class:`momentctl.compare.APG`).
     """
 
     ppo_timesteps: int = 200_000
@@ -46,11 +48,12 @@ class ReproduceConfig:
     w2_n: int = 2000
     scenarios: str | None = None
     mpc_replan_every: int = 40
+    apg_iterations: int = 60
 
     @classmethod
     def quick(cls, seed: int = 0) -> "ReproduceConfig":
         """Minutes on 2 cores: one seed, 20k PPO steps, 2000 evaluation robots."""
-        return cls(ppo_timesteps=20_000, seeds=(seed,), n_eval=2000, w2_n=500, mpc_replan_every=100)
+        return cls(ppo_timesteps=20_000, seeds=(seed,), n_eval=2000, w2_n=500, mpc_replan_every=100, apg_iterations=20)
 
     @classmethod
     def paper(cls, seed: int = 0) -> "ReproduceConfig":
@@ -173,7 +176,7 @@ def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = N
     ``shared`` holds the infinite-swarm OCPController so that ``ocp-inf`` and ``ppo-warm`` in
     one comparison solve the OCP once per seed (its solutions are cached).
     """
-    from .compare import AdaptiveMPC, CentroidController, EnsembleSteering, OCPController, PPO, ZeroController
+    from .compare import APG, AdaptiveMPC, CentroidController, EnsembleSteering, OCPController, PPO, ZeroController
     from .controls import ControlSignal
 
     shared = {} if shared is None else shared
@@ -190,10 +193,14 @@ def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = N
         "ppo-warm": lambda: PPO(cfg.ppo_timesteps, warm_start=ocp_inf(), name="ppo-warm", progress_bar=False),
         "mpc": lambda: AdaptiveMPC(cfg.mpc_replan_every, initial=ocp_inf()),
         "steering": lambda: EnsembleSteering(),
+        "apg": lambda: APG(cfg.apg_iterations, warm_start=ocp_inf(), name="apg"),
+        "apg-cold": lambda: APG(cfg.apg_iterations, name="apg-cold"),
     }
     if spec in builtins:
         return builtins[spec]()
     p = Path(spec)
+    if p.suffix == ".json" and p.exists() and '"momentctl.APGController"' in p.read_text(encoding="utf-8")[:200]:
+        return APG(pretrained=str(p), name=p.stem)
     if p.suffix == ".json" and p.exists():
         from .compare import as_controller
 

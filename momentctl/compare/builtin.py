@@ -14,8 +14,11 @@
   shrinking-horizon re-planning of the infinite-swarm OCP (closed loop).
 * :class:`EnsembleSteering` -- :mod:`momentctl.steering`: Becker & Bretl's turn-then-drive
   baseline (open loop).
+* :class:`APG` -- :func:`momentctl.apg.train_apg`, analytic policy gradients through the exact
+  swarm model, optionally warm-started from an OCP solution; or a pre-trained
+  :class:`momentctl.apg.APGController`.
 
-The OCP and PPO modules are imported only when such a controller is prepared, so this module
+The OCP, PPO and APG modules are imported only when such a controller is prepared, so this module
 (and ``import momentctl.compare``) stays free of casadi and torch.
 """
 
@@ -32,7 +35,7 @@ from ..controls import ControlSignal
 from ..tasks import Task
 from .core import Controller, Prepared
 
-__all__ = ["ZeroController", "CentroidController", "CentroidPolicy", "OCPController", "PPO", "AdaptiveMPC", "EnsembleSteering"]
+__all__ = ["ZeroController", "CentroidController", "CentroidPolicy", "OCPController", "PPO", "AdaptiveMPC", "EnsembleSteering", "APG"]
 
 
 def _wrap(a):
@@ -341,3 +344,57 @@ class EnsembleSteering(Controller):
         sol = ensemble_steering(task, **self.kwargs)
         return Prepared(sol.controls, time.perf_counter() - t0,
                         {"residual_rms": sol.residual, "ridge": sol.ridge, "steps_used": sol.steps_used})
+class APG(Controller):
+    """Analytic policy gradients through the exact swarm (:func:`momentctl.apg.train_apg`).
+
+    Parameters
+    ----------
+    iterations : int, default 60
+        Gradient steps per seed.
+    warm_start : None, OCPController, OCPSolution or ControlSignal, default None
+        Open-loop base of the policy; an :class:`OCPController` is solved for the same
+        (task, seed) (its cached solution is reused when it is also in the comparison).
+    pretrained : APGController, path, or dict seed -> (APGController or path), optional
+        Skip training and evaluate this policy.
+    name : str, optional
+        Default ``"apg"`` (warm), ``"apg-cold"`` or ``"apg"`` (pre-trained).
+    **train_kwargs
+        Passed to ``train_apg`` (``randomize``, ``batch``, ``lr``, ...).
+
+    Notes
+    -----
+    The compute time is the training wall time plus the warm-start OCP's build and solve time.
+    """
+
+    def __init__(self, iterations: int = 60, warm_start: Any = None, pretrained: Any = None, name: str | None = None,
+                 **train_kwargs):
+        self.iterations = int(iterations)
+        self.warm_start = warm_start
+        self.pretrained = pretrained
+        self.train_kwargs = train_kwargs
+        self.name = name or ("apg-cold" if warm_start is None and pretrained is None else "apg")
+
+    def prepare(self, task, seed):
+        if self.pretrained is not None:
+            pre = self.pretrained
+            if isinstance(pre, dict):
+                if seed not in pre:
+                    raise ValueError(f"{self.name}: no pre-trained policy for seed {seed}; have seeds {sorted(pre)}")
+                pre = pre[seed]
+            if isinstance(pre, (str, os.PathLike)):
+                from ..apg import APGController  # lazy: torch
+
+                pre = APGController.load(pre)
+            return Prepared(pre, float((getattr(pre, "history", None) or {}).get("wall_s", 0.0) or 0.0), {"pretrained": True})
+        from ..apg import train_apg  # lazy: torch
+
+        ws = self.warm_start
+        if isinstance(ws, OCPController):
+            ws = ws.solution(task, seed)
+        extra = 0.0 if isinstance(ws, ControlSignal) or ws is None else (
+            float(getattr(ws, "solve_time", 0.0) or 0.0) + float(getattr(ws, "build_time", 0.0) or 0.0))
+        t0 = time.perf_counter()
+        pol = train_apg(task, self.iterations, warm_start=ws, seed=int(seed), **self.train_kwargs)
+        wall = time.perf_counter() - t0
+        return Prepared(pol, wall + extra, {"train_time": wall, "warm_start_time": extra, "iterations": self.iterations,
+                                            "best_iteration": pol.history.get("best_iteration")})
