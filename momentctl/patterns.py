@@ -7,7 +7,26 @@ integrands exactly (segment, rectangle). Monte Carlo is never used for a pattern
 
 A user's own pattern subclasses :class:`Pattern` and implements ``sample`` and ``_moments``;
 curve-like patterns (whose points are indexed by a parameter ``s`` in [0, 1]) also implement
-``curve`` so that the swarm's *monotone* beta coupling can use them.
+``curve``.
+
+**Functional layouts** (the paper's reading ``X_0 = X_0(beta)``, ``Swarm(coupling="functional")``).
+Every built-in pattern has a measure-preserving layout ``layout(s, w) -> (..., 2)``: for ``s`` and
+``w`` independent and uniform on [0, 1] the point ``layout(s, w)`` has exactly the pattern's law.
+The swarm sets ``s = F_beta(beta)`` (so beta orders the robots along the layout) and draws ``w``
+independently (a second, hidden coordinate that an area needs and a curve ignores):
+
+* Circle: angle ``2 pi s`` counter-clockwise from ``center + (radius, 0)``; Segment:
+  ``start + s (end - start)`` (today's ``"monotone"`` convention, w unused).
+* Disk: ``s`` sets the coordinate along x through the quantile of the disk's x-marginal (the
+  semicircle law), ``w`` the chord position ``y = c_y + (2 w - 1) sqrt(R^2 - (x - c_x)^2)``.
+* Rectangle: ``s`` runs along the longer side (x for a square), ``w`` across.
+* Mixture: consecutive blocks of ``s`` of length ``w_j`` go to the components in order, each laid
+  out by its own layout on the rescaled ``s``.
+* Empirical: the points sorted along their principal axis (x when isotropic), ``s`` in the
+  i-th block of length 1/n gives the i-th point.
+
+``layout_rule(n_s, n_w)`` is a quadrature rule over (s, w) adapted to the layout (e.g. the Disk's
+is Gauss--Legendre in the chord angle, which makes the semicircle quantile analytic).
 """
 
 from __future__ import annotations
@@ -48,6 +67,39 @@ class Pattern(ABC):
     def curve(self, s: np.ndarray) -> np.ndarray:
         """Point at curve parameter ``s`` in [0, 1] (uniform law on s gives this pattern), shape s.shape + (2,)."""
         raise ValueError(f"{type(self).__name__} is not a curve pattern; monotone coupling needs Circle or Segment")
+
+    #: True when the functional layout uses the second coordinate ``w`` (area patterns).
+    uses_w: bool = True
+
+    def layout(self, s: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Measure-preserving layout (see the module docstring): points, shape ``broadcast(s, w).shape + (2,)``.
+
+        Parameters
+        ----------
+        s : ndarray
+            Position along the layout, in [0, 1] (the swarm uses ``F_beta(beta)``).
+        w : ndarray
+            Hidden coordinate in [0, 1], independent uniform (ignored by curves).
+        """
+        s, w = np.broadcast_arrays(np.asarray(s, dtype=float), np.asarray(w, dtype=float))
+        if self.is_curve:
+            return self.curve(s)
+        return self._layout(np.clip(s, 0.0, 1.0), np.clip(w, 0.0, 1.0))
+
+    def _layout(self, s: np.ndarray, w: np.ndarray) -> np.ndarray:
+        raise ValueError(f"{type(self).__name__} has no built-in functional layout; pass Swarm(..., layout=callable(s, w) -> (..., 2)) "
+                         "that maps independent uniform (s, w) on [0, 1]^2 onto this pattern")
+
+    def layout_rule(self, n_s: int, n_w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Quadrature over the layout's (s, w): nodes ``s`` (q,), ``w`` (q,), positive weights (q,) summing to 1.
+
+        Default: tensor Gauss--Legendre, ``n_s`` nodes in s times ``n_w`` in w (1 when w is unused).
+        """
+        n_s = check_positive_int(n_s, "n_s")
+        n_w = check_positive_int(n_w, "n_w") if self.uses_w and not self.is_curve else 1
+        s, ws = _gauss_legendre_01(n_s)
+        w, ww = _gauss_legendre_01(n_w) if n_w > 1 else (np.array([0.5]), np.array([1.0]))
+        return np.repeat(s, w.size), np.tile(w, s.size), np.outer(ws, ww).ravel()
 
     def mean(self) -> np.ndarray:
         """Mean position, shape (2,)."""
@@ -96,6 +148,7 @@ class Circle(Pattern):
     center: Sequence[float] = (0.0, 0.0)
     radius: float = 1.0
     is_curve = True
+    uses_w = False
 
     def __post_init__(self):
         object.__setattr__(self, "center", tuple(check_point(self.center, "center").tolist()))
@@ -146,6 +199,47 @@ class Disk(Pattern):
         c = np.asarray(self.center)
         return c - self.radius, c + self.radius
 
+    # Chord angle a in [0, pi]: x = c_x - R cos(a); the x-marginal's CDF is (2a - sin 2a) / (2 pi).
+    def _layout(self, s, w):
+        a = _semicircle_angle(s)
+        return self._chord(a, w)
+
+    def _chord(self, a, w):
+        c = np.asarray(self.center)
+        x = c[0] - self.radius * np.cos(a)
+        y = c[1] + (2.0 * w - 1.0) * self.radius * np.sin(a)
+        return np.stack([x, y], axis=-1)
+
+    def layout_rule(self, n_s, n_w):
+        # Gauss-Legendre in the chord angle a (ds = (2/pi) sin^2(a) da): the integrand is analytic
+        # in a, whereas the semicircle quantile s -> x has a (s^(2/3)) singularity at both ends.
+        n_s, n_w = check_positive_int(n_s, "n_s"), check_positive_int(n_w, "n_w")
+        t, wt = _gauss_legendre_01(n_s)
+        a = np.pi * t
+        wa = wt * 2.0 * np.sin(a) ** 2
+        s = (2.0 * a - np.sin(2.0 * a)) / (2.0 * np.pi)
+        w, ww = _gauss_legendre_01(n_w)
+        wts = np.outer(wa, ww).ravel()
+        return np.repeat(s, w.size), np.tile(w, s.size), wts / wts.sum()
+
+
+def _semicircle_angle(s: np.ndarray) -> np.ndarray:
+    """Solve ``2a - sin(2a) = 2 pi s`` for a in [0, pi] (Newton from a bracket-safe start)."""
+    s = np.asarray(s, dtype=float)
+    target = 2.0 * np.pi * s
+    # Start from the inverse of the leading-order behaviour at the nearer end (cube root).
+    lo = (3.0 * np.pi * s) ** (1.0 / 3.0)
+    hi = np.pi - (3.0 * np.pi * (1.0 - s)) ** (1.0 / 3.0)
+    a = np.where(s < 0.5, np.minimum(lo, np.pi / 2), np.maximum(hi, np.pi / 2))
+    for _ in range(60):
+        f = 2.0 * a - np.sin(2.0 * a) - target
+        d = 2.0 - 2.0 * np.cos(2.0 * a)
+        step = np.where(d > 1e-300, f / np.maximum(d, 1e-300), 0.0)
+        a = np.clip(a - step, 0.0, np.pi)
+        if np.max(np.abs(step), initial=0.0) < 1e-15:
+            break
+    return a
+
 
 @dataclass(frozen=True)
 class Segment(Pattern):
@@ -154,6 +248,7 @@ class Segment(Pattern):
     start: Sequence[float] = (0.0, 0.0)
     end: Sequence[float] = (1.0, 0.0)
     is_curve = True
+    uses_w = False
 
     def __post_init__(self):
         a = check_point(self.start, "start")
@@ -210,6 +305,13 @@ class Rectangle(Pattern):
     def bounds(self):
         return np.asarray(self.lower, dtype=float), np.asarray(self.upper, dtype=float)
 
+    def _layout(self, s, w):
+        lo, hi = np.asarray(self.lower), np.asarray(self.upper)
+        # s along the longer side (the principal axis), w across; x for a square.
+        along_x = (hi - lo)[0] >= (hi - lo)[1]
+        fx, fy = (s, w) if along_x else (w, s)
+        return lo + (hi - lo) * np.stack([fx, fy], axis=-1)
+
 
 @dataclass(frozen=True)
 class Mixture(Pattern):
@@ -239,6 +341,35 @@ class Mixture(Pattern):
     def _moments(self, order):
         return sum(w * c.moments(order) for c, w in zip(self.components, self.weights))
 
+    @property
+    def _edges(self) -> np.ndarray:
+        e = np.concatenate([[0.0], np.cumsum(self.weights)])
+        e[-1] = 1.0
+        return e
+
+    def _layout(self, s, w):
+        e = self._edges
+        j = np.clip(np.searchsorted(e, s, side="right") - 1, 0, len(self.components) - 1)
+        out = np.empty(s.shape + (2,))
+        for k, c in enumerate(self.components):  # loop over components, not robots
+            m = j == k
+            if np.any(m) and self.weights[k] > 0:
+                out[m] = c.layout((s[m] - e[k]) / self.weights[k], w[m])
+        return out
+
+    def layout_rule(self, n_s, n_w):
+        # Each component's own rule on its block of s: n_s nodes per component.
+        e = self._edges
+        S, W, Q = [], [], []
+        for k, c in enumerate(self.components):
+            if self.weights[k] == 0:
+                continue
+            s, w, q = c.layout_rule(n_s, n_w)
+            S.append(e[k] + self.weights[k] * s)
+            W.append(w)
+            Q.append(self.weights[k] * q)
+        return np.concatenate(S), np.concatenate(W), np.concatenate(Q)
+
     def bounds(self):
         boxes = [c.bounds() for c in self.components]
         return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
@@ -266,6 +397,37 @@ class Empirical(Pattern):
 
     def _sample(self, n, rng):
         return self.points[rng.integers(0, self.points.shape[0], size=n)]
+
+    uses_w = False
+
+    @property
+    def _sorted(self) -> np.ndarray:
+        """The points sorted along the principal axis (x when isotropic; ties by the other axis)."""
+        if not hasattr(self, "_sorted_cache"):
+            pts = self.points
+            cov = np.cov(pts.T) if pts.shape[0] > 1 else np.eye(2)
+            vals, vecs = np.linalg.eigh(cov)
+            e1 = np.array([1.0, 0.0]) if np.isclose(vals[1], vals[0], rtol=1e-9, atol=1e-15) else vecs[:, 1]
+            if e1[0] < 0 or (e1[0] == 0 and e1[1] < 0):
+                e1 = -e1
+            e2 = np.array([-e1[1], e1[0]])
+            order = np.lexsort((pts @ e2, pts @ e1))
+            srt = pts[order]
+            srt.setflags(write=False)
+            self._sorted_cache = srt
+        return self._sorted_cache
+
+    def _layout(self, s, w):
+        n = self.points.shape[0]
+        return self._sorted[np.clip((s * n).astype(int), 0, n - 1)]
+
+    def layout_rule(self, n_s, n_w):
+        # Gauss nodes inside each point's block of s (beta varies within a block).
+        n = self.points.shape[0]
+        per = max(1, -(-check_positive_int(n_s, "n_s") // n))
+        t, wt = _gauss_legendre_01(per)
+        s = ((np.arange(n)[:, None] + t[None, :]) / n).ravel()
+        return s, np.full(s.size, 0.5), np.tile(wt / n, n)
 
     def _moments(self, order):
         return sample_moments(self.points, order)

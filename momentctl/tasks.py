@@ -1,13 +1,17 @@
 """Pattern-control tasks: a swarm, a target pattern, a moment order, a horizon and bounds.
 
 The paper's four numerical tasks (Sec. V-B) are registered under their names; each reading of
-the paper's text is stated in the task's ``notes``. A user builds a task from any swarm,
-pattern and order with :class:`Task`.
+the paper's text is stated in the task's ``notes``. Every task exists under two readings of the
+beta/position coupling (``get(name, reading=...)``): ``"independent"`` (default; beta drawn
+independently of the initial position) and ``"functional"`` (the paper's ``X_0(beta)``: the
+initial position a function of beta through the pattern's documented layout, see
+:mod:`momentctl.swarm`). A user builds a task from any swarm, pattern and order with :class:`Task`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 
@@ -16,7 +20,15 @@ from .controls import uniform_grid
 from .patterns import Circle, Disk, Mixture, Pattern, Rectangle, Segment
 from .swarm import Swarm
 
-__all__ = ["Task", "get", "names", "all_tasks", "register"]
+__all__ = ["Task", "get", "names", "all_tasks", "register", "READINGS", "with_reading"]
+
+#: The two readings of the paper's beta/position coupling.
+READINGS = ("independent", "functional")
+
+_FUNCTIONAL_NOTE = ("Functional reading (paper Sec. II, mu_0 = (X_0)_# lambda): each robot's initial position is a function "
+                    "of its beta, X_0 = layout(F_beta(beta), w) with the initial pattern's documented measure-preserving "
+                    "layout (momentctl.patterns); the independence-based reachability bound does not apply.")
+_INDEPENDENT_NOTE = "Independent reading: beta is drawn independently of the initial position."
 
 
 @dataclass(frozen=True)
@@ -66,6 +78,11 @@ class Task:
         uniform_grid(self.T, self.tau)  # validates T and tau
 
     @property
+    def reading(self) -> str:
+        """``"functional"`` when the initial position is a function of beta (coupling functional or monotone), else ``"independent"``."""
+        return "independent" if self.swarm.coupling == "independent" else "functional"
+
+    @property
     def n_steps(self) -> int:
         return int(round(self.T / self.tau))
 
@@ -103,14 +120,45 @@ def register(task: Task) -> Task:
     return task
 
 
-def get(name: str) -> Task:
-    """The registered task called ``name`` (see :func:`names`)."""
+def with_reading(task: Task, reading: Literal["independent", "functional"]) -> Task:
+    """``task`` under the given reading of the beta/position coupling (same pattern, beta law, heading).
+
+    A task already under ``reading`` is returned unchanged; switching rewrites the coupling and
+    replaces the reading sentence of the notes.
+    """
+    if reading not in READINGS:
+        raise ValueError(f"reading must be one of {READINGS}, got {reading!r}")
+    if not isinstance(task, Task):
+        raise TypeError(f"task must be a Task, got {type(task).__name__}")
+    if task.reading == reading:
+        return task
+    base = task.notes.replace(" " + _FUNCTIONAL_NOTE, "").replace(" " + _INDEPENDENT_NOTE, "")
+    coupling = "functional" if reading == "functional" else "independent"
+    swarm = replace(task.swarm, coupling=coupling, layout=None)
+    note = _FUNCTIONAL_NOTE if reading == "functional" else _INDEPENDENT_NOTE
+    return task.with_(swarm=swarm, notes=(base + " " + note).strip())
+
+
+def get(name: str, reading: Literal["independent", "functional"] | None = None) -> Task:
+    """The registered task called ``name`` (see :func:`names`) under ``reading``.
+
+    Parameters
+    ----------
+    name : str or Task
+        A registered name; a Task passes through (converted when ``reading`` is given).
+    reading : {"independent", "functional"}, optional
+        Reading of the beta/position coupling; default ``"independent"`` for a name (the
+        registered tasks), the task's own for a Task.
+    """
+    if reading is not None and reading not in READINGS:
+        raise ValueError(f"reading must be one of {READINGS}, got {reading!r}")
     if isinstance(name, Task):
-        return name
+        return name if reading is None else with_reading(name, reading)
     try:
-        return _REGISTRY[name]
+        task = _REGISTRY[name]
     except (KeyError, TypeError):
         raise ValueError(f"unknown task {name!r}; known tasks: {', '.join(names())}") from None
+    return with_reading(task, reading or "independent")
 
 
 def names() -> list[str]:
@@ -127,14 +175,14 @@ register(Task(
     Swarm(Circle((-1.0, 1.0), 1.0)),
     Circle((0.0, 1.0), 1.0),
     order=4,
-    notes="Sec. V-B.1: uniform on the unit circle at (-1, 1) -> unit circle at (0, 1); moments up to order 4.",
+    notes="Sec. V-B.1: uniform on the unit circle at (-1, 1) -> unit circle at (0, 1); moments up to order 4. " + _INDEPENDENT_NOTE,
 ))
 register(Task(
     "line-to-cluster",
     Swarm(Segment((-2.0, 1.0), (-1.0, 1.0))),
     Disk((1.0, 1.0), 1.0),
     order=6,
-    notes="Sec. V-B.2: uniform on {-2 <= x <= -1, y = 1} -> uniform on the unit disk at (1, 1); order 6.",
+    notes="Sec. V-B.2: uniform on {-2 <= x <= -1, y = 1} -> uniform on the unit disk at (1, 1); order 6. " + _INDEPENDENT_NOTE,
 ))
 register(Task(
     "cluster-to-two-clusters",
@@ -143,7 +191,7 @@ register(Task(
     order=4,
     notes="Sec. V-B.3: unit disk at (0, -2) -> the paper's 'uniform distribution on the disjoint union' of the unit "
     "disks at (-0.5, 0.5) and (0.5, 1.5). These disks overlap as sets (centre distance sqrt(2) < 2), so the union "
-    "is not disjoint; read as the 50/50 mixture of the two uniform disks (the overlap has double density). Order 4.",
+    "is not disjoint; read as the 50/50 mixture of the two uniform disks (the overlap has double density). Order 4. " + _INDEPENDENT_NOTE,
 ))
 register(Task(
     "line-to-rectangle",
@@ -153,5 +201,5 @@ register(Task(
     notes="Sec. V-B.4: segment [-1.2, 1.8] x {-1} -> the paper's garbled '[0.8, 0] x [1.2, 1.5]', read as the "
     "rectangle with corners (0.8, 0) and (1.2, 1.5), i.e. [0.8, 1.2] x [0, 1.5]. Order 6. With independent coupling "
     "and a common initial heading this target is unreachable (the x-variance would have to fall from 0.75 to 0.013); "
-    "see momentctl.compare's reachability bound.",
+    "see momentctl.compare's reachability bound. " + _INDEPENDENT_NOTE,
 ))

@@ -429,7 +429,13 @@ def compare(
 
     notes: list[str] = []
     bres = None
-    if isinstance(bound, BoundResult):
+    if isinstance(bound, BoundResult) and task.swarm.coupling != "independent":
+        # A bound computed under independence would lie here: never show it (w2_bound NaN).
+        msg = (f"no reachability bound: the given bound assumes coupling='independent', but task {task.name!r} has "
+               f"coupling={task.swarm.coupling!r} (functional reading); w2_bound is NaN")
+        notes.append(msg)
+        warnings.warn(msg, stacklevel=2)
+    elif isinstance(bound, BoundResult):
         bres = bound
     elif bound is True:
         try:
