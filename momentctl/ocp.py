@@ -76,6 +76,7 @@ __all__ = [
 ENSEMBLES = ("quadrature", "samples")
 
 _DEFAULT_NODES = 16
+_DEFAULT_FUNCTIONAL_AREA_NODES = 8
 
 
 class OCPSolveError(RuntimeError):
@@ -303,9 +304,14 @@ def _as_bounds(bounds, task: Task) -> tuple[float, float]:
     return out[0], out[1]
 
 
-def _as_nodes(nodes) -> tuple[int, int]:
+def _as_nodes(nodes, task: Task | None = None) -> tuple[int, int]:
+    nb = _DEFAULT_NODES
+    if task is not None and task.swarm.coupling == "functional" and not task.swarm.initial.is_curve:
+        # Area layout: the virtual robots are nodes x w-nodes; measured (benchmarks/results/functional.md),
+        # 8 nodes over s reach the same fresh-robot W2 as 16 at a fraction of the solve time.
+        nb = _DEFAULT_FUNCTIONAL_AREA_NODES
     if nodes is None:
-        return _DEFAULT_NODES, _DEFAULT_NODES
+        return nb, _DEFAULT_NODES
     if isinstance(nodes, Sequence) and len(nodes) == 2:
         return check_positive_int(nodes[0], "nodes[0]"), check_positive_int(nodes[1], "nodes[1]")
     return check_positive_int(nodes, "nodes"), _DEFAULT_NODES
@@ -400,11 +406,18 @@ class _Problem:
     hess_lag: Any = None
 
 
-def _ensemble(task: Task, ensemble: str, n_robots: int, nodes, seed: int, robots: Robots | None):
+def _cross_nodes(order: int) -> int:
+    """Nodes over a functional area layout's hidden coordinate w: positions are affine in w and
+    the displacement does not depend on it, so order//2 + 1 Gauss nodes integrate the objective's
+    moments exactly."""
+    return order // 2 + 1
+
+
+def _ensemble(task: Task, ensemble: str, n_robots: int, nodes, seed: int, robots: Robots | None, order: int = 8):
     """States0 (q, 3), beta (q,), weights (q,), convolution matrix or None, Robots, quadrature."""
     if ensemble == "quadrature":
-        nb, nh = _as_nodes(nodes)
-        ens = task.swarm.quadrature(nb, nh)
+        nb, nh = _as_nodes(nodes, task)
+        ens = task.swarm.quadrature(nb, nh, _cross_nodes(order))
         return ens.states0, ens.beta, ens.weights, ens.initial, None, ens
     if robots is None:
         robots = task.swarm.sample(check_positive_int(n_robots, "n_robots"), np.random.default_rng(seed))
@@ -640,7 +653,9 @@ def solve_ocp(
         Sample size for ``ensemble="samples"`` (drawn with ``numpy.random.default_rng(seed)``).
     nodes : int or (int, int), optional
         Quadrature nodes over beta (and over a random initial heading); default 16 (and 16).
-        With a fixed heading the ensemble has ``nodes`` virtual robots.
+        With a fixed heading the ensemble has ``nodes`` virtual robots. Functional coupling on
+        an area initial pattern: nodes over the layout coordinate s (default 8), each times
+        ``order // 2 + 1`` nodes over the hidden coordinate w (exact for the moments).
     weights : OCPWeights or dict, optional
         Objective weights; default ``OCPWeights()`` (final-time error, effort 1e-4).
     bounds : (u_max, v_max) or dict, optional
@@ -704,7 +719,7 @@ def solve_ocp(
     if initial_guess is not None and not isinstance(initial_guess, (OCPSolution, ControlSignal)):
         raise TypeError(f"initial_guess must be an OCPSolution, a ControlSignal or None, got {type(initial_guess).__name__}")
 
-    states0, beta, wts, initial, robots_used, quad = _ensemble(task, ensemble, n_robots, nodes, int(seed), robots)
+    states0, beta, wts, initial, robots_used, quad = _ensemble(task, ensemble, n_robots, nodes, int(seed), robots, order)
 
     # Warm start with multipliers only when the previous problem has the same layout.
     warm = initial_guess._warm if isinstance(initial_guess, OCPSolution) else {}
@@ -814,7 +829,7 @@ def _check_error(task: Task, sol: OCPSolution, order: int, nodes) -> float:
     if sol.robots is not None:
         m = sample_moments(simulate_robots(sol.robots, sol.controls)[-1, :, :2], order)
     else:
-        nb, nh = _as_nodes(nodes)
+        nb, nh = _as_nodes(nodes, task)
         m = ensemble_moments(task.swarm, sol.controls, order, n_nodes=2 * nb, n_heading_nodes=2 * nh)[-1]
     e = m - task.target_moments(order)
     return float(np.sum(rkhs_weights(order) * e * e))

@@ -231,12 +231,12 @@ def _semicircle_angle(s: np.ndarray) -> np.ndarray:
     lo = (3.0 * np.pi * s) ** (1.0 / 3.0)
     hi = np.pi - (3.0 * np.pi * (1.0 - s)) ** (1.0 / 3.0)
     a = np.where(s < 0.5, np.minimum(lo, np.pi / 2), np.maximum(hi, np.pi / 2))
-    for _ in range(60):
+    for _ in range(40):  # quadratic convergence from this start: ~5 iterations in practice
         f = 2.0 * a - np.sin(2.0 * a) - target
-        d = 2.0 - 2.0 * np.cos(2.0 * a)
+        d = 4.0 * np.sin(a) ** 2  # = 2 - 2 cos(2a), without cancellation near the ends
         step = np.where(d > 1e-300, f / np.maximum(d, 1e-300), 0.0)
         a = np.clip(a - step, 0.0, np.pi)
-        if np.max(np.abs(step), initial=0.0) < 1e-15:
+        if np.max(np.abs(step), initial=0.0) < 1e-12:
             break
     return a
 

@@ -112,31 +112,34 @@ def simulate_robots(robots: Robots, controls: ControlSignal) -> np.ndarray:
     return simulate(robots.states, robots.beta, controls)
 
 
-def ensemble_positions(swarm: Swarm, controls: ControlSignal, n_nodes: int = 16, n_heading_nodes: int = 16):
+def ensemble_positions(swarm: Swarm, controls: ControlSignal, n_nodes: int = 16, n_heading_nodes: int = 16,
+                       n_cross_nodes: int = 4):
     """Virtual-robot positions of the infinite swarm's quadrature ensemble.
 
     With independent coupling the virtual robots start at the origin: these are the
     displacements ``D_t(beta, theta_0)``, turned into the swarm's moments by
-    ``ensemble.moments`` (convolution with the initial pattern); with monotone coupling they
-    are the robots' actual positions.
+    ``ensemble.moments`` (convolution with the initial pattern); with functional (or monotone)
+    coupling they are the robots' actual layout positions.
 
     Returns
     -------
     positions : ndarray, shape (N + 1, q, 2)
     ensemble : QuadratureEnsemble
     """
-    ens = swarm.quadrature(n_nodes, n_heading_nodes)
+    ens = swarm.quadrature(n_nodes, n_heading_nodes, n_cross_nodes)
     traj = simulate(ens.states0, ens.beta, _check_controls(controls))
     return traj[..., :2], ens
 
 
-def ensemble_moments(swarm: Swarm, controls: ControlSignal, order: int, n_nodes: int = 16, n_heading_nodes: int = 16) -> np.ndarray:
+def ensemble_moments(swarm: Swarm, controls: ControlSignal, order: int, n_nodes: int = 16, n_heading_nodes: int = 16,
+                     n_cross_nodes: int | None = None) -> np.ndarray:
     """Moment trajectory of the infinite swarm (beta over its whole support), deterministic.
 
     Independent coupling: ``X_t = X_0 + D_t(beta, theta_0)`` with ``D_t`` independent of
     ``X_0``, so ``m(t)`` is the binomial convolution of the initial pattern's exact moments
     with the moments of ``D_t``, integrated by Gauss--Legendre over beta (and over the heading
-    when it is random). Monotone coupling integrates over the curve parameter.
+    when it is random). Functional coupling integrates over the layout coordinates (s, w): the
+    virtual robots start at their layout positions (see :meth:`Swarm.quadrature`).
     The error decays exponentially in ``n_nodes`` (D is analytic in beta).
 
     Parameters
@@ -146,6 +149,9 @@ def ensemble_moments(swarm: Swarm, controls: ControlSignal, order: int, n_nodes:
     order : int
     n_nodes, n_heading_nodes : int
         Quadrature sizes (see :meth:`Swarm.quadrature`).
+    n_cross_nodes : int, optional
+        Nodes over a functional area layout's hidden coordinate; default ``order // 2 + 1``
+        (exact: positions are affine in it and the displacement does not depend on it).
 
     Returns
     -------
@@ -153,5 +159,6 @@ def ensemble_moments(swarm: Swarm, controls: ControlSignal, order: int, n_nodes:
     """
     order = check_order(order)
     check_positive_int(n_nodes, "n_nodes")
-    pos, ens = ensemble_positions(swarm, controls, n_nodes, n_heading_nodes)
+    n_cross_nodes = order // 2 + 1 if n_cross_nodes is None else check_positive_int(n_cross_nodes, "n_cross_nodes")
+    pos, ens = ensemble_positions(swarm, controls, n_nodes, n_heading_nodes, n_cross_nodes)
     return ens.moments(pos, order)
