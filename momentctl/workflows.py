@@ -3,8 +3,10 @@
 :func:`reproduce` is the main job: for each task it solves the optimal-control baseline on
 30 samples and on the infinite swarm, trains PPO cold and warm-started from the OCP, scores
 every controller on the same fresh swarms with :func:`momentctl.compare.compare` (with the
-reachability bound), and writes ``<out>/<task>/report.md``, ``results.csv``, figures and each
-controller's realized control sequence (``controls/*.json``, re-simulable by anyone).
+reachability bound where it applies), under each reading of the beta/position coupling, and
+writes ``<out>/<reading>/<task>/report.md``, ``results.csv``, figures and each controller's
+realized control sequence (``controls/*.json``, re-simulable by anyone), and ``<out>/README.md``
+with the readings side by side.
 """
 
 from __future__ import annotations
@@ -36,6 +38,9 @@ class ReproduceConfig:
         W2 subsample size.
     scenarios : str or None
         Robustness scenarios for :func:`momentctl.compare.compare` (None: nominal only).
+    readings : tuple of {"independent", "functional"}, default both
+        Readings of the beta/position coupling to reproduce (:func:`momentctl.tasks.get`);
+        each gets its own report folders ``<out>/<reading>/<task>/``.
     """
 
     ppo_timesteps: int = 200_000
@@ -43,6 +48,15 @@ class ReproduceConfig:
     n_eval: int = 10_000
     w2_n: int = 2000
     scenarios: str | None = None
+    readings: tuple[str, ...] = ("independent", "functional")
+
+    def __post_init__(self):
+        from .tasks import READINGS
+
+        r = tuple(self.readings)
+        if not r or any(x not in READINGS for x in r) or len(set(r)) != len(r):
+            raise ValueError(f"readings must be distinct values from {READINGS}, got {self.readings!r}")
+        object.__setattr__(self, "readings", r)
 
     @classmethod
     def quick(cls, seed: int = 0) -> "ReproduceConfig":
@@ -112,8 +126,7 @@ def write_comparison(res, out: Path, *, title: str, seed: int | None = None, ext
     return paths
 
 
-def reproduce_task(task: Task | str, out: Path, cfg: ReproduceConfig, *, progress: bool = True) -> dict[str, Path]:
-    """Solve, train, compare and report one task (see the module docstring)."""
+def _reproduce_task(task: Task | str, out: Path, cfg: ReproduceConfig, progress: bool):
     from . import tasks
     from .compare import compare
 
@@ -122,24 +135,68 @@ def reproduce_task(task: Task | str, out: Path, cfg: ReproduceConfig, *, progres
     res = compare(task, default_controllers(cfg), n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=cfg.scenarios,
                   w2_n=cfg.w2_n, progress=progress)
     wall = time.perf_counter() - t0
-    extra = f"\nWall time of this task (solve + train + evaluate): {wall:.0f} s.\n"
-    return write_comparison(res, Path(out) / task.name, title=f"momentctl reproduction: {task.name}", seed=cfg.seeds[0], extra_md=extra)
+    extra = (f"\nReading: **{task.reading}** (coupling {task.swarm.coupling!r}).\n"
+             f"\nWall time of this task (solve + train + evaluate): {wall:.0f} s.\n")
+    paths = write_comparison(res, Path(out) / task.name, title=f"momentctl reproduction: {task.name} ({task.reading} reading)",
+                             seed=cfg.seeds[0], extra_md=extra)
+    return paths, res, wall
+
+
+def reproduce_task(task: Task | str, out: Path, cfg: ReproduceConfig, *, progress: bool = True) -> dict[str, Path]:
+    """Solve, train, compare and report one task (see the module docstring) into ``out/<task>/``."""
+    return _reproduce_task(task, out, cfg, progress)[0]
+
+
+def _w2_by_controller(res) -> dict[str, tuple[float, float]]:
+    """Nominal-scenario W2 per controller: (mean over seeds, floor)."""
+    t = res.table
+    if "scenario" in t.columns:
+        t = t[t["scenario"] == t["scenario"].iloc[0]]
+    g = t.groupby("controller", sort=False)
+    return {c: (float(d["w2"].mean()), float(d["w2_floor"].mean())) for c, d in g}
 
 
 def reproduce(task_names: Sequence[str] | None, out: Path, cfg: ReproduceConfig, *, progress: bool = True) -> dict[str, dict[str, Path]]:
-    """Run :func:`reproduce_task` for each task (default: all registered tasks) and write an index."""
+    """Run :func:`reproduce_task` for each reading and task (default: all registered tasks) and write an index.
+
+    Reports go to ``<out>/<reading>/<task>/``; ``<out>/README.md`` links them and puts the
+    readings' W2 side by side. Returns the written paths keyed ``"<reading>/<task>"``.
+    """
     from . import tasks
 
     names = list(task_names) if task_names else tasks.names()
     for n in names:
         tasks.get(n)  # fail fast on a typo, before hours of work
     out = Path(out)
-    results = {}
+    results: dict[str, dict[str, Path]] = {}
+    w2: dict[tuple[str, str], dict[str, tuple[float, float]]] = {}
+    walls: dict[tuple[str, str], float] = {}
+    for reading in cfg.readings:
+        for n in names:
+            print(f"== {n} ({reading} reading)", flush=True)
+            paths, res, wall = _reproduce_task(tasks.get(n, reading=reading), out / reading, cfg, progress)
+            results[f"{reading}/{n}"] = paths
+            w2[(reading, n)] = _w2_by_controller(res)
+            walls[(reading, n)] = wall
+            print(f"   report: {paths['report']}", flush=True)
+    index = ["# momentctl reproduction", "", f"Config: {cfg}", "",
+             "Readings of the beta/position coupling: **independent** (beta drawn independently of the initial "
+             "position) and **functional** (the paper's X_0(beta): the initial position a function of beta through the "
+             "pattern's documented layout; no reachability bound applies there).", ""]
+    for reading in cfg.readings:
+        index += [f"- {reading}: " + ", ".join(f"[{n}]({reading}/{n}/report.md)" for n in names)]
+    ctrls = list(dict.fromkeys(c for d in w2.values() for c in d))
+    index += ["", "## W2 of the final pattern (mean over seeds; floor in brackets), readings side by side", "",
+              "| task | controller | " + " | ".join(cfg.readings) + " |", "|---|---|" + "---|" * len(cfg.readings)]
     for n in names:
-        print(f"== {n}", flush=True)
-        results[n] = reproduce_task(n, out, cfg, progress=progress)
-        print(f"   report: {results[n]['report']}", flush=True)
-    index = ["# momentctl reproduction", "", f"Config: {cfg}", ""] + [f"- [{n}]({n}/report.md)" for n in names]
+        for c in ctrls:
+            cells = []
+            for reading in cfg.readings:
+                v = w2[(reading, n)].get(c)
+                cells.append("—" if v is None else f"{v[0]:.3f} ({v[1]:.3f})")
+            index.append(f"| {n} | {c} | " + " | ".join(cells) + " |")
+    index += ["", "Wall time per task (s): " + ", ".join(f"{r}/{n} {walls[(r, n)]:.0f}" for r in cfg.readings for n in names),
+              f"; total {sum(walls.values()):.0f} s."]
     with atomic_open(out / "README.md", "w") as fh:
         fh.write("\n".join(index) + "\n")
     return results
@@ -194,6 +251,8 @@ def _cfg(args) -> ReproduceConfig:
         changes["n_eval"] = args.n_eval
     if getattr(args, "scenarios", None) is not None:
         changes["scenarios"] = args.scenarios
+    if getattr(args, "reading", None) is not None:
+        changes["readings"] = ("independent", "functional") if args.reading == "both" else (args.reading,)
     from dataclasses import replace
 
     return replace(cfg, **changes)
@@ -302,5 +361,7 @@ def add_subparsers(sub, common) -> None:
     sp.add_argument("--timesteps", type=int, default=None)
     sp.add_argument("--n-eval", type=int, default=None)
     sp.add_argument("--scenarios", default=None)
+    sp.add_argument("--reading", choices=("independent", "functional", "both"), default="both",
+                    help="reading of the beta/position coupling (default both: reports in OUT/<reading>/<task>/)")
     common(sp)
     sp.set_defaults(func=_cmd_reproduce)
