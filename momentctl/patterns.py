@@ -40,7 +40,7 @@ import numpy as np
 from ._validation import check_finite_array, check_order, check_point, check_positive, check_positive_int
 from .moments import central_second_moments, multi_indices, sample_moments, translate_moments, weighted_moments
 
-__all__ = ["Pattern", "Circle", "Segment", "Disk", "Rectangle", "Mixture", "Empirical"]
+__all__ = ["Pattern", "Circle", "Segment", "Disk", "Rectangle", "Mixture", "Empirical", "RotatedLayout"]
 
 
 def _check_rng(rng) -> np.random.Generator:
@@ -221,6 +221,39 @@ class Disk(Pattern):
         w, ww = _gauss_legendre_01(n_w)
         wts = np.outer(wa, ww).ravel()
         return np.repeat(s, w.size), np.tile(w, s.size), wts / wts.sum()
+
+    def rotated_layout(self, angle: float) -> "RotatedLayout":
+        """The chord layout turned by ``angle`` (radians) about the centre: s runs along (cos, sin)(angle).
+
+        A disk is isotropic, so every angle is an equally valid measure-preserving layout; pass
+        the result as ``Swarm(disk, coupling="functional", layout=...)``.
+        """
+        return RotatedLayout(self, float(angle))
+
+
+class RotatedLayout:
+    """A pattern's layout rotated about a centre (a measure-preserving layout of the rotated pattern).
+
+    Callable ``(s, w) -> (..., 2)``; ``layout_rule`` is the pattern's own quadrature rule, so the
+    swarm's quadrature keeps its accuracy.
+    """
+
+    def __init__(self, pattern: Pattern, angle: float, center=None):
+        if not np.isfinite(angle):
+            raise ValueError(f"angle must be finite, got {angle}")
+        self.pattern, self.angle = pattern, float(angle)
+        self.center = np.asarray(pattern.mean() if center is None else center, dtype=float)
+        c, s = np.cos(self.angle), np.sin(self.angle)
+        self._rot = np.array([[c, -s], [s, c]])
+
+    def __repr__(self):
+        return f"RotatedLayout({self.pattern!r}, angle={self.angle:.6g})"
+
+    def __call__(self, s, w):
+        return self.center + (self.pattern.layout(s, w) - self.center) @ self._rot.T
+
+    def layout_rule(self, n_s: int, n_w: int):
+        return self.pattern.layout_rule(n_s, n_w)
 
 
 def _semicircle_angle(s: np.ndarray) -> np.ndarray:

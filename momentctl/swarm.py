@@ -169,7 +169,9 @@ class Swarm:
         See the module docstring.
     layout : callable (s, w) -> (..., 2), optional
         Functional coupling only: a user's measure-preserving layout instead of the pattern's
-        own (validated by :func:`check_layout` at construction).
+        own (validated by :func:`check_layout` at construction), e.g.
+        ``Disk.rotated_layout(angle)``. Its quadrature is tensor Gauss--Legendre over (s, w)
+        unless it has a ``layout_rule(n_s, n_w)`` method.
     """
 
     initial: Pattern
@@ -254,7 +256,9 @@ class Swarm:
             pos = np.zeros((b.size, 2))
             initial = self.initial
         elif not (self.coupling == "monotone" or (self.initial.is_curve and self.layout is None)):
-            if self.layout is not None:
+            if self.layout is not None and hasattr(self.layout, "layout_rule"):
+                s, w, wb = self.layout.layout_rule(n_nodes, n_cross_nodes)  # the layout's own rule (RotatedLayout)
+            elif self.layout is not None:
                 t, wt = np.polynomial.legendre.leggauss(n_nodes)
                 u, wu = np.polynomial.legendre.leggauss(n_cross_nodes)
                 s, w = np.repeat(0.5 * (t + 1), u.size), np.tile(0.5 * (u + 1), t.size)

@@ -132,11 +132,33 @@ def with_reading(task: Task, reading: Literal["independent", "functional"]) -> T
         raise TypeError(f"task must be a Task, got {type(task).__name__}")
     if task.reading == reading:
         return task
-    base = task.notes.replace(" " + _FUNCTIONAL_NOTE, "").replace(" " + _INDEPENDENT_NOTE, "")
-    coupling = "functional" if reading == "functional" else "independent"
-    swarm = replace(task.swarm, coupling=coupling, layout=None)
+    # The reading sentence (and anything it added) ends the notes: cut it off before adding the other.
+    base = task.notes.split(_FUNCTIONAL_NOTE)[0].replace(_INDEPENDENT_NOTE, "").rstrip()
     note = _FUNCTIONAL_NOTE if reading == "functional" else _INDEPENDENT_NOTE
+    layout = None
+    if reading == "functional":
+        layout, extra = _isotropic_layout(task)
+        note = note + extra
+    swarm = replace(task.swarm, coupling=reading, layout=layout)
     return task.with_(swarm=swarm, notes=(base + " " + note).strip())
+
+
+def _isotropic_layout(task: Task):
+    """An isotropic initial Disk has no principal axis of its own: its layout axis is taken along
+    the target's principal axis (measured: cluster-to-two-clusters W2 0.163 with chords along x,
+    0.100 along the target's diagonal; benchmarks/results/functional.md)."""
+    init = task.swarm.initial
+    if not isinstance(init, Disk):
+        return None, ""
+    vals, vecs = np.linalg.eigh(task.target.covariance())
+    if np.isclose(vals[1], vals[0], rtol=1e-9, atol=1e-15):
+        return None, ""
+    e = vecs[:, 1] if vecs[0, 1] >= 0 else -vecs[:, 1]
+    angle = float(np.arctan2(e[1], e[0]))
+    if abs(angle) < 1e-12:
+        return None, ""
+    return init.rotated_layout(angle), (f" The initial disk is isotropic, so its layout axis (along which beta orders the robots) "
+                                        f"is taken along the target's principal axis, {np.degrees(angle):.0f} deg from x.")
 
 
 def get(name: str, reading: Literal["independent", "functional"] | None = None) -> Task:

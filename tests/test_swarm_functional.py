@@ -220,8 +220,22 @@ def test_functional_env_passes_checkers():
         env.reset(seed=0)
         # the tracked robots are drawn with their layout positions: x increases with beta
         st, b = env.unwrapped.states, env.unwrapped.beta
+        lay = task.swarm.layout
+        axis = np.array([1.0, 0.0]) if lay is None else np.array([np.cos(lay.angle), np.sin(lay.angle)])
         order = np.argsort(b)
-        assert np.all(np.diff(st[order, 0]) >= -1e-12)
+        assert np.all(np.diff(st[order, :2] @ axis) >= -1e-12)
+
+
+def test_rotated_disk_layout_and_functional_two_cluster_task(rng):
+    """The isotropic initial disk is laid out along the target's principal axis (45 deg), exactly."""
+    task = tasks.get("cluster-to-two-clusters", reading="functional")
+    lay = task.swarm.layout
+    assert np.isclose(lay.angle, np.pi / 4) and "principal axis" in task.notes
+    r = task.swarm.sample(N_MC, rng)
+    mc, se = mc_moments(r.positions, ORDER)
+    assert_within_se(task.swarm.initial.moments(ORDER), mc, se, what="rotated disk layout")
+    q = task.swarm.quadrature(32, 1, 3)
+    np.testing.assert_allclose(weighted_moments(q.states0[:, :2], q.weights, 4), task.swarm.initial.moments(4), atol=1e-10)
 
 
 def test_sample_moments_of_layout_equal_pattern_for_empirical_blocks():
