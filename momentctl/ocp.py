@@ -657,7 +657,8 @@ def solve_ocp(
         an area initial pattern: nodes over the layout coordinate s (default 8), each times
         ``order // 2 + 1`` nodes over the hidden coordinate w (exact for the moments).
     weights : OCPWeights or dict, optional
-        Objective weights; default ``OCPWeights()`` (final-time error, effort 1e-4).
+        Objective weights; default the task's ``ocp_defaults["weights"]`` if it has them, else
+        ``OCPWeights()`` (final-time error, effort 1e-4).
     bounds : (u_max, v_max) or dict, optional
         Input bounds ``|u| <= u_max``, ``|v| <= v_max``; default the task's.
     initial_guess : OCPSolution or ControlSignal, optional
@@ -703,7 +704,7 @@ def solve_ocp(
     if ensemble not in ENSEMBLES:
         raise ValueError(f"ensemble must be one of {ENSEMBLES}, got {ensemble!r}")
     order = task.order if order is None else check_order(order)
-    w = _as_weights(weights)
+    w = _as_weights(task.ocp_defaults.get("weights") if weights is None else weights)
     u_max, v_max = _as_bounds(bounds, task)
     n_starts = check_positive_int(n_starts, "n_starts")
     retries = check_positive_int(retries, "retries", minimum=0)

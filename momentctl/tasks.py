@@ -54,6 +54,10 @@ class Task:
         Bound on ``|v|`` (linear input).
     notes : str
         How the paper's description was read.
+    ocp_defaults : dict, optional
+        Defaults of :func:`momentctl.ocp.solve_ocp` for this task where the caller passes none
+        (only ``"weights"`` is read); measured per task and reading, see
+        benchmarks/results/functional.md.
     """
 
     name: str
@@ -65,6 +69,7 @@ class Task:
     u_max: float = 3.0
     v_max: float = 2.0
     notes: str = ""
+    ocp_defaults: dict = field(default_factory=dict, compare=False)
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self):
@@ -140,7 +145,16 @@ def with_reading(task: Task, reading: Literal["independent", "functional"]) -> T
         layout, extra = _isotropic_layout(task)
         note = note + extra
     swarm = replace(task.swarm, coupling=reading, layout=layout)
-    return task.with_(swarm=swarm, notes=(base + " " + note).strip())
+    defaults = dict(_OCP_DEFAULTS.get((task.name, reading), {})) if _REGISTRY.get(task.name) is not None else {}
+    return task.with_(swarm=swarm, notes=(base + " " + note).strip(), ocp_defaults=defaults)
+
+
+#: solve_ocp defaults per (registered task, reading), measured (benchmarks/results/functional.md):
+#: under the functional reading line-to-rectangle's curve must fold through the thin rectangle,
+#: which a smaller effort weight allows (W2 0.143 at 1e-4, 0.130 at 1e-5 on 10^4 fresh robots).
+_OCP_DEFAULTS: dict[tuple[str, str], dict] = {
+    ("line-to-rectangle", "functional"): {"weights": {"effort": 1e-5}},
+}
 
 
 def _isotropic_layout(task: Task):

@@ -119,8 +119,8 @@ def place_robots(
             raise ValueError(f"method='stratified' needs a curve pattern (Circle, Segment), got {type(pattern).__name__}")
         closed = isinstance(pattern, Circle)
         s = ((np.arange(n) + rng.uniform()) / n) % 1.0 if closed else (np.arange(n) + 0.5) / n
-        if swarm.coupling == "monotone":
-            beta = swarm.beta.ppf(s)  # X_0 = curve(F_beta(beta))
+        if swarm.coupling != "independent" and swarm.layout is None:
+            beta = swarm.beta.ppf(s)  # functional / monotone reading on a curve: X_0 = curve(F_beta(beta))
         else:
             beta = swarm.beta.sample(n, rng)
         pos = pattern.curve(s)
@@ -131,8 +131,8 @@ def place_robots(
                                  f"less than min_distance={min_distance} m; use fewer robots or a larger length scale")
     else:
         if swarm.coupling != "independent":
-            raise ValueError("method='sample' is for independent coupling; monotone coupling ties beta to a curve "
-                             "(use method='stratified')")
+            raise ValueError("method='sample' is for independent coupling; under the functional reading beta fixes the "
+                             "position (use method='stratified' on a curve pattern; area layouts are not placed in 3-D yet)")
         pos = np.empty((n, 2))
         for i in range(n):
             for _ in range(max_tries):
