@@ -244,3 +244,25 @@ def test_sample_moments_of_layout_equal_pattern_for_empirical_blocks():
     n = pat.points.shape[0]
     pts = pat.layout((np.arange(n) + 0.5) / n, np.full(n, 0.5))
     np.testing.assert_allclose(sample_moments(pts, 4), pat.moments(4), rtol=1e-12, atol=1e-12)
+
+
+def test_functional_ocp_resimulated_exactly(rng):
+    """OCP-inf under the functional reading: its predicted moments are those of 10^6 fresh robots
+    drawn with the layout and re-simulated exactly (area layout, rotated disk, short horizon)."""
+    from momentctl import ocp
+    from momentctl.simulate import simulate
+
+    task = tasks.get("cluster-to-two-clusters", reading="functional").with_(T=2.0, tau=0.1)
+    sol = ocp.solve_ocp(task)
+    assert sol.success and sol.quadrature.initial is None
+    assert abs(sol.check_error - sol.terms["final_error"]) < 1e-3 * max(1.0, sol.terms["final_error"])
+    # the transcription's nodes, simulated exactly, give its predicted moments (collocation error only)
+    q = sol.quadrature
+    exact = weighted_moments(simulate(q.states0, q.beta, sol.controls)[-1, :, :2], q.weights, task.order)
+    np.testing.assert_allclose(sol.moments[-1], exact, rtol=1e-4, atol=1e-6)  # Hermite-Simpson error
+    r = task.swarm.sample(N_MC, rng)
+    s = r.states
+    for l in range(sol.controls.n_steps):  # step by step: the whole 10^6-robot trajectory would not fit
+        s = unicycle_step(s, r.beta, sol.controls.u[l], sol.controls.v[l], sol.controls.dt[l])
+    mc, se = mc_moments(s[:, :2], task.order)
+    assert_within_se(sol.moments[-1], mc, se, what="functional OCP vs fresh robots")
