@@ -75,7 +75,7 @@ def run(task, seeds, n_eval, w2_n, **kw):
         vals.append(res.value)
         floors.append(res.floor)
     return dict(w2=np.mean(vals), w2_sd=np.std(vals), floor=np.mean(floors), solve=sol.solve_time, build=sol.build_time,
-                wall=wall, obj=sol.objective, status=sol.status, q=sol.states.shape[1], iters=sol.iterations)
+                wall=wall, cpu=sol.solve_cpu_time, obj=sol.objective, status=sol.status, q=sol.states.shape[1], iters=sol.iterations)
 
 
 def main(argv=None) -> int:
@@ -103,16 +103,16 @@ def main(argv=None) -> int:
                         continue
                 rows.append((reading, name, label, r))
                 print(f"{reading:11s} {name:24s} {label:30s} W2 {r['w2']:.3f} ± {r['w2_sd']:.3f} (floor {r['floor']:.3f}) "
-                      f"solve {r['solve']:.1f} s build {r['build']:.1f} s nodes {r['q']} it {r['iters']} {r['status']}", flush=True)
+                      f"solve {r['solve']:.1f} s (cpu {r['cpu']:.1f}) build {r['build']:.1f} s nodes {r['q']} it {r['iters']} {r['status']}", flush=True)
     cmd = "python benchmarks/bench_functional.py " + " ".join(argv if argv is not None else sys.argv[1:])
     lines = ["# OCP-inf under the functional and independent readings", "",
              f"Command: `{cmd.strip()}` (2 shared CPU cores; times are IPOPT solve / CasADi build, seconds).",
              f"W2 on {args.n_eval} fresh robots per seed (seeds {args.seeds}), {args.w2_n}-point subsamples; mean ± std over seeds.",
-             "", "| reading | task | setting | W2 | floor | W2/floor | goal (functional) | solve s | build s | virtual robots | IPOPT it | status |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "", "| reading | task | setting | W2 | floor | W2/floor | goal (functional) | solve s | solve CPU s | build s | virtual robots | IPOPT it | status |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for reading, name, label, r in rows:
         lines.append(f"| {reading} | {name} | {label} | {r['w2']:.3f} ± {r['w2_sd']:.3f} | {r['floor']:.3f} | {r['w2'] / r['floor']:.2f} | "
-                     f"{GOALS.get(name, '') if reading == 'functional' else ''} | {r['solve']:.1f} | {r['build']:.1f} | {r['q']} | {r['iters']} | {r['status']} |")
+                     f"{GOALS.get(name, '') if reading == 'functional' else ''} | {r['solve']:.1f} | {r['cpu']:.1f} | {r['build']:.1f} | {r['q']} | {r['iters']} | {r['status']} |")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text("\n".join(lines) + "\n")
     print(f"wrote {args.out}")
