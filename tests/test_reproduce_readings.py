@@ -26,6 +26,7 @@ def test_reproduce_writes_both_readings(tmp_path, monkeypatch):
     assert np.isfinite(ind["w2_bound"]).all() and np.isnan(fun["w2_bound"]).all()
     rep = out["functional/tiny-circle"]["report"].read_text()
     assert "functional reading" in rep and "Functional reading" in rep and "no reachability bound" in rep
+    assert out["functional/tiny-circle"]["fig:paper"].exists()  # paper-style figure, 30 robots marked
     index = (tmp_path / "README.md").read_text()
     assert "| tiny-circle | ocp-inf |" in index and "| independent | functional |" in index
     assert "functional/tiny-circle/report.md" in index

@@ -234,6 +234,47 @@ def summary(res, *, metric: str = "w2", scenarios: Sequence[str] | None = None, 
     return fig
 
 
+def paper_figure(res, *, controller: str | None = None, scenario: str = "nominal", seed: int | None = None,
+                 n_highlight: int = 30, path: str | os.PathLike | None = None):
+    """The paper's Figs. 2-5 style: initial, final and target patterns, ``n_highlight`` robots marked.
+
+    The kept robots of one rollout (default controller ``ocp-inf`` if present, else the first)
+    are drawn small over the swarm, the first ``n_highlight`` large and coloured by their
+    index, so the same robot has the same colour in the initial and the final panel (under the
+    functional reading the colours follow beta along the layout). The title says the reading.
+    """
+    names = list(dict.fromkeys(k[0] for k in res.rollouts))
+    if controller is None:
+        controller = "ocp-inf" if "ocp-inf" in names else names[0]
+    scenario, seed, _ = _pick(res, scenario, seed, [controller])
+    task = res.task
+    pos = res.rollouts[(controller, scenario, seed)].positions
+    k = min(int(n_highlight), pos.shape[1])
+    tgt = task.target.sample(pos.shape[1], np.random.default_rng([seed, 3]))
+    fig = _figure(10.5, 3.6)
+    axes = fig.subplots(1, 3)
+    import matplotlib
+
+    cmap = matplotlib.colormaps["viridis"]
+    # Colour the marked robots by their rank along the initial pattern's first coordinate, so that
+    # neighbours share colours and the reshuffle (or its absence) between panels shows.
+    rank = np.argsort(np.argsort(pos[0, :k, 0] + 1e-3 * pos[0, :k, 1]))
+    cols = cmap(rank / max(k - 1, 1))
+    for ax, pts, title, marked in ((axes[0], pos[0], "initial", True), (axes[1], pos[-1], f"final ({controller})", True),
+                                   (axes[2], tgt, "target", False)):
+        ax.scatter(pts[:, 0], pts[:, 1], s=5, c="0.6", alpha=0.5, lw=0)
+        if marked:
+            ax.scatter(pts[:k, 0], pts[:k, 1], s=28, c=cols, edgecolors="k", linewidths=0.4, zorder=3)
+        ax.set_title(title, fontsize=9)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.tick_params(labelsize=7)
+    reading = getattr(task, "reading", "independent")
+    fig.suptitle(f"{task.name} ({reading} reading, seed {seed}): {pos.shape[1]} robots, {k} marked", fontsize=10)
+    if path is not None:
+        save_png(fig, path)
+    return fig
+
+
 def save_all(res, folder: str | os.PathLike, *, seed: int | None = None) -> dict[str, Path]:
     """Write every figure of ``res`` as PNG under ``folder``; returns ``{role: path}``.
 
@@ -245,6 +286,7 @@ def save_all(res, folder: str | os.PathLike, *, seed: int | None = None) -> dict
     out = {}
     jobs = {
         "patterns": lambda p: patterns(res, scenario=scen, seed=seed, path=p),
+        "paper": lambda p: paper_figure(res, scenario=scen, seed=seed, path=p),
         "rkhs_over_time": lambda p: rkhs_over_time(res, scenario=scen, seed=seed, path=p),
         "w2_over_time": lambda p: w2_over_time(res, scenario=scen, seed=seed, path=p),
         "controls": lambda p: controls(res, scenario=scen, seed=seed, path=p),
