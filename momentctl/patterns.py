@@ -249,6 +249,13 @@ class RotatedLayout:
     def __repr__(self):
         return f"RotatedLayout({self.pattern!r}, angle={self.angle:.6g})"
 
+    def __eq__(self, other):
+        return (isinstance(other, RotatedLayout) and self.pattern == other.pattern and self.angle == other.angle
+                and np.array_equal(self.center, other.center))
+
+    def __hash__(self):
+        return hash((self.pattern, self.angle, tuple(self.center.tolist())))
+
     def __call__(self, s, w):
         return self.center + (self.pattern.layout(s, w) - self.center) @ self._rot.T
 

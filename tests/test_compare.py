@@ -352,7 +352,7 @@ def test_figures(quick_l2r, tmp_path):
     from momentctl.compare import figures
 
     paths = figures.save_all(quick_l2r, tmp_path / "figs")
-    assert set(paths) == {"patterns", "rkhs_over_time", "w2_over_time", "controls", "summary_w2", "summary_rkhs_ratio"}
+    assert set(paths) == {"patterns", "paper", "rkhs_over_time", "w2_over_time", "controls", "summary_w2", "summary_rkhs_ratio"}
     for p in paths.values():
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list((tmp_path / "figs").glob(".*tmp"))  # atomic writes leave no temporaries
