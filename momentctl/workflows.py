@@ -195,8 +195,8 @@ def reproduce(task_names: Sequence[str] | None, out: Path, cfg: ReproduceConfig,
                 v = w2[(reading, n)].get(c)
                 cells.append("—" if v is None else f"{v[0]:.3f} ({v[1]:.3f})")
             index.append(f"| {n} | {c} | " + " | ".join(cells) + " |")
-    index += ["", "Wall time per task (s): " + ", ".join(f"{r}/{n} {walls[(r, n)]:.0f}" for r in cfg.readings for n in names),
-              f"; total {sum(walls.values()):.0f} s."]
+    index += ["", "Wall time per task (s): " + ", ".join(f"{r}/{n} {walls[(r, n)]:.0f}" for r in cfg.readings for n in names)
+              + f"; total {sum(walls.values()):.0f} s."]
     with atomic_open(out / "README.md", "w") as fh:
         fh.write("\n".join(index) + "\n")
     return results
