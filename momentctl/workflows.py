@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-from ._io import atomic_open, run_metadata, write_json
+from ._io import atomic_open, check_out_dir, run_metadata, staged_run_dir, write_json
 from .tasks import Task
 
 __all__ = ["ReproduceConfig", "reproduce", "reproduce_task", "write_comparison", "add_subparsers"]
@@ -38,6 +38,8 @@ class ReproduceConfig:
         W2 subsample size.
     scenarios : str or None
         Robustness scenarios for :func:`momentctl.compare.compare` (None: nominal only).
+    mpc_replan_every : int
+        Steps between the adaptive MPC's re-plans (quick: 100, i.e. one re-plan per episode).
     readings : tuple of {"independent", "functional"}, default both
         Readings of the beta/position coupling to reproduce (:func:`momentctl.tasks.get`);
         each gets its own report folders ``<out>/<reading>/<task>/``.
@@ -48,6 +50,7 @@ class ReproduceConfig:
     n_eval: int = 10_000
     w2_n: int = 2000
     scenarios: str | None = None
+    mpc_replan_every: int = 40
     readings: tuple[str, ...] = ("independent", "functional")
 
     def __post_init__(self):
@@ -61,7 +64,7 @@ class ReproduceConfig:
     @classmethod
     def quick(cls, seed: int = 0) -> "ReproduceConfig":
         """Minutes on 2 cores: one seed, 20k PPO steps, 2000 evaluation robots."""
-        return cls(ppo_timesteps=20_000, seeds=(seed,), n_eval=2000, w2_n=500)
+        return cls(ppo_timesteps=20_000, seeds=(seed,), n_eval=2000, w2_n=500, mpc_replan_every=100)
 
     @classmethod
     def paper(cls, seed: int = 0) -> "ReproduceConfig":
@@ -70,8 +73,8 @@ class ReproduceConfig:
 
 
 def default_controllers(cfg: ReproduceConfig):
-    """The built-in line-up: zero, centroid, OCP on 30 samples, OCP on the infinite swarm, PPO cold and warm."""
-    from .compare import CentroidController, OCPController, PPO, ZeroController
+    """The built-in line-up: zero, centroid, OCP on 30 samples, OCP on the infinite swarm, PPO cold and warm, adaptive MPC, ensemble steering."""
+    from .compare import AdaptiveMPC, CentroidController, EnsembleSteering, OCPController, PPO, ZeroController
 
     ocp_inf = OCPController("quadrature")
     return [
@@ -81,14 +84,30 @@ def default_controllers(cfg: ReproduceConfig):
         ocp_inf,
         PPO(cfg.ppo_timesteps, name="ppo-cold", progress_bar=False),
         PPO(cfg.ppo_timesteps, warm_start=ocp_inf, name="ppo-warm", progress_bar=False),
+        AdaptiveMPC(cfg.mpc_replan_every, initial=ocp_inf),
+        EnsembleSteering(),
     ]
 
 
-def write_comparison(res, out: Path, *, title: str, seed: int | None = None, extra_md: str = "") -> dict[str, Path]:
+def write_comparison(res, out: Path, *, title: str, seed: int | None = None, extra_md: str = "",
+                     also: dict | None = None) -> dict[str, Path]:
     """Write a :class:`~momentctl.compare.ComparisonResult`: table, report, figures, control files.
 
-    Returns the written paths by role.
+    The files go to a staging folder beside ``out`` that replaces ``out`` as a whole at the end
+    (:func:`momentctl._io.staged_run_dir`): ``out`` always holds exactly one run, whose
+    ``results.csv``, ``report.md`` and ``metadata.json`` agree, even after a kill. ``also``:
+    further ``{file name: object with .save(path)}`` to write into the same run folder.
+    Returns the written paths (under ``out``) by role.
     """
+    with staged_run_dir(out) as stage:
+        paths = _write_comparison(res, stage, title=title, seed=seed, extra_md=extra_md)
+        for name, obj in (also or {}).items():
+            paths[name] = obj.save(stage / name)
+    out = Path(out)
+    return {k: out / Path(v).relative_to(stage) for k, v in paths.items()}
+
+
+def _write_comparison(res, out: Path, *, title: str, seed: int | None = None, extra_md: str = "") -> dict[str, Path]:
     from .compare import figures
 
     out = Path(out)
@@ -110,6 +129,8 @@ def write_comparison(res, out: Path, *, title: str, seed: int | None = None, ext
         f"Order {task.order}, T = {task.T}, tau = {task.tau}, |u| <= {task.u_max}, |v| <= {task.v_max}; "
         f"evaluated on {res.config['n_eval']} fresh robots per seed, seeds {list(res.config['seeds'])}; mean ± std over seeds.",
         "",
+        *(["**Nothing ran: no controller produced a result** (each one failed; see the notes below).", ""]
+          if len(res.table) == 0 else []),
         res.to_markdown(),
         extra_md,
         "## Figures",
@@ -203,13 +224,13 @@ def reproduce(task_names: Sequence[str] | None, out: Path, cfg: ReproduceConfig,
 
 
 # ------------------------------------------------------------------------------ CLI handlers
-def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = None):
+def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = None, task: Task | None = None):
     """A controller from a CLI word: a built-in name or a file (ControlSignal JSON, PPO zip).
 
     ``shared`` holds the infinite-swarm OCPController so that ``ocp-inf`` and ``ppo-warm`` in
     one comparison solve the OCP once per seed (its solutions are cached).
     """
-    from .compare import CentroidController, OCPController, PPO, ZeroController
+    from .compare import AdaptiveMPC, CentroidController, EnsembleSteering, OCPController, PPO, ZeroController
     from .controls import ControlSignal
 
     shared = {} if shared is None else shared
@@ -224,6 +245,8 @@ def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = N
         "ocp-inf": ocp_inf,
         "ppo-cold": lambda: PPO(cfg.ppo_timesteps, name="ppo-cold", progress_bar=False),
         "ppo-warm": lambda: PPO(cfg.ppo_timesteps, warm_start=ocp_inf(), name="ppo-warm", progress_bar=False),
+        "mpc": lambda: AdaptiveMPC(cfg.mpc_replan_every, initial=ocp_inf()),
+        "steering": lambda: EnsembleSteering(),
     }
     if spec in builtins:
         return builtins[spec]()
@@ -231,8 +254,16 @@ def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = N
     if p.suffix == ".json" and p.exists():
         from .compare import as_controller
 
-        return as_controller(ControlSignal.load(p), name=p.stem)
+        sig = ControlSignal.load(p)
+        if task is not None:  # refused before anything is solved or trained, not mid-comparison
+            from .controls import check_grid
+
+            check_grid(sig, task, f"--controllers {spec}")
+        return as_controller(sig, name=p.stem)
     if p.suffix == ".zip" and p.exists():
+        from .rl.controller import _read_archive
+
+        _read_archive(p)  # a corrupt archive is refused now, not after the other controllers ran
         return PPO(pretrained=str(p), name=p.stem)
     raise ValueError(f"unknown controller {spec!r}: use one of {', '.join(builtins)} or a ControlSignal .json / PPO .zip file")
 
@@ -248,6 +279,8 @@ def _cfg(args) -> ReproduceConfig:
             raise ValueError(f"--timesteps must be >= 1, got {args.timesteps}")
         changes["ppo_timesteps"] = args.timesteps
     if getattr(args, "n_eval", None) is not None:
+        if args.n_eval < 2:
+            raise ValueError(f"--n-eval (n_eval) must be an integer >= 2, got {args.n_eval}")
         changes["n_eval"] = args.n_eval
     if getattr(args, "scenarios", None) is not None:
         changes["scenarios"] = args.scenarios
@@ -258,22 +291,34 @@ def _cfg(args) -> ReproduceConfig:
     return replace(cfg, **changes)
 
 
+def _check_sizes(cfg: ReproduceConfig, task_list) -> None:
+    """Refuse an --n-eval whose trajectories (float64 states, kept positions) cannot fit in memory."""
+    from .cli import check_memory
+
+    steps = max(t.n_steps for t in task_list) + 1
+    check_memory(cfg.n_eval * steps * (3 + 2) * 8 * 2, f"--n-eval {cfg.n_eval}")
+
+
 def _cmd_solve(args) -> int:
     from . import tasks
     from .compare import Prepared, as_controller, compare
     from .ocp import solve_ocp
 
+    from .cli import check_count
+
     task = tasks.get(args.task)
-    out = Path(args.out or f"runs/solve/{task.name}")
+    check_count(args.n_robots, "--n-robots")
+    check_count(args.starts, "--starts")
+    out = check_out_dir(args.out or f"runs/solve/{task.name}")  # before the solve, not after it
     starts = 1 if args.quick else args.starts
     print(f"solving the OCP of {task.name} ({args.ensemble}) ...", flush=True)
     sol = solve_ocp(task, ensemble=args.ensemble, n_robots=args.n_robots, seed=args.seed, n_starts=starts)
     print(f"IPOPT: {sol.status}; build {sol.build_time:.2f} s, solve {sol.solve_time:.2f} s; objective {sol.objective:.4g}")
-    sol.controls.save(out / "controls.json")
     solved = Prepared(sol.controls, sol.build_time + sol.solve_time, {"status": sol.status, "iterations": sol.iterations})
     res = compare(task, {f"ocp-{args.ensemble}": as_controller(lambda task, seed: solved)}, n_eval=2000 if args.quick else 10_000,
                   seeds=(args.seed,), w2_n=500 if args.quick else 2000, progress=False)
-    paths = write_comparison(res, out, title=f"OCP ({args.ensemble}) on {task.name}", seed=args.seed)
+    paths = write_comparison(res, out, title=f"OCP ({args.ensemble}) on {task.name}", seed=args.seed,
+                             also={"controls.json": sol.controls})
     print(res.summary().to_string())
     print(f"wrote {out / 'controls.json'} and {paths['report']}")
     return 0
@@ -284,20 +329,38 @@ def _cmd_train(args) -> int:
     from .ocp import solve_ocp
     from .rl import train_ppo
 
+    from ._io import clean_temp_files
+    from .cli import check_count
+
     task = tasks.get(args.task)
-    out = Path(args.out or f"runs/train/{task.name}")
     if args.timesteps is not None and args.timesteps < 1:
         raise ValueError(f"--timesteps must be >= 1, got {args.timesteps}")
+    check_count(args.checkpoint_freq, "--checkpoint-freq")
+    # Not swapped as a whole: its checkpoints must survive a kill so that --resume can use them.
+    out = check_out_dir(args.out or f"runs/train/{task.name}", replace=False)
+    resume = None
+    if args.resume is not None:
+        resume = Path(args.resume)
+        if not resume.is_file():
+            raise ValueError(f"--resume {str(resume)!r}: no such checkpoint file")
     steps = args.timesteps if args.timesteps is not None else (20_000 if args.quick else 200_000)
     ws = None
+    if args.warm_start not in (None, "none", "ocp"):
+        from .controls import ControlSignal, check_grid
+
+        ws = check_grid(ControlSignal.load(args.warm_start), task, f"--warm-start {args.warm_start}")
+    clean_temp_files(out)
+    if resume is None:
+        # A fresh run: the previous run's model and checkpoints would mix two runs in one folder.
+        stale = [out / "ppo.zip", out / "log" / "final.zip", out / "log" / "history.json",
+                 *(out / "log" / "checkpoints").glob("step_*.zip")]
+        for old in stale:
+            old.unlink(missing_ok=True)
     if args.warm_start == "ocp":
         print("solving the OCP for the warm start ...", flush=True)
         ws = solve_ocp(task, seed=args.seed)
-    elif args.warm_start not in (None, "none"):
-        from .controls import ControlSignal
-
-        ws = ControlSignal.load(args.warm_start)
-    pol = train_ppo(task, steps, warm_start=ws, seed=args.seed, log_dir=out / "log", progress_bar=True)
+    pol = train_ppo(task, steps, warm_start=ws, seed=args.seed, log_dir=out / "log", progress_bar=True,
+                    checkpoint_freq=args.checkpoint_freq, resume=resume)
     path = pol.save(out / "ppo.zip")
     print(f"wrote {path}")
     return 0
@@ -309,9 +372,10 @@ def _cmd_compare(args) -> int:
 
     task = tasks.get(args.task)
     cfg = _cfg(args)
+    _check_sizes(cfg, [task])
+    out = check_out_dir(args.out or f"runs/compare/{task.name}")  # before any controller is prepared
     shared: dict = {}
-    ctrls = [_resolve_controller(c, cfg, shared) for c in args.controllers]
-    out = Path(args.out or f"runs/compare/{task.name}")
+    ctrls = [_resolve_controller(c, cfg, shared, task) for c in args.controllers]
     res = compare(task, ctrls, n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=cfg.scenarios, w2_n=cfg.w2_n)
     paths = write_comparison(res, out, title=f"Comparison on {task.name}", seed=cfg.seeds[0])
     print(res.summary().to_string())
@@ -320,8 +384,15 @@ def _cmd_compare(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
+    from . import tasks
+
     cfg = _cfg(args)
-    out = Path(args.out or ("runs/quick" if args.quick else "runs/paper"))
+    _check_sizes(cfg, [tasks.get(n) for n in (args.tasks or tasks.names())])
+    # The folder holds one staged run folder per task and README.md: it is not swapped as a whole.
+    out = check_out_dir(args.out or ("runs/quick" if args.quick else "runs/paper"), replace=False)
+    for reading in cfg.readings:
+        for n in args.tasks or tasks.names():
+            check_out_dir(out / reading / tasks.get(n).name)
     reproduce(args.tasks, out, cfg)
     print(f"wrote {out / 'README.md'}")
     return 0
@@ -341,13 +412,17 @@ def add_subparsers(sub, common) -> None:
     sp.add_argument("task")
     sp.add_argument("--timesteps", type=int, default=None, help="PPO steps (default 200000; --quick 20000)")
     sp.add_argument("--warm-start", default="none", help="'none', 'ocp', or a ControlSignal .json file")
+    sp.add_argument("--checkpoint-freq", type=int, default=None,
+                    help="save a resumable checkpoint every N timesteps under OUT/log/checkpoints/")
+    sp.add_argument("--resume", default=None,
+                    help="continue from such a checkpoint (same task, seed, --warm-start and settings; checked)")
     common(sp)
     sp.set_defaults(func=_cmd_train)
 
     sp = sub.add_parser("compare", help="score controllers on the same fresh swarms, with the reachability bound")
     sp.add_argument("task")
     sp.add_argument("--controllers", nargs="+", default=["zero", "centroid", "ocp-inf"],
-                    help="built-ins (zero centroid ocp-30 ocp-inf ppo-cold ppo-warm) or files (.json ControlSignal, .zip PPO)")
+                    help="built-ins (zero centroid ocp-30 ocp-inf ppo-cold ppo-warm mpc steering) or files (.json ControlSignal, .zip PPO)")
     sp.add_argument("--seeds", type=int, nargs="+", default=None)
     sp.add_argument("--n-eval", type=int, default=None)
     sp.add_argument("--scenarios", default=None, help="'all' or a scenario name (momentctl.compare.scenarios)")
