@@ -1,13 +1,17 @@
 """Pattern-control tasks: a swarm, a target pattern, a moment order, a horizon and bounds.
 
 The paper's four numerical tasks (Sec. V-B) are registered under their names; each reading of
-the paper's text is stated in the task's ``notes``. A user builds a task from any swarm,
-pattern and order with :class:`Task`.
+the paper's text is stated in the task's ``notes``. Every task exists under two readings of the
+beta/position coupling (``get(name, reading=...)``): ``"independent"`` (default; beta drawn
+independently of the initial position) and ``"functional"`` (the paper's ``X_0(beta)``: the
+initial position a function of beta through the pattern's documented layout, see
+:mod:`momentctl.swarm`). A user builds a task from any swarm, pattern and order with :class:`Task`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 
@@ -16,7 +20,15 @@ from .controls import uniform_grid
 from .patterns import Circle, Disk, Mixture, Pattern, Rectangle, Segment
 from .swarm import Swarm
 
-__all__ = ["Task", "get", "names", "all_tasks", "register"]
+__all__ = ["Task", "get", "names", "all_tasks", "register", "READINGS", "with_reading"]
+
+#: The two readings of the paper's beta/position coupling.
+READINGS = ("independent", "functional")
+
+_FUNCTIONAL_NOTE = ("Functional reading (paper Sec. II, mu_0 = (X_0)_# lambda): each robot's initial position is a function "
+                    "of its beta, X_0 = layout(F_beta(beta), w) with the initial pattern's documented measure-preserving "
+                    "layout (momentctl.patterns); the independence-based reachability bound does not apply.")
+_INDEPENDENT_NOTE = "Independent reading: beta is drawn independently of the initial position."
 
 
 @dataclass(frozen=True)
@@ -42,6 +54,10 @@ class Task:
         Bound on ``|v|`` (linear input).
     notes : str
         How the paper's description was read.
+    ocp_defaults : dict, optional
+        Defaults of :func:`momentctl.ocp.solve_ocp` for this task where the caller passes none
+        (only ``"weights"`` is read); measured per task and reading, see
+        benchmarks/results/functional.md.
     """
 
     name: str
@@ -53,6 +69,7 @@ class Task:
     u_max: float = 3.0
     v_max: float = 2.0
     notes: str = ""
+    ocp_defaults: dict = field(default_factory=dict, compare=False)
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self):
@@ -64,6 +81,11 @@ class Task:
         check_positive(self.u_max, "u_max")
         check_positive(self.v_max, "v_max")
         uniform_grid(self.T, self.tau)  # validates T and tau
+
+    @property
+    def reading(self) -> str:
+        """``"functional"`` when the initial position is a function of beta (coupling functional or monotone), else ``"independent"``."""
+        return "independent" if self.swarm.coupling == "independent" else "functional"
 
     @property
     def n_steps(self) -> int:
@@ -103,14 +125,76 @@ def register(task: Task) -> Task:
     return task
 
 
-def get(name: str) -> Task:
-    """The registered task called ``name`` (see :func:`names`)."""
+def with_reading(task: Task, reading: Literal["independent", "functional"]) -> Task:
+    """``task`` under the given reading of the beta/position coupling (same pattern, beta law, heading).
+
+    A task already under ``reading`` is returned unchanged; switching rewrites the coupling and
+    replaces the reading sentence of the notes.
+    """
+    if reading not in READINGS:
+        raise ValueError(f"reading must be one of {READINGS}, got {reading!r}")
+    if not isinstance(task, Task):
+        raise TypeError(f"task must be a Task, got {type(task).__name__}")
+    if task.reading == reading:
+        return task
+    # The reading sentence (and anything it added) ends the notes: cut it off before adding the other.
+    base = task.notes.split(_FUNCTIONAL_NOTE)[0].replace(_INDEPENDENT_NOTE, "").rstrip()
+    note = _FUNCTIONAL_NOTE if reading == "functional" else _INDEPENDENT_NOTE
+    layout = None
+    if reading == "functional":
+        layout, extra = _isotropic_layout(task)
+        note = note + extra
+    swarm = replace(task.swarm, coupling=reading, layout=layout)
+    defaults = dict(_OCP_DEFAULTS.get((task.name, reading), {})) if _REGISTRY.get(task.name) is not None else {}
+    return task.with_(swarm=swarm, notes=(base + " " + note).strip(), ocp_defaults=defaults)
+
+
+#: solve_ocp defaults per (registered task, reading), measured (benchmarks/results/functional.md):
+#: under the functional reading line-to-rectangle's curve must fold through the thin rectangle,
+#: which a smaller effort weight allows (W2 0.143 at 1e-4, 0.130 at 1e-5 on 10^4 fresh robots).
+_OCP_DEFAULTS: dict[tuple[str, str], dict] = {
+    ("line-to-rectangle", "functional"): {"weights": {"effort": 1e-5}},
+}
+
+
+def _isotropic_layout(task: Task):
+    """An isotropic initial Disk has no principal axis of its own: its layout axis is taken along
+    the target's principal axis (measured: cluster-to-two-clusters W2 0.163 with chords along x,
+    0.100 along the target's diagonal; benchmarks/results/functional.md)."""
+    init = task.swarm.initial
+    if not isinstance(init, Disk):
+        return None, ""
+    vals, vecs = np.linalg.eigh(task.target.covariance())
+    if np.isclose(vals[1], vals[0], rtol=1e-9, atol=1e-15):
+        return None, ""
+    e = vecs[:, 1] if vecs[0, 1] >= 0 else -vecs[:, 1]
+    angle = float(np.arctan2(e[1], e[0]))
+    if abs(angle) < 1e-12:
+        return None, ""
+    return init.rotated_layout(angle), (f" The initial disk is isotropic, so its layout axis (along which beta orders the robots) "
+                                        f"is taken along the target's principal axis, {np.degrees(angle):.0f} deg from x.")
+
+
+def get(name: str, reading: Literal["independent", "functional"] | None = None) -> Task:
+    """The registered task called ``name`` (see :func:`names`) under ``reading``.
+
+    Parameters
+    ----------
+    name : str or Task
+        A registered name; a Task passes through (converted when ``reading`` is given).
+    reading : {"independent", "functional"}, optional
+        Reading of the beta/position coupling; default ``"independent"`` for a name (the
+        registered tasks), the task's own for a Task.
+    """
+    if reading is not None and reading not in READINGS:
+        raise ValueError(f"reading must be one of {READINGS}, got {reading!r}")
     if isinstance(name, Task):
-        return name
+        return name if reading is None else with_reading(name, reading)
     try:
-        return _REGISTRY[name]
+        task = _REGISTRY[name]
     except (KeyError, TypeError):
         raise ValueError(f"unknown task {name!r}; known tasks: {', '.join(names())}") from None
+    return with_reading(task, reading or "independent")
 
 
 def names() -> list[str]:
@@ -127,14 +211,14 @@ register(Task(
     Swarm(Circle((-1.0, 1.0), 1.0)),
     Circle((0.0, 1.0), 1.0),
     order=4,
-    notes="Sec. V-B.1: uniform on the unit circle at (-1, 1) -> unit circle at (0, 1); moments up to order 4.",
+    notes="Sec. V-B.1: uniform on the unit circle at (-1, 1) -> unit circle at (0, 1); moments up to order 4. " + _INDEPENDENT_NOTE,
 ))
 register(Task(
     "line-to-cluster",
     Swarm(Segment((-2.0, 1.0), (-1.0, 1.0))),
     Disk((1.0, 1.0), 1.0),
     order=6,
-    notes="Sec. V-B.2: uniform on {-2 <= x <= -1, y = 1} -> uniform on the unit disk at (1, 1); order 6.",
+    notes="Sec. V-B.2: uniform on {-2 <= x <= -1, y = 1} -> uniform on the unit disk at (1, 1); order 6. " + _INDEPENDENT_NOTE,
 ))
 register(Task(
     "cluster-to-two-clusters",
@@ -143,7 +227,7 @@ register(Task(
     order=4,
     notes="Sec. V-B.3: unit disk at (0, -2) -> the paper's 'uniform distribution on the disjoint union' of the unit "
     "disks at (-0.5, 0.5) and (0.5, 1.5). These disks overlap as sets (centre distance sqrt(2) < 2), so the union "
-    "is not disjoint; read as the 50/50 mixture of the two uniform disks (the overlap has double density). Order 4.",
+    "is not disjoint; read as the 50/50 mixture of the two uniform disks (the overlap has double density). Order 4. " + _INDEPENDENT_NOTE,
 ))
 register(Task(
     "line-to-rectangle",
@@ -153,5 +237,5 @@ register(Task(
     notes="Sec. V-B.4: segment [-1.2, 1.8] x {-1} -> the paper's garbled '[0.8, 0] x [1.2, 1.5]', read as the "
     "rectangle with corners (0.8, 0) and (1.2, 1.5), i.e. [0.8, 1.2] x [0, 1.5]. Order 6. With independent coupling "
     "and a common initial heading this target is unreachable (the x-variance would have to fall from 0.75 to 0.013); "
-    "see momentctl.compare's reachability bound.",
+    "see momentctl.compare's reachability bound. " + _INDEPENDENT_NOTE,
 ))
