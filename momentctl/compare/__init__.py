@@ -9,11 +9,13 @@
 Modules: :mod:`~momentctl.compare.core` (protocol, :func:`compare`),
 :mod:`~momentctl.compare.builtin` (built-in controllers), :mod:`~momentctl.compare.bound`
 (reachability bound), :mod:`~momentctl.compare.scenarios` (robustness scenarios),
-:mod:`~momentctl.compare.figures` (matplotlib figures; imports matplotlib on use).
+:mod:`~momentctl.compare.figures` (matplotlib figures; imports matplotlib on use),
+:mod:`~momentctl.compare.executors` (serial / processes / Ray jobs), :mod:`~momentctl.compare.storage`
+(one controls archive per comparison, resumable jobs).
 Heavy dependencies (cvxpy, casadi, torch, matplotlib) are imported inside functions only.
 """
 
-from . import figures, scenarios
+from . import executors, figures, scenarios, storage
 from .bound import (
     BoundNotApplicableError,
     BoundResult,
@@ -27,7 +29,9 @@ from .bound import (
 )
 from .builtin import CentroidController, CentroidPolicy, OCPController, PPO, ZeroController
 from .core import COLUMNS, METRIC_COLUMNS, ComparisonResult, Controller, FunctionController, Prepared, Rollout, as_controller, compare
+from .executors import Executor, JobError, ProcessExecutor, RayExecutor, SerialExecutor, make_executor
 from .scenarios import NOMINAL, Scenario, default_scenarios
+from .storage import load_controls, save_controls
 
 __all__ = [
     "compare", "ComparisonResult", "Rollout", "Controller", "Prepared", "FunctionController", "as_controller",
@@ -36,4 +40,6 @@ __all__ = [
     "reachability_bound", "BoundResult", "BoundNotApplicableError", "ReachabilityWarning", "covariance_check",
     "CovarianceCheck", "gelbrich_bound", "quantize", "Quantization",
     "Scenario", "NOMINAL", "default_scenarios", "scenarios", "figures",
+    "Executor", "SerialExecutor", "ProcessExecutor", "RayExecutor", "JobError", "make_executor", "executors",
+    "load_controls", "save_controls", "storage",
 ]

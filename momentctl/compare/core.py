@@ -21,6 +21,7 @@ alone, and two runs with the same final pattern get the same W2). Same seeds, sa
 
 from __future__ import annotations
 
+import os
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -34,6 +35,7 @@ from ..controls import ControlSignal
 from ..metrics import count_collisions, rkhs_error_ratio, wasserstein2
 from ..moments import rkhs_sq_error, sample_moments
 from ..tasks import Task
+from .executors import Executor
 from .scenarios import Scenario, as_scenarios
 
 __all__ = [
@@ -313,11 +315,14 @@ class ComparisonResult:
         return "\n".join(lines) + "\n"
 
     def to_csv(self, path) -> None:
-        """Write :attr:`table` as CSV, atomically (a ``# momentctl.compare v1`` comment line first)."""
+        """Write :attr:`table` as plain CSV (``pandas.read_csv`` reads it back), atomically.
+
+        Columns: :data:`COLUMNS`; the configuration and format version go to metadata.json
+        (:func:`momentctl.workflows.write_comparison`).
+        """
         from .._io import atomic_open
 
         with atomic_open(path, "w") as fh:
-            fh.write("# format: momentctl.ComparisonTable, format_version: 1\n")
             self.table.to_csv(fh, index=False)
 
     def controls(self, controller: str, scenario: str = "nominal", seed: int | None = None) -> ControlSignal:
@@ -337,6 +342,139 @@ def _rkhs_curve(traj: np.ndarray, m_target: np.ndarray, order: int, chunk: int =
     return out
 
 
+@dataclass
+class _JobContext:
+    """What every job of one comparison needs; picklable (sent to worker processes / Ray)."""
+
+    task: Task
+    ctrls: list
+    scen: list
+    n_eval: int
+    n_tracked: int
+    w2_n: int
+    collision_robots: int
+    d_min: float
+    high_order: int
+    keep_robots: int
+    w2_bound: float
+    on_error: str
+
+
+@dataclass
+class _JobResult:
+    """One (controller, seed) job: a row and a Rollout per scenario (in scenario order), or a failure note."""
+
+    controller: str
+    seed: int
+    rows: list
+    rollouts: list
+    note: str | None
+
+
+def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
+    """Prepare controller ``ctrls[ci]`` for ``seed`` and evaluate it under every scenario.
+
+    Runs in whichever process the executor chose; returns only plain data (rows, Rollouts of
+    ControlSignals and arrays), never the solver or the policy.
+    """
+    ci, seed = job
+    c, task, order = ctx.ctrls[ci], ctx.task, ctx.task.order
+    try:
+        p = _prepare(c, task, seed)
+    except Exception as exc:
+        if ctx.on_error == "raise":
+            raise
+        status = getattr(exc, "status", None)
+        msg = f"controller {c.name!r} failed to prepare for seed {seed} ({type(exc).__name__}: {exc}" + (
+            f"; solver status {status!r})" if status is not None else ")") + "; its rows are left out"
+        return _JobResult(c.name, seed, [], [], msg)
+    mF, mF_hi = task.target_moments(), task.target_moments(ctx.high_order)
+    rows, rollouts = [], []
+    floor = None
+    for sc in ctx.scen:
+        # Common random numbers: every job draws the same robots / noise / subsamples per seed.
+        swarm = sc.eval_swarm(task.swarm)
+        robots = swarm.sample(ctx.n_eval, np.random.default_rng([seed, 0]))
+        kw = sc.loop_kwargs(ctx.n_tracked)
+        m0 = sample_moments(robots.positions, order)
+        m0_hi = sample_moments(robots.positions, ctx.high_order)
+        res = run_closed_loop(task, robots, p.control, np.random.default_rng([seed, 1]), **kw)
+        traj = res.trajectory
+        fin = traj[-1, :, :2]
+        m1, m1_hi = sample_moments(fin, order), sample_moments(fin, ctx.high_order)
+        # The floor depends only on the target, w2_n and this seed's stream, not on the
+        # controller or the scenario: solve it once (identical numbers, half the transport cost).
+        w2 = wasserstein2(fin, task.target, np.random.default_rng([seed, 2]), n=ctx.w2_n, floor=floor)
+        floor = w2.floor
+        coll = count_collisions(traj[:, :ctx.collision_robots], ctx.d_min)
+        rows.append({
+            "controller": c.name,
+            "scenario": sc.name,
+            "seed": seed,
+            "kind": "open-loop" if isinstance(p.control, ControlSignal) else "closed-loop",
+            "n_eval": ctx.n_eval,
+            "n_tracked": len(res.tracked),
+            "rkhs_initial": float(rkhs_sq_error(m0, mF, order)),
+            "rkhs_final": float(rkhs_sq_error(m1, mF, order)),
+            "rkhs_ratio": rkhs_error_ratio(m1, m0, mF, order),
+            "rkhs_initial_hi": float(rkhs_sq_error(m0_hi, mF_hi, ctx.high_order)),
+            "rkhs_final_hi": float(rkhs_sq_error(m1_hi, mF_hi, ctx.high_order)),
+            "rkhs_ratio_hi": rkhs_error_ratio(m1_hi, m0_hi, mF_hi, ctx.high_order),
+            "w2": w2.value,
+            "w2_floor": w2.floor,
+            "w2_n": w2.n,
+            "w2_bound": ctx.w2_bound,
+            "effort": res.controls.effort(),
+            "collisions": coll.count,
+            "collision_robots": coll.n_robots,
+            "compute_time": p.compute_time,
+        })
+        rollouts.append(Rollout(
+            c.name, sc.name, seed,
+            ControlSignal(res.controls.times, res.controls.u, res.controls.v,
+                          {"name": c.name, "task": task.name, "scenario": sc.name, "seed": seed}),
+            _rkhs_curve(traj, mF, order),
+            traj[:, :ctx.keep_robots, :2].astype(np.float32),
+            dict(p.info),
+        ))
+    return _JobResult(c.name, seed, rows, rollouts, None)
+
+
+def _fingerprint(obj, depth: int = 0):
+    """A JSON-able description of a controller / setting, for telling a resumable job's inputs apart."""
+    import hashlib
+
+    if depth > 4:
+        return type(obj).__qualname__
+    if obj is None or isinstance(obj, (str, bool, int, float)):
+        return obj
+    if isinstance(obj, (np.integer, np.floating)):
+        return obj.item()
+    if isinstance(obj, (list, tuple)):
+        return [_fingerprint(v, depth + 1) for v in obj]
+    if isinstance(obj, Mapping):
+        return {str(k): _fingerprint(v, depth + 1) for k, v in sorted(obj.items(), key=lambda kv: str(kv[0]))}
+    if isinstance(obj, np.ndarray):
+        return hashlib.sha256(np.ascontiguousarray(obj).tobytes()).hexdigest()
+    if isinstance(obj, ControlSignal):
+        return [_fingerprint(obj.times), _fingerprint(obj.u), _fingerprint(obj.v)]
+    if callable(obj) and not isinstance(obj, Controller) and hasattr(obj, "__qualname__"):
+        return f"{getattr(obj, '__module__', '')}.{obj.__qualname__}"
+    state = getattr(obj, "__dict__", None)
+    if state is None:
+        return repr(obj)
+    # Caches (OCPController.solutions) and private state are not inputs.
+    return {"type": f"{type(obj).__module__}.{type(obj).__qualname__}",
+            **{k: _fingerprint(v, depth + 1) for k, v in sorted(state.items()) if not k.startswith("_") and k != "solutions"}}
+
+
+def _hash(*parts) -> str:
+    import hashlib
+    import json
+
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=repr).encode()).hexdigest()[:16]
+
+
 def compare(
     task: Task | str,
     controllers,
@@ -354,6 +492,8 @@ def compare(
     keep_robots: int = 300,
     on_error: str = "raise",
     progress: bool = True,
+    executor: "str | Executor | None" = None,
+    resume: "str | os.PathLike | None" = None,
 ) -> ComparisonResult:
     """Evaluate controllers on the same swarms under the same scenarios.
 
@@ -393,7 +533,15 @@ def compare(
         leave that controller's rows for that seed out, with the error (and the solver's
         status, if it carries one) in ``notes`` and a warning.
     progress : bool, default True
-        Show a tqdm progress bar.
+        Show a tqdm progress bar over the finished (controller, seed) jobs.
+    executor : {"serial", "processes", "ray"} or Executor, default "serial"
+        Where the jobs (prepare one controller for one seed, evaluate it under every scenario)
+        run (:mod:`momentctl.compare.executors`); the table is the same for all (except
+        ``compute_time``), in the same order. An executor passed in is left open.
+    resume : path-like, optional
+        Folder where each finished job's rows and rollouts are stored as it finishes; a later
+        call with the same folder loads the jobs whose inputs (task, settings, controller
+        parameters, seed) are unchanged instead of rerunning them (failed jobs are rerun).
 
     Returns
     -------
@@ -454,79 +602,58 @@ def compare(
     w2_bound = float(bres.lower) if bres is not None else float("nan")
 
     order = task.order
-    mF, mF_hi = task.target_moments(), task.target_moments(high_order)
+    ctx = _JobContext(task, ctrls, scen, n_eval, n_tracked, w2_n, collision_robots, d_min, high_order, keep_robots,
+                      w2_bound, on_error)
+    jobs = [(ci, seed) for seed in seeds for ci in range(len(ctrls))]
+    labels = [f"(controller {ctrls[ci].name!r}, seed {seed})" for ci, seed in jobs]
+    results: dict[int, _JobResult] = {}
+    cache = None
+    if resume is not None:
+        from .storage import JobCache
+
+        cache = JobCache(resume)
+        base = _fingerprint({k: getattr(ctx, k) for k in ("n_eval", "n_tracked", "w2_n", "collision_robots", "d_min",
+                                                          "high_order", "keep_robots", "w2_bound")} | {
+            "task": repr(task), "scenarios": [repr(s) for s in scen]})
+        keys = [f"{ctrls[ci].name}__seed{seed}" for ci, seed in jobs]
+        prints = [_hash(base, _fingerprint(ctrls[ci]), seed) for ci, seed in jobs]
+        for i in range(len(jobs)):
+            hit = cache.load(keys[i], prints[i])
+            if hit is not None:
+                results[i] = _JobResult(*hit)
+    todo = [i for i in range(len(jobs)) if i not in results]
+    from .executors import make_executor
+
+    ex = make_executor(executor)
+    bar = tqdm(total=len(jobs), initial=len(results), desc=f"compare {task.name} ({ex.name})", disable=not progress, leave=False)
+    try:
+        for k, res_k in ex.run(_run_job, ctx, [jobs[i] for i in todo], [labels[i] for i in todo]):
+            i = todo[k]
+            results[i] = res_k
+            if cache is not None and res_k.note is None:
+                cache.save(keys[i], prints[i], (res_k.controller, res_k.seed, res_k.rows, res_k.rollouts, None))
+            bar.set_postfix_str(f"done {res_k.controller} seed {res_k.seed}", refresh=False)
+            bar.update(1)
+    finally:
+        bar.close()
+        if not isinstance(executor, Executor):
+            ex.close()  # made here: release its pool (a caller's executor stays open for its next comparison)
+    # Deterministic order whatever finished first: seed, then scenario, then controller.
     rows, rollouts = [], {}
-    floors: dict[int, float] = {}
-    total = len(seeds) * len(ctrls) * len(scen)
-    bar = tqdm(total=total, desc=f"compare {task.name}", disable=not progress, leave=False)
+    by_job = {jobs[i]: results[i] for i in range(len(jobs))}
     for seed in seeds:
-        prepared = {}
-        for c in ctrls:
-            # Solving / training dominates the wall time: say which controller is being prepared.
-            bar.set_postfix_str(f"seed {seed}: preparing {c.name}", refresh=True)
-            try:
-                prepared[c.name] = _prepare(c, task, seed)
-            except Exception as exc:
-                if on_error == "raise":
-                    raise
-                status = getattr(exc, "status", None)
-                msg = f"controller {c.name!r} failed to prepare for seed {seed} ({type(exc).__name__}: {exc}" + (
-                    f"; solver status {status!r})" if status is not None else ")") + "; its rows are left out"
-                notes.append(msg)
-                warnings.warn(msg, stacklevel=2)
-                bar.update(len(scen))
-        bar.set_postfix_str(f"seed {seed}: evaluating", refresh=True)
-        for sc in scen:
-            swarm = sc.eval_swarm(task.swarm)
-            robots = swarm.sample(n_eval, np.random.default_rng([seed, 0]))
-            kw = sc.loop_kwargs(n_tracked)
-            m0 = sample_moments(robots.positions, order)
-            m0_hi = sample_moments(robots.positions, high_order)
-            for c in ctrls:
-                if c.name not in prepared:
-                    continue
-                p = prepared[c.name]
-                res = run_closed_loop(task, robots, p.control, np.random.default_rng([seed, 1]), **kw)
-                traj = res.trajectory
-                fin = traj[-1, :, :2]
-                m1, m1_hi = sample_moments(fin, order), sample_moments(fin, high_order)
-                # The floor depends only on the target, w2_n and this seed's stream, not on the
-                # controller: solve it once per seed (identical numbers, half the transport cost).
-                w2 = wasserstein2(fin, task.target, np.random.default_rng([seed, 2]), n=w2_n, floor=floors.get(seed))
-                floors.setdefault(seed, w2.floor)
-                coll = count_collisions(traj[:, :collision_robots], d_min)
-                rows.append({
-                    "controller": c.name,
-                    "scenario": sc.name,
-                    "seed": seed,
-                    "kind": "open-loop" if isinstance(p.control, ControlSignal) else "closed-loop",
-                    "n_eval": n_eval,
-                    "n_tracked": len(res.tracked),
-                    "rkhs_initial": float(rkhs_sq_error(m0, mF, order)),
-                    "rkhs_final": float(rkhs_sq_error(m1, mF, order)),
-                    "rkhs_ratio": rkhs_error_ratio(m1, m0, mF, order),
-                    "rkhs_initial_hi": float(rkhs_sq_error(m0_hi, mF_hi, high_order)),
-                    "rkhs_final_hi": float(rkhs_sq_error(m1_hi, mF_hi, high_order)),
-                    "rkhs_ratio_hi": rkhs_error_ratio(m1_hi, m0_hi, mF_hi, high_order),
-                    "w2": w2.value,
-                    "w2_floor": w2.floor,
-                    "w2_n": w2.n,
-                    "w2_bound": w2_bound,
-                    "effort": res.controls.effort(),
-                    "collisions": coll.count,
-                    "collision_robots": coll.n_robots,
-                    "compute_time": p.compute_time,
-                })
-                rollouts[(c.name, sc.name, seed)] = Rollout(
-                    c.name, sc.name, seed,
-                    ControlSignal(res.controls.times, res.controls.u, res.controls.v,
-                                  {"name": c.name, "task": task.name, "scenario": sc.name, "seed": seed}),
-                    _rkhs_curve(traj, mF, order),
-                    traj[:, :keep_robots, :2].astype(np.float32),
-                    dict(p.info),
-                )
-                bar.update(1)
-    bar.close()
+        for ci in range(len(ctrls)):
+            note = by_job[(ci, seed)].note
+            if note is not None:
+                notes.append(note)
+                warnings.warn(note, stacklevel=2)
+        for si in range(len(scen)):
+            for ci in range(len(ctrls)):
+                r = by_job[(ci, seed)]
+                if r.note is None:
+                    rows.append(r.rows[si])
+                    ro = r.rollouts[si]
+                    rollouts[(ro.controller, ro.scenario, ro.seed)] = ro
     table = pd.DataFrame(rows, columns=list(COLUMNS))
     config = dict(task=task.name, n_eval=n_eval, seeds=seeds, scenarios=[s.name for s in scen], n_tracked=n_tracked,
                   w2_n=w2_n, collision_robots=collision_robots, d_min=d_min, high_order=high_order, order=order,
