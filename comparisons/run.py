@@ -1,9 +1,11 @@
 """Paper-scale comparison of every controller on the four paper tasks.
 
-Runs :func:`momentctl.workflows.reproduce_task` per task (optionally several tasks in
-parallel processes, each single-threaded) and writes
+Runs :func:`momentctl.workflows.reproduce_task` per task, its independent (controller, seed)
+jobs on one executor (``--executor processes``: local worker processes, each single-threaded;
+``--executor ray``: Ray tasks, locally or on a cluster with ``--address``), and writes
 
-* ``comparisons/results/<task>/`` -- report.md, results.csv, figures/, controls/ (per task);
+* ``comparisons/results/<task>/`` -- report.md, results.csv (plain CSV), metadata.json,
+  controls.npz (every realized control signal; ``momentctl.compare.load_controls``), figures/;
 * ``comparisons/RESULTS.md`` -- the aggregated table of all tasks (mean ± std over seeds),
   the reachability bound, the machine and the exact command.
 
@@ -12,6 +14,10 @@ Usage (from the repository root)::
     .venv/bin/python comparisons/run.py                 # paper scale: 200k PPO steps, 3 seeds, 10^4 robots
     .venv/bin/python comparisons/run.py --quick         # minutes
     .venv/bin/python comparisons/run.py --jobs 2 --tasks circle-to-circle line-to-cluster
+    .venv/bin/python comparisons/run.py --executor ray --address auto   # on an existing Ray cluster
+
+Resumable: rerunning the same command skips the finished tasks and, within a task, the
+finished (controller, seed) jobs (``--fresh`` starts over).
 """
 
 from __future__ import annotations
@@ -20,27 +26,12 @@ import argparse
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
 HERE = Path(__file__).resolve().parent
-
-
-def _run(name: str, quick: bool, seed: int, out: str, scenarios: str | None) -> tuple[str, float]:
-    import torch
-
-    torch.set_num_threads(1)
-    from momentctl.workflows import ReproduceConfig, reproduce_task
-
-    from dataclasses import replace
-
-    cfg = replace(ReproduceConfig.quick(seed) if quick else ReproduceConfig.paper(seed), scenarios=scenarios)
-    t0 = time.perf_counter()
-    reproduce_task(name, Path(out), cfg, progress=False)
-    return name, time.perf_counter() - t0
 
 
 def _summary_table(names, out: Path) -> str:
@@ -54,7 +45,7 @@ def _summary_table(names, out: Path) -> str:
         csv = out / n / "results.csv"
         if not csv.exists():
             continue
-        df = pd.read_csv(csv, comment="#")
+        df = pd.read_csv(csv)
         df = df[df["scenario"] == "nominal"]
         g = df.groupby("controller", sort=False)[cols]
         mean, std = g.mean(), g.std(ddof=1).fillna(0.0)
@@ -64,7 +55,7 @@ def _summary_table(names, out: Path) -> str:
         parts.append("|---|" + "---|" * len(cols))
         for c in mean.index:
             parts.append(f"| {c} | " + " | ".join(f"{mean.loc[c, k]:.3g} ± {std.loc[c, k]:.2g}" for k in cols) + " |")
-        full = pd.read_csv(csv, comment="#")
+        full = pd.read_csv(csv)
         if full["scenario"].nunique() > 1:
             piv = full.pivot_table(index="controller", columns="scenario", values="w2", aggfunc="mean", sort=False)
             parts.append(f"\nRobustness (W2, mean over seeds; nominal floor {df['w2_floor'].mean():.3f}):\n")
@@ -84,25 +75,36 @@ def main(argv=None) -> int:
     p.add_argument("--tasks", nargs="*", default=None)
     p.add_argument("--quick", action="store_true")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--jobs", type=int, default=1, help="tasks run in parallel processes (default 1)")
+    p.add_argument("--jobs", type=int, default=None, help="worker processes / local Ray CPUs (default: all cores)")
+    p.add_argument("--executor", choices=("serial", "processes", "ray"), default="processes",
+                   help="where the (controller, seed) jobs run (default processes)")
+    p.add_argument("--address", default=None, help="Ray cluster for --executor ray: 'auto' or 'ray://HOST:10001'")
+    p.add_argument("--fresh", action="store_true", help="start over instead of resuming finished tasks and jobs")
     p.add_argument("--out", type=Path, default=HERE / "results")
     p.add_argument("--scenarios", default="all", help="robustness scenarios ('all', a name, or 'nominal'; default all)")
     args = p.parse_args(argv)
     names = args.tasks or tasks.names()
     for n in names:
         tasks.get(n)
+    from dataclasses import replace
+
+    from momentctl.compare.executors import make_executor
+    from momentctl.workflows import ReproduceConfig, reproduce_task
+
+    cfg = replace(ReproduceConfig.quick(args.seed) if args.quick else ReproduceConfig.paper(args.seed), scenarios=args.scenarios)
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as ex:
-        futs = [ex.submit(_run, n, args.quick, args.seed, str(args.out), args.scenarios) for n in names]
-        for f in futs:
-            n, wall = f.result()
-            print(f"{n}: done in {wall:.0f} s", flush=True)
+    with make_executor(args.executor, jobs=args.jobs, address=args.address) as ex:
+        for n in names:
+            t1 = time.perf_counter()
+            reproduce_task(n, args.out, cfg, progress=True, executor=ex, fresh=args.fresh)
+            print(f"{n}: done in {time.perf_counter() - t1:.0f} s", flush=True)
+    wall = time.perf_counter() - t0
     meta = run_metadata(args.seed, sys.argv)
     text = [
         "# Controller comparison on the paper's four tasks",
         "",
         f"Command: `{meta['command']}` ({'quick' if args.quick else 'paper scale'}: "
-        f"{'20k' if args.quick else '200k'} PPO steps per training, wall {time.perf_counter() - t0:.0f} s with {args.jobs} job(s)).",
+        f"{'20k' if args.quick else '200k'} PPO steps per training, wall {wall:.0f} s, executor {ex!r}).",
         f"Machine: {meta['machine']}, Python {meta['python']}; versions {meta['versions']}; {meta['time_utc']}.",
         "",
         "Nominal scenario, mean ± std over seeds. `w2_bound`: certified lower bound on the W2 any broadcast "

@@ -3,8 +3,9 @@
 :func:`reproduce` is the main job: for each task it solves the optimal-control baseline on
 30 samples and on the infinite swarm, trains PPO cold and warm-started from the OCP, scores
 every controller on the same fresh swarms with :func:`momentctl.compare.compare` (with the
-reachability bound), and writes ``<out>/<task>/report.md``, ``results.csv``, figures and each
-controller's realized control sequence (``controls/*.json``, re-simulable by anyone).
+reachability bound), and writes ``<out>/<task>/report.md``, ``results.csv`` (plain CSV),
+``metadata.json``, figures and every realized control sequence (``controls.npz``, read with
+:func:`momentctl.compare.load_controls`, re-simulable by anyone).
 """
 
 from __future__ import annotations
@@ -70,24 +71,34 @@ def default_controllers(cfg: ReproduceConfig):
     ]
 
 
-def write_comparison(res, out: Path, *, title: str, seed: int | None = None, extra_md: str = "") -> dict[str, Path]:
-    """Write a :class:`~momentctl.compare.ComparisonResult`: table, report, figures, control files.
+def write_comparison(res, out: Path, *, title: str, seed: int | None = None, extra_md: str = "",
+                     sweep: dict | None = None) -> dict[str, Path]:
+    """Write a :class:`~momentctl.compare.ComparisonResult`: table, controls, metadata, figures, report.
+
+    Files in ``out``:
+
+    * ``results.csv`` -- plain CSV, one row per controller x scenario x seed, columns
+      :data:`momentctl.compare.COLUMNS` (``pandas.read_csv`` reads it as is);
+    * ``controls.npz`` -- every realized control signal in one archive
+      (:func:`momentctl.compare.load_controls` returns ``{(controller, scenario, seed): ControlSignal}``);
+    * ``metadata.json`` -- format versions, the columns' meaning, the configuration, the
+      reachability bound, notes, package versions and the command (``momentctl.RunMetadata`` v2);
+    * ``report.md`` and ``figures/``.
 
     Returns the written paths by role.
     """
-    from .compare import figures
+    from .compare import COLUMNS, figures
+    from .compare.storage import FORMAT as CONTROLS_FORMAT, FORMAT_VERSION as CONTROLS_VERSION, save_controls
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
     paths["csv"] = out / "results.csv"
     res.to_csv(paths["csv"])
-    for (ctrl, scen, s), ro in res.rollouts.items():
-        p = out / "controls" / f"{ctrl}__{scen}__seed{s}.json"
-        ro.controls.save(p)
+    task = res.task
+    paths["controls"] = save_controls(out / "controls.npz", res.rollouts, {"task": task.name})
     fig_paths = figures.save_all(res, out / "figures")
     paths.update({f"fig:{k}": v for k, v in fig_paths.items()})
-    task = res.task
     lines = [
         f"# {title}",
         "",
@@ -102,43 +113,107 @@ def write_comparison(res, out: Path, *, title: str, seed: int | None = None, ext
         "",
     ]
     lines += [f"![{k}](figures/{v.name})" for k, v in fig_paths.items()]
-    lines += ["", "Columns: see `momentctl.compare.COLUMNS`. Control files: `controls/<controller>__<scenario>__seed<s>.json` "
-              "(momentctl.ControlSignal JSON: replay with `momentctl.simulate.simulate`)."]
+    lines += ["", "Files: `results.csv` (plain CSV, columns: see `momentctl.compare.COLUMNS` and metadata.json), "
+              "`controls.npz` (every realized control sequence: `momentctl.compare.load_controls(path)[(controller, scenario, seed)]` "
+              "is a ControlSignal; replay with `momentctl.simulate.simulate`), `metadata.json` (configuration, bound, versions)."]
     paths["report"] = out / "report.md"
     with atomic_open(paths["report"], "w") as fh:
         fh.write("\n".join(lines) + "\n")
-    paths["metadata"] = write_json(out / "metadata.json", "momentctl.RunMetadata", 1,
-                                   {**run_metadata(seed), "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in res.config.items() if isinstance(v, (int, float, str, tuple, list, type(None)))}})
+    config = {k: (list(v) if isinstance(v, tuple) else v) for k, v in res.config.items() if isinstance(v, (int, float, str, tuple, list, type(None)))}
+    paths["metadata"] = write_json(out / "metadata.json", "momentctl.RunMetadata", 2, {
+        **run_metadata(seed),
+        "config": config,
+        "files": {"results.csv": {"format": "momentctl.ComparisonTable", "format_version": 2, "columns": dict(COLUMNS)},
+                  "controls.npz": {"format": CONTROLS_FORMAT, "format_version": CONTROLS_VERSION}},
+        "bound": _json_safe(res.table.attrs.get("bound")),
+        "notes": list(res.notes),
+        "sweep": sweep,
+    })
     return paths
 
 
-def reproduce_task(task: Task | str, out: Path, cfg: ReproduceConfig, *, progress: bool = True) -> dict[str, Path]:
-    """Solve, train, compare and report one task (see the module docstring)."""
+def _json_safe(obj):
+    """Non-finite floats as None (metadata.json is strict JSON)."""
+    import math
+
+    if isinstance(obj, dict):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if hasattr(obj, "item") and callable(obj.item) and getattr(obj, "ndim", None) == 0:
+        return _json_safe(obj.item())
+    if obj is None or isinstance(obj, (str, int, float, bool)):
+        return obj
+    return str(obj)
+
+
+def reproduce_task(task: Task | str, out: Path, cfg: ReproduceConfig, *, progress: bool = True, executor=None,
+                   fresh: bool = False) -> dict[str, Path]:
+    """Solve, train, compare and report one task (see the module docstring).
+
+    Resumable: finished (controller, seed) jobs are kept in ``<out>/<task>/.jobs/`` while the
+    task runs, and a task whose files were written by the same configuration is skipped;
+    ``fresh=True`` starts over. ``executor``: see :func:`momentctl.compare.compare`.
+    """
+    import json
+    from dataclasses import asdict
+
     from . import tasks
     from .compare import compare
+    from .compare.storage import JobCache
 
     task = tasks.get(task)
+    dest = Path(out) / task.name
+    sweep = {"task": repr(task), "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}}
+    cache = JobCache(dest / ".jobs")
+    if fresh:
+        cache.clear()
+    elif (dest / "metadata.json").exists() and (dest / "results.csv").exists():
+        try:
+            done = json.loads((dest / "metadata.json").read_text()).get("sweep") == sweep
+        except (OSError, ValueError):
+            done = False
+        if done:
+            paths = {"csv": dest / "results.csv", "controls": dest / "controls.npz", "report": dest / "report.md",
+                     "metadata": dest / "metadata.json"}
+            return paths
     t0 = time.perf_counter()
     res = compare(task, default_controllers(cfg), n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=cfg.scenarios,
-                  w2_n=cfg.w2_n, progress=progress)
+                  w2_n=cfg.w2_n, progress=progress, executor=executor, resume=cache.folder)
     wall = time.perf_counter() - t0
     extra = f"\nWall time of this task (solve + train + evaluate): {wall:.0f} s.\n"
-    return write_comparison(res, Path(out) / task.name, title=f"momentctl reproduction: {task.name}", seed=cfg.seeds[0], extra_md=extra)
+    paths = write_comparison(res, dest, title=f"momentctl reproduction: {task.name}", seed=cfg.seeds[0], extra_md=extra,
+                             sweep=sweep)
+    cache.clear()  # the task's files are complete: its per-job files are no longer needed
+    return paths
 
 
-def reproduce(task_names: Sequence[str] | None, out: Path, cfg: ReproduceConfig, *, progress: bool = True) -> dict[str, dict[str, Path]]:
-    """Run :func:`reproduce_task` for each task (default: all registered tasks) and write an index."""
+def reproduce(task_names: Sequence[str] | None, out: Path, cfg: ReproduceConfig, *, progress: bool = True, executor=None,
+              fresh: bool = False) -> dict[str, dict[str, Path]]:
+    """Run :func:`reproduce_task` for each task (default: all registered tasks) and write an index.
+
+    ``executor`` (a name or an :class:`~momentctl.compare.executors.Executor`) is made once
+    and serves every task.
+    """
     from . import tasks
+    from .compare.executors import Executor, make_executor
 
     names = list(task_names) if task_names else tasks.names()
     for n in names:
         tasks.get(n)  # fail fast on a typo, before hours of work
     out = Path(out)
     results = {}
-    for n in names:
-        print(f"== {n}", flush=True)
-        results[n] = reproduce_task(n, out, cfg, progress=progress)
-        print(f"   report: {results[n]['report']}", flush=True)
+    ex = make_executor(executor)
+    try:
+        for n in names:
+            print(f"== {n}", flush=True)
+            results[n] = reproduce_task(n, out, cfg, progress=progress, executor=ex, fresh=fresh)
+            print(f"   report: {results[n]['report']}", flush=True)
+    finally:
+        if not isinstance(executor, Executor):
+            ex.close()
     index = ["# momentctl reproduction", "", f"Config: {cfg}", ""] + [f"- [{n}]({n}/report.md)" for n in names]
     with atomic_open(out / "README.md", "w") as fh:
         fh.write("\n".join(index) + "\n")
@@ -199,6 +274,23 @@ def _cfg(args) -> ReproduceConfig:
     return replace(cfg, **changes)
 
 
+def _executor(args):
+    from .compare.executors import make_executor
+
+    if args.jobs is not None and args.jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
+    return make_executor(args.executor, jobs=args.jobs, address=args.address)
+
+
+def _executor_options(sp) -> None:
+    """--executor / --address / --jobs / --fresh of the sweep commands (compare, reproduce)."""
+    sp.add_argument("--executor", choices=("serial", "processes", "ray"), default="processes",
+                    help="where the (controller, seed) jobs run (default processes; ray needs momentctl[distributed])")
+    sp.add_argument("--address", default=None, help="Ray cluster address for --executor ray ('auto', 'ray://HOST:10001')")
+    sp.add_argument("--jobs", type=int, default=None, help="worker processes / local Ray CPUs (default: all cores)")
+    sp.add_argument("--fresh", action="store_true", help="start over instead of resuming the finished jobs in --out")
+
+
 def _cmd_solve(args) -> int:
     from . import tasks
     from .compare import Prepared, as_controller, compare
@@ -253,8 +345,16 @@ def _cmd_compare(args) -> int:
     shared: dict = {}
     ctrls = [_resolve_controller(c, cfg, shared) for c in args.controllers]
     out = Path(args.out or f"runs/compare/{task.name}")
-    res = compare(task, ctrls, n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=cfg.scenarios, w2_n=cfg.w2_n)
+    from .compare.storage import JobCache
+
+    cache = JobCache(out / ".jobs")
+    if args.fresh:
+        cache.clear()
+    with _executor(args) as ex:
+        res = compare(task, ctrls, n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=cfg.scenarios, w2_n=cfg.w2_n,
+                      executor=ex, resume=cache.folder)
     paths = write_comparison(res, out, title=f"Comparison on {task.name}", seed=cfg.seeds[0])
+    cache.clear()
     print(res.summary().to_string())
     print(f"wrote {paths['report']}")
     return 0
@@ -263,7 +363,8 @@ def _cmd_compare(args) -> int:
 def _cmd_reproduce(args) -> int:
     cfg = _cfg(args)
     out = Path(args.out or ("runs/quick" if args.quick else "runs/paper"))
-    reproduce(args.tasks, out, cfg)
+    with _executor(args) as ex:
+        reproduce(args.tasks, out, cfg, executor=ex, fresh=args.fresh)
     print(f"wrote {out / 'README.md'}")
     return 0
 
@@ -293,6 +394,7 @@ def add_subparsers(sub, common) -> None:
     sp.add_argument("--n-eval", type=int, default=None)
     sp.add_argument("--scenarios", default=None, help="'all' or a scenario name (momentctl.compare.scenarios)")
     sp.add_argument("--timesteps", type=int, default=None)
+    _executor_options(sp)
     common(sp)
     sp.set_defaults(func=_cmd_compare)
 
@@ -302,5 +404,6 @@ def add_subparsers(sub, common) -> None:
     sp.add_argument("--timesteps", type=int, default=None)
     sp.add_argument("--n-eval", type=int, default=None)
     sp.add_argument("--scenarios", default=None)
+    _executor_options(sp)
     common(sp)
     sp.set_defaults(func=_cmd_reproduce)

@@ -204,6 +204,9 @@ class RayExecutor(Executor):
             if self.address is not None:
                 ray.init(address=self.address, runtime_env=env, log_to_driver=False)
             else:
+                # Local workers import what this process imports (a script's or a test's own
+                # controller classes are pickled by reference), like spawned processes do.
+                env["env_vars"]["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(os.path.abspath(p or os.curdir) for p in sys.path))
                 ray.init(num_cpus=self.jobs or os.cpu_count() or 1, include_dashboard=False, runtime_env=env,
                          log_to_driver=False, configure_logging=False)
             self._started = True

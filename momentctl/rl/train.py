@@ -181,6 +181,9 @@ def _callbacks():
                 res = evaluate_policy_batch(self.controller, self.eval_sets, self.eval_seed, **self.env_kwargs)
                 res.pop("returns")
                 self.h["evals"].append({"timesteps": int(self.num_timesteps), **res})
+                # Into SB3's logger (TensorBoard when enabled): written with the next dump.
+                for k, val in res.items():
+                    self.logger.record(f"eval/{k}", val)
                 score = res["swarm_final_ratio"]
                 best = getattr(self.controller, "_best", None)
                 if self.select_best and (best is None or score < best[0]):
@@ -215,6 +218,7 @@ def _callbacks():
         def _on_training_end(self):
             if self.eval_freq > 0 and (not self.h["evals"] or self.h["evals"][-1]["timesteps"] != self.num_timesteps):
                 self._eval()
+                self.logger.dump(step=self.num_timesteps)  # no rollout follows to dump it
             best = getattr(self.controller, "_best", None)
             if self.select_best and best is not None:
                 self.controller.policy.load_state_dict(best[2])
@@ -342,7 +346,7 @@ def train_ppo(
     log_dir: str | os.PathLike | None = None,
     checkpoint_freq: int | None = None,
     resume: str | os.PathLike | None = None,
-    tensorboard: bool = False,
+    tensorboard: bool | str | os.PathLike = False,
     n_tracked: int = 30,
     env_kwargs: dict | None = None,
     learning_rate: float | Callable | None = None,
@@ -393,8 +397,13 @@ def train_ppo(
         Continue from such a checkpoint up to ``total_timesteps`` (pass the same task, seed,
         ``warm_start`` and hyperparameters: they are not stored, except the environment
         configuration, which is checked).
-    tensorboard : bool, default False
-        Log to ``log_dir/tb`` (needs the ``tensorboard`` package and ``log_dir``).
+    tensorboard : bool or path-like, default False
+        TensorBoard logging (needs the ``tensorboard`` package, extra ``momentctl[tensorboard]``):
+        SB3's scalars (``rollout/``, ``train/``) plus the swarm metrics of every periodic
+        evaluation (``eval/swarm_final_ratio``: the infinite swarm's final RKHS error ratio,
+        ``eval/final_ratio``, ``eval/mean_return``, ...). True logs to ``log_dir/tb``; a path
+        logs there (``log_dir`` not needed). Runs appear as ``<dir>/ppo_<n>``:
+        ``tensorboard --logdir <dir>``.
     n_tracked : int, default 30
         Robots tracked per episode (paper: 30).
     env_kwargs : dict, optional
@@ -491,15 +500,17 @@ def train_ppo(
         if log_dir is None:
             raise ValueError("checkpoint_freq needs log_dir (the checkpoints go to log_dir/checkpoints)")
     tb_log = None
-    if tensorboard:
-        if log_dir is None:
-            raise ValueError("tensorboard=True needs log_dir (the logs go to log_dir/tb)")
+    if tensorboard is not False and tensorboard is not None:
+        if tensorboard is True and log_dir is None:
+            raise ValueError("tensorboard=True needs log_dir (the logs go to log_dir/tb); or pass tensorboard=<folder>")
+        if not (isinstance(tensorboard, (str, os.PathLike)) or tensorboard is True):
+            raise TypeError(f"tensorboard must be a bool or a folder, got {type(tensorboard).__name__}")
         try:
             import tensorboard as _tb  # noqa: F401
         except ImportError:
             raise ImportError("tensorboard=True needs the 'tensorboard' package, which is not installed "
                               "(pip install tensorboard)") from None
-        tb_log = str(log_dir / "tb")
+        tb_log = str(log_dir / "tb") if tensorboard is True else os.fspath(tensorboard)
 
     warm_mode = (warm_mode or DEFAULTS["warm_mode"]) if warm else None
     if warm_mode not in (None, "clone", "residual"):
