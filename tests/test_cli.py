@@ -66,7 +66,9 @@ def test_compare_cli_writes_report_and_replayable_controls(tmp_path):
     table = pd.read_csv(out / "results.csv", comment="#")
     assert set(table["controller"]) == {"zero", "east"}
     assert (out / "report.md").read_text().count("| zero |") == 1
-    replay = ControlSignal.load(out / "controls" / "east__nominal__seed3.json")
+    from momentctl.compare import load_controls
+
+    replay = load_controls(out / "controls.npz")[("east", "nominal", 3)]
     np.testing.assert_array_equal(replay.v, sig.v)
 
 
@@ -87,8 +89,9 @@ def test_reproduce_is_deterministic(tmp_path):
     assert np.isfinite(numeric.to_numpy()).all()
     report = a["report"].read_text()
     assert "Reachability bound" in report and "ppo-warm" in report
-    for ctrl in ta["controller"]:
-        assert (a["csv"].parent / "controls" / f"{ctrl}__nominal__seed0.json").exists()
+    from momentctl.compare import load_controls
+
+    assert sorted(load_controls(a["controls"])) == sorted((c, "nominal", 0) for c in ta["controller"])
 
 
 def test_zero_values_are_rejected_not_ignored(tmp_path):

@@ -265,8 +265,20 @@ def test_tensorboard_needs_package(tmp_path):
         with pytest.raises(ImportError, match="tensorboard"):
             train_ppo(_short(), 40, tensorboard=True, log_dir=tmp_path, progress_bar=False)
     else:
-        train_ppo(_short(), 40, n_envs=4, tensorboard=True, log_dir=tmp_path, progress_bar=False)
-        assert any((tmp_path / "tb").rglob("events.*"))
+        from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+        ctrl = train_ppo(_short(), 80, n_envs=4, n_steps=10, eval_freq=1, eval_sets=2, tensorboard=tmp_path / "tb",
+                         progress_bar=False)
+        runs = sorted((tmp_path / "tb").glob("ppo_*"))
+        assert len(runs) == 1
+        acc = EventAccumulator(str(runs[0])).Reload()
+        tags = acc.Tags()["scalars"]
+        assert {"train/loss", "eval/swarm_final_ratio", "eval/final_ratio"} <= set(tags)
+        # TensorBoard's reader gives back what the training recorded in its history.
+        evals = ctrl.history["evals"]
+        got = {e.step: e.value for e in acc.Scalars("eval/swarm_final_ratio")}
+        assert got[evals[-1]["timesteps"]] == pytest.approx(evals[-1]["swarm_final_ratio"], rel=1e-6)
+        assert len(got) >= 2
 
 
 def test_save_load_identical_actions(tmp_path):
