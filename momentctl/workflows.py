@@ -166,7 +166,11 @@ def reproduce_task(task: Task | str, out: Path, cfg: ReproduceConfig, *, progres
 
     task = tasks.get(task)
     dest = Path(out) / task.name
-    sweep = {"task": repr(task), "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}}
+    import hashlib
+
+    # What makes two runs the same: the task's full definition (hashed) and the sizes.
+    sweep = {"task": task.name, "task_sha256": hashlib.sha256(repr(task).encode()).hexdigest(),
+             "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}}
     cache = JobCache(dest / ".jobs")
     if fresh:
         cache.clear()

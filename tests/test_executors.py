@@ -180,3 +180,28 @@ def test_make_executor_validates():
         make_executor("processes", jobs=0)
     with pytest.raises(ValueError, match="executor must be one of"):
         compare(TASK, [ZeroController()], executor="gpu", **KW)
+
+
+def test_reproduce_task_resumes_skips_and_starts_fresh(tmp_path, monkeypatch):
+    from momentctl import workflows
+
+    monkeypatch.setattr(workflows, "default_controllers", lambda cfg: _counting())
+    cfg = workflows.ReproduceConfig(ppo_timesteps=1, seeds=(0, 1), n_eval=300, w2_n=100)
+    run = lambda **kw: workflows.reproduce_task(TASK, tmp_path, cfg, progress=False, **kw)  # noqa: E731
+    KILL_AT_SEED[0] = 1
+    CALLS.clear()
+    try:
+        with pytest.raises(_Killed):
+            run()
+    finally:
+        KILL_AT_SEED[0] = None
+    CALLS.clear()
+    paths = run()
+    assert CALLS == [("a", 1), ("b", 1)]
+    assert not (tmp_path / TASK.name / ".jobs").exists()  # per-job files go once the task's files are written
+    assert len(pd.read_csv(paths["csv"])) == 4
+    CALLS.clear()
+    run()
+    assert CALLS == []  # written by the same configuration: skipped
+    run(fresh=True)
+    assert len(CALLS) == 4
