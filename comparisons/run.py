@@ -6,7 +6,7 @@ jobs on one executor (``--executor processes``: local worker processes, each sin
 
 * ``comparisons/results/<task>/`` -- report.md, results.csv (plain CSV), metadata.json,
   controls.npz (every realized control signal; ``momentctl.compare.load_controls``), figures/;
-* ``comparisons/RESULTS.md`` -- the aggregated table of all tasks (mean ± std over seeds),
+* ``comparisons/RESULTS.md`` (beside ``--out``) -- the aggregated table of all tasks (mean ± std over seeds),
   the reachability bound, the machine and the exact command.
 
 Usage (from the repository root)::
@@ -113,9 +113,11 @@ def main(argv=None) -> int:
         "",
         _summary_table(names, args.out),
     ]
-    with atomic_open(HERE / ("RESULTS_quick.md" if args.quick else "RESULTS.md"), "w") as fh:
+    # Beside the results folder (comparisons/ by default), so a run into another --out leaves the committed tables alone.
+    dest = args.out.parent / ("RESULTS_quick.md" if args.quick else "RESULTS.md")
+    with atomic_open(dest, "w") as fh:
         fh.write("\n".join(text) + "\n")
-    print(f"wrote {HERE / ('RESULTS_quick.md' if args.quick else 'RESULTS.md')}")
+    print(f"wrote {dest}")
     return 0
 
 

@@ -91,6 +91,14 @@ def save_controls(path: str | os.PathLike, controls: Mapping[Key, object], metad
     return Path(path)
 
 
+def _check_index(path, index) -> None:
+    if not isinstance(index, dict) or index.get("format") != FORMAT:
+        raise FormatError(f"{path}: expected format {FORMAT!r}, found {index.get('format') if isinstance(index, dict) else None!r}")
+    ver = index.get("format_version")
+    if not isinstance(ver, int) or not 1 <= ver <= FORMAT_VERSION:
+        raise FormatError(f"{path}: format_version {ver!r} not supported (1..{FORMAT_VERSION})")
+
+
 def load_controls(path: str | os.PathLike) -> dict[Key, ControlSignal]:
     """Read an archive written by :func:`save_controls`.
 
@@ -103,16 +111,12 @@ def load_controls(path: str | os.PathLike) -> dict[Key, ControlSignal]:
     try:
         with np.load(path, allow_pickle=False) as z:
             index = json.loads(str(z["index"][()]))
+            _check_index(path, index)
             grids, offsets, u, v = z["grids"], z["grid_offsets"], z["u"], z["v"]
     except (OSError, ValueError, KeyError, json.JSONDecodeError) as exc:
-        if isinstance(exc, FileNotFoundError):
+        if isinstance(exc, (FileNotFoundError, FormatError)):
             raise
         raise FormatError(f"{path}: not a {FORMAT} file ({type(exc).__name__}: {exc})") from exc
-    if not isinstance(index, dict) or index.get("format") != FORMAT:
-        raise FormatError(f"{path}: expected format {FORMAT!r}, found {index.get('format') if isinstance(index, dict) else None!r}")
-    ver = index.get("format_version")
-    if not isinstance(ver, int) or not 1 <= ver <= FORMAT_VERSION:
-        raise FormatError(f"{path}: format_version {ver!r} not supported (1..{FORMAT_VERSION})")
     out: dict[Key, ControlSignal] = {}
     try:
         for e in index["signals"]:
