@@ -103,10 +103,11 @@ class _Fails(Controller):
 @pytest.mark.parametrize("kind", ["processes", "ray"])
 def test_failed_job_is_named_or_skipped(kind, request):
     ex = request.getfixturevalue(f"{'ray' if kind == 'ray' else 'process'}_executor")
-    with pytest.raises(JobError, match=r"controller 'fails', seed 1.*IPOPT gave up"):
-        compare(TASK, [ZeroController(), _Fails()], executor=ex, **KW)
     with pytest.warns(UserWarning, match="Maximum_Iterations_Exceeded"):
         res = compare(TASK, [ZeroController(), _Fails()], executor=ex, on_error="skip", **KW)
+    # Last: a failed job stops the pool's other jobs (the executor starts a fresh pool if used again).
+    with pytest.raises(JobError, match=r"controller .fails., seed 1.*IPOPT gave up.*Maximum_Iterations_Exceeded"):
+        compare(TASK, [ZeroController(), _Fails()], executor=ex, **KW)
     serial = compare(TASK, [ZeroController(), _Fails()], executor="serial", on_error="skip", **KW)
     _same(serial, res)
     assert res.notes == serial.notes and len(res.notes) == 1

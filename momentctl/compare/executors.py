@@ -73,6 +73,11 @@ class SerialExecutor(Executor):
             yield i, fn(ctx, job)
 
 
+def _describe(exc: BaseException) -> str:
+    status = getattr(exc, "status", None)
+    return f"{type(exc).__name__}: {exc}" + (f" (solver status {status!r})" if status is not None else "")
+
+
 def _single_thread() -> None:
     for v in _THREAD_VARS:
         os.environ[v] = "1"
@@ -144,11 +149,24 @@ class ProcessExecutor(Executor):
                         self._pool = None
                         raise JobError(f"job {labels[i]}: its worker process died ({exc})") from exc
                     except Exception as exc:
-                        raise JobError(f"job {labels[i]} failed: {type(exc).__name__}: {exc}") from exc
+                        raise JobError(f"job {labels[i]} failed: {_describe(exc)}") from exc
                     yield i, res
+        except BaseException:
+            # A failed job, Ctrl-C or a consumer that stopped: do not wait for the trainings in flight.
+            self._abort()
+            raise
         finally:
             for f in pending:
                 f.cancel()
+
+    def _abort(self) -> None:
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            procs = list((getattr(pool, "_processes", None) or {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
+            for proc in procs:
+                if proc.is_alive():
+                    proc.terminate()
 
     def close(self) -> None:
         if self._pool is not None:
@@ -228,7 +246,7 @@ class RayExecutor(Executor):
                         res = ray.get(r)
                     except Exception as exc:
                         cause = getattr(exc, "cause", None) or exc
-                        raise JobError(f"job {labels[i]} failed on Ray: {type(cause).__name__}: {cause}") from exc
+                        raise JobError(f"job {labels[i]} failed on Ray: {_describe(cause)}") from exc
                     yield i, res
         finally:
             for r in pending:
