@@ -21,6 +21,7 @@ alone, and two runs with the same final pattern get the same W2). Same seeds, sa
 
 from __future__ import annotations
 
+import numbers
 import os
 import time
 import warnings
@@ -31,7 +32,7 @@ import numpy as np
 
 from .._validation import check_order, check_positive, check_positive_int
 from ..controllers import Policy, run_closed_loop
-from ..controls import ControlSignal
+from ..controls import ControlSignal, check_grid
 from ..metrics import count_collisions, rkhs_error_ratio, wasserstein2
 from ..moments import rkhs_sq_error, sample_moments
 from ..tasks import Task
@@ -194,9 +195,8 @@ def _prepare(ctrl: Controller, task: Task, seed: int) -> Prepared:
         out = Prepared(out, None)
     if not isinstance(out.control, (ControlSignal, Policy)):
         raise TypeError(f"controller {ctrl.name!r}: prepare must return a ControlSignal or a Policy (reset/act), got {type(out.control).__name__}")
-    if isinstance(out.control, ControlSignal) and (out.control.n_steps != task.n_steps or not np.allclose(out.control.times, task.times)):
-        raise ValueError(f"controller {ctrl.name!r}: its signal's grid ({out.control.n_steps} steps over [{out.control.times[0]:g}, "
-                         f"{out.control.times[-1]:g}]) differs from task {task.name!r}'s ({task.n_steps} steps of {task.tau:g} up to {task.T:g})")
+    if isinstance(out.control, ControlSignal):
+        check_grid(out.control, task, f"controller {ctrl.name!r}")
     ct = wall if out.compute_time is None else float(out.compute_time)
     return Prepared(out.control, ct, dict(out.info))
 
@@ -366,9 +366,10 @@ class _JobResult:
 
     controller: str
     seed: int
-    rows: list
+    rows: list  # per scenario; None where its rollout failed (on_error="skip")
     rollouts: list
     note: str | None
+    scenario_notes: list | None = None  # per scenario: why its row is missing, else None
 
 
 def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
@@ -390,6 +391,7 @@ def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
         return _JobResult(c.name, seed, [], [], msg)
     mF, mF_hi = task.target_moments(), task.target_moments(ctx.high_order)
     rows, rollouts = [], []
+    scen_notes: list = [None] * len(ctx.scen)
     floor = None
     for sc in ctx.scen:
         # Common random numbers: every job draws the same robots / noise / subsamples per seed.
@@ -398,7 +400,17 @@ def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
         kw = sc.loop_kwargs(ctx.n_tracked)
         m0 = sample_moments(robots.positions, order)
         m0_hi = sample_moments(robots.positions, ctx.high_order)
-        res = run_closed_loop(task, robots, p.control, np.random.default_rng([seed, 1]), **kw)
+        try:
+            res = run_closed_loop(task, robots, p.control, np.random.default_rng([seed, 1]), **kw)
+        except Exception as exc:
+            # A policy that raises while acting is a failed controller too.
+            if ctx.on_error == "raise":
+                raise
+            scen_notes[len(rows)] = (f"controller {c.name!r} failed in the rollout of scenario {sc.name!r}, seed {seed} "
+                                     f"({type(exc).__name__}: {exc}); its row is left out")
+            rows.append(None)
+            rollouts.append(None)
+            continue
         traj = res.trajectory
         fin = traj[-1, :, :2]
         m1, m1_hi = sample_moments(fin, order), sample_moments(fin, ctx.high_order)
@@ -437,7 +449,7 @@ def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
             traj[:, :ctx.keep_robots, :2].astype(np.float32),
             dict(p.info),
         ))
-    return _JobResult(c.name, seed, rows, rollouts, None)
+    return _JobResult(c.name, seed, rows, rollouts, None, scen_notes)
 
 
 def _fingerprint(obj, depth: int = 0):
@@ -531,7 +543,8 @@ def compare(
     on_error : {"raise", "skip"}, default "raise"
         What to do when a controller's ``prepare`` raises (e.g. a solver failure): re-raise, or
         leave that controller's rows for that seed out, with the error (and the solver's
-        status, if it carries one) in ``notes`` and a warning.
+        status, if it carries one) in ``notes`` and a warning. ``"skip"`` also covers a
+        policy that raises during a rollout (that row is left out).
     progress : bool, default True
         Show a tqdm progress bar over the finished (controller, seed) jobs.
     executor : {"serial", "processes", "ray"} or Executor, default "serial"
@@ -561,6 +574,11 @@ def compare(
     ctrls = _as_controllers(controllers)
     scen = as_scenarios(scenarios)
     n_eval = check_positive_int(n_eval, "n_eval", minimum=2)
+    seeds = list(seeds)
+    for s in seeds:
+        # int(0.7) would silently be seed 0.
+        if isinstance(s, bool) or not isinstance(s, numbers.Integral) or s < 0:
+            raise ValueError(f"seeds must be integers >= 0, got {s!r}")
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise ValueError("seeds must hold at least one seed")
@@ -630,7 +648,7 @@ def compare(
         for k, res_k in ex.run(_run_job, ctx, [jobs[i] for i in todo], [labels[i] for i in todo]):
             i = todo[k]
             results[i] = res_k
-            if cache is not None and res_k.note is None:
+            if cache is not None and res_k.note is None and not any(res_k.scenario_notes or ()):
                 cache.save(keys[i], prints[i], (res_k.controller, res_k.seed, res_k.rows, res_k.rollouts, None))
             bar.set_postfix_str(f"done {res_k.controller} seed {res_k.seed}", refresh=False)
             bar.update(1)
@@ -650,7 +668,11 @@ def compare(
         for si in range(len(scen)):
             for ci in range(len(ctrls)):
                 r = by_job[(ci, seed)]
-                if r.note is None:
+                sn = (r.scenario_notes or [None] * len(scen))[si]
+                if sn is not None:
+                    notes.append(sn)
+                    warnings.warn(sn, stacklevel=2)
+                elif r.note is None:
                     rows.append(r.rows[si])
                     ro = r.rollouts[si]
                     rollouts[(ro.controller, ro.scenario, ro.seed)] = ro
