@@ -489,15 +489,16 @@ def _run_state(out: Path):
     files = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
     assert not [f for f in files if f.endswith(".tmp")], files
     table = pd.read_csv(out / "results.csv", comment="#")
-    meta = read_json(out / "metadata.json", "momentctl.RunMetadata", 1)
+    meta = read_json(out / "metadata.json", "momentctl.RunMetadata", 2)
     report = (out / "report.md").read_text()
     seeds = sorted(set(table["seed"]))
     assert seeds == meta["config"]["seeds"] == [meta["seed"]], (seeds, meta["config"])
     assert f"seeds {seeds}" in report
     ctrls = list(table["controller"])
     assert ctrls == meta["config"]["controllers"]
-    controls = sorted(f for f in files if f.startswith("controls/"))
-    assert controls == sorted(f"controls/{c}__nominal__seed{seeds[0]}.json" for c in ctrls)
+    from momentctl.compare import load_controls
+
+    assert list(load_controls(out / "controls.npz")) == [(c, "nominal", seeds[0]) for c in ctrls]
     return seeds[0], ctrls, files
 
 
