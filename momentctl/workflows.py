@@ -4,9 +4,10 @@
 30 samples and on the infinite swarm, trains PPO cold and warm-started from the OCP, scores
 every controller on the same fresh swarms with :func:`momentctl.compare.compare` (with the
 reachability bound where it applies), under each reading of the beta/position coupling, and
-writes ``<out>/<reading>/<task>/report.md``, ``results.csv``, figures and each controller's
-realized control sequence (``controls/*.json``, re-simulable by anyone), and ``<out>/README.md``
-with the readings side by side.
+writes ``<out>/<reading>/<task>/report.md``, ``results.csv`` (plain CSV), ``metadata.json``,
+figures and every realized control sequence (``controls.npz``, read with
+:func:`momentctl.compare.load_controls`, re-simulable by anyone), and ``<out>/README.md`` with the
+readings side by side.
 """
 
 from __future__ import annotations
@@ -93,8 +94,19 @@ def default_controllers(cfg: ReproduceConfig):
 
 
 def write_comparison(res, out: Path, *, title: str, seed: int | None = None, extra_md: str = "",
-                     also: dict | None = None) -> dict[str, Path]:
-    """Write a :class:`~momentctl.compare.ComparisonResult`: table, report, figures, control files.
+                     also: dict | None = None, sweep: dict | None = None) -> dict[str, Path]:
+    """Write a :class:`~momentctl.compare.ComparisonResult`: table, controls, metadata, figures, report.
+
+    Files in ``out``:
+
+    * ``results.csv`` -- plain CSV, one row per controller x scenario x seed, columns
+      :data:`momentctl.compare.COLUMNS` (``pandas.read_csv`` reads it as is);
+    * ``controls.npz`` -- every realized control signal in one archive
+      (:func:`momentctl.compare.load_controls` returns ``{(controller, scenario, seed): ControlSignal}``);
+    * ``metadata.json`` -- format versions, the columns' meaning, the configuration, the
+      reachability bound, notes, package versions and the command (``momentctl.RunMetadata`` v2;
+      ``sweep``: what identifies the run for resuming, see :func:`reproduce_task`);
+    * ``report.md`` and ``figures/``.
 
     The files go to a staging folder beside ``out`` that replaces ``out`` as a whole at the end
     (:func:`momentctl._io.staged_run_dir`): ``out`` always holds exactly one run, whose
@@ -103,27 +115,27 @@ def write_comparison(res, out: Path, *, title: str, seed: int | None = None, ext
     Returns the written paths (under ``out``) by role.
     """
     with staged_run_dir(out) as stage:
-        paths = _write_comparison(res, stage, title=title, seed=seed, extra_md=extra_md)
+        paths = _write_comparison(res, stage, title=title, seed=seed, extra_md=extra_md, sweep=sweep)
         for name, obj in (also or {}).items():
             paths[name] = obj.save(stage / name)
     out = Path(out)
     return {k: out / Path(v).relative_to(stage) for k, v in paths.items()}
 
 
-def _write_comparison(res, out: Path, *, title: str, seed: int | None = None, extra_md: str = "") -> dict[str, Path]:
-    from .compare import figures
+def _write_comparison(res, out: Path, *, title: str, seed: int | None = None, extra_md: str = "",
+                      sweep: dict | None = None) -> dict[str, Path]:
+    from .compare import COLUMNS, figures
+    from .compare.storage import FORMAT as CONTROLS_FORMAT, FORMAT_VERSION as CONTROLS_VERSION, save_controls
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
     paths["csv"] = out / "results.csv"
     res.to_csv(paths["csv"])
-    for (ctrl, scen, s), ro in res.rollouts.items():
-        p = out / "controls" / f"{ctrl}__{scen}__seed{s}.json"
-        ro.controls.save(p)
+    task = res.task
+    paths["controls"] = save_controls(out / "controls.npz", res.rollouts, {"task": task.name})
     fig_paths = figures.save_all(res, out / "figures")
     paths.update({f"fig:{k}": v for k, v in fig_paths.items()})
-    task = res.task
     lines = [
         f"# {title}",
         "",
@@ -140,69 +152,142 @@ def _write_comparison(res, out: Path, *, title: str, seed: int | None = None, ex
         "",
     ]
     lines += [f"![{k}](figures/{v.name})" for k, v in fig_paths.items()]
-    lines += ["", "Columns: see `momentctl.compare.COLUMNS`. Control files: `controls/<controller>__<scenario>__seed<s>.json` "
-              "(momentctl.ControlSignal JSON: replay with `momentctl.simulate.simulate`)."]
+    lines += ["", "Files: `results.csv` (plain CSV, columns: see `momentctl.compare.COLUMNS` and metadata.json), "
+              "`controls.npz` (every realized control sequence: `momentctl.compare.load_controls(path)[(controller, scenario, seed)]` "
+              "is a ControlSignal; replay with `momentctl.simulate.simulate`), `metadata.json` (configuration, bound, versions)."]
     paths["report"] = out / "report.md"
     with atomic_open(paths["report"], "w") as fh:
         fh.write("\n".join(lines) + "\n")
-    paths["metadata"] = write_json(out / "metadata.json", "momentctl.RunMetadata", 1,
-                                   {**run_metadata(seed), "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in res.config.items() if isinstance(v, (int, float, str, tuple, list, type(None)))}})
+    config = {k: (list(v) if isinstance(v, tuple) else v) for k, v in res.config.items() if isinstance(v, (int, float, str, tuple, list, type(None)))}
+    paths["metadata"] = write_json(out / "metadata.json", "momentctl.RunMetadata", 2, {
+        **run_metadata(seed),
+        "config": config,
+        "files": {"results.csv": {"format": "momentctl.ComparisonTable", "format_version": 2, "columns": dict(COLUMNS)},
+                  "controls.npz": {"format": CONTROLS_FORMAT, "format_version": CONTROLS_VERSION}},
+        "bound": _json_safe(res.table.attrs.get("bound")),
+        "notes": list(res.notes),
+        "sweep": sweep,
+    })
     return paths
 
 
-def _reproduce_task(task: Task | str, out: Path, cfg: ReproduceConfig, progress: bool):
+def _mark_run_folder(out: Path) -> None:
+    """Mark ``out`` (already checked by check_out_dir) as a run folder before its job files go there,
+    so that resuming after a kill may replace it (its finished jobs are all it holds then)."""
+    from ._io import RUN_MARKER
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / RUN_MARKER).touch()
+
+
+def _json_safe(obj):
+    """Non-finite floats as None (metadata.json is strict JSON)."""
+    import math
+
+    if isinstance(obj, dict):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if hasattr(obj, "item") and callable(obj.item) and getattr(obj, "ndim", None) == 0:
+        return _json_safe(obj.item())
+    if obj is None or isinstance(obj, (str, int, float, bool)):
+        return obj
+    return str(obj)
+
+
+def reproduce_task(task: Task | str, out: Path, cfg: ReproduceConfig, *, progress: bool = True, executor=None,
+                   fresh: bool = False) -> dict[str, Path]:
+    """Solve, train, compare and report one task (see the module docstring).
+
+    Resumable: finished (controller, seed) jobs are kept in ``<out>/<task>/.jobs/`` while the
+    task runs, and a task whose files were written by the same configuration is skipped;
+    ``fresh=True`` starts over. ``executor``: see :func:`momentctl.compare.compare`.
+    """
+    import json
+    from dataclasses import asdict
+
     from . import tasks
     from .compare import compare
+    from .compare.storage import JobCache
 
     task = tasks.get(task)
+    dest = Path(out) / task.name
+    import hashlib
+
+    # What makes two runs the same: the task's full definition (hashed) and the sizes.
+    sweep = {"task": task.name, "task_sha256": hashlib.sha256(repr(task).encode()).hexdigest(),
+             "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}}
+    check_out_dir(dest)  # before hours of work: a folder it may replace
+    cache = JobCache(dest / ".jobs")
+    if fresh:
+        cache.clear()
+    elif (dest / "metadata.json").exists() and (dest / "results.csv").exists():
+        try:
+            done = json.loads((dest / "metadata.json").read_text()).get("sweep") == sweep
+        except (OSError, ValueError):
+            done = False
+        if done:
+            paths = {"csv": dest / "results.csv", "controls": dest / "controls.npz", "report": dest / "report.md",
+                     "metadata": dest / "metadata.json"}
+            return paths
+    _mark_run_folder(dest)
     t0 = time.perf_counter()
     res = compare(task, default_controllers(cfg), n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=cfg.scenarios,
-                  w2_n=cfg.w2_n, progress=progress)
+                  w2_n=cfg.w2_n, progress=progress, executor=executor, resume=cache.folder)
     wall = time.perf_counter() - t0
     extra = (f"\nReading: **{task.reading}** (coupling {task.swarm.coupling!r}).\n"
              f"\nWall time of this task (solve + train + evaluate): {wall:.0f} s.\n")
-    paths = write_comparison(res, Path(out) / task.name, title=f"momentctl reproduction: {task.name} ({task.reading} reading)",
-                             seed=cfg.seeds[0], extra_md=extra)
-    return paths, res, wall
+    paths = write_comparison(res, dest, title=f"momentctl reproduction: {task.name} ({task.reading} reading)",
+                             seed=cfg.seeds[0], extra_md=extra, sweep=sweep)
+    cache.clear()  # the task's files are complete: its per-job files are no longer needed
+    return paths
 
 
-def reproduce_task(task: Task | str, out: Path, cfg: ReproduceConfig, *, progress: bool = True) -> dict[str, Path]:
-    """Solve, train, compare and report one task (see the module docstring) into ``out/<task>/``."""
-    return _reproduce_task(task, out, cfg, progress)[0]
-
-
-def _w2_by_controller(res) -> dict[str, tuple[float, float]]:
-    """Nominal-scenario W2 per controller: (mean over seeds, floor)."""
-    t = res.table
-    if "scenario" in t.columns:
+def _w2_by_controller(table) -> dict[str, tuple[float, float]]:
+    """Nominal-scenario W2 per controller of a results table: (mean over seeds, floor)."""
+    t = table
+    if "scenario" in t.columns and len(t):
         t = t[t["scenario"] == t["scenario"].iloc[0]]
     g = t.groupby("controller", sort=False)
     return {c: (float(d["w2"].mean()), float(d["w2_floor"].mean())) for c, d in g}
 
 
-def reproduce(task_names: Sequence[str] | None, out: Path, cfg: ReproduceConfig, *, progress: bool = True) -> dict[str, dict[str, Path]]:
+def reproduce(task_names: Sequence[str] | None, out: Path, cfg: ReproduceConfig, *, progress: bool = True, executor=None,
+              fresh: bool = False) -> dict[str, dict[str, Path]]:
     """Run :func:`reproduce_task` for each reading and task (default: all registered tasks) and write an index.
 
     Reports go to ``<out>/<reading>/<task>/``; ``<out>/README.md`` links them and puts the
     readings' W2 side by side. Returns the written paths keyed ``"<reading>/<task>"``.
+    ``executor`` (a name or an :class:`~momentctl.compare.executors.Executor`) is made once
+    and serves every task; ``fresh=True`` starts every task over instead of resuming.
     """
     from . import tasks
+    from .compare.executors import Executor, make_executor
 
     names = list(task_names) if task_names else tasks.names()
     for n in names:
         tasks.get(n)  # fail fast on a typo, before hours of work
     out = Path(out)
+    import pandas as pd
+
     results: dict[str, dict[str, Path]] = {}
     w2: dict[tuple[str, str], dict[str, tuple[float, float]]] = {}
-    walls: dict[tuple[str, str], float] = {}
-    for reading in cfg.readings:
-        for n in names:
-            print(f"== {n} ({reading} reading)", flush=True)
-            paths, res, wall = _reproduce_task(tasks.get(n, reading=reading), out / reading, cfg, progress)
-            results[f"{reading}/{n}"] = paths
-            w2[(reading, n)] = _w2_by_controller(res)
-            walls[(reading, n)] = wall
-            print(f"   report: {paths['report']}", flush=True)
+    ex = make_executor(executor)
+    try:
+        for reading in cfg.readings:
+            for n in names:
+                print(f"== {n} ({reading} reading)", flush=True)
+                paths = reproduce_task(tasks.get(n, reading=reading), out / reading, cfg, progress=progress,
+                                       executor=ex, fresh=fresh)
+                results[f"{reading}/{n}"] = paths
+                w2[(reading, n)] = _w2_by_controller(pd.read_csv(paths["csv"]))
+                print(f"   report: {paths['report']}", flush=True)
+    finally:
+        if not isinstance(executor, Executor):
+            ex.close()
     index = ["# momentctl reproduction", "", f"Config: {cfg}", "",
              "Readings of the beta/position coupling: **independent** (beta drawn independently of the initial "
              "position) and **functional** (the paper's X_0(beta): the initial position a function of beta through the "
@@ -219,8 +304,6 @@ def reproduce(task_names: Sequence[str] | None, out: Path, cfg: ReproduceConfig,
                 v = w2[(reading, n)].get(c)
                 cells.append("—" if v is None else f"{v[0]:.3f} ({v[1]:.3f})")
             index.append(f"| {n} | {c} | " + " | ".join(cells) + " |")
-    index += ["", "Wall time per task (s): " + ", ".join(f"{r}/{n} {walls[(r, n)]:.0f}" for r in cfg.readings for n in names)
-              + f"; total {sum(walls.values()):.0f} s."]
     with atomic_open(out / "README.md", "w") as fh:
         fh.write("\n".join(index) + "\n")
     return results
@@ -296,6 +379,23 @@ def _cfg(args) -> ReproduceConfig:
     from dataclasses import replace
 
     return replace(cfg, **changes)
+
+
+def _executor(args):
+    from .compare.executors import make_executor
+
+    if args.jobs is not None and args.jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
+    return make_executor(args.executor, jobs=args.jobs, address=args.address)
+
+
+def _executor_options(sp) -> None:
+    """--executor / --address / --jobs / --fresh of the sweep commands (compare, reproduce)."""
+    sp.add_argument("--executor", choices=("serial", "processes", "ray"), default="processes",
+                    help="where the (controller, seed) jobs run (default processes; ray needs momentctl[distributed])")
+    sp.add_argument("--address", default=None, help="Ray cluster address for --executor ray ('auto', 'ray://HOST:10001')")
+    sp.add_argument("--jobs", type=int, default=None, help="worker processes / local Ray CPUs (default: all cores)")
+    sp.add_argument("--fresh", action="store_true", help="start over instead of resuming the finished jobs in --out")
 
 
 def _check_sizes(cfg: ReproduceConfig, task_list) -> None:
@@ -383,8 +483,17 @@ def _cmd_compare(args) -> int:
     out = check_out_dir(args.out or f"runs/compare/{task.name}")  # before any controller is prepared
     shared: dict = {}
     ctrls = [_resolve_controller(c, cfg, shared, task) for c in args.controllers]
-    res = compare(task, ctrls, n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=cfg.scenarios, w2_n=cfg.w2_n)
+    from .compare.storage import JobCache
+
+    cache = JobCache(out / ".jobs")
+    if args.fresh:
+        cache.clear()
+    _mark_run_folder(out)
+    with _executor(args) as ex:
+        res = compare(task, ctrls, n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=cfg.scenarios, w2_n=cfg.w2_n,
+                      executor=ex, resume=cache.folder)
     paths = write_comparison(res, out, title=f"Comparison on {task.name}", seed=cfg.seeds[0])
+    cache.clear()
     print(res.summary().to_string())
     print(f"wrote {paths['report']}")
     return 0
@@ -400,7 +509,8 @@ def _cmd_reproduce(args) -> int:
     for reading in cfg.readings:
         for n in args.tasks or tasks.names():
             check_out_dir(out / reading / tasks.get(n).name)
-    reproduce(args.tasks, out, cfg)
+    with _executor(args) as ex:
+        reproduce(args.tasks, out, cfg, executor=ex, fresh=args.fresh)
     print(f"wrote {out / 'README.md'}")
     return 0
 
@@ -434,6 +544,7 @@ def add_subparsers(sub, common) -> None:
     sp.add_argument("--n-eval", type=int, default=None)
     sp.add_argument("--scenarios", default=None, help="'all' or a scenario name (momentctl.compare.scenarios)")
     sp.add_argument("--timesteps", type=int, default=None)
+    _executor_options(sp)
     common(sp)
     sp.set_defaults(func=_cmd_compare)
 
@@ -445,5 +556,6 @@ def add_subparsers(sub, common) -> None:
     sp.add_argument("--scenarios", default=None)
     sp.add_argument("--reading", choices=("independent", "functional", "both"), default="both",
                     help="reading of the beta/position coupling (default both: reports in OUT/<reading>/<task>/)")
+    _executor_options(sp)
     common(sp)
     sp.set_defaults(func=_cmd_reproduce)
