@@ -313,7 +313,7 @@ def test_mp4_video_has_every_frame_at_an_even_size(tmp_path):
     assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).max() > 50
 
 
-def test_cli_video_writes_gif_and_mp4(tmp_path):
+def test_cli_video_writes_gif_and_mp4(tmp_path, monkeypatch):
     pytest.importorskip("imageio_ffmpeg")
     import argparse
 
@@ -321,11 +321,14 @@ def test_cli_video_writes_gif_and_mp4(tmp_path):
 
     from momentctl.sim3d.cli import add_subparser
 
-    sig = ControlSignal.constant(0.3, 0.5, T=1.0, tau=0.05)  # 20 steps: an open-loop replay keeps its own grid
+    # A 20-step task of its own (the CLI refuses a signal on another grid than the task's).
+    short = tasks.get("circle-to-circle").with_(name="circle-to-circle-1s", T=1.0)
+    monkeypatch.setitem(tasks._REGISTRY, short.name, short)
+    sig = ControlSignal.constant(0.3, 0.5, T=1.0, tau=0.05)
     sig.save(tmp_path / "sig.json")
     parser = argparse.ArgumentParser()
     add_subparser(parser.add_subparsers(dest="cmd"))
-    args = parser.parse_args(["sim3d", "circle-to-circle", "--controller", str(tmp_path / "sig.json"), "--robots", "2",
+    args = parser.parse_args(["sim3d", short.name, "--controller", str(tmp_path / "sig.json"), "--robots", "2",
                               "--out", str(tmp_path / "out"), "--no-progress", "--video"])
     assert args.func(args) == 0
     if not (tmp_path / "out" / "final.png").exists():
