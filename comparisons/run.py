@@ -4,8 +4,9 @@ Runs :func:`momentctl.workflows.reproduce_task` per task, its independent (contr
 jobs on one executor (``--executor processes``: local worker processes, each single-threaded;
 ``--executor ray``: Ray tasks, locally or on a cluster with ``--address``), and writes
 
-* ``comparisons/results/<task>/`` -- report.md, results.csv (plain CSV), metadata.json,
-  controls.npz (every realized control signal; ``momentctl.compare.load_controls``), figures/;
+* ``comparisons/results/<reading>/<task>/`` -- report.md, results.csv (plain CSV), metadata.json,
+  controls.npz (every realized control signal; ``momentctl.compare.load_controls``), figures/,
+  for each reading of the beta/position coupling asked for (``--reading``, default both);
 * ``comparisons/RESULTS.md`` (beside ``--out``) -- the aggregated table of all tasks (mean ± std over seeds),
   the reachability bound, the machine and the exact command.
 
@@ -15,6 +16,7 @@ Usage (from the repository root)::
     .venv/bin/python comparisons/run.py --quick         # minutes
     .venv/bin/python comparisons/run.py --jobs 2 --tasks circle-to-circle line-to-cluster
     .venv/bin/python comparisons/run.py --executor ray --address auto   # on an existing Ray cluster
+    .venv/bin/python comparisons/run.py --reading functional --scenarios nominal beta-skewed beta-wide
 
 Resumable: rerunning the same command skips the finished tasks and, within a task, the
 finished (controller, seed) jobs (``--fresh`` starts over).
@@ -34,7 +36,7 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 HERE = Path(__file__).resolve().parent
 
 
-def _summary_table(names, out: Path) -> str:
+def _summary_table(names, out: Path, reading: str) -> str:
     import pandas as pd
 
     from momentctl import tasks
@@ -49,8 +51,9 @@ def _summary_table(names, out: Path) -> str:
         df = df[df["scenario"] == "nominal"]
         g = df.groupby("controller", sort=False)[cols]
         mean, std = g.mean(), g.std(ddof=1).fillna(0.0)
-        t = tasks.get(n)
-        parts.append(f"### {n} (order {t.order}; {df['seed'].nunique()} seeds, {int(df['n_eval'].iloc[0])} fresh robots)\n")
+        t = tasks.get(n, reading=reading)
+        parts.append(f"### {n}, {reading} reading (order {t.order}; {df['seed'].nunique()} seeds, "
+                     f"{int(df['n_eval'].iloc[0])} fresh robots)\n")
         parts.append("| controller | " + " | ".join(cols) + " |")
         parts.append("|---|" + "---|" * len(cols))
         for c in mean.index:
@@ -63,7 +66,7 @@ def _summary_table(names, out: Path) -> str:
             parts.append("|---|" + "---|" * len(piv.columns))
             for c in piv.index:
                 parts.append(f"| {c} | " + " | ".join(f"{piv.loc[c, k]:.3f}" for k in piv.columns) + " |")
-        parts.append(f"\nFull report: [results/{n}/report.md](results/{n}/report.md)\n")
+        parts.append(f"\nFull report: [results/{reading}/{n}/report.md](results/{reading}/{n}/report.md)\n")
     return "\n".join(parts)
 
 
@@ -81,7 +84,10 @@ def main(argv=None) -> int:
     p.add_argument("--address", default=None, help="Ray cluster for --executor ray: 'auto' or 'ray://HOST:10001'")
     p.add_argument("--fresh", action="store_true", help="start over instead of resuming finished tasks and jobs")
     p.add_argument("--out", type=Path, default=HERE / "results")
-    p.add_argument("--scenarios", default="all", help="robustness scenarios ('all', a name, or 'nominal'; default all)")
+    p.add_argument("--scenarios", nargs="+", default=["all"],
+                   help="robustness scenarios: 'all', or scenario names (momentctl.compare.scenarios; default all)")
+    p.add_argument("--reading", choices=("independent", "functional", "both"), default="both",
+                   help="reading of the beta/position coupling (default both: results/<reading>/<task>/)")
     args = p.parse_args(argv)
     names = args.tasks or tasks.names()
     for n in names:
@@ -91,13 +97,20 @@ def main(argv=None) -> int:
     from momentctl.compare.executors import make_executor
     from momentctl.workflows import ReproduceConfig, reproduce_task
 
-    cfg = replace(ReproduceConfig.quick(args.seed) if args.quick else ReproduceConfig.paper(args.seed), scenarios=args.scenarios)
+    readings = ("independent", "functional") if args.reading == "both" else (args.reading,)
+    scenarios = args.scenarios[0] if len(args.scenarios) == 1 else list(args.scenarios)
+    cfg = replace(ReproduceConfig.quick(args.seed) if args.quick else ReproduceConfig.paper(args.seed),
+                  scenarios=scenarios, readings=readings)
     t0 = time.perf_counter()
+    walls = {}
     with make_executor(args.executor, jobs=args.jobs, address=args.address) as ex:
-        for n in names:
-            t1 = time.perf_counter()
-            reproduce_task(n, args.out, cfg, progress=True, executor=ex, fresh=args.fresh)
-            print(f"{n}: done in {time.perf_counter() - t1:.0f} s", flush=True)
+        for reading in readings:
+            for n in names:
+                t1 = time.perf_counter()
+                reproduce_task(tasks.get(n, reading=reading), args.out / reading, cfg, progress=True, executor=ex,
+                               fresh=args.fresh)
+                walls[(reading, n)] = time.perf_counter() - t1
+                print(f"{n} ({reading} reading): done in {walls[(reading, n)]:.0f} s", flush=True)
     wall = time.perf_counter() - t0
     meta = run_metadata(args.seed, sys.argv)
     text = [
@@ -111,8 +124,12 @@ def main(argv=None) -> int:
         "controller can reach (momentctl.compare.bound). `collisions`: contact onsets among 200 robots. "
         "`compute_time`: solve/training seconds.",
         "",
-        _summary_table(names, args.out),
+        "Wall time per task (s; 0 = resumed from finished files): "
+        + ", ".join(f"{r}/{n} {w:.0f}" for (r, n), w in walls.items()) + ".",
+        "",
     ]
+    for reading in readings:
+        text += [f"## {reading.capitalize()} reading", "", _summary_table(names, args.out / reading, reading)]
     # Beside the results folder (comparisons/ by default), so a run into another --out leaves the committed tables alone.
     dest = args.out.parent / ("RESULTS_quick.md" if args.quick else "RESULTS.md")
     with atomic_open(dest, "w") as fh:
