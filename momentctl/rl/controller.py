@@ -10,7 +10,9 @@ paper replays learned inputs open loop on TurtleBot3s).
 
 Files: :meth:`PPOController.save` writes ONE zip archive (atomically) holding the SB3 model
 zip (``sb3_model.zip``) and ``momentctl.json`` (format ``momentctl.PPOController``, version
-1: task name and bounds, observation scaling, n_tracked, training history).
+1: task name and bounds, observation scaling, n_tracked, training history; version 2 adds
+``obs_normalization``, the frozen running mean / variance of a policy trained behind SB3's
+``VecNormalize``, see :class:`ObsNormalizer`).
 """
 
 from __future__ import annotations
@@ -30,10 +32,40 @@ from ..controls import ControlSignal
 from ..tasks import Task, get as get_task
 from .env import ObservationScaling, check_base_controls, scale_actions
 
-__all__ = ["PPOController"]
+__all__ = ["PPOController", "ObsNormalizer"]
 
 _FORMAT = "momentctl.PPOController"
-_VERSION = 1
+_VERSION = 2
+
+
+class ObsNormalizer:
+    """Frozen observation statistics of SB3's ``VecNormalize``: ``clip((obs - mean) / sqrt(var + eps))``.
+
+    The same float64 arithmetic and float32 cast as ``VecNormalize.normalize_obs``, so a
+    policy acts bit-identically on a live ``VecNormalize`` and on a loaded archive.
+    """
+
+    def __init__(self, mean, var, count: float, clip_obs: float, epsilon: float):
+        self.mean = np.array(mean, dtype=np.float64)
+        self.var = np.array(var, dtype=np.float64)
+        self.count, self.clip_obs, self.epsilon = float(count), float(clip_obs), float(epsilon)
+
+    @classmethod
+    def from_vec_normalize(cls, vn) -> "ObsNormalizer":
+        """A frozen copy of a ``VecNormalize``'s current observation statistics."""
+        return cls(vn.obs_rms.mean, vn.obs_rms.var, vn.obs_rms.count, vn.clip_obs, vn.epsilon)
+
+    def normalize_obs(self, obs: np.ndarray) -> np.ndarray:
+        return np.clip((obs - self.mean) / np.sqrt(self.var + self.epsilon), -self.clip_obs, self.clip_obs).astype(np.float32)
+
+    def to_dict(self) -> dict:
+        # JSON floats round-trip exactly (shortest repr), so loading gives the same actions bit for bit.
+        return {"mean": self.mean.tolist(), "var": self.var.tolist(), "count": self.count, "clip_obs": self.clip_obs,
+                "epsilon": self.epsilon}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ObsNormalizer":
+        return cls(d["mean"], d["var"], d["count"], d["clip_obs"], d["epsilon"])
 
 
 def _jsonable(obj):
@@ -62,10 +94,13 @@ class PPOController:
     base_controls : ControlSignal, optional
         For a residual policy: the open-loop signal its actions are added to (see
         :class:`~momentctl.rl.env.MomentLatentEnv`).
+    obs_normalizer : ObsNormalizer or VecNormalize, optional
+        Applied to the observation before the network (the live ``VecNormalize`` during
+        training; a frozen :class:`ObsNormalizer` in saved archives).
     """
 
     def __init__(self, model, task: Task, scaling: ObservationScaling, n_tracked: int = 30, *,
-                 deterministic: bool = True, history: dict | None = None, base_controls: ControlSignal | None = None):
+                 deterministic: bool = True, history: dict | None = None, base_controls: ControlSignal | None = None, obs_normalizer=None):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         if not isinstance(scaling, ObservationScaling):
@@ -77,6 +112,7 @@ class PPOController:
         self.deterministic = bool(deterministic)
         self.history: dict = dict(history or {})
         self.base_controls = check_base_controls(base_controls, task)
+        self.obs_normalizer = obs_normalizer
 
     @property
     def policy(self):
@@ -88,6 +124,8 @@ class PPOController:
         det = self.deterministic if deterministic is None else deterministic
         obs = np.asarray(obs, dtype=np.float32)
         flat = obs.reshape(-1, obs.shape[-1])
+        if self.obs_normalizer is not None:
+            flat = self.obs_normalizer.normalize_obs(flat)
         act, _ = self.model.policy.predict(flat, deterministic=det)
         return np.clip(act, -1.0, 1.0).reshape(obs.shape[:-1] + (2,))
 
@@ -161,7 +199,12 @@ class PPOController:
             "history": _jsonable(self.history),
             "base_controls": None if self.base_controls is None else
             {"times": self.base_controls.times.tolist(), "u": self.base_controls.u.tolist(), "v": self.base_controls.v.tolist()},
+            "obs_normalization": None if self.obs_normalizer is None else self._frozen_normalizer().to_dict(),
         }
+
+    def _frozen_normalizer(self) -> ObsNormalizer:
+        n = self.obs_normalizer
+        return n if isinstance(n, ObsNormalizer) else ObsNormalizer.from_vec_normalize(n)
 
     def save_to(self, fileobj) -> None:
         """Write the archive to an open binary file object."""
@@ -216,6 +259,7 @@ class PPOController:
         model = _ppo_class().load(io.BytesIO(model_bytes), env=env, device="cpu", **load_kwargs)
         b = meta.get("base_controls")
         base = None if b is None else ControlSignal(np.array(b["times"]), np.array(b["u"]), np.array(b["v"]))
+        nrm = meta.get("obs_normalization")  # version >= 2; absent in version 1
         return cls(model, task, ObservationScaling.from_dict(meta["scaling"]), int(meta["n_tracked"]),
                    deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {},
-                   base_controls=base)
+                   base_controls=base, obs_normalizer=None if nrm is None else ObsNormalizer.from_dict(nrm))

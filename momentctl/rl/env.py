@@ -194,6 +194,19 @@ def check_base_controls(base, task: Task):
     return base.clipped(task.u_max, task.v_max)
 
 
+def randomized_episode(randomize, swarm, ensemble, swarm_nodes: int, rng: np.random.Generator):
+    """One episode's draw: ``(swarm with the drawn beta law, infinite-swarm node betas, meas std, act std)``."""
+    from dataclasses import replace
+
+    d = randomize.draw(rng)
+    swarm = replace(swarm, beta=d.beta)
+    q = swarm.quadrature(swarm_nodes)
+    # The law's quantile nodes carry the template ensemble's weights (see randomization.ScaledBeta).
+    if q.beta.shape != ensemble.beta.shape or not np.allclose(q.weights, ensemble.weights):
+        raise ValueError("randomized beta law: its quadrature does not share the task swarm's weights")
+    return swarm, q.beta, d.measurement_noise, d.actuation_noise
+
+
 class MomentLatentEnv(gym.Env):
     """Paper Sec. IV-B environment: fresh tracked robots per episode, moments as the state.
 
@@ -221,6 +234,9 @@ class MomentLatentEnv(gym.Env):
         Make the action a residual on this signal (on the task's grid).
     terminal_weight : float, default 0.0
         Extra weight of the final step's cost (see the module docstring).
+    randomize : DomainRandomization, bool or dict, optional
+        Domain randomization per episode (beta law of the robots and of the infinite swarm,
+        measurement and actuation noise; :mod:`momentctl.rl.randomization`). Default off.
     obs_clip : float, default 10.0
         Bound of the scaled moment features.
     render_mode : None
@@ -248,6 +264,7 @@ class MomentLatentEnv(gym.Env):
         swarm_nodes: int = 16,
         base_controls=None,
         render_mode: str | None = None,
+        randomize=None,
     ):
         super().__init__()
         if render_mode is not None:
@@ -272,6 +289,12 @@ class MomentLatentEnv(gym.Env):
         self.base_controls = check_base_controls(base_controls, self.task)
         self.ensemble = self.task.swarm.quadrature(check_positive_int(swarm_nodes, "swarm_nodes"))
         self.swarm_states = self.ensemble.states0.copy()
+        self.swarm_nodes = int(swarm_nodes)
+        from .randomization import as_randomization
+
+        self.randomize = as_randomization(randomize)
+        self.swarm_beta = self.ensemble.beta
+        self.measurement_noise = self.actuation_noise = 0.0
         self.scaling = ObservationScaling.for_task(self.task, order, obs_clip)
         self.order = self.scaling.order
         self.target_moments = self.task.target_moments(self.order)
@@ -308,10 +331,22 @@ class MomentLatentEnv(gym.Env):
         return self.scaling.observe(self.tracked_positions, 0)
 
     # ------------------------------------------------------------------ gymnasium API
+    def _observe_tracked(self, step: int) -> np.ndarray:
+        pos = self.tracked_positions
+        if self.randomize is not None:
+            pos = pos + self.measurement_noise * self.np_random.standard_normal(pos.shape)
+        return self.scaling.observe(pos, step)
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        robots = self.task.swarm.sample(self.n_population or self.n_tracked, self.np_random)
+        swarm = self.task.swarm
+        if self.randomize is not None:
+            swarm, self.swarm_beta, self.measurement_noise, self.actuation_noise = randomized_episode(
+                self.randomize, swarm, self.ensemble, self.swarm_nodes, self.np_random)
+        robots = swarm.sample(self.n_population or self.n_tracked, self.np_random)
         obs = self.set_robots(robots.states, robots.beta)
+        if self.randomize is not None:
+            obs = self._observe_tracked(0)
         return obs, {}
 
     def step(self, action):
@@ -321,8 +356,12 @@ class MomentLatentEnv(gym.Env):
             raise RuntimeError("episode is over (truncated at the horizon); call reset()")
         u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index)
         u, v = float(u), float(v)
-        self.states = unicycle_step(self.states, self.beta, u, v, self.task.tau)
-        self.swarm_states = unicycle_step(self.swarm_states, self.ensemble.beta, u, v, self.task.tau)
+        ui, vi = u, v
+        if self.randomize is not None:
+            eps = self.actuation_noise * self.np_random.standard_normal((2, self.states.shape[0]))
+            ui, vi = u * (1 + eps[0]), v * (1 + eps[1])
+        self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
+        self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u, v, self.task.tau)
         self.step_index += 1
         m = sample_moments(self.tracked_positions, self.order)
         m_pop = sample_moments(self.states[:, :2], self.order) if self.n_population is not None else m
@@ -331,7 +370,7 @@ class MomentLatentEnv(gym.Env):
         truncated = self.step_index >= self.task.n_steps
         weight = 1.0 + self.terminal_weight if truncated else 1.0
         reward = weight * float(step_reward(m_rew, self.target_moments, self.order, self.reward_scale, self.collision_penalty))
-        obs = self.scaling.observe_moments(m, self.step_index)
+        obs = self.scaling.observe_moments(m, self.step_index) if self.randomize is None else self._observe_tracked(self.step_index)
         info = {"rkhs_error": float(rkhs_sq_error(m, self.target_moments, self.order)), "u": u, "v": v,
                 "swarm_rkhs_error": float(rkhs_sq_error(m_swarm, self.target_moments, self.order))}
         if self.n_population is not None:

@@ -41,7 +41,7 @@ from .controller import PPOController
 from .env import resolve_task
 from .warmstart import as_control_signal, behaviour_clone, concat, ocp_rollouts
 
-__all__ = ["train_ppo", "evaluate_policy_batch", "DEFAULTS"]
+__all__ = ["train_ppo", "evaluate_policy_batch", "DEFAULTS", "CONFIGS"]
 
 #: Defaults of :func:`train_ppo` that are not the paper's; chosen by measurement (see
 #: benchmarks/results/rl.md and /work/notes/issue-4.md).
@@ -53,6 +53,19 @@ DEFAULTS = {
     "bc_coef": 1.0,
     "warm_env_kwargs": {"reward_on": "swarm", "terminal_weight": 100.0},
     "warm_mode": "residual",
+    # Cold start (issue 11, benchmarks/results/rl.md): the critic of the paper's setting never
+    # fits the unnormalized returns (explained variance ~0.02 over a whole run), so the
+    # advantages are noise; VecNormalize's running return scale fixes that.
+    "normalize": True,
+    "n_epochs": 10,
+    "batch_size": 400,
+}
+
+#: Named settings of :func:`train_ppo` (``config=``). ``"paper"`` is the setting before issue 11
+#: (no normalization), kept reproducible; ``"default"`` is :data:`DEFAULTS`.
+CONFIGS = {
+    "default": {},
+    "paper": {"learning_rate": 1e-4, "log_std_init": -2.0, "normalize": False, "n_epochs": 10, "batch_size": 400},
 }
 
 
@@ -349,8 +362,8 @@ def train_ppo(
     log_std_init: float | None = None,
     net_arch: tuple[int, ...] = (64, 64, 64),
     n_steps: int | None = None,
-    batch_size: int = 400,
-    n_epochs: int = 10,
+    batch_size: int | None = None,
+    n_epochs: int | None = None,
     gamma: float = 0.995,
     gae_lambda: float = 0.95,
     clip_range: float = 0.2,
@@ -365,6 +378,8 @@ def train_ppo(
     eval_sets: int = 16,
     select_best: bool = True,
     verbose: int = 0,
+    config: str = "default",
+    normalize: bool | None = None,
     **ppo_kwargs: Any,
 ) -> PPOController:
     """Train moment-latent PPO on ``task``.
@@ -417,9 +432,10 @@ def train_ppo(
         Hidden layers of both the actor and the critic (separate networks, tanh).
     n_steps : int, optional
         Steps per environment per rollout; default ``task.n_steps`` (one episode).
-    batch_size : int, default 400
-        PPO minibatch size.
-    n_epochs : int, default 10
+    batch_size : int, optional
+        PPO minibatch size; default ``DEFAULTS["batch_size"]``.
+    n_epochs : int, optional
+        Default ``DEFAULTS["n_epochs"]``.
     gamma : float, default 0.995
     gae_lambda : float, default 0.95
     clip_range : float, default 0.2
@@ -456,6 +472,15 @@ def train_ppo(
         noise, and this makes "never worse than where it started, on the evaluation sets" hold
         by construction. Needs ``eval_freq > 0``.
     verbose : int, default 0
+    config : {"default", "paper"}, default "default"
+        Named defaults (:data:`CONFIGS`) for the arguments left at None: ``"paper"`` is the
+        setting before issue 11 (no normalization); explicit arguments override either.
+    normalize : bool, optional
+        Train behind SB3's ``VecNormalize`` (running observation mean/variance and running
+        discounted-return scale of the reward; clip 10). The observation statistics are frozen
+        into the controller (:class:`~momentctl.rl.controller.ObsNormalizer`, saved in its
+        archive). Default ``DEFAULTS["normalize"]`` cold, False after a warm start (the
+        residual start's critic is fitted in raw units).
     **ppo_kwargs
         Passed to ``stable_baselines3.PPO`` (e.g. ``ent_coef``, ``vf_coef``, ``max_grad_norm``,
         ``target_kl``).
@@ -476,13 +501,21 @@ def train_ppo(
     total_timesteps = check_positive_int(total_timesteps, "total_timesteps")
     n_envs = check_positive_int(n_envs, "n_envs")
     warm = warm_start is not None
+    if config not in CONFIGS:
+        raise ValueError(f"config must be one of {sorted(CONFIGS)}, got {config!r}")
+    cfg = {**DEFAULTS, **CONFIGS[config]}
+    config_name = config  # `config` is reused below for the checkpoint's environment configuration
+    if normalize is None:
+        normalize = bool(cfg["normalize"]) and not warm
+    n_epochs = cfg["n_epochs"] if n_epochs is None else check_positive_int(n_epochs, "n_epochs")
+    batch_size = cfg["batch_size"] if batch_size is None else check_positive_int(batch_size, "batch_size")
     if env_kwargs is None:
         env_kwargs = dict(DEFAULTS["warm_env_kwargs"]) if warm else {}
     env_kwargs = dict(env_kwargs)
     if "n_tracked" in env_kwargs:
         raise TypeError("pass n_tracked as train_ppo's own argument, not in env_kwargs")
-    lr = learning_rate if learning_rate is not None else DEFAULTS["warm_learning_rate" if warm else "learning_rate"]
-    log_std = log_std_init if log_std_init is not None else DEFAULTS["warm_log_std_init" if warm else "log_std_init"]
+    lr = learning_rate if learning_rate is not None else cfg["warm_learning_rate" if warm else "learning_rate"]
+    log_std = log_std_init if log_std_init is not None else cfg["warm_log_std_init" if warm else "log_std_init"]
     bc_coef = DEFAULTS["bc_coef"] if bc_coef is None else float(bc_coef)
     n_steps = task.n_steps if n_steps is None else check_positive_int(n_steps, "n_steps")
     log_dir = Path(log_dir) if log_dir is not None else None
@@ -507,6 +540,11 @@ def train_ppo(
     signal = as_control_signal(warm_start, task) if warm else None
     base = signal if warm_mode == "residual" else None
     env = MomentLatentVecEnv(task, n_envs=n_envs, seed=seed, n_tracked=n_tracked, base_controls=base, **env_kwargs)
+    raw_env = env
+    if normalize:
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        env = VecNormalize(env, norm_obs=True, norm_reward=True, clip_obs=10.0, clip_reward=10.0, gamma=gamma)
     config = {"task": task.name, "n_envs": n_envs, "n_tracked": n_tracked, "env_kwargs": env_kwargs, "seed": seed,
               "warm_start": warm, "warm_mode": warm_mode, "n_steps": n_steps}
     cls = _ppo_class()
@@ -530,13 +568,14 @@ def train_ppo(
         model = cls("MlpPolicy", env, learning_rate=lr, n_steps=n_steps, batch_size=batch_size, n_epochs=n_epochs,
                     gamma=gamma, gae_lambda=gae_lambda, clip_range=clip_range, seed=seed, device="cpu",
                     policy_kwargs=policy_kwargs, tensorboard_log=tb_log, verbose=verbose, **ppo_kwargs)
-    scaling = env.scaling
-    ctrl = PPOController(model, task, scaling, n_tracked, history=history, base_controls=base)
+    scaling = raw_env.scaling
+    ctrl = PPOController(model, task, scaling, n_tracked, history=history, base_controls=base,
+                         obs_normalizer=env if normalize else None)
     history = ctrl.history
     history.setdefault("config", {**config, "learning_rate": lr if not callable(lr) else "schedule", "log_std_init": log_std,
                                   "net_arch": list(net_arch), "batch_size": batch_size, "n_epochs": n_epochs,
                                   "gamma": gamma, "gae_lambda": gae_lambda, "clip_range": clip_range,
-                                  "bc_coef": bc_coef if warm else None})
+                                  "bc_coef": bc_coef if warm else None, "config_name": config_name, "normalize": normalize})
 
     if warm_mode == "residual" and resume is None:
         demos = _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, bc_n_sets, bc_epochs, history,

@@ -25,7 +25,7 @@ from .._validation import check_positive_int
 from ..moments import rkhs_sq_error, sample_moments
 from ..simulate import unicycle_step
 from ..tasks import Task
-from .env import MomentLatentEnv, scale_actions, step_reward
+from .env import MomentLatentEnv, randomized_episode, scale_actions, step_reward
 
 __all__ = ["MomentLatentVecEnv"]
 
@@ -43,7 +43,7 @@ class MomentLatentVecEnv(VecEnv):
         :meth:`VecEnv.seed`); without a seed, fresh OS entropy.
     **env_kwargs
         ``n_tracked``, ``order``, ``n_population``, ``reward_scale``, ``collision_penalty``,
-        ``obs_clip``, ``reward_on``, ``terminal_weight``, ``swarm_nodes``, ``base_controls`` as for :class:`~momentctl.rl.env.MomentLatentEnv`.
+        ``obs_clip``, ``reward_on``, ``terminal_weight``, ``swarm_nodes``, ``base_controls``, ``randomize`` as for :class:`~momentctl.rl.env.MomentLatentEnv`.
     """
 
     def __init__(self, task: Task | str = "circle-to-circle", n_envs: int = 16, seed: int | None = None, **env_kwargs: Any):
@@ -61,6 +61,10 @@ class MomentLatentVecEnv(VecEnv):
         self.beta = np.ones((n_envs, self.n_robots))
         self.ensemble = t.ensemble
         self.swarm_states = np.broadcast_to(t.ensemble.states0, (n_envs,) + t.ensemble.states0.shape).copy()
+        self.randomize = t.randomize
+        self.swarm_beta = np.broadcast_to(t.ensemble.beta, (n_envs,) + t.ensemble.beta.shape).copy()
+        self.measurement_noise = np.zeros(n_envs)
+        self.actuation_noise = np.zeros(n_envs)
         self.step_index = 0
         self._actions: np.ndarray | None = None
         self._returns = np.zeros(n_envs)
@@ -69,13 +73,23 @@ class MomentLatentVecEnv(VecEnv):
 
     # ------------------------------------------------------------------ episodes
     def _draw(self, i: int) -> None:
-        robots = self.task.swarm.sample(self.n_robots, self._rngs[i])
+        swarm = self.task.swarm
+        if self.randomize is not None:
+            swarm, self.swarm_beta[i], self.measurement_noise[i], self.actuation_noise[i] = randomized_episode(
+                self.randomize, swarm, self.ensemble, self.template.swarm_nodes, self._rngs[i])
+        robots = swarm.sample(self.n_robots, self._rngs[i])
         self.states[i] = robots.states
         self.beta[i] = robots.beta
         self.swarm_states[i] = self.ensemble.states0
 
     def _observe(self) -> np.ndarray:
-        return self.scaling.observe(self.states[:, : self.n_tracked, :2], self.step_index)
+        pos = self.states[:, : self.n_tracked, :2]
+        if self.randomize is not None:
+            # Each environment's noise from its own generator (the order of a single env's draws).
+            noise = np.stack([r.standard_normal((self.n_tracked, 2)) for r in self._rngs])
+            pos = pos + self.measurement_noise[:, None, None] * noise
+        self._last_obs = self.scaling.observe(pos, self.step_index)
+        return self._last_obs
 
     def set_robots(self, states: np.ndarray, beta: np.ndarray) -> np.ndarray:
         """Start all environments from given robots ``(n_envs, n, 3)``, ``(n_envs, n)``; returns observations."""
@@ -112,8 +126,12 @@ class MomentLatentVecEnv(VecEnv):
         u, v = scale_actions(self._actions.reshape(self.num_envs, 2), self.task.u_max, self.task.v_max,
                              t.base_controls, self.step_index)
         self._actions = None
-        self.states = unicycle_step(self.states, self.beta, u[:, None], v[:, None], self.task.tau)
-        self.swarm_states = unicycle_step(self.swarm_states, self.ensemble.beta, u[:, None], v[:, None], self.task.tau)
+        ui, vi = u[:, None], v[:, None]
+        if self.randomize is not None:
+            eps = self.actuation_noise[:, None, None] * np.stack([r.standard_normal((2, self.n_robots)) for r in self._rngs])
+            ui, vi = ui * (1 + eps[:, 0]), vi * (1 + eps[:, 1])
+        self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
+        self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u[:, None], v[:, None], self.task.tau)
         self.step_index += 1
         m = sample_moments(self.states[:, : self.n_tracked, :2], self.order)
         m_pop = sample_moments(self.states[..., :2], self.order) if t.n_population is not None else m
@@ -122,7 +140,7 @@ class MomentLatentVecEnv(VecEnv):
         done = self.step_index >= self.task.n_steps
         weight = 1.0 + t.terminal_weight if done else 1.0
         rewards = (weight * step_reward(m_rew, t.target_moments, self.order, t.reward_scale, t.collision_penalty)).astype(np.float32)
-        obs = self.scaling.observe_moments(m, self.step_index)
+        obs = self.scaling.observe_moments(m, self.step_index) if self.randomize is None else self._observe()
         self._returns += rewards
         errors = rkhs_sq_error(m, t.target_moments, self.order)
         sw_errors = rkhs_sq_error(m_swarm, t.target_moments, self.order)
@@ -178,7 +196,10 @@ class MomentLatentVecEnv(VecEnv):
         return {"rng": [r.bit_generator.state if r is not None else None for r in self._rngs],
                 "states": self.states.tolist(), "beta": self.beta.tolist(), "step_index": self.step_index,
                 "swarm_states": self.swarm_states.tolist(),
-                "returns": self._returns.tolist()}
+                "returns": self._returns.tolist(), "swarm_beta": self.swarm_beta.tolist(),
+                "measurement_noise": self.measurement_noise.tolist(), "actuation_noise": self.actuation_noise.tolist(),
+                # A noisy observation cannot be recomputed without drawing again: store it.
+                "last_obs": None if self.randomize is None else self._last_obs.tolist()}
 
     def set_state(self, state: dict) -> np.ndarray:
         for i, s in enumerate(state["rng"]):
@@ -190,4 +211,11 @@ class MomentLatentVecEnv(VecEnv):
         self.step_index = int(state["step_index"])
         self.swarm_states = np.array(state["swarm_states"], dtype=float)
         self._returns = np.array(state["returns"], dtype=float)
+        if "swarm_beta" in state:
+            self.swarm_beta = np.array(state["swarm_beta"], dtype=float)
+            self.measurement_noise = np.array(state["measurement_noise"], dtype=float)
+            self.actuation_noise = np.array(state["actuation_noise"], dtype=float)
+        if state.get("last_obs") is not None:
+            self._last_obs = np.array(state["last_obs"], dtype=np.float32)
+            return self._last_obs
         return self._observe()
