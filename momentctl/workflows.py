@@ -167,6 +167,8 @@ def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = N
         "ocp-inf": ocp_inf,
         "ppo-cold": lambda: PPO(cfg.ppo_timesteps, name="ppo-cold", progress_bar=False),
         "ppo-warm": lambda: PPO(cfg.ppo_timesteps, warm_start=ocp_inf(), name="ppo-warm", progress_bar=False),
+        "ppo-robust": lambda: PPO(cfg.ppo_timesteps, warm_start=ocp_inf(), name="ppo-robust", randomize=True,
+                                  progress_bar=False),
     }
     if spec in builtins:
         return builtins[spec]()

@@ -383,3 +383,127 @@ def test_warm_start_accepts_solution_like_object():
     # A signal on another grid is resampled onto the task's grid.
     fine = ControlSignal.constant(0.5, 1.0, T=0.5, tau=0.025)
     assert as_control_signal(fine, task).n_steps == task.n_steps
+
+
+# ---------------------------------------------------------------------------- issue 11: normalization, randomization
+def test_observation_normalization_saved_and_restored_bit_identical(tmp_path):
+    from momentctl.rl import PPOController
+    from momentctl.rl.controller import ObsNormalizer
+    from momentctl.rl.train import train_ppo
+
+    task = _short(T=0.5)
+    ctrl = train_ppo(task, 80, seed=1, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20, normalize=True)
+    live = ctrl.obs_normalizer
+    assert live.obs_rms.count > 1 and np.any(live.obs_rms.mean != 0)  # statistics were gathered
+    obs = np.random.default_rng(0).normal(size=(64, ctrl.scaling.obs_dim)).astype(np.float32)
+    before = ctrl.normalized_actions(obs)
+    back = PPOController.load(ctrl.save(tmp_path / "n.zip"), task)
+    assert isinstance(back.obs_normalizer, ObsNormalizer)
+    np.testing.assert_array_equal(back.obs_normalizer.mean, live.obs_rms.mean)
+    np.testing.assert_array_equal(back.normalized_actions(obs), before)
+    # The statistics matter: the same network without them acts differently.
+    back.obs_normalizer = None
+    assert not np.array_equal(back.normalized_actions(obs), before)
+
+
+def test_paper_config_has_no_normalization():
+    from momentctl.rl.train import train_ppo
+
+    ctrl = train_ppo(_short(T=0.5), 40, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20, config="paper")
+    assert ctrl.obs_normalizer is None and ctrl.history["config"]["normalize"] is False
+    with pytest.raises(ValueError, match="config"):
+        train_ppo(_short(T=0.5), 40, config="nope", progress_bar=False)
+
+
+def test_scaled_beta_law_against_monte_carlo():
+    from momentctl.rl.randomization import ScaledBeta
+
+    law = ScaledBeta(1.05, 0.3, 2.0)
+    x = law.sample(200_000, np.random.default_rng(0))
+    assert x.min() >= 0.75 and x.max() <= 1.35
+    # Beta(2, 2) on [-1, 1] has variance 1/5: std h / sqrt(5).
+    assert abs(x.mean() - 1.05) < 4 * 0.3 / np.sqrt(5 * x.size)
+    assert abs(x.std() - 0.3 / np.sqrt(5)) < 1e-3
+    nodes, w = law.quadrature(16)
+    assert np.isclose(w.sum(), 1.0) and abs(np.dot(w, nodes**2) - np.mean(x**2)) < 2e-3
+    q = np.array([0.1, 0.5, 0.9])
+    np.testing.assert_allclose(law.cdf(law.ppf(q)), q, atol=1e-12)
+    np.testing.assert_allclose(np.quantile(x, q), law.ppf(q), atol=3e-3)
+
+
+def test_randomization_family_is_validated_and_excludes_uniform():
+    from momentctl.rl.randomization import DomainRandomization, as_randomization
+
+    with pytest.raises(ValueError, match="shape"):
+        DomainRandomization(shape=1.0)
+    with pytest.raises(ValueError, match="beta > 0"):
+        DomainRandomization(center=(0.3, 1.0), half_width=(0.1, 0.4))
+    with pytest.raises(ValueError, match="measurement_noise"):
+        DomainRandomization(measurement_noise=(0.2, 0.1))
+    with pytest.raises(TypeError, match="randomize"):
+        as_randomization("yes")
+    r = DomainRandomization()
+    assert as_randomization(r.to_dict()) == r and as_randomization(True) == r
+
+
+def test_randomized_vec_env_matches_single_envs_and_draws_laws():
+    from momentctl.rl.vec_env import MomentLatentVecEnv
+
+    kw = dict(n_tracked=10, randomize=True, reward_on="swarm", terminal_weight=3.0)
+    task = _short("line-to-cluster", T=0.5)
+    ve = MomentLatentVecEnv(task, n_envs=3, seed=5, **kw)
+    envs = [MomentLatentEnv(task, **kw) for _ in range(3)]
+    obs = ve.reset()
+    ref = np.stack([e.reset(seed=5 + i)[0] for i, e in enumerate(envs)])
+    np.testing.assert_array_equal(obs, ref)
+    rng = np.random.default_rng(0)
+    for _ in range(25):  # 2.5 episodes of 10 steps
+        a = rng.uniform(-1, 1, (3, 2)).astype(np.float32)
+        obs, r, done, infos = ve.step(a)
+        res = [e.step(a[i]) for i, e in enumerate(envs)]
+        np.testing.assert_allclose(r, [x[1] for x in res], rtol=1e-6)
+        if done[0]:
+            np.testing.assert_array_equal(np.stack([i["terminal_observation"] for i in infos]), np.stack([x[0] for x in res]))
+            ref = np.stack([e.reset()[0] for e in envs])
+        else:
+            ref = np.stack([x[0] for x in res])
+        np.testing.assert_array_equal(obs, ref)
+    # Each environment drew its own law (node betas differ) and noise levels within the family's ranges.
+    assert len({tuple(b) for b in ve.swarm_beta.round(12)}) == 3
+    assert np.all((ve.measurement_noise >= 0) & (ve.measurement_noise <= 0.15))
+    assert np.all((ve.actuation_noise >= 0) & (ve.actuation_noise <= 0.15))
+    # The swarm reward scores the drawn law's infinite swarm: its exact mean beta is the law's mean.
+    w = ve.ensemble.weights
+    env0_law_mean = float(np.dot(w, ve.swarm_beta[0]))
+    assert 0.9 - 1e-9 <= env0_law_mean <= 1.15 + 1e-9
+
+
+def test_randomized_training_reproducible_per_seed():
+    import torch as th
+
+    from momentctl.rl.train import train_ppo
+
+    task = _short(T=0.5)
+    kw = dict(n_envs=4, progress_bar=False, eval_freq=1, eval_sets=4, batch_size=20, n_epochs=2, randomize=True,
+              warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2)
+    a, b, c = (train_ppo(task, 80, seed=s, **kw) for s in (3, 3, 4))
+    pa, pb, pc = (x.policy.state_dict() for x in (a, b, c))
+    assert all(th.equal(pa[k], pb[k]) for k in pa)
+    assert not all(th.equal(pa[k], pc[k]) for k in pa)
+    assert a.history["config"]["env_kwargs"]["randomize"]["half_width"] == [0.1, 0.4]
+
+
+def test_robust_policy_acts_on_what_it_observes():
+    """A residual policy trained with randomization changes its input when the tracked robots
+    are not where the OCP's prediction puts them (an open-loop signal never does)."""
+    from momentctl.rl.train import train_ppo
+
+    task = _short(T=0.5)
+    sig = _smooth_signal(task)
+    ctrl = train_ppo(task, 160, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20, randomize=True,
+                     warm_start=sig, bc_n_sets=8, bc_epochs=2, bc_coef=0.0, learning_rate=1e-3)
+    robots = task.swarm.sample(30, np.random.default_rng(0))
+    pos = robots.positions
+    u0 = ctrl.actions(pos, 3)
+    moved = ctrl.actions(pos + np.array([0.3, -0.2]), 3)
+    assert np.abs(moved - u0).max() > 1e-4 * task.v_max, (u0, moved)

@@ -218,7 +218,10 @@ class PPO(Controller):
         Skip training and evaluate this policy (its compute time is 0, or the training time it
         recorded as ``train_time``).
     name : str, optional
-        Default ``"ppo-cold"`` / ``"ppo-warm"`` / ``"ppo"`` (pre-trained).
+        Default ``"ppo-cold"`` / ``"ppo-warm"`` / ``"ppo-robust"`` (warm with ``randomize``) /
+        ``"ppo"`` (pre-trained).
+    randomize : DomainRandomization, bool or dict, optional
+        Domain-randomized training (``train_ppo``'s ``randomize``; :mod:`momentctl.rl.randomization`).
     **train_kwargs
         Passed to ``train_ppo``.
 
@@ -231,12 +234,15 @@ class PPO(Controller):
     """
 
     def __init__(self, total_timesteps: int = 200_000, warm_start: Any = None, pretrained: Any = None,
-                 name: str | None = None, **train_kwargs):
+                 name: str | None = None, randomize: Any = None, **train_kwargs):
         self.total_timesteps = int(total_timesteps)
         self.warm_start = warm_start
         self.pretrained = pretrained
+        if randomize is not None and randomize is not False:
+            train_kwargs["randomize"] = randomize
         self.train_kwargs = train_kwargs
-        self.name = name or ("ppo" if pretrained is not None else ("ppo-cold" if warm_start is None else "ppo-warm"))
+        kind = "ppo-cold" if warm_start is None else ("ppo-robust" if "randomize" in train_kwargs else "ppo-warm")
+        self.name = name or ("ppo" if pretrained is not None else kind)
 
     @staticmethod
     def _load(obj):

@@ -269,6 +269,7 @@ def save_checkpoint(controller: PPOController, path: Path, config: dict) -> Path
         "numpy_global_rng": _np_global_state(),
         "bc_rng": model.bc_rng.bit_generator.state if getattr(model, "bc_rng", None) is not None else None,
         "config": config,
+        "vec_normalize": _vec_normalize_state(model.get_env()),
     }
     # Write the controller to memory, then add the training state, then move into place atomically.
     buf = io.BytesIO()
@@ -288,6 +289,21 @@ def save_checkpoint(controller: PPOController, path: Path, config: dict) -> Path
     with atomic_open(path, "wb") as fh:
         fh.write(buf.getvalue())
     return path
+
+
+def _vec_normalize_state(env):
+    """Running statistics of a ``VecNormalize`` wrapper (None without one), for exact resumes."""
+    if not hasattr(env, "obs_rms") or not hasattr(env, "ret_rms"):
+        return None
+    o, r = env.obs_rms, env.ret_rms
+    return {"obs": [o.mean.tolist(), o.var.tolist(), float(o.count)], "ret": [float(r.mean), float(r.var), float(r.count)],
+            "returns": env.returns.tolist()}
+
+
+def _set_vec_normalize_state(env, s) -> None:
+    env.obs_rms.mean, env.obs_rms.var, env.obs_rms.count = np.array(s["obs"][0]), np.array(s["obs"][1]), s["obs"][2]
+    env.ret_rms.mean, env.ret_rms.var, env.ret_rms.count = np.float64(s["ret"][0]), np.float64(s["ret"][1]), s["ret"][2]
+    env.returns = np.array(s["returns"])
 
 
 def _np_global_state():
@@ -380,6 +396,7 @@ def train_ppo(
     verbose: int = 0,
     config: str = "default",
     normalize: bool | None = None,
+    randomize=None,
     **ppo_kwargs: Any,
 ) -> PPOController:
     """Train moment-latent PPO on ``task``.
@@ -481,6 +498,11 @@ def train_ppo(
         into the controller (:class:`~momentctl.rl.controller.ObsNormalizer`, saved in its
         archive). Default ``DEFAULTS["normalize"]`` cold, False after a warm start (the
         residual start's critic is fitted in raw units).
+    randomize : DomainRandomization, bool or dict, optional
+        Train (and evaluate for ``select_best``) on domain-randomized episodes
+        (:mod:`momentctl.rl.randomization`: beta law, measurement and actuation noise drawn per
+        episode from a documented family; ``True`` = the default family). Stored in
+        ``env_kwargs["randomize"]`` as a dict.
     **ppo_kwargs
         Passed to ``stable_baselines3.PPO`` (e.g. ``ent_coef``, ``vf_coef``, ``max_grad_norm``,
         ``target_kl``).
@@ -514,6 +536,11 @@ def train_ppo(
     env_kwargs = dict(env_kwargs)
     if "n_tracked" in env_kwargs:
         raise TypeError("pass n_tracked as train_ppo's own argument, not in env_kwargs")
+    from .randomization import as_randomization
+
+    rand = as_randomization(randomize)
+    if rand is not None:
+        env_kwargs["randomize"] = rand.to_dict()
     lr = learning_rate if learning_rate is not None else cfg["warm_learning_rate" if warm else "learning_rate"]
     log_std = log_std_init if log_std_init is not None else cfg["warm_log_std_init" if warm else "log_std_init"]
     bc_coef = DEFAULTS["bc_coef"] if bc_coef is None else float(bc_coef)
@@ -595,6 +622,9 @@ def train_ppo(
 
     if resume_state is not None:
         obs = env.set_state(resume_state["env"])
+        if normalize:
+            _set_vec_normalize_state(env, resume_state["vec_normalize"])
+            obs = env.normalize_obs(obs)
         model._last_obs = obs
         model._last_episode_starts = np.ones(n_envs, dtype=bool)
         model.num_timesteps = int(resume_state["num_timesteps"])
