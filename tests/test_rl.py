@@ -507,3 +507,31 @@ def test_robust_policy_acts_on_what_it_observes():
     u0 = ctrl.actions(pos, 3)
     moved = ctrl.actions(pos + np.array([0.3, -0.2]), 3)
     assert np.abs(moved - u0).max() > 1e-4 * task.v_max, (u0, moved)
+
+
+def test_reference_observation_is_the_deviation_from_the_predicted_moments():
+    from momentctl.rl.env import ObservationScaling, predicted_moments
+
+    task = _short("line-to-cluster", T=0.5)
+    sig = _smooth_signal(task)
+    env = MomentLatentEnv(task, base_controls=sig, observe_reference=True)
+    ref = env.scaling.reference
+    K = env.scaling.n_moments
+    assert env.observation_space.shape == (2 * K + 1,) and ref.shape == (task.n_steps + 1, K)
+    # Independent reference: Monte Carlo robots driven by the same signal.
+    robots = task.swarm.sample(40_000, np.random.default_rng(3))
+    s = robots.states
+    for l in range(task.n_steps):
+        s = unicycle_step(s, robots.beta, sig.u[l], sig.v[l], task.tau)
+    mc = sample_moments(s[:, :2], env.order)
+    np.testing.assert_allclose(ref[-1], mc, atol=0.02 * np.abs(mc).max())
+    np.testing.assert_allclose(predicted_moments(env.ensemble, sig, task, env.order)[0], task.initial_moments(env.order),
+                               atol=1e-10)
+    # Robots exactly on the prediction observe zero deviation; a shift shows up.
+    obs = env.scaling.observe_moments(ref[4], 4)
+    np.testing.assert_allclose(obs[K:2 * K], 0.0, atol=1e-6)
+    assert np.abs(env.scaling.observe_moments(ref[4] + 0.05, 4)[K:2 * K]).max() > 1e-3
+    back = ObservationScaling.from_dict(env.scaling.to_dict())
+    np.testing.assert_array_equal(back.reference, ref)
+    with pytest.raises(ValueError, match="base_controls"):
+        MomentLatentEnv(task, observe_reference=True)

@@ -92,6 +92,11 @@ class ObservationScaling:
         Moment features are clipped to ``[-obs_clip, obs_clip]``.
     n_steps : int
         Steps per episode; the time feature is ``step / n_steps``.
+    reference : ndarray, shape (n_steps + 1, K), optional
+        Predicted moments along an open-loop signal (the OCP's, on the nominal infinite swarm).
+        With it the observation also holds ``clip((m_hat - reference[step]) / (0.1 scale))``:
+        how far the tracked robots are from where the OCP predicts them, the signal a feedback
+        correction needs (a shifted beta law shows up there first).
     """
 
     order: int
@@ -99,6 +104,7 @@ class ObservationScaling:
     scale: np.ndarray
     obs_clip: float
     n_steps: int
+    reference: np.ndarray | None = None
 
     @classmethod
     def for_task(cls, task: Task, order: int | None = None, obs_clip: float = 10.0) -> "ObservationScaling":
@@ -119,26 +125,41 @@ class ObservationScaling:
 
     @property
     def obs_dim(self) -> int:
-        return self.center.size + 1
+        return self.center.size * (1 if self.reference is None else 2) + 1
+
+    def with_reference(self, reference: np.ndarray) -> "ObservationScaling":
+        """A copy that also observes the deviation from ``reference`` (shape (n_steps + 1, K))."""
+        reference = np.asarray(reference, dtype=float)
+        if reference.shape != (self.n_steps + 1, self.n_moments):
+            raise ValueError(f"reference must have shape {(self.n_steps + 1, self.n_moments)}, got {reference.shape}")
+        return ObservationScaling(self.order, self.center, self.scale, self.obs_clip, self.n_steps, reference)
 
     def observe_moments(self, m: np.ndarray, step) -> np.ndarray:
-        """Observation from moments ``(..., K)`` and step index (int or array ``(...)``), float32 ``(..., K + 1)``."""
+        """Observation from moments ``(..., K)`` and step index (int or array ``(...)``), float32 ``(..., obs_dim)``."""
         feats = np.clip((m - self.center) / self.scale, -self.obs_clip, self.obs_clip)
         t = np.broadcast_to(np.asarray(step, dtype=float) / self.n_steps, feats.shape[:-1])
-        return np.concatenate([feats, t[..., None]], axis=-1).astype(np.float32)
+        parts = [feats]
+        if self.reference is not None:
+            ref = self.reference[np.asarray(step, dtype=int)]
+            parts.append(np.clip((m - ref) / (0.1 * self.scale), -self.obs_clip, self.obs_clip))
+        return np.concatenate(parts + [t[..., None]], axis=-1).astype(np.float32)
 
     def observe(self, positions: np.ndarray, step) -> np.ndarray:
         """Observation from tracked positions ``(..., n, 2)``, float32 ``(..., K + 1)``."""
         return self.observe_moments(sample_moments(positions, self.order), step)
 
     def to_dict(self) -> dict:
-        return {"order": self.order, "center": self.center.tolist(), "scale": self.scale.tolist(),
-                "obs_clip": self.obs_clip, "n_steps": self.n_steps}
+        d = {"order": self.order, "center": self.center.tolist(), "scale": self.scale.tolist(),
+             "obs_clip": self.obs_clip, "n_steps": self.n_steps}
+        if self.reference is not None:
+            d["reference"] = self.reference.tolist()
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "ObservationScaling":
+        ref = d.get("reference")
         return cls(int(d["order"]), np.array(d["center"], dtype=float), np.array(d["scale"], dtype=float),
-                   float(d["obs_clip"]), int(d["n_steps"]))
+                   float(d["obs_clip"]), int(d["n_steps"]), None if ref is None else np.array(ref, dtype=float))
 
 
 def resolve_reward_scale(reward_scale: float | str, task: Task, order: int) -> float:
@@ -194,6 +215,16 @@ def check_base_controls(base, task: Task):
     return base.clipped(task.u_max, task.v_max)
 
 
+def predicted_moments(ensemble, signal, task: Task, order: int) -> np.ndarray:
+    """Moments ``(n_steps + 1, K)`` of the infinite swarm (quadrature ``ensemble``) under the open-loop ``signal``."""
+    states = ensemble.states0.copy()
+    out = [ensemble.moments(states[:, :2], order)]
+    for l in range(task.n_steps):  # a loop over time steps, not robots
+        states = unicycle_step(states, ensemble.beta, float(signal.u[l]), float(signal.v[l]), task.tau)
+        out.append(ensemble.moments(states[:, :2], order))
+    return np.stack(out)
+
+
 def randomized_episode(randomize, swarm, ensemble, swarm_nodes: int, rng: np.random.Generator):
     """One episode's draw: ``(swarm with the drawn beta law, infinite-swarm node betas, meas std, act std)``."""
     from dataclasses import replace
@@ -234,6 +265,10 @@ class MomentLatentEnv(gym.Env):
         Make the action a residual on this signal (on the task's grid).
     terminal_weight : float, default 0.0
         Extra weight of the final step's cost (see the module docstring).
+    observe_reference : bool, default False
+        Also observe the deviation of the tracked moments from the moments the nominal
+        infinite swarm has under ``base_controls`` (needs them; see
+        :class:`ObservationScaling`'s ``reference``).
     randomize : DomainRandomization, bool or dict, optional
         Domain randomization per episode (beta law of the robots and of the infinite swarm,
         measurement and actuation noise; :mod:`momentctl.rl.randomization`). Default off.
@@ -265,6 +300,7 @@ class MomentLatentEnv(gym.Env):
         base_controls=None,
         render_mode: str | None = None,
         randomize=None,
+        observe_reference: bool = False,
     ):
         super().__init__()
         if render_mode is not None:
@@ -297,6 +333,11 @@ class MomentLatentEnv(gym.Env):
         self.measurement_noise = self.actuation_noise = 0.0
         self.scaling = ObservationScaling.for_task(self.task, order, obs_clip)
         self.order = self.scaling.order
+        if observe_reference:
+            if self.base_controls is None:
+                raise ValueError("observe_reference=True needs base_controls (the signal whose prediction is observed)")
+            self.scaling = self.scaling.with_reference(predicted_moments(self.ensemble, self.base_controls, self.task, self.order))
+        self.observe_reference = bool(observe_reference)
         self.target_moments = self.task.target_moments(self.order)
         self.reward_scale = resolve_reward_scale(reward_scale, self.task, self.order)
         self.collision_penalty = check_collision_penalty(collision_penalty)

@@ -541,6 +541,9 @@ def train_ppo(
     rand = as_randomization(randomize)
     if rand is not None:
         env_kwargs["randomize"] = rand.to_dict()
+        if warm and (warm_mode or DEFAULTS["warm_mode"]) == "residual":
+            # A residual that corrects the OCP needs to see where the swarm departs from the OCP's prediction.
+            env_kwargs.setdefault("observe_reference", True)
     lr = learning_rate if learning_rate is not None else cfg["warm_learning_rate" if warm else "learning_rate"]
     log_std = log_std_init if log_std_init is not None else cfg["warm_log_std_init" if warm else "log_std_init"]
     bc_coef = DEFAULTS["bc_coef"] if bc_coef is None else float(bc_coef)
