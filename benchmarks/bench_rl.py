@@ -19,6 +19,13 @@ Run:
     .venv/bin/python benchmarks/bench_rl.py --quick                 # minutes: all tasks, small budgets
     .venv/bin/python benchmarks/bench_rl.py --tasks circle-to-circle --seeds 0 1 2   # paper budget (200k)
     .venv/bin/python benchmarks/bench_rl.py --speed-only
+    .venv/bin/python benchmarks/bench_rl.py --tasks line-to-cluster --kinds warm robust --scenarios beta-skewed beta-wide
+
+Kinds: ``cold`` (train_ppo's defaults), ``cold-paper`` (``config="paper"``, the setting before
+issue 11), ``warm`` (residual on the OCP), ``warm-clone``, ``robust`` (residual on the OCP trained
+with domain randomization, ``randomize=True``). ``--scenarios`` also scores the OCP and every
+policy under those robustness scenarios (momentctl.compare.scenarios; same swarms for all).
+Everything in ``rl.md`` after the line ``<!-- notes -->`` is kept when the report is rewritten.
 """
 
 from __future__ import annotations
@@ -106,8 +113,31 @@ def reference_controls(task, seed: int = 0):
     return sol.controls, time.perf_counter() - t, sol.status
 
 
+def scenario_scores(controller, task, names, n_robots: int, episodes: int) -> dict:
+    """Mean W2 of ``controller`` under each named robustness scenario (paired across controllers)."""
+    from momentctl.compare.scenarios import get as get_scenario
+    from momentctl.controllers import run_closed_loop
+    from momentctl.metrics import wasserstein2
+
+    out = {}
+    for name in names:
+        sc = get_scenario(name)
+        t = task.with_(swarm=sc.eval_swarm(task.swarm))
+        w2 = []
+        for e in range(episodes):
+            robots = t.swarm.sample(n_robots, np.random.default_rng([54321, e, 0]))
+            res = run_closed_loop(t, robots, controller, np.random.default_rng([54321, e, 1]), **sc.loop_kwargs(30))
+            w2.append(wasserstein2(res.trajectory[-1, :, :2], t.target, np.random.default_rng([54321, e, 2]), n=2000).value)
+        out[name] = float(np.mean(w2))
+    return out
+
+
+_TRAIN_KW = {"cold": {}, "cold-paper": {"config": "paper"}, "warm": {"warm_mode": "residual"},
+             "warm-clone": {"warm_mode": "clone"}, "robust": {"warm_mode": "residual", "randomize": True}}
+
+
 def run_task(task_name: str, seeds, steps: int, n_robots: int, episodes: int, records: dict, progress: bool,
-             kinds=("cold", "warm"), redo: bool = False) -> None:
+             kinds=("cold", "warm"), redo: bool = False, scenarios=()) -> None:
     from momentctl.rl import train_ppo
 
     task = tasks.get(task_name)
@@ -117,16 +147,24 @@ def run_task(task_name: str, seeds, steps: int, n_robots: int, episodes: int, re
         s = evaluate_on_swarm(controls, task, n_robots=n_robots, n_episodes=episodes, seed=12345)
         records[key_ocp] = {"task": task_name, "kind": "ocp", "solve_s": solve_s, "status": status, "n_robots": n_robots,
                             "episodes": episodes, **s.as_dict(), "controls": {"u": controls.u.tolist(), "v": controls.v.tolist()}}
+        records[key_ocp]["scenarios"] = {}
         print(f"{task_name}: OCP W2 {s.mean_w2:.4f} RKHS ratio {s.mean_rkhs_ratio:.2e} ({status}, {solve_s:.1f}s)", flush=True)
     ocp = ControlSignal(task.times, np.array(records[key_ocp]["controls"]["u"]), np.array(records[key_ocp]["controls"]["v"]))
+    sc_ocp = records[key_ocp].setdefault("scenarios", {})
+    missing = [n for n in scenarios if n not in sc_ocp]
+    if missing:
+        sc_ocp.update(scenario_scores(ocp, task, missing, n_robots, episodes))
+        print(f"{task_name}: OCP under scenarios {sc_ocp}", flush=True)
     for seed in seeds:
         for kind in kinds:
             key = f"{task_name}|{kind}|{seed}|{steps}"
             if key in records and not redo:
                 continue
             t = time.perf_counter()
-            warm = dict(warm_start=ocp, warm_mode="clone" if kind == "warm-clone" else "residual") if kind != "cold" else {}
-            ctrl = train_ppo(task, steps, seed=seed, progress_bar=progress, **warm)
+            kw = dict(_TRAIN_KW[kind])
+            if "warm_mode" in kw:
+                kw["warm_start"] = ocp
+            ctrl = train_ppo(task, steps, seed=seed, progress_bar=progress, **kw)
             train_s = time.perf_counter() - t
             t = time.perf_counter()
             # Same evaluation seed as the OCP: the same swarms and W2 samples (paired comparison).
@@ -136,7 +174,8 @@ def run_task(task_name: str, seeds, steps: int, n_robots: int, episodes: int, re
             records[key] = {"task": task_name, "kind": kind, "seed": seed, "steps": steps, "train_s": train_s,
                             "eval_s": eval_s, "n_robots": n_robots, "episodes": episodes, **s.as_dict(),
                             "evals": h.get("evals", []), "selected": h.get("selected"),
-                            "bc": {k: v for k, v in h.items() if k.startswith("bc")}, "config": h.get("config")}
+                            "bc": {k: v for k, v in h.items() if k.startswith("bc")}, "config": h.get("config"),
+                            "scenarios": scenario_scores(ctrl, task, scenarios, n_robots, episodes) if scenarios else {}}
             print(f"{task_name}: {kind} seed {seed}: W2 {s.mean_w2:.4f} RKHS ratio {s.mean_rkhs_ratio:.2e} "
                   f"train {train_s:.1f}s eval {eval_s:.1f}s selected@{(h.get('selected') or {}).get('timesteps')}", flush=True)
 
@@ -186,12 +225,13 @@ def write_report(records: dict, speed: dict | None) -> None:
                          f"{np.mean(o['rkhs_floor']):.1e} | solve {o['solve_s']:.1f} |")
         budgets = sorted({r["steps"] for r in records.values() if r["task"] == tn and "steps" in r}, reverse=True)
         for steps in budgets:
-            for kind in ("warm", "warm-clone", "cold"):
+            for kind in ("robust", "warm", "warm-clone", "cold", "cold-paper"):
                 rs = [r for r in records.values() if r["task"] == tn and r.get("kind") == kind and r.get("steps") == steps]
                 if not rs:
                     continue
                 rs.sort(key=lambda r: r["seed"])
-                label = {"warm": "PPO warm (residual on OCP)", "warm-clone": "PPO warm (cloned actor)", "cold": "PPO cold"}[kind]
+                label = {"warm": "PPO warm (residual on OCP)", "warm-clone": "PPO warm (cloned actor)", "cold": "PPO cold",
+                         "cold-paper": "PPO cold, config='paper'", "robust": "PPO robust (residual, randomized)"}[kind]
                 lines.append(f"| {tn} | {label} | {steps:,} | {','.join(str(r['seed']) for r in rs)} | "
                              f"{_ms([r['mean_w2'] for r in rs])} | {np.mean([np.mean(r['w2_floor']) for r in rs]):.4f} | "
                              f"{_ms_sci([r['mean_rkhs_ratio'] for r in rs])} | {np.mean([np.mean(r['rkhs_floor']) for r in rs]):.1e} | "
@@ -208,8 +248,22 @@ def write_report(records: dict, speed: dict | None) -> None:
               "it starts a little worse than the OCP (and its fine-tuning did not beat that start either).",
               "- PPO cold: the paper's environment (running RKHS error of the 30 tracked robots as reward).",
               "- Tuning runs (learning rate, exploration, fine-tuning variants): `rl_tuning.md`.", ""]
+    sc_rows = [(k, r) for k, r in records.items() if r.get("scenarios")]
+    if sc_rows:
+        names = sorted({n for _, r in sc_rows for n in r["scenarios"]})
+        lines += ["## Robustness scenarios (W2, same swarms for every row)", "",
+                  "| task | controller | seed | steps | " + " | ".join(names) + " |", "|---|---|---|---|" + "---|" * len(names)]
+        for _, r in sorted(sc_rows, key=lambda kr: (kr[1]["task"], kr[1]["kind"], kr[1].get("seed", -1))):
+            lines.append(f"| {r['task']} | {r['kind']} | {r.get('seed', '-')} | {r.get('steps', '-')} | "
+                         + " | ".join(f"{r['scenarios'][n]:.4f}" if n in r["scenarios"] else "-" for n in names) + " |")
+        lines.append("")
+    notes = ""
+    if (RESULTS / "rl.md").exists():
+        old = (RESULTS / "rl.md").read_text()
+        if "<!-- notes -->" in old:
+            notes = old[old.index("<!-- notes -->"):]
     with atomic_open(RESULTS / "rl.md", "w") as fh:
-        fh.write("\n".join(lines) + "\n")
+        fh.write("\n".join(lines) + "\n" + notes)
     rows = ["task,kind,seed,steps,timesteps,mean_return,swarm_final_ratio,tracked_final_ratio"]
     for r in records.values():
         for e in r.get("evals", []):
@@ -264,8 +318,10 @@ def main(argv=None) -> None:
     p.add_argument("--no-speed", action="store_true")
     p.add_argument("--fresh", action="store_true", help="ignore stored records")
     p.add_argument("--progress", action="store_true")
-    p.add_argument("--kinds", nargs="+", default=["cold", "warm"], choices=["cold", "warm", "warm-clone"],
-                   help="warm: residual on the OCP (train_ppo's default warm start); warm-clone: cloned actor")
+    p.add_argument("--kinds", nargs="+", default=["cold", "warm"], choices=list(_TRAIN_KW),
+                   help="warm: residual on the OCP (train_ppo's default warm start); warm-clone: cloned actor; "
+                        "robust: residual trained with domain randomization; cold-paper: config='paper'")
+    p.add_argument("--scenarios", nargs="*", default=[], help="robustness scenarios to score (e.g. beta-skewed beta-wide)")
     p.add_argument("--redo", action="store_true", help="retrain records that exist")
     p.add_argument("--results", type=Path, default=None, help="results folder (default benchmarks/results)")
     a = p.parse_args(argv)
@@ -292,7 +348,7 @@ def main(argv=None) -> None:
             print(f"{k}: {sps[k]:,.0f} env steps/s; PPO {train_steps} steps: {tw[k]:.1f} s", flush=True)
     if not a.speed_only:
         for tn in task_names:
-            run_task(tn, seeds, steps, n_robots, episodes, records, a.progress, a.kinds, a.redo)
+            run_task(tn, seeds, steps, n_robots, episodes, records, a.progress, a.kinds, a.redo, a.scenarios)
             write_json(store, FORMAT, VERSION, {"records": records, "speed": speed})
     write_json(store, FORMAT, VERSION, {"records": records, "speed": speed})
     write_report(records, speed)
