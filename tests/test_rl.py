@@ -535,3 +535,27 @@ def test_reference_observation_is_the_deviation_from_the_predicted_moments():
     np.testing.assert_array_equal(back.reference, ref)
     with pytest.raises(ValueError, match="base_controls"):
         MomentLatentEnv(task, observe_reference=True)
+
+
+def test_gain_residual_scales_the_base_signal_and_round_trips(tmp_path):
+    from momentctl.rl import PPOController
+    from momentctl.rl.env import RESIDUAL_GAIN
+    from momentctl.rl.train import train_ppo
+
+    task = _short(T=0.5)
+    sig = _smooth_signal(task)
+    env = MomentLatentEnv(task, base_controls=sig, residual="gain")
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([0.0, 0.0], dtype=np.float32))
+    assert (info["u"], info["v"]) == pytest.approx((sig.u[0], sig.v[0]))
+    _, _, _, _, info = env.step(np.array([-0.4, 0.6], dtype=np.float32))
+    assert info["u"] == pytest.approx(sig.u[1] * (1 - 0.4 * RESIDUAL_GAIN))
+    assert info["v"] == pytest.approx(sig.v[1] * (1 + 0.6 * RESIDUAL_GAIN))
+    with pytest.raises(ValueError, match="residual"):
+        MomentLatentEnv(task, base_controls=sig, residual="mul")
+    ctrl = train_ppo(task, 40, warm_start=sig, n_envs=4, seed=0, progress_bar=False, eval_freq=0, batch_size=20,
+                     bc_n_sets=8, bc_epochs=2, env_kwargs={"residual": "gain"})
+    back = PPOController.load(ctrl.save(tmp_path / "g.zip"), task)
+    assert back.residual == "gain"
+    pos = task.swarm.sample(30, np.random.default_rng(1)).positions
+    assert back.act(3, 0.15, pos) == ctrl.act(3, 0.15, pos)

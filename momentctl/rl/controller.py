@@ -97,10 +97,13 @@ class PPOController:
     obs_normalizer : ObsNormalizer or VecNormalize, optional
         Applied to the observation before the network (the live ``VecNormalize`` during
         training; a frozen :class:`ObsNormalizer` in saved archives).
+    residual : {"add", "gain"}, default "add"
+        How a residual policy's action modifies ``base_controls`` (:func:`~momentctl.rl.env.scale_actions`).
     """
 
     def __init__(self, model, task: Task, scaling: ObservationScaling, n_tracked: int = 30, *,
-                 deterministic: bool = True, history: dict | None = None, base_controls: ControlSignal | None = None, obs_normalizer=None):
+                 deterministic: bool = True, history: dict | None = None, base_controls: ControlSignal | None = None, obs_normalizer=None,
+                 residual: str = "add"):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         if not isinstance(scaling, ObservationScaling):
@@ -113,6 +116,7 @@ class PPOController:
         self.history: dict = dict(history or {})
         self.base_controls = check_base_controls(base_controls, task)
         self.obs_normalizer = obs_normalizer
+        self.residual = residual
 
     @property
     def policy(self):
@@ -132,7 +136,7 @@ class PPOController:
     def actions(self, tracked_positions: np.ndarray, step, deterministic: bool | None = None) -> np.ndarray:
         """Physical ``(u, v)`` for tracked positions ``(..., n, 2)`` at ``step``, shape (..., 2)."""
         a = self.normalized_actions(self.scaling.observe(tracked_positions, step), deterministic)
-        u, v = scale_actions(a, self.task.u_max, self.task.v_max, self.base_controls, int(step))
+        u, v = scale_actions(a, self.task.u_max, self.task.v_max, self.base_controls, int(step), self.residual)
         return np.stack([u, v], axis=-1)
 
     def reset(self, task, rng: np.random.Generator) -> None:
@@ -199,6 +203,7 @@ class PPOController:
             "history": _jsonable(self.history),
             "base_controls": None if self.base_controls is None else
             {"times": self.base_controls.times.tolist(), "u": self.base_controls.u.tolist(), "v": self.base_controls.v.tolist()},
+            "residual": self.residual,
             "obs_normalization": None if self.obs_normalizer is None else self._frozen_normalizer().to_dict(),
         }
 
@@ -262,4 +267,5 @@ class PPOController:
         nrm = meta.get("obs_normalization")  # version >= 2; absent in version 1
         return cls(model, task, ObservationScaling.from_dict(meta["scaling"]), int(meta["n_tracked"]),
                    deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {},
-                   base_controls=base, obs_normalizer=None if nrm is None else ObsNormalizer.from_dict(nrm))
+                   base_controls=base, obs_normalizer=None if nrm is None else ObsNormalizer.from_dict(nrm),
+                   residual=meta.get("residual", "add"))

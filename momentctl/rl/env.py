@@ -187,17 +187,32 @@ def step_reward(m: np.ndarray, target: np.ndarray, order: int, reward_scale: flo
     return -reward_scale * cost
 
 
-def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, step: int = 0) -> tuple[np.ndarray, np.ndarray]:
+#: Residual kinds on a base signal: ``"add"`` (u = u_base + a u_max) and ``"gain"``
+#: (u = u_base (1 + RESIDUAL_GAIN a): a relative speed/turn-rate correction, which is what a
+#: shifted beta law calls for -- robots with beta scaled by c follow the nominal paths under
+#: inputs scaled by 1 / c).
+RESIDUALS = ("add", "gain")
+RESIDUAL_GAIN = 0.5
+
+
+def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, step: int = 0,
+                  residual: str = "add") -> tuple[np.ndarray, np.ndarray]:
     """Normalized actions ``(..., 2)`` -> clipped physical ``u``, ``v`` of shape (...).
 
     With a ``base`` ControlSignal the action is a residual: ``u = clip(u_base[step] + a_0 u_max)``
-    (and likewise ``v``), clipped to the bounds.
+    (``residual="add"``) or ``u = clip(u_base[step] (1 + RESIDUAL_GAIN a_0))`` (``"gain"``), and
+    likewise ``v``, clipped to the bounds.
     """
     a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
     u, v = a[..., 0] * u_max, a[..., 1] * v_max
     if base is not None:
-        u = np.clip(base.u[step] + u, -u_max, u_max)
-        v = np.clip(base.v[step] + v, -v_max, v_max)
+        if residual == "gain":
+            u = base.u[step] * (1.0 + RESIDUAL_GAIN * a[..., 0])
+            v = base.v[step] * (1.0 + RESIDUAL_GAIN * a[..., 1])
+        else:
+            u, v = base.u[step] + u, base.v[step] + v
+        u = np.clip(u, -u_max, u_max)
+        v = np.clip(v, -v_max, v_max)
     return u, v
 
 
@@ -265,6 +280,8 @@ class MomentLatentEnv(gym.Env):
         Make the action a residual on this signal (on the task's grid).
     terminal_weight : float, default 0.0
         Extra weight of the final step's cost (see the module docstring).
+    residual : {"add", "gain"}, default "add"
+        How an action modifies ``base_controls`` (see :func:`scale_actions`).
     observe_reference : bool, default False
         Also observe the deviation of the tracked moments from the moments the nominal
         infinite swarm has under ``base_controls`` (needs them; see
@@ -301,6 +318,7 @@ class MomentLatentEnv(gym.Env):
         render_mode: str | None = None,
         randomize=None,
         observe_reference: bool = False,
+        residual: str = "add",
     ):
         super().__init__()
         if render_mode is not None:
@@ -323,6 +341,9 @@ class MomentLatentEnv(gym.Env):
             raise ValueError(f"terminal_weight must be a finite number >= 0, got {tw!r}")
         self.terminal_weight = float(tw)
         self.base_controls = check_base_controls(base_controls, self.task)
+        if residual not in RESIDUALS:
+            raise ValueError(f"residual must be one of {RESIDUALS}, got {residual!r}")
+        self.residual = residual
         self.ensemble = self.task.swarm.quadrature(check_positive_int(swarm_nodes, "swarm_nodes"))
         self.swarm_states = self.ensemble.states0.copy()
         self.swarm_nodes = int(swarm_nodes)
@@ -395,7 +416,7 @@ class MomentLatentEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         if self.step_index >= self.task.n_steps:
             raise RuntimeError("episode is over (truncated at the horizon); call reset()")
-        u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index)
+        u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index, self.residual)
         u, v = float(u), float(v)
         ui, vi = u, v
         if self.randomize is not None:

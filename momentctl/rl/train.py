@@ -600,7 +600,7 @@ def train_ppo(
                     policy_kwargs=policy_kwargs, tensorboard_log=tb_log, verbose=verbose, **ppo_kwargs)
     scaling = raw_env.scaling
     ctrl = PPOController(model, task, scaling, n_tracked, history=history, base_controls=base,
-                         obs_normalizer=env if normalize else None)
+                         obs_normalizer=env if normalize else None, residual=raw_env.template.residual)
     history = ctrl.history
     history.setdefault("config", {**config, "learning_rate": lr if not callable(lr) else "schedule", "log_std_init": log_std,
                                   "net_arch": list(net_arch), "batch_size": batch_size, "n_epochs": n_epochs,
