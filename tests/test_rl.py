@@ -222,7 +222,8 @@ def test_short_training_beats_random_policy():
     from momentctl.rl.train import evaluate_policy_batch, train_ppo
 
     task = tasks.get("circle-to-circle")
-    ctrl = train_ppo(task, 9600, seed=0, progress_bar=False, eval_freq=0)
+    # The paper's setting: its reward is the running error these returns measure.
+    ctrl = train_ppo(task, 9600, seed=0, progress_bar=False, eval_freq=0, config="paper")
     n_sets = 64
     trained = np.array(evaluate_policy_batch(ctrl, n_sets=n_sets, seed=123)["returns"])
     rand = _random_returns(task, n_sets, 123)  # uniform actions on the same tracked sets

@@ -17,6 +17,18 @@ the policy of the best periodic evaluation (``select_best``) -- each of these ch
 measurement (benchmarks/results/rl_tuning.md): fine-tuning on the paper's running reward of
 the 30 tracked robots trades the OCP's final accuracy for a faster transfer.
 
+Cold start (issue 11, measured in benchmarks/results/rl.md): the paper's setting
+(``config="paper"``) leaves the critic unfitted (explained variance ~0.02: the returns are
+O(10-100) and unnormalized), so the advantages are noise and the swarm barely leaves its start on
+cluster-to-two-clusters; the defaults train behind SB3's ``VecNormalize`` (its observation
+statistics are saved with the controller), explore wider (``log_std_init=-1``) and reward the
+whole swarm's pattern with a terminal weight.
+
+Robust warm start: ``randomize=`` trains the residual on domain-randomized episodes
+(:mod:`momentctl.rl.randomization`) and makes it observe how far its tracked robots are from
+the OCP's predicted moments (``observe_reference``), so that it can correct a swarm that
+departs from the OCP's design.
+
 Checkpoints (``checkpoint_freq``) hold the model, its optimizer, the environments' robots and
 generators and the torch / numpy generator states, taken between rollouts, so
 ``resume=checkpoint`` continues bit-for-bit as if training had not stopped.
@@ -47,7 +59,11 @@ __all__ = ["train_ppo", "evaluate_policy_batch", "DEFAULTS", "CONFIGS"]
 #: benchmarks/results/rl.md and /work/notes/issue-4.md).
 DEFAULTS = {
     "learning_rate": 1e-4,
-    "log_std_init": -2.0,
+    # Issue 11: -1 (std 0.37) explores enough to leave the start; -2 (paper setting) barely moves.
+    "log_std_init": -1.0,
+    # Issue 11: the final pattern of the whole swarm (like the OCP's objective), measured better
+    # than the tracked robots' running error once returns are normalized.
+    "cold_env_kwargs": {"reward_on": "swarm", "terminal_weight": 10.0},
     "warm_log_std_init": -3.0,
     "warm_learning_rate": 3e-5,
     "bc_coef": 1.0,
@@ -65,7 +81,8 @@ DEFAULTS = {
 #: (no normalization), kept reproducible; ``"default"`` is :data:`DEFAULTS`.
 CONFIGS = {
     "default": {},
-    "paper": {"learning_rate": 1e-4, "log_std_init": -2.0, "normalize": False, "n_epochs": 10, "batch_size": 400},
+    "paper": {"learning_rate": 1e-4, "log_std_init": -2.0, "normalize": False, "n_epochs": 10, "batch_size": 400,
+              "cold_env_kwargs": {}},
 }
 
 
@@ -432,8 +449,10 @@ def train_ppo(
     env_kwargs : dict, optional
         Further :class:`~momentctl.rl.env.MomentLatentEnv` options (``order``,
         ``reward_scale``, ``collision_penalty``, ``n_population``, ``reward_on``,
-        ``terminal_weight``, ``obs_clip``). Default: the paper's environment (reward from the
-        tracked robots' running error) cold, and ``DEFAULTS["warm_env_kwargs"]`` =
+        ``terminal_weight``, ``obs_clip``, ``residual``, ``observe_reference``). Default:
+        ``DEFAULTS["cold_env_kwargs"]`` = ``{"reward_on": "swarm", "terminal_weight": 10}`` cold
+        (``config="paper"``: the paper's environment, reward from the tracked robots' running
+        error), and ``DEFAULTS["warm_env_kwargs"]`` =
         ``{"reward_on": "swarm", "terminal_weight": 100}`` after a warm start: the OCP
         minimizes the FINAL error of the whole swarm, and fine-tuning it on the paper's running
         reward of the 30 tracked robots trades final accuracy for a faster transfer (measured:
@@ -443,7 +462,7 @@ def train_ppo(
         ``DEFAULTS["warm_learning_rate"]`` (3e-5) after a warm start.
     log_std_init : float, optional
         Initial log standard deviation of the Gaussian policy (in normalized action units);
-        default ``DEFAULTS["log_std_init"]`` (-2) cold and ``DEFAULTS["warm_log_std_init"]``
+        default ``DEFAULTS["log_std_init"]`` (-1; ``config="paper"``: -2) cold and ``DEFAULTS["warm_log_std_init"]``
         (-3) after a warm start. SB3's own default 0 is a Gaussian as wide as the action box.
     net_arch : tuple of int, default (64, 64, 64)
         Hidden layers of both the actor and the critic (separate networks, tanh).
@@ -532,7 +551,7 @@ def train_ppo(
     n_epochs = cfg["n_epochs"] if n_epochs is None else check_positive_int(n_epochs, "n_epochs")
     batch_size = cfg["batch_size"] if batch_size is None else check_positive_int(batch_size, "batch_size")
     if env_kwargs is None:
-        env_kwargs = dict(DEFAULTS["warm_env_kwargs"]) if warm else {}
+        env_kwargs = dict(cfg["warm_env_kwargs"] if warm else cfg["cold_env_kwargs"])
     env_kwargs = dict(env_kwargs)
     if "n_tracked" in env_kwargs:
         raise TypeError("pass n_tracked as train_ppo's own argument, not in env_kwargs")
