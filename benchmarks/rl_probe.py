@@ -1,0 +1,119 @@
+"""Diagnostics of one moment-latent PPO training (issue 11): what the learner sees and does.
+
+Prints, per rollout (sampled): the critic's explained variance and RMS value error, the scale
+of returns and advantages, the policy's std, the fraction of saturated actions and the mean
+action; then the deterministic evaluations (infinite swarm's final RKHS ratio) and the W2 of
+the trained policy on fresh swarms of 10^4 robots (2 episodes), and, for a warm start, the
+OCP's and the policy's W2 under robustness scenarios (same swarms for both).
+
+Run (one line per measurement of benchmarks/results/rl.md):
+    python benchmarks/rl_probe.py cluster-to-two-clusters 50000 '{"config": "paper"}'
+    python benchmarks/rl_probe.py cluster-to-two-clusters 200000 '{}'
+    python benchmarks/rl_probe.py line-to-cluster 200000 '{"randomize": true}' --warm --scenarios beta-skewed beta-wide
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from momentctl import tasks  # noqa: E402
+
+
+def _diag_callback():
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Diag(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.rows, self.acts = [], []
+
+        def _on_step(self):
+            a = self.locals.get("actions")
+            if a is not None:
+                self.acts.append(np.asarray(a).copy())
+            return True
+
+        def _on_rollout_end(self):
+            # name_to_value still holds the previous update's values (SB3 dumps after the rollout).
+            v = dict(self.model.logger.name_to_value)
+            A = np.concatenate(self.acts) if self.acts else np.zeros((1, 2))
+            self.acts = []
+            buf = self.model.rollout_buffer
+            self.rows.append({"t": self.num_timesteps, "explained_var": v.get("train/explained_variance"),
+                              "std": v.get("train/std"), "ret_mean": float(buf.returns.mean()),
+                              "ret_std": float(buf.returns.std()), "adv_std": float(buf.advantages.std()),
+                              "value_rmse": float(np.sqrt(np.mean((buf.returns - buf.values) ** 2))),
+                              "saturated": float(np.mean(np.abs(A) >= 1)), "mean_action": A.mean(0).round(3).tolist()})
+
+    return Diag()
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("task")
+    p.add_argument("steps", type=int)
+    p.add_argument("kwargs", nargs="?", default="{}", help="train_ppo keyword arguments as JSON")
+    p.add_argument("--warm", action="store_true", help="warm start from the infinite-swarm OCP (solve_ocp, quadrature)")
+    p.add_argument("--scenarios", nargs="*", default=[])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--eval-seed", type=int, default=123, help="seed of the evaluation swarms (paired across runs)")
+    a = p.parse_args(argv)
+    import torch
+
+    from momentctl.rl import train_ppo
+    from momentctl.rl.evaluate import evaluate_on_swarm
+
+    torch.set_num_threads(1)
+    task = tasks.get(a.task)
+    kw = json.loads(a.kwargs)
+    sol = None
+    if a.warm:
+        from momentctl.ocp import solve_ocp
+
+        sol = solve_ocp(task, ensemble="quadrature", seed=a.seed).controls
+        kw["warm_start"] = sol
+    d = _diag_callback()
+    t0 = time.perf_counter()
+    ctrl = train_ppo(task, a.steps, seed=a.seed, progress_bar=False, callback=d, **kw)
+    wall = time.perf_counter() - t0
+    for r in d.rows[:: max(1, len(d.rows) // 8)]:
+        print(r)
+    ev = ctrl.history["evals"]
+    print("evals", [(e["timesteps"], round(e["swarm_final_ratio"], 4)) for e in ev[:: max(1, len(ev) // 12)]],
+          "selected", ctrl.history.get("selected"))
+    s = evaluate_on_swarm(ctrl, task, n_robots=10_000, n_episodes=2, seed=a.eval_seed)
+    print(f"RESULT {a.task} {a.steps} {a.kwargs} nominal W2={s.mean_w2:.4f} rkhs={s.mean_rkhs_ratio:.3g} train_wall={wall:.1f}s")
+    if a.scenarios:
+        from momentctl.compare.scenarios import get as get_scenario
+        from momentctl.controllers import run_closed_loop
+        from momentctl.metrics import wasserstein2
+
+        for name in a.scenarios:
+            sc = get_scenario(name)
+            t = task.with_(swarm=sc.eval_swarm(task.swarm))
+            res = {}
+            for lab, c in (("ocp", sol), ("ppo", ctrl)):
+                if c is None:
+                    continue
+                w2 = []
+                for e in range(2):  # the same swarms, tracked sets and noise for both controllers
+                    robots = t.swarm.sample(10_000, np.random.default_rng([a.eval_seed, e, 0]))
+                    r = run_closed_loop(t, robots, c, np.random.default_rng([a.eval_seed, e, 1]), **sc.loop_kwargs(30))
+                    w2.append(wasserstein2(r.trajectory[-1, :, :2], t.target, np.random.default_rng([a.eval_seed, e, 2]),
+                                           n=2000).value)
+                res[lab] = float(np.mean(w2))
+            print(f"RESULT {a.task} {name} " + " ".join(f"{k}={v:.4f}" for k, v in res.items()))
+
+
+if __name__ == "__main__":
+    main()
