@@ -66,6 +66,9 @@ def main(argv=None) -> None:
     p.add_argument("--warm", action="store_true", help="warm start from the infinite-swarm OCP (solve_ocp, quadrature)")
     p.add_argument("--scenarios", nargs="*", default=[])
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--oracle-gain", action="store_true",
+                   help="with --warm --scenarios: also score the OCP inputs scaled by 1 / E[beta] of each scenario's law "
+                        "(what a perfect relative correction of a shifted mean could reach)")
     p.add_argument("--eval-seed", type=int, default=123, help="seed of the evaluation swarms (paired across runs)")
     a = p.parse_args(argv)
     import torch
@@ -84,6 +87,9 @@ def main(argv=None) -> None:
         kw["warm_start"] = sol
     d = _diag_callback()
     t0 = time.perf_counter()
+    if a.steps == 0:  # --warm --scenarios with 0 steps: score the OCP (and the oracle) only
+        _scenarios(a, task, sol, None)
+        return
     ctrl = train_ppo(task, a.steps, seed=a.seed, progress_bar=False, callback=d, **kw)
     wall = time.perf_counter() - t0
     for r in d.rows[:: max(1, len(d.rows) // 8)]:
@@ -93,26 +99,38 @@ def main(argv=None) -> None:
           "selected", ctrl.history.get("selected"))
     s = evaluate_on_swarm(ctrl, task, n_robots=10_000, n_episodes=2, seed=a.eval_seed)
     print(f"RESULT {a.task} {a.steps} {a.kwargs} nominal W2={s.mean_w2:.4f} rkhs={s.mean_rkhs_ratio:.3g} train_wall={wall:.1f}s")
-    if a.scenarios:
-        from momentctl.compare.scenarios import get as get_scenario
-        from momentctl.controllers import run_closed_loop
-        from momentctl.metrics import wasserstein2
+    _scenarios(a, task, sol, ctrl)
 
-        for name in a.scenarios:
-            sc = get_scenario(name)
-            t = task.with_(swarm=sc.eval_swarm(task.swarm))
-            res = {}
-            for lab, c in (("ocp", sol), ("ppo", ctrl)):
-                if c is None:
-                    continue
-                w2 = []
-                for e in range(2):  # the same swarms, tracked sets and noise for both controllers
-                    robots = t.swarm.sample(10_000, np.random.default_rng([a.eval_seed, e, 0]))
-                    r = run_closed_loop(t, robots, c, np.random.default_rng([a.eval_seed, e, 1]), **sc.loop_kwargs(30))
-                    w2.append(wasserstein2(r.trajectory[-1, :, :2], t.target, np.random.default_rng([a.eval_seed, e, 2]),
-                                           n=2000).value)
-                res[lab] = float(np.mean(w2))
-            print(f"RESULT {a.task} {name} " + " ".join(f"{k}={v:.4f}" for k, v in res.items()))
+
+def _scenarios(a, task, sol, ctrl) -> None:
+    """W2 of the OCP (and oracle) and the policy under each scenario, on the same swarms."""
+    if not a.scenarios:
+        return
+    from momentctl.compare.scenarios import get as get_scenario
+    from momentctl.controllers import run_closed_loop
+    from momentctl.metrics import wasserstein2
+
+    for name in a.scenarios:
+        sc = get_scenario(name)
+        t = task.with_(swarm=sc.eval_swarm(task.swarm))
+        res = {}
+        cands = [("ocp", sol), ("ppo", ctrl)]
+        if a.oracle_gain and sol is not None:
+            from momentctl.controls import ControlSignal
+
+            m = float(t.swarm.beta.mean())
+            cands.append((f"ocp/E[beta]={m:.4f}", ControlSignal(sol.times, sol.u / m, sol.v / m)))
+        for lab, c in cands:
+            if c is None:
+                continue
+            w2 = []
+            for e in range(2):  # the same swarms, tracked sets and noise for both controllers
+                robots = t.swarm.sample(10_000, np.random.default_rng([a.eval_seed, e, 0]))
+                r = run_closed_loop(t, robots, c, np.random.default_rng([a.eval_seed, e, 1]), **sc.loop_kwargs(30))
+                w2.append(wasserstein2(r.trajectory[-1, :, :2], t.target, np.random.default_rng([a.eval_seed, e, 2]),
+                                       n=2000).value)
+            res[lab] = float(np.mean(w2))
+        print(f"RESULT {a.task} {name} " + " ".join(f"{k}={v:.4f}" for k, v in res.items()))
 
 
 if __name__ == "__main__":
