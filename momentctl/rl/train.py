@@ -73,6 +73,11 @@ DEFAULTS = {
     # fits the unnormalized returns (explained variance ~0.02 over a whole run), so the
     # advantages are noise; VecNormalize's running return scale fixes that.
     "normalize": True,
+    # Warm start with randomize= (issue 11, rl.md): the cloning term and the tiny steps of the
+    # plain warm start keep the residual at 0, i.e. open loop; these let it move.
+    "robust_learning_rate": 1e-4,
+    "robust_log_std_init": -2.5,
+    "robust_bc_coef": 0.0,
     "n_epochs": 10,
     "batch_size": 400,
 }
@@ -563,9 +568,10 @@ def train_ppo(
         if warm and (warm_mode or DEFAULTS["warm_mode"]) == "residual":
             # A residual that corrects the OCP needs to see where the swarm departs from the OCP's prediction.
             env_kwargs.setdefault("observe_reference", True)
-    lr = learning_rate if learning_rate is not None else cfg["warm_learning_rate" if warm else "learning_rate"]
-    log_std = log_std_init if log_std_init is not None else cfg["warm_log_std_init" if warm else "log_std_init"]
-    bc_coef = DEFAULTS["bc_coef"] if bc_coef is None else float(bc_coef)
+    pre = ("robust_" if rand is not None else "warm_") if warm else ""
+    lr = learning_rate if learning_rate is not None else cfg[pre + "learning_rate"]
+    log_std = log_std_init if log_std_init is not None else cfg[pre + "log_std_init"]
+    bc_coef = cfg["robust_bc_coef" if warm and rand is not None else "bc_coef"] if bc_coef is None else float(bc_coef)
     n_steps = task.n_steps if n_steps is None else check_positive_int(n_steps, "n_steps")
     log_dir = Path(log_dir) if log_dir is not None else None
     if checkpoint_freq is not None:
