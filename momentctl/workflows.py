@@ -290,7 +290,7 @@ def add_subparsers(sub, common) -> None:
     sp = sub.add_parser("compare", help="score controllers on the same fresh swarms, with the reachability bound")
     sp.add_argument("task")
     sp.add_argument("--controllers", nargs="+", default=["zero", "centroid", "ocp-inf"],
-                    help="built-ins (zero centroid ocp-30 ocp-inf ppo-cold ppo-warm) or files (.json ControlSignal, .zip PPO)")
+                    help="built-ins (zero centroid ocp-30 ocp-inf ppo-cold ppo-warm ppo-robust) or files (.json ControlSignal, .zip PPO)")
     sp.add_argument("--seeds", type=int, nargs="+", default=None)
     sp.add_argument("--n-eval", type=int, default=None)
     sp.add_argument("--scenarios", default=None, help="'all' or a scenario name (momentctl.compare.scenarios)")

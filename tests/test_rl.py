@@ -560,3 +560,16 @@ def test_gain_residual_scales_the_base_signal_and_round_trips(tmp_path):
     assert back.residual == "gain"
     pos = task.swarm.sample(30, np.random.default_rng(1)).positions
     assert back.act(3, 0.15, pos) == ctrl.act(3, 0.15, pos)
+
+
+def test_compare_ppo_robust_row_and_cli_word():
+    from momentctl.compare import PPO, OCPController
+    from momentctl.workflows import ReproduceConfig, _resolve_controller
+
+    p = PPO(1000, warm_start=OCPController("quadrature"), randomize=True)
+    assert p.name == "ppo-robust" and p.train_kwargs["randomize"] is True
+    assert PPO(1000, warm_start=OCPController("quadrature")).name == "ppo-warm"
+    assert PPO(1000, randomize=None).name == "ppo-cold" and "randomize" not in PPO(1000).train_kwargs
+    shared: dict = {}
+    r = _resolve_controller("ppo-robust", ReproduceConfig.quick(0), shared)
+    assert r.name == "ppo-robust" and r.warm_start is shared["ocp-inf"] and r.train_kwargs["randomize"] is True
