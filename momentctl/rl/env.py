@@ -27,7 +27,13 @@ Action (float32, shape (2,), in [-1, 1]^2)
     ``u = clip(a_0, -1, 1) u_max`` (angular), ``v = clip(a_1, -1, 1) v_max`` (linear), the
     task's bounds. With ``base_controls`` (a residual policy on an open-loop signal, e.g. the
     OCP's) the action is added to the signal's input of the step and the sum is clipped to
-    the bounds: action 0 replays the signal.
+    the bounds: action 0 replays the signal. With ``residual="gain"`` the action is instead a
+    relative correction, ``u = u_base (1 + 0.5 a_0)`` (likewise ``v``).
+
+Domain randomization (``randomize``, :mod:`momentctl.rl.randomization`)
+    Each episode draws a beta law (for its robots and for the infinite swarm the reward
+    scores), a measurement-noise std (on the positions the observation is computed from) and
+    an actuation-noise std (per robot and step), from the environment's generator.
 
 Reward
     ``r = -reward_scale * (||m_hat(t_{l+1}) - m_F||_H^2 - p sum_{|r|=2} m_hat_r(t_{l+1})^2)``

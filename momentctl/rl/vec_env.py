@@ -43,7 +43,8 @@ class MomentLatentVecEnv(VecEnv):
         :meth:`VecEnv.seed`); without a seed, fresh OS entropy.
     **env_kwargs
         ``n_tracked``, ``order``, ``n_population``, ``reward_scale``, ``collision_penalty``,
-        ``obs_clip``, ``reward_on``, ``terminal_weight``, ``swarm_nodes``, ``base_controls``, ``randomize`` as for :class:`~momentctl.rl.env.MomentLatentEnv`.
+        ``obs_clip``, ``reward_on``, ``terminal_weight``, ``swarm_nodes``, ``base_controls``, ``residual``,
+        ``observe_reference``, ``randomize`` as for :class:`~momentctl.rl.env.MomentLatentEnv`.
     """
 
     def __init__(self, task: Task | str = "circle-to-circle", n_envs: int = 16, seed: int | None = None, **env_kwargs: Any):
