@@ -394,13 +394,17 @@ def test_observation_normalization_saved_and_restored_bit_identical(tmp_path):
 
     task = _short(T=0.5)
     ctrl = train_ppo(task, 80, seed=1, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20, normalize=True)
-    live = ctrl.obs_normalizer
-    assert live.obs_rms.count > 1 and np.any(live.obs_rms.mean != 0)  # statistics were gathered
+    live = ctrl.model.get_env().obs_rms  # the VecNormalize's statistics
+    assert live.count > 1 and np.any(live.mean != 0)  # statistics were gathered
+    # The returned controller holds a frozen copy of them (further env steps do not change it).
+    assert isinstance(ctrl.obs_normalizer, ObsNormalizer)
+    np.testing.assert_array_equal(ctrl.obs_normalizer.mean, live.mean)
     obs = np.random.default_rng(0).normal(size=(64, ctrl.scaling.obs_dim)).astype(np.float32)
     before = ctrl.normalized_actions(obs)
     back = PPOController.load(ctrl.save(tmp_path / "n.zip"), task)
     assert isinstance(back.obs_normalizer, ObsNormalizer)
-    np.testing.assert_array_equal(back.obs_normalizer.mean, live.obs_rms.mean)
+    np.testing.assert_array_equal(back.obs_normalizer.mean, live.mean)
+    np.testing.assert_array_equal(back.obs_normalizer.var, live.var)
     np.testing.assert_array_equal(back.normalized_actions(obs), before)
     # The statistics matter: the same network without them acts differently.
     back.obs_normalizer = None

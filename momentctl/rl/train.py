@@ -49,7 +49,7 @@ import numpy as np
 
 from .._validation import check_positive_int
 from ..tasks import Task
-from .controller import PPOController
+from .controller import ObsNormalizer, PPOController
 from .env import resolve_task
 from .warmstart import as_control_signal, behaviour_clone, concat, ocp_rollouts
 
@@ -223,6 +223,10 @@ def _callbacks():
 
                     # Kept on the controller so checkpoints carry it (resume selects the same policy).
                     self.controller._best = (score, int(self.num_timesteps), copy.deepcopy(self.controller.policy.state_dict()))
+                    # The policy acts on normalized observations: keep the statistics it was evaluated with.
+                    n = self.controller.obs_normalizer
+                    self.controller._best_normalizer = (None if n is None else
+                                                        (n if isinstance(n, ObsNormalizer) else ObsNormalizer.from_vec_normalize(n)).to_dict())
 
         def _on_training_start(self):
             if not self.h["evals"]:
@@ -251,9 +255,15 @@ def _callbacks():
             if self.eval_freq > 0 and (not self.h["evals"] or self.h["evals"][-1]["timesteps"] != self.num_timesteps):
                 self._eval()
             best = getattr(self.controller, "_best", None)
+            if self.controller.obs_normalizer is not None and not isinstance(self.controller.obs_normalizer, ObsNormalizer):
+                # Freeze the statistics: the returned controller acts the same whatever the env does next.
+                self.controller.obs_normalizer = ObsNormalizer.from_vec_normalize(self.controller.obs_normalizer)
             if self.select_best and best is not None:
                 self.controller.policy.load_state_dict(best[2])
                 self.h["selected"] = {"timesteps": best[1], "swarm_final_ratio": best[0]}
+                bn = getattr(self.controller, "_best_normalizer", None)
+                if bn is not None:
+                    self.controller.obs_normalizer = ObsNormalizer.from_dict(bn)
 
     class Checkpoint(BaseCallback):
         """Save a resumable checkpoint between rollouts every ``freq`` timesteps."""
@@ -292,6 +302,7 @@ def save_checkpoint(controller: PPOController, path: Path, config: dict) -> Path
         "bc_rng": model.bc_rng.bit_generator.state if getattr(model, "bc_rng", None) is not None else None,
         "config": config,
         "vec_normalize": _vec_normalize_state(model.get_env()),
+        "best_obs_normalization": getattr(controller, "_best_normalizer", None),
     }
     # Write the controller to memory, then add the training state, then move into place atomically.
     buf = io.BytesIO()
@@ -661,6 +672,7 @@ def train_ppo(
             if "best_policy.pt" in zf.namelist():
                 b = th.load(io.BytesIO(zf.read("best_policy.pt")), weights_only=True)
                 ctrl._best = (float(b["score"]), int(b["timesteps"]), b["state_dict"])
+                ctrl._best_normalizer = resume_state.get("best_obs_normalization")
         _set_np_global_state(resume_state["numpy_global_rng"])
         if resume_state.get("bc_rng") is not None and getattr(model, "bc_rng", None) is not None:
             model.bc_rng.bit_generator.state = resume_state["bc_rng"]
