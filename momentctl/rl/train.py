@@ -25,9 +25,9 @@ statistics are saved with the controller), explore wider (``log_std_init=-1``) a
 whole swarm's pattern with a terminal weight.
 
 Robust warm start: ``randomize=`` trains the residual on domain-randomized episodes
-(:mod:`momentctl.rl.randomization`) and makes it observe how far its tracked robots are from
-the OCP's predicted moments (``observe_reference``), so that it can correct a swarm that
-departs from the OCP's design.
+(:mod:`momentctl.rl.randomization`), with a larger step and exploration and no cloning term,
+so that it can learn to correct a swarm that departs from the OCP's design (optionally also
+observing the deviation from the OCP's predicted moments, ``observe_reference``).
 
 Checkpoints (``checkpoint_freq``) hold the model, its optimizer, the environments' robots and
 generators and the torch / numpy generator states, taken between rollouts, so
@@ -576,9 +576,6 @@ def train_ppo(
     rand = as_randomization(randomize)
     if rand is not None:
         env_kwargs["randomize"] = rand.to_dict()
-        if warm and (warm_mode or DEFAULTS["warm_mode"]) == "residual":
-            # A residual that corrects the OCP needs to see where the swarm departs from the OCP's prediction.
-            env_kwargs.setdefault("observe_reference", True)
     pre = ("robust_" if rand is not None else "warm_") if warm else ""
     lr = learning_rate if learning_rate is not None else cfg[pre + "learning_rate"]
     log_std = log_std_init if log_std_init is not None else cfg[pre + "log_std_init"]
