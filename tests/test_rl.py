@@ -235,7 +235,7 @@ def test_short_training_beats_random_policy():
     assert np.mean(trained) > 0.6 * -task.n_steps, np.mean(trained)
 
 
-@pytest.mark.parametrize("warm_mode", [None, "residual", "clone"])
+@pytest.mark.parametrize("warm_mode", [None, "normalized", "residual", "clone"])
 def test_training_is_deterministic_and_resumes_bit_for_bit(tmp_path, warm_mode):
     import torch as th
 
@@ -243,7 +243,9 @@ def test_training_is_deterministic_and_resumes_bit_for_bit(tmp_path, warm_mode):
 
     task = _short(T=0.5)  # 10 steps; 4 envs -> 40 steps per rollout
     kw = dict(seed=5, n_envs=4, progress_bar=False, eval_freq=1, eval_sets=4, batch_size=20, n_epochs=2)
-    if warm_mode is not None:
+    if warm_mode == "normalized":  # VecNormalize statistics travel in the checkpoint
+        kw["config"] = "normalized"
+    elif warm_mode is not None:
         kw.update(warm_start=_smooth_signal(task), warm_mode=warm_mode, bc_n_sets=8, bc_epochs=2, bc_dagger=1)
     a = train_ppo(task, 120, log_dir=tmp_path / "a", checkpoint_freq=40, **kw)
     b = train_ppo(task, 120, **kw)
@@ -254,6 +256,9 @@ def test_training_is_deterministic_and_resumes_bit_for_bit(tmp_path, warm_mode):
     r = train_ppo(task, 120, resume=ckpts[0], **kw)
     pr = r.policy.state_dict()
     assert all(th.equal(pa[k], pr[k]) for k in pa)
+    if warm_mode == "normalized":
+        np.testing.assert_array_equal(r.obs_normalizer.mean, a.obs_normalizer.mean)
+        np.testing.assert_array_equal(r.obs_normalizer.var, a.obs_normalizer.var)
     assert (tmp_path / "a" / "final.zip").exists() and (tmp_path / "a" / "history.json").exists()
 
 
@@ -416,6 +421,8 @@ def test_paper_config_has_no_normalization():
 
     ctrl = train_ppo(_short(T=0.5), 40, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20, config="paper")
     assert ctrl.obs_normalizer is None and ctrl.history["config"]["normalize"] is False
+    n = train_ppo(_short(T=0.5), 40, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20, config="normalized")
+    assert n.obs_normalizer is not None and n.history["config"]["env_kwargs"] == {"reward_on": "swarm", "terminal_weight": 10.0}
     with pytest.raises(ValueError, match="config"):
         train_ppo(_short(T=0.5), 40, config="nope", progress_bar=False)
 

@@ -20,9 +20,11 @@ the 30 tracked robots trades the OCP's final accuracy for a faster transfer.
 Cold start (issue 11, measured in benchmarks/results/rl.md): the paper's setting
 (``config="paper"``) leaves the critic unfitted (explained variance ~0.02: the returns are
 O(10-100) and unnormalized), so the advantages are noise and the swarm barely leaves its start on
-cluster-to-two-clusters; the defaults train behind SB3's ``VecNormalize`` (its observation
-statistics are saved with the controller), explore wider (``log_std_init=-1``) and reward the
-whole swarm's pattern with a terminal weight.
+cluster-to-two-clusters; training behind SB3's ``VecNormalize`` (its observation statistics
+are saved with the controller) makes the critic fit; exploring wider (``log_std_init=-1``) and rewarding the
+whole swarm's pattern with a terminal weight in ``config="normalized"``: that wins on
+cluster-to-two-clusters (W2 1.66 -> 0.32) but loses on circle-to-circle and line-to-cluster, so
+the default stays the paper's setting.
 
 Robust warm start: ``randomize=`` trains the residual on domain-randomized episodes
 (:mod:`momentctl.rl.randomization`), with a larger step and exploration and no cloning term,
@@ -56,23 +58,21 @@ from .warmstart import as_control_signal, behaviour_clone, concat, ocp_rollouts
 __all__ = ["train_ppo", "evaluate_policy_batch", "DEFAULTS", "CONFIGS"]
 
 #: Defaults of :func:`train_ppo` that are not the paper's; chosen by measurement (see
-#: benchmarks/results/rl.md and /work/notes/issue-4.md).
+#: benchmarks/results/rl.md and rl_tuning.md).
 DEFAULTS = {
     "learning_rate": 1e-4,
-    # Issue 11: -1 (std 0.37) explores enough to leave the start; -2 (paper setting) barely moves.
-    "log_std_init": -1.0,
-    # Issue 11: the final pattern of the whole swarm (like the OCP's objective), measured better
-    # than the tracked robots' running error once returns are normalized.
-    "cold_env_kwargs": {"reward_on": "swarm", "terminal_weight": 10.0},
+    "log_std_init": -2.0,
+    "cold_env_kwargs": {},
     "warm_log_std_init": -3.0,
     "warm_learning_rate": 3e-5,
     "bc_coef": 1.0,
     "warm_env_kwargs": {"reward_on": "swarm", "terminal_weight": 100.0},
     "warm_mode": "residual",
-    # Cold start (issue 11, benchmarks/results/rl.md): the critic of the paper's setting never
-    # fits the unnormalized returns (explained variance ~0.02 over a whole run), so the
-    # advantages are noise; VecNormalize's running return scale fixes that.
-    "normalize": True,
+    # Cold start without normalization (issue 11, benchmarks/results/rl.md): the critic never
+    # fits the unnormalized returns (explained variance ~0.02 over a whole run). config="normalized"
+    # fixes that, and wins on cluster-to-two-clusters, but loses on circle-to-circle and
+    # line-to-cluster (measured), so it is not the default.
+    "normalize": False,
     # Warm start with randomize= (issue 11, rl.md): the cloning term and the tiny steps of the
     # plain warm start keep the residual at 0, i.e. open loop; these let it move.
     "robust_learning_rate": 1e-4,
@@ -82,12 +82,18 @@ DEFAULTS = {
     "batch_size": 400,
 }
 
-#: Named settings of :func:`train_ppo` (``config=``). ``"paper"`` is the setting before issue 11
-#: (no normalization), kept reproducible; ``"default"`` is :data:`DEFAULTS`.
+#: Named settings of :func:`train_ppo` (``config=``): ``"default"`` is :data:`DEFAULTS`;
+#: ``"paper"`` pins the paper's cold setting (today the same as the default);
+#: ``"normalized"`` is issue 11's normalized cold start.
 CONFIGS = {
     "default": {},
     "paper": {"learning_rate": 1e-4, "log_std_init": -2.0, "normalize": False, "n_epochs": 10, "batch_size": 400,
               "cold_env_kwargs": {}},
+    # VecNormalize (its observation statistics saved with the controller), wider exploration and
+    # the whole swarm's final pattern as reward: cluster-to-two-clusters W2 1.66 -> 0.32 at 200k
+    # steps, but circle-to-circle 0.16 -> 0.40 and line-to-cluster 0.52 -> 1.44 (rl.md).
+    "normalized": {"normalize": True, "log_std_init": -1.0,
+                   "cold_env_kwargs": {"reward_on": "swarm", "terminal_weight": 10.0}},
 }
 
 
@@ -478,7 +484,7 @@ def train_ppo(
         ``DEFAULTS["warm_learning_rate"]`` (3e-5) after a warm start.
     log_std_init : float, optional
         Initial log standard deviation of the Gaussian policy (in normalized action units);
-        default ``DEFAULTS["log_std_init"]`` (-1; ``config="paper"``: -2) cold and ``DEFAULTS["warm_log_std_init"]``
+        default ``DEFAULTS["log_std_init"]`` (-2; ``config="normalized"``: -1) cold and ``DEFAULTS["warm_log_std_init"]``
         (-3) after a warm start. SB3's own default 0 is a Gaussian as wide as the action box.
     net_arch : tuple of int, default (64, 64, 64)
         Hidden layers of both the actor and the critic (separate networks, tanh).
@@ -524,14 +530,14 @@ def train_ppo(
         noise, and this makes "never worse than where it started, on the evaluation sets" hold
         by construction. Needs ``eval_freq > 0``.
     verbose : int, default 0
-    config : {"default", "paper"}, default "default"
-        Named defaults (:data:`CONFIGS`) for the arguments left at None: ``"paper"`` is the
-        setting before issue 11 (no normalization); explicit arguments override either.
+    config : {"default", "paper", "normalized"}, default "default"
+        Named defaults (:data:`CONFIGS`) for the arguments left at None; explicit arguments
+        override them.
     normalize : bool, optional
         Train behind SB3's ``VecNormalize`` (running observation mean/variance and running
         discounted-return scale of the reward; clip 10). The observation statistics are frozen
         into the controller (:class:`~momentctl.rl.controller.ObsNormalizer`, saved in its
-        archive). Default ``DEFAULTS["normalize"]`` cold, False after a warm start (the
+        archive). Default ``DEFAULTS["normalize"]`` (False; ``config="normalized"``: True) cold, False after a warm start (the
         residual start's critic is fitted in raw units).
     randomize : DomainRandomization, bool or dict, optional
         Train (and evaluate for ``select_best``) on domain-randomized episodes
