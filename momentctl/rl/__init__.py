@@ -7,7 +7,8 @@ or the warm-start helpers.
 * :class:`MomentLatentEnv` -- the gymnasium environment (one episode = one fresh tracked set);
 * :class:`MomentLatentVecEnv` -- many such environments stepped in one numpy call (SB3 VecEnv);
 * :func:`train_ppo` -- stable-baselines3 PPO with the paper's settings, optional OCP warm start;
-* :class:`PPOController` -- the trained policy as a closed-loop Policy or an open-loop signal.
+* :class:`PPOController` -- the trained policy as a closed-loop Policy or an open-loop signal;
+* :class:`DomainRandomization` -- the documented family of randomized training episodes.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from .env import MomentLatentEnv, ObservationScaling
 from .registration import ENV_IDS
 
 __all__ = ["MomentLatentEnv", "ObservationScaling", "ENV_IDS", "MomentLatentVecEnv", "train_ppo", "PPOController",
-           "behaviour_clone", "ocp_rollouts", "evaluate_on_swarm"]
+           "behaviour_clone", "ocp_rollouts", "evaluate_on_swarm", "DomainRandomization"]
 
 _LAZY = {
     "MomentLatentVecEnv": "vec_env",
@@ -27,6 +28,7 @@ _LAZY = {
     "behaviour_clone": "warmstart",
     "ocp_rollouts": "warmstart",
     "evaluate_on_swarm": "evaluate",
+    "DomainRandomization": "randomization",
 }
 
 
