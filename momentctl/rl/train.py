@@ -23,7 +23,7 @@ O(10-100) and unnormalized), so the advantages are noise and the swarm barely le
 cluster-to-two-clusters; training behind SB3's ``VecNormalize`` (its observation statistics
 are saved with the controller) makes the critic fit; exploring wider (``log_std_init=-1``) and rewarding the
 whole swarm's pattern with a terminal weight in ``config="normalized"``: that wins on
-cluster-to-two-clusters (W2 1.66 -> 0.32) but loses on circle-to-circle and line-to-cluster, so
+cluster-to-two-clusters (W2 1.56 -> 0.32) but loses on circle-to-circle and line-to-cluster, so
 the default stays the paper's setting.
 
 Robust warm start: ``randomize=`` trains the residual on domain-randomized episodes
@@ -90,8 +90,8 @@ CONFIGS = {
     "paper": {"learning_rate": 1e-4, "log_std_init": -2.0, "normalize": False, "n_epochs": 10, "batch_size": 400,
               "cold_env_kwargs": {}},
     # VecNormalize (its observation statistics saved with the controller), wider exploration and
-    # the whole swarm's final pattern as reward: cluster-to-two-clusters W2 1.66 -> 0.32 at 200k
-    # steps, but circle-to-circle 0.16 -> 0.40 and line-to-cluster 0.52 -> 1.44 (rl.md).
+    # the whole swarm's final pattern as reward: cluster-to-two-clusters W2 1.56 -> 0.32 at 200k
+    # steps, but circle-to-circle 0.12 -> 0.40 and line-to-cluster 0.53 -> 1.44 (rl.md).
     "normalized": {"normalize": True, "log_std_init": -1.0,
                    "cold_env_kwargs": {"reward_on": "swarm", "terminal_weight": 10.0}},
 }
