@@ -335,6 +335,8 @@ def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = N
         "steering": lambda: EnsembleSteering(),
         "apg": lambda: APG(cfg.apg_iterations, warm_start=ocp_inf(), name="apg"),
         "apg-cold": lambda: APG(cfg.apg_iterations, name="apg-cold"),
+        "ppo-robust": lambda: PPO(cfg.ppo_timesteps, warm_start=ocp_inf(), name="ppo-robust", randomize=True,
+                                  progress_bar=False),
     }
     if spec in builtins:
         return builtins[spec]()
@@ -539,7 +541,7 @@ def add_subparsers(sub, common) -> None:
     sp = sub.add_parser("compare", help="score controllers on the same fresh swarms, with the reachability bound")
     sp.add_argument("task")
     sp.add_argument("--controllers", nargs="+", default=["zero", "centroid", "ocp-inf"],
-                    help="built-ins (zero centroid ocp-30 ocp-inf ppo-cold ppo-warm mpc steering) or files (.json ControlSignal, .zip PPO)")
+                    help="built-ins (zero centroid ocp-30 ocp-inf ppo-cold ppo-warm ppo-robust mpc steering apg apg-cold) or files (.json ControlSignal / APGController, .zip PPO)")
     sp.add_argument("--seeds", type=int, nargs="+", default=None)
     sp.add_argument("--n-eval", type=int, default=None)
     sp.add_argument("--scenarios", default=None, help="'all' or a scenario name (momentctl.compare.scenarios)")

@@ -222,7 +222,8 @@ def test_short_training_beats_random_policy():
     from momentctl.rl.train import evaluate_policy_batch, train_ppo
 
     task = tasks.get("circle-to-circle")
-    ctrl = train_ppo(task, 9600, seed=0, progress_bar=False, eval_freq=0)
+    # The paper's setting: its reward is the running error these returns measure.
+    ctrl = train_ppo(task, 9600, seed=0, progress_bar=False, eval_freq=0, config="paper")
     n_sets = 64
     trained = np.array(evaluate_policy_batch(ctrl, n_sets=n_sets, seed=123)["returns"])
     rand = _random_returns(task, n_sets, 123)  # uniform actions on the same tracked sets
@@ -234,7 +235,7 @@ def test_short_training_beats_random_policy():
     assert np.mean(trained) > 0.6 * -task.n_steps, np.mean(trained)
 
 
-@pytest.mark.parametrize("warm_mode", [None, "residual", "clone"])
+@pytest.mark.parametrize("warm_mode", [None, "normalized", "residual", "clone"])
 def test_training_is_deterministic_and_resumes_bit_for_bit(tmp_path, warm_mode):
     import torch as th
 
@@ -242,7 +243,9 @@ def test_training_is_deterministic_and_resumes_bit_for_bit(tmp_path, warm_mode):
 
     task = _short(T=0.5)  # 10 steps; 4 envs -> 40 steps per rollout
     kw = dict(seed=5, n_envs=4, progress_bar=False, eval_freq=1, eval_sets=4, batch_size=20, n_epochs=2)
-    if warm_mode is not None:
+    if warm_mode == "normalized":  # VecNormalize statistics travel in the checkpoint
+        kw["config"] = "normalized"
+    elif warm_mode is not None:
         kw.update(warm_start=_smooth_signal(task), warm_mode=warm_mode, bc_n_sets=8, bc_epochs=2, bc_dagger=1)
     a = train_ppo(task, 120, log_dir=tmp_path / "a", checkpoint_freq=40, **kw)
     b = train_ppo(task, 120, **kw)
@@ -253,6 +256,9 @@ def test_training_is_deterministic_and_resumes_bit_for_bit(tmp_path, warm_mode):
     r = train_ppo(task, 120, resume=ckpts[0], **kw)
     pr = r.policy.state_dict()
     assert all(th.equal(pa[k], pr[k]) for k in pa)
+    if warm_mode == "normalized":
+        np.testing.assert_array_equal(r.obs_normalizer.mean, a.obs_normalizer.mean)
+        np.testing.assert_array_equal(r.obs_normalizer.var, a.obs_normalizer.var)
     assert (tmp_path / "a" / "final.zip").exists() and (tmp_path / "a" / "history.json").exists()
 
 
@@ -395,3 +401,198 @@ def test_warm_start_accepts_solution_like_object():
     # A signal on another grid is resampled onto the task's grid.
     fine = ControlSignal.constant(0.5, 1.0, T=0.5, tau=0.025)
     assert as_control_signal(fine, task).n_steps == task.n_steps
+
+
+# ---------------------------------------------------------------------------- issue 11: normalization, randomization
+def test_observation_normalization_saved_and_restored_bit_identical(tmp_path):
+    from momentctl.rl import PPOController
+    from momentctl.rl.controller import ObsNormalizer
+    from momentctl.rl.train import train_ppo
+
+    task = _short(T=0.5)
+    ctrl = train_ppo(task, 80, seed=1, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20, normalize=True)
+    live = ctrl.model.get_env().obs_rms  # the VecNormalize's statistics
+    assert live.count > 1 and np.any(live.mean != 0)  # statistics were gathered
+    # The returned controller holds a frozen copy of them (further env steps do not change it).
+    assert isinstance(ctrl.obs_normalizer, ObsNormalizer)
+    np.testing.assert_array_equal(ctrl.obs_normalizer.mean, live.mean)
+    obs = np.random.default_rng(0).normal(size=(64, ctrl.scaling.obs_dim)).astype(np.float32)
+    before = ctrl.normalized_actions(obs)
+    back = PPOController.load(ctrl.save(tmp_path / "n.zip"), task)
+    assert isinstance(back.obs_normalizer, ObsNormalizer)
+    np.testing.assert_array_equal(back.obs_normalizer.mean, live.mean)
+    np.testing.assert_array_equal(back.obs_normalizer.var, live.var)
+    np.testing.assert_array_equal(back.normalized_actions(obs), before)
+    # The statistics matter: the same network without them acts differently.
+    back.obs_normalizer = None
+    assert not np.array_equal(back.normalized_actions(obs), before)
+
+
+def test_paper_config_has_no_normalization():
+    from momentctl.rl.train import train_ppo
+
+    ctrl = train_ppo(_short(T=0.5), 40, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20, config="paper")
+    assert ctrl.obs_normalizer is None and ctrl.history["config"]["normalize"] is False
+    n = train_ppo(_short(T=0.5), 40, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20, config="normalized")
+    assert n.obs_normalizer is not None and n.history["config"]["env_kwargs"] == {"reward_on": "swarm", "terminal_weight": 10.0}
+    with pytest.raises(ValueError, match="config"):
+        train_ppo(_short(T=0.5), 40, config="nope", progress_bar=False)
+
+
+def test_scaled_beta_law_against_monte_carlo():
+    from momentctl.rl.randomization import ScaledBeta
+
+    law = ScaledBeta(1.05, 0.3, 2.0)
+    x = law.sample(200_000, np.random.default_rng(0))
+    assert x.min() >= 0.75 and x.max() <= 1.35
+    # Beta(2, 2) on [-1, 1] has variance 1/5: std h / sqrt(5).
+    assert abs(x.mean() - 1.05) < 4 * 0.3 / np.sqrt(5 * x.size)
+    assert abs(x.std() - 0.3 / np.sqrt(5)) < 1e-3
+    nodes, w = law.quadrature(16)
+    assert np.isclose(w.sum(), 1.0) and abs(np.dot(w, nodes**2) - np.mean(x**2)) < 2e-3
+    q = np.array([0.1, 0.5, 0.9])
+    np.testing.assert_allclose(law.cdf(law.ppf(q)), q, atol=1e-12)
+    np.testing.assert_allclose(np.quantile(x, q), law.ppf(q), atol=3e-3)
+
+
+def test_randomization_family_is_validated_and_excludes_uniform():
+    from momentctl.rl.randomization import DomainRandomization, as_randomization
+
+    with pytest.raises(ValueError, match="shape"):
+        DomainRandomization(shape=1.0)
+    with pytest.raises(ValueError, match="beta > 0"):
+        DomainRandomization(center=(0.3, 1.0), half_width=(0.1, 0.4))
+    with pytest.raises(ValueError, match="measurement_noise"):
+        DomainRandomization(measurement_noise=(0.2, 0.1))
+    with pytest.raises(TypeError, match="randomize"):
+        as_randomization("yes")
+    r = DomainRandomization()
+    assert as_randomization(r.to_dict()) == r and as_randomization(True) == r
+
+
+def test_randomized_vec_env_matches_single_envs_and_draws_laws():
+    from momentctl.rl.vec_env import MomentLatentVecEnv
+
+    kw = dict(n_tracked=10, randomize=True, reward_on="swarm", terminal_weight=3.0)
+    task = _short("line-to-cluster", T=0.5)
+    ve = MomentLatentVecEnv(task, n_envs=3, seed=5, **kw)
+    envs = [MomentLatentEnv(task, **kw) for _ in range(3)]
+    obs = ve.reset()
+    ref = np.stack([e.reset(seed=5 + i)[0] for i, e in enumerate(envs)])
+    np.testing.assert_array_equal(obs, ref)
+    rng = np.random.default_rng(0)
+    for _ in range(25):  # 2.5 episodes of 10 steps
+        a = rng.uniform(-1, 1, (3, 2)).astype(np.float32)
+        obs, r, done, infos = ve.step(a)
+        res = [e.step(a[i]) for i, e in enumerate(envs)]
+        np.testing.assert_allclose(r, [x[1] for x in res], rtol=1e-6)
+        if done[0]:
+            np.testing.assert_array_equal(np.stack([i["terminal_observation"] for i in infos]), np.stack([x[0] for x in res]))
+            ref = np.stack([e.reset()[0] for e in envs])
+        else:
+            ref = np.stack([x[0] for x in res])
+        np.testing.assert_array_equal(obs, ref)
+    # Each environment drew its own law (node betas differ) and noise levels within the family's ranges.
+    assert len({tuple(b) for b in ve.swarm_beta.round(12)}) == 3
+    assert np.all((ve.measurement_noise >= 0) & (ve.measurement_noise <= 0.15))
+    assert np.all((ve.actuation_noise >= 0) & (ve.actuation_noise <= 0.15))
+    # The swarm reward scores the drawn law's infinite swarm: its exact mean beta is the law's mean.
+    w = ve.ensemble.weights
+    env0_law_mean = float(np.dot(w, ve.swarm_beta[0]))
+    assert 0.9 - 1e-9 <= env0_law_mean <= 1.15 + 1e-9
+
+
+def test_randomized_training_reproducible_per_seed():
+    import torch as th
+
+    from momentctl.rl.train import train_ppo
+
+    task = _short(T=0.5)
+    kw = dict(n_envs=4, progress_bar=False, eval_freq=1, eval_sets=4, batch_size=20, n_epochs=2, randomize=True,
+              warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2)
+    a, b, c = (train_ppo(task, 80, seed=s, **kw) for s in (3, 3, 4))
+    pa, pb, pc = (x.policy.state_dict() for x in (a, b, c))
+    assert all(th.equal(pa[k], pb[k]) for k in pa)
+    assert not all(th.equal(pa[k], pc[k]) for k in pa)
+    assert a.history["config"]["env_kwargs"]["randomize"]["half_width"] == [0.1, 0.4]
+
+
+def test_robust_policy_acts_on_what_it_observes():
+    """A residual policy trained with randomization changes its input when the tracked robots
+    are not where the OCP's prediction puts them (an open-loop signal never does)."""
+    from momentctl.rl.train import train_ppo
+
+    task = _short(T=0.5)
+    sig = _smooth_signal(task)
+    ctrl = train_ppo(task, 160, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20, randomize=True,
+                     warm_start=sig, bc_n_sets=8, bc_epochs=2, bc_coef=0.0, learning_rate=1e-3)
+    robots = task.swarm.sample(30, np.random.default_rng(0))
+    pos = robots.positions
+    u0 = ctrl.actions(pos, 3)
+    moved = ctrl.actions(pos + np.array([0.3, -0.2]), 3)
+    assert np.abs(moved - u0).max() > 1e-4 * task.v_max, (u0, moved)
+
+
+def test_reference_observation_is_the_deviation_from_the_predicted_moments():
+    from momentctl.rl.env import ObservationScaling, predicted_moments
+
+    task = _short("line-to-cluster", T=0.5)
+    sig = _smooth_signal(task)
+    env = MomentLatentEnv(task, base_controls=sig, observe_reference=True)
+    ref = env.scaling.reference
+    K = env.scaling.n_moments
+    assert env.observation_space.shape == (2 * K + 1,) and ref.shape == (task.n_steps + 1, K)
+    # Independent reference: Monte Carlo robots driven by the same signal.
+    robots = task.swarm.sample(40_000, np.random.default_rng(3))
+    s = robots.states
+    for l in range(task.n_steps):
+        s = unicycle_step(s, robots.beta, sig.u[l], sig.v[l], task.tau)
+    mc = sample_moments(s[:, :2], env.order)
+    np.testing.assert_allclose(ref[-1], mc, atol=0.02 * np.abs(mc).max())
+    np.testing.assert_allclose(predicted_moments(env.ensemble, sig, task, env.order)[0], task.initial_moments(env.order),
+                               atol=1e-10)
+    # Robots exactly on the prediction observe zero deviation; a shift shows up.
+    obs = env.scaling.observe_moments(ref[4], 4)
+    np.testing.assert_allclose(obs[K:2 * K], 0.0, atol=1e-6)
+    assert np.abs(env.scaling.observe_moments(ref[4] + 0.05, 4)[K:2 * K]).max() > 1e-3
+    back = ObservationScaling.from_dict(env.scaling.to_dict())
+    np.testing.assert_array_equal(back.reference, ref)
+    with pytest.raises(ValueError, match="base_controls"):
+        MomentLatentEnv(task, observe_reference=True)
+
+
+def test_gain_residual_scales_the_base_signal_and_round_trips(tmp_path):
+    from momentctl.rl import PPOController
+    from momentctl.rl.env import RESIDUAL_GAIN
+    from momentctl.rl.train import train_ppo
+
+    task = _short(T=0.5)
+    sig = _smooth_signal(task)
+    env = MomentLatentEnv(task, base_controls=sig, residual="gain")
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([0.0, 0.0], dtype=np.float32))
+    assert (info["u"], info["v"]) == pytest.approx((sig.u[0], sig.v[0]))
+    _, _, _, _, info = env.step(np.array([-0.4, 0.6], dtype=np.float32))
+    assert info["u"] == pytest.approx(sig.u[1] * (1 - 0.4 * RESIDUAL_GAIN))
+    assert info["v"] == pytest.approx(sig.v[1] * (1 + 0.6 * RESIDUAL_GAIN))
+    with pytest.raises(ValueError, match="residual"):
+        MomentLatentEnv(task, base_controls=sig, residual="mul")
+    ctrl = train_ppo(task, 40, warm_start=sig, n_envs=4, seed=0, progress_bar=False, eval_freq=0, batch_size=20,
+                     bc_n_sets=8, bc_epochs=2, env_kwargs={"residual": "gain"})
+    back = PPOController.load(ctrl.save(tmp_path / "g.zip"), task)
+    assert back.residual == "gain"
+    pos = task.swarm.sample(30, np.random.default_rng(1)).positions
+    assert back.act(3, 0.15, pos) == ctrl.act(3, 0.15, pos)
+
+
+def test_compare_ppo_robust_row_and_cli_word():
+    from momentctl.compare import PPO, OCPController
+    from momentctl.workflows import ReproduceConfig, _resolve_controller
+
+    p = PPO(1000, warm_start=OCPController("quadrature"), randomize=True)
+    assert p.name == "ppo-robust" and p.train_kwargs["randomize"] is True
+    assert PPO(1000, warm_start=OCPController("quadrature")).name == "ppo-warm"
+    assert PPO(1000, randomize=None).name == "ppo-cold" and "randomize" not in PPO(1000).train_kwargs
+    shared: dict = {}
+    r = _resolve_controller("ppo-robust", ReproduceConfig.quick(0), shared)
+    assert r.name == "ppo-robust" and r.warm_start is shared["ocp-inf"] and r.train_kwargs["randomize"] is True

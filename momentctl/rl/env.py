@@ -27,7 +27,13 @@ Action (float32, shape (2,), in [-1, 1]^2)
     ``u = clip(a_0, -1, 1) u_max`` (angular), ``v = clip(a_1, -1, 1) v_max`` (linear), the
     task's bounds. With ``base_controls`` (a residual policy on an open-loop signal, e.g. the
     OCP's) the action is added to the signal's input of the step and the sum is clipped to
-    the bounds: action 0 replays the signal.
+    the bounds: action 0 replays the signal. With ``residual="gain"`` the action is instead a
+    relative correction, ``u = u_base (1 + 0.5 a_0)`` (likewise ``v``).
+
+Domain randomization (``randomize``, :mod:`momentctl.rl.randomization`)
+    Each episode draws a beta law (for its robots and for the infinite swarm the reward
+    scores), a measurement-noise std (on the positions the observation is computed from) and
+    an actuation-noise std (per robot and step), from the environment's generator.
 
 Reward
     ``r = -reward_scale * (||m_hat(t_{l+1}) - m_F||_H^2 - p sum_{|r|=2} m_hat_r(t_{l+1})^2)``
@@ -92,6 +98,11 @@ class ObservationScaling:
         Moment features are clipped to ``[-obs_clip, obs_clip]``.
     n_steps : int
         Steps per episode; the time feature is ``step / n_steps``.
+    reference : ndarray, shape (n_steps + 1, K), optional
+        Predicted moments along an open-loop signal (the OCP's, on the nominal infinite swarm).
+        With it the observation also holds ``clip((m_hat - reference[step]) / (0.1 scale))``:
+        how far the tracked robots are from where the OCP predicts them, the signal a feedback
+        correction needs (a shifted beta law shows up there first).
     """
 
     order: int
@@ -99,6 +110,7 @@ class ObservationScaling:
     scale: np.ndarray
     obs_clip: float
     n_steps: int
+    reference: np.ndarray | None = None
 
     @classmethod
     def for_task(cls, task: Task, order: int | None = None, obs_clip: float = 10.0) -> "ObservationScaling":
@@ -119,26 +131,41 @@ class ObservationScaling:
 
     @property
     def obs_dim(self) -> int:
-        return self.center.size + 1
+        return self.center.size * (1 if self.reference is None else 2) + 1
+
+    def with_reference(self, reference: np.ndarray) -> "ObservationScaling":
+        """A copy that also observes the deviation from ``reference`` (shape (n_steps + 1, K))."""
+        reference = np.asarray(reference, dtype=float)
+        if reference.shape != (self.n_steps + 1, self.n_moments):
+            raise ValueError(f"reference must have shape {(self.n_steps + 1, self.n_moments)}, got {reference.shape}")
+        return ObservationScaling(self.order, self.center, self.scale, self.obs_clip, self.n_steps, reference)
 
     def observe_moments(self, m: np.ndarray, step) -> np.ndarray:
-        """Observation from moments ``(..., K)`` and step index (int or array ``(...)``), float32 ``(..., K + 1)``."""
+        """Observation from moments ``(..., K)`` and step index (int or array ``(...)``), float32 ``(..., obs_dim)``."""
         feats = np.clip((m - self.center) / self.scale, -self.obs_clip, self.obs_clip)
         t = np.broadcast_to(np.asarray(step, dtype=float) / self.n_steps, feats.shape[:-1])
-        return np.concatenate([feats, t[..., None]], axis=-1).astype(np.float32)
+        parts = [feats]
+        if self.reference is not None:
+            ref = self.reference[np.asarray(step, dtype=int)]
+            parts.append(np.clip((m - ref) / (0.1 * self.scale), -self.obs_clip, self.obs_clip))
+        return np.concatenate(parts + [t[..., None]], axis=-1).astype(np.float32)
 
     def observe(self, positions: np.ndarray, step) -> np.ndarray:
         """Observation from tracked positions ``(..., n, 2)``, float32 ``(..., K + 1)``."""
         return self.observe_moments(sample_moments(positions, self.order), step)
 
     def to_dict(self) -> dict:
-        return {"order": self.order, "center": self.center.tolist(), "scale": self.scale.tolist(),
-                "obs_clip": self.obs_clip, "n_steps": self.n_steps}
+        d = {"order": self.order, "center": self.center.tolist(), "scale": self.scale.tolist(),
+             "obs_clip": self.obs_clip, "n_steps": self.n_steps}
+        if self.reference is not None:
+            d["reference"] = self.reference.tolist()
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "ObservationScaling":
+        ref = d.get("reference")
         return cls(int(d["order"]), np.array(d["center"], dtype=float), np.array(d["scale"], dtype=float),
-                   float(d["obs_clip"]), int(d["n_steps"]))
+                   float(d["obs_clip"]), int(d["n_steps"]), None if ref is None else np.array(ref, dtype=float))
 
 
 def resolve_reward_scale(reward_scale: float | str, task: Task, order: int) -> float:
@@ -166,17 +193,32 @@ def step_reward(m: np.ndarray, target: np.ndarray, order: int, reward_scale: flo
     return -reward_scale * cost
 
 
-def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, step: int = 0) -> tuple[np.ndarray, np.ndarray]:
+#: Residual kinds on a base signal: ``"add"`` (u = u_base + a u_max) and ``"gain"``
+#: (u = u_base (1 + RESIDUAL_GAIN a): a relative speed/turn-rate correction, which is what a
+#: shifted beta law calls for -- robots with beta scaled by c follow the nominal paths under
+#: inputs scaled by 1 / c).
+RESIDUALS = ("add", "gain")
+RESIDUAL_GAIN = 0.5
+
+
+def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, step: int = 0,
+                  residual: str = "add") -> tuple[np.ndarray, np.ndarray]:
     """Normalized actions ``(..., 2)`` -> clipped physical ``u``, ``v`` of shape (...).
 
     With a ``base`` ControlSignal the action is a residual: ``u = clip(u_base[step] + a_0 u_max)``
-    (and likewise ``v``), clipped to the bounds.
+    (``residual="add"``) or ``u = clip(u_base[step] (1 + RESIDUAL_GAIN a_0))`` (``"gain"``), and
+    likewise ``v``, clipped to the bounds.
     """
     a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
     u, v = a[..., 0] * u_max, a[..., 1] * v_max
     if base is not None:
-        u = np.clip(base.u[step] + u, -u_max, u_max)
-        v = np.clip(base.v[step] + v, -v_max, v_max)
+        if residual == "gain":
+            u = base.u[step] * (1.0 + RESIDUAL_GAIN * a[..., 0])
+            v = base.v[step] * (1.0 + RESIDUAL_GAIN * a[..., 1])
+        else:
+            u, v = base.u[step] + u, base.v[step] + v
+        u = np.clip(u, -u_max, u_max)
+        v = np.clip(v, -v_max, v_max)
     return u, v
 
 
@@ -207,6 +249,29 @@ def check_base_controls(base, task: Task):
     return base.clipped(task.u_max, task.v_max)
 
 
+def predicted_moments(ensemble, signal, task: Task, order: int) -> np.ndarray:
+    """Moments ``(n_steps + 1, K)`` of the infinite swarm (quadrature ``ensemble``) under the open-loop ``signal``."""
+    states = ensemble.states0.copy()
+    out = [ensemble.moments(states[:, :2], order)]
+    for l in range(task.n_steps):  # a loop over time steps, not robots
+        states = unicycle_step(states, ensemble.beta, float(signal.u[l]), float(signal.v[l]), task.tau)
+        out.append(ensemble.moments(states[:, :2], order))
+    return np.stack(out)
+
+
+def randomized_episode(randomize, swarm, ensemble, swarm_nodes: int, rng: np.random.Generator):
+    """One episode's draw: ``(swarm with the drawn beta law, infinite-swarm node betas, meas std, act std)``."""
+    from dataclasses import replace
+
+    d = randomize.draw(rng)
+    swarm = replace(swarm, beta=d.beta)
+    q = swarm.quadrature(swarm_nodes)
+    # The law's quantile nodes carry the template ensemble's weights (see randomization.ScaledBeta).
+    if q.beta.shape != ensemble.beta.shape or not np.allclose(q.weights, ensemble.weights):
+        raise ValueError("randomized beta law: its quadrature does not share the task swarm's weights")
+    return swarm, q.beta, d.measurement_noise, d.actuation_noise
+
+
 class MomentLatentEnv(gym.Env):
     """Paper Sec. IV-B environment: fresh tracked robots per episode, moments as the state.
 
@@ -234,6 +299,15 @@ class MomentLatentEnv(gym.Env):
         Make the action a residual on this signal (on the task's grid).
     terminal_weight : float, default 0.0
         Extra weight of the final step's cost (see the module docstring).
+    residual : {"add", "gain"}, default "add"
+        How an action modifies ``base_controls`` (see :func:`scale_actions`).
+    observe_reference : bool, default False
+        Also observe the deviation of the tracked moments from the moments the nominal
+        infinite swarm has under ``base_controls`` (needs them; see
+        :class:`ObservationScaling`'s ``reference``).
+    randomize : DomainRandomization, bool or dict, optional
+        Domain randomization per episode (beta law of the robots and of the infinite swarm,
+        measurement and actuation noise; :mod:`momentctl.rl.randomization`). Default off.
     obs_clip : float, default 10.0
         Bound of the scaled moment features.
     render_mode : None
@@ -261,6 +335,9 @@ class MomentLatentEnv(gym.Env):
         swarm_nodes: int = 16,
         base_controls=None,
         render_mode: str | None = None,
+        randomize=None,
+        observe_reference: bool = False,
+        residual: str = "add",
     ):
         super().__init__()
         if render_mode is not None:
@@ -283,10 +360,24 @@ class MomentLatentEnv(gym.Env):
             raise ValueError(f"terminal_weight must be a finite number >= 0, got {tw!r}")
         self.terminal_weight = float(tw)
         self.base_controls = check_base_controls(base_controls, self.task)
+        if residual not in RESIDUALS:
+            raise ValueError(f"residual must be one of {RESIDUALS}, got {residual!r}")
+        self.residual = residual
         self.ensemble = self.task.swarm.quadrature(check_positive_int(swarm_nodes, "swarm_nodes"))
         self.swarm_states = self.ensemble.states0.copy()
+        self.swarm_nodes = int(swarm_nodes)
+        from .randomization import as_randomization
+
+        self.randomize = as_randomization(randomize)
+        self.swarm_beta = self.ensemble.beta
+        self.measurement_noise = self.actuation_noise = 0.0
         self.scaling = ObservationScaling.for_task(self.task, order, obs_clip)
         self.order = self.scaling.order
+        if observe_reference:
+            if self.base_controls is None:
+                raise ValueError("observe_reference=True needs base_controls (the signal whose prediction is observed)")
+            self.scaling = self.scaling.with_reference(predicted_moments(self.ensemble, self.base_controls, self.task, self.order))
+        self.observe_reference = bool(observe_reference)
         self.target_moments = self.task.target_moments(self.order)
         self.reward_scale = resolve_reward_scale(reward_scale, self.task, self.order)
         self.collision_penalty = check_collision_penalty(collision_penalty)
@@ -321,10 +412,22 @@ class MomentLatentEnv(gym.Env):
         return self.scaling.observe(self.tracked_positions, 0)
 
     # ------------------------------------------------------------------ gymnasium API
+    def _observe_tracked(self, step: int) -> np.ndarray:
+        pos = self.tracked_positions
+        if self.randomize is not None:
+            pos = pos + self.measurement_noise * self.np_random.standard_normal(pos.shape)
+        return self.scaling.observe(pos, step)
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        robots = self.task.swarm.sample(self.n_population or self.n_tracked, self.np_random)
+        swarm = self.task.swarm
+        if self.randomize is not None:
+            swarm, self.swarm_beta, self.measurement_noise, self.actuation_noise = randomized_episode(
+                self.randomize, swarm, self.ensemble, self.swarm_nodes, self.np_random)
+        robots = swarm.sample(self.n_population or self.n_tracked, self.np_random)
         obs = self.set_robots(robots.states, robots.beta)
+        if self.randomize is not None:
+            obs = self._observe_tracked(0)
         return obs, {}
 
     def step(self, action):
@@ -333,10 +436,14 @@ class MomentLatentEnv(gym.Env):
         if self.step_index >= self.task.n_steps:
             raise RuntimeError("episode is over (truncated at the horizon); call reset()")
         action = _check_action(action)
-        u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index)
+        u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index, self.residual)
         u, v = float(u), float(v)
-        self.states = unicycle_step(self.states, self.beta, u, v, self.task.tau)
-        self.swarm_states = unicycle_step(self.swarm_states, self.ensemble.beta, u, v, self.task.tau)
+        ui, vi = u, v
+        if self.randomize is not None:
+            eps = self.actuation_noise * self.np_random.standard_normal((2, self.states.shape[0]))
+            ui, vi = u * (1 + eps[0]), v * (1 + eps[1])
+        self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
+        self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u, v, self.task.tau)
         self.step_index += 1
         m = sample_moments(self.tracked_positions, self.order)
         m_pop = sample_moments(self.states[:, :2], self.order) if self.n_population is not None else m
@@ -345,7 +452,7 @@ class MomentLatentEnv(gym.Env):
         truncated = self.step_index >= self.task.n_steps
         weight = 1.0 + self.terminal_weight if truncated else 1.0
         reward = weight * float(step_reward(m_rew, self.target_moments, self.order, self.reward_scale, self.collision_penalty))
-        obs = self.scaling.observe_moments(m, self.step_index)
+        obs = self.scaling.observe_moments(m, self.step_index) if self.randomize is None else self._observe_tracked(self.step_index)
         info = {"rkhs_error": float(rkhs_sq_error(m, self.target_moments, self.order)), "u": u, "v": v,
                 "swarm_rkhs_error": float(rkhs_sq_error(m_swarm, self.target_moments, self.order))}
         if self.n_population is not None:

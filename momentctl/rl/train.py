@@ -17,6 +17,20 @@ the policy of the best periodic evaluation (``select_best``) -- each of these ch
 measurement (benchmarks/results/rl_tuning.md): fine-tuning on the paper's running reward of
 the 30 tracked robots trades the OCP's final accuracy for a faster transfer.
 
+Cold start (issue 11, measured in benchmarks/results/rl.md): the paper's setting
+(``config="paper"``) leaves the critic unfitted (explained variance ~0.02: the returns are
+O(10-100) and unnormalized), so the advantages are noise and the swarm barely leaves its start on
+cluster-to-two-clusters; training behind SB3's ``VecNormalize`` (its observation statistics
+are saved with the controller) makes the critic fit; exploring wider (``log_std_init=-1``) and rewarding the
+whole swarm's pattern with a terminal weight in ``config="normalized"``: that wins on
+cluster-to-two-clusters (W2 1.56 -> 0.32) but loses on circle-to-circle and line-to-cluster, so
+the default stays the paper's setting.
+
+Robust warm start: ``randomize=`` trains the residual on domain-randomized episodes
+(:mod:`momentctl.rl.randomization`), with a larger step and exploration and no cloning term,
+so that it can learn to correct a swarm that departs from the OCP's design (optionally also
+observing the deviation from the OCP's predicted moments, ``observe_reference``).
+
 Checkpoints (``checkpoint_freq``) hold the model, its optimizer, the environments' robots and
 generators and the torch / numpy generator states, taken between rollouts, so
 ``resume=checkpoint`` continues bit-for-bit as if training had not stopped.
@@ -37,22 +51,49 @@ import numpy as np
 
 from .._validation import check_positive_int
 from ..tasks import Task
-from .controller import PPOController
+from .controller import ObsNormalizer, PPOController
 from .env import resolve_task
 from .warmstart import as_control_signal, behaviour_clone, concat, ocp_rollouts
 
-__all__ = ["train_ppo", "evaluate_policy_batch", "DEFAULTS"]
+__all__ = ["train_ppo", "evaluate_policy_batch", "DEFAULTS", "CONFIGS"]
 
 #: Defaults of :func:`train_ppo` that are not the paper's; chosen by measurement (see
-#: benchmarks/results/rl.md and /work/notes/issue-4.md).
+#: benchmarks/results/rl.md and rl_tuning.md).
 DEFAULTS = {
     "learning_rate": 1e-4,
     "log_std_init": -2.0,
+    "cold_env_kwargs": {},
     "warm_log_std_init": -3.0,
     "warm_learning_rate": 3e-5,
     "bc_coef": 1.0,
     "warm_env_kwargs": {"reward_on": "swarm", "terminal_weight": 100.0},
     "warm_mode": "residual",
+    # Cold start without normalization (issue 11, benchmarks/results/rl.md): the critic never
+    # fits the unnormalized returns (explained variance ~0.02 over a whole run). config="normalized"
+    # fixes that, and wins on cluster-to-two-clusters, but loses on circle-to-circle and
+    # line-to-cluster (measured), so it is not the default.
+    "normalize": False,
+    # Warm start with randomize= (issue 11, rl.md): the cloning term and the tiny steps of the
+    # plain warm start keep the residual at 0, i.e. open loop; these let it move.
+    "robust_learning_rate": 1e-4,
+    "robust_log_std_init": -2.5,
+    "robust_bc_coef": 0.0,
+    "n_epochs": 10,
+    "batch_size": 400,
+}
+
+#: Named settings of :func:`train_ppo` (``config=``): ``"default"`` is :data:`DEFAULTS`;
+#: ``"paper"`` pins the paper's cold setting (today the same as the default);
+#: ``"normalized"`` is issue 11's normalized cold start.
+CONFIGS = {
+    "default": {},
+    "paper": {"learning_rate": 1e-4, "log_std_init": -2.0, "normalize": False, "n_epochs": 10, "batch_size": 400,
+              "cold_env_kwargs": {}},
+    # VecNormalize (its observation statistics saved with the controller), wider exploration and
+    # the whole swarm's final pattern as reward: cluster-to-two-clusters W2 1.56 -> 0.32 at 200k
+    # steps, but circle-to-circle 0.12 -> 0.40 and line-to-cluster 0.53 -> 1.44 (rl.md).
+    "normalized": {"normalize": True, "log_std_init": -1.0,
+                   "cold_env_kwargs": {"reward_on": "swarm", "terminal_weight": 10.0}},
 }
 
 
@@ -193,6 +234,10 @@ def _callbacks():
 
                     # Kept on the controller so checkpoints carry it (resume selects the same policy).
                     self.controller._best = (score, int(self.num_timesteps), copy.deepcopy(self.controller.policy.state_dict()))
+                    # The policy acts on normalized observations: keep the statistics it was evaluated with.
+                    n = self.controller.obs_normalizer
+                    self.controller._best_normalizer = (None if n is None else
+                                                        (n if isinstance(n, ObsNormalizer) else ObsNormalizer.from_vec_normalize(n)).to_dict())
 
         def _on_training_start(self):
             if not self.h["evals"]:
@@ -223,9 +268,15 @@ def _callbacks():
                 self._eval()
                 self.logger.dump(step=self.num_timesteps)  # no rollout follows to dump it
             best = getattr(self.controller, "_best", None)
+            if self.controller.obs_normalizer is not None and not isinstance(self.controller.obs_normalizer, ObsNormalizer):
+                # Freeze the statistics: the returned controller acts the same whatever the env does next.
+                self.controller.obs_normalizer = ObsNormalizer.from_vec_normalize(self.controller.obs_normalizer)
             if self.select_best and best is not None:
                 self.controller.policy.load_state_dict(best[2])
                 self.h["selected"] = {"timesteps": best[1], "swarm_final_ratio": best[0]}
+                bn = getattr(self.controller, "_best_normalizer", None)
+                if bn is not None:
+                    self.controller.obs_normalizer = ObsNormalizer.from_dict(bn)
 
     class Checkpoint(BaseCallback):
         """Save a resumable checkpoint between rollouts every ``freq`` timesteps."""
@@ -264,6 +315,8 @@ def save_checkpoint(controller: PPOController, path: Path, config: dict) -> Path
         "numpy_global_rng": _np_global_state(),
         "bc_rng": model.bc_rng.bit_generator.state if getattr(model, "bc_rng", None) is not None else None,
         "config": config,
+        "vec_normalize": _vec_normalize_state(model.get_env()),
+        "best_obs_normalization": getattr(controller, "_best_normalizer", None),
     }
     # Write the controller to memory, then add the training state, then move into place atomically.
     buf = io.BytesIO()
@@ -330,6 +383,21 @@ def _check_resume_settings(path, saved_config: dict, saved_settings: dict, setti
         if not same:
             raise ValueError(f"resume {path}: the checkpoint was trained with {key}={old!r}, this call has "
                              f"{key}={value!r}; pass the same settings to continue it")
+
+
+def _vec_normalize_state(env):
+    """Running statistics of a ``VecNormalize`` wrapper (None without one), for exact resumes."""
+    if not hasattr(env, "obs_rms") or not hasattr(env, "ret_rms"):
+        return None
+    o, r = env.obs_rms, env.ret_rms
+    return {"obs": [o.mean.tolist(), o.var.tolist(), float(o.count)], "ret": [float(r.mean), float(r.var), float(r.count)],
+            "returns": env.returns.tolist()}
+
+
+def _set_vec_normalize_state(env, s) -> None:
+    env.obs_rms.mean, env.obs_rms.var, env.obs_rms.count = np.array(s["obs"][0]), np.array(s["obs"][1]), s["obs"][2]
+    env.ret_rms.mean, env.ret_rms.var, env.ret_rms.count = np.float64(s["ret"][0]), np.float64(s["ret"][1]), s["ret"][2]
+    env.returns = np.array(s["returns"])
 
 
 def _np_global_state():
@@ -404,8 +472,8 @@ def train_ppo(
     log_std_init: float | None = None,
     net_arch: tuple[int, ...] = (64, 64, 64),
     n_steps: int | None = None,
-    batch_size: int = 400,
-    n_epochs: int = 10,
+    batch_size: int | None = None,
+    n_epochs: int | None = None,
     gamma: float = 0.995,
     gae_lambda: float = 0.95,
     clip_range: float = 0.2,
@@ -420,6 +488,9 @@ def train_ppo(
     eval_sets: int = 16,
     select_best: bool = True,
     verbose: int = 0,
+    config: str = "default",
+    normalize: bool | None = None,
+    randomize=None,
     **ppo_kwargs: Any,
 ) -> PPOController:
     """Train moment-latent PPO on ``task``.
@@ -460,8 +531,10 @@ def train_ppo(
     env_kwargs : dict, optional
         Further :class:`~momentctl.rl.env.MomentLatentEnv` options (``order``,
         ``reward_scale``, ``collision_penalty``, ``n_population``, ``reward_on``,
-        ``terminal_weight``, ``obs_clip``). Default: the paper's environment (reward from the
-        tracked robots' running error) cold, and ``DEFAULTS["warm_env_kwargs"]`` =
+        ``terminal_weight``, ``obs_clip``, ``residual``, ``observe_reference``). Default:
+        ``DEFAULTS["cold_env_kwargs"]`` = ``{"reward_on": "swarm", "terminal_weight": 10}`` cold
+        (``config="paper"``: the paper's environment, reward from the tracked robots' running
+        error), and ``DEFAULTS["warm_env_kwargs"]`` =
         ``{"reward_on": "swarm", "terminal_weight": 100}`` after a warm start: the OCP
         minimizes the FINAL error of the whole swarm, and fine-tuning it on the paper's running
         reward of the 30 tracked robots trades final accuracy for a faster transfer (measured:
@@ -471,15 +544,16 @@ def train_ppo(
         ``DEFAULTS["warm_learning_rate"]`` (3e-5) after a warm start.
     log_std_init : float, optional
         Initial log standard deviation of the Gaussian policy (in normalized action units);
-        default ``DEFAULTS["log_std_init"]`` (-2) cold and ``DEFAULTS["warm_log_std_init"]``
+        default ``DEFAULTS["log_std_init"]`` (-2; ``config="normalized"``: -1) cold and ``DEFAULTS["warm_log_std_init"]``
         (-3) after a warm start. SB3's own default 0 is a Gaussian as wide as the action box.
     net_arch : tuple of int, default (64, 64, 64)
         Hidden layers of both the actor and the critic (separate networks, tanh).
     n_steps : int, optional
         Steps per environment per rollout; default ``task.n_steps`` (one episode).
-    batch_size : int, default 400
-        PPO minibatch size.
-    n_epochs : int, default 10
+    batch_size : int, optional
+        PPO minibatch size; default ``DEFAULTS["batch_size"]``.
+    n_epochs : int, optional
+        Default ``DEFAULTS["n_epochs"]``.
     gamma : float, default 0.995
     gae_lambda : float, default 0.95
     clip_range : float, default 0.2
@@ -516,6 +590,20 @@ def train_ppo(
         noise, and this makes "never worse than where it started, on the evaluation sets" hold
         by construction. Needs ``eval_freq > 0``.
     verbose : int, default 0
+    config : {"default", "paper", "normalized"}, default "default"
+        Named defaults (:data:`CONFIGS`) for the arguments left at None; explicit arguments
+        override them.
+    normalize : bool, optional
+        Train behind SB3's ``VecNormalize`` (running observation mean/variance and running
+        discounted-return scale of the reward; clip 10). The observation statistics are frozen
+        into the controller (:class:`~momentctl.rl.controller.ObsNormalizer`, saved in its
+        archive). Default ``DEFAULTS["normalize"]`` (False; ``config="normalized"``: True) cold, False after a warm start (the
+        residual start's critic is fitted in raw units).
+    randomize : DomainRandomization, bool or dict, optional
+        Train (and evaluate for ``select_best``) on domain-randomized episodes
+        (:mod:`momentctl.rl.randomization`: beta law, measurement and actuation noise drawn per
+        episode from a documented family; ``True`` = the default family). Stored in
+        ``env_kwargs["randomize"]`` as a dict.
     **ppo_kwargs
         Passed to ``stable_baselines3.PPO`` (e.g. ``ent_coef``, ``vf_coef``, ``max_grad_norm``,
         ``target_kl``).
@@ -536,14 +624,28 @@ def train_ppo(
     total_timesteps = check_positive_int(total_timesteps, "total_timesteps")
     n_envs = check_positive_int(n_envs, "n_envs")
     warm = warm_start is not None
+    if config not in CONFIGS:
+        raise ValueError(f"config must be one of {sorted(CONFIGS)}, got {config!r}")
+    cfg = {**DEFAULTS, **CONFIGS[config]}
+    config_name = config  # `config` is reused below for the checkpoint's environment configuration
+    if normalize is None:
+        normalize = bool(cfg["normalize"]) and not warm
+    n_epochs = cfg["n_epochs"] if n_epochs is None else check_positive_int(n_epochs, "n_epochs")
+    batch_size = cfg["batch_size"] if batch_size is None else check_positive_int(batch_size, "batch_size")
     if env_kwargs is None:
-        env_kwargs = dict(DEFAULTS["warm_env_kwargs"]) if warm else {}
+        env_kwargs = dict(cfg["warm_env_kwargs"] if warm else cfg["cold_env_kwargs"])
     env_kwargs = dict(env_kwargs)
     if "n_tracked" in env_kwargs:
         raise TypeError("pass n_tracked as train_ppo's own argument, not in env_kwargs")
-    lr = learning_rate if learning_rate is not None else DEFAULTS["warm_learning_rate" if warm else "learning_rate"]
-    log_std = log_std_init if log_std_init is not None else DEFAULTS["warm_log_std_init" if warm else "log_std_init"]
-    bc_coef = DEFAULTS["bc_coef"] if bc_coef is None else float(bc_coef)
+    from .randomization import as_randomization
+
+    rand = as_randomization(randomize)
+    if rand is not None:
+        env_kwargs["randomize"] = rand.to_dict()
+    pre = ("robust_" if rand is not None else "warm_") if warm else ""
+    lr = learning_rate if learning_rate is not None else cfg[pre + "learning_rate"]
+    log_std = log_std_init if log_std_init is not None else cfg[pre + "log_std_init"]
+    bc_coef = cfg["robust_bc_coef" if warm and rand is not None else "bc_coef"] if bc_coef is None else float(bc_coef)
     n_steps = task.n_steps if n_steps is None else check_positive_int(n_steps, "n_steps")
     log_dir = Path(log_dir) if log_dir is not None else None
     if checkpoint_freq is not None:
@@ -569,6 +671,11 @@ def train_ppo(
     signal = as_control_signal(warm_start, task) if warm else None
     base = signal if warm_mode == "residual" else None
     env = MomentLatentVecEnv(task, n_envs=n_envs, seed=seed, n_tracked=n_tracked, base_controls=base, **env_kwargs)
+    raw_env = env
+    if normalize:
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        env = VecNormalize(env, norm_obs=True, norm_reward=True, clip_obs=10.0, clip_reward=10.0, gamma=gamma)
     config = {"task": task.name, "n_envs": n_envs, "n_tracked": n_tracked, "env_kwargs": env_kwargs, "seed": seed,
               "warm_start": warm, "warm_mode": warm_mode, "n_steps": n_steps}
     cls = _ppo_class()
@@ -579,7 +686,7 @@ def train_ppo(
     settings = {**config, "learning_rate": lr if not callable(lr) else "schedule", "log_std_init": log_std,
                 "net_arch": list(net_arch), "batch_size": batch_size, "n_epochs": n_epochs,
                 "gamma": gamma, "gae_lambda": gae_lambda, "clip_range": clip_range,
-                "bc_coef": bc_coef if warm else None}
+                "bc_coef": bc_coef if warm else None, "config_name": config_name, "normalize": normalize}
     if resume is not None:
         resume_state = _read_train_state(resume)
         ctrl = PPOController.load(resume, task, env=env, tensorboard_log=tb_log, verbose=verbose)
@@ -592,8 +699,9 @@ def train_ppo(
         model = cls("MlpPolicy", env, learning_rate=lr, n_steps=n_steps, batch_size=batch_size, n_epochs=n_epochs,
                     gamma=gamma, gae_lambda=gae_lambda, clip_range=clip_range, seed=seed, device="cpu",
                     policy_kwargs=policy_kwargs, tensorboard_log=tb_log, verbose=verbose, **ppo_kwargs)
-    scaling = env.scaling
-    ctrl = PPOController(model, task, scaling, n_tracked, history=history, base_controls=base)
+    scaling = raw_env.scaling
+    ctrl = PPOController(model, task, scaling, n_tracked, history=history, base_controls=base,
+                         obs_normalizer=env if normalize else None, residual=raw_env.template.residual)
     history = ctrl.history
     history.setdefault("config", settings)
 
@@ -615,6 +723,9 @@ def train_ppo(
 
     if resume_state is not None:
         obs = env.set_state(resume_state["env"])
+        if normalize:
+            _set_vec_normalize_state(env, resume_state["vec_normalize"])
+            obs = env.normalize_obs(obs)
         model._last_obs = obs
         starts = resume_state.get("last_episode_starts")
         model._last_episode_starts = np.ones(n_envs, dtype=bool) if starts is None else np.array(starts, dtype=bool)
@@ -624,6 +735,7 @@ def train_ppo(
             if "best_policy.pt" in zf.namelist():
                 b = th.load(io.BytesIO(zf.read("best_policy.pt")), weights_only=True)
                 ctrl._best = (float(b["score"]), int(b["timesteps"]), b["state_dict"])
+                ctrl._best_normalizer = resume_state.get("best_obs_normalization")
         _set_np_global_state(resume_state["numpy_global_rng"])
         if resume_state.get("bc_rng") is not None and getattr(model, "bc_rng", None) is not None:
             model.bc_rng.bit_generator.state = resume_state["bc_rng"]
