@@ -77,8 +77,9 @@ class ReproduceConfig:
 
 
 def default_controllers(cfg: ReproduceConfig):
-    """The built-in line-up: zero, centroid, OCP on 30 samples, OCP on the infinite swarm, PPO cold and warm, adaptive MPC, ensemble steering."""
-    from .compare import AdaptiveMPC, CentroidController, EnsembleSteering, OCPController, PPO, ZeroController
+    """The built-in line-up: zero, centroid, OCP on 30 samples, OCP on the infinite swarm, PPO cold, warm and
+    robust (domain-randomized warm start), adaptive MPC, ensemble steering, analytic policy gradients."""
+    from .compare import APG, AdaptiveMPC, CentroidController, EnsembleSteering, OCPController, PPO, ZeroController
 
     ocp_inf = OCPController("quadrature")
     return [
@@ -88,8 +89,10 @@ def default_controllers(cfg: ReproduceConfig):
         ocp_inf,
         PPO(cfg.ppo_timesteps, name="ppo-cold", progress_bar=False),
         PPO(cfg.ppo_timesteps, warm_start=ocp_inf, name="ppo-warm", progress_bar=False),
+        PPO(cfg.ppo_timesteps, warm_start=ocp_inf, name="ppo-robust", randomize=True, progress_bar=False),
         AdaptiveMPC(cfg.mpc_replan_every, initial=ocp_inf),
         EnsembleSteering(),
+        APG(cfg.apg_iterations, warm_start=ocp_inf, name="apg"),
     ]
 
 

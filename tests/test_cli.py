@@ -76,7 +76,7 @@ def test_compare_cli_writes_report_and_replayable_controls(tmp_path):
 
 
 def _tiny_config():
-    return ReproduceConfig(ppo_timesteps=640, seeds=(0,), n_eval=300, w2_n=100)
+    return ReproduceConfig(ppo_timesteps=640, seeds=(0,), n_eval=300, w2_n=100, apg_iterations=3)
 
 
 def test_reproduce_is_deterministic(tmp_path):
@@ -86,7 +86,8 @@ def test_reproduce_is_deterministic(tmp_path):
     b = reproduce_task(task, tmp_path / "b", _tiny_config(), progress=False)
     ta = pd.read_csv(a["csv"], comment="#").drop(columns=["compute_time"])
     tb = pd.read_csv(b["csv"], comment="#").drop(columns=["compute_time"])
-    assert list(ta["controller"]) == ["zero", "centroid", "ocp-30", "ocp-inf", "ppo-cold", "ppo-warm", "mpc", "steering"]
+    assert list(ta["controller"]) == ["zero", "centroid", "ocp-30", "ocp-inf", "ppo-cold", "ppo-warm", "ppo-robust", "mpc",
+                                    "steering", "apg"]
     pd.testing.assert_frame_equal(ta, tb)
     numeric = ta.select_dtypes("number").drop(columns=["w2_bound"])
     assert np.isfinite(numeric.to_numpy()).all()

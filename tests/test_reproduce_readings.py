@@ -15,7 +15,7 @@ from momentctl.workflows import ReproduceConfig, reproduce
 def test_reproduce_writes_both_readings(tmp_path, monkeypatch):
     tiny = tasks.get("circle-to-circle").with_(name="tiny-circle", T=2.0, tau=0.1)
     monkeypatch.setitem(tasks._REGISTRY, "tiny-circle", tiny)
-    cfg = ReproduceConfig(ppo_timesteps=640, seeds=(0,), n_eval=300, w2_n=100)
+    cfg = ReproduceConfig(ppo_timesteps=640, seeds=(0,), n_eval=300, w2_n=100, apg_iterations=3)
     assert cfg.readings == ("independent", "functional")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
