@@ -20,7 +20,7 @@ from .controls import uniform_grid
 from .patterns import Circle, Disk, Mixture, Pattern, Rectangle, Segment
 from .swarm import Swarm
 
-__all__ = ["Task", "get", "names", "all_tasks", "register", "READINGS", "with_reading"]
+__all__ = ["Task", "get", "names", "all_tasks", "register", "READINGS", "with_reading", "task_record", "from_record"]
 
 #: The two readings of the paper's beta/position coupling.
 READINGS = ("independent", "functional")
@@ -195,6 +195,32 @@ def get(name: str, reading: Literal["independent", "functional"] | None = None) 
     except (KeyError, TypeError):
         raise ValueError(f"unknown task {name!r}; known tasks: {', '.join(names())}") from None
     return with_reading(task, reading or "independent")
+
+
+_RECORD_FIELDS = ("order", "T", "tau", "u_max", "v_max")
+
+
+def task_record(task: Task) -> dict:
+    """What a saved controller stores of its task: the registered name, the reading and the grid/bounds/order.
+
+    :func:`from_record` rebuilds the task from it (the patterns come from the registry).
+    """
+    return {"name": task.name, "reading": task.reading, **{k: getattr(task, k) for k in _RECORD_FIELDS}}
+
+
+def from_record(record: dict, source: object = "the file") -> Task:
+    """The task a :func:`task_record` describes: the registered task under its reading, with the stored
+    order, horizon, step and bounds. Records written before the reading was stored are independent.
+
+    Raises ValueError naming ``source`` when the name is not registered.
+    """
+    try:
+        base = get(record["name"], reading=record.get("reading", "independent"))
+    except ValueError:
+        raise ValueError(f"{source}: task {record['name']!r} (reading {record.get('reading', 'independent')!r}) is not "
+                         "registered; pass task=") from None
+    changes = {k: record[k] for k in _RECORD_FIELDS if getattr(base, k) != record[k]}
+    return base.with_(**changes) if changes else base
 
 
 def names() -> list[str]:

@@ -230,3 +230,13 @@ def test_cli_names_resolve_to_apg(tmp_path):
     path = train_apg(_short(), **_tiny(iterations=1)).save(tmp_path / "mine.json")
     pre = _resolve_controller(str(path), cfg)
     assert isinstance(pre, APG) and pre.pretrained == str(path) and pre.name == "mine"
+
+
+def test_saved_controller_keeps_its_reading(tmp_path):
+    """A policy trained under the functional reading loads back under it (not the registry's default)."""
+    task = tasks.get("cluster-to-two-clusters", reading="functional").with_(T=0.5)
+    pol = train_apg(task, **_tiny(iterations=1, nodes=4))
+    back = APGController.load(pol.save(tmp_path / "f.json"))
+    assert back.task.reading == "functional" and back.task.swarm == task.swarm and back.task.T == 0.5
+    old = tasks.from_record({k: v for k, v in tasks.task_record(task).items() if k != "reading"})
+    assert old.reading == "independent"  # files written before the reading was stored

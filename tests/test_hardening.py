@@ -654,3 +654,16 @@ def test_cli_train_resume_equals_uninterrupted(tmp_path):
     pa = PPOController.load(tmp_path / "a" / "ppo.zip").policy.state_dict()
     pb = PPOController.load(tmp_path / "b" / "ppo.zip").policy.state_dict()
     assert all(th.equal(pa[k], pb[k]) for k in pa)
+
+
+
+def test_ppo_archive_keeps_its_reading_and_refuses_an_unknown_one(archive, tmp_path):
+    from momentctl._io import FormatError
+    from momentctl.rl import PPOController
+
+    fun = _rewrite(archive, tmp_path / "fun.zip", meta=lambda m: (_set(m, "task.reading", "functional"), m)[1])
+    assert PPOController.load(fun).task.reading == "functional"
+    assert PPOController.load(archive).task.reading == "independent"
+    bad = _rewrite(archive, tmp_path / "bad.zip", meta=lambda m: (_set(m, "task.reading", "sideways"), m)[1])
+    with pytest.raises(FormatError, match="task.reading"):
+        PPOController.load(bad)

@@ -16,7 +16,7 @@ import numpy as np
 from .._io import FormatError, read_json, write_json
 from .._validation import check_positive_int
 from ..controls import ControlSignal
-from ..tasks import Task, get as get_task
+from ..tasks import Task, from_record, task_record
 
 __all__ = ["APGController"]
 
@@ -96,7 +96,7 @@ class APGController:
         """Write the controller as a versioned JSON file, atomically. Returns the path."""
         t = self.task
         payload: dict[str, Any] = {
-            "task": {"name": t.name, "order": t.order, "T": t.T, "tau": t.tau, "u_max": t.u_max, "v_max": t.v_max},
+            "task": task_record(t),
             "scaling": self.scaling.to_dict(),
             "n_tracked": self.n_tracked,
             "net": self.net.config(),
@@ -116,12 +116,7 @@ class APGController:
         doc = read_json(path, _FORMAT, _VERSION)
         tm = doc["task"]
         if task is None:
-            try:
-                base = get_task(tm["name"])
-            except ValueError:
-                raise ValueError(f"{path}: task {tm['name']!r} is not registered; pass task=") from None
-            changes = {k: tm[k] for k in ("order", "T", "tau", "u_max", "v_max") if getattr(base, k) != tm[k]}
-            task = base.with_(**changes) if changes else base
+            task = from_record(tm, path)
         scaling = ObservationScaling.from_dict(doc["scaling"])
         cfg = doc["net"]
         K = scaling.n_moments

@@ -42,6 +42,26 @@ def _wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+def _for_seed(pretrained, seed: int, name: str):
+    """A pre-trained policy, or the one for ``seed`` from a ``{seed: policy}`` mapping."""
+    if not isinstance(pretrained, dict):
+        return pretrained
+    if seed not in pretrained:
+        raise ValueError(f"{name}: no pre-trained policy for seed {seed}; have seeds {sorted(pretrained)}")
+    return pretrained[seed]
+
+
+def _warm_start(ws, task: Task, seed: int):
+    """``(warm start, its compute time)``: an OCPController is solved for (task, seed) (its cached
+    solution is reused when it is also in the comparison). The warm start's own solve is part of the
+    learner's cost, even when the same OCP also appears, with that cost, in its own row."""
+    if isinstance(ws, OCPController):
+        ws = ws.solution(task, seed)
+    extra = 0.0 if isinstance(ws, ControlSignal) or ws is None else (
+        float(getattr(ws, "solve_time", 0.0) or 0.0) + float(getattr(ws, "build_time", 0.0) or 0.0))
+    return ws, extra
+
+
 def _nominal(task: Task) -> tuple[float, float]:
     """Nominal beta (the law's mean) and the circular mean of the initial heading."""
     beta = task.swarm.beta.mean()
@@ -262,22 +282,12 @@ class PPO(Controller):
     def prepare(self, task, seed):
         if self.pretrained is not None:
             pre = self.pretrained
-            if isinstance(pre, dict):
-                if seed not in pre:
-                    raise ValueError(f"{self.name}: no pre-trained policy for seed {seed}; have seeds {sorted(pre)}")
-                pre = pre[seed]
-            pol = self._load(pre)
+            pol = self._load(_for_seed(pre, seed, self.name))
             wall = (getattr(pol, "history", None) or {}).get("wall_s", 0.0)  # recorded by train_ppo
             return Prepared(pol, float(wall or 0.0), {"pretrained": True})
         from ..rl import train_ppo  # lazy: torch, stable_baselines3
 
-        ws = self.warm_start
-        if isinstance(ws, OCPController):
-            ws = ws.solution(task, seed)
-        # The warm start's own solve is part of this controller's cost (even when the same
-        # OCP also appears, with that cost, in its own row).
-        extra = 0.0 if isinstance(ws, ControlSignal) or ws is None else (
-            float(getattr(ws, "solve_time", 0.0) or 0.0) + float(getattr(ws, "build_time", 0.0) or 0.0))
+        ws, extra = _warm_start(self.warm_start, task, seed)
         t0 = time.perf_counter()
         pol = train_ppo(task, self.total_timesteps, warm_start=ws, seed=int(seed), **self.train_kwargs)
         wall = time.perf_counter() - t0
@@ -382,11 +392,7 @@ class APG(Controller):
 
     def prepare(self, task, seed):
         if self.pretrained is not None:
-            pre = self.pretrained
-            if isinstance(pre, dict):
-                if seed not in pre:
-                    raise ValueError(f"{self.name}: no pre-trained policy for seed {seed}; have seeds {sorted(pre)}")
-                pre = pre[seed]
+            pre = _for_seed(self.pretrained, seed, self.name)
             if isinstance(pre, (str, os.PathLike)):
                 from ..apg import APGController  # lazy: torch
 
@@ -394,11 +400,7 @@ class APG(Controller):
             return Prepared(pre, float((getattr(pre, "history", None) or {}).get("wall_s", 0.0) or 0.0), {"pretrained": True})
         from ..apg import train_apg  # lazy: torch
 
-        ws = self.warm_start
-        if isinstance(ws, OCPController):
-            ws = ws.solution(task, seed)
-        extra = 0.0 if isinstance(ws, ControlSignal) or ws is None else (
-            float(getattr(ws, "solve_time", 0.0) or 0.0) + float(getattr(ws, "build_time", 0.0) or 0.0))
+        ws, extra = _warm_start(self.warm_start, task, seed)
         t0 = time.perf_counter()
         pol = train_apg(task, self.iterations, warm_start=ws, seed=int(seed), **self.train_kwargs)
         wall = time.perf_counter() - t0

@@ -29,7 +29,7 @@ import numpy as np
 from .._io import FormatError, atomic_open
 from .._validation import check_positive_int
 from ..controls import ControlSignal
-from ..tasks import Task, get as get_task
+from ..tasks import READINGS, Task, from_record, task_record
 from .env import ObservationScaling, check_base_controls, scale_actions
 
 __all__ = ["PPOController", "ObsNormalizer"]
@@ -196,7 +196,7 @@ class PPOController:
         return {
             "format": _FORMAT,
             "format_version": _VERSION,
-            "task": {"name": t.name, "order": t.order, "T": t.T, "tau": t.tau, "u_max": t.u_max, "v_max": t.v_max},
+            "task": task_record(t),
             "scaling": self.scaling.to_dict(),
             "n_tracked": self.n_tracked,
             "deterministic": self.deterministic,
@@ -245,12 +245,7 @@ class PPOController:
         meta, model_bytes = _read_archive(path)
         tm = meta["task"]
         if task is None:
-            try:
-                base = get_task(tm["name"])
-            except ValueError:
-                raise ValueError(f"{path}: task {tm['name']!r} is not registered; pass task=") from None
-            changes = {k: tm[k] for k in ("order", "T", "tau", "u_max", "v_max") if getattr(base, k) != tm[k]}
-            task = base.with_(**changes) if changes else base
+            task = from_record(tm, path)
         try:
             model = _ppo_class().load(io.BytesIO(model_bytes), env=env, device="cpu", **load_kwargs)
         except (ValueError, KeyError, TypeError, RuntimeError, EOFError, AssertionError, zipfile.BadZipFile) as exc:
@@ -330,6 +325,8 @@ def _read_archive(path) -> tuple[dict, bytes]:
         field(tm, k, "task.", "int")
     for k in ("T", "tau", "u_max", "v_max"):
         field(tm, k, "task.", "pos")
+    if tm.get("reading", "independent") not in READINGS:
+        raise FormatError(f"{path}: field task.reading must be one of {READINGS}, got {tm.get('reading')!r:.80}")
     sc = field(meta, "scaling", "", "dict")
     field(sc, "order", "scaling.", "int")
     field(sc, "n_steps", "scaling.", "int")
