@@ -70,9 +70,39 @@ def _summary_table(names, out: Path, reading: str) -> str:
     return "\n".join(parts)
 
 
+def _results_md(names, out: Path, quick: bool) -> str:
+    """RESULTS.md from every ``<out>/<reading>/<task>/`` present, each reading with the command that wrote it."""
+    import json
+
+    from momentctl.tasks import READINGS
+
+    text = [
+        "# Controller comparison on the paper's four tasks",
+        "",
+        "Nominal scenario, mean ± std over seeds. `w2_bound`: certified lower bound on the W2 any broadcast "
+        "controller can reach (momentctl.compare.bound; NaN under the functional reading, where its premise fails). "
+        "`collisions`: contact onsets among 200 robots. `compute_time`: solve/training seconds (plus, for `mpc`, its "
+        "re-plans during the episode).",
+        "",
+    ]
+    for reading in READINGS:
+        present = [n for n in names if (out / reading / n / "metadata.json").exists()]
+        if not present:
+            continue
+        metas = [json.loads((out / reading / n / "metadata.json").read_text()) for n in present]
+        cmds = sorted({m.get("command", "?") for m in metas})
+        m0 = metas[0]
+        text += [f"## {reading.capitalize()} reading", "",
+                 "Command: " + "; ".join(f"`{c}`" for c in cmds) + f" ({'quick' if quick else 'paper scale'}; "
+                 f"finished {max(m.get('time_utc', '') for m in metas)}).",
+                 f"Machine: {m0.get('machine')}, Python {m0.get('python')}; versions {m0.get('versions')}.", "",
+                 _summary_table(present, out / reading, reading)]
+    return "\n".join(text) + "\n"
+
+
 def main(argv=None) -> int:
     from momentctl import tasks
-    from momentctl._io import atomic_open, run_metadata
+    from momentctl._io import atomic_open
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--tasks", nargs="*", default=None)
@@ -88,6 +118,8 @@ def main(argv=None) -> int:
                    help="robustness scenarios: 'all', or scenario names (momentctl.compare.scenarios; default all)")
     p.add_argument("--reading", choices=("independent", "functional", "both"), default="both",
                    help="reading of the beta/position coupling (default both: results/<reading>/<task>/)")
+    p.add_argument("--summary-only", action="store_true",
+                   help="run nothing: rewrite RESULTS.md from the results already under --out")
     args = p.parse_args(argv)
     names = args.tasks or tasks.names()
     for n in names:
@@ -103,37 +135,23 @@ def main(argv=None) -> int:
                   scenarios=scenarios, readings=readings)
     t0 = time.perf_counter()
     walls = {}
-    with make_executor(args.executor, jobs=args.jobs, address=args.address) as ex:
-        for reading in readings:
-            for n in names:
-                t1 = time.perf_counter()
-                reproduce_task(tasks.get(n, reading=reading), args.out / reading, cfg, progress=True, executor=ex,
-                               fresh=args.fresh)
-                walls[(reading, n)] = time.perf_counter() - t1
-                print(f"{n} ({reading} reading): done in {walls[(reading, n)]:.0f} s", flush=True)
+    if not args.summary_only:
+        with make_executor(args.executor, jobs=args.jobs, address=args.address) as ex:
+            for reading in readings:
+                for n in names:
+                    t1 = time.perf_counter()
+                    reproduce_task(tasks.get(n, reading=reading), args.out / reading, cfg, progress=True, executor=ex,
+                                   fresh=args.fresh)
+                    walls[(reading, n)] = time.perf_counter() - t1
+                    print(f"{n} ({reading} reading): done in {walls[(reading, n)]:.0f} s", flush=True)
     wall = time.perf_counter() - t0
-    meta = run_metadata(args.seed, sys.argv)
-    text = [
-        "# Controller comparison on the paper's four tasks",
-        "",
-        f"Command: `{meta['command']}` ({'quick' if args.quick else 'paper scale'}: "
-        f"{'20k' if args.quick else '200k'} PPO steps per training, wall {wall:.0f} s, executor {ex!r}).",
-        f"Machine: {meta['machine']}, Python {meta['python']}; versions {meta['versions']}; {meta['time_utc']}.",
-        "",
-        "Nominal scenario, mean ± std over seeds. `w2_bound`: certified lower bound on the W2 any broadcast "
-        "controller can reach (momentctl.compare.bound). `collisions`: contact onsets among 200 robots. "
-        "`compute_time`: solve/training seconds.",
-        "",
-        "Wall time per task (s; 0 = resumed from finished files): "
-        + ", ".join(f"{r}/{n} {w:.0f}" for (r, n), w in walls.items()) + ".",
-        "",
-    ]
-    for reading in readings:
-        text += [f"## {reading.capitalize()} reading", "", _summary_table(names, args.out / reading, reading)]
+    if walls:
+        print(f"sweep wall time {wall:.0f} s", flush=True)
+    text = _results_md(names, args.out, args.quick)
     # Beside the results folder (comparisons/ by default), so a run into another --out leaves the committed tables alone.
     dest = args.out.parent / ("RESULTS_quick.md" if args.quick else "RESULTS.md")
     with atomic_open(dest, "w") as fh:
-        fh.write("\n".join(text) + "\n")
+        fh.write(text)
     print(f"wrote {dest}")
     return 0
 
