@@ -273,3 +273,20 @@ def test_cli_export_ros2_separated_plan_keeps_robots_apart(tmp_path):
     np.testing.assert_allclose(kin[-1, :, :2] * L, [r["expected_final_pose_kinematic"][:2] for r in doc["robots"]],
                                atol=1e-6)
     assert np.abs(sig.v).max() > 0.5  # it did drive somewhere
+
+
+@pytest.mark.parametrize("bad", ["", "file"])
+def test_cli_bad_out_is_one_line_before_any_work(bad, tmp_path, capsys, monkeypatch):
+    from momentctl import cli
+    from momentctl.sim3d import sim
+
+    def no_work(*a, **k):
+        raise AssertionError("robots were placed before --out was checked")
+
+    monkeypatch.setattr(sim, "place_robots", no_work)
+    out = "" if bad == "" else str(tmp_path / "f.txt")
+    if bad == "file":
+        (tmp_path / "f.txt").write_text("x")
+    assert cli.main(["export-ros2", "circle-to-circle", "--controller", "zero", "--out", out]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--out" in err[0]

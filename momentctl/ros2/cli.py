@@ -10,7 +10,6 @@ poses, commands, saturation). Replay on robots with ``ros2 bag play DIR/cmd_vel`
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 __all__ = ["add_subparser", "run"]
 
@@ -29,7 +28,8 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
                    help="'zero', 'ocp', a ControlSignal .json file, or a PPO model .zip (run closed loop on the "
                         "kinematic model of the placed robots, recorded open loop) [default: ocp]")
     p.add_argument("--robots", type=int, default=10, help="number of robots [default: 10]")
-    p.add_argument("--out", required=True, type=Path, help="output folder")
+    # str, not Path: an empty --out must be refused (Path("") is the current folder).
+    p.add_argument("--out", required=True, type=str, help="output folder (gets cmd_vel/ and export.json)")
     p.add_argument("--seed", type=int, default=0, help="seed for the robots' placement and beta [default: 0]")
     p.add_argument("--length-scale", type=float, default=2.0, help="metres per pattern unit [default: 2]")
     p.add_argument("--time-scale", type=float, default=20.0, help="seconds per task time unit [default: 20]")
@@ -58,12 +58,14 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .. import tasks
+    from .._io import check_out_dir
     from ..sim3d.cli import load_controller
     from ..sim3d.scale import Scale
     from ..sim3d.sim import place_robots
     from .bag import export_ros2
 
     task = tasks.get(args.task)
+    out = check_out_dir(args.out, replace=False)  # before any placement or solve
     scale = Scale(args.length_scale, args.time_scale)
     if args.rate_hz < 0:
         raise ValueError(f"--rate-hz must be >= 0 (0: once per command period), got {args.rate_hz}")
@@ -74,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
         from ..sim3d.cli import separated
 
         ctrl = separated(task, robots, ctrl, scale, args.separate)
-    ex = export_ros2(task, ctrl, robots, args.out, scale=scale, saturate=not args.no_saturate, topic=args.topic,
+    ex = export_ros2(task, ctrl, robots, out, scale=scale, saturate=not args.no_saturate, topic=args.topic,
                      rate_hz=args.rate_hz or None, physics=args.physics, n_tracked=args.n_tracked,
                      rng=np.random.default_rng(args.seed + 2), controller_name=args.controller,
                      rosbag2_version=args.rosbag2_version, overwrite=args.force)
