@@ -290,3 +290,11 @@ def test_cli_bad_out_is_one_line_before_any_work(bad, tmp_path, capsys, monkeypa
     assert cli.main(["export-ros2", "circle-to-circle", "--controller", "zero", "--out", out]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--out" in err[0]
+
+
+def test_cli_numeric_options_are_checked_like_sim3d(capsys):
+    from momentctl import cli
+
+    assert cli.main(["export-ros2", "circle-to-circle", "--controller", "zero", "--robots", "0", "--out", "x"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--robots" in err[0]

@@ -16,6 +16,8 @@ __all__ = ["add_subparser", "run"]
 
 def add_subparser(subparsers) -> argparse.ArgumentParser:
     """Add ``export-ros2`` to an argparse ``subparsers`` object; its handler is ``args.func``."""
+    from ..sim3d.cli import add_robot_options  # the options it shares with `momentctl sim3d`
+
     p = subparsers.add_parser(
         "export-ros2",
         help="write a controller as a ROS 2 bag of cmd_vel Twists for TurtleBot3 Burgers (no ROS needed)",
@@ -31,15 +33,7 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
     # str, not Path: an empty --out must be refused (Path("") is the current folder).
     p.add_argument("--out", required=True, type=str, help="output folder (gets cmd_vel/ and export.json)")
     p.add_argument("--seed", type=int, default=0, help="seed for the robots' placement and beta [default: 0]")
-    p.add_argument("--length-scale", type=float, default=2.0, help="metres per pattern unit [default: 2]")
-    p.add_argument("--time-scale", type=float, default=20.0, help="seconds per task time unit [default: 20]")
-    p.add_argument("--no-saturate", action="store_true", help="fail on commands beyond the Burger's limits")
-    p.add_argument("--placement", choices=("auto", "stratified", "sample"), default="auto",
-                   help="initial placement (see momentctl.sim3d.place_robots) [default: auto]")
-    p.add_argument("--separate", type=float, nargs="?", const=0.3, default=None, metavar="CLEARANCE_M",
-                   help="replan the open-loop controls for these robots with a pairwise separation penalty "
-                        "(momentctl.sim3d.plan.plan_separated; clearance in m, default 0.3; use with "
-                        "--length-scale 4 --time-scale 40 on line-to-cluster)")
+    add_robot_options(p)
     p.add_argument("--topic", default="/tb3_{i}/cmd_vel", help="topic of robot i [default: /tb3_{i}/cmd_vel]")
     p.add_argument("--rate-hz", type=float, default=10.0,
                    help="republish each command at this rate within its period; 0: once per period [default: 10]")
@@ -59,12 +53,13 @@ def run(args: argparse.Namespace) -> int:
 
     from .. import tasks
     from .._io import check_out_dir
-    from ..sim3d.cli import load_controller
+    from ..sim3d.cli import check_args, load_controller
     from ..sim3d.scale import Scale
     from ..sim3d.sim import place_robots
     from .bag import export_ros2
 
     task = tasks.get(args.task)
+    check_args(args)
     out = check_out_dir(args.out, replace=False)  # before any placement or solve
     scale = Scale(args.length_scale, args.time_scale)
     if args.rate_hz < 0:

@@ -36,19 +36,11 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
     # str, not Path: an empty --out must be refused (Path("") is the current folder).
     p.add_argument("--out", required=True, type=str, help="output folder (replaced as a whole by the new run)")
     p.add_argument("--seed", type=int, default=0, help="seed for robots, tracked set and metrics [default: 0]")
-    p.add_argument("--length-scale", type=float, default=2.0, help="metres per pattern unit [default: 2]")
-    p.add_argument("--time-scale", type=float, default=20.0, help="seconds per task time unit [default: 20]")
-    p.add_argument("--no-saturate", action="store_true", help="fail on commands beyond the Burger's limits")
-    p.add_argument("--placement", choices=("auto", "stratified", "sample"), default="auto",
-                   help="initial placement (see momentctl.sim3d.place_robots) [default: auto]")
+    add_robot_options(p)
     p.add_argument("--n-tracked", type=int, default=30, help="robots a closed-loop policy observes [default: 30]")
     p.add_argument("--open-loop", action="store_true",
                    help="PPO model: replay the open-loop signal it produces on a kinematic tracked set (as the paper "
                         "replays learned inputs) instead of running it closed loop on the physics")
-    p.add_argument("--separate", type=float, nargs="?", const=0.3, default=None, metavar="CLEARANCE_M",
-                   help="replan the open-loop controls for these robots with a pairwise separation penalty "
-                        "(momentctl.sim3d.plan.plan_separated; clearance in m, default 0.3; use with "
-                        "--length-scale 4 --time-scale 40 on line-to-cluster)")
     p.add_argument("--no-contacts", action="store_true",
                    help="robots pass through each other (isolates collisions from the rest of the physics)")
     p.add_argument("--video", action="store_true", help="also write an animated GIF and an MP4 video (H.264; needs imageio-ffmpeg)")
@@ -60,6 +52,20 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
 MAX_ROBOTS = 1000
 """Largest ``--robots``: MuJoCo's model (one body, two wheel joints and contacts per robot) and
 the per-step contact search grow with the robot count; 10 Burgers run at ~50x real time."""
+
+
+def add_robot_options(p: argparse.ArgumentParser) -> None:
+    """The options every command that places Burgers shares (``sim3d``, ``export-ros2``): scale, saturation,
+    placement and the separated re-plan. :func:`check_args` checks them."""
+    p.add_argument("--length-scale", type=float, default=2.0, help="metres per pattern unit [default: 2]")
+    p.add_argument("--time-scale", type=float, default=20.0, help="seconds per task time unit [default: 20]")
+    p.add_argument("--no-saturate", action="store_true", help="fail on commands beyond the Burger's limits")
+    p.add_argument("--placement", choices=("auto", "stratified", "sample"), default="auto",
+                   help="initial placement (see momentctl.sim3d.place_robots) [default: auto]")
+    p.add_argument("--separate", type=float, nargs="?", const=0.3, default=None, metavar="CLEARANCE_M",
+                   help="replan the open-loop controls for these robots with a pairwise separation penalty "
+                        "(momentctl.sim3d.plan.plan_separated; clearance in m, default 0.3; use with "
+                        "--length-scale 4 --time-scale 40 on line-to-cluster)")
 
 
 def check_args(args: argparse.Namespace) -> None:
