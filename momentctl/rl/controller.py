@@ -12,7 +12,10 @@ Files: :meth:`PPOController.save` writes ONE zip archive (atomically) holding th
 zip (``sb3_model.zip``) and ``momentctl.json`` (format ``momentctl.PPOController``, version
 1: task name and bounds, observation scaling, n_tracked, training history; version 2 adds
 ``obs_normalization``, the frozen running mean / variance of a policy trained behind SB3's
-``VecNormalize``, see :class:`ObsNormalizer`).
+``VecNormalize``, see :class:`ObsNormalizer`; version 3 adds the identified-law
+observation, ``scaling.law`` / ``scaling.moments`` and ``law_filter``: such a policy runs the
+online beta filter of :mod:`momentctl.rl.law` in the closed loop. Versions 1 and 2 load
+unchanged; older momentctl refuses a version-3 file with a message naming the version).
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from .env import ObservationScaling, check_base_controls, scale_actions
 __all__ = ["PPOController", "ObsNormalizer"]
 
 _FORMAT = "momentctl.PPOController"
-_VERSION = 2
+_VERSION = 3
 
 
 class ObsNormalizer:
@@ -117,6 +120,13 @@ class PPOController:
         self.base_controls = check_base_controls(base_controls, task)
         self.obs_normalizer = obs_normalizer
         self.residual = residual
+        self._law_tracker = None
+        self._last_input: tuple[float, float] | None = None
+
+    @property
+    def observe_law(self) -> bool:
+        """Whether the policy observes the identified-law features (it then filters online in :meth:`act`)."""
+        return self.scaling.law > 0
 
     @property
     def policy(self):
@@ -133,9 +143,14 @@ class PPOController:
         act, _ = self.model.policy.predict(flat, deterministic=det)
         return np.clip(act, -1.0, 1.0).reshape(obs.shape[:-1] + (2,))
 
-    def actions(self, tracked_positions: np.ndarray, step, deterministic: bool | None = None) -> np.ndarray:
-        """Physical ``(u, v)`` for tracked positions ``(..., n, 2)`` at ``step``, shape (..., 2)."""
-        a = self.normalized_actions(self.scaling.observe(tracked_positions, step), deterministic)
+    def actions(self, tracked_positions: np.ndarray, step, deterministic: bool | None = None,
+                law: np.ndarray | None = None) -> np.ndarray:
+        """Physical ``(u, v)`` for tracked positions ``(..., n, 2)`` at ``step``, shape (..., 2).
+
+        ``law`` (``(..., 3)``): the identified-law features, needed iff :attr:`observe_law`
+        (:meth:`act` computes them itself with an online filter).
+        """
+        a = self.normalized_actions(self.scaling.observe(tracked_positions, step, law), deterministic)
         u, v = scale_actions(a, self.task.u_max, self.task.v_max, self.base_controls, int(step), self.residual)
         return np.stack([u, v], axis=-1)
 
@@ -152,6 +167,8 @@ class PPOController:
                 or not np.allclose(task.target_moments(), self.task.target_moments())):
             raise ValueError(f"controller was trained on task {self.task.name!r} (order {self.task.order}, tau {self.task.tau}); "
                              f"task {task.name!r} (order {task.order}, tau {task.tau}) has another target, order or grid")
+        # A fresh filter per episode: it is (re)started on the first observation in act().
+        self._law_tracker, self._last_input = None, None
         if not self.deterministic:
             # Stochastic actions come from torch's generator: seed it from the episode's
             # generator so that the same seeds give the same rollouts.
@@ -161,7 +178,20 @@ class PPOController:
 
     def act(self, step: int, t: float, tracked_positions: np.ndarray) -> tuple[float, float]:
         """Policy protocol: broadcast ``(u, v)`` from the tracked robots' positions (n_tracked, 2)."""
-        u, v = self.actions(np.asarray(tracked_positions, dtype=float), step)
+        pos = np.asarray(tracked_positions, dtype=float)
+        law = None
+        if self.observe_law:
+            if self._law_tracker is None or step == 0 or self._last_input is None:
+                from .law import LawTracker
+
+                # Prior: the DESIGN law the policy was trained around (not the swarm it faces).
+                self._law_tracker = LawTracker(self.task.swarm.beta, self.task.tau)
+                law = self._law_tracker.reset(pos[None])[0]
+            else:
+                # The loop applies the input this method returned (already within the bounds).
+                law = self._law_tracker.update(np.array([self._last_input[0]]), np.array([self._last_input[1]]), pos[None])[0]
+        u, v = self.actions(pos, step, law=law)
+        self._last_input = (float(u), float(v))
         return float(u), float(v)
 
     def to_control_signal(self, task: Task | None = None, rng: np.random.Generator | None = None) -> ControlSignal:
@@ -205,6 +235,8 @@ class PPOController:
             {"times": self.base_controls.times.tolist(), "u": self.base_controls.u.tolist(), "v": self.base_controls.v.tolist()},
             "residual": self.residual,
             "obs_normalization": None if self.obs_normalizer is None else self._frozen_normalizer().to_dict(),
+            "law_filter": None if not self.observe_law else
+            {"class": "momentctl.identification.OnlineBetaFilter", "prior": "task.swarm.beta", "n_features": self.scaling.law},
         }
 
     def _frozen_normalizer(self) -> ObsNormalizer:
@@ -331,6 +363,13 @@ def _read_archive(path) -> tuple[dict, bytes]:
     field(sc, "order", "scaling.", "int")
     field(sc, "n_steps", "scaling.", "int")
     field(sc, "obs_clip", "scaling.", "pos")
+    law = sc.get("law", 0)
+    if isinstance(law, bool) or not isinstance(law, int) or law < 0:
+        raise FormatError(f"{path}: field scaling.law must be an integer >= 0, got {law!r:.80}")
+    if law and version < 3:
+        raise FormatError(f"{path}: field scaling.law needs format_version 3, the file says {version}")
+    if not isinstance(sc.get("moments", True), bool):
+        raise FormatError(f"{path}: field scaling.moments must be true or false, got {sc.get('moments')!r:.80}")
     arrays = {}
     for k in ("center", "scale"):
         if k not in sc:

@@ -56,7 +56,7 @@ Reward
 from __future__ import annotations
 
 import numbers
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import gymnasium as gym
@@ -103,6 +103,13 @@ class ObservationScaling:
         With it the observation also holds ``clip((m_hat - reference[step]) / (0.1 scale))``:
         how far the tracked robots are from where the OCP predicts them, the signal a feedback
         correction needs (a shifted beta law shows up there first).
+    law : int, default 0
+        Number of identified-law features appended before the time (``observe_law``: the
+        :class:`~momentctl.identification.OnlineBetaFilter`'s ``law_features()``, 3), clipped to
+        ``[-obs_clip, obs_clip]``.
+    moments : bool, default True
+        Observe the scaled moments (``False``: a law-conditioned observation, only the law
+        features (and the reference deviation, if any) and the time).
     """
 
     order: int
@@ -111,6 +118,8 @@ class ObservationScaling:
     obs_clip: float
     n_steps: int
     reference: np.ndarray | None = None
+    law: int = 0
+    moments: bool = True
 
     @classmethod
     def for_task(cls, task: Task, order: int | None = None, obs_clip: float = 10.0) -> "ObservationScaling":
@@ -131,41 +140,58 @@ class ObservationScaling:
 
     @property
     def obs_dim(self) -> int:
-        return self.center.size * (1 if self.reference is None else 2) + 1
+        return self.center.size * (int(self.moments) + (self.reference is not None)) + self.law + 1
 
     def with_reference(self, reference: np.ndarray) -> "ObservationScaling":
         """A copy that also observes the deviation from ``reference`` (shape (n_steps + 1, K))."""
         reference = np.asarray(reference, dtype=float)
         if reference.shape != (self.n_steps + 1, self.n_moments):
             raise ValueError(f"reference must have shape {(self.n_steps + 1, self.n_moments)}, got {reference.shape}")
-        return ObservationScaling(self.order, self.center, self.scale, self.obs_clip, self.n_steps, reference)
+        return replace(self, reference=reference)
 
-    def observe_moments(self, m: np.ndarray, step) -> np.ndarray:
-        """Observation from moments ``(..., K)`` and step index (int or array ``(...)``), float32 ``(..., obs_dim)``."""
+    def with_law(self, n_features: int, moments: bool = True) -> "ObservationScaling":
+        """A copy that also observes ``n_features`` identified-law features (and the moments unless ``moments=False``)."""
+        return replace(self, law=check_positive_int(n_features, "n_features"), moments=bool(moments))
+
+    def observe_moments(self, m: np.ndarray, step, law: np.ndarray | None = None) -> np.ndarray:
+        """Observation from moments ``(..., K)`` and step index (int or array ``(...)``), float32 ``(..., obs_dim)``.
+
+        ``law`` (shape ``(..., self.law)``) are the identified-law features, needed iff ``self.law > 0``.
+        """
         feats = np.clip((m - self.center) / self.scale, -self.obs_clip, self.obs_clip)
         t = np.broadcast_to(np.asarray(step, dtype=float) / self.n_steps, feats.shape[:-1])
-        parts = [feats]
+        parts = [feats] if self.moments else []
         if self.reference is not None:
             ref = self.reference[np.asarray(step, dtype=int)]
             parts.append(np.clip((m - ref) / (0.1 * self.scale), -self.obs_clip, self.obs_clip))
+        if self.law:
+            if law is None:
+                raise ValueError(f"this observation holds {self.law} identified-law features: pass law=")
+            law = np.broadcast_to(np.asarray(law, dtype=float), feats.shape[:-1] + (self.law,))
+            parts.append(np.clip(law, -self.obs_clip, self.obs_clip))
+        elif law is not None:
+            raise ValueError("law features passed to an observation without them (law=0)")
         return np.concatenate(parts + [t[..., None]], axis=-1).astype(np.float32)
 
-    def observe(self, positions: np.ndarray, step) -> np.ndarray:
-        """Observation from tracked positions ``(..., n, 2)``, float32 ``(..., K + 1)``."""
-        return self.observe_moments(sample_moments(positions, self.order), step)
+    def observe(self, positions: np.ndarray, step, law: np.ndarray | None = None) -> np.ndarray:
+        """Observation from tracked positions ``(..., n, 2)``, float32 ``(..., obs_dim)``."""
+        return self.observe_moments(sample_moments(positions, self.order), step, law)
 
     def to_dict(self) -> dict:
         d = {"order": self.order, "center": self.center.tolist(), "scale": self.scale.tolist(),
              "obs_clip": self.obs_clip, "n_steps": self.n_steps}
         if self.reference is not None:
             d["reference"] = self.reference.tolist()
+        if self.law or not self.moments:
+            d["law"], d["moments"] = self.law, self.moments
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "ObservationScaling":
         ref = d.get("reference")
         return cls(int(d["order"]), np.array(d["center"], dtype=float), np.array(d["scale"], dtype=float),
-                   float(d["obs_clip"]), int(d["n_steps"]), None if ref is None else np.array(ref, dtype=float))
+                   float(d["obs_clip"]), int(d["n_steps"]), None if ref is None else np.array(ref, dtype=float),
+                   int(d.get("law", 0)), bool(d.get("moments", True)))
 
 
 def resolve_reward_scale(reward_scale: float | str, task: Task, order: int) -> float:
@@ -308,6 +334,13 @@ class MomentLatentEnv(gym.Env):
     randomize : DomainRandomization, bool or dict, optional
         Domain randomization per episode (beta law of the robots and of the infinite swarm,
         measurement and actuation noise; :mod:`momentctl.rl.randomization`). Default off.
+    observe_law : bool, default False
+        Also observe the identified-law features of an online beta filter run on the tracked
+        robots the policy sees (:mod:`momentctl.rl.law`): how the robots' beta law departs from
+        the design law (mean, spread, confidence).
+    observe_moments : bool, default True
+        ``False`` drops the moment features (needs ``observe_law``): a law-conditioned residual
+        that acts only on the time and the identified law.
     obs_clip : float, default 10.0
         Bound of the scaled moment features.
     render_mode : None
@@ -338,6 +371,8 @@ class MomentLatentEnv(gym.Env):
         randomize=None,
         observe_reference: bool = False,
         residual: str = "add",
+        observe_law: bool = False,
+        observe_moments: bool = True,
     ):
         super().__init__()
         if render_mode is not None:
@@ -378,6 +413,16 @@ class MomentLatentEnv(gym.Env):
                 raise ValueError("observe_reference=True needs base_controls (the signal whose prediction is observed)")
             self.scaling = self.scaling.with_reference(predicted_moments(self.ensemble, self.base_controls, self.task, self.order))
         self.observe_reference = bool(observe_reference)
+        self.observe_law, self.observe_moments = bool(observe_law), bool(observe_moments)
+        if not self.observe_moments and not self.observe_law:
+            raise ValueError("observe_moments=False needs observe_law=True (the policy would observe only the time)")
+        self.law_tracker = None
+        if self.observe_law:
+            from .law import LawTracker
+
+            # The prior is the DESIGN law (the features say how the robots depart from it).
+            self.law_tracker = LawTracker(self.task.swarm.beta, self.task.tau)
+            self.scaling = self.scaling.with_law(self.law_tracker.n_features, self.observe_moments)
         self.target_moments = self.task.target_moments(self.order)
         self.reward_scale = resolve_reward_scale(reward_scale, self.task, self.order)
         self.collision_penalty = check_collision_penalty(collision_penalty)
@@ -409,14 +454,20 @@ class MomentLatentEnv(gym.Env):
             raise ValueError(f"beta must have shape {states.shape[:1]}, got {beta.shape}")
         self.states, self.beta, self.step_index = states, beta, 0
         self.swarm_states = self.ensemble.states0.copy()
-        return self.scaling.observe(self.tracked_positions, 0)
+        law = None if self.law_tracker is None else self.law_tracker.reset(self.tracked_positions[None])[0]
+        return self.scaling.observe(self.tracked_positions, 0, law)
 
     # ------------------------------------------------------------------ gymnasium API
-    def _observe_tracked(self, step: int) -> np.ndarray:
+    def _observe_tracked(self, step: int, inputs: tuple[float, float] | None = None) -> np.ndarray:
+        """Observation of the (noisy, when randomized) tracked positions; ``inputs`` = the step's (u, v), None at a reset."""
         pos = self.tracked_positions
         if self.randomize is not None:
             pos = pos + self.measurement_noise * self.np_random.standard_normal(pos.shape)
-        return self.scaling.observe(pos, step)
+        law = None
+        if self.law_tracker is not None:
+            law = (self.law_tracker.reset(pos[None]) if inputs is None else
+                   self.law_tracker.update(np.array([inputs[0]]), np.array([inputs[1]]), pos[None]))[0]
+        return self.scaling.observe(pos, step, law)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -452,7 +503,10 @@ class MomentLatentEnv(gym.Env):
         truncated = self.step_index >= self.task.n_steps
         weight = 1.0 + self.terminal_weight if truncated else 1.0
         reward = weight * float(step_reward(m_rew, self.target_moments, self.order, self.reward_scale, self.collision_penalty))
-        obs = self.scaling.observe_moments(m, self.step_index) if self.randomize is None else self._observe_tracked(self.step_index)
+        if self.randomize is None and self.law_tracker is None:
+            obs = self.scaling.observe_moments(m, self.step_index)
+        else:
+            obs = self._observe_tracked(self.step_index, (u, v))
         info = {"rkhs_error": float(rkhs_sq_error(m, self.target_moments, self.order)), "u": u, "v": v,
                 "swarm_rkhs_error": float(rkhs_sq_error(m_swarm, self.target_moments, self.order))}
         if self.n_population is not None:

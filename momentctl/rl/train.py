@@ -453,6 +453,26 @@ def _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, n_s
     return d
 
 
+def _library_start(model, task, signal, rand, grid, seed, gamma, n_tracked, env_kwargs, epochs, history, *,
+                   progress_bar: bool):
+    """Regress the residual actor (and the critic) on a library of per-law OCPs (:mod:`momentctl.rl.robust`)."""
+    import torch as th
+
+    from .robust import law_grid, law_library, library_rollouts
+
+    t0 = time.perf_counter()
+    library = law_library(task, signal, law_grid(rand, grid), seed=seed, progress_bar=progress_bar)
+    t1 = time.perf_counter()
+    kw = {k: v for k, v in env_kwargs.items() if k != "randomize"}
+    d = library_rollouts(task, signal, library, rand, n_sets=16, seed=seed + 1_000_000, gamma=gamma, n_tracked=n_tracked,
+                         **kw)
+    th.manual_seed(seed)
+    history["law_library"] = {"laws": [[law.center, law.half_width, law.a] for law, _ in library],
+                              "solve_s": t1 - t0, "grid": list(grid)}
+    history["bc"] = behaviour_clone(model, d, epochs=epochs, seed=seed, progress_bar=progress_bar)
+    return d
+
+
 def train_ppo(
     task: Task | str,
     total_timesteps: int = 200_000,
@@ -491,6 +511,7 @@ def train_ppo(
     config: str = "default",
     normalize: bool | None = None,
     randomize=None,
+    warm_laws: tuple[int, int] | None = None,
     **ppo_kwargs: Any,
 ) -> PPOController:
     """Train moment-latent PPO on ``task``.
@@ -604,6 +625,12 @@ def train_ppo(
         (:mod:`momentctl.rl.randomization`: beta law, measurement and actuation noise drawn per
         episode from a documented family; ``True`` = the default family). Stored in
         ``env_kwargs["randomize"]`` as a dict.
+    warm_laws : (int, int), optional
+        Robust residual warm start from a LIBRARY of OCPs (:mod:`momentctl.rl.robust`; needs
+        ``warm_start``, ``randomize`` and ``env_kwargs["observe_law"]``): the OCP is solved for
+        ``n_centers x n_half_widths`` laws of the randomization family and the residual actor is
+        regressed on their signals as a function of the identified-law observation, then PPO
+        fine-tunes it. Default None: the residual starts at zero (the design OCP).
     **ppo_kwargs
         Passed to ``stable_baselines3.PPO`` (e.g. ``ent_coef``, ``vf_coef``, ``max_grad_norm``,
         ``target_kl``).
@@ -686,7 +713,8 @@ def train_ppo(
     settings = {**config, "learning_rate": lr if not callable(lr) else "schedule", "log_std_init": log_std,
                 "net_arch": list(net_arch), "batch_size": batch_size, "n_epochs": n_epochs,
                 "gamma": gamma, "gae_lambda": gae_lambda, "clip_range": clip_range,
-                "bc_coef": bc_coef if warm else None, "config_name": config_name, "normalize": normalize}
+                "bc_coef": bc_coef if warm else None, "config_name": config_name, "normalize": normalize,
+                "warm_laws": None if warm_laws is None else list(warm_laws)}
     if resume is not None:
         resume_state = _read_train_state(resume)
         ctrl = PPOController.load(resume, task, env=env, tensorboard_log=tb_log, verbose=verbose)
@@ -705,7 +733,14 @@ def train_ppo(
     history = ctrl.history
     history.setdefault("config", settings)
 
-    if warm_mode == "residual" and resume is None:
+    if warm_laws is not None and (warm_mode != "residual" or rand is None or not env_kwargs.get("observe_law")):
+        raise ValueError("warm_laws needs warm_start (residual), randomize and env_kwargs['observe_law']=True")
+    if warm_laws is not None and resume is None:
+        demos = _library_start(model, task, signal, rand, warm_laws, seed, gamma, n_tracked, env_kwargs, bc_epochs,
+                               history, progress_bar=progress_bar)
+        obs, acts, _ = demos.flat()
+        model.set_cloning(obs, acts, bc_coef, bc_steps, 512, seed)
+    elif warm_mode == "residual" and resume is None:
         demos = _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, bc_n_sets, bc_epochs, history,
                                 progress_bar=progress_bar)
         obs, acts, _ = demos.flat()

@@ -44,7 +44,9 @@ class MomentLatentVecEnv(VecEnv):
     **env_kwargs
         ``n_tracked``, ``order``, ``n_population``, ``reward_scale``, ``collision_penalty``,
         ``obs_clip``, ``reward_on``, ``terminal_weight``, ``swarm_nodes``, ``base_controls``, ``residual``,
-        ``observe_reference``, ``randomize`` as for :class:`~momentctl.rl.env.MomentLatentEnv`.
+        ``observe_reference``, ``randomize``, ``observe_law``, ``observe_moments`` as for
+        :class:`~momentctl.rl.env.MomentLatentEnv` (with ``observe_law`` one online beta filter
+        is batched over the ``n_envs`` episodes).
     """
 
     def __init__(self, task: Task | str = "circle-to-circle", n_envs: int = 16, seed: int | None = None, **env_kwargs: Any):
@@ -69,6 +71,11 @@ class MomentLatentVecEnv(VecEnv):
         self.step_index = 0
         self._actions: np.ndarray | None = None
         self._returns = np.zeros(n_envs)
+        self.law_tracker = None
+        if t.observe_law:
+            from .law import LawTracker
+
+            self.law_tracker = LawTracker(self.task.swarm.beta, self.task.tau)
         if seed is not None:
             self.seed(seed)
 
@@ -83,13 +90,17 @@ class MomentLatentVecEnv(VecEnv):
         self.beta[i] = robots.beta
         self.swarm_states[i] = self.ensemble.states0
 
-    def _observe(self) -> np.ndarray:
+    def _observe(self, inputs: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """Observations of the (noisy, when randomized) tracked robots; ``inputs`` = the step's (u, v), None at a reset."""
         pos = self.states[:, : self.n_tracked, :2]
         if self.randomize is not None:
             # Each environment's noise from its own generator (the order of a single env's draws).
             noise = np.stack([r.standard_normal((self.n_tracked, 2)) for r in self._rngs])
             pos = pos + self.measurement_noise[:, None, None] * noise
-        self._last_obs = self.scaling.observe(pos, self.step_index)
+        law = None
+        if self.law_tracker is not None:
+            law = self.law_tracker.reset(pos) if inputs is None else self.law_tracker.update(inputs[0], inputs[1], pos)
+        self._last_obs = self.scaling.observe(pos, self.step_index, law)
         return self._last_obs
 
     def set_robots(self, states: np.ndarray, beta: np.ndarray) -> np.ndarray:
@@ -141,7 +152,10 @@ class MomentLatentVecEnv(VecEnv):
         done = self.step_index >= self.task.n_steps
         weight = 1.0 + t.terminal_weight if done else 1.0
         rewards = (weight * step_reward(m_rew, t.target_moments, self.order, t.reward_scale, t.collision_penalty)).astype(np.float32)
-        obs = self.scaling.observe_moments(m, self.step_index) if self.randomize is None else self._observe()
+        if self.randomize is None and self.law_tracker is None:
+            obs = self.scaling.observe_moments(m, self.step_index)
+        else:
+            obs = self._observe((u, v))
         self._returns += rewards
         errors = rkhs_sq_error(m, t.target_moments, self.order)
         sw_errors = rkhs_sq_error(m_swarm, t.target_moments, self.order)
@@ -200,7 +214,9 @@ class MomentLatentVecEnv(VecEnv):
                 "returns": self._returns.tolist(), "swarm_beta": self.swarm_beta.tolist(),
                 "measurement_noise": self.measurement_noise.tolist(), "actuation_noise": self.actuation_noise.tolist(),
                 # A noisy observation cannot be recomputed without drawing again: store it.
-                "last_obs": None if self.randomize is None else self._last_obs.tolist()}
+                "last_obs": None if self.randomize is None and self.law_tracker is None else self._last_obs.tolist(),
+                # The filter's state is rebuilt by replaying what it saw since the episodes began.
+                "law_tracker": None if self.law_tracker is None else self.law_tracker.get_state()}
 
     def set_state(self, state: dict) -> np.ndarray:
         for i, s in enumerate(state["rng"]):
@@ -216,6 +232,10 @@ class MomentLatentVecEnv(VecEnv):
             self.swarm_beta = np.array(state["swarm_beta"], dtype=float)
             self.measurement_noise = np.array(state["measurement_noise"], dtype=float)
             self.actuation_noise = np.array(state["actuation_noise"], dtype=float)
+        if self.law_tracker is not None:
+            if state.get("law_tracker") is None:
+                raise ValueError("state has no law_tracker (it was taken without observe_law)")
+            self.law_tracker.set_state(state["law_tracker"])
         if state.get("last_obs") is not None:
             self._last_obs = np.array(state["last_obs"], dtype=np.float32)
             return self._last_obs

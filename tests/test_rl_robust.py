@@ -1,0 +1,195 @@
+"""Issue 11, robust warm PPO: the identified-law observation in the envs and the controller,
+the law-library warm start, reproducibility and save/load round trips (reduced sizes)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from momentctl import tasks
+from momentctl.controls import ControlSignal
+
+pytest.importorskip("stable_baselines3")
+
+
+def _short(name="line-to-cluster", T=0.5):
+    return tasks.get(name).with_(T=T)
+
+
+def _smooth_signal(task):
+    t = task.times[:-1] / task.T
+    return ControlSignal(task.times, 0.8 * np.sin(2 * np.pi * t), 0.15 + 0.1 * np.cos(np.pi * t))
+
+
+def _filter_available() -> bool:
+    try:
+        from momentctl.identification import OnlineBetaFilter  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+class _StandInFilter:
+    """Same API as momentctl.identification.OnlineBetaFilter: beta from path length / commanded length."""
+
+    n_features = 3
+
+    def __init__(self, prior, tau):
+        self.mu0, self.s0, self.tau = float(prior.mean()), float(np.std(prior.ppf((np.arange(200) + 0.5) / 200))), float(tau)
+
+    def reset(self, positions):
+        self.last = np.array(positions, dtype=float)
+        self.num = np.zeros(self.last.shape[:2])
+        self.den = np.zeros(self.last.shape[:1])
+
+    def update(self, u, v, positions):
+        positions = np.asarray(positions, dtype=float)
+        self.num += np.linalg.norm(positions - self.last, axis=-1)
+        self.den += np.abs(np.asarray(v, dtype=float)) * self.tau
+        self.last = positions
+
+    @property
+    def beta(self):
+        return self.num / np.maximum(self.den, 1e-12)[:, None]
+
+    def law_features(self):
+        conf = 1.0 - np.exp(-self.den / 0.05)
+        b = self.beta
+        m = np.where(self.den > 0, b.mean(1), self.mu0)
+        s = np.where(self.den > 0, b.std(1), self.s0)
+        return np.stack([conf * (m - self.mu0) / self.s0, conf * (s - self.s0) / self.s0, conf], axis=1)
+
+
+@pytest.fixture
+def law_filter(monkeypatch):
+    """The real filter once it exists; until then the stand-in (same API)."""
+    if not _filter_available():
+        import momentctl.rl.law as law
+
+        monkeypatch.setattr(law, "make_law_filter", lambda prior, tau: _StandInFilter(prior, tau))
+    return True
+
+
+def test_law_observation_layout_and_validation(law_filter):
+    from momentctl.rl.env import MomentLatentEnv, ObservationScaling
+
+    task = _short()
+    sig = _smooth_signal(task)
+    K = MomentLatentEnv(task).scaling.n_moments
+    env = MomentLatentEnv(task, base_controls=sig, observe_law=True)
+    assert env.observation_space.shape == (K + 3 + 1,)
+    obs, _ = env.reset(seed=0)
+    # Before any motion the filter knows nothing: law features 0.
+    np.testing.assert_allclose(obs[K:K + 3], 0.0, atol=1e-6)
+    only = MomentLatentEnv(task, base_controls=sig, observe_law=True, observe_moments=False)
+    assert only.observation_space.shape == (4,)
+    back = ObservationScaling.from_dict(only.scaling.to_dict())
+    assert (back.law, back.moments, back.obs_dim) == (3, False, 4)
+    np.testing.assert_array_equal(back.scale, only.scaling.scale)
+    with pytest.raises(ValueError, match="observe_law"):
+        MomentLatentEnv(task, observe_moments=False)
+    with pytest.raises(ValueError, match="law="):
+        only.scaling.observe(np.zeros((5, 2)), 0)
+
+
+def test_law_vec_env_matches_single_envs(law_filter):
+    from momentctl.rl.env import MomentLatentEnv
+    from momentctl.rl.vec_env import MomentLatentVecEnv
+
+    task = _short(T=0.5)
+    kw = dict(n_tracked=10, randomize=True, reward_on="swarm", observe_law=True, base_controls=_smooth_signal(task))
+    ve = MomentLatentVecEnv(task, n_envs=3, seed=5, **kw)
+    envs = [MomentLatentEnv(task, **kw) for _ in range(3)]
+    obs = ve.reset()
+    np.testing.assert_allclose(obs, np.stack([e.reset(seed=5 + i)[0] for i, e in enumerate(envs)]), atol=1e-6)
+    rng = np.random.default_rng(0)
+    seen = 0.0
+    for _ in range(14):  # 1.4 episodes of 10 steps: the batched filter restarts with the episodes
+        a = rng.uniform(-0.3, 0.3, (3, 2)).astype(np.float32)
+        obs, r, done, infos = ve.step(a)
+        res = [e.step(a[i]) for i, e in enumerate(envs)]
+        ref = np.stack([e.reset()[0] for e in envs]) if done[0] else np.stack([x[0] for x in res])
+        np.testing.assert_allclose(obs, ref, atol=1e-5)
+        seen = max(seen, float(np.abs(obs[:, -4:-1]).max()))
+    assert seen > 1e-3  # the law block moves once the robots have moved (the confidence at least)
+    # A checkpointed env rebuilds its filter by replay: the next observations are identical.
+    state = ve.get_state()
+    a = rng.uniform(-0.3, 0.3, (3, 2)).astype(np.float32)
+    o1 = ve.step(a)[0]
+    ve2 = MomentLatentVecEnv(task, n_envs=3, seed=5, **kw)
+    ve2.reset()
+    ve2.set_state(state)
+    np.testing.assert_array_equal(ve2.step(a)[0], o1)
+
+
+def _faster(task, robots, factor):
+    from dataclasses import replace
+
+    return replace(robots, beta=robots.beta * factor)
+
+
+def test_closed_loop_controller_filters_online_and_round_trips(law_filter, tmp_path):
+    """The controller runs the filter in run_closed_loop on what it sees; tracked robots faster
+    than the design law give other actions; save/load gives bit-identical actions (format 3)."""
+    from momentctl.controllers import run_closed_loop
+    from momentctl.rl import PPOController
+    from momentctl.rl.train import train_ppo
+
+    task = _short(T=0.5)
+    sig = _smooth_signal(task)
+    ctrl = train_ppo(task, 80, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20, randomize=True,
+                     warm_start=sig, bc_n_sets=8, bc_epochs=2, learning_rate=1e-3,
+                     env_kwargs={"observe_law": True, "observe_moments": False, "reward_on": "swarm"})
+    assert ctrl.observe_law and ctrl.scaling.law == 3 and not ctrl.scaling.moments
+    robots = task.swarm.sample(200, np.random.default_rng(1))
+    runs = {}
+    for label, r in (("design", robots), ("faster", _faster(task, robots, 1.25))):
+        runs[label] = run_closed_loop(task, r, ctrl, np.random.default_rng(2), n_tracked=30).controls
+    # Same start, same tracked set: the inputs part once the filter sees the faster robots.
+    assert np.isclose(runs["design"].u[0], runs["faster"].u[0])
+    diff = np.abs(runs["design"].u - runs["faster"].u).max() + np.abs(runs["design"].v - runs["faster"].v).max()
+    assert diff > 1e-4 * task.v_max
+    path = ctrl.save(tmp_path / "robust.zip")
+    back = PPOController.load(path, task)
+    assert back.observe_law and (back.scaling.law, back.scaling.moments) == (3, False)
+    again = run_closed_loop(task, _faster(task, robots, 1.25), back, np.random.default_rng(2), n_tracked=30).controls
+    np.testing.assert_array_equal(again.u, runs["faster"].u)
+    np.testing.assert_array_equal(again.v, runs["faster"].v)
+    import json
+    import zipfile
+
+    with zipfile.ZipFile(path) as zf:
+        meta = json.loads(zf.read("momentctl.json"))
+    assert meta["format_version"] == 3 and meta["law_filter"]["n_features"] == 3
+
+
+def test_version_2_archives_still_load_and_law_needs_version_3(tmp_path):
+    import json
+    import zipfile
+
+    from momentctl._io import FormatError
+    from momentctl.rl import PPOController
+    from momentctl.rl.train import train_ppo
+
+    task = _short(T=0.5)
+    ctrl = train_ppo(task, 40, seed=0, n_envs=2, progress_bar=False, eval_freq=0, batch_size=20)
+    path = ctrl.save(tmp_path / "a.zip")
+    with zipfile.ZipFile(path) as zf:
+        meta, model = json.loads(zf.read("momentctl.json")), zf.read("sb3_model.zip")
+
+    def write(m, name):
+        p = tmp_path / name
+        with zipfile.ZipFile(p, "w") as zf:
+            zf.writestr("momentctl.json", json.dumps(m))
+            zf.writestr("sb3_model.zip", model)
+        return p
+
+    old = {k: v for k, v in meta.items() if k != "law_filter"}
+    old["format_version"] = 2
+    pos = task.swarm.sample(30, np.random.default_rng(0)).positions
+    assert PPOController.load(write(old, "v2.zip"), task).act(2, 0.1, pos) == ctrl.act(2, 0.1, pos)
+    bad = dict(old, scaling=dict(old["scaling"], law=3))
+    with pytest.raises(FormatError, match="format_version 3"):
+        PPOController.load(write(bad, "bad.zip"), task)
+    with pytest.raises(FormatError, match="format_version 4"):
+        PPOController.load(write(dict(meta, format_version=4), "v4.zip"), task)
