@@ -20,6 +20,11 @@ measurement noise, estimated from the pooled residuals when not given.
 (:class:`EstimatedBetaLaw`): a mixture of the design law and a Gaussian-kernel smoothing of
 the estimates, weighted by how strongly the data reject the design law (see its docstring for
 why).
+
+:class:`OnlineBetaFilter` is the recursive form of the same fit for feedback policies: batched
+over episodes x robots, updated once per step from running sums (no trajectory is stored), it
+gives per-robot estimates and three features of the swarm's law (mean, spread, confidence)
+that a learned policy observes beside the tracked moments.
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ from .controls import ControlSignal
 from .distributions import ScalarLaw
 from .simulate import simulate
 
-__all__ = ["BetaEstimate", "identify_beta", "EstimatedBetaLaw", "estimate_beta_law"]
+__all__ = ["BetaEstimate", "identify_beta", "EstimatedBetaLaw", "estimate_beta_law", "OnlineBetaFilter"]
 
 _GOLDEN = 0.5 * (np.sqrt(5.0) - 1.0)
 _SIGMA_FLOOR = 1e-6  # position units: below it the prior's pull on an informative fit is < 1e-8
@@ -394,3 +399,194 @@ def estimate_beta_law(
     if pi < 0.01:  # a sliver of the design law would cost half the quadrature nodes
         pi = 0.0
     return EstimatedBetaLaw(design, pi, b, h, p_value=p, reason=f"KS p-value {p:.3g} under the design law")
+
+
+class OnlineBetaFilter:
+    """Recursive grid estimate of each tracked robot's beta, batched over episodes.
+
+    The fit of :func:`identify_beta` (same model, same Gaussian prior, ``x0`` and an unknown
+    ``theta0`` profiled out by Procrustes) evaluated on a fixed grid of beta values from running
+    sums, so one update costs ``O(B n G)`` and nothing grows with the episode. For grid value
+    ``g`` and robot ``i`` (positions as complex numbers ``p_l``, relative to the first one; ``D_l(g)``
+    the displacement of a robot with factor ``g`` and heading ``theta0`` under the inputs so far)::
+
+        RSS(g) = S_pp - |S_p|^2 / L + S_DD - |S_D|^2 / L - 2 |S_pD - S_p conj(S_D) / L|
+
+    (``Re`` instead of ``| |`` when the heading is known), with ``S_p = sum p_l``,
+    ``S_pp = sum |p_l|^2``, ``S_D``, ``S_DD`` likewise and ``S_pD = sum p_l conj(D_l(g))``. The
+    negative log posterior ``RSS / sigma^2 + ((g - mu0) / s0)^2`` is minimized on the grid and refined
+    by a parabola through the three grid values around the minimum; its curvature gives the
+    posterior std. ``sigma`` is the median over each episode's robots of the per-robot noise
+    estimate ``sqrt(min RSS / dof)`` (a robot that stopped must not inflate it), unless given.
+
+    Why a grid and not :func:`identify_beta` every step: the learners call this once per
+    simulator step for a batch of episodes (PPO: millions of calls); re-fitting the whole
+    trajectory would cost ``O(L)`` per step.
+
+    Parameters
+    ----------
+    prior : ScalarLaw
+        The design law of beta (the task's); its mean and std are the prior and the
+        normalization of :meth:`law_features`.
+    tau : float
+        Step length (s).
+    theta0 : float or None, default None
+        The robots' common initial heading when it is known (a fixed heading law); None
+        estimates each robot's heading.
+    noise_std : float, optional
+        Position-measurement noise std (length units); default: estimated from the residuals.
+    grid_points : int, default 121
+        Grid over ``mu0 -+ 5 s0`` (clipped to beta > 0.01).
+    """
+
+    n_features = 3
+    _MIN_DOF = 4  # fewer residual degrees of freedom than this: the noise level is not estimated yet
+
+    def __init__(self, prior: ScalarLaw, tau: float, *, theta0: float | None = None,
+                 noise_std: float | None = None, grid_points: int = 121):
+        if not isinstance(prior, ScalarLaw):
+            raise TypeError(f"prior must be a momentctl.distributions law, got {type(prior).__name__}")
+        if not (np.isfinite(tau) and tau > 0):
+            raise ValueError(f"tau must be a positive number, got {tau}")
+        if theta0 is not None and not np.isfinite(theta0):
+            raise ValueError(f"theta0 must be a finite number or None, got {theta0}")
+        if noise_std is not None and not (np.isfinite(noise_std) and noise_std >= 0):
+            raise ValueError(f"noise_std must be a finite number >= 0 or None, got {noise_std}")
+        if int(grid_points) < 5:
+            raise ValueError(f"grid_points must be >= 5, got {grid_points}")
+        x, w = prior.quadrature(64)
+        self.mu0 = float(np.dot(w, x))
+        self.s0 = float(np.sqrt(np.dot(w, (x - self.mu0) ** 2)))
+        if not self.s0 > 0:
+            raise ValueError("prior must have a positive spread (a fixed beta needs no identification)")
+        self.tau = float(tau)
+        self.theta0 = None if theta0 is None else float(theta0)
+        self.noise_std = None if noise_std is None else float(noise_std)
+        self.grid = np.linspace(max(self.mu0 - 5 * self.s0, 0.01), self.mu0 + 5 * self.s0, int(grid_points))
+        self._h = float(self.grid[1] - self.grid[0])
+        self._prior_pen = ((self.grid - self.mu0) / self.s0) ** 2
+        self._L = 0
+
+    @classmethod
+    def for_task(cls, task, **kwargs) -> "OnlineBetaFilter":
+        """The filter for ``task``'s design law, step and (when it is fixed) initial heading."""
+        from .distributions import Fixed
+
+        h = task.swarm.heading
+        kwargs.setdefault("theta0", float(h.value) if isinstance(h, Fixed) else None)
+        return cls(task.swarm.beta, task.tau, **kwargs)
+
+    def reset(self, positions: np.ndarray) -> None:
+        """Start B episodes from the tracked robots' positions ``(B, n, 2)`` at step 0."""
+        p = check_finite_array(positions, "positions", shape_tail=(2,))
+        if p.ndim != 3:
+            raise ValueError(f"positions must have shape (B, n, 2), got {p.shape}")
+        B, n = p.shape[:2]
+        G = self.grid.size
+        self._p0 = p[..., 0] + 1j * p[..., 1]
+        self._D = np.zeros((B, G), complex)
+        self._th = np.full((B, G), 0.0 if self.theta0 is None else self.theta0)
+        self._Sp = np.zeros((B, n), complex)
+        self._Spp = np.zeros((B, n))
+        self._SD = np.zeros((B, G), complex)
+        self._SDD = np.zeros((B, G))
+        self._SpD = np.zeros((B, n, G), complex)
+        self._L = 1  # the first position is the origin of p and D: it adds nothing to the sums
+        self._cache = None
+
+    def update(self, u, v, positions: np.ndarray) -> None:
+        """Account for one step: inputs ``u, v`` (scalars or shape (B,)) applied, then ``positions`` (B, n, 2)."""
+        if self._L == 0:
+            raise RuntimeError("call reset(positions) before update()")
+        p = check_finite_array(positions, "positions", shape_tail=(2,))
+        if p.shape != self._Sp.shape + (2,):
+            raise ValueError(f"positions must have shape {self._Sp.shape + (2,)}, got {p.shape}")
+        B = p.shape[0]
+        u = np.broadcast_to(np.asarray(u, float), (B,))[:, None]
+        v = np.broadcast_to(np.asarray(v, float), (B,))[:, None]
+        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v))):
+            raise ValueError("u and v must be finite")
+        w_h = self.grid * u * self.tau
+        self._D = self._D + self.grid * v * self.tau * np.sinc(w_h / (2 * np.pi)) * np.exp(1j * (self._th + 0.5 * w_h))
+        self._th = self._th + w_h
+        z = p[..., 0] + 1j * p[..., 1] - self._p0
+        self._Sp += z
+        self._Spp += np.abs(z) ** 2
+        self._SD += self._D
+        self._SDD += np.abs(self._D) ** 2
+        self._SpD += z[:, :, None] * np.conj(self._D)[:, None, :]
+        self._L += 1
+        self._cache = None
+
+    @property
+    def steps(self) -> int:
+        """Updates since the last reset."""
+        return max(self._L - 1, 0)
+
+    def _rss(self) -> np.ndarray:
+        L = self._L
+        C = self._SpD - self._Sp[:, :, None] * np.conj(self._SD)[:, None, :] / L
+        fit = np.abs(C) if self.theta0 is None else C.real
+        rss = (self._Spp - np.abs(self._Sp) ** 2 / L)[:, :, None] + (self._SDD - np.abs(self._SD) ** 2 / L)[:, None, :] - 2 * fit
+        return np.maximum(rss, 0.0)                                   # (B, n, G)
+
+    def _estimate(self):
+        if self._cache is not None:
+            return self._cache
+        if self._L == 0:
+            raise RuntimeError("call reset(positions) first")
+        B, n = self._Sp.shape
+        dof = 2 * self._L - (4 if self.theta0 is None else 3)
+        if dof < self._MIN_DOF and self.noise_std is None:
+            beta, std = np.full((B, n), self.mu0), np.full((B, n), self.s0)
+            self._cache = (beta, std, np.full(B, np.nan))
+            return self._cache
+        rss = self._rss()
+        if self.noise_std is None:
+            sig = np.sqrt(np.median(rss.min(axis=2), axis=1) / dof)        # (B,)
+        else:
+            sig = np.full(B, self.noise_std)
+        s2 = np.maximum(sig, _SIGMA_FLOOR)[:, None, None] ** 2
+        f = rss / s2 + self._prior_pen                                  # 2 x negative log posterior
+        G = self.grid.size
+        k = np.clip(np.argmin(f, axis=2), 1, G - 2)[..., None]
+        fm, f0, fp = (np.take_along_axis(f, k + d, axis=2)[..., 0] for d in (-1, 0, 1))
+        curv = np.maximum(fm - 2 * f0 + fp, 1e-300)
+        off = np.clip(0.5 * (fm - fp) / curv, -1.0, 1.0)
+        beta = self.grid[k[..., 0]] + off * self._h
+        # f'' = curv / h^2 and f = -2 log p: the posterior variance is 2 / f''.
+        std = np.minimum(np.sqrt(2.0 / curv) * self._h, self.s0)
+        self._cache = (beta, std, sig)
+        return self._cache
+
+    @property
+    def beta(self) -> np.ndarray:
+        """Per-robot estimates, shape (B, n)."""
+        return self._estimate()[0]
+
+    @property
+    def std(self) -> np.ndarray:
+        """Per-robot posterior std, shape (B, n) (``s0`` before any information)."""
+        return self._estimate()[1]
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """Noise level used per episode, shape (B,) (NaN while too few steps to estimate it)."""
+        return self._estimate()[2]
+
+    def law_features(self) -> np.ndarray:
+        """Features of the swarm's beta law, shape (B, 3), normalized by the design law.
+
+        ``[(m - mu0) / s0, (s - s0) / s0, c]`` with ``m`` the mean of the per-robot estimates,
+        ``s`` the law's std by the law of total variance (``Var`` of the estimates plus their mean
+        posterior variance: ``s = s0`` before any information, the sample std once every beta
+        is pinned) and ``c = 1 - mean(std^2) / s0^2`` in [0, 1] the fraction of the prior's
+        variance the data removed. All three are 0 before any motion.
+        """
+        beta, std, _ = self._estimate()
+        n = beta.shape[1]
+        m = beta.mean(axis=1)
+        ev = np.mean(std ** 2, axis=1)
+        var = (beta.var(axis=1, ddof=1) if n > 1 else np.zeros(beta.shape[0])) + ev
+        c = np.clip(1.0 - ev / self.s0 ** 2, 0.0, 1.0)
+        return np.stack([(m - self.mu0) / self.s0, (np.sqrt(var) - self.s0) / self.s0, c], axis=1)
