@@ -70,6 +70,11 @@ def main(argv=None) -> None:
                    help="with --warm --scenarios: also score the OCP inputs scaled by 1 / E[beta] of each scenario's law "
                         "(what a perfect relative correction of a shifted mean could reach)")
     p.add_argument("--eval-seed", type=int, default=123, help="seed of the evaluation swarms (paired across runs)")
+    p.add_argument("--reading", default="independent", choices=("independent", "functional"),
+                   help="beta/position coupling of the task (tasks.get(name, reading=...))")
+    p.add_argument("--save", default=None, help="write the trained controller archive here")
+    p.add_argument("--train-only", action="store_true", help="with --save: stop after training (evaluate later with --load)")
+    p.add_argument("--load", default=None, help="skip training: evaluate this controller archive (steps and kwargs ignored)")
     a = p.parse_args(argv)
     import torch
 
@@ -77,7 +82,7 @@ def main(argv=None) -> None:
     from momentctl.rl.evaluate import evaluate_on_swarm
 
     torch.set_num_threads(1)
-    task = tasks.get(a.task)
+    task = tasks.get(a.task, reading=a.reading)
     kw = json.loads(a.kwargs)
     sol = None
     if a.warm:
@@ -90,15 +95,33 @@ def main(argv=None) -> None:
     if a.steps == 0:  # --warm --scenarios with 0 steps: score the OCP (and the oracle) only
         _scenarios(a, task, sol, None)
         return
-    ctrl = train_ppo(task, a.steps, seed=a.seed, progress_bar=False, callback=d, **kw)
-    wall = time.perf_counter() - t0
+    if a.load:
+        from momentctl.rl import PPOController
+
+        ctrl = PPOController.load(a.load, task)
+        wall = float(ctrl.history.get("wall_s", 0.0))
+        d.rows = []
+    else:
+        ctrl = train_ppo(task, a.steps, seed=a.seed, progress_bar=False, callback=d, **kw)
+        wall = time.perf_counter() - t0
+    if a.save:
+        ctrl.save(a.save)
+        if a.train_only:
+            print(f"TRAINED {a.task} [{a.reading}] seed {a.seed} {a.steps} {a.kwargs} train_wall={wall:.1f}s "
+                  f"selected={ctrl.history.get('selected')} -> {a.save}")
+            return
     for r in d.rows[:: max(1, len(d.rows) // 8)]:
         print(r)
+    if "bc" in ctrl.history:
+        print("warm-start fit", {k: round(v, 6) for k, v in ctrl.history["bc"].items()})
     ev = ctrl.history["evals"]
     print("evals", [(e["timesteps"], round(e["swarm_final_ratio"], 4)) for e in ev[:: max(1, len(ev) // 12)]],
           "selected", ctrl.history.get("selected"))
     s = evaluate_on_swarm(ctrl, task, n_robots=10_000, n_episodes=2, seed=a.eval_seed)
-    print(f"RESULT {a.task} {a.steps} {a.kwargs} nominal W2={s.mean_w2:.4f} rkhs={s.mean_rkhs_ratio:.3g} train_wall={wall:.1f}s")
+    s_ocp = evaluate_on_swarm(sol, task, n_robots=10_000, n_episodes=2, seed=a.eval_seed) if sol is not None else None
+    ocp_txt = "" if s_ocp is None else f" (ocp W2={s_ocp.mean_w2:.4f})"
+    print(f"RESULT {a.task} [{a.reading}] {a.steps} {a.kwargs} nominal W2={s.mean_w2:.4f}{ocp_txt} rkhs={s.mean_rkhs_ratio:.3g} "
+          f"train_wall={wall:.1f}s")
     _scenarios(a, task, sol, ctrl)
 
 
@@ -130,7 +153,7 @@ def _scenarios(a, task, sol, ctrl) -> None:
                 w2.append(wasserstein2(r.trajectory[-1, :, :2], t.target, np.random.default_rng([a.eval_seed, e, 2]),
                                        n=2000).value)
             res[lab] = float(np.mean(w2))
-        print(f"RESULT {a.task} {name} " + " ".join(f"{k}={v:.4f}" for k, v in res.items()))
+        print(f"RESULT {a.task} [{a.reading}] {name} " + " ".join(f"{k}={v:.4f}" for k, v in res.items()))
 
 
 if __name__ == "__main__":

@@ -139,6 +139,12 @@ class ObservationScaling:
         return self.center.size
 
     @property
+    def law_slice(self) -> slice:
+        """Where the identified-law features sit in the observation (empty without them)."""
+        start = self.center.size * (int(self.moments) + (self.reference is not None))
+        return slice(start, start + self.law)
+
+    @property
     def obs_dim(self) -> int:
         return self.center.size * (int(self.moments) + (self.reference is not None)) + self.law + 1
 

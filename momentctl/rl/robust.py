@@ -1,90 +1,102 @@
 """Law-conditioned warm start of the robust residual policy (issue 11).
 
-Measured (benchmarks/results/rl.md, "Robust warm PPO, this session"): the infinite-swarm OCP
-solved for the swarm's TRUE beta law removes 53-75 % of the design OCP's W2 under the
-comparison's shifted laws, and a PPO residual started at zero does not find that correction
-in 200k steps. So the robust policy starts from a *library* of OCPs instead of one:
+The unicycle model has an exact symmetry: robots whose factors beta are all scaled by ``c``
+follow the nominal paths under inputs scaled by ``1 / c``. So a swarm whose law has another
+MEAN than the design law is corrected, to first order, by scaling the design OCP's inputs by
+``mu0 / mean`` (measured, benchmarks/results/rl.md: the oracle scaling by the true mean removes
+32 % / 48 % of the OCP's W2 under beta-skewed on line-to-cluster / cluster-to-two-clusters).
 
-1. :func:`law_library` solves the OCP for a grid of laws of the randomization family (each
-   warm-started from the design OCP, so all lie in its basin; none is a test scenario's law:
-   the family holds none);
-2. :func:`library_rollouts` replays each law's OCP on episodes of that law (with the family's
-   measurement and actuation noise), records the policy's observation -- the identified-law
-   features of the online beta filter and the time (:mod:`momentctl.rl.law`) -- and labels it
-   with the residual that turns the design signal into that law's OCP signal;
-3. :func:`momentctl.rl.warmstart.behaviour_clone` regresses the residual actor on those
-   labels (and the critic on the returns). Where the features cannot tell the laws apart yet
-   (no motion, confidence 0) the regression returns their average; as the tracked robots
-   reveal their law, the residual moves toward that law's OCP. PPO then fine-tunes it.
+``warm_correction="speed"`` (:func:`momentctl.rl.train.train_ppo`) starts the gain residual
+(``residual="gain"``, ``u = u_OCP (1 + RESIDUAL_GAIN a)``) from that correction with the
+identified mean of the online beta filter (:mod:`momentctl.rl.law`) in place of the true one:
+the actor is regressed on :func:`speed_labels` of the observations of randomized OCP rollouts;
+PPO then fine-tunes it (a spread correction, shrinkage of a 30-robot estimate, ...).
+
+Why not a library of per-law OCPs: measured on line-to-cluster (this module's history in
+rl.md), the OCPs of neighbouring laws of the randomization family are DIFFERENT plans (RMS
+difference of v 0.6-0.7 v_max from the design plan, also with continuation in the law), so no
+smooth function of the identified law interpolates them.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..controls import ControlSignal
-from ..tasks import Task
-from .randomization import DomainRandomization, ScaledBeta
+from .env import RESIDUAL_GAIN
 
-__all__ = ["law_grid", "law_library", "library_rollouts"]
+__all__ = ["design_moments", "speed_labels", "wide_plan", "gated_labels"]
 
 
-def law_grid(randomize: DomainRandomization, grid: tuple[int, int] = (3, 3)) -> list[ScaledBeta]:
-    """``grid = (n_centers, n_half_widths)`` laws of the family, evenly spaced over its ranges (ends included)."""
-    try:
-        nc, nh = (int(x) for x in grid)
-    except (TypeError, ValueError):
-        raise ValueError(f"grid must be a pair of positive integers (centers, half-widths), got {grid!r}") from None
-    if nc < 1 or nh < 1:
-        raise ValueError(f"grid must be a pair of positive integers (centers, half-widths), got {grid!r}")
-    cs = np.linspace(*randomize.center, nc) if nc > 1 else [float(np.mean(randomize.center))]
-    hs = np.linspace(*randomize.half_width, nh) if nh > 1 else [float(np.mean(randomize.half_width))]
-    return [ScaledBeta(float(c), float(h), randomize.shape) for c in cs for h in hs]
+def design_moments(prior) -> tuple[float, float]:
+    """Mean and std of the design law (the filter's ``mu0``, ``s0``: 64-node quadrature)."""
+    x, w = prior.quadrature(64)
+    mu0 = float(np.dot(w, x))
+    return mu0, float(np.sqrt(np.dot(w, (x - mu0) ** 2)))
 
 
-def law_library(task: Task, signal: ControlSignal, laws, *, seed: int = 0, progress_bar: bool = False,
-                **solve_kwargs) -> list[tuple[ScaledBeta, ControlSignal]]:
-    """The infinite-swarm OCP of ``task`` under each law in ``laws``, warm-started from ``signal``.
+def speed_labels(law_features: np.ndarray, prior) -> np.ndarray:
+    """Gain-residual actions ``(..., 2)`` that scale both inputs by ``mu0 / mean_hat``.
 
-    A law whose solve fails keeps the design ``signal`` (its residual label is then 0), so the
-    library never teaches a failed solve; ``solve_kwargs`` go to :func:`momentctl.ocp.solve_ocp`.
+    ``law_features[..., 0]`` is ``(mean_hat - mu0) / s0`` (:meth:`OnlineBetaFilter.law_features`);
+    the action ``a`` with ``1 + RESIDUAL_GAIN a = mu0 / mean_hat`` is clipped to [-1, 1].
     """
+    mu0, s0 = design_moments(prior)
+    mean_hat = np.maximum(mu0 + s0 * np.asarray(law_features, dtype=float)[..., 0], 1e-3)
+    a = np.clip((mu0 / mean_hat - 1.0) / RESIDUAL_GAIN, -1.0, 1.0)
+    return np.stack([a, a], axis=-1).astype(np.float32)
+
+
+#: Gates of :func:`gated_labels` (chosen by the feature statistics measured in rl.md: the mean
+#: feature's 30-robot sampling spread is ~1 / sqrt(n) in s0 units, the spread feature's ~0.07
+#: under the design law and +0.45..0.55 under beta-wide).
+MEAN_Z = 2.5
+MEAN_Z_WIDTH = 0.25
+SPREAD_GATE = 0.25
+SPREAD_GATE_WIDTH = 0.05
+
+
+def _sigmoid(x):
+    return 0.5 * (1.0 + np.tanh(0.5 * x))
+
+
+def wide_plan(task, signal, randomize, *, seed: int = 0, **solve_kwargs):
+    """The OCP of the family's widest law at the design mean (``ScaledBeta(mu0, max half-width)``), from ``signal``."""
     from dataclasses import replace
 
     from ..ocp import solve_ocp
+    from .randomization import ScaledBeta
 
-    out = []
-    it = laws
-    if progress_bar:
-        from tqdm.auto import tqdm
-
-        it = tqdm(laws, desc="OCP library")
-    for law in it:
-        t = task.with_(swarm=replace(task.swarm, beta=law))
-        sol = solve_ocp(t, ensemble="quadrature", seed=seed, initial_guess=signal, **solve_kwargs)
-        ok = bool(getattr(sol, "success", True))
-        out.append((law, sol.controls.clipped(task.u_max, task.v_max) if ok else signal))
-    return out
+    mu0, _ = design_moments(task.swarm.beta)
+    law = ScaledBeta(mu0, randomize.half_width[1], randomize.shape)
+    sol = solve_ocp(task.with_(swarm=replace(task.swarm, beta=law)), ensemble="quadrature", seed=seed,
+                    initial_guess=signal, **solve_kwargs)
+    if not bool(getattr(sol, "success", True)):
+        raise RuntimeError(f"wide-law OCP ({law}) failed: {getattr(sol, 'status', '?')}")
+    return law, sol.controls.clipped(task.u_max, task.v_max)
 
 
-def library_rollouts(task: Task, base: ControlSignal, library, randomize: DomainRandomization, *, n_sets: int = 16,
-                     seed: int = 0, gamma: float = 0.995, **env_kwargs):
-    """Demonstrations of every library OCP on ``n_sets`` episodes of its own law, labelled as residuals on ``base``.
+def gated_labels(law_features: np.ndarray, steps: np.ndarray, base, wide, prior, n_tracked: int,
+                 u_max: float, v_max: float) -> np.ndarray:
+    """Additive-residual actions ``(..., 2)`` of the law-gated plan (see :func:`momentctl.rl.train.train_ppo`).
 
-    ``env_kwargs`` configure the environment (``observe_law``, ``observe_moments``,
-    ``reward_on``, ...); its ``randomize`` is replaced by the family pinned at each law (noise
-    ranges kept). Additive residual only: the label is ``(u_law - u_base) / u_max`` (and ``v``).
+    ``u = g (1 - w) u_base + g w u_wide`` with ``w = sigmoid((spread_feature - SPREAD_GATE) /
+    SPREAD_GATE_WIDTH)`` (switch to the wide law's plan when the tracked robots are clearly more
+    spread out than the design law) and ``g = 1 + m (mu0 / mean_hat - 1)``,
+    ``m = sigmoid((|z| - MEAN_Z) / MEAN_Z_WIDTH)``, ``z = mean_feature sqrt(n) / (1 + spread_feature)``:
+    the mean-speed correction only where the identified mean departs from the design mean by more
+    than ``MEAN_Z`` standard errors of ``n_tracked`` robots (a 30-robot estimate is ~2 % off, and
+    correcting by it costs accuracy at the design law).
     """
-    from .warmstart import concat, ocp_rollouts
-
-    if env_kwargs.get("residual", "add") != "add":
-        raise ValueError("the law-library warm start needs residual='add' (a gain cannot turn u_base = 0 into u_law)")
-    demos = []
-    for k, (law, sig) in enumerate(library):
-        pinned = DomainRandomization(center=(law.center, law.center), half_width=(law.half_width, law.half_width),
-                                     shape=randomize.shape, measurement_noise=randomize.measurement_noise,
-                                     actuation_noise=randomize.actuation_noise)
-        res = ControlSignal(base.times, sig.u - base.u, sig.v - base.v)
-        kw = {**env_kwargs, "randomize": pinned, "base_controls": base}
-        demos.append(ocp_rollouts(task, res, n_sets, seed=seed + k * n_sets, gamma=gamma, **kw))
-    return concat(demos)
+    f = np.asarray(law_features, dtype=float)
+    steps = np.asarray(steps, dtype=int)
+    mu0, s0 = design_moments(prior)
+    f0, f1 = f[..., 0], f[..., 1]
+    w = _sigmoid((f1 - SPREAD_GATE) / SPREAD_GATE_WIDTH)
+    z = f0 * np.sqrt(n_tracked) / np.maximum(1.0 + f1, 0.1)
+    m = _sigmoid((np.abs(z) - MEAN_Z) / MEAN_Z_WIDTH)
+    mean_hat = np.maximum(mu0 + s0 * f0, 1e-3)
+    g = 1.0 + m * (mu0 / mean_hat - 1.0)
+    u = g * ((1 - w) * base.u[steps] + w * wide.u[steps])
+    v = g * ((1 - w) * base.v[steps] + w * wide.v[steps])
+    a = np.stack([(np.clip(u, -u_max, u_max) - base.u[steps]) / u_max, (np.clip(v, -v_max, v_max) - base.v[steps]) / v_max], -1)
+    return np.clip(a, -1.0, 1.0).astype(np.float32)

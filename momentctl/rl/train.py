@@ -453,23 +453,33 @@ def _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, n_s
     return d
 
 
-def _library_start(model, task, signal, rand, grid, seed, gamma, n_tracked, env_kwargs, epochs, history, *,
-                   progress_bar: bool):
-    """Regress the residual actor (and the critic) on a library of per-law OCPs (:mod:`momentctl.rl.robust`)."""
-    import torch as th
+def _speed_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history, *,
+                 progress_bar: bool, kind: str = "speed", rand=None):
+    """Residual start, then regress the residual on the law-conditioned correction (:mod:`momentctl.rl.robust`)."""
+    from .robust import gated_labels, speed_labels, wide_plan
+    from .warmstart import Demonstrations
 
-    from .robust import law_grid, law_library, library_rollouts
-
-    t0 = time.perf_counter()
-    library = law_library(task, signal, law_grid(rand, grid), seed=seed, progress_bar=progress_bar)
-    t1 = time.perf_counter()
-    kw = {k: v for k, v in env_kwargs.items() if k != "randomize"}
-    d = library_rollouts(task, signal, library, rand, n_sets=16, seed=seed + 1_000_000, gamma=gamma, n_tracked=n_tracked,
-                         **kw)
-    th.manual_seed(seed)
-    history["law_library"] = {"laws": [[law.center, law.half_width, law.a] for law, _ in library],
-                              "solve_s": t1 - t0, "grid": list(grid)}
-    history["bc"] = behaviour_clone(model, d, epochs=epochs, seed=seed, progress_bar=progress_bar)
+    d = _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history,
+                        progress_bar=progress_bar)
+    law = d.obs[..., ctrl.scaling.law_slice]
+    if kind == "speed":
+        labels = speed_labels(law, task.swarm.beta)
+    else:
+        t0 = time.perf_counter()
+        wide_law, wide = wide_plan(task, signal, rand, seed=seed)
+        history["wide_plan"] = {"law": [wide_law.center, wide_law.half_width, wide_law.a],
+                                "solve_s": time.perf_counter() - t0, "u": wide.u.tolist(), "v": wide.v.tolist()}
+        steps = np.broadcast_to(np.arange(task.n_steps), d.obs.shape[:2])
+        labels = gated_labels(law, steps, signal.clipped(task.u_max, task.v_max), wide, task.swarm.beta, n_tracked,
+                              task.u_max, task.v_max)
+    d = Demonstrations(d.obs, labels, d.rewards, d.returns)
+    history["bc"] = behaviour_clone(model, d, epochs=epochs, seed=seed, critic=False, progress_bar=progress_bar)
+    # The critic learns the values of the corrected policy PPO starts from (its own rollouts).
+    pol = lambda o: ctrl.normalized_actions(o, deterministic=True)  # noqa: E731
+    own = ocp_rollouts(task, signal, n_sets, seed=seed + 1_500_000, gamma=gamma, policy=pol, n_tracked=n_tracked,
+                       base_controls=signal, **env_kwargs)
+    history["bc_critic"] = behaviour_clone(model, own, epochs=epochs, seed=seed + 99, actor=False,
+                                           progress_bar=progress_bar)
     return d
 
 
@@ -511,7 +521,7 @@ def train_ppo(
     config: str = "default",
     normalize: bool | None = None,
     randomize=None,
-    warm_laws: tuple[int, int] | None = None,
+    warm_correction: str | None = None,
     **ppo_kwargs: Any,
 ) -> PPOController:
     """Train moment-latent PPO on ``task``.
@@ -625,12 +635,12 @@ def train_ppo(
         (:mod:`momentctl.rl.randomization`: beta law, measurement and actuation noise drawn per
         episode from a documented family; ``True`` = the default family). Stored in
         ``env_kwargs["randomize"]`` as a dict.
-    warm_laws : (int, int), optional
-        Robust residual warm start from a LIBRARY of OCPs (:mod:`momentctl.rl.robust`; needs
-        ``warm_start``, ``randomize`` and ``env_kwargs["observe_law"]``): the OCP is solved for
-        ``n_centers x n_half_widths`` laws of the randomization family and the residual actor is
-        regressed on their signals as a function of the identified-law observation, then PPO
-        fine-tunes it. Default None: the residual starts at zero (the design OCP).
+    warm_correction : {None, "speed"}, optional
+        ``"speed"``: start the robust gain residual from the mean-speed correction of the
+        identified law (:mod:`momentctl.rl.robust`: inputs scaled by ``mu0 / mean_hat``; needs
+        ``warm_start``, ``randomize``, ``env_kwargs["observe_law"]`` and
+        ``env_kwargs["residual"] = "gain"``). Default None: the residual starts at zero (the
+        design OCP).
     **ppo_kwargs
         Passed to ``stable_baselines3.PPO`` (e.g. ``ent_coef``, ``vf_coef``, ``max_grad_norm``,
         ``target_kl``).
@@ -714,7 +724,7 @@ def train_ppo(
                 "net_arch": list(net_arch), "batch_size": batch_size, "n_epochs": n_epochs,
                 "gamma": gamma, "gae_lambda": gae_lambda, "clip_range": clip_range,
                 "bc_coef": bc_coef if warm else None, "config_name": config_name, "normalize": normalize,
-                "warm_laws": None if warm_laws is None else list(warm_laws)}
+                "warm_correction": warm_correction}
     if resume is not None:
         resume_state = _read_train_state(resume)
         ctrl = PPOController.load(resume, task, env=env, tensorboard_log=tb_log, verbose=verbose)
@@ -733,11 +743,16 @@ def train_ppo(
     history = ctrl.history
     history.setdefault("config", settings)
 
-    if warm_laws is not None and (warm_mode != "residual" or rand is None or not env_kwargs.get("observe_law")):
-        raise ValueError("warm_laws needs warm_start (residual), randomize and env_kwargs['observe_law']=True")
-    if warm_laws is not None and resume is None:
-        demos = _library_start(model, task, signal, rand, warm_laws, seed, gamma, n_tracked, env_kwargs, bc_epochs,
-                               history, progress_bar=progress_bar)
+    if warm_correction not in (None, "speed", "gated"):
+        raise ValueError(f"warm_correction must be None, 'speed' or 'gated', got {warm_correction!r}")
+    want = {"speed": "gain", "gated": "add"}.get(warm_correction)
+    if warm_correction is not None and (warm_mode != "residual" or rand is None or not env_kwargs.get("observe_law")
+                                        or env_kwargs.get("residual", "add") != want):
+        raise ValueError(f"warm_correction={warm_correction!r} needs warm_start (residual), randomize and env_kwargs with "
+                         f"observe_law=True and residual={want!r}")
+    if warm_correction is not None and resume is None:
+        demos = _speed_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, bc_n_sets, bc_epochs,
+                             history, progress_bar=progress_bar, kind=warm_correction, rand=rand)
         obs, acts, _ = demos.flat()
         model.set_cloning(obs, acts, bc_coef, bc_steps, 512, seed)
     elif warm_mode == "residual" and resume is None:
