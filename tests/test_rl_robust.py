@@ -193,3 +193,50 @@ def test_version_2_archives_still_load_and_law_needs_version_3(tmp_path):
         PPOController.load(write(bad, "bad.zip"), task)
     with pytest.raises(FormatError, match="format_version 4"):
         PPOController.load(write(dict(meta, format_version=4), "v4.zip"), task)
+
+
+def test_gated_labels_switch_plans_and_scale_speed_only_when_the_law_is_clearly_off():
+    from momentctl.rl.robust import design_moments, gated_labels, speed_labels
+
+    task = _short()
+    base = _smooth_signal(task).clipped(task.u_max, task.v_max)
+    wide = ControlSignal(task.times, 0.5 * base.u + 0.1, 0.7 * base.v)
+    prior = task.swarm.beta
+    mu0, s0 = design_moments(prior)
+    assert mu0 == pytest.approx(1.0) and s0 == pytest.approx(0.4 / np.sqrt(12), rel=1e-6)
+    steps = np.arange(task.n_steps)
+    lab = lambda f: gated_labels(np.broadcast_to(f, (task.n_steps, 3)), steps, base, wide, prior, 30, task.u_max, task.v_max,  # noqa: E731
+                                 span=1.0)
+    np.testing.assert_allclose(lab([0.0, 0.0, 1.0]), 0.0, atol=1e-6)  # design law: the design plan
+    # A 1.5-SE mean offset (a 30-robot sampling error) is left alone ...
+    np.testing.assert_allclose(lab([2.0 / np.sqrt(30), 0.0, 1.0]), 0.0, atol=1e-12)
+    # ... a clear shift (beta-skewed: +0.74) scales the design plan by mu0 / mean_hat.
+    f0 = 0.74
+    g = mu0 / (mu0 + s0 * f0)
+    np.testing.assert_allclose(lab([f0, -0.4, 1.0])[:, 1], (g - 1) * base.v / task.v_max, atol=1e-4)
+    # A clearly wider law: the wide plan.
+    np.testing.assert_allclose(lab([0.0, 0.6, 1.0])[:, 0], (wide.u - base.u) / task.u_max, atol=1e-4)
+    # The gain labels of the plain speed correction: 1 + 0.5 a = mu0 / mean_hat.
+    a = speed_labels(np.array([[f0, 0.0, 1.0]]), prior)[0, 0]
+    assert 1 + 0.5 * a == pytest.approx(g, rel=1e-6)
+
+
+def test_law_warm_start_validation_and_reproducibility(law_filter):
+    import torch as th
+
+    from momentctl.rl.train import train_ppo
+
+    task = _short()
+    sig = _smooth_signal(task)
+    env = {"observe_law": True, "observe_moments": False, "reward_on": "swarm"}
+    kw = dict(n_envs=4, progress_bar=False, eval_freq=1, eval_sets=4, batch_size=20, n_epochs=2, randomize=True,
+              warm_start=sig, bc_n_sets=8, bc_epochs=2)
+    with pytest.raises(ValueError, match="residual='gain'"):
+        train_ppo(task, 40, warm_correction="speed", env_kwargs=env, **kw)
+    with pytest.raises(ValueError, match="warm_correction"):
+        train_ppo(task, 40, warm_correction="library", env_kwargs=env, **kw)
+    a, b, c = (train_ppo(task, 80, seed=s, env_kwargs=env, **kw) for s in (3, 3, 4))
+    pa, pb, pc = (x.policy.state_dict() for x in (a, b, c))
+    assert all(th.equal(pa[k], pb[k]) for k in pa)
+    assert not all(th.equal(pa[k], pc[k]) for k in pa)
+    assert a.history["evals"] == b.history["evals"]

@@ -228,8 +228,9 @@ def step_reward(m: np.ndarray, target: np.ndarray, order: int, reward_scale: flo
 #: Residual kinds on a base signal: ``"add"`` (u = u_base + a u_max) and ``"gain"``
 #: (u = u_base (1 + RESIDUAL_GAIN a): a relative speed/turn-rate correction, which is what a
 #: shifted beta law calls for -- robots with beta scaled by c follow the nominal paths under
-#: inputs scaled by 1 / c).
-RESIDUALS = ("add", "gain")
+#: inputs scaled by 1 / c) and ``"full"`` (u = u_base + 2 a u_max: an additive residual that can
+#: reach every input of the box from any base input, which switching to another plan needs).
+RESIDUALS = ("add", "gain", "full")
 RESIDUAL_GAIN = 0.5
 
 
@@ -247,6 +248,8 @@ def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, st
         if residual == "gain":
             u = base.u[step] * (1.0 + RESIDUAL_GAIN * a[..., 0])
             v = base.v[step] * (1.0 + RESIDUAL_GAIN * a[..., 1])
+        elif residual == "full":
+            u, v = base.u[step] + 2.0 * u, base.v[step] + 2.0 * v
         else:
             u, v = base.u[step] + u, base.v[step] + v
         u = np.clip(u, -u_max, u_max)
@@ -331,7 +334,7 @@ class MomentLatentEnv(gym.Env):
         Make the action a residual on this signal (on the task's grid).
     terminal_weight : float, default 0.0
         Extra weight of the final step's cost (see the module docstring).
-    residual : {"add", "gain"}, default "add"
+    residual : {"add", "gain", "full"}, default "add"
         How an action modifies ``base_controls`` (see :func:`scale_actions`).
     observe_reference : bool, default False
         Also observe the deviation of the tracked moments from the moments the nominal

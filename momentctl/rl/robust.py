@@ -49,20 +49,37 @@ def speed_labels(law_features: np.ndarray, prior) -> np.ndarray:
 #: Gates of :func:`gated_labels` (chosen by the feature statistics measured in rl.md: the mean
 #: feature's 30-robot sampling spread is ~1 / sqrt(n) in s0 units, the spread feature's ~0.07
 #: under the design law and +0.45..0.55 under beta-wide).
-MEAN_Z = 2.5
-MEAN_Z_WIDTH = 0.25
+MEAN_Z = 3.0
+MEAN_Z_WIDTH = 0.5
 SPREAD_GATE = 0.25
-SPREAD_GATE_WIDTH = 0.05
+SPREAD_GATE_WIDTH = 0.1
 
 
-def _sigmoid(x):
-    return 0.5 * (1.0 + np.tanh(0.5 * x))
+def _gate(x, center, half_width):
+    """Smoothstep from 0 (``x <= center - half_width``) to 1 (``x >= center + half_width``): exact 0 and 1 outside."""
+    s = np.clip((x - center + half_width) / (2 * half_width), 0.0, 1.0)
+    return s * s * (3 - 2 * s)
 
 
-def wide_plan(task, signal, randomize, *, seed: int = 0, **solve_kwargs):
-    """The OCP of the family's widest law at the design mean (``ScaledBeta(mu0, max half-width)``), from ``signal``."""
+#: Steps of the design plan before the wide plan may take over: the filter pins the tracked
+#: robots' betas after 2 updates from noiseless positions (measured), and the wide plan is
+#: RE-PLANNED from the state the design plan reaches by then -- the open-loop plans are so
+#: sensitive to their first steps that switching to the wide law's own plan after 2 design
+#: steps loses a third of its gain, after 5 all of it (cluster-to-two-clusters, rl.md).
+WIDE_PREFIX = 3
+
+
+def wide_plan(task, signal, randomize, *, seed: int = 0, prefix: int = WIDE_PREFIX, **solve_kwargs):
+    """The plan for the family's widest law at the design mean (``ScaledBeta(mu0, max half-width)``).
+
+    The design ``signal`` for the first ``prefix`` steps, then the OCP of that law over the
+    remaining horizon from the state reached (:func:`momentctl.mpc.replan`), warm-started from
+    the law's full-horizon OCP (itself warm-started from ``signal``). Returns ``(law, ControlSignal)``.
+    """
     from dataclasses import replace
 
+    from ..controls import ControlSignal
+    from ..mpc import replan
     from ..ocp import solve_ocp
     from .randomization import ScaledBeta
 
@@ -72,17 +89,25 @@ def wide_plan(task, signal, randomize, *, seed: int = 0, **solve_kwargs):
                     initial_guess=signal, **solve_kwargs)
     if not bool(getattr(sol, "success", True)):
         raise RuntimeError(f"wide-law OCP ({law}) failed: {getattr(sol, 'status', '?')}")
-    return law, sol.controls.clipped(task.u_max, task.v_max)
+    full = sol.controls.clipped(task.u_max, task.v_max)
+    k = int(prefix)
+    if k <= 0:
+        return law, full
+    times = task.times
+    past = ControlSignal(times[:k + 1], signal.u[:k], signal.v[:k])
+    guess = ControlSignal(times[k:] - times[k], full.u[k:], full.v[k:])
+    rest = replan(task, law, past, guess, **solve_kwargs).controls.clipped(task.u_max, task.v_max)
+    return law, ControlSignal(times, np.r_[signal.u[:k], rest.u], np.r_[signal.v[:k], rest.v])
 
 
 def gated_labels(law_features: np.ndarray, steps: np.ndarray, base, wide, prior, n_tracked: int,
-                 u_max: float, v_max: float) -> np.ndarray:
-    """Additive-residual actions ``(..., 2)`` of the law-gated plan (see :func:`momentctl.rl.train.train_ppo`).
+                 u_max: float, v_max: float, span: float = 2.0) -> np.ndarray:
+    """Additive-residual actions ``(..., 2)`` of the law-gated plan (``span`` 2: ``residual="full"``, 1: ``"add"``) (see :func:`momentctl.rl.train.train_ppo`).
 
-    ``u = g (1 - w) u_base + g w u_wide`` with ``w = sigmoid((spread_feature - SPREAD_GATE) /
-    SPREAD_GATE_WIDTH)`` (switch to the wide law's plan when the tracked robots are clearly more
+    ``u = g (1 - w) u_base + g w u_wide`` with ``w`` a smoothstep of the spread feature from 0
+    (below ``SPREAD_GATE - SPREAD_GATE_WIDTH``) to 1 (above ``SPREAD_GATE + SPREAD_GATE_WIDTH``) (switch to the wide law's plan when the tracked robots are clearly more
     spread out than the design law) and ``g = 1 + m (mu0 / mean_hat - 1)``,
-    ``m = sigmoid((|z| - MEAN_Z) / MEAN_Z_WIDTH)``, ``z = mean_feature sqrt(n) / (1 + spread_feature)``:
+    ``m`` the smoothstep of ``|z|`` over ``MEAN_Z -+ MEAN_Z_WIDTH``, ``z = mean_feature sqrt(n) / (1 + spread_feature)``:
     the mean-speed correction only where the identified mean departs from the design mean by more
     than ``MEAN_Z`` standard errors of ``n_tracked`` robots (a 30-robot estimate is ~2 % off, and
     correcting by it costs accuracy at the design law).
@@ -91,12 +116,13 @@ def gated_labels(law_features: np.ndarray, steps: np.ndarray, base, wide, prior,
     steps = np.asarray(steps, dtype=int)
     mu0, s0 = design_moments(prior)
     f0, f1 = f[..., 0], f[..., 1]
-    w = _sigmoid((f1 - SPREAD_GATE) / SPREAD_GATE_WIDTH)
+    w = _gate(f1, SPREAD_GATE, SPREAD_GATE_WIDTH)
     z = f0 * np.sqrt(n_tracked) / np.maximum(1.0 + f1, 0.1)
-    m = _sigmoid((np.abs(z) - MEAN_Z) / MEAN_Z_WIDTH)
+    m = _gate(np.abs(z), MEAN_Z, MEAN_Z_WIDTH)
     mean_hat = np.maximum(mu0 + s0 * f0, 1e-3)
     g = 1.0 + m * (mu0 / mean_hat - 1.0)
     u = g * ((1 - w) * base.u[steps] + w * wide.u[steps])
     v = g * ((1 - w) * base.v[steps] + w * wide.v[steps])
-    a = np.stack([(np.clip(u, -u_max, u_max) - base.u[steps]) / u_max, (np.clip(v, -v_max, v_max) - base.v[steps]) / v_max], -1)
+    a = np.stack([(np.clip(u, -u_max, u_max) - base.u[steps]) / (span * u_max),
+                  (np.clip(v, -v_max, v_max) - base.v[steps]) / (span * v_max)], -1)
     return np.clip(a, -1.0, 1.0).astype(np.float32)

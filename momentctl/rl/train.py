@@ -745,7 +745,7 @@ def train_ppo(
 
     if warm_correction not in (None, "speed", "gated"):
         raise ValueError(f"warm_correction must be None, 'speed' or 'gated', got {warm_correction!r}")
-    want = {"speed": "gain", "gated": "add"}.get(warm_correction)
+    want = {"speed": "gain", "gated": "full"}.get(warm_correction)
     if warm_correction is not None and (warm_mode != "residual" or rand is None or not env_kwargs.get("observe_law")
                                         or env_kwargs.get("residual", "add") != want):
         raise ValueError(f"warm_correction={warm_correction!r} needs warm_start (residual), randomize and env_kwargs with "
