@@ -509,7 +509,7 @@ def test_randomized_training_reproducible_per_seed():
 
     task = _short(T=0.5)
     kw = dict(n_envs=4, progress_bar=False, eval_freq=1, eval_sets=4, batch_size=20, n_epochs=2, randomize=True,
-              warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2)
+              warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2, warm_correction=False)
     a, b, c = (train_ppo(task, 80, seed=s, **kw) for s in (3, 3, 4))
     pa, pb, pc = (x.policy.state_dict() for x in (a, b, c))
     assert all(th.equal(pa[k], pb[k]) for k in pa)
@@ -520,12 +520,13 @@ def test_randomized_training_reproducible_per_seed():
 def test_robust_policy_acts_on_what_it_observes():
     """A residual policy trained with randomization changes its input when the tracked robots
     are not where the OCP's prediction puts them (an open-loop signal never does)."""
-    from momentctl.rl.train import train_ppo
+    from momentctl.rl.train import DEFAULTS, train_ppo
 
     task = _short(T=0.5)
     sig = _smooth_signal(task)
     ctrl = train_ppo(task, 160, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20, randomize=True,
-                     warm_start=sig, bc_n_sets=8, bc_epochs=2, bc_coef=0.0, learning_rate=1e-3)
+                     warm_start=sig, bc_n_sets=8, bc_epochs=2, bc_coef=0.0, learning_rate=1e-3,
+                     env_kwargs=dict(DEFAULTS["warm_env_kwargs"]))  # the moment-observing robust residual
     robots = task.swarm.sample(30, np.random.default_rng(0))
     pos = robots.positions
     u0 = ctrl.actions(pos, 3)

@@ -240,3 +240,42 @@ def test_law_warm_start_validation_and_reproducibility(law_filter):
     assert all(th.equal(pa[k], pb[k]) for k in pa)
     assert not all(th.equal(pa[k], pc[k]) for k in pa)
     assert a.history["evals"] == b.history["evals"]
+
+
+def test_default_robust_training_is_the_law_gated_start(law_filter):
+    """randomize= with the default environment: law-only observation, full-box residual, the
+    gated warm start regressed onto its labels (the wide plan solved for a law of the family)."""
+    from momentctl.rl.train import DEFAULTS, train_ppo
+
+    task = _short(T=0.5)
+    ctrl = train_ppo(task, 40, seed=0, n_envs=2, progress_bar=False, eval_freq=0, batch_size=20, randomize=True,
+                     warm_start=_smooth_signal(task), bc_n_sets=16, bc_epochs=40)
+    h = ctrl.history
+    assert ctrl.observe_law and not ctrl.scaling.moments and ctrl.residual == "plans"
+    assert h["config"]["warm_correction"] == "gated" and h["config"]["bc_coef"] == DEFAULTS["robust_law_bc_coef"]
+    assert h["wide_plan"]["law"][1] == 0.4  # the family's widest half-width, not a scenario's law
+    # The regression halves the error of the zero residual at least (a short toy task: most labels are 0).
+    assert h["bc"]["actor_mse"] < 0.5 * h["bc"]["actor_mse_start"], h["bc"]
+
+
+def test_plan_residual_replays_the_design_plan_in_its_dead_zone_and_labels_invert_it():
+    from momentctl.rl.env import PLAN_DEAD_ZONE, MomentLatentEnv, plan_gates, scale_actions
+    from momentctl.rl.robust import gates, plan_labels
+
+    task = _short()
+    base = _smooth_signal(task).clipped(task.u_max, task.v_max)
+    alt = ControlSignal(task.times, -0.5 * base.u, 0.3 + 0.0 * base.v)
+    small = np.array([[0.9 * PLAN_DEAD_ZONE, -0.9 * PLAN_DEAD_ZONE], [-0.9 * PLAN_DEAD_ZONE, 0.0]])
+    u, v = scale_actions(small, task.u_max, task.v_max, base, 4, "plans", alt)
+    np.testing.assert_array_equal(u, base.u[4]) and np.testing.assert_array_equal(v, base.v[4])
+    u, v = scale_actions(np.array([0.0, 1.0]), task.u_max, task.v_max, base, 4, "plans", alt)
+    assert (u, v) == pytest.approx((alt.u[4], alt.v[4]))
+    # Labels realize the gates: design law -> 0; beta-skewed-like -> the speed gain; wide -> the alt plan.
+    for f in ([0.0, 0.0, 1.0], [0.74, -0.4, 1.0], [0.0, 0.6, 1.0], [0.3, 0.3, 1.0]):
+        lab = plan_labels(np.array(f), task.swarm.beta, 30)
+        g, w = plan_gates(lab)
+        g0, w0 = gates(np.array(f), task.swarm.beta, 30)
+        assert (g, w) == pytest.approx((g0, w0), abs=1e-6)
+    np.testing.assert_array_equal(plan_labels(np.zeros(3), task.swarm.beta, 30), 0.0)
+    with pytest.raises(ValueError, match="alt_controls"):
+        MomentLatentEnv(task, base_controls=base, residual="plans")

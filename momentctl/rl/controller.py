@@ -106,7 +106,7 @@ class PPOController:
 
     def __init__(self, model, task: Task, scaling: ObservationScaling, n_tracked: int = 30, *,
                  deterministic: bool = True, history: dict | None = None, base_controls: ControlSignal | None = None, obs_normalizer=None,
-                 residual: str = "add"):
+                 residual: str = "add", alt_controls: ControlSignal | None = None):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         if not isinstance(scaling, ObservationScaling):
@@ -120,6 +120,7 @@ class PPOController:
         self.base_controls = check_base_controls(base_controls, task)
         self.obs_normalizer = obs_normalizer
         self.residual = residual
+        self.alt_controls = check_base_controls(alt_controls, task)
         self._law_tracker = None
         self._last_input: tuple[float, float] | None = None
 
@@ -151,7 +152,8 @@ class PPOController:
         (:meth:`act` computes them itself with an online filter).
         """
         a = self.normalized_actions(self.scaling.observe(tracked_positions, step, law), deterministic)
-        u, v = scale_actions(a, self.task.u_max, self.task.v_max, self.base_controls, int(step), self.residual)
+        u, v = scale_actions(a, self.task.u_max, self.task.v_max, self.base_controls, int(step), self.residual,
+                             self.alt_controls)
         return np.stack([u, v], axis=-1)
 
     def reset(self, task, rng: np.random.Generator) -> None:
@@ -235,6 +237,8 @@ class PPOController:
             {"times": self.base_controls.times.tolist(), "u": self.base_controls.u.tolist(), "v": self.base_controls.v.tolist()},
             "residual": self.residual,
             "obs_normalization": None if self.obs_normalizer is None else self._frozen_normalizer().to_dict(),
+            "alt_controls": None if self.alt_controls is None else
+            {"times": self.alt_controls.times.tolist(), "u": self.alt_controls.u.tolist(), "v": self.alt_controls.v.tolist()},
             "law_filter": None if not self.observe_law else
             {"class": "momentctl.identification.OnlineBetaFilter", "prior": "task.swarm.beta", "n_features": self.scaling.law},
         }
@@ -288,6 +292,8 @@ class PPOController:
         b = meta.get("base_controls")
         try:
             base = None if b is None else ControlSignal(np.array(b["times"]), np.array(b["u"]), np.array(b["v"]))
+            b = meta.get("alt_controls")  # version >= 3
+            alt = None if b is None else ControlSignal(np.array(b["times"]), np.array(b["u"]), np.array(b["v"]))
         except (TypeError, ValueError) as exc:
             raise FormatError(f"{path}: field base_controls is not a valid control signal ({exc})") from exc
         nrm = meta.get("obs_normalization")  # version >= 2; absent in version 1
@@ -297,7 +303,7 @@ class PPOController:
             raise FormatError(f"{path}: field obs_normalization is not valid observation statistics ({exc})") from exc
         return cls(model, task, ObservationScaling.from_dict(meta["scaling"]), int(meta["n_tracked"]),
                    deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {},
-                   base_controls=base, obs_normalizer=normalizer, residual=meta.get("residual", "add"))
+                   base_controls=base, obs_normalizer=normalizer, residual=meta.get("residual", "add"), alt_controls=alt)
 
 
 # ------------------------------------------------------------------ archive validation

@@ -230,12 +230,27 @@ def step_reward(m: np.ndarray, target: np.ndarray, order: int, reward_scale: flo
 #: shifted beta law calls for -- robots with beta scaled by c follow the nominal paths under
 #: inputs scaled by 1 / c) and ``"full"`` (u = u_base + 2 a u_max: an additive residual that can
 #: reach every input of the box from any base input, which switching to another plan needs).
-RESIDUALS = ("add", "gain", "full")
+RESIDUALS = ("add", "gain", "full", "plans")
 RESIDUAL_GAIN = 0.5
+#: ``"plans"``: the action is (speed gain, plan blend) over ``base_controls`` and a second plan
+#: ``alt_controls``: ``u = g ((1 - w) u_base + w u_alt)`` with ``g = 1 + RESIDUAL_GAIN dz(a_0)``,
+#: ``w = clip((a_1 - PLAN_DEAD_ZONE) / (1 - 2 PLAN_DEAD_ZONE), 0, 1)`` and ``dz`` the dead zone
+#: ``sign(a) max(|a| - PLAN_DEAD_ZONE, 0) / (1 - PLAN_DEAD_ZONE)``: actions within the dead zone
+#: replay the base plan EXACTLY, so an imprecise network still reproduces the design OCP
+#: (measured: a 1 % error of an additive residual costs 1.3-1.8x the OCP's W2 at the design law).
+PLAN_DEAD_ZONE = 0.05
+
+
+def plan_gates(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(g, w)`` of the ``"plans"`` residual for normalized actions ``(..., 2)``."""
+    a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
+    d = PLAN_DEAD_ZONE
+    a0 = np.sign(a[..., 0]) * np.maximum(np.abs(a[..., 0]) - d, 0.0) / (1.0 - d)
+    return 1.0 + RESIDUAL_GAIN * a0, np.clip((a[..., 1] - d) / (1.0 - 2.0 * d), 0.0, 1.0)
 
 
 def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, step: int = 0,
-                  residual: str = "add") -> tuple[np.ndarray, np.ndarray]:
+                  residual: str = "add", alt=None) -> tuple[np.ndarray, np.ndarray]:
     """Normalized actions ``(..., 2)`` -> clipped physical ``u``, ``v`` of shape (...).
 
     With a ``base`` ControlSignal the action is a residual: ``u = clip(u_base[step] + a_0 u_max)``
@@ -248,6 +263,10 @@ def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, st
         if residual == "gain":
             u = base.u[step] * (1.0 + RESIDUAL_GAIN * a[..., 0])
             v = base.v[step] * (1.0 + RESIDUAL_GAIN * a[..., 1])
+        elif residual == "plans":
+            g, w = plan_gates(a)
+            u = g * ((1.0 - w) * base.u[step] + w * alt.u[step])
+            v = g * ((1.0 - w) * base.v[step] + w * alt.v[step])
         elif residual == "full":
             u, v = base.u[step] + 2.0 * u, base.v[step] + 2.0 * v
         else:
@@ -334,8 +353,11 @@ class MomentLatentEnv(gym.Env):
         Make the action a residual on this signal (on the task's grid).
     terminal_weight : float, default 0.0
         Extra weight of the final step's cost (see the module docstring).
-    residual : {"add", "gain", "full"}, default "add"
-        How an action modifies ``base_controls`` (see :func:`scale_actions`).
+    residual : {"add", "gain", "full", "plans"}, default "add"
+        How an action modifies ``base_controls`` (see :func:`scale_actions`; ``"plans"`` needs
+        ``alt_controls``).
+    alt_controls : ControlSignal, optional
+        The second plan of ``residual="plans"`` (on the task's grid).
     observe_reference : bool, default False
         Also observe the deviation of the tracked moments from the moments the nominal
         infinite swarm has under ``base_controls`` (needs them; see
@@ -382,6 +404,7 @@ class MomentLatentEnv(gym.Env):
         residual: str = "add",
         observe_law: bool = False,
         observe_moments: bool = True,
+        alt_controls=None,
     ):
         super().__init__()
         if render_mode is not None:
@@ -407,6 +430,9 @@ class MomentLatentEnv(gym.Env):
         if residual not in RESIDUALS:
             raise ValueError(f"residual must be one of {RESIDUALS}, got {residual!r}")
         self.residual = residual
+        self.alt_controls = check_base_controls(alt_controls, self.task)
+        if (residual == "plans") != (self.alt_controls is not None) or (residual == "plans" and self.base_controls is None):
+            raise ValueError("residual='plans' needs base_controls and alt_controls (and alt_controls needs it)")
         self.ensemble = self.task.swarm.quadrature(check_positive_int(swarm_nodes, "swarm_nodes"))
         self.swarm_states = self.ensemble.states0.copy()
         self.swarm_nodes = int(swarm_nodes)
@@ -496,7 +522,8 @@ class MomentLatentEnv(gym.Env):
         if self.step_index >= self.task.n_steps:
             raise RuntimeError("episode is over (truncated at the horizon); call reset()")
         action = _check_action(action)
-        u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index, self.residual)
+        u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index, self.residual,
+                             self.alt_controls)
         u, v = float(u), float(v)
         ui, vi = u, v
         if self.randomize is not None:

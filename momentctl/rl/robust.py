@@ -24,7 +24,7 @@ import numpy as np
 
 from .env import RESIDUAL_GAIN
 
-__all__ = ["design_moments", "speed_labels", "wide_plan", "gated_labels"]
+__all__ = ["design_moments", "speed_labels", "wide_plan", "gated_labels", "gates", "plan_labels"]
 
 
 def design_moments(prior) -> tuple[float, float]:
@@ -126,3 +126,27 @@ def gated_labels(law_features: np.ndarray, steps: np.ndarray, base, wide, prior,
     a = np.stack([(np.clip(u, -u_max, u_max) - base.u[steps]) / (span * u_max),
                   (np.clip(v, -v_max, v_max) - base.v[steps]) / (span * v_max)], -1)
     return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+
+def gates(law_features: np.ndarray, prior, n_tracked: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(g, w)``: the speed gain and the weight of the wide plan of :func:`gated_labels` (shape ``(...)``)."""
+    f = np.asarray(law_features, dtype=float)
+    mu0, s0 = design_moments(prior)
+    f0, f1 = f[..., 0], f[..., 1]
+    w = _gate(f1, SPREAD_GATE, SPREAD_GATE_WIDTH)
+    z = f0 * np.sqrt(n_tracked) / np.maximum(1.0 + f1, 0.1)
+    m = _gate(np.abs(z), MEAN_Z, MEAN_Z_WIDTH)
+    mean_hat = np.maximum(mu0 + s0 * f0, 1e-3)
+    return 1.0 + m * (mu0 / mean_hat - 1.0), w
+
+
+def plan_labels(law_features: np.ndarray, prior, n_tracked: int) -> np.ndarray:
+    """Actions ``(..., 2)`` of ``residual="plans"`` that realize :func:`gates` (the inverse of
+    :func:`momentctl.rl.env.plan_gates`; exactly 0 -- the design plan -- where both gates are closed)."""
+    from .env import PLAN_DEAD_ZONE as d
+
+    g, w = gates(law_features, prior, n_tracked)
+    a0 = np.clip((g - 1.0) / RESIDUAL_GAIN, -1.0, 1.0)
+    a0 = np.where(a0 != 0, np.sign(a0) * (d + np.abs(a0) * (1.0 - d)), 0.0)
+    a1 = np.where(w > 0, d + w * (1.0 - 2.0 * d), 0.0)
+    return np.stack([a0, a1], axis=-1).astype(np.float32)

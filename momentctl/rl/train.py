@@ -78,6 +78,17 @@ DEFAULTS = {
     "robust_learning_rate": 1e-4,
     "robust_log_std_init": -2.5,
     "robust_bc_coef": 0.0,
+    # Robust warm start, this session (rl.md "Robust warm PPO, this session"): the residual acts
+    # on the identified law only (online beta filter, momentctl.rl.law) and starts from the
+    # law-gated correction (momentctl.rl.robust); these apply when randomize= is given and
+    # env_kwargs is left at its default.
+    "robust_env_kwargs": {"observe_law": True, "observe_moments": False, "residual": "plans",
+                          "reward_on": "swarm", "terminal_weight": 100.0},
+    "robust_warm_correction": "gated",
+    "robust_law_learning_rate": 3e-5,
+    "robust_law_log_std_init": -3.5,
+    "robust_law_bc_coef": 1.0,
+    "robust_law_bc_epochs": 60,
     "n_epochs": 10,
     "batch_size": 400,
 }
@@ -177,7 +188,8 @@ def evaluate_policy_batch(controller: PPOController, n_sets: int = 32, seed: int
     from .vec_env import MomentLatentVecEnv
 
     env = MomentLatentVecEnv(controller.task, n_envs=n_sets, seed=seed, n_tracked=controller.n_tracked,
-                             n_population=n_population, base_controls=controller.base_controls, **env_kwargs)
+                             n_population=n_population, base_controls=controller.base_controls,
+                             alt_controls=controller.alt_controls, **env_kwargs)
     obs = env.reset()
     ret = np.zeros(n_sets)
     t = env.template
@@ -435,7 +447,7 @@ def _clone(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets
 
 
 def _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history, *,
-                    progress_bar: bool):
+                    progress_bar: bool, alt=None):
     """Zero the actor's output layer (the residual policy starts as the OCP) and fit the critic on OCP rollouts."""
     import torch as th
 
@@ -446,7 +458,7 @@ def _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, n_s
         model.policy.action_net.bias.zero_()
     zeros = lambda o: np.zeros((o.shape[0], 2), dtype=np.float32)  # noqa: E731
     d = ocp_rollouts(task, signal, n_sets, seed=seed + 1_000_000, gamma=gamma, policy=zeros, n_tracked=n_tracked,
-                     base_controls=signal, **env_kwargs)
+                     base_controls=signal, alt_controls=alt, **env_kwargs)
     d = Demonstrations(d.obs, np.zeros_like(d.actions), d.rewards, d.returns)  # residual labels: 0 = the OCP
     th.manual_seed(seed)
     history["bc_critic"] = behaviour_clone(model, d, epochs=epochs, seed=seed, actor=False, progress_bar=progress_bar)
@@ -454,30 +466,21 @@ def _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, n_s
 
 
 def _speed_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history, *,
-                 progress_bar: bool, kind: str = "speed", rand=None):
+                 progress_bar: bool, kind: str = "speed", alt=None):
     """Residual start, then regress the residual on the law-conditioned correction (:mod:`momentctl.rl.robust`)."""
-    from .robust import gated_labels, speed_labels, wide_plan
+    from .robust import plan_labels, speed_labels
     from .warmstart import Demonstrations
 
     d = _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history,
-                        progress_bar=progress_bar)
+                        progress_bar=progress_bar, alt=alt)
     law = d.obs[..., ctrl.scaling.law_slice]
-    if kind == "speed":
-        labels = speed_labels(law, task.swarm.beta)
-    else:
-        t0 = time.perf_counter()
-        wide_law, wide = wide_plan(task, signal, rand, seed=seed)
-        history["wide_plan"] = {"law": [wide_law.center, wide_law.half_width, wide_law.a],
-                                "solve_s": time.perf_counter() - t0, "u": wide.u.tolist(), "v": wide.v.tolist()}
-        steps = np.broadcast_to(np.arange(task.n_steps), d.obs.shape[:2])
-        labels = gated_labels(law, steps, signal.clipped(task.u_max, task.v_max), wide, task.swarm.beta, n_tracked,
-                              task.u_max, task.v_max)
+    labels = speed_labels(law, task.swarm.beta) if kind == "speed" else plan_labels(law, task.swarm.beta, n_tracked)
     d = Demonstrations(d.obs, labels, d.rewards, d.returns)
     history["bc"] = behaviour_clone(model, d, epochs=epochs, seed=seed, critic=False, progress_bar=progress_bar)
     # The critic learns the values of the corrected policy PPO starts from (its own rollouts).
     pol = lambda o: ctrl.normalized_actions(o, deterministic=True)  # noqa: E731
     own = ocp_rollouts(task, signal, n_sets, seed=seed + 1_500_000, gamma=gamma, policy=pol, n_tracked=n_tracked,
-                       base_controls=signal, **env_kwargs)
+                       base_controls=signal, alt_controls=alt, **env_kwargs)
     history["bc_critic"] = behaviour_clone(model, own, epochs=epochs, seed=seed + 99, actor=False,
                                            progress_bar=progress_bar)
     return d
@@ -509,7 +512,7 @@ def train_ppo(
     clip_range: float = 0.2,
     bc_coef: float | None = None,
     bc_n_sets: int = 256,
-    bc_epochs: int = 30,
+    bc_epochs: int | None = None,
     bc_steps: int = 20,
     bc_dagger: int = 2,
     bc_action_noise: float = 0.1,
@@ -593,8 +596,8 @@ def train_ppo(
         ``DEFAULTS["bc_coef"]``; 0 disables it.
     bc_n_sets : int, default 256
         Tracked sets of OCP rollouts to clone from.
-    bc_epochs : int, default 30
-        Cloning passes over those rollouts.
+    bc_epochs : int, optional
+        Cloning passes over those rollouts; default 30 (60 for the law-gated robust start).
     bc_steps : int, default 20
         Cloning minibatch steps after every PPO update.
     bc_dagger : int, default 2
@@ -635,12 +638,19 @@ def train_ppo(
         (:mod:`momentctl.rl.randomization`: beta law, measurement and actuation noise drawn per
         episode from a documented family; ``True`` = the default family). Stored in
         ``env_kwargs["randomize"]`` as a dict.
-    warm_correction : {None, "speed"}, optional
-        ``"speed"``: start the robust gain residual from the mean-speed correction of the
-        identified law (:mod:`momentctl.rl.robust`: inputs scaled by ``mu0 / mean_hat``; needs
-        ``warm_start``, ``randomize``, ``env_kwargs["observe_law"]`` and
-        ``env_kwargs["residual"] = "gain"``). Default None: the residual starts at zero (the
-        design OCP).
+    warm_correction : {None, False, "gated", "speed"}, optional
+        Law-conditioned start of the robust residual (:mod:`momentctl.rl.robust`; needs
+        ``warm_start``, ``randomize`` and ``env_kwargs["observe_law"]``). ``"gated"``
+        (``residual="plans"``: the action is a speed gain and a blend weight between the design
+        plan and a second plan, :func:`~momentctl.rl.env.plan_gates`): the design plan, scaled by ``mu0 / mean_hat`` where the identified
+        mean is more than 3 standard errors off, and switched to the family's widest law's plan
+        (re-planned after the filter's identification steps) where the identified spread is
+        clearly wider; ``"speed"`` (``residual="gain"``): the mean-speed scaling alone. The
+        actor is regressed on these labels, then PPO fine-tunes it. Default None: ``"gated"``
+        with ``DEFAULTS["robust_env_kwargs"]`` (law-only observation, ``residual="plans"``, swarm
+        reward, terminal weight 100) and the ``robust_law_*`` step size, exploration, cloning
+        weight and cloning epochs when ``randomize`` is given with ``env_kwargs`` left at None;
+        otherwise (or ``False``) the residual starts at zero (the design OCP).
     **ppo_kwargs
         Passed to ``stable_baselines3.PPO`` (e.g. ``ent_coef``, ``vf_coef``, ``max_grad_norm``,
         ``target_kl``).
@@ -669,20 +679,30 @@ def train_ppo(
         normalize = bool(cfg["normalize"]) and not warm
     n_epochs = cfg["n_epochs"] if n_epochs is None else check_positive_int(n_epochs, "n_epochs")
     batch_size = cfg["batch_size"] if batch_size is None else check_positive_int(batch_size, "batch_size")
-    if env_kwargs is None:
-        env_kwargs = dict(cfg["warm_env_kwargs"] if warm else cfg["cold_env_kwargs"])
-    env_kwargs = dict(env_kwargs)
-    if "n_tracked" in env_kwargs:
-        raise TypeError("pass n_tracked as train_ppo's own argument, not in env_kwargs")
     from .randomization import as_randomization
 
     rand = as_randomization(randomize)
+    # The robust default (randomize= with the environment left at its default): law-observing
+    # residual from the law-gated warm start; an explicit env_kwargs keeps the earlier robust setting.
+    robust_law = warm and rand is not None and env_kwargs is None and warm_correction is None
+    if env_kwargs is None:
+        env_kwargs = dict(cfg["robust_env_kwargs"] if robust_law else cfg["warm_env_kwargs"] if warm
+                          else cfg["cold_env_kwargs"])
+    env_kwargs = dict(env_kwargs)
+    if "n_tracked" in env_kwargs:
+        raise TypeError("pass n_tracked as train_ppo's own argument, not in env_kwargs")
+    if robust_law:
+        warm_correction = cfg["robust_warm_correction"]
+    if warm_correction is False:
+        warm_correction = None
     if rand is not None:
         env_kwargs["randomize"] = rand.to_dict()
-    pre = ("robust_" if rand is not None else "warm_") if warm else ""
+    pre = ("robust_law_" if warm_correction == "gated" else "robust_" if rand is not None else "warm_") if warm else ""
+    bc_epochs = (cfg["robust_law_bc_epochs"] if pre == "robust_law_" else 30) if bc_epochs is None else \
+        check_positive_int(bc_epochs, "bc_epochs")
     lr = learning_rate if learning_rate is not None else cfg[pre + "learning_rate"]
     log_std = log_std_init if log_std_init is not None else cfg[pre + "log_std_init"]
-    bc_coef = cfg["robust_bc_coef" if warm and rand is not None else "bc_coef"] if bc_coef is None else float(bc_coef)
+    bc_coef = (cfg[pre + "bc_coef"] if pre.startswith("robust") else cfg["bc_coef"]) if bc_coef is None else float(bc_coef)
     n_steps = task.n_steps if n_steps is None else check_positive_int(n_steps, "n_steps")
     log_dir = Path(log_dir) if log_dir is not None else None
     if checkpoint_freq is not None:
@@ -707,7 +727,19 @@ def train_ppo(
         raise ValueError(f"warm_mode must be 'clone' or 'residual', got {warm_mode!r}")
     signal = as_control_signal(warm_start, task) if warm else None
     base = signal if warm_mode == "residual" else None
-    env = MomentLatentVecEnv(task, n_envs=n_envs, seed=seed, n_tracked=n_tracked, base_controls=base, **env_kwargs)
+    alt = None
+    if env_kwargs.get("residual") == "plans":
+        if (warm_correction != "gated" and resume is None) or rand is None or signal is None:
+            raise ValueError("residual='plans' is the law-gated robust start: pass warm_start, randomize and "
+                             "warm_correction='gated'")
+        # The second plan: the family's widest law's, re-planned after the identification steps (momentctl.rl.robust).
+        from .robust import wide_plan
+
+        t0 = time.perf_counter()
+        wide_law, alt = wide_plan(task, signal, rand, seed=seed)
+        history_wide = {"law": [wide_law.center, wide_law.half_width, wide_law.a], "solve_s": time.perf_counter() - t0}
+    env = MomentLatentVecEnv(task, n_envs=n_envs, seed=seed, n_tracked=n_tracked, base_controls=base, alt_controls=alt,
+                             **env_kwargs)
     raw_env = env
     if normalize:
         from stable_baselines3.common.vec_env import VecNormalize
@@ -739,20 +771,22 @@ def train_ppo(
                     policy_kwargs=policy_kwargs, tensorboard_log=tb_log, verbose=verbose, **ppo_kwargs)
     scaling = raw_env.scaling
     ctrl = PPOController(model, task, scaling, n_tracked, history=history, base_controls=base,
-                         obs_normalizer=env if normalize else None, residual=raw_env.template.residual)
+                         obs_normalizer=env if normalize else None, residual=raw_env.template.residual, alt_controls=alt)
     history = ctrl.history
+    if alt is not None:
+        history.setdefault("wide_plan", history_wide)
     history.setdefault("config", settings)
 
     if warm_correction not in (None, "speed", "gated"):
         raise ValueError(f"warm_correction must be None, 'speed' or 'gated', got {warm_correction!r}")
-    want = {"speed": "gain", "gated": "full"}.get(warm_correction)
+    want = {"speed": "gain", "gated": "plans"}.get(warm_correction)
     if warm_correction is not None and (warm_mode != "residual" or rand is None or not env_kwargs.get("observe_law")
                                         or env_kwargs.get("residual", "add") != want):
         raise ValueError(f"warm_correction={warm_correction!r} needs warm_start (residual), randomize and env_kwargs with "
                          f"observe_law=True and residual={want!r}")
     if warm_correction is not None and resume is None:
         demos = _speed_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, bc_n_sets, bc_epochs,
-                             history, progress_bar=progress_bar, kind=warm_correction, rand=rand)
+                             history, progress_bar=progress_bar, kind=warm_correction, alt=alt)
         obs, acts, _ = demos.flat()
         model.set_cloning(obs, acts, bc_coef, bc_steps, 512, seed)
     elif warm_mode == "residual" and resume is None:

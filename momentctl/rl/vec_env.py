@@ -136,7 +136,7 @@ class MomentLatentVecEnv(VecEnv):
         if self._rngs[0] is None:
             raise RuntimeError("call reset() before step()")
         u, v = scale_actions(self._actions.reshape(self.num_envs, 2), self.task.u_max, self.task.v_max,
-                             t.base_controls, self.step_index, t.residual)
+                             t.base_controls, self.step_index, t.residual, t.alt_controls)
         self._actions = None
         ui, vi = u[:, None], v[:, None]
         if self.randomize is not None:
