@@ -736,8 +736,17 @@ def train_ppo(
         from .robust import wide_plan
 
         t0 = time.perf_counter()
-        wide_law, alt = wide_plan(task, signal, rand, seed=seed)
-        history_wide = {"law": [wide_law.center, wide_law.half_width, wide_law.a], "solve_s": time.perf_counter() - t0}
+        try:
+            wide_law, alt = wide_plan(task, signal, rand, seed=seed)
+            history_wide = {"law": [wide_law.center, wide_law.half_width, wide_law.a], "status": "ok"}
+        except RuntimeError as exc:  # OCPSolveError included: the gate then has nothing to switch to
+            alt = signal.clipped(task.u_max, task.v_max)
+            history_wide = {"law": None, "status": f"failed, the second plan is the design plan ({exc})"[:300]}
+            import warnings
+
+            warnings.warn(f"wide-law plan failed ({exc}); the robust policy's second plan is the design plan",
+                          RuntimeWarning, stacklevel=2)
+        history_wide["solve_s"] = time.perf_counter() - t0
     env = MomentLatentVecEnv(task, n_envs=n_envs, seed=seed, n_tracked=n_tracked, base_controls=base, alt_controls=alt,
                              **env_kwargs)
     raw_env = env
