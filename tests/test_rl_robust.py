@@ -279,3 +279,21 @@ def test_plan_residual_replays_the_design_plan_in_its_dead_zone_and_labels_inver
     np.testing.assert_array_equal(plan_labels(np.zeros(3), task.swarm.beta, 30), 0.0)
     with pytest.raises(ValueError, match="alt_controls"):
         MomentLatentEnv(task, base_controls=base, residual="plans")
+
+
+def test_plan_policy_round_trips_with_its_second_plan(law_filter, tmp_path):
+    from momentctl.controllers import run_closed_loop
+    from momentctl.rl import PPOController
+    from momentctl.rl.train import train_ppo
+
+    task = _short(T=0.5)
+    ctrl = train_ppo(task, 40, seed=1, n_envs=2, progress_bar=False, eval_freq=0, batch_size=20, randomize=True,
+                     warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=5)
+    back = PPOController.load(ctrl.save(tmp_path / "plans.zip"), task)
+    assert back.residual == "plans"
+    np.testing.assert_array_equal(back.alt_controls.u, ctrl.alt_controls.u)
+    robots = _faster(task, task.swarm.sample(100, np.random.default_rng(4)), 1.2)
+    a = run_closed_loop(task, robots, ctrl, np.random.default_rng(5), measurement_noise=0.02).controls
+    b = run_closed_loop(task, robots, back, np.random.default_rng(5), measurement_noise=0.02).controls
+    np.testing.assert_array_equal(a.u, b.u)
+    np.testing.assert_array_equal(a.v, b.v)
