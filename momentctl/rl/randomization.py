@@ -19,6 +19,10 @@ nor the task's own U(0.8, 1.2)): a Beta(2, 2) law is neither uniform nor a trunc
 Its default ranges cover their kind: means 0.9..1.15 (skewed: 1.09) and standard deviations
 ``h / sqrt(2 a + 1)`` = 0.045..0.18 (wide: 0.17, skewed: 0.07, nominal: 0.115). Noise stds are
 drawn from continuous ranges [0, 0.15], so the scenarios' 0.1 has probability zero.
+
+The robust warm start's second plan (:func:`momentctl.rl.robust.wide_plan`) is planned for the
+family's widest law at the design mean, ``ScaledBeta(mu0, half_width[1])`` (std 0.179 by
+default): a member of the family, not beta-wide's U(0.7, 1.3).
 """
 
 from __future__ import annotations

@@ -44,7 +44,7 @@ class MomentLatentVecEnv(VecEnv):
     **env_kwargs
         ``n_tracked``, ``order``, ``n_population``, ``reward_scale``, ``collision_penalty``,
         ``obs_clip``, ``reward_on``, ``terminal_weight``, ``swarm_nodes``, ``base_controls``, ``residual``,
-        ``observe_reference``, ``randomize``, ``observe_law``, ``observe_moments`` as for
+        ``observe_reference``, ``randomize``, ``observe_law``, ``observe_moments``, ``alt_controls`` as for
         :class:`~momentctl.rl.env.MomentLatentEnv` (with ``observe_law`` one online beta filter
         is batched over the ``n_envs`` episodes).
     """
