@@ -21,7 +21,16 @@ from ..tasks import Task, from_record, task_record
 __all__ = ["APGController"]
 
 _FORMAT = "momentctl.APGController"
-_VERSION = 1
+_VERSION = 2
+"""2: the network config carries ``n_law``, ``observe_moments`` and ``deviation`` (version-1 files load as
+moment observation without law features)."""
+
+
+def make_law_filter(task: Task):
+    """The online beta-law filter an APG policy observes: prior the task's (design) beta law."""
+    from ..identification import OnlineBetaFilter  # looked up at call time (one definition, in identification)
+
+    return OnlineBetaFilter(task.swarm.beta, task.tau)
 
 
 def _jsonable(obj):
@@ -59,28 +68,60 @@ class APGController:
         self.scaling = scaling
         self.n_tracked = check_positive_int(n_tracked, "n_tracked")
         self.history: dict = dict(history or {})
+        self._filter = None
+        self._last: tuple[float, float] | None = None
+
+    @property
+    def observes_law(self) -> bool:
+        """Whether the policy observes the identified-law features (and runs the filter in :meth:`act`)."""
+        return self.net.n_law > 0
 
     # ------------------------------------------------------------------ acting
-    def actions(self, tracked_positions: np.ndarray, step: int) -> np.ndarray:
-        """Physical ``(u, v)`` for tracked positions ``(..., n, 2)`` at ``step``, shape (..., 2)."""
+    def actions(self, tracked_positions: np.ndarray, step: int, law_features: np.ndarray | None = None) -> np.ndarray:
+        """Physical ``(u, v)`` for tracked positions ``(..., n, 2)`` at ``step``, shape (..., 2).
+
+        ``law_features`` ``(..., n_law)``: the filter's :meth:`law_features` for a policy that
+        observes the law (None: the design law, zeros); ignored by one that does not.
+        """
         import torch
 
         with torch.no_grad():
             pos = torch.as_tensor(np.asarray(tracked_positions, dtype=float))
-            return self.net(self.net.observe(pos, int(step)), int(step)).numpy()
+            law = None if law_features is None or not self.net.n_law else np.asarray(law_features, dtype=float)
+            return self.net(self.net.observe(pos, int(step), law), int(step)).numpy()
 
     def reset(self, task, rng: np.random.Generator) -> None:
-        """Policy protocol: refuse a task with another grid, bounds, order or target."""
+        """Policy protocol: refuse a task with another grid, bounds, order or target; restart the law filter."""
         t = self.task
         if (task.n_steps != t.n_steps or not np.isclose(task.tau, t.tau) or task.u_max != t.u_max or task.v_max != t.v_max
                 or task.order != t.order or not np.allclose(task.target_moments(), t.target_moments())):
             raise ValueError(f"controller was trained on task {t.name!r} ({t.n_steps} steps of {t.tau}, order {t.order}, "
                              f"bounds {t.u_max}, {t.v_max}); task {task.name!r} has another grid, bounds, order or target")
+        # The filter's prior is the design law of the training task (what the features are relative to).
+        self._filter = make_law_filter(self.task) if self.observes_law else None
+        self._last = None
 
     def act(self, step: int, t: float, tracked_positions: np.ndarray) -> tuple[float, float]:
-        """Policy protocol: broadcast ``(u, v)`` from the tracked robots' positions (n_tracked, 2)."""
-        u, v = self.actions(tracked_positions, step)
-        return float(u), float(v)
+        """Policy protocol: broadcast ``(u, v)`` from the tracked robots' positions (n_tracked, 2).
+
+        A law-observing policy first feeds its online filter the positions and the input it
+        applied last (at step 0, or without a previous action, it restarts the filter).
+        """
+        law = None
+        if self.observes_law:
+            pos = np.asarray(tracked_positions, dtype=float)[None]
+            if self._filter is None:
+                self._filter = make_law_filter(self.task)
+            if int(step) == 0 or self._last is None:
+                self._filter.reset(pos)
+            else:
+                self._filter.update(np.array([self._last[0]]), np.array([self._last[1]]), pos)
+            law = self._filter.law_features()[0]
+        u, v = self.actions(tracked_positions, step, law)
+        u = float(np.clip(u, -self.task.u_max, self.task.u_max))
+        v = float(np.clip(v, -self.task.v_max, self.task.v_max))
+        self._last = (u, v)
+        return u, v
 
     def to_control_signal(self, rng: np.random.Generator, task: Task | None = None) -> ControlSignal:
         """The open-loop signal the policy produces on one freshly drawn tracked set."""
@@ -121,12 +162,24 @@ class APGController:
         cfg = doc["net"]
         K = scaling.n_moments
         sd = {k: torch.tensor(v, dtype=torch.float64) for k, v in doc["state_dict"].items()}
-        if "ref_features" in sd and sd["ref_features"].numel() == 0:
-            sd["ref_features"] = sd["ref_features"].reshape(0, K)
         if "base_logits" not in sd:
             raise FormatError(f"{path}: state_dict lacks base_logits")
+        n_law, observe_moments = int(cfg.get("n_law", 0)), bool(cfg.get("observe_moments", True))
+        k_ref = K if observe_moments else 0
+        ref = sd.get("ref_features")
+        # Version 1 had no "deviation" flag: deviation mode was a non-empty reference.
+        deviation = bool(cfg["deviation"]) if "deviation" in cfg else ref is not None and ref.numel() > 0
+        ref = ref.reshape(int(cfg["n_steps"]) if deviation else 0, k_ref) if ref is not None else torch.zeros(0, k_ref, dtype=torch.float64)
+        sd["ref_features"] = ref
+        if n_law:
+            n_feat = make_law_filter(task).n_features
+            if n_feat != n_law:
+                raise FormatError(f"{path}: the policy observes {n_law} law features, this momentctl's OnlineBetaFilter gives {n_feat}")
         net = APGNet(scaling.center, scaling.scale, cfg["obs_clip"], cfg["order"], cfg["n_steps"], cfg["u_max"], cfg["v_max"],
-                     tuple(cfg["hidden"]), sd["base_logits"].numpy(),
-                     sd["ref_features"].numpy() if "ref_features" in sd and sd["ref_features"].shape[0] else None)
-        net.load_state_dict(sd)
+                     tuple(cfg["hidden"]), sd["base_logits"].numpy(), ref.numpy() if deviation else None,
+                     n_law=n_law, observe_moments=observe_moments)
+        try:
+            net.load_state_dict(sd)
+        except RuntimeError as exc:
+            raise FormatError(f"{path}: weights do not fit the stored network config ({exc})") from exc
         return cls(net, task, scaling, int(doc["n_tracked"]), history=doc.get("history") or {})

@@ -13,6 +13,15 @@ swarm at each step, a deterministic function of time) the network sees the *devi
 observed moment features from it, and its output is ``g(dev, t) - g(0, t)``: the correction
 is exactly zero whenever the tracked robots are where the base expects them, so the policy is
 pure feedback on top of the warm start and cannot bias the nominal solution on average.
+
+With ``n_law > 0`` the network also sees the identified-law features of
+:meth:`momentctl.identification.OnlineBetaFilter.law_features` (``[(mean - mu0) / s0,
+(std - s0) / s0, confidence]``, all 0 under the design law before any motion), inserted
+between the moment features and time; ``observe_moments=False`` drops the moment features
+(the policy then sees the identified law and time only). The design law is the reference of
+the law features: in deviation mode the reference input keeps the observed confidence and
+zeroes the others, so the correction is exactly zero whenever the filter reports the design
+law, however confident it is.
 """
 
 from __future__ import annotations
@@ -44,11 +53,19 @@ class APGNet(nn.Module):
     base_logits : ndarray, shape (n_steps, 2), optional
     ref_features : ndarray, shape (n_steps, K), optional
         Reference moment features per step (see the module docstring).
+    n_law : int, default 0
+        Number of identified-law features (0: none; the filter's ``n_features`` otherwise).
+    observe_moments : bool, default True
+        Feed the tracked robots' sample-moment features (False needs ``n_law > 0``).
     """
 
     def __init__(self, center, scale, obs_clip: float, order: int, n_steps: int, u_max: float, v_max: float,
-                 hidden: tuple[int, ...] = (64, 64), base_logits=None, ref_features=None):
+                 hidden: tuple[int, ...] = (64, 64), base_logits=None, ref_features=None, n_law: int = 0,
+                 observe_moments: bool = True):
         super().__init__()
+        self.n_law, self.observe_moments = int(n_law), bool(observe_moments)
+        if self.n_law < 0 or (not self.observe_moments and self.n_law == 0):
+            raise ValueError(f"the policy needs an observation: n_law must be >= 0 and > 0 when observe_moments is False, got {n_law}")
         self.order, self.n_steps, self.obs_clip = int(order), int(n_steps), float(obs_clip)
         self.hidden = tuple(int(h) for h in hidden)
         self.register_buffer("center", torch.as_tensor(np.asarray(center, float)))
@@ -59,11 +76,13 @@ class APGNet(nn.Module):
             raise ValueError(f"base_logits must have shape ({self.n_steps}, 2), got {base.shape}")
         self.register_buffer("base_logits", torch.as_tensor(base))
         K = center.shape[-1]
-        ref = np.zeros((0, K)) if ref_features is None else np.asarray(ref_features, float)
-        if ref_features is not None and ref.shape != (self.n_steps, K):
-            raise ValueError(f"ref_features must have shape ({self.n_steps}, {K}), got {ref.shape}")
+        k_ref = K if self.observe_moments else 0
+        self.deviation = ref_features is not None
+        ref = np.zeros((0, k_ref)) if ref_features is None else np.asarray(ref_features, float)
+        if ref_features is not None and ref.shape != (self.n_steps, k_ref):
+            raise ValueError(f"ref_features must have shape ({self.n_steps}, {k_ref}), got {ref.shape}")
         self.register_buffer("ref_features", torch.as_tensor(ref))
-        sizes = (center.shape[-1] + 1,) + self.hidden + (2,)
+        sizes = ((K if self.observe_moments else 0) + self.n_law + 1,) + self.hidden + (2,)
         layers: list[nn.Module] = []
         for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
             layers.append(nn.Linear(a, b, dtype=torch.float64))
@@ -81,27 +100,46 @@ class APGNet(nn.Module):
                 if i == len(lin) - 1:
                     m.weight.mul_(last_scale)
 
-    def observe(self, tracked_positions: torch.Tensor, step: int) -> torch.Tensor:
-        """PPO's observation from tracked positions ``(..., n, 2)``, ``(..., K + 1)`` (float64)."""
-        return self.observe_xy(tracked_positions[..., 0], tracked_positions[..., 1], step)
+    @property
+    def n_obs(self) -> int:
+        """Length of the observation vector: moment features (if observed), law features, time."""
+        return self.mlp[0].in_features
 
-    def observe_xy(self, x: torch.Tensor, y: torch.Tensor, step: int) -> torch.Tensor:
-        """:meth:`observe` from coordinate tensors (..., n)."""
-        m = weighted_moments_xy(x, y, None, self.order)
-        feats = torch.clamp((m - self.center) / self.scale, -self.obs_clip, self.obs_clip)
-        t = torch.full(feats.shape[:-1] + (1,), step / self.n_steps, dtype=feats.dtype)
-        return torch.cat([feats, t], dim=-1)
+    def observe(self, tracked_positions: torch.Tensor, step: int, law=None) -> torch.Tensor:
+        """The observation from tracked positions ``(..., n, 2)`` (and law features ``(..., n_law)``), ``(..., n_obs)``."""
+        return self.observe_xy(tracked_positions[..., 0], tracked_positions[..., 1], step, law)
+
+    def observe_xy(self, x: torch.Tensor, y: torch.Tensor, step: int, law=None) -> torch.Tensor:
+        """:meth:`observe` from coordinate tensors (..., n); ``law`` None means the design law (zeros)."""
+        batch = x.shape[:-1]
+        parts = []
+        if self.observe_moments:
+            m = weighted_moments_xy(x, y, None, self.order)
+            parts.append(torch.clamp((m - self.center) / self.scale, -self.obs_clip, self.obs_clip))
+        if self.n_law:
+            law = torch.zeros(batch + (self.n_law,), dtype=x.dtype) if law is None else torch.as_tensor(law, dtype=x.dtype)
+            if law.shape != batch + (self.n_law,):
+                raise ValueError(f"law features must have shape {tuple(batch) + (self.n_law,)}, got {tuple(law.shape)}")
+            parts.append(law)
+        parts.append(torch.full(batch + (1,), step / self.n_steps, dtype=x.dtype))
+        return torch.cat(parts, dim=-1)
 
     def forward(self, obs: torch.Tensor, step: int) -> torch.Tensor:
-        """Physical ``(u, v)`` from observations ``(..., K + 1)`` at ``step``, shape (..., 2)."""
-        if self.ref_features.shape[0]:
-            ref = self.ref_features[step]
-            z = (self.mlp(torch.cat([obs[..., :-1] - ref, obs[..., -1:]], dim=-1))
-                 - self.mlp(torch.cat([torch.zeros_like(ref), ref.new_tensor([step / self.n_steps])])))
+        """Physical ``(u, v)`` from observations ``(..., n_obs)`` at ``step``, shape (..., 2)."""
+        if self.deviation:
+            k = self.ref_features.shape[1]
+            dev = obs.clone()
+            dev[..., :k] = obs[..., :k] - self.ref_features[step]
+            ref = torch.zeros_like(obs)
+            ref[..., -1] = step / self.n_steps
+            if self.n_law:
+                ref[..., k + self.n_law - 1] = obs[..., k + self.n_law - 1]  # confidence: the reference keeps it
+            z = self.mlp(dev) - self.mlp(ref)
         else:
             z = self.mlp(obs)
         return self.bounds * torch.tanh(self.base_logits[step] + z)
 
     def config(self) -> dict:
         return {"order": self.order, "n_steps": self.n_steps, "obs_clip": self.obs_clip, "hidden": list(self.hidden),
-                "u_max": float(self.bounds[0]), "v_max": float(self.bounds[1])}
+                "u_max": float(self.bounds[0]), "v_max": float(self.bounds[1]), "n_law": self.n_law,
+                "observe_moments": self.observe_moments, "deviation": self.deviation}

@@ -7,7 +7,9 @@ Each iteration rolls out ``batch`` episodes of the task at once, all in one floa
    from the swarm under that law (:meth:`momentctl.swarm.Swarm.sample`) and the law's
    quadrature ensemble of the infinite swarm (:meth:`momentctl.swarm.Swarm.quadrature`);
 2. every step the policy sees the tracked robots' sample moments (PPO's observation, optionally
-   with measurement noise) and time, and broadcasts one ``(u, v)`` to the tracked robots and
+   with measurement noise), with ``observe_law`` the identified-law features of an online
+   beta filter run on those observations (:class:`momentctl.identification.OnlineBetaFilter`),
+   and time, and broadcasts one ``(u, v)`` to the tracked robots and
    the quadrature nodes, which all advance by the exact unicycle step;
 3. the episode's cost is the infinite swarm's final squared RKHS error to the target (quadrature
    moments, convolved with the initial pattern's exact moments under independent coupling) plus
@@ -153,11 +155,15 @@ class _Episodes:
 
 
 def rollout_loss(net, swarm_moments, task: Task, batch_tensors, n_tracked: int, e0: float, effort: float,
-                 running: float = 0.0, detach_obs: bool = False, truncate: int | None = None, power: float = 0.5):
+                 running: float = 0.0, detach_obs: bool = False, truncate: int | None = None, power: float = 0.5,
+                 law_filter=None):
     """Mean loss of a batch of episodes (see the module docstring) and the final errors (unscaled), shape (batch,).
 
     ``truncate`` detaches the state every ``truncate`` steps (truncated backpropagation);
-    ``power`` is the exponent applied to each episode's cost (0: its logarithm).
+    ``power`` is the exponent applied to each episode's cost (0: its logarithm); ``law_filter``
+    (a fresh :class:`~momentctl.identification.OnlineBetaFilter` for the batch, or None) is
+    run on the detached observed positions and the applied inputs, and its law features join
+    the observation (no gradient flows through them).
     """
     import torch
 
@@ -168,13 +174,23 @@ def rollout_loss(net, swarm_moments, task: Task, batch_tensors, n_tracked: int, 
     N, tau, n = task.n_steps, task.tau, n_tracked
     eff = torch.zeros(S.shape[0], dtype=S.dtype)
     run = torch.zeros(S.shape[0], dtype=S.dtype)
+    prev = None
     for l in range(N):
         ox, oy = X[:, :n], Y[:, :n]
         if noise is not None:
             ox, oy = ox + noise[l, ..., 0], oy + noise[l, ..., 1]
         if detach_obs:
             ox, oy = ox.detach(), oy.detach()
-        a = net(net.observe_xy(ox, oy, l), l)
+        law = None
+        if law_filter is not None:
+            seen = torch.stack([ox.detach(), oy.detach()], dim=-1).numpy()
+            if prev is None:
+                law_filter.reset(seen)
+            else:
+                law_filter.update(prev[:, 0], prev[:, 1], seen)
+            law = torch.as_tensor(law_filter.law_features())
+        a = net(net.observe_xy(ox, oy, l, law), l)
+        prev = a.detach().numpy()
         X, Y, TH = step_xyt(X, Y, TH, b, a[:, 0:1], a[:, 1:2], tau)
         eff = eff + (a * a).sum(-1) * tau
         if running > 0:
@@ -202,6 +218,8 @@ def train_apg(
     max_grad_norm: float = 1.0,
     hidden: tuple[int, ...] = (64, 64),
     feedback: str = "observation",
+    observe_law: bool = False,
+    observe_moments: bool = True,
     detach_obs: bool = False,
     truncate: int | None = None,
     eval_every: int = 10,
@@ -246,6 +264,14 @@ def train_apg(
         from what the base signal produces on the infinite swarm and makes the correction zero
         at zero deviation (pure feedback, see :mod:`momentctl.apg.policy`); ``"observation"``
         feeds PPO's observation as is. Without a warm start it is always ``"observation"``.
+    observe_law : bool, default False
+        Add the identified-law features of an :class:`~momentctl.identification.OnlineBetaFilter`
+        (prior: the task's beta law), run online on the observed tracked positions and the
+        applied inputs, to the observation (see :mod:`momentctl.apg.policy`). The controller
+        runs the same filter in the closed loop.
+    observe_moments : bool, default True
+        Keep the tracked robots' sample-moment features in the observation (False: the
+        identified law and time only; needs ``observe_law``).
     detach_obs : bool, default False
         Stop gradients through the observation (treat the feedback as given).
     truncate : int, optional
@@ -273,7 +299,7 @@ def train_apg(
     import torch
 
     from ..rl.env import ObservationScaling
-    from .controller import APGController
+    from .controller import APGController, make_law_filter
     from .policy import BASE_CLIP, APGNet
     from .torch_sim import SwarmMoments
 
@@ -296,6 +322,10 @@ def train_apg(
         truncate = check_positive_int(truncate, "truncate")
     if feedback not in ("deviation", "observation"):
         raise ValueError(f"feedback must be 'deviation' or 'observation', got {feedback!r}")
+    if not isinstance(observe_law, (bool, np.bool_)) or not isinstance(observe_moments, (bool, np.bool_)):
+        raise TypeError(f"observe_law and observe_moments must be bools, got {observe_law!r}, {observe_moments!r}")
+    if not observe_law and not observe_moments:
+        raise ValueError("observe_moments=False needs observe_law=True (the policy must observe something)")
     rnd = _as_randomization(randomize)
     base = _base_signal(warm_start, task)
 
@@ -318,8 +348,12 @@ def train_apg(
             replay = ControlSignal(task.times, task.u_max * np.tanh(base_logits[:, 0]), task.v_max * np.tanh(base_logits[:, 1]))
             m_ref = ensemble_moments(task.swarm, replay, scaling.order, n_nodes=nodes)[:-1]
             ref = np.clip((m_ref - scaling.center) / scaling.scale, -scaling.obs_clip, scaling.obs_clip)
+            if not observe_moments:
+                ref = ref[:, :0]
+        n_law = make_law_filter(task).n_features if observe_law else 0
         net = APGNet(scaling.center, scaling.scale, scaling.obs_clip, scaling.order, task.n_steps, task.u_max, task.v_max,
-                     hidden, base_logits, ref)
+                     hidden, base_logits, ref, n_law=n_law, observe_moments=observe_moments)
+        new_filter = (lambda: make_law_filter(task)) if observe_law else (lambda: None)
         net.init_weights(gen, last_scale=0.0 if base is not None else 0.1)
         laws = rnd.draw_laws(rng) if rnd is not None else []
         eps = _Episodes(task, laws, rnd.nominal_fraction if rnd else 1.0, n_tracked, nodes, rnd.measurement_noise if rnd else 0.0)
@@ -334,7 +368,8 @@ def train_apg(
 
         def validate() -> tuple[float, float]:
             with torch.no_grad():
-                loss, final = rollout_loss(net, sm, task, val, n_tracked, e0, effort, running, power=loss_power)
+                loss, final = rollout_loss(net, sm, task, val, n_tracked, e0, effort, running, power=loss_power,
+                                           law_filter=new_filter())
             return float(loss), float(final[torch.as_tensor(val_nominal)].mean()) / e0
 
         hist = {"loss": [], "final_error": [], "grad_norm": [], "val_iteration": [], "val_loss": [], "val_nominal": []}
@@ -350,7 +385,8 @@ def train_apg(
 
             bar = tqdm(total=iterations, desc=f"apg {task.name}")
         for it in range(1, iterations + 1):
-            loss, final = rollout_loss(net, sm, task, eps.draw(batch, rng), n_tracked, e0, effort, running, detach_obs, truncate, loss_power)
+            loss, final = rollout_loss(net, sm, task, eps.draw(batch, rng), n_tracked, e0, effort, running, detach_obs, truncate, loss_power,
+                                       new_filter())
             opt.zero_grad()
             loss.backward()
             gn = float(torch.nn.utils.clip_grad_norm_(net.parameters(), max_grad_norm))
@@ -377,5 +413,6 @@ def train_apg(
     wall = time.perf_counter() - t0
     hist.update({"best_iteration": best[1], "best_val_loss": best[0], "wall_s": wall, "seed": int(seed),
                  "iterations": iterations, "batch": batch, "randomize": None if rnd is None else rnd.__dict__,
-                 "warm_start": base is not None, "lr": lr, "effort": effort, "running": running, "loss_power": loss_power, "nominal_tolerance": nominal_tolerance, "feedback": feedback if base is not None else "observation"})
+                 "warm_start": base is not None, "lr": lr, "effort": effort, "running": running, "loss_power": loss_power, "nominal_tolerance": nominal_tolerance, "feedback": feedback if base is not None else "observation",
+                 "observe_law": bool(observe_law), "observe_moments": bool(observe_moments)})
     return APGController(net, task, scaling, n_tracked, history=hist)
