@@ -240,3 +240,141 @@ def test_saved_controller_keeps_its_reading(tmp_path):
     assert back.task.reading == "functional" and back.task.swarm == task.swarm and back.task.T == 0.5
     old = tasks.from_record({k: v for k, v in tasks.task_record(task).items() if k != "reading"})
     assert old.reading == "independent"  # files written before the reading was stored
+
+
+# ---------------------------------------------------------------------------- identified-law observation
+class _SpeedFilter:
+    """Stand-in of OnlineBetaFilter's API for tests without it: beta from path length over commanded distance."""
+
+    n_features = 3
+
+    def __init__(self, prior, tau):
+        x, w = prior.quadrature(32)
+        self.mu0 = float(w @ x)
+        self.s0 = float(np.sqrt(w @ (x - self.mu0) ** 2))
+        self.tau = float(tau)
+
+    def reset(self, positions):
+        self.last = np.array(positions, dtype=float)
+        self.path = np.zeros(self.last.shape[:2])
+        self.cmd = np.zeros(self.last.shape[0])
+        self._set()
+
+    def update(self, u, v, positions):
+        positions = np.asarray(positions, dtype=float)
+        self.path += np.linalg.norm(positions - self.last, axis=-1)
+        self.cmd += np.abs(np.asarray(v, dtype=float)) * self.tau
+        self.last = positions.copy()
+        self._set()
+
+    def _set(self):
+        c = self.cmd[:, None]
+        info = c / (c + 0.05)
+        self.beta = np.where(c > 0, self.path / np.maximum(c, 1e-12), self.mu0) * info + self.mu0 * (1 - info)
+        self.std = self.s0 * (1 - info) + 1e-3
+
+    def law_features(self):
+        conf = 1.0 - self.std.mean(-1) / self.s0
+        return np.stack([(self.beta.mean(-1) - self.mu0) / self.s0, (self.beta.std(-1) - self.s0) / self.s0 * conf, conf], -1)
+
+
+@pytest.fixture
+def law_filter(monkeypatch):
+    """The library's OnlineBetaFilter where it exists, else the stand-in of the same API."""
+    import momentctl.identification as ident
+
+    if not hasattr(ident, "OnlineBetaFilter"):
+        monkeypatch.setattr(ident, "OnlineBetaFilter", _SpeedFilter, raising=False)
+    return ident.OnlineBetaFilter
+
+
+def _law_policy(task, **kw):
+    rng = np.random.default_rng(12)
+    sig = ControlSignal(task.times, rng.uniform(-1, 1, task.n_steps), rng.uniform(0.5, 1.5, task.n_steps))
+    args = _tiny(iterations=3, lr=3e-2, warm_start=sig, observe_law=True, observe_moments=False, feedback="deviation")
+    args.update(kw)
+    return train_apg(task, **args)
+
+
+def test_law_policy_acts_on_the_identified_law_not_only_the_design_law(law_filter):
+    """Tracked robots faster than the design law move the filter's features and so the actions;
+    the design law's features give exactly the warm start (deviation mode)."""
+    task = _short()
+    pol = _law_policy(task)
+    assert pol.observes_law and pol.net.n_obs == law_filter.n_features + 1
+    rng = np.random.default_rng(13)
+    pos = rng.normal(size=(10, 2))
+    design = np.array([0.0, 0.0, 1.0])
+    np.testing.assert_allclose(pol.actions(pos, 5, design), pol.net.bounds.numpy() * np.tanh(pol.net.base_logits[5].numpy()),
+                               rtol=0, atol=1e-15)
+    assert np.abs(pol.actions(pos, 5, np.array([0.7, 0.5, 1.0])) - pol.actions(pos, 5, design)).max() > 1e-6
+    # Closed loop: the same robots with every beta 25 % larger -> the filter sees it -> other inputs.
+    robots = task.swarm.sample(40, np.random.default_rng(14))
+    fast = type(robots)(robots.states, robots.beta * 1.25)
+    slow_u = run_closed_loop(task, robots, pol, np.random.default_rng(15), n_tracked=10).controls
+    fast_u = run_closed_loop(task, fast, pol, np.random.default_rng(15), n_tracked=10).controls
+    assert slow_u.u[0] == fast_u.u[0] and slow_u.v[0] == fast_u.v[0]  # step 0: nothing observed yet
+    assert np.abs(fast_u.u - slow_u.u).max() + np.abs(fast_u.v - slow_u.v).max() > 1e-4
+
+
+def test_controller_runs_the_filter_on_what_it_saw_and_what_it_applied(law_filter):
+    """Replaying a closed loop: a fresh filter fed the tracked positions and the applied inputs gives the features
+    under which the policy's actions are exactly the recorded inputs."""
+    task = _short()
+    pol = _law_policy(task, observe_moments=True)
+    robots = task.swarm.sample(60, np.random.default_rng(16))
+    res = run_closed_loop(task, robots, pol, np.random.default_rng(17), n_tracked=10)
+    obs = res.trajectory[:, res.tracked, :2]
+    f = law_filter(task.swarm.beta, task.tau)
+    for step in range(task.n_steps):
+        if step == 0:
+            f.reset(obs[None, 0])
+        else:
+            f.update(res.controls.u[step - 1:step], res.controls.v[step - 1:step], obs[None, step])
+        u, v = pol.actions(obs[step], step, f.law_features()[0])
+        assert (u, v) == (res.controls.u[step], res.controls.v[step])
+
+
+def test_law_training_is_reproducible_and_round_trips(tmp_path, law_filter):
+    task = _short()
+    a, b = _law_policy(task, seed=3), _law_policy(task, seed=3)
+    sa, sb = a.net.state_dict(), b.net.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa) and a.history["loss"] == b.history["loss"]
+    back = APGController.load(a.save(tmp_path / "law.json"))
+    assert back.observes_law and not back.net.observe_moments and back.net.deviation
+    robots = task.swarm.sample(50, np.random.default_rng(1))
+    fast = type(robots)(robots.states, robots.beta * 1.2)
+    for r in (robots, fast):
+        r1 = run_closed_loop(task, r, a, np.random.default_rng(2), n_tracked=10)
+        r2 = run_closed_loop(task, r, back, np.random.default_rng(2), n_tracked=10)
+        np.testing.assert_array_equal(r1.trajectory, r2.trajectory)
+
+
+def test_version_1_files_load_and_law_feature_mismatch_is_refused(tmp_path, law_filter):
+    import json
+
+    from momentctl._io import FormatError
+
+    task = _short()
+    rng = np.random.default_rng(18)
+    sig = ControlSignal(task.times, rng.uniform(-2, 2, task.n_steps), rng.uniform(-1, 1, task.n_steps))
+    pol = train_apg(task, warm_start=sig, feedback="deviation", **_tiny(iterations=2, lr=1e-2))
+    doc = json.loads(pol.save(tmp_path / "v2.json").read_text())
+    doc["format_version"] = 1
+    for k in ("n_law", "observe_moments", "deviation"):
+        del doc["net"][k]
+    (tmp_path / "v1.json").write_text(json.dumps(doc))
+    old = APGController.load(tmp_path / "v1.json")
+    assert not old.observes_law and old.net.deviation
+    pos = rng.normal(size=(3, 10, 2))
+    np.testing.assert_array_equal(old.actions(pos, 4), pol.actions(pos, 4))
+    law = json.loads(_law_policy(task).save(tmp_path / "law.json").read_text())
+    law["net"]["n_law"] = 5
+    (tmp_path / "bad.json").write_text(json.dumps(law))
+    with pytest.raises(FormatError, match="law features"):
+        APGController.load(tmp_path / "bad.json")
+
+
+def test_observe_moments_false_needs_the_law():
+    with pytest.raises(ValueError, match="observe_law"):
+        train_apg(_short(), observe_moments=False, **_tiny())
