@@ -19,6 +19,7 @@ Run:
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import sys
@@ -43,12 +44,12 @@ SCENARIOS = ["nominal", "beta-skewed", "beta-wide"]
 DEFAULT_TASKS = ["circle-to-circle", "line-to-cluster", "cluster-to-two-clusters"]
 
 
-def ppo_rate(task) -> float:
-    """PPO env steps per second of wall time, from a 4096-step warm-started run."""
+def ppo_rate(task, warm) -> float:
+    """PPO env steps per second of wall time, from a 4096-step run warm-started from ``warm`` (the OCP's signal)."""
     from momentctl.rl import train_ppo
 
     t0 = time.perf_counter()
-    train_ppo(task, 4096, seed=0, progress_bar=False)
+    train_ppo(task, 4096, warm_start=warm, seed=0, progress_bar=False)
     return 4096 / (time.perf_counter() - t0)
 
 
@@ -63,8 +64,10 @@ def run_task(name: str, seeds, iterations: int, n_eval: int, cold: bool, ppo: bo
     rec = {"task": name, "seeds": list(seeds), "iterations": iterations, "n_eval": n_eval, "apg_kwargs": apg_kwargs, "rows": [],
            "command": ".venv/bin/python benchmarks/bench_apg.py " + " ".join(sys.argv[1:])}
     if ppo:
-        apg_train = float(rows[(rows.controller == "apg") & (rows.scenario == "nominal")].compute_time.mean())
-        rate = ppo_rate(task)
+        nom = rows[rows.scenario == "nominal"]
+        # Training wall time only: both learners' compute times also count the same OCP warm start.
+        apg_train = float(nom[nom.controller == "apg"].compute_time.mean() - nom[nom.controller == "ocp-inf"].compute_time.mean())
+        rate = ppo_rate(task, res.controls("ocp-inf", "nominal", seeds[0]))
         steps = max(2048, int(round(apg_train * rate / 2048)) * 2048)
         rec["ppo"] = {"rate_steps_per_s": rate, "timesteps": steps}
         res2 = compare(task, [ocp, PPO(steps, warm_start=ocp, name="ppo-warm-eqtime", progress_bar=False)], n_eval=n_eval,
@@ -101,13 +104,15 @@ def write_md(records: dict, command: str) -> Path:
             lines.append(f"| {name} | {scen} | {rec['n_eval']} | {len(rec['seeds'])} | {fmt(o)} | {fmt(a)} | {ratio} | {fmt(c)} | "
                          f"{fmt(p)} | {ct.mean() - ot.mean():.0f} | {ot.mean():.1f} |")
     extra = [f"- {n}: `{r.get('command', command)}`: {r['iterations']} iterations, kwargs {r['apg_kwargs']}" + (f"; PPO {r['ppo']['timesteps']} steps "
-             f"({r['ppo']['rate_steps_per_s']:.0f} steps/s)" if "ppo" in r else "") for n, r in records.items()]
+             f"({r['ppo']['rate_steps_per_s']:.0f} steps/s)" if "ppo" in r else "")
+             + (f"; load average (1, 5, 15 min) {r['load_avg'][:3]} at the start, {r['load_avg'][3:]} at the end" if "load_avg" in r else "")
+             for n, r in records.items()]
     lines += ["", "Settings per task:", ""] + extra
-    lines += ["", "PPO at about equal wall time (not rerun here): in the paper-scale comparison (comparisons/RESULTS.md) "
-              "PPO warm-started from the same OCP trains 200k steps in 40-90 s and returns the OCP in every scenario "
-              "(its rows equal ocp-inf's to every digit), and cold PPO reaches 0.131 / 0.537 / 1.73 nominal W2 on the "
-              "three tasks in 40-60 s.",
-              "", "Why nominal and robust pull apart, measured per configuration: [apg_tradeoff.md](apg_tradeoff.md)."]
+    lines += ["", "PPO-warm (equal time): `train_ppo` warm-started from the same OCP with a step budget that takes about "
+              "APG's training wall time (its rate measured on a 4096-step run in the same invocation), scored in the same "
+              "`compare` run.",
+              "", "Earlier configurations (moment observation only) and why they traded nominal accuracy for robustness: "
+              "[apg_tradeoff.md](apg_tradeoff.md)."]
     path = RESULTS / "apg.md"
     with atomic_open(path, "w") as fh:
         fh.write("\n".join(lines) + "\n")
@@ -124,6 +129,7 @@ def main(argv=None) -> int:
     ap.add_argument("--ppo", action="store_true", help="also train warm PPO at APG's wall time")
     ap.add_argument("--nominal-tolerance", type=float, default=None,
                     help="train_apg's nominal_tolerance (checkpoint cap on the nominal validation error)")
+    ap.add_argument("--kwargs", default="{}", help="further train_apg keyword arguments as JSON, e.g. '{\"observe_law\": false}'")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--fresh", action="store_true", help="forget earlier records")
     args = ap.parse_args(argv)
@@ -134,8 +140,11 @@ def main(argv=None) -> int:
     for name in args.tasks:
         t0 = time.perf_counter()
         kw = {} if args.nominal_tolerance is None else {"nominal_tolerance": args.nominal_tolerance}
-        key = name if not kw else f"{name} (nominal_tolerance {args.nominal_tolerance:g})"
+        kw.update(json.loads(args.kwargs))
+        key = name if not kw else f"{name} ({', '.join(f'{k} {v}' for k, v in kw.items())})"
+        load = os.getloadavg()
         records[key] = run_task(name, tuple(args.seeds), args.iterations, args.n_eval, args.cold, args.ppo, kw)
+        records[key]["load_avg"] = [round(x, 2) for x in load] + [round(x, 2) for x in os.getloadavg()]
         print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)
         write_json(store, FORMAT, VERSION, {"records": records})
     cmd = ".venv/bin/python benchmarks/bench_apg.py " + " ".join(argv if argv is not None else sys.argv[1:])
