@@ -17,6 +17,7 @@ Usage (from the repository root)::
     .venv/bin/python comparisons/run.py --jobs 2 --tasks circle-to-circle line-to-cluster
     .venv/bin/python comparisons/run.py --executor ray --address auto   # on an existing Ray cluster
     .venv/bin/python comparisons/run.py --reading functional --scenarios nominal beta-skewed beta-wide
+    .venv/bin/python comparisons/run.py --reading independent --controllers apg ppo-robust   # rerun two rows, keep the rest
 
 Resumable: rerunning the same command skips the finished tasks and, within a task, the
 finished (controller, seed) jobs (``--fresh`` starts over).
@@ -118,6 +119,9 @@ def main(argv=None) -> int:
                    help="robustness scenarios: 'all', or scenario names (momentctl.compare.scenarios; default all)")
     p.add_argument("--reading", choices=("independent", "functional", "both"), default="both",
                    help="reading of the beta/position coupling (default both: results/<reading>/<task>/)")
+    p.add_argument("--controllers", nargs="+", default=None, metavar="NAME",
+                   help="rerun only these controllers of finished tasks and merge their rows into the stored "
+                        "results (same swarms; momentctl.workflows.rerun_controllers)")
     p.add_argument("--summary-only", action="store_true",
                    help="run nothing: rewrite RESULTS.md from the results already under --out")
     args = p.parse_args(argv)
@@ -127,7 +131,7 @@ def main(argv=None) -> int:
     from dataclasses import replace
 
     from momentctl.compare.executors import make_executor
-    from momentctl.workflows import ReproduceConfig, reproduce_task
+    from momentctl.workflows import ReproduceConfig, reproduce_task, rerun_controllers
 
     readings = ("independent", "functional") if args.reading == "both" else (args.reading,)
     scenarios = args.scenarios[0] if len(args.scenarios) == 1 else list(args.scenarios)
@@ -140,14 +144,19 @@ def main(argv=None) -> int:
             for reading in readings:
                 for n in names:
                     t1 = time.perf_counter()
-                    reproduce_task(tasks.get(n, reading=reading), args.out / reading, cfg, progress=True, executor=ex,
-                                   fresh=args.fresh)
+                    if args.controllers:
+                        rerun_controllers(tasks.get(n, reading=reading), args.out / reading, cfg, args.controllers,
+                                          progress=True, executor=ex)
+                    else:
+                        reproduce_task(tasks.get(n, reading=reading), args.out / reading, cfg, progress=True, executor=ex,
+                                       fresh=args.fresh)
                     walls[(reading, n)] = time.perf_counter() - t1
                     print(f"{n} ({reading} reading): done in {walls[(reading, n)]:.0f} s", flush=True)
     wall = time.perf_counter() - t0
     if walls:
         print(f"sweep wall time {wall:.0f} s", flush=True)
-    text = _results_md(names, args.out, args.quick)
+    # Every task present under --out, not only the ones run now: a partial run must not drop the others.
+    text = _results_md(tasks.names(), args.out, args.quick)
     # Beside the results folder (comparisons/ by default), so a run into another --out leaves the committed tables alone.
     dest = args.out.parent / ("RESULTS_quick.md" if args.quick else "RESULTS.md")
     with atomic_open(dest, "w") as fh:

@@ -249,6 +249,105 @@ def reproduce_task(task: Task | str, out: Path, cfg: ReproduceConfig, *, progres
     return paths
 
 
+def rerun_controllers(task: Task | str, out: Path, cfg: ReproduceConfig, names, *, progress: bool = True,
+                      executor=None) -> dict[str, Path]:
+    """Rerun some controllers of a finished :func:`reproduce_task` run and merge them into its files.
+
+    Why: a paper-scale task takes tens of minutes, most of it controllers that did not change
+    (the OCP, the MPC's re-plans); after a learner changes, only its rows need new numbers. The
+    evaluation swarms, tracked sets and noise depend on the seed alone
+    (:func:`momentctl.compare.compare`), so the rerun rows are scored on exactly the robots of the
+    kept ones. The kept controllers' nominal rollouts of the first seed are replayed from their
+    stored controls for the figures, and each replay must reproduce its stored RKHS ratio (else the
+    stored run is not the one this code would score, and :class:`ValueError` is raised: rerun the
+    whole task with ``fresh=True``).
+
+    Parameters
+    ----------
+    task : Task or str
+    out : Path
+        The folder holding ``<task>/`` (as given to :func:`reproduce_task`).
+    cfg : ReproduceConfig
+        The configuration of the stored run (checked against its metadata).
+    names : sequence of str
+        Controllers of :func:`default_controllers` to rerun.
+
+    Returns
+    -------
+    dict
+        Written paths by role (as :func:`write_comparison`).
+    """
+    import hashlib
+    import json
+    from dataclasses import asdict
+
+    import numpy as np
+    import pandas as pd
+
+    from . import tasks
+    from .compare import compare
+    from .compare.core import ComparisonResult, FunctionController, Prepared
+    from .compare.storage import JobCache, load_controls
+
+    task = tasks.get(task)
+    dest = Path(out) / task.name
+    line_up = {c.name: c for c in default_controllers(cfg)}
+    names = list(dict.fromkeys(names))
+    unknown = [n for n in names if n not in line_up]
+    if not names or unknown:
+        raise ValueError(f"names must be controllers of the line-up {list(line_up)}, got {names}")
+    sweep = {"task": task.name, "task_sha256": hashlib.sha256(repr(task).encode()).hexdigest(),
+             "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}}
+    meta_path, csv_path, npz_path = dest / "metadata.json", dest / "results.csv", dest / "controls.npz"
+    if not (meta_path.exists() and csv_path.exists() and npz_path.exists()):
+        raise ValueError(f"{dest} holds no finished run to update: run the whole task first")
+    if json.loads(meta_path.read_text()).get("sweep") != sweep:
+        raise ValueError(f"{dest} was written by another task definition or configuration: rerun it whole (fresh)")
+    old = pd.read_csv(csv_path)
+    kept = [n for n in line_up if n in set(old["controller"]) and n not in names]
+    signals = load_controls(npz_path)
+    check_out_dir(dest)
+    _mark_run_folder(dest)
+    cache = JobCache(dest / ".jobs")
+    t0 = time.perf_counter()
+    new = compare(task, [line_up[n] for n in names], n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=cfg.scenarios,
+                  w2_n=cfg.w2_n, progress=progress, executor=executor, resume=cache.folder)
+    wall = time.perf_counter() - t0
+    scen = "nominal" if "nominal" in new.config["scenarios"] else new.config["scenarios"][0]
+    fig_seed = int(cfg.seeds[0])
+    replays = [FunctionController(n, lambda t, s, sig=signals[(n, scen, fig_seed)]: Prepared(sig, 0.0)) for n in kept]
+    rep = compare(task, replays, n_eval=cfg.n_eval, seeds=(fig_seed,), scenarios=[scen], w2_n=cfg.w2_n, bound=False,
+                  progress=False) if replays else None
+    for n in kept:
+        stored = old[(old["controller"] == n) & (old["scenario"] == scen) & (old["seed"] == fig_seed)]["rkhs_ratio"]
+        again = rep.table[rep.table["controller"] == n]["rkhs_ratio"]
+        if len(stored) != 1 or not np.isclose(float(stored.iloc[0]), float(again.iloc[0]), rtol=1e-6, atol=1e-12):
+            raise ValueError(f"replaying {n!r}'s stored controls does not reproduce its stored RKHS ratio "
+                             f"({list(stored)} vs {list(again)}): the stored run is stale, rerun the task whole")
+    order = {n: i for i, n in enumerate(line_up)}
+    table = pd.concat([old[old["controller"].isin(kept)], new.table], ignore_index=True)
+    table = table.sort_values("controller", key=lambda c: c.map(order), kind="stable").reset_index(drop=True)
+    table.attrs = dict(new.table.attrs)
+    rollouts = {}
+    for n in line_up:
+        if n in kept:
+            for key, sig in signals.items():
+                if key[0] == n:
+                    rollouts[key] = rep.rollouts.get(key, sig)
+        elif n in names:
+            rollouts.update({k: r for k, r in new.rollouts.items() if k[0] == n})
+    notes = list(new.notes) + [f"Rows of {', '.join(names)} rerun by rerun_controllers ({wall:.0f} s); the rows of "
+                               f"{', '.join(kept)} are the earlier run's on the same swarms (figures: their stored "
+                               "controls replayed, checked to reproduce the stored RKHS ratio)."]
+    merged = ComparisonResult(table, new.bound, rollouts, task, dict(new.config, controllers=[n for n in line_up if n in set(table["controller"])]), notes)
+    extra = (f"\nReading: **{task.reading}** (coupling {task.swarm.coupling!r}).\n"
+             f"\nPartial rerun: {', '.join(names)} in {wall:.0f} s (solve + train + evaluate); other rows kept.\n")
+    paths = write_comparison(merged, dest, title=f"momentctl reproduction: {task.name} ({task.reading} reading)",
+                             seed=fig_seed, extra_md=extra, sweep=sweep)
+    cache.clear()
+    return paths
+
+
 def _w2_by_controller(table) -> dict[str, tuple[float, float]]:
     """Nominal-scenario W2 per controller of a results table: (mean over seeds, floor)."""
     t = table

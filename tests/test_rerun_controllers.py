@@ -1,0 +1,58 @@
+"""rerun_controllers: a partial rerun merges into a finished reproduce_task run, on the same swarms."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from momentctl import tasks, workflows
+from momentctl.compare import CentroidController, EnsembleSteering, ZeroController, load_controls
+
+
+@pytest.fixture
+def small_line_up(monkeypatch):
+    monkeypatch.setattr(workflows, "default_controllers",
+                        lambda cfg: [ZeroController(), CentroidController(), EnsembleSteering()])
+
+
+def _cfg():
+    return workflows.ReproduceConfig(ppo_timesteps=1000, seeds=(0, 1), n_eval=300, w2_n=200,
+                                     scenarios=["nominal", "beta-skewed"], readings=("independent",))
+
+
+def test_rerun_reproduces_rows_and_keeps_the_others(tmp_path, small_line_up):
+    task = tasks.get("circle-to-circle")
+    cfg = _cfg()
+    workflows.reproduce_task(task, tmp_path, cfg, progress=False)
+    before = pd.read_csv(tmp_path / task.name / "results.csv")
+    workflows.rerun_controllers(task, tmp_path, cfg, ["centroid"], progress=False)
+    after = pd.read_csv(tmp_path / task.name / "results.csv")
+    assert list(after["controller"].unique()) == ["zero", "centroid", "steering"]  # the line-up's order
+    assert len(after) == len(before)
+    cols = ["rkhs_ratio", "w2", "effort", "collisions"]
+    key = ["controller", "scenario", "seed"]
+    before, after = before.sort_values(key, ignore_index=True), after.sort_values(key, ignore_index=True)
+    assert before[key].equals(after[key])
+    # same swarms, same deterministic controller: the rerun rows equal the first run's
+    np.testing.assert_allclose(after[cols].to_numpy(float), before[cols].to_numpy(float), rtol=1e-12)
+    sig = load_controls(tmp_path / task.name / "controls.npz")
+    assert {k[0] for k in sig} == {"zero", "centroid", "steering"} and len(sig) == len(before)
+
+
+def test_rerun_refuses_a_stale_or_missing_run(tmp_path, small_line_up):
+    task = tasks.get("circle-to-circle")
+    cfg = _cfg()
+    with pytest.raises(ValueError, match="no finished run"):
+        workflows.rerun_controllers(task, tmp_path, cfg, ["zero"], progress=False)
+    workflows.reproduce_task(task, tmp_path, cfg, progress=False)
+    with pytest.raises(ValueError, match="line-up"):
+        workflows.rerun_controllers(task, tmp_path, cfg, ["nope"], progress=False)
+    from dataclasses import replace
+    with pytest.raises(ValueError, match="configuration"):
+        workflows.rerun_controllers(task, tmp_path, replace(cfg, n_eval=400), ["zero"], progress=False)
+    # a stored row that this code would not reproduce is refused, not merged
+    csv = tmp_path / task.name / "results.csv"
+    df = pd.read_csv(csv)
+    df.loc[(df["controller"] == "steering") & (df["scenario"] == "nominal") & (df["seed"] == 0), "rkhs_ratio"] *= 1.5
+    df.to_csv(csv, index=False)
+    with pytest.raises(ValueError, match="stale"):
+        workflows.rerun_controllers(task, tmp_path, cfg, ["zero"], progress=False)
