@@ -243,49 +243,11 @@ def test_saved_controller_keeps_its_reading(tmp_path):
 
 
 # ---------------------------------------------------------------------------- identified-law observation
-class _SpeedFilter:
-    """Stand-in of OnlineBetaFilter's API for tests without it: beta from path length over commanded distance."""
-
-    n_features = 3
-
-    def __init__(self, prior, tau):
-        x, w = prior.quadrature(32)
-        self.mu0 = float(w @ x)
-        self.s0 = float(np.sqrt(w @ (x - self.mu0) ** 2))
-        self.tau = float(tau)
-
-    def reset(self, positions):
-        self.last = np.array(positions, dtype=float)
-        self.path = np.zeros(self.last.shape[:2])
-        self.cmd = np.zeros(self.last.shape[0])
-        self._set()
-
-    def update(self, u, v, positions):
-        positions = np.asarray(positions, dtype=float)
-        self.path += np.linalg.norm(positions - self.last, axis=-1)
-        self.cmd += np.abs(np.asarray(v, dtype=float)) * self.tau
-        self.last = positions.copy()
-        self._set()
-
-    def _set(self):
-        c = self.cmd[:, None]
-        info = c / (c + 0.05)
-        self.beta = np.where(c > 0, self.path / np.maximum(c, 1e-12), self.mu0) * info + self.mu0 * (1 - info)
-        self.std = self.s0 * (1 - info) + 1e-3
-
-    def law_features(self):
-        conf = 1.0 - self.std.mean(-1) / self.s0
-        return np.stack([(self.beta.mean(-1) - self.mu0) / self.s0, (self.beta.std(-1) - self.s0) / self.s0 * conf, conf], -1)
-
-
 @pytest.fixture
-def law_filter(monkeypatch):
-    """The library's OnlineBetaFilter where it exists, else the stand-in of the same API."""
-    import momentctl.identification as ident
+def law_filter():
+    from momentctl.identification import OnlineBetaFilter
 
-    if not hasattr(ident, "OnlineBetaFilter"):
-        monkeypatch.setattr(ident, "OnlineBetaFilter", _SpeedFilter, raising=False)
-    return ident.OnlineBetaFilter
+    return OnlineBetaFilter
 
 
 def _law_policy(task, **kw):
@@ -325,7 +287,7 @@ def test_controller_runs_the_filter_on_what_it_saw_and_what_it_applied(law_filte
     robots = task.swarm.sample(60, np.random.default_rng(16))
     res = run_closed_loop(task, robots, pol, np.random.default_rng(17), n_tracked=10)
     obs = res.trajectory[:, res.tracked, :2]
-    f = law_filter(task.swarm.beta, task.tau)
+    f = law_filter.for_task(task)
     for step in range(task.n_steps):
         if step == 0:
             f.reset(obs[None, 0])

@@ -27,10 +27,10 @@ moment observation without law features)."""
 
 
 def make_law_filter(task: Task):
-    """The online beta-law filter an APG policy observes: prior the task's (design) beta law."""
-    from ..identification import OnlineBetaFilter  # looked up at call time (one definition, in identification)
+    """The online beta-law filter an APG policy observes: the task's design law, step and (fixed) initial heading."""
+    from ..identification import OnlineBetaFilter
 
-    return OnlineBetaFilter(task.swarm.beta, task.tau)
+    return OnlineBetaFilter.for_task(task)
 
 
 def _jsonable(obj):
