@@ -75,9 +75,11 @@ def run_task(name: str, seeds, iterations: int, n_eval: int, cold: bool, ppo: bo
         t2 = res2.table
         rows = rows._append(t2[t2.controller != "ocp-inf"], ignore_index=True) if hasattr(rows, "_append") else rows
     for _, r in rows.iterrows():
+        ro = res.rollouts.get((r.controller, r.scenario, int(r.seed)))
+        cpu = (ro.info.get("train_cpu_s") if ro is not None else None)
         rec["rows"].append({"controller": r.controller, "scenario": r.scenario, "seed": int(r.seed), "w2": float(r.w2),
                             "w2_floor": float(r.w2_floor), "rkhs_ratio": float(r.rkhs_ratio), "effort": float(r.effort),
-                            "compute_time": float(r.compute_time)})
+                            "compute_time": float(r.compute_time), "train_cpu_s": None if cpu is None else float(cpu)})
     return rec
 
 
@@ -87,9 +89,10 @@ def write_md(records: dict, command: str) -> Path:
              f"{os.cpu_count()} cores shared with other jobs, so times are wall clock and noisy.", "",
              "W2 (mean ± std over seeds, 2000-point subsamples of 10^4 fresh robots per seed unless stated); `vs OCP`: APG's "
              "W2 over OCP-inf's (goal: <= 1.1 nominal, <= 0.75 under beta-skewed / beta-wide); `train s`: APG training wall "
-             "time per seed (without the OCP warm-start solve, which is `ocp s`).", "",
-             "| task | scenario | n_eval | seeds | OCP-inf W2 | APG W2 | vs OCP | APG-cold W2 | PPO-warm (equal time) W2 | train s | ocp s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "time per seed (without the OCP warm-start solve, which is `ocp s`); `train CPU s`: the training process's CPU "
+             "time (one thread: its wall time on an otherwise idle core).", "",
+             "| task | scenario | n_eval | seeds | OCP-inf W2 | APG W2 | vs OCP | APG-cold W2 | PPO-warm (equal time) W2 | train s | train CPU s | ocp s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, rec in records.items():
         rows = rec["rows"]
         for scen in SCENARIOS:
@@ -101,8 +104,10 @@ def write_md(records: dict, command: str) -> Path:
             ratio = "–" if a.size == 0 or o.size == 0 else f"{a.mean() / o.mean():.2f}"
             ct = stat("apg", "compute_time")
             ot = stat("ocp-inf", "compute_time")
+            cpu = np.array([r.get("train_cpu_s") for r in rows if r["controller"] == "apg" and r["scenario"] == scen
+                            and r.get("train_cpu_s") is not None])
             lines.append(f"| {name} | {scen} | {rec['n_eval']} | {len(rec['seeds'])} | {fmt(o)} | {fmt(a)} | {ratio} | {fmt(c)} | "
-                         f"{fmt(p)} | {ct.mean() - ot.mean():.0f} | {ot.mean():.1f} |")
+                         f"{fmt(p)} | {ct.mean() - ot.mean():.0f} | {'–' if cpu.size == 0 else f'{cpu.mean():.0f}'} | {ot.mean():.1f} |")
     extra = [f"- {n}: `{r.get('command', command)}`: {r['iterations']} iterations, kwargs {r['apg_kwargs']}" + (f"; PPO {r['ppo']['timesteps']} steps "
              f"({r['ppo']['rate_steps_per_s']:.0f} steps/s)" if "ppo" in r else "")
              + (f"; load average (1, 5, 15 min) {r['load_avg'][:3]} at the start, {r['load_avg'][3:]} at the end" if "load_avg" in r else "")

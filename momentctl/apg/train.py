@@ -294,7 +294,8 @@ def train_apg(
     Returns
     -------
     APGController
-        ``history`` holds the losses, validation scores and ``wall_s``.
+        ``history`` holds the losses, validation scores, ``wall_s`` and ``cpu_s`` (process CPU time; training
+        runs on one thread, so this is its wall time on an otherwise idle core).
     """
     import torch
 
@@ -331,7 +332,7 @@ def train_apg(
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         rng = np.random.default_rng(seed)
         gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
@@ -410,8 +411,8 @@ def train_apg(
         net.load_state_dict(best[2])
     finally:
         torch.set_num_threads(threads)
-    wall = time.perf_counter() - t0
-    hist.update({"best_iteration": best[1], "best_val_loss": best[0], "wall_s": wall, "seed": int(seed),
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    hist.update({"best_iteration": best[1], "best_val_loss": best[0], "wall_s": wall, "cpu_s": cpu, "seed": int(seed),
                  "iterations": iterations, "batch": batch, "randomize": None if rnd is None else rnd.__dict__,
                  "warm_start": base is not None, "lr": lr, "effort": effort, "running": running, "loss_power": loss_power, "nominal_tolerance": nominal_tolerance, "feedback": feedback if base is not None else "observation",
                  "observe_law": bool(observe_law), "observe_moments": bool(observe_moments)})

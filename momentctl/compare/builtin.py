@@ -405,4 +405,5 @@ class APG(Controller):
         pol = train_apg(task, self.iterations, warm_start=ws, seed=int(seed), **self.train_kwargs)
         wall = time.perf_counter() - t0
         return Prepared(pol, wall + extra, {"train_time": wall, "warm_start_time": extra, "iterations": self.iterations,
-                                            "best_iteration": pol.history.get("best_iteration")})
+                                            "best_iteration": pol.history.get("best_iteration"),
+                                            "train_cpu_s": pol.history.get("cpu_s")})
