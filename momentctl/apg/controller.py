@@ -177,7 +177,12 @@ class APGController:
                 raise FormatError(f"{path}: the policy observes {n_law} law features, this momentctl's OnlineBetaFilter gives {n_feat}")
         net = APGNet(scaling.center, scaling.scale, cfg["obs_clip"], cfg["order"], cfg["n_steps"], cfg["u_max"], cfg["v_max"],
                      tuple(cfg["hidden"]), sd["base_logits"].numpy(), ref.numpy() if deviation else None,
-                     n_law=n_law, observe_moments=observe_moments)
+                     n_law=n_law, observe_moments=observe_moments,
+                     anchor_features=sd["anchor_features"].numpy() if "anchor_features" in sd else None,
+                     anchor_logits=sd["anchor_logits"].numpy().reshape(-1, int(cfg["n_steps"]), 2) if "anchor_logits" in sd else None,
+                     anchor_width=float(cfg.get("anchor_width", 0.1)))
+        for k in ("anchor_features", "anchor_logits"):
+            sd[k] = getattr(net, k)  # the same values, in the shape an empty list lost
         try:
             net.load_state_dict(sd)
         except RuntimeError as exc:

@@ -57,11 +57,21 @@ class APGNet(nn.Module):
         Number of identified-law features (0: none; the filter's ``n_features`` otherwise).
     observe_moments : bool, default True
         Feed the tracked robots' sample-moment features (False needs ``n_law > 0``).
+    anchor_features : ndarray, shape (A, 2), optional
+        Law features ``[(mean - mu0) / s0, (std - s0) / s0]`` of A anchor laws (needs ``n_law``).
+    anchor_logits : ndarray, shape (A, n_steps, 2), optional
+        The open-loop base (logits, like ``base_logits``) planned for each anchor law. The base
+        becomes a soft nearest-anchor choice in law-feature space: weights
+        ``softmax(-|f - f_a|^2 / (2 anchor_width^2))`` over the design law (``f_a = 0``,
+        ``base_logits``) and the anchors, with ``f`` the observed mean and spread features.
+        A choice and not an interpolation: OCP solutions for other laws can lie in other basins,
+        and a blend of two of them is neither (measured, see benchmarks/results/apg.md).
+    anchor_width : float, default 0.1
     """
 
     def __init__(self, center, scale, obs_clip: float, order: int, n_steps: int, u_max: float, v_max: float,
                  hidden: tuple[int, ...] = (64, 64), base_logits=None, ref_features=None, n_law: int = 0,
-                 observe_moments: bool = True):
+                 observe_moments: bool = True, anchor_features=None, anchor_logits=None, anchor_width: float = 0.1):
         super().__init__()
         self.n_law, self.observe_moments = int(n_law), bool(observe_moments)
         if self.n_law < 0 or (not self.observe_moments and self.n_law == 0):
@@ -82,6 +92,17 @@ class APGNet(nn.Module):
         if ref_features is not None and ref.shape != (self.n_steps, k_ref):
             raise ValueError(f"ref_features must have shape ({self.n_steps}, {k_ref}), got {ref.shape}")
         self.register_buffer("ref_features", torch.as_tensor(ref))
+        af = np.zeros((0, 2)) if anchor_features is None else np.asarray(anchor_features, float).reshape(-1, 2)
+        al = np.zeros((0, self.n_steps, 2)) if anchor_logits is None else np.asarray(anchor_logits, float)
+        if al.shape != (af.shape[0], self.n_steps, 2):
+            raise ValueError(f"anchor_logits must have shape ({af.shape[0]}, {self.n_steps}, 2), got {al.shape}")
+        if af.shape[0] and self.n_law < 3:
+            raise ValueError("anchors need the law features (n_law >= 3)")
+        if not (np.isfinite(anchor_width) and anchor_width > 0):
+            raise ValueError(f"anchor_width must be a finite number > 0, got {anchor_width}")
+        self.anchor_width = float(anchor_width)
+        self.register_buffer("anchor_features", torch.as_tensor(af))
+        self.register_buffer("anchor_logits", torch.as_tensor(al))
         sizes = ((K if self.observe_moments else 0) + self.n_law + 1,) + self.hidden + (2,)
         layers: list[nn.Module] = []
         for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
@@ -137,9 +158,22 @@ class APGNet(nn.Module):
             z = self.mlp(dev) - self.mlp(ref)
         else:
             z = self.mlp(obs)
-        return self.bounds * torch.tanh(self.base_logits[step] + z)
+        return self.bounds * torch.tanh(self.base(obs, step) + z)
+
+    def base(self, obs: torch.Tensor, step: int) -> torch.Tensor:
+        """The open-loop base (logits) at ``step``: ``base_logits`` or, with anchors, the soft nearest-anchor choice."""
+        if not self.anchor_features.shape[0]:
+            return self.base_logits[step]
+        k = self.center.shape[0] if self.observe_moments else 0
+        f = obs[..., k:k + 2]
+        cand = torch.cat([torch.zeros_like(self.anchor_features[:1]), self.anchor_features])            # (A + 1, 2)
+        d2 = ((f[..., None, :] - cand) ** 2).sum(-1)                                                     # (..., A + 1)
+        w = torch.softmax(-d2 / (2 * self.anchor_width ** 2), dim=-1)
+        logits = torch.cat([self.base_logits[step][None], self.anchor_logits[:, step]])                 # (A + 1, 2)
+        return w @ logits
 
     def config(self) -> dict:
         return {"order": self.order, "n_steps": self.n_steps, "obs_clip": self.obs_clip, "hidden": list(self.hidden),
                 "u_max": float(self.bounds[0]), "v_max": float(self.bounds[1]), "n_law": self.n_law,
-                "observe_moments": self.observe_moments, "deviation": self.deviation}
+                "observe_moments": self.observe_moments, "deviation": self.deviation,
+                "n_anchors": int(self.anchor_features.shape[0]), "anchor_width": self.anchor_width}

@@ -154,6 +154,26 @@ class _Episodes:
         return (torch.cat([states, self.q_states[it]], dim=1), torch.cat([beta, self.q_beta[it]], dim=1), self.q_w[it], noise)
 
 
+def _anchor_plans(task: Task, anchors, base_logits):
+    """Law features ``(A, 2)`` and OCP plans as logits ``(A, n_steps, 2)`` of the anchor laws."""
+    from ..ocp import solve_ocp
+    from .controller import make_law_filter
+    from .policy import BASE_CLIP
+
+    f = make_law_filter(task)
+    feats, logits = [], []
+    for law in anchors:
+        x, w = law.quadrature(64)
+        m = float(w @ x)
+        feats.append([(m - f.mu0) / f.s0, (float(np.sqrt(w @ (x - m) ** 2)) - f.s0) / f.s0])
+        sol = solve_ocp(task.with_(swarm=replace(task.swarm, beta=law)))
+        if not getattr(sol, "success", True):
+            raise RuntimeError(f"the OCP for anchor law {law} failed: {getattr(sol, 'status', '?')}")
+        b = sol.controls.clipped(task.u_max, task.v_max)
+        logits.append(np.arctanh(np.clip(np.column_stack([b.u / task.u_max, b.v / task.v_max]), -BASE_CLIP, BASE_CLIP)))
+    return np.array(feats), np.stack(logits)
+
+
 def rollout_loss(net, swarm_moments, task: Task, batch_tensors, n_tracked: int, e0: float, effort: float,
                  running: float = 0.0, detach_obs: bool = False, truncate: int | None = None, power: float = 0.5,
                  law_filter=None):
@@ -220,6 +240,8 @@ def train_apg(
     feedback: str = "observation",
     observe_law: bool = False,
     observe_moments: bool = True,
+    anchors=None,
+    anchor_width: float = 0.1,
     detach_obs: bool = False,
     truncate: int | None = None,
     eval_every: int = 10,
@@ -272,6 +294,13 @@ def train_apg(
     observe_moments : bool, default True
         Keep the tracked robots' sample-moment features in the observation (False: the
         identified law and time only; needs ``observe_law``).
+    anchors : sequence of ScalarLaw, optional
+        With a warm start and ``observe_law``: beta laws for which the OCP is solved as well
+        (:func:`momentctl.ocp.solve_ocp`, same task otherwise; its time counts as training);
+        the policy's base becomes the plan of the anchor nearest to the identified law (soft,
+        width ``anchor_width`` in law-feature units, see :mod:`momentctl.apg.policy`), and the
+        network learns the correction on top of it.
+    anchor_width : float, default 0.1
     detach_obs : bool, default False
         Stop gradients through the observation (treat the feedback as given).
     truncate : int, optional
@@ -329,6 +358,11 @@ def train_apg(
         raise ValueError("observe_moments=False needs observe_law=True (the policy must observe something)")
     rnd = _as_randomization(randomize)
     base = _base_signal(warm_start, task)
+    anchors = [] if anchors is None else list(anchors)
+    if anchors and (base is None or not observe_law):
+        raise ValueError("anchors need a warm_start and observe_law=True")
+    if not all(isinstance(a, ScalarLaw) for a in anchors):
+        raise TypeError("anchors must be momentctl.distributions laws (ScalarLaw)")
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -352,8 +386,10 @@ def train_apg(
             if not observe_moments:
                 ref = ref[:, :0]
         n_law = make_law_filter(task).n_features if observe_law else 0
+        a_feat, a_logits = _anchor_plans(task, anchors, base_logits) if anchors else (None, None)
         net = APGNet(scaling.center, scaling.scale, scaling.obs_clip, scaling.order, task.n_steps, task.u_max, task.v_max,
-                     hidden, base_logits, ref, n_law=n_law, observe_moments=observe_moments)
+                     hidden, base_logits, ref, n_law=n_law, observe_moments=observe_moments,
+                     anchor_features=a_feat, anchor_logits=a_logits, anchor_width=anchor_width)
         new_filter = (lambda: make_law_filter(task)) if observe_law else (lambda: None)
         net.init_weights(gen, last_scale=0.0 if base is not None else 0.1)
         laws = rnd.draw_laws(rng) if rnd is not None else []
@@ -415,5 +451,6 @@ def train_apg(
     hist.update({"best_iteration": best[1], "best_val_loss": best[0], "wall_s": wall, "cpu_s": cpu, "seed": int(seed),
                  "iterations": iterations, "batch": batch, "randomize": None if rnd is None else rnd.__dict__,
                  "warm_start": base is not None, "lr": lr, "effort": effort, "running": running, "loss_power": loss_power, "nominal_tolerance": nominal_tolerance, "feedback": feedback if base is not None else "observation",
-                 "observe_law": bool(observe_law), "observe_moments": bool(observe_moments)})
+                 "observe_law": bool(observe_law), "observe_moments": bool(observe_moments),
+                 "anchors": [repr(a) for a in anchors], "anchor_width": anchor_width})
     return APGController(net, task, scaling, n_tracked, history=hist)
