@@ -340,3 +340,33 @@ def test_version_1_files_load_and_law_feature_mismatch_is_refused(tmp_path, law_
 def test_observe_moments_false_needs_the_law():
     with pytest.raises(ValueError, match="observe_law"):
         train_apg(_short(), observe_moments=False, **_tiny())
+
+
+def test_anchor_base_follows_the_identified_law_and_round_trips(tmp_path, law_filter):
+    """With anchors, the untrained policy replays the plan of the anchor nearest to the observed law features
+    (the OCP solved for that law) and the design plan under the design law; save/load keeps the anchors."""
+    from dataclasses import replace
+
+    from momentctl.distributions import Uniform
+    from momentctl.ocp import solve_ocp
+
+    task = _short(T=0.5)
+    wide = Uniform(0.7, 1.3)
+    sig = solve_ocp(task).controls
+    pol = train_apg(task, warm_start=sig, observe_law=True, observe_moments=False, feedback="deviation", anchors=[wide],
+                    **_tiny(iterations=1, lr=1e-12))
+    plan = solve_ocp(task.with_(swarm=replace(task.swarm, beta=wide))).controls.clipped(task.u_max, task.v_max)
+    f = pol.net.anchor_features[0].numpy()
+    np.testing.assert_allclose(f, [0.0, 0.5], atol=1e-6)  # U(0.7, 1.3) against U(0.8, 1.2): same mean, 1.5x the std
+    pos = np.zeros((10, 2))
+    for step in (0, 4, 9):
+        got = pol.actions(pos, step, np.array([f[0], f[1], 1.0]))
+        np.testing.assert_allclose(got, np.clip([plan.u[step], plan.v[step]], -0.995 * np.array([task.u_max, task.v_max]),
+                                                0.995 * np.array([task.u_max, task.v_max])), atol=1e-9)
+        nominal = pol.actions(pos, step, np.array([0.0, 0.0, 1.0]))
+        np.testing.assert_allclose(nominal, pol.net.bounds.numpy() * np.tanh(pol.net.base_logits[step].numpy()), atol=1e-9)
+    back = APGController.load(pol.save(tmp_path / "anchors.json"))
+    assert back.net.anchor_logits.shape == (1, task.n_steps, 2)
+    np.testing.assert_array_equal(back.actions(pos, 4, np.array([0.1, 0.3, 0.9])), pol.actions(pos, 4, np.array([0.1, 0.3, 0.9])))
+    with pytest.raises(ValueError, match="anchors"):
+        train_apg(task, anchors=[wide], **_tiny())

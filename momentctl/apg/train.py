@@ -241,7 +241,7 @@ def train_apg(
     observe_law: bool = False,
     observe_moments: bool = True,
     anchors=None,
-    anchor_width: float = 0.1,
+    anchor_width: float = 0.0,
     detach_obs: bool = False,
     truncate: int | None = None,
     eval_every: int = 10,
@@ -297,10 +297,11 @@ def train_apg(
     anchors : sequence of ScalarLaw, optional
         With a warm start and ``observe_law``: beta laws for which the OCP is solved as well
         (:func:`momentctl.ocp.solve_ocp`, same task otherwise; its time counts as training);
-        the policy's base becomes the plan of the anchor nearest to the identified law (soft,
-        width ``anchor_width`` in law-feature units, see :mod:`momentctl.apg.policy`), and the
-        network learns the correction on top of it.
-    anchor_width : float, default 0.1
+        the policy's base becomes the plan of the law (design or anchor) nearest to the
+        identified one (see :mod:`momentctl.apg.policy`), and the network learns the
+        correction on top of it.
+    anchor_width : float, default 0
+        0: hard nearest choice; > 0: soft choice of this width in law-feature units.
     detach_obs : bool, default False
         Stop gradients through the observation (treat the feedback as given).
     truncate : int, optional
