@@ -12,6 +12,7 @@ from momentctl.apg import APGController, Randomization, train_apg  # noqa: E402
 from momentctl.apg.torch_sim import SwarmMoments, sinc, unicycle_step, weighted_moments  # noqa: E402
 from momentctl.controllers import run_closed_loop  # noqa: E402
 from momentctl.controls import ControlSignal  # noqa: E402
+from momentctl.moments import rkhs_weights as mc_rkhs_weights  # noqa: E402
 from momentctl.moments import weighted_moments as np_weighted_moments  # noqa: E402
 from momentctl.simulate import ensemble_moments, simulate, unicycle_step as np_unicycle_step  # noqa: E402
 
@@ -343,8 +344,9 @@ def test_observe_moments_false_needs_the_law():
 
 
 def test_anchor_base_follows_the_identified_law_and_round_trips(tmp_path, law_filter):
-    """With anchors, the untrained policy replays the plan of the anchor nearest to the observed law features
-    (the OCP solved for that law) and the design plan under the design law; save/load keeps the anchors."""
+    """With anchors, the untrained policy under the anchor's law features replays the anchor plan: the design
+    plan's first steps, then a re-plan for the anchor law, which fits that law better than the design plan;
+    under the design law's features it replays the design plan. Save/load keeps the anchors."""
     from dataclasses import replace
 
     from momentctl.distributions import Uniform
@@ -354,17 +356,22 @@ def test_anchor_base_follows_the_identified_law_and_round_trips(tmp_path, law_fi
     wide = Uniform(0.7, 1.3)
     sig = solve_ocp(task).controls
     pol = train_apg(task, warm_start=sig, observe_law=True, observe_moments=False, feedback="deviation", anchors=[wide],
-                    **_tiny(iterations=1, lr=1e-12))
-    plan = solve_ocp(task.with_(swarm=replace(task.swarm, beta=wide))).controls.clipped(task.u_max, task.v_max)
+                    anchor_shared_steps=2, **_tiny(iterations=1, lr=1e-12))
     f = pol.net.anchor_features[0].numpy()
     np.testing.assert_allclose(f, [0.0, 0.5], atol=1e-6)  # U(0.7, 1.3) against U(0.8, 1.2): same mean, 1.5x the std
     pos = np.zeros((10, 2))
-    for step in (0, 4, 9):
-        got = pol.actions(pos, step, np.array([f[0], f[1], 1.0]))
-        np.testing.assert_allclose(got, np.clip([plan.u[step], plan.v[step]], -0.995 * np.array([task.u_max, task.v_max]),
-                                                0.995 * np.array([task.u_max, task.v_max])), atol=1e-9)
-        nominal = pol.actions(pos, step, np.array([0.0, 0.0, 1.0]))
-        np.testing.assert_allclose(nominal, pol.net.bounds.numpy() * np.tanh(pol.net.base_logits[step].numpy()), atol=1e-9)
+    at_anchor = np.array([pol.actions(pos, k, np.array([f[0], f[1], 1.0])) for k in range(task.n_steps)])
+    design = np.array([pol.actions(pos, k, np.array([0.0, 0.0, 1.0])) for k in range(task.n_steps)])
+    np.testing.assert_allclose(design, pol.net.bounds.numpy() * np.tanh(pol.net.base_logits.numpy()), atol=1e-12)
+    np.testing.assert_allclose(at_anchor[:2], design[:2], rtol=0, atol=1e-9)  # tanh(atanh(.)) round trip
+    assert np.abs(at_anchor[2:] - design[2:]).max() > 1e-3
+    wide_swarm = replace(task.swarm, beta=wide)
+
+    def err(a):
+        m = ensemble_moments(wide_swarm, ControlSignal(task.times, a[:, 0], a[:, 1]), task.order, n_nodes=16)[-1]
+        return float(np.sum(np.array(mc_rkhs_weights(task.order)) * (m - task.target_moments()) ** 2))
+
+    assert err(at_anchor) < err(design)  # the re-plan for the anchor law fits it better
     back = APGController.load(pol.save(tmp_path / "anchors.json"))
     assert back.net.anchor_logits.shape == (1, task.n_steps, 2)
     np.testing.assert_array_equal(back.actions(pos, 4, np.array([0.1, 0.3, 0.9])), pol.actions(pos, 4, np.array([0.1, 0.3, 0.9])))

@@ -154,23 +154,36 @@ class _Episodes:
         return (torch.cat([states, self.q_states[it]], dim=1), torch.cat([beta, self.q_beta[it]], dim=1), self.q_w[it], noise)
 
 
-def _anchor_plans(task: Task, anchors, base_logits):
+def _anchor_plans(task: Task, anchors, base_logits, anchor_shared_steps: int = 5):
     """Law features ``(A, 2)`` and OCP plans as logits ``(A, n_steps, 2)`` of the anchor laws."""
     from ..ocp import solve_ocp
     from .controller import make_law_filter
     from .policy import BASE_CLIP
 
+    from ..mpc import replan
+
     f = make_law_filter(task)
+    # The filter reports nothing before the robots have moved: the first `shared` steps of every
+    # anchor plan are the design plan's, and the rest is planned from the state they reach (a plan
+    # from scratch would assume other first steps than the ones the robots took).
+    shared = min(anchor_shared_steps, task.n_steps - 1)
+    ub = task.u_max * np.tanh(base_logits)[:, 0]
+    vb = task.v_max * np.tanh(base_logits)[:, 1]
     feats, logits = [], []
     for law in anchors:
         x, w = law.quadrature(64)
         m = float(w @ x)
         feats.append([(m - f.mu0) / f.s0, (float(np.sqrt(w @ (x - m) ** 2)) - f.s0) / f.s0])
-        sol = solve_ocp(task.with_(swarm=replace(task.swarm, beta=law)))
-        if not getattr(sol, "success", True):
-            raise RuntimeError(f"the OCP for anchor law {law} failed: {getattr(sol, 'status', '?')}")
-        b = sol.controls.clipped(task.u_max, task.v_max)
-        logits.append(np.arctanh(np.clip(np.column_stack([b.u / task.u_max, b.v / task.v_max]), -BASE_CLIP, BASE_CLIP)))
+        full = solve_ocp(task.with_(swarm=replace(task.swarm, beta=law))).controls
+        if shared:
+            past = ControlSignal(task.times[:shared + 1], ub[:shared], vb[:shared])
+            guess = ControlSignal(task.times[:task.n_steps - shared + 1] , full.u[shared:], full.v[shared:])
+            tail = replan(task, law, past, guess).controls
+            u, v = np.r_[ub[:shared], tail.u], np.r_[vb[:shared], tail.v]
+        else:
+            u, v = full.u, full.v
+        u, v = np.clip(u, -task.u_max, task.u_max), np.clip(v, -task.v_max, task.v_max)
+        logits.append(np.arctanh(np.clip(np.column_stack([u / task.u_max, v / task.v_max]), -BASE_CLIP, BASE_CLIP)))
     return np.array(feats), np.stack(logits)
 
 
@@ -242,6 +255,7 @@ def train_apg(
     observe_moments: bool = True,
     anchors=None,
     anchor_width: float = 0.0,
+    anchor_shared_steps: int = 5,
     detach_obs: bool = False,
     truncate: int | None = None,
     eval_every: int = 10,
@@ -302,6 +316,10 @@ def train_apg(
         correction on top of it.
     anchor_width : float, default 0
         0: hard nearest choice; > 0: soft choice of this width in law-feature units.
+    anchor_shared_steps : int, default 5
+        Each anchor plan starts with this many steps of the warm start (the filter needs the
+        robots to move before it can tell laws apart) and is re-planned from the state they
+        reach under the anchor law (:func:`momentctl.mpc.replan`).
     detach_obs : bool, default False
         Stop gradients through the observation (treat the feedback as given).
     truncate : int, optional
@@ -387,7 +405,7 @@ def train_apg(
             if not observe_moments:
                 ref = ref[:, :0]
         n_law = make_law_filter(task).n_features if observe_law else 0
-        a_feat, a_logits = _anchor_plans(task, anchors, base_logits) if anchors else (None, None)
+        a_feat, a_logits = _anchor_plans(task, anchors, base_logits, anchor_shared_steps) if anchors else (None, None)
         net = APGNet(scaling.center, scaling.scale, scaling.obs_clip, scaling.order, task.n_steps, task.u_max, task.v_max,
                      hidden, base_logits, ref, n_law=n_law, observe_moments=observe_moments,
                      anchor_features=a_feat, anchor_logits=a_logits, anchor_width=anchor_width)
