@@ -53,7 +53,7 @@ def ppo_rate(task, warm) -> float:
     return 4096 / (time.perf_counter() - t0)
 
 
-def run_task(name: str, seeds, iterations: int, n_eval: int, cold: bool, ppo: bool, apg_kwargs: dict) -> dict:
+def run_task(name: str, seeds, iterations: int, n_eval: int, cold: bool, ppo: bool, apg_kwargs: dict, ppo_seeds=None) -> dict:
     task = tasks.get(name)
     ocp = OCPController("quadrature")
     ctrls = [ocp, APG(iterations, warm_start=ocp, name="apg", **apg_kwargs)]
@@ -69,9 +69,10 @@ def run_task(name: str, seeds, iterations: int, n_eval: int, cold: bool, ppo: bo
         apg_train = float(nom[nom.controller == "apg"].compute_time.mean() - nom[nom.controller == "ocp-inf"].compute_time.mean())
         rate = ppo_rate(task, res.controls("ocp-inf", "nominal", seeds[0]))
         steps = max(2048, int(round(apg_train * rate / 2048)) * 2048)
-        rec["ppo"] = {"rate_steps_per_s": rate, "timesteps": steps}
+        ppo_seeds = tuple(seeds if ppo_seeds is None else ppo_seeds)
+        rec["ppo"] = {"rate_steps_per_s": rate, "timesteps": steps, "seeds": list(ppo_seeds)}
         res2 = compare(task, [ocp, PPO(steps, warm_start=ocp, name="ppo-warm-eqtime", progress_bar=False)], n_eval=n_eval,
-                       seeds=seeds, scenarios=SCENARIOS, bound=False, progress=False)
+                       seeds=ppo_seeds, scenarios=SCENARIOS, bound=False, progress=False)
         t2 = res2.table
         rows = rows._append(t2[t2.controller != "ocp-inf"], ignore_index=True) if hasattr(rows, "_append") else rows
     for _, r in rows.iterrows():
@@ -109,7 +110,7 @@ def write_md(records: dict, command: str) -> Path:
             lines.append(f"| {name} | {scen} | {rec['n_eval']} | {len(rec['seeds'])} | {fmt(o)} | {fmt(a)} | {ratio} | {fmt(c)} | "
                          f"{fmt(p)} | {ct.mean() - ot.mean():.0f} | {'–' if cpu.size == 0 else f'{cpu.mean():.0f}'} | {ot.mean():.1f} |")
     extra = [f"- {n}: `{r.get('command', command)}`: {r['iterations']} iterations, kwargs {r['apg_kwargs']}" + (f"; PPO {r['ppo']['timesteps']} steps "
-             f"({r['ppo']['rate_steps_per_s']:.0f} steps/s)" if "ppo" in r else "")
+             f"({r['ppo']['rate_steps_per_s']:.0f} steps/s), seeds {r['ppo'].get('seeds', r['seeds'])}" if "ppo" in r else "")
              + (f"; load average (1, 5, 15 min) {r['load_avg'][:3]} at the start, {r['load_avg'][3:]} at the end" if "load_avg" in r else "")
              for n, r in records.items()]
     lines += ["", "Settings per task:", ""] + extra
@@ -132,6 +133,7 @@ def main(argv=None) -> int:
     ap.add_argument("--n-eval", type=int, default=10_000)
     ap.add_argument("--cold", action="store_true", help="also train cold APG")
     ap.add_argument("--ppo", action="store_true", help="also train warm PPO at APG's wall time")
+    ap.add_argument("--ppo-seeds", nargs="+", type=int, default=None, help="seeds of the PPO runs (default: --seeds)")
     ap.add_argument("--nominal-tolerance", type=float, default=None,
                     help="train_apg's nominal_tolerance (checkpoint cap on the nominal validation error)")
     ap.add_argument("--kwargs", default="{}", help="further train_apg keyword arguments as JSON, e.g. '{\"observe_law\": false}'")
@@ -148,7 +150,7 @@ def main(argv=None) -> int:
         kw.update(json.loads(args.kwargs))
         key = name if not kw else f"{name} ({', '.join(f'{k} {v}' for k, v in kw.items())})"
         load = os.getloadavg()
-        records[key] = run_task(name, tuple(args.seeds), args.iterations, args.n_eval, args.cold, args.ppo, kw)
+        records[key] = run_task(name, tuple(args.seeds), args.iterations, args.n_eval, args.cold, args.ppo, kw, args.ppo_seeds)
         records[key]["load_avg"] = [round(x, 2) for x in load] + [round(x, 2) for x in os.getloadavg()]
         print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)
         write_json(store, FORMAT, VERSION, {"records": records})

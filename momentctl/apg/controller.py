@@ -180,7 +180,8 @@ class APGController:
                      n_law=n_law, observe_moments=observe_moments,
                      anchor_features=sd["anchor_features"].numpy() if "anchor_features" in sd else None,
                      anchor_logits=sd["anchor_logits"].numpy().reshape(-1, int(cfg["n_steps"]), 2) if "anchor_logits" in sd else None,
-                     anchor_width=float(cfg.get("anchor_width", 0.0)))
+                     anchor_scale=sd["anchor_scale"].numpy() if "anchor_scale" in sd else (1.0, 1.0),
+                     design_log_odds=float(cfg.get("design_log_odds", 0.0)))
         for k in ("anchor_features", "anchor_logits"):
             sd[k] = getattr(net, k)  # the same values, in the shape an empty list lost
         try:

@@ -61,17 +61,21 @@ class APGNet(nn.Module):
         Law features ``[(mean - mu0) / s0, (std - s0) / s0]`` of A anchor laws (needs ``n_law``).
     anchor_logits : ndarray, shape (A, n_steps, 2), optional
         The open-loop base (logits, like ``base_logits``) planned for each anchor law. The base
-        becomes the plan of the nearest of the design law (``f_a = 0``, ``base_logits``) and the
-        anchors in law-feature space (``f``: the observed mean and spread features). A choice and
-        not an interpolation: OCP solutions for other laws can lie in other basins, and a blend
-        of two of them is neither (measured, see benchmarks/results/apg.md).
-    anchor_width : float, default 0
-        0: hard nearest choice; > 0: soft weights ``softmax(-|f - f_a|^2 / (2 anchor_width^2))``.
+        becomes the plan of the most probable of the design law (``f_a = 0``, ``base_logits``)
+        and the anchors given the observed mean and spread features ``f``: the largest
+        ``-|(f - f_a) / anchor_scale|^2 / 2 + log prior_a``, with prior odds ``exp(design_log_odds)``
+        for the design law against each anchor. A choice and not an interpolation: OCP solutions
+        for other laws can lie in other basins, and a blend of two of them is neither (measured,
+        see benchmarks/results/apg.md).
+    anchor_scale : (float, float), default (1, 1)
+        Noise std of the mean and spread features (law-feature units; the tracked sample's).
+    design_log_odds : float, default 0
     """
 
     def __init__(self, center, scale, obs_clip: float, order: int, n_steps: int, u_max: float, v_max: float,
                  hidden: tuple[int, ...] = (64, 64), base_logits=None, ref_features=None, n_law: int = 0,
-                 observe_moments: bool = True, anchor_features=None, anchor_logits=None, anchor_width: float = 0.0):
+                 observe_moments: bool = True, anchor_features=None, anchor_logits=None,
+                 anchor_scale=(1.0, 1.0), design_log_odds: float = 0.0):
         super().__init__()
         self.n_law, self.observe_moments = int(n_law), bool(observe_moments)
         if self.n_law < 0 or (not self.observe_moments and self.n_law == 0):
@@ -98,9 +102,13 @@ class APGNet(nn.Module):
             raise ValueError(f"anchor_logits must have shape ({af.shape[0]}, {self.n_steps}, 2), got {al.shape}")
         if af.shape[0] and self.n_law < 3:
             raise ValueError("anchors need the law features (n_law >= 3)")
-        if not (np.isfinite(anchor_width) and anchor_width >= 0):
-            raise ValueError(f"anchor_width must be a finite number >= 0, got {anchor_width}")
-        self.anchor_width = float(anchor_width)
+        sc = np.asarray(anchor_scale, float)
+        if sc.shape != (2,) or not np.all(np.isfinite(sc) & (sc > 0)):
+            raise ValueError(f"anchor_scale must be two finite numbers > 0, got {anchor_scale}")
+        if not np.isfinite(design_log_odds):
+            raise ValueError(f"design_log_odds must be finite, got {design_log_odds}")
+        self.design_log_odds = float(design_log_odds)
+        self.register_buffer("anchor_scale", torch.as_tensor(sc))
         self.register_buffer("anchor_features", torch.as_tensor(af))
         self.register_buffer("anchor_logits", torch.as_tensor(al))
         sizes = ((K if self.observe_moments else 0) + self.n_law + 1,) + self.hidden + (2,)
@@ -167,11 +175,10 @@ class APGNet(nn.Module):
         k = self.center.shape[0] if self.observe_moments else 0
         f = obs[..., k:k + 2]
         cand = torch.cat([torch.zeros_like(self.anchor_features[:1]), self.anchor_features])            # (A + 1, 2)
-        d2 = ((f[..., None, :] - cand) ** 2).sum(-1)                                                     # (..., A + 1)
-        if self.anchor_width > 0:
-            w = torch.softmax(-d2 / (2 * self.anchor_width ** 2), dim=-1)
-        else:  # hard choice (the features carry no gradient; a blend of two plans is neither plan)
-            w = torch.nn.functional.one_hot(d2.argmin(-1), d2.shape[-1]).to(d2.dtype)
+        score = -0.5 * (((f[..., None, :] - cand) / self.anchor_scale) ** 2).sum(-1)                     # (..., A + 1)
+        score[..., 0] = score[..., 0] + self.design_log_odds
+        # A hard choice: the features carry no gradient, and a blend of two plans is neither plan.
+        w = torch.nn.functional.one_hot(score.argmax(-1), score.shape[-1]).to(score.dtype)
         logits = torch.cat([self.base_logits[step][None], self.anchor_logits[:, step]])                 # (A + 1, 2)
         return w @ logits
 
@@ -179,4 +186,4 @@ class APGNet(nn.Module):
         return {"order": self.order, "n_steps": self.n_steps, "obs_clip": self.obs_clip, "hidden": list(self.hidden),
                 "u_max": float(self.bounds[0]), "v_max": float(self.bounds[1]), "n_law": self.n_law,
                 "observe_moments": self.observe_moments, "deviation": self.deviation,
-                "n_anchors": int(self.anchor_features.shape[0]), "anchor_width": self.anchor_width}
+                "n_anchors": int(self.anchor_features.shape[0]), "design_log_odds": self.design_log_odds}

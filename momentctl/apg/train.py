@@ -36,7 +36,7 @@ from ..distributions import ScalarLaw, TruncatedNormal, Uniform
 from ..moments import rkhs_sq_error
 from ..tasks import Task
 
-__all__ = ["Randomization", "train_apg"]
+__all__ = ["Randomization", "default_anchors", "train_apg"]
 
 
 @dataclass(frozen=True)
@@ -154,6 +154,21 @@ class _Episodes:
         return (torch.cat([states, self.q_states[it]], dim=1), torch.cat([beta, self.q_beta[it]], dim=1), self.q_w[it], noise)
 
 
+def default_anchors(law: ScalarLaw) -> list[ScalarLaw]:
+    """The anchor laws of ``anchors="auto"``: Uniform laws around the design law ``law`` (mean ``m``, std ``s``).
+
+    A wider one (same mean, 1.4 s), a faster and a slower one (mean ``m +- 0.7 s``, std ``s``):
+    the directions a batch of robots departs in (wheel wear, a different tyre batch), at a
+    distance the tracked robots' sample tells apart from the design law (mean: 3.8 standard
+    errors of 30 robots, spread: 4.9).
+    """
+    x, w = law.quadrature(64)
+    m = float(w @ x)
+    s = float(np.sqrt(w @ (x - m) ** 2))
+    h = np.sqrt(3.0) * s
+    return [Uniform(m - 1.4 * h, m + 1.4 * h), Uniform(m + 0.7 * s - h, m + 0.7 * s + h), Uniform(m - 0.7 * s - h, m - 0.7 * s + h)]
+
+
 def _anchor_plans(task: Task, anchors, base_logits, anchor_shared_steps: int = 5):
     """Law features ``(A, 2)`` and OCP plans as logits ``(A, n_steps, 2)`` of the anchor laws."""
     from ..ocp import solve_ocp
@@ -254,7 +269,7 @@ def train_apg(
     observe_law: bool = False,
     observe_moments: bool = True,
     anchors=None,
-    anchor_width: float = 0.0,
+    design_log_odds: float = 2.0,
     anchor_shared_steps: int = 5,
     detach_obs: bool = False,
     truncate: int | None = None,
@@ -308,14 +323,17 @@ def train_apg(
     observe_moments : bool, default True
         Keep the tracked robots' sample-moment features in the observation (False: the
         identified law and time only; needs ``observe_law``).
-    anchors : sequence of ScalarLaw, optional
+    anchors : "auto", sequence of ScalarLaw or None, default "auto"
         With a warm start and ``observe_law``: beta laws for which the OCP is solved as well
         (:func:`momentctl.ocp.solve_ocp`, same task otherwise; its time counts as training);
         the policy's base becomes the plan of the law (design or anchor) nearest to the
         identified one (see :mod:`momentctl.apg.policy`), and the network learns the
         correction on top of it.
-    anchor_width : float, default 0
-        0: hard nearest choice; > 0: soft choice of this width in law-feature units.
+    design_log_odds : float, default 2.0
+        Log prior odds of the design law against each anchor in the choice of the plan (see
+        :mod:`momentctl.apg.policy`; the features' noise is that of ``n_tracked`` robots' sample
+        mean and std under the design law): a larger value keeps the design plan unless the
+        tracked robots reject the design law more clearly.
     anchor_shared_steps : int, default 5
         Each anchor plan starts with this many steps of the warm start (the filter needs the
         robots to move before it can tell laws apart) and is re-planned from the state they
@@ -377,6 +395,10 @@ def train_apg(
         raise ValueError("observe_moments=False needs observe_law=True (the policy must observe something)")
     rnd = _as_randomization(randomize)
     base = _base_signal(warm_start, task)
+    if isinstance(anchors, str):
+        if anchors != "auto":
+            raise ValueError(f"anchors must be None, 'auto' or a sequence of beta laws, got {anchors!r}")
+        anchors = default_anchors(task.swarm.beta) if base is not None and observe_law else None
     anchors = [] if anchors is None else list(anchors)
     if anchors and (base is None or not observe_law):
         raise ValueError("anchors need a warm_start and observe_law=True")
@@ -406,9 +428,15 @@ def train_apg(
                 ref = ref[:, :0]
         n_law = make_law_filter(task).n_features if observe_law else 0
         a_feat, a_logits = _anchor_plans(task, anchors, base_logits, anchor_shared_steps) if anchors else (None, None)
+        x, w = task.swarm.beta.quadrature(64)
+        m = float(w @ x)
+        kurt = float(w @ (x - m) ** 4) / float(w @ (x - m) ** 2) ** 2
+        # Standard errors of n robots' sample mean and sample std, in units of the design std.
+        a_scale = (1.0 / np.sqrt(n_tracked), np.sqrt(max(kurt - 1.0, 1e-3) / (4.0 * n_tracked)))
         net = APGNet(scaling.center, scaling.scale, scaling.obs_clip, scaling.order, task.n_steps, task.u_max, task.v_max,
                      hidden, base_logits, ref, n_law=n_law, observe_moments=observe_moments,
-                     anchor_features=a_feat, anchor_logits=a_logits, anchor_width=anchor_width)
+                     anchor_features=a_feat, anchor_logits=a_logits, anchor_scale=a_scale,
+                     design_log_odds=design_log_odds)
         new_filter = (lambda: make_law_filter(task)) if observe_law else (lambda: None)
         net.init_weights(gen, last_scale=0.0 if base is not None else 0.1)
         laws = rnd.draw_laws(rng) if rnd is not None else []
@@ -471,5 +499,5 @@ def train_apg(
                  "iterations": iterations, "batch": batch, "randomize": None if rnd is None else rnd.__dict__,
                  "warm_start": base is not None, "lr": lr, "effort": effort, "running": running, "loss_power": loss_power, "nominal_tolerance": nominal_tolerance, "feedback": feedback if base is not None else "observation",
                  "observe_law": bool(observe_law), "observe_moments": bool(observe_moments),
-                 "anchors": [repr(a) for a in anchors], "anchor_width": anchor_width})
+                 "anchors": [repr(a) for a in anchors], "design_log_odds": design_log_odds})
     return APGController(net, task, scaling, n_tracked, history=hist)
