@@ -22,7 +22,9 @@ def _short(name="circle-to-circle", T=1.0):
 
 
 def _tiny(**kw):
-    args = dict(iterations=3, batch=2, hidden=(8,), eval_batch=2, eval_every=1, nodes=6, n_tracked=10)
+    # The moment observation without anchors (the tests of the network and the loop); the law tests set their own.
+    args = dict(iterations=3, batch=2, hidden=(8,), eval_batch=2, eval_every=1, nodes=6, n_tracked=10,
+                observe_law=False, observe_moments=True, anchors=None, feedback="observation")
     args.update(kw)
     return args
 
@@ -175,7 +177,7 @@ def test_policy_refuses_another_task():
         pol.reset(tasks.get("circle-to-circle"), np.random.default_rng(0))
 
 
-@pytest.mark.parametrize("kw, match", [({"iterations": 0}, "iterations"), ({"lr": -1.0}, "lr"), ({"effort": -1.0}, "effort"),
+@pytest.mark.parametrize("kw, match", [({"iterations": -1}, "iterations"), ({"lr": -1.0}, "lr"), ({"effort": -1.0}, "effort"),
                                        ({"randomize": 3}, "randomize"), ({"warm_start": 3}, "warm_start"),
                                        ({"randomize": {"halfwidth": (0.2, 0.1)}}, "halfwidth")])
 def test_bad_arguments_are_refused(kw, match):
@@ -196,7 +198,7 @@ def test_deviation_feedback_round_trip_and_zero_correction_on_reference(tmp_path
     task = _short()
     rng = np.random.default_rng(10)
     sig = ControlSignal(task.times, rng.uniform(-2, 2, task.n_steps), rng.uniform(-1, 1, task.n_steps))
-    pol = train_apg(task, warm_start=sig, feedback="deviation", **_tiny(iterations=2, lr=1e-2))
+    pol = train_apg(task, warm_start=sig, **_tiny(feedback="deviation", iterations=2, lr=1e-2))
     net = pol.net
     assert net.ref_features.shape == (task.n_steps, net.center.shape[0])
     step = 5
@@ -321,7 +323,7 @@ def test_version_1_files_load_and_law_feature_mismatch_is_refused(tmp_path, law_
     task = _short()
     rng = np.random.default_rng(18)
     sig = ControlSignal(task.times, rng.uniform(-2, 2, task.n_steps), rng.uniform(-1, 1, task.n_steps))
-    pol = train_apg(task, warm_start=sig, feedback="deviation", **_tiny(iterations=2, lr=1e-2))
+    pol = train_apg(task, warm_start=sig, **_tiny(feedback="deviation", iterations=2, lr=1e-2))
     doc = json.loads(pol.save(tmp_path / "v2.json").read_text())
     doc["format_version"] = 1
     for k in ("n_law", "observe_moments", "deviation"):
@@ -340,7 +342,7 @@ def test_version_1_files_load_and_law_feature_mismatch_is_refused(tmp_path, law_
 
 def test_observe_moments_false_needs_the_law():
     with pytest.raises(ValueError, match="observe_law"):
-        train_apg(_short(), observe_moments=False, **_tiny())
+        train_apg(_short(), **_tiny(observe_moments=False))
 
 
 def test_anchor_base_follows_the_identified_law_and_round_trips(tmp_path, law_filter):
@@ -355,8 +357,8 @@ def test_anchor_base_follows_the_identified_law_and_round_trips(tmp_path, law_fi
     task = _short(T=0.5)
     wide = Uniform(0.7, 1.3)
     sig = solve_ocp(task).controls
-    pol = train_apg(task, warm_start=sig, observe_law=True, observe_moments=False, feedback="deviation", anchors=[wide],
-                    anchor_shared_steps=2, **_tiny(iterations=1, lr=1e-12))
+    pol = train_apg(task, warm_start=sig, **_tiny(observe_law=True, observe_moments=False, feedback="deviation", anchors=[wide],
+                                                  anchor_shared_steps=2, iterations=0))
     f = pol.net.anchor_features[0].numpy()
     np.testing.assert_allclose(f, [0.0, 0.5], atol=1e-6)  # U(0.7, 1.3) against U(0.8, 1.2): same mean, 1.5x the std
     pos = np.zeros((10, 2))
@@ -376,4 +378,4 @@ def test_anchor_base_follows_the_identified_law_and_round_trips(tmp_path, law_fi
     assert back.net.anchor_logits.shape == (1, task.n_steps, 2)
     np.testing.assert_array_equal(back.actions(pos, 4, np.array([0.1, 0.3, 0.9])), pol.actions(pos, 4, np.array([0.1, 0.3, 0.9])))
     with pytest.raises(ValueError, match="anchors"):
-        train_apg(task, anchors=[wide], **_tiny())
+        train_apg(task, **_tiny(anchors=[wide]))

@@ -259,16 +259,16 @@ def train_apg(
     batch: int = 16,
     n_tracked: int = 30,
     nodes: int = 16,
-    lr: float = 3e-3,
+    lr: float = 1e-3,
     effort: float = 1e-4,
     running: float = 0.0,
     loss_power: float = 1.0,
     max_grad_norm: float = 1.0,
     hidden: tuple[int, ...] = (64, 64),
-    feedback: str = "observation",
-    observe_law: bool = False,
-    observe_moments: bool = True,
-    anchors=None,
+    feedback: str = "deviation",
+    observe_law: bool = True,
+    observe_moments: bool = False,
+    anchors="auto",
     design_log_odds: float = 2.0,
     anchor_shared_steps: int = 5,
     detach_obs: bool = False,
@@ -285,7 +285,8 @@ def train_apg(
     ----------
     task : Task
     iterations : int, default 60
-        Gradient steps (each on ``batch`` episodes of ``task.n_steps`` steps).
+        Gradient steps (each on ``batch`` episodes of ``task.n_steps`` steps); 0 returns the
+        warm-started policy untrained (with anchors: the law-scheduled OCP plans).
     warm_start : None, ControlSignal or OCPSolution
         Open-loop base of the policy (see :mod:`momentctl.apg.policy`): with a zero last layer
         the untrained policy replays it. None: cold start from ``u = v = 0``.
@@ -297,7 +298,7 @@ def train_apg(
         Tracked robots per episode (fresh each episode).
     nodes : int, default 16
         Quadrature nodes over beta of the infinite swarm.
-    lr : float, default 3e-3
+    lr : float, default 1e-3
         Adam step size (cosine-decayed to 0 over ``iterations``).
     effort : float, default 1e-4
         Weight of ``sum (u^2 + v^2) tau`` (the OCP's default).
@@ -310,17 +311,17 @@ def train_apg(
         as much as 1 did.
     max_grad_norm : float, default 1.0
     hidden : tuple of int, default (64, 64)
-    feedback : {"observation", "deviation"}, default "observation"
+    feedback : {"observation", "deviation"}, default "deviation"
         With a warm start, ``"deviation"`` feeds the network the deviation of the observation
         from what the base signal produces on the infinite swarm and makes the correction zero
         at zero deviation (pure feedback, see :mod:`momentctl.apg.policy`); ``"observation"``
         feeds PPO's observation as is. Without a warm start it is always ``"observation"``.
-    observe_law : bool, default False
+    observe_law : bool, default True
         Add the identified-law features of an :class:`~momentctl.identification.OnlineBetaFilter`
         (prior: the task's beta law), run online on the observed tracked positions and the
         applied inputs, to the observation (see :mod:`momentctl.apg.policy`). The controller
         runs the same filter in the closed loop.
-    observe_moments : bool, default True
+    observe_moments : bool, default False
         Keep the tracked robots' sample-moment features in the observation (False: the
         identified law and time only; needs ``observe_law``).
     anchors : "auto", sequence of ScalarLaw or None, default "auto"
@@ -372,7 +373,9 @@ def train_apg(
 
     if not isinstance(task, Task):
         raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
-    iterations = check_positive_int(iterations, "iterations")
+    if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 0:
+        raise ValueError(f"iterations must be an integer >= 0, got {iterations!r}")
+    iterations = int(iterations)
     batch = check_positive_int(batch, "batch")
     n_tracked = check_positive_int(n_tracked, "n_tracked")
     nodes = check_positive_int(nodes, "nodes")
@@ -448,7 +451,7 @@ def train_apg(
         val_nominal = np.arange(eval_batch) < max(1, eval_batch // 2)
         val = eps.draw(eval_batch, np.random.default_rng([seed, 1]), nominal=val_nominal)
         opt = torch.optim.Adam(net.parameters(), lr=lr)
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=iterations)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(iterations, 1))
 
         def validate() -> tuple[float, float]:
             with torch.no_grad():
