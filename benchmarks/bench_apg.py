@@ -138,24 +138,33 @@ def main(argv=None) -> int:
                     help="train_apg's nominal_tolerance (checkpoint cap on the nominal validation error)")
     ap.add_argument("--kwargs", default="{}", help="further train_apg keyword arguments as JSON, e.g. '{\"observe_law\": false}'")
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--fresh", action="store_true", help="forget earlier records")
+    ap.add_argument("--fresh", action="store_true", help="forget earlier records of --store")
+    ap.add_argument("--store", default="apg.json", help="record file under benchmarks/results (apg*.json; all of them make the table)")
     args = ap.parse_args(argv)
     if args.quick:
         args.seeds, args.iterations, args.n_eval = [0], 30, 2000
-    store = RESULTS / "apg.json"
+    store = RESULTS / args.store
     records = {} if args.fresh or not store.exists() else read_json(store, FORMAT, VERSION)["records"]
     for name in args.tasks:
         t0 = time.perf_counter()
         kw = {} if args.nominal_tolerance is None else {"nominal_tolerance": args.nominal_tolerance}
         kw.update(json.loads(args.kwargs))
-        key = name if not kw else f"{name} ({', '.join(f'{k} {v}' for k, v in kw.items())})"
+        tags = ([f"iterations {args.iterations}"] if args.iterations != 60 else []) + [f"{k} {v}" for k, v in kw.items()]
+        key = name if not tags else f"{name} ({', '.join(tags)})"
         load = os.getloadavg()
         records[key] = run_task(name, tuple(args.seeds), args.iterations, args.n_eval, args.cold, args.ppo, kw, args.ppo_seeds)
         records[key]["load_avg"] = [round(x, 2) for x in load] + [round(x, 2) for x in os.getloadavg()]
         print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)
         write_json(store, FORMAT, VERSION, {"records": records})
     cmd = ".venv/bin/python benchmarks/bench_apg.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    print(write_md(records, cmd).read_text())
+    # The table covers every store (separate invocations can run side by side, each with its own --store).
+    every: dict = {}
+    for path in sorted(RESULTS.glob("apg*.json")):
+        try:
+            every.update(read_json(path, FORMAT, VERSION)["records"])
+        except Exception:  # another kind of file named apg*.json
+            continue
+    print(write_md(every, cmd).read_text())
     return 0
 
 
