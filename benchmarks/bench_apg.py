@@ -109,9 +109,9 @@ def write_md(records: dict, command: str) -> Path:
                             and r.get("train_cpu_s") is not None])
             lines.append(f"| {name} | {scen} | {rec['n_eval']} | {len(rec['seeds'])} | {fmt(o)} | {fmt(a)} | {ratio} | {fmt(c)} | "
                          f"{fmt(p)} | {ct.mean() - ot.mean():.0f} | {'–' if cpu.size == 0 else f'{cpu.mean():.0f}'} | {ot.mean():.1f} |")
-    extra = [f"- {n}: `{r.get('command', command)}`: {r['iterations']} iterations, kwargs {r['apg_kwargs']}" + (f"; PPO {r['ppo']['timesteps']} steps "
+    extra = [f"- {n}: " + ", ".join(f"`{c}`" for c in r.get("commands", [r.get("command", command)])) + f": {r['iterations']} iterations, kwargs {r['apg_kwargs']}" + (f"; PPO {r['ppo']['timesteps']} steps "
              f"({r['ppo']['rate_steps_per_s']:.0f} steps/s), seeds {r['ppo'].get('seeds', r['seeds'])}" if "ppo" in r else "")
-             + (f"; load average (1, 5, 15 min) {r['load_avg'][:3]} at the start, {r['load_avg'][3:]} at the end" if "load_avg" in r else "")
+             + (f"; load average (1 min) at the start / end of each: {r['load_avg'][0::3]}" if r.get("load_avg") else "")
              for n, r in records.items()]
     lines += ["", "Settings per task:", ""] + extra
     lines += ["", "PPO-warm (equal time): `train_ppo` warm-started from the same OCP with a step budget that takes about "
@@ -158,12 +158,25 @@ def main(argv=None) -> int:
         write_json(store, FORMAT, VERSION, {"records": records})
     cmd = ".venv/bin/python benchmarks/bench_apg.py " + " ".join(argv if argv is not None else sys.argv[1:])
     # The table covers every store (separate invocations can run side by side, each with its own --store).
+    # Records of the same task and settings from several stores (e.g. one seed per invocation) are pooled.
     every: dict = {}
     for path in sorted(RESULTS.glob("apg*.json")):
         try:
-            every.update(read_json(path, FORMAT, VERSION)["records"])
+            recs = read_json(path, FORMAT, VERSION)["records"]
         except Exception:  # another kind of file named apg*.json
             continue
+        for key, rec in recs.items():
+            if key not in every:
+                every[key] = json.loads(json.dumps(rec))
+                every[key]["commands"] = [rec.get("command")]
+                continue
+            tgt = every[key]
+            tgt["rows"] += rec["rows"]
+            tgt["seeds"] = sorted(set(tgt["seeds"]) | set(rec["seeds"]))
+            tgt["commands"].append(rec.get("command"))
+            tgt["load_avg"] = tgt.get("load_avg", []) + rec.get("load_avg", [])
+            if "ppo" in rec and "ppo" not in tgt:
+                tgt["ppo"] = rec["ppo"]
     print(write_md(every, cmd).read_text())
     return 0
 
