@@ -21,6 +21,7 @@ import torch
 torch.set_num_threads(1)
 import momentctl as mc
 from momentctl.apg import train_apg
+from momentctl.apg.controller import make_law_filter
 from momentctl.apg.train import _Episodes, rollout_loss
 from momentctl.apg.torch_sim import SwarmMoments
 from momentctl.ocp import solve_ocp
@@ -30,7 +31,7 @@ name = sys.argv[1]; its = int(sys.argv[2]); kw = json.loads(sys.argv[3]) if len(
 task = mc.tasks.get(name)
 t0 = time.time(); sol = solve_ocp(task); print("ocp", round(time.time()-t0,1), flush=True)
 t0 = time.time(); pol = train_apg(task, its, warm_start=sol, **kw); wall = time.time()-t0
-ocp0 = train_apg(task, 1, warm_start=sol, lr=1e-14, eval_every=1, eval_batch=2, batch=2)
+ocp0 = train_apg(task, 0, warm_start=sol, eval_batch=2, anchors=None, observe_law=False, observe_moments=True)
 ens = task.swarm.quadrature(16)
 sm = SwarmMoments(ens.initial.moments(task.order), task.target_moments(), task.order)
 e0 = float(rkhs_sq_error(task.initial_moments(), task.target_moments(), task.order))
@@ -41,7 +42,8 @@ for lab, law in [("nom", None), ("skew", TruncatedNormal(1.1, 0.08, 0.8, 1.2)), 
     with torch.no_grad():
         r = []
         for p in (ocp0, pol):
-            _, fin = rollout_loss(p.net, sm, task, bt, 30, e0, 0.0, power=1.0)
+            _, fin = rollout_loss(p.net, sm, task, bt, 30, e0, 0.0, power=1.0,
+                                  law_filter=make_law_filter(task) if p.observes_law else None)
             r.append(float((fin / e0).mean()))
     out[lab] = "ocp %.2e apg %.2e" % tuple(r)
 print(kw, its, out, flush=True)
