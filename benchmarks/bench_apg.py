@@ -31,6 +31,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import numpy as np
+import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -74,7 +75,7 @@ def run_task(name: str, seeds, iterations: int, n_eval: int, cold: bool, ppo: bo
         res2 = compare(task, [ocp, PPO(steps, warm_start=ocp, name="ppo-warm-eqtime", progress_bar=False)], n_eval=n_eval,
                        seeds=ppo_seeds, scenarios=SCENARIOS, bound=False, progress=False)
         t2 = res2.table
-        rows = rows._append(t2[t2.controller != "ocp-inf"], ignore_index=True) if hasattr(rows, "_append") else rows
+        rows = pd.concat([rows, t2[t2.controller != "ocp-inf"]], ignore_index=True)
     for _, r in rows.iterrows():
         ro = res.rollouts.get((r.controller, r.scenario, int(r.seed)))
         cpu = (ro.info.get("train_cpu_s") if ro is not None else None)
