@@ -79,9 +79,11 @@ def run_task(name: str, seeds, iterations: int, n_eval: int, cold: bool, ppo: bo
     for _, r in rows.iterrows():
         ro = res.rollouts.get((r.controller, r.scenario, int(r.seed)))
         cpu = (ro.info.get("train_cpu_s") if ro is not None else None)
+        acpu = (ro.info.get("anchor_cpu_s") if ro is not None else None)
         rec["rows"].append({"controller": r.controller, "scenario": r.scenario, "seed": int(r.seed), "w2": float(r.w2),
                             "w2_floor": float(r.w2_floor), "rkhs_ratio": float(r.rkhs_ratio), "effort": float(r.effort),
-                            "compute_time": float(r.compute_time), "train_cpu_s": None if cpu is None else float(cpu)})
+                            "compute_time": float(r.compute_time), "train_cpu_s": None if cpu is None else float(cpu),
+                            "anchor_cpu_s": None if acpu is None else float(acpu)})
     return rec
 
 
@@ -92,7 +94,8 @@ def write_md(records: dict, command: str) -> Path:
              "W2 (mean ± std over seeds, 2000-point subsamples of 10^4 fresh robots per seed unless stated); `vs OCP`: APG's "
              "W2 over OCP-inf's (goal: <= 1.1 nominal, <= 0.75 under beta-skewed / beta-wide); `train s`: APG training wall "
              "time per seed (without the OCP warm-start solve, which is `ocp s`); `train CPU s`: the training process's CPU "
-             "time (one thread: its wall time on an otherwise idle core).", "",
+             "time (one thread: its wall time on an otherwise idle core), in parentheses the part spent solving the anchor "
+             "plans (where recorded).", "",
              "| task | scenario | n_eval | seeds | OCP-inf W2 | APG W2 | vs OCP | APG-cold W2 | PPO-warm (equal time) W2 | train s | train CPU s | ocp s |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, rec in records.items():
@@ -108,8 +111,11 @@ def write_md(records: dict, command: str) -> Path:
             ot = stat("ocp-inf", "compute_time")
             cpu = np.array([r.get("train_cpu_s") for r in rows if r["controller"] == "apg" and r["scenario"] == scen
                             and r.get("train_cpu_s") is not None])
+            acpu = np.array([r.get("anchor_cpu_s") for r in rows if r["controller"] == "apg" and r["scenario"] == scen
+                             and r.get("anchor_cpu_s") is not None])
+            cpu_s = "–" if cpu.size == 0 else f"{cpu.mean():.0f}" + (f" ({acpu.mean():.0f})" if acpu.size else "")
             lines.append(f"| {name} | {scen} | {rec['n_eval']} | {len(rec['seeds'])} | {fmt(o)} | {fmt(a)} | {ratio} | {fmt(c)} | "
-                         f"{fmt(p)} | {ct.mean() - ot.mean():.0f} | {'–' if cpu.size == 0 else f'{cpu.mean():.0f}'} | {ot.mean():.1f} |")
+                         f"{fmt(p)} | {ct.mean() - ot.mean():.0f} | {cpu_s} | {ot.mean():.1f} |")
     extra = [f"- {n}: " + ", ".join(f"`{c}`" for c in r.get("commands", [r.get("command", command)])) + f": {r['iterations']} iterations, kwargs {r['apg_kwargs']}" + (f"; PPO {r['ppo']['timesteps']} steps "
              f"({r['ppo']['rate_steps_per_s']:.0f} steps/s), seeds {r['ppo'].get('seeds', r['seeds'])}" if "ppo" in r else "")
              + (f"; load average (1 min) at the start / end of each: {r['load_avg'][0::3]}" if r.get("load_avg") else "")

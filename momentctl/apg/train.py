@@ -362,7 +362,8 @@ def train_apg(
     -------
     APGController
         ``history`` holds the losses, validation scores, ``wall_s`` and ``cpu_s`` (process CPU time; training
-        runs on one thread, so this is its wall time on an otherwise idle core).
+        runs on one thread, so this is its wall time on an otherwise idle core), and of these
+        ``anchor_wall_s`` / ``anchor_cpu_s`` for the anchor plans' OCP solves.
     """
     import torch
 
@@ -430,7 +431,9 @@ def train_apg(
             if not observe_moments:
                 ref = ref[:, :0]
         n_law = make_law_filter(task).n_features if observe_law else 0
+        ta, ca = time.perf_counter(), time.process_time()
         a_feat, a_logits = _anchor_plans(task, anchors, base_logits, anchor_shared_steps) if anchors else (None, None)
+        anchor_time = (time.perf_counter() - ta, time.process_time() - ca)
         x, w = task.swarm.beta.quadrature(64)
         m = float(w @ x)
         kurt = float(w @ (x - m) ** 4) / float(w @ (x - m) ** 2) ** 2
@@ -502,5 +505,6 @@ def train_apg(
                  "iterations": iterations, "batch": batch, "randomize": None if rnd is None else rnd.__dict__,
                  "warm_start": base is not None, "lr": lr, "effort": effort, "running": running, "loss_power": loss_power, "nominal_tolerance": nominal_tolerance, "feedback": feedback if base is not None else "observation",
                  "observe_law": bool(observe_law), "observe_moments": bool(observe_moments),
-                 "anchors": [repr(a) for a in anchors], "design_log_odds": design_log_odds})
+                 "anchors": [repr(a) for a in anchors], "design_log_odds": design_log_odds,
+                 "anchor_wall_s": anchor_time[0], "anchor_cpu_s": anchor_time[1]})
     return APGController(net, task, scaling, n_tracked, history=hist)

@@ -406,4 +406,5 @@ class APG(Controller):
         wall = time.perf_counter() - t0
         return Prepared(pol, wall + extra, {"train_time": wall, "warm_start_time": extra, "iterations": self.iterations,
                                             "best_iteration": pol.history.get("best_iteration"),
-                                            "train_cpu_s": pol.history.get("cpu_s")})
+                                            "train_cpu_s": pol.history.get("cpu_s"),
+                                            "anchor_cpu_s": pol.history.get("anchor_cpu_s")})
