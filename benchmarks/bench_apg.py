@@ -106,6 +106,10 @@ def write_md(records: dict, command: str) -> Path:
                 return v
             o, a, c, p = stat("ocp-inf"), stat("apg"), stat("apg-cold"), stat("ppo-warm-eqtime")
             fmt = lambda v: "–" if v.size == 0 else f"{v.mean():.3f} ± {v.std():.3f}"
+            ppo_seeds = {r["seed"] for r in rows if r["controller"] == "ppo-warm-eqtime" and r["scenario"] == scen}
+            o_same = np.array([r["w2"] for r in rows if r["controller"] == "ocp-inf" and r["scenario"] == scen and r["seed"] in ppo_seeds])
+            ppo_cell = fmt(p) if p.size == 0 or len(ppo_seeds) == len(rec["seeds"]) else \
+                f"{p.mean():.3f} (seed{'s' if len(ppo_seeds) > 1 else ''} {', '.join(map(str, sorted(ppo_seeds)))}; OCP there {o_same.mean():.3f})"
             ratio = "–" if a.size == 0 or o.size == 0 else f"{a.mean() / o.mean():.2f}"
             ct = stat("apg", "compute_time")
             ot = stat("ocp-inf", "compute_time")
@@ -115,7 +119,7 @@ def write_md(records: dict, command: str) -> Path:
                              and r.get("anchor_cpu_s") is not None])
             cpu_s = "–" if cpu.size == 0 else f"{cpu.mean():.0f}" + (f" ({acpu.mean():.0f})" if acpu.size else "")
             lines.append(f"| {name} | {scen} | {rec['n_eval']} | {len(rec['seeds'])} | {fmt(o)} | {fmt(a)} | {ratio} | {fmt(c)} | "
-                         f"{fmt(p)} | {ct.mean() - ot.mean():.0f} | {cpu_s} | {ot.mean():.1f} |")
+                         f"{ppo_cell} | {ct.mean() - ot.mean():.0f} | {cpu_s} | {ot.mean():.1f} |")
     extra = [f"- {n}: " + ", ".join(f"`{c}`" for c in r.get("commands", [r.get("command", command)])) + f": {r['iterations']} iterations, kwargs {r['apg_kwargs']}" + (f"; PPO {r['ppo']['timesteps']} steps "
              f"({r['ppo']['rate_steps_per_s']:.0f} steps/s), seeds {r['ppo'].get('seeds', r['seeds'])}" if "ppo" in r else "")
              + (f"; load average (1 min) at the start / end of each: {r['load_avg'][0::3]}" if r.get("load_avg") else "")
@@ -124,8 +128,24 @@ def write_md(records: dict, command: str) -> Path:
     lines += ["", "PPO-warm (equal time): `train_ppo` warm-started from the same OCP with a step budget that takes about "
               "APG's training wall time (its rate measured on a 4096-step run in the same invocation), scored in the same "
               "`compare` run.",
-              "", "Earlier configurations (moment observation only) and why they traded nominal accuracy for robustness: "
-              "[apg_tradeoff.md](apg_tradeoff.md)."]
+              "", "## What the policy is, and why (short)", "",
+              "Defaults of `train_apg` as measured above: the policy observes the beta law identified online from the tracked "
+              "robots' motion (`OnlineBetaFilter.law_features()`: mean and spread against the design law, and a confidence), not "
+              "their sample moments; its base is the OCP plan of the most probable of the design law and three anchor laws "
+              "(`default_anchors`: U(0.72, 1.28), U(0.88, 1.28), U(0.72, 1.12) for the design U(0.8, 1.2); none is a test "
+              "scenario's law), each anchor plan sharing the OCP's first 5 steps and re-planned from there "
+              "(`momentctl.mpc.replan`); the MLP correction on top is trained by analytic policy gradients over randomized beta "
+              "laws (30 iterations). `(iterations 0)` rows: the same policy untrained (anchor plans only).",
+              "",
+              "- Moment observation only (the earlier configuration): 30 tracked robots' sample moments cannot tell sampling "
+              "noise from a beta shift, so feedback that corrects shifted laws also moves the nominal pattern "
+              "([apg_tradeoff.md](apg_tradeoff.md): nominal 1.7-2x the OCP).",
+              "- Identified law, residual on the OCP only: the nominal and beta-skewed goals are met, but beta-wide is not "
+              "(development probe, cluster-to-two-clusters seed 0: W2 0.52 vs the OCP's 0.38 after 60 iterations): the OCP "
+              "planned for U(0.7, 1.3) differs from the design plan by up to 2.9 in u (another local optimum, W2 0.12), and a "
+              "blend of the two plans in logit space is neither (W2 4-5 at intermediate spreads). Hence a choice among "
+              "plans, not an interpolation.",
+              "- The APG correction on top of the anchor plans is small in W2; compare the `(iterations 0)` rows where present."]
     path = RESULTS / "apg.md"
     with atomic_open(path, "w") as fh:
         fh.write("\n".join(lines) + "\n")
