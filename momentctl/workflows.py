@@ -54,7 +54,7 @@ class ReproduceConfig:
     w2_n: int = 2000
     scenarios: str | None = None
     mpc_replan_every: int = 40
-    apg_iterations: int = 60
+    apg_iterations: int = 30
     readings: tuple[str, ...] = ("independent", "functional")
 
     def __post_init__(self):

@@ -252,7 +252,7 @@ def rollout_loss(net, swarm_moments, task: Task, batch_tensors, n_tracked: int, 
 
 def train_apg(
     task: Task,
-    iterations: int = 60,
+    iterations: int = 30,
     *,
     warm_start=None,
     randomize=True,
@@ -284,7 +284,7 @@ def train_apg(
     Parameters
     ----------
     task : Task
-    iterations : int, default 60
+    iterations : int, default 30
         Gradient steps (each on ``batch`` episodes of ``task.n_steps`` steps); 0 returns the
         warm-started policy untrained (with anchors: the law-scheduled OCP plans).
     warm_start : None, ControlSignal or OCPSolution

@@ -365,7 +365,7 @@ class APG(Controller):
 
     Parameters
     ----------
-    iterations : int, default 60
+    iterations : int, default 30
         Gradient steps per seed.
     warm_start : None, OCPController, OCPSolution or ControlSignal, default None
         Open-loop base of the policy; an :class:`OCPController` is solved for the same
@@ -382,7 +382,7 @@ class APG(Controller):
     The compute time is the training wall time plus the warm-start OCP's build and solve time.
     """
 
-    def __init__(self, iterations: int = 60, warm_start: Any = None, pretrained: Any = None, name: str | None = None,
+    def __init__(self, iterations: int = 30, warm_start: Any = None, pretrained: Any = None, name: str | None = None,
                  **train_kwargs):
         self.iterations = int(iterations)
         self.warm_start = warm_start
