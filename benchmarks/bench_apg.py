@@ -140,12 +140,13 @@ def write_md(records: dict, command: str) -> Path:
               "- Moment observation only (the earlier configuration): 30 tracked robots' sample moments cannot tell sampling "
               "noise from a beta shift, so feedback that corrects shifted laws also moves the nominal pattern "
               "([apg_tradeoff.md](apg_tradeoff.md): nominal 1.7-2x the OCP).",
-              "- Identified law, residual on the OCP only: the nominal and beta-skewed goals are met, but beta-wide is not "
-              "(development probe, cluster-to-two-clusters seed 0: W2 0.52 vs the OCP's 0.38 after 60 iterations): the OCP "
+              "- Identified law, residual on the OCP only (development probe, cluster-to-two-clusters seed 0, 60 iterations): "
+              "beta-skewed improves (W2 0.28 vs the OCP's 0.57), but nominal is 1.13x and beta-wide worse (0.52 vs 0.38): the OCP "
               "planned for U(0.7, 1.3) differs from the design plan by up to 2.9 in u (another local optimum, W2 0.12), and a "
               "blend of the two plans in logit space is neither (W2 4-5 at intermediate spreads). Hence a choice among "
               "plans, not an interpolation.",
-              "- The APG correction on top of the anchor plans is small in W2; compare the `(iterations 0)` rows where present."]
+              "- The APG correction on top of the anchor plans (trained on the infinite swarm's RKHS error over the randomized "
+              "family) leaves W2 equal or worse: compare the `(iterations 0)` rows, which also fit the 60 s budget."]
     path = RESULTS / "apg.md"
     with atomic_open(path, "w") as fh:
         fh.write("\n".join(lines) + "\n")
@@ -164,6 +165,7 @@ def main(argv=None) -> int:
     ap.add_argument("--nominal-tolerance", type=float, default=None,
                     help="train_apg's nominal_tolerance (checkpoint cap on the nominal validation error)")
     ap.add_argument("--kwargs", default="{}", help="further train_apg keyword arguments as JSON, e.g. '{\"observe_law\": false}'")
+    ap.add_argument("--table-only", action="store_true", help="rewrite apg.md from the stored records, run nothing")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--fresh", action="store_true", help="forget earlier records of --store")
     ap.add_argument("--store", default="apg.json", help="record file under benchmarks/results (apg*.json; all of them make the table)")
@@ -172,7 +174,7 @@ def main(argv=None) -> int:
         args.seeds, args.iterations, args.n_eval = [0], 30, 2000
     store = RESULTS / args.store
     records = {} if args.fresh or not store.exists() else read_json(store, FORMAT, VERSION)["records"]
-    for name in args.tasks:
+    for name in ([] if args.table_only else args.tasks):
         t0 = time.perf_counter()
         kw = {} if args.nominal_tolerance is None else {"nominal_tolerance": args.nominal_tolerance}
         kw.update(json.loads(args.kwargs))
