@@ -649,7 +649,7 @@ def solve_ocp(
     seed: int = 0,
     order: int | None = None,
     robots: Robots | None = None,
-    n_starts: int = 1,
+    n_starts: int | None = None,
     retries: int = 2,
     perturbation: float = 0.3,
     allow_unconverged: bool = False,
@@ -696,9 +696,10 @@ def solve_ocp(
         Moment order (default the task's), in ``[1, MAX_ORDER]``.
     robots : Robots, optional
         Explicit robots for ``ensemble="samples"`` (overrides ``n_robots`` / ``seed`` drawing).
-    n_starts : int, default 1
+    n_starts : int, optional
         Number of IPOPT starts: the guess, then ``n_starts - 1`` smooth random perturbations of
         it; the best converged objective is returned and the spread reported in ``starts``.
+        Default the task's ``ocp_defaults["n_starts"]`` if it has one, else 1.
     retries : int, default 2
         Extra perturbed starts tried only if none of the ``n_starts`` converged (measured:
         the 30-sample line-to-rectangle OCP, seed 0, stalls from the default guess and
@@ -726,7 +727,7 @@ def solve_ocp(
     order = task.order if order is None else check_order(order)
     w = _as_weights(task.ocp_defaults.get("weights") if weights is None else weights)
     u_max, v_max = _as_bounds(bounds, task)
-    n_starts = check_positive_int(n_starts, "n_starts")
+    n_starts = check_positive_int(task.ocp_defaults.get("n_starts", 1) if n_starts is None else n_starts, "n_starts")
     retries = check_positive_int(retries, "retries", minimum=0)
     if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
         raise TypeError(f"seed must be an integer, got {type(seed).__name__}")

@@ -56,7 +56,7 @@ class Task:
         How the paper's description was read.
     ocp_defaults : dict, optional
         Defaults of :func:`momentctl.ocp.solve_ocp` for this task where the caller passes none
-        (only ``"weights"`` is read); measured per task and reading, see
+        (``"weights"`` and ``"n_starts"`` are read); measured per task and reading, see
         benchmarks/results/functional.md.
     """
 
@@ -152,8 +152,12 @@ def with_reading(task: Task, reading: Literal["independent", "functional"]) -> T
 #: solve_ocp defaults per (registered task, reading), measured (benchmarks/results/functional.md):
 #: under the functional reading line-to-rectangle's curve must fold through the thin rectangle,
 #: which a smaller effort weight allows (W2 0.143 at 1e-4, 0.130 at 1e-5 on 10^4 fresh robots).
+#: Functional line-to-cluster: the default guess stalls (300 IPOPT iterations) and single perturbed
+#: starts land in a local minimum at objective 0.234 on 2 of 3 seeds (W2 ~0.54); 5 starts reached
+#: 0.0058 / 0.0033 / 0.0038 on seeds 0 / 1 / 2 (benchmarks/results/functional.md).
 _OCP_DEFAULTS: dict[tuple[str, str], dict] = {
     ("line-to-rectangle", "functional"): {"weights": {"effort": 1e-5}},
+    ("line-to-cluster", "functional"): {"n_starts": 5},
 }
 
 

@@ -519,9 +519,10 @@ def _cmd_solve(args) -> int:
 
     task = tasks.get(args.task)
     check_count(args.n_robots, "--n-robots")
-    check_count(args.starts, "--starts")
+    if args.starts is not None:
+        check_count(args.starts, "--starts")
     out = check_out_dir(args.out or f"runs/solve/{task.name}")  # before the solve, not after it
-    starts = 1 if args.quick else args.starts
+    starts = 1 if args.quick and args.starts is None else args.starts  # None: the task's default
     print(f"solving the OCP of {task.name} ({args.ensemble}) ...", flush=True)
     sol = solve_ocp(task, ensemble=args.ensemble, n_robots=args.n_robots, seed=args.seed, n_starts=starts)
     print(f"IPOPT: {sol.status}; build {sol.build_time:.2f} s, solve {sol.solve_time:.2f} s; objective {sol.objective:.4g}")
@@ -625,7 +626,8 @@ def add_subparsers(sub, common) -> None:
     sp.add_argument("task")
     sp.add_argument("--ensemble", choices=("quadrature", "samples"), default="quadrature")
     sp.add_argument("--n-robots", type=int, default=30, help="robots for --ensemble samples (default 30)")
-    sp.add_argument("--starts", type=int, default=1, help="multi-start count (default 1)")
+    sp.add_argument("--starts", type=int, default=None,
+                    help="multi-start count (default: the task's ocp_defaults, usually 1; --quick: 1)")
     common(sp)
     sp.set_defaults(func=_cmd_solve)
 
