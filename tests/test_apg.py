@@ -12,6 +12,7 @@ from momentctl.apg import APGController, Randomization, train_apg  # noqa: E402
 from momentctl.apg.torch_sim import SwarmMoments, sinc, unicycle_step, weighted_moments  # noqa: E402
 from momentctl.controllers import run_closed_loop  # noqa: E402
 from momentctl.controls import ControlSignal  # noqa: E402
+from momentctl.moments import rkhs_weights as mc_rkhs_weights  # noqa: E402
 from momentctl.moments import weighted_moments as np_weighted_moments  # noqa: E402
 from momentctl.simulate import ensemble_moments, simulate, unicycle_step as np_unicycle_step  # noqa: E402
 
@@ -21,7 +22,9 @@ def _short(name="circle-to-circle", T=1.0):
 
 
 def _tiny(**kw):
-    args = dict(iterations=3, batch=2, hidden=(8,), eval_batch=2, eval_every=1, nodes=6, n_tracked=10)
+    # The moment observation without anchors (the tests of the network and the loop); the law tests set their own.
+    args = dict(iterations=3, batch=2, hidden=(8,), eval_batch=2, eval_every=1, nodes=6, n_tracked=10,
+                observe_law=False, observe_moments=True, anchors=None, feedback="observation")
     args.update(kw)
     return args
 
@@ -174,7 +177,7 @@ def test_policy_refuses_another_task():
         pol.reset(tasks.get("circle-to-circle"), np.random.default_rng(0))
 
 
-@pytest.mark.parametrize("kw, match", [({"iterations": 0}, "iterations"), ({"lr": -1.0}, "lr"), ({"effort": -1.0}, "effort"),
+@pytest.mark.parametrize("kw, match", [({"iterations": -1}, "iterations"), ({"lr": -1.0}, "lr"), ({"effort": -1.0}, "effort"),
                                        ({"randomize": 3}, "randomize"), ({"warm_start": 3}, "warm_start"),
                                        ({"randomize": {"halfwidth": (0.2, 0.1)}}, "halfwidth")])
 def test_bad_arguments_are_refused(kw, match):
@@ -195,7 +198,7 @@ def test_deviation_feedback_round_trip_and_zero_correction_on_reference(tmp_path
     task = _short()
     rng = np.random.default_rng(10)
     sig = ControlSignal(task.times, rng.uniform(-2, 2, task.n_steps), rng.uniform(-1, 1, task.n_steps))
-    pol = train_apg(task, warm_start=sig, feedback="deviation", **_tiny(iterations=2, lr=1e-2))
+    pol = train_apg(task, warm_start=sig, **_tiny(feedback="deviation", iterations=2, lr=1e-2))
     net = pol.net
     assert net.ref_features.shape == (task.n_steps, net.center.shape[0])
     step = 5
@@ -240,3 +243,139 @@ def test_saved_controller_keeps_its_reading(tmp_path):
     assert back.task.reading == "functional" and back.task.swarm == task.swarm and back.task.T == 0.5
     old = tasks.from_record({k: v for k, v in tasks.task_record(task).items() if k != "reading"})
     assert old.reading == "independent"  # files written before the reading was stored
+
+
+# ---------------------------------------------------------------------------- identified-law observation
+@pytest.fixture
+def law_filter():
+    from momentctl.identification import OnlineBetaFilter
+
+    return OnlineBetaFilter
+
+
+def _law_policy(task, **kw):
+    rng = np.random.default_rng(12)
+    sig = ControlSignal(task.times, rng.uniform(-1, 1, task.n_steps), rng.uniform(0.5, 1.5, task.n_steps))
+    args = _tiny(iterations=3, lr=3e-2, warm_start=sig, observe_law=True, observe_moments=False, feedback="deviation")
+    args.update(kw)
+    return train_apg(task, **args)
+
+
+def test_law_policy_acts_on_the_identified_law_not_only_the_design_law(law_filter):
+    """Tracked robots faster than the design law move the filter's features and so the actions;
+    the design law's features give exactly the warm start (deviation mode)."""
+    task = _short()
+    pol = _law_policy(task)
+    assert pol.observes_law and pol.net.n_obs == law_filter.n_features + 1
+    rng = np.random.default_rng(13)
+    pos = rng.normal(size=(10, 2))
+    design = np.array([0.0, 0.0, 1.0])
+    np.testing.assert_allclose(pol.actions(pos, 5, design), pol.net.bounds.numpy() * np.tanh(pol.net.base_logits[5].numpy()),
+                               rtol=0, atol=1e-15)
+    assert np.abs(pol.actions(pos, 5, np.array([0.7, 0.5, 1.0])) - pol.actions(pos, 5, design)).max() > 1e-6
+    # Closed loop: the same robots with every beta 25 % larger -> the filter sees it -> other inputs.
+    robots = task.swarm.sample(40, np.random.default_rng(14))
+    fast = type(robots)(robots.states, robots.beta * 1.25)
+    slow_u = run_closed_loop(task, robots, pol, np.random.default_rng(15), n_tracked=10).controls
+    fast_u = run_closed_loop(task, fast, pol, np.random.default_rng(15), n_tracked=10).controls
+    assert slow_u.u[0] == fast_u.u[0] and slow_u.v[0] == fast_u.v[0]  # step 0: nothing observed yet
+    assert np.abs(fast_u.u - slow_u.u).max() + np.abs(fast_u.v - slow_u.v).max() > 1e-4
+
+
+def test_controller_runs_the_filter_on_what_it_saw_and_what_it_applied(law_filter):
+    """Replaying a closed loop: a fresh filter fed the tracked positions and the applied inputs gives the features
+    under which the policy's actions are exactly the recorded inputs."""
+    task = _short()
+    pol = _law_policy(task, observe_moments=True)
+    robots = task.swarm.sample(60, np.random.default_rng(16))
+    res = run_closed_loop(task, robots, pol, np.random.default_rng(17), n_tracked=10)
+    obs = res.trajectory[:, res.tracked, :2]
+    f = law_filter.for_task(task)
+    for step in range(task.n_steps):
+        if step == 0:
+            f.reset(obs[None, 0])
+        else:
+            f.update(res.controls.u[step - 1:step], res.controls.v[step - 1:step], obs[None, step])
+        u, v = pol.actions(obs[step], step, f.law_features()[0])
+        assert (u, v) == (res.controls.u[step], res.controls.v[step])
+
+
+def test_law_training_is_reproducible_and_round_trips(tmp_path, law_filter):
+    task = _short()
+    a, b = _law_policy(task, seed=3), _law_policy(task, seed=3)
+    sa, sb = a.net.state_dict(), b.net.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa) and a.history["loss"] == b.history["loss"]
+    back = APGController.load(a.save(tmp_path / "law.json"))
+    assert back.observes_law and not back.net.observe_moments and back.net.deviation
+    robots = task.swarm.sample(50, np.random.default_rng(1))
+    fast = type(robots)(robots.states, robots.beta * 1.2)
+    for r in (robots, fast):
+        r1 = run_closed_loop(task, r, a, np.random.default_rng(2), n_tracked=10)
+        r2 = run_closed_loop(task, r, back, np.random.default_rng(2), n_tracked=10)
+        np.testing.assert_array_equal(r1.trajectory, r2.trajectory)
+
+
+def test_version_1_files_load_and_law_feature_mismatch_is_refused(tmp_path, law_filter):
+    import json
+
+    from momentctl._io import FormatError
+
+    task = _short()
+    rng = np.random.default_rng(18)
+    sig = ControlSignal(task.times, rng.uniform(-2, 2, task.n_steps), rng.uniform(-1, 1, task.n_steps))
+    pol = train_apg(task, warm_start=sig, **_tiny(feedback="deviation", iterations=2, lr=1e-2))
+    doc = json.loads(pol.save(tmp_path / "v2.json").read_text())
+    doc["format_version"] = 1
+    for k in ("n_law", "observe_moments", "deviation"):
+        del doc["net"][k]
+    (tmp_path / "v1.json").write_text(json.dumps(doc))
+    old = APGController.load(tmp_path / "v1.json")
+    assert not old.observes_law and old.net.deviation
+    pos = rng.normal(size=(3, 10, 2))
+    np.testing.assert_array_equal(old.actions(pos, 4), pol.actions(pos, 4))
+    law = json.loads(_law_policy(task).save(tmp_path / "law.json").read_text())
+    law["net"]["n_law"] = 5
+    (tmp_path / "bad.json").write_text(json.dumps(law))
+    with pytest.raises(FormatError, match="law features"):
+        APGController.load(tmp_path / "bad.json")
+
+
+def test_observe_moments_false_needs_the_law():
+    with pytest.raises(ValueError, match="observe_law"):
+        train_apg(_short(), **_tiny(observe_moments=False))
+
+
+def test_anchor_base_follows_the_identified_law_and_round_trips(tmp_path, law_filter):
+    """With anchors, the untrained policy under the anchor's law features replays the anchor plan: the design
+    plan's first steps, then a re-plan for the anchor law, which fits that law better than the design plan;
+    under the design law's features it replays the design plan. Save/load keeps the anchors."""
+    from dataclasses import replace
+
+    from momentctl.distributions import Uniform
+    from momentctl.ocp import solve_ocp
+
+    task = _short(T=0.5)
+    wide = Uniform(0.7, 1.3)
+    sig = solve_ocp(task).controls
+    pol = train_apg(task, warm_start=sig, **_tiny(observe_law=True, observe_moments=False, feedback="deviation", anchors=[wide],
+                                                  anchor_shared_steps=2, iterations=0))
+    f = pol.net.anchor_features[0].numpy()
+    np.testing.assert_allclose(f, [0.0, 0.5], atol=1e-6)  # U(0.7, 1.3) against U(0.8, 1.2): same mean, 1.5x the std
+    pos = np.zeros((10, 2))
+    at_anchor = np.array([pol.actions(pos, k, np.array([f[0], f[1], 1.0])) for k in range(task.n_steps)])
+    design = np.array([pol.actions(pos, k, np.array([0.0, 0.0, 1.0])) for k in range(task.n_steps)])
+    np.testing.assert_allclose(design, pol.net.bounds.numpy() * np.tanh(pol.net.base_logits.numpy()), atol=1e-12)
+    np.testing.assert_allclose(at_anchor[:2], design[:2], rtol=0, atol=1e-9)  # tanh(atanh(.)) round trip
+    assert np.abs(at_anchor[2:] - design[2:]).max() > 1e-3
+    wide_swarm = replace(task.swarm, beta=wide)
+
+    def err(a):
+        m = ensemble_moments(wide_swarm, ControlSignal(task.times, a[:, 0], a[:, 1]), task.order, n_nodes=16)[-1]
+        return float(np.sum(np.array(mc_rkhs_weights(task.order)) * (m - task.target_moments()) ** 2))
+
+    assert err(at_anchor) < err(design)  # the re-plan for the anchor law fits it better
+    back = APGController.load(pol.save(tmp_path / "anchors.json"))
+    assert back.net.anchor_logits.shape == (1, task.n_steps, 2)
+    np.testing.assert_array_equal(back.actions(pos, 4, np.array([0.1, 0.3, 0.9])), pol.actions(pos, 4, np.array([0.1, 0.3, 0.9])))
+    with pytest.raises(ValueError, match="anchors"):
+        train_apg(task, **_tiny(anchors=[wide]))
