@@ -12,7 +12,7 @@ Files: :meth:`PPOController.save` writes ONE zip archive (atomically) holding th
 zip (``sb3_model.zip``) and ``momentctl.json`` (format ``momentctl.PPOController``, version
 1: task name and bounds, observation scaling, n_tracked, training history; version 2 adds
 ``obs_normalization``, the frozen running mean / variance of a policy trained behind SB3's
-``VecNormalize``, see :class:`ObsNormalizer`).
+``VecNormalize``, see :class:`ObsNormalizer`; ``action_repeat``, absent = 1).
 """
 
 from __future__ import annotations
@@ -99,11 +99,14 @@ class PPOController:
         training; a frozen :class:`ObsNormalizer` in saved archives).
     residual : {"add", "gain"}, default "add"
         How a residual policy's action modifies ``base_controls`` (:func:`~momentctl.rl.env.scale_actions`).
+    action_repeat : int, default 1
+        Simulator steps per decision, as in training (:class:`~momentctl.rl.env.MomentLatentEnv`):
+        :meth:`act` decides at steps ``0, k, 2k, ...`` and holds that decision in between.
     """
 
     def __init__(self, model, task: Task, scaling: ObservationScaling, n_tracked: int = 30, *,
                  deterministic: bool = True, history: dict | None = None, base_controls: ControlSignal | None = None, obs_normalizer=None,
-                 residual: str = "add"):
+                 residual: str = "add", action_repeat: int = 1):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         if not isinstance(scaling, ObservationScaling):
@@ -117,6 +120,8 @@ class PPOController:
         self.base_controls = check_base_controls(base_controls, task)
         self.obs_normalizer = obs_normalizer
         self.residual = residual
+        self.action_repeat = check_positive_int(action_repeat, "action_repeat")
+        self._held: tuple[int, np.ndarray] | None = None  # (decision step, normalized action) of act()
 
     @property
     def policy(self):
@@ -134,8 +139,14 @@ class PPOController:
         return np.clip(act, -1.0, 1.0).reshape(obs.shape[:-1] + (2,))
 
     def actions(self, tracked_positions: np.ndarray, step, deterministic: bool | None = None) -> np.ndarray:
-        """Physical ``(u, v)`` for tracked positions ``(..., n, 2)`` at ``step``, shape (..., 2)."""
+        """Physical ``(u, v)`` for tracked positions ``(..., n, 2)`` at ``step``, shape (..., 2).
+
+        A fresh decision from these positions (no action repeat: :meth:`act` holds decisions).
+        """
         a = self.normalized_actions(self.scaling.observe(tracked_positions, step), deterministic)
+        return self._physical(a, step)
+
+    def _physical(self, a: np.ndarray, step) -> np.ndarray:
         u, v = scale_actions(a, self.task.u_max, self.task.v_max, self.base_controls, int(step), self.residual)
         return np.stack([u, v], axis=-1)
 
@@ -158,10 +169,23 @@ class PPOController:
             import torch
 
             torch.manual_seed(int(rng.integers(2**62)))
+        self._held = None
 
     def act(self, step: int, t: float, tracked_positions: np.ndarray) -> tuple[float, float]:
-        """Policy protocol: broadcast ``(u, v)`` from the tracked robots' positions (n_tracked, 2)."""
-        u, v = self.actions(np.asarray(tracked_positions, dtype=float), step)
+        """Policy protocol: broadcast ``(u, v)`` from the tracked robots' positions (n_tracked, 2).
+
+        With ``action_repeat = k`` the policy decides at steps ``0, k, 2k, ...`` (from the
+        positions it sees then) and holds that action (a residual's base signal still varies
+        per step), exactly as in training.
+        """
+        step = int(step)
+        decision = step - step % self.action_repeat
+        if step == decision or self._held is None or self._held[0] != decision:
+            # (A step inside a block whose decision this controller did not make -- no reset, skipped
+            # steps -- decides from what it sees now.)
+            obs = self.scaling.observe(np.asarray(tracked_positions, dtype=float), step)
+            self._held = (decision, self.normalized_actions(obs))
+        u, v = self._physical(self._held[1], step)
         return float(u), float(v)
 
     def to_control_signal(self, task: Task | None = None, rng: np.random.Generator | None = None) -> ControlSignal:
@@ -205,6 +229,7 @@ class PPOController:
             {"times": self.base_controls.times.tolist(), "u": self.base_controls.u.tolist(), "v": self.base_controls.v.tolist()},
             "residual": self.residual,
             "obs_normalization": None if self.obs_normalizer is None else self._frozen_normalizer().to_dict(),
+            "action_repeat": self.action_repeat,
         }
 
     def _frozen_normalizer(self) -> ObsNormalizer:
@@ -265,7 +290,8 @@ class PPOController:
             raise FormatError(f"{path}: field obs_normalization is not valid observation statistics ({exc})") from exc
         return cls(model, task, ObservationScaling.from_dict(meta["scaling"]), int(meta["n_tracked"]),
                    deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {},
-                   base_controls=base, obs_normalizer=normalizer, residual=meta.get("residual", "add"))
+                   base_controls=base, obs_normalizer=normalizer, residual=meta.get("residual", "add"),
+                   action_repeat=meta.get("action_repeat", 1))
 
 
 # ------------------------------------------------------------------ archive validation
@@ -347,6 +373,8 @@ def _read_archive(path) -> tuple[dict, bytes]:
         raise FormatError(f"{path}: field scaling.scale must be positive (observations are divided by it), "
                           f"found {int(np.sum(arrays['scale'] <= 0))} entries <= 0")
     field(meta, "n_tracked", "", "int")
+    if "action_repeat" in meta:
+        field(meta, "action_repeat", "", "int")
     if "deterministic" in meta:
         field(meta, "deterministic", "", "bool")
     h = meta.get("history")

@@ -13,6 +13,15 @@ One episode is one pass of the paper's *episodic latent space--workspace interac
 4. after ``task.n_steps`` (paper: 200) steps the episode is *truncated* (the horizon is a
    time limit, not a terminal state).
 
+Action repeat (``action_repeat = k``, default 1 = the paper)
+    The agent decides every ``k`` simulator steps and its action is held for those ``k``
+    steps (the last decision holds for the remaining ``n_steps mod k`` steps when ``k`` does
+    not divide ``n_steps``); an episode is ``ceil(n_steps / k)`` decisions. The reward of a
+    decision is the SUM of the ``k`` per-step rewards below, so an episode's undiscounted
+    return is the same function of the applied inputs as with ``k = 1``; the observation is
+    taken after the ``k``-th step. Budgets in :func:`~momentctl.rl.train.train_ppo` count
+    simulator steps, not decisions.
+
 Observation (float32, shape (K + 1,), ``K = order (order + 3) / 2``)
     ``obs[k] = clip((m_hat_k - m_F_k) / s_k, -obs_clip, obs_clip)`` for the moments in
     :func:`momentctl.moments.multi_indices` order and ``obs[K] = t / T`` in [0, 1]. The
@@ -310,6 +319,8 @@ class MomentLatentEnv(gym.Env):
         measurement and actuation noise; :mod:`momentctl.rl.randomization`). Default off.
     obs_clip : float, default 10.0
         Bound of the scaled moment features.
+    action_repeat : int, default 1
+        Simulator steps per decision (see the module docstring); in ``[1, task.n_steps]``.
     render_mode : None
         No rendering is implemented.
 
@@ -338,6 +349,7 @@ class MomentLatentEnv(gym.Env):
         randomize=None,
         observe_reference: bool = False,
         residual: str = "add",
+        action_repeat: int = 1,
     ):
         super().__init__()
         if render_mode is not None:
@@ -363,6 +375,9 @@ class MomentLatentEnv(gym.Env):
         if residual not in RESIDUALS:
             raise ValueError(f"residual must be one of {RESIDUALS}, got {residual!r}")
         self.residual = residual
+        self.action_repeat = check_positive_int(action_repeat, "action_repeat")
+        if self.action_repeat > self.task.n_steps:
+            raise ValueError(f"action_repeat must be in [1, n_steps={self.task.n_steps}], got {action_repeat}")
         self.ensemble = self.task.swarm.quadrature(check_positive_int(swarm_nodes, "swarm_nodes"))
         self.swarm_states = self.ensemble.states0.copy()
         self.swarm_nodes = int(swarm_nodes)
@@ -394,6 +409,11 @@ class MomentLatentEnv(gym.Env):
         self.step_index = 0
 
     # ------------------------------------------------------------------ helpers
+    @property
+    def n_decisions(self) -> int:
+        """Decisions (agent steps) per episode: ``ceil(n_steps / action_repeat)``."""
+        return -(-self.task.n_steps // self.action_repeat)
+
     @property
     def tracked_positions(self) -> np.ndarray:
         """Positions of the tracked robots, shape (n_tracked, 2)."""
@@ -436,22 +456,26 @@ class MomentLatentEnv(gym.Env):
         if self.step_index >= self.task.n_steps:
             raise RuntimeError("episode is over (truncated at the horizon); call reset()")
         action = _check_action(action)
-        u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index, self.residual)
-        u, v = float(u), float(v)
-        ui, vi = u, v
-        if self.randomize is not None:
-            eps = self.actuation_noise * self.np_random.standard_normal((2, self.states.shape[0]))
-            ui, vi = u * (1 + eps[0]), v * (1 + eps[1])
-        self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
-        self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u, v, self.task.tau)
-        self.step_index += 1
-        m = sample_moments(self.tracked_positions, self.order)
-        m_pop = sample_moments(self.states[:, :2], self.order) if self.n_population is not None else m
-        m_swarm = self.ensemble.moments(self.swarm_states[:, :2], self.order)
-        m_rew = {"tracked": m, "population": m_pop, "swarm": m_swarm}[self.reward_on]
-        truncated = self.step_index >= self.task.n_steps
-        weight = 1.0 + self.terminal_weight if truncated else 1.0
-        reward = weight * float(step_reward(m_rew, self.target_moments, self.order, self.reward_scale, self.collision_penalty))
+        reward = 0.0
+        for _ in range(min(self.action_repeat, self.task.n_steps - self.step_index)):
+            u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index,
+                                 self.residual)
+            u, v = float(u), float(v)
+            ui, vi = u, v
+            if self.randomize is not None:
+                eps = self.actuation_noise * self.np_random.standard_normal((2, self.states.shape[0]))
+                ui, vi = u * (1 + eps[0]), v * (1 + eps[1])
+            self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
+            self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u, v, self.task.tau)
+            self.step_index += 1
+            m = sample_moments(self.tracked_positions, self.order)
+            m_pop = sample_moments(self.states[:, :2], self.order) if self.n_population is not None else m
+            m_swarm = self.ensemble.moments(self.swarm_states[:, :2], self.order)
+            m_rew = {"tracked": m, "population": m_pop, "swarm": m_swarm}[self.reward_on]
+            truncated = self.step_index >= self.task.n_steps
+            weight = 1.0 + self.terminal_weight if truncated else 1.0
+            reward += weight * float(step_reward(m_rew, self.target_moments, self.order, self.reward_scale,
+                                                 self.collision_penalty))
         obs = self.scaling.observe_moments(m, self.step_index) if self.randomize is None else self._observe_tracked(self.step_index)
         info = {"rkhs_error": float(rkhs_sq_error(m, self.target_moments, self.order)), "u": u, "v": v,
                 "swarm_rkhs_error": float(rkhs_sq_error(m_swarm, self.target_moments, self.order))}

@@ -176,12 +176,13 @@ def evaluate_policy_batch(controller: PPOController, n_sets: int = 32, seed: int
     from ..moments import rkhs_sq_error
     from .vec_env import MomentLatentVecEnv
 
+    env_kwargs = {**env_kwargs, "action_repeat": env_kwargs.get("action_repeat", controller.action_repeat)}
     env = MomentLatentVecEnv(controller.task, n_envs=n_sets, seed=seed, n_tracked=controller.n_tracked,
                              n_population=n_population, base_controls=controller.base_controls, **env_kwargs)
     obs = env.reset()
     ret = np.zeros(n_sets)
     t = env.template
-    for _ in range(controller.task.n_steps):
+    for _ in range(env.template.n_decisions):
         obs, r, _, infos = env.step(controller.normalized_actions(obs, deterministic=True))
         ret += r
     e0 = float(rkhs_sq_error(controller.task.initial_moments(t.order), t.target_moments, t.order))
@@ -219,11 +220,15 @@ def _callbacks():
             # no entry there, and a resumed run must keep the evaluation schedule of the original.
             self._n_rollouts = int(self.h.get("n_rollouts", len(self.h["rollouts"])))
 
+        def _sim_steps(self) -> int:
+            # SB3 counts decisions; budgets and curves count simulator steps (action repeat k).
+            return _simulator_steps(self.num_timesteps, self.controller)
+
         def _eval(self):
             if self.eval_freq > 0:
                 res = evaluate_policy_batch(self.controller, self.eval_sets, self.eval_seed, **self.env_kwargs)
                 res.pop("returns")
-                self.h["evals"].append({"timesteps": int(self.num_timesteps), **res})
+                self.h["evals"].append({"timesteps": self._sim_steps(), **res})
                 # Into SB3's logger (TensorBoard when enabled): written with the next dump.
                 for k, val in res.items():
                     self.logger.record(f"eval/{k}", val)
@@ -233,7 +238,7 @@ def _callbacks():
                     import copy
 
                     # Kept on the controller so checkpoints carry it (resume selects the same policy).
-                    self.controller._best = (score, int(self.num_timesteps), copy.deepcopy(self.controller.policy.state_dict()))
+                    self.controller._best = (score, self._sim_steps(), copy.deepcopy(self.controller.policy.state_dict()))
                     # The policy acts on normalized observations: keep the statistics it was evaluated with.
                     n = self.controller.obs_normalizer
                     self.controller._best_normalizer = (None if n is None else
@@ -254,17 +259,17 @@ def _callbacks():
             self._n_rollouts += 1
             self.h["n_rollouts"] = self._n_rollouts
             if self._returns:
-                self.h["rollouts"].append({"timesteps": int(self.num_timesteps), "mean_return": float(np.mean(self._returns))})
+                self.h["rollouts"].append({"timesteps": self._sim_steps(), "mean_return": float(np.mean(self._returns))})
             self._returns = []
 
         def _on_rollout_start(self):
             # Evaluations happen between rollouts, i.e. after the previous PPO update.
             if self.eval_freq > 0 and self._n_rollouts > 0 and self._n_rollouts % self.eval_freq == 0:
-                if not self.h["evals"] or self.h["evals"][-1]["timesteps"] != self.num_timesteps:
+                if not self.h["evals"] or self.h["evals"][-1]["timesteps"] != self._sim_steps():
                     self._eval()
 
         def _on_training_end(self):
-            if self.eval_freq > 0 and (not self.h["evals"] or self.h["evals"][-1]["timesteps"] != self.num_timesteps):
+            if self.eval_freq > 0 and (not self.h["evals"] or self.h["evals"][-1]["timesteps"] != self._sim_steps()):
                 self._eval()
                 self.logger.dump(step=self.num_timesteps)  # no rollout follows to dump it
             best = getattr(self.controller, "_best", None)
@@ -290,14 +295,22 @@ def _callbacks():
             self._last = self.num_timesteps
 
         def _on_rollout_start(self):
-            if self.num_timesteps - self._last >= self.freq:
+            # freq and file names in simulator steps
+            if _simulator_steps(self.num_timesteps - self._last, self.controller) >= self.freq:
                 self._last = self.num_timesteps
-                save_checkpoint(self.controller, self.folder / f"step_{self.num_timesteps:09d}.zip", self.config)
+                steps = _simulator_steps(self.num_timesteps, self.controller)
+                save_checkpoint(self.controller, self.folder / f"step_{steps:09d}.zip", self.config)
 
         def _on_step(self):
             return True
 
     return History, Checkpoint
+
+
+def _simulator_steps(decisions: int, controller: PPOController) -> int:
+    """Simulator steps of ``decisions`` agent steps (exact for whole episodes): ``n_steps / n_decisions`` each."""
+    n = controller.task.n_steps
+    return int(round(int(decisions) * n / -(-n // controller.action_repeat)))
 
 
 def save_checkpoint(controller: PPOController, path: Path, config: dict) -> Path:
@@ -646,7 +659,7 @@ def train_ppo(
     lr = learning_rate if learning_rate is not None else cfg[pre + "learning_rate"]
     log_std = log_std_init if log_std_init is not None else cfg[pre + "log_std_init"]
     bc_coef = cfg["robust_bc_coef" if warm and rand is not None else "bc_coef"] if bc_coef is None else float(bc_coef)
-    n_steps = task.n_steps if n_steps is None else check_positive_int(n_steps, "n_steps")
+    n_steps = None if n_steps is None else check_positive_int(n_steps, "n_steps")
     log_dir = Path(log_dir) if log_dir is not None else None
     if checkpoint_freq is not None:
         checkpoint_freq = check_positive_int(checkpoint_freq, "checkpoint_freq")
@@ -672,6 +685,12 @@ def train_ppo(
     base = signal if warm_mode == "residual" else None
     env = MomentLatentVecEnv(task, n_envs=n_envs, seed=seed, n_tracked=n_tracked, base_controls=base, **env_kwargs)
     raw_env = env
+    repeat = raw_env.template.action_repeat
+    if warm and repeat > 1:
+        raise ValueError(f"action_repeat={repeat} is for cold starts; a warm start replays the OCP per simulator step "
+                         "(pass env_kwargs without action_repeat, or action_repeat=1)")
+    if n_steps is None:
+        n_steps = raw_env.template.n_decisions  # one episode per environment per rollout
     if normalize:
         from stable_baselines3.common.vec_env import VecNormalize
 
@@ -701,7 +720,8 @@ def train_ppo(
                     policy_kwargs=policy_kwargs, tensorboard_log=tb_log, verbose=verbose, **ppo_kwargs)
     scaling = raw_env.scaling
     ctrl = PPOController(model, task, scaling, n_tracked, history=history, base_controls=base,
-                         obs_normalizer=env if normalize else None, residual=raw_env.template.residual)
+                         obs_normalizer=env if normalize else None, residual=raw_env.template.residual,
+                         action_repeat=repeat)
     history = ctrl.history
     history.setdefault("config", settings)
 
@@ -747,13 +767,15 @@ def train_ppo(
         cbs.append(Checkpoint(ctrl, log_dir / "checkpoints", checkpoint_freq, config))
     if callback is not None:
         cbs.extend(callback if isinstance(callback, list) else [callback])
-    done = int(model.num_timesteps)
-    remaining = max(0, total_timesteps - done)
+    done = _simulator_steps(model.num_timesteps, ctrl)
+    # total_timesteps counts simulator steps; SB3 counts decisions (n_steps / n_decisions simulator steps each).
+    n_dec = raw_env.template.n_decisions
+    remaining = -(-max(0, total_timesteps - done) * n_dec // task.n_steps)
     if remaining > 0:
         model.learn(remaining, callback=cbs, progress_bar=progress_bar, reset_num_timesteps=resume is None,
                     tb_log_name="ppo")
     history["wall_s"] = history.get("wall_s", 0.0) + time.perf_counter() - t_start
-    history["timesteps"] = int(model.num_timesteps)
+    history["timesteps"] = _simulator_steps(model.num_timesteps, ctrl)
     if log_dir is not None:
         ctrl.save(log_dir / "final.zip")
         from .._io import write_json

@@ -124,23 +124,34 @@ class MomentLatentVecEnv(VecEnv):
         t = self.template
         if self._rngs[0] is None:
             raise RuntimeError("call reset() before step()")
-        u, v = scale_actions(self._actions.reshape(self.num_envs, 2), self.task.u_max, self.task.v_max,
-                             t.base_controls, self.step_index, t.residual)
+        actions = self._actions.reshape(self.num_envs, 2)
         self._actions = None
-        ui, vi = u[:, None], v[:, None]
-        if self.randomize is not None:
-            eps = self.actuation_noise[:, None, None] * np.stack([r.standard_normal((2, self.n_robots)) for r in self._rngs])
-            ui, vi = ui * (1 + eps[:, 0]), vi * (1 + eps[:, 1])
-        self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
-        self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u[:, None], v[:, None], self.task.tau)
-        self.step_index += 1
-        m = sample_moments(self.states[:, : self.n_tracked, :2], self.order)
-        m_pop = sample_moments(self.states[..., :2], self.order) if t.n_population is not None else m
-        m_swarm = self.ensemble.moments(self.swarm_states[..., :2], self.order)
-        m_rew = {"tracked": m, "population": m_pop, "swarm": m_swarm}[t.reward_on]
-        done = self.step_index >= self.task.n_steps
-        weight = 1.0 + t.terminal_weight if done else 1.0
-        rewards = (weight * step_reward(m_rew, t.target_moments, self.order, t.reward_scale, t.collision_penalty)).astype(np.float32)
+        rewards = np.zeros(self.num_envs)
+        # Action repeat: the decision is held for up to k simulator steps, their rewards summed.
+        for _ in range(min(t.action_repeat, self.task.n_steps - self.step_index)):
+            u, v = scale_actions(actions, self.task.u_max, self.task.v_max, t.base_controls, self.step_index, t.residual)
+            ui, vi = u[:, None], v[:, None]
+            if self.randomize is not None:
+                eps = self.actuation_noise[:, None, None] * np.stack([r.standard_normal((2, self.n_robots)) for r in self._rngs])
+                ui, vi = ui * (1 + eps[:, 0]), vi * (1 + eps[:, 1])
+            self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
+            self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u[:, None], v[:, None], self.task.tau)
+            self.step_index += 1
+            done = self.step_index >= self.task.n_steps
+            # Only the moments the reward needs at intermediate steps; all of them after the last.
+            m = m_pop = m_swarm = None
+            if t.reward_on == "tracked" or done or self.step_index % t.action_repeat == 0:
+                m = sample_moments(self.states[:, : self.n_tracked, :2], self.order)
+            if t.n_population is not None and (t.reward_on == "population" or m is not None):
+                m_pop = sample_moments(self.states[..., :2], self.order)
+            if t.reward_on == "swarm" or m is not None:
+                m_swarm = self.ensemble.moments(self.swarm_states[..., :2], self.order)
+            m_rew = {"tracked": m, "population": m_pop if t.n_population is not None else m, "swarm": m_swarm}[t.reward_on]
+            weight = 1.0 + t.terminal_weight if done else 1.0
+            rewards += weight * step_reward(m_rew, t.target_moments, self.order, t.reward_scale, t.collision_penalty)
+        if m_pop is None:
+            m_pop = m
+        rewards = rewards.astype(np.float32)
         obs = self.scaling.observe_moments(m, self.step_index) if self.randomize is None else self._observe()
         self._returns += rewards
         errors = rkhs_sq_error(m, t.target_moments, self.order)

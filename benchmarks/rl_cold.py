@@ -1,0 +1,79 @@
+"""Cold moment-latent PPO candidates on several tasks and training seeds (issue 11, cold goals).
+
+Each run: ``train_ppo(task, STEPS, seed=SEED, **KWARGS)`` (cold, no warm start), then the returned
+policy in closed loop on ``--episodes`` fresh swarms of ``--robots`` robots (evaluation seed
+``--eval-seed``: the same swarms, tracked sets and W2 samples for every candidate and for the
+OCP-inf, a paired comparison). One line per run is printed and appended to ``--out`` (JSON
+lines); ``--ocp`` also scores the infinite-swarm OCP (``solve_ocp(task, ensemble="quadrature")``)
+on the same swarms.
+
+Run (benchmarks/results/rl.md, "Cold PPO, this session"):
+    python benchmarks/rl_cold.py --tasks circle-to-circle line-to-cluster cluster-to-two-clusters \\
+        --seeds 0 1 --label default '{}'
+    python benchmarks/rl_cold.py --tasks cluster-to-two-clusters --seeds 0 1 --label paper '{"config": "paper"}'
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from momentctl import tasks  # noqa: E402
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("kwargs", nargs="?", default="{}", help="train_ppo keyword arguments as JSON")
+    p.add_argument("--tasks", nargs="+", default=["circle-to-circle", "line-to-cluster", "cluster-to-two-clusters"])
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
+    p.add_argument("--steps", type=int, default=200_000, help="simulator steps of training")
+    p.add_argument("--robots", type=int, default=10_000)
+    p.add_argument("--episodes", type=int, default=2)
+    p.add_argument("--eval-seed", type=int, default=123)
+    p.add_argument("--label", default="")
+    p.add_argument("--ocp", action="store_true", help="also score the OCP-inf on the same swarms")
+    p.add_argument("--out", type=Path, default=None, help="append one JSON line per run here")
+    a = p.parse_args(argv)
+    import torch
+
+    from momentctl.rl import train_ppo
+    from momentctl.rl.evaluate import evaluate_on_swarm
+
+    torch.set_num_threads(1)
+    kw = json.loads(a.kwargs)
+    for name in a.tasks:
+        task = tasks.get(name)
+        rows = []
+        if a.ocp:
+            from momentctl.ocp import solve_ocp
+
+            sol = solve_ocp(task, ensemble="quadrature", seed=0).controls
+            s = evaluate_on_swarm(sol, task, n_robots=a.robots, n_episodes=a.episodes, seed=a.eval_seed)
+            rows.append({"task": name, "label": "ocp-inf", "w2": s.mean_w2, "rkhs": s.mean_rkhs_ratio,
+                         "w2_floor": float(s.w2_floor.mean())})
+        for seed in a.seeds:
+            t0 = time.perf_counter()
+            ctrl = train_ppo(task, a.steps, seed=seed, progress_bar=False, **kw)
+            wall = time.perf_counter() - t0
+            s = evaluate_on_swarm(ctrl, task, n_robots=a.robots, n_episodes=a.episodes, seed=a.eval_seed)
+            rows.append({"task": name, "label": a.label, "kwargs": kw, "seed": seed, "steps": a.steps,
+                         "w2": s.mean_w2, "rkhs": s.mean_rkhs_ratio, "train_wall_s": round(wall, 1),
+                         "selected": ctrl.history.get("selected"), "load": os.getloadavg()[0]})
+        for r in rows:
+            print("RESULT", json.dumps(r), flush=True)
+            if a.out is not None:
+                with open(a.out, "a") as fh:
+                    fh.write(json.dumps(r) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,110 @@
+"""Tests of issue 11's cold-start PPO settings: action repeat (env, VecEnv, controller, budget) and the configs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from momentctl import tasks
+from momentctl.rl import MomentLatentEnv
+
+pytest.importorskip("stable_baselines3")
+
+
+def _short(name="circle-to-circle", T=1.0):
+    return tasks.get(name).with_(T=T)
+
+
+@pytest.mark.parametrize("k", [3, 4])  # 4 does not divide the 10 steps: the last decision holds 2 steps
+def test_action_repeat_equals_holding_the_action_k_steps(k):
+    """An env with action_repeat=k is the k=1 env with each action held k steps and the rewards summed."""
+    from momentctl.rl import MomentLatentVecEnv
+
+    task = _short("cluster-to-two-clusters", T=0.5)  # 10 steps
+    kw = dict(n_tracked=9, reward_on="swarm", terminal_weight=3.0, collision_penalty=0.1)
+    n_envs, seed = 3, 5
+    rep = MomentLatentVecEnv(task, n_envs=n_envs, seed=seed, action_repeat=k, **kw)
+    one = MomentLatentVecEnv(task, n_envs=n_envs, seed=seed, **kw)
+    single = MomentLatentEnv(task, action_repeat=k, **kw)
+    assert rep.template.n_decisions == -(-task.n_steps // k)
+    np.testing.assert_array_equal(rep.reset(), one.reset())
+    sobs, _ = single.reset(seed=seed)
+    np.testing.assert_array_equal(sobs, one._observe()[0])
+    rng = np.random.default_rng(0)
+    for episode in range(2):  # crosses an automatic reset
+        for d in range(rep.template.n_decisions):
+            a = rng.uniform(-1.2, 1.2, (n_envs, 2)).astype(np.float32)
+            held = min(k, task.n_steps - d * k)
+            total = np.zeros(n_envs)
+            for _ in range(held):
+                o1, r1, done1, info1 = one.step(a)
+                total += r1
+            o, r, done, info = rep.step(a)
+            so, sr, _, strunc, sinfo = single.step(a[0])
+            np.testing.assert_allclose(r, total, rtol=1e-5)
+            assert sr == pytest.approx(total[0], rel=1e-5)
+            np.testing.assert_array_equal(done, done1)
+            assert strunc == bool(done1[0]) == (d == rep.template.n_decisions - 1)
+            np.testing.assert_array_equal(o, o1)
+            assert [i["swarm_rkhs_error"] for i in info] == [i["swarm_rkhs_error"] for i in info1]
+            if done[0]:
+                np.testing.assert_array_equal(info[0]["terminal_observation"], so)
+                so, _ = single.reset()
+            np.testing.assert_array_equal(so, o[0])
+        np.testing.assert_array_equal(rep.states, one.states)
+
+
+def test_action_repeat_validated():
+    task = _short(T=0.5)
+    for bad in (0, 11, 2.5):
+        with pytest.raises((ValueError, TypeError), match="action_repeat"):
+            MomentLatentEnv(task, action_repeat=bad)
+
+
+def test_controller_holds_its_decisions_like_the_env_and_budget_counts_simulator_steps(tmp_path):
+    """In closed loop the controller decides every k steps, from what it sees then, as in training."""
+    from momentctl.controllers import run_closed_loop
+    from momentctl.rl import MomentLatentVecEnv, PPOController
+    from momentctl.rl.train import train_ppo
+
+    task = _short(T=0.5)
+    k = 3
+    ctrl = train_ppo(task, 120, seed=3, n_envs=4, progress_bar=False, eval_freq=0, batch_size=8,
+                     log_std_init=0.0, env_kwargs={"action_repeat": k})
+    assert ctrl.action_repeat == k
+    # 120 simulator steps = 3 episodes x 4 envs x 10 steps = 3 rollouts of 4 envs x 4 decisions.
+    assert ctrl.history["timesteps"] == 120 and ctrl.model.num_timesteps == 48
+    rng = np.random.default_rng(7)
+    robots = task.swarm.sample(30, rng)
+    res = run_closed_loop(task, robots, ctrl, rng, n_tracked=30)
+    u, v = res.controls.u, res.controls.v
+    for start in range(0, task.n_steps, k):  # held within a block; the blocks differ
+        assert np.all(u[start:start + k] == u[start]) and np.all(v[start:start + k] == v[start])
+    assert len(set(np.round(u[::k], 12))) > 1
+    # The same inputs as the VecEnv applies when stepping the policy on the same robots.
+    env = MomentLatentVecEnv(task, n_envs=1, seed=0, action_repeat=k)
+    env.reset()
+    obs = env.set_robots(robots.states[None], robots.beta[None])
+    applied = []
+    for _ in range(env.template.n_decisions):
+        obs, _, _, info = env.step(ctrl.normalized_actions(obs))
+        applied.append(info[0]["u"])
+    np.testing.assert_allclose(u[k - 1::k], applied[: len(u[k - 1::k])], rtol=1e-12)
+    # Saved and loaded, it acts the same (action_repeat is in the archive).
+    back = PPOController.load(ctrl.save(tmp_path / "c.zip"), task)
+    assert back.action_repeat == k
+    res2 = run_closed_loop(task, robots, back, np.random.default_rng(7), n_tracked=30)
+    np.testing.assert_array_equal(res2.controls.u, u)
+    with pytest.raises(ValueError, match="action_repeat"):
+        from momentctl.controls import ControlSignal
+
+        train_ppo(task, 40, n_envs=4, progress_bar=False, eval_freq=0,
+                  warm_start=ControlSignal.zeros(T=0.5), env_kwargs={"action_repeat": 2})
+
+
+def test_named_configs():
+    from momentctl.rl.train import CONFIGS, train_ppo
+
+    assert {"default", "paper", "normalized"} <= set(CONFIGS)
+    with pytest.raises(ValueError, match="config"):
+        train_ppo(_short(T=0.5), 40, config="bogus")
