@@ -103,6 +103,24 @@ def training_wall(n_envs: int, total: int, task_name: str = "circle-to-circle") 
     return out
 
 
+def cold_training_wall(total: int = 200_000, task_name: str = "circle-to-circle", repeats: int = 1) -> dict:
+    """Wall time of ``train_ppo(task, total)`` cold: today's default vs ``config="paper"`` (the default before
+    issue 11), side by side, alternating; the 10^4-robot evaluation is excluded (train_ppo's own periodic
+    evaluations on 16 tracked sets, part of its default, are included). Also the machine's load average."""
+    from momentctl.rl import train_ppo
+
+    task = tasks.get(task_name)
+    out: dict = {"default": [], "paper": [], "load_before": os.getloadavg()}
+    for _ in range(repeats):
+        for name, kw in (("paper", {"config": "paper"}), ("default", {})):
+            t = time.perf_counter()
+            train_ppo(task, total, seed=0, progress_bar=False, **kw)
+            out[name].append(time.perf_counter() - t)
+    out["load_after"] = os.getloadavg()
+    out["total"] = total
+    return out
+
+
 # ---------------------------------------------------------------------------- quality
 def reference_controls(task, seed: int = 0):
     """The OCP solution of the task (infinite swarm by quadrature), with its solve time."""
@@ -315,6 +333,8 @@ def main(argv=None) -> None:
     p.add_argument("--robots", type=int, default=None)
     p.add_argument("--episodes", type=int, default=None)
     p.add_argument("--speed-only", action="store_true")
+    p.add_argument("--cold-speed", action="store_true",
+                   help="only time 200k-step cold trainings: the default vs config='paper', side by side")
     p.add_argument("--no-speed", action="store_true")
     p.add_argument("--fresh", action="store_true", help="ignore stored records")
     p.add_argument("--progress", action="store_true")
@@ -337,6 +357,13 @@ def main(argv=None) -> None:
     store = RESULTS / "rl.json"
     doc = read_json(store, FORMAT, VERSION) if store.exists() and not a.fresh else {"records": {}, "speed": None}
     records, speed = doc["records"], doc.get("speed")
+    if a.cold_speed:
+        r = cold_training_wall(a.steps or 200_000, repeats=2)
+        print(json.dumps(r))
+        d, pp = np.array(r["default"]), np.array(r["paper"])
+        print(f"cold train_ppo {r['total']} steps: default {d.mean():.1f} s, paper {pp.mean():.1f} s, "
+              f"paper / default x{pp.mean() / d.mean():.2f}; load average {r['load_before']} -> {r['load_after']}")
+        return
     if not a.no_speed:
         n_envs = 16
         n_env_steps = 200 if a.quick else 1000

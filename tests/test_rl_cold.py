@@ -108,3 +108,46 @@ def test_named_configs():
     assert {"default", "paper", "normalized"} <= set(CONFIGS)
     with pytest.raises(ValueError, match="config"):
         train_ppo(_short(T=0.5), 40, config="bogus")
+
+
+@pytest.mark.parametrize("reward_on", ["swarm", "tracked"])
+def test_potential_reward_telescopes_to_the_final_error(reward_on):
+    """sum_t g^t r_t = g^n (1 + w / g) Phi(s_T) - Phi(s_0), Phi = -scale * error; VecEnv == single env."""
+    from momentctl.rl import MomentLatentVecEnv
+
+    task = _short("line-to-cluster", T=0.5)  # 10 steps
+    g, w, k = 0.9, 2.0, 3
+    kw = dict(n_tracked=9, reward_on=reward_on, potential_gamma=g, terminal_weight=w, action_repeat=k,
+              terminal_horizon=True)
+    venv = MomentLatentVecEnv(task, n_envs=2, seed=4, **kw)
+    env = MomentLatentEnv(task, **kw)
+    venv.reset()
+    env.reset(seed=4)
+    e0 = {"swarm": rkhs0(task), "tracked": None}[reward_on]
+    if e0 is None:
+        from momentctl.moments import rkhs_sq_error, sample_moments
+
+        e0 = float(rkhs_sq_error(sample_moments(env.tracked_positions, task.order), task.target_moments(), task.order))
+    rng = np.random.default_rng(1)
+    ret, sret = np.zeros(2), 0.0
+    n = env.n_decisions
+    for d in range(n):
+        a = rng.uniform(-1, 1, (2, 2)).astype(np.float32)
+        _, r, done, info = venv.step(a)
+        _, sr, term, trunc, sinfo = env.step(a[0])
+        assert sr == pytest.approx(float(r[0]), rel=1e-5, abs=1e-6)
+        ret += g**d * r
+        sret += g**d * sr
+    # Terminal horizon: terminated, not a time limit (no bootstrapping of the last value).
+    assert term and not trunc and done.all() and info[0]["TimeLimit.truncated"] is False
+    scale = env.reward_scale
+    key = "swarm_rkhs_error" if reward_on == "swarm" else "rkhs_error"
+    expect = g**n * (1 + w / g) * (-scale * sinfo[key]) + scale * e0
+    assert sret == pytest.approx(expect, rel=1e-9)
+    assert ret[0] == pytest.approx(expect, rel=1e-5)
+
+
+def rkhs0(task):
+    from momentctl.moments import rkhs_sq_error
+
+    return float(rkhs_sq_error(task.initial_moments(), task.target_moments(), task.order))

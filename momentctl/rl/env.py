@@ -60,6 +60,23 @@ Reward
     step's cost to the last step's reward, for a final-pattern objective like the OCP's. ``reward_scale="initial"`` (default) is ``1 / ||m0 - m_F||_H^2`` with the
     exact initial moments, so a step at the start costs about 1 and a perfect match 0, on
     every task alike.
+
+Potential-based reward (``potential_gamma = g``, default None = the running cost above)
+    With ``Phi(s) = -reward_scale * cost(s)`` (the cost above, of the ``reward_on`` moments) the
+    reward of a decision from ``s`` to ``s'`` is ``g Phi(s') - Phi(s)``, plus
+    ``terminal_weight * Phi(s_T)`` on the last one. Discounted by ``g`` per decision, an
+    episode's return is ``g^n (1 + terminal_weight / g) Phi(s_T) - Phi(s_0)``: the FINAL error
+    alone, which is the OCP's objective (shaping of Ng, Harada & Russell 1999 on a terminal
+    reward: the optimal policies are those of the final error), but paid out as progress at
+    every decision, so early decisions get credit without a critic that has learned the whole
+    horizon. Set ``g`` to the learner's discount (:func:`~momentctl.rl.train.train_ppo` does).
+
+Horizon (``terminal_horizon``, default False)
+    The horizon is reported as truncation (Gymnasium's time limit: SB3 bootstraps the critic's
+    value of the last observation). With ``terminal_horizon=True`` it is reported as
+    termination: the task has a fixed horizon and the time is part of the observation, so
+    nothing follows the last step, and bootstrapping it only adds the critic's extrapolation
+    error at ``t = T``.
 """
 
 from __future__ import annotations
@@ -178,12 +195,15 @@ class ObservationScaling:
 
 
 def resolve_reward_scale(reward_scale: float | str, task: Task, order: int) -> float:
-    """``"initial"`` -> ``1 / ||m0 - m_F||_H^2`` (exact moments); a positive number is used as is."""
+    """``"initial"`` -> ``1 / ||m0 - m_F||_H^2`` (exact moments); ``"episode"`` -> that divided by
+    ``task.n_steps`` (an episode of the running cost at the initial error returns -1); a positive
+    number is used as is."""
     if isinstance(reward_scale, str):
-        if reward_scale != "initial":
-            raise ValueError(f"reward_scale must be 'initial' or a positive number, got {reward_scale!r}")
+        if reward_scale not in ("initial", "episode"):
+            raise ValueError(f"reward_scale must be 'initial', 'episode' or a positive number, got {reward_scale!r}")
         e0 = float(rkhs_sq_error(task.initial_moments(order), task.target_moments(order), order))
-        return 1.0 / e0 if e0 > 0 else 1.0
+        base = 1.0 / e0 if e0 > 0 else 1.0
+        return base / task.n_steps if reward_scale == "episode" else base
     return check_positive(reward_scale, "reward_scale")
 
 
@@ -295,7 +315,7 @@ class MomentLatentEnv(gym.Env):
     n_population : int, optional
         Simulate a population of this many robots of which the first ``n_tracked`` are
         observed; the rest are unobserved (their RKHS error is reported in ``info``).
-    reward_scale : float or "initial", default "initial"
+    reward_scale : float, "initial" or "episode", default "initial"
         Multiplier of the cost; ``"initial"`` is ``1 / ||m0 - m_F||_H^2``.
     collision_penalty : float, default 0.0
         Remark-1 coefficient ``p`` of ``sum_{|r|=2} m_r^2``.
@@ -321,6 +341,11 @@ class MomentLatentEnv(gym.Env):
         Bound of the scaled moment features.
     action_repeat : int, default 1
         Simulator steps per decision (see the module docstring); in ``[1, task.n_steps]``.
+    potential_gamma : float, optional
+        Potential-based reward with this discount in ``(0, 1]`` (see the module docstring);
+        default None, the paper's running cost.
+    terminal_horizon : bool, default False
+        Report the horizon as termination instead of truncation (see the module docstring).
     render_mode : None
         No rendering is implemented.
 
@@ -350,6 +375,8 @@ class MomentLatentEnv(gym.Env):
         observe_reference: bool = False,
         residual: str = "add",
         action_repeat: int = 1,
+        potential_gamma: float | None = None,
+        terminal_horizon: bool = False,
     ):
         super().__init__()
         if render_mode is not None:
@@ -378,6 +405,14 @@ class MomentLatentEnv(gym.Env):
         self.action_repeat = check_positive_int(action_repeat, "action_repeat")
         if self.action_repeat > self.task.n_steps:
             raise ValueError(f"action_repeat must be in [1, n_steps={self.task.n_steps}], got {action_repeat}")
+        pg = potential_gamma
+        if pg is not None and (isinstance(pg, bool) or not isinstance(pg, numbers.Real) or not 0 < pg <= 1):
+            raise ValueError(f"potential_gamma must be None or a number in (0, 1], got {pg!r}")
+        self.potential_gamma = None if pg is None else float(pg)
+        if not isinstance(terminal_horizon, (bool, np.bool_)):
+            raise TypeError(f"terminal_horizon must be a bool, got {type(terminal_horizon).__name__}")
+        self.terminal_horizon = bool(terminal_horizon)
+        self._phi = 0.0
         self.ensemble = self.task.swarm.quadrature(check_positive_int(swarm_nodes, "swarm_nodes"))
         self.swarm_states = self.ensemble.states0.copy()
         self.swarm_nodes = int(swarm_nodes)
@@ -429,7 +464,21 @@ class MomentLatentEnv(gym.Env):
             raise ValueError(f"beta must have shape {states.shape[:1]}, got {beta.shape}")
         self.states, self.beta, self.step_index = states, beta, 0
         self.swarm_states = self.ensemble.states0.copy()
+        self._phi = self._potential()
         return self.scaling.observe(self.tracked_positions, 0)
+
+    def _reward_moments(self) -> np.ndarray:
+        pos = self.states[:, :2]
+        if self.reward_on == "swarm":
+            return self.ensemble.moments(self.swarm_states[:, :2], self.order)
+        return sample_moments(pos if self.reward_on == "population" else pos[: self.n_tracked], self.order)
+
+    def _potential(self) -> float:
+        """``Phi(s) = -reward_scale * cost(s)`` (0 without a potential-based reward)."""
+        if self.potential_gamma is None:
+            return 0.0
+        return float(step_reward(self._reward_moments(), self.target_moments, self.order, self.reward_scale,
+                                 self.collision_penalty))
 
     # ------------------------------------------------------------------ gymnasium API
     def _observe_tracked(self, step: int) -> np.ndarray:
@@ -474,11 +523,18 @@ class MomentLatentEnv(gym.Env):
             m_rew = {"tracked": m, "population": m_pop, "swarm": m_swarm}[self.reward_on]
             truncated = self.step_index >= self.task.n_steps
             weight = 1.0 + self.terminal_weight if truncated else 1.0
-            reward += weight * float(step_reward(m_rew, self.target_moments, self.order, self.reward_scale,
-                                                 self.collision_penalty))
+            if self.potential_gamma is None:
+                reward += weight * float(step_reward(m_rew, self.target_moments, self.order, self.reward_scale,
+                                                     self.collision_penalty))
+        if self.potential_gamma is not None:
+            phi = float(step_reward(m_rew, self.target_moments, self.order, self.reward_scale, self.collision_penalty))
+            reward = self.potential_gamma * phi - self._phi + (self.terminal_weight * phi if truncated else 0.0)
+            self._phi = phi
         obs = self.scaling.observe_moments(m, self.step_index) if self.randomize is None else self._observe_tracked(self.step_index)
         info = {"rkhs_error": float(rkhs_sq_error(m, self.target_moments, self.order)), "u": u, "v": v,
                 "swarm_rkhs_error": float(rkhs_sq_error(m_swarm, self.target_moments, self.order))}
         if self.n_population is not None:
             info["population_rkhs_error"] = float(rkhs_sq_error(m_pop, self.target_moments, self.order))
+        if self.terminal_horizon:
+            return obs, reward, truncated, False, info
         return obs, reward, False, truncated, info

@@ -304,7 +304,31 @@ def _callbacks():
         def _on_step(self):
             return True
 
-    return History, Checkpoint
+    class StdSchedule(BaseCallback):
+        """Exploration schedule: the policy's log std set to ``start + (end - start) * progress`` before every
+        rollout (progress = timesteps / total, so a resumed run follows the same schedule)."""
+
+        def __init__(self, start: float, end: float, total_decisions: int):
+            super().__init__()
+            self.start, self.end, self.total = float(start), float(end), max(1, int(total_decisions))
+
+        def _set(self):
+            import torch as th
+
+            frac = min(1.0, self.num_timesteps / self.total)
+            with th.no_grad():
+                self.model.policy.log_std.fill_(self.start + (self.end - self.start) * frac)
+
+        def _on_training_start(self):
+            self._set()
+
+        def _on_rollout_start(self):
+            self._set()
+
+        def _on_step(self):
+            return True
+
+    return History, Checkpoint, StdSchedule
 
 
 def _simulator_steps(decisions: int, controller: PPOController) -> int:
@@ -483,6 +507,7 @@ def train_ppo(
     env_kwargs: dict | None = None,
     learning_rate: float | Callable | None = None,
     log_std_init: float | None = None,
+    log_std_final: float | None = None,
     net_arch: tuple[int, ...] = (64, 64, 64),
     n_steps: int | None = None,
     batch_size: int | None = None,
@@ -559,6 +584,10 @@ def train_ppo(
         Initial log standard deviation of the Gaussian policy (in normalized action units);
         default ``DEFAULTS["log_std_init"]`` (-2; ``config="normalized"``: -1) cold and ``DEFAULTS["warm_log_std_init"]``
         (-3) after a warm start. SB3's own default 0 is a Gaussian as wide as the action box.
+    log_std_final : float, optional
+        Exploration schedule: the log std goes linearly from ``log_std_init`` to this value over
+        ``total_timesteps`` (set before every rollout; PPO's own updates of it are overwritten).
+        Default None: learned by PPO from ``log_std_init`` (SB3's behaviour).
     net_arch : tuple of int, default (64, 64, 64)
         Hidden layers of both the actor and the critic (separate networks, tanh).
     n_steps : int, optional
@@ -648,6 +677,9 @@ def train_ppo(
     if env_kwargs is None:
         env_kwargs = dict(cfg["warm_env_kwargs"] if warm else cfg["cold_env_kwargs"])
     env_kwargs = dict(env_kwargs)
+    if env_kwargs.get("potential_gamma") == "gamma":
+        # A potential-based reward keeps its optimum only when shaped with the learner's own discount.
+        env_kwargs["potential_gamma"] = float(gamma)
     if "n_tracked" in env_kwargs:
         raise TypeError("pass n_tracked as train_ppo's own argument, not in env_kwargs")
     from .randomization import as_randomization
@@ -658,6 +690,8 @@ def train_ppo(
     pre = ("robust_" if rand is not None else "warm_") if warm else ""
     lr = learning_rate if learning_rate is not None else cfg[pre + "learning_rate"]
     log_std = log_std_init if log_std_init is not None else cfg[pre + "log_std_init"]
+    if log_std_final is None and not warm:
+        log_std_final = cfg.get("log_std_final")
     bc_coef = cfg["robust_bc_coef" if warm and rand is not None else "bc_coef"] if bc_coef is None else float(bc_coef)
     n_steps = None if n_steps is None else check_positive_int(n_steps, "n_steps")
     log_dir = Path(log_dir) if log_dir is not None else None
@@ -703,6 +737,7 @@ def train_ppo(
     # A minibatch larger than the rollout would only be truncated (and SB3 warns).
     batch_size = min(batch_size, n_envs * n_steps)
     settings = {**config, "learning_rate": lr if not callable(lr) else "schedule", "log_std_init": log_std,
+                "log_std_final": log_std_final,
                 "net_arch": list(net_arch), "batch_size": batch_size, "n_epochs": n_epochs,
                 "gamma": gamma, "gae_lambda": gae_lambda, "clip_range": clip_range,
                 "bc_coef": bc_coef if warm else None, "config_name": config_name, "normalize": normalize}
@@ -760,9 +795,12 @@ def train_ppo(
         if resume_state.get("bc_rng") is not None and getattr(model, "bc_rng", None) is not None:
             model.bc_rng.bit_generator.state = resume_state["bc_rng"]
 
-    History, Checkpoint = _callbacks()
+    History, Checkpoint, StdSchedule = _callbacks()
     eval_seed = seed + 2_000_000
     cbs = [History(ctrl, eval_freq, eval_sets, eval_seed, env_kwargs, history, select_best)]
+    if log_std_final is not None:
+        n_dec = raw_env.template.n_decisions
+        cbs.insert(0, StdSchedule(log_std, log_std_final, -(-total_timesteps * n_dec // task.n_steps)))
     if checkpoint_freq is not None:
         cbs.append(Checkpoint(ctrl, log_dir / "checkpoints", checkpoint_freq, config))
     if callback is not None:

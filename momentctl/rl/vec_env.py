@@ -69,6 +69,7 @@ class MomentLatentVecEnv(VecEnv):
         self.step_index = 0
         self._actions: np.ndarray | None = None
         self._returns = np.zeros(n_envs)
+        self._phi = np.zeros(n_envs)  # potential of the current states (potential-based reward)
         if seed is not None:
             self.seed(seed)
 
@@ -82,6 +83,20 @@ class MomentLatentVecEnv(VecEnv):
         self.states[i] = robots.states
         self.beta[i] = robots.beta
         self.swarm_states[i] = self.ensemble.states0
+
+    def _reward_moments(self, m_tracked: np.ndarray | None = None) -> np.ndarray:
+        t = self.template
+        if t.reward_on == "swarm":
+            return self.ensemble.moments(self.swarm_states[..., :2], self.order)
+        if t.reward_on == "population":
+            return sample_moments(self.states[..., :2], self.order)
+        return sample_moments(self.states[:, : self.n_tracked, :2], self.order) if m_tracked is None else m_tracked
+
+    def _potential(self) -> np.ndarray:
+        t = self.template
+        if t.potential_gamma is None:
+            return np.zeros(self.num_envs)
+        return step_reward(self._reward_moments(), t.target_moments, self.order, t.reward_scale, t.collision_penalty)
 
     def _observe(self) -> np.ndarray:
         pos = self.states[:, : self.n_tracked, :2]
@@ -100,6 +115,7 @@ class MomentLatentVecEnv(VecEnv):
             raise ValueError(f"states/beta must have shapes {self.states.shape}/{self.beta.shape}, got {states.shape}/{beta.shape}")
         self.states, self.beta, self.step_index = states, beta, 0
         self.swarm_states[:] = self.ensemble.states0
+        self._phi = self._potential()
         return self._observe()
 
     def reset(self) -> np.ndarray:
@@ -112,6 +128,7 @@ class MomentLatentVecEnv(VecEnv):
         self.step_index = 0
         self._returns[:] = 0.0
         self.reset_infos = [{} for _ in range(self.num_envs)]
+        self._phi = self._potential()
         return self._observe()
 
     # ------------------------------------------------------------------ stepping
@@ -139,16 +156,24 @@ class MomentLatentVecEnv(VecEnv):
             self.step_index += 1
             done = self.step_index >= self.task.n_steps
             # Only the moments the reward needs at intermediate steps; all of them after the last.
+            running = t.potential_gamma is None  # a running cost needs the moments of every step
+            last = done or self.step_index % t.action_repeat == 0
             m = m_pop = m_swarm = None
-            if t.reward_on == "tracked" or done or self.step_index % t.action_repeat == 0:
+            if (running and t.reward_on == "tracked") or last:
                 m = sample_moments(self.states[:, : self.n_tracked, :2], self.order)
-            if t.n_population is not None and (t.reward_on == "population" or m is not None):
+            if t.n_population is not None and ((running and t.reward_on == "population") or last):
                 m_pop = sample_moments(self.states[..., :2], self.order)
-            if t.reward_on == "swarm" or m is not None:
+            if (running and t.reward_on == "swarm") or last:
                 m_swarm = self.ensemble.moments(self.swarm_states[..., :2], self.order)
-            m_rew = {"tracked": m, "population": m_pop if t.n_population is not None else m, "swarm": m_swarm}[t.reward_on]
-            weight = 1.0 + t.terminal_weight if done else 1.0
-            rewards += weight * step_reward(m_rew, t.target_moments, self.order, t.reward_scale, t.collision_penalty)
+            if running:
+                m_rew = {"tracked": m, "population": m_pop, "swarm": m_swarm}[t.reward_on]
+                weight = 1.0 + t.terminal_weight if done else 1.0
+                rewards += weight * step_reward(m_rew, t.target_moments, self.order, t.reward_scale, t.collision_penalty)
+        if t.potential_gamma is not None:
+            m_rew = {"tracked": m, "population": m_pop, "swarm": m_swarm}[t.reward_on]
+            phi = step_reward(m_rew, t.target_moments, self.order, t.reward_scale, t.collision_penalty)
+            rewards = t.potential_gamma * phi - self._phi + (t.terminal_weight * phi if done else 0.0)
+            self._phi = phi
         if m_pop is None:
             m_pop = m
         rewards = rewards.astype(np.float32)
@@ -165,12 +190,14 @@ class MomentLatentVecEnv(VecEnv):
         if done:
             for i in range(self.num_envs):
                 infos[i]["terminal_observation"] = obs[i]
-                infos[i]["TimeLimit.truncated"] = True
+                # A time limit (SB3 bootstraps the last observation's value) unless the horizon is terminal.
+                infos[i]["TimeLimit.truncated"] = not t.terminal_horizon
                 # What SB3's Monitor wrapper would add (episode statistics for the logger).
                 infos[i]["episode"] = {"r": float(self._returns[i]), "l": self.step_index, "t": 0.0}
                 self._draw(i)
             self.step_index = 0
             self._returns[:] = 0.0
+            self._phi = self._potential()
             obs = self._observe()
         return obs, rewards, dones, infos
 
@@ -227,6 +254,7 @@ class MomentLatentVecEnv(VecEnv):
             self.swarm_beta = np.array(state["swarm_beta"], dtype=float)
             self.measurement_noise = np.array(state["measurement_noise"], dtype=float)
             self.actuation_noise = np.array(state["actuation_noise"], dtype=float)
+        self._phi = self._potential()  # a function of the states
         if state.get("last_obs") is not None:
             self._last_obs = np.array(state["last_obs"], dtype=np.float32)
             return self._last_obs
