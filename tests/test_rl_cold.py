@@ -151,3 +151,29 @@ def rkhs0(task):
     from momentctl.moments import rkhs_sq_error
 
     return float(rkhs_sq_error(task.initial_moments(), task.target_moments(), task.order))
+
+
+def test_log_reward_is_the_log_of_the_linear_cost():
+    """reward_transform='log': r = -log(scale * cost) step for step, on the same robots and actions."""
+    from momentctl.rl import MomentLatentVecEnv
+
+    task = _short("circle-to-circle", T=0.5)
+    kw = dict(n_tracked=9, reward_on="swarm", action_repeat=1)
+    lin = MomentLatentVecEnv(task, n_envs=2, seed=3, **kw)
+    log = MomentLatentVecEnv(task, n_envs=2, seed=3, reward_transform="log", **kw)
+    single = MomentLatentEnv(task, reward_transform="log", **kw)
+    lin.reset(), log.reset(), single.reset(seed=3)
+    rng = np.random.default_rng(2)
+    for _ in range(task.n_steps):
+        a = rng.uniform(-1, 1, (2, 2)).astype(np.float32)
+        _, rl, _, info = lin.step(a)
+        _, rg, _, _ = log.step(a)
+        _, rs, *_ = single.step(a[0])
+        np.testing.assert_allclose(rg, -np.log(-rl.astype(float)), rtol=1e-5, atol=1e-5)
+        # and the cost is the infinite swarm's error, scaled by 1 / (initial error)
+        np.testing.assert_allclose(rg, -np.log([i["swarm_rkhs_error"] / rkhs0(task) for i in info]), rtol=1e-5)
+        assert rs == pytest.approx(float(rg[0]), rel=1e-5, abs=1e-6)
+    with pytest.raises(ValueError, match="reward_transform"):
+        MomentLatentEnv(task, reward_transform="sqrt")
+    with pytest.raises(ValueError, match="collision_penalty"):
+        MomentLatentEnv(task, reward_transform="log", collision_penalty=0.1)

@@ -61,6 +61,14 @@ Reward
     exact initial moments, so a step at the start costs about 1 and a perfect match 0, on
     every task alike.
 
+Log reward (``reward_transform="log"``)
+    ``r = -log(reward_scale * cost)`` (floored at ``1e-12``): 0 at the initial error with
+    ``reward_scale="initial"``, +log(10) per step for every tenfold reduction. A linear cost stops
+    paying for precision once the error is a few per cent of the initial one (an error of 0.5 % or
+    0.05 % of it costs nearly the same); the log keeps paying for each decade, and a swarm
+    driven far away (order-4 moments grow like the distance^4) costs log-many units, not
+    thousands, so returns stay light-tailed.
+
 Potential-based reward (``potential_gamma = g``, default None = the running cost above)
     With ``Phi(s) = -reward_scale * cost(s)`` (the cost above, of the ``reward_on`` moments) the
     reward of a decision from ``s`` to ``s'`` is ``g Phi(s') - Phi(s)``, plus
@@ -341,6 +349,9 @@ class MomentLatentEnv(gym.Env):
         Bound of the scaled moment features.
     action_repeat : int, default 1
         Simulator steps per decision (see the module docstring); in ``[1, task.n_steps]``.
+    reward_transform : {"linear", "log"}, default "linear"
+        ``"log"`` rewards ``-log(reward_scale * cost)`` instead of ``-reward_scale * cost`` (see
+        the module docstring).
     potential_gamma : float, optional
         Potential-based reward with this discount in ``(0, 1]`` (see the module docstring);
         default None, the paper's running cost.
@@ -375,6 +386,7 @@ class MomentLatentEnv(gym.Env):
         observe_reference: bool = False,
         residual: str = "add",
         action_repeat: int = 1,
+        reward_transform: str = "linear",
         potential_gamma: float | None = None,
         terminal_horizon: bool = False,
     ):
@@ -412,6 +424,11 @@ class MomentLatentEnv(gym.Env):
         if not isinstance(terminal_horizon, (bool, np.bool_)):
             raise TypeError(f"terminal_horizon must be a bool, got {type(terminal_horizon).__name__}")
         self.terminal_horizon = bool(terminal_horizon)
+        if reward_transform not in ("linear", "log"):
+            raise ValueError(f"reward_transform must be 'linear' or 'log', got {reward_transform!r}")
+        if reward_transform == "log" and collision_penalty != 0:
+            raise ValueError("reward_transform='log' needs collision_penalty=0 (the cost must stay >= 0)")
+        self.reward_transform = reward_transform
         self._phi = 0.0
         self.ensemble = self.task.swarm.quadrature(check_positive_int(swarm_nodes, "swarm_nodes"))
         self.swarm_states = self.ensemble.states0.copy()
@@ -473,12 +490,22 @@ class MomentLatentEnv(gym.Env):
             return self.ensemble.moments(self.swarm_states[:, :2], self.order)
         return sample_moments(pos if self.reward_on == "population" else pos[: self.n_tracked], self.order)
 
+    def reward_of(self, m: np.ndarray) -> np.ndarray:
+        """Per-step reward of moments ``(..., K)`` (before terminal weights), shape (...).
+
+        ``reward_transform="linear"``: ``-reward_scale * cost`` (:func:`step_reward`); ``"log"``:
+        ``-log(max(reward_scale * cost, 1e-12))``.
+        """
+        r = step_reward(m, self.target_moments, self.order, self.reward_scale, self.collision_penalty)
+        if self.reward_transform == "log":
+            return -np.log(np.maximum(-r, 1e-12))
+        return r
+
     def _potential(self) -> float:
         """``Phi(s) = -reward_scale * cost(s)`` (0 without a potential-based reward)."""
         if self.potential_gamma is None:
             return 0.0
-        return float(step_reward(self._reward_moments(), self.target_moments, self.order, self.reward_scale,
-                                 self.collision_penalty))
+        return float(self.reward_of(self._reward_moments()))
 
     # ------------------------------------------------------------------ gymnasium API
     def _observe_tracked(self, step: int) -> np.ndarray:
@@ -524,10 +551,9 @@ class MomentLatentEnv(gym.Env):
             truncated = self.step_index >= self.task.n_steps
             weight = 1.0 + self.terminal_weight if truncated else 1.0
             if self.potential_gamma is None:
-                reward += weight * float(step_reward(m_rew, self.target_moments, self.order, self.reward_scale,
-                                                     self.collision_penalty))
+                reward += weight * float(self.reward_of(m_rew))
         if self.potential_gamma is not None:
-            phi = float(step_reward(m_rew, self.target_moments, self.order, self.reward_scale, self.collision_penalty))
+            phi = float(self.reward_of(m_rew))
             reward = self.potential_gamma * phi - self._phi + (self.terminal_weight * phi if truncated else 0.0)
             self._phi = phi
         obs = self.scaling.observe_moments(m, self.step_index) if self.randomize is None else self._observe_tracked(self.step_index)

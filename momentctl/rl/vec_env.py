@@ -25,7 +25,7 @@ from .._validation import check_positive_int
 from ..moments import rkhs_sq_error, sample_moments
 from ..simulate import unicycle_step
 from ..tasks import Task
-from .env import MomentLatentEnv, randomized_episode, scale_actions, step_reward
+from .env import MomentLatentEnv, randomized_episode, scale_actions
 
 __all__ = ["MomentLatentVecEnv"]
 
@@ -96,7 +96,7 @@ class MomentLatentVecEnv(VecEnv):
         t = self.template
         if t.potential_gamma is None:
             return np.zeros(self.num_envs)
-        return step_reward(self._reward_moments(), t.target_moments, self.order, t.reward_scale, t.collision_penalty)
+        return t.reward_of(self._reward_moments())
 
     def _observe(self) -> np.ndarray:
         pos = self.states[:, : self.n_tracked, :2]
@@ -168,10 +168,10 @@ class MomentLatentVecEnv(VecEnv):
             if running:
                 m_rew = {"tracked": m, "population": m_pop, "swarm": m_swarm}[t.reward_on]
                 weight = 1.0 + t.terminal_weight if done else 1.0
-                rewards += weight * step_reward(m_rew, t.target_moments, self.order, t.reward_scale, t.collision_penalty)
+                rewards += weight * t.reward_of(m_rew)
         if t.potential_gamma is not None:
             m_rew = {"tracked": m, "population": m_pop, "swarm": m_swarm}[t.reward_on]
-            phi = step_reward(m_rew, t.target_moments, self.order, t.reward_scale, t.collision_penalty)
+            phi = t.reward_of(m_rew)
             rewards = t.potential_gamma * phi - self._phi + (t.terminal_weight * phi if done else 0.0)
             self._phi = phi
         if m_pop is None:
