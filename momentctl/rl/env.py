@@ -90,7 +90,7 @@ Horizon (``terminal_horizon``, default False)
 from __future__ import annotations
 
 import numbers
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import gymnasium as gym
@@ -137,6 +137,12 @@ class ObservationScaling:
         With it the observation also holds ``clip((m_hat - reference[step]) / (0.1 scale))``:
         how far the tracked robots are from where the OCP predicts them, the signal a feedback
         correction needs (a shifted beta law shows up there first).
+    time_features : int, default 0
+        ``J > 0`` adds ``J + 1`` hat functions of the time, ``max(0, 1 - |J t / T - j|)`` for
+        ``j = 0..J`` (before the final ``t / T``): a smooth one-hot of the time, so that a
+        policy can set its action at each part of the horizon separately (with ``J`` the
+        number of decisions, exactly one-hot at the decision steps). A single ``t / T`` input
+        makes a piecewise open-loop schedule a hard function for a small tanh network to carve.
     """
 
     order: int
@@ -145,6 +151,7 @@ class ObservationScaling:
     obs_clip: float
     n_steps: int
     reference: np.ndarray | None = None
+    time_features: int = 0
 
     @classmethod
     def for_task(cls, task: Task, order: int | None = None, obs_clip: float = 10.0) -> "ObservationScaling":
@@ -165,14 +172,21 @@ class ObservationScaling:
 
     @property
     def obs_dim(self) -> int:
-        return self.center.size * (1 if self.reference is None else 2) + 1
+        J = self.time_features
+        return self.center.size * (1 if self.reference is None else 2) + (J + 1 if J else 0) + 1
+
+    def with_time_features(self, n: int) -> "ObservationScaling":
+        """A copy with ``n`` time hat features (see the class docstring; 0 = none)."""
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+            raise ValueError(f"time_features must be an integer >= 0, got {n!r}")
+        return replace(self, time_features=int(n))
 
     def with_reference(self, reference: np.ndarray) -> "ObservationScaling":
         """A copy that also observes the deviation from ``reference`` (shape (n_steps + 1, K))."""
         reference = np.asarray(reference, dtype=float)
         if reference.shape != (self.n_steps + 1, self.n_moments):
             raise ValueError(f"reference must have shape {(self.n_steps + 1, self.n_moments)}, got {reference.shape}")
-        return ObservationScaling(self.order, self.center, self.scale, self.obs_clip, self.n_steps, reference)
+        return replace(self, reference=reference)
 
     def observe_moments(self, m: np.ndarray, step) -> np.ndarray:
         """Observation from moments ``(..., K)`` and step index (int or array ``(...)``), float32 ``(..., obs_dim)``."""
@@ -182,6 +196,9 @@ class ObservationScaling:
         if self.reference is not None:
             ref = self.reference[np.asarray(step, dtype=int)]
             parts.append(np.clip((m - ref) / (0.1 * self.scale), -self.obs_clip, self.obs_clip))
+        if self.time_features:
+            J = self.time_features
+            parts.append(np.maximum(0.0, 1.0 - np.abs(J * t[..., None] - np.arange(J + 1))))
         return np.concatenate(parts + [t[..., None]], axis=-1).astype(np.float32)
 
     def observe(self, positions: np.ndarray, step) -> np.ndarray:
@@ -193,13 +210,16 @@ class ObservationScaling:
              "obs_clip": self.obs_clip, "n_steps": self.n_steps}
         if self.reference is not None:
             d["reference"] = self.reference.tolist()
+        if self.time_features:
+            d["time_features"] = self.time_features
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "ObservationScaling":
         ref = d.get("reference")
         return cls(int(d["order"]), np.array(d["center"], dtype=float), np.array(d["scale"], dtype=float),
-                   float(d["obs_clip"]), int(d["n_steps"]), None if ref is None else np.array(ref, dtype=float))
+                   float(d["obs_clip"]), int(d["n_steps"]), None if ref is None else np.array(ref, dtype=float),
+                   int(d.get("time_features", 0)))
 
 
 def resolve_reward_scale(reward_scale: float | str, task: Task, order: int) -> float:
@@ -349,6 +369,9 @@ class MomentLatentEnv(gym.Env):
         Bound of the scaled moment features.
     action_repeat : int, default 1
         Simulator steps per decision (see the module docstring); in ``[1, task.n_steps]``.
+    time_features : int, default 0
+        Hat features of the time in the observation (see :class:`ObservationScaling`); e.g.
+        the number of decisions per episode.
     reward_transform : {"linear", "log"}, default "linear"
         ``"log"`` rewards ``-log(reward_scale * cost)`` instead of ``-reward_scale * cost`` (see
         the module docstring).
@@ -387,6 +410,7 @@ class MomentLatentEnv(gym.Env):
         residual: str = "add",
         action_repeat: int = 1,
         reward_transform: str = "linear",
+        time_features: int = 0,
         potential_gamma: float | None = None,
         terminal_horizon: bool = False,
     ):
@@ -445,6 +469,9 @@ class MomentLatentEnv(gym.Env):
                 raise ValueError("observe_reference=True needs base_controls (the signal whose prediction is observed)")
             self.scaling = self.scaling.with_reference(predicted_moments(self.ensemble, self.base_controls, self.task, self.order))
         self.observe_reference = bool(observe_reference)
+        if time_features:
+            self.scaling = self.scaling.with_time_features(time_features)
+        self.time_features = self.scaling.time_features
         self.target_moments = self.task.target_moments(self.order)
         self.reward_scale = resolve_reward_scale(reward_scale, self.task, self.order)
         self.collision_penalty = check_collision_penalty(collision_penalty)
@@ -454,6 +481,8 @@ class MomentLatentEnv(gym.Env):
         low = np.full(self.scaling.obs_dim, -clip, dtype=np.float32)
         high = np.full(self.scaling.obs_dim, clip, dtype=np.float32)
         low[-1], high[-1] = 0.0, 1.0
+        if self.time_features:
+            low[-2 - self.time_features:-1], high[-2 - self.time_features:-1] = 0.0, 1.0
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.states: np.ndarray | None = None

@@ -62,7 +62,8 @@ __all__ = ["train_ppo", "evaluate_policy_batch", "DEFAULTS", "CONFIGS"]
 DEFAULTS = {
     "learning_rate": 1e-4,
     "log_std_init": -2.0,
-    "cold_env_kwargs": {},
+    "cold_env_kwargs": {"action_repeat": 10, "reward_on": "swarm", "reward_transform": "log",
+                        "potential_gamma": "gamma", "terminal_horizon": True},
     "warm_log_std_init": -3.0,
     "warm_learning_rate": 3e-5,
     "bc_coef": 1.0,
@@ -80,6 +81,14 @@ DEFAULTS = {
     "robust_bc_coef": 0.0,
     "n_epochs": 10,
     "batch_size": 400,
+    # Cold start (issue 11, "Cold PPO, this session" in benchmarks/results/rl.md): decide every 10
+    # simulator steps (20 decisions per episode; holding the OCP's inputs 10 steps costs it <4 %
+    # W2), reward the infinite swarm's final error through a potential on its log (a progress
+    # reward that telescopes to -log(final error)), undiscounted, Monte Carlo advantages
+    # (cold_env_kwargs above).
+    "cold_gamma": 1.0,
+    "cold_gae_lambda": 1.0,
+    "cold_batch_size": 160,
 }
 
 #: Named settings of :func:`train_ppo` (``config=``): ``"default"`` is :data:`DEFAULTS`;
@@ -88,12 +97,14 @@ DEFAULTS = {
 CONFIGS = {
     "default": {},
     "paper": {"learning_rate": 1e-4, "log_std_init": -2.0, "normalize": False, "n_epochs": 10, "batch_size": 400,
-              "cold_env_kwargs": {}},
+              "cold_env_kwargs": {}, "cold_gamma": 0.995, "cold_gae_lambda": 0.95,
+              "cold_batch_size": 400},
     # VecNormalize (its observation statistics saved with the controller), wider exploration and
     # the whole swarm's final pattern as reward: cluster-to-two-clusters W2 1.56 -> 0.32 at 200k
     # steps, but circle-to-circle 0.12 -> 0.40 and line-to-cluster 0.53 -> 1.44 (rl.md).
-    "normalized": {"normalize": True, "log_std_init": -1.0,
-                   "cold_env_kwargs": {"reward_on": "swarm", "terminal_weight": 10.0}},
+    "normalized": {"normalize": True, "log_std_init": -1.0, "learning_rate": 1e-4, "n_epochs": 10,
+                   "cold_env_kwargs": {"reward_on": "swarm", "terminal_weight": 10.0},
+                   "cold_gamma": 0.995, "cold_gae_lambda": 0.95, "cold_batch_size": 400},
 }
 
 
@@ -512,8 +523,8 @@ def train_ppo(
     n_steps: int | None = None,
     batch_size: int | None = None,
     n_epochs: int | None = None,
-    gamma: float = 0.995,
-    gae_lambda: float = 0.95,
+    gamma: float | None = None,
+    gae_lambda: float | None = None,
     clip_range: float = 0.2,
     bc_coef: float | None = None,
     bc_n_sets: int = 256,
@@ -673,7 +684,12 @@ def train_ppo(
     if normalize is None:
         normalize = bool(cfg["normalize"]) and not warm
     n_epochs = cfg["n_epochs"] if n_epochs is None else check_positive_int(n_epochs, "n_epochs")
-    batch_size = cfg["batch_size"] if batch_size is None else check_positive_int(batch_size, "batch_size")
+    if batch_size is None:
+        batch_size = cfg["batch_size"] if warm else cfg["cold_batch_size"]
+    batch_size = check_positive_int(batch_size, "batch_size")
+    # The paper's discount for warm starts (their critic is fitted on OCP rollouts with it).
+    gamma = (0.995 if warm else cfg["cold_gamma"]) if gamma is None else float(gamma)
+    gae_lambda = (0.95 if warm else cfg["cold_gae_lambda"]) if gae_lambda is None else float(gae_lambda)
     if env_kwargs is None:
         env_kwargs = dict(cfg["warm_env_kwargs"] if warm else cfg["cold_env_kwargs"])
     env_kwargs = dict(env_kwargs)
