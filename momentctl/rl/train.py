@@ -23,8 +23,14 @@ O(10-100) and unnormalized), so the advantages are noise and the swarm barely le
 cluster-to-two-clusters; training behind SB3's ``VecNormalize`` (its observation statistics
 are saved with the controller) makes the critic fit; exploring wider (``log_std_init=-1``) and rewarding the
 whole swarm's pattern with a terminal weight in ``config="normalized"``: that wins on
-cluster-to-two-clusters (W2 1.56 -> 0.32) but loses on circle-to-circle and line-to-cluster, so
-the default stays the paper's setting.
+cluster-to-two-clusters (W2 1.56 -> 0.32) but loses on circle-to-circle and line-to-cluster.
+The cold default (issue 11, "Cold PPO, this session" in rl.md) instead decides every 10
+simulator steps (``action_repeat=10``: 20 decisions per episode, the budget still counted in
+simulator steps), and rewards the infinite swarm's progress in log error through a potential,
+``r = Phi(s') - Phi(s)``, ``Phi = -log(e / e0)`` (so an episode returns ``-log`` of the FINAL
+error, the OCP's objective, undiscounted, Monte Carlo advantages ``gae_lambda = 1``, the horizon
+terminal): the paper's running cost makes PPO rush the swarm to the target and stop there, and
+its heavy-tailed returns leave the critic unfitted. ``config="paper"`` keeps the paper's setting.
 
 Robust warm start: ``randomize=`` trains the residual on domain-randomized episodes
 (:mod:`momentctl.rl.randomization`), with a larger step and exploration and no cloning term,
@@ -92,7 +98,7 @@ DEFAULTS = {
 }
 
 #: Named settings of :func:`train_ppo` (``config=``): ``"default"`` is :data:`DEFAULTS`;
-#: ``"paper"`` pins the paper's cold setting (today the same as the default);
+#: ``"paper"`` pins the paper's cold setting (the default before issue 11's cold changes);
 #: ``"normalized"`` is issue 11's normalized cold start.
 CONFIGS = {
     "default": {},
@@ -548,8 +554,9 @@ def train_ppo(
     ----------
     task : Task or str
     total_timesteps : int, default 200_000
-        Environment steps (paper: 1000 episodes x 200 steps). Rounded up to whole rollouts
-        of ``n_envs * n_steps``.
+        Simulator steps (paper: 1000 episodes x 200 steps), whatever the action repeat (SB3
+        counts decisions: ``total_timesteps / action_repeat`` of them). Rounded up to whole
+        rollouts of ``n_envs * n_steps``.
     warm_start : ControlSignal or OCPSolution, optional
         Open-loop OCP inputs to clone before PPO (see :mod:`momentctl.rl.warmstart`).
     seed : int, default 0
@@ -580,9 +587,12 @@ def train_ppo(
     env_kwargs : dict, optional
         Further :class:`~momentctl.rl.env.MomentLatentEnv` options (``order``,
         ``reward_scale``, ``collision_penalty``, ``n_population``, ``reward_on``,
-        ``terminal_weight``, ``obs_clip``, ``residual``, ``observe_reference``). Default:
-        ``DEFAULTS["cold_env_kwargs"]`` = ``{"reward_on": "swarm", "terminal_weight": 10}`` cold
-        (``config="paper"``: the paper's environment, reward from the tracked robots' running
+        ``terminal_weight``, ``obs_clip``, ``residual``, ``observe_reference``, ``action_repeat``,
+        ``reward_transform``, ``potential_gamma``, ``terminal_horizon``, ``time_features``;
+        ``"potential_gamma": "gamma"`` is replaced by this call's ``gamma``). Default:
+        ``DEFAULTS["cold_env_kwargs"]`` = ``{"action_repeat": 10, "reward_on": "swarm",
+        "reward_transform": "log", "potential_gamma": "gamma", "terminal_horizon": True}`` cold
+        (``config="paper"``: ``{}``, the paper's environment, reward from the tracked robots' running
         error), and ``DEFAULTS["warm_env_kwargs"]`` =
         ``{"reward_on": "swarm", "terminal_weight": 100}`` after a warm start: the OCP
         minimizes the FINAL error of the whole swarm, and fine-tuning it on the paper's running
@@ -602,13 +612,20 @@ def train_ppo(
     net_arch : tuple of int, default (64, 64, 64)
         Hidden layers of both the actor and the critic (separate networks, tanh).
     n_steps : int, optional
-        Steps per environment per rollout; default ``task.n_steps`` (one episode).
+        Decisions per environment per rollout; default one episode (``task.n_steps`` divided by
+        the action repeat, rounded up).
     batch_size : int, optional
-        PPO minibatch size; default ``DEFAULTS["batch_size"]``.
+        PPO minibatch size; default ``DEFAULTS["cold_batch_size"]`` (160: two minibatches of a
+        rollout of 16 x 20 decisions) cold (``config="paper"``: 400) and ``DEFAULTS["batch_size"]``
+        (400) after a warm start.
     n_epochs : int, optional
         Default ``DEFAULTS["n_epochs"]``.
-    gamma : float, default 0.995
-    gae_lambda : float, default 0.95
+    gamma : float, optional
+        Discount per decision; default ``DEFAULTS["cold_gamma"]`` (1.0) cold (``config="paper"``:
+        0.995) and 0.995 after a warm start.
+    gae_lambda : float, optional
+        Default ``DEFAULTS["cold_gae_lambda"]`` (1.0: Monte Carlo returns minus the critic's
+        baseline) cold (``config="paper"``: 0.95) and 0.95 after a warm start.
     clip_range : float, default 0.2
     bc_coef : float, optional
         Weight of the cloning term during fine-tuning (warm start only); default
