@@ -11,6 +11,7 @@ Run (benchmarks/results/rl.md, "Cold PPO, this session"):
     python benchmarks/rl_cold.py --tasks circle-to-circle line-to-cluster cluster-to-two-clusters \\
         --seeds 0 1 --label default '{}'
     python benchmarks/rl_cold.py --tasks cluster-to-two-clusters --seeds 0 1 --label paper '{"config": "paper"}'
+    python benchmarks/rl_cold.py --ocp --hold 4 5 10 20 --no-train
 """
 
 from __future__ import annotations
@@ -41,6 +42,10 @@ def main(argv=None) -> None:
     p.add_argument("--eval-seed", type=int, default=123)
     p.add_argument("--label", default="")
     p.add_argument("--ocp", action="store_true", help="also score the OCP-inf on the same swarms")
+    p.add_argument("--hold", nargs="*", type=int, default=[],
+                   help="with --ocp: also score the OCP inputs held constant over blocks of each of these many steps "
+                        "(what an action repeat of k costs the OCP itself)")
+    p.add_argument("--no-train", action="store_true", help="only the OCP rows")
     p.add_argument("--out", type=Path, default=None, help="append one JSON line per run here")
     a = p.parse_args(argv)
     import torch
@@ -60,7 +65,16 @@ def main(argv=None) -> None:
             s = evaluate_on_swarm(sol, task, n_robots=a.robots, n_episodes=a.episodes, seed=a.eval_seed)
             rows.append({"task": name, "label": "ocp-inf", "w2": s.mean_w2, "rkhs": s.mean_rkhs_ratio,
                          "w2_floor": float(s.w2_floor.mean())})
-        for seed in a.seeds:
+            from momentctl.controls import ControlSignal
+
+            for k in a.hold:
+                u, v = sol.u.copy(), sol.v.copy()
+                for i in range(0, task.n_steps, k):  # loop over blocks of time steps
+                    u[i:i + k], v[i:i + k] = u[i:i + k].mean(), v[i:i + k].mean()
+                s = evaluate_on_swarm(ControlSignal(sol.times, u, v), task, n_robots=a.robots, n_episodes=a.episodes,
+                                      seed=a.eval_seed)
+                rows.append({"task": name, "label": f"ocp-inf held {k} steps", "w2": s.mean_w2, "rkhs": s.mean_rkhs_ratio})
+        for seed in ([] if a.no_train else a.seeds):
             t0 = time.perf_counter()
             ctrl = train_ppo(task, a.steps, seed=seed, progress_bar=False, **kw)
             wall = time.perf_counter() - t0

@@ -273,7 +273,8 @@ def test_tensorboard_needs_package(tmp_path):
     else:
         from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-        ctrl = train_ppo(_short(), 80, n_envs=4, n_steps=10, eval_freq=1, eval_sets=2, tensorboard=tmp_path / "tb",
+        # Two rollouts of 4 envs x 10 decisions (the cold default decides every 10 simulator steps).
+        ctrl = train_ppo(_short(), 800, n_envs=4, n_steps=10, eval_freq=1, eval_sets=2, tensorboard=tmp_path / "tb",
                          progress_bar=False)
         runs = sorted((tmp_path / "tb").glob("ppo_*"))
         assert len(runs) == 1
@@ -283,7 +284,8 @@ def test_tensorboard_needs_package(tmp_path):
         # TensorBoard's reader gives back what the training recorded in its history.
         evals = ctrl.history["evals"]
         got = {e.step: e.value for e in acc.Scalars("eval/swarm_final_ratio")}
-        assert got[evals[-1]["timesteps"]] == pytest.approx(evals[-1]["swarm_final_ratio"], rel=1e-6)
+        # TensorBoard's step is SB3's count of decisions; the history counts simulator steps.
+        assert got[evals[-1]["timesteps"] // ctrl.action_repeat] == pytest.approx(evals[-1]["swarm_final_ratio"], rel=1e-6)
         assert len(got) >= 2
 
 

@@ -200,7 +200,7 @@ def test_time_features_are_hat_functions_and_travel_with_the_controller(tmp_path
     mid = env.scaling.observe_moments(np.zeros(K), 3)  # t / T = 0.3: between knots 1 (0.2) and 2 (0.4)
     np.testing.assert_allclose(mid[K:K + 6], [0, 0.5, 0.5, 0, 0, 0], atol=1e-6)
     assert ObservationScaling.from_dict(env.scaling.to_dict()).time_features == 5
-    ctrl = train_ppo(task, 40, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=8,
+    ctrl = train_ppo(task, 40, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=10,
                      env_kwargs={"time_features": 5, "action_repeat": 2})
     back = PPOController.load(ctrl.save(tmp_path / "c.zip"), task)
     assert back.scaling.time_features == 5

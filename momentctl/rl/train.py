@@ -580,7 +580,8 @@ def train_ppo(
         SB3's scalars (``rollout/``, ``train/``) plus the swarm metrics of every periodic
         evaluation (``eval/swarm_final_ratio``: the infinite swarm's final RKHS error ratio,
         ``eval/final_ratio``, ``eval/mean_return``, ...). True logs to ``log_dir/tb``; a path
-        logs there (``log_dir`` not needed). Runs appear as ``<dir>/ppo_<n>``:
+        logs there (``log_dir`` not needed). Its step axis is SB3's count of decisions
+        (simulator steps / ``action_repeat``); ``history`` counts simulator steps. Runs appear as ``<dir>/ppo_<n>``:
         ``tensorboard --logdir <dir>``.
     n_tracked : int, default 30
         Robots tracked per episode (paper: 30).
