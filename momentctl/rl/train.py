@@ -23,8 +23,14 @@ O(10-100) and unnormalized), so the advantages are noise and the swarm barely le
 cluster-to-two-clusters; training behind SB3's ``VecNormalize`` (its observation statistics
 are saved with the controller) makes the critic fit; exploring wider (``log_std_init=-1``) and rewarding the
 whole swarm's pattern with a terminal weight in ``config="normalized"``: that wins on
-cluster-to-two-clusters (W2 1.56 -> 0.32) but loses on circle-to-circle and line-to-cluster, so
-the default stays the paper's setting.
+cluster-to-two-clusters (W2 1.56 -> 0.32) but loses on circle-to-circle and line-to-cluster.
+The cold default (issue 11, "Cold PPO, this session" in rl.md) instead decides every 10
+simulator steps (``action_repeat=10``: 20 decisions per episode, the budget still counted in
+simulator steps), and rewards the infinite swarm's progress in log error through a potential,
+``r = Phi(s') - Phi(s)``, ``Phi = -log(e / e0)`` (so an episode returns ``-log`` of the FINAL
+error, the OCP's objective, undiscounted, Monte Carlo advantages ``gae_lambda = 1``, the horizon
+terminal): the paper's running cost makes PPO rush the swarm to the target and stop there, and
+its heavy-tailed returns leave the critic unfitted. ``config="paper"`` keeps the paper's setting.
 
 Robust warm start: ``randomize=`` trains the residual on domain-randomized episodes
 (:mod:`momentctl.rl.randomization`), with a larger step and exploration and no cloning term,
@@ -62,7 +68,8 @@ __all__ = ["train_ppo", "evaluate_policy_batch", "DEFAULTS", "CONFIGS"]
 DEFAULTS = {
     "learning_rate": 1e-4,
     "log_std_init": -2.0,
-    "cold_env_kwargs": {},
+    "cold_env_kwargs": {"action_repeat": 10, "reward_on": "swarm", "reward_transform": "log",
+                        "potential_gamma": "gamma", "terminal_horizon": True},
     "warm_log_std_init": -3.0,
     "warm_learning_rate": 3e-5,
     "bc_coef": 1.0,
@@ -80,20 +87,30 @@ DEFAULTS = {
     "robust_bc_coef": 0.0,
     "n_epochs": 10,
     "batch_size": 400,
+    # Cold start (issue 11, "Cold PPO, this session" in benchmarks/results/rl.md): decide every 10
+    # simulator steps (20 decisions per episode; holding the OCP's inputs 10 steps costs it <4 %
+    # W2), reward the infinite swarm's final error through a potential on its log (a progress
+    # reward that telescopes to -log(final error)), undiscounted, Monte Carlo advantages
+    # (cold_env_kwargs above).
+    "cold_gamma": 1.0,
+    "cold_gae_lambda": 1.0,
+    "cold_batch_size": 160,
 }
 
 #: Named settings of :func:`train_ppo` (``config=``): ``"default"`` is :data:`DEFAULTS`;
-#: ``"paper"`` pins the paper's cold setting (today the same as the default);
+#: ``"paper"`` pins the paper's cold setting (the default before issue 11's cold changes);
 #: ``"normalized"`` is issue 11's normalized cold start.
 CONFIGS = {
     "default": {},
     "paper": {"learning_rate": 1e-4, "log_std_init": -2.0, "normalize": False, "n_epochs": 10, "batch_size": 400,
-              "cold_env_kwargs": {}},
+              "cold_env_kwargs": {}, "cold_gamma": 0.995, "cold_gae_lambda": 0.95,
+              "cold_batch_size": 400},
     # VecNormalize (its observation statistics saved with the controller), wider exploration and
     # the whole swarm's final pattern as reward: cluster-to-two-clusters W2 1.56 -> 0.32 at 200k
     # steps, but circle-to-circle 0.12 -> 0.40 and line-to-cluster 0.53 -> 1.44 (rl.md).
-    "normalized": {"normalize": True, "log_std_init": -1.0,
-                   "cold_env_kwargs": {"reward_on": "swarm", "terminal_weight": 10.0}},
+    "normalized": {"normalize": True, "log_std_init": -1.0, "learning_rate": 1e-4, "n_epochs": 10,
+                   "cold_env_kwargs": {"reward_on": "swarm", "terminal_weight": 10.0},
+                   "cold_gamma": 0.995, "cold_gae_lambda": 0.95, "cold_batch_size": 400},
 }
 
 
@@ -176,12 +193,13 @@ def evaluate_policy_batch(controller: PPOController, n_sets: int = 32, seed: int
     from ..moments import rkhs_sq_error
     from .vec_env import MomentLatentVecEnv
 
+    env_kwargs = {**env_kwargs, "action_repeat": env_kwargs.get("action_repeat", controller.action_repeat)}
     env = MomentLatentVecEnv(controller.task, n_envs=n_sets, seed=seed, n_tracked=controller.n_tracked,
                              n_population=n_population, base_controls=controller.base_controls, **env_kwargs)
     obs = env.reset()
     ret = np.zeros(n_sets)
     t = env.template
-    for _ in range(controller.task.n_steps):
+    for _ in range(env.template.n_decisions):
         obs, r, _, infos = env.step(controller.normalized_actions(obs, deterministic=True))
         ret += r
     e0 = float(rkhs_sq_error(controller.task.initial_moments(t.order), t.target_moments, t.order))
@@ -219,11 +237,15 @@ def _callbacks():
             # no entry there, and a resumed run must keep the evaluation schedule of the original.
             self._n_rollouts = int(self.h.get("n_rollouts", len(self.h["rollouts"])))
 
+        def _sim_steps(self) -> int:
+            # SB3 counts decisions; budgets and curves count simulator steps (action repeat k).
+            return _simulator_steps(self.num_timesteps, self.controller)
+
         def _eval(self):
             if self.eval_freq > 0:
                 res = evaluate_policy_batch(self.controller, self.eval_sets, self.eval_seed, **self.env_kwargs)
                 res.pop("returns")
-                self.h["evals"].append({"timesteps": int(self.num_timesteps), **res})
+                self.h["evals"].append({"timesteps": self._sim_steps(), **res})
                 # Into SB3's logger (TensorBoard when enabled): written with the next dump.
                 for k, val in res.items():
                     self.logger.record(f"eval/{k}", val)
@@ -233,7 +255,7 @@ def _callbacks():
                     import copy
 
                     # Kept on the controller so checkpoints carry it (resume selects the same policy).
-                    self.controller._best = (score, int(self.num_timesteps), copy.deepcopy(self.controller.policy.state_dict()))
+                    self.controller._best = (score, self._sim_steps(), copy.deepcopy(self.controller.policy.state_dict()))
                     # The policy acts on normalized observations: keep the statistics it was evaluated with.
                     n = self.controller.obs_normalizer
                     self.controller._best_normalizer = (None if n is None else
@@ -254,17 +276,17 @@ def _callbacks():
             self._n_rollouts += 1
             self.h["n_rollouts"] = self._n_rollouts
             if self._returns:
-                self.h["rollouts"].append({"timesteps": int(self.num_timesteps), "mean_return": float(np.mean(self._returns))})
+                self.h["rollouts"].append({"timesteps": self._sim_steps(), "mean_return": float(np.mean(self._returns))})
             self._returns = []
 
         def _on_rollout_start(self):
             # Evaluations happen between rollouts, i.e. after the previous PPO update.
             if self.eval_freq > 0 and self._n_rollouts > 0 and self._n_rollouts % self.eval_freq == 0:
-                if not self.h["evals"] or self.h["evals"][-1]["timesteps"] != self.num_timesteps:
+                if not self.h["evals"] or self.h["evals"][-1]["timesteps"] != self._sim_steps():
                     self._eval()
 
         def _on_training_end(self):
-            if self.eval_freq > 0 and (not self.h["evals"] or self.h["evals"][-1]["timesteps"] != self.num_timesteps):
+            if self.eval_freq > 0 and (not self.h["evals"] or self.h["evals"][-1]["timesteps"] != self._sim_steps()):
                 self._eval()
                 self.logger.dump(step=self.num_timesteps)  # no rollout follows to dump it
             best = getattr(self.controller, "_best", None)
@@ -290,14 +312,46 @@ def _callbacks():
             self._last = self.num_timesteps
 
         def _on_rollout_start(self):
-            if self.num_timesteps - self._last >= self.freq:
+            # freq and file names in simulator steps
+            if _simulator_steps(self.num_timesteps - self._last, self.controller) >= self.freq:
                 self._last = self.num_timesteps
-                save_checkpoint(self.controller, self.folder / f"step_{self.num_timesteps:09d}.zip", self.config)
+                steps = _simulator_steps(self.num_timesteps, self.controller)
+                save_checkpoint(self.controller, self.folder / f"step_{steps:09d}.zip", self.config)
 
         def _on_step(self):
             return True
 
-    return History, Checkpoint
+    class StdSchedule(BaseCallback):
+        """Exploration schedule: the policy's log std set to ``start + (end - start) * progress`` before every
+        rollout (progress = timesteps / total, so a resumed run follows the same schedule)."""
+
+        def __init__(self, start: float, end: float, total_decisions: int):
+            super().__init__()
+            self.start, self.end, self.total = float(start), float(end), max(1, int(total_decisions))
+
+        def _set(self):
+            import torch as th
+
+            frac = min(1.0, self.num_timesteps / self.total)
+            with th.no_grad():
+                self.model.policy.log_std.fill_(self.start + (self.end - self.start) * frac)
+
+        def _on_training_start(self):
+            self._set()
+
+        def _on_rollout_start(self):
+            self._set()
+
+        def _on_step(self):
+            return True
+
+    return History, Checkpoint, StdSchedule
+
+
+def _simulator_steps(decisions: int, controller: PPOController) -> int:
+    """Simulator steps of ``decisions`` agent steps (exact for whole episodes): ``n_steps / n_decisions`` each."""
+    n = controller.task.n_steps
+    return int(round(int(decisions) * n / -(-n // controller.action_repeat)))
 
 
 def save_checkpoint(controller: PPOController, path: Path, config: dict) -> Path:
@@ -470,12 +524,13 @@ def train_ppo(
     env_kwargs: dict | None = None,
     learning_rate: float | Callable | None = None,
     log_std_init: float | None = None,
+    log_std_final: float | None = None,
     net_arch: tuple[int, ...] = (64, 64, 64),
     n_steps: int | None = None,
     batch_size: int | None = None,
     n_epochs: int | None = None,
-    gamma: float = 0.995,
-    gae_lambda: float = 0.95,
+    gamma: float | None = None,
+    gae_lambda: float | None = None,
     clip_range: float = 0.2,
     bc_coef: float | None = None,
     bc_n_sets: int = 256,
@@ -499,8 +554,9 @@ def train_ppo(
     ----------
     task : Task or str
     total_timesteps : int, default 200_000
-        Environment steps (paper: 1000 episodes x 200 steps). Rounded up to whole rollouts
-        of ``n_envs * n_steps``.
+        Simulator steps (paper: 1000 episodes x 200 steps), whatever the action repeat (SB3
+        counts decisions: ``total_timesteps / action_repeat`` of them). Rounded up to whole
+        rollouts of ``n_envs * n_steps``.
     warm_start : ControlSignal or OCPSolution, optional
         Open-loop OCP inputs to clone before PPO (see :mod:`momentctl.rl.warmstart`).
     seed : int, default 0
@@ -524,16 +580,20 @@ def train_ppo(
         SB3's scalars (``rollout/``, ``train/``) plus the swarm metrics of every periodic
         evaluation (``eval/swarm_final_ratio``: the infinite swarm's final RKHS error ratio,
         ``eval/final_ratio``, ``eval/mean_return``, ...). True logs to ``log_dir/tb``; a path
-        logs there (``log_dir`` not needed). Runs appear as ``<dir>/ppo_<n>``:
+        logs there (``log_dir`` not needed). Its step axis is SB3's count of decisions
+        (simulator steps / ``action_repeat``); ``history`` counts simulator steps. Runs appear as ``<dir>/ppo_<n>``:
         ``tensorboard --logdir <dir>``.
     n_tracked : int, default 30
         Robots tracked per episode (paper: 30).
     env_kwargs : dict, optional
         Further :class:`~momentctl.rl.env.MomentLatentEnv` options (``order``,
         ``reward_scale``, ``collision_penalty``, ``n_population``, ``reward_on``,
-        ``terminal_weight``, ``obs_clip``, ``residual``, ``observe_reference``). Default:
-        ``DEFAULTS["cold_env_kwargs"]`` = ``{"reward_on": "swarm", "terminal_weight": 10}`` cold
-        (``config="paper"``: the paper's environment, reward from the tracked robots' running
+        ``terminal_weight``, ``obs_clip``, ``residual``, ``observe_reference``, ``action_repeat``,
+        ``reward_transform``, ``potential_gamma``, ``terminal_horizon``, ``time_features``;
+        ``"potential_gamma": "gamma"`` is replaced by this call's ``gamma``). Default:
+        ``DEFAULTS["cold_env_kwargs"]`` = ``{"action_repeat": 10, "reward_on": "swarm",
+        "reward_transform": "log", "potential_gamma": "gamma", "terminal_horizon": True}`` cold
+        (``config="paper"``: ``{}``, the paper's environment, reward from the tracked robots' running
         error), and ``DEFAULTS["warm_env_kwargs"]`` =
         ``{"reward_on": "swarm", "terminal_weight": 100}`` after a warm start: the OCP
         minimizes the FINAL error of the whole swarm, and fine-tuning it on the paper's running
@@ -546,16 +606,27 @@ def train_ppo(
         Initial log standard deviation of the Gaussian policy (in normalized action units);
         default ``DEFAULTS["log_std_init"]`` (-2; ``config="normalized"``: -1) cold and ``DEFAULTS["warm_log_std_init"]``
         (-3) after a warm start. SB3's own default 0 is a Gaussian as wide as the action box.
+    log_std_final : float, optional
+        Exploration schedule: the log std goes linearly from ``log_std_init`` to this value over
+        ``total_timesteps`` (set before every rollout; PPO's own updates of it are overwritten).
+        Default None: learned by PPO from ``log_std_init`` (SB3's behaviour).
     net_arch : tuple of int, default (64, 64, 64)
         Hidden layers of both the actor and the critic (separate networks, tanh).
     n_steps : int, optional
-        Steps per environment per rollout; default ``task.n_steps`` (one episode).
+        Decisions per environment per rollout; default one episode (``task.n_steps`` divided by
+        the action repeat, rounded up).
     batch_size : int, optional
-        PPO minibatch size; default ``DEFAULTS["batch_size"]``.
+        PPO minibatch size; default ``DEFAULTS["cold_batch_size"]`` (160: two minibatches of a
+        rollout of 16 x 20 decisions) cold (``config="paper"``: 400) and ``DEFAULTS["batch_size"]``
+        (400) after a warm start.
     n_epochs : int, optional
         Default ``DEFAULTS["n_epochs"]``.
-    gamma : float, default 0.995
-    gae_lambda : float, default 0.95
+    gamma : float, optional
+        Discount per decision; default ``DEFAULTS["cold_gamma"]`` (1.0) cold (``config="paper"``:
+        0.995) and 0.995 after a warm start.
+    gae_lambda : float, optional
+        Default ``DEFAULTS["cold_gae_lambda"]`` (1.0: Monte Carlo returns minus the critic's
+        baseline) cold (``config="paper"``: 0.95) and 0.95 after a warm start.
     clip_range : float, default 0.2
     bc_coef : float, optional
         Weight of the cloning term during fine-tuning (warm start only); default
@@ -631,10 +702,18 @@ def train_ppo(
     if normalize is None:
         normalize = bool(cfg["normalize"]) and not warm
     n_epochs = cfg["n_epochs"] if n_epochs is None else check_positive_int(n_epochs, "n_epochs")
-    batch_size = cfg["batch_size"] if batch_size is None else check_positive_int(batch_size, "batch_size")
+    if batch_size is None:
+        batch_size = cfg["batch_size"] if warm else cfg["cold_batch_size"]
+    batch_size = check_positive_int(batch_size, "batch_size")
+    # The paper's discount for warm starts (their critic is fitted on OCP rollouts with it).
+    gamma = (0.995 if warm else cfg["cold_gamma"]) if gamma is None else float(gamma)
+    gae_lambda = (0.95 if warm else cfg["cold_gae_lambda"]) if gae_lambda is None else float(gae_lambda)
     if env_kwargs is None:
         env_kwargs = dict(cfg["warm_env_kwargs"] if warm else cfg["cold_env_kwargs"])
     env_kwargs = dict(env_kwargs)
+    if env_kwargs.get("potential_gamma") == "gamma":
+        # A potential-based reward keeps its optimum only when shaped with the learner's own discount.
+        env_kwargs["potential_gamma"] = float(gamma)
     if "n_tracked" in env_kwargs:
         raise TypeError("pass n_tracked as train_ppo's own argument, not in env_kwargs")
     from .randomization import as_randomization
@@ -645,8 +724,10 @@ def train_ppo(
     pre = ("robust_" if rand is not None else "warm_") if warm else ""
     lr = learning_rate if learning_rate is not None else cfg[pre + "learning_rate"]
     log_std = log_std_init if log_std_init is not None else cfg[pre + "log_std_init"]
+    if log_std_final is None and not warm:
+        log_std_final = cfg.get("log_std_final")
     bc_coef = cfg["robust_bc_coef" if warm and rand is not None else "bc_coef"] if bc_coef is None else float(bc_coef)
-    n_steps = task.n_steps if n_steps is None else check_positive_int(n_steps, "n_steps")
+    n_steps = None if n_steps is None else check_positive_int(n_steps, "n_steps")
     log_dir = Path(log_dir) if log_dir is not None else None
     if checkpoint_freq is not None:
         checkpoint_freq = check_positive_int(checkpoint_freq, "checkpoint_freq")
@@ -672,6 +753,12 @@ def train_ppo(
     base = signal if warm_mode == "residual" else None
     env = MomentLatentVecEnv(task, n_envs=n_envs, seed=seed, n_tracked=n_tracked, base_controls=base, **env_kwargs)
     raw_env = env
+    repeat = raw_env.template.action_repeat
+    if warm and repeat > 1:
+        raise ValueError(f"action_repeat={repeat} is for cold starts; a warm start replays the OCP per simulator step "
+                         "(pass env_kwargs without action_repeat, or action_repeat=1)")
+    if n_steps is None:
+        n_steps = raw_env.template.n_decisions  # one episode per environment per rollout
     if normalize:
         from stable_baselines3.common.vec_env import VecNormalize
 
@@ -684,6 +771,7 @@ def train_ppo(
     # A minibatch larger than the rollout would only be truncated (and SB3 warns).
     batch_size = min(batch_size, n_envs * n_steps)
     settings = {**config, "learning_rate": lr if not callable(lr) else "schedule", "log_std_init": log_std,
+                "log_std_final": log_std_final,
                 "net_arch": list(net_arch), "batch_size": batch_size, "n_epochs": n_epochs,
                 "gamma": gamma, "gae_lambda": gae_lambda, "clip_range": clip_range,
                 "bc_coef": bc_coef if warm else None, "config_name": config_name, "normalize": normalize}
@@ -701,7 +789,8 @@ def train_ppo(
                     policy_kwargs=policy_kwargs, tensorboard_log=tb_log, verbose=verbose, **ppo_kwargs)
     scaling = raw_env.scaling
     ctrl = PPOController(model, task, scaling, n_tracked, history=history, base_controls=base,
-                         obs_normalizer=env if normalize else None, residual=raw_env.template.residual)
+                         obs_normalizer=env if normalize else None, residual=raw_env.template.residual,
+                         action_repeat=repeat)
     history = ctrl.history
     history.setdefault("config", settings)
 
@@ -740,20 +829,25 @@ def train_ppo(
         if resume_state.get("bc_rng") is not None and getattr(model, "bc_rng", None) is not None:
             model.bc_rng.bit_generator.state = resume_state["bc_rng"]
 
-    History, Checkpoint = _callbacks()
+    History, Checkpoint, StdSchedule = _callbacks()
     eval_seed = seed + 2_000_000
     cbs = [History(ctrl, eval_freq, eval_sets, eval_seed, env_kwargs, history, select_best)]
+    if log_std_final is not None:
+        n_dec = raw_env.template.n_decisions
+        cbs.insert(0, StdSchedule(log_std, log_std_final, -(-total_timesteps * n_dec // task.n_steps)))
     if checkpoint_freq is not None:
         cbs.append(Checkpoint(ctrl, log_dir / "checkpoints", checkpoint_freq, config))
     if callback is not None:
         cbs.extend(callback if isinstance(callback, list) else [callback])
-    done = int(model.num_timesteps)
-    remaining = max(0, total_timesteps - done)
+    done = _simulator_steps(model.num_timesteps, ctrl)
+    # total_timesteps counts simulator steps; SB3 counts decisions (n_steps / n_decisions simulator steps each).
+    n_dec = raw_env.template.n_decisions
+    remaining = -(-max(0, total_timesteps - done) * n_dec // task.n_steps)
     if remaining > 0:
         model.learn(remaining, callback=cbs, progress_bar=progress_bar, reset_num_timesteps=resume is None,
                     tb_log_name="ppo")
     history["wall_s"] = history.get("wall_s", 0.0) + time.perf_counter() - t_start
-    history["timesteps"] = int(model.num_timesteps)
+    history["timesteps"] = _simulator_steps(model.num_timesteps, ctrl)
     if log_dir is not None:
         ctrl.save(log_dir / "final.zip")
         from .._io import write_json
