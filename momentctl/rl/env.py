@@ -143,6 +143,13 @@ class ObservationScaling:
         policy can set its action at each part of the horizon separately (with ``J`` the
         number of decisions, exactly one-hot at the decision steps). A single ``t / T`` input
         makes a piecewise open-loop schedule a hard function for a small tanh network to carve.
+    law : int, default 0
+        Number of identified-law features appended before the time (``observe_law``: the
+        :class:`~momentctl.identification.OnlineBetaFilter`'s ``law_features()``, 3), clipped to
+        ``[-obs_clip, obs_clip]``.
+    moments : bool, default True
+        Observe the scaled moments (``False``: a law-conditioned observation, only the law
+        features (and the reference deviation, if any) and the time).
     """
 
     order: int
@@ -152,6 +159,8 @@ class ObservationScaling:
     n_steps: int
     reference: np.ndarray | None = None
     time_features: int = 0
+    law: int = 0
+    moments: bool = True
 
     @classmethod
     def for_task(cls, task: Task, order: int | None = None, obs_clip: float = 10.0) -> "ObservationScaling":
@@ -171,9 +180,16 @@ class ObservationScaling:
         return self.center.size
 
     @property
+    def law_slice(self) -> slice:
+        """Where the identified-law features sit in the observation (empty without them)."""
+        start = self.center.size * (int(self.moments) + (self.reference is not None))
+        return slice(start, start + self.law)
+
+    @property
     def obs_dim(self) -> int:
         J = self.time_features
-        return self.center.size * (1 if self.reference is None else 2) + (J + 1 if J else 0) + 1
+        return (self.center.size * (int(self.moments) + (self.reference is not None)) + self.law
+                + (J + 1 if J else 0) + 1)
 
     def with_time_features(self, n: int) -> "ObservationScaling":
         """A copy with ``n`` time hat features (see the class docstring; 0 = none)."""
@@ -188,22 +204,36 @@ class ObservationScaling:
             raise ValueError(f"reference must have shape {(self.n_steps + 1, self.n_moments)}, got {reference.shape}")
         return replace(self, reference=reference)
 
-    def observe_moments(self, m: np.ndarray, step) -> np.ndarray:
-        """Observation from moments ``(..., K)`` and step index (int or array ``(...)``), float32 ``(..., obs_dim)``."""
+    def with_law(self, n_features: int, moments: bool = True) -> "ObservationScaling":
+        """A copy that also observes ``n_features`` identified-law features (and the moments unless ``moments=False``)."""
+        return replace(self, law=check_positive_int(n_features, "n_features"), moments=bool(moments))
+
+    def observe_moments(self, m: np.ndarray, step, law: np.ndarray | None = None) -> np.ndarray:
+        """Observation from moments ``(..., K)`` and step index (int or array ``(...)``), float32 ``(..., obs_dim)``.
+
+        ``law`` (shape ``(..., self.law)``) are the identified-law features, needed iff ``self.law > 0``.
+        """
         feats = np.clip((m - self.center) / self.scale, -self.obs_clip, self.obs_clip)
         t = np.broadcast_to(np.asarray(step, dtype=float) / self.n_steps, feats.shape[:-1])
-        parts = [feats]
+        parts = [feats] if self.moments else []
         if self.reference is not None:
             ref = self.reference[np.asarray(step, dtype=int)]
             parts.append(np.clip((m - ref) / (0.1 * self.scale), -self.obs_clip, self.obs_clip))
+        if self.law:
+            if law is None:
+                raise ValueError(f"this observation holds {self.law} identified-law features: pass law=")
+            law = np.broadcast_to(np.asarray(law, dtype=float), feats.shape[:-1] + (self.law,))
+            parts.append(np.clip(law, -self.obs_clip, self.obs_clip))
+        elif law is not None:
+            raise ValueError("law features passed to an observation without them (law=0)")
         if self.time_features:
             J = self.time_features
             parts.append(np.maximum(0.0, 1.0 - np.abs(J * t[..., None] - np.arange(J + 1))))
         return np.concatenate(parts + [t[..., None]], axis=-1).astype(np.float32)
 
-    def observe(self, positions: np.ndarray, step) -> np.ndarray:
-        """Observation from tracked positions ``(..., n, 2)``, float32 ``(..., K + 1)``."""
-        return self.observe_moments(sample_moments(positions, self.order), step)
+    def observe(self, positions: np.ndarray, step, law: np.ndarray | None = None) -> np.ndarray:
+        """Observation from tracked positions ``(..., n, 2)``, float32 ``(..., obs_dim)``."""
+        return self.observe_moments(sample_moments(positions, self.order), step, law)
 
     def to_dict(self) -> dict:
         d = {"order": self.order, "center": self.center.tolist(), "scale": self.scale.tolist(),
@@ -212,6 +242,8 @@ class ObservationScaling:
             d["reference"] = self.reference.tolist()
         if self.time_features:
             d["time_features"] = self.time_features
+        if self.law or not self.moments:
+            d["law"], d["moments"] = self.law, self.moments
         return d
 
     @classmethod
@@ -219,7 +251,8 @@ class ObservationScaling:
         ref = d.get("reference")
         return cls(int(d["order"]), np.array(d["center"], dtype=float), np.array(d["scale"], dtype=float),
                    float(d["obs_clip"]), int(d["n_steps"]), None if ref is None else np.array(ref, dtype=float),
-                   int(d.get("time_features", 0)))
+                   time_features=int(d.get("time_features", 0)), law=int(d.get("law", 0)),
+                   moments=bool(d.get("moments", True)))
 
 
 def resolve_reward_scale(reward_scale: float | str, task: Task, order: int) -> float:
@@ -253,13 +286,29 @@ def step_reward(m: np.ndarray, target: np.ndarray, order: int, reward_scale: flo
 #: Residual kinds on a base signal: ``"add"`` (u = u_base + a u_max) and ``"gain"``
 #: (u = u_base (1 + RESIDUAL_GAIN a): a relative speed/turn-rate correction, which is what a
 #: shifted beta law calls for -- robots with beta scaled by c follow the nominal paths under
-#: inputs scaled by 1 / c).
-RESIDUALS = ("add", "gain")
+#: inputs scaled by 1 / c) and ``"full"`` (u = u_base + 2 a u_max: an additive residual that can
+#: reach every input of the box from any base input, which switching to another plan needs).
+RESIDUALS = ("add", "gain", "full", "plans")
 RESIDUAL_GAIN = 0.5
+#: ``"plans"``: the action is (speed gain, plan blend) over ``base_controls`` and a second plan
+#: ``alt_controls``: ``u = g ((1 - w) u_base + w u_alt)`` with ``g = 1 + RESIDUAL_GAIN dz(a_0)``,
+#: ``w = clip((a_1 - PLAN_DEAD_ZONE) / (1 - 2 PLAN_DEAD_ZONE), 0, 1)`` and ``dz`` the dead zone
+#: ``sign(a) max(|a| - PLAN_DEAD_ZONE, 0) / (1 - PLAN_DEAD_ZONE)``: actions within the dead zone
+#: replay the base plan EXACTLY, so an imprecise network still reproduces the design OCP
+#: (measured: a 1 % error of an additive residual costs 1.3-1.8x the OCP's W2 at the design law).
+PLAN_DEAD_ZONE = 0.05
+
+
+def plan_gates(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(g, w)`` of the ``"plans"`` residual for normalized actions ``(..., 2)``."""
+    a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
+    d = PLAN_DEAD_ZONE
+    a0 = np.sign(a[..., 0]) * np.maximum(np.abs(a[..., 0]) - d, 0.0) / (1.0 - d)
+    return 1.0 + RESIDUAL_GAIN * a0, np.clip((a[..., 1] - d) / (1.0 - 2.0 * d), 0.0, 1.0)
 
 
 def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, step: int = 0,
-                  residual: str = "add") -> tuple[np.ndarray, np.ndarray]:
+                  residual: str = "add", alt=None) -> tuple[np.ndarray, np.ndarray]:
     """Normalized actions ``(..., 2)`` -> clipped physical ``u``, ``v`` of shape (...).
 
     With a ``base`` ControlSignal the action is a residual: ``u = clip(u_base[step] + a_0 u_max)``
@@ -272,6 +321,12 @@ def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, st
         if residual == "gain":
             u = base.u[step] * (1.0 + RESIDUAL_GAIN * a[..., 0])
             v = base.v[step] * (1.0 + RESIDUAL_GAIN * a[..., 1])
+        elif residual == "plans":
+            g, w = plan_gates(a)
+            u = g * ((1.0 - w) * base.u[step] + w * alt.u[step])
+            v = g * ((1.0 - w) * base.v[step] + w * alt.v[step])
+        elif residual == "full":
+            u, v = base.u[step] + 2.0 * u, base.v[step] + 2.0 * v
         else:
             u, v = base.u[step] + u, base.v[step] + v
         u = np.clip(u, -u_max, u_max)
@@ -356,8 +411,11 @@ class MomentLatentEnv(gym.Env):
         Make the action a residual on this signal (on the task's grid).
     terminal_weight : float, default 0.0
         Extra weight of the final step's cost (see the module docstring).
-    residual : {"add", "gain"}, default "add"
-        How an action modifies ``base_controls`` (see :func:`scale_actions`).
+    residual : {"add", "gain", "full", "plans"}, default "add"
+        How an action modifies ``base_controls`` (see :func:`scale_actions`; ``"plans"`` needs
+        ``alt_controls``).
+    alt_controls : ControlSignal, optional
+        The second plan of ``residual="plans"`` (on the task's grid).
     observe_reference : bool, default False
         Also observe the deviation of the tracked moments from the moments the nominal
         infinite swarm has under ``base_controls`` (needs them; see
@@ -365,6 +423,13 @@ class MomentLatentEnv(gym.Env):
     randomize : DomainRandomization, bool or dict, optional
         Domain randomization per episode (beta law of the robots and of the infinite swarm,
         measurement and actuation noise; :mod:`momentctl.rl.randomization`). Default off.
+    observe_law : bool, default False
+        Also observe the identified-law features of an online beta filter run on the tracked
+        robots the policy sees (:mod:`momentctl.rl.law`): how the robots' beta law departs from
+        the design law (mean, spread, confidence).
+    observe_moments : bool, default True
+        ``False`` drops the moment features (needs ``observe_law``): a law-conditioned residual
+        that acts only on the time and the identified law.
     obs_clip : float, default 10.0
         Bound of the scaled moment features.
     action_repeat : int, default 1
@@ -413,6 +478,9 @@ class MomentLatentEnv(gym.Env):
         time_features: int = 0,
         potential_gamma: float | None = None,
         terminal_horizon: bool = False,
+        observe_law: bool = False,
+        observe_moments: bool = True,
+        alt_controls=None,
     ):
         super().__init__()
         if render_mode is not None:
@@ -454,6 +522,9 @@ class MomentLatentEnv(gym.Env):
             raise ValueError("reward_transform='log' needs collision_penalty=0 (the cost must stay >= 0)")
         self.reward_transform = reward_transform
         self._phi = 0.0
+        self.alt_controls = check_base_controls(alt_controls, self.task)
+        if (residual == "plans") != (self.alt_controls is not None) or (residual == "plans" and self.base_controls is None):
+            raise ValueError("residual='plans' needs base_controls and alt_controls (and alt_controls needs it)")
         self.ensemble = self.task.swarm.quadrature(check_positive_int(swarm_nodes, "swarm_nodes"))
         self.swarm_states = self.ensemble.states0.copy()
         self.swarm_nodes = int(swarm_nodes)
@@ -472,6 +543,16 @@ class MomentLatentEnv(gym.Env):
         if time_features:
             self.scaling = self.scaling.with_time_features(time_features)
         self.time_features = self.scaling.time_features
+        self.observe_law, self.observe_moments = bool(observe_law), bool(observe_moments)
+        if not self.observe_moments and not self.observe_law:
+            raise ValueError("observe_moments=False needs observe_law=True (the policy would observe only the time)")
+        self.law_tracker = None
+        if self.observe_law:
+            from .law import LawTracker
+
+            # The prior is the DESIGN law (the features say how the robots depart from it).
+            self.law_tracker = LawTracker(self.task.swarm.beta, self.task.tau)
+            self.scaling = self.scaling.with_law(self.law_tracker.n_features, self.observe_moments)
         self.target_moments = self.task.target_moments(self.order)
         self.reward_scale = resolve_reward_scale(reward_scale, self.task, self.order)
         self.collision_penalty = check_collision_penalty(collision_penalty)
@@ -511,7 +592,8 @@ class MomentLatentEnv(gym.Env):
         self.states, self.beta, self.step_index = states, beta, 0
         self.swarm_states = self.ensemble.states0.copy()
         self._phi = self._potential()
-        return self.scaling.observe(self.tracked_positions, 0)
+        law = None if self.law_tracker is None else self.law_tracker.reset(self.tracked_positions[None])[0]
+        return self.scaling.observe(self.tracked_positions, 0, law)
 
     def _reward_moments(self) -> np.ndarray:
         pos = self.states[:, :2]
@@ -537,11 +619,16 @@ class MomentLatentEnv(gym.Env):
         return float(self.reward_of(self._reward_moments()))
 
     # ------------------------------------------------------------------ gymnasium API
-    def _observe_tracked(self, step: int) -> np.ndarray:
+    def _observe_tracked(self, step: int, inputs: tuple[float, float] | None = None) -> np.ndarray:
+        """Observation of the (noisy, when randomized) tracked positions; ``inputs`` = the step's (u, v), None at a reset."""
         pos = self.tracked_positions
         if self.randomize is not None:
             pos = pos + self.measurement_noise * self.np_random.standard_normal(pos.shape)
-        return self.scaling.observe(pos, step)
+        law = None
+        if self.law_tracker is not None:
+            law = (self.law_tracker.reset(pos[None]) if inputs is None else
+                   self.law_tracker.update(np.array([inputs[0]]), np.array([inputs[1]]), pos[None]))[0]
+        return self.scaling.observe(pos, step, law)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -562,9 +649,10 @@ class MomentLatentEnv(gym.Env):
             raise RuntimeError("episode is over (truncated at the horizon); call reset()")
         action = _check_action(action)
         reward = 0.0
-        for _ in range(min(self.action_repeat, self.task.n_steps - self.step_index)):
+        n_sub = min(self.action_repeat, self.task.n_steps - self.step_index)
+        for sub in range(n_sub):
             u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index,
-                                 self.residual)
+                                 self.residual, self.alt_controls)
             u, v = float(u), float(v)
             ui, vi = u, v
             if self.randomize is not None:
@@ -573,6 +661,9 @@ class MomentLatentEnv(gym.Env):
             self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
             self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u, v, self.task.tau)
             self.step_index += 1
+            if self.law_tracker is not None and sub < n_sub - 1:
+                # The filter follows every simulator step, also those inside a held decision.
+                self._observe_tracked(self.step_index, (u, v))
             m = sample_moments(self.tracked_positions, self.order)
             m_pop = sample_moments(self.states[:, :2], self.order) if self.n_population is not None else m
             m_swarm = self.ensemble.moments(self.swarm_states[:, :2], self.order)
@@ -585,7 +676,10 @@ class MomentLatentEnv(gym.Env):
             phi = float(self.reward_of(m_rew))
             reward = self.potential_gamma * phi - self._phi + (self.terminal_weight * phi if truncated else 0.0)
             self._phi = phi
-        obs = self.scaling.observe_moments(m, self.step_index) if self.randomize is None else self._observe_tracked(self.step_index)
+        if self.randomize is None and self.law_tracker is None:
+            obs = self.scaling.observe_moments(m, self.step_index)
+        else:
+            obs = self._observe_tracked(self.step_index, (u, v))
         info = {"rkhs_error": float(rkhs_sq_error(m, self.target_moments, self.order)), "u": u, "v": v,
                 "swarm_rkhs_error": float(rkhs_sq_error(m_swarm, self.target_moments, self.order))}
         if self.n_population is not None:

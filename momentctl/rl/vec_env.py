@@ -44,7 +44,9 @@ class MomentLatentVecEnv(VecEnv):
     **env_kwargs
         ``n_tracked``, ``order``, ``n_population``, ``reward_scale``, ``collision_penalty``,
         ``obs_clip``, ``reward_on``, ``terminal_weight``, ``swarm_nodes``, ``base_controls``, ``residual``,
-        ``observe_reference``, ``randomize`` as for :class:`~momentctl.rl.env.MomentLatentEnv`.
+        ``observe_reference``, ``randomize``, ``observe_law``, ``observe_moments`` as for
+        :class:`~momentctl.rl.env.MomentLatentEnv` (with ``observe_law`` one online beta filter
+        is batched over the ``n_envs`` episodes).
     """
 
     def __init__(self, task: Task | str = "circle-to-circle", n_envs: int = 16, seed: int | None = None, **env_kwargs: Any):
@@ -70,6 +72,11 @@ class MomentLatentVecEnv(VecEnv):
         self._actions: np.ndarray | None = None
         self._returns = np.zeros(n_envs)
         self._phi = np.zeros(n_envs)  # potential of the current states (potential-based reward)
+        self.law_tracker = None
+        if t.observe_law:
+            from .law import LawTracker
+
+            self.law_tracker = LawTracker(self.task.swarm.beta, self.task.tau)
         if seed is not None:
             self.seed(seed)
 
@@ -98,13 +105,17 @@ class MomentLatentVecEnv(VecEnv):
             return np.zeros(self.num_envs)
         return t.reward_of(self._reward_moments())
 
-    def _observe(self) -> np.ndarray:
+    def _observe(self, inputs: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """Observations of the (noisy, when randomized) tracked robots; ``inputs`` = the step's (u, v), None at a reset."""
         pos = self.states[:, : self.n_tracked, :2]
         if self.randomize is not None:
             # Each environment's noise from its own generator (the order of a single env's draws).
             noise = np.stack([r.standard_normal((self.n_tracked, 2)) for r in self._rngs])
             pos = pos + self.measurement_noise[:, None, None] * noise
-        self._last_obs = self.scaling.observe(pos, self.step_index)
+        law = None
+        if self.law_tracker is not None:
+            law = self.law_tracker.reset(pos) if inputs is None else self.law_tracker.update(inputs[0], inputs[1], pos)
+        self._last_obs = self.scaling.observe(pos, self.step_index, law)
         return self._last_obs
 
     def set_robots(self, states: np.ndarray, beta: np.ndarray) -> np.ndarray:
@@ -145,8 +156,10 @@ class MomentLatentVecEnv(VecEnv):
         self._actions = None
         rewards = np.zeros(self.num_envs)
         # Action repeat: the decision is held for up to k simulator steps, their rewards summed.
-        for _ in range(min(t.action_repeat, self.task.n_steps - self.step_index)):
-            u, v = scale_actions(actions, self.task.u_max, self.task.v_max, t.base_controls, self.step_index, t.residual)
+        n_sub = min(t.action_repeat, self.task.n_steps - self.step_index)
+        for sub in range(n_sub):
+            u, v = scale_actions(actions, self.task.u_max, self.task.v_max, t.base_controls, self.step_index, t.residual,
+                                 t.alt_controls)
             ui, vi = u[:, None], v[:, None]
             if self.randomize is not None:
                 eps = self.actuation_noise[:, None, None] * np.stack([r.standard_normal((2, self.n_robots)) for r in self._rngs])
@@ -154,6 +167,8 @@ class MomentLatentVecEnv(VecEnv):
             self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
             self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u[:, None], v[:, None], self.task.tau)
             self.step_index += 1
+            if self.law_tracker is not None and sub < n_sub - 1:
+                self._observe((u, v))  # the filter follows every simulator step, also inside a held decision
             done = self.step_index >= self.task.n_steps
             # Only the moments the reward needs at intermediate steps; all of them after the last.
             running = t.potential_gamma is None  # a running cost needs the moments of every step
@@ -177,7 +192,10 @@ class MomentLatentVecEnv(VecEnv):
         if m_pop is None:
             m_pop = m
         rewards = rewards.astype(np.float32)
-        obs = self.scaling.observe_moments(m, self.step_index) if self.randomize is None else self._observe()
+        if self.randomize is None and self.law_tracker is None:
+            obs = self.scaling.observe_moments(m, self.step_index)
+        else:
+            obs = self._observe((u, v))
         self._returns += rewards
         errors = rkhs_sq_error(m, t.target_moments, self.order)
         sw_errors = rkhs_sq_error(m_swarm, t.target_moments, self.order)
@@ -238,7 +256,9 @@ class MomentLatentVecEnv(VecEnv):
                 "returns": self._returns.tolist(), "swarm_beta": self.swarm_beta.tolist(),
                 "measurement_noise": self.measurement_noise.tolist(), "actuation_noise": self.actuation_noise.tolist(),
                 # A noisy observation cannot be recomputed without drawing again: store it.
-                "last_obs": None if self.randomize is None else self._last_obs.tolist()}
+                "last_obs": None if self.randomize is None and self.law_tracker is None else self._last_obs.tolist(),
+                # The filter's state is rebuilt by replaying what it saw since the episodes began.
+                "law_tracker": None if self.law_tracker is None else self.law_tracker.get_state()}
 
     def set_state(self, state: dict) -> np.ndarray:
         for i, s in enumerate(state["rng"]):
@@ -255,6 +275,10 @@ class MomentLatentVecEnv(VecEnv):
             self.measurement_noise = np.array(state["measurement_noise"], dtype=float)
             self.actuation_noise = np.array(state["actuation_noise"], dtype=float)
         self._phi = self._potential()  # a function of the states
+        if self.law_tracker is not None:
+            if state.get("law_tracker") is None:
+                raise ValueError("state has no law_tracker (it was taken without observe_law)")
+            self.law_tracker.set_state(state["law_tracker"])
         if state.get("last_obs") is not None:
             self._last_obs = np.array(state["last_obs"], dtype=np.float32)
             return self._last_obs

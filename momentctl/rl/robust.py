@@ -1,0 +1,152 @@
+"""Law-conditioned warm start of the robust residual policy (issue 11).
+
+The unicycle model has an exact symmetry: robots whose factors beta are all scaled by ``c``
+follow the nominal paths under inputs scaled by ``1 / c``. So a swarm whose law has another
+MEAN than the design law is corrected, to first order, by scaling the design OCP's inputs by
+``mu0 / mean`` (measured, benchmarks/results/rl.md: the oracle scaling by the true mean removes
+32 % / 48 % of the OCP's W2 under beta-skewed on line-to-cluster / cluster-to-two-clusters).
+
+``warm_correction="speed"`` (:func:`momentctl.rl.train.train_ppo`) starts the gain residual
+(``residual="gain"``, ``u = u_OCP (1 + RESIDUAL_GAIN a)``) from that correction with the
+identified mean of the online beta filter (:mod:`momentctl.rl.law`) in place of the true one:
+the actor is regressed on :func:`speed_labels` of the observations of randomized OCP rollouts;
+PPO then fine-tunes it (a spread correction, shrinkage of a 30-robot estimate, ...).
+
+Why not a library of per-law OCPs: measured on line-to-cluster (this module's history in
+rl.md), the OCPs of neighbouring laws of the randomization family are DIFFERENT plans (RMS
+difference of v 0.6-0.7 v_max from the design plan, also with continuation in the law), so no
+smooth function of the identified law interpolates them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .env import RESIDUAL_GAIN
+
+__all__ = ["design_moments", "speed_labels", "wide_plan", "gated_labels", "gates", "plan_labels"]
+
+
+def design_moments(prior) -> tuple[float, float]:
+    """Mean and std of the design law (the filter's ``mu0``, ``s0``: 64-node quadrature)."""
+    x, w = prior.quadrature(64)
+    mu0 = float(np.dot(w, x))
+    return mu0, float(np.sqrt(np.dot(w, (x - mu0) ** 2)))
+
+
+def speed_labels(law_features: np.ndarray, prior) -> np.ndarray:
+    """Gain-residual actions ``(..., 2)`` that scale both inputs by ``mu0 / mean_hat``.
+
+    ``law_features[..., 0]`` is ``(mean_hat - mu0) / s0`` (:meth:`OnlineBetaFilter.law_features`);
+    the action ``a`` with ``1 + RESIDUAL_GAIN a = mu0 / mean_hat`` is clipped to [-1, 1].
+    """
+    mu0, s0 = design_moments(prior)
+    mean_hat = np.maximum(mu0 + s0 * np.asarray(law_features, dtype=float)[..., 0], 1e-3)
+    a = np.clip((mu0 / mean_hat - 1.0) / RESIDUAL_GAIN, -1.0, 1.0)
+    return np.stack([a, a], axis=-1).astype(np.float32)
+
+
+#: Gates of :func:`gated_labels` (chosen by the feature statistics measured in rl.md: the mean
+#: feature's 30-robot sampling spread is ~1 / sqrt(n) in s0 units, the spread feature's ~0.07
+#: under the design law and +0.45..0.55 under beta-wide).
+MEAN_Z = 3.0
+MEAN_Z_WIDTH = 0.5
+SPREAD_GATE = 0.25
+SPREAD_GATE_WIDTH = 0.1
+
+
+def _gate(x, center, half_width):
+    """Smoothstep from 0 (``x <= center - half_width``) to 1 (``x >= center + half_width``): exact 0 and 1 outside."""
+    s = np.clip((x - center + half_width) / (2 * half_width), 0.0, 1.0)
+    return s * s * (3 - 2 * s)
+
+
+#: Steps of the design plan before the wide plan may take over: the filter pins the tracked
+#: robots' betas after 2 updates from noiseless positions (measured), and the wide plan is
+#: RE-PLANNED from the state the design plan reaches by then -- the open-loop plans are so
+#: sensitive to their first steps that switching to the wide law's own plan after 2 design
+#: steps loses a third of its gain, after 5 all of it (cluster-to-two-clusters, rl.md).
+WIDE_PREFIX = 3
+
+
+def wide_plan(task, signal, randomize, *, seed: int = 0, prefix: int = WIDE_PREFIX, **solve_kwargs):
+    """The plan for the family's widest law at the design mean (``ScaledBeta(mu0, max half-width)``).
+
+    The design ``signal`` for the first ``prefix`` steps, then the OCP of that law over the
+    remaining horizon from the state reached (:func:`momentctl.mpc.replan`), warm-started from
+    the law's full-horizon OCP (itself warm-started from ``signal``). Returns ``(law, ControlSignal)``.
+    """
+    from dataclasses import replace
+
+    from ..controls import ControlSignal
+    from ..mpc import replan
+    from ..ocp import solve_ocp
+    from .randomization import ScaledBeta
+
+    mu0, _ = design_moments(task.swarm.beta)
+    law = ScaledBeta(mu0, randomize.half_width[1], randomize.shape)
+    sol = solve_ocp(task.with_(swarm=replace(task.swarm, beta=law)), ensemble="quadrature", seed=seed,
+                    initial_guess=signal, **solve_kwargs)
+    if not bool(getattr(sol, "success", True)):
+        raise RuntimeError(f"wide-law OCP ({law}) failed: {getattr(sol, 'status', '?')}")
+    full = sol.controls.clipped(task.u_max, task.v_max)
+    k = int(prefix)
+    if k <= 0:
+        return law, full
+    times = task.times
+    past = ControlSignal(times[:k + 1], signal.u[:k], signal.v[:k])
+    guess = ControlSignal(times[k:] - times[k], full.u[k:], full.v[k:])
+    rest = replan(task, law, past, guess, **solve_kwargs).controls.clipped(task.u_max, task.v_max)
+    return law, ControlSignal(times, np.r_[signal.u[:k], rest.u], np.r_[signal.v[:k], rest.v])
+
+
+def gated_labels(law_features: np.ndarray, steps: np.ndarray, base, wide, prior, n_tracked: int,
+                 u_max: float, v_max: float, span: float = 2.0) -> np.ndarray:
+    """Additive-residual actions ``(..., 2)`` of the law-gated plan (``span`` 2: ``residual="full"``, 1: ``"add"``) (see :func:`momentctl.rl.train.train_ppo`).
+
+    ``u = g (1 - w) u_base + g w u_wide`` with ``w`` a smoothstep of the spread feature from 0
+    (below ``SPREAD_GATE - SPREAD_GATE_WIDTH``) to 1 (above ``SPREAD_GATE + SPREAD_GATE_WIDTH``) (switch to the wide law's plan when the tracked robots are clearly more
+    spread out than the design law) and ``g = 1 + m (mu0 / mean_hat - 1)``,
+    ``m`` the smoothstep of ``|z|`` over ``MEAN_Z -+ MEAN_Z_WIDTH``, ``z = mean_feature sqrt(n) / (1 + spread_feature)``:
+    the mean-speed correction only where the identified mean departs from the design mean by more
+    than ``MEAN_Z`` standard errors of ``n_tracked`` robots (a 30-robot estimate is ~2 % off, and
+    correcting by it costs accuracy at the design law).
+    """
+    f = np.asarray(law_features, dtype=float)
+    steps = np.asarray(steps, dtype=int)
+    mu0, s0 = design_moments(prior)
+    f0, f1 = f[..., 0], f[..., 1]
+    w = _gate(f1, SPREAD_GATE, SPREAD_GATE_WIDTH)
+    z = f0 * np.sqrt(n_tracked) / np.maximum(1.0 + f1, 0.1)
+    m = _gate(np.abs(z), MEAN_Z, MEAN_Z_WIDTH)
+    mean_hat = np.maximum(mu0 + s0 * f0, 1e-3)
+    g = 1.0 + m * (mu0 / mean_hat - 1.0)
+    u = g * ((1 - w) * base.u[steps] + w * wide.u[steps])
+    v = g * ((1 - w) * base.v[steps] + w * wide.v[steps])
+    a = np.stack([(np.clip(u, -u_max, u_max) - base.u[steps]) / (span * u_max),
+                  (np.clip(v, -v_max, v_max) - base.v[steps]) / (span * v_max)], -1)
+    return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+
+def gates(law_features: np.ndarray, prior, n_tracked: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(g, w)``: the speed gain and the weight of the wide plan of :func:`gated_labels` (shape ``(...)``)."""
+    f = np.asarray(law_features, dtype=float)
+    mu0, s0 = design_moments(prior)
+    f0, f1 = f[..., 0], f[..., 1]
+    w = _gate(f1, SPREAD_GATE, SPREAD_GATE_WIDTH)
+    z = f0 * np.sqrt(n_tracked) / np.maximum(1.0 + f1, 0.1)
+    m = _gate(np.abs(z), MEAN_Z, MEAN_Z_WIDTH)
+    mean_hat = np.maximum(mu0 + s0 * f0, 1e-3)
+    return 1.0 + m * (mu0 / mean_hat - 1.0), w
+
+
+def plan_labels(law_features: np.ndarray, prior, n_tracked: int) -> np.ndarray:
+    """Actions ``(..., 2)`` of ``residual="plans"`` that realize :func:`gates` (the inverse of
+    :func:`momentctl.rl.env.plan_gates`; exactly 0 -- the design plan -- where both gates are closed)."""
+    from .env import PLAN_DEAD_ZONE as d
+
+    g, w = gates(law_features, prior, n_tracked)
+    a0 = np.clip((g - 1.0) / RESIDUAL_GAIN, -1.0, 1.0)
+    a0 = np.where(a0 != 0, np.sign(a0) * (d + np.abs(a0) * (1.0 - d)), 0.0)
+    a1 = np.where(w > 0, d + w * (1.0 - 2.0 * d), 0.0)
+    return np.stack([a0, a1], axis=-1).astype(np.float32)
