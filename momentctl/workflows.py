@@ -249,6 +249,11 @@ def reproduce_task(task: Task | str, out: Path, cfg: ReproduceConfig, *, progres
     return paths
 
 
+#: Settings of ReproduceConfig read by one group of the line-up only (see rerun_controllers).
+_CONFIG_OWNERS = {"ppo_timesteps": ("ppo-cold", "ppo-warm", "ppo-robust"), "apg_iterations": ("apg",),
+                  "mpc_replan_every": ("mpc",)}
+
+
 def rerun_controllers(task: Task | str, out: Path, cfg: ReproduceConfig, names, *, progress: bool = True,
                       executor=None) -> dict[str, Path]:
     """Rerun some controllers of a finished :func:`reproduce_task` run and merge them into its files.
@@ -301,8 +306,15 @@ def rerun_controllers(task: Task | str, out: Path, cfg: ReproduceConfig, names, 
     meta_path, csv_path, npz_path = dest / "metadata.json", dest / "results.csv", dest / "controls.npz"
     if not (meta_path.exists() and csv_path.exists() and npz_path.exists()):
         raise ValueError(f"{dest} holds no finished run to update: run the whole task first")
-    if json.loads(meta_path.read_text()).get("sweep") != sweep:
-        raise ValueError(f"{dest} was written by another task definition or configuration: rerun it whole (fresh)")
+    stored = json.loads(meta_path.read_text()).get("sweep") or {}
+    if {k: v for k, v in stored.items() if k != "config"} != {k: v for k, v in sweep.items() if k != "config"}:
+        raise ValueError(f"{dest} was written for another task definition: rerun it whole (fresh)")
+    # A setting that only the rerun controllers read may differ (e.g. the APG's iterations when
+    # the APG is rerun); any other difference would mix two configurations in one table.
+    for key in sorted(set(stored.get("config", {})) | set(sweep["config"])):
+        if stored.get("config", {}).get(key) != sweep["config"].get(key) and not set(_CONFIG_OWNERS.get(key, ("?",))) <= set(names):
+            raise ValueError(f"{dest} was written with another configuration ({key}: {stored.get('config', {}).get(key)!r} "
+                             f"vs {sweep['config'].get(key)!r}), which controllers other than {names} use: rerun it whole (fresh)")
     old = pd.read_csv(csv_path)
     kept = [n for n in line_up if n in set(old["controller"]) and n not in names]
     signals = load_controls(npz_path)

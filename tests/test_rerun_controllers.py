@@ -47,8 +47,11 @@ def test_rerun_refuses_a_stale_or_missing_run(tmp_path, small_line_up):
     with pytest.raises(ValueError, match="line-up"):
         workflows.rerun_controllers(task, tmp_path, cfg, ["nope"], progress=False)
     from dataclasses import replace
-    with pytest.raises(ValueError, match="configuration"):
+    with pytest.raises(ValueError, match="n_eval"):
         workflows.rerun_controllers(task, tmp_path, replace(cfg, n_eval=400), ["zero"], progress=False)
+    # a setting only a rerun controller reads may change; one another controller reads may not
+    with pytest.raises(ValueError, match="mpc_replan_every"):
+        workflows.rerun_controllers(task, tmp_path, replace(cfg, mpc_replan_every=7), ["zero"], progress=False)
     # a stored row that this code would not reproduce is refused, not merged
     csv = tmp_path / task.name / "results.csv"
     df = pd.read_csv(csv)
