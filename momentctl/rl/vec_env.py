@@ -7,6 +7,9 @@ is the same as a :class:`~momentctl.rl.env.MomentLatentEnv` seeded with ``seed +
 SB3 convention): it draws the same tracked sets, episode after episode, and produces the same
 observations and rewards (up to float32 rounding of the observation, identical in practice).
 
+With ``action_repeat = k`` one VecEnv step is one decision: ``k`` simulator steps (unicycle
+steps only; the moments are computed where the reward needs them and after the last step).
+
 Every environment has the same horizon, so all of them end their episodes on the same step;
 they are then reset automatically (each from its own generator) and the last observation of
 the finished episode is returned in ``infos[i]["terminal_observation"]`` with
@@ -84,13 +87,13 @@ class MomentLatentVecEnv(VecEnv):
         self.beta[i] = robots.beta
         self.swarm_states[i] = self.ensemble.states0
 
-    def _reward_moments(self, m_tracked: np.ndarray | None = None) -> np.ndarray:
+    def _reward_moments(self) -> np.ndarray:
         t = self.template
         if t.reward_on == "swarm":
             return self.ensemble.moments(self.swarm_states[..., :2], self.order)
         if t.reward_on == "population":
             return sample_moments(self.states[..., :2], self.order)
-        return sample_moments(self.states[:, : self.n_tracked, :2], self.order) if m_tracked is None else m_tracked
+        return sample_moments(self.states[:, : self.n_tracked, :2], self.order)
 
     def _potential(self) -> np.ndarray:
         t = self.template
