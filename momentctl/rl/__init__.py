@@ -6,7 +6,8 @@ or the warm-start helpers.
 
 * :class:`MomentLatentEnv` -- the gymnasium environment (one episode = one fresh tracked set);
 * :class:`MomentLatentVecEnv` -- many such environments stepped in one numpy call (SB3 VecEnv);
-* :func:`train_ppo` -- stable-baselines3 PPO with the paper's settings, optional OCP warm start;
+* :func:`train_ppo` -- stable-baselines3 PPO (the paper's settings as ``config="paper"``; cold default with action
+  repeat and a log-error potential reward), optional OCP warm start;
 * :class:`PPOController` -- the trained policy as a closed-loop Policy or an open-loop signal;
 * :class:`DomainRandomization` -- the documented family of randomized training episodes.
 """
