@@ -31,6 +31,21 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from momentctl import tasks  # noqa: E402
 
 
+def _UBias(value: float):
+    from stable_baselines3.common.callbacks import BaseCallback
+    import torch as th
+
+    class UBias(BaseCallback):
+        def _on_training_start(self):
+            with th.no_grad():
+                self.model.policy.action_net.bias[0] = value
+
+        def _on_step(self):
+            return True
+
+    return UBias()
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("kwargs", nargs="?", default="{}", help="train_ppo keyword arguments as JSON")
@@ -46,6 +61,9 @@ def main(argv=None) -> None:
                    help="with --ocp: also score the OCP inputs held constant over blocks of each of these many steps "
                         "(what an action repeat of k costs the OCP itself)")
     p.add_argument("--no-train", action="store_true", help="only the OCP rows")
+    p.add_argument("--u-bias", type=float, default=None,
+                   help="start the policy's mean turn-rate action at this value (normalized units) instead of 0: "
+                        "breaks the mirror symmetry of a straight translation")
     p.add_argument("--out", type=Path, default=None, help="append one JSON line per run here")
     a = p.parse_args(argv)
     import torch
@@ -76,10 +94,11 @@ def main(argv=None) -> None:
                 rows.append({"task": name, "label": f"ocp-inf held {k} steps", "w2": s.mean_w2, "rkhs": s.mean_rkhs_ratio})
         for seed in ([] if a.no_train else a.seeds):
             t0 = time.perf_counter()
-            ctrl = train_ppo(task, a.steps, seed=seed, progress_bar=False, **kw)
+            extra = {} if a.u_bias is None else {"callback": _UBias(a.u_bias)}
+            ctrl = train_ppo(task, a.steps, seed=seed, progress_bar=False, **kw, **extra)
             wall = time.perf_counter() - t0
             s = evaluate_on_swarm(ctrl, task, n_robots=a.robots, n_episodes=a.episodes, seed=a.eval_seed)
-            rows.append({"task": name, "label": a.label, "kwargs": kw, "seed": seed, "steps": a.steps,
+            rows.append({"task": name, "label": a.label, "kwargs": kw, "seed": seed, "steps": a.steps, "u_bias": a.u_bias,
                          "w2": s.mean_w2, "rkhs": s.mean_rkhs_ratio, "train_wall_s": round(wall, 1),
                          "selected": ctrl.history.get("selected"), "load": os.getloadavg()[0]})
         for r in rows:
