@@ -12,7 +12,10 @@ Files: :meth:`PPOController.save` writes ONE zip archive (atomically) holding th
 zip (``sb3_model.zip``) and ``momentctl.json`` (format ``momentctl.PPOController``, version
 1: task name and bounds, observation scaling, n_tracked, training history; version 2 adds
 ``obs_normalization``, the frozen running mean / variance of a policy trained behind SB3's
-``VecNormalize``, see :class:`ObsNormalizer`).
+``VecNormalize``, see :class:`ObsNormalizer`; ``action_repeat``, absent = 1); version 3 adds the identified-law
+observation, ``scaling.law`` / ``scaling.moments`` and ``law_filter``: such a policy runs the
+online beta filter of :mod:`momentctl.rl.law` in the closed loop. Versions 1 and 2 load
+unchanged; older momentctl refuses a version-3 file with a message naming the version).
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from .env import ObservationScaling, check_base_controls, scale_actions
 __all__ = ["PPOController", "ObsNormalizer"]
 
 _FORMAT = "momentctl.PPOController"
-_VERSION = 2
+_VERSION = 3
 
 
 class ObsNormalizer:
@@ -99,11 +102,14 @@ class PPOController:
         training; a frozen :class:`ObsNormalizer` in saved archives).
     residual : {"add", "gain"}, default "add"
         How a residual policy's action modifies ``base_controls`` (:func:`~momentctl.rl.env.scale_actions`).
+    action_repeat : int, default 1
+        Simulator steps per decision, as in training (:class:`~momentctl.rl.env.MomentLatentEnv`):
+        :meth:`act` decides at steps ``0, k, 2k, ...`` and holds that decision in between.
     """
 
     def __init__(self, model, task: Task, scaling: ObservationScaling, n_tracked: int = 30, *,
                  deterministic: bool = True, history: dict | None = None, base_controls: ControlSignal | None = None, obs_normalizer=None,
-                 residual: str = "add"):
+                 residual: str = "add", action_repeat: int = 1, alt_controls: ControlSignal | None = None):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         if not isinstance(scaling, ObservationScaling):
@@ -117,6 +123,16 @@ class PPOController:
         self.base_controls = check_base_controls(base_controls, task)
         self.obs_normalizer = obs_normalizer
         self.residual = residual
+        self.action_repeat = check_positive_int(action_repeat, "action_repeat")
+        self._held: tuple[int, np.ndarray] | None = None  # (decision step, normalized action) of act()
+        self.alt_controls = check_base_controls(alt_controls, task)
+        self._law_tracker = None
+        self._last_input: tuple[float, float] | None = None
+
+    @property
+    def observe_law(self) -> bool:
+        """Whether the policy observes the identified-law features (it then filters online in :meth:`act`)."""
+        return self.scaling.law > 0
 
     @property
     def policy(self):
@@ -133,10 +149,20 @@ class PPOController:
         act, _ = self.model.policy.predict(flat, deterministic=det)
         return np.clip(act, -1.0, 1.0).reshape(obs.shape[:-1] + (2,))
 
-    def actions(self, tracked_positions: np.ndarray, step, deterministic: bool | None = None) -> np.ndarray:
-        """Physical ``(u, v)`` for tracked positions ``(..., n, 2)`` at ``step``, shape (..., 2)."""
-        a = self.normalized_actions(self.scaling.observe(tracked_positions, step), deterministic)
-        u, v = scale_actions(a, self.task.u_max, self.task.v_max, self.base_controls, int(step), self.residual)
+    def actions(self, tracked_positions: np.ndarray, step, deterministic: bool | None = None,
+                law: np.ndarray | None = None) -> np.ndarray:
+        """Physical ``(u, v)`` for tracked positions ``(..., n, 2)`` at ``step``, shape (..., 2).
+
+        A fresh decision from these positions (no action repeat: :meth:`act` holds decisions).
+        ``law`` (``(..., 3)``): the identified-law features, needed iff :attr:`observe_law`
+        (:meth:`act` computes them itself with an online filter).
+        """
+        a = self.normalized_actions(self.scaling.observe(tracked_positions, step, law), deterministic)
+        return self._physical(a, step)
+
+    def _physical(self, a: np.ndarray, step) -> np.ndarray:
+        u, v = scale_actions(a, self.task.u_max, self.task.v_max, self.base_controls, int(step), self.residual,
+                             self.alt_controls)
         return np.stack([u, v], axis=-1)
 
     def reset(self, task, rng: np.random.Generator) -> None:
@@ -152,16 +178,44 @@ class PPOController:
                 or not np.allclose(task.target_moments(), self.task.target_moments())):
             raise ValueError(f"controller was trained on task {self.task.name!r} (order {self.task.order}, tau {self.task.tau}); "
                              f"task {task.name!r} (order {task.order}, tau {task.tau}) has another target, order or grid")
+        # A fresh filter per episode: it is (re)started on the first observation in act().
+        self._law_tracker, self._last_input = None, None
         if not self.deterministic:
             # Stochastic actions come from torch's generator: seed it from the episode's
             # generator so that the same seeds give the same rollouts.
             import torch
 
             torch.manual_seed(int(rng.integers(2**62)))
+        self._held = None
 
     def act(self, step: int, t: float, tracked_positions: np.ndarray) -> tuple[float, float]:
-        """Policy protocol: broadcast ``(u, v)`` from the tracked robots' positions (n_tracked, 2)."""
-        u, v = self.actions(np.asarray(tracked_positions, dtype=float), step)
+        """Policy protocol: broadcast ``(u, v)`` from the tracked robots' positions (n_tracked, 2).
+
+        With ``action_repeat = k`` the policy decides at steps ``0, k, 2k, ...`` (from the
+        positions it sees then) and holds that action (a residual's base signal still varies
+        per step), exactly as in training. A law-observing policy filters every step.
+        """
+        step = int(step)
+        pos = np.asarray(tracked_positions, dtype=float)
+        law = None
+        if self.observe_law:
+            if self._law_tracker is None or step == 0 or self._last_input is None:
+                from .law import LawTracker
+
+                # Prior: the DESIGN law the policy was trained around (not the swarm it faces).
+                self._law_tracker = LawTracker(self.task.swarm.beta, self.task.tau)
+                law = self._law_tracker.reset(pos[None])[0]
+            else:
+                # The loop applies the input this method returned (already within the bounds).
+                law = self._law_tracker.update(np.array([self._last_input[0]]), np.array([self._last_input[1]]), pos[None])[0]
+        decision = step - step % self.action_repeat
+        if step == decision or self._held is None or self._held[0] != decision:
+            # (A step inside a block whose decision this controller did not make -- no reset, skipped
+            # steps -- decides from what it sees now.)
+            obs = self.scaling.observe(pos, step, law)
+            self._held = (decision, self.normalized_actions(obs))
+        u, v = self._physical(self._held[1], step)
+        self._last_input = (float(u), float(v))
         return float(u), float(v)
 
     def to_control_signal(self, task: Task | None = None, rng: np.random.Generator | None = None) -> ControlSignal:
@@ -205,6 +259,11 @@ class PPOController:
             {"times": self.base_controls.times.tolist(), "u": self.base_controls.u.tolist(), "v": self.base_controls.v.tolist()},
             "residual": self.residual,
             "obs_normalization": None if self.obs_normalizer is None else self._frozen_normalizer().to_dict(),
+            "action_repeat": self.action_repeat,
+            "alt_controls": None if self.alt_controls is None else
+            {"times": self.alt_controls.times.tolist(), "u": self.alt_controls.u.tolist(), "v": self.alt_controls.v.tolist()},
+            "law_filter": None if not self.observe_law else
+            {"class": "momentctl.identification.OnlineBetaFilter", "prior": "task.swarm.beta", "n_features": self.scaling.law},
         }
 
     def _frozen_normalizer(self) -> ObsNormalizer:
@@ -256,6 +315,8 @@ class PPOController:
         b = meta.get("base_controls")
         try:
             base = None if b is None else ControlSignal(np.array(b["times"]), np.array(b["u"]), np.array(b["v"]))
+            b = meta.get("alt_controls")  # version >= 3
+            alt = None if b is None else ControlSignal(np.array(b["times"]), np.array(b["u"]), np.array(b["v"]))
         except (TypeError, ValueError) as exc:
             raise FormatError(f"{path}: field base_controls is not a valid control signal ({exc})") from exc
         nrm = meta.get("obs_normalization")  # version >= 2; absent in version 1
@@ -265,7 +326,8 @@ class PPOController:
             raise FormatError(f"{path}: field obs_normalization is not valid observation statistics ({exc})") from exc
         return cls(model, task, ObservationScaling.from_dict(meta["scaling"]), int(meta["n_tracked"]),
                    deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {},
-                   base_controls=base, obs_normalizer=normalizer, residual=meta.get("residual", "add"))
+                   base_controls=base, obs_normalizer=normalizer, residual=meta.get("residual", "add"),
+                   action_repeat=meta.get("action_repeat", 1), alt_controls=alt)
 
 
 # ------------------------------------------------------------------ archive validation
@@ -331,6 +393,13 @@ def _read_archive(path) -> tuple[dict, bytes]:
     field(sc, "order", "scaling.", "int")
     field(sc, "n_steps", "scaling.", "int")
     field(sc, "obs_clip", "scaling.", "pos")
+    law = sc.get("law", 0)
+    if isinstance(law, bool) or not isinstance(law, int) or law < 0:
+        raise FormatError(f"{path}: field scaling.law must be an integer >= 0, got {law!r:.80}")
+    if law and version < 3:
+        raise FormatError(f"{path}: field scaling.law needs format_version 3, the file says {version}")
+    if not isinstance(sc.get("moments", True), bool):
+        raise FormatError(f"{path}: field scaling.moments must be true or false, got {sc.get('moments')!r:.80}")
     arrays = {}
     for k in ("center", "scale"):
         if k not in sc:
@@ -347,6 +416,8 @@ def _read_archive(path) -> tuple[dict, bytes]:
         raise FormatError(f"{path}: field scaling.scale must be positive (observations are divided by it), "
                           f"found {int(np.sum(arrays['scale'] <= 0))} entries <= 0")
     field(meta, "n_tracked", "", "int")
+    if "action_repeat" in meta:
+        field(meta, "action_repeat", "", "int")
     if "deterministic" in meta:
         field(meta, "deterministic", "", "bool")
     h = meta.get("history")

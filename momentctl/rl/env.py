@@ -13,6 +13,15 @@ One episode is one pass of the paper's *episodic latent space--workspace interac
 4. after ``task.n_steps`` (paper: 200) steps the episode is *truncated* (the horizon is a
    time limit, not a terminal state).
 
+Action repeat (``action_repeat = k``, default 1 = the paper)
+    The agent decides every ``k`` simulator steps and its action is held for those ``k``
+    steps (the last decision holds for the remaining ``n_steps mod k`` steps when ``k`` does
+    not divide ``n_steps``); an episode is ``ceil(n_steps / k)`` decisions. The reward of a
+    decision is the SUM of the ``k`` per-step rewards below, so an episode's undiscounted
+    return is the same function of the applied inputs as with ``k = 1``; the observation is
+    taken after the ``k``-th step. Budgets in :func:`~momentctl.rl.train.train_ppo` count
+    simulator steps, not decisions.
+
 Observation (float32, shape (K + 1,), ``K = order (order + 3) / 2``)
     ``obs[k] = clip((m_hat_k - m_F_k) / s_k, -obs_clip, obs_clip)`` for the moments in
     :func:`momentctl.moments.multi_indices` order and ``obs[K] = t / T`` in [0, 1]. The
@@ -51,12 +60,37 @@ Reward
     step's cost to the last step's reward, for a final-pattern objective like the OCP's. ``reward_scale="initial"`` (default) is ``1 / ||m0 - m_F||_H^2`` with the
     exact initial moments, so a step at the start costs about 1 and a perfect match 0, on
     every task alike.
+
+Log reward (``reward_transform="log"``)
+    ``r = -log(reward_scale * cost)`` (floored at ``1e-12``): 0 at the initial error with
+    ``reward_scale="initial"``, +log(10) per step for every tenfold reduction. A linear cost stops
+    paying for precision once the error is a few per cent of the initial one (an error of 0.5 % or
+    0.05 % of it costs nearly the same); the log keeps paying for each decade, and a swarm
+    driven far away (order-4 moments grow like the distance^4) costs log-many units, not
+    thousands, so returns stay light-tailed.
+
+Potential-based reward (``potential_gamma = g``, default None = the running cost above)
+    With ``Phi(s) = -reward_scale * cost(s)`` (the cost above, of the ``reward_on`` moments) the
+    reward of a decision from ``s`` to ``s'`` is ``g Phi(s') - Phi(s)``, plus
+    ``terminal_weight * Phi(s_T)`` on the last one. Discounted by ``g`` per decision, an
+    episode's return is ``g^n (1 + terminal_weight / g) Phi(s_T) - Phi(s_0)``: the FINAL error
+    alone, which is the OCP's objective (shaping of Ng, Harada & Russell 1999 on a terminal
+    reward: the optimal policies are those of the final error), but paid out as progress at
+    every decision, so early decisions get credit without a critic that has learned the whole
+    horizon. Set ``g`` to the learner's discount (:func:`~momentctl.rl.train.train_ppo` does).
+
+Horizon (``terminal_horizon``, default False)
+    The horizon is reported as truncation (Gymnasium's time limit: SB3 bootstraps the critic's
+    value of the last observation). With ``terminal_horizon=True`` it is reported as
+    termination: the task has a fixed horizon and the time is part of the observation, so
+    nothing follows the last step, and bootstrapping it only adds the critic's extrapolation
+    error at ``t = T``.
 """
 
 from __future__ import annotations
 
 import numbers
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import gymnasium as gym
@@ -103,6 +137,19 @@ class ObservationScaling:
         With it the observation also holds ``clip((m_hat - reference[step]) / (0.1 scale))``:
         how far the tracked robots are from where the OCP predicts them, the signal a feedback
         correction needs (a shifted beta law shows up there first).
+    time_features : int, default 0
+        ``J > 0`` adds ``J + 1`` hat functions of the time, ``max(0, 1 - |J t / T - j|)`` for
+        ``j = 0..J`` (before the final ``t / T``): a smooth one-hot of the time, so that a
+        policy can set its action at each part of the horizon separately (with ``J`` the
+        number of decisions, exactly one-hot at the decision steps). A single ``t / T`` input
+        makes a piecewise open-loop schedule a hard function for a small tanh network to carve.
+    law : int, default 0
+        Number of identified-law features appended before the time (``observe_law``: the
+        :class:`~momentctl.identification.OnlineBetaFilter`'s ``law_features()``, 3), clipped to
+        ``[-obs_clip, obs_clip]``.
+    moments : bool, default True
+        Observe the scaled moments (``False``: a law-conditioned observation, only the law
+        features (and the reference deviation, if any) and the time).
     """
 
     order: int
@@ -111,6 +158,9 @@ class ObservationScaling:
     obs_clip: float
     n_steps: int
     reference: np.ndarray | None = None
+    time_features: int = 0
+    law: int = 0
+    moments: bool = True
 
     @classmethod
     def for_task(cls, task: Task, order: int | None = None, obs_clip: float = 10.0) -> "ObservationScaling":
@@ -130,51 +180,91 @@ class ObservationScaling:
         return self.center.size
 
     @property
+    def law_slice(self) -> slice:
+        """Where the identified-law features sit in the observation (empty without them)."""
+        start = self.center.size * (int(self.moments) + (self.reference is not None))
+        return slice(start, start + self.law)
+
+    @property
     def obs_dim(self) -> int:
-        return self.center.size * (1 if self.reference is None else 2) + 1
+        J = self.time_features
+        return (self.center.size * (int(self.moments) + (self.reference is not None)) + self.law
+                + (J + 1 if J else 0) + 1)
+
+    def with_time_features(self, n: int) -> "ObservationScaling":
+        """A copy with ``n`` time hat features (see the class docstring; 0 = none)."""
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+            raise ValueError(f"time_features must be an integer >= 0, got {n!r}")
+        return replace(self, time_features=int(n))
 
     def with_reference(self, reference: np.ndarray) -> "ObservationScaling":
         """A copy that also observes the deviation from ``reference`` (shape (n_steps + 1, K))."""
         reference = np.asarray(reference, dtype=float)
         if reference.shape != (self.n_steps + 1, self.n_moments):
             raise ValueError(f"reference must have shape {(self.n_steps + 1, self.n_moments)}, got {reference.shape}")
-        return ObservationScaling(self.order, self.center, self.scale, self.obs_clip, self.n_steps, reference)
+        return replace(self, reference=reference)
 
-    def observe_moments(self, m: np.ndarray, step) -> np.ndarray:
-        """Observation from moments ``(..., K)`` and step index (int or array ``(...)``), float32 ``(..., obs_dim)``."""
+    def with_law(self, n_features: int, moments: bool = True) -> "ObservationScaling":
+        """A copy that also observes ``n_features`` identified-law features (and the moments unless ``moments=False``)."""
+        return replace(self, law=check_positive_int(n_features, "n_features"), moments=bool(moments))
+
+    def observe_moments(self, m: np.ndarray, step, law: np.ndarray | None = None) -> np.ndarray:
+        """Observation from moments ``(..., K)`` and step index (int or array ``(...)``), float32 ``(..., obs_dim)``.
+
+        ``law`` (shape ``(..., self.law)``) are the identified-law features, needed iff ``self.law > 0``.
+        """
         feats = np.clip((m - self.center) / self.scale, -self.obs_clip, self.obs_clip)
         t = np.broadcast_to(np.asarray(step, dtype=float) / self.n_steps, feats.shape[:-1])
-        parts = [feats]
+        parts = [feats] if self.moments else []
         if self.reference is not None:
             ref = self.reference[np.asarray(step, dtype=int)]
             parts.append(np.clip((m - ref) / (0.1 * self.scale), -self.obs_clip, self.obs_clip))
+        if self.law:
+            if law is None:
+                raise ValueError(f"this observation holds {self.law} identified-law features: pass law=")
+            law = np.broadcast_to(np.asarray(law, dtype=float), feats.shape[:-1] + (self.law,))
+            parts.append(np.clip(law, -self.obs_clip, self.obs_clip))
+        elif law is not None:
+            raise ValueError("law features passed to an observation without them (law=0)")
+        if self.time_features:
+            J = self.time_features
+            parts.append(np.maximum(0.0, 1.0 - np.abs(J * t[..., None] - np.arange(J + 1))))
         return np.concatenate(parts + [t[..., None]], axis=-1).astype(np.float32)
 
-    def observe(self, positions: np.ndarray, step) -> np.ndarray:
-        """Observation from tracked positions ``(..., n, 2)``, float32 ``(..., K + 1)``."""
-        return self.observe_moments(sample_moments(positions, self.order), step)
+    def observe(self, positions: np.ndarray, step, law: np.ndarray | None = None) -> np.ndarray:
+        """Observation from tracked positions ``(..., n, 2)``, float32 ``(..., obs_dim)``."""
+        return self.observe_moments(sample_moments(positions, self.order), step, law)
 
     def to_dict(self) -> dict:
         d = {"order": self.order, "center": self.center.tolist(), "scale": self.scale.tolist(),
              "obs_clip": self.obs_clip, "n_steps": self.n_steps}
         if self.reference is not None:
             d["reference"] = self.reference.tolist()
+        if self.time_features:
+            d["time_features"] = self.time_features
+        if self.law or not self.moments:
+            d["law"], d["moments"] = self.law, self.moments
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "ObservationScaling":
         ref = d.get("reference")
         return cls(int(d["order"]), np.array(d["center"], dtype=float), np.array(d["scale"], dtype=float),
-                   float(d["obs_clip"]), int(d["n_steps"]), None if ref is None else np.array(ref, dtype=float))
+                   float(d["obs_clip"]), int(d["n_steps"]), None if ref is None else np.array(ref, dtype=float),
+                   time_features=int(d.get("time_features", 0)), law=int(d.get("law", 0)),
+                   moments=bool(d.get("moments", True)))
 
 
 def resolve_reward_scale(reward_scale: float | str, task: Task, order: int) -> float:
-    """``"initial"`` -> ``1 / ||m0 - m_F||_H^2`` (exact moments); a positive number is used as is."""
+    """``"initial"`` -> ``1 / ||m0 - m_F||_H^2`` (exact moments); ``"episode"`` -> that divided by
+    ``task.n_steps`` (an episode of the running cost at the initial error returns -1); a positive
+    number is used as is."""
     if isinstance(reward_scale, str):
-        if reward_scale != "initial":
-            raise ValueError(f"reward_scale must be 'initial' or a positive number, got {reward_scale!r}")
+        if reward_scale not in ("initial", "episode"):
+            raise ValueError(f"reward_scale must be 'initial', 'episode' or a positive number, got {reward_scale!r}")
         e0 = float(rkhs_sq_error(task.initial_moments(order), task.target_moments(order), order))
-        return 1.0 / e0 if e0 > 0 else 1.0
+        base = 1.0 / e0 if e0 > 0 else 1.0
+        return base / task.n_steps if reward_scale == "episode" else base
     return check_positive(reward_scale, "reward_scale")
 
 
@@ -196,13 +286,29 @@ def step_reward(m: np.ndarray, target: np.ndarray, order: int, reward_scale: flo
 #: Residual kinds on a base signal: ``"add"`` (u = u_base + a u_max) and ``"gain"``
 #: (u = u_base (1 + RESIDUAL_GAIN a): a relative speed/turn-rate correction, which is what a
 #: shifted beta law calls for -- robots with beta scaled by c follow the nominal paths under
-#: inputs scaled by 1 / c).
-RESIDUALS = ("add", "gain")
+#: inputs scaled by 1 / c) and ``"full"`` (u = u_base + 2 a u_max: an additive residual that can
+#: reach every input of the box from any base input, which switching to another plan needs).
+RESIDUALS = ("add", "gain", "full", "plans")
 RESIDUAL_GAIN = 0.5
+#: ``"plans"``: the action is (speed gain, plan blend) over ``base_controls`` and a second plan
+#: ``alt_controls``: ``u = g ((1 - w) u_base + w u_alt)`` with ``g = 1 + RESIDUAL_GAIN dz(a_0)``,
+#: ``w = clip((a_1 - PLAN_DEAD_ZONE) / (1 - 2 PLAN_DEAD_ZONE), 0, 1)`` and ``dz`` the dead zone
+#: ``sign(a) max(|a| - PLAN_DEAD_ZONE, 0) / (1 - PLAN_DEAD_ZONE)``: actions within the dead zone
+#: replay the base plan EXACTLY, so an imprecise network still reproduces the design OCP
+#: (measured: a 1 % error of an additive residual costs 1.3-1.8x the OCP's W2 at the design law).
+PLAN_DEAD_ZONE = 0.05
+
+
+def plan_gates(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(g, w)`` of the ``"plans"`` residual for normalized actions ``(..., 2)``."""
+    a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
+    d = PLAN_DEAD_ZONE
+    a0 = np.sign(a[..., 0]) * np.maximum(np.abs(a[..., 0]) - d, 0.0) / (1.0 - d)
+    return 1.0 + RESIDUAL_GAIN * a0, np.clip((a[..., 1] - d) / (1.0 - 2.0 * d), 0.0, 1.0)
 
 
 def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, step: int = 0,
-                  residual: str = "add") -> tuple[np.ndarray, np.ndarray]:
+                  residual: str = "add", alt=None) -> tuple[np.ndarray, np.ndarray]:
     """Normalized actions ``(..., 2)`` -> clipped physical ``u``, ``v`` of shape (...).
 
     With a ``base`` ControlSignal the action is a residual: ``u = clip(u_base[step] + a_0 u_max)``
@@ -215,6 +321,12 @@ def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, st
         if residual == "gain":
             u = base.u[step] * (1.0 + RESIDUAL_GAIN * a[..., 0])
             v = base.v[step] * (1.0 + RESIDUAL_GAIN * a[..., 1])
+        elif residual == "plans":
+            g, w = plan_gates(a)
+            u = g * ((1.0 - w) * base.u[step] + w * alt.u[step])
+            v = g * ((1.0 - w) * base.v[step] + w * alt.v[step])
+        elif residual == "full":
+            u, v = base.u[step] + 2.0 * u, base.v[step] + 2.0 * v
         else:
             u, v = base.u[step] + u, base.v[step] + v
         u = np.clip(u, -u_max, u_max)
@@ -286,7 +398,7 @@ class MomentLatentEnv(gym.Env):
     n_population : int, optional
         Simulate a population of this many robots of which the first ``n_tracked`` are
         observed; the rest are unobserved (their RKHS error is reported in ``info``).
-    reward_scale : float or "initial", default "initial"
+    reward_scale : float, "initial" or "episode", default "initial"
         Multiplier of the cost; ``"initial"`` is ``1 / ||m0 - m_F||_H^2``.
     collision_penalty : float, default 0.0
         Remark-1 coefficient ``p`` of ``sum_{|r|=2} m_r^2``.
@@ -299,8 +411,11 @@ class MomentLatentEnv(gym.Env):
         Make the action a residual on this signal (on the task's grid).
     terminal_weight : float, default 0.0
         Extra weight of the final step's cost (see the module docstring).
-    residual : {"add", "gain"}, default "add"
-        How an action modifies ``base_controls`` (see :func:`scale_actions`).
+    residual : {"add", "gain", "full", "plans"}, default "add"
+        How an action modifies ``base_controls`` (see :func:`scale_actions`; ``"plans"`` needs
+        ``alt_controls``).
+    alt_controls : ControlSignal, optional
+        The second plan of ``residual="plans"`` (on the task's grid).
     observe_reference : bool, default False
         Also observe the deviation of the tracked moments from the moments the nominal
         infinite swarm has under ``base_controls`` (needs them; see
@@ -308,8 +423,28 @@ class MomentLatentEnv(gym.Env):
     randomize : DomainRandomization, bool or dict, optional
         Domain randomization per episode (beta law of the robots and of the infinite swarm,
         measurement and actuation noise; :mod:`momentctl.rl.randomization`). Default off.
+    observe_law : bool, default False
+        Also observe the identified-law features of an online beta filter run on the tracked
+        robots the policy sees (:mod:`momentctl.rl.law`): how the robots' beta law departs from
+        the design law (mean, spread, confidence).
+    observe_moments : bool, default True
+        ``False`` drops the moment features (needs ``observe_law``): a law-conditioned residual
+        that acts only on the time and the identified law.
     obs_clip : float, default 10.0
         Bound of the scaled moment features.
+    action_repeat : int, default 1
+        Simulator steps per decision (see the module docstring); in ``[1, task.n_steps]``.
+    time_features : int, default 0
+        Hat features of the time in the observation (see :class:`ObservationScaling`); e.g.
+        the number of decisions per episode.
+    reward_transform : {"linear", "log"}, default "linear"
+        ``"log"`` rewards ``-log(reward_scale * cost)`` instead of ``-reward_scale * cost`` (see
+        the module docstring).
+    potential_gamma : float, optional
+        Potential-based reward with this discount in ``(0, 1]`` (see the module docstring);
+        default None, the paper's running cost.
+    terminal_horizon : bool, default False
+        Report the horizon as termination instead of truncation (see the module docstring).
     render_mode : None
         No rendering is implemented.
 
@@ -338,6 +473,14 @@ class MomentLatentEnv(gym.Env):
         randomize=None,
         observe_reference: bool = False,
         residual: str = "add",
+        action_repeat: int = 1,
+        reward_transform: str = "linear",
+        time_features: int = 0,
+        potential_gamma: float | None = None,
+        terminal_horizon: bool = False,
+        observe_law: bool = False,
+        observe_moments: bool = True,
+        alt_controls=None,
     ):
         super().__init__()
         if render_mode is not None:
@@ -363,6 +506,25 @@ class MomentLatentEnv(gym.Env):
         if residual not in RESIDUALS:
             raise ValueError(f"residual must be one of {RESIDUALS}, got {residual!r}")
         self.residual = residual
+        self.action_repeat = check_positive_int(action_repeat, "action_repeat")
+        if self.action_repeat > self.task.n_steps:
+            raise ValueError(f"action_repeat must be in [1, n_steps={self.task.n_steps}], got {action_repeat}")
+        pg = potential_gamma
+        if pg is not None and (isinstance(pg, bool) or not isinstance(pg, numbers.Real) or not 0 < pg <= 1):
+            raise ValueError(f"potential_gamma must be None or a number in (0, 1], got {pg!r}")
+        self.potential_gamma = None if pg is None else float(pg)
+        if not isinstance(terminal_horizon, (bool, np.bool_)):
+            raise TypeError(f"terminal_horizon must be a bool, got {type(terminal_horizon).__name__}")
+        self.terminal_horizon = bool(terminal_horizon)
+        if reward_transform not in ("linear", "log"):
+            raise ValueError(f"reward_transform must be 'linear' or 'log', got {reward_transform!r}")
+        if reward_transform == "log" and collision_penalty != 0:
+            raise ValueError("reward_transform='log' needs collision_penalty=0 (the cost must stay >= 0)")
+        self.reward_transform = reward_transform
+        self._phi = 0.0
+        self.alt_controls = check_base_controls(alt_controls, self.task)
+        if (residual == "plans") != (self.alt_controls is not None) or (residual == "plans" and self.base_controls is None):
+            raise ValueError("residual='plans' needs base_controls and alt_controls (and alt_controls needs it)")
         self.ensemble = self.task.swarm.quadrature(check_positive_int(swarm_nodes, "swarm_nodes"))
         self.swarm_states = self.ensemble.states0.copy()
         self.swarm_nodes = int(swarm_nodes)
@@ -378,6 +540,19 @@ class MomentLatentEnv(gym.Env):
                 raise ValueError("observe_reference=True needs base_controls (the signal whose prediction is observed)")
             self.scaling = self.scaling.with_reference(predicted_moments(self.ensemble, self.base_controls, self.task, self.order))
         self.observe_reference = bool(observe_reference)
+        if time_features:
+            self.scaling = self.scaling.with_time_features(time_features)
+        self.time_features = self.scaling.time_features
+        self.observe_law, self.observe_moments = bool(observe_law), bool(observe_moments)
+        if not self.observe_moments and not self.observe_law:
+            raise ValueError("observe_moments=False needs observe_law=True (the policy would observe only the time)")
+        self.law_tracker = None
+        if self.observe_law:
+            from .law import LawTracker
+
+            # The prior is the DESIGN law (the features say how the robots depart from it).
+            self.law_tracker = LawTracker(self.task.swarm.beta, self.task.tau)
+            self.scaling = self.scaling.with_law(self.law_tracker.n_features, self.observe_moments)
         self.target_moments = self.task.target_moments(self.order)
         self.reward_scale = resolve_reward_scale(reward_scale, self.task, self.order)
         self.collision_penalty = check_collision_penalty(collision_penalty)
@@ -387,6 +562,8 @@ class MomentLatentEnv(gym.Env):
         low = np.full(self.scaling.obs_dim, -clip, dtype=np.float32)
         high = np.full(self.scaling.obs_dim, clip, dtype=np.float32)
         low[-1], high[-1] = 0.0, 1.0
+        if self.time_features:
+            low[-2 - self.time_features:-1], high[-2 - self.time_features:-1] = 0.0, 1.0
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.states: np.ndarray | None = None
@@ -394,6 +571,11 @@ class MomentLatentEnv(gym.Env):
         self.step_index = 0
 
     # ------------------------------------------------------------------ helpers
+    @property
+    def n_decisions(self) -> int:
+        """Decisions (agent steps) per episode: ``ceil(n_steps / action_repeat)``."""
+        return -(-self.task.n_steps // self.action_repeat)
+
     @property
     def tracked_positions(self) -> np.ndarray:
         """Positions of the tracked robots, shape (n_tracked, 2)."""
@@ -409,14 +591,44 @@ class MomentLatentEnv(gym.Env):
             raise ValueError(f"beta must have shape {states.shape[:1]}, got {beta.shape}")
         self.states, self.beta, self.step_index = states, beta, 0
         self.swarm_states = self.ensemble.states0.copy()
-        return self.scaling.observe(self.tracked_positions, 0)
+        self._phi = self._potential()
+        law = None if self.law_tracker is None else self.law_tracker.reset(self.tracked_positions[None])[0]
+        return self.scaling.observe(self.tracked_positions, 0, law)
+
+    def _reward_moments(self) -> np.ndarray:
+        pos = self.states[:, :2]
+        if self.reward_on == "swarm":
+            return self.ensemble.moments(self.swarm_states[:, :2], self.order)
+        return sample_moments(pos if self.reward_on == "population" else pos[: self.n_tracked], self.order)
+
+    def reward_of(self, m: np.ndarray) -> np.ndarray:
+        """Per-step reward of moments ``(..., K)`` (before terminal weights), shape (...).
+
+        ``reward_transform="linear"``: ``-reward_scale * cost`` (:func:`step_reward`); ``"log"``:
+        ``-log(max(reward_scale * cost, 1e-12))``.
+        """
+        r = step_reward(m, self.target_moments, self.order, self.reward_scale, self.collision_penalty)
+        if self.reward_transform == "log":
+            return -np.log(np.maximum(-r, 1e-12))
+        return r
+
+    def _potential(self) -> float:
+        """``Phi(s) = -reward_scale * cost(s)`` (0 without a potential-based reward)."""
+        if self.potential_gamma is None:
+            return 0.0
+        return float(self.reward_of(self._reward_moments()))
 
     # ------------------------------------------------------------------ gymnasium API
-    def _observe_tracked(self, step: int) -> np.ndarray:
+    def _observe_tracked(self, step: int, inputs: tuple[float, float] | None = None) -> np.ndarray:
+        """Observation of the (noisy, when randomized) tracked positions; ``inputs`` = the step's (u, v), None at a reset."""
         pos = self.tracked_positions
         if self.randomize is not None:
             pos = pos + self.measurement_noise * self.np_random.standard_normal(pos.shape)
-        return self.scaling.observe(pos, step)
+        law = None
+        if self.law_tracker is not None:
+            law = (self.law_tracker.reset(pos[None]) if inputs is None else
+                   self.law_tracker.update(np.array([inputs[0]]), np.array([inputs[1]]), pos[None]))[0]
+        return self.scaling.observe(pos, step, law)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -436,25 +648,42 @@ class MomentLatentEnv(gym.Env):
         if self.step_index >= self.task.n_steps:
             raise RuntimeError("episode is over (truncated at the horizon); call reset()")
         action = _check_action(action)
-        u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index, self.residual)
-        u, v = float(u), float(v)
-        ui, vi = u, v
-        if self.randomize is not None:
-            eps = self.actuation_noise * self.np_random.standard_normal((2, self.states.shape[0]))
-            ui, vi = u * (1 + eps[0]), v * (1 + eps[1])
-        self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
-        self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u, v, self.task.tau)
-        self.step_index += 1
-        m = sample_moments(self.tracked_positions, self.order)
-        m_pop = sample_moments(self.states[:, :2], self.order) if self.n_population is not None else m
-        m_swarm = self.ensemble.moments(self.swarm_states[:, :2], self.order)
-        m_rew = {"tracked": m, "population": m_pop, "swarm": m_swarm}[self.reward_on]
-        truncated = self.step_index >= self.task.n_steps
-        weight = 1.0 + self.terminal_weight if truncated else 1.0
-        reward = weight * float(step_reward(m_rew, self.target_moments, self.order, self.reward_scale, self.collision_penalty))
-        obs = self.scaling.observe_moments(m, self.step_index) if self.randomize is None else self._observe_tracked(self.step_index)
+        reward = 0.0
+        n_sub = min(self.action_repeat, self.task.n_steps - self.step_index)
+        for sub in range(n_sub):
+            u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index,
+                                 self.residual, self.alt_controls)
+            u, v = float(u), float(v)
+            ui, vi = u, v
+            if self.randomize is not None:
+                eps = self.actuation_noise * self.np_random.standard_normal((2, self.states.shape[0]))
+                ui, vi = u * (1 + eps[0]), v * (1 + eps[1])
+            self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
+            self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u, v, self.task.tau)
+            self.step_index += 1
+            if self.law_tracker is not None and sub < n_sub - 1:
+                # The filter follows every simulator step, also those inside a held decision.
+                self._observe_tracked(self.step_index, (u, v))
+            m = sample_moments(self.tracked_positions, self.order)
+            m_pop = sample_moments(self.states[:, :2], self.order) if self.n_population is not None else m
+            m_swarm = self.ensemble.moments(self.swarm_states[:, :2], self.order)
+            m_rew = {"tracked": m, "population": m_pop, "swarm": m_swarm}[self.reward_on]
+            truncated = self.step_index >= self.task.n_steps
+            weight = 1.0 + self.terminal_weight if truncated else 1.0
+            if self.potential_gamma is None:
+                reward += weight * float(self.reward_of(m_rew))
+        if self.potential_gamma is not None:
+            phi = float(self.reward_of(m_rew))
+            reward = self.potential_gamma * phi - self._phi + (self.terminal_weight * phi if truncated else 0.0)
+            self._phi = phi
+        if self.randomize is None and self.law_tracker is None:
+            obs = self.scaling.observe_moments(m, self.step_index)
+        else:
+            obs = self._observe_tracked(self.step_index, (u, v))
         info = {"rkhs_error": float(rkhs_sq_error(m, self.target_moments, self.order)), "u": u, "v": v,
                 "swarm_rkhs_error": float(rkhs_sq_error(m_swarm, self.target_moments, self.order))}
         if self.n_population is not None:
             info["population_rkhs_error"] = float(rkhs_sq_error(m_pop, self.target_moments, self.order))
+        if self.terminal_horizon:
+            return obs, reward, truncated, False, info
         return obs, reward, False, truncated, info
