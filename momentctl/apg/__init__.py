@@ -3,8 +3,11 @@
 The swarm model is known and smooth: each robot's position after a step is a closed-form
 function of the broadcast inputs and its beta, and the infinite swarm's moments are a
 quadrature sum of such positions. :func:`train_apg` backpropagates the infinite swarm's final
-RKHS error through the whole episode into a policy that observes what PPO's policy observes
-(the tracked robots' sample moments and time).
+RKHS error through the whole episode into a feedback policy. By default the policy observes the
+beta law identified online from the tracked robots' motion
+(:class:`momentctl.identification.OnlineBetaFilter`) and follows the OCP plan of the most probable
+of the design law and a few anchor laws, with a learned correction on top; ``observe_moments``
+gives it PPO's observation (the tracked robots' sample moments) as well.
 
 Modules: :mod:`~momentctl.apg.torch_sim` (torch exact step and ensemble moments),
 :mod:`~momentctl.apg.policy` (the MLP), :mod:`~momentctl.apg.train` (the training loop),
@@ -12,6 +15,6 @@ Modules: :mod:`~momentctl.apg.torch_sim` (torch exact step and ensemble moments)
 """
 
 from .controller import APGController
-from .train import Randomization, train_apg
+from .train import Randomization, default_anchors, train_apg
 
-__all__ = ["APGController", "Randomization", "train_apg"]
+__all__ = ["APGController", "Randomization", "default_anchors", "train_apg"]
