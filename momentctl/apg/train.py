@@ -7,7 +7,9 @@ Each iteration rolls out ``batch`` episodes of the task at once, all in one floa
    from the swarm under that law (:meth:`momentctl.swarm.Swarm.sample`) and the law's
    quadrature ensemble of the infinite swarm (:meth:`momentctl.swarm.Swarm.quadrature`);
 2. every step the policy sees the tracked robots' sample moments (PPO's observation, optionally
-   with measurement noise) and time, and broadcasts one ``(u, v)`` to the tracked robots and
+   with measurement noise), with ``observe_law`` the identified-law features of an online
+   beta filter run on those observations (:class:`momentctl.identification.OnlineBetaFilter`),
+   and time, and broadcasts one ``(u, v)`` to the tracked robots and
    the quadrature nodes, which all advance by the exact unicycle step;
 3. the episode's cost is the infinite swarm's final squared RKHS error to the target (quadrature
    moments, convolved with the initial pattern's exact moments under independent coupling) plus
@@ -34,7 +36,7 @@ from ..distributions import ScalarLaw, TruncatedNormal, Uniform
 from ..moments import rkhs_sq_error
 from ..tasks import Task
 
-__all__ = ["Randomization", "train_apg"]
+__all__ = ["Randomization", "default_anchors", "train_apg"]
 
 
 @dataclass(frozen=True)
@@ -152,12 +154,64 @@ class _Episodes:
         return (torch.cat([states, self.q_states[it]], dim=1), torch.cat([beta, self.q_beta[it]], dim=1), self.q_w[it], noise)
 
 
+def default_anchors(law: ScalarLaw) -> list[ScalarLaw]:
+    """The anchor laws of ``anchors="auto"``: Uniform laws around the design law ``law`` (mean ``m``, std ``s``).
+
+    A wider one (same mean, 1.4 s), a faster and a slower one (mean ``m +- 0.7 s``, std ``s``):
+    the directions a batch of robots departs in (wheel wear, a different tyre batch), at a
+    distance the tracked robots' sample tells apart from the design law (mean: 3.8 standard
+    errors of 30 robots, spread: 4.9).
+    """
+    x, w = law.quadrature(64)
+    m = float(w @ x)
+    s = float(np.sqrt(w @ (x - m) ** 2))
+    h = np.sqrt(3.0) * s
+    return [Uniform(m - 1.4 * h, m + 1.4 * h), Uniform(m + 0.7 * s - h, m + 0.7 * s + h), Uniform(m - 0.7 * s - h, m - 0.7 * s + h)]
+
+
+def _anchor_plans(task: Task, anchors, base_logits, anchor_shared_steps: int = 5):
+    """Law features ``(A, 2)`` and OCP plans as logits ``(A, n_steps, 2)`` of the anchor laws."""
+    from ..ocp import solve_ocp
+    from .controller import make_law_filter
+    from .policy import BASE_CLIP
+
+    from ..mpc import replan
+
+    f = make_law_filter(task)
+    # The filter reports nothing before the robots have moved: the first `shared` steps of every
+    # anchor plan are the design plan's, and the rest is planned from the state they reach (a plan
+    # from scratch would assume other first steps than the ones the robots took).
+    shared = min(anchor_shared_steps, task.n_steps - 1)
+    ub = task.u_max * np.tanh(base_logits)[:, 0]
+    vb = task.v_max * np.tanh(base_logits)[:, 1]
+    feats, logits = [], []
+    for law in anchors:
+        x, w = law.quadrature(64)
+        m = float(w @ x)
+        feats.append([(m - f.mu0) / f.s0, (float(np.sqrt(w @ (x - m) ** 2)) - f.s0) / f.s0])
+        full = solve_ocp(task.with_(swarm=replace(task.swarm, beta=law))).controls
+        if shared:
+            past = ControlSignal(task.times[:shared + 1], ub[:shared], vb[:shared])
+            guess = ControlSignal(task.times[:task.n_steps - shared + 1] , full.u[shared:], full.v[shared:])
+            tail = replan(task, law, past, guess).controls
+            u, v = np.r_[ub[:shared], tail.u], np.r_[vb[:shared], tail.v]
+        else:
+            u, v = full.u, full.v
+        u, v = np.clip(u, -task.u_max, task.u_max), np.clip(v, -task.v_max, task.v_max)
+        logits.append(np.arctanh(np.clip(np.column_stack([u / task.u_max, v / task.v_max]), -BASE_CLIP, BASE_CLIP)))
+    return np.array(feats), np.stack(logits)
+
+
 def rollout_loss(net, swarm_moments, task: Task, batch_tensors, n_tracked: int, e0: float, effort: float,
-                 running: float = 0.0, detach_obs: bool = False, truncate: int | None = None, power: float = 0.5):
+                 running: float = 0.0, detach_obs: bool = False, truncate: int | None = None, power: float = 0.5,
+                 law_filter=None):
     """Mean loss of a batch of episodes (see the module docstring) and the final errors (unscaled), shape (batch,).
 
     ``truncate`` detaches the state every ``truncate`` steps (truncated backpropagation);
-    ``power`` is the exponent applied to each episode's cost (0: its logarithm).
+    ``power`` is the exponent applied to each episode's cost (0: its logarithm); ``law_filter``
+    (a fresh :class:`~momentctl.identification.OnlineBetaFilter` for the batch, or None) is
+    run on the detached observed positions and the applied inputs, and its law features join
+    the observation (no gradient flows through them).
     """
     import torch
 
@@ -168,13 +222,23 @@ def rollout_loss(net, swarm_moments, task: Task, batch_tensors, n_tracked: int, 
     N, tau, n = task.n_steps, task.tau, n_tracked
     eff = torch.zeros(S.shape[0], dtype=S.dtype)
     run = torch.zeros(S.shape[0], dtype=S.dtype)
+    prev = None
     for l in range(N):
         ox, oy = X[:, :n], Y[:, :n]
         if noise is not None:
             ox, oy = ox + noise[l, ..., 0], oy + noise[l, ..., 1]
         if detach_obs:
             ox, oy = ox.detach(), oy.detach()
-        a = net(net.observe_xy(ox, oy, l), l)
+        law = None
+        if law_filter is not None:
+            seen = torch.stack([ox.detach(), oy.detach()], dim=-1).numpy()
+            if prev is None:
+                law_filter.reset(seen)
+            else:
+                law_filter.update(prev[:, 0], prev[:, 1], seen)
+            law = torch.as_tensor(law_filter.law_features())
+        a = net(net.observe_xy(ox, oy, l, law), l)
+        prev = a.detach().numpy()
         X, Y, TH = step_xyt(X, Y, TH, b, a[:, 0:1], a[:, 1:2], tau)
         eff = eff + (a * a).sum(-1) * tau
         if running > 0:
@@ -188,20 +252,25 @@ def rollout_loss(net, swarm_moments, task: Task, batch_tensors, n_tracked: int, 
 
 def train_apg(
     task: Task,
-    iterations: int = 60,
+    iterations: int = 30,
     *,
     warm_start=None,
     randomize=True,
     batch: int = 16,
     n_tracked: int = 30,
     nodes: int = 16,
-    lr: float = 3e-3,
+    lr: float = 1e-3,
     effort: float = 1e-4,
     running: float = 0.0,
     loss_power: float = 1.0,
     max_grad_norm: float = 1.0,
     hidden: tuple[int, ...] = (64, 64),
-    feedback: str = "observation",
+    feedback: str = "deviation",
+    observe_law: bool = True,
+    observe_moments: bool = False,
+    anchors="auto",
+    design_log_odds: float = 2.0,
+    anchor_shared_steps: int = 5,
     detach_obs: bool = False,
     truncate: int | None = None,
     eval_every: int = 10,
@@ -215,8 +284,9 @@ def train_apg(
     Parameters
     ----------
     task : Task
-    iterations : int, default 60
-        Gradient steps (each on ``batch`` episodes of ``task.n_steps`` steps).
+    iterations : int, default 30
+        Gradient steps (each on ``batch`` episodes of ``task.n_steps`` steps); 0 returns the
+        warm-started policy untrained (with anchors: the law-scheduled OCP plans).
     warm_start : None, ControlSignal or OCPSolution
         Open-loop base of the policy (see :mod:`momentctl.apg.policy`): with a zero last layer
         the untrained policy replays it. None: cold start from ``u = v = 0``.
@@ -228,7 +298,7 @@ def train_apg(
         Tracked robots per episode (fresh each episode).
     nodes : int, default 16
         Quadrature nodes over beta of the infinite swarm.
-    lr : float, default 3e-3
+    lr : float, default 1e-3
         Adam step size (cosine-decayed to 0 over ``iterations``).
     effort : float, default 1e-4
         Weight of ``sum (u^2 + v^2) tau`` (the OCP's default).
@@ -241,11 +311,34 @@ def train_apg(
         as much as 1 did.
     max_grad_norm : float, default 1.0
     hidden : tuple of int, default (64, 64)
-    feedback : {"observation", "deviation"}, default "observation"
+    feedback : {"observation", "deviation"}, default "deviation"
         With a warm start, ``"deviation"`` feeds the network the deviation of the observation
         from what the base signal produces on the infinite swarm and makes the correction zero
         at zero deviation (pure feedback, see :mod:`momentctl.apg.policy`); ``"observation"``
         feeds PPO's observation as is. Without a warm start it is always ``"observation"``.
+    observe_law : bool, default True
+        Add the identified-law features of an :class:`~momentctl.identification.OnlineBetaFilter`
+        (prior: the task's beta law), run online on the observed tracked positions and the
+        applied inputs, to the observation (see :mod:`momentctl.apg.policy`). The controller
+        runs the same filter in the closed loop.
+    observe_moments : bool, default False
+        Keep the tracked robots' sample-moment features in the observation (False: the
+        identified law and time only; needs ``observe_law``).
+    anchors : "auto", sequence of ScalarLaw or None, default "auto"
+        With a warm start and ``observe_law``: beta laws for which the OCP is solved as well
+        (:func:`momentctl.ocp.solve_ocp`, same task otherwise; its time counts as training);
+        the policy's base becomes the plan of the law (design or anchor) nearest to the
+        identified one (see :mod:`momentctl.apg.policy`), and the network learns the
+        correction on top of it.
+    design_log_odds : float, default 2.0
+        Log prior odds of the design law against each anchor in the choice of the plan (see
+        :mod:`momentctl.apg.policy`; the features' noise is that of ``n_tracked`` robots' sample
+        mean and std under the design law): a larger value keeps the design plan unless the
+        tracked robots reject the design law more clearly.
+    anchor_shared_steps : int, default 5
+        Each anchor plan starts with this many steps of the warm start (the filter needs the
+        robots to move before it can tell laws apart) and is re-planned from the state they
+        reach under the anchor law (:func:`momentctl.mpc.replan`).
     detach_obs : bool, default False
         Stop gradients through the observation (treat the feedback as given).
     truncate : int, optional
@@ -268,18 +361,22 @@ def train_apg(
     Returns
     -------
     APGController
-        ``history`` holds the losses, validation scores and ``wall_s``.
+        ``history`` holds the losses, validation scores, ``wall_s`` and ``cpu_s`` (process CPU time; training
+        runs on one thread, so this is its wall time on an otherwise idle core), and of these
+        ``anchor_wall_s`` / ``anchor_cpu_s`` for the anchor plans' OCP solves.
     """
     import torch
 
     from ..rl.env import ObservationScaling
-    from .controller import APGController
+    from .controller import APGController, make_law_filter
     from .policy import BASE_CLIP, APGNet
     from .torch_sim import SwarmMoments
 
     if not isinstance(task, Task):
         raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
-    iterations = check_positive_int(iterations, "iterations")
+    if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 0:
+        raise ValueError(f"iterations must be an integer >= 0, got {iterations!r}")
+    iterations = int(iterations)
     batch = check_positive_int(batch, "batch")
     n_tracked = check_positive_int(n_tracked, "n_tracked")
     nodes = check_positive_int(nodes, "nodes")
@@ -296,12 +393,25 @@ def train_apg(
         truncate = check_positive_int(truncate, "truncate")
     if feedback not in ("deviation", "observation"):
         raise ValueError(f"feedback must be 'deviation' or 'observation', got {feedback!r}")
+    if not isinstance(observe_law, (bool, np.bool_)) or not isinstance(observe_moments, (bool, np.bool_)):
+        raise TypeError(f"observe_law and observe_moments must be bools, got {observe_law!r}, {observe_moments!r}")
+    if not observe_law and not observe_moments:
+        raise ValueError("observe_moments=False needs observe_law=True (the policy must observe something)")
     rnd = _as_randomization(randomize)
     base = _base_signal(warm_start, task)
+    if isinstance(anchors, str):
+        if anchors != "auto":
+            raise ValueError(f"anchors must be None, 'auto' or a sequence of beta laws, got {anchors!r}")
+        anchors = default_anchors(task.swarm.beta) if base is not None and observe_law else None
+    anchors = [] if anchors is None else list(anchors)
+    if anchors and (base is None or not observe_law):
+        raise ValueError("anchors need a warm_start and observe_law=True")
+    if not all(isinstance(a, ScalarLaw) for a in anchors):
+        raise TypeError("anchors must be momentctl.distributions laws (ScalarLaw)")
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         rng = np.random.default_rng(seed)
         gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
@@ -318,8 +428,22 @@ def train_apg(
             replay = ControlSignal(task.times, task.u_max * np.tanh(base_logits[:, 0]), task.v_max * np.tanh(base_logits[:, 1]))
             m_ref = ensemble_moments(task.swarm, replay, scaling.order, n_nodes=nodes)[:-1]
             ref = np.clip((m_ref - scaling.center) / scaling.scale, -scaling.obs_clip, scaling.obs_clip)
+            if not observe_moments:
+                ref = ref[:, :0]
+        n_law = make_law_filter(task).n_features if observe_law else 0
+        ta, ca = time.perf_counter(), time.process_time()
+        a_feat, a_logits = _anchor_plans(task, anchors, base_logits, anchor_shared_steps) if anchors else (None, None)
+        anchor_time = (time.perf_counter() - ta, time.process_time() - ca)
+        x, w = task.swarm.beta.quadrature(64)
+        m = float(w @ x)
+        kurt = float(w @ (x - m) ** 4) / float(w @ (x - m) ** 2) ** 2
+        # Standard errors of n robots' sample mean and sample std, in units of the design std.
+        a_scale = (1.0 / np.sqrt(n_tracked), np.sqrt(max(kurt - 1.0, 1e-3) / (4.0 * n_tracked)))
         net = APGNet(scaling.center, scaling.scale, scaling.obs_clip, scaling.order, task.n_steps, task.u_max, task.v_max,
-                     hidden, base_logits, ref)
+                     hidden, base_logits, ref, n_law=n_law, observe_moments=observe_moments,
+                     anchor_features=a_feat, anchor_logits=a_logits, anchor_scale=a_scale,
+                     design_log_odds=design_log_odds)
+        new_filter = (lambda: make_law_filter(task)) if observe_law else (lambda: None)
         net.init_weights(gen, last_scale=0.0 if base is not None else 0.1)
         laws = rnd.draw_laws(rng) if rnd is not None else []
         eps = _Episodes(task, laws, rnd.nominal_fraction if rnd else 1.0, n_tracked, nodes, rnd.measurement_noise if rnd else 0.0)
@@ -330,11 +454,12 @@ def train_apg(
         val_nominal = np.arange(eval_batch) < max(1, eval_batch // 2)
         val = eps.draw(eval_batch, np.random.default_rng([seed, 1]), nominal=val_nominal)
         opt = torch.optim.Adam(net.parameters(), lr=lr)
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=iterations)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(iterations, 1))
 
         def validate() -> tuple[float, float]:
             with torch.no_grad():
-                loss, final = rollout_loss(net, sm, task, val, n_tracked, e0, effort, running, power=loss_power)
+                loss, final = rollout_loss(net, sm, task, val, n_tracked, e0, effort, running, power=loss_power,
+                                           law_filter=new_filter())
             return float(loss), float(final[torch.as_tensor(val_nominal)].mean()) / e0
 
         hist = {"loss": [], "final_error": [], "grad_norm": [], "val_iteration": [], "val_loss": [], "val_nominal": []}
@@ -350,7 +475,8 @@ def train_apg(
 
             bar = tqdm(total=iterations, desc=f"apg {task.name}")
         for it in range(1, iterations + 1):
-            loss, final = rollout_loss(net, sm, task, eps.draw(batch, rng), n_tracked, e0, effort, running, detach_obs, truncate, loss_power)
+            loss, final = rollout_loss(net, sm, task, eps.draw(batch, rng), n_tracked, e0, effort, running, detach_obs, truncate, loss_power,
+                                       new_filter())
             opt.zero_grad()
             loss.backward()
             gn = float(torch.nn.utils.clip_grad_norm_(net.parameters(), max_grad_norm))
@@ -374,8 +500,11 @@ def train_apg(
         net.load_state_dict(best[2])
     finally:
         torch.set_num_threads(threads)
-    wall = time.perf_counter() - t0
-    hist.update({"best_iteration": best[1], "best_val_loss": best[0], "wall_s": wall, "seed": int(seed),
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    hist.update({"best_iteration": best[1], "best_val_loss": best[0], "wall_s": wall, "cpu_s": cpu, "seed": int(seed),
                  "iterations": iterations, "batch": batch, "randomize": None if rnd is None else rnd.__dict__,
-                 "warm_start": base is not None, "lr": lr, "effort": effort, "running": running, "loss_power": loss_power, "nominal_tolerance": nominal_tolerance, "feedback": feedback if base is not None else "observation"})
+                 "warm_start": base is not None, "lr": lr, "effort": effort, "running": running, "loss_power": loss_power, "nominal_tolerance": nominal_tolerance, "feedback": feedback if base is not None else "observation",
+                 "observe_law": bool(observe_law), "observe_moments": bool(observe_moments),
+                 "anchors": [repr(a) for a in anchors], "design_log_odds": design_log_odds,
+                 "anchor_wall_s": anchor_time[0], "anchor_cpu_s": anchor_time[1]})
     return APGController(net, task, scaling, n_tracked, history=hist)

@@ -7,6 +7,9 @@ is the same as a :class:`~momentctl.rl.env.MomentLatentEnv` seeded with ``seed +
 SB3 convention): it draws the same tracked sets, episode after episode, and produces the same
 observations and rewards (up to float32 rounding of the observation, identical in practice).
 
+With ``action_repeat = k`` one VecEnv step is one decision: ``k`` simulator steps (unicycle
+steps only; the moments are computed where the reward needs them and after the last step).
+
 Every environment has the same horizon, so all of them end their episodes on the same step;
 they are then reset automatically (each from its own generator) and the last observation of
 the finished episode is returned in ``infos[i]["terminal_observation"]`` with
@@ -25,7 +28,7 @@ from .._validation import check_positive_int
 from ..moments import rkhs_sq_error, sample_moments
 from ..simulate import unicycle_step
 from ..tasks import Task
-from .env import MomentLatentEnv, randomized_episode, scale_actions, step_reward
+from .env import MomentLatentEnv, randomized_episode, scale_actions
 
 __all__ = ["MomentLatentVecEnv"]
 
@@ -71,6 +74,7 @@ class MomentLatentVecEnv(VecEnv):
         self.step_index = 0
         self._actions: np.ndarray | None = None
         self._returns = np.zeros(n_envs)
+        self._phi = np.zeros(n_envs)  # potential of the current states (potential-based reward)
         self.law_tracker = None
         if t.observe_law:
             from .law import LawTracker
@@ -89,6 +93,20 @@ class MomentLatentVecEnv(VecEnv):
         self.states[i] = robots.states
         self.beta[i] = robots.beta
         self.swarm_states[i] = self.ensemble.states0
+
+    def _reward_moments(self) -> np.ndarray:
+        t = self.template
+        if t.reward_on == "swarm":
+            return self.ensemble.moments(self.swarm_states[..., :2], self.order)
+        if t.reward_on == "population":
+            return sample_moments(self.states[..., :2], self.order)
+        return sample_moments(self.states[:, : self.n_tracked, :2], self.order)
+
+    def _potential(self) -> np.ndarray:
+        t = self.template
+        if t.potential_gamma is None:
+            return np.zeros(self.num_envs)
+        return t.reward_of(self._reward_moments())
 
     def _observe(self, inputs: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """Observations of the (noisy, when randomized) tracked robots; ``inputs`` = the step's (u, v), None at a reset."""
@@ -111,6 +129,7 @@ class MomentLatentVecEnv(VecEnv):
             raise ValueError(f"states/beta must have shapes {self.states.shape}/{self.beta.shape}, got {states.shape}/{beta.shape}")
         self.states, self.beta, self.step_index = states, beta, 0
         self.swarm_states[:] = self.ensemble.states0
+        self._phi = self._potential()
         return self._observe()
 
     def reset(self) -> np.ndarray:
@@ -123,6 +142,7 @@ class MomentLatentVecEnv(VecEnv):
         self.step_index = 0
         self._returns[:] = 0.0
         self.reset_infos = [{} for _ in range(self.num_envs)]
+        self._phi = self._potential()
         return self._observe()
 
     # ------------------------------------------------------------------ stepping
@@ -135,23 +155,46 @@ class MomentLatentVecEnv(VecEnv):
         t = self.template
         if self._rngs[0] is None:
             raise RuntimeError("call reset() before step()")
-        u, v = scale_actions(self._actions.reshape(self.num_envs, 2), self.task.u_max, self.task.v_max,
-                             t.base_controls, self.step_index, t.residual, t.alt_controls)
+        actions = self._actions.reshape(self.num_envs, 2)
         self._actions = None
-        ui, vi = u[:, None], v[:, None]
-        if self.randomize is not None:
-            eps = self.actuation_noise[:, None, None] * np.stack([r.standard_normal((2, self.n_robots)) for r in self._rngs])
-            ui, vi = ui * (1 + eps[:, 0]), vi * (1 + eps[:, 1])
-        self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
-        self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u[:, None], v[:, None], self.task.tau)
-        self.step_index += 1
-        m = sample_moments(self.states[:, : self.n_tracked, :2], self.order)
-        m_pop = sample_moments(self.states[..., :2], self.order) if t.n_population is not None else m
-        m_swarm = self.ensemble.moments(self.swarm_states[..., :2], self.order)
-        m_rew = {"tracked": m, "population": m_pop, "swarm": m_swarm}[t.reward_on]
-        done = self.step_index >= self.task.n_steps
-        weight = 1.0 + t.terminal_weight if done else 1.0
-        rewards = (weight * step_reward(m_rew, t.target_moments, self.order, t.reward_scale, t.collision_penalty)).astype(np.float32)
+        rewards = np.zeros(self.num_envs)
+        # Action repeat: the decision is held for up to k simulator steps, their rewards summed.
+        n_sub = min(t.action_repeat, self.task.n_steps - self.step_index)
+        for sub in range(n_sub):
+            u, v = scale_actions(actions, self.task.u_max, self.task.v_max, t.base_controls, self.step_index, t.residual,
+                                 t.alt_controls)
+            ui, vi = u[:, None], v[:, None]
+            if self.randomize is not None:
+                eps = self.actuation_noise[:, None, None] * np.stack([r.standard_normal((2, self.n_robots)) for r in self._rngs])
+                ui, vi = ui * (1 + eps[:, 0]), vi * (1 + eps[:, 1])
+            self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
+            self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u[:, None], v[:, None], self.task.tau)
+            self.step_index += 1
+            if self.law_tracker is not None and sub < n_sub - 1:
+                self._observe((u, v))  # the filter follows every simulator step, also inside a held decision
+            done = self.step_index >= self.task.n_steps
+            # Only the moments the reward needs at intermediate steps; all of them after the last.
+            running = t.potential_gamma is None  # a running cost needs the moments of every step
+            last = done or self.step_index % t.action_repeat == 0
+            m = m_pop = m_swarm = None
+            if (running and t.reward_on == "tracked") or last:
+                m = sample_moments(self.states[:, : self.n_tracked, :2], self.order)
+            if t.n_population is not None and ((running and t.reward_on == "population") or last):
+                m_pop = sample_moments(self.states[..., :2], self.order)
+            if (running and t.reward_on == "swarm") or last:
+                m_swarm = self.ensemble.moments(self.swarm_states[..., :2], self.order)
+            if running:
+                m_rew = {"tracked": m, "population": m_pop, "swarm": m_swarm}[t.reward_on]
+                weight = 1.0 + t.terminal_weight if done else 1.0
+                rewards += weight * t.reward_of(m_rew)
+        if t.potential_gamma is not None:
+            m_rew = {"tracked": m, "population": m_pop, "swarm": m_swarm}[t.reward_on]
+            phi = t.reward_of(m_rew)
+            rewards = t.potential_gamma * phi - self._phi + (t.terminal_weight * phi if done else 0.0)
+            self._phi = phi
+        if m_pop is None:
+            m_pop = m
+        rewards = rewards.astype(np.float32)
         if self.randomize is None and self.law_tracker is None:
             obs = self.scaling.observe_moments(m, self.step_index)
         else:
@@ -168,12 +211,14 @@ class MomentLatentVecEnv(VecEnv):
         if done:
             for i in range(self.num_envs):
                 infos[i]["terminal_observation"] = obs[i]
-                infos[i]["TimeLimit.truncated"] = True
+                # A time limit (SB3 bootstraps the last observation's value) unless the horizon is terminal.
+                infos[i]["TimeLimit.truncated"] = not t.terminal_horizon
                 # What SB3's Monitor wrapper would add (episode statistics for the logger).
                 infos[i]["episode"] = {"r": float(self._returns[i]), "l": self.step_index, "t": 0.0}
                 self._draw(i)
             self.step_index = 0
             self._returns[:] = 0.0
+            self._phi = self._potential()
             obs = self._observe()
         return obs, rewards, dones, infos
 
@@ -232,6 +277,7 @@ class MomentLatentVecEnv(VecEnv):
             self.swarm_beta = np.array(state["swarm_beta"], dtype=float)
             self.measurement_noise = np.array(state["measurement_noise"], dtype=float)
             self.actuation_noise = np.array(state["actuation_noise"], dtype=float)
+        self._phi = self._potential()  # a function of the states
         if self.law_tracker is not None:
             if state.get("law_tracker") is None:
                 raise ValueError("state has no law_tracker (it was taken without observe_law)")
