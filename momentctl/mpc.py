@@ -41,7 +41,7 @@ from .identification import BetaEstimate, EstimatedBetaLaw, estimate_beta_law, i
 from .simulate import simulate
 from .swarm import QuadratureEnsemble
 
-__all__ = ["AdaptiveMPCPolicy", "ReplanRecord", "replan", "reached_ensemble", "DEFAULT_REPLAN_OPTIONS"]
+__all__ = ["AdaptiveMPCPolicy", "ReplanRecord", "replan", "plan_for_law", "reached_ensemble", "DEFAULT_REPLAN_OPTIONS"]
 
 log = logging.getLogger(__name__)
 
@@ -146,6 +146,59 @@ def replan(task, law: ScalarLaw, past: ControlSignal, guess: ControlSignal, *, n
     opts = dict(DEFAULT_REPLAN_OPTIONS if solver_options is None else solver_options)
     kw = {"retries": 0, **solve_kwargs}
     return solve_ocp(sub, ensemble=ens, initial_guess=guess, solver_options=opts, **kw)
+
+
+def plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, initial_guess: ControlSignal | None = None,
+                 seed: int = 0, **solve_kwargs) -> ControlSignal:
+    """The plan for another beta law that shares ``base``'s first ``prefix`` steps.
+
+    The infinite-swarm OCP of ``law`` over the whole horizon (from ``initial_guess``, default
+    :func:`momentctl.ocp.default_initial_guess`), then -- with ``prefix > 0`` -- ``base`` for the
+    first ``prefix`` steps and the OCP of ``law`` re-planned from the state they reach
+    (:func:`replan`, warm-started from the full plan's tail). Why the shared prefix: a policy that
+    identifies the law online has followed ``base`` until it knows the law, and a plan from scratch
+    would assume other first steps than the ones the robots took. Used for the law-scheduled plans
+    of the robust PPO start (:func:`momentctl.rl.robust.wide_plan`) and the APG anchors.
+
+    Parameters
+    ----------
+    task : Task
+    law : ScalarLaw
+        Beta law to plan for.
+    base : ControlSignal
+        The design plan (on ``task.times``).
+    prefix : int
+        Steps shared with ``base`` (0: the full-horizon plan of ``law``).
+    initial_guess : ControlSignal, optional
+    seed : int, default 0
+    **solve_kwargs
+        Passed to :func:`momentctl.ocp.solve_ocp` and :func:`replan`.
+
+    Returns
+    -------
+    ControlSignal
+        On ``task.times``; the re-planned part clipped to the task's bounds, the prefix as in ``base``.
+
+    Raises
+    ------
+    RuntimeError
+        If the full-horizon OCP does not succeed (an :class:`~momentctl.ocp.OCPSolveError` from either solve).
+    """
+    from .ocp import solve_ocp
+
+    sol = solve_ocp(task.with_(swarm=replace(task.swarm, beta=law)), ensemble="quadrature", seed=seed,
+                    initial_guess=initial_guess, **solve_kwargs)
+    if not bool(getattr(sol, "success", True)):
+        raise RuntimeError(f"OCP for {law} failed: {getattr(sol, 'status', '?')}")
+    full = sol.controls.clipped(task.u_max, task.v_max)
+    k = int(prefix)
+    if k <= 0:
+        return full
+    times = task.times
+    past = ControlSignal(times[:k + 1], base.u[:k], base.v[:k])
+    guess = ControlSignal(times[k:] - times[k], full.u[k:], full.v[k:])
+    rest = replan(task, law, past, guess, **solve_kwargs).controls.clipped(task.u_max, task.v_max)
+    return ControlSignal(times, np.r_[base.u[:k], rest.u], np.r_[base.v[:k], rest.v])
 
 
 @dataclass

@@ -173,3 +173,27 @@ def test_unchanged_law_is_not_replanned(small):
     assert pol._same_law(EstimatedBetaLaw(task.swarm.beta, 0.0, b + 1e-4, 0.02))
     assert not pol._same_law(EstimatedBetaLaw(task.swarm.beta, 0.0, b + 0.01, 0.02))
     assert not pol._same_law(EstimatedBetaLaw(task.swarm.beta, 1.0, b, 0.02))  # back to the design law
+
+
+def test_plan_for_law_shares_the_prefix_and_beats_the_design_plan_on_its_law(small):
+    from momentctl.mpc import plan_for_law
+    from momentctl.simulate import ensemble_moments
+
+    task, design = small
+    wide = mc.distributions.Uniform(0.6, 1.4)
+    k = 4
+    plan = plan_for_law(task, wide, design.controls, k, nodes=8, solver_options=TOL)
+    np.testing.assert_array_equal(plan.u[:k], design.controls.u[:k])
+    np.testing.assert_array_equal(plan.v[:k], design.controls.v[:k])
+    assert np.all(np.abs(plan.u) <= task.u_max) and np.all(np.abs(plan.v) <= task.v_max)
+    # Scored on an independent, finer quadrature of the wide law than the solver's 8 nodes.
+    sw = mc.swarm.Swarm(task.swarm.initial, beta=wide, heading=task.swarm.heading)
+    target = task.target_moments()
+    err = [rkhs_sq_error(ensemble_moments(sw, sig, task.order, n_nodes=32)[-1], target, task.order)
+           for sig in (plan, design.controls)]
+    assert err[0] < 0.5 * err[1]
+    # prefix 0: the full-horizon OCP of the law itself
+    full = plan_for_law(task, wide, design.controls, 0, nodes=8, solver_options=TOL)
+    ref = ocp.solve_ocp(task.with_(swarm=mc.swarm.Swarm(task.swarm.initial, beta=wide, heading=task.swarm.heading)),
+                        nodes=8, solver_options=TOL)
+    np.testing.assert_allclose(full.u, np.clip(ref.controls.u, -task.u_max, task.u_max), atol=1e-9)

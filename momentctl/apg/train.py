@@ -171,11 +171,9 @@ def default_anchors(law: ScalarLaw) -> list[ScalarLaw]:
 
 def _anchor_plans(task: Task, anchors, base_logits, anchor_shared_steps: int = 5):
     """Law features ``(A, 2)`` and OCP plans as logits ``(A, n_steps, 2)`` of the anchor laws."""
-    from ..ocp import solve_ocp
+    from ..mpc import plan_for_law
     from .controller import make_law_filter
     from .policy import BASE_CLIP
-
-    from ..mpc import replan
 
     f = make_law_filter(task)
     # The filter reports nothing before the robots have moved: the first `shared` steps of every
@@ -189,14 +187,8 @@ def _anchor_plans(task: Task, anchors, base_logits, anchor_shared_steps: int = 5
         x, w = law.quadrature(64)
         m = float(w @ x)
         feats.append([(m - f.mu0) / f.s0, (float(np.sqrt(w @ (x - m) ** 2)) - f.s0) / f.s0])
-        full = solve_ocp(task.with_(swarm=replace(task.swarm, beta=law))).controls
-        if shared:
-            past = ControlSignal(task.times[:shared + 1], ub[:shared], vb[:shared])
-            guess = ControlSignal(task.times[:task.n_steps - shared + 1] , full.u[shared:], full.v[shared:])
-            tail = replan(task, law, past, guess).controls
-            u, v = np.r_[ub[:shared], tail.u], np.r_[vb[:shared], tail.v]
-        else:
-            u, v = full.u, full.v
+        plan = plan_for_law(task, law, ControlSignal(task.times, ub, vb), shared)
+        u, v = plan.u, plan.v
         u, v = np.clip(u, -task.u_max, task.u_max), np.clip(v, -task.v_max, task.v_max)
         logits.append(np.arctanh(np.clip(np.column_stack([u / task.u_max, v / task.v_max]), -BASE_CLIP, BASE_CLIP)))
     return np.array(feats), np.stack(logits)

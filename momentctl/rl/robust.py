@@ -76,28 +76,12 @@ def wide_plan(task, signal, randomize, *, seed: int = 0, prefix: int = WIDE_PREF
     remaining horizon from the state reached (:func:`momentctl.mpc.replan`), warm-started from
     the law's full-horizon OCP (itself warm-started from ``signal``). Returns ``(law, ControlSignal)``.
     """
-    from dataclasses import replace
-
-    from ..controls import ControlSignal
-    from ..mpc import replan
-    from ..ocp import solve_ocp
+    from ..mpc import plan_for_law
     from .randomization import ScaledBeta
 
     mu0, _ = design_moments(task.swarm.beta)
     law = ScaledBeta(mu0, randomize.half_width[1], randomize.shape)
-    sol = solve_ocp(task.with_(swarm=replace(task.swarm, beta=law)), ensemble="quadrature", seed=seed,
-                    initial_guess=signal, **solve_kwargs)
-    if not bool(getattr(sol, "success", True)):
-        raise RuntimeError(f"wide-law OCP ({law}) failed: {getattr(sol, 'status', '?')}")
-    full = sol.controls.clipped(task.u_max, task.v_max)
-    k = int(prefix)
-    if k <= 0:
-        return law, full
-    times = task.times
-    past = ControlSignal(times[:k + 1], signal.u[:k], signal.v[:k])
-    guess = ControlSignal(times[k:] - times[k], full.u[k:], full.v[k:])
-    rest = replan(task, law, past, guess, **solve_kwargs).controls.clipped(task.u_max, task.v_max)
-    return law, ControlSignal(times, np.r_[signal.u[:k], rest.u], np.r_[signal.v[:k], rest.v])
+    return law, plan_for_law(task, law, signal, prefix, initial_guess=signal, seed=seed, **solve_kwargs)
 
 
 def gated_labels(law_features: np.ndarray, steps: np.ndarray, base, wide, prior, n_tracked: int,
