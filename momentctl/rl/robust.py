@@ -96,15 +96,8 @@ def gated_labels(law_features: np.ndarray, steps: np.ndarray, base, wide, prior,
     than ``MEAN_Z`` standard errors of ``n_tracked`` robots (a 30-robot estimate is ~2 % off, and
     correcting by it costs accuracy at the design law).
     """
-    f = np.asarray(law_features, dtype=float)
     steps = np.asarray(steps, dtype=int)
-    mu0, s0 = design_moments(prior)
-    f0, f1 = f[..., 0], f[..., 1]
-    w = _gate(f1, SPREAD_GATE, SPREAD_GATE_WIDTH)
-    z = f0 * np.sqrt(n_tracked) / np.maximum(1.0 + f1, 0.1)
-    m = _gate(np.abs(z), MEAN_Z, MEAN_Z_WIDTH)
-    mean_hat = np.maximum(mu0 + s0 * f0, 1e-3)
-    g = 1.0 + m * (mu0 / mean_hat - 1.0)
+    g, w = gates(law_features, prior, n_tracked)
     u = g * ((1 - w) * base.u[steps] + w * wide.u[steps])
     v = g * ((1 - w) * base.v[steps] + w * wide.v[steps])
     a = np.stack([(np.clip(u, -u_max, u_max) - base.u[steps]) / (span * u_max),
