@@ -7,7 +7,7 @@ PPO warm-started from the same OCP with a step budget matched to APG's training 
 ``momentctl.compare.compare`` on ``--n-eval`` fresh robots per seed under the nominal,
 beta-skewed and beta-wide scenarios (W2 on 2000-point subsamples).
 
-Results accumulate in ``benchmarks/results/apg.json`` (one record per task), and
+Results accumulate in ``benchmarks/results/apg.json`` (one record per task; ``--consolidate`` pools other stores into it), and
 ``benchmarks/results/apg.md`` is rewritten from all records each time, so tasks can be run in
 separate invocations.
 
@@ -168,6 +168,8 @@ def main(argv=None) -> int:
     ap.add_argument("--table-only", action="store_true", help="rewrite apg.md from the stored records, run nothing")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--fresh", action="store_true", help="forget earlier records of --store")
+    ap.add_argument("--consolidate", action="store_true",
+                    help="pool every apg*.json store into benchmarks/results/apg.json and remove the others")
     ap.add_argument("--store", default="apg.json", help="record file under benchmarks/results (apg*.json; all of them make the table)")
     args = ap.parse_args(argv)
     if args.quick:
@@ -197,15 +199,25 @@ def main(argv=None) -> int:
         for key, rec in recs.items():
             if key not in every:
                 every[key] = json.loads(json.dumps(rec))
-                every[key]["commands"] = [rec.get("command")]
+                every[key]["commands"] = rec.get("commands") or [rec.get("command")]
                 continue
             tgt = every[key]
             tgt["rows"] += rec["rows"]
             tgt["seeds"] = sorted(set(tgt["seeds"]) | set(rec["seeds"]))
-            tgt["commands"].append(rec.get("command"))
+            tgt["commands"] += rec.get("commands") or [rec.get("command")]
             tgt["load_avg"] = tgt.get("load_avg", []) + rec.get("load_avg", [])
             if "ppo" in rec and "ppo" not in tgt:
                 tgt["ppo"] = rec["ppo"]
+    if args.consolidate:
+        # One archive of the pooled records instead of one file per invocation.
+        write_json(RESULTS / "apg.json", FORMAT, VERSION, {"records": every})
+        for path in sorted(RESULTS.glob("apg*.json")):
+            if path.name != "apg.json":
+                try:
+                    read_json(path, FORMAT, VERSION)
+                except Exception:
+                    continue
+                path.unlink()
     print(write_md(every, cmd).read_text())
     return 0
 
