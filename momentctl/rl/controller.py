@@ -15,7 +15,10 @@ zip (``sb3_model.zip``) and ``momentctl.json`` (format ``momentctl.PPOController
 ``VecNormalize``, see :class:`ObsNormalizer`; ``action_repeat``, absent = 1); version 3 adds the identified-law
 observation, ``scaling.law`` / ``scaling.moments`` and ``law_filter``: such a policy runs the
 online beta filter of :mod:`momentctl.rl.law` in the closed loop. Versions 1 and 2 load
-unchanged; older momentctl refuses a version-3 file with a message naming the version).
+unchanged; older momentctl refuses a version-3 file with a message naming the version). Version 4
+(written only by policies that observe the nominal heading, ``observe_heading``) adds
+``scaling.heading`` and ``heading_feature`` (:class:`~momentctl.rl.heading.HeadingFeature`: such a
+policy integrates the turn rates it broadcast in the closed loop); without it files stay version 3.
 """
 
 from __future__ import annotations
@@ -38,7 +41,9 @@ from .env import ObservationScaling, check_base_controls, scale_actions
 __all__ = ["PPOController", "ObsNormalizer"]
 
 _FORMAT = "momentctl.PPOController"
-_VERSION = 3
+_VERSION = 4
+#: The version written by policies without the nominal-heading observation (readable by older momentctl).
+_VERSION_NO_HEADING = 3
 
 
 class ObsNormalizer:
@@ -105,11 +110,15 @@ class PPOController:
     action_repeat : int, default 1
         Simulator steps per decision, as in training (:class:`~momentctl.rl.env.MomentLatentEnv`):
         :meth:`act` decides at steps ``0, k, 2k, ...`` and holds that decision in between.
+    heading : HeadingFeature, optional
+        The nominal-heading observation of a policy trained with ``observe_heading``
+        (:mod:`momentctl.rl.heading`): :meth:`act` integrates the turn rates it returned.
     """
 
     def __init__(self, model, task: Task, scaling: ObservationScaling, n_tracked: int = 30, *,
                  deterministic: bool = True, history: dict | None = None, base_controls: ControlSignal | None = None, obs_normalizer=None,
-                 residual: str = "add", action_repeat: int = 1, alt_controls: ControlSignal | None = None):
+                 residual: str = "add", action_repeat: int = 1, alt_controls: ControlSignal | None = None,
+                 heading=None):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         if not isinstance(scaling, ObservationScaling):
@@ -128,6 +137,15 @@ class PPOController:
         self.alt_controls = check_base_controls(alt_controls, task)
         self._law_tracker = None
         self._last_input: tuple[float, float] | None = None
+        from .heading import HeadingFeature
+
+        if heading is not None and not isinstance(heading, HeadingFeature):
+            raise TypeError(f"heading must be a HeadingFeature, got {type(heading).__name__}")
+        if (0 if heading is None else heading.n_features) != scaling.heading:
+            raise ValueError(f"scaling observes {scaling.heading} heading features, heading= gives "
+                             f"{0 if heading is None else heading.n_features}")
+        self.heading = heading
+        self._turn = 0.0  # U(t): the integral of the turn rates act() returned this episode
 
     @property
     def observe_law(self) -> bool:
@@ -150,14 +168,16 @@ class PPOController:
         return np.clip(act, -1.0, 1.0).reshape(obs.shape[:-1] + (2,))
 
     def actions(self, tracked_positions: np.ndarray, step, deterministic: bool | None = None,
-                law: np.ndarray | None = None) -> np.ndarray:
+                law: np.ndarray | None = None, heading: np.ndarray | None = None) -> np.ndarray:
         """Physical ``(u, v)`` for tracked positions ``(..., n, 2)`` at ``step``, shape (..., 2).
 
         A fresh decision from these positions (no action repeat: :meth:`act` holds decisions).
         ``law`` (``(..., 3)``): the identified-law features, needed iff :attr:`observe_law`
-        (:meth:`act` computes them itself with an online filter).
+        (:meth:`act` computes them itself with an online filter). ``heading`` (``(..., 2 or 3)``): the
+        nominal-heading features (:class:`~momentctl.rl.heading.HeadingFeature`), needed iff the
+        policy observes them (:meth:`act` integrates them itself).
         """
-        a = self.normalized_actions(self.scaling.observe(tracked_positions, step, law), deterministic)
+        a = self.normalized_actions(self.scaling.observe(tracked_positions, step, law, heading), deterministic)
         return self._physical(a, step)
 
     def _physical(self, a: np.ndarray, step) -> np.ndarray:
@@ -180,6 +200,7 @@ class PPOController:
                              f"task {task.name!r} (order {task.order}, tau {task.tau}) has another target, order or grid")
         # A fresh filter per episode: it is (re)started on the first observation in act().
         self._law_tracker, self._last_input = None, None
+        self._turn = 0.0
         if not self.deterministic:
             # Stochastic actions come from torch's generator: seed it from the episode's
             # generator so that the same seeds give the same rollouts.
@@ -208,14 +229,19 @@ class PPOController:
             else:
                 # The loop applies the input this method returned (already within the bounds).
                 law = self._law_tracker.update(np.array([self._last_input[0]]), np.array([self._last_input[1]]), pos[None])[0]
+        if step == 0:
+            self._turn = 0.0
         decision = step - step % self.action_repeat
         if step == decision or self._held is None or self._held[0] != decision:
             # (A step inside a block whose decision this controller did not make -- no reset, skipped
             # steps -- decides from what it sees now.)
-            obs = self.scaling.observe(pos, step, law)
+            heading = None if self.heading is None else self.heading.features(self._turn)
+            obs = self.scaling.observe(pos, step, law, heading)
             self._held = (decision, self.normalized_actions(obs))
         u, v = self._physical(self._held[1], step)
         self._last_input = (float(u), float(v))
+        # The loop broadcasts the input returned (within the bounds): the nominal heading follows it.
+        self._turn += float(u) * self.task.tau
         return float(u), float(v)
 
     def to_control_signal(self, task: Task | None = None, rng: np.random.Generator | None = None) -> ControlSignal:
@@ -249,7 +275,7 @@ class PPOController:
         t = self.task
         return {
             "format": _FORMAT,
-            "format_version": _VERSION,
+            "format_version": _VERSION if self.heading is not None else _VERSION_NO_HEADING,
             "task": task_record(t),
             "scaling": self.scaling.to_dict(),
             "n_tracked": self.n_tracked,
@@ -264,6 +290,7 @@ class PPOController:
             {"times": self.alt_controls.times.tolist(), "u": self.alt_controls.u.tolist(), "v": self.alt_controls.v.tolist()},
             "law_filter": None if not self.observe_law else
             {"class": "momentctl.identification.OnlineBetaFilter", "prior": "task.swarm.beta", "n_features": self.scaling.law},
+            **({} if self.heading is None else {"heading_feature": self.heading.to_dict()}),
         }
 
     def _frozen_normalizer(self) -> ObsNormalizer:
@@ -324,10 +351,17 @@ class PPOController:
             normalizer = None if nrm is None else ObsNormalizer.from_dict(nrm)
         except (TypeError, ValueError, KeyError) as exc:
             raise FormatError(f"{path}: field obs_normalization is not valid observation statistics ({exc})") from exc
+        hf = meta.get("heading_feature")  # version >= 4
+        try:
+            from .heading import HeadingFeature
+
+            heading = None if hf is None else HeadingFeature.from_dict(hf)
+        except (TypeError, ValueError, KeyError) as exc:
+            raise FormatError(f"{path}: field heading_feature is not a valid nominal-heading feature ({exc})") from exc
         return cls(model, task, ObservationScaling.from_dict(meta["scaling"]), int(meta["n_tracked"]),
                    deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {},
                    base_controls=base, obs_normalizer=normalizer, residual=meta.get("residual", "add"),
-                   action_repeat=meta.get("action_repeat", 1), alt_controls=alt)
+                   action_repeat=meta.get("action_repeat", 1), alt_controls=alt, heading=heading)
 
 
 # ------------------------------------------------------------------ archive validation
@@ -398,6 +432,13 @@ def _read_archive(path) -> tuple[dict, bytes]:
         raise FormatError(f"{path}: field scaling.law must be an integer >= 0, got {law!r:.80}")
     if law and version < 3:
         raise FormatError(f"{path}: field scaling.law needs format_version 3, the file says {version}")
+    hd = sc.get("heading", 0)
+    if isinstance(hd, bool) or not isinstance(hd, int) or hd not in (0, 2, 3):
+        raise FormatError(f"{path}: field scaling.heading must be 0, 2 or 3, got {hd!r:.80}")
+    if hd and version < 4:
+        raise FormatError(f"{path}: field scaling.heading needs format_version 4, the file says {version}")
+    if bool(hd) != isinstance(meta.get("heading_feature"), dict):
+        raise FormatError(f"{path}: fields scaling.heading and heading_feature must come together")
     if not isinstance(sc.get("moments", True), bool):
         raise FormatError(f"{path}: field scaling.moments must be true or false, got {sc.get('moments')!r:.80}")
     arrays = {}

@@ -150,6 +150,10 @@ class ObservationScaling:
     moments : bool, default True
         Observe the scaled moments (``False``: a law-conditioned observation, only the law
         features (and the reference deviation, if any) and the time).
+    heading : int, default 0
+        Number of nominal-heading features (``observe_heading``: :class:`~momentctl.rl.heading.HeadingFeature`,
+        2 or 3) placed after the law features and before the time features; the turn
+        feature is clipped to ``[-obs_clip, obs_clip]``.
     """
 
     order: int
@@ -161,6 +165,7 @@ class ObservationScaling:
     time_features: int = 0
     law: int = 0
     moments: bool = True
+    heading: int = 0
 
     @classmethod
     def for_task(cls, task: Task, order: int | None = None, obs_clip: float = 10.0) -> "ObservationScaling":
@@ -188,7 +193,7 @@ class ObservationScaling:
     @property
     def obs_dim(self) -> int:
         J = self.time_features
-        return (self.center.size * (int(self.moments) + (self.reference is not None)) + self.law
+        return (self.center.size * (int(self.moments) + (self.reference is not None)) + self.law + self.heading
                 + (J + 1 if J else 0) + 1)
 
     def with_time_features(self, n: int) -> "ObservationScaling":
@@ -208,7 +213,12 @@ class ObservationScaling:
         """A copy that also observes ``n_features`` identified-law features (and the moments unless ``moments=False``)."""
         return replace(self, law=check_positive_int(n_features, "n_features"), moments=bool(moments))
 
-    def observe_moments(self, m: np.ndarray, step, law: np.ndarray | None = None) -> np.ndarray:
+    def with_heading(self, n_features: int) -> "ObservationScaling":
+        """A copy that also observes ``n_features`` nominal-heading features."""
+        return replace(self, heading=check_positive_int(n_features, "n_features"))
+
+    def observe_moments(self, m: np.ndarray, step, law: np.ndarray | None = None,
+                        heading: np.ndarray | None = None) -> np.ndarray:
         """Observation from moments ``(..., K)`` and step index (int or array ``(...)``), float32 ``(..., obs_dim)``.
 
         ``law`` (shape ``(..., self.law)``) are the identified-law features, needed iff ``self.law > 0``.
@@ -226,14 +236,22 @@ class ObservationScaling:
             parts.append(np.clip(law, -self.obs_clip, self.obs_clip))
         elif law is not None:
             raise ValueError("law features passed to an observation without them (law=0)")
+        if self.heading:
+            if heading is None:
+                raise ValueError(f"this observation holds {self.heading} nominal-heading features: pass heading=")
+            heading = np.broadcast_to(np.asarray(heading, dtype=float), feats.shape[:-1] + (self.heading,))
+            parts.append(np.clip(heading, -self.obs_clip, self.obs_clip))
+        elif heading is not None:
+            raise ValueError("heading features passed to an observation without them (heading=0)")
         if self.time_features:
             J = self.time_features
             parts.append(np.maximum(0.0, 1.0 - np.abs(J * t[..., None] - np.arange(J + 1))))
         return np.concatenate(parts + [t[..., None]], axis=-1).astype(np.float32)
 
-    def observe(self, positions: np.ndarray, step, law: np.ndarray | None = None) -> np.ndarray:
+    def observe(self, positions: np.ndarray, step, law: np.ndarray | None = None,
+                heading: np.ndarray | None = None) -> np.ndarray:
         """Observation from tracked positions ``(..., n, 2)``, float32 ``(..., obs_dim)``."""
-        return self.observe_moments(sample_moments(positions, self.order), step, law)
+        return self.observe_moments(sample_moments(positions, self.order), step, law, heading)
 
     def to_dict(self) -> dict:
         d = {"order": self.order, "center": self.center.tolist(), "scale": self.scale.tolist(),
@@ -244,6 +262,8 @@ class ObservationScaling:
             d["time_features"] = self.time_features
         if self.law or not self.moments:
             d["law"], d["moments"] = self.law, self.moments
+        if self.heading:
+            d["heading"] = self.heading
         return d
 
     @classmethod
@@ -252,7 +272,7 @@ class ObservationScaling:
         return cls(int(d["order"]), np.array(d["center"], dtype=float), np.array(d["scale"], dtype=float),
                    float(d["obs_clip"]), int(d["n_steps"]), None if ref is None else np.array(ref, dtype=float),
                    time_features=int(d.get("time_features", 0)), law=int(d.get("law", 0)),
-                   moments=bool(d.get("moments", True)))
+                   moments=bool(d.get("moments", True)), heading=int(d.get("heading", 0)))
 
 
 def resolve_reward_scale(reward_scale: float | str, task: Task, order: int) -> float:
@@ -445,6 +465,18 @@ class MomentLatentEnv(gym.Env):
         default None, the paper's running cost.
     terminal_horizon : bool, default False
         Report the horizon as termination instead of truncation (see the module docstring).
+    observe_heading : bool, default False
+        Also observe the NOMINAL heading ``theta0 + mu0 U(t)`` of the swarm, ``U`` the integral of
+        the broadcast turn rate (:class:`~momentctl.rl.heading.HeadingFeature`: ``cos``, ``sin`` and,
+        with ``observe_turn``, ``U / pi``); needs a fixed initial heading. The controller computes
+        it from the inputs it broadcast.
+    observe_turn : bool, default True
+        With ``observe_heading``: also observe ``U / pi``.
+    heading_curriculum : HeadingCurriculum, dict, number or bool, optional
+        One-sided initial-heading offsets per episode (:class:`~momentctl.rl.heading.HeadingCurriculum`)
+        at the training progress in :attr:`curriculum_progress` (set by the trainer); default
+        None: every episode starts from the task's heading. A training option: evaluation
+        environments are built without it.
     render_mode : None
         No rendering is implemented.
 
@@ -481,6 +513,9 @@ class MomentLatentEnv(gym.Env):
         observe_law: bool = False,
         observe_moments: bool = True,
         alt_controls=None,
+        observe_heading: bool = False,
+        observe_turn: bool = True,
+        heading_curriculum=None,
     ):
         super().__init__()
         if render_mode is not None:
@@ -553,6 +588,18 @@ class MomentLatentEnv(gym.Env):
             # The prior is the DESIGN law (the features say how the robots depart from it).
             self.law_tracker = LawTracker(self.task.swarm.beta, self.task.tau)
             self.scaling = self.scaling.with_law(self.law_tracker.n_features, self.observe_moments)
+        from .heading import HeadingFeature, as_heading_curriculum
+
+        if not isinstance(observe_heading, (bool, np.bool_)) or not isinstance(observe_turn, (bool, np.bool_)):
+            raise TypeError("observe_heading and observe_turn must be bools")
+        self.heading_feature = HeadingFeature.for_task(self.task, bool(observe_turn)) if observe_heading else None
+        if self.heading_feature is not None:
+            self.scaling = self.scaling.with_heading(self.heading_feature.n_features)
+        self.heading_curriculum = as_heading_curriculum(heading_curriculum)
+        #: Training progress in [0, 1] at which the curriculum draws the next episodes' offsets.
+        self.curriculum_progress = 0.0
+        self._turn = 0.0  # U(t) = sum of the broadcast turn rates times tau
+        self._heading_offset = 0.0  # this episode's initial-heading offset (curriculum)
         self.target_moments = self.task.target_moments(self.order)
         self.reward_scale = resolve_reward_scale(reward_scale, self.task, self.order)
         self.collision_penalty = check_collision_penalty(collision_penalty)
@@ -581,8 +628,17 @@ class MomentLatentEnv(gym.Env):
         """Positions of the tracked robots, shape (n_tracked, 2)."""
         return self.states[: self.n_tracked, :2]
 
-    def set_robots(self, states: np.ndarray, beta: np.ndarray) -> np.ndarray:
-        """Start the episode from given robots (the first ``n_tracked`` tracked); returns the observation."""
+    def _heading(self):
+        """Nominal-heading features of the current step (None without ``observe_heading``)."""
+        h = self.heading_feature
+        return None if h is None else h.features(self._turn, self._heading_offset)
+
+    def set_robots(self, states: np.ndarray, beta: np.ndarray, heading_offset: float = 0.0) -> np.ndarray:
+        """Start the episode from given robots (the first ``n_tracked`` tracked); returns the observation.
+
+        ``heading_offset``: the robots' headings are the task's plus this (a curriculum episode);
+        the infinite swarm's are offset likewise and the nominal-heading feature includes it.
+        """
         states = np.array(states, dtype=float)
         beta = np.array(beta, dtype=float)
         if states.ndim != 2 or states.shape[1] != 3 or states.shape[0] < self.n_tracked:
@@ -591,9 +647,11 @@ class MomentLatentEnv(gym.Env):
             raise ValueError(f"beta must have shape {states.shape[:1]}, got {beta.shape}")
         self.states, self.beta, self.step_index = states, beta, 0
         self.swarm_states = self.ensemble.states0.copy()
+        self.swarm_states[:, 2] += heading_offset
+        self._turn, self._heading_offset = 0.0, float(heading_offset)
         self._phi = self._potential()
         law = None if self.law_tracker is None else self.law_tracker.reset(self.tracked_positions[None])[0]
-        return self.scaling.observe(self.tracked_positions, 0, law)
+        return self.scaling.observe(self.tracked_positions, 0, law, self._heading())
 
     def _reward_moments(self) -> np.ndarray:
         pos = self.states[:, :2]
@@ -628,7 +686,7 @@ class MomentLatentEnv(gym.Env):
         if self.law_tracker is not None:
             law = (self.law_tracker.reset(pos[None]) if inputs is None else
                    self.law_tracker.update(np.array([inputs[0]]), np.array([inputs[1]]), pos[None]))[0]
-        return self.scaling.observe(pos, step, law)
+        return self.scaling.observe(pos, step, law, self._heading())
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -637,7 +695,11 @@ class MomentLatentEnv(gym.Env):
             swarm, self.swarm_beta, self.measurement_noise, self.actuation_noise = randomized_episode(
                 self.randomize, swarm, self.ensemble, self.swarm_nodes, self.np_random)
         robots = swarm.sample(self.n_population or self.n_tracked, self.np_random)
-        obs = self.set_robots(robots.states, robots.beta)
+        delta = 0.0
+        if self.heading_curriculum is not None:
+            delta = self.heading_curriculum.draw(self.np_random, self.curriculum_progress)
+            robots.states[:, 2] += delta
+        obs = self.set_robots(robots.states, robots.beta, delta)
         if self.randomize is not None:
             obs = self._observe_tracked(0)
         return obs, {}
@@ -661,6 +723,7 @@ class MomentLatentEnv(gym.Env):
             self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
             self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u, v, self.task.tau)
             self.step_index += 1
+            self._turn += u * self.task.tau
             if self.law_tracker is not None and sub < n_sub - 1:
                 # The filter follows every simulator step, also those inside a held decision.
                 self._observe_tracked(self.step_index, (u, v))
@@ -677,7 +740,7 @@ class MomentLatentEnv(gym.Env):
             reward = self.potential_gamma * phi - self._phi + (self.terminal_weight * phi if truncated else 0.0)
             self._phi = phi
         if self.randomize is None and self.law_tracker is None:
-            obs = self.scaling.observe_moments(m, self.step_index)
+            obs = self.scaling.observe_moments(m, self.step_index, heading=self._heading())
         else:
             obs = self._observe_tracked(self.step_index, (u, v))
         info = {"rkhs_error": float(rkhs_sq_error(m, self.target_moments, self.order)), "u": u, "v": v,

@@ -580,6 +580,7 @@ def train_ppo(
     normalize: bool | None = None,
     randomize=None,
     warm_correction: str | None = None,
+    heading_curriculum=None,
     **ppo_kwargs: Any,
 ) -> PPOController:
     """Train moment-latent PPO on ``task``.
@@ -722,6 +723,13 @@ def train_ppo(
         reward, terminal weight 100) and the ``robust_law_*`` step size, exploration, cloning
         weight and cloning epochs when ``randomize`` is given with ``env_kwargs`` left at None;
         otherwise (or ``False``) the residual starts at zero (the design OCP).
+    heading_curriculum : HeadingCurriculum, dict, number or bool, optional
+        Start each TRAINING episode with the robots' (and the infinite swarm's) headings offset by
+        a one-sided ``delta ~ U(0, Delta)``, ``Delta`` annealed from ``max_offset`` to
+        ``final_offset`` over ``anneal_fraction`` of the budget (:class:`~momentctl.rl.heading.HeadingCurriculum`;
+        a number is ``max_offset`` in rad, ``True`` the default curriculum). Periodic evaluations
+        and the returned controller face the task's own start. Use with
+        ``env_kwargs["observe_heading"]`` so the policy sees the offset. Default None (off).
     **ppo_kwargs
         Passed to ``stable_baselines3.PPO`` (e.g. ``ent_coef``, ``vf_coef``, ``max_grad_norm``,
         ``target_kl``).
@@ -770,6 +778,12 @@ def train_ppo(
         env_kwargs["potential_gamma"] = float(gamma)
     if "n_tracked" in env_kwargs:
         raise TypeError("pass n_tracked as train_ppo's own argument, not in env_kwargs")
+    if "heading_curriculum" in env_kwargs:
+        # env_kwargs also build the evaluation environments, which must start from the task itself.
+        raise TypeError("pass heading_curriculum as train_ppo's own argument, not in env_kwargs")
+    from .heading import as_heading_curriculum
+
+    curriculum = as_heading_curriculum(heading_curriculum)
     if robust_law:
         warm_correction = cfg["robust_warm_correction"]
     if warm_correction is False:
@@ -829,7 +843,7 @@ def train_ppo(
                           RuntimeWarning, stacklevel=2)
         history_wide["solve_s"] = time.perf_counter() - t0
     env = MomentLatentVecEnv(task, n_envs=n_envs, seed=seed, n_tracked=n_tracked, base_controls=base, alt_controls=alt,
-                             **env_kwargs)
+                             heading_curriculum=curriculum, **env_kwargs)
     raw_env = env
     repeat = raw_env.template.action_repeat
     if warm and repeat > 1:
@@ -853,7 +867,8 @@ def train_ppo(
                 "net_arch": list(net_arch), "batch_size": batch_size, "n_epochs": n_epochs,
                 "gamma": gamma, "gae_lambda": gae_lambda, "clip_range": clip_range,
                 "bc_coef": bc_coef if warm else None, "config_name": config_name, "normalize": normalize,
-                "warm_correction": warm_correction}
+                "warm_correction": warm_correction,
+                "heading_curriculum": None if curriculum is None else curriculum.to_dict()}
     if resume is not None:
         resume_state = _read_train_state(resume)
         ctrl = PPOController.load(resume, task, env=env, tensorboard_log=tb_log, verbose=verbose)
@@ -869,7 +884,7 @@ def train_ppo(
     scaling = raw_env.scaling
     ctrl = PPOController(model, task, scaling, n_tracked, history=history, base_controls=base,
                          obs_normalizer=env if normalize else None, residual=raw_env.template.residual,
-                         action_repeat=repeat, alt_controls=alt)
+                         action_repeat=repeat, alt_controls=alt, heading=raw_env.template.heading_feature)
     history = ctrl.history
     if alt is not None:
         history.setdefault("wide_plan", history_wide)
@@ -925,6 +940,10 @@ def train_ppo(
     History, Checkpoint, StdSchedule = _callbacks()
     eval_seed = seed + 2_000_000
     cbs = [History(ctrl, eval_freq, eval_sets, eval_seed, env_kwargs, history, select_best)]
+    if curriculum is not None:
+        from .heading import progress_callback
+
+        cbs.insert(0, progress_callback(raw_env, -(-total_timesteps * raw_env.template.n_decisions // task.n_steps)))
     if log_std_final is not None:
         n_dec = raw_env.template.n_decisions
         cbs.insert(0, StdSchedule(log_std, log_std_final, -(-total_timesteps * n_dec // task.n_steps)))

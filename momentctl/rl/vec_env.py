@@ -47,7 +47,8 @@ class MomentLatentVecEnv(VecEnv):
     **env_kwargs
         ``n_tracked``, ``order``, ``n_population``, ``reward_scale``, ``collision_penalty``,
         ``obs_clip``, ``reward_on``, ``terminal_weight``, ``swarm_nodes``, ``base_controls``, ``residual``,
-        ``observe_reference``, ``randomize``, ``observe_law``, ``observe_moments``, ``alt_controls`` as for
+        ``observe_reference``, ``randomize``, ``observe_law``, ``observe_moments``, ``alt_controls``,
+        ``observe_heading``, ``observe_turn``, ``heading_curriculum`` as for
         :class:`~momentctl.rl.env.MomentLatentEnv` (with ``observe_law`` one online beta filter
         is batched over the ``n_envs`` episodes).
     """
@@ -80,6 +81,11 @@ class MomentLatentVecEnv(VecEnv):
             from .law import LawTracker
 
             self.law_tracker = LawTracker(self.task.swarm.beta, self.task.tau)
+        self.heading_curriculum = t.heading_curriculum
+        #: Training progress in [0, 1] of the curriculum's next draws (the trainer sets it per rollout).
+        self.curriculum_progress = 0.0
+        self._turn = np.zeros(n_envs)  # U(t) per environment: the broadcast turn rates' integral
+        self._heading_offset = np.zeros(n_envs)  # each episode's initial-heading offset (curriculum)
         if seed is not None:
             self.seed(seed)
 
@@ -93,6 +99,18 @@ class MomentLatentVecEnv(VecEnv):
         self.states[i] = robots.states
         self.beta[i] = robots.beta
         self.swarm_states[i] = self.ensemble.states0
+        self._turn[i] = self._heading_offset[i] = 0.0
+        if self.heading_curriculum is not None:
+            # Drawn after the robots, from the same generator as a single env's reset.
+            delta = self.heading_curriculum.draw(self._rngs[i], self.curriculum_progress)
+            self.states[i, :, 2] += delta
+            self.swarm_states[i, :, 2] += delta
+            self._heading_offset[i] = delta
+
+    def _heading(self):
+        """Nominal-heading features ``(n_envs, n)`` of the current step (None without ``observe_heading``)."""
+        h = self.template.heading_feature
+        return None if h is None else h.features(self._turn, self._heading_offset)
 
     def _reward_moments(self) -> np.ndarray:
         t = self.template
@@ -118,7 +136,7 @@ class MomentLatentVecEnv(VecEnv):
         law = None
         if self.law_tracker is not None:
             law = self.law_tracker.reset(pos) if inputs is None else self.law_tracker.update(inputs[0], inputs[1], pos)
-        self._last_obs = self.scaling.observe(pos, self.step_index, law)
+        self._last_obs = self.scaling.observe(pos, self.step_index, law, self._heading())
         return self._last_obs
 
     def set_robots(self, states: np.ndarray, beta: np.ndarray) -> np.ndarray:
@@ -129,6 +147,7 @@ class MomentLatentVecEnv(VecEnv):
             raise ValueError(f"states/beta must have shapes {self.states.shape}/{self.beta.shape}, got {states.shape}/{beta.shape}")
         self.states, self.beta, self.step_index = states, beta, 0
         self.swarm_states[:] = self.ensemble.states0
+        self._turn[:] = self._heading_offset[:] = 0.0
         self._phi = self._potential()
         return self._observe()
 
@@ -170,6 +189,7 @@ class MomentLatentVecEnv(VecEnv):
             self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
             self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u[:, None], v[:, None], self.task.tau)
             self.step_index += 1
+            self._turn += u * self.task.tau
             if self.law_tracker is not None and sub < n_sub - 1:
                 self._observe((u, v))  # the filter follows every simulator step, also inside a held decision
             done = self.step_index >= self.task.n_steps
@@ -196,7 +216,7 @@ class MomentLatentVecEnv(VecEnv):
             m_pop = m
         rewards = rewards.astype(np.float32)
         if self.randomize is None and self.law_tracker is None:
-            obs = self.scaling.observe_moments(m, self.step_index)
+            obs = self.scaling.observe_moments(m, self.step_index, heading=self._heading())
         else:
             obs = self._observe((u, v))
         self._returns += rewards
@@ -261,7 +281,9 @@ class MomentLatentVecEnv(VecEnv):
                 # A noisy observation cannot be recomputed without drawing again: store it.
                 "last_obs": None if self.randomize is None and self.law_tracker is None else self._last_obs.tolist(),
                 # The filter's state is rebuilt by replaying what it saw since the episodes began.
-                "law_tracker": None if self.law_tracker is None else self.law_tracker.get_state()}
+                "law_tracker": None if self.law_tracker is None else self.law_tracker.get_state(),
+                "turn": self._turn.tolist(), "heading_offset": self._heading_offset.tolist(),
+                "curriculum_progress": self.curriculum_progress}
 
     def set_state(self, state: dict) -> np.ndarray:
         for i, s in enumerate(state["rng"]):
@@ -277,6 +299,10 @@ class MomentLatentVecEnv(VecEnv):
             self.swarm_beta = np.array(state["swarm_beta"], dtype=float)
             self.measurement_noise = np.array(state["measurement_noise"], dtype=float)
             self.actuation_noise = np.array(state["actuation_noise"], dtype=float)
+        if "turn" in state:
+            self._turn = np.array(state["turn"], dtype=float)
+            self._heading_offset = np.array(state["heading_offset"], dtype=float)
+            self.curriculum_progress = float(state["curriculum_progress"])
         self._phi = self._potential()  # a function of the states
         if self.law_tracker is not None:
             if state.get("law_tracker") is None:
