@@ -75,6 +75,14 @@ def test_curriculum_offsets_are_one_sided_annealed_and_reproducible():
     z = HeadingCurriculum(max_offset=1.0, zero_fraction=0.3)
     d = np.array([z.draw(rng, 0.0) for _ in range(4000)])
     assert np.mean(d == 0.0) == pytest.approx(0.3, abs=0.03)
+    neg = HeadingCurriculum(max_offset=1.0, sign=-1)
+    r1, r2 = np.random.default_rng(3), np.random.default_rng(3)
+    d = np.array([neg.draw(r1, 0.1) for _ in range(50)])
+    assert np.all(d <= 0) and d.min() >= -neg.bound(0.1) and np.ptp(d) > 0
+    # the same generator draws the same magnitudes on either side
+    assert np.array_equal(-d, [HeadingCurriculum(max_offset=1.0).draw(r2, 0.1) for _ in range(50)])
+    with pytest.raises(ValueError, match="sign"):
+        HeadingCurriculum(sign=0)
     assert as_heading_curriculum(0.7).max_offset == 0.7 and as_heading_curriculum(None) is None
     assert as_heading_curriculum({"anneal_fraction": 0.3}).anneal_fraction == 0.3
     for bad in ({"max_offset": -0.1}, {"max_offset": 4.0}, {"anneal_fraction": 0.0}, {"zero_fraction": 1.5},

@@ -111,14 +111,22 @@ class HeadingCurriculum:
     zero_fraction : float, default 0.0
         Probability that an episode starts from the task's own heading whatever ``Delta`` is
         (one-sided offsets mixed with ``delta = 0`` episodes), in [0, 1].
+    sign : {1, -1}, default 1
+        The side: offsets are ``sign * delta`` (counter-clockwise for 1). On a mirror-symmetric
+        task both sides are equivalent; on another task they lead to different branches (see
+        rl.md, "Cold PPO, session 3").
     """
 
     max_offset: float = 1.2
     anneal_fraction: float = 0.5
     final_offset: float = 0.0
     zero_fraction: float = 0.0
+    sign: int = 1
 
     def __post_init__(self):
+        if self.sign not in (1, -1) or isinstance(self.sign, bool):
+            raise ValueError(f"heading_curriculum sign must be 1 or -1, got {self.sign!r}")
+        object.__setattr__(self, "sign", int(self.sign))
         object.__setattr__(self, "max_offset", _real(self.max_offset, "heading_curriculum max_offset", 0.0, np.pi))
         object.__setattr__(self, "anneal_fraction",
                            _real(self.anneal_fraction, "heading_curriculum anneal_fraction", 0.0, 1.0, low_open=True))
@@ -132,9 +140,9 @@ class HeadingCurriculum:
         return self.max_offset + (self.final_offset - self.max_offset) * f
 
     def draw(self, rng: np.random.Generator, progress: float) -> float:
-        """One episode's offset ``delta`` in ``[0, Delta(progress)]`` (always two draws from ``rng``)."""
+        """One episode's offset: ``sign * delta``, ``delta`` in ``[0, Delta(progress)]`` (always two draws from ``rng``)."""
         x, z = rng.random(2)
-        return 0.0 if z < self.zero_fraction else float(x * self.bound(progress))
+        return 0.0 if z < self.zero_fraction else float(self.sign * x * self.bound(progress))
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -156,7 +164,7 @@ def as_heading_curriculum(x) -> HeadingCurriculum | None:
             return HeadingCurriculum(**x)
         except TypeError as exc:
             raise TypeError(f"heading_curriculum: {exc} (keys: max_offset, anneal_fraction, final_offset, "
-                            "zero_fraction)") from None
+                            "zero_fraction, sign)") from None
     raise TypeError(f"heading_curriculum must be None, a bool, a number (max offset, rad), a dict or a "
                     f"HeadingCurriculum, got {type(x).__name__}")
 

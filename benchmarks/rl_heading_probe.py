@@ -1,0 +1,76 @@
+"""Cold PPO on a task whose initial heading is turned by a FIXED delta (no mirror symmetry), vs the OCP-inf there.
+
+Does cold PPO find the OCP's turning maneuver when the straight drive is not a saddle? For each delta:
+``train_ppo(task_delta, STEPS, seed=S, **KWARGS)`` (the task's fixed initial heading replaced by ``delta``; the
+policy trains and is evaluated on that task), the OCP-inf of that task (``solve_ocp(task_delta,
+ensemble="quadrature")``), both on the same fresh swarms (evaluation seed 123), and the inputs of both
+(u/u_max, v/v_max every 10th step; U = the OCP's turn integral). One JSON line per delta.
+
+Run (benchmarks/results/rl.md, "Cold PPO, session 3"):
+    python benchmarks/rl_heading_probe.py circle-to-circle --deltas 0.5 --seeds 0 '{}'
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from momentctl import tasks  # noqa: E402
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("task")
+    p.add_argument("kwargs", nargs="?", default="{}", help="train_ppo keyword arguments as JSON")
+    p.add_argument("--deltas", nargs="+", type=float, default=[0.5])
+    p.add_argument("--seeds", nargs="+", type=int, default=[0])
+    p.add_argument("--steps", type=int, default=200_000)
+    p.add_argument("--robots", type=int, default=10_000)
+    p.add_argument("--episodes", type=int, default=2)
+    p.add_argument("--eval-seed", type=int, default=123)
+    p.add_argument("--out", type=Path, default=None, help="append one JSON line per run here")
+    a = p.parse_args(argv)
+    import numpy as np
+    import torch
+
+    from momentctl.ocp import solve_ocp
+    from momentctl.rl import train_ppo
+    from momentctl.rl.evaluate import evaluate_on_swarm
+
+    torch.set_num_threads(1)
+    kw = json.loads(a.kwargs)
+    base = tasks.get(a.task)
+    for d in a.deltas:
+        task = base.with_(swarm=replace(base.swarm, heading=float(d)))
+        sol = solve_ocp(task, ensemble="quadrature", seed=0).controls
+        s = evaluate_on_swarm(sol, task, n_robots=a.robots, n_episodes=a.episodes, seed=a.eval_seed)
+        row = {"task": a.task, "delta": d, "ocp_w2": s.mean_w2, "ocp_rkhs": s.mean_rkhs_ratio,
+               "ocp_u": np.round(sol.u[::10] / task.u_max, 3).tolist(), "ocp_v": np.round(sol.v[::10] / task.v_max, 3).tolist()}
+        print("RESULT", json.dumps(row), flush=True)
+        for seed in a.seeds:
+            t0 = time.perf_counter()
+            ctrl = train_ppo(task, a.steps, seed=seed, progress_bar=False, **kw)
+            wall = time.perf_counter() - t0
+            s = evaluate_on_swarm(ctrl, task, n_robots=a.robots, n_episodes=a.episodes, seed=a.eval_seed)
+            sig = ctrl.to_control_signal(task, np.random.default_rng(a.eval_seed))
+            row = {"task": a.task, "delta": d, "kwargs": kw, "seed": seed, "w2": s.mean_w2, "rkhs": s.mean_rkhs_ratio,
+                   "train_wall_s": round(wall, 1), "selected": ctrl.history.get("selected"),
+                   "u": np.round(sig.u[::10] / task.u_max, 3).tolist(), "v": np.round(sig.v[::10] / task.v_max, 3).tolist()}
+            print("RESULT", json.dumps(row), flush=True)
+            if a.out is not None:
+                with open(a.out, "a") as fh:
+                    fh.write(json.dumps(row) + "\n")
+
+
+if __name__ == "__main__":
+    main()
