@@ -7,7 +7,7 @@ ensemble="quadrature")``), both on the same fresh swarms (evaluation seed 123), 
 (u/u_max, v/v_max every 10th step; U = the OCP's turn integral). One JSON line per delta.
 
 Run (benchmarks/results/rl.md, "Cold PPO, session 3"):
-    python benchmarks/rl_heading_probe.py circle-to-circle --deltas 0.5 --seeds 0 '{}'
+    python benchmarks/rl_heading_probe.py circle-to-circle --deltas 0.5 --seeds 0 --kwargs "{}"
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from momentctl import tasks  # noqa: E402
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("task")
-    p.add_argument("kwargs", nargs="?", default="{}", help="train_ppo keyword arguments as JSON")
+    p.add_argument("--kwargs", default="{}", help="train_ppo keyword arguments as JSON")
     p.add_argument("--deltas", nargs="+", type=float, default=[0.5])
     p.add_argument("--seeds", nargs="+", type=int, default=[0])
     p.add_argument("--steps", type=int, default=200_000)
@@ -57,6 +57,9 @@ def main(argv=None) -> None:
         row = {"task": a.task, "delta": d, "ocp_w2": s.mean_w2, "ocp_rkhs": s.mean_rkhs_ratio,
                "ocp_u": np.round(sol.u[::10] / task.u_max, 3).tolist(), "ocp_v": np.round(sol.v[::10] / task.v_max, 3).tolist()}
         print("RESULT", json.dumps(row), flush=True)
+        if a.out is not None:
+            with open(a.out, "a") as fh:
+                fh.write(json.dumps(row) + "\n")
         for seed in a.seeds:
             t0 = time.perf_counter()
             ctrl = train_ppo(task, a.steps, seed=seed, progress_bar=False, **kw)
