@@ -8,6 +8,7 @@ ensemble="quadrature")``), both on the same fresh swarms (evaluation seed 123), 
 
 Run (benchmarks/results/rl.md, "Cold PPO, session 3"):
     python benchmarks/rl_heading_probe.py circle-to-circle --deltas 0.5 --seeds 0 --kwargs "{}"
+    python benchmarks/rl_heading_probe.py circle-to-circle --deltas 0 0.05 0.2 0.5 0.9 --no-train
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ def main(argv=None) -> None:
     p.add_argument("--episodes", type=int, default=2)
     p.add_argument("--eval-seed", type=int, default=123)
     p.add_argument("--out", type=Path, default=None, help="append one JSON line per run here")
+    p.add_argument("--no-train", action="store_true", help="only the OCP rows")
     a = p.parse_args(argv)
     import numpy as np
     import torch
@@ -55,12 +57,14 @@ def main(argv=None) -> None:
         sol = solve_ocp(task, ensemble="quadrature", seed=0).controls
         s = evaluate_on_swarm(sol, task, n_robots=a.robots, n_episodes=a.episodes, seed=a.eval_seed)
         row = {"task": a.task, "delta": d, "ocp_w2": s.mean_w2, "ocp_rkhs": s.mean_rkhs_ratio,
-               "ocp_u": np.round(sol.u[::10] / task.u_max, 3).tolist(), "ocp_v": np.round(sol.v[::10] / task.v_max, 3).tolist()}
+               "ocp_u": np.round(sol.u[::10] / task.u_max, 3).tolist(), "ocp_v": np.round(sol.v[::10] / task.v_max, 3).tolist(),
+               # the OCP's turn integral U(t) every 20 steps (rad / unit beta): its heading is delta + mu0 U
+               "ocp_U": np.round(np.concatenate([[0.0], np.cumsum(sol.u) * task.tau])[::20], 3).tolist()}
         print("RESULT", json.dumps(row), flush=True)
         if a.out is not None:
             with open(a.out, "a") as fh:
                 fh.write(json.dumps(row) + "\n")
-        for seed in a.seeds:
+        for seed in ([] if a.no_train else a.seeds):
             t0 = time.perf_counter()
             ctrl = train_ppo(task, a.steps, seed=seed, progress_bar=False, **kw)
             wall = time.perf_counter() - t0
