@@ -189,3 +189,37 @@ def progress_callback(vec_env, total_decisions: int):
             return True
 
     return CurriculumProgress()
+
+
+def is_both_sides(x) -> bool:
+    """Whether ``heading_curriculum`` asks for both sides (``{"sign": "both", ...}``)."""
+    return isinstance(x, dict) and x.get("sign") == "both"
+
+
+def train_both_sides(train, task, total_timesteps: int, curriculum: dict, kwargs: dict):
+    """Continuation on BOTH sides, half the budget each; the side whose policy scores better wins.
+
+    ``train`` is :func:`~momentctl.rl.train.train_ppo`; each side gets ``total_timesteps // 2``
+    simulator steps (the second the remainder) and the curriculum with ``sign`` +1 or -1, same
+    seed. The score is the training's own periodic evaluation on the task's start (the selected
+    evaluation's infinite-swarm final error ratio, or the last one without ``select_best``): no
+    test swarm is used. The winner's ``history["sides"]`` records both scores.
+    """
+    for k in ("resume", "checkpoint_freq", "log_dir"):
+        if kwargs.get(k) is not None:
+            raise ValueError(f"heading_curriculum sign='both' trains two policies; {k} is not supported with it")
+    if kwargs.get("eval_freq", 4) <= 0:
+        raise ValueError("heading_curriculum sign='both' picks a side by the periodic evaluations: eval_freq must be > 0")
+    half = int(total_timesteps) // 2
+    out, scores = {}, {}
+    for sign, steps in ((1, half), (-1, int(total_timesteps) - half)):
+        ctrl = train(task, steps, heading_curriculum={**curriculum, "sign": sign}, **kwargs)
+        sel = ctrl.history.get("selected")
+        scores[sign] = float(sel["swarm_final_ratio"] if sel else ctrl.history["evals"][-1]["swarm_final_ratio"])
+        out[sign] = ctrl
+    best = min(scores, key=lambda s: (scores[s], -s))
+    ctrl = out[best]
+    ctrl.history["sides"] = {"scores": {str(s): v for s, v in scores.items()}, "chosen": best,
+                             "timesteps": {"1": half, "-1": int(total_timesteps) - half},
+                             "wall_s": sum(c.history.get("wall_s", 0.0) for c in out.values())}
+    return ctrl

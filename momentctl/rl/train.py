@@ -729,7 +729,9 @@ def train_ppo(
         ``final_offset`` over ``anneal_fraction`` of the budget (:class:`~momentctl.rl.heading.HeadingCurriculum`;
         a number is ``max_offset`` in rad, ``True`` the default curriculum). Periodic evaluations
         and the returned controller face the task's own start. Use with
-        ``env_kwargs["observe_heading"]`` so the policy sees the offset. Default None (off).
+        ``env_kwargs["observe_heading"]`` so the policy sees the offset. ``{"sign": "both", ...}``
+        trains one policy per side on half the budget each and returns the one whose periodic
+        evaluation scores better (:func:`~momentctl.rl.heading.train_both_sides`). Default None (off).
     **ppo_kwargs
         Passed to ``stable_baselines3.PPO`` (e.g. ``ent_coef``, ``vf_coef``, ``max_grad_norm``,
         ``target_kl``).
@@ -740,6 +742,15 @@ def train_ppo(
         ``controller.history`` holds the learning curve (``rollouts``, ``evals``), the cloning
         losses and the wall time.
     """
+    from .heading import is_both_sides
+
+    if is_both_sides(heading_curriculum):
+        kw = {k: v for k, v in locals().items() if k not in ("task", "total_timesteps", "ppo_kwargs", "heading_curriculum",
+                                                               "is_both_sides")}
+        from .heading import train_both_sides
+
+        return train_both_sides(train_ppo, task, check_positive_int(total_timesteps, "total_timesteps"),
+                                dict(heading_curriculum), {**kw, **ppo_kwargs})
     import torch as th
 
     from .vec_env import MomentLatentVecEnv
