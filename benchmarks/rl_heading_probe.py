@@ -9,6 +9,7 @@ ensemble="quadrature")``), both on the same fresh swarms (evaluation seed 123), 
 Run (benchmarks/results/rl.md, "Cold PPO, session 3"):
     python benchmarks/rl_heading_probe.py circle-to-circle --deltas 0.5 --seeds 0 --kwargs "{}"
     python benchmarks/rl_heading_probe.py circle-to-circle --deltas 0 0.05 0.2 0.5 0.9 --no-train
+    python benchmarks/rl_heading_probe.py circle-to-circle --deltas 0 0.2 0.5 --no-train --branches
 """
 
 from __future__ import annotations
@@ -41,6 +42,9 @@ def main(argv=None) -> None:
     p.add_argument("--eval-seed", type=int, default=123)
     p.add_argument("--out", type=Path, default=None, help="append one JSON line per run here")
     p.add_argument("--no-train", action="store_true", help="only the OCP rows")
+    p.add_argument("--branches", action="store_true",
+                   help="OCP rows also hold the OCP solved from the MIRRORED delta=0 optimum (u -> -u) as initial guess: "
+                        "the objective of the other branch")
     a = p.parse_args(argv)
     import numpy as np
     import torch
@@ -52,14 +56,24 @@ def main(argv=None) -> None:
     torch.set_num_threads(1)
     kw = json.loads(a.kwargs)
     base = tasks.get(a.task)
+    from momentctl.controls import ControlSignal
+
+    s0 = solve_ocp(base, ensemble="quadrature", seed=0).controls
+    mirrored = ControlSignal(s0.times, -s0.u, s0.v)
     for d in a.deltas:
         task = base.with_(swarm=replace(base.swarm, heading=float(d)))
-        sol = solve_ocp(task, ensemble="quadrature", seed=0).controls
+        full = solve_ocp(task, ensemble="quadrature", seed=0)
+        sol = full.controls
         s = evaluate_on_swarm(sol, task, n_robots=a.robots, n_episodes=a.episodes, seed=a.eval_seed)
         row = {"task": a.task, "delta": d, "ocp_w2": s.mean_w2, "ocp_rkhs": s.mean_rkhs_ratio,
                "ocp_u": np.round(sol.u[::10] / task.u_max, 3).tolist(), "ocp_v": np.round(sol.v[::10] / task.v_max, 3).tolist(),
                # the OCP's turn integral U(t) every 20 steps (rad / unit beta): its heading is delta + mu0 U
-               "ocp_U": np.round(np.concatenate([[0.0], np.cumsum(sol.u) * task.tau])[::20], 3).tolist()}
+               "ocp_U": np.round(np.concatenate([[0.0], np.cumsum(sol.u) * task.tau])[::20], 3).tolist(),
+               "ocp_objective": float(full.objective)}
+        if a.branches:
+            other = solve_ocp(task, ensemble="quadrature", seed=0, initial_guess=mirrored)
+            row["mirrored_guess_objective"] = float(other.objective)
+            row["mirrored_guess_U"] = np.round(np.concatenate([[0.0], np.cumsum(other.controls.u) * task.tau])[::20], 3).tolist()
         print("RESULT", json.dumps(row), flush=True)
         if a.out is not None:
             with open(a.out, "a") as fh:
