@@ -198,3 +198,23 @@ def test_policies_without_the_heading_feature_keep_format_3(tmp_path):
                      env_kwargs={"action_repeat": 5})
     assert ctrl.heading is None and ctrl.scaling.heading == 0
     assert _read_archive(ctrl.save(tmp_path / "c.zip"))[0]["format_version"] == 3
+
+
+def test_both_sides_trains_each_side_on_half_the_budget_and_keeps_the_better():
+    from types import SimpleNamespace
+
+    from momentctl.rl.heading import train_both_sides
+
+    calls = []
+
+    def fake_train(task, steps, heading_curriculum, **kw):
+        calls.append((steps, heading_curriculum["sign"], kw["seed"]))
+        score = {1: 0.3, -1: 0.1}[heading_curriculum["sign"]]
+        return SimpleNamespace(history={"selected": {"swarm_final_ratio": score}, "evals": [], "wall_s": 1.0})
+
+    ctrl = train_both_sides(fake_train, "circle-to-circle", 201, {"max_offset": 0.9, "sign": "both"}, {"seed": 5})
+    assert calls == [(100, 1, 5), (101, -1, 5)]
+    assert ctrl.history["sides"]["chosen"] == -1 and ctrl.history["sides"]["scores"] == {"1": 0.3, "-1": 0.1}
+    for bad in ({"resume": "x.zip"}, {"checkpoint_freq": 10}, {"eval_freq": 0}):
+        with pytest.raises(ValueError, match="both"):
+            train_both_sides(fake_train, "circle-to-circle", 200, {"sign": "both"}, {"seed": 0, **bad})
