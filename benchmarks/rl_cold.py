@@ -104,6 +104,8 @@ def main(argv=None) -> None:
             rows.append({"task": name, "label": a.label, "kwargs": kw, "seed": seed, "steps": a.steps, "u_bias": a.u_bias,
                          "w2": s.mean_w2, "rkhs": s.mean_rkhs_ratio, "train_wall_s": round(wall, 1),
                          "selected": ctrl.history.get("selected"), "load": os.getloadavg()[0]})
+            if "sides" in ctrl.history:  # heading_curriculum sign="both": which side won, both scores
+                rows[-1]["sides"] = ctrl.history["sides"]
             if a.inputs:
                 import numpy as np
 
