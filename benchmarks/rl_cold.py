@@ -65,6 +65,8 @@ def main(argv=None) -> None:
                    help="start the policy's mean turn-rate action at this value (normalized units) instead of 0: "
                         "breaks the mirror symmetry of a straight translation")
     p.add_argument("--out", type=Path, default=None, help="append one JSON line per run here")
+    p.add_argument("--inputs", action="store_true",
+                   help="also record the policy's closed-loop inputs u/u_max, v/v_max every 10th step (one tracked set)")
     a = p.parse_args(argv)
     import torch
 
@@ -101,6 +103,12 @@ def main(argv=None) -> None:
             rows.append({"task": name, "label": a.label, "kwargs": kw, "seed": seed, "steps": a.steps, "u_bias": a.u_bias,
                          "w2": s.mean_w2, "rkhs": s.mean_rkhs_ratio, "train_wall_s": round(wall, 1),
                          "selected": ctrl.history.get("selected"), "load": os.getloadavg()[0]})
+            if a.inputs:
+                import numpy as np
+
+                sig = ctrl.to_control_signal(task, np.random.default_rng(a.eval_seed))
+                rows[-1]["u_frac"] = np.round(sig.u[::10] / task.u_max, 2).tolist()
+                rows[-1]["v_frac"] = np.round(sig.v[::10] / task.v_max, 2).tolist()
         for r in rows:
             print("RESULT", json.dumps(r), flush=True)
             if a.out is not None:

@@ -191,8 +191,8 @@ def test_version_2_archives_still_load_and_law_needs_version_3(tmp_path):
     bad = dict(old, scaling=dict(old["scaling"], law=3))
     with pytest.raises(FormatError, match="format_version 3"):
         PPOController.load(write(bad, "bad.zip"), task)
-    with pytest.raises(FormatError, match="format_version 4"):
-        PPOController.load(write(dict(meta, format_version=4), "v4.zip"), task)
+    with pytest.raises(FormatError, match="format_version 5"):
+        PPOController.load(write(dict(meta, format_version=5), "v5.zip"), task)
 
 
 def test_gated_labels_switch_plans_and_scale_speed_only_when_the_law_is_clearly_off():

@@ -14,8 +14,10 @@ zip (``sb3_model.zip``) and ``momentctl.json`` (format ``momentctl.PPOController
 ``obs_normalization``, the frozen running mean / variance of a policy trained behind SB3's
 ``VecNormalize``, see :class:`ObsNormalizer`; ``action_repeat``, absent = 1); version 3 adds the identified-law
 observation, ``scaling.law`` / ``scaling.moments`` and ``law_filter``: such a policy runs the
-online beta filter of :mod:`momentctl.rl.law` in the closed loop. Versions 1 and 2 load
-unchanged; older momentctl refuses a version-3 file with a message naming the version).
+online beta filter of :mod:`momentctl.rl.law` in the closed loop; version 4 adds ``symmetry``
+(the mirror of :mod:`momentctl.rl.symmetry`, or null): such a policy keeps the latched mirror sign
+in the closed loop. Versions 1-3 load unchanged; older momentctl refuses a newer file with a
+message naming the version).
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ from .env import ObservationScaling, check_base_controls, scale_actions
 __all__ = ["PPOController", "ObsNormalizer"]
 
 _FORMAT = "momentctl.PPOController"
-_VERSION = 3
+_VERSION = 4
 
 
 class ObsNormalizer:
@@ -105,11 +107,16 @@ class PPOController:
     action_repeat : int, default 1
         Simulator steps per decision, as in training (:class:`~momentctl.rl.env.MomentLatentEnv`):
         :meth:`act` decides at steps ``0, k, 2k, ...`` and holds that decision in between.
+    symmetry : Mirror, optional
+        Mirror-symmetry reduction as in training (:mod:`momentctl.rl.symmetry`): :meth:`act`
+        keeps the nominal turn integral of the inputs it returned and the latched sign, observes
+        the mirrored positions once the sign is -1 and flips its turn action.
     """
 
     def __init__(self, model, task: Task, scaling: ObservationScaling, n_tracked: int = 30, *,
                  deterministic: bool = True, history: dict | None = None, base_controls: ControlSignal | None = None, obs_normalizer=None,
-                 residual: str = "add", action_repeat: int = 1, alt_controls: ControlSignal | None = None):
+                 residual: str = "add", action_repeat: int = 1, alt_controls: ControlSignal | None = None,
+                 symmetry=None):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         if not isinstance(scaling, ObservationScaling):
@@ -128,6 +135,14 @@ class PPOController:
         self.alt_controls = check_base_controls(alt_controls, task)
         self._law_tracker = None
         self._last_input: tuple[float, float] | None = None
+        from .symmetry import Mirror, MirrorLatch
+
+        if symmetry is not None and not isinstance(symmetry, Mirror):
+            raise TypeError(f"symmetry must be None or a momentctl.rl.symmetry.Mirror, got {type(symmetry).__name__}")
+        if symmetry is not None and base_controls is not None:
+            raise ValueError("symmetry is for cold policies (base_controls must be None)")
+        self.symmetry = symmetry
+        self._latch = None if symmetry is None else MirrorLatch(symmetry, 1)
 
     @property
     def observe_law(self) -> bool:
@@ -180,6 +195,8 @@ class PPOController:
                              f"task {task.name!r} (order {task.order}, tau {task.tau}) has another target, order or grid")
         # A fresh filter per episode: it is (re)started on the first observation in act().
         self._law_tracker, self._last_input = None, None
+        if self._latch is not None:
+            self._latch.reset()
         if not self.deterministic:
             # Stochastic actions come from torch's generator: seed it from the episode's
             # generator so that the same seeds give the same rollouts.
@@ -212,9 +229,17 @@ class PPOController:
         if step == decision or self._held is None or self._held[0] != decision:
             # (A step inside a block whose decision this controller did not make -- no reset, skipped
             # steps -- decides from what it sees now.)
+            if self._latch is not None:
+                if step == 0:
+                    self._latch.reset()
+                self._latch.update()  # the turn integral of the inputs returned so far
+                pos = self._latch.canonical_positions(pos[None])[0]
             obs = self.scaling.observe(pos, step, law)
-            self._held = (decision, self.normalized_actions(obs))
+            a = self.normalized_actions(obs)
+            self._held = (decision, a if self._latch is None else self._latch.physical_actions(a[None])[0])
         u, v = self._physical(self._held[1], step)
+        if self._latch is not None:
+            self._latch.add_turn(np.array([u]), self.task.tau)
         self._last_input = (float(u), float(v))
         return float(u), float(v)
 
@@ -249,7 +274,8 @@ class PPOController:
         t = self.task
         return {
             "format": _FORMAT,
-            "format_version": _VERSION,
+            # Without a mirror the file is a version-3 file (older momentctl still reads it).
+            "format_version": _VERSION if self.symmetry is not None else 3,
             "task": task_record(t),
             "scaling": self.scaling.to_dict(),
             "n_tracked": self.n_tracked,
@@ -262,6 +288,7 @@ class PPOController:
             "action_repeat": self.action_repeat,
             "alt_controls": None if self.alt_controls is None else
             {"times": self.alt_controls.times.tolist(), "u": self.alt_controls.u.tolist(), "v": self.alt_controls.v.tolist()},
+            "symmetry": None if self.symmetry is None else self.symmetry.to_dict(),
             "law_filter": None if not self.observe_law else
             {"class": "momentctl.identification.OnlineBetaFilter", "prior": "task.swarm.beta", "n_features": self.scaling.law},
         }
@@ -324,10 +351,17 @@ class PPOController:
             normalizer = None if nrm is None else ObsNormalizer.from_dict(nrm)
         except (TypeError, ValueError, KeyError) as exc:
             raise FormatError(f"{path}: field obs_normalization is not valid observation statistics ({exc})") from exc
+        sym = meta.get("symmetry")  # version >= 4
+        try:
+            from .symmetry import Mirror
+
+            symmetry = None if sym is None else Mirror.from_dict(sym)
+        except (TypeError, ValueError, KeyError) as exc:
+            raise FormatError(f"{path}: field symmetry is not a valid mirror ({exc})") from exc
         return cls(model, task, ObservationScaling.from_dict(meta["scaling"]), int(meta["n_tracked"]),
                    deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {},
                    base_controls=base, obs_normalizer=normalizer, residual=meta.get("residual", "add"),
-                   action_repeat=meta.get("action_repeat", 1), alt_controls=alt)
+                   action_repeat=meta.get("action_repeat", 1), alt_controls=alt, symmetry=symmetry)
 
 
 # ------------------------------------------------------------------ archive validation
@@ -398,6 +432,8 @@ def _read_archive(path) -> tuple[dict, bytes]:
         raise FormatError(f"{path}: field scaling.law must be an integer >= 0, got {law!r:.80}")
     if law and version < 3:
         raise FormatError(f"{path}: field scaling.law needs format_version 3, the file says {version}")
+    if meta.get("symmetry") is not None and version < 4:
+        raise FormatError(f"{path}: field symmetry needs format_version 4, the file says {version}")
     if not isinstance(sc.get("moments", True), bool):
         raise FormatError(f"{path}: field scaling.moments must be true or false, got {sc.get('moments')!r:.80}")
     arrays = {}

@@ -430,6 +430,12 @@ class MomentLatentEnv(gym.Env):
     observe_moments : bool, default True
         ``False`` drops the moment features (needs ``observe_law``): a law-conditioned residual
         that acts only on the time and the identified law.
+    symmetry : None, bool, "auto", dict or Mirror, default None
+        Mirror-symmetry reduction (:mod:`momentctl.rl.symmetry`): the policy acts in the
+        canonical frame of a latched mirror sign (observation mirrored, turn action times the
+        sign once the nominal turn integral first exceeds the threshold). ``True`` needs a mirror
+        symmetric task; ``"auto"`` turns it on only there. Cold policies only (no
+        ``base_controls``, no ``observe_law``).
     obs_clip : float, default 10.0
         Bound of the scaled moment features.
     action_repeat : int, default 1
@@ -481,6 +487,7 @@ class MomentLatentEnv(gym.Env):
         observe_law: bool = False,
         observe_moments: bool = True,
         alt_controls=None,
+        symmetry=None,
     ):
         super().__init__()
         if render_mode is not None:
@@ -546,6 +553,12 @@ class MomentLatentEnv(gym.Env):
         self.observe_law, self.observe_moments = bool(observe_law), bool(observe_moments)
         if not self.observe_moments and not self.observe_law:
             raise ValueError("observe_moments=False needs observe_law=True (the policy would observe only the time)")
+        from .symmetry import MirrorLatch, as_symmetry
+
+        self.symmetry = as_symmetry(symmetry, self.task)
+        if self.symmetry is not None and (self.base_controls is not None or self.observe_law):
+            raise ValueError("symmetry= is for cold policies: it needs base_controls=None and observe_law=False")
+        self.latch = None if self.symmetry is None else MirrorLatch(self.symmetry, 1)
         self.law_tracker = None
         if self.observe_law:
             from .law import LawTracker
@@ -591,6 +604,8 @@ class MomentLatentEnv(gym.Env):
             raise ValueError(f"beta must have shape {states.shape[:1]}, got {beta.shape}")
         self.states, self.beta, self.step_index = states, beta, 0
         self.swarm_states = self.ensemble.states0.copy()
+        if self.latch is not None:
+            self.latch.reset()
         self._phi = self._potential()
         law = None if self.law_tracker is None else self.law_tracker.reset(self.tracked_positions[None])[0]
         return self.scaling.observe(self.tracked_positions, 0, law)
@@ -624,6 +639,8 @@ class MomentLatentEnv(gym.Env):
         pos = self.tracked_positions
         if self.randomize is not None:
             pos = pos + self.measurement_noise * self.np_random.standard_normal(pos.shape)
+        if self.latch is not None:
+            pos = self.latch.canonical_positions(pos[None])[0]
         law = None
         if self.law_tracker is not None:
             law = (self.law_tracker.reset(pos[None]) if inputs is None else
@@ -648,6 +665,8 @@ class MomentLatentEnv(gym.Env):
         if self.step_index >= self.task.n_steps:
             raise RuntimeError("episode is over (truncated at the horizon); call reset()")
         action = _check_action(action)
+        if self.latch is not None:
+            action = self.latch.physical_actions(action[None])[0]  # canonical -> world turn action
         reward = 0.0
         n_sub = min(self.action_repeat, self.task.n_steps - self.step_index)
         for sub in range(n_sub):
@@ -661,6 +680,8 @@ class MomentLatentEnv(gym.Env):
             self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
             self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u, v, self.task.tau)
             self.step_index += 1
+            if self.latch is not None:
+                self.latch.add_turn(np.array([u]), self.task.tau)
             if self.law_tracker is not None and sub < n_sub - 1:
                 # The filter follows every simulator step, also those inside a held decision.
                 self._observe_tracked(self.step_index, (u, v))
@@ -676,7 +697,9 @@ class MomentLatentEnv(gym.Env):
             phi = float(self.reward_of(m_rew))
             reward = self.potential_gamma * phi - self._phi + (self.terminal_weight * phi if truncated else 0.0)
             self._phi = phi
-        if self.randomize is None and self.law_tracker is None:
+        if self.latch is not None:
+            self.latch.update()
+        if self.randomize is None and self.law_tracker is None and (self.latch is None or self.latch.s[0] > 0):
             obs = self.scaling.observe_moments(m, self.step_index)
         else:
             obs = self._observe_tracked(self.step_index, (u, v))

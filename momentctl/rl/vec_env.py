@@ -47,7 +47,7 @@ class MomentLatentVecEnv(VecEnv):
     **env_kwargs
         ``n_tracked``, ``order``, ``n_population``, ``reward_scale``, ``collision_penalty``,
         ``obs_clip``, ``reward_on``, ``terminal_weight``, ``swarm_nodes``, ``base_controls``, ``residual``,
-        ``observe_reference``, ``randomize``, ``observe_law``, ``observe_moments``, ``alt_controls`` as for
+        ``observe_reference``, ``randomize``, ``observe_law``, ``observe_moments``, ``alt_controls``, ``symmetry`` as for
         :class:`~momentctl.rl.env.MomentLatentEnv` (with ``observe_law`` one online beta filter
         is batched over the ``n_envs`` episodes).
     """
@@ -75,6 +75,9 @@ class MomentLatentVecEnv(VecEnv):
         self._actions: np.ndarray | None = None
         self._returns = np.zeros(n_envs)
         self._phi = np.zeros(n_envs)  # potential of the current states (potential-based reward)
+        from .symmetry import MirrorLatch
+
+        self.latch = None if t.symmetry is None else MirrorLatch(t.symmetry, n_envs)
         self.law_tracker = None
         if t.observe_law:
             from .law import LawTracker
@@ -115,6 +118,8 @@ class MomentLatentVecEnv(VecEnv):
             # Each environment's noise from its own generator (the order of a single env's draws).
             noise = np.stack([r.standard_normal((self.n_tracked, 2)) for r in self._rngs])
             pos = pos + self.measurement_noise[:, None, None] * noise
+        if self.latch is not None:
+            pos = self.latch.canonical_positions(pos)
         law = None
         if self.law_tracker is not None:
             law = self.law_tracker.reset(pos) if inputs is None else self.law_tracker.update(inputs[0], inputs[1], pos)
@@ -129,6 +134,8 @@ class MomentLatentVecEnv(VecEnv):
             raise ValueError(f"states/beta must have shapes {self.states.shape}/{self.beta.shape}, got {states.shape}/{beta.shape}")
         self.states, self.beta, self.step_index = states, beta, 0
         self.swarm_states[:] = self.ensemble.states0
+        if self.latch is not None:
+            self.latch.reset()
         self._phi = self._potential()
         return self._observe()
 
@@ -142,6 +149,8 @@ class MomentLatentVecEnv(VecEnv):
         self.step_index = 0
         self._returns[:] = 0.0
         self.reset_infos = [{} for _ in range(self.num_envs)]
+        if self.latch is not None:
+            self.latch.reset()
         self._phi = self._potential()
         return self._observe()
 
@@ -157,6 +166,8 @@ class MomentLatentVecEnv(VecEnv):
             raise RuntimeError("call reset() before step()")
         actions = self._actions.reshape(self.num_envs, 2)
         self._actions = None
+        if self.latch is not None:
+            actions = self.latch.physical_actions(actions)  # canonical -> world turn actions
         rewards = np.zeros(self.num_envs)
         # Action repeat: the decision is held for up to k simulator steps, their rewards summed.
         n_sub = min(t.action_repeat, self.task.n_steps - self.step_index)
@@ -170,6 +181,8 @@ class MomentLatentVecEnv(VecEnv):
             self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
             self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u[:, None], v[:, None], self.task.tau)
             self.step_index += 1
+            if self.latch is not None:
+                self.latch.add_turn(u, self.task.tau)
             if self.law_tracker is not None and sub < n_sub - 1:
                 self._observe((u, v))  # the filter follows every simulator step, also inside a held decision
             done = self.step_index >= self.task.n_steps
@@ -195,7 +208,9 @@ class MomentLatentVecEnv(VecEnv):
         if m_pop is None:
             m_pop = m
         rewards = rewards.astype(np.float32)
-        if self.randomize is None and self.law_tracker is None:
+        if self.latch is not None:
+            self.latch.update()
+        if self.randomize is None and self.law_tracker is None and (self.latch is None or np.all(self.latch.s > 0)):
             obs = self.scaling.observe_moments(m, self.step_index)
         else:
             obs = self._observe((u, v))
@@ -218,6 +233,8 @@ class MomentLatentVecEnv(VecEnv):
                 self._draw(i)
             self.step_index = 0
             self._returns[:] = 0.0
+            if self.latch is not None:
+                self.latch.reset()
             self._phi = self._potential()
             obs = self._observe()
         return obs, rewards, dones, infos
@@ -261,7 +278,8 @@ class MomentLatentVecEnv(VecEnv):
                 # A noisy observation cannot be recomputed without drawing again: store it.
                 "last_obs": None if self.randomize is None and self.law_tracker is None else self._last_obs.tolist(),
                 # The filter's state is rebuilt by replaying what it saw since the episodes began.
-                "law_tracker": None if self.law_tracker is None else self.law_tracker.get_state()}
+                "law_tracker": None if self.law_tracker is None else self.law_tracker.get_state(),
+                "latch": None if self.latch is None else self.latch.get_state()}
 
     def set_state(self, state: dict) -> np.ndarray:
         for i, s in enumerate(state["rng"]):
@@ -278,6 +296,8 @@ class MomentLatentVecEnv(VecEnv):
             self.measurement_noise = np.array(state["measurement_noise"], dtype=float)
             self.actuation_noise = np.array(state["actuation_noise"], dtype=float)
         self._phi = self._potential()  # a function of the states
+        if self.latch is not None:
+            self.latch.set_state(state["latch"])
         if self.law_tracker is not None:
             if state.get("law_tracker") is None:
                 raise ValueError("state has no law_tracker (it was taken without observe_law)")
