@@ -16,7 +16,8 @@ zip (``sb3_model.zip``) and ``momentctl.json`` (format ``momentctl.PPOController
 observation, ``scaling.law`` / ``scaling.moments`` and ``law_filter``: such a policy runs the
 online beta filter of :mod:`momentctl.rl.law` in the closed loop; version 4 adds ``symmetry``
 (the mirror of :mod:`momentctl.rl.symmetry`, or null): such a policy keeps the latched mirror sign
-in the closed loop. Versions 1-3 load unchanged; older momentctl refuses a newer file with a
+in the closed loop, and ``increments`` (the incremental-input scale of :mod:`momentctl.rl.exploration`, or
+null): such a policy keeps its held inputs as state. Versions 1-3 load unchanged; older momentctl refuses a newer file with a
 message naming the version).
 """
 
@@ -111,12 +112,15 @@ class PPOController:
         Mirror-symmetry reduction as in training (:mod:`momentctl.rl.symmetry`): :meth:`act`
         keeps the nominal turn integral of the inputs it returned and the latched sign, observes
         the mirrored positions once the sign is -1 and flips its turn action.
+    increments : float, optional
+        Incremental inputs as in training (:mod:`momentctl.rl.exploration`): the policy's action
+        changes the inputs it holds, and it observes them.
     """
 
     def __init__(self, model, task: Task, scaling: ObservationScaling, n_tracked: int = 30, *,
                  deterministic: bool = True, history: dict | None = None, base_controls: ControlSignal | None = None, obs_normalizer=None,
                  residual: str = "add", action_repeat: int = 1, alt_controls: ControlSignal | None = None,
-                 symmetry=None):
+                 symmetry=None, increments: float | None = None):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         if not isinstance(scaling, ObservationScaling):
@@ -143,6 +147,12 @@ class PPOController:
             raise ValueError("symmetry is for cold policies (base_controls must be None)")
         self.symmetry = symmetry
         self._latch = None if symmetry is None else MirrorLatch(symmetry, 1)
+        from .exploration import InputIntegrator, check_increments
+
+        self.increments = check_increments(increments)
+        if self.increments is not None and base_controls is not None:
+            raise ValueError("increments is for cold policies (base_controls must be None)")
+        self._integrator = None if self.increments is None else InputIntegrator(self.increments, 1)
 
     @property
     def observe_law(self) -> bool:
@@ -197,6 +207,8 @@ class PPOController:
         self._law_tracker, self._last_input = None, None
         if self._latch is not None:
             self._latch.reset()
+        if self._integrator is not None:
+            self._integrator.reset()
         if not self.deterministic:
             # Stochastic actions come from torch's generator: seed it from the episode's
             # generator so that the same seeds give the same rollouts.
@@ -229,14 +241,24 @@ class PPOController:
         if step == decision or self._held is None or self._held[0] != decision:
             # (A step inside a block whose decision this controller did not make -- no reset, skipped
             # steps -- decides from what it sees now.)
+            if step == 0:
+                for state in (self._latch, self._integrator):
+                    if state is not None:
+                        state.reset()
             if self._latch is not None:
-                if step == 0:
-                    self._latch.reset()
                 self._latch.update()  # the turn integral of the inputs returned so far
                 pos = self._latch.canonical_positions(pos[None])[0]
             obs = self.scaling.observe(pos, step, law)
+            if self._integrator is not None:
+                from .exploration import insert_input_features
+
+                obs = insert_input_features(obs, self._integrator.features(None if self._latch is None else self._latch.s)[0])
             a = self.normalized_actions(obs)
-            self._held = (decision, a if self._latch is None else self._latch.physical_actions(a[None])[0])
+            if self._latch is not None:
+                a = self._latch.physical_actions(a[None])[0]
+            if self._integrator is not None:
+                a = self._integrator.apply(a[None])[0]
+            self._held = (decision, a)
         u, v = self._physical(self._held[1], step)
         if self._latch is not None:
             self._latch.add_turn(np.array([u]), self.task.tau)
@@ -275,7 +297,7 @@ class PPOController:
         return {
             "format": _FORMAT,
             # Without a mirror the file is a version-3 file (older momentctl still reads it).
-            "format_version": _VERSION if self.symmetry is not None else 3,
+            "format_version": _VERSION if self.symmetry is not None or self.increments is not None else 3,
             "task": task_record(t),
             "scaling": self.scaling.to_dict(),
             "n_tracked": self.n_tracked,
@@ -289,6 +311,7 @@ class PPOController:
             "alt_controls": None if self.alt_controls is None else
             {"times": self.alt_controls.times.tolist(), "u": self.alt_controls.u.tolist(), "v": self.alt_controls.v.tolist()},
             "symmetry": None if self.symmetry is None else self.symmetry.to_dict(),
+            "increments": self.increments,
             "law_filter": None if not self.observe_law else
             {"class": "momentctl.identification.OnlineBetaFilter", "prior": "task.swarm.beta", "n_features": self.scaling.law},
         }
@@ -358,10 +381,17 @@ class PPOController:
             symmetry = None if sym is None else Mirror.from_dict(sym)
         except (TypeError, ValueError, KeyError) as exc:
             raise FormatError(f"{path}: field symmetry is not a valid mirror ({exc})") from exc
+        from .exploration import check_increments
+
+        try:
+            increments = check_increments(meta.get("increments"))
+        except ValueError as exc:
+            raise FormatError(f"{path}: field increments: {exc}") from exc
         return cls(model, task, ObservationScaling.from_dict(meta["scaling"]), int(meta["n_tracked"]),
                    deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {},
                    base_controls=base, obs_normalizer=normalizer, residual=meta.get("residual", "add"),
-                   action_repeat=meta.get("action_repeat", 1), alt_controls=alt, symmetry=symmetry)
+                   action_repeat=meta.get("action_repeat", 1), alt_controls=alt, symmetry=symmetry,
+                   increments=increments)
 
 
 # ------------------------------------------------------------------ archive validation
@@ -432,8 +462,9 @@ def _read_archive(path) -> tuple[dict, bytes]:
         raise FormatError(f"{path}: field scaling.law must be an integer >= 0, got {law!r:.80}")
     if law and version < 3:
         raise FormatError(f"{path}: field scaling.law needs format_version 3, the file says {version}")
-    if meta.get("symmetry") is not None and version < 4:
-        raise FormatError(f"{path}: field symmetry needs format_version 4, the file says {version}")
+    for k in ("symmetry", "increments"):
+        if meta.get(k) is not None and version < 4:
+            raise FormatError(f"{path}: field {k} needs format_version 4, the file says {version}")
     if not isinstance(sc.get("moments", True), bool):
         raise FormatError(f"{path}: field scaling.moments must be true or false, got {sc.get('moments')!r:.80}")
     arrays = {}

@@ -436,6 +436,10 @@ class MomentLatentEnv(gym.Env):
         sign once the nominal turn integral first exceeds the threshold). ``True`` needs a mirror
         symmetric task; ``"auto"`` turns it on only there. Cold policies only (no
         ``base_controls``, no ``observe_law``).
+    increments : float, optional
+        Incremental inputs (:mod:`momentctl.rl.exploration`): the action changes the held input
+        by ``increments`` times the bounds per decision, and the observation gains the inputs
+        (two entries before the time). Cold policies only. Default None (absolute inputs).
     obs_clip : float, default 10.0
         Bound of the scaled moment features.
     action_repeat : int, default 1
@@ -488,6 +492,7 @@ class MomentLatentEnv(gym.Env):
         observe_moments: bool = True,
         alt_controls=None,
         symmetry=None,
+        increments: float | None = None,
     ):
         super().__init__()
         if render_mode is not None:
@@ -559,6 +564,12 @@ class MomentLatentEnv(gym.Env):
         if self.symmetry is not None and (self.base_controls is not None or self.observe_law):
             raise ValueError("symmetry= is for cold policies: it needs base_controls=None and observe_law=False")
         self.latch = None if self.symmetry is None else MirrorLatch(self.symmetry, 1)
+        from .exploration import InputIntegrator, check_increments
+
+        self.increments = check_increments(increments)
+        if self.increments is not None and (self.base_controls is not None or observe_law):
+            raise ValueError("increments= is for cold policies: it needs base_controls=None and observe_law=False")
+        self.integrator = None if self.increments is None else InputIntegrator(self.increments, 1)
         self.law_tracker = None
         if self.observe_law:
             from .law import LawTracker
@@ -578,6 +589,10 @@ class MomentLatentEnv(gym.Env):
         if self.time_features:
             low[-2 - self.time_features:-1], high[-2 - self.time_features:-1] = 0.0, 1.0
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        if self.integrator is not None:
+            from .exploration import augmented_space
+
+            self.observation_space = augmented_space(self.observation_space)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.states: np.ndarray | None = None
         self.beta: np.ndarray | None = None
@@ -606,9 +621,19 @@ class MomentLatentEnv(gym.Env):
         self.swarm_states = self.ensemble.states0.copy()
         if self.latch is not None:
             self.latch.reset()
+        if self.integrator is not None:
+            self.integrator.reset()
         self._phi = self._potential()
         law = None if self.law_tracker is None else self.law_tracker.reset(self.tracked_positions[None])[0]
-        return self.scaling.observe(self.tracked_positions, 0, law)
+        return self._augment(self.scaling.observe(self.tracked_positions, 0, law))
+
+    def _augment(self, obs: np.ndarray) -> np.ndarray:
+        """The observation with the held inputs (incremental inputs; canonical frame under a mirror latch)."""
+        if self.integrator is None:
+            return obs
+        from .exploration import insert_input_features
+
+        return insert_input_features(obs, self.integrator.features(None if self.latch is None else self.latch.s)[0])
 
     def _reward_moments(self) -> np.ndarray:
         pos = self.states[:, :2]
@@ -645,7 +670,7 @@ class MomentLatentEnv(gym.Env):
         if self.law_tracker is not None:
             law = (self.law_tracker.reset(pos[None]) if inputs is None else
                    self.law_tracker.update(np.array([inputs[0]]), np.array([inputs[1]]), pos[None]))[0]
-        return self.scaling.observe(pos, step, law)
+        return self._augment(self.scaling.observe(pos, step, law))
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -667,6 +692,8 @@ class MomentLatentEnv(gym.Env):
         action = _check_action(action)
         if self.latch is not None:
             action = self.latch.physical_actions(action[None])[0]  # canonical -> world turn action
+        if self.integrator is not None:
+            action = self.integrator.apply(action[None])[0]  # increments -> the held inputs
         reward = 0.0
         n_sub = min(self.action_repeat, self.task.n_steps - self.step_index)
         for sub in range(n_sub):
@@ -700,7 +727,7 @@ class MomentLatentEnv(gym.Env):
         if self.latch is not None:
             self.latch.update()
         if self.randomize is None and self.law_tracker is None and (self.latch is None or self.latch.s[0] > 0):
-            obs = self.scaling.observe_moments(m, self.step_index)
+            obs = self._augment(self.scaling.observe_moments(m, self.step_index))
         else:
             obs = self._observe_tracked(self.step_index, (u, v))
         info = {"rkhs_error": float(rkhs_sq_error(m, self.target_moments, self.order)), "u": u, "v": v,

@@ -207,6 +207,8 @@ def evaluate_policy_batch(controller: PPOController, n_sets: int = 32, seed: int
     env_kwargs = {**env_kwargs, "action_repeat": env_kwargs.get("action_repeat", controller.action_repeat)}
     if getattr(controller, "symmetry", None) is not None:
         env_kwargs.setdefault("symmetry", controller.symmetry)
+    if getattr(controller, "increments", None) is not None:
+        env_kwargs.setdefault("increments", controller.increments)
     env = MomentLatentVecEnv(controller.task, n_envs=n_sets, seed=seed, n_tracked=controller.n_tracked,
                              n_population=n_population, base_controls=controller.base_controls,
                              alt_controls=controller.alt_controls, **env_kwargs)
@@ -871,7 +873,8 @@ def train_ppo(
     scaling = raw_env.scaling
     ctrl = PPOController(model, task, scaling, n_tracked, history=history, base_controls=base,
                          obs_normalizer=env if normalize else None, residual=raw_env.template.residual,
-                         action_repeat=repeat, alt_controls=alt, symmetry=raw_env.template.symmetry)
+                         action_repeat=repeat, alt_controls=alt, symmetry=raw_env.template.symmetry,
+                         increments=raw_env.template.increments)
     history = ctrl.history
     if alt is not None:
         history.setdefault("wide_plan", history_wide)

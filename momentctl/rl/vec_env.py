@@ -47,7 +47,7 @@ class MomentLatentVecEnv(VecEnv):
     **env_kwargs
         ``n_tracked``, ``order``, ``n_population``, ``reward_scale``, ``collision_penalty``,
         ``obs_clip``, ``reward_on``, ``terminal_weight``, ``swarm_nodes``, ``base_controls``, ``residual``,
-        ``observe_reference``, ``randomize``, ``observe_law``, ``observe_moments``, ``alt_controls``, ``symmetry`` as for
+        ``observe_reference``, ``randomize``, ``observe_law``, ``observe_moments``, ``alt_controls``, ``symmetry``, ``increments`` as for
         :class:`~momentctl.rl.env.MomentLatentEnv` (with ``observe_law`` one online beta filter
         is batched over the ``n_envs`` episodes).
     """
@@ -78,6 +78,9 @@ class MomentLatentVecEnv(VecEnv):
         from .symmetry import MirrorLatch
 
         self.latch = None if t.symmetry is None else MirrorLatch(t.symmetry, n_envs)
+        from .exploration import InputIntegrator
+
+        self.integrator = None if t.increments is None else InputIntegrator(t.increments, n_envs)
         self.law_tracker = None
         if t.observe_law:
             from .law import LawTracker
@@ -123,8 +126,16 @@ class MomentLatentVecEnv(VecEnv):
         law = None
         if self.law_tracker is not None:
             law = self.law_tracker.reset(pos) if inputs is None else self.law_tracker.update(inputs[0], inputs[1], pos)
-        self._last_obs = self.scaling.observe(pos, self.step_index, law)
+        self._last_obs = self._augment(self.scaling.observe(pos, self.step_index, law))
         return self._last_obs
+
+    def _augment(self, obs: np.ndarray) -> np.ndarray:
+        """The observations with the held inputs (incremental inputs; canonical frame under a mirror latch)."""
+        if self.integrator is None:
+            return obs
+        from .exploration import insert_input_features
+
+        return insert_input_features(obs, self.integrator.features(None if self.latch is None else self.latch.s))
 
     def set_robots(self, states: np.ndarray, beta: np.ndarray) -> np.ndarray:
         """Start all environments from given robots ``(n_envs, n, 3)``, ``(n_envs, n)``; returns observations."""
@@ -136,6 +147,8 @@ class MomentLatentVecEnv(VecEnv):
         self.swarm_states[:] = self.ensemble.states0
         if self.latch is not None:
             self.latch.reset()
+        if self.integrator is not None:
+            self.integrator.reset()
         self._phi = self._potential()
         return self._observe()
 
@@ -151,6 +164,8 @@ class MomentLatentVecEnv(VecEnv):
         self.reset_infos = [{} for _ in range(self.num_envs)]
         if self.latch is not None:
             self.latch.reset()
+        if self.integrator is not None:
+            self.integrator.reset()
         self._phi = self._potential()
         return self._observe()
 
@@ -168,6 +183,8 @@ class MomentLatentVecEnv(VecEnv):
         self._actions = None
         if self.latch is not None:
             actions = self.latch.physical_actions(actions)  # canonical -> world turn actions
+        if self.integrator is not None:
+            actions = self.integrator.apply(actions)  # increments -> the held inputs
         rewards = np.zeros(self.num_envs)
         # Action repeat: the decision is held for up to k simulator steps, their rewards summed.
         n_sub = min(t.action_repeat, self.task.n_steps - self.step_index)
@@ -211,7 +228,7 @@ class MomentLatentVecEnv(VecEnv):
         if self.latch is not None:
             self.latch.update()
         if self.randomize is None and self.law_tracker is None and (self.latch is None or np.all(self.latch.s > 0)):
-            obs = self.scaling.observe_moments(m, self.step_index)
+            obs = self._augment(self.scaling.observe_moments(m, self.step_index))
         else:
             obs = self._observe((u, v))
         self._returns += rewards
@@ -235,6 +252,8 @@ class MomentLatentVecEnv(VecEnv):
             self._returns[:] = 0.0
             if self.latch is not None:
                 self.latch.reset()
+            if self.integrator is not None:
+                self.integrator.reset()
             self._phi = self._potential()
             obs = self._observe()
         return obs, rewards, dones, infos
@@ -279,7 +298,8 @@ class MomentLatentVecEnv(VecEnv):
                 "last_obs": None if self.randomize is None and self.law_tracker is None else self._last_obs.tolist(),
                 # The filter's state is rebuilt by replaying what it saw since the episodes began.
                 "law_tracker": None if self.law_tracker is None else self.law_tracker.get_state(),
-                "latch": None if self.latch is None else self.latch.get_state()}
+                "latch": None if self.latch is None else self.latch.get_state(),
+                "integrator": None if self.integrator is None else self.integrator.get_state()}
 
     def set_state(self, state: dict) -> np.ndarray:
         for i, s in enumerate(state["rng"]):
@@ -298,6 +318,8 @@ class MomentLatentVecEnv(VecEnv):
         self._phi = self._potential()  # a function of the states
         if self.latch is not None:
             self.latch.set_state(state["latch"])
+        if self.integrator is not None:
+            self.integrator.set_state(state["integrator"])
         if self.law_tracker is not None:
             if state.get("law_tracker") is None:
                 raise ValueError("state has no law_tracker (it was taken without observe_law)")
