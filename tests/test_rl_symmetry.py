@@ -149,14 +149,15 @@ def test_save_load_bit_identical_and_versions(tmp_path):
     assert not np.allclose(a.u, c.u)
 
 
-def test_train_ppo_symmetry_reproducible_per_seed():
+@pytest.mark.parametrize("extra", [{"symmetry": True}, {"increments": 0.25}])
+def test_train_ppo_reproducible_per_seed(extra):
     from momentctl.rl import train_ppo
 
     t = tasks.get("circle-to-circle")
-    kw = dict(env_kwargs={**COLD, "potential_gamma": "gamma", "symmetry": True}, n_envs=4, eval_freq=0,
+    kw = dict(env_kwargs={**COLD, "potential_gamma": "gamma", **extra}, n_envs=4, eval_freq=0,
               progress_bar=False)
     runs = [train_ppo(t, 1600, seed=s, **kw) for s in (0, 0, 1)]
-    assert all(r.symmetry is not None for r in runs)
+    assert all((r.symmetry is not None) == ("symmetry" in extra) and (r.increments is not None) == ("increments" in extra) for r in runs)
     p = [np.concatenate([v.numpy().ravel() for v in r.policy.state_dict().values()]) for r in runs]
     assert np.array_equal(p[0], p[1]) and not np.array_equal(p[0], p[2])
     robots = t.swarm.sample(200, np.random.default_rng(7))
@@ -168,3 +169,67 @@ def test_functional_reading_checks_the_joint_law():
     # Circle-to-circle's functional layout puts beta monotone around the circle: not mirror invariant.
     assert detect_mirror(tasks.get("circle-to-circle", reading="functional")) is None
     assert detect_mirror(tasks.get("line-to-cluster", reading="functional")) is not None
+
+
+# ---------------------------------------------------------------- incremental inputs (momentctl.rl.exploration)
+def test_increments_integrate_and_are_observed():
+    t = tasks.get("circle-to-circle")
+    env = MomentLatentEnv(t, increments=0.25, **COLD)
+    plain = MomentLatentEnv(t, **COLD)
+    assert env.observation_space.shape[0] == plain.observation_space.shape[0] + 2
+    robots = t.swarm.sample(30, np.random.default_rng(0))
+    obs = env.set_robots(robots.states, robots.beta)
+    np.testing.assert_array_equal(obs[-3:-1], [0.0, 0.0])
+    rng = np.random.default_rng(1)
+    acts = rng.uniform(-1, 1, (env.n_decisions, 2)) * 3  # out of range: clipped to [-1, 1] first
+    held = np.zeros(2)
+    for a in acts:
+        held = np.clip(held + 0.25 * np.clip(a, -1, 1), -1, 1)  # reference: clipped running sum
+        obs, _, _, _, info = env.step(a)
+        assert info["u"] == pytest.approx(held[0] * t.u_max) and info["v"] == pytest.approx(held[1] * t.v_max)
+        np.testing.assert_allclose(obs[-3:-1], held, atol=1e-6)
+    # The held inputs drive the robots exactly as absolute actions would.
+    plain.set_robots(robots.states, robots.beta)
+    env.set_robots(robots.states, robots.beta)
+    held = np.zeros(2)
+    for a in acts[:5]:
+        held = np.clip(held + 0.25 * np.clip(a, -1, 1), -1, 1)
+        env.step(a)
+        plain.step(held)
+    np.testing.assert_allclose(env.states, plain.states, atol=1e-12)
+    with pytest.raises(ValueError, match="increments"):
+        MomentLatentEnv(t, increments=0.0)
+
+
+@pytest.mark.parametrize("symmetry", [None, True])
+def test_increments_controller_matches_env_and_save_load(tmp_path, symmetry):
+    import torch as th
+
+    from momentctl.rl.train import _ppo_class
+
+    t = tasks.get("circle-to-circle")
+    venv = MomentLatentVecEnv(t, n_envs=2, seed=0, symmetry=symmetry, increments=0.25, **COLD)
+    th.manual_seed(0)
+    model = _ppo_class()("MlpPolicy", venv, n_steps=20, batch_size=20, seed=0, device="cpu")
+    with th.no_grad():
+        model.policy.action_net.weight.mul_(20.0)
+        model.policy.action_net.bias[0] = -0.5
+    ctrl = PPOController(model, t, venv.scaling, 30, action_repeat=10, symmetry=venv.template.symmetry,
+                         increments=0.25)
+    robots = t.swarm.sample(30, np.random.default_rng(3))
+    res = run_closed_loop(t, robots, ctrl, np.random.default_rng(4), n_tracked=30)
+    env = MomentLatentVecEnv(t, n_envs=1, seed=0, symmetry=symmetry, increments=0.25, **COLD)
+    env.reset()
+    obs = env.set_robots(robots.states[None], robots.beta[None])
+    us = []
+    for _ in range(env.template.n_decisions):
+        obs, _, _, infos = env.step(ctrl.normalized_actions(obs))
+        us.append(infos[0]["u"])
+    np.testing.assert_allclose(res.controls.u[9::10], us, atol=1e-6)
+    assert np.ptp(us) > 0.1 * t.u_max  # the inputs move (the comparison is not between two constants)
+    loaded = PPOController.load(ctrl.save(tmp_path / "inc.zip"), t)
+    assert loaded.increments == 0.25
+    big = t.swarm.sample(300, np.random.default_rng(5))
+    a = run_closed_loop(t, big, ctrl, np.random.default_rng(6)).controls
+    b = run_closed_loop(t, big, loaded, np.random.default_rng(6)).controls
+    assert np.array_equal(a.u, b.u) and np.array_equal(a.v, b.v)
