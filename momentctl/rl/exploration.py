@@ -32,21 +32,28 @@ __all__ = ["InputIntegrator", "check_increments", "insert_input_features", "augm
 N_FEATURES = 2
 
 
-def check_increments(r) -> float | None:
-    """``None`` (off) or the increment scale ``r`` in ``(0, 2]``."""
+def check_increments(r) -> float | tuple[float, float] | None:
+    """``None`` (off), the increment scale ``r`` in ``(0, 2]`` of both inputs, or a pair ``(r_u, r_v)``
+    where ``0`` keeps that input absolute (e.g. ``(0.25, 0)``: incremental turn rate, absolute speed)."""
     if r is None:
         return None
+    msg = (f"increments must be None, a number in (0, 2] (input change per decision, in units of the bounds) or "
+           f"a pair of numbers in [0, 2] not both 0, got {r!r}")
+    if isinstance(r, (list, tuple)):
+        if len(r) != 2 or any(isinstance(x, bool) or not isinstance(x, numbers.Real) or not 0 <= x <= 2 for x in r) \
+                or not any(r):
+            raise ValueError(msg)
+        return (float(r[0]), float(r[1]))
     if isinstance(r, bool) or not isinstance(r, numbers.Real) or not 0 < r <= 2:
-        raise ValueError(f"increments must be None or a number in (0, 2] (input change per decision, in units of "
-                         f"the bounds), got {r!r}")
+        raise ValueError(msg)
     return float(r)
 
 
 class InputIntegrator:
     """The normalized inputs ``(n, 2)`` of ``n`` episodes under incremental actions."""
 
-    def __init__(self, rate: float, n: int = 1):
-        self.rate = float(rate)
+    def __init__(self, rate, n: int = 1):
+        self.rate = np.broadcast_to(np.asarray(rate, dtype=float), (2,)).copy()
         self.uv = np.zeros((n, 2))
 
     def reset(self) -> None:
@@ -55,7 +62,8 @@ class InputIntegrator:
     def apply(self, increments: np.ndarray) -> np.ndarray:
         """Normalized increments ``(n, 2)`` -> the new normalized inputs ``(n, 2)`` (a copy)."""
         d = np.clip(np.asarray(increments, dtype=float).reshape(self.uv.shape), -1.0, 1.0)
-        self.uv = np.clip(self.uv + self.rate * d, -1.0, 1.0)
+        # A rate of 0 keeps that input absolute.
+        self.uv = np.where(self.rate > 0, np.clip(self.uv + self.rate * d, -1.0, 1.0), d)
         return self.uv.copy()
 
     def features(self, sign: np.ndarray | None = None) -> np.ndarray:

@@ -584,6 +584,7 @@ def train_ppo(
     normalize: bool | None = None,
     randomize=None,
     warm_correction: str | None = None,
+    target_curriculum: dict | float | None = None,
     **ppo_kwargs: Any,
 ) -> PPOController:
     """Train moment-latent PPO on ``task``.
@@ -726,6 +727,12 @@ def train_ppo(
         reward, terminal weight 100) and the ``robust_law_*`` step size, exploration, cloning
         weight and cloning epochs when ``randomize`` is given with ``env_kwargs`` left at None;
         otherwise (or ``False``) the residual starts at zero (the design OCP).
+    target_curriculum : dict or float, optional
+        Cold starts only: a target-distance curriculum (:mod:`momentctl.rl.curriculum`), e.g.
+        ``{"start": 0.0, "until": 0.5}``: the training episodes' target is the task's target
+        translated toward the initial pattern (centroid fraction ``alpha`` of the way), ``alpha``
+        rising linearly from ``start`` to 1 over the first ``until`` of the budget. Evaluations
+        and the returned controller use the task's own target. Default None (off).
     **ppo_kwargs
         Passed to ``stable_baselines3.PPO`` (e.g. ``ent_coef``, ``vf_coef``, ``max_grad_norm``,
         ``target_kl``).
@@ -927,12 +934,22 @@ def train_ppo(
         if resume_state.get("bc_rng") is not None and getattr(model, "bc_rng", None) is not None:
             model.bc_rng.bit_generator.state = resume_state["bc_rng"]
 
+    from .curriculum import check_curriculum, target_curriculum_callback
+
+    curriculum = check_curriculum(target_curriculum)
+    if curriculum is not None and warm:
+        raise ValueError("target_curriculum is for cold starts (no warm_start)")
+    if curriculum is not None:
+        history["config"]["target_curriculum"] = curriculum
     History, Checkpoint, StdSchedule = _callbacks()
     eval_seed = seed + 2_000_000
     cbs = [History(ctrl, eval_freq, eval_sets, eval_seed, env_kwargs, history, select_best)]
     if log_std_final is not None:
         n_dec = raw_env.template.n_decisions
         cbs.insert(0, StdSchedule(log_std, log_std_final, -(-total_timesteps * n_dec // task.n_steps)))
+    if curriculum is not None:
+        n_dec = raw_env.template.n_decisions
+        cbs.insert(0, target_curriculum_callback(curriculum, raw_env, -(-total_timesteps * n_dec // task.n_steps)))
     if checkpoint_freq is not None:
         cbs.append(Checkpoint(ctrl, log_dir / "checkpoints", checkpoint_freq, config))
     if callback is not None:

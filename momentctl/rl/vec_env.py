@@ -169,6 +169,19 @@ class MomentLatentVecEnv(VecEnv):
         self._phi = self._potential()
         return self._observe()
 
+    def set_target_moments(self, m: np.ndarray) -> np.ndarray:
+        """Score and observe against target moments ``m`` (K,) from now on (the target curriculum,
+        :mod:`momentctl.rl.curriculum`); returns the current observations under it."""
+        from dataclasses import replace
+
+        m = np.asarray(m, dtype=float)
+        if m.shape != self.template.target_moments.shape:
+            raise ValueError(f"target moments must have shape {self.template.target_moments.shape}, got {m.shape}")
+        self.template.target_moments = m
+        self.scaling = replace(self.scaling, center=m)
+        self._phi = self._potential()
+        return self._observe()
+
     # ------------------------------------------------------------------ stepping
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions)
