@@ -233,3 +233,47 @@ def test_increments_controller_matches_env_and_save_load(tmp_path, symmetry):
     a = run_closed_loop(t, big, ctrl, np.random.default_rng(6)).controls
     b = run_closed_loop(t, big, loaded, np.random.default_rng(6)).controls
     assert np.array_equal(a.u, b.u) and np.array_equal(a.v, b.v)
+
+
+# ---------------------------------------------------------------- target-distance curriculum (momentctl.rl.curriculum)
+def test_translated_target_moments_are_the_translated_patterns():
+    from momentctl.patterns import Disk
+    from momentctl.rl.curriculum import check_curriculum, curriculum_alpha, translated_target_moments
+
+    t = tasks.get("circle-to-circle")  # unit circle at (-1, 1) -> unit circle at (0, 1)
+    np.testing.assert_allclose(translated_target_moments(t, 4, 1.0), t.target_moments(4), atol=1e-12)
+    np.testing.assert_allclose(translated_target_moments(t, 4, 0.5), Circle((-0.5, 1.0), 1.0).moments(4), atol=1e-12)
+    t = tasks.get("line-to-cluster")  # centroid (-1.5, 1) -> unit disk at (1, 1)
+    np.testing.assert_allclose(translated_target_moments(t, 6, 0.0), Disk((-1.5, 1.0), 1.0).moments(6), atol=1e-10)
+    spec = check_curriculum({"start": 0.2, "until": 0.5})
+    assert [curriculum_alpha(spec, p) for p in (0.0, 0.25, 0.5, 0.9)] == pytest.approx([0.2, 0.6, 1.0, 1.0])
+    for bad in ({"start": 1.0}, {"until": 0.0}, {"begin": 0.1}, "yes"):
+        with pytest.raises(ValueError, match="target_curriculum"):
+            check_curriculum(bad)
+
+
+def test_train_ppo_target_curriculum_moves_the_training_target_only():
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from momentctl.rl import train_ppo
+
+    t = tasks.get("circle-to-circle")
+    seen = []
+
+    class Record(BaseCallback):
+        def _on_rollout_start(self):
+            env = self.training_env
+            seen.append((float(env.template.target_moments[0]), float(env.scaling.center[0])))
+
+        def _on_step(self):
+            return True
+
+    ctrl = train_ppo(t, 4000, seed=0, n_envs=4, eval_freq=0, progress_bar=False, callback=Record(),
+                     target_curriculum={"start": 0.0, "until": 0.5})
+    xs = [x for x, _ in seen]
+    # Target centroid x: -1 (the initial centroid) -> 0 (the task's) by half the budget, then the task's.
+    assert xs == pytest.approx([-1.0, -0.6, -0.2, 0.0, 0.0])
+    assert all(x == pytest.approx(c) for x, c in seen)  # observation and reward share the target
+    np.testing.assert_array_equal(ctrl.scaling.center, t.target_moments())  # the policy acts toward the task's target
+    with pytest.raises(ValueError, match="cold"):
+        train_ppo(t, 100, warm_start=np.zeros((t.n_steps, 2)), target_curriculum=0.0)

@@ -753,6 +753,11 @@ def train_ppo(
     total_timesteps = check_positive_int(total_timesteps, "total_timesteps")
     n_envs = check_positive_int(n_envs, "n_envs")
     warm = warm_start is not None
+    from .curriculum import check_curriculum, target_curriculum_callback
+
+    curriculum = check_curriculum(target_curriculum)
+    if curriculum is not None and warm:
+        raise ValueError("target_curriculum is for cold starts (no warm_start)")
     if config not in CONFIGS:
         raise ValueError(f"config must be one of {sorted(CONFIGS)}, got {config!r}")
     cfg = {**DEFAULTS, **CONFIGS[config]}
@@ -934,11 +939,6 @@ def train_ppo(
         if resume_state.get("bc_rng") is not None and getattr(model, "bc_rng", None) is not None:
             model.bc_rng.bit_generator.state = resume_state["bc_rng"]
 
-    from .curriculum import check_curriculum, target_curriculum_callback
-
-    curriculum = check_curriculum(target_curriculum)
-    if curriculum is not None and warm:
-        raise ValueError("target_curriculum is for cold starts (no warm_start)")
     if curriculum is not None:
         history["config"]["target_curriculum"] = curriculum
     History, Checkpoint, StdSchedule = _callbacks()
