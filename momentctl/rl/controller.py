@@ -115,12 +115,16 @@ class PPOController:
     increments : float, optional
         Incremental inputs as in training (:mod:`momentctl.rl.exploration`): the policy's action
         changes the inputs it holds, and it observes them.
+    observe_prediction : bool, default False
+        As in training (:class:`~momentctl.rl.env.MomentLatentEnv`): the policy observes the moments
+        of the infinite DESIGN swarm under the inputs this controller returned (it steps the task's
+        quadrature ensemble itself), not the tracked robots: an open-loop policy.
     """
 
     def __init__(self, model, task: Task, scaling: ObservationScaling, n_tracked: int = 30, *,
                  deterministic: bool = True, history: dict | None = None, base_controls: ControlSignal | None = None, obs_normalizer=None,
                  residual: str = "add", action_repeat: int = 1, alt_controls: ControlSignal | None = None,
-                 symmetry=None, increments: float | None = None):
+                 symmetry=None, increments: float | None = None, observe_prediction: bool = False):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         if not isinstance(scaling, ObservationScaling):
@@ -153,6 +157,9 @@ class PPOController:
         if self.increments is not None and base_controls is not None:
             raise ValueError("increments is for cold policies (base_controls must be None)")
         self._integrator = None if self.increments is None else InputIntegrator(self.increments, 1)
+        self.observe_prediction = bool(observe_prediction)
+        self._ensemble = task.swarm.quadrature(16) if self.observe_prediction else None
+        self._ens_states = None
 
     @property
     def observe_law(self) -> bool:
@@ -245,10 +252,15 @@ class PPOController:
                 for state in (self._latch, self._integrator):
                     if state is not None:
                         state.reset()
+                if self._ensemble is not None:
+                    self._ens_states = self._ensemble.states0.copy()
             if self._latch is not None:
                 self._latch.update()  # the turn integral of the inputs returned so far
                 pos = self._latch.canonical_positions(pos[None])[0]
-            obs = self.scaling.observe(pos, step, law)
+            if self._ensemble is not None:
+                obs = self.scaling.observe_moments(self._ensemble.moments(self._ens_states[:, :2], self.scaling.order), step)
+            else:
+                obs = self.scaling.observe(pos, step, law)
             if self._integrator is not None:
                 from .exploration import insert_input_features
 
@@ -262,6 +274,11 @@ class PPOController:
         u, v = self._physical(self._held[1], step)
         if self._latch is not None:
             self._latch.add_turn(np.array([u]), self.task.tau)
+        if self._ensemble is not None:
+            from ..simulate import unicycle_step
+
+            # The loop applies exactly this input (already within the bounds): predict the design swarm under it.
+            self._ens_states = unicycle_step(self._ens_states, self._ensemble.beta, float(u), float(v), self.task.tau)
         self._last_input = (float(u), float(v))
         return float(u), float(v)
 
@@ -297,7 +314,8 @@ class PPOController:
         return {
             "format": _FORMAT,
             # Without a mirror the file is a version-3 file (older momentctl still reads it).
-            "format_version": _VERSION if self.symmetry is not None or self.increments is not None else 3,
+            "format_version": (_VERSION if self.symmetry is not None or self.increments is not None
+                               or self.observe_prediction else 3),
             "task": task_record(t),
             "scaling": self.scaling.to_dict(),
             "n_tracked": self.n_tracked,
@@ -312,6 +330,7 @@ class PPOController:
             {"times": self.alt_controls.times.tolist(), "u": self.alt_controls.u.tolist(), "v": self.alt_controls.v.tolist()},
             "symmetry": None if self.symmetry is None else self.symmetry.to_dict(),
             "increments": self.increments,
+            "observe_prediction": self.observe_prediction,
             "law_filter": None if not self.observe_law else
             {"class": "momentctl.identification.OnlineBetaFilter", "prior": "task.swarm.beta", "n_features": self.scaling.law},
         }
@@ -391,7 +410,7 @@ class PPOController:
                    deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {},
                    base_controls=base, obs_normalizer=normalizer, residual=meta.get("residual", "add"),
                    action_repeat=meta.get("action_repeat", 1), alt_controls=alt, symmetry=symmetry,
-                   increments=increments)
+                   increments=increments, observe_prediction=bool(meta.get("observe_prediction", False)))
 
 
 # ------------------------------------------------------------------ archive validation

@@ -440,6 +440,12 @@ class MomentLatentEnv(gym.Env):
         Incremental inputs (:mod:`momentctl.rl.exploration`): the action changes the held input
         by ``increments`` times the bounds per decision, and the observation gains the inputs
         (two entries before the time). Cold policies only. Default None (absolute inputs).
+    observe_prediction : bool, default False
+        Observe the moments of the INFINITE design swarm under the inputs broadcast so far (the
+        quadrature ensemble, which the controller simulates itself from its own inputs and the
+        design law) instead of the tracked robots' sample moments: a noiseless observation, which
+        makes the policy a function of time and its own past inputs, i.e. OPEN LOOP. Cold
+        policies without randomization, symmetry or law features only.
     obs_clip : float, default 10.0
         Bound of the scaled moment features.
     action_repeat : int, default 1
@@ -493,6 +499,7 @@ class MomentLatentEnv(gym.Env):
         alt_controls=None,
         symmetry=None,
         increments: float | None = None,
+        observe_prediction: bool = False,
     ):
         super().__init__()
         if render_mode is not None:
@@ -570,6 +577,13 @@ class MomentLatentEnv(gym.Env):
         if self.increments is not None and (self.base_controls is not None or observe_law):
             raise ValueError("increments= is for cold policies: it needs base_controls=None and observe_law=False")
         self.integrator = None if self.increments is None else InputIntegrator(self.increments, 1)
+        self.observe_prediction = bool(observe_prediction)
+        if self.observe_prediction and (self.base_controls is not None or observe_law or randomize
+                                        or self.symmetry is not None):
+            raise ValueError("observe_prediction=True is for cold policies without base_controls, randomize, symmetry "
+                             "or observe_law")
+        if self.observe_prediction and int(swarm_nodes) != 16:
+            raise ValueError("observe_prediction=True needs swarm_nodes=16 (the ensemble PPOController predicts with)")
         self.law_tracker = None
         if self.observe_law:
             from .law import LawTracker
@@ -625,6 +639,8 @@ class MomentLatentEnv(gym.Env):
             self.integrator.reset()
         self._phi = self._potential()
         law = None if self.law_tracker is None else self.law_tracker.reset(self.tracked_positions[None])[0]
+        if self.observe_prediction:
+            return self._augment(self.scaling.observe_moments(self.ensemble.moments(self.swarm_states[:, :2], self.order), 0))
         return self._augment(self.scaling.observe(self.tracked_positions, 0, law))
 
     def _augment(self, obs: np.ndarray) -> np.ndarray:
@@ -727,7 +743,7 @@ class MomentLatentEnv(gym.Env):
         if self.latch is not None:
             self.latch.update()
         if self.randomize is None and self.law_tracker is None and (self.latch is None or self.latch.s[0] > 0):
-            obs = self._augment(self.scaling.observe_moments(m, self.step_index))
+            obs = self._augment(self.scaling.observe_moments(m_swarm if self.observe_prediction else m, self.step_index))
         else:
             obs = self._observe_tracked(self.step_index, (u, v))
         info = {"rkhs_error": float(rkhs_sq_error(m, self.target_moments, self.order)), "u": u, "v": v,

@@ -209,6 +209,8 @@ def evaluate_policy_batch(controller: PPOController, n_sets: int = 32, seed: int
         env_kwargs.setdefault("symmetry", controller.symmetry)
     if getattr(controller, "increments", None) is not None:
         env_kwargs.setdefault("increments", controller.increments)
+    if getattr(controller, "observe_prediction", False):
+        env_kwargs.setdefault("observe_prediction", True)
     env = MomentLatentVecEnv(controller.task, n_envs=n_sets, seed=seed, n_tracked=controller.n_tracked,
                              n_population=n_population, base_controls=controller.base_controls,
                              alt_controls=controller.alt_controls, **env_kwargs)
@@ -886,7 +888,7 @@ def train_ppo(
     ctrl = PPOController(model, task, scaling, n_tracked, history=history, base_controls=base,
                          obs_normalizer=env if normalize else None, residual=raw_env.template.residual,
                          action_repeat=repeat, alt_controls=alt, symmetry=raw_env.template.symmetry,
-                         increments=raw_env.template.increments)
+                         increments=raw_env.template.increments, observe_prediction=raw_env.template.observe_prediction)
     history = ctrl.history
     if alt is not None:
         history.setdefault("wide_plan", history_wide)

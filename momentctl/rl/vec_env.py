@@ -47,7 +47,7 @@ class MomentLatentVecEnv(VecEnv):
     **env_kwargs
         ``n_tracked``, ``order``, ``n_population``, ``reward_scale``, ``collision_penalty``,
         ``obs_clip``, ``reward_on``, ``terminal_weight``, ``swarm_nodes``, ``base_controls``, ``residual``,
-        ``observe_reference``, ``randomize``, ``observe_law``, ``observe_moments``, ``alt_controls``, ``symmetry``, ``increments`` as for
+        ``observe_reference``, ``randomize``, ``observe_law``, ``observe_moments``, ``alt_controls``, ``symmetry``, ``increments``, ``observe_prediction`` as for
         :class:`~momentctl.rl.env.MomentLatentEnv` (with ``observe_law`` one online beta filter
         is batched over the ``n_envs`` episodes).
     """
@@ -116,6 +116,10 @@ class MomentLatentVecEnv(VecEnv):
 
     def _observe(self, inputs: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """Observations of the (noisy, when randomized) tracked robots; ``inputs`` = the step's (u, v), None at a reset."""
+        if self.template.observe_prediction:
+            m = self.ensemble.moments(self.swarm_states[..., :2], self.order)
+            self._last_obs = self._augment(self.scaling.observe_moments(m, self.step_index))
+            return self._last_obs
         pos = self.states[:, : self.n_tracked, :2]
         if self.randomize is not None:
             # Each environment's noise from its own generator (the order of a single env's draws).
@@ -241,7 +245,7 @@ class MomentLatentVecEnv(VecEnv):
         if self.latch is not None:
             self.latch.update()
         if self.randomize is None and self.law_tracker is None and (self.latch is None or np.all(self.latch.s > 0)):
-            obs = self._augment(self.scaling.observe_moments(m, self.step_index))
+            obs = self._augment(self.scaling.observe_moments(m_swarm if t.observe_prediction else m, self.step_index))
         else:
             obs = self._observe((u, v))
         self._returns += rewards
