@@ -93,29 +93,31 @@ def test_latched_sign_puts_the_policy_in_the_mirror_world_exactly():
     assert np.max(np.abs(plain2.states[:, :2] - mirror.apply(plain.states[:, :2]))) > 1e-2
 
 
-def _controller(task, bias: float, seed: int = 0):
+def _controller(task, bias: float, seed: int = 0, prediction: bool = False):
     """An untrained policy made observation dependent and turning (so that it latches)."""
     import torch as th
 
     from momentctl.rl.train import _ppo_class
 
-    env = MomentLatentVecEnv(task, n_envs=2, seed=seed, symmetry=True, **COLD)
+    env = MomentLatentVecEnv(task, n_envs=2, seed=seed, symmetry=True, observe_prediction=prediction, **COLD)
     th.manual_seed(seed)
     model = _ppo_class()("MlpPolicy", env, n_steps=20, batch_size=20, seed=seed, device="cpu")
     with th.no_grad():
         model.policy.action_net.weight.mul_(20.0)
         model.policy.action_net.bias[0] = bias
-    return PPOController(model, task, env.scaling, 30, action_repeat=10, symmetry=env.template.symmetry)
+    return PPOController(model, task, env.scaling, 30, action_repeat=10, symmetry=env.template.symmetry,
+                         observe_prediction=prediction)
 
 
-@pytest.mark.parametrize("bias", [2.0, -2.0])
-def test_controller_closed_loop_matches_the_env(bias):
-    """The controller's latch (its own broadcast inputs) follows the env's exactly, for either first turn."""
+@pytest.mark.parametrize("bias,prediction", [(2.0, False), (-2.0, False), (-2.0, True)])
+def test_controller_closed_loop_matches_the_env(bias, prediction):
+    """The controller's latch (its own broadcast inputs) follows the env's exactly, for either first turn
+    (and with the predicted design-swarm moments as observation, mirrored by the moment map)."""
     t = tasks.get("circle-to-circle")
-    ctrl = _controller(t, bias)
+    ctrl = _controller(t, bias, prediction=prediction)
     robots = t.swarm.sample(30, np.random.default_rng(3))
     res = run_closed_loop(t, robots, ctrl, np.random.default_rng(4), n_tracked=30)
-    env = MomentLatentVecEnv(t, n_envs=1, seed=0, symmetry=True, **COLD)
+    env = MomentLatentVecEnv(t, n_envs=1, seed=0, symmetry=True, observe_prediction=prediction, **COLD)
     env.reset()
     obs = env.set_robots(robots.states[None], robots.beta[None])
     us, signs = [], []
@@ -277,3 +279,25 @@ def test_train_ppo_target_curriculum_moves_the_training_target_only():
     np.testing.assert_array_equal(ctrl.scaling.center, t.target_moments())  # the policy acts toward the task's target
     with pytest.raises(ValueError, match="cold"):
         train_ppo(t, 100, warm_start=np.zeros((t.n_steps, 2)), target_curriculum=0.0)
+
+
+def test_observe_prediction_is_open_loop_and_mirrors_exactly():
+    """The predicted-moment observation ignores the tracked robots; its mirror is the mirrored ensemble's moments."""
+    from momentctl.rl.symmetry import MirrorLatch
+
+    t = tasks.get("line-to-cluster")
+    ctrl = _controller(t, -2.0, prediction=True)
+    a = run_closed_loop(t, t.swarm.sample(200, np.random.default_rng(1)), ctrl, np.random.default_rng(2)).controls
+    b = run_closed_loop(t, t.swarm.sample(200, np.random.default_rng(3)), ctrl, np.random.default_rng(4)).controls
+    assert np.array_equal(a.u, b.u) and np.array_equal(a.v, b.v) and np.ptp(a.u) > 0
+    plain = _controller(t, -2.0)  # the same network observing the tracked robots: inputs differ per swarm
+    c = run_closed_loop(t, t.swarm.sample(200, np.random.default_rng(1)), plain, np.random.default_rng(2)).controls
+    d = run_closed_loop(t, t.swarm.sample(200, np.random.default_rng(3)), plain, np.random.default_rng(4)).controls
+    assert not (np.allclose(c.u, d.u) and np.allclose(c.v, d.v))
+    latch = MirrorLatch(detect_mirror(t), 2)
+    latch.s[:] = [1.0, -1.0]
+    pts = np.random.default_rng(5).normal(size=(40, 2))
+    m = np.stack([sample_moments(pts, 6)] * 2)
+    got = latch.canonical_moments(m, 6)
+    np.testing.assert_array_equal(got[0], m[0])
+    np.testing.assert_allclose(got[1], sample_moments(latch.mirror.apply(pts), 6), rtol=1e-10, atol=1e-10)

@@ -258,7 +258,10 @@ class PPOController:
                 self._latch.update()  # the turn integral of the inputs returned so far
                 pos = self._latch.canonical_positions(pos[None])[0]
             if self._ensemble is not None:
-                obs = self.scaling.observe_moments(self._ensemble.moments(self._ens_states[:, :2], self.scaling.order), step)
+                m = self._ensemble.moments(self._ens_states[:, :2], self.scaling.order)
+                if self._latch is not None:
+                    m = self._latch.canonical_moments(m[None], self.scaling.order)[0]
+                obs = self.scaling.observe_moments(m, step)
             else:
                 obs = self.scaling.observe(pos, step, law)
             if self._integrator is not None:

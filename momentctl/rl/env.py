@@ -445,7 +445,8 @@ class MomentLatentEnv(gym.Env):
         quadrature ensemble, which the controller simulates itself from its own inputs and the
         design law) instead of the tracked robots' sample moments: a noiseless observation, which
         makes the policy a function of time and its own past inputs, i.e. OPEN LOOP. Cold
-        policies without randomization, symmetry or law features only.
+        policies without randomization or law features only (with ``symmetry`` the predicted
+        moments are mirrored exactly, :meth:`~momentctl.rl.symmetry.MirrorLatch.canonical_moments`).
     obs_clip : float, default 10.0
         Bound of the scaled moment features.
     action_repeat : int, default 1
@@ -578,10 +579,8 @@ class MomentLatentEnv(gym.Env):
             raise ValueError("increments= is for cold policies: it needs base_controls=None and observe_law=False")
         self.integrator = None if self.increments is None else InputIntegrator(self.increments, 1)
         self.observe_prediction = bool(observe_prediction)
-        if self.observe_prediction and (self.base_controls is not None or observe_law or randomize
-                                        or self.symmetry is not None):
-            raise ValueError("observe_prediction=True is for cold policies without base_controls, randomize, symmetry "
-                             "or observe_law")
+        if self.observe_prediction and (self.base_controls is not None or observe_law or randomize):
+            raise ValueError("observe_prediction=True is for cold policies without base_controls, randomize or observe_law")
         if self.observe_prediction and int(swarm_nodes) != 16:
             raise ValueError("observe_prediction=True needs swarm_nodes=16 (the ensemble PPOController predicts with)")
         self.law_tracker = None
@@ -677,6 +676,11 @@ class MomentLatentEnv(gym.Env):
     # ------------------------------------------------------------------ gymnasium API
     def _observe_tracked(self, step: int, inputs: tuple[float, float] | None = None) -> np.ndarray:
         """Observation of the (noisy, when randomized) tracked positions; ``inputs`` = the step's (u, v), None at a reset."""
+        if self.observe_prediction:
+            m = self.ensemble.moments(self.swarm_states[:, :2], self.order)
+            if self.latch is not None:
+                m = self.latch.canonical_moments(m[None], self.order)[0]
+            return self._augment(self.scaling.observe_moments(m, step))
         pos = self.tracked_positions
         if self.randomize is not None:
             pos = pos + self.measurement_noise * self.np_random.standard_normal(pos.shape)

@@ -254,6 +254,19 @@ class MirrorLatch:
         out[flip] = self.mirror.apply(pos[flip])
         return out
 
+    def canonical_moments(self, m: np.ndarray, order: int) -> np.ndarray:
+        """Moments ``(n, K)`` seen in the canonical frame (those of the mirrored measure where ``s = -1``)."""
+        m = np.asarray(m, dtype=float)
+        flip = self.s < 0
+        if not np.any(flip):
+            return m
+        T = getattr(self, "_T", None)
+        if T is None or T.shape[0] != m.shape[-1] + 1:
+            T = self._T = self.mirror.moment_matrix(order)
+        out = m.copy()
+        out[flip] = T[1:, 0] + m[flip] @ T[1:, 1:].T
+        return out
+
     def get_state(self) -> dict:
         return {"U": self.U.tolist(), "s": self.s.tolist(), "latched": self.latched.tolist()}
 

@@ -118,6 +118,8 @@ class MomentLatentVecEnv(VecEnv):
         """Observations of the (noisy, when randomized) tracked robots; ``inputs`` = the step's (u, v), None at a reset."""
         if self.template.observe_prediction:
             m = self.ensemble.moments(self.swarm_states[..., :2], self.order)
+            if self.latch is not None:
+                m = self.latch.canonical_moments(m, self.order)
             self._last_obs = self._augment(self.scaling.observe_moments(m, self.step_index))
             return self._last_obs
         pos = self.states[:, : self.n_tracked, :2]
