@@ -17,7 +17,8 @@ observation, ``scaling.law`` / ``scaling.moments`` and ``law_filter``: such a po
 online beta filter of :mod:`momentctl.rl.law` in the closed loop; version 4 adds ``symmetry``
 (the mirror of :mod:`momentctl.rl.symmetry`, or null): such a policy keeps the latched mirror sign
 in the closed loop, and ``increments`` (the incremental-input scale of :mod:`momentctl.rl.exploration`, or
-null): such a policy keeps its held inputs as state. Versions 1-3 load unchanged; older momentctl refuses a newer file with a
+null): such a policy keeps its held inputs as state, and ``observe_prediction`` (such a policy steps the
+design swarm's quadrature ensemble under its own inputs). Versions 1-3 load unchanged; older momentctl refuses a newer file with a
 message naming the version).
 """
 
@@ -316,7 +317,7 @@ class PPOController:
         t = self.task
         return {
             "format": _FORMAT,
-            # Without a mirror the file is a version-3 file (older momentctl still reads it).
+            # Without the version-4 features the file is a version-3 file (older momentctl still reads it).
             "format_version": (_VERSION if self.symmetry is not None or self.increments is not None
                                or self.observe_prediction else 3),
             "task": task_record(t),
@@ -484,9 +485,11 @@ def _read_archive(path) -> tuple[dict, bytes]:
         raise FormatError(f"{path}: field scaling.law must be an integer >= 0, got {law!r:.80}")
     if law and version < 3:
         raise FormatError(f"{path}: field scaling.law needs format_version 3, the file says {version}")
-    for k in ("symmetry", "increments"):
-        if meta.get(k) is not None and version < 4:
+    for k in ("symmetry", "increments", "observe_prediction"):
+        if meta.get(k) not in (None, False) and version < 4:
             raise FormatError(f"{path}: field {k} needs format_version 4, the file says {version}")
+    if not isinstance(meta.get("observe_prediction", False), bool):
+        raise FormatError(f"{path}: field observe_prediction must be true or false, got {meta.get('observe_prediction')!r:.80}")
     if not isinstance(sc.get("moments", True), bool):
         raise FormatError(f"{path}: field scaling.moments must be true or false, got {sc.get('moments')!r:.80}")
     arrays = {}
