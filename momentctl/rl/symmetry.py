@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import numbers
 from dataclasses import dataclass
-from math import comb
 
 import numpy as np
 
