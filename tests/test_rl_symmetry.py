@@ -301,3 +301,29 @@ def test_observe_prediction_is_open_loop_and_mirrors_exactly():
     got = latch.canonical_moments(m, 6)
     np.testing.assert_array_equal(got[0], m[0])
     np.testing.assert_allclose(got[1], sample_moments(latch.mirror.apply(pts), 6), rtol=1e-10, atol=1e-10)
+
+
+def test_observe_prediction_both_is_closed_loop_and_matches_the_env():
+    t = tasks.get("circle-to-circle")
+    env = MomentLatentEnv(t, observe_prediction="both", **COLD)
+    K = env.scaling.n_moments
+    assert env.observation_space.shape[0] == MomentLatentEnv(t, **COLD).observation_space.shape[0] + K
+    robots = t.swarm.sample(30, np.random.default_rng(0))
+    obs = env.set_robots(robots.states, robots.beta)
+    # Entries K..2K are the design swarm's exact initial moments, scaled.
+    m0 = t.initial_moments()
+    np.testing.assert_allclose(obs[K:2 * K], np.clip((m0 - env.scaling.center) / env.scaling.scale, -10, 10), atol=1e-5)
+    np.testing.assert_allclose(obs[:K], env.scaling.observe(robots.positions, 0)[:K], atol=1e-6)
+    ctrl = _controller(t, -2.0, prediction="both")
+    res = run_closed_loop(t, robots, ctrl, np.random.default_rng(4), n_tracked=30)
+    venv = MomentLatentVecEnv(t, n_envs=1, seed=0, symmetry=True, observe_prediction="both", **COLD)
+    venv.reset()
+    o = venv.set_robots(robots.states[None], robots.beta[None])
+    us = []
+    for _ in range(venv.template.n_decisions):
+        o, _, _, infos = venv.step(ctrl.normalized_actions(o))
+        us.append(infos[0]["u"])
+    np.testing.assert_allclose(res.controls.u[9::10], us, atol=1e-6)
+    # A feedback policy: another swarm, other inputs.
+    other = run_closed_loop(t, t.swarm.sample(30, np.random.default_rng(9)), ctrl, np.random.default_rng(4), n_tracked=30)
+    assert not (np.allclose(other.controls.u, res.controls.u) and np.allclose(other.controls.v, res.controls.v))

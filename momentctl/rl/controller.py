@@ -116,16 +116,17 @@ class PPOController:
     increments : float, optional
         Incremental inputs as in training (:mod:`momentctl.rl.exploration`): the policy's action
         changes the inputs it holds, and it observes them.
-    observe_prediction : bool, default False
+    observe_prediction : bool or "both", default False
         As in training (:class:`~momentctl.rl.env.MomentLatentEnv`): the policy observes the moments
         of the infinite DESIGN swarm under the inputs this controller returned (it steps the task's
-        quadrature ensemble itself), not the tracked robots: an open-loop policy.
+        quadrature ensemble itself), not the tracked robots: an open-loop policy; ``"both"``: the
+        tracked robots' moments and the prediction.
     """
 
     def __init__(self, model, task: Task, scaling: ObservationScaling, n_tracked: int = 30, *,
                  deterministic: bool = True, history: dict | None = None, base_controls: ControlSignal | None = None, obs_normalizer=None,
                  residual: str = "add", action_repeat: int = 1, alt_controls: ControlSignal | None = None,
-                 symmetry=None, increments: float | None = None, observe_prediction: bool = False):
+                 symmetry=None, increments: float | None = None, observe_prediction: bool | str = False):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         if not isinstance(scaling, ObservationScaling):
@@ -158,7 +159,9 @@ class PPOController:
         if self.increments is not None and base_controls is not None:
             raise ValueError("increments is for cold policies (base_controls must be None)")
         self._integrator = None if self.increments is None else InputIntegrator(self.increments, 1)
-        self.observe_prediction = bool(observe_prediction)
+        if not (isinstance(observe_prediction, (bool, np.bool_)) or observe_prediction == "both"):
+            raise ValueError(f"observe_prediction must be False, True or 'both', got {observe_prediction!r}")
+        self.observe_prediction = "both" if observe_prediction == "both" else bool(observe_prediction)
         self._ensemble = task.swarm.quadrature(16) if self.observe_prediction else None
         self._ens_states = None
 
@@ -262,9 +265,14 @@ class PPOController:
                 m = self._ensemble.moments(self._ens_states[:, :2], self.scaling.order)
                 if self._latch is not None:
                     m = self._latch.canonical_moments(m[None], self.scaling.order)[0]
+            if self.observe_prediction is True:
                 obs = self.scaling.observe_moments(m, step)
             else:
                 obs = self.scaling.observe(pos, step, law)
+                if self.observe_prediction == "both":
+                    from .env import insert_prediction
+
+                    obs = insert_prediction(obs, self.scaling, m, step)
             if self._integrator is not None:
                 from .exploration import insert_input_features
 
@@ -414,7 +422,7 @@ class PPOController:
                    deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {},
                    base_controls=base, obs_normalizer=normalizer, residual=meta.get("residual", "add"),
                    action_repeat=meta.get("action_repeat", 1), alt_controls=alt, symmetry=symmetry,
-                   increments=increments, observe_prediction=bool(meta.get("observe_prediction", False)))
+                   increments=increments, observe_prediction=meta.get("observe_prediction", False))
 
 
 # ------------------------------------------------------------------ archive validation
@@ -488,8 +496,8 @@ def _read_archive(path) -> tuple[dict, bytes]:
     for k in ("symmetry", "increments", "observe_prediction"):
         if meta.get(k) not in (None, False) and version < 4:
             raise FormatError(f"{path}: field {k} needs format_version 4, the file says {version}")
-    if not isinstance(meta.get("observe_prediction", False), bool):
-        raise FormatError(f"{path}: field observe_prediction must be true or false, got {meta.get('observe_prediction')!r:.80}")
+    if meta.get("observe_prediction", False) not in (False, True, "both"):
+        raise FormatError(f"{path}: field observe_prediction must be true, false or 'both', got {meta.get('observe_prediction')!r:.80}")
     if not isinstance(sc.get("moments", True), bool):
         raise FormatError(f"{path}: field scaling.moments must be true or false, got {sc.get('moments')!r:.80}")
     arrays = {}

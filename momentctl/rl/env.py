@@ -255,6 +255,13 @@ class ObservationScaling:
                    moments=bool(d.get("moments", True)))
 
 
+def insert_prediction(obs: np.ndarray, scaling: ObservationScaling, m_pred: np.ndarray, step) -> np.ndarray:
+    """``obs (..., D)`` with the scaled predicted moments ``m_pred (..., K)`` inserted after its K moment features."""
+    K = scaling.n_moments
+    f = np.clip((m_pred - scaling.center) / scaling.scale, -scaling.obs_clip, scaling.obs_clip)
+    return np.concatenate([obs[..., :K], f.astype(np.float32), obs[..., K:]], axis=-1).astype(np.float32)
+
+
 def resolve_reward_scale(reward_scale: float | str, task: Task, order: int) -> float:
     """``"initial"`` -> ``1 / ||m0 - m_F||_H^2`` (exact moments); ``"episode"`` -> that divided by
     ``task.n_steps`` (an episode of the running cost at the initial error returns -1); a positive
@@ -440,13 +447,16 @@ class MomentLatentEnv(gym.Env):
         Incremental inputs (:mod:`momentctl.rl.exploration`): the action changes the held input
         by ``increments`` times the bounds per decision, and the observation gains the inputs
         (two entries before the time). Cold policies only. Default None (absolute inputs).
-    observe_prediction : bool, default False
+    observe_prediction : bool or "both", default False
         Observe the moments of the INFINITE design swarm under the inputs broadcast so far (the
         quadrature ensemble, which the controller simulates itself from its own inputs and the
         design law) instead of the tracked robots' sample moments: a noiseless observation, which
         makes the policy a function of time and its own past inputs, i.e. OPEN LOOP. Cold
         policies without randomization or law features only (with ``symmetry`` the predicted
         moments are mirrored exactly, :meth:`~momentctl.rl.symmetry.MirrorLatch.canonical_moments`).
+        ``"both"``: the tracked robots' moments AND the prediction (``K`` more entries after the
+        moment features): a feedback policy that also knows where its own inputs should have put
+        the design swarm.
     obs_clip : float, default 10.0
         Bound of the scaled moment features.
     action_repeat : int, default 1
@@ -500,7 +510,7 @@ class MomentLatentEnv(gym.Env):
         alt_controls=None,
         symmetry=None,
         increments: float | None = None,
-        observe_prediction: bool = False,
+        observe_prediction: bool | str = False,
     ):
         super().__init__()
         if render_mode is not None:
@@ -578,7 +588,9 @@ class MomentLatentEnv(gym.Env):
         if self.increments is not None and (self.base_controls is not None or observe_law):
             raise ValueError("increments= is for cold policies: it needs base_controls=None and observe_law=False")
         self.integrator = None if self.increments is None else InputIntegrator(self.increments, 1)
-        self.observe_prediction = bool(observe_prediction)
+        if not (isinstance(observe_prediction, (bool, np.bool_)) or observe_prediction == "both"):
+            raise ValueError(f"observe_prediction must be False, True or 'both', got {observe_prediction!r}")
+        self.observe_prediction = "both" if observe_prediction == "both" else bool(observe_prediction)
         if self.observe_prediction and (self.base_controls is not None or observe_law or randomize):
             raise ValueError("observe_prediction=True is for cold policies without base_controls, randomize or observe_law")
         if self.observe_prediction and int(swarm_nodes) != 16:
@@ -606,6 +618,12 @@ class MomentLatentEnv(gym.Env):
             from .exploration import augmented_space
 
             self.observation_space = augmented_space(self.observation_space)
+        if self.observe_prediction == "both":
+            K = self.scaling.n_moments
+            lo, hi = self.observation_space.low, self.observation_space.high
+            c = np.full(K, clip, dtype=np.float32)
+            self.observation_space = spaces.Box(np.concatenate([lo[:K], -c, lo[K:]]), np.concatenate([hi[:K], c, hi[K:]]),
+                                                dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.states: np.ndarray | None = None
         self.beta: np.ndarray | None = None
@@ -638,12 +656,18 @@ class MomentLatentEnv(gym.Env):
             self.integrator.reset()
         self._phi = self._potential()
         law = None if self.law_tracker is None else self.law_tracker.reset(self.tracked_positions[None])[0]
-        if self.observe_prediction:
+        if self.observe_prediction is True:
             return self._augment(self.scaling.observe_moments(self.ensemble.moments(self.swarm_states[:, :2], self.order), 0))
         return self._augment(self.scaling.observe(self.tracked_positions, 0, law))
 
     def _augment(self, obs: np.ndarray) -> np.ndarray:
-        """The observation with the held inputs (incremental inputs; canonical frame under a mirror latch)."""
+        """The observation with the prediction (``observe_prediction="both"``) and the held inputs (incremental
+        inputs; canonical frame under a mirror latch)."""
+        if self.observe_prediction == "both":
+            m = self.ensemble.moments(self.swarm_states[:, :2], self.order)
+            if self.latch is not None:
+                m = self.latch.canonical_moments(m[None], self.order)[0]
+            obs = insert_prediction(obs, self.scaling, m, self.step_index)
         if self.integrator is None:
             return obs
         from .exploration import insert_input_features
@@ -676,7 +700,7 @@ class MomentLatentEnv(gym.Env):
     # ------------------------------------------------------------------ gymnasium API
     def _observe_tracked(self, step: int, inputs: tuple[float, float] | None = None) -> np.ndarray:
         """Observation of the (noisy, when randomized) tracked positions; ``inputs`` = the step's (u, v), None at a reset."""
-        if self.observe_prediction:
+        if self.observe_prediction is True:
             m = self.ensemble.moments(self.swarm_states[:, :2], self.order)
             if self.latch is not None:
                 m = self.latch.canonical_moments(m[None], self.order)[0]
@@ -747,7 +771,8 @@ class MomentLatentEnv(gym.Env):
         if self.latch is not None:
             self.latch.update()
         if self.randomize is None and self.law_tracker is None and (self.latch is None or self.latch.s[0] > 0):
-            obs = self._augment(self.scaling.observe_moments(m_swarm if self.observe_prediction else m, self.step_index))
+            obs = self._augment(self.scaling.observe_moments(m_swarm if self.observe_prediction is True else m,
+                                                             self.step_index))
         else:
             obs = self._observe_tracked(self.step_index, (u, v))
         info = {"rkhs_error": float(rkhs_sq_error(m, self.target_moments, self.order)), "u": u, "v": v,

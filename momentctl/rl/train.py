@@ -210,7 +210,7 @@ def evaluate_policy_batch(controller: PPOController, n_sets: int = 32, seed: int
     if getattr(controller, "increments", None) is not None:
         env_kwargs.setdefault("increments", controller.increments)
     if getattr(controller, "observe_prediction", False):
-        env_kwargs.setdefault("observe_prediction", True)
+        env_kwargs.setdefault("observe_prediction", controller.observe_prediction)
     env = MomentLatentVecEnv(controller.task, n_envs=n_sets, seed=seed, n_tracked=controller.n_tracked,
                              n_population=n_population, base_controls=controller.base_controls,
                              alt_controls=controller.alt_controls, **env_kwargs)

@@ -116,7 +116,7 @@ class MomentLatentVecEnv(VecEnv):
 
     def _observe(self, inputs: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """Observations of the (noisy, when randomized) tracked robots; ``inputs`` = the step's (u, v), None at a reset."""
-        if self.template.observe_prediction:
+        if self.template.observe_prediction is True:
             m = self.ensemble.moments(self.swarm_states[..., :2], self.order)
             if self.latch is not None:
                 m = self.latch.canonical_moments(m, self.order)
@@ -136,7 +136,15 @@ class MomentLatentVecEnv(VecEnv):
         return self._last_obs
 
     def _augment(self, obs: np.ndarray) -> np.ndarray:
-        """The observations with the held inputs (incremental inputs; canonical frame under a mirror latch)."""
+        """The observations with the prediction (``observe_prediction="both"``) and the held inputs (incremental
+        inputs; canonical frame under a mirror latch)."""
+        if self.template.observe_prediction == "both":
+            from .env import insert_prediction
+
+            m = self.ensemble.moments(self.swarm_states[..., :2], self.order)
+            if self.latch is not None:
+                m = self.latch.canonical_moments(m, self.order)
+            obs = insert_prediction(obs, self.scaling, m, self.step_index)
         if self.integrator is None:
             return obs
         from .exploration import insert_input_features
@@ -247,7 +255,8 @@ class MomentLatentVecEnv(VecEnv):
         if self.latch is not None:
             self.latch.update()
         if self.randomize is None and self.law_tracker is None and (self.latch is None or np.all(self.latch.s > 0)):
-            obs = self._augment(self.scaling.observe_moments(m_swarm if t.observe_prediction else m, self.step_index))
+            obs = self._augment(self.scaling.observe_moments(m_swarm if t.observe_prediction is True else m,
+                                                             self.step_index))
         else:
             obs = self._observe((u, v))
         self._returns += rewards
