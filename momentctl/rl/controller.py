@@ -16,9 +16,13 @@ zip (``sb3_model.zip``) and ``momentctl.json`` (format ``momentctl.PPOController
 observation, ``scaling.law`` / ``scaling.moments`` and ``law_filter``: such a policy runs the
 online beta filter of :mod:`momentctl.rl.law` in the closed loop. Versions 1 and 2 load
 unchanged; older momentctl refuses a version-3 file with a message naming the version). Version 4
-(written only by policies that observe the nominal heading, ``observe_heading``) adds
-``scaling.heading`` and ``heading_feature`` (:class:`~momentctl.rl.heading.HeadingFeature`: such a
-policy integrates the turn rates it broadcast in the closed loop); without it files stay version 3.
+is written only by policies that use one of the cold options of issue 11's third session, and adds
+their fields: ``scaling.heading`` and ``heading_feature`` (``observe_heading``,
+:class:`~momentctl.rl.heading.HeadingFeature`: such a policy integrates the turn rates it broadcast in
+the closed loop); ``symmetry`` (the mirror of :mod:`momentctl.rl.symmetry`, or null: such a policy keeps
+the latched mirror sign); ``increments`` (the incremental-input scale of :mod:`momentctl.rl.exploration`,
+or null: such a policy keeps its held inputs as state); ``observe_prediction`` (such a policy steps the
+design swarm's quadrature ensemble under its own inputs). Without them files stay version 3.
 """
 
 from __future__ import annotations
@@ -42,8 +46,8 @@ __all__ = ["PPOController", "ObsNormalizer"]
 
 _FORMAT = "momentctl.PPOController"
 _VERSION = 4
-#: The version written by policies without the nominal-heading observation (readable by older momentctl).
-_VERSION_NO_HEADING = 3
+#: The version written by policies without the version-4 options (readable by older momentctl).
+_VERSION_PLAIN = 3
 
 
 class ObsNormalizer:
@@ -113,12 +117,25 @@ class PPOController:
     heading : HeadingFeature, optional
         The nominal-heading observation of a policy trained with ``observe_heading``
         (:mod:`momentctl.rl.heading`): :meth:`act` integrates the turn rates it returned.
+    symmetry : Mirror, optional
+        Mirror-symmetry reduction as in training (:mod:`momentctl.rl.symmetry`): :meth:`act`
+        keeps the nominal turn integral of the inputs it returned and the latched sign, observes
+        the mirrored positions once the sign is -1 and flips its turn action.
+    increments : float, optional
+        Incremental inputs as in training (:mod:`momentctl.rl.exploration`): the policy's action
+        changes the inputs it holds, and it observes them.
+    observe_prediction : bool or "both", default False
+        As in training (:class:`~momentctl.rl.env.MomentLatentEnv`): the policy observes the moments
+        of the infinite DESIGN swarm under the inputs this controller returned (it steps the task's
+        quadrature ensemble itself), not the tracked robots: an open-loop policy; ``"both"``: the
+        tracked robots' moments and the prediction.
     """
 
     def __init__(self, model, task: Task, scaling: ObservationScaling, n_tracked: int = 30, *,
                  deterministic: bool = True, history: dict | None = None, base_controls: ControlSignal | None = None, obs_normalizer=None,
                  residual: str = "add", action_repeat: int = 1, alt_controls: ControlSignal | None = None,
-                 heading=None):
+                 heading=None, symmetry=None, increments: float | None = None,
+                 observe_prediction: bool | str = False):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         if not isinstance(scaling, ObservationScaling):
@@ -146,6 +163,28 @@ class PPOController:
                              f"{0 if heading is None else heading.n_features}")
         self.heading = heading
         self._turn = 0.0  # U(t): the integral of the turn rates act() returned this episode
+        from .symmetry import Mirror, MirrorLatch
+
+        if symmetry is not None and not isinstance(symmetry, Mirror):
+            raise TypeError(f"symmetry must be None or a momentctl.rl.symmetry.Mirror, got {type(symmetry).__name__}")
+        if symmetry is not None and base_controls is not None:
+            raise ValueError("symmetry is for cold policies (base_controls must be None)")
+        self.symmetry = symmetry
+        self._latch = None if symmetry is None else MirrorLatch(symmetry, 1)
+        from .exploration import InputIntegrator, check_increments
+
+        self.increments = check_increments(increments)
+        if self.increments is not None and base_controls is not None:
+            raise ValueError("increments is for cold policies (base_controls must be None)")
+        self._integrator = None if self.increments is None else InputIntegrator(self.increments, 1)
+        if not (isinstance(observe_prediction, (bool, np.bool_)) or observe_prediction == "both"):
+            raise ValueError(f"observe_prediction must be False, True or 'both', got {observe_prediction!r}")
+        self.observe_prediction = "both" if observe_prediction == "both" else bool(observe_prediction)
+        self._ensemble = task.swarm.quadrature(16) if self.observe_prediction else None
+        self._ens_states = None
+        if heading is not None and (symmetry is not None or self.increments is not None or self.observe_prediction):
+            raise ValueError("heading (observe_heading) cannot be combined with symmetry, increments or "
+                             "observe_prediction")
 
     @property
     def observe_law(self) -> bool:
@@ -201,6 +240,10 @@ class PPOController:
         # A fresh filter per episode: it is (re)started on the first observation in act().
         self._law_tracker, self._last_input = None, None
         self._turn = 0.0
+        if self._latch is not None:
+            self._latch.reset()
+        if self._integrator is not None:
+            self._integrator.reset()
         if not self.deterministic:
             # Stochastic actions come from torch's generator: seed it from the episode's
             # generator so that the same seeds give the same rollouts.
@@ -235,10 +278,46 @@ class PPOController:
         if step == decision or self._held is None or self._held[0] != decision:
             # (A step inside a block whose decision this controller did not make -- no reset, skipped
             # steps -- decides from what it sees now.)
-            heading = None if self.heading is None else self.heading.features(self._turn)
-            obs = self.scaling.observe(pos, step, law, heading)
-            self._held = (decision, self.normalized_actions(obs))
+            if step == 0:
+                for state in (self._latch, self._integrator):
+                    if state is not None:
+                        state.reset()
+                if self._ensemble is not None:
+                    self._ens_states = self._ensemble.states0.copy()
+            if self._latch is not None:
+                self._latch.update()  # the turn integral of the inputs returned so far
+                pos = self._latch.canonical_positions(pos[None])[0]
+            if self._ensemble is not None:
+                m = self._ensemble.moments(self._ens_states[:, :2], self.scaling.order)
+                if self._latch is not None:
+                    m = self._latch.canonical_moments(m[None], self.scaling.order)[0]
+            if self.observe_prediction is True:
+                obs = self.scaling.observe_moments(m, step)
+            else:
+                heading = None if self.heading is None else self.heading.features(self._turn)
+                obs = self.scaling.observe(pos, step, law, heading)
+                if self.observe_prediction == "both":
+                    from .env import insert_prediction
+
+                    obs = insert_prediction(obs, self.scaling, m, step)
+            if self._integrator is not None:
+                from .exploration import insert_input_features
+
+                obs = insert_input_features(obs, self._integrator.features(None if self._latch is None else self._latch.s)[0])
+            a = self.normalized_actions(obs)
+            if self._latch is not None:
+                a = self._latch.physical_actions(a[None])[0]
+            if self._integrator is not None:
+                a = self._integrator.apply(a[None])[0]
+            self._held = (decision, a)
         u, v = self._physical(self._held[1], step)
+        if self._latch is not None:
+            self._latch.add_turn(np.array([u]), self.task.tau)
+        if self._ensemble is not None:
+            from ..simulate import unicycle_step
+
+            # The loop applies exactly this input (already within the bounds): predict the design swarm under it.
+            self._ens_states = unicycle_step(self._ens_states, self._ensemble.beta, float(u), float(v), self.task.tau)
         self._last_input = (float(u), float(v))
         # The loop broadcasts the input returned (within the bounds): the nominal heading follows it.
         self._turn += float(u) * self.task.tau
@@ -275,7 +354,9 @@ class PPOController:
         t = self.task
         return {
             "format": _FORMAT,
-            "format_version": _VERSION if self.heading is not None else _VERSION_NO_HEADING,
+            # Without the version-4 options the file is a version-3 file (older momentctl still reads it).
+            "format_version": (_VERSION if self.heading is not None or self.symmetry is not None
+                               or self.increments is not None or self.observe_prediction else _VERSION_PLAIN),
             "task": task_record(t),
             "scaling": self.scaling.to_dict(),
             "n_tracked": self.n_tracked,
@@ -288,6 +369,9 @@ class PPOController:
             "action_repeat": self.action_repeat,
             "alt_controls": None if self.alt_controls is None else
             {"times": self.alt_controls.times.tolist(), "u": self.alt_controls.u.tolist(), "v": self.alt_controls.v.tolist()},
+            "symmetry": None if self.symmetry is None else self.symmetry.to_dict(),
+            "increments": self.increments,
+            "observe_prediction": self.observe_prediction,
             "law_filter": None if not self.observe_law else
             {"class": "momentctl.identification.OnlineBetaFilter", "prior": "task.swarm.beta", "n_features": self.scaling.law},
             **({} if self.heading is None else {"heading_feature": self.heading.to_dict()}),
@@ -358,10 +442,24 @@ class PPOController:
             heading = None if hf is None else HeadingFeature.from_dict(hf)
         except (TypeError, ValueError, KeyError) as exc:
             raise FormatError(f"{path}: field heading_feature is not a valid nominal-heading feature ({exc})") from exc
+        sym = meta.get("symmetry")  # version >= 4
+        try:
+            from .symmetry import Mirror
+
+            symmetry = None if sym is None else Mirror.from_dict(sym)
+        except (TypeError, ValueError, KeyError) as exc:
+            raise FormatError(f"{path}: field symmetry is not a valid mirror ({exc})") from exc
+        from .exploration import check_increments
+
+        try:
+            increments = check_increments(meta.get("increments"))
+        except ValueError as exc:
+            raise FormatError(f"{path}: field increments: {exc}") from exc
         return cls(model, task, ObservationScaling.from_dict(meta["scaling"]), int(meta["n_tracked"]),
                    deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {},
                    base_controls=base, obs_normalizer=normalizer, residual=meta.get("residual", "add"),
-                   action_repeat=meta.get("action_repeat", 1), alt_controls=alt, heading=heading)
+                   action_repeat=meta.get("action_repeat", 1), alt_controls=alt, heading=heading, symmetry=symmetry,
+                   increments=increments, observe_prediction=meta.get("observe_prediction", False))
 
 
 # ------------------------------------------------------------------ archive validation
@@ -439,6 +537,11 @@ def _read_archive(path) -> tuple[dict, bytes]:
         raise FormatError(f"{path}: field scaling.heading needs format_version 4, the file says {version}")
     if bool(hd) != isinstance(meta.get("heading_feature"), dict):
         raise FormatError(f"{path}: fields scaling.heading and heading_feature must come together")
+    for k in ("symmetry", "increments", "observe_prediction"):
+        if meta.get(k) not in (None, False) and version < 4:
+            raise FormatError(f"{path}: field {k} needs format_version 4, the file says {version}")
+    if meta.get("observe_prediction", False) not in (False, True, "both"):
+        raise FormatError(f"{path}: field observe_prediction must be true, false or 'both', got {meta.get('observe_prediction')!r:.80}")
     if not isinstance(sc.get("moments", True), bool):
         raise FormatError(f"{path}: field scaling.moments must be true or false, got {sc.get('moments')!r:.80}")
     arrays = {}

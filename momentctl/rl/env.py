@@ -275,6 +275,13 @@ class ObservationScaling:
                    moments=bool(d.get("moments", True)), heading=int(d.get("heading", 0)))
 
 
+def insert_prediction(obs: np.ndarray, scaling: ObservationScaling, m_pred: np.ndarray, step) -> np.ndarray:
+    """``obs (..., D)`` with the scaled predicted moments ``m_pred (..., K)`` inserted after its K moment features."""
+    K = scaling.n_moments
+    f = np.clip((m_pred - scaling.center) / scaling.scale, -scaling.obs_clip, scaling.obs_clip)
+    return np.concatenate([obs[..., :K], f.astype(np.float32), obs[..., K:]], axis=-1).astype(np.float32)
+
+
 def resolve_reward_scale(reward_scale: float | str, task: Task, order: int) -> float:
     """``"initial"`` -> ``1 / ||m0 - m_F||_H^2`` (exact moments); ``"episode"`` -> that divided by
     ``task.n_steps`` (an episode of the running cost at the initial error returns -1); a positive
@@ -450,6 +457,26 @@ class MomentLatentEnv(gym.Env):
     observe_moments : bool, default True
         ``False`` drops the moment features (needs ``observe_law``): a law-conditioned residual
         that acts only on the time and the identified law.
+    symmetry : None, bool, "auto", dict or Mirror, default None
+        Mirror-symmetry reduction (:mod:`momentctl.rl.symmetry`): the policy acts in the
+        canonical frame of a latched mirror sign (observation mirrored, turn action times the
+        sign once the nominal turn integral first exceeds the threshold). ``True`` needs a mirror
+        symmetric task; ``"auto"`` turns it on only there. Cold policies only (no
+        ``base_controls``, no ``observe_law``).
+    increments : float, optional
+        Incremental inputs (:mod:`momentctl.rl.exploration`): the action changes the held input
+        by ``increments`` times the bounds per decision, and the observation gains the inputs
+        (two entries before the time). Cold policies only. Default None (absolute inputs).
+    observe_prediction : bool or "both", default False
+        Observe the moments of the INFINITE design swarm under the inputs broadcast so far (the
+        quadrature ensemble, which the controller simulates itself from its own inputs and the
+        design law) instead of the tracked robots' sample moments: a noiseless observation, which
+        makes the policy a function of time and its own past inputs, i.e. OPEN LOOP. Cold
+        policies without randomization or law features only (with ``symmetry`` the predicted
+        moments are mirrored exactly, :meth:`~momentctl.rl.symmetry.MirrorLatch.canonical_moments`).
+        ``"both"``: the tracked robots' moments AND the prediction (``K`` more entries after the
+        moment features): a feedback policy that also knows where its own inputs should have put
+        the design swarm.
     obs_clip : float, default 10.0
         Bound of the scaled moment features.
     action_repeat : int, default 1
@@ -516,6 +543,9 @@ class MomentLatentEnv(gym.Env):
         observe_heading: bool = False,
         observe_turn: bool = True,
         heading_curriculum=None,
+        symmetry=None,
+        increments: float | None = None,
+        observe_prediction: bool | str = False,
     ):
         super().__init__()
         if render_mode is not None:
@@ -581,6 +611,25 @@ class MomentLatentEnv(gym.Env):
         self.observe_law, self.observe_moments = bool(observe_law), bool(observe_moments)
         if not self.observe_moments and not self.observe_law:
             raise ValueError("observe_moments=False needs observe_law=True (the policy would observe only the time)")
+        from .symmetry import MirrorLatch, as_symmetry
+
+        self.symmetry = as_symmetry(symmetry, self.task)
+        if self.symmetry is not None and (self.base_controls is not None or self.observe_law):
+            raise ValueError("symmetry= is for cold policies: it needs base_controls=None and observe_law=False")
+        self.latch = None if self.symmetry is None else MirrorLatch(self.symmetry, 1)
+        from .exploration import InputIntegrator, check_increments
+
+        self.increments = check_increments(increments)
+        if self.increments is not None and (self.base_controls is not None or observe_law):
+            raise ValueError("increments= is for cold policies: it needs base_controls=None and observe_law=False")
+        self.integrator = None if self.increments is None else InputIntegrator(self.increments, 1)
+        if not (isinstance(observe_prediction, (bool, np.bool_)) or observe_prediction == "both"):
+            raise ValueError(f"observe_prediction must be False, True or 'both', got {observe_prediction!r}")
+        self.observe_prediction = "both" if observe_prediction == "both" else bool(observe_prediction)
+        if self.observe_prediction and (self.base_controls is not None or observe_law or randomize):
+            raise ValueError("observe_prediction=True is for cold policies without base_controls, randomize or observe_law")
+        if self.observe_prediction and int(swarm_nodes) != 16:
+            raise ValueError("observe_prediction=True needs swarm_nodes=16 (the ensemble PPOController predicts with)")
         self.law_tracker = None
         if self.observe_law:
             from .law import LawTracker
@@ -593,6 +642,10 @@ class MomentLatentEnv(gym.Env):
         if not isinstance(observe_heading, (bool, np.bool_)) or not isinstance(observe_turn, (bool, np.bool_)):
             raise TypeError("observe_heading and observe_turn must be bools")
         self.heading_feature = HeadingFeature.for_task(self.task, bool(observe_turn)) if observe_heading else None
+        if self.heading_feature is not None and (self.symmetry is not None or self.increments is not None
+                                                 or self.observe_prediction):
+            # Two experimental cold options with their own observation layouts; never measured together.
+            raise ValueError("observe_heading cannot be combined with symmetry, increments or observe_prediction")
         if self.heading_feature is not None:
             self.scaling = self.scaling.with_heading(self.heading_feature.n_features)
         self.heading_curriculum = as_heading_curriculum(heading_curriculum)
@@ -612,6 +665,16 @@ class MomentLatentEnv(gym.Env):
         if self.time_features:
             low[-2 - self.time_features:-1], high[-2 - self.time_features:-1] = 0.0, 1.0
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        if self.integrator is not None:
+            from .exploration import augmented_space
+
+            self.observation_space = augmented_space(self.observation_space)
+        if self.observe_prediction == "both":
+            K = self.scaling.n_moments
+            lo, hi = self.observation_space.low, self.observation_space.high
+            c = np.full(K, clip, dtype=np.float32)
+            self.observation_space = spaces.Box(np.concatenate([lo[:K], -c, lo[K:]]), np.concatenate([hi[:K], c, hi[K:]]),
+                                                dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.states: np.ndarray | None = None
         self.beta: np.ndarray | None = None
@@ -649,9 +712,29 @@ class MomentLatentEnv(gym.Env):
         self.swarm_states = self.ensemble.states0.copy()
         self.swarm_states[:, 2] += heading_offset
         self._turn, self._heading_offset = 0.0, float(heading_offset)
+        if self.latch is not None:
+            self.latch.reset()
+        if self.integrator is not None:
+            self.integrator.reset()
         self._phi = self._potential()
         law = None if self.law_tracker is None else self.law_tracker.reset(self.tracked_positions[None])[0]
-        return self.scaling.observe(self.tracked_positions, 0, law, self._heading())
+        if self.observe_prediction is True:
+            return self._augment(self.scaling.observe_moments(self.ensemble.moments(self.swarm_states[:, :2], self.order), 0))
+        return self._augment(self.scaling.observe(self.tracked_positions, 0, law, self._heading()))
+
+    def _augment(self, obs: np.ndarray) -> np.ndarray:
+        """The observation with the prediction (``observe_prediction="both"``) and the held inputs (incremental
+        inputs; canonical frame under a mirror latch)."""
+        if self.observe_prediction == "both":
+            m = self.ensemble.moments(self.swarm_states[:, :2], self.order)
+            if self.latch is not None:
+                m = self.latch.canonical_moments(m[None], self.order)[0]
+            obs = insert_prediction(obs, self.scaling, m, self.step_index)
+        if self.integrator is None:
+            return obs
+        from .exploration import insert_input_features
+
+        return insert_input_features(obs, self.integrator.features(None if self.latch is None else self.latch.s)[0])
 
     def _reward_moments(self) -> np.ndarray:
         pos = self.states[:, :2]
@@ -679,14 +762,21 @@ class MomentLatentEnv(gym.Env):
     # ------------------------------------------------------------------ gymnasium API
     def _observe_tracked(self, step: int, inputs: tuple[float, float] | None = None) -> np.ndarray:
         """Observation of the (noisy, when randomized) tracked positions; ``inputs`` = the step's (u, v), None at a reset."""
+        if self.observe_prediction is True:
+            m = self.ensemble.moments(self.swarm_states[:, :2], self.order)
+            if self.latch is not None:
+                m = self.latch.canonical_moments(m[None], self.order)[0]
+            return self._augment(self.scaling.observe_moments(m, step))
         pos = self.tracked_positions
         if self.randomize is not None:
             pos = pos + self.measurement_noise * self.np_random.standard_normal(pos.shape)
+        if self.latch is not None:
+            pos = self.latch.canonical_positions(pos[None])[0]
         law = None
         if self.law_tracker is not None:
             law = (self.law_tracker.reset(pos[None]) if inputs is None else
                    self.law_tracker.update(np.array([inputs[0]]), np.array([inputs[1]]), pos[None]))[0]
-        return self.scaling.observe(pos, step, law, self._heading())
+        return self._augment(self.scaling.observe(pos, step, law, self._heading()))
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -710,6 +800,10 @@ class MomentLatentEnv(gym.Env):
         if self.step_index >= self.task.n_steps:
             raise RuntimeError("episode is over (truncated at the horizon); call reset()")
         action = _check_action(action)
+        if self.latch is not None:
+            action = self.latch.physical_actions(action[None])[0]  # canonical -> world turn action
+        if self.integrator is not None:
+            action = self.integrator.apply(action[None])[0]  # increments -> the held inputs
         reward = 0.0
         n_sub = min(self.action_repeat, self.task.n_steps - self.step_index)
         for sub in range(n_sub):
@@ -724,6 +818,8 @@ class MomentLatentEnv(gym.Env):
             self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u, v, self.task.tau)
             self.step_index += 1
             self._turn += u * self.task.tau
+            if self.latch is not None:
+                self.latch.add_turn(np.array([u]), self.task.tau)
             if self.law_tracker is not None and sub < n_sub - 1:
                 # The filter follows every simulator step, also those inside a held decision.
                 self._observe_tracked(self.step_index, (u, v))
@@ -739,8 +835,11 @@ class MomentLatentEnv(gym.Env):
             phi = float(self.reward_of(m_rew))
             reward = self.potential_gamma * phi - self._phi + (self.terminal_weight * phi if truncated else 0.0)
             self._phi = phi
-        if self.randomize is None and self.law_tracker is None:
-            obs = self.scaling.observe_moments(m, self.step_index, heading=self._heading())
+        if self.latch is not None:
+            self.latch.update()
+        if self.randomize is None and self.law_tracker is None and (self.latch is None or self.latch.s[0] > 0):
+            obs = self._augment(self.scaling.observe_moments(m_swarm if self.observe_prediction is True else m,
+                                                             self.step_index, heading=self._heading()))
         else:
             obs = self._observe_tracked(self.step_index, (u, v))
         info = {"rkhs_error": float(rkhs_sq_error(m, self.target_moments, self.order)), "u": u, "v": v,

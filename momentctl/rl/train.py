@@ -205,6 +205,12 @@ def evaluate_policy_batch(controller: PPOController, n_sets: int = 32, seed: int
     from .vec_env import MomentLatentVecEnv
 
     env_kwargs = {**env_kwargs, "action_repeat": env_kwargs.get("action_repeat", controller.action_repeat)}
+    if getattr(controller, "symmetry", None) is not None:
+        env_kwargs.setdefault("symmetry", controller.symmetry)
+    if getattr(controller, "increments", None) is not None:
+        env_kwargs.setdefault("increments", controller.increments)
+    if getattr(controller, "observe_prediction", False):
+        env_kwargs.setdefault("observe_prediction", controller.observe_prediction)
     env = MomentLatentVecEnv(controller.task, n_envs=n_sets, seed=seed, n_tracked=controller.n_tracked,
                              n_population=n_population, base_controls=controller.base_controls,
                              alt_controls=controller.alt_controls, **env_kwargs)
@@ -581,6 +587,7 @@ def train_ppo(
     randomize=None,
     warm_correction: str | None = None,
     heading_curriculum=None,
+    target_curriculum: dict | float | None = None,
     **ppo_kwargs: Any,
 ) -> PPOController:
     """Train moment-latent PPO on ``task``.
@@ -732,6 +739,12 @@ def train_ppo(
         ``env_kwargs["observe_heading"]`` so the policy sees the offset. ``{"sign": "both", ...}``
         trains one policy per side on half the budget each and returns the one whose periodic
         evaluation scores better (:func:`~momentctl.rl.heading.train_both_sides`). Default None (off).
+    target_curriculum : dict or float, optional
+        Cold starts only: a target-distance curriculum (:mod:`momentctl.rl.curriculum`), e.g.
+        ``{"start": 0.0, "until": 0.5}``: the training episodes' target is the task's target
+        translated toward the initial pattern (centroid fraction ``alpha`` of the way), ``alpha``
+        rising linearly from ``start`` to 1 over the first ``until`` of the budget. Evaluations
+        and the returned controller use the task's own target. Default None (off).
     **ppo_kwargs
         Passed to ``stable_baselines3.PPO`` (e.g. ``ent_coef``, ``vf_coef``, ``max_grad_norm``,
         ``target_kl``).
@@ -761,6 +774,11 @@ def train_ppo(
     total_timesteps = check_positive_int(total_timesteps, "total_timesteps")
     n_envs = check_positive_int(n_envs, "n_envs")
     warm = warm_start is not None
+    from .curriculum import check_curriculum, target_curriculum_callback
+
+    target_cur = check_curriculum(target_curriculum)
+    if target_cur is not None and warm:
+        raise ValueError("target_curriculum is for cold starts (no warm_start)")
     if config not in CONFIGS:
         raise ValueError(f"config must be one of {sorted(CONFIGS)}, got {config!r}")
     cfg = {**DEFAULTS, **CONFIGS[config]}
@@ -895,7 +913,9 @@ def train_ppo(
     scaling = raw_env.scaling
     ctrl = PPOController(model, task, scaling, n_tracked, history=history, base_controls=base,
                          obs_normalizer=env if normalize else None, residual=raw_env.template.residual,
-                         action_repeat=repeat, alt_controls=alt, heading=raw_env.template.heading_feature)
+                         action_repeat=repeat, alt_controls=alt, heading=raw_env.template.heading_feature,
+                         symmetry=raw_env.template.symmetry, increments=raw_env.template.increments,
+                         observe_prediction=raw_env.template.observe_prediction)
     history = ctrl.history
     if alt is not None:
         history.setdefault("wide_plan", history_wide)
@@ -948,6 +968,8 @@ def train_ppo(
         if resume_state.get("bc_rng") is not None and getattr(model, "bc_rng", None) is not None:
             model.bc_rng.bit_generator.state = resume_state["bc_rng"]
 
+    if target_cur is not None:
+        history["config"]["target_curriculum"] = target_cur
     History, Checkpoint, StdSchedule = _callbacks()
     eval_seed = seed + 2_000_000
     cbs = [History(ctrl, eval_freq, eval_sets, eval_seed, env_kwargs, history, select_best)]
@@ -958,6 +980,9 @@ def train_ppo(
     if log_std_final is not None:
         n_dec = raw_env.template.n_decisions
         cbs.insert(0, StdSchedule(log_std, log_std_final, -(-total_timesteps * n_dec // task.n_steps)))
+    if target_cur is not None:
+        n_dec = raw_env.template.n_decisions
+        cbs.insert(0, target_curriculum_callback(target_cur, raw_env, -(-total_timesteps * n_dec // task.n_steps)))
     if checkpoint_freq is not None:
         cbs.append(Checkpoint(ctrl, log_dir / "checkpoints", checkpoint_freq, config))
     if callback is not None:

@@ -48,7 +48,8 @@ class MomentLatentVecEnv(VecEnv):
         ``n_tracked``, ``order``, ``n_population``, ``reward_scale``, ``collision_penalty``,
         ``obs_clip``, ``reward_on``, ``terminal_weight``, ``swarm_nodes``, ``base_controls``, ``residual``,
         ``observe_reference``, ``randomize``, ``observe_law``, ``observe_moments``, ``alt_controls``,
-        ``observe_heading``, ``observe_turn``, ``heading_curriculum`` as for
+        ``observe_heading``, ``observe_turn``, ``heading_curriculum``, ``symmetry``, ``increments``,
+        ``observe_prediction`` as for
         :class:`~momentctl.rl.env.MomentLatentEnv` (with ``observe_law`` one online beta filter
         is batched over the ``n_envs`` episodes).
     """
@@ -76,6 +77,12 @@ class MomentLatentVecEnv(VecEnv):
         self._actions: np.ndarray | None = None
         self._returns = np.zeros(n_envs)
         self._phi = np.zeros(n_envs)  # potential of the current states (potential-based reward)
+        from .symmetry import MirrorLatch
+
+        self.latch = None if t.symmetry is None else MirrorLatch(t.symmetry, n_envs)
+        from .exploration import InputIntegrator
+
+        self.integrator = None if t.increments is None else InputIntegrator(t.increments, n_envs)
         self.law_tracker = None
         if t.observe_law:
             from .law import LawTracker
@@ -128,16 +135,40 @@ class MomentLatentVecEnv(VecEnv):
 
     def _observe(self, inputs: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """Observations of the (noisy, when randomized) tracked robots; ``inputs`` = the step's (u, v), None at a reset."""
+        if self.template.observe_prediction is True:
+            m = self.ensemble.moments(self.swarm_states[..., :2], self.order)
+            if self.latch is not None:
+                m = self.latch.canonical_moments(m, self.order)
+            self._last_obs = self._augment(self.scaling.observe_moments(m, self.step_index))
+            return self._last_obs
         pos = self.states[:, : self.n_tracked, :2]
         if self.randomize is not None:
             # Each environment's noise from its own generator (the order of a single env's draws).
             noise = np.stack([r.standard_normal((self.n_tracked, 2)) for r in self._rngs])
             pos = pos + self.measurement_noise[:, None, None] * noise
+        if self.latch is not None:
+            pos = self.latch.canonical_positions(pos)
         law = None
         if self.law_tracker is not None:
             law = self.law_tracker.reset(pos) if inputs is None else self.law_tracker.update(inputs[0], inputs[1], pos)
-        self._last_obs = self.scaling.observe(pos, self.step_index, law, self._heading())
+        self._last_obs = self._augment(self.scaling.observe(pos, self.step_index, law, self._heading()))
         return self._last_obs
+
+    def _augment(self, obs: np.ndarray) -> np.ndarray:
+        """The observations with the prediction (``observe_prediction="both"``) and the held inputs (incremental
+        inputs; canonical frame under a mirror latch)."""
+        if self.template.observe_prediction == "both":
+            from .env import insert_prediction
+
+            m = self.ensemble.moments(self.swarm_states[..., :2], self.order)
+            if self.latch is not None:
+                m = self.latch.canonical_moments(m, self.order)
+            obs = insert_prediction(obs, self.scaling, m, self.step_index)
+        if self.integrator is None:
+            return obs
+        from .exploration import insert_input_features
+
+        return insert_input_features(obs, self.integrator.features(None if self.latch is None else self.latch.s))
 
     def set_robots(self, states: np.ndarray, beta: np.ndarray) -> np.ndarray:
         """Start all environments from given robots ``(n_envs, n, 3)``, ``(n_envs, n)``; returns observations."""
@@ -148,6 +179,10 @@ class MomentLatentVecEnv(VecEnv):
         self.states, self.beta, self.step_index = states, beta, 0
         self.swarm_states[:] = self.ensemble.states0
         self._turn[:] = self._heading_offset[:] = 0.0
+        if self.latch is not None:
+            self.latch.reset()
+        if self.integrator is not None:
+            self.integrator.reset()
         self._phi = self._potential()
         return self._observe()
 
@@ -161,6 +196,23 @@ class MomentLatentVecEnv(VecEnv):
         self.step_index = 0
         self._returns[:] = 0.0
         self.reset_infos = [{} for _ in range(self.num_envs)]
+        if self.latch is not None:
+            self.latch.reset()
+        if self.integrator is not None:
+            self.integrator.reset()
+        self._phi = self._potential()
+        return self._observe()
+
+    def set_target_moments(self, m: np.ndarray) -> np.ndarray:
+        """Score and observe against target moments ``m`` (K,) from now on (the target curriculum,
+        :mod:`momentctl.rl.curriculum`); returns the current observations under it."""
+        from dataclasses import replace
+
+        m = np.asarray(m, dtype=float)
+        if m.shape != self.template.target_moments.shape:
+            raise ValueError(f"target moments must have shape {self.template.target_moments.shape}, got {m.shape}")
+        self.template.target_moments = m
+        self.scaling = replace(self.scaling, center=m)
         self._phi = self._potential()
         return self._observe()
 
@@ -176,6 +228,10 @@ class MomentLatentVecEnv(VecEnv):
             raise RuntimeError("call reset() before step()")
         actions = self._actions.reshape(self.num_envs, 2)
         self._actions = None
+        if self.latch is not None:
+            actions = self.latch.physical_actions(actions)  # canonical -> world turn actions
+        if self.integrator is not None:
+            actions = self.integrator.apply(actions)  # increments -> the held inputs
         rewards = np.zeros(self.num_envs)
         # Action repeat: the decision is held for up to k simulator steps, their rewards summed.
         n_sub = min(t.action_repeat, self.task.n_steps - self.step_index)
@@ -190,6 +246,8 @@ class MomentLatentVecEnv(VecEnv):
             self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u[:, None], v[:, None], self.task.tau)
             self.step_index += 1
             self._turn += u * self.task.tau
+            if self.latch is not None:
+                self.latch.add_turn(u, self.task.tau)
             if self.law_tracker is not None and sub < n_sub - 1:
                 self._observe((u, v))  # the filter follows every simulator step, also inside a held decision
             done = self.step_index >= self.task.n_steps
@@ -215,8 +273,11 @@ class MomentLatentVecEnv(VecEnv):
         if m_pop is None:
             m_pop = m
         rewards = rewards.astype(np.float32)
-        if self.randomize is None and self.law_tracker is None:
-            obs = self.scaling.observe_moments(m, self.step_index, heading=self._heading())
+        if self.latch is not None:
+            self.latch.update()
+        if self.randomize is None and self.law_tracker is None and (self.latch is None or np.all(self.latch.s > 0)):
+            obs = self._augment(self.scaling.observe_moments(m_swarm if t.observe_prediction is True else m,
+                                                             self.step_index, heading=self._heading()))
         else:
             obs = self._observe((u, v))
         self._returns += rewards
@@ -238,6 +299,10 @@ class MomentLatentVecEnv(VecEnv):
                 self._draw(i)
             self.step_index = 0
             self._returns[:] = 0.0
+            if self.latch is not None:
+                self.latch.reset()
+            if self.integrator is not None:
+                self.integrator.reset()
             self._phi = self._potential()
             obs = self._observe()
         return obs, rewards, dones, infos
@@ -283,7 +348,9 @@ class MomentLatentVecEnv(VecEnv):
                 # The filter's state is rebuilt by replaying what it saw since the episodes began.
                 "law_tracker": None if self.law_tracker is None else self.law_tracker.get_state(),
                 "turn": self._turn.tolist(), "heading_offset": self._heading_offset.tolist(),
-                "curriculum_progress": self.curriculum_progress}
+                "curriculum_progress": self.curriculum_progress,
+                "latch": None if self.latch is None else self.latch.get_state(),
+                "integrator": None if self.integrator is None else self.integrator.get_state()}
 
     def set_state(self, state: dict) -> np.ndarray:
         for i, s in enumerate(state["rng"]):
@@ -304,6 +371,10 @@ class MomentLatentVecEnv(VecEnv):
             self._heading_offset = np.array(state["heading_offset"], dtype=float)
             self.curriculum_progress = float(state["curriculum_progress"])
         self._phi = self._potential()  # a function of the states
+        if self.latch is not None:
+            self.latch.set_state(state["latch"])
+        if self.integrator is not None:
+            self.integrator.set_state(state["integrator"])
         if self.law_tracker is not None:
             if state.get("law_tracker") is None:
                 raise ValueError("state has no law_tracker (it was taken without observe_law)")
