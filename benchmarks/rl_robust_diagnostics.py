@@ -8,6 +8,7 @@ for every controller (streams ``default_rng([7, e, 0 | 1 | 2])``).
     python benchmarks/rl_robust_diagnostics.py features TASK    # online filter's law features over time (200 tracked sets)
     python benchmarks/rl_robust_diagnostics.py prefix TASK      # design plan for k steps, then the wide law's plan
     python benchmarks/rl_robust_diagnostics.py exact TASK       # the gated labels applied exactly (no network)
+    python benchmarks/rl_robust_diagnostics.py candidates TASK  # beta-skewed: W2 of each candidate correction plan
 
 ``--reading functional`` for the functional reading.
 """
@@ -77,7 +78,7 @@ class ExactGated:
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("mode", choices=("oracle", "library", "features", "prefix", "exact"))
+    p.add_argument("mode", choices=("oracle", "library", "features", "prefix", "exact", "candidates"))
     p.add_argument("task")
     p.add_argument("--reading", default="independent", choices=("independent", "functional"))
     a = p.parse_args(argv)
@@ -135,6 +136,28 @@ def main(argv=None):
             print(f"RESULT {tag} beta-wide: design plan for {k} steps then the wide law's plan W2={_w2(t, c, lk):.4f}", flush=True)
         _, rp = wide_plan(task, base, DomainRandomization())
         print(f"RESULT {tag} beta-wide: wide plan re-planned after the prefix (WIDE_PREFIX) W2={_w2(t, rp, lk):.4f}")
+    elif a.mode == "candidates":
+        from momentctl.distributions import Uniform
+        from momentctl.mpc import plan_for_law
+        from momentctl.rl.robust import WIDE_PREFIX, design_moments
+
+        t, lk = _scenario(task, "beta-skewed")
+        mu0, s0 = design_moments(task.swarm.beta)
+        x, w = t.swarm.beta.quadrature(64)
+        m1 = float(w @ x)
+        s1 = float(np.sqrt(w @ (x - m1) ** 2))
+        print(f"RESULT {tag} beta-skewed law mean {m1:.4f} std {s1:.4f} (design {mu0:.4f}, {s0:.4f}): features "
+              f"[{(m1 - mu0) / s0:.2f}, {(s1 - s0) / s0:.2f}]", flush=True)
+        h0, h1 = np.sqrt(3) * s0, np.sqrt(3) * s1
+        cands = {"design plan": base,
+                 "design plan * mu0/mean (speed gain, true mean)": ControlSignal(task.times, base.u * mu0 / m1, base.v * mu0 / m1)}
+        for lab, law in [("true law", t.swarm.beta), ("Uniform(true mean, true std)", Uniform(m1 - h1, m1 + h1)),
+                         ("Uniform(true mean, design std)", Uniform(m1 - h0, m1 + h0)),
+                         ("ScaledBeta(true mean, true std)", ScaledBeta(m1, np.sqrt(5) * s1))]:
+            for k in (0, WIDE_PREFIX):
+                cands[f"plan_for_law({lab}, prefix {k})"] = plan_for_law(task, law, base, k, initial_guess=base)
+        for lab, c in cands.items():
+            print(f"RESULT {tag} beta-skewed {lab}: W2={_w2(t, c, lk):.4f}", flush=True)
     else:
         _, wide = wide_plan(task, base, DomainRandomization())
         for name in ("nominal", "beta-skewed", "beta-wide"):

@@ -15,7 +15,10 @@ zip (``sb3_model.zip``) and ``momentctl.json`` (format ``momentctl.PPOController
 ``VecNormalize``, see :class:`ObsNormalizer`; ``action_repeat``, absent = 1); version 3 adds the identified-law
 observation, ``scaling.law`` / ``scaling.moments`` and ``law_filter``: such a policy runs the
 online beta filter of :mod:`momentctl.rl.law` in the closed loop. Versions 1 and 2 load
-unchanged; older momentctl refuses a version-3 file with a message naming the version).
+unchanged; older momentctl refuses a version-3 file with a message naming the version); version 4 adds
+``law_filter.evidence`` (the held, tested features of ``observe_law="evidence"``, with the task's
+known heading; absent: False) and ``shifted_controls`` (the mean-shifted plans of the functional
+reading, :func:`momentctl.rl.robust.shifted_plans`; absent: none).
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ from .env import ObservationScaling, check_base_controls, scale_actions
 __all__ = ["PPOController", "ObsNormalizer"]
 
 _FORMAT = "momentctl.PPOController"
-_VERSION = 3
+_VERSION = 4
 
 
 class ObsNormalizer:
@@ -109,7 +112,8 @@ class PPOController:
 
     def __init__(self, model, task: Task, scaling: ObservationScaling, n_tracked: int = 30, *,
                  deterministic: bool = True, history: dict | None = None, base_controls: ControlSignal | None = None, obs_normalizer=None,
-                 residual: str = "add", action_repeat: int = 1, alt_controls: ControlSignal | None = None):
+                 residual: str = "add", action_repeat: int = 1, alt_controls: ControlSignal | None = None,
+                 law_evidence: bool = False, shifted_controls: tuple[ControlSignal, ControlSignal] | None = None):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         if not isinstance(scaling, ObservationScaling):
@@ -126,6 +130,10 @@ class PPOController:
         self.action_repeat = check_positive_int(action_repeat, "action_repeat")
         self._held: tuple[int, np.ndarray] | None = None  # (decision step, normalized action) of act()
         self.alt_controls = check_base_controls(alt_controls, task)
+        self.law_evidence = bool(law_evidence)
+        self.shifted_controls = None if shifted_controls is None else tuple(check_base_controls(c, task) for c in shifted_controls)
+        if self.shifted_controls is not None and len(self.shifted_controls) != 2:
+            raise ValueError("shifted_controls must be two control signals (slower law's plan, faster law's plan)")
         self._law_tracker = None
         self._last_input: tuple[float, float] | None = None
 
@@ -162,7 +170,7 @@ class PPOController:
 
     def _physical(self, a: np.ndarray, step) -> np.ndarray:
         u, v = scale_actions(a, self.task.u_max, self.task.v_max, self.base_controls, int(step), self.residual,
-                             self.alt_controls)
+                             self.alt_controls, shifted=self.shifted_controls)
         return np.stack([u, v], axis=-1)
 
     def reset(self, task, rng: np.random.Generator) -> None:
@@ -200,10 +208,11 @@ class PPOController:
         law = None
         if self.observe_law:
             if self._law_tracker is None or step == 0 or self._last_input is None:
-                from .law import LawTracker
+                from .law import LawTracker, tracker_kwargs
 
                 # Prior: the DESIGN law the policy was trained around (not the swarm it faces).
-                self._law_tracker = LawTracker(self.task.swarm.beta, self.task.tau)
+                self._law_tracker = LawTracker(self.task.swarm.beta, self.task.tau,
+                                               **tracker_kwargs(self.task, self.law_evidence))
                 law = self._law_tracker.reset(pos[None])[0]
             else:
                 # The loop applies the input this method returned (already within the bounds).
@@ -263,7 +272,10 @@ class PPOController:
             "alt_controls": None if self.alt_controls is None else
             {"times": self.alt_controls.times.tolist(), "u": self.alt_controls.u.tolist(), "v": self.alt_controls.v.tolist()},
             "law_filter": None if not self.observe_law else
-            {"class": "momentctl.identification.OnlineBetaFilter", "prior": "task.swarm.beta", "n_features": self.scaling.law},
+            {"class": "momentctl.identification.OnlineBetaFilter", "prior": "task.swarm.beta", "n_features": self.scaling.law,
+             "evidence": self.law_evidence},
+            "shifted_controls": None if self.shifted_controls is None else
+            [{"times": c.times.tolist(), "u": c.u.tolist(), "v": c.v.tolist()} for c in self.shifted_controls],
         }
 
     def _frozen_normalizer(self) -> ObsNormalizer:
@@ -317,6 +329,9 @@ class PPOController:
             base = None if b is None else ControlSignal(np.array(b["times"]), np.array(b["u"]), np.array(b["v"]))
             b = meta.get("alt_controls")  # version >= 3
             alt = None if b is None else ControlSignal(np.array(b["times"]), np.array(b["u"]), np.array(b["v"]))
+            b = meta.get("shifted_controls")  # version >= 4
+            shifted = None if b is None else tuple(ControlSignal(np.array(c["times"]), np.array(c["u"]), np.array(c["v"]))
+                                                   for c in b)
         except (TypeError, ValueError) as exc:
             raise FormatError(f"{path}: field base_controls is not a valid control signal ({exc})") from exc
         nrm = meta.get("obs_normalization")  # version >= 2; absent in version 1
@@ -327,7 +342,8 @@ class PPOController:
         return cls(model, task, ObservationScaling.from_dict(meta["scaling"]), int(meta["n_tracked"]),
                    deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {},
                    base_controls=base, obs_normalizer=normalizer, residual=meta.get("residual", "add"),
-                   action_repeat=meta.get("action_repeat", 1), alt_controls=alt)
+                   action_repeat=meta.get("action_repeat", 1), alt_controls=alt,
+                   law_evidence=bool((meta.get("law_filter") or {}).get("evidence", False)), shifted_controls=shifted)
 
 
 # ------------------------------------------------------------------ archive validation

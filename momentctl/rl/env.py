@@ -308,12 +308,17 @@ def plan_gates(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, step: int = 0,
-                  residual: str = "add", alt=None) -> tuple[np.ndarray, np.ndarray]:
+                  residual: str = "add", alt=None, shifted=None) -> tuple[np.ndarray, np.ndarray]:
     """Normalized actions ``(..., 2)`` -> clipped physical ``u``, ``v`` of shape (...).
 
     With a ``base`` ControlSignal the action is a residual: ``u = clip(u_base[step] + a_0 u_max)``
     (``residual="add"``) or ``u = clip(u_base[step] (1 + RESIDUAL_GAIN a_0))`` (``"gain"``), and
     likewise ``v``, clipped to the bounds.
+
+    ``residual="plans"`` with ``shifted = (slower, faster)`` (two plans for mean-shifted laws,
+    :func:`momentctl.rl.robust.shifted_plans`; the functional reading, where a shifted law is not
+    a speed change): the first action moves the base toward ``faster`` (``g < 1``) or ``slower``
+    (``g > 1``) by ``|g - 1| / RESIDUAL_GAIN`` instead of scaling the inputs by ``g``.
     """
     a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
     u, v = a[..., 0] * u_max, a[..., 1] * v_max
@@ -323,8 +328,16 @@ def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, st
             v = base.v[step] * (1.0 + RESIDUAL_GAIN * a[..., 1])
         elif residual == "plans":
             g, w = plan_gates(a)
-            u = g * ((1.0 - w) * base.u[step] + w * alt.u[step])
-            v = g * ((1.0 - w) * base.v[step] + w * alt.v[step])
+            if shifted is None:
+                u = g * ((1.0 - w) * base.u[step] + w * alt.u[step])
+                v = g * ((1.0 - w) * base.v[step] + w * alt.v[step])
+            else:
+                s = np.clip((g - 1.0) / RESIDUAL_GAIN, -1.0, 1.0)
+                lo, hi = shifted
+                ub = base.u[step] + np.maximum(s, 0) * (lo.u[step] - base.u[step]) + np.maximum(-s, 0) * (hi.u[step] - base.u[step])
+                vb = base.v[step] + np.maximum(s, 0) * (lo.v[step] - base.v[step]) + np.maximum(-s, 0) * (hi.v[step] - base.v[step])
+                u = (1.0 - w) * ub + w * alt.u[step]
+                v = (1.0 - w) * vb + w * alt.v[step]
         elif residual == "full":
             u, v = base.u[step] + 2.0 * u, base.v[step] + 2.0 * v
         else:
@@ -416,6 +429,9 @@ class MomentLatentEnv(gym.Env):
         ``alt_controls``).
     alt_controls : ControlSignal, optional
         The second plan of ``residual="plans"`` (on the task's grid).
+    shifted_controls : (ControlSignal, ControlSignal), optional
+        ``residual="plans"`` only: plans for a slower and a faster law; the first action then
+        moves toward them instead of scaling the speed (see :func:`scale_actions`).
     observe_reference : bool, default False
         Also observe the deviation of the tracked moments from the moments the nominal
         infinite swarm has under ``base_controls`` (needs them; see
@@ -423,10 +439,12 @@ class MomentLatentEnv(gym.Env):
     randomize : DomainRandomization, bool or dict, optional
         Domain randomization per episode (beta law of the robots and of the infinite swarm,
         measurement and actuation noise; :mod:`momentctl.rl.randomization`). Default off.
-    observe_law : bool, default False
+    observe_law : bool or "evidence", default False
         Also observe the identified-law features of an online beta filter run on the tracked
         robots the policy sees (:mod:`momentctl.rl.law`): how the robots' beta law departs from
-        the design law (mean, spread, confidence).
+        the design law (mean, spread, confidence). ``"evidence"``: the features decided once, at
+        :data:`momentctl.rl.robust.DECISION_STEP`, by a test on the tracked sample
+        (:func:`momentctl.rl.robust.evidence_features`; the task's known heading), then held.
     observe_moments : bool, default True
         ``False`` drops the moment features (needs ``observe_law``): a law-conditioned residual
         that acts only on the time and the identified law.
@@ -481,6 +499,7 @@ class MomentLatentEnv(gym.Env):
         observe_law: bool = False,
         observe_moments: bool = True,
         alt_controls=None,
+        shifted_controls=None,
     ):
         super().__init__()
         if render_mode is not None:
@@ -525,6 +544,9 @@ class MomentLatentEnv(gym.Env):
         self.alt_controls = check_base_controls(alt_controls, self.task)
         if (residual == "plans") != (self.alt_controls is not None) or (residual == "plans" and self.base_controls is None):
             raise ValueError("residual='plans' needs base_controls and alt_controls (and alt_controls needs it)")
+        self.shifted_controls = None if shifted_controls is None else tuple(check_base_controls(c, self.task) for c in shifted_controls)
+        if self.shifted_controls is not None and (residual != "plans" or len(self.shifted_controls) != 2):
+            raise ValueError("shifted_controls needs residual='plans' and two control signals (slower, faster)")
         self.ensemble = self.task.swarm.quadrature(check_positive_int(swarm_nodes, "swarm_nodes"))
         self.swarm_states = self.ensemble.states0.copy()
         self.swarm_nodes = int(swarm_nodes)
@@ -543,15 +565,18 @@ class MomentLatentEnv(gym.Env):
         if time_features:
             self.scaling = self.scaling.with_time_features(time_features)
         self.time_features = self.scaling.time_features
+        if observe_law not in (True, False, "evidence"):
+            raise ValueError(f"observe_law must be True, False or 'evidence', got {observe_law!r}")
+        self.law_evidence = observe_law == "evidence"
         self.observe_law, self.observe_moments = bool(observe_law), bool(observe_moments)
         if not self.observe_moments and not self.observe_law:
             raise ValueError("observe_moments=False needs observe_law=True (the policy would observe only the time)")
         self.law_tracker = None
         if self.observe_law:
-            from .law import LawTracker
+            from .law import LawTracker, tracker_kwargs
 
             # The prior is the DESIGN law (the features say how the robots depart from it).
-            self.law_tracker = LawTracker(self.task.swarm.beta, self.task.tau)
+            self.law_tracker = LawTracker(self.task.swarm.beta, self.task.tau, **tracker_kwargs(self.task, self.law_evidence))
             self.scaling = self.scaling.with_law(self.law_tracker.n_features, self.observe_moments)
         self.target_moments = self.task.target_moments(self.order)
         self.reward_scale = resolve_reward_scale(reward_scale, self.task, self.order)
@@ -652,7 +677,7 @@ class MomentLatentEnv(gym.Env):
         n_sub = min(self.action_repeat, self.task.n_steps - self.step_index)
         for sub in range(n_sub):
             u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index,
-                                 self.residual, self.alt_controls)
+                                 self.residual, self.alt_controls, self.shifted_controls)
             u, v = float(u), float(v)
             ui, vi = u, v
             if self.randomize is not None:

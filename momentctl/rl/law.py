@@ -16,14 +16,28 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["make_law_filter", "LawTracker"]
+__all__ = ["make_law_filter", "LawTracker", "task_heading", "tracker_kwargs"]
 
 
-def make_law_filter(prior, tau: float):
-    """A fresh :class:`momentctl.identification.OnlineBetaFilter` for the design law ``prior`` and step ``tau``."""
+def make_law_filter(prior, tau: float, theta0: float | None = None):
+    """A fresh :class:`momentctl.identification.OnlineBetaFilter` for the design law ``prior``, step ``tau``
+    and (known, fixed) initial heading ``theta0`` (None: estimated per robot, the filter of version-<=3 archives)."""
     from ..identification import OnlineBetaFilter  # lazy: the filter is only needed with observe_law
 
-    return OnlineBetaFilter(prior, tau)
+    return OnlineBetaFilter(prior, tau, theta0=theta0)
+
+
+def task_heading(task) -> float | None:
+    """The task's fixed initial heading (what :meth:`OnlineBetaFilter.for_task` uses), or None."""
+    from ..distributions import Fixed
+
+    h = task.swarm.heading
+    return float(h.value) if isinstance(h, Fixed) else None
+
+
+def tracker_kwargs(task, evidence: bool) -> dict:
+    """:class:`LawTracker` keyword arguments of ``observe_law=True`` (``{}``: the version-<=3 filter) or ``"evidence"``."""
+    return {"theta0": task_heading(task), "evidence": True} if evidence else {}
 
 
 class LawTracker:
@@ -33,18 +47,29 @@ class LawTracker:
     follows each step; ``features`` is the ``(B, n_features)`` observation block. The inputs
     and positions seen since the last reset are kept so that a checkpointed environment can
     rebuild the filter's state exactly (:meth:`get_state`, :meth:`set_state`).
+
+    With ``evidence=True`` (the robust policy's observation since session 3, rl.md "Robust
+    gates, session 3") the features are ``0`` (the design law) for the first
+    :data:`momentctl.rl.robust.DECISION_STEP` updates, then the
+    :func:`momentctl.rl.robust.evidence_features` of that step for the ``n`` robots actually
+    tracked, HELD for the rest of the episode; ``theta0`` is the task's known initial heading
+    (:func:`task_heading`).
     """
 
-    def __init__(self, prior, tau: float):
+    def __init__(self, prior, tau: float, *, theta0: float | None = None, evidence: bool = False):
         self.prior, self.tau = prior, float(tau)
-        self.filter = make_law_filter(prior, tau)
+        self.theta0 = None if theta0 is None else float(theta0)
+        self.evidence = bool(evidence)
+        self.filter = make_law_filter(prior, tau, self.theta0)
         self.n_features = int(self.filter.n_features)
+        self._held: np.ndarray | None = None
         self._positions: list[np.ndarray] = []
         self._inputs: list[tuple[np.ndarray, np.ndarray]] = []
 
     def reset(self, positions: np.ndarray) -> np.ndarray:
         positions = np.asarray(positions, dtype=float)
         self.filter.reset(positions)
+        self._held = None
         self._positions, self._inputs = [positions.copy()], []
         return self.features
 
@@ -59,7 +84,16 @@ class LawTracker:
 
     @property
     def features(self) -> np.ndarray:
-        return np.asarray(self.filter.law_features(), dtype=float)
+        if not self.evidence:
+            return np.asarray(self.filter.law_features(), dtype=float)
+        from .robust import DECISION_STEP, evidence_features
+
+        if self._held is None:
+            B, n = self.filter.beta.shape
+            if self.filter.steps < DECISION_STEP:
+                return np.zeros((B, self.n_features))
+            self._held = evidence_features(self.filter.law_features(), self.prior, n)
+        return self._held.copy()
 
     def get_state(self) -> dict:
         return {"positions": [p.tolist() for p in self._positions],
@@ -67,7 +101,7 @@ class LawTracker:
 
     def set_state(self, state: dict) -> np.ndarray:
         pos = [np.array(p, dtype=float) for p in state["positions"]]
-        self.filter = make_law_filter(self.prior, self.tau)
+        self.filter = make_law_filter(self.prior, self.tau, self.theta0)
         self.reset(pos[0])
         for p, (u, v) in zip(pos[1:], state["inputs"]):
             self.update(np.array(u), np.array(v), p)

@@ -24,7 +24,8 @@ import numpy as np
 
 from .env import RESIDUAL_GAIN
 
-__all__ = ["design_moments", "speed_labels", "wide_plan", "gated_labels", "gates", "plan_labels"]
+__all__ = ["design_moments", "speed_labels", "wide_plan", "gated_labels", "gates", "plan_labels", "evidence_features",
+           "DECISION_STEP", "EVIDENCE_Z"]
 
 
 def design_moments(prior) -> tuple[float, float]:
@@ -84,6 +85,32 @@ def wide_plan(task, signal, randomize, *, seed: int = 0, prefix: int = WIDE_PREF
     return law, plan_for_law(task, law, signal, prefix, initial_guess=signal, seed=seed, **solve_kwargs)
 
 
+def shifted_laws(prior, randomize):
+    """The slower and the faster law of :func:`shifted_plans`: ``ScaledBeta`` centred halfway between the
+    design mean and the family's lowest / highest center, with the family's middle half-width."""
+    from .randomization import ScaledBeta
+
+    mu0, _ = design_moments(prior)
+    lo, hi = randomize.center
+    h = 0.5 * (randomize.half_width[0] + randomize.half_width[1])
+    return ScaledBeta(0.5 * (mu0 + min(lo, mu0)), h, randomize.shape), ScaledBeta(0.5 * (mu0 + max(hi, mu0)), h, randomize.shape)
+
+
+def shifted_plans(task, signal, randomize, *, seed: int = 0, prefix: int = WIDE_PREFIX, **solve_kwargs):
+    """Plans ``(slower, faster)`` for the mean-shifted laws of :func:`shifted_laws`, re-planned after ``prefix`` design steps.
+
+    The correction of a shifted mean under the FUNCTIONAL reading, where the mean gate's speed
+    gain ``mu0 / mean_hat`` (exact under the independent reading: scaling every beta by ``c`` is
+    scaling the inputs by ``1 / c``) is wrong: there a robot's initial position is a function of
+    its beta through the law's quantile, so another law is another map from position to beta,
+    not faster robots (measured, rl.md "Robust gates, session 3").
+    """
+    from ..mpc import plan_for_law
+
+    return tuple(plan_for_law(task, law, signal, prefix, initial_guess=signal, seed=seed, **solve_kwargs)
+                 for law in shifted_laws(task.swarm.beta, randomize))
+
+
 def gated_labels(law_features: np.ndarray, steps: np.ndarray, base, wide, prior, n_tracked: int,
                  u_max: float, v_max: float, span: float = 2.0) -> np.ndarray:
     """Additive-residual actions ``(..., 2)`` of the law-gated plan (``span`` 2: ``residual="full"``, 1: ``"add"``) (see :func:`momentctl.rl.train.train_ppo`).
@@ -105,24 +132,74 @@ def gated_labels(law_features: np.ndarray, steps: np.ndarray, base, wide, prior,
     return np.clip(a, -1.0, 1.0).astype(np.float32)
 
 
-def gates(law_features: np.ndarray, prior, n_tracked: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(g, w)``: the speed gain and the weight of the wide plan of :func:`gated_labels` (shape ``(...)``)."""
+#: Filter updates after which the evidence features (:func:`evidence_features`) are decided and
+#: then held for the rest of the episode (see :class:`momentctl.rl.law.LawTracker`, ``evidence=True``).
+#: Why hold: a decision that is revised every step switches plans mid-course whenever the
+#: estimates move -- after a dropout (stopped robots read as slow ones: mean feature -0.74, spread
+#: +0.77 at the end of line-to-cluster) or while actuation noise averages out (the spread feature
+#: is +0.10 +- 0.11 after 3 updates under act-noise, +0.03 +- 0.10 after 10; design law
+#: -0.01 +- 0.09) -- and the wide plan is re-planned from the state reached at this step.
+DECISION_STEP = 10
+#: z-score (standard errors of the tracked sample) from which a feature counts as evidence; the
+#: weight rises as a smoothstep over ``EVIDENCE_Z -+ EVIDENCE_Z_WIDTH``.
+EVIDENCE_Z = 3.0
+EVIDENCE_Z_WIDTH = 0.5
+
+
+def evidence_features(law_features: np.ndarray, prior, n_tracked) -> np.ndarray:
+    """Law features ``(..., 3)`` with the mean and spread features kept only where the tracked sample is evidence.
+
+    ``[m0 f0, m1 f1, c]``: ``m0`` the smoothstep of ``|z0|`` over ``EVIDENCE_Z -+ EVIDENCE_Z_WIDTH``,
+    ``z0 = f0 sqrt(n) / (1 + f1)`` (the standard error of a mean of ``n`` robots is ``s / sqrt(n)``),
+    and ``m1`` that of ``|z1|``, ``z1 = f1 / se1``, ``se1 = sqrt(kurt - 1) / (2 sqrt(n))`` the
+    standard error of the sample std of ``n`` robots under the design law (relative to ``s0``;
+    ``kurt`` the design law's kurtosis), with ``n = n_tracked`` the robots ACTUALLY observed
+    (5 robots: a 3-sigma spread departure is +0.6 s0 for a uniform design law, 30: +0.25 s0).
+    Features at the design law come out as exactly 0 (the design plan) unless the sample rejects it.
+    """
+    f = np.array(law_features, dtype=float, copy=True)
+    x, w = prior.quadrature(64)
+    m = float(w @ x)
+    kurt = float(w @ (x - m) ** 4) / float(w @ (x - m) ** 2) ** 2
+    n = np.maximum(np.asarray(n_tracked, dtype=float), 2.0)
+    z0 = f[..., 0] * np.sqrt(n) / np.maximum(1.0 + f[..., 1], 0.1)
+    z1 = f[..., 1] * 2.0 * np.sqrt(n) / np.sqrt(max(kurt - 1.0, 1e-3))
+    f[..., 0] *= _gate(np.abs(z0), EVIDENCE_Z, EVIDENCE_Z_WIDTH)
+    f[..., 1] *= _gate(np.abs(z1), EVIDENCE_Z, EVIDENCE_Z_WIDTH)
+    return f
+
+
+def gates(law_features: np.ndarray, prior, n_tracked: int, *, tested: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """``(g, w)``: the speed gain and the weight of the wide plan of :func:`gated_labels` (shape ``(...)``).
+
+    ``tested=True``: the features are already :func:`evidence_features` (a nonzero mean feature
+    is evidence: the speed gain applies in full, ``m = 1``).
+    """
     f = np.asarray(law_features, dtype=float)
     mu0, s0 = design_moments(prior)
     f0, f1 = f[..., 0], f[..., 1]
     w = _gate(f1, SPREAD_GATE, SPREAD_GATE_WIDTH)
     z = f0 * np.sqrt(n_tracked) / np.maximum(1.0 + f1, 0.1)
-    m = _gate(np.abs(z), MEAN_Z, MEAN_Z_WIDTH)
+    m = (f0 != 0).astype(float) if tested else _gate(np.abs(z), MEAN_Z, MEAN_Z_WIDTH)
     mean_hat = np.maximum(mu0 + s0 * f0, 1e-3)
     return 1.0 + m * (mu0 / mean_hat - 1.0), w
 
 
-def plan_labels(law_features: np.ndarray, prior, n_tracked: int) -> np.ndarray:
+def plan_labels(law_features: np.ndarray, prior, n_tracked: int, *, tested: bool = False,
+                shift_means: tuple[float, float] | None = None) -> np.ndarray:
     """Actions ``(..., 2)`` of ``residual="plans"`` that realize :func:`gates` (the inverse of
     :func:`momentctl.rl.env.plan_gates`; exactly 0 -- the design plan -- where both gates are closed)."""
     from .env import PLAN_DEAD_ZONE as d
 
-    g, w = gates(law_features, prior, n_tracked)
+    g, w = gates(law_features, prior, n_tracked, tested=tested)
+    if shift_means is not None:
+        # Shifted plans (functional reading): move toward the faster / slower law's plan in
+        # proportion to the identified mean's shift, in full at that law's mean (env.scale_actions).
+        mu0, s0 = design_moments(prior)
+        shift = (g != 1) * s0 * np.asarray(law_features, dtype=float)[..., 0]
+        lo, hi = shift_means
+        s = np.where(shift > 0, -np.clip(shift / (hi - mu0), 0, 1), np.clip(-shift / (mu0 - lo), 0, 1))
+        g = 1.0 + RESIDUAL_GAIN * s
     a0 = np.clip((g - 1.0) / RESIDUAL_GAIN, -1.0, 1.0)
     a0 = np.where(a0 != 0, np.sign(a0) * (d + np.abs(a0) * (1.0 - d)), 0.0)
     a1 = np.where(w > 0, d + w * (1.0 - 2.0 * d), 0.0)

@@ -89,7 +89,7 @@ DEFAULTS = {
     # on the identified law only (online beta filter, momentctl.rl.law) and starts from the
     # law-gated correction (momentctl.rl.robust); these apply when randomize= is given and
     # env_kwargs is left at its default.
-    "robust_env_kwargs": {"observe_law": True, "observe_moments": False, "residual": "plans",
+    "robust_env_kwargs": {"observe_law": "evidence", "observe_moments": False, "residual": "plans",
                           "reward_on": "swarm", "terminal_weight": 100.0},
     "robust_warm_correction": "gated",
     "robust_law_learning_rate": 3e-5,
@@ -207,7 +207,7 @@ def evaluate_policy_batch(controller: PPOController, n_sets: int = 32, seed: int
     env_kwargs = {**env_kwargs, "action_repeat": env_kwargs.get("action_repeat", controller.action_repeat)}
     env = MomentLatentVecEnv(controller.task, n_envs=n_sets, seed=seed, n_tracked=controller.n_tracked,
                              n_population=n_population, base_controls=controller.base_controls,
-                             alt_controls=controller.alt_controls, **env_kwargs)
+                             alt_controls=controller.alt_controls, shifted_controls=controller.shifted_controls, **env_kwargs)
     obs = env.reset()
     ret = np.zeros(n_sets)
     t = env.template
@@ -501,7 +501,7 @@ def _clone(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets
 
 
 def _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history, *,
-                    progress_bar: bool, alt=None):
+                    progress_bar: bool, alt=None, shifted=None):
     """Zero the actor's output layer (the residual policy starts as the OCP) and fit the critic on OCP rollouts."""
     import torch as th
 
@@ -511,6 +511,8 @@ def _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, n_s
         model.policy.action_net.weight.zero_()
         model.policy.action_net.bias.zero_()
     zeros = lambda o: np.zeros((o.shape[0], 2), dtype=np.float32)  # noqa: E731
+    if shifted is not None:
+        env_kwargs = {**env_kwargs, "shifted_controls": shifted}
     d = ocp_rollouts(task, signal, n_sets, seed=seed + 1_000_000, gamma=gamma, policy=zeros, n_tracked=n_tracked,
                      base_controls=signal, alt_controls=alt, **env_kwargs)
     d = Demonstrations(d.obs, np.zeros_like(d.actions), d.rewards, d.returns)  # residual labels: 0 = the OCP
@@ -520,15 +522,19 @@ def _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, n_s
 
 
 def _speed_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history, *,
-                 progress_bar: bool, kind: str = "speed", alt=None):
+                 progress_bar: bool, kind: str = "speed", alt=None, shifted=None, shift_means=None):
     """Residual start, then regress the residual on the law-conditioned correction (:mod:`momentctl.rl.robust`)."""
     from .robust import plan_labels, speed_labels
     from .warmstart import Demonstrations
 
     d = _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history,
-                        progress_bar=progress_bar, alt=alt)
+                        progress_bar=progress_bar, alt=alt, shifted=shifted)
+    if shifted is not None:
+        env_kwargs = {**env_kwargs, "shifted_controls": shifted}
     law = d.obs[..., ctrl.scaling.law_slice]
-    labels = speed_labels(law, task.swarm.beta) if kind == "speed" else plan_labels(law, task.swarm.beta, n_tracked)
+    labels = speed_labels(law, task.swarm.beta) if kind == "speed" else \
+        plan_labels(law, task.swarm.beta, n_tracked, tested=env_kwargs.get("observe_law") == "evidence",
+                    shift_means=shift_means)
     d = Demonstrations(d.obs, labels, d.rewards, d.returns)
     history["bc"] = behaviour_clone(model, d, epochs=epochs, seed=seed, critic=False, progress_bar=progress_bar)
     # The critic learns the values of the corrected policy PPO starts from (its own rollouts).
@@ -808,17 +814,24 @@ def train_ppo(
         raise ValueError(f"warm_mode must be 'clone' or 'residual', got {warm_mode!r}")
     signal = as_control_signal(warm_start, task) if warm else None
     base = signal if warm_mode == "residual" else None
-    alt = None
+    alt = shifted = shift_means = None
+    evidence = env_kwargs.get("observe_law") == "evidence"
     if env_kwargs.get("residual") == "plans":
         if (warm_correction != "gated" and resume is None) or rand is None or signal is None:
             raise ValueError("residual='plans' is the law-gated robust start: pass warm_start, randomize and "
                              "warm_correction='gated'")
         # The second plan: the family's widest law's, re-planned after the identification steps (momentctl.rl.robust).
-        from .robust import wide_plan
+        from .robust import DECISION_STEP, WIDE_PREFIX, shifted_laws, shifted_plans, wide_plan
 
         t0 = time.perf_counter()
+        # With held evidence features the policy departs from the design plan at DECISION_STEP at the earliest.
+        prefix = DECISION_STEP if evidence else WIDE_PREFIX
+        if evidence and task.reading == "functional":
+            # Under the functional reading a shifted law is not a speed change (rl.md "Robust gates, session 3").
+            shifted = shifted_plans(task, signal, rand, seed=seed, prefix=prefix)
+            shift_means = tuple(law.center for law in shifted_laws(task.swarm.beta, rand))
         try:
-            wide_law, alt = wide_plan(task, signal, rand, seed=seed)
+            wide_law, alt = wide_plan(task, signal, rand, seed=seed, prefix=prefix)
             history_wide = {"law": [wide_law.center, wide_law.half_width, wide_law.a], "status": "ok"}
         except RuntimeError as exc:  # OCPSolveError included: the gate then has nothing to switch to
             alt = signal.clipped(task.u_max, task.v_max)
@@ -829,7 +842,7 @@ def train_ppo(
                           RuntimeWarning, stacklevel=2)
         history_wide["solve_s"] = time.perf_counter() - t0
     env = MomentLatentVecEnv(task, n_envs=n_envs, seed=seed, n_tracked=n_tracked, base_controls=base, alt_controls=alt,
-                             **env_kwargs)
+                             shifted_controls=shifted, **env_kwargs)
     raw_env = env
     repeat = raw_env.template.action_repeat
     if warm and repeat > 1:
@@ -869,7 +882,7 @@ def train_ppo(
     scaling = raw_env.scaling
     ctrl = PPOController(model, task, scaling, n_tracked, history=history, base_controls=base,
                          obs_normalizer=env if normalize else None, residual=raw_env.template.residual,
-                         action_repeat=repeat, alt_controls=alt)
+                         action_repeat=repeat, alt_controls=alt, law_evidence=evidence, shifted_controls=shifted)
     history = ctrl.history
     if alt is not None:
         history.setdefault("wide_plan", history_wide)
@@ -884,7 +897,8 @@ def train_ppo(
                          f"observe_law=True and residual={want!r}")
     if warm_correction is not None and resume is None:
         demos = _speed_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, bc_n_sets, bc_epochs,
-                             history, progress_bar=progress_bar, kind=warm_correction, alt=alt)
+                             history, progress_bar=progress_bar, kind=warm_correction, alt=alt, shifted=shifted,
+                             shift_means=shift_means)
         obs, acts, _ = demos.flat()
         model.set_cloning(obs, acts, bc_coef, bc_steps, 512, seed)
     elif warm_mode == "residual" and resume is None:

@@ -77,9 +77,9 @@ class MomentLatentVecEnv(VecEnv):
         self._phi = np.zeros(n_envs)  # potential of the current states (potential-based reward)
         self.law_tracker = None
         if t.observe_law:
-            from .law import LawTracker
+            from .law import LawTracker, tracker_kwargs
 
-            self.law_tracker = LawTracker(self.task.swarm.beta, self.task.tau)
+            self.law_tracker = LawTracker(self.task.swarm.beta, self.task.tau, **tracker_kwargs(self.task, t.law_evidence))
         if seed is not None:
             self.seed(seed)
 
@@ -162,7 +162,7 @@ class MomentLatentVecEnv(VecEnv):
         n_sub = min(t.action_repeat, self.task.n_steps - self.step_index)
         for sub in range(n_sub):
             u, v = scale_actions(actions, self.task.u_max, self.task.v_max, t.base_controls, self.step_index, t.residual,
-                                 t.alt_controls)
+                                 t.alt_controls, t.shifted_controls)
             ui, vi = u[:, None], v[:, None]
             if self.randomize is not None:
                 eps = self.actuation_noise[:, None, None] * np.stack([r.standard_normal((2, self.n_robots)) for r in self._rngs])
