@@ -154,10 +154,10 @@ def main(argv=None):
         ctrls["gated-old"] = ExactGated(task, base, wide3, evidence=False)
     if not a.no_gated:
         rnd = DomainRandomization()
-        _, wide = robust.wide_plan(task, base, rnd, seed=a.seed, prefix=robust.DECISION_STEP)
+        _, wide = robust.wide_plan(task, base, rnd, seed=a.seed, prefix=robust.decision_step(task))
         shifted = means = None
         if task.reading == "functional" and not a.no_shifted:
-            shifted = robust.shifted_plans(task, base, rnd, seed=a.seed, prefix=robust.DECISION_STEP)
+            shifted = robust.shifted_plans(task, base, rnd, seed=a.seed, prefix=robust.decision_step(task))
             means = tuple(law.center for law in robust.shifted_laws(task.swarm.beta, rnd))
         ctrls["gated"] = ExactGated(task, base, wide, shifted, means)
     if not a.no_apg:

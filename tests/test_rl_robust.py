@@ -130,7 +130,7 @@ def _faster(task, robots, factor):
 
 def test_closed_loop_controller_filters_online_and_round_trips(law_filter, tmp_path):
     """The controller runs the filter in run_closed_loop on what it sees; tracked robots faster
-    than the design law give other actions; save/load gives bit-identical actions (format 3)."""
+    than the design law give other actions; save/load gives bit-identical actions (format 4)."""
     from momentctl.controllers import run_closed_loop
     from momentctl.rl import PPOController
     from momentctl.rl.train import train_ppo
@@ -160,7 +160,7 @@ def test_closed_loop_controller_filters_online_and_round_trips(law_filter, tmp_p
 
     with zipfile.ZipFile(path) as zf:
         meta = json.loads(zf.read("momentctl.json"))
-    assert meta["format_version"] == 3 and meta["law_filter"]["n_features"] == 3
+    assert meta["format_version"] == 4 and meta["law_filter"]["n_features"] == 3 and not meta["law_filter"]["evidence"]
 
 
 def test_version_2_archives_still_load_and_law_needs_version_3(tmp_path):
@@ -191,8 +191,8 @@ def test_version_2_archives_still_load_and_law_needs_version_3(tmp_path):
     bad = dict(old, scaling=dict(old["scaling"], law=3))
     with pytest.raises(FormatError, match="format_version 3"):
         PPOController.load(write(bad, "bad.zip"), task)
-    with pytest.raises(FormatError, match="format_version 4"):
-        PPOController.load(write(dict(meta, format_version=4), "v4.zip"), task)
+    with pytest.raises(FormatError, match="format_version 5"):
+        PPOController.load(write(dict(meta, format_version=5), "v5.zip"), task)
 
 
 def test_gated_labels_switch_plans_and_scale_speed_only_when_the_law_is_clearly_off():

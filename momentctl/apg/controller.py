@@ -21,15 +21,22 @@ from ..tasks import Task, from_record, task_record
 __all__ = ["APGController"]
 
 _FORMAT = "momentctl.APGController"
-_VERSION = 2
+_VERSION = 3
 """2: the network config carries ``n_law``, ``observe_moments`` and ``deviation`` (version-1 files load as
-moment observation without law features)."""
+moment observation without law features); 3: ``law_evidence`` (absent: False)."""
 
 
-def make_law_filter(task: Task):
-    """The online beta-law filter an APG policy observes: the task's design law, step and (fixed) initial heading."""
+def make_law_filter(task: Task, evidence: bool = False):
+    """The online beta-law filter an APG policy observes: the task's design law, step and (fixed) initial heading.
+
+    ``evidence=True``: its features are the held evidence of :class:`momentctl.rl.law.EvidenceFilter`.
+    """
     from ..identification import OnlineBetaFilter
 
+    if evidence:
+        from ..rl.law import EvidenceFilter
+
+        return EvidenceFilter.for_task(task)
     return OnlineBetaFilter.for_task(task)
 
 
@@ -56,11 +63,14 @@ class APGController:
     scaling : ObservationScaling
     n_tracked : int, default 30
     history : dict, optional
+    law_evidence : bool, default False
+        The law features are held evidence (:class:`momentctl.rl.law.EvidenceFilter`), as in training.
     """
 
     name = "apg"
 
-    def __init__(self, net, task: Task, scaling, n_tracked: int = 30, history: dict | None = None):
+    def __init__(self, net, task: Task, scaling, n_tracked: int = 30, history: dict | None = None,
+                 law_evidence: bool = False):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         self.net = net.eval()
@@ -68,6 +78,7 @@ class APGController:
         self.scaling = scaling
         self.n_tracked = check_positive_int(n_tracked, "n_tracked")
         self.history: dict = dict(history or {})
+        self.law_evidence = bool(law_evidence)
         self._filter = None
         self._last: tuple[float, float] | None = None
 
@@ -98,7 +109,7 @@ class APGController:
             raise ValueError(f"controller was trained on task {t.name!r} ({t.n_steps} steps of {t.tau}, order {t.order}, "
                              f"bounds {t.u_max}, {t.v_max}); task {task.name!r} has another grid, bounds, order or target")
         # The filter's prior is the design law of the training task (what the features are relative to).
-        self._filter = make_law_filter(self.task) if self.observes_law else None
+        self._filter = make_law_filter(self.task, self.law_evidence) if self.observes_law else None
         self._last = None
 
     def act(self, step: int, t: float, tracked_positions: np.ndarray) -> tuple[float, float]:
@@ -111,7 +122,7 @@ class APGController:
         if self.observes_law:
             pos = np.asarray(tracked_positions, dtype=float)[None]
             if self._filter is None:
-                self._filter = make_law_filter(self.task)
+                self._filter = make_law_filter(self.task, self.law_evidence)
             if int(step) == 0 or self._last is None:
                 self._filter.reset(pos)
             else:
@@ -143,6 +154,7 @@ class APGController:
             "net": self.net.config(),
             "state_dict": {k: v.detach().cpu().numpy().tolist() for k, v in self.net.state_dict().items()},
             "history": _jsonable(self.history),
+            "law_evidence": self.law_evidence,
         }
         return write_json(path, _FORMAT, _VERSION, payload)
 
@@ -188,4 +200,5 @@ class APGController:
             net.load_state_dict(sd)
         except RuntimeError as exc:
             raise FormatError(f"{path}: weights do not fit the stored network config ({exc})") from exc
-        return cls(net, task, scaling, int(doc["n_tracked"]), history=doc.get("history") or {})
+        return cls(net, task, scaling, int(doc["n_tracked"]), history=doc.get("history") or {},
+                   law_evidence=bool(doc.get("law_evidence", False)))

@@ -262,7 +262,8 @@ def train_apg(
     observe_moments: bool = False,
     anchors="auto",
     design_log_odds: float = 2.0,
-    anchor_shared_steps: int = 5,
+    anchor_shared_steps: int | None = None,
+    law_evidence: bool = True,
     detach_obs: bool = False,
     truncate: int | None = None,
     eval_every: int = 10,
@@ -327,10 +328,17 @@ def train_apg(
         :mod:`momentctl.apg.policy`; the features' noise is that of ``n_tracked`` robots' sample
         mean and std under the design law): a larger value keeps the design plan unless the
         tracked robots reject the design law more clearly.
-    anchor_shared_steps : int, default 5
+    anchor_shared_steps : int, optional
         Each anchor plan starts with this many steps of the warm start (the filter needs the
         robots to move before it can tell laws apart) and is re-planned from the state they
-        reach under the anchor law (:func:`momentctl.mpc.replan`).
+        reach under the anchor law (:func:`momentctl.mpc.replan`). Default: the decision step
+        (:func:`momentctl.rl.robust.decision_step`, 10 on the 200-step tasks) with
+        ``law_evidence``, else 5.
+    law_evidence : bool, default True
+        Observe the held evidence features of :class:`momentctl.rl.law.EvidenceFilter` (zero
+        until the decision step, then kept only where the tracked robots actually observed
+        reject the design law, and held): the anchor choice is made once, on evidence
+        (rl.md / apg.md "Robust gates, session 3"). False: the raw features of every step (session 2).
     detach_obs : bool, default False
         Stop gradients through the observation (treat the feedback as given).
     truncate : int, optional
@@ -424,6 +432,10 @@ def train_apg(
                 ref = ref[:, :0]
         n_law = make_law_filter(task).n_features if observe_law else 0
         ta, ca = time.perf_counter(), time.process_time()
+        if anchor_shared_steps is None:
+            from ..rl.robust import decision_step
+
+            anchor_shared_steps = decision_step(task) if law_evidence else 5
         a_feat, a_logits = _anchor_plans(task, anchors, base_logits, anchor_shared_steps) if anchors else (None, None)
         anchor_time = (time.perf_counter() - ta, time.process_time() - ca)
         x, w = task.swarm.beta.quadrature(64)
@@ -435,7 +447,7 @@ def train_apg(
                      hidden, base_logits, ref, n_law=n_law, observe_moments=observe_moments,
                      anchor_features=a_feat, anchor_logits=a_logits, anchor_scale=a_scale,
                      design_log_odds=design_log_odds)
-        new_filter = (lambda: make_law_filter(task)) if observe_law else (lambda: None)
+        new_filter = (lambda: make_law_filter(task, law_evidence)) if observe_law else (lambda: None)
         net.init_weights(gen, last_scale=0.0 if base is not None else 0.1)
         laws = rnd.draw_laws(rng) if rnd is not None else []
         eps = _Episodes(task, laws, rnd.nominal_fraction if rnd else 1.0, n_tracked, nodes, rnd.measurement_noise if rnd else 0.0)
@@ -498,5 +510,6 @@ def train_apg(
                  "warm_start": base is not None, "lr": lr, "effort": effort, "running": running, "loss_power": loss_power, "nominal_tolerance": nominal_tolerance, "feedback": feedback if base is not None else "observation",
                  "observe_law": bool(observe_law), "observe_moments": bool(observe_moments),
                  "anchors": [repr(a) for a in anchors], "design_log_odds": design_log_odds,
-                 "anchor_wall_s": anchor_time[0], "anchor_cpu_s": anchor_time[1]})
-    return APGController(net, task, scaling, n_tracked, history=hist)
+                 "anchor_wall_s": anchor_time[0], "anchor_cpu_s": anchor_time[1], "law_evidence": bool(law_evidence),
+                 "anchor_shared_steps": anchor_shared_steps})
+    return APGController(net, task, scaling, n_tracked, history=hist, law_evidence=law_evidence and bool(observe_law))

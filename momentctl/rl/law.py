@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["make_law_filter", "LawTracker", "task_heading", "tracker_kwargs"]
+__all__ = ["make_law_filter", "EvidenceFilter", "LawTracker", "task_heading", "tracker_kwargs"]
 
 
 def make_law_filter(prior, tau: float, theta0: float | None = None):
@@ -35,9 +35,75 @@ def task_heading(task) -> float | None:
     return float(h.value) if isinstance(h, Fixed) else None
 
 
+class EvidenceFilter:
+    """An online beta filter whose :meth:`law_features` are evidence, decided once and held.
+
+    Same API as :class:`momentctl.identification.OnlineBetaFilter` (``reset``, ``update``,
+    ``law_features``, ``n_features``, ``beta``, ``steps``); the features are ``0`` (the design
+    law) for the first ``decision_step`` updates, then the
+    :func:`momentctl.rl.robust.evidence_features` of the filter's features at that update for the
+    ``n`` robots actually tracked, held for the rest of the episode. Why held: see
+    :data:`momentctl.rl.robust.DECISION_STEP` (a dropout or actuation noise must not switch plans
+    mid-course). Used by the robust PPO policy (``observe_law="evidence"``) and APG
+    (``law_evidence=True``).
+    """
+
+    def __init__(self, inner, prior, decision_step: int):
+        self.inner, self.prior = inner, prior
+        self.decision_step = int(decision_step)
+        if self.decision_step < 1:
+            raise ValueError(f"decision_step must be >= 1, got {decision_step}")
+        self.n_features = int(inner.n_features)
+        self._held: np.ndarray | None = None
+
+    @classmethod
+    def for_task(cls, task) -> "EvidenceFilter":
+        """The task's filter (design law, step, known heading) with :func:`momentctl.rl.robust.decision_step`."""
+        from ..identification import OnlineBetaFilter
+        from .robust import decision_step
+
+        return cls(OnlineBetaFilter.for_task(task), task.swarm.beta, decision_step(task))
+
+    def reset(self, positions: np.ndarray) -> None:
+        self.inner.reset(positions)
+        self._held = None
+
+    def update(self, u, v, positions: np.ndarray) -> None:
+        if self._held is None:  # after the decision the features no longer depend on the data
+            self.inner.update(u, v, positions)
+
+    @property
+    def steps(self) -> int:
+        return self.inner.steps
+
+    @property
+    def beta(self) -> np.ndarray:
+        return self.inner.beta
+
+    @property
+    def mu0(self) -> float:
+        return self.inner.mu0
+
+    @property
+    def s0(self) -> float:
+        return self.inner.s0
+
+    def law_features(self) -> np.ndarray:
+        from .robust import evidence_features
+
+        if self._held is None:
+            B, n = self.inner.beta.shape
+            if self.inner.steps < self.decision_step:
+                return np.zeros((B, self.n_features))
+            self._held = evidence_features(self.inner.law_features(), self.prior, n)
+        return self._held.copy()
+
+
 def tracker_kwargs(task, evidence: bool) -> dict:
     """:class:`LawTracker` keyword arguments of ``observe_law=True`` (``{}``: the version-<=3 filter) or ``"evidence"``."""
-    return {"theta0": task_heading(task), "evidence": True} if evidence else {}
+    from .robust import decision_step
+
+    return {"theta0": task_heading(task), "evidence": True, "decision_step": decision_step(task)} if evidence else {}
 
 
 class LawTracker:
@@ -50,26 +116,32 @@ class LawTracker:
 
     With ``evidence=True`` (the robust policy's observation since session 3, rl.md "Robust
     gates, session 3") the features are ``0`` (the design law) for the first
-    :data:`momentctl.rl.robust.DECISION_STEP` updates, then the
+    ``decision_step`` updates (default :data:`momentctl.rl.robust.DECISION_STEP`), then the
     :func:`momentctl.rl.robust.evidence_features` of that step for the ``n`` robots actually
     tracked, HELD for the rest of the episode; ``theta0`` is the task's known initial heading
     (:func:`task_heading`).
     """
 
-    def __init__(self, prior, tau: float, *, theta0: float | None = None, evidence: bool = False):
+    def __init__(self, prior, tau: float, *, theta0: float | None = None, evidence: bool = False,
+                 decision_step: int | None = None):
         self.prior, self.tau = prior, float(tau)
         self.theta0 = None if theta0 is None else float(theta0)
         self.evidence = bool(evidence)
-        self.filter = make_law_filter(prior, tau, self.theta0)
+        from .robust import DECISION_STEP
+
+        self.decision_step = DECISION_STEP if decision_step is None else int(decision_step)
+        self.filter = self._new_filter()
         self.n_features = int(self.filter.n_features)
-        self._held: np.ndarray | None = None
         self._positions: list[np.ndarray] = []
         self._inputs: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def _new_filter(self):
+        f = make_law_filter(self.prior, self.tau, self.theta0)
+        return EvidenceFilter(f, self.prior, self.decision_step) if self.evidence else f
 
     def reset(self, positions: np.ndarray) -> np.ndarray:
         positions = np.asarray(positions, dtype=float)
         self.filter.reset(positions)
-        self._held = None
         self._positions, self._inputs = [positions.copy()], []
         return self.features
 
@@ -84,16 +156,7 @@ class LawTracker:
 
     @property
     def features(self) -> np.ndarray:
-        if not self.evidence:
-            return np.asarray(self.filter.law_features(), dtype=float)
-        from .robust import DECISION_STEP, evidence_features
-
-        if self._held is None:
-            B, n = self.filter.beta.shape
-            if self.filter.steps < DECISION_STEP:
-                return np.zeros((B, self.n_features))
-            self._held = evidence_features(self.filter.law_features(), self.prior, n)
-        return self._held.copy()
+        return np.asarray(self.filter.law_features(), dtype=float)
 
     def get_state(self) -> dict:
         return {"positions": [p.tolist() for p in self._positions],
@@ -101,7 +164,7 @@ class LawTracker:
 
     def set_state(self, state: dict) -> np.ndarray:
         pos = [np.array(p, dtype=float) for p in state["positions"]]
-        self.filter = make_law_filter(self.prior, self.tau, self.theta0)
+        self.filter = self._new_filter()
         self.reset(pos[0])
         for p, (u, v) in zip(pos[1:], state["inputs"]):
             self.update(np.array(u), np.array(v), p)

@@ -25,7 +25,7 @@ import numpy as np
 from .env import RESIDUAL_GAIN
 
 __all__ = ["design_moments", "speed_labels", "wide_plan", "gated_labels", "gates", "plan_labels", "evidence_features",
-           "DECISION_STEP", "EVIDENCE_Z"]
+           "DECISION_STEP", "EVIDENCE_Z", "decision_step", "shifted_laws", "shifted_plans"]
 
 
 def design_moments(prior) -> tuple[float, float]:
@@ -140,6 +140,12 @@ def gated_labels(law_features: np.ndarray, steps: np.ndarray, base, wide, prior,
 #: is +0.10 +- 0.11 after 3 updates under act-noise, +0.03 +- 0.10 after 10; design law
 #: -0.01 +- 0.09) -- and the wide plan is re-planned from the state reached at this step.
 DECISION_STEP = 10
+
+
+def decision_step(task) -> int:
+    """Updates before the evidence features are decided on ``task``: ``DECISION_STEP``, at most a tenth of
+    the horizon but at least ``WIDE_PREFIX`` (short test tasks)."""
+    return int(min(DECISION_STEP, max(WIDE_PREFIX, task.n_steps // 10)))
 #: z-score (standard errors of the tracked sample) from which a feature counts as evidence; the
 #: weight rises as a smoothstep over ``EVIDENCE_Z -+ EVIDENCE_Z_WIDTH``.
 EVIDENCE_Z = 3.0

@@ -821,11 +821,11 @@ def train_ppo(
             raise ValueError("residual='plans' is the law-gated robust start: pass warm_start, randomize and "
                              "warm_correction='gated'")
         # The second plan: the family's widest law's, re-planned after the identification steps (momentctl.rl.robust).
-        from .robust import DECISION_STEP, WIDE_PREFIX, shifted_laws, shifted_plans, wide_plan
+        from .robust import WIDE_PREFIX, decision_step, shifted_laws, shifted_plans, wide_plan
 
         t0 = time.perf_counter()
         # With held evidence features the policy departs from the design plan at DECISION_STEP at the earliest.
-        prefix = DECISION_STEP if evidence else WIDE_PREFIX
+        prefix = decision_step(task) if evidence else WIDE_PREFIX
         if evidence and task.reading == "functional":
             # Under the functional reading a shifted law is not a speed change (rl.md "Robust gates, session 3").
             shifted = shifted_plans(task, signal, rand, seed=seed, prefix=prefix)
