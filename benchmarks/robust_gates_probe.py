@@ -93,7 +93,7 @@ def w2_of(task, controller, loop_kwargs, seed=7):
     return float(np.mean(out))
 
 
-def features(task, names, base, B=100, steps=(2, 3, 5, 10, 50, 100, 199)):
+def features(task, names, base, B=100, steps=(3, 10, 199)):
     """The filter's law features on B episodes of 30 robots (all tracked; tracked-5: 5) driven by the design plan."""
     from momentctl.controllers import run_closed_loop
     from momentctl.identification import OnlineBetaFilter
@@ -120,10 +120,14 @@ def features(task, names, base, B=100, steps=(2, 3, 5, 10, 50, 100, 199)):
             f.update(np.full(B, base.u[l]), np.full(B, base.v[l]), P[l + 1])
             if l + 1 in steps:
                 F = f.law_features()
-                g, w = gates(F, task.swarm.beta, n)
+                g, w = gates(F, task.swarm.beta, 30)  # session 2: raw features, labels fitted for 30 robots
+                from momentctl.rl.robust import evidence_features
+
+                ge, we = gates(evidence_features(F, task.swarm.beta, n), task.swarm.beta, 30, tested=True)
                 print(f"FEAT {task.name} [{task.reading}] {name} after {l + 1}: f mean {F.mean(0).round(2).tolist()} std "
                       f"{F.std(0).round(2).tolist()} sigma {np.nanmedian(f.sigma):.2g} post.std/s0 "
-                      f"{np.median(f.std) / f.s0:.2f} | gates open: g {np.mean(g != 1):.2f} w {np.mean(w > 0):.2f}",
+                      f"{np.median(f.std) / f.s0:.2f} | gates open (raw, session 2): g {np.mean(g != 1):.2f} w {np.mean(w > 0):.2f}"
+                      f" | evidence gates open: g {np.mean(ge != 1):.2f} w {np.mean(we > 0):.2f}",
                       flush=True)
 
 

@@ -297,3 +297,123 @@ def test_plan_policy_round_trips_with_its_second_plan(law_filter, tmp_path):
     b = run_closed_loop(task, robots, back, np.random.default_rng(5), measurement_noise=0.02).controls
     np.testing.assert_array_equal(a.u, b.u)
     np.testing.assert_array_equal(a.v, b.v)
+
+
+# ---------------------------------------------------------------- session 3: gates that need evidence
+def _filtered_features(task, law, n, B, actuation_noise=0.0, seed=0, steps=None):
+    """EvidenceFilter features of B episodes of n robots of ``law`` driven by a smooth signal (per step)."""
+    from dataclasses import replace
+
+    from momentctl.rl.law import EvidenceFilter
+    from momentctl.simulate import unicycle_step
+
+    rng = np.random.default_rng(seed)
+    sig = _smooth_signal(task)
+    sw = replace(task.swarm, beta=law)
+    R = [sw.sample(n, rng) for _ in range(B)]
+    s, b = np.stack([r.states for r in R]), np.stack([r.beta for r in R])
+    f = EvidenceFilter.for_task(task)
+    f.reset(s[..., :2])
+    out = [f.law_features()]
+    for k in range(task.n_steps if steps is None else steps):
+        e = actuation_noise * rng.standard_normal((2,) + b.shape)
+        s = unicycle_step(s, b, sig.u[k] * (1 + e[0]), sig.v[k] * (1 + e[1]), task.tau)
+        f.update(np.full(B, sig.u[k]), np.full(B, sig.v[k]), s[..., :2])
+        out.append(f.law_features())
+    return np.stack(out)  # (steps + 1, B, 3)
+
+
+def test_evidence_gates_stay_closed_at_the_design_law_and_open_for_a_shifted_one():
+    """Seeded synthetic check of the session-3 gates: with the design law the held features are 0 (the design
+    plan) in nearly every episode under 10 % actuation noise or with only 5 tracked robots, where the raw
+    features would open the spread gate often; a clearly faster or wider law opens them; the decision is
+    taken at the decision step and held."""
+    from momentctl.distributions import Uniform
+    from momentctl.rl.robust import decision_step, gates
+
+    task = tasks.get("line-to-cluster")
+    k = decision_step(task)
+    assert k == 10
+    design = task.swarm.beta
+    for kw in ({"n": 30, "actuation_noise": 0.1}, {"n": 5}):
+        F = _filtered_features(task, design, B=100, steps=3 * k, **kw)
+        assert np.all(F[:k] == 0)                                    # nothing before the decision
+        np.testing.assert_array_equal(F[k], F[-1])                   # held afterwards
+        g, w = gates(F[-1], design, 30, tested=True)
+        assert np.mean((g != 1) | (w > 0)) <= 0.05, kw
+    F = _filtered_features(task, Uniform(1.1, 1.5), n=30, B=40, steps=k + 1)[-1]
+    assert np.mean(F[:, 0] != 0) >= 0.95
+    np.testing.assert_allclose(np.median(F[:, 0]), 0.3 / (0.4 / np.sqrt(12)), rtol=0.1)
+    g, _ = gates(F, design, 30, tested=True)
+    assert np.median(g) == pytest.approx(1.0 / 1.3, rel=0.05)       # the speed gain mu0 / mean
+    F = _filtered_features(task, Uniform(0.6, 1.4), n=30, B=40, steps=k + 1)[-1]
+    _, w = gates(F, design, 30, tested=True)
+    assert np.mean(w == 1) >= 0.9
+
+
+def test_evidence_features_scale_with_the_tracked_robots_actually_seen():
+    from momentctl.rl.robust import EVIDENCE_Z, evidence_features
+
+    prior = tasks.get("line-to-cluster").swarm.beta
+    f = np.array([[0.0, 0.4, 1.0]])  # a spread 1.4x the design law's
+    # 30 robots: ~ +5 standard errors of the sample std (kept); 5 robots: ~ +2 (dropped).
+    np.testing.assert_array_equal(evidence_features(f, prior, 30), f)
+    np.testing.assert_array_equal(evidence_features(f, prior, 5), [[0.0, 0.0, 1.0]])
+    se = 1.0 / np.sqrt(30)
+    kept = evidence_features(np.array([[(EVIDENCE_Z + 1) * se, 0.0, 1.0], [(EVIDENCE_Z - 1) * se, 0.0, 1.0]]), prior, 30)
+    assert kept[0, 0] == pytest.approx((EVIDENCE_Z + 1) * se) and kept[1, 0] == 0.0
+
+
+def test_functional_reading_moves_to_the_shifted_plan_instead_of_scaling_the_speed():
+    """Under the functional reading the mean gate selects the faster (slower) law's plan, in full at that
+    law's mean, not the speed gain; at the design law the design plan is replayed exactly."""
+    from momentctl.rl.env import scale_actions
+    from momentctl.rl.randomization import DomainRandomization
+    from momentctl.rl.robust import design_moments, plan_labels, shifted_laws
+
+    task = _short()
+    base = _smooth_signal(task).clipped(task.u_max, task.v_max)
+    wide = ControlSignal(task.times, 0.5 * base.u, 0.7 * base.v)
+    slow = ControlSignal(task.times, base.u + 0.2, base.v + 0.05)
+    fast = ControlSignal(task.times, base.u - 0.3, base.v - 0.05)
+    prior = task.swarm.beta
+    lo, hi = shifted_laws(prior, DomainRandomization())
+    assert (lo.center, hi.center) == pytest.approx((0.95, 1.075)) and lo.half_width == hi.half_width == 0.25
+    mu0, s0 = design_moments(prior)
+    means = (lo.center, hi.center)
+
+    def applied(f):
+        a = plan_labels(np.array([f, 0.0, 1.0]), prior, 30, tested=True, shift_means=means)
+        return [scale_actions(a, task.u_max, task.v_max, base, k, "plans", wide, shifted=(slow, fast)) for k in range(task.n_steps)]
+
+    for (u, v), k in zip(applied(0.0), range(task.n_steps)):
+        assert (u, v) == (base.u[k], base.v[k])
+    for (u, v), k in zip(applied((hi.center - mu0) / s0 * 1.2), range(task.n_steps)):
+        assert (u, v) == pytest.approx((fast.u[k], fast.v[k]), abs=1e-9)
+    for (u, v), k in zip(applied(-(mu0 - lo.center) / s0), range(task.n_steps)):
+        assert (u, v) == pytest.approx((slow.u[k], slow.v[k]), abs=1e-9)
+    half = applied(0.5 * (hi.center - mu0) / s0)
+    assert half[3][0] == pytest.approx(0.5 * (base.u[3] + fast.u[3]), abs=1e-3)
+
+
+def test_functional_robust_policy_carries_its_shifted_plans_and_evidence_filter(tmp_path):
+    from momentctl.rl import PPOController
+    from momentctl.rl.train import train_ppo
+
+    task = tasks.get("cluster-to-two-clusters", reading="functional").with_(T=0.5)
+    ctrl = train_ppo(task, 40, seed=0, n_envs=2, progress_bar=False, eval_freq=0, batch_size=20, randomize=True,
+                     warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2)
+    assert ctrl.law_evidence and ctrl.shifted_controls is not None and ctrl.residual == "plans"
+    back = PPOController.load(ctrl.save(tmp_path / "f.zip"), task)
+    assert back.law_evidence
+    np.testing.assert_array_equal(back.shifted_controls[1].u, ctrl.shifted_controls[1].u)
+    from momentctl.controllers import run_closed_loop
+
+    robots = _faster(task, task.swarm.sample(60, np.random.default_rng(3)), 1.2)
+    a = run_closed_loop(task, robots, ctrl, np.random.default_rng(5)).controls
+    b = run_closed_loop(task, robots, back, np.random.default_rng(5)).controls
+    np.testing.assert_array_equal(a.u, b.u)
+    # Independent reading: no shifted plans (the speed gain is exact there).
+    ind = train_ppo(tasks.get("cluster-to-two-clusters").with_(T=0.5), 40, seed=0, n_envs=2, progress_bar=False,
+                    eval_freq=0, batch_size=20, randomize=True, warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2)
+    assert ind.shifted_controls is None and ind.law_evidence

@@ -154,19 +154,25 @@ class _Episodes:
         return (torch.cat([states, self.q_states[it]], dim=1), torch.cat([beta, self.q_beta[it]], dim=1), self.q_w[it], noise)
 
 
-def default_anchors(law: ScalarLaw) -> list[ScalarLaw]:
+def default_anchors(law: ScalarLaw, reading: str = "independent") -> list[ScalarLaw]:
     """The anchor laws of ``anchors="auto"``: Uniform laws around the design law ``law`` (mean ``m``, std ``s``).
 
     A wider one (same mean, 1.4 s), a faster and a slower one (mean ``m +- 0.7 s``, std ``s``):
     the directions a batch of robots departs in (wheel wear, a different tyre batch), at a
     distance the tracked robots' sample tells apart from the design law (mean: 3.8 standard
-    errors of 30 robots, spread: 4.9).
+    errors of 30 robots, spread: 4.9). Under the ``"functional"`` reading only the wider one:
+    there a mean-shifted law is another map from initial position to beta, and the plans of
+    mean-shifted laws measured worse than the design plan on a batch with a shifted mean
+    (line-to-cluster beta-skewed: 0.54-0.55 against 0.497; rl.md "Robust gates, session 3").
     """
     x, w = law.quadrature(64)
     m = float(w @ x)
     s = float(np.sqrt(w @ (x - m) ** 2))
     h = np.sqrt(3.0) * s
-    return [Uniform(m - 1.4 * h, m + 1.4 * h), Uniform(m + 0.7 * s - h, m + 0.7 * s + h), Uniform(m - 0.7 * s - h, m - 0.7 * s + h)]
+    wider = Uniform(m - 1.4 * h, m + 1.4 * h)
+    if reading == "functional":
+        return [wider]
+    return [wider, Uniform(m + 0.7 * s - h, m + 0.7 * s + h), Uniform(m - 0.7 * s - h, m - 0.7 * s + h)]
 
 
 def _anchor_plans(task: Task, anchors, base_logits, anchor_shared_steps: int = 5):
@@ -402,7 +408,7 @@ def train_apg(
     if isinstance(anchors, str):
         if anchors != "auto":
             raise ValueError(f"anchors must be None, 'auto' or a sequence of beta laws, got {anchors!r}")
-        anchors = default_anchors(task.swarm.beta) if base is not None and observe_law else None
+        anchors = default_anchors(task.swarm.beta, task.reading) if base is not None and observe_law else None
     anchors = [] if anchors is None else list(anchors)
     if anchors and (base is None or not observe_law):
         raise ValueError("anchors need a warm_start and observe_law=True")

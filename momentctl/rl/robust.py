@@ -156,7 +156,7 @@ def evidence_features(law_features: np.ndarray, prior, n_tracked) -> np.ndarray:
     """Law features ``(..., 3)`` with the mean and spread features kept only where the tracked sample is evidence.
 
     ``[m0 f0, m1 f1, c]``: ``m0`` the smoothstep of ``|z0|`` over ``EVIDENCE_Z -+ EVIDENCE_Z_WIDTH``,
-    ``z0 = f0 sqrt(n) / (1 + f1)`` (the standard error of a mean of ``n`` robots is ``s / sqrt(n)``),
+    ``z0 = f0 sqrt(n) / max(1 + f1, 1)`` (the standard error of a mean of ``n`` robots is ``s / sqrt(n)``),
     and ``m1`` that of ``|z1|``, ``z1 = f1 / se1``, ``se1 = sqrt(kurt - 1) / (2 sqrt(n))`` the
     standard error of the sample std of ``n`` robots under the design law (relative to ``s0``;
     ``kurt`` the design law's kurtosis), with ``n = n_tracked`` the robots ACTUALLY observed
@@ -168,7 +168,9 @@ def evidence_features(law_features: np.ndarray, prior, n_tracked) -> np.ndarray:
     m = float(w @ x)
     kurt = float(w @ (x - m) ** 4) / float(w @ (x - m) ** 2) ** 2
     n = np.maximum(np.asarray(n_tracked, dtype=float), 2.0)
-    z0 = f[..., 0] * np.sqrt(n) / np.maximum(1.0 + f[..., 1], 0.1)
+    # (the mean's standard error is never taken below the design law's: with 5 robots a small sample
+    # std would make a t-like ratio heavy-tailed, 6 % false openings measured)
+    z0 = f[..., 0] * np.sqrt(n) / np.maximum(1.0 + f[..., 1], 1.0)
     z1 = f[..., 1] * 2.0 * np.sqrt(n) / np.sqrt(max(kurt - 1.0, 1e-3))
     f[..., 0] *= _gate(np.abs(z0), EVIDENCE_Z, EVIDENCE_Z_WIDTH)
     f[..., 1] *= _gate(np.abs(z1), EVIDENCE_Z, EVIDENCE_Z_WIDTH)
