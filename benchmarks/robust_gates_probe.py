@@ -56,7 +56,11 @@ class ExactGated:
         a = plan_labels(f, task.swarm.beta, 30, tested=self.evidence, shift_means=self.shift_means)[0]
         g, w = plan_gates(a)
         self.steps.append((float(g), float(w)))
-        u, v = scale_actions(a, task.u_max, task.v_max, self.base, step, "plans", self.wide, shifted=self.shifted)
+        from momentctl.rl.robust import decision_step
+
+        warp = decision_step(task) if self.evidence else None
+        u, v = scale_actions(a, task.u_max, task.v_max, self.base, step, "plans", self.wide, shifted=self.shifted,
+                             warp_from=warp)
         self.last = (float(u), float(v))
         return self.last
 

@@ -417,3 +417,34 @@ def test_functional_robust_policy_carries_its_shifted_plans_and_evidence_filter(
     ind = train_ppo(tasks.get("cluster-to-two-clusters").with_(T=0.5), 40, seed=0, n_envs=2, progress_bar=False,
                     eval_freq=0, batch_size=20, randomize=True, warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2)
     assert ind.shifted_controls is None and ind.law_evidence
+
+
+def test_warped_speed_gain_makes_up_for_the_design_steps_before_the_decision():
+    """Exact symmetry of the unicycle (beta c, inputs / c: the nominal paths) as the reference: robots 8 % faster
+    than designed, driven by the design plan until the decision step and then by the warped gain, end where the
+    design robots end under the design plan -- much closer than with the plain gain from the decision on."""
+    from momentctl.rl.env import scale_actions
+    from momentctl.simulate import unicycle_step
+
+    task = tasks.get("line-to-cluster")
+    base = ControlSignal(task.times, 0.6 * np.sin(np.linspace(0, 3, task.n_steps)), 0.3 + 0.1 * np.cos(np.linspace(0, 2, task.n_steps)))
+    robots = task.swarm.sample(50, np.random.default_rng(0))
+    c, K = 1.08, 10
+    a = np.array([[(1 / c - 1) / 0.5, 0.0]])
+    a[0, 0] = np.sign(a[0, 0]) * (0.05 + abs(a[0, 0]) * 0.95)  # through the dead zone (plan_labels' inverse)
+
+    def run(beta, warp):
+        s = robots.states.copy()
+        for k in range(task.n_steps):
+            if beta is robots.beta:
+                u, v = base.u[k], base.v[k]
+            else:
+                u, v = scale_actions(a if k >= K else np.zeros((1, 2)), task.u_max, task.v_max, base, k, "plans", base,
+                                     warp_from=warp)
+            s = unicycle_step(s, beta, np.asarray(u).ravel()[0], np.asarray(v).ravel()[0], task.tau)
+        return s[:, :2]
+
+    ref = run(robots.beta, None)
+    warped = np.abs(run(c * robots.beta, K) - ref).max()
+    plain = np.abs(run(c * robots.beta, None) - ref).max()
+    assert warped < 0.25 * plain, (warped, plain)

@@ -131,6 +131,9 @@ class PPOController:
         self._held: tuple[int, np.ndarray] | None = None  # (decision step, normalized action) of act()
         self.alt_controls = check_base_controls(alt_controls, task)
         self.law_evidence = bool(law_evidence)
+        from .robust import decision_step
+
+        self.warp_from = decision_step(task) if self.law_evidence and residual == "plans" else None
         self.shifted_controls = None if shifted_controls is None else tuple(check_base_controls(c, task) for c in shifted_controls)
         if self.shifted_controls is not None and len(self.shifted_controls) != 2:
             raise ValueError("shifted_controls must be two control signals (slower law's plan, faster law's plan)")
@@ -170,7 +173,7 @@ class PPOController:
 
     def _physical(self, a: np.ndarray, step) -> np.ndarray:
         u, v = scale_actions(a, self.task.u_max, self.task.v_max, self.base_controls, int(step), self.residual,
-                             self.alt_controls, shifted=self.shifted_controls)
+                             self.alt_controls, shifted=self.shifted_controls, warp_from=self.warp_from)
         return np.stack([u, v], axis=-1)
 
     def reset(self, task, rng: np.random.Generator) -> None:

@@ -307,8 +307,32 @@ def plan_gates(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return 1.0 + RESIDUAL_GAIN * a0, np.clip((a[..., 1] - d) / (1.0 - 2.0 * d), 0.0, 1.0)
 
 
+def warped_time(g, step: int, decided: int, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Plan time ``tau`` and rate ``r`` of a speed gain ``g`` first applied at step ``decided`` (``"plans"``, held evidence).
+
+    Why: under the independent reading robots with factors ``c beta`` under inputs ``u / c`` follow
+    the nominal paths, so after ``decided`` steps of the design plan a swarm with ``c = 1 / g`` is
+    where the nominal swarm is after ``c decided`` steps. The plan is then played from there,
+    ``tau = c decided + r (step - decided)``, with ``r = (N - c decided) / (N - decided)`` so that
+    it ends with the horizon, and inputs ``r g u(tau)`` (the plain gain ``g u(step)`` when ``g = 1``
+    or before ``decided``).
+    """
+    g = np.asarray(g, dtype=float)
+    if step < decided:
+        return np.full(g.shape, float(step)), np.ones(g.shape)
+    c = 1.0 / np.maximum(g, 1e-6)
+    r = np.clip((n_steps - c * decided) / max(n_steps - decided, 1), 0.0, None)
+    return np.clip(c * decided + r * (step - decided), 0.0, n_steps - 1), r
+
+
+def _at(signal, tau: np.ndarray):
+    """Piecewise-linear read of a plan's ``(u, v)`` at fractional steps ``tau``."""
+    k = np.arange(signal.u.shape[0])
+    return np.interp(tau, k, signal.u), np.interp(tau, k, signal.v)
+
+
 def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, step: int = 0,
-                  residual: str = "add", alt=None, shifted=None) -> tuple[np.ndarray, np.ndarray]:
+                  residual: str = "add", alt=None, shifted=None, warp_from: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Normalized actions ``(..., 2)`` -> clipped physical ``u``, ``v`` of shape (...).
 
     With a ``base`` ControlSignal the action is a residual: ``u = clip(u_base[step] + a_0 u_max)``
@@ -319,6 +343,9 @@ def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, st
     :func:`momentctl.rl.robust.shifted_plans`; the functional reading, where a shifted law is not
     a speed change): the first action moves the base toward ``faster`` (``g < 1``) or ``slower``
     (``g > 1``) by ``|g - 1| / RESIDUAL_GAIN`` instead of scaling the inputs by ``g``.
+    ``warp_from`` (``"plans"``; the decision step of held evidence features): a speed gain plays
+    both plans on the warped time of :func:`warped_time` (the steps taken at the design speed
+    before the decision are made up for).
     """
     a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
     u, v = a[..., 0] * u_max, a[..., 1] * v_max
@@ -328,7 +355,12 @@ def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, st
             v = base.v[step] * (1.0 + RESIDUAL_GAIN * a[..., 1])
         elif residual == "plans":
             g, w = plan_gates(a)
-            if shifted is None:
+            if shifted is None and warp_from is not None and np.any(g != 1):
+                tau, r = warped_time(g, step, int(warp_from), base.u.shape[0])
+                (bu, bv), (au, av) = _at(base, tau), _at(alt, tau)
+                u = np.where(g != 1, r * g * ((1.0 - w) * bu + w * au), (1.0 - w) * base.u[step] + w * alt.u[step])
+                v = np.where(g != 1, r * g * ((1.0 - w) * bv + w * av), (1.0 - w) * base.v[step] + w * alt.v[step])
+            elif shifted is None:
                 u = g * ((1.0 - w) * base.u[step] + w * alt.u[step])
                 v = g * ((1.0 - w) * base.v[step] + w * alt.v[step])
             else:
@@ -568,6 +600,10 @@ class MomentLatentEnv(gym.Env):
         if observe_law not in (True, False, "evidence"):
             raise ValueError(f"observe_law must be True, False or 'evidence', got {observe_law!r}")
         self.law_evidence = observe_law == "evidence"
+        from .robust import decision_step  # (light: numpy only)
+
+        # Held evidence features: a speed gain starts at the decision step and makes up for the steps before it.
+        self.warp_from = decision_step(self.task) if self.law_evidence and residual == "plans" else None
         self.observe_law, self.observe_moments = bool(observe_law), bool(observe_moments)
         if not self.observe_moments and not self.observe_law:
             raise ValueError("observe_moments=False needs observe_law=True (the policy would observe only the time)")
@@ -677,7 +713,7 @@ class MomentLatentEnv(gym.Env):
         n_sub = min(self.action_repeat, self.task.n_steps - self.step_index)
         for sub in range(n_sub):
             u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index,
-                                 self.residual, self.alt_controls, self.shifted_controls)
+                                 self.residual, self.alt_controls, self.shifted_controls, self.warp_from)
             u, v = float(u), float(v)
             ui, vi = u, v
             if self.randomize is not None:

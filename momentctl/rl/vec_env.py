@@ -162,7 +162,7 @@ class MomentLatentVecEnv(VecEnv):
         n_sub = min(t.action_repeat, self.task.n_steps - self.step_index)
         for sub in range(n_sub):
             u, v = scale_actions(actions, self.task.u_max, self.task.v_max, t.base_controls, self.step_index, t.residual,
-                                 t.alt_controls, t.shifted_controls)
+                                 t.alt_controls, t.shifted_controls, t.warp_from)
             ui, vi = u[:, None], v[:, None]
             if self.randomize is not None:
                 eps = self.actuation_noise[:, None, None] * np.stack([r.standard_normal((2, self.n_robots)) for r in self._rngs])
