@@ -32,9 +32,9 @@ from momentctl.ocp import solve_ocp  # noqa: E402
 class ExactGated:
     """The robust warm start's plan-gate labels applied exactly (the ``"plans"`` residual of the trained policy)."""
 
-    def __init__(self, task, base, wide, shifted=None, shift_means=None, evidence=True):
+    def __init__(self, task, base, wide, shifted=None, shift_means=None, evidence=True, mean_gate=True):
         self.task, self.base, self.wide, self.shifted, self.shift_means = task, base, wide, shifted, shift_means
-        self.evidence = evidence
+        self.evidence, self.mean_gate = evidence, mean_gate
         self.log = []
 
     def reset(self, task, rng):
@@ -53,7 +53,8 @@ class ExactGated:
         else:
             f = self.tracker.update(np.array([self.last[0]]), np.array([self.last[1]]), pos[None])
         # (the trained policy's labels: fitted for n_tracked = 30, whatever the loop tracks)
-        a = plan_labels(f, task.swarm.beta, 30, tested=self.evidence, shift_means=self.shift_means)[0]
+        a = plan_labels(f, task.swarm.beta, 30, tested=self.evidence, shift_means=self.shift_means,
+                        mean_gate=self.mean_gate)[0]
         g, w = plan_gates(a)
         self.steps.append((float(g), float(w)))
         from momentctl.rl.robust import decision_step
@@ -144,7 +145,8 @@ def main(argv=None):
     p.add_argument("--no-apg", action="store_true")
     p.add_argument("--no-gated", action="store_true")
     p.add_argument("--old-gates", action="store_true", help="also the session-2 gates (raw features, prefix 3)")
-    p.add_argument("--no-shifted", action="store_true", help="functional reading: keep the speed gain")
+    p.add_argument("--shifted", action="store_true", help="functional reading: the shifted plans for a shifted mean")
+    p.add_argument("--speed-gain", action="store_true", help="functional reading: the speed gain for a shifted mean")
     p.add_argument("--features", action="store_true", help="only the filter's features and gate decisions")
     a = p.parse_args(argv)
     from momentctl.rl.randomization import DomainRandomization
@@ -164,10 +166,12 @@ def main(argv=None):
         rnd = DomainRandomization()
         _, wide = robust.wide_plan(task, base, rnd, seed=a.seed, prefix=robust.decision_step(task))
         shifted = means = None
-        if task.reading == "functional" and not a.no_shifted:
+        if task.reading == "functional" and a.shifted:
             shifted = robust.shifted_plans(task, base, rnd, seed=a.seed, prefix=robust.decision_step(task))
             means = tuple(law.center for law in robust.shifted_laws(task.swarm.beta, rnd))
-        ctrls["gated"] = ExactGated(task, base, wide, shifted, means)
+        # (the functional default, train.DEFAULTS["robust_functional_mean"] = "design": no mean correction)
+        ctrls["gated"] = ExactGated(task, base, wide, shifted, means,
+                                    mean_gate=task.reading != "functional" or a.shifted or a.speed_gain)
     if not a.no_apg:
         from momentctl.apg import train_apg
 

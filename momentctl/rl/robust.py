@@ -194,13 +194,15 @@ def gates(law_features: np.ndarray, prior, n_tracked: int, *, tested: bool = Fal
 
 
 def plan_labels(law_features: np.ndarray, prior, n_tracked: int, *, tested: bool = False,
-                shift_means: tuple[float, float] | None = None) -> np.ndarray:
+                shift_means: tuple[float, float] | None = None, mean_gate: bool = True) -> np.ndarray:
     """Actions ``(..., 2)`` of ``residual="plans"`` that realize :func:`gates` (the inverse of
     :func:`momentctl.rl.env.plan_gates`; exactly 0 -- the design plan -- where both gates are closed)."""
     from .env import PLAN_DEAD_ZONE as d
 
     g, w = gates(law_features, prior, n_tracked, tested=tested)
-    if shift_means is not None:
+    if not mean_gate:  # the functional reading's default: a shifted mean keeps the design plan
+        g = np.ones_like(g)
+    elif shift_means is not None:
         # Shifted plans (functional reading): move toward the faster / slower law's plan in
         # proportion to the identified mean's shift, in full at that law's mean (env.scale_actions).
         mu0, s0 = design_moments(prior)

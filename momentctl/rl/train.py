@@ -92,6 +92,11 @@ DEFAULTS = {
     "robust_env_kwargs": {"observe_law": "evidence", "observe_moments": False, "residual": "plans",
                           "reward_on": "swarm", "terminal_weight": 100.0},
     "robust_warm_correction": "gated",
+    # Under the functional reading a shifted mean is not a speed change: "design" keeps the design
+    # plan there (the speed gain measured 0.574 and the plans of mean-shifted laws 0.54-0.55 against
+    # the design plan's 0.497 on line-to-cluster beta-skewed; rl.md "Robust gates, session 3"),
+    # "shifted" moves to the plans of momentctl.rl.robust.shifted_plans.
+    "robust_functional_mean": "design",
     "robust_law_learning_rate": 3e-5,
     "robust_law_log_std_init": -3.5,
     "robust_law_bc_coef": 1.0,
@@ -522,7 +527,8 @@ def _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, n_s
 
 
 def _speed_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history, *,
-                 progress_bar: bool, kind: str = "speed", alt=None, shifted=None, shift_means=None):
+                 progress_bar: bool, kind: str = "speed", alt=None, shifted=None, shift_means=None,
+                 mean_gate: bool = True):
     """Residual start, then regress the residual on the law-conditioned correction (:mod:`momentctl.rl.robust`)."""
     from .robust import plan_labels, speed_labels
     from .warmstart import Demonstrations
@@ -534,7 +540,7 @@ def _speed_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, 
     law = d.obs[..., ctrl.scaling.law_slice]
     labels = speed_labels(law, task.swarm.beta) if kind == "speed" else \
         plan_labels(law, task.swarm.beta, n_tracked, tested=env_kwargs.get("observe_law") == "evidence",
-                    shift_means=shift_means)
+                    shift_means=shift_means, mean_gate=mean_gate)
     d = Demonstrations(d.obs, labels, d.rewards, d.returns)
     history["bc"] = behaviour_clone(model, d, epochs=epochs, seed=seed, critic=False, progress_bar=progress_bar)
     # The critic learns the values of the corrected policy PPO starts from (its own rollouts).
@@ -815,6 +821,9 @@ def train_ppo(
     signal = as_control_signal(warm_start, task) if warm else None
     base = signal if warm_mode == "residual" else None
     alt = shifted = shift_means = None
+    # (functional reading, held evidence, "design": the labels keep the mean gate closed)
+    mean_gate = not (env_kwargs.get("observe_law") == "evidence" and task.reading == "functional"
+                     and cfg["robust_functional_mean"] == "design")
     evidence = env_kwargs.get("observe_law") == "evidence"
     if env_kwargs.get("residual") == "plans":
         if (warm_correction != "gated" and resume is None) or rand is None or signal is None:
@@ -826,7 +835,7 @@ def train_ppo(
         t0 = time.perf_counter()
         # With held evidence features the policy departs from the design plan at DECISION_STEP at the earliest.
         prefix = decision_step(task) if evidence else WIDE_PREFIX
-        if evidence and task.reading == "functional":
+        if evidence and task.reading == "functional" and cfg["robust_functional_mean"] == "shifted":
             # Under the functional reading a shifted law is not a speed change (rl.md "Robust gates, session 3").
             shifted = shifted_plans(task, signal, rand, seed=seed, prefix=prefix)
             shift_means = tuple(law.center for law in shifted_laws(task.swarm.beta, rand))
@@ -866,7 +875,8 @@ def train_ppo(
                 "net_arch": list(net_arch), "batch_size": batch_size, "n_epochs": n_epochs,
                 "gamma": gamma, "gae_lambda": gae_lambda, "clip_range": clip_range,
                 "bc_coef": bc_coef if warm else None, "config_name": config_name, "normalize": normalize,
-                "warm_correction": warm_correction}
+                "warm_correction": warm_correction,
+                "robust_functional_mean": cfg["robust_functional_mean"] if task.reading == "functional" else None}
     if resume is not None:
         resume_state = _read_train_state(resume)
         ctrl = PPOController.load(resume, task, env=env, tensorboard_log=tb_log, verbose=verbose)
@@ -898,7 +908,7 @@ def train_ppo(
     if warm_correction is not None and resume is None:
         demos = _speed_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, bc_n_sets, bc_epochs,
                              history, progress_bar=progress_bar, kind=warm_correction, alt=alt, shifted=shifted,
-                             shift_means=shift_means)
+                             shift_means=shift_means, mean_gate=mean_gate)
         obs, acts, _ = demos.flat()
         model.set_cloning(obs, acts, bc_coef, bc_steps, 512, seed)
     elif warm_mode == "residual" and resume is None:
