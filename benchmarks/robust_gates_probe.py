@@ -32,9 +32,9 @@ from momentctl.ocp import solve_ocp  # noqa: E402
 class ExactGated:
     """The robust warm start's plan-gate labels applied exactly (the ``"plans"`` residual of the trained policy)."""
 
-    def __init__(self, task, base, wide, shifted=None, shift_means=None, evidence=True, mean_gate=True):
+    def __init__(self, task, base, wide, shifted=None, shift_means=None, evidence=True, mean_gate=True, warp=True):
         self.task, self.base, self.wide, self.shifted, self.shift_means = task, base, wide, shifted, shift_means
-        self.evidence, self.mean_gate = evidence, mean_gate
+        self.evidence, self.mean_gate, self.warp = evidence, mean_gate, warp
         self.log = []
 
     def reset(self, task, rng):
@@ -59,7 +59,7 @@ class ExactGated:
         self.steps.append((float(g), float(w)))
         from momentctl.rl.robust import decision_step
 
-        warp = decision_step(task) if self.evidence else None
+        warp = decision_step(task) if self.evidence and self.warp else None
         u, v = scale_actions(a, task.u_max, task.v_max, self.base, step, "plans", self.wide, shifted=self.shifted,
                              warp_from=warp)
         self.last = (float(u), float(v))
@@ -145,6 +145,7 @@ def main(argv=None):
     p.add_argument("--no-apg", action="store_true")
     p.add_argument("--no-gated", action="store_true")
     p.add_argument("--old-gates", action="store_true", help="also the session-2 gates (raw features, prefix 3)")
+    p.add_argument("--compare-warp", action="store_true", help="also the gated labels with the plain (unwarped) gain")
     p.add_argument("--shifted", action="store_true", help="functional reading: the shifted plans for a shifted mean")
     p.add_argument("--speed-gain", action="store_true", help="functional reading: the speed gain for a shifted mean")
     p.add_argument("--features", action="store_true", help="only the filter's features and gate decisions")
@@ -172,6 +173,8 @@ def main(argv=None):
         # (the functional default, train.DEFAULTS["robust_functional_mean"] = "design": no mean correction)
         ctrls["gated"] = ExactGated(task, base, wide, shifted, means,
                                     mean_gate=task.reading != "functional" or a.shifted or a.speed_gain)
+    if a.compare_warp:
+        ctrls["gated-nowarp"] = ExactGated(task, base, wide, warp=False)
     if not a.no_apg:
         from momentctl.apg import train_apg
 

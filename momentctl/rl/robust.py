@@ -146,18 +146,18 @@ def decision_step(task) -> int:
     """Updates before the evidence features are decided on ``task``: ``DECISION_STEP``, at most a tenth of
     the horizon but at least ``WIDE_PREFIX`` (short test tasks)."""
     return int(min(DECISION_STEP, max(WIDE_PREFIX, task.n_steps // 10)))
-#: z-score (standard errors of the tracked sample) from which a feature counts as evidence; the
-#: weight rises as a smoothstep over ``EVIDENCE_Z -+ EVIDENCE_Z_WIDTH``.
+#: z-score (standard errors of the tracked sample) from which a feature counts as evidence (a
+#: hard threshold: a partial weight would apply a partial correction; 0.3 % false openings per
+#: feature for a normal statistic).
 EVIDENCE_Z = 3.0
-EVIDENCE_Z_WIDTH = 0.5
 
 
 def evidence_features(law_features: np.ndarray, prior, n_tracked) -> np.ndarray:
     """Law features ``(..., 3)`` with the mean and spread features kept only where the tracked sample is evidence.
 
-    ``[m0 f0, m1 f1, c]``: ``m0`` the smoothstep of ``|z0|`` over ``EVIDENCE_Z -+ EVIDENCE_Z_WIDTH``,
+    ``[m0 f0, m1 f1, c]``: ``m0 = 1`` where ``|z0| >= EVIDENCE_Z``, else 0,
     ``z0 = f0 sqrt(n) / max(1 + f1, 1)`` (the standard error of a mean of ``n`` robots is ``s / sqrt(n)``),
-    and ``m1`` that of ``|z1|``, ``z1 = f1 / se1``, ``se1 = sqrt(kurt - 1) / (2 sqrt(n))`` the
+    and ``m1`` likewise for ``|z1|``, ``z1 = f1 / se1``, ``se1 = sqrt(kurt - 1) / (2 sqrt(n))`` the
     standard error of the sample std of ``n`` robots under the design law (relative to ``s0``;
     ``kurt`` the design law's kurtosis), with ``n = n_tracked`` the robots ACTUALLY observed
     (5 robots: a 3-sigma spread departure is +0.6 s0 for a uniform design law, 30: +0.25 s0).
@@ -172,8 +172,8 @@ def evidence_features(law_features: np.ndarray, prior, n_tracked) -> np.ndarray:
     # std would make a t-like ratio heavy-tailed, 6 % false openings measured)
     z0 = f[..., 0] * np.sqrt(n) / np.maximum(1.0 + f[..., 1], 1.0)
     z1 = f[..., 1] * 2.0 * np.sqrt(n) / np.sqrt(max(kurt - 1.0, 1e-3))
-    f[..., 0] *= _gate(np.abs(z0), EVIDENCE_Z, EVIDENCE_Z_WIDTH)
-    f[..., 1] *= _gate(np.abs(z1), EVIDENCE_Z, EVIDENCE_Z_WIDTH)
+    f[..., 0] *= np.abs(z0) >= EVIDENCE_Z
+    f[..., 1] *= np.abs(z1) >= EVIDENCE_Z
     return f
 
 
