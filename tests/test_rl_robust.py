@@ -248,10 +248,13 @@ def test_default_robust_training_is_the_law_gated_start(law_filter):
     from momentctl.rl.train import DEFAULTS, train_ppo
 
     task = _short(T=0.5)
+    t = task.times[:-1] / task.T
+    # (robots that move: the held evidence is decided after 3 of the 10 steps here)
+    fast = ControlSignal(task.times, 0.8 * np.sin(2 * np.pi * t), 0.8 + 0.1 * np.cos(np.pi * t))
     ctrl = train_ppo(task, 40, seed=0, n_envs=2, progress_bar=False, eval_freq=0, batch_size=20, randomize=True,
-                     warm_start=_smooth_signal(task), bc_n_sets=16, bc_epochs=40)
+                     warm_start=fast, bc_n_sets=16, bc_epochs=40)
     h = ctrl.history
-    assert ctrl.observe_law and not ctrl.scaling.moments and ctrl.residual == "plans"
+    assert ctrl.observe_law and not ctrl.scaling.moments and ctrl.residual == "plans" and ctrl.law_evidence
     assert h["config"]["warm_correction"] == "gated" and h["config"]["bc_coef"] == DEFAULTS["robust_law_bc_coef"]
     assert h["wide_plan"]["law"][1] == 0.4  # the family's widest half-width, not a scenario's law
     # The regression halves the error of the zero residual at least (a short toy task: most labels are 0).
@@ -360,8 +363,13 @@ def test_evidence_features_scale_with_the_tracked_robots_actually_seen():
     np.testing.assert_array_equal(evidence_features(f, prior, 30), f)
     np.testing.assert_array_equal(evidence_features(f, prior, 5), [[0.0, 0.0, 1.0]])
     se = 1.0 / np.sqrt(30)
-    kept = evidence_features(np.array([[(EVIDENCE_Z + 1) * se, 0.0, 1.0], [(EVIDENCE_Z - 1) * se, 0.0, 1.0]]), prior, 30)
+    kept = evidence_features(np.array([[(EVIDENCE_Z + 1) * se, 0.0, 1.0], [(EVIDENCE_Z - 0.5) * se, 0.0, 1.0]]), prior, 30)
     assert kept[0, 0] == pytest.approx((EVIDENCE_Z + 1) * se) and kept[1, 0] == 0.0
+    # The mean is tested on the sample's own std (a narrow shifted batch) with Student's t threshold:
+    # beta-skewed's features pass with 30 robots, not with 5.
+    skewed = np.array([[0.72, -0.42, 1.0]])
+    np.testing.assert_array_equal(evidence_features(skewed, prior, 30)[:, 0], [0.72])
+    assert evidence_features(skewed, prior, 5)[0, 0] == 0.0
 
 
 def test_functional_reading_moves_to_the_shifted_plan_instead_of_scaling_the_speed():

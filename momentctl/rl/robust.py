@@ -155,9 +155,10 @@ EVIDENCE_Z = 3.0
 def evidence_features(law_features: np.ndarray, prior, n_tracked) -> np.ndarray:
     """Law features ``(..., 3)`` with the mean and spread features kept only where the tracked sample is evidence.
 
-    ``[m0 f0, m1 f1, c]``: ``m0 = 1`` where ``|z0| >= EVIDENCE_Z``, else 0,
-    ``z0 = f0 sqrt(n) / max(1 + f1, 1)`` (the standard error of a mean of ``n`` robots is ``s / sqrt(n)``),
-    and ``m1`` likewise for ``|z1|``, ``z1 = f1 / se1``, ``se1 = sqrt(kurt - 1) / (2 sqrt(n))`` the
+    ``[m0 f0, m1 f1, c]``: ``m0 = 1`` where ``|z0|`` reaches the Student-t quantile (``n - 1`` degrees
+    of freedom) of a ``EVIDENCE_Z``-sigma normal test, else 0, ``z0 = f0 sqrt(n) / (1 + f1)`` (the
+    standard error of a mean of ``n`` robots is ``s / sqrt(n)``, ``s`` the sample's std),
+    and ``m1 = 1`` where ``|z1| >= EVIDENCE_Z``, ``z1 = f1 / se1``, ``se1 = sqrt(kurt - 1) / (2 sqrt(n))`` the
     standard error of the sample std of ``n`` robots under the design law (relative to ``s0``;
     ``kurt`` the design law's kurtosis), with ``n = n_tracked`` the robots ACTUALLY observed
     (5 robots: a 3-sigma spread departure is +0.6 s0 for a uniform design law, 30: +0.25 s0).
@@ -168,11 +169,16 @@ def evidence_features(law_features: np.ndarray, prior, n_tracked) -> np.ndarray:
     m = float(w @ x)
     kurt = float(w @ (x - m) ** 4) / float(w @ (x - m) ** 2) ** 2
     n = np.maximum(np.asarray(n_tracked, dtype=float), 2.0)
-    # (the mean's standard error is never taken below the design law's: with 5 robots a small sample
-    # std would make a t-like ratio heavy-tailed, 6 % false openings measured)
-    z0 = f[..., 0] * np.sqrt(n) / np.maximum(1.0 + f[..., 1], 1.0)
+    from scipy.stats import norm, t as student_t
+
+    # The mean's ratio uses the sample's own spread (a narrower batch, like beta-skewed, is tested
+    # on its own std): a t statistic, so its threshold is Student's t quantile of n - 1 degrees of
+    # freedom at the level of a EVIDENCE_Z normal test (30 robots: 3.2; 5 robots: 7.2 -- with a
+    # normal threshold, 5 robots' small sample stds opened the gate in 6 % of design-law episodes).
+    z0 = f[..., 0] * np.sqrt(n) / np.maximum(1.0 + f[..., 1], 0.1)
+    t0 = student_t.ppf(norm.cdf(EVIDENCE_Z), n - 1.0)
     z1 = f[..., 1] * 2.0 * np.sqrt(n) / np.sqrt(max(kurt - 1.0, 1e-3))
-    f[..., 0] *= np.abs(z0) >= EVIDENCE_Z
+    f[..., 0] *= np.abs(z0) >= t0
     f[..., 1] *= np.abs(z1) >= EVIDENCE_Z
     return f
 
