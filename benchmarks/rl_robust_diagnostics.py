@@ -134,8 +134,11 @@ def main(argv=None):
         for k in (0, 1, 2, 3, 5):
             c = ControlSignal(task.times, np.r_[base.u[:k], full.u[k:]], np.r_[base.v[:k], full.v[k:]])
             print(f"RESULT {tag} beta-wide: design plan for {k} steps then the wide law's plan W2={_w2(t, c, lk):.4f}", flush=True)
-        _, rp = wide_plan(task, base, DomainRandomization())
-        print(f"RESULT {tag} beta-wide: wide plan re-planned after the prefix (WIDE_PREFIX) W2={_w2(t, rp, lk):.4f}")
+        from momentctl.rl.robust import WIDE_PREFIX, decision_step
+
+        for k in (WIDE_PREFIX, decision_step(task)):  # session 2's prefix, session 3's decision step
+            _, rp = wide_plan(task, base, DomainRandomization(), prefix=k)
+            print(f"RESULT {tag} beta-wide: wide plan re-planned after {k} design steps W2={_w2(t, rp, lk):.4f}", flush=True)
     elif a.mode == "candidates":
         from momentctl.distributions import Uniform
         from momentctl.mpc import plan_for_law

@@ -404,27 +404,29 @@ def test_functional_reading_moves_to_the_shifted_plan_instead_of_scaling_the_spe
     assert half[3][0] == pytest.approx(0.5 * (base.u[3] + fast.u[3]), abs=1e-3)
 
 
-def test_functional_robust_policy_carries_its_shifted_plans_and_evidence_filter(tmp_path):
+def test_functional_robust_policy_keeps_the_design_plan_for_a_shifted_mean_and_round_trips(tmp_path, monkeypatch):
+    """Functional reading: by default no speed gain and no shifted plans (measured worse than the design plan);
+    the "shifted" setting carries its two plans through save/load with bit-identical actions."""
+    from momentctl.controllers import run_closed_loop
     from momentctl.rl import PPOController
-    from momentctl.rl.train import train_ppo
+    from momentctl.rl.train import DEFAULTS, train_ppo
 
     task = tasks.get("cluster-to-two-clusters", reading="functional").with_(T=0.5)
-    ctrl = train_ppo(task, 40, seed=0, n_envs=2, progress_bar=False, eval_freq=0, batch_size=20, randomize=True,
-                     warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2)
-    assert ctrl.law_evidence and ctrl.shifted_controls is not None and ctrl.residual == "plans"
+    kw = dict(seed=0, n_envs=2, progress_bar=False, eval_freq=0, batch_size=20, randomize=True,
+              warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2)
+    ctrl = train_ppo(task, 40, **kw)
+    assert ctrl.law_evidence and ctrl.shifted_controls is None
+    assert ctrl.history["config"]["robust_functional_mean"] == "design"
+    monkeypatch.setitem(DEFAULTS, "robust_functional_mean", "shifted")
+    ctrl = train_ppo(task, 40, **kw)
+    assert ctrl.shifted_controls is not None and ctrl.residual == "plans"
     back = PPOController.load(ctrl.save(tmp_path / "f.zip"), task)
     assert back.law_evidence
     np.testing.assert_array_equal(back.shifted_controls[1].u, ctrl.shifted_controls[1].u)
-    from momentctl.controllers import run_closed_loop
-
     robots = _faster(task, task.swarm.sample(60, np.random.default_rng(3)), 1.2)
     a = run_closed_loop(task, robots, ctrl, np.random.default_rng(5)).controls
     b = run_closed_loop(task, robots, back, np.random.default_rng(5)).controls
     np.testing.assert_array_equal(a.u, b.u)
-    # Independent reading: no shifted plans (the speed gain is exact there).
-    ind = train_ppo(tasks.get("cluster-to-two-clusters").with_(T=0.5), 40, seed=0, n_envs=2, progress_bar=False,
-                    eval_freq=0, batch_size=20, randomize=True, warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2)
-    assert ind.shifted_controls is None and ind.law_evidence
 
 
 def test_warped_speed_gain_makes_up_for_the_design_steps_before_the_decision():
