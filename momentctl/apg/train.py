@@ -154,19 +154,25 @@ class _Episodes:
         return (torch.cat([states, self.q_states[it]], dim=1), torch.cat([beta, self.q_beta[it]], dim=1), self.q_w[it], noise)
 
 
-def default_anchors(law: ScalarLaw) -> list[ScalarLaw]:
+def default_anchors(law: ScalarLaw, reading: str = "independent") -> list[ScalarLaw]:
     """The anchor laws of ``anchors="auto"``: Uniform laws around the design law ``law`` (mean ``m``, std ``s``).
 
     A wider one (same mean, 1.4 s), a faster and a slower one (mean ``m +- 0.7 s``, std ``s``):
     the directions a batch of robots departs in (wheel wear, a different tyre batch), at a
     distance the tracked robots' sample tells apart from the design law (mean: 3.8 standard
-    errors of 30 robots, spread: 4.9).
+    errors of 30 robots, spread: 4.9). Under the ``"functional"`` reading only the wider one:
+    there a mean-shifted law is another map from initial position to beta, and the plans of
+    mean-shifted laws measured worse than the design plan on a batch with a shifted mean
+    (line-to-cluster beta-skewed: 0.54-0.55 against 0.497; rl.md "Robust gates, session 3").
     """
     x, w = law.quadrature(64)
     m = float(w @ x)
     s = float(np.sqrt(w @ (x - m) ** 2))
     h = np.sqrt(3.0) * s
-    return [Uniform(m - 1.4 * h, m + 1.4 * h), Uniform(m + 0.7 * s - h, m + 0.7 * s + h), Uniform(m - 0.7 * s - h, m - 0.7 * s + h)]
+    wider = Uniform(m - 1.4 * h, m + 1.4 * h)
+    if reading == "functional":
+        return [wider]
+    return [wider, Uniform(m + 0.7 * s - h, m + 0.7 * s + h), Uniform(m - 0.7 * s - h, m - 0.7 * s + h)]
 
 
 def _anchor_plans(task: Task, anchors, base_logits, anchor_shared_steps: int = 5):
@@ -262,7 +268,8 @@ def train_apg(
     observe_moments: bool = False,
     anchors="auto",
     design_log_odds: float = 2.0,
-    anchor_shared_steps: int = 5,
+    anchor_shared_steps: int | None = None,
+    law_evidence: bool = True,
     detach_obs: bool = False,
     truncate: int | None = None,
     eval_every: int = 10,
@@ -327,10 +334,17 @@ def train_apg(
         :mod:`momentctl.apg.policy`; the features' noise is that of ``n_tracked`` robots' sample
         mean and std under the design law): a larger value keeps the design plan unless the
         tracked robots reject the design law more clearly.
-    anchor_shared_steps : int, default 5
+    anchor_shared_steps : int, optional
         Each anchor plan starts with this many steps of the warm start (the filter needs the
         robots to move before it can tell laws apart) and is re-planned from the state they
-        reach under the anchor law (:func:`momentctl.mpc.replan`).
+        reach under the anchor law (:func:`momentctl.mpc.replan`). Default: the decision step
+        (:func:`momentctl.rl.robust.decision_step`, 10 on the 200-step tasks) with
+        ``law_evidence``, else 5.
+    law_evidence : bool, default True
+        Observe the held evidence features of :class:`momentctl.rl.law.EvidenceFilter` (zero
+        until the decision step, then kept only where the tracked robots actually observed
+        reject the design law, and held): the anchor choice is made once, on evidence
+        (rl.md / apg.md "Robust gates, session 3"). False: the raw features of every step (session 2).
     detach_obs : bool, default False
         Stop gradients through the observation (treat the feedback as given).
     truncate : int, optional
@@ -394,7 +408,7 @@ def train_apg(
     if isinstance(anchors, str):
         if anchors != "auto":
             raise ValueError(f"anchors must be None, 'auto' or a sequence of beta laws, got {anchors!r}")
-        anchors = default_anchors(task.swarm.beta) if base is not None and observe_law else None
+        anchors = default_anchors(task.swarm.beta, task.reading) if base is not None and observe_law else None
     anchors = [] if anchors is None else list(anchors)
     if anchors and (base is None or not observe_law):
         raise ValueError("anchors need a warm_start and observe_law=True")
@@ -424,6 +438,10 @@ def train_apg(
                 ref = ref[:, :0]
         n_law = make_law_filter(task).n_features if observe_law else 0
         ta, ca = time.perf_counter(), time.process_time()
+        if anchor_shared_steps is None:
+            from ..rl.robust import decision_step
+
+            anchor_shared_steps = decision_step(task) if law_evidence else 5
         a_feat, a_logits = _anchor_plans(task, anchors, base_logits, anchor_shared_steps) if anchors else (None, None)
         anchor_time = (time.perf_counter() - ta, time.process_time() - ca)
         x, w = task.swarm.beta.quadrature(64)
@@ -435,7 +453,7 @@ def train_apg(
                      hidden, base_logits, ref, n_law=n_law, observe_moments=observe_moments,
                      anchor_features=a_feat, anchor_logits=a_logits, anchor_scale=a_scale,
                      design_log_odds=design_log_odds)
-        new_filter = (lambda: make_law_filter(task)) if observe_law else (lambda: None)
+        new_filter = (lambda: make_law_filter(task, law_evidence)) if observe_law else (lambda: None)
         net.init_weights(gen, last_scale=0.0 if base is not None else 0.1)
         laws = rnd.draw_laws(rng) if rnd is not None else []
         eps = _Episodes(task, laws, rnd.nominal_fraction if rnd else 1.0, n_tracked, nodes, rnd.measurement_noise if rnd else 0.0)
@@ -498,5 +516,6 @@ def train_apg(
                  "warm_start": base is not None, "lr": lr, "effort": effort, "running": running, "loss_power": loss_power, "nominal_tolerance": nominal_tolerance, "feedback": feedback if base is not None else "observation",
                  "observe_law": bool(observe_law), "observe_moments": bool(observe_moments),
                  "anchors": [repr(a) for a in anchors], "design_log_odds": design_log_odds,
-                 "anchor_wall_s": anchor_time[0], "anchor_cpu_s": anchor_time[1]})
-    return APGController(net, task, scaling, n_tracked, history=hist)
+                 "anchor_wall_s": anchor_time[0], "anchor_cpu_s": anchor_time[1], "law_evidence": bool(law_evidence),
+                 "anchor_shared_steps": anchor_shared_steps})
+    return APGController(net, task, scaling, n_tracked, history=hist, law_evidence=law_evidence and bool(observe_law))

@@ -22,7 +22,10 @@ their fields: ``scaling.heading`` and ``heading_feature`` (``observe_heading``,
 the closed loop); ``symmetry`` (the mirror of :mod:`momentctl.rl.symmetry`, or null: such a policy keeps
 the latched mirror sign); ``increments`` (the incremental-input scale of :mod:`momentctl.rl.exploration`,
 or null: such a policy keeps its held inputs as state); ``observe_prediction`` (such a policy steps the
-design swarm's quadrature ensemble under its own inputs). Without them files stay version 3.
+design swarm's quadrature ensemble under its own inputs); ``law_filter.evidence`` (the held, tested
+features of ``observe_law="evidence"``, with the task's known heading; absent: False) and
+``shifted_controls`` (the mean-shifted plans of the functional reading,
+:func:`momentctl.rl.robust.shifted_plans`; absent: none). Without any of them files stay version 3.
 """
 
 from __future__ import annotations
@@ -135,7 +138,8 @@ class PPOController:
                  deterministic: bool = True, history: dict | None = None, base_controls: ControlSignal | None = None, obs_normalizer=None,
                  residual: str = "add", action_repeat: int = 1, alt_controls: ControlSignal | None = None,
                  heading=None, symmetry=None, increments: float | None = None,
-                 observe_prediction: bool | str = False):
+                 observe_prediction: bool | str = False, law_evidence: bool = False,
+                 shifted_controls: tuple[ControlSignal, ControlSignal] | None = None):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         if not isinstance(scaling, ObservationScaling):
@@ -152,6 +156,13 @@ class PPOController:
         self.action_repeat = check_positive_int(action_repeat, "action_repeat")
         self._held: tuple[int, np.ndarray] | None = None  # (decision step, normalized action) of act()
         self.alt_controls = check_base_controls(alt_controls, task)
+        self.law_evidence = bool(law_evidence)
+        from .robust import decision_step
+
+        self.warp_from = decision_step(task) if self.law_evidence and residual == "plans" else None
+        self.shifted_controls = None if shifted_controls is None else tuple(check_base_controls(c, task) for c in shifted_controls)
+        if self.shifted_controls is not None and len(self.shifted_controls) != 2:
+            raise ValueError("shifted_controls must be two control signals (slower law's plan, faster law's plan)")
         self._law_tracker = None
         self._last_input: tuple[float, float] | None = None
         from .heading import HeadingFeature
@@ -221,7 +232,7 @@ class PPOController:
 
     def _physical(self, a: np.ndarray, step) -> np.ndarray:
         u, v = scale_actions(a, self.task.u_max, self.task.v_max, self.base_controls, int(step), self.residual,
-                             self.alt_controls)
+                             self.alt_controls, shifted=self.shifted_controls, warp_from=self.warp_from)
         return np.stack([u, v], axis=-1)
 
     def reset(self, task, rng: np.random.Generator) -> None:
@@ -264,10 +275,11 @@ class PPOController:
         law = None
         if self.observe_law:
             if self._law_tracker is None or step == 0 or self._last_input is None:
-                from .law import LawTracker
+                from .law import LawTracker, tracker_kwargs
 
                 # Prior: the DESIGN law the policy was trained around (not the swarm it faces).
-                self._law_tracker = LawTracker(self.task.swarm.beta, self.task.tau)
+                self._law_tracker = LawTracker(self.task.swarm.beta, self.task.tau,
+                                               **tracker_kwargs(self.task, self.law_evidence))
                 law = self._law_tracker.reset(pos[None])[0]
             else:
                 # The loop applies the input this method returned (already within the bounds).
@@ -356,7 +368,8 @@ class PPOController:
             "format": _FORMAT,
             # Without the version-4 options the file is a version-3 file (older momentctl still reads it).
             "format_version": (_VERSION if self.heading is not None or self.symmetry is not None
-                               or self.increments is not None or self.observe_prediction else _VERSION_PLAIN),
+                               or self.increments is not None or self.observe_prediction or self.law_evidence
+                               or self.shifted_controls is not None else _VERSION_PLAIN),
             "task": task_record(t),
             "scaling": self.scaling.to_dict(),
             "n_tracked": self.n_tracked,
@@ -373,7 +386,10 @@ class PPOController:
             "increments": self.increments,
             "observe_prediction": self.observe_prediction,
             "law_filter": None if not self.observe_law else
-            {"class": "momentctl.identification.OnlineBetaFilter", "prior": "task.swarm.beta", "n_features": self.scaling.law},
+            {"class": "momentctl.identification.OnlineBetaFilter", "prior": "task.swarm.beta", "n_features": self.scaling.law,
+             "evidence": self.law_evidence},
+            "shifted_controls": None if self.shifted_controls is None else
+            [{"times": c.times.tolist(), "u": c.u.tolist(), "v": c.v.tolist()} for c in self.shifted_controls],
             **({} if self.heading is None else {"heading_feature": self.heading.to_dict()}),
         }
 
@@ -428,6 +444,9 @@ class PPOController:
             base = None if b is None else ControlSignal(np.array(b["times"]), np.array(b["u"]), np.array(b["v"]))
             b = meta.get("alt_controls")  # version >= 3
             alt = None if b is None else ControlSignal(np.array(b["times"]), np.array(b["u"]), np.array(b["v"]))
+            b = meta.get("shifted_controls")  # version >= 4
+            shifted = None if b is None else tuple(ControlSignal(np.array(c["times"]), np.array(c["u"]), np.array(c["v"]))
+                                                   for c in b)
         except (TypeError, ValueError) as exc:
             raise FormatError(f"{path}: field base_controls is not a valid control signal ({exc})") from exc
         nrm = meta.get("obs_normalization")  # version >= 2; absent in version 1
@@ -459,7 +478,8 @@ class PPOController:
                    deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {},
                    base_controls=base, obs_normalizer=normalizer, residual=meta.get("residual", "add"),
                    action_repeat=meta.get("action_repeat", 1), alt_controls=alt, heading=heading, symmetry=symmetry,
-                   increments=increments, observe_prediction=meta.get("observe_prediction", False))
+                   increments=increments, observe_prediction=meta.get("observe_prediction", False),
+                   law_evidence=bool((meta.get("law_filter") or {}).get("evidence", False)), shifted_controls=shifted)
 
 
 # ------------------------------------------------------------------ archive validation

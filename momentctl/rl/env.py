@@ -334,13 +334,45 @@ def plan_gates(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return 1.0 + RESIDUAL_GAIN * a0, np.clip((a[..., 1] - d) / (1.0 - 2.0 * d), 0.0, 1.0)
 
 
+def warped_time(g, step: int, decided: int, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Plan time ``tau`` and rate ``r`` of a speed gain ``g`` first applied at step ``decided`` (``"plans"``, held evidence).
+
+    Why: under the independent reading robots with factors ``c beta`` under inputs ``u / c`` follow
+    the nominal paths, so after ``decided`` steps of the design plan a swarm with ``c = 1 / g`` is
+    where the nominal swarm is after ``c decided`` steps. The plan is then played from there,
+    ``tau = c decided + r (step - decided)``, with ``r = (N - c decided) / (N - decided)`` so that
+    it ends with the horizon, and inputs ``r g u(tau)`` (the plain gain ``g u(step)`` when ``g = 1``
+    or before ``decided``).
+    """
+    g = np.asarray(g, dtype=float)
+    if step < decided:
+        return np.full(g.shape, float(step)), np.ones(g.shape)
+    c = 1.0 / np.maximum(g, 1e-6)
+    r = np.clip((n_steps - c * decided) / max(n_steps - decided, 1), 0.0, None)
+    return np.clip(c * decided + r * (step - decided), 0.0, n_steps - 1), r
+
+
+def _at(signal, tau: np.ndarray):
+    """Piecewise-linear read of a plan's ``(u, v)`` at fractional steps ``tau``."""
+    k = np.arange(signal.u.shape[0])
+    return np.interp(tau, k, signal.u), np.interp(tau, k, signal.v)
+
+
 def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, step: int = 0,
-                  residual: str = "add", alt=None) -> tuple[np.ndarray, np.ndarray]:
+                  residual: str = "add", alt=None, shifted=None, warp_from: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Normalized actions ``(..., 2)`` -> clipped physical ``u``, ``v`` of shape (...).
 
     With a ``base`` ControlSignal the action is a residual: ``u = clip(u_base[step] + a_0 u_max)``
     (``residual="add"``) or ``u = clip(u_base[step] (1 + RESIDUAL_GAIN a_0))`` (``"gain"``), and
     likewise ``v``, clipped to the bounds.
+
+    ``residual="plans"`` with ``shifted = (slower, faster)`` (two plans for mean-shifted laws,
+    :func:`momentctl.rl.robust.shifted_plans`; the functional reading, where a shifted law is not
+    a speed change): the first action moves the base toward ``faster`` (``g < 1``) or ``slower``
+    (``g > 1``) by ``|g - 1| / RESIDUAL_GAIN`` instead of scaling the inputs by ``g``.
+    ``warp_from`` (``"plans"``; the decision step of held evidence features): a speed gain plays
+    both plans on the warped time of :func:`warped_time` (the steps taken at the design speed
+    before the decision are made up for).
     """
     a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
     u, v = a[..., 0] * u_max, a[..., 1] * v_max
@@ -350,8 +382,21 @@ def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, st
             v = base.v[step] * (1.0 + RESIDUAL_GAIN * a[..., 1])
         elif residual == "plans":
             g, w = plan_gates(a)
-            u = g * ((1.0 - w) * base.u[step] + w * alt.u[step])
-            v = g * ((1.0 - w) * base.v[step] + w * alt.v[step])
+            if shifted is None and warp_from is not None and np.any(g != 1):
+                tau, r = warped_time(g, step, int(warp_from), base.u.shape[0])
+                (bu, bv), (au, av) = _at(base, tau), _at(alt, tau)
+                u = np.where(g != 1, r * g * ((1.0 - w) * bu + w * au), (1.0 - w) * base.u[step] + w * alt.u[step])
+                v = np.where(g != 1, r * g * ((1.0 - w) * bv + w * av), (1.0 - w) * base.v[step] + w * alt.v[step])
+            elif shifted is None:
+                u = g * ((1.0 - w) * base.u[step] + w * alt.u[step])
+                v = g * ((1.0 - w) * base.v[step] + w * alt.v[step])
+            else:
+                s = np.clip((g - 1.0) / RESIDUAL_GAIN, -1.0, 1.0)
+                lo, hi = shifted
+                ub = base.u[step] + np.maximum(s, 0) * (lo.u[step] - base.u[step]) + np.maximum(-s, 0) * (hi.u[step] - base.u[step])
+                vb = base.v[step] + np.maximum(s, 0) * (lo.v[step] - base.v[step]) + np.maximum(-s, 0) * (hi.v[step] - base.v[step])
+                u = (1.0 - w) * ub + w * alt.u[step]
+                v = (1.0 - w) * vb + w * alt.v[step]
         elif residual == "full":
             u, v = base.u[step] + 2.0 * u, base.v[step] + 2.0 * v
         else:
@@ -443,6 +488,9 @@ class MomentLatentEnv(gym.Env):
         ``alt_controls``).
     alt_controls : ControlSignal, optional
         The second plan of ``residual="plans"`` (on the task's grid).
+    shifted_controls : (ControlSignal, ControlSignal), optional
+        ``residual="plans"`` only: plans for a slower and a faster law; the first action then
+        moves toward them instead of scaling the speed (see :func:`scale_actions`).
     observe_reference : bool, default False
         Also observe the deviation of the tracked moments from the moments the nominal
         infinite swarm has under ``base_controls`` (needs them; see
@@ -450,10 +498,12 @@ class MomentLatentEnv(gym.Env):
     randomize : DomainRandomization, bool or dict, optional
         Domain randomization per episode (beta law of the robots and of the infinite swarm,
         measurement and actuation noise; :mod:`momentctl.rl.randomization`). Default off.
-    observe_law : bool, default False
+    observe_law : bool or "evidence", default False
         Also observe the identified-law features of an online beta filter run on the tracked
         robots the policy sees (:mod:`momentctl.rl.law`): how the robots' beta law departs from
-        the design law (mean, spread, confidence).
+        the design law (mean, spread, confidence). ``"evidence"``: the features decided once, at
+        :data:`momentctl.rl.robust.DECISION_STEP`, by a test on the tracked sample
+        (:func:`momentctl.rl.robust.evidence_features`; the task's known heading), then held.
     observe_moments : bool, default True
         ``False`` drops the moment features (needs ``observe_law``): a law-conditioned residual
         that acts only on the time and the identified law.
@@ -546,6 +596,7 @@ class MomentLatentEnv(gym.Env):
         symmetry=None,
         increments: float | None = None,
         observe_prediction: bool | str = False,
+        shifted_controls=None,
     ):
         super().__init__()
         if render_mode is not None:
@@ -590,6 +641,9 @@ class MomentLatentEnv(gym.Env):
         self.alt_controls = check_base_controls(alt_controls, self.task)
         if (residual == "plans") != (self.alt_controls is not None) or (residual == "plans" and self.base_controls is None):
             raise ValueError("residual='plans' needs base_controls and alt_controls (and alt_controls needs it)")
+        self.shifted_controls = None if shifted_controls is None else tuple(check_base_controls(c, self.task) for c in shifted_controls)
+        if self.shifted_controls is not None and (residual != "plans" or len(self.shifted_controls) != 2):
+            raise ValueError("shifted_controls needs residual='plans' and two control signals (slower, faster)")
         self.ensemble = self.task.swarm.quadrature(check_positive_int(swarm_nodes, "swarm_nodes"))
         self.swarm_states = self.ensemble.states0.copy()
         self.swarm_nodes = int(swarm_nodes)
@@ -608,6 +662,13 @@ class MomentLatentEnv(gym.Env):
         if time_features:
             self.scaling = self.scaling.with_time_features(time_features)
         self.time_features = self.scaling.time_features
+        if observe_law not in (True, False, "evidence"):
+            raise ValueError(f"observe_law must be True, False or 'evidence', got {observe_law!r}")
+        self.law_evidence = observe_law == "evidence"
+        from .robust import decision_step  # (light: numpy only)
+
+        # Held evidence features: a speed gain starts at the decision step and makes up for the steps before it.
+        self.warp_from = decision_step(self.task) if self.law_evidence and residual == "plans" else None
         self.observe_law, self.observe_moments = bool(observe_law), bool(observe_moments)
         if not self.observe_moments and not self.observe_law:
             raise ValueError("observe_moments=False needs observe_law=True (the policy would observe only the time)")
@@ -632,10 +693,10 @@ class MomentLatentEnv(gym.Env):
             raise ValueError("observe_prediction=True needs swarm_nodes=16 (the ensemble PPOController predicts with)")
         self.law_tracker = None
         if self.observe_law:
-            from .law import LawTracker
+            from .law import LawTracker, tracker_kwargs
 
             # The prior is the DESIGN law (the features say how the robots depart from it).
-            self.law_tracker = LawTracker(self.task.swarm.beta, self.task.tau)
+            self.law_tracker = LawTracker(self.task.swarm.beta, self.task.tau, **tracker_kwargs(self.task, self.law_evidence))
             self.scaling = self.scaling.with_law(self.law_tracker.n_features, self.observe_moments)
         from .heading import HeadingFeature, as_heading_curriculum
 
@@ -808,7 +869,7 @@ class MomentLatentEnv(gym.Env):
         n_sub = min(self.action_repeat, self.task.n_steps - self.step_index)
         for sub in range(n_sub):
             u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index,
-                                 self.residual, self.alt_controls)
+                                 self.residual, self.alt_controls, self.shifted_controls, self.warp_from)
             u, v = float(u), float(v)
             ui, vi = u, v
             if self.randomize is not None:

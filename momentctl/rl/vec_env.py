@@ -85,9 +85,9 @@ class MomentLatentVecEnv(VecEnv):
         self.integrator = None if t.increments is None else InputIntegrator(t.increments, n_envs)
         self.law_tracker = None
         if t.observe_law:
-            from .law import LawTracker
+            from .law import LawTracker, tracker_kwargs
 
-            self.law_tracker = LawTracker(self.task.swarm.beta, self.task.tau)
+            self.law_tracker = LawTracker(self.task.swarm.beta, self.task.tau, **tracker_kwargs(self.task, t.law_evidence))
         self.heading_curriculum = t.heading_curriculum
         #: Training progress in [0, 1] of the curriculum's next draws (the trainer sets it per rollout).
         self.curriculum_progress = 0.0
@@ -237,7 +237,7 @@ class MomentLatentVecEnv(VecEnv):
         n_sub = min(t.action_repeat, self.task.n_steps - self.step_index)
         for sub in range(n_sub):
             u, v = scale_actions(actions, self.task.u_max, self.task.v_max, t.base_controls, self.step_index, t.residual,
-                                 t.alt_controls)
+                                 t.alt_controls, t.shifted_controls, t.warp_from)
             ui, vi = u[:, None], v[:, None]
             if self.randomize is not None:
                 eps = self.actuation_noise[:, None, None] * np.stack([r.standard_normal((2, self.n_robots)) for r in self._rngs])
