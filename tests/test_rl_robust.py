@@ -408,8 +408,8 @@ def test_functional_reading_moves_to_the_shifted_plan_instead_of_scaling_the_spe
 
 
 def test_functional_robust_policy_keeps_the_design_plan_for_a_shifted_mean_and_round_trips(tmp_path, monkeypatch):
-    """Functional reading: by default no speed gain and no shifted plans (measured worse than the design plan);
-    the "shifted" setting carries its two plans through save/load with bit-identical actions."""
+    """Functional reading: "design" keeps the design plan for a shifted mean (no shifted plans; the default "speed"
+    applies the speed gain); the "shifted" setting carries its two plans through save/load with bit-identical actions."""
     from momentctl.controllers import run_closed_loop
     from momentctl.rl import PPOController
     from momentctl.rl.train import DEFAULTS, train_ppo
@@ -419,7 +419,13 @@ def test_functional_robust_policy_keeps_the_design_plan_for_a_shifted_mean_and_r
               warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2)
     ctrl = train_ppo(task, 40, **kw)
     assert ctrl.law_evidence and ctrl.shifted_controls is None
-    assert ctrl.history["config"]["robust_functional_mean"] == "design"
+    assert ctrl.history["config"]["robust_functional_mean"] == "speed"
+    monkeypatch.setitem(DEFAULTS, "robust_functional_mean", "design")
+    ctrl = train_ppo(task, 40, **kw)
+    assert ctrl.shifted_controls is None and ctrl.history["config"]["robust_functional_mean"] == "design"
+    monkeypatch.setitem(DEFAULTS, "robust_functional_mean", "sideways")
+    with pytest.raises(ValueError, match="robust_functional_mean"):
+        train_ppo(task, 40, **kw)
     monkeypatch.setitem(DEFAULTS, "robust_functional_mean", "shifted")
     ctrl = train_ppo(task, 40, **kw)
     assert ctrl.shifted_controls is not None and ctrl.residual == "plans"

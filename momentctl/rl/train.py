@@ -92,11 +92,14 @@ DEFAULTS = {
     "robust_env_kwargs": {"observe_law": "evidence", "observe_moments": False, "residual": "plans",
                           "reward_on": "swarm", "terminal_weight": 100.0},
     "robust_warm_correction": "gated",
-    # Under the functional reading a shifted mean is not a speed change: "design" keeps the design
-    # plan there (the speed gain measured 0.574 and the plans of mean-shifted laws 0.54-0.55 against
-    # the design plan's 0.497 on line-to-cluster beta-skewed; rl.md "Robust gates, session 3"),
-    # "shifted" moves to the plans of momentctl.rl.robust.shifted_plans.
-    "robust_functional_mean": "design",
+    # Under the functional reading a shifted mean is not exactly a speed change (the initial position
+    # is a function of beta): "speed" applies the mean gate's speed gain as under the independent
+    # reading, "design" keeps the design plan there, "shifted" moves to the plans of
+    # momentctl.rl.robust.shifted_plans. Measured on the scoreboard (functional, beta-skewed, 3 seeds):
+    # "speed" (before the evidence gates) 0.610 / 0.212 / 0.468 on line-to-cluster / two clusters /
+    # line-to-rectangle, "design" (evidence gates) 0.564 / 0.337 / 0.782 (= the OCP): the speed gain
+    # loses 8 % on one task and gains 37 % / 40 % on the other two (rl.md "Robust gates, session 3").
+    "robust_functional_mean": "speed",
     "robust_law_learning_rate": 3e-5,
     "robust_law_log_std_init": -3.5,
     "robust_law_bc_coef": 1.0,
@@ -865,6 +868,8 @@ def train_ppo(
     base = signal if warm_mode == "residual" else None
     alt = shifted = shift_means = None
     # (functional reading, held evidence, "design": the labels keep the mean gate closed)
+    if cfg["robust_functional_mean"] not in ("speed", "design", "shifted"):
+        raise ValueError(f"robust_functional_mean must be 'speed', 'design' or 'shifted', got {cfg['robust_functional_mean']!r}")
     mean_gate = not (env_kwargs.get("observe_law") == "evidence" and task.reading == "functional"
                      and cfg["robust_functional_mean"] == "design")
     evidence = env_kwargs.get("observe_law") == "evidence"
