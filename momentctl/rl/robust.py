@@ -206,7 +206,7 @@ def plan_labels(law_features: np.ndarray, prior, n_tracked: int, *, tested: bool
     from .env import PLAN_DEAD_ZONE as d
 
     g, w = gates(law_features, prior, n_tracked, tested=tested)
-    if not mean_gate:  # the functional reading's default: a shifted mean keeps the design plan
+    if not mean_gate:  # robust_functional_mean="design" under the functional reading: a shifted mean keeps the design plan
         g = np.ones_like(g)
     elif shift_means is not None:
         # Shifted plans (functional reading): move toward the faster / slower law's plan in
