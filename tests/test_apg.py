@@ -379,3 +379,26 @@ def test_anchor_base_follows_the_identified_law_and_round_trips(tmp_path, law_fi
     np.testing.assert_array_equal(back.actions(pos, 4, np.array([0.1, 0.3, 0.9])), pol.actions(pos, 4, np.array([0.1, 0.3, 0.9])))
     with pytest.raises(ValueError, match="anchors"):
         train_apg(task, **_tiny(anchors=[wide]))
+
+
+def test_evidence_policy_holds_the_design_plan_until_the_decision_and_round_trips(tmp_path):
+    """law_evidence=True: the features are exactly the design law's before the decision step, so the closed loop
+    replays the warm start there (deviation mode) even for robots 25 % faster; after it the faster robots are
+    evidence and change the inputs; save/load keeps the flag and gives bit-identical closed loops."""
+    from momentctl.rl.robust import decision_step
+
+    task = _short("circle-to-circle", T=2.0)
+    pol = _law_policy(task, law_evidence=True)
+    assert pol.law_evidence
+    robots = task.swarm.sample(200, np.random.default_rng(21))
+    fast = type(robots)(robots.states, robots.beta * 1.25)
+    res = run_closed_loop(task, fast, pol, np.random.default_rng(22), n_tracked=30).controls
+    k = decision_step(task)
+    warm = pol.net.bounds.numpy() * np.tanh(pol.net.base_logits.numpy())  # (n_steps, 2): the warm start's inputs
+    np.testing.assert_allclose(np.c_[res.u[:k], res.v[:k]], warm[:k], rtol=0, atol=1e-12)
+    assert np.abs(np.c_[res.u[k:], res.v[k:]] - warm[k:]).max() > 1e-4
+    back = APGController.load(pol.save(tmp_path / "evidence.json"))
+    assert back.law_evidence
+    again = run_closed_loop(task, fast, back, np.random.default_rng(22), n_tracked=30).controls
+    np.testing.assert_array_equal(again.u, res.u)
+    np.testing.assert_array_equal(again.v, res.v)
