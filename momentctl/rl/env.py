@@ -229,20 +229,14 @@ class ObservationScaling:
         if self.reference is not None:
             ref = self.reference[np.asarray(step, dtype=int)]
             parts.append(np.clip((m - ref) / (0.1 * self.scale), -self.obs_clip, self.obs_clip))
-        if self.law:
-            if law is None:
-                raise ValueError(f"this observation holds {self.law} identified-law features: pass law=")
-            law = np.broadcast_to(np.asarray(law, dtype=float), feats.shape[:-1] + (self.law,))
-            parts.append(np.clip(law, -self.obs_clip, self.obs_clip))
-        elif law is not None:
-            raise ValueError("law features passed to an observation without them (law=0)")
-        if self.heading:
-            if heading is None:
-                raise ValueError(f"this observation holds {self.heading} nominal-heading features: pass heading=")
-            heading = np.broadcast_to(np.asarray(heading, dtype=float), feats.shape[:-1] + (self.heading,))
-            parts.append(np.clip(heading, -self.obs_clip, self.obs_clip))
-        elif heading is not None:
-            raise ValueError("heading features passed to an observation without them (heading=0)")
+        for name, what, n, x in (("law", "identified-law", self.law, law), ("heading", "nominal-heading", self.heading, heading)):
+            if n:
+                if x is None:
+                    raise ValueError(f"this observation holds {n} {what} features: pass {name}=")
+                x = np.broadcast_to(np.asarray(x, dtype=float), feats.shape[:-1] + (n,))
+                parts.append(np.clip(x, -self.obs_clip, self.obs_clip))
+            elif x is not None:
+                raise ValueError(f"{name} features passed to an observation without them ({name}=0)")
         if self.time_features:
             J = self.time_features
             parts.append(np.maximum(0.0, 1.0 - np.abs(J * t[..., None] - np.arange(J + 1))))
