@@ -25,7 +25,10 @@ or null: such a policy keeps its held inputs as state); ``observe_prediction`` (
 design swarm's quadrature ensemble under its own inputs); ``law_filter.evidence`` (the held, tested
 features of ``observe_law="evidence"``, with the task's known heading; absent: False) and
 ``shifted_controls`` (the mean-shifted plans of the functional reading,
-:func:`momentctl.rl.robust.shifted_plans`; absent: none). Without any of them files stay version 3.
+:func:`momentctl.rl.robust.shifted_plans`; absent: none); ``observe_state`` (the
+:class:`~momentctl.rl.state_features.StateSpec` of issue 11's fourth session as an object, or absent: such a
+policy steps the design law's beta nodes under its own inputs and, with ``moments="cv"``, keeps the tracked
+robots' step-0 positions). Without any of them files stay version 3.
 """
 
 from __future__ import annotations
@@ -132,6 +135,10 @@ class PPOController:
         of the infinite DESIGN swarm under the inputs this controller returned (it steps the task's
         quadrature ensemble itself), not the tracked robots: an open-loop policy; ``"both"``: the
         tracked robots' moments and the prediction.
+    observe_state : StateSpec, str or dict, optional
+        As in training (:mod:`momentctl.rl.state_features`): :meth:`act` steps the design law's beta
+        nodes under the inputs it returned and observes their features (and the moment block of the
+        spec: with ``"cv"`` the tracked robots' moments de-noised by their own step-0 positions).
     """
 
     def __init__(self, model, task: Task, scaling: ObservationScaling, n_tracked: int = 30, *,
@@ -139,7 +146,7 @@ class PPOController:
                  residual: str = "add", action_repeat: int = 1, alt_controls: ControlSignal | None = None,
                  heading=None, symmetry=None, increments: float | None = None,
                  observe_prediction: bool | str = False, law_evidence: bool = False,
-                 shifted_controls: tuple[ControlSignal, ControlSignal] | None = None):
+                 shifted_controls: tuple[ControlSignal, ControlSignal] | None = None, observe_state=None):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         if not isinstance(scaling, ObservationScaling):
@@ -196,6 +203,15 @@ class PPOController:
         if heading is not None and (symmetry is not None or self.increments is not None or self.observe_prediction):
             raise ValueError("heading (observe_heading) cannot be combined with symmetry, increments or "
                              "observe_prediction")
+        from .state_features import StateTracker, as_state_spec
+
+        self.observe_state = as_state_spec(observe_state)
+        if self.observe_state is not None and (base_controls is not None or heading is not None or symmetry is not None
+                                               or self.increments is not None or self.observe_prediction
+                                               or scaling.law):
+            raise ValueError("observe_state is for cold policies without base_controls, heading, symmetry, increments, "
+                             "observe_prediction or law features")
+        self._state = None if self.observe_state is None else StateTracker(self.observe_state, task, 1)
 
     @property
     def observe_law(self) -> bool:
@@ -227,6 +243,8 @@ class PPOController:
         nominal-heading features (:class:`~momentctl.rl.heading.HeadingFeature`), needed iff the
         policy observes them (:meth:`act` integrates them itself).
         """
+        if self._state is not None:
+            raise ValueError("a policy with observe_state keeps the design swarm's node state: use act() over an episode")
         a = self.normalized_actions(self.scaling.observe(tracked_positions, step, law, heading), deterministic)
         return self._physical(a, step)
 
@@ -296,6 +314,8 @@ class PPOController:
                         state.reset()
                 if self._ensemble is not None:
                     self._ens_states = self._ensemble.states0.copy()
+            if step == 0 and self._state is not None:
+                self._state.reset(pos[None])  # the tracked set is fixed over the episode: its start
             if self._latch is not None:
                 self._latch.update()  # the turn integral of the inputs returned so far
                 pos = self._latch.canonical_positions(pos[None])[0]
@@ -303,7 +323,9 @@ class PPOController:
                 m = self._ensemble.moments(self._ens_states[:, :2], self.scaling.order)
                 if self._latch is not None:
                     m = self._latch.canonical_moments(m[None], self.scaling.order)[0]
-            if self.observe_prediction is True:
+            if self._state is not None:
+                obs = self._state.observe(self.scaling, pos[None], step)[0]
+            elif self.observe_prediction is True:
                 obs = self.scaling.observe_moments(m, step)
             else:
                 heading = None if self.heading is None else self.heading.features(self._turn)
@@ -330,6 +352,8 @@ class PPOController:
 
             # The loop applies exactly this input (already within the bounds): predict the design swarm under it.
             self._ens_states = unicycle_step(self._ens_states, self._ensemble.beta, float(u), float(v), self.task.tau)
+        if self._state is not None:
+            self._state.step(float(u), float(v), self.task.tau)  # the loop applies exactly this input
         self._last_input = (float(u), float(v))
         # The loop broadcasts the input returned (within the bounds): the nominal heading follows it.
         self._turn += float(u) * self.task.tau
@@ -369,7 +393,8 @@ class PPOController:
             # Without the version-4 options the file is a version-3 file (older momentctl still reads it).
             "format_version": (_VERSION if self.heading is not None or self.symmetry is not None
                                or self.increments is not None or self.observe_prediction or self.law_evidence
-                               or self.shifted_controls is not None else _VERSION_PLAIN),
+                               or self.shifted_controls is not None or self.observe_state is not None
+                               else _VERSION_PLAIN),
             "task": task_record(t),
             "scaling": self.scaling.to_dict(),
             "n_tracked": self.n_tracked,
@@ -391,6 +416,7 @@ class PPOController:
             "shifted_controls": None if self.shifted_controls is None else
             [{"times": c.times.tolist(), "u": c.u.tolist(), "v": c.v.tolist()} for c in self.shifted_controls],
             **({} if self.heading is None else {"heading_feature": self.heading.to_dict()}),
+            **({} if self.observe_state is None else {"observe_state": self.observe_state.to_dict()}),
         }
 
     def _frozen_normalizer(self) -> ObsNormalizer:
@@ -474,12 +500,20 @@ class PPOController:
             increments = check_increments(meta.get("increments"))
         except ValueError as exc:
             raise FormatError(f"{path}: field increments: {exc}") from exc
+        try:
+            from .state_features import StateSpec
+
+            st = meta.get("observe_state")  # version >= 4
+            observe_state = None if st is None else StateSpec.from_dict(st)
+        except (TypeError, ValueError, KeyError) as exc:
+            raise FormatError(f"{path}: field observe_state is not a valid state spec ({exc})") from exc
         return cls(model, task, ObservationScaling.from_dict(meta["scaling"]), int(meta["n_tracked"]),
                    deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {},
                    base_controls=base, obs_normalizer=normalizer, residual=meta.get("residual", "add"),
                    action_repeat=meta.get("action_repeat", 1), alt_controls=alt, heading=heading, symmetry=symmetry,
                    increments=increments, observe_prediction=meta.get("observe_prediction", False),
-                   law_evidence=bool((meta.get("law_filter") or {}).get("evidence", False)), shifted_controls=shifted)
+                   law_evidence=bool((meta.get("law_filter") or {}).get("evidence", False)), shifted_controls=shifted,
+                   observe_state=observe_state)
 
 
 # ------------------------------------------------------------------ archive validation
@@ -557,7 +591,7 @@ def _read_archive(path) -> tuple[dict, bytes]:
         raise FormatError(f"{path}: field scaling.heading needs format_version 4, the file says {version}")
     if bool(hd) != isinstance(meta.get("heading_feature"), dict):
         raise FormatError(f"{path}: fields scaling.heading and heading_feature must come together")
-    for k in ("symmetry", "increments", "observe_prediction"):
+    for k in ("symmetry", "increments", "observe_prediction", "observe_state"):
         if meta.get(k) not in (None, False) and version < 4:
             raise FormatError(f"{path}: field {k} needs format_version 4, the file says {version}")
     if meta.get("observe_prediction", False) not in (False, True, "both"):

@@ -521,6 +521,13 @@ class MomentLatentEnv(gym.Env):
         ``"both"``: the tracked robots' moments AND the prediction (``K`` more entries after the
         moment features): a feedback policy that also knows where its own inputs should have put
         the design swarm.
+    observe_state : str, dict or StateSpec, optional
+        Observe the design swarm's beta-resolved state (:mod:`momentctl.rl.state_features`):
+        ``"nodes"`` or ``"sensitivity"`` features, optionally ``"+prediction"``, ``"+tracked"`` or
+        ``"+cv"`` (the moment block beside them; only the last two are feedback), or a dict
+        ``{"features", "moments", "nodes"}``. Cold policies only (no base_controls, randomize,
+        observe_law, observe_heading, symmetry, increments, observe_prediction, heading_curriculum).
+        Default None.
     obs_clip : float, default 10.0
         Bound of the scaled moment features.
     action_repeat : int, default 1
@@ -591,6 +598,7 @@ class MomentLatentEnv(gym.Env):
         increments: float | None = None,
         observe_prediction: bool | str = False,
         shifted_controls=None,
+        observe_state=None,
     ):
         super().__init__()
         if render_mode is not None:
@@ -704,6 +712,16 @@ class MomentLatentEnv(gym.Env):
         if self.heading_feature is not None:
             self.scaling = self.scaling.with_heading(self.heading_feature.n_features)
         self.heading_curriculum = as_heading_curriculum(heading_curriculum)
+        from .state_features import StateTracker, as_state_spec
+
+        self.observe_state = as_state_spec(observe_state)
+        if self.observe_state is not None and (
+                self.base_controls is not None or randomize or observe_law or self.heading_feature is not None
+                or self.symmetry is not None or self.increments is not None or self.observe_prediction
+                or self.heading_curriculum is not None):
+            raise ValueError("observe_state is for cold policies: it cannot be combined with base_controls, randomize, "
+                             "observe_law, observe_heading, symmetry, increments, observe_prediction or heading_curriculum")
+        self.state_tracker = None if self.observe_state is None else StateTracker(self.observe_state, self.task, 1)
         #: Training progress in [0, 1] at which the curriculum draws the next episodes' offsets.
         self.curriculum_progress = 0.0
         self._turn = 0.0  # U(t) = sum of the broadcast turn rates times tau
@@ -730,6 +748,10 @@ class MomentLatentEnv(gym.Env):
             c = np.full(K, clip, dtype=np.float32)
             self.observation_space = spaces.Box(np.concatenate([lo[:K], -c, lo[K:]]), np.concatenate([hi[:K], c, hi[K:]]),
                                                 dtype=np.float32)
+        if self.state_tracker is not None:
+            lo, hi = self.state_tracker.observation_bounds(self.observation_space.low, self.observation_space.high,
+                                                           self.scaling.n_moments, clip)
+            self.observation_space = spaces.Box(lo, hi, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.states: np.ndarray | None = None
         self.beta: np.ndarray | None = None
@@ -773,6 +795,9 @@ class MomentLatentEnv(gym.Env):
             self.integrator.reset()
         self._phi = self._potential()
         law = None if self.law_tracker is None else self.law_tracker.reset(self.tracked_positions[None])[0]
+        if self.state_tracker is not None:
+            self.state_tracker.reset(self.tracked_positions[None])
+            return self.state_tracker.observe(self.scaling, self.tracked_positions[None], 0)[0]
         if self.observe_prediction is True:
             return self._augment(self.scaling.observe_moments(self.ensemble.moments(self.swarm_states[:, :2], self.order), 0))
         return self._augment(self.scaling.observe(self.tracked_positions, 0, law, self._heading()))
@@ -871,6 +896,8 @@ class MomentLatentEnv(gym.Env):
                 ui, vi = u * (1 + eps[0]), v * (1 + eps[1])
             self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
             self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u, v, self.task.tau)
+            if self.state_tracker is not None:
+                self.state_tracker.step(u, v, self.task.tau)
             self.step_index += 1
             self._turn += u * self.task.tau
             if self.latch is not None:
@@ -892,7 +919,9 @@ class MomentLatentEnv(gym.Env):
             self._phi = phi
         if self.latch is not None:
             self.latch.update()
-        if self.randomize is None and self.law_tracker is None and (self.latch is None or self.latch.s[0] > 0):
+        if self.state_tracker is not None:
+            obs = self.state_tracker.observe(self.scaling, self.tracked_positions[None], self.step_index)[0]
+        elif self.randomize is None and self.law_tracker is None and (self.latch is None or self.latch.s[0] > 0):
             obs = self._augment(self.scaling.observe_moments(m_swarm if self.observe_prediction is True else m,
                                                              self.step_index, heading=self._heading()))
         else:

@@ -49,7 +49,7 @@ class MomentLatentVecEnv(VecEnv):
         ``obs_clip``, ``reward_on``, ``terminal_weight``, ``swarm_nodes``, ``base_controls``, ``residual``,
         ``observe_reference``, ``randomize``, ``observe_law``, ``observe_moments``, ``alt_controls``,
         ``observe_heading``, ``observe_turn``, ``heading_curriculum``, ``symmetry``, ``increments``,
-        ``observe_prediction`` as for
+        ``observe_prediction``, ``observe_state`` as for
         :class:`~momentctl.rl.env.MomentLatentEnv` (with ``observe_law`` one online beta filter
         is batched over the ``n_envs`` episodes).
     """
@@ -89,6 +89,9 @@ class MomentLatentVecEnv(VecEnv):
 
             self.law_tracker = LawTracker(self.task.swarm.beta, self.task.tau, **tracker_kwargs(self.task, t.law_evidence))
         self.heading_curriculum = t.heading_curriculum
+        from .state_features import StateTracker
+
+        self.state_tracker = None if t.observe_state is None else StateTracker(t.observe_state, self.task, n_envs)
         #: Training progress in [0, 1] of the curriculum's next draws (the trainer sets it per rollout).
         self.curriculum_progress = 0.0
         self._turn = np.zeros(n_envs)  # U(t) per environment: the broadcast turn rates' integral
@@ -135,6 +138,11 @@ class MomentLatentVecEnv(VecEnv):
 
     def _observe(self, inputs: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """Observations of the (noisy, when randomized) tracked robots; ``inputs`` = the step's (u, v), None at a reset."""
+        if self.state_tracker is not None:
+            if self.step_index == 0:  # a reset: the tracked robots' start, which the control variate needs
+                self.state_tracker.reset(self.states[:, : self.n_tracked, :2])
+            self._last_obs = self.state_tracker.observe(self.scaling, self.states[:, : self.n_tracked, :2], self.step_index)
+            return self._last_obs
         if self.template.observe_prediction is True:
             m = self.ensemble.moments(self.swarm_states[..., :2], self.order)
             if self.latch is not None:
@@ -244,6 +252,8 @@ class MomentLatentVecEnv(VecEnv):
                 ui, vi = ui * (1 + eps[:, 0]), vi * (1 + eps[:, 1])
             self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
             self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u[:, None], v[:, None], self.task.tau)
+            if self.state_tracker is not None:
+                self.state_tracker.step(u, v, self.task.tau)
             self.step_index += 1
             self._turn += u * self.task.tau
             if self.latch is not None:
@@ -275,7 +285,9 @@ class MomentLatentVecEnv(VecEnv):
         rewards = rewards.astype(np.float32)
         if self.latch is not None:
             self.latch.update()
-        if self.randomize is None and self.law_tracker is None and (self.latch is None or np.all(self.latch.s > 0)):
+        if self.state_tracker is not None:
+            obs = self._observe((u, v))
+        elif self.randomize is None and self.law_tracker is None and (self.latch is None or np.all(self.latch.s > 0)):
             obs = self._augment(self.scaling.observe_moments(m_swarm if t.observe_prediction is True else m,
                                                              self.step_index, heading=self._heading()))
         else:
@@ -350,7 +362,8 @@ class MomentLatentVecEnv(VecEnv):
                 "turn": self._turn.tolist(), "heading_offset": self._heading_offset.tolist(),
                 "curriculum_progress": self.curriculum_progress,
                 "latch": None if self.latch is None else self.latch.get_state(),
-                "integrator": None if self.integrator is None else self.integrator.get_state()}
+                "integrator": None if self.integrator is None else self.integrator.get_state(),
+                "state_tracker": None if self.state_tracker is None else self.state_tracker.get_state()}
 
     def set_state(self, state: dict) -> np.ndarray:
         for i, s in enumerate(state["rng"]):
@@ -375,6 +388,10 @@ class MomentLatentVecEnv(VecEnv):
             self.latch.set_state(state["latch"])
         if self.integrator is not None:
             self.integrator.set_state(state["integrator"])
+        if self.state_tracker is not None:
+            self.state_tracker.set_state(state["state_tracker"])
+            self._last_obs = self.state_tracker.observe(self.scaling, self.states[:, : self.n_tracked, :2], self.step_index)
+            return self._last_obs
         if self.law_tracker is not None:
             if state.get("law_tracker") is None:
                 raise ValueError("state has no law_tracker (it was taken without observe_law)")
