@@ -209,3 +209,23 @@ def test_train_ppo_reproducible_per_seed():
     ca = run_closed_loop(t, robots, a, np.random.default_rng(2)).controls
     cb = run_closed_loop(t, robots, b, np.random.default_rng(2)).controls
     assert np.array_equal(ca.u, cb.u)
+
+
+def test_heading_curriculum_offsets_the_nodes():
+    t = tasks.get("cluster-to-two-clusters")
+    venv = MomentLatentVecEnv(t, n_envs=3, seed=1, observe_state="sensitivity+cv",
+                              heading_curriculum={"max_offset": 0.9, "anneal_fraction": 0.5}, **COLD)
+    venv.reset()
+    off = venv._heading_offset.copy()
+    assert np.all(off > 0)
+    np.testing.assert_allclose(venv.state_tracker.states[..., 2], np.repeat(off[:, None], 8, axis=1))
+    env = MomentLatentEnv(t, observe_state="sensitivity+cv", **COLD)
+    e = env.set_robots(venv.states[1], venv.beta[1], heading_offset=off[1])
+    o = venv._observe()
+    np.testing.assert_allclose(o[1], e, atol=1e-6)
+    u, v = _inputs(t, 3)
+    tr = StateTracker(StateSpec("nodes"), t, 1)
+    tr.reset(offset=off[1])
+    for ul, vl in zip(u, v):
+        tr.step(ul, vl, t.tau)
+    np.testing.assert_allclose(tr.states[0, 2], _integrate(tr.beta[2], u, v, t.tau, theta0=off[1]), atol=1e-8)

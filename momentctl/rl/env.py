@@ -526,8 +526,8 @@ class MomentLatentEnv(gym.Env):
         ``"nodes"`` or ``"sensitivity"`` features, optionally ``"+prediction"``, ``"+tracked"`` or
         ``"+cv"`` (the moment block beside them; only the last two are feedback), or a dict
         ``{"features", "moments", "nodes"}``. Cold policies only (no base_controls, randomize,
-        observe_law, observe_heading, symmetry, increments, observe_prediction, heading_curriculum).
-        Default None.
+        observe_law, observe_heading, symmetry, increments, observe_prediction; a ``heading_curriculum``
+        offsets the nodes' headings too). Default None.
     obs_clip : float, default 10.0
         Bound of the scaled moment features.
     action_repeat : int, default 1
@@ -717,10 +717,9 @@ class MomentLatentEnv(gym.Env):
         self.observe_state = as_state_spec(observe_state)
         if self.observe_state is not None and (
                 self.base_controls is not None or randomize or observe_law or self.heading_feature is not None
-                or self.symmetry is not None or self.increments is not None or self.observe_prediction
-                or self.heading_curriculum is not None):
+                or self.symmetry is not None or self.increments is not None or self.observe_prediction):
             raise ValueError("observe_state is for cold policies: it cannot be combined with base_controls, randomize, "
-                             "observe_law, observe_heading, symmetry, increments, observe_prediction or heading_curriculum")
+                             "observe_law, observe_heading, symmetry, increments or observe_prediction")
         self.state_tracker = None if self.observe_state is None else StateTracker(self.observe_state, self.task, 1)
         #: Training progress in [0, 1] at which the curriculum draws the next episodes' offsets.
         self.curriculum_progress = 0.0
@@ -796,7 +795,7 @@ class MomentLatentEnv(gym.Env):
         self._phi = self._potential()
         law = None if self.law_tracker is None else self.law_tracker.reset(self.tracked_positions[None])[0]
         if self.state_tracker is not None:
-            self.state_tracker.reset(self.tracked_positions[None])
+            self.state_tracker.reset(self.tracked_positions[None], heading_offset)
             return self.state_tracker.observe(self.scaling, self.tracked_positions[None], 0)[0]
         if self.observe_prediction is True:
             return self._augment(self.scaling.observe_moments(self.ensemble.moments(self.swarm_states[:, :2], self.order), 0))

@@ -155,11 +155,13 @@ class StateTracker:
     def n_features(self) -> int:
         return 4 * self.spec.nodes if self.spec.features == "nodes" else 6
 
-    def reset(self, tracked0: np.ndarray | None = None) -> None:
-        """Start every episode: nodes at the origin with heading ``theta0``; ``tracked0`` ``(n, n_tracked, 2)``
-        the tracked robots' initial positions (``moments="cv"`` needs them)."""
+    def reset(self, tracked0: np.ndarray | None = None, offset=0.0) -> None:
+        """Start every episode: nodes at the origin with heading ``theta0 + offset``; ``tracked0`` ``(n, n_tracked, 2)``
+        the tracked robots' initial positions (``moments="cv"`` needs them); ``offset`` (scalar or (n,)) a training
+        episode's initial-heading offset (:class:`~momentctl.rl.heading.HeadingCurriculum`; 0 in closed loop)."""
+        self.offset = np.broadcast_to(np.asarray(offset, dtype=float), (self.n,)).copy()
         self.states = np.zeros((self.n, self.spec.nodes, 3))
-        self.states[..., 2] = self.theta0
+        self.states[..., 2] = self.theta0 + self.offset[:, None]
         self.turn = np.zeros(self.n)  # U = sum u tau (a node with factor beta has turned beta U)
         self.tracked0 = None
         if self.spec.moments == "cv" and tracked0 is not None:
@@ -173,11 +175,12 @@ class StateTracker:
         self.turn = self.turn + u[:, 0] * tau
 
     def get_state(self) -> dict:
-        return {"states": self.states.tolist(), "turn": self.turn.tolist(), "tracked0": None if self.tracked0 is None else self.tracked0.tolist()}
+        return {"states": self.states.tolist(), "turn": self.turn.tolist(), "offset": self.offset.tolist(), "tracked0": None if self.tracked0 is None else self.tracked0.tolist()}
 
     def set_state(self, d: dict) -> None:
         self.states = np.array(d["states"], dtype=float)
         self.turn = np.array(d["turn"], dtype=float)
+        self.offset = np.array(d["offset"], dtype=float)
         self.tracked0 = None if d.get("tracked0") is None else np.array(d["tracked0"], dtype=float)
 
     # ------------------------------------------------------------------ features
@@ -200,7 +203,7 @@ class StateTracker:
             th = self.states[..., 2]
             d = self.displacements / self.length
             return np.concatenate([d[..., 0], d[..., 1], np.cos(th), np.sin(th)], axis=-1)
-        h = self.theta0 + self.mu * self.turn
+        h = self.theta0 + self.offset + self.mu * self.turn
         return np.concatenate([self.mean_displacement() / self.length, self.sensitivity() / self.length,
                                np.stack([np.cos(h), np.sin(h)], axis=-1)], axis=-1)
 

@@ -140,7 +140,7 @@ class MomentLatentVecEnv(VecEnv):
         """Observations of the (noisy, when randomized) tracked robots; ``inputs`` = the step's (u, v), None at a reset."""
         if self.state_tracker is not None:
             if self.step_index == 0:  # a reset: the tracked robots' start, which the control variate needs
-                self.state_tracker.reset(self.states[:, : self.n_tracked, :2])
+                self.state_tracker.reset(self.states[:, : self.n_tracked, :2], self._heading_offset)
             self._last_obs = self.state_tracker.observe(self.scaling, self.states[:, : self.n_tracked, :2], self.step_index)
             return self._last_obs
         if self.template.observe_prediction is True:
