@@ -229,3 +229,15 @@ def test_heading_curriculum_offsets_the_nodes():
     for ul, vl in zip(u, v):
         tr.step(ul, vl, t.tau)
     np.testing.assert_allclose(tr.states[0, 2], _integrate(tr.beta[2], u, v, t.tau, theta0=off[1]), atol=1e-8)
+
+
+@pytest.mark.parametrize("spec", ["nodes+cv", "sensitivity"])
+def test_env_passes_the_gymnasium_and_sb3_checkers(spec):
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    env = MomentLatentEnv(tasks.get("circle-to-circle"), observe_state=spec, time_features=4, **COLD)
+    check_env(env, skip_render_check=True)
+    sb3_check_env(env, warn=False)
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs)

@@ -648,7 +648,7 @@ def train_ppo(
         Further :class:`~momentctl.rl.env.MomentLatentEnv` options (``order``,
         ``reward_scale``, ``collision_penalty``, ``n_population``, ``reward_on``,
         ``terminal_weight``, ``obs_clip``, ``residual``, ``observe_reference``, ``action_repeat``,
-        ``reward_transform``, ``potential_gamma``, ``terminal_horizon``, ``time_features``;
+        ``reward_transform``, ``potential_gamma``, ``terminal_horizon``, ``time_features``, ``observe_state``;
         ``"potential_gamma": "gamma"`` is replaced by this call's ``gamma``). Default:
         ``DEFAULTS["cold_env_kwargs"]`` = ``{"action_repeat": 10, "reward_on": "swarm",
         "reward_transform": "log", "potential_gamma": "gamma", "terminal_horizon": True}`` cold
