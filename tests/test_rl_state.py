@@ -180,6 +180,9 @@ def test_save_load_bit_identical_and_versions(tmp_path):
     a = run_closed_loop(t, robots, ctrl, np.random.default_rng(6)).controls
     b = run_closed_loop(t, robots, loaded, np.random.default_rng(6)).controls
     assert np.array_equal(a.u, b.u) and np.array_equal(a.v, b.v)
+    plain = PPOController(ctrl.model, t, ctrl.scaling, 30, action_repeat=10)  # without the field: still version 3
+    with zipfile.ZipFile(plain.save(tmp_path / "plain.zip")) as zf:
+        assert json.loads(zf.read("momentctl.json"))["format_version"] == 3
     # A version-3 file with the field is refused.
     meta["format_version"] = 3
     with zipfile.ZipFile(path) as zf:
