@@ -244,3 +244,15 @@ def test_env_passes_the_gymnasium_and_sb3_checkers(spec):
     sb3_check_env(env, warn=False)
     obs, _ = env.reset(seed=0)
     assert env.observation_space.contains(obs)
+
+
+def test_config_state_is_the_feedback_state_policy_with_the_two_sided_curriculum():
+    from momentctl.rl import train_ppo
+
+    t = tasks.get("circle-to-circle")
+    ctrl = train_ppo(t, 3200, seed=0, n_envs=4, config="state", progress_bar=False)
+    assert ctrl.observe_state == StateSpec("nodes", "cv") and ctrl.action_repeat == 10
+    assert ctrl.history["sides"]["timesteps"] == {"1": 1600, "-1": 1600}
+    # The default is unchanged: no state features, no curriculum.
+    plain = train_ppo(t, 1600, seed=0, n_envs=4, progress_bar=False)
+    assert plain.observe_state is None and "sides" not in plain.history

@@ -130,6 +130,13 @@ CONFIGS = {
     "normalized": {"normalize": True, "log_std_init": -1.0, "learning_rate": 1e-4, "n_epochs": 10,
                    "cold_env_kwargs": {"reward_on": "swarm", "terminal_weight": 10.0},
                    "cold_gamma": 0.995, "cold_gae_lambda": 0.95, "cold_batch_size": 400},
+    # Issue 11, session 4 (rl.md "Cold PPO, session 4: state features"): the default cold setting plus the
+    # design swarm's beta-resolved state with control-variate moments (a feedback policy) and the two-sided
+    # heading curriculum. 5 seeds, paired: 0.103 / 0.522 / 0.156 vs the default's 0.131 / 0.518 / 0.415; not the
+    # default because line-to-cluster is not better.
+    "state": {"cold_env_kwargs": {"action_repeat": 10, "reward_on": "swarm", "reward_transform": "log",
+                                  "potential_gamma": "gamma", "terminal_horizon": True, "observe_state": "nodes+cv"},
+              "cold_heading_curriculum": {"max_offset": 0.9, "anneal_fraction": 0.5, "sign": "both"}},
 }
 
 
@@ -720,9 +727,11 @@ def train_ppo(
         noise, and this makes "never worse than where it started, on the evaluation sets" hold
         by construction. Needs ``eval_freq > 0``.
     verbose : int, default 0
-    config : {"default", "paper", "normalized"}, default "default"
+    config : {"default", "paper", "normalized", "state"}, default "default"
         Named defaults (:data:`CONFIGS`) for the arguments left at None; explicit arguments
-        override them.
+        override them. ``"state"``: the cold default plus ``env_kwargs["observe_state"] = "nodes+cv"``
+        (:mod:`momentctl.rl.state_features`) and, when ``heading_curriculum`` and ``env_kwargs`` are left
+        at None, the two-sided heading curriculum ``{"max_offset": 0.9, "anneal_fraction": 0.5, "sign": "both"}``.
     normalize : bool, optional
         Train behind SB3's ``VecNormalize`` (running observation mean/variance and running
         discounted-return scale of the reward; clip 10). The observation statistics are frozen
@@ -774,6 +783,11 @@ def train_ppo(
     """
     from .heading import is_both_sides
 
+    if config not in CONFIGS:
+        raise ValueError(f"config must be one of {sorted(CONFIGS)}, got {config!r}")
+    if heading_curriculum is None and warm_start is None and randomize is None and env_kwargs is None:
+        # A configuration's cold curriculum goes with its cold environment (an explicit env_kwargs replaces both).
+        heading_curriculum = {**DEFAULTS, **CONFIGS[config]}.get("cold_heading_curriculum")
     if is_both_sides(heading_curriculum):
         kw = {k: v for k, v in locals().items() if k not in ("task", "total_timesteps", "ppo_kwargs", "heading_curriculum",
                                                                "is_both_sides")}
