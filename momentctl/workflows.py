@@ -576,8 +576,8 @@ def _cmd_train(args) -> int:
     clean_temp_files(out)
     if resume is None:
         # A fresh run: the previous run's model and checkpoints would mix two runs in one folder.
-        stale = [out / "ppo.zip", out / "log" / "final.zip", out / "log" / "history.json",
-                 *(out / "log" / "checkpoints").glob("step_*.zip")]
+        stale = [out / "ppo.zip", *(p for d in (out / "log", *(out / "log").glob("side[+-]1"))
+                                    for p in (d / "final.zip", d / "history.json", *(d / "checkpoints").glob("step_*.zip")))]
         for old in stale:
             old.unlink(missing_ok=True)
     if args.warm_start == "ocp":

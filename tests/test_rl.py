@@ -245,7 +245,9 @@ def test_training_is_deterministic_and_resumes_bit_for_bit(tmp_path, warm_mode):
     kw = dict(seed=5, n_envs=4, progress_bar=False, eval_freq=1, eval_sets=4, batch_size=20, n_epochs=2)
     if warm_mode == "normalized":  # VecNormalize statistics travel in the checkpoint
         kw["config"] = "normalized"
-    elif warm_mode is not None:
+    elif warm_mode is None:  # one cold run (the two-sided cold default: test below)
+        kw["config"] = "moments"
+    else:
         kw.update(warm_start=_smooth_signal(task), warm_mode=warm_mode, bc_n_sets=8, bc_epochs=2, bc_dagger=1)
     a = train_ppo(task, 120, log_dir=tmp_path / "a", checkpoint_freq=40, **kw)
     b = train_ppo(task, 120, **kw)
@@ -262,6 +264,59 @@ def test_training_is_deterministic_and_resumes_bit_for_bit(tmp_path, warm_mode):
     assert (tmp_path / "a" / "final.zip").exists() and (tmp_path / "a" / "history.json").exists()
 
 
+def test_two_sided_cold_default_logs_each_side_and_resumes_bit_for_bit(tmp_path):
+    """The cold default trains both heading-curriculum sides: each side logs and checkpoints in its own
+    folder, the winner goes to log_dir/final.zip, and a resume from either side's checkpoint (with the
+    other side finished, or not yet trained) gives the same two policies and the same choice."""
+    import shutil
+
+    import torch as th
+
+    from momentctl.rl import PPOController
+    from momentctl.rl.train import train_ppo
+
+    task = _short(T=0.5)
+    kw = dict(seed=5, n_envs=4, progress_bar=False, eval_freq=1, eval_sets=4, batch_size=20, n_epochs=2)
+    a = train_ppo(task, 240, log_dir=tmp_path / "a", checkpoint_freq=40, **kw)
+    b = train_ppo(task, 240, **kw)
+    assert a.history["sides"]["chosen"] == b.history["sides"]["chosen"]
+    assert a.history["sides"]["scores"] == b.history["sides"]["scores"]
+
+    def same(x, y):
+        px, py = x.policy.state_dict(), y.policy.state_dict()
+        return all(th.equal(px[k], py[k]) for k in px)
+
+    assert same(a, b)
+    for side in ("side+1", "side-1"):
+        names = [c.name for c in sorted((tmp_path / "a" / side / "checkpoints").glob("step_*.zip"))]
+        assert names == ["step_000000040.zip", "step_000000080.zip"], (side, names)
+        assert (tmp_path / "a" / side / "final.zip").exists()
+    assert same(PPOController.load(tmp_path / "a" / "final.zip", task), a)
+    # Interrupted in the second side: resume it, the first side's final.zip is reused.
+    r = train_ppo(task, 240, resume=tmp_path / "a" / "side-1" / "checkpoints" / "step_000000040.zip", **kw)
+    assert same(r, a) and r.history["sides"] == a.history["sides"] | {"wall_s": r.history["sides"]["wall_s"]}
+    # Interrupted in the first side (the second never started): resume it, the second side is trained.
+    shutil.rmtree(tmp_path / "a" / "side-1")
+    r = train_ppo(task, 240, resume=tmp_path / "a" / "side+1" / "checkpoints" / "step_000000080.zip", **kw)
+    assert same(r, a) and r.history["sides"]["scores"] == a.history["sides"]["scores"]
+    # A checkpoint of a one-sided run is refused, naming the problem.
+    train_ppo(task, 120, log_dir=tmp_path / "one", checkpoint_freq=40, config="moments", **kw)
+    with pytest.raises(ValueError, match="two-sided"):
+        train_ppo(task, 240, resume=tmp_path / "one" / "checkpoints" / "step_000000040.zip", **kw)
+
+
+def test_cold_default_depends_on_the_reading():
+    """Independent reading: state features + two-sided curriculum; functional: the moments-only default."""
+    from momentctl.rl.train import _config
+
+    ind = _config("default", tasks.get("circle-to-circle"))
+    fun = _config("default", tasks.get("circle-to-circle", reading="functional"))
+    assert ind["cold_env_kwargs"]["observe_state"] == "nodes+cv" and ind["cold_heading_curriculum"]["sign"] == "both"
+    assert "observe_state" not in fun["cold_env_kwargs"] and fun["cold_heading_curriculum"] is None
+    assert _config("moments", tasks.get("circle-to-circle"))["cold_env_kwargs"] == fun["cold_env_kwargs"]
+    assert _config("paper", tasks.get("circle-to-circle"))["cold_env_kwargs"] == {}
+
+
 def test_tensorboard_needs_package(tmp_path):
     from momentctl.rl.train import train_ppo
 
@@ -274,8 +329,9 @@ def test_tensorboard_needs_package(tmp_path):
         from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
         # Two rollouts of 4 envs x 10 decisions (the cold default decides every 10 simulator steps).
+        # One run (the two-sided cold default logs each side under tb/side+1, tb/side-1).
         ctrl = train_ppo(_short(), 800, n_envs=4, n_steps=10, eval_freq=1, eval_sets=2, tensorboard=tmp_path / "tb",
-                         progress_bar=False)
+                         progress_bar=False, config="moments")
         runs = sorted((tmp_path / "tb").glob("ppo_*"))
         assert len(runs) == 1
         acc = EventAccumulator(str(runs[0])).Reload()
@@ -418,7 +474,7 @@ def test_observation_normalization_saved_and_restored_bit_identical(tmp_path):
     # The returned controller holds a frozen copy of them (further env steps do not change it).
     assert isinstance(ctrl.obs_normalizer, ObsNormalizer)
     np.testing.assert_array_equal(ctrl.obs_normalizer.mean, live.mean)
-    obs = np.random.default_rng(0).normal(size=(64, ctrl.scaling.obs_dim)).astype(np.float32)
+    obs = np.random.default_rng(0).normal(size=(64, ctrl.model.observation_space.shape[0])).astype(np.float32)
     before = ctrl.normalized_actions(obs)
     back = PPOController.load(ctrl.save(tmp_path / "n.zip"), task)
     assert isinstance(back.obs_normalizer, ObsNormalizer)

@@ -215,6 +215,6 @@ def test_both_sides_trains_each_side_on_half_the_budget_and_keeps_the_better():
     ctrl = train_both_sides(fake_train, "circle-to-circle", 201, {"max_offset": 0.9, "sign": "both"}, {"seed": 5})
     assert calls == [(100, 1, 5), (101, -1, 5)]
     assert ctrl.history["sides"]["chosen"] == -1 and ctrl.history["sides"]["scores"] == {"1": 0.3, "-1": 0.1}
-    for bad in ({"resume": "x.zip"}, {"checkpoint_freq": 10}, {"eval_freq": 0}):
-        with pytest.raises(ValueError, match="both"):
+    for bad, needle in (({"resume": "x.zip"}, "no such checkpoint"), ({"checkpoint_freq": 10}, "needs log_dir")):
+        with pytest.raises(ValueError, match=needle):
             train_both_sides(fake_train, "circle-to-circle", 200, {"sign": "both"}, {"seed": 0, **bad})

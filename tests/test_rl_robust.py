@@ -172,7 +172,8 @@ def test_version_2_archives_still_load_and_law_needs_version_3(tmp_path):
     from momentctl.rl.train import train_ppo
 
     task = _short(T=0.5)
-    ctrl = train_ppo(task, 40, seed=0, n_envs=2, progress_bar=False, eval_freq=0, batch_size=20)
+    # A policy without the format-4 fields (the cold default's state features need format 4).
+    ctrl = train_ppo(task, 40, seed=0, n_envs=2, progress_bar=False, eval_freq=0, batch_size=20, config="moments")
     path = ctrl.save(tmp_path / "a.zip")
     with zipfile.ZipFile(path) as zf:
         meta, model = json.loads(zf.read("momentctl.json")), zf.read("sb3_model.zip")

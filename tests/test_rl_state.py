@@ -247,12 +247,18 @@ def test_env_passes_the_gymnasium_and_sb3_checkers(spec):
 
 
 def test_config_state_is_the_feedback_state_policy_with_the_two_sided_curriculum():
+    import torch as th
+
     from momentctl.rl import train_ppo
 
     t = tasks.get("circle-to-circle")
     ctrl = train_ppo(t, 3200, seed=0, n_envs=4, config="state", progress_bar=False)
     assert ctrl.observe_state == StateSpec("nodes", "cv") and ctrl.action_repeat == 10
     assert ctrl.history["sides"]["timesteps"] == {"1": 1600, "-1": 1600}
-    # The default is unchanged: no state features, no curriculum.
-    plain = train_ppo(t, 1600, seed=0, n_envs=4, progress_bar=False)
+    # config="state" is the cold default under the independent reading, bit for bit; "moments" is the one before.
+    default = train_ppo(t, 3200, seed=0, n_envs=4, progress_bar=False)
+    sd, ss = default.policy.state_dict(), ctrl.policy.state_dict()
+    assert default.history["sides"] == ctrl.history["sides"] | {"wall_s": default.history["sides"]["wall_s"]}
+    assert all(th.equal(sd[k], ss[k]) for k in sd)
+    plain = train_ppo(t, 1600, seed=0, n_envs=4, progress_bar=False, config="moments")
     assert plain.observe_state is None and "sides" not in plain.history

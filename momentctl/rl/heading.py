@@ -203,23 +203,72 @@ def train_both_sides(train, task, total_timesteps: int, curriculum: dict, kwargs
     simulator steps (the second the remainder) and the curriculum with ``sign`` +1 or -1, same
     seed. The score is the training's own periodic evaluation on the task's start (the selected
     evaluation's infinite-swarm final error ratio, or the last one without ``select_best``): no
-    test swarm is used. The winner's ``history["sides"]`` records both scores.
+    test swarm is used; with ``eval_freq=0`` each side's final policy is evaluated once on the same
+    tracked sets instead. The winner's ``history["sides"]`` records both scores.
+
+    With ``log_dir`` each side logs to its own sub-folder ``log_dir/side+1`` / ``log_dir/side-1``
+    (checkpoints, TensorBoard, ``final.zip``, ``history.json``), and the winner is written to
+    ``log_dir/final.zip`` and ``log_dir/history.json`` as a one-sided run would. ``resume`` (a
+    checkpoint of one side; the side is read from the checkpoint) continues that side, then
+    reuses the other side's ``final.zip`` where it finished, else trains it: the same two
+    policies and the same choice as the uninterrupted run.
     """
-    for k in ("resume", "checkpoint_freq", "log_dir"):
-        if kwargs.get(k) is not None:
-            raise ValueError(f"heading_curriculum sign='both' trains two policies; {k} is not supported with it")
-    if kwargs.get("eval_freq", 4) <= 0:
-        raise ValueError("heading_curriculum sign='both' picks a side by the periodic evaluations: eval_freq must be > 0")
+    from pathlib import Path
+
+    kwargs = dict(kwargs)
+    # Without periodic evaluations each side's returned policy is evaluated once, on the tracked sets the
+    # periodic evaluations would have used (train_ppo's seed + 2_000_000).
+    final_only = kwargs.get("eval_freq", 4) is not None and kwargs.get("eval_freq", 4) <= 0
+    log_dir = kwargs.pop("log_dir", None)
+    resume = kwargs.pop("resume", None)
+    if kwargs.get("checkpoint_freq") is not None and log_dir is None:
+        raise ValueError("checkpoint_freq needs log_dir (the checkpoints go to log_dir/side+1|-1/checkpoints)")
+    tb = kwargs.pop("tensorboard", False)
+    resumed_sign = None
+    if resume is not None:
+        from .train import _read_train_state
+
+        if not Path(resume).is_file():
+            raise ValueError(f"resume {str(resume)!r}: no such checkpoint file")
+        saved = (_read_train_state(resume)["config"].get("heading_curriculum") or {}).get("sign")
+        if saved not in (1, -1):
+            raise ValueError(f"resume {resume}: not a checkpoint of a two-sided heading curriculum run (no side stored)")
+        resumed_sign = int(saved)
+        if log_dir is None:  # the checkpoint sits in log_dir/side<s>/checkpoints
+            log_dir = Path(resume).resolve().parent.parent.parent
     half = int(total_timesteps) // 2
+    steps = {1: half, -1: int(total_timesteps) - half}
     out, scores = {}, {}
-    for sign, steps in ((1, half), (-1, int(total_timesteps) - half)):
-        ctrl = train(task, steps, heading_curriculum={**curriculum, "sign": sign}, **kwargs)
+    for sign in (1, -1):
+        side_dir = None if log_dir is None else Path(log_dir) / f"side{sign:+d}"
+        side_tb = tb if tb is False or tb is None else (True if tb is True else Path(tb) / f"side{sign:+d}")
+        if sign == resumed_sign:
+            ctrl = train(task, steps[sign], heading_curriculum={**curriculum, "sign": sign}, log_dir=side_dir,
+                         resume=resume, tensorboard=side_tb, **kwargs)
+        elif resume is not None and side_dir is not None and (side_dir / "final.zip").is_file():
+            from .controller import PPOController
+
+            ctrl = PPOController.load(side_dir / "final.zip", task)
+        else:
+            ctrl = train(task, steps[sign], heading_curriculum={**curriculum, "sign": sign}, log_dir=side_dir,
+                         tensorboard=side_tb, **kwargs)
         sel = ctrl.history.get("selected")
-        scores[sign] = float(sel["swarm_final_ratio"] if sel else ctrl.history["evals"][-1]["swarm_final_ratio"])
+        if final_only:
+            from .train import evaluate_policy_batch
+
+            scores[sign] = float(evaluate_policy_batch(ctrl, int(kwargs.get("eval_sets", 16)),
+                                                       int(kwargs.get("seed", 0)) + 2_000_000)["swarm_final_ratio"])
+        else:
+            scores[sign] = float(sel["swarm_final_ratio"] if sel else ctrl.history["evals"][-1]["swarm_final_ratio"])
         out[sign] = ctrl
     best = min(scores, key=lambda s: (scores[s], -s))
     ctrl = out[best]
     ctrl.history["sides"] = {"scores": {str(s): v for s, v in scores.items()}, "chosen": best,
                              "timesteps": {"1": half, "-1": int(total_timesteps) - half},
                              "wall_s": sum(c.history.get("wall_s", 0.0) for c in out.values())}
+    if log_dir is not None:
+        from .._io import write_json
+
+        ctrl.save(Path(log_dir) / "final.zip")
+        write_json(Path(log_dir) / "history.json", "momentctl.rl.history", 1, {"history": ctrl.history})
     return ctrl

@@ -68,8 +68,20 @@ __all__ = ["train_ppo", "evaluate_policy_batch", "DEFAULTS", "CONFIGS"]
 DEFAULTS = {
     "learning_rate": 1e-4,
     "log_std_init": -2.0,
+    # Cold start, issue 11 session 4 (rl.md "Cold PPO, session 4: state features"): the policy also
+    # observes the design swarm's beta-resolved state and the tracked moments de-noised by a control
+    # variate (a feedback policy), and trains on both sides of a heading curriculum. 5 seeds, paired:
+    # W2 0.103 / 0.522 / 0.156 vs 0.131 / 0.518 / 0.415 before (circle / line / two clusters; equal on
+    # line-to-cluster within the seed spread). config="moments" is the cold default before it.
     "cold_env_kwargs": {"action_repeat": 10, "reward_on": "swarm", "reward_transform": "log",
-                        "potential_gamma": "gamma", "terminal_horizon": True},
+                        "potential_gamma": "gamma", "terminal_horizon": True, "observe_state": "nodes+cv"},
+    "cold_heading_curriculum": {"max_offset": 0.9, "anneal_fraction": 0.5, "sign": "both"},
+    # The control variate and the node displacements model the independent reading only; under the
+    # functional reading the cold default stays the one before (unmeasured there).
+    "cold_reading_overrides": {"functional": {
+        "cold_env_kwargs": {"action_repeat": 10, "reward_on": "swarm", "reward_transform": "log",
+                            "potential_gamma": "gamma", "terminal_horizon": True},
+        "cold_heading_curriculum": None}},
     "warm_log_std_init": -3.0,
     "warm_learning_rate": 3e-5,
     "bc_coef": 1.0,
@@ -123,21 +135,35 @@ CONFIGS = {
     "default": {},
     "paper": {"learning_rate": 1e-4, "log_std_init": -2.0, "normalize": False, "n_epochs": 10, "batch_size": 400,
               "cold_env_kwargs": {}, "cold_gamma": 0.995, "cold_gae_lambda": 0.95,
-              "cold_batch_size": 400},
+              "cold_batch_size": 400, "cold_heading_curriculum": None, "cold_reading_overrides": {}},
+    # The cold default of issue 11's sessions 2-3 (moments of the tracked robots only, one side).
+    "moments": {"cold_env_kwargs": {"action_repeat": 10, "reward_on": "swarm", "reward_transform": "log",
+                                    "potential_gamma": "gamma", "terminal_horizon": True},
+                "cold_heading_curriculum": None, "cold_reading_overrides": {}},
     # VecNormalize (its observation statistics saved with the controller), wider exploration and
     # the whole swarm's final pattern as reward: cluster-to-two-clusters W2 1.56 -> 0.32 at 200k
     # steps, but circle-to-circle 0.12 -> 0.40 and line-to-cluster 0.53 -> 1.44 (rl.md).
     "normalized": {"normalize": True, "log_std_init": -1.0, "learning_rate": 1e-4, "n_epochs": 10,
                    "cold_env_kwargs": {"reward_on": "swarm", "terminal_weight": 10.0},
-                   "cold_gamma": 0.995, "cold_gae_lambda": 0.95, "cold_batch_size": 400},
+                   "cold_gamma": 0.995, "cold_gae_lambda": 0.95, "cold_batch_size": 400,
+                   "cold_heading_curriculum": None, "cold_reading_overrides": {}},
     # Issue 11, session 4 (rl.md "Cold PPO, session 4: state features"): the default cold setting plus the
     # design swarm's beta-resolved state with control-variate moments (a feedback policy) and the two-sided
-    # heading curriculum. 5 seeds, paired: 0.103 / 0.522 / 0.156 vs the default's 0.131 / 0.518 / 0.415; not the
-    # default because line-to-cluster is not better.
+    # heading curriculum. 5 seeds, paired: 0.103 / 0.522 / 0.156 vs the default's 0.131 / 0.518 / 0.415; the
+    # default since session 4 (under the independent reading), kept by name.
     "state": {"cold_env_kwargs": {"action_repeat": 10, "reward_on": "swarm", "reward_transform": "log",
                                   "potential_gamma": "gamma", "terminal_horizon": True, "observe_state": "nodes+cv"},
               "cold_heading_curriculum": {"max_offset": 0.9, "anneal_fraction": 0.5, "sign": "both"}},
 }
+
+
+def _config(config: str, task) -> dict:
+    """:data:`DEFAULTS` updated by ``CONFIGS[config]`` and then by its overrides for ``task``'s reading."""
+    if config not in CONFIGS:
+        raise ValueError(f"config must be one of {sorted(CONFIGS)}, got {config!r}")
+    cfg = {**DEFAULTS, **CONFIGS[config]}
+    cfg.update(cfg.get("cold_reading_overrides", {}).get(task.reading, {}))
+    return cfg
 
 
 @lru_cache(maxsize=None)
@@ -658,7 +684,8 @@ def train_ppo(
         ``reward_transform``, ``potential_gamma``, ``terminal_horizon``, ``time_features``, ``observe_state``;
         ``"potential_gamma": "gamma"`` is replaced by this call's ``gamma``). Default:
         ``DEFAULTS["cold_env_kwargs"]`` = ``{"action_repeat": 10, "reward_on": "swarm",
-        "reward_transform": "log", "potential_gamma": "gamma", "terminal_horizon": True}`` cold
+        "reward_transform": "log", "potential_gamma": "gamma", "terminal_horizon": True,
+        "observe_state": "nodes+cv"}`` cold (functional reading: without ``observe_state``)
         (``config="paper"``: ``{}``, the paper's environment, reward from the tracked robots' running
         error), and ``DEFAULTS["warm_env_kwargs"]`` =
         ``{"reward_on": "swarm", "terminal_weight": 100}`` after a warm start: the OCP
@@ -727,11 +754,15 @@ def train_ppo(
         noise, and this makes "never worse than where it started, on the evaluation sets" hold
         by construction. Needs ``eval_freq > 0``.
     verbose : int, default 0
-    config : {"default", "paper", "normalized", "state"}, default "default"
+    config : {"default", "paper", "moments", "normalized", "state"}, default "default"
         Named defaults (:data:`CONFIGS`) for the arguments left at None; explicit arguments
-        override them. ``"state"``: the cold default plus ``env_kwargs["observe_state"] = "nodes+cv"``
-        (:mod:`momentctl.rl.state_features`) and, when ``heading_curriculum`` and ``env_kwargs`` are left
-        at None, the two-sided heading curriculum ``{"max_offset": 0.9, "anneal_fraction": 0.5, "sign": "both"}``.
+        override them. The default cold start (independent reading) observes
+        ``env_kwargs["observe_state"] = "nodes+cv"`` (:mod:`momentctl.rl.state_features`) and, when
+        ``heading_curriculum`` and ``env_kwargs`` are left at None, trains on both sides of the heading
+        curriculum ``{"max_offset": 0.9, "anneal_fraction": 0.5, "sign": "both"}``; under the functional
+        reading (which the control variate does not model) the cold default is ``"moments"``.
+        ``"state"``: the same as the default, by name. ``"moments"``: the cold default before issue 11's
+        session 4 (tracked moments only, one side). ``"paper"``: the paper's setting.
     normalize : bool, optional
         Train behind SB3's ``VecNormalize`` (running observation mean/variance and running
         discounted-return scale of the reward; clip 10). The observation statistics are frozen
@@ -783,11 +814,10 @@ def train_ppo(
     """
     from .heading import is_both_sides
 
-    if config not in CONFIGS:
-        raise ValueError(f"config must be one of {sorted(CONFIGS)}, got {config!r}")
+    task = resolve_task(task)
     if heading_curriculum is None and warm_start is None and randomize is None and env_kwargs is None:
         # A configuration's cold curriculum goes with its cold environment (an explicit env_kwargs replaces both).
-        heading_curriculum = {**DEFAULTS, **CONFIGS[config]}.get("cold_heading_curriculum")
+        heading_curriculum = _config(config, task).get("cold_heading_curriculum")
     if is_both_sides(heading_curriculum):
         kw = {k: v for k, v in locals().items() if k not in ("task", "total_timesteps", "ppo_kwargs", "heading_curriculum",
                                                                "is_both_sides")}
@@ -810,9 +840,7 @@ def train_ppo(
     target_cur = check_curriculum(target_curriculum)
     if target_cur is not None and warm:
         raise ValueError("target_curriculum is for cold starts (no warm_start)")
-    if config not in CONFIGS:
-        raise ValueError(f"config must be one of {sorted(CONFIGS)}, got {config!r}")
-    cfg = {**DEFAULTS, **CONFIGS[config]}
+    cfg = _config(config, task)
     config_name = config  # `config` is reused below for the checkpoint's environment configuration
     if normalize is None:
         normalize = bool(cfg["normalize"]) and not warm
@@ -928,7 +956,8 @@ def train_ppo(
 
         env = VecNormalize(env, norm_obs=True, norm_reward=True, clip_obs=10.0, clip_reward=10.0, gamma=gamma)
     config = {"task": task.name, "n_envs": n_envs, "n_tracked": n_tracked, "env_kwargs": env_kwargs, "seed": seed,
-              "warm_start": warm, "warm_mode": warm_mode, "n_steps": n_steps}
+              "warm_start": warm, "warm_mode": warm_mode, "n_steps": n_steps,
+              "heading_curriculum": None if curriculum is None else curriculum.to_dict()}
     cls = _ppo_class()
     history: dict = {}
     resume_state = None
