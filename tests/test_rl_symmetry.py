@@ -271,7 +271,7 @@ def test_train_ppo_target_curriculum_moves_the_training_target_only():
             return True
 
     ctrl = train_ppo(t, 4000, seed=0, n_envs=4, eval_freq=0, progress_bar=False, callback=Record(),
-                     target_curriculum={"start": 0.0, "until": 0.5})
+                     target_curriculum={"start": 0.0, "until": 0.5}, config="moments")
     xs = [x for x, _ in seen]
     # Target centroid x: -1 (the initial centroid) -> 0 (the task's) by half the budget, then the task's.
     assert xs == pytest.approx([-1.0, -0.6, -0.2, 0.0, 0.0])
