@@ -25,7 +25,9 @@ or null: such a policy keeps its held inputs as state); ``observe_prediction`` (
 design swarm's quadrature ensemble under its own inputs); ``law_filter.evidence`` (the held, tested
 features of ``observe_law="evidence"``, with the task's known heading; absent: False) and
 ``shifted_controls`` (the mean-shifted plans of the functional reading,
-:func:`momentctl.rl.robust.shifted_plans`; absent: none). Without any of them files stay version 3.
+:func:`momentctl.rl.robust.shifted_plans`; absent: none); ``heading_action`` (the heading-level action
+map of :mod:`momentctl.rl.heading_action`, :class:`~momentctl.rl.heading_action.HeadingAction`; absent:
+turn-rate actions). Without any of them files stay version 3.
 """
 
 from __future__ import annotations
@@ -132,6 +134,10 @@ class PPOController:
         of the infinite DESIGN swarm under the inputs this controller returned (it steps the task's
         quadrature ensemble itself), not the tracked robots: an open-loop policy; ``"both"``: the
         tracked robots' moments and the prediction.
+    heading_action : HeadingAction, optional
+        Heading-level turn actions as in training (:mod:`momentctl.rl.heading_action`): at each
+        decision :meth:`act` turns the policy's heading level into the held turn rate from the
+        integral of the turn rates it returned.
     """
 
     def __init__(self, model, task: Task, scaling: ObservationScaling, n_tracked: int = 30, *,
@@ -139,7 +145,7 @@ class PPOController:
                  residual: str = "add", action_repeat: int = 1, alt_controls: ControlSignal | None = None,
                  heading=None, symmetry=None, increments: float | None = None,
                  observe_prediction: bool | str = False, law_evidence: bool = False,
-                 shifted_controls: tuple[ControlSignal, ControlSignal] | None = None):
+                 shifted_controls: tuple[ControlSignal, ControlSignal] | None = None, heading_action=None):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         if not isinstance(scaling, ObservationScaling):
@@ -196,6 +202,13 @@ class PPOController:
         if heading is not None and (symmetry is not None or self.increments is not None or self.observe_prediction):
             raise ValueError("heading (observe_heading) cannot be combined with symmetry, increments or "
                              "observe_prediction")
+        from .heading_action import HeadingAction
+
+        if heading_action is not None and not isinstance(heading_action, HeadingAction):
+            raise TypeError(f"heading_action must be None or a HeadingAction, got {type(heading_action).__name__}")
+        if heading_action is not None and (base_controls is not None or symmetry is not None or self.increments is not None):
+            raise ValueError("heading_action is for cold policies without symmetry or increments (base_controls must be None)")
+        self.heading_action = heading_action
 
     @property
     def observe_law(self) -> bool:
@@ -321,6 +334,10 @@ class PPOController:
                 a = self._latch.physical_actions(a[None])[0]
             if self._integrator is not None:
                 a = self._integrator.apply(a[None])[0]
+            if self.heading_action is not None:
+                # The nominal heading of the inputs returned so far; the decision is held to the next one or the horizon.
+                n_sub = min(self.action_repeat, self.task.n_steps - decision)
+                a = self.heading_action.apply(a, self._turn, n_sub)
             self._held = (decision, a)
         u, v = self._physical(self._held[1], step)
         if self._latch is not None:
@@ -369,7 +386,8 @@ class PPOController:
             # Without the version-4 options the file is a version-3 file (older momentctl still reads it).
             "format_version": (_VERSION if self.heading is not None or self.symmetry is not None
                                or self.increments is not None or self.observe_prediction or self.law_evidence
-                               or self.shifted_controls is not None else _VERSION_PLAIN),
+                               or self.shifted_controls is not None or self.heading_action is not None
+                               else _VERSION_PLAIN),
             "task": task_record(t),
             "scaling": self.scaling.to_dict(),
             "n_tracked": self.n_tracked,
@@ -391,6 +409,7 @@ class PPOController:
             "shifted_controls": None if self.shifted_controls is None else
             [{"times": c.times.tolist(), "u": c.u.tolist(), "v": c.v.tolist()} for c in self.shifted_controls],
             **({} if self.heading is None else {"heading_feature": self.heading.to_dict()}),
+            **({} if self.heading_action is None else {"heading_action": self.heading_action.to_dict()}),
         }
 
     def _frozen_normalizer(self) -> ObsNormalizer:
@@ -474,12 +493,20 @@ class PPOController:
             increments = check_increments(meta.get("increments"))
         except ValueError as exc:
             raise FormatError(f"{path}: field increments: {exc}") from exc
+        ha = meta.get("heading_action")  # version >= 4
+        try:
+            from .heading_action import HeadingAction
+
+            heading_action = None if ha is None else HeadingAction.from_dict(ha)
+        except (TypeError, ValueError, KeyError) as exc:
+            raise FormatError(f"{path}: field heading_action is not a valid heading-level action map ({exc})") from exc
         return cls(model, task, ObservationScaling.from_dict(meta["scaling"]), int(meta["n_tracked"]),
                    deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {},
                    base_controls=base, obs_normalizer=normalizer, residual=meta.get("residual", "add"),
                    action_repeat=meta.get("action_repeat", 1), alt_controls=alt, heading=heading, symmetry=symmetry,
                    increments=increments, observe_prediction=meta.get("observe_prediction", False),
-                   law_evidence=bool((meta.get("law_filter") or {}).get("evidence", False)), shifted_controls=shifted)
+                   law_evidence=bool((meta.get("law_filter") or {}).get("evidence", False)), shifted_controls=shifted,
+                   heading_action=heading_action)
 
 
 # ------------------------------------------------------------------ archive validation
@@ -557,7 +584,7 @@ def _read_archive(path) -> tuple[dict, bytes]:
         raise FormatError(f"{path}: field scaling.heading needs format_version 4, the file says {version}")
     if bool(hd) != isinstance(meta.get("heading_feature"), dict):
         raise FormatError(f"{path}: fields scaling.heading and heading_feature must come together")
-    for k in ("symmetry", "increments", "observe_prediction"):
+    for k in ("symmetry", "increments", "observe_prediction", "heading_action"):
         if meta.get(k) not in (None, False) and version < 4:
             raise FormatError(f"{path}: field {k} needs format_version 4, the file says {version}")
     if meta.get("observe_prediction", False) not in (False, True, "both"):

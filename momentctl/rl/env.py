@@ -548,6 +548,13 @@ class MomentLatentEnv(gym.Env):
         at the training progress in :attr:`curriculum_progress` (set by the trainer); default
         None: every episode starts from the task's heading. A training option: evaluation
         environments are built without it.
+    heading_action : float, optional
+        Heading-level turn actions (:mod:`momentctl.rl.heading_action`): the first action
+        ``a_0`` commands the nominal heading ``theta0 + heading_action * a_0`` (rad, in (0, pi]) at
+        the end of the decision; the turn rate held over the decision is the one that reaches it
+        (clipped to ``u_max``). Needs a fixed initial heading; cold policies only (no
+        ``base_controls``, ``observe_law``, ``symmetry`` or ``increments``). Default None (turn-rate
+        actions).
     render_mode : None
         No rendering is implemented.
 
@@ -591,6 +598,7 @@ class MomentLatentEnv(gym.Env):
         increments: float | None = None,
         observe_prediction: bool | str = False,
         shifted_controls=None,
+        heading_action: float | None = None,
     ):
         super().__init__()
         if render_mode is not None:
@@ -704,6 +712,13 @@ class MomentLatentEnv(gym.Env):
         if self.heading_feature is not None:
             self.scaling = self.scaling.with_heading(self.heading_feature.n_features)
         self.heading_curriculum = as_heading_curriculum(heading_curriculum)
+        from .heading_action import as_heading_action
+
+        self.heading_action = as_heading_action(heading_action, self.task)
+        if self.heading_action is not None and (self.base_controls is not None or observe_law
+                                                or self.symmetry is not None or self.increments is not None):
+            raise ValueError("heading_action= is for cold policies: it needs base_controls=None, observe_law=False, "
+                             "symmetry=None and increments=None")
         #: Training progress in [0, 1] at which the curriculum draws the next episodes' offsets.
         self.curriculum_progress = 0.0
         self._turn = 0.0  # U(t) = sum of the broadcast turn rates times tau
@@ -861,6 +876,8 @@ class MomentLatentEnv(gym.Env):
             action = self.integrator.apply(action[None])[0]  # increments -> the held inputs
         reward = 0.0
         n_sub = min(self.action_repeat, self.task.n_steps - self.step_index)
+        if self.heading_action is not None:  # heading level -> the turn rate that reaches it
+            action = self.heading_action.apply(action, self._turn, n_sub, self._heading_offset)
         for sub in range(n_sub):
             u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index,
                                  self.residual, self.alt_controls, self.shifted_controls, self.warp_from)

@@ -219,6 +219,8 @@ def evaluate_policy_batch(controller: PPOController, n_sets: int = 32, seed: int
         env_kwargs.setdefault("increments", controller.increments)
     if getattr(controller, "observe_prediction", False):
         env_kwargs.setdefault("observe_prediction", controller.observe_prediction)
+    if getattr(controller, "heading_action", None) is not None:
+        env_kwargs.setdefault("heading_action", controller.heading_action)
     env = MomentLatentVecEnv(controller.task, n_envs=n_sets, seed=seed, n_tracked=controller.n_tracked,
                              n_population=n_population, base_controls=controller.base_controls,
                              alt_controls=controller.alt_controls, shifted_controls=controller.shifted_controls, **env_kwargs)
@@ -944,7 +946,7 @@ def train_ppo(
                          action_repeat=repeat, alt_controls=alt, heading=raw_env.template.heading_feature,
                          symmetry=raw_env.template.symmetry, increments=raw_env.template.increments,
                          observe_prediction=raw_env.template.observe_prediction, law_evidence=evidence,
-                         shifted_controls=shifted)
+                         shifted_controls=shifted, heading_action=raw_env.template.heading_action)
     history = ctrl.history
     if alt is not None:
         history.setdefault("wide_plan", history_wide)

@@ -49,7 +49,7 @@ class MomentLatentVecEnv(VecEnv):
         ``obs_clip``, ``reward_on``, ``terminal_weight``, ``swarm_nodes``, ``base_controls``, ``residual``,
         ``observe_reference``, ``randomize``, ``observe_law``, ``observe_moments``, ``alt_controls``,
         ``observe_heading``, ``observe_turn``, ``heading_curriculum``, ``symmetry``, ``increments``,
-        ``observe_prediction`` as for
+        ``observe_prediction``, ``heading_action`` as for
         :class:`~momentctl.rl.env.MomentLatentEnv` (with ``observe_law`` one online beta filter
         is batched over the ``n_envs`` episodes).
     """
@@ -235,6 +235,8 @@ class MomentLatentVecEnv(VecEnv):
         rewards = np.zeros(self.num_envs)
         # Action repeat: the decision is held for up to k simulator steps, their rewards summed.
         n_sub = min(t.action_repeat, self.task.n_steps - self.step_index)
+        if t.heading_action is not None:  # heading levels -> the turn rates that reach them
+            actions = t.heading_action.apply(actions, self._turn, n_sub, self._heading_offset)
         for sub in range(n_sub):
             u, v = scale_actions(actions, self.task.u_max, self.task.v_max, t.base_controls, self.step_index, t.residual,
                                  t.alt_controls, t.shifted_controls, t.warp_from)

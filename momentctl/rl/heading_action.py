@@ -1,0 +1,132 @@
+"""Heading-level turn actions (motion-primitive style; issue 11, cold PPO).
+
+Why (benchmarks/results/rl.md, "Cold PPO, session 4: heading-level actions")
+    With the default action the policy's first component is a turn RATE held for a decision.
+    PPO's i.i.d. Gaussian on it makes the nominal heading a random walk, and the maneuvers that
+    cancel the beta spread of a translation (e.g. a zig: heading ``+phi`` for the first legs,
+    ``-phi`` after, ``benchmarks/rl_cold_zig.py``) are a coordinated sequence of opposite rate
+    pulses. Here the first action component is the heading LEVEL itself, so a zig is two
+    constant action values and exploration perturbs the heading, not its increments.
+
+What (``env_kwargs={"heading_action": H}``)
+    The first action ``a_0 in [-1, 1]`` is the NOMINAL heading the swarm should have at the end
+    of the decision, ``theta_cmd = theta0 + H a_0`` (rad). The turn rate held over the decision's
+    ``n`` simulator steps (``n = action_repeat``, fewer in a last short decision) is
+
+        u = clip((theta_cmd - theta_nom) / (n tau mu0), -u_max, u_max),
+
+    ``theta_nom = theta0 + delta + mu0 U`` the nominal heading of
+    :class:`~momentctl.rl.heading.HeadingFeature` (``U = sum of the broadcast u tau``,
+    ``mu0 = E[beta]`` of the design law, ``delta`` a training episode's heading-curriculum offset,
+    0 otherwise), so the nominal heading reaches ``theta_cmd`` exactly when ``u`` is not clipped.
+    The speed action is unchanged. The controller integrates the turn rates it broadcast, so
+    the closed loop needs nothing from the test swarm. Needs the task's fixed initial heading.
+    Observe the nominal heading with ``observe_heading=True`` (not implied).
+"""
+
+from __future__ import annotations
+
+import numbers
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ..tasks import Task
+
+__all__ = ["HeadingAction", "as_heading_action"]
+
+#: Largest heading level ``H`` (rad): beyond pi the commanded headings wrap onto each other.
+MAX_LEVEL = float(np.pi)
+
+
+@dataclass(frozen=True)
+class HeadingAction:
+    """Map from heading-level actions to held turn rates (see the module docstring).
+
+    Attributes
+    ----------
+    level : float
+        ``H`` (rad, in (0, pi]): ``a_0 = +-1`` commands the nominal heading ``theta0 +- H``.
+    mu0 : float
+        Mean of the design beta law (dimensionless, > 0).
+    tau : float
+        Simulator step (s).
+    u_max : float
+        Turn-rate bound (rad/s).
+    """
+
+    level: float
+    mu0: float
+    tau: float
+    u_max: float
+
+    def __post_init__(self):
+        object.__setattr__(self, "level", check_level(self.level))
+        for name in ("mu0", "tau", "u_max"):
+            x = getattr(self, name)
+            if isinstance(x, bool) or not isinstance(x, numbers.Real) or not np.isfinite(x) or x <= 0:
+                raise ValueError(f"HeadingAction {name} must be a positive finite number, got {x!r}")
+            object.__setattr__(self, name, float(x))
+
+    @classmethod
+    def for_task(cls, task: Task, level: float) -> "HeadingAction":
+        """The map of ``task``; ValueError when its initial heading is not a fixed value."""
+        from .heading import HeadingFeature
+
+        try:
+            feature = HeadingFeature.for_task(task)
+        except ValueError as exc:
+            raise ValueError(f"heading_action needs {str(exc).split(' needs ', 1)[-1]}") from None
+        return cls(level, feature.mu0, feature.tau, float(task.u_max))
+
+    def turn_actions(self, a0: np.ndarray, turn: np.ndarray, n_sub: int, offset: np.ndarray | float = 0.0) -> np.ndarray:
+        """Normalized turn-rate actions ``u / u_max`` in [-1, 1], shape of ``a0``.
+
+        Parameters
+        ----------
+        a0 : array, shape (...)
+            Heading-level actions (clipped to [-1, 1]).
+        turn : array, shape broadcastable to ``a0``
+            ``U`` at the decision (rad / unit beta): the broadcast turn rates' integral so far.
+        n_sub : int
+            Simulator steps the decision is held for.
+        offset : array or float
+            Initial-heading offset of a curriculum episode (rad; 0 on the task itself).
+        """
+        a0 = np.clip(np.asarray(a0, dtype=float), -1.0, 1.0)
+        error = self.level * a0 - np.asarray(offset, dtype=float) - self.mu0 * np.asarray(turn, dtype=float)
+        return np.clip(error / (int(n_sub) * self.tau * self.mu0 * self.u_max), -1.0, 1.0)
+
+    def apply(self, actions: np.ndarray, turn, n_sub: int, offset=0.0) -> np.ndarray:
+        """Actions ``(..., 2)`` with the heading level replaced by its turn-rate action (a copy)."""
+        out = np.array(actions, dtype=float)
+        out[..., 0] = self.turn_actions(out[..., 0], turn, n_sub, offset)
+        return out
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "HeadingAction":
+        return cls(d["level"], d["mu0"], d["tau"], d["u_max"])
+
+
+def check_level(level) -> float:
+    """``H`` as a float; ValueError unless it is a number in (0, pi]."""
+    if isinstance(level, bool) or not isinstance(level, numbers.Real) or not np.isfinite(level) or not (
+            0 < level <= MAX_LEVEL):
+        raise ValueError(f"heading_action must be None or a heading level H in (0, pi] (rad), got {level!r}")
+    return float(level)
+
+
+def as_heading_action(level, task: Task) -> HeadingAction | None:
+    """``None`` -> None (turn-rate actions); a number ``H`` -> the task's :class:`HeadingAction`;
+    a :class:`HeadingAction` passes through (it must match the task's design law, step and bound)."""
+    if level is None:
+        return None
+    if isinstance(level, HeadingAction):
+        ref = HeadingAction.for_task(task, level.level)
+        if ref != level:
+            raise ValueError(f"heading_action {level} does not match task {task.name!r} ({ref})")
+        return level
+    return HeadingAction.for_task(task, check_level(level))
