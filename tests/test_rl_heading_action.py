@@ -47,11 +47,30 @@ def test_commanded_heading_is_reached_exactly_when_not_clipped(k):
     assert _mean_heading(env, env.swarm_states) == pytest.approx(0.4 - reach, abs=1e-12)
 
 
+def test_held_levels_are_renewed_every_hold_decisions():
+    """hold = 2: the turn action of decisions 1, 3 is ignored; their level is the one before (reached by then)."""
+    task = _short(heading=0.2, T=1.0)
+    env = MomentLatentEnv(task, n_tracked=5, action_repeat=2, heading_action={"level": 1.0, "hold": 2})
+    assert env.heading_action.hold == 2
+    env.reset(seed=0)
+    wanted = []
+    for d, a0 in enumerate([0.2, -0.9, -0.05, 0.7, 0.15]):
+        level = a0 if d % 2 == 0 else level  # noqa: F821 (set at d = 0)
+        _, _, _, _, info = env.step(np.array([a0, 0.5]))
+        wanted.append(level)
+        assert _mean_heading(env, env.swarm_states) == pytest.approx(0.2 + level, abs=1e-12)
+        if d % 2:
+            assert info["u"] == pytest.approx(0.0, abs=1e-12)  # already there: the held level needs no turn
+    for bad in ({"level": 1.0, "hold": 0}, {"level": 1.0, "hold": 1.5}, {"hold": 2}, {"level": 1.0, "bogus": 1}):
+        with pytest.raises(ValueError, match="heading_action"):
+            MomentLatentEnv(task, heading_action=bad)
+
+
 def test_vec_env_matches_the_single_env_and_is_reproducible():
     from momentctl.rl import MomentLatentVecEnv
 
     task = _short("line-to-cluster", T=1.0)
-    kw = dict(n_tracked=6, action_repeat=3, heading_action=1.2, observe_heading=True, reward_on="swarm",
+    kw = dict(n_tracked=6, action_repeat=3, heading_action={"level": 1.2, "hold": 2}, observe_heading=True, reward_on="swarm",
               reward_transform="log", potential_gamma=1.0)
     vec = MomentLatentVecEnv(task, n_envs=3, seed=5, **kw)
     singles = [MomentLatentEnv(task, **kw) for _ in range(3)]
@@ -91,7 +110,8 @@ def test_options_are_validated():
                                [(0.3 - 0.05 - ha.mu0 * 0.1) / (2 * ha.tau * ha.mu0 * ha.u_max), -1.0])
 
 
-def test_closed_loop_reproduces_the_env_saves_bit_identical_and_trains_reproducibly(tmp_path):
+@pytest.mark.parametrize("heading_action", [1.0, {"level": 1.0, "hold": 2}])
+def test_closed_loop_reproduces_the_env_saves_bit_identical_and_trains_reproducibly(tmp_path, heading_action):
     from momentctl.controllers import run_closed_loop
     from momentctl.rl import MomentLatentVecEnv, PPOController
     from momentctl.rl.controller import _read_archive
@@ -99,11 +119,12 @@ def test_closed_loop_reproduces_the_env_saves_bit_identical_and_trains_reproduci
 
     task = _short(T=0.7, heading=0.3)  # 14 steps: 4 decisions of k = 4, the last one 2 steps
     k = 4
-    ek = {"action_repeat": k, "heading_action": 1.0, "observe_heading": True}
+    ek = {"action_repeat": k, "heading_action": heading_action, "observe_heading": True}
     kw = dict(seed=4, n_envs=4, progress_bar=False, eval_freq=2, eval_sets=3, batch_size=8, log_std_init=-0.5,
               env_kwargs=ek, select_best=False)
     ctrl = train_ppo(task, 224, **kw)
-    assert ctrl.heading_action is not None and ctrl.heading_action.level == 1.0
+    hold = 1 if heading_action == 1.0 else 2
+    assert ctrl.heading_action.level == 1.0 and ctrl.heading_action.hold == hold
     # Closed loop = the training env's inputs on the same robots (the controller integrates U itself).
     rng = np.random.default_rng(7)
     robots = task.swarm.sample(30, rng)
@@ -124,6 +145,7 @@ def test_closed_loop_reproduces_the_env_saves_bit_identical_and_trains_reproduci
     path = ctrl.save(tmp_path / "c.zip")
     meta = _read_archive(path)[0]
     assert meta["format_version"] == 4 and meta["heading_action"]["level"] == 1.0
+    assert meta["heading_action"]["hold"] == hold
     back = PPOController.load(path, task)
     assert back.heading_action == ctrl.heading_action
     out2 = run_closed_loop(task, robots, back, np.random.default_rng(7), n_tracked=30)
@@ -163,3 +185,33 @@ def test_files_without_heading_action_stay_version_3_and_bad_fields_are_refused(
             zf.writestr("sb3_model.zip", model)
         with pytest.raises(FormatError, match="heading_action"):
             PPOController.load(bad, _short())
+
+
+def test_per_component_log_std_init_and_schedule():
+    """log_std_init=(turn, speed) sets SB3's log-std vector; a pair schedule moves each component."""
+    import torch as th
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from momentctl.rl.train import train_ppo
+
+    seen = []
+
+    class Spy(BaseCallback):
+        def _on_rollout_start(self):
+            seen.append(self.model.policy.log_std.detach().numpy().copy())
+
+        def _on_step(self):
+            return True
+
+    kw = dict(seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=8, env_kwargs={"action_repeat": 5})
+    ctrl = train_ppo(_short(), 40, log_std_init=(-1.0, -2.0), callback=Spy(), **kw)
+    np.testing.assert_array_equal(seen[0], np.float32([-1.0, -2.0]))
+    assert ctrl.history["config"]["log_std_init"] == [-1.0, -2.0]
+    assert isinstance(ctrl.model.policy.log_std, th.nn.Parameter)
+    seen.clear()
+    # 160 steps = 4 rollouts of 4 episodes of 10 steps: progress 0, 1/4, 1/2, 3/4.
+    train_ppo(_short(), 160, log_std_init=(-1.0, -2.0), log_std_final=(-2.0, -3.0), callback=Spy(), **kw)
+    np.testing.assert_allclose(np.array(seen), [[-1.0 - f, -2.0 - f] for f in (0, 0.25, 0.5, 0.75)], atol=1e-6)
+    for bad in ((-1.0,), (-1.0, "a"), (-1.0, 5.0), float("inf"), True):
+        with pytest.raises(ValueError, match="log_std_init"):
+            train_ppo(_short(), 40, log_std_init=bad, **kw)

@@ -136,8 +136,8 @@ class PPOController:
         tracked robots' moments and the prediction.
     heading_action : HeadingAction, optional
         Heading-level turn actions as in training (:mod:`momentctl.rl.heading_action`): at each
-        decision :meth:`act` turns the policy's heading level into the held turn rate from the
-        integral of the turn rates it returned.
+        decision :meth:`act` turns the policy's heading level (renewed every ``hold`` decisions)
+        into the held turn rate from the integral of the turn rates it returned.
     """
 
     def __init__(self, model, task: Task, scaling: ObservationScaling, n_tracked: int = 30, *,
@@ -209,6 +209,7 @@ class PPOController:
         if heading_action is not None and (base_controls is not None or symmetry is not None or self.increments is not None):
             raise ValueError("heading_action is for cold policies without symmetry or increments (base_controls must be None)")
         self.heading_action = heading_action
+        self._levels = None if heading_action is None else heading_action.levels(1)
 
     @property
     def observe_law(self) -> bool:
@@ -337,7 +338,7 @@ class PPOController:
             if self.heading_action is not None:
                 # The nominal heading of the inputs returned so far; the decision is held to the next one or the horizon.
                 n_sub = min(self.action_repeat, self.task.n_steps - decision)
-                a = self.heading_action.apply(a, self._turn, n_sub)
+                a = self._levels.apply(a[None], self._turn, n_sub, decision // self.action_repeat)[0]
             self._held = (decision, a)
         u, v = self._physical(self._held[1], step)
         if self._latch is not None:

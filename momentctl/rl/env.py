@@ -548,13 +548,14 @@ class MomentLatentEnv(gym.Env):
         at the training progress in :attr:`curriculum_progress` (set by the trainer); default
         None: every episode starts from the task's heading. A training option: evaluation
         environments are built without it.
-    heading_action : float, optional
+    heading_action : float or dict, optional
         Heading-level turn actions (:mod:`momentctl.rl.heading_action`): the first action
-        ``a_0`` commands the nominal heading ``theta0 + heading_action * a_0`` (rad, in (0, pi]) at
-        the end of the decision; the turn rate held over the decision is the one that reaches it
-        (clipped to ``u_max``). Needs a fixed initial heading; cold policies only (no
-        ``base_controls``, ``observe_law``, ``symmetry`` or ``increments``). Default None (turn-rate
-        actions).
+        ``a_0`` commands the nominal heading ``theta0 + H * a_0`` (``H = heading_action``, rad, in
+        (0, pi]) at the end of the decision; the turn rate held over the decision is the one that
+        reaches it (clipped to ``u_max``). ``{"level": H, "hold": M}``: a new level only every
+        ``M`` decisions (a maneuver of ``ceil(decisions / M)`` headings). Needs a fixed initial
+        heading; cold policies only (no ``base_controls``, ``observe_law``, ``symmetry`` or
+        ``increments``). Default None (turn-rate actions).
     render_mode : None
         No rendering is implemented.
 
@@ -719,6 +720,7 @@ class MomentLatentEnv(gym.Env):
                                                 or self.symmetry is not None or self.increments is not None):
             raise ValueError("heading_action= is for cold policies: it needs base_controls=None, observe_law=False, "
                              "symmetry=None and increments=None")
+        self._levels = None if self.heading_action is None else self.heading_action.levels(1)
         #: Training progress in [0, 1] at which the curriculum draws the next episodes' offsets.
         self.curriculum_progress = 0.0
         self._turn = 0.0  # U(t) = sum of the broadcast turn rates times tau
@@ -877,7 +879,8 @@ class MomentLatentEnv(gym.Env):
         reward = 0.0
         n_sub = min(self.action_repeat, self.task.n_steps - self.step_index)
         if self.heading_action is not None:  # heading level -> the turn rate that reaches it
-            action = self.heading_action.apply(action, self._turn, n_sub, self._heading_offset)
+            action = self._levels.apply(action[None], self._turn, n_sub, self.step_index // self.action_repeat,
+                                        self._heading_offset)[0]
         for sub in range(n_sub):
             u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index,
                                  self.residual, self.alt_controls, self.shifted_controls, self.warp_from)

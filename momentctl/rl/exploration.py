@@ -26,7 +26,7 @@ import numbers
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["InputIntegrator", "check_increments", "insert_input_features", "augmented_space"]
+__all__ = ["InputIntegrator", "check_increments", "insert_input_features", "augmented_space", "check_log_std"]
 
 #: Observation features added by incremental inputs.
 N_FEATURES = 2
@@ -92,3 +92,23 @@ def augmented_space(space: spaces.Box) -> spaces.Box:
     low = np.concatenate([space.low[:-1], -np.ones(N_FEATURES, dtype=np.float32), space.low[-1:]])
     high = np.concatenate([space.high[:-1], np.ones(N_FEATURES, dtype=np.float32), space.high[-1:]])
     return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+
+
+def check_log_std(x, name: str = "log_std_init") -> float | tuple[float, float] | None:
+    """``None``, one log standard deviation for both action components, or a pair
+    ``(turn, speed)`` (per-component exploration, e.g. ``(-1, -2)``: a wider Gaussian on the turn
+    action only); every value a finite number in [-20, 2]."""
+    if x is None:
+        return None
+    msg = (f"{name} must be None, a number in [-20, 2] or a pair of them (turn, speed), got {x!r}")
+
+    def ok(v):
+        return not isinstance(v, bool) and isinstance(v, numbers.Real) and np.isfinite(v) and -20 <= v <= 2
+
+    if isinstance(x, (list, tuple, np.ndarray)):
+        if len(x) != 2 or not all(ok(v) for v in x):
+            raise ValueError(msg)
+        return (float(x[0]), float(x[1]))
+    if not ok(x):
+        raise ValueError(msg)
+    return float(x)

@@ -22,6 +22,13 @@ What (``env_kwargs={"heading_action": H}``)
     The speed action is unchanged. The controller integrates the turn rates it broadcast, so
     the closed loop needs nothing from the test swarm. Needs the task's fixed initial heading.
     Observe the nominal heading with ``observe_heading=True`` (not implied).
+
+Maneuvers (``env_kwargs={"heading_action": {"level": H, "hold": M}}``)
+    The heading level is taken from the action only at decisions ``0, M, 2M, ...`` and held
+    (commanded again) at the ``M - 1`` decisions after, while the speed is decided every time:
+    an episode of ``D`` decisions has ``ceil(D / M)`` heading levels (e.g. 20 decisions,
+    ``M = 10``: two, the zig's ``+phi`` / ``-phi``). The turn components of the decisions in
+    between are ignored (their likelihood still enters PPO's ratio, with no effect on the return).
 """
 
 from __future__ import annotations
@@ -33,7 +40,7 @@ import numpy as np
 
 from ..tasks import Task
 
-__all__ = ["HeadingAction", "as_heading_action"]
+__all__ = ["HeadingAction", "HeadingLevels", "as_heading_action"]
 
 #: Largest heading level ``H`` (rad): beyond pi the commanded headings wrap onto each other.
 MAX_LEVEL = float(np.pi)
@@ -53,12 +60,16 @@ class HeadingAction:
         Simulator step (s).
     u_max : float
         Turn-rate bound (rad/s).
+    hold : int, default 1
+        Decisions per heading level (see the module docstring, "Maneuvers"); 1: a new level
+        every decision.
     """
 
     level: float
     mu0: float
     tau: float
     u_max: float
+    hold: int = 1
 
     def __post_init__(self):
         object.__setattr__(self, "level", check_level(self.level))
@@ -67,9 +78,10 @@ class HeadingAction:
             if isinstance(x, bool) or not isinstance(x, numbers.Real) or not np.isfinite(x) or x <= 0:
                 raise ValueError(f"HeadingAction {name} must be a positive finite number, got {x!r}")
             object.__setattr__(self, name, float(x))
+        object.__setattr__(self, "hold", check_hold(self.hold))
 
     @classmethod
-    def for_task(cls, task: Task, level: float) -> "HeadingAction":
+    def for_task(cls, task: Task, level: float, hold: int = 1) -> "HeadingAction":
         """The map of ``task``; ValueError when its initial heading is not a fixed value."""
         from .heading import HeadingFeature
 
@@ -77,7 +89,7 @@ class HeadingAction:
             feature = HeadingFeature.for_task(task)
         except ValueError as exc:
             raise ValueError(f"heading_action needs {str(exc).split(' needs ', 1)[-1]}") from None
-        return cls(level, feature.mu0, feature.tau, float(task.u_max))
+        return cls(level, feature.mu0, feature.tau, float(task.u_max), hold)
 
     def turn_actions(self, a0: np.ndarray, turn: np.ndarray, n_sub: int, offset: np.ndarray | float = 0.0) -> np.ndarray:
         """Normalized turn-rate actions ``u / u_max`` in [-1, 1], shape of ``a0``.
@@ -103,12 +115,38 @@ class HeadingAction:
         out[..., 0] = self.turn_actions(out[..., 0], turn, n_sub, offset)
         return out
 
+    def levels(self, n: int = 1) -> "HeadingLevels":
+        """The held levels of ``n`` episodes under this map."""
+        return HeadingLevels(self, n)
+
     def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "HeadingAction":
-        return cls(d["level"], d["mu0"], d["tau"], d["u_max"])
+        return cls(d["level"], d["mu0"], d["tau"], d["u_max"], d.get("hold", 1))
+
+
+class HeadingLevels:
+    """The heading levels ``(n,)`` of ``n`` episodes, renewed every ``hold`` decisions (controller state)."""
+
+    def __init__(self, action: HeadingAction, n: int = 1):
+        self.action = action
+        self.a0 = np.zeros(n)
+
+    def apply(self, actions: np.ndarray, turn, n_sub: int, decision: int, offset=0.0) -> np.ndarray:
+        """Policy actions ``(n, 2)`` at decision number ``decision`` (0, 1, ...) -> normalized inputs ``(n, 2)``."""
+        out = np.array(actions, dtype=float).reshape(self.a0.shape + (2,))
+        if int(decision) % self.action.hold == 0:
+            self.a0 = np.clip(out[:, 0], -1.0, 1.0)
+        out[:, 0] = self.action.turn_actions(self.a0, turn, n_sub, offset)
+        return out
+
+    def get_state(self) -> list:
+        return self.a0.tolist()
+
+    def set_state(self, state) -> None:
+        self.a0 = np.array(state, dtype=float)
 
 
 def check_level(level) -> float:
@@ -119,14 +157,26 @@ def check_level(level) -> float:
     return float(level)
 
 
+def check_hold(hold) -> int:
+    """``hold`` as an int; ValueError unless it is an integer >= 1."""
+    if isinstance(hold, bool) or not isinstance(hold, numbers.Integral) or hold < 1:
+        raise ValueError(f"heading_action hold must be an integer >= 1 (decisions per heading level), got {hold!r}")
+    return int(hold)
+
+
 def as_heading_action(level, task: Task) -> HeadingAction | None:
     """``None`` -> None (turn-rate actions); a number ``H`` -> the task's :class:`HeadingAction`;
-    a :class:`HeadingAction` passes through (it must match the task's design law, step and bound)."""
+    a dict ``{"level": H, "hold": M}`` -> the same with held levels; a :class:`HeadingAction`
+    passes through (it must match the task's design law, step and bound)."""
     if level is None:
         return None
     if isinstance(level, HeadingAction):
-        ref = HeadingAction.for_task(task, level.level)
+        ref = HeadingAction.for_task(task, level.level, level.hold)
         if ref != level:
             raise ValueError(f"heading_action {level} does not match task {task.name!r} ({ref})")
         return level
+    if isinstance(level, dict):
+        if set(level) - {"level", "hold"} or "level" not in level:
+            raise ValueError(f"heading_action as a dict needs the key 'level' (and optionally 'hold'), got {level!r}")
+        return HeadingAction.for_task(task, check_level(level["level"]), check_hold(level.get("hold", 1)))
     return HeadingAction.for_task(task, check_level(level))

@@ -355,14 +355,19 @@ def _callbacks():
 
         def __init__(self, start: float, end: float, total_decisions: int):
             super().__init__()
-            self.start, self.end, self.total = float(start), float(end), max(1, int(total_decisions))
+            # (float, float) pairs: one schedule per action component.
+            self.start, self.end, self.total = np.asarray(start, float), np.asarray(end, float), max(1, int(total_decisions))
 
         def _set(self):
             import torch as th
 
             frac = min(1.0, self.num_timesteps / self.total)
+            value = self.start + (self.end - self.start) * frac
             with th.no_grad():
-                self.model.policy.log_std.fill_(self.start + (self.end - self.start) * frac)
+                if value.ndim == 0:
+                    self.model.policy.log_std.fill_(float(value))
+                else:
+                    self.model.policy.log_std.copy_(th.as_tensor(value, dtype=self.model.policy.log_std.dtype))
 
         def _on_training_start(self):
             self._set()
@@ -579,8 +584,8 @@ def train_ppo(
     n_tracked: int = 30,
     env_kwargs: dict | None = None,
     learning_rate: float | Callable | None = None,
-    log_std_init: float | None = None,
-    log_std_final: float | None = None,
+    log_std_init: float | tuple[float, float] | None = None,
+    log_std_final: float | tuple[float, float] | None = None,
     net_arch: tuple[int, ...] = (64, 64, 64),
     n_steps: int | None = None,
     batch_size: int | None = None,
@@ -661,14 +666,18 @@ def train_ppo(
     learning_rate : float or schedule, optional
         Adam step size; default ``DEFAULTS["learning_rate"]`` (1e-4) cold and
         ``DEFAULTS["warm_learning_rate"]`` (3e-5) after a warm start.
-    log_std_init : float, optional
+    log_std_init : float or (float, float), optional
         Initial log standard deviation of the Gaussian policy (in normalized action units);
         default ``DEFAULTS["log_std_init"]`` (-2; ``config="normalized"``: -1) cold and ``DEFAULTS["warm_log_std_init"]``
         (-3) after a warm start. SB3's own default 0 is a Gaussian as wide as the action box.
-    log_std_final : float, optional
+        A pair ``(turn, speed)`` sets each action component's own initial log std (SB3's log std
+        is a vector parameter), e.g. ``(-1, -2)``: wider exploration of the turn (or heading
+        level, ``env_kwargs["heading_action"]``) only; each value in [-20, 2].
+    log_std_final : float or (float, float), optional
         Exploration schedule: the log std goes linearly from ``log_std_init`` to this value over
         ``total_timesteps`` (set before every rollout; PPO's own updates of it are overwritten).
-        Default None: learned by PPO from ``log_std_init`` (SB3's behaviour).
+        Default None: learned by PPO from ``log_std_init`` (SB3's behaviour). A pair schedules
+        each component.
     net_arch : tuple of int, default (64, 64, 64)
         Hidden layers of both the actor and the critic (separate networks, tanh).
     n_steps : int, optional
@@ -840,9 +849,12 @@ def train_ppo(
     bc_epochs = (cfg["robust_law_bc_epochs"] if pre == "robust_law_" else 30) if bc_epochs is None else \
         check_positive_int(bc_epochs, "bc_epochs")
     lr = learning_rate if learning_rate is not None else cfg[pre + "learning_rate"]
-    log_std = log_std_init if log_std_init is not None else cfg[pre + "log_std_init"]
+    from .exploration import check_log_std
+
+    log_std = check_log_std(log_std_init if log_std_init is not None else cfg[pre + "log_std_init"])
     if log_std_final is None and not warm:
         log_std_final = cfg.get("log_std_final")
+    log_std_final = check_log_std(log_std_final, "log_std_final")
     bc_coef = (cfg[pre + "bc_coef"] if pre.startswith("robust") else cfg["bc_coef"]) if bc_coef is None else float(bc_coef)
     n_steps = None if n_steps is None else check_positive_int(n_steps, "n_steps")
     log_dir = Path(log_dir) if log_dir is not None else None
@@ -920,8 +932,10 @@ def train_ppo(
     resume_state = None
     # A minibatch larger than the rollout would only be truncated (and SB3 warns).
     batch_size = min(batch_size, n_envs * n_steps)
-    settings = {**config, "learning_rate": lr if not callable(lr) else "schedule", "log_std_init": log_std,
-                "log_std_final": log_std_final,
+    settings = {**config, "learning_rate": lr if not callable(lr) else "schedule",
+                # (pairs as lists: the settings are compared with their JSON copy on resume)
+                "log_std_init": list(log_std) if isinstance(log_std, tuple) else log_std,
+                "log_std_final": list(log_std_final) if isinstance(log_std_final, tuple) else log_std_final,
                 "net_arch": list(net_arch), "batch_size": batch_size, "n_epochs": n_epochs,
                 "gamma": gamma, "gae_lambda": gae_lambda, "clip_range": clip_range,
                 "bc_coef": bc_coef if warm else None, "config_name": config_name, "normalize": normalize,
@@ -935,11 +949,18 @@ def train_ppo(
         model = ctrl.model
         history = ctrl.history
     else:
-        policy_kwargs = dict(net_arch=dict(pi=list(net_arch), vf=list(net_arch)), log_std_init=log_std)
+        per_component = isinstance(log_std, tuple)
+        policy_kwargs = dict(net_arch=dict(pi=list(net_arch), vf=list(net_arch)),
+                             log_std_init=log_std[0] if per_component else log_std)
         policy_kwargs.update(ppo_kwargs.pop("policy_kwargs", {}))
         model = cls("MlpPolicy", env, learning_rate=lr, n_steps=n_steps, batch_size=batch_size, n_epochs=n_epochs,
                     gamma=gamma, gae_lambda=gae_lambda, clip_range=clip_range, seed=seed, device="cpu",
                     policy_kwargs=policy_kwargs, tensorboard_log=tb_log, verbose=verbose, **ppo_kwargs)
+        if per_component:
+            import torch as th
+
+            with th.no_grad():  # (the optimizer holds the parameter itself: set it in place)
+                model.policy.log_std.copy_(th.as_tensor(log_std, dtype=model.policy.log_std.dtype))
     scaling = raw_env.scaling
     ctrl = PPOController(model, task, scaling, n_tracked, history=history, base_controls=base,
                          obs_normalizer=env if normalize else None, residual=raw_env.template.residual,

@@ -83,6 +83,7 @@ class MomentLatentVecEnv(VecEnv):
         from .exploration import InputIntegrator
 
         self.integrator = None if t.increments is None else InputIntegrator(t.increments, n_envs)
+        self.heading_levels = None if t.heading_action is None else t.heading_action.levels(n_envs)
         self.law_tracker = None
         if t.observe_law:
             from .law import LawTracker, tracker_kwargs
@@ -236,7 +237,8 @@ class MomentLatentVecEnv(VecEnv):
         # Action repeat: the decision is held for up to k simulator steps, their rewards summed.
         n_sub = min(t.action_repeat, self.task.n_steps - self.step_index)
         if t.heading_action is not None:  # heading levels -> the turn rates that reach them
-            actions = t.heading_action.apply(actions, self._turn, n_sub, self._heading_offset)
+            actions = self.heading_levels.apply(actions, self._turn, n_sub, self.step_index // t.action_repeat,
+                                                self._heading_offset)
         for sub in range(n_sub):
             u, v = scale_actions(actions, self.task.u_max, self.task.v_max, t.base_controls, self.step_index, t.residual,
                                  t.alt_controls, t.shifted_controls, t.warp_from)
@@ -352,7 +354,8 @@ class MomentLatentVecEnv(VecEnv):
                 "turn": self._turn.tolist(), "heading_offset": self._heading_offset.tolist(),
                 "curriculum_progress": self.curriculum_progress,
                 "latch": None if self.latch is None else self.latch.get_state(),
-                "integrator": None if self.integrator is None else self.integrator.get_state()}
+                "integrator": None if self.integrator is None else self.integrator.get_state(),
+                "heading_levels": None if self.heading_levels is None else self.heading_levels.get_state()}
 
     def set_state(self, state: dict) -> np.ndarray:
         for i, s in enumerate(state["rng"]):
@@ -377,6 +380,8 @@ class MomentLatentVecEnv(VecEnv):
             self.latch.set_state(state["latch"])
         if self.integrator is not None:
             self.integrator.set_state(state["integrator"])
+        if self.heading_levels is not None and state.get("heading_levels") is not None:
+            self.heading_levels.set_state(state["heading_levels"])
         if self.law_tracker is not None:
             if state.get("law_tracker") is None:
                 raise ValueError("state has no law_tracker (it was taken without observe_law)")
