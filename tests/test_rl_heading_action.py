@@ -66,11 +66,35 @@ def test_held_levels_are_renewed_every_hold_decisions():
             MomentLatentEnv(task, heading_action=bad)
 
 
+def test_turn_first_turns_in_place_then_drives_straight():
+    """The design swarm's nodes after one decision: turned in place by the fewest whole steps (exact command),
+    then driven straight for the rest, exactly (positions of every quadrature node, closed form)."""
+    task = _short(heading=0.2, T=1.0)
+    k, H = 5, 1.0
+    env = MomentLatentEnv(task, n_tracked=5, action_repeat=k, heading_action={"level": H, "turn_first": True},
+                          reward_on="swarm")
+    env.reset(seed=0)
+    mu0, per_step = task.swarm.beta.mean(), task.tau * task.swarm.beta.mean() * task.u_max
+    beta, z0 = env.ensemble.beta, env.swarm_states.copy()
+    for a0, s in ((0.35, 0.6), (0.35, -0.4), (-0.05, 0.8)):  # 3, 0, 3 turning steps of 5
+        start_turn = env._turn
+        _, _, _, _, info = env.step(np.array([a0, s]))
+        m = int(np.ceil(abs(H * a0 - mu0 * start_turn) / per_step - 1e-9))
+        assert m < k and info["u"] == 0.0 and info["v"] == pytest.approx(s * task.v_max)
+        theta = 0.2 + beta * env._turn  # every node's heading after turning (then straight)
+        assert _mean_heading(env, env.swarm_states) == pytest.approx(0.2 + H * a0, abs=1e-12)
+        d = beta * s * task.v_max * (k - m) * task.tau
+        np.testing.assert_allclose(env.swarm_states[:, 0], z0[:, 0] + d * np.cos(theta), atol=1e-12)
+        np.testing.assert_allclose(env.swarm_states[:, 1], z0[:, 1] + d * np.sin(theta), atol=1e-12)
+        z0 = env.swarm_states.copy()
+    # a held heading needs no turning step (second decision above: m = 0, all driving)
+
+
 def test_vec_env_matches_the_single_env_and_is_reproducible():
     from momentctl.rl import MomentLatentVecEnv
 
     task = _short("line-to-cluster", T=1.0)
-    kw = dict(n_tracked=6, action_repeat=3, heading_action={"level": 1.2, "hold": 2}, observe_heading=True, reward_on="swarm",
+    kw = dict(n_tracked=6, action_repeat=3, heading_action={"level": 1.2, "hold": 2, "turn_first": True}, observe_heading=True, reward_on="swarm",
               reward_transform="log", potential_gamma=1.0)
     vec = MomentLatentVecEnv(task, n_envs=3, seed=5, **kw)
     singles = [MomentLatentEnv(task, **kw) for _ in range(3)]
@@ -110,7 +134,7 @@ def test_options_are_validated():
                                [(0.3 - 0.05 - ha.mu0 * 0.1) / (2 * ha.tau * ha.mu0 * ha.u_max), -1.0])
 
 
-@pytest.mark.parametrize("heading_action", [1.0, {"level": 1.0, "hold": 2}])
+@pytest.mark.parametrize("heading_action", [1.0, {"level": 1.0, "hold": 2, "turn_first": True}])
 def test_closed_loop_reproduces_the_env_saves_bit_identical_and_trains_reproducibly(tmp_path, heading_action):
     from momentctl.controllers import run_closed_loop
     from momentctl.rl import MomentLatentVecEnv, PPOController
@@ -125,6 +149,7 @@ def test_closed_loop_reproduces_the_env_saves_bit_identical_and_trains_reproduci
     ctrl = train_ppo(task, 224, **kw)
     hold = 1 if heading_action == 1.0 else 2
     assert ctrl.heading_action.level == 1.0 and ctrl.heading_action.hold == hold
+    assert ctrl.heading_action.turn_first == (hold == 2)
     # Closed loop = the training env's inputs on the same robots (the controller integrates U itself).
     rng = np.random.default_rng(7)
     robots = task.swarm.sample(30, rng)
@@ -132,11 +157,20 @@ def test_closed_loop_reproduces_the_env_saves_bit_identical_and_trains_reproduci
     env = MomentLatentVecEnv(task, n_envs=1, seed=0, **ek)
     env.reset()
     obs = env.set_robots(robots.states[None], robots.beta[None])
+    single = MomentLatentEnv(task, n_tracked=30, **ek)  # (no auto-reset: its final robots stay readable)
+    single.reset(seed=0)
+    sobs = single.set_robots(robots.states, robots.beta)
     applied = []
     for _ in range(env.template.n_decisions):
         obs, _, _, info = env.step(ctrl.normalized_actions(obs))
-        applied.append(info[0]["u"])
-    np.testing.assert_allclose(out.controls.u[::k], applied, rtol=1e-12, atol=1e-15)
+        applied.append((info[0]["u"], info[0]["v"]))
+        sobs = single.step(ctrl.normalized_actions(sobs))[0]
+    applied = np.array(applied)
+    last = np.r_[np.arange(k - 1, task.n_steps, k), task.n_steps - 1][: len(applied)]  # each decision's last step
+    np.testing.assert_allclose(out.controls.u[last], applied[:, 0], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(out.controls.v[last], applied[:, 1], rtol=1e-12, atol=1e-15)
+    # The same robots end in the same place (every sub-step's inputs agree, not only the last ones).
+    np.testing.assert_allclose(out.trajectory[-1], single.states, atol=1e-12)
     assert np.ptp(out.controls.u) > 0
     # The controller's own evaluation env gets the option from the controller.
     res = evaluate_policy_batch(ctrl, 3, 4 + 2_000_000, action_repeat=k, observe_heading=True)

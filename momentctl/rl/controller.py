@@ -340,7 +340,10 @@ class PPOController:
                 n_sub = min(self.action_repeat, self.task.n_steps - decision)
                 a = self._levels.apply(a[None], self._turn, n_sub, decision // self.action_repeat)[0]
             self._held = (decision, a)
-        u, v = self._physical(self._held[1], step)
+        a = self._held[1]
+        if self._levels is not None:
+            a = self._levels.at(a[None], step - self._held[0])[0]  # (turn first: turn, then drive)
+        u, v = self._physical(a, step)
         if self._latch is not None:
             self._latch.add_turn(np.array([u]), self.task.tau)
         if self._ensemble is not None:

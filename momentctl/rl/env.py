@@ -882,7 +882,8 @@ class MomentLatentEnv(gym.Env):
             action = self._levels.apply(action[None], self._turn, n_sub, self.step_index // self.action_repeat,
                                         self._heading_offset)[0]
         for sub in range(n_sub):
-            u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index,
+            a_sub = action if self._levels is None else self._levels.at(action[None], sub)[0]
+            u, v = scale_actions(a_sub, self.task.u_max, self.task.v_max, self.base_controls, self.step_index,
                                  self.residual, self.alt_controls, self.shifted_controls, self.warp_from)
             u, v = float(u), float(v)
             ui, vi = u, v

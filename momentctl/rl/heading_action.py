@@ -29,6 +29,16 @@ Maneuvers (``env_kwargs={"heading_action": {"level": H, "hold": M}}``)
     an episode of ``D`` decisions has ``ceil(D / M)`` heading levels (e.g. 20 decisions,
     ``M = 10``: two, the zig's ``+phi`` / ``-phi``). The turn components of the decisions in
     between are ignored (their likelihood still enters PPO's ratio, with no effect on the return).
+
+Turn first (``{"level": H, "turn_first": True}``; motion primitive "rotate, then drive")
+    Within a decision the swarm first turns in place (``v = 0``) for the fewest whole steps
+    ``m = ceil(|theta_cmd - theta_nom| / (tau mu0 u_max))`` (at most the decision's ``n``), at the
+    rate ``(theta_cmd - theta_nom) / (m tau mu0)`` that reaches the command exactly, then drives
+    the remaining ``n - m`` steps straight (``u = 0``) at the speed action. Why: a zig turned
+    while driving spreads the robots (their headings differ by ``std(beta) U`` during the turn);
+    measured on circle-to-circle (``benchmarks/rl_heading_action_zig.py``), the zig with
+    ``phi = 0.86`` reaches a final error ratio 1.7e-8 turning in place, 2.6e-3 turning while
+    driving at a constant speed (straight drive 4.1e-5).
 """
 
 from __future__ import annotations
@@ -63,6 +73,8 @@ class HeadingAction:
     hold : int, default 1
         Decisions per heading level (see the module docstring, "Maneuvers"); 1: a new level
         every decision.
+    turn_first : bool, default False
+        Turn in place first, then drive straight, within each decision (module docstring).
     """
 
     level: float
@@ -70,6 +82,7 @@ class HeadingAction:
     tau: float
     u_max: float
     hold: int = 1
+    turn_first: bool = False
 
     def __post_init__(self):
         object.__setattr__(self, "level", check_level(self.level))
@@ -79,9 +92,12 @@ class HeadingAction:
                 raise ValueError(f"HeadingAction {name} must be a positive finite number, got {x!r}")
             object.__setattr__(self, name, float(x))
         object.__setattr__(self, "hold", check_hold(self.hold))
+        if not isinstance(self.turn_first, (bool, np.bool_)):
+            raise ValueError(f"heading_action turn_first must be True or False, got {self.turn_first!r}")
+        object.__setattr__(self, "turn_first", bool(self.turn_first))
 
     @classmethod
-    def for_task(cls, task: Task, level: float, hold: int = 1) -> "HeadingAction":
+    def for_task(cls, task: Task, level: float, hold: int = 1, turn_first: bool = False) -> "HeadingAction":
         """The map of ``task``; ValueError when its initial heading is not a fixed value."""
         from .heading import HeadingFeature
 
@@ -89,7 +105,7 @@ class HeadingAction:
             feature = HeadingFeature.for_task(task)
         except ValueError as exc:
             raise ValueError(f"heading_action needs {str(exc).split(' needs ', 1)[-1]}") from None
-        return cls(level, feature.mu0, feature.tau, float(task.u_max), hold)
+        return cls(level, feature.mu0, feature.tau, float(task.u_max), hold, turn_first)
 
     def turn_actions(self, a0: np.ndarray, turn: np.ndarray, n_sub: int, offset: np.ndarray | float = 0.0) -> np.ndarray:
         """Normalized turn-rate actions ``u / u_max`` in [-1, 1], shape of ``a0``.
@@ -105,9 +121,20 @@ class HeadingAction:
         offset : array or float
             Initial-heading offset of a curriculum episode (rad; 0 on the task itself).
         """
+        return self._turn_plan(a0, turn, n_sub, offset)[0]
+
+    def _turn_plan(self, a0, turn, n_sub: int, offset=0.0) -> tuple[np.ndarray, np.ndarray]:
+        """(normalized turn rates, turning steps): all ``n_sub`` steps, or the fewest (turn first)."""
         a0 = np.clip(np.asarray(a0, dtype=float), -1.0, 1.0)
         error = self.level * a0 - np.asarray(offset, dtype=float) - self.mu0 * np.asarray(turn, dtype=float)
-        return np.clip(error / (int(n_sub) * self.tau * self.mu0 * self.u_max), -1.0, 1.0)
+        per_step = self.tau * self.mu0 * self.u_max  # the most one step can turn the nominal heading
+        if not self.turn_first:
+            steps = np.full(np.shape(error), int(n_sub))
+        else:
+            # (the tolerance keeps a heading already reached, up to rounding, from costing a step)
+            steps = np.clip(np.ceil(np.abs(error) / per_step - 1e-9), 0, int(n_sub)).astype(int)
+        rate = np.clip(np.divide(error, np.maximum(steps, 1) * per_step), -1.0, 1.0)
+        return np.where(steps > 0, rate, 0.0), steps
 
     def apply(self, actions: np.ndarray, turn, n_sub: int, offset=0.0) -> np.ndarray:
         """Actions ``(..., 2)`` with the heading level replaced by its turn-rate action (a copy)."""
@@ -124,7 +151,7 @@ class HeadingAction:
 
     @classmethod
     def from_dict(cls, d: dict) -> "HeadingAction":
-        return cls(d["level"], d["mu0"], d["tau"], d["u_max"], d.get("hold", 1))
+        return cls(d["level"], d["mu0"], d["tau"], d["u_max"], d.get("hold", 1), d.get("turn_first", False))
 
 
 class HeadingLevels:
@@ -133,14 +160,24 @@ class HeadingLevels:
     def __init__(self, action: HeadingAction, n: int = 1):
         self.action = action
         self.a0 = np.zeros(n)
+        self.turn_steps = np.zeros(n, dtype=int)  # turning steps of the current decision (turn first)
 
     def apply(self, actions: np.ndarray, turn, n_sub: int, decision: int, offset=0.0) -> np.ndarray:
-        """Policy actions ``(n, 2)`` at decision number ``decision`` (0, 1, ...) -> normalized inputs ``(n, 2)``."""
+        """Policy actions ``(n, 2)`` at decision number ``decision`` (0, 1, ...) -> the decision's normalized
+        (turn rate, speed) ``(n, 2)``; the inputs of its sub-steps are :meth:`at`."""
         out = np.array(actions, dtype=float).reshape(self.a0.shape + (2,))
         if int(decision) % self.action.hold == 0:
             self.a0 = np.clip(out[:, 0], -1.0, 1.0)
-        out[:, 0] = self.action.turn_actions(self.a0, turn, n_sub, offset)
+        out[:, 0], self.turn_steps = self.action._turn_plan(self.a0, turn, n_sub, offset)
         return out
+
+    def at(self, plan: np.ndarray, sub: int) -> np.ndarray:
+        """Normalized inputs ``(n, 2)`` of sub-step ``sub`` of the decision :meth:`apply` planned: the plan
+        itself, or (turn first) its turn rate with speed 0 for the turning steps, then its speed with rate 0."""
+        if not self.action.turn_first:
+            return plan
+        turning = int(sub) < self.turn_steps
+        return np.stack([np.where(turning, plan[:, 0], 0.0), np.where(turning, 0.0, plan[:, 1])], axis=-1)
 
     def get_state(self) -> list:
         return self.a0.tolist()
@@ -166,17 +203,19 @@ def check_hold(hold) -> int:
 
 def as_heading_action(level, task: Task) -> HeadingAction | None:
     """``None`` -> None (turn-rate actions); a number ``H`` -> the task's :class:`HeadingAction`;
-    a dict ``{"level": H, "hold": M}`` -> the same with held levels; a :class:`HeadingAction`
+    a dict ``{"level": H, "hold": M, "turn_first": b}`` -> the same with held levels / turning first; a :class:`HeadingAction`
     passes through (it must match the task's design law, step and bound)."""
     if level is None:
         return None
     if isinstance(level, HeadingAction):
-        ref = HeadingAction.for_task(task, level.level, level.hold)
+        ref = HeadingAction.for_task(task, level.level, level.hold, level.turn_first)
         if ref != level:
             raise ValueError(f"heading_action {level} does not match task {task.name!r} ({ref})")
         return level
     if isinstance(level, dict):
-        if set(level) - {"level", "hold"} or "level" not in level:
-            raise ValueError(f"heading_action as a dict needs the key 'level' (and optionally 'hold'), got {level!r}")
-        return HeadingAction.for_task(task, check_level(level["level"]), check_hold(level.get("hold", 1)))
+        if set(level) - {"level", "hold", "turn_first"} or "level" not in level:
+            raise ValueError(f"heading_action as a dict needs the key 'level' (optional: 'hold', 'turn_first'), "
+                             f"got {level!r}")
+        return HeadingAction.for_task(task, check_level(level["level"]), check_hold(level.get("hold", 1)),
+                                      level.get("turn_first", False))
     return HeadingAction.for_task(task, check_level(level))

@@ -240,7 +240,8 @@ class MomentLatentVecEnv(VecEnv):
             actions = self.heading_levels.apply(actions, self._turn, n_sub, self.step_index // t.action_repeat,
                                                 self._heading_offset)
         for sub in range(n_sub):
-            u, v = scale_actions(actions, self.task.u_max, self.task.v_max, t.base_controls, self.step_index, t.residual,
+            a_sub = actions if self.heading_levels is None else self.heading_levels.at(actions, sub)
+            u, v = scale_actions(a_sub, self.task.u_max, self.task.v_max, t.base_controls, self.step_index, t.residual,
                                  t.alt_controls, t.shifted_controls, t.warp_from)
             ui, vi = u[:, None], v[:, None]
             if self.randomize is not None:
