@@ -67,7 +67,7 @@ def main(argv=None) -> None:
     p.add_argument("--out", type=Path, default=None, help="append one JSON line per run here")
     p.add_argument("--inputs", action="store_true",
                    help="also record the trained policy's inputs on one fresh tracked set (u/u_max, v/v_max every 10th "
-                        "step) in the JSON line")
+                        "step, and the turn integral U at the end of every 10th step) in the JSON line")
     a = p.parse_args(argv)
     import torch
 
@@ -112,6 +112,8 @@ def main(argv=None) -> None:
                 sig = ctrl.to_control_signal(task, np.random.default_rng(a.eval_seed))
                 rows[-1]["u_over_umax"] = np.round(sig.u[::10] / task.u_max, 3).tolist()
                 rows[-1]["v_over_vmax"] = np.round(sig.v[::10] / task.v_max, 3).tolist()
+                # The nominal heading turned, U = sum u tau (rad / unit beta), at the end of every 10th step.
+                rows[-1]["turn_rad"] = np.round(np.cumsum(sig.u)[9::10] * task.tau, 3).tolist()
         for r in rows:
             print("RESULT", json.dumps(r), flush=True)
             if a.out is not None:

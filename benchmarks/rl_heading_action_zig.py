@@ -6,7 +6,7 @@ action ``s`` (turning while driving, unlike ``rl_cold_zig.py``'s turns in place)
 (bounded scalar minimization of the log error ratio over [0.005, 1]) is kept. Prints the infinite swarm's final RKHS error ratio (the cold reward pays its ``-log``) and the
 episode return, for the task's design swarm (exact quadrature), no training.
 
-    python benchmarks/rl_heading_action_zig.py circle-to-circle line-to-cluster
+    python benchmarks/rl_heading_action_zig.py circle-to-circle line-to-cluster [--turn-first] [--two-speeds]
 """
 
 from __future__ import annotations
@@ -27,11 +27,14 @@ from momentctl.moments import rkhs_sq_error  # noqa: E402
 from momentctl.rl.env import MomentLatentEnv  # noqa: E402
 
 
-def final_ratio(task, H: float, phi: float, s: float, switch: int) -> float:
-    env = MomentLatentEnv(task, n_tracked=1, action_repeat=10, heading_action=H, reward_on="swarm")
+def final_ratio(task, H: float, phi: float, s, switch: int, turn_first: bool = False) -> float:
+    """``s``: one speed action, or one per leg ``(s1, s2)``."""
+    s1, s2 = np.broadcast_to(np.asarray(s, dtype=float), (2,))
+    env = MomentLatentEnv(task, n_tracked=1, action_repeat=10, heading_action={"level": H, "turn_first": turn_first},
+                          reward_on="swarm")
     env.reset(seed=0)
     for d in range(env.n_decisions):
-        _, _, _, _, info = env.step(np.array([(phi if d < switch else -phi) / H, s]))
+        _, _, _, _, info = env.step(np.array([(phi if d < switch else -phi) / H, s1 if d < switch else s2]))
     e0 = float(rkhs_sq_error(task.initial_moments(env.order), env.target_moments, env.order))
     return info["swarm_rkhs_error"] / e0
 
@@ -41,16 +44,25 @@ def main() -> None:
     p.add_argument("tasks", nargs="*", default=["circle-to-circle", "line-to-cluster"])
     p.add_argument("--level", type=float, default=np.pi / 2, help="H (rad)")
     p.add_argument("--switch", type=int, default=10, help="decisions at +phi before the switch to -phi")
+    p.add_argument("--turn-first", action="store_true", help="heading_action turn_first: turn in place, then drive")
+    p.add_argument("--two-speeds", action="store_true",
+                   help="one speed action per leg (Nelder-Mead from the best single speed) instead of one in all")
     a = p.parse_args()
     from scipy.optimize import minimize_scalar
 
     for name in a.tasks:
         task = tasks.get(name)
         for phi in (0.0, 0.2, 0.4, 0.6, 0.7, 0.8, 0.9, 1.0, 1.2):
-            res = minimize_scalar(lambda s: np.log(final_ratio(task, a.level, phi, s, a.switch)), bounds=(0.005, 1.0),
+            res = minimize_scalar(lambda s: np.log(final_ratio(task, a.level, phi, s, a.switch, a.turn_first)), bounds=(0.005, 1.0),
                                   method="bounded", options={"xatol": 1e-4})
-            r = float(np.exp(res.fun))
-            print(f"{name}: phi {phi:.2f}  best speed action {res.x:.4f}  final error ratio {r:.2e} "
+            r, best = float(np.exp(res.fun)), f"{res.x:.4f}"
+            if a.two_speeds:
+                from scipy.optimize import minimize
+
+                res = minimize(lambda s: np.log(final_ratio(task, a.level, phi, np.clip(s, 0, 1), a.switch, a.turn_first)),
+                               [res.x, res.x], method="Nelder-Mead", options={"xatol": 1e-6, "fatol": 1e-4, "maxfev": 400})
+                r, best = float(np.exp(res.fun)), f"{res.x[0]:.4f}, {res.x[1]:.4f}"
+            print(f"{name}{' turn first' if a.turn_first else ''}: phi {phi:.2f}  best speed action(s) {best}  final error ratio {r:.2e} "
                   f"(-log {-np.log(r):.1f})", flush=True)
 
 
