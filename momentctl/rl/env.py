@@ -553,7 +553,8 @@ class MomentLatentEnv(gym.Env):
         ``a_0`` commands the nominal heading ``theta0 + H * a_0`` (``H = heading_action``, rad, in
         (0, pi]) at the end of the decision; the turn rate held over the decision is the one that
         reaches it (clipped to ``u_max``). ``{"level": H, "hold": M}``: a new level only every
-        ``M`` decisions (a maneuver of ``ceil(decisions / M)`` headings). Needs a fixed initial
+        ``M`` decisions (a maneuver of ``ceil(decisions / M)`` headings); ``"turn_first": True``:
+        turn in place first (fewest whole steps, exact), then drive straight. Needs a fixed initial
         heading; cold policies only (no ``base_controls``, ``observe_law``, ``symmetry`` or
         ``increments``). Default None (turn-rate actions).
     render_mode : None
@@ -599,7 +600,7 @@ class MomentLatentEnv(gym.Env):
         increments: float | None = None,
         observe_prediction: bool | str = False,
         shifted_controls=None,
-        heading_action: float | None = None,
+        heading_action: float | dict | None = None,
     ):
         super().__init__()
         if render_mode is not None:
