@@ -36,9 +36,10 @@ Turn first (``{"level": H, "turn_first": True}``; motion primitive "rotate, then
     rate ``(theta_cmd - theta_nom) / (m tau mu0)`` that reaches the command exactly, then drives
     the remaining ``n - m`` steps straight (``u = 0``) at the speed action. Why: a zig turned
     while driving spreads the robots (their headings differ by ``std(beta) U`` during the turn);
-    measured on circle-to-circle (``benchmarks/rl_heading_action_zig.py``), the zig with
-    ``phi = 0.86`` reaches a final error ratio 1.7e-8 turning in place, 2.6e-3 turning while
-    driving at a constant speed (straight drive 4.1e-5).
+    measured on circle-to-circle (``benchmarks/rl_heading_action_zig.py``), the zig reaches a
+    final error ratio of 1.7e-8 at ``phi = 0.86`` turning in place (``--in-place``), but 1.4e-3 /
+    3.7e-3 at ``phi = 0.8 / 0.9`` turning while driving at one speed (straight drive 4.1e-5).
+    Turning first, the two legs' speeds must still match to a few percent for the zig to pay.
 """
 
 from __future__ import annotations
