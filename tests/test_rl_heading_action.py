@@ -134,8 +134,10 @@ def test_options_are_validated():
                                [(0.3 - 0.05 - ha.mu0 * 0.1) / (2 * ha.tau * ha.mu0 * ha.u_max), -1.0])
 
 
-@pytest.mark.parametrize("heading_action", [1.0, {"level": 1.0, "hold": 2, "turn_first": True}])
-def test_closed_loop_reproduces_the_env_saves_bit_identical_and_trains_reproducibly(tmp_path, heading_action):
+@pytest.mark.parametrize("heading_action, extra", [(1.0, {"observe_heading": True}),
+                                                   ({"level": 1.0, "hold": 2, "turn_first": True}, {"observe_heading": True}),
+                                                   ({"level": 1.0, "hold": 2, "turn_first": True}, {"observe_state": "nodes+cv"})])
+def test_closed_loop_reproduces_the_env_saves_bit_identical_and_trains_reproducibly(tmp_path, heading_action, extra):
     from momentctl.controllers import run_closed_loop
     from momentctl.rl import MomentLatentVecEnv, PPOController
     from momentctl.rl.controller import _read_archive
@@ -143,7 +145,7 @@ def test_closed_loop_reproduces_the_env_saves_bit_identical_and_trains_reproduci
 
     task = _short(T=0.7, heading=0.3)  # 14 steps: 4 decisions of k = 4, the last one 2 steps
     k = 4
-    ek = {"action_repeat": k, "heading_action": heading_action, "observe_heading": True}
+    ek = {"action_repeat": k, "heading_action": heading_action, **extra}
     kw = dict(seed=4, n_envs=4, progress_bar=False, eval_freq=2, eval_sets=3, batch_size=8, log_std_init=-0.5,
               env_kwargs=ek, select_best=False)
     ctrl = train_ppo(task, 224, **kw)
@@ -173,7 +175,7 @@ def test_closed_loop_reproduces_the_env_saves_bit_identical_and_trains_reproduci
     np.testing.assert_allclose(out.trajectory[-1], single.states, atol=1e-12)
     assert np.ptp(out.controls.u) > 0
     # The controller's own evaluation env gets the option from the controller.
-    res = evaluate_policy_batch(ctrl, 3, 4 + 2_000_000, action_repeat=k, observe_heading=True)
+    res = evaluate_policy_batch(ctrl, 3, 4 + 2_000_000, action_repeat=k, **({} if "observe_state" in extra else extra))
     assert res["swarm_final_ratio"] == ctrl.history["evals"][-1]["swarm_final_ratio"]
     # Save / load: format 4, field heading_action, bit-identical closed-loop inputs.
     path = ctrl.save(tmp_path / "c.zip")
