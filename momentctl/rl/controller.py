@@ -28,7 +28,9 @@ features of ``observe_law="evidence"``, with the task's known heading; absent: F
 :func:`momentctl.rl.robust.shifted_plans`; absent: none); ``observe_state`` (the
 :class:`~momentctl.rl.state_features.StateSpec` of issue 11's fourth session as an object, or absent: such a
 policy steps the design law's beta nodes under its own inputs and, with ``moments="cv"``, keeps the tracked
-robots' step-0 positions). Without any of them files stay version 3.
+robots' step-0 positions); ``heading_action`` (the heading-level action
+map of :mod:`momentctl.rl.heading_action`, :class:`~momentctl.rl.heading_action.HeadingAction`; absent:
+turn-rate actions). Without any of them files stay version 3.
 """
 
 from __future__ import annotations
@@ -139,6 +141,10 @@ class PPOController:
         As in training (:mod:`momentctl.rl.state_features`): :meth:`act` steps the design law's beta
         nodes under the inputs it returned and observes their features (and the moment block of the
         spec: with ``"cv"`` the tracked robots' moments de-noised by their own step-0 positions).
+    heading_action : HeadingAction, optional
+        Heading-level turn actions as in training (:mod:`momentctl.rl.heading_action`): at each
+        decision :meth:`act` turns the policy's heading level (renewed every ``hold`` decisions)
+        into the held turn rate from the integral of the turn rates it returned.
     """
 
     def __init__(self, model, task: Task, scaling: ObservationScaling, n_tracked: int = 30, *,
@@ -146,7 +152,8 @@ class PPOController:
                  residual: str = "add", action_repeat: int = 1, alt_controls: ControlSignal | None = None,
                  heading=None, symmetry=None, increments: float | None = None,
                  observe_prediction: bool | str = False, law_evidence: bool = False,
-                 shifted_controls: tuple[ControlSignal, ControlSignal] | None = None, observe_state=None):
+                 shifted_controls: tuple[ControlSignal, ControlSignal] | None = None, heading_action=None,
+                 observe_state=None):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         if not isinstance(scaling, ObservationScaling):
@@ -203,6 +210,14 @@ class PPOController:
         if heading is not None and (symmetry is not None or self.increments is not None or self.observe_prediction):
             raise ValueError("heading (observe_heading) cannot be combined with symmetry, increments or "
                              "observe_prediction")
+        from .heading_action import HeadingAction
+
+        if heading_action is not None and not isinstance(heading_action, HeadingAction):
+            raise TypeError(f"heading_action must be None or a HeadingAction, got {type(heading_action).__name__}")
+        if heading_action is not None and (base_controls is not None or symmetry is not None or self.increments is not None):
+            raise ValueError("heading_action is for cold policies without symmetry or increments (base_controls must be None)")
+        self.heading_action = heading_action
+        self._levels = None if heading_action is None else heading_action.levels(1)
         from .state_features import StateTracker, as_state_spec
 
         self.observe_state = as_state_spec(observe_state)
@@ -343,8 +358,15 @@ class PPOController:
                 a = self._latch.physical_actions(a[None])[0]
             if self._integrator is not None:
                 a = self._integrator.apply(a[None])[0]
+            if self.heading_action is not None:
+                # The nominal heading of the inputs returned so far; the decision is held to the next one or the horizon.
+                n_sub = min(self.action_repeat, self.task.n_steps - decision)
+                a = self._levels.apply(a[None], self._turn, n_sub, decision // self.action_repeat)[0]
             self._held = (decision, a)
-        u, v = self._physical(self._held[1], step)
+        a = self._held[1]
+        if self._levels is not None:
+            a = self._levels.at(a[None], step - self._held[0])[0]  # (turn first: turn, then drive)
+        u, v = self._physical(a, step)
         if self._latch is not None:
             self._latch.add_turn(np.array([u]), self.task.tau)
         if self._ensemble is not None:
@@ -393,7 +415,8 @@ class PPOController:
             # Without the version-4 options the file is a version-3 file (older momentctl still reads it).
             "format_version": (_VERSION if self.heading is not None or self.symmetry is not None
                                or self.increments is not None or self.observe_prediction or self.law_evidence
-                               or self.shifted_controls is not None or self.observe_state is not None
+                               or self.shifted_controls is not None or self.heading_action is not None
+                               or self.observe_state is not None
                                else _VERSION_PLAIN),
             "task": task_record(t),
             "scaling": self.scaling.to_dict(),
@@ -416,6 +439,7 @@ class PPOController:
             "shifted_controls": None if self.shifted_controls is None else
             [{"times": c.times.tolist(), "u": c.u.tolist(), "v": c.v.tolist()} for c in self.shifted_controls],
             **({} if self.heading is None else {"heading_feature": self.heading.to_dict()}),
+            **({} if self.heading_action is None else {"heading_action": self.heading_action.to_dict()}),
             **({} if self.observe_state is None else {"observe_state": self.observe_state.to_dict()}),
         }
 
@@ -500,6 +524,13 @@ class PPOController:
             increments = check_increments(meta.get("increments"))
         except ValueError as exc:
             raise FormatError(f"{path}: field increments: {exc}") from exc
+        ha = meta.get("heading_action")  # version >= 4
+        try:
+            from .heading_action import HeadingAction
+
+            heading_action = None if ha is None else HeadingAction.from_dict(ha)
+        except (TypeError, ValueError, KeyError) as exc:
+            raise FormatError(f"{path}: field heading_action is not a valid heading-level action map ({exc})") from exc
         try:
             from .state_features import StateSpec
 
@@ -513,7 +544,7 @@ class PPOController:
                    action_repeat=meta.get("action_repeat", 1), alt_controls=alt, heading=heading, symmetry=symmetry,
                    increments=increments, observe_prediction=meta.get("observe_prediction", False),
                    law_evidence=bool((meta.get("law_filter") or {}).get("evidence", False)), shifted_controls=shifted,
-                   observe_state=observe_state)
+                   heading_action=heading_action, observe_state=observe_state)
 
 
 # ------------------------------------------------------------------ archive validation
@@ -591,7 +622,7 @@ def _read_archive(path) -> tuple[dict, bytes]:
         raise FormatError(f"{path}: field scaling.heading needs format_version 4, the file says {version}")
     if bool(hd) != isinstance(meta.get("heading_feature"), dict):
         raise FormatError(f"{path}: fields scaling.heading and heading_feature must come together")
-    for k in ("symmetry", "increments", "observe_prediction", "observe_state"):
+    for k in ("symmetry", "increments", "observe_prediction", "heading_action", "observe_state"):
         if meta.get(k) not in (None, False) and version < 4:
             raise FormatError(f"{path}: field {k} needs format_version 4, the file says {version}")
     if meta.get("observe_prediction", False) not in (False, True, "both"):

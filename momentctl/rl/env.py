@@ -555,6 +555,15 @@ class MomentLatentEnv(gym.Env):
         at the training progress in :attr:`curriculum_progress` (set by the trainer); default
         None: every episode starts from the task's heading. A training option: evaluation
         environments are built without it.
+    heading_action : float or dict, optional
+        Heading-level turn actions (:mod:`momentctl.rl.heading_action`): the first action
+        ``a_0`` commands the nominal heading ``theta0 + H * a_0`` (``H = heading_action``, rad, in
+        (0, pi]) at the end of the decision; the turn rate held over the decision is the one that
+        reaches it (clipped to ``u_max``). ``{"level": H, "hold": M}``: a new level only every
+        ``M`` decisions (a maneuver of ``ceil(decisions / M)`` headings); ``"turn_first": True``:
+        turn in place first (fewest whole steps, exact), then drive straight. Needs a fixed initial
+        heading; cold policies only (no ``base_controls``, ``observe_law``, ``symmetry`` or
+        ``increments``). Default None (turn-rate actions).
     render_mode : None
         No rendering is implemented.
 
@@ -598,6 +607,7 @@ class MomentLatentEnv(gym.Env):
         increments: float | None = None,
         observe_prediction: bool | str = False,
         shifted_controls=None,
+        heading_action: float | dict | None = None,
         observe_state=None,
     ):
         super().__init__()
@@ -712,6 +722,14 @@ class MomentLatentEnv(gym.Env):
         if self.heading_feature is not None:
             self.scaling = self.scaling.with_heading(self.heading_feature.n_features)
         self.heading_curriculum = as_heading_curriculum(heading_curriculum)
+        from .heading_action import as_heading_action
+
+        self.heading_action = as_heading_action(heading_action, self.task)
+        if self.heading_action is not None and (self.base_controls is not None or observe_law
+                                                or self.symmetry is not None or self.increments is not None):
+            raise ValueError("heading_action= is for cold policies: it needs base_controls=None, observe_law=False, "
+                             "symmetry=None and increments=None")
+        self._levels = None if self.heading_action is None else self.heading_action.levels(1)
         from .state_features import StateTracker, as_state_spec
 
         self.observe_state = as_state_spec(observe_state)
@@ -885,8 +903,12 @@ class MomentLatentEnv(gym.Env):
             action = self.integrator.apply(action[None])[0]  # increments -> the held inputs
         reward = 0.0
         n_sub = min(self.action_repeat, self.task.n_steps - self.step_index)
+        if self.heading_action is not None:  # heading level -> the turn rate that reaches it
+            action = self._levels.apply(action[None], self._turn, n_sub, self.step_index // self.action_repeat,
+                                        self._heading_offset)[0]
         for sub in range(n_sub):
-            u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index,
+            a_sub = action if self._levels is None else self._levels.at(action[None], sub)[0]
+            u, v = scale_actions(a_sub, self.task.u_max, self.task.v_max, self.base_controls, self.step_index,
                                  self.residual, self.alt_controls, self.shifted_controls, self.warp_from)
             u, v = float(u), float(v)
             ui, vi = u, v

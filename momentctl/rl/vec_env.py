@@ -49,7 +49,7 @@ class MomentLatentVecEnv(VecEnv):
         ``obs_clip``, ``reward_on``, ``terminal_weight``, ``swarm_nodes``, ``base_controls``, ``residual``,
         ``observe_reference``, ``randomize``, ``observe_law``, ``observe_moments``, ``alt_controls``,
         ``observe_heading``, ``observe_turn``, ``heading_curriculum``, ``symmetry``, ``increments``,
-        ``observe_prediction``, ``observe_state`` as for
+        ``observe_prediction``, ``observe_state``, ``heading_action`` as for
         :class:`~momentctl.rl.env.MomentLatentEnv` (with ``observe_law`` one online beta filter
         is batched over the ``n_envs`` episodes).
     """
@@ -83,6 +83,7 @@ class MomentLatentVecEnv(VecEnv):
         from .exploration import InputIntegrator
 
         self.integrator = None if t.increments is None else InputIntegrator(t.increments, n_envs)
+        self.heading_levels = None if t.heading_action is None else t.heading_action.levels(n_envs)
         self.law_tracker = None
         if t.observe_law:
             from .law import LawTracker, tracker_kwargs
@@ -243,8 +244,12 @@ class MomentLatentVecEnv(VecEnv):
         rewards = np.zeros(self.num_envs)
         # Action repeat: the decision is held for up to k simulator steps, their rewards summed.
         n_sub = min(t.action_repeat, self.task.n_steps - self.step_index)
+        if t.heading_action is not None:  # heading levels -> the turn rates that reach them
+            actions = self.heading_levels.apply(actions, self._turn, n_sub, self.step_index // t.action_repeat,
+                                                self._heading_offset)
         for sub in range(n_sub):
-            u, v = scale_actions(actions, self.task.u_max, self.task.v_max, t.base_controls, self.step_index, t.residual,
+            a_sub = actions if self.heading_levels is None else self.heading_levels.at(actions, sub)
+            u, v = scale_actions(a_sub, self.task.u_max, self.task.v_max, t.base_controls, self.step_index, t.residual,
                                  t.alt_controls, t.shifted_controls, t.warp_from)
             ui, vi = u[:, None], v[:, None]
             if self.randomize is not None:
@@ -363,6 +368,7 @@ class MomentLatentVecEnv(VecEnv):
                 "curriculum_progress": self.curriculum_progress,
                 "latch": None if self.latch is None else self.latch.get_state(),
                 "integrator": None if self.integrator is None else self.integrator.get_state(),
+                "heading_levels": None if self.heading_levels is None else self.heading_levels.get_state(),
                 "state_tracker": None if self.state_tracker is None else self.state_tracker.get_state()}
 
     def set_state(self, state: dict) -> np.ndarray:
@@ -388,6 +394,8 @@ class MomentLatentVecEnv(VecEnv):
             self.latch.set_state(state["latch"])
         if self.integrator is not None:
             self.integrator.set_state(state["integrator"])
+        if self.heading_levels is not None and state.get("heading_levels") is not None:
+            self.heading_levels.set_state(state["heading_levels"])
         if self.state_tracker is not None:
             self.state_tracker.set_state(state["state_tracker"])
             self._last_obs = self.state_tracker.observe(self.scaling, self.states[:, : self.n_tracked, :2], self.step_index)
