@@ -195,6 +195,14 @@ def test_save_load_bit_identical_and_versions(tmp_path):
 
     with pytest.raises(FormatError, match="observe_state needs format_version 4"):
         PPOController.load(bad, t)
+    # A version-4 file with a corrupt field is refused, naming the field.
+    for field, value in (("observe_state", {"features": "bogus", "moments": "cv", "nodes": 6}),
+                         ("heading_action", {"level": -1.0}), ("symmetry", {"bogus": 1})):
+        with zipfile.ZipFile(bad, "w") as zf:
+            zf.writestr("momentctl.json", json.dumps(dict(meta, format_version=4, **{field: value})))
+            zf.writestr("sb3_model.zip", model)
+        with pytest.raises(FormatError, match=f"field {field} is not a valid"):
+            PPOController.load(bad, t)
 
 
 def test_train_ppo_reproducible_per_seed():

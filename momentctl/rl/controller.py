@@ -504,40 +504,28 @@ class PPOController:
             normalizer = None if nrm is None else ObsNormalizer.from_dict(nrm)
         except (TypeError, ValueError, KeyError) as exc:
             raise FormatError(f"{path}: field obs_normalization is not valid observation statistics ({exc})") from exc
-        hf = meta.get("heading_feature")  # version >= 4
-        try:
-            from .heading import HeadingFeature
-
-            heading = None if hf is None else HeadingFeature.from_dict(hf)
-        except (TypeError, ValueError, KeyError) as exc:
-            raise FormatError(f"{path}: field heading_feature is not a valid nominal-heading feature ({exc})") from exc
-        sym = meta.get("symmetry")  # version >= 4
-        try:
-            from .symmetry import Mirror
-
-            symmetry = None if sym is None else Mirror.from_dict(sym)
-        except (TypeError, ValueError, KeyError) as exc:
-            raise FormatError(f"{path}: field symmetry is not a valid mirror ({exc})") from exc
         from .exploration import check_increments
+        from .heading import HeadingFeature
+        from .heading_action import HeadingAction
+        from .state_features import StateSpec
+        from .symmetry import Mirror
 
+        def optional(key: str, build, what: str):
+            """A version-4 field of the archive: None where absent, else ``build(value)`` or a FormatError."""
+            raw = meta.get(key)
+            try:
+                return None if raw is None else build(raw)
+            except (TypeError, ValueError, KeyError) as exc:
+                raise FormatError(f"{path}: field {key} is not a valid {what} ({exc})") from exc
+
+        heading = optional("heading_feature", HeadingFeature.from_dict, "nominal-heading feature")
+        symmetry = optional("symmetry", Mirror.from_dict, "mirror")
         try:
             increments = check_increments(meta.get("increments"))
         except ValueError as exc:
             raise FormatError(f"{path}: field increments: {exc}") from exc
-        ha = meta.get("heading_action")  # version >= 4
-        try:
-            from .heading_action import HeadingAction
-
-            heading_action = None if ha is None else HeadingAction.from_dict(ha)
-        except (TypeError, ValueError, KeyError) as exc:
-            raise FormatError(f"{path}: field heading_action is not a valid heading-level action map ({exc})") from exc
-        try:
-            from .state_features import StateSpec
-
-            st = meta.get("observe_state")  # version >= 4
-            observe_state = None if st is None else StateSpec.from_dict(st)
-        except (TypeError, ValueError, KeyError) as exc:
-            raise FormatError(f"{path}: field observe_state is not a valid state spec ({exc})") from exc
+        heading_action = optional("heading_action", HeadingAction.from_dict, "heading-level action map")
+        observe_state = optional("observe_state", StateSpec.from_dict, "state spec")
         return cls(model, task, ObservationScaling.from_dict(meta["scaling"]), int(meta["n_tracked"]),
                    deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {},
                    base_controls=base, obs_normalizer=normalizer, residual=meta.get("residual", "add"),
