@@ -19,6 +19,7 @@ Run:
     .venv/bin/python benchmarks/bench_rl.py --quick                 # minutes: all tasks, small budgets
     .venv/bin/python benchmarks/bench_rl.py --tasks circle-to-circle --seeds 0 1 2   # paper budget (200k)
     .venv/bin/python benchmarks/bench_rl.py --speed-only
+    .venv/bin/python benchmarks/bench_rl.py --train-speed --tasks line-to-cluster     # cold / warm / robust 200k, split
     .venv/bin/python benchmarks/bench_rl.py --tasks line-to-cluster --kinds warm robust --scenarios beta-skewed beta-wide
 
 Kinds: ``cold`` (train_ppo's defaults), ``cold-paper`` (``config="paper"``, the setting before
@@ -119,6 +120,63 @@ def cold_training_wall(total: int = 200_000, task_name: str = "circle-to-circle"
     out["load_after"] = os.getloadavg()
     out["total"] = total
     return out
+
+
+_SPEED_KW = {"cold": {}, "warm": {"randomize": False}, "robust": {"randomize": True}}
+
+
+def train_speed(task_names=("line-to-cluster", "circle-to-circle"), total: int = 200_000, repeats: int = 2,
+                kinds=("cold", "warm", "robust"), seed: int = 0) -> dict:
+    """Wall time of ``train_ppo(task, total)`` cold (defaults), warm (``warm_start=sol``) and robust
+    (``warm_start=sol, randomize=True``), side by side, alternating, ``repeats`` times per task; the
+    10^4-robot evaluation is excluded. Each training is split (``history["timing"]``) into the OCP solves
+    the learner does itself (plans beyond the given ``sol``: the robust start's wide-law plan), its
+    warm start (rollouts of the OCP + cloning + critic fit), PPO itself (``model.learn``: rollouts,
+    updates, periodic evaluations on 16 tracked sets) and the total. The design OCP ``sol`` is solved
+    once per task before (its time reported apart). Load averages before and after each task."""
+    from momentctl.ocp import solve_ocp
+    from momentctl.rl import train_ppo
+
+    out: dict = {"total": total, "repeats": repeats, "seed": seed, "tasks": {}}
+    for tn in task_names:
+        task = tasks.get(tn)
+        rec: dict = {"load_before": os.getloadavg(), "runs": []}
+        t = time.perf_counter()
+        sol = solve_ocp(task, ensemble="quadrature", seed=seed)
+        rec["ocp_s"] = time.perf_counter() - t
+        for rep in range(repeats):
+            for kind in kinds:
+                kw = dict(_SPEED_KW[kind])
+                if kind != "cold":
+                    kw["warm_start"] = sol
+                t = time.perf_counter()
+                ctrl = train_ppo(task, total, seed=seed, progress_bar=False, **kw)
+                wall = time.perf_counter() - t
+                tm = ctrl.history.get("timing", {})
+                run = {"kind": kind, "repeat": rep, "total_s": wall, "plans_s": tm.get("plans_s"),
+                       "warm_start_s": tm.get("warm_start_s"), "ppo_s": tm.get("learn_s"),
+                       "load": os.getloadavg()[0]}
+                rec["runs"].append(run)
+                print(f"{tn} {kind} #{rep}: total {wall:.1f} s, plans {run['plans_s'] or 0:.1f} s, warm start "
+                      f"{run['warm_start_s'] or 0:.1f} s, PPO {run['ppo_s'] or 0:.1f} s (load {run['load']:.1f})", flush=True)
+        rec["load_after"] = os.getloadavg()
+        out["tasks"][tn] = rec
+    return out
+
+
+def train_speed_table(r: dict) -> str:
+    """Markdown table of :func:`train_speed` (seconds per run, runs in the order made)."""
+    lines = ["| task | training | plans s (OCP solves of the learner) | warm start s | PPO s (rollouts + updates + evals) "
+             "| total s | load avg (1 min) |", "|---|---|---|---|---|---|---|"]
+    f = lambda vals: ", ".join(f"{v:.1f}" for v in vals)  # noqa: E731
+    for tn, rec in r["tasks"].items():
+        for kind in dict.fromkeys(run["kind"] for run in rec["runs"]):
+            rs = [run for run in rec["runs"] if run["kind"] == kind]
+            lines.append(f"| {tn} | {kind} | {f(x['plans_s'] or 0 for x in rs)} | {f(x['warm_start_s'] or 0 for x in rs)} | "
+                         f"{f(x['ppo_s'] or 0 for x in rs)} | {f(x['total_s'] for x in rs)} | {f(x['load'] for x in rs)} |")
+        lines.append(f"| {tn} | (design OCP `sol`, solved once) | {rec['ocp_s']:.1f} | | | | "
+                     f"{rec['load_before'][0]:.1f} -> {rec['load_after'][0]:.1f} |")
+    return "\n".join(lines)
 
 
 # ---------------------------------------------------------------------------- quality
@@ -335,10 +393,15 @@ def main(argv=None) -> None:
     p.add_argument("--speed-only", action="store_true")
     p.add_argument("--cold-speed", action="store_true",
                    help="only time 200k-step cold trainings: the default vs config='paper', side by side")
+    p.add_argument("--train-speed", action="store_true",
+                   help="only time 200k-step trainings cold / warm / robust (seed 0), split into the learner's OCP "
+                        "solves, warm start and PPO, side by side, alternating, twice (--tasks: default "
+                        "line-to-cluster circle-to-circle; --kinds of cold warm robust)")
+    p.add_argument("--repeats", type=int, default=2, help="--train-speed: repeats per kind")
     p.add_argument("--no-speed", action="store_true")
     p.add_argument("--fresh", action="store_true", help="ignore stored records")
     p.add_argument("--progress", action="store_true")
-    p.add_argument("--kinds", nargs="+", default=["cold", "warm"], choices=list(_TRAIN_KW),
+    p.add_argument("--kinds", nargs="+", default=None, choices=list(_TRAIN_KW),
                    help="warm: residual on the OCP (train_ppo's default warm start); warm-clone: cloned actor; "
                         "robust: residual trained with domain randomization; cold-paper: config='paper'")
     p.add_argument("--scenarios", nargs="*", default=[], help="robustness scenarios to score (e.g. beta-skewed beta-wide)")
@@ -357,6 +420,16 @@ def main(argv=None) -> None:
     store = RESULTS / "rl.json"
     doc = read_json(store, FORMAT, VERSION) if store.exists() and not a.fresh else {"records": {}, "speed": None}
     records, speed = doc["records"], doc.get("speed")
+    if a.train_speed:
+        kinds = a.kinds or ["cold", "warm", "robust"]
+        bad = [k for k in kinds if k not in _SPEED_KW]
+        if bad:
+            p.error(f"--train-speed times the kinds {list(_SPEED_KW)}, got {bad}")
+        r = train_speed(a.tasks or ["line-to-cluster", "circle-to-circle"], a.steps or 200_000, a.repeats, kinds,
+                        seed=(a.seeds or [0])[0])
+        print(json.dumps(r))
+        print(train_speed_table(r))
+        return
     if a.cold_speed:
         r = cold_training_wall(a.steps or 200_000, repeats=2)
         print(json.dumps(r))
@@ -375,7 +448,8 @@ def main(argv=None) -> None:
             print(f"{k}: {sps[k]:,.0f} env steps/s; PPO {train_steps} steps: {tw[k]:.1f} s", flush=True)
     if not a.speed_only:
         for tn in task_names:
-            run_task(tn, seeds, steps, n_robots, episodes, records, a.progress, a.kinds, a.redo, a.scenarios)
+            run_task(tn, seeds, steps, n_robots, episodes, records, a.progress, a.kinds or ["cold", "warm"], a.redo,
+                     a.scenarios)
             write_json(store, FORMAT, VERSION, {"records": records, "speed": speed})
     write_json(store, FORMAT, VERSION, {"records": records, "speed": speed})
     write_report(records, speed)

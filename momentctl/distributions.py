@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any, Sequence
 
 import numpy as np
@@ -55,8 +56,18 @@ class ScalarLaw(ABC):
     def _quadrature(self, n_nodes: int) -> tuple[np.ndarray, np.ndarray]: ...
 
 
+@lru_cache(maxsize=64)
+def leggauss(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``numpy.polynomial.legendre.leggauss(n)`` (nodes and weights on [-1, 1], shape (n,) each), computed once
+    per ``n`` and returned read-only: the randomized training episodes build a quadrature per episode."""
+    x, w = np.polynomial.legendre.leggauss(int(n))
+    x.setflags(write=False)
+    w.setflags(write=False)
+    return x, w
+
+
 def _gauss_legendre(low: float, high: float, n: int) -> tuple[np.ndarray, np.ndarray]:
-    x, w = np.polynomial.legendre.leggauss(n)
+    x, w = leggauss(n)
     return low + (high - low) * 0.5 * (x + 1.0), 0.5 * w
 
 

@@ -41,7 +41,7 @@ from .identification import BetaEstimate, EstimatedBetaLaw, estimate_beta_law, i
 from .simulate import simulate
 from .swarm import QuadratureEnsemble
 
-__all__ = ["AdaptiveMPCPolicy", "ReplanRecord", "replan", "plan_for_law", "reached_ensemble", "DEFAULT_REPLAN_OPTIONS"]
+__all__ = ["AdaptiveMPCPolicy", "ReplanRecord", "replan", "plan_for_law", "clear_plan_cache", "reached_ensemble", "DEFAULT_REPLAN_OPTIONS"]
 
 log = logging.getLogger(__name__)
 
@@ -148,8 +148,72 @@ def replan(task, law: ScalarLaw, past: ControlSignal, guess: ControlSignal, *, n
     return solve_ocp(sub, ensemble=ens, initial_guess=guess, solver_options=opts, **kw)
 
 
+#: In-memory cache of :func:`plan_for_law` (see :func:`clear_plan_cache`): key -> ControlSignal (a private copy).
+_PLAN_CACHE: "dict[tuple, ControlSignal]" = {}
+#: Plans kept (least recently used dropped first); a plan is two arrays of ``task.n_steps`` floats.
+PLAN_CACHE_SIZE = 64
+
+
+def _copy_signal(c: ControlSignal) -> ControlSignal:
+    import copy
+
+    return replace(c, times=np.array(c.times), u=np.array(c.u), v=np.array(c.v), metadata=copy.deepcopy(c.metadata))
+
+
+def clear_plan_cache() -> None:
+    """Forget the plans :func:`plan_for_law` has cached in this process."""
+    _PLAN_CACHE.clear()
+
+
+def _plan_key(task, law, base: ControlSignal, prefix: int, initial_guess, solve_kwargs) -> "tuple | None":
+    """Cache key of a :func:`plan_for_law` call without its seed: a digest of everything else its result
+    depends on (None when something cannot be serialized, e.g. a user's layout function: not cached).
+
+    The seed is appended by the caller, or None: the quadrature ensemble does not depend on it, the
+    re-plan does not use it (seed 0), and the full-horizon solve uses it only for perturbed starts,
+    so a plan whose full solve ran the guess alone (one start, converged) is the same for every seed.
+    """
+    import hashlib
+    import pickle
+
+    def sig(c):
+        return None if c is None else (np.asarray(c.times, float).tobytes(), np.asarray(c.u, float).tobytes(),
+                                       np.asarray(c.v, float).tobytes())
+    try:
+        blob = pickle.dumps((task, law, sig(base), int(prefix), sig(initial_guess), sorted(solve_kwargs.items())),
+                            protocol=4)
+    except Exception:  # noqa: BLE001 -- unpicklable (lambdas, ...): not cached
+        return None
+    return (hashlib.sha256(blob).hexdigest(),)
+
+
 def plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, initial_guess: ControlSignal | None = None,
-                 seed: int = 0, **solve_kwargs) -> ControlSignal:
+                 seed: int = 0, cache: bool = True, **solve_kwargs) -> ControlSignal:
+    """The plan for another beta law that shares ``base``'s first ``prefix`` steps (cached in memory).
+
+    ``cache=True`` (default): solved once per process for the same task, law, ``base``, ``prefix``,
+    ``initial_guess``, solver options and -- where the full solve ran more than one start --
+    ``seed``; later calls return the stored inputs, bit for bit the plan a solve gives (the robust
+    PPO start needs the same wide-law plan for every training seed of a task: benchmarks/results/rl.md
+    "Training speed, session 4"). ``cache=False`` always solves. See :func:`_plan_for_law` for the plan.
+    """
+    key = _plan_key(task, law, base, prefix, initial_guess, solve_kwargs) if cache else None
+    if key is not None:
+        for k in (key + (None,), key + (int(seed),)):
+            hit = _PLAN_CACHE.pop(k, None)
+            if hit is not None:
+                _PLAN_CACHE[k] = hit  # most recently used last
+                return _copy_signal(hit)
+    out, seed_free = _plan_for_law(task, law, base, prefix, initial_guess=initial_guess, seed=seed, **solve_kwargs)
+    if key is not None:
+        _PLAN_CACHE[key + (None if seed_free else int(seed),)] = _copy_signal(out)
+        while len(_PLAN_CACHE) > PLAN_CACHE_SIZE:
+            _PLAN_CACHE.pop(next(iter(_PLAN_CACHE)))
+    return out
+
+
+def _plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, initial_guess: ControlSignal | None = None,
+                  seed: int = 0, **solve_kwargs) -> tuple[ControlSignal, bool]:
     """The plan for another beta law that shares ``base``'s first ``prefix`` steps.
 
     The infinite-swarm OCP of ``law`` over the whole horizon (from ``initial_guess``, default
@@ -176,8 +240,9 @@ def plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, init
 
     Returns
     -------
-    ControlSignal
-        On ``task.times``; the re-planned part clipped to the task's bounds, the prefix as in ``base``.
+    (ControlSignal, bool)
+        The plan on ``task.times`` (the re-planned part clipped to the task's bounds, the prefix as in
+        ``base``), and whether it is the same for every seed (the full solve ran one start).
 
     Raises
     ------
@@ -191,14 +256,16 @@ def plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, init
     if not bool(getattr(sol, "success", True)):
         raise RuntimeError(f"OCP for {law} failed: {getattr(sol, 'status', '?')}")
     full = sol.controls.clipped(task.u_max, task.v_max)
+    # The seed only seeds perturbed starts: one start (the guess) means any seed gives this plan.
+    seed_free = len(getattr(sol, "starts", ())) == 1
     k = int(prefix)
     if k <= 0:
-        return full
+        return full, seed_free
     times = task.times
     past = ControlSignal(times[:k + 1], base.u[:k], base.v[:k])
     guess = ControlSignal(times[k:] - times[k], full.u[k:], full.v[k:])
     rest = replan(task, law, past, guess, **solve_kwargs).controls.clipped(task.u_max, task.v_max)
-    return ControlSignal(times, np.r_[base.u[:k], rest.u], np.r_[base.v[:k], rest.v])
+    return ControlSignal(times, np.r_[base.u[:k], rest.u], np.r_[base.v[:k], rest.v]), seed_free
 
 
 @dataclass

@@ -137,7 +137,9 @@ def _unit_circle_moments(order: int) -> np.ndarray:
 
 
 def _gauss_legendre_01(n: int) -> tuple[np.ndarray, np.ndarray]:
-    x, w = np.polynomial.legendre.leggauss(n)
+    from .distributions import leggauss
+
+    x, w = leggauss(n)
     return 0.5 * (x + 1.0), 0.5 * w
 
 

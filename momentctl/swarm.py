@@ -150,7 +150,19 @@ class QuadratureEnsemble:
         m = weighted_moments(positions, self.weights, order)
         if self.initial is None:
             return m
-        return convolve_moments(self.initial.moments(order), m, order)
+        return convolve_moments(self.initial_moments(order), m, order)
+
+    def initial_moments(self, order: int) -> np.ndarray:
+        """The initial pattern's exact moments ``(K,)`` (read-only), computed once per order: the
+        training environments convolve with them at every step (measured: a third of the ensemble's
+        moment time, benchmarks/results/rl.md "Training speed, session 4")."""
+        cache = self.__dict__.setdefault("_initial_moments", {})
+        m = cache.get(order)
+        if m is None:
+            m = np.array(self.initial.moments(order), dtype=float)
+            m.setflags(write=False)
+            cache[order] = m
+        return m
 
 
 @dataclass(frozen=True)

@@ -245,7 +245,14 @@ class ObservationScaling:
     def observe(self, positions: np.ndarray, step, law: np.ndarray | None = None,
                 heading: np.ndarray | None = None) -> np.ndarray:
         """Observation from tracked positions ``(..., n, 2)``, float32 ``(..., obs_dim)``."""
-        return self.observe_moments(sample_moments(positions, self.order), step, law, heading)
+        if not self.moments and self.reference is None:
+            # A law-only observation (the robust policy) holds no moment feature: skip the sample moments
+            # (measured: a third of the robust training's observation time; the observation is the same).
+            positions = np.asarray(positions)
+            m = np.zeros(positions.shape[:-2] + (self.center.size,))
+        else:
+            m = sample_moments(positions, self.order)
+        return self.observe_moments(m, step, law, heading)
 
     def to_dict(self) -> dict:
         d = {"order": self.order, "center": self.center.tolist(), "scale": self.scale.tolist(),

@@ -81,7 +81,9 @@ class ScaledBeta(ScalarLaw):
     def _quadrature(self, n):
         # Gauss-Legendre in quantile space: the same weights as the task's uniform law's nodes,
         # so a randomized infinite swarm only changes the nodes' beta.
-        x, w = np.polynomial.legendre.leggauss(n)
+        from ..distributions import leggauss
+
+        x, w = leggauss(n)
         return self.ppf(0.5 * (x + 1.0)), 0.5 * w
 
 

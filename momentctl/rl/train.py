@@ -957,6 +957,7 @@ def train_ppo(
                                         or env_kwargs.get("residual", "add") != want):
         raise ValueError(f"warm_correction={warm_correction!r} needs warm_start (residual), randomize and env_kwargs with "
                          f"observe_law=True and residual={want!r}")
+    t_warm = time.perf_counter()
     if warm_correction is not None and resume is None:
         demos = _speed_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, bc_n_sets, bc_epochs,
                              history, progress_bar=progress_bar, kind=warm_correction, alt=alt, shifted=shifted,
@@ -979,6 +980,10 @@ def train_ppo(
                 with np.load(io.BytesIO(zf.read("bc_data.npz"))) as d:
                     model.set_cloning(d["obs"], d["actions"], bc_coef, bc_steps, 512, seed)
 
+    # Where a training's time goes (benchmarks/bench_rl.py --train-speed): the learner's own OCP solves,
+    # its warm start (rollouts + cloning), PPO itself (rollouts, updates, periodic evaluations).
+    timing = {"plans_s": float(history_wide["solve_s"]) if alt is not None else 0.0,
+              "warm_start_s": time.perf_counter() - t_warm, "learn_s": 0.0}
     if resume_state is not None:
         obs = env.set_state(resume_state["env"])
         if normalize:
@@ -1022,8 +1027,11 @@ def train_ppo(
     n_dec = raw_env.template.n_decisions
     remaining = -(-max(0, total_timesteps - done) * n_dec // task.n_steps)
     if remaining > 0:
+        t_learn = time.perf_counter()
         model.learn(remaining, callback=cbs, progress_bar=progress_bar, reset_num_timesteps=resume is None,
                     tb_log_name="ppo")
+        timing["learn_s"] = time.perf_counter() - t_learn
+    history["timing"] = timing
     history["wall_s"] = history.get("wall_s", 0.0) + time.perf_counter() - t_start
     history["timesteps"] = _simulator_steps(model.num_timesteps, ctrl)
     if log_dir is not None:
