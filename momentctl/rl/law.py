@@ -55,6 +55,7 @@ class EvidenceFilter:
             raise ValueError(f"decision_step must be >= 1, got {decision_step}")
         self.n_features = int(inner.n_features)
         self._held: np.ndarray | None = None
+        self._shape: tuple | None = None
 
     @classmethod
     def for_task(cls, task) -> "EvidenceFilter":
@@ -67,6 +68,10 @@ class EvidenceFilter:
     def reset(self, positions: np.ndarray) -> None:
         self.inner.reset(positions)
         self._held = None
+        # (B, n) of the episodes: before the decision the features are zeros of this shape, and asking the
+        # filter for its estimates only to learn the shape cost a posterior fit per step (measured, rl.md
+        # "Training speed, session 4").
+        self._shape = np.shape(positions)[:-1]
 
     def update(self, u, v, positions: np.ndarray) -> None:
         if self._held is None:  # after the decision the features no longer depend on the data
@@ -92,9 +97,10 @@ class EvidenceFilter:
         from .robust import evidence_features
 
         if self._held is None:
-            B, n = self.inner.beta.shape
             if self.inner.steps < self.decision_step:
+                B = self.inner.beta.shape[0] if self._shape is None else self._shape[0]
                 return np.zeros((B, self.n_features))
+            B, n = self.inner.beta.shape
             self._held = evidence_features(self.inner.law_features(), self.prior, n)
         return self._held.copy()
 

@@ -169,9 +169,12 @@ def _ppo_class():
             self.policy.set_training_mode(True)
             n = self.bc_obs.shape[0]
             losses = []
+            from .warmstart import policy_mean_action
+
+            mean_action = policy_mean_action(self.policy)
             for _ in range(self.bc_steps):
                 idx = th.as_tensor(self.bc_rng.integers(0, n, self.bc_batch_size))
-                mean = self.policy.get_distribution(self.bc_obs[idx]).distribution.mean
+                mean = mean_action(self.bc_obs[idx])
                 loss = self.bc_coef * th.mean((mean - self.bc_actions[idx]) ** 2)
                 self.policy.optimizer.zero_grad()
                 loss.backward()

@@ -148,6 +148,25 @@ def ocp_rollouts(task: Task, signal: ControlSignal, n_sets: int = 256, *, seed: 
     return Demonstrations(all_obs, actions, rewards, discounted_returns(rewards, gamma, env.template.terminal_weight))
 
 
+def policy_mean_action(policy):
+    """``obs -> mean action`` of an SB3 actor-critic policy without building its distribution: the same
+    operations as ``policy.get_distribution(obs).distribution.mean`` (bit-identical values and gradients),
+    which the cloning steps call tens of thousands of times (rl.md "Training speed, session 4")."""
+    from stable_baselines3.common.distributions import DiagGaussianDistribution
+    from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
+
+    if (type(policy).get_distribution is not ActorCriticPolicy.get_distribution
+            or not isinstance(policy.action_dist, DiagGaussianDistribution)):
+        return lambda o: policy.get_distribution(o).distribution.mean
+
+    def mean_action(o):
+        # What ActorCriticPolicy.get_distribution computes before wrapping the mean in a Normal.
+        features = BasePolicy.extract_features(policy, o, policy.pi_features_extractor)
+        return policy.action_net(policy.mlp_extractor.forward_actor(features))
+
+    return mean_action
+
+
 def behaviour_clone(model, demos: Demonstrations, *, epochs: int = 30, batch_size: int = 512,
                     learning_rate: float = 1e-3, critic: bool = True, actor: bool = True, seed: int = 0,
                     progress_bar: bool = False) -> dict:
@@ -186,11 +205,10 @@ def behaviour_clone(model, demos: Demonstrations, *, epochs: int = 30, batch_siz
     acts_t = th.as_tensor(acts)
     rets_t = th.as_tensor(rets)
     params = list(policy.parameters())
-    opt = th.optim.Adam(params, lr=learning_rate)
+    # foreach: the same Adam arithmetic per tensor (bit-identical, tested) with less Python per step.
+    opt = th.optim.Adam(params, lr=learning_rate, foreach=True)
     rng = np.random.default_rng(seed)
-
-    def mean_action(o):
-        return policy.get_distribution(o).distribution.mean
+    mean_action = policy_mean_action(policy)
 
     def full_losses():
         with th.no_grad():
