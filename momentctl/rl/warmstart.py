@@ -226,6 +226,8 @@ def behaviour_clone(model, demos: Demonstrations, *, epochs: int = 30, batch_siz
         from tqdm.auto import tqdm
 
         it = tqdm(it, desc="behaviour cloning")
+    # The critic loss's scale, a constant of the data (it was recomputed per minibatch).
+    ret_scale = max(1.0, float(rets_t.var()))
     policy.set_training_mode(True)
     for _ in it:
         perm = rng.permutation(n)
@@ -233,7 +235,7 @@ def behaviour_clone(model, demos: Demonstrations, *, epochs: int = 30, batch_siz
             idx = th.as_tensor(perm[start:start + batch_size])
             loss = th.mean((mean_action(obs_t[idx]) - acts_t[idx]) ** 2) if actor else 0.0
             if critic:
-                loss = loss + th.mean((policy.predict_values(obs_t[idx]).flatten() - rets_t[idx]) ** 2) / max(1.0, float(rets_t.var()))
+                loss = loss + th.mean((policy.predict_values(obs_t[idx]).flatten() - rets_t[idx]) ** 2) / ret_scale
             opt.zero_grad()
             loss.backward()
             opt.step()
