@@ -122,7 +122,11 @@ def cold_training_wall(total: int = 200_000, task_name: str = "circle-to-circle"
     return out
 
 
-_SPEED_KW = {"cold": {}, "warm": {"randomize": False}, "robust": {"randomize": True}}
+_SPEED_KW = {"cold": {}, "warm": {"randomize": False}, "robust": {"randomize": True},
+             # A measured PROPOSAL, not a default (changes the trained policy: rl.md "Training speed, session 4"):
+             # twice the environments per batched step and twice the minibatch (the same gradient steps per epoch).
+             "robust-n32": {"randomize": True, "n_envs": 32, "batch_size": 800},
+             "warm-n32": {"randomize": False, "n_envs": 32, "batch_size": 800}}
 
 
 def train_speed(task_names=("line-to-cluster", "circle-to-circle"), total: int = 200_000, repeats: int = 2,
@@ -147,7 +151,7 @@ def train_speed(task_names=("line-to-cluster", "circle-to-circle"), total: int =
         for rep in range(repeats):
             for kind in kinds:
                 kw = dict(_SPEED_KW[kind])
-                if kind != "cold":
+                if not kind.startswith("cold"):
                     kw["warm_start"] = sol
                 t = time.perf_counter()
                 ctrl = train_ppo(task, total, seed=seed, progress_bar=False, **kw)
@@ -396,12 +400,13 @@ def main(argv=None) -> None:
     p.add_argument("--train-speed", action="store_true",
                    help="only time 200k-step trainings cold / warm / robust (seed 0), split into the learner's OCP "
                         "solves, warm start and PPO, side by side, alternating, twice (--tasks: default "
-                        "line-to-cluster circle-to-circle; --kinds of cold warm robust)")
+                        "line-to-cluster circle-to-circle; --kinds of cold warm robust, or the proposals robust-n32 "
+                        "warm-n32)")
     p.add_argument("--repeats", type=int, default=2, help="--train-speed: repeats per kind")
     p.add_argument("--no-speed", action="store_true")
     p.add_argument("--fresh", action="store_true", help="ignore stored records")
     p.add_argument("--progress", action="store_true")
-    p.add_argument("--kinds", nargs="+", default=None, choices=list(_TRAIN_KW),
+    p.add_argument("--kinds", nargs="+", default=None, choices=list(dict.fromkeys([*_TRAIN_KW, *_SPEED_KW])),
                    help="warm: residual on the OCP (train_ppo's default warm start); warm-clone: cloned actor; "
                         "robust: residual trained with domain randomization; cold-paper: config='paper'")
     p.add_argument("--scenarios", nargs="*", default=[], help="robustness scenarios to score (e.g. beta-skewed beta-wide)")
@@ -430,6 +435,8 @@ def main(argv=None) -> None:
         print(json.dumps(r))
         print(train_speed_table(r))
         return
+    if a.kinds and any(k not in _TRAIN_KW for k in a.kinds):
+        p.error(f"--kinds {[k for k in a.kinds if k not in _TRAIN_KW]} are --train-speed proposals only")
     if a.cold_speed:
         r = cold_training_wall(a.steps or 200_000, repeats=2)
         print(json.dumps(r))

@@ -121,7 +121,7 @@ def main(argv=None) -> None:
     s_ocp = evaluate_on_swarm(sol, task, n_robots=10_000, n_episodes=2, seed=a.eval_seed) if sol is not None else None
     ocp_txt = "" if s_ocp is None else f" (ocp W2={s_ocp.mean_w2:.4f})"
     print(f"RESULT {a.task} [{a.reading}] {a.steps} {a.kwargs} nominal W2={s.mean_w2:.4f}{ocp_txt} rkhs={s.mean_rkhs_ratio:.3g} "
-          f"train_wall={wall:.1f}s")
+          f"train_wall={wall:.1f}s timing={ {k: round(v, 1) for k, v in ctrl.history.get('timing', {}).items()} }")
     _scenarios(a, task, sol, ctrl)
 
 
