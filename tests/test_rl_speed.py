@@ -134,7 +134,7 @@ def test_cloning_mean_action_is_the_distribution_mean_with_the_same_gradients():
     assert len(grads[0][1]) == len(grads[1][1]) and all(th.equal(a, b) for a, b in zip(grads[0][1], grads[1][1]))
 
 
-def test_robust_training_from_a_cached_plan_is_bit_identical():
+def test_robust_training_from_a_cached_plan_is_bit_identical(monkeypatch):
     """Cache miss (first training) and hit (second, same seed): the same wide plan and the same policy."""
     pytest.importorskip("stable_baselines3")
     import torch as th
@@ -148,10 +148,13 @@ def test_robust_training_from_a_cached_plan_is_bit_identical():
     kw = dict(seed=0, n_envs=2, progress_bar=False, eval_freq=1, eval_sets=2, batch_size=20, n_epochs=2,
               randomize=True, warm_start=fast, bc_n_sets=8, bc_epochs=4)
     mpc.clear_plan_cache()
+    solves = []
+    real = mpc._plan_for_law
+    monkeypatch.setattr(mpc, "_plan_for_law", lambda *a, **k: solves.append(1) or real(*a, **k))
     a = train_ppo(task, 40, **kw)
-    assert len(mpc._PLAN_CACHE) == 1
+    assert len(solves) == 1 and len(mpc._PLAN_CACHE) == 1
     b = train_ppo(task, 40, **kw)
-    assert b.history["timing"]["plans_s"] < a.history["timing"]["plans_s"]
+    assert len(solves) == 1  # the second training's wide plan came from the cache
     np.testing.assert_array_equal(a.alt_controls.u, b.alt_controls.u)
     pa, pb = a.policy.state_dict(), b.policy.state_dict()
     assert all(th.equal(pa[k], pb[k]) for k in pa)
