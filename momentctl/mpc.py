@@ -180,11 +180,28 @@ def _plan_key(task, law, base: ControlSignal, prefix: int, initial_guess, solve_
         return None if c is None else (np.asarray(c.times, float).tobytes(), np.asarray(c.u, float).tobytes(),
                                        np.asarray(c.v, float).tobytes())
     try:
-        blob = pickle.dumps((task, law, sig(base), int(prefix), sig(initial_guess), sorted(solve_kwargs.items())),
-                            protocol=4)
+        blob = pickle.dumps(_canonical((task, law, sig(base), int(prefix), sig(initial_guess), solve_kwargs)), protocol=4)
     except Exception:  # noqa: BLE001 -- unpicklable (lambdas, ...): not cached
         return None
     return (hashlib.sha256(blob).hexdigest(),)
+
+
+def _canonical(obj):
+    """A picklable value that determines ``obj``: dataclasses by their type and PUBLIC fields (a task's private
+    ``_cache`` of target moments fills up as it is used and must not change the key), arrays by dtype, shape and
+    bytes, containers elementwise; anything else as itself (pickled by the caller)."""
+    from dataclasses import fields, is_dataclass
+
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return (type(obj).__module__, type(obj).__qualname__,
+                tuple((f.name, _canonical(getattr(obj, f.name))) for f in fields(obj) if not f.name.startswith("_")))
+    if isinstance(obj, np.ndarray):
+        return ("ndarray", obj.dtype.str, obj.shape, np.ascontiguousarray(obj).tobytes())
+    if isinstance(obj, dict):
+        return ("dict", tuple(sorted((repr(k), _canonical(v)) for k, v in obj.items())))
+    if isinstance(obj, (list, tuple)):
+        return (type(obj).__name__, tuple(_canonical(v) for v in obj))
+    return obj
 
 
 def plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, initial_guess: ControlSignal | None = None,
