@@ -122,7 +122,7 @@ def cold_training_wall(total: int = 200_000, task_name: str = "circle-to-circle"
     return out
 
 
-_SPEED_KW = {"cold": {}, "warm": {"randomize": False}, "robust": {"randomize": True},
+_SPEED_KW = {"cold": {}, "cold-moments": {"config": "moments"}, "warm": {"randomize": False}, "robust": {"randomize": True},
              # A measured PROPOSAL, not a default (changes the trained policy: rl.md "Training speed, session 4"):
              # twice the environments per batched step and twice the minibatch (the same gradient steps per epoch).
              "robust-n32": {"randomize": True, "n_envs": 32, "batch_size": 800},

@@ -294,7 +294,7 @@ def test_two_sided_cold_default_logs_each_side_and_resumes_bit_for_bit(tmp_path)
     assert same(PPOController.load(tmp_path / "a" / "final.zip", task), a)
     # Interrupted in the second side: resume it, the first side's final.zip is reused.
     r = train_ppo(task, 240, resume=tmp_path / "a" / "side-1" / "checkpoints" / "step_000000040.zip", **kw)
-    assert same(r, a) and r.history["sides"] == a.history["sides"] | {"wall_s": r.history["sides"]["wall_s"]}
+    assert same(r, a) and all(r.history["sides"][k] == a.history["sides"][k] for k in ("scores", "chosen", "timesteps"))
     # Interrupted in the first side (the second never started): resume it, the second side is trained.
     shutil.rmtree(tmp_path / "a" / "side-1")
     r = train_ppo(task, 240, resume=tmp_path / "a" / "side+1" / "checkpoints" / "step_000000080.zip", **kw)

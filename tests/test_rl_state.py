@@ -266,7 +266,7 @@ def test_config_state_is_the_feedback_state_policy_with_the_two_sided_curriculum
     # config="state" is the cold default under the independent reading, bit for bit; "moments" is the one before.
     default = train_ppo(t, 3200, seed=0, n_envs=4, progress_bar=False)
     sd, ss = default.policy.state_dict(), ctrl.policy.state_dict()
-    assert default.history["sides"] == ctrl.history["sides"] | {"wall_s": default.history["sides"]["wall_s"]}
+    assert all(default.history["sides"][k] == ctrl.history["sides"][k] for k in ("scores", "chosen", "timesteps"))
     assert all(th.equal(sd[k], ss[k]) for k in sd)
     plain = train_ppo(t, 1600, seed=0, n_envs=4, progress_bar=False, config="moments")
     assert plain.observe_state is None and "sides" not in plain.history

@@ -265,7 +265,11 @@ def train_both_sides(train, task, total_timesteps: int, curriculum: dict, kwargs
     ctrl = out[best]
     ctrl.history["sides"] = {"scores": {str(s): v for s, v in scores.items()}, "chosen": best,
                              "timesteps": {"1": half, "-1": int(total_timesteps) - half},
-                             "wall_s": sum(c.history.get("wall_s", 0.0) for c in out.values())}
+                             "wall_s": sum(c.history.get("wall_s", 0.0) for c in out.values()),
+                             "timing": {str(s): c.history.get("timing", {}) for s, c in out.items()}}
+    # The call trained both sides: its time split is the sum of theirs.
+    keys = {k for c in out.values() for k, v in c.history.get("timing", {}).items() if isinstance(v, (int, float))}
+    ctrl.history["timing"] = {k: sum(float(c.history.get("timing", {}).get(k) or 0.0) for c in out.values()) for k in keys}
     if log_dir is not None:
         from .._io import write_json
 
