@@ -55,6 +55,12 @@ def main(argv=None) -> None:
     p.add_argument("--robots", type=int, default=10_000)
     p.add_argument("--episodes", type=int, default=2)
     p.add_argument("--eval-seed", type=int, default=123)
+    p.add_argument("--extra-eval-seeds", nargs="*", type=int, default=[],
+                   help="also evaluate each trained policy on the evaluate_on_swarm swarms of these evaluation seeds "
+                        "(JSON key w2_eval: seed -> W2)")
+    p.add_argument("--compare-seeds", nargs="*", type=int, default=[],
+                   help="also evaluate each trained policy on momentctl.compare's nominal swarms of these seeds (the "
+                        "scoreboard's evaluation; JSON key w2_compare: seed -> W2)")
     p.add_argument("--label", default="")
     p.add_argument("--ocp", action="store_true", help="also score the OCP-inf on the same swarms")
     p.add_argument("--hold", nargs="*", type=int, default=[],
@@ -104,6 +110,14 @@ def main(argv=None) -> None:
             rows.append({"task": name, "label": a.label, "kwargs": kw, "seed": seed, "steps": a.steps, "u_bias": a.u_bias,
                          "w2": s.mean_w2, "rkhs": s.mean_rkhs_ratio, "train_wall_s": round(wall, 1),
                          "selected": ctrl.history.get("selected"), "load": os.getloadavg()[0]})
+            if a.extra_eval_seeds:
+                rows[-1]["w2_eval"] = {str(es): evaluate_on_swarm(ctrl, task, n_robots=a.robots, n_episodes=a.episodes,
+                                                                  seed=es).mean_w2 for es in a.extra_eval_seeds}
+            if a.compare_seeds:
+                from momentctl.compare import compare
+
+                tab = compare(task, {"ppo": ctrl}, seeds=a.compare_seeds, bound=False, progress=False).table
+                rows[-1]["w2_compare"] = {str(int(r.seed)): float(r.w2) for r in tab.itertuples()}
             if "sides" in ctrl.history:  # heading_curriculum sign="both": which side won, both scores
                 rows[-1]["sides"] = ctrl.history["sides"]
             if a.inputs:
