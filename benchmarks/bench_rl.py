@@ -126,7 +126,8 @@ _SPEED_KW = {"cold": {}, "cold-moments": {"config": "moments"}, "warm": {"random
              # A measured PROPOSAL, not a default (changes the trained policy: rl.md "Training speed, session 4"):
              # twice the environments per batched step and twice the minibatch (the same gradient steps per epoch).
              "robust-n32": {"randomize": True, "n_envs": 32, "batch_size": 800},
-             "warm-n32": {"randomize": False, "n_envs": 32, "batch_size": 800}}
+             # The plain warm start's setting before session 5 (now warm_n_envs=32, warm_batch_size=800).
+             "warm-n16": {"randomize": False, "n_envs": 16, "batch_size": 400}}
 
 
 def train_speed(task_names=("line-to-cluster", "circle-to-circle"), total: int = 200_000, repeats: int = 2,
@@ -400,8 +401,8 @@ def main(argv=None) -> None:
     p.add_argument("--train-speed", action="store_true",
                    help="only time 200k-step trainings cold / warm / robust (seed 0), split into the learner's OCP "
                         "solves, warm start and PPO, side by side, alternating, twice (--tasks: default "
-                        "line-to-cluster circle-to-circle; --kinds of cold warm robust, or the proposals robust-n32 "
-                        "warm-n32)")
+                        "line-to-cluster circle-to-circle; --kinds of cold warm robust, cold-moments (config=moments), the "
+                        "proposal robust-n32, warm-n16 (the plain warm start before session 5))")
     p.add_argument("--repeats", type=int, default=2, help="--train-speed: repeats per kind")
     p.add_argument("--no-speed", action="store_true")
     p.add_argument("--fresh", action="store_true", help="ignore stored records")

@@ -118,6 +118,12 @@ DEFAULTS = {
     "robust_law_bc_epochs": 60,
     "n_epochs": 10,
     "batch_size": 400,
+    "n_envs": 16,
+    # Plain warm start (no randomize=), session 5 (rl.md "Training speed, session 5"): twice the tracked
+    # sets per batched step and twice the minibatch (the same gradient steps per epoch, half the updates):
+    # PPO part ~28 -> ~17 s at 200k steps; the warm rows of the scoreboard are unchanged (rerun).
+    "warm_n_envs": 32,
+    "warm_batch_size": 800,
     # Cold start (issue 11, "Cold PPO, this session" in benchmarks/results/rl.md): decide every 10
     # simulator steps (20 decisions per episode; holding the OCP's inputs 10 steps costs it <4 %
     # W2), reward the infinite swarm's final error through a potential on its log (a progress
@@ -135,7 +141,8 @@ CONFIGS = {
     "default": {},
     "paper": {"learning_rate": 1e-4, "log_std_init": -2.0, "normalize": False, "n_epochs": 10, "batch_size": 400,
               "cold_env_kwargs": {}, "cold_gamma": 0.995, "cold_gae_lambda": 0.95,
-              "cold_batch_size": 400, "cold_heading_curriculum": None, "cold_reading_overrides": {}},
+              "cold_batch_size": 400, "cold_heading_curriculum": None, "cold_reading_overrides": {},
+              "warm_n_envs": 16, "warm_batch_size": 400},
     # The cold default of issue 11's sessions 2-3 (moments of the tracked robots only, one side).
     "moments": {"cold_env_kwargs": {"action_repeat": 10, "reward_on": "swarm", "reward_transform": "log",
                                     "potential_gamma": "gamma", "terminal_horizon": True},
@@ -612,7 +619,7 @@ def train_ppo(
     *,
     warm_start=None,
     seed: int = 0,
-    n_envs: int = 16,
+    n_envs: int | None = None,
     callback=None,
     progress_bar: bool = True,
     log_dir: str | os.PathLike | None = None,
@@ -663,8 +670,9 @@ def train_ppo(
         Open-loop OCP inputs to clone before PPO (see :mod:`momentctl.rl.warmstart`).
     seed : int, default 0
         Seeds PPO (torch, numpy, action sampling) and the environments (env ``i``: ``seed + i``).
-    n_envs : int, default 16
-        Tracked sets stepped together in the batched VecEnv.
+    n_envs : int, optional
+        Tracked sets stepped together in the batched VecEnv; default ``DEFAULTS["n_envs"]`` (16),
+        ``DEFAULTS["warm_n_envs"]`` (32) after a plain warm start (no ``randomize``).
     callback : SB3 callback, optional
         Extra callback(s) passed to ``PPO.learn``.
     progress_bar : bool, default True
@@ -725,7 +733,8 @@ def train_ppo(
     batch_size : int, optional
         PPO minibatch size; default ``DEFAULTS["cold_batch_size"]`` (160: two minibatches of a
         rollout of 16 x 20 decisions) cold (``config="paper"``: 400) and ``DEFAULTS["batch_size"]``
-        (400) after a warm start.
+        (400) after a warm start with ``randomize``, ``DEFAULTS["warm_batch_size"]`` (800) after a
+        plain warm start.
     n_epochs : int, optional
         Default ``DEFAULTS["n_epochs"]``.
     gamma : float, optional
@@ -847,7 +856,6 @@ def train_ppo(
     th.set_num_threads(1)
     task = resolve_task(task)
     total_timesteps = check_positive_int(total_timesteps, "total_timesteps")
-    n_envs = check_positive_int(n_envs, "n_envs")
     warm = warm_start is not None
     from .curriculum import check_curriculum, target_curriculum_callback
 
@@ -859,8 +867,15 @@ def train_ppo(
     if normalize is None:
         normalize = bool(cfg["normalize"]) and not warm
     n_epochs = cfg["n_epochs"] if n_epochs is None else check_positive_int(n_epochs, "n_epochs")
+    # A plain warm start has its own rollout/minibatch size (session 5, rl.md "Training speed, session 5").
+    from .randomization import as_randomization
+
+    plain_warm = warm and as_randomization(randomize) is None
+    if n_envs is None:
+        n_envs = cfg["warm_n_envs"] if plain_warm else cfg["n_envs"]
+    n_envs = check_positive_int(n_envs, "n_envs")
     if batch_size is None:
-        batch_size = cfg["batch_size"] if warm else cfg["cold_batch_size"]
+        batch_size = (cfg["warm_batch_size"] if plain_warm else cfg["batch_size"]) if warm else cfg["cold_batch_size"]
     batch_size = check_positive_int(batch_size, "batch_size")
     # The paper's discount for warm starts (their critic is fitted on OCP rollouts with it).
     gamma = (0.995 if warm else cfg["cold_gamma"]) if gamma is None else float(gamma)
