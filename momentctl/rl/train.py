@@ -115,13 +115,14 @@ DEFAULTS = {
     "robust_law_learning_rate": 3e-5,
     "robust_law_log_std_init": -3.5,
     "robust_law_bc_coef": 1.0,
-    "robust_law_bc_epochs": 60,
+    # Session 5 (rl.md "Session 5", 4.): 20 passes instead of 60, the robust training in ~30 s; seed 0 W2
+    # +0.9 % / +3.4 % (line-to-cluster beta-skewed / beta-wide), +0.4 % / +1.9 % (two clusters).
+    "robust_law_bc_epochs": 20,
     "n_epochs": 10,
-    "batch_size": 400,
     "n_envs": 16,
-    # Plain warm start (no randomize=), session 5 (rl.md "Training speed, session 5"): twice the tracked
-    # sets per batched step and twice the minibatch (the same gradient steps per epoch, half the updates):
-    # PPO part ~28 -> ~17 s at 200k steps; the warm rows of the scoreboard are unchanged (rerun).
+    # Every warm start, session 5 (rl.md "Session 5", 3.-4.): twice the tracked sets per batched step and
+    # twice the minibatch (the same gradient steps per epoch, half the updates): PPO part ~28 -> ~17 s
+    # (plain) and ~33 -> ~20 s (robust) at 200k steps; the ppo-warm scoreboard rows are unchanged (rerun).
     "warm_n_envs": 32,
     "warm_batch_size": 800,
     # Cold start (issue 11, "Cold PPO, this session" in benchmarks/results/rl.md): decide every 10
@@ -139,7 +140,7 @@ DEFAULTS = {
 #: ``"normalized"`` is issue 11's normalized cold start.
 CONFIGS = {
     "default": {},
-    "paper": {"learning_rate": 1e-4, "log_std_init": -2.0, "normalize": False, "n_epochs": 10, "batch_size": 400,
+    "paper": {"learning_rate": 1e-4, "log_std_init": -2.0, "normalize": False, "n_epochs": 10,
               "cold_env_kwargs": {}, "cold_gamma": 0.995, "cold_gae_lambda": 0.95,
               "cold_batch_size": 400, "cold_heading_curriculum": None, "cold_reading_overrides": {},
               "warm_n_envs": 16, "warm_batch_size": 400},
@@ -672,7 +673,7 @@ def train_ppo(
         Seeds PPO (torch, numpy, action sampling) and the environments (env ``i``: ``seed + i``).
     n_envs : int, optional
         Tracked sets stepped together in the batched VecEnv; default ``DEFAULTS["n_envs"]`` (16),
-        ``DEFAULTS["warm_n_envs"]`` (32) after a plain warm start (no ``randomize``).
+        ``DEFAULTS["warm_n_envs"]`` (32) after a warm start.
     callback : SB3 callback, optional
         Extra callback(s) passed to ``PPO.learn``.
     progress_bar : bool, default True
@@ -732,9 +733,8 @@ def train_ppo(
         the action repeat, rounded up).
     batch_size : int, optional
         PPO minibatch size; default ``DEFAULTS["cold_batch_size"]`` (160: two minibatches of a
-        rollout of 16 x 20 decisions) cold (``config="paper"``: 400) and ``DEFAULTS["batch_size"]``
-        (400) after a warm start with ``randomize``, ``DEFAULTS["warm_batch_size"]`` (800) after a
-        plain warm start.
+        rollout of 16 x 20 decisions) cold and ``DEFAULTS["warm_batch_size"]`` (800) after a warm
+        start (``config="paper"``: 400 both).
     n_epochs : int, optional
         Default ``DEFAULTS["n_epochs"]``.
     gamma : float, optional
@@ -750,7 +750,8 @@ def train_ppo(
     bc_n_sets : int, default 256
         Tracked sets of OCP rollouts to clone from.
     bc_epochs : int, optional
-        Cloning passes over those rollouts; default 30 (60 for the law-gated robust start).
+        Cloning passes over those rollouts; default 30 (``DEFAULTS["robust_law_bc_epochs"]``, 20,
+        for the law-gated robust start).
     bc_steps : int, default 20
         Cloning minibatch steps after every PPO update.
     bc_dagger : int, default 2
@@ -867,15 +868,12 @@ def train_ppo(
     if normalize is None:
         normalize = bool(cfg["normalize"]) and not warm
     n_epochs = cfg["n_epochs"] if n_epochs is None else check_positive_int(n_epochs, "n_epochs")
-    # A plain warm start has its own rollout/minibatch size (session 5, rl.md "Training speed, session 5").
-    from .randomization import as_randomization
-
-    plain_warm = warm and as_randomization(randomize) is None
+    # A warm start has its own rollout/minibatch size (session 5, rl.md "Session 5").
     if n_envs is None:
-        n_envs = cfg["warm_n_envs"] if plain_warm else cfg["n_envs"]
+        n_envs = cfg["warm_n_envs"] if warm else cfg["n_envs"]
     n_envs = check_positive_int(n_envs, "n_envs")
     if batch_size is None:
-        batch_size = (cfg["warm_batch_size"] if plain_warm else cfg["batch_size"]) if warm else cfg["cold_batch_size"]
+        batch_size = cfg["warm_batch_size"] if warm else cfg["cold_batch_size"]
     batch_size = check_positive_int(batch_size, "batch_size")
     # The paper's discount for warm starts (their critic is fitted on OCP rollouts with it).
     gamma = (0.995 if warm else cfg["cold_gamma"]) if gamma is None else float(gamma)
