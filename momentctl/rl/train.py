@@ -115,9 +115,9 @@ DEFAULTS = {
     "robust_law_learning_rate": 3e-5,
     "robust_law_log_std_init": -3.5,
     "robust_law_bc_coef": 1.0,
-    # Session 5 (rl.md "Session 5", 4.): 20 passes instead of 60, the robust training in ~30 s; seed 0 W2
-    # +0.9 % / +3.4 % (line-to-cluster beta-skewed / beta-wide), +0.4 % / +1.9 % (two clusters).
-    "robust_law_bc_epochs": 20,
+    # 60 passes: 20 would make the robust training ~30 s, but its looser fit costs up to 64 % W2 on one seed
+    # (functional line-to-cluster beta-wide, seed 2: 0.235 -> 0.385; 40 passes: 0.249; rl.md "Session 5", 4.).
+    "robust_law_bc_epochs": 60,
     "n_epochs": 10,
     "n_envs": 16,
     # Every warm start, session 5 (rl.md "Session 5", 3.-4.): twice the tracked sets per batched step and
@@ -750,7 +750,7 @@ def train_ppo(
     bc_n_sets : int, default 256
         Tracked sets of OCP rollouts to clone from.
     bc_epochs : int, optional
-        Cloning passes over those rollouts; default 30 (``DEFAULTS["robust_law_bc_epochs"]``, 20,
+        Cloning passes over those rollouts; default 30 (``DEFAULTS["robust_law_bc_epochs"]``, 60,
         for the law-gated robust start).
     bc_steps : int, default 20
         Cloning minibatch steps after every PPO update.
