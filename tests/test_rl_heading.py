@@ -5,23 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from momentctl import tasks
 from momentctl.rl import MomentLatentEnv
 
 pytest.importorskip("stable_baselines3")
 
-
-def _short(name="circle-to-circle", T=0.5, heading=0.0):
-    from dataclasses import replace
-
-    t = tasks.get(name).with_(T=T)
-    return t if heading == 0.0 else t.with_(swarm=replace(t.swarm, heading=heading))
-
-
-def _mean_heading(env_like, states) -> np.ndarray:
-    """Weighted mean heading of the infinite swarm's quadrature nodes (an exact E over beta)."""
-    w = env_like.ensemble.weights
-    return np.sum(states[..., 2] * w, axis=-1) / np.sum(w)
+from rl_helpers import mean_heading as _mean_heading  # noqa: E402
+from rl_helpers import closed_loop_and_training_env  # noqa: E402
+from rl_helpers import short_task as _short  # noqa: E402
 
 
 @pytest.mark.parametrize("k", [1, 3])
@@ -130,7 +120,7 @@ def test_train_ppo_curriculum_anneals_evaluates_on_the_task_and_saves_bit_identi
     from stable_baselines3.common.callbacks import BaseCallback
 
     from momentctl.controllers import run_closed_loop
-    from momentctl.rl import MomentLatentVecEnv, PPOController
+    from momentctl.rl import PPOController
     from momentctl.rl.controller import _read_archive
     from momentctl.rl.train import evaluate_policy_batch, train_ppo
 
@@ -166,17 +156,8 @@ def test_train_ppo_curriculum_anneals_evaluates_on_the_task_and_saves_bit_identi
     res = evaluate_policy_batch(ctrl, 3, 4 + 2_000_000, **ctrl.history["config"]["env_kwargs"])
     assert res["swarm_final_ratio"] == ctrl.history["evals"][-1]["swarm_final_ratio"]
     # Closed loop = the training env's inputs on the same robots (the controller integrates U itself).
-    rng = np.random.default_rng(7)
-    robots = task.swarm.sample(30, rng)
-    out = run_closed_loop(task, robots, ctrl, rng, n_tracked=30)
-    env = MomentLatentVecEnv(task, n_envs=1, seed=0, **ek)
-    env.reset()
-    obs = env.set_robots(robots.states[None], robots.beta[None])
-    applied = []
-    for _ in range(env.template.n_decisions):
-        obs, _, _, info = env.step(ctrl.normalized_actions(obs))
-        applied.append(info[0]["u"])
-    np.testing.assert_allclose(out.controls.u[k - 1::k], applied, rtol=1e-12)
+    robots, out, applied, _ = closed_loop_and_training_env(task, ctrl, ek)
+    np.testing.assert_allclose(out.controls.u[k - 1::k], applied[:, 0], rtol=1e-12)
     assert np.ptp(out.controls.u) > 0
     # Save / load: format 4, bit-identical closed-loop inputs.
     path = ctrl.save(tmp_path / "c.zip")

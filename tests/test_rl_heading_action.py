@@ -5,23 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from momentctl import tasks
 from momentctl.rl import MomentLatentEnv
 
 pytest.importorskip("stable_baselines3")
 
-
-def _short(name="circle-to-circle", T=0.5, heading=0.0):
-    from dataclasses import replace
-
-    t = tasks.get(name).with_(T=T)
-    return t if heading == 0.0 else t.with_(swarm=replace(t.swarm, heading=heading))
-
-
-def _mean_heading(env_like, states) -> np.ndarray:
-    """Weighted mean heading of the infinite swarm's quadrature nodes (an exact E over beta)."""
-    w = env_like.ensemble.weights
-    return np.sum(states[..., 2] * w, axis=-1) / np.sum(w)
+from rl_helpers import mean_heading as _mean_heading  # noqa: E402
+from rl_helpers import closed_loop_and_training_env  # noqa: E402
+from rl_helpers import short_task as _short  # noqa: E402
 
 
 @pytest.mark.parametrize("k", [3, 4])
@@ -139,7 +129,7 @@ def test_options_are_validated():
                                                    ({"level": 1.0, "hold": 2, "turn_first": True}, {"observe_state": "nodes+cv"})])
 def test_closed_loop_reproduces_the_env_saves_bit_identical_and_trains_reproducibly(tmp_path, heading_action, extra):
     from momentctl.controllers import run_closed_loop
-    from momentctl.rl import MomentLatentVecEnv, PPOController
+    from momentctl.rl import PPOController
     from momentctl.rl.controller import _read_archive
     from momentctl.rl.train import evaluate_policy_batch, train_ppo
 
@@ -153,21 +143,7 @@ def test_closed_loop_reproduces_the_env_saves_bit_identical_and_trains_reproduci
     assert ctrl.heading_action.level == 1.0 and ctrl.heading_action.hold == hold
     assert ctrl.heading_action.turn_first == (hold == 2)
     # Closed loop = the training env's inputs on the same robots (the controller integrates U itself).
-    rng = np.random.default_rng(7)
-    robots = task.swarm.sample(30, rng)
-    out = run_closed_loop(task, robots, ctrl, rng, n_tracked=30)
-    env = MomentLatentVecEnv(task, n_envs=1, seed=0, **ek)
-    env.reset()
-    obs = env.set_robots(robots.states[None], robots.beta[None])
-    single = MomentLatentEnv(task, n_tracked=30, **ek)  # (no auto-reset: its final robots stay readable)
-    single.reset(seed=0)
-    sobs = single.set_robots(robots.states, robots.beta)
-    applied = []
-    for _ in range(env.template.n_decisions):
-        obs, _, _, info = env.step(ctrl.normalized_actions(obs))
-        applied.append((info[0]["u"], info[0]["v"]))
-        sobs = single.step(ctrl.normalized_actions(sobs))[0]
-    applied = np.array(applied)
+    robots, out, applied, single = closed_loop_and_training_env(task, ctrl, ek, single=True)
     last = np.r_[np.arange(k - 1, task.n_steps, k), task.n_steps - 1][: len(applied)]  # each decision's last step
     np.testing.assert_allclose(out.controls.u[last], applied[:, 0], rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(out.controls.v[last], applied[:, 1], rtol=1e-12, atol=1e-15)
