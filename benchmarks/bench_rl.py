@@ -123,10 +123,9 @@ def cold_training_wall(total: int = 200_000, task_name: str = "circle-to-circle"
 
 
 _SPEED_KW = {"cold": {}, "cold-moments": {"config": "moments"}, "warm": {"randomize": False}, "robust": {"randomize": True},
-             # A measured PROPOSAL, not a default (changes the trained policy: rl.md "Training speed, session 4"):
-             # twice the environments per batched step and twice the minibatch (the same gradient steps per epoch).
-             "robust-n32": {"randomize": True, "n_envs": 32, "batch_size": 800},
-             # The plain warm start's setting before session 5 (now warm_n_envs=32, warm_batch_size=800).
+             # The warm starts' setting before session 5 (now DEFAULTS warm_n_envs=32, warm_batch_size=800;
+             # rl.md "Training speed, session 4", 4. and "Session 5").
+             "robust-n16": {"randomize": True, "n_envs": 16, "batch_size": 400},
              "warm-n16": {"randomize": False, "n_envs": 16, "batch_size": 400}}
 
 
@@ -401,8 +400,8 @@ def main(argv=None) -> None:
     p.add_argument("--train-speed", action="store_true",
                    help="only time 200k-step trainings cold / warm / robust (seed 0), split into the learner's OCP "
                         "solves, warm start and PPO, side by side, alternating, twice (--tasks: default "
-                        "line-to-cluster circle-to-circle; --kinds of cold warm robust, cold-moments (config=moments), the "
-                        "proposal robust-n32, warm-n16 (the plain warm start before session 5))")
+                        "line-to-cluster circle-to-circle; --kinds of cold warm robust, cold-moments (config=moments), "
+                        "robust-n16 warm-n16 (the warm starts before session 5))")
     p.add_argument("--repeats", type=int, default=2, help="--train-speed: repeats per kind")
     p.add_argument("--no-speed", action="store_true")
     p.add_argument("--fresh", action="store_true", help="ignore stored records")
