@@ -855,7 +855,6 @@ def train_ppo(
 
     t_start = time.perf_counter()
     th.set_num_threads(1)
-    task = resolve_task(task)
     total_timesteps = check_positive_int(total_timesteps, "total_timesteps")
     warm = warm_start is not None
     from .curriculum import check_curriculum, target_curriculum_callback
