@@ -246,23 +246,76 @@ def test_law_warm_start_validation_and_reproducibility(law_filter):
     assert a.history["evals"] == b.history["evals"]
 
 
-def test_default_robust_training_is_the_law_gated_start(law_filter):
-    """randomize= with the default environment: law-only observation, full-box residual, the
-    gated warm start regressed onto its labels (the wide plan solved for a law of the family)."""
+def test_default_robust_training_is_the_law_gated_start(law_filter, monkeypatch):
+    """randomize= with the default environment: law-only observation, full-box residual, the gate
+    computed inside the policy (its untrained actions ARE the gate's labels); config="cloned-gate" regresses
+    the actor onto the labels instead (the wide plan solved for a law of the family in both)."""
+    import torch as th
+
+    from momentctl.rl.gated_policy import GatedResidualPolicy
+    from momentctl.rl.robust import plan_labels
     from momentctl.rl.train import DEFAULTS, train_ppo
 
     task = _short(T=0.5)
     t = task.times[:-1] / task.T
     # (robots that move: the held evidence is decided after 3 of the 10 steps here)
     fast = ControlSignal(task.times, 0.8 * np.sin(2 * np.pi * t), 0.8 + 0.1 * np.cos(np.pi * t))
-    ctrl = train_ppo(task, 40, seed=0, n_envs=2, progress_bar=False, eval_freq=0, batch_size=20, randomize=True,
-                     warm_start=fast, bc_n_sets=16, bc_epochs=40)
+    kw = dict(seed=0, n_envs=2, progress_bar=False, eval_freq=0, batch_size=20, randomize=True, warm_start=fast,
+              bc_n_sets=16, bc_epochs=40)
+    ctrl = train_ppo(task, 40, **{**kw, "learning_rate": 0.0, "bc_coef": 0.0})  # (no update: the start itself)
     h = ctrl.history
     assert ctrl.observe_law and not ctrl.scaling.moments and ctrl.residual == "plans" and ctrl.law_evidence
-    assert h["config"]["warm_correction"] == "gated" and h["config"]["bc_coef"] == DEFAULTS["robust_law_bc_coef"]
+    assert h["config"]["warm_correction"] == "gated" and h["config"]["robust_law_gate"] == "policy"
     assert h["wide_plan"]["law"][1] == 0.4  # the family's widest half-width, not a scenario's law
+    assert isinstance(ctrl.policy, GatedResidualPolicy) and "bc" not in h
+    # Law features that open each gate (in the observation's law slice; the rest of the observation varies too).
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-1, 1, (6, ctrl.scaling.obs_dim)).astype(np.float32)
+    law = ctrl.scaling.law_slice
+    obs[:, law] = [[0, 0, 1], [0.9, -0.3, 1], [-0.9, 0.1, 1], [0, 0.6, 1], [0, 0.3, 1], [0.5, 0.5, 1]]
+    labels = plan_labels(obs[:, law], task.swarm.beta, 30, tested=True)
+    assert np.count_nonzero(labels[:, 0]) >= 3 and np.count_nonzero(labels[:, 1]) >= 3
+    np.testing.assert_array_equal(ctrl.normalized_actions(obs), labels)
+    ctrl = train_ppo(task, 40, **kw)
+    assert ctrl.history["config"]["bc_coef"] == DEFAULTS["robust_law_bc_coef"]
+    cloned = train_ppo(task, 40, config="cloned-gate", **kw)
+    assert type(cloned.policy).__name__ == "ActorCriticPolicy" and cloned.history["config"]["robust_law_gate"] == "cloned"
     # The regression halves the error of the zero residual at least (a short toy task: most labels are 0).
-    assert h["bc"]["actor_mse"] < 0.5 * h["bc"]["actor_mse_start"], h["bc"]
+    assert cloned.history["bc"]["actor_mse"] < 0.5 * cloned.history["bc"]["actor_mse_start"], cloned.history["bc"]
+    monkeypatch.setitem(DEFAULTS, "robust_law_gate", "learned")
+    with pytest.raises(ValueError, match="robust_law_gate"):
+        train_ppo(task, 40, **kw)
+
+
+def test_gated_policy_adds_its_network_to_the_gate_and_checks_its_constants():
+    """GatedResidualPolicy's mean action = gate(obs) + the linear head on the latent (a direct torch reference),
+    the gradient reaches the network only, and GatePrior refuses impossible constants."""
+    import gymnasium as gym
+    import torch as th
+
+    from momentctl.rl.gated_policy import GatedResidualPolicy, GatePrior
+    from momentctl.rl.robust import labels_from_moments
+
+    gate = GatePrior(2, 5, 1.0, 0.115, 30)
+    obs_space = gym.spaces.Box(-np.inf, np.inf, (6,), np.float32)
+    act_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+    pol = GatedResidualPolicy(obs_space, act_space, lambda _: 1e-3, net_arch=[8, 8], gate=gate.to_dict())
+    obs = th.as_tensor(np.random.default_rng(1).uniform(-1, 1, (5, 6)), dtype=th.float32)
+    obs[:, 2:5] = th.tensor([[0, 0, 1], [0.9, -0.3, 1], [0, 0.6, 1], [0.4, 0.4, 1], [-0.9, 0, 1]])
+    latent = pol.mlp_extractor.policy_net(obs)
+    ref = latent @ pol.action_net.weight.T + pol.action_net.bias + th.as_tensor(labels_from_moments(obs[:, 2:5].numpy(), 1.0, 0.115, 30, tested=True))
+    mean = pol.get_distribution(obs).distribution.mean
+    th.testing.assert_close(mean, ref, rtol=0, atol=1e-6)
+    assert set(n for n, _ in pol.named_parameters() if n.startswith("action_net")) == {"action_net.weight", "action_net.bias"}
+    mean.sum().backward()
+    assert pol.action_net.weight.grad is not None and float(pol.action_net.weight.grad.abs().sum()) > 0
+    assert GatePrior.from_dict(gate.to_dict()) == gate
+    with pytest.raises(ValueError, match="law_start"):
+        GatePrior(3, 3, 1.0, 0.1, 30)
+    with pytest.raises(ValueError, match="s0"):
+        GatePrior(0, 3, 1.0, 0.0, 30)
+    with pytest.raises(ValueError, match="n_tracked"):
+        GatePrior(0, 3, 1.0, 0.1, 0)
 
 
 def test_plan_residual_replays_the_design_plan_in_its_dead_zone_and_labels_invert_it():
@@ -296,8 +349,26 @@ def test_plan_policy_round_trips_with_its_second_plan(law_filter, tmp_path):
     task = _short(T=0.5)
     ctrl = train_ppo(task, 40, seed=1, n_envs=2, progress_bar=False, eval_freq=0, batch_size=20, randomize=True,
                      warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=5)
-    back = PPOController.load(ctrl.save(tmp_path / "plans.zip"), task)
-    assert back.residual == "plans"
+    path = ctrl.save(tmp_path / "plans.zip")
+    back = PPOController.load(path, task)
+    assert back.residual == "plans" and back.policy.gate == ctrl.policy.gate
+    # The gate inside the policy is format 5, recorded beside the model and checked against it.
+    import json
+    import zipfile
+
+    from momentctl._io import FormatError
+
+    with zipfile.ZipFile(path) as zf:
+        meta, model = json.loads(zf.read("momentctl.json")), zf.read("sb3_model.zip")
+    assert meta["format_version"] == 5 and meta["policy_gate"] == ctrl.policy.gate.to_dict()
+    for bad, match in ((dict(meta, format_version=4), "policy_gate .*format_version 5"),
+                       (dict(meta, policy_gate=None), "does not match the gate"),
+                       (dict(meta, policy_gate=dict(meta["policy_gate"], n_tracked=5)), "does not match the gate")):
+        with zipfile.ZipFile(tmp_path / "bad.zip", "w") as zf:
+            zf.writestr("momentctl.json", json.dumps(bad))
+            zf.writestr("sb3_model.zip", model)
+        with pytest.raises(FormatError, match=match):
+            PPOController.load(tmp_path / "bad.zip", task)
     np.testing.assert_array_equal(back.alt_controls.u, ctrl.alt_controls.u)
     robots = _faster(task, task.swarm.sample(100, np.random.default_rng(4)), 1.2)
     a = run_closed_loop(task, robots, ctrl, np.random.default_rng(5), measurement_noise=0.02).controls

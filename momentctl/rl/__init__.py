@@ -9,7 +9,8 @@ or the warm-start helpers.
 * :func:`train_ppo` -- stable-baselines3 PPO (the paper's settings as ``config="paper"``; cold default with action
   repeat and a log-error potential reward), optional OCP warm start;
 * :class:`PPOController` -- the trained policy as a closed-loop Policy or an open-loop signal;
-* :class:`DomainRandomization` -- the documented family of randomized training episodes.
+* :class:`DomainRandomization` -- the documented family of randomized training episodes;
+* :class:`GatedResidualPolicy` -- the robust policy: the analytic law gate plus a learned residual.
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ from .env import MomentLatentEnv, ObservationScaling
 from .registration import ENV_IDS
 
 __all__ = ["MomentLatentEnv", "ObservationScaling", "ENV_IDS", "MomentLatentVecEnv", "train_ppo", "PPOController",
-           "behaviour_clone", "ocp_rollouts", "evaluate_on_swarm", "DomainRandomization"]
+           "behaviour_clone", "ocp_rollouts", "evaluate_on_swarm", "DomainRandomization",
+           "GatedResidualPolicy"]
 
 _LAZY = {
     "MomentLatentVecEnv": "vec_env",
@@ -30,6 +32,7 @@ _LAZY = {
     "ocp_rollouts": "warmstart",
     "evaluate_on_swarm": "evaluate",
     "DomainRandomization": "randomization",
+    "GatedResidualPolicy": "gated_policy",
 }
 
 

@@ -53,7 +53,9 @@ from .env import ObservationScaling, check_base_controls, scale_actions
 __all__ = ["PPOController", "ObsNormalizer"]
 
 _FORMAT = "momentctl.PPOController"
-_VERSION = 4
+#: 5: policies with the law gate inside (``policy_gate``, :mod:`momentctl.rl.gated_policy`); 4: the options below.
+_VERSION = 5
+_VERSION_OPTIONS = 4
 #: The version written by policies without the version-4 options (readable by older momentctl).
 _VERSION_PLAIN = 3
 
@@ -413,11 +415,14 @@ class PPOController:
         return {
             "format": _FORMAT,
             # Without the version-4 options the file is a version-3 file (older momentctl still reads it).
-            "format_version": (_VERSION if self.heading is not None or self.symmetry is not None
+            "format_version": (_VERSION if self._policy_gate() is not None else
+                               _VERSION_OPTIONS if self.heading is not None or self.symmetry is not None
                                or self.increments is not None or self.observe_prediction or self.law_evidence
                                or self.shifted_controls is not None or self.heading_action is not None
                                or self.observe_state is not None
                                else _VERSION_PLAIN),
+            # (descriptive: the SB3 model carries the gate itself; load checks the two agree)
+            "policy_gate": None if self._policy_gate() is None else self._policy_gate().to_dict(),
             "task": task_record(t),
             "scaling": self.scaling.to_dict(),
             "n_tracked": self.n_tracked,
@@ -442,6 +447,10 @@ class PPOController:
             **({} if self.heading_action is None else {"heading_action": self.heading_action.to_dict()}),
             **({} if self.observe_state is None else {"observe_state": self.observe_state.to_dict()}),
         }
+
+    def _policy_gate(self):
+        """The :class:`~momentctl.rl.gated_policy.GatePrior` inside the policy, or None."""
+        return getattr(self.model.policy, "gate", None)
 
     def _frozen_normalizer(self) -> ObsNormalizer:
         n = self.obs_normalizer
@@ -489,6 +498,10 @@ class PPOController:
             raise FormatError(f"{path}: member sb3_model.zip is not a loadable SB3 model ({type(exc).__name__}: "
                               f"{_short(exc)})") from exc
         _check_finite_parameters(model, path)
+        gate = getattr(model.policy, "gate", None)
+        if (None if gate is None else gate.to_dict()) != meta.get("policy_gate"):
+            raise FormatError(f"{path}: field policy_gate {meta.get('policy_gate')!r:.120} does not match the gate of the "
+                              f"stored policy ({None if gate is None else gate.to_dict()!r:.120})")
         b = meta.get("base_controls")
         try:
             base = None if b is None else ControlSignal(np.array(b["times"]), np.array(b["u"]), np.array(b["v"]))
@@ -613,6 +626,10 @@ def _read_archive(path) -> tuple[dict, bytes]:
     for k in ("symmetry", "increments", "observe_prediction", "heading_action", "observe_state"):
         if meta.get(k) not in (None, False) and version < 4:
             raise FormatError(f"{path}: field {k} needs format_version 4, the file says {version}")
+    pg = meta.get("policy_gate")
+    if pg is not None and (not isinstance(pg, dict) or version < 5):
+        raise FormatError(f"{path}: field policy_gate must be a dict and needs format_version 5, the file says "
+                          f"{version} with {type(pg).__name__}")
     if meta.get("observe_prediction", False) not in (False, True, "both"):
         raise FormatError(f"{path}: field observe_prediction must be true, false or 'both', got {meta.get('observe_prediction')!r:.80}")
     if not isinstance(sc.get("moments", True), bool):

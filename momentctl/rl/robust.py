@@ -24,7 +24,8 @@ import numpy as np
 
 from .env import RESIDUAL_GAIN
 
-__all__ = ["design_moments", "speed_labels", "wide_plan", "gated_labels", "gates", "plan_labels", "evidence_features",
+__all__ = ["design_moments", "speed_labels", "wide_plan", "gated_labels", "gates", "gates_from_moments", "plan_labels",
+           "labels_from_moments", "evidence_features",
            "DECISION_STEP", "EVIDENCE_Z", "decision_step", "shifted_laws", "shifted_plans"]
 
 
@@ -189,8 +190,13 @@ def gates(law_features: np.ndarray, prior, n_tracked: int, *, tested: bool = Fal
     ``tested=True``: the features are already :func:`evidence_features` (a nonzero mean feature
     is evidence: the speed gain applies in full, ``m = 1``).
     """
+    return gates_from_moments(law_features, *design_moments(prior), n_tracked, tested=tested)
+
+
+def gates_from_moments(law_features: np.ndarray, mu0: float, s0: float, n_tracked: int, *,
+                       tested: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`gates` given the design law's mean ``mu0`` and std ``s0`` (what a saved policy keeps of the law)."""
     f = np.asarray(law_features, dtype=float)
-    mu0, s0 = design_moments(prior)
     f0, f1 = f[..., 0], f[..., 1]
     w = _gate(f1, SPREAD_GATE, SPREAD_GATE_WIDTH)
     z = f0 * np.sqrt(n_tracked) / np.maximum(1.0 + f1, 0.1)
@@ -203,15 +209,22 @@ def plan_labels(law_features: np.ndarray, prior, n_tracked: int, *, tested: bool
                 shift_means: tuple[float, float] | None = None, mean_gate: bool = True) -> np.ndarray:
     """Actions ``(..., 2)`` of ``residual="plans"`` that realize :func:`gates` (the inverse of
     :func:`momentctl.rl.env.plan_gates`; exactly 0 -- the design plan -- where both gates are closed)."""
+    return labels_from_moments(law_features, *design_moments(prior), n_tracked, tested=tested,
+                               shift_means=shift_means, mean_gate=mean_gate)
+
+
+def labels_from_moments(law_features: np.ndarray, mu0: float, s0: float, n_tracked: int, *, tested: bool = False,
+                        shift_means: tuple[float, float] | None = None, mean_gate: bool = True) -> np.ndarray:
+    """:func:`plan_labels` given the design law's mean ``mu0`` and std ``s0`` (the gate a
+    :class:`~momentctl.rl.gated_policy.GatedResidualPolicy` adds to its network's output)."""
     from .env import PLAN_DEAD_ZONE as d
 
-    g, w = gates(law_features, prior, n_tracked, tested=tested)
+    g, w = gates_from_moments(law_features, mu0, s0, n_tracked, tested=tested)
     if not mean_gate:  # robust_functional_mean="design" under the functional reading: a shifted mean keeps the design plan
         g = np.ones_like(g)
     elif shift_means is not None:
         # Shifted plans (functional reading): move toward the faster / slower law's plan in
         # proportion to the identified mean's shift, in full at that law's mean (env.scale_actions).
-        mu0, s0 = design_moments(prior)
         shift = (g != 1) * s0 * np.asarray(law_features, dtype=float)[..., 0]
         lo, hi = shift_means
         s = np.where(shift > 0, -np.clip(shift / (hi - mu0), 0, 1), np.clip(-shift / (mu0 - lo), 0, 1))

@@ -118,6 +118,9 @@ DEFAULTS = {
     # 60 passes: 20 would make the robust training ~30 s, but its looser fit costs up to 64 % W2 on one seed
     # (functional line-to-cluster beta-wide, seed 2: 0.235 -> 0.385; 40 passes: 0.249; rl.md "Session 5", 4.).
     "robust_law_bc_epochs": 60,
+    # Session 6 (rl.md "Session 6"): the gate computed exactly inside the policy (momentctl.rl.gated_policy),
+    # the network a residual on it; "cloned" regresses the actor onto the gate (sessions 2-5).
+    "robust_law_gate": "policy",
     "n_epochs": 10,
     "n_envs": 16,
     # Every warm start, session 5 (rl.md "Session 5", 3.-4.): twice the tracked sets per batched step and
@@ -159,6 +162,8 @@ CONFIGS = {
     # design swarm's beta-resolved state with control-variate moments (a feedback policy) and the two-sided
     # heading curriculum. 5 seeds, paired: 0.103 / 0.522 / 0.156 vs the default's 0.131 / 0.518 / 0.415; the
     # default since session 4 (under the independent reading), kept by name.
+    # The robust start of sessions 2-5: the actor regressed onto the law gate (60 passes) instead of the gate in the policy.
+    "cloned-gate": {"robust_law_gate": "cloned"},
     "state": {"cold_env_kwargs": {"action_repeat": 10, "reward_on": "swarm", "reward_transform": "log",
                                   "potential_gamma": "gamma", "terminal_horizon": True, "observe_state": "nodes+cv"},
               "cold_heading_curriculum": {"max_offset": 0.9, "anneal_fraction": 0.5, "sign": "both"}},
@@ -614,6 +619,30 @@ def _speed_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, 
     return d
 
 
+def _gated_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history, *,
+                 progress_bar: bool, alt=None, shifted=None):
+    """Robust start with the gate in the policy: zero residual (the policy is the gate), critic fit on its own rollouts.
+
+    Returns the rollouts labelled with the gate's actions (the cloning term of PPO then pulls the
+    residual back to 0, as the regressed start's term pulled the actor back to its labels)."""
+    import torch as th
+
+    from .warmstart import Demonstrations
+
+    with th.no_grad():
+        model.policy.action_net.weight.zero_()
+        model.policy.action_net.bias.zero_()
+    if shifted is not None:
+        env_kwargs = {**env_kwargs, "shifted_controls": shifted}
+    pol = lambda o: ctrl.normalized_actions(o, deterministic=True)  # noqa: E731
+    own = ocp_rollouts(task, signal, n_sets, seed=seed + 1_500_000, gamma=gamma, policy=pol, n_tracked=n_tracked,
+                       base_controls=signal, alt_controls=alt, **env_kwargs)
+    th.manual_seed(seed)
+    history["bc_critic"] = behaviour_clone(model, own, epochs=epochs, seed=seed + 99, actor=False,
+                                           progress_bar=progress_bar)
+    return Demonstrations(own.obs, model.policy.mlp_extractor.gate(own.obs), own.rewards, own.returns)
+
+
 def train_ppo(
     task: Task | str,
     total_timesteps: int = 200_000,
@@ -751,7 +780,7 @@ def train_ppo(
         Tracked sets of OCP rollouts to clone from.
     bc_epochs : int, optional
         Cloning passes over those rollouts; default 30 (``DEFAULTS["robust_law_bc_epochs"]``, 60,
-        for the law-gated robust start).
+        for the law-gated robust start, where with the gate in the policy only the critic is fitted).
     bc_steps : int, default 20
         Cloning minibatch steps after every PPO update.
     bc_dagger : int, default 2
@@ -806,7 +835,10 @@ def train_ppo(
         mean is more than 3 standard errors off, and switched to the family's widest law's plan
         (re-planned after the filter's identification steps) where the identified spread is
         clearly wider; ``"speed"`` (``residual="gain"``): the mean-speed scaling alone. The
-        actor is regressed on these labels, then PPO fine-tunes it. Default None: ``"gated"``
+        actor is regressed on these labels, then PPO fine-tunes it; except ``"gated"`` with
+        ``DEFAULTS["robust_law_gate"] = "policy"`` (the default; ``config="cloned-gate"`` regresses):
+        the gate is computed exactly inside the policy (:class:`~momentctl.rl.gated_policy.GatedResidualPolicy`),
+        the network starts as a zero residual on it and only the critic is fitted. Default None: ``"gated"``
         with ``DEFAULTS["robust_env_kwargs"]`` (law-only observation, ``residual="plans"``, swarm
         reward, terminal weight 100) and the ``robust_law_*`` step size, exploration, cloning
         weight and cloning epochs when ``randomize`` is given with ``env_kwargs`` left at None;
@@ -971,6 +1003,10 @@ def train_ppo(
             warnings.warn(f"wide-law plan failed ({exc}); the robust policy's second plan is the design plan",
                           RuntimeWarning, stacklevel=2)
         history_wide["solve_s"] = time.perf_counter() - t0
+    # The law gate inside the policy (momentctl.rl.gated_policy) instead of an actor regressed onto it.
+    if cfg["robust_law_gate"] not in ("policy", "cloned"):
+        raise ValueError(f"robust_law_gate must be 'policy' or 'cloned', got {cfg['robust_law_gate']!r}")
+    gate_in_policy = warm_correction == "gated" and cfg["robust_law_gate"] == "policy"
     env = MomentLatentVecEnv(task, n_envs=n_envs, seed=seed, n_tracked=n_tracked, base_controls=base, alt_controls=alt,
                              heading_curriculum=curriculum, shifted_controls=shifted, **env_kwargs)
     raw_env = env
@@ -1000,6 +1036,7 @@ def train_ppo(
                 "gamma": gamma, "gae_lambda": gae_lambda, "clip_range": clip_range,
                 "bc_coef": bc_coef if warm else None, "config_name": config_name, "normalize": normalize,
                 "warm_correction": warm_correction,
+                "robust_law_gate": cfg["robust_law_gate"] if warm_correction == "gated" else None,
                 "heading_curriculum": None if curriculum is None else curriculum.to_dict(),
                 "robust_functional_mean": cfg["robust_functional_mean"] if task.reading == "functional" else None}
     if resume is not None:
@@ -1013,7 +1050,16 @@ def train_ppo(
         policy_kwargs = dict(net_arch=dict(pi=list(net_arch), vf=list(net_arch)),
                              log_std_init=log_std[0] if per_component else log_std)
         policy_kwargs.update(ppo_kwargs.pop("policy_kwargs", {}))
-        model = cls("MlpPolicy", env, learning_rate=lr, n_steps=n_steps, batch_size=batch_size, n_epochs=n_epochs,
+        policy = "MlpPolicy"
+        if gate_in_policy:
+            from .gated_policy import GatedResidualPolicy, GatePrior
+            from .robust import design_moments
+
+            law = raw_env.scaling.law_slice
+            policy, policy_kwargs["gate"] = GatedResidualPolicy, GatePrior(
+                law.start, law.stop, *design_moments(task.swarm.beta), n_tracked, tested=evidence,
+                shift_means=shift_means, mean_gate=mean_gate).to_dict()
+        model = cls(policy, env, learning_rate=lr, n_steps=n_steps, batch_size=batch_size, n_epochs=n_epochs,
                     gamma=gamma, gae_lambda=gae_lambda, clip_range=clip_range, seed=seed, device="cpu",
                     policy_kwargs=policy_kwargs, tensorboard_log=tb_log, verbose=verbose, **ppo_kwargs)
         if per_component:
@@ -1042,7 +1088,12 @@ def train_ppo(
         raise ValueError(f"warm_correction={warm_correction!r} needs warm_start (residual), randomize and env_kwargs with "
                          f"observe_law=True and residual={want!r}")
     t_warm = time.perf_counter()
-    if warm_correction is not None and resume is None:
+    if gate_in_policy and resume is None:
+        demos = _gated_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, bc_n_sets, bc_epochs,
+                             history, progress_bar=progress_bar, alt=alt, shifted=shifted)
+        obs, acts, _ = demos.flat()
+        model.set_cloning(obs, acts, bc_coef, bc_steps, 512, seed)
+    elif warm_correction is not None and resume is None:
         demos = _speed_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, bc_n_sets, bc_epochs,
                              history, progress_bar=progress_bar, kind=warm_correction, alt=alt, shifted=shifted,
                              shift_means=shift_means, mean_gate=mean_gate)
