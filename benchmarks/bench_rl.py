@@ -126,7 +126,9 @@ _SPEED_KW = {"cold": {}, "cold-moments": {"config": "moments"}, "warm": {"random
              # The warm starts' setting before session 5 (now DEFAULTS warm_n_envs=32, warm_batch_size=800;
              # rl.md "Training speed, session 4", 4. and "Session 5").
              "robust-n16": {"randomize": True, "n_envs": 16, "batch_size": 400},
-             "warm-n16": {"randomize": False, "n_envs": 16, "batch_size": 400}}
+             "warm-n16": {"randomize": False, "n_envs": 16, "batch_size": 400},
+             # The robust start before session 6: the actor regressed onto the law gate (rl.md "Session 6").
+             "robust-cloned": {"randomize": True, "config": "cloned-gate"}}
 
 
 def train_speed(task_names=("line-to-cluster", "circle-to-circle"), total: int = 200_000, repeats: int = 2,
@@ -137,7 +139,10 @@ def train_speed(task_names=("line-to-cluster", "circle-to-circle"), total: int =
     the learner does itself (plans beyond the given ``sol``: the robust start's wide-law plan), its
     warm start (rollouts of the OCP + cloning + critic fit), PPO itself (``model.learn``: rollouts,
     updates, periodic evaluations on 16 tracked sets) and the total. The design OCP ``sol`` is solved
-    once per task before (its time reported apart). Load averages before and after each task."""
+    once per task before (its time reported apart). The in-memory plan cache is cleared before every
+    training, so each one pays its own wide-law plan (as the first training of a process does). Load
+    averages before and after each task."""
+    from momentctl.mpc import clear_plan_cache
     from momentctl.ocp import solve_ocp
     from momentctl.rl import train_ppo
 
@@ -153,6 +158,7 @@ def train_speed(task_names=("line-to-cluster", "circle-to-circle"), total: int =
                 kw = dict(_SPEED_KW[kind])
                 if not kind.startswith("cold"):
                     kw["warm_start"] = sol
+                clear_plan_cache()
                 t = time.perf_counter()
                 ctrl = train_ppo(task, total, seed=seed, progress_bar=False, **kw)
                 wall = time.perf_counter() - t
@@ -401,7 +407,7 @@ def main(argv=None) -> None:
                    help="only time 200k-step trainings cold / warm / robust (seed 0), split into the learner's OCP "
                         "solves, warm start and PPO, side by side, alternating, twice (--tasks: default "
                         "line-to-cluster circle-to-circle; --kinds of cold warm robust, cold-moments (config=moments), "
-                        "robust-n16 warm-n16 (the warm starts before session 5))")
+                        "robust-n16 warm-n16 (the warm starts before session 5), robust-cloned (the robust start before session 6))")
     p.add_argument("--repeats", type=int, default=2, help="--train-speed: repeats per kind")
     p.add_argument("--no-speed", action="store_true")
     p.add_argument("--fresh", action="store_true", help="ignore stored records")

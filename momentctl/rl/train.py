@@ -115,9 +115,10 @@ DEFAULTS = {
     "robust_law_learning_rate": 3e-5,
     "robust_law_log_std_init": -3.5,
     "robust_law_bc_coef": 1.0,
-    # 60 passes: 20 would make the robust training ~30 s, but its looser fit costs up to 64 % W2 on one seed
-    # (functional line-to-cluster beta-wide, seed 2: 0.235 -> 0.385; 40 passes: 0.249; rl.md "Session 5", 4.).
-    "robust_law_bc_epochs": 60,
+    # With the gate in the policy (robust_law_gate="policy") these passes fit the critic only: 20 and 60 give the
+    # same W2 within 0.2 % (rl.md "Session 6"). The regressed actor (config="cloned-gate") needs 60: 20 cost up
+    # to 64 % W2 on one seed (functional line-to-cluster beta-wide, seed 2: 0.235 -> 0.385; rl.md "Session 5", 4.).
+    "robust_law_bc_epochs": 20,
     # Session 6 (rl.md "Session 6"): the gate computed exactly inside the policy (momentctl.rl.gated_policy),
     # the network a residual on it; "cloned" regresses the actor onto the gate (sessions 2-5).
     "robust_law_gate": "policy",
@@ -163,7 +164,7 @@ CONFIGS = {
     # heading curriculum. 5 seeds, paired: 0.103 / 0.522 / 0.156 vs the default's 0.131 / 0.518 / 0.415; the
     # default since session 4 (under the independent reading), kept by name.
     # The robust start of sessions 2-5: the actor regressed onto the law gate (60 passes) instead of the gate in the policy.
-    "cloned-gate": {"robust_law_gate": "cloned"},
+    "cloned-gate": {"robust_law_gate": "cloned", "robust_law_bc_epochs": 60},
     "state": {"cold_env_kwargs": {"action_repeat": 10, "reward_on": "swarm", "reward_transform": "log",
                                   "potential_gamma": "gamma", "terminal_horizon": True, "observe_state": "nodes+cv"},
               "cold_heading_curriculum": {"max_offset": 0.9, "anneal_fraction": 0.5, "sign": "both"}},
@@ -779,8 +780,9 @@ def train_ppo(
     bc_n_sets : int, default 256
         Tracked sets of OCP rollouts to clone from.
     bc_epochs : int, optional
-        Cloning passes over those rollouts; default 30 (``DEFAULTS["robust_law_bc_epochs"]``, 60,
-        for the law-gated robust start, where with the gate in the policy only the critic is fitted).
+        Cloning passes over those rollouts; default 30 (``DEFAULTS["robust_law_bc_epochs"]``, 20, for the
+        law-gated robust start, where with the gate in the policy only the critic is fitted;
+        ``config="cloned-gate"``: 60).
     bc_steps : int, default 20
         Cloning minibatch steps after every PPO update.
     bc_dagger : int, default 2
