@@ -7,6 +7,7 @@ Since session 6 the robust policy is the law gate computed exactly plus a residu
 seed (10^4 robots; ``compare`` pairs the swarms across controllers).
 
     python benchmarks/rl_robust_finetune.py --reading functional --task line-to-cluster --seed 0 3e-5:-3.5:1 1e-4:-2.5:0 3e-4:-2.5:0
+    python benchmarks/rl_robust_finetune.py --reading functional --task line-to-cluster --seed 0 --last 3e-4:-2.5:0 1e-3:-1.5:0
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ def main(argv=None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--robots", type=int, default=10_000)
     p.add_argument("--scenarios", nargs="+", default=["nominal", "beta-skewed", "beta-wide"])
+    p.add_argument("--last", action="store_true", help="keep the final policy (select_best=False) instead of the best evaluation's")
     a = p.parse_args(argv)
     task = tasks.get(a.task, reading=a.reading)
     ocp = OCPController("quadrature")
@@ -41,7 +43,7 @@ def main(argv=None) -> None:
     for s in a.settings:
         lr, ls, bc = (float(x) for x in s.split(":"))
         ctrls.append(PPO(200_000, warm_start=ocp, randomize=True, name=f"lr{lr:g}_std{ls:g}_bc{bc:g}", learning_rate=lr,
-                         log_std_init=ls, bc_coef=bc, progress_bar=False))
+                         log_std_init=ls, bc_coef=bc, progress_bar=False, select_best=not a.last))
     res = compare(task, ctrls, n_eval=a.robots, seeds=(a.seed,), scenarios=a.scenarios, bound=False,
                   progress=False, executor="serial")
     t = res.table
