@@ -132,7 +132,7 @@ _SPEED_KW = {"cold": {}, "cold-moments": {"config": "moments"}, "warm": {"random
 
 
 def train_speed(task_names=("line-to-cluster", "circle-to-circle"), total: int = 200_000, repeats: int = 2,
-                kinds=("cold", "warm", "robust"), seed: int = 0) -> dict:
+                kinds=("cold", "warm", "robust"), seed: int = 0, reading: str = "independent") -> dict:
     """Wall time of ``train_ppo(task, total)`` cold (defaults), warm (``warm_start=sol``) and robust
     (``warm_start=sol, randomize=True``), side by side, alternating, ``repeats`` times per task; the
     10^4-robot evaluation is excluded. Each training is split (``history["timing"]``) into the OCP solves
@@ -146,9 +146,9 @@ def train_speed(task_names=("line-to-cluster", "circle-to-circle"), total: int =
     from momentctl.ocp import solve_ocp
     from momentctl.rl import train_ppo
 
-    out: dict = {"total": total, "repeats": repeats, "seed": seed, "tasks": {}}
+    out: dict = {"total": total, "repeats": repeats, "seed": seed, "reading": reading, "tasks": {}}
     for tn in task_names:
-        task = tasks.get(tn)
+        task = tasks.get(tn, reading=reading)
         rec: dict = {"load_before": os.getloadavg(), "runs": []}
         t = time.perf_counter()
         sol = solve_ocp(task, ensemble="quadrature", seed=seed)
@@ -396,6 +396,8 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="small budgets: 20k steps, 2000 robots, 3 episodes, seed 0")
     p.add_argument("--tasks", nargs="+", default=None)
+    p.add_argument("--reading", default="independent", choices=("independent", "functional"),
+                   help="--train-speed: the tasks' reading of the beta/position coupling")
     p.add_argument("--seeds", nargs="+", type=int, default=None)
     p.add_argument("--steps", type=int, default=None)
     p.add_argument("--robots", type=int, default=None)
@@ -437,7 +439,7 @@ def main(argv=None) -> None:
         if bad:
             p.error(f"--train-speed times the kinds {list(_SPEED_KW)}, got {bad}")
         r = train_speed(a.tasks or ["line-to-cluster", "circle-to-circle"], a.steps or 200_000, a.repeats, kinds,
-                        seed=(a.seeds or [0])[0])
+                        seed=(a.seeds or [0])[0], reading=a.reading)
         print(json.dumps(r))
         print(train_speed_table(r))
         return

@@ -83,6 +83,30 @@ def check_layout(layout: Callable, pattern: Pattern, *, order: int = _CHECK_ORDE
     return err
 
 
+#: (layout, pattern) pairs :func:`check_layout` accepted in this process (bounded; layouts are pure functions).
+_ACCEPTED_LAYOUTS: dict = {}
+
+
+def _check_layout_once(layout: Callable, pattern: Pattern) -> None:
+    """:func:`check_layout`, skipped for a (layout, pattern) pair it already accepted.
+
+    Why: a swarm is rebuilt with another beta law for every domain-randomized training episode
+    (``dataclasses.replace``), and the 131 072-point check cost 17 ms each time -- a third of a robust
+    PPO training under the functional reading (rl.md "Session 6"). The check depends on the layout and
+    the pattern only, not on beta."""
+    try:
+        key = (layout, pattern)
+        hit = key in _ACCEPTED_LAYOUTS
+    except TypeError:  # an unhashable layout: always checked
+        check_layout(layout, pattern)
+        return
+    if not hit:
+        check_layout(layout, pattern)
+        if len(_ACCEPTED_LAYOUTS) >= 64:
+            _ACCEPTED_LAYOUTS.pop(next(iter(_ACCEPTED_LAYOUTS)))
+        _ACCEPTED_LAYOUTS[key] = True
+
+
 def _has_bounds(pattern: Pattern) -> bool:
     try:
         pattern.bounds()
@@ -211,7 +235,7 @@ class Swarm:
         if self.layout is not None:
             if self.coupling != "functional":
                 raise ValueError(f"layout applies to coupling='functional' only, got coupling={self.coupling!r}")
-            check_layout(self.layout, self.initial)
+            _check_layout_once(self.layout, self.initial)
         elif self.coupling == "functional":
             self.initial.layout(np.array([0.5]), np.array([0.5]))  # a pattern without a layout fails here, clearly
 

@@ -266,3 +266,28 @@ def test_functional_ocp_resimulated_exactly(rng):
         s = unicycle_step(s, r.beta, sol.controls.u[l], sol.controls.v[l], sol.controls.dt[l])
     mc, se = mc_moments(s[:, :2], task.order)
     assert_within_se(sol.moments[-1], mc, se, what="functional OCP vs fresh robots")
+
+
+def test_layout_check_runs_once_per_layout_and_pattern_but_always_refuses(monkeypatch):
+    """A swarm rebuilt with another beta law (each randomized training episode) is not re-checked; a refused
+    layout stays refused; another pattern with the same layout is checked again."""
+    from dataclasses import replace
+
+    import momentctl.swarm as swarm_mod
+    from momentctl.distributions import Uniform
+
+    calls = []
+    real = swarm_mod.check_layout
+    monkeypatch.setattr(swarm_mod, "check_layout", lambda *a, **k: calls.append(a) or real(*a, **k))
+    monkeypatch.setattr(swarm_mod, "_ACCEPTED_LAYOUTS", {})
+    sw = Swarm(Disk(), coupling="functional", layout=_polar_disk_layout)
+    for lo in (0.7, 0.8, 0.9):
+        replace(sw, beta=Uniform(lo, lo + 0.4))
+    assert len(calls) == 1
+    with pytest.raises(ValueError, match="measure preserving"):  # (the unit-disk layout on another disk)
+        Swarm(Disk(radius=2.0), coupling="functional", layout=_polar_disk_layout)
+    assert len(calls) == 2
+    for _ in range(2):
+        with pytest.raises(ValueError, match="measure preserving"):
+            Swarm(Disk(), coupling="functional", layout=_wrong_disk_layout)
+    assert len(calls) == 4
