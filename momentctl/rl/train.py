@@ -122,6 +122,10 @@ DEFAULTS = {
     # Session 6 (rl.md "Session 6"): the gate computed exactly inside the policy (momentctl.rl.gated_policy),
     # the network a residual on it; "cloned" regresses the actor onto the gate (sessions 2-5).
     "robust_law_gate": "policy",
+    # IPOPT starts of the wide-law plan, solved from the design plan as its guess (None: the task's OCP default,
+    # 5 on functional line-to-cluster). One start there, session 6 (rl.md "Session 6", 8.): the same plan on 2 of 3
+    # seeds, W2 0.2407 -> 0.2316 (beta-wide) / 0.6142 -> 0.6147 (beta-skewed) on the third, the plan 5x faster.
+    "robust_wide_plan_starts": 1,
     "n_epochs": 10,
     "n_envs": 16,
     # Every warm start, session 5 (rl.md "Session 5", 3.-4.): twice the tracked sets per batched step and
@@ -995,7 +999,9 @@ def train_ppo(
             shifted = shifted_plans(task, signal, rand, seed=seed, prefix=prefix)
             shift_means = tuple(law.center for law in shifted_laws(task.swarm.beta, rand))
         try:
-            wide_law, alt = wide_plan(task, signal, rand, seed=seed, prefix=prefix)
+            starts = cfg["robust_wide_plan_starts"]
+            wide_law, alt = wide_plan(task, signal, rand, seed=seed, prefix=prefix,
+                                      **({} if starts is None else {"n_starts": check_positive_int(starts, "robust_wide_plan_starts")}))
             history_wide = {"law": [wide_law.center, wide_law.half_width, wide_law.a], "status": "ok"}
         except RuntimeError as exc:  # OCPSolveError included: the gate then has nothing to switch to
             alt = signal.clipped(task.u_max, task.v_max)
