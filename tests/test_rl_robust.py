@@ -285,6 +285,10 @@ def test_default_robust_training_is_the_law_gated_start(law_filter, monkeypatch)
     monkeypatch.setitem(DEFAULTS, "robust_law_gate", "learned")
     with pytest.raises(ValueError, match="robust_law_gate"):
         train_ppo(task, 40, **kw)
+    monkeypatch.setitem(DEFAULTS, "robust_law_gate", "policy")
+    monkeypatch.setitem(DEFAULTS, "robust_wide_plan_starts", 0)
+    with pytest.raises(ValueError, match="robust_wide_plan_starts"):
+        train_ppo(task, 40, **kw)
 
 
 def test_gated_policy_adds_its_network_to_the_gate_and_checks_its_constants():
