@@ -11,6 +11,9 @@ MEAN than the design law is corrected, to first order, by scaling the design OCP
 identified mean of the online beta filter (:mod:`momentctl.rl.law`) in place of the true one:
 the actor is regressed on :func:`speed_labels` of the observations of randomized OCP rollouts;
 PPO then fine-tunes it (a spread correction, shrinkage of a 30-robot estimate, ...).
+``warm_correction="gated"`` (the default robust start) chooses between the design plan, that speed gain
+and a wide-law plan (:func:`plan_labels`); its gate is computed inside the policy
+(:mod:`momentctl.rl.gated_policy`, from :func:`labels_from_moments`) rather than regressed onto.
 
 Why not a library of per-law OCPs: measured on line-to-cluster (this module's history in
 rl.md), the OCPs of neighbouring laws of the randomization family are DIFFERENT plans (RMS
