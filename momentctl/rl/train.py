@@ -584,9 +584,7 @@ def _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, n_s
 
     from .warmstart import Demonstrations
 
-    with th.no_grad():
-        model.policy.action_net.weight.zero_()
-        model.policy.action_net.bias.zero_()
+    _zero_action_net(model)
     zeros = lambda o: np.zeros((o.shape[0], 2), dtype=np.float32)  # noqa: E731
     if shifted is not None:
         env_kwargs = {**env_kwargs, "shifted_controls": shifted}
@@ -616,12 +614,29 @@ def _speed_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, 
     d = Demonstrations(d.obs, labels, d.rewards, d.returns)
     history["bc"] = behaviour_clone(model, d, epochs=epochs, seed=seed, critic=False, progress_bar=progress_bar)
     # The critic learns the values of the corrected policy PPO starts from (its own rollouts).
+    _fit_critic_on_own_rollouts(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history,
+                                progress_bar=progress_bar, alt=alt)
+    return d
+
+
+def _zero_action_net(model) -> None:
+    """Zero the actor's output layer: a residual policy then starts exactly at its base."""
+    import torch as th
+
+    with th.no_grad():
+        model.policy.action_net.weight.zero_()
+        model.policy.action_net.bias.zero_()
+
+
+def _fit_critic_on_own_rollouts(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history, *,
+                                progress_bar: bool, alt=None):
+    """Roll out the policy PPO starts from on ``n_sets`` fresh sets and fit the critic to its returns; returns the rollouts."""
     pol = lambda o: ctrl.normalized_actions(o, deterministic=True)  # noqa: E731
     own = ocp_rollouts(task, signal, n_sets, seed=seed + 1_500_000, gamma=gamma, policy=pol, n_tracked=n_tracked,
                        base_controls=signal, alt_controls=alt, **env_kwargs)
     history["bc_critic"] = behaviour_clone(model, own, epochs=epochs, seed=seed + 99, actor=False,
                                            progress_bar=progress_bar)
-    return d
+    return own
 
 
 def _gated_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history, *,
@@ -634,17 +649,12 @@ def _gated_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, 
 
     from .warmstart import Demonstrations
 
-    with th.no_grad():
-        model.policy.action_net.weight.zero_()
-        model.policy.action_net.bias.zero_()
+    _zero_action_net(model)
     if shifted is not None:
         env_kwargs = {**env_kwargs, "shifted_controls": shifted}
-    pol = lambda o: ctrl.normalized_actions(o, deterministic=True)  # noqa: E731
-    own = ocp_rollouts(task, signal, n_sets, seed=seed + 1_500_000, gamma=gamma, policy=pol, n_tracked=n_tracked,
-                       base_controls=signal, alt_controls=alt, **env_kwargs)
-    th.manual_seed(seed)
-    history["bc_critic"] = behaviour_clone(model, own, epochs=epochs, seed=seed + 99, actor=False,
-                                           progress_bar=progress_bar)
+    th.manual_seed(seed)  # (PPO's action noise afterwards starts from the seed, as after the residual start)
+    own = _fit_critic_on_own_rollouts(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs,
+                                      history, progress_bar=progress_bar, alt=alt)
     return Demonstrations(own.obs, model.policy.mlp_extractor.gate(own.obs), own.rewards, own.returns)
 
 
@@ -1011,6 +1021,13 @@ def train_ppo(
             warnings.warn(f"wide-law plan failed ({exc}); the robust policy's second plan is the design plan",
                           RuntimeWarning, stacklevel=2)
         history_wide["solve_s"] = time.perf_counter() - t0
+    if warm_correction not in (None, "speed", "gated"):
+        raise ValueError(f"warm_correction must be None, 'speed' or 'gated', got {warm_correction!r}")
+    want = {"speed": "gain", "gated": "plans"}.get(warm_correction)
+    if warm_correction is not None and (warm_mode != "residual" or rand is None or not env_kwargs.get("observe_law")
+                                        or env_kwargs.get("residual", "add") != want):
+        raise ValueError(f"warm_correction={warm_correction!r} needs warm_start (residual), randomize and env_kwargs with "
+                         f"observe_law=True and residual={want!r}")
     # The law gate inside the policy (momentctl.rl.gated_policy) instead of an actor regressed onto it.
     if cfg["robust_law_gate"] not in ("policy", "cloned"):
         raise ValueError(f"robust_law_gate must be 'policy' or 'cloned', got {cfg['robust_law_gate']!r}")
@@ -1088,13 +1105,6 @@ def train_ppo(
         history.setdefault("wide_plan", history_wide)
     history.setdefault("config", settings)
 
-    if warm_correction not in (None, "speed", "gated"):
-        raise ValueError(f"warm_correction must be None, 'speed' or 'gated', got {warm_correction!r}")
-    want = {"speed": "gain", "gated": "plans"}.get(warm_correction)
-    if warm_correction is not None and (warm_mode != "residual" or rand is None or not env_kwargs.get("observe_law")
-                                        or env_kwargs.get("residual", "add") != want):
-        raise ValueError(f"warm_correction={warm_correction!r} needs warm_start (residual), randomize and env_kwargs with "
-                         f"observe_law=True and residual={want!r}")
     t_warm = time.perf_counter()
     if gate_in_policy and resume is None:
         demos = _gated_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, bc_n_sets, bc_epochs,
