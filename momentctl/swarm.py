@@ -23,6 +23,7 @@ the comparison layer's reachability bound rests on that.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Callable, Literal
 
 import numpy as np
@@ -83,28 +84,24 @@ def check_layout(layout: Callable, pattern: Pattern, *, order: int = _CHECK_ORDE
     return err
 
 
-#: (layout, pattern) pairs :func:`check_layout` accepted in this process (bounded; layouts are pure functions).
-_ACCEPTED_LAYOUTS: dict = {}
+@lru_cache(maxsize=64)
+def _check_layout_cached(layout: Callable, pattern: Pattern) -> None:
+    check_layout(layout, pattern)  # (a refusal raises, and lru_cache stores only returns: refused stays refused)
 
 
 def _check_layout_once(layout: Callable, pattern: Pattern) -> None:
-    """:func:`check_layout`, skipped for a (layout, pattern) pair it already accepted.
+    """:func:`check_layout`, skipped for a (layout, pattern) pair it already accepted in this process.
 
     Why: a swarm is rebuilt with another beta law for every domain-randomized training episode
     (``dataclasses.replace``), and the 131 072-point check cost 17 ms each time -- a third of a robust
     PPO training under the functional reading (rl.md "Session 6"). The check depends on the layout and
-    the pattern only, not on beta."""
+    the pattern only, not on beta (layouts are taken to be pure functions)."""
     try:
-        key = (layout, pattern)
-        hit = key in _ACCEPTED_LAYOUTS
+        hash((layout, pattern))
     except TypeError:  # an unhashable layout: always checked
         check_layout(layout, pattern)
         return
-    if not hit:
-        check_layout(layout, pattern)
-        if len(_ACCEPTED_LAYOUTS) >= 64:
-            _ACCEPTED_LAYOUTS.pop(next(iter(_ACCEPTED_LAYOUTS)))
-        _ACCEPTED_LAYOUTS[key] = True
+    _check_layout_cached(layout, pattern)
 
 
 def _has_bounds(pattern: Pattern) -> bool:

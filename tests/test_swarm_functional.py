@@ -279,7 +279,7 @@ def test_layout_check_runs_once_per_layout_and_pattern_but_always_refuses(monkey
     calls = []
     real = swarm_mod.check_layout
     monkeypatch.setattr(swarm_mod, "check_layout", lambda *a, **k: calls.append(a) or real(*a, **k))
-    monkeypatch.setattr(swarm_mod, "_ACCEPTED_LAYOUTS", {})
+    swarm_mod._check_layout_cached.cache_clear()
     sw = Swarm(Disk(), coupling="functional", layout=_polar_disk_layout)
     for lo in (0.7, 0.8, 0.9):
         replace(sw, beta=Uniform(lo, lo + 0.4))

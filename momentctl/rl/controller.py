@@ -412,17 +412,18 @@ class PPOController:
     # ------------------------------------------------------------------ files
     def _meta(self) -> dict[str, Any]:
         t = self.task
+        gate = self._policy_gate()
         return {
             "format": _FORMAT,
             # Without the version-4 options the file is a version-3 file (older momentctl still reads it).
-            "format_version": (_VERSION if self._policy_gate() is not None else
+            "format_version": (_VERSION if gate is not None else
                                _VERSION_OPTIONS if self.heading is not None or self.symmetry is not None
                                or self.increments is not None or self.observe_prediction or self.law_evidence
                                or self.shifted_controls is not None or self.heading_action is not None
                                or self.observe_state is not None
                                else _VERSION_PLAIN),
             # (descriptive: the SB3 model carries the gate itself; load checks the two agree)
-            "policy_gate": None if self._policy_gate() is None else self._policy_gate().to_dict(),
+            "policy_gate": None if gate is None else gate.to_dict(),
             "task": task_record(t),
             "scaling": self.scaling.to_dict(),
             "n_tracked": self.n_tracked,
