@@ -141,7 +141,12 @@ def train_speed(task_names=("line-to-cluster", "circle-to-circle"), total: int =
     updates, periodic evaluations on 16 tracked sets) and the total. The design OCP ``sol`` is solved
     once per task before (its time reported apart). The in-memory plan cache is cleared before every
     training, so each one pays its own wide-law plan (as the first training of a process does). Load
-    averages before and after each task."""
+    averages before and after each task. torch and stable-baselines3 are imported before the first
+    timing: ``train_ppo`` imports them on first use (~1.4 s, once per process), which before made the
+    first training of a run look slower than the same training later in it."""
+    import stable_baselines3  # noqa: F401 -- the one-time import, outside every timing
+    import torch  # noqa: F401
+
     from momentctl.mpc import clear_plan_cache
     from momentctl.ocp import solve_ocp
     from momentctl.rl import train_ppo

@@ -81,7 +81,8 @@ class ReplanRecord:
     beta_mean: float = float("nan")
 
 
-def reached_ensemble(swarm, law: ScalarLaw, past: ControlSignal, nodes: int = 16, heading_nodes: int = 16) -> QuadratureEnsemble:
+def reached_ensemble(swarm, law: ScalarLaw, past: ControlSignal, nodes: int = 16, heading_nodes: int = 16,
+                     cross_nodes: int = 4) -> QuadratureEnsemble:
     """The infinite swarm under beta law ``law``, at the end of the inputs ``past``.
 
     Parameters
@@ -92,21 +93,22 @@ def reached_ensemble(swarm, law: ScalarLaw, past: ControlSignal, nodes: int = 16
     past : ControlSignal
         The inputs applied so far (any number of steps, possibly 0 intervals is not allowed:
         pass at least one).
-    nodes, heading_nodes : int
-        Quadrature sizes.
+    nodes, heading_nodes, cross_nodes : int
+        Quadrature sizes (:meth:`momentctl.swarm.Swarm.quadrature`; ``cross_nodes`` only for a
+        functional area layout).
 
     Returns
     -------
     QuadratureEnsemble
         ``states0`` are the nodes' states at ``past``'s end.
     """
-    ens = replace(swarm, beta=law).quadrature(nodes, heading_nodes)
+    ens = replace(swarm, beta=law).quadrature(nodes, heading_nodes, cross_nodes)
     states = simulate(ens.states0, ens.beta, past)[-1]
     return QuadratureEnsemble(states, ens.beta, ens.weights, ens.initial)
 
 
-def replan(task, law: ScalarLaw, past: ControlSignal, guess: ControlSignal, *, nodes: int = 16, heading_nodes: int = 16,
-           solver_options: Mapping[str, Any] | None = None, **solve_kwargs):
+def replan(task, law: ScalarLaw, past: ControlSignal, guess: ControlSignal, *, nodes: int | None = None,
+           heading_nodes: int | None = None, solver_options: Mapping[str, Any] | None = None, **solve_kwargs):
     """Solve the OCP over the remaining horizon from the state reached under ``past``.
 
     Parameters
@@ -119,7 +121,12 @@ def replan(task, law: ScalarLaw, past: ControlSignal, guess: ControlSignal, *, n
         Inputs applied over steps ``0 .. k-1`` (on ``task.times[:k + 1]``).
     guess : ControlSignal
         Warm start on the remaining grid (``k`` shifted to 0).
-    nodes, heading_nodes : int
+    nodes, heading_nodes : int, optional
+        Quadrature sizes; default (None) the full solve's for this task
+        (:func:`momentctl.ocp.quadrature_nodes`: 8 nodes over the layout coordinate of a functional
+        area layout, 16 otherwise). Before, a re-plan used 16 there: 64 virtual robots instead of 24 on
+        functional cluster-to-two-clusters, 2.5x the variables and ~4x the build + solve time of the full
+        solve (benchmarks/results/rl.md, "Session 7").
     solver_options : dict, optional
         IPOPT options (default :data:`DEFAULT_REPLAN_OPTIONS`).
     **solve_kwargs
@@ -135,14 +142,17 @@ def replan(task, law: ScalarLaw, past: ControlSignal, guess: ControlSignal, *, n
     OCPSolveError
         If IPOPT does not converge.
     """
-    from .ocp import solve_ocp
+    from .ocp import quadrature_nodes, solve_ocp
 
     k = past.n_steps
     rest = task.n_steps - k
     if rest < 1:
         raise ValueError(f"nothing left to plan: past has {k} steps of the task's {task.n_steps}")
     sub = task.with_(T=rest * task.tau)
-    ens = reached_ensemble(task.swarm, law, past, nodes, heading_nodes)
+    nb, nh, nc = quadrature_nodes(task, order=solve_kwargs.get("order"))
+    nb = nb if nodes is None else check_positive_int(nodes, "nodes")
+    nh = nh if heading_nodes is None else check_positive_int(heading_nodes, "heading_nodes")
+    ens = reached_ensemble(task.swarm, law, past, nb, nh, nc)
     opts = dict(DEFAULT_REPLAN_OPTIONS if solver_options is None else solver_options)
     kw = {"retries": 0, **solve_kwargs}
     return solve_ocp(sub, ensemble=ens, initial_guess=guess, solver_options=opts, **kw)
@@ -297,8 +307,8 @@ class AdaptiveMPCPolicy:
         Steps between re-plans (at steps ``replan_every, 2 replan_every, ...``).
     min_remaining : int, default 10
         No re-plan when fewer steps than this remain.
-    nodes, heading_nodes : int, default 16, 16
-        Quadrature of the re-plans.
+    nodes, heading_nodes : int, optional
+        Quadrature of the re-plans; default the full OCP's for the task (:func:`replan`).
     solver_options : dict, optional
         IPOPT options of the re-plans (default :data:`DEFAULT_REPLAN_OPTIONS`).
     solve_kwargs : dict
@@ -325,8 +335,8 @@ class AdaptiveMPCPolicy:
     plan: ControlSignal
     replan_every: int = 40
     min_remaining: int = 10
-    nodes: int = 16
-    heading_nodes: int = 16
+    nodes: int | None = None
+    heading_nodes: int | None = None
     solver_options: Mapping[str, Any] | None = None
     solve_kwargs: dict = field(default_factory=dict)
     law_kwargs: dict = field(default_factory=dict)

@@ -74,6 +74,7 @@ __all__ = [
     "solve_ocp",
     "solve_ocp_continuation",
     "default_initial_guess",
+    "quadrature_nodes",
     "ENSEMBLES",
 ]
 
@@ -417,14 +418,37 @@ def _cross_nodes(order: int) -> int:
     return order // 2 + 1
 
 
+def quadrature_nodes(task: Task, nodes=None, order: int | None = None) -> tuple[int, int, int]:
+    """The quadrature sizes :func:`solve_ocp` uses for ``task``'s infinite swarm.
+
+    Parameters
+    ----------
+    task : Task
+    nodes : int or (int, int), optional
+        As ``solve_ocp``'s ``nodes``; default: 16 over beta (8 over the layout coordinate of a
+        functional area layout: measured, benchmarks/results/functional.md) and 16 over the heading.
+    order : int, optional
+        Moment order the quadrature must integrate (default ``task.order``): it sets the nodes over
+        a functional area layout's hidden coordinate.
+
+    Returns
+    -------
+    (n_nodes, n_heading_nodes, n_cross_nodes) : tuple of int
+        The arguments of :meth:`momentctl.swarm.Swarm.quadrature`. Re-plans
+        (:func:`momentctl.mpc.replan`) use the same rule, so a re-plan and the full solve see the
+        same virtual robots.
+    """
+    nb, nh = _as_nodes(nodes, task)
+    return nb, nh, _cross_nodes(task.order if order is None else check_order(order))
+
+
 def _ensemble(task: Task, ensemble: str, n_robots: int, nodes, seed: int, robots: Robots | None, order: int = 8):
     """States0 (q, 3), beta (q,), weights (q,), convolution matrix or None, Robots, quadrature."""
     if isinstance(ensemble, QuadratureEnsemble):
         return (np.asarray(ensemble.states0, float), np.asarray(ensemble.beta, float), np.asarray(ensemble.weights, float),
                 ensemble.initial, None, ensemble)
     if ensemble == "quadrature":
-        nb, nh = _as_nodes(nodes, task)
-        ens = task.swarm.quadrature(nb, nh, _cross_nodes(order))
+        ens = task.swarm.quadrature(*quadrature_nodes(task, nodes, order))
         return ens.states0, ens.beta, ens.weights, ens.initial, None, ens
     if robots is None:
         robots = task.swarm.sample(check_positive_int(n_robots, "n_robots"), np.random.default_rng(seed))

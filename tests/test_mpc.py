@@ -197,3 +197,21 @@ def test_plan_for_law_shares_the_prefix_and_beats_the_design_plan_on_its_law(sma
     ref = ocp.solve_ocp(task.with_(swarm=mc.swarm.Swarm(task.swarm.initial, beta=wide, heading=task.swarm.heading)),
                         nodes=8, solver_options=TOL)
     np.testing.assert_allclose(full.u, np.clip(ref.controls.u, -task.u_max, task.u_max), atol=1e-9)
+
+
+def test_replan_defaults_to_the_full_solves_quadrature():
+    # Functional area layout (cluster-to-two-clusters): the full solve integrates over 8 layout nodes x
+    # 3 cross nodes. A default re-plan must see the SAME virtual robots, or the principle of optimality
+    # fails (it used 16 x 4 = 64 of them: another problem, and 4x the solve time).
+    task = mc.tasks.get("cluster-to-two-clusters", reading="functional").with_(T=2.0, tau=0.1)
+    assert ocp.quadrature_nodes(task) == (8, 16, 3)
+    full = ocp.solve_ocp(task, solver_options=TOL)
+    k = 8
+    past, tail = _tail(task, full.controls, k)
+    guess = ControlSignal(tail.times, 0.9 * tail.u, 0.9 * tail.v)
+    sol = replan(task, task.swarm.beta, past, guess, solver_options=TOL)
+    assert sol.success
+    np.testing.assert_allclose(sol.controls.u, full.controls.u[k:], atol=1e-4)  # 16 x 4 nodes: 8e-4 off
+    np.testing.assert_allclose(sol.controls.v, full.controls.v[k:], atol=1e-4)
+    with pytest.raises(ValueError, match="nodes"):
+        replan(task, task.swarm.beta, past, guess, nodes=0)
