@@ -71,6 +71,32 @@ def _summary_table(names, out: Path, reading: str) -> str:
     return "\n".join(parts)
 
 
+def _provenance(names, metas) -> list[str]:
+    """Markdown list: for each command, newest first, the rows (task: controllers) whose latest writer it is.
+
+    From each task's ``metadata.json`` ``row_history`` (oldest first); a run written before that
+    field existed counts as one command for all its rows."""
+    latest: dict[str, dict[str, list[str]]] = {}
+    times: dict[str, list[str]] = {}
+    for n, m in zip(names, metas):
+        hist = m.get("row_history") or [{"command": m.get("command", "?"), "time_utc": m.get("time_utc", "?"),
+                                         "controllers": ["(all rows)"]}]
+        writer = {}
+        for e in hist:
+            for c in e["controllers"]:
+                writer[c] = (e["time_utc"], e["command"])
+        for c, (when, cmd) in writer.items():
+            latest.setdefault(cmd, {}).setdefault(n, []).append(c)
+            times.setdefault(cmd, []).append(when)
+    lines = []
+    # The same command line run again (a row rerun repeated) is one entry; its rows' times are a range.
+    for cmd in sorted(latest, key=lambda c: max(times[c]), reverse=True):
+        lo, hi = min(times[cmd]), max(times[cmd])
+        where = "; ".join(f"{n}: {', '.join(cs)}" for n, cs in latest[cmd].items())
+        lines.append(f"* `{cmd}` ({lo}{'' if lo == hi else ' .. ' + hi}) -- {where}")
+    return lines
+
+
 def _results_md(names, out: Path, quick: bool) -> str:
     """RESULTS.md from every ``<out>/<reading>/<task>/`` present, each reading with the command that wrote it."""
     import json
@@ -91,11 +117,12 @@ def _results_md(names, out: Path, quick: bool) -> str:
         if not present:
             continue
         metas = [json.loads((out / reading / n / "metadata.json").read_text()) for n in present]
-        cmds = sorted({m.get("command", "?") for m in metas})
         m0 = metas[0]
         text += [f"## {reading.capitalize()} reading", "",
-                 "Command: " + "; ".join(f"`{c}`" for c in cmds) + f" ({'quick' if quick else 'paper scale'}; "
-                 f"finished {max(m.get('time_utc', '') for m in metas)}).",
+                 f"{'Quick' if quick else 'Paper scale'}; last finished {max(m.get('time_utc', '') for m in metas)}. "
+                 "Which command wrote which rows (a row rerun, `--controllers`, replaces only its controllers' rows "
+                 "on the same swarms):", "",
+                 *_provenance(present, metas), "",
                  f"Machine: {m0.get('machine')}, Python {m0.get('python')}; versions {m0.get('versions')}.", "",
                  _summary_table(present, out / reading, reading)]
     return "\n".join(text) + "\n"

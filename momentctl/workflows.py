@@ -97,7 +97,8 @@ def default_controllers(cfg: ReproduceConfig):
 
 
 def write_comparison(res, out: Path, *, title: str, seed: int | None = None, extra_md: str = "",
-                     also: dict | None = None, sweep: dict | None = None) -> dict[str, Path]:
+                     also: dict | None = None, sweep: dict | None = None,
+                     history: list | None = None) -> dict[str, Path]:
     """Write a :class:`~momentctl.compare.ComparisonResult`: table, controls, metadata, figures, report.
 
     Files in ``out``:
@@ -108,7 +109,9 @@ def write_comparison(res, out: Path, *, title: str, seed: int | None = None, ext
       (:func:`momentctl.compare.load_controls` returns ``{(controller, scenario, seed): ControlSignal}``);
     * ``metadata.json`` -- format versions, the columns' meaning, the configuration, the
       reachability bound, notes, package versions and the command (``momentctl.RunMetadata`` v2;
-      ``sweep``: what identifies the run for resuming, see :func:`reproduce_task`);
+      ``sweep``: what identifies the run for resuming, see :func:`reproduce_task`; ``row_history``:
+      which command wrote which controllers' rows, oldest first -- ``history``, default one entry,
+      this command, for every controller in the table; :func:`rerun_controllers` appends to it);
     * ``report.md`` and ``figures/``.
 
     The files go to a staging folder beside ``out`` that replaces ``out`` as a whole at the end
@@ -118,15 +121,23 @@ def write_comparison(res, out: Path, *, title: str, seed: int | None = None, ext
     Returns the written paths (under ``out``) by role.
     """
     with staged_run_dir(out) as stage:
-        paths = _write_comparison(res, stage, title=title, seed=seed, extra_md=extra_md, sweep=sweep)
+        paths = _write_comparison(res, stage, title=title, seed=seed, extra_md=extra_md, sweep=sweep, history=history)
         for name, obj in (also or {}).items():
             paths[name] = obj.save(stage / name)
     out = Path(out)
     return {k: out / Path(v).relative_to(stage) for k, v in paths.items()}
 
 
+def _row_history_entry(controllers, meta: dict | None = None) -> dict:
+    """One ``row_history`` record: ``controllers`` (names) written by ``meta``'s command at its time
+    (default: this process's command, now)."""
+    meta = run_metadata() if meta is None else meta
+    return {"command": meta.get("command", "?"), "time_utc": meta.get("time_utc", "?"),
+            "controllers": [str(c) for c in dict.fromkeys(controllers)]}
+
+
 def _write_comparison(res, out: Path, *, title: str, seed: int | None = None, extra_md: str = "",
-                      sweep: dict | None = None) -> dict[str, Path]:
+                      sweep: dict | None = None, history: list | None = None) -> dict[str, Path]:
     from .compare import COLUMNS, figures
     from .compare.storage import FORMAT as CONTROLS_FORMAT, FORMAT_VERSION as CONTROLS_VERSION, save_controls
 
@@ -162,8 +173,13 @@ def _write_comparison(res, out: Path, *, title: str, seed: int | None = None, ex
     with atomic_open(paths["report"], "w") as fh:
         fh.write("\n".join(lines) + "\n")
     config = {k: (list(v) if isinstance(v, tuple) else v) for k, v in res.config.items() if isinstance(v, (int, float, str, tuple, list, type(None)))}
+    meta = run_metadata(seed)
+    if history is None:
+        names = list(res.table["controller"]) if len(res.table) else []
+        history = [_row_history_entry(names, meta)]
     paths["metadata"] = write_json(out / "metadata.json", "momentctl.RunMetadata", 2, {
-        **run_metadata(seed),
+        **meta,
+        "row_history": list(history),
         "config": config,
         "files": {"results.csv": {"format": "momentctl.ComparisonTable", "format_version": 2, "columns": dict(COLUMNS)},
                   "controls.npz": {"format": CONTROLS_FORMAT, "format_version": CONTROLS_VERSION}},
@@ -306,7 +322,10 @@ def rerun_controllers(task: Task | str, out: Path, cfg: ReproduceConfig, names, 
     meta_path, csv_path, npz_path = dest / "metadata.json", dest / "results.csv", dest / "controls.npz"
     if not (meta_path.exists() and csv_path.exists() and npz_path.exists()):
         raise ValueError(f"{dest} holds no finished run to update: run the whole task first")
-    stored = json.loads(meta_path.read_text()).get("sweep") or {}
+    stored_meta = json.loads(meta_path.read_text())
+    # A run written before row_history existed: its one command wrote every row it holds.
+    history = list(stored_meta.get("row_history") or [])
+    stored = stored_meta.get("sweep") or {}
     if {k: v for k, v in stored.items() if k != "config"} != {k: v for k, v in sweep.items() if k != "config"}:
         raise ValueError(f"{dest} was written for another task definition: rerun it whole (fresh)")
     # A setting that only the rerun controllers read may differ (e.g. the APG's iterations when
@@ -354,8 +373,11 @@ def rerun_controllers(task: Task | str, out: Path, cfg: ReproduceConfig, names, 
     merged = ComparisonResult(table, new.bound, rollouts, task, dict(new.config, controllers=[n for n in line_up if n in set(table["controller"])]), notes)
     extra = (f"\nReading: **{task.reading}** (coupling {task.swarm.coupling!r}).\n"
              f"\nPartial rerun: {', '.join(names)} in {wall:.0f} s (solve + train + evaluate); other rows kept.\n")
+    if not history:
+        history = [_row_history_entry(old["controller"], stored_meta)]
+    history.append(_row_history_entry(names))
     paths = write_comparison(merged, dest, title=f"momentctl reproduction: {task.name} ({task.reading} reading)",
-                             seed=fig_seed, extra_md=extra, sweep=sweep)
+                             seed=fig_seed, extra_md=extra, sweep=sweep, history=history)
     cache.clear()
     return paths
 
