@@ -495,7 +495,9 @@ def test_functional_robust_policy_keeps_the_design_plan_for_a_shifted_mean_and_r
               warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2)
     ctrl = train_ppo(task, 40, **kw)
     assert ctrl.law_evidence and ctrl.shifted_controls is None
-    assert ctrl.history["config"]["robust_functional_mean"] == "speed"
+    assert ctrl.history["config"]["robust_functional_mean"] == "checked" and ctrl.policy.gate.mean_check is not None
+    ctrl = train_ppo(task, 40, config="speed-gain", **kw)
+    assert ctrl.history["config"]["robust_functional_mean"] == "speed" and ctrl.policy.gate.mean_check is None
     monkeypatch.setitem(DEFAULTS, "robust_functional_mean", "design")
     ctrl = train_ppo(task, 40, **kw)
     assert ctrl.shifted_controls is None and ctrl.history["config"]["robust_functional_mean"] == "design"
@@ -543,3 +545,118 @@ def test_warped_speed_gain_makes_up_for_the_design_steps_before_the_decision():
     warped = np.abs(run(c * robots.beta, K) - ref).max()
     plain = np.abs(run(c * robots.beta, None) - ref).max()
     assert warped < 0.25 * plain, (warped, plain)
+
+
+# ---------------------------------------------------------------- session 7: the model-checked mean gain
+def _cell_error(task, law, base, alt, feats):
+    """Final RKHS error of the infinite swarm of ``law`` under the gate's plan for ``feats`` (held from the decision
+    step), through momentctl.simulate.simulate of the explicit ControlSignal (the reference of mean_gain_check)."""
+    from dataclasses import replace
+
+    from momentctl.moments import rkhs_sq_error
+    from momentctl.ocp import quadrature_nodes
+    from momentctl.rl.env import scale_actions
+    from momentctl.rl.robust import decision_step, design_moments, labels_from_moments
+    from momentctl.simulate import simulate
+
+    mu0, s0 = design_moments(task.swarm.beta)
+    K = decision_step(task)
+    uv = [scale_actions(labels_from_moments(np.asarray(feats if k >= K else [0.0, 0.0, 1.0]), mu0, s0, 30, tested=True),
+                        task.u_max, task.v_max, base, k, "plans", alt, warp_from=K) for k in range(task.n_steps)]
+    sig = ControlSignal(task.times, np.array([float(u) for u, _ in uv]), np.array([float(v) for _, v in uv]))
+    ens = replace(task.swarm, beta=law).quadrature(*quadrature_nodes(task))
+    x = simulate(ens.states0, ens.beta, sig)[-1]
+    return rkhs_sq_error(ens.moments(x[:, :2], task.order), task.target_moments(), task.order), sig
+
+
+def test_mean_gain_check_is_the_model_comparison_and_agrees_with_monte_carlo():
+    """Each cell of the table is log(error with the speed gain / without) of the infinite swarm of that cell's law
+    (checked against simulate() of the explicit signals), and where the model is sure the sign agrees with 20 000
+    robots sampled from the law (functional reading: the gain can hurt)."""
+    from dataclasses import replace
+
+    from momentctl.moments import rkhs_sq_error, sample_moments
+    from momentctl.rl.randomization import ScaledBeta, as_randomization
+    from momentctl.rl.robust import _bilinear, design_moments, mean_gain_check
+    from momentctl.simulate import simulate
+
+    task = tasks.get("line-to-cluster", reading="functional").with_(T=2.0)
+    base = _smooth_signal(task).clipped(task.u_max, task.v_max)
+    alt = ControlSignal(task.times, 0.5 * base.u, 1.3 * base.v).clipped(task.u_max, task.v_max)
+    rand = as_randomization(True)
+    tab = mean_gain_check(task, base, alt, rand, n_mean=5, n_spread=4)
+    z = np.asarray(tab["log_ratio"])
+    assert z.shape == (5, 4) and np.all(np.isfinite(z))
+    mu0, s0 = design_moments(task.swarm.beta)
+    k = np.sqrt(2 * rand.shape + 1)
+    i, j = np.unravel_index(np.argmax(np.abs(z)), z.shape)
+    f0, f1 = tab["f0"][i], tab["f1"][j]
+    assert abs(f0) > 0.1  # the mean gate is open there (at f0 = 0 the two plans are one)
+    law = ScaledBeta(mu0 + s0 * f0, s0 * (1 + f1) * k, rand.shape)
+    e_gain, sig_gain = _cell_error(task, law, base, alt, [f0, f1, 1.0])
+    e_design, sig_design = _cell_error(task, law, base, alt, [0.0, f1, 1.0])
+    assert z[i, j] == pytest.approx(np.log(e_gain / e_design), rel=1e-6, abs=1e-9)
+    assert _bilinear(tab, np.array(f0), np.array(f1)) == pytest.approx(z[i, j])
+    # Monte Carlo: robots of the cell's law, placed by the functional layout
+    robots = replace(task.swarm, beta=law).sample(20_000, np.random.default_rng(0))
+    err = [rkhs_sq_error(sample_moments(simulate(robots.states, robots.beta, sig)[-1][:, :2], task.order),
+                         task.target_moments(), task.order) for sig in (sig_gain, sig_design)]
+    assert np.sign(np.log(err[0] / err[1])) == np.sign(z[i, j])
+    assert abs(np.log(err[0] / err[1]) - z[i, j]) < 0.3 * abs(z[i, j])
+
+
+def test_checked_gate_applies_the_gain_only_where_the_table_says_it_helps(tmp_path):
+    from momentctl.rl.gated_policy import GatePrior
+    from momentctl.rl.robust import labels_from_moments
+
+    tab = {"f0": [-1.0, 0.0, 1.0], "f1": [-0.5, 0.5], "log_ratio": [[-1.0, -1.0], [0.0, 0.0], [1.0, -3.0]]}
+    feats = np.array([[0.6, -0.5, 1.0], [-0.6, -0.5, 1.0], [0.8, 0.5, 1.0], [0.0, 0.0, 1.0]])
+    plain = labels_from_moments(feats, 1.0, 0.115, 30, tested=True)
+    checked = labels_from_moments(feats, 1.0, 0.115, 30, tested=True, mean_check=tab)
+    # row 0: interpolated +0.6 (hurts): no gain; rows 1, 2: -0.6 / -2.4 (helps): the gain; row 3: design anyway
+    np.testing.assert_array_equal(checked[0, 0], 0.0)
+    np.testing.assert_array_equal(checked[1:], plain[1:])
+    assert plain[0, 0] != 0.0
+    np.testing.assert_array_equal(checked[:, 1], plain[:, 1])  # the width gate is untouched
+    gate = GatePrior(0, 3, 1.0, 0.115, 30, mean_check=tab)
+    np.testing.assert_array_equal(gate(feats), checked)
+    assert GatePrior.from_dict(gate.to_dict()) == gate
+    assert "mean_check" not in GatePrior(0, 3, 1.0, 0.115, 30).to_dict()  # session-6 gates serialize as before
+    for bad in ({"f0": [0.0, 1.0], "f1": [0.0, 1.0]}, dict(tab, f0=[1.0, 0.0, -1.0]),
+                dict(tab, log_ratio=[[0.0, 0.0]]), dict(tab, log_ratio=[[np.nan, 0], [0, 0], [0, 0]])):
+        with pytest.raises(ValueError, match="mean_check"):
+            GatePrior(0, 3, 1.0, 0.115, 30, mean_check=bad)
+
+
+def test_checked_gate_archive_is_format_6_and_round_trips(law_filter, tmp_path):
+    import json
+    import zipfile
+
+    from momentctl._io import FormatError
+    from momentctl.controllers import run_closed_loop
+    from momentctl.rl import PPOController
+    from momentctl.rl.train import train_ppo
+
+    task = tasks.get("cluster-to-two-clusters", reading="functional").with_(T=0.5)
+    ctrl = train_ppo(task, 40, seed=0, n_envs=2, progress_bar=False, eval_freq=0, batch_size=20, randomize=True,
+                     warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2)
+    assert ctrl.policy.gate.mean_check is not None
+    path = ctrl.save(tmp_path / "checked.zip")
+    with zipfile.ZipFile(path) as zf:
+        meta, model = json.loads(zf.read("momentctl.json")), zf.read("sb3_model.zip")
+    assert meta["format_version"] == 6 and meta["policy_gate"]["mean_check"] == ctrl.policy.gate.to_dict()["mean_check"]
+    with zipfile.ZipFile(tmp_path / "bad.zip", "w") as zf:
+        zf.writestr("momentctl.json", json.dumps(dict(meta, format_version=5)))
+        zf.writestr("sb3_model.zip", model)
+    with pytest.raises(FormatError, match="mean_check needs format_version 6"):
+        PPOController.load(tmp_path / "bad.zip", task)
+    back = PPOController.load(path, task)
+    assert back.policy.gate == ctrl.policy.gate
+    robots = _faster(task, task.swarm.sample(60, np.random.default_rng(3)), 1.2)
+    a = run_closed_loop(task, robots, ctrl, np.random.default_rng(5)).controls
+    b = run_closed_loop(task, robots, back, np.random.default_rng(5)).controls
+    np.testing.assert_array_equal(a.u, b.u)
+    # Under the independent reading the speed gain is exact: no table.
+    ind = train_ppo(tasks.get("cluster-to-two-clusters").with_(T=0.5), 40, seed=0, n_envs=2, progress_bar=False,
+                    eval_freq=0, batch_size=20, randomize=True, warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2)
+    assert ind.policy.gate.mean_check is None

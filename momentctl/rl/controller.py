@@ -53,8 +53,10 @@ from .env import ObservationScaling, check_base_controls, scale_actions
 __all__ = ["PPOController", "ObsNormalizer"]
 
 _FORMAT = "momentctl.PPOController"
-#: 5: policies with the law gate inside (``policy_gate``, :mod:`momentctl.rl.gated_policy`); 4: the options below.
-_VERSION = 5
+#: 6: a law gate with the model-checked mean gain (``policy_gate.mean_check``); 5: policies with the law gate
+#: inside (``policy_gate``, :mod:`momentctl.rl.gated_policy`); 4: the options below.
+_VERSION = 6
+_VERSION_GATE = 5
 _VERSION_OPTIONS = 4
 #: The version written by policies without the version-4 options (readable by older momentctl).
 _VERSION_PLAIN = 3
@@ -416,7 +418,8 @@ class PPOController:
         return {
             "format": _FORMAT,
             # Without the version-4 options the file is a version-3 file (older momentctl still reads it).
-            "format_version": (_VERSION if gate is not None else
+            "format_version": (_VERSION if gate is not None and gate.mean_check is not None else
+                               _VERSION_GATE if gate is not None else
                                _VERSION_OPTIONS if self.heading is not None or self.symmetry is not None
                                or self.increments is not None or self.observe_prediction or self.law_evidence
                                or self.shifted_controls is not None or self.heading_action is not None
@@ -628,9 +631,11 @@ def _read_archive(path) -> tuple[dict, bytes]:
         if meta.get(k) not in (None, False) and version < 4:
             raise FormatError(f"{path}: field {k} needs format_version 4, the file says {version}")
     pg = meta.get("policy_gate")
-    if pg is not None and (not isinstance(pg, dict) or version < 5):
+    if pg is not None and (not isinstance(pg, dict) or version < _VERSION_GATE):
         raise FormatError(f"{path}: field policy_gate must be a dict and needs format_version 5, the file says "
                           f"{version} with {type(pg).__name__}")
+    if isinstance(pg, dict) and pg.get("mean_check") is not None and version < 6:
+        raise FormatError(f"{path}: field policy_gate.mean_check needs format_version 6, the file says {version}")
     if meta.get("observe_prediction", False) not in (False, True, "both"):
         raise FormatError(f"{path}: field observe_prediction must be true, false or 'both', got {meta.get('observe_prediction')!r:.80}")
     if not isinstance(sc.get("moments", True), bool):

@@ -52,6 +52,9 @@ class GatePrior:
         Means of the slower / faster shifted plans (functional reading, ``"shifted"``).
     mean_gate : bool
         ``False``: a shifted mean keeps the design plan.
+    mean_check : dict, optional
+        :func:`momentctl.rl.robust.mean_gain_check`'s table: the speed gain applies only where the
+        model predicts it helps (functional reading, ``robust_functional_mean="checked"``).
     """
 
     law_start: int
@@ -62,6 +65,7 @@ class GatePrior:
     tested: bool = True
     shift_means: tuple[float, float] | None = None
     mean_gate: bool = True
+    mean_check: dict | None = None
 
     def __post_init__(self):
         if not 0 <= self.law_start < self.law_stop:
@@ -70,16 +74,30 @@ class GatePrior:
             raise ValueError(f"mu0 must be finite and s0 finite and > 0, got {self.mu0}, {self.s0}")
         if self.n_tracked < 1:
             raise ValueError(f"n_tracked must be >= 1, got {self.n_tracked}")
+        if self.mean_check is not None:
+            t = self.mean_check
+            if not isinstance(t, dict) or set(t) != {"f0", "f1", "log_ratio"}:
+                raise ValueError(f"mean_check must be a dict with keys 'f0', 'f1', 'log_ratio', got {t!r:.200}")
+            f0, f1, z = (np.asarray(t[k], dtype=float) for k in ("f0", "f1", "log_ratio"))
+            if f0.ndim != 1 or f1.ndim != 1 or f0.size < 2 or f1.size < 2 or np.any(np.diff(f0) <= 0) \
+                    or np.any(np.diff(f1) <= 0):
+                raise ValueError("mean_check 'f0' and 'f1' must be increasing grids of at least 2 points")
+            if z.shape != (f0.size, f1.size) or not np.all(np.isfinite(z)):
+                raise ValueError(f"mean_check 'log_ratio' must be finite, of shape {(f0.size, f1.size)}, got {z.shape}")
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Gate actions ``(..., 2)`` (float32, in [-1, 1]) of observations ``(..., D)``."""
         f = np.asarray(obs)[..., self.law_start:self.law_stop]
         return labels_from_moments(f, self.mu0, self.s0, self.n_tracked, tested=self.tested,
-                                   shift_means=self.shift_means, mean_gate=self.mean_gate)
+                                   shift_means=self.shift_means, mean_gate=self.mean_gate, mean_check=self.mean_check)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["shift_means"] = None if self.shift_means is None else [float(x) for x in self.shift_means]
+        if self.mean_check is None:
+            del d["mean_check"]  # a gate without it reads as before (format 5 archives of session 6)
+        else:
+            d["mean_check"] = {k: np.asarray(v, dtype=float).tolist() for k, v in self.mean_check.items()}
         return d
 
     @classmethod

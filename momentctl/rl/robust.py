@@ -29,7 +29,7 @@ from .env import RESIDUAL_GAIN
 
 __all__ = ["design_moments", "speed_labels", "wide_plan", "gated_labels", "gates", "gates_from_moments", "plan_labels",
            "labels_from_moments", "evidence_features",
-           "DECISION_STEP", "EVIDENCE_Z", "decision_step", "shifted_laws", "shifted_plans"]
+           "DECISION_STEP", "EVIDENCE_Z", "decision_step", "shifted_laws", "shifted_plans", "mean_gain_check"]
 
 
 def design_moments(prior) -> tuple[float, float]:
@@ -208,23 +208,107 @@ def gates_from_moments(law_features: np.ndarray, mu0: float, s0: float, n_tracke
     return 1.0 + m * (mu0 / mean_hat - 1.0), w
 
 
+def mean_gain_check(task, base, alt, randomize, *, n_mean: int = 13, n_spread: int = 9) -> dict:
+    """Where the mean gate's speed gain helps, by the model: a table over identified laws (functional reading).
+
+    Under the independent reading the gain ``mu0 / mean_hat`` is exact (scaling every beta by ``c`` is
+    scaling the inputs by ``1 / c``); under the functional one it is not (a law is a map from position
+    to beta), and whether it helps depends on the law: it cut the W2 of functional two clusters /
+    line-to-rectangle under beta-skewed by 39 % / 40 % but made line-to-cluster 8 % WORSE (rl.md "Robust
+    gates, session 3"). So for every cell of a grid of the features the gate sees -- the mean feature
+    ``f0 = (mean - mu0) / s0`` over the family's centers, the spread feature ``f1 = (std - s0) / s0``
+    over its widths -- the infinite swarm of the law ``ScaledBeta(mu0 + s0 f0, h, a)`` with that mean and
+    std (the family's shape ``a``; quadrature of the task's OCP, :func:`momentctl.ocp.quadrature_nodes`)
+    is driven by the gate's plan (design and wide plan blended by ``f1``, evidence held from the decision
+    step) with and without the speed gain. The table holds ``log(final RKHS error with / without)``;
+    :func:`labels_from_moments` applies the gain where its bilinear interpolation is < 0. Uses the
+    task, the plans and the randomization family only (no test scenario).
+
+    Parameters
+    ----------
+    task : Task
+    base, alt : ControlSignal
+        The design plan and the wide-law plan (:func:`wide_plan`).
+    randomize : DomainRandomization
+    n_mean, n_spread : int
+        Grid sizes over ``f0`` and ``f1``.
+
+    Returns
+    -------
+    dict
+        ``{"f0": (n_mean,), "f1": (n_spread,), "log_ratio": (n_mean, n_spread)}`` as lists (JSON-safe).
+    """
+    from dataclasses import replace
+
+    from ..moments import rkhs_sq_error
+    from ..ocp import quadrature_nodes
+    from ..simulate import unicycle_step
+    from .env import scale_actions
+    from .randomization import ScaledBeta
+
+    mu0, s0 = design_moments(task.swarm.beta)
+    a = randomize.shape
+    k = np.sqrt(2.0 * a + 1.0)  # std of ScaledBeta(c, h, a) is h / k
+    f0 = np.linspace((randomize.center[0] - mu0) / s0, (randomize.center[1] - mu0) / s0, n_mean)
+    f1 = np.linspace(randomize.half_width[0] / k / s0 - 1.0, randomize.half_width[1] / k / s0 - 1.0, n_spread)
+    F0, F1 = np.meshgrid(f0, f1, indexing="ij")
+    nodes = quadrature_nodes(task)
+    ens = [replace(task.swarm, beta=ScaledBeta(mu0 + s0 * x, s0 * (1.0 + y) * k, a)).quadrature(*nodes)
+           for x, y in zip(F0.ravel(), F1.ravel())]
+    states0 = np.stack([e.states0 for e in ens])  # (cells, q, 3): the cells are batched like environments
+    beta = np.stack([e.beta for e in ens])
+    K = decision_step(task)
+    target = task.target_moments()
+    err = []
+    for gain in (True, False):
+        feats = np.stack([F0.ravel() if gain else np.zeros(F0.size), F1.ravel(), np.ones(F0.size)], axis=-1)
+        held = labels_from_moments(feats, mu0, s0, 30, tested=True)
+        design = labels_from_moments(np.zeros_like(feats), mu0, s0, 30, tested=True)
+        s = states0
+        for step in range(task.n_steps):
+            u, v = scale_actions(held if step >= K else design, task.u_max, task.v_max, base, step, "plans", alt,
+                                 warp_from=K)
+            s = unicycle_step(s, beta, u[:, None], v[:, None], task.tau)
+        err.append([rkhs_sq_error(e.moments(x[:, :2], task.order), target, task.order) for e, x in zip(ens, s)])
+    ratio = np.log(np.maximum(np.asarray(err[0]), 1e-300) / np.maximum(np.asarray(err[1]), 1e-300)).reshape(F0.shape)
+    return {"f0": f0.tolist(), "f1": f1.tolist(), "log_ratio": ratio.tolist()}
+
+
+def _bilinear(table: dict, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear interpolation of ``table["log_ratio"]`` at ``(x, y)`` (clamped to the grid)."""
+    gx, gy, z = np.asarray(table["f0"], float), np.asarray(table["f1"], float), np.asarray(table["log_ratio"], float)
+    x, y = np.clip(x, gx[0], gx[-1]), np.clip(y, gy[0], gy[-1])
+    i = np.clip(np.searchsorted(gx, x, side="right") - 1, 0, gx.size - 2)
+    j = np.clip(np.searchsorted(gy, y, side="right") - 1, 0, gy.size - 2)
+    tx = (x - gx[i]) / (gx[i + 1] - gx[i])
+    ty = (y - gy[j]) / (gy[j + 1] - gy[j])
+    return ((1 - tx) * (1 - ty) * z[i, j] + tx * (1 - ty) * z[i + 1, j] + (1 - tx) * ty * z[i, j + 1]
+            + tx * ty * z[i + 1, j + 1])
+
+
 def plan_labels(law_features: np.ndarray, prior, n_tracked: int, *, tested: bool = False,
-                shift_means: tuple[float, float] | None = None, mean_gate: bool = True) -> np.ndarray:
+                shift_means: tuple[float, float] | None = None, mean_gate: bool = True,
+                mean_check: dict | None = None) -> np.ndarray:
     """Actions ``(..., 2)`` of ``residual="plans"`` that realize :func:`gates` (the inverse of
     :func:`momentctl.rl.env.plan_gates`; exactly 0 -- the design plan -- where both gates are closed)."""
     return labels_from_moments(law_features, *design_moments(prior), n_tracked, tested=tested,
-                               shift_means=shift_means, mean_gate=mean_gate)
+                               shift_means=shift_means, mean_gate=mean_gate, mean_check=mean_check)
 
 
 def labels_from_moments(law_features: np.ndarray, mu0: float, s0: float, n_tracked: int, *, tested: bool = False,
-                        shift_means: tuple[float, float] | None = None, mean_gate: bool = True) -> np.ndarray:
+                        shift_means: tuple[float, float] | None = None, mean_gate: bool = True,
+                        mean_check: dict | None = None) -> np.ndarray:
     """:func:`plan_labels` given the design law's mean ``mu0`` and std ``s0`` (the gate a
-    :class:`~momentctl.rl.gated_policy.GatedResidualPolicy` adds to its network's output)."""
+    :class:`~momentctl.rl.gated_policy.GatedResidualPolicy` adds to its network's output).
+    ``mean_check`` (:func:`mean_gain_check`): the speed gain only where the model says it helps."""
     from .env import PLAN_DEAD_ZONE as d
 
     g, w = gates_from_moments(law_features, mu0, s0, n_tracked, tested=tested)
     if not mean_gate:  # robust_functional_mean="design" under the functional reading: a shifted mean keeps the design plan
         g = np.ones_like(g)
+    elif mean_check is not None and shift_means is None:
+        f = np.asarray(law_features, dtype=float)
+        g = np.where(_bilinear(mean_check, f[..., 0], f[..., 1]) < 0.0, g, 1.0)
     elif shift_means is not None:
         # Shifted plans (functional reading): move toward the faster / slower law's plan in
         # proportion to the identified mean's shift, in full at that law's mean (env.scale_actions).

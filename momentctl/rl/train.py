@@ -111,7 +111,10 @@ DEFAULTS = {
     # "speed" (before the evidence gates) 0.610 / 0.212 / 0.468 on line-to-cluster / two clusters /
     # line-to-rectangle, "design" (evidence gates) 0.564 / 0.337 / 0.782 (= the OCP): the speed gain
     # loses 8 % on one task and gains 37 % / 40 % on the other two (rl.md "Robust gates, session 3").
-    "robust_functional_mean": "speed",
+    # "checked" (session 7): the speed gain only where a model check of the identified law says it helps
+    # (momentctl.rl.robust.mean_gain_check: a table over the features, computed at the start from the
+    # task, the two plans and the randomization family; rl.md "Session 7").
+    "robust_functional_mean": "checked",
     "robust_law_learning_rate": 3e-5,
     "robust_law_log_std_init": -3.5,
     "robust_law_bc_coef": 1.0,
@@ -169,6 +172,8 @@ CONFIGS = {
     # default since session 4 (under the independent reading), kept by name.
     # The robust start of sessions 2-5: the actor regressed onto the law gate (60 passes) instead of the gate in the policy.
     "cloned-gate": {"robust_law_gate": "cloned", "robust_law_bc_epochs": 60},
+    # The functional robust learner of sessions 3-6: the speed gain wherever the mean is evidence (no model check).
+    "speed-gain": {"robust_functional_mean": "speed"},
     "state": {"cold_env_kwargs": {"action_repeat": 10, "reward_on": "swarm", "reward_transform": "log",
                                   "potential_gamma": "gamma", "terminal_horizon": True, "observe_state": "nodes+cv"},
               "cold_heading_curriculum": {"max_offset": 0.9, "anneal_fraction": 0.5, "sign": "both"}},
@@ -598,7 +603,7 @@ def _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, n_s
 
 def _speed_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history, *,
                  progress_bar: bool, kind: str = "speed", alt=None, shifted=None, shift_means=None,
-                 mean_gate: bool = True):
+                 mean_gate: bool = True, mean_check: dict | None = None):
     """Residual start, then regress the residual on the law-conditioned correction (:mod:`momentctl.rl.robust`)."""
     from .robust import plan_labels, speed_labels
     from .warmstart import Demonstrations
@@ -610,7 +615,7 @@ def _speed_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, 
     law = d.obs[..., ctrl.scaling.law_slice]
     labels = speed_labels(law, task.swarm.beta) if kind == "speed" else \
         plan_labels(law, task.swarm.beta, n_tracked, tested=env_kwargs.get("observe_law") == "evidence",
-                    shift_means=shift_means, mean_gate=mean_gate)
+                    shift_means=shift_means, mean_gate=mean_gate, mean_check=mean_check)
     d = Demonstrations(d.obs, labels, d.rewards, d.returns)
     history["bc"] = behaviour_clone(model, d, epochs=epochs, seed=seed, critic=False, progress_bar=progress_bar)
     # The critic learns the values of the corrected policy PPO starts from (its own rollouts).
@@ -823,7 +828,7 @@ def train_ppo(
         noise, and this makes "never worse than where it started, on the evaluation sets" hold
         by construction. Needs ``eval_freq > 0``.
     verbose : int, default 0
-    config : {"default", "paper", "moments", "normalized", "state"}, default "default"
+    config : {"default", "paper", "moments", "normalized", "state", "cloned-gate", "speed-gain"}, default "default"
         Named defaults (:data:`CONFIGS`) for the arguments left at None; explicit arguments
         override them. The default cold start (independent reading) observes
         ``env_kwargs["observe_state"] = "nodes+cv"`` (:mod:`momentctl.rl.state_features`) and, when
@@ -832,6 +837,9 @@ def train_ppo(
         reading (which the control variate does not model) the cold default is ``"moments"``.
         ``"state"``: the same as the default, by name. ``"moments"``: the cold default before issue 11's
         session 4 (tracked moments only, one side). ``"paper"``: the paper's setting.
+        Robust start (``randomize=``): ``"cloned-gate"`` the actor regressed onto the law gate (sessions
+        2-5); ``"speed-gain"`` the functional reading's speed gain without the model check of
+        :func:`momentctl.rl.robust.mean_gain_check` (sessions 3-6).
     normalize : bool, optional
         Train behind SB3's ``VecNormalize`` (running observation mean/variance and running
         discounted-return scale of the reward; clip 10). The observation statistics are frozen
@@ -887,12 +895,13 @@ def train_ppo(
     from .heading import is_both_sides
 
     task = resolve_task(task)
+    cfg = _config(config, task)
     if heading_curriculum is None and warm_start is None and randomize is None and env_kwargs is None:
         # A configuration's cold curriculum goes with its cold environment (an explicit env_kwargs replaces both).
-        heading_curriculum = _config(config, task).get("cold_heading_curriculum")
+        heading_curriculum = cfg.get("cold_heading_curriculum")
     if is_both_sides(heading_curriculum):
         kw = {k: v for k, v in locals().items() if k not in ("task", "total_timesteps", "ppo_kwargs", "heading_curriculum",
-                                                               "is_both_sides")}
+                                                               "is_both_sides", "cfg")}
         from .heading import train_both_sides
 
         return train_both_sides(train_ppo, task, check_positive_int(total_timesteps, "total_timesteps"),
@@ -910,7 +919,6 @@ def train_ppo(
     target_cur = check_curriculum(target_curriculum)
     if target_cur is not None and warm:
         raise ValueError("target_curriculum is for cold starts (no warm_start)")
-    cfg = _config(config, task)
     config_name = config  # `config` is reused below for the checkpoint's environment configuration
     if normalize is None:
         normalize = bool(cfg["normalize"]) and not warm
@@ -987,10 +995,11 @@ def train_ppo(
         raise ValueError(f"warm_mode must be 'clone' or 'residual', got {warm_mode!r}")
     signal = as_control_signal(warm_start, task) if warm else None
     base = signal if warm_mode == "residual" else None
-    alt = shifted = shift_means = None
+    alt = shifted = shift_means = mean_check = None
     # (functional reading, held evidence, "design": the labels keep the mean gate closed)
-    if cfg["robust_functional_mean"] not in ("speed", "design", "shifted"):
-        raise ValueError(f"robust_functional_mean must be 'speed', 'design' or 'shifted', got {cfg['robust_functional_mean']!r}")
+    if cfg["robust_functional_mean"] not in ("speed", "design", "shifted", "checked"):
+        raise ValueError("robust_functional_mean must be 'speed', 'design', 'shifted' or 'checked', "
+                         f"got {cfg['robust_functional_mean']!r}")
     mean_gate = not (env_kwargs.get("observe_law") == "evidence" and task.reading == "functional"
                      and cfg["robust_functional_mean"] == "design")
     evidence = env_kwargs.get("observe_law") == "evidence"
@@ -1020,6 +1029,10 @@ def train_ppo(
 
             warnings.warn(f"wide-law plan failed ({exc}); the robust policy's second plan is the design plan",
                           RuntimeWarning, stacklevel=2)
+        if evidence and task.reading == "functional" and cfg["robust_functional_mean"] == "checked":
+            from .robust import mean_gain_check
+
+            mean_check = mean_gain_check(task, signal, alt, rand)
         history_wide["solve_s"] = time.perf_counter() - t0
     if warm_correction not in (None, "speed", "gated"):
         raise ValueError(f"warm_correction must be None, 'speed' or 'gated', got {warm_correction!r}")
@@ -1083,7 +1096,7 @@ def train_ppo(
             law = raw_env.scaling.law_slice
             policy, policy_kwargs["gate"] = GatedResidualPolicy, GatePrior(
                 law.start, law.stop, *design_moments(task.swarm.beta), n_tracked, tested=evidence,
-                shift_means=shift_means, mean_gate=mean_gate).to_dict()
+                shift_means=shift_means, mean_gate=mean_gate, mean_check=mean_check).to_dict()
         model = cls(policy, env, learning_rate=lr, n_steps=n_steps, batch_size=batch_size, n_epochs=n_epochs,
                     gamma=gamma, gae_lambda=gae_lambda, clip_range=clip_range, seed=seed, device="cpu",
                     policy_kwargs=policy_kwargs, tensorboard_log=tb_log, verbose=verbose, **ppo_kwargs)
@@ -1114,7 +1127,7 @@ def train_ppo(
     elif warm_correction is not None and resume is None:
         demos = _speed_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, bc_n_sets, bc_epochs,
                              history, progress_bar=progress_bar, kind=warm_correction, alt=alt, shifted=shifted,
-                             shift_means=shift_means, mean_gate=mean_gate)
+                             shift_means=shift_means, mean_gate=mean_gate, mean_check=mean_check)
         obs, acts, _ = demos.flat()
         model.set_cloning(obs, acts, bc_coef, bc_steps, 512, seed)
     elif warm_mode == "residual" and resume is None:
