@@ -587,6 +587,8 @@ def test_mean_gain_check_is_the_model_comparison_and_agrees_with_monte_carlo():
     tab = mean_gain_check(task, base, alt, rand, n_mean=5, n_spread=4)
     z = np.asarray(tab["log_ratio"])
     assert z.shape == (5, 4) and np.all(np.isfinite(z))
+    with pytest.raises(ValueError, match="n_spread"):
+        mean_gain_check(task, base, alt, rand, n_spread=1)
     mu0, s0 = design_moments(task.swarm.beta)
     k = np.sqrt(2 * rand.shape + 1)
     i, j = np.unravel_index(np.argmax(np.abs(z)), z.shape)

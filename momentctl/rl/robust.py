@@ -246,6 +246,9 @@ def mean_gain_check(task, base, alt, randomize, *, n_mean: int = 13, n_spread: i
     from .env import scale_actions
     from .randomization import ScaledBeta
 
+    for name, n in (("n_mean", n_mean), ("n_spread", n_spread)):
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+            raise ValueError(f"{name} must be an integer >= 2 (grid points), got {n!r}")
     mu0, s0 = design_moments(task.swarm.beta)
     a = randomize.shape
     k = np.sqrt(2.0 * a + 1.0)  # std of ScaledBeta(c, h, a) is h / k
