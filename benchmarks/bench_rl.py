@@ -128,7 +128,9 @@ _SPEED_KW = {"cold": {}, "cold-moments": {"config": "moments"}, "warm": {"random
              "robust-n16": {"randomize": True, "n_envs": 16, "batch_size": 400},
              "warm-n16": {"randomize": False, "n_envs": 16, "batch_size": 400},
              # The robust start before session 6: the actor regressed onto the law gate (rl.md "Session 6").
-             "robust-cloned": {"randomize": True, "config": "cloned-gate"}}
+             "robust-cloned": {"randomize": True, "config": "cloned-gate"},
+             # The functional robust gate before session 7: the speed gain without the model check.
+             "robust-speed-gain": {"randomize": True, "config": "speed-gain"}}
 
 
 def train_speed(task_names=("line-to-cluster", "circle-to-circle"), total: int = 200_000, repeats: int = 2,

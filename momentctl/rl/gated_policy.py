@@ -84,20 +84,22 @@ class GatePrior:
                 raise ValueError("mean_check 'f0' and 'f1' must be increasing grids of at least 2 points")
             if z.shape != (f0.size, f1.size) or not np.all(np.isfinite(z)):
                 raise ValueError(f"mean_check 'log_ratio' must be finite, of shape {(f0.size, f1.size)}, got {z.shape}")
+            # Canonical lists for equality and the archive; the gate reads the arrays (every policy forward).
+            object.__setattr__(self, "mean_check", {"f0": f0.tolist(), "f1": f1.tolist(), "log_ratio": z.tolist()})
+        object.__setattr__(self, "_table", None if self.mean_check is None else
+                           {k: np.asarray(v, dtype=float) for k, v in self.mean_check.items()})
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Gate actions ``(..., 2)`` (float32, in [-1, 1]) of observations ``(..., D)``."""
         f = np.asarray(obs)[..., self.law_start:self.law_stop]
         return labels_from_moments(f, self.mu0, self.s0, self.n_tracked, tested=self.tested,
-                                   shift_means=self.shift_means, mean_gate=self.mean_gate, mean_check=self.mean_check)
+                                   shift_means=self.shift_means, mean_gate=self.mean_gate, mean_check=self._table)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["shift_means"] = None if self.shift_means is None else [float(x) for x in self.shift_means]
         if self.mean_check is None:
             del d["mean_check"]  # a gate without it reads as before (format 5 archives of session 6)
-        else:
-            d["mean_check"] = {k: np.asarray(v, dtype=float).tolist() for k, v in self.mean_check.items()}
         return d
 
     @classmethod

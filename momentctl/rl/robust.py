@@ -280,11 +280,12 @@ def mean_gain_check(task, base, alt, randomize, *, n_mean: int = 13, n_spread: i
 def _bilinear(table: dict, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Bilinear interpolation of ``table["log_ratio"]`` at ``(x, y)`` (clamped to the grid)."""
     gx, gy, z = np.asarray(table["f0"], float), np.asarray(table["f1"], float), np.asarray(table["log_ratio"], float)
-    x, y = np.clip(x, gx[0], gx[-1]), np.clip(y, gy[0], gy[-1])
-    i = np.clip(np.searchsorted(gx, x, side="right") - 1, 0, gx.size - 2)
-    j = np.clip(np.searchsorted(gy, y, side="right") - 1, 0, gy.size - 2)
-    tx = (x - gx[i]) / (gx[i + 1] - gx[i])
-    ty = (y - gy[j]) / (gy[j + 1] - gy[j])
+    # Fractional grid indices (np.interp clamps to the ends); the gate runs on every policy forward.
+    fx = np.interp(x, gx, np.arange(gx.size, dtype=float))
+    fy = np.interp(y, gy, np.arange(gy.size, dtype=float))
+    i = np.minimum(fx.astype(np.intp), gx.size - 2)
+    j = np.minimum(fy.astype(np.intp), gy.size - 2)
+    tx, ty = fx - i, fy - j
     return ((1 - tx) * (1 - ty) * z[i, j] + tx * (1 - ty) * z[i + 1, j] + (1 - tx) * ty * z[i, j + 1]
             + tx * ty * z[i + 1, j + 1])
 
@@ -309,7 +310,7 @@ def labels_from_moments(law_features: np.ndarray, mu0: float, s0: float, n_track
     g, w = gates_from_moments(law_features, mu0, s0, n_tracked, tested=tested)
     if not mean_gate:  # robust_functional_mean="design" under the functional reading: a shifted mean keeps the design plan
         g = np.ones_like(g)
-    elif mean_check is not None and shift_means is None:
+    elif mean_check is not None and shift_means is None and np.any(g != 1.0):
         f = np.asarray(law_features, dtype=float)
         g = np.where(_bilinear(mean_check, f[..., 0], f[..., 1]) < 0.0, g, 1.0)
     elif shift_means is not None:
