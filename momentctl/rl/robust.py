@@ -265,8 +265,9 @@ def mean_gain_check(task, base, alt, randomize, *, n_mean: int = 13, n_spread: i
     err = []
     for gain in (True, False):
         feats = np.stack([F0.ravel() if gain else np.zeros(F0.size), F1.ravel(), np.ones(F0.size)], axis=-1)
-        held = labels_from_moments(feats, mu0, s0, 30, tested=True)
-        design = labels_from_moments(np.zeros_like(feats), mu0, s0, 30, tested=True)
+        # tested=True: the features are the evidence the gate acts on (n_tracked is then not used)
+        held = labels_from_moments(feats, mu0, s0, 1, tested=True)
+        design = labels_from_moments(np.zeros_like(feats), mu0, s0, 1, tested=True)
         s = states0
         for step in range(task.n_steps):
             u, v = scale_actions(held if step >= K else design, task.u_max, task.v_max, base, step, "plans", alt,

@@ -856,7 +856,10 @@ def train_ppo(
         ``warm_start``, ``randomize`` and ``env_kwargs["observe_law"]``). ``"gated"``
         (``residual="plans"``: the action is a speed gain and a blend weight between the design
         plan and a second plan, :func:`~momentctl.rl.env.plan_gates`): the design plan, scaled by ``mu0 / mean_hat`` where the identified
-        mean is more than 3 standard errors off, and switched to the family's widest law's plan
+        mean is more than 3 standard errors off (under the functional reading, where that gain is
+        not exact, only where the model check :func:`~momentctl.rl.robust.mean_gain_check` of the
+        identified law says it helps: ``DEFAULTS["robust_functional_mean"] = "checked"``), and
+        switched to the family's widest law's plan
         (re-planned after the filter's identification steps) where the identified spread is
         clearly wider; ``"speed"`` (``residual="gain"``): the mean-speed scaling alone. The
         actor is regressed on these labels, then PPO fine-tunes it; except ``"gated"`` with
