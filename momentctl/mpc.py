@@ -215,7 +215,7 @@ def _canonical(obj):
 
 
 def plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, initial_guess: ControlSignal | None = None,
-                 seed: int = 0, cache: bool = True, **solve_kwargs) -> ControlSignal:
+                 seed: int = 0, cache: bool = True, full_solve: bool = True, **solve_kwargs) -> ControlSignal:
     """The plan for another beta law that shares ``base``'s first ``prefix`` steps (cached in memory).
 
     ``cache=True`` (default): solved once per process for the same task, law, ``base``, ``prefix``,
@@ -224,14 +224,16 @@ def plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, init
     PPO start needs the same wide-law plan for every training seed of a task: benchmarks/results/rl.md
     "Training speed, session 4"). ``cache=False`` always solves. See :func:`_plan_for_law` for the plan.
     """
-    key = _plan_key(task, law, base, prefix, initial_guess, solve_kwargs) if cache else None
+    key = _plan_key(task, law, base, prefix, initial_guess, {**solve_kwargs, "_full_solve": bool(full_solve)}) \
+        if cache else None
     if key is not None:
         for k in (key + (None,), key + (int(seed),)):
             hit = _PLAN_CACHE.pop(k, None)
             if hit is not None:
                 _PLAN_CACHE[k] = hit  # most recently used last
                 return _copy_signal(hit)
-    out, seed_free = _plan_for_law(task, law, base, prefix, initial_guess=initial_guess, seed=seed, **solve_kwargs)
+    out, seed_free = _plan_for_law(task, law, base, prefix, initial_guess=initial_guess, seed=seed,
+                                   full_solve=full_solve, **solve_kwargs)
     if key is not None:
         _PLAN_CACHE[key + (None if seed_free else int(seed),)] = _copy_signal(out)
         while len(_PLAN_CACHE) > PLAN_CACHE_SIZE:
@@ -240,7 +242,7 @@ def plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, init
 
 
 def _plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, initial_guess: ControlSignal | None = None,
-                  seed: int = 0, **solve_kwargs) -> tuple[ControlSignal, bool]:
+                  seed: int = 0, full_solve: bool = True, **solve_kwargs) -> tuple[ControlSignal, bool]:
     """The plan for another beta law that shares ``base``'s first ``prefix`` steps.
 
     The infinite-swarm OCP of ``law`` over the whole horizon (from ``initial_guess``, default
@@ -262,6 +264,11 @@ def _plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, ini
         Steps shared with ``base`` (0: the full-horizon plan of ``law``).
     initial_guess : ControlSignal, optional
     seed : int, default 0
+    full_solve : bool, default True
+        ``False`` (needs ``prefix > 0`` and ``initial_guess``): skip the full-horizon solve and warm-start
+        the re-plan from ``initial_guess``'s tail. Where ``initial_guess`` is ``base`` (the robust PPO
+        start's wide-law plan) this gives the same plan, to 4e-9 relative on the eight paper
+        task/readings, in about half the time (benchmarks/results/rl.md, "Session 7", 6.).
     **solve_kwargs
         Passed to :func:`momentctl.ocp.solve_ocp` and :func:`replan`.
 
@@ -278,6 +285,16 @@ def _plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, ini
     """
     from .ocp import solve_ocp
 
+    k = int(prefix)
+    times = task.times
+    if not full_solve:
+        if k <= 0 or initial_guess is None:
+            raise ValueError(f"full_solve=False needs prefix > 0 and an initial_guess, got prefix={prefix!r}, "
+                             f"initial_guess={'None' if initial_guess is None else 'given'}")
+        past = ControlSignal(times[:k + 1], base.u[:k], base.v[:k])
+        guess = ControlSignal(times[k:] - times[k], initial_guess.u[k:], initial_guess.v[k:])
+        rest = replan(task, law, past, guess, **solve_kwargs).controls.clipped(task.u_max, task.v_max)
+        return ControlSignal(times, np.r_[base.u[:k], rest.u], np.r_[base.v[:k], rest.v]), True
     sol = solve_ocp(task.with_(swarm=replace(task.swarm, beta=law)), ensemble="quadrature", seed=seed,
                     initial_guess=initial_guess, **solve_kwargs)
     if not bool(getattr(sol, "success", True)):
@@ -285,10 +302,8 @@ def _plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, ini
     full = sol.controls.clipped(task.u_max, task.v_max)
     # The seed only seeds perturbed starts: one start (the guess) means any seed gives this plan.
     seed_free = len(getattr(sol, "starts", ())) == 1
-    k = int(prefix)
     if k <= 0:
         return full, seed_free
-    times = task.times
     past = ControlSignal(times[:k + 1], base.u[:k], base.v[:k])
     guess = ControlSignal(times[k:] - times[k], full.u[k:], full.v[k:])
     rest = replan(task, law, past, guess, **solve_kwargs).controls.clipped(task.u_max, task.v_max)

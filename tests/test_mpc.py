@@ -215,3 +215,22 @@ def test_replan_defaults_to_the_full_solves_quadrature():
     np.testing.assert_allclose(sol.controls.v, full.controls.v[k:], atol=1e-4)
     with pytest.raises(ValueError, match="nodes"):
         replan(task, task.swarm.beta, past, guess, nodes=0)
+
+
+def test_plan_for_law_without_the_full_solve_reaches_the_same_plan(small):
+    # The wide-law plan of the robust PPO start re-plans from the design plan's tail directly: the same
+    # optimum as re-planning from the full-horizon solve of the law (the default), at half the cost.
+    from momentctl.distributions import Uniform
+    from momentctl.mpc import plan_for_law
+
+    task, full = small
+    law = Uniform(0.75, 1.25)
+    a = plan_for_law(task, law, full.controls, 4, initial_guess=full.controls, cache=False, nodes=8, solver_options=TOL)
+    b = plan_for_law(task, law, full.controls, 4, initial_guess=full.controls, cache=False, nodes=8, solver_options=TOL,
+                     full_solve=False)
+    np.testing.assert_array_equal(b.u[:4], full.controls.u[:4])
+    assert np.abs(b.u[4:] - full.controls.u[4:]).max() > 1e-3  # another law: another plan
+    np.testing.assert_allclose(b.u, a.u, atol=1e-6)
+    np.testing.assert_allclose(b.v, a.v, atol=1e-6)
+    with pytest.raises(ValueError, match="full_solve=False needs"):
+        plan_for_law(task, law, full.controls, 4, cache=False, full_solve=False)

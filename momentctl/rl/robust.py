@@ -79,14 +79,15 @@ def wide_plan(task, signal, randomize, *, seed: int = 0, prefix: int = WIDE_PREF
 
     The design ``signal`` for the first ``prefix`` steps, then the OCP of that law over the
     remaining horizon from the state reached (:func:`momentctl.mpc.replan`), warm-started from
-    the law's full-horizon OCP (itself warm-started from ``signal``). Returns ``(law, ControlSignal)``.
+    ``signal``'s tail (before session 7 from the law's full-horizon OCP, itself warm-started from
+    ``signal``: the same plan to 4e-9 on every paper task, at twice the cost). Returns ``(law, ControlSignal)``.
     """
     from ..mpc import plan_for_law
     from .randomization import ScaledBeta
 
     mu0, _ = design_moments(task.swarm.beta)
     law = ScaledBeta(mu0, randomize.half_width[1], randomize.shape)
-    return law, plan_for_law(task, law, signal, prefix, initial_guess=signal, seed=seed, **solve_kwargs)
+    return law, plan_for_law(task, law, signal, prefix, initial_guess=signal, seed=seed, full_solve=False, **solve_kwargs)
 
 
 def shifted_laws(prior, randomize):
