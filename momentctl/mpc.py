@@ -268,7 +268,8 @@ def _plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, ini
         ``False`` (needs ``prefix > 0`` and ``initial_guess``): skip the full-horizon solve and warm-start
         the re-plan from ``initial_guess``'s tail. Where ``initial_guess`` is ``base`` (the robust PPO
         start's wide-law plan) this gives the same plan, to 4e-9 relative on the eight paper
-        task/readings, in about half the time (benchmarks/results/rl.md, "Session 7", 6.).
+        task/readings from their seed-0 design plans (from two other design plans of functional
+        line-to-cluster another, better one), in about half the time (benchmarks/results/rl.md, "Session 7", 6.).
     **solve_kwargs
         Passed to :func:`momentctl.ocp.solve_ocp` and :func:`replan`.
 

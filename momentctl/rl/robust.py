@@ -80,7 +80,7 @@ def wide_plan(task, signal, randomize, *, seed: int = 0, prefix: int = WIDE_PREF
     The design ``signal`` for the first ``prefix`` steps, then the OCP of that law over the
     remaining horizon from the state reached (:func:`momentctl.mpc.replan`), warm-started from
     ``signal``'s tail (before session 7 from the law's full-horizon OCP, itself warm-started from
-    ``signal``: the same plan to 4e-9 on every paper task, at twice the cost). Returns ``(law, ControlSignal)``.
+    ``signal``: the same plan to 4e-9 on every paper task from its seed-0 design plan, at twice the cost). Returns ``(law, ControlSignal)``.
     """
     from ..mpc import plan_for_law
     from .randomization import ScaledBeta
