@@ -36,9 +36,11 @@ import numpy as np
 from ._validation import check_finite_array
 from .controls import ControlSignal
 from .distributions import ScalarLaw
+from .latent import DECISION_STEP, decision_step
 from .simulate import simulate
 
-__all__ = ["BetaEstimate", "identify_beta", "EstimatedBetaLaw", "estimate_beta_law", "OnlineBetaFilter"]
+__all__ = ["BetaEstimate", "identify_beta", "EstimatedBetaLaw", "estimate_beta_law", "OnlineBetaFilter",
+           "EVIDENCE_Z", "evidence_features", "EvidenceFilter", "LawTracker"]
 
 _GOLDEN = 0.5 * (np.sqrt(5.0) - 1.0)
 _SIGMA_FLOOR = 1e-6  # position units: below it the prior's pull on an informative fit is < 1e-8
@@ -590,3 +592,197 @@ class OnlineBetaFilter:
         var = (beta.var(axis=1, ddof=1) if n > 1 else np.zeros(beta.shape[0])) + ev
         c = np.clip(1.0 - ev / self.s0 ** 2, 0.0, 1.0)
         return np.stack([(m - self.mu0) / self.s0, (np.sqrt(var) - self.s0) / self.s0, c], axis=1)
+
+
+#: z-score (standard errors of the tracked sample) from which a law feature counts as evidence (a
+#: hard threshold: a partial weight would apply a partial correction; 0.3 % false openings per
+#: feature for a normal statistic).
+EVIDENCE_Z = 3.0
+
+
+def evidence_features(law_features: np.ndarray, prior: ScalarLaw, n_tracked) -> np.ndarray:
+    """Law features ``(..., 3)`` with the mean and spread features kept only where the tracked sample is evidence.
+
+    ``[m0 f0, m1 f1, c]``: ``m0 = 1`` where ``|z0|`` reaches the Student-t quantile (``n - 1`` degrees
+    of freedom) of a ``EVIDENCE_Z``-sigma normal test, else 0, ``z0 = f0 sqrt(n) / (1 + f1)`` (the
+    standard error of a mean of ``n`` robots is ``s / sqrt(n)``, ``s`` the sample's std),
+    and ``m1 = 1`` where ``|z1| >= EVIDENCE_Z``, ``z1 = f1 / se1``, ``se1 = sqrt(kurt - 1) / (2 sqrt(n))`` the
+    standard error of the sample std of ``n`` robots under the design law (relative to ``s0``;
+    ``kurt`` the design law's kurtosis), with ``n = n_tracked`` the robots ACTUALLY observed
+    (5 robots: a 3-sigma spread departure is +0.6 s0 for a uniform design law, 30: +0.25 s0).
+    Features at the design law come out as exactly 0 (the design plan) unless the sample rejects it.
+    """
+    from scipy.stats import norm, t as student_t
+
+    f = np.array(law_features, dtype=float, copy=True)
+    x, w = prior.quadrature(64)
+    m = float(w @ x)
+    kurt = float(w @ (x - m) ** 4) / float(w @ (x - m) ** 2) ** 2
+    n = np.maximum(np.asarray(n_tracked, dtype=float), 2.0)
+    # The mean's ratio uses the sample's own spread (a narrower batch, like beta-skewed, is tested
+    # on its own std): a t statistic, so its threshold is Student's t quantile of n - 1 degrees of
+    # freedom at the level of a EVIDENCE_Z normal test (30 robots: 3.2; 5 robots: 7.2 -- with a
+    # normal threshold, 5 robots' small sample stds opened the gate in 6 % of design-law episodes).
+    z0 = f[..., 0] * np.sqrt(n) / np.maximum(1.0 + f[..., 1], 0.1)
+    t0 = student_t.ppf(norm.cdf(EVIDENCE_Z), n - 1.0)
+    z1 = f[..., 1] * 2.0 * np.sqrt(n) / np.sqrt(max(kurt - 1.0, 1e-3))
+    f[..., 0] *= np.abs(z0) >= t0
+    f[..., 1] *= np.abs(z1) >= EVIDENCE_Z
+    return f
+
+
+def _task_heading(task) -> float | None:
+    """The task's fixed initial heading (what :meth:`OnlineBetaFilter.for_task` uses), or None."""
+    from .distributions import Fixed
+
+    h = task.swarm.heading
+    return float(h.value) if isinstance(h, Fixed) else None
+
+
+class EvidenceFilter:
+    """An online beta filter whose :meth:`law_features` are evidence, decided once and held.
+
+    Same API as :class:`OnlineBetaFilter` (``reset``, ``update``, ``law_features``, ``n_features``,
+    ``beta``, ``steps``); the features are ``0`` (the design law) for the first ``decision_step``
+    updates, then the :func:`evidence_features` of the filter's features at that update for the
+    ``n`` robots actually tracked, held for the rest of the episode. Why held: see
+    :data:`momentctl.latent.DECISION_STEP` (a dropout or actuation noise must not switch plans
+    mid-course). Used by the robust PPO policy (``observe_law="evidence"``) and APG
+    (``law_evidence=True``).
+
+    Parameters
+    ----------
+    inner : OnlineBetaFilter
+    prior : ScalarLaw
+        The design law.
+    decision_step : int
+        Updates before the features are decided (>= 1).
+    """
+
+    def __init__(self, inner: OnlineBetaFilter, prior: ScalarLaw, decision_step: int):
+        self.inner, self.prior = inner, prior
+        self.decision_step = int(decision_step)
+        if self.decision_step < 1:
+            raise ValueError(f"decision_step must be >= 1, got {decision_step}")
+        self.n_features = int(inner.n_features)
+        self._held: np.ndarray | None = None
+        self._shape: tuple | None = None
+
+    @classmethod
+    def for_task(cls, task) -> "EvidenceFilter":
+        """The task's filter (design law, step, known heading) with :func:`momentctl.latent.decision_step`."""
+        return cls(OnlineBetaFilter.for_task(task), task.swarm.beta, decision_step(task))
+
+    def reset(self, positions: np.ndarray) -> None:
+        """Start B episodes from the tracked positions ``(B, n, 2)``."""
+        self.inner.reset(positions)
+        self._held = None
+        # (B, n) of the episodes: before the decision the features are zeros of this shape, and asking
+        # the filter for its estimates only to learn the shape cost a posterior fit per step.
+        self._shape = np.shape(positions)[:-1]
+
+    def update(self, u, v, positions: np.ndarray) -> None:
+        """Follow one step: inputs ``u``, ``v`` of shape (B,), positions ``(B, n, 2)`` after it."""
+        if self._held is None:  # after the decision the features no longer depend on the data
+            self.inner.update(u, v, positions)
+
+    @property
+    def steps(self) -> int:
+        return self.inner.steps
+
+    @property
+    def beta(self) -> np.ndarray:
+        return self.inner.beta
+
+    @property
+    def mu0(self) -> float:
+        return self.inner.mu0
+
+    @property
+    def s0(self) -> float:
+        return self.inner.s0
+
+    def law_features(self) -> np.ndarray:
+        """Held evidence features, shape (B, 3) (zeros before the decision step)."""
+        if self._held is None:
+            if self.inner.steps < self.decision_step:
+                B = self.inner.beta.shape[0] if self._shape is None else self._shape[0]
+                return np.zeros((B, self.n_features))
+            B, n = self.inner.beta.shape
+            self._held = evidence_features(self.inner.law_features(), self.prior, n)
+        return self._held.copy()
+
+
+class LawTracker:
+    """The law filter of a batch of ``B`` learner episodes plus what a bit-for-bit replay needs.
+
+    ``reset(positions (B, n, 2))`` starts the episodes, ``update(u (B,), v (B,), positions)``
+    follows each step; ``features`` is the ``(B, n_features)`` observation block. The inputs
+    and positions seen since the last reset are kept so that a checkpointed environment can
+    rebuild the filter's state exactly (:meth:`get_state`, :meth:`set_state`).
+
+    Parameters
+    ----------
+    prior : ScalarLaw
+        The DESIGN law (the features say how the robots depart from it).
+    tau : float
+        Step length (s).
+    theta0 : float, optional
+        Known initial heading (None: estimated per robot).
+    evidence : bool, default False
+        Held, tested features (:class:`EvidenceFilter`) instead of the raw ones.
+    decision_step : int, optional
+        Default :data:`momentctl.latent.DECISION_STEP`.
+    """
+
+    def __init__(self, prior: ScalarLaw, tau: float, *, theta0: float | None = None, evidence: bool = False,
+                 decision_step: int | None = None):
+        self.prior, self.tau = prior, float(tau)
+        self.theta0 = None if theta0 is None else float(theta0)
+        self.evidence = bool(evidence)
+        self.decision_step = DECISION_STEP if decision_step is None else int(decision_step)
+        self.filter = self._new_filter()
+        self.n_features = int(self.filter.n_features)
+        self._positions: list[np.ndarray] = []
+        self._inputs: list[tuple[np.ndarray, np.ndarray]] = []
+
+    @classmethod
+    def for_task(cls, task, evidence: bool) -> "LawTracker":
+        """The tracker of ``task``'s design law: with ``evidence`` the held features with the task's known heading."""
+        kw = {"theta0": _task_heading(task), "evidence": True, "decision_step": decision_step(task)} if evidence else {}
+        return cls(task.swarm.beta, task.tau, **kw)
+
+    def _new_filter(self):
+        f = OnlineBetaFilter(self.prior, self.tau, theta0=self.theta0)
+        return EvidenceFilter(f, self.prior, self.decision_step) if self.evidence else f
+
+    def reset(self, positions: np.ndarray) -> np.ndarray:
+        positions = np.asarray(positions, dtype=float)
+        self.filter.reset(positions)
+        self._positions, self._inputs = [positions.copy()], []
+        return self.features
+
+    def update(self, u, v, positions: np.ndarray) -> np.ndarray:
+        positions = np.asarray(positions, dtype=float)
+        u = np.atleast_1d(np.asarray(u, dtype=float))
+        v = np.atleast_1d(np.asarray(v, dtype=float))
+        self.filter.update(u, v, positions)
+        self._positions.append(positions.copy())
+        self._inputs.append((u.copy(), v.copy()))
+        return self.features
+
+    @property
+    def features(self) -> np.ndarray:
+        return np.asarray(self.filter.law_features(), dtype=float)
+
+    def get_state(self) -> dict:
+        return {"positions": [p.tolist() for p in self._positions],
+                "inputs": [[u.tolist(), v.tolist()] for u, v in self._inputs]}
+
+    def set_state(self, state: dict) -> np.ndarray:
+        pos = [np.array(p, dtype=float) for p in state["positions"]]
+        self.filter = self._new_filter()
+        self.reset(pos[0])
+        for p, (u, v) in zip(pos[1:], state["inputs"]):
+            self.update(np.array(u), np.array(v), p)
+        return self.features

@@ -289,12 +289,12 @@ def test_cli_train_passes_checkpoint_and_resume(tmp_path, capsys, monkeypatch):
 def archive(tmp_path_factory):
     """A small untrained PPOController archive (loading, not learning, is under test)."""
     from momentctl.rl import PPOController
-    from momentctl.rl.train import _ppo_class
+    from momentctl.rl.ppo import ppo_class
     from momentctl.rl.vec_env import MomentLatentVecEnv
 
     task = tasks.get("circle-to-circle")
     env = MomentLatentVecEnv(task, n_envs=1, seed=0)
-    model = _ppo_class()("MlpPolicy", env, n_steps=16, batch_size=16, device="cpu", seed=0,
+    model = ppo_class()("MlpPolicy", env, n_steps=16, batch_size=16, device="cpu", seed=0,
                          policy_kwargs=dict(net_arch=[8]))
     path = tmp_path_factory.mktemp("arch") / "ppo.zip"
     PPOController(model, task, env.scaling).save(path)

@@ -1,4 +1,4 @@
-"""Tests of issue 11's cold-start PPO settings: action repeat (env, VecEnv, controller, budget) and the configs."""
+"""Tests of the cold-start PPO settings: action repeat (env, VecEnv, controller, budget), the rewards and the configs."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ def test_action_repeat_equals_holding_the_action_k_steps(k):
     assert rep.template.n_decisions == -(-task.n_steps // k)
     np.testing.assert_array_equal(rep.reset(), one.reset())
     sobs, _ = single.reset(seed=seed)
-    np.testing.assert_array_equal(sobs, one._observe()[0])
+    np.testing.assert_array_equal(sobs, one._last_obs[0])
     rng = np.random.default_rng(0)
     for episode in range(2):  # crosses an automatic reset
         for d in range(rep.template.n_decisions):
@@ -177,33 +177,3 @@ def test_log_reward_is_the_log_of_the_linear_cost():
         MomentLatentEnv(task, reward_transform="sqrt")
     with pytest.raises(ValueError, match="collision_penalty"):
         MomentLatentEnv(task, reward_transform="log", collision_penalty=0.1)
-
-
-def test_time_features_are_hat_functions_and_travel_with_the_controller(tmp_path):
-    from momentctl.rl import PPOController
-    from momentctl.rl.env import ObservationScaling
-    from momentctl.rl.train import train_ppo
-
-    task = _short(T=0.5)  # 10 steps
-    env = MomentLatentEnv(task, time_features=5, action_repeat=2)
-    obs, _ = env.reset(seed=0)
-    K = env.scaling.n_moments
-    assert obs.shape == (K + 6 + 1,) and env.observation_space.contains(obs)
-    for d in range(5):
-        t = env.step_index / task.n_steps
-        hats = obs[K:K + 6]
-        # exactly one-hot at the decision steps (J = decisions per episode), and t / T last
-        np.testing.assert_array_equal(hats, np.eye(6)[d])
-        assert obs[-1] == np.float32(t)
-        obs, *_ = env.step(np.zeros(2))
-    # between knots: linear interpolation of the two neighbours
-    mid = env.scaling.observe_moments(np.zeros(K), 3)  # t / T = 0.3: between knots 1 (0.2) and 2 (0.4)
-    np.testing.assert_allclose(mid[K:K + 6], [0, 0.5, 0.5, 0, 0, 0], atol=1e-6)
-    assert ObservationScaling.from_dict(env.scaling.to_dict()).time_features == 5
-    ctrl = train_ppo(task, 40, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=10,
-                     env_kwargs={"time_features": 5, "action_repeat": 2})
-    back = PPOController.load(ctrl.save(tmp_path / "c.zip"), task)
-    assert back.scaling.time_features == 5
-    pos = task.swarm.sample(30, np.random.default_rng(0)).positions
-    for step in range(task.n_steps):
-        np.testing.assert_array_equal(back.actions(pos, step), ctrl.actions(pos, step))

@@ -1,5 +1,5 @@
-"""Issue 11, robust warm PPO: the identified-law observation in the envs and the controller,
-the law-library warm start, reproducibility and save/load round trips (reduced sizes)."""
+"""Robust warm PPO: the identified-law observation in the envs and the controller, the law gate of the
+robust start, the evidence filter, reproducibility and save/load round trips (reduced sizes)."""
 
 from __future__ import annotations
 
@@ -21,57 +21,17 @@ def _smooth_signal(task):
     return ControlSignal(task.times, 0.8 * np.sin(2 * np.pi * t), 0.15 + 0.1 * np.cos(np.pi * t))
 
 
-def _filter_available() -> bool:
-    try:
-        from momentctl.identification import OnlineBetaFilter  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-class _StandInFilter:
-    """Same API as momentctl.identification.OnlineBetaFilter: beta from path length / commanded length."""
-
-    n_features = 3
-
-    def __init__(self, prior, tau):
-        self.mu0, self.s0, self.tau = float(prior.mean()), float(np.std(prior.ppf((np.arange(200) + 0.5) / 200))), float(tau)
-
-    def reset(self, positions):
-        self.last = np.array(positions, dtype=float)
-        self.num = np.zeros(self.last.shape[:2])
-        self.den = np.zeros(self.last.shape[:1])
-
-    def update(self, u, v, positions):
-        positions = np.asarray(positions, dtype=float)
-        self.num += np.linalg.norm(positions - self.last, axis=-1)
-        self.den += np.abs(np.asarray(v, dtype=float)) * self.tau
-        self.last = positions
-
-    @property
-    def beta(self):
-        return self.num / np.maximum(self.den, 1e-12)[:, None]
-
-    def law_features(self):
-        conf = 1.0 - np.exp(-self.den / 0.05)
-        b = self.beta
-        m = np.where(self.den > 0, b.mean(1), self.mu0)
-        s = np.where(self.den > 0, b.std(1), self.s0)
-        return np.stack([conf * (m - self.mu0) / self.s0, conf * (s - self.s0) / self.s0, conf], axis=1)
-
-
 @pytest.fixture
-def law_filter(monkeypatch):
-    """The real filter once it exists; until then the stand-in (same API)."""
-    if not _filter_available():
-        import momentctl.rl.law as law
+def law_filter():
+    """The online filter the law-observing policies run (momentctl.identification)."""
+    from momentctl.identification import OnlineBetaFilter
 
-        monkeypatch.setattr(law, "make_law_filter", lambda prior, tau: _StandInFilter(prior, tau))
-    return True
+    return OnlineBetaFilter
 
 
 def test_law_observation_layout_and_validation(law_filter):
-    from momentctl.rl.env import MomentLatentEnv, ObservationScaling
+    from momentctl.latent import ObservationScaling
+    from momentctl.rl.env import MomentLatentEnv
 
     task = _short()
     sig = _smooth_signal(task)
@@ -199,30 +159,23 @@ def test_version_2_archives_still_load_and_law_needs_version_3(tmp_path):
         PPOController.load(write(dict(meta, format_version=_VERSION + 1), "future.zip"), task)
 
 
-def test_gated_labels_switch_plans_and_scale_speed_only_when_the_law_is_clearly_off():
-    from momentctl.rl.robust import design_moments, gated_labels, speed_labels
+def test_law_gate_switches_plans_and_scales_speed_only_when_the_law_is_clearly_off():
+    from momentctl.latent import design_moments, gates_from_moments
 
     task = _short()
-    base = _smooth_signal(task).clipped(task.u_max, task.v_max)
-    wide = ControlSignal(task.times, 0.5 * base.u + 0.1, 0.7 * base.v)
     prior = task.swarm.beta
     mu0, s0 = design_moments(prior)
     assert mu0 == pytest.approx(1.0) and s0 == pytest.approx(0.4 / np.sqrt(12), rel=1e-6)
-    steps = np.arange(task.n_steps)
-    lab = lambda f: gated_labels(np.broadcast_to(f, (task.n_steps, 3)), steps, base, wide, prior, 30, task.u_max, task.v_max,  # noqa: E731
-                                 span=1.0)
-    np.testing.assert_allclose(lab([0.0, 0.0, 1.0]), 0.0, atol=1e-6)  # design law: the design plan
+    gate = lambda f: gates_from_moments(np.array(f), mu0, s0, 30)  # noqa: E731
+    assert gate([0.0, 0.0, 1.0]) == (1.0, 0.0)  # design law: the design plan
     # A 1.5-SE mean offset (a 30-robot sampling error) is left alone ...
-    np.testing.assert_allclose(lab([2.0 / np.sqrt(30), 0.0, 1.0]), 0.0, atol=1e-12)
+    assert gate([2.0 / np.sqrt(30), 0.0, 1.0]) == (1.0, 0.0)
     # ... a clear shift (beta-skewed: +0.74) scales the design plan by mu0 / mean_hat.
     f0 = 0.74
-    g = mu0 / (mu0 + s0 * f0)
-    np.testing.assert_allclose(lab([f0, -0.4, 1.0])[:, 1], (g - 1) * base.v / task.v_max, atol=1e-4)
+    g, w = gate([f0, -0.4, 1.0])
+    assert g == pytest.approx(mu0 / (mu0 + s0 * f0)) and w == 0.0
     # A clearly wider law: the wide plan.
-    np.testing.assert_allclose(lab([0.0, 0.6, 1.0])[:, 0], (wide.u - base.u) / task.u_max, atol=1e-4)
-    # The gain labels of the plain speed correction: 1 + 0.5 a = mu0 / mean_hat.
-    a = speed_labels(np.array([[f0, 0.0, 1.0]]), prior)[0, 0]
-    assert 1 + 0.5 * a == pytest.approx(g, rel=1e-6)
+    assert gate([0.0, 0.6, 1.0]) == (1.0, 1.0)
 
 
 def test_law_warm_start_validation_and_reproducibility(law_filter):
@@ -235,7 +188,7 @@ def test_law_warm_start_validation_and_reproducibility(law_filter):
     env = {"observe_law": True, "observe_moments": False, "reward_on": "swarm"}
     kw = dict(n_envs=4, progress_bar=False, eval_freq=1, eval_sets=4, batch_size=20, n_epochs=2, randomize=True,
               warm_start=sig, bc_n_sets=8, bc_epochs=2)
-    with pytest.raises(ValueError, match="residual='gain'"):
+    with pytest.raises(ValueError, match="warm_correction"):
         train_ppo(task, 40, warm_correction="speed", env_kwargs=env, **kw)
     with pytest.raises(ValueError, match="warm_correction"):
         train_ppo(task, 40, warm_correction="library", env_kwargs=env, **kw)
@@ -247,14 +200,15 @@ def test_law_warm_start_validation_and_reproducibility(law_filter):
 
 
 def test_default_robust_training_is_the_law_gated_start(law_filter, monkeypatch):
-    """randomize= with the default environment: law-only observation, full-box residual, the gate
-    computed inside the policy (its untrained actions ARE the gate's labels); config="cloned-gate" regresses
-    the actor onto the labels instead (the wide plan solved for a law of the family in both)."""
-    import torch as th
+    """randomize= with the default environment: law-only observation, the plan residual, the gate
+    computed inside the policy (its untrained actions ARE the gate's labels; the wide plan solved for a
+    law of the family)."""
+    from dataclasses import replace
 
+    from momentctl.rl import config
     from momentctl.rl.gated_policy import GatedResidualPolicy
     from momentctl.rl.robust import plan_labels
-    from momentctl.rl.train import DEFAULTS, train_ppo
+    from momentctl.rl.train import train_ppo
 
     task = _short(T=0.5)
     t = task.times[:-1] / task.T
@@ -265,7 +219,7 @@ def test_default_robust_training_is_the_law_gated_start(law_filter, monkeypatch)
     ctrl = train_ppo(task, 40, **{**kw, "learning_rate": 0.0, "bc_coef": 0.0})  # (no update: the start itself)
     h = ctrl.history
     assert ctrl.observe_law and not ctrl.scaling.moments and ctrl.residual == "plans" and ctrl.law_evidence
-    assert h["config"]["warm_correction"] == "gated" and h["config"]["robust_law_gate"] == "policy"
+    assert h["config"]["warm_correction"] == "gated" and h["config"]["start"] == "robust_law"
     assert h["wide_plan"]["law"][1] == 0.4  # the family's widest half-width, not a scenario's law
     assert isinstance(ctrl.policy, GatedResidualPolicy) and "bc" not in h
     # Law features that open each gate (in the observation's law slice; the rest of the observation varies too).
@@ -277,17 +231,15 @@ def test_default_robust_training_is_the_law_gated_start(law_filter, monkeypatch)
     assert np.count_nonzero(labels[:, 0]) >= 3 and np.count_nonzero(labels[:, 1]) >= 3
     np.testing.assert_array_equal(ctrl.normalized_actions(obs), labels)
     ctrl = train_ppo(task, 40, **kw)
-    assert ctrl.history["config"]["bc_coef"] == DEFAULTS["robust_law_bc_coef"]
-    cloned = train_ppo(task, 40, config="cloned-gate", **kw)
-    assert type(cloned.policy).__name__ == "ActorCriticPolicy" and cloned.history["config"]["robust_law_gate"] == "cloned"
-    # The regression halves the error of the zero residual at least (a short toy task: most labels are 0).
-    assert cloned.history["bc"]["actor_mse"] < 0.5 * cloned.history["bc"]["actor_mse_start"], cloned.history["bc"]
-    monkeypatch.setitem(DEFAULTS, "robust_law_gate", "learned")
-    with pytest.raises(ValueError, match="robust_law_gate"):
-        train_ppo(task, 40, **kw)
-    monkeypatch.setitem(DEFAULTS, "robust_law_gate", "policy")
-    monkeypatch.setitem(DEFAULTS, "robust_wide_plan_starts", 0)
-    with pytest.raises(ValueError, match="robust_wide_plan_starts"):
+    assert ctrl.history["config"]["bc_coef"] == config.get_config("default").robust_law.bc_coef
+    default = config.CONFIGS["default"]
+
+    def no_starts():
+        c = default()
+        return replace(c, robust_law=replace(c.robust_law, wide_plan_starts=0))
+
+    monkeypatch.setitem(config.CONFIGS, "default", no_starts)
+    with pytest.raises(ValueError, match="wide_plan_starts"):
         train_ppo(task, 40, **kw)
 
 
@@ -297,8 +249,8 @@ def test_gated_policy_adds_its_network_to_the_gate_and_checks_its_constants():
     import gymnasium as gym
     import torch as th
 
+    from momentctl.latent import labels_from_moments
     from momentctl.rl.gated_policy import GatedResidualPolicy, GatePrior
-    from momentctl.rl.robust import labels_from_moments
 
     gate = GatePrior(2, 5, 1.0, 0.115, 30)
     obs_space = gym.spaces.Box(-np.inf, np.inf, (6,), np.float32)
@@ -323,8 +275,9 @@ def test_gated_policy_adds_its_network_to_the_gate_and_checks_its_constants():
 
 
 def test_plan_residual_replays_the_design_plan_in_its_dead_zone_and_labels_invert_it():
-    from momentctl.rl.env import PLAN_DEAD_ZONE, MomentLatentEnv, plan_gates, scale_actions
-    from momentctl.rl.robust import gates, plan_labels
+    from momentctl.latent import PLAN_DEAD_ZONE, design_moments, gates_from_moments, plan_gates, scale_actions
+    from momentctl.rl.env import MomentLatentEnv
+    from momentctl.rl.robust import plan_labels
 
     task = _short()
     base = _smooth_signal(task).clipped(task.u_max, task.v_max)
@@ -338,7 +291,7 @@ def test_plan_residual_replays_the_design_plan_in_its_dead_zone_and_labels_inver
     for f in ([0.0, 0.0, 1.0], [0.74, -0.4, 1.0], [0.0, 0.6, 1.0], [0.3, 0.3, 1.0]):
         lab = plan_labels(np.array(f), task.swarm.beta, 30)
         g, w = plan_gates(lab)
-        g0, w0 = gates(np.array(f), task.swarm.beta, 30)
+        g0, w0 = gates_from_moments(np.array(f), *design_moments(task.swarm.beta), 30)
         assert (g, w) == pytest.approx((g0, w0), abs=1e-6)
     np.testing.assert_array_equal(plan_labels(np.zeros(3), task.swarm.beta, 30), 0.0)
     with pytest.raises(ValueError, match="alt_controls"):
@@ -365,8 +318,15 @@ def test_plan_policy_round_trips_with_its_second_plan(law_filter, tmp_path):
     with zipfile.ZipFile(path) as zf:
         meta, model = json.loads(zf.read("momentctl.json")), zf.read("sb3_model.zip")
     assert meta["format_version"] == 5 and meta["policy_gate"] == ctrl.policy.gate.to_dict()
+    # A gate written while it had shifted-plan options (stored at their defaults) still loads; one using them does not.
+    with zipfile.ZipFile(tmp_path / "old.zip", "w") as zf:
+        zf.writestr("momentctl.json", json.dumps(dict(meta, policy_gate=dict(meta["policy_gate"], shift_means=None,
+                                                                              mean_gate=True))))
+        zf.writestr("sb3_model.zip", model)
+    assert PPOController.load(tmp_path / "old.zip", task).policy.gate == ctrl.policy.gate
     for bad, match in ((dict(meta, format_version=4), "policy_gate .*format_version 5"),
                        (dict(meta, policy_gate=None), "does not match the gate"),
+                       (dict(meta, policy_gate=dict(meta["policy_gate"], shift_means=[0.9, 1.1])), "no longer supported"),
                        (dict(meta, policy_gate=dict(meta["policy_gate"], n_tracked=5)), "does not match the gate")):
         with zipfile.ZipFile(tmp_path / "bad.zip", "w") as zf:
             zf.writestr("momentctl.json", json.dumps(bad))
@@ -381,12 +341,12 @@ def test_plan_policy_round_trips_with_its_second_plan(law_filter, tmp_path):
     np.testing.assert_array_equal(a.v, b.v)
 
 
-# ---------------------------------------------------------------- session 3: gates that need evidence
+# ---------------------------------------------------------------- gates that need evidence
 def _filtered_features(task, law, n, B, actuation_noise=0.0, seed=0, steps=None):
     """EvidenceFilter features of B episodes of n robots of ``law`` driven by a smooth signal (per step)."""
     from dataclasses import replace
 
-    from momentctl.rl.law import EvidenceFilter
+    from momentctl.identification import EvidenceFilter
     from momentctl.simulate import unicycle_step
 
     rng = np.random.default_rng(seed)
@@ -406,12 +366,15 @@ def _filtered_features(task, law, n, B, actuation_noise=0.0, seed=0, steps=None)
 
 
 def test_evidence_gates_stay_closed_at_the_design_law_and_open_for_a_shifted_one():
-    """Seeded synthetic check of the session-3 gates: with the design law the held features are 0 (the design
+    """Seeded synthetic check of the evidence gates: with the design law the held features are 0 (the design
     plan) in nearly every episode under 10 % actuation noise or with only 5 tracked robots, where the raw
     features would open the spread gate often; a clearly faster or wider law opens them; the decision is
     taken at the decision step and held."""
     from momentctl.distributions import Uniform
-    from momentctl.rl.robust import decision_step, gates
+    from momentctl.latent import decision_step, design_moments, gates_from_moments
+
+    def gates(f, prior, n, tested):
+        return gates_from_moments(f, *design_moments(prior), n, tested=tested)
 
     task = tasks.get("line-to-cluster")
     k = decision_step(task)
@@ -434,7 +397,7 @@ def test_evidence_gates_stay_closed_at_the_design_law_and_open_for_a_shifted_one
 
 
 def test_evidence_features_scale_with_the_tracked_robots_actually_seen():
-    from momentctl.rl.robust import EVIDENCE_Z, evidence_features
+    from momentctl.identification import EVIDENCE_Z, evidence_features
 
     prior = tasks.get("line-to-cluster").swarm.beta
     f = np.array([[0.0, 0.4, 1.0]])  # a spread 1.4x the design law's
@@ -451,76 +414,11 @@ def test_evidence_features_scale_with_the_tracked_robots_actually_seen():
     assert evidence_features(skewed, prior, 5)[0, 0] == 0.0
 
 
-def test_functional_reading_moves_to_the_shifted_plan_instead_of_scaling_the_speed():
-    """Under the functional reading the mean gate selects the faster (slower) law's plan, in full at that
-    law's mean, not the speed gain; at the design law the design plan is replayed exactly."""
-    from momentctl.rl.env import scale_actions
-    from momentctl.rl.randomization import DomainRandomization
-    from momentctl.rl.robust import design_moments, plan_labels, shifted_laws
-
-    task = _short()
-    base = _smooth_signal(task).clipped(task.u_max, task.v_max)
-    wide = ControlSignal(task.times, 0.5 * base.u, 0.7 * base.v)
-    slow = ControlSignal(task.times, base.u + 0.2, base.v + 0.05)
-    fast = ControlSignal(task.times, base.u - 0.3, base.v - 0.05)
-    prior = task.swarm.beta
-    lo, hi = shifted_laws(prior, DomainRandomization())
-    assert (lo.center, hi.center) == pytest.approx((0.95, 1.075)) and lo.half_width == hi.half_width == 0.25
-    mu0, s0 = design_moments(prior)
-    means = (lo.center, hi.center)
-
-    def applied(f):
-        a = plan_labels(np.array([f, 0.0, 1.0]), prior, 30, tested=True, shift_means=means)
-        return [scale_actions(a, task.u_max, task.v_max, base, k, "plans", wide, shifted=(slow, fast)) for k in range(task.n_steps)]
-
-    for (u, v), k in zip(applied(0.0), range(task.n_steps)):
-        assert (u, v) == (base.u[k], base.v[k])
-    for (u, v), k in zip(applied((hi.center - mu0) / s0 * 1.2), range(task.n_steps)):
-        assert (u, v) == pytest.approx((fast.u[k], fast.v[k]), abs=1e-9)
-    for (u, v), k in zip(applied(-(mu0 - lo.center) / s0), range(task.n_steps)):
-        assert (u, v) == pytest.approx((slow.u[k], slow.v[k]), abs=1e-9)
-    half = applied(0.5 * (hi.center - mu0) / s0)
-    assert half[3][0] == pytest.approx(0.5 * (base.u[3] + fast.u[3]), abs=1e-3)
-
-
-def test_functional_robust_policy_keeps_the_design_plan_for_a_shifted_mean_and_round_trips(tmp_path, monkeypatch):
-    """Functional reading: "design" keeps the design plan for a shifted mean (no shifted plans; the default "speed"
-    applies the speed gain); the "shifted" setting carries its two plans through save/load with bit-identical actions."""
-    from momentctl.controllers import run_closed_loop
-    from momentctl.rl import PPOController
-    from momentctl.rl.train import DEFAULTS, train_ppo
-
-    task = tasks.get("cluster-to-two-clusters", reading="functional").with_(T=0.5)
-    kw = dict(seed=0, n_envs=2, progress_bar=False, eval_freq=0, batch_size=20, randomize=True,
-              warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2)
-    ctrl = train_ppo(task, 40, **kw)
-    assert ctrl.law_evidence and ctrl.shifted_controls is None
-    assert ctrl.history["config"]["robust_functional_mean"] == "checked" and ctrl.policy.gate.mean_check is not None
-    ctrl = train_ppo(task, 40, config="speed-gain", **kw)
-    assert ctrl.history["config"]["robust_functional_mean"] == "speed" and ctrl.policy.gate.mean_check is None
-    monkeypatch.setitem(DEFAULTS, "robust_functional_mean", "design")
-    ctrl = train_ppo(task, 40, **kw)
-    assert ctrl.shifted_controls is None and ctrl.history["config"]["robust_functional_mean"] == "design"
-    monkeypatch.setitem(DEFAULTS, "robust_functional_mean", "sideways")
-    with pytest.raises(ValueError, match="robust_functional_mean"):
-        train_ppo(task, 40, **kw)
-    monkeypatch.setitem(DEFAULTS, "robust_functional_mean", "shifted")
-    ctrl = train_ppo(task, 40, **kw)
-    assert ctrl.shifted_controls is not None and ctrl.residual == "plans"
-    back = PPOController.load(ctrl.save(tmp_path / "f.zip"), task)
-    assert back.law_evidence
-    np.testing.assert_array_equal(back.shifted_controls[1].u, ctrl.shifted_controls[1].u)
-    robots = _faster(task, task.swarm.sample(60, np.random.default_rng(3)), 1.2)
-    a = run_closed_loop(task, robots, ctrl, np.random.default_rng(5)).controls
-    b = run_closed_loop(task, robots, back, np.random.default_rng(5)).controls
-    np.testing.assert_array_equal(a.u, b.u)
-
-
 def test_warped_speed_gain_makes_up_for_the_design_steps_before_the_decision():
     """Exact symmetry of the unicycle (beta c, inputs / c: the nominal paths) as the reference: robots 8 % faster
     than designed, driven by the design plan until the decision step and then by the warped gain, end where the
     design robots end under the design plan -- much closer than with the plain gain from the decision on."""
-    from momentctl.rl.env import scale_actions
+    from momentctl.latent import scale_actions
     from momentctl.simulate import unicycle_step
 
     task = tasks.get("line-to-cluster")
@@ -547,7 +445,7 @@ def test_warped_speed_gain_makes_up_for_the_design_steps_before_the_decision():
     assert warped < 0.25 * plain, (warped, plain)
 
 
-# ---------------------------------------------------------------- session 7: the model-checked mean gain
+# ---------------------------------------------------------------- the model-checked mean gain (functional reading)
 def _cell_error(task, law, base, alt, feats):
     """Final RKHS error of the infinite swarm of ``law`` under the gate's plan for ``feats`` (held from the decision
     step), through momentctl.simulate.simulate of the explicit ControlSignal (the reference of mean_gain_check)."""
@@ -555,8 +453,7 @@ def _cell_error(task, law, base, alt, feats):
 
     from momentctl.moments import rkhs_sq_error
     from momentctl.ocp import quadrature_nodes
-    from momentctl.rl.env import scale_actions
-    from momentctl.rl.robust import decision_step, design_moments, labels_from_moments
+    from momentctl.latent import decision_step, design_moments, labels_from_moments, scale_actions
     from momentctl.simulate import simulate
 
     mu0, s0 = design_moments(task.swarm.beta)
@@ -577,7 +474,8 @@ def test_mean_gain_check_is_the_model_comparison_and_agrees_with_monte_carlo():
 
     from momentctl.moments import rkhs_sq_error, sample_moments
     from momentctl.rl.randomization import ScaledBeta, as_randomization
-    from momentctl.rl.robust import _bilinear, design_moments, mean_gain_check
+    from momentctl.latent import _bilinear, design_moments
+    from momentctl.rl.robust import mean_gain_check
     from momentctl.simulate import simulate
 
     task = tasks.get("line-to-cluster", reading="functional").with_(T=2.0)
@@ -608,8 +506,8 @@ def test_mean_gain_check_is_the_model_comparison_and_agrees_with_monte_carlo():
 
 
 def test_checked_gate_applies_the_gain_only_where_the_table_says_it_helps(tmp_path):
+    from momentctl.latent import labels_from_moments
     from momentctl.rl.gated_policy import GatePrior
-    from momentctl.rl.robust import labels_from_moments
 
     tab = {"f0": [-1.0, 0.0, 1.0], "f1": [-0.5, 0.5], "log_ratio": [[-1.0, -1.0], [0.0, 0.0], [1.0, -3.0]]}
     feats = np.array([[0.6, -0.5, 1.0], [-0.6, -0.5, 1.0], [0.8, 0.5, 1.0], [0.0, 0.0, 1.0]])
@@ -623,7 +521,7 @@ def test_checked_gate_applies_the_gain_only_where_the_table_says_it_helps(tmp_pa
     gate = GatePrior(0, 3, 1.0, 0.115, 30, mean_check=tab)
     np.testing.assert_array_equal(gate(feats), checked)
     assert GatePrior.from_dict(gate.to_dict()) == gate
-    assert "mean_check" not in GatePrior(0, 3, 1.0, 0.115, 30).to_dict()  # session-6 gates serialize as before
+    assert "mean_check" not in GatePrior(0, 3, 1.0, 0.115, 30).to_dict()  # format-5 gates serialize as before
     for bad in ({"f0": [0.0, 1.0], "f1": [0.0, 1.0]}, dict(tab, f0=[1.0, 0.0, -1.0]),
                 dict(tab, log_ratio=[[0.0, 0.0]]), dict(tab, log_ratio=[[np.nan, 0], [0, 0], [0, 0]])):
         with pytest.raises(ValueError, match="mean_check"):
@@ -642,7 +540,7 @@ def test_checked_gate_archive_is_format_6_and_round_trips(law_filter, tmp_path):
     task = tasks.get("cluster-to-two-clusters", reading="functional").with_(T=0.5)
     ctrl = train_ppo(task, 40, seed=0, n_envs=2, progress_bar=False, eval_freq=0, batch_size=20, randomize=True,
                      warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2)
-    assert ctrl.policy.gate.mean_check is not None
+    assert ctrl.policy.gate.mean_check is not None and ctrl.law_evidence
     path = ctrl.save(tmp_path / "checked.zip")
     with zipfile.ZipFile(path) as zf:
         meta, model = json.loads(zf.read("momentctl.json")), zf.read("sb3_model.zip")

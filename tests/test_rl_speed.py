@@ -1,5 +1,4 @@
-"""Training-speed changes of issue 11 ("Training speed, session 4" in benchmarks/results/rl.md) keep results
-bit for bit: the plan cache (hit == miss == cache off), the cached pattern moments, the law-only observation
+"""The fast paths of the learners' training keep results bit for bit: the plan cache (hit == miss == cache off), the cached pattern moments, the law-only observation
 without sample moments, the evidence filter's features before its decision, the cloning steps' mean action."""
 
 from __future__ import annotations
@@ -72,7 +71,7 @@ def test_ensemble_moments_with_cached_initial_moments_are_the_convolution(rng):
 
 
 def test_law_only_observation_is_the_same_without_sample_moments(rng):
-    from momentctl.rl.env import ObservationScaling
+    from momentctl.latent import ObservationScaling
 
     task = tasks.get("line-to-cluster")
     sc = ObservationScaling.for_task(task).with_law(3, moments=False)
@@ -87,8 +86,8 @@ def test_law_only_observation_is_the_same_without_sample_moments(rng):
 def test_evidence_filter_features_before_and_at_the_decision():
     """Zeros of the batch's shape before the decision step, then the evidence of the filter's features there, held."""
     from momentctl.identification import OnlineBetaFilter
-    from momentctl.rl.law import EvidenceFilter
-    from momentctl.rl.robust import evidence_features
+    from momentctl.identification import EvidenceFilter
+    from momentctl.identification import evidence_features
 
     task = tasks.get("line-to-cluster").with_(T=1.0)
     robots = task.swarm.sample(5 * 30, np.random.default_rng(3))
@@ -116,11 +115,11 @@ def test_cloning_mean_action_is_the_distribution_mean_with_the_same_gradients():
     import torch as th
 
     from momentctl.rl import MomentLatentVecEnv
-    from momentctl.rl.train import _ppo_class
+    from momentctl.rl.ppo import ppo_class
     from momentctl.rl.warmstart import policy_mean_action
 
     env = MomentLatentVecEnv(tasks.get("circle-to-circle").with_(T=0.5), n_envs=2, seed=0)
-    model = _ppo_class()("MlpPolicy", env, n_steps=8, batch_size=8, seed=0, device="cpu",
+    model = ppo_class()("MlpPolicy", env, n_steps=8, batch_size=8, seed=0, device="cpu",
                          policy_kwargs=dict(net_arch=dict(pi=[16, 16], vf=[16, 16]), log_std_init=-2.0))
     pol = model.policy
     obs = th.as_tensor(np.random.default_rng(0).normal(size=(32, env.observation_space.shape[0])).astype(np.float32))

@@ -13,10 +13,16 @@ from typing import Any
 
 import numpy as np
 
+import torch
+
 from .._io import FormatError, read_json, write_json
 from .._validation import check_positive_int
+from ..controllers import run_closed_loop
 from ..controls import ControlSignal
+from ..identification import EvidenceFilter, OnlineBetaFilter
+from ..latent import ObservationScaling
 from ..tasks import Task, from_record, task_record
+from .policy import APGNet
 
 __all__ = ["APGController"]
 
@@ -29,15 +35,9 @@ moment observation without law features); 3: ``law_evidence`` (absent: False).""
 def make_law_filter(task: Task, evidence: bool = False):
     """The online beta-law filter an APG policy observes: the task's design law, step and (fixed) initial heading.
 
-    ``evidence=True``: its features are the held evidence of :class:`momentctl.rl.law.EvidenceFilter`.
+    ``evidence=True``: its features are the held evidence of :class:`momentctl.identification.EvidenceFilter`.
     """
-    from ..identification import OnlineBetaFilter
-
-    if evidence:
-        from ..rl.law import EvidenceFilter
-
-        return EvidenceFilter.for_task(task)
-    return OnlineBetaFilter.for_task(task)
+    return EvidenceFilter.for_task(task) if evidence else OnlineBetaFilter.for_task(task)
 
 
 def _jsonable(obj):
@@ -64,7 +64,7 @@ class APGController:
     n_tracked : int, default 30
     history : dict, optional
     law_evidence : bool, default False
-        The law features are held evidence (:class:`momentctl.rl.law.EvidenceFilter`), as in training.
+        The law features are held evidence (:class:`momentctl.identification.EvidenceFilter`), as in training.
     """
 
     name = "apg"
@@ -94,8 +94,6 @@ class APGController:
         ``law_features`` ``(..., n_law)``: the filter's :meth:`law_features` for a policy that
         observes the law (None: the design law, zeros); ignored by one that does not.
         """
-        import torch
-
         with torch.no_grad():
             pos = torch.as_tensor(np.asarray(tracked_positions, dtype=float))
             law = None if law_features is None or not self.net.n_law else np.asarray(law_features, dtype=float)
@@ -136,8 +134,6 @@ class APGController:
 
     def to_control_signal(self, rng: np.random.Generator, task: Task | None = None) -> ControlSignal:
         """The open-loop signal the policy produces on one freshly drawn tracked set."""
-        from ..controllers import run_closed_loop
-
         task = self.task if task is None else task
         robots = task.swarm.sample(self.n_tracked, rng)
         c = run_closed_loop(task, robots, self, rng, n_tracked=self.n_tracked).controls
@@ -161,11 +157,6 @@ class APGController:
     @classmethod
     def load(cls, path: str | os.PathLike, task: Task | None = None) -> "APGController":
         """Read a controller written by :meth:`save` (``task``: default the registered task of the stored name)."""
-        import torch
-
-        from ..rl.env import ObservationScaling
-        from .policy import APGNet
-
         doc = read_json(path, _FORMAT, _VERSION)
         tm = doc["task"]
         if task is None:

@@ -1,7 +1,7 @@
 """The APG policy network: an MLP on PPO's observation, acting once per step, tanh-bounded.
 
 Input: the tracked robots' sample moments scaled exactly as PPO's observation
-(:class:`momentctl.rl.env.ObservationScaling`: ``clip((m - m_F) / s, -c, c)``) and the time
+(:class:`momentctl.latent.ObservationScaling`: ``clip((m - m_F) / s, -c, c)``) and the time
 ``step / n_steps``. Output: ``u = u_max tanh(b_u[step] + z_u)``, ``v = v_max tanh(b_v[step] + z_v)``
 with ``z`` the network's output and ``b`` an optional open-loop base in logit space
 (``atanh`` of a warm-start signal over its bound). With a base and a zero last layer the policy

@@ -30,11 +30,20 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+import torch
+from tqdm.auto import tqdm
+
 from .._validation import check_positive_int
 from ..controls import ControlSignal
 from ..distributions import ScalarLaw, TruncatedNormal, Uniform
+from ..latent import ObservationScaling, decision_step
 from ..moments import rkhs_sq_error
+from ..mpc import plan_for_law
+from ..simulate import ensemble_moments
 from ..tasks import Task
+from .controller import APGController, make_law_filter
+from .policy import BASE_CLIP, APGNet
+from .torch_sim import SwarmMoments, step_xyt
 
 __all__ = ["Randomization", "default_anchors", "train_apg"]
 
@@ -126,8 +135,6 @@ class _Episodes:
     """Draws batches of episodes (tracked robots + quadrature ensemble) as torch tensors."""
 
     def __init__(self, task: Task, laws: list[ScalarLaw], nominal_fraction: float, n_tracked: int, nodes: int, noise: float):
-        import torch
-
         self.torch = torch
         self.task, self.n_tracked, self.noise = task, n_tracked, noise
         self.swarms = [task.swarm] + [replace(task.swarm, beta=law) for law in laws]
@@ -163,7 +170,7 @@ def default_anchors(law: ScalarLaw, reading: str = "independent") -> list[Scalar
     errors of 30 robots, spread: 4.9). Under the ``"functional"`` reading only the wider one:
     there a mean-shifted law is another map from initial position to beta, and the plans of
     mean-shifted laws measured worse than the design plan on a batch with a shifted mean
-    (line-to-cluster beta-skewed: 0.54-0.55 against 0.497; rl.md "Robust gates, session 3").
+    (line-to-cluster beta-skewed: 0.54-0.55 against 0.497; docs/experiments.md).
     """
     x, w = law.quadrature(64)
     m = float(w @ x)
@@ -177,10 +184,6 @@ def default_anchors(law: ScalarLaw, reading: str = "independent") -> list[Scalar
 
 def _anchor_plans(task: Task, anchors, base_logits, anchor_shared_steps: int = 5):
     """Law features ``(A, 2)`` and OCP plans as logits ``(A, n_steps, 2)`` of the anchor laws."""
-    from ..mpc import plan_for_law
-    from .controller import make_law_filter
-    from .policy import BASE_CLIP
-
     f = make_law_filter(task)
     # The filter reports nothing before the robots have moved: the first `shared` steps of every
     # anchor plan are the design plan's, and the rest is planned from the state they reach (a plan
@@ -211,10 +214,6 @@ def rollout_loss(net, swarm_moments, task: Task, batch_tensors, n_tracked: int, 
     run on the detached observed positions and the applied inputs, and its law features join
     the observation (no gradient flows through them).
     """
-    import torch
-
-    from .torch_sim import step_xyt
-
     S, b, w, noise = batch_tensors
     X, Y, TH = S[..., 0], S[..., 1], S[..., 2]
     N, tau, n = task.n_steps, task.tau, n_tracked
@@ -338,13 +337,13 @@ def train_apg(
         Each anchor plan starts with this many steps of the warm start (the filter needs the
         robots to move before it can tell laws apart) and is re-planned from the state they
         reach under the anchor law (:func:`momentctl.mpc.replan`). Default: the decision step
-        (:func:`momentctl.rl.robust.decision_step`, 10 on the 200-step tasks) with
+        (:func:`momentctl.latent.decision_step`, 10 on the 200-step tasks) with
         ``law_evidence``, else 5.
     law_evidence : bool, default True
-        Observe the held evidence features of :class:`momentctl.rl.law.EvidenceFilter` (zero
+        Observe the held evidence features of :class:`momentctl.identification.EvidenceFilter` (zero
         until the decision step, then kept only where the tracked robots actually observed
         reject the design law, and held): the anchor choice is made once, on evidence
-        (rl.md / apg.md "Robust gates, session 3"). False: the raw features of every step (session 2).
+        (benchmarks/results/apg.md). False: the raw features of every step.
     detach_obs : bool, default False
         Stop gradients through the observation (treat the feedback as given).
     truncate : int, optional
@@ -371,13 +370,6 @@ def train_apg(
         runs on one thread, so this is its wall time on an otherwise idle core), and of these
         ``anchor_wall_s`` / ``anchor_cpu_s`` for the anchor plans' OCP solves.
     """
-    import torch
-
-    from ..rl.env import ObservationScaling
-    from .controller import APGController, make_law_filter
-    from .policy import BASE_CLIP, APGNet
-    from .torch_sim import SwarmMoments
-
     if not isinstance(task, Task):
         raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
     if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 0:
@@ -429,8 +421,6 @@ def train_apg(
             base_logits = np.arctanh(np.clip(frac, -BASE_CLIP, BASE_CLIP))
         ref = None
         if base is not None and feedback == "deviation":
-            from ..simulate import ensemble_moments
-
             replay = ControlSignal(task.times, task.u_max * np.tanh(base_logits[:, 0]), task.v_max * np.tanh(base_logits[:, 1]))
             m_ref = ensemble_moments(task.swarm, replay, scaling.order, n_nodes=nodes)[:-1]
             ref = np.clip((m_ref - scaling.center) / scaling.scale, -scaling.obs_clip, scaling.obs_clip)
@@ -439,8 +429,6 @@ def train_apg(
         n_law = make_law_filter(task).n_features if observe_law else 0
         ta, ca = time.perf_counter(), time.process_time()
         if anchor_shared_steps is None:
-            from ..rl.robust import decision_step
-
             anchor_shared_steps = decision_step(task) if law_evidence else 5
         a_feat, a_logits = _anchor_plans(task, anchors, base_logits, anchor_shared_steps) if anchors else (None, None)
         anchor_time = (time.perf_counter() - ta, time.process_time() - ca)
@@ -481,8 +469,6 @@ def train_apg(
         hist["val_nominal"].append(vn)
         bar = None
         if progress:
-            from tqdm.auto import tqdm
-
             bar = tqdm(total=iterations, desc=f"apg {task.name}")
         for it in range(1, iterations + 1):
             loss, final = rollout_loss(net, sm, task, eps.draw(batch, rng), n_tracked, e0, effort, running, detach_obs, truncate, loss_power,

@@ -22,22 +22,13 @@ Action repeat (``action_repeat = k``, default 1 = the paper)
     taken after the ``k``-th step. Budgets in :func:`~momentctl.rl.train.train_ppo` count
     simulator steps, not decisions.
 
-Observation (float32, shape (K + 1,), ``K = order (order + 3) / 2``)
-    ``obs[k] = clip((m_hat_k - m_F_k) / s_k, -obs_clip, obs_clip)`` for the moments in
-    :func:`momentctl.moments.multi_indices` order and ``obs[K] = t / T`` in [0, 1]. The
-    scales are ``s_k = max(|m0_k - m_F_k|, 0.1 L^|k|)`` with ``m0`` the initial pattern's
-    exact moments, ``m_F`` the target's, and ``L = max(1, largest |coordinate| of the two
-    patterns' bounding boxes)``: each moment's distance to go is O(1) at the start and 0 at
-    the target, and the floor keeps moments that do not need to change (``m0_k = m_F_k``)
-    on the same footing as a displacement of a tenth of the workspace size. See
-    :class:`ObservationScaling`.
-
-Action (float32, shape (2,), in [-1, 1]^2)
-    ``u = clip(a_0, -1, 1) u_max`` (angular), ``v = clip(a_1, -1, 1) v_max`` (linear), the
-    task's bounds. With ``base_controls`` (a residual policy on an open-loop signal, e.g. the
-    OCP's) the action is added to the signal's input of the step and the sum is clipped to
-    the bounds: action 0 replays the signal. With ``residual="gain"`` the action is instead a
-    relative correction, ``u = u_base (1 + 0.5 a_0)`` (likewise ``v``).
+Observation and action (:mod:`momentctl.latent`)
+    The observation is :class:`~momentctl.latent.ObservationScaling`'s: the tracked robots' scaled
+    moment errors to the target, the optional identified-law and nominal-heading features, and
+    ``t / T``. The action in ``[-1, 1]^2`` maps to ``(u, v)`` by
+    :func:`~momentctl.latent.scale_actions`: absolute inputs, or with ``base_controls`` a residual
+    on an open-loop plan (``residual="add"``: action 0 replays the plan) or the law gate over two
+    plans (``residual="plans"``).
 
 Domain randomization (``randomize``, :mod:`momentctl.rl.randomization`)
     Each episode draws a beta law (for its robots and for the infinite swarm the reward
@@ -90,21 +81,27 @@ Horizon (``terminal_horizon``, default False)
 from __future__ import annotations
 
 import numbers
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from .._validation import check_order, check_positive, check_positive_int
-from ..moments import multi_indices, rkhs_sq_error, sample_moments
+from .._validation import check_positive, check_positive_int
+from ..controls import ControlSignal
+from ..latent import RESIDUALS, ObservationScaling, decision_step, scale_actions
+from ..moments import rkhs_sq_error, sample_moments
 from ..simulate import unicycle_step
 from ..tasks import Task, get as get_task
+from .curriculum import as_heading_curriculum
+from .features import ObservationFeatures
+from .randomization import as_randomization
+from .state_features import as_state_spec
 
 REWARD_ON = ("tracked", "population", "swarm")
 
-__all__ = ["MomentLatentEnv", "REWARD_ON", "ObservationScaling", "resolve_task", "resolve_reward_scale"]
+__all__ = ["MomentLatentEnv", "REWARD_ON", "resolve_task", "resolve_reward_scale", "randomized_episode"]
 
 
 def resolve_task(task: Task | str) -> Task:
@@ -114,173 +111,6 @@ def resolve_task(task: Task | str) -> Task:
     if isinstance(task, str):
         return get_task(task)
     raise TypeError(f"task must be a momentctl.tasks.Task or a registered task name, got {type(task).__name__}")
-
-
-@dataclass(frozen=True)
-class ObservationScaling:
-    """Map from sample moments and time to the O(1) observation (see the module docstring).
-
-    Attributes
-    ----------
-    order : int
-        Moment order of the observation.
-    center : ndarray, shape (K,)
-        Subtracted from the moments (the target's exact moments).
-    scale : ndarray, shape (K,)
-        Positive per-moment divisors.
-    obs_clip : float
-        Moment features are clipped to ``[-obs_clip, obs_clip]``.
-    n_steps : int
-        Steps per episode; the time feature is ``step / n_steps``.
-    reference : ndarray, shape (n_steps + 1, K), optional
-        Predicted moments along an open-loop signal (the OCP's, on the nominal infinite swarm).
-        With it the observation also holds ``clip((m_hat - reference[step]) / (0.1 scale))``:
-        how far the tracked robots are from where the OCP predicts them, the signal a feedback
-        correction needs (a shifted beta law shows up there first).
-    time_features : int, default 0
-        ``J > 0`` adds ``J + 1`` hat functions of the time, ``max(0, 1 - |J t / T - j|)`` for
-        ``j = 0..J`` (before the final ``t / T``): a smooth one-hot of the time, so that a
-        policy can set its action at each part of the horizon separately (with ``J`` the
-        number of decisions, exactly one-hot at the decision steps). A single ``t / T`` input
-        makes a piecewise open-loop schedule a hard function for a small tanh network to carve.
-    law : int, default 0
-        Number of identified-law features appended before the time (``observe_law``: the
-        :class:`~momentctl.identification.OnlineBetaFilter`'s ``law_features()``, 3), clipped to
-        ``[-obs_clip, obs_clip]``.
-    moments : bool, default True
-        Observe the scaled moments (``False``: a law-conditioned observation, only the law
-        features (and the reference deviation, if any) and the time).
-    heading : int, default 0
-        Number of nominal-heading features (``observe_heading``: :class:`~momentctl.rl.heading.HeadingFeature`,
-        2 or 3) placed after the law features and before the time features; the turn
-        feature is clipped to ``[-obs_clip, obs_clip]``.
-    """
-
-    order: int
-    center: np.ndarray
-    scale: np.ndarray
-    obs_clip: float
-    n_steps: int
-    reference: np.ndarray | None = None
-    time_features: int = 0
-    law: int = 0
-    moments: bool = True
-    heading: int = 0
-
-    @classmethod
-    def for_task(cls, task: Task, order: int | None = None, obs_clip: float = 10.0) -> "ObservationScaling":
-        """The default scaling of ``task`` at ``order`` (default the task's order)."""
-        order = task.order if order is None else check_order(order)
-        m0 = task.initial_moments(order)
-        mF = task.target_moments(order)
-        lo0, hi0 = task.swarm.initial.bounds()
-        loF, hiF = task.target.bounds()
-        L = max(1.0, float(np.max(np.abs(np.concatenate([lo0, hi0, loF, hiF])))))
-        deg = multi_indices(order).sum(axis=1)
-        scale = np.maximum(np.abs(m0 - mF), 0.1 * L**deg)
-        return cls(order, np.asarray(mF, dtype=float), scale, check_positive(obs_clip, "obs_clip"), task.n_steps)
-
-    @property
-    def n_moments(self) -> int:
-        return self.center.size
-
-    @property
-    def law_slice(self) -> slice:
-        """Where the identified-law features sit in the observation (empty without them)."""
-        start = self.center.size * (int(self.moments) + (self.reference is not None))
-        return slice(start, start + self.law)
-
-    @property
-    def obs_dim(self) -> int:
-        J = self.time_features
-        return (self.center.size * (int(self.moments) + (self.reference is not None)) + self.law + self.heading
-                + (J + 1 if J else 0) + 1)
-
-    def with_time_features(self, n: int) -> "ObservationScaling":
-        """A copy with ``n`` time hat features (see the class docstring; 0 = none)."""
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
-            raise ValueError(f"time_features must be an integer >= 0, got {n!r}")
-        return replace(self, time_features=int(n))
-
-    def with_reference(self, reference: np.ndarray) -> "ObservationScaling":
-        """A copy that also observes the deviation from ``reference`` (shape (n_steps + 1, K))."""
-        reference = np.asarray(reference, dtype=float)
-        if reference.shape != (self.n_steps + 1, self.n_moments):
-            raise ValueError(f"reference must have shape {(self.n_steps + 1, self.n_moments)}, got {reference.shape}")
-        return replace(self, reference=reference)
-
-    def with_law(self, n_features: int, moments: bool = True) -> "ObservationScaling":
-        """A copy that also observes ``n_features`` identified-law features (and the moments unless ``moments=False``)."""
-        return replace(self, law=check_positive_int(n_features, "n_features"), moments=bool(moments))
-
-    def with_heading(self, n_features: int) -> "ObservationScaling":
-        """A copy that also observes ``n_features`` nominal-heading features."""
-        return replace(self, heading=check_positive_int(n_features, "n_features"))
-
-    def observe_moments(self, m: np.ndarray, step, law: np.ndarray | None = None,
-                        heading: np.ndarray | None = None) -> np.ndarray:
-        """Observation from moments ``(..., K)`` and step index (int or array ``(...)``), float32 ``(..., obs_dim)``.
-
-        ``law`` (shape ``(..., self.law)``) are the identified-law features, needed iff ``self.law > 0``.
-        """
-        feats = np.clip((m - self.center) / self.scale, -self.obs_clip, self.obs_clip)
-        t = np.broadcast_to(np.asarray(step, dtype=float) / self.n_steps, feats.shape[:-1])
-        parts = [feats] if self.moments else []
-        if self.reference is not None:
-            ref = self.reference[np.asarray(step, dtype=int)]
-            parts.append(np.clip((m - ref) / (0.1 * self.scale), -self.obs_clip, self.obs_clip))
-        for name, what, n, x in (("law", "identified-law", self.law, law), ("heading", "nominal-heading", self.heading, heading)):
-            if n:
-                if x is None:
-                    raise ValueError(f"this observation holds {n} {what} features: pass {name}=")
-                x = np.broadcast_to(np.asarray(x, dtype=float), feats.shape[:-1] + (n,))
-                parts.append(np.clip(x, -self.obs_clip, self.obs_clip))
-            elif x is not None:
-                raise ValueError(f"{name} features passed to an observation without them ({name}=0)")
-        if self.time_features:
-            J = self.time_features
-            parts.append(np.maximum(0.0, 1.0 - np.abs(J * t[..., None] - np.arange(J + 1))))
-        return np.concatenate(parts + [t[..., None]], axis=-1).astype(np.float32)
-
-    def observe(self, positions: np.ndarray, step, law: np.ndarray | None = None,
-                heading: np.ndarray | None = None) -> np.ndarray:
-        """Observation from tracked positions ``(..., n, 2)``, float32 ``(..., obs_dim)``."""
-        if not self.moments and self.reference is None:
-            # A law-only observation (the robust policy) holds no moment feature: skip the sample moments
-            # (measured: a third of the robust training's observation time; the observation is the same).
-            positions = np.asarray(positions)
-            m = np.zeros(positions.shape[:-2] + (self.center.size,))
-        else:
-            m = sample_moments(positions, self.order)
-        return self.observe_moments(m, step, law, heading)
-
-    def to_dict(self) -> dict:
-        d = {"order": self.order, "center": self.center.tolist(), "scale": self.scale.tolist(),
-             "obs_clip": self.obs_clip, "n_steps": self.n_steps}
-        if self.reference is not None:
-            d["reference"] = self.reference.tolist()
-        if self.time_features:
-            d["time_features"] = self.time_features
-        if self.law or not self.moments:
-            d["law"], d["moments"] = self.law, self.moments
-        if self.heading:
-            d["heading"] = self.heading
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "ObservationScaling":
-        ref = d.get("reference")
-        return cls(int(d["order"]), np.array(d["center"], dtype=float), np.array(d["scale"], dtype=float),
-                   float(d["obs_clip"]), int(d["n_steps"]), None if ref is None else np.array(ref, dtype=float),
-                   time_features=int(d.get("time_features", 0)), law=int(d.get("law", 0)),
-                   moments=bool(d.get("moments", True)), heading=int(d.get("heading", 0)))
-
-
-def insert_prediction(obs: np.ndarray, scaling: ObservationScaling, m_pred: np.ndarray, step) -> np.ndarray:
-    """``obs (..., D)`` with the scaled predicted moments ``m_pred (..., K)`` inserted after its K moment features."""
-    K = scaling.n_moments
-    f = np.clip((m_pred - scaling.center) / scaling.scale, -scaling.obs_clip, scaling.obs_clip)
-    return np.concatenate([obs[..., :K], f.astype(np.float32), obs[..., K:]], axis=-1).astype(np.float32)
 
 
 def resolve_reward_scale(reward_scale: float | str, task: Task, order: int) -> float:
@@ -311,102 +141,6 @@ def step_reward(m: np.ndarray, target: np.ndarray, order: int, reward_scale: flo
     return -reward_scale * cost
 
 
-#: Residual kinds on a base signal: ``"add"`` (u = u_base + a u_max) and ``"gain"``
-#: (u = u_base (1 + RESIDUAL_GAIN a): a relative speed/turn-rate correction, which is what a
-#: shifted beta law calls for -- robots with beta scaled by c follow the nominal paths under
-#: inputs scaled by 1 / c) and ``"full"`` (u = u_base + 2 a u_max: an additive residual that can
-#: reach every input of the box from any base input, which switching to another plan needs).
-RESIDUALS = ("add", "gain", "full", "plans")
-RESIDUAL_GAIN = 0.5
-#: ``"plans"``: the action is (speed gain, plan blend) over ``base_controls`` and a second plan
-#: ``alt_controls``: ``u = g ((1 - w) u_base + w u_alt)`` with ``g = 1 + RESIDUAL_GAIN dz(a_0)``,
-#: ``w = clip((a_1 - PLAN_DEAD_ZONE) / (1 - 2 PLAN_DEAD_ZONE), 0, 1)`` and ``dz`` the dead zone
-#: ``sign(a) max(|a| - PLAN_DEAD_ZONE, 0) / (1 - PLAN_DEAD_ZONE)``: actions within the dead zone
-#: replay the base plan EXACTLY, so an imprecise network still reproduces the design OCP
-#: (measured: a 1 % error of an additive residual costs 1.3-1.8x the OCP's W2 at the design law).
-PLAN_DEAD_ZONE = 0.05
-
-
-def plan_gates(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(g, w)`` of the ``"plans"`` residual for normalized actions ``(..., 2)``."""
-    a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
-    d = PLAN_DEAD_ZONE
-    a0 = np.sign(a[..., 0]) * np.maximum(np.abs(a[..., 0]) - d, 0.0) / (1.0 - d)
-    return 1.0 + RESIDUAL_GAIN * a0, np.clip((a[..., 1] - d) / (1.0 - 2.0 * d), 0.0, 1.0)
-
-
-def warped_time(g, step: int, decided: int, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
-    """Plan time ``tau`` and rate ``r`` of a speed gain ``g`` first applied at step ``decided`` (``"plans"``, held evidence).
-
-    Why: under the independent reading robots with factors ``c beta`` under inputs ``u / c`` follow
-    the nominal paths, so after ``decided`` steps of the design plan a swarm with ``c = 1 / g`` is
-    where the nominal swarm is after ``c decided`` steps. The plan is then played from there,
-    ``tau = c decided + r (step - decided)``, with ``r = (N - c decided) / (N - decided)`` so that
-    it ends with the horizon, and inputs ``r g u(tau)`` (the plain gain ``g u(step)`` when ``g = 1``
-    or before ``decided``).
-    """
-    g = np.asarray(g, dtype=float)
-    if step < decided:
-        return np.full(g.shape, float(step)), np.ones(g.shape)
-    c = 1.0 / np.maximum(g, 1e-6)
-    r = np.clip((n_steps - c * decided) / max(n_steps - decided, 1), 0.0, None)
-    return np.clip(c * decided + r * (step - decided), 0.0, n_steps - 1), r
-
-
-def _at(signal, tau: np.ndarray):
-    """Piecewise-linear read of a plan's ``(u, v)`` at fractional steps ``tau``."""
-    k = np.arange(signal.u.shape[0])
-    return np.interp(tau, k, signal.u), np.interp(tau, k, signal.v)
-
-
-def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, step: int = 0,
-                  residual: str = "add", alt=None, shifted=None, warp_from: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Normalized actions ``(..., 2)`` -> clipped physical ``u``, ``v`` of shape (...).
-
-    With a ``base`` ControlSignal the action is a residual: ``u = clip(u_base[step] + a_0 u_max)``
-    (``residual="add"``) or ``u = clip(u_base[step] (1 + RESIDUAL_GAIN a_0))`` (``"gain"``), and
-    likewise ``v``, clipped to the bounds.
-
-    ``residual="plans"`` with ``shifted = (slower, faster)`` (two plans for mean-shifted laws,
-    :func:`momentctl.rl.robust.shifted_plans`; the functional reading, where a shifted law is not
-    a speed change): the first action moves the base toward ``faster`` (``g < 1``) or ``slower``
-    (``g > 1``) by ``|g - 1| / RESIDUAL_GAIN`` instead of scaling the inputs by ``g``.
-    ``warp_from`` (``"plans"``; the decision step of held evidence features): a speed gain plays
-    both plans on the warped time of :func:`warped_time` (the steps taken at the design speed
-    before the decision are made up for).
-    """
-    a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
-    u, v = a[..., 0] * u_max, a[..., 1] * v_max
-    if base is not None:
-        if residual == "gain":
-            u = base.u[step] * (1.0 + RESIDUAL_GAIN * a[..., 0])
-            v = base.v[step] * (1.0 + RESIDUAL_GAIN * a[..., 1])
-        elif residual == "plans":
-            g, w = plan_gates(a)
-            if shifted is None and warp_from is not None and np.any(g != 1):
-                tau, r = warped_time(g, step, int(warp_from), base.u.shape[0])
-                (bu, bv), (au, av) = _at(base, tau), _at(alt, tau)
-                u = np.where(g != 1, r * g * ((1.0 - w) * bu + w * au), (1.0 - w) * base.u[step] + w * alt.u[step])
-                v = np.where(g != 1, r * g * ((1.0 - w) * bv + w * av), (1.0 - w) * base.v[step] + w * alt.v[step])
-            elif shifted is None:
-                u = g * ((1.0 - w) * base.u[step] + w * alt.u[step])
-                v = g * ((1.0 - w) * base.v[step] + w * alt.v[step])
-            else:
-                s = np.clip((g - 1.0) / RESIDUAL_GAIN, -1.0, 1.0)
-                lo, hi = shifted
-                ub = base.u[step] + np.maximum(s, 0) * (lo.u[step] - base.u[step]) + np.maximum(-s, 0) * (hi.u[step] - base.u[step])
-                vb = base.v[step] + np.maximum(s, 0) * (lo.v[step] - base.v[step]) + np.maximum(-s, 0) * (hi.v[step] - base.v[step])
-                u = (1.0 - w) * ub + w * alt.u[step]
-                v = (1.0 - w) * vb + w * alt.v[step]
-        elif residual == "full":
-            u, v = base.u[step] + 2.0 * u, base.v[step] + 2.0 * v
-        else:
-            u, v = base.u[step] + u, base.v[step] + v
-        u = np.clip(u, -u_max, u_max)
-        v = np.clip(v, -v_max, v_max)
-    return u, v
-
-
 def _check_action(action) -> np.ndarray:
     """One normalized action of shape (2,) (a (3,) would silently drop a value; (1,) or a scalar cannot be one)."""
     try:
@@ -424,8 +158,6 @@ def check_base_controls(base, task: Task):
     """``None`` or a ControlSignal on the task's grid, clipped to its bounds."""
     if base is None:
         return None
-    from ..controls import ControlSignal
-
     if not isinstance(base, ControlSignal):
         raise TypeError(f"base_controls must be a ControlSignal, got {type(base).__name__}")
     if base.n_steps != task.n_steps or not np.allclose(base.times, task.times):
@@ -434,20 +166,8 @@ def check_base_controls(base, task: Task):
     return base.clipped(task.u_max, task.v_max)
 
 
-def predicted_moments(ensemble, signal, task: Task, order: int) -> np.ndarray:
-    """Moments ``(n_steps + 1, K)`` of the infinite swarm (quadrature ``ensemble``) under the open-loop ``signal``."""
-    states = ensemble.states0.copy()
-    out = [ensemble.moments(states[:, :2], order)]
-    for l in range(task.n_steps):  # a loop over time steps, not robots
-        states = unicycle_step(states, ensemble.beta, float(signal.u[l]), float(signal.v[l]), task.tau)
-        out.append(ensemble.moments(states[:, :2], order))
-    return np.stack(out)
-
-
 def randomized_episode(randomize, swarm, ensemble, swarm_nodes: int, rng: np.random.Generator):
     """One episode's draw: ``(swarm with the drawn beta law, infinite-swarm node betas, meas std, act std)``."""
-    from dataclasses import replace
-
     d = randomize.draw(rng)
     swarm = replace(swarm, beta=d.beta)
     q = swarm.quadrature(swarm_nodes)
@@ -475,109 +195,61 @@ class MomentLatentEnv(gym.Env):
         Multiplier of the cost; ``"initial"`` is ``1 / ||m0 - m_F||_H^2``.
     collision_penalty : float, default 0.0
         Remark-1 coefficient ``p`` of ``sum_{|r|=2} m_r^2``.
+    obs_clip : float, default 10.0
+        Bound of the scaled moment features.
     reward_on : {"tracked", "population", "swarm"}, default "tracked"
         Whose moments the reward scores (see the module docstring); ``"population"`` needs
         ``n_population``.
+    terminal_weight : float, default 0.0
+        Extra weight of the final step's cost (see the module docstring).
     swarm_nodes : int, default 16
         Quadrature nodes of the infinite-swarm moments.
     base_controls : ControlSignal, optional
         Make the action a residual on this signal (on the task's grid).
-    terminal_weight : float, default 0.0
-        Extra weight of the final step's cost (see the module docstring).
-    residual : {"add", "gain", "full", "plans"}, default "add"
-        How an action modifies ``base_controls`` (see :func:`scale_actions`; ``"plans"`` needs
-        ``alt_controls``).
-    alt_controls : ControlSignal, optional
-        The second plan of ``residual="plans"`` (on the task's grid).
-    shifted_controls : (ControlSignal, ControlSignal), optional
-        ``residual="plans"`` only: plans for a slower and a faster law; the first action then
-        moves toward them instead of scaling the speed (see :func:`scale_actions`).
-    observe_reference : bool, default False
-        Also observe the deviation of the tracked moments from the moments the nominal
-        infinite swarm has under ``base_controls`` (needs them; see
-        :class:`ObservationScaling`'s ``reference``).
+    render_mode : None
+        No rendering is implemented.
     randomize : DomainRandomization, bool or dict, optional
         Domain randomization per episode (beta law of the robots and of the infinite swarm,
         measurement and actuation noise; :mod:`momentctl.rl.randomization`). Default off.
-    observe_law : bool or "evidence", default False
-        Also observe the identified-law features of an online beta filter run on the tracked
-        robots the policy sees (:mod:`momentctl.rl.law`): how the robots' beta law departs from
-        the design law (mean, spread, confidence). ``"evidence"``: the features decided once, at
-        :data:`momentctl.rl.robust.DECISION_STEP`, by a test on the tracked sample
-        (:func:`momentctl.rl.robust.evidence_features`; the task's known heading), then held.
-    observe_moments : bool, default True
-        ``False`` drops the moment features (needs ``observe_law``): a law-conditioned residual
-        that acts only on the time and the identified law.
-    symmetry : None, bool, "auto", dict or Mirror, default None
-        Mirror-symmetry reduction (:mod:`momentctl.rl.symmetry`): the policy acts in the
-        canonical frame of a latched mirror sign (observation mirrored, turn action times the
-        sign once the nominal turn integral first exceeds the threshold). ``True`` needs a mirror
-        symmetric task; ``"auto"`` turns it on only there. Cold policies only (no
-        ``base_controls``, no ``observe_law``).
-    increments : float, optional
-        Incremental inputs (:mod:`momentctl.rl.exploration`): the action changes the held input
-        by ``increments`` times the bounds per decision, and the observation gains the inputs
-        (two entries before the time). Cold policies only. Default None (absolute inputs).
-    observe_prediction : bool or "both", default False
-        Observe the moments of the INFINITE design swarm under the inputs broadcast so far (the
-        quadrature ensemble, which the controller simulates itself from its own inputs and the
-        design law) instead of the tracked robots' sample moments: a noiseless observation, which
-        makes the policy a function of time and its own past inputs, i.e. OPEN LOOP. Cold
-        policies without randomization or law features only (with ``symmetry`` the predicted
-        moments are mirrored exactly, :meth:`~momentctl.rl.symmetry.MirrorLatch.canonical_moments`).
-        ``"both"``: the tracked robots' moments AND the prediction (``K`` more entries after the
-        moment features): a feedback policy that also knows where its own inputs should have put
-        the design swarm.
-    observe_state : str, dict or StateSpec, optional
-        Observe the design swarm's beta-resolved state (:mod:`momentctl.rl.state_features`):
-        ``"nodes"`` or ``"sensitivity"`` features, optionally ``"+prediction"``, ``"+tracked"`` or
-        ``"+cv"`` (the moment block beside them; only the last two are feedback), or a dict
-        ``{"features", "moments", "nodes"}``. Cold policies only (no base_controls, randomize,
-        observe_law, observe_heading, symmetry, increments, observe_prediction; a ``heading_curriculum``
-        offsets the nodes' headings too). Default None.
-    obs_clip : float, default 10.0
-        Bound of the scaled moment features.
+    residual : {"add", "plans"}, default "add"
+        How an action modifies ``base_controls`` (:func:`momentctl.latent.scale_actions`;
+        ``"plans"`` needs ``alt_controls``).
     action_repeat : int, default 1
         Simulator steps per decision (see the module docstring); in ``[1, task.n_steps]``.
-    time_features : int, default 0
-        Hat features of the time in the observation (see :class:`ObservationScaling`); e.g.
-        the number of decisions per episode.
     reward_transform : {"linear", "log"}, default "linear"
-        ``"log"`` rewards ``-log(reward_scale * cost)`` instead of ``-reward_scale * cost`` (see
-        the module docstring).
+        ``"log"`` rewards ``-log(reward_scale * cost)`` instead of ``-reward_scale * cost``.
     potential_gamma : float, optional
         Potential-based reward with this discount in ``(0, 1]`` (see the module docstring);
         default None, the paper's running cost.
     terminal_horizon : bool, default False
         Report the horizon as termination instead of truncation (see the module docstring).
+    observe_law : bool or "evidence", default False
+        Also observe the identified-law features of an online beta filter run on the tracked
+        robots the policy sees (:class:`~momentctl.rl.features.ObservationFeatures`);
+        ``"evidence"``: decided once, at :func:`momentctl.latent.decision_step`, by a test on the
+        tracked sample (:func:`momentctl.identification.evidence_features`), then held.
+    observe_moments : bool, default True
+        ``False`` drops the moment features (needs ``observe_law``).
+    alt_controls : ControlSignal, optional
+        The second plan of ``residual="plans"`` (on the task's grid).
     observe_heading : bool, default False
-        Also observe the NOMINAL heading ``theta0 + mu0 U(t)`` of the swarm, ``U`` the integral of
-        the broadcast turn rate (:class:`~momentctl.rl.heading.HeadingFeature`: ``cos``, ``sin`` and,
-        with ``observe_turn``, ``U / pi``); needs a fixed initial heading. The controller computes
-        it from the inputs it broadcast.
-    observe_turn : bool, default True
-        With ``observe_heading``: also observe ``U / pi``.
+        Also observe the nominal heading (:class:`~momentctl.rl.features.HeadingFeature`); needs a
+        fixed initial heading.
     heading_curriculum : HeadingCurriculum, dict, number or bool, optional
-        One-sided initial-heading offsets per episode (:class:`~momentctl.rl.heading.HeadingCurriculum`)
+        Initial-heading offsets per episode (:class:`~momentctl.rl.curriculum.HeadingCurriculum`)
         at the training progress in :attr:`curriculum_progress` (set by the trainer); default
         None: every episode starts from the task's heading. A training option: evaluation
         environments are built without it.
-    heading_action : float or dict, optional
-        Heading-level turn actions (:mod:`momentctl.rl.heading_action`): the first action
-        ``a_0`` commands the nominal heading ``theta0 + H * a_0`` (``H = heading_action``, rad, in
-        (0, pi]) at the end of the decision; the turn rate held over the decision is the one that
-        reaches it (clipped to ``u_max``). ``{"level": H, "hold": M}``: a new level only every
-        ``M`` decisions (a maneuver of ``ceil(decisions / M)`` headings); ``"turn_first": True``:
-        turn in place first (fewest whole steps, exact), then drive straight. Needs a fixed initial
-        heading; cold policies only (no ``base_controls``, ``observe_law``, ``symmetry`` or
-        ``increments``). Default None (turn-rate actions).
-    render_mode : None
-        No rendering is implemented.
+    observe_state : str, dict or StateSpec, optional
+        Observe the design swarm's beta-resolved state (:mod:`momentctl.rl.state_features`), e.g.
+        ``"nodes+cv"``. Cold policies only (no ``base_controls``, ``randomize``, ``observe_law``,
+        ``observe_heading``). Default None.
 
     Notes
     -----
     ``info`` holds ``"rkhs_error"`` (unscaled ``||m_hat - m_F||_H^2`` of the tracked robots),
-    ``"u"``, ``"v"`` (applied inputs) and, with a population, ``"population_rkhs_error"``.
+    ``"swarm_rkhs_error"``, ``"u"``, ``"v"`` (applied inputs) and, with a population,
+    ``"population_rkhs_error"``.
     """
 
     metadata = {"render_modes": []}
@@ -594,27 +266,19 @@ class MomentLatentEnv(gym.Env):
         reward_on: str = "tracked",
         terminal_weight: float = 0.0,
         swarm_nodes: int = 16,
-        base_controls=None,
+        base_controls: ControlSignal | None = None,
         render_mode: str | None = None,
         randomize=None,
-        observe_reference: bool = False,
         residual: str = "add",
         action_repeat: int = 1,
         reward_transform: str = "linear",
-        time_features: int = 0,
         potential_gamma: float | None = None,
         terminal_horizon: bool = False,
-        observe_law: bool = False,
+        observe_law: bool | str = False,
         observe_moments: bool = True,
-        alt_controls=None,
+        alt_controls: ControlSignal | None = None,
         observe_heading: bool = False,
-        observe_turn: bool = True,
         heading_curriculum=None,
-        symmetry=None,
-        increments: float | None = None,
-        observe_prediction: bool | str = False,
-        shifted_controls=None,
-        heading_action: float | dict | None = None,
         observe_state=None,
     ):
         super().__init__()
@@ -628,15 +292,8 @@ class MomentLatentEnv(gym.Env):
             if n_population < self.n_tracked:
                 raise ValueError(f"n_population must be >= n_tracked={self.n_tracked}, got {n_population}")
         self.n_population = n_population
-        if reward_on not in REWARD_ON:
-            raise ValueError(f"reward_on must be one of {REWARD_ON}, got {reward_on!r}")
-        if reward_on == "population" and n_population is None:
-            raise ValueError("reward_on='population' needs n_population (the unobserved robots to score)")
-        self.reward_on = reward_on
-        tw = terminal_weight
-        if isinstance(tw, bool) or not isinstance(tw, numbers.Real) or not np.isfinite(tw) or tw < 0:
-            raise ValueError(f"terminal_weight must be a finite number >= 0, got {tw!r}")
-        self.terminal_weight = float(tw)
+        self._check_reward(reward_on, terminal_weight, potential_gamma, terminal_horizon, reward_transform,
+                           collision_penalty)
         self.base_controls = check_base_controls(base_controls, self.task)
         if residual not in RESIDUALS:
             raise ValueError(f"residual must be one of {RESIDUALS}, got {residual!r}")
@@ -644,6 +301,55 @@ class MomentLatentEnv(gym.Env):
         self.action_repeat = check_positive_int(action_repeat, "action_repeat")
         if self.action_repeat > self.task.n_steps:
             raise ValueError(f"action_repeat must be in [1, n_steps={self.task.n_steps}], got {action_repeat}")
+        self.alt_controls = check_base_controls(alt_controls, self.task)
+        if (residual == "plans") != (self.alt_controls is not None) or (residual == "plans" and self.base_controls is None):
+            raise ValueError("residual='plans' needs base_controls and alt_controls (and alt_controls needs it)")
+        self.ensemble = self.task.swarm.quadrature(check_positive_int(swarm_nodes, "swarm_nodes"))
+        self.swarm_states = self.ensemble.states0.copy()
+        self.swarm_nodes = int(swarm_nodes)
+        self.randomize = as_randomization(randomize)
+        self.swarm_beta = self.ensemble.beta
+        self.measurement_noise = self.actuation_noise = 0.0
+        if as_state_spec(observe_state) is not None and (self.base_controls is not None or randomize):
+            raise ValueError("observe_state is for cold policies: it cannot be combined with base_controls or randomize")
+        #: Observation options, as the trainer and the controller build them (one episode here).
+        self.features = ObservationFeatures(self.task, ObservationScaling.for_task(self.task, order, obs_clip), 1,
+                                            observe_law=observe_law, observe_moments=observe_moments,
+                                            observe_heading=observe_heading, observe_state=observe_state)
+        self.scaling = self.features.scaling
+        self.order = self.scaling.order
+        self.observe_law, self.observe_moments = bool(observe_law), bool(observe_moments)
+        self.law_evidence = self.features.law_evidence
+        self.observe_heading = bool(observe_heading)
+        self.observe_state = self.features.spec
+        # Held evidence features: a speed gain starts at the decision step and makes up for the steps before it.
+        self.warp_from = decision_step(self.task) if self.law_evidence and residual == "plans" else None
+        self.heading_curriculum = as_heading_curriculum(heading_curriculum)
+        #: Training progress in [0, 1] at which the curriculum draws the next episodes' offsets.
+        self.curriculum_progress = 0.0
+        self.target_moments = self.task.target_moments(self.order)
+        self.reward_scale = resolve_reward_scale(reward_scale, self.task, self.order)
+        if self.collision_penalty > 0 and self.order < 2:
+            raise ValueError(f"collision_penalty acts on the order-2 moments and needs order >= 2, got order {self.order}")
+        low, high = self.features.bounds()
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self.states: np.ndarray | None = None
+        self.beta: np.ndarray | None = None
+        self.step_index = 0
+        self._phi = 0.0
+
+    def _check_reward(self, reward_on, terminal_weight, potential_gamma, terminal_horizon, reward_transform,
+                      collision_penalty) -> None:
+        if reward_on not in REWARD_ON:
+            raise ValueError(f"reward_on must be one of {REWARD_ON}, got {reward_on!r}")
+        if reward_on == "population" and self.n_population is None:
+            raise ValueError("reward_on='population' needs n_population (the unobserved robots to score)")
+        self.reward_on = reward_on
+        tw = terminal_weight
+        if isinstance(tw, bool) or not isinstance(tw, numbers.Real) or not np.isfinite(tw) or tw < 0:
+            raise ValueError(f"terminal_weight must be a finite number >= 0, got {tw!r}")
+        self.terminal_weight = float(tw)
         pg = potential_gamma
         if pg is not None and (isinstance(pg, bool) or not isinstance(pg, numbers.Real) or not 0 < pg <= 1):
             raise ValueError(f"potential_gamma must be None or a number in (0, 1], got {pg!r}")
@@ -656,130 +362,7 @@ class MomentLatentEnv(gym.Env):
         if reward_transform == "log" and collision_penalty != 0:
             raise ValueError("reward_transform='log' needs collision_penalty=0 (the cost must stay >= 0)")
         self.reward_transform = reward_transform
-        self._phi = 0.0
-        self.alt_controls = check_base_controls(alt_controls, self.task)
-        if (residual == "plans") != (self.alt_controls is not None) or (residual == "plans" and self.base_controls is None):
-            raise ValueError("residual='plans' needs base_controls and alt_controls (and alt_controls needs it)")
-        self.shifted_controls = None if shifted_controls is None else tuple(check_base_controls(c, self.task) for c in shifted_controls)
-        if self.shifted_controls is not None and (residual != "plans" or len(self.shifted_controls) != 2):
-            raise ValueError("shifted_controls needs residual='plans' and two control signals (slower, faster)")
-        self.ensemble = self.task.swarm.quadrature(check_positive_int(swarm_nodes, "swarm_nodes"))
-        self.swarm_states = self.ensemble.states0.copy()
-        self.swarm_nodes = int(swarm_nodes)
-        from .randomization import as_randomization
-
-        self.randomize = as_randomization(randomize)
-        self.swarm_beta = self.ensemble.beta
-        self.measurement_noise = self.actuation_noise = 0.0
-        self.scaling = ObservationScaling.for_task(self.task, order, obs_clip)
-        self.order = self.scaling.order
-        if observe_reference:
-            if self.base_controls is None:
-                raise ValueError("observe_reference=True needs base_controls (the signal whose prediction is observed)")
-            self.scaling = self.scaling.with_reference(predicted_moments(self.ensemble, self.base_controls, self.task, self.order))
-        self.observe_reference = bool(observe_reference)
-        if time_features:
-            self.scaling = self.scaling.with_time_features(time_features)
-        self.time_features = self.scaling.time_features
-        if observe_law not in (True, False, "evidence"):
-            raise ValueError(f"observe_law must be True, False or 'evidence', got {observe_law!r}")
-        self.law_evidence = observe_law == "evidence"
-        from .robust import decision_step  # (light: numpy only)
-
-        # Held evidence features: a speed gain starts at the decision step and makes up for the steps before it.
-        self.warp_from = decision_step(self.task) if self.law_evidence and residual == "plans" else None
-        self.observe_law, self.observe_moments = bool(observe_law), bool(observe_moments)
-        if not self.observe_moments and not self.observe_law:
-            raise ValueError("observe_moments=False needs observe_law=True (the policy would observe only the time)")
-        from .symmetry import MirrorLatch, as_symmetry
-
-        self.symmetry = as_symmetry(symmetry, self.task)
-        if self.symmetry is not None and (self.base_controls is not None or self.observe_law):
-            raise ValueError("symmetry= is for cold policies: it needs base_controls=None and observe_law=False")
-        self.latch = None if self.symmetry is None else MirrorLatch(self.symmetry, 1)
-        from .exploration import InputIntegrator, check_increments
-
-        self.increments = check_increments(increments)
-        if self.increments is not None and (self.base_controls is not None or observe_law):
-            raise ValueError("increments= is for cold policies: it needs base_controls=None and observe_law=False")
-        self.integrator = None if self.increments is None else InputIntegrator(self.increments, 1)
-        if not (isinstance(observe_prediction, (bool, np.bool_)) or observe_prediction == "both"):
-            raise ValueError(f"observe_prediction must be False, True or 'both', got {observe_prediction!r}")
-        self.observe_prediction = "both" if observe_prediction == "both" else bool(observe_prediction)
-        if self.observe_prediction and (self.base_controls is not None or observe_law or randomize):
-            raise ValueError("observe_prediction=True is for cold policies without base_controls, randomize or observe_law")
-        if self.observe_prediction and int(swarm_nodes) != 16:
-            raise ValueError("observe_prediction=True needs swarm_nodes=16 (the ensemble PPOController predicts with)")
-        self.law_tracker = None
-        if self.observe_law:
-            from .law import LawTracker, tracker_kwargs
-
-            # The prior is the DESIGN law (the features say how the robots depart from it).
-            self.law_tracker = LawTracker(self.task.swarm.beta, self.task.tau, **tracker_kwargs(self.task, self.law_evidence))
-            self.scaling = self.scaling.with_law(self.law_tracker.n_features, self.observe_moments)
-        from .heading import HeadingFeature, as_heading_curriculum
-
-        if not isinstance(observe_heading, (bool, np.bool_)) or not isinstance(observe_turn, (bool, np.bool_)):
-            raise TypeError("observe_heading and observe_turn must be bools")
-        self.heading_feature = HeadingFeature.for_task(self.task, bool(observe_turn)) if observe_heading else None
-        if self.heading_feature is not None and (self.symmetry is not None or self.increments is not None
-                                                 or self.observe_prediction):
-            # Two experimental cold options with their own observation layouts; never measured together.
-            raise ValueError("observe_heading cannot be combined with symmetry, increments or observe_prediction")
-        if self.heading_feature is not None:
-            self.scaling = self.scaling.with_heading(self.heading_feature.n_features)
-        self.heading_curriculum = as_heading_curriculum(heading_curriculum)
-        from .heading_action import as_heading_action
-
-        self.heading_action = as_heading_action(heading_action, self.task)
-        if self.heading_action is not None and (self.base_controls is not None or observe_law
-                                                or self.symmetry is not None or self.increments is not None):
-            raise ValueError("heading_action= is for cold policies: it needs base_controls=None, observe_law=False, "
-                             "symmetry=None and increments=None")
-        self._levels = None if self.heading_action is None else self.heading_action.levels(1)
-        from .state_features import StateTracker, as_state_spec
-
-        self.observe_state = as_state_spec(observe_state)
-        if self.observe_state is not None and (
-                self.base_controls is not None or randomize or observe_law or self.heading_feature is not None
-                or self.symmetry is not None or self.increments is not None or self.observe_prediction):
-            raise ValueError("observe_state is for cold policies: it cannot be combined with base_controls, randomize, "
-                             "observe_law, observe_heading, symmetry, increments or observe_prediction")
-        self.state_tracker = None if self.observe_state is None else StateTracker(self.observe_state, self.task, 1)
-        #: Training progress in [0, 1] at which the curriculum draws the next episodes' offsets.
-        self.curriculum_progress = 0.0
-        self._turn = 0.0  # U(t) = sum of the broadcast turn rates times tau
-        self._heading_offset = 0.0  # this episode's initial-heading offset (curriculum)
-        self.target_moments = self.task.target_moments(self.order)
-        self.reward_scale = resolve_reward_scale(reward_scale, self.task, self.order)
         self.collision_penalty = check_collision_penalty(collision_penalty)
-        if self.collision_penalty > 0 and self.order < 2:
-            raise ValueError(f"collision_penalty acts on the order-2 moments and needs order >= 2, got order {self.order}")
-        clip = self.scaling.obs_clip
-        low = np.full(self.scaling.obs_dim, -clip, dtype=np.float32)
-        high = np.full(self.scaling.obs_dim, clip, dtype=np.float32)
-        low[-1], high[-1] = 0.0, 1.0
-        if self.time_features:
-            low[-2 - self.time_features:-1], high[-2 - self.time_features:-1] = 0.0, 1.0
-        self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        if self.integrator is not None:
-            from .exploration import augmented_space
-
-            self.observation_space = augmented_space(self.observation_space)
-        if self.observe_prediction == "both":
-            K = self.scaling.n_moments
-            lo, hi = self.observation_space.low, self.observation_space.high
-            c = np.full(K, clip, dtype=np.float32)
-            self.observation_space = spaces.Box(np.concatenate([lo[:K], -c, lo[K:]]), np.concatenate([hi[:K], c, hi[K:]]),
-                                                dtype=np.float32)
-        if self.state_tracker is not None:
-            lo, hi = self.state_tracker.observation_bounds(self.observation_space.low, self.observation_space.high,
-                                                           self.scaling.n_moments, clip)
-            self.observation_space = spaces.Box(lo, hi, dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-        self.states: np.ndarray | None = None
-        self.beta: np.ndarray | None = None
-        self.step_index = 0
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -791,11 +374,6 @@ class MomentLatentEnv(gym.Env):
     def tracked_positions(self) -> np.ndarray:
         """Positions of the tracked robots, shape (n_tracked, 2)."""
         return self.states[: self.n_tracked, :2]
-
-    def _heading(self):
-        """Nominal-heading features of the current step (None without ``observe_heading``)."""
-        h = self.heading_feature
-        return None if h is None else h.features(self._turn, self._heading_offset)
 
     def set_robots(self, states: np.ndarray, beta: np.ndarray, heading_offset: float = 0.0) -> np.ndarray:
         """Start the episode from given robots (the first ``n_tracked`` tracked); returns the observation.
@@ -812,33 +390,10 @@ class MomentLatentEnv(gym.Env):
         self.states, self.beta, self.step_index = states, beta, 0
         self.swarm_states = self.ensemble.states0.copy()
         self.swarm_states[:, 2] += heading_offset
-        self._turn, self._heading_offset = 0.0, float(heading_offset)
-        if self.latch is not None:
-            self.latch.reset()
-        if self.integrator is not None:
-            self.integrator.reset()
         self._phi = self._potential()
-        law = None if self.law_tracker is None else self.law_tracker.reset(self.tracked_positions[None])[0]
-        if self.state_tracker is not None:
-            self.state_tracker.reset(self.tracked_positions[None], heading_offset)
-            return self.state_tracker.observe(self.scaling, self.tracked_positions[None], 0)[0]
-        if self.observe_prediction is True:
-            return self._augment(self.scaling.observe_moments(self.ensemble.moments(self.swarm_states[:, :2], self.order), 0))
-        return self._augment(self.scaling.observe(self.tracked_positions, 0, law, self._heading()))
-
-    def _augment(self, obs: np.ndarray) -> np.ndarray:
-        """The observation with the prediction (``observe_prediction="both"``) and the held inputs (incremental
-        inputs; canonical frame under a mirror latch)."""
-        if self.observe_prediction == "both":
-            m = self.ensemble.moments(self.swarm_states[:, :2], self.order)
-            if self.latch is not None:
-                m = self.latch.canonical_moments(m[None], self.order)[0]
-            obs = insert_prediction(obs, self.scaling, m, self.step_index)
-        if self.integrator is None:
-            return obs
-        from .exploration import insert_input_features
-
-        return insert_input_features(obs, self.integrator.features(None if self.latch is None else self.latch.s)[0])
+        pos = self.tracked_positions[None]
+        self.features.reset(pos, float(heading_offset))
+        return self.features.observe(pos, 0)[0]
 
     def _reward_moments(self) -> np.ndarray:
         pos = self.states[:, :2]
@@ -863,25 +418,14 @@ class MomentLatentEnv(gym.Env):
             return 0.0
         return float(self.reward_of(self._reward_moments()))
 
-    # ------------------------------------------------------------------ gymnasium API
-    def _observe_tracked(self, step: int, inputs: tuple[float, float] | None = None) -> np.ndarray:
-        """Observation of the (noisy, when randomized) tracked positions; ``inputs`` = the step's (u, v), None at a reset."""
-        if self.observe_prediction is True:
-            m = self.ensemble.moments(self.swarm_states[:, :2], self.order)
-            if self.latch is not None:
-                m = self.latch.canonical_moments(m[None], self.order)[0]
-            return self._augment(self.scaling.observe_moments(m, step))
+    def _observed_positions(self) -> np.ndarray:
+        """The tracked positions the policy sees ``(1, n_tracked, 2)`` (with measurement noise when randomized)."""
         pos = self.tracked_positions
         if self.randomize is not None:
             pos = pos + self.measurement_noise * self.np_random.standard_normal(pos.shape)
-        if self.latch is not None:
-            pos = self.latch.canonical_positions(pos[None])[0]
-        law = None
-        if self.law_tracker is not None:
-            law = (self.law_tracker.reset(pos[None]) if inputs is None else
-                   self.law_tracker.update(np.array([inputs[0]]), np.array([inputs[1]]), pos[None]))[0]
-        return self._augment(self.scaling.observe(pos, step, law, self._heading()))
+        return pos[None]
 
+    # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         swarm = self.task.swarm
@@ -895,7 +439,9 @@ class MomentLatentEnv(gym.Env):
             robots.states[:, 2] += delta
         obs = self.set_robots(robots.states, robots.beta, delta)
         if self.randomize is not None:
-            obs = self._observe_tracked(0)
+            pos = self._observed_positions()
+            self.features.reset(pos)
+            obs = self.features.observe(pos, 0)[0]
         return obs, {}
 
     def step(self, action):
@@ -904,19 +450,12 @@ class MomentLatentEnv(gym.Env):
         if self.step_index >= self.task.n_steps:
             raise RuntimeError("episode is over (truncated at the horizon); call reset()")
         action = _check_action(action)
-        if self.latch is not None:
-            action = self.latch.physical_actions(action[None])[0]  # canonical -> world turn action
-        if self.integrator is not None:
-            action = self.integrator.apply(action[None])[0]  # increments -> the held inputs
         reward = 0.0
         n_sub = min(self.action_repeat, self.task.n_steps - self.step_index)
-        if self.heading_action is not None:  # heading level -> the turn rate that reaches it
-            action = self._levels.apply(action[None], self._turn, n_sub, self.step_index // self.action_repeat,
-                                        self._heading_offset)[0]
+        f = self.features
         for sub in range(n_sub):
-            a_sub = action if self._levels is None else self._levels.at(action[None], sub)[0]
-            u, v = scale_actions(a_sub, self.task.u_max, self.task.v_max, self.base_controls, self.step_index,
-                                 self.residual, self.alt_controls, self.shifted_controls, self.warp_from)
+            u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index,
+                                 self.residual, self.alt_controls, self.warp_from)
             u, v = float(u), float(v)
             ui, vi = u, v
             if self.randomize is not None:
@@ -924,15 +463,11 @@ class MomentLatentEnv(gym.Env):
                 ui, vi = u * (1 + eps[0]), v * (1 + eps[1])
             self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
             self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u, v, self.task.tau)
-            if self.state_tracker is not None:
-                self.state_tracker.step(u, v, self.task.tau)
+            f.advance(np.array([u]), np.array([v]))
             self.step_index += 1
-            self._turn += u * self.task.tau
-            if self.latch is not None:
-                self.latch.add_turn(np.array([u]), self.task.tau)
-            if self.law_tracker is not None and sub < n_sub - 1:
+            if f.observes_law and sub < n_sub - 1:
                 # The filter follows every simulator step, also those inside a held decision.
-                self._observe_tracked(self.step_index, (u, v))
+                f.filter(np.array([u]), np.array([v]), self._observed_positions())
             m = sample_moments(self.tracked_positions, self.order)
             m_pop = sample_moments(self.states[:, :2], self.order) if self.n_population is not None else m
             m_swarm = self.ensemble.moments(self.swarm_states[:, :2], self.order)
@@ -945,15 +480,12 @@ class MomentLatentEnv(gym.Env):
             phi = float(self.reward_of(m_rew))
             reward = self.potential_gamma * phi - self._phi + (self.terminal_weight * phi if truncated else 0.0)
             self._phi = phi
-        if self.latch is not None:
-            self.latch.update()
-        if self.state_tracker is not None:
-            obs = self.state_tracker.observe(self.scaling, self.tracked_positions[None], self.step_index)[0]
-        elif self.randomize is None and self.law_tracker is None and (self.latch is None or self.latch.s[0] > 0):
-            obs = self._augment(self.scaling.observe_moments(m_swarm if self.observe_prediction is True else m,
-                                                             self.step_index, heading=self._heading()))
+        if self.randomize is None and not f.observes_law:
+            obs = f.observe(self.tracked_positions[None], self.step_index, m[None])[0]
         else:
-            obs = self._observe_tracked(self.step_index, (u, v))
+            pos = self._observed_positions()
+            f.filter(np.array([u]), np.array([v]), pos)
+            obs = f.observe(pos, self.step_index)[0]
         info = {"rkhs_error": float(rkhs_sq_error(m, self.target_moments, self.order)), "u": u, "v": v,
                 "swarm_rkhs_error": float(rkhs_sq_error(m_swarm, self.target_moments, self.order))}
         if self.n_population is not None:

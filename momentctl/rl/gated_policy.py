@@ -1,21 +1,19 @@
-"""The law-gated robust policy as one SB3 policy: the analytic gate plus a learned residual (issue 11).
+"""The law-gated robust policy as one SB3 policy: the analytic gate plus a learned residual.
 
-The robust warm start (:mod:`momentctl.rl.robust`) chooses, from the identified-law features the
-policy observes, between the design plan, a speed gain and the wide-law plan: the gate
-:func:`~momentctl.rl.robust.labels_from_moments`. Until session 5 the actor network was REGRESSED
-onto that gate (60 passes over 51 200 observations, ~7 s per fit and two critic fits beside it) and
-PPO fine-tuned the result; the trained policies stayed within 2 % of the gate applied exactly
-(benchmarks/results/rl.md, "Robust gates, session 3"), and a looser regression cost up to 64 % W2
-("Session 5", 4.). Here the gate is computed exactly inside the policy and the network learns only
-what PPO adds to it:
+The robust warm start chooses, from the identified-law features the policy observes, between the
+design plan, a speed gain and the wide-law plan: the gate
+:func:`~momentctl.latent.labels_from_moments`. It is computed exactly inside the policy and the
+network learns only what PPO adds to it:
 
     mean action = gate(law features of the observation) + action_net(latent)
 
-with ``action_net`` zeroed at the start, so the untrained policy IS the gate. The gate has no
-parameters (a constant of the observation for autograd); PPO's Gaussian, its log-probabilities and
-the critic are SB3's own. The gate's constants (the design law's mean and std, the tracked robots,
-whether the features are already evidence-tested, the shifted-plan means) are policy keyword
-arguments, so they travel in the SB3 archive and a loaded policy acts bit-identically.
+with ``action_net`` zeroed at the start, so the untrained policy IS the gate. (Regressing the actor
+onto the gate instead cost up to 64 % W2 on one seed with a looser fit, docs/experiments.md.) The
+gate has no parameters (a constant of the observation for autograd); PPO's Gaussian, its
+log-probabilities and the critic are SB3's own. The gate's constants (the design law's mean and
+std, the tracked robots, whether the features are already evidence-tested, the mean-gain table)
+are policy keyword arguments, so they travel in the SB3 archive and a loaded policy acts
+bit-identically.
 """
 
 from __future__ import annotations
@@ -29,7 +27,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import MlpExtractor
 from torch import nn
 
-from .robust import labels_from_moments
+from ..latent import labels_from_moments
 
 __all__ = ["GatePrior", "GatedResidualPolicy"]
 
@@ -48,13 +46,9 @@ class GatePrior:
         Tracked robots of the untested mean gate (:func:`momentctl.rl.robust.gates`).
     tested : bool
         The features are already evidence-tested (``observe_law="evidence"``).
-    shift_means : (float, float), optional
-        Means of the slower / faster shifted plans (functional reading, ``"shifted"``).
-    mean_gate : bool
-        ``False``: a shifted mean keeps the design plan.
     mean_check : dict, optional
         :func:`momentctl.rl.robust.mean_gain_check`'s table: the speed gain applies only where the
-        model predicts it helps (functional reading, ``robust_functional_mean="checked"``).
+        model predicts it helps (the functional reading).
     """
 
     law_start: int
@@ -63,8 +57,6 @@ class GatePrior:
     s0: float
     n_tracked: int
     tested: bool = True
-    shift_means: tuple[float, float] | None = None
-    mean_gate: bool = True
     mean_check: dict | None = None
 
     def __post_init__(self):
@@ -92,21 +84,21 @@ class GatePrior:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Gate actions ``(..., 2)`` (float32, in [-1, 1]) of observations ``(..., D)``."""
         f = np.asarray(obs)[..., self.law_start:self.law_stop]
-        return labels_from_moments(f, self.mu0, self.s0, self.n_tracked, tested=self.tested,
-                                   shift_means=self.shift_means, mean_gate=self.mean_gate, mean_check=self._table)
+        return labels_from_moments(f, self.mu0, self.s0, self.n_tracked, tested=self.tested, mean_check=self._table)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
-        d["shift_means"] = None if self.shift_means is None else [float(x) for x in self.shift_means]
         if self.mean_check is None:
-            del d["mean_check"]  # a gate without it reads as before (format 5 archives of session 6)
+            del d["mean_check"]  # a gate without it reads as a format-5 gate
         return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "GatePrior":
         d = dict(d)
-        if d.get("shift_means") is not None:
-            d["shift_means"] = tuple(float(x) for x in d["shift_means"])
+        # Archives written while the gate had shifted-plan options store them at their defaults.
+        if d.pop("shift_means", None) is not None or not d.pop("mean_gate", True):
+            raise ValueError("a law gate with shifted plans or without the mean gate is no longer supported "
+                             "(docs/experiments.md)")
         return cls(**d)
 
 

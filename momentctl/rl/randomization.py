@@ -32,7 +32,9 @@ from typing import Any
 
 import numpy as np
 
-from ..distributions import ScalarLaw
+from scipy.special import betainc, betaincinv
+
+from ..distributions import ScalarLaw, leggauss
 
 __all__ = ["ScaledBeta", "DomainRandomization", "EpisodeDraw", "as_randomization"]
 
@@ -68,21 +70,15 @@ class ScaledBeta(ScalarLaw):
         return self.center + self.half_width * (2.0 * rng.beta(self.a, self.a, n) - 1.0)
 
     def ppf(self, q):
-        from scipy.special import betaincinv
-
         return self.center + self.half_width * (2.0 * betaincinv(self.a, self.a, np.asarray(q, dtype=float)) - 1.0)
 
     def cdf(self, x):
-        from scipy.special import betainc
-
         z = np.clip((np.asarray(x, dtype=float) - self.low) / (2.0 * self.half_width), 0.0, 1.0)
         return betainc(self.a, self.a, z)
 
     def _quadrature(self, n):
         # Gauss-Legendre in quantile space: the same weights as the task's uniform law's nodes,
         # so a randomized infinite swarm only changes the nodes' beta.
-        from ..distributions import leggauss
-
         x, w = leggauss(n)
         return self.ppf(0.5 * (x + 1.0)), 0.5 * w
 

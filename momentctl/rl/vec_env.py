@@ -27,8 +27,10 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 from .._validation import check_positive_int
 from ..moments import rkhs_sq_error, sample_moments
 from ..simulate import unicycle_step
+from ..latent import scale_actions
 from ..tasks import Task
-from .env import MomentLatentEnv, randomized_episode, scale_actions
+from .env import MomentLatentEnv, randomized_episode
+from .features import ObservationFeatures
 
 __all__ = ["MomentLatentVecEnv"]
 
@@ -45,13 +47,10 @@ class MomentLatentVecEnv(VecEnv):
         Environment ``i`` is seeded with ``seed + i`` at the first reset (like
         :meth:`VecEnv.seed`); without a seed, fresh OS entropy.
     **env_kwargs
-        ``n_tracked``, ``order``, ``n_population``, ``reward_scale``, ``collision_penalty``,
-        ``obs_clip``, ``reward_on``, ``terminal_weight``, ``swarm_nodes``, ``base_controls``, ``residual``,
-        ``observe_reference``, ``randomize``, ``observe_law``, ``observe_moments``, ``alt_controls``,
-        ``observe_heading``, ``observe_turn``, ``heading_curriculum``, ``symmetry``, ``increments``,
-        ``observe_prediction``, ``observe_state``, ``heading_action`` as for
-        :class:`~momentctl.rl.env.MomentLatentEnv` (with ``observe_law`` one online beta filter
-        is batched over the ``n_envs`` episodes).
+        The options of :class:`~momentctl.rl.env.MomentLatentEnv` (``n_tracked``, ``order``,
+        ``reward_on``, ``base_controls``, ``residual``, ``randomize``, ``observe_law``, ...); the
+        observation options are batched over the ``n_envs`` episodes
+        (:class:`~momentctl.rl.features.ObservationFeatures`).
     """
 
     def __init__(self, task: Task | str = "circle-to-circle", n_envs: int = 16, seed: int | None = None, **env_kwargs: Any):
@@ -63,6 +62,10 @@ class MomentLatentVecEnv(VecEnv):
         t = self.template
         self.task, self.n_tracked, self.order = t.task, t.n_tracked, t.order
         self.n_robots = t.n_population or t.n_tracked
+        self.features = ObservationFeatures(self.task, t.features.scaling, n_envs,
+                                            observe_law="evidence" if t.law_evidence else t.observe_law,
+                                            observe_moments=t.observe_moments, observe_heading=t.observe_heading,
+                                            observe_state=t.observe_state)
         self.scaling = t.scaling
         self._rngs: list[np.random.Generator] = [None] * n_envs  # type: ignore[list-item]
         self.states = np.zeros((n_envs, self.n_robots, 3))
@@ -77,26 +80,9 @@ class MomentLatentVecEnv(VecEnv):
         self._actions: np.ndarray | None = None
         self._returns = np.zeros(n_envs)
         self._phi = np.zeros(n_envs)  # potential of the current states (potential-based reward)
-        from .symmetry import MirrorLatch
-
-        self.latch = None if t.symmetry is None else MirrorLatch(t.symmetry, n_envs)
-        from .exploration import InputIntegrator
-
-        self.integrator = None if t.increments is None else InputIntegrator(t.increments, n_envs)
-        self.heading_levels = None if t.heading_action is None else t.heading_action.levels(n_envs)
-        self.law_tracker = None
-        if t.observe_law:
-            from .law import LawTracker, tracker_kwargs
-
-            self.law_tracker = LawTracker(self.task.swarm.beta, self.task.tau, **tracker_kwargs(self.task, t.law_evidence))
         self.heading_curriculum = t.heading_curriculum
-        from .state_features import StateTracker
-
-        self.state_tracker = None if t.observe_state is None else StateTracker(t.observe_state, self.task, n_envs)
         #: Training progress in [0, 1] of the curriculum's next draws (the trainer sets it per rollout).
         self.curriculum_progress = 0.0
-        self._turn = np.zeros(n_envs)  # U(t) per environment: the broadcast turn rates' integral
-        self._heading_offset = np.zeros(n_envs)  # each episode's initial-heading offset (curriculum)
         if seed is not None:
             self.seed(seed)
 
@@ -110,18 +96,13 @@ class MomentLatentVecEnv(VecEnv):
         self.states[i] = robots.states
         self.beta[i] = robots.beta
         self.swarm_states[i] = self.ensemble.states0
-        self._turn[i] = self._heading_offset[i] = 0.0
+        self.features.offset[i] = 0.0
         if self.heading_curriculum is not None:
             # Drawn after the robots, from the same generator as a single env's reset.
             delta = self.heading_curriculum.draw(self._rngs[i], self.curriculum_progress)
             self.states[i, :, 2] += delta
             self.swarm_states[i, :, 2] += delta
-            self._heading_offset[i] = delta
-
-    def _heading(self):
-        """Nominal-heading features ``(n_envs, n)`` of the current step (None without ``observe_heading``)."""
-        h = self.template.heading_feature
-        return None if h is None else h.features(self._turn, self._heading_offset)
+            self.features.offset[i] = delta
 
     def _reward_moments(self) -> np.ndarray:
         t = self.template
@@ -137,47 +118,21 @@ class MomentLatentVecEnv(VecEnv):
             return np.zeros(self.num_envs)
         return t.reward_of(self._reward_moments())
 
-    def _observe(self, inputs: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
-        """Observations of the (noisy, when randomized) tracked robots; ``inputs`` = the step's (u, v), None at a reset."""
-        if self.state_tracker is not None:
-            if self.step_index == 0:  # a reset: the tracked robots' start, which the control variate needs
-                self.state_tracker.reset(self.states[:, : self.n_tracked, :2], self._heading_offset)
-            self._last_obs = self.state_tracker.observe(self.scaling, self.states[:, : self.n_tracked, :2], self.step_index)
-            return self._last_obs
-        if self.template.observe_prediction is True:
-            m = self.ensemble.moments(self.swarm_states[..., :2], self.order)
-            if self.latch is not None:
-                m = self.latch.canonical_moments(m, self.order)
-            self._last_obs = self._augment(self.scaling.observe_moments(m, self.step_index))
-            return self._last_obs
+    def _observed_positions(self) -> np.ndarray:
+        """The tracked positions the policies see ``(n_envs, n_tracked, 2)`` (noisy when randomized)."""
         pos = self.states[:, : self.n_tracked, :2]
         if self.randomize is not None:
             # Each environment's noise from its own generator (the order of a single env's draws).
             noise = np.stack([r.standard_normal((self.n_tracked, 2)) for r in self._rngs])
             pos = pos + self.measurement_noise[:, None, None] * noise
-        if self.latch is not None:
-            pos = self.latch.canonical_positions(pos)
-        law = None
-        if self.law_tracker is not None:
-            law = self.law_tracker.reset(pos) if inputs is None else self.law_tracker.update(inputs[0], inputs[1], pos)
-        self._last_obs = self._augment(self.scaling.observe(pos, self.step_index, law, self._heading()))
+        return pos
+
+    def _start(self) -> np.ndarray:
+        """Observations at the episodes' start (the filter and the design state start from what is seen now)."""
+        pos = self._observed_positions()
+        self.features.reset(pos)
+        self._last_obs = self.features.observe(pos, self.step_index)
         return self._last_obs
-
-    def _augment(self, obs: np.ndarray) -> np.ndarray:
-        """The observations with the prediction (``observe_prediction="both"``) and the held inputs (incremental
-        inputs; canonical frame under a mirror latch)."""
-        if self.template.observe_prediction == "both":
-            from .env import insert_prediction
-
-            m = self.ensemble.moments(self.swarm_states[..., :2], self.order)
-            if self.latch is not None:
-                m = self.latch.canonical_moments(m, self.order)
-            obs = insert_prediction(obs, self.scaling, m, self.step_index)
-        if self.integrator is None:
-            return obs
-        from .exploration import insert_input_features
-
-        return insert_input_features(obs, self.integrator.features(None if self.latch is None else self.latch.s))
 
     def set_robots(self, states: np.ndarray, beta: np.ndarray) -> np.ndarray:
         """Start all environments from given robots ``(n_envs, n, 3)``, ``(n_envs, n)``; returns observations."""
@@ -187,13 +142,9 @@ class MomentLatentVecEnv(VecEnv):
             raise ValueError(f"states/beta must have shapes {self.states.shape}/{self.beta.shape}, got {states.shape}/{beta.shape}")
         self.states, self.beta, self.step_index = states, beta, 0
         self.swarm_states[:] = self.ensemble.states0
-        self._turn[:] = self._heading_offset[:] = 0.0
-        if self.latch is not None:
-            self.latch.reset()
-        if self.integrator is not None:
-            self.integrator.reset()
+        self.features.offset[:] = 0.0
         self._phi = self._potential()
-        return self._observe()
+        return self._start()
 
     def reset(self) -> np.ndarray:
         for i in range(self.num_envs):
@@ -205,66 +156,32 @@ class MomentLatentVecEnv(VecEnv):
         self.step_index = 0
         self._returns[:] = 0.0
         self.reset_infos = [{} for _ in range(self.num_envs)]
-        if self.latch is not None:
-            self.latch.reset()
-        if self.integrator is not None:
-            self.integrator.reset()
         self._phi = self._potential()
-        return self._observe()
-
-    def set_target_moments(self, m: np.ndarray) -> np.ndarray:
-        """Score and observe against target moments ``m`` (K,) from now on (the target curriculum,
-        :mod:`momentctl.rl.curriculum`); returns the current observations under it."""
-        from dataclasses import replace
-
-        m = np.asarray(m, dtype=float)
-        if m.shape != self.template.target_moments.shape:
-            raise ValueError(f"target moments must have shape {self.template.target_moments.shape}, got {m.shape}")
-        self.template.target_moments = m
-        self.scaling = replace(self.scaling, center=m)
-        self._phi = self._potential()
-        return self._observe()
+        return self._start()
 
     # ------------------------------------------------------------------ stepping
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions)
 
-    def step_wait(self):
-        if self._actions is None:
-            raise RuntimeError("step_async must be called before step_wait")
-        t = self.template
-        if self._rngs[0] is None:
-            raise RuntimeError("call reset() before step()")
-        actions = self._actions.reshape(self.num_envs, 2)
-        self._actions = None
-        if self.latch is not None:
-            actions = self.latch.physical_actions(actions)  # canonical -> world turn actions
-        if self.integrator is not None:
-            actions = self.integrator.apply(actions)  # increments -> the held inputs
+    def _simulate(self, actions: np.ndarray):
+        """The decision's simulator steps; returns ``(rewards, u, v, m, m_pop, m_swarm)`` (moments after the last)."""
+        t, f = self.template, self.features
         rewards = np.zeros(self.num_envs)
         # Action repeat: the decision is held for up to k simulator steps, their rewards summed.
         n_sub = min(t.action_repeat, self.task.n_steps - self.step_index)
-        if t.heading_action is not None:  # heading levels -> the turn rates that reach them
-            actions = self.heading_levels.apply(actions, self._turn, n_sub, self.step_index // t.action_repeat,
-                                                self._heading_offset)
         for sub in range(n_sub):
-            a_sub = actions if self.heading_levels is None else self.heading_levels.at(actions, sub)
-            u, v = scale_actions(a_sub, self.task.u_max, self.task.v_max, t.base_controls, self.step_index, t.residual,
-                                 t.alt_controls, t.shifted_controls, t.warp_from)
+            u, v = scale_actions(actions, self.task.u_max, self.task.v_max, t.base_controls, self.step_index, t.residual,
+                                 t.alt_controls, t.warp_from)
             ui, vi = u[:, None], v[:, None]
             if self.randomize is not None:
                 eps = self.actuation_noise[:, None, None] * np.stack([r.standard_normal((2, self.n_robots)) for r in self._rngs])
                 ui, vi = ui * (1 + eps[:, 0]), vi * (1 + eps[:, 1])
             self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
             self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u[:, None], v[:, None], self.task.tau)
-            if self.state_tracker is not None:
-                self.state_tracker.step(u, v, self.task.tau)
+            f.advance(u, v)
             self.step_index += 1
-            self._turn += u * self.task.tau
-            if self.latch is not None:
-                self.latch.add_turn(u, self.task.tau)
-            if self.law_tracker is not None and sub < n_sub - 1:
-                self._observe((u, v))  # the filter follows every simulator step, also inside a held decision
+            if f.observes_law and sub < n_sub - 1:
+                f.filter(u, v, self._observed_positions())  # the filter follows every simulator step
             done = self.step_index >= self.task.n_steps
             # Only the moments the reward needs at intermediate steps; all of them after the last.
             running = t.potential_gamma is None  # a running cost needs the moments of every step
@@ -285,18 +202,26 @@ class MomentLatentVecEnv(VecEnv):
             phi = t.reward_of(m_rew)
             rewards = t.potential_gamma * phi - self._phi + (t.terminal_weight * phi if done else 0.0)
             self._phi = phi
-        if m_pop is None:
-            m_pop = m
+        return rewards, u, v, m, m if m_pop is None else m_pop, m_swarm
+
+    def step_wait(self):
+        if self._actions is None:
+            raise RuntimeError("step_async must be called before step_wait")
+        t, f = self.template, self.features
+        if self._rngs[0] is None:
+            raise RuntimeError("call reset() before step()")
+        actions = self._actions.reshape(self.num_envs, 2)
+        self._actions = None
+        rewards, u, v, m, m_pop, m_swarm = self._simulate(actions)
         rewards = rewards.astype(np.float32)
-        if self.latch is not None:
-            self.latch.update()
-        if self.state_tracker is not None:
-            obs = self._observe((u, v))
-        elif self.randomize is None and self.law_tracker is None and (self.latch is None or np.all(self.latch.s > 0)):
-            obs = self._augment(self.scaling.observe_moments(m_swarm if t.observe_prediction is True else m,
-                                                             self.step_index, heading=self._heading()))
+        done = self.step_index >= self.task.n_steps
+        if self.randomize is None and not f.observes_law:
+            obs = f.observe(self.states[:, : self.n_tracked, :2], self.step_index, m)
         else:
-            obs = self._observe((u, v))
+            pos = self._observed_positions()
+            f.filter(u, v, pos)
+            obs = f.observe(pos, self.step_index)
+        self._last_obs = obs
         self._returns += rewards
         errors = rkhs_sq_error(m, t.target_moments, self.order)
         sw_errors = rkhs_sq_error(m_swarm, t.target_moments, self.order)
@@ -316,12 +241,8 @@ class MomentLatentVecEnv(VecEnv):
                 self._draw(i)
             self.step_index = 0
             self._returns[:] = 0.0
-            if self.latch is not None:
-                self.latch.reset()
-            if self.integrator is not None:
-                self.integrator.reset()
             self._phi = self._potential()
-            obs = self._observe()
+            obs = self._start()
         return obs, rewards, dones, infos
 
     # ------------------------------------------------------------------ VecEnv plumbing
@@ -361,15 +282,10 @@ class MomentLatentVecEnv(VecEnv):
                 "returns": self._returns.tolist(), "swarm_beta": self.swarm_beta.tolist(),
                 "measurement_noise": self.measurement_noise.tolist(), "actuation_noise": self.actuation_noise.tolist(),
                 # A noisy observation cannot be recomputed without drawing again: store it.
-                "last_obs": None if self.randomize is None and self.law_tracker is None else self._last_obs.tolist(),
-                # The filter's state is rebuilt by replaying what it saw since the episodes began.
-                "law_tracker": None if self.law_tracker is None else self.law_tracker.get_state(),
-                "turn": self._turn.tolist(), "heading_offset": self._heading_offset.tolist(),
+                "last_obs": self._last_obs.tolist(),
                 "curriculum_progress": self.curriculum_progress,
-                "latch": None if self.latch is None else self.latch.get_state(),
-                "integrator": None if self.integrator is None else self.integrator.get_state(),
-                "heading_levels": None if self.heading_levels is None else self.heading_levels.get_state(),
-                "state_tracker": None if self.state_tracker is None else self.state_tracker.get_state()}
+                # The filter's state is rebuilt by replaying what it saw since the episodes began.
+                "features": self.features.get_state()}
 
     def set_state(self, state: dict) -> np.ndarray:
         for i, s in enumerate(state["rng"]):
@@ -381,30 +297,11 @@ class MomentLatentVecEnv(VecEnv):
         self.step_index = int(state["step_index"])
         self.swarm_states = np.array(state["swarm_states"], dtype=float)
         self._returns = np.array(state["returns"], dtype=float)
-        if "swarm_beta" in state:
-            self.swarm_beta = np.array(state["swarm_beta"], dtype=float)
-            self.measurement_noise = np.array(state["measurement_noise"], dtype=float)
-            self.actuation_noise = np.array(state["actuation_noise"], dtype=float)
-        if "turn" in state:
-            self._turn = np.array(state["turn"], dtype=float)
-            self._heading_offset = np.array(state["heading_offset"], dtype=float)
-            self.curriculum_progress = float(state["curriculum_progress"])
+        self.swarm_beta = np.array(state["swarm_beta"], dtype=float)
+        self.measurement_noise = np.array(state["measurement_noise"], dtype=float)
+        self.actuation_noise = np.array(state["actuation_noise"], dtype=float)
+        self.curriculum_progress = float(state["curriculum_progress"])
         self._phi = self._potential()  # a function of the states
-        if self.latch is not None:
-            self.latch.set_state(state["latch"])
-        if self.integrator is not None:
-            self.integrator.set_state(state["integrator"])
-        if self.heading_levels is not None and state.get("heading_levels") is not None:
-            self.heading_levels.set_state(state["heading_levels"])
-        if self.state_tracker is not None:
-            self.state_tracker.set_state(state["state_tracker"])
-            self._last_obs = self.state_tracker.observe(self.scaling, self.states[:, : self.n_tracked, :2], self.step_index)
-            return self._last_obs
-        if self.law_tracker is not None:
-            if state.get("law_tracker") is None:
-                raise ValueError("state has no law_tracker (it was taken without observe_law)")
-            self.law_tracker.set_state(state["law_tracker"])
-        if state.get("last_obs") is not None:
-            self._last_obs = np.array(state["last_obs"], dtype=np.float32)
-            return self._last_obs
-        return self._observe()
+        self.features.set_state(state["features"])
+        self._last_obs = np.array(state["last_obs"], dtype=np.float32)
+        return self._last_obs

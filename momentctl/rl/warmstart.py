@@ -20,11 +20,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+import torch as th
+from stable_baselines3.common.distributions import DiagGaussianDistribution
+from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
+from tqdm.auto import tqdm
+
 from .._validation import check_positive_int
 from ..controls import ControlSignal
 from ..tasks import Task
+from .vec_env import MomentLatentVecEnv
 
-__all__ = ["Demonstrations", "as_control_signal", "ocp_rollouts", "concat", "behaviour_clone", "discounted_returns"]
+__all__ = ["Demonstrations", "as_control_signal", "ocp_rollouts", "behaviour_clone", "discounted_returns"]
 
 
 @dataclass(frozen=True)
@@ -84,11 +90,6 @@ def discounted_returns(rewards: np.ndarray, gamma: float, terminal_weight: float
     return out
 
 
-def concat(demos: list[Demonstrations]) -> Demonstrations:
-    """Demonstrations of several batches of tracked sets, stacked along the set axis."""
-    return Demonstrations(*(np.concatenate([getattr(d, f) for d in demos]) for f in ("obs", "actions", "rewards", "returns")))
-
-
 def ocp_rollouts(task: Task, signal: ControlSignal, n_sets: int = 256, *, seed: int = 0, gamma: float = 0.995,
                  action_noise: float = 0.0, policy=None, **env_kwargs) -> Demonstrations:
     """Run ``n_sets`` fresh tracked sets and label every visited observation with the OCP's action.
@@ -97,8 +98,7 @@ def ocp_rollouts(task: Task, signal: ControlSignal, n_sets: int = 256, *, seed: 
     the OCP's plus Gaussian noise (the label stays the OCP's), so the data cover a
     neighbourhood of the OCP trajectories; with ``policy`` (a function from observations
     ``(S, D)`` to normalized actions ``(S, 2)``) the policy is executed instead (one DAgger
-    round): cloning on its own visited states is what removes the compounding of small
-    errors in closed loop.
+    round): the critic of a start is fitted on the rollouts of the policy PPO starts from.
 
     Parameters
     ----------
@@ -122,8 +122,6 @@ def ocp_rollouts(task: Task, signal: ControlSignal, n_sets: int = 256, *, seed: 
     Demonstrations
         Rewards and returns are those of the executed actions.
     """
-    from .vec_env import MomentLatentVecEnv
-
     n_sets = check_positive_int(n_sets, "n_sets")
     env = MomentLatentVecEnv(task, n_envs=n_sets, seed=seed, **env_kwargs)
     N = task.n_steps
@@ -151,10 +149,7 @@ def ocp_rollouts(task: Task, signal: ControlSignal, n_sets: int = 256, *, seed: 
 def policy_mean_action(policy):
     """``obs -> mean action`` of an SB3 actor-critic policy without building its distribution: the same
     operations as ``policy.get_distribution(obs).distribution.mean`` (bit-identical values and gradients),
-    which the cloning steps call tens of thousands of times (rl.md "Training speed, session 4")."""
-    from stable_baselines3.common.distributions import DiagGaussianDistribution
-    from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
-
+    which the cloning steps call tens of thousands of times."""
     if (type(policy).get_distribution is not ActorCriticPolicy.get_distribution
             or not isinstance(policy.action_dist, DiagGaussianDistribution)):
         return lambda o: policy.get_distribution(o).distribution.mean
@@ -197,8 +192,6 @@ def behaviour_clone(model, demos: Demonstrations, *, epochs: int = 30, batch_siz
         ``actor_mse`` and ``critic_mse`` after the last epoch (on the whole data set) and
         ``actor_mse_start``.
     """
-    import torch as th
-
     policy = model.policy
     obs, acts, rets = demos.flat()
     obs_t = th.as_tensor(obs)
@@ -223,8 +216,6 @@ def behaviour_clone(model, demos: Demonstrations, *, epochs: int = 30, batch_siz
     n = obs.shape[0]
     it = range(check_positive_int(epochs, "epochs"))
     if progress_bar:
-        from tqdm.auto import tqdm
-
         it = tqdm(it, desc="behaviour cloning")
     # The critic loss's scale, a constant of the data (it was recomputed per minibatch).
     ret_scale = max(1.0, float(rets_t.var()))

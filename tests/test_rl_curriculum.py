@@ -1,4 +1,4 @@
-"""Tests of the nominal-heading observation and the one-sided initial-heading curriculum (momentctl.rl.heading)."""
+"""Tests of the nominal-heading observation (momentctl.rl.features) and the initial-heading curriculum (momentctl.rl.curriculum)."""
 
 from __future__ import annotations
 
@@ -37,8 +37,6 @@ def test_heading_feature_is_the_nominal_heading_of_the_broadcast_inputs(k):
         # Independent reference: theta is linear in beta, so E[theta] over the law = theta0 + mu0 U.
         assert _mean_heading(env, env.swarm_states) == pytest.approx(h, abs=1e-9)
         assert len(env.observation_space.low) == obs.size and env.observation_space.contains(obs)
-    # observe_turn=False: cos, sin only
-    assert MomentLatentEnv(task, observe_heading=True, observe_turn=False).scaling.heading == 2
 
 
 def test_heading_feature_needs_a_fixed_initial_heading():
@@ -51,7 +49,7 @@ def test_heading_feature_needs_a_fixed_initial_heading():
 
 
 def test_curriculum_offsets_are_one_sided_annealed_and_reproducible():
-    from momentctl.rl.heading import HeadingCurriculum, as_heading_curriculum
+    from momentctl.rl.curriculum import HeadingCurriculum, as_heading_curriculum
 
     c = HeadingCurriculum(max_offset=1.0, anneal_fraction=0.5, final_offset=0.1)
     assert c.bound(0.0) == 1.0 and c.bound(0.25) == pytest.approx(0.55) and c.bound(0.5) == pytest.approx(0.1)
@@ -93,7 +91,7 @@ def test_curriculum_episodes_in_the_vec_env_match_the_single_env():
     vec = MomentLatentVecEnv(task, n_envs=3, seed=11, **kw)
     vec.curriculum_progress = 0.3
     obs = vec.reset()
-    delta = vec._heading_offset.copy()
+    delta = vec.features.offset.copy()
     assert np.all(delta >= 0) and np.all(delta <= 1.2 * 0.4 + 1e-12) and len(set(delta)) == 3
     np.testing.assert_allclose(vec.states[..., 2], np.broadcast_to(delta[:, None], (3, 5)))
     np.testing.assert_allclose(_mean_heading(vec, vec.swarm_states), delta)
@@ -102,18 +100,18 @@ def test_curriculum_episodes_in_the_vec_env_match_the_single_env():
         single.curriculum_progress = 0.3
         so, _ = single.reset(seed=11 + i)
         np.testing.assert_array_equal(so, obs[i])
-        assert single._heading_offset == delta[i]
+        assert single.features.offset[0] == delta[i]
     again = MomentLatentVecEnv(task, n_envs=3, seed=11, **kw)
     again.curriculum_progress = 0.3
     np.testing.assert_array_equal(again.reset(), obs)
     other = MomentLatentVecEnv(task, n_envs=3, seed=12, **kw)
     other.curriculum_progress = 0.3
     other.reset()
-    assert not np.array_equal(other._heading_offset, delta)
+    assert not np.array_equal(other.features.offset, delta)
     # Without a curriculum every episode starts from the task's heading.
     plain = MomentLatentVecEnv(task, n_envs=3, seed=11, n_tracked=5, observe_heading=True)
     plain.reset()
-    assert np.all(plain.states[..., 2] == 0.0) and np.all(plain._heading_offset == 0.0)
+    assert np.all(plain.states[..., 2] == 0.0) and np.all(plain.features.offset == 0.0)
 
 
 def test_train_ppo_curriculum_anneals_evaluates_on_the_task_and_saves_bit_identical(tmp_path):
@@ -130,7 +128,7 @@ def test_train_ppo_curriculum_anneals_evaluates_on_the_task_and_saves_bit_identi
     class Spy(BaseCallback):
         def _on_rollout_start(self):
             e = self.training_env
-            seen.append((e.curriculum_progress, e.heading_curriculum.bound(e.curriculum_progress), e._heading_offset.copy()))
+            seen.append((e.curriculum_progress, e.heading_curriculum.bound(e.curriculum_progress), e.features.offset.copy()))
 
         def _on_step(self):
             return True
@@ -184,7 +182,7 @@ def test_policies_without_the_heading_feature_keep_format_3(tmp_path):
 def test_both_sides_trains_each_side_on_half_the_budget_and_keeps_the_better():
     from types import SimpleNamespace
 
-    from momentctl.rl.heading import train_both_sides
+    from momentctl.rl.train import train_both_sides
 
     calls = []
 

@@ -1,4 +1,4 @@
-"""Beta-resolved state features of the design swarm (momentctl.rl.state_features; issue 11, session 4)."""
+"""Beta-resolved state features of the design swarm (momentctl.rl.state_features)."""
 
 from __future__ import annotations
 
@@ -121,7 +121,9 @@ def test_options_validated():
     with pytest.raises(ValueError, match="observe_state must be"):
         as_state_spec(3)
     with pytest.raises(ValueError, match="cold policies"):
-        MomentLatentEnv(t, observe_state="sensitivity", observe_prediction=True)
+        MomentLatentEnv(t, observe_state="sensitivity", randomize=True)
+    with pytest.raises(ValueError, match="observe_law or observe_heading"):
+        MomentLatentEnv(t, observe_state="sensitivity", observe_heading=True)
     f = tasks.get("circle-to-circle", reading="functional")
     with pytest.raises(ValueError, match="independent"):
         MomentLatentEnv(f, observe_state="sensitivity+cv")
@@ -132,11 +134,11 @@ def test_options_validated():
 def _controller(task, spec, seed=0):
     import torch as th
 
-    from momentctl.rl.train import _ppo_class
+    from momentctl.rl.ppo import ppo_class
 
     env = MomentLatentVecEnv(task, n_envs=2, seed=seed, observe_state=spec, **COLD)
     th.manual_seed(seed)
-    model = _ppo_class()("MlpPolicy", env, n_steps=20, batch_size=20, seed=seed, device="cpu")
+    model = ppo_class()("MlpPolicy", env, n_steps=20, batch_size=20, seed=seed, device="cpu")
     with th.no_grad():
         model.policy.action_net.weight.mul_(20.0)
     return PPOController(model, task, env.scaling, 30, action_repeat=10, observe_state=env.template.observe_state)
@@ -196,12 +198,13 @@ def test_save_load_bit_identical_and_versions(tmp_path):
     with pytest.raises(FormatError, match="observe_state needs format_version 4"):
         PPOController.load(bad, t)
     # A version-4 file with a corrupt field is refused, naming the field.
-    for field, value in (("observe_state", {"features": "bogus", "moments": "cv", "nodes": 6}),
-                         ("heading_action", {"level": -1.0}), ("symmetry", {"bogus": 1})):
+    for field, value, needle in (("observe_state", {"features": "bogus", "moments": "cv", "nodes": 6}, "is not a valid"),
+                                 ("heading_action", {"level": -1.0}, "no longer supported"),
+                                 ("symmetry", {"bogus": 1}, "no longer supported")):
         with zipfile.ZipFile(bad, "w") as zf:
             zf.writestr("momentctl.json", json.dumps(dict(meta, format_version=4, **{field: value})))
             zf.writestr("sb3_model.zip", model)
-        with pytest.raises(FormatError, match=f"field {field} is not a valid"):
+        with pytest.raises(FormatError, match=f"field {field} .*{needle}"):
             PPOController.load(bad, t)
 
 
@@ -227,12 +230,12 @@ def test_heading_curriculum_offsets_the_nodes():
     venv = MomentLatentVecEnv(t, n_envs=3, seed=1, observe_state="sensitivity+cv",
                               heading_curriculum={"max_offset": 0.9, "anneal_fraction": 0.5}, **COLD)
     venv.reset()
-    off = venv._heading_offset.copy()
+    off = venv.features.offset.copy()
     assert np.all(off > 0)
-    np.testing.assert_allclose(venv.state_tracker.states[..., 2], np.repeat(off[:, None], 8, axis=1))
+    np.testing.assert_allclose(venv.features.state.states[..., 2], np.repeat(off[:, None], 8, axis=1))
     env = MomentLatentEnv(t, observe_state="sensitivity+cv", **COLD)
     e = env.set_robots(venv.states[1], venv.beta[1], heading_offset=off[1])
-    o = venv._observe()
+    o = venv._last_obs
     np.testing.assert_allclose(o[1], e, atol=1e-6)
     u, v = _inputs(t, 3)
     tr = StateTracker(StateSpec("nodes"), t, 1)
@@ -247,26 +250,20 @@ def test_env_passes_the_gymnasium_and_sb3_checkers(spec):
     from gymnasium.utils.env_checker import check_env
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-    env = MomentLatentEnv(tasks.get("circle-to-circle"), observe_state=spec, time_features=4, **COLD)
+    env = MomentLatentEnv(tasks.get("circle-to-circle"), observe_state=spec, **COLD)
     check_env(env, skip_render_check=True)
     sb3_check_env(env, warn=False)
     obs, _ = env.reset(seed=0)
     assert env.observation_space.contains(obs)
 
 
-def test_config_state_is_the_feedback_state_policy_with_the_two_sided_curriculum():
-    import torch as th
-
+def test_cold_default_is_the_feedback_state_policy_with_the_two_sided_curriculum():
     from momentctl.rl import train_ppo
 
     t = tasks.get("circle-to-circle")
-    ctrl = train_ppo(t, 3200, seed=0, n_envs=4, config="state", progress_bar=False)
+    ctrl = train_ppo(t, 3200, seed=0, n_envs=4, progress_bar=False)
     assert ctrl.observe_state == StateSpec("nodes", "cv") and ctrl.action_repeat == 10
     assert ctrl.history["sides"]["timesteps"] == {"1": 1600, "-1": 1600}
-    # config="state" is the cold default under the independent reading, bit for bit; "moments" is the one before.
-    default = train_ppo(t, 3200, seed=0, n_envs=4, progress_bar=False)
-    sd, ss = default.policy.state_dict(), ctrl.policy.state_dict()
-    assert all(default.history["sides"][k] == ctrl.history["sides"][k] for k in ("scores", "chosen", "timesteps"))
-    assert all(th.equal(sd[k], ss[k]) for k in sd)
+    # "moments": the cold default without the state features and the curriculum.
     plain = train_ppo(t, 1600, seed=0, n_envs=4, progress_bar=False, config="moments")
     assert plain.observe_state is None and "sides" not in plain.history
