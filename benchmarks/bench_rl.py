@@ -22,9 +22,9 @@ Run:
     .venv/bin/python benchmarks/bench_rl.py --train-speed --tasks line-to-cluster     # cold / warm / robust 200k, split
     .venv/bin/python benchmarks/bench_rl.py --tasks line-to-cluster --kinds warm robust --scenarios beta-skewed beta-wide
 
-Kinds: ``cold`` (train_ppo's defaults), ``cold-paper`` (``config="paper"``, the setting before
-issue 11), ``warm`` (residual on the OCP), ``warm-clone``, ``robust`` (residual on the OCP trained
-with domain randomization, ``randomize=True``). ``--scenarios`` also scores the OCP and every
+Kinds: ``cold`` (train_ppo's defaults), ``cold-paper`` (``config="paper"``, the paper's setting),
+``warm`` (residual on the OCP), ``robust`` (the law-gated residual on the OCP trained with domain
+randomization, ``randomize=True``). ``--scenarios`` also scores the OCP and every
 policy under those robustness scenarios (momentctl.compare.scenarios; same swarms for all).
 Everything in ``rl.md`` after the line ``<!-- notes -->`` is kept when the report is rewritten.
 """
@@ -51,7 +51,7 @@ from momentctl import tasks  # noqa: E402
 from momentctl._io import atomic_open, read_json, write_json  # noqa: E402
 from momentctl.controls import ControlSignal  # noqa: E402
 from momentctl.rl import MomentLatentEnv  # noqa: E402
-from momentctl.rl.evaluate import evaluate_on_swarm  # noqa: E402
+from swarm_score import evaluate_on_swarm  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 FORMAT, VERSION = "momentctl.bench_rl", 1
@@ -85,7 +85,7 @@ def training_wall(n_envs: int, total: int, task_name: str = "circle-to-circle") 
     import torch as th
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from momentctl.rl.train import _ppo_class
+    from momentctl.rl.ppo import ppo_class
 
     th.set_num_threads(1)
     task = tasks.get(task_name)
@@ -95,7 +95,7 @@ def training_wall(n_envs: int, total: int, task_name: str = "circle-to-circle") 
     for name, make in (("batched MomentLatentVecEnv", lambda: MomentLatentVecEnv(task, n_envs=n_envs, seed=0)),
                        ("DummyVecEnv(MomentLatentEnv)", lambda: DummyVecEnv([lambda: MomentLatentEnv(task)] * n_envs))):
         env = make()
-        model = _ppo_class()("MlpPolicy", env, learning_rate=1e-4, n_steps=task.n_steps, batch_size=400, gamma=0.995,
+        model = ppo_class()("MlpPolicy", env, learning_rate=1e-4, n_steps=task.n_steps, batch_size=400, gamma=0.995,
                              policy_kwargs=dict(net_arch=dict(pi=[64] * 3, vf=[64] * 3), log_std_init=-2.0), seed=0,
                              device="cpu")
         t = time.perf_counter()
@@ -105,8 +105,7 @@ def training_wall(n_envs: int, total: int, task_name: str = "circle-to-circle") 
 
 
 def cold_training_wall(total: int = 200_000, task_name: str = "circle-to-circle", repeats: int = 1) -> dict:
-    """Wall time of ``train_ppo(task, total)`` cold: today's default vs ``config="paper"`` (the default before
-    issue 11), side by side, alternating; the 10^4-robot evaluation is excluded (train_ppo's own periodic
+    """Wall time of ``train_ppo(task, total)`` cold: the default vs ``config="paper"`` (the paper's setting), side by side, alternating; the 10^4-robot evaluation is excluded (train_ppo's own periodic
     evaluations on 16 tracked sets, part of its default, are included). Also the machine's load average."""
     from momentctl.rl import train_ppo
 
@@ -123,14 +122,9 @@ def cold_training_wall(total: int = 200_000, task_name: str = "circle-to-circle"
 
 
 _SPEED_KW = {"cold": {}, "cold-moments": {"config": "moments"}, "warm": {"randomize": False}, "robust": {"randomize": True},
-             # The warm starts' setting before session 5 (now DEFAULTS warm_n_envs=32, warm_batch_size=800;
-             # rl.md "Training speed, session 4", 4. and "Session 5").
+             # The warm starts with 16 tracked sets and minibatch 400 (the defaults are 32 and 800).
              "robust-n16": {"randomize": True, "n_envs": 16, "batch_size": 400},
-             "warm-n16": {"randomize": False, "n_envs": 16, "batch_size": 400},
-             # The robust start before session 6: the actor regressed onto the law gate (rl.md "Session 6").
-             "robust-cloned": {"randomize": True, "config": "cloned-gate"},
-             # The functional robust gate before session 7: the speed gain without the model check.
-             "robust-speed-gain": {"randomize": True, "config": "speed-gain"}}
+             "warm-n16": {"randomize": False, "n_envs": 16, "batch_size": 400}}
 
 
 def train_speed(task_names=("line-to-cluster", "circle-to-circle"), total: int = 200_000, repeats: int = 2,
@@ -225,8 +219,8 @@ def scenario_scores(controller, task, names, n_robots: int, episodes: int) -> di
     return out
 
 
-_TRAIN_KW = {"cold": {}, "cold-paper": {"config": "paper"}, "warm": {"warm_mode": "residual"},
-             "warm-clone": {"warm_mode": "clone"}, "robust": {"warm_mode": "residual", "randomize": True}}
+_TRAIN_KW = {"cold": {}, "cold-paper": {"config": "paper"}, "warm": {"warm": True},
+             "robust": {"warm": True, "randomize": True}}
 
 
 def run_task(task_name: str, seeds, steps: int, n_robots: int, episodes: int, records: dict, progress: bool,
@@ -255,7 +249,7 @@ def run_task(task_name: str, seeds, steps: int, n_robots: int, episodes: int, re
                 continue
             t = time.perf_counter()
             kw = dict(_TRAIN_KW[kind])
-            if "warm_mode" in kw:
+            if kw.pop("warm", False):
                 kw["warm_start"] = ocp
             ctrl = train_ppo(task, steps, seed=seed, progress_bar=progress, **kw)
             train_s = time.perf_counter() - t
@@ -416,14 +410,14 @@ def main(argv=None) -> None:
                    help="only time 200k-step trainings cold / warm / robust (seed 0), split into the learner's OCP "
                         "solves, warm start and PPO, side by side, alternating, twice (--tasks: default "
                         "line-to-cluster circle-to-circle; --kinds of cold warm robust, cold-moments (config=moments), "
-                        "robust-n16 warm-n16 (the warm starts before session 5), robust-cloned (the robust start before session 6))")
+                        "robust-n16 warm-n16 (the warm starts with 16 tracked sets, minibatch 400))")
     p.add_argument("--repeats", type=int, default=2, help="--train-speed: repeats per kind")
     p.add_argument("--no-speed", action="store_true")
     p.add_argument("--fresh", action="store_true", help="ignore stored records")
     p.add_argument("--progress", action="store_true")
     p.add_argument("--kinds", nargs="+", default=None, choices=list(dict.fromkeys([*_TRAIN_KW, *_SPEED_KW])),
-                   help="warm: residual on the OCP (train_ppo's default warm start); warm-clone: cloned actor; "
-                        "robust: residual trained with domain randomization; cold-paper: config='paper'")
+                   help="warm: residual on the OCP (train_ppo's default warm start); "
+                        "robust: the law-gated residual trained with domain randomization; cold-paper: config='paper'")
     p.add_argument("--scenarios", nargs="*", default=[], help="robustness scenarios to score (e.g. beta-skewed beta-wide)")
     p.add_argument("--redo", action="store_true", help="retrain records that exist")
     p.add_argument("--results", type=Path, default=None, help="results folder (default benchmarks/results)")

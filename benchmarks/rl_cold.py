@@ -1,4 +1,4 @@
-"""Cold moment-latent PPO candidates on several tasks and training seeds (issue 11, cold goals).
+"""Cold moment-latent PPO candidates on several tasks and training seeds, on paired swarms.
 
 Each run: ``train_ppo(task, STEPS, seed=SEED, **KWARGS)`` (cold, no warm start), then the returned
 policy in closed loop on ``--episodes`` fresh swarms of ``--robots`` robots (evaluation seed
@@ -7,7 +7,7 @@ OCP-inf, a paired comparison). One line per run is printed and appended to ``--o
 lines); ``--ocp`` also scores the infinite-swarm OCP (``solve_ocp(task, ensemble="quadrature")``)
 on the same swarms.
 
-Run (benchmarks/results/rl.md, "Cold PPO, this session"):
+Run (the cold-default tables of benchmarks/results/rl.md):
     python benchmarks/rl_cold.py --tasks circle-to-circle line-to-cluster cluster-to-two-clusters \\
         --seeds 0 1 --label default '{}'
     python benchmarks/rl_cold.py --tasks cluster-to-two-clusters --seeds 0 1 --label paper '{"config": "paper"}'
@@ -78,7 +78,7 @@ def main(argv=None) -> None:
     import torch
 
     from momentctl.rl import train_ppo
-    from momentctl.rl.evaluate import evaluate_on_swarm
+    from swarm_score import evaluate_on_swarm
 
     torch.set_num_threads(1)
     kw = json.loads(a.kwargs)
