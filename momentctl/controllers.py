@@ -11,7 +11,7 @@ need (measurement noise, actuation noise, robots dropping out).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -60,19 +60,23 @@ class ClosedLoopResult:
     Attributes
     ----------
     trajectory : ndarray, shape (N + 1, n, 3)
-        States of all robots (dropped-out robots keep their last state).
+        States of all robots (dropped-out robots keep their last state); with ``keep=k`` only
+        those of the first ``k`` robots, shape (N + 1, k, 3).
     controls : ControlSignal
         The broadcast inputs actually commanded (after saturation).
     tracked : ndarray of int, shape (n_tracked,)
         Indices of the robots the policy observed.
     active : ndarray of bool, shape (n,)
         Robots still running at the end.
+    final : ndarray, shape (n, 3)
+        States of all robots at ``T``.
     """
 
     trajectory: np.ndarray
     controls: ControlSignal
     tracked: np.ndarray
     active: np.ndarray
+    final: np.ndarray | None = None
 
 
 def run_closed_loop(
@@ -86,6 +90,8 @@ def run_closed_loop(
     actuation_noise: float = 0.0,
     dropout_fraction: float = 0.0,
     dropout_step: int | None = None,
+    keep: int | None = None,
+    on_step: Callable[[int, np.ndarray], None] | None = None,
 ) -> ClosedLoopResult:
     """Drive ``robots`` with ``policy`` over the task's horizon.
 
@@ -108,6 +114,13 @@ def run_closed_loop(
     dropout_fraction : float in [0, 1), default 0
         Fraction of robots that stop (freeze) at ``dropout_step`` (default: half-time).
         Tracked robots that drop out remain tracked (the sensor still sees them).
+    keep : int, optional
+        Keep the trajectory of the first ``keep`` robots only (all by default): memory is then
+        ``O(n + N keep)`` instead of ``O(N n)``, with the same numbers (the loop steps every
+        robot's current state; the tracked robots are read from it).
+    on_step : callable (l, states) -> None, optional
+        Called with the states of all robots (n, 3) at every grid time ``l = 0..N`` (read only),
+        e.g. to accumulate moments without keeping the trajectory.
 
     Returns
     -------
@@ -129,16 +142,20 @@ def run_closed_loop(
     if dropout_fraction > 0 and not 0 <= dropout_step < N:
         raise ValueError(f"dropout_step must lie in [0, {N - 1}] (the task's steps), got {dropout_step}")
 
+    n_keep = n if keep is None else min(check_positive_int(keep, "keep"), n)
     tracked = rng.choice(n, n_tracked, replace=False)
     active = np.ones(n, dtype=bool)
-    traj = np.empty((N + 1, n, 3))
-    traj[0] = robots.states
+    traj = np.empty((N + 1, n_keep, 3))
+    cur = np.array(robots.states, dtype=float)
+    traj[0] = cur[:n_keep]
+    if on_step is not None:
+        on_step(0, cur)
     us, vs = np.empty(N), np.empty(N)
     policy.reset(task, rng)
     for l in range(N):
         if l == dropout_step and dropout_fraction > 0:
             active[rng.choice(n, int(round(dropout_fraction * n)), replace=False)] = False
-        obs = traj[l, tracked, :2]
+        obs = cur[tracked, :2]
         if measurement_noise > 0:
             obs = obs + measurement_noise * rng.standard_normal(obs.shape)
         u, v = policy.act(l, l * tau, obs)
@@ -152,6 +169,9 @@ def run_closed_loop(
             ui, vi = u * (1 + eps[0]), v * (1 + eps[1])
         else:
             ui, vi = u, v
-        nxt = unicycle_step(traj[l], robots.beta, ui, vi, tau)
-        traj[l + 1] = np.where(active[:, None], nxt, traj[l])
-    return ClosedLoopResult(traj, ControlSignal(task.times, us, vs), np.sort(tracked), active)
+        nxt = unicycle_step(cur, robots.beta, ui, vi, tau)
+        cur = np.where(active[:, None], nxt, cur)
+        traj[l + 1] = cur[:n_keep]
+        if on_step is not None:
+            on_step(l + 1, cur)
+    return ClosedLoopResult(traj, ControlSignal(task.times, us, vs), np.sort(tracked), active, cur)

@@ -19,9 +19,10 @@ import numpy as np
 
 from ._validation import check_finite_array, check_order, check_positive_int
 from .controls import ControlSignal
+from .moments import sample_moments
 from .swarm import Robots, Swarm
 
-__all__ = ["unicycle_step", "simulate", "simulate_robots", "ensemble_moments", "ensemble_positions"]
+__all__ = ["CHUNK_ROBOTS", "unicycle_step", "simulate", "simulate_final_moments", "simulate_robots", "ensemble_moments", "ensemble_positions"]
 
 
 def unicycle_step(states: np.ndarray, beta: np.ndarray, u, v, dt) -> np.ndarray:
@@ -64,28 +65,13 @@ def _check_controls(controls) -> ControlSignal:
     return controls
 
 
-def simulate(states0: np.ndarray, beta: np.ndarray, controls: ControlSignal) -> np.ndarray:
-    """Open-loop trajectory of robots under a broadcast :class:`ControlSignal`.
+#: Robots per chunk of :func:`simulate` with ``keep="final"``: the (N + 1, chunk, 3) work array
+#: of 200 steps is then about 100 MB whatever the swarm size.
+CHUNK_ROBOTS = 65_536
 
-    Parameters
-    ----------
-    states0 : ndarray, shape (..., n, 3)
-    beta : ndarray, shape (..., n)
-    controls : ControlSignal
-        N intervals.
 
-    Returns
-    -------
-    ndarray, shape (N + 1, ..., n, 3)
-        States at every grid time, the initial ones first.
-    """
-    controls = _check_controls(controls)
-    s = check_finite_array(states0, "states0", shape_tail=(3,))
-    b = check_finite_array(beta, "beta")
-    if b.shape != s.shape[:-1]:
-        raise ValueError(f"beta must have shape {s.shape[:-1]} to match states0 {s.shape}, got {b.shape}")
-    if np.any(b <= 0):
-        raise ValueError("beta must be positive")
+def _flow(s: np.ndarray, b: np.ndarray, controls: ControlSignal) -> np.ndarray:
+    """The whole trajectory of one block of robots, shape (N + 1,) + s.shape."""
     # The exact step is an increment that depends only on the heading at the step's start, so
     # the whole trajectory is three cumulative sums over time. The initial state is the first
     # summand, so the additions happen in the same order as step-by-step unicycle_step calls.
@@ -107,9 +93,50 @@ def simulate(states0: np.ndarray, beta: np.ndarray, controls: ControlSignal) -> 
     return out
 
 
-def simulate_robots(robots: Robots, controls: ControlSignal) -> np.ndarray:
-    """:func:`simulate` for a :class:`Robots` set; shape (N + 1, n, 3)."""
-    return simulate(robots.states, robots.beta, controls)
+def simulate(states0: np.ndarray, beta: np.ndarray, controls: ControlSignal, keep: str = "all",
+             chunk: int | None = None) -> np.ndarray:
+    """Open-loop trajectory (or final states) of robots under a broadcast :class:`ControlSignal`.
+
+    Parameters
+    ----------
+    states0 : ndarray, shape (..., n, 3)
+    beta : ndarray, shape (..., n)
+    controls : ControlSignal
+        N intervals.
+    keep : {"all", "final"}, default "all"
+        ``"all"``: states at every grid time; ``"final"``: the states at ``T`` only, computed in
+        chunks of robots so memory stays ``O(n + N * chunk)`` instead of ``O(N * n)`` (the same
+        numbers: each robot's cumulative sums do not depend on the other robots).
+    chunk : int, optional
+        Robots per chunk for ``keep="final"`` (default :data:`CHUNK_ROBOTS`).
+
+    Returns
+    -------
+    ndarray, shape (N + 1, ..., n, 3) (``keep="all"``) or (..., n, 3) (``keep="final"``)
+        States at every grid time, the initial ones first, or the final states.
+    """
+    controls = _check_controls(controls)
+    s = check_finite_array(states0, "states0", shape_tail=(3,))
+    b = check_finite_array(beta, "beta")
+    if b.shape != s.shape[:-1]:
+        raise ValueError(f"beta must have shape {s.shape[:-1]} to match states0 {s.shape}, got {b.shape}")
+    if np.any(b <= 0):
+        raise ValueError("beta must be positive")
+    if keep == "all":
+        return _flow(s, b, controls)
+    if keep != "final":
+        raise ValueError(f"keep must be 'all' or 'final', got {keep!r}")
+    chunk = CHUNK_ROBOTS if chunk is None else check_positive_int(chunk, "chunk")
+    out = np.empty(s.shape)
+    n = s.shape[-2]
+    for a in range(0, n, chunk):
+        out[..., a:a + chunk, :] = _flow(s[..., a:a + chunk, :], b[..., a:a + chunk], controls)[-1]
+    return out
+
+
+def simulate_robots(robots: Robots, controls: ControlSignal, keep: str = "all", chunk: int | None = None) -> np.ndarray:
+    """:func:`simulate` for a :class:`Robots` set; shape (N + 1, n, 3), or (n, 3) with ``keep="final"``."""
+    return simulate(robots.states, robots.beta, controls, keep=keep, chunk=chunk)
 
 
 def ensemble_positions(swarm: Swarm, controls: ControlSignal, n_nodes: int = 16, n_heading_nodes: int = 16,
@@ -162,3 +189,42 @@ def ensemble_moments(swarm: Swarm, controls: ControlSignal, order: int, n_nodes:
     n_cross_nodes = order // 2 + 1 if n_cross_nodes is None else check_positive_int(n_cross_nodes, "n_cross_nodes")
     pos, ens = ensemble_positions(swarm, controls, n_nodes, n_heading_nodes, n_cross_nodes)
     return ens.moments(pos, order)
+
+
+def simulate_final_moments(robots: Robots, controls: ControlSignal, order: int, chunk: int | None = None,
+                           n_keep: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Final sample moments of a (possibly huge) robot set, accumulated over chunks of robots.
+
+    Memory is ``O(N * chunk)`` whatever ``robots.n``: 10^7 robots fit where their trajectory
+    (``(N + 1) n 3`` floats, 48 GB at 200 steps) would not.
+
+    Parameters
+    ----------
+    robots : Robots
+    controls : ControlSignal
+    order : int
+    chunk : int, optional
+        Robots per chunk (default :data:`CHUNK_ROBOTS`).
+    n_keep : int, default 0
+        Also return the final positions of the first ``n_keep`` robots (e.g. for a W2 subsample:
+        robots are i.i.d., so the first ones are a random subsample).
+
+    Returns
+    -------
+    moments : ndarray, shape (K,)
+        ``(1/n) sum_i x_i^k1 y_i^k2`` at ``T``, the chunks' sums weighted by their sizes.
+    kept : ndarray, shape (min(n_keep, n), 2)
+    """
+    order = check_order(order)
+    chunk = CHUNK_ROBOTS if chunk is None else check_positive_int(chunk, "chunk")
+    controls = _check_controls(controls)
+    n = robots.n
+    total = None
+    kept = []
+    for a in range(0, n, chunk):
+        fin = simulate(robots.states[a:a + chunk], robots.beta[a:a + chunk], controls, keep="final")[:, :2]
+        part = sample_moments(fin, order) * fin.shape[0]
+        total = part if total is None else total + part
+        if a < n_keep:
+            kept.append(fin[:n_keep - a])
+    return total / n, (np.concatenate(kept) if kept else np.empty((0, 2)))

@@ -39,6 +39,17 @@ reach. Two computable lower bounds on it are combined (their maximum is reported
    ``upper``; it is NOT a bound on what a controller can do, since not every ``nu`` is
    realizable by a unicycle swarm).
 
+**Speed and horizon.** ``|Z| = |D(beta)| <= v_max beta T`` for every robot (the linear input is
+saturated at ``v_max`` and a robot of factor ``beta`` moves at speed ``beta |v|``), and ``Z`` is
+independent of ``X_0`` jointly with ``beta``. So ``nu`` is a mixture ``sum_k r_k nu_k`` over
+quantile bins ``k`` of the beta law (mass ``r_k``), each ``nu_k`` supported in the disk of radius
+``R_k = v_max T beta_k^+`` (``beta_k^+`` the bin's upper end). When the speed can bind (some
+relevant displacement is longer than the slowest bin's reach) the LP restricts each bin's
+weights to the grid nodes within ``R_k + delta`` (rounding a displacement to its node moves it
+at most ``delta``); coordinate-wise clamping into the box of relevant displacements widened to
+contain 0 never lengthens a displacement, so the grid may still be cut to that box. A target
+farther than the fastest robot can drive then gets a bound from that distance instead of 0.
+
 The bound does not apply to monotone coupling (there ``beta`` is a function of ``X_0``, so
 ``Z`` and ``X_0`` are dependent): :class:`BoundNotApplicableError` says so.
 """
@@ -65,6 +76,7 @@ __all__ = [
     "gelbrich_bound",
     "BoundResult",
     "reachability_bound",
+    "reach_bins",
 ]
 
 
@@ -413,6 +425,11 @@ class BoundResult:
     check : CovarianceCheck
     nu_atoms, nu_weights : ndarray
         The LP's optimal displacement law (support, shape (G', 2), and weights).
+    speed_limited : bool
+        True when the LP restricted displacements to each beta bin's reach (the speed limit can
+        bind for this task); False when every relevant displacement is within every robot's reach.
+    reach : float
+        ``v_max * T * beta_max``: the farthest any robot can drive (length units).
     """
 
     lower: float
@@ -434,6 +451,8 @@ class BoundResult:
     check: CovarianceCheck
     nu_atoms: np.ndarray = field(repr=False)
     nu_weights: np.ndarray = field(repr=False)
+    speed_limited: bool = False
+    reach: float = float("inf")
 
     def describe(self) -> str:
         """One paragraph for reports."""
@@ -442,6 +461,9 @@ class BoundResult:
              f"quantization errors {self.e_initial:.3g} (initial) + {self.e_target:.3g} (target), displacement grid "
              f"{self.grid_shape[0]}x{self.grid_shape[1]} with rounding {self.delta:.3g} absorbed; LP relaxation optimum "
              f"<= {self.upper:.4g}; {self.n_variables} variables, {self.solve_time:.2g} s, status {self.status})")
+        if self.speed_limited:
+            s += (f"; displacements limited to the reach v_max T beta per beta bin (at most {self.reach:.4g}), "
+                  "the target lies beyond part of it")
         if not self.certified:
             s += " [quantization from a Monte Carlo sample: not certified]"
         if not self.check.reachable:
@@ -455,16 +477,50 @@ class BoundResult:
             "delta": self.delta, "grid_shape": list(self.grid_shape), "n_initial_atoms": self.n_initial_atoms,
             "n_target_atoms": self.n_target_atoms, "n_variables": self.n_variables, "solve_time": self.solve_time,
             "status": self.status, "certified": self.certified, "reachable_by_covariance": self.check.reachable,
-            "covariance_message": self.check.message,
+            "covariance_message": self.check.message, "speed_limited": self.speed_limited, "reach": self.reach,
         }
 
 
-def _axes(lo0, hi0, loF, hiF, shift, n_grid: int):
+def reach_bins(task: Task, n_bins: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """Largest distance a robot can drive over the horizon, per quantile bin of its beta law.
+
+    Parameters
+    ----------
+    task : Task
+    n_bins : int, default 8
+        Quantile bins of a continuous beta law (a discrete law uses its own atoms).
+
+    Returns
+    -------
+    radii : ndarray, shape (k,)
+        ``v_max * T * beta_k^+`` (length units), ``beta_k^+`` the bin's upper end, increasing.
+    masses : ndarray, shape (k,)
+        Probability of each bin, summing to 1.
+    """
+    law = task.swarm.beta
+    if law.continuous:
+        q = np.arange(1, n_bins + 1) / n_bins
+        ub = np.asarray(law.ppf(q), dtype=float)
+        ub[-1] = law.high
+        masses = np.full(n_bins, 1.0 / n_bins)
+    else:
+        ub, masses = law.quadrature(64)
+        ub, inv = np.unique(np.asarray(ub, float), return_inverse=True)
+        masses = np.bincount(inv.ravel(), np.asarray(masses, float))
+    return task.v_max * task.T * ub, masses
+
+
+def _axes(lo0, hi0, loF, hiF, shift, n_grid: int, reach: float | None = None):
     """Per-axis displacement nodes ``shift[d] + h_d * j`` covering ``[loF - hi0, hiF - lo0]``.
 
+    With ``reach`` (the fastest robot's range) the interval is widened to contain 0 and cut to
+    ``[-reach, reach]`` (see the module docstring: clamping into it never lengthens a displacement).
     Returns (axes, spacings, first indices); an axis of zero extent has one node and spacing 0.
     """
     zlo, zhi = np.asarray(loF) - np.asarray(hi0), np.asarray(hiF) - np.asarray(lo0)
+    if reach is not None:
+        zlo = np.maximum(np.minimum(zlo, 0.0), -reach)
+        zhi = np.minimum(np.maximum(zhi, 0.0), reach)
     span = zhi - zlo
     h = np.max(span) / max(n_grid - 1, 1)
     axes, hs, j0s = [], [], []
@@ -528,6 +584,8 @@ def reachability_bound(
     solver: str = "HIGHS",
     seed: int = 0,
     warn: bool = True,
+    speed_limit: bool = True,
+    n_beta_bins: int = 16,
 ) -> BoundResult:
     """Certified lower bound on the final W2 that any broadcast controller can reach.
 
@@ -553,6 +611,12 @@ def reachability_bound(
         For quantizations that need random draws (Empirical, user patterns).
     warn : bool, default True
         Emit a :class:`ReachabilityWarning` when the covariance check fails.
+    speed_limit : bool, default True
+        Use the speed and horizon limit ``|Z| <= v_max beta T`` where it can bind (module docstring).
+    n_beta_bins : int, default 16
+        Quantile bins of a continuous beta law for the per-bin reach. Where the limit binds the
+        grid has ``2 n_grid`` nodes along its longer side: the reach disk is usually much longer
+        than the target, and the rounding ``delta`` comes straight off the bound.
 
     Returns
     -------
@@ -585,7 +649,13 @@ def reachability_bound(
     loF, hiF = _bounds(muF, rng)
     # Aligning the grid with the mean shift makes the pure translation a node.
     shift = np.asarray(muF.mean()) - np.asarray(mu0.mean())
-    axes, hs, j0s = _axes(lo0, hi0, loF, hiF, shift, n_grid)
+    radii, masses = reach_bins(task, check_positive_int(n_beta_bins, "n_beta_bins"))
+    corners = np.array([[a, b] for a in (loF[0] - hi0[0], hiF[0] - lo0[0]) for b in (loF[1] - hi0[1], hiF[1] - lo0[1])])
+    # Every relevant displacement within the slowest robot's reach: the limit cannot bind and the
+    # plain LP (clamped into the box) is the same problem.
+    limited = bool(speed_limit) and float(np.max(np.hypot(corners[:, 0], corners[:, 1]))) > radii[0]
+    axes, hs, j0s = _axes(lo0, hi0, loF, hiF, shift, 2 * n_grid if limited else n_grid,
+                          reach=float(radii[-1]) if limited else None)
     delta = 0.5 * float(np.hypot(*hs))
     ia, pa, p, e0 = _snap(q0, hs)
     gshape = (axes[0].size, axes[1].size)
@@ -616,8 +686,20 @@ def reachability_bound(
     M_l = sp.csr_matrix((np.ones(nv), (np.repeat(np.arange(L), B), np.arange(nv))), shape=(L, nv))
     M_j = sp.csr_matrix((np.ones(nv), (np.tile(np.arange(B), L), np.arange(nv))), shape=(B, nv))
     x = cp.Variable(nv, nonneg=True)
-    w = cp.Variable(G, nonneg=True)
-    cons = [M_l @ x - Cconv @ w == 0, M_j @ x == qF.weights]
+    if limited:
+        # Bin k's weights live on the nodes it can reach; nu = sum of the bins' weights.
+        zlen = np.hypot(Zg[:, 0], Zg[:, 1])
+        bins, nodes = np.nonzero(zlen[None, :] <= radii[:, None] + delta + 1e-12)
+        if np.any(np.bincount(bins, minlength=radii.size) == 0):
+            raise RuntimeError("reachability LP: a beta bin reaches no displacement node (grid too coarse)")
+        wb = cp.Variable(bins.size, nonneg=True)
+        agg = sp.csr_matrix((np.ones(bins.size), (nodes, np.arange(bins.size))), shape=(G, bins.size))
+        per_bin = sp.csr_matrix((np.ones(bins.size), (bins, np.arange(bins.size))), shape=(radii.size, bins.size))
+        w = agg @ wb
+        cons = [M_l @ x - Cconv @ w == 0, M_j @ x == qF.weights, per_bin @ wb == masses]
+    else:
+        w = cp.Variable(G, nonneg=True)
+        cons = [M_l @ x - Cconv @ w == 0, M_j @ x == qF.weights]
     prob = cp.Problem(cp.Minimize(c_hinge @ x), cons)
     t0 = time.perf_counter()
     from .._io import quiet_c_stdout
@@ -642,5 +724,5 @@ def reachability_bound(
         upper=float(np.sqrt(plain)) + e0 + qF.error, e_initial=e0, e_target=qF.error, delta=delta,
         grid_shape=gshape, n_initial_atoms=Ap, n_target_atoms=B, n_variables=nv + G, solve_time=dt,
         status=str(prob.status), certified=q0.certified and qF.certified, check=check,
-        nu_atoms=Zg[keep], nu_weights=wv[keep] / wv[keep].sum(),
+        nu_atoms=Zg[keep], nu_weights=wv[keep] / wv[keep].sum(), speed_limited=limited, reach=float(radii[-1]),
     )

@@ -334,14 +334,6 @@ class ComparisonResult:
             raise ValueError(f"no run ({controller!r}, {scenario!r}, seed {seed}); runs: {sorted(self.rollouts)}") from None
 
 
-def _rkhs_curve(traj: np.ndarray, m_target: np.ndarray, order: int, chunk: int = 16) -> np.ndarray:
-    # Time-chunked: the full (N+1, n, order+1) power tables would not fit for n = 10^4.
-    out = np.empty(traj.shape[0])
-    for a in range(0, traj.shape[0], chunk):
-        out[a:a + chunk] = rkhs_sq_error(sample_moments(traj[a:a + chunk, :, :2], order), m_target, order)
-    return out
-
-
 @dataclass
 class _JobContext:
     """What every job of one comparison needs; picklable (sent to worker processes / Ray)."""
@@ -400,8 +392,16 @@ def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
         kw = sc.loop_kwargs(ctx.n_tracked)
         m0 = sample_moments(robots.positions, order)
         m0_hi = sample_moments(robots.positions, ctx.high_order)
+        # Only the first robots' trajectories are kept (figures, collisions); the RKHS curve is
+        # accumulated step by step, so memory is O(n_eval) and 10^6 robots fit in about 1 GB.
+        curve = np.empty(task.n_steps + 1)
+
+        def _curve(l, states, curve=curve):
+            curve[l] = rkhs_sq_error(sample_moments(states[:, :2], order), mF, order)
+
         try:
-            res = run_closed_loop(task, robots, p.control, np.random.default_rng([seed, 1]), **kw)
+            res = run_closed_loop(task, robots, p.control, np.random.default_rng([seed, 1]),
+                                  keep=max(ctx.keep_robots, ctx.collision_robots), on_step=_curve, **kw)
         except Exception as exc:
             # A policy that raises while acting is a failed controller too.
             if ctx.on_error == "raise":
@@ -415,7 +415,7 @@ def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
         episode_ct = float(getattr(p.control, "episode_compute_time", 0.0) or 0.0)
         episode_info = p.control.episode_info() if hasattr(p.control, "episode_info") else {}
         traj = res.trajectory
-        fin = traj[-1, :, :2]
+        fin = res.final[:, :2]
         m1, m1_hi = sample_moments(fin, order), sample_moments(fin, ctx.high_order)
         # The floor depends only on the target, w2_n and this seed's stream, not on the
         # controller or the scenario: solve it once (identical numbers, half the transport cost).
@@ -448,7 +448,7 @@ def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
             c.name, sc.name, seed,
             ControlSignal(res.controls.times, res.controls.u, res.controls.v,
                           {"name": c.name, "task": task.name, "scenario": sc.name, "seed": seed}),
-            _rkhs_curve(traj, mF, order),
+            curve,
             traj[:, :ctx.keep_robots, :2].astype(np.float32),
             {**p.info, **episode_info},
         ))
