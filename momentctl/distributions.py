@@ -16,7 +16,7 @@ import numpy as np
 
 from ._validation import check_finite_array, check_positive, check_positive_int
 
-__all__ = ["ScalarLaw", "Uniform", "TruncatedNormal", "Discrete", "Fixed", "as_law"]
+__all__ = ["ScalarLaw", "Uniform", "TruncatedNormal", "ScaledBeta", "Discrete", "Fixed", "as_law"]
 
 
 class ScalarLaw(ABC):
@@ -140,6 +140,46 @@ class TruncatedNormal(ScalarLaw):
         x, w = _gauss_legendre(self.low, self.high, n)
         w = w * self._dist.pdf(x)
         return x, w / w.sum()
+
+    def ppf(self, q):
+        return self._dist.ppf(np.asarray(q, dtype=float))
+
+    def cdf(self, x):
+        return self._dist.cdf(np.asarray(x, dtype=float))
+
+
+@dataclass(frozen=True)
+class ScaledBeta(ScalarLaw):
+    """Beta(a, b) law stretched onto ``[low, high]``: ``low + (high - low) B`` with ``B ~ Beta(a, b)``.
+
+    The quadrature is Gauss--Jacobi for the weight ``(1 - t)^(b-1) (1 + t)^(a-1)``: exact against
+    the density itself, also where it is singular at an end (``a < 1`` or ``b < 1``).
+    """
+
+    a: float = 2.0
+    b: float = 2.0
+    low: float = 0.8
+    high: float = 1.2
+
+    def __post_init__(self):
+        check_positive(self.a, "a")
+        check_positive(self.b, "b")
+        if not (np.isfinite(self.low) and np.isfinite(self.high)) or self.high <= self.low:
+            raise ValueError(f"ScaledBeta needs finite low < high, got low={self.low}, high={self.high}")
+        for f in ("a", "b", "low", "high"):
+            object.__setattr__(self, f, float(getattr(self, f)))
+        from scipy import stats  # lazy: scipy.stats costs ~1 s at import
+
+        object.__setattr__(self, "_dist", stats.beta(self.a, self.b, loc=self.low, scale=self.high - self.low))
+
+    def _sample(self, n, rng):
+        return self._dist.ppf(rng.random(n))
+
+    def _quadrature(self, n):
+        from scipy.special import roots_jacobi
+
+        t, w = roots_jacobi(n, self.b - 1.0, self.a - 1.0)
+        return self.low + (self.high - self.low) * 0.5 * (t + 1.0), w / w.sum()
 
     def ppf(self, q):
         return self._dist.ppf(np.asarray(q, dtype=float))

@@ -5,22 +5,31 @@ the paper's text is stated in the task's ``notes``. Every task exists under two 
 beta/position coupling (``get(name, reading=...)``): ``"independent"`` (default; beta drawn
 independently of the initial position) and ``"functional"`` (the paper's ``X_0(beta)``: the
 initial position a function of beta through the pattern's documented layout, see
-:mod:`momentctl.swarm`). A user builds a task from any swarm, pattern and order with :class:`Task`.
+:mod:`momentctl.swarm`). A user builds a task from any swarm, pattern and order with :class:`Task`,
+or writes it as a task file (:mod:`momentctl.taskfile`, docs/tasks.md): :func:`load` reads one,
+:meth:`Task.save` writes one, and :func:`resolve` takes either a registered name or a file, as
+every command does.
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
+from . import taskfile
 from ._validation import check_order, check_positive
 from .controls import uniform_grid
 from .patterns import Circle, Disk, Mixture, Pattern, Rectangle, Segment
 from .swarm import Swarm
+from .taskfile import TaskFileError
 
-__all__ = ["Task", "get", "names", "all_tasks", "register", "READINGS", "with_reading", "task_record", "from_record"]
+__all__ = ["Task", "get", "names", "all_tasks", "register", "READINGS", "with_reading", "task_record", "from_record",
+           "load", "resolve", "TaskFileError"]
 
 #: The two readings of the paper's beta/position coupling.
 READINGS = ("independent", "functional")
@@ -58,6 +67,9 @@ class Task:
         Defaults of :func:`momentctl.ocp.solve_ocp` for this task where the caller passes none
         (``"weights"`` and ``"n_starts"`` are read); measured per task and reading, see
         benchmarks/results/functional.md.
+    scenarios : tuple of dict, optional
+        The task's own robustness scenarios (a task file's ``[[scenarios]]``): keyword arguments
+        of :class:`momentctl.compare.Scenario`, which ``compare`` adds to the nominal one.
     """
 
     name: str
@@ -70,6 +82,7 @@ class Task:
     v_max: float = 2.0
     notes: str = ""
     ocp_defaults: dict = field(default_factory=dict, compare=False)
+    scenarios: tuple = field(default=(), hash=False)
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self):
@@ -81,6 +94,7 @@ class Task:
         check_positive(self.u_max, "u_max")
         check_positive(self.v_max, "v_max")
         uniform_grid(self.T, self.tau)  # validates T and tau
+        object.__setattr__(self, "scenarios", tuple(dict(s) for s in self.scenarios))
 
     @property
     def reading(self) -> str:
@@ -112,6 +126,27 @@ class Task:
     def with_(self, **changes) -> "Task":
         """A copy with some fields changed (e.g. ``task.with_(order=8)``)."""
         return replace(self, _cache={}, **changes)
+
+    @property
+    def digest(self) -> str:
+        """16 hex digits of the SHA-256 of the task's definition (name, swarm, target, order, grid, bounds):
+        what a control file records to be refused for another task (:func:`momentctl.controls.check_grid`)."""
+        key = repr((self.name, self.swarm, self.target, self.order, self.T, self.tau, self.u_max, self.v_max))
+        return hashlib.sha256(key.encode()).hexdigest()[:16]
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the task as a task file (atomically); :func:`load` reads back an equal task.
+
+        ``file`` keys (images, point clouds read from files) are written relative to the new
+        file's folder. Raises :class:`TaskFileError` for a pattern, law or layout that a task
+        file cannot express (checked by reading the text back before anything is written).
+        """
+        path = Path(path)
+        text = taskfile.dumps(self, path.parent, notes=_description(self.notes))
+        if _from_fields(taskfile.parse(text, path.parent, str(path))) != self:
+            raise TaskFileError(f"{path}: task {self.name!r} cannot be written exactly as a task file (a user's own "
+                                "functional layout or pattern subclass?); build it in Python instead")
+        return taskfile.write(path, text)
 
 
 _REGISTRY: dict[str, Task] = {}
@@ -225,6 +260,68 @@ def from_record(record: dict, source: object = "the file") -> Task:
                          "registered; pass task=") from None
     changes = {k: record[k] for k in _RECORD_FIELDS if getattr(base, k) != record[k]}
     return base.with_(**changes) if changes else base
+
+
+def _description(notes: str) -> str:
+    """A task's notes without the reading sentences (:func:`with_reading` adds them back)."""
+    return notes.split(_FUNCTIONAL_NOTE)[0].replace(_INDEPENDENT_NOTE, "").strip()
+
+
+def _from_fields(f: dict) -> Task:
+    """The task of :func:`momentctl.taskfile.parse`'s fields (under the file's reading)."""
+    swarm = Swarm(f["initial"], beta=f["beta"], heading=f["heading"])
+    notes = (f["notes"].strip() + " " + _INDEPENDENT_NOTE).strip()
+    task = Task(f["name"], swarm, f["target"], f["order"], T=f["T"], tau=f["tau"], u_max=f["u_max"], v_max=f["v_max"],
+                notes=notes, scenarios=f["scenarios"])
+    return with_reading(task, f["reading"])
+
+
+def load(path: str | os.PathLike) -> Task:
+    """The task of a task file (:mod:`momentctl.taskfile`; format key by key in docs/tasks.md).
+
+    Raises
+    ------
+    TaskFileError
+        A ValueError whose message is one line naming the file and the key path.
+    """
+    f = taskfile.read(path)
+    try:
+        return _from_fields(f)
+    except (TypeError, ValueError) as exc:  # a check across keys (e.g. a functional layout) made by Task / Swarm
+        raise TaskFileError(f"{path}: {' '.join(str(exc).split())}") from None
+
+
+def resolve(spec: "str | os.PathLike | Task", reading: Literal["independent", "functional"] | None = None) -> Task:
+    """The task a user names: a registered name, a path to a ``.toml`` task file, or a Task.
+
+    Parameters
+    ----------
+    spec : str, path-like or Task
+    reading : {"independent", "functional"}, optional
+        Reading of the beta/position coupling; default: a registered name's ``"independent"``,
+        a file's own ``reading`` key, a Task's own.
+
+    Raises
+    ------
+    ValueError
+        An unknown name (the message lists the registered ones); :class:`TaskFileError` for a bad file.
+    """
+    if reading is not None and reading not in READINGS:
+        raise ValueError(f"reading must be one of {READINGS}, got {reading!r}")
+    if isinstance(spec, Task):
+        return get(spec, reading)
+    if not isinstance(spec, (str, os.PathLike)):
+        raise TypeError(f"task must be a registered name, a task file path or a Task, got {type(spec).__name__}")
+    text = os.fspath(spec)
+    if text in _REGISTRY:
+        return get(text, reading)
+    if text.endswith(".toml") or Path(text).is_file():
+        if not Path(text).is_file():
+            raise TaskFileError(f"{text}: no such task file")
+        task = load(text)
+        return task if reading is None else with_reading(task, reading)
+    raise ValueError(f"unknown task {text!r}: use a registered name ({', '.join(names())}) or a path to a .toml task file "
+                     "(momentctl tasks new NAME --out FILE writes one)")
 
 
 def names() -> list[str]:
