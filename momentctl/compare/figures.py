@@ -6,6 +6,8 @@ Every function takes a :class:`~momentctl.compare.ComparisonResult`, returns a
 shows it); otherwise it is a bare Figure with no global state (batch runs).
 
 * :func:`patterns` -- initial / final / target scatter per controller (the paper's Figs. 2-5);
+* :func:`paper_figure`, :func:`solution_figure` -- initial, final, target on one shared range;
+* :func:`animate` -- a GIF (or MP4) of the swarm forming the pattern;
 * :func:`rkhs_over_time` -- RKHS error at the task's order along the horizon (all robots);
 * :func:`w2_over_time` -- W2 at a few times, on the kept subsample, with its sampling floor;
 * :func:`controls` -- the realized broadcast inputs u(t), v(t);
@@ -24,9 +26,12 @@ from typing import Sequence
 import numpy as np
 
 from .._io import atomic_open
+from .._validation import check_positive_int
 from ..metrics import wasserstein2
+from ..simulate import simulate
 
-__all__ = ["patterns", "rkhs_over_time", "w2_over_time", "controls", "summary", "save_all", "save_png"]
+__all__ = ["patterns", "paper_figure", "solution_figure", "animate", "shared_limits", "rkhs_over_time", "w2_over_time",
+           "controls", "summary", "save_all", "save_png"]
 
 
 def _figure(w: float, h: float):
@@ -71,6 +76,26 @@ def _pick(res, scenario: str, seed: int | None, controllers: Sequence[str] | Non
     return scenario, seed, names
 
 
+def shared_limits(*point_sets: np.ndarray, margin: float = 0.06) -> tuple[tuple[float, float], tuple[float, float]]:
+    """One square axis range holding every point set (each (n, 2)), for panels compared by eye.
+
+    Square, so that with equal aspect every panel has the same size and a distance looks the
+    same in each; ``margin`` is the fraction of the range added on each side.
+    """
+    pts = np.concatenate([np.asarray(p, float).reshape(-1, 2) for p in point_sets])
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    c, half = 0.5 * (lo + hi), 0.5 * max(float(np.max(hi - lo)), 1e-9) * (1.0 + 2.0 * margin)
+    return (c[0] - half, c[0] + half), (c[1] - half, c[1] + half)
+
+
+def _share(axes, xlim, ylim) -> None:
+    for ax in axes:
+        ax.set_xlim(*xlim)
+        ax.set_ylim(*ylim)
+        ax.set_aspect("equal", adjustable="box")
+
+
 def _colors(n: int):
     from matplotlib import colormaps
 
@@ -110,8 +135,10 @@ def patterns(res, *, scenario: str = "nominal", seed: int | None = None, control
         ax.scatter(pos[-1, :, 0], pos[-1, :, 1], s=7, color=col, alpha=0.9, lw=0, label="final")
         row = t.loc[(name, scenario, seed)]
         ax.set_title(f"{name}: W2 {row['w2']:.3g} (floor {row['w2_floor']:.2g})", fontsize=9)
-        ax.set_aspect("equal", adjustable="datalim")
         ax.tick_params(labelsize=7)
+    # One range for every panel: a final pattern far from the target looks far.
+    lims = shared_limits(tgt, *(res.rollouts[(n, scenario, seed)].positions[[0, -1], :n_show].reshape(-1, 2) for n in names))
+    _share(axes[:len(names)], *lims)
     for ax in axes[len(names):]:
         ax.set_visible(False)
     axes[0].legend(fontsize=7, loc="best", markerscale=2)
@@ -274,13 +301,127 @@ def paper_figure(res, *, controller: str | None = None, scenario: str = "nominal
         if marked:
             ax.scatter(pts[:k, 0], pts[:k, 1], s=28, c=cols, edgecolors="k", linewidths=0.4, zorder=3)
         ax.set_title(title, fontsize=9)
-        ax.set_aspect("equal", adjustable="datalim")
         ax.tick_params(labelsize=7)
+    # The paper's figures share one range: how far the final pattern is from the target shows.
+    _share(axes, *shared_limits(pos[0], pos[-1], tgt))
     reading = getattr(task, "reading", "independent")
     fig.suptitle(f"{task.name} ({reading} reading, seed {seed}): {pos.shape[1]} robots, {k} marked", fontsize=10)
     if path is not None:
         save_png(fig, path)
     return fig
+
+
+def solution_figure(task, controls, *, n_robots: int = 600, seed: int = 0, title: str | None = None,
+                    path: str | os.PathLike | None = None):
+    """Initial, final and target patterns of ``controls`` on ``task`` (fresh robots), one shared range.
+
+    Parameters
+    ----------
+    task : Task
+    controls : ControlSignal
+    n_robots : int, default 600
+        Robots drawn (simulated final-state only).
+    seed : int, default 0
+        Draws the robots (``[seed, 0]``) and the target samples (``[seed, 3]``).
+    title : str, optional
+    path : path-like, optional
+        Also write a PNG there.
+    """
+    robots = task.swarm.sample(int(n_robots), np.random.default_rng([seed, 0]))
+    fin = simulate(robots.states, robots.beta, controls, keep="final")[:, :2]
+    tgt = task.target.sample(int(n_robots), np.random.default_rng([seed, 3]))
+    fig = _figure(10.5, 3.6)
+    axes = fig.subplots(1, 3)
+    for ax, pts, name, col in ((axes[0], robots.positions, "initial", "0.45"), (axes[1], fin, "final", "tab:blue"),
+                               (axes[2], tgt, "target", "k")):
+        ax.scatter(pts[:, 0], pts[:, 1], s=5, c=col, alpha=0.6, lw=0)
+        ax.set_title(name, fontsize=9)
+        ax.tick_params(labelsize=7)
+    _share(axes, *shared_limits(robots.positions, fin, tgt))
+    fig.suptitle(title or f"{task.name} ({task.reading} reading): {n_robots} robots", fontsize=10)
+    if path is not None:
+        save_png(fig, path)
+    return fig
+
+
+def animate(task, controls, path: str | os.PathLike, *, n_robots: int = 400, seed: int = 0, n_frames: int = 40,
+            fps: int = 15, dpi: int = 80) -> Path:
+    """Animation of the swarm forming the pattern: a GIF (Pillow), or an MP4 when ``path`` ends in .mp4.
+
+    The target (light grey) is drawn under the moving robots; every frame has the same range
+    (initial, every intermediate and the target positions) and equal aspect. Written
+    atomically.
+
+    Parameters
+    ----------
+    task : Task
+    controls : ControlSignal
+    path : path-like
+        ``.gif`` (Pillow) or ``.mp4`` (needs imageio-ffmpeg).
+    n_robots : int, default 400
+        Robots drawn (their whole trajectory is kept: n_robots x N states).
+    seed : int, default 0
+    n_frames : int, default 40
+        Frames, evenly spaced over the horizon (the last one at T).
+    fps : int, default 15
+    dpi : int, default 80
+
+    Returns
+    -------
+    Path
+    """
+    import tempfile
+
+    from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
+    from matplotlib.figure import Figure
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".gif", ".mp4"):
+        raise ValueError(f"path must end in .gif or .mp4, got {path.name!r}")
+    robots = task.swarm.sample(check_positive_int(n_robots, "n_robots"), np.random.default_rng([seed, 0]))
+    traj = simulate(robots.states, robots.beta, controls)[..., :2]
+    tgt = task.target.sample(int(n_robots), np.random.default_rng([seed, 3]))
+    steps = np.unique(np.linspace(0, traj.shape[0] - 1, check_positive_int(n_frames, "n_frames", minimum=2)).round().astype(int))
+    fig = Figure(figsize=(4.6, 4.8), layout="constrained")
+    ax = fig.subplots()
+    ax.scatter(tgt[:, 0], tgt[:, 1], s=6, c="k", alpha=0.15, lw=0, label="target")
+    dots = ax.scatter(traj[0, :, 0], traj[0, :, 1], s=7, c="tab:blue", lw=0, label="swarm")
+    _share([ax], *shared_limits(traj.reshape(-1, 2), tgt))
+    ax.legend(fontsize=7, loc="upper right")
+    ax.tick_params(labelsize=7)
+    title = ax.set_title("", fontsize=9)
+    times = controls.times
+
+    def draw(k):
+        dots.set_offsets(traj[steps[k]])
+        title.set_text(f"{task.name}: t = {times[steps[k]]:.2f} / {times[-1]:g}")
+        return dots, title
+
+    anim = FuncAnimation(fig, draw, frames=len(steps), blit=False)
+    if suffix == ".mp4":
+        try:
+            import imageio_ffmpeg
+
+            import matplotlib
+
+            matplotlib.rcParams["animation.ffmpeg_path"] = imageio_ffmpeg.get_ffmpeg_exe()
+        except ImportError as exc:
+            raise ValueError("an .mp4 animation needs imageio-ffmpeg (pip install imageio-ffmpeg); write a .gif instead") from exc
+        writer = FFMpegWriter(fps=fps)
+    else:
+        writer = PillowWriter(fps=fps)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # The writers need a real file name: write beside the target, then rename over it.
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        anim.save(tmp, writer=writer, dpi=dpi)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
 
 
 def save_all(res, folder: str | os.PathLike, *, seed: int | None = None) -> dict[str, Path]:
