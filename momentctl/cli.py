@@ -68,24 +68,27 @@ def _set_threads() -> None:
         os.environ.setdefault(var, "1")
 
 
-def _task(name: str):
-    from . import tasks
-
-    return tasks.get(name)
+def _describe(t) -> list[str]:
+    """A task in four lines: sizes, swarm, target, notes."""
+    return [f"{t.name}: order {t.order}, T={t.T}, tau={t.tau}, |u|<={t.u_max}, |v|<={t.v_max}",
+            f"    initial {t.swarm.initial!r}, beta {t.swarm.beta!r}, heading {t.swarm.heading!r}, coupling {t.swarm.coupling}",
+            f"    target  {t.target!r}",
+            f"    {t.notes}"]
 
 
 def _cmd_tasks(args) -> int:
     from . import tasks
     from ._io import check_out_dir
 
+    if getattr(args, "tasks_command", None) == "show":
+        return _cmd_tasks_show(args)
+    if getattr(args, "tasks_command", None) == "new":
+        return _cmd_tasks_new(args)
     if args.out is not None:
         # Only tasks.png is written: the folder may hold other files, so it is not swapped.
         check_out_dir(args.out, replace=False)
     for t in tasks.all_tasks():
-        print(f"{t.name}: order {t.order}, T={t.T}, tau={t.tau}, |u|<={t.u_max}, |v|<={t.v_max}")
-        print(f"    initial {t.swarm.initial!r}, beta {t.swarm.beta!r}, heading {t.swarm.heading!r}, coupling {t.swarm.coupling}")
-        print(f"    target  {t.target!r}")
-        print(f"    {t.notes}")
+        print("\n".join(_describe(t)))
     if args.out is not None:
         path = _tasks_figure(tasks.all_tasks(), args.out / "tasks.png", args.seed)
         print(f"wrote {path}")
@@ -111,6 +114,67 @@ def _tasks_figure(task_list, path: Path, seed: int) -> Path:
     return save_png(fig, path)
 
 
+def _cmd_tasks_show(args) -> int:
+    """One task (a name or a file): its description, the verdict, and a figure of initial and target on one axis range."""
+    from . import tasks
+    from ._io import check_out_dir
+    from .workflows import verdict_lines
+
+    task = tasks.resolve(args.task, reading=args.reading)  # a bad file fails here: nothing is written
+    out = check_out_dir(args.out or "runs/tasks", replace=False)
+    verdict = verdict_lines(task)
+    print("\n".join(_describe(task)))
+    for line in verdict:
+        print(line)
+    path = _task_figure(task, out / f"{task.name}.png", args.seed, verdict)
+    print(f"wrote {path}")
+    return 0
+
+
+def _cmd_tasks_new(args) -> int:
+    """Write a commented task file that loads as it is (checked by loading it before it is written)."""
+    from . import taskfile
+
+    path = Path(args.out)
+    if path.suffix != ".toml":
+        raise CLIError(f"--out must name a .toml file, got {str(path)!r}")
+    if path.exists() and not args.force:
+        raise CLIError(f"--out {str(path)!r} exists; pass --force to replace it")
+    if path.parent.exists() and not path.parent.is_dir():
+        raise CLIError(f"--out {str(path)!r}: {str(path.parent)!r} is not a folder")
+    text = taskfile.template(args.name)
+    fields = taskfile.parse(text, path.parent, str(path))  # the template must load (a name that breaks it fails here)
+    taskfile.write(path, text)
+    print(f"wrote {path} (task {fields['name']!r}); edit it, then: momentctl tasks show {path}; momentctl solve {path}")
+    return 0
+
+
+def _task_figure(task, path: Path, seed: int, verdict: list[str] = ()) -> Path:
+    """Initial (grey) and target (colour) samples of one task on ONE axis with equal aspect, the verdict below.
+
+    One axis range for both patterns: how far the target lies from the start (and how big it is)
+    is read off directly.
+    """
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    from .compare.figures import save_png
+
+    rng = np.random.default_rng(seed)
+    init, targ = task.swarm.initial.sample(2000, rng), task.target.sample(4000, rng)
+    fig = Figure(figsize=(6, 6.4 + 0.18 * len(verdict)), layout="constrained")
+    ax = fig.add_subplot(1, 1, 1)
+    ax.scatter(*init.T, s=2, c="0.55", label="initial")
+    ax.scatter(*targ.T, s=2, c="C1", label="target")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(f"{task.name} ({task.reading} reading, order {task.order}, T = {task.T:g})", fontsize=10)
+    ax.legend(loc="best", fontsize=8, markerscale=4)
+    if verdict:
+        fig.text(0.02, 0.0, "\n".join(verdict), fontsize=7, va="bottom", ha="left", family="monospace", wrap=True)
+        fig.get_layout_engine().set(rect=(0, 0.04 + 0.022 * len(verdict), 1, 0.96 - 0.022 * len(verdict)))
+    return save_png(fig, path)
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with its errors on one line (no usage block), exit status 2 as before."""
 
@@ -130,10 +194,21 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
         sp.add_argument("--quick", action="store_true", help="reduced sizes: finishes in minutes on 2 cores")
 
-    sp = sub.add_parser("tasks", help="list the registered tasks (with --out: also draw them)")
+    sp = sub.add_parser("tasks", help="list the registered tasks (with --out: also draw them); tasks show / tasks new")
     sp.add_argument("--out", type=str, default=None, help="folder for tasks.png (initial vs target patterns)")
     sp.add_argument("--seed", type=int, default=0, help="seed of the drawn samples (default 0)")
     sp.set_defaults(func=_cmd_tasks)
+    tsub = sp.add_subparsers(dest="tasks_command", required=False, metavar="{show,new}")
+    tp = tsub.add_parser("show", help="describe one task (a name or a task file), its verdict, and draw it")
+    tp.add_argument("task", help="a registered task name or a task file (.toml)")
+    tp.add_argument("--reading", choices=("independent", "functional"), default=None,
+                    help="reading of the beta/position coupling (default: the file's, or independent)")
+    tp.add_argument("--out", type=str, default=None, help="folder for <name>.png (default runs/tasks)")
+    tp.add_argument("--seed", type=int, default=0, help="seed of the drawn samples (default 0)")
+    tp = tsub.add_parser("new", help="write a commented task file to start from (it loads as it is)")
+    tp.add_argument("name", help="the task's name")
+    tp.add_argument("--out", type=str, required=True, help="the .toml file to write")
+    tp.add_argument("--force", action="store_true", help="replace an existing file")
 
     from . import workflows
 

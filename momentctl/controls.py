@@ -151,13 +151,20 @@ class ControlSignal:
 
 
 def check_grid(signal: "ControlSignal", task, name: str = "signal") -> "ControlSignal":
-    """Refuse a signal on another time grid than ``task``'s (the one check every consumer makes).
+    """Refuse a signal on another time grid than ``task``'s, or recorded for another task (the one check every consumer makes).
 
     A signal on another grid would be scored at the wrong times or stretched silently; the
-    message names ``name`` and says how to convert it. Returns ``signal``.
+    message names ``name`` and says how to convert it. A signal whose metadata records its task
+    (``metadata["task"]`` with a ``"digest"``, as ``momentctl solve`` writes: see
+    :attr:`momentctl.tasks.Task.digest`) is refused for a task of another digest. Returns ``signal``.
     """
     if not isinstance(signal, ControlSignal):
         raise TypeError(f"{name} must be a ControlSignal, got {type(signal).__name__}")
+    rec = signal.metadata.get("task") if isinstance(signal.metadata, dict) else None
+    digest = getattr(task, "digest", None)
+    if isinstance(rec, dict) and rec.get("digest") is not None and digest is not None and rec["digest"] != digest:
+        raise ValueError(f"{name}: its controls were made for task {rec.get('name')!r} (digest {rec['digest']}), not for task "
+                         f"{task.name!r} (digest {digest}); solve this task, or pass the task file it was solved for")
     times = np.asarray(task.times, dtype=float)
     if signal.n_steps != times.size - 1 or not np.allclose(signal.times, times):
         raise ValueError(f"{name}: its signal's grid ({signal.n_steps} steps over [{signal.times[0]:g}, {signal.times[-1]:g}]) "

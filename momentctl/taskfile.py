@@ -32,7 +32,8 @@ from ._validation import MAX_ORDER
 from .distributions import Discrete, Fixed, ScalarLaw, ScaledBeta, TruncatedNormal, Uniform
 from .patterns import IMAGE_DENSITIES, Circle, Disk, Empirical, Image, Mixture, Pattern, Polygon, Rectangle, Segment, Text, Union
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "TaskFileError", "read", "parse", "dumps", "write", "template", "SHAPES", "LAWS"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "TaskFileError", "read", "parse", "parse_law", "dumps", "write", "template", "SHAPES",
+           "LAWS"]
 
 FORMAT = "momentctl.Task"
 FORMAT_VERSION = 1
@@ -222,6 +223,27 @@ def _law(v: Any, where: str, source: str, *, number_ok: bool = True) -> ScalarLa
         law = Discrete(tuple(values), None if probs is None else tuple(probs))
     r.done()
     return law
+
+
+def parse_law(text: str, where: str = "law") -> ScalarLaw:
+    """A law from a command-line word ``KIND:P1:P2...`` in the order of :data:`LAWS`
+    (``uniform:0.7:1.3``, ``truncnorm:1.1:0.08:0.8:1.2``, ``beta:2:5:0.8:1.2``, ``fixed:1``; a bare number is fixed).
+
+    Raises TaskFileError naming ``where``.
+    """
+    kind, *vals = str(text).strip().split(":")
+    try:
+        nums = [float(v) for v in vals]
+        if not vals:
+            return Fixed(float(kind))
+    except ValueError:
+        raise TaskFileError(f"{where}: {text!r} is not KIND:NUMBER:... (e.g. uniform:0.7:1.3)") from None
+    if kind not in LAWS or kind == "discrete":
+        raise TaskFileError(f"{where}: law must be one of uniform, truncnorm, beta, fixed; got {kind!r}")
+    keys = LAWS[kind]
+    if len(nums) != len(keys):
+        raise TaskFileError(f"{where}: {kind} takes {len(keys)} numbers ({':'.join(keys)}), got {len(nums)}")
+    return _law({"law": kind, **dict(zip(keys, nums))}, "", where)
 
 
 def _file(r: _Reader, k: str, folder: Path) -> Path:

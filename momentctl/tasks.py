@@ -129,9 +129,12 @@ class Task:
 
     @property
     def digest(self) -> str:
-        """16 hex digits of the SHA-256 of the task's definition (name, swarm, target, order, grid, bounds):
-        what a control file records to be refused for another task (:func:`momentctl.controls.check_grid`)."""
-        key = repr((self.name, self.swarm, self.target, self.order, self.T, self.tau, self.u_max, self.v_max))
+        """16 hex digits of the SHA-256 of the physical task (name, initial pattern, beta and heading laws, target,
+        grid and bounds): what a control file records to be refused for another task
+        (:func:`momentctl.controls.check_grid`). The reading and the order are left out: one
+        control sequence drives the same robots under either reading, scored at any order."""
+        sw = self.swarm
+        key = repr((self.name, sw.initial, sw.beta, sw.heading, self.target, self.T, self.tau, self.u_max, self.v_max))
         return hashlib.sha256(key.encode()).hexdigest()[:16]
 
     def save(self, path: str | os.PathLike) -> Path:

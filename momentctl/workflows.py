@@ -20,7 +20,7 @@ from typing import Sequence
 from ._io import atomic_open, check_out_dir, run_metadata, staged_run_dir, write_json
 from .tasks import Task
 
-__all__ = ["ReproduceConfig", "reproduce", "reproduce_task", "write_comparison", "add_subparsers"]
+__all__ = ["ReproduceConfig", "reproduce", "reproduce_task", "write_comparison", "add_subparsers", "verdict_lines"]
 
 
 @dataclass(frozen=True)
@@ -257,10 +257,14 @@ def reproduce_task(task: Task | str, out: Path, cfg: ReproduceConfig, *, progres
     res = compare(task, default_controllers(cfg), n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=cfg.scenarios,
                   w2_n=cfg.w2_n, progress=progress, executor=executor, resume=cache.folder)
     wall = time.perf_counter() - t0
+    from .compare.verdict import report_verdicts
+
+    report = report_verdicts(task, comparison=res)
     extra = (f"\nReading: **{task.reading}** (coupling {task.swarm.coupling!r}).\n"
-             f"\nWall time of this task (solve + train + evaluate): {wall:.0f} s.\n")
+             f"\nWall time of this task (solve + train + evaluate): {wall:.0f} s.\n"
+             + "".join(f"\n{line}\n" for line in ["## Verdict", *report.lines()]))
     paths = write_comparison(res, dest, title=f"momentctl reproduction: {task.name} ({task.reading} reading)",
-                             seed=cfg.seeds[0], extra_md=extra, sweep=sweep)
+                             seed=cfg.seeds[0], extra_md=extra, sweep=sweep, also={"verdict.json": report})
     cache.clear()  # the task's files are complete: its per-job files are no longer needed
     return paths
 
@@ -403,9 +407,9 @@ def reproduce(task_names: Sequence[str] | None, out: Path, cfg: ReproduceConfig,
     from . import tasks
     from .compare.executors import Executor, make_executor
 
-    names = list(task_names) if task_names else tasks.names()
-    for n in names:
-        tasks.get(n)  # fail fast on a typo, before hours of work
+    specs = list(task_names) if task_names else tasks.names()
+    by_spec = {spec: tasks.resolve(spec) for spec in specs}  # fail fast on a typo or a bad file, before hours of work
+    names = [t.name for t in by_spec.values()]
     out = Path(out)
     import pandas as pd
 
@@ -414,9 +418,9 @@ def reproduce(task_names: Sequence[str] | None, out: Path, cfg: ReproduceConfig,
     ex = make_executor(executor)
     try:
         for reading in cfg.readings:
-            for n in names:
+            for spec, n in zip(specs, names):
                 print(f"== {n} ({reading} reading)", flush=True)
-                paths = reproduce_task(tasks.get(n, reading=reading), out / reading, cfg, progress=progress,
+                paths = reproduce_task(tasks.with_reading(by_spec[spec], reading), out / reading, cfg, progress=progress,
                                        executor=ex, fresh=fresh)
                 results[f"{reading}/{n}"] = paths
                 w2[(reading, n)] = _w2_by_controller(pd.read_csv(paths["csv"]))
@@ -544,14 +548,63 @@ def _check_sizes(cfg: ReproduceConfig, task_list) -> None:
     check_memory(cfg.n_eval * steps * (3 + 2) * 8 * 2, f"--n-eval {cfg.n_eval}")
 
 
-def _cmd_solve(args) -> int:
+def _task_of(args) -> Task:
+    """The task a command names: a registered name or a task file (``--reading``, ``--order``, ``--T`` applied).
+
+    The one place where a command turns its task argument into a :class:`Task`
+    (:func:`momentctl.tasks.resolve`); a bad file is a one-line error before any work.
+    """
     from . import tasks
+
+    reading = getattr(args, "reading", None)
+    task = tasks.resolve(args.task, reading=None if reading == "both" else reading)
+    changes = {}
+    if getattr(args, "order", None) is not None:
+        changes["order"] = args.order
+    if getattr(args, "T", None) is not None:
+        changes["T"] = args.T
+    return task.with_(**changes) if changes else task
+
+
+def verdict_lines(task: Task, **results) -> list[str]:
+    """The reachability / quality verdict of ``task`` as lines of text (empty when no verdict applies).
+
+    The one place where ``tasks show``, ``solve`` and ``compare`` get the verdict they print
+    and put in their reports; ``results`` (e.g. ``solution=``, ``comparison=``) are what the
+    command has measured so far.
+    """
+    from .compare.verdict import report_verdicts
+
+    return report_verdicts(task, **results).lines()
+
+
+def _with_task_record(signal, task: Task):
+    """``signal`` with its task recorded in the metadata (refused for another task by check_grid)."""
+    from .controls import ControlSignal
+    from .tasks import task_record
+
+    return ControlSignal(signal.times, signal.u, signal.v, {**signal.metadata, "task": {**task_record(task), "digest": task.digest}})
+
+
+def _task_file_or_none(task: Task) -> dict:
+    """``{"task.toml": task}`` for :func:`write_comparison`'s ``also`` when the task has a task-file form, else {}."""
+    from . import taskfile
+    from .tasks import TaskFileError
+
+    try:
+        taskfile.dumps(task)
+    except TaskFileError:
+        return {}
+    return {"task.toml": task}
+
+
+def _cmd_solve(args) -> int:
     from .compare import Prepared, as_controller, compare
     from .ocp import solve_ocp
 
     from .cli import check_count
 
-    task = tasks.get(args.task)
+    task = _task_of(args)
     check_count(args.n_robots, "--n-robots")
     if args.starts is not None:
         check_count(args.starts, "--starts")
@@ -560,25 +613,36 @@ def _cmd_solve(args) -> int:
     print(f"solving the OCP of {task.name} ({args.ensemble}) ...", flush=True)
     sol = solve_ocp(task, ensemble=args.ensemble, n_robots=args.n_robots, seed=args.seed, n_starts=starts)
     print(f"IPOPT: {sol.status}; build {sol.build_time:.2f} s, solve {sol.solve_time:.2f} s; objective {sol.objective:.4g}")
-    solved = Prepared(sol.controls, sol.build_time + sol.solve_time, {"status": sol.status, "iterations": sol.iterations})
+    controls = _with_task_record(sol.controls, task)
+    solved = Prepared(controls, sol.build_time + sol.solve_time, {"status": sol.status, "iterations": sol.iterations})
     res = compare(task, {f"ocp-{args.ensemble}": as_controller(lambda task, seed: solved)}, n_eval=2000 if args.quick else 10_000,
                   seeds=(args.seed,), w2_n=500 if args.quick else 2000, progress=False)
-    paths = write_comparison(res, out, title=f"OCP ({args.ensemble}) on {task.name}", seed=args.seed,
-                             also={"controls.json": sol.controls})
+    from .compare.verdict import report_verdicts
+
+    report = report_verdicts(task, solution=sol, comparison=res)
+    verdict = report.lines()
+    extra = "".join(f"\n{line}\n" for line in (["## Verdict", *verdict] if verdict else []))
+    paths = write_comparison(res, out, title=f"OCP ({args.ensemble}) on {task.name}", seed=args.seed, extra_md=extra,
+                             also={"controls.json": controls, "verdict.json": report, **_task_file_or_none(task)})
     print(res.summary().to_string())
+    for line in verdict:
+        print(line)
+    if getattr(args, "animate", False):
+        from .compare.figures import animate
+
+        print(f"wrote {animate(task, controls, out / 'animation.gif', seed=args.seed)}")
     print(f"wrote {out / 'controls.json'} and {paths['report']}")
     return 0
 
 
 def _cmd_train(args) -> int:
-    from . import tasks
     from .ocp import solve_ocp
     from .rl import train_ppo
 
     from ._io import clean_temp_files
     from .cli import check_count
 
-    task = tasks.get(args.task)
+    task = _task_of(args)
     if args.timesteps is not None and args.timesteps < 1:
         raise ValueError(f"--timesteps must be >= 1, got {args.timesteps}")
     check_count(args.checkpoint_freq, "--checkpoint-freq")
@@ -612,11 +676,35 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _scenarios_of(args, task: Task):
+    """The scenarios of ``compare``: ``--scenarios`` (built-in names or 'all'; default nominal), then the
+    task file's own ``[[scenarios]]``, then one ``custom`` scenario from ``--beta`` / ``--meas-noise`` /
+    ``--act-noise`` when any is given. None: the nominal scenario only."""
+    from . import taskfile
+    from .compare.scenarios import Scenario, as_scenarios
+
+    extra = [Scenario(**kw) for kw in task.scenarios]
+    custom = {}
+    if getattr(args, "beta", None) is not None:
+        custom["beta"] = taskfile.parse_law(args.beta, "--beta")
+    if getattr(args, "meas_noise", None) is not None:
+        custom["measurement_noise"] = args.meas_noise
+    if getattr(args, "act_noise", None) is not None:
+        custom["actuation_noise"] = args.act_noise
+    if custom:
+        try:
+            extra.append(Scenario("custom", description="from the command line", **custom))
+        except ValueError as exc:
+            raise ValueError(f"--beta / --meas-noise / --act-noise: {exc}") from None
+    if not extra:
+        return args.scenarios
+    return as_scenarios([*as_scenarios(args.scenarios), *extra])
+
+
 def _cmd_compare(args) -> int:
-    from . import tasks
     from .compare import compare
 
-    task = tasks.get(args.task)
+    task = _task_of(args)
     cfg = _cfg(args)
     _check_sizes(cfg, [task])
     out = check_out_dir(args.out or f"runs/compare/{task.name}")  # before any controller is prepared
@@ -628,12 +716,21 @@ def _cmd_compare(args) -> int:
     if args.fresh:
         cache.clear()
     _mark_run_folder(out)
+    scenarios = _scenarios_of(args, task)
     with _executor(args) as ex:
-        res = compare(task, ctrls, n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=cfg.scenarios, w2_n=cfg.w2_n,
+        res = compare(task, ctrls, n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=scenarios, w2_n=cfg.w2_n,
                       executor=ex, resume=cache.folder)
-    paths = write_comparison(res, out, title=f"Comparison on {task.name}", seed=cfg.seeds[0])
+    from .compare.verdict import report_verdicts
+
+    report = report_verdicts(task, comparison=res)
+    verdict = report.lines()
+    extra = "".join(f"\n{line}\n" for line in (["## Verdict", *verdict] if verdict else []))
+    paths = write_comparison(res, out, title=f"Comparison on {task.name}", seed=cfg.seeds[0], extra_md=extra,
+                             also={"verdict.json": report, **_task_file_or_none(task)})
     cache.clear()
     print(res.summary().to_string())
+    for line in verdict:
+        print(line)
     print(f"wrote {paths['report']}")
     return 0
 
@@ -642,12 +739,13 @@ def _cmd_reproduce(args) -> int:
     from . import tasks
 
     cfg = _cfg(args)
-    _check_sizes(cfg, [tasks.get(n) for n in (args.tasks or tasks.names())])
+    task_list = [tasks.resolve(n) for n in (args.tasks or tasks.names())]
+    _check_sizes(cfg, task_list)
     # The folder holds one staged run folder per task and README.md: it is not swapped as a whole.
     out = check_out_dir(args.out or ("runs/quick" if args.quick else "runs/paper"), replace=False)
     for reading in cfg.readings:
-        for n in args.tasks or tasks.names():
-            check_out_dir(out / reading / tasks.get(n).name)
+        for t in task_list:
+            check_out_dir(out / reading / t.name)
     with _executor(args) as ex:
         reproduce(args.tasks, out, cfg, executor=ex, fresh=args.fresh)
     print(f"wrote {out / 'README.md'}")
@@ -656,17 +754,28 @@ def _cmd_reproduce(args) -> int:
 
 def add_subparsers(sub, common) -> None:
     """Add ``solve``, ``train``, ``compare`` and ``reproduce`` to an argparse subparsers object."""
+    task_help = "a registered task name (momentctl tasks) or a task file (.toml, docs/tasks.md)"
+
+    def task_options(sp, both: bool = False):
+        sp.add_argument("--reading", choices=("independent", "functional", *(("both",) if both else ())), default=None,
+                        help="reading of the beta/position coupling (default: the task file's, or independent)")
+
     sp = sub.add_parser("solve", help="solve the optimal-control baseline (CasADi + IPOPT) and score it")
-    sp.add_argument("task")
+    sp.add_argument("task", help=task_help)
+    task_options(sp)
+    sp.add_argument("--order", type=int, default=None, help="moment order M (default: the task's)")
+    sp.add_argument("--T", type=float, default=None, help="horizon (default: the task's; T / tau must be an integer)")
     sp.add_argument("--ensemble", choices=("quadrature", "samples"), default="quadrature")
     sp.add_argument("--n-robots", type=int, default=30, help="robots for --ensemble samples (default 30)")
     sp.add_argument("--starts", type=int, default=None,
                     help="multi-start count (default: the task's ocp_defaults, usually 1; --quick: 1)")
+    sp.add_argument("--animate", action="store_true", help="also write OUT/animation.gif: the swarm forming the pattern")
     common(sp)
     sp.set_defaults(func=_cmd_solve)
 
     sp = sub.add_parser("train", help="train moment-latent PPO (optionally warm-started from the OCP)")
-    sp.add_argument("task")
+    sp.add_argument("task", help=task_help)
+    task_options(sp)
     sp.add_argument("--timesteps", type=int, default=None, help="PPO steps (default 200000; --quick 20000)")
     sp.add_argument("--warm-start", default="none", help="'none', 'ocp', or a ControlSignal .json file")
     sp.add_argument("--checkpoint-freq", type=int, default=None,
@@ -677,19 +786,25 @@ def add_subparsers(sub, common) -> None:
     sp.set_defaults(func=_cmd_train)
 
     sp = sub.add_parser("compare", help="score controllers on the same fresh swarms, with the reachability bound")
-    sp.add_argument("task")
+    sp.add_argument("task", help=task_help)
+    task_options(sp)
+    sp.add_argument("--beta", default=None, metavar="LAW",
+                    help="a custom scenario's beta law, e.g. uniform:0.7:1.3, truncnorm:MEAN:STD:LOW:HIGH, beta:A:B:LOW:HIGH, fixed:V")
+    sp.add_argument("--meas-noise", type=float, default=None, help="a custom scenario's measurement noise (std)")
+    sp.add_argument("--act-noise", type=float, default=None, help="a custom scenario's actuation noise (relative std)")
     sp.add_argument("--controllers", nargs="+", default=["zero", "centroid", "ocp-inf"],
                     help="built-ins (zero centroid ocp-30 ocp-inf ppo-cold ppo-warm ppo-robust mpc steering apg apg-cold) or files (.json ControlSignal / APGController, .zip PPO)")
     sp.add_argument("--seeds", type=int, nargs="+", default=None)
     sp.add_argument("--n-eval", type=int, default=None)
-    sp.add_argument("--scenarios", default=None, help="'all' or a scenario name (momentctl.compare.scenarios)")
+    sp.add_argument("--scenarios", default=None,
+                    help="'all' or a scenario name (momentctl.compare.scenarios); a task file's [[scenarios]] are added")
     sp.add_argument("--timesteps", type=int, default=None)
     _executor_options(sp)
     common(sp)
     sp.set_defaults(func=_cmd_compare)
 
     sp = sub.add_parser("reproduce", help="MAIN JOB: solve, train, compare and report the paper's tasks")
-    sp.add_argument("tasks", nargs="*", help="task names (default: all)")
+    sp.add_argument("tasks", nargs="*", help="task names or task files (default: all registered tasks)")
     sp.add_argument("--seeds", type=int, nargs="+", default=None)
     sp.add_argument("--timesteps", type=int, default=None)
     sp.add_argument("--n-eval", type=int, default=None)
