@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numbers
+import os
 from typing import Any
 
 import numpy as np
@@ -60,3 +61,33 @@ def check_finite_array(a: Any, name: str, shape_tail: tuple[int, ...] | None = N
 
 def check_point(p: Any, name: str) -> np.ndarray:
     return check_finite_array(p, name, shape_tail=(2,), ndim=1)
+
+
+# Command-line option checks: shared by the CLI's parser and the workflow handlers it calls.
+class CLIError(Exception):
+    """A user-facing error: printed as one line, exit status 2."""
+
+
+def check_seed(value, name: str = "--seed") -> int:
+    """numpy generators need seeds >= 0: refuse others naming the option, before any work."""
+    if value is not None and value < 0:
+        raise CLIError(f"{name} must be an integer >= 0, got {value}")
+    return value
+
+
+def check_count(value, name: str, minimum: int = 1):
+    """An integer option (``None``: its default) must be >= ``minimum``."""
+    if value is not None and value < minimum:
+        raise CLIError(f"{name} must be an integer >= {minimum}, got {value}")
+    return value
+
+
+def check_memory(n_bytes: float, what: str) -> None:
+    """Refuse a size whose arrays cannot fit in this machine's memory, before allocating them."""
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # not available on this platform
+        return
+    if n_bytes > 0.5 * total:
+        raise CLIError(f"{what} needs about {n_bytes / 2**30:.3g} GiB of memory, more than half of this "
+                       f"machine's {total / 2**30:.3g} GiB; use a smaller value")

@@ -17,36 +17,9 @@ import os
 import sys
 from pathlib import Path
 
+from ._validation import CLIError, check_seed
+
 __all__ = ["main", "build_parser"]
-
-
-class CLIError(Exception):
-    """A user-facing error: printed as one line, exit status 2."""
-
-
-def check_seed(value, name: str = "--seed") -> int:
-    """numpy generators need seeds >= 0: refuse others naming the option, before any work."""
-    if value is not None and value < 0:
-        raise CLIError(f"{name} must be an integer >= 0, got {value}")
-    return value
-
-
-def check_count(value, name: str, minimum: int = 1):
-    """An integer option (``None``: its default) must be >= ``minimum``."""
-    if value is not None and value < minimum:
-        raise CLIError(f"{name} must be an integer >= {minimum}, got {value}")
-    return value
-
-
-def check_memory(n_bytes: float, what: str) -> None:
-    """Refuse a size whose arrays cannot fit in this machine's memory, before allocating them."""
-    try:
-        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):  # not available on this platform
-        return
-    if n_bytes > 0.5 * total:
-        raise CLIError(f"{what} needs about {n_bytes / 2**30:.3g} GiB of memory, more than half of this "
-                       f"machine's {total / 2**30:.3g} GiB; use a smaller value")
 
 
 def _check_common(args) -> None:

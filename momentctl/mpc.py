@@ -124,9 +124,9 @@ def replan(task, law: ScalarLaw, past: ControlSignal, guess: ControlSignal, *, n
     nodes, heading_nodes : int, optional
         Quadrature sizes; default (None) the full solve's for this task
         (:func:`momentctl.ocp.quadrature_nodes`: 8 nodes over the layout coordinate of a functional
-        area layout, 16 otherwise). Before, a re-plan used 16 there: 64 virtual robots instead of 24 on
-        functional cluster-to-two-clusters, 2.5x the variables and ~4x the build + solve time of the full
-        solve (benchmarks/results/rl.md, "Session 7").
+        area layout, 16 otherwise). A fixed 16 would mean 64 virtual robots instead of 24 on
+        functional cluster-to-two-clusters: 2.5x the variables and ~4x the build + solve time of the full
+        solve (benchmarks/results/rl.md, re-plan quadrature).
     solver_options : dict, optional
         IPOPT options (default :data:`DEFAULT_REPLAN_OPTIONS`).
     **solve_kwargs
@@ -221,8 +221,8 @@ def plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, init
     ``cache=True`` (default): solved once per process for the same task, law, ``base``, ``prefix``,
     ``initial_guess``, solver options and -- where the full solve ran more than one start --
     ``seed``; later calls return the stored inputs, bit for bit the plan a solve gives (the robust
-    PPO start needs the same wide-law plan for every training seed of a task: benchmarks/results/rl.md
-    "Training speed, session 4"). ``cache=False`` always solves. See :func:`_plan_for_law` for the plan.
+    PPO start needs the same wide-law plan for every training seed of a task: benchmarks/results/rl.md,
+    training speed). ``cache=False`` always solves. See :func:`_plan_for_law` for the plan.
     """
     key = _plan_key(task, law, base, prefix, initial_guess, {**solve_kwargs, "_full_solve": bool(full_solve)}) \
         if cache else None
@@ -269,7 +269,7 @@ def _plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, ini
         the re-plan from ``initial_guess``'s tail. Where ``initial_guess`` is ``base`` (the robust PPO
         start's wide-law plan) this gives the same plan, to 4e-9 relative on the eight paper
         task/readings from their seed-0 design plans (from two other design plans of functional
-        line-to-cluster another, better one), in about half the time (benchmarks/results/rl.md, "Session 7", 6.).
+        line-to-cluster another, better one), in about half the time (benchmarks/results/rl.md, re-plan from the design plan).
     **solve_kwargs
         Passed to :func:`momentctl.ocp.solve_ocp` and :func:`replan`.
 

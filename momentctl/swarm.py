@@ -94,7 +94,7 @@ def _check_layout_once(layout: Callable, pattern: Pattern) -> None:
 
     Why: a swarm is rebuilt with another beta law for every domain-randomized training episode
     (``dataclasses.replace``), and the 131 072-point check cost 17 ms each time -- a third of a robust
-    PPO training under the functional reading (rl.md "Session 6"). The check depends on the layout and
+    PPO training under the functional reading (benchmarks/results/rl.md). The check depends on the layout and
     the pattern only, not on beta (layouts are taken to be pure functions)."""
     try:
         hash((layout, pattern))
@@ -176,7 +176,7 @@ class QuadratureEnsemble:
     def initial_moments(self, order: int) -> np.ndarray:
         """The initial pattern's exact moments ``(K,)`` (read-only), computed once per order: the
         training environments convolve with them at every step (measured: a third of the ensemble's
-        moment time, benchmarks/results/rl.md "Training speed, session 4")."""
+        moment time, benchmarks/results/rl.md, training speed)."""
         cache = self.__dict__.setdefault("_initial_moments", {})
         m = cache.get(order)
         if m is None:

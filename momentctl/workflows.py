@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Sequence
 
 from ._io import atomic_open, check_out_dir, run_metadata, staged_run_dir, write_json
+from ._validation import check_count, check_memory
 from .tasks import Task
 
 __all__ = ["ReproduceConfig", "reproduce", "reproduce_task", "write_comparison", "add_subparsers"]
@@ -538,8 +539,6 @@ def _executor_options(sp) -> None:
 
 def _check_sizes(cfg: ReproduceConfig, task_list) -> None:
     """Refuse an --n-eval whose trajectories (float64 states, kept positions) cannot fit in memory."""
-    from .cli import check_memory
-
     steps = max(t.n_steps for t in task_list) + 1
     check_memory(cfg.n_eval * steps * (3 + 2) * 8 * 2, f"--n-eval {cfg.n_eval}")
 
@@ -548,8 +547,6 @@ def _cmd_solve(args) -> int:
     from . import tasks
     from .compare import Prepared, as_controller, compare
     from .ocp import solve_ocp
-
-    from .cli import check_count
 
     task = tasks.get(args.task)
     check_count(args.n_robots, "--n-robots")
@@ -576,7 +573,6 @@ def _cmd_train(args) -> int:
     from .rl import train_ppo
 
     from ._io import clean_temp_files
-    from .cli import check_count
 
     task = tasks.get(args.task)
     if args.timesteps is not None and args.timesteps < 1:

@@ -411,7 +411,7 @@ def test_real_ppo_if_available():
     assert t.loc[("ppo-warm", "nominal"), "compute_time"] > t.loc[("ocp-inf", "nominal"), "compute_time"]
 
 
-def test_review_fixes_grid_skip_and_dropout(tmp_path):
+def test_other_grid_bad_dropout_step_and_failing_controller_are_handled(tmp_path):
     import numpy as np
     import pytest
 

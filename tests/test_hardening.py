@@ -1,4 +1,4 @@
-"""Hardening (issue 13): every bad input a named one-line error, run folders consistent after a
+"""Hardening: every bad input a named one-line error, run folders consistent after a
 kill, archives validated on load, resume exact.
 
 The CLI cases run in-process through ``momentctl.cli.main`` (same code path as the console

@@ -149,7 +149,7 @@ def test_bad_arguments():
 
 @pytest.mark.slow
 def test_cluster_to_two_clusters_beta_skewed_close_to_nominal():
-    # Done-when of issue 10 at paper scale (10^4 robots, one seed here): the MPC under the skewed
+    # The MPC's robustness goal at paper scale (10^4 robots, one seed here): the MPC under the skewed
     # batch is close to its own nominal; the open-loop OCP is not (measured: 0.573 vs 0.108).
     task = mc.tasks.get("cluster-to-two-clusters")
     init = OCPController("quadrature")

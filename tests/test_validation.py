@@ -226,7 +226,7 @@ def test_no_nan_escapes_from_the_pipeline():
     assert np.all(np.isfinite(dynamics.moment_rates(traj[-1], robots.beta, 0.0, 2.0, task.order)))
 
 
-def test_review_fixes_laws_and_env():
+def test_degenerate_laws_couplings_and_env_options_are_checked():
     import pytest
 
     from momentctl.distributions import TruncatedNormal, Uniform

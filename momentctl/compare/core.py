@@ -38,6 +38,7 @@ from ..moments import rkhs_sq_error, sample_moments
 from ..tasks import Task
 from .executors import Executor
 from .scenarios import Scenario, as_scenarios
+from .storage import JobCache, Rollout
 
 __all__ = [
     "Controller",
@@ -199,34 +200,6 @@ def _prepare(ctrl: Controller, task: Task, seed: int) -> Prepared:
         check_grid(out.control, task, f"controller {ctrl.name!r}")
     ct = wall if out.compute_time is None else float(out.compute_time)
     return Prepared(out.control, ct, dict(out.info))
-
-
-@dataclass
-class Rollout:
-    """Everything kept from one (controller, scenario, seed) evaluation, for figures and files.
-
-    Attributes
-    ----------
-    controller, scenario : str
-    seed : int
-    controls : ControlSignal
-        The inputs actually commanded (after saturation); replaying them open loop on the same
-        robots reproduces the run (without actuation noise).
-    rkhs_curve : ndarray, shape (N + 1,)
-        RKHS error at the task's order over time, over all robots.
-    positions : ndarray, shape (N + 1, keep_robots, 2), float32
-        Trajectory of the first ``keep_robots`` robots (for scatter and W2-over-time figures).
-    info : dict
-        The controller's ``Prepared.info``.
-    """
-
-    controller: str
-    scenario: str
-    seed: int
-    controls: ControlSignal
-    rkhs_curve: np.ndarray
-    positions: np.ndarray
-    info: dict
 
 
 @dataclass
@@ -636,8 +609,6 @@ def compare(
     results: dict[int, _JobResult] = {}
     cache = None
     if resume is not None:
-        from .storage import JobCache
-
         cache = JobCache(resume)
         base = _fingerprint({k: getattr(ctx, k) for k in ("n_eval", "n_tracked", "w2_n", "collision_robots", "d_min",
                                                           "high_order", "keep_robots", "w2_bound")} | {

@@ -23,6 +23,7 @@ from __future__ import annotations
 import io
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
 
@@ -31,7 +32,7 @@ import numpy as np
 from .._io import FormatError, atomic_open
 from ..controls import ControlSignal, _jsonable
 
-__all__ = ["save_controls", "load_controls", "JobCache", "FORMAT", "FORMAT_VERSION"]
+__all__ = ["save_controls", "load_controls", "JobCache", "Rollout", "FORMAT", "FORMAT_VERSION"]
 
 FORMAT = "momentctl.ControlsArchive"
 FORMAT_VERSION = 1
@@ -135,6 +136,34 @@ _JOB_FORMAT = "momentctl.ComparisonJob"
 _JOB_VERSION = 1
 
 
+@dataclass
+class Rollout:
+    """Everything kept from one (controller, scenario, seed) evaluation, for figures and files.
+
+    Attributes
+    ----------
+    controller, scenario : str
+    seed : int
+    controls : ControlSignal
+        The inputs actually commanded (after saturation); replaying them open loop on the same
+        robots reproduces the run (without actuation noise).
+    rkhs_curve : ndarray, shape (N + 1,)
+        RKHS error at the task's order over time, over all robots.
+    positions : ndarray, shape (N + 1, keep_robots, 2), float32
+        Trajectory of the first ``keep_robots`` robots (for scatter and W2-over-time figures).
+    info : dict
+        The controller's ``Prepared.info``.
+    """
+
+    controller: str
+    scenario: str
+    seed: int
+    controls: ControlSignal
+    rkhs_curve: np.ndarray
+    positions: np.ndarray
+    info: dict
+
+
 class JobCache:
     """Finished (controller, seed) jobs of a comparison, one ``<controller>__seed<s>.npz`` each.
 
@@ -171,8 +200,6 @@ class JobCache:
 
     def load(self, key: str, fingerprint: str) -> tuple | None:
         """The stored ``(controller, seed, rows, rollouts, None)``, or None (missing, stale or unreadable)."""
-        from .core import Rollout
-
         path = self._path(key)
         if not path.exists():
             return None
