@@ -10,7 +10,7 @@ either
   at the origin and carry the displacement ``D(beta, theta_0)``; the swarm's moments are the
   binomial convolution of the initial pattern's exact moments with their weighted moments,
   which for a fixed initial pattern is the constant matrix of
-  :func:`momentctl.moments.convolution_operator`: ``m = C @ [1, m_virtual]``. With monotone
+  :func:`momentctl.moments.convolution_operator`: ``m = C @ [1, m_virtual]``. With functional
   coupling the virtual robots start at their real positions and their weighted moments are the
   swarm's.
 * ``ensemble="samples"``: ``n_robots`` robots drawn with the seed (the paper's 30 observed

@@ -16,7 +16,7 @@ The swarm sets ``s = F_beta(beta)`` (so beta orders the robots along the layout)
 independently (a second, hidden coordinate that an area needs and a curve ignores):
 
 * Circle: angle ``2 pi s`` counter-clockwise from ``center + (radius, 0)``; Segment:
-  ``start + s (end - start)`` (today's ``"monotone"`` convention, w unused).
+  ``start + s (end - start)`` (the ``"monotone"`` convention, w unused).
 * Disk: ``s`` sets the coordinate along x through the quantile of the disk's x-marginal (the
   semicircle law), ``w`` the chord position ``y = c_y + (2 w - 1) sqrt(R^2 - (x - c_x)^2)``.
 * Rectangle: ``s`` runs along the longer side (x for a square), ``w`` across.

@@ -39,7 +39,7 @@ reach. Two computable lower bounds on it are combined (their maximum is reported
    ``upper``; it is NOT a bound on what a controller can do, since not every ``nu`` is
    realizable by a unicycle swarm).
 
-The bound does not apply to monotone coupling (there ``beta`` is a function of ``X_0``, so
+The bound does not apply to functional coupling (there ``beta`` is a function of ``X_0``, so
 ``Z`` and ``X_0`` are dependent): :class:`BoundNotApplicableError` says so.
 """
 
@@ -305,7 +305,7 @@ def covariance_check(task: Task, tol: float = 1e-9, warn: bool = False) -> Covar
     Raises
     ------
     BoundNotApplicableError
-        For monotone coupling.
+        For functional coupling (the task's position is a function of beta).
     """
     _check_independent(task)
     S0, SF = task.swarm.initial.covariance(), task.target.covariance()
