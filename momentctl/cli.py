@@ -92,6 +92,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``momentctl`` argument parser with every subcommand (``momentctl COMMAND --help``)."""
     p = _Parser(prog="momentctl", description=__doc__.splitlines()[0])
     # Read by main() wherever it appears; declared here for --help.
     p.add_argument("--debug", action="store_true", help="show the traceback of an error (anywhere on the command line)")
@@ -134,6 +135,8 @@ def _one_line(exc: BaseException) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the ``momentctl`` command on ``argv`` (default ``sys.argv[1:]``) and return its exit status
+    (0 success, 2 a bad argument or input, 3 a solver failure, 130 interrupted)."""
     _set_threads()
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv

@@ -233,6 +233,7 @@ def names() -> list[str]:
 
 
 def all_tasks() -> list[Task]:
+    """Every registered task, in registration order (the paper's four first)."""
     return list(_REGISTRY.values())
 
 
