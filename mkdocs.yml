@@ -1,6 +1,5 @@
 site_name: momentctl
 site_description: Pattern control of robot swarms through their moments
-repo_name: momentctl
 docs_dir: docs
 strict: true
 
