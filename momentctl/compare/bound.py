@@ -50,7 +50,7 @@ at most ``delta``); coordinate-wise clamping into the box of relevant displaceme
 contain 0 never lengthens a displacement, so the grid may still be cut to that box. A target
 farther than the fastest robot can drive then gets a bound from that distance instead of 0.
 
-The bound does not apply to monotone coupling (there ``beta`` is a function of ``X_0``, so
+The bound does not apply to functional coupling (there ``beta`` is a function of ``X_0``, so
 ``Z`` and ``X_0`` are dependent): :class:`BoundNotApplicableError` says so.
 """
 
@@ -317,7 +317,7 @@ def covariance_check(task: Task, tol: float = 1e-9, warn: bool = False) -> Covar
     Raises
     ------
     BoundNotApplicableError
-        For monotone coupling.
+        For functional coupling (the task's position is a function of beta).
     """
     _check_independent(task)
     S0, SF = task.swarm.initial.covariance(), task.target.covariance()
