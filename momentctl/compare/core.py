@@ -38,6 +38,7 @@ from ..moments import rkhs_sq_error, sample_moments
 from ..tasks import Task
 from .executors import Executor
 from .scenarios import Scenario, as_scenarios
+from .storage import JobCache, Rollout
 
 __all__ = [
     "Controller",
@@ -202,34 +203,6 @@ def _prepare(ctrl: Controller, task: Task, seed: int) -> Prepared:
 
 
 @dataclass
-class Rollout:
-    """Everything kept from one (controller, scenario, seed) evaluation, for figures and files.
-
-    Attributes
-    ----------
-    controller, scenario : str
-    seed : int
-    controls : ControlSignal
-        The inputs actually commanded (after saturation); replaying them open loop on the same
-        robots reproduces the run (without actuation noise).
-    rkhs_curve : ndarray, shape (N + 1,)
-        RKHS error at the task's order over time, over all robots.
-    positions : ndarray, shape (N + 1, keep_robots, 2), float32
-        Trajectory of the first ``keep_robots`` robots (for scatter and W2-over-time figures).
-    info : dict
-        The controller's ``Prepared.info``.
-    """
-
-    controller: str
-    scenario: str
-    seed: int
-    controls: ControlSignal
-    rkhs_curve: np.ndarray
-    positions: np.ndarray
-    info: dict
-
-
-@dataclass
 class ComparisonResult:
     """Outcome of :func:`compare`.
 
@@ -334,14 +307,6 @@ class ComparisonResult:
             raise ValueError(f"no run ({controller!r}, {scenario!r}, seed {seed}); runs: {sorted(self.rollouts)}") from None
 
 
-def _rkhs_curve(traj: np.ndarray, m_target: np.ndarray, order: int, chunk: int = 16) -> np.ndarray:
-    # Time-chunked: the full (N+1, n, order+1) power tables would not fit for n = 10^4.
-    out = np.empty(traj.shape[0])
-    for a in range(0, traj.shape[0], chunk):
-        out[a:a + chunk] = rkhs_sq_error(sample_moments(traj[a:a + chunk, :, :2], order), m_target, order)
-    return out
-
-
 @dataclass
 class _JobContext:
     """What every job of one comparison needs; picklable (sent to worker processes / Ray)."""
@@ -400,8 +365,16 @@ def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
         kw = sc.loop_kwargs(ctx.n_tracked)
         m0 = sample_moments(robots.positions, order)
         m0_hi = sample_moments(robots.positions, ctx.high_order)
+        # Only the first robots' trajectories are kept (figures, collisions); the RKHS curve is
+        # accumulated step by step, so memory is O(n_eval) and 10^6 robots fit in about 1 GB.
+        curve = np.empty(task.n_steps + 1)
+
+        def _curve(l, states, curve=curve):
+            curve[l] = rkhs_sq_error(sample_moments(states[:, :2], order), mF, order)
+
         try:
-            res = run_closed_loop(task, robots, p.control, np.random.default_rng([seed, 1]), **kw)
+            res = run_closed_loop(task, robots, p.control, np.random.default_rng([seed, 1]),
+                                  keep=max(ctx.keep_robots, ctx.collision_robots), on_step=_curve, **kw)
         except Exception as exc:
             # A policy that raises while acting is a failed controller too.
             if ctx.on_error == "raise":
@@ -415,7 +388,7 @@ def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
         episode_ct = float(getattr(p.control, "episode_compute_time", 0.0) or 0.0)
         episode_info = p.control.episode_info() if hasattr(p.control, "episode_info") else {}
         traj = res.trajectory
-        fin = traj[-1, :, :2]
+        fin = res.final[:, :2]
         m1, m1_hi = sample_moments(fin, order), sample_moments(fin, ctx.high_order)
         # The floor depends only on the target, w2_n and this seed's stream, not on the
         # controller or the scenario: solve it once (identical numbers, half the transport cost).
@@ -448,7 +421,7 @@ def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
             c.name, sc.name, seed,
             ControlSignal(res.controls.times, res.controls.u, res.controls.v,
                           {"name": c.name, "task": task.name, "scenario": sc.name, "seed": seed}),
-            _rkhs_curve(traj, mF, order),
+            curve,
             traj[:, :ctx.keep_robots, :2].astype(np.float32),
             {**p.info, **episode_info},
         ))
@@ -636,8 +609,6 @@ def compare(
     results: dict[int, _JobResult] = {}
     cache = None
     if resume is not None:
-        from .storage import JobCache
-
         cache = JobCache(resume)
         base = _fingerprint({k: getattr(ctx, k) for k in ("n_eval", "n_tracked", "w2_n", "collision_robots", "d_min",
                                                           "high_order", "keep_robots", "w2_bound")} | {
