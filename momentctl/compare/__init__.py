@@ -10,6 +10,7 @@ Modules: :mod:`~momentctl.compare.core` (protocol, :func:`compare`),
 :mod:`~momentctl.compare.builtin` (built-in controllers), :mod:`~momentctl.compare.bound`
 (reachability bound), :mod:`~momentctl.compare.scenarios` (robustness scenarios),
 :mod:`~momentctl.compare.figures` (matplotlib figures; imports matplotlib on use),
+:mod:`~momentctl.compare.verdict` (reachability and quality verdicts before and after a solve),
 :mod:`~momentctl.compare.executors` (serial / processes / Ray jobs), :mod:`~momentctl.compare.storage`
 (one controls archive per comparison, resumable jobs).
 Heavy dependencies (cvxpy, casadi, torch, matplotlib) are imported inside functions only.
@@ -32,6 +33,7 @@ from .core import COLUMNS, METRIC_COLUMNS, ComparisonResult, Controller, Functio
 from .executors import Executor, JobError, ProcessExecutor, RayExecutor, SerialExecutor, make_executor
 from .scenarios import NOMINAL, Scenario, default_scenarios
 from .storage import load_controls, save_controls
+from .verdict import Verdict, VerdictReport, comparison_verdicts, report_verdicts, solution_verdict, task_verdict
 
 __all__ = [
     "compare", "ComparisonResult", "Rollout", "Controller", "Prepared", "FunctionController", "as_controller",
@@ -42,4 +44,5 @@ __all__ = [
     "Scenario", "NOMINAL", "default_scenarios", "scenarios", "figures",
     "Executor", "SerialExecutor", "ProcessExecutor", "RayExecutor", "JobError", "make_executor", "executors",
     "load_controls", "save_controls", "storage",
+    "Verdict", "VerdictReport", "task_verdict", "solution_verdict", "comparison_verdicts", "report_verdicts",
 ]

@@ -7,7 +7,7 @@ certified lower bound on the final W2 of ANY broadcast controller where one appl
   ``v_max beta T``, so every final position lies within ``R = v_max beta_max T`` of its start.
   For any final coupling, glueing with the initial one gives
   ``W2(mu_T, mu_F)^2 >= inf_{pi in Pi(mu_0, mu_F)} E (|X_0 - Y| - R)_+^2`` (:func:`reach_bound`).
-  It is computed exactly (POT's network simplex) between the quantizations of both patterns;
+  It is solved exactly (a transport LP, HiGHS) between the quantizations of both patterns;
   the hinged cost is 1-Lipschitz in each point, so the quantization errors ``e_0 + e_F`` come
   off the root and the result stays a bound (certified when both quantizations are exact).
 * **Independent reading.** :func:`momentctl.compare.bound.reachability_bound`: the
@@ -42,7 +42,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import ot
+import scipy.sparse as sp
+from scipy.optimize import linprog
 
 from .._io import write_json
 from .._validation import check_positive_int
@@ -124,7 +125,7 @@ class Verdict:
 
 
 # --------------------------------------------------------------------------- bounds
-def reach_bound(task: Task, n_initial_atoms: int = 256, n_target_atoms: int = 256, seed: int = 0) -> tuple[float, float, bool]:
+def reach_bound(task: Task, n_initial_atoms: int = 128, n_target_atoms: int = 128, seed: int = 0) -> tuple[float, float, bool]:
     """Speed-and-horizon bound, valid under any reading (module docstring).
 
     Returns
@@ -141,8 +142,18 @@ def reach_bound(task: Task, n_initial_atoms: int = 256, n_target_atoms: int = 25
     qF = quantize(task.target, check_positive_int(n_target_atoms, "n_target_atoms"), seed=seed)
     d = np.sqrt(np.sum((q0.atoms[:, None, :] - qF.atoms[None, :, :]) ** 2, axis=-1))
     cost = np.maximum(d - R, 0.0) ** 2
-    val = float(ot.emd2(q0.weights / q0.weights.sum(), qF.weights / qF.weights.sum(), cost, numItermax=1_000_000))
-    return max(0.0, float(np.sqrt(max(val, 0.0))) - q0.error - qF.error), R, bool(q0.certified and qF.certified)
+    if not np.any(cost > 0):
+        return 0.0, R, bool(q0.certified and qF.certified)
+    A, B = cost.shape
+    # Transport LP (HiGHS): row sums the initial weights, column sums the target weights.
+    rows = sp.vstack([sp.kron(sp.eye(A), np.ones((1, B))), sp.kron(np.ones((1, A)), sp.eye(B))]).tocsr()
+    rhs = np.concatenate([q0.weights / q0.weights.sum(), qF.weights / qF.weights.sum()])
+    res = linprog(cost.ravel(), A_eq=rows, b_eq=rhs, bounds=(0, None), method="highs")
+    if res.status != 0:
+        raise RuntimeError(f"reach-bound transport LP not solved: HiGHS status {res.status} ({res.message})")
+    # Solver tolerance: a small margin keeps the optimum's value on the safe side.
+    val = max(float(res.fun) - 1e-9, 0.0)
+    return max(0.0, float(np.sqrt(val)) - q0.error - qF.error), R, bool(q0.certified and qF.certified)
 
 
 def density_max(pattern: Pattern) -> float | None:
@@ -165,12 +176,24 @@ def density_max(pattern: Pattern) -> float | None:
         parts = [density_max(c) for c in pattern.components]
         if any(p is None for p in parts):
             return None
+        dens = [w * p for w, p in zip(pattern.weights, parts)]
+        try:
+            boxes = [c.bounds() for c in pattern.components]
+        except NotImplementedError:
+            boxes = None
+        if boxes is not None and all(_apart(boxes[i], boxes[j]) for i in range(len(boxes)) for j in range(i)):
+            return float(max(dens))
         # Overlapping parts add up, so the sum bounds the density everywhere.
-        return float(sum(w * p for w, p in zip(pattern.weights, parts)))
+        return float(sum(dens))
     area = getattr(pattern, "area", None)
     if isinstance(area, float) and area > 0:  # uniform region (polygon, text)
         return 1.0 / area
     return None
+
+
+def _apart(a, b) -> bool:
+    """Two boxes ``(lower, upper)`` share no interior."""
+    return bool(np.any(np.asarray(a[1]) <= np.asarray(b[0])) or np.any(np.asarray(b[1]) <= np.asarray(a[0])))
 
 
 def _is_curve_swarm(task: Task) -> bool:
