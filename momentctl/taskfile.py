@@ -79,7 +79,7 @@ class _Reader:
         self.source, self.path = source, path
         if not isinstance(table, dict):
             self.fail(f"must be a table, got {_kind(table)}")
-        self.table, self.used = table, set()
+        self.table = table
 
     def key(self, k: str) -> str:
         return f"{self.path}.{k}" if self.path else k
@@ -92,7 +92,6 @@ class _Reader:
         return k in self.table
 
     def raw(self, k: str, default: Any = ...) -> Any:
-        self.used.add(k)
         if k not in self.table:
             if default is ...:
                 self.fail("missing (required)", k)
@@ -101,7 +100,6 @@ class _Reader:
 
     def number(self, k: str, default: Any = ..., *, positive: bool = False, lo: float | None = None, hi: float | None = None) -> float:
         if k not in self.table and default is not ...:
-            self.used.add(k)
             return default
         v = self.raw(k)
         if isinstance(v, bool) or not isinstance(v, (int, float)):
@@ -119,7 +117,6 @@ class _Reader:
 
     def integer(self, k: str, default: Any = ..., *, lo: int = 1, hi: int | None = None) -> int:
         if k not in self.table and default is not ...:
-            self.used.add(k)
             return default
         v = self.raw(k)
         if isinstance(v, bool) or not isinstance(v, int):
@@ -130,7 +127,6 @@ class _Reader:
 
     def string(self, k: str, default: Any = ..., *, choices: tuple | None = None) -> str:
         if k not in self.table and default is not ...:
-            self.used.add(k)
             return default
         v = self.raw(k)
         if not isinstance(v, str):
@@ -141,7 +137,6 @@ class _Reader:
 
     def point(self, k: str, default: Any = ...) -> tuple[float, float]:
         if k not in self.table and default is not ...:
-            self.used.add(k)
             return default
         v = self.raw(k)
         return tuple(self.numbers(v, self.key(k), length=2))
@@ -162,10 +157,11 @@ class _Reader:
                       + (f" of length {len(v)}" if isinstance(v, list) else ""), k)
         return np.array([self.numbers(p, f"{self.key(k)}[{i}]", length=2) for i, p in enumerate(v)])
 
-    def done(self) -> None:
-        extra = [k for k in self.table if k not in self.used]
+    def done(self, allowed: tuple[str, ...]) -> None:
+        """Refuse the first key that is not in ``allowed`` (the table's keys)."""
+        extra = [k for k in self.table if k not in allowed]
         if extra:
-            self.fail(f"unknown key (allowed here: {', '.join(sorted(self.used))})", extra[0])
+            self.fail(f"unknown key (allowed here: {', '.join(allowed)})", extra[0])
 
 
 def _kind(v: Any) -> str:
@@ -221,7 +217,7 @@ def _law(v: Any, where: str, source: str, *, number_ok: bool = True) -> ScalarLa
             if any(p < 0 for p in probs) or not math.isclose(sum(probs), 1.0, rel_tol=0.0, abs_tol=1e-12):
                 r.fail(f"must be {len(values)} non-negative numbers summing to 1", "probs")
         law = Discrete(tuple(values), None if probs is None else tuple(probs))
-    r.done()
+    r.done(("law", *LAWS[kind]))
     return law
 
 
@@ -265,7 +261,7 @@ def _shape(v: Any, where: str, source: str, folder: Path) -> Pattern:
         raise
     except (TypeError, ValueError, OSError) as exc:  # a constructor's own check (e.g. a self-crossing polygon)
         r.fail(str(exc))
-    r.done()
+    r.done(("shape", *SHAPES[kind]))
     return pattern
 
 
@@ -360,7 +356,7 @@ def _scenario(v: Any, where: str, source: str) -> dict:
             r.fail(f"must be < 1, got {out['dropout_fraction']:g}", "dropout_fraction")
     if r.has("description"):
         out["description"] = r.string("description")
-    r.done()
+    r.done(_SCENARIO_KEYS)
     return out
 
 
@@ -421,7 +417,7 @@ def parse(text: str, folder: str | os.PathLike = ".", source: str = "<task file>
     if out["reading"] == "functional" and not (out["beta"].continuous and out["beta"].high > out["beta"].low):
         sw.fail("the functional reading needs a continuous law with low < high (uniform, truncnorm, beta)", "beta")
     out["heading"] = _law(sw.raw("heading", 0.0), "swarm.heading", source)
-    sw.done()
+    sw.done(("beta", "heading"))
     out["initial"] = _shape(r.raw("initial"), "initial", source, folder)
     out["target"] = _shape(r.raw("target"), "target", source, folder)
     scen = r.raw("scenarios", [])
@@ -431,7 +427,7 @@ def parse(text: str, folder: str | os.PathLike = ".", source: str = "<task file>
     names = [s["name"] for s in out["scenarios"]]
     if len(set(names)) != len(names):
         r.fail(f"names must be unique, got {names}", "scenarios")
-    r.done()
+    r.done(_TOP)
     return out
 
 
