@@ -22,7 +22,7 @@ from .controls import ControlSignal
 from .moments import sample_moments
 from .swarm import Robots, Swarm
 
-__all__ = ["CHUNK_ROBOTS", "unicycle_step", "simulate", "simulate_final_moments", "simulate_robots", "ensemble_moments", "ensemble_positions"]
+__all__ = ["CHUNK_ROBOT_STEPS", "unicycle_step", "simulate", "simulate_final_moments", "simulate_robots", "ensemble_moments", "ensemble_positions"]
 
 
 def unicycle_step(states: np.ndarray, beta: np.ndarray, u, v, dt) -> np.ndarray:
@@ -65,9 +65,13 @@ def _check_controls(controls) -> ControlSignal:
     return controls
 
 
-#: Robots per chunk of :func:`simulate` with ``keep="final"``: the (N + 1, chunk, 3) work array
-#: of 200 steps is then about 100 MB whatever the swarm size.
-CHUNK_ROBOTS = 65_536
+#: Robot-steps per chunk of :func:`simulate` with ``keep="final"`` (chunks hold
+#: ``CHUNK_ROBOT_STEPS // N`` robots): the work arrays stay near 40 MB whatever the swarm size.
+CHUNK_ROBOT_STEPS = 500_000
+
+
+def _chunk_size(chunk: int | None, n_steps: int) -> int:
+    return max(1, CHUNK_ROBOT_STEPS // max(n_steps, 1)) if chunk is None else check_positive_int(chunk, "chunk")
 
 
 def _flow(s: np.ndarray, b: np.ndarray, controls: ControlSignal) -> np.ndarray:
@@ -108,7 +112,7 @@ def simulate(states0: np.ndarray, beta: np.ndarray, controls: ControlSignal, kee
         chunks of robots so memory stays ``O(n + N * chunk)`` instead of ``O(N * n)`` (the same
         numbers: each robot's cumulative sums do not depend on the other robots).
     chunk : int, optional
-        Robots per chunk for ``keep="final"`` (default :data:`CHUNK_ROBOTS`).
+        Robots per chunk for ``keep="final"`` (default ``CHUNK_ROBOT_STEPS // N``).
 
     Returns
     -------
@@ -126,7 +130,7 @@ def simulate(states0: np.ndarray, beta: np.ndarray, controls: ControlSignal, kee
         return _flow(s, b, controls)
     if keep != "final":
         raise ValueError(f"keep must be 'all' or 'final', got {keep!r}")
-    chunk = CHUNK_ROBOTS if chunk is None else check_positive_int(chunk, "chunk")
+    chunk = _chunk_size(chunk, controls.n_steps)
     out = np.empty(s.shape)
     n = s.shape[-2]
     for a in range(0, n, chunk):
@@ -204,7 +208,7 @@ def simulate_final_moments(robots: Robots, controls: ControlSignal, order: int, 
     controls : ControlSignal
     order : int
     chunk : int, optional
-        Robots per chunk (default :data:`CHUNK_ROBOTS`).
+        Robots per chunk (default ``CHUNK_ROBOT_STEPS // N``).
     n_keep : int, default 0
         Also return the final positions of the first ``n_keep`` robots (e.g. for a W2 subsample:
         robots are i.i.d., so the first ones are a random subsample).
@@ -216,8 +220,8 @@ def simulate_final_moments(robots: Robots, controls: ControlSignal, order: int, 
     kept : ndarray, shape (min(n_keep, n), 2)
     """
     order = check_order(order)
-    chunk = CHUNK_ROBOTS if chunk is None else check_positive_int(chunk, "chunk")
     controls = _check_controls(controls)
+    chunk = _chunk_size(chunk, controls.n_steps)
     n = robots.n
     total = None
     kept = []
