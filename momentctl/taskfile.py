@@ -548,18 +548,17 @@ def _table_lines(header: str, table: dict) -> list[str]:
     return lines
 
 
-def dumps(task: Any, folder: str | os.PathLike = ".", notes: str = "") -> str:
+def dumps(task: Any, folder: str | os.PathLike = ".") -> str:
     """Task-file text of ``task`` (a :class:`momentctl.tasks.Task`); ``file`` keys relative to ``folder``.
 
-    ``notes`` is written as the task's description (the caller strips what loading adds back).
     Raises TaskFileError for a pattern or law without a task-file form, or a user's own
     functional layout.
     """
     folder = Path(folder)
     sw = task.swarm
     head: dict[str, Any] = {"format": FORMAT, "format_version": FORMAT_VERSION, "name": task.name}
-    if notes:
-        head["notes"] = notes
+    if task.notes:
+        head["notes"] = task.notes
     head.update({"T": float(task.T), "tau": float(task.tau), "order": int(task.order), "reading": task.reading,
                  "u_max": float(task.u_max), "v_max": float(task.v_max)})
     lines = ["# momentctl task file: the format key by key is in docs/tasks.md", *(f"{k} = {_value(v)}" for k, v in head.items()), ""]

@@ -145,7 +145,8 @@ class Task:
         file cannot express (checked by reading the text back before anything is written).
         """
         path = Path(path)
-        text = taskfile.dumps(self, path.parent, notes=_description(self.notes))
+        path.parent.mkdir(parents=True, exist_ok=True)  # relative file keys are checked from it
+        text = taskfile.dumps(self, path.parent)
         if _from_fields(taskfile.parse(text, path.parent, str(path))) != self:
             raise TaskFileError(f"{path}: task {self.name!r} cannot be written exactly as a task file (a user's own "
                                 "functional layout or pattern subclass?); build it in Python instead")
@@ -265,17 +266,12 @@ def from_record(record: dict, source: object = "the file") -> Task:
     return base.with_(**changes) if changes else base
 
 
-def _description(notes: str) -> str:
-    """A task's notes without the reading sentences (:func:`with_reading` adds them back)."""
-    return notes.split(_FUNCTIONAL_NOTE)[0].replace(_INDEPENDENT_NOTE, "").strip()
-
-
 def _from_fields(f: dict) -> Task:
     """The task of :func:`momentctl.taskfile.parse`'s fields (under the file's reading)."""
     swarm = Swarm(f["initial"], beta=f["beta"], heading=f["heading"])
-    notes = (f["notes"].strip() + " " + _INDEPENDENT_NOTE).strip()
     task = Task(f["name"], swarm, f["target"], f["order"], T=f["T"], tau=f["tau"], u_max=f["u_max"], v_max=f["v_max"],
-                notes=notes, scenarios=f["scenarios"])
+                notes=f["notes"], scenarios=f["scenarios"])
+    # The functional reading's sentence is (re)written by with_reading, so saved notes read back the same.
     return with_reading(task, f["reading"])
 
 
