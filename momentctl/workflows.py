@@ -558,12 +558,15 @@ def _task_of(args) -> Task:
 
     reading = getattr(args, "reading", None)
     task = tasks.resolve(args.task, reading=None if reading == "both" else reading)
-    changes = {}
-    if getattr(args, "order", None) is not None:
-        changes["order"] = args.order
-    if getattr(args, "T", None) is not None:
-        changes["T"] = args.T
-    return task.with_(**changes) if changes else task
+    out = task
+    for opt, key in (("--order", "order"), ("--T", "T")):
+        value = getattr(args, key, None)
+        if value is not None:
+            try:
+                out = out.with_(**{key: value})
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"{opt} {value}: {exc}") from None
+    return out
 
 
 def verdict_lines(task: Task, **results) -> list[str]:

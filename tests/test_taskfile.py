@@ -162,7 +162,8 @@ def test_malformed_file_is_one_line_naming_the_key(path):
 
 
 @pytest.mark.parametrize("path", BAD[::3], ids=[Path(p).stem for p in BAD[::3]])
-@pytest.mark.parametrize("command", [["solve", "--quick"], ["tasks", "show"], ["compare", "--quick"]])
+@pytest.mark.parametrize("command", [["solve", "--quick"], ["tasks", "show"], ["compare", "--quick"], ["reproduce", "--quick"],
+                                     ["train", "--quick"]])
 def test_malformed_file_through_the_cli(path, command, tmp_path, capsys):
     out = tmp_path / "out"
     argv = [command[0], *command[1:2], path, "--out", str(out)] if command[0] == "tasks" else [command[0], path, *command[1:], "--out", str(out)]
