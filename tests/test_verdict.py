@@ -203,3 +203,28 @@ def test_functional_curve_flagged_after_a_solve_and_report_round_trip(tmp_path):
     d = json.loads(p.read_text())
     assert d["format"] == "momentctl.Verdict" and d["format_version"] == 1
     assert [x["kind"] for x in d["verdicts"]] == ["curve-to-area", v.kind]
+
+
+# ------------------------------------------------------------------ pictures compared by eye
+def test_solution_figure_panels_share_one_range_and_aspect():
+    from momentctl.compare import figures
+
+    fig = figures.solution_figure(FAR, _const(FAR, 0.0, FAR.v_max), n_robots=200)
+    axes = fig.axes[:3]
+    assert len({ax.get_xlim() for ax in axes}) == 1 and len({ax.get_ylim() for ax in axes}) == 1
+    assert all(ax.get_aspect() == 1.0 for ax in axes)
+    (x0, x1), (y0, y1) = axes[0].get_xlim(), axes[0].get_ylim()
+    assert x0 < -0.5 and x1 > 30.5 and (x1 - x0) == pytest.approx(y1 - y0)  # start and target both in view
+
+
+def test_animation_is_a_gif_with_the_requested_frames(tmp_path):
+    from PIL import Image as PILImage
+
+    from momentctl.compare import figures
+
+    p = figures.animate(SHIFT, _const(SHIFT, 0.0, 0.5), tmp_path / "a.gif", n_robots=50, n_frames=5, dpi=40)
+    with PILImage.open(p) as im:
+        assert im.format == "GIF" and im.n_frames == 5
+    assert not [q for q in tmp_path.iterdir() if q.name.startswith(".")]  # no temporary left
+    with pytest.raises(ValueError, match="gif or .mp4"):
+        figures.animate(SHIFT, _const(SHIFT, 0.0, 0.5), tmp_path / "a.png")
