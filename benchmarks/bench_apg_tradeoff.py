@@ -18,19 +18,26 @@ import time
 
 import numpy as np
 import torch
+
 torch.set_num_threads(1)
 import momentctl as mc
 from momentctl.apg import train_apg
 from momentctl.apg.controller import make_law_filter
-from momentctl.apg.train import _Episodes, rollout_loss
 from momentctl.apg.torch_sim import SwarmMoments
-from momentctl.ocp import solve_ocp
-from momentctl.distributions import Uniform, TruncatedNormal
+from momentctl.apg.train import _Episodes, rollout_loss
+from momentctl.distributions import TruncatedNormal, Uniform
 from momentctl.moments import rkhs_sq_error
-name = sys.argv[1]; its = int(sys.argv[2]); kw = json.loads(sys.argv[3]) if len(sys.argv) > 3 else {}
+from momentctl.ocp import solve_ocp
+
+name, its = sys.argv[1], int(sys.argv[2])
+kw = json.loads(sys.argv[3]) if len(sys.argv) > 3 else {}
 task = mc.tasks.get(name)
-t0 = time.time(); sol = solve_ocp(task); print("ocp", round(time.time()-t0,1), flush=True)
-t0 = time.time(); pol = train_apg(task, its, warm_start=sol, **kw); wall = time.time()-t0
+t0 = time.time()
+sol = solve_ocp(task)
+print("ocp", round(time.time() - t0, 1), flush=True)
+t0 = time.time()
+pol = train_apg(task, its, warm_start=sol, **kw)
+wall = time.time() - t0
 ocp0 = train_apg(task, 0, warm_start=sol, eval_batch=2, anchors=None, observe_law=False, observe_moments=True)
 ens = task.swarm.quadrature(16)
 sm = SwarmMoments(ens.initial.moments(task.order), task.target_moments(), task.order)

@@ -10,7 +10,8 @@ on the same numbers:
   speed gain and a blend of two plans (``residual="plans"``, :func:`plan_gates`);
 * the law gate of the robust policy: :func:`gates_from_moments` and its inverse
   :func:`labels_from_moments` (what plan and speed gain the identified beta law calls for);
-* :func:`decision_step` -- when the held evidence about the law is decided.
+* :func:`~momentctl.identification.decision_step` (re-exported) -- when the held evidence about the
+  law is decided.
 
 Observation (float32, shape ``(K [+ law] [+ heading] + 1,)``, ``K = order (order + 3) / 2``)
     ``obs[k] = clip((m_hat_k - m_F_k) / s_k, -obs_clip, obs_clip)`` for the moments in
@@ -36,6 +37,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ._validation import check_order, check_positive, check_positive_int
+from .identification import DECISION_STEP, decision_step
 from .moments import multi_indices, sample_moments
 
 __all__ = ["ObservationScaling", "RESIDUALS", "RESIDUAL_GAIN", "PLAN_DEAD_ZONE", "plan_gates", "warped_time",
@@ -81,7 +83,7 @@ class ObservationScaling:
     heading: int = 0
 
     @classmethod
-    def for_task(cls, task, order: int | None = None, obs_clip: float = 10.0) -> "ObservationScaling":
+    def for_task(cls, task, order: int | None = None, obs_clip: float = 10.0) -> ObservationScaling:
         """The default scaling of ``task`` (a :class:`momentctl.tasks.Task`) at ``order`` (default the task's)."""
         order = task.order if order is None else check_order(order)
         m0 = task.initial_moments(order)
@@ -107,11 +109,11 @@ class ObservationScaling:
     def obs_dim(self) -> int:
         return self.center.size * int(self.moments) + self.law + self.heading + 1
 
-    def with_law(self, n_features: int, moments: bool = True) -> "ObservationScaling":
+    def with_law(self, n_features: int, moments: bool = True) -> ObservationScaling:
         """A copy that also observes ``n_features`` identified-law features (and the moments unless ``moments=False``)."""
         return replace(self, law=check_positive_int(n_features, "n_features"), moments=bool(moments))
 
-    def with_heading(self, n_features: int) -> "ObservationScaling":
+    def with_heading(self, n_features: int) -> ObservationScaling:
         """A copy that also observes ``n_features`` nominal-heading features."""
         return replace(self, heading=check_positive_int(n_features, "n_features"))
 
@@ -157,7 +159,7 @@ class ObservationScaling:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ObservationScaling":
+    def from_dict(cls, d: dict) -> ObservationScaling:
         for gone in ("reference", "time_features"):
             if d.get(gone):
                 raise ValueError(f"observation option {gone!r} is no longer supported (see docs/experiments.md)")
@@ -314,23 +316,10 @@ def labels_from_moments(law_features: np.ndarray, mu0: float, s0: float, n_track
     return np.stack([a0, a1], axis=-1).astype(np.float32)
 
 
-#: Steps of the design plan before the wide plan may take over: the filter pins the tracked
+#: Steps of the design plan before the wide plan may take over (with raw law features; held evidence
+#: waits for :func:`~momentctl.identification.decision_step`): the filter pins the tracked
 #: robots' betas after 2 updates from noiseless positions (measured), and the wide plan is
 #: RE-PLANNED from the state the design plan reaches by then -- the open-loop plans are so
 #: sensitive to their first steps that switching to the wide law's own plan after 2 design
 #: steps loses a third of its gain, after 5 all of it (cluster-to-two-clusters).
 WIDE_PREFIX = 3
-#: Filter updates after which the evidence features are decided and then held for the rest of the
-#: episode (:class:`momentctl.identification.EvidenceFilter`). Why hold: a decision that is revised
-#: every step switches plans mid-course whenever the estimates move -- after a dropout (stopped
-#: robots read as slow ones: mean feature -0.74, spread +0.77 at the end of line-to-cluster) or
-#: while actuation noise averages out (the spread feature is +0.10 +- 0.11 after 3 updates under
-#: act-noise, +0.03 +- 0.10 after 10; design law -0.01 +- 0.09) -- and the wide plan is re-planned
-#: from the state reached at this step.
-DECISION_STEP = 10
-
-
-def decision_step(task) -> int:
-    """Updates before the evidence features are decided on ``task``: ``DECISION_STEP``, at most a tenth of
-    the horizon but at least ``WIDE_PREFIX`` (short test tasks)."""
-    return int(min(DECISION_STEP, max(WIDE_PREFIX, task.n_steps // 10)))

@@ -8,13 +8,14 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from momentctl import tasks  # noqa: E402
-from momentctl.apg import APGController, Randomization, train_apg  # noqa: E402
+from momentctl.apg import APG_FAMILY, APGController, Randomization, train_apg  # noqa: E402
 from momentctl.apg.torch_sim import SwarmMoments, sinc, unicycle_step, weighted_moments  # noqa: E402
 from momentctl.controllers import run_closed_loop  # noqa: E402
 from momentctl.controls import ControlSignal  # noqa: E402
 from momentctl.moments import rkhs_weights as mc_rkhs_weights  # noqa: E402
 from momentctl.moments import weighted_moments as np_weighted_moments  # noqa: E402
-from momentctl.simulate import ensemble_moments, simulate, unicycle_step as np_unicycle_step  # noqa: E402
+from momentctl.simulate import ensemble_moments, simulate  # noqa: E402
+from momentctl.simulate import unicycle_step as np_unicycle_step
 
 
 def _short(name="circle-to-circle", T=1.0):
@@ -150,7 +151,9 @@ def test_training_lowers_the_swarm_error():
 
 def test_save_load_round_trip_gives_identical_actions(tmp_path):
     task = _short()
-    pol = train_apg(task, randomize=Randomization(pool=4, measurement_noise=0.05), **_tiny())
+    from dataclasses import replace
+
+    pol = train_apg(task, randomize=replace(APG_FAMILY, pool=4, measurement_noise=(0.0, 0.05)), **_tiny())
     path = pol.save(tmp_path / "apg.json")
     back = APGController.load(path)
     rng = np.random.default_rng(9)
@@ -179,10 +182,41 @@ def test_policy_refuses_another_task():
 
 @pytest.mark.parametrize("kw, match", [({"iterations": -1}, "iterations"), ({"lr": -1.0}, "lr"), ({"effort": -1.0}, "effort"),
                                        ({"randomize": 3}, "randomize"), ({"warm_start": 3}, "warm_start"),
-                                       ({"randomize": {"halfwidth": (0.2, 0.1)}}, "halfwidth")])
+                                       ({"randomize": {"half_width": (0.2, 0.1)}}, "half_width"),
+                                       ({"randomize": {"actuation_noise": (0.0, 0.1)}}, "actuation noise")])
 def test_bad_arguments_are_refused(kw, match):
     with pytest.raises((ValueError, TypeError), match=match):
         train_apg(_short(), **{**_tiny(), **kw})
+
+
+def test_one_randomization_family_with_the_old_spelling_deprecated():
+    """APG draws from PPO's family class; the old Randomization(centre, halfwidth, ...) still works, with a warning,
+    and trains bit-identically to its new spelling."""
+    from dataclasses import replace
+
+    from momentctl.rl import DomainRandomization
+
+    new = replace(APG_FAMILY, pool=4, measurement_noise=(0.0, 0.05))
+    with pytest.warns(DeprecationWarning, match="DomainRandomization"):
+        old = Randomization(pool=4, measurement_noise=0.05)
+    assert isinstance(old, DomainRandomization) and old == new
+    with pytest.warns(DeprecationWarning):
+        from_dict = train_apg(_short(), randomize={"centre": (0.9, 1.1), "halfwidth": (0.1, 0.35), "pool": 4,
+                                                    "measurement_noise": 0.05}, **_tiny(iterations=1))
+    ref = train_apg(_short(), randomize=new, **_tiny(iterations=1))
+    assert from_dict.history["loss"] == ref.history["loss"]
+    with pytest.raises(ValueError, match="halfwidth|half_width"):
+        with pytest.warns(DeprecationWarning):
+            Randomization(halfwidth=(0.2, 0.1))
+    # The family's laws: APG's kind draws Uniform and TruncatedNormal laws on [c - h, c + h] within the ranges.
+    laws = APG_FAMILY.draw_laws(np.random.default_rng(0))
+    assert len(laws) == APG_FAMILY.pool and {type(x).__name__ for x in laws} == {"Uniform", "TruncatedNormal"}
+    assert all(0.9 - 0.35 - 1e-12 <= x.low and x.high <= 1.1 + 0.35 + 1e-12 for x in laws)
+    # PPO refuses a family it cannot draw episodes from.
+    from momentctl.rl import MomentLatentEnv
+
+    with pytest.raises(ValueError, match="scaled-beta"):
+        MomentLatentEnv(_short(), randomize=APG_FAMILY)
 
 
 def test_compare_builtin_apg_runs():
@@ -385,7 +419,7 @@ def test_evidence_policy_holds_the_design_plan_until_the_decision_and_round_trip
     """law_evidence=True: the features are exactly the design law's before the decision step, so the closed loop
     replays the warm start there (deviation mode) even for robots 25 % faster; after it the faster robots are
     evidence and change the inputs; save/load keeps the flag and gives bit-identical closed loops."""
-    from momentctl.rl.robust import decision_step
+    from momentctl.identification import decision_step
 
     task = _short("circle-to-circle", T=2.0)
     pol = _law_policy(task, law_evidence=True)

@@ -31,7 +31,7 @@ def test_action_repeat_equals_holding_the_action_k_steps(k):
     sobs, _ = single.reset(seed=seed)
     np.testing.assert_array_equal(sobs, one._last_obs[0])
     rng = np.random.default_rng(0)
-    for episode in range(2):  # crosses an automatic reset
+    for _episode in range(2):  # crosses an automatic reset
         for d in range(rep.template.n_decisions):
             a = rng.uniform(-1.2, 1.2, (n_envs, 2)).astype(np.float32)
             held = min(k, task.n_steps - d * k)

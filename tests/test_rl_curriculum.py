@@ -9,8 +9,8 @@ from momentctl.rl import MomentLatentEnv
 
 pytest.importorskip("stable_baselines3")
 
-from rl_helpers import mean_heading as _mean_heading  # noqa: E402
 from rl_helpers import closed_loop_and_training_env  # noqa: E402
+from rl_helpers import mean_heading as _mean_heading  # noqa: E402
 from rl_helpers import short_task as _short  # noqa: E402
 
 

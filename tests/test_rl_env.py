@@ -130,7 +130,7 @@ def test_population_reward_and_terminal_weight():
     env = MomentLatentEnv(task, n_tracked=5, n_population=60, reward_on="population", terminal_weight=4.0, reward_scale=1.0)
     env.reset(seed=2)
     tf = task.target_moments()
-    for step in range(task.n_steps):
+    for _step in range(task.n_steps):
         _, r, _, trunc, info = env.step(np.array([0.4, 0.6], dtype=np.float32))
         pop = rkhs_error(env.states[:, :2], tf, task.order)
         assert info["population_rkhs_error"] == pytest.approx(pop)
@@ -176,7 +176,7 @@ def test_vec_env_matches_single_envs_step_for_step():
     sobs = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)])
     np.testing.assert_array_equal(vobs, sobs)
     rng = np.random.default_rng(0)
-    for step in range(25):  # crosses two automatic resets
+    for _step in range(25):  # crosses two automatic resets
         acts = rng.uniform(-1.3, 1.3, (n_envs, 2)).astype(np.float32)
         vobs, vrew, vdone, vinfo = venv.step(acts)
         for i, e in enumerate(envs):

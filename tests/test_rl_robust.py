@@ -451,9 +451,9 @@ def _cell_error(task, law, base, alt, feats):
     step), through momentctl.simulate.simulate of the explicit ControlSignal (the reference of mean_gain_check)."""
     from dataclasses import replace
 
+    from momentctl.latent import decision_step, design_moments, labels_from_moments, scale_actions
     from momentctl.moments import rkhs_sq_error
     from momentctl.ocp import quadrature_nodes
-    from momentctl.latent import decision_step, design_moments, labels_from_moments, scale_actions
     from momentctl.simulate import simulate
 
     mu0, s0 = design_moments(task.swarm.beta)
@@ -472,9 +472,9 @@ def test_mean_gain_check_is_the_model_comparison_and_agrees_with_monte_carlo():
     robots sampled from the law (functional reading: the gain can hurt)."""
     from dataclasses import replace
 
+    from momentctl.latent import _bilinear, design_moments
     from momentctl.moments import rkhs_sq_error, sample_moments
     from momentctl.rl.randomization import ScaledBeta, as_randomization
-    from momentctl.latent import _bilinear, design_moments
     from momentctl.rl.robust import mean_gain_check
     from momentctl.simulate import simulate
 

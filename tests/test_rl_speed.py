@@ -85,9 +85,7 @@ def test_law_only_observation_is_the_same_without_sample_moments(rng):
 
 def test_evidence_filter_features_before_and_at_the_decision():
     """Zeros of the batch's shape before the decision step, then the evidence of the filter's features there, held."""
-    from momentctl.identification import OnlineBetaFilter
-    from momentctl.identification import EvidenceFilter
-    from momentctl.identification import evidence_features
+    from momentctl.identification import EvidenceFilter, OnlineBetaFilter, evidence_features
 
     task = tasks.get("line-to-cluster").with_(T=1.0)
     robots = task.swarm.sample(5 * 30, np.random.default_rng(3))

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 
@@ -183,7 +182,7 @@ def test_save_load_identical_actions(tmp_path):
     assert PPOController.load(path).task.T == 0.5
     # A signal file is not a controller archive.
     sig = ControlSignal.zeros(T=0.5).save(tmp_path / "sig.json")
-    with pytest.raises(Exception):
+    with pytest.raises(FormatError):
         PPOController.load(sig)
     import zipfile
     with zipfile.ZipFile(tmp_path / "bad.zip", "w") as zf:

@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 import torch
 
 from .._io import FormatError, read_json, write_json
@@ -155,7 +154,7 @@ class APGController:
         return write_json(path, _FORMAT, _VERSION, payload)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, task: Task | None = None) -> "APGController":
+    def load(cls, path: str | os.PathLike, task: Task | None = None) -> APGController:
         """Read a controller written by :meth:`save` (``task``: default the registered task of the stored name)."""
         doc = read_json(path, _FORMAT, _VERSION)
         tm = doc["task"]

@@ -3,7 +3,7 @@
 Each iteration rolls out ``batch`` episodes of the task at once, all in one float64 torch graph:
 
 1. each episode gets a beta law (the task's, or with ``randomize`` one drawn from a family of
-   Uniform and TruncatedNormal laws, see :class:`Randomization`), FRESH tracked robots drawn
+   Uniform and TruncatedNormal laws, :data:`APG_FAMILY`), FRESH tracked robots drawn
    from the swarm under that law (:meth:`momentctl.swarm.Swarm.sample`) and the law's
    quadrature ensemble of the infinite swarm (:meth:`momentctl.swarm.Swarm.quadrature`);
 2. every step the policy sees the tracked robots' sample moments (PPO's observation, optionally
@@ -13,10 +13,9 @@ Each iteration rolls out ``batch`` episodes of the task at once, all in one floa
    the quadrature nodes, which all advance by the exact unicycle step;
 3. the episode's cost is the infinite swarm's final squared RKHS error to the target (quadrature
    moments, convolved with the initial pattern's exact moments under independent coupling) plus
-   ``effort * sum (u^2 + v^2) tau`` (the OCP's effort term) and optionally ``running`` times
-   the mean error over the grid, all divided by the initial error ``||m0 - m_F||_H^2``; the
-   loss is the batch mean of its logarithm (default) or of the cost itself;
-4. one Adam step on the gradient of the batch mean, clipped to ``max_grad_norm``.
+   ``EFFORT * sum (u^2 + v^2) tau`` (the OCP's effort term), divided by the initial error
+   ``||m0 - m_F||_H^2``; the loss is the batch mean of the cost;
+4. one Adam step on the gradient of the batch mean, clipped to ``MAX_GRAD_NORM``.
 
 Every ``eval_every`` iterations the policy is scored on a fixed validation batch (same draws
 every time) and the best one is returned: with a warm start the result is never worse on
@@ -26,98 +25,50 @@ validation than the start.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+import warnings
+from dataclasses import replace
 
 import numpy as np
-
 import torch
 from tqdm.auto import tqdm
 
 from .._validation import check_positive_int
 from ..controls import ControlSignal
-from ..distributions import ScalarLaw, TruncatedNormal, Uniform
+from ..distributions import ScalarLaw, Uniform
 from ..latent import ObservationScaling, decision_step
 from ..moments import rkhs_sq_error
 from ..mpc import plan_for_law
+from ..rl.randomization import APG_FAMILY, DomainRandomization, as_randomization
 from ..simulate import ensemble_moments
 from ..tasks import Task
 from .controller import APGController, make_law_filter
 from .policy import BASE_CLIP, APGNet
 from .torch_sim import SwarmMoments, step_xyt
 
-__all__ = ["Randomization", "default_anchors", "train_apg"]
+__all__ = ["APG_FAMILY", "Randomization", "default_anchors", "train_apg", "EFFORT", "MAX_GRAD_NORM", "DESIGN_LOG_ODDS", "LOSS_POWER"]
 
 
-@dataclass(frozen=True)
-class Randomization:
-    """Family of beta laws and measurement noise for training episodes.
+def Randomization(centre=(0.9, 1.1), halfwidth=(0.1, 0.35), std=(0.04, 0.2), truncnormal_fraction: float = 0.5,
+                  nominal_fraction: float = 0.25, measurement_noise: float = 0.0, pool: int = 64) -> DomainRandomization:
+    """The old spelling of APG's family: :data:`APG_FAMILY` with these fields (deprecated).
 
-    Each randomized episode draws a centre ``c ~ U(centre)`` and half-width ``h ~ U(halfwidth)``;
-    with probability ``truncnormal_fraction`` its law is ``TruncatedNormal(loc, std)`` on
-    ``[c - h, c + h]`` with ``loc ~ U(c - h, c + h)`` and ``std ~ U(std)``, otherwise
-    ``Uniform(c - h, c + h)``. A fraction ``nominal_fraction`` of the episodes keeps the task's
-    own law. Measurement noise of std ``~ U(0, measurement_noise)`` is added to the tracked
-    positions the policy sees.
-
-    Parameters
-    ----------
-    centre : (float, float), default (0.9, 1.1)
-    halfwidth : (float, float), default (0.1, 0.35)
-    std : (float, float), default (0.04, 0.2)
-    truncnormal_fraction : float, default 0.5
-    nominal_fraction : float, default 0.25
-    measurement_noise : float, default 0.0
-        Largest std (pattern units).
-    pool : int, default 64
-        Distinct laws drawn once per training (episodes pick from them; tracked robots are
-        still fresh every episode).
+    Use :class:`momentctl.rl.randomization.DomainRandomization` (``center``, ``half_width``, a
+    ``measurement_noise`` range) with ``laws="uniform-truncnormal"``.
     """
-
-    centre: tuple[float, float] = (0.9, 1.1)
-    halfwidth: tuple[float, float] = (0.1, 0.35)
-    std: tuple[float, float] = (0.04, 0.2)
-    truncnormal_fraction: float = 0.5
-    nominal_fraction: float = 0.25
-    measurement_noise: float = 0.0
-    pool: int = 64
-
-    def __post_init__(self):
-        for name in ("centre", "halfwidth", "std"):
-            lo, hi = getattr(self, name)
-            if not (np.isfinite(lo) and np.isfinite(hi) and 0 <= lo <= hi):
-                raise ValueError(f"{name} must be a range (lo, hi) with 0 <= lo <= hi, got {(lo, hi)}")
-        if self.centre[0] - self.halfwidth[1] <= 0:
-            raise ValueError(f"centre[0] - halfwidth[1] must be > 0 (beta is positive), got {self.centre[0] - self.halfwidth[1]}")
-        for name in ("truncnormal_fraction", "nominal_fraction"):
-            if not 0 <= getattr(self, name) <= 1:
-                raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}")
-        if not (np.isfinite(self.measurement_noise) and self.measurement_noise >= 0):
-            raise ValueError(f"measurement_noise must be a finite number >= 0, got {self.measurement_noise}")
-        check_positive_int(self.pool, "pool")
-
-    def draw_laws(self, rng: np.random.Generator) -> list[ScalarLaw]:
-        """``pool`` random laws."""
-        laws: list[ScalarLaw] = []
-        for _ in range(self.pool):
-            c = rng.uniform(*self.centre)
-            h = max(rng.uniform(*self.halfwidth), 1e-3)
-            if rng.random() < self.truncnormal_fraction:
-                laws.append(TruncatedNormal(float(rng.uniform(c - h, c + h)), float(max(rng.uniform(*self.std), 1e-3)), c - h, c + h))
-            else:
-                laws.append(Uniform(c - h, c + h))
-        return laws
+    warnings.warn("momentctl.apg.Randomization(centre, halfwidth, ...) is deprecated: use "
+                  "momentctl.rl.DomainRandomization(center, half_width, laws='uniform-truncnormal', ...)",
+                  DeprecationWarning, stacklevel=2)
+    return replace(APG_FAMILY, center=centre, half_width=halfwidth, std=std, truncnormal_fraction=truncnormal_fraction,
+                   nominal_fraction=nominal_fraction, measurement_noise=(0.0, measurement_noise), pool=pool)
 
 
-def _as_randomization(randomize) -> Randomization | None:
-    if randomize is None or randomize is False:
-        return None
+def _as_family(randomize) -> DomainRandomization | None:
+    """``randomize`` of :func:`train_apg`: True is :data:`APG_FAMILY` (PPO's True is its own default family)."""
     if randomize is True:
-        return Randomization()
-    if isinstance(randomize, Randomization):
-        return randomize
-    if isinstance(randomize, dict):
+        return APG_FAMILY
+    if isinstance(randomize, dict) and ("centre" in randomize or "halfwidth" in randomize):
         return Randomization(**randomize)
-    raise TypeError(f"randomize must be None, a bool, a Randomization or a dict of its fields, got {type(randomize).__name__}")
+    return as_randomization(randomize)
 
 
 def _base_signal(warm_start, task: Task) -> ControlSignal | None:
@@ -134,9 +85,11 @@ def _base_signal(warm_start, task: Task) -> ControlSignal | None:
 class _Episodes:
     """Draws batches of episodes (tracked robots + quadrature ensemble) as torch tensors."""
 
-    def __init__(self, task: Task, laws: list[ScalarLaw], nominal_fraction: float, n_tracked: int, nodes: int, noise: float):
+    def __init__(self, task: Task, laws: list[ScalarLaw], nominal_fraction: float, n_tracked: int, nodes: int,
+                 noise: tuple[float, float]):
         self.torch = torch
-        self.task, self.n_tracked, self.noise = task, n_tracked, noise
+        self.task, self.n_tracked, self.nodes = task, n_tracked, nodes
+        self.noise = (float(noise[0]), float(noise[1]))
         self.swarms = [task.swarm] + [replace(task.swarm, beta=law) for law in laws]
         self.nominal_fraction = nominal_fraction if laws else 1.0
         ens = [s.quadrature(nodes) for s in self.swarms]
@@ -154,9 +107,10 @@ class _Episodes:
         robots = [self.swarms[i].sample(self.n_tracked, rng) for i in idx]
         states = torch.as_tensor(np.stack([r.states for r in robots]))
         beta = torch.as_tensor(np.stack([r.beta for r in robots]))
-        sig = torch.as_tensor(rng.uniform(0.0, self.noise, batch) if self.noise > 0 else np.zeros(batch))
+        lo, hi = self.noise
+        sig = torch.as_tensor(rng.uniform(lo, hi, batch) if hi > 0 else np.zeros(batch))
         noise = sig[:, None, None] * torch.as_tensor(rng.standard_normal((batch, self.task.n_steps, self.n_tracked, 2)).transpose(1, 0, 2, 3)) \
-            if self.noise > 0 else None
+            if hi > 0 else None
         it = torch.as_tensor(idx)
         return (torch.cat([states, self.q_states[it]], dim=1), torch.cat([beta, self.q_beta[it]], dim=1), self.q_w[it], noise)
 
@@ -247,6 +201,128 @@ def rollout_loss(net, swarm_moments, task: Task, batch_tensors, n_tracked: int, 
     return (torch.log(cost) if power == 0 else cost ** power).mean(), final.detach()
 
 
+#: Fixed settings of :func:`train_apg` (measured, docs/experiments.md): the OCP's effort weight on
+#: ``sum (u^2 + v^2) tau``, the gradient clip, the log prior odds of the design law against each anchor in the
+#: choice of the plan (:mod:`momentctl.apg.policy`), and the power of the episode cost the batch mean is taken of.
+EFFORT = 1e-4
+MAX_GRAD_NORM = 1.0
+DESIGN_LOG_ODDS = 2.0
+LOSS_POWER = 1.0
+
+
+def _check_args(task, iterations, batch, n_tracked, nodes, eval_every, eval_batch, lr, nominal_tolerance, feedback,
+                observe_law, observe_moments) -> None:
+    if not isinstance(task, Task):
+        raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
+    if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 0:
+        raise ValueError(f"iterations must be an integer >= 0, got {iterations!r}")
+    for name, val in (("batch", batch), ("n_tracked", n_tracked), ("nodes", nodes), ("eval_every", eval_every),
+                      ("eval_batch", eval_batch)):
+        check_positive_int(val, name)
+    if not (np.isfinite(lr) and lr > 0):
+        raise ValueError(f"lr must be a finite number > 0, got {lr}")
+    if nominal_tolerance is not None and not (np.isfinite(nominal_tolerance) and nominal_tolerance >= 0):
+        raise ValueError(f"nominal_tolerance must be a finite number >= 0, got {nominal_tolerance}")
+    if feedback not in ("deviation", "observation"):
+        raise ValueError(f"feedback must be 'deviation' or 'observation', got {feedback!r}")
+    if not isinstance(observe_law, (bool, np.bool_)) or not isinstance(observe_moments, (bool, np.bool_)):
+        raise TypeError(f"observe_law and observe_moments must be bools, got {observe_law!r}, {observe_moments!r}")
+    if not observe_law and not observe_moments:
+        raise ValueError("observe_moments=False needs observe_law=True (the policy must observe something)")
+
+
+def _anchor_laws(anchors, task: Task, base, observe_law: bool) -> list[ScalarLaw]:
+    if isinstance(anchors, str):
+        if anchors != "auto":
+            raise ValueError(f"anchors must be None, 'auto' or a sequence of beta laws, got {anchors!r}")
+        anchors = default_anchors(task.swarm.beta, task.reading) if base is not None and observe_law else None
+    anchors = [] if anchors is None else list(anchors)
+    if anchors and (base is None or not observe_law):
+        raise ValueError("anchors need a warm_start and observe_law=True")
+    if not all(isinstance(a, ScalarLaw) for a in anchors):
+        raise TypeError("anchors must be momentctl.distributions laws (ScalarLaw)")
+    return anchors
+
+
+def _build_net(task: Task, base, scaling, feedback: str, nodes: int, observe_law: bool, observe_moments: bool, hidden,
+               anchors, anchor_shared_steps: int, n_tracked: int):
+    """The policy network on its base plan (and the anchor plans); returns ``(net, (anchor wall s, anchor cpu s))``."""
+    base_logits = ref = None
+    if base is not None:
+        b = base.clipped(task.u_max, task.v_max)
+        base_logits = np.arctanh(np.clip(np.column_stack([b.u / task.u_max, b.v / task.v_max]), -BASE_CLIP, BASE_CLIP))
+    if base is not None and feedback == "deviation":
+        replay = ControlSignal(task.times, task.u_max * np.tanh(base_logits[:, 0]), task.v_max * np.tanh(base_logits[:, 1]))
+        m_ref = ensemble_moments(task.swarm, replay, scaling.order, n_nodes=nodes)[:-1]
+        ref = np.clip((m_ref - scaling.center) / scaling.scale, -scaling.obs_clip, scaling.obs_clip)
+        if not observe_moments:
+            ref = ref[:, :0]
+    n_law = make_law_filter(task).n_features if observe_law else 0
+    ta, ca = time.perf_counter(), time.process_time()
+    a_feat, a_logits = _anchor_plans(task, anchors, base_logits, anchor_shared_steps) if anchors else (None, None)
+    anchor_time = (time.perf_counter() - ta, time.process_time() - ca)
+    x, w = task.swarm.beta.quadrature(64)
+    m = float(w @ x)
+    kurt = float(w @ (x - m) ** 4) / float(w @ (x - m) ** 2) ** 2
+    # Standard errors of n robots' sample mean and sample std, in units of the design std.
+    a_scale = (1.0 / np.sqrt(n_tracked), np.sqrt(max(kurt - 1.0, 1e-3) / (4.0 * n_tracked)))
+    net = APGNet(scaling.center, scaling.scale, scaling.obs_clip, scaling.order, task.n_steps, task.u_max, task.v_max,
+                 hidden, base_logits, ref, n_law=n_law, observe_moments=observe_moments,
+                 anchor_features=a_feat, anchor_logits=a_logits, anchor_scale=a_scale, design_log_odds=DESIGN_LOG_ODDS)
+    return net, anchor_time
+
+
+def _fit(net, task: Task, eps: _Episodes, rng, seed: int, iterations: int, batch: int, n_tracked: int, lr: float,
+         eval_every: int, eval_batch: int, nominal_cap_factor, new_filter, progress: bool) -> tuple[dict, tuple]:
+    """Adam on the batch loss with periodic validation; returns the history and ``(best loss, iteration, state)``."""
+    ens = task.swarm.quadrature(eps.nodes)
+    sm = SwarmMoments(None if ens.initial is None else ens.initial.moments(task.order), task.target_moments(), task.order)
+    e0 = float(rkhs_sq_error(task.initial_moments(), task.target_moments(), task.order)) or 1.0
+    # Validation: fixed draws, the first half under the task's own law (the nominal check).
+    val_nominal = np.arange(eval_batch) < max(1, eval_batch // 2)
+    val = eps.draw(eval_batch, np.random.default_rng([seed, 1]), nominal=val_nominal)
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(iterations, 1))
+
+    def validate() -> tuple[float, float]:
+        with torch.no_grad():
+            loss, final = rollout_loss(net, sm, task, val, n_tracked, e0, EFFORT, power=LOSS_POWER, law_filter=new_filter())
+        return float(loss), float(final[torch.as_tensor(val_nominal)].mean()) / e0
+
+    hist = {"loss": [], "final_error": [], "grad_norm": [], "val_iteration": [], "val_loss": [], "val_nominal": []}
+    vl, vn = validate()
+    nominal_cap = np.inf if nominal_cap_factor is None else vn * nominal_cap_factor
+    best = (vl, 0, {k: v.clone() for k, v in net.state_dict().items()})
+    hist["val_iteration"].append(0)
+    hist["val_loss"].append(vl)
+    hist["val_nominal"].append(vn)
+    bar = tqdm(total=iterations, desc=f"apg {task.name}") if progress else None
+    for it in range(1, iterations + 1):
+        loss, final = rollout_loss(net, sm, task, eps.draw(batch, rng), n_tracked, e0, EFFORT, power=LOSS_POWER,
+                                   law_filter=new_filter())
+        opt.zero_grad()
+        loss.backward()
+        gn = float(torch.nn.utils.clip_grad_norm_(net.parameters(), MAX_GRAD_NORM))
+        opt.step()
+        sched.step()
+        hist["loss"].append(float(loss.detach()))
+        hist["final_error"].append(float(final.mean()))
+        hist["grad_norm"].append(gn)
+        if it % eval_every == 0 or it == iterations:
+            vl, vn = validate()
+            hist["val_iteration"].append(it)
+            hist["val_loss"].append(vl)
+            hist["val_nominal"].append(vn)
+            if vl < best[0] and vn <= nominal_cap:
+                best = (vl, it, {k: v.clone() for k, v in net.state_dict().items()})
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{float(loss):.3g}", best=f"{best[0]:.3g}")
+    if bar is not None:
+        bar.close()
+    return hist, best
+
+
 def train_apg(
     task: Task,
     iterations: int = 30,
@@ -257,20 +333,13 @@ def train_apg(
     n_tracked: int = 30,
     nodes: int = 16,
     lr: float = 1e-3,
-    effort: float = 1e-4,
-    running: float = 0.0,
-    loss_power: float = 1.0,
-    max_grad_norm: float = 1.0,
     hidden: tuple[int, ...] = (64, 64),
     feedback: str = "deviation",
     observe_law: bool = True,
     observe_moments: bool = False,
     anchors="auto",
-    design_log_odds: float = 2.0,
     anchor_shared_steps: int | None = None,
     law_evidence: bool = True,
-    detach_obs: bool = False,
-    truncate: int | None = None,
     eval_every: int = 10,
     eval_batch: int = 32,
     nominal_tolerance: float | None = None,
@@ -288,8 +357,10 @@ def train_apg(
     warm_start : None, ControlSignal or OCPSolution
         Open-loop base of the policy (see :mod:`momentctl.apg.policy`): with a zero last layer
         the untrained policy replays it. None: cold start from ``u = v = 0``.
-    randomize : bool, Randomization or dict, default True
-        Train under randomized beta laws (and noise); False: the task's law only.
+    randomize : bool, DomainRandomization or dict, default True
+        Train under randomized beta laws (and measurement noise), a family of
+        :class:`momentctl.rl.randomization.DomainRandomization`; True: :data:`APG_FAMILY`; False:
+        the task's law only.
     batch : int, default 16
         Episodes per gradient step.
     n_tracked : int, default 30
@@ -298,16 +369,6 @@ def train_apg(
         Quadrature nodes over beta of the infinite swarm.
     lr : float, default 1e-3
         Adam step size (cosine-decayed to 0 over ``iterations``).
-    effort : float, default 1e-4
-        Weight of ``sum (u^2 + v^2) tau`` (the OCP's default).
-    running : float, default 0.0
-        Weight of the mean squared RKHS error over the grid.
-    loss_power : float, default 1.0
-        Minimize the batch mean of ``cost ** loss_power`` (0: ``log(cost)``). Smaller powers weigh
-        the nominal episodes (small error) more; measured on cluster-to-two-clusters, 0 froze the
-        warm start (no checkpoint improved on validation) and 0.5 / 0.25 traded the nominal error
-        as much as 1 did.
-    max_grad_norm : float, default 1.0
     hidden : tuple of int, default (64, 64)
     feedback : {"observation", "deviation"}, default "deviation"
         With a warm start, ``"deviation"`` feeds the network the deviation of the observation
@@ -317,47 +378,30 @@ def train_apg(
     observe_law : bool, default True
         Add the identified-law features of an :class:`~momentctl.identification.OnlineBetaFilter`
         (prior: the task's beta law), run online on the observed tracked positions and the
-        applied inputs, to the observation (see :mod:`momentctl.apg.policy`). The controller
-        runs the same filter in the closed loop.
+        applied inputs, to the observation. The controller runs the same filter in the closed loop.
     observe_moments : bool, default False
         Keep the tracked robots' sample-moment features in the observation (False: the
         identified law and time only; needs ``observe_law``).
     anchors : "auto", sequence of ScalarLaw or None, default "auto"
-        With a warm start and ``observe_law``: beta laws for which the OCP is solved as well
-        (:func:`momentctl.ocp.solve_ocp`, same task otherwise; its time counts as training);
-        the policy's base becomes the plan of the law (design or anchor) nearest to the
-        identified one (see :mod:`momentctl.apg.policy`), and the network learns the
+        With a warm start and ``observe_law``: beta laws for which the plan is solved as well (its
+        time counts as training); the policy's base becomes the plan of the law (design or anchor)
+        nearest to the identified one (see :mod:`momentctl.apg.policy`), and the network learns the
         correction on top of it.
-    design_log_odds : float, default 2.0
-        Log prior odds of the design law against each anchor in the choice of the plan (see
-        :mod:`momentctl.apg.policy`; the features' noise is that of ``n_tracked`` robots' sample
-        mean and std under the design law): a larger value keeps the design plan unless the
-        tracked robots reject the design law more clearly.
     anchor_shared_steps : int, optional
-        Each anchor plan starts with this many steps of the warm start (the filter needs the
-        robots to move before it can tell laws apart) and is re-planned from the state they
-        reach under the anchor law (:func:`momentctl.mpc.replan`). Default: the decision step
-        (:func:`momentctl.latent.decision_step`, 10 on the 200-step tasks) with
-        ``law_evidence``, else 5.
+        Each anchor plan starts with this many steps of the warm start and is re-planned from the
+        state they reach under the anchor law (:func:`momentctl.mpc.plan_for_law`). Default: the
+        decision step (:func:`momentctl.identification.decision_step`) with ``law_evidence``, else 5.
     law_evidence : bool, default True
-        Observe the held evidence features of :class:`momentctl.identification.EvidenceFilter` (zero
-        until the decision step, then kept only where the tracked robots actually observed
-        reject the design law, and held): the anchor choice is made once, on evidence
-        (benchmarks/results/apg.md). False: the raw features of every step.
-    detach_obs : bool, default False
-        Stop gradients through the observation (treat the feedback as given).
-    truncate : int, optional
-        Truncated backpropagation window in steps.
+        Observe the held evidence features of :class:`momentctl.identification.EvidenceFilter`: the
+        anchor choice is made once, on evidence. False: the raw features of every step.
     eval_every, eval_batch : int
         Validation period and size (fixed draws, half of them under the task's own law); the
         best validated policy is returned.
     nominal_tolerance : float, optional
         With a warm start, a checkpoint is eligible only if its mean final error on the nominal
-        half of the validation batch is at most this multiple of the warm start's: robustness
-        is not bought with the nominal solution (measured: randomized training trades a ~100x
-        larger nominal RKHS error for a 5-8x smaller one under shifted beta laws, and even a
-        learning rate of 1e-4 leaves the nominal error 37x larger after 5 steps, so a tight cap
-        returns the warm start). None: no cap.
+        half of the validation batch is at most this multiple of the warm start's (randomized
+        training traded a ~100x larger nominal RKHS error for a 5-8x smaller one under shifted
+        laws). None: no cap.
     seed : int, default 0
         Seeds the initialization and every draw: same seed, identical weights.
     progress : bool, default False
@@ -367,46 +411,18 @@ def train_apg(
     -------
     APGController
         ``history`` holds the losses, validation scores, ``wall_s`` and ``cpu_s`` (process CPU time; training
-        runs on one thread, so this is its wall time on an otherwise idle core), and of these
-        ``anchor_wall_s`` / ``anchor_cpu_s`` for the anchor plans' OCP solves.
+        runs on one thread), and of these ``anchor_wall_s`` / ``anchor_cpu_s`` for the anchor plans' solves.
     """
-    if not isinstance(task, Task):
-        raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
-    if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 0:
-        raise ValueError(f"iterations must be an integer >= 0, got {iterations!r}")
+    _check_args(task, iterations, batch, n_tracked, nodes, eval_every, eval_batch, lr, nominal_tolerance, feedback,
+                observe_law, observe_moments)
     iterations = int(iterations)
-    batch = check_positive_int(batch, "batch")
-    n_tracked = check_positive_int(n_tracked, "n_tracked")
-    nodes = check_positive_int(nodes, "nodes")
-    eval_every = check_positive_int(eval_every, "eval_every")
-    eval_batch = check_positive_int(eval_batch, "eval_batch")
-    for name, val in (("lr", lr), ("max_grad_norm", max_grad_norm)):
-        if not (np.isfinite(val) and val > 0):
-            raise ValueError(f"{name} must be a finite number > 0, got {val}")
-    for name, val in (("effort", effort), ("running", running), ("loss_power", loss_power),
-                      ("nominal_tolerance", 0.0 if nominal_tolerance is None else nominal_tolerance)):
-        if not (np.isfinite(val) and val >= 0):
-            raise ValueError(f"{name} must be a finite number >= 0, got {val}")
-    if truncate is not None:
-        truncate = check_positive_int(truncate, "truncate")
-    if feedback not in ("deviation", "observation"):
-        raise ValueError(f"feedback must be 'deviation' or 'observation', got {feedback!r}")
-    if not isinstance(observe_law, (bool, np.bool_)) or not isinstance(observe_moments, (bool, np.bool_)):
-        raise TypeError(f"observe_law and observe_moments must be bools, got {observe_law!r}, {observe_moments!r}")
-    if not observe_law and not observe_moments:
-        raise ValueError("observe_moments=False needs observe_law=True (the policy must observe something)")
-    rnd = _as_randomization(randomize)
+    rnd = _as_family(randomize)
+    if rnd is not None and rnd.actuation_noise != (0.0, 0.0):
+        raise ValueError("randomize: APG does not simulate actuation noise; pass actuation_noise=(0, 0)")
     base = _base_signal(warm_start, task)
-    if isinstance(anchors, str):
-        if anchors != "auto":
-            raise ValueError(f"anchors must be None, 'auto' or a sequence of beta laws, got {anchors!r}")
-        anchors = default_anchors(task.swarm.beta, task.reading) if base is not None and observe_law else None
-    anchors = [] if anchors is None else list(anchors)
-    if anchors and (base is None or not observe_law):
-        raise ValueError("anchors need a warm_start and observe_law=True")
-    if not all(isinstance(a, ScalarLaw) for a in anchors):
-        raise TypeError("anchors must be momentctl.distributions laws (ScalarLaw)")
-
+    anchors = _anchor_laws(anchors, task, base, observe_law)
+    if anchor_shared_steps is None:
+        anchor_shared_steps = decision_step(task) if law_evidence else 5
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     t0, c0 = time.perf_counter(), time.process_time()
@@ -414,94 +430,26 @@ def train_apg(
         rng = np.random.default_rng(seed)
         gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
         scaling = ObservationScaling.for_task(task)
-        base_logits = None
-        if base is not None:
-            b = base.clipped(task.u_max, task.v_max)
-            frac = np.column_stack([b.u / task.u_max, b.v / task.v_max])
-            base_logits = np.arctanh(np.clip(frac, -BASE_CLIP, BASE_CLIP))
-        ref = None
-        if base is not None and feedback == "deviation":
-            replay = ControlSignal(task.times, task.u_max * np.tanh(base_logits[:, 0]), task.v_max * np.tanh(base_logits[:, 1]))
-            m_ref = ensemble_moments(task.swarm, replay, scaling.order, n_nodes=nodes)[:-1]
-            ref = np.clip((m_ref - scaling.center) / scaling.scale, -scaling.obs_clip, scaling.obs_clip)
-            if not observe_moments:
-                ref = ref[:, :0]
-        n_law = make_law_filter(task).n_features if observe_law else 0
-        ta, ca = time.perf_counter(), time.process_time()
-        if anchor_shared_steps is None:
-            anchor_shared_steps = decision_step(task) if law_evidence else 5
-        a_feat, a_logits = _anchor_plans(task, anchors, base_logits, anchor_shared_steps) if anchors else (None, None)
-        anchor_time = (time.perf_counter() - ta, time.process_time() - ca)
-        x, w = task.swarm.beta.quadrature(64)
-        m = float(w @ x)
-        kurt = float(w @ (x - m) ** 4) / float(w @ (x - m) ** 2) ** 2
-        # Standard errors of n robots' sample mean and sample std, in units of the design std.
-        a_scale = (1.0 / np.sqrt(n_tracked), np.sqrt(max(kurt - 1.0, 1e-3) / (4.0 * n_tracked)))
-        net = APGNet(scaling.center, scaling.scale, scaling.obs_clip, scaling.order, task.n_steps, task.u_max, task.v_max,
-                     hidden, base_logits, ref, n_law=n_law, observe_moments=observe_moments,
-                     anchor_features=a_feat, anchor_logits=a_logits, anchor_scale=a_scale,
-                     design_log_odds=design_log_odds)
+        net, anchor_time = _build_net(task, base, scaling, feedback, nodes, observe_law, observe_moments, hidden,
+                                      anchors, anchor_shared_steps, n_tracked)
         new_filter = (lambda: make_law_filter(task, law_evidence)) if observe_law else (lambda: None)
         net.init_weights(gen, last_scale=0.0 if base is not None else 0.1)
         laws = rnd.draw_laws(rng) if rnd is not None else []
-        eps = _Episodes(task, laws, rnd.nominal_fraction if rnd else 1.0, n_tracked, nodes, rnd.measurement_noise if rnd else 0.0)
-        ens = task.swarm.quadrature(nodes)
-        sm = SwarmMoments(None if ens.initial is None else ens.initial.moments(task.order), task.target_moments(), task.order)
-        e0 = float(rkhs_sq_error(task.initial_moments(), task.target_moments(), task.order)) or 1.0
-        # Validation: fixed draws, the first half under the task's own law (the nominal check).
-        val_nominal = np.arange(eval_batch) < max(1, eval_batch // 2)
-        val = eps.draw(eval_batch, np.random.default_rng([seed, 1]), nominal=val_nominal)
-        opt = torch.optim.Adam(net.parameters(), lr=lr)
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(iterations, 1))
-
-        def validate() -> tuple[float, float]:
-            with torch.no_grad():
-                loss, final = rollout_loss(net, sm, task, val, n_tracked, e0, effort, running, power=loss_power,
-                                           law_filter=new_filter())
-            return float(loss), float(final[torch.as_tensor(val_nominal)].mean()) / e0
-
-        hist = {"loss": [], "final_error": [], "grad_norm": [], "val_iteration": [], "val_loss": [], "val_nominal": []}
-        vl, vn = validate()
-        nominal_cap = vn * nominal_tolerance if base is not None and nominal_tolerance is not None else np.inf
-        best = (vl, 0, {k: v.clone() for k, v in net.state_dict().items()})
-        hist["val_iteration"].append(0)
-        hist["val_loss"].append(vl)
-        hist["val_nominal"].append(vn)
-        bar = None
-        if progress:
-            bar = tqdm(total=iterations, desc=f"apg {task.name}")
-        for it in range(1, iterations + 1):
-            loss, final = rollout_loss(net, sm, task, eps.draw(batch, rng), n_tracked, e0, effort, running, detach_obs, truncate, loss_power,
-                                       new_filter())
-            opt.zero_grad()
-            loss.backward()
-            gn = float(torch.nn.utils.clip_grad_norm_(net.parameters(), max_grad_norm))
-            opt.step()
-            sched.step()
-            hist["loss"].append(float(loss.detach()))
-            hist["final_error"].append(float(final.mean()))
-            hist["grad_norm"].append(gn)
-            if it % eval_every == 0 or it == iterations:
-                vl, vn = validate()
-                hist["val_iteration"].append(it)
-                hist["val_loss"].append(vl)
-                hist["val_nominal"].append(vn)
-                if vl < best[0] and vn <= nominal_cap:
-                    best = (vl, it, {k: v.clone() for k, v in net.state_dict().items()})
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(loss=f"{float(loss):.3g}", best=f"{best[0]:.3g}")
-        if bar is not None:
-            bar.close()
+        eps = _Episodes(task, laws, rnd.nominal_fraction if rnd else 1.0, n_tracked, nodes,
+                        rnd.measurement_noise if rnd else (0.0, 0.0))
+        cap = nominal_tolerance if base is not None else None
+        hist, best = _fit(net, task, eps, rng, seed, iterations, batch, n_tracked, lr, eval_every, eval_batch, cap,
+                          new_filter, progress)
         net.load_state_dict(best[2])
     finally:
         torch.set_num_threads(threads)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     hist.update({"best_iteration": best[1], "best_val_loss": best[0], "wall_s": wall, "cpu_s": cpu, "seed": int(seed),
-                 "iterations": iterations, "batch": batch, "randomize": None if rnd is None else rnd.__dict__,
-                 "warm_start": base is not None, "lr": lr, "effort": effort, "running": running, "loss_power": loss_power, "nominal_tolerance": nominal_tolerance, "feedback": feedback if base is not None else "observation",
+                 "iterations": iterations, "batch": batch, "randomize": None if rnd is None else rnd.to_dict(),
+                 "warm_start": base is not None, "lr": lr, "effort": EFFORT, "loss_power": LOSS_POWER,
+                 "nominal_tolerance": nominal_tolerance, "feedback": feedback if base is not None else "observation",
                  "observe_law": bool(observe_law), "observe_moments": bool(observe_moments),
-                 "anchors": [repr(a) for a in anchors], "design_log_odds": design_log_odds,
+                 "anchors": [repr(a) for a in anchors], "design_log_odds": DESIGN_LOG_ODDS,
                  "anchor_wall_s": anchor_time[0], "anchor_cpu_s": anchor_time[1], "law_evidence": bool(law_evidence),
                  "anchor_shared_steps": anchor_shared_steps})
     return APGController(net, task, scaling, n_tracked, history=hist, law_evidence=law_evidence and bool(observe_law))

@@ -127,7 +127,7 @@ class PPOConfig:
     n_epochs: int = 10
     functional_cold: StartConfig | None = None
 
-    def for_reading(self, reading: str) -> "PPOConfig":
+    def for_reading(self, reading: str) -> PPOConfig:
         """The configuration under ``reading`` (``"independent"`` or ``"functional"``)."""
         if reading == "functional" and self.functional_cold is not None:
             return replace(self, cold=self.functional_cold, functional_cold=None)

@@ -32,15 +32,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch as th
 
 from .._io import FormatError, atomic_open
 from .._validation import check_positive_int
-import torch as th
-
 from ..controllers import run_closed_loop
 from ..controls import ControlSignal, _jsonable
-from ..tasks import READINGS, Task, from_record, task_record
 from ..latent import RESIDUALS, ObservationScaling, decision_step, scale_actions
+from ..tasks import READINGS, Task, from_record, task_record
 from .env import check_base_controls
 from .features import HeadingFeature, ObservationFeatures
 from .gated_policy import GatePrior
@@ -306,7 +305,7 @@ class PPOController:
         return Path(path)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, task: Task | None = None, *, env=None, **load_kwargs) -> "PPOController":
+    def load(cls, path: str | os.PathLike, task: Task | None = None, *, env=None, **load_kwargs) -> PPOController:
         """Read a controller written by :meth:`save`.
 
         Parameters

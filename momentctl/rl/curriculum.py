@@ -49,8 +49,8 @@ class HeadingCurriculum:
         (one-sided offsets mixed with ``delta = 0`` episodes), in [0, 1].
     sign : {1, -1}, default 1
         The side: offsets are ``sign * delta`` (counter-clockwise for 1). On a mirror-symmetric
-        task both sides are equivalent; on another task they lead to different branches (see
-        rl.md, "Cold PPO, session 3").
+        task both sides are equivalent; on another task they lead to different branches
+        (benchmarks/results/rl.md, "Cold default: the two-sided heading curriculum").
     """
 
     max_offset: float = 1.2

@@ -93,7 +93,8 @@ from ..controls import ControlSignal
 from ..latent import RESIDUALS, ObservationScaling, decision_step, scale_actions
 from ..moments import rkhs_sq_error, sample_moments
 from ..simulate import unicycle_step
-from ..tasks import Task, get as get_task
+from ..tasks import Task
+from ..tasks import get as get_task
 from .curriculum import as_heading_curriculum
 from .features import ObservationFeatures
 from .randomization import as_randomization
@@ -308,6 +309,9 @@ class MomentLatentEnv(gym.Env):
         self.swarm_states = self.ensemble.states0.copy()
         self.swarm_nodes = int(swarm_nodes)
         self.randomize = as_randomization(randomize)
+        if self.randomize is not None and (self.randomize.laws != "scaled-beta" or self.randomize.nominal_fraction):
+            raise ValueError("randomize: PPO draws a ScaledBeta law every episode (its quadrature shares the task's "
+                             "weights); pass laws='scaled-beta' and nominal_fraction=0")
         self.swarm_beta = self.ensemble.beta
         self.measurement_noise = self.actuation_noise = 0.0
         if as_state_spec(observe_state) is not None and (self.base_controls is not None or randomize):

@@ -56,7 +56,7 @@ class HeadingFeature:
     tau: float
 
     @classmethod
-    def for_task(cls, task: Task) -> "HeadingFeature":
+    def for_task(cls, task: Task) -> HeadingFeature:
         """The feature of ``task``; ValueError when its initial heading is not a fixed value."""
         heading = task.swarm.heading
         if not isinstance(heading, Fixed):
@@ -76,7 +76,7 @@ class HeadingFeature:
         return {**asdict(self), "with_turn": True}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "HeadingFeature":
+    def from_dict(cls, d: dict) -> HeadingFeature:
         if not d.get("with_turn", True):
             raise ValueError("heading features without the turn integral are no longer supported (docs/experiments.md)")
         return cls(float(d["theta0"]), float(d["mu0"]), float(d["tau"]))

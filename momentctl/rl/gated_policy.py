@@ -93,7 +93,7 @@ class GatePrior:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "GatePrior":
+    def from_dict(cls, d: dict[str, Any]) -> GatePrior:
         d = dict(d)
         # Archives written while the gate had shifted-plan options store them at their defaults.
         if d.pop("shift_means", None) is not None or not d.pop("mean_gate", True):

@@ -14,7 +14,7 @@ Imports torch and stable-baselines3.
 from __future__ import annotations
 
 import copy
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -44,7 +44,7 @@ class ObsNormalizer:
         self.count, self.clip_obs, self.epsilon = float(count), float(clip_obs), float(epsilon)
 
     @classmethod
-    def from_vec_normalize(cls, vn) -> "ObsNormalizer":
+    def from_vec_normalize(cls, vn) -> ObsNormalizer:
         """A frozen copy of a ``VecNormalize``'s current observation statistics."""
         return cls(vn.obs_rms.mean, vn.obs_rms.var, vn.obs_rms.count, vn.clip_obs, vn.epsilon)
 
@@ -57,11 +57,11 @@ class ObsNormalizer:
                 "epsilon": self.epsilon}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ObsNormalizer":
+    def from_dict(cls, d: dict) -> ObsNormalizer:
         return cls(d["mean"], d["var"], d["count"], d["clip_obs"], d["epsilon"])
 
 
-@lru_cache(maxsize=None)
+@cache
 def ppo_class():
     """PPO with an optional behaviour-cloning term, interleaved with the PPO epochs.
 

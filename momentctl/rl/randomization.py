@@ -1,4 +1,4 @@
-"""Domain randomization of moment-latent episodes (issue 11: a closed-loop policy that is robust).
+"""Domain randomization of the learners' training episodes: one family, shared by PPO and APG.
 
 Each training episode draws, from the environment's seeded generator, BEFORE its robots:
 
@@ -31,12 +31,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-
 from scipy.special import betainc, betaincinv
 
-from ..distributions import ScalarLaw, leggauss
+from ..distributions import ScalarLaw, TruncatedNormal, Uniform, leggauss
 
-__all__ = ["ScaledBeta", "DomainRandomization", "EpisodeDraw", "as_randomization"]
+__all__ = ["ScaledBeta", "DomainRandomization", "EpisodeDraw", "as_randomization", "APG_FAMILY", "LAW_KINDS"]
 
 
 @dataclass(frozen=True)
@@ -102,9 +101,14 @@ def _check_range(name: str, r) -> tuple[float, float]:
     return lo, hi
 
 
+#: How a family draws its beta laws: ``"scaled-beta"`` (:class:`ScaledBeta`, PPO's episodes: their quadrature
+#: nodes share the task's weights) or ``"uniform-truncnormal"`` (Uniform and TruncatedNormal laws, APG's family).
+LAW_KINDS = ("scaled-beta", "uniform-truncnormal")
+
+
 @dataclass(frozen=True)
 class DomainRandomization:
-    """The documented family of training episodes (see the module docstring).
+    """The documented family of randomized training episodes (see the module docstring), shared by PPO and APG.
 
     Parameters
     ----------
@@ -117,7 +121,19 @@ class DomainRandomization:
     measurement_noise : (float, float), default (0.0, 0.15)
         Range of the std of the position noise the policy observes (pattern length units).
     actuation_noise : (float, float), default (0.0, 0.15)
-        Range of the relative std of per-robot, per-step noise on (u, v).
+        Range of the relative std of per-robot, per-step noise on (u, v) (PPO only).
+    laws : {"scaled-beta", "uniform-truncnormal"}, default "scaled-beta"
+        The kind of beta law drawn (:data:`LAW_KINDS`). ``"uniform-truncnormal"`` (APG only): with
+        probability ``truncnormal_fraction`` a ``TruncatedNormal(loc, std)`` on ``[c - h, c + h]``,
+        ``loc ~ U(c - h, c + h)``, ``std ~ U(std)``, otherwise ``Uniform(c - h, c + h)``.
+    std : (float, float), default (0.04, 0.2)
+        Range of the truncated normals' std (``"uniform-truncnormal"``).
+    truncnormal_fraction : float, default 0.5
+    nominal_fraction : float, default 0.0
+        Fraction of the episodes that keep the task's own law (APG only).
+    pool : int, default 64
+        Distinct laws drawn once per training (APG: episodes pick from them; tracked robots stay
+        fresh every episode). PPO draws a fresh law every episode.
     """
 
     center: tuple[float, float] = (0.9, 1.15)
@@ -125,25 +141,65 @@ class DomainRandomization:
     shape: float = 2.0
     measurement_noise: tuple[float, float] = (0.0, 0.15)
     actuation_noise: tuple[float, float] = (0.0, 0.15)
+    laws: str = "scaled-beta"
+    std: tuple[float, float] = (0.04, 0.2)
+    truncnormal_fraction: float = 0.5
+    nominal_fraction: float = 0.0
+    pool: int = 64
 
     def __post_init__(self):
-        for f in ("center", "half_width", "measurement_noise", "actuation_noise"):
+        for f in ("center", "half_width", "measurement_noise", "actuation_noise", "std"):
             object.__setattr__(self, f, _check_range(f, getattr(self, f)))
         if not self.center[0] - self.half_width[1] > 0:
             raise ValueError(f"center[0] - half_width[1] must be > 0 (beta > 0), got {self.center}, {self.half_width}")
         if not (np.isfinite(self.shape) and self.shape > 0) or self.shape == 1.0:
             raise ValueError(f"shape must be a finite number > 0 and != 1 (1 is a uniform law), got {self.shape!r}")
+        if self.laws not in LAW_KINDS:
+            raise ValueError(f"laws must be one of {LAW_KINDS}, got {self.laws!r}")
+        for name in ("truncnormal_fraction", "nominal_fraction"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}")
+        if isinstance(self.pool, bool) or not isinstance(self.pool, (int, np.integer)) or self.pool < 1:
+            raise ValueError(f"pool must be an integer >= 1, got {self.pool!r}")
 
     def draw(self, rng: np.random.Generator) -> EpisodeDraw:
-        """One episode's draw (four uniform numbers from ``rng``, in a fixed order)."""
+        """One PPO episode's draw (four uniform numbers from ``rng``, in a fixed order)."""
         u = rng.random(4)
         lerp = lambda r, x: r[0] + (r[1] - r[0]) * x  # noqa: E731
         return EpisodeDraw(ScaledBeta(lerp(self.center, u[0]), lerp(self.half_width, u[1]), self.shape),
                            lerp(self.measurement_noise, u[2]), lerp(self.actuation_noise, u[3]))
 
+    def draw_laws(self, rng: np.random.Generator) -> list[ScalarLaw]:
+        """``pool`` laws of the family (APG's training laws)."""
+        if self.laws == "scaled-beta":
+            return [ScaledBeta(rng.uniform(*self.center), rng.uniform(*self.half_width), self.shape)
+                    for _ in range(self.pool)]
+        laws: list[ScalarLaw] = []
+        for _ in range(self.pool):
+            c = rng.uniform(*self.center)
+            h = max(rng.uniform(*self.half_width), 1e-3)
+            if rng.random() < self.truncnormal_fraction:
+                laws.append(TruncatedNormal(float(rng.uniform(c - h, c + h)), float(max(rng.uniform(*self.std), 1e-3)),
+                                            c - h, c + h))
+            else:
+                laws.append(Uniform(c - h, c + h))
+        return laws
+
     def to_dict(self) -> dict[str, Any]:
-        return {"center": list(self.center), "half_width": list(self.half_width), "shape": self.shape,
-                "measurement_noise": list(self.measurement_noise), "actuation_noise": list(self.actuation_noise)}
+        d = {"center": list(self.center), "half_width": list(self.half_width), "shape": self.shape,
+             "measurement_noise": list(self.measurement_noise), "actuation_noise": list(self.actuation_noise)}
+        # The fields of APG's law kind only where they are not the defaults (PPO's records stay as they were).
+        for f in ("laws", "std", "truncnormal_fraction", "nominal_fraction", "pool"):
+            v, default = getattr(self, f), getattr(DomainRandomization, f)
+            if v != default:
+                d[f] = list(v) if isinstance(v, tuple) else v
+        return d
+
+
+#: APG's training family (``train_apg(randomize=True)``): Uniform and TruncatedNormal laws around the design
+#: law, a quarter of the episodes at the task's own law, no noise.
+APG_FAMILY = DomainRandomization(center=(0.9, 1.1), half_width=(0.1, 0.35), measurement_noise=(0.0, 0.0),
+                                 actuation_noise=(0.0, 0.0), laws="uniform-truncnormal", nominal_fraction=0.25)
 
 
 def as_randomization(r) -> DomainRandomization | None:

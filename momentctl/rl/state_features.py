@@ -1,6 +1,6 @@
-"""Beta-resolved state features of the design swarm for cold PPO (issue 11, session 4).
+"""Beta-resolved state features of the design swarm for cold PPO (the cold default's observation).
 
-Why (benchmarks/results/rl.md, "Cold PPO, session 4: state features"): under the independent
+Why (benchmarks/results/rl.md, "Cold default: state features of the design swarm"): under the independent
 reading a robot with factor ``beta`` ends at ``z0 + beta D(beta)``, ``D(beta) = int v e^{i(theta0 +
 beta U)} dt``, with ``U`` the integral of the broadcast turn rate. A straight drive spreads the
 swarm along the drive by ``std(beta) |dz/dbeta|``; the OCP cancels that first-order sensitivity by
@@ -21,7 +21,7 @@ here make it visible:
 
 Both are computed from the inputs broadcast and the task's known data (design law, fixed initial
 heading) only: a policy on them ALONE is open loop (a function of its own past inputs), like
-``observe_prediction``. The moment block beside them (``moments=``) decides whether the policy
+the noiseless prediction (docs/experiments.md). The moment block beside them (``moments=``) decides whether the policy
 sees the robots:
 
 ``"none"``      no moment features (open loop);
@@ -99,7 +99,7 @@ class StateSpec:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "StateSpec":
+    def from_dict(cls, d: dict) -> StateSpec:
         return cls(str(d["features"]), str(d.get("moments", "none")), int(d.get("nodes", 8)))
 
 

@@ -27,9 +27,10 @@ import os
 import time
 import warnings
 import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -229,6 +230,96 @@ def _learn(model, ctrl, raw_env, task, total_timesteps: int, history: dict, call
     return time.perf_counter() - t0
 
 
+@dataclass
+class _Run:
+    """The resolved settings of one :func:`train_ppo` call (its start, hyperparameters, environment, plans)."""
+
+    name: str
+    warm_correction: str | None
+    normalize: bool
+    n_envs: int
+    gamma: float
+    ppo: dict
+    log_std: float | tuple[float, float]
+    bc: dict
+    env_kwargs: dict
+    curriculum: Any
+    log_dir: Path | None
+    checkpoint_freq: int | None
+    plans: _Plans
+
+
+def _resolve(task: Task, cfg: PPOConfig, a: dict) -> _Run:
+    """The call's settings: the start's (:mod:`momentctl.rl.config`) where ``a`` (the call's arguments) leaves
+    None, validated; the robust start's plans solved."""
+    warm = a["warm_start"] is not None
+    rand = as_randomization(a["randomize"])
+    name, warm_correction = _choose_start(cfg, warm, rand, a["env_kwargs"], a["warm_correction"])
+    start: StartConfig = getattr(cfg, name)
+    pick = lambda key, default: default if a[key] is None else a[key]  # noqa: E731
+    gamma = float(pick("gamma", start.gamma))
+    ppo = dict(learning_rate=pick("learning_rate", start.learning_rate),
+               batch_size=check_positive_int(pick("batch_size", start.batch_size), "batch_size"),
+               n_epochs=check_positive_int(pick("n_epochs", cfg.n_epochs), "n_epochs"),
+               gamma=gamma, gae_lambda=float(pick("gae_lambda", start.gae_lambda)),
+               clip_range=a["clip_range"], seed=a["seed"], verbose=a["verbose"])
+    bc = {"coef": float(pick("bc_coef", start.bc_coef)), "steps": a["bc_steps"], "n_sets": a["bc_n_sets"],
+          "epochs": check_positive_int(pick("bc_epochs", start.bc_epochs), "bc_epochs")}
+    env_kwargs = _environment_kwargs(start, a["env_kwargs"], gamma, rand)
+    log_dir = Path(a["log_dir"]) if a["log_dir"] is not None else None
+    checkpoint_freq = a["checkpoint_freq"]
+    if checkpoint_freq is not None:
+        checkpoint_freq = check_positive_int(checkpoint_freq, "checkpoint_freq")
+        if log_dir is None:
+            raise ValueError("checkpoint_freq needs log_dir (the checkpoints go to log_dir/checkpoints)")
+    ppo["tensorboard_log"] = _tensorboard_dir(a["tensorboard"], log_dir)
+    plans = _Plans(as_control_signal(a["warm_start"], task) if warm else None)
+    if env_kwargs.get("residual") == "plans":
+        if (warm_correction != "gated" and a["resume"] is None) or rand is None or not warm:
+            raise ValueError("residual='plans' is the law-gated robust start: pass warm_start, randomize and "
+                             "warm_correction='gated'")
+        _robust_plans(task, plans, rand, env_kwargs, start, a["seed"])
+    if warm_correction == "gated" and (rand is None or not env_kwargs.get("observe_law")
+                                       or env_kwargs.get("residual", "add") != "plans"):
+        raise ValueError("warm_correction='gated' needs warm_start, randomize and env_kwargs with observe_law=True "
+                         "and residual='plans'")
+    return _Run(name, warm_correction, (cfg.normalize and not warm) if a["normalize"] is None else bool(a["normalize"]),
+                check_positive_int(pick("n_envs", start.n_envs), "n_envs"), gamma, ppo,
+                check_log_std(pick("log_std_init", start.log_std_init)), bc, env_kwargs,
+                as_heading_curriculum(a["heading_curriculum"]), log_dir, checkpoint_freq, plans)
+
+
+def _build_env(task: Task, run: _Run, a: dict):
+    """The training VecEnv (behind ``VecNormalize`` when asked), the raw one, and the settings a checkpoint and
+    ``history["config"]`` record: ``(env, raw_env, env_config, settings)``."""
+    warm = run.plans.signal is not None
+    raw_env = env = MomentLatentVecEnv(task, n_envs=run.n_envs, seed=a["seed"], n_tracked=a["n_tracked"],
+                                       base_controls=run.plans.signal, alt_controls=run.plans.alt,
+                                       heading_curriculum=run.curriculum, **run.env_kwargs)
+    repeat = raw_env.template.action_repeat
+    if warm and repeat > 1:
+        raise ValueError(f"action_repeat={repeat} is for cold starts; a warm start replays the OCP per simulator step "
+                         "(pass env_kwargs without action_repeat, or action_repeat=1)")
+    ppo = run.ppo
+    ppo["n_steps"] = raw_env.template.n_decisions if a["n_steps"] is None else check_positive_int(a["n_steps"], "n_steps")
+    if run.normalize:
+        env = VecNormalize(env, norm_obs=True, norm_reward=True, clip_obs=10.0, clip_reward=10.0, gamma=run.gamma)
+    # A minibatch larger than the rollout would only be truncated (and SB3 warns).
+    ppo["batch_size"] = min(ppo["batch_size"], run.n_envs * ppo["n_steps"])
+    env_config = {"task": task.name, "n_envs": run.n_envs, "n_tracked": a["n_tracked"], "env_kwargs": run.env_kwargs,
+                  "seed": a["seed"], "warm_start": warm, "n_steps": ppo["n_steps"],
+                  "heading_curriculum": None if run.curriculum is None else run.curriculum.to_dict()}
+    lr, log_std = ppo["learning_rate"], run.log_std
+    settings = {**env_config, "learning_rate": lr if not callable(lr) else "schedule",
+                # (pairs as lists: the settings are compared with their JSON copy on resume)
+                "log_std_init": list(log_std) if isinstance(log_std, tuple) else log_std,
+                "net_arch": list(a["net_arch"]), "batch_size": ppo["batch_size"], "n_epochs": ppo["n_epochs"],
+                "gamma": run.gamma, "gae_lambda": ppo["gae_lambda"], "clip_range": a["clip_range"],
+                "bc_coef": run.bc["coef"] if warm else None, "config_name": a["config"], "normalize": run.normalize,
+                "start": run.name, "warm_correction": run.warm_correction}
+    return env, raw_env, env_config, settings
+
+
 def train_ppo(
     task: Task | str,
     total_timesteps: int = 200_000,
@@ -242,33 +333,22 @@ def train_ppo(
     checkpoint_freq: int | None = None,
     resume: str | os.PathLike | None = None,
     tensorboard: bool | str | os.PathLike = False,
-    n_tracked: int = 30,
-    env_kwargs: dict | None = None,
+    n_tracked: int = 30, env_kwargs: dict | None = None,
     learning_rate: float | Callable | None = None,
     log_std_init: float | tuple[float, float] | None = None,
     net_arch: tuple[int, ...] = (64, 64, 64),
-    n_steps: int | None = None,
-    batch_size: int | None = None,
-    n_epochs: int | None = None,
-    gamma: float | None = None,
-    gae_lambda: float | None = None,
-    clip_range: float = 0.2,
-    bc_coef: float | None = None,
-    bc_n_sets: int = 256,
-    bc_epochs: int | None = None,
-    bc_steps: int = 20,
-    eval_freq: int = 4,
-    eval_sets: int = 16,
-    select_best: bool = True,
+    n_steps: int | None = None, batch_size: int | None = None, n_epochs: int | None = None,
+    gamma: float | None = None, gae_lambda: float | None = None, clip_range: float = 0.2,
+    bc_coef: float | None = None, bc_n_sets: int = 256, bc_epochs: int | None = None, bc_steps: int = 20,
+    eval_freq: int = 4, eval_sets: int = 16, select_best: bool = True,
     verbose: int = 0,
     config: str = "default",
-    normalize: bool | None = None,
-    randomize=None,
+    normalize: bool | None = None, randomize=None,
     warm_correction: str | bool | None = None,
     heading_curriculum=None,
     **ppo_kwargs: Any,
 ) -> PPOController:
-    """Train moment-latent PPO on ``task`` (docs/learners.md describes the starts and their settings).
+    """Train moment-latent PPO on ``task`` (docs/learners.md: the starts, their settings, save and load).
 
     Parameters
     ----------
@@ -276,25 +356,22 @@ def train_ppo(
     total_timesteps : int, default 200_000
         Simulator steps, whatever the action repeat; rounded up to whole rollouts.
     warm_start : ControlSignal or OCPSolution, optional
-        The plan of a warm start (residual policy on it); None: cold start.
+        The plan of a warm start (a residual policy on it); None: cold start.
     seed : int, default 0
         Seeds PPO (torch, numpy, action sampling) and the environments (env ``i``: ``seed + i``).
     n_envs, learning_rate, log_std_init, batch_size, n_epochs, gamma, gae_lambda, bc_coef, bc_epochs : optional
-        Override the start's :class:`~momentctl.rl.config.StartConfig` (None: the configuration's).
+        Override the start's :class:`~momentctl.rl.config.StartConfig` (None: the configuration's);
         ``log_std_init`` may be a pair ``(turn, speed)``, each in [-20, 2].
     callback : SB3 callback or list, optional
-        Extra callback(s) passed to ``PPO.learn``.
     progress_bar : bool, default True
     log_dir : path-like, optional
         Folder for checkpoints, TensorBoard logs, ``final.zip`` and ``history.json``.
     checkpoint_freq : int, optional
-        Save a resumable checkpoint every this many timesteps under ``log_dir/checkpoints``.
+        A resumable checkpoint every this many timesteps under ``log_dir/checkpoints``.
     resume : path-like, optional
-        Continue such a checkpoint up to ``total_timesteps`` (same task, seed, warm start and
-        settings; the settings are checked).
+        Continue such a checkpoint (same task, seed, warm start and settings: checked) up to ``total_timesteps``.
     tensorboard : bool or path-like, default False
-        SB3's scalars plus every periodic evaluation (``eval/swarm_final_ratio``, ...); True logs
-        to ``log_dir/tb``. Needs the ``tensorboard`` package.
+        SB3's scalars and every periodic evaluation (True: ``log_dir/tb``; needs ``tensorboard``).
     n_tracked : int, default 30
         Robots tracked per episode (paper: 30).
     env_kwargs : dict, optional
@@ -304,16 +381,13 @@ def train_ppo(
     n_steps : int, optional
         Decisions per environment per rollout; default one episode.
     clip_range : float, default 0.2
-    bc_n_sets : int, default 256
-        Tracked sets of the start's rollouts (critic fit, cloning data).
-    bc_steps : int, default 20
-        Cloning minibatch steps after every PPO update (warm starts).
-    eval_freq : int, default 4
-        Deterministic evaluation on ``eval_sets`` fixed tracked sets every this many rollouts (0: never).
-    eval_sets : int, default 16
+    bc_n_sets, bc_steps : int, default 256, 20
+        Tracked sets of the start's rollouts; cloning minibatch steps after every PPO update (warm starts).
+    eval_freq, eval_sets : int, default 4, 16
+        A deterministic evaluation on ``eval_sets`` fixed tracked sets every ``eval_freq`` rollouts (0: never).
     select_best : bool, default True
-        Return the policy of the evaluation with the lowest final error of the infinite swarm
-        (the start's own evaluation included). Needs ``eval_freq > 0``.
+        Return the policy of the evaluation with the lowest final error of the infinite swarm (the
+        start's own evaluation included; needs ``eval_freq > 0``).
     verbose : int, default 0
     config : {"default", "paper", "moments", "normalized"}, default "default"
         Named settings (:data:`momentctl.rl.config.CONFIGS`).
@@ -322,28 +396,26 @@ def train_ppo(
     randomize : DomainRandomization, bool or dict, optional
         Domain-randomized training episodes (:mod:`momentctl.rl.randomization`; True: the default family).
     warm_correction : {None, False, "gated"}, optional
-        ``"gated"``: the law-gated robust start (needs ``warm_start``, ``randomize`` and
-        ``env_kwargs`` with ``observe_law`` and ``residual="plans"``); None: ``"gated"`` when
-        ``randomize`` is given with ``env_kwargs`` left at None; False: the residual start.
+        ``"gated"``: the law-gated robust start (needs ``warm_start``, ``randomize`` and ``env_kwargs`` with
+        ``observe_law`` and ``residual="plans"``); None: ``"gated"`` when ``randomize`` is given with
+        ``env_kwargs`` left at None; False: the residual start.
     heading_curriculum : HeadingCurriculum, dict, number or bool, optional
-        Initial-heading curriculum of the training episodes (:mod:`momentctl.rl.curriculum`);
-        ``{"sign": "both", ...}`` trains both sides (:func:`train_both_sides`). Default: the
-        configuration's cold curriculum when nothing else is given.
+        Initial-heading curriculum (:mod:`momentctl.rl.curriculum`); ``{"sign": "both", ...}`` trains both
+        sides (:func:`train_both_sides`). Default: the configuration's cold curriculum when nothing else is given.
     **ppo_kwargs
         Passed to ``stable_baselines3.PPO`` (``ent_coef``, ``vf_coef``, ``max_grad_norm``, ...).
 
     Returns
     -------
     PPOController
-        ``controller.history`` holds the learning curve (``rollouts``, ``evals``), the start's
-        fits, the settings, the wall time and where it went (``timing``).
+        ``history`` holds the learning curve (``rollouts``, ``evals``), the start's fits, the settings,
+        the wall time and where it went (``timing``).
     """
     call = dict(locals())
     task = resolve_task(task)
     total_timesteps = check_positive_int(total_timesteps, "total_timesteps")
     cfg = get_config(config, task.reading)
-    warm = warm_start is not None
-    if heading_curriculum is None and not warm and randomize is None and env_kwargs is None:
+    if heading_curriculum is None and warm_start is None and randomize is None and env_kwargs is None:
         # A configuration's cold curriculum goes with its cold environment (an explicit env_kwargs replaces both).
         heading_curriculum = cfg.cold.heading_curriculum
     if is_both_sides(heading_curriculum):
@@ -351,102 +423,51 @@ def train_ppo(
         return train_both_sides(train_ppo, task, total_timesteps, dict(heading_curriculum), {**kw, **ppo_kwargs})
     t_start = time.perf_counter()
     th.set_num_threads(1)
-    rand = as_randomization(randomize)
-    name, warm_correction = _choose_start(cfg, warm, rand, env_kwargs, warm_correction)
-    start: StartConfig = getattr(cfg, name)
-    normalize = (cfg.normalize and not warm) if normalize is None else bool(normalize)
-    n_envs = check_positive_int(start.n_envs if n_envs is None else n_envs, "n_envs")
-    gamma = start.gamma if gamma is None else float(gamma)
-    ppo = dict(learning_rate=start.learning_rate if learning_rate is None else learning_rate,
-               batch_size=check_positive_int(start.batch_size if batch_size is None else batch_size, "batch_size"),
-               n_epochs=check_positive_int(cfg.n_epochs if n_epochs is None else n_epochs, "n_epochs"),
-               gamma=gamma, gae_lambda=start.gae_lambda if gae_lambda is None else float(gae_lambda),
-               clip_range=clip_range, seed=seed, verbose=verbose)
-    log_std = check_log_std(start.log_std_init if log_std_init is None else log_std_init)
-    bc = {"coef": start.bc_coef if bc_coef is None else float(bc_coef), "steps": bc_steps, "n_sets": bc_n_sets,
-          "epochs": check_positive_int(start.bc_epochs if bc_epochs is None else bc_epochs, "bc_epochs")}
-    env_kwargs = _environment_kwargs(start, env_kwargs, gamma, rand)
-    curriculum = as_heading_curriculum(heading_curriculum)
-    log_dir = Path(log_dir) if log_dir is not None else None
-    if checkpoint_freq is not None:
-        checkpoint_freq = check_positive_int(checkpoint_freq, "checkpoint_freq")
-        if log_dir is None:
-            raise ValueError("checkpoint_freq needs log_dir (the checkpoints go to log_dir/checkpoints)")
-    ppo["tensorboard_log"] = _tensorboard_dir(tensorboard, log_dir)
-
-    plans = _Plans(as_control_signal(warm_start, task) if warm else None)
-    if env_kwargs.get("residual") == "plans":
-        if (warm_correction != "gated" and resume is None) or rand is None or not warm:
-            raise ValueError("residual='plans' is the law-gated robust start: pass warm_start, randomize and "
-                             "warm_correction='gated'")
-        _robust_plans(task, plans, rand, env_kwargs, start, seed)
-    if warm_correction == "gated" and (rand is None or not env_kwargs.get("observe_law")
-                                       or env_kwargs.get("residual", "add") != "plans"):
-        raise ValueError("warm_correction='gated' needs warm_start, randomize and env_kwargs with observe_law=True "
-                         "and residual='plans'")
-    raw_env = env = MomentLatentVecEnv(task, n_envs=n_envs, seed=seed, n_tracked=n_tracked, base_controls=plans.signal,
-                                       alt_controls=plans.alt, heading_curriculum=curriculum, **env_kwargs)
-    repeat = raw_env.template.action_repeat
-    if warm and repeat > 1:
-        raise ValueError(f"action_repeat={repeat} is for cold starts; a warm start replays the OCP per simulator step "
-                         "(pass env_kwargs without action_repeat, or action_repeat=1)")
-    ppo["n_steps"] = raw_env.template.n_decisions if n_steps is None else check_positive_int(n_steps, "n_steps")
-    if normalize:
-        env = VecNormalize(env, norm_obs=True, norm_reward=True, clip_obs=10.0, clip_reward=10.0, gamma=gamma)
-    # A minibatch larger than the rollout would only be truncated (and SB3 warns).
-    ppo["batch_size"] = min(ppo["batch_size"], n_envs * ppo["n_steps"])
-    env_config = {"task": task.name, "n_envs": n_envs, "n_tracked": n_tracked, "env_kwargs": env_kwargs, "seed": seed,
-                  "warm_start": warm, "n_steps": ppo["n_steps"],
-                  "heading_curriculum": None if curriculum is None else curriculum.to_dict()}
-    lr = ppo["learning_rate"]
-    settings = {**env_config, "learning_rate": lr if not callable(lr) else "schedule",
-                # (pairs as lists: the settings are compared with their JSON copy on resume)
-                "log_std_init": list(log_std) if isinstance(log_std, tuple) else log_std,
-                "net_arch": list(net_arch), "batch_size": ppo["batch_size"], "n_epochs": ppo["n_epochs"],
-                "gamma": gamma, "gae_lambda": ppo["gae_lambda"], "clip_range": clip_range,
-                "bc_coef": bc["coef"] if warm else None, "config_name": config, "normalize": normalize,
-                "start": name, "warm_correction": warm_correction}
+    run = _resolve(task, cfg, {**call, "heading_curriculum": heading_curriculum})
+    env, raw_env, env_config, settings = _build_env(task, run, call)
     history: dict = {}
     resume_state = None
     if resume is not None:
         resume_state = read_train_state(resume)
-        ctrl = PPOController.load(resume, task, env=env, tensorboard_log=ppo["tensorboard_log"], verbose=verbose)
+        ctrl = PPOController.load(resume, task, env=env, tensorboard_log=run.ppo["tensorboard_log"], verbose=verbose)
         check_resume_settings(resume, resume_state["config"], ctrl.history.get("config") or {}, settings)
         model, history = ctrl.model, ctrl.history
     else:
-        model = _new_model(env, raw_env, task, plans, n_tracked, name == "robust_law", ppo, log_std, net_arch, ppo_kwargs)
+        model = _new_model(env, raw_env, task, run.plans, n_tracked, run.name == "robust_law", run.ppo, run.log_std,
+                           net_arch, ppo_kwargs)
     t = raw_env.template
-    ctrl = PPOController(model, task, raw_env.scaling, n_tracked, history=history, base_controls=plans.signal,
-                         obs_normalizer=env if normalize else None, residual=t.residual, action_repeat=repeat,
-                         alt_controls=plans.alt, heading=t.features.heading, law_evidence=t.law_evidence,
-                         observe_state=t.observe_state)
+    ctrl = PPOController(model, task, raw_env.scaling, n_tracked, history=history, base_controls=run.plans.signal,
+                         obs_normalizer=env if run.normalize else None, residual=t.residual,
+                         action_repeat=t.action_repeat, alt_controls=run.plans.alt, heading=t.features.heading,
+                         law_evidence=t.law_evidence, observe_state=t.observe_state)
     history = ctrl.history
-    if plans.record is not None:
-        history.setdefault("wide_plan", plans.record)
+    if run.plans.record is not None:
+        history.setdefault("wide_plan", run.plans.record)
     history.setdefault("config", settings)
 
     t_warm = time.perf_counter()
-    _run_start(name, model, ctrl, task, plans, seed, gamma, n_tracked, env_kwargs, bc, history, resume, progress_bar)
+    _run_start(run.name, model, ctrl, task, run.plans, seed, run.gamma, n_tracked, run.env_kwargs, run.bc, history,
+               resume, progress_bar)
     # Where a training's time goes (benchmarks/bench_rl.py --train-speed): the learner's own OCP solves,
     # its warm start (rollouts + critic fit), PPO itself (rollouts, updates, periodic evaluations).
-    timing = {"plans_s": float(plans.record["solve_s"]) if plans.record is not None else 0.0,
+    timing = {"plans_s": float(run.plans.record["solve_s"]) if run.plans.record is not None else 0.0,
               "warm_start_s": time.perf_counter() - t_warm, "learn_s": 0.0}
     if resume_state is not None:
-        restore_train_state(model, ctrl, env, resume, resume_state, normalize, n_envs)
-    cbs = [History(ctrl, eval_freq, eval_sets, seed + 2_000_000, env_kwargs, history, select_best)]
-    if curriculum is not None:
+        restore_train_state(model, ctrl, env, resume, resume_state, run.normalize, run.n_envs)
+    cbs = [History(ctrl, eval_freq, eval_sets, seed + 2_000_000, run.env_kwargs, history, select_best)]
+    if run.curriculum is not None:
         cbs.insert(0, CurriculumProgress(raw_env, -(-total_timesteps * t.n_decisions // task.n_steps)))
-    if checkpoint_freq is not None:
-        cbs.append(Checkpoint(ctrl, log_dir / "checkpoints", checkpoint_freq, env_config))
+    if run.checkpoint_freq is not None:
+        cbs.append(Checkpoint(ctrl, run.log_dir / "checkpoints", run.checkpoint_freq, env_config))
     if callback is not None:
         cbs.extend(callback if isinstance(callback, list) else [callback])
     timing["learn_s"] = _learn(model, ctrl, raw_env, task, total_timesteps, history, cbs, resume, progress_bar)
     history["timing"] = timing
     history["wall_s"] = history.get("wall_s", 0.0) + time.perf_counter() - t_start
     history["timesteps"] = simulator_steps(model.num_timesteps, ctrl)
-    if log_dir is not None:
-        ctrl.save(log_dir / "final.zip")
-        write_json(log_dir / "history.json", "momentctl.rl.history", 1, {"history": history})
+    if run.log_dir is not None:
+        ctrl.save(run.log_dir / "final.zip")
+        write_json(run.log_dir / "history.json", "momentctl.rl.history", 1, {"history": history})
     return ctrl
 
 

@@ -18,16 +18,17 @@ the finished episode is returned in ``infos[i]["terminal_observation"]`` with
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from .._validation import check_positive_int
+from ..latent import scale_actions
 from ..moments import rkhs_sq_error, sample_moments
 from ..simulate import unicycle_step
-from ..latent import scale_actions
 from ..tasks import Task
 from .env import MomentLatentEnv, randomized_episode
 from .features import ObservationFeatures
