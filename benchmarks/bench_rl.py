@@ -47,11 +47,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from swarm_score import evaluate_on_swarm  # noqa: E402
+
 from momentctl import tasks  # noqa: E402
 from momentctl._io import atomic_open, read_json, write_json  # noqa: E402
 from momentctl.controls import ControlSignal  # noqa: E402
 from momentctl.rl import MomentLatentEnv  # noqa: E402
-from swarm_score import evaluate_on_swarm  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 FORMAT, VERSION = "momentctl.bench_rl", 1

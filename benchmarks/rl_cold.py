@@ -32,8 +32,8 @@ from momentctl import tasks  # noqa: E402
 
 
 def _UBias(value: float):
-    from stable_baselines3.common.callbacks import BaseCallback
     import torch as th
+    from stable_baselines3.common.callbacks import BaseCallback
 
     class UBias(BaseCallback):
         def _on_training_start(self):
@@ -76,9 +76,9 @@ def main(argv=None) -> None:
                         "step, and the turn integral U at the end of every 10th step) in the JSON line")
     a = p.parse_args(argv)
     import torch
+    from swarm_score import evaluate_on_swarm
 
     from momentctl.rl import train_ppo
-    from swarm_score import evaluate_on_swarm
 
     torch.set_num_threads(1)
     kw = json.loads(a.kwargs)
