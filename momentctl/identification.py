@@ -35,7 +35,7 @@ import numpy as np
 
 from ._validation import check_finite_array
 from .controls import ControlSignal
-from .distributions import ScalarLaw
+from .distributions import Fixed, ScalarLaw
 from .simulate import simulate
 
 __all__ = ["BetaEstimate", "identify_beta", "EstimatedBetaLaw", "estimate_beta_law", "OnlineBetaFilter",
@@ -629,7 +629,7 @@ def evidence_features(law_features: np.ndarray, prior: ScalarLaw, n_tracked) -> 
     (5 robots: a 3-sigma spread departure is +0.6 s0 for a uniform design law, 30: +0.25 s0).
     Features at the design law come out as exactly 0 (the design plan) unless the sample rejects it.
     """
-    from scipy.stats import norm
+    from scipy.stats import norm  # lazy: scipy.stats costs ~1 s at import, and only the evidence filter needs it
     from scipy.stats import t as student_t
 
     f = np.array(law_features, dtype=float, copy=True)
@@ -651,8 +651,6 @@ def evidence_features(law_features: np.ndarray, prior: ScalarLaw, n_tracked) -> 
 
 def _task_heading(task) -> float | None:
     """The task's fixed initial heading (what :meth:`OnlineBetaFilter.for_task` uses), or None."""
-    from .distributions import Fixed
-
     h = task.swarm.heading
     return float(h.value) if isinstance(h, Fixed) else None
 

@@ -1,4 +1,4 @@
-"""Helpers shared by the heading tests (tests/test_rl_heading*.py); not a test module."""
+"""Helpers shared by the curriculum and heading tests (tests/test_rl_curriculum.py); not a test module."""
 
 from __future__ import annotations
 

@@ -50,7 +50,7 @@ def _train(n_steps, total, **kw):
     from momentctl.rl.train import train_ppo
 
     # The paper's setting: one decision per simulator step, so n_steps=100 is half an episode (the
-    # cold default's action repeat is resumed bit-for-bit in test_rl.py).
+    # cold default's action repeat is resumed bit-for-bit in test_rl_train.py).
     base = dict(seed=3, n_envs=2, n_steps=n_steps, progress_bar=False, eval_freq=2, eval_sets=2, batch_size=100,
                 n_epochs=1, net_arch=(8, 8), config="paper")
     base.update(kw)

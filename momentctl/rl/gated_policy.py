@@ -41,9 +41,9 @@ class GatePrior:
     law_start, law_stop : int
         Where the identified-law features sit in the observation (``ObservationScaling.law_slice``).
     mu0, s0 : float
-        Mean and std of the design beta law (:func:`momentctl.rl.robust.design_moments`).
+        Mean and std of the design beta law (:func:`momentctl.latent.design_moments`).
     n_tracked : int
-        Tracked robots of the untested mean gate (:func:`momentctl.rl.robust.gates`).
+        Tracked robots of the untested mean gate (:func:`momentctl.latent.gates_from_moments`).
     tested : bool
         The features are already evidence-tested (``observe_law="evidence"``).
     mean_check : dict, optional

@@ -158,7 +158,7 @@ class StateTracker:
     def reset(self, tracked0: np.ndarray | None = None, offset=0.0) -> None:
         """Start every episode: nodes at the origin with heading ``theta0 + offset``; ``tracked0`` ``(n, n_tracked, 2)``
         the tracked robots' initial positions (``moments="cv"`` needs them); ``offset`` (scalar or (n,)) a training
-        episode's initial-heading offset (:class:`~momentctl.rl.heading.HeadingCurriculum`; 0 in closed loop)."""
+        episode's initial-heading offset (:class:`~momentctl.rl.curriculum.HeadingCurriculum`; 0 in closed loop)."""
         self.offset = np.broadcast_to(np.asarray(offset, dtype=float), (self.n,)).copy()
         self.states = np.zeros((self.n, self.spec.nodes, 3))
         self.states[..., 2] = self.theta0 + self.offset[:, None]
