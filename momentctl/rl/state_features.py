@@ -1,6 +1,6 @@
-"""Beta-resolved state features of the design swarm for cold PPO (issue 11, session 4).
+"""Beta-resolved state features of the design swarm for cold PPO (the cold default's observation).
 
-Why (benchmarks/results/rl.md, "Cold PPO, session 4: state features"): under the independent
+Why (benchmarks/results/rl.md, "Cold default: state features of the design swarm"): under the independent
 reading a robot with factor ``beta`` ends at ``z0 + beta D(beta)``, ``D(beta) = int v e^{i(theta0 +
 beta U)} dt``, with ``U`` the integral of the broadcast turn rate. A straight drive spreads the
 swarm along the drive by ``std(beta) |dz/dbeta|``; the OCP cancels that first-order sensitivity by
@@ -21,7 +21,7 @@ here make it visible:
 
 Both are computed from the inputs broadcast and the task's known data (design law, fixed initial
 heading) only: a policy on them ALONE is open loop (a function of its own past inputs), like
-``observe_prediction``. The moment block beside them (``moments=``) decides whether the policy
+the noiseless prediction (docs/experiments.md). The moment block beside them (``moments=``) decides whether the policy
 sees the robots:
 
 ``"none"``      no moment features (open loop);
@@ -99,7 +99,7 @@ class StateSpec:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "StateSpec":
+    def from_dict(cls, d: dict) -> StateSpec:
         return cls(str(d["features"]), str(d.get("moments", "none")), int(d.get("nodes", 8)))
 
 
@@ -158,7 +158,7 @@ class StateTracker:
     def reset(self, tracked0: np.ndarray | None = None, offset=0.0) -> None:
         """Start every episode: nodes at the origin with heading ``theta0 + offset``; ``tracked0`` ``(n, n_tracked, 2)``
         the tracked robots' initial positions (``moments="cv"`` needs them); ``offset`` (scalar or (n,)) a training
-        episode's initial-heading offset (:class:`~momentctl.rl.heading.HeadingCurriculum`; 0 in closed loop)."""
+        episode's initial-heading offset (:class:`~momentctl.rl.curriculum.HeadingCurriculum`; 0 in closed loop)."""
         self.offset = np.broadcast_to(np.asarray(offset, dtype=float), (self.n,)).copy()
         self.states = np.zeros((self.n, self.spec.nodes, 3))
         self.states[..., 2] = self.theta0 + self.offset[:, None]
