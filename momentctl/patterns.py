@@ -683,6 +683,8 @@ class Polygon(_Region):
         At least 3 vertices in order (either orientation; a repeated closing vertex is dropped).
         Edges must not touch or cross each other (checked).
 
+    Notes
+    -----
     Moments are exact: fan triangulation with signed areas and a collapsed Gauss rule per
     triangle (:func:`_ring_rule`). No built-in functional layout.
     """
@@ -723,6 +725,8 @@ class Text(_Region):
     height : float, default 1
         Height of the outline's bounding box (length units; for capitals, the cap height).
 
+    Notes
+    -----
     The glyph rings are signed by their nesting depth (even: outline, odd: hole, as the
     even-odd fill rule); moments are the signed sum of the rings' exact polygon moments.
     """
@@ -777,6 +781,8 @@ class Image(Pattern):
     density : {"binary", "gray"}, default "binary"
         ``"binary"``: uniform on the dark pixels; ``"gray"``: density proportional to darkness.
 
+    Notes
+    -----
     Moments are exact for the piecewise-constant density: per pixel, products of 1-D
     Gauss--Legendre integrals of x^a and y^b (``order // 2 + 1`` nodes, exact), summed as two
     matrix products.
