@@ -11,7 +11,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
 from momentctl import ControlSignal, Disk, Segment, Swarm, Uniform, tasks
-from momentctl.compare import reachability_bound
+from momentctl.compare import ReachabilityWarning, reachability_bound
 from momentctl.compare.verdict import (
     VerdictReport,
     curve_bound,
@@ -65,7 +65,8 @@ def test_reach_bound_matches_an_assignment_with_the_hinged_cost():
 
 
 def test_speed_limited_bound_is_positive_below_every_controller_and_tight():
-    b = reachability_bound(FAR, warn=False)
+    with pytest.warns(ReachabilityWarning, match="beyond the reach"):
+        b = reachability_bound(FAR)
     assert b.speed_limited and b.lower > 0
     # Below what controllers reach (a bound must be), and >= 90 % of the best of them: full speed
     # straight at the target, which is what the OCP returns here (tests/test_ocp covers the solver).

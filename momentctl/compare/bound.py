@@ -717,6 +717,10 @@ def reachability_bound(
     lp = max(float(prob.value) - 1e-7, 0.0)
     plain = float(c_plain @ xv)
     lp_lower = max(0.0, float(np.sqrt(lp)) - e0 - qF.error)
+    if warn and limited and lp_lower > 1e-6:
+        warnings.warn(f"target of task {task.name!r} lies beyond the reach of the swarm (a robot drives at most "
+                      f"v_max beta T <= {radii[-1]:.4g}): no broadcast controller gets W2 below {lp_lower:.4g}",
+                      ReachabilityWarning, stacklevel=2)
     wv = np.maximum(np.asarray(w.value), 0.0)
     keep = wv > 1e-9
     return BoundResult(
