@@ -248,7 +248,7 @@ def _file(r: _Reader, k: str, folder: Path) -> Path:
     p = p if p.is_absolute() else folder / p
     if not p.is_file():
         r.fail(f"no such file {name!r} (relative paths are taken from the task file's folder)", k)
-    return p
+    return p.resolve()  # the pattern remembers where it came from, whatever the working folder is later
 
 
 def _shape(v: Any, where: str, source: str, folder: Path) -> Pattern:
@@ -313,7 +313,7 @@ def _build_shape(r: _Reader, kind: str, where: str, source: str, folder: Path) -
             try:
                 return Empirical.from_file(_file(r, "file", folder))
             except (OSError, ValueError) as exc:
-                r.fail(str(exc).replace(str(folder) + os.sep, ""), "file")
+                r.fail(str(exc).replace(str(folder.resolve()) + os.sep, ""), "file")
         return Empirical(r.points("points"))
     # mixture, union
     parts_raw = r.raw("parts")
