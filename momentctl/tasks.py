@@ -82,7 +82,7 @@ class Task:
     v_max: float = 2.0
     notes: str = ""
     ocp_defaults: dict = field(default_factory=dict, compare=False)
-    scenarios: tuple = field(default=(), hash=False)
+    scenarios: tuple = field(default=(), hash=False, repr=False)  # not in repr: run hashes (repr-based) stay those of stored runs
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self):
