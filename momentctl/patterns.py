@@ -24,6 +24,9 @@ independently (a second, hidden coordinate that an area needs and a curve ignore
   out by its own layout on the rescaled ``s``.
 * Empirical: the points sorted along their principal axis (x when isotropic), ``s`` in the
   i-th block of length 1/n gives the i-th point.
+* Image: ``s`` picks the pixel column (along the longer side) by the cumulative column masses,
+  ``w`` the pixel within it by its cumulative masses, both linear inside a pixel.
+* Union: a Mixture weighted by area. Polygon and Text have no built-in layout.
 
 ``layout_rule(n_s, n_w)`` is a quadrature rule over (s, w) adapted to the layout (e.g. the Disk's
 is Gauss--Legendre in the chord angle, which makes the semicircle quantile analytic).
@@ -779,7 +782,7 @@ class Image(Pattern):
 
     Moments are exact for the piecewise-constant density: per pixel, products of 1-D
     Gauss--Legendre integrals of x^a and y^b (``order // 2 + 1`` nodes, exact), summed as two
-    matrix products.
+    matrix products. The functional layout is described in the module docstring.
     """
 
     def __init__(self, source, extent: Sequence[float], threshold: float = 0.5, density: str = "binary"):
@@ -886,6 +889,48 @@ class Image(Pattern):
     def bounds(self):
         x0, x1, y0, y1 = self.extent
         return np.array([x0, y0]), np.array([x1, y1])
+
+    def _layout(self, s, w):
+        # s picks the pixel column by the cumulative column masses (along the longer side: x for
+        # a square), w the pixel within that column by its cumulative masses; within a pixel the
+        # density is uniform, so both quantiles are linear there and the map is measure preserving.
+        x0, x1, y0, y1 = self.extent
+        along_x = (x1 - x0) >= (y1 - y0)
+        m = self._mass[::-1].T if along_x else self._mass[::-1]  # (along, across); rows bottom-up
+        lo_a, hi_a, lo_c, hi_c = (x0, x1, y0, y1) if along_x else (y0, y1, x0, x1)
+        col = m.sum(axis=1)
+        cum = np.concatenate([[0.0], np.cumsum(col)]) / col.sum()
+        j = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, col.size - 1)
+        j = np.where(col[j] > 0, j, np.searchsorted(cum, s, side="left") - 1).clip(0, col.size - 1)
+        frac_a = np.clip((s - cum[j]) / np.maximum(cum[j + 1] - cum[j], 1e-300), 0.0, 1.0)
+        within = np.cumsum(m, axis=1)[j]  # (..., across): cumulative masses of the chosen columns
+        target = w[..., None] * within[..., -1:]
+        i = np.clip(np.sum(within <= target, axis=-1), 0, m.shape[1] - 1)
+        below = np.take_along_axis(within, i[..., None], axis=-1)[..., 0] - m[j, i]
+        frac_c = np.clip((w * within[..., -1] - below) / np.maximum(m[j, i], 1e-300), 0.0, 1.0)
+        a = lo_a + (hi_a - lo_a) * (j + frac_a) / m.shape[0]
+        c = lo_c + (hi_c - lo_c) * (i + frac_c) / m.shape[1]
+        return np.stack([a, c] if along_x else [c, a], axis=-1)
+
+    def layout_rule(self, n_s, n_w):
+        # Gauss nodes inside each carrying column's block of s (the layout is linear in s there; a
+        # rule over all of [0, 1] would skip columns), at least n_w per column so that x is
+        # integrated to the same degree 2 n_w - 1 as y. Across, the layout is linear in w within a
+        # column's run of carrying pixels: the rule is exact on binary images whose columns are
+        # one run each, approximate otherwise (gray levels, columns crossing two strokes).
+        n_s, n_w = check_positive_int(n_s, "n_s"), check_positive_int(n_w, "n_w")
+        x0, x1, y0, y1 = self.extent
+        m = self._mass[::-1].T if (x1 - x0) >= (y1 - y0) else self._mass[::-1]
+        col = m.sum(axis=1)
+        cum = np.concatenate([[0.0], np.cumsum(col)]) / col.sum()
+        keep = np.flatnonzero(col > 0)
+        per = max(n_w, -(-n_s // keep.size))
+        t, wt = _gauss_legendre_01(per)
+        u, wu = _gauss_legendre_01(n_w)
+        width = (cum[keep + 1] - cum[keep])[:, None]
+        s = (cum[keep][:, None] + width * t[None, :]).ravel()
+        ws = (width * wt[None, :]).ravel()
+        return np.repeat(s, u.size), np.tile(u, s.size), np.outer(ws, wu).ravel()
 
 
 def _area_of(part: Pattern) -> float:

@@ -424,7 +424,7 @@ def parse(text: str, folder: str | os.PathLike = ".", source: str = "<task file>
             out["initial"].layout(np.array([0.5]), np.array([0.5]))
         except ValueError:
             r.fail(f"a {r.table['initial'].get('shape')} start has no functional layout (reading = \"functional\" needs circle, "
-                   "segment, disk, rectangle, points, or a mixture / union of these)", "initial")
+                   "segment, disk, rectangle, image, points, or a mixture / union of these)", "initial")
     out["target"] = _shape(r.raw("target"), "target", source, folder)
     scen = r.raw("scenarios", [])
     if not isinstance(scen, list):

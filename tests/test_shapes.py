@@ -168,3 +168,27 @@ def test_image_refuses_bad_arguments():
 def test_same_seed_same_samples():
     t = SHAPES["text"]()
     np.testing.assert_array_equal(t.sample(500, np.random.default_rng(4)), t.sample(500, np.random.default_rng(4)))
+
+
+@pytest.mark.parametrize("extent", [(-1.0, 1.0, 0.5, 2.0), (0.0, 1.0, 0.0, 3.0)])  # laid out along x, then along y
+def test_image_layout_is_measure_preserving_and_ordered(extent):
+    im = Image(_gray_picture(), extent=extent, threshold=0.2, density="gray")
+    rng = np.random.default_rng(5)
+    s, w = rng.random(N_MC), rng.random(N_MC)
+    assert np.max(np.abs(_z_scores(im.moments(ORDER), im.layout(s, w)))) < 5.0
+    grid = np.linspace(0.0, 1.0, 257)
+    along = im.layout(grid, np.full(grid.size, 0.3))[:, 0 if extent[1] - extent[0] >= extent[3] - extent[2] else 1]
+    assert np.all(np.diff(along) >= 0)  # beta (through s) orders the robots along the longer side
+
+
+def test_image_layout_rule_is_exact_on_one_run_columns():
+    from momentctl.moments import weighted_moments
+    from momentctl.swarm import Swarm
+
+    dark = np.zeros((5, 7))
+    dark[1:4, 1:6] = 1.0
+    dark[0, 3] = dark[4, 2] = dark[4, 3] = 1.0  # every column a single run of dark pixels
+    im = Image(dark, extent=(0.0, 2.0, 0.0, 1.0))
+    s, w, q = im.layout_rule(16, 4)
+    np.testing.assert_allclose(weighted_moments(im.layout(s, w), q, 7), im.moments(7), rtol=1e-12, atol=1e-13)
+    assert Swarm(im, coupling="functional").quadrature(16).n_nodes == s.size
