@@ -398,8 +398,9 @@ def parse(text: str, folder: str | os.PathLike = ".", source: str = "<task file>
     if isinstance(ver, bool) or not isinstance(ver, int) or not 1 <= ver <= FORMAT_VERSION:
         r.fail(f"{ver!r} not supported (1..{FORMAT_VERSION})", "format_version")
     out: dict[str, Any] = {"name": r.string("name")}
-    if not out["name"].strip():
-        r.fail("must be a non-empty string", "name")
+    if not out["name"].strip() or any(c in out["name"] for c in "/\\\n") or out["name"].startswith("."):
+        # Run folders are named after the task (runs/solve/<name>): a path in a name would escape them.
+        r.fail(f"must be a non-empty name without '/', '\\' or a leading '.', got {out['name']!r}", "name")
     out["notes"] = r.string("notes", DEFAULTS["notes"])
     out["T"] = r.number("T", DEFAULTS["T"], positive=True)
     out["tau"] = r.number("tau", DEFAULTS["tau"], positive=True)
