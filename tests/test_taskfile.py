@@ -138,8 +138,11 @@ def test_template_loads_and_is_the_issue_schema():
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=[Path(p).stem for p in EXAMPLES])
 def test_examples_load(path):
+    import pickle
+
     t = tasks.load(path)
     assert np.all(np.isfinite(t.target_moments(6)))
+    assert pickle.loads(pickle.dumps(t)) == t  # what the worker processes of compare receive
 
 
 def test_parse_law_words():
