@@ -248,7 +248,7 @@ def _file(r: _Reader, k: str, folder: Path) -> Path:
     p = p if p.is_absolute() else folder / p
     if not p.is_file():
         r.fail(f"no such file {name!r} (relative paths are taken from the task file's folder)", k)
-    return p
+    return p.resolve()  # the pattern remembers where it came from, whatever the working folder is later
 
 
 def _shape(v: Any, where: str, source: str, folder: Path) -> Pattern:
@@ -313,7 +313,7 @@ def _build_shape(r: _Reader, kind: str, where: str, source: str, folder: Path) -
             try:
                 return Empirical.from_file(_file(r, "file", folder))
             except (OSError, ValueError) as exc:
-                r.fail(str(exc).replace(str(folder) + os.sep, ""), "file")
+                r.fail(str(exc).replace(str(folder.resolve()) + os.sep, ""), "file")
         return Empirical(r.points("points"))
     # mixture, union
     parts_raw = r.raw("parts")
@@ -398,8 +398,9 @@ def parse(text: str, folder: str | os.PathLike = ".", source: str = "<task file>
     if isinstance(ver, bool) or not isinstance(ver, int) or not 1 <= ver <= FORMAT_VERSION:
         r.fail(f"{ver!r} not supported (1..{FORMAT_VERSION})", "format_version")
     out: dict[str, Any] = {"name": r.string("name")}
-    if not out["name"].strip():
-        r.fail("must be a non-empty string", "name")
+    if not out["name"].strip() or any(c in out["name"] for c in "/\\\n") or out["name"].startswith("."):
+        # Run folders are named after the task (runs/solve/<name>): a path in a name would escape them.
+        r.fail(f"must be a non-empty name without '/', '\\' or a leading '.', got {out['name']!r}", "name")
     out["notes"] = r.string("notes", DEFAULTS["notes"])
     out["T"] = r.number("T", DEFAULTS["T"], positive=True)
     out["tau"] = r.number("tau", DEFAULTS["tau"], positive=True)
@@ -424,7 +425,7 @@ def parse(text: str, folder: str | os.PathLike = ".", source: str = "<task file>
             out["initial"].layout(np.array([0.5]), np.array([0.5]))
         except ValueError:
             r.fail(f"a {r.table['initial'].get('shape')} start has no functional layout (reading = \"functional\" needs circle, "
-                   "segment, disk, rectangle, points, or a mixture / union of these)", "initial")
+                   "segment, disk, rectangle, image, points, or a mixture / union of these)", "initial")
     out["target"] = _shape(r.raw("target"), "target", source, folder)
     scen = r.raw("scenarios", [])
     if not isinstance(scen, list):
