@@ -16,6 +16,7 @@ nav:
   - Getting started: getting-started.md
   - Readings of the paper: readings.md
   - Tasks and patterns: tasks.md
+  - Reachability verdicts: verdict.md
   - Optimal control: ocp.md
   - MPC and steering: mpc.md
   - Learners (PPO, APG): learners.md
