@@ -40,18 +40,25 @@ def _firmware(u_paper, v_paper, scale):
     return v * k, u * k, sat
 
 
-def _read_bag(path):
-    store = get_typestore(Stores.ROS2_HUMBLE)
-    out = {}
+def _read_bag(path, msgtype="geometry_msgs/msg/Twist", distro="humble"):
+    """Every message of a bag, read with rosbags' own reader: {topic: (k, 7) [stamp, linear xyz, angular xyz]},
+    and the storage the bag's file really is (by its magic bytes)."""
+    store = get_typestore(Stores.ROS2_HUMBLE if distro == "humble" else Stores.ROS2_JAZZY)
+    out, headers = {}, []
     with Reader(path) as rd:
-        assert {c.msgtype for c in rd.connections} == {"geometry_msgs/msg/Twist"}
+        assert {c.msgtype for c in rd.connections} == {msgtype}
         for c, stamp, raw in rd.messages():
             m = store.deserialize_cdr(raw, c.msgtype)
+            if msgtype.endswith("TwistStamped"):
+                headers.append((stamp, m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id))
+                m = m.twist
             out.setdefault(c.topic, []).append((stamp, m.linear.x, m.linear.y, m.linear.z, m.angular.x, m.angular.y,
                                                 m.angular.z))
-    mcaps = list(Path(path).glob("*.mcap"))
-    storage = "mcap" if len(mcaps) == 1 and mcaps[0].read_bytes()[:5] == b"\x89MCAP" else "other"
-    return {k: np.array(v) for k, v in out.items()}, storage
+    files = [f for f in Path(path).iterdir() if f.name != "metadata.yaml"]
+    head = files[0].read_bytes()[:16] if len(files) == 1 else b""
+    storage = "mcap" if head[:5] == b"\x89MCAP" else "sqlite3" if head == b"SQLite format 3\x00" else "other"
+    msgs = {k: np.array(v) for k, v in out.items()}
+    return (msgs, storage, headers) if msgtype.endswith("TwistStamped") else (msgs, storage)
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +83,7 @@ def test_bag_round_trip_matches_the_firmware_and_the_replay(tmp_path, short_task
     robots = place_robots(task.swarm, 4, np.random.default_rng(1))
     ex = export_ros2(task, sig, robots, tmp_path / "exp", scale=sc, rate_hz=4.0, start_ns=5_000, physics=True)
     msgs, storage = _read_bag(ex.bag)
-    assert storage == "mcap"
+    assert storage == "sqlite3"  # the default distro, Humble
     assert sorted(msgs) == [f"/tb3_{i}/cmd_vel" for i in range(4)]
     lin, ang, sat = _firmware(sig.u, sig.v, sc)
     assert sat.sum() >= 2 and ex.n_saturated == sat.sum()
@@ -113,7 +120,7 @@ def test_sidecar_holds_scale_robots_and_expected_final_poses(tmp_path, short_tas
     assert doc["scale"] == {"length_m_per_unit": 4.0, "time_s_per_unit": 40.0, "command_period_s": pytest.approx(2.0)}
     assert doc["robot_spec"]["wheel_radius"] == BURGER.wheel_radius
     assert doc["robot_spec"]["wheel_separation"] == BURGER.wheel_separation
-    assert doc["saturated_steps"] == 0 and doc["bag"]["storage"] == "mcap"
+    assert doc["saturated_steps"] == 0 and doc["bag"]["storage"] == "sqlite3" and doc["distro"] == "humble"
     assert doc["bag"]["messages_per_topic"] == task.n_steps + 1
     assert doc["reading"] == task.swarm.coupling
     kin = simulate(robots.states, robots.beta, sig)[-1]
@@ -272,7 +279,10 @@ def test_cli_export_ros2_separated_plan_keeps_robots_apart(tmp_path):
     assert min_separation(kin)[0] * L > 0.27
     np.testing.assert_allclose(kin[-1, :, :2] * L, [r["expected_final_pose_kinematic"][:2] for r in doc["robots"]],
                                atol=1e-6)
-    assert np.abs(sig.v).max() > 0.5  # it did drive somewhere
+    from momentctl.metrics import rkhs_error
+
+    err = [rkhs_error(kin[k, :, :2], task.target_moments(), task.order) for k in (0, -1)]
+    assert err[1] < 0.2 * err[0]  # it drove the three robots toward the cluster
 
 
 @pytest.mark.parametrize("bad", ["", "file"])
@@ -298,3 +308,196 @@ def test_cli_numeric_options_are_checked_like_sim3d(capsys):
     assert cli.main(["export-ros2", "circle-to-circle", "--controller", "zero", "--robots", "0", "--out", "x"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--robots" in err[0]
+
+
+# ---------------------------------------------------------------- per-distro bags
+# The fields each distro's rosbag2 decodes from metadata.yaml (docs/ros2.md lists the files and commits):
+# Humble (ros2/rosbag2 branch humble, rosbag2_storage/src/rosbag2_storage/metadata_io.cpp,
+# convert<BagMetadata>::decode and convert<TopicMetadata>::decode for version 5) and Jazzy (branch jazzy,
+# rosbag2_storage/include/rosbag2_storage/yaml.hpp, the same decoders for version 9, with
+# rosbag2_storage/src/rosbag2_storage/qos.cpp for the QoS list). A dict value is a nested mapping; a
+# tuple (type, ...) a scalar type.
+_NS = {"nanoseconds": (int,)}
+_EPOCH = {"nanoseconds_since_epoch": (int,)}
+_FILE = {"path": (str,), "starting_time": _EPOCH, "duration": _NS, "message_count": (int,)}
+_HUMBLE_TOPIC = {"name": (str,), "type": (str,), "serialization_format": (str,), "offered_qos_profiles": (str,)}
+_JAZZY_TOPIC = {**_HUMBLE_TOPIC, "offered_qos_profiles": (list,), "type_description_hash": (str,)}
+_TOP = {"storage_identifier": (str,), "duration": _NS, "starting_time": _EPOCH, "message_count": (int,),
+        "relative_file_paths": (list,), "compression_format": (str,), "compression_mode": (str,), "files": (list,),
+        "topics_with_message_count": (list,)}
+REQUIRED = {
+    "humble": {"version": 5, "top": {**_TOP, "version": (int,)}, "topic": _HUMBLE_TOPIC},
+    "jazzy": {"version": 9, "top": {**_TOP, "version": (int,), "custom_data": (dict, type(None)), "ros_distro": (str,)},
+              "topic": _JAZZY_TOPIC},
+}
+# QoS profile fields (Humble: rosbag2_transport/src/rosbag2_transport/qos.cpp, enums as integers;
+# Jazzy: rosbag2_storage/src/rosbag2_storage/qos.cpp, enums as rmw's lower-case names for version 9).
+_TIME = {"sec": (int,), "nsec": (int,)}
+_QOS = {"history": None, "depth": (int,), "reliability": None, "durability": None, "deadline": _TIME,
+        "lifespan": _TIME, "liveliness": None, "liveliness_lease_duration": _TIME,
+        "avoid_ros_namespace_conventions": (bool,)}
+_RMW_NAMES = {"history": {"system_default", "keep_last", "keep_all", "unknown"},
+              "reliability": {"system_default", "reliable", "best_effort", "unknown", "best_available"},
+              "durability": {"system_default", "transient_local", "volatile", "unknown", "best_available"},
+              "liveliness": {"system_default", "automatic", "manual_by_topic", "unknown", "best_available"}}
+
+
+def _check_fields(node, spec, where):
+    assert isinstance(node, dict), f"{where}: not a mapping"
+    for key, want in spec.items():
+        assert key in node, f"{where}.{key} missing"
+        if isinstance(want, dict):
+            _check_fields(node[key], want, f"{where}.{key}")
+        elif want is not None:
+            assert isinstance(node[key], want) and not (int in want and isinstance(node[key], bool)), \
+                f"{where}.{key}: {type(node[key]).__name__}, expected {want}"
+
+
+def _check_qos(profiles, distro):
+    assert len(profiles) == 1
+    _check_fields(profiles[0], _QOS, "qos")
+    for key, names in _RMW_NAMES.items():
+        v = profiles[0][key]
+        if distro == "humble":
+            assert isinstance(v, int) and not isinstance(v, bool), f"Humble decodes qos.{key} as an int, got {v!r}"
+        else:
+            assert v in names, f"Jazzy decodes qos.{key} by rmw name, got {v!r}"
+
+
+def _check_metadata(bag: Path, distro: str) -> dict:
+    """metadata.yaml against the fields that distro's rosbag2 reader decodes; returns the information block."""
+    from ruamel.yaml import YAML
+
+    info = YAML(typ="safe").load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    req = REQUIRED[distro]
+    assert info["version"] == req["version"]
+    _check_fields(info, req["top"], "rosbag2_bagfile_information")
+    if distro == "humble":  # what Humble itself writes: no field of a later version
+        assert set(info) == set(req["top"])
+    for t in info["topics_with_message_count"]:
+        _check_fields(t, {"topic_metadata": req["topic"], "message_count": (int,)}, "topics_with_message_count[]")
+        q = t["topic_metadata"]["offered_qos_profiles"]
+        _check_qos(YAML(typ="safe").load(q) if distro == "humble" else q, distro)
+        if distro == "humble":
+            assert set(t["topic_metadata"]) == set(req["topic"])
+    for f in info["files"]:
+        _check_fields(f, _FILE, "files[]")
+        assert (bag / f["path"]).exists()
+    assert info["relative_file_paths"] == [f["path"] for f in info["files"]]
+    assert info["message_count"] == sum(t["message_count"] for t in info["topics_with_message_count"])
+    assert info["storage_identifier"] == {"humble": "sqlite3", "jazzy": "mcap"}[distro]
+    return info
+
+
+def _humble_sqlite_queries(db: Path):
+    """The queries Humble's sqlite3 plugin runs on open and play (rosbag2_storage_default_plugins, branch
+    humble, sqlite_storage.cpp: read_db_schema_version, fill_topics_and_types, prepare_for_reading)."""
+    import sqlite3
+
+    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+    try:
+        (schema,), = con.execute("SELECT schema_version from schema;").fetchall()
+        topics = con.execute("SELECT name, type, serialization_format, offered_qos_profiles FROM topics ORDER BY id;").fetchall()
+        rows = con.execute("SELECT data, timestamp, topics.name, messages.id FROM messages JOIN topics ON "
+                           "messages.topic_id = topics.id ORDER BY messages.timestamp, messages.id;").fetchall()
+        (version,), = con.execute("SELECT metadata_version FROM metadata").fetchall()
+    finally:
+        con.close()
+    return schema, topics, rows, version
+
+
+@pytest.mark.parametrize("distro", ["humble", "jazzy"])
+def test_bag_per_distro_passes_that_readers_field_checks(tmp_path, short_task, distro):
+    task, sc = short_task, Scale()
+    sig = _signal(task)
+    robots = place_robots(task.swarm, 3, np.random.default_rng(1))
+    ex = export_ros2(task, sig, robots, tmp_path / distro, scale=sc, rate_hz=2.0, start_ns=7_000_000_123, distro=distro)
+    stamped = distro == "jazzy"
+    msgtype = "geometry_msgs/msg/TwistStamped" if stamped else "geometry_msgs/msg/Twist"
+    assert ex.msgtype == msgtype
+    info = _check_metadata(ex.bag, distro)
+    got = _read_bag(ex.bag, msgtype, distro)
+    msgs, storage = got[0], got[1]
+    assert storage == {"humble": "sqlite3", "jazzy": "mcap"}[distro]
+    assert sorted(msgs) == [f"/tb3_{i}/cmd_vel" for i in range(3)]
+    assert all(t["topic_metadata"]["type"] == msgtype for t in info["topics_with_message_count"])
+    first = msgs["/tb3_0/cmd_vel"]
+    assert first.shape == (2 * task.n_steps + 1, 7)
+    lin, ang, sat = _firmware(sig.u, sig.v, sc)
+    step = np.floor((first[:-1, 0] - 7_000_000_123) / (task.tau * sc.time * 1e9) + 1e-9).astype(int)
+    np.testing.assert_allclose(first[:-1, 1], lin[step], atol=1e-12)
+    np.testing.assert_allclose(first[:-1, 6], ang[step], atol=1e-12)
+    for m in msgs.values():  # the Burger's limits, every message of every robot
+        assert np.all(np.abs(m[:, 1]) <= BURGER.max_linear + 1e-12) and np.all(np.abs(m[:, 6]) <= BURGER.max_angular + 1e-12)
+    if stamped:  # header stamp = bag time, frame base_link
+        h = got[2]
+        assert all(s == sec * 1_000_000_000 + ns and f == "base_link" for s, sec, ns, f in h)
+        assert len(h) == 3 * first.shape[0]
+    else:
+        schema, topics, rows, version = _humble_sqlite_queries(ex.bag / info["relative_file_paths"][0])
+        assert schema >= 3 and version == 5
+        assert [t[0] for t in topics] == [f"/tb3_{i}/cmd_vel" for i in range(3)] and {t[1] for t in topics} == {msgtype}
+        assert len(rows) == info["message_count"] == 3 * first.shape[0]
+    assert read_sidecar(ex.sidecar)["bag"]["rosbag2_version"] == REQUIRED[distro]["version"]
+
+
+def test_stamped_overrides_the_distros_message_type(tmp_path, short_task):
+    robots = place_robots(short_task.swarm, 2, np.random.default_rng(0))
+    sig = ControlSignal.constant(0.5, 1.0, T=short_task.T, tau=short_task.tau)
+    ex = export_ros2(short_task, sig, robots, tmp_path / "h", distro="humble", stamped=True, rate_hz=None,
+                     frame_id="tb3_base")
+    _check_metadata(ex.bag, "humble")
+    msgs, storage, headers = _read_bag(ex.bag, "geometry_msgs/msg/TwistStamped")
+    assert storage == "sqlite3" and {h[3] for h in headers} == {"tb3_base"}
+    ex = export_ros2(short_task, sig, robots, tmp_path / "j", distro="jazzy", stamped=False, rate_hz=None)
+    _check_metadata(ex.bag, "jazzy")
+    assert _read_bag(ex.bag, "geometry_msgs/msg/Twist", "jazzy")[1] == "mcap"
+    with pytest.raises(ValueError, match="distro"):
+        export_ros2(short_task, sig, robots, tmp_path / "x", distro="iron")
+
+
+# ---------------------------------------------------------------- --emulate-beta
+def test_emulate_beta_scales_each_robots_command_by_its_beta(tmp_path, short_task):
+    task, sc = short_task, Scale()
+    robots = place_robots(task.swarm, 4, np.random.default_rng(2))
+    t = task.times[:-1]
+    v = np.full(t.size, 1.0)  # 0.1 m/s: beta <= 1.2 stays < 0.22
+    v[10] = 2.15  # 0.215 m/s: robots with beta > 1.023 saturate at step 10
+    sig = ControlSignal(task.times, 1.5 * np.sin(2 * t), v)
+    ex = export_ros2(task, sig, robots, tmp_path, scale=sc, rate_hz=None, emulate_beta=True)
+    msgs, _ = _read_bag(ex.bag)
+    doc = read_sidecar(ex.sidecar)
+    assert doc["emulate_beta"] is True and doc["commands"]["per_robot"] is True
+    b = robots.beta
+    for i in range(4):
+        m = msgs[f"/tb3_{i}/cmd_vel"][:-1]
+        lin, ang, sat = _firmware(b[i] * sig.u, b[i] * sig.v, sc)  # a robot of factor beta_i, independent model
+        np.testing.assert_allclose(m[:, 1], lin, atol=1e-12)
+        np.testing.assert_allclose(m[:, 6], ang, atol=1e-12)
+        assert doc["robots"][i]["command_gain"] == pytest.approx(b[i])
+        assert doc["robots"][i]["wheel_radius_m"] == BURGER.wheel_radius  # identical robots
+        assert doc["robots"][i]["saturated_steps"] == sat.sum() == (1 if b[i] * 2.15 * sc.length / sc.time > 0.22 else 0)
+    assert ex.n_saturated == int(np.any(b * 0.215 > 0.22))
+    # unsaturated robots end where eq. (1) puts a robot of factor beta under the broadcast
+    kin = simulate(robots.states, b, sig)[-1]
+    ok = b * 0.215 <= 0.22
+    np.testing.assert_allclose(ex.final_kinematic[ok, :2], kin[ok, :2] * sc.length, atol=1e-9)
+    # off (the default): one broadcast stream, wheels carry beta
+    ex2 = export_ros2(task, sig, robots, tmp_path / "off", scale=sc, rate_hz=None)
+    m2, _ = _read_bag(ex2.bag)
+    np.testing.assert_array_equal(m2["/tb3_0/cmd_vel"], m2["/tb3_3/cmd_vel"])
+    assert read_sidecar(ex2.sidecar)["robots"][3]["wheel_radius_m"] == pytest.approx(BURGER.wheel_radius * b[3])
+
+
+def test_emulated_beta_on_identical_mujoco_robots_matches_eq1(tmp_path, short_task):
+    pytest.importorskip("mujoco")
+    task, sc = short_task, Scale()
+    robots = place_robots(task.swarm, 3, np.random.default_rng(4))
+    sig = ControlSignal(task.times, np.full(task.n_steps, 1.0), np.full(task.n_steps, 1.2))
+    ex = export_ros2(task, sig, robots, tmp_path, scale=sc, rate_hz=None, emulate_beta=True, physics=True)
+    assert ex.n_saturated == 0
+    kin = simulate(robots.states, robots.beta, sig)[-1, :, :2] * sc.length
+    gap = np.linalg.norm(ex.final_physics[:, :2] - kin, axis=1)
+    travelled = robots.beta * 1.2 * task.T * sc.length
+    assert np.all(gap < 0.01 * travelled)
+    assert ex.physics["contact_onsets"] == 0

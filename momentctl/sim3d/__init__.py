@@ -20,12 +20,14 @@ import os as _os
 _os.environ.setdefault("MUJOCO_GL", "egl")
 
 from .mjcf import BURGER, BurgerSpec, swarm_mjcf
-from .scale import DEFAULT_SCALE, Command, Scale, robot_command
+from .scale import DEFAULT_SCALE, Command, Scale, robot_command, robot_commands
 from .plan import ROOMY_SCALE, SeparationPlan, min_separation, plan_separated
-from .sim import ROBOT_SIZE, Deviation, Sim3DResult, TurtleBotSwarm, compare_kinematic, place_robots, replay, run_policy
+from .sim import (ROBOT_SIZE, Deviation, PhysicsCheckError, Sim3DResult, TurtleBotSwarm, check_physics, compare_kinematic,
+                  default_max_gap, place_robots, replay, run_policy)
 
 __all__ = [
-    "BURGER", "BurgerSpec", "swarm_mjcf", "DEFAULT_SCALE", "Scale", "Command", "robot_command",
+    "BURGER", "BurgerSpec", "swarm_mjcf", "DEFAULT_SCALE", "Scale", "Command", "robot_command", "robot_commands",
     "ROBOT_SIZE", "TurtleBotSwarm", "Sim3DResult", "Deviation", "replay", "run_policy", "compare_kinematic",
-    "place_robots", "ROOMY_SCALE", "SeparationPlan", "plan_separated", "min_separation",
+    "place_robots", "ROOMY_SCALE", "SeparationPlan", "plan_separated", "min_separation", "PhysicsCheckError",
+    "check_physics", "default_max_gap",
 ]

@@ -30,8 +30,10 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
     )
     p.add_argument("task", help="registered task name (see momentctl.tasks.names())")
     p.add_argument("--controller", default="zero",
-                   help="'zero', 'ocp' (solve with momentctl.ocp), a ControlSignal .json file, or a PPO model .zip "
-                        "(closed loop; needs momentctl.rl) [default: zero]")
+                   help="'zero', 'ocp' (solve with momentctl.ocp), 'mpc' (the adaptive MPC closed loop on the physics, "
+                        "first plan 'ocp' or, with --separate, the separated plan; reported next to that plan replayed "
+                        "open loop), a ControlSignal .json file, or a PPO model .zip (closed loop; needs momentctl.rl) "
+                        "[default: zero]")
     p.add_argument("--robots", type=int, default=10, help="number of robots [default: 10]")
     # str, not Path: an empty --out must be refused (Path("") is the current folder).
     p.add_argument("--out", required=True, type=str, help="output folder (replaced as a whole by the new run)")
@@ -65,7 +67,16 @@ def add_robot_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--separate", type=float, nargs="?", const=0.3, default=None, metavar="CLEARANCE_M",
                    help="replan the open-loop controls for these robots with a pairwise separation penalty "
                         "(momentctl.sim3d.plan.plan_separated; clearance in m, default 0.3; use with "
-                        "--length-scale 4 --time-scale 40 on line-to-cluster)")
+                        "--length-scale 4 --time-scale 40 on line-to-cluster); exit 3 if IPOPT does not converge")
+    p.add_argument("--max-gap", type=float, default=None, metavar="M",
+                   help="physics check: exit 3 when the MuJoCo run has a contact onset or a final RMS gap to the "
+                        "kinematic model above M metres [default: 5%% of the target pattern's size]")
+    p.add_argument("--beta-law", default=None, metavar="SCENARIO",
+                   help="draw the robots' beta (wheel factors, or with --emulate-beta command gains) from this scenario's beta law instead of the task's (e.g. "
+                        "beta-skewed, momentctl.compare.scenarios); plans are still made for the task's law")
+    p.add_argument("--emulate-beta", action="store_true",
+                   help="identical robots: scale each robot's (v, omega) by its drawn beta before the firmware limits "
+                        "(use for a lab's identical Burgers; leave off for robots whose wheels really differ)")
 
 
 def check_args(args: argparse.Namespace) -> None:
@@ -81,6 +92,28 @@ def check_args(args: argparse.Namespace) -> None:
     for opt, v in (("--length-scale", args.length_scale), ("--time-scale", args.time_scale)):
         if not (math.isfinite(v) and v > 0):
             raise ValueError(f"{opt} must be a positive finite number, got {v}")
+    if args.max_gap is not None and not (math.isfinite(args.max_gap) and args.max_gap > 0):
+        raise ValueError(f"--max-gap must be a positive number of metres, got {args.max_gap}")
+    if args.beta_law is not None:
+        from ..compare.scenarios import get as scenario, names
+
+        if args.beta_law not in names() or scenario(args.beta_law).beta is None:
+            allowed = [n for n in names() if scenario(n).beta is not None]
+            raise ValueError(f"--beta-law must be a scenario with a beta law ({', '.join(allowed)}), got {args.beta_law!r}")
+
+
+def place(task, args, rng, scale):
+    """The robots of a run: placed on the task's initial pattern (:func:`~momentctl.sim3d.sim.place_robots`,
+    beta from the task's law, as the plans assume) and, with ``--beta-law``, their actual beta redrawn from
+    that scenario's law. Returns ``(design, actual)``."""
+    from ..compare.scenarios import get as scenario
+    from ..swarm import Robots
+    from .sim import place_robots
+
+    design = place_robots(task.swarm, args.robots, rng, scale=scale, method=args.placement)
+    if args.beta_law is None:
+        return design, design
+    return design, Robots(design.states, scenario(args.beta_law).beta.sample(design.n, rng))
 
 
 def load_controller(spec: str, task, seed: int = 0):
@@ -89,7 +122,7 @@ def load_controller(spec: str, task, seed: int = 0):
 
     if spec == "zero":
         return ControlSignal.zeros(task.T, task.tau)
-    if spec == "ocp":
+    if spec in ("ocp", "mpc"):  # mpc: the OCP is its first plan
         try:
             from ..ocp import solve_ocp
         except ImportError as exc:
@@ -119,21 +152,28 @@ def separated(task, robots, ctrl, scale, clearance: float):
 
     if not isinstance(ctrl, ControlSignal):
         raise ValueError("--separate replans an open-loop signal ('ocp', 'zero' or a .json), not a closed-loop policy")
-    p = plan_separated(task, robots, scale=scale, clearance=clearance, initial_guess=ctrl)
+    p = plan_separated(task, robots, scale=scale, clearance=clearance, initial_guess=ctrl)  # OCPSolveError: exit 3
     print(f"  separated plan: {p.status} after {p.iterations} iterations ({p.solve_time:.0f} s); kinematic minimum "
           f"centre distance {p.min_distance_initial_m:.3f} m -> {p.min_distance_m:.3f} m (clearance {clearance} m)")
     return p.controls
 
 
+def mpc_policy(plan, task):
+    """``--controller mpc``: the adaptive MPC (:class:`momentctl.mpc.AdaptiveMPCPolicy`, its defaults) from ``plan``."""
+    from ..mpc import AdaptiveMPCPolicy
+
+    return AdaptiveMPCPolicy(plan.resample(task.times))
+
+
 def run(args: argparse.Namespace) -> int:
-    """Handler of ``momentctl sim3d``. Returns the exit status."""
+    """Handler of ``momentctl sim3d``. Returns the exit status (3: the physics check failed)."""
     import numpy as np
 
     from .. import tasks
     from .._io import check_out_dir, staged_run_dir
     from ..controls import ControlSignal
     from .scale import Scale
-    from .sim import compare_kinematic, place_robots, replay, run_policy
+    from .sim import PhysicsCheckError, check_physics, compare_kinematic, replay, run_policy
 
     task = tasks.get(args.task)
     check_args(args)
@@ -143,26 +183,34 @@ def run(args: argparse.Namespace) -> int:
     # nothing from rng, so the order does not change the run).
     ctrl = load_controller(args.controller, task, args.seed)
     rng = np.random.default_rng(args.seed)
-    robots = place_robots(task.swarm, args.robots, rng, scale=scale, method=args.placement)
+    design, robots = place(task, args, rng, scale)
     progress = not args.no_progress
     if args.open_loop and not isinstance(ctrl, ControlSignal):
         if not hasattr(ctrl, "to_control_signal"):
             raise ValueError(f"--open-loop: {type(ctrl).__name__} cannot produce an open-loop signal")
         ctrl = ctrl.to_control_signal(task, np.random.default_rng(args.seed + 2))
     if args.separate is not None:
-        ctrl = separated(task, robots, ctrl, scale, args.separate)
+        ctrl = separated(task, design, ctrl, scale, args.separate)  # planned for the robots as designed
     contacts = not args.no_contacts
-    if isinstance(ctrl, ControlSignal):
-        result = replay(robots, ctrl, scale=scale, saturate=not args.no_saturate, robot_contacts=contacts,
-                        progress=progress)
+    common = dict(scale=scale, saturate=not args.no_saturate, robot_contacts=contacts, progress=progress,
+                  emulate_beta=args.emulate_beta)
+    rows = []
+    if args.controller == "mpc":
+        first = replay(robots, ctrl, **common)
+        rows.append(("first plan, open loop", first, compare_kinematic(first, task, np.random.default_rng(args.seed + 1))))
+        result = run_policy(task, robots, mpc_policy(ctrl, task), rng, n_tracked=args.n_tracked, **common)
+    elif isinstance(ctrl, ControlSignal):
+        result = replay(robots, ctrl, **common)
     else:
-        result = run_policy(task, robots, ctrl, rng, n_tracked=args.n_tracked, scale=scale,
-                            saturate=not args.no_saturate, robot_contacts=contacts, progress=progress)
+        result = run_policy(task, robots, ctrl, rng, n_tracked=args.n_tracked, **common)
     dev = compare_kinematic(result, task, np.random.default_rng(args.seed + 1))
+    rows.append((f"{args.controller}{', closed loop' if args.controller == 'mpc' else ''}", result, dev))
     with staged_run_dir(args.out) as out:
-        backend = _write(args, task, scale, robots, result, dev, out)
+        backend = _write(args, task, scale, robots, result, dev, out, rows)
     out = Path(args.out)
-    print(f"{task.name}: {args.robots} robots, controller {args.controller}; renderer {backend}")
+    law = f"beta from {args.beta_law}" if args.beta_law else "beta from the task's law"
+    print(f"{task.name}: {args.robots} robots ({law}{', emulated' if args.emulate_beta else ''}), controller "
+          f"{args.controller}; renderer {backend}")
     print(f"  saturated steps {result.n_saturated}, physical contact onsets {result.contact_onsets}, "
           f"tipped {int(result.tipped.sum())}, {result.real_time_factor:.0f}x real time")
     print(f"  final position gap physics vs kinematic: RMS {dev.rms_final:.4f} units ({dev.rms_final_m:.3f} m), "
@@ -171,11 +219,21 @@ def run(args: argparse.Namespace) -> int:
           f"(initial {dev.rkhs_initial:.4g})")
     print(f"  W2 to target: physics {dev.w2_physics.value:.4f}, kinematic {dev.w2_kinematic.value:.4f} "
           f"(floor for {dev.w2_physics.n} robots {dev.w2_physics.floor:.4f})")
+    if len(rows) > 1:
+        print("  | controller | W2 physics | W2 kinematic | RKHS physics | contact onsets | final gap (m) |")
+        for name, r, d in rows:
+            print(f"  | {name} | {d.w2_physics.value:.4f} | {d.w2_kinematic.value:.4f} | {d.rkhs_physics:.4g} | "
+                  f"{r.contact_onsets} | {d.rms_final_m:.3f} |")
     print(f"  wrote {out}/")
+    try:
+        check_physics(task, scale, result.contact_onsets, dev.rms_final_m, args.max_gap)
+    except PhysicsCheckError as exc:
+        print(f"momentctl sim3d: {exc}", file=sys.stderr)
+        return 3
     return 0
 
 
-def _write(args, task, scale, robots, result, dev, out: Path) -> str:
+def _write(args, task, scale, robots, result, dev, out: Path, rows=()) -> str:
     """Write the run's files into ``out`` (the staging folder); returns the renderer used."""
     import numpy as np
 
@@ -188,9 +246,12 @@ def _write(args, task, scale, robots, result, dev, out: Path) -> str:
     metrics = dev.as_dict()
     metrics.update(real_time_factor=result.real_time_factor, robot_seconds=result.robot_seconds,
                    wall_time=result.wall_time, tipped=int(result.tipped.sum()))
+    table = [{"controller": name, "contact_onsets": r.contact_onsets, **d.as_dict()} for name, r, d in rows]
     write_json(out / "metrics.json", "momentctl.sim3d.metrics", 1, {
         "task": task.name, "controller": args.controller, "robots": args.robots, "seed": args.seed,
-        "scale": {"length_m_per_unit": scale.length, "time_s_per_unit": scale.time}, "metrics": metrics})
+        "beta_law": args.beta_law, "emulate_beta": bool(args.emulate_beta), "separate": args.separate,
+        "scale": {"length_m_per_unit": scale.length, "time_s_per_unit": scale.time}, "metrics": metrics,
+        "table": table})
     fig, backend = snapshot_figure(result, task, kinematic=dev.kinematic_trajectory,
                                    title=f"{task.name}, controller {args.controller}")
     save_snapshot(fig, out / "figure.png")

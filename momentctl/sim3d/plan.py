@@ -13,6 +13,18 @@ with :func:`momentctl.ocp.solve_ocp`'s pairwise separation penalty (``ensemble="
 warm-started from the infinite-swarm solution, on a scale with room for a clearance larger than
 the start spacing: :data:`ROOMY_SCALE` (4 m and 40 s per unit keep today's wheel speeds and
 double the spacing to 0.4 m), clearance 0.3 m between axle centres.
+
+Why it needs an effort weight of 1e-2 (measured, line-to-cluster, 10 robots, seed 0, IPOPT log):
+with the OCP's default 1e-4 the iterates creep along a flat valley (objective 0.048 -> 0.044 over
+iterations 90-300, barrier parameter already at its floor, inertia correction on at every step,
+line searches cutting the step 10-30x) and stop at the iteration cap. Ten robots' order-6
+moments (28 numbers) fix far fewer directions than the 400 controls, so the Hessian is nearly
+singular along the rest, and the penalty ``max(0, 1 - d^2/d_min^2)^2`` has a second derivative
+that jumps where a pair reaches ``d_min``; Newton's model is poor exactly where the robots
+separate. The effort term ``w_u int (u^2 + v^2) dt`` is the one strictly convex term: at 1e-2
+every seed converges (Solve_Succeeded, 117-297 iterations, 7-17 s) with the same clearance and
+the same W2 to the target (docs/sim3d.md has the table, including what did not help: a weight
+continuation 1e2 -> 1e4, a start from the unseparated plan, a running-error term).
 """
 
 from __future__ import annotations
@@ -26,7 +38,10 @@ from ..controls import ControlSignal
 from ..swarm import Robots
 from .scale import Scale
 
-__all__ = ["ROOMY_SCALE", "SeparationPlan", "plan_separated", "min_separation"]
+__all__ = ["ROOMY_SCALE", "SEPARATION_EFFORT", "SeparationPlan", "plan_separated", "min_separation"]
+
+SEPARATION_EFFORT = 1e-2
+"""Effort weight of :func:`plan_separated` (the OCP's default is 1e-4; see the module docstring)."""
 
 ROOMY_SCALE = Scale(length=4.0, time=40.0)
 """4 m per pattern unit and 40 s per time unit: the same wheel speeds as the default scale
@@ -67,8 +82,8 @@ class SeparationPlan:
     clearance_m : float
         Requested clearance.
     status : str
-        IPOPT's status; ``success`` whether it converged (an unconverged iterate is returned
-        when it keeps the robots apart: separation is the point, not the last digit).
+        IPOPT's status; ``success`` whether it converged (only ``allow_unconverged=True``
+        returns an unconverged plan).
     iterations : int
     solve_time : float
         Seconds (build + solve).
@@ -94,14 +109,17 @@ def plan_separated(
     scale: Scale = ROOMY_SCALE,
     clearance: float = 0.3,
     weight: float = 1e4,
+    effort: float = SEPARATION_EFFORT,
     initial_guess: ControlSignal | None = None,
-    max_iter: int = 300,
+    max_iter: int = 1000,
+    allow_unconverged: bool = False,
 ) -> SeparationPlan:
     """Broadcast controls for these robots that reach the task's pattern and keep them apart.
 
     Solves :func:`momentctl.ocp.solve_ocp` on the robots themselves (``ensemble="samples"``:
     their moments, not the infinite swarm's) with the soft pairwise separation penalty
-    ``weight * mean_{t, pairs} max(0, 1 - d^2 / d_min^2)^2``, ``d_min = clearance / L``.
+    ``weight * mean_{t, pairs} max(0, 1 - d^2 / d_min^2)^2``, ``d_min = clearance / L``, and
+    the effort weight ``effort`` (see the module docstring for why it is not the OCP's 1e-4).
 
     Parameters
     ----------
@@ -115,14 +133,23 @@ def plan_separated(
         corners, plus a margin for the physics' slip. Must be below the start spacing.
     weight : float, default 1e4
         Penalty weight (measured: 300 leaves neighbours 0.12 m apart at 2 m per unit).
+    effort : float, default 1e-2
+        Weight of ``int (u^2 + v^2) dt``.
     initial_guess : ControlSignal, optional
         Warm start (default: the infinite-swarm OCP, :func:`solve_ocp` defaults).
-    max_iter : int, default 300
-        IPOPT iterations.
+    max_iter : int, default 1000
+        IPOPT iterations (measured: 117-297 on line-to-cluster's seeds 0-4).
+    allow_unconverged : bool, default False
+        Return IPOPT's last iterate (``success=False``) instead of raising.
 
     Returns
     -------
     SeparationPlan
+
+    Raises
+    ------
+    momentctl.ocp.OCPSolveError
+        IPOPT did not converge (its status in the message and in ``.status``).
     """
     from ..ocp import solve_ocp
     from ..simulate import simulate
@@ -133,6 +160,7 @@ def plan_separated(
         raise ValueError(f"plan_separated needs at least 2 robots, got {robots.n}")
     clearance = check_positive(clearance, "clearance")
     weight = check_positive(weight, "weight")
+    effort = check_positive(effort, "effort")
     max_iter = check_positive_int(max_iter, "max_iter")
     d0, _, pair = min_separation(robots.states[None])
     if clearance >= d0 * scale.length:
@@ -141,12 +169,12 @@ def plan_separated(
     if initial_guess is None:
         initial_guess = solve_ocp(task).controls
     sol = solve_ocp(task, ensemble="samples", robots=robots, initial_guess=initial_guess,
-                    weights={"separation": weight, "d_min": clearance / scale.length},
-                    solver_options={"max_iter": max_iter}, allow_unconverged=True, retries=0)
+                    weights={"separation": weight, "d_min": clearance / scale.length, "effort": effort},
+                    solver_options={"max_iter": max_iter}, allow_unconverged=allow_unconverged, retries=0)
     c = sol.controls
     c = ControlSignal(c.times, c.u, c.v, {**c.metadata, "planner": "momentctl.sim3d.plan.plan_separated",
                                           "clearance_m": clearance, "scale_length": scale.length,
-                                          "separation_weight": weight})
+                                          "separation_weight": weight, "effort_weight": effort})
     m_after = min_separation(simulate(robots.states, robots.beta, c))[0] * scale.length
     m_before = min_separation(simulate(robots.states, robots.beta, initial_guess))[0] * scale.length
     return SeparationPlan(c, m_after, m_before, clearance, sol.status, bool(sol.success), int(sol.iterations),

@@ -31,7 +31,7 @@ import numpy as np
 from .._validation import check_positive
 from .mjcf import BURGER, BurgerSpec
 
-__all__ = ["Scale", "DEFAULT_SCALE", "Command", "robot_command"]
+__all__ = ["Scale", "DEFAULT_SCALE", "Command", "robot_command", "robot_commands"]
 
 _EPS = 1e-9
 
@@ -127,20 +127,49 @@ def robot_command(u_robot: float, v_robot: float, spec: BurgerSpec = BURGER, *, 
     u, v = float(u_robot), float(v_robot)
     if not (np.isfinite(u) and np.isfinite(v)):
         raise ValueError(f"command{(' at ' + where) if where else ''} is not finite: u={u}, v={v}")
+    uu, vv, wl, wr, over = robot_commands(u, v, spec, saturate=saturate, where=where)
+    return Command(float(uu[0]), float(vv[0]), float(wl[0]), float(wr[0]), bool(over[0]))
+
+
+def robot_commands(u_robot, v_robot, spec: BurgerSpec = BURGER, *, saturate: bool = True,
+                   where: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`robot_command` for many commands at once (one per robot, or per time step).
+
+    Parameters
+    ----------
+    u_robot, v_robot : array_like, broadcastable to shape (n,)
+        Requested yaw rates (rad/s) and linear velocities (m/s).
+    spec : BurgerSpec
+    saturate : bool, default True
+        If False, any request beyond a limit raises ValueError (naming the first one).
+    where : str
+        Context for the error message.
+
+    Returns
+    -------
+    u, v, wheel_left, wheel_right : ndarray, shape (n,)
+        Commanded yaw rate (rad/s), linear velocity (m/s) after the limits, and the wheel speeds
+        (rad/s) from the NOMINAL radius.
+    saturated : ndarray of bool, shape (n,)
+    """
+    u, v = np.broadcast_arrays(np.atleast_1d(np.asarray(u_robot, dtype=float)),
+                               np.atleast_1d(np.asarray(v_robot, dtype=float)))
+    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v))):
+        raise ValueError(f"command{(' at ' + where) if where else ''} is not finite")
     b2, r = spec.wheel_separation / 2, spec.wheel_radius
-    wheel = (abs(v) + abs(u) * b2) / r
-    over = (abs(v) > spec.max_linear * (1 + _EPS) or abs(u) > spec.max_angular * (1 + _EPS)
-            or wheel > spec.max_wheel_speed * (1 + _EPS))
-    if over and not saturate:
+    wheel = (np.abs(v) + np.abs(u) * b2) / r
+    over = ((np.abs(v) > spec.max_linear * (1 + _EPS)) | (np.abs(u) > spec.max_angular * (1 + _EPS))
+            | (wheel > spec.max_wheel_speed * (1 + _EPS)))
+    if np.any(over) and not saturate:
+        k = int(np.flatnonzero(over)[0])
         raise ValueError(
-            f"command{(' at ' + where) if where else ''} exceeds the Burger's limits: linear {v:.4g} m/s "
-            f"(limit {spec.max_linear}), yaw rate {u:.4g} rad/s (limit {spec.max_angular}), wheel speed "
-            f"{wheel:.4g} rad/s (limit {spec.max_wheel_speed:.4g}); use saturate=True or a larger time scale")
-    v = float(np.clip(v, -spec.max_linear, spec.max_linear))
-    u = float(np.clip(u, -spec.max_angular, spec.max_angular))
+            f"command{(' at ' + where) if where else ''}{f' (row {k})' if u.size > 1 else ''} exceeds the Burger's "
+            f"limits: linear {v[k]:.4g} m/s (limit {spec.max_linear}), yaw rate {u[k]:.4g} rad/s (limit "
+            f"{spec.max_angular}), wheel speed {wheel[k]:.4g} rad/s (limit {spec.max_wheel_speed:.4g}); use "
+            "saturate=True or a larger time scale")
+    v = np.clip(v, -spec.max_linear, spec.max_linear)
+    u = np.clip(u, -spec.max_angular, spec.max_angular)
     wl, wr = (v - u * b2) / r, (v + u * b2) / r
-    peak = max(abs(wl), abs(wr))
-    if peak > spec.max_wheel_speed:
-        k = spec.max_wheel_speed / peak
-        wl, wr, u, v = wl * k, wr * k, u * k, v * k
-    return Command(u, v, wl, wr, bool(over))
+    # a wheel beyond its limit scales both wheels together: the turning radius is kept
+    k = np.minimum(1.0, spec.max_wheel_speed / np.maximum(np.maximum(np.abs(wl), np.abs(wr)), 1e-300))
+    return u * k, v * k, wl * k, wr * k, over

@@ -24,16 +24,22 @@ from ..controllers import OpenLoopPolicy, Policy
 from ..controls import ControlSignal
 from ..swarm import Robots, Swarm
 from .mjcf import BURGER, BurgerSpec, swarm_mjcf
-from .scale import DEFAULT_SCALE, Scale, robot_command
+from .scale import DEFAULT_SCALE, Scale, robot_command, robot_commands
 
 __all__ = [
     "TurtleBotSwarm", "Sim3DResult", "Deviation", "place_robots", "replay", "run_policy", "compare_kinematic",
-    "ROBOT_SIZE",
+    "ROBOT_SIZE", "PhysicsCheckError", "check_physics", "default_max_gap", "MAX_GAP_FRACTION",
 ]
 
 ROBOT_SIZE = 0.2
 """Centre distance (m) below which two Burgers touch or nearly so (their corner-to-corner size),
 used as ``d_min`` for :func:`momentctl.metrics.count_collisions` after scaling."""
+
+MAX_GAP_FRACTION = 0.05
+"""Default physics check: the final RMS gap to the kinematic model may be this fraction of the
+target pattern's size (the larger side of its bounding box). The rolling physics alone stays
+far below (0.3-3.5 cm on the paper's tasks, benchmarks/results/sim3d.md); a pile-up that turns
+robots goes far above (7-35 m)."""
 
 _FORMAT = "momentctl.Sim3DResult"
 _VERSION = 1
@@ -49,6 +55,60 @@ def _mujoco():
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise ImportError("momentctl.sim3d needs MuJoCo: pip install 'momentctl[sim3d]' (mujoco>=3.1)") from exc
     return mujoco
+
+
+class PhysicsCheckError(RuntimeError):
+    """The physics replay departs from the plan: robots touched or ended far from the kinematic model.
+
+    Attributes
+    ----------
+    contact_onsets : int
+    gap_m : float
+        Final RMS position gap to the kinematic model (m).
+    max_gap_m : float
+        The allowed gap (m).
+    """
+
+    def __init__(self, message: str, contact_onsets: int, gap_m: float, max_gap_m: float):
+        super().__init__(message)
+        self.contact_onsets, self.gap_m, self.max_gap_m = int(contact_onsets), float(gap_m), float(max_gap_m)
+
+
+def default_max_gap(task, scale: Scale) -> float:
+    """:data:`MAX_GAP_FRACTION` of the target's size (larger side of its bounding box), in metres."""
+    lo, hi = task.target.bounds()
+    return float(MAX_GAP_FRACTION * np.max(np.asarray(hi) - np.asarray(lo)) * scale.length)
+
+
+def check_physics(task, scale: Scale, contact_onsets: int, gap_m: float, max_gap_m: float | None = None) -> float:
+    """Raise :class:`PhysicsCheckError` (one line, naming ``--separate``) unless the physics run
+    had no contact onset and a final RMS gap to the kinematic model of at most ``max_gap_m``.
+
+    Parameters
+    ----------
+    task : Task
+    scale : Scale
+    contact_onsets : int
+        Robot pairs that came into physical contact.
+    gap_m : float
+        Final RMS gap physics vs kinematic model (m).
+    max_gap_m : float, optional
+        Default :func:`default_max_gap`.
+
+    Returns
+    -------
+    float
+        The limit used (m).
+    """
+    limit = default_max_gap(task, scale) if max_gap_m is None else float(max_gap_m)
+    if not (np.isfinite(limit) and limit > 0):
+        raise ValueError(f"max_gap_m (--max-gap) must be a positive number of metres, got {max_gap_m}")
+    if contact_onsets > 0 or not gap_m <= limit:
+        raise PhysicsCheckError(
+            f"physics check failed: {contact_onsets} contact onsets, final RMS gap to the kinematic model "
+            f"{gap_m:.3f} m (limit {limit:.3f} m); the plan drives robots into each other: re-plan with --separate "
+            "(on a roomy scale, e.g. --length-scale 4 --time-scale 40)", contact_onsets, gap_m, limit)
+    return limit
 
 
 def _check_robots(robots) -> Robots:
@@ -407,9 +467,15 @@ def _substeps(times: np.ndarray, scale: Scale, max_timestep: float) -> tuple[flo
 
 
 def _run(sim: TurtleBotSwarm, times: np.ndarray, decide, *, saturate: bool, substeps: np.ndarray,
-         progress: bool, metadata: dict) -> Sim3DResult:
-    """Shared loop: ``decide(l, t, states) -> (u, v)`` in paper units, then the firmware, then physics."""
+         progress: bool, metadata: dict, robots: Robots | None = None, gain: np.ndarray | None = None) -> Sim3DResult:
+    """Shared loop: ``decide(l, t, states) -> (u, v)`` in paper units, then the firmware, then physics.
+
+    ``gain`` (n,): each robot's command is scaled by its own factor before the firmware's limits
+    (``--emulate-beta``: identical robots driven as if their wheels were ``beta`` times larger);
+    ``robots`` is what the result reports (the emulated beta), ``sim.robots`` what MuJoCo models.
+    """
     scale, spec = sim.scale, sim.spec
+    robots = sim.robots if robots is None else robots
     N, n = times.size - 1, sim.n
     traj = np.empty((N + 1, n, 3))
     traj[0] = sim.robots.states
@@ -429,10 +495,18 @@ def _run(sim: TurtleBotSwarm, times: np.ndarray, decide, *, saturate: bool, subs
         u, v = decide(l, float(times[l]), traj[l])
         req[l] = u, v
         ur, vr = scale.to_robot(u, v)
-        cmd = robot_command(ur, vr, spec, saturate=saturate, where=f"step {l} (t={times[l]:.4g})")
-        sat[l] = cmd.saturated
-        app[l] = scale.to_paper(cmd.u, cmd.v)
-        sim.command(cmd.wheel_left, cmd.wheel_right)
+        where = f"step {l} (t={times[l]:.4g})"
+        if gain is None:
+            cmd = robot_command(ur, vr, spec, saturate=saturate, where=where)
+            sat[l] = cmd.saturated
+            app[l] = scale.to_paper(cmd.u, cmd.v)
+            sim.command(cmd.wheel_left, cmd.wheel_right)
+        else:
+            # per-robot commands: what a robot of factor beta would do under the broadcast, unless saturated
+            _, _, wl, wr, over = robot_commands(gain * ur, gain * vr, spec, saturate=saturate, where=where)
+            sat[l] = bool(over.any())
+            app[l] = u, v
+            sim.command(wl, wr)
         sim.advance(substeps[l])
         s = sim.states()
         # unwrap the heading against the previous sample (|turn per interval| << pi)
@@ -448,7 +522,16 @@ def _run(sim: TurtleBotSwarm, times: np.ndarray, decide, *, saturate: bool, subs
     meta = dict(metadata)
     meta.update(scale_length=scale.length, scale_time=scale.time, saturated_steps=int(sat.sum()))
     return Sim3DResult(traj, ControlSignal(times, req[:, 0], req[:, 1], meta), ControlSignal(times, app[:, 0], app[:, 1]),
-                       sat, sim.robots, scale, None, onsets, tipped, wall, int(np.sum(substeps)))
+                       sat, robots, scale, None, onsets, tipped, wall, int(np.sum(substeps)))
+
+
+def _physical(robots: Robots, emulate_beta: bool) -> tuple[Robots, np.ndarray | None]:
+    """The robots MuJoCo models and the per-robot command gain: with ``emulate_beta`` identical
+    Burgers (nominal wheels) whose commands are scaled by their beta; otherwise wheels of radius
+    ``0.033 beta`` and one broadcast."""
+    if not emulate_beta:
+        return robots, None
+    return Robots(robots.states, np.ones(robots.n)), np.asarray(robots.beta, dtype=float)
 
 
 def replay(
@@ -462,6 +545,7 @@ def replay(
     target_points=None,
     robot_contacts: bool = True,
     progress: bool = False,
+    emulate_beta: bool = False,
 ) -> Sim3DResult:
     """Replay a broadcast :class:`ControlSignal` open loop on physical Burgers.
 
@@ -484,6 +568,10 @@ def replay(
         False: robots pass through each other (isolates the effect of collisions).
     progress : bool, default False
         tqdm bar.
+    emulate_beta : bool, default False
+        Identical Burgers (nominal wheels), robot ``i``'s command scaled by ``beta_i`` before the
+        firmware's limits (what ``export-ros2 --emulate-beta`` sends): the heterogeneity of eq. (1)
+        on a lab's identical robots. ``saturated`` then marks steps where any robot hit a limit.
 
     Returns
     -------
@@ -492,15 +580,18 @@ def replay(
     robots = _check_robots(robots)
     if not isinstance(signal, ControlSignal):
         raise TypeError(f"signal must be a ControlSignal, got {type(signal).__name__}")
+    body, gain = _physical(robots, emulate_beta)
     if not saturate:  # fail before building anything
-        for l, (u, v) in enumerate(zip(*scale.to_robot(signal.u, signal.v))):
-            robot_command(u, v, spec, saturate=False, where=f"step {l} (t={signal.times[l]:.4g})")
+        g = np.ones(1) if gain is None else gain
+        for l, (u, v) in enumerate(zip(*scale.to_robot(signal.u, signal.v))):  # over time steps, not robots
+            robot_commands(g * u, g * v, spec, saturate=False, where=f"step {l} (t={signal.times[l]:.4g})")
     h, k = _substeps(signal.times, scale, check_positive(max_timestep, "max_timestep"))
-    sim = TurtleBotSwarm(robots, scale=scale, spec=spec, timestep=h, target_points=target_points,
+    sim = TurtleBotSwarm(body, scale=scale, spec=spec, timestep=h, target_points=target_points,
                          robot_contacts=robot_contacts)
     return _run(sim, signal.times, lambda l, t, s: (signal.u[l], signal.v[l]), saturate=saturate, substeps=k,
                 progress=progress, metadata={**signal.metadata, "mode": "open-loop replay",
-                                             "robot_contacts": bool(robot_contacts)})
+                                             "robot_contacts": bool(robot_contacts), "emulate_beta": bool(emulate_beta)},
+                robots=robots, gain=gain)
 
 
 def run_policy(
@@ -518,6 +609,7 @@ def run_policy(
     target_points=None,
     robot_contacts: bool = True,
     progress: bool = False,
+    emulate_beta: bool = False,
 ) -> Sim3DResult:
     """Run a closed-loop :class:`~momentctl.controllers.Policy` that observes robots in the physics.
 
@@ -536,7 +628,7 @@ def run_policy(
     n_tracked : int, default 30
     measurement_noise : float, default 0
         Std of Gaussian noise on observed positions (paper units).
-    scale, spec, saturate, max_timestep, target_points, robot_contacts, progress
+    scale, spec, saturate, max_timestep, target_points, robot_contacts, progress, emulate_beta
         As in :func:`replay`.
 
     Returns
@@ -556,7 +648,8 @@ def run_policy(
     tracked = np.sort(rng.choice(n, min(check_positive_int(n_tracked, "n_tracked"), n), replace=False))
     times = task.times
     h, k = _substeps(times, scale, check_positive(max_timestep, "max_timestep"))
-    sim = TurtleBotSwarm(robots, scale=scale, spec=spec, timestep=h, target_points=target_points,
+    body, gain = _physical(robots, emulate_beta)
+    sim = TurtleBotSwarm(body, scale=scale, spec=spec, timestep=h, target_points=target_points,
                          robot_contacts=robot_contacts)
     policy.reset(task, rng)
 
@@ -572,7 +665,8 @@ def run_policy(
 
     res = _run(sim, times, decide, saturate=saturate, substeps=k, progress=progress,
                metadata={"mode": "closed loop", "policy": type(policy).__name__, "task": task.name,
-                         "robot_contacts": bool(robot_contacts)})
+                         "robot_contacts": bool(robot_contacts), "emulate_beta": bool(emulate_beta)},
+               robots=robots, gain=gain)
     return Sim3DResult(res.trajectory, res.requested, res.applied, res.saturated, res.robots, res.scale, tracked,
                        res.contact_onsets, res.tipped, res.wall_time, res.physics_steps)
 
