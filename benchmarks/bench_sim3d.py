@@ -9,6 +9,12 @@ plan for each seed's robots (cached per seed); optionally a closed-loop PPO mode
 Prints and writes a markdown table and the figures (Figs. 6-7 analogues).
 
     .venv/bin/python benchmarks/bench_sim3d.py [--seeds 5] [--ppo TASK=PATH.zip ...] [--quick]
+    .venv/bin/python benchmarks/bench_sim3d.py --closed-loop [--seeds 5]   # -> results/sim3d_closed_loop.md
+
+``--closed-loop``: the adaptive MPC in the loop on the physics (line-to-cluster, roomy scale, 10
+Burgers whose wheels are drawn from the beta-skewed law while every plan assumes the task's law):
+the collision-separated plan (``plan_separated``, timed, IPOPT status) replayed open loop vs the
+same plan as the first plan of ``AdaptiveMPCPolicy`` closed loop on the simulated robots.
 
 Timings are wall-clock on a shared machine: read the real-time factors as rough, and the
 kinematic/physics ratio (measured side by side in one process) as the comparable number.
@@ -234,6 +240,50 @@ def _old_speed_table(path: Path) -> list[str]:
     return table or ["(speed table not run)"]
 
 
+def closed_loop(seeds: int, law: str = "beta-skewed") -> list[str]:
+    """Rows of the closed-loop table (see the module docstring); the same steps as
+    ``momentctl sim3d line-to-cluster --controller mpc --separate --length-scale 4 --time-scale 40
+    --beta-law beta-skewed --seed k``."""
+    from momentctl.compare.scenarios import get as scenario
+    from momentctl.mpc import AdaptiveMPCPolicy
+    from momentctl.ocp import solve_ocp
+    from momentctl.sim3d.plan import ROOMY_SCALE, min_separation, plan_separated
+    from momentctl.swarm import Robots
+
+    task, sc = tasks.get("line-to-cluster"), ROOMY_SCALE
+    t0 = time.perf_counter()
+    guess = solve_ocp(task).controls
+    print(f"  infinite-swarm OCP (the separated plan's warm start) {time.perf_counter() - t0:.1f} s", flush=True)
+    head = ["| seed | separated plan: IPOPT status | iterations | guesses | plan s | min centre distance kin (m) | "
+            "OCP open loop: W2 physics | contact onsets | MPC closed loop: W2 physics | contact onsets | "
+            "MPC / OCP W2 | re-plans | MPC compute s | mean beta (actual) |",
+            "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|"]
+    rows, acc = [], []
+    for seed in range(seeds):
+        rng = np.random.default_rng(seed)
+        design = s3.place_robots(task.swarm, 10, rng, scale=sc)
+        actual = Robots(design.states, scenario(law).beta.sample(10, rng))
+        p = plan_separated(task, design, scale=sc, initial_guess=guess, allow_unconverged=True)
+        ol = s3.replay(actual, p.controls, scale=sc)
+        d_ol = s3.compare_kinematic(ol, task, np.random.default_rng(1000 + seed))
+        pol = AdaptiveMPCPolicy(p.controls)
+        cl = s3.run_policy(task, actual, pol, np.random.default_rng(100 + seed), n_tracked=10, scale=sc)
+        d_cl = s3.compare_kinematic(cl, task, np.random.default_rng(1000 + seed))
+        ratio = d_cl.w2_physics.value / d_ol.w2_physics.value
+        acts = ", ".join(f"{r.step}:{r.action}" for r in pol.records)
+        acc.append((p.success, p.solve_time, d_ol.w2_physics.value, ol.contact_onsets, d_cl.w2_physics.value,
+                    cl.contact_onsets, ratio))
+        rows.append(f"| {seed} | {p.status} | {p.iterations} | {p.guesses} | {p.solve_time:.1f} | "
+                    f"{min_separation(simulate(design.states, design.beta, p.controls))[0] * sc.length:.3f} | "
+                    f"{d_ol.w2_physics.value:.4f} | {ol.contact_onsets} | {d_cl.w2_physics.value:.4f} | {cl.contact_onsets} | "
+                    f"{ratio:.3f} | {acts} | {pol.episode_compute_time:.1f} | {actual.beta.mean():.3f} |")
+        print(rows[-1], flush=True)
+    a = np.array(acc, dtype=float)
+    rows.append(f"| mean | {int(a[:, 0].sum())} of {len(a)} converged | | | {a[:, 1].mean():.1f} | | {a[:, 2].mean():.4f} | "
+                f"{a[:, 3].mean():.1f} | {a[:, 4].mean():.4f} | {a[:, 5].mean():.1f} | {a[:, 4].mean() / a[:, 2].mean():.3f} | | | |")
+    return head + rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
@@ -244,7 +294,30 @@ def main(argv=None) -> int:
                     "come from the row cache sim3d_rows.json [default: all]")
     ap.add_argument("--no-speed", action="store_true", help="skip the speed table (keeps the one in --out)")
     ap.add_argument("--out", type=Path, default=RESULTS / "sim3d.md")
+    ap.add_argument("--closed-loop", action="store_true", help="only the MPC-in-the-loop table (sim3d_closed_loop.md)")
     a = ap.parse_args(argv)
+    if a.closed_loop:
+        t0 = time.perf_counter()
+        rows = closed_loop(a.seeds)
+        cmd = " ".join(["benchmarks/bench_sim3d.py", *(argv if argv is not None else sys.argv[1:])])
+        text = "\n".join([
+            "# sim3d: the adaptive MPC in the loop on MuJoCo Burgers", "",
+            f"Generated by `.venv/bin/python {cmd}` ({time.perf_counter() - t0:.0f} s; mujoco "
+            f"{__import__('mujoco').__version__}; 2-core machine shared with other jobs: the plan times are "
+            "wall-clock under that load).", "",
+            "line-to-cluster, 10 Burgers, roomy scale (4 m, 40 s per unit). Robots placed on the segment "
+            "(`place_robots`, beta drawn from the task's law U[0.8, 1.2]: what every plan assumes); their actual wheel "
+            "factors redrawn from the beta-skewed law (TruncatedNormal(1.1, 0.08) on [0.8, 1.2]). First plan: "
+            "`plan_separated` for the placed robots (clearance 0.3 m, warm start: the infinite-swarm OCP). OCP open "
+            "loop: that plan replayed on the actual robots; MPC closed loop: `AdaptiveMPCPolicy(plan)` (its defaults: "
+            "re-plan every 40 steps) observing all 10 simulated robots. W2: final positions to the target, mean over "
+            "20 target draws, the same draws for both rows of a seed. Goal: MPC W2 <= 0.75 x OCP W2, 0 contact "
+            "onsets, separated plan converged in <= 30 s.", "",
+            *rows, ""])
+        with atomic_open(RESULTS / "sim3d_closed_loop.md", "w") as fh:
+            fh.write(text)
+        print(f"wrote {RESULTS / 'sim3d_closed_loop.md'}")
+        return 0
     if a.quick:
         a.seeds, a.reps = 1, 1
     ppo = dict(s.split("=", 1) for s in a.ppo)

@@ -501,3 +501,148 @@ def test_emulated_beta_on_identical_mujoco_robots_matches_eq1(tmp_path, short_ta
     travelled = robots.beta * 1.2 * task.T * sc.length
     assert np.all(gap < 0.01 * travelled)
     assert ex.physics["contact_onsets"] == 0
+
+
+# ---------------------------------------------------------------- the MPC node, ROS-free, on recorded poses
+def _odometry(world_m: np.ndarray, start_m: np.ndarray) -> np.ndarray:
+    """What each robot's nav_msgs/Odometry reports: its pose in its own odom frame (origin = its start pose)."""
+    d = world_m[:, :2] - start_m[:, :2]
+    c, s = np.cos(start_m[:, 2]), np.sin(start_m[:, 2])
+    return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], world_m[:, 2] - start_m[:, 2]])
+
+
+@pytest.mark.parametrize("source", ["odometry", "mocap"])
+def test_mpc_node_on_recorded_poses_sends_the_closed_loops_controls(tmp_path, short_task, source):
+    """The kinematic closed loop of the adaptive MPC (run_closed_loop) records every robot's pose; the node's
+    logic, built from the exported node configuration and fed those poses as odometry (in each robot's odom
+    frame) or motion capture messages, must send the same commands, re-plan included."""
+    from momentctl.controllers import run_closed_loop
+    from momentctl.mpc import AdaptiveMPCPolicy
+    from momentctl.ros2.node_logic import commander_from_config, read_node_config, write_node_config
+    from momentctl.swarm import Robots
+
+    task, sc = short_task, Scale()
+    placed = place_robots(task.swarm, 5, np.random.default_rng(6))
+    robots = Robots(placed.states, np.array([1.12, 1.15, 1.18, 1.1, 1.16]))  # a batch far off the design law
+    t = task.times[:-1]
+    plan = ControlSignal(task.times, 1.2 * np.cos(1.5 * t), 1.0 + 0.3 * np.sin(t))
+    ref_policy = AdaptiveMPCPolicy(plan, replan_every=20)
+    ref = run_closed_loop(task, robots, ref_policy, np.random.default_rng(0), n_tracked=5)
+    assert [r.action for r in ref_policy.records] == ["replanned"]  # the law was rejected: a real re-plan
+    ex = export_ros2(task, plan, robots, tmp_path, scale=sc, rate_hz=None, distro="jazzy")
+    cfg = write_node_config(tmp_path / "node_config.json", task, plan, read_sidecar(ex.sidecar), pose_source=source,
+                            mpc={"replan_every": 20})
+    doc = read_node_config(cfg)
+    assert doc["command"]["msgtype"] == "geometry_msgs/msg/TwistStamped" and doc["pose"]["source"] == source
+    commander, tracker = commander_from_config(doc)
+    start = np.array(doc["start_poses_m"])
+    period = task.tau * sc.time
+    for l in range(task.n_steps):
+        world = np.column_stack([ref.trajectory[l, :, :2] * sc.length, ref.trajectory[l, :, 2]])
+        msg = _odometry(world, start) if source == "odometry" else world
+        for i, (x, y, yaw) in enumerate(msg):  # one message per robot, as the subscriptions deliver them
+            tracker.update(i, x, y, 0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2))
+        assert tracker.complete
+        np.testing.assert_allclose(tracker.poses()[:, :2], world[:, :2], atol=1e-9)
+        tw = commander.twists((l + 0.3) * period, tracker.poses())
+        assert tw.step == l
+        assert (tw.u, tw.v) == pytest.approx((ref.controls.u[l], ref.controls.v[l]), abs=1e-6)
+        ur, vr = sc.to_robot(tw.u, tw.v)
+        np.testing.assert_allclose(tw.linear_x, vr, atol=1e-12)  # no emulation: gain 1, within the limits
+    assert [r.action for r in commander.policy.records] == ["replanned"]
+    assert commander.twists(task.T * sc.time + 1.0, tracker.poses()).step == -1
+
+
+def test_pose_tracker_validates():
+    from momentctl.ros2.node_logic import PoseTracker, yaw_from_quaternion
+
+    assert yaw_from_quaternion(0, 0, np.sin(0.4), np.cos(0.4)) == pytest.approx(0.8)
+    with pytest.raises(ValueError, match="start_poses_m"):
+        PoseTracker(2, "odometry")
+    with pytest.raises(ValueError, match="source"):
+        PoseTracker(2, "gps")
+    tr = PoseTracker(2, "odometry", [[1.0, 2.0, np.pi / 2], [0.0, 0.0, 0.0]])
+    tr.update(0, 1.0, 0.0, 0, 0, 0, 1)  # 1 m forward in its odom frame = +y in the world
+    assert not tr.complete
+    np.testing.assert_allclose(tr.poses()[0], [1.0, 3.0, np.pi / 2], atol=1e-12)
+    with pytest.raises(ValueError, match="robot index"):
+        tr.update(2, 0, 0, 0, 0, 0, 1)
+
+
+def test_cli_export_mpc_writes_the_node_configuration(tmp_path, monkeypatch):
+    from momentctl.cli import main
+    from momentctl.ros2.node_logic import read_node_config
+
+    short = tasks.get("circle-to-circle").with_(name="circle-to-circle-2", T=2.0)  # a quick first-plan OCP
+    monkeypatch.setitem(tasks._REGISTRY, short.name, short)
+    assert main(["export-ros2", short.name, "--controller", "mpc", "--robots", "3", "--out", str(tmp_path / "o"),
+                 "--rate-hz", "0", "--distro", "jazzy", "--pose-source", "mocap", "--emulate-beta"]) == 0
+    doc = read_node_config(tmp_path / "o" / "node_config.json")
+    side = read_sidecar(tmp_path / "o" / "export.json")
+    assert doc["pose"] == {"source": "mocap", "msgtype": "geometry_msgs/msg/PoseStamped", "topic": "/mocap/tb3_{i}/pose"}
+    assert doc["command"]["topics"] == [f"/tb3_{i}/cmd_vel" for i in range(3)]
+    assert doc["command"]["msgtype"] == "geometry_msgs/msg/TwistStamped" and doc["command"]["emulate_beta"] is True
+    assert doc["command"]["gain"] == pytest.approx([r["beta"] for r in side["robots"]])
+    assert doc["mpc"]["replan_every"] == 40 and len(doc["plan"]["u"]) == short.n_steps
+    assert doc["task"]["name"] == short.name and doc["task"]["T"] == 2.0
+    # the bag holds the first plan, robot i's command scaled by its beta
+    b = side["robots"][1]["beta"]
+    np.testing.assert_allclose(side["commands"]["requested_linear_x"][1], np.array(doc["plan"]["v"]) * 2.0 / 20.0 * b)
+
+
+# ---------------------------------------------------------------- fail loudly
+def test_cli_colliding_plan_exits_3_in_one_line_and_writes_nothing(tmp_path, capsys, monkeypatch):
+    """Three Burgers nose to tail on line-to-cluster's segment, the fastest (beta 1.05) behind the slower
+    ones: driving straight at 0.2 m/s for 40 s it closes the 0.67 m gap (relative speed ~0.03 m/s) and
+    rear-ends them; --physics must refuse the plan in one line naming --separate and write nothing."""
+    pytest.importorskip("mujoco")
+    from momentctl.cli import main
+
+    short = tasks.get("line-to-cluster").with_(name="line-to-cluster-2", T=2.0)
+    monkeypatch.setitem(tasks._REGISTRY, short.name, short)
+    r = place_robots(short.swarm, 3, np.random.default_rng(0))
+    assert np.all(np.diff(r.states[:, 0]) > 0) and np.all(np.diff(r.beta) < 0)  # faster robots behind
+    ControlSignal.constant(0.0, 2.0, T=2.0, tau=0.05).save(tmp_path / "straight.json")
+    out = tmp_path / "o"
+    argv = ["export-ros2", short.name, "--controller", str(tmp_path / "straight.json"), "--robots", "3", "--out",
+            str(out), "--physics"]
+    assert main(argv) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "contact onsets" in err[0] and "--separate" in err[0]
+    assert not (out / "cmd_vel").exists() and not (out / "export.json").exists()
+
+
+# ---------------------------------------------------------------- launch file and robots YAML
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_launch_file_parses_and_declares_its_arguments():
+    import ast
+
+    src = (ROOT / "ros2" / "launch" / "momentctl_swarm.launch.py").read_text()
+    tree = ast.parse(src)
+    compile(src, "momentctl_swarm.launch.py", "exec")
+    funcs = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
+    assert {"generate_launch_description", "load_robots"} <= funcs
+    declared = {n.args[0].value for n in ast.walk(tree) if isinstance(n, ast.Call)
+                and getattr(n.func, "id", "") == "DeclareLaunchArgument"}
+    assert declared == {"export", "mode", "robots"}
+    assert "ros2_swarm_node.py" in src and '"bag", "play"' in src
+
+
+def test_robots_yaml_files_load_and_match_the_export(tmp_path, short_task):
+    from ruamel.yaml import YAML
+
+    yaml = YAML(typ="safe")
+    default = yaml.load((ROOT / "ros2" / "config" / "robots.yaml").read_text())
+    assert default["format"] == "momentctl.ros2.robots" and default["version"] == 1
+    assert [r["namespace"] for r in default["robots"]] == [f"tb3_{i}" for i in range(10)]
+    assert all(r["cmd_vel"] == f"/{r['namespace']}/cmd_vel" for r in default["robots"])
+    robots = place_robots(short_task.swarm, 4, np.random.default_rng(3))
+    ex = export_ros2(short_task, ControlSignal.zeros(short_task.T, short_task.tau), robots, tmp_path, rate_hz=None)
+    doc = yaml.load((tmp_path / "robots.yaml").read_text())
+    side = read_sidecar(ex.sidecar)
+    assert [r["namespace"] for r in doc["robots"]] == [f"tb3_{i}" for i in range(4)]
+    for r, s in zip(doc["robots"], side["robots"]):
+        assert r["cmd_vel"] == s["topic"]
+        np.testing.assert_allclose(r["start_pose"], s["initial_pose"], atol=1e-4)

@@ -350,7 +350,8 @@ def test_plan_separated_keeps_robots_apart_where_the_guess_collides():
     guess = ControlSignal.constant(0.0, 2.0, T=1.5, tau=0.05)
     kin0 = simulate(r.states, r.beta, guess)
     assert min_separation(kin0)[0] * ROOMY_SCALE.length < 0.05
-    plan = plan_separated(task, r, initial_guess=guess, max_iter=150)
+    plan = plan_separated(task, r, initial_guess=guess)
+    assert plan.success and plan.status == "Solve_Succeeded"
     kin = simulate(r.states, r.beta, plan.controls)
     d = min_separation(kin)[0] * ROOMY_SCALE.length
     assert d == pytest.approx(plan.min_distance_m)
@@ -359,3 +360,109 @@ def test_plan_separated_keeps_robots_apart_where_the_guess_collides():
     assert np.all(np.abs(plan.controls.u) <= task.u_max + 1e-6) and np.all(np.abs(plan.controls.v) <= task.v_max + 1e-6)
     with pytest.raises(ValueError, match="clearance"):
         plan_separated(task, r, initial_guess=guess, clearance=0.5)
+
+
+# ---------------------------------------------------------------- fail loudly, emulated beta, the MPC in the loop
+def _short(monkeypatch, name="line-to-cluster", T=2.0):
+    short = tasks.get(name).with_(name=f"{name}-{T:g}", T=T)
+    monkeypatch.setitem(tasks._REGISTRY, short.name, short)
+    return short
+
+
+def test_cli_physics_check_exits_3_in_one_line(tmp_path, monkeypatch, capsys):
+    """Three robots nose to tail, the fastest behind (seed 0), driven straight: a rear-end collision."""
+    from momentctl.cli import main
+
+    short = _short(monkeypatch)
+    ControlSignal.constant(0.0, 2.0, T=2.0, tau=0.05).save(tmp_path / "straight.json")
+    argv = ["sim3d", short.name, "--controller", str(tmp_path / "straight.json"), "--robots", "3", "--no-progress"]
+    assert main(argv + ["--out", str(tmp_path / "a")]) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "physics check failed" in err[0] and "--separate" in err[0]
+    assert (tmp_path / "a" / "run.json").exists()  # the run is kept for inspection
+    assert Sim3DResult.load(tmp_path / "a" / "run.json").contact_onsets > 0
+
+
+def test_emulated_beta_replay_matches_wheels_of_radius_beta():
+    """Identical Burgers with commands scaled by beta move like Burgers with wheels 0.033 beta (eq. (1))."""
+    r = robots([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]], [0.85, 1.15])
+    sig = ControlSignal.constant(1.0, 1.5, T=2.0, tau=0.05)
+    emu = replay(r, sig, emulate_beta=True)
+    real = replay(r, sig)
+    kin = simulate(r.states, r.beta, sig)
+    assert emu.n_saturated == 0
+    np.testing.assert_allclose(emu.robots.beta, r.beta)  # the result reports the emulated factors
+    for res in (emu, real):
+        assert np.max(np.linalg.norm(res.trajectory[-1, :, :2] - kin[-1, :, :2], axis=1)) < 0.01 * 1.15 * 1.5 * 2.0
+    # saturation is per robot: 0.215 m/s is within the limit for beta 0.85, not for 1.15
+    fast = replay(r, ControlSignal.constant(0.0, 2.15, T=0.5, tau=0.05), emulate_beta=True)
+    assert fast.saturated.all()
+    with pytest.raises(ValueError, match="exceeds"):
+        replay(r, ControlSignal.constant(0.0, 2.15, T=0.5, tau=0.05), emulate_beta=True, saturate=False)
+
+
+def test_mpc_closed_loop_on_the_physics_identifies_the_wheels(monkeypatch):
+    """The adaptive MPC observing MuJoCo Burgers whose wheels are far off the design law: its re-plan's
+    beta estimates recover the simulated wheel factors, and the run matches the same closed loop on eq. (1)."""
+    from momentctl.controllers import run_closed_loop
+    from momentctl.mpc import AdaptiveMPCPolicy
+
+    task = tasks.get("circle-to-circle").with_(T=2.0)
+    placed = place_robots(task.swarm, 5, np.random.default_rng(6))
+    r = Robots(placed.states, np.array([1.12, 1.15, 1.18, 1.1, 1.16]))
+    t = task.times[:-1]
+    plan = ControlSignal(task.times, 1.2 * np.cos(1.5 * t), 1.0 + 0.3 * np.sin(t))
+    pol = AdaptiveMPCPolicy(plan, replan_every=20)
+    res = run_policy(task, r, pol, np.random.default_rng(0), n_tracked=5)
+    assert [x.action for x in pol.records] == ["replanned"]
+    np.testing.assert_allclose(pol.last_estimate.beta, r.beta, rtol=0.01)
+    ref = run_closed_loop(task, r, AdaptiveMPCPolicy(plan, replan_every=20), np.random.default_rng(0), n_tracked=5)
+    np.testing.assert_allclose(res.applied.v, ref.controls.v, atol=0.02)  # re-planned from physics vs exact poses
+    assert np.max(np.linalg.norm(res.trajectory[-1, :, :2] - ref.trajectory[-1, :, :2], axis=1)) < 0.01
+
+
+def test_cli_mpc_reports_the_first_plan_next_to_the_closed_loop(tmp_path, monkeypatch, capsys):
+    import json
+
+    from momentctl.cli import main
+
+    short = _short(monkeypatch, "circle-to-circle")
+    assert main(["sim3d", short.name, "--controller", "mpc", "--robots", "3", "--beta-law", "beta-skewed",
+                 "--out", str(tmp_path), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "| first plan, open loop |" in out and "| mpc, closed loop |" in out
+    doc = json.loads((tmp_path / "metrics.json").read_text())
+    assert [row["controller"] for row in doc["table"]] == ["first plan, open loop", "mpc, closed loop"]
+    assert doc["beta_law"] == "beta-skewed"
+    back = Sim3DResult.load(tmp_path / "run.json")
+    assert back.requested.metadata["mode"] == "closed loop"
+    # the wheels come from the skewed law (mean 1.1), drawn after the placement with the same seed
+    from momentctl.compare.scenarios import get as scenario
+
+    rng = np.random.default_rng(0)
+    design = place_robots(short.swarm, 3, rng)
+    np.testing.assert_allclose(back.robots.beta, scenario("beta-skewed").beta.sample(3, rng))
+    np.testing.assert_allclose(back.robots.states, design.states)
+    assert main(["sim3d", short.name, "--beta-law", "dropout", "--out", str(tmp_path / "x")]) == 2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("which", ["line-to-cluster", "letter-T"])
+def test_separated_plan_converges_on_ten_robots(which):
+    """The paper's line-to-cluster and a letter T (two rectangles, area weights) with 10 Burgers on the
+    roomy scale: IPOPT converges (Solve_Succeeded) and the robots keep the clearance."""
+    from momentctl.ocp import solve_ocp
+    from momentctl.patterns import Mixture, Rectangle, Segment
+    from momentctl.sim3d.plan import ROOMY_SCALE, min_separation, plan_separated
+    from momentctl.swarm import Swarm
+    from momentctl.tasks import Task
+
+    task = tasks.get("line-to-cluster")
+    if which == "letter-T":
+        bar, stem = Rectangle((0.0, 1.6), (2.0, 2.0)), Rectangle((0.8, 0.0), (1.2, 1.6))
+        task = Task("letter-T", Swarm(Segment((-2.0, 1.0), (-1.0, 1.0))), Mixture((bar, stem), (0.8 / 1.44, 0.64 / 1.44)),
+                    order=6)
+    r = place_robots(task.swarm, 10, np.random.default_rng(0), scale=ROOMY_SCALE)
+    p = plan_separated(task, r, initial_guess=solve_ocp(task).controls)
+    assert p.status == "Solve_Succeeded" and p.success
+    assert min_separation(simulate(r.states, r.beta, p.controls))[0] * ROOMY_SCALE.length > 0.27

@@ -38,10 +38,14 @@ from ..controls import ControlSignal
 from ..swarm import Robots
 from .scale import Scale
 
-__all__ = ["ROOMY_SCALE", "SEPARATION_EFFORT", "SeparationPlan", "plan_separated", "min_separation"]
+__all__ = ["ROOMY_SCALE", "SEPARATION_EFFORT", "SEPARATION_TOLERANCE", "SeparationPlan", "plan_separated", "min_separation"]
 
 SEPARATION_EFFORT = 1e-2
 """Effort weight of :func:`plan_separated` (the OCP's default is 1e-4; see the module docstring)."""
+
+SEPARATION_TOLERANCE = 0.9
+"""A separated plan must keep kinematic centre distances >= this fraction of the clearance (the
+penalty is soft: converged plans keep 0.295-0.300 m at 0.3 m)."""
 
 ROOMY_SCALE = Scale(length=4.0, time=40.0)
 """4 m per pattern unit and 40 s per time unit: the same wheel speeds as the default scale
@@ -85,10 +89,13 @@ class SeparationPlan:
         IPOPT's status; ``success`` whether it converged (only ``allow_unconverged=True``
         returns an unconverged plan).
     iterations : int
+        Over all guesses tried.
     solve_time : float
-        Seconds (build + solve).
+        Seconds (build + solve), all guesses.
     final_error : float
         ``||m_hat(T) - m_F||_H^2`` of the robots' final empirical moments.
+    guesses : int
+        1: the given guess reached the clearance; 2: the fallback guess was needed.
     """
 
     controls: ControlSignal
@@ -100,6 +107,7 @@ class SeparationPlan:
     iterations: int
     solve_time: float
     final_error: float
+    guesses: int = 1
 
 
 def plan_separated(
@@ -136,7 +144,10 @@ def plan_separated(
     effort : float, default 1e-2
         Weight of ``int (u^2 + v^2) dt``.
     initial_guess : ControlSignal, optional
-        Warm start (default: the infinite-swarm OCP, :func:`solve_ocp` defaults).
+        Warm start (default: the infinite-swarm OCP, :func:`solve_ocp` defaults). If the plan
+        from it leaves robots closer than ``SEPARATION_TOLERANCE * clearance``, the OCP's
+        default guess (turn toward the target, drive there: no crossings,
+        :func:`momentctl.ocp.default_initial_guess`) is tried.
     max_iter : int, default 1000
         IPOPT iterations (measured: 117-297 on line-to-cluster's seeds 0-4).
     allow_unconverged : bool, default False
@@ -149,9 +160,10 @@ def plan_separated(
     Raises
     ------
     momentctl.ocp.OCPSolveError
-        IPOPT did not converge (its status in the message and in ``.status``).
+        IPOPT did not converge (its status in the message and in ``.status``), or no guess
+        reached :data:`SEPARATION_TOLERANCE` x ``clearance`` (status ``Separation_Not_Reached``).
     """
-    from ..ocp import solve_ocp
+    from ..ocp import OCPSolveError, default_initial_guess, solve_ocp
     from ..simulate import simulate
 
     if not isinstance(robots, Robots):
@@ -168,14 +180,37 @@ def plan_separated(
                          f"({d0 * scale.length:.3f} m, robots {pair}); use a larger length scale or a smaller clearance")
     if initial_guess is None:
         initial_guess = solve_ocp(task).controls
-    sol = solve_ocp(task, ensemble="samples", robots=robots, initial_guess=initial_guess,
-                    weights={"separation": weight, "d_min": clearance / scale.length, "effort": effort},
-                    solver_options={"max_iter": max_iter}, allow_unconverged=allow_unconverged, retries=0)
+    w = {"separation": weight, "d_min": clearance / scale.length, "effort": effort}
+    # The penalty is bounded (1 at d = 0): from a guess whose paths run robots THROUGH each other a
+    # local solver can keep the crossing and only shorten it (measured: 2 of 5 seeds end with
+    # neighbours 0.15-0.2 m apart). The OCP's default guess (turn toward the target, drive there) moves
+    # the formation as a whole, without crossings, so the penalty acts like a barrier from the start
+    # (measured: 0.30 m on the seeds where the OCP guess stayed at 0.15-0.2 m); it is the fallback.
+    guesses = [initial_guess, default_initial_guess(task)]
+    tries, best = [], None
+    for guess in guesses:
+        sol = solve_ocp(task, ensemble="samples", robots=robots, initial_guess=guess, weights=w,
+                        solver_options={"max_iter": max_iter}, allow_unconverged=True, retries=0)
+        d = min_separation(simulate(robots.states, robots.beta, sol.controls))[0] * scale.length
+        tries.append((sol, d))
+        if best is None or (sol.success, d >= SEPARATION_TOLERANCE * clearance) > (best[0].success, best[1] >= SEPARATION_TOLERANCE * clearance):
+            best = (sol, d)
+        if sol.success and d >= SEPARATION_TOLERANCE * clearance:
+            break
+    sol, m_after = best
+    seconds = float(sum(t.build_time + t.solve_time for t, _ in tries))
+    if not sol.success and not allow_unconverged:
+        raise OCPSolveError(f"plan_separated: IPOPT did not converge (status {sol.status!r} after {sol.iterations} "
+                            f"iterations, {len(tries)} guess(es), {seconds:.0f} s)", sol.status, sol)
+    if m_after < SEPARATION_TOLERANCE * clearance and not allow_unconverged:
+        raise OCPSolveError(f"plan_separated: converged ({sol.status}) but robots come {m_after:.3f} m close, below "
+                            f"{SEPARATION_TOLERANCE:g} x the clearance {clearance} m, from {len(tries)} guesses",
+                            "Separation_Not_Reached", sol)
     c = sol.controls
     c = ControlSignal(c.times, c.u, c.v, {**c.metadata, "planner": "momentctl.sim3d.plan.plan_separated",
                                           "clearance_m": clearance, "scale_length": scale.length,
-                                          "separation_weight": weight, "effort_weight": effort})
-    m_after = min_separation(simulate(robots.states, robots.beta, c))[0] * scale.length
+                                          "separation_weight": weight, "effort_weight": effort,
+                                          "guess": ["given", "default_initial_guess"][len(tries) - 1]})
     m_before = min_separation(simulate(robots.states, robots.beta, initial_guess))[0] * scale.length
-    return SeparationPlan(c, m_after, m_before, clearance, sol.status, bool(sol.success), int(sol.iterations),
-                          float(sol.build_time + sol.solve_time), float(sol.terms["final_error"]))
+    return SeparationPlan(c, m_after, m_before, clearance, sol.status, bool(sol.success), int(sum(t.iterations for t, _ in tries)),
+                          seconds, float(sol.terms["final_error"]), len(tries))
