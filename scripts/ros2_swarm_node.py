@@ -32,6 +32,7 @@ Needs a sourced ROS 2 (rclpy, geometry_msgs, nav_msgs) and momentctl (``pip inst
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 import numpy as np
@@ -48,14 +49,15 @@ def _commander(args):
 
     if args.config is not None:
         doc = read_node_config(args.config)
-        commander, tracker = commander_from_config(doc, rng=np.random.default_rng(args.seed))
+        commander, tracker = commander_from_config(doc, rng=np.random.default_rng(args.seed),
+                                                   folder=os.path.dirname(os.path.abspath(args.config)))
         c, p = doc["command"], doc["pose"]
         return (commander, tracker, c["topics"], c["msgtype"], c["frame_id"] or "base_link", p["msgtype"], p["topic"],
                 args.rate_hz or c["rate_hz"])
     if args.task is None or args.controller is None or args.sidecar is None:
         raise SystemExit("ros2_swarm_node.py: give --config, or --task, --controller and --sidecar")
     doc = read_sidecar(args.sidecar)
-    task = tasks.get(args.task)
+    task = tasks.resolve(args.task)
     scale = Scale(doc["scale"]["length_m_per_unit"], doc["scale"]["time_s_per_unit"])
     robots = doc["robots"]
     n = len(robots)
@@ -74,7 +76,7 @@ def _commander(args):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default=None, help="node_config.json from `momentctl export-ros2 --controller mpc`")
-    ap.add_argument("--task", default=None, help="registered task (without --config)")
+    ap.add_argument("--task", default=None, help="registered task or .toml task file (without --config)")
     ap.add_argument("--controller", default=None, help="'zero', 'ocp', a ControlSignal .json or a PPO model .zip")
     ap.add_argument("--sidecar", default=None, help="export.json from `momentctl export-ros2` (topics, scale, distro)")
     ap.add_argument("--pose-source", choices=("odometry", "mocap"), default="mocap", help="without --config [default: mocap]")

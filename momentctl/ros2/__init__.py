@@ -14,8 +14,17 @@ Import explicitly (``import momentctl.ros2``); ``import momentctl`` does not loa
   ``scripts/ros2_swarm_node.py`` wraps it in a minimal rclpy node.
 """
 
-from .bag import (DEFAULT_DISTRO, DISTROS, Distro, ROS2Export, broadcast_commands, export_ros2, read_sidecar, robot_streams,
-                  write_command_bag)
+from .bag import (
+    DEFAULT_DISTRO,
+    DISTROS,
+    Distro,
+    ROS2Export,
+    broadcast_commands,
+    export_ros2,
+    read_sidecar,
+    robot_streams,
+    write_command_bag,
+)
 from .node_logic import BroadcastTwist, SwarmCommander, twist_for
 
 __all__ = ["BroadcastTwist", "SwarmCommander", "twist_for", "ROS2Export", "export_ros2", "broadcast_commands",

@@ -32,7 +32,7 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
         "--time-scale exactly as in `momentctl sim3d`; commands beyond the Burger's limits are saturated and "
         "counted unless --no-saturate.",
     )
-    p.add_argument("task", help="registered task name (see momentctl.tasks.names())")
+    p.add_argument("task", help="registered task name (see `momentctl tasks`) or a .toml task file")
     p.add_argument("--controller", default="ocp",
                    help="'zero', 'ocp', 'mpc' (the adaptive MPC's node configuration, first plan 'ocp' or with "
                         "--separate the separated plan; the bag holds that plan), a ControlSignal .json file, or a PPO "
@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     from .bag import export_ros2, read_sidecar
     from .node_logic import write_node_config
 
-    task = tasks.get(args.task)
+    task = tasks.resolve(args.task)
     check_args(args)
     out = check_out_dir(args.out, replace=False)  # before any placement or solve
     scale = Scale(args.length_scale, args.time_scale)

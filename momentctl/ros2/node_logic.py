@@ -26,10 +26,9 @@ usable tracker.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
-
-from pathlib import Path
 
 from .._io import read_json, write_json
 from .._validation import check_finite_array, check_positive_int
@@ -38,7 +37,10 @@ from ..controls import ControlSignal
 from ..mpc import AdaptiveMPCPolicy
 from ..sim3d.mjcf import BURGER, BurgerSpec
 from ..sim3d.scale import DEFAULT_SCALE, Scale, robot_command, robot_commands
-from ..tasks import from_record, task_record
+from ..taskfile import dumps as task_file_text
+from ..taskfile import write as write_task_file
+from ..tasks import from_record, resolve, task_record
+from ..tasks import names as task_names
 
 __all__ = ["BroadcastTwist", "RobotTwists", "twist_for", "SwarmCommander", "PoseTracker", "yaw_from_quaternion",
            "POSE_SOURCES", "NODE_CONFIG_FORMAT", "MPC_DEFAULTS", "write_node_config", "read_node_config",
@@ -322,7 +324,8 @@ def write_node_config(path, task, plan: ControlSignal, sidecar: dict, *, pose_so
     path : path-like
         The JSON file (``node_config.json`` next to the export's sidecar).
     task : Task
-        Recorded by :func:`momentctl.tasks.task_record`.
+        Recorded by :func:`momentctl.tasks.task_record` (a registered task) or written as
+        ``task.toml`` next to ``path`` (a task file's task).
     plan : ControlSignal
         The MPC's first plan (paper units, on the task's grid).
     sidecar : dict
@@ -358,8 +361,13 @@ def write_node_config(path, task, plan: ControlSignal, sidecar: dict, *, pose_so
     if plan.n_steps != task.n_steps or not np.allclose(plan.times, task.times):
         raise ValueError(f"plan's grid ({plan.n_steps} steps) differs from task {task.name!r}'s ({task.n_steps})")
     bag = sidecar["bag"]
+    if task.name in task_names():
+        task_doc = task_record(task)
+    else:  # a user's task (a task file): written next to the configuration, the node reads it back
+        write_task_file(Path(path).parent / "task.toml", task_file_text(task, Path(path).parent))
+        task_doc = {"file": "task.toml"}
     return write_json(path, NODE_CONFIG_FORMAT, _NODE_CONFIG_VERSION, {
-        "task": task_record(task),
+        "task": task_doc,
         "controller": "mpc",
         "mpc": settings,
         "plan": {"times": plan.times.tolist(), "u": plan.u.tolist(), "v": plan.v.tolist(),
@@ -381,7 +389,7 @@ def read_node_config(path) -> dict:
 
 
 def commander_from_config(doc: dict, task=None, *, rng: np.random.Generator | None = None,
-                          spec: BurgerSpec = BURGER) -> tuple[SwarmCommander, PoseTracker]:
+                          spec: BurgerSpec = BURGER, folder=".") -> tuple[SwarmCommander, PoseTracker]:
     """The node's commander (adaptive MPC from the first plan) and pose tracker from a node configuration.
 
     Parameters
@@ -389,15 +397,20 @@ def commander_from_config(doc: dict, task=None, *, rng: np.random.Generator | No
     doc : dict
         :func:`read_node_config`'s result.
     task : Task, optional
-        Default: rebuilt from the recorded task (:func:`momentctl.tasks.from_record`).
+        Default: rebuilt from the recorded task (:func:`momentctl.tasks.from_record`, or the
+        ``task.toml`` in ``folder``).
     rng : numpy.random.Generator, optional
         Passed to the policy's reset (default seed 0).
+    folder : path-like, default "."
+        The configuration's folder.
 
     Returns
     -------
     (SwarmCommander, PoseTracker)
     """
-    task = from_record(doc["task"], "node configuration") if task is None else task
+    if task is None:
+        rec = doc["task"]
+        task = resolve(Path(folder) / rec["file"]) if "file" in rec else from_record(rec, "node configuration")
     p = doc["plan"]
     plan = ControlSignal(np.asarray(p["times"], dtype=float), np.asarray(p["u"], dtype=float),
                          np.asarray(p["v"], dtype=float), p.get("metadata") or {})

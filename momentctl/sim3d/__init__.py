@@ -20,10 +20,21 @@ import os as _os
 _os.environ.setdefault("MUJOCO_GL", "egl")
 
 from .mjcf import BURGER, BurgerSpec, swarm_mjcf
-from .scale import DEFAULT_SCALE, Command, Scale, robot_command, robot_commands
 from .plan import ROOMY_SCALE, SeparationPlan, min_separation, plan_separated
-from .sim import (ROBOT_SIZE, Deviation, PhysicsCheckError, Sim3DResult, TurtleBotSwarm, check_physics, compare_kinematic,
-                  default_max_gap, place_robots, replay, run_policy)
+from .scale import DEFAULT_SCALE, Command, Scale, robot_command, robot_commands
+from .sim import (
+    ROBOT_SIZE,
+    Deviation,
+    PhysicsCheckError,
+    Sim3DResult,
+    TurtleBotSwarm,
+    check_physics,
+    compare_kinematic,
+    default_max_gap,
+    place_robots,
+    replay,
+    run_policy,
+)
 
 __all__ = [
     "BURGER", "BurgerSpec", "swarm_mjcf", "DEFAULT_SCALE", "Scale", "Command", "robot_command", "robot_commands",

@@ -28,7 +28,7 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
         "(m per unit) and --time-scale (s per time unit); commands beyond the Burger's limits are saturated "
         "and counted unless --no-saturate.",
     )
-    p.add_argument("task", help="registered task name (see momentctl.tasks.names())")
+    p.add_argument("task", help="registered task name (see `momentctl tasks`) or a .toml task file")
     p.add_argument("--controller", default="zero",
                    help="'zero', 'ocp' (solve with momentctl.ocp), 'mpc' (the adaptive MPC closed loop on the physics, "
                         "first plan 'ocp' or, with --separate, the separated plan; reported next to that plan replayed "
@@ -95,7 +95,8 @@ def check_args(args: argparse.Namespace) -> None:
     if args.max_gap is not None and not (math.isfinite(args.max_gap) and args.max_gap > 0):
         raise ValueError(f"--max-gap must be a positive number of metres, got {args.max_gap}")
     if args.beta_law is not None:
-        from ..compare.scenarios import get as scenario, names
+        from ..compare.scenarios import get as scenario
+        from ..compare.scenarios import names
 
         if args.beta_law not in names() or scenario(args.beta_law).beta is None:
             allowed = [n for n in names() if scenario(n).beta is not None]
@@ -176,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
     from .scale import Scale
     from .sim import PhysicsCheckError, check_physics, compare_kinematic, replay, run_policy
 
-    task = tasks.get(args.task)
+    task = tasks.resolve(args.task)
     check_args(args)
     check_out_dir(args.out)  # before the physics run, not after it
     scale = Scale(args.length_scale, args.time_scale)
