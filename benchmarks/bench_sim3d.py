@@ -314,13 +314,14 @@ def separation_study() -> list[str]:
     run("effort 1e-4 (the OCP's default), OCP guess, 300 iterations", "the former plan", ocp, 300)
     run("effort 1e-4, 1000 iterations", "is it only the cap?", ocp)
     run("effort 1e-3", "some curvature", ocp, effort=1e-3)
-    run("**effort 1e-2 (plan_separated)**", "curvature along every control", ocp, effort=1e-2)
+    run("effort 1e-2 (plan_separated's weight; its first guess)", "curvature along every control", ocp, effort=1e-2)
     s1 = run("weight 1e2 (stage 1 of a continuation)", "ease the penalty in", ocp, separation=1e2)
     run("weight 1e4 from stage 1 (with multipliers)", "continuation to the full weight", s1)
     s0 = run("no separation (the robots' own OCP)", "does the penalty cause it?", ocp, separation=0.0)
     run("separation from the unseparated plan", "continuation from the unseparated plan", s0.controls)
     run("effort 1e-2, weight 1e5", "harder penalty", ocp, effort=1e-2, separation=1e5)
-    run("effort 1e-2, default_initial_guess", "a guess without crossings", default_initial_guess(task), effort=1e-2)
+    run("effort 1e-2, default_initial_guess (plan_separated's fallback)", "a guess without crossings",
+        default_initial_guess(task), effort=1e-2)
     run("running error weight 1", "curvature through the moments", ocp, running=1.0)
     return rows
 
@@ -422,8 +423,10 @@ def main(argv=None) -> int:
         "`momentctl.sim3d.ROOMY_SCALE` (4 m and 40 s per unit: the same wheel speeds, twice the room; robots 0.4 m "
         "apart on the line, T = 10 -> 400 s, 2 s command period); 'separation on the robots' is "
         "`momentctl.sim3d.plan_separated` (the OCP on each seed's 10 actual robots, `ensemble='samples'`, separation "
-        "penalty weight 1e4 at 0.3 m, warm-started from the infinite-swarm controls, 300 IPOPT iterations), cached in "
-        "`sim3d_controls_line-to-cluster_separated_seed<k>.json`.",
+        "penalty weight 1e4 at 0.3 m, warm-started from the infinite-swarm controls), cached in "
+        "`sim3d_controls_line-to-cluster_separated_seed<k>.json`: those cached plans were solved with the OCP's "
+        "effort weight 1e-4 and stopped at 300 IPOPT iterations (Maximum_Iterations_Exceeded); `plan_separated` "
+        "now uses effort 1e-2 and converges (`sim3d_separation.md`, `sim3d_closed_loop.md`).",
         "",
         "## Why line-to-cluster piles up (kinematic model, infinite-swarm controls, same robots as below)",
         "",
@@ -477,9 +480,9 @@ def main(argv=None) -> int:
         "controls. Kinematic minimum centre distance 0.30 m for every seed; with contacts ON: zero contact onsets on "
         "all 5 seeds, final physics-vs-kinematics gap 3.5 cm RMS (< 5 cm; the ghost row is the same, so it is rolling "
         "physics, not contacts), W2 to the target equal to the kinematic model's (and below the infinite-swarm "
-        "controls' 0.57, since the plan fits these 10 robots' own moments). IPOPT stops at its 300-iteration cap "
-        "(status Maximum_Iterations_Exceeded; 45-120 s per seed on this loaded machine when the cache was made): the iterate is already "
-        "separated and on target, which is what the replay needs.",
+        "controls' 0.57, since the plan fits these 10 robots' own moments). These cached plans are IPOPT's iterate "
+        "at its 300-iteration cap (effort weight 1e-4, status Maximum_Iterations_Exceeded), already separated and "
+        "on target; with effort 1e-2 `plan_separated` converges (Solve_Succeeded), see `sim3d_separation.md`.",
         "- Circle-to-circle on the 4 m / 40 s scale stays as on the default scale (no contacts, millimetre gaps scale "
         "with L): the roomy scale is not needed there but costs nothing but time (400 s runs).",
         "- The PPO row uses a quickly trained model (OCP warm start + 3200 PPO steps, `sim3d_ppo_circle-to-circle.zip`); "

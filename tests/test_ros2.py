@@ -628,6 +628,9 @@ def test_launch_file_parses_and_declares_its_arguments():
                 and getattr(n.func, "id", "") == "DeclareLaunchArgument"}
     assert declared == {"export", "mode", "robots"}
     assert "ros2_swarm_node.py" in src and '"bag", "play"' in src
+    node = (ROOT / "scripts" / "ros2_swarm_node.py").read_text()
+    compile(node, "ros2_swarm_node.py", "exec")  # rclpy is imported inside main(): the module compiles here
+    assert "TwistStamped" in node and "Odometry" in node and "PoseStamped" in node
 
 
 def test_robots_yaml_files_load_and_match_the_export(tmp_path, short_task):

@@ -14,17 +14,16 @@ warm-started from the infinite-swarm solution, on a scale with room for a cleara
 the start spacing: :data:`ROOMY_SCALE` (4 m and 40 s per unit keep today's wheel speeds and
 double the spacing to 0.4 m), clearance 0.3 m between axle centres.
 
-Why it needs an effort weight of 1e-2 (measured, line-to-cluster, 10 robots, seed 0, IPOPT log):
-with the OCP's default 1e-4 the iterates creep along a flat valley (objective 0.048 -> 0.044 over
-iterations 90-300, barrier parameter already at its floor, inertia correction on at every step,
-line searches cutting the step 10-30x) and stop at the iteration cap. Ten robots' order-6
-moments (28 numbers) fix far fewer directions than the 400 controls, so the Hessian is nearly
-singular along the rest, and the penalty ``max(0, 1 - d^2/d_min^2)^2`` has a second derivative
-that jumps where a pair reaches ``d_min``; Newton's model is poor exactly where the robots
-separate. The effort term ``w_u int (u^2 + v^2) dt`` is the one strictly convex term: at 1e-2
-every seed converges (Solve_Succeeded, 117-297 iterations, 7-17 s) with the same clearance and
-the same W2 to the target (docs/sim3d.md has the table, including what did not help: a weight
-continuation 1e2 -> 1e4, a start from the unseparated plan, a running-error term).
+Why it needs an effort weight of 1e-2 (measured, line-to-cluster, 10 robots, seed 0,
+benchmarks/results/sim3d_separation.md): with the OCP's default 1e-4 IPOPT stops at 300
+iterations; its log shows the iterates creeping along a flat valley (barrier parameter at its
+floor, inertia correction at every step, line searches cutting the step 10-30x). Ten robots'
+order-6 moments (28 numbers) fix far fewer directions than the 400 controls, so the Hessian is
+nearly singular along the rest, and the penalty ``max(0, 1 - d^2/d_min^2)^2`` has a second
+derivative that jumps where a pair reaches ``d_min``. The effort term ``w_u int (u^2 + v^2) dt`` is
+the one strictly convex term: at 1e-2 the solve converges in a few hundred iterations. From a
+warm start whose paths run robots through each other the bounded penalty can keep the crossing
+(converged, neighbours 0.2 m apart): then the OCP's default guess is tried (no crossings).
 """
 
 from __future__ import annotations
@@ -149,7 +148,8 @@ def plan_separated(
         default guess (turn toward the target, drive there: no crossings,
         :func:`momentctl.ocp.default_initial_guess`) is tried.
     max_iter : int, default 1000
-        IPOPT iterations (measured: 117-297 on line-to-cluster's seeds 0-4).
+        IPOPT iterations per guess (measured: 127-563 over both guesses on line-to-cluster's seeds,
+        benchmarks/results/sim3d_closed_loop.md).
     allow_unconverged : bool, default False
         Return IPOPT's last iterate (``success=False``) instead of raising.
 
