@@ -244,10 +244,11 @@ def _old_speed_table(path: Path) -> list[str]:
     return table or ["(speed table not run)"]
 
 
-def closed_loop(seeds: int, law: str = "beta-skewed") -> list[str]:
+def closed_loop(seeds: int, law: str = "beta-skewed", alpha: float | None = None) -> list[str]:
     """Rows of the closed-loop table (see the module docstring); the same steps as
     ``momentctl sim3d line-to-cluster --controller mpc --separate --length-scale 4 --time-scale 40
-    --beta-law beta-skewed --seed k``."""
+    --beta-law beta-skewed --seed k``; ``alpha``: the MPC's law test level
+    (``AdaptiveMPCPolicy(law_kwargs={"alpha": alpha})``, default the policy's)."""
     from momentctl.compare.scenarios import get as scenario
     from momentctl.mpc import AdaptiveMPCPolicy
     from momentctl.ocp import solve_ocp
@@ -270,7 +271,7 @@ def closed_loop(seeds: int, law: str = "beta-skewed") -> list[str]:
         p = plan_separated(task, design, scale=sc, initial_guess=guess, allow_unconverged=True)
         ol = s3.replay(actual, p.controls, scale=sc)
         d_ol = s3.compare_kinematic(ol, task, np.random.default_rng(1000 + seed))
-        pol = AdaptiveMPCPolicy(p.controls)
+        pol = AdaptiveMPCPolicy(p.controls, law_kwargs={} if alpha is None else {"alpha": alpha})
         cl = s3.run_policy(task, actual, pol, np.random.default_rng(100 + seed), n_tracked=10, scale=sc)
         d_cl = s3.compare_kinematic(cl, task, np.random.default_rng(1000 + seed))
         ratio = d_cl.w2_physics.value / d_ol.w2_physics.value
@@ -337,6 +338,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-speed", action="store_true", help="skip the speed table (keeps the one in --out)")
     ap.add_argument("--out", type=Path, default=RESULTS / "sim3d.md")
     ap.add_argument("--closed-loop", action="store_true", help="only the MPC-in-the-loop table (sim3d_closed_loop.md)")
+    ap.add_argument("--mpc-alpha", type=float, default=None,
+                    help="--closed-loop: the MPC's KS level for abandoning the design law (sim3d_closed_loop_alpha<A>.md)")
     ap.add_argument("--separation-study", action="store_true", help="only the separated-plan study (sim3d_separation.md)")
     a = ap.parse_args(argv)
     if a.separation_study:
@@ -358,7 +361,7 @@ def main(argv=None) -> int:
         return 0
     if a.closed_loop:
         t0 = time.perf_counter()
-        rows = closed_loop(a.seeds)
+        rows = closed_loop(a.seeds, alpha=a.mpc_alpha)
         cmd = " ".join(["benchmarks/bench_sim3d.py", *(argv if argv is not None else sys.argv[1:])])
         text = "\n".join([
             "# sim3d: the adaptive MPC in the loop on MuJoCo Burgers", "",
@@ -372,11 +375,13 @@ def main(argv=None) -> int:
             "loop: that plan replayed on the actual robots; MPC closed loop: `AdaptiveMPCPolicy(plan)` (its defaults: "
             "re-plan every 40 steps) observing all 10 simulated robots. W2: final positions to the target, mean over "
             "20 target draws, the same draws for both rows of a seed. Goal: MPC W2 <= 0.75 x OCP W2, 0 contact "
-            "onsets, separated plan converged in <= 30 s.", "",
-            *rows, ""])
-        with atomic_open(RESULTS / "sim3d_closed_loop.md", "w") as fh:
+            "onsets, separated plan converged in <= 30 s."
+            + ("" if a.mpc_alpha is None else f" MPC law test level alpha = {a.mpc_alpha:g} (the policy's default: 0.05)."),
+            "", *rows, ""])
+        name = "sim3d_closed_loop.md" if a.mpc_alpha is None else f"sim3d_closed_loop_alpha{a.mpc_alpha:g}.md"
+        with atomic_open(RESULTS / name, "w") as fh:
             fh.write(text)
-        print(f"wrote {RESULTS / 'sim3d_closed_loop.md'}")
+        print(f"wrote {RESULTS / name}")
         return 0
     if a.quick:
         a.seeds, a.reps = 1, 1
