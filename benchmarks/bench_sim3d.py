@@ -431,7 +431,7 @@ def main(argv=None) -> int:
         "penalty weight 1e4 at 0.3 m, warm-started from the infinite-swarm controls), cached in "
         "`sim3d_controls_line-to-cluster_separated_seed<k>.json`: those cached plans were solved with the OCP's "
         "effort weight 1e-4 and stopped at 300 IPOPT iterations (Maximum_Iterations_Exceeded); `plan_separated` "
-        "now uses effort 1e-2 and converges (`sim3d_separation.md`, `sim3d_closed_loop.md`).",
+        "uses effort 1e-2 and converges (`sim3d_separation.md`, `sim3d_closed_loop.md`).",
         "",
         "## Why line-to-cluster piles up (kinematic model, infinite-swarm controls, same robots as below)",
         "",

@@ -182,8 +182,9 @@ def plan_separated(
         initial_guess = solve_ocp(task).controls
     w = {"separation": weight, "d_min": clearance / scale.length, "effort": effort}
     # The penalty is bounded (1 at d = 0): from a guess whose paths run robots THROUGH each other a
-    # local solver can keep the crossing and only shorten it (measured: 2 of 5 seeds end with
-    # neighbours 0.15-0.2 m apart). The OCP's default guess (turn toward the target, drive there) moves
+    # local solver can keep the crossing and only shorten it (measured on line-to-cluster: 4 of 5
+    # seeds end below 0.9 x the clearance from the infinite-swarm plan,
+    # benchmarks/results/sim3d_closed_loop.md). The OCP's default guess (turn toward the target, drive there) moves
     # the formation as a whole, without crossings, so the penalty acts like a barrier from the start
     # (measured: 0.30 m on the seeds where the OCP guess stayed at 0.15-0.2 m); it is the fallback.
     guesses = [initial_guess, default_initial_guess(task)]
