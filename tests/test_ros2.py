@@ -649,3 +649,18 @@ def test_robots_yaml_files_load_and_match_the_export(tmp_path, short_task):
     for r, s in zip(doc["robots"], side["robots"]):
         assert r["cmd_vel"] == s["topic"]
         np.testing.assert_allclose(r["start_pose"], s["initial_pose"], atol=1e-4)
+
+
+def test_node_configuration_of_a_task_file_task_carries_the_task(tmp_path, short_task):
+    from momentctl.ros2.node_logic import commander_from_config, read_node_config, write_node_config
+
+    mine = short_task.with_(name="my-own-circles")  # not registered: a task file's task
+    robots = place_robots(mine.swarm, 2, np.random.default_rng(0))
+    plan = ControlSignal.constant(0.5, 1.0, T=mine.T, tau=mine.tau)
+    ex = export_ros2(mine, plan, robots, tmp_path, rate_hz=None)
+    cfg = write_node_config(tmp_path / "node_config.json", mine, plan, read_sidecar(ex.sidecar))
+    doc = read_node_config(cfg)
+    assert doc["task"] == {"file": "task.toml"} and (tmp_path / "task.toml").exists()
+    commander, _ = commander_from_config(doc, folder=tmp_path)
+    assert commander.task.name == "my-own-circles" and commander.task.n_steps == mine.n_steps
+    np.testing.assert_allclose(commander.task.target_moments(), mine.target_moments(), atol=1e-12)
