@@ -154,7 +154,8 @@ def separated(task, robots, ctrl, scale, clearance: float):
     if not isinstance(ctrl, ControlSignal):
         raise ValueError("--separate replans an open-loop signal ('ocp', 'zero' or a .json), not a closed-loop policy")
     p = plan_separated(task, robots, scale=scale, clearance=clearance, initial_guess=ctrl)  # OCPSolveError: exit 3
-    print(f"  separated plan: {p.status} after {p.iterations} iterations ({p.solve_time:.0f} s, {p.guesses} guess(es)); "
+    print(f"  separated plan: {p.status} after {p.iterations} iterations ({p.solve_time:.0f} s, IPOPT CPU "
+          f"{p.solve_cpu_time:.0f} s, {p.guesses} guess(es)); "
           f"kinematic minimum centre distance {p.min_distance_initial_m:.3f} m -> {p.min_distance_m:.3f} m "
           f"(clearance {clearance} m)")
     return p.controls

@@ -95,6 +95,8 @@ class SeparationPlan:
         ``||m_hat(T) - m_F||_H^2`` of the robots' final empirical moments.
     guesses : int
         1: the given guess reached the clearance; 2: the fallback guess was needed.
+    solve_cpu_time : float
+        CPU seconds of IPOPT, all guesses (on a loaded machine the comparable figure).
     """
 
     controls: ControlSignal
@@ -107,6 +109,7 @@ class SeparationPlan:
     solve_time: float
     final_error: float
     guesses: int = 1
+    solve_cpu_time: float = float("nan")
 
 
 def plan_separated(
@@ -214,4 +217,5 @@ def plan_separated(
                                           "guess": ["given", "default_initial_guess"][len(tries) - 1]})
     m_before = min_separation(simulate(robots.states, robots.beta, initial_guess))[0] * scale.length
     return SeparationPlan(c, m_after, m_before, clearance, sol.status, bool(sol.success), int(sum(t.iterations for t, _ in tries)),
-                          seconds, float(sol.terms["final_error"]), len(tries))
+                          seconds, float(sol.terms["final_error"]), len(tries),
+                          float(sum(t.solve_cpu_time for t, _ in tries)))
