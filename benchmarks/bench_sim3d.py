@@ -9,6 +9,16 @@ plan for each seed's robots (cached per seed); optionally a closed-loop PPO mode
 Prints and writes a markdown table and the figures (Figs. 6-7 analogues).
 
     .venv/bin/python benchmarks/bench_sim3d.py [--seeds 5] [--ppo TASK=PATH.zip ...] [--quick]
+    .venv/bin/python benchmarks/bench_sim3d.py --closed-loop [--seeds 5]   # -> results/sim3d_closed_loop.md
+    .venv/bin/python benchmarks/bench_sim3d.py --separation-study          # -> results/sim3d_separation.md
+
+``--separation-study``: why the separated plan stopped at IPOPT's iteration cap and what makes it
+converge (line-to-cluster, 10 robots, seed 0, roomy scale): the OCP's weights and warm starts tried.
+
+``--closed-loop``: the adaptive MPC in the loop on the physics (line-to-cluster, roomy scale, 10
+Burgers whose wheels are drawn from the beta-skewed law while every plan assumes the task's law):
+the collision-separated plan (``plan_separated``, timed, IPOPT status) replayed open loop vs the
+same plan as the first plan of ``AdaptiveMPCPolicy`` closed loop on the simulated robots.
 
 Timings are wall-clock on a shared machine: read the real-time factors as rough, and the
 kinematic/physics ratio (measured side by side in one process) as the comparable number.
@@ -234,6 +244,89 @@ def _old_speed_table(path: Path) -> list[str]:
     return table or ["(speed table not run)"]
 
 
+def closed_loop(seeds: int, law: str = "beta-skewed", alpha: float | None = None) -> list[str]:
+    """Rows of the closed-loop table (see the module docstring); the same steps as
+    ``momentctl sim3d line-to-cluster --controller mpc --separate --length-scale 4 --time-scale 40
+    --beta-law beta-skewed --seed k``; ``alpha``: the MPC's law test level
+    (``AdaptiveMPCPolicy(law_kwargs={"alpha": alpha})``, default the policy's)."""
+    from momentctl.compare.scenarios import get as scenario
+    from momentctl.mpc import AdaptiveMPCPolicy
+    from momentctl.ocp import solve_ocp
+    from momentctl.sim3d.plan import ROOMY_SCALE, min_separation, plan_separated
+    from momentctl.swarm import Robots
+
+    task, sc = tasks.get("line-to-cluster"), ROOMY_SCALE
+    t0 = time.perf_counter()
+    guess = solve_ocp(task).controls
+    print(f"  infinite-swarm OCP (the separated plan's warm start) {time.perf_counter() - t0:.1f} s", flush=True)
+    head = ["| seed | separated plan: IPOPT status | iterations | guesses | plan s | min centre distance kin (m) | "
+            "OCP open loop: W2 physics | contact onsets | MPC closed loop: W2 physics | contact onsets | "
+            "MPC / OCP W2 | re-plans | MPC compute s | mean beta (actual) |",
+            "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|"]
+    rows, acc = [], []
+    for seed in range(seeds):
+        rng = np.random.default_rng(seed)
+        design = s3.place_robots(task.swarm, 10, rng, scale=sc)
+        actual = Robots(design.states, scenario(law).beta.sample(10, rng))
+        p = plan_separated(task, design, scale=sc, initial_guess=guess, allow_unconverged=True)
+        ol = s3.replay(actual, p.controls, scale=sc)
+        d_ol = s3.compare_kinematic(ol, task, np.random.default_rng(1000 + seed))
+        pol = AdaptiveMPCPolicy(p.controls, law_kwargs={} if alpha is None else {"alpha": alpha})
+        cl = s3.run_policy(task, actual, pol, np.random.default_rng(100 + seed), n_tracked=10, scale=sc)
+        d_cl = s3.compare_kinematic(cl, task, np.random.default_rng(1000 + seed))
+        ratio = d_cl.w2_physics.value / d_ol.w2_physics.value
+        acts = ", ".join(f"{r.step}:{r.action}" for r in pol.records)
+        acc.append((p.success, p.solve_time, d_ol.w2_physics.value, ol.contact_onsets, d_cl.w2_physics.value,
+                    cl.contact_onsets, ratio))
+        rows.append(f"| {seed} | {p.status} | {p.iterations} | {p.guesses} | {p.solve_time:.1f} | "
+                    f"{min_separation(simulate(design.states, design.beta, p.controls))[0] * sc.length:.3f} | "
+                    f"{d_ol.w2_physics.value:.4f} | {ol.contact_onsets} | {d_cl.w2_physics.value:.4f} | {cl.contact_onsets} | "
+                    f"{ratio:.3f} | {acts} | {pol.episode_compute_time:.1f} | {actual.beta.mean():.3f} |")
+        print(rows[-1], flush=True)
+    a = np.array(acc, dtype=float)
+    rows.append(f"| mean | {int(a[:, 0].sum())} of {len(a)} converged | | | {a[:, 1].mean():.1f} | | {a[:, 2].mean():.4f} | "
+                f"{a[:, 3].mean():.1f} | {a[:, 4].mean():.4f} | {a[:, 5].mean():.1f} | {a[:, 4].mean() / a[:, 2].mean():.3f} | | | |")
+    return head + rows
+
+
+def separation_study() -> list[str]:
+    """Rows of the separated-plan study (see the module docstring)."""
+    from momentctl.metrics import wasserstein2
+    from momentctl.ocp import default_initial_guess, solve_ocp
+    from momentctl.sim3d.plan import ROOMY_SCALE, min_separation
+
+    task, sc = tasks.get("line-to-cluster"), ROOMY_SCALE
+    r = s3.place_robots(task.swarm, 10, np.random.default_rng(0), scale=sc)
+    ocp = solve_ocp(task).controls
+    rows = ["| variant | why tried | IPOPT status | iterations | s | min centre distance (m) | final error | W2 (kinematic) |",
+            "|---|---|---|---:|---:|---:|---:|---:|"]
+
+    def run(label, why, guess, max_iter=1000, **w):
+        t0 = time.perf_counter()
+        sol = solve_ocp(task, ensemble="samples", robots=r, initial_guess=guess, allow_unconverged=True, retries=0,
+                        weights={"separation": 1e4, "d_min": 0.3 / sc.length, **w}, solver_options={"max_iter": max_iter})
+        kin = simulate(r.states, r.beta, sol.controls)
+        w2 = np.mean([wasserstein2(kin[-1, :, :2], task.target, np.random.default_rng(k)).value for k in range(20)])
+        rows.append(f"| {label} | {why} | {sol.status} | {sol.iterations} | {time.perf_counter() - t0:.1f} | "
+                    f"{min_separation(kin)[0] * sc.length:.3f} | {sol.terms['final_error']:.4g} | {w2:.4f} |")
+        print(rows[-1], flush=True)
+        return sol
+
+    run("effort 1e-4 (the OCP's default), OCP guess, 300 iterations", "the former plan", ocp, 300)
+    run("effort 1e-4, 1000 iterations", "is it only the cap?", ocp)
+    run("effort 1e-3", "some curvature", ocp, effort=1e-3)
+    run("effort 1e-2 (plan_separated's weight; its first guess)", "curvature along every control", ocp, effort=1e-2)
+    s1 = run("weight 1e2 (stage 1 of a continuation)", "ease the penalty in", ocp, separation=1e2)
+    run("weight 1e4 from stage 1 (with multipliers)", "continuation to the full weight", s1)
+    s0 = run("no separation (the robots' own OCP)", "does the penalty cause it?", ocp, separation=0.0)
+    run("separation from the unseparated plan", "continuation from the unseparated plan", s0.controls)
+    run("effort 1e-2, weight 1e5", "harder penalty", ocp, effort=1e-2, separation=1e5)
+    run("effort 1e-2, default_initial_guess (plan_separated's fallback)", "a guess without crossings",
+        default_initial_guess(task), effort=1e-2)
+    run("running error weight 1", "curvature through the moments", ocp, running=1.0)
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
@@ -244,7 +337,52 @@ def main(argv=None) -> int:
                     "come from the row cache sim3d_rows.json [default: all]")
     ap.add_argument("--no-speed", action="store_true", help="skip the speed table (keeps the one in --out)")
     ap.add_argument("--out", type=Path, default=RESULTS / "sim3d.md")
+    ap.add_argument("--closed-loop", action="store_true", help="only the MPC-in-the-loop table (sim3d_closed_loop.md)")
+    ap.add_argument("--mpc-alpha", type=float, default=None,
+                    help="--closed-loop: the MPC's KS level for abandoning the design law (sim3d_closed_loop_alpha<A>.md)")
+    ap.add_argument("--separation-study", action="store_true", help="only the separated-plan study (sim3d_separation.md)")
     a = ap.parse_args(argv)
+    if a.separation_study:
+        t0 = time.perf_counter()
+        rows = separation_study()
+        cmd = " ".join(["benchmarks/bench_sim3d.py", *(argv if argv is not None else sys.argv[1:])])
+        text = "\n".join([
+            "# sim3d: making the separated plan converge", "",
+            f"Generated by `.venv/bin/python {cmd}` ({time.perf_counter() - t0:.0f} s; 2-core machine shared with other "
+            "jobs: seconds are wall-clock under that load, compare them within this table only).", "",
+            "line-to-cluster, the 10 robots of seed 0 placed on the roomy scale (4 m, 40 s per unit), "
+            "`solve_ocp(ensemble='samples')` on those robots with the pairwise separation penalty (weight 1e4 unless "
+            "said, clearance 0.3 m), warm start the infinite-swarm OCP unless said. W2: the robots' kinematic final "
+            "positions to the target (mean of 20 target draws).", "",
+            *rows, ""])
+        with atomic_open(RESULTS / "sim3d_separation.md", "w") as fh:
+            fh.write(text)
+        print(f"wrote {RESULTS / 'sim3d_separation.md'}")
+        return 0
+    if a.closed_loop:
+        t0 = time.perf_counter()
+        rows = closed_loop(a.seeds, alpha=a.mpc_alpha)
+        cmd = " ".join(["benchmarks/bench_sim3d.py", *(argv if argv is not None else sys.argv[1:])])
+        text = "\n".join([
+            "# sim3d: the adaptive MPC in the loop on MuJoCo Burgers", "",
+            f"Generated by `.venv/bin/python {cmd}` ({time.perf_counter() - t0:.0f} s; mujoco "
+            f"{__import__('mujoco').__version__}; 2-core machine shared with other jobs: the plan times are "
+            "wall-clock under that load).", "",
+            "line-to-cluster, 10 Burgers, roomy scale (4 m, 40 s per unit). Robots placed on the segment "
+            "(`place_robots`, beta drawn from the task's law U[0.8, 1.2]: what every plan assumes); their actual wheel "
+            "factors redrawn from the beta-skewed law (TruncatedNormal(1.1, 0.08) on [0.8, 1.2]). First plan: "
+            "`plan_separated` for the placed robots (clearance 0.3 m, warm start: the infinite-swarm OCP). OCP open "
+            "loop: that plan replayed on the actual robots; MPC closed loop: `AdaptiveMPCPolicy(plan)` (its defaults: "
+            "re-plan every 40 steps) observing all 10 simulated robots. W2: final positions to the target, mean over "
+            "20 target draws, the same draws for both rows of a seed. Goal: MPC W2 <= 0.75 x OCP W2, 0 contact "
+            "onsets, separated plan converged in <= 30 s."
+            + ("" if a.mpc_alpha is None else f" MPC law test level alpha = {a.mpc_alpha:g} (the policy's default: 0.05)."),
+            "", *rows, ""])
+        name = "sim3d_closed_loop.md" if a.mpc_alpha is None else f"sim3d_closed_loop_alpha{a.mpc_alpha:g}.md"
+        with atomic_open(RESULTS / name, "w") as fh:
+            fh.write(text)
+        print(f"wrote {RESULTS / name}")
+        return 0
     if a.quick:
         a.seeds, a.reps = 1, 1
     ppo = dict(s.split("=", 1) for s in a.ppo)
@@ -290,8 +428,10 @@ def main(argv=None) -> int:
         "`momentctl.sim3d.ROOMY_SCALE` (4 m and 40 s per unit: the same wheel speeds, twice the room; robots 0.4 m "
         "apart on the line, T = 10 -> 400 s, 2 s command period); 'separation on the robots' is "
         "`momentctl.sim3d.plan_separated` (the OCP on each seed's 10 actual robots, `ensemble='samples'`, separation "
-        "penalty weight 1e4 at 0.3 m, warm-started from the infinite-swarm controls, 300 IPOPT iterations), cached in "
-        "`sim3d_controls_line-to-cluster_separated_seed<k>.json`.",
+        "penalty weight 1e4 at 0.3 m, warm-started from the infinite-swarm controls), cached in "
+        "`sim3d_controls_line-to-cluster_separated_seed<k>.json`: those cached plans were solved with the OCP's "
+        "effort weight 1e-4 and stopped at 300 IPOPT iterations (Maximum_Iterations_Exceeded); `plan_separated` "
+        "uses effort 1e-2 and converges (`sim3d_separation.md`, `sim3d_closed_loop.md`).",
         "",
         "## Why line-to-cluster piles up (kinematic model, infinite-swarm controls, same robots as below)",
         "",
@@ -345,9 +485,9 @@ def main(argv=None) -> int:
         "controls. Kinematic minimum centre distance 0.30 m for every seed; with contacts ON: zero contact onsets on "
         "all 5 seeds, final physics-vs-kinematics gap 3.5 cm RMS (< 5 cm; the ghost row is the same, so it is rolling "
         "physics, not contacts), W2 to the target equal to the kinematic model's (and below the infinite-swarm "
-        "controls' 0.57, since the plan fits these 10 robots' own moments). IPOPT stops at its 300-iteration cap "
-        "(status Maximum_Iterations_Exceeded; 45-120 s per seed on this loaded machine when the cache was made): the iterate is already "
-        "separated and on target, which is what the replay needs.",
+        "controls' 0.57, since the plan fits these 10 robots' own moments). These cached plans are IPOPT's iterate "
+        "at its 300-iteration cap (effort weight 1e-4, status Maximum_Iterations_Exceeded), already separated and "
+        "on target; with effort 1e-2 `plan_separated` converges (Solve_Succeeded), see `sim3d_separation.md`.",
         "- Circle-to-circle on the 4 m / 40 s scale stays as on the default scale (no contacts, millimetre gaps scale "
         "with L): the roomy scale is not needed there but costs nothing but time (400 s runs).",
         "- The PPO row uses a quickly trained model (OCP warm start + 3200 PPO steps, `sim3d_ppo_circle-to-circle.zip`); "
