@@ -1,12 +1,13 @@
 """The ``momentctl export-ros2`` subcommand: a controller as a ROS 2 command bag for TurtleBot3s.
 
     momentctl export-ros2 TASK --controller (zero | ocp | mpc | SIGNAL.json | PPO.zip) --robots 10 --out DIR
-                          [--distro humble|jazzy] [--emulate-beta] [--physics]
+                          [--distro humble|jazzy] [--stamped|--no-stamped] [--emulate-beta] [--physics [--max-gap M]]
 
 Writes ``DIR/cmd_vel/`` (rosbag2 of the distro: Humble, the default and the TurtleBot3
 e-manual's main distro: sqlite3, metadata version 5, ``geometry_msgs/msg/Twist``; Jazzy: MCAP,
-version 9, ``geometry_msgs/msg/TwistStamped``; one stream per robot) and ``DIR/export.json``
-(scale, the robots' nominal parameters, start and expected final poses, commands, saturation);
+version 9, ``geometry_msgs/msg/TwistStamped``; one stream per robot), ``DIR/export.json``
+(scale, the robots' nominal parameters, start and expected final poses, commands, saturation) and
+``DIR/robots.yaml`` (namespaces, topics and start poses for ``ros2/launch/momentctl_swarm.launch.py``);
 with ``--controller mpc`` also ``DIR/node_config.json``, the closed loop for
 ``scripts/ros2_swarm_node.py`` (first plan + MPC settings; the bag then holds the first plan,
 open loop). Replay on robots with ``ros2 bag play DIR/cmd_vel``.
@@ -27,7 +28,7 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
 
     p = subparsers.add_parser(
         "export-ros2",
-        help="write a controller as a ROS 2 bag of cmd_vel Twists for TurtleBot3 Burgers (no ROS needed)",
+        help="write a controller as a ROS 2 command bag (Humble or Jazzy) for TurtleBot3 Burgers (no ROS needed)",
         description=__doc__.split("\n\n")[0] + " Paper units map to the robots through --length-scale and "
         "--time-scale exactly as in `momentctl sim3d`; commands beyond the Burger's limits are saturated and "
         "counted unless --no-saturate.",
@@ -40,7 +41,8 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
                         "[default: ocp]")
     p.add_argument("--robots", type=int, default=10, help="number of robots [default: 10]")
     # str, not Path: an empty --out must be refused (Path("") is the current folder).
-    p.add_argument("--out", required=True, type=str, help="output folder (gets cmd_vel/ and export.json)")
+    p.add_argument("--out", required=True, type=str, help="output folder (gets cmd_vel/, export.json, robots.yaml "
+                                                          "and with --controller mpc node_config.json)")
     p.add_argument("--seed", type=int, default=0, help="seed for the robots' placement and beta [default: 0]")
     add_robot_options(p)
     p.add_argument("--topic", default="/tb3_{i}/cmd_vel", help="topic of robot i [default: /tb3_{i}/cmd_vel]")

@@ -1,6 +1,6 @@
 """The ``momentctl sim3d`` subcommand: run a controller on TurtleBot3 Burgers in MuJoCo.
 
-    momentctl sim3d TASK --controller (zero | ocp | SIGNAL.json | PPO.zip) --robots 10 --out DIR --seed S
+    momentctl sim3d TASK --controller (zero | ocp | mpc | SIGNAL.json | PPO.zip) --robots 10 --out DIR --seed S
 
 Writes into DIR: ``run.json`` (the physics run, :class:`~momentctl.sim3d.sim.Sim3DResult`),
 ``controls.json`` (the requested :class:`~momentctl.controls.ControlSignal`), ``metrics.json``
