@@ -492,9 +492,9 @@ def main(argv=None) -> int:
         "with L): the roomy scale is not needed there but costs nothing but time (400 s runs).",
         "- The PPO row uses a quickly trained model (OCP warm start + 3200 PPO steps, `sim3d_ppo_circle-to-circle.zip`); "
         "it shows the closed loop running on the physics, not a tuned learner.",
-        "- Speed: the table is the previous report's (same speed code, quieter machine; `--no-speed` keeps it). "
-        "Re-measured in this session's first command while other jobs loaded the 2 cores (load average 8-12) it "
-        "gave 73x / 10x / 3x / 6x real time for the four rows: read wall times here as rough. Contact-rich runs "
+        "- Speed: the table's real-time factors were measured on a quiet machine (`--no-speed` keeps them when the "
+        "rest is regenerated; same speed code). With other jobs loading the 2 cores (load average 8-12) the four "
+        "rows gave 73x / 10x / 3x / 6x real time: read wall times here as rough. Contact-rich runs "
         "(line-to-cluster pile-ups) cost more than contact-free ones in both.",
         "",
         "## Figures",
