@@ -7,7 +7,7 @@ for ``compare``, a warm-up run at 100 robots)
 * ``simulate``: the final moments (order 6) of ``n`` robots under a 200-step open-loop signal.
   *full*: ``simulate(..., keep="all")[-1]`` then ``sample_moments`` (the whole (201, n, 3)
   trajectory is held); *chunked*: :func:`momentctl.simulate.simulate_final_moments`
-  (chunks of ``CHUNK_ROBOT_STEPS // N`` robots).
+  (stepped in time over chunks of ``CHUNK_ROBOTS`` robots).
 * ``compare``: :func:`momentctl.compare.compare` of one open-loop controller, one seed, nominal
   scenario, ``n_eval = n`` (W2 on its 2000-robot subsample with its floor, RKHS curve over all
   robots, collisions among 200). *chunked*: today's code (the loop keeps the states of all robots
@@ -111,7 +111,7 @@ def main(argv=None) -> int:
         return 0
     from momentctl import tasks
     from momentctl._io import atomic_open
-    from momentctl.simulate import CHUNK_ROBOT_STEPS
+    from momentctl.simulate import CHUNK_ROBOTS
 
     steps = tasks.get(TASK).n_steps
     jobs = []
@@ -133,8 +133,8 @@ def main(argv=None) -> int:
         "",
         f"Command: `python benchmarks/bench_scale.py` ({datetime.date.today()}, {platform.machine()}, "
         f"{os.cpu_count()} CPU cores SHARED with other jobs: times are indicative, memory is not affected).",
-        f"Task {TASK} ({steps} steps), order 6; chunks of {CHUNK_ROBOT_STEPS // steps} robots "
-        f"(`CHUNK_ROBOT_STEPS = {CHUNK_ROBOT_STEPS}` robot-steps). Each row is its own process: peak RSS "
+        f"Task {TASK} ({steps} steps), order 6; chunks of `CHUNK_ROBOTS = {CHUNK_ROBOTS}` robots. "
+        "Each row is its own process: peak RSS "
         "(`ru_maxrss`) and that above the baseline after the imports (compare: and a warm-up at 100 robots).",
         "",
         "| case | variant | robots | time s | peak RSS MB | above baseline MB |",
