@@ -229,3 +229,13 @@ def test_animation_is_a_gif_with_the_requested_frames(tmp_path):
     assert not [q for q in tmp_path.iterdir() if q.name.startswith(".")]  # no temporary left
     with pytest.raises(ValueError, match="gif or .mp4"):
         figures.animate(SHIFT, _const(SHIFT, 0.0, 0.5), tmp_path / "a.png")
+
+
+def test_a_monte_carlo_quantized_bound_is_never_the_certified_lower_bound():
+    from momentctl.patterns import Polygon
+
+    tri = Polygon([(29.5, -0.5), (30.5, -0.5), (30.0, 0.5)])  # quantized from samples: not exact
+    v = task_verdict(with_reading(FAR.with_(target=tri), "functional"))
+    assert v.bounds["reach"] > 7.0
+    assert v.lower is None and v.kind == "no-obstruction"
+    assert any("not certified" in m for m in v.messages)

@@ -88,7 +88,8 @@ class Verdict:
         Certified lower bound on the final W2 of any broadcast controller (length units);
         None where no bound applies.
     certified : bool
-        False when the bound relied on a Monte Carlo quantization (user shapes).
+        True when ``lower`` is set: only bounds on exact arithmetic go into it (a bound from a
+        Monte Carlo quantization of a user shape is a message, not ``lower``).
     bounds : dict of str to float
         Every bound that applies, by name.
     figures : dict of str to float
@@ -254,7 +255,8 @@ def task_verdict(task: Task, *, seed: int = 0, bound: BoundResult | None = None,
     msgs: list[str] = []
     rb, R, cert = reach_bound(task, seed=seed)
     bounds["reach"] = rb
-    certified = cert
+    # Which bounds rest on exact arithmetic (a Monte Carlo quantization of a user shape does not).
+    exact = {"reach": cert, "gelbrich": True, "curve": True}
     if rb > _TOL:
         msgs.append(f"the target lies beyond the reach of the swarm: a robot drives at most v_max beta_max T = {R:.3g}, "
                     f"so W2 >= {rb:.3g} under any controller and either reading")
@@ -262,11 +264,12 @@ def task_verdict(task: Task, *, seed: int = 0, bound: BoundResult | None = None,
     if task.reading == "independent":
         b = bound if bound is not None else reachability_bound(task, seed=seed, warn=False, **(bound_kwargs or {}))
         bounds.update(gelbrich=b.gelbrich, transport_lp=b.lp_lower)
-        certified = certified and b.certified
+        exact["transport_lp"] = b.certified
         if b.lp_lower > _TOL or b.gelbrich > _TOL:
             src = "covariance/Gelbrich" if b.gelbrich >= b.lp_lower else (
                 "transport LP with the speed limit per beta bin" if b.speed_limited else "transport LP")
-            msgs.append(f"certified unreachable under the independent reading ({src} bound {max(b.gelbrich, b.lp_lower):.3g})")
+            word = "certified unreachable" if b.gelbrich >= b.lp_lower or b.certified else "unreachable (not certified)"
+            msgs.append(f"{word} under the independent reading ({src} bound {max(b.gelbrich, b.lp_lower):.3g})")
         if not b.check.reachable:
             msgs.append(b.check.message)
     else:
@@ -282,11 +285,17 @@ def task_verdict(task: Task, *, seed: int = 0, bound: BoundResult | None = None,
                             f"maps a curve to a curve), and a curve cannot fill an area target; a priori its length is at most "
                             f"{L:.3g}, so W2 >= {cb:.2g} (weak before a solve: the curve can wind through the target)")
                 msgs.append(f"what it costs in practice: {FUNCTIONAL_EXAMPLE}")
-    lower = max(bounds.values()) if bounds else None
+    sure = [v for k, v in bounds.items() if exact[k]]
+    lower = max(sure) if sure else None
+    guess = max(bounds.values()) if bounds else 0.0
+    if guess > max(lower or 0.0, _TOL) + 1e-12:
+        msgs.append(f"a bound from a Monte Carlo quantization of the patterns (not certified) is {guess:.3g}")
+    certified = lower is not None
     if lower is not None and lower > _TOL and kind == "no-obstruction":
         kind = "unreachable"
     if kind == "no-obstruction":
-        msgs.append("no obstruction found (the bounds are necessary conditions only: the target may still be hard to form)")
+        msgs.append("no certified obstruction (the estimate above is not a proof)" if guess > _TOL else
+                    "no obstruction found (the bounds are necessary conditions only: the target may still be hard to form)")
     return Verdict(kind, "task", task.name, task.reading, lower, certified, bounds, {}, tuple(msgs), ())
 
 
