@@ -8,11 +8,11 @@ pattern (:mod:`momentctl.patterns`) -> swarm (:mod:`momentctl.swarm`, :mod:`mome
 evaluation (:mod:`momentctl.metrics`, :mod:`momentctl.compare`).
 """
 
-from . import distributions, dynamics, metrics, moments, patterns, simulate, swarm, tasks
+from . import distributions, dynamics, metrics, moments, patterns, simulate, swarm, taskfile, tasks
 from .controls import ControlSignal
-from .distributions import Discrete, Fixed, TruncatedNormal, Uniform
+from .distributions import Discrete, Fixed, ScaledBeta, TruncatedNormal, Uniform
 from .moments import multi_indices, rkhs_sq_error, rkhs_weights, sample_moments
-from .patterns import Circle, Disk, Empirical, Mixture, Pattern, Rectangle, Segment
+from .patterns import Circle, Disk, Empirical, Image, Mixture, Pattern, Polygon, Rectangle, Segment, Text, Union
 from .simulate import ensemble_moments, simulate as simulate_states
 from .swarm import Robots, Swarm
 from .tasks import Task
@@ -22,8 +22,8 @@ __version__ = "0.1.0"
 
 __all__ = [
     "ControlSignal", "Task", "Swarm", "Robots",
-    "Pattern", "Circle", "Disk", "Segment", "Rectangle", "Mixture", "Empirical",
-    "Uniform", "TruncatedNormal", "Discrete", "Fixed",
+    "Pattern", "Circle", "Disk", "Segment", "Rectangle", "Mixture", "Empirical", "Polygon", "Text", "Image", "Union",
+    "Uniform", "TruncatedNormal", "ScaledBeta", "Discrete", "Fixed",
     "multi_indices", "rkhs_weights", "sample_moments", "rkhs_sq_error", "ensemble_moments", "simulate_states",
-    "distributions", "dynamics", "metrics", "moments", "patterns", "simulate", "swarm", "tasks",
+    "distributions", "dynamics", "metrics", "moments", "patterns", "simulate", "swarm", "taskfile", "tasks",
 ]
