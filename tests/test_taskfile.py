@@ -258,3 +258,16 @@ def test_cli_tasks_show_and_new(tmp_path, capsys):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["tasks", "show", "line-to-cluster", "--out", str(tmp_path / "figs")]) == 0
     assert (tmp_path / "figs" / "line-to-cluster.png").exists()
+
+
+@pytest.mark.parametrize("a, b", [(2.0, 5.0), (0.5, 0.5), (0.7, 3.0)])  # (0.5, 0.5): a density singular at both ends
+def test_scaled_beta_quadrature_is_exact_against_scipy(a, b):
+    from scipy import stats
+
+    law = ScaledBeta(a, b, 0.8, 1.2)
+    x, w = law.quadrature(6)
+    ref = stats.beta(a, b, loc=0.8, scale=0.4)
+    np.testing.assert_allclose([np.dot(w, x**k) for k in range(1, 12)], [ref.moment(k) for k in range(1, 12)], rtol=1e-9)
+    draws = law.sample(200_000, np.random.default_rng(0))
+    assert abs(draws.mean() - ref.mean()) < 5 * ref.std() / np.sqrt(draws.size)
+    np.testing.assert_allclose(law.cdf(law.ppf(np.array([0.1, 0.5, 0.9]))), [0.1, 0.5, 0.9], rtol=1e-10)
