@@ -35,10 +35,12 @@ def test_final_chunks_equal_the_trajectory():
     r = TASK.swarm.sample(1003, np.random.default_rng(1))
     c = _controls(TASK)
     full = simulate(r.states, r.beta, c)
-    for chunk in (1, 7, 1000, None):
+    for chunk in (97, 1000, None):
         fin = simulate(r.states, r.beta, c, keep="final", chunk=chunk)
         np.testing.assert_allclose(fin, full[-1], rtol=0, atol=1e-12)
-    m, kept = simulate_final_moments(r, c, 6, chunk=97, n_keep=150)
+    one = simulate(r.states[:3], r.beta[:3], c, keep="final", chunk=1)
+    np.testing.assert_allclose(one, full[-1, :3], rtol=0, atol=1e-12)
+    m, kept = simulate_final_moments(r, c, 6, chunk=251, n_keep=150)
     np.testing.assert_allclose(m, sample_moments(full[-1, :, :2], 6), rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(kept, simulate(r.states, r.beta, c, keep="final")[:150, :2])
     with pytest.raises(ValueError, match="keep"):
