@@ -36,10 +36,11 @@ import numpy as np
 from ._validation import check_finite_array
 from .controls import ControlSignal
 from .distributions import Fixed, ScalarLaw
+from .latent import DECISION_STEP, decision_step
 from .simulate import simulate
 
 __all__ = ["BetaEstimate", "identify_beta", "EstimatedBetaLaw", "estimate_beta_law", "OnlineBetaFilter",
-           "EVIDENCE_Z", "evidence_features", "DECISION_STEP", "decision_step", "EvidenceFilter", "LawTracker"]
+           "EVIDENCE_Z", "evidence_features", "EvidenceFilter", "LawTracker"]
 
 _GOLDEN = 0.5 * (np.sqrt(5.0) - 1.0)
 _SIGMA_FLOOR = 1e-6  # position units: below it the prior's pull on an informative fit is < 1e-8
@@ -593,24 +594,6 @@ class OnlineBetaFilter:
         return np.stack([(m - self.mu0) / self.s0, (np.sqrt(var) - self.s0) / self.s0, c], axis=1)
 
 
-#: Filter updates after which the evidence features are decided and then held for the rest of the
-#: episode (:class:`EvidenceFilter`). Why hold: a decision that is revised every step switches plans
-#: mid-course whenever the estimates move -- after a dropout (stopped robots read as slow ones: mean
-#: feature -0.74, spread +0.77 at the end of line-to-cluster) or while actuation noise averages out (the
-#: spread feature is +0.10 +- 0.11 after 3 updates under act-noise, +0.03 +- 0.10 after 10; design law
-#: -0.01 +- 0.09) -- and the robust policy's wide plan is re-planned from the state reached at this step.
-DECISION_STEP = 10
-#: The fewest updates before a decision: the filter pins the tracked robots' betas after 2 updates
-#: from noiseless positions (measured); short test tasks use this floor.
-_MIN_DECISION_STEP = 3
-
-
-def decision_step(task) -> int:
-    """Updates before the evidence features are decided on ``task``: :data:`DECISION_STEP`, at most a tenth
-    of the horizon but at least 3 (short test tasks)."""
-    return int(min(DECISION_STEP, max(_MIN_DECISION_STEP, task.n_steps // 10)))
-
-
 #: z-score (standard errors of the tracked sample) from which a law feature counts as evidence (a
 #: hard threshold: a partial weight would apply a partial correction; 0.3 % false openings per
 #: feature for a normal statistic).
@@ -662,7 +645,7 @@ class EvidenceFilter:
     ``beta``, ``steps``); the features are ``0`` (the design law) for the first ``decision_step``
     updates, then the :func:`evidence_features` of the filter's features at that update for the
     ``n`` robots actually tracked, held for the rest of the episode. Why held: see
-    :data:`DECISION_STEP` (a dropout or actuation noise must not switch plans
+    :data:`momentctl.latent.DECISION_STEP` (a dropout or actuation noise must not switch plans
     mid-course). Used by the robust PPO policy (``observe_law="evidence"``) and APG
     (``law_evidence=True``).
 
@@ -686,7 +669,7 @@ class EvidenceFilter:
 
     @classmethod
     def for_task(cls, task) -> EvidenceFilter:
-        """The task's filter (design law, step, known heading) with :func:`decision_step`."""
+        """The task's filter (design law, step, known heading) with :func:`momentctl.latent.decision_step`."""
         return cls(OnlineBetaFilter.for_task(task), task.swarm.beta, decision_step(task))
 
     def reset(self, positions: np.ndarray) -> None:
@@ -748,7 +731,7 @@ class LawTracker:
     evidence : bool, default False
         Held, tested features (:class:`EvidenceFilter`) instead of the raw ones.
     decision_step : int, optional
-        Default :data:`DECISION_STEP`.
+        Default :data:`momentctl.latent.DECISION_STEP`.
     """
 
     def __init__(self, prior: ScalarLaw, tau: float, *, theta0: float | None = None, evidence: bool = False,

@@ -10,8 +10,8 @@ on the same numbers:
   speed gain and a blend of two plans (``residual="plans"``, :func:`plan_gates`);
 * the law gate of the robust policy: :func:`gates_from_moments` and its inverse
   :func:`labels_from_moments` (what plan and speed gain the identified beta law calls for);
-* :func:`~momentctl.identification.decision_step` (re-exported) -- when the held evidence about the
-  law is decided.
+* :func:`decision_step` -- when the held evidence about the law is decided (the evidence filter,
+  :class:`~momentctl.identification.EvidenceFilter`).
 
 Observation (float32, shape ``(K [+ law] [+ heading] + 1,)``, ``K = order (order + 3) / 2``)
     ``obs[k] = clip((m_hat_k - m_F_k) / s_k, -obs_clip, obs_clip)`` for the moments in
@@ -37,7 +37,6 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ._validation import check_order, check_positive, check_positive_int
-from .identification import DECISION_STEP, decision_step
 from .moments import multi_indices, sample_moments
 
 __all__ = ["ObservationScaling", "RESIDUALS", "RESIDUAL_GAIN", "PLAN_DEAD_ZONE", "plan_gates", "warped_time",
@@ -317,9 +316,25 @@ def labels_from_moments(law_features: np.ndarray, mu0: float, s0: float, n_track
 
 
 #: Steps of the design plan before the wide plan may take over (with raw law features; held evidence
-#: waits for :func:`~momentctl.identification.decision_step`): the filter pins the tracked
+#: waits for :func:`decision_step`): the filter pins the tracked
 #: robots' betas after 2 updates from noiseless positions (measured), and the wide plan is
 #: RE-PLANNED from the state the design plan reaches by then -- the open-loop plans are so
 #: sensitive to their first steps that switching to the wide law's own plan after 2 design
 #: steps loses a third of its gain, after 5 all of it (cluster-to-two-clusters).
 WIDE_PREFIX = 3
+#: Filter updates after which the evidence features are decided and then held for the rest of the
+#: episode (:class:`~momentctl.identification.EvidenceFilter`). Why hold: a decision that is revised every step switches plans
+#: mid-course whenever the estimates move -- after a dropout (stopped robots read as slow ones: mean
+#: feature -0.74, spread +0.77 at the end of line-to-cluster) or while actuation noise averages out (the
+#: spread feature is +0.10 +- 0.11 after 3 updates under act-noise, +0.03 +- 0.10 after 10; design law
+#: -0.01 +- 0.09) -- and the robust policy's wide plan is re-planned from the state reached at this step.
+DECISION_STEP = 10
+#: The fewest updates before a decision: the filter pins the tracked robots' betas after 2 updates
+#: from noiseless positions (measured); short test tasks use this floor.
+_MIN_DECISION_STEP = WIDE_PREFIX
+
+
+def decision_step(task) -> int:
+    """Updates before the evidence features are decided on ``task``: :data:`DECISION_STEP`, at most a tenth
+    of the horizon but at least 3 (short test tasks)."""
+    return int(min(DECISION_STEP, max(_MIN_DECISION_STEP, task.n_steps // 10)))

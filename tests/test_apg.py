@@ -419,7 +419,7 @@ def test_evidence_policy_holds_the_design_plan_until_the_decision_and_round_trip
     """law_evidence=True: the features are exactly the design law's before the decision step, so the closed loop
     replays the warm start there (deviation mode) even for robots 25 % faster; after it the faster robots are
     evidence and change the inputs; save/load keeps the flag and gives bit-identical closed loops."""
-    from momentctl.identification import decision_step
+    from momentctl.latent import decision_step
 
     task = _short("circle-to-circle", T=2.0)
     pol = _law_policy(task, law_evidence=True)

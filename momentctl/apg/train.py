@@ -390,7 +390,7 @@ def train_apg(
     anchor_shared_steps : int, optional
         Each anchor plan starts with this many steps of the warm start and is re-planned from the
         state they reach under the anchor law (:func:`momentctl.mpc.plan_for_law`). Default: the
-        decision step (:func:`momentctl.identification.decision_step`) with ``law_evidence``, else 5.
+        decision step (:func:`momentctl.latent.decision_step`) with ``law_evidence``, else 5.
     law_evidence : bool, default True
         Observe the held evidence features of :class:`momentctl.identification.EvidenceFilter`: the
         anchor choice is made once, on evidence. False: the raw features of every step.
