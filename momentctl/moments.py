@@ -335,14 +335,15 @@ def casadi_weighted_moments(xy: Any, weights: Any, order: int):
     ----------
     xy : casadi SX/MX, shape (n, 2)
         Positions (symbolic).
-    weights : array_like, shape (n,)
-        Numeric probability weights.
+    weights : array_like or casadi SX/MX, shape (n,)
+        Probability weights: numbers, or a symbolic column (an NLP parameter, so that one
+        NLP serves any quadrature of the same size).
     order : int
     """
     import casadi as ca
 
     order = check_order(order)
-    w = np.asarray(weights, dtype=float).reshape(-1, 1)
+    w = weights if isinstance(weights, (ca.SX, ca.MX)) else np.asarray(weights, dtype=float).reshape(-1, 1)
     x, y = xy[:, 0], xy[:, 1]
     # Power tables built by repeated multiplication keep the graph small (no pow nodes).
     px = [ca.DM.ones(x.shape[0], 1), x]

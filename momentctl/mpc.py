@@ -38,10 +38,12 @@ from ._validation import check_positive_int
 from .controls import ControlSignal
 from .distributions import Fixed, ScalarLaw
 from .identification import BetaEstimate, EstimatedBetaLaw, estimate_beta_law, identify_beta
+from .ocp import OCPSolution, prepare_remaining, quadrature_nodes, solve_ocp, solve_remaining
 from .simulate import simulate
 from .swarm import QuadratureEnsemble
 
-__all__ = ["AdaptiveMPCPolicy", "ReplanRecord", "replan", "plan_for_law", "clear_plan_cache", "reached_ensemble", "DEFAULT_REPLAN_OPTIONS"]
+__all__ = ["AdaptiveMPCPolicy", "ReplanRecord", "replan", "plan_for_law", "clear_plan_cache", "reached_ensemble",
+           "DEFAULT_REPLAN_OPTIONS", "WARM_REPLAN_OPTIONS"]
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +51,13 @@ log = logging.getLogger(__name__)
 #: starts near the optimum, so a smaller initial barrier parameter saves iterations; the
 #: iteration cap bounds the time of a bad re-plan (it then fails and the plan is kept).
 DEFAULT_REPLAN_OPTIONS: dict = {"max_iter": 150, "mu_init": 1e-3}
+
+#: IPOPT options of :class:`AdaptiveMPCPolicy`'s re-plans, which start from the current plan's
+#: primal-dual point (:data:`momentctl.ocp.WARM_START_OPTIONS` on top; the budget adds ``max_cpu_time``).
+WARM_REPLAN_OPTIONS: dict = {"max_iter": 150}
+
+#: IPOPT statuses of a re-plan stopped by its budget.
+_OVERRUN_STATUSES = ("Maximum_CpuTime_Exceeded", "Maximum_WallTime_Exceeded")
 
 
 @dataclass(frozen=True)
@@ -60,9 +69,10 @@ class ReplanRecord:
     step : int
         Control step at which it happened (the new plan applies from this step on).
     compute_time : float
-        Wall seconds: identification, law estimate, NLP build and IPOPT.
+        Wall seconds: identification, law estimate, reached state and IPOPT.
     action : str
-        ``"replanned"``, ``"skipped"`` (law unchanged) or ``"failed"`` (plan kept).
+        ``"replanned"``, ``"skipped"`` (law unchanged), ``"overrun"`` (IPOPT ran out of the budget:
+        plan kept) or ``"failed"`` (plan kept).
     status : str
         IPOPT's status, or the reason for a skip / failure.
     iterations : int
@@ -70,6 +80,10 @@ class ReplanRecord:
         Weight of the design law in the estimated law.
     beta_mean : float
         Mean of the estimated law.
+    cpu_time : float
+        CPU seconds of the same work (the steadier number on a shared machine).
+    build_time : float
+        Seconds spent building the NLP (0 once the layout's NLP is cached in the process).
     """
 
     step: int
@@ -79,6 +93,8 @@ class ReplanRecord:
     iterations: int = 0
     design_weight: float = float("nan")
     beta_mean: float = float("nan")
+    cpu_time: float = float("nan")
+    build_time: float = 0.0
 
 
 def reached_ensemble(swarm, law: ScalarLaw, past: ControlSignal, nodes: int = 16, heading_nodes: int = 16,
@@ -108,8 +124,13 @@ def reached_ensemble(swarm, law: ScalarLaw, past: ControlSignal, nodes: int = 16
 
 
 def replan(task, law: ScalarLaw, past: ControlSignal, guess: ControlSignal, *, nodes: int | None = None,
-           heading_nodes: int | None = None, solver_options: Mapping[str, Any] | None = None, **solve_kwargs):
+           heading_nodes: int | None = None, solver_options: Mapping[str, Any] | None = None,
+           warm: "OCPSolution | None" = None, **solve_kwargs):
     """Solve the OCP over the remaining horizon from the state reached under ``past``.
+
+    The NLP is the one of the task's full grid, built once per process and layout and reused
+    (:func:`momentctl.ocp.solve_remaining`: the past steps are dead intervals, the robots are
+    parameters); ``warm`` starts IPOPT from a previous solution's primal-dual point.
 
     Parameters
     ----------
@@ -128,9 +149,12 @@ def replan(task, law: ScalarLaw, past: ControlSignal, guess: ControlSignal, *, n
         functional cluster-to-two-clusters, 2.5x the variables and ~4x the build + solve time of the full
         solve (benchmarks/results/rl.md, "Session 7").
     solver_options : dict, optional
-        IPOPT options (default :data:`DEFAULT_REPLAN_OPTIONS`).
+        IPOPT options (default :data:`DEFAULT_REPLAN_OPTIONS`; with ``warm``, on top of
+        :data:`momentctl.ocp.WARM_START_OPTIONS`).
+    warm : OCPSolution, optional
+        The previous plan's solution (the first plan's or the last re-plan's).
     **solve_kwargs
-        Passed to :func:`momentctl.ocp.solve_ocp` (weights, bounds, ...).
+        Passed to :func:`momentctl.ocp.solve_remaining` (weights, bounds, order).
 
     Returns
     -------
@@ -142,20 +166,16 @@ def replan(task, law: ScalarLaw, past: ControlSignal, guess: ControlSignal, *, n
     OCPSolveError
         If IPOPT does not converge.
     """
-    from .ocp import quadrature_nodes, solve_ocp
-
     k = past.n_steps
     rest = task.n_steps - k
     if rest < 1:
         raise ValueError(f"nothing left to plan: past has {k} steps of the task's {task.n_steps}")
-    sub = task.with_(T=rest * task.tau)
     nb, nh, nc = quadrature_nodes(task, order=solve_kwargs.get("order"))
     nb = nb if nodes is None else check_positive_int(nodes, "nodes")
     nh = nh if heading_nodes is None else check_positive_int(heading_nodes, "heading_nodes")
     ens = reached_ensemble(task.swarm, law, past, nb, nh, nc)
     opts = dict(DEFAULT_REPLAN_OPTIONS if solver_options is None else solver_options)
-    kw = {"retries": 0, **solve_kwargs}
-    return solve_ocp(sub, ensemble=ens, initial_guess=guess, solver_options=opts, **kw)
+    return solve_remaining(task, ens, k, guess, warm=warm, solver_options=opts, **solve_kwargs)
 
 
 #: In-memory cache of :func:`plan_for_law` (see :func:`clear_plan_cache`): key -> ControlSignal (a private copy).
@@ -284,8 +304,6 @@ def _plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, ini
     RuntimeError
         If the full-horizon OCP does not succeed (an :class:`~momentctl.ocp.OCPSolveError` from either solve).
     """
-    from .ocp import solve_ocp
-
     k = int(prefix)
     times = task.times
     if not full_solve:
@@ -319,23 +337,31 @@ class AdaptiveMPCPolicy:
     ----------
     plan : ControlSignal
         The initial plan on the task grid (the infinite-swarm OCP under the design law).
-    replan_every : int, default 40
-        Steps between re-plans (at steps ``replan_every, 2 replan_every, ...``).
+    replan_every : int, default 10
+        Steps between re-plans (at steps ``replan_every, 2 replan_every, ...``): 10 steps are
+        half a second of swarm time on the paper grid.
     min_remaining : int, default 10
         No re-plan when fewer steps than this remain.
     nodes, heading_nodes : int, optional
         Quadrature of the re-plans; default the full OCP's for the task (:func:`replan`).
     solver_options : dict, optional
-        IPOPT options of the re-plans (default :data:`DEFAULT_REPLAN_OPTIONS`).
+        IPOPT options of the re-plans, on top of :data:`WARM_REPLAN_OPTIONS` (and of
+        :data:`momentctl.ocp.WARM_START_OPTIONS` when a previous solution starts IPOPT).
     solve_kwargs : dict
-        Further :func:`momentctl.ocp.solve_ocp` arguments of the re-plans (weights, ...).
+        Further :func:`momentctl.ocp.solve_remaining` arguments of the re-plans (weights, ...).
     law_kwargs : dict
         Arguments of :func:`momentctl.identification.estimate_beta_law`.
     law_tol : float, default 2e-3
         A re-plan is skipped when the estimated law's quantiles (2 % ... 98 %) moved by less
-        than this since the current plan was made (measured on cluster-to-two-clusters: after
-        the first re-plan at step 40 the estimates move by ~1e-4, and re-solving returned the
-        same plan at 2-5 s each).
+        than this since the current plan was made (by the principle of optimality it would
+        return the remaining part of the same plan).
+    budget : float or None, default 1.0
+        CPU seconds IPOPT may spend on one re-plan (its ``max_cpu_time``): a re-plan that runs
+        out keeps the current plan and is logged (action ``"overrun"``), so a slow solve never
+        holds up the loop for longer. CPU rather than wall time, so that a busy machine does
+        not turn re-plans into overruns. None: no budget (``max_iter`` still bounds it).
+    initial_solution : OCPSolution, optional
+        The solution behind ``plan``: its primal-dual point starts the first re-plan's IPOPT.
     name : str, default "mpc"
 
     Attributes
@@ -343,13 +369,17 @@ class AdaptiveMPCPolicy:
     records : list of ReplanRecord
         This episode's re-planning events.
     episode_compute_time : float
-        Seconds spent re-planning in this episode (``compare`` adds it to the compute column).
+        Seconds spent re-planning in this episode, the re-plans' solver setup included (``compare``
+        adds it to the compute column).
+    setup_time : float
+        Of which the setup in :meth:`reset`: the re-plans' NLP and IPOPT instance
+        (:func:`momentctl.ocp.prepare_remaining`; nearly 0 once made in this process).
     last_estimate : BetaEstimate or None
     last_law : EstimatedBetaLaw or None
     """
 
     plan: ControlSignal
-    replan_every: int = 40
+    replan_every: int = 10
     min_remaining: int = 10
     nodes: int | None = None
     heading_nodes: int | None = None
@@ -357,6 +387,8 @@ class AdaptiveMPCPolicy:
     solve_kwargs: dict = field(default_factory=dict)
     law_kwargs: dict = field(default_factory=dict)
     law_tol: float = 2e-3
+    budget: float | None = 1.0
+    initial_solution: OCPSolution | None = field(default=None, repr=False)
     name: str = "mpc"
 
     def __post_init__(self):
@@ -364,8 +396,13 @@ class AdaptiveMPCPolicy:
             raise TypeError(f"plan must be a ControlSignal, got {type(self.plan).__name__}")
         self.replan_every = check_positive_int(self.replan_every, "replan_every")
         self.min_remaining = check_positive_int(self.min_remaining, "min_remaining")
+        if self.budget is not None and not (isinstance(self.budget, (int, float)) and 0 < self.budget < float("inf")):
+            raise ValueError(f"budget must be a positive number of CPU seconds or None, got {self.budget!r}")
+        if self.initial_solution is not None and not isinstance(self.initial_solution, OCPSolution):
+            raise TypeError(f"initial_solution must be an OCPSolution or None, got {type(self.initial_solution).__name__}")
         self.records: list[ReplanRecord] = []
         self.episode_compute_time = 0.0
+        self.setup_time = 0.0
         self.last_estimate: BetaEstimate | None = None
         self.last_law: EstimatedBetaLaw | None = None
 
@@ -380,6 +417,7 @@ class AdaptiveMPCPolicy:
         self._us: list[float] = []
         self._vs: list[float] = []
         self._plan_law = task.swarm.beta  # the law the current plan was made for
+        self._warm = self.initial_solution  # primal-dual point of the current plan
         self.records = []
         self.episode_compute_time = 0.0
         self.last_estimate = None
@@ -389,6 +427,12 @@ class AdaptiveMPCPolicy:
         x, w = task.swarm.beta.quadrature(64)
         mu = float(np.dot(w, x))
         self._prior = (mu, max(float(np.sqrt(np.dot(w, (x - mu) ** 2))), 1e-3 * mu))
+        # The re-plans' NLP and IPOPT instance, made before the first step rather than in the first re-plan.
+        nb, nh, nc = quadrature_nodes(task, order=self.solve_kwargs.get("order"))
+        ens = task.swarm.quadrature(nb if self.nodes is None else self.nodes, nh if self.heading_nodes is None else self.heading_nodes, nc)
+        kw = {k: self.solve_kwargs[k] for k in ("weights", "order") if k in self.solve_kwargs}
+        self.setup_time = prepare_remaining(task, ens, warm=self._warm is not None, solver_options=self._options(), **kw)
+        self.episode_compute_time = self.setup_time
 
     def act(self, step, t, tracked_positions):
         task = self._task
@@ -413,9 +457,17 @@ class AdaptiveMPCPolicy:
         q = np.linspace(0.02, 0.98, 25)
         return float(np.max(np.abs(law.ppf(q) - old.ppf(q)))) < self.law_tol
 
+    def _options(self) -> dict:
+        opts = dict(WARM_REPLAN_OPTIONS)
+        if self._warm is None:
+            opts["mu_init"] = DEFAULT_REPLAN_OPTIONS["mu_init"]  # no multipliers to start from
+        if self.budget is not None:
+            opts["max_cpu_time"] = float(self.budget)
+        return {**opts, **(self.solver_options or {})}
+
     def _replan(self, step: int) -> None:
         task = self._task
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         law = None
         try:
             est = identify_beta(np.stack(self._obs), np.asarray(self._us), np.asarray(self._vs), task.tau,
@@ -423,39 +475,51 @@ class AdaptiveMPCPolicy:
             law = estimate_beta_law(est, task.swarm.beta, **self.law_kwargs)
             self.last_estimate, self.last_law = est, law
             if self._same_law(law):
-                self._record(step, t0, "skipped", f"law unchanged ({law.reason})", 0, law)
+                self._record(step, t0, c0, "skipped", f"law unchanged ({law.reason})", 0, law)
                 return
             past = ControlSignal(task.times[:step + 1], np.asarray(self._us), np.asarray(self._vs))
             rest = task.n_steps - step
             guess = ControlSignal(task.times[:rest + 1], self._u[step:], self._v[step:])
             sol = replan(task, law, past, guess, nodes=self.nodes, heading_nodes=self.heading_nodes,
-                         solver_options=self.solver_options, **self.solve_kwargs)
+                         solver_options=self._options(), warm=self._warm, **self.solve_kwargs)
         except Exception as exc:  # never stop the swarm because of the solver: keep the plan
-            status = getattr(exc, "status", type(exc).__name__)
+            status = str(getattr(exc, "status", type(exc).__name__))
             sol_it = getattr(getattr(exc, "solution", None), "iterations", 0)
-            log.warning("mpc re-plan at step %d failed (%s: %s); keeping the current plan", step, status, exc)
-            self._record(step, t0, "failed", str(status), int(sol_it or 0), law)
+            action = "overrun" if status in _OVERRUN_STATUSES else "failed"
+            log.warning("mpc re-plan at step %d %s (%s: %s); keeping the current plan", step,
+                        "ran out of its budget" if action == "overrun" else "failed", status, exc)
+            self._record(step, t0, c0, action, status, int(sol_it or 0), law)
             return
         self._u[step:] = sol.controls.u
         self._v[step:] = sol.controls.v
         self._plan_law = law
-        self._record(step, t0, "replanned", sol.status, sol.iterations, law)
+        self._warm = sol
+        self._record(step, t0, c0, "replanned", sol.status, sol.iterations, law, sol.build_time)
 
-    def _record(self, step, t0, action, status, iterations, law) -> None:
+    def _record(self, step, t0, c0, action, status, iterations, law, build_time=0.0) -> None:
         dt = time.perf_counter() - t0
         self.episode_compute_time += dt
         self.records.append(ReplanRecord(
             step, dt, action, status, iterations,
             float(law.design_weight) if law is not None else float("nan"),
-            float(law.mean()) if law is not None else float("nan")))
+            float(law.mean()) if law is not None else float("nan"),
+            time.process_time() - c0, float(build_time)))
 
     def episode_info(self) -> dict:
-        """Summary of this episode's re-plans (kept in a comparison's Rollout.info)."""
+        """Summary of this episode's re-plans (kept in a comparison's Rollout.info): every record, their total
+        time, and the wall time of the solved re-plans (``replan_time_median`` / ``_p95`` / ``_max``)."""
         times = [r.compute_time for r in self.records]
+        solved = np.array([r.compute_time for r in self.records if r.action != "skipped"])
+        q = (lambda p: float(np.percentile(solved, p))) if solved.size else (lambda p: float("nan"))
         return {
             "replans": [asdict(r) for r in self.records],
+            "replan_setup_time": float(self.setup_time),
             "replan_compute_time": float(sum(times)),
             "replan_time_max": float(max(times)) if times else 0.0,
+            "replan_time_median": q(50),
+            "replan_time_p95": q(95),
             "n_replanned": sum(r.action == "replanned" for r in self.records),
+            "n_skipped": sum(r.action == "skipped" for r in self.records),
+            "n_overrun": sum(r.action == "overrun" for r in self.records),
             "n_failed": sum(r.action == "failed" for r in self.records),
         }

@@ -73,6 +73,10 @@ __all__ = [
     "StartInfo",
     "solve_ocp",
     "solve_ocp_continuation",
+    "solve_remaining",
+    "prepare_remaining",
+    "clear_nlp_cache",
+    "WARM_START_OPTIONS",
     "default_initial_guess",
     "quadrature_nodes",
     "ENSEMBLES",
@@ -394,21 +398,101 @@ def _perturbed(guess: ControlSignal, rng: np.random.Generator, u_max: float, v_m
 # ---------------------------------------------------------------------------- NLP construction
 @dataclass
 class _Problem:
-    solver: Any
-    lbx: np.ndarray
-    ubx: np.ndarray
+    """One NLP layout, built once and solved for any robots of that size (CasADi parameters).
+
+    The parameters ``p`` are the ensemble (positions, headings, beta factors, weights: the
+    virtual robots of any law, at any reached state) and the objective's per-grid-point
+    coefficients, so a re-plan from another state under another estimated law, or over a
+    shorter remaining horizon (its first ``elapsed`` intervals fixed at zero input: the state
+    stays put, exactly), reuses the same NLP and its symbolic derivatives.
+    """
+
+    nlp: dict
+    base_opts: dict
     n_var: int
     n_con: int
+    n_par: int
     jac_nnz: int
     N: int
+    tau: float
     q: int
     K: int
-    states0: np.ndarray
-    beta: np.ndarray
-    outputs: Any  # casadi Function z -> (moments K x N+1, terms 5 x 1)
-    signature: tuple
+    weights: OCPWeights
+    outputs: Any  # casadi Function (z, p) -> (moments K x N+1, node terms 3 x N+1, effort)
     build_time: float
     hess_lag: Any = None
+    solvers: dict = field(default_factory=dict)
+
+    def solver(self, ipopt_options: Mapping[str, Any]):
+        """The IPOPT instance for these options (made once per options: CasADi fixes them at creation)."""
+        import casadi as ca
+
+        key = repr(sorted(ipopt_options.items()))
+        hit = self.solvers.get(key)
+        if hit is not None:
+            return hit
+        opts = {**self.base_opts, "ipopt": {**self.base_opts["ipopt"], **ipopt_options}}
+        try:
+            s = ca.nlpsol("ocp", "ipopt", self.nlp, opts)
+        except RuntimeError as exc:
+            # An unknown or ill-typed option reaches us as CasADi's raw RuntimeError: name it.
+            lines = [l.strip() for l in str(exc).strip().splitlines() if l.strip()]
+            last = lines[-1].split(": ", 1)[-1] if lines else str(exc)
+            raise ValueError(f"solver_options {sorted(ipopt_options)}: IPOPT refused them ({last})") from exc
+        self.solvers[key] = s
+        return s
+
+    def params(self, states0: np.ndarray, beta: np.ndarray, wts: np.ndarray, elapsed: int = 0) -> np.ndarray:
+        """Parameter vector: robots (q, 3) at the start of the horizon, beta (q,), weights (q,) and the
+        objective's coefficients of a horizon whose first ``elapsed`` intervals are dead."""
+        w, N, k = self.weights, self.N, int(elapsed)
+        coef = np.zeros((3, N + 1))
+        live = np.r_[0, np.arange(k + 1, N + 1)]  # grid points of the remaining horizon (0 = its start)
+        coef[:, live] = np.array([[w.running], [w.spread], [w.separation]]) / (N - k + 1)
+        coef[0, N] += w.final
+        states0 = np.asarray(states0, float)
+        return np.concatenate([states0[:, :2].ravel(), states0[:, 2], np.asarray(beta, float),
+                               np.asarray(wts, float), coef.ravel(order="F")])
+
+    def bounds(self, u_max: float, v_max: float, elapsed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """Variable bounds: ``|u| <= u_max``, ``|v| <= v_max``, the first ``elapsed`` intervals' inputs fixed at 0."""
+        N, k = self.N, int(elapsed)
+        lbx = np.full(self.n_var, -np.inf)
+        ubx = np.full(self.n_var, np.inf)
+        lbx[:N], ubx[:N] = -u_max, u_max
+        lbx[N:2 * N], ubx[N:2 * N] = -v_max, v_max
+        lbx[:k] = ubx[:k] = 0.0
+        lbx[N:N + k] = ubx[N:N + k] = 0.0
+        return lbx, ubx
+
+
+#: NLPs built in this process (see :func:`_problem`), least recently used first.
+_NLP_CACHE: "dict[tuple, _Problem]" = {}
+#: NLPs kept; one paper-task NLP holds a few MB of CasADi graph.
+NLP_CACHE_SIZE = 8
+
+
+def _problem(task: Task, order: int, q: int, initial, weights: OCPWeights, separation_pairs: bool) -> _Problem:
+    """The NLP of this layout, built on first use and cached (the robots and the elapsed steps are parameters)."""
+    C = None if initial is None else convolution_operator(initial.moments(order), order)
+    key = (int(task.n_steps), float(task.tau), int(order), int(q), None if C is None else C.tobytes(),
+           np.asarray(task.target_moments(order), float).tobytes(), _weights_key(weights), bool(separation_pairs))
+    hit = _NLP_CACHE.pop(key, None)
+    if hit is None:
+        hit = _build(task, order, q, C, weights, separation_pairs)
+    _NLP_CACHE[key] = hit
+    while len(_NLP_CACHE) > NLP_CACHE_SIZE:
+        _NLP_CACHE.pop(next(iter(_NLP_CACHE)))
+    return hit
+
+
+def _weights_key(w: OCPWeights) -> tuple:
+    return tuple(getattr(w, f.name) for f in fields(w))
+
+
+def clear_nlp_cache() -> None:
+    """Forget the NLPs built in this process (the next solve of each layout rebuilds it)."""
+    _NLP_CACHE.clear()
 
 
 def _cross_nodes(order: int) -> int:
@@ -458,19 +542,23 @@ def _ensemble(task: Task, ensemble: str, n_robots: int, nodes, seed: int, robots
     return np.asarray(robots.states, float), np.asarray(robots.beta, float), np.full(n, 1.0 / n), None, robots, None
 
 
-def _build(task: Task, order: int, states0, beta, wts, initial, weights: OCPWeights, u_max, v_max,
-           ipopt_options: dict, separation_pairs: bool) -> _Problem:
+def _build(task: Task, order: int, q: int, C: np.ndarray | None, weights: OCPWeights, separation_pairs: bool) -> _Problem:
+    """Build the NLP of ``q`` robots on ``task``'s grid; ``C``: the convolution matrix of the initial pattern
+    (independent coupling) or None (the robots carry real positions). See :class:`_Problem` for the parameters."""
     import casadi as ca
 
     from .moments import casadi_weighted_moments
 
     t0 = time.perf_counter()
     N, tau = task.n_steps, float(task.tau)
-    q = beta.size
     K = n_moments(order)
     n_s = 1 + 2 * q  # state per grid time: [phi, x_1, y_1, ..., x_q, y_q]
     n_z = 2 * N + n_s * N
-    theta0 = np.asarray(states0, float)[:, 2]
+
+    # ---- parameters: the robots at the start of the horizon and the objective's coefficients
+    p_xy, p_th, p_beta, p_w = ca.SX.sym("xy0", 2 * q), ca.SX.sym("theta0", q), ca.SX.sym("beta", q), ca.SX.sym("w", q)
+    p_coef = ca.SX.sym("coef", 3, N + 1)  # (err, spread, sep) coefficient of each grid point
+    p = ca.vertcat(p_xy, p_th, p_beta, p_w, ca.vec(p_coef))
 
     # ---- one robot on one collocation interval (Hermite-Simpson, compressed form). The
     # heading theta_i = theta0_i + beta_i phi is carried by the one shared state phi' = u (exact,
@@ -491,10 +579,10 @@ def _build(task: Task, order: int, states0, beta, wts, initial, weights: OCPWeig
 
     # ---- one grid point's objective: c_err ||m - m_F||_H^2 - c_spread sum c_r^2 + c_sep overlap
     xs = ca.SX.sym("s", n_s)
+    ws = ca.SX.sym("ws", q)
     P = ca.reshape(xs[1:], 2, q).T  # (q, 2): robot rows
-    m = casadi_weighted_moments(P, wts, order)
-    if initial is not None:
-        C = convolution_operator(initial.moments(order), order)
+    m = casadi_weighted_moments(P, ws, order)
+    if C is not None:
         m = ca.DM(C[:, 0]) + ca.DM(C[:, 1:]) @ m
     e = m - ca.DM(task.target_moments(order))
     err = ca.dot(ca.DM(rkhs_weights(order)) * e, e)
@@ -511,42 +599,34 @@ def _build(task: Task, order: int, states0, beta, wts, initial, weights: OCPWeig
         sep = ca.SX(0)
     cw = ca.SX.sym("cw", 3)  # coefficients of (err, spread, sep) at this grid point
     psi = cw[0] * err - cw[1] * spread + cw[2] * sep
-    F_node = ca.Function("node", [xs], [m, ca.vertcat(err, spread, sep)])
-    H_node = ca.Function("node_hess", [xs, cw], [ca.hessian(psi, xs)[0]])
+    F_node = ca.Function("node", [xs, ws], [m, ca.vertcat(err, spread, sep)])
+    H_node = ca.Function("node_hess", [xs, ws, cw], [ca.hessian(psi, xs)[0]])
 
     # ---- decision vector z = [u (N), v (N), s_1 .. s_N]
     z = ca.SX.sym("z", n_z)
     U = z[:N].T
     V = z[N:2 * N].T
-    X = ca.horzcat(ca.DM(_pack(np.asarray(states0, float)[None], np.zeros(1))[:, 0]), ca.reshape(z[2 * N:], n_s, N))
+    X = ca.horzcat(ca.vertcat(0, p_xy), ca.reshape(z[2 * N:], n_s, N))
     Phi = X[0, :]
     R = ca.reshape(X[1:, :], 2, q * (N + 1))  # column l * q + i: robot i at time l
     Pa_rep = ca.reshape(ca.repmat(Phi[:, :-1], q, 1), 1, q * N)
     Pb_rep = ca.reshape(ca.repmat(Phi[:, 1:], q, 1), 1, q * N)
     Vrep = ca.reshape(ca.repmat(V, q, 1), 1, q * N)
-    Brep = ca.DM(np.tile(beta, N)).T
-    Trep = ca.DM(np.tile(theta0, N)).T
+    Brep = ca.repmat(p_beta.T, 1, N)
+    Trep = ca.repmat(p_th.T, 1, N)
     args = (R[:, :q * N], R[:, q:], Pa_rep, Pb_rep, Vrep, Brep, Trep)
     g = ca.vertcat(ca.vec(F_int.map(q * N)(*args)),  # ordered (l, i, component)
                    (Phi[:, 1:] - Phi[:, :-1] - tau * U).T)
 
-    M, node_terms = F_node.map(N + 1)(X)  # K x (N + 1), 3 x (N + 1)
-    err_t = node_terms[0, :]
-    final_err = err_t[N]
-    run_err = ca.sum2(err_t) / (N + 1)
+    M, node_terms = F_node.map(N + 1)(X, p_w)  # K x (N + 1), 3 x (N + 1)
     effort = tau * (ca.sumsqr(U) + ca.sumsqr(V))
-    spread_m = ca.sum2(node_terms[1, :]) / (N + 1)
-    sep_m = ca.sum2(node_terms[2, :]) / (N + 1)
-    # Only weighted terms enter J, so the objective's graph holds only the grid points it needs.
-    J_obj = weights.effort * effort
-    if weights.final > 0:
-        J_obj += weights.final * final_err
-    if weights.running > 0:
-        J_obj += weights.running * run_err
-    if weights.spread > 0:
-        J_obj -= weights.spread * spread_m
-    if weights.separation > 0:
-        J_obj += weights.separation * sep_m
+    # Grid points whose objective terms can be weighted: the final one, or all with a running term.
+    # Only these enter J, so the objective's graph holds only the grid points it needs.
+    per_point = weights.running > 0 or weights.spread > 0 or weights.separation > 0
+    active = np.arange(1, N + 1) if per_point else np.array([N])  # variable grid points (Hessian)
+    in_J = np.r_[0, active] if per_point else active  # point 0 is constant but part of the objective's value
+    sgn = ca.DM([1.0, -1.0, 1.0])
+    J_obj = weights.effort * effort + ca.sum1(ca.sum2(sgn * p_coef[:, in_J.tolist()] * node_terms[:, in_J.tolist()]))
 
     # ---- exact Hessian of the Lagrangian, assembled from the per-block Hessians. CasADi's
     # generic SX Hessian of the whole NLP takes seconds (colouring a graph of ~1e6 nodes); the
@@ -564,42 +644,22 @@ def _build(task: Task, order: int, states0, beta, wts, initial, weights: OCPWeig
     xy = 1 + 2 * ii + np.arange(2)
     gidx = np.hstack([sidx(li, xy), sidx(li + 1, xy), sidx(li, 0), sidx(li + 1, 0), N + li])  # (qN, 7)
     blocks = [(gidx, H_int.sparsity_out(0), Hb.nz[:])]
-    coef = np.zeros((N, 3))
-    coef[:, 0] = weights.running / (N + 1)
-    coef[:, 1] = weights.spread / (N + 1)
-    coef[:, 2] = weights.separation / (N + 1)
-    coef[-1, 0] += weights.final
-    active = np.flatnonzero(np.any(coef != 0, axis=1))  # grid points 1..N whose objective is not constant
-    Hn = H_node.map(active.size)(X[:, (active + 1).tolist()], ca.DM(coef[active].T))
-    blocks.append((2 * N + active[:, None] * n_s + np.arange(n_s), H_node.sparsity_out(0), lam_f * Hn.nz[:]))
+    Hn = H_node.map(active.size)(X[:, active.tolist()], p_w, p_coef[:, active.tolist()])
+    blocks.append((2 * N + (active[:, None] - 1) * n_s + np.arange(n_s), H_node.sparsity_out(0), lam_f * Hn.nz[:]))
     blocks.append((np.arange(2 * N)[:, None], ca.Sparsity.dense(1, 1), lam_f * ca.DM.ones(2 * N) * (2 * tau * weights.effort)))
     H_triu = _scatter_triu(blocks, n_z)
-    hess_lag = ca.Function("nlp_hess_l", [z, ca.SX.sym("p", 0), lam_f, lam_g], [H_triu],
+    hess_lag = ca.Function("nlp_hess_l", [z, p, lam_f, lam_g], [H_triu],
                            ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
 
-    opts = {
+    base_opts = {
         "print_time": False,
         "hess_lag": hess_lag,
-        "ipopt": {"print_level": 0, "sb": "yes", "linear_solver": "mumps", "max_iter": 300, **ipopt_options},
+        "ipopt": {"print_level": 0, "sb": "yes", "linear_solver": "mumps", "max_iter": 300},
     }
-    try:
-        solver = ca.nlpsol("ocp", "ipopt", {"x": z, "f": J_obj, "g": g}, opts)
-    except RuntimeError as exc:
-        # An unknown or ill-typed option reaches us as CasADi's raw RuntimeError: name it.
-        lines = [l.strip() for l in str(exc).strip().splitlines() if l.strip()]
-        last = lines[-1].split(": ", 1)[-1] if lines else str(exc)
-        raise ValueError(f"solver_options {sorted(ipopt_options)}: IPOPT refused them ({last})") from exc
-    outputs = ca.Function("outputs", [z], [M, ca.vertcat(final_err, run_err, effort, spread_m, sep_m), J_obj])
-    jac_nnz = ca.Function("g", [z], [g]).sparsity_jac(0, 0).nnz()
-
-    lbx = np.full(n_z, -np.inf)
-    ubx = np.full(n_z, np.inf)
-    lbx[:N], ubx[:N] = -u_max, u_max
-    lbx[N:2 * N], ubx[N:2 * N] = -v_max, v_max
-    sig = _signature(N, tau, order, states0, beta)
-    return _Problem(solver, lbx, ubx, int(n_z), int(g.numel()), int(jac_nnz), N, q, K,
-                    np.asarray(states0, float), np.asarray(beta, float), outputs, sig, time.perf_counter() - t0,
-                    hess_lag)
+    outputs = ca.Function("outputs", [z, p], [M, node_terms, effort])
+    jac_nnz = ca.Function("g", [z, p], [g]).sparsity_jac(0, 0).nnz()
+    return _Problem({"x": z, "p": p, "f": J_obj, "g": g}, base_opts, int(n_z), int(g.numel()), int(p.numel()),
+                    int(jac_nnz), N, tau, q, K, weights, outputs, time.perf_counter() - t0, hess_lag)
 
 
 def _scatter_triu(blocks, n: int):
@@ -653,8 +713,9 @@ def _unpack(cols: np.ndarray, q: int, theta0: np.ndarray, beta: np.ndarray) -> n
     return np.concatenate([pos, (theta0 + beta * phi[:, None])[..., None]], axis=-1)
 
 
-def _z_from_controls(prob: _Problem, controls: ControlSignal) -> np.ndarray:
-    traj = simulate(prob.states0, prob.beta, controls)
+def _z_from_controls(states0: np.ndarray, beta: np.ndarray, controls: ControlSignal) -> np.ndarray:
+    """The NLP's decision vector of ``controls`` (on the NLP's grid) and the states they reach exactly."""
+    traj = simulate(states0, beta, controls)
     phi = np.concatenate([[0.0], np.cumsum(controls.u * controls.dt)])
     return np.concatenate([controls.u, controls.v, _pack(traj[1:], phi[1:]).ravel(order="F")])
 
@@ -769,13 +830,18 @@ def solve_ocp(
     if given is not None:
         ensemble = "quadrature"
 
-    # Warm start with multipliers only when the previous problem has the same layout.
+    # Warm start with multipliers only when the previous problem has the same layout and robots.
     warm = initial_guess._warm if isinstance(initial_guess, OCPSolution) else {}
-    use_mult = bool(warm) and warm.get("signature") == _signature(task.n_steps, task.tau, order, states0, beta)
+    sig = _signature(task.n_steps, task.tau, order, states0, beta)
+    use_mult = bool(warm) and warm.get("signature") == sig and not warm.get("elapsed", 0)
     if use_mult:
-        ipopt_options = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
-                         "warm_start_mult_bound_push": 1e-9, "mu_init": 1e-6, **ipopt_options}
-    prob = _build(task, order, states0, beta, wts, initial, w, u_max, v_max, ipopt_options, w.separation > 0)
+        ipopt_options = {**WARM_START_OPTIONS, **ipopt_options}
+    tb = time.perf_counter()
+    prob = _problem(task, order, beta.size, initial, w, w.separation > 0)
+    solver = prob.solver(ipopt_options)
+    build_time = time.perf_counter() - tb
+    par = prob.params(states0, beta, wts)
+    lbx, ubx = prob.bounds(u_max, v_max)
 
     if initial_guess is None:
         guess = default_initial_guess(task, (u_max, v_max))
@@ -791,17 +857,17 @@ def solve_ocp(
         if k >= n_starts and best is not None and best[1].success:
             break  # retries only when no start converged
         ctrl = guess if k == 0 else _perturbed(guess, rng, u_max, v_max, perturbation)
-        args = {"x0": _z_from_controls(prob, ctrl), "lbx": prob.lbx, "ubx": prob.ubx, "lbg": 0.0, "ubg": 0.0}
+        args = {"x0": _z_from_controls(states0, beta, ctrl), "p": par, "lbx": lbx, "ubx": ubx, "lbg": 0.0, "ubg": 0.0}
         if k == 0 and use_mult:
             args["x0"] = np.asarray(warm["x"]) if warm["x"].size == prob.n_var else args["x0"]
             args["lam_x0"] = warm["lam_x"]
             args["lam_g0"] = warm["lam_g"]
         t0, c0 = time.perf_counter(), time.process_time()
-        res = prob.solver(**args)
+        res = solver(**args)
         dt = time.perf_counter() - t0
         solve_time += dt
         solve_cpu += time.process_time() - c0
-        st = prob.solver.stats()
+        st = solver.stats()
         label = "guess" if k == 0 else (f"perturbed-{k}" if k < n_starts else f"retry-{k - n_starts + 1}")
         info = StartInfo(float(res["f"]), str(st["return_status"]), bool(st["success"]), int(st["iter_count"]), dt, label)
         starts.append(info)
@@ -812,7 +878,7 @@ def solve_ocp(
 
     _, info, res = best
     sol = _solution(task, prob, res, info, w, tuple(starts), solve_time, ensemble, order, robots_used, quad, seed,
-                    (u_max, v_max))
+                    (u_max, v_max), states0, beta, par, build_time, sig)
     sol = replace(sol, solve_cpu_time=solve_cpu, check_error=_check_error(task, sol, order, nodes, given))
     if not info.success and not allow_unconverged:
         raise OCPSolveError(
@@ -823,31 +889,186 @@ def solve_ocp(
     return sol
 
 
+#: IPOPT options of a start from a previous primal-dual solution: IPOPT takes the given multipliers,
+#: pushes the point only a hair into the bounds' interior, and starts with a small barrier
+#: parameter (the point is already near the central path's end).
+WARM_START_OPTIONS: dict = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
+                            "warm_start_mult_bound_push": 1e-9, "mu_init": 1e-6}
+
+
+def prepare_remaining(
+    task: Task | str,
+    ensemble: QuadratureEnsemble,
+    *,
+    warm: bool = True,
+    weights: OCPWeights | Mapping[str, float] | None = None,
+    order: int | None = None,
+    solver_options: Mapping[str, Any] | None = None,
+) -> float:
+    """Build (or find in the cache) the NLP and the IPOPT instance that :func:`solve_remaining` will use.
+
+    Why: CasADi fixes IPOPT's options when it creates the solver, so the first re-plan with
+    warm-start options would create one (about as long as a few IPOPT iterations); a closed loop
+    calls this before its first step instead.
+
+    Parameters
+    ----------
+    task, ensemble, weights, order, solver_options
+        As :func:`solve_remaining` (only the ensemble's size and initial pattern matter).
+    warm : bool, default True
+        Whether the re-plans will start from a previous solution (:data:`WARM_START_OPTIONS`).
+
+    Returns
+    -------
+    float
+        Seconds spent (0 when both were cached).
+    """
+    task = _as_task(task)
+    order = task.order if order is None else check_order(order)
+    w = _as_weights(task.ocp_defaults.get("weights") if weights is None else weights)
+    t0 = time.perf_counter()
+    prob = _problem(task, order, np.asarray(ensemble.beta).size, ensemble.initial, w, False)
+    prob.solver({**WARM_START_OPTIONS, **(solver_options or {})} if warm else dict(solver_options or {}))
+    return time.perf_counter() - t0
+
+
+def solve_remaining(
+    task: Task | str,
+    ensemble: QuadratureEnsemble,
+    elapsed: int,
+    guess: ControlSignal,
+    *,
+    warm: "OCPSolution | None" = None,
+    weights: OCPWeights | Mapping[str, float] | None = None,
+    bounds: tuple[float, float] | Mapping[str, float] | None = None,
+    order: int | None = None,
+    solver_options: Mapping[str, Any] | None = None,
+    allow_unconverged: bool = False,
+) -> OCPSolution:
+    """The OCP over the remaining horizon of ``task``'s grid, on the NLP built once for that grid.
+
+    The same problem as :func:`solve_ocp` on ``task.with_(T=remaining)`` from ``ensemble``
+    (the shrinking-horizon re-plan of :mod:`momentctl.mpc`), but posed on the full grid's
+    cached NLP: the ``elapsed`` past intervals are dead (their inputs fixed at 0, so the state
+    stays at ``ensemble``'s, exactly, and their effort is 0), the objective's running terms
+    count only the remaining grid points, and the robots are parameters. So a re-plan builds
+    nothing (after the first solve of the layout in this process) and can start from the
+    previous plan's primal-dual point.
+
+    Parameters
+    ----------
+    task : Task or str
+        The full task (grid ``task.times``, bounds, order, target).
+    ensemble : QuadratureEnsemble
+        The robots at step ``elapsed``: ``states0`` (q, 3), ``beta`` (q,), ``weights`` (q,) and
+        ``initial`` (as :func:`solve_ocp`'s given ensemble).
+    elapsed : int
+        Steps already applied, in ``[0, task.n_steps - 1]``.
+    guess : ControlSignal
+        Initial inputs of the remaining ``task.n_steps - elapsed`` intervals (resampled onto
+        the remaining grid, clipped to the bounds); the states start as their exact simulation.
+    warm : OCPSolution, optional
+        A previous :func:`solve_remaining` / :func:`solve_ocp` solution of the same layout: its
+        multipliers start IPOPT (with :data:`WARM_START_OPTIONS`).
+    weights, bounds, order, solver_options, allow_unconverged
+        As :func:`solve_ocp`.
+
+    Returns
+    -------
+    OCPSolution
+        On the remaining grid (``task.n_steps - elapsed`` intervals from time 0); ``build_time``
+        is what this call spent building (0 when the NLP was cached).
+
+    Raises
+    ------
+    OCPSolveError
+        If IPOPT did not converge (e.g. ``max_cpu_time`` reached) and ``allow_unconverged`` is False.
+    """
+    task = _as_task(task)
+    if not isinstance(ensemble, QuadratureEnsemble):
+        raise TypeError(f"ensemble must be a momentctl.swarm.QuadratureEnsemble, got {type(ensemble).__name__}")
+    N = task.n_steps
+    k = check_positive_int(elapsed, "elapsed", minimum=0)
+    if k >= N:
+        raise ValueError(f"elapsed must lie in [0, {N - 1}] (the task's steps minus one), got {elapsed}")
+    if not isinstance(guess, ControlSignal):
+        raise TypeError(f"guess must be a ControlSignal, got {type(guess).__name__}")
+    if warm is not None and not isinstance(warm, OCPSolution):
+        raise TypeError(f"warm must be an OCPSolution or None, got {type(warm).__name__}")
+    order = task.order if order is None else check_order(order)
+    w = _as_weights(task.ocp_defaults.get("weights") if weights is None else weights)
+    u_max, v_max = _as_bounds(bounds, task)
+    if w.spread > 0 and order < 2:
+        raise ValueError("weights.spread needs order >= 2 (it acts on the second central moments)")
+    if w.separation > 0:
+        raise ValueError("weights.separation applies to ensemble='samples' only (virtual quadrature robots do not collide)")
+    states0, beta, wts = (np.asarray(a, float) for a in (ensemble.states0, ensemble.beta, ensemble.weights))
+    opts = dict(solver_options or {})
+    tb = time.perf_counter()
+    prob = _problem(task, order, beta.size, ensemble.initial, w, False)
+    prev = warm._warm if warm is not None else {}
+    use_mult = bool(prev) and np.size(prev.get("x", ())) == prob.n_var and np.size(prev.get("lam_g", ())) == prob.n_con
+    if use_mult:
+        opts = {**WARM_START_OPTIONS, **opts}
+    solver = prob.solver(opts)
+    build_time = time.perf_counter() - tb
+    par = prob.params(states0, beta, wts, k)
+    lbx, ubx = prob.bounds(u_max, v_max, k)
+    rest = guess.resample(task.times[k:] - task.times[k]).clipped(u_max, v_max)
+    full = ControlSignal(task.times, np.r_[np.zeros(k), rest.u], np.r_[np.zeros(k), rest.v])
+    args = {"x0": _z_from_controls(states0, beta, full), "p": par, "lbx": lbx, "ubx": ubx, "lbg": 0.0, "ubg": 0.0}
+    if use_mult:
+        args["lam_x0"], args["lam_g0"] = prev["lam_x"], prev["lam_g"]
+    t0, c0 = time.perf_counter(), time.process_time()
+    res = solver(**args)
+    dt = time.perf_counter() - t0
+    cpu = time.process_time() - c0
+    st = solver.stats()
+    info = StartInfo(float(res["f"]), str(st["return_status"]), bool(st["success"]), int(st["iter_count"]), dt,
+                     "warm" if use_mult else "guess")
+    sig = _signature(N, task.tau, order, states0, beta)
+    sol = _solution(task, prob, res, info, w, (info,), dt, "quadrature", order, None, ensemble, 0, (u_max, v_max),
+                    states0, beta, par, build_time, sig, elapsed=k)
+    sol = replace(sol, solve_cpu_time=cpu, check_error=_check_error(task, sol, order, None, ensemble))
+    if not info.success and not allow_unconverged:
+        raise OCPSolveError(
+            f"IPOPT did not converge on the remaining {N - k} steps of task {task.name!r}: status {info.status!r} "
+            f"after {info.iterations} iterations", info.status, sol)
+    return sol
+
+
 def _solution(task, prob: _Problem, res, info: StartInfo, w: OCPWeights, starts, solve_time, ensemble, order,
-              robots, quad, seed, bounds) -> OCPSolution:
+              robots, quad, seed, bounds, states0, beta, par, build_time, signature, elapsed: int = 0) -> OCPSolution:
+    """The OCPSolution of an IPOPT result on ``task``'s grid, restricted to the remaining horizon
+    (grid points ``elapsed .. N``, times shifted to start at 0)."""
     z = np.asarray(res["x"]).ravel()
-    N, q = prob.N, prob.q
-    M, terms, J = prob.outputs(z)
-    u, v = z[:N].copy(), z[N:2 * N].copy()
+    N, q, k = prob.N, prob.q, int(elapsed)
+    M, node_terms, effort = (np.asarray(a) for a in prob.outputs(z, par))
+    u, v = z[k:N].copy(), z[N + k:2 * N].copy()
     # IPOPT may step a hair outside the bounds (bound_relax_factor); the returned signal obeys them.
     u = np.clip(u, -bounds[0], bounds[0])
     v = np.clip(v, -bounds[1], bounds[1])
-    states = np.concatenate([prob.states0[None],
-                             _unpack(z[2 * N:].reshape(1 + 2 * q, N, order="F"), q, prob.states0[:, 2], prob.beta)])
-    terms = np.asarray(terms).ravel()
+    states = np.concatenate([np.asarray(states0, float)[None],
+                             _unpack(z[2 * N:].reshape(1 + 2 * q, N, order="F"), q, np.asarray(states0, float)[:, 2],
+                                     np.asarray(beta, float))])[k:]
+    live = np.r_[0, np.arange(k + 1, N + 1)]  # the remaining horizon's grid points (its start first)
+    terms = np.array([node_terms[0, N], node_terms[0, live].mean(), float(effort.ravel()[0]), node_terms[1, live].mean(),
+                      node_terms[2, live].mean()])
     if ensemble == "samples" and w.separation == 0:
         # Not in the graph (it would cost build time); reported from the predicted states.
         terms[4] = _soft_overlap(states[..., :2], w.d_min)
+    J = w.final * terms[0] + w.running * terms[1] + w.effort * terms[2] - w.spread * terms[3] + w.separation * terms[4]
+    times = task.times[k:] - task.times[k]
     meta = {
         "controller": "ocp-ipopt-hermite-simpson", "task": task.name, "ensemble": ensemble, "order": order,
         "n_ensemble": q, "seed": int(seed), "weights": asdict(w), "status": info.status, "success": info.success,
         "objective": info.objective,
     }
     return OCPSolution(
-        controls=ControlSignal(task.times, u, v, meta),
-        moments=np.asarray(M).T.copy(),
+        controls=ControlSignal(times, u, v, meta),
+        moments=M[:, k:].T.copy(),
         states=states,
-        times=task.times,
+        times=times,
         objective=float(J),
         terms=dict(zip(("final_error", "running_error", "effort", "spread", "separation"), map(float, terms))),
         weights=w,
@@ -857,7 +1078,7 @@ def _solution(task, prob: _Problem, res, info: StartInfo, w: OCPWeights, starts,
         n_variables=prob.n_var,
         n_constraints=prob.n_con,
         jac_nnz=prob.jac_nnz,
-        build_time=prob.build_time,
+        build_time=build_time,
         solve_time=solve_time,
         starts=starts,
         task_name=task.name,
@@ -866,7 +1087,7 @@ def _solution(task, prob: _Problem, res, info: StartInfo, w: OCPWeights, starts,
         robots=robots,
         quadrature=quad,
         _warm={"x": z, "lam_x": np.asarray(res["lam_x"]).ravel(), "lam_g": np.asarray(res["lam_g"]).ravel(),
-               "signature": prob.signature},
+               "signature": signature, "elapsed": k},
     )
 
 

@@ -40,7 +40,7 @@ class ReproduceConfig:
     scenarios : str or None
         Robustness scenarios for :func:`momentctl.compare.compare` (None: nominal only).
     mpc_replan_every : int
-        Steps between the adaptive MPC's re-plans (quick: 100, i.e. one re-plan per episode).
+        Steps between the adaptive MPC's re-plans (default 10: half a second of swarm time).
     apg_iterations : int
         Gradient steps of the ``apg`` controller (:class:`momentctl.compare.APG`).
     readings : tuple of {"independent", "functional"}, default both
@@ -53,7 +53,7 @@ class ReproduceConfig:
     n_eval: int = 10_000
     w2_n: int = 2000
     scenarios: str | None = None
-    mpc_replan_every: int = 40
+    mpc_replan_every: int = 10
     apg_iterations: int = 30
     readings: tuple[str, ...] = ("independent", "functional")
 
@@ -68,7 +68,7 @@ class ReproduceConfig:
     @classmethod
     def quick(cls, seed: int = 0) -> "ReproduceConfig":
         """Minutes on 2 cores: one seed, 20k PPO steps, 2000 evaluation robots."""
-        return cls(ppo_timesteps=20_000, seeds=(seed,), n_eval=2000, w2_n=500, mpc_replan_every=100, apg_iterations=20)
+        return cls(ppo_timesteps=20_000, seeds=(seed,), n_eval=2000, w2_n=500, apg_iterations=20)
 
     @classmethod
     def paper(cls, seed: int = 0) -> "ReproduceConfig":
@@ -76,12 +76,21 @@ class ReproduceConfig:
         return cls(seeds=(seed, seed + 1, seed + 2))
 
 
+def _has_beta_scenario(scenarios) -> bool:
+    from .compare.scenarios import as_scenarios
+
+    return any(s.beta is not None for s in as_scenarios(scenarios))
+
+
 def default_controllers(cfg: ReproduceConfig):
     """The built-in line-up: zero, centroid, OCP on 30 samples, OCP on the infinite swarm, PPO cold, warm and
-    robust (domain-randomized warm start), adaptive MPC, ensemble steering, analytic policy gradients."""
-    from .compare import APG, AdaptiveMPC, CentroidController, EnsembleSteering, OCPController, PPO, ZeroController
+    robust (domain-randomized warm start), adaptive MPC, ensemble steering, analytic policy gradients; and, when
+    the scenarios change the beta law, the reference ``ocp-oracle`` (told the true law,
+    :class:`momentctl.compare.OCPOracle`)."""
+    from .compare import APG, AdaptiveMPC, CentroidController, EnsembleSteering, OCPController, OCPOracle, PPO, ZeroController
 
     ocp_inf = OCPController("quadrature")
+    oracle = [OCPOracle()] if _has_beta_scenario(cfg.scenarios) else []
     return [
         ZeroController(),
         CentroidController(),
@@ -93,7 +102,14 @@ def default_controllers(cfg: ReproduceConfig):
         AdaptiveMPC(cfg.mpc_replan_every, initial=ocp_inf),
         EnsembleSteering(),
         APG(cfg.apg_iterations, warm_start=ocp_inf, name="apg"),
+        *oracle,
     ]
+
+
+#: Footnote of a report whose table holds the oracle row.
+ORACLE_NOTE = ("\n`ocp-oracle` is a reference, not a controller: the infinite-swarm OCP solved from t = 0 with the "
+               "evaluation swarm's TRUE beta law, which no other row is told (the adaptive `mpc` identifies it from "
+               "the tracked robots).\n")
 
 
 def write_comparison(res, out: Path, *, title: str, seed: int | None = None, extra_md: str = "",
@@ -230,6 +246,7 @@ def reproduce_task(task: Task | str, out: Path, cfg: ReproduceConfig, *, progres
 
     from . import tasks
     from .compare import compare
+    from .compare.builtin import presolve_shared
     from .compare.storage import JobCache
 
     task = tasks.get(task)
@@ -254,11 +271,15 @@ def reproduce_task(task: Task | str, out: Path, cfg: ReproduceConfig, *, progres
             return paths
     _mark_run_folder(dest)
     t0 = time.perf_counter()
-    res = compare(task, default_controllers(cfg), n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=cfg.scenarios,
+    line_up = default_controllers(cfg)
+    presolve_shared(line_up, task, cfg.seeds)  # one OCP solve per seed, not one per controller that starts from it
+    res = compare(task, line_up, n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=cfg.scenarios,
                   w2_n=cfg.w2_n, progress=progress, executor=executor, resume=cache.folder)
     wall = time.perf_counter() - t0
     extra = (f"\nReading: **{task.reading}** (coupling {task.swarm.coupling!r}).\n"
              f"\nWall time of this task (solve + train + evaluate): {wall:.0f} s.\n")
+    if len(res.table) and "ocp-oracle" in set(res.table["controller"]):
+        extra += ORACLE_NOTE
     paths = write_comparison(res, dest, title=f"momentctl reproduction: {task.name} ({task.reading} reading)",
                              seed=cfg.seeds[0], extra_md=extra, sweep=sweep)
     cache.clear()  # the task's files are complete: its per-job files are no longer needed
@@ -373,6 +394,8 @@ def rerun_controllers(task: Task | str, out: Path, cfg: ReproduceConfig, names, 
     merged = ComparisonResult(table, new.bound, rollouts, task, dict(new.config, controllers=[n for n in line_up if n in set(table["controller"])]), notes)
     extra = (f"\nReading: **{task.reading}** (coupling {task.swarm.coupling!r}).\n"
              f"\nPartial rerun: {', '.join(names)} in {wall:.0f} s (solve + train + evaluate); other rows kept.\n")
+    if "ocp-oracle" in set(table["controller"]):
+        extra += ORACLE_NOTE
     if not history:
         history = [_row_history_entry(old["controller"], stored_meta)]
     history.append(_row_history_entry(names))
@@ -452,7 +475,7 @@ def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = N
     ``shared`` holds the infinite-swarm OCPController so that ``ocp-inf`` and ``ppo-warm`` in
     one comparison solve the OCP once per seed (its solutions are cached).
     """
-    from .compare import APG, AdaptiveMPC, CentroidController, EnsembleSteering, OCPController, PPO, ZeroController
+    from .compare import APG, AdaptiveMPC, CentroidController, EnsembleSteering, OCPController, OCPOracle, PPO, ZeroController
     from .controls import ControlSignal
 
     shared = {} if shared is None else shared
@@ -465,6 +488,7 @@ def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = N
         "centroid": lambda: CentroidController(),
         "ocp-30": lambda: OCPController("samples", 30),
         "ocp-inf": ocp_inf,
+        "ocp-oracle": lambda: OCPOracle(),
         "ppo-cold": lambda: PPO(cfg.ppo_timesteps, name="ppo-cold", progress_bar=False),
         "ppo-warm": lambda: PPO(cfg.ppo_timesteps, warm_start=ocp_inf(), name="ppo-warm", progress_bar=False),
         "mpc": lambda: AdaptiveMPC(cfg.mpc_replan_every, initial=ocp_inf()),

@@ -8,8 +8,8 @@ import pytest
 pytest.importorskip("casadi")
 
 import momentctl as mc  # noqa: E402
-from momentctl import ocp  # noqa: E402
-from momentctl.compare import AdaptiveMPC, OCPController, compare  # noqa: E402
+from momentctl import mpc as mpc_mod, ocp  # noqa: E402
+from momentctl.compare import AdaptiveMPC, Controller, OCPController, OCPOracle, compare  # noqa: E402
 from momentctl.controllers import Policy, run_closed_loop  # noqa: E402
 from momentctl.controls import ControlSignal  # noqa: E402
 from momentctl.distributions import TruncatedNormal  # noqa: E402
@@ -89,7 +89,7 @@ def test_skewed_batch_triggers_replans_that_improve_the_pattern(small):
         return rkhs_sq_error(sample_moments(r.trajectory[-1, :, :2], task.order), mF, task.order)
 
     assert err(res) < 0.5 * err(ol)
-    assert pol.episode_compute_time == pytest.approx(sum(r.compute_time for r in pol.records))
+    assert pol.episode_compute_time == pytest.approx(pol.setup_time + sum(r.compute_time for r in pol.records))
 
 
 def test_monotone_coupling_replans(monotone):
@@ -113,7 +113,7 @@ def test_failed_replan_keeps_the_swarm_moving(small, monkeypatch, caplog):
     def failing(*args, **kwargs):
         raise ocp.OCPSolveError("mock: IPOPT did not converge", "Maximum_Iterations_Exceeded")
 
-    monkeypatch.setattr(ocp, "solve_ocp", failing)
+    monkeypatch.setattr(mpc_mod, "solve_remaining", failing)
     robots = Swarm(task.swarm.initial, beta=SKEWED).sample(300, np.random.default_rng(0))
     pol = AdaptiveMPCPolicy(full.controls, replan_every=5, min_remaining=5)
     with caplog.at_level(logging.WARNING, logger="momentctl.mpc"):
@@ -134,13 +134,17 @@ def test_compare_reports_replan_time(small):
     t = res.table.set_index(["controller", "scenario"])["compute_time"]
     info = res.rollouts[("mpc", "beta-skewed", 0)].info
     assert info["replans"] and info["n_replanned"] >= 1
-    assert t[("mpc", "beta-skewed")] == pytest.approx(t[("ocp-inf", "beta-skewed")] + info["replan_compute_time"])
+    assert t[("mpc", "beta-skewed")] == pytest.approx(t[("ocp-inf", "beta-skewed")] + info["replan_compute_time"]
+                                                      + info["replan_setup_time"])
+    assert info["replan_time_median"] <= info["replan_time_p95"] <= info["replan_time_max"]
 
 
 def test_bad_arguments():
     sig = ControlSignal.zeros(1.0, 0.1)
     with pytest.raises(ValueError, match="replan_every"):
         AdaptiveMPCPolicy(sig, replan_every=0)
+    with pytest.raises(ValueError, match="budget"):
+        AdaptiveMPCPolicy(sig, budget=0.0)
     with pytest.raises(TypeError, match="plan"):
         AdaptiveMPCPolicy("plan")
     with pytest.raises(ValueError, match="replan_every"):
@@ -234,3 +238,113 @@ def test_plan_for_law_without_the_full_solve_reaches_the_same_plan(small):
     np.testing.assert_allclose(b.v, a.v, atol=1e-6)
     with pytest.raises(ValueError, match="full_solve=False needs"):
         plan_for_law(task, law, full.controls, 4, cache=False, full_solve=False)
+
+
+def test_parametric_replan_equals_a_fresh_build_of_the_remaining_problem(small):
+    # The cached full-grid NLP with dead past intervals and the robots as parameters is the same
+    # problem as an NLP built for the remaining horizon alone: same plan, states and objective.
+    task, full = small
+    for k, law in ((8, SKEWED), (13, mc.distributions.Uniform(0.7, 1.3))):
+        past, tail = _tail(task, full.controls, k)
+        ens = reached_ensemble(task.swarm, law, past, nodes=8)
+        fresh = ocp.solve_ocp(task.with_(T=(task.n_steps - k) * task.tau), ensemble=ens, initial_guess=tail,
+                              solver_options=TOL, retries=0)
+        sol = replan(task, law, past, tail, nodes=8, solver_options=TOL)
+        warm = replan(task, law, past, tail, nodes=8, solver_options=TOL, warm=full)  # primal-dual start
+        assert sol.build_time < fresh.build_time  # the full grid's NLP was built by the fixture's solve
+        for s in (sol, warm):
+            assert s.success and s.controls.n_steps == task.n_steps - k
+            np.testing.assert_allclose(s.controls.u, fresh.controls.u, atol=1e-6)
+            np.testing.assert_allclose(s.controls.v, fresh.controls.v, atol=1e-6)
+            np.testing.assert_allclose(s.states, fresh.states, atol=1e-7)
+            assert s.objective == pytest.approx(fresh.objective, rel=1e-7)
+            assert s.terms["effort"] == pytest.approx(fresh.terms["effort"], rel=1e-6)
+
+
+def test_parametric_replan_counts_running_terms_on_the_remaining_grid_only(small):
+    # With a running term the objective is a mean over the remaining grid points: the dead past
+    # intervals must not enter it.
+    task, full = small
+    w = {"running": 0.5, "final": 1.0}
+    k = 6
+    past, tail = _tail(task, full.controls, k)
+    ens = reached_ensemble(task.swarm, SKEWED, past, nodes=8)
+    fresh = ocp.solve_ocp(task.with_(T=(task.n_steps - k) * task.tau), ensemble=ens, initial_guess=tail,
+                          solver_options=TOL, retries=0, weights=w)
+    sol = ocp.solve_remaining(task, ens, k, tail, solver_options=TOL, weights=w)
+    np.testing.assert_allclose(sol.controls.u, fresh.controls.u, atol=1e-6)
+    assert sol.terms["running_error"] == pytest.approx(fresh.terms["running_error"], rel=1e-7)
+    assert sol.objective == pytest.approx(fresh.objective, rel=1e-7)
+    with pytest.raises(ValueError, match="elapsed"):
+        ocp.solve_remaining(task, ens, task.n_steps, tail)
+
+
+def test_overrunning_replan_keeps_the_plan_and_is_logged(small, caplog):
+    task, full = small
+    robots = Swarm(task.swarm.initial, beta=SKEWED).sample(300, np.random.default_rng(0))
+    pol = AdaptiveMPCPolicy(full.controls, replan_every=5, nodes=8, min_remaining=5, budget=1e-9,
+                            initial_solution=full)
+    with caplog.at_level(logging.WARNING, logger="momentctl.mpc"):
+        res = run_closed_loop(task, robots, pol, np.random.default_rng(1))
+    acts = [r.action for r in pol.records]
+    assert acts and set(acts) == {"overrun"}, pol.records
+    assert all(r.status == "Maximum_CpuTime_Exceeded" for r in pol.records)
+    assert "ran out of its budget" in caplog.text
+    np.testing.assert_array_equal(res.controls.u, full.controls.u)  # never a solver failure as a plan
+    info = pol.episode_info()
+    assert info["n_overrun"] == len(acts) and info["replan_time_max"] >= info["replan_time_median"]
+
+
+class _LawSpy(Controller):
+    """Records the beta law of every task it is prepared with and its policy is reset with."""
+
+    name = "spy"
+
+    def __init__(self):
+        self.seen = []
+
+    def prepare(self, task, seed):
+        spy = self
+
+        class P:
+            def reset(self, t, rng):
+                spy.seen.append(t.swarm.beta)
+
+            def act(self, step, t, pos):
+                return 0.0, 0.0
+
+        self.seen.append(task.swarm.beta)
+        return P()
+
+
+def test_only_the_oracle_knows_the_true_law(small):
+    from momentctl.compare import scenarios
+    from momentctl.workflows import ReproduceConfig, default_controllers
+
+    task, _ = small
+    spy = _LawSpy()
+    oracle = OCPOracle(nodes=8)
+    inf = OCPController("quadrature", nodes=8)
+    res = compare(task, [inf, oracle, spy], n_eval=500, seeds=(0,), scenarios=["nominal", "beta-skewed", "beta-wide"],
+                  w2_n=200, bound=False, progress=False, executor="serial")
+    # The spy (any controller but the oracle) sees the design law only, in prepare and in the loop.
+    assert spy.seen and all(b is task.swarm.beta for b in spy.seen)
+    info = {sc: res.rollouts[("ocp-oracle", sc, 0)].info for sc in ("nominal", "beta-skewed", "beta-wide")}
+    assert info["beta-skewed"]["law"] == repr(scenarios.get("beta-skewed").beta)
+    assert info["beta-wide"]["law"] == repr(scenarios.get("beta-wide").beta)
+    assert info["nominal"]["law"] == repr(task.swarm.beta)
+    t = res.table.set_index(["controller", "scenario"])
+    np.testing.assert_allclose(t.loc[("ocp-oracle", "nominal"), "w2"], t.loc[("ocp-inf", "nominal"), "w2"], rtol=1e-9)
+    from momentctl.simulate import ensemble_moments
+
+    target = task.target_moments()
+    for sc in ("beta-skewed", "beta-wide"):
+        # Planned for the swarm it meets: better there than the design plan, on an independent, finer
+        # quadrature of the scenario's law than the solver's 8 nodes.
+        sw = Swarm(task.swarm.initial, beta=scenarios.get(sc).beta, heading=task.swarm.heading)
+        err = [rkhs_sq_error(ensemble_moments(sw, res.controls(c, sc, 0), task.order, n_nodes=32)[-1], target, task.order)
+               for c in ("ocp-oracle", "ocp-inf")]
+        assert err[0] < 0.5 * err[1]
+    line_up = default_controllers(ReproduceConfig(scenarios=["nominal", "beta-skewed"]))
+    assert [c.name for c in line_up if getattr(c, "knows_true_law", False)] == ["ocp-oracle"]
+    assert "ocp-oracle" not in [c.name for c in default_controllers(ReproduceConfig.quick())]  # nominal only

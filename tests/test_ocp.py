@@ -187,17 +187,20 @@ def test_structured_hessian_matches_casadi(small_circle):
     t = small_circle.with_(T=0.5)
     robots = t.swarm.sample(4, np.random.default_rng(0))
     states0, beta, wts, initial, _, _ = ocp._ensemble(t, "samples", 4, None, 0, robots)
-    prob = ocp._build(t, 3, states0, beta, wts, initial, w, 3.0, 2.0, {}, True)
+    prob = ocp._build(t, 3, beta.size, initial, w, True)
     x = ca.SX.sym("x", prob.n_var)
     lam = ca.SX.sym("lam", prob.n_con)
-    out = prob.solver.oracle()(x=x, p=ca.SX(0, 1))
-    ref = ca.Function("h", [x, lam], [ca.hessian(0.7 * out["f"] + ca.dot(lam, out["g"]), x)[0]])
+    out = ca.Function("nlp", [prob.nlp["x"], prob.nlp["p"]], [prob.nlp["f"], prob.nlp["g"]])
+    par = ca.SX.sym("p", prob.n_par)
+    f, g = out(x, par)
+    ref = ca.Function("h", [x, par, lam], [ca.hessian(0.7 * f + ca.dot(lam, g), x)[0]])
     rng = np.random.default_rng(2)
-    for _ in range(2):
+    for elapsed in (0, 2):  # the robots, weights and dead intervals are parameters of the same NLP
+        p = prob.params(states0, beta, wts, elapsed)
         z = 0.4 * rng.standard_normal(prob.n_var)
         lg = rng.standard_normal(prob.n_con)
-        H = prob.hess_lag(z, [], 0.7, lg).full()
-        np.testing.assert_allclose(H, np.triu(ref(z, lg).full()), atol=1e-10)
+        H = prob.hess_lag(z, p, 0.7, lg).full()
+        np.testing.assert_allclose(H, np.triu(ref(z, p, lg).full()), atol=1e-10)
 
 
 def test_spread_reward_spreads(small_circle):

@@ -27,7 +27,8 @@ from .bound import (
     quantize,
     reachability_bound,
 )
-from .builtin import APG, AdaptiveMPC, CentroidController, CentroidPolicy, EnsembleSteering, OCPController, PPO, ZeroController
+from .builtin import (APG, AdaptiveMPC, CentroidController, CentroidPolicy, EnsembleSteering, OCPController, OCPOracle, PPO,
+                      ZeroController)
 from .core import COLUMNS, METRIC_COLUMNS, ComparisonResult, Controller, FunctionController, Prepared, Rollout, as_controller, compare
 from .executors import Executor, JobError, ProcessExecutor, RayExecutor, SerialExecutor, make_executor
 from .scenarios import NOMINAL, Scenario, default_scenarios
@@ -36,7 +37,7 @@ from .storage import load_controls, save_controls
 __all__ = [
     "compare", "ComparisonResult", "Rollout", "Controller", "Prepared", "FunctionController", "as_controller",
     "COLUMNS", "METRIC_COLUMNS",
-    "ZeroController", "CentroidController", "CentroidPolicy", "OCPController", "PPO", "AdaptiveMPC", "EnsembleSteering", "APG",
+    "ZeroController", "CentroidController", "CentroidPolicy", "OCPController", "OCPOracle", "PPO", "AdaptiveMPC", "EnsembleSteering", "APG",
     "reachability_bound", "BoundResult", "BoundNotApplicableError", "ReachabilityWarning", "covariance_check",
     "CovarianceCheck", "gelbrich_bound", "quantize", "Quantization",
     "Scenario", "NOMINAL", "default_scenarios", "scenarios", "figures",

@@ -8,6 +8,8 @@
   request (one turn, one straight run, planned from the initial pattern's mean).
 * :class:`OCPController` -- :func:`momentctl.ocp.solve_ocp` on ``n_robots`` sampled robots
   (``ensemble="samples"``) or on the infinite swarm (``ensemble="quadrature"``).
+* :class:`OCPOracle` -- a reference, not a controller: the infinite-swarm OCP solved from t = 0
+  with the evaluation swarm's TRUE beta law (``ocp-oracle``; the one controller told the law).
 * :class:`PPO` -- :func:`momentctl.rl.train_ppo`, cold or warm-started from an OCP solution;
   or a pre-trained :class:`momentctl.rl.PPOController` (object or saved file) evaluated as is.
 * :class:`AdaptiveMPC` -- :mod:`momentctl.mpc`: beta identification from the tracked robots and
@@ -35,7 +37,7 @@ from ..controls import ControlSignal
 from ..tasks import Task
 from .core import Controller, Prepared
 
-__all__ = ["ZeroController", "CentroidController", "CentroidPolicy", "OCPController", "PPO", "AdaptiveMPC", "EnsembleSteering", "APG"]
+__all__ = ["ZeroController", "CentroidController", "CentroidPolicy", "OCPController", "OCPOracle", "presolve_shared", "PPO", "AdaptiveMPC", "EnsembleSteering", "APG"]
 
 
 def _wrap(a):
@@ -209,11 +211,19 @@ class OCPController(Controller):
         self.solutions: dict = {}
 
     def solution(self, task: Task, seed: int):
-        """The (cached) OCPSolution for ``(task, seed)``."""
+        """The (cached) OCPSolution for ``(task, seed)``.
+
+        Looked up by the task object's identity, which survives pickling together with the
+        comparison's task: a solution computed before the jobs were sent to worker processes
+        (:func:`presolve_shared`) is found there.
+        """
         key = (id(task), int(seed))
         hit = self.solutions.get(key)
         if hit is not None and hit[0] is task:
             return hit[1]
+        for (_, s), (t, sol) in self.solutions.items():
+            if s == int(seed) and t is task:
+                return sol
         from ..ocp import solve_ocp  # lazy: casadi
 
         sol = solve_ocp(task, ensemble=self.ensemble, n_robots=self.n_robots, seed=int(seed), **self.solve_kwargs)
@@ -229,6 +239,61 @@ class OCPController(Controller):
                 info[attr] = val if isinstance(val, (str, bool, int, float)) else str(val)
         ct = np.nansum([info["solve_time"], info["build_time"]])
         return Prepared(sol.controls, float(ct), info)
+
+
+def presolve_shared(controllers, task: Task, seeds) -> float:
+    """Solve, once per seed in this process, every OCPController that several ``controllers`` start from.
+
+    Why: the jobs of a comparison run in separate worker processes, each with its own copy of the
+    controllers, so ``ocp-inf`` and the controllers warm-started from it (``mpc``, ``ppo-warm``,
+    ``ppo-robust``, ``apg``) would each solve the same OCP again. Solved here, the solutions travel
+    with the controllers to the workers (:meth:`OCPController.solution`); every controller's
+    compute column still carries the OCP's build and solve time, as before.
+
+    Returns
+    -------
+    float
+        Wall seconds spent.
+    """
+    t0 = time.perf_counter()
+    users: dict[int, list] = {}
+    for c in controllers:
+        for ref in (c, getattr(c, "warm_start", None), getattr(c, "initial", None)):
+            if isinstance(ref, OCPController) and not getattr(ref, "knows_true_law", False):
+                users.setdefault(id(ref), [ref, 0])[1] += 1
+                break
+    for ref, n in users.values():
+        if n > 1:
+            for s in seeds:
+                ref.solution(task, int(s))
+    return time.perf_counter() - t0
+
+
+class OCPOracle(OCPController):
+    """REFERENCE ONLY, told the true law: the infinite-swarm OCP solved from t = 0 for the beta law the
+    evaluation swarm is actually drawn from (CLI ``ocp-oracle``).
+
+    No real controller knows the batch's law (the adaptive MPC must identify it from the tracked
+    robots); this row shows what knowing it from the start is worth, i.e. the W2 an adaptive
+    controller can at best approach. :attr:`knows_true_law` makes :func:`momentctl.compare.compare`
+    prepare it once per scenario with that scenario's law (under the nominal scenario it is
+    ``ocp-inf``); no other built-in controller has it.
+
+    Parameters
+    ----------
+    name : str, default "ocp-oracle"
+    **solve_kwargs
+        Passed to ``solve_ocp``.
+    """
+
+    knows_true_law = True
+
+    def __init__(self, name: str = "ocp-oracle", **solve_kwargs):
+        super().__init__("quadrature", name=name, **solve_kwargs)
+
+    def prepare(self, task, seed):
+        out = super().prepare(task, seed)
+        return Prepared(out.control, out.compute_time, {**out.info, "knows_true_law": True, "law": repr(task.swarm.beta)})
 
 
 class PPO(Controller):
@@ -303,17 +368,17 @@ class AdaptiveMPC(Controller):
 
     Parameters
     ----------
-    replan_every : int, default 40
-        Steps between re-plans (200-step episode: re-plans at 40, 80, 120, 160). Measured
-        (benchmarks/results/mpc.md): re-planning every 20 steps reached the same W2 on
-        cluster-to-two-clusters / beta-skewed at twice the compute.
+    replan_every : int, default 10
+        Steps between re-plans (200-step episode of tau = 0.05: every half second of swarm time).
+        A re-plan reuses the NLP of the first plan and starts from the current plan's
+        primal-dual point (:func:`momentctl.mpc.replan`); timings in benchmarks/results/mpc.md.
     initial : OCPController, optional
         Source of the first plan (share the comparison's ``ocp-inf`` to solve it once per seed);
         default a private ``OCPController("quadrature")``.
     name : str, default "mpc"
     **policy_kwargs
         Passed to :class:`~momentctl.mpc.AdaptiveMPCPolicy` (``nodes``, ``solver_options``,
-        ``min_remaining``, ``law_kwargs``, ``solve_kwargs``).
+        ``min_remaining``, ``law_kwargs``, ``solve_kwargs``, ``budget``).
 
     Notes
     -----
@@ -322,7 +387,7 @@ class AdaptiveMPC(Controller):
     re-plan's time is in the rollout's ``info["replans"]``.
     """
 
-    def __init__(self, replan_every: int = 40, initial: "OCPController | None" = None, name: str = "mpc", **policy_kwargs):
+    def __init__(self, replan_every: int = 10, initial: "OCPController | None" = None, name: str = "mpc", **policy_kwargs):
         self.replan_every = int(replan_every)
         if self.replan_every < 1:
             raise ValueError(f"replan_every must be a positive integer, got {replan_every}")
@@ -331,11 +396,13 @@ class AdaptiveMPC(Controller):
         self.policy_kwargs = policy_kwargs
 
     def prepare(self, task, seed):
-        from ..mpc import AdaptiveMPCPolicy  # lazy: casadi on the first re-plan
+        from ..mpc import AdaptiveMPCPolicy
+        from ..ocp import OCPSolution
 
         sol = self.initial.solution(task, seed)
         ct = float(getattr(sol, "solve_time", 0.0) or 0.0) + float(getattr(sol, "build_time", 0.0) or 0.0)
-        pol = AdaptiveMPCPolicy(sol.controls, replan_every=self.replan_every, name=self.name, **self.policy_kwargs)
+        pol = AdaptiveMPCPolicy(sol.controls, replan_every=self.replan_every, name=self.name,
+                                initial_solution=sol if isinstance(sol, OCPSolution) else None, **self.policy_kwargs)
         return Prepared(pol, ct, {"initial_plan_time": ct, "replan_every": self.replan_every})
 
 

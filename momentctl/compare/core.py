@@ -114,6 +114,10 @@ class Controller:
     """
 
     name: str = "controller"
+    #: True only for a reference that is TOLD the evaluation swarm's beta law (``ocp-oracle``):
+    #: :func:`compare` then prepares it once per scenario with that scenario's law in the task.
+    #: Every other controller is prepared, once per seed, with the task's design law only.
+    knows_true_law: bool = False
 
     def prepare(self, task: Task, seed: int) -> ControlSignal | Policy | Prepared:
         raise NotImplementedError
@@ -380,6 +384,7 @@ def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
     """
     ci, seed = job
     c, task, order = ctx.ctrls[ci], ctx.task, ctx.task.order
+    oracle = bool(getattr(c, "knows_true_law", False))
     try:
         p = _prepare(c, task, seed)
     except Exception as exc:
@@ -400,8 +405,11 @@ def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
         kw = sc.loop_kwargs(ctx.n_tracked)
         m0 = sample_moments(robots.positions, order)
         m0_hi = sample_moments(robots.positions, ctx.high_order)
+        p_sc = p
         try:
-            res = run_closed_loop(task, robots, p.control, np.random.default_rng([seed, 1]), **kw)
+            if oracle and sc.beta is not None:
+                p_sc = _prepare(c, task.with_(swarm=swarm), seed)  # the one controller told the true law
+            res = run_closed_loop(task, robots, p_sc.control, np.random.default_rng([seed, 1]), **kw)
         except Exception as exc:
             # A policy that raises while acting is a failed controller too.
             if ctx.on_error == "raise":
@@ -412,8 +420,8 @@ def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
             rollouts.append(None)
             continue
         # A policy that computes during the episode (re-planning MPC) reports that time too.
-        episode_ct = float(getattr(p.control, "episode_compute_time", 0.0) or 0.0)
-        episode_info = p.control.episode_info() if hasattr(p.control, "episode_info") else {}
+        episode_ct = float(getattr(p_sc.control, "episode_compute_time", 0.0) or 0.0)
+        episode_info = p_sc.control.episode_info() if hasattr(p_sc.control, "episode_info") else {}
         traj = res.trajectory
         fin = traj[-1, :, :2]
         m1, m1_hi = sample_moments(fin, order), sample_moments(fin, ctx.high_order)
@@ -426,7 +434,7 @@ def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
             "controller": c.name,
             "scenario": sc.name,
             "seed": seed,
-            "kind": "open-loop" if isinstance(p.control, ControlSignal) else "closed-loop",
+            "kind": "open-loop" if isinstance(p_sc.control, ControlSignal) else "closed-loop",
             "n_eval": ctx.n_eval,
             "n_tracked": len(res.tracked),
             "rkhs_initial": float(rkhs_sq_error(m0, mF, order)),
@@ -442,7 +450,7 @@ def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
             "effort": res.controls.effort(),
             "collisions": coll.count,
             "collision_robots": coll.n_robots,
-            "compute_time": p.compute_time + episode_ct,
+            "compute_time": p_sc.compute_time + episode_ct,
         })
         rollouts.append(Rollout(
             c.name, sc.name, seed,
@@ -450,7 +458,7 @@ def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
                           {"name": c.name, "task": task.name, "scenario": sc.name, "seed": seed}),
             _rkhs_curve(traj, mF, order),
             traj[:, :ctx.keep_robots, :2].astype(np.float32),
-            {**p.info, **episode_info},
+            {**p_sc.info, **episode_info},
         ))
     return _JobResult(c.name, seed, rows, rollouts, None, scen_notes)
 
