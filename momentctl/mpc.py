@@ -355,11 +355,15 @@ class AdaptiveMPCPolicy:
         A re-plan is skipped when the estimated law's quantiles (2 % ... 98 %) moved by less
         than this since the current plan was made (by the principle of optimality it would
         return the remaining part of the same plan).
-    budget : float or None, default 1.0
+    budget : float or None, default 3.0
         CPU seconds IPOPT may spend on one re-plan (its ``max_cpu_time``): a re-plan that runs
         out keeps the current plan and is logged (action ``"overrun"``), so a slow solve never
-        holds up the loop for longer. CPU rather than wall time, so that a busy machine does
-        not turn re-plans into overruns. None: no budget (``max_iter`` still bounds it).
+        holds up the loop for longer; the next re-plan starts from where it stopped (its inputs
+        as the guess, never as the plan). CPU rather than wall time, so that a busy machine does
+        not turn re-plans into overruns. Measured (benchmarks/results/mpc_replan.md): the first
+        re-plan after the law estimate leaves the design law takes 25-40 IPOPT iterations of
+        ~25 ms CPU; functional line-to-cluster, whose full solve needs 5 starts, up to ~70. None:
+        no budget (``max_iter`` still bounds it).
     initial_solution : OCPSolution, optional
         The solution behind ``plan``: its primal-dual point starts the first re-plan's IPOPT.
     name : str, default "mpc"
@@ -387,7 +391,7 @@ class AdaptiveMPCPolicy:
     solve_kwargs: dict = field(default_factory=dict)
     law_kwargs: dict = field(default_factory=dict)
     law_tol: float = 2e-3
-    budget: float | None = 1.0
+    budget: float | None = 3.0
     initial_solution: OCPSolution | None = field(default=None, repr=False)
     name: str = "mpc"
 
@@ -418,6 +422,7 @@ class AdaptiveMPCPolicy:
         self._vs: list[float] = []
         self._plan_law = task.swarm.beta  # the law the current plan was made for
         self._warm = self.initial_solution  # primal-dual point of the current plan
+        self._resume = None  # inputs (u, v) of an overrun re-plan's last iterate: the next one starts there
         self.records = []
         self.episode_compute_time = 0.0
         self.last_estimate = None
@@ -431,7 +436,10 @@ class AdaptiveMPCPolicy:
         nb, nh, nc = quadrature_nodes(task, order=self.solve_kwargs.get("order"))
         ens = task.swarm.quadrature(nb if self.nodes is None else self.nodes, nh if self.heading_nodes is None else self.heading_nodes, nc)
         kw = {k: self.solve_kwargs[k] for k in ("weights", "order") if k in self.solve_kwargs}
-        self.setup_time = prepare_remaining(task, ens, warm=self._warm is not None, solver_options=self._options(), **kw)
+        self.setup_time = prepare_remaining(task, ens, warm=self._warm is not None,
+                                            solver_options=self._options(self._warm is not None), **kw)
+        if self._warm is not None:  # the resume after an overrun starts without multipliers
+            self.setup_time += prepare_remaining(task, ens, warm=False, solver_options=self._options(False), **kw)
         self.episode_compute_time = self.setup_time
 
     def act(self, step, t, tracked_positions):
@@ -457,9 +465,9 @@ class AdaptiveMPCPolicy:
         q = np.linspace(0.02, 0.98, 25)
         return float(np.max(np.abs(law.ppf(q) - old.ppf(q)))) < self.law_tol
 
-    def _options(self) -> dict:
+    def _options(self, warm: bool) -> dict:
         opts = dict(WARM_REPLAN_OPTIONS)
-        if self._warm is None:
+        if not warm:
             opts["mu_init"] = DEFAULT_REPLAN_OPTIONS["mu_init"]  # no multipliers to start from
         if self.budget is not None:
             opts["max_cpu_time"] = float(self.budget)
@@ -479,13 +487,22 @@ class AdaptiveMPCPolicy:
                 return
             past = ControlSignal(task.times[:step + 1], np.asarray(self._us), np.asarray(self._vs))
             rest = task.n_steps - step
-            guess = ControlSignal(task.times[:rest + 1], self._u[step:], self._v[step:])
+            # After an overrun the next re-plan goes on from the inputs where IPOPT stopped (a start,
+            # never a plan; primal only: the stopped iterate's multipliers are far from the small
+            # barrier parameter of a warm start); else from the current plan and its multipliers.
+            (u0, v0), warm = ((self._resume, None) if self._resume is not None else ((self._u, self._v), self._warm))
+            guess = ControlSignal(task.times[:rest + 1], u0[step:], v0[step:])
+            self._resume = None
             sol = replan(task, law, past, guess, nodes=self.nodes, heading_nodes=self.heading_nodes,
-                         solver_options=self._options(), warm=self._warm, **self.solve_kwargs)
+                         solver_options=self._options(warm is not None), warm=warm, **self.solve_kwargs)
         except Exception as exc:  # never stop the swarm because of the solver: keep the plan
             status = str(getattr(exc, "status", type(exc).__name__))
             sol_it = getattr(getattr(exc, "solution", None), "iterations", 0)
             action = "overrun" if status in _OVERRUN_STATUSES else "failed"
+            it = getattr(exc, "solution", None)
+            if action == "overrun" and isinstance(it, OCPSolution):
+                k0 = task.n_steps - it.controls.n_steps
+                self._resume = (np.r_[self._u[:k0], it.controls.u], np.r_[self._v[:k0], it.controls.v])
             log.warning("mpc re-plan at step %d %s (%s: %s); keeping the current plan", step,
                         "ran out of its budget" if action == "overrun" else "failed", status, exc)
             self._record(step, t0, c0, action, status, int(sol_it or 0), law)
