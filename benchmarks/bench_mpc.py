@@ -2,7 +2,7 @@
 
 Two parts, each writing a CSV and a Markdown table into ``benchmarks/results/``:
 
-* ``--timing`` -> ``mpc_replan.csv`` / ``mpc_replan.md``. Per paper task and reading: the first
+* ``--timing`` -> ``mpc_replan[_functional].csv`` / ``mpc_replan.md``. Per paper task and reading: the first
   full solve of the run (NLP build + IPOPT), then one closed-loop episode of
   :class:`momentctl.mpc.AdaptiveMPCPolicy` (default settings: a re-plan every 10 steps, warm
   start, budget) per scenario on ``--n-robots`` fresh robots. Every solved re-plan is solved
@@ -41,7 +41,7 @@ import numpy as np  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 PAPER_TASKS = ["circle-to-circle", "line-to-cluster", "cluster-to-two-clusters", "line-to-rectangle"]
-TIMING_SCENARIOS = ["beta-skewed", "beta-wide", "meas-noise"]
+TIMING_SCENARIOS = ["beta-skewed", "beta-wide"]
 ORACLE_SCENARIOS = ["nominal", "beta-skewed", "beta-wide"]
 
 
@@ -68,10 +68,12 @@ def timing(names, readings, n_robots: int, seed: int) -> Path:
         return sol
 
     mpc.replan = recording  # the policy looks replan up in its module at each call
-    rows = []
+    path = None
     try:
         for reading in readings:
             for name in names:
+                rows = []
+                path = RESULTS / f"mpc_replan{'' if reading == 'independent' else '_' + reading}.csv"
                 task = tasks.get(name, reading=reading)
                 ocp.clear_nlp_cache()
                 t0, c0 = time.perf_counter(), time.process_time()
@@ -108,16 +110,15 @@ def timing(names, readings, n_robots: int, seed: int) -> Path:
                     print(f"  {scn}: replanned {info['n_replanned']}, skipped {info['n_skipped']}, overrun "
                           f"{info['n_overrun']}, failed {info['n_failed']}; solved median {info['replan_time_median']:.2f} s, "
                           f"max {info['replan_time_max']:.2f} s; episode {pol.episode_compute_time:.1f} s", flush=True)
+                new = pd.DataFrame(rows)
+                old = _load(path)
+                if old is not None:  # keep the rows of the other tasks/readings
+                    keep = ~((old["task"] == name) & (old["reading"] == reading))
+                    new = pd.concat([old[keep], new], ignore_index=True)
+                new.to_csv(path, index=False)
+                print(f"wrote {path}", flush=True)
     finally:
         mpc.replan = plain
-    path = RESULTS / "mpc_replan.csv"
-    new = pd.DataFrame(rows)
-    old = _load(path)
-    if old is not None:  # keep the rows of tasks/readings not rerun
-        keep = ~old.set_index(["task", "reading"]).index.isin(new.set_index(["task", "reading"]).index.unique())
-        new = pd.concat([old[keep], new], ignore_index=True)
-    new.to_csv(path, index=False)
-    print(f"wrote {path}")
     return path
 
 
@@ -163,7 +164,8 @@ def report() -> None:
 
     from momentctl._io import atomic_open
 
-    d = _load(RESULTS / "mpc_replan.csv")
+    parts = [pd.read_csv(p) for p in sorted(RESULTS.glob("mpc_replan*.csv"))]
+    d = pd.concat(parts, ignore_index=True) if parts else None
     if d is not None:
         lines = ["# Adaptive MPC re-plans: time, iterations and objective gap to a cold solve", "",
                  "Command: `.venv/bin/python benchmarks/bench_mpc.py --timing` (one episode per scenario "

@@ -56,6 +56,9 @@ DEFAULT_REPLAN_OPTIONS: dict = {"max_iter": 150, "mu_init": 1e-3}
 #: primal-dual point (:data:`momentctl.ocp.WARM_START_OPTIONS` on top; the budget adds ``max_cpu_time``).
 WARM_REPLAN_OPTIONS: dict = {"max_iter": 150}
 
+#: Keyword arguments of :func:`momentctl.ocp.solve_remaining` that a re-plan passes on.
+_REMAINING_KWARGS = {"weights", "bounds", "order", "allow_unconverged"}
+
 #: IPOPT statuses of a re-plan stopped by its budget.
 _OVERRUN_STATUSES = ("Maximum_CpuTime_Exceeded", "Maximum_WallTime_Exceeded")
 
@@ -154,7 +157,9 @@ def replan(task, law: ScalarLaw, past: ControlSignal, guess: ControlSignal, *, n
     warm : OCPSolution, optional
         The previous plan's solution (the first plan's or the last re-plan's).
     **solve_kwargs
-        Passed to :func:`momentctl.ocp.solve_remaining` (weights, bounds, order).
+        Passed to :func:`momentctl.ocp.solve_remaining` (weights, bounds, order); with
+        ``n_starts > 1`` (or another :func:`momentctl.ocp.solve_ocp` option) the re-plan is a
+        multi-start :func:`~momentctl.ocp.solve_ocp` on a fresh NLP of the remaining horizon.
 
     Returns
     -------
@@ -175,7 +180,19 @@ def replan(task, law: ScalarLaw, past: ControlSignal, guess: ControlSignal, *, n
     nh = nh if heading_nodes is None else check_positive_int(heading_nodes, "heading_nodes")
     ens = reached_ensemble(task.swarm, law, past, nb, nh, nc)
     opts = dict(DEFAULT_REPLAN_OPTIONS if solver_options is None else solver_options)
-    return solve_remaining(task, ens, k, guess, warm=warm, solver_options=opts, **solve_kwargs)
+    kw = dict(solve_kwargs)
+    # A single start (the guess) is what the cached NLP solves; the seed and retry count only act on
+    # perturbed starts, which a re-plan without a failure never runs.
+    if kw.get("n_starts") in (None, 1):
+        kw.pop("n_starts", None)
+        kw.pop("seed", None)
+        kw.pop("retries", None)
+        kw.pop("perturbation", None)
+    if set(kw) <= _REMAINING_KWARGS:
+        return solve_remaining(task, ens, k, guess, warm=warm, solver_options=opts, **kw)
+    # Multi-start re-plans (n_starts > 1) and other solve_ocp options: a fresh NLP of the remaining horizon.
+    return solve_ocp(task.with_(T=rest * task.tau), ensemble=ens, initial_guess=guess, solver_options=opts,
+                     **{"retries": 0, **kw})
 
 
 #: In-memory cache of :func:`plan_for_law` (see :func:`clear_plan_cache`): key -> ControlSignal (a private copy).
