@@ -170,26 +170,28 @@ def report() -> None:
         lines = ["# Adaptive MPC re-plans: time, iterations and objective gap to a cold solve", "",
                  "Command: `.venv/bin/python benchmarks/bench_mpc.py --timing` (one episode per scenario "
                  f"{TIMING_SCENARIOS} on 2000 fresh robots, seed 0; re-plan every 10 steps, warm start, budget "
-                 "1 CPU s). `solved`: re-plans that ran IPOPT (`skipped`: the law estimate did not move, no solve; "
+                 "3 CPU s). `solved`: re-plans that ran IPOPT (`skipped`: the law estimate did not move, no solve; "
                  "`overrun`: budget reached, plan kept). Gap: `(J_replan - J_cold) / J_cold`, the cold solve a fresh "
                  "NLP of the same remaining problem from the same guess. Wall clock on a shared 2-core machine "
-                 "(load in the text below); CPU seconds are the steadier figure.", "",
-                 "| task | reading | first full solve s | solved / skipped / overrun / failed | solved re-plan wall s: median / p95 / max "
-                 "| CPU s median / max | iterations median (max) | x first full solve (median) | gap median / worst | cold solve s median "
-                 "| all re-plan events wall s: median / p95 / max | episode compute s (max) |",
+                 "(load average 10-14: a process got ~10 % of a core, so wall times are ~10x an idle machine's); "
+                 "CPU seconds are the steadier figure, and `x first full solve` compares CPU seconds.", "",
+                 "| task | reading | first full solve: wall s / CPU s | solved / skipped / overrun / failed | solved re-plan wall s: median / p95 / max "
+                 "| CPU s median / max | iterations median (max) | x first full solve (CPU, median) | gap median / worst | cold solve wall s median "
+                 "| all re-plan events wall s: median / p95 / max, CPU s median | episode compute wall s (max), of which setup |",
                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for (task, reading), g in d.groupby(["task", "reading"], sort=False):
             s = g[g["action"] == "replanned"]
             n = {a: int((g["action"] == a).sum()) for a in ("replanned", "skipped", "overrun", "failed")}
-            full = g["first_full_wall_s"].iloc[0]
+            full, full_cpu = g["first_full_wall_s"].iloc[0], g["first_full_cpu_s"].iloc[0]
             worst = s["gap"].iloc[int(np.argmax(np.abs(s["gap"].to_numpy())))] if len(s) else np.nan
-            ep = g.groupby("scenario")["episode_compute_s"].first()
+            ep = g.groupby("scenario")[["episode_compute_s", "setup_s"]].first()
             lines.append(
-                f"| {task} | {reading} | {full:.2f} | {n['replanned']} / {n['skipped']} / {n['overrun']} / {n['failed']} | "
+                f"| {task} | {reading} | {full:.2f} / {full_cpu:.2f} | {n['replanned']} / {n['skipped']} / {n['overrun']} / {n['failed']} | "
                 f"{_q(s['wall_s'], 50):.2f} / {_q(s['wall_s'], 95):.2f} / {_q(s['wall_s'], 100):.2f} | "
                 f"{_q(s['cpu_s'], 50):.2f} / {_q(s['cpu_s'], 100):.2f} | {_q(s['iterations'], 50):.0f} ({_q(s['iterations'], 100):.0f}) | "
-                f"{_q(s['wall_s'], 50) / full:.2f} | {_q(s['gap'], 50):+.1e} / {worst:+.1e} | {_q(s['cold_wall_s'], 50):.2f} | "
-                f"{_q(g['wall_s'], 50):.2f} / {_q(g['wall_s'], 95):.2f} / {_q(g['wall_s'], 100):.2f} | {ep.max() + full:.1f} |")
+                f"{_q(s['cpu_s'], 50) / full_cpu:.2f} | {_q(s['gap'], 50):+.1e} / {worst:+.1e} | {_q(s['cold_wall_s'], 50):.2f} | "
+                f"{_q(g['wall_s'], 50):.2f} / {_q(g['wall_s'], 95):.2f} / {_q(g['wall_s'], 100):.2f}, {_q(g['cpu_s'], 50):.2f} | "
+                f"{ep['episode_compute_s'].max():.1f}, {ep['setup_s'].max():.1f} |")
         with atomic_open(RESULTS / "mpc_replan.md", "w") as fh:
             fh.write("\n".join(lines) + "\n")
         print(f"wrote {RESULTS / 'mpc_replan.md'}")

@@ -12,10 +12,12 @@ quadrature nodes of the estimated law, simulated exactly under those inputs. Eve
 1. identifies the tracked robots' beta from all positions seen so far,
 2. estimates the swarm's beta law (design law kept unless the data reject it),
 3. re-solves the OCP over the remaining horizon ``T - t_k`` from the reached ensemble state
-   (:func:`replan`), warm-started from the remaining part of the current plan,
+   (:func:`replan`) on the NLP of the first plan, cached in the process
+   (:func:`momentctl.ocp.solve_remaining`), warm-started from the current plan's primal-dual point,
 
-and applies the current plan between re-plans. A re-plan that fails (IPOPT not converged, any
-exception) is logged and the current plan is kept: the swarm never stops because of the solver.
+and applies the current plan between re-plans. A re-plan that fails (IPOPT not converged, out of
+its CPU budget, any exception) is logged and the current plan is kept: the swarm never stops
+because of the solver, and a solver failure is never applied.
 When the estimated law is (within ``law_tol``) the one the current plan was made for, the
 re-plan is skipped: by the principle of optimality it would return the remaining part of the
 same plan (tested).

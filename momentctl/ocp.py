@@ -39,6 +39,13 @@ mapped over the grid (``Function.map``), so the graph has no Python loop over ro
 assembled from the per-block Hessians (tested against CasADi's own); CasADi's generic Hessian of
 the whole graph took 6 s to build for 30 robots.
 
+**One NLP per layout.** The robots (states at the start of the horizon, beta factors, quadrature
+weights) and the objective's per-grid-point coefficients are CasADi parameters, so the NLP of a
+layout (grid, order, number of robots, initial pattern, target, weights) is built once per
+process and cached: another seed's sample, another law's quadrature, or a re-plan from a reached
+state over the remaining horizon (:func:`solve_remaining`: the past intervals dead, their inputs
+fixed at 0) reuse it.
+
 **Objective** (all weights in :class:`OCPWeights`)::
 
     J = w_T ||m(T) - m_F||_H^2 + w_run * mean_{l=0..N} ||m(t_l) - m_F||_H^2
@@ -198,7 +205,8 @@ class OCPSolution:
         Problem size: decision variables, equality constraints, nonzeros of the constraint
         Jacobian.
     build_time : float
-        Seconds to build the NLP and the IPOPT instance (symbolic derivatives included).
+        Seconds this call spent building the NLP and the IPOPT instance (symbolic derivatives
+        included); 0 when both were already built in this process (the NLP is cached per layout).
     solve_time : float
         Seconds spent in IPOPT over all starts.
     starts : tuple of StartInfo
