@@ -7,6 +7,7 @@ Prints, for the warm start (the OCP on the infinite swarm) and the trained APG p
 episodes (fresh 30 tracked robots each) under the task's law, TruncatedNormal(1.1, 0.08) on
 [0.8, 1.2] and Uniform(0.7, 1.3), plus the training wall time and the validation history.
 """
+
 import os
 import sys
 from pathlib import Path
@@ -42,15 +43,29 @@ ocp0 = train_apg(task, 0, warm_start=sol, eval_batch=2, anchors=None, observe_la
 ens = task.swarm.quadrature(16)
 sm = SwarmMoments(ens.initial.moments(task.order), task.target_moments(), task.order)
 e0 = float(rkhs_sq_error(task.initial_moments(), task.target_moments(), task.order))
-out = {"wall": round(wall,1), "best_it": pol.history["best_iteration"], "vn": ["%.1e" % x for x in pol.history["val_nominal"]], "vl": ["%.3f" % x for x in pol.history["val_loss"]]}
+out = {
+    "wall": round(wall, 1),
+    "best_it": pol.history["best_iteration"],
+    "vn": ["%.1e" % x for x in pol.history["val_nominal"]],
+    "vl": ["%.3f" % x for x in pol.history["val_loss"]],
+}
 for lab, law in [("nom", None), ("skew", TruncatedNormal(1.1, 0.08, 0.8, 1.2)), ("wide", Uniform(0.7, 1.3))]:
     eps = _Episodes(task, [] if law is None else [law], 0.0, 30, 16, 0.0)
     bt = eps.draw(64, np.random.default_rng(123))
     with torch.no_grad():
         r = []
         for p in (ocp0, pol):
-            _, fin = rollout_loss(p.net, sm, task, bt, 30, e0, 0.0, power=1.0,
-                                  law_filter=make_law_filter(task) if p.observes_law else None)
+            _, fin = rollout_loss(
+                p.net,
+                sm,
+                task,
+                bt,
+                30,
+                e0,
+                0.0,
+                power=1.0,
+                law_filter=make_law_filter(task) if p.observes_law else None,
+            )
             r.append(float((fin / e0).mean()))
     out[lab] = "ocp %.2e apg %.2e" % tuple(r)
 print(kw, its, out, flush=True)

@@ -63,33 +63,50 @@ def direct_lp(task, n_initial_atoms, n_target_atoms, n_grid):
 
 def main() -> None:
     warnings.simplefilter("ignore", B.ReachabilityWarning)
-    lines = ["# Reachability bound benchmark", "",
-             f"Machine: {platform.machine()}, {os.cpu_count()} cores shared with other jobs (timings noisy; compare ratios "
-             f"within a row). Python {platform.python_version()}.", "",
-             "## 1. Lattice-aggregated LP vs direct LP (same discretization)", "",
-             "| task | atoms (init snapped, target) | grid | direct vars | lattice vars | direct s | lattice s | speed-up | LP values (direct, lattice) |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for name, (na, nt, ng) in {"circle-to-circle": (32, 24, 12), "line-to-rectangle": (32, 24, 12),
-                               "cluster-to-two-clusters": (32, 24, 12)}.items():
+    lines = [
+        "# Reachability bound benchmark",
+        "",
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores shared with other jobs (timings noisy; compare ratios "
+        f"within a row). Python {platform.python_version()}.",
+        "",
+        "## 1. Lattice-aggregated LP vs direct LP (same discretization)",
+        "",
+        "| task | atoms (init snapped, target) | grid | direct vars | lattice vars | direct s | lattice s | speed-up | LP values (direct, lattice) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, (na, nt, ng) in {
+        "circle-to-circle": (32, 24, 12),
+        "line-to-rectangle": (32, 24, 12),
+        "cluster-to-two-clusters": (32, 24, 12),
+    }.items():
         task = tasks.get(name)
         v_d, n_d, t_d, st = direct_lp(task, na, nt, ng)
         b = B.reachability_bound(task, n_initial_atoms=na, n_target_atoms=nt, n_grid=ng, warn=False)
-        lines.append(f"| {name} | {b.n_initial_atoms}, {b.n_target_atoms} | {b.grid_shape[0]}x{b.grid_shape[1]} | {n_d} | "
-                     f"{b.n_variables} | {t_d:.2f} | {b.solve_time:.2f} | {t_d / b.solve_time:.1f}x | {v_d:.6g}, {b.lp_value + 1e-7:.6g} |")
+        lines.append(
+            f"| {name} | {b.n_initial_atoms}, {b.n_target_atoms} | {b.grid_shape[0]}x{b.grid_shape[1]} | {n_d} | "
+            f"{b.n_variables} | {t_d:.2f} | {b.solve_time:.2f} | {t_d / b.solve_time:.1f}x | {v_d:.6g}, {b.lp_value + 1e-7:.6g} |"
+        )
         print(lines[-1], flush=True)
 
-    lines += ["", "## 2. Certified bound vs discretization", "",
-              "`lower` = max(Gelbrich, LP lower); LP lower = sqrt(LP) - e_init - e_target (grid rounding absorbed in the cost). "
-              "`upper` bounds the relaxation's optimum from above (not a statement about realizable controls).", "",
-              "| task | init atoms | target atoms | n_grid | Gelbrich | LP lower | lower | upper | e_init | e_target | delta | variables | s |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "## 2. Certified bound vs discretization",
+        "",
+        "`lower` = max(Gelbrich, LP lower); LP lower = sqrt(LP) - e_init - e_target (grid rounding absorbed in the cost). "
+        "`upper` bounds the relaxation's optimum from above (not a statement about realizable controls).",
+        "",
+        "| task | init atoms | target atoms | n_grid | Gelbrich | LP lower | lower | upper | e_init | e_target | delta | variables | s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     ring = tasks.Task("disk-to-ring", Swarm(Disk((0.0, 0.0), 1.0)), Circle((1.0, 0.0), 2.0), order=4)
     cases = [(64, 32, 15), (256, 64, 30), (512, 96, 40)]
     for task in [*tasks.all_tasks(), ring]:
         for na, nt, ng in cases:
             b = B.reachability_bound(task, n_initial_atoms=na, n_target_atoms=nt, n_grid=ng, warn=False)
-            lines.append(f"| {task.name} | {na} | {nt} | {ng} | {b.gelbrich:.4f} | {b.lp_lower:.4f} | {b.lower:.4f} | "
-                         f"{b.upper:.4f} | {b.e_initial:.4f} | {b.e_target:.4f} | {b.delta:.4f} | {b.n_variables} | {b.solve_time:.2f} |")
+            lines.append(
+                f"| {task.name} | {na} | {nt} | {ng} | {b.gelbrich:.4f} | {b.lp_lower:.4f} | {b.lower:.4f} | "
+                f"{b.upper:.4f} | {b.e_initial:.4f} | {b.e_target:.4f} | {b.delta:.4f} | {b.n_variables} | {b.solve_time:.2f} |"
+            )
             print(lines[-1], flush=True)
     lines += ["", "Command: `.venv/bin/python benchmarks/bench_bound.py`", ""]
     out = Path(__file__).resolve().parent / "results" / "bench_bound.md"

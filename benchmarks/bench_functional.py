@@ -30,8 +30,12 @@ from momentctl import ocp, tasks  # noqa: E402
 from momentctl.metrics import wasserstein2  # noqa: E402
 from momentctl.simulate import simulate  # noqa: E402
 
-GOALS = {"circle-to-circle": "<= 1.3x floor", "line-to-cluster": "<= 0.20", "cluster-to-two-clusters": "<= 0.12",
-         "line-to-rectangle": "<= 0.12-0.13"}
+GOALS = {
+    "circle-to-circle": "<= 1.3x floor",
+    "line-to-cluster": "<= 0.20",
+    "cluster-to-two-clusters": "<= 0.12",
+    "line-to-rectangle": "<= 0.12-0.13",
+}
 
 
 def _diagonal_disk_layout(center, radius, angle):
@@ -54,10 +58,12 @@ def variants(name: str):
 
     out = [("effort 1e-5", lambda t: t, {"weights": {"effort": 1e-5}})]
     if name == "cluster-to-two-clusters":
+
         def diag(t):
             sw = t.swarm
             lay = _diagonal_disk_layout(sw.initial.center, sw.initial.radius, np.pi / 4)
             return t.with_(swarm=replace(sw, layout=lay))
+
         out.append(("user layout: chords along the target's axis (45 deg)", diag, {}))
     return out
 
@@ -74,8 +80,19 @@ def run(task, seeds, n_eval, w2_n, **kw):
         res = wasserstein2(fin, task.target, rng, n=w2_n)
         vals.append(res.value)
         floors.append(res.floor)
-    return dict(w2=np.mean(vals), w2_sd=np.std(vals), floor=np.mean(floors), solve=sol.solve_time, build=sol.build_time,
-                wall=wall, cpu=sol.solve_cpu_time, obj=sol.objective, status=sol.status, q=sol.states.shape[1], iters=sol.iterations)
+    return dict(
+        w2=np.mean(vals),
+        w2_sd=np.std(vals),
+        floor=np.mean(floors),
+        solve=sol.solve_time,
+        build=sol.build_time,
+        wall=wall,
+        cpu=sol.solve_cpu_time,
+        obj=sol.objective,
+        status=sol.status,
+        q=sol.states.shape[1],
+        iters=sol.iterations,
+    )
 
 
 def main(argv=None) -> int:
@@ -92,7 +109,9 @@ def main(argv=None) -> int:
     for reading in args.readings:
         for name in args.tasks:
             task = tasks.get(name, reading=reading)
-            todo = [("default", lambda t: t, {})] + (variants(name) if args.variants and reading == "functional" else [])
+            todo = [("default", lambda t: t, {})] + (
+                variants(name) if args.variants and reading == "functional" else []
+            )
             for label, tf, kw in todo:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
@@ -102,17 +121,26 @@ def main(argv=None) -> int:
                         print(f"{reading} {name} {label}: FAILED {type(exc).__name__}: {exc}", flush=True)
                         continue
                 rows.append((reading, name, label, r))
-                print(f"{reading:11s} {name:24s} {label:30s} W2 {r['w2']:.3f} ± {r['w2_sd']:.3f} (floor {r['floor']:.3f}) "
-                      f"solve {r['solve']:.1f} s (cpu {r['cpu']:.1f}) build {r['build']:.1f} s nodes {r['q']} it {r['iters']} {r['status']}", flush=True)
+                print(
+                    f"{reading:11s} {name:24s} {label:30s} W2 {r['w2']:.3f} ± {r['w2_sd']:.3f} (floor {r['floor']:.3f}) "
+                    f"solve {r['solve']:.1f} s (cpu {r['cpu']:.1f}) build {r['build']:.1f} s nodes {r['q']} it {r['iters']} {r['status']}",
+                    flush=True,
+                )
     cmd = "python benchmarks/bench_functional.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    lines = ["# OCP-inf under the functional and independent readings", "",
-             f"Command: `{cmd.strip()}` (2 shared CPU cores; times are IPOPT solve / CasADi build, seconds).",
-             f"W2 on {args.n_eval} fresh robots per seed (seeds {args.seeds}), {args.w2_n}-point subsamples; mean ± std over seeds.",
-             "", "| reading | task | setting | W2 | floor | W2/floor | goal (functional) | solve s | solve CPU s | build s | virtual robots | IPOPT it | status |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# OCP-inf under the functional and independent readings",
+        "",
+        f"Command: `{cmd.strip()}` (2 shared CPU cores; times are IPOPT solve / CasADi build, seconds).",
+        f"W2 on {args.n_eval} fresh robots per seed (seeds {args.seeds}), {args.w2_n}-point subsamples; mean ± std over seeds.",
+        "",
+        "| reading | task | setting | W2 | floor | W2/floor | goal (functional) | solve s | solve CPU s | build s | virtual robots | IPOPT it | status |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for reading, name, label, r in rows:
-        lines.append(f"| {reading} | {name} | {label} | {r['w2']:.3f} ± {r['w2_sd']:.3f} | {r['floor']:.3f} | {r['w2'] / r['floor']:.2f} | "
-                     f"{GOALS.get(name, '') if reading == 'functional' else ''} | {r['solve']:.1f} | {r['cpu']:.1f} | {r['build']:.1f} | {r['q']} | {r['iters']} | {r['status']} |")
+        lines.append(
+            f"| {reading} | {name} | {label} | {r['w2']:.3f} ± {r['w2_sd']:.3f} | {r['floor']:.3f} | {r['w2'] / r['floor']:.2f} | "
+            f"{GOALS.get(name, '') if reading == 'functional' else ''} | {r['solve']:.1f} | {r['cpu']:.1f} | {r['build']:.1f} | {r['q']} | {r['iters']} | {r['status']} |"
+        )
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text("\n".join(lines) + "\n")
     print(f"wrote {args.out}")

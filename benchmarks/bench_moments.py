@@ -114,26 +114,52 @@ def main(argv=None) -> int:
     task = tasks.get(args.task)
     pts = task.swarm.initial.sample(args.n, rng) + rng.normal(scale=0.5, size=(args.n, 2))
     g = np.random.default_rng(1)
-    controls = ControlSignal(task.times, g.uniform(-task.u_max, task.u_max, task.n_steps), g.uniform(-task.v_max, task.v_max, task.n_steps))
+    controls = ControlSignal(
+        task.times, g.uniform(-task.u_max, task.u_max, task.n_steps), g.uniform(-task.v_max, task.v_max, task.n_steps)
+    )
 
     rows = []
     for order in (6, 8):
-        rows.append((f"sample_moments, {args.n:.0e} robots, order {order}",
-                     *side_by_side(lambda: sample_moments(pts, order), lambda: loop_sample_moments(pts, order), args.repeats)))
+        rows.append(
+            (
+                f"sample_moments, {args.n:.0e} robots, order {order}",
+                *side_by_side(
+                    lambda: sample_moments(pts, order), lambda: loop_sample_moments(pts, order), args.repeats
+                ),
+            )
+        )
     for order in (6, 8):
-        rows.append((f"ensemble_moments, {args.task}, {task.n_steps} steps, order {order} (end to end)",
-                     *side_by_side(lambda: ensemble_moments(task.swarm, controls, order),
-                                   lambda: loop_ensemble_moments(task.swarm, controls, order), args.repeats)))
+        rows.append(
+            (
+                f"ensemble_moments, {args.task}, {task.n_steps} steps, order {order} (end to end)",
+                *side_by_side(
+                    lambda: ensemble_moments(task.swarm, controls, order),
+                    lambda: loop_ensemble_moments(task.swarm, controls, order),
+                    args.repeats,
+                ),
+            )
+        )
         pos, ens = ensemble_positions(task.swarm, controls)
         m_init = ens.initial.moments(order)
-        rows.append((f"ensemble_moments, moment part only ({pos.shape[0]} x {pos.shape[1]} quadrature robots), order {order}",
-                     *side_by_side(lambda: ens.moments(pos, order),
-                                   lambda: loop_ensemble_part(pos, ens.weights, m_init, order), args.repeats)))
+        rows.append(
+            (
+                f"ensemble_moments, moment part only ({pos.shape[0]} x {pos.shape[1]} quadrature robots), order {order}",
+                *side_by_side(
+                    lambda: ens.moments(pos, order),
+                    lambda: loop_ensemble_part(pos, ens.weights, m_init, order),
+                    args.repeats,
+                ),
+            )
+        )
 
-    cmd = "OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_moments.py" + ("" if argv is None and len(sys.argv) == 1 else " " + " ".join(sys.argv[1:]))
-    machine = (f"{platform.machine()}, {os.cpu_count()} cores shared with ~5 other agents (timings noisy; compare the "
-               f"ratios, measured side by side in one run), Python {platform.python_version()}, numpy {np.__version__}, "
-               f"single-threaded BLAS")
+    cmd = "OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_moments.py" + (
+        "" if argv is None and len(sys.argv) == 1 else " " + " ".join(sys.argv[1:])
+    )
+    machine = (
+        f"{platform.machine()}, {os.cpu_count()} cores shared with ~5 other agents (timings noisy; compare the "
+        f"ratios, measured side by side in one run), Python {platform.python_version()}, numpy {np.__version__}, "
+        f"single-threaded BLAS"
+    )
     lines = [
         "# Moment computations vs straightforward references",
         "",

@@ -86,30 +86,59 @@ def timing(names, readings, n_robots: int, seed: int) -> Path:
                     pol = mpc.AdaptiveMPCPolicy(full.controls, initial_solution=full)
                     captured.clear()
                     run_closed_loop(task, robots, pol, np.random.default_rng([seed, 1]), **sc.loop_kwargs(30))
-                    solved = {task.n_steps - s.controls.n_steps: (law, past, guess, s) for law, past, guess, _, s in captured}
+                    solved = {
+                        task.n_steps - s.controls.n_steps: (law, past, guess, s) for law, past, guess, _, s in captured
+                    }
                     for r in pol.records:
-                        row = {"task": name, "reading": reading, "scenario": scn, "seed": seed, "step": r.step,
-                               "action": r.action, "status": r.status, "wall_s": r.compute_time, "cpu_s": r.cpu_time,
-                               "iterations": r.iterations, "objective": np.nan, "cold_objective": np.nan, "gap": np.nan,
-                               "cold_wall_s": np.nan, "cold_iterations": np.nan, "first_full_wall_s": full_wall,
-                               "first_full_cpu_s": full_cpu, "setup_s": pol.setup_time,
-                               "episode_compute_s": pol.episode_compute_time}
+                        row = {
+                            "task": name,
+                            "reading": reading,
+                            "scenario": scn,
+                            "seed": seed,
+                            "step": r.step,
+                            "action": r.action,
+                            "status": r.status,
+                            "wall_s": r.compute_time,
+                            "cpu_s": r.cpu_time,
+                            "iterations": r.iterations,
+                            "objective": np.nan,
+                            "cold_objective": np.nan,
+                            "gap": np.nan,
+                            "cold_wall_s": np.nan,
+                            "cold_iterations": np.nan,
+                            "first_full_wall_s": full_wall,
+                            "first_full_cpu_s": full_cpu,
+                            "setup_s": pol.setup_time,
+                            "episode_compute_s": pol.episode_compute_time,
+                        }
                         if r.action == "replanned" and r.step in solved:
                             law, past, guess, s = solved[r.step]
                             nb, nh, nc = ocp.quadrature_nodes(task)
                             ens = mpc.reached_ensemble(task.swarm, law, past, nb, nh, nc)
                             rest = task.n_steps - r.step
                             t1 = time.perf_counter()
-                            cold = ocp.solve_ocp(task.with_(T=rest * task.tau), ensemble=ens, initial_guess=guess,
-                                                 retries=0, allow_unconverged=True)
-                            row.update(objective=s.objective, cold_objective=cold.objective,
-                                       gap=(s.objective - cold.objective) / abs(cold.objective),
-                                       cold_wall_s=time.perf_counter() - t1, cold_iterations=cold.iterations)
+                            cold = ocp.solve_ocp(
+                                task.with_(T=rest * task.tau),
+                                ensemble=ens,
+                                initial_guess=guess,
+                                retries=0,
+                                allow_unconverged=True,
+                            )
+                            row.update(
+                                objective=s.objective,
+                                cold_objective=cold.objective,
+                                gap=(s.objective - cold.objective) / abs(cold.objective),
+                                cold_wall_s=time.perf_counter() - t1,
+                                cold_iterations=cold.iterations,
+                            )
                         rows.append(row)
                     info = pol.episode_info()
-                    print(f"  {scn}: replanned {info['n_replanned']}, skipped {info['n_skipped']}, overrun "
-                          f"{info['n_overrun']}, failed {info['n_failed']}; solved median {info['replan_time_median']:.2f} s, "
-                          f"max {info['replan_time_max']:.2f} s; episode {pol.episode_compute_time:.1f} s", flush=True)
+                    print(
+                        f"  {scn}: replanned {info['n_replanned']}, skipped {info['n_skipped']}, overrun "
+                        f"{info['n_overrun']}, failed {info['n_failed']}; solved median {info['replan_time_median']:.2f} s, "
+                        f"max {info['replan_time_max']:.2f} s; episode {pol.episode_compute_time:.1f} s",
+                        flush=True,
+                    )
                 new = pd.DataFrame(rows)
                 old = _load(path)
                 if old is not None:  # keep the rows of the other tasks/readings
@@ -138,12 +167,20 @@ def oracle(names, readings, seeds, n_eval: int, jobs: int) -> list[Path]:
                 line_up = [inf, AdaptiveMPC(initial=inf), OCPOracle()]
                 t0 = time.perf_counter()
                 presolve_shared(line_up, task, seeds)
-                res = compare(task, line_up, n_eval=n_eval, seeds=seeds, scenarios=ORACLE_SCENARIOS, bound=False,
-                              progress=False, executor=ex)
+                res = compare(
+                    task,
+                    line_up,
+                    n_eval=n_eval,
+                    seeds=seeds,
+                    scenarios=ORACLE_SCENARIOS,
+                    bound=False,
+                    progress=False,
+                    executor=ex,
+                )
                 df = res.table.copy()
                 df["task"], df["reading"], df["wall_task"] = name, reading, time.perf_counter() - t0
                 med = []
-                for (c, sc, s), r in res.rollouts.items():
+                for (c, _sc, _s), r in res.rollouts.items():
                     med.append(r.info.get("replan_time_median", np.nan) if c == "mpc" else np.nan)
                 df["replan_time_median"] = med
                 path = RESULTS / f"mpc_oracle_{name}{'' if reading == 'independent' else '_' + reading}.csv"
@@ -167,18 +204,22 @@ def report() -> None:
     parts = [pd.read_csv(p) for p in sorted(RESULTS.glob("mpc_replan*.csv"))]
     d = pd.concat(parts, ignore_index=True) if parts else None
     if d is not None:
-        lines = ["# Adaptive MPC re-plans: time, iterations and objective gap to a cold solve", "",
-                 "Command: `.venv/bin/python benchmarks/bench_mpc.py --timing` (one episode per scenario "
-                 f"{TIMING_SCENARIOS} on 2000 fresh robots, seed 0; re-plan every 10 steps, warm start, budget "
-                 "3 CPU s). `solved`: re-plans that ran IPOPT (`skipped`: the law estimate did not move, no solve; "
-                 "`overrun`: budget reached, plan kept). Gap: `(J_replan - J_cold) / J_cold`, the cold solve a fresh "
-                 "NLP of the same remaining problem from the same guess. Wall clock on a shared 2-core machine "
-                 "(load average 10-14: a process got ~10 % of a core, so wall times are ~10x an idle machine's); "
-                 "CPU seconds are the steadier figure, and `x first full solve` compares CPU seconds.", "",
-                 "| task | reading | first full solve: wall s / CPU s | solved / skipped / overrun / failed | solved re-plan wall s: median / p95 / max "
-                 "| CPU s median / max | iterations median (max) | x first full solve (CPU, median) | gap median / worst | cold solve wall s median "
-                 "| all re-plan events wall s: median / p95 / max, CPU s median | episode compute wall s (max), of which setup |",
-                 "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        lines = [
+            "# Adaptive MPC re-plans: time, iterations and objective gap to a cold solve",
+            "",
+            "Command: `.venv/bin/python benchmarks/bench_mpc.py --timing` (one episode per scenario "
+            f"{TIMING_SCENARIOS} on 2000 fresh robots, seed 0; re-plan every 10 steps, warm start, budget "
+            "3 CPU s). `solved`: re-plans that ran IPOPT (`skipped`: the law estimate did not move, no solve; "
+            "`overrun`: budget reached, plan kept). Gap: `(J_replan - J_cold) / J_cold`, the cold solve a fresh "
+            "NLP of the same remaining problem from the same guess. Wall clock on a shared 2-core machine "
+            "(load average 10-14: a process got ~10 % of a core, so wall times are ~10x an idle machine's); "
+            "CPU seconds are the steadier figure, and `x first full solve` compares CPU seconds.",
+            "",
+            "| task | reading | first full solve: wall s / CPU s | solved / skipped / overrun / failed | solved re-plan wall s: median / p95 / max "
+            "| CPU s median / max | iterations median (max) | x first full solve (CPU, median) | gap median / worst | cold solve wall s median "
+            "| all re-plan events wall s: median / p95 / max, CPU s median | episode compute wall s (max), of which setup |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
         for (task, reading), g in d.groupby(["task", "reading"], sort=False):
             s = g[g["action"] == "replanned"]
             n = {a: int((g["action"] == a).sum()) for a in ("replanned", "skipped", "overrun", "failed")}
@@ -191,22 +232,27 @@ def report() -> None:
                 f"{_q(s['cpu_s'], 50):.2f} / {_q(s['cpu_s'], 100):.2f} | {_q(s['iterations'], 50):.0f} ({_q(s['iterations'], 100):.0f}) | "
                 f"{_q(s['cpu_s'], 50) / full_cpu:.2f} | {_q(s['gap'], 50):+.1e} / {worst:+.1e} | {_q(s['cold_wall_s'], 50):.2f} | "
                 f"{_q(g['wall_s'], 50):.2f} / {_q(g['wall_s'], 95):.2f} / {_q(g['wall_s'], 100):.2f}, {_q(g['cpu_s'], 50):.2f} | "
-                f"{ep['episode_compute_s'].max():.1f}, {ep['setup_s'].max():.1f} |")
+                f"{ep['episode_compute_s'].max():.1f}, {ep['setup_s'].max():.1f} |"
+            )
         with atomic_open(RESULTS / "mpc_replan.md", "w") as fh:
             fh.write("\n".join(lines) + "\n")
         print(f"wrote {RESULTS / 'mpc_replan.md'}")
     frames = [pd.read_csv(p) for p in sorted(RESULTS.glob("mpc_oracle_*.csv"))]
     if frames:
         df = pd.concat(frames, ignore_index=True)
-        lines = ["# Adaptive MPC beside the oracle OCP (told the true law)", "",
-                 "Command: `.venv/bin/python benchmarks/bench_mpc.py --oracle --tasks ... --readings ...`: "
-                 f"`compare(task, [ocp-inf, mpc, ocp-oracle], scenarios={ORACLE_SCENARIOS})`, the MPC re-planning every "
-                 "10 steps from ocp-inf's plan; `ocp-oracle` is the infinite-swarm OCP solved from t = 0 with the "
-                 "evaluation swarm's TRUE beta law (a reference no controller can be: it is told the law). W2 on "
-                 "2000-point subsamples, mean ± std over seeds, same swarms for every row.", "",
-                 "| task | reading | seeds, robots | scenario | ocp-inf W2 | mpc W2 | ocp-oracle W2 | mpc / oracle | mpc / ocp-inf "
-                 "| mpc compute s/episode | mpc re-plan median s |",
-                 "|---|---|---|---|---|---|---|---|---|---|---|"]
+        lines = [
+            "# Adaptive MPC beside the oracle OCP (told the true law)",
+            "",
+            "Command: `.venv/bin/python benchmarks/bench_mpc.py --oracle --tasks ... --readings ...`: "
+            f"`compare(task, [ocp-inf, mpc, ocp-oracle], scenarios={ORACLE_SCENARIOS})`, the MPC re-planning every "
+            "10 steps from ocp-inf's plan; `ocp-oracle` is the infinite-swarm OCP solved from t = 0 with the "
+            "evaluation swarm's TRUE beta law (a reference no controller can be: it is told the law). W2 on "
+            "2000-point subsamples, mean ± std over seeds, same swarms for every row.",
+            "",
+            "| task | reading | seeds, robots | scenario | ocp-inf W2 | mpc W2 | ocp-oracle W2 | mpc / oracle | mpc / ocp-inf "
+            "| mpc compute s/episode | mpc re-plan median s |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
         for (task, reading), d2 in df.groupby(["task", "reading"], sort=False):
             g = d2.groupby(["controller", "scenario"])["w2"].agg(["mean", "std"])
             ct = d2.groupby(["controller", "scenario"])["compute_time"].mean()
@@ -217,9 +263,13 @@ def report() -> None:
                 cell = {c: g.loc[(c, sc)] for c in ("ocp-inf", "mpc", "ocp-oracle")}
                 lines.append(
                     f"| {task} | {reading} | {d2['seed'].nunique()}, {int(d2['n_eval'].iloc[0])} | {sc} | "
-                    + " | ".join(f"{cell[c]['mean']:.3f} ± {np.nan_to_num(cell[c]['std']):.3f}" for c in ("ocp-inf", "mpc", "ocp-oracle"))
+                    + " | ".join(
+                        f"{cell[c]['mean']:.3f} ± {np.nan_to_num(cell[c]['std']):.3f}"
+                        for c in ("ocp-inf", "mpc", "ocp-oracle")
+                    )
                     + f" | {cell['mpc']['mean'] / cell['ocp-oracle']['mean']:.2f} | {cell['mpc']['mean'] / cell['ocp-inf']['mean']:.2f} | "
-                    f"{ct[('mpc', sc)]:.1f} | {rt.get(sc, np.nan):.2f} |")
+                    f"{ct[('mpc', sc)]:.1f} | {rt.get(sc, np.nan):.2f} |"
+                )
         with atomic_open(RESULTS / "mpc_oracle.md", "w") as fh:
             fh.write("\n".join(lines) + "\n")
         print(f"wrote {RESULTS / 'mpc_oracle.md'}")

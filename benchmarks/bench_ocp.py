@@ -53,8 +53,9 @@ COLLISION_ROBOTS = 200
 D_MIN = 0.1
 
 # Variants of section 2, per task: (label, solve_ocp kwargs or {"stages": [...]} for continuation).
-MULTISTART = {"stages": [{"nodes": 8, "n_starts": 6, "perturbation": 1.0, "solver_options": {"max_iter": 300}},
-                         {"nodes": 16}]}
+MULTISTART = {
+    "stages": [{"nodes": 8, "n_starts": 6, "perturbation": 1.0, "solver_options": {"max_iter": 300}}, {"nodes": 16}]
+}
 STUDY = {
     "circle-to-circle": [
         ("effort 1e-5", {"weights": {"effort": 1e-5}}),
@@ -88,8 +89,12 @@ STUDY = {
         ("order 4", {"order": 4}),
     ],
 }
-QUICK_STUDY = {"circle-to-circle": [("running 0.1 + final", {"weights": {"running": 0.1}}),
-                                    ("no symmetry-breaking wiggle", {"initial_guess": "straight"})]}
+QUICK_STUDY = {
+    "circle-to-circle": [
+        ("running 0.1 + final", {"weights": {"running": 0.1}}),
+        ("no symmetry-breaking wiggle", {"initial_guess": "straight"}),
+    ]
+}
 
 
 # ----------------------------------------------------------------------------- scoring
@@ -105,10 +110,13 @@ def evaluate(task, controls, fresh, w2_n: int, w2_reps: int) -> dict:
     vals = np.array([w.value for w in w2])
     floors = np.array([w.floor for w in w2])
     coll = metrics.count_collisions(traj[:, :COLLISION_ROBOTS], d_min=D_MIN)
-    return {"w2_bound": translation_bound(task, controls),
+    return {
+        "w2_bound": translation_bound(task, controls),
         "ratio": metrics.rkhs_error_ratio(m_T, m_0, mF, task.order),
-        "w2": float(vals.mean()), "w2_sd": float(vals.std(ddof=1)) if vals.size > 1 else 0.0,
-        "floor": float(floors.mean()), "floor_sd": float(floors.std(ddof=1)) if floors.size > 1 else 0.0,
+        "w2": float(vals.mean()),
+        "w2_sd": float(vals.std(ddof=1)) if vals.size > 1 else 0.0,
+        "floor": float(floors.mean()),
+        "floor_sd": float(floors.std(ddof=1)) if floors.size > 1 else 0.0,
         "w2_over_floor": float(vals.mean() / floors.mean()),
         "effort": metrics.control_effort(controls),
         "collisions": coll.count,
@@ -154,23 +162,28 @@ def _opt(x: float) -> str:
 
 
 def fmt_main(rows) -> list[str]:
-    out = ["| task | ensemble | build s | solve s (wall) | solve s (CPU) | iters | status | vars / cons / jac nnz | "
-           "RKHS ratio | W2 | floor | W2/floor | W2 bound | effort | collisions |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    out = [
+        "| task | ensemble | build s | solve s (wall) | solve s (CPU) | iters | status | vars / cons / jac nnz | "
+        "RKHS ratio | W2 | floor | W2/floor | W2 bound | effort | collisions |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         s = r["sol"]
         out.append(
             f"| {r['task']} | {r['label']} | {s.build_time:.2f} | {s.solve_time:.2f} | {s.solve_cpu_time:.2f} | {s.iterations} | "
             f"{s.status} | {s.n_variables} / {s.n_constraints} / {s.jac_nnz} | {r['ratio']:.2e} | "
             f"{r['w2']:.3f} ± {r['w2_sd']:.3f} | {r['floor']:.3f} ± {r['floor_sd']:.3f} | {r['w2_over_floor']:.2f} | "
-            f"{_opt(r['w2_bound'])} | {r['effort']:.2f} | {r['collisions']} |")
+            f"{_opt(r['w2_bound'])} | {r['effort']:.2f} | {r['collisions']} |"
+        )
     return out
 
 
 def fmt_study(rows) -> list[str]:
-    out = ["| task | variant | objective | predicted final error | build s | solve s (CPU) | iters | status | starts (best / worst) | "
-           "RKHS ratio | W2 | floor | W2/floor | W2 bound | effort |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    out = [
+        "| task | variant | objective | predicted final error | build s | solve s (CPU) | iters | status | starts (best / worst) | "
+        "RKHS ratio | W2 | floor | W2/floor | W2 bound | effort |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         s = r["sol"]
         sp = s.objective_spread
@@ -179,18 +192,27 @@ def fmt_study(rows) -> list[str]:
             f"| {r['task']} | {r['label']} | {s.objective:.3e} | {s.terms['final_error']:.2e} | {s.build_time:.2f} | "
             f"{s.solve_cpu_time:.2f} | {s.iterations} | {s.status} | {spread} | {r['ratio']:.2e} | "
             f"{r['w2']:.3f} ± {r['w2_sd']:.3f} | {r['floor']:.3f} | {r['w2_over_floor']:.2f} | {_opt(r['w2_bound'])} | "
-            f"{r['effort']:.2f} |")
+            f"{r['effort']:.2f} |"
+        )
     return out
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="reduced run: fewer variants, 2000 fresh robots, short peer run")
+    ap.add_argument(
+        "--quick", action="store_true", help="reduced run: fewer variants, 2000 fresh robots, short peer run"
+    )
     ap.add_argument("--tasks", nargs="*", default=None, help="subset of task names (default: the four paper tasks)")
     ap.add_argument("--no-study", action="store_true", help="skip section 2")
-    ap.add_argument("--peer-maxiter", type=int, default=None, help="SLSQP iterations for python-control (default 120; quick 5)")
-    ap.add_argument("--out", type=Path, default=None,
-                    help="markdown output (default benchmarks/results/ocp.md; with --quick: print only unless --out is given)")
+    ap.add_argument(
+        "--peer-maxiter", type=int, default=None, help="SLSQP iterations for python-control (default 120; quick 5)"
+    )
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="markdown output (default benchmarks/results/ocp.md; with --quick: print only unless --out is given)",
+    )
     args = ap.parse_args(argv)
     quick = args.quick
     n_fresh = 2000 if quick else 10_000
@@ -217,18 +239,24 @@ def main(argv=None) -> int:
         ev = evaluate(task, sol.controls, fresh, w2_n, w2_reps if is_main else 3)
         r = {"task": name, **row(label, sol, ev)}
         (main_rows if is_main else study_rows).append(r)
-        tqdm.write(f"{name:24s} {label:32s} build {sol.build_time:5.2f}s solve {sol.solve_time:6.2f}s "
-                   f"(cpu {sol.solve_cpu_time:6.2f}s) it {sol.iterations:4d} {sol.status:28s} ratio {ev['ratio']:.2e} "
-                   f"W2 {ev['w2']:.3f}±{ev['w2_sd']:.3f} floor {ev['floor']:.3f} (x{ev['w2_over_floor']:.2f}) bound {_opt(ev['w2_bound'])} eff {ev['effort']:.2f} coll {ev['collisions']}")
+        tqdm.write(
+            f"{name:24s} {label:32s} build {sol.build_time:5.2f}s solve {sol.solve_time:6.2f}s "
+            f"(cpu {sol.solve_cpu_time:6.2f}s) it {sol.iterations:4d} {sol.status:28s} ratio {ev['ratio']:.2e} "
+            f"W2 {ev['w2']:.3f}±{ev['w2_sd']:.3f} floor {ev['floor']:.3f} (x{ev['w2_over_floor']:.2f}) bound {_opt(ev['w2_bound'])} eff {ev['effort']:.2f} coll {ev['collisions']}"
+        )
 
     # ---- python-control peer on a reduced problem
     peer_task = tasks.get("circle-to-circle").with_(T=2.5, tau=0.05)
     peer_robots = peer_task.swarm.sample(5, np.random.default_rng(0))
     ours = ocp.solve_ocp(peer_task, ensemble="samples", robots=peer_robots)
     ours_obj = interop.sample_objective(peer_robots, ours.controls, peer_task.target_moments(), peer_task.order)
-    guess_obj = interop.sample_objective(peer_robots, ocp.default_initial_guess(peer_task), peer_task.target_moments(), peer_task.order)
-    tqdm.write(f"peer: CasADi+IPOPT objective {ours_obj:.4e} in {ours.solve_time:.2f}s (+{ours.build_time:.2f}s build); "
-               f"python-control running {peer_maxiter} SLSQP iterations ...")
+    guess_obj = interop.sample_objective(
+        peer_robots, ocp.default_initial_guess(peer_task), peer_task.target_moments(), peer_task.order
+    )
+    tqdm.write(
+        f"peer: CasADi+IPOPT objective {ours_obj:.4e} in {ours.solve_time:.2f}s (+{ours.build_time:.2f}s build); "
+        f"python-control running {peer_maxiter} SLSQP iterations ..."
+    )
     peer = interop.solve_with_python_control(peer_task, peer_robots, maxiter=peer_maxiter)
     tqdm.write(f"peer: python-control objective {peer.objective:.4e} in {peer.wall_time:.1f}s ({peer.message})")
 
@@ -257,13 +285,19 @@ def main(argv=None) -> int:
         "",
     ]
     if study_rows:
-        lines += ["## 2. What changes it (variants of section 1's quadrature solve)", "",
-                  "`predicted final error` is the solver's own ||m(T) - m_F||_H^2; `starts` lists the multi-start / "
-                  "continuation objectives (n: best / worst).", "", *fmt_study(study_rows), ""]
+        lines += [
+            "## 2. What changes it (variants of section 1's quadrature solve)",
+            "",
+            "`predicted final error` is the solver's own ||m(T) - m_F||_H^2; `starts` lists the multi-start / "
+            "continuation objectives (n: best / worst).",
+            "",
+            *fmt_study(study_rows),
+            "",
+        ]
     lines += [
         "## 3. python-control peer (reduced problem)",
         "",
-        f"circle-to-circle with T = 2.5, tau = 0.05 (50 intervals), 5 sampled robots (seed 0), order 4, objective "
+        "circle-to-circle with T = 2.5, tau = 0.05 (50 intervals), 5 sampled robots (seed 0), order 4, objective "
         "final-time RKHS error + 1e-4 effort, |u| <= 3, |v| <= 2, both from the same default guess; both controls scored by "
         "exact simulation (`momentctl.interop.sample_objective`).",
         "",

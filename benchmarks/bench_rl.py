@@ -68,8 +68,10 @@ def env_steps_per_s(n_envs: int, n_steps: int, task_name: str = "circle-to-circl
     rng = np.random.default_rng(0)
     acts = rng.uniform(-1, 1, (n_steps, n_envs, 2)).astype(np.float32)
     out = {}
-    for name, make in (("batched MomentLatentVecEnv", lambda: MomentLatentVecEnv(task_name, n_envs=n_envs, seed=0)),
-                       ("DummyVecEnv(MomentLatentEnv)", lambda: DummyVecEnv([lambda: MomentLatentEnv(task_name)] * n_envs))):
+    for name, make in (
+        ("batched MomentLatentVecEnv", lambda: MomentLatentVecEnv(task_name, n_envs=n_envs, seed=0)),
+        ("DummyVecEnv(MomentLatentEnv)", lambda: DummyVecEnv([lambda: MomentLatentEnv(task_name)] * n_envs)),
+    ):
         env = make()
         env.seed(0)
         env.reset()
@@ -93,12 +95,22 @@ def training_wall(n_envs: int, total: int, task_name: str = "circle-to-circle") 
     out = {}
     from momentctl.rl import MomentLatentVecEnv
 
-    for name, make in (("batched MomentLatentVecEnv", lambda: MomentLatentVecEnv(task, n_envs=n_envs, seed=0)),
-                       ("DummyVecEnv(MomentLatentEnv)", lambda: DummyVecEnv([lambda: MomentLatentEnv(task)] * n_envs))):
+    for name, make in (
+        ("batched MomentLatentVecEnv", lambda: MomentLatentVecEnv(task, n_envs=n_envs, seed=0)),
+        ("DummyVecEnv(MomentLatentEnv)", lambda: DummyVecEnv([lambda: MomentLatentEnv(task)] * n_envs)),
+    ):
         env = make()
-        model = ppo_class()("MlpPolicy", env, learning_rate=1e-4, n_steps=task.n_steps, batch_size=400, gamma=0.995,
-                             policy_kwargs=dict(net_arch=dict(pi=[64] * 3, vf=[64] * 3), log_std_init=-2.0), seed=0,
-                             device="cpu")
+        model = ppo_class()(
+            "MlpPolicy",
+            env,
+            learning_rate=1e-4,
+            n_steps=task.n_steps,
+            batch_size=400,
+            gamma=0.995,
+            policy_kwargs=dict(net_arch=dict(pi=[64] * 3, vf=[64] * 3), log_std_init=-2.0),
+            seed=0,
+            device="cpu",
+        )
         t = time.perf_counter()
         model.learn(total, progress_bar=False)
         out[name] = time.perf_counter() - t
@@ -122,14 +134,25 @@ def cold_training_wall(total: int = 200_000, task_name: str = "circle-to-circle"
     return out
 
 
-_SPEED_KW = {"cold": {}, "cold-moments": {"config": "moments"}, "warm": {"randomize": False}, "robust": {"randomize": True},
-             # The warm starts with 16 tracked sets and minibatch 400 (the defaults are 32 and 800).
-             "robust-n16": {"randomize": True, "n_envs": 16, "batch_size": 400},
-             "warm-n16": {"randomize": False, "n_envs": 16, "batch_size": 400}}
+_SPEED_KW = {
+    "cold": {},
+    "cold-moments": {"config": "moments"},
+    "warm": {"randomize": False},
+    "robust": {"randomize": True},
+    # The warm starts with 16 tracked sets and minibatch 400 (the defaults are 32 and 800).
+    "robust-n16": {"randomize": True, "n_envs": 16, "batch_size": 400},
+    "warm-n16": {"randomize": False, "n_envs": 16, "batch_size": 400},
+}
 
 
-def train_speed(task_names=("line-to-cluster", "circle-to-circle"), total: int = 200_000, repeats: int = 2,
-                kinds=("cold", "warm", "robust"), seed: int = 0, reading: str = "independent") -> dict:
+def train_speed(
+    task_names=("line-to-cluster", "circle-to-circle"),
+    total: int = 200_000,
+    repeats: int = 2,
+    kinds=("cold", "warm", "robust"),
+    seed: int = 0,
+    reading: str = "independent",
+) -> dict:
     """Wall time of ``train_ppo(task, total)`` cold (defaults), warm (``warm_start=sol``) and robust
     (``warm_start=sol, randomize=True``), side by side, alternating, ``repeats`` times per task; the
     10^4-robot evaluation is excluded. Each training is split (``history["timing"]``) into the OCP solves
@@ -165,12 +188,21 @@ def train_speed(task_names=("line-to-cluster", "circle-to-circle"), total: int =
                 ctrl = train_ppo(task, total, seed=seed, progress_bar=False, **kw)
                 wall = time.perf_counter() - t
                 tm = ctrl.history.get("timing", {})
-                run = {"kind": kind, "repeat": rep, "total_s": wall, "plans_s": tm.get("plans_s"),
-                       "warm_start_s": tm.get("warm_start_s"), "ppo_s": tm.get("learn_s"),
-                       "load": os.getloadavg()[0]}
+                run = {
+                    "kind": kind,
+                    "repeat": rep,
+                    "total_s": wall,
+                    "plans_s": tm.get("plans_s"),
+                    "warm_start_s": tm.get("warm_start_s"),
+                    "ppo_s": tm.get("learn_s"),
+                    "load": os.getloadavg()[0],
+                }
                 rec["runs"].append(run)
-                print(f"{tn} {kind} #{rep}: total {wall:.1f} s, plans {run['plans_s'] or 0:.1f} s, warm start "
-                      f"{run['warm_start_s'] or 0:.1f} s, PPO {run['ppo_s'] or 0:.1f} s (load {run['load']:.1f})", flush=True)
+                print(
+                    f"{tn} {kind} #{rep}: total {wall:.1f} s, plans {run['plans_s'] or 0:.1f} s, warm start "
+                    f"{run['warm_start_s'] or 0:.1f} s, PPO {run['ppo_s'] or 0:.1f} s (load {run['load']:.1f})",
+                    flush=True,
+                )
         rec["load_after"] = os.getloadavg()
         out["tasks"][tn] = rec
     return out
@@ -178,16 +210,23 @@ def train_speed(task_names=("line-to-cluster", "circle-to-circle"), total: int =
 
 def train_speed_table(r: dict) -> str:
     """Markdown table of :func:`train_speed` (seconds per run, runs in the order made)."""
-    lines = ["| task | training | plans s (OCP solves of the learner) | warm start s | PPO s (rollouts + updates + evals) "
-             "| total s | load avg (1 min) |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| task | training | plans s (OCP solves of the learner) | warm start s | PPO s (rollouts + updates + evals) "
+        "| total s | load avg (1 min) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     f = lambda vals: ", ".join(f"{v:.1f}" for v in vals)  # noqa: E731
     for tn, rec in r["tasks"].items():
         for kind in dict.fromkeys(run["kind"] for run in rec["runs"]):
             rs = [run for run in rec["runs"] if run["kind"] == kind]
-            lines.append(f"| {tn} | {kind} | {f(x['plans_s'] or 0 for x in rs)} | {f(x['warm_start_s'] or 0 for x in rs)} | "
-                         f"{f(x['ppo_s'] or 0 for x in rs)} | {f(x['total_s'] for x in rs)} | {f(x['load'] for x in rs)} |")
-        lines.append(f"| {tn} | (design OCP `sol`, solved once) | {rec['ocp_s']:.1f} | | | | "
-                     f"{rec['load_before'][0]:.1f} -> {rec['load_after'][0]:.1f} |")
+            lines.append(
+                f"| {tn} | {kind} | {f(x['plans_s'] or 0 for x in rs)} | {f(x['warm_start_s'] or 0 for x in rs)} | "
+                f"{f(x['ppo_s'] or 0 for x in rs)} | {f(x['total_s'] for x in rs)} | {f(x['load'] for x in rs)} |"
+            )
+        lines.append(
+            f"| {tn} | (design OCP `sol`, solved once) | {rec['ocp_s']:.1f} | | | | "
+            f"{rec['load_before'][0]:.1f} -> {rec['load_after'][0]:.1f} |"
+        )
     return "\n".join(lines)
 
 
@@ -215,17 +254,33 @@ def scenario_scores(controller, task, names, n_robots: int, episodes: int) -> di
         for e in range(episodes):
             robots = t.swarm.sample(n_robots, np.random.default_rng([54321, e, 0]))
             res = run_closed_loop(t, robots, controller, np.random.default_rng([54321, e, 1]), **sc.loop_kwargs(30))
-            w2.append(wasserstein2(res.trajectory[-1, :, :2], t.target, np.random.default_rng([54321, e, 2]), n=2000).value)
+            w2.append(
+                wasserstein2(res.trajectory[-1, :, :2], t.target, np.random.default_rng([54321, e, 2]), n=2000).value
+            )
         out[name] = float(np.mean(w2))
     return out
 
 
-_TRAIN_KW = {"cold": {}, "cold-paper": {"config": "paper"}, "warm": {"warm": True},
-             "robust": {"warm": True, "randomize": True}}
+_TRAIN_KW = {
+    "cold": {},
+    "cold-paper": {"config": "paper"},
+    "warm": {"warm": True},
+    "robust": {"warm": True, "randomize": True},
+}
 
 
-def run_task(task_name: str, seeds, steps: int, n_robots: int, episodes: int, records: dict, progress: bool,
-             kinds=("cold", "warm"), redo: bool = False, scenarios=()) -> None:
+def run_task(
+    task_name: str,
+    seeds,
+    steps: int,
+    n_robots: int,
+    episodes: int,
+    records: dict,
+    progress: bool,
+    kinds=("cold", "warm"),
+    redo: bool = False,
+    scenarios=(),
+) -> None:
     from momentctl.rl import train_ppo
 
     task = tasks.get(task_name)
@@ -233,11 +288,24 @@ def run_task(task_name: str, seeds, steps: int, n_robots: int, episodes: int, re
     if key_ocp not in records:
         controls, solve_s, status = reference_controls(task)
         s = evaluate_on_swarm(controls, task, n_robots=n_robots, n_episodes=episodes, seed=12345)
-        records[key_ocp] = {"task": task_name, "kind": "ocp", "solve_s": solve_s, "status": status, "n_robots": n_robots,
-                            "episodes": episodes, **s.as_dict(), "controls": {"u": controls.u.tolist(), "v": controls.v.tolist()}}
+        records[key_ocp] = {
+            "task": task_name,
+            "kind": "ocp",
+            "solve_s": solve_s,
+            "status": status,
+            "n_robots": n_robots,
+            "episodes": episodes,
+            **s.as_dict(),
+            "controls": {"u": controls.u.tolist(), "v": controls.v.tolist()},
+        }
         records[key_ocp]["scenarios"] = {}
-        print(f"{task_name}: OCP W2 {s.mean_w2:.4f} RKHS ratio {s.mean_rkhs_ratio:.2e} ({status}, {solve_s:.1f}s)", flush=True)
-    ocp = ControlSignal(task.times, np.array(records[key_ocp]["controls"]["u"]), np.array(records[key_ocp]["controls"]["v"]))
+        print(
+            f"{task_name}: OCP W2 {s.mean_w2:.4f} RKHS ratio {s.mean_rkhs_ratio:.2e} ({status}, {solve_s:.1f}s)",
+            flush=True,
+        )
+    ocp = ControlSignal(
+        task.times, np.array(records[key_ocp]["controls"]["u"]), np.array(records[key_ocp]["controls"]["v"])
+    )
     sc_ocp = records[key_ocp].setdefault("scenarios", {})
     missing = [n for n in scenarios if n not in sc_ocp]
     if missing:
@@ -259,13 +327,27 @@ def run_task(task_name: str, seeds, steps: int, n_robots: int, episodes: int, re
             s = evaluate_on_swarm(ctrl, task, n_robots=n_robots, n_episodes=episodes, seed=12345)
             eval_s = time.perf_counter() - t
             h = ctrl.history
-            records[key] = {"task": task_name, "kind": kind, "seed": seed, "steps": steps, "train_s": train_s,
-                            "eval_s": eval_s, "n_robots": n_robots, "episodes": episodes, **s.as_dict(),
-                            "evals": h.get("evals", []), "selected": h.get("selected"),
-                            "bc": {k: v for k, v in h.items() if k.startswith("bc")}, "config": h.get("config"),
-                            "scenarios": scenario_scores(ctrl, task, scenarios, n_robots, episodes) if scenarios else {}}
-            print(f"{task_name}: {kind} seed {seed}: W2 {s.mean_w2:.4f} RKHS ratio {s.mean_rkhs_ratio:.2e} "
-                  f"train {train_s:.1f}s eval {eval_s:.1f}s selected@{(h.get('selected') or {}).get('timesteps')}", flush=True)
+            records[key] = {
+                "task": task_name,
+                "kind": kind,
+                "seed": seed,
+                "steps": steps,
+                "train_s": train_s,
+                "eval_s": eval_s,
+                "n_robots": n_robots,
+                "episodes": episodes,
+                **s.as_dict(),
+                "evals": h.get("evals", []),
+                "selected": h.get("selected"),
+                "bc": {k: v for k, v in h.items() if k.startswith("bc")},
+                "config": h.get("config"),
+                "scenarios": scenario_scores(ctrl, task, scenarios, n_robots, episodes) if scenarios else {},
+            }
+            print(
+                f"{task_name}: {kind} seed {seed}: W2 {s.mean_w2:.4f} RKHS ratio {s.mean_rkhs_ratio:.2e} "
+                f"train {train_s:.1f}s eval {eval_s:.1f}s selected@{(h.get('selected') or {}).get('timesteps')}",
+                flush=True,
+            )
 
 
 # ---------------------------------------------------------------------------- report
@@ -284,79 +366,121 @@ def _ms_sci(values) -> str:
 
 
 def write_report(records: dict, speed: dict | None) -> None:
-    lines = ["# Moment-latent PPO benchmark (benchmarks/bench_rl.py)", "",
-             f"Machine: {platform.machine()}, {os.cpu_count()} cores SHARED with other agents (wall times are noisy; "
-             "compare ratios measured in the same run). One torch thread.", ""]
+    lines = [
+        "# Moment-latent PPO benchmark (benchmarks/bench_rl.py)",
+        "",
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores SHARED with other agents (wall times are noisy; "
+        "compare ratios measured in the same run). One torch thread.",
+        "",
+    ]
     if speed:
-        lines += ["## Speed: batched VecEnv vs DummyVecEnv (same run)", "",
-                  f"{speed['n_envs']} environments of 30 tracked robots, circle-to-circle.", "",
-                  "| env | random-action env steps/s | PPO training of "
-                  f"{speed['train_steps']} steps, wall s |", "|---|---|---|"]
+        lines += [
+            "## Speed: batched VecEnv vs DummyVecEnv (same run)",
+            "",
+            f"{speed['n_envs']} environments of 30 tracked robots, circle-to-circle.",
+            "",
+            f"| env | random-action env steps/s | PPO training of {speed['train_steps']} steps, wall s |",
+            "|---|---|---|",
+        ]
         for name in speed["steps_per_s"]:
             lines.append(f"| {name} | {speed['steps_per_s'][name]:,.0f} | {speed['train_s'][name]:.1f} |")
         names = list(speed["steps_per_s"])
-        lines += ["", f"Batched / Dummy: env steps/s x{speed['steps_per_s'][names[0]] / speed['steps_per_s'][names[1]]:.1f}, "
-                  f"training wall x{speed['train_s'][names[1]] / speed['train_s'][names[0]]:.2f} faster.", ""]
-    lines += ["## Quality on fresh swarms", "",
-              "Closed loop: the PPO policy sees 30 tracked robots of the evaluated swarm (fresh per episode); the OCP is "
-              "replayed open loop. W2: exact OT on 2000-point subsamples (floor = W2 between two target samples). "
-              "RKHS ratio: ||m(T)-m_F||^2 / ||m(0)-m_F||^2 of the whole evaluated swarm. PPO rows: mean ± std over "
-              "training seeds (each seed's score is itself a mean over the evaluation episodes).", "",
-              "| task | controller | budget (steps) | seeds | W2 | W2 floor | RKHS ratio | RKHS floor | train wall s (incl. cloning) |",
-              "|---|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            f"Batched / Dummy: env steps/s x{speed['steps_per_s'][names[0]] / speed['steps_per_s'][names[1]]:.1f}, "
+            f"training wall x{speed['train_s'][names[1]] / speed['train_s'][names[0]]:.2f} faster.",
+            "",
+        ]
+    lines += [
+        "## Quality on fresh swarms",
+        "",
+        "Closed loop: the PPO policy sees 30 tracked robots of the evaluated swarm (fresh per episode); the OCP is "
+        "replayed open loop. W2: exact OT on 2000-point subsamples (floor = W2 between two target samples). "
+        "RKHS ratio: ||m(T)-m_F||^2 / ||m(0)-m_F||^2 of the whole evaluated swarm. PPO rows: mean ± std over "
+        "training seeds (each seed's score is itself a mean over the evaluation episodes).",
+        "",
+        "| task | controller | budget (steps) | seeds | W2 | W2 floor | RKHS ratio | RKHS floor | train wall s (incl. cloning) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     task_names = [t for t in tasks.names() if any(r["task"] == t for r in records.values())]
     for tn in task_names:
         o = records.get(f"{tn}|ocp")
         if o:
-            lines.append(f"| {tn} | OCP (open loop, {o['n_robots']} robots x {o['episodes']} episodes) | - | - | "
-                         f"{_ms([o['mean_w2']])} | {np.mean(o['w2_floor']):.4f} | {_ms_sci([o['mean_rkhs_ratio']])} | "
-                         f"{np.mean(o['rkhs_floor']):.1e} | solve {o['solve_s']:.1f} |")
+            lines.append(
+                f"| {tn} | OCP (open loop, {o['n_robots']} robots x {o['episodes']} episodes) | - | - | "
+                f"{_ms([o['mean_w2']])} | {np.mean(o['w2_floor']):.4f} | {_ms_sci([o['mean_rkhs_ratio']])} | "
+                f"{np.mean(o['rkhs_floor']):.1e} | solve {o['solve_s']:.1f} |"
+            )
         budgets = sorted({r["steps"] for r in records.values() if r["task"] == tn and "steps" in r}, reverse=True)
         for steps in budgets:
             for kind in ("robust", "warm", "warm-clone", "cold", "cold-paper"):
-                rs = [r for r in records.values() if r["task"] == tn and r.get("kind") == kind and r.get("steps") == steps]
+                rs = [
+                    r for r in records.values() if r["task"] == tn and r.get("kind") == kind and r.get("steps") == steps
+                ]
                 if not rs:
                     continue
                 rs.sort(key=lambda r: r["seed"])
-                label = {"warm": "PPO warm (residual on OCP)", "warm-clone": "PPO warm (cloned actor)", "cold": "PPO cold",
-                         "cold-paper": "PPO cold, config='paper'", "robust": "PPO robust (residual, randomized)"}[kind]
-                lines.append(f"| {tn} | {label} | {steps:,} | {','.join(str(r['seed']) for r in rs)} | "
-                             f"{_ms([r['mean_w2'] for r in rs])} | {np.mean([np.mean(r['w2_floor']) for r in rs]):.4f} | "
-                             f"{_ms_sci([r['mean_rkhs_ratio'] for r in rs])} | {np.mean([np.mean(r['rkhs_floor']) for r in rs]):.1e} | "
-                             f"{_ms([r['train_s'] for r in rs], '.1f')} |")
-    lines += ["", "Learning curves (deterministic evaluation on 16 fixed tracked sets during training: mean return and the "
-              "INFINITE swarm's final RKHS ratio under the inputs chosen) are in `rl_curves.csv` (circle-to-circle plotted in `rl_curves.png`); `selected` in `rl.json` "
-              "is the evaluation whose policy `train_ppo` returned (`select_best`).", "",
-              "## Reading", "",
-              "- PPO warm (residual on OCP), the default warm start, starts EXACTLY at the OCP (zeroed output layer) and "
-              "returns the best periodic evaluation on the infinite swarm's final error; where that is the start "
-              "(`selected` at 0) it scores exactly as the OCP. Its fine-tuning updates, on a reward aligned with the OCP's "
-              "objective, did not beat the OCP, which is the optimum of that objective (solved by IPOPT).",
-              "- PPO warm (cloned actor): behaviour cloning + DAgger, then the same fine-tuning; cloning is not exact, so "
-              "it starts a little worse than the OCP (and its fine-tuning did not beat that start either).",
-              "- PPO cold: the paper's environment (running RKHS error of the 30 tracked robots as reward).",
-              "- Tuning runs (learning rate, exploration, fine-tuning variants): `rl_tuning.md`.", ""]
+                label = {
+                    "warm": "PPO warm (residual on OCP)",
+                    "warm-clone": "PPO warm (cloned actor)",
+                    "cold": "PPO cold",
+                    "cold-paper": "PPO cold, config='paper'",
+                    "robust": "PPO robust (residual, randomized)",
+                }[kind]
+                lines.append(
+                    f"| {tn} | {label} | {steps:,} | {','.join(str(r['seed']) for r in rs)} | "
+                    f"{_ms([r['mean_w2'] for r in rs])} | {np.mean([np.mean(r['w2_floor']) for r in rs]):.4f} | "
+                    f"{_ms_sci([r['mean_rkhs_ratio'] for r in rs])} | {np.mean([np.mean(r['rkhs_floor']) for r in rs]):.1e} | "
+                    f"{_ms([r['train_s'] for r in rs], '.1f')} |"
+                )
+    lines += [
+        "",
+        "Learning curves (deterministic evaluation on 16 fixed tracked sets during training: mean return and the "
+        "INFINITE swarm's final RKHS ratio under the inputs chosen) are in `rl_curves.csv` (circle-to-circle plotted in `rl_curves.png`); `selected` in `rl.json` "
+        "is the evaluation whose policy `train_ppo` returned (`select_best`).",
+        "",
+        "## Reading",
+        "",
+        "- PPO warm (residual on OCP), the default warm start, starts EXACTLY at the OCP (zeroed output layer) and "
+        "returns the best periodic evaluation on the infinite swarm's final error; where that is the start "
+        "(`selected` at 0) it scores exactly as the OCP. Its fine-tuning updates, on a reward aligned with the OCP's "
+        "objective, did not beat the OCP, which is the optimum of that objective (solved by IPOPT).",
+        "- PPO warm (cloned actor): behaviour cloning + DAgger, then the same fine-tuning; cloning is not exact, so "
+        "it starts a little worse than the OCP (and its fine-tuning did not beat that start either).",
+        "- PPO cold: the paper's environment (running RKHS error of the 30 tracked robots as reward).",
+        "- Tuning runs (learning rate, exploration, fine-tuning variants): `rl_tuning.md`.",
+        "",
+    ]
     sc_rows = [(k, r) for k, r in records.items() if r.get("scenarios")]
     if sc_rows:
         names = sorted({n for _, r in sc_rows for n in r["scenarios"]})
-        lines += ["## Robustness scenarios (W2, same swarms for every row)", "",
-                  "| task | controller | seed | steps | " + " | ".join(names) + " |", "|---|---|---|---|" + "---|" * len(names)]
+        lines += [
+            "## Robustness scenarios (W2, same swarms for every row)",
+            "",
+            "| task | controller | seed | steps | " + " | ".join(names) + " |",
+            "|---|---|---|---|" + "---|" * len(names),
+        ]
         for _, r in sorted(sc_rows, key=lambda kr: (kr[1]["task"], kr[1]["kind"], kr[1].get("seed", -1))):
-            lines.append(f"| {r['task']} | {r['kind']} | {r.get('seed', '-')} | {r.get('steps', '-')} | "
-                         + " | ".join(f"{r['scenarios'][n]:.4f}" if n in r["scenarios"] else "-" for n in names) + " |")
+            lines.append(
+                f"| {r['task']} | {r['kind']} | {r.get('seed', '-')} | {r.get('steps', '-')} | "
+                + " | ".join(f"{r['scenarios'][n]:.4f}" if n in r["scenarios"] else "-" for n in names)
+                + " |"
+            )
         lines.append("")
     notes = ""
     if (RESULTS / "rl.md").exists():
         old = (RESULTS / "rl.md").read_text()
         if "<!-- notes -->" in old:
-            notes = old[old.index("<!-- notes -->"):]
+            notes = old[old.index("<!-- notes -->") :]
     with atomic_open(RESULTS / "rl.md", "w") as fh:
         fh.write("\n".join(lines) + "\n" + notes)
     rows = ["task,kind,seed,steps,timesteps,mean_return,swarm_final_ratio,tracked_final_ratio"]
     for r in records.values():
         for e in r.get("evals", []):
-            rows.append(f"{r['task']},{r['kind']},{r['seed']},{r['steps']},{e['timesteps']},{e['mean_return']:.6g},"
-                        f"{e['swarm_final_ratio']:.6g},{e['final_ratio']:.6g}")
+            rows.append(
+                f"{r['task']},{r['kind']},{r['seed']},{r['steps']},{e['timesteps']},{e['mean_return']:.6g},"
+                f"{e['swarm_final_ratio']:.6g},{e['final_ratio']:.6g}"
+            )
     with atomic_open(RESULTS / "rl_curves.csv", "w") as fh:
         fh.write("\n".join(rows) + "\n")
     plot_curves(records)
@@ -377,7 +501,9 @@ def plot_curves(records: dict, task_name: str = "circle-to-circle") -> None:
     for r in sorted(runs, key=lambda r: (r["kind"], r["seed"])):
         ts = [e["timesteps"] for e in r["evals"]]
         lab = f"{r['kind']} seed {r['seed']} ({r['steps'] // 1000}k)"
-        axes[0].semilogy(ts, [e["swarm_final_ratio"] for e in r["evals"]], color=colors.get(r["kind"]), alpha=0.8, label=lab)
+        axes[0].semilogy(
+            ts, [e["swarm_final_ratio"] for e in r["evals"]], color=colors.get(r["kind"]), alpha=0.8, label=lab
+        )
         axes[1].plot(ts, [e["mean_return"] for e in r["evals"]], color=colors.get(r["kind"]), alpha=0.8)
     o = records.get(f"{task_name}|ocp")
     if o:
@@ -398,28 +524,45 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="small budgets: 20k steps, 2000 robots, 3 episodes, seed 0")
     p.add_argument("--tasks", nargs="+", default=None)
-    p.add_argument("--reading", default="independent", choices=("independent", "functional"),
-                   help="--train-speed: the tasks' reading of the beta/position coupling")
+    p.add_argument(
+        "--reading",
+        default="independent",
+        choices=("independent", "functional"),
+        help="--train-speed: the tasks' reading of the beta/position coupling",
+    )
     p.add_argument("--seeds", nargs="+", type=int, default=None)
     p.add_argument("--steps", type=int, default=None)
     p.add_argument("--robots", type=int, default=None)
     p.add_argument("--episodes", type=int, default=None)
     p.add_argument("--speed-only", action="store_true")
-    p.add_argument("--cold-speed", action="store_true",
-                   help="only time 200k-step cold trainings: the default vs config='paper', side by side")
-    p.add_argument("--train-speed", action="store_true",
-                   help="only time 200k-step trainings cold / warm / robust (seed 0), split into the learner's OCP "
-                        "solves, warm start and PPO, side by side, alternating, twice (--tasks: default "
-                        "line-to-cluster circle-to-circle; --kinds of cold warm robust, cold-moments (config=moments), "
-                        "robust-n16 warm-n16 (the warm starts with 16 tracked sets, minibatch 400))")
+    p.add_argument(
+        "--cold-speed",
+        action="store_true",
+        help="only time 200k-step cold trainings: the default vs config='paper', side by side",
+    )
+    p.add_argument(
+        "--train-speed",
+        action="store_true",
+        help="only time 200k-step trainings cold / warm / robust (seed 0), split into the learner's OCP "
+        "solves, warm start and PPO, side by side, alternating, twice (--tasks: default "
+        "line-to-cluster circle-to-circle; --kinds of cold warm robust, cold-moments (config=moments), "
+        "robust-n16 warm-n16 (the warm starts with 16 tracked sets, minibatch 400))",
+    )
     p.add_argument("--repeats", type=int, default=2, help="--train-speed: repeats per kind")
     p.add_argument("--no-speed", action="store_true")
     p.add_argument("--fresh", action="store_true", help="ignore stored records")
     p.add_argument("--progress", action="store_true")
-    p.add_argument("--kinds", nargs="+", default=None, choices=list(dict.fromkeys([*_TRAIN_KW, *_SPEED_KW])),
-                   help="warm: residual on the OCP (train_ppo's default warm start); "
-                        "robust: the law-gated residual trained with domain randomization; cold-paper: config='paper'")
-    p.add_argument("--scenarios", nargs="*", default=[], help="robustness scenarios to score (e.g. beta-skewed beta-wide)")
+    p.add_argument(
+        "--kinds",
+        nargs="+",
+        default=None,
+        choices=list(dict.fromkeys([*_TRAIN_KW, *_SPEED_KW])),
+        help="warm: residual on the OCP (train_ppo's default warm start); "
+        "robust: the law-gated residual trained with domain randomization; cold-paper: config='paper'",
+    )
+    p.add_argument(
+        "--scenarios", nargs="*", default=[], help="robustness scenarios to score (e.g. beta-skewed beta-wide)"
+    )
     p.add_argument("--redo", action="store_true", help="retrain records that exist")
     p.add_argument("--results", type=Path, default=None, help="results folder (default benchmarks/results)")
     a = p.parse_args(argv)
@@ -440,8 +583,14 @@ def main(argv=None) -> None:
         bad = [k for k in kinds if k not in _SPEED_KW]
         if bad:
             p.error(f"--train-speed times the kinds {list(_SPEED_KW)}, got {bad}")
-        r = train_speed(a.tasks or ["line-to-cluster", "circle-to-circle"], a.steps or 200_000, a.repeats, kinds,
-                        seed=(a.seeds or [0])[0], reading=a.reading)
+        r = train_speed(
+            a.tasks or ["line-to-cluster", "circle-to-circle"],
+            a.steps or 200_000,
+            a.repeats,
+            kinds,
+            seed=(a.seeds or [0])[0],
+            reading=a.reading,
+        )
         print(json.dumps(r))
         print(train_speed_table(r))
         return
@@ -451,8 +600,10 @@ def main(argv=None) -> None:
         r = cold_training_wall(a.steps or 200_000, repeats=2)
         print(json.dumps(r))
         d, pp = np.array(r["default"]), np.array(r["paper"])
-        print(f"cold train_ppo {r['total']} steps: default {d.mean():.1f} s, paper {pp.mean():.1f} s, "
-              f"paper / default x{pp.mean() / d.mean():.2f}; load average {r['load_before']} -> {r['load_after']}")
+        print(
+            f"cold train_ppo {r['total']} steps: default {d.mean():.1f} s, paper {pp.mean():.1f} s, "
+            f"paper / default x{pp.mean() / d.mean():.2f}; load average {r['load_before']} -> {r['load_after']}"
+        )
         return
     if not a.no_speed:
         n_envs = 16
@@ -460,13 +611,29 @@ def main(argv=None) -> None:
         train_steps = 16_000 if a.quick else 48_000
         sps = env_steps_per_s(n_envs, n_env_steps)
         tw = training_wall(n_envs, train_steps)
-        speed = {"n_envs": n_envs, "env_steps": n_env_steps, "train_steps": train_steps, "steps_per_s": sps, "train_s": tw}
+        speed = {
+            "n_envs": n_envs,
+            "env_steps": n_env_steps,
+            "train_steps": train_steps,
+            "steps_per_s": sps,
+            "train_s": tw,
+        }
         for k in sps:
             print(f"{k}: {sps[k]:,.0f} env steps/s; PPO {train_steps} steps: {tw[k]:.1f} s", flush=True)
     if not a.speed_only:
         for tn in task_names:
-            run_task(tn, seeds, steps, n_robots, episodes, records, a.progress, a.kinds or ["cold", "warm"], a.redo,
-                     a.scenarios)
+            run_task(
+                tn,
+                seeds,
+                steps,
+                n_robots,
+                episodes,
+                records,
+                a.progress,
+                a.kinds or ["cold", "warm"],
+                a.redo,
+                a.scenarios,
+            )
             write_json(store, FORMAT, VERSION, {"records": records, "speed": speed})
     write_json(store, FORMAT, VERSION, {"records": records, "speed": speed})
     write_report(records, speed)

@@ -98,10 +98,16 @@ def _run(case: str, variant: str, n: int, timeout: float) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000, 1_000_000, 10_000_000])
-    ap.add_argument("--full-max", type=int, default=100_000,
-                    help="largest n for the full-trajectory simulate case (10^6 needs about 15 GB: run it on a machine of your own)")
+    ap.add_argument(
+        "--full-max",
+        type=int,
+        default=100_000,
+        help="largest n for the full-trajectory simulate case (10^6 needs about 15 GB: run it on a machine of your own)",
+    )
     ap.add_argument("--compare-max", type=int, default=1_000_000, help="largest n for the compare case (chunked)")
-    ap.add_argument("--compare-full-max", type=int, default=100_000, help="largest n for the full-trajectory compare case")
+    ap.add_argument(
+        "--compare-full-max", type=int, default=100_000, help="largest n for the full-trajectory compare case"
+    )
     ap.add_argument("--timeout", type=float, default=1800.0)
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "scale.md"))
     ap.add_argument("--child", nargs=3, metavar=("CASE", "VARIANT", "N"), help=argparse.SUPPRESS)
@@ -144,16 +150,25 @@ def main(argv=None) -> int:
         if "error" in r:
             lines.append(f"| {case} | {variant} | {n:.0e} | {r['error']} | | |")
         else:
-            lines.append(f"| {case} | {variant} | {n:.0e} | {r['time_s']:.1f} | {r['maxrss_mb']:.0f} | "
-                         f"{r['maxrss_mb'] - r['baseline_mb']:.0f} |")
+            lines.append(
+                f"| {case} | {variant} | {n:.0e} | {r['time_s']:.1f} | {r['maxrss_mb']:.0f} | "
+                f"{r['maxrss_mb'] - r['baseline_mb']:.0f} |"
+            )
     for n in args.sizes:
         if n > args.full_max:
-            lines.append(f"| simulate | full | {n:.0e} | not run: the trajectory alone is {(steps + 1) * n * 24 / 1e9:.1f} GB | | |")
+            lines.append(
+                f"| simulate | full | {n:.0e} | not run: the trajectory alone is {(steps + 1) * n * 24 / 1e9:.1f} GB | | |"
+            )
         if n > args.compare_full_max:
-            lines.append(f"| compare | full | {n:.0e} | not run: the trajectory alone is {(steps + 1) * n * 24 / 1e9:.1f} GB | | |")
-    lines += ["", "W2 at any size is computed on a 2000-robot subsample (the first robots of the i.i.d. evaluation swarm) "
-              "against 2000 target samples, read against the floor of two independent 2000-samples of the target; the "
-              "moments and the RKHS curve use every robot."]
+            lines.append(
+                f"| compare | full | {n:.0e} | not run: the trajectory alone is {(steps + 1) * n * 24 / 1e9:.1f} GB | | |"
+            )
+    lines += [
+        "",
+        "W2 at any size is computed on a 2000-robot subsample (the first robots of the i.i.d. evaluation swarm) "
+        "against 2000 target samples, read against the floor of two independent 2000-samples of the target; the "
+        "moments and the RKHS curve use every robot.",
+    ]
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_open(out, "w") as fh:

@@ -37,10 +37,18 @@ from momentctl.tasks import Task, with_reading  # noqa: E402
 
 def _custom() -> list[Task]:
     bar, stem = Rectangle((-1.0, 1.8), (1.0, 2.2)), Rectangle((-0.2, 0.0), (0.2, 1.8))
-    letter_t = Task("line-to-T", Swarm(Segment((-2.0, -1.0), (2.0, -1.0)), beta=Uniform(0.9, 1.1)),
-                    Mixture((bar, stem), (0.8 / 1.52, 0.72 / 1.52)), order=4)
-    far = Task("far-disk", Swarm(Disk((0.0, 0.0), 0.5), beta=Uniform(0.9, 1.1)), Disk((30.0, 0.0), 0.5), order=2, tau=0.1)
-    shift = Task("disk-shift", Swarm(Disk((0.0, 0.0), 0.5), beta=Fixed(1.0)), Disk((2.0, 0.0), 0.5), order=4, T=4.0, tau=0.1)
+    letter_t = Task(
+        "line-to-T",
+        Swarm(Segment((-2.0, -1.0), (2.0, -1.0)), beta=Uniform(0.9, 1.1)),
+        Mixture((bar, stem), (0.8 / 1.52, 0.72 / 1.52)),
+        order=4,
+    )
+    far = Task(
+        "far-disk", Swarm(Disk((0.0, 0.0), 0.5), beta=Uniform(0.9, 1.1)), Disk((30.0, 0.0), 0.5), order=2, tau=0.1
+    )
+    shift = Task(
+        "disk-shift", Swarm(Disk((0.0, 0.0), 0.5), beta=Fixed(1.0)), Disk((2.0, 0.0), 0.5), order=4, T=4.0, tau=0.1
+    )
     return [letter_t, far, shift]
 
 
@@ -50,7 +58,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     cases = [tasks.get(n, reading=r) for n in tasks.names() for r in tasks.READINGS]
     # The shifted disk has one beta value: it has no functional reading (beta cannot order the robots).
-    cases += [with_reading(t, r) for t in _custom() for r in tasks.READINGS if not (t.name == "disk-shift" and r == "functional")]
+    cases += [
+        with_reading(t, r)
+        for t in _custom()
+        for r in tasks.READINGS
+        if not (t.name == "disk-shift" and r == "functional")
+    ]
     rows = []
     for task in tqdm(cases, desc="verdicts"):
         t0 = time.perf_counter()
@@ -62,18 +75,25 @@ def main(argv=None) -> int:
         sv = solution_verdict(task, sol.controls, prior=pv)
         parts = ", ".join(f"{k} {v:.3g}" for k, v in pv.bounds.items())
         f = sv.figures
-        rows.append(f"| {task.name} | {task.reading} | {pv.kind} | {pv.lower:.3g} | {parts} | {tv:.1f} | {sol.status} | "
-                    f"{sv.kind} | {f['rkhs_ratio']:.3g} | {f['w2']:.3g} | {f['w2_floor']:.3g} | "
-                    f"{'; '.join(sv.warnings) or '-'} |")
+        rows.append(
+            f"| {task.name} | {task.reading} | {pv.kind} | {pv.lower:.3g} | {parts} | {tv:.1f} | {sol.status} | "
+            f"{sv.kind} | {f['rkhs_ratio']:.3g} | {f['w2']:.3g} | {f['w2_floor']:.3g} | "
+            f"{'; '.join(sv.warnings) or '-'} |"
+        )
         tqdm.write(rows[-1])
-    lines = ["# Verdicts before and after an OCP solve", "",
-             f"Command: `python benchmarks/bench_verdict.py` ({datetime.date.today()}; 2 CPU cores shared with other jobs). "
-             "Before: `task_verdict` (bound in length units; `reach`: speed-and-horizon bound, any reading; `gelbrich`, "
-             "`transport_lp`: independent reading only; `curve`: functional curve start and area target, a priori length). "
-             "After: `solve_ocp(task)` with the task's defaults, then `solution_verdict` on 10^4 fresh robots (seed 0), "
-             "W2 on 2000-point samples against the target's floor.", "",
-             "| task | reading | before | lower bound | bounds | verdict s | IPOPT | after | RKHS ratio | W2 | floor | warnings |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|", *rows]
+    lines = [
+        "# Verdicts before and after an OCP solve",
+        "",
+        f"Command: `python benchmarks/bench_verdict.py` ({datetime.date.today()}; 2 CPU cores shared with other jobs). "
+        "Before: `task_verdict` (bound in length units; `reach`: speed-and-horizon bound, any reading; `gelbrich`, "
+        "`transport_lp`: independent reading only; `curve`: functional curve start and area target, a priori length). "
+        "After: `solve_ocp(task)` with the task's defaults, then `solution_verdict` on 10^4 fresh robots (seed 0), "
+        "W2 on 2000-point samples against the target's floor.",
+        "",
+        "| task | reading | before | lower bound | bounds | verdict s | IPOPT | after | RKHS ratio | W2 | floor | warnings |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        *rows,
+    ]
     out = Path(args.out)
     with atomic_open(out, "w") as fh:
         fh.write("\n".join(lines) + "\n")

@@ -55,25 +55,47 @@ def main(argv=None) -> None:
     p.add_argument("--robots", type=int, default=10_000)
     p.add_argument("--episodes", type=int, default=2)
     p.add_argument("--eval-seed", type=int, default=123)
-    p.add_argument("--extra-eval-seeds", nargs="*", type=int, default=[],
-                   help="also evaluate each trained policy on the evaluate_on_swarm swarms of these evaluation seeds "
-                        "(JSON key w2_eval: seed -> W2)")
-    p.add_argument("--compare-seeds", nargs="*", type=int, default=[],
-                   help="also evaluate each trained policy on momentctl.compare's nominal swarms of these seeds (the "
-                        "scoreboard's evaluation; JSON key w2_compare: seed -> W2)")
+    p.add_argument(
+        "--extra-eval-seeds",
+        nargs="*",
+        type=int,
+        default=[],
+        help="also evaluate each trained policy on the evaluate_on_swarm swarms of these evaluation seeds "
+        "(JSON key w2_eval: seed -> W2)",
+    )
+    p.add_argument(
+        "--compare-seeds",
+        nargs="*",
+        type=int,
+        default=[],
+        help="also evaluate each trained policy on momentctl.compare's nominal swarms of these seeds (the "
+        "scoreboard's evaluation; JSON key w2_compare: seed -> W2)",
+    )
     p.add_argument("--label", default="")
     p.add_argument("--ocp", action="store_true", help="also score the OCP-inf on the same swarms")
-    p.add_argument("--hold", nargs="*", type=int, default=[],
-                   help="with --ocp: also score the OCP inputs held constant over blocks of each of these many steps "
-                        "(what an action repeat of k costs the OCP itself)")
+    p.add_argument(
+        "--hold",
+        nargs="*",
+        type=int,
+        default=[],
+        help="with --ocp: also score the OCP inputs held constant over blocks of each of these many steps "
+        "(what an action repeat of k costs the OCP itself)",
+    )
     p.add_argument("--no-train", action="store_true", help="only the OCP rows")
-    p.add_argument("--u-bias", type=float, default=None,
-                   help="start the policy's mean turn-rate action at this value (normalized units) instead of 0: "
-                        "breaks the mirror symmetry of a straight translation")
+    p.add_argument(
+        "--u-bias",
+        type=float,
+        default=None,
+        help="start the policy's mean turn-rate action at this value (normalized units) instead of 0: "
+        "breaks the mirror symmetry of a straight translation",
+    )
     p.add_argument("--out", type=Path, default=None, help="append one JSON line per run here")
-    p.add_argument("--inputs", action="store_true",
-                   help="also record the trained policy's inputs on one fresh tracked set (u/u_max, v/v_max every 10th "
-                        "step, and the turn integral U at the end of every 10th step) in the JSON line")
+    p.add_argument(
+        "--inputs",
+        action="store_true",
+        help="also record the trained policy's inputs on one fresh tracked set (u/u_max, v/v_max every 10th "
+        "step, and the turn integral U at the end of every 10th step) in the JSON line",
+    )
     a = p.parse_args(argv)
     import torch
     from swarm_score import evaluate_on_swarm
@@ -90,29 +112,53 @@ def main(argv=None) -> None:
 
             sol = solve_ocp(task, ensemble="quadrature", seed=0).controls
             s = evaluate_on_swarm(sol, task, n_robots=a.robots, n_episodes=a.episodes, seed=a.eval_seed)
-            rows.append({"task": name, "label": "ocp-inf", "w2": s.mean_w2, "rkhs": s.mean_rkhs_ratio,
-                         "w2_floor": float(s.w2_floor.mean())})
+            rows.append(
+                {
+                    "task": name,
+                    "label": "ocp-inf",
+                    "w2": s.mean_w2,
+                    "rkhs": s.mean_rkhs_ratio,
+                    "w2_floor": float(s.w2_floor.mean()),
+                }
+            )
             from momentctl.controls import ControlSignal
 
             for k in a.hold:
                 u, v = sol.u.copy(), sol.v.copy()
                 for i in range(0, task.n_steps, k):  # loop over blocks of time steps
-                    u[i:i + k], v[i:i + k] = u[i:i + k].mean(), v[i:i + k].mean()
-                s = evaluate_on_swarm(ControlSignal(sol.times, u, v), task, n_robots=a.robots, n_episodes=a.episodes,
-                                      seed=a.eval_seed)
-                rows.append({"task": name, "label": f"ocp-inf held {k} steps", "w2": s.mean_w2, "rkhs": s.mean_rkhs_ratio})
-        for seed in ([] if a.no_train else a.seeds):
+                    u[i : i + k], v[i : i + k] = u[i : i + k].mean(), v[i : i + k].mean()
+                s = evaluate_on_swarm(
+                    ControlSignal(sol.times, u, v), task, n_robots=a.robots, n_episodes=a.episodes, seed=a.eval_seed
+                )
+                rows.append(
+                    {"task": name, "label": f"ocp-inf held {k} steps", "w2": s.mean_w2, "rkhs": s.mean_rkhs_ratio}
+                )
+        for seed in [] if a.no_train else a.seeds:
             t0 = time.perf_counter()
             extra = {} if a.u_bias is None else {"callback": _UBias(a.u_bias)}
             ctrl = train_ppo(task, a.steps, seed=seed, progress_bar=False, **kw, **extra)
             wall = time.perf_counter() - t0
             s = evaluate_on_swarm(ctrl, task, n_robots=a.robots, n_episodes=a.episodes, seed=a.eval_seed)
-            rows.append({"task": name, "label": a.label, "kwargs": kw, "seed": seed, "steps": a.steps, "u_bias": a.u_bias,
-                         "w2": s.mean_w2, "rkhs": s.mean_rkhs_ratio, "train_wall_s": round(wall, 1),
-                         "selected": ctrl.history.get("selected"), "load": os.getloadavg()[0]})
+            rows.append(
+                {
+                    "task": name,
+                    "label": a.label,
+                    "kwargs": kw,
+                    "seed": seed,
+                    "steps": a.steps,
+                    "u_bias": a.u_bias,
+                    "w2": s.mean_w2,
+                    "rkhs": s.mean_rkhs_ratio,
+                    "train_wall_s": round(wall, 1),
+                    "selected": ctrl.history.get("selected"),
+                    "load": os.getloadavg()[0],
+                }
+            )
             if a.extra_eval_seeds:
-                rows[-1]["w2_eval"] = {str(es): evaluate_on_swarm(ctrl, task, n_robots=a.robots, n_episodes=a.episodes,
-                                                                  seed=es).mean_w2 for es in a.extra_eval_seeds}
+                rows[-1]["w2_eval"] = {
+                    str(es): evaluate_on_swarm(ctrl, task, n_robots=a.robots, n_episodes=a.episodes, seed=es).mean_w2
+                    for es in a.extra_eval_seeds
+                }
             if a.compare_seeds:
                 from momentctl.compare import compare
 

@@ -58,12 +58,26 @@ class SwarmScore:
         return float(np.mean(self.rkhs_ratio))
 
     def as_dict(self) -> dict:
-        return {"w2": self.w2.tolist(), "w2_floor": self.w2_floor.tolist(), "rkhs_ratio": self.rkhs_ratio.tolist(),
-                "rkhs_floor": self.rkhs_floor.tolist(), "mean_w2": self.mean_w2, "mean_rkhs_ratio": self.mean_rkhs_ratio}
+        return {
+            "w2": self.w2.tolist(),
+            "w2_floor": self.w2_floor.tolist(),
+            "rkhs_ratio": self.rkhs_ratio.tolist(),
+            "rkhs_floor": self.rkhs_floor.tolist(),
+            "mean_w2": self.mean_w2,
+            "mean_rkhs_ratio": self.mean_rkhs_ratio,
+        }
 
 
-def evaluate_on_swarm(controller, task: Task, *, n_robots: int = 10_000, n_episodes: int = 3, seed: int = 0,
-                      n_tracked: int = 30, w2_n: int = 2000) -> SwarmScore:
+def evaluate_on_swarm(
+    controller,
+    task: Task,
+    *,
+    n_robots: int = 10_000,
+    n_episodes: int = 3,
+    seed: int = 0,
+    n_tracked: int = 30,
+    w2_n: int = 2000,
+) -> SwarmScore:
     """Run ``controller`` on ``n_episodes`` fresh swarms of ``n_robots`` and score the final pattern.
 
     Parameters

@@ -53,8 +53,10 @@ def _summary_table(names, out: Path, reading: str) -> str:
         g = df.groupby("controller", sort=False)[cols]
         mean, std = g.mean(), g.std(ddof=1).fillna(0.0)
         t = tasks.get(n, reading=reading)
-        parts.append(f"### {n}, {reading} reading (order {t.order}; {df['seed'].nunique()} seeds, "
-                     f"{int(df['n_eval'].iloc[0])} fresh robots)\n")
+        parts.append(
+            f"### {n}, {reading} reading (order {t.order}; {df['seed'].nunique()} seeds, "
+            f"{int(df['n_eval'].iloc[0])} fresh robots)\n"
+        )
         parts.append("| controller | " + " | ".join(cols) + " |")
         parts.append("|---|" + "---|" * len(cols))
         for c in mean.index:
@@ -79,8 +81,9 @@ def _provenance(names, metas) -> list[str]:
     latest: dict[str, dict[str, list[str]]] = {}
     times: dict[str, list[str]] = {}
     for n, m in zip(names, metas):
-        hist = m.get("row_history") or [{"command": m.get("command", "?"), "time_utc": m.get("time_utc", "?"),
-                                         "controllers": ["(all rows)"]}]
+        hist = m.get("row_history") or [
+            {"command": m.get("command", "?"), "time_utc": m.get("time_utc", "?"), "controllers": ["(all rows)"]}
+        ]
         writer = {}
         for e in hist:
             for c in e["controllers"]:
@@ -118,13 +121,19 @@ def _results_md(names, out: Path, quick: bool) -> str:
             continue
         metas = [json.loads((out / reading / n / "metadata.json").read_text()) for n in present]
         m0 = metas[0]
-        text += [f"## {reading.capitalize()} reading", "",
-                 f"{'Quick' if quick else 'Paper scale'}; last finished {max(m.get('time_utc', '') for m in metas)}. "
-                 "Which command wrote which rows (a row rerun, `--controllers`, replaces only its controllers' rows "
-                 "on the same swarms):", "",
-                 *_provenance(present, metas), "",
-                 f"Machine: {m0.get('machine')}, Python {m0.get('python')}; versions {m0.get('versions')}.", "",
-                 _summary_table(present, out / reading, reading)]
+        text += [
+            f"## {reading.capitalize()} reading",
+            "",
+            f"{'Quick' if quick else 'Paper scale'}; last finished {max(m.get('time_utc', '') for m in metas)}. "
+            "Which command wrote which rows (a row rerun, `--controllers`, replaces only its controllers' rows "
+            "on the same swarms):",
+            "",
+            *_provenance(present, metas),
+            "",
+            f"Machine: {m0.get('machine')}, Python {m0.get('python')}; versions {m0.get('versions')}.",
+            "",
+            _summary_table(present, out / reading, reading),
+        ]
     return "\n".join(text) + "\n"
 
 
@@ -137,20 +146,40 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--jobs", type=int, default=None, help="worker processes / local Ray CPUs (default: all cores)")
-    p.add_argument("--executor", choices=("serial", "processes", "ray"), default="processes",
-                   help="where the (controller, seed) jobs run (default processes)")
+    p.add_argument(
+        "--executor",
+        choices=("serial", "processes", "ray"),
+        default="processes",
+        help="where the (controller, seed) jobs run (default processes)",
+    )
     p.add_argument("--address", default=None, help="Ray cluster for --executor ray: 'auto' or 'ray://HOST:10001'")
     p.add_argument("--fresh", action="store_true", help="start over instead of resuming finished tasks and jobs")
     p.add_argument("--out", type=Path, default=HERE / "results")
-    p.add_argument("--scenarios", nargs="+", default=["all"],
-                   help="robustness scenarios: 'all', or scenario names (momentctl.compare.scenarios; default all)")
-    p.add_argument("--reading", choices=("independent", "functional", "both"), default="both",
-                   help="reading of the beta/position coupling (default both: results/<reading>/<task>/)")
-    p.add_argument("--controllers", nargs="+", default=None, metavar="NAME",
-                   help="rerun only these controllers of finished tasks and merge their rows into the stored "
-                        "results (same swarms; momentctl.workflows.rerun_controllers)")
-    p.add_argument("--summary-only", action="store_true",
-                   help="run nothing: rewrite RESULTS.md from the results already under --out")
+    p.add_argument(
+        "--scenarios",
+        nargs="+",
+        default=["all"],
+        help="robustness scenarios: 'all', or scenario names (momentctl.compare.scenarios; default all)",
+    )
+    p.add_argument(
+        "--reading",
+        choices=("independent", "functional", "both"),
+        default="both",
+        help="reading of the beta/position coupling (default both: results/<reading>/<task>/)",
+    )
+    p.add_argument(
+        "--controllers",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="rerun only these controllers of finished tasks and merge their rows into the stored "
+        "results (same swarms; momentctl.workflows.rerun_controllers)",
+    )
+    p.add_argument(
+        "--summary-only",
+        action="store_true",
+        help="run nothing: rewrite RESULTS.md from the results already under --out",
+    )
     args = p.parse_args(argv)
     names = args.tasks or tasks.names()
     for n in names:
@@ -162,8 +191,11 @@ def main(argv=None) -> int:
 
     readings = ("independent", "functional") if args.reading == "both" else (args.reading,)
     scenarios = args.scenarios[0] if len(args.scenarios) == 1 else list(args.scenarios)
-    cfg = replace(ReproduceConfig.quick(args.seed) if args.quick else ReproduceConfig.paper(args.seed),
-                  scenarios=scenarios, readings=readings)
+    cfg = replace(
+        ReproduceConfig.quick(args.seed) if args.quick else ReproduceConfig.paper(args.seed),
+        scenarios=scenarios,
+        readings=readings,
+    )
     t0 = time.perf_counter()
     walls = {}
     if not args.summary_only:
@@ -172,11 +204,23 @@ def main(argv=None) -> int:
                 for n in names:
                     t1 = time.perf_counter()
                     if args.controllers:
-                        rerun_controllers(tasks.get(n, reading=reading), args.out / reading, cfg, args.controllers,
-                                          progress=True, executor=ex)
+                        rerun_controllers(
+                            tasks.get(n, reading=reading),
+                            args.out / reading,
+                            cfg,
+                            args.controllers,
+                            progress=True,
+                            executor=ex,
+                        )
                     else:
-                        reproduce_task(tasks.get(n, reading=reading), args.out / reading, cfg, progress=True, executor=ex,
-                                       fresh=args.fresh)
+                        reproduce_task(
+                            tasks.get(n, reading=reading),
+                            args.out / reading,
+                            cfg,
+                            progress=True,
+                            executor=ex,
+                            fresh=args.fresh,
+                        )
                     walls[(reading, n)] = time.perf_counter() - t1
                     print(f"{n} ({reading} reading): done in {walls[(reading, n)]:.0f} s", flush=True)
     wall = time.perf_counter() - t0

@@ -14,12 +14,22 @@ import os
 import shutil
 import signal
 import tempfile
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import IO, Any, Iterator
+from typing import IO, Any
 
-__all__ = ["atomic_open", "write_json", "read_json", "FormatError", "OutputError", "run_metadata", "check_out_dir",
-           "staged_run_dir", "clean_temp_files"]
+__all__ = [
+    "atomic_open",
+    "write_json",
+    "read_json",
+    "FormatError",
+    "OutputError",
+    "run_metadata",
+    "check_out_dir",
+    "staged_run_dir",
+    "clean_temp_files",
+]
 
 
 def _current_umask() -> int:
@@ -107,7 +117,9 @@ def read_json(path: str | os.PathLike, fmt: str, max_version: int) -> dict[str, 
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise FormatError(f"{path}: not a valid JSON file ({exc})") from exc
     if not isinstance(doc, dict) or doc.get("format") != fmt:
-        raise FormatError(f"{path}: expected format {fmt!r}, found {doc.get('format') if isinstance(doc, dict) else type(doc).__name__!r}")
+        raise FormatError(
+            f"{path}: expected format {fmt!r}, found {doc.get('format') if isinstance(doc, dict) else type(doc).__name__!r}"
+        )
     version = doc.get("format_version")
     # bool is an int in Python: `true` must not read as version 1.
     if isinstance(version, bool) or not isinstance(version, int) or not 1 <= version <= max_version:
@@ -123,7 +135,19 @@ def run_metadata(seed: int | None = None, argv: list[str] | None = None) -> dict
     from importlib import metadata
 
     versions = {}
-    for pkg in ("momentctl", "numpy", "scipy", "casadi", "torch", "stable-baselines3", "gymnasium", "cvxpy", "control", "POT", "mujoco"):
+    for pkg in (
+        "momentctl",
+        "numpy",
+        "scipy",
+        "casadi",
+        "torch",
+        "stable-baselines3",
+        "gymnasium",
+        "cvxpy",
+        "control",
+        "POT",
+        "mujoco",
+    ):
         try:
             versions[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
@@ -214,8 +238,10 @@ def check_out_dir(path: str | os.PathLike | None, name: str = "--out", *, replac
     except OSError as exc:
         raise OutputError(f"{name} {str(path)!r}: cannot write there ({exc.strerror or exc})") from exc
     if replace and path.exists() and any(path.iterdir()) and not _is_run_folder(path):
-        raise OutputError(f"{name} {str(path)!r}: exists, is not empty and is not a momentctl run folder "
-                          f"(no {RUN_MARKER} or metadata.json); choose a new or empty folder")
+        raise OutputError(
+            f"{name} {str(path)!r}: exists, is not empty and is not a momentctl run folder "
+            f"(no {RUN_MARKER} or metadata.json); choose a new or empty folder"
+        )
     return path
 
 

@@ -42,7 +42,9 @@ def check_positive(value: Any, name: str) -> float:
     return value
 
 
-def check_finite_array(a: Any, name: str, shape_tail: tuple[int, ...] | None = None, ndim: int | None = None) -> np.ndarray:
+def check_finite_array(
+    a: Any, name: str, shape_tail: tuple[int, ...] | None = None, ndim: int | None = None
+) -> np.ndarray:
     """Return ``a`` as a float array, checking finiteness and (optionally) trailing shape."""
     try:
         arr = np.asarray(a, dtype=float)
@@ -51,7 +53,7 @@ def check_finite_array(a: Any, name: str, shape_tail: tuple[int, ...] | None = N
     if ndim is not None and arr.ndim != ndim:
         raise ValueError(f"{name} must have {ndim} dimensions, got shape {arr.shape}")
     if shape_tail is not None:
-        tail = arr.shape[arr.ndim - len(shape_tail):] if arr.ndim >= len(shape_tail) else None
+        tail = arr.shape[arr.ndim - len(shape_tail) :] if arr.ndim >= len(shape_tail) else None
         if tail != tuple(shape_tail):
             raise ValueError(f"{name} must have trailing shape {tuple(shape_tail)}, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -89,5 +91,7 @@ def check_memory(n_bytes: float, what: str) -> None:
     except (ValueError, OSError, AttributeError):  # not available on this platform
         return
     if n_bytes > 0.5 * total:
-        raise CLIError(f"{what} needs about {n_bytes / 2**30:.3g} GiB of memory, more than half of this "
-                       f"machine's {total / 2**30:.3g} GiB; use a smaller value")
+        raise CLIError(
+            f"{what} needs about {n_bytes / 2**30:.3g} GiB of memory, more than half of this "
+            f"machine's {total / 2**30:.3g} GiB; use a smaller value"
+        )

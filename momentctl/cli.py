@@ -43,10 +43,12 @@ def _set_threads() -> None:
 
 def _describe(t) -> list[str]:
     """A task in four lines: sizes, swarm, target, notes."""
-    return [f"{t.name}: order {t.order}, T={t.T}, tau={t.tau}, |u|<={t.u_max}, |v|<={t.v_max}",
-            f"    initial {t.swarm.initial!r}, beta {t.swarm.beta!r}, heading {t.swarm.heading!r}, coupling {t.swarm.coupling}",
-            f"    target  {t.target!r}",
-            f"    {t.notes}"]
+    return [
+        f"{t.name}: order {t.order}, T={t.T}, tau={t.tau}, |u|<={t.u_max}, |v|<={t.v_max}",
+        f"    initial {t.swarm.initial!r}, beta {t.swarm.beta!r}, heading {t.swarm.heading!r}, coupling {t.swarm.coupling}",
+        f"    target  {t.target!r}",
+        f"    {t.notes}",
+    ]
 
 
 def _cmd_tasks(args) -> int:
@@ -164,7 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     def common(sp, out_default=None):
         # str, not Path: Path("") is "." and an empty --out must be refused, not written to the cwd.
-        sp.add_argument("--out", type=str, default=out_default, help="output folder (replaced as a whole by the new run)")
+        sp.add_argument(
+            "--out", type=str, default=out_default, help="output folder (replaced as a whole by the new run)"
+        )
         sp.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
         sp.add_argument("--quick", action="store_true", help="reduced sizes: finishes in minutes on 2 cores")
 
@@ -175,8 +179,12 @@ def build_parser() -> argparse.ArgumentParser:
     tsub = sp.add_subparsers(dest="tasks_command", required=False, metavar="{show,new}")
     tp = tsub.add_parser("show", help="describe one task (a name or a task file), its verdict, and draw it")
     tp.add_argument("task", help="a registered task name or a task file (.toml)")
-    tp.add_argument("--reading", choices=("independent", "functional"), default=None,
-                    help="reading of the beta/position coupling (default: the file's, or independent)")
+    tp.add_argument(
+        "--reading",
+        choices=("independent", "functional"),
+        default=None,
+        help="reading of the beta/position coupling (default: the file's, or independent)",
+    )
     tp.add_argument("--out", type=str, default=None, help="folder for <name>.png (default runs/tasks)")
     tp.add_argument("--seed", type=int, default=0, help="seed of the drawn samples (default 0)")
     tp = tsub.add_parser("new", help="write a commented task file to start from (it loads as it is)")

@@ -10,8 +10,9 @@ need (measurement noise, actuation noise, robots dropping out).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -45,9 +46,11 @@ class OpenLoopPolicy:
 
     def reset(self, task, rng) -> None:
         if self.signal.n_steps != task.n_steps or not np.allclose(self.signal.times, task.times):
-            raise ValueError(f"signal's grid ({self.signal.n_steps} steps over [{self.signal.times[0]:g}, {self.signal.times[-1]:g}]) "
-                             f"differs from task {task.name!r}'s ({task.n_steps} steps of {task.tau:g} up to {task.T:g}); "
-                             "use ControlSignal.resample(task.times)")
+            raise ValueError(
+                f"signal's grid ({self.signal.n_steps} steps over [{self.signal.times[0]:g}, {self.signal.times[-1]:g}]) "
+                f"differs from task {task.name!r}'s ({task.n_steps} steps of {task.tau:g} up to {task.T:g}); "
+                "use ControlSignal.resample(task.times)"
+            )
 
     def act(self, step, t, tracked_positions):
         return float(self.signal.u[step]), float(self.signal.v[step])

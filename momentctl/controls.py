@@ -54,7 +54,9 @@ class ControlSignal:
             raise ValueError("times must be strictly increasing")
         n = times.size - 1
         if u.shape != (n,) or v.shape != (n,):
-            raise ValueError(f"u and v must have shape ({n},) to match times of shape ({n + 1},); got {u.shape} and {v.shape}")
+            raise ValueError(
+                f"u and v must have shape ({n},) to match times of shape ({n + 1},); got {u.shape} and {v.shape}"
+            )
         for name, arr in (("times", times), ("u", u), ("v", v)):
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
@@ -62,14 +64,14 @@ class ControlSignal:
 
     # ------------------------------------------------------------------ constructors
     @classmethod
-    def constant(cls, u: float, v: float, T: float = 10.0, tau: float = 0.05) -> "ControlSignal":
+    def constant(cls, u: float, v: float, T: float = 10.0, tau: float = 0.05) -> ControlSignal:
         """The same (u, v) on a uniform grid of step ``tau`` up to ``T``."""
         times = uniform_grid(T, tau)
         n = times.size - 1
         return cls(times, np.full(n, float(u)), np.full(n, float(v)))
 
     @classmethod
-    def zeros(cls, T: float = 10.0, tau: float = 0.05) -> "ControlSignal":
+    def zeros(cls, T: float = 10.0, tau: float = 0.05) -> ControlSignal:
         """No motion at all: the swarm keeps its initial pattern."""
         return cls.constant(0.0, 0.0, T, tau)
 
@@ -106,7 +108,7 @@ class ControlSignal:
         idx = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, self.n_steps - 1)
         return self.values[idx]
 
-    def resample(self, times: np.ndarray) -> "ControlSignal":
+    def resample(self, times: np.ndarray) -> ControlSignal:
         """The same signal on another grid, taking the value at each new interval's midpoint.
 
         Used to warm-start a solver on a finer or coarser grid.
@@ -116,11 +118,13 @@ class ControlSignal:
         vals = self.at(mid)
         return ControlSignal(times, vals[:, 0], vals[:, 1], dict(self.metadata))
 
-    def clipped(self, u_max: float, v_max: float) -> "ControlSignal":
+    def clipped(self, u_max: float, v_max: float) -> ControlSignal:
         """The signal saturated at ``|u| <= u_max``, ``|v| <= v_max``."""
         u_max = check_positive(u_max, "u_max")
         v_max = check_positive(v_max, "v_max")
-        return ControlSignal(self.times, np.clip(self.u, -u_max, u_max), np.clip(self.v, -v_max, v_max), dict(self.metadata))
+        return ControlSignal(
+            self.times, np.clip(self.u, -u_max, u_max), np.clip(self.v, -v_max, v_max), dict(self.metadata)
+        )
 
     # ------------------------------------------------------------------ files
     def save(self, path: str | os.PathLike) -> Path:
@@ -140,7 +144,7 @@ class ControlSignal:
         )
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "ControlSignal":
+    def load(cls, path: str | os.PathLike) -> ControlSignal:
         """Read a signal written by :meth:`save`."""
         doc = read_json(path, _FORMAT, _VERSION)
         try:
@@ -150,7 +154,7 @@ class ControlSignal:
             raise FormatError(f"{path}: not a valid {_FORMAT} file ({type(exc).__name__}: {exc})") from exc
 
 
-def check_grid(signal: "ControlSignal", task, name: str = "signal") -> "ControlSignal":
+def check_grid(signal: ControlSignal, task, name: str = "signal") -> ControlSignal:
     """Refuse a signal on another time grid than ``task``'s, or recorded for another task (the one check every consumer makes).
 
     A signal on another grid would be scored at the wrong times or stretched silently; the
@@ -163,13 +167,17 @@ def check_grid(signal: "ControlSignal", task, name: str = "signal") -> "ControlS
     rec = signal.metadata.get("task") if isinstance(signal.metadata, dict) else None
     digest = getattr(task, "digest", None)
     if isinstance(rec, dict) and rec.get("digest") is not None and digest is not None and rec["digest"] != digest:
-        raise ValueError(f"{name}: its controls were made for task {rec.get('name')!r} (digest {rec['digest']}), not for task "
-                         f"{task.name!r} (digest {digest}); solve this task, or pass the task file it was solved for")
+        raise ValueError(
+            f"{name}: its controls were made for task {rec.get('name')!r} (digest {rec['digest']}), not for task "
+            f"{task.name!r} (digest {digest}); solve this task, or pass the task file it was solved for"
+        )
     times = np.asarray(task.times, dtype=float)
     if signal.n_steps != times.size - 1 or not np.allclose(signal.times, times):
-        raise ValueError(f"{name}: its signal's grid ({signal.n_steps} steps over [{signal.times[0]:g}, {signal.times[-1]:g}]) "
-                         f"differs from task {task.name!r}'s ({task.n_steps} steps of {task.tau:g} up to {task.T:g}); "
-                         "resample it with signal.resample(task.times)")
+        raise ValueError(
+            f"{name}: its signal's grid ({signal.n_steps} steps over [{signal.times[0]:g}, {signal.times[-1]:g}]) "
+            f"differs from task {task.name!r}'s ({task.n_steps} steps of {task.tau:g} up to {task.T:g}); "
+            "resample it with signal.resample(task.times)"
+        )
     return signal
 
 

@@ -8,9 +8,10 @@ moments and the optimal-control solver integrate over the law with it.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -130,7 +131,13 @@ class TruncatedNormal(ScalarLaw):
             raise ValueError(f"TruncatedNormal needs finite low < high, got low={self.low}, high={self.high}")
         from scipy import stats  # lazy: scipy.stats costs ~1 s at import
 
-        object.__setattr__(self, "_dist", stats.truncnorm((self.low - self.loc) / self.std, (self.high - self.loc) / self.std, loc=self.loc, scale=self.std))
+        object.__setattr__(
+            self,
+            "_dist",
+            stats.truncnorm(
+                (self.low - self.loc) / self.std, (self.high - self.loc) / self.std, loc=self.loc, scale=self.std
+            ),
+        )
 
     def _sample(self, n, rng):
         return self._dist.ppf(rng.random(n))
@@ -200,7 +207,11 @@ class Discrete(ScalarLaw):
         vals = check_finite_array(self.values, "values", ndim=1)
         if vals.size == 0:
             raise ValueError("values must hold at least one value")
-        p = np.full(vals.size, 1.0 / vals.size) if self.probs is None else check_finite_array(self.probs, "probs", ndim=1)
+        p = (
+            np.full(vals.size, 1.0 / vals.size)
+            if self.probs is None
+            else check_finite_array(self.probs, "probs", ndim=1)
+        )
         if p.shape != vals.shape or np.any(p < 0) or not np.isclose(p.sum(), 1.0, rtol=0.0, atol=1e-12):
             raise ValueError(f"probs must be {vals.size} non-negative numbers summing to 1")
         object.__setattr__(self, "values", tuple(vals.tolist()))
@@ -243,6 +254,6 @@ def as_law(x: Any, name: str) -> ScalarLaw:
         return x
     if isinstance(x, (int, float, np.floating, np.integer)) and not isinstance(x, bool):
         return Fixed(float(x))
-    raise TypeError(f"{name} must be a number or a momentctl.distributions law (Uniform, TruncatedNormal, Discrete, Fixed), got {type(x).__name__}")
-
-
+    raise TypeError(
+        f"{name} must be a number or a momentctl.distributions law (Uniform, TruncatedNormal, Discrete, Fixed), got {type(x).__name__}"
+    )

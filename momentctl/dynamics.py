@@ -47,7 +47,11 @@ def moment_rates(states, beta, u, v, order: int, weights=None) -> np.ndarray:
     check_finite_array(u, "u")
     v = check_finite_array(v, "v")
     n = s.shape[-2]
-    w = np.full(s.shape[:-1], 1.0 / n) if weights is None else _broadcast_weights(check_finite_array(weights, "weights"), s.shape[:-1])
+    w = (
+        np.full(s.shape[:-1], 1.0 / n)
+        if weights is None
+        else _broadcast_weights(check_finite_array(weights, "weights"), s.shape[:-1])
+    )
     exps = np.arange(order + 1)
     x, y, th = s[..., 0], s[..., 1], s[..., 2]
     px = x[..., None] ** exps

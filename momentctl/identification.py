@@ -39,8 +39,17 @@ from .distributions import Fixed, ScalarLaw
 from .latent import DECISION_STEP, decision_step
 from .simulate import simulate
 
-__all__ = ["BetaEstimate", "identify_beta", "EstimatedBetaLaw", "estimate_beta_law", "OnlineBetaFilter",
-           "EVIDENCE_Z", "evidence_features", "EvidenceFilter", "LawTracker"]
+__all__ = [
+    "BetaEstimate",
+    "identify_beta",
+    "EstimatedBetaLaw",
+    "estimate_beta_law",
+    "OnlineBetaFilter",
+    "EVIDENCE_Z",
+    "evidence_features",
+    "EvidenceFilter",
+    "LawTracker",
+]
 
 _GOLDEN = 0.5 * (np.sqrt(5.0) - 1.0)
 _SIGMA_FLOOR = 1e-6  # position units: below it the prior's pull on an informative fit is < 1e-8
@@ -85,7 +94,7 @@ def _profile(b, obs, ctrl: ControlSignal, theta0):
     th = np.broadcast_to(theta0 if known else 0.0, b.shape)
     s0 = np.zeros(b.shape + (3,))
     s0[..., 2] = th
-    D = simulate(s0, b, ctrl)[..., :2]                       # (L+1, ..., n, 2)
+    D = simulate(s0, b, ctrl)[..., :2]  # (L+1, ..., n, 2)
     P = obs.reshape((obs.shape[0],) + (1,) * (b.ndim - 1) + obs.shape[1:])
     Pc = P - P.mean(axis=0)
     Dc = D - D.mean(axis=0)
@@ -95,7 +104,7 @@ def _profile(b, obs, ctrl: ControlSignal, theta0):
     # 2-D Procrustes: the rotation that best maps the centred displacement onto the observation.
     dot = np.sum(Dc[..., 0] * Pc[..., 0] + Dc[..., 1] * Pc[..., 1], axis=0)
     crs = np.sum(Dc[..., 0] * Pc[..., 1] - Dc[..., 1] * Pc[..., 0], axis=0)
-    rss = np.sum(Pc ** 2, axis=(0, -1)) + np.sum(Dc ** 2, axis=(0, -1)) - 2.0 * np.hypot(dot, crs)
+    rss = np.sum(Pc**2, axis=(0, -1)) + np.sum(Dc**2, axis=(0, -1)) - 2.0 * np.hypot(dot, crs)
     return np.maximum(rss, 0.0), D, np.arctan2(crs, dot)
 
 
@@ -191,8 +200,9 @@ def identify_beta(
     n = obs.shape[1]
     th = None if theta0 is None else np.broadcast_to(np.asarray(theta0, float), (n,)).copy()
     if L == 0:
-        return BetaEstimate(np.full(n, mu0), np.full(n, s0), np.zeros(n), float("nan"),
-                            np.zeros(n) if th is None else th, obs[0].copy())
+        return BetaEstimate(
+            np.full(n, mu0), np.full(n, s0), np.zeros(n), float("nan"), np.zeros(n) if th is None else th, obs[0].copy()
+        )
     lo, hi = beta_range if beta_range is not None else (max(mu0 - 5 * s0, 0.01), mu0 + 5 * s0)
     if not 0 < lo < hi:
         raise ValueError(f"beta_range must satisfy 0 < low < high, got ({lo}, {hi})")
@@ -218,7 +228,7 @@ def identify_beta(
     Dm = _profile(b - h, obs, ctrl, th_hat)[1]
     dD = (Dp - Dm) / (2 * h)
     dD = dD - dD.mean(axis=0)
-    info = np.sum(dD ** 2, axis=(0, -1))
+    info = np.sum(dD**2, axis=(0, -1))
     std = 1.0 / np.sqrt(info / sig**2 + 1.0 / s0**2)
     x0 = np.mean(obs - D, axis=0)
     rms = np.sqrt(np.sum((obs - x0 - D) ** 2, axis=(0, -1)) / (2 * dof))
@@ -384,14 +394,18 @@ def estimate_beta_law(
         keep &= est.residual_rms <= 2.0 * max(est.noise_std, 1e-6) + 1e-9
     b, s = est.beta[keep], est.std[keep]
     if b.size < min_informative:
-        return EstimatedBetaLaw(design, 1.0, b, 0.0, reason=f"{b.size} informative estimates (< {min_informative}): design law kept")
+        return EstimatedBetaLaw(
+            design, 1.0, b, 0.0, reason=f"{b.size} informative estimates (< {min_informative}): design law kept"
+        )
     sd = float(np.std(b, ddof=1))
     iqr = float(np.subtract(*np.percentile(b, [75, 25])))
     spread = min(sd, iqr / 1.34) if iqr > 0 else sd
     h = max(0.9 * spread * b.size ** (-0.2), 1e-3 * float(np.mean(b)))
     outside = (b < design.low - 3 * s - 1e-9) | (b > design.high + 3 * s + 1e-9)
     if np.any(outside):
-        return EstimatedBetaLaw(design, 0.0, b, h, reason=f"{int(outside.sum())} estimate(s) outside the design support")
+        return EstimatedBetaLaw(
+            design, 0.0, b, h, reason=f"{int(outside.sum())} estimate(s) outside the design support"
+        )
     if not design.continuous or not design.high > design.low:
         return EstimatedBetaLaw(design, 1.0, b, h, reason="design law not continuous: kept (support consistent)")
     from scipy import stats
@@ -444,8 +458,15 @@ class OnlineBetaFilter:
     n_features = 3
     _MIN_DOF = 4  # fewer residual degrees of freedom than this: the noise level is not estimated yet
 
-    def __init__(self, prior: ScalarLaw, tau: float, *, theta0: float | None = None,
-                 noise_std: float | None = None, grid_points: int = 121):
+    def __init__(
+        self,
+        prior: ScalarLaw,
+        tau: float,
+        *,
+        theta0: float | None = None,
+        noise_std: float | None = None,
+        grid_points: int = 121,
+    ):
         if not isinstance(prior, ScalarLaw):
             raise TypeError(f"prior must be a momentctl.distributions law, got {type(prior).__name__}")
         if not (np.isfinite(tau) and tau > 0):
@@ -529,8 +550,12 @@ class OnlineBetaFilter:
         L = self._L
         C = self._SpD - self._Sp[:, :, None] * np.conj(self._SD)[:, None, :] / L
         fit = np.abs(C) if self.theta0 is None else C.real
-        rss = (self._Spp - np.abs(self._Sp) ** 2 / L)[:, :, None] + (self._SDD - np.abs(self._SD) ** 2 / L)[:, None, :] - 2 * fit
-        return np.maximum(rss, 0.0)                                   # (B, n, G)
+        rss = (
+            (self._Spp - np.abs(self._Sp) ** 2 / L)[:, :, None]
+            + (self._SDD - np.abs(self._SD) ** 2 / L)[:, None, :]
+            - 2 * fit
+        )
+        return np.maximum(rss, 0.0)  # (B, n, G)
 
     def _estimate(self):
         if self._cache is not None:
@@ -545,11 +570,11 @@ class OnlineBetaFilter:
             return self._cache
         rss = self._rss()
         if self.noise_std is None:
-            sig = np.sqrt(np.median(rss.min(axis=2), axis=1) / dof)        # (B,)
+            sig = np.sqrt(np.median(rss.min(axis=2), axis=1) / dof)  # (B,)
         else:
             sig = np.full(B, self.noise_std)
         s2 = np.maximum(sig, _SIGMA_FLOOR)[:, None, None] ** 2
-        f = rss / s2 + self._prior_pen                                  # 2 x negative log posterior
+        f = rss / s2 + self._prior_pen  # 2 x negative log posterior
         G = self.grid.size
         k = np.clip(np.argmin(f, axis=2), 1, G - 2)[..., None]
         fm, f0, fp = (np.take_along_axis(f, k + d, axis=2)[..., 0] for d in (-1, 0, 1))
@@ -588,9 +613,9 @@ class OnlineBetaFilter:
         beta, std, _ = self._estimate()
         n = beta.shape[1]
         m = beta.mean(axis=1)
-        ev = np.mean(std ** 2, axis=1)
+        ev = np.mean(std**2, axis=1)
         var = (beta.var(axis=1, ddof=1) if n > 1 else np.zeros(beta.shape[0])) + ev
-        c = np.clip(1.0 - ev / self.s0 ** 2, 0.0, 1.0)
+        c = np.clip(1.0 - ev / self.s0**2, 0.0, 1.0)
         return np.stack([(m - self.mu0) / self.s0, (np.sqrt(var) - self.s0) / self.s0, c], axis=1)
 
 
@@ -734,8 +759,15 @@ class LawTracker:
         Default :data:`momentctl.latent.DECISION_STEP`.
     """
 
-    def __init__(self, prior: ScalarLaw, tau: float, *, theta0: float | None = None, evidence: bool = False,
-                 decision_step: int | None = None):
+    def __init__(
+        self,
+        prior: ScalarLaw,
+        tau: float,
+        *,
+        theta0: float | None = None,
+        evidence: bool = False,
+        decision_step: int | None = None,
+    ):
         self.prior, self.tau = prior, float(tau)
         self.theta0 = None if theta0 is None else float(theta0)
         self.evidence = bool(evidence)
@@ -775,8 +807,10 @@ class LawTracker:
         return np.asarray(self.filter.law_features(), dtype=float)
 
     def get_state(self) -> dict:
-        return {"positions": [p.tolist() for p in self._positions],
-                "inputs": [[u.tolist(), v.tolist()] for u, v in self._inputs]}
+        return {
+            "positions": [p.tolist() for p in self._positions],
+            "inputs": [[u.tolist(), v.tolist()] for u, v in self._inputs],
+        }
 
     def set_state(self, state: dict) -> np.ndarray:
         pos = [np.array(p, dtype=float) for p in state["positions"]]

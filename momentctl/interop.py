@@ -70,6 +70,7 @@ def swarm_iosystem(robots: Robots | int, beta: Any = None, *, dt: float | None =
     labels = [f"{c}_{i}" for i in range(n) for c in ("x", "y", "theta")]
 
     if dt is None:
+
         def updfcn(t, x, u, params):
             s = np.reshape(x, (n, 3))
             out = np.empty_like(s)
@@ -77,6 +78,7 @@ def swarm_iosystem(robots: Robots | int, beta: Any = None, *, dt: float | None =
             out[:, 1] = b * u[1] * np.sin(s[:, 2])
             out[:, 2] = b * u[0]
             return out.ravel()
+
         return control.NonlinearIOSystem(updfcn, None, inputs=["u", "v"], states=labels, outputs=labels, name=name)
 
     h = check_positive(dt, "dt")
@@ -87,8 +89,9 @@ def swarm_iosystem(robots: Robots | int, beta: Any = None, *, dt: float | None =
     return control.NonlinearIOSystem(step, None, inputs=["u", "v"], states=labels, outputs=labels, dt=h, name=name)
 
 
-def sample_objective(robots: Robots, controls: ControlSignal, target_moments, order: int,
-                     final: float = 1.0, effort: float = 1e-4) -> float:
+def sample_objective(
+    robots: Robots, controls: ControlSignal, target_moments, order: int, final: float = 1.0, effort: float = 1e-4
+) -> float:
     """``final * ||m_hat(T) - m_F||_H^2 + effort * int (u^2 + v^2) dt`` by exact simulation.
 
     The common yardstick for solutions of different solvers (each solver's own objective
@@ -125,9 +128,16 @@ class PeerResult:
     n_iterations: int | None
 
 
-def solve_with_python_control(task, robots: Robots, *, order: int | None = None, final: float = 1.0,
-                              effort: float = 1e-4, initial_guess: ControlSignal | None = None,
-                              maxiter: int = 100) -> PeerResult:
+def solve_with_python_control(
+    task,
+    robots: Robots,
+    *,
+    order: int | None = None,
+    final: float = 1.0,
+    effort: float = 1e-4,
+    initial_guess: ControlSignal | None = None,
+    maxiter: int = 100,
+) -> PeerResult:
     """Solve the sample-moment OCP with ``control.optimal.solve_optimal_trajectory``.
 
     Discrete-time single shooting on :func:`swarm_iosystem` (``dt = task.tau``, exact steps),
@@ -180,13 +190,31 @@ def solve_with_python_control(task, robots: Robots, *, order: int | None = None,
     cons = [(LinearConstraint, A, [-task.u_max, -task.v_max], [task.u_max, task.v_max])]
     t0 = time.perf_counter()
     res = opt.solve_optimal_trajectory(
-        sys, np.arange(N + 1) * tau, robots.states.ravel(), integral_cost, cons, terminal_cost=terminal_cost,
-        initial_guess=u0, print_summary=False, minimize_options={"maxiter": maxiter})
+        sys,
+        np.arange(N + 1) * tau,
+        robots.states.ravel(),
+        integral_cost,
+        cons,
+        terminal_cost=terminal_cost,
+        initial_guess=u0,
+        print_summary=False,
+        minimize_options={"maxiter": maxiter},
+    )
     wall = time.perf_counter() - t0
     inputs = np.asarray(res.inputs)
-    ctrl = ControlSignal(task.times, np.clip(inputs[0, :N], -task.u_max, task.u_max),
-                         np.clip(inputs[1, :N], -task.v_max, task.v_max), {"controller": "python-control-shooting-slsqp"})
+    ctrl = ControlSignal(
+        task.times,
+        np.clip(inputs[0, :N], -task.u_max, task.u_max),
+        np.clip(inputs[1, :N], -task.v_max, task.v_max),
+        {"controller": "python-control-shooting-slsqp"},
+    )
     nit = getattr(getattr(res, "problem", None), "_iter", None)
     raw = getattr(res, "nit", None)
-    return PeerResult(ctrl, sample_objective(robots, ctrl, mF, order, final, effort), bool(res.success),
-                      str(res.message), wall, raw if raw is not None else nit)
+    return PeerResult(
+        ctrl,
+        sample_objective(robots, ctrl, mF, order, final, effort),
+        bool(res.success),
+        str(res.message),
+        wall,
+        raw if raw is not None else nit,
+    )

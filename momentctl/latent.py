@@ -39,9 +39,25 @@ import numpy as np
 from ._validation import check_order, check_positive, check_positive_int
 from .moments import multi_indices, sample_moments
 
-__all__ = ["ObservationScaling", "RESIDUALS", "RESIDUAL_GAIN", "PLAN_DEAD_ZONE", "plan_gates", "warped_time",
-           "scale_actions", "design_moments", "MEAN_Z", "MEAN_Z_WIDTH", "SPREAD_GATE", "SPREAD_GATE_WIDTH",
-           "gates_from_moments", "labels_from_moments", "WIDE_PREFIX", "DECISION_STEP", "decision_step"]
+__all__ = [
+    "ObservationScaling",
+    "RESIDUALS",
+    "RESIDUAL_GAIN",
+    "PLAN_DEAD_ZONE",
+    "plan_gates",
+    "warped_time",
+    "scale_actions",
+    "design_moments",
+    "MEAN_Z",
+    "MEAN_Z_WIDTH",
+    "SPREAD_GATE",
+    "SPREAD_GATE_WIDTH",
+    "gates_from_moments",
+    "labels_from_moments",
+    "WIDE_PREFIX",
+    "DECISION_STEP",
+    "decision_step",
+]
 
 
 @dataclass(frozen=True)
@@ -116,8 +132,9 @@ class ObservationScaling:
         """A copy that also observes ``n_features`` nominal-heading features."""
         return replace(self, heading=check_positive_int(n_features, "n_features"))
 
-    def observe_moments(self, m: np.ndarray, step, law: np.ndarray | None = None,
-                        heading: np.ndarray | None = None) -> np.ndarray:
+    def observe_moments(
+        self, m: np.ndarray, step, law: np.ndarray | None = None, heading: np.ndarray | None = None
+    ) -> np.ndarray:
         """Observation from moments ``(..., K)`` and step index (int or array ``(...)``), float32 ``(..., obs_dim)``.
 
         ``law`` (shape ``(..., self.law)``) and ``heading`` (``(..., self.heading)``) are needed iff
@@ -126,7 +143,10 @@ class ObservationScaling:
         feats = np.clip((m - self.center) / self.scale, -self.obs_clip, self.obs_clip)
         t = np.broadcast_to(np.asarray(step, dtype=float) / self.n_steps, feats.shape[:-1])
         parts = [feats] if self.moments else []
-        for name, what, n, x in (("law", "identified-law", self.law, law), ("heading", "nominal-heading", self.heading, heading)):
+        for name, what, n, x in (
+            ("law", "identified-law", self.law, law),
+            ("heading", "nominal-heading", self.heading, heading),
+        ):
             if n:
                 if x is None:
                     raise ValueError(f"this observation holds {n} {what} features: pass {name}=")
@@ -136,8 +156,9 @@ class ObservationScaling:
                 raise ValueError(f"{name} features passed to an observation without them ({name}=0)")
         return np.concatenate(parts + [t[..., None]], axis=-1).astype(np.float32)
 
-    def observe(self, positions: np.ndarray, step, law: np.ndarray | None = None,
-                heading: np.ndarray | None = None) -> np.ndarray:
+    def observe(
+        self, positions: np.ndarray, step, law: np.ndarray | None = None, heading: np.ndarray | None = None
+    ) -> np.ndarray:
         """Observation from tracked positions ``(..., n, 2)``, float32 ``(..., obs_dim)``."""
         if not self.moments:
             # A law-only observation holds no moment feature: skip the sample moments (a third of the
@@ -149,8 +170,13 @@ class ObservationScaling:
         return self.observe_moments(m, step, law, heading)
 
     def to_dict(self) -> dict:
-        d = {"order": self.order, "center": self.center.tolist(), "scale": self.scale.tolist(),
-             "obs_clip": self.obs_clip, "n_steps": self.n_steps}
+        d = {
+            "order": self.order,
+            "center": self.center.tolist(),
+            "scale": self.scale.tolist(),
+            "obs_clip": self.obs_clip,
+            "n_steps": self.n_steps,
+        }
         if self.law or not self.moments:
             d["law"], d["moments"] = self.law, self.moments
         if self.heading:
@@ -162,9 +188,16 @@ class ObservationScaling:
         for gone in ("reference", "time_features"):
             if d.get(gone):
                 raise ValueError(f"observation option {gone!r} is no longer supported (see docs/experiments.md)")
-        return cls(int(d["order"]), np.array(d["center"], dtype=float), np.array(d["scale"], dtype=float),
-                   float(d["obs_clip"]), int(d["n_steps"]), law=int(d.get("law", 0)),
-                   moments=bool(d.get("moments", True)), heading=int(d.get("heading", 0)))
+        return cls(
+            int(d["order"]),
+            np.array(d["center"], dtype=float),
+            np.array(d["scale"], dtype=float),
+            float(d["obs_clip"]),
+            int(d["n_steps"]),
+            law=int(d.get("law", 0)),
+            moments=bool(d.get("moments", True)),
+            heading=int(d.get("heading", 0)),
+        )
 
 
 #: How an action modifies a base plan: ``"add"`` (``u = u_base + a u_max``) and ``"plans"`` (a
@@ -211,8 +244,16 @@ def _at(signal, tau: np.ndarray):
     return np.interp(tau, k, signal.u), np.interp(tau, k, signal.v)
 
 
-def scale_actions(actions: np.ndarray, u_max: float, v_max: float, base=None, step: int = 0,
-                  residual: str = "add", alt=None, warp_from: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+def scale_actions(
+    actions: np.ndarray,
+    u_max: float,
+    v_max: float,
+    base=None,
+    step: int = 0,
+    residual: str = "add",
+    alt=None,
+    warp_from: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Normalized actions ``(..., 2)`` -> clipped physical ``u``, ``v`` (rad/s, length/s) of shape (...).
 
     Without ``base``: ``u = clip(a_0, -1, 1) u_max``, ``v = clip(a_1, -1, 1) v_max``. With a ``base``
@@ -263,8 +304,9 @@ def _gate(x, center, half_width):
     return s * s * (3 - 2 * s)
 
 
-def gates_from_moments(law_features: np.ndarray, mu0: float, s0: float, n_tracked: int, *,
-                       tested: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def gates_from_moments(
+    law_features: np.ndarray, mu0: float, s0: float, n_tracked: int, *, tested: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """``(g, w)``: the speed gain and the weight of the wide plan for law features ``(..., 3)``, shapes ``(...)``.
 
     ``w`` is a smoothstep of the spread feature over ``SPREAD_GATE -+ SPREAD_GATE_WIDTH``; ``g = 1 + m
@@ -292,12 +334,23 @@ def _bilinear(table: dict, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     i = np.minimum(fx.astype(np.intp), gx.size - 2)
     j = np.minimum(fy.astype(np.intp), gy.size - 2)
     tx, ty = fx - i, fy - j
-    return ((1 - tx) * (1 - ty) * z[i, j] + tx * (1 - ty) * z[i + 1, j] + (1 - tx) * ty * z[i, j + 1]
-            + tx * ty * z[i + 1, j + 1])
+    return (
+        (1 - tx) * (1 - ty) * z[i, j]
+        + tx * (1 - ty) * z[i + 1, j]
+        + (1 - tx) * ty * z[i, j + 1]
+        + tx * ty * z[i + 1, j + 1]
+    )
 
 
-def labels_from_moments(law_features: np.ndarray, mu0: float, s0: float, n_tracked: int, *, tested: bool = False,
-                        mean_check: dict | None = None) -> np.ndarray:
+def labels_from_moments(
+    law_features: np.ndarray,
+    mu0: float,
+    s0: float,
+    n_tracked: int,
+    *,
+    tested: bool = False,
+    mean_check: dict | None = None,
+) -> np.ndarray:
     """Actions ``(..., 2)`` (float32) of ``residual="plans"`` that realize :func:`gates_from_moments`.
 
     The inverse of :func:`plan_gates`: exactly 0 -- the design plan -- where both gates are closed.

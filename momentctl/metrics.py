@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validation import check_finite_array, check_order, check_positive, check_positive_int
+from ._validation import check_finite_array, check_positive, check_positive_int
 from .controls import ControlSignal
 from .moments import rkhs_sq_error, sample_moments
 from .patterns import Pattern
@@ -90,14 +90,17 @@ def _w2_equal(a: np.ndarray, b: np.ndarray) -> float:
         a, b = a / s, b / s
     M = ot.dist(a, b)  # squared Euclidean
     if not np.all(np.isfinite(M)):
-        raise ValueError("wasserstein2: squared distances overflow even after rescaling (coordinates span too many "
-                         "orders of magnitude)")
+        raise ValueError(
+            "wasserstein2: squared distances overflow even after rescaling (coordinates span too many "
+            "orders of magnitude)"
+        )
     w = np.full(a.shape[0], 1.0 / a.shape[0])
     return s * float(np.sqrt(max(ot.emd2(w, w, M, numItermax=10_000_000), 0.0)))
 
 
-def wasserstein2(points, target: Pattern | np.ndarray, rng: np.random.Generator, n: int = 2000,
-                 floor: float | None = None) -> W2Result:
+def wasserstein2(
+    points, target: Pattern | np.ndarray, rng: np.random.Generator, n: int = 2000, floor: float | None = None
+) -> W2Result:
     """Exact W2 between robot positions and a target, with its sampling floor.
 
     Parameters
@@ -202,5 +205,3 @@ def count_collisions(trajectory, d_min: float = 0.1) -> CollisionCount:
             count += int(keys.size - np.count_nonzero(np.isin(keys, prev, assume_unique=True)))
         prev = keys
     return CollisionCount(count, n, d_min)
-
-

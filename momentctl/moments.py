@@ -18,7 +18,7 @@ Vectorization: moments of ``n`` points are computed as one matrix product
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 from math import comb, factorial
 from typing import Any
 
@@ -47,7 +47,7 @@ __all__ = [
 ]
 
 
-@lru_cache(maxsize=None)
+@cache
 def _indices(order: int) -> np.ndarray:
     rows = [(total - k2, k2) for total in range(1, order + 1) for k2 in range(total + 1)]
     out = np.array(rows, dtype=np.int64)
@@ -80,7 +80,7 @@ def n_moments(order: int) -> int:
     return order * (order + 3) // 2
 
 
-@lru_cache(maxsize=None)
+@cache
 def _weights(order: int) -> np.ndarray:
     k = _indices(order)
     w = np.array([1.0 / (factorial(a) * factorial(b)) for a, b in k])
@@ -135,11 +135,11 @@ def moment_matrix(points: np.ndarray, order: int, weights: np.ndarray | None = N
     w = None if weights is None else np.asarray(weights)
     P = None
     for start in range(0, n, step):
-        blk = points[..., start:start + step, :]
+        blk = points[..., start : start + step, :]
         px = _power_rows(blk[..., 0], order)  # (..., order + 1, block)
         py = _power_rows(blk[..., 1], order)
         if w is not None:
-            px = px * w[..., None, start:start + step]
+            px = px * w[..., None, start : start + step]
         part = np.matmul(px, np.swapaxes(py, -1, -2))
         if P is None:
             P = part
@@ -233,7 +233,7 @@ def rkhs_norm(m: Any, order: int) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- algebra
-@lru_cache(maxsize=None)
+@cache
 def _convolution_terms(order: int):
     """For each output moment k and each j <= k: coefficient C(k1,j1) C(k2,j2) and the index pair.
 

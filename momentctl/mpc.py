@@ -31,8 +31,9 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -44,8 +45,16 @@ from .ocp import OCPSolution, prepare_remaining, quadrature_nodes, solve_ocp, so
 from .simulate import simulate
 from .swarm import QuadratureEnsemble
 
-__all__ = ["AdaptiveMPCPolicy", "ReplanRecord", "replan", "plan_for_law", "clear_plan_cache", "reached_ensemble",
-           "DEFAULT_REPLAN_OPTIONS", "WARM_REPLAN_OPTIONS"]
+__all__ = [
+    "AdaptiveMPCPolicy",
+    "ReplanRecord",
+    "replan",
+    "plan_for_law",
+    "clear_plan_cache",
+    "reached_ensemble",
+    "DEFAULT_REPLAN_OPTIONS",
+    "WARM_REPLAN_OPTIONS",
+]
 
 log = logging.getLogger(__name__)
 
@@ -102,8 +111,9 @@ class ReplanRecord:
     build_time: float = 0.0
 
 
-def reached_ensemble(swarm, law: ScalarLaw, past: ControlSignal, nodes: int = 16, heading_nodes: int = 16,
-                     cross_nodes: int = 4) -> QuadratureEnsemble:
+def reached_ensemble(
+    swarm, law: ScalarLaw, past: ControlSignal, nodes: int = 16, heading_nodes: int = 16, cross_nodes: int = 4
+) -> QuadratureEnsemble:
     """The infinite swarm under beta law ``law``, at the end of the inputs ``past``.
 
     Parameters
@@ -128,9 +138,18 @@ def reached_ensemble(swarm, law: ScalarLaw, past: ControlSignal, nodes: int = 16
     return QuadratureEnsemble(states, ens.beta, ens.weights, ens.initial)
 
 
-def replan(task, law: ScalarLaw, past: ControlSignal, guess: ControlSignal, *, nodes: int | None = None,
-           heading_nodes: int | None = None, solver_options: Mapping[str, Any] | None = None,
-           warm: "OCPSolution | None" = None, **solve_kwargs):
+def replan(
+    task,
+    law: ScalarLaw,
+    past: ControlSignal,
+    guess: ControlSignal,
+    *,
+    nodes: int | None = None,
+    heading_nodes: int | None = None,
+    solver_options: Mapping[str, Any] | None = None,
+    warm: OCPSolution | None = None,
+    **solve_kwargs,
+):
     """Solve the OCP over the remaining horizon from the state reached under ``past``.
 
     The NLP is the one of the task's full grid, built once per process and layout and reused
@@ -193,12 +212,13 @@ def replan(task, law: ScalarLaw, past: ControlSignal, guess: ControlSignal, *, n
     if set(kw) <= _REMAINING_KWARGS:
         return solve_remaining(task, ens, k, guess, warm=warm, solver_options=opts, **kw)
     # Multi-start re-plans (n_starts > 1) and other solve_ocp options: a fresh NLP of the remaining horizon.
-    return solve_ocp(task.with_(T=rest * task.tau), ensemble=ens, initial_guess=guess, solver_options=opts,
-                     **{"retries": 0, **kw})
+    return solve_ocp(
+        task.with_(T=rest * task.tau), ensemble=ens, initial_guess=guess, solver_options=opts, **{"retries": 0, **kw}
+    )
 
 
 #: In-memory cache of :func:`plan_for_law` (see :func:`clear_plan_cache`): key -> ControlSignal (a private copy).
-_PLAN_CACHE: "dict[tuple, ControlSignal]" = {}
+_PLAN_CACHE: dict[tuple, ControlSignal] = {}
 #: Plans kept (least recently used dropped first); a plan is two arrays of ``task.n_steps`` floats.
 PLAN_CACHE_SIZE = 64
 
@@ -214,7 +234,7 @@ def clear_plan_cache() -> None:
     _PLAN_CACHE.clear()
 
 
-def _plan_key(task, law, base: ControlSignal, prefix: int, initial_guess, solve_kwargs) -> "tuple | None":
+def _plan_key(task, law, base: ControlSignal, prefix: int, initial_guess, solve_kwargs) -> tuple | None:
     """Cache key of a :func:`plan_for_law` call without its seed: a digest of everything else its result
     depends on (None when something cannot be serialized, e.g. a user's layout function: not cached).
 
@@ -226,10 +246,20 @@ def _plan_key(task, law, base: ControlSignal, prefix: int, initial_guess, solve_
     import pickle
 
     def sig(c):
-        return None if c is None else (np.asarray(c.times, float).tobytes(), np.asarray(c.u, float).tobytes(),
-                                       np.asarray(c.v, float).tobytes())
+        return (
+            None
+            if c is None
+            else (
+                np.asarray(c.times, float).tobytes(),
+                np.asarray(c.u, float).tobytes(),
+                np.asarray(c.v, float).tobytes(),
+            )
+        )
+
     try:
-        blob = pickle.dumps(_canonical((task, law, sig(base), int(prefix), sig(initial_guess), solve_kwargs)), protocol=4)
+        blob = pickle.dumps(
+            _canonical((task, law, sig(base), int(prefix), sig(initial_guess), solve_kwargs)), protocol=4
+        )
     except Exception:  # noqa: BLE001 -- unpicklable (lambdas, ...): not cached
         return None
     return (hashlib.sha256(blob).hexdigest(),)
@@ -242,8 +272,11 @@ def _canonical(obj):
     from dataclasses import fields, is_dataclass
 
     if is_dataclass(obj) and not isinstance(obj, type):
-        return (type(obj).__module__, type(obj).__qualname__,
-                tuple((f.name, _canonical(getattr(obj, f.name))) for f in fields(obj) if not f.name.startswith("_")))
+        return (
+            type(obj).__module__,
+            type(obj).__qualname__,
+            tuple((f.name, _canonical(getattr(obj, f.name))) for f in fields(obj) if not f.name.startswith("_")),
+        )
     if isinstance(obj, np.ndarray):
         return ("ndarray", obj.dtype.str, obj.shape, np.ascontiguousarray(obj).tobytes())
     if isinstance(obj, dict):
@@ -253,8 +286,18 @@ def _canonical(obj):
     return obj
 
 
-def plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, initial_guess: ControlSignal | None = None,
-                 seed: int = 0, cache: bool = True, full_solve: bool = True, **solve_kwargs) -> ControlSignal:
+def plan_for_law(
+    task,
+    law: ScalarLaw,
+    base: ControlSignal,
+    prefix: int,
+    *,
+    initial_guess: ControlSignal | None = None,
+    seed: int = 0,
+    cache: bool = True,
+    full_solve: bool = True,
+    **solve_kwargs,
+) -> ControlSignal:
     """The plan for another beta law that shares ``base``'s first ``prefix`` steps (cached in memory).
 
     ``cache=True`` (default): solved once per process for the same task, law, ``base``, ``prefix``,
@@ -263,16 +306,20 @@ def plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, init
     PPO start needs the same wide-law plan for every training seed of a task: benchmarks/results/rl.md,
     training speed). ``cache=False`` always solves. See :func:`_plan_for_law` for the plan.
     """
-    key = _plan_key(task, law, base, prefix, initial_guess, {**solve_kwargs, "_full_solve": bool(full_solve)}) \
-        if cache else None
+    key = (
+        _plan_key(task, law, base, prefix, initial_guess, {**solve_kwargs, "_full_solve": bool(full_solve)})
+        if cache
+        else None
+    )
     if key is not None:
         for k in (key + (None,), key + (int(seed),)):
             hit = _PLAN_CACHE.pop(k, None)
             if hit is not None:
                 _PLAN_CACHE[k] = hit  # most recently used last
                 return _copy_signal(hit)
-    out, seed_free = _plan_for_law(task, law, base, prefix, initial_guess=initial_guess, seed=seed,
-                                   full_solve=full_solve, **solve_kwargs)
+    out, seed_free = _plan_for_law(
+        task, law, base, prefix, initial_guess=initial_guess, seed=seed, full_solve=full_solve, **solve_kwargs
+    )
     if key is not None:
         _PLAN_CACHE[key + (None if seed_free else int(seed),)] = _copy_signal(out)
         while len(_PLAN_CACHE) > PLAN_CACHE_SIZE:
@@ -280,8 +327,17 @@ def plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, init
     return out
 
 
-def _plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, initial_guess: ControlSignal | None = None,
-                  seed: int = 0, full_solve: bool = True, **solve_kwargs) -> tuple[ControlSignal, bool]:
+def _plan_for_law(
+    task,
+    law: ScalarLaw,
+    base: ControlSignal,
+    prefix: int,
+    *,
+    initial_guess: ControlSignal | None = None,
+    seed: int = 0,
+    full_solve: bool = True,
+    **solve_kwargs,
+) -> tuple[ControlSignal, bool]:
     """The plan for another beta law that shares ``base``'s first ``prefix`` steps.
 
     The infinite-swarm OCP of ``law`` over the whole horizon (from ``initial_guess``, default
@@ -327,14 +383,21 @@ def _plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, ini
     times = task.times
     if not full_solve:
         if k <= 0 or initial_guess is None:
-            raise ValueError(f"full_solve=False needs prefix > 0 and an initial_guess, got prefix={prefix!r}, "
-                             f"initial_guess={'None' if initial_guess is None else 'given'}")
-        past = ControlSignal(times[:k + 1], base.u[:k], base.v[:k])
+            raise ValueError(
+                f"full_solve=False needs prefix > 0 and an initial_guess, got prefix={prefix!r}, "
+                f"initial_guess={'None' if initial_guess is None else 'given'}"
+            )
+        past = ControlSignal(times[: k + 1], base.u[:k], base.v[:k])
         guess = ControlSignal(times[k:] - times[k], initial_guess.u[k:], initial_guess.v[k:])
         rest = replan(task, law, past, guess, **solve_kwargs).controls.clipped(task.u_max, task.v_max)
         return ControlSignal(times, np.r_[base.u[:k], rest.u], np.r_[base.v[:k], rest.v]), True
-    sol = solve_ocp(task.with_(swarm=replace(task.swarm, beta=law)), ensemble="quadrature", seed=seed,
-                    initial_guess=initial_guess, **solve_kwargs)
+    sol = solve_ocp(
+        task.with_(swarm=replace(task.swarm, beta=law)),
+        ensemble="quadrature",
+        seed=seed,
+        initial_guess=initial_guess,
+        **solve_kwargs,
+    )
     if not bool(getattr(sol, "success", True)):
         raise RuntimeError(f"OCP for {law} failed: {getattr(sol, 'status', '?')}")
     full = sol.controls.clipped(task.u_max, task.v_max)
@@ -342,7 +405,7 @@ def _plan_for_law(task, law: ScalarLaw, base: ControlSignal, prefix: int, *, ini
     seed_free = len(getattr(sol, "starts", ())) == 1
     if k <= 0:
         return full, seed_free
-    past = ControlSignal(times[:k + 1], base.u[:k], base.v[:k])
+    past = ControlSignal(times[: k + 1], base.u[:k], base.v[:k])
     guess = ControlSignal(times[k:] - times[k], full.u[k:], full.v[k:])
     rest = replan(task, law, past, guess, **solve_kwargs).controls.clipped(task.u_max, task.v_max)
     return ControlSignal(times, np.r_[base.u[:k], rest.u], np.r_[base.v[:k], rest.v]), seed_free
@@ -422,7 +485,9 @@ class AdaptiveMPCPolicy:
         if self.budget is not None and not (isinstance(self.budget, (int, float)) and 0 < self.budget < float("inf")):
             raise ValueError(f"budget must be a positive number of CPU seconds or None, got {self.budget!r}")
         if self.initial_solution is not None and not isinstance(self.initial_solution, OCPSolution):
-            raise TypeError(f"initial_solution must be an OCPSolution or None, got {type(self.initial_solution).__name__}")
+            raise TypeError(
+                f"initial_solution must be an OCPSolution or None, got {type(self.initial_solution).__name__}"
+            )
         self.records: list[ReplanRecord] = []
         self.episode_compute_time = 0.0
         self.setup_time = 0.0
@@ -432,7 +497,9 @@ class AdaptiveMPCPolicy:
     # -- Policy protocol
     def reset(self, task, rng) -> None:
         if self.plan.n_steps != task.n_steps or not np.allclose(self.plan.times, task.times):
-            raise ValueError(f"plan's grid ({self.plan.n_steps} steps) differs from task {task.name!r}'s ({task.n_steps} steps)")
+            raise ValueError(
+                f"plan's grid ({self.plan.n_steps} steps) differs from task {task.name!r}'s ({task.n_steps} steps)"
+            )
         self._task = task
         self._u = self.plan.u.copy()
         self._v = self.plan.v.copy()
@@ -453,10 +520,13 @@ class AdaptiveMPCPolicy:
         self._prior = (mu, max(float(np.sqrt(np.dot(w, (x - mu) ** 2))), 1e-3 * mu))
         # The re-plans' NLP and IPOPT instance, made before the first step rather than in the first re-plan.
         nb, nh, nc = quadrature_nodes(task, order=self.solve_kwargs.get("order"))
-        ens = task.swarm.quadrature(nb if self.nodes is None else self.nodes, nh if self.heading_nodes is None else self.heading_nodes, nc)
+        ens = task.swarm.quadrature(
+            nb if self.nodes is None else self.nodes, nh if self.heading_nodes is None else self.heading_nodes, nc
+        )
         kw = {k: self.solve_kwargs[k] for k in ("weights", "order") if k in self.solve_kwargs}
-        self.setup_time = prepare_remaining(task, ens, warm=self._warm is not None,
-                                            solver_options=self._options(self._warm is not None), **kw)
+        self.setup_time = prepare_remaining(
+            task, ens, warm=self._warm is not None, solver_options=self._options(self._warm is not None), **kw
+        )
         if self._warm is not None:  # the resume after an overrun starts without multipliers
             self.setup_time += prepare_remaining(task, ens, warm=False, solver_options=self._options(False), **kw)
         self.episode_compute_time = self.setup_time
@@ -497,23 +567,38 @@ class AdaptiveMPCPolicy:
         t0, c0 = time.perf_counter(), time.process_time()
         law = None
         try:
-            est = identify_beta(np.stack(self._obs), np.asarray(self._us), np.asarray(self._vs), task.tau,
-                                theta0=self._theta0, prior=self._prior)
+            est = identify_beta(
+                np.stack(self._obs),
+                np.asarray(self._us),
+                np.asarray(self._vs),
+                task.tau,
+                theta0=self._theta0,
+                prior=self._prior,
+            )
             law = estimate_beta_law(est, task.swarm.beta, **self.law_kwargs)
             self.last_estimate, self.last_law = est, law
             if self._same_law(law):
                 self._record(step, t0, c0, "skipped", f"law unchanged ({law.reason})", 0, law)
                 return
-            past = ControlSignal(task.times[:step + 1], np.asarray(self._us), np.asarray(self._vs))
+            past = ControlSignal(task.times[: step + 1], np.asarray(self._us), np.asarray(self._vs))
             rest = task.n_steps - step
             # After an overrun the next re-plan goes on from the inputs where IPOPT stopped (a start,
             # never a plan; primal only: the stopped iterate's multipliers are far from the small
             # barrier parameter of a warm start); else from the current plan and its multipliers.
-            (u0, v0), warm = ((self._resume, None) if self._resume is not None else ((self._u, self._v), self._warm))
-            guess = ControlSignal(task.times[:rest + 1], u0[step:], v0[step:])
+            (u0, v0), warm = (self._resume, None) if self._resume is not None else ((self._u, self._v), self._warm)
+            guess = ControlSignal(task.times[: rest + 1], u0[step:], v0[step:])
             self._resume = None
-            sol = replan(task, law, past, guess, nodes=self.nodes, heading_nodes=self.heading_nodes,
-                         solver_options=self._options(warm is not None), warm=warm, **self.solve_kwargs)
+            sol = replan(
+                task,
+                law,
+                past,
+                guess,
+                nodes=self.nodes,
+                heading_nodes=self.heading_nodes,
+                solver_options=self._options(warm is not None),
+                warm=warm,
+                **self.solve_kwargs,
+            )
         except Exception as exc:  # never stop the swarm because of the solver: keep the plan
             status = str(getattr(exc, "status", type(exc).__name__))
             sol_it = getattr(getattr(exc, "solution", None), "iterations", 0)
@@ -522,8 +607,13 @@ class AdaptiveMPCPolicy:
             if action == "overrun" and isinstance(it, OCPSolution):
                 k0 = task.n_steps - it.controls.n_steps
                 self._resume = (np.r_[self._u[:k0], it.controls.u], np.r_[self._v[:k0], it.controls.v])
-            log.warning("mpc re-plan at step %d %s (%s: %s); keeping the current plan", step,
-                        "ran out of its budget" if action == "overrun" else "failed", status, exc)
+            log.warning(
+                "mpc re-plan at step %d %s (%s: %s); keeping the current plan",
+                step,
+                "ran out of its budget" if action == "overrun" else "failed",
+                status,
+                exc,
+            )
             self._record(step, t0, c0, action, status, int(sol_it or 0), law)
             return
         self._u[step:] = sol.controls.u
@@ -535,11 +625,19 @@ class AdaptiveMPCPolicy:
     def _record(self, step, t0, c0, action, status, iterations, law, build_time=0.0) -> None:
         dt = time.perf_counter() - t0
         self.episode_compute_time += dt
-        self.records.append(ReplanRecord(
-            step, dt, action, status, iterations,
-            float(law.design_weight) if law is not None else float("nan"),
-            float(law.mean()) if law is not None else float("nan"),
-            time.process_time() - c0, float(build_time)))
+        self.records.append(
+            ReplanRecord(
+                step,
+                dt,
+                action,
+                status,
+                iterations,
+                float(law.design_weight) if law is not None else float("nan"),
+                float(law.mean()) if law is not None else float("nan"),
+                time.process_time() - c0,
+                float(build_time),
+            )
+        )
 
     def episode_info(self) -> dict:
         """Summary of this episode's re-plans (kept in a comparison's Rollout.info): every record, their total

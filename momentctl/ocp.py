@@ -61,8 +61,9 @@ from __future__ import annotations
 import math
 import numbers
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
-from typing import Any, Literal, Mapping, Sequence
+from typing import Any, Literal
 
 import numpy as np
 
@@ -71,7 +72,8 @@ from .controls import ControlSignal
 from .moments import convolution_operator, n_moments, rkhs_weights
 from .simulate import simulate
 from .swarm import QuadratureEnsemble, Robots
-from .tasks import Task, get as get_task
+from .tasks import Task
+from .tasks import get as get_task
 
 __all__ = [
     "OCPWeights",
@@ -107,7 +109,7 @@ class OCPSolveError(RuntimeError):
         without checking.
     """
 
-    def __init__(self, message: str, status: str, solution: "OCPSolution | None" = None):
+    def __init__(self, message: str, status: str, solution: OCPSolution | None = None):
         super().__init__(message)
         self.status = status
         self.solution = solution
@@ -267,11 +269,21 @@ class OCPSolution:
     def summary(self) -> dict:
         """Flat dict of the scalar results (for tables and logs)."""
         return {
-            "task": self.task_name, "ensemble": self.ensemble, "order": self.order,
-            "objective": self.objective, **self.terms, "status": self.status, "success": self.success,
-            "iterations": self.iterations, "n_variables": self.n_variables, "n_constraints": self.n_constraints,
-            "jac_nnz": self.jac_nnz, "build_time": self.build_time, "solve_time": self.solve_time,
-            "solve_cpu_time": self.solve_cpu_time, "check_error": self.check_error,
+            "task": self.task_name,
+            "ensemble": self.ensemble,
+            "order": self.order,
+            "objective": self.objective,
+            **self.terms,
+            "status": self.status,
+            "success": self.success,
+            "iterations": self.iterations,
+            "n_variables": self.n_variables,
+            "n_constraints": self.n_constraints,
+            "jac_nnz": self.jac_nnz,
+            "build_time": self.build_time,
+            "solve_time": self.solve_time,
+            "solve_cpu_time": self.solve_cpu_time,
+            "check_error": self.check_error,
             **{f"starts_{k}": v for k, v in self.objective_spread.items()},
         }
 
@@ -390,7 +402,9 @@ def default_initial_guess(task: Task, bounds: tuple[float, float] | None = None,
     return ControlSignal(task.times, u, v, {"controller": "ocp-default-guess", "task": task.name})
 
 
-def _perturbed(guess: ControlSignal, rng: np.random.Generator, u_max: float, v_max: float, scale: float) -> ControlSignal:
+def _perturbed(
+    guess: ControlSignal, rng: np.random.Generator, u_max: float, v_max: float, scale: float
+) -> ControlSignal:
     """Guess plus smooth random noise (cubic interpolation of 9 random knots), clipped to the bounds."""
     from scipy.interpolate import CubicSpline
 
@@ -459,8 +473,15 @@ class _Problem:
         coef[:, live] = np.array([[w.running], [w.spread], [w.separation]]) / (N - k + 1)
         coef[0, N] += w.final
         states0 = np.asarray(states0, float)
-        return np.concatenate([states0[:, :2].ravel(), states0[:, 2], np.asarray(beta, float),
-                               np.asarray(wts, float), coef.ravel(order="F")])
+        return np.concatenate(
+            [
+                states0[:, :2].ravel(),
+                states0[:, 2],
+                np.asarray(beta, float),
+                np.asarray(wts, float),
+                coef.ravel(order="F"),
+            ]
+        )
 
     def bounds(self, u_max: float, v_max: float, elapsed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Variable bounds: ``|u| <= u_max``, ``|v| <= v_max``, the first ``elapsed`` intervals' inputs fixed at 0."""
@@ -468,14 +489,14 @@ class _Problem:
         lbx = np.full(self.n_var, -np.inf)
         ubx = np.full(self.n_var, np.inf)
         lbx[:N], ubx[:N] = -u_max, u_max
-        lbx[N:2 * N], ubx[N:2 * N] = -v_max, v_max
+        lbx[N : 2 * N], ubx[N : 2 * N] = -v_max, v_max
         lbx[:k] = ubx[:k] = 0.0
-        lbx[N:N + k] = ubx[N:N + k] = 0.0
+        lbx[N : N + k] = ubx[N : N + k] = 0.0
         return lbx, ubx
 
 
 #: NLPs built in this process (see :func:`_problem`), least recently used first.
-_NLP_CACHE: "dict[tuple, _Problem]" = {}
+_NLP_CACHE: dict[tuple, _Problem] = {}
 #: NLPs kept; one paper-task NLP holds a few MB of CasADi graph.
 NLP_CACHE_SIZE = 8
 
@@ -483,8 +504,16 @@ NLP_CACHE_SIZE = 8
 def _problem(task: Task, order: int, q: int, initial, weights: OCPWeights, separation_pairs: bool) -> _Problem:
     """The NLP of this layout, built on first use and cached (the robots and the elapsed steps are parameters)."""
     C = None if initial is None else convolution_operator(initial.moments(order), order)
-    key = (int(task.n_steps), float(task.tau), int(order), int(q), None if C is None else C.tobytes(),
-           np.asarray(task.target_moments(order), float).tobytes(), _weights_key(weights), bool(separation_pairs))
+    key = (
+        int(task.n_steps),
+        float(task.tau),
+        int(order),
+        int(q),
+        None if C is None else C.tobytes(),
+        np.asarray(task.target_moments(order), float).tobytes(),
+        _weights_key(weights),
+        bool(separation_pairs),
+    )
     hit = _NLP_CACHE.pop(key, None)
     if hit is None:
         hit = _build(task, order, q, C, weights, separation_pairs)
@@ -537,8 +566,14 @@ def quadrature_nodes(task: Task, nodes=None, order: int | None = None) -> tuple[
 def _ensemble(task: Task, ensemble: str, n_robots: int, nodes, seed: int, robots: Robots | None, order: int = 8):
     """States0 (q, 3), beta (q,), weights (q,), convolution matrix or None, Robots, quadrature."""
     if isinstance(ensemble, QuadratureEnsemble):
-        return (np.asarray(ensemble.states0, float), np.asarray(ensemble.beta, float), np.asarray(ensemble.weights, float),
-                ensemble.initial, None, ensemble)
+        return (
+            np.asarray(ensemble.states0, float),
+            np.asarray(ensemble.beta, float),
+            np.asarray(ensemble.weights, float),
+            ensemble.initial,
+            None,
+            ensemble,
+        )
     if ensemble == "quadrature":
         ens = task.swarm.quadrature(*quadrature_nodes(task, nodes, order))
         return ens.states0, ens.beta, ens.weights, ens.initial, None, ens
@@ -550,7 +585,9 @@ def _ensemble(task: Task, ensemble: str, n_robots: int, nodes, seed: int, robots
     return np.asarray(robots.states, float), np.asarray(robots.beta, float), np.full(n, 1.0 / n), None, robots, None
 
 
-def _build(task: Task, order: int, q: int, C: np.ndarray | None, weights: OCPWeights, separation_pairs: bool) -> _Problem:
+def _build(
+    task: Task, order: int, q: int, C: np.ndarray | None, weights: OCPWeights, separation_pairs: bool
+) -> _Problem:
     """Build the NLP of ``q`` robots on ``task``'s grid; ``C``: the convolution matrix of the initial pattern
     (independent coupling) or None (the robots carry real positions). See :class:`_Problem` for the parameters."""
     import casadi as ca
@@ -613,8 +650,8 @@ def _build(task: Task, order: int, q: int, C: np.ndarray | None, weights: OCPWei
     # ---- decision vector z = [u (N), v (N), s_1 .. s_N]
     z = ca.SX.sym("z", n_z)
     U = z[:N].T
-    V = z[N:2 * N].T
-    X = ca.horzcat(ca.vertcat(0, p_xy), ca.reshape(z[2 * N:], n_s, N))
+    V = z[N : 2 * N].T
+    X = ca.horzcat(ca.vertcat(0, p_xy), ca.reshape(z[2 * N :], n_s, N))
     Phi = X[0, :]
     R = ca.reshape(X[1:, :], 2, q * (N + 1))  # column l * q + i: robot i at time l
     Pa_rep = ca.reshape(ca.repmat(Phi[:, :-1], q, 1), 1, q * N)
@@ -622,9 +659,11 @@ def _build(task: Task, order: int, q: int, C: np.ndarray | None, weights: OCPWei
     Vrep = ca.reshape(ca.repmat(V, q, 1), 1, q * N)
     Brep = ca.repmat(p_beta.T, 1, N)
     Trep = ca.repmat(p_th.T, 1, N)
-    args = (R[:, :q * N], R[:, q:], Pa_rep, Pb_rep, Vrep, Brep, Trep)
-    g = ca.vertcat(ca.vec(F_int.map(q * N)(*args)),  # ordered (l, i, component)
-                   (Phi[:, 1:] - Phi[:, :-1] - tau * U).T)
+    args = (R[:, : q * N], R[:, q:], Pa_rep, Pb_rep, Vrep, Brep, Trep)
+    g = ca.vertcat(
+        ca.vec(F_int.map(q * N)(*args)),  # ordered (l, i, component)
+        (Phi[:, 1:] - Phi[:, :-1] - tau * U).T,
+    )
 
     M, node_terms = F_node.map(N + 1)(X, p_w)  # K x (N + 1), 3 x (N + 1)
     effort = tau * (ca.sumsqr(U) + ca.sumsqr(V))
@@ -641,7 +680,7 @@ def _build(task: Task, order: int, q: int, C: np.ndarray | None, weights: OCPWei
     # blocks are tiny and their structure is known, so we scatter them with one sparse product.
     lam_f = ca.SX.sym("lam_f")
     lam_g = ca.SX.sym("lam_g", g.numel())
-    Lg = ca.reshape(lam_g[:2 * q * N], 2, q * N)
+    Lg = ca.reshape(lam_g[: 2 * q * N], 2, q * N)
     Hb = H_int.map(q * N)(*args, Lg)
     li, ii = np.divmod(np.arange(q * N), q)  # interval, robot of each block
     li, ii = li[:, None], ii[:, None]
@@ -654,10 +693,13 @@ def _build(task: Task, order: int, q: int, C: np.ndarray | None, weights: OCPWei
     blocks = [(gidx, H_int.sparsity_out(0), Hb.nz[:])]
     Hn = H_node.map(active.size)(X[:, active.tolist()], p_w, p_coef[:, active.tolist()])
     blocks.append((2 * N + (active[:, None] - 1) * n_s + np.arange(n_s), H_node.sparsity_out(0), lam_f * Hn.nz[:]))
-    blocks.append((np.arange(2 * N)[:, None], ca.Sparsity.dense(1, 1), lam_f * ca.DM.ones(2 * N) * (2 * tau * weights.effort)))
+    blocks.append(
+        (np.arange(2 * N)[:, None], ca.Sparsity.dense(1, 1), lam_f * ca.DM.ones(2 * N) * (2 * tau * weights.effort))
+    )
     H_triu = _scatter_triu(blocks, n_z)
-    hess_lag = ca.Function("nlp_hess_l", [z, p, lam_f, lam_g], [H_triu],
-                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+    hess_lag = ca.Function(
+        "nlp_hess_l", [z, p, lam_f, lam_g], [H_triu], ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]
+    )
 
     base_opts = {
         "print_time": False,
@@ -666,8 +708,22 @@ def _build(task: Task, order: int, q: int, C: np.ndarray | None, weights: OCPWei
     }
     outputs = ca.Function("outputs", [z, p], [M, node_terms, effort])
     jac_nnz = ca.Function("g", [z, p], [g]).sparsity_jac(0, 0).nnz()
-    return _Problem({"x": z, "p": p, "f": J_obj, "g": g}, base_opts, int(n_z), int(g.numel()), int(p.numel()),
-                    int(jac_nnz), N, tau, q, K, weights, outputs, time.perf_counter() - t0, hess_lag)
+    return _Problem(
+        {"x": z, "p": p, "f": J_obj, "g": g},
+        base_opts,
+        int(n_z),
+        int(g.numel()),
+        int(p.numel()),
+        int(jac_nnz),
+        N,
+        tau,
+        q,
+        K,
+        weights,
+        outputs,
+        time.perf_counter() - t0,
+        hess_lag,
+    )
 
 
 def _scatter_triu(blocks, n: int):
@@ -732,12 +788,12 @@ def _z_from_controls(states0: np.ndarray, beta: np.ndarray, controls: ControlSig
 def solve_ocp(
     task: Task | str,
     *,
-    ensemble: "Literal['quadrature', 'samples'] | QuadratureEnsemble" = "quadrature",
+    ensemble: Literal["quadrature", "samples"] | QuadratureEnsemble = "quadrature",
     n_robots: int = 30,
     nodes: int | tuple[int, int] | None = None,
     weights: OCPWeights | Mapping[str, float] | None = None,
     bounds: tuple[float, float] | Mapping[str, float] | None = None,
-    initial_guess: "OCPSolution | ControlSignal | None" = None,
+    initial_guess: OCPSolution | ControlSignal | None = None,
     solver_options: Mapping[str, Any] | None = None,
     seed: int = 0,
     order: int | None = None,
@@ -829,12 +885,18 @@ def solve_ocp(
     if w.spread > 0 and order < 2:
         raise ValueError("weights.spread needs order >= 2 (it acts on the second central moments)")
     if w.separation > 0 and ensemble != "samples":
-        raise ValueError("weights.separation applies to ensemble='samples' only (virtual quadrature robots do not collide)")
+        raise ValueError(
+            "weights.separation applies to ensemble='samples' only (virtual quadrature robots do not collide)"
+        )
     ipopt_options = dict(solver_options or {})
     if initial_guess is not None and not isinstance(initial_guess, (OCPSolution, ControlSignal)):
-        raise TypeError(f"initial_guess must be an OCPSolution, a ControlSignal or None, got {type(initial_guess).__name__}")
+        raise TypeError(
+            f"initial_guess must be an OCPSolution, a ControlSignal or None, got {type(initial_guess).__name__}"
+        )
 
-    states0, beta, wts, initial, robots_used, quad = _ensemble(task, ensemble, n_robots, nodes, int(seed), robots, order)
+    states0, beta, wts, initial, robots_used, quad = _ensemble(
+        task, ensemble, n_robots, nodes, int(seed), robots, order
+    )
     if given is not None:
         ensemble = "quadrature"
 
@@ -877,7 +939,9 @@ def solve_ocp(
         solve_cpu += time.process_time() - c0
         st = solver.stats()
         label = "guess" if k == 0 else (f"perturbed-{k}" if k < n_starts else f"retry-{k - n_starts + 1}")
-        info = StartInfo(float(res["f"]), str(st["return_status"]), bool(st["success"]), int(st["iter_count"]), dt, label)
+        info = StartInfo(
+            float(res["f"]), str(st["return_status"]), bool(st["success"]), int(st["iter_count"]), dt, label
+        )
         starts.append(info)
         # Best = converged with the lowest objective; an unconverged iterate only if none converged.
         key = (not info.success, info.objective)
@@ -885,23 +949,47 @@ def solve_ocp(
             best = (key, info, res)
 
     _, info, res = best
-    sol = _solution(task, prob, res, info, w, tuple(starts), solve_time, ensemble, order, robots_used, quad, seed,
-                    (u_max, v_max), states0, beta, par, build_time, sig)
+    sol = _solution(
+        task,
+        prob,
+        res,
+        info,
+        w,
+        tuple(starts),
+        solve_time,
+        ensemble,
+        order,
+        robots_used,
+        quad,
+        seed,
+        (u_max, v_max),
+        states0,
+        beta,
+        par,
+        build_time,
+        sig,
+    )
     sol = replace(sol, solve_cpu_time=solve_cpu, check_error=_check_error(task, sol, order, nodes, given))
     if not info.success and not allow_unconverged:
         raise OCPSolveError(
             f"IPOPT did not converge on task {task.name!r} ({ensemble}, order {order}): status {info.status!r} "
             f"after {info.iterations} iterations (best of {len(starts)} start(s)); pass allow_unconverged=True to get the "
             "iterate, or raise solver_options['max_iter'] / try other initial guesses.",
-            info.status, sol)
+            info.status,
+            sol,
+        )
     return sol
 
 
 #: IPOPT options of a start from a previous primal-dual solution: IPOPT takes the given multipliers,
 #: pushes the point only a hair into the bounds' interior, and starts with a small barrier
 #: parameter (the point is already near the central path's end).
-WARM_START_OPTIONS: dict = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
-                            "warm_start_mult_bound_push": 1e-9, "mu_init": 1e-6}
+WARM_START_OPTIONS: dict = {
+    "warm_start_init_point": "yes",
+    "warm_start_bound_push": 1e-9,
+    "warm_start_mult_bound_push": 1e-9,
+    "mu_init": 1e-6,
+}
 
 
 def prepare_remaining(
@@ -946,7 +1034,7 @@ def solve_remaining(
     elapsed: int,
     guess: ControlSignal,
     *,
-    warm: "OCPSolution | None" = None,
+    warm: OCPSolution | None = None,
     weights: OCPWeights | Mapping[str, float] | None = None,
     bounds: tuple[float, float] | Mapping[str, float] | None = None,
     order: int | None = None,
@@ -1009,7 +1097,9 @@ def solve_remaining(
     if w.spread > 0 and order < 2:
         raise ValueError("weights.spread needs order >= 2 (it acts on the second central moments)")
     if w.separation > 0:
-        raise ValueError("weights.separation applies to ensemble='samples' only (virtual quadrature robots do not collide)")
+        raise ValueError(
+            "weights.separation applies to ensemble='samples' only (virtual quadrature robots do not collide)"
+        )
     states0, beta, wts = (np.asarray(a, float) for a in (ensemble.states0, ensemble.beta, ensemble.weights))
     opts = dict(solver_options or {})
     tb = time.perf_counter()
@@ -1032,44 +1122,113 @@ def solve_remaining(
     dt = time.perf_counter() - t0
     cpu = time.process_time() - c0
     st = solver.stats()
-    info = StartInfo(float(res["f"]), str(st["return_status"]), bool(st["success"]), int(st["iter_count"]), dt,
-                     "warm" if use_mult else "guess")
+    info = StartInfo(
+        float(res["f"]),
+        str(st["return_status"]),
+        bool(st["success"]),
+        int(st["iter_count"]),
+        dt,
+        "warm" if use_mult else "guess",
+    )
     sig = _signature(N, task.tau, order, states0, beta)
-    sol = _solution(task, prob, res, info, w, (info,), dt, "quadrature", order, None, ensemble, 0, (u_max, v_max),
-                    states0, beta, par, build_time, sig, elapsed=k)
+    sol = _solution(
+        task,
+        prob,
+        res,
+        info,
+        w,
+        (info,),
+        dt,
+        "quadrature",
+        order,
+        None,
+        ensemble,
+        0,
+        (u_max, v_max),
+        states0,
+        beta,
+        par,
+        build_time,
+        sig,
+        elapsed=k,
+    )
     sol = replace(sol, solve_cpu_time=cpu, check_error=_check_error(task, sol, order, None, ensemble))
     if not info.success and not allow_unconverged:
         raise OCPSolveError(
             f"IPOPT did not converge on the remaining {N - k} steps of task {task.name!r}: status {info.status!r} "
-            f"after {info.iterations} iterations", info.status, sol)
+            f"after {info.iterations} iterations",
+            info.status,
+            sol,
+        )
     return sol
 
 
-def _solution(task, prob: _Problem, res, info: StartInfo, w: OCPWeights, starts, solve_time, ensemble, order,
-              robots, quad, seed, bounds, states0, beta, par, build_time, signature, elapsed: int = 0) -> OCPSolution:
+def _solution(
+    task,
+    prob: _Problem,
+    res,
+    info: StartInfo,
+    w: OCPWeights,
+    starts,
+    solve_time,
+    ensemble,
+    order,
+    robots,
+    quad,
+    seed,
+    bounds,
+    states0,
+    beta,
+    par,
+    build_time,
+    signature,
+    elapsed: int = 0,
+) -> OCPSolution:
     """The OCPSolution of an IPOPT result on ``task``'s grid, restricted to the remaining horizon
     (grid points ``elapsed .. N``, times shifted to start at 0)."""
     z = np.asarray(res["x"]).ravel()
     N, q, k = prob.N, prob.q, int(elapsed)
     M, node_terms, effort = (np.asarray(a) for a in prob.outputs(z, par))
-    u, v = z[k:N].copy(), z[N + k:2 * N].copy()
+    u, v = z[k:N].copy(), z[N + k : 2 * N].copy()
     # IPOPT may step a hair outside the bounds (bound_relax_factor); the returned signal obeys them.
     u = np.clip(u, -bounds[0], bounds[0])
     v = np.clip(v, -bounds[1], bounds[1])
-    states = np.concatenate([np.asarray(states0, float)[None],
-                             _unpack(z[2 * N:].reshape(1 + 2 * q, N, order="F"), q, np.asarray(states0, float)[:, 2],
-                                     np.asarray(beta, float))])[k:]
+    states = np.concatenate(
+        [
+            np.asarray(states0, float)[None],
+            _unpack(
+                z[2 * N :].reshape(1 + 2 * q, N, order="F"),
+                q,
+                np.asarray(states0, float)[:, 2],
+                np.asarray(beta, float),
+            ),
+        ]
+    )[k:]
     live = np.r_[0, np.arange(k + 1, N + 1)]  # the remaining horizon's grid points (its start first)
-    terms = np.array([node_terms[0, N], node_terms[0, live].mean(), float(effort.ravel()[0]), node_terms[1, live].mean(),
-                      node_terms[2, live].mean()])
+    terms = np.array(
+        [
+            node_terms[0, N],
+            node_terms[0, live].mean(),
+            float(effort.ravel()[0]),
+            node_terms[1, live].mean(),
+            node_terms[2, live].mean(),
+        ]
+    )
     if ensemble == "samples" and w.separation == 0:
         # Not in the graph (it would cost build time); reported from the predicted states.
         terms[4] = _soft_overlap(states[..., :2], w.d_min)
     J = w.final * terms[0] + w.running * terms[1] + w.effort * terms[2] - w.spread * terms[3] + w.separation * terms[4]
     times = task.times[k:] - task.times[k]
     meta = {
-        "controller": "ocp-ipopt-hermite-simpson", "task": task.name, "ensemble": ensemble, "order": order,
-        "n_ensemble": q, "seed": int(seed), "weights": asdict(w), "status": info.status, "success": info.success,
+        "controller": "ocp-ipopt-hermite-simpson",
+        "task": task.name,
+        "ensemble": ensemble,
+        "order": order,
+        "n_ensemble": q,
+        "seed": int(seed),
+        "weights": asdict(w),
+        "status": info.status,
+        "success": info.success,
         "objective": info.objective,
     }
     return OCPSolution(
@@ -1094,8 +1253,13 @@ def _solution(task, prob: _Problem, res, info: StartInfo, w: OCPWeights, starts,
         order=order,
         robots=robots,
         quadrature=quad,
-        _warm={"x": z, "lam_x": np.asarray(res["lam_x"]).ravel(), "lam_g": np.asarray(res["lam_g"]).ravel(),
-               "signature": signature, "elapsed": k},
+        _warm={
+            "x": z,
+            "lam_x": np.asarray(res["lam_x"]).ravel(),
+            "lam_g": np.asarray(res["lam_g"]).ravel(),
+            "signature": signature,
+            "elapsed": k,
+        },
     )
 
 
@@ -1128,7 +1292,7 @@ def solve_ocp_continuation(
     task: Task | str,
     stages: Sequence[Mapping[str, Any]],
     *,
-    initial_guess: "OCPSolution | ControlSignal | None" = None,
+    initial_guess: OCPSolution | ControlSignal | None = None,
     **common: Any,
 ) -> OCPSolution:
     """Solve a sequence of OCPs, each warm-started from the previous one.

@@ -34,12 +34,11 @@ is Gauss--Legendre in the chord angle, which makes the semicircle quantile analy
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
-from typing import Sequence
-
 import hashlib
 import os
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -47,13 +46,28 @@ import numpy as np
 from ._validation import check_finite_array, check_order, check_point, check_positive, check_positive_int
 from .moments import central_second_moments, multi_indices, sample_moments, translate_moments, weighted_moments
 
-__all__ = ["Pattern", "Circle", "Segment", "Disk", "Rectangle", "Mixture", "Empirical", "RotatedLayout", "Polygon", "Text",
-           "Image", "Union", "IMAGE_DENSITIES"]
+__all__ = [
+    "Pattern",
+    "Circle",
+    "Segment",
+    "Disk",
+    "Rectangle",
+    "Mixture",
+    "Empirical",
+    "RotatedLayout",
+    "Polygon",
+    "Text",
+    "Image",
+    "Union",
+    "IMAGE_DENSITIES",
+]
 
 
 def _check_rng(rng) -> np.random.Generator:
     if not isinstance(rng, np.random.Generator):
-        raise TypeError(f"rng must be a numpy.random.Generator (e.g. numpy.random.default_rng(seed)), got {type(rng).__name__}")
+        raise TypeError(
+            f"rng must be a numpy.random.Generator (e.g. numpy.random.default_rng(seed)), got {type(rng).__name__}"
+        )
     return rng
 
 
@@ -95,8 +109,10 @@ class Pattern(ABC):
         return self._layout(np.clip(s, 0.0, 1.0), np.clip(w, 0.0, 1.0))
 
     def _layout(self, s: np.ndarray, w: np.ndarray) -> np.ndarray:
-        raise ValueError(f"{type(self).__name__} has no built-in functional layout; pass Swarm(..., layout=callable(s, w) -> (..., 2)) "
-                         "that maps independent uniform (s, w) on [0, 1]^2 onto this pattern")
+        raise ValueError(
+            f"{type(self).__name__} has no built-in functional layout; pass Swarm(..., layout=callable(s, w) -> (..., 2)) "
+            "that maps independent uniform (s, w) on [0, 1]^2 onto this pattern"
+        )
 
     def layout_rule(self, n_s: int, n_w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Quadrature over the layout's (s, w): nodes ``s`` (q,), ``w`` (q,), positive weights (q,) summing to 1.
@@ -232,7 +248,7 @@ class Disk(Pattern):
         wts = np.outer(wa, ww).ravel()
         return np.repeat(s, w.size), np.tile(w, s.size), wts / wts.sum()
 
-    def rotated_layout(self, angle: float) -> "RotatedLayout":
+    def rotated_layout(self, angle: float) -> RotatedLayout:
         """The chord layout turned by ``angle`` (radians) about the centre: s runs along (cos, sin)(angle).
 
         A disk is isotropic, so every angle is an equally valid measure-preserving layout; pass
@@ -260,8 +276,12 @@ class RotatedLayout:
         return f"RotatedLayout({self.pattern!r}, angle={self.angle:.6g})"
 
     def __eq__(self, other):
-        return (isinstance(other, RotatedLayout) and self.pattern == other.pattern and self.angle == other.angle
-                and np.array_equal(self.center, other.center))
+        return (
+            isinstance(other, RotatedLayout)
+            and self.pattern == other.pattern
+            and self.angle == other.angle
+            and np.array_equal(self.center, other.center)
+        )
 
     def __hash__(self):
         return hash((self.pattern, self.angle, tuple(self.center.tolist())))
@@ -337,7 +357,9 @@ class Rectangle(Pattern):
         lo = check_point(self.lower, "lower")
         hi = check_point(self.upper, "upper")
         if np.any(hi <= lo):
-            raise ValueError(f"upper must exceed lower in both coordinates, got lower={lo.tolist()}, upper={hi.tolist()}")
+            raise ValueError(
+                f"upper must exceed lower in both coordinates, got lower={lo.tolist()}, upper={hi.tolist()}"
+            )
         object.__setattr__(self, "lower", tuple(lo.tolist()))
         object.__setattr__(self, "upper", tuple(hi.tolist()))
 
@@ -377,10 +399,16 @@ class Mixture(Pattern):
         for c in comps:
             if not isinstance(c, Pattern):
                 raise TypeError(f"components must be Pattern instances, got {type(c).__name__}")
-        w = np.full(len(comps), 1.0 / len(comps)) if self.weights is None else check_finite_array(self.weights, "weights", ndim=1)
+        w = (
+            np.full(len(comps), 1.0 / len(comps))
+            if self.weights is None
+            else check_finite_array(self.weights, "weights", ndim=1)
+        )
         if w.shape != (len(comps),) or np.any(w < 0) or not np.isclose(w.sum(), 1.0, rtol=0.0, atol=1e-12):
-            raise ValueError(f"weights must be {len(comps)} non-negative numbers summing to 1, got {w.tolist()} "
-                             "(for the uniform law on disjoint parts, weighted by area, use Union(parts))")
+            raise ValueError(
+                f"weights must be {len(comps)} non-negative numbers summing to 1, got {w.tolist()} "
+                "(for the uniform law on disjoint parts, weighted by area, use Union(parts))"
+            )
         object.__setattr__(self, "components", comps)
         object.__setattr__(self, "weights", tuple(float(x) for x in w))
 
@@ -458,7 +486,7 @@ class Empirical(Pattern):
         return hash(("Empirical", _array_digest(self.points)))
 
     @classmethod
-    def from_file(cls, path: str | os.PathLike) -> "Empirical":
+    def from_file(cls, path: str | os.PathLike) -> Empirical:
         """Points from a file: ``.npy`` (an (n, 2) array) or CSV/text (two columns x, y; ``#`` comments
         and one header line of non-numbers allowed).
 
@@ -557,8 +585,9 @@ def _ring_rule(ring: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray]:
     cross = (a[:, 0] - v0[0]) * (b[:, 1] - v0[1]) - (a[:, 1] - v0[1]) * (b[:, 0] - v0[0])  # 2 x signed area, (t,)
     x, w = _gauss_legendre_01(order // 2 + 2)
     s, t = x[:, None], x[None, :]
-    pts = (v0 + s[None, :, :, None] * (a - v0)[:, None, None, :]
-           + (s * t)[None, :, :, None] * (b - a)[:, None, None, :])  # (tri, n, n, 2)
+    pts = (
+        v0 + s[None, :, :, None] * (a - v0)[:, None, None, :] + (s * t)[None, :, :, None] * (b - a)[:, None, None, :]
+    )  # (tri, n, n, 2)
     wts = cross[:, None, None] * (w * x)[None, :, None] * w[None, None, :]
     return pts.reshape(-1, 2), wts.ravel()
 
@@ -578,11 +607,11 @@ def _inside_ring(points: np.ndarray, ring: np.ndarray, chunk: int = 1 << 22) -> 
     out = np.empty(points.shape[0], dtype=bool)
     step = max(1, chunk // max(1, ring.shape[0]))
     for i in range(0, points.shape[0], step):  # chunks of points, not single robots
-        x, y = points[i:i + step, 0:1], points[i:i + step, 1:2]
+        x, y = points[i : i + step, 0:1], points[i : i + step, 1:2]
         straddle = (p0[:, 1] > y) != (p1[:, 1] > y)
         with np.errstate(divide="ignore", invalid="ignore"):
             xc = p0[:, 0] + (y - p0[:, 1]) * (p1[:, 0] - p0[:, 0]) / (p1[:, 1] - p0[:, 1])
-        out[i:i + step] = np.count_nonzero(straddle & (x < xc), axis=1) % 2 == 1
+        out[i : i + step] = np.count_nonzero(straddle & (x < xc), axis=1) % 2 == 1
     return out
 
 
@@ -607,8 +636,10 @@ def _check_simple(ring: np.ndarray, name: str) -> None:
     bad = hit[i, j] & ~adjacent
     if np.any(bad):
         k = int(np.argmax(bad))
-        raise ValueError(f"{name} must describe a simple polygon: edge {i[k]} ({ring[i[k]].tolist()} -> "
-                         f"{ring[(i[k] + 1) % m].tolist()}) meets edge {j[k]} ({ring[j[k]].tolist()} -> {ring[(j[k] + 1) % m].tolist()})")
+        raise ValueError(
+            f"{name} must describe a simple polygon: edge {i[k]} ({ring[i[k]].tolist()} -> "
+            f"{ring[(i[k] + 1) % m].tolist()}) meets edge {j[k]} ({ring[j[k]].tolist()} -> {ring[(j[k] + 1) % m].tolist()})"
+        )
 
 
 def _as_ring(vertices, name: str) -> np.ndarray:
@@ -659,7 +690,7 @@ class _Region(Pattern):
             m = int(1.2 * (n - got) / frac) + 64
             cand = lo + (hi - lo) * rng.random((m, 2))
             keep = cand[self.contains(cand)][: n - got]
-            out[got:got + keep.shape[0]] = keep
+            out[got : got + keep.shape[0]] = keep
             got += keep.shape[0]
         return out
 
@@ -746,7 +777,10 @@ class Text(_Region):
         from matplotlib.font_manager import FontProperties  # lazy: matplotlib costs ~0.3 s at import
         from matplotlib.textpath import TextPath
 
-        rings = [np.asarray(r, dtype=float) for r in TextPath((0.0, 0.0), self.text, size=1.0, prop=FontProperties(family=TEXT_FONT)).to_polygons()]
+        rings = [
+            np.asarray(r, dtype=float)
+            for r in TextPath((0.0, 0.0), self.text, size=1.0, prop=FontProperties(family=TEXT_FONT)).to_polygons()
+        ]
         rings = [r[:-1] if np.array_equal(r[0], r[-1]) else r for r in rings]
         rings = [r for r in rings if r.shape[0] >= 3 and abs(_signed_area(r)) > 0]
         if not rings:
@@ -758,7 +792,9 @@ class Text(_Region):
         rings = [np.asarray(self.center) + (r - mid) * scale for r in rings]
         rings = [r if _signed_area(r) > 0 else r[::-1].copy() for r in rings]
         # Nesting depth of each ring = number of other rings around one of its vertices.
-        depth = [sum(bool(_inside_ring(r[:1], o)[0]) for k, o in enumerate(rings) if k != i) for i, r in enumerate(rings)]
+        depth = [
+            sum(bool(_inside_ring(r[:1], o)[0]) for k, o in enumerate(rings) if k != i) for i, r in enumerate(rings)
+        ]
         object.__setattr__(self, "_rings", tuple(rings))
         object.__setattr__(self, "_signs", tuple(1 if d % 2 == 0 else -1 for d in depth))
 
@@ -812,7 +848,9 @@ class Image(Pattern):
             self.source = None
         ext = check_finite_array(extent, "extent", ndim=1)
         if ext.shape != (4,) or not (ext[1] > ext[0] and ext[3] > ext[2]):
-            raise ValueError(f"extent must be [xmin, xmax, ymin, ymax] with xmax > xmin and ymax > ymin, got {ext.tolist()}")
+            raise ValueError(
+                f"extent must be [xmin, xmax, ymin, ymax] with xmax > xmin and ymax > ymin, got {ext.tolist()}"
+            )
         if isinstance(threshold, bool) or not isinstance(threshold, (int, float)) or not 0.0 <= threshold <= 1.0:
             raise ValueError(f"threshold must be a number in [0, 1], got {threshold!r}")
         if density not in IMAGE_DENSITIES:
@@ -829,12 +867,19 @@ class Image(Pattern):
 
     def __repr__(self):
         h, w = self.darkness.shape
-        return (f"Image(<{h}x{w} pixels, sha256 {_array_digest(self.darkness)}>, extent={list(self.extent)}, "
-                f"threshold={self.threshold}, density={self.density!r})")
+        return (
+            f"Image(<{h}x{w} pixels, sha256 {_array_digest(self.darkness)}>, extent={list(self.extent)}, "
+            f"threshold={self.threshold}, density={self.density!r})"
+        )
 
     def __eq__(self, other):
-        return (isinstance(other, Image) and self.extent == other.extent and self.threshold == other.threshold
-                and self.density == other.density and np.array_equal(self.darkness, other.darkness))
+        return (
+            isinstance(other, Image)
+            and self.extent == other.extent
+            and self.threshold == other.threshold
+            and self.density == other.density
+            and np.array_equal(self.darkness, other.darkness)
+        )
 
     def __hash__(self):
         return hash(("Image", _array_digest(self.darkness), self.extent, self.threshold, self.density))
@@ -949,8 +994,10 @@ def _area_of(part: Pattern) -> float:
         raise ValueError("a Union part that is an Image must have density='binary' (uniform on its dark pixels)")
     if isinstance(part, (_Region, Image, Union)):
         return part.area
-    raise ValueError(f"Union parts must be uniform area patterns (Disk, Rectangle, Polygon, Text, binary Image, Union), "
-                     f"got {type(part).__name__}")
+    raise ValueError(
+        f"Union parts must be uniform area patterns (Disk, Rectangle, Polygon, Text, binary Image, Union), "
+        f"got {type(part).__name__}"
+    )
 
 
 def _contains(part: Pattern, pts: np.ndarray) -> np.ndarray:
@@ -986,7 +1033,9 @@ def _overlap(a: Pattern, b: Pattern) -> bool:
         nearest = np.clip(c, r.lower, r.upper)
         return float(np.hypot(*(c - nearest))) < d.radius
     rng = np.random.default_rng(0)
-    return bool(np.any(_contains(b, a.sample(_OVERLAP_PROBES, rng))) or np.any(_contains(a, b.sample(_OVERLAP_PROBES, rng))))
+    return bool(
+        np.any(_contains(b, a.sample(_OVERLAP_PROBES, rng))) or np.any(_contains(a, b.sample(_OVERLAP_PROBES, rng)))
+    )
 
 
 @dataclass(frozen=True, init=False)
@@ -1013,8 +1062,10 @@ class Union(Mixture):
         for i in range(len(parts)):  # pairs of parts (a handful), not robots
             for j in range(i + 1, len(parts)):
                 if _overlap(parts[i], parts[j]):
-                    raise ValueError(f"parts[{i}] and parts[{j}] overlap: a Union needs disjoint parts "
-                                     "(use Mixture(parts, weights) for a weighted mixture that may overlap)")
+                    raise ValueError(
+                        f"parts[{i}] and parts[{j}] overlap: a Union needs disjoint parts "
+                        "(use Mixture(parts, weights) for a weighted mixture that may overlap)"
+                    )
         object.__setattr__(self, "components", parts)
         object.__setattr__(self, "weights", tuple((areas / areas.sum()).tolist()))
         Mixture.__post_init__(self)

@@ -22,7 +22,15 @@ from .controls import ControlSignal
 from .moments import sample_moments
 from .swarm import Robots, Swarm
 
-__all__ = ["CHUNK_ROBOTS", "unicycle_step", "simulate", "simulate_final_moments", "simulate_robots", "ensemble_moments", "ensemble_positions"]
+__all__ = [
+    "CHUNK_ROBOTS",
+    "unicycle_step",
+    "simulate",
+    "simulate_final_moments",
+    "simulate_robots",
+    "ensemble_moments",
+    "ensemble_positions",
+]
 
 
 def unicycle_step(states: np.ndarray, beta: np.ndarray, u, v, dt) -> np.ndarray:
@@ -96,7 +104,7 @@ def _flow(s: np.ndarray, b: np.ndarray, controls: ControlSignal) -> np.ndarray:
     u = controls.u.reshape(shape)
     v = controls.v.reshape(shape)
     h = controls.dt.reshape(shape)
-    w_h = b * u * h                                            # (N, ..., n) heading increments
+    w_h = b * u * h  # (N, ..., n) heading increments
     out = np.empty((controls.n_steps + 1,) + s.shape)
     out[0] = s
     out[1:, ..., 2] = w_h
@@ -110,8 +118,9 @@ def _flow(s: np.ndarray, b: np.ndarray, controls: ControlSignal) -> np.ndarray:
     return out
 
 
-def simulate(states0: np.ndarray, beta: np.ndarray, controls: ControlSignal, keep: str = "all",
-             chunk: int | None = None) -> np.ndarray:
+def simulate(
+    states0: np.ndarray, beta: np.ndarray, controls: ControlSignal, keep: str = "all", chunk: int | None = None
+) -> np.ndarray:
     """Open-loop trajectory (or final states) of robots under a broadcast :class:`ControlSignal`.
 
     Parameters
@@ -147,7 +156,7 @@ def simulate(states0: np.ndarray, beta: np.ndarray, controls: ControlSignal, kee
     out = np.empty(s.shape)
     n = s.shape[-2]
     for a in range(0, n, chunk):
-        out[..., a:a + chunk, :] = _final(s[..., a:a + chunk, :], b[..., a:a + chunk], controls)
+        out[..., a : a + chunk, :] = _final(s[..., a : a + chunk, :], b[..., a : a + chunk], controls)
     return out
 
 
@@ -156,8 +165,9 @@ def simulate_robots(robots: Robots, controls: ControlSignal, keep: str = "all", 
     return simulate(robots.states, robots.beta, controls, keep=keep, chunk=chunk)
 
 
-def ensemble_positions(swarm: Swarm, controls: ControlSignal, n_nodes: int = 16, n_heading_nodes: int = 16,
-                       n_cross_nodes: int = 4):
+def ensemble_positions(
+    swarm: Swarm, controls: ControlSignal, n_nodes: int = 16, n_heading_nodes: int = 16, n_cross_nodes: int = 4
+):
     """Virtual-robot positions of the infinite swarm's quadrature ensemble.
 
     With independent coupling the virtual robots start at the origin: these are the
@@ -175,8 +185,14 @@ def ensemble_positions(swarm: Swarm, controls: ControlSignal, n_nodes: int = 16,
     return traj[..., :2], ens
 
 
-def ensemble_moments(swarm: Swarm, controls: ControlSignal, order: int, n_nodes: int = 16, n_heading_nodes: int = 16,
-                     n_cross_nodes: int | None = None) -> np.ndarray:
+def ensemble_moments(
+    swarm: Swarm,
+    controls: ControlSignal,
+    order: int,
+    n_nodes: int = 16,
+    n_heading_nodes: int = 16,
+    n_cross_nodes: int | None = None,
+) -> np.ndarray:
     """Moment trajectory of the infinite swarm (beta over its whole support), deterministic.
 
     Independent coupling: ``X_t = X_0 + D_t(beta, theta_0)`` with ``D_t`` independent of
@@ -208,8 +224,9 @@ def ensemble_moments(swarm: Swarm, controls: ControlSignal, order: int, n_nodes:
     return ens.moments(pos, order)
 
 
-def simulate_final_moments(robots: Robots, controls: ControlSignal, order: int, chunk: int | None = None,
-                           n_keep: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def simulate_final_moments(
+    robots: Robots, controls: ControlSignal, order: int, chunk: int | None = None, n_keep: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """Final sample moments of a (possibly huge) robot set, accumulated over chunks of robots.
 
     Memory is ``O(chunk)`` beyond the robots themselves: 10^7 robots fit where their trajectory
@@ -239,9 +256,9 @@ def simulate_final_moments(robots: Robots, controls: ControlSignal, order: int, 
     total = None
     kept = []
     for a in range(0, n, chunk):
-        fin = simulate(robots.states[a:a + chunk], robots.beta[a:a + chunk], controls, keep="final")[:, :2]
+        fin = simulate(robots.states[a : a + chunk], robots.beta[a : a + chunk], controls, keep="final")[:, :2]
         part = sample_moments(fin, order) * fin.shape[0]
         total = part if total is None else total + part
         if a < n_keep:
-            kept.append(fin[:n_keep - a])
+            kept.append(fin[: n_keep - a])
     return total / n, (np.concatenate(kept) if kept else np.empty((0, 2)))

@@ -91,13 +91,13 @@ def _place(task, drives: np.ndarray, turn_angle: float):
         if k > 0 and n_turn:
             if l + n_turn > N:
                 return None
-            u[l:l + n_turn] = turn_angle / (n_turn * tau)
+            u[l : l + n_turn] = turn_angle / (n_turn * tau)
             l += n_turn
         n_d = _steps(d, task.v_max * tau)
         if n_d:
             if l + n_d > N:
                 return None
-            v[l:l + n_d] = d / (n_d * tau)
+            v[l : l + n_d] = d / (n_d * tau)
             l += n_d
     return u, v, l
 
@@ -148,7 +148,7 @@ def ensemble_steering(
     b, wb = task.swarm.beta.quadrature(check_positive_int(nodes, "nodes"))
     th, wth = task.swarm.heading.quadrature(check_positive_int(heading_nodes, "heading_nodes"))
     B, TH, W = np.repeat(b, th.size), np.tile(th, b.size), np.outer(wb, wth).ravel()
-    A = primitive_matrix(B, TH, K, turn_angle).reshape(-1, 2, K)          # (q, 2, K)
+    A = primitive_matrix(B, TH, K, turn_angle).reshape(-1, 2, K)  # (q, 2, K)
     c = np.asarray(task.target.mean(), float) - np.asarray(task.swarm.initial.mean(), float)
     G = np.einsum("q,qik,qil->kl", W, A, A)
     r = np.einsum("q,qik,i->k", W, A, c)
@@ -162,11 +162,24 @@ def ensemble_steering(
         if placed is not None:
             break
     else:
-        raise ValueError(f"the {K} primitives do not fit in task {task.name!r}'s horizon at any ridge "
-                         f"(turns alone need {(K - 1) * _steps(turn_angle, task.u_max * task.tau)} steps); use fewer primitives")
+        raise ValueError(
+            f"the {K} primitives do not fit in task {task.name!r}'s horizon at any ridge "
+            f"(turns alone need {(K - 1) * _steps(turn_angle, task.u_max * task.tau)} steps); use fewer primitives"
+        )
     u, v, used = placed
     res = np.einsum("qik,k->qi", A, d) - c
     rms = float(np.sqrt(np.dot(W, np.sum(res**2, axis=1))))
-    sig = ControlSignal(task.times, u, v, {"controller": "ensemble-steering", "task": task.name, "n_primitives": K,
-                                            "turn_angle": turn_angle, "ridge": lam, "residual_rms": rms})
+    sig = ControlSignal(
+        task.times,
+        u,
+        v,
+        {
+            "controller": "ensemble-steering",
+            "task": task.name,
+            "n_primitives": K,
+            "turn_angle": turn_angle,
+            "ridge": lam,
+            "residual_rms": rms,
+        },
+    )
     return SteeringSolution(sig, d, float(turn_angle), c, float(lam), rms, int(used))

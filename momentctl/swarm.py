@@ -22,9 +22,10 @@ the comparison layer's reachability bound rests on that.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Callable, Literal
+from typing import Literal
 
 import numpy as np
 
@@ -41,8 +42,14 @@ COUPLINGS = ("independent", "functional", "monotone")
 _CHECK_ORDER, _CHECK_GRID, _CHECK_RTOL = 4, (2048, 64), 2e-3
 
 
-def check_layout(layout: Callable, pattern: Pattern, *, order: int = _CHECK_ORDER, grid: tuple[int, int] = _CHECK_GRID,
-                 rtol: float = _CHECK_RTOL) -> float:
+def check_layout(
+    layout: Callable,
+    pattern: Pattern,
+    *,
+    order: int = _CHECK_ORDER,
+    grid: tuple[int, int] = _CHECK_GRID,
+    rtol: float = _CHECK_RTOL,
+) -> float:
     """Check that ``layout(s, w)`` pushes the uniform law on [0, 1]^2 onto ``pattern``.
 
     The moments up to ``order`` of the layout on a ``grid x grid`` midpoint rule are compared with
@@ -78,9 +85,11 @@ def check_layout(layout: Callable, pattern: Pattern, *, order: int = _CHECK_ORDE
     scale = max(float(np.max(np.abs(np.concatenate([lo, hi])))), float(np.max(hi - lo)), 1e-12)
     err = float(np.max(np.abs(got - exact) / scale ** multi_indices(order).sum(axis=1)))
     if not err <= rtol:
-        raise ValueError(f"layout does not map the uniform (s, w) onto the initial pattern {pattern!r}: its moments up to order "
-                         f"{order} differ from the exact ones by {err:.3g} (scaled; tolerance {rtol}); a functional layout "
-                         "must be measure preserving")
+        raise ValueError(
+            f"layout does not map the uniform (s, w) onto the initial pattern {pattern!r}: its moments up to order "
+            f"{order} differ from the exact ones by {err:.3g} (scaled; tolerance {rtol}); a functional layout "
+            "must be measure preserving"
+        )
     return err
 
 
@@ -136,7 +145,7 @@ class Robots:
     def n(self) -> int:
         return self.beta.shape[-1]
 
-    def subset(self, idx) -> "Robots":
+    def subset(self, idx) -> Robots:
         return Robots(self.states[..., idx, :], self.beta[..., idx])
 
 
@@ -224,11 +233,15 @@ class Swarm:
         if self.coupling not in COUPLINGS:
             raise ValueError(f"coupling must be one of {COUPLINGS}, got {self.coupling!r}")
         if self.coupling == "monotone" and not self.initial.is_curve:
-            raise ValueError(f"monotone coupling needs a curve initial pattern (Circle, Segment), got {type(self.initial).__name__}; "
-                             "coupling='functional' covers every pattern")
+            raise ValueError(
+                f"monotone coupling needs a curve initial pattern (Circle, Segment), got {type(self.initial).__name__}; "
+                "coupling='functional' covers every pattern"
+            )
         if self.coupling != "independent":
             if not self.beta.continuous or not self.beta.high > self.beta.low:
-                raise ValueError(f"{self.coupling} coupling needs a continuous beta law with low < high (Uniform, TruncatedNormal)")
+                raise ValueError(
+                    f"{self.coupling} coupling needs a continuous beta law with low < high (Uniform, TruncatedNormal)"
+                )
         if self.layout is not None:
             if self.coupling != "functional":
                 raise ValueError(f"layout applies to coupling='functional' only, got coupling={self.coupling!r}")

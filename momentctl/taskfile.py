@@ -30,10 +30,34 @@ else:  # the same parser, before it joined the standard library
 from ._io import atomic_open
 from ._validation import MAX_ORDER
 from .distributions import Discrete, Fixed, ScalarLaw, ScaledBeta, TruncatedNormal, Uniform
-from .patterns import IMAGE_DENSITIES, Circle, Disk, Empirical, Image, Mixture, Pattern, Polygon, Rectangle, Segment, Text, Union
+from .patterns import (
+    IMAGE_DENSITIES,
+    Circle,
+    Disk,
+    Empirical,
+    Image,
+    Mixture,
+    Pattern,
+    Polygon,
+    Rectangle,
+    Segment,
+    Text,
+    Union,
+)
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "TaskFileError", "read", "parse", "parse_law", "dumps", "write", "template", "SHAPES",
-           "LAWS"]
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "TaskFileError",
+    "read",
+    "parse",
+    "parse_law",
+    "dumps",
+    "write",
+    "template",
+    "SHAPES",
+    "LAWS",
+]
 
 FORMAT = "momentctl.Task"
 FORMAT_VERSION = 1
@@ -59,9 +83,31 @@ LAWS = {
     "fixed": ("value",),
     "discrete": ("values", "probs"),
 }
-_TOP = ("format", "format_version", "name", "notes", "T", "tau", "order", "reading", "u_max", "v_max", "swarm",
-        "initial", "target", "scenarios")
-_SCENARIO_KEYS = ("name", "beta", "measurement_noise", "actuation_noise", "n_tracked", "dropout_fraction", "description")
+_TOP = (
+    "format",
+    "format_version",
+    "name",
+    "notes",
+    "T",
+    "tau",
+    "order",
+    "reading",
+    "u_max",
+    "v_max",
+    "swarm",
+    "initial",
+    "target",
+    "scenarios",
+)
+_SCENARIO_KEYS = (
+    "name",
+    "beta",
+    "measurement_noise",
+    "actuation_noise",
+    "n_tracked",
+    "dropout_fraction",
+    "description",
+)
 _READINGS = ("independent", "functional")
 #: Defaults of the optional top-level keys (those of :class:`momentctl.tasks.Task`).
 DEFAULTS = {"T": 10.0, "tau": 0.05, "u_max": 3.0, "v_max": 2.0, "reading": "independent", "notes": ""}
@@ -98,7 +144,9 @@ class _Reader:
             return default
         return self.table[k]
 
-    def number(self, k: str, default: Any = ..., *, positive: bool = False, lo: float | None = None, hi: float | None = None) -> float:
+    def number(
+        self, k: str, default: Any = ..., *, positive: bool = False, lo: float | None = None, hi: float | None = None
+    ) -> float:
         if k not in self.table and default is not ...:
             return default
         v = self.raw(k)
@@ -122,7 +170,12 @@ class _Reader:
         if isinstance(v, bool) or not isinstance(v, int):
             self.fail(f"must be an integer, got {_kind(v)}", k)
         if v < lo or (hi is not None and v > hi):
-            self.fail(f"must be an integer in [{lo}, {hi}], got {v}" if hi is not None else f"must be an integer >= {lo}, got {v}", k)
+            self.fail(
+                f"must be an integer in [{lo}, {hi}], got {v}"
+                if hi is not None
+                else f"must be an integer >= {lo}, got {v}",
+                k,
+            )
         return int(v)
 
     def string(self, k: str, default: Any = ..., *, choices: tuple | None = None) -> str:
@@ -153,8 +206,11 @@ class _Reader:
     def points(self, k: str, min_count: int = 1) -> np.ndarray:
         v = self.raw(k)
         if not isinstance(v, list) or len(v) < min_count:
-            self.fail(f"must be an array of at least {min_count} points [x, y], got {_kind(v)}"
-                      + (f" of length {len(v)}" if isinstance(v, list) else ""), k)
+            self.fail(
+                f"must be an array of at least {min_count} points [x, y], got {_kind(v)}"
+                + (f" of length {len(v)}" if isinstance(v, list) else ""),
+                k,
+            )
         return np.array([self.numbers(p, f"{self.key(k)}[{i}]", length=2) for i, p in enumerate(v)])
 
     def done(self, allowed: tuple[str, ...]) -> None:
@@ -300,8 +356,14 @@ def _build_shape(r: _Reader, kind: str, where: str, source: str, folder: Path) -
             rows = r.raw("pixels")
             if not isinstance(rows, list) or not rows:
                 r.fail("must be an array of rows of darkness values", "pixels")
-            src = np.array([r.numbers(row, f"{r.key('pixels')}[{i}]", length=len(rows[0]) if isinstance(rows[0], list) else None)
-                            for i, row in enumerate(rows)])
+            src = np.array(
+                [
+                    r.numbers(
+                        row, f"{r.key('pixels')}[{i}]", length=len(rows[0]) if isinstance(rows[0], list) else None
+                    )
+                    for i, row in enumerate(rows)
+                ]
+            )
         try:
             return Image(src, extent, threshold, density)
         except ValueError as exc:
@@ -330,8 +392,10 @@ def _build_shape(r: _Reader, kind: str, where: str, source: str, folder: Path) -
         return Mixture(tuple(parts))
     w = r.numbers(weights, r.key("weights"), length=len(parts))
     if any(x < 0 for x in w) or not math.isclose(sum(w), 1.0, rel_tol=0.0, abs_tol=1e-12):
-        r.fail(f"must be {len(parts)} non-negative numbers summing to 1, got {w} (shape = \"union\" weights disjoint parts by area)",
-               "weights")
+        r.fail(
+            f'must be {len(parts)} non-negative numbers summing to 1, got {w} (shape = "union" weights disjoint parts by area)',
+            "weights",
+        )
     return Mixture(tuple(parts), tuple(w))
 
 
@@ -424,8 +488,11 @@ def parse(text: str, folder: str | os.PathLike = ".", source: str = "<task file>
         try:
             out["initial"].layout(np.array([0.5]), np.array([0.5]))
         except ValueError:
-            r.fail(f"a {r.table['initial'].get('shape')} start has no functional layout (reading = \"functional\" needs circle, "
-                   "segment, disk, rectangle, image, points, or a mixture / union of these)", "initial")
+            r.fail(
+                f'a {r.table["initial"].get("shape")} start has no functional layout (reading = "functional" needs circle, '
+                "segment, disk, rectangle, image, points, or a mixture / union of these)",
+                "initial",
+            )
     out["target"] = _shape(r.raw("target"), "target", source, folder)
     scen = r.raw("scenarios", [])
     if not isinstance(scen, list):
@@ -482,7 +549,13 @@ def _law_table(law: ScalarLaw, where: str) -> Any:
     if isinstance(law, Uniform):
         return {"law": "uniform", "low": law.low, "high": law.high}
     if isinstance(law, TruncatedNormal):
-        return {"law": "truncnorm", "mean": float(law.loc), "std": float(law.std), "low": float(law.low), "high": float(law.high)}
+        return {
+            "law": "truncnorm",
+            "mean": float(law.loc),
+            "std": float(law.std),
+            "low": float(law.low),
+            "high": float(law.high),
+        }
     if isinstance(law, ScaledBeta):
         return {"law": "beta", "a": law.a, "b": law.b, "low": law.low, "high": law.high}
     if isinstance(law, Discrete):
@@ -521,10 +594,16 @@ def _shape_table(p: Pattern, where: str, folder: Path) -> dict:
         same = p.source is not None and Path(p.source).is_file() and _same_points(p)
         return {"shape": "points", **({"file": _file_ref(p.source, folder)} if same else {"points": p.points.tolist()})}
     if isinstance(p, Union):
-        return {"shape": "union", "parts": [_shape_table(c, f"{where}.parts[{i}]", folder) for i, c in enumerate(p.components)]}
+        return {
+            "shape": "union",
+            "parts": [_shape_table(c, f"{where}.parts[{i}]", folder) for i, c in enumerate(p.components)],
+        }
     if isinstance(p, Mixture):
-        return {"shape": "mixture", "parts": [_shape_table(c, f"{where}.parts[{i}]", folder) for i, c in enumerate(p.components)],
-                "weights": list(p.weights)}
+        return {
+            "shape": "mixture",
+            "parts": [_shape_table(c, f"{where}.parts[{i}]", folder) for i, c in enumerate(p.components)],
+            "weights": list(p.weights),
+        }
     raise TaskFileError(f"{where}: a {type(p).__name__} pattern has no task-file form (shapes: {', '.join(SHAPES)})")
 
 
@@ -566,10 +645,24 @@ def dumps(task: Any, folder: str | os.PathLike = ".") -> str:
     head: dict[str, Any] = {"format": FORMAT, "format_version": FORMAT_VERSION, "name": task.name}
     if task.notes:
         head["notes"] = task.notes
-    head.update({"T": float(task.T), "tau": float(task.tau), "order": int(task.order), "reading": task.reading,
-                 "u_max": float(task.u_max), "v_max": float(task.v_max)})
-    lines = ["# momentctl task file: the format key by key is in docs/tasks.md", *(f"{k} = {_value(v)}" for k, v in head.items()), ""]
-    lines += _table_lines("swarm", {"beta": _law_table(sw.beta, "swarm.beta"), "heading": _law_table(sw.heading, "swarm.heading")})
+    head.update(
+        {
+            "T": float(task.T),
+            "tau": float(task.tau),
+            "order": int(task.order),
+            "reading": task.reading,
+            "u_max": float(task.u_max),
+            "v_max": float(task.v_max),
+        }
+    )
+    lines = [
+        "# momentctl task file: the format key by key is in docs/tasks.md",
+        *(f"{k} = {_value(v)}" for k, v in head.items()),
+        "",
+    ]
+    lines += _table_lines(
+        "swarm", {"beta": _law_table(sw.beta, "swarm.beta"), "heading": _law_table(sw.heading, "swarm.heading")}
+    )
     for name in ("initial", "target"):
         pat = sw.initial if name == "initial" else task.target
         lines += ["", *_table_lines(name, _shape_table(pat, name, folder))]
@@ -589,7 +682,7 @@ def write(path: str | os.PathLike, text: str) -> Path:
 
 def template(name: str) -> str:
     """A commented task file for ``name`` that loads as it is (a line to a letter T): the start of a user's own."""
-    return f'''# A momentctl task file (TOML). Every key is documented in docs/tasks.md.
+    return f"""# A momentctl task file (TOML). Every key is documented in docs/tasks.md.
 # Solve it and get a scored report:  momentctl solve THIS_FILE.toml --out runs/mine
 format = "momentctl.Task"
 format_version = 1
@@ -628,4 +721,4 @@ parts = [ {{ shape = "rectangle", lower = [-1.0, 1.8], upper = [1.0, 2.2] }},
 # beta = {{ law = "truncnorm", mean = 1.05, std = 0.05, low = 0.9, high = 1.2 }}
 # measurement_noise = 0.05   # std of the noise on each tracked position
 # actuation_noise = 0.0      # relative std of the noise on (u, v)
-'''
+"""

@@ -28,15 +28,29 @@ from .patterns import Circle, Disk, Mixture, Pattern, Rectangle, Segment
 from .swarm import Swarm
 from .taskfile import TaskFileError
 
-__all__ = ["Task", "get", "names", "all_tasks", "register", "READINGS", "with_reading", "task_record", "from_record",
-           "load", "resolve", "TaskFileError"]
+__all__ = [
+    "Task",
+    "get",
+    "names",
+    "all_tasks",
+    "register",
+    "READINGS",
+    "with_reading",
+    "task_record",
+    "from_record",
+    "load",
+    "resolve",
+    "TaskFileError",
+]
 
 #: The two readings of the paper's beta/position coupling.
 READINGS = ("independent", "functional")
 
-_FUNCTIONAL_NOTE = ("Functional reading (paper Sec. II, mu_0 = (X_0)_# lambda): each robot's initial position is a function "
-                    "of its beta, X_0 = layout(F_beta(beta), w) with the initial pattern's documented measure-preserving "
-                    "layout (momentctl.patterns); the independence-based reachability bound does not apply.")
+_FUNCTIONAL_NOTE = (
+    "Functional reading (paper Sec. II, mu_0 = (X_0)_# lambda): each robot's initial position is a function "
+    "of its beta, X_0 = layout(F_beta(beta), w) with the initial pattern's documented measure-preserving "
+    "layout (momentctl.patterns); the independence-based reachability bound does not apply."
+)
 _INDEPENDENT_NOTE = "Independent reading: beta is drawn independently of the initial position."
 
 
@@ -82,7 +96,9 @@ class Task:
     v_max: float = 2.0
     notes: str = ""
     ocp_defaults: dict = field(default_factory=dict, compare=False)
-    scenarios: tuple = field(default=(), hash=False, repr=False)  # not in repr: run hashes (repr-based) stay those of stored runs
+    scenarios: tuple = field(
+        default=(), hash=False, repr=False
+    )  # not in repr: run hashes (repr-based) stay those of stored runs
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self):
@@ -123,7 +139,7 @@ class Task:
         order = self.order if order is None else check_order(order)
         return self.swarm.initial.moments(order)
 
-    def with_(self, **changes) -> "Task":
+    def with_(self, **changes) -> Task:
         """A copy with some fields changed (e.g. ``task.with_(order=8)``)."""
         return replace(self, _cache={}, **changes)
 
@@ -148,8 +164,10 @@ class Task:
         path.parent.mkdir(parents=True, exist_ok=True)  # relative file keys are checked from it
         text = taskfile.dumps(self, path.parent)
         if _from_fields(taskfile.parse(text, path.parent, str(path))) != self:
-            raise TaskFileError(f"{path}: task {self.name!r} cannot be written exactly as a task file (a user's own "
-                                "functional layout or pattern subclass?); build it in Python instead")
+            raise TaskFileError(
+                f"{path}: task {self.name!r} cannot be written exactly as a task file (a user's own "
+                "functional layout or pattern subclass?); build it in Python instead"
+            )
         return taskfile.write(path, text)
 
 
@@ -214,8 +232,10 @@ def _isotropic_layout(task: Task):
     angle = float(np.arctan2(e[1], e[0]))
     if abs(angle) < 1e-12:
         return None, ""
-    return init.rotated_layout(angle), (f" The initial disk is isotropic, so its layout axis (along which beta orders the robots) "
-                                        f"is taken along the target's principal axis, {np.degrees(angle):.0f} deg from x.")
+    return init.rotated_layout(angle), (
+        f" The initial disk is isotropic, so its layout axis (along which beta orders the robots) "
+        f"is taken along the target's principal axis, {np.degrees(angle):.0f} deg from x."
+    )
 
 
 def get(name: str, reading: Literal["independent", "functional"] | None = None) -> Task:
@@ -260,8 +280,10 @@ def from_record(record: dict, source: object = "the file") -> Task:
     try:
         base = get(record["name"], reading=record.get("reading", "independent"))
     except ValueError:
-        raise ValueError(f"{source}: task {record['name']!r} (reading {record.get('reading', 'independent')!r}) is not "
-                         "registered; pass task=") from None
+        raise ValueError(
+            f"{source}: task {record['name']!r} (reading {record.get('reading', 'independent')!r}) is not "
+            "registered; pass task="
+        ) from None
     changes = {k: record[k] for k in _RECORD_FIELDS if getattr(base, k) != record[k]}
     return base.with_(**changes) if changes else base
 
@@ -269,8 +291,18 @@ def from_record(record: dict, source: object = "the file") -> Task:
 def _from_fields(f: dict) -> Task:
     """The task of :func:`momentctl.taskfile.parse`'s fields (under the file's reading)."""
     swarm = Swarm(f["initial"], beta=f["beta"], heading=f["heading"])
-    task = Task(f["name"], swarm, f["target"], f["order"], T=f["T"], tau=f["tau"], u_max=f["u_max"], v_max=f["v_max"],
-                notes=f["notes"], scenarios=f["scenarios"])
+    task = Task(
+        f["name"],
+        swarm,
+        f["target"],
+        f["order"],
+        T=f["T"],
+        tau=f["tau"],
+        u_max=f["u_max"],
+        v_max=f["v_max"],
+        notes=f["notes"],
+        scenarios=f["scenarios"],
+    )
     # The functional reading's sentence is (re)written by with_reading, so saved notes read back the same.
     return with_reading(task, f["reading"])
 
@@ -290,7 +322,7 @@ def load(path: str | os.PathLike) -> Task:
         raise TaskFileError(f"{path}: {' '.join(str(exc).split())}") from None
 
 
-def resolve(spec: "str | os.PathLike | Task", reading: Literal["independent", "functional"] | None = None) -> Task:
+def resolve(spec: str | os.PathLike | Task, reading: Literal["independent", "functional"] | None = None) -> Task:
     """The task a user names: a registered name, a path to a ``.toml`` task file, or a Task.
 
     Parameters
@@ -319,8 +351,10 @@ def resolve(spec: "str | os.PathLike | Task", reading: Literal["independent", "f
             raise TaskFileError(f"{text}: no such task file")
         task = load(text)
         return task if reading is None else with_reading(task, reading)
-    raise ValueError(f"unknown task {text!r}: use a registered name ({', '.join(names())}) or a path to a .toml task file "
-                     "(momentctl tasks new NAME --out FILE writes one)")
+    raise ValueError(
+        f"unknown task {text!r}: use a registered name ({', '.join(names())}) or a path to a .toml task file "
+        "(momentctl tasks new NAME --out FILE writes one)"
+    )
 
 
 def names() -> list[str]:
@@ -333,36 +367,47 @@ def all_tasks() -> list[Task]:
     return list(_REGISTRY.values())
 
 
-register(Task(
-    "circle-to-circle",
-    Swarm(Circle((-1.0, 1.0), 1.0)),
-    Circle((0.0, 1.0), 1.0),
-    order=4,
-    notes="Sec. V-B.1: uniform on the unit circle at (-1, 1) -> unit circle at (0, 1); moments up to order 4. " + _INDEPENDENT_NOTE,
-))
-register(Task(
-    "line-to-cluster",
-    Swarm(Segment((-2.0, 1.0), (-1.0, 1.0))),
-    Disk((1.0, 1.0), 1.0),
-    order=6,
-    notes="Sec. V-B.2: uniform on {-2 <= x <= -1, y = 1} -> uniform on the unit disk at (1, 1); order 6. " + _INDEPENDENT_NOTE,
-))
-register(Task(
-    "cluster-to-two-clusters",
-    Swarm(Disk((0.0, -2.0), 1.0)),
-    Mixture((Disk((-0.5, 0.5), 1.0), Disk((0.5, 1.5), 1.0)), (0.5, 0.5)),
-    order=4,
-    notes="Sec. V-B.3: unit disk at (0, -2) -> the paper's 'uniform distribution on the disjoint union' of the unit "
-    "disks at (-0.5, 0.5) and (0.5, 1.5). These disks overlap as sets (centre distance sqrt(2) < 2), so the union "
-    "is not disjoint; read as the 50/50 mixture of the two uniform disks (the overlap has double density). Order 4. " + _INDEPENDENT_NOTE,
-))
-register(Task(
-    "line-to-rectangle",
-    Swarm(Segment((-1.2, -1.0), (1.8, -1.0))),
-    Rectangle((0.8, 0.0), (1.2, 1.5)),
-    order=6,
-    notes="Sec. V-B.4: segment [-1.2, 1.8] x {-1} -> the paper's garbled '[0.8, 0] x [1.2, 1.5]', read as the "
-    "rectangle with corners (0.8, 0) and (1.2, 1.5), i.e. [0.8, 1.2] x [0, 1.5]. Order 6. With independent coupling "
-    "and a common initial heading this target is unreachable (the x-variance would have to fall from 0.75 to 0.013); "
-    "see momentctl.compare's reachability bound. " + _INDEPENDENT_NOTE,
-))
+register(
+    Task(
+        "circle-to-circle",
+        Swarm(Circle((-1.0, 1.0), 1.0)),
+        Circle((0.0, 1.0), 1.0),
+        order=4,
+        notes="Sec. V-B.1: uniform on the unit circle at (-1, 1) -> unit circle at (0, 1); moments up to order 4. "
+        + _INDEPENDENT_NOTE,
+    )
+)
+register(
+    Task(
+        "line-to-cluster",
+        Swarm(Segment((-2.0, 1.0), (-1.0, 1.0))),
+        Disk((1.0, 1.0), 1.0),
+        order=6,
+        notes="Sec. V-B.2: uniform on {-2 <= x <= -1, y = 1} -> uniform on the unit disk at (1, 1); order 6. "
+        + _INDEPENDENT_NOTE,
+    )
+)
+register(
+    Task(
+        "cluster-to-two-clusters",
+        Swarm(Disk((0.0, -2.0), 1.0)),
+        Mixture((Disk((-0.5, 0.5), 1.0), Disk((0.5, 1.5), 1.0)), (0.5, 0.5)),
+        order=4,
+        notes="Sec. V-B.3: unit disk at (0, -2) -> the paper's 'uniform distribution on the disjoint union' of the unit "
+        "disks at (-0.5, 0.5) and (0.5, 1.5). These disks overlap as sets (centre distance sqrt(2) < 2), so the union "
+        "is not disjoint; read as the 50/50 mixture of the two uniform disks (the overlap has double density). Order 4. "
+        + _INDEPENDENT_NOTE,
+    )
+)
+register(
+    Task(
+        "line-to-rectangle",
+        Swarm(Segment((-1.2, -1.0), (1.8, -1.0))),
+        Rectangle((0.8, 0.0), (1.2, 1.5)),
+        order=6,
+        notes="Sec. V-B.4: segment [-1.2, 1.8] x {-1} -> the paper's garbled '[0.8, 0] x [1.2, 1.5]', read as the "
+        "rectangle with corners (0.8, 0) and (1.2, 1.5), i.e. [0.8, 1.2] x [0, 1.5]. Order 6. With independent coupling "
+        "and a common initial heading this target is unreachable (the x-variance would have to fall from 0.75 to 0.013); "
+        "see momentctl.compare's reachability bound. " + _INDEPENDENT_NOTE,
+    )
+)

@@ -13,9 +13,9 @@ readings side by side.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 from ._io import atomic_open, check_out_dir, run_metadata, staged_run_dir, write_json
 from ._validation import check_count, check_memory
@@ -67,12 +67,12 @@ class ReproduceConfig:
         object.__setattr__(self, "readings", r)
 
     @classmethod
-    def quick(cls, seed: int = 0) -> "ReproduceConfig":
+    def quick(cls, seed: int = 0) -> ReproduceConfig:
         """Minutes on 2 cores: one seed, 20k PPO steps, 2000 evaluation robots."""
         return cls(ppo_timesteps=20_000, seeds=(seed,), n_eval=2000, w2_n=500, apg_iterations=20)
 
     @classmethod
-    def paper(cls, seed: int = 0) -> "ReproduceConfig":
+    def paper(cls, seed: int = 0) -> ReproduceConfig:
         """Paper scale: 200k PPO steps, three seeds, 10^4 evaluation robots."""
         return cls(seeds=(seed, seed + 1, seed + 2))
 
@@ -88,7 +88,16 @@ def default_controllers(cfg: ReproduceConfig):
     robust (domain-randomized warm start), adaptive MPC, ensemble steering, analytic policy gradients; and, when
     the scenarios change the beta law, the reference ``ocp-oracle`` (told the true law,
     :class:`momentctl.compare.OCPOracle`)."""
-    from .compare import APG, AdaptiveMPC, CentroidController, EnsembleSteering, OCPController, OCPOracle, PPO, ZeroController
+    from .compare import (
+        APG,
+        PPO,
+        AdaptiveMPC,
+        CentroidController,
+        EnsembleSteering,
+        OCPController,
+        OCPOracle,
+        ZeroController,
+    )
 
     ocp_inf = OCPController("quadrature")
     oracle = [OCPOracle()] if _has_beta_scenario(cfg.scenarios) else []
@@ -108,14 +117,24 @@ def default_controllers(cfg: ReproduceConfig):
 
 
 #: Footnote of a report whose table holds the oracle row.
-ORACLE_NOTE = ("\n`ocp-oracle` is a reference, not a controller: the infinite-swarm OCP solved from t = 0 with the "
-               "evaluation swarm's TRUE beta law, which no other row is told (the adaptive `mpc` identifies it from "
-               "the tracked robots).\n")
+ORACLE_NOTE = (
+    "\n`ocp-oracle` is a reference, not a controller: the infinite-swarm OCP solved from t = 0 with the "
+    "evaluation swarm's TRUE beta law, which no other row is told (the adaptive `mpc` identifies it from "
+    "the tracked robots).\n"
+)
 
 
-def write_comparison(res, out: Path, *, title: str, seed: int | None = None, extra_md: str = "",
-                     also: dict | None = None, sweep: dict | None = None,
-                     history: list | None = None) -> dict[str, Path]:
+def write_comparison(
+    res,
+    out: Path,
+    *,
+    title: str,
+    seed: int | None = None,
+    extra_md: str = "",
+    also: dict | None = None,
+    sweep: dict | None = None,
+    history: list | None = None,
+) -> dict[str, Path]:
     """Write a :class:`~momentctl.compare.ComparisonResult`: table, controls, metadata, figures, report.
 
     Files in ``out``:
@@ -149,14 +168,27 @@ def _row_history_entry(controllers, meta: dict | None = None) -> dict:
     """One ``row_history`` record: ``controllers`` (names) written by ``meta``'s command at its time
     (default: this process's command, now)."""
     meta = run_metadata() if meta is None else meta
-    return {"command": meta.get("command", "?"), "time_utc": meta.get("time_utc", "?"),
-            "controllers": [str(c) for c in dict.fromkeys(controllers)]}
+    return {
+        "command": meta.get("command", "?"),
+        "time_utc": meta.get("time_utc", "?"),
+        "controllers": [str(c) for c in dict.fromkeys(controllers)],
+    }
 
 
-def _write_comparison(res, out: Path, *, title: str, seed: int | None = None, extra_md: str = "",
-                      sweep: dict | None = None, history: list | None = None) -> dict[str, Path]:
+def _write_comparison(
+    res,
+    out: Path,
+    *,
+    title: str,
+    seed: int | None = None,
+    extra_md: str = "",
+    sweep: dict | None = None,
+    history: list | None = None,
+) -> dict[str, Path]:
     from .compare import COLUMNS, figures
-    from .compare.storage import FORMAT as CONTROLS_FORMAT, FORMAT_VERSION as CONTROLS_VERSION, save_controls
+    from .compare.storage import FORMAT as CONTROLS_FORMAT
+    from .compare.storage import FORMAT_VERSION as CONTROLS_VERSION
+    from .compare.storage import save_controls
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -175,35 +207,52 @@ def _write_comparison(res, out: Path, *, title: str, seed: int | None = None, ex
         f"Order {task.order}, T = {task.T}, tau = {task.tau}, |u| <= {task.u_max}, |v| <= {task.v_max}; "
         f"evaluated on {res.config['n_eval']} fresh robots per seed, seeds {list(res.config['seeds'])}; mean ± std over seeds.",
         "",
-        *(["**Nothing ran: no controller produced a result** (each one failed; see the notes below).", ""]
-          if len(res.table) == 0 else []),
+        *(
+            ["**Nothing ran: no controller produced a result** (each one failed; see the notes below).", ""]
+            if len(res.table) == 0
+            else []
+        ),
         res.to_markdown(),
         extra_md,
         "## Figures",
         "",
     ]
     lines += [f"![{k}](figures/{v.name})" for k, v in fig_paths.items()]
-    lines += ["", "Files: `results.csv` (plain CSV, columns: see `momentctl.compare.COLUMNS` and metadata.json), "
-              "`controls.npz` (every realized control sequence: `momentctl.compare.load_controls(path)[(controller, scenario, seed)]` "
-              "is a ControlSignal; replay with `momentctl.simulate.simulate`), `metadata.json` (configuration, bound, versions)."]
+    lines += [
+        "",
+        "Files: `results.csv` (plain CSV, columns: see `momentctl.compare.COLUMNS` and metadata.json), "
+        "`controls.npz` (every realized control sequence: `momentctl.compare.load_controls(path)[(controller, scenario, seed)]` "
+        "is a ControlSignal; replay with `momentctl.simulate.simulate`), `metadata.json` (configuration, bound, versions).",
+    ]
     paths["report"] = out / "report.md"
     with atomic_open(paths["report"], "w") as fh:
         fh.write("\n".join(lines) + "\n")
-    config = {k: (list(v) if isinstance(v, tuple) else v) for k, v in res.config.items() if isinstance(v, (int, float, str, tuple, list, type(None)))}
+    config = {
+        k: (list(v) if isinstance(v, tuple) else v)
+        for k, v in res.config.items()
+        if isinstance(v, (int, float, str, tuple, list, type(None)))
+    }
     meta = run_metadata(seed)
     if history is None:
         names = list(res.table["controller"]) if len(res.table) else []
         history = [_row_history_entry(names, meta)]
-    paths["metadata"] = write_json(out / "metadata.json", "momentctl.RunMetadata", 2, {
-        **meta,
-        "row_history": list(history),
-        "config": config,
-        "files": {"results.csv": {"format": "momentctl.ComparisonTable", "format_version": 2, "columns": dict(COLUMNS)},
-                  "controls.npz": {"format": CONTROLS_FORMAT, "format_version": CONTROLS_VERSION}},
-        "bound": _json_safe(res.table.attrs.get("bound")),
-        "notes": list(res.notes),
-        "sweep": sweep,
-    })
+    paths["metadata"] = write_json(
+        out / "metadata.json",
+        "momentctl.RunMetadata",
+        2,
+        {
+            **meta,
+            "row_history": list(history),
+            "config": config,
+            "files": {
+                "results.csv": {"format": "momentctl.ComparisonTable", "format_version": 2, "columns": dict(COLUMNS)},
+                "controls.npz": {"format": CONTROLS_FORMAT, "format_version": CONTROLS_VERSION},
+            },
+            "bound": _json_safe(res.table.attrs.get("bound")),
+            "notes": list(res.notes),
+            "sweep": sweep,
+        },
+    )
     return paths
 
 
@@ -234,8 +283,9 @@ def _json_safe(obj):
     return str(obj)
 
 
-def reproduce_task(task: Task | str, out: Path, cfg: ReproduceConfig, *, progress: bool = True, executor=None,
-                   fresh: bool = False) -> dict[str, Path]:
+def reproduce_task(
+    task: Task | str, out: Path, cfg: ReproduceConfig, *, progress: bool = True, executor=None, fresh: bool = False
+) -> dict[str, Path]:
     """Solve, train, compare and report one task (see the module docstring).
 
     Resumable: finished (controller, seed) jobs are kept in ``<out>/<task>/.jobs/`` while the
@@ -255,8 +305,11 @@ def reproduce_task(task: Task | str, out: Path, cfg: ReproduceConfig, *, progres
     import hashlib
 
     # What makes two runs the same: the task's full definition (hashed) and the sizes.
-    sweep = {"task": task.name, "task_sha256": hashlib.sha256(repr(task).encode()).hexdigest(),
-             "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}}
+    sweep = {
+        "task": task.name,
+        "task_sha256": hashlib.sha256(repr(task).encode()).hexdigest(),
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
+    }
     check_out_dir(dest)  # before hours of work: a folder it may replace
     cache = JobCache(dest / ".jobs")
     if fresh:
@@ -267,37 +320,63 @@ def reproduce_task(task: Task | str, out: Path, cfg: ReproduceConfig, *, progres
         except (OSError, ValueError):
             done = False
         if done:
-            paths = {"csv": dest / "results.csv", "controls": dest / "controls.npz", "report": dest / "report.md",
-                     "metadata": dest / "metadata.json"}
+            paths = {
+                "csv": dest / "results.csv",
+                "controls": dest / "controls.npz",
+                "report": dest / "report.md",
+                "metadata": dest / "metadata.json",
+            }
             return paths
     _mark_run_folder(dest)
     t0 = time.perf_counter()
     line_up = default_controllers(cfg)
     presolve_shared(line_up, task, cfg.seeds)  # one OCP solve per seed, not one per controller that starts from it
-    res = compare(task, line_up, n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=cfg.scenarios,
-                  w2_n=cfg.w2_n, progress=progress, executor=executor, resume=cache.folder)
+    res = compare(
+        task,
+        line_up,
+        n_eval=cfg.n_eval,
+        seeds=cfg.seeds,
+        scenarios=cfg.scenarios,
+        w2_n=cfg.w2_n,
+        progress=progress,
+        executor=executor,
+        resume=cache.folder,
+    )
     wall = time.perf_counter() - t0
     from .compare.verdict import report_verdicts
 
     report = report_verdicts(task, comparison=res)
-    extra = (f"\nReading: **{task.reading}** (coupling {task.swarm.coupling!r}).\n"
-             f"\nWall time of this task (solve + train + evaluate): {wall:.0f} s.\n"
-             + "".join(f"\n{line}\n" for line in ["## Verdict", *report.lines()]))
+    extra = (
+        f"\nReading: **{task.reading}** (coupling {task.swarm.coupling!r}).\n"
+        f"\nWall time of this task (solve + train + evaluate): {wall:.0f} s.\n"
+        + "".join(f"\n{line}\n" for line in ["## Verdict", *report.lines()])
+    )
     if len(res.table) and "ocp-oracle" in set(res.table["controller"]):
         extra += ORACLE_NOTE
-    paths = write_comparison(res, dest, title=f"momentctl reproduction: {task.name} ({task.reading} reading)",
-                             seed=cfg.seeds[0], extra_md=extra, sweep=sweep, also={"verdict.json": report})
+    paths = write_comparison(
+        res,
+        dest,
+        title=f"momentctl reproduction: {task.name} ({task.reading} reading)",
+        seed=cfg.seeds[0],
+        extra_md=extra,
+        sweep=sweep,
+        also={"verdict.json": report},
+    )
     cache.clear()  # the task's files are complete: its per-job files are no longer needed
     return paths
 
 
 #: Settings of ReproduceConfig read by one group of the line-up only (see rerun_controllers).
-_CONFIG_OWNERS = {"ppo_timesteps": ("ppo-cold", "ppo-warm", "ppo-robust"), "apg_iterations": ("apg",),
-                  "mpc_replan_every": ("mpc",)}
+_CONFIG_OWNERS = {
+    "ppo_timesteps": ("ppo-cold", "ppo-warm", "ppo-robust"),
+    "apg_iterations": ("apg",),
+    "mpc_replan_every": ("mpc",),
+}
 
 
-def rerun_controllers(task: Task | str, out: Path, cfg: ReproduceConfig, names, *, progress: bool = True,
-                      executor=None) -> dict[str, Path]:
+def rerun_controllers(
+    task: Task | str, out: Path, cfg: ReproduceConfig, names, *, progress: bool = True, executor=None
+) -> dict[str, Path]:
     """Rerun some controllers of a finished :func:`reproduce_task` run and merge them into its files.
 
     Why: a paper-scale task takes tens of minutes, most of it controllers that did not change
@@ -343,8 +422,11 @@ def rerun_controllers(task: Task | str, out: Path, cfg: ReproduceConfig, names, 
     unknown = [n for n in names if n not in line_up]
     if not names or unknown:
         raise ValueError(f"names must be controllers of the line-up {list(line_up)}, got {names}")
-    sweep = {"task": task.name, "task_sha256": hashlib.sha256(repr(task).encode()).hexdigest(),
-             "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}}
+    sweep = {
+        "task": task.name,
+        "task_sha256": hashlib.sha256(repr(task).encode()).hexdigest(),
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
+    }
     meta_path, csv_path, npz_path = dest / "metadata.json", dest / "results.csv", dest / "controls.npz"
     if not (meta_path.exists() and csv_path.exists() and npz_path.exists()):
         raise ValueError(f"{dest} holds no finished run to update: run the whole task first")
@@ -357,9 +439,13 @@ def rerun_controllers(task: Task | str, out: Path, cfg: ReproduceConfig, names, 
     # A setting that only the rerun controllers read may differ (e.g. the APG's iterations when
     # the APG is rerun); any other difference would mix two configurations in one table.
     for key in sorted(set(stored.get("config", {})) | set(sweep["config"])):
-        if stored.get("config", {}).get(key) != sweep["config"].get(key) and not set(_CONFIG_OWNERS.get(key, ("?",))) <= set(names):
-            raise ValueError(f"{dest} was written with another configuration ({key}: {stored.get('config', {}).get(key)!r} "
-                             f"vs {sweep['config'].get(key)!r}), which controllers other than {names} use: rerun it whole (fresh)")
+        if stored.get("config", {}).get(key) != sweep["config"].get(key) and not set(
+            _CONFIG_OWNERS.get(key, ("?",))
+        ) <= set(names):
+            raise ValueError(
+                f"{dest} was written with another configuration ({key}: {stored.get('config', {}).get(key)!r} "
+                f"vs {sweep['config'].get(key)!r}), which controllers other than {names} use: rerun it whole (fresh)"
+            )
     old = pd.read_csv(csv_path)
     kept = [n for n in line_up if n in set(old["controller"]) and n not in names]
     signals = load_controls(npz_path)
@@ -367,20 +453,43 @@ def rerun_controllers(task: Task | str, out: Path, cfg: ReproduceConfig, names, 
     _mark_run_folder(dest)
     cache = JobCache(dest / ".jobs")
     t0 = time.perf_counter()
-    new = compare(task, [line_up[n] for n in names], n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=cfg.scenarios,
-                  w2_n=cfg.w2_n, progress=progress, executor=executor, resume=cache.folder)
+    new = compare(
+        task,
+        [line_up[n] for n in names],
+        n_eval=cfg.n_eval,
+        seeds=cfg.seeds,
+        scenarios=cfg.scenarios,
+        w2_n=cfg.w2_n,
+        progress=progress,
+        executor=executor,
+        resume=cache.folder,
+    )
     wall = time.perf_counter() - t0
     scen = "nominal" if "nominal" in new.config["scenarios"] else new.config["scenarios"][0]
     fig_seed = int(cfg.seeds[0])
     replays = [FunctionController(n, lambda t, s, sig=signals[(n, scen, fig_seed)]: Prepared(sig, 0.0)) for n in kept]
-    rep = compare(task, replays, n_eval=cfg.n_eval, seeds=(fig_seed,), scenarios=[scen], w2_n=cfg.w2_n, bound=False,
-                  progress=False) if replays else None
+    rep = (
+        compare(
+            task,
+            replays,
+            n_eval=cfg.n_eval,
+            seeds=(fig_seed,),
+            scenarios=[scen],
+            w2_n=cfg.w2_n,
+            bound=False,
+            progress=False,
+        )
+        if replays
+        else None
+    )
     for n in kept:
         stored = old[(old["controller"] == n) & (old["scenario"] == scen) & (old["seed"] == fig_seed)]["rkhs_ratio"]
         again = rep.table[rep.table["controller"] == n]["rkhs_ratio"]
         if len(stored) != 1 or not np.isclose(float(stored.iloc[0]), float(again.iloc[0]), rtol=1e-6, atol=1e-12):
-            raise ValueError(f"replaying {n!r}'s stored controls does not reproduce its stored RKHS ratio "
-                             f"({list(stored)} vs {list(again)}): the stored run is stale, rerun the task whole")
+            raise ValueError(
+                f"replaying {n!r}'s stored controls does not reproduce its stored RKHS ratio "
+                f"({list(stored)} vs {list(again)}): the stored run is stale, rerun the task whole"
+            )
     order = {n: i for i, n in enumerate(line_up)}
     table = pd.concat([old[old["controller"].isin(kept)], new.table], ignore_index=True)
     table = table.sort_values("controller", key=lambda c: c.map(order), kind="stable").reset_index(drop=True)
@@ -393,19 +502,37 @@ def rerun_controllers(task: Task | str, out: Path, cfg: ReproduceConfig, names, 
                     rollouts[key] = rep.rollouts.get(key, sig)
         elif n in names:
             rollouts.update({k: r for k, r in new.rollouts.items() if k[0] == n})
-    notes = list(new.notes) + [f"Rows of {', '.join(names)} rerun by rerun_controllers ({wall:.0f} s); the rows of "
-                               f"{', '.join(kept)} are the earlier run's on the same swarms (figures: their stored "
-                               "controls replayed, checked to reproduce the stored RKHS ratio)."]
-    merged = ComparisonResult(table, new.bound, rollouts, task, dict(new.config, controllers=[n for n in line_up if n in set(table["controller"])]), notes)
-    extra = (f"\nReading: **{task.reading}** (coupling {task.swarm.coupling!r}).\n"
-             f"\nPartial rerun: {', '.join(names)} in {wall:.0f} s (solve + train + evaluate); other rows kept.\n")
+    notes = list(new.notes) + [
+        f"Rows of {', '.join(names)} rerun by rerun_controllers ({wall:.0f} s); the rows of "
+        f"{', '.join(kept)} are the earlier run's on the same swarms (figures: their stored "
+        "controls replayed, checked to reproduce the stored RKHS ratio)."
+    ]
+    merged = ComparisonResult(
+        table,
+        new.bound,
+        rollouts,
+        task,
+        dict(new.config, controllers=[n for n in line_up if n in set(table["controller"])]),
+        notes,
+    )
+    extra = (
+        f"\nReading: **{task.reading}** (coupling {task.swarm.coupling!r}).\n"
+        f"\nPartial rerun: {', '.join(names)} in {wall:.0f} s (solve + train + evaluate); other rows kept.\n"
+    )
     if "ocp-oracle" in set(table["controller"]):
         extra += ORACLE_NOTE
     if not history:
         history = [_row_history_entry(old["controller"], stored_meta)]
     history.append(_row_history_entry(names))
-    paths = write_comparison(merged, dest, title=f"momentctl reproduction: {task.name} ({task.reading} reading)",
-                             seed=fig_seed, extra_md=extra, sweep=sweep, history=history)
+    paths = write_comparison(
+        merged,
+        dest,
+        title=f"momentctl reproduction: {task.name} ({task.reading} reading)",
+        seed=fig_seed,
+        extra_md=extra,
+        sweep=sweep,
+        history=history,
+    )
     cache.clear()
     return paths
 
@@ -419,8 +546,15 @@ def _w2_by_controller(table) -> dict[str, tuple[float, float]]:
     return {c: (float(d["w2"].mean()), float(d["w2_floor"].mean())) for c, d in g}
 
 
-def reproduce(task_names: Sequence[str] | None, out: Path, cfg: ReproduceConfig, *, progress: bool = True, executor=None,
-              fresh: bool = False) -> dict[str, dict[str, Path]]:
+def reproduce(
+    task_names: Sequence[str] | None,
+    out: Path,
+    cfg: ReproduceConfig,
+    *,
+    progress: bool = True,
+    executor=None,
+    fresh: bool = False,
+) -> dict[str, dict[str, Path]]:
     """Run :func:`reproduce_task` for each reading and task (default: all registered tasks) and write an index.
 
     Reports go to ``<out>/<reading>/<task>/``; ``<out>/README.md`` links them and puts the
@@ -444,23 +578,40 @@ def reproduce(task_names: Sequence[str] | None, out: Path, cfg: ReproduceConfig,
         for reading in cfg.readings:
             for spec, n in zip(specs, names):
                 print(f"== {n} ({reading} reading)", flush=True)
-                paths = reproduce_task(tasks.with_reading(by_spec[spec], reading), out / reading, cfg, progress=progress,
-                                       executor=ex, fresh=fresh)
+                paths = reproduce_task(
+                    tasks.with_reading(by_spec[spec], reading),
+                    out / reading,
+                    cfg,
+                    progress=progress,
+                    executor=ex,
+                    fresh=fresh,
+                )
                 results[f"{reading}/{n}"] = paths
                 w2[(reading, n)] = _w2_by_controller(pd.read_csv(paths["csv"]))
                 print(f"   report: {paths['report']}", flush=True)
     finally:
         if not isinstance(executor, Executor):
             ex.close()
-    index = ["# momentctl reproduction", "", f"Config: {cfg}", "",
-             "Readings of the beta/position coupling: **independent** (beta drawn independently of the initial "
-             "position) and **functional** (the paper's X_0(beta): the initial position a function of beta through the "
-             "pattern's documented layout; no reachability bound applies there).", ""]
+    index = [
+        "# momentctl reproduction",
+        "",
+        f"Config: {cfg}",
+        "",
+        "Readings of the beta/position coupling: **independent** (beta drawn independently of the initial "
+        "position) and **functional** (the paper's X_0(beta): the initial position a function of beta through the "
+        "pattern's documented layout; no reachability bound applies there).",
+        "",
+    ]
     for reading in cfg.readings:
         index += [f"- {reading}: " + ", ".join(f"[{n}]({reading}/{n}/report.md)" for n in names)]
     ctrls = list(dict.fromkeys(c for d in w2.values() for c in d))
-    index += ["", "## W2 of the final pattern (mean over seeds; floor in brackets), readings side by side", "",
-              "| task | controller | " + " | ".join(cfg.readings) + " |", "|---|---|" + "---|" * len(cfg.readings)]
+    index += [
+        "",
+        "## W2 of the final pattern (mean over seeds; floor in brackets), readings side by side",
+        "",
+        "| task | controller | " + " | ".join(cfg.readings) + " |",
+        "|---|---|" + "---|" * len(cfg.readings),
+    ]
     for n in names:
         for c in ctrls:
             cells = []
@@ -480,7 +631,16 @@ def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = N
     ``shared`` holds the infinite-swarm OCPController so that ``ocp-inf`` and ``ppo-warm`` in
     one comparison solve the OCP once per seed (its solutions are cached).
     """
-    from .compare import APG, AdaptiveMPC, CentroidController, EnsembleSteering, OCPController, OCPOracle, PPO, ZeroController
+    from .compare import (
+        APG,
+        PPO,
+        AdaptiveMPC,
+        CentroidController,
+        EnsembleSteering,
+        OCPController,
+        OCPOracle,
+        ZeroController,
+    )
     from .controls import ControlSignal
 
     shared = {} if shared is None else shared
@@ -500,8 +660,9 @@ def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = N
         "steering": lambda: EnsembleSteering(),
         "apg": lambda: APG(cfg.apg_iterations, warm_start=ocp_inf(), name="apg"),
         "apg-cold": lambda: APG(cfg.apg_iterations, name="apg-cold"),
-        "ppo-robust": lambda: PPO(cfg.ppo_timesteps, warm_start=ocp_inf(), name="ppo-robust", randomize=True,
-                                  progress_bar=False),
+        "ppo-robust": lambda: PPO(
+            cfg.ppo_timesteps, warm_start=ocp_inf(), name="ppo-robust", randomize=True, progress_bar=False
+        ),
     }
     if spec in builtins:
         return builtins[spec]()
@@ -522,7 +683,9 @@ def _resolve_controller(spec: str, cfg: ReproduceConfig, shared: dict | None = N
 
         _read_archive(p)  # a corrupt archive is refused now, not after the other controllers ran
         return PPO(pretrained=str(p), name=p.stem)
-    raise ValueError(f"unknown controller {spec!r}: use one of {', '.join(builtins)} or a ControlSignal .json / PPO .zip file")
+    raise ValueError(
+        f"unknown controller {spec!r}: use one of {', '.join(builtins)} or a ControlSignal .json / PPO .zip file"
+    )
 
 
 def _cfg(args) -> ReproduceConfig:
@@ -558,9 +721,15 @@ def _executor(args):
 
 def _executor_options(sp) -> None:
     """--executor / --address / --jobs / --fresh of the sweep commands (compare, reproduce)."""
-    sp.add_argument("--executor", choices=("serial", "processes", "ray"), default="processes",
-                    help="where the (controller, seed) jobs run (default processes; ray needs momentctl[distributed])")
-    sp.add_argument("--address", default=None, help="Ray cluster address for --executor ray ('auto', 'ray://HOST:10001')")
+    sp.add_argument(
+        "--executor",
+        choices=("serial", "processes", "ray"),
+        default="processes",
+        help="where the (controller, seed) jobs run (default processes; ray needs momentctl[distributed])",
+    )
+    sp.add_argument(
+        "--address", default=None, help="Ray cluster address for --executor ray ('auto', 'ray://HOST:10001')"
+    )
     sp.add_argument("--jobs", type=int, default=None, help="worker processes / local Ray CPUs (default: all cores)")
     sp.add_argument("--fresh", action="store_true", help="start over instead of resuming the finished jobs in --out")
 
@@ -609,7 +778,9 @@ def _with_task_record(signal, task: Task):
     from .controls import ControlSignal
     from .tasks import task_record
 
-    return ControlSignal(signal.times, signal.u, signal.v, {**signal.metadata, "task": {**task_record(task), "digest": task.digest}})
+    return ControlSignal(
+        signal.times, signal.u, signal.v, {**signal.metadata, "task": {**task_record(task), "digest": task.digest}}
+    )
 
 
 def _task_file_or_none(task: Task) -> dict:
@@ -636,18 +807,32 @@ def _cmd_solve(args) -> int:
     starts = 1 if args.quick and args.starts is None else args.starts  # None: the task's default
     print(f"solving the OCP of {task.name} ({args.ensemble}) ...", flush=True)
     sol = solve_ocp(task, ensemble=args.ensemble, n_robots=args.n_robots, seed=args.seed, n_starts=starts)
-    print(f"IPOPT: {sol.status}; build {sol.build_time:.2f} s, solve {sol.solve_time:.2f} s; objective {sol.objective:.4g}")
+    print(
+        f"IPOPT: {sol.status}; build {sol.build_time:.2f} s, solve {sol.solve_time:.2f} s; objective {sol.objective:.4g}"
+    )
     controls = _with_task_record(sol.controls, task)
     solved = Prepared(controls, sol.build_time + sol.solve_time, {"status": sol.status, "iterations": sol.iterations})
-    res = compare(task, {f"ocp-{args.ensemble}": as_controller(lambda task, seed: solved)}, n_eval=2000 if args.quick else 10_000,
-                  seeds=(args.seed,), w2_n=500 if args.quick else 2000, progress=False)
+    res = compare(
+        task,
+        {f"ocp-{args.ensemble}": as_controller(lambda task, seed: solved)},
+        n_eval=2000 if args.quick else 10_000,
+        seeds=(args.seed,),
+        w2_n=500 if args.quick else 2000,
+        progress=False,
+    )
     from .compare.verdict import report_verdicts
 
     report = report_verdicts(task, solution=sol, comparison=res)
     verdict = report.lines()
     extra = "".join(f"\n{line}\n" for line in (["## Verdict", *verdict] if verdict else []))
-    paths = write_comparison(res, out, title=f"OCP ({args.ensemble}) on {task.name}", seed=args.seed, extra_md=extra,
-                             also={"controls.json": controls, "verdict.json": report, **_task_file_or_none(task)})
+    paths = write_comparison(
+        res,
+        out,
+        title=f"OCP ({args.ensemble}) on {task.name}",
+        seed=args.seed,
+        extra_md=extra,
+        also={"controls.json": controls, "verdict.json": report, **_task_file_or_none(task)},
+    )
     print(res.summary().to_string())
     for line in verdict:
         print(line)
@@ -660,10 +845,9 @@ def _cmd_solve(args) -> int:
 
 
 def _cmd_train(args) -> int:
+    from ._io import clean_temp_files
     from .ocp import solve_ocp
     from .rl import train_ppo
-
-    from ._io import clean_temp_files
 
     task = _task_of(args)
     if args.timesteps is not None and args.timesteps < 1:
@@ -685,15 +869,29 @@ def _cmd_train(args) -> int:
     clean_temp_files(out)
     if resume is None:
         # A fresh run: the previous run's model and checkpoints would mix two runs in one folder.
-        stale = [out / "ppo.zip", *(p for d in (out / "log", *(out / "log").glob("side[+-]1"))
-                                    for p in (d / "final.zip", d / "history.json", *(d / "checkpoints").glob("step_*.zip")))]
+        stale = [
+            out / "ppo.zip",
+            *(
+                p
+                for d in (out / "log", *(out / "log").glob("side[+-]1"))
+                for p in (d / "final.zip", d / "history.json", *(d / "checkpoints").glob("step_*.zip"))
+            ),
+        ]
         for old in stale:
             old.unlink(missing_ok=True)
     if args.warm_start == "ocp":
         print("solving the OCP for the warm start ...", flush=True)
         ws = solve_ocp(task, seed=args.seed)
-    pol = train_ppo(task, steps, warm_start=ws, seed=args.seed, log_dir=out / "log", progress_bar=True,
-                    checkpoint_freq=args.checkpoint_freq, resume=resume)
+    pol = train_ppo(
+        task,
+        steps,
+        warm_start=ws,
+        seed=args.seed,
+        log_dir=out / "log",
+        progress_bar=True,
+        checkpoint_freq=args.checkpoint_freq,
+        resume=resume,
+    )
     path = pol.save(out / "ppo.zip")
     print(f"wrote {path}")
     return 0
@@ -741,15 +939,29 @@ def _cmd_compare(args) -> int:
     _mark_run_folder(out)
     scenarios = _scenarios_of(args, task)
     with _executor(args) as ex:
-        res = compare(task, ctrls, n_eval=cfg.n_eval, seeds=cfg.seeds, scenarios=scenarios, w2_n=cfg.w2_n,
-                      executor=ex, resume=cache.folder)
+        res = compare(
+            task,
+            ctrls,
+            n_eval=cfg.n_eval,
+            seeds=cfg.seeds,
+            scenarios=scenarios,
+            w2_n=cfg.w2_n,
+            executor=ex,
+            resume=cache.folder,
+        )
     from .compare.verdict import report_verdicts
 
     report = report_verdicts(task, comparison=res)
     verdict = report.lines()
     extra = "".join(f"\n{line}\n" for line in (["## Verdict", *verdict] if verdict else []))
-    paths = write_comparison(res, out, title=f"Comparison on {task.name}", seed=cfg.seeds[0], extra_md=extra,
-                             also={"verdict.json": report, **_task_file_or_none(task)})
+    paths = write_comparison(
+        res,
+        out,
+        title=f"Comparison on {task.name}",
+        seed=cfg.seeds[0],
+        extra_md=extra,
+        also={"verdict.json": report, **_task_file_or_none(task)},
+    )
     cache.clear()
     print(res.summary().to_string())
     for line in verdict:
@@ -780,8 +992,12 @@ def add_subparsers(sub, common) -> None:
     task_help = "a registered task name (momentctl tasks) or a task file (.toml, docs/tasks.md)"
 
     def task_options(sp, both: bool = False):
-        sp.add_argument("--reading", choices=("independent", "functional", *(("both",) if both else ())), default=None,
-                        help="reading of the beta/position coupling (default: the task file's, or independent)")
+        sp.add_argument(
+            "--reading",
+            choices=("independent", "functional", *(("both",) if both else ())),
+            default=None,
+            help="reading of the beta/position coupling (default: the task file's, or independent)",
+        )
 
     sp = sub.add_parser("solve", help="solve the optimal-control baseline (CasADi + IPOPT) and score it")
     sp.add_argument("task", help=task_help)
@@ -790,9 +1006,15 @@ def add_subparsers(sub, common) -> None:
     sp.add_argument("--T", type=float, default=None, help="horizon (default: the task's; T / tau must be an integer)")
     sp.add_argument("--ensemble", choices=("quadrature", "samples"), default="quadrature")
     sp.add_argument("--n-robots", type=int, default=30, help="robots for --ensemble samples (default 30)")
-    sp.add_argument("--starts", type=int, default=None,
-                    help="multi-start count (default: the task's ocp_defaults, usually 1; --quick: 1)")
-    sp.add_argument("--animate", action="store_true", help="also write OUT/animation.gif: the swarm forming the pattern")
+    sp.add_argument(
+        "--starts",
+        type=int,
+        default=None,
+        help="multi-start count (default: the task's ocp_defaults, usually 1; --quick: 1)",
+    )
+    sp.add_argument(
+        "--animate", action="store_true", help="also write OUT/animation.gif: the swarm forming the pattern"
+    )
     common(sp)
     sp.set_defaults(func=_cmd_solve)
 
@@ -801,26 +1023,44 @@ def add_subparsers(sub, common) -> None:
     task_options(sp)
     sp.add_argument("--timesteps", type=int, default=None, help="PPO steps (default 200000; --quick 20000)")
     sp.add_argument("--warm-start", default="none", help="'none', 'ocp', or a ControlSignal .json file")
-    sp.add_argument("--checkpoint-freq", type=int, default=None,
-                    help="save a resumable checkpoint every N timesteps under OUT/log/checkpoints/")
-    sp.add_argument("--resume", default=None,
-                    help="continue from such a checkpoint (same task, seed, --warm-start and settings; checked)")
+    sp.add_argument(
+        "--checkpoint-freq",
+        type=int,
+        default=None,
+        help="save a resumable checkpoint every N timesteps under OUT/log/checkpoints/",
+    )
+    sp.add_argument(
+        "--resume",
+        default=None,
+        help="continue from such a checkpoint (same task, seed, --warm-start and settings; checked)",
+    )
     common(sp)
     sp.set_defaults(func=_cmd_train)
 
     sp = sub.add_parser("compare", help="score controllers on the same fresh swarms, with the reachability bound")
     sp.add_argument("task", help=task_help)
     task_options(sp)
-    sp.add_argument("--beta", default=None, metavar="LAW",
-                    help="a custom scenario's beta law, e.g. uniform:0.7:1.3, truncnorm:MEAN:STD:LOW:HIGH, beta:A:B:LOW:HIGH, fixed:V")
+    sp.add_argument(
+        "--beta",
+        default=None,
+        metavar="LAW",
+        help="a custom scenario's beta law, e.g. uniform:0.7:1.3, truncnorm:MEAN:STD:LOW:HIGH, beta:A:B:LOW:HIGH, fixed:V",
+    )
     sp.add_argument("--meas-noise", type=float, default=None, help="a custom scenario's measurement noise (std)")
     sp.add_argument("--act-noise", type=float, default=None, help="a custom scenario's actuation noise (relative std)")
-    sp.add_argument("--controllers", nargs="+", default=["zero", "centroid", "ocp-inf"],
-                    help="built-ins (zero centroid ocp-30 ocp-inf ppo-cold ppo-warm ppo-robust mpc steering apg apg-cold) or files (.json ControlSignal / APGController, .zip PPO)")
+    sp.add_argument(
+        "--controllers",
+        nargs="+",
+        default=["zero", "centroid", "ocp-inf"],
+        help="built-ins (zero centroid ocp-30 ocp-inf ppo-cold ppo-warm ppo-robust mpc steering apg apg-cold) or files (.json ControlSignal / APGController, .zip PPO)",
+    )
     sp.add_argument("--seeds", type=int, nargs="+", default=None)
     sp.add_argument("--n-eval", type=int, default=None)
-    sp.add_argument("--scenarios", default=None,
-                    help="'all' or a scenario name (momentctl.compare.scenarios); a task file's [[scenarios]] are added")
+    sp.add_argument(
+        "--scenarios",
+        default=None,
+        help="'all' or a scenario name (momentctl.compare.scenarios); a task file's [[scenarios]] are added",
+    )
     sp.add_argument("--timesteps", type=int, default=None)
     _executor_options(sp)
     common(sp)
@@ -832,8 +1072,12 @@ def add_subparsers(sub, common) -> None:
     sp.add_argument("--timesteps", type=int, default=None)
     sp.add_argument("--n-eval", type=int, default=None)
     sp.add_argument("--scenarios", default=None)
-    sp.add_argument("--reading", choices=("independent", "functional", "both"), default="both",
-                    help="reading of the beta/position coupling (default both: reports in OUT/<reading>/<task>/)")
+    sp.add_argument(
+        "--reading",
+        choices=("independent", "functional", "both"),
+        default="both",
+        help="reading of the beta/position coupling (default both: reports in OUT/<reading>/<task>/)",
+    )
     _executor_options(sp)
     common(sp)
     sp.set_defaults(func=_cmd_reproduce)

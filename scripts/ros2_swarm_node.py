@@ -49,11 +49,20 @@ def _commander(args):
 
     if args.config is not None:
         doc = read_node_config(args.config)
-        commander, tracker = commander_from_config(doc, rng=np.random.default_rng(args.seed),
-                                                   folder=os.path.dirname(os.path.abspath(args.config)))
+        commander, tracker = commander_from_config(
+            doc, rng=np.random.default_rng(args.seed), folder=os.path.dirname(os.path.abspath(args.config))
+        )
         c, p = doc["command"], doc["pose"]
-        return (commander, tracker, c["topics"], c["msgtype"], c["frame_id"] or "base_link", p["msgtype"], p["topic"],
-                args.rate_hz or c["rate_hz"])
+        return (
+            commander,
+            tracker,
+            c["topics"],
+            c["msgtype"],
+            c["frame_id"] or "base_link",
+            p["msgtype"],
+            p["topic"],
+            args.rate_hz or c["rate_hz"],
+        )
     if args.task is None or args.controller is None or args.sidecar is None:
         raise SystemExit("ros2_swarm_node.py: give --config, or --task, --controller and --sidecar")
     doc = read_sidecar(args.sidecar)
@@ -63,14 +72,28 @@ def _commander(args):
     n = len(robots)
     rng = np.random.default_rng(args.seed)
     k = n if args.n_tracked is None else min(args.n_tracked, n)
-    commander = SwarmCommander(task, load_controller(args.controller, task, args.seed), n,
-                               tracked=np.sort(rng.choice(n, k, replace=False)), scale=scale, rng=rng,
-                               gain=[r.get("command_gain", 1.0) for r in robots])
+    commander = SwarmCommander(
+        task,
+        load_controller(args.controller, task, args.seed),
+        n,
+        tracked=np.sort(rng.choice(n, k, replace=False)),
+        scale=scale,
+        rng=rng,
+        gain=[r.get("command_gain", 1.0) for r in robots],
+    )
     msgtype, topic = POSE_SOURCES[args.pose_source]
     tracker = PoseTracker(n, args.pose_source, [r["initial_pose"] for r in robots])
     bag = doc["bag"]
-    return (commander, tracker, [r["topic"] for r in robots], bag["msgtype"], bag.get("frame_id") or "base_link",
-            msgtype, args.pose_topic or topic, args.rate_hz or 10.0)
+    return (
+        commander,
+        tracker,
+        [r["topic"] for r in robots],
+        bag["msgtype"],
+        bag.get("frame_id") or "base_link",
+        msgtype,
+        args.pose_topic or topic,
+        args.rate_hz or 10.0,
+    )
 
 
 def main(argv=None) -> int:
@@ -79,7 +102,9 @@ def main(argv=None) -> int:
     ap.add_argument("--task", default=None, help="registered task or .toml task file (without --config)")
     ap.add_argument("--controller", default=None, help="'zero', 'ocp', a ControlSignal .json or a PPO model .zip")
     ap.add_argument("--sidecar", default=None, help="export.json from `momentctl export-ros2` (topics, scale, distro)")
-    ap.add_argument("--pose-source", choices=("odometry", "mocap"), default="mocap", help="without --config [default: mocap]")
+    ap.add_argument(
+        "--pose-source", choices=("odometry", "mocap"), default="mocap", help="without --config [default: mocap]"
+    )
     ap.add_argument("--pose-topic", default=None, help="pose topic of robot i (without --config)")
     ap.add_argument("--rate-hz", type=float, default=None, help="publishing rate [default: the config's, else 10]")
     ap.add_argument("--n-tracked", type=int, default=None, help="robots the policy observes [default: all]")
@@ -101,8 +126,12 @@ def main(argv=None) -> int:
             self.pubs = [self.create_publisher(TwistStamped if stamped else Twist, t, 10) for t in topics]
             odom = pose_type.endswith("Odometry")
             for i in range(n):
-                self.create_subscription(Odometry if odom else PoseStamped, pose_topic.format(i=i),
-                                         lambda msg, i=i: self.on_pose(i, msg.pose.pose if odom else msg.pose), 10)
+                self.create_subscription(
+                    Odometry if odom else PoseStamped,
+                    pose_topic.format(i=i),
+                    lambda msg, i=i: self.on_pose(i, msg.pose.pose if odom else msg.pose),
+                    10,
+                )
             self.t0 = None
             self.create_timer(1.0 / rate_hz, self.tick)
 

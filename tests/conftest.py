@@ -53,8 +53,8 @@ def mc_moments(points: np.ndarray, order: int, chunk: int = 250_000) -> tuple[np
     s1 = np.zeros(len(idx))
     s2 = np.zeros(len(idx))
     for start in range(0, n, chunk):
-        x = points[start:start + chunk, 0]
-        y = points[start:start + chunk, 1]
+        x = points[start : start + chunk, 0]
+        y = points[start : start + chunk, 1]
         px = [np.ones_like(x)]
         py = [np.ones_like(y)]
         for _ in range(order):

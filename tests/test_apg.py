@@ -24,8 +24,19 @@ def _short(name="circle-to-circle", T=1.0):
 
 def _tiny(**kw):
     # The moment observation without anchors (the tests of the network and the loop); the law tests set their own.
-    args = dict(iterations=3, batch=2, hidden=(8,), eval_batch=2, eval_every=1, nodes=6, n_tracked=10,
-                observe_law=False, observe_moments=True, anchors=None, feedback="observation")
+    args = dict(
+        iterations=3,
+        batch=2,
+        hidden=(8,),
+        eval_batch=2,
+        eval_every=1,
+        nodes=6,
+        n_tracked=10,
+        observe_law=False,
+        observe_moments=True,
+        anchors=None,
+        feedback="observation",
+    )
     args.update(kw)
     return args
 
@@ -58,7 +69,9 @@ def test_sinc_value_and_derivative_near_zero():
     zn = z.detach().numpy()
     np.testing.assert_allclose(s.detach().numpy(), np.sinc(zn / np.pi), rtol=0, atol=1e-15)
     # d/dz sin(z)/z = (z cos z - sin z) / z^2 = -z/3 + z^3/30 - ...; series for small z, closed form otherwise.
-    ref = np.where(np.abs(zn) < 1e-2, -zn / 3 + zn**3 / 30, (zn * np.cos(zn) - np.sin(zn)) / np.where(zn == 0, 1, zn) ** 2)
+    ref = np.where(
+        np.abs(zn) < 1e-2, -zn / 3 + zn**3 / 30, (zn * np.cos(zn) - np.sin(zn)) / np.where(zn == 0, 1, zn) ** 2
+    )
     np.testing.assert_allclose(g.numpy(), ref, rtol=1e-9, atol=1e-15)
 
 
@@ -69,7 +82,9 @@ def test_step_gradcheck(u0):
     beta = torch.tensor(rng.uniform(0.8, 1.2, size=5), requires_grad=True)
     u = torch.tensor([u0], dtype=torch.float64, requires_grad=True)
     v = torch.tensor([1.1], dtype=torch.float64, requires_grad=True)
-    assert torch.autograd.gradcheck(lambda s, b, uu, vv: unicycle_step(s, b, uu, vv, 0.3), (states, beta, u, v), eps=1e-6, atol=1e-7)
+    assert torch.autograd.gradcheck(
+        lambda s, b, uu, vv: unicycle_step(s, b, uu, vv, 0.3), (states, beta, u, v), eps=1e-6, atol=1e-7
+    )
 
 
 # ---------------------------------------------------------------------------- infinite-swarm moments
@@ -93,8 +108,12 @@ def test_swarm_moments_equal_ensemble_moments(name):
 def test_torch_weighted_moments_match_numpy():
     rng = np.random.default_rng(4)
     pts, w = rng.normal(size=(3, 40, 2)), rng.dirichlet(np.ones(40), size=3)
-    np.testing.assert_allclose(weighted_moments(torch.as_tensor(pts), torch.as_tensor(w), 6).numpy(),
-                               np_weighted_moments(pts, w, 6), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        weighted_moments(torch.as_tensor(pts), torch.as_tensor(w), 6).numpy(),
+        np_weighted_moments(pts, w, 6),
+        rtol=1e-12,
+        atol=1e-12,
+    )
 
 
 def test_final_error_gradient_matches_finite_differences():
@@ -143,7 +162,9 @@ def test_warm_started_untrained_policy_replays_the_base_signal():
 def test_training_lowers_the_swarm_error():
     """Cold APG on a 1 s circle-to-circle: the validation loss (infinite swarm) falls well below the start's."""
     task = _short()
-    pol = train_apg(task, iterations=15, batch=4, hidden=(16,), eval_every=5, eval_batch=4, nodes=8, randomize=False, lr=1e-2)
+    pol = train_apg(
+        task, iterations=15, batch=4, hidden=(16,), eval_every=5, eval_batch=4, nodes=8, randomize=False, lr=1e-2
+    )
     h = pol.history
     assert h["best_val_loss"] < 0.7 * h["val_loss"][0]
     assert h["best_iteration"] > 0
@@ -161,8 +182,12 @@ def test_save_load_round_trip_gives_identical_actions(tmp_path):
     for step in (0, 7, task.n_steps - 1):
         np.testing.assert_array_equal(back.actions(pos, step), pol.actions(pos, step))
     assert back.history["loss"] == pol.history["loss"]
-    r1 = run_closed_loop(task, task.swarm.sample(100, np.random.default_rng(1)), pol, np.random.default_rng(2), n_tracked=10)
-    r2 = run_closed_loop(task, task.swarm.sample(100, np.random.default_rng(1)), back, np.random.default_rng(2), n_tracked=10)
+    r1 = run_closed_loop(
+        task, task.swarm.sample(100, np.random.default_rng(1)), pol, np.random.default_rng(2), n_tracked=10
+    )
+    r2 = run_closed_loop(
+        task, task.swarm.sample(100, np.random.default_rng(1)), back, np.random.default_rng(2), n_tracked=10
+    )
     np.testing.assert_array_equal(r1.trajectory, r2.trajectory)
 
 
@@ -180,10 +205,18 @@ def test_policy_refuses_another_task():
         pol.reset(tasks.get("circle-to-circle"), np.random.default_rng(0))
 
 
-@pytest.mark.parametrize("kw, match", [({"iterations": -1}, "iterations"), ({"lr": -1.0}, "lr"), ({"effort": -1.0}, "effort"),
-                                       ({"randomize": 3}, "randomize"), ({"warm_start": 3}, "warm_start"),
-                                       ({"randomize": {"half_width": (0.2, 0.1)}}, "half_width"),
-                                       ({"randomize": {"actuation_noise": (0.0, 0.1)}}, "actuation noise")])
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        ({"iterations": -1}, "iterations"),
+        ({"lr": -1.0}, "lr"),
+        ({"effort": -1.0}, "effort"),
+        ({"randomize": 3}, "randomize"),
+        ({"warm_start": 3}, "warm_start"),
+        ({"randomize": {"half_width": (0.2, 0.1)}}, "half_width"),
+        ({"randomize": {"actuation_noise": (0.0, 0.1)}}, "actuation noise"),
+    ],
+)
 def test_bad_arguments_are_refused(kw, match):
     with pytest.raises((ValueError, TypeError), match=match):
         train_apg(_short(), **{**_tiny(), **kw})
@@ -201,8 +234,11 @@ def test_one_randomization_family_with_the_old_spelling_deprecated():
         old = Randomization(pool=4, measurement_noise=0.05)
     assert isinstance(old, DomainRandomization) and old == new
     with pytest.warns(DeprecationWarning):
-        from_dict = train_apg(_short(), randomize={"centre": (0.9, 1.1), "halfwidth": (0.1, 0.35), "pool": 4,
-                                                    "measurement_noise": 0.05}, **_tiny(iterations=1))
+        from_dict = train_apg(
+            _short(),
+            randomize={"centre": (0.9, 1.1), "halfwidth": (0.1, 0.35), "pool": 4, "measurement_noise": 0.05},
+            **_tiny(iterations=1),
+        )
     ref = train_apg(_short(), randomize=new, **_tiny(iterations=1))
     assert from_dict.history["loss"] == ref.history["loss"]
     with pytest.raises(ValueError, match="halfwidth|half_width"):
@@ -223,7 +259,9 @@ def test_compare_builtin_apg_runs():
     from momentctl.compare import APG, compare
 
     task = _short()
-    res = compare(task, [APG(name="apg-cold", **_tiny())], n_eval=300, seeds=(0,), w2_n=100, bound=False, progress=False)
+    res = compare(
+        task, [APG(name="apg-cold", **_tiny())], n_eval=300, seeds=(0,), w2_n=100, bound=False, progress=False
+    )
     assert "apg-cold" in res.summary().index.get_level_values(0)
 
 
@@ -304,8 +342,12 @@ def test_law_policy_acts_on_the_identified_law_not_only_the_design_law(law_filte
     rng = np.random.default_rng(13)
     pos = rng.normal(size=(10, 2))
     design = np.array([0.0, 0.0, 1.0])
-    np.testing.assert_allclose(pol.actions(pos, 5, design), pol.net.bounds.numpy() * np.tanh(pol.net.base_logits[5].numpy()),
-                               rtol=0, atol=1e-15)
+    np.testing.assert_allclose(
+        pol.actions(pos, 5, design),
+        pol.net.bounds.numpy() * np.tanh(pol.net.base_logits[5].numpy()),
+        rtol=0,
+        atol=1e-15,
+    )
     assert np.abs(pol.actions(pos, 5, np.array([0.7, 0.5, 1.0])) - pol.actions(pos, 5, design)).max() > 1e-6
     # Closed loop: the same robots with every beta 25 % larger -> the filter sees it -> other inputs.
     robots = task.swarm.sample(40, np.random.default_rng(14))
@@ -329,7 +371,7 @@ def test_controller_runs_the_filter_on_what_it_saw_and_what_it_applied(law_filte
         if step == 0:
             f.reset(obs[None, 0])
         else:
-            f.update(res.controls.u[step - 1:step], res.controls.v[step - 1:step], obs[None, step])
+            f.update(res.controls.u[step - 1 : step], res.controls.v[step - 1 : step], obs[None, step])
         u, v = pol.actions(obs[step], step, f.law_features()[0])
         assert (u, v) == (res.controls.u[step], res.controls.v[step])
 
@@ -391,8 +433,18 @@ def test_anchor_base_follows_the_identified_law_and_round_trips(tmp_path, law_fi
     task = _short(T=0.5)
     wide = Uniform(0.7, 1.3)
     sig = solve_ocp(task).controls
-    pol = train_apg(task, warm_start=sig, **_tiny(observe_law=True, observe_moments=False, feedback="deviation", anchors=[wide],
-                                                  anchor_shared_steps=2, iterations=0))
+    pol = train_apg(
+        task,
+        warm_start=sig,
+        **_tiny(
+            observe_law=True,
+            observe_moments=False,
+            feedback="deviation",
+            anchors=[wide],
+            anchor_shared_steps=2,
+            iterations=0,
+        ),
+    )
     f = pol.net.anchor_features[0].numpy()
     np.testing.assert_allclose(f, [0.0, 0.5], atol=1e-6)  # U(0.7, 1.3) against U(0.8, 1.2): same mean, 1.5x the std
     pos = np.zeros((10, 2))
@@ -410,7 +462,9 @@ def test_anchor_base_follows_the_identified_law_and_round_trips(tmp_path, law_fi
     assert err(at_anchor) < err(design)  # the re-plan for the anchor law fits it better
     back = APGController.load(pol.save(tmp_path / "anchors.json"))
     assert back.net.anchor_logits.shape == (1, task.n_steps, 2)
-    np.testing.assert_array_equal(back.actions(pos, 4, np.array([0.1, 0.3, 0.9])), pol.actions(pos, 4, np.array([0.1, 0.3, 0.9])))
+    np.testing.assert_array_equal(
+        back.actions(pos, 4, np.array([0.1, 0.3, 0.9])), pol.actions(pos, 4, np.array([0.1, 0.3, 0.9]))
+    )
     with pytest.raises(ValueError, match="anchors"):
         train_apg(task, **_tiny(anchors=[wide]))
 

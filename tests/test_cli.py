@@ -39,7 +39,10 @@ def test_tasks_out_draws_the_patterns(tmp_path, capsys):
         (["compare", "circle-to-circle", "--controllers", "bogus", "--quick"], "unknown controller 'bogus'"),
         (["reproduce", "circle-to-circle", "not-a-task", "--quick"], "unknown task 'not-a-task'"),
         (["compare", "circle-to-circle", "--controllers", "zero", "--n-eval", "1", "--quick"], "n_eval"),
-        (["solve", "circle-to-circle", "--quick", "--out", "{file}/sub"], "is a file, so no folder can be made under it"),
+        (
+            ["solve", "circle-to-circle", "--quick", "--out", "{file}/sub"],
+            "is a file, so no folder can be made under it",
+        ),
     ],
 )
 def test_bad_arguments_print_one_line_and_fail(args, needle, tmp_path):
@@ -63,8 +66,20 @@ def test_compare_cli_writes_report_and_replayable_controls(tmp_path):
     out = tmp_path / "cmp"
     sig = ControlSignal.constant(0.0, 0.1, 10.0, 0.05)
     sig.save(tmp_path / "east.json")
-    r = run_cli("compare", "circle-to-circle", "--controllers", "zero", str(tmp_path / "east.json"),
-                "--n-eval", "300", "--seeds", "3", "--quick", "--out", str(out))
+    r = run_cli(
+        "compare",
+        "circle-to-circle",
+        "--controllers",
+        "zero",
+        str(tmp_path / "east.json"),
+        "--n-eval",
+        "300",
+        "--seeds",
+        "3",
+        "--quick",
+        "--out",
+        str(out),
+    )
     assert r.returncode == 0, r.stderr
     table = pd.read_csv(out / "results.csv", comment="#")
     assert set(table["controller"]) == {"zero", "east"}
@@ -86,8 +101,18 @@ def test_reproduce_is_deterministic(tmp_path):
     b = reproduce_task(task, tmp_path / "b", _tiny_config(), progress=False)
     ta = pd.read_csv(a["csv"], comment="#").drop(columns=["compute_time"])
     tb = pd.read_csv(b["csv"], comment="#").drop(columns=["compute_time"])
-    assert list(ta["controller"]) == ["zero", "centroid", "ocp-30", "ocp-inf", "ppo-cold", "ppo-warm", "ppo-robust", "mpc",
-                                    "steering", "apg"]
+    assert list(ta["controller"]) == [
+        "zero",
+        "centroid",
+        "ocp-30",
+        "ocp-inf",
+        "ppo-cold",
+        "ppo-warm",
+        "ppo-robust",
+        "mpc",
+        "steering",
+        "apg",
+    ]
     pd.testing.assert_frame_equal(ta, tb)
     numeric = ta.select_dtypes("number").drop(columns=["w2_bound"])
     assert np.isfinite(numeric.to_numpy()).all()
@@ -99,7 +124,9 @@ def test_reproduce_is_deterministic(tmp_path):
 
 
 def test_zero_values_are_rejected_not_ignored(tmp_path):
-    r = run_cli("compare", "circle-to-circle", "--controllers", "zero", "--n-eval", "0", "--quick", "--out", str(tmp_path))
+    r = run_cli(
+        "compare", "circle-to-circle", "--controllers", "zero", "--n-eval", "0", "--quick", "--out", str(tmp_path)
+    )
     assert r.returncode == 2 and "n_eval" in r.stderr
     r = run_cli("train", "circle-to-circle", "--timesteps", "0", "--quick", "--out", str(tmp_path))
     assert r.returncode == 2 and "--timesteps" in r.stderr

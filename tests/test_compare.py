@@ -50,7 +50,9 @@ def quick_c2c():
 def quick_l2r():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ReachabilityWarning)
-        return compare(L2R, [ZeroController(), CentroidController(), CentroidController(closed_loop=False), Spin()], **QUICK)
+        return compare(
+            L2R, [ZeroController(), CentroidController(), CentroidController(closed_loop=False), Spin()], **QUICK
+        )
 
 
 def test_columns_documented_and_finite(quick_c2c):
@@ -84,7 +86,9 @@ def test_user_controller_matches_independent_simulation(quick_c2c):
     res = compare(C2C, {"bare": sig, "fn": lambda task, seed: Prepared(sig, 1.5)}, bound=False, **QUICK)
     t = res.table.set_index(["controller", "seed"])
     assert t.loc[("fn", 0), "compute_time"] == 1.5 and t.loc[("bare", 0), "compute_time"] == 0.0
-    assert t.loc[("bare", 1), "w2"] == pytest.approx(quick_c2c.table.set_index(["controller", "seed"]).loc[("spin", 1), "w2"])
+    assert t.loc[("bare", 1), "w2"] == pytest.approx(
+        quick_c2c.table.set_index(["controller", "seed"]).loc[("spin", 1), "w2"]
+    )
     assert np.isnan(t["w2_bound"]).all()
 
 
@@ -141,8 +145,13 @@ def test_centroid_beats_zero(quick_c2c):
 # --------------------------------------------------------------------------- scenarios
 def test_scenarios_apply_to_open_and_closed_loop():
     scen = ["nominal", "beta-wide", "act-noise", "tracked-5", "dropout"]
-    res = compare(C2C, [ZeroController(), CentroidController(), CentroidController(closed_loop=False), Spin()], scenarios=scen,
-                  bound=False, **{**QUICK, "seeds": (0,)})
+    res = compare(
+        C2C,
+        [ZeroController(), CentroidController(), CentroidController(closed_loop=False), Spin()],
+        scenarios=scen,
+        bound=False,
+        **{**QUICK, "seeds": (0,)},
+    )
     t = res.table.set_index(["controller", "scenario"])
     assert len(t) == 4 * len(scen)
     # Zero input: no scenario can move the swarm.
@@ -221,8 +230,16 @@ def test_monotone_coupling_not_applicable():
     assert any("monotone" in n for n in res.notes)
 
 
-@pytest.mark.parametrize("pattern", [Segment((-1.2, -1.0), (1.8, -1.0)), Circle((0.5, -1.0), 2.0), Disk((1.0, 1.0), 1.5),
-                                     tasks.get("cluster-to-two-clusters").target, L2R.target])
+@pytest.mark.parametrize(
+    "pattern",
+    [
+        Segment((-1.2, -1.0), (1.8, -1.0)),
+        Circle((0.5, -1.0), 2.0),
+        Disk((1.0, 1.0), 1.5),
+        tasks.get("cluster-to-two-clusters").target,
+        L2R.target,
+    ],
+)
 def test_quantization_exact_mean_and_weights(pattern):
     q = quantize(pattern, 40)
     assert q.weights.sum() == pytest.approx(1.0) and np.all(q.weights > 0) and q.certified
@@ -308,19 +325,31 @@ def test_ocp_and_ppo_wrappers(fake_backends, tmp_path):
     from momentctl.compare import PPO, OCPController
 
     ocp = OCPController("quadrature")
-    ctrls = [OCPController("samples", 30), ocp, PPO(1000, name="ppo-cold", progress_bar=False),
-             PPO(1000, warm_start=ocp, name="ppo-warm"), PPO(pretrained=str(tmp_path / "p.zip"), name="ppo-file"),
-             PPO(pretrained={0: _FakePolicy(), 1: _FakePolicy()}, name="ppo-obj")]
+    ctrls = [
+        OCPController("samples", 30),
+        ocp,
+        PPO(1000, name="ppo-cold", progress_bar=False),
+        PPO(1000, warm_start=ocp, name="ppo-warm"),
+        PPO(pretrained=str(tmp_path / "p.zip"), name="ppo-file"),
+        PPO(pretrained={0: _FakePolicy(), 1: _FakePolicy()}, name="ppo-obj"),
+    ]
     res = compare(C2C, ctrls, bound=False, **QUICK)
     t = res.table.set_index(["controller", "seed"])
-    assert [c[:3] for c in fake_backends["ocp"]] == [("samples", 30, 0), ("quadrature", 30, 0), ("samples", 30, 1), ("quadrature", 30, 1)]
+    assert [c[:3] for c in fake_backends["ocp"]] == [
+        ("samples", 30, 0),
+        ("quadrature", 30, 0),
+        ("samples", 30, 1),
+        ("quadrature", 30, 1),
+    ]
     assert t.loc[("ocp-30", 0), "compute_time"] == 2.5 and t.loc[("ocp-inf", 1), "kind"] == "open-loop"
     # The OCP signal is what got evaluated (seed-dependent u in the fake).
     assert res.controls("ocp-inf", seed=1).u[0] == pytest.approx(0.2)
     # Warm start reuses the cached OCP solution of the same (task, seed) and passes it on.
     ppo_calls = fake_backends["ppo"]
     assert len(ppo_calls) == 4 and ppo_calls[0][1] is None and ppo_calls[0][3] == {"progress_bar": False}
-    assert isinstance(ppo_calls[1][1], _FakeSolution) and ppo_calls[1][1].ensemble == "quadrature" and ppo_calls[1][2] == 0
+    assert (
+        isinstance(ppo_calls[1][1], _FakeSolution) and ppo_calls[1][1].ensemble == "quadrature" and ppo_calls[1][2] == 0
+    )
     # Its cost includes the warm start's solve (2.5 s in the fake), solved once for both rows.
     assert res.rollouts[("ppo-warm", "nominal", 0)].info["warm_start_time"] == 2.5
     assert t.loc[("ppo-warm", 0), "compute_time"] >= 2.5
@@ -352,7 +381,15 @@ def test_figures(quick_l2r, tmp_path):
     from momentctl.compare import figures
 
     paths = figures.save_all(quick_l2r, tmp_path / "figs")
-    assert set(paths) == {"patterns", "paper", "rkhs_over_time", "w2_over_time", "controls", "summary_w2", "summary_rkhs_ratio"}
+    assert set(paths) == {
+        "patterns",
+        "paper",
+        "rkhs_over_time",
+        "w2_over_time",
+        "controls",
+        "summary_w2",
+        "summary_rkhs_ratio",
+    }
     for p in paths.values():
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list((tmp_path / "figs").glob(".*tmp"))  # atomic writes leave no temporaries
@@ -402,8 +439,12 @@ def test_real_ppo_if_available():
     from momentctl.compare import PPO, OCPController
 
     ocp = OCPController("quadrature")
-    res = compare(C2C, [ZeroController(), ocp, PPO(3200, progress_bar=False), PPO(3200, warm_start=ocp, progress_bar=False)],
-                  scenarios=["nominal", "meas-noise"], **{**QUICK, "seeds": (0,)})
+    res = compare(
+        C2C,
+        [ZeroController(), ocp, PPO(3200, progress_bar=False), PPO(3200, warm_start=ocp, progress_bar=False)],
+        scenarios=["nominal", "meas-noise"],
+        **{**QUICK, "seeds": (0,)},
+    )
     t = res.table.set_index(["controller", "scenario"])
     assert t.loc[("ppo-warm", "nominal"), "kind"] == "closed-loop"
     # Cloning the OCP gives (close to) its pattern; a 3200-step cold PPO does not.
@@ -428,14 +469,24 @@ def test_other_grid_bad_dropout_step_and_failing_controller_are_handled(tmp_path
         compare(task, {"other": other}, n_eval=50, seeds=(0,), w2_n=20, bound=False, progress=False)
     robots = task.swarm.sample(20, np.random.default_rng(0))
     with pytest.raises(ValueError, match="dropout_step"):
-        run_closed_loop(task, robots, ControlSignal.zeros(), np.random.default_rng(0), dropout_fraction=0.2, dropout_step=250)
+        run_closed_loop(
+            task, robots, ControlSignal.zeros(), np.random.default_rng(0), dropout_fraction=0.2, dropout_step=250
+        )
 
     # A controller that fails to prepare is skipped, and the report and figures still get written.
     def broken(task, seed):
         raise RuntimeError("no luck")
 
     with pytest.warns(UserWarning, match="no luck"):
-        res = compare(task, {"zero": ZeroController(), "bad": broken}, n_eval=60, seeds=(0,), w2_n=20,
-                      bound=False, progress=False, on_error="skip")
+        res = compare(
+            task,
+            {"zero": ZeroController(), "bad": broken},
+            n_eval=60,
+            seeds=(0,),
+            w2_n=20,
+            bound=False,
+            progress=False,
+            on_error="skip",
+        )
     paths = write_comparison(res, tmp_path, title="t")
     assert paths["report"].exists() and "bad" not in set(res.table["controller"])

@@ -14,7 +14,12 @@ from momentctl.controls import ControlSignal
 @pytest.fixture
 def signal(rng):
     times = np.cumsum(np.r_[0.0, rng.uniform(0.01, 0.1, 40)])
-    return ControlSignal(times, rng.uniform(-3, 3, 40), rng.uniform(-2, 2, 40), {"controller": "test", "seed": np.int64(3), "gain": np.float32(0.5)})
+    return ControlSignal(
+        times,
+        rng.uniform(-3, 3, 40),
+        rng.uniform(-2, 2, 40),
+        {"controller": "test", "seed": np.int64(3), "gain": np.float32(0.5)},
+    )
 
 
 def test_save_load_round_trip_is_exact(signal, tmp_path):
@@ -57,7 +62,7 @@ def test_failed_write_keeps_old_file_and_leaves_no_temp(tmp_path):
         '{"format": "something.else", "format_version": 1, "times": [0, 1], "u": [0], "v": [0]}',  # wrong format
         '{"format": "momentctl.ControlSignal", "format_version": 99, "times": [0, 1], "u": [0], "v": [0]}',  # future version
         '{"format": "momentctl.ControlSignal", "times": [0, 1], "u": [0], "v": [0]}',  # no version
-        '[1, 2, 3]',  # not an object
+        "[1, 2, 3]",  # not an object
         '{"format": "momentctl.ControlSignal", "format_version": 1, "times": [0, 1], "u": [0]}',  # missing field
         '{"format": "momentctl.ControlSignal", "format_version": 1, "times": [0, 1], "u": [0, 1], "v": [0]}',  # inconsistent
         '{"format": "momentctl.ControlSignal", "format_version": 1, "times": [0, 1], "u": ["a"], "v": [0]}',  # wrong type

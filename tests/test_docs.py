@@ -34,7 +34,9 @@ def test_public_names_have_docstrings(name):
         pytest.importorskip("mujoco")
     module = importlib.import_module(name)
     assert (module.__doc__ or "").strip(), f"module {name} has no docstring"
-    undocumented = [f"{name}.{attr}" for attr in getattr(module, "__all__", ()) if not _documented(getattr(module, attr))]
+    undocumented = [
+        f"{name}.{attr}" for attr in getattr(module, "__all__", ()) if not _documented(getattr(module, attr))
+    ]
     assert not undocumented, f"public names without a docstring: {undocumented}"
 
 
@@ -43,5 +45,7 @@ def test_every_public_module_is_in_the_api_reference():
 
     page = (Path(__file__).resolve().parents[1] / "docs" / "api.md").read_text(encoding="utf-8")
     listed = {line.split()[1] for line in page.splitlines() if line.startswith("::: ")}
-    top = {f"momentctl.{info.name}" for info in pkgutil.iter_modules(momentctl.__path__) if not info.name.startswith("_")}
+    top = {
+        f"momentctl.{info.name}" for info in pkgutil.iter_modules(momentctl.__path__) if not info.name.startswith("_")
+    }
     assert not top - listed, f"modules missing from docs/api.md: {sorted(top - listed)}"

@@ -123,7 +123,9 @@ def test_moment_ode_casadi_derivatives_match_finite_differences(rng):
         e = np.zeros(3 * n)
         e[j] = h
         ds = e.reshape(3, n).T  # casadi's vec is column-major
-        fd = (moment_rates(s + ds, np.ones(n), 0.0, 1.3, order) - moment_rates(s - ds, np.ones(n), 0.0, 1.3, order)) / (2 * h)
+        fd = (moment_rates(s + ds, np.ones(n), 0.0, 1.3, order) - moment_rates(s - ds, np.ones(n), 0.0, 1.3, order)) / (
+            2 * h
+        )
         np.testing.assert_allclose(jac[:, j], fd, rtol=1e-5, atol=1e-7)
 
 

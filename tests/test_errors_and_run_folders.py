@@ -22,7 +22,7 @@ import pandas as pd
 import pytest
 
 from momentctl import tasks
-from momentctl._io import FormatError, OutputError, check_out_dir, read_json, staged_run_dir, write_json
+from momentctl._io import FormatError, OutputError, read_json, staged_run_dir, write_json
 from momentctl.cli import main
 from momentctl.controls import ControlSignal
 
@@ -51,8 +51,18 @@ def _train(n_steps, total, **kw):
 
     # The paper's setting: one decision per simulator step, so n_steps=100 is half an episode (the
     # cold default's action repeat is resumed bit-for-bit in test_rl_train.py).
-    base = dict(seed=3, n_envs=2, n_steps=n_steps, progress_bar=False, eval_freq=2, eval_sets=2, batch_size=100,
-                n_epochs=1, net_arch=(8, 8), config="paper")
+    base = dict(
+        seed=3,
+        n_envs=2,
+        n_steps=n_steps,
+        progress_bar=False,
+        eval_freq=2,
+        eval_sets=2,
+        batch_size=100,
+        n_epochs=1,
+        net_arch=(8, 8),
+        config="paper",
+    )
     base.update(kw)
     return train_ppo("circle-to-circle", total, **base)
 
@@ -107,8 +117,14 @@ def no_work(monkeypatch):
     def boom(*a, **k):
         raise WorkRan("work ran before the output was checked")
 
-    for mod, name in [(momentctl.cli, "_tasks_figure"), (momentctl.ocp, "solve_ocp"), (momentctl.compare, "compare"),
-                      (momentctl.rl, "train_ppo"), (momentctl.workflows, "reproduce"), (momentctl.sim3d.sim, "place_robots")]:
+    for mod, name in [
+        (momentctl.cli, "_tasks_figure"),
+        (momentctl.ocp, "solve_ocp"),
+        (momentctl.compare, "compare"),
+        (momentctl.rl, "train_ppo"),
+        (momentctl.workflows, "reproduce"),
+        (momentctl.sim3d.sim, "place_robots"),
+    ]:
         monkeypatch.setattr(mod, name, boom)
 
 
@@ -175,31 +191,40 @@ def _other_grid(tmp_path):
     return p
 
 
-@pytest.mark.parametrize("argv, needle", [
-    (["sim3d", "circle-to-circle", "--robots", "0"], "--robots must be an integer in [1, 1000], got 0"),
-    (["sim3d", "circle-to-circle", "--robots", "100000"], "--robots must be an integer in [1, 1000], got 100000"),
-    (["sim3d", "circle-to-circle", "--length-scale", "0"], "--length-scale must be a positive finite number"),
-    (["sim3d", "circle-to-circle", "--time-scale", "nan"], "--time-scale must be a positive finite number"),
-    (["sim3d", "circle-to-circle", "--seed", "-1"], "--seed must be an integer >= 0, got -1"),
-    (["solve", "circle-to-circle", "--seed", "-1"], "--seed must be an integer >= 0, got -1"),
-    (["solve", "circle-to-circle", "--n-robots", "0", "--ensemble", "samples"], "--n-robots must be an integer >= 1"),
-    (["compare", "circle-to-circle", "--seeds", "0", "-2"], "--seeds must be an integer >= 0, got -2"),
-    (["compare", "circle-to-circle", "--n-eval", "1000000000"], "--n-eval 1000000000 needs about"),
-    (["reproduce", "circle-to-circle", "--n-eval", "1000000000"], "--n-eval 1000000000 needs about"),
-    (["train", "circle-to-circle", "--checkpoint-freq", "0"], "--checkpoint-freq must be an integer >= 1"),
-    (["train", "circle-to-circle", "--resume", "no-such.zip"], "--resume 'no-such.zip': no such checkpoint file"),
-])
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["sim3d", "circle-to-circle", "--robots", "0"], "--robots must be an integer in [1, 1000], got 0"),
+        (["sim3d", "circle-to-circle", "--robots", "100000"], "--robots must be an integer in [1, 1000], got 100000"),
+        (["sim3d", "circle-to-circle", "--length-scale", "0"], "--length-scale must be a positive finite number"),
+        (["sim3d", "circle-to-circle", "--time-scale", "nan"], "--time-scale must be a positive finite number"),
+        (["sim3d", "circle-to-circle", "--seed", "-1"], "--seed must be an integer >= 0, got -1"),
+        (["solve", "circle-to-circle", "--seed", "-1"], "--seed must be an integer >= 0, got -1"),
+        (
+            ["solve", "circle-to-circle", "--n-robots", "0", "--ensemble", "samples"],
+            "--n-robots must be an integer >= 1",
+        ),
+        (["compare", "circle-to-circle", "--seeds", "0", "-2"], "--seeds must be an integer >= 0, got -2"),
+        (["compare", "circle-to-circle", "--n-eval", "1000000000"], "--n-eval 1000000000 needs about"),
+        (["reproduce", "circle-to-circle", "--n-eval", "1000000000"], "--n-eval 1000000000 needs about"),
+        (["train", "circle-to-circle", "--checkpoint-freq", "0"], "--checkpoint-freq must be an integer >= 1"),
+        (["train", "circle-to-circle", "--resume", "no-such.zip"], "--resume 'no-such.zip': no such checkpoint file"),
+    ],
+)
 def test_bad_options_are_named_before_any_work(argv, needle, tmp_path, capsys, no_work):
     code, err, stdout = run_main(capsys, *argv, "--out", tmp_path / "o")
     assert_one_line(code, err, needle)
     assert stdout == ""
 
 
-@pytest.mark.parametrize("argv", [
-    ["compare", "circle-to-circle", "--controllers", "{sig}"],
-    ["sim3d", "circle-to-circle", "--controller", "{sig}"],
-    ["train", "circle-to-circle", "--warm-start", "{sig}"],
-])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["compare", "circle-to-circle", "--controllers", "{sig}"],
+        ["sim3d", "circle-to-circle", "--controller", "{sig}"],
+        ["train", "circle-to-circle", "--warm-start", "{sig}"],
+    ],
+)
 def test_signal_on_another_grid_is_refused_everywhere(argv, tmp_path, capsys, monkeypatch):
     import momentctl.compare.core
     import momentctl.rl
@@ -248,7 +273,9 @@ def test_corrupt_input_files_are_one_line_naming_the_file(tmp_path, capsys, no_w
     bad.write_text('{"not": "a zip"}')
     code, err, _ = run_main(capsys, "sim3d", "circle-to-circle", "--controller", bad, "--out", tmp_path / "o")
     assert_one_line(code, err, f"{bad}: not a valid zip archive")
-    code, err, _ = run_main(capsys, "compare", "circle-to-circle", "--controllers", "zero", bad, "--out", tmp_path / "o")
+    code, err, _ = run_main(
+        capsys, "compare", "circle-to-circle", "--controllers", "zero", bad, "--out", tmp_path / "o"
+    )
     assert_one_line(code, err, f"{bad}: not a valid zip archive")
     sig = tmp_path / "sig.json"
     ControlSignal.zeros().save(sig)
@@ -277,8 +304,19 @@ def test_cli_train_passes_checkpoint_and_resume(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(momentctl.rl, "train_ppo", fake_train)
     ck = tmp_path / "ck.zip"
     ck.write_bytes(b"")
-    code, err, _ = run_main(capsys, "train", "circle-to-circle", "--timesteps", "640", "--checkpoint-freq", "320",
-                            "--resume", ck, "--out", tmp_path / "o")
+    code, err, _ = run_main(
+        capsys,
+        "train",
+        "circle-to-circle",
+        "--timesteps",
+        "640",
+        "--checkpoint-freq",
+        "320",
+        "--resume",
+        ck,
+        "--out",
+        tmp_path / "o",
+    )
     assert code == 0, err
     assert seen["checkpoint_freq"] == 320 and Path(seen["resume"]) == ck and seen["steps"] == 640
     assert Path(seen["log_dir"]) == tmp_path / "o" / "log"
@@ -294,8 +332,9 @@ def archive(tmp_path_factory):
 
     task = tasks.get("circle-to-circle")
     env = MomentLatentVecEnv(task, n_envs=1, seed=0)
-    model = ppo_class()("MlpPolicy", env, n_steps=16, batch_size=16, device="cpu", seed=0,
-                         policy_kwargs=dict(net_arch=[8]))
+    model = ppo_class()(
+        "MlpPolicy", env, n_steps=16, batch_size=16, device="cpu", seed=0, policy_kwargs=dict(net_arch=[8])
+    )
     path = tmp_path_factory.mktemp("arch") / "ppo.zip"
     PPOController(model, task, env.scaling).save(path)
     return path
@@ -339,29 +378,57 @@ def _nan_weights(src, dst):
 
 CORRUPTIONS = {
     "truncated zip": (lambda s, d: d.write_bytes(s.read_bytes()[:300]) and d, "not a valid zip archive"),
-    "json renamed .zip": (lambda s, d: d.write_text('{"format": "momentctl.PPOController"}') and d, "not a valid zip archive"),
-    "metadata an array": (lambda s, d: _rewrite(s, d, members={"momentctl.json": b"[1, 2]"}),
-                          "member momentctl.json must hold a JSON object, found list"),
-    "metadata not json": (lambda s, d: _rewrite(s, d, members={"momentctl.json": b"{nope"}),
-                          "member momentctl.json is not valid JSON"),
-    "missing member": (lambda s, d: _rewrite(s, d, members={"sb3_model.zip": None}), "not a momentctl PPOController archive"),
+    "json renamed .zip": (
+        lambda s, d: d.write_text('{"format": "momentctl.PPOController"}') and d,
+        "not a valid zip archive",
+    ),
+    "metadata an array": (
+        lambda s, d: _rewrite(s, d, members={"momentctl.json": b"[1, 2]"}),
+        "member momentctl.json must hold a JSON object, found list",
+    ),
+    "metadata not json": (
+        lambda s, d: _rewrite(s, d, members={"momentctl.json": b"{nope"}),
+        "member momentctl.json is not valid JSON",
+    ),
+    "missing member": (
+        lambda s, d: _rewrite(s, d, members={"sb3_model.zip": None}),
+        "not a momentctl PPOController archive",
+    ),
     "missing task": (lambda s, d: _rewrite(s, d, meta=lambda m: (m.pop("task"), m)[1]), "field task is missing"),
-    "missing task.tau": (lambda s, d: _rewrite(s, d, meta=lambda m: (_set(m, "task.tau", KeyError), m)[1]),
-                         "field task.tau is missing"),
-    "task.order a string": (lambda s, d: _rewrite(s, d, meta=lambda m: (_set(m, "task.order", "4"), m)[1]),
-                            "field task.order must be an integer >= 1"),
-    "missing scaling.scale": (lambda s, d: _rewrite(s, d, meta=lambda m: (_set(m, "scaling.scale", KeyError), m)[1]),
-                              "field scaling.scale is missing"),
-    "zero scale": (lambda s, d: _rewrite(s, d, meta=lambda m: (_set(m, "scaling.scale", [0.0] * len(m["scaling"]["scale"])), m)[1]),
-                   "field scaling.scale must be positive"),
-    "n_tracked 0": (lambda s, d: _rewrite(s, d, meta=lambda m: (_set(m, "n_tracked", 0), m)[1]),
-                    "field n_tracked must be an integer >= 1"),
-    "format_version true": (lambda s, d: _rewrite(s, d, meta=lambda m: (_set(m, "format_version", True), m)[1]),
-                            "format_version True not supported"),
-    "garbage inner model": (lambda s, d: _rewrite(s, d, members={"sb3_model.zip": b"garbage" * 10}),
-                            "member sb3_model.zip is not a zip archive"),
-    "inner zip not a model": (lambda s, d: _rewrite(s, d, members={"sb3_model.zip": _zip_of({"x": b"1"})}),
-                              "member sb3_model.zip is not a loadable SB3 model"),
+    "missing task.tau": (
+        lambda s, d: _rewrite(s, d, meta=lambda m: (_set(m, "task.tau", KeyError), m)[1]),
+        "field task.tau is missing",
+    ),
+    "task.order a string": (
+        lambda s, d: _rewrite(s, d, meta=lambda m: (_set(m, "task.order", "4"), m)[1]),
+        "field task.order must be an integer >= 1",
+    ),
+    "missing scaling.scale": (
+        lambda s, d: _rewrite(s, d, meta=lambda m: (_set(m, "scaling.scale", KeyError), m)[1]),
+        "field scaling.scale is missing",
+    ),
+    "zero scale": (
+        lambda s, d: _rewrite(
+            s, d, meta=lambda m: (_set(m, "scaling.scale", [0.0] * len(m["scaling"]["scale"])), m)[1]
+        ),
+        "field scaling.scale must be positive",
+    ),
+    "n_tracked 0": (
+        lambda s, d: _rewrite(s, d, meta=lambda m: (_set(m, "n_tracked", 0), m)[1]),
+        "field n_tracked must be an integer >= 1",
+    ),
+    "format_version true": (
+        lambda s, d: _rewrite(s, d, meta=lambda m: (_set(m, "format_version", True), m)[1]),
+        "format_version True not supported",
+    ),
+    "garbage inner model": (
+        lambda s, d: _rewrite(s, d, members={"sb3_model.zip": b"garbage" * 10}),
+        "member sb3_model.zip is not a zip archive",
+    ),
+    "inner zip not a model": (
+        lambda s, d: _rewrite(s, d, members={"sb3_model.zip": _zip_of({"x": b"1"})}),
+        "member sb3_model.zip is not a loadable SB3 model",
+    ),
     "NaN weights": (_nan_weights, "holds NaN or inf"),
 }
 
@@ -426,8 +493,16 @@ def test_wasserstein2_survives_huge_and_tiny_coordinates():
     assert wasserstein2(a, b, np.random.default_rng(1), n=40).value == ref  # ordinary inputs: bit-identical path
 
 
-@pytest.mark.parametrize("action, err", [([0.1, 0.2, 0.3], "got shape (3,)"), ([0.1], "got shape (1,)"),
-                                         (0.5, "got shape ()"), (None, "got shape ()"), ([np.nan, 0.0], "finite")])
+@pytest.mark.parametrize(
+    "action, err",
+    [
+        ([0.1, 0.2, 0.3], "got shape (3,)"),
+        ([0.1], "got shape (1,)"),
+        (0.5, "got shape ()"),
+        (None, "got shape ()"),
+        ([np.nan, 0.0], "finite"),
+    ],
+)
 def test_env_validates_the_action(action, err):
     from momentctl.rl.env import MomentLatentEnv
 
@@ -441,7 +516,10 @@ def test_env_validates_the_action(action, err):
 def test_unknown_ipopt_option_is_named():
     from momentctl.ocp import solve_ocp
 
-    with pytest.raises(ValueError, match=r"solver_options \['bogus_option'\]: IPOPT refused them \(No such IPOPT option: bogus_option\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"solver_options \['bogus_option'\]: IPOPT refused them \(No such IPOPT option: bogus_option\)",
+    ):
         solve_ocp(_tiny(), solver_options={"bogus_option": 1})
 
 
@@ -463,20 +541,43 @@ def test_skip_covers_rollout_failures_and_empty_results_write_a_report(tmp_path)
 
     task = _tiny()
     with pytest.warns(UserWarning, match="failed in the rollout"):
-        res = compare(task, {"zero": ZeroController(), "flaky": as_controller(lambda t, s: _Raises())},
-                      seeds=(0,), n_eval=20, w2_n=10, bound=False, progress=False, on_error="skip")
+        res = compare(
+            task,
+            {"zero": ZeroController(), "flaky": as_controller(lambda t, s: _Raises())},
+            seeds=(0,),
+            n_eval=20,
+            w2_n=10,
+            bound=False,
+            progress=False,
+            on_error="skip",
+        )
     assert list(res.table["controller"]) == ["zero"]
     assert any("'flaky' failed in the rollout" in n and "sensor died" in n for n in res.notes)
     with pytest.raises(RuntimeError, match="sensor died"):
-        compare(task, {"flaky": as_controller(lambda t, s: _Raises())}, seeds=(0,), n_eval=20, w2_n=10,
-                bound=False, progress=False)
+        compare(
+            task,
+            {"flaky": as_controller(lambda t, s: _Raises())},
+            seeds=(0,),
+            n_eval=20,
+            w2_n=10,
+            bound=False,
+            progress=False,
+        )
 
     def broken(t, s):
         raise RuntimeError("no solution")
 
     with pytest.warns(UserWarning):
-        empty = compare(task, {"a": as_controller(broken), "b": as_controller(lambda t, s: _Raises())}, seeds=(0,),
-                        n_eval=20, w2_n=10, bound=False, progress=False, on_error="skip")
+        empty = compare(
+            task,
+            {"a": as_controller(broken), "b": as_controller(lambda t, s: _Raises())},
+            seeds=(0,),
+            n_eval=20,
+            w2_n=10,
+            bound=False,
+            progress=False,
+            on_error="skip",
+        )
     assert len(empty.table) == 0
     paths = write_comparison(empty, tmp_path / "run", title="empty")
     report = paths["report"].read_text()
@@ -505,8 +606,9 @@ def _run_state(out: Path):
 
 
 def _leftovers(parent: Path):
-    return sorted(p.name for p in parent.iterdir() if p.name.startswith(".")) + \
-        sorted(str(p) for p in parent.rglob("*.tmp"))
+    return sorted(p.name for p in parent.iterdir() if p.name.startswith(".")) + sorted(
+        str(p) for p in parent.rglob("*.tmp")
+    )
 
 
 @pytest.fixture(scope="module")
@@ -615,13 +717,30 @@ def test_staged_run_dir_cleans_stale_staging_and_tmp(tmp_path):
 def test_cli_compare_killed_mid_write_then_rerun(tmp_path):
     """The real command, SIGKILLed at write points of its second run into the same folder."""
     out = tmp_path / "cmp"
-    cmd = [sys.executable, "-m", "momentctl.cli", "compare", "circle-to-circle", "--n-eval", "50", "--quick", "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "momentctl.cli",
+        "compare",
+        "circle-to-circle",
+        "--n-eval",
+        "50",
+        "--quick",
+        "--out",
+        str(out),
+    ]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
-    r = subprocess.run(cmd + ["--controllers", "zero", "centroid", "--seeds", "0"], capture_output=True, text=True, env=env)
+    r = subprocess.run(
+        cmd + ["--controllers", "zero", "centroid", "--seeds", "0"], capture_output=True, text=True, env=env
+    )
     assert r.returncode == 0, r.stderr
     for k in (1, 6, 11, 12):
-        r = subprocess.run(cmd + ["--controllers", "zero", "--seeds", "1"], capture_output=True, text=True,
-                           env=dict(env, MOMENTCTL_KILL_AT=str(k)))
+        r = subprocess.run(
+            cmd + ["--controllers", "zero", "--seeds", "1"],
+            capture_output=True,
+            text=True,
+            env=dict(env, MOMENTCTL_KILL_AT=str(k)),
+        )
         assert r.returncode == -signal.SIGKILL, (k, r.returncode, r.stderr[-500:])
         seed, ctrls, _ = _run_state(out)
         assert (seed, ctrls) in ((0, ["zero", "centroid"]), (1, ["zero"])), k
@@ -630,11 +749,14 @@ def test_cli_compare_killed_mid_write_then_rerun(tmp_path):
     assert _run_state(out)[:2] == (1, ["zero"]) and _leftovers(tmp_path) == []
 
 
-@pytest.mark.parametrize("argv, needle", [
-    (["compare", "circle-to-circle", "--n-eval", "1e9"], "argument --n-eval: invalid int value: '1e9'"),
-    (["solve"], "the following arguments are required: task"),
-    (["sim3d", "circle-to-circle", "--robots", "many", "--out", "x"], "argument --robots: invalid int value"),
-])
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["compare", "circle-to-circle", "--n-eval", "1e9"], "argument --n-eval: invalid int value: '1e9'"),
+        (["solve"], "the following arguments are required: task"),
+        (["sim3d", "circle-to-circle", "--robots", "many", "--out", "x"], "argument --robots: invalid int value"),
+    ],
+)
 def test_argparse_errors_are_one_line(argv, needle, capsys):
     with pytest.raises(SystemExit) as info:
         main(argv)
@@ -656,7 +778,6 @@ def test_cli_train_resume_equals_uninterrupted(tmp_path):
     pa = PPOController.load(tmp_path / "a" / "ppo.zip").policy.state_dict()
     pb = PPOController.load(tmp_path / "b" / "ppo.zip").policy.state_dict()
     assert all(th.equal(pa[k], pb[k]) for k in pa)
-
 
 
 def test_ppo_archive_keeps_its_reading_and_refuses_an_unknown_one(archive, tmp_path):

@@ -27,8 +27,12 @@ KW = dict(n_eval=300, seeds=(0, 1), w2_n=100, scenarios=["nominal", "meas-noise"
 
 def _controllers():
     # A lambda too: jobs travel with cloudpickle, so plain functions are fine controllers.
-    return {"zero": ZeroController(), "centroid": CentroidController(), "ocp-inf": OCPController("quadrature"),
-            "east": lambda task, seed: ControlSignal.constant(0.0, 0.2 + 0.1 * seed, task.T, task.tau)}
+    return {
+        "zero": ZeroController(),
+        "centroid": CentroidController(),
+        "ocp-inf": OCPController("quadrature"),
+        "east": lambda task, seed: ControlSignal.constant(0.0, 0.2 + 0.1 * seed, task.T, task.tau),
+    }
 
 
 @pytest.fixture(scope="module")

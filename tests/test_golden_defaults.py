@@ -42,8 +42,9 @@ def _signal(task):
     from momentctl.controls import ControlSignal
 
     t = task.times[:-1] / task.T
-    return ControlSignal(task.times, 0.6 * task.u_max * np.sin(2 * np.pi * t),
-                         0.5 * task.v_max * (1.0 + 0.2 * np.cos(np.pi * t)))
+    return ControlSignal(
+        task.times, 0.6 * task.u_max * np.sin(2 * np.pi * t), 0.5 * task.v_max * (1.0 + 0.2 * np.cos(np.pi * t))
+    )
 
 
 def _train(learner: str, task):
@@ -74,8 +75,17 @@ def compute(task_name: str, reading: str) -> dict:
 
     task = _task(task_name, reading)
     pols = {name: _train(name, task) for name in LEARNERS}
-    res = compare(task, {n: (lambda p: lambda task, seed: p)(p) for n, p in pols.items()}, n_eval=300, seeds=(0,),
-                  w2_n=100, bound=False, progress=False, keep_robots=1, collision_robots=2)
+    res = compare(
+        task,
+        {n: (lambda p: lambda task, seed: p)(p) for n, p in pols.items()},
+        n_eval=300,
+        seeds=(0,),
+        w2_n=100,
+        bound=False,
+        progress=False,
+        keep_robots=1,
+        collision_robots=2,
+    )
     table = res.table.set_index("controller")
     return {n: {m: float(table.loc[n, m]) for m in METRICS} for n in LEARNERS}
 

@@ -54,7 +54,7 @@ def test_noise_0_1_within_stated_tolerance():
     assert np.sqrt(np.mean(err**2)) < 0.03
     assert np.all(np.abs(err) < 4 * est.std)
     assert 0.5 < np.sqrt(np.mean((err / est.std) ** 2)) < 1.6  # the std is calibrated
-    assert est.noise_std == pytest.approx(0.1, rel=0.15)        # noise estimated from residuals
+    assert est.noise_std == pytest.approx(0.1, rel=0.15)  # noise estimated from residuals
 
 
 def test_v_zero_steps_give_the_prior_then_exact_recovery():
@@ -99,7 +99,7 @@ def test_law_follows_a_skewed_batch():
     assert law.design_weight == 0.0 and law.p_value < 1e-3
     x, w = law.quadrature(16)
     assert w.sum() == pytest.approx(1.0) and np.all(w > 0)
-    assert np.dot(w, x) == pytest.approx(b.mean(), abs=2e-3)   # the smoothed empirical mean
+    assert np.dot(w, x) == pytest.approx(b.mean(), abs=2e-3)  # the smoothed empirical mean
     q = np.array([0.1, 0.5, 0.9])
     np.testing.assert_allclose(law.cdf(law.ppf(q)), q, atol=1e-3)
     # Its own samples reproduce its quadrature mean (Monte Carlo, 4 sigma).

@@ -44,7 +44,9 @@ def test_w2_of_translated_point_cloud_is_the_shift_exactly(rng):
     d = np.array([0.6, -0.8])
     res = wasserstein2(a + d, a, rng, n=300)
     assert res.value == pytest.approx(1.0, abs=1e-9)
-    assert res.floor == pytest.approx(0.0, abs=1e-7)  # (sqrt of a round-off-size cost) two resamplings of the same cloud without replacement
+    assert res.floor == pytest.approx(
+        0.0, abs=1e-7
+    )  # (sqrt of a round-off-size cost) two resamplings of the same cloud without replacement
 
 
 @pytest.mark.parametrize("shift", [0.5, 2.0])

@@ -234,6 +234,8 @@ def test_torch_sample_moments_match_numpy(rng):
     np.testing.assert_allclose(m.detach().numpy(), sample_moments(pts, 6), rtol=1e-12, atol=1e-13)
     target = sample_moments(pts[0], 6)
     e = torch_rkhs_sq_error(m, torch.tensor(target), 6)
-    np.testing.assert_allclose(e.detach().numpy(), rkhs_sq_error(sample_moments(pts, 6), target, 6), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        e.detach().numpy(), rkhs_sq_error(sample_moments(pts, 6), target, 6), rtol=1e-12, atol=1e-12
+    )
     e.sum().backward()  # differentiable
     assert t.grad is not None and torch.isfinite(t.grad).all()

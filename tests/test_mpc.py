@@ -8,7 +8,8 @@ import pytest
 pytest.importorskip("casadi")
 
 import momentctl as mc  # noqa: E402
-from momentctl import mpc as mpc_mod, ocp  # noqa: E402
+from momentctl import mpc as mpc_mod  # noqa: E402
+from momentctl import ocp
 from momentctl.compare import AdaptiveMPC, Controller, OCPController, OCPOracle, compare  # noqa: E402
 from momentctl.controllers import Policy, run_closed_loop  # noqa: E402
 from momentctl.controls import ControlSignal  # noqa: E402
@@ -32,14 +33,15 @@ def small():
 @pytest.fixture(scope="module")
 def monotone():
     task = mc.tasks.get("circle-to-circle").with_(
-        T=2.0, tau=0.1, order=2, swarm=Swarm(Segment((-2.0, 1.0), (-1.0, 1.0)), coupling="monotone"))
+        T=2.0, tau=0.1, order=2, swarm=Swarm(Segment((-2.0, 1.0), (-1.0, 1.0)), coupling="monotone")
+    )
     return task, ocp.solve_ocp(task, nodes=8, solver_options=TOL)
 
 
 def _tail(task, sig, k):
-    past = ControlSignal(task.times[:k + 1], sig.u[:k], sig.v[:k])
+    past = ControlSignal(task.times[: k + 1], sig.u[:k], sig.v[:k])
     rest = task.n_steps - k
-    return past, ControlSignal(task.times[:rest + 1], sig.u[k:], sig.v[k:])
+    return past, ControlSignal(task.times[: rest + 1], sig.u[k:], sig.v[k:])
 
 
 @pytest.mark.parametrize("which", ["small", "monotone"])
@@ -71,7 +73,7 @@ def test_design_law_skips_replans_and_keeps_the_plan(small):
     res = run_closed_loop(task, robots, pol, np.random.default_rng(1))
     assert isinstance(pol, Policy)
     np.testing.assert_array_equal(res.controls.u, full.controls.u)
-    assert [r.action for r in pol.records] == ["skipped"] * 3   # steps 5, 10, 15 (min_remaining 5)
+    assert [r.action for r in pol.records] == ["skipped"] * 3  # steps 5, 10, 15 (min_remaining 5)
     assert all(r.design_weight == 1.0 for r in pol.records)
 
 
@@ -129,13 +131,22 @@ def test_compare_reports_replan_time(small):
     task, _ = small
     init = OCPController("quadrature", nodes=8)
     mpc = AdaptiveMPC(5, initial=init, nodes=8, min_remaining=5)
-    res = compare(task, [init, mpc], n_eval=300, seeds=(0,), scenarios=["nominal", "beta-skewed"], w2_n=100,
-                  bound=False, progress=False)
+    res = compare(
+        task,
+        [init, mpc],
+        n_eval=300,
+        seeds=(0,),
+        scenarios=["nominal", "beta-skewed"],
+        w2_n=100,
+        bound=False,
+        progress=False,
+    )
     t = res.table.set_index(["controller", "scenario"])["compute_time"]
     info = res.rollouts[("mpc", "beta-skewed", 0)].info
     assert info["replans"] and info["n_replanned"] >= 1
-    assert t[("mpc", "beta-skewed")] == pytest.approx(t[("ocp-inf", "beta-skewed")] + info["replan_compute_time"]
-                                                      + info["replan_setup_time"])
+    assert t[("mpc", "beta-skewed")] == pytest.approx(
+        t[("ocp-inf", "beta-skewed")] + info["replan_compute_time"] + info["replan_setup_time"]
+    )
     assert info["replan_time_median"] <= info["replan_time_p95"] <= info["replan_time_max"]
 
 
@@ -157,8 +168,15 @@ def test_cluster_to_two_clusters_beta_skewed_close_to_nominal():
     # batch is close to its own nominal; the open-loop OCP is not (measured: 0.573 vs 0.108).
     task = mc.tasks.get("cluster-to-two-clusters")
     init = OCPController("quadrature")
-    res = compare(task, [init, AdaptiveMPC(initial=init)], n_eval=10_000, seeds=(0,), scenarios=["nominal", "beta-skewed"],
-                  bound=False, progress=False)
+    res = compare(
+        task,
+        [init, AdaptiveMPC(initial=init)],
+        n_eval=10_000,
+        seeds=(0,),
+        scenarios=["nominal", "beta-skewed"],
+        bound=False,
+        progress=False,
+    )
     w2 = res.table.set_index(["controller", "scenario"])["w2"]
     assert w2[("mpc", "beta-skewed")] < 0.5 * w2[("ocp-inf", "beta-skewed")]
     assert w2[("mpc", "beta-skewed")] <= 1.5 * w2[("mpc", "nominal")]
@@ -172,7 +190,7 @@ def test_unchanged_law_is_not_replanned(small):
 
     b = np.random.default_rng(1).uniform(1.05, 1.15, 30)
     law = EstimatedBetaLaw(task.swarm.beta, 0.0, b, 0.02)
-    assert not pol._same_law(law)                        # plan made for the design law
+    assert not pol._same_law(law)  # plan made for the design law
     pol._plan_law = law
     assert pol._same_law(EstimatedBetaLaw(task.swarm.beta, 0.0, b + 1e-4, 0.02))
     assert not pol._same_law(EstimatedBetaLaw(task.swarm.beta, 0.0, b + 0.01, 0.02))
@@ -193,13 +211,18 @@ def test_plan_for_law_shares_the_prefix_and_beats_the_design_plan_on_its_law(sma
     # Scored on an independent, finer quadrature of the wide law than the solver's 8 nodes.
     sw = mc.swarm.Swarm(task.swarm.initial, beta=wide, heading=task.swarm.heading)
     target = task.target_moments()
-    err = [rkhs_sq_error(ensemble_moments(sw, sig, task.order, n_nodes=32)[-1], target, task.order)
-           for sig in (plan, design.controls)]
+    err = [
+        rkhs_sq_error(ensemble_moments(sw, sig, task.order, n_nodes=32)[-1], target, task.order)
+        for sig in (plan, design.controls)
+    ]
     assert err[0] < 0.5 * err[1]
     # prefix 0: the full-horizon OCP of the law itself
     full = plan_for_law(task, wide, design.controls, 0, nodes=8, solver_options=TOL)
-    ref = ocp.solve_ocp(task.with_(swarm=mc.swarm.Swarm(task.swarm.initial, beta=wide, heading=task.swarm.heading)),
-                        nodes=8, solver_options=TOL)
+    ref = ocp.solve_ocp(
+        task.with_(swarm=mc.swarm.Swarm(task.swarm.initial, beta=wide, heading=task.swarm.heading)),
+        nodes=8,
+        solver_options=TOL,
+    )
     np.testing.assert_allclose(full.u, np.clip(ref.controls.u, -task.u_max, task.u_max), atol=1e-9)
 
 
@@ -230,8 +253,17 @@ def test_plan_for_law_without_the_full_solve_reaches_the_same_plan(small):
     task, full = small
     law = Uniform(0.75, 1.25)
     a = plan_for_law(task, law, full.controls, 4, initial_guess=full.controls, cache=False, nodes=8, solver_options=TOL)
-    b = plan_for_law(task, law, full.controls, 4, initial_guess=full.controls, cache=False, nodes=8, solver_options=TOL,
-                     full_solve=False)
+    b = plan_for_law(
+        task,
+        law,
+        full.controls,
+        4,
+        initial_guess=full.controls,
+        cache=False,
+        nodes=8,
+        solver_options=TOL,
+        full_solve=False,
+    )
     np.testing.assert_array_equal(b.u[:4], full.controls.u[:4])
     assert np.abs(b.u[4:] - full.controls.u[4:]).max() > 1e-3  # another law: another plan
     np.testing.assert_allclose(b.u, a.u, atol=1e-6)
@@ -247,8 +279,9 @@ def test_parametric_replan_equals_a_fresh_build_of_the_remaining_problem(small):
     for k, law in ((8, SKEWED), (13, mc.distributions.Uniform(0.7, 1.3))):
         past, tail = _tail(task, full.controls, k)
         ens = reached_ensemble(task.swarm, law, past, nodes=8)
-        fresh = ocp.solve_ocp(task.with_(T=(task.n_steps - k) * task.tau), ensemble=ens, initial_guess=tail,
-                              solver_options=TOL, retries=0)
+        fresh = ocp.solve_ocp(
+            task.with_(T=(task.n_steps - k) * task.tau), ensemble=ens, initial_guess=tail, solver_options=TOL, retries=0
+        )
         sol = replan(task, law, past, tail, nodes=8, solver_options=TOL)
         warm = replan(task, law, past, tail, nodes=8, solver_options=TOL, warm=full)  # primal-dual start
         assert sol.build_time < fresh.build_time  # the full grid's NLP was built by the fixture's solve
@@ -269,8 +302,14 @@ def test_parametric_replan_counts_running_terms_on_the_remaining_grid_only(small
     k = 6
     past, tail = _tail(task, full.controls, k)
     ens = reached_ensemble(task.swarm, SKEWED, past, nodes=8)
-    fresh = ocp.solve_ocp(task.with_(T=(task.n_steps - k) * task.tau), ensemble=ens, initial_guess=tail,
-                          solver_options=TOL, retries=0, weights=w)
+    fresh = ocp.solve_ocp(
+        task.with_(T=(task.n_steps - k) * task.tau),
+        ensemble=ens,
+        initial_guess=tail,
+        solver_options=TOL,
+        retries=0,
+        weights=w,
+    )
     sol = ocp.solve_remaining(task, ens, k, tail, solver_options=TOL, weights=w)
     np.testing.assert_allclose(sol.controls.u, fresh.controls.u, atol=1e-6)
     assert sol.terms["running_error"] == pytest.approx(fresh.terms["running_error"], rel=1e-7)
@@ -282,8 +321,7 @@ def test_parametric_replan_counts_running_terms_on_the_remaining_grid_only(small
 def test_overrunning_replan_keeps_the_plan_and_is_logged(small, caplog):
     task, full = small
     robots = Swarm(task.swarm.initial, beta=SKEWED).sample(300, np.random.default_rng(0))
-    pol = AdaptiveMPCPolicy(full.controls, replan_every=5, nodes=8, min_remaining=5, budget=1e-9,
-                            initial_solution=full)
+    pol = AdaptiveMPCPolicy(full.controls, replan_every=5, nodes=8, min_remaining=5, budget=1e-9, initial_solution=full)
     with caplog.at_level(logging.WARNING, logger="momentctl.mpc"):
         res = run_closed_loop(task, robots, pol, np.random.default_rng(1))
     acts = [r.action for r in pol.records]
@@ -325,8 +363,17 @@ def test_only_the_oracle_knows_the_true_law(small):
     spy = _LawSpy()
     oracle = OCPOracle(nodes=8)
     inf = OCPController("quadrature", nodes=8)
-    res = compare(task, [inf, oracle, spy], n_eval=500, seeds=(0,), scenarios=["nominal", "beta-skewed", "beta-wide"],
-                  w2_n=200, bound=False, progress=False, executor="serial")
+    res = compare(
+        task,
+        [inf, oracle, spy],
+        n_eval=500,
+        seeds=(0,),
+        scenarios=["nominal", "beta-skewed", "beta-wide"],
+        w2_n=200,
+        bound=False,
+        progress=False,
+        executor="serial",
+    )
     # The spy (any controller but the oracle) sees the design law only, in prepare and in the loop.
     assert spy.seen and all(b is task.swarm.beta for b in spy.seen)
     info = {sc: res.rollouts[("ocp-oracle", sc, 0)].info for sc in ("nominal", "beta-skewed", "beta-wide")}
@@ -342,8 +389,10 @@ def test_only_the_oracle_knows_the_true_law(small):
         # Planned for the swarm it meets: better there than the design plan, on an independent, finer
         # quadrature of the scenario's law than the solver's 8 nodes.
         sw = Swarm(task.swarm.initial, beta=scenarios.get(sc).beta, heading=task.swarm.heading)
-        err = [rkhs_sq_error(ensemble_moments(sw, res.controls(c, sc, 0), task.order, n_nodes=32)[-1], target, task.order)
-               for c in ("ocp-oracle", "ocp-inf")]
+        err = [
+            rkhs_sq_error(ensemble_moments(sw, res.controls(c, sc, 0), task.order, n_nodes=32)[-1], target, task.order)
+            for c in ("ocp-oracle", "ocp-inf")
+        ]
         assert err[0] < 0.5 * err[1]
     line_up = default_controllers(ReproduceConfig(scenarios=["nominal", "beta-skewed"]))
     assert [c.name for c in line_up if getattr(c, "knows_true_law", False)] == ["ocp-oracle"]

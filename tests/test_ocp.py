@@ -40,8 +40,9 @@ def translate_task() -> Task:
 
 def _best_shift(f, T):
     """Exact optimum of the 1-D reduction: drive d straight at constant speed d/T (effort d^2/T)."""
-    res = minimize_scalar(lambda d: f(d) + W_U * d * d / T, bounds=(0.0, 2.0), method="bounded",
-                          options={"xatol": 1e-12})
+    res = minimize_scalar(
+        lambda d: f(d) + W_U * d * d / T, bounds=(0.0, 2.0), method="bounded", options={"xatol": 1e-12}
+    )
     return res.x
 
 
@@ -243,7 +244,9 @@ def test_reported_overlap_matches_penalty_definition(small_circle):
     """The post-hoc overlap (numpy) equals the in-graph penalty's value at the same point."""
     kw = dict(ensemble="samples", n_robots=6, seed=0)
     base = ocp.solve_ocp(small_circle, weights={"d_min": 0.6, "effort": 1e-3}, **kw)
-    tiny = ocp.solve_ocp(small_circle, weights={"d_min": 0.6, "effort": 1e-3, "separation": 1e-12}, initial_guess=base, **kw)
+    tiny = ocp.solve_ocp(
+        small_circle, weights={"d_min": 0.6, "effort": 1e-3, "separation": 1e-12}, initial_guess=base, **kw
+    )
     assert base.terms["separation"] > 0
     assert tiny.terms["separation"] == pytest.approx(base.terms["separation"], rel=1e-4)
 
@@ -267,8 +270,9 @@ def test_swarm_iosystem_matches_exact_simulator():
     ref = simulate(robots.states, robots.beta, sig)
     dsys = interop.swarm_iosystem(robots, dt=0.1)
     assert dsys.ninputs == 2 and dsys.nstates == 9 and dsys.isdtime()
-    resp = control.input_output_response(dsys, np.arange(11) * 0.1, np.vstack([np.r_[sig.u, 0], np.r_[sig.v, 0]]),
-                                         robots.states.ravel())
+    resp = control.input_output_response(
+        dsys, np.arange(11) * 0.1, np.vstack([np.r_[sig.u, 0], np.r_[sig.v, 0]]), robots.states.ravel()
+    )
     np.testing.assert_allclose(resp.states.T.reshape(11, 3, 3), ref, atol=1e-12)
     csys = interop.swarm_iosystem(3, robots.beta)
     x0 = robots.states.ravel()

@@ -38,7 +38,9 @@ def _run(P, u, v, **kw):
 
 def _betas(seed, n=30):
     rng = np.random.default_rng(seed)
-    return np.stack([DESIGN.sample(n, rng), Uniform(0.7, 1.3).sample(n, rng), TruncatedNormal(1.1, 0.08, 0.8, 1.2).sample(n, rng)])
+    return np.stack(
+        [DESIGN.sample(n, rng), Uniform(0.7, 1.3).sample(n, rng), TruncatedNormal(1.1, 0.08, 0.8, 1.2).sample(n, rng)]
+    )
 
 
 @pytest.mark.parametrize("heading", [0.0, None])
@@ -90,7 +92,7 @@ def test_batched_equals_separate_episodes():
     P, u, v = _episodes(beta, 30, None, 0.02, seed=7)
     f = _run(P, u, v)
     for b in range(beta.shape[0]):
-        g = _run(P[:, b:b + 1], u[:, b:b + 1], v[:, b:b + 1])
+        g = _run(P[:, b : b + 1], u[:, b : b + 1], v[:, b : b + 1])
         np.testing.assert_allclose(g.beta[0], f.beta[b], rtol=0, atol=1e-12)
         np.testing.assert_allclose(g.law_features()[0], f.law_features()[b], atol=1e-12)
 

@@ -20,7 +20,9 @@ def _patterns():
         "segment": Segment((-1.0, 0.5), (2.0, 1.2)),
         "disk": Disk((0.5, 0.7), 0.8),
         "rectangle": Rectangle((-1.0, 0.2), (0.5, 2.0)),
-        "mixture": Mixture((Disk((-0.5, 0.5), 1.0), Circle((0.5, 1.5), 0.5), Segment((0, -1), (1, -1))), (0.3, 0.5, 0.2)),
+        "mixture": Mixture(
+            (Disk((-0.5, 0.5), 1.0), Circle((0.5, 1.5), 0.5), Segment((0, -1), (1, -1))), (0.3, 0.5, 0.2)
+        ),
         "empirical": Empirical(cloud),
     }
 
@@ -152,11 +154,21 @@ def test_exact_moments_match_independent_quadrature(order):
     """Exact to ~1e-12 (relative), far beyond what Monte Carlo can check."""
     c, r = (0.7, -1.3), 1.4
     scale = (np.abs(c).max() + r) ** multi_indices(order).sum(axis=1)
-    np.testing.assert_allclose(Circle(c, r).moments(order) / scale, _polar_reference(c, r, order, False) / scale, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(Disk(c, r).moments(order) / scale, _polar_reference(c, r, order, True) / scale, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        Circle(c, r).moments(order) / scale, _polar_reference(c, r, order, False) / scale, rtol=0, atol=1e-12
+    )
+    np.testing.assert_allclose(
+        Disk(c, r).moments(order) / scale, _polar_reference(c, r, order, True) / scale, rtol=0, atol=1e-12
+    )
     lo, hi = np.array([-0.4, 0.3]), np.array([1.1, 2.0])
     k = multi_indices(order)
-    rect = [(hi[0] ** (a + 1) - lo[0] ** (a + 1)) / ((a + 1) * (hi[0] - lo[0])) * (hi[1] ** (b + 1) - lo[1] ** (b + 1)) / ((b + 1) * (hi[1] - lo[1])) for a, b in k]
+    rect = [
+        (hi[0] ** (a + 1) - lo[0] ** (a + 1))
+        / ((a + 1) * (hi[0] - lo[0]))
+        * (hi[1] ** (b + 1) - lo[1] ** (b + 1))
+        / ((b + 1) * (hi[1] - lo[1]))
+        for a, b in k
+    ]
     np.testing.assert_allclose(Rectangle(lo, hi).moments(order), rect, rtol=1e-12)
     a, b = np.array([-2.0, 1.0]), np.array([0.5, -0.5])
     t, w = np.polynomial.legendre.leggauss(30)

@@ -10,13 +10,20 @@ from momentctl.compare import CentroidController, EnsembleSteering, ZeroControll
 
 @pytest.fixture
 def small_line_up(monkeypatch):
-    monkeypatch.setattr(workflows, "default_controllers",
-                        lambda cfg: [ZeroController(), CentroidController(), EnsembleSteering()])
+    monkeypatch.setattr(
+        workflows, "default_controllers", lambda cfg: [ZeroController(), CentroidController(), EnsembleSteering()]
+    )
 
 
 def _cfg():
-    return workflows.ReproduceConfig(ppo_timesteps=1000, seeds=(0, 1), n_eval=300, w2_n=200,
-                                     scenarios=["nominal", "beta-skewed"], readings=("independent",))
+    return workflows.ReproduceConfig(
+        ppo_timesteps=1000,
+        seeds=(0, 1),
+        n_eval=300,
+        w2_n=200,
+        scenarios=["nominal", "beta-skewed"],
+        readings=("independent",),
+    )
 
 
 def test_rerun_reproduces_rows_and_keeps_the_others(tmp_path, small_line_up):
@@ -52,7 +59,11 @@ def test_row_history_names_the_command_of_every_row(tmp_path, small_line_up, mon
     workflows.rerun_controllers(task, tmp_path, cfg, ["steering"], progress=False)
     meta = json.loads((tmp_path / task.name / "metadata.json").read_text())
     hist = meta["row_history"]
-    assert [e["command"] for e in hist] == ["run.py --all", "run.py --controllers centroid", "run.py --controllers steering"]
+    assert [e["command"] for e in hist] == [
+        "run.py --all",
+        "run.py --controllers centroid",
+        "run.py --controllers steering",
+    ]
     assert [e["controllers"] for e in hist] == [["zero", "centroid", "steering"], ["centroid"], ["steering"]]
     assert meta["command"] == "run.py --controllers steering"  # the last writer, as before
     # A run written before row_history existed: its command is taken as the writer of all its rows.
@@ -74,6 +85,7 @@ def test_rerun_refuses_a_stale_or_missing_run(tmp_path, small_line_up):
     with pytest.raises(ValueError, match="line-up"):
         workflows.rerun_controllers(task, tmp_path, cfg, ["nope"], progress=False)
     from dataclasses import replace
+
     with pytest.raises(ValueError, match="n_eval"):
         workflows.rerun_controllers(task, tmp_path, replace(cfg, n_eval=400), ["zero"], progress=False)
     # a setting only a rerun controller reads may change; one another controller reads may not
@@ -92,15 +104,25 @@ def test_results_md_lists_each_rows_latest_command():
     import importlib.util
     from pathlib import Path
 
-    spec = importlib.util.spec_from_file_location("comparisons_run", Path(__file__).parents[1] / "comparisons" / "run.py")
+    spec = importlib.util.spec_from_file_location(
+        "comparisons_run", Path(__file__).parents[1] / "comparisons" / "run.py"
+    )
     run = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(run)
     full = {"command": "run.py", "time_utc": "t1", "controllers": ["zero", "ocp-inf", "ppo"]}
-    metas = [{"row_history": [full, {"command": "run.py --controllers ppo", "time_utc": "t3", "controllers": ["ppo"]}]},
-             {"row_history": [dict(full, time_utc="t2"), {"command": "run.py --controllers ppo", "time_utc": "t4",
-                                                          "controllers": ["ppo"]}]},
-             {"command": "old.py", "time_utc": "t0"}]
+    metas = [
+        {"row_history": [full, {"command": "run.py --controllers ppo", "time_utc": "t3", "controllers": ["ppo"]}]},
+        {
+            "row_history": [
+                dict(full, time_utc="t2"),
+                {"command": "run.py --controllers ppo", "time_utc": "t4", "controllers": ["ppo"]},
+            ]
+        },
+        {"command": "old.py", "time_utc": "t0"},
+    ]
     lines = run._provenance(["a", "b", "c"], metas)
-    assert lines == ["* `run.py --controllers ppo` (t3 .. t4) -- a: ppo; b: ppo",
-                     "* `run.py` (t1 .. t2) -- a: zero, ocp-inf; b: zero, ocp-inf",
-                     "* `old.py` (t0) -- c: (all rows)"]
+    assert lines == [
+        "* `run.py --controllers ppo` (t3 .. t4) -- a: ppo; b: ppo",
+        "* `run.py` (t1 .. t2) -- a: zero, ocp-inf; b: zero, ocp-inf",
+        "* `old.py` (t0) -- c: (all rows)",
+    ]

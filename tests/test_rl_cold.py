@@ -69,8 +69,17 @@ def test_controller_holds_its_decisions_like_the_env_and_budget_counts_simulator
 
     task = _short(T=0.5)
     k = 3
-    ctrl = train_ppo(task, 120, seed=3, n_envs=4, progress_bar=False, eval_freq=0, batch_size=8,
-                     log_std_init=0.0, env_kwargs={"action_repeat": k})
+    ctrl = train_ppo(
+        task,
+        120,
+        seed=3,
+        n_envs=4,
+        progress_bar=False,
+        eval_freq=0,
+        batch_size=8,
+        log_std_init=0.0,
+        env_kwargs={"action_repeat": k},
+    )
     assert ctrl.action_repeat == k
     # 120 simulator steps = 3 episodes x 4 envs x 10 steps = 3 rollouts of 4 envs x 4 decisions.
     assert ctrl.history["timesteps"] == 120 and ctrl.model.num_timesteps == 48
@@ -79,7 +88,7 @@ def test_controller_holds_its_decisions_like_the_env_and_budget_counts_simulator
     res = run_closed_loop(task, robots, ctrl, rng, n_tracked=30)
     u, v = res.controls.u, res.controls.v
     for start in range(0, task.n_steps, k):  # held within a block; the blocks differ
-        assert np.all(u[start:start + k] == u[start]) and np.all(v[start:start + k] == v[start])
+        assert np.all(u[start : start + k] == u[start]) and np.all(v[start : start + k] == v[start])
     assert len(set(np.round(u[::k], 12))) > 1
     # The same inputs as the VecEnv applies when stepping the policy on the same robots.
     env = MomentLatentVecEnv(task, n_envs=1, seed=0, action_repeat=k)
@@ -89,7 +98,7 @@ def test_controller_holds_its_decisions_like_the_env_and_budget_counts_simulator
     for _ in range(env.template.n_decisions):
         obs, _, _, info = env.step(ctrl.normalized_actions(obs))
         applied.append(info[0]["u"])
-    np.testing.assert_allclose(u[k - 1::k], applied[: len(u[k - 1::k])], rtol=1e-12)
+    np.testing.assert_allclose(u[k - 1 :: k], applied[: len(u[k - 1 :: k])], rtol=1e-12)
     # Saved and loaded, it acts the same (action_repeat is in the archive).
     back = PPOController.load(ctrl.save(tmp_path / "c.zip"), task)
     assert back.action_repeat == k
@@ -98,8 +107,15 @@ def test_controller_holds_its_decisions_like_the_env_and_budget_counts_simulator
     with pytest.raises(ValueError, match="action_repeat"):
         from momentctl.controls import ControlSignal
 
-        train_ppo(task, 40, n_envs=4, progress_bar=False, eval_freq=0,
-                  warm_start=ControlSignal.zeros(T=0.5), env_kwargs={"action_repeat": 2})
+        train_ppo(
+            task,
+            40,
+            n_envs=4,
+            progress_bar=False,
+            eval_freq=0,
+            warm_start=ControlSignal.zeros(T=0.5),
+            env_kwargs={"action_repeat": 2},
+        )
 
 
 def test_named_configs():
@@ -117,8 +133,9 @@ def test_potential_reward_telescopes_to_the_final_error(reward_on):
 
     task = _short("line-to-cluster", T=0.5)  # 10 steps
     g, w, k = 0.9, 2.0, 3
-    kw = dict(n_tracked=9, reward_on=reward_on, potential_gamma=g, terminal_weight=w, action_repeat=k,
-              terminal_horizon=True)
+    kw = dict(
+        n_tracked=9, reward_on=reward_on, potential_gamma=g, terminal_weight=w, action_repeat=k, terminal_horizon=True
+    )
     venv = MomentLatentVecEnv(task, n_envs=2, seed=4, **kw)
     env = MomentLatentEnv(task, **kw)
     venv.reset()

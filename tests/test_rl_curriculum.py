@@ -73,8 +73,13 @@ def test_curriculum_offsets_are_one_sided_annealed_and_reproducible():
         HeadingCurriculum(sign=0)
     assert as_heading_curriculum(0.7).max_offset == 0.7 and as_heading_curriculum(None) is None
     assert as_heading_curriculum({"anneal_fraction": 0.3}).anneal_fraction == 0.3
-    for bad in ({"max_offset": -0.1}, {"max_offset": 4.0}, {"anneal_fraction": 0.0}, {"zero_fraction": 1.5},
-                {"max_offset": 0.5, "final_offset": 0.6}):
+    for bad in (
+        {"max_offset": -0.1},
+        {"max_offset": 4.0},
+        {"anneal_fraction": 0.0},
+        {"zero_fraction": 1.5},
+        {"max_offset": 0.5, "final_offset": 0.6},
+    ):
         with pytest.raises(ValueError, match="heading_curriculum"):
             as_heading_curriculum(bad)
     with pytest.raises(TypeError, match="heading_curriculum"):
@@ -128,7 +133,9 @@ def test_train_ppo_curriculum_anneals_evaluates_on_the_task_and_saves_bit_identi
     class Spy(BaseCallback):
         def _on_rollout_start(self):
             e = self.training_env
-            seen.append((e.curriculum_progress, e.heading_curriculum.bound(e.curriculum_progress), e.features.offset.copy()))
+            seen.append(
+                (e.curriculum_progress, e.heading_curriculum.bound(e.curriculum_progress), e.features.offset.copy())
+            )
 
         def _on_step(self):
             return True
@@ -136,8 +143,21 @@ def test_train_ppo_curriculum_anneals_evaluates_on_the_task_and_saves_bit_identi
     k = 2
     ek = {"action_repeat": k, "observe_heading": True}
     cur = {"max_offset": 1.0, "anneal_fraction": 0.5}
-    ctrl = train_ppo(task, 400, seed=4, n_envs=4, progress_bar=False, eval_freq=2, eval_sets=3, batch_size=8,
-                     log_std_init=-0.5, env_kwargs=ek, heading_curriculum=cur, select_best=False, callback=Spy())
+    ctrl = train_ppo(
+        task,
+        400,
+        seed=4,
+        n_envs=4,
+        progress_bar=False,
+        eval_freq=2,
+        eval_sets=3,
+        batch_size=8,
+        log_std_init=-0.5,
+        env_kwargs=ek,
+        heading_curriculum=cur,
+        select_best=False,
+        callback=Spy(),
+    )
     assert ctrl.heading is not None and ctrl.heading.theta0 == 0.3
     assert ctrl.history["config"]["heading_curriculum"]["max_offset"] == 1.0
     assert "heading_curriculum" not in ctrl.history["config"]["env_kwargs"]
@@ -155,7 +175,7 @@ def test_train_ppo_curriculum_anneals_evaluates_on_the_task_and_saves_bit_identi
     assert res["swarm_final_ratio"] == ctrl.history["evals"][-1]["swarm_final_ratio"]
     # Closed loop = the training env's inputs on the same robots (the controller integrates U itself).
     robots, out, applied, _ = closed_loop_and_training_env(task, ctrl, ek)
-    np.testing.assert_allclose(out.controls.u[k - 1::k], applied[:, 0], rtol=1e-12)
+    np.testing.assert_allclose(out.controls.u[k - 1 :: k], applied[:, 0], rtol=1e-12)
     assert np.ptp(out.controls.u) > 0
     # Save / load: format 4, bit-identical closed-loop inputs.
     path = ctrl.save(tmp_path / "c.zip")
@@ -173,8 +193,9 @@ def test_policies_without_the_heading_feature_keep_format_3(tmp_path):
     from momentctl.rl.controller import _read_archive
     from momentctl.rl.train import train_ppo
 
-    ctrl = train_ppo(_short(), 40, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=8,
-                     env_kwargs={"action_repeat": 5})
+    ctrl = train_ppo(
+        _short(), 40, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=8, env_kwargs={"action_repeat": 5}
+    )
     assert ctrl.heading is None and ctrl.scaling.heading == 0
     assert _read_archive(ctrl.save(tmp_path / "c.zip"))[0]["format_version"] == 3
 

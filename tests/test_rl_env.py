@@ -27,10 +27,12 @@ def _short(name="circle-to-circle", T=1.0):
 
 # ---------------------------------------------------------------------------- import and registration
 def test_import_momentctl_does_not_import_torch_or_sb3():
-    code = ("import sys, momentctl, gymnasium; "
-            "assert 'momentctl/CircleToCircle-v0' in gymnasium.registry; "
-            "bad = [m for m in ('torch', 'stable_baselines3') if m in sys.modules]; "
-            "assert not bad, bad")
+    code = (
+        "import sys, momentctl, gymnasium; "
+        "assert 'momentctl/CircleToCircle-v0' in gymnasium.registry; "
+        "bad = [m for m in ('torch', 'stable_baselines3') if m in sys.modules]; "
+        "assert not bad, bad"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
@@ -55,8 +57,17 @@ def test_make_passes_kwargs():
     assert env.unwrapped.collision_penalty == 0.5
 
 
-@pytest.mark.parametrize("kwargs", [dict(n_tracked=0), dict(order=0), dict(reward_scale="bogus"),
-                                    dict(reward_scale=-1.0), dict(collision_penalty=-0.1), dict(n_tracked=10, n_population=5)])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(n_tracked=0),
+        dict(order=0),
+        dict(reward_scale="bogus"),
+        dict(reward_scale=-1.0),
+        dict(collision_penalty=-0.1),
+        dict(n_tracked=10, n_population=5),
+    ],
+)
 def test_bad_arguments_raise(kwargs):
     with pytest.raises((ValueError, TypeError)):
         MomentLatentEnv("circle-to-circle", **kwargs)
@@ -99,7 +110,9 @@ def test_reward_equals_rkhs_error_and_observation_matches_moments():
     _, r, *_ = env_p.step(np.array([0.2, 0.5], dtype=np.float32))
     m = sample_moments(env_p.tracked_positions, task.order)
     second = m[2] ** 2 + m[3] ** 2 + m[4] ** 2  # (2,0), (1,1), (0,2)
-    assert r == pytest.approx(-2.0 * (rkhs_error(env_p.tracked_positions, task.target_moments(), task.order) - 0.3 * second))
+    assert r == pytest.approx(
+        -2.0 * (rkhs_error(env_p.tracked_positions, task.target_moments(), task.order) - 0.3 * second)
+    )
 
 
 def test_actions_scaled_and_clipped_to_bounds():
@@ -127,7 +140,9 @@ def test_truncation_at_horizon():
 
 def test_population_reward_and_terminal_weight():
     task = _short(T=0.5)
-    env = MomentLatentEnv(task, n_tracked=5, n_population=60, reward_on="population", terminal_weight=4.0, reward_scale=1.0)
+    env = MomentLatentEnv(
+        task, n_tracked=5, n_population=60, reward_on="population", terminal_weight=4.0, reward_scale=1.0
+    )
     env.reset(seed=2)
     tf = task.target_moments()
     for _step in range(task.n_steps):

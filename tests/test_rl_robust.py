@@ -40,7 +40,7 @@ def test_law_observation_layout_and_validation(law_filter):
     assert env.observation_space.shape == (K + 3 + 1,)
     obs, _ = env.reset(seed=0)
     # Before any motion the filter knows nothing: law features 0.
-    np.testing.assert_allclose(obs[K:K + 3], 0.0, atol=1e-6)
+    np.testing.assert_allclose(obs[K : K + 3], 0.0, atol=1e-6)
     only = MomentLatentEnv(task, base_controls=sig, observe_law=True, observe_moments=False)
     assert only.observation_space.shape == (4,)
     back = ObservationScaling.from_dict(only.scaling.to_dict())
@@ -97,9 +97,21 @@ def test_closed_loop_controller_filters_online_and_round_trips(law_filter, tmp_p
 
     task = _short(T=0.5)
     sig = _smooth_signal(task)
-    ctrl = train_ppo(task, 80, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20, randomize=True,
-                     warm_start=sig, bc_n_sets=8, bc_epochs=2, learning_rate=1e-3,
-                     env_kwargs={"observe_law": True, "observe_moments": False, "reward_on": "swarm"})
+    ctrl = train_ppo(
+        task,
+        80,
+        seed=0,
+        n_envs=4,
+        progress_bar=False,
+        eval_freq=0,
+        batch_size=20,
+        randomize=True,
+        warm_start=sig,
+        bc_n_sets=8,
+        bc_epochs=2,
+        learning_rate=1e-3,
+        env_kwargs={"observe_law": True, "observe_moments": False, "reward_on": "swarm"},
+    )
     assert ctrl.observe_law and ctrl.scaling.law == 3 and not ctrl.scaling.moments
     robots = task.swarm.sample(200, np.random.default_rng(1))
     runs = {}
@@ -186,8 +198,18 @@ def test_law_warm_start_validation_and_reproducibility(law_filter):
     task = _short()
     sig = _smooth_signal(task)
     env = {"observe_law": True, "observe_moments": False, "reward_on": "swarm"}
-    kw = dict(n_envs=4, progress_bar=False, eval_freq=1, eval_sets=4, batch_size=20, n_epochs=2, randomize=True,
-              warm_start=sig, bc_n_sets=8, bc_epochs=2)
+    kw = dict(
+        n_envs=4,
+        progress_bar=False,
+        eval_freq=1,
+        eval_sets=4,
+        batch_size=20,
+        n_epochs=2,
+        randomize=True,
+        warm_start=sig,
+        bc_n_sets=8,
+        bc_epochs=2,
+    )
     with pytest.raises(ValueError, match="warm_correction"):
         train_ppo(task, 40, warm_correction="speed", env_kwargs=env, **kw)
     with pytest.raises(ValueError, match="warm_correction"):
@@ -214,8 +236,17 @@ def test_default_robust_training_is_the_law_gated_start(law_filter, monkeypatch)
     t = task.times[:-1] / task.T
     # (robots that move: the held evidence is decided after 3 of the 10 steps here)
     fast = ControlSignal(task.times, 0.8 * np.sin(2 * np.pi * t), 0.8 + 0.1 * np.cos(np.pi * t))
-    kw = dict(seed=0, n_envs=2, progress_bar=False, eval_freq=0, batch_size=20, randomize=True, warm_start=fast,
-              bc_n_sets=16, bc_epochs=40)
+    kw = dict(
+        seed=0,
+        n_envs=2,
+        progress_bar=False,
+        eval_freq=0,
+        batch_size=20,
+        randomize=True,
+        warm_start=fast,
+        bc_n_sets=16,
+        bc_epochs=40,
+    )
     ctrl = train_ppo(task, 40, **{**kw, "learning_rate": 0.0, "bc_coef": 0.0})  # (no update: the start itself)
     h = ctrl.history
     assert ctrl.observe_law and not ctrl.scaling.moments and ctrl.residual == "plans" and ctrl.law_evidence
@@ -259,10 +290,17 @@ def test_gated_policy_adds_its_network_to_the_gate_and_checks_its_constants():
     obs = th.as_tensor(np.random.default_rng(1).uniform(-1, 1, (5, 6)), dtype=th.float32)
     obs[:, 2:5] = th.tensor([[0, 0, 1], [0.9, -0.3, 1], [0, 0.6, 1], [0.4, 0.4, 1], [-0.9, 0, 1]])
     latent = pol.mlp_extractor.policy_net(obs)
-    ref = latent @ pol.action_net.weight.T + pol.action_net.bias + th.as_tensor(labels_from_moments(obs[:, 2:5].numpy(), 1.0, 0.115, 30, tested=True))
+    ref = (
+        latent @ pol.action_net.weight.T
+        + pol.action_net.bias
+        + th.as_tensor(labels_from_moments(obs[:, 2:5].numpy(), 1.0, 0.115, 30, tested=True))
+    )
     mean = pol.get_distribution(obs).distribution.mean
     th.testing.assert_close(mean, ref, rtol=0, atol=1e-6)
-    assert set(n for n, _ in pol.named_parameters() if n.startswith("action_net")) == {"action_net.weight", "action_net.bias"}
+    assert set(n for n, _ in pol.named_parameters() if n.startswith("action_net")) == {
+        "action_net.weight",
+        "action_net.bias",
+    }
     mean.sum().backward()
     assert pol.action_net.weight.grad is not None and float(pol.action_net.weight.grad.abs().sum()) > 0
     assert GatePrior.from_dict(gate.to_dict()) == gate
@@ -304,8 +342,19 @@ def test_plan_policy_round_trips_with_its_second_plan(law_filter, tmp_path):
     from momentctl.rl.train import train_ppo
 
     task = _short(T=0.5)
-    ctrl = train_ppo(task, 40, seed=1, n_envs=2, progress_bar=False, eval_freq=0, batch_size=20, randomize=True,
-                     warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=5)
+    ctrl = train_ppo(
+        task,
+        40,
+        seed=1,
+        n_envs=2,
+        progress_bar=False,
+        eval_freq=0,
+        batch_size=20,
+        randomize=True,
+        warm_start=_smooth_signal(task),
+        bc_n_sets=8,
+        bc_epochs=5,
+    )
     path = ctrl.save(tmp_path / "plans.zip")
     back = PPOController.load(path, task)
     assert back.residual == "plans" and back.policy.gate == ctrl.policy.gate
@@ -320,14 +369,18 @@ def test_plan_policy_round_trips_with_its_second_plan(law_filter, tmp_path):
     assert meta["format_version"] == 5 and meta["policy_gate"] == ctrl.policy.gate.to_dict()
     # A gate written while it had shifted-plan options (stored at their defaults) still loads; one using them does not.
     with zipfile.ZipFile(tmp_path / "old.zip", "w") as zf:
-        zf.writestr("momentctl.json", json.dumps(dict(meta, policy_gate=dict(meta["policy_gate"], shift_means=None,
-                                                                              mean_gate=True))))
+        zf.writestr(
+            "momentctl.json",
+            json.dumps(dict(meta, policy_gate=dict(meta["policy_gate"], shift_means=None, mean_gate=True))),
+        )
         zf.writestr("sb3_model.zip", model)
     assert PPOController.load(tmp_path / "old.zip", task).policy.gate == ctrl.policy.gate
-    for bad, match in ((dict(meta, format_version=4), "policy_gate .*format_version 5"),
-                       (dict(meta, policy_gate=None), "does not match the gate"),
-                       (dict(meta, policy_gate=dict(meta["policy_gate"], shift_means=[0.9, 1.1])), "no longer supported"),
-                       (dict(meta, policy_gate=dict(meta["policy_gate"], n_tracked=5)), "does not match the gate")):
+    for bad, match in (
+        (dict(meta, format_version=4), "policy_gate .*format_version 5"),
+        (dict(meta, policy_gate=None), "does not match the gate"),
+        (dict(meta, policy_gate=dict(meta["policy_gate"], shift_means=[0.9, 1.1])), "no longer supported"),
+        (dict(meta, policy_gate=dict(meta["policy_gate"], n_tracked=5)), "does not match the gate"),
+    ):
         with zipfile.ZipFile(tmp_path / "bad.zip", "w") as zf:
             zf.writestr("momentctl.json", json.dumps(bad))
             zf.writestr("sb3_model.zip", model)
@@ -382,15 +435,15 @@ def test_evidence_gates_stay_closed_at_the_design_law_and_open_for_a_shifted_one
     design = task.swarm.beta
     for kw in ({"n": 30, "actuation_noise": 0.1}, {"n": 5}):
         F = _filtered_features(task, design, B=100, steps=3 * k, **kw)
-        assert np.all(F[:k] == 0)                                    # nothing before the decision
-        np.testing.assert_array_equal(F[k], F[-1])                   # held afterwards
+        assert np.all(F[:k] == 0)  # nothing before the decision
+        np.testing.assert_array_equal(F[k], F[-1])  # held afterwards
         g, w = gates(F[-1], design, 30, tested=True)
         assert np.mean((g != 1) | (w > 0)) <= 0.05, kw
     F = _filtered_features(task, Uniform(1.1, 1.5), n=30, B=40, steps=k + 1)[-1]
     assert np.mean(F[:, 0] != 0) >= 0.95
     np.testing.assert_allclose(np.median(F[:, 0]), 0.3 / (0.4 / np.sqrt(12)), rtol=0.1)
     g, _ = gates(F, design, 30, tested=True)
-    assert np.median(g) == pytest.approx(1.0 / 1.3, rel=0.05)       # the speed gain mu0 / mean
+    assert np.median(g) == pytest.approx(1.0 / 1.3, rel=0.05)  # the speed gain mu0 / mean
     F = _filtered_features(task, Uniform(0.6, 1.4), n=30, B=40, steps=k + 1)[-1]
     _, w = gates(F, design, 30, tested=True)
     assert np.mean(w == 1) >= 0.9
@@ -405,7 +458,9 @@ def test_evidence_features_scale_with_the_tracked_robots_actually_seen():
     np.testing.assert_array_equal(evidence_features(f, prior, 30), f)
     np.testing.assert_array_equal(evidence_features(f, prior, 5), [[0.0, 0.0, 1.0]])
     se = 1.0 / np.sqrt(30)
-    kept = evidence_features(np.array([[(EVIDENCE_Z + 1) * se, 0.0, 1.0], [(EVIDENCE_Z - 0.5) * se, 0.0, 1.0]]), prior, 30)
+    kept = evidence_features(
+        np.array([[(EVIDENCE_Z + 1) * se, 0.0, 1.0], [(EVIDENCE_Z - 0.5) * se, 0.0, 1.0]]), prior, 30
+    )
     assert kept[0, 0] == pytest.approx((EVIDENCE_Z + 1) * se) and kept[1, 0] == 0.0
     # The mean is tested on the sample's own std (a narrow shifted batch) with Student's t threshold:
     # beta-skewed's features pass with 30 robots, not with 5.
@@ -422,7 +477,9 @@ def test_warped_speed_gain_makes_up_for_the_design_steps_before_the_decision():
     from momentctl.simulate import unicycle_step
 
     task = tasks.get("line-to-cluster")
-    base = ControlSignal(task.times, 0.6 * np.sin(np.linspace(0, 3, task.n_steps)), 0.3 + 0.1 * np.cos(np.linspace(0, 2, task.n_steps)))
+    base = ControlSignal(
+        task.times, 0.6 * np.sin(np.linspace(0, 3, task.n_steps)), 0.3 + 0.1 * np.cos(np.linspace(0, 2, task.n_steps))
+    )
     robots = task.swarm.sample(50, np.random.default_rng(0))
     c, K = 1.08, 10
     a = np.array([[(1 / c - 1) / 0.5, 0.0]])
@@ -434,8 +491,9 @@ def test_warped_speed_gain_makes_up_for_the_design_steps_before_the_decision():
             if beta is robots.beta:
                 u, v = base.u[k], base.v[k]
             else:
-                u, v = scale_actions(a if k >= K else np.zeros((1, 2)), task.u_max, task.v_max, base, k, "plans", base,
-                                     warp_from=warp)
+                u, v = scale_actions(
+                    a if k >= K else np.zeros((1, 2)), task.u_max, task.v_max, base, k, "plans", base, warp_from=warp
+                )
             s = unicycle_step(s, beta, np.asarray(u).ravel()[0], np.asarray(v).ravel()[0], task.tau)
         return s[:, :2]
 
@@ -458,8 +516,19 @@ def _cell_error(task, law, base, alt, feats):
 
     mu0, s0 = design_moments(task.swarm.beta)
     K = decision_step(task)
-    uv = [scale_actions(labels_from_moments(np.asarray(feats if k >= K else [0.0, 0.0, 1.0]), mu0, s0, 30, tested=True),
-                        task.u_max, task.v_max, base, k, "plans", alt, warp_from=K) for k in range(task.n_steps)]
+    uv = [
+        scale_actions(
+            labels_from_moments(np.asarray(feats if k >= K else [0.0, 0.0, 1.0]), mu0, s0, 30, tested=True),
+            task.u_max,
+            task.v_max,
+            base,
+            k,
+            "plans",
+            alt,
+            warp_from=K,
+        )
+        for k in range(task.n_steps)
+    ]
     sig = ControlSignal(task.times, np.array([float(u) for u, _ in uv]), np.array([float(v) for _, v in uv]))
     ens = replace(task.swarm, beta=law).quadrature(*quadrature_nodes(task))
     x = simulate(ens.states0, ens.beta, sig)[-1]
@@ -499,8 +568,14 @@ def test_mean_gain_check_is_the_model_comparison_and_agrees_with_monte_carlo():
     assert _bilinear(tab, np.array(f0), np.array(f1)) == pytest.approx(z[i, j])
     # Monte Carlo: robots of the cell's law, placed by the functional layout
     robots = replace(task.swarm, beta=law).sample(20_000, np.random.default_rng(0))
-    err = [rkhs_sq_error(sample_moments(simulate(robots.states, robots.beta, sig)[-1][:, :2], task.order),
-                         task.target_moments(), task.order) for sig in (sig_gain, sig_design)]
+    err = [
+        rkhs_sq_error(
+            sample_moments(simulate(robots.states, robots.beta, sig)[-1][:, :2], task.order),
+            task.target_moments(),
+            task.order,
+        )
+        for sig in (sig_gain, sig_design)
+    ]
     assert np.sign(np.log(err[0] / err[1])) == np.sign(z[i, j])
     assert abs(np.log(err[0] / err[1]) - z[i, j]) < 0.3 * abs(z[i, j])
 
@@ -522,8 +597,12 @@ def test_checked_gate_applies_the_gain_only_where_the_table_says_it_helps(tmp_pa
     np.testing.assert_array_equal(gate(feats), checked)
     assert GatePrior.from_dict(gate.to_dict()) == gate
     assert "mean_check" not in GatePrior(0, 3, 1.0, 0.115, 30).to_dict()  # format-5 gates serialize as before
-    for bad in ({"f0": [0.0, 1.0], "f1": [0.0, 1.0]}, dict(tab, f0=[1.0, 0.0, -1.0]),
-                dict(tab, log_ratio=[[0.0, 0.0]]), dict(tab, log_ratio=[[np.nan, 0], [0, 0], [0, 0]])):
+    for bad in (
+        {"f0": [0.0, 1.0], "f1": [0.0, 1.0]},
+        dict(tab, f0=[1.0, 0.0, -1.0]),
+        dict(tab, log_ratio=[[0.0, 0.0]]),
+        dict(tab, log_ratio=[[np.nan, 0], [0, 0], [0, 0]]),
+    ):
         with pytest.raises(ValueError, match="mean_check"):
             GatePrior(0, 3, 1.0, 0.115, 30, mean_check=bad)
 
@@ -538,8 +617,19 @@ def test_checked_gate_archive_is_format_6_and_round_trips(law_filter, tmp_path):
     from momentctl.rl.train import train_ppo
 
     task = tasks.get("cluster-to-two-clusters", reading="functional").with_(T=0.5)
-    ctrl = train_ppo(task, 40, seed=0, n_envs=2, progress_bar=False, eval_freq=0, batch_size=20, randomize=True,
-                     warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2)
+    ctrl = train_ppo(
+        task,
+        40,
+        seed=0,
+        n_envs=2,
+        progress_bar=False,
+        eval_freq=0,
+        batch_size=20,
+        randomize=True,
+        warm_start=_smooth_signal(task),
+        bc_n_sets=8,
+        bc_epochs=2,
+    )
     assert ctrl.policy.gate.mean_check is not None and ctrl.law_evidence
     path = ctrl.save(tmp_path / "checked.zip")
     with zipfile.ZipFile(path) as zf:
@@ -557,6 +647,17 @@ def test_checked_gate_archive_is_format_6_and_round_trips(law_filter, tmp_path):
     b = run_closed_loop(task, robots, back, np.random.default_rng(5)).controls
     np.testing.assert_array_equal(a.u, b.u)
     # Under the independent reading the speed gain is exact: no table.
-    ind = train_ppo(tasks.get("cluster-to-two-clusters").with_(T=0.5), 40, seed=0, n_envs=2, progress_bar=False,
-                    eval_freq=0, batch_size=20, randomize=True, warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2)
+    ind = train_ppo(
+        tasks.get("cluster-to-two-clusters").with_(T=0.5),
+        40,
+        seed=0,
+        n_envs=2,
+        progress_bar=False,
+        eval_freq=0,
+        batch_size=20,
+        randomize=True,
+        warm_start=_smooth_signal(task),
+        bc_n_sets=8,
+        bc_epochs=2,
+    )
     assert ind.policy.gate.mean_check is None

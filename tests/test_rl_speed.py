@@ -33,7 +33,7 @@ def test_plan_cache_hit_is_the_solved_plan(small, monkeypatch):
     miss = mpc.plan_for_law(task, law, design.controls, 4, nodes=8, solver_options=TOL)
     off = mpc.plan_for_law(task, law, design.controls, 4, nodes=8, solver_options=TOL, cache=False)
     assert len(calls) == 2
-    np.testing.assert_array_equal(miss.u, off.u)   # a solve is deterministic: what a hit returns is a solve's plan
+    np.testing.assert_array_equal(miss.u, off.u)  # a solve is deterministic: what a hit returns is a solve's plan
     np.testing.assert_array_equal(miss.v, off.v)
     hit = mpc.plan_for_law(task, law, design.controls, 4, nodes=8, solver_options=TOL)
     # One start (the guess) converged: the seed changes nothing, so another seed hits too.
@@ -80,7 +80,9 @@ def test_law_only_observation_is_the_same_without_sample_moments(rng):
     ref = sc.observe_moments(sample_moments(pos, sc.order), 7, law)
     np.testing.assert_array_equal(sc.observe(pos, 7, law), ref)
     with_m = ObservationScaling.for_task(task).with_law(3)
-    np.testing.assert_array_equal(with_m.observe(pos, 7, law), with_m.observe_moments(sample_moments(pos, with_m.order), 7, law))
+    np.testing.assert_array_equal(
+        with_m.observe(pos, 7, law), with_m.observe_moments(sample_moments(pos, with_m.order), 7, law)
+    )
 
 
 def test_evidence_filter_features_before_and_at_the_decision():
@@ -117,15 +119,22 @@ def test_cloning_mean_action_is_the_distribution_mean_with_the_same_gradients():
     from momentctl.rl.warmstart import policy_mean_action
 
     env = MomentLatentVecEnv(tasks.get("circle-to-circle").with_(T=0.5), n_envs=2, seed=0)
-    model = ppo_class()("MlpPolicy", env, n_steps=8, batch_size=8, seed=0, device="cpu",
-                         policy_kwargs=dict(net_arch=dict(pi=[16, 16], vf=[16, 16]), log_std_init=-2.0))
+    model = ppo_class()(
+        "MlpPolicy",
+        env,
+        n_steps=8,
+        batch_size=8,
+        seed=0,
+        device="cpu",
+        policy_kwargs=dict(net_arch=dict(pi=[16, 16], vf=[16, 16]), log_std_init=-2.0),
+    )
     pol = model.policy
     obs = th.as_tensor(np.random.default_rng(0).normal(size=(32, env.observation_space.shape[0])).astype(np.float32))
     grads = []
     for f in (lambda o: pol.get_distribution(o).distribution.mean, policy_mean_action(pol)):
         pol.zero_grad()
         out = f(obs)
-        (out ** 2).sum().backward()
+        (out**2).sum().backward()
         grads.append((out.detach().clone(), [p.grad.clone() for p in pol.parameters() if p.grad is not None]))
     assert th.equal(grads[0][0], grads[1][0])
     assert len(grads[0][1]) == len(grads[1][1]) and all(th.equal(a, b) for a, b in zip(grads[0][1], grads[1][1]))
@@ -142,8 +151,19 @@ def test_robust_training_from_a_cached_plan_is_bit_identical(monkeypatch):
     task = tasks.get("line-to-cluster").with_(T=0.5)
     t = task.times[:-1] / task.T
     fast = ControlSignal(task.times, 0.8 * np.sin(2 * np.pi * t), 0.8 + 0.1 * np.cos(np.pi * t))
-    kw = dict(seed=0, n_envs=2, progress_bar=False, eval_freq=1, eval_sets=2, batch_size=20, n_epochs=2,
-              randomize=True, warm_start=fast, bc_n_sets=8, bc_epochs=4)
+    kw = dict(
+        seed=0,
+        n_envs=2,
+        progress_bar=False,
+        eval_freq=1,
+        eval_sets=2,
+        batch_size=20,
+        n_epochs=2,
+        randomize=True,
+        warm_start=fast,
+        bc_n_sets=8,
+        bc_epochs=4,
+    )
     mpc.clear_plan_cache()
     solves = []
     real = mpc._plan_for_law
@@ -157,5 +177,7 @@ def test_robust_training_from_a_cached_plan_is_bit_identical(monkeypatch):
     assert all(th.equal(pa[k], pb[k]) for k in pa)
     assert a.history["evals"] == b.history["evals"]
     obs = np.random.default_rng(1).normal(size=(16, a.scaling.obs_dim)).astype(np.float32)
-    np.testing.assert_array_equal(a.normalized_actions(obs, deterministic=True), b.normalized_actions(obs, deterministic=True))
+    np.testing.assert_array_equal(
+        a.normalized_actions(obs, deterministic=True), b.normalized_actions(obs, deterministic=True)
+    )
     mpc.clear_plan_cache()

@@ -19,8 +19,13 @@ from momentctl.rl import MomentLatentEnv, PPOController  # noqa: E402
 from momentctl.rl.state_features import StateSpec, StateTracker, as_state_spec  # noqa: E402
 from momentctl.rl.vec_env import MomentLatentVecEnv  # noqa: E402
 
-COLD = {"action_repeat": 10, "reward_on": "swarm", "reward_transform": "log", "potential_gamma": 1.0,
-        "terminal_horizon": True}
+COLD = {
+    "action_repeat": 10,
+    "reward_on": "swarm",
+    "reward_transform": "log",
+    "potential_gamma": 1.0,
+    "terminal_horizon": True,
+}
 
 
 def _inputs(task, seed=0):
@@ -54,7 +59,7 @@ def test_node_state_equals_direct_integration():
     f = tr.features()[0]
     G = tr.spec.nodes
     np.testing.assert_allclose(f[:G], tr.states[0, :, 0] / tr.length)
-    np.testing.assert_allclose(f[2 * G:3 * G], np.cos(tr.states[0, :, 2]))
+    np.testing.assert_allclose(f[2 * G : 3 * G], np.cos(tr.states[0, :, 2]))
     assert tr.length == pytest.approx(1.0)  # circle-to-circle's centroids are 1 apart
 
 
@@ -164,7 +169,9 @@ def test_controller_closed_loop_matches_the_envs(spec):
         us.append(infos[0]["u"])
     np.testing.assert_allclose(res.controls.u[9::10], us, atol=1e-6)
     assert np.ptp(us) > 0
-    other = run_closed_loop(t, t.swarm.sample(30, np.random.default_rng(9)), ctrl, np.random.default_rng(4), n_tracked=30)
+    other = run_closed_loop(
+        t, t.swarm.sample(30, np.random.default_rng(9)), ctrl, np.random.default_rng(4), n_tracked=30
+    )
     same = np.array_equal(other.controls.u, res.controls.u) and np.array_equal(other.controls.v, res.controls.v)
     assert same == (not StateSpec.feedback.fget(as_state_spec(spec)))  # open loop iff no robot information
 
@@ -198,9 +205,11 @@ def test_save_load_bit_identical_and_versions(tmp_path):
     with pytest.raises(FormatError, match="observe_state needs format_version 4"):
         PPOController.load(bad, t)
     # A version-4 file with a corrupt field is refused, naming the field.
-    for field, value, needle in (("observe_state", {"features": "bogus", "moments": "cv", "nodes": 6}, "is not a valid"),
-                                 ("heading_action", {"level": -1.0}, "no longer supported"),
-                                 ("symmetry", {"bogus": 1}, "no longer supported")):
+    for field, value, needle in (
+        ("observe_state", {"features": "bogus", "moments": "cv", "nodes": 6}, "is not a valid"),
+        ("heading_action", {"level": -1.0}, "no longer supported"),
+        ("symmetry", {"bogus": 1}, "no longer supported"),
+    ):
         with zipfile.ZipFile(bad, "w") as zf:
             zf.writestr("momentctl.json", json.dumps(dict(meta, format_version=4, **{field: value})))
             zf.writestr("sb3_model.zip", model)
@@ -212,8 +221,12 @@ def test_train_ppo_reproducible_per_seed():
     from momentctl.rl import train_ppo
 
     t = tasks.get("cluster-to-two-clusters")
-    kw = dict(env_kwargs={**COLD, "potential_gamma": "gamma", "observe_state": "sensitivity+cv"}, n_envs=4,
-              eval_freq=0, progress_bar=False)
+    kw = dict(
+        env_kwargs={**COLD, "potential_gamma": "gamma", "observe_state": "sensitivity+cv"},
+        n_envs=4,
+        eval_freq=0,
+        progress_bar=False,
+    )
     a = train_ppo(t, 1600, seed=3, **kw)
     b = train_ppo(t, 1600, seed=3, **kw)
     assert a.observe_state == StateSpec("sensitivity", "cv")
@@ -227,8 +240,14 @@ def test_train_ppo_reproducible_per_seed():
 
 def test_heading_curriculum_offsets_the_nodes():
     t = tasks.get("cluster-to-two-clusters")
-    venv = MomentLatentVecEnv(t, n_envs=3, seed=1, observe_state="sensitivity+cv",
-                              heading_curriculum={"max_offset": 0.9, "anneal_fraction": 0.5}, **COLD)
+    venv = MomentLatentVecEnv(
+        t,
+        n_envs=3,
+        seed=1,
+        observe_state="sensitivity+cv",
+        heading_curriculum={"max_offset": 0.9, "anneal_fraction": 0.5},
+        **COLD,
+    )
     venv.reset()
     off = venv.features.offset.copy()
     assert np.all(off > 0)

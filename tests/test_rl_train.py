@@ -145,8 +145,17 @@ def test_tensorboard_needs_package(tmp_path):
 
         # Two rollouts of 4 envs x 10 decisions (the cold default decides every 10 simulator steps).
         # One run (the two-sided cold default logs each side under tb/side+1, tb/side-1).
-        ctrl = train_ppo(_short(), 800, n_envs=4, n_steps=10, eval_freq=1, eval_sets=2, tensorboard=tmp_path / "tb",
-                         progress_bar=False, config="moments")
+        ctrl = train_ppo(
+            _short(),
+            800,
+            n_envs=4,
+            n_steps=10,
+            eval_freq=1,
+            eval_sets=2,
+            tensorboard=tmp_path / "tb",
+            progress_bar=False,
+            config="moments",
+        )
         runs = sorted((tmp_path / "tb").glob("ppo_*"))
         assert len(runs) == 1
         acc = EventAccumulator(str(runs[0])).Reload()
@@ -156,7 +165,9 @@ def test_tensorboard_needs_package(tmp_path):
         evals = ctrl.history["evals"]
         got = {e.step: e.value for e in acc.Scalars("eval/swarm_final_ratio")}
         # TensorBoard's step is SB3's count of decisions; the history counts simulator steps.
-        assert got[evals[-1]["timesteps"] // ctrl.action_repeat] == pytest.approx(evals[-1]["swarm_final_ratio"], rel=1e-6)
+        assert got[evals[-1]["timesteps"] // ctrl.action_repeat] == pytest.approx(
+            evals[-1]["swarm_final_ratio"], rel=1e-6
+        )
         assert len(got) >= 2
 
 
@@ -185,6 +196,7 @@ def test_save_load_identical_actions(tmp_path):
     with pytest.raises(FormatError):
         PPOController.load(sig)
     import zipfile
+
     with zipfile.ZipFile(tmp_path / "bad.zip", "w") as zf:
         zf.writestr("x.txt", "x")
     with pytest.raises(FormatError):
@@ -223,8 +235,18 @@ def test_residual_warm_start_starts_at_the_ocp_and_round_trips(tmp_path):
 
     task = _short(T=1.0)
     ref = _smooth_signal(task)
-    ctrl = train_ppo(task, 20, warm_start=ref, n_envs=1, seed=0, progress_bar=False, eval_freq=0,
-                     learning_rate=1e-12, bc_n_sets=8, bc_epochs=2)
+    ctrl = train_ppo(
+        task,
+        20,
+        warm_start=ref,
+        n_envs=1,
+        seed=0,
+        progress_bar=False,
+        eval_freq=0,
+        learning_rate=1e-12,
+        bc_n_sets=8,
+        bc_epochs=2,
+    )
     sig = ctrl.to_control_signal(rng=np.random.default_rng(0))
     np.testing.assert_allclose(sig.u, ref.u, atol=1e-6)
     np.testing.assert_allclose(sig.v, ref.v, atol=1e-6)
@@ -287,10 +309,17 @@ def test_observation_normalization_saved_and_restored_bit_identical(tmp_path):
 def test_paper_config_has_no_normalization():
     from momentctl.rl.train import train_ppo
 
-    ctrl = train_ppo(_short(T=0.5), 40, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20, config="paper")
+    ctrl = train_ppo(
+        _short(T=0.5), 40, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20, config="paper"
+    )
     assert ctrl.obs_normalizer is None and ctrl.history["config"]["normalize"] is False
-    n = train_ppo(_short(T=0.5), 40, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20, config="normalized")
-    assert n.obs_normalizer is not None and n.history["config"]["env_kwargs"] == {"reward_on": "swarm", "terminal_weight": 10.0}
+    n = train_ppo(
+        _short(T=0.5), 40, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20, config="normalized"
+    )
+    assert n.obs_normalizer is not None and n.history["config"]["env_kwargs"] == {
+        "reward_on": "swarm",
+        "terminal_weight": 10.0,
+    }
     with pytest.raises(ValueError, match="config"):
         train_ppo(_short(T=0.5), 40, config="nope", progress_bar=False)
 
@@ -343,7 +372,9 @@ def test_randomized_vec_env_matches_single_envs_and_draws_laws():
         res = [e.step(a[i]) for i, e in enumerate(envs)]
         np.testing.assert_allclose(r, [x[1] for x in res], rtol=1e-6)
         if done[0]:
-            np.testing.assert_array_equal(np.stack([i["terminal_observation"] for i in infos]), np.stack([x[0] for x in res]))
+            np.testing.assert_array_equal(
+                np.stack([i["terminal_observation"] for i in infos]), np.stack([x[0] for x in res])
+            )
             ref = np.stack([e.reset()[0] for e in envs])
         else:
             ref = np.stack([x[0] for x in res])
@@ -364,8 +395,19 @@ def test_randomized_training_reproducible_per_seed():
     from momentctl.rl.train import train_ppo
 
     task = _short(T=0.5)
-    kw = dict(n_envs=4, progress_bar=False, eval_freq=1, eval_sets=4, batch_size=20, n_epochs=2, randomize=True,
-              warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2, warm_correction=False)
+    kw = dict(
+        n_envs=4,
+        progress_bar=False,
+        eval_freq=1,
+        eval_sets=4,
+        batch_size=20,
+        n_epochs=2,
+        randomize=True,
+        warm_start=_smooth_signal(task),
+        bc_n_sets=8,
+        bc_epochs=2,
+        warm_correction=False,
+    )
     a, b, c = (train_ppo(task, 80, seed=s, **kw) for s in (3, 3, 4))
     pa, pb, pc = (x.policy.state_dict() for x in (a, b, c))
     assert all(th.equal(pa[k], pb[k]) for k in pa)
@@ -381,9 +423,22 @@ def test_robust_policy_acts_on_what_it_observes():
 
     task = _short(T=0.5)
     sig = _smooth_signal(task)
-    ctrl = train_ppo(task, 160, seed=0, n_envs=4, progress_bar=False, eval_freq=0, batch_size=20, randomize=True,
-                     warm_start=sig, bc_n_sets=8, bc_epochs=2, bc_coef=0.0, learning_rate=1e-3,
-                     env_kwargs=dict(get_config("default").warm.env_kwargs))  # the moment-observing robust residual
+    ctrl = train_ppo(
+        task,
+        160,
+        seed=0,
+        n_envs=4,
+        progress_bar=False,
+        eval_freq=0,
+        batch_size=20,
+        randomize=True,
+        warm_start=sig,
+        bc_n_sets=8,
+        bc_epochs=2,
+        bc_coef=0.0,
+        learning_rate=1e-3,
+        env_kwargs=dict(get_config("default").warm.env_kwargs),
+    )  # the moment-observing robust residual
     robots = task.swarm.sample(30, np.random.default_rng(0))
     pos = robots.positions
     u0 = ctrl.actions(pos, 3)
@@ -399,8 +454,15 @@ def test_removed_options_are_refused():
     sig = _smooth_signal(task)
     with pytest.raises(ValueError, match="residual"):
         MomentLatentEnv(task, base_controls=sig, residual="gain")
-    for kw in ({"observe_reference": True}, {"time_features": 5}, {"symmetry": True}, {"increments": 0.1},
-               {"observe_prediction": True}, {"heading_action": 1.0}, {"observe_turn": False}):
+    for kw in (
+        {"observe_reference": True},
+        {"time_features": 5},
+        {"symmetry": True},
+        {"increments": 0.1},
+        {"observe_prediction": True},
+        {"heading_action": 1.0},
+        {"observe_turn": False},
+    ):
         with pytest.raises(TypeError):
             MomentLatentEnv(task, **kw)
     for kw in ({"warm_mode": "clone"}, {"log_std_final": -3.0}, {"target_curriculum": 0.5}, {"bc_dagger": 2}):

@@ -52,8 +52,9 @@ def _read_bag(path, msgtype="geometry_msgs/msg/Twist", distro="humble"):
             if msgtype.endswith("TwistStamped"):
                 headers.append((stamp, m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id))
                 m = m.twist
-            out.setdefault(c.topic, []).append((stamp, m.linear.x, m.linear.y, m.linear.z, m.angular.x, m.angular.y,
-                                                m.angular.z))
+            out.setdefault(c.topic, []).append(
+                (stamp, m.linear.x, m.linear.y, m.linear.z, m.angular.x, m.angular.y, m.angular.z)
+            )
     files = [f for f in Path(path).iterdir() if f.name != "metadata.yaml"]
     head = files[0].read_bytes()[:16] if len(files) == 1 else b""
     storage = "mcap" if head[:5] == b"\x89MCAP" else "sqlite3" if head == b"SQLite format 3\x00" else "other"
@@ -89,7 +90,7 @@ def test_bag_round_trip_matches_the_firmware_and_the_replay(tmp_path, short_task
     assert sat.sum() >= 2 and ex.n_saturated == sat.sum()
     period = task.tau * sc.time  # 1 s: 4 messages per period at 4 Hz, plus the stop
     first = msgs["/tb3_0/cmd_vel"]
-    for topic, m in msgs.items():
+    for _topic, m in msgs.items():
         np.testing.assert_array_equal(m, first)  # the broadcast: every robot gets the same stream
     assert first.shape == (4 * task.n_steps + 1, 7)
     stamps = first[:, 0]
@@ -159,16 +160,45 @@ def test_cli_export_ros2(tmp_path):
 
     sig = ControlSignal.constant(0.5, 1.0, T=10.0, tau=0.05)
     sig.save(tmp_path / "sig.json")
-    assert main(["export-ros2", "circle-to-circle", "--controller", str(tmp_path / "sig.json"), "--robots", "3",
-                 "--out", str(tmp_path / "o"), "--rate-hz", "0"]) == 0
+    assert (
+        main(
+            [
+                "export-ros2",
+                "circle-to-circle",
+                "--controller",
+                str(tmp_path / "sig.json"),
+                "--robots",
+                "3",
+                "--out",
+                str(tmp_path / "o"),
+                "--rate-hz",
+                "0",
+            ]
+        )
+        == 0
+    )
     doc = read_sidecar(tmp_path / "o" / "export.json")
     assert len(doc["robots"]) == 3 and doc["bag"]["messages_per_topic"] == 201
     msgs, _ = _read_bag(tmp_path / "o" / "cmd_vel")
     np.testing.assert_allclose(msgs["/tb3_2/cmd_vel"][:-1, 6], 0.5 / 20.0)
     big = ControlSignal.constant(0.0, 2.0, T=10.0, tau=0.05)  # 0.2 m/s, within the limits
     big.save(tmp_path / "big.json")
-    assert main(["export-ros2", "circle-to-circle", "--controller", str(tmp_path / "big.json"), "--out",
-                 str(tmp_path / "o2"), "--time-scale", "10", "--no-saturate"]) == 2  # 0.4 m/s refused
+    assert (
+        main(
+            [
+                "export-ros2",
+                "circle-to-circle",
+                "--controller",
+                str(tmp_path / "big.json"),
+                "--out",
+                str(tmp_path / "o2"),
+                "--time-scale",
+                "10",
+                "--no-saturate",
+            ]
+        )
+        == 2
+    )  # 0.4 m/s refused
 
 
 # ---------------------------------------------------------------- node logic
@@ -249,8 +279,9 @@ def test_closed_loop_policy_is_recorded_as_its_kinematic_run(tmp_path, short_tas
 
     task, sc = short_task, Scale()
     robots = place_robots(task.swarm, 4, np.random.default_rng(7))
-    ex = export_ros2(task, _Recorder(), robots, tmp_path, scale=sc, rate_hz=None, n_tracked=3,
-                     rng=np.random.default_rng(8))
+    ex = export_ros2(
+        task, _Recorder(), robots, tmp_path, scale=sc, rate_hz=None, n_tracked=3, rng=np.random.default_rng(8)
+    )
     ref = run_closed_loop(task, robots, _Recorder(), np.random.default_rng(8), n_tracked=3)
     np.testing.assert_allclose(ex.signal.v, ref.controls.v)
     msgs, _ = _read_bag(ex.bag)
@@ -265,8 +296,28 @@ def test_cli_export_ros2_separated_plan_keeps_robots_apart(tmp_path):
     from momentctl.cli import main
     from momentctl.sim3d.plan import min_separation
 
-    assert main(["export-ros2", "line-to-cluster", "--controller", "zero", "--separate", "--length-scale", "4",
-                 "--time-scale", "40", "--robots", "3", "--out", str(tmp_path), "--rate-hz", "0"]) == 0
+    assert (
+        main(
+            [
+                "export-ros2",
+                "line-to-cluster",
+                "--controller",
+                "zero",
+                "--separate",
+                "--length-scale",
+                "4",
+                "--time-scale",
+                "40",
+                "--robots",
+                "3",
+                "--out",
+                str(tmp_path),
+                "--rate-hz",
+                "0",
+            ]
+        )
+        == 0
+    )
     doc = read_sidecar(tmp_path / "export.json")
     L, S = doc["scale"]["length_m_per_unit"], doc["scale"]["time_s_per_unit"]
     msgs, _ = _read_bag(tmp_path / "cmd_vel")
@@ -277,8 +328,9 @@ def test_cli_export_ros2_separated_plan_keeps_robots_apart(tmp_path):
     start[:, :2] /= L
     kin = simulate(start, np.array([r["beta"] for r in doc["robots"]]), sig)
     assert min_separation(kin)[0] * L > 0.27
-    np.testing.assert_allclose(kin[-1, :, :2] * L, [r["expected_final_pose_kinematic"][:2] for r in doc["robots"]],
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        kin[-1, :, :2] * L, [r["expected_final_pose_kinematic"][:2] for r in doc["robots"]], atol=1e-6
+    )
     from momentctl.metrics import rkhs_error
 
     err = [rkhs_error(kin[k, :, :2], task.target_moments(), task.order) for k in (0, -1)]
@@ -322,24 +374,45 @@ _EPOCH = {"nanoseconds_since_epoch": (int,)}
 _FILE = {"path": (str,), "starting_time": _EPOCH, "duration": _NS, "message_count": (int,)}
 _HUMBLE_TOPIC = {"name": (str,), "type": (str,), "serialization_format": (str,), "offered_qos_profiles": (str,)}
 _JAZZY_TOPIC = {**_HUMBLE_TOPIC, "offered_qos_profiles": (list,), "type_description_hash": (str,)}
-_TOP = {"storage_identifier": (str,), "duration": _NS, "starting_time": _EPOCH, "message_count": (int,),
-        "relative_file_paths": (list,), "compression_format": (str,), "compression_mode": (str,), "files": (list,),
-        "topics_with_message_count": (list,)}
+_TOP = {
+    "storage_identifier": (str,),
+    "duration": _NS,
+    "starting_time": _EPOCH,
+    "message_count": (int,),
+    "relative_file_paths": (list,),
+    "compression_format": (str,),
+    "compression_mode": (str,),
+    "files": (list,),
+    "topics_with_message_count": (list,),
+}
 REQUIRED = {
     "humble": {"version": 5, "top": {**_TOP, "version": (int,)}, "topic": _HUMBLE_TOPIC},
-    "jazzy": {"version": 9, "top": {**_TOP, "version": (int,), "custom_data": (dict, type(None)), "ros_distro": (str,)},
-              "topic": _JAZZY_TOPIC},
+    "jazzy": {
+        "version": 9,
+        "top": {**_TOP, "version": (int,), "custom_data": (dict, type(None)), "ros_distro": (str,)},
+        "topic": _JAZZY_TOPIC,
+    },
 }
 # QoS profile fields (Humble: rosbag2_transport/src/rosbag2_transport/qos.cpp, enums as integers;
 # Jazzy: rosbag2_storage/src/rosbag2_storage/qos.cpp, enums as rmw's lower-case names for version 9).
 _TIME = {"sec": (int,), "nsec": (int,)}
-_QOS = {"history": None, "depth": (int,), "reliability": None, "durability": None, "deadline": _TIME,
-        "lifespan": _TIME, "liveliness": None, "liveliness_lease_duration": _TIME,
-        "avoid_ros_namespace_conventions": (bool,)}
-_RMW_NAMES = {"history": {"system_default", "keep_last", "keep_all", "unknown"},
-              "reliability": {"system_default", "reliable", "best_effort", "unknown", "best_available"},
-              "durability": {"system_default", "transient_local", "volatile", "unknown", "best_available"},
-              "liveliness": {"system_default", "automatic", "manual_by_topic", "unknown", "best_available"}}
+_QOS = {
+    "history": None,
+    "depth": (int,),
+    "reliability": None,
+    "durability": None,
+    "deadline": _TIME,
+    "lifespan": _TIME,
+    "liveliness": None,
+    "liveliness_lease_duration": _TIME,
+    "avoid_ros_namespace_conventions": (bool,),
+}
+_RMW_NAMES = {
+    "history": {"system_default", "keep_last", "keep_all", "unknown"},
+    "reliability": {"system_default", "reliable", "best_effort", "unknown", "best_available"},
+    "durability": {"system_default", "transient_local", "volatile", "unknown", "best_available"},
+    "liveliness": {"system_default", "automatic", "manual_by_topic", "unknown", "best_available"},
+}
 
 
 def _check_fields(node, spec, where):
@@ -349,8 +422,9 @@ def _check_fields(node, spec, where):
         if isinstance(want, dict):
             _check_fields(node[key], want, f"{where}.{key}")
         elif want is not None:
-            assert isinstance(node[key], want) and not (int in want and isinstance(node[key], bool)), \
+            assert isinstance(node[key], want) and not (int in want and isinstance(node[key], bool)), (
                 f"{where}.{key}: {type(node[key]).__name__}, expected {want}"
+            )
 
 
 def _check_qos(profiles, distro):
@@ -396,11 +470,15 @@ def _humble_sqlite_queries(db: Path):
 
     con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
     try:
-        (schema,), = con.execute("SELECT schema_version from schema;").fetchall()
-        topics = con.execute("SELECT name, type, serialization_format, offered_qos_profiles FROM topics ORDER BY id;").fetchall()
-        rows = con.execute("SELECT data, timestamp, topics.name, messages.id FROM messages JOIN topics ON "
-                           "messages.topic_id = topics.id ORDER BY messages.timestamp, messages.id;").fetchall()
-        (version,), = con.execute("SELECT metadata_version FROM metadata").fetchall()
+        ((schema,),) = con.execute("SELECT schema_version from schema;").fetchall()
+        topics = con.execute(
+            "SELECT name, type, serialization_format, offered_qos_profiles FROM topics ORDER BY id;"
+        ).fetchall()
+        rows = con.execute(
+            "SELECT data, timestamp, topics.name, messages.id FROM messages JOIN topics ON "
+            "messages.topic_id = topics.id ORDER BY messages.timestamp, messages.id;"
+        ).fetchall()
+        ((version,),) = con.execute("SELECT metadata_version FROM metadata").fetchall()
     finally:
         con.close()
     return schema, topics, rows, version
@@ -428,7 +506,9 @@ def test_bag_per_distro_passes_that_readers_field_checks(tmp_path, short_task, d
     np.testing.assert_allclose(first[:-1, 1], lin[step], atol=1e-12)
     np.testing.assert_allclose(first[:-1, 6], ang[step], atol=1e-12)
     for m in msgs.values():  # the Burger's limits, every message of every robot
-        assert np.all(np.abs(m[:, 1]) <= BURGER.max_linear + 1e-12) and np.all(np.abs(m[:, 6]) <= BURGER.max_angular + 1e-12)
+        assert np.all(np.abs(m[:, 1]) <= BURGER.max_linear + 1e-12) and np.all(
+            np.abs(m[:, 6]) <= BURGER.max_angular + 1e-12
+        )
     if stamped:  # header stamp = bag time, frame base_link
         h = got[2]
         assert all(s == sec * 1_000_000_000 + ns and f == "base_link" for s, sec, ns, f in h)
@@ -444,8 +524,9 @@ def test_bag_per_distro_passes_that_readers_field_checks(tmp_path, short_task, d
 def test_stamped_overrides_the_distros_message_type(tmp_path, short_task):
     robots = place_robots(short_task.swarm, 2, np.random.default_rng(0))
     sig = ControlSignal.constant(0.5, 1.0, T=short_task.T, tau=short_task.tau)
-    ex = export_ros2(short_task, sig, robots, tmp_path / "h", distro="humble", stamped=True, rate_hz=None,
-                     frame_id="tb3_base")
+    ex = export_ros2(
+        short_task, sig, robots, tmp_path / "h", distro="humble", stamped=True, rate_hz=None, frame_id="tb3_base"
+    )
     _check_metadata(ex.bag, "humble")
     msgs, storage, headers = _read_bag(ex.bag, "geometry_msgs/msg/TwistStamped")
     assert storage == "sqlite3" and {h[3] for h in headers} == {"tb3_base"}
@@ -476,7 +557,9 @@ def test_emulate_beta_scales_each_robots_command_by_its_beta(tmp_path, short_tas
         np.testing.assert_allclose(m[:, 6], ang, atol=1e-12)
         assert doc["robots"][i]["command_gain"] == pytest.approx(b[i])
         assert doc["robots"][i]["wheel_radius_m"] == BURGER.wheel_radius  # identical robots
-        assert doc["robots"][i]["saturated_steps"] == sat.sum() == (1 if b[i] * 2.15 * sc.length / sc.time > 0.22 else 0)
+        assert (
+            doc["robots"][i]["saturated_steps"] == sat.sum() == (1 if b[i] * 2.15 * sc.length / sc.time > 0.22 else 0)
+        )
     assert ex.n_saturated == int(np.any(b * 0.215 > 0.22))
     # unsaturated robots end where eq. (1) puts a robot of factor beta under the broadcast
     kin = simulate(robots.states, b, sig)[-1]
@@ -530,8 +613,14 @@ def test_mpc_node_on_recorded_poses_sends_the_closed_loops_controls(tmp_path, sh
     ref = run_closed_loop(task, robots, ref_policy, np.random.default_rng(0), n_tracked=5)
     assert [r.action for r in ref_policy.records] == ["replanned"]  # the law was rejected: a real re-plan
     ex = export_ros2(task, plan, robots, tmp_path, scale=sc, rate_hz=None, distro="jazzy")
-    cfg = write_node_config(tmp_path / "node_config.json", task, plan, read_sidecar(ex.sidecar), pose_source=source,
-                            mpc={"replan_every": 20})
+    cfg = write_node_config(
+        tmp_path / "node_config.json",
+        task,
+        plan,
+        read_sidecar(ex.sidecar),
+        pose_source=source,
+        mpc={"replan_every": 20},
+    )
     doc = read_node_config(cfg)
     assert doc["command"]["msgtype"] == "geometry_msgs/msg/TwistStamped" and doc["pose"]["source"] == source
     commander, tracker = commander_from_config(doc)
@@ -575,11 +664,35 @@ def test_cli_export_mpc_writes_the_node_configuration(tmp_path, monkeypatch):
 
     short = tasks.get("circle-to-circle").with_(name="circle-to-circle-2", T=2.0)  # a quick first-plan OCP
     monkeypatch.setitem(tasks._REGISTRY, short.name, short)
-    assert main(["export-ros2", short.name, "--controller", "mpc", "--robots", "3", "--out", str(tmp_path / "o"),
-                 "--rate-hz", "0", "--distro", "jazzy", "--pose-source", "mocap", "--emulate-beta"]) == 0
+    assert (
+        main(
+            [
+                "export-ros2",
+                short.name,
+                "--controller",
+                "mpc",
+                "--robots",
+                "3",
+                "--out",
+                str(tmp_path / "o"),
+                "--rate-hz",
+                "0",
+                "--distro",
+                "jazzy",
+                "--pose-source",
+                "mocap",
+                "--emulate-beta",
+            ]
+        )
+        == 0
+    )
     doc = read_node_config(tmp_path / "o" / "node_config.json")
     side = read_sidecar(tmp_path / "o" / "export.json")
-    assert doc["pose"] == {"source": "mocap", "msgtype": "geometry_msgs/msg/PoseStamped", "topic": "/mocap/tb3_{i}/pose"}
+    assert doc["pose"] == {
+        "source": "mocap",
+        "msgtype": "geometry_msgs/msg/PoseStamped",
+        "topic": "/mocap/tb3_{i}/pose",
+    }
     assert doc["command"]["topics"] == [f"/tb3_{i}/cmd_vel" for i in range(3)]
     assert doc["command"]["msgtype"] == "geometry_msgs/msg/TwistStamped" and doc["command"]["emulate_beta"] is True
     assert doc["command"]["gain"] == pytest.approx([r["beta"] for r in side["robots"]])
@@ -604,8 +717,17 @@ def test_cli_colliding_plan_exits_3_in_one_line_and_writes_nothing(tmp_path, cap
     assert np.all(np.diff(r.states[:, 0]) > 0) and np.all(np.diff(r.beta) < 0)  # faster robots behind
     ControlSignal.constant(0.0, 2.0, T=2.0, tau=0.05).save(tmp_path / "straight.json")
     out = tmp_path / "o"
-    argv = ["export-ros2", short.name, "--controller", str(tmp_path / "straight.json"), "--robots", "3", "--out",
-            str(out), "--physics"]
+    argv = [
+        "export-ros2",
+        short.name,
+        "--controller",
+        str(tmp_path / "straight.json"),
+        "--robots",
+        "3",
+        "--out",
+        str(out),
+        "--physics",
+    ]
     assert main(argv) == 3
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "contact onsets" in err[0] and "--separate" in err[0]
@@ -624,8 +746,11 @@ def test_launch_file_parses_and_declares_its_arguments():
     compile(src, "momentctl_swarm.launch.py", "exec")
     funcs = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
     assert {"generate_launch_description", "load_robots"} <= funcs
-    declared = {n.args[0].value for n in ast.walk(tree) if isinstance(n, ast.Call)
-                and getattr(n.func, "id", "") == "DeclareLaunchArgument"}
+    declared = {
+        n.args[0].value
+        for n in ast.walk(tree)
+        if isinstance(n, ast.Call) and getattr(n.func, "id", "") == "DeclareLaunchArgument"
+    }
     assert declared == {"export", "mode", "robots"}
     assert "ros2_swarm_node.py" in src and '"bag", "play"' in src
     node = (ROOT / "scripts" / "ros2_swarm_node.py").read_text()

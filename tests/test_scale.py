@@ -17,7 +17,11 @@ TASK = tasks.get("line-to-cluster")
 
 def _controls(task, seed: int = 0) -> ControlSignal:
     rng = np.random.default_rng(seed)
-    return ControlSignal(task.times, rng.uniform(-task.u_max, task.u_max, task.n_steps), rng.uniform(-task.v_max, task.v_max, task.n_steps))
+    return ControlSignal(
+        task.times,
+        rng.uniform(-task.u_max, task.u_max, task.n_steps),
+        rng.uniform(-task.v_max, task.v_max, task.n_steps),
+    )
 
 
 class _Wiggle:
@@ -52,8 +56,15 @@ def test_closed_loop_keep_and_on_step_match_the_full_loop():
     kw = dict(n_tracked=20, actuation_noise=0.05, dropout_fraction=0.1)
     full = run_closed_loop(TASK, r, _Wiggle(), np.random.default_rng(3), **kw)
     seen = []
-    part = run_closed_loop(TASK, r, _Wiggle(), np.random.default_rng(3), keep=40,
-                           on_step=lambda l, s: seen.append(sample_moments(s[:, :2], 2)), **kw)
+    part = run_closed_loop(
+        TASK,
+        r,
+        _Wiggle(),
+        np.random.default_rng(3),
+        keep=40,
+        on_step=lambda l, s: seen.append(sample_moments(s[:, :2], 2)),
+        **kw,
+    )
     np.testing.assert_array_equal(part.trajectory, full.trajectory[:, :40])
     np.testing.assert_array_equal(part.final, full.trajectory[-1])
     np.testing.assert_array_equal(part.controls.u, full.controls.u)

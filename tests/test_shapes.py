@@ -31,8 +31,13 @@ SHAPES = {
     "text": lambda: Text("A", center=(0.5, 1.0), height=1.0),  # a glyph with a hole
     "image-gray": lambda: Image(_gray_picture(), extent=(-1.0, 1.0, 0.5, 2.0), threshold=0.2, density="gray"),
     "image-binary": lambda: Image(_gray_picture(), extent=(-1.0, 1.0, 0.5, 2.0), threshold=0.5),
-    "union": lambda: Union([Rectangle((-1.0, 1.8), (1.0, 2.2)), Polygon([[-0.2, 0.0], [0.2, 0.0], [0.2, 1.8], [-0.2, 1.8]]),
-                            Disk((2.0, 0.0), 0.5)]),
+    "union": lambda: Union(
+        [
+            Rectangle((-1.0, 1.8), (1.0, 2.2)),
+            Polygon([[-0.2, 0.0], [0.2, 0.0], [0.2, 1.8], [-0.2, 1.8]]),
+            Disk((2.0, 0.0), 0.5),
+        ]
+    ),
 }
 
 
@@ -122,12 +127,15 @@ def test_union_weights_by_area_and_keeps_the_mixture_layout():
     assert np.all(u.contains(pts + 1e-9) | u.contains(pts - 1e-9))
 
 
-@pytest.mark.parametrize("parts", [
-    [Rectangle((0, 0), (1, 1)), Rectangle((0.5, 0.5), (2, 2))],
-    [Disk((0, 0), 1.0), Disk((1.5, 0), 1.0)],
-    [Disk((0, 0), 1.0), Rectangle((0.9, -0.1), (2, 0.1))],
-    [Polygon(ARROW), Disk((1.0, 0.5), 0.2)],
-])
+@pytest.mark.parametrize(
+    "parts",
+    [
+        [Rectangle((0, 0), (1, 1)), Rectangle((0.5, 0.5), (2, 2))],
+        [Disk((0, 0), 1.0), Disk((1.5, 0), 1.0)],
+        [Disk((0, 0), 1.0), Rectangle((0.9, -0.1), (2, 0.1))],
+        [Polygon(ARROW), Disk((1.0, 0.5), 0.2)],
+    ],
+)
 def test_union_refuses_overlapping_parts(parts):
     with pytest.raises(ValueError, match=r"parts\[0\] and parts\[1\] overlap"):
         Union(parts)
@@ -140,13 +148,16 @@ def test_union_refuses_non_uniform_parts():
         Union([Image(_gray_picture(), (0, 1, 0, 1), density="gray")])
 
 
-@pytest.mark.parametrize("vertices, match", [
-    ([[0, 0], [1, 1]], "at least 3"),
-    ([[0, 0], [1, 1], [2, 2]], "no area"),
-    ([[0, 0], [2, 2], [2, 0], [0, 1]], "simple polygon"),
-    ([[0, 0], [0, 0], [1, 0], [0, 1]], "repeat a vertex"),
-    ([[0, 0], [np.nan, 0], [0, 1]], "finite"),
-])
+@pytest.mark.parametrize(
+    "vertices, match",
+    [
+        ([[0, 0], [1, 1]], "at least 3"),
+        ([[0, 0], [1, 1], [2, 2]], "no area"),
+        ([[0, 0], [2, 2], [2, 0], [0, 1]], "simple polygon"),
+        ([[0, 0], [0, 0], [1, 0], [0, 1]], "repeat a vertex"),
+        ([[0, 0], [np.nan, 0], [0, 1]], "finite"),
+    ],
+)
 def test_polygon_refuses_bad_vertices(vertices, match):
     with pytest.raises(ValueError, match=match):
         Polygon(vertices)

@@ -21,11 +21,19 @@ pytest.importorskip("mujoco")
 from momentctl import tasks  # noqa: E402
 from momentctl.controls import ControlSignal  # noqa: E402
 from momentctl.metrics import rkhs_error  # noqa: E402
+from momentctl.sim3d import (  # noqa: E402
+    BURGER,
+    Scale,
+    Sim3DResult,
+    TurtleBotSwarm,
+    compare_kinematic,
+    place_robots,
+    replay,
+    robot_command,
+    run_policy,
+)
 from momentctl.simulate import simulate  # noqa: E402
 from momentctl.swarm import Robots  # noqa: E402
-from momentctl.sim3d import (  # noqa: E402
-    BURGER, Scale, Sim3DResult, TurtleBotSwarm, compare_kinematic, place_robots, replay, robot_command, run_policy,
-)
 
 
 def robots(states, beta):
@@ -205,7 +213,9 @@ def test_compare_kinematic_scores_like_the_metrics_module(tmp_path):
     kin = simulate(r.states, r.beta, res.applied)
     np.testing.assert_allclose(dev.kinematic_trajectory, kin)
     assert dev.rkhs_kinematic == pytest.approx(float(rkhs_error(kin[-1, :, :2], task.target_moments(), task.order)))
-    assert dev.rkhs_physics == pytest.approx(float(rkhs_error(res.trajectory[-1, :, :2], task.target_moments(), task.order)))
+    assert dev.rkhs_physics == pytest.approx(
+        float(rkhs_error(res.trajectory[-1, :, :2], task.target_moments(), task.order))
+    )
     assert dev.rms_final < 0.01  # 2 m travelled: < 2 cm apart
     assert dev.collisions_physics.count == dev.collisions_kinematic.count == 0
     # save / load round trip
@@ -217,8 +227,10 @@ def test_compare_kinematic_scores_like_the_metrics_module(tmp_path):
 
 
 def test_import_momentctl_does_not_import_mujoco():
-    code = ("import sys, momentctl, momentctl.sim3d, momentctl.sim3d.cli; "
-            "assert 'mujoco' not in sys.modules, 'mujoco imported'")
+    code = (
+        "import sys, momentctl, momentctl.sim3d, momentctl.sim3d.cli; "
+        "assert 'mujoco' not in sys.modules, 'mujoco imported'"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
@@ -247,8 +259,21 @@ def test_cli_replays_a_control_signal_file(tmp_path):
     sig.save(tmp_path / "sig.json")
     parser = argparse.ArgumentParser()
     add_subparser(parser.add_subparsers(dest="cmd"))
-    args = parser.parse_args(["sim3d", "circle-to-circle", "--controller", str(tmp_path / "sig.json"), "--robots", "2",
-                              "--out", str(tmp_path / "out"), "--no-progress", "--seed", "3"])
+    args = parser.parse_args(
+        [
+            "sim3d",
+            "circle-to-circle",
+            "--controller",
+            str(tmp_path / "sig.json"),
+            "--robots",
+            "2",
+            "--out",
+            str(tmp_path / "out"),
+            "--no-progress",
+            "--seed",
+            "3",
+        ]
+    )
     assert args.func(args) == 0
     back = Sim3DResult.load(tmp_path / "out" / "run.json")
     r = place_robots(tasks.get("circle-to-circle").swarm, 2, np.random.default_rng(3))
@@ -264,8 +289,9 @@ def test_cli_zero_controller(tmp_path):
 
     parser = argparse.ArgumentParser()
     add_subparser(parser.add_subparsers(dest="cmd"))
-    args = parser.parse_args(["sim3d", "circle-to-circle", "--controller", "zero", "--robots", "3",
-                              "--out", str(tmp_path), "--no-progress"])
+    args = parser.parse_args(
+        ["sim3d", "circle-to-circle", "--controller", "zero", "--robots", "3", "--out", str(tmp_path), "--no-progress"]
+    )
     assert args.func(args) == 0
     for f in ("run.json", "controls.json", "metrics.json", "figure.png"):
         assert (tmp_path / f).stat().st_size > 0
@@ -328,8 +354,20 @@ def test_cli_video_writes_gif_and_mp4(tmp_path, monkeypatch):
     sig.save(tmp_path / "sig.json")
     parser = argparse.ArgumentParser()
     add_subparser(parser.add_subparsers(dest="cmd"))
-    args = parser.parse_args(["sim3d", short.name, "--controller", str(tmp_path / "sig.json"), "--robots", "2",
-                              "--out", str(tmp_path / "out"), "--no-progress", "--video"])
+    args = parser.parse_args(
+        [
+            "sim3d",
+            short.name,
+            "--controller",
+            str(tmp_path / "sig.json"),
+            "--robots",
+            "2",
+            "--out",
+            str(tmp_path / "out"),
+            "--no-progress",
+            "--video",
+        ]
+    )
     assert args.func(args) == 0
     if not (tmp_path / "out" / "final.png").exists():
         pytest.skip("no headless GL here: renders skipped")
@@ -427,8 +465,24 @@ def test_cli_mpc_reports_the_first_plan_next_to_the_closed_loop(tmp_path, monkey
     from momentctl.cli import main
 
     short = _short(monkeypatch, "circle-to-circle")
-    assert main(["sim3d", short.name, "--controller", "mpc", "--robots", "3", "--beta-law", "beta-skewed",
-                 "--out", str(tmp_path), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "sim3d",
+                short.name,
+                "--controller",
+                "mpc",
+                "--robots",
+                "3",
+                "--beta-law",
+                "beta-skewed",
+                "--out",
+                str(tmp_path),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "| first plan, open loop |" in out and "| mpc, closed loop |" in out
     doc = json.loads((tmp_path / "metrics.json").read_text())
@@ -460,8 +514,12 @@ def test_separated_plan_converges_on_ten_robots(which):
     task = tasks.get("line-to-cluster")
     if which == "letter-T":
         bar, stem = Rectangle((0.0, 1.6), (2.0, 2.0)), Rectangle((0.8, 0.0), (1.2, 1.6))
-        task = Task("letter-T", Swarm(Segment((-2.0, 1.0), (-1.0, 1.0))), Mixture((bar, stem), (0.8 / 1.44, 0.64 / 1.44)),
-                    order=6)
+        task = Task(
+            "letter-T",
+            Swarm(Segment((-2.0, 1.0), (-1.0, 1.0))),
+            Mixture((bar, stem), (0.8 / 1.44, 0.64 / 1.44)),
+            order=6,
+        )
     r = place_robots(task.swarm, 10, np.random.default_rng(0), scale=ROOMY_SCALE)
     p = plan_separated(task, r, initial_guess=solve_ocp(task).controls)
     assert p.status == "Solve_Succeeded" and p.success

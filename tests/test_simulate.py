@@ -38,7 +38,9 @@ def test_exact_step_matches_solve_ivp(u, v, rng):
     states = np.column_stack([rng.normal(size=(20, 2)), rng.uniform(-np.pi, np.pi, 20)])
     beta = rng.uniform(0.8, 1.2, 20)
     for dt in (0.05, 0.7):
-        np.testing.assert_allclose(unicycle_step(states, beta, u, v, dt), _ivp_step(states, beta, u, v, dt), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(
+            unicycle_step(states, beta, u, v, dt), _ivp_step(states, beta, u, v, dt), rtol=0, atol=1e-9
+        )
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -47,7 +49,9 @@ def test_exact_step_random_states_and_betas(seed):
     states = np.column_stack([g.uniform(-5, 5, (30, 2)), g.uniform(-10, 10, 30)])
     beta = g.uniform(0.1, 3.0, 30)
     u, v, dt = g.uniform(-3, 3), g.uniform(-2, 2), g.uniform(0.01, 1.0)
-    np.testing.assert_allclose(unicycle_step(states, beta, u, v, dt), _ivp_step(states, beta, u, v, dt), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(
+        unicycle_step(states, beta, u, v, dt), _ivp_step(states, beta, u, v, dt), rtol=0, atol=1e-9
+    )
 
 
 def test_exact_step_is_continuous_as_u_vanishes(rng):
@@ -146,7 +150,11 @@ def test_ensemble_moments_random_heading_matches_monte_carlo(rng):
 
 
 def test_ensemble_moments_discrete_beta_matches_monte_carlo(rng):
-    sw = Swarm(Circle((0.0, 0.0), 0.5), beta=Discrete((0.8, 1.0, 1.25), (0.2, 0.5, 0.3)), heading=TruncatedNormal(0.0, 0.5, -1.0, 1.0))
+    sw = Swarm(
+        Circle((0.0, 0.0), 0.5),
+        beta=Discrete((0.8, 1.0, 1.25), (0.2, 0.5, 0.3)),
+        heading=TruncatedNormal(0.0, 0.5, -1.0, 1.0),
+    )
     _monte_carlo_check(sw, _nontrivial_controls(), 4, rng, {10}, "discrete beta", n_heading_nodes=24)
 
 
@@ -186,7 +194,9 @@ def test_ensemble_moments_converge_exponentially_in_nodes(name):
     c = _sweeping_controls(task)
     ref = ensemble_moments(task.swarm, c, task.order, n_nodes=64)
     scale = np.max(np.abs(ref))
-    err = {q: np.max(np.abs(ensemble_moments(task.swarm, c, task.order, n_nodes=q) - ref)) / scale for q in (4, 8, 12, 24)}
+    err = {
+        q: np.max(np.abs(ensemble_moments(task.swarm, c, task.order, n_nodes=q) - ref)) / scale for q in (4, 8, 12, 24)
+    }
     assert err[4] > 1e-2, err  # 4 nodes are visibly inexact (the check means something)
     assert err[8] < err[4] / 30, err
     assert err[12] < err[8] / 300, err

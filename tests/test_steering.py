@@ -10,11 +10,13 @@ from momentctl.simulate import simulate
 from momentctl.steering import ensemble_steering, primitive_matrix
 
 
-@pytest.mark.parametrize("name", ["circle-to-circle", "line-to-cluster", "cluster-to-two-clusters", "line-to-rectangle"])
+@pytest.mark.parametrize(
+    "name", ["circle-to-circle", "line-to-cluster", "cluster-to-two-clusters", "line-to-rectangle"]
+)
 def test_fitted_displacement_matches_exact_resimulation(name):
     task = mc.tasks.get(name)
     sol = ensemble_steering(task)
-    beta = np.random.default_rng(0).uniform(0.7, 1.3, 50)   # also off the fitted nodes
+    beta = np.random.default_rng(0).uniform(0.7, 1.3, 50)  # also off the fitted nodes
     final = simulate(np.zeros((50, 3)), beta, sol.controls)[-1, :, :2]
     np.testing.assert_allclose(final, sol.displacement(beta), atol=1e-12)
     c = sol.controls

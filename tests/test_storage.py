@@ -21,8 +21,9 @@ def _signals():
     t1 = np.linspace(0.0, 10.0, 201)
     t2 = np.cumsum(np.r_[0.0, rng.uniform(0.01, 0.2, 37)])  # another, non-uniform grid
     out = {}
-    for i, (ctrl, scen, seed) in enumerate([("ocp-inf", "nominal", 0), ("ocp-inf", "dropout", 0), ("ppo-cold", "nominal", 2),
-                                            ("zero", "nominal", 1)]):
+    for i, (ctrl, scen, seed) in enumerate(
+        [("ocp-inf", "nominal", 0), ("ocp-inf", "dropout", 0), ("ppo-cold", "nominal", 2), ("zero", "nominal", 1)]
+    ):
         t = t2 if ctrl == "ppo-cold" else t1
         u = rng.standard_normal(t.size - 1) * (ctrl != "zero")
         v = rng.standard_normal(t.size - 1) * 1e-300 if i == 1 else rng.uniform(-2, 2, t.size - 1)
@@ -44,7 +45,11 @@ def test_round_trip_is_exact(tmp_path):
     # Readable without momentctl: a plain npz with a JSON index, the shared grid stored once.
     with np.load(p, allow_pickle=False) as z:
         index = json.loads(str(z["index"][()]))
-        assert index["format"] == FORMAT and index["format_version"] == 1 and index["metadata"] == {"task": "circle-to-circle"}
+        assert (
+            index["format"] == FORMAT
+            and index["format_version"] == 1
+            and index["metadata"] == {"task": "circle-to-circle"}
+        )
         assert z["grids"].size == 201 + 38
     assert not [q for q in tmp_path.iterdir() if q.name.endswith(".tmp")]  # atomic write leaves no temporaries
 
@@ -77,8 +82,15 @@ def written(tmp_path_factory):
     from momentctl.workflows import write_comparison
 
     task = tasks.get("circle-to-circle").with_(T=2.0, tau=0.1)
-    res = compare(task, [ZeroController(), CentroidController()], n_eval=300, seeds=(0, 1), w2_n=100,
-                  scenarios=["nominal", "meas-noise"], progress=False)
+    res = compare(
+        task,
+        [ZeroController(), CentroidController()],
+        n_eval=300,
+        seeds=(0, 1),
+        w2_n=100,
+        scenarios=["nominal", "meas-noise"],
+        progress=False,
+    )
     out = tmp_path_factory.mktemp("cmp")
     return res, write_comparison(res, out, title="t", seed=0), out
 

@@ -28,7 +28,9 @@ PATTERNS = {
     "segment": Segment((-1.0, 0.5), (2.0, 1.2)),
     "disk": Disk((0.5, 0.7), 0.8),
     "rectangle": Rectangle((-1.0, 0.2), (0.5, 2.0)),
-    "mixture": Mixture((Disk((-0.5, 0.5), 1.0), Rectangle((0.5, 1.0), (1.5, 1.5)), Segment((0, -1), (1, -1))), (0.3, 0.5, 0.2)),
+    "mixture": Mixture(
+        (Disk((-0.5, 0.5), 1.0), Rectangle((0.5, 1.0), (1.5, 1.5)), Segment((0, -1), (1, -1))), (0.3, 0.5, 0.2)
+    ),
     "empirical": Empirical(np.random.default_rng(7).normal([0.4, -0.3], [0.8, 0.5], size=(37, 2))),
 }
 
@@ -95,11 +97,14 @@ def test_user_layout_accepted_and_used(rng):
     np.testing.assert_allclose(weighted_moments(q.states0[:, :2], q.weights, 4), Disk().moments(4), atol=1e-3)
 
 
-@pytest.mark.parametrize("bad, err, match", [
-    (3.0, TypeError, "callable"),
-    (lambda s, w: np.zeros((s.size, 3)), ValueError, "shape"),
-    (lambda s, w: np.full((s.size, 2), np.nan), ValueError, "non-finite"),
-])
+@pytest.mark.parametrize(
+    "bad, err, match",
+    [
+        (3.0, TypeError, "callable"),
+        (lambda s, w: np.zeros((s.size, 3)), ValueError, "shape"),
+        (lambda s, w: np.full((s.size, 2), np.nan), ValueError, "non-finite"),
+    ],
+)
 def test_bad_user_layouts(bad, err, match):
     with pytest.raises(err, match=match):
         Swarm(Disk(), coupling="functional", layout=bad)
@@ -131,8 +136,15 @@ def test_monotone_is_the_curve_case_of_functional(rng):
 
 
 # ----------------------------------------------------------------------------- quadrature
-@pytest.mark.parametrize("name", ["disk", "mixture", pytest.param("rectangle", marks=pytest.mark.slow),
-                                  pytest.param("empirical", marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "disk",
+        "mixture",
+        pytest.param("rectangle", marks=pytest.mark.slow),
+        pytest.param("empirical", marks=pytest.mark.slow),
+    ],
+)
 def test_functional_quadrature_matches_monte_carlo_robots(name, rng):
     """Infinite-swarm moments under the functional reading vs 10^6 simulated robots (5 SE)."""
     sw = Swarm(PATTERNS[name], coupling="functional")
@@ -155,8 +167,11 @@ def test_functional_quadrature_converges_in_the_nodes():
     assert errs[-1] < 1e-8, errs
     assert errs[0] > 10 * errs[1] > 100 * errs[2], errs
     # w-nodes: 4 integrate order 6 exactly (positions affine in w, displacement independent of w)
-    np.testing.assert_allclose(ensemble_moments(sw, c, 6, n_nodes=32, n_cross_nodes=4)[-1],
-                               ensemble_moments(sw, c, 6, n_nodes=32, n_cross_nodes=9)[-1], atol=1e-11)
+    np.testing.assert_allclose(
+        ensemble_moments(sw, c, 6, n_nodes=32, n_cross_nodes=4)[-1],
+        ensemble_moments(sw, c, 6, n_nodes=32, n_cross_nodes=9)[-1],
+        atol=1e-11,
+    )
 
 
 # ----------------------------------------------------------------------------- tasks and bounds
@@ -198,8 +213,14 @@ def test_bound_of_the_independent_reading_never_shown_under_functional():
     b = reachability_bound(ind)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        res = compare(tasks.get("circle-to-circle", reading="functional"), [ZeroController()], n_eval=200, seeds=(0,),
-                      w2_n=100, bound=b)
+        res = compare(
+            tasks.get("circle-to-circle", reading="functional"),
+            [ZeroController()],
+            n_eval=200,
+            seeds=(0,),
+            w2_n=100,
+            bound=b,
+        )
         res_ind = compare(ind, [ZeroController()], n_eval=200, seeds=(0,), w2_n=100, bound=b)
     assert np.isnan(res.table["w2_bound"]).all()
     assert np.allclose(res_ind.table["w2_bound"], b.lower)
@@ -209,8 +230,10 @@ def test_functional_env_passes_checkers():
     gym = pytest.importorskip("gymnasium")
     from gymnasium.utils.env_checker import check_env as gym_check
 
-    for name, env_id in (("cluster-to-two-clusters", "momentctl/ClusterToTwoClusters-v0"),
-                         ("line-to-rectangle", "momentctl/LineToRectangle-v0")):
+    for name, env_id in (
+        ("cluster-to-two-clusters", "momentctl/ClusterToTwoClusters-v0"),
+        ("line-to-rectangle", "momentctl/LineToRectangle-v0"),
+    ):
         task = tasks.get(name, reading="functional")
         with warnings.catch_warnings():
             warnings.simplefilter("error")
@@ -235,7 +258,9 @@ def test_rotated_disk_layout_and_functional_two_cluster_task(rng):
     mc, se = mc_moments(r.positions, ORDER)
     assert_within_se(task.swarm.initial.moments(ORDER), mc, se, what="rotated disk layout")
     q = task.swarm.quadrature(32, 1, 3)
-    np.testing.assert_allclose(weighted_moments(q.states0[:, :2], q.weights, 4), task.swarm.initial.moments(4), atol=1e-10)
+    np.testing.assert_allclose(
+        weighted_moments(q.states0[:, :2], q.weights, 4), task.swarm.initial.moments(4), atol=1e-10
+    )
 
 
 def test_sample_moments_of_layout_equal_pattern_for_empirical_blocks():

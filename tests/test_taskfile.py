@@ -2,11 +2,11 @@
 
 import glob
 import os
-import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
+import tomllib
 
 from momentctl import taskfile, tasks
 from momentctl.cli import main
@@ -22,8 +22,11 @@ EXAMPLES = sorted(glob.glob(str(HERE.parent / "examples" / "*.toml")))
 
 
 def _task(target, initial=None, **kw) -> Task:
-    swarm = Swarm(initial or Segment((-1.0, -1.0), (1.0, -1.0)), beta=kw.pop("beta", Uniform(0.9, 1.1)),
-                  heading=kw.pop("heading", 0.0))
+    swarm = Swarm(
+        initial or Segment((-1.0, -1.0), (1.0, -1.0)),
+        beta=kw.pop("beta", Uniform(0.9, 1.1)),
+        heading=kw.pop("heading", 0.0),
+    )
     return Task("custom", swarm, target, order=kw.pop("order", 3), T=2.0, tau=0.1, **kw)
 
 
@@ -45,7 +48,9 @@ def _targets(folder: Path) -> dict:
         "polygon": Polygon([[0.0, 0.0], [0.0, 2.0], [1.0, 0.6], [2.0, 2.0], [2.0, 0.0]]),
         "text": Text("Hi", center=(0.0, 1.0), height=0.8),
         "image-file": Image(folder / "pic.png", extent=(-1.0, 1.0, 0.0, 1.5), threshold=0.4),
-        "image-inline": Image(np.array([[0.0, 0.25], [0.75, 1.0]]), extent=(0.0, 1.0, 0.0, 1.0), density="gray", threshold=0.1),
+        "image-inline": Image(
+            np.array([[0.0, 0.25], [0.75, 1.0]]), extent=(0.0, 1.0, 0.0, 1.0), density="gray", threshold=0.1
+        ),
         "points-csv": Empirical.from_file(folder / "cloud.csv"),
         "points-npy": Empirical.from_file(folder / "cloud.npy"),
         "points-inline": Empirical(pts[:5]),
@@ -59,8 +64,24 @@ def targets(tmp_path_factory):
     return _targets(tmp_path_factory.mktemp("assets"))
 
 
-@pytest.mark.parametrize("shape", ["circle", "disk", "segment", "rectangle", "polygon", "text", "image-file", "image-inline",
-                                   "points-csv", "points-npy", "points-inline", "mixture", "union"])
+@pytest.mark.parametrize(
+    "shape",
+    [
+        "circle",
+        "disk",
+        "segment",
+        "rectangle",
+        "polygon",
+        "text",
+        "image-file",
+        "image-inline",
+        "points-csv",
+        "points-npy",
+        "points-inline",
+        "mixture",
+        "union",
+    ],
+)
 def test_round_trip_every_shape(shape, targets, tmp_path):
     t = _task(targets[shape], scenarios=({"name": "wide", "beta": Uniform(0.7, 1.3), "measurement_noise": 0.05},))
     back = tasks.load(t.save(tmp_path / "sub" / "t.toml"))
@@ -78,8 +99,16 @@ def test_file_references_are_relative_to_the_task_file(targets, tmp_path):
     assert tasks.load(path) == t
 
 
-@pytest.mark.parametrize("law", [Uniform(0.9, 1.1), TruncatedNormal(1.05, 0.04, 0.9, 1.15), ScaledBeta(0.5, 2.0, 0.8, 1.2),
-                                 Fixed(1.0), Discrete((0.9, 1.1), (0.25, 0.75))])
+@pytest.mark.parametrize(
+    "law",
+    [
+        Uniform(0.9, 1.1),
+        TruncatedNormal(1.05, 0.04, 0.9, 1.15),
+        ScaledBeta(0.5, 2.0, 0.8, 1.2),
+        Fixed(1.0),
+        Discrete((0.9, 1.1), (0.25, 0.75)),
+    ],
+)
 def test_round_trip_every_law(law, tmp_path):
     t = _task(Disk((0, 1), 0.5), beta=law, heading=Uniform(-np.pi, np.pi))
     assert tasks.load(t.save(tmp_path / "t.toml")) == t
@@ -149,8 +178,12 @@ def test_parse_law_words():
     assert taskfile.parse_law("uniform:0.7:1.3") == Uniform(0.7, 1.3)
     assert taskfile.parse_law("beta:2:5:0.8:1.2") == ScaledBeta(2, 5, 0.8, 1.2)
     assert taskfile.parse_law("1.1") == Fixed(1.1)
-    for bad, match in [("gamma:1:2", "law must be one of"), ("uniform:1", "takes 2 numbers"), ("uniform:a:b", "KIND:NUMBER"),
-                       ("uniform:1.3:0.7", "high: must be >= low")]:
+    for bad, match in [
+        ("gamma:1:2", "law must be one of"),
+        ("uniform:1", "takes 2 numbers"),
+        ("uniform:a:b", "KIND:NUMBER"),
+        ("uniform:1.3:0.7", "high: must be >= low"),
+    ]:
         with pytest.raises(TaskFileError, match=match):
             taskfile.parse_law(bad, "--beta")
 
@@ -165,11 +198,17 @@ def test_malformed_file_is_one_line_naming_the_key(path):
 
 
 @pytest.mark.parametrize("path", BAD[::3], ids=[Path(p).stem for p in BAD[::3]])
-@pytest.mark.parametrize("command", [["solve", "--quick"], ["tasks", "show"], ["compare", "--quick"], ["reproduce", "--quick"],
-                                     ["train", "--quick"]])
+@pytest.mark.parametrize(
+    "command",
+    [["solve", "--quick"], ["tasks", "show"], ["compare", "--quick"], ["reproduce", "--quick"], ["train", "--quick"]],
+)
 def test_malformed_file_through_the_cli(path, command, tmp_path, capsys):
     out = tmp_path / "out"
-    argv = [command[0], *command[1:2], path, "--out", str(out)] if command[0] == "tasks" else [command[0], path, *command[1:], "--out", str(out)]
+    argv = (
+        [command[0], *command[1:2], path, "--out", str(out)]
+        if command[0] == "tasks"
+        else [command[0], path, *command[1:], "--out", str(out)]
+    )
     assert main(argv) == 2
     err = capsys.readouterr().err
     expect = Path(path).read_text().splitlines()[0].split("expect: ", 1)[1]
@@ -189,7 +228,7 @@ def test_a_control_file_is_refused_for_another_task():
 
 
 # ------------------------------------------------------------------------------ the commands on a task file
-SMALL = '''format = "momentctl.Task"
+SMALL = """format = "momentctl.Task"
 format_version = 1
 name = "small-T"
 T = 2.0
@@ -208,7 +247,7 @@ parts = [ { shape = "rectangle", lower = [-0.5, 0.9], upper = [0.5, 1.1] },
 [[scenarios]]
 name = "batch-B"
 beta = { law = "uniform", low = 1.0, high = 1.2 }
-'''
+"""
 
 
 @pytest.fixture
@@ -229,7 +268,12 @@ def test_cli_solve_a_task_file_records_the_task(small, tmp_path, capsys):
     assert tasks.load(out / "task.toml") == task  # the run folder carries its task
     # The same controls are refused for another task, in one line, and nothing is written.
     other = tmp_path / "cmp"
-    assert main(["compare", "line-to-cluster", "--controllers", str(out / "controls.json"), "--quick", "--out", str(other)]) == 2
+    assert (
+        main(
+            ["compare", "line-to-cluster", "--controllers", str(out / "controls.json"), "--quick", "--out", str(other)]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "made for task 'small-T'" in err and not other.exists()
 
@@ -238,8 +282,29 @@ def test_cli_compare_quick_on_a_task_file_adds_its_scenarios(small, tmp_path, ca
     import pandas as pd
 
     out = tmp_path / "cmp"
-    assert main(["compare", str(small), "--quick", "--controllers", "zero", "centroid", "--n-eval", "300", "--executor", "serial",
-                 "--beta", "uniform:0.7:1.3", "--meas-noise", "0.05", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "compare",
+                str(small),
+                "--quick",
+                "--controllers",
+                "zero",
+                "centroid",
+                "--n-eval",
+                "300",
+                "--executor",
+                "serial",
+                "--beta",
+                "uniform:0.7:1.3",
+                "--meas-noise",
+                "0.05",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     table = pd.read_csv(out / "results.csv")
     assert set(table["scenario"]) == {"nominal", "batch-B", "custom"}
     assert (out / "report.md").read_text().count("small-T") >= 1
@@ -267,7 +332,9 @@ def test_scaled_beta_quadrature_is_exact_against_scipy(a, b):
     law = ScaledBeta(a, b, 0.8, 1.2)
     x, w = law.quadrature(6)
     ref = stats.beta(a, b, loc=0.8, scale=0.4)
-    np.testing.assert_allclose([np.dot(w, x**k) for k in range(1, 12)], [ref.moment(k) for k in range(1, 12)], rtol=1e-9)
+    np.testing.assert_allclose(
+        [np.dot(w, x**k) for k in range(1, 12)], [ref.moment(k) for k in range(1, 12)], rtol=1e-9
+    )
     draws = law.sample(200_000, np.random.default_rng(0))
     assert abs(draws.mean() - ref.mean()) < 5 * ref.std() / np.sqrt(draws.size)
     np.testing.assert_allclose(law.cdf(law.ppf(np.array([0.1, 0.5, 0.9]))), [0.1, 0.5, 0.9], rtol=1e-10)

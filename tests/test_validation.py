@@ -79,7 +79,9 @@ ORDER_USERS = {
 @pytest.mark.parametrize("user", list(ORDER_USERS))
 @pytest.mark.parametrize("order", [0, -1, MAX_ORDER + 1, 100])
 def test_order_out_of_range(user, order):
-    _raises(ValueError, rf"order must be an integer in \[1, {MAX_ORDER}\], got {order}", lambda: ORDER_USERS[user](order))
+    _raises(
+        ValueError, rf"order must be an integer in \[1, {MAX_ORDER}\], got {order}", lambda: ORDER_USERS[user](order)
+    )
 
 
 @pytest.mark.parametrize("order", [2.0, 2.5, True, "3", None])
@@ -147,8 +149,14 @@ def test_non_numeric_points():
         (lambda: dynamics.moment_rates(np.zeros((2, 3)), np.ones(2), 0.0, nan, 2), "v must contain only finite"),
         (lambda: dynamics.moment_rates(np.zeros((2, 3)), np.ones(2), inf, 1.0, 2), "u must contain only finite"),
         (lambda: dynamics.moment_rates(np.zeros((2, 3)), np.ones(3), 0.0, 1.0, 2), r"beta must have shape \(2,\)"),
-        (lambda: dynamics.moment_rates(np.zeros((2, 2)), np.ones(2), 0.0, 1.0, 2), r"states must have trailing shape \(3,\)"),
-        (lambda: dynamics.moment_rates(np.zeros((2, 3)), np.ones(2), 0.0, 1.0, 2, weights=np.ones(3)), "weights must have shape"),
+        (
+            lambda: dynamics.moment_rates(np.zeros((2, 2)), np.ones(2), 0.0, 1.0, 2),
+            r"states must have trailing shape \(3,\)",
+        ),
+        (
+            lambda: dynamics.moment_rates(np.zeros((2, 3)), np.ones(2), 0.0, 1.0, 2, weights=np.ones(3)),
+            "weights must have shape",
+        ),
     ],
 )
 def test_bad_controls_and_states(fn, match):
@@ -156,14 +164,24 @@ def test_bad_controls_and_states(fn, match):
 
 
 def test_controls_of_wrong_type():
-    _raises(TypeError, "controls must be a ControlSignal", lambda: simulate.simulate(np.zeros((2, 3)), np.ones(2), [1.0, 2.0]))
+    _raises(
+        TypeError,
+        "controls must be a ControlSignal",
+        lambda: simulate.simulate(np.zeros((2, 3)), np.ones(2), [1.0, 2.0]),
+    )
     _raises(TypeError, "controls must be a ControlSignal", lambda: metrics.control_effort("x"))
 
 
 # ----------------------------------------------------------------------------- swarm and laws
 @pytest.mark.parametrize(
     "beta",
-    [Uniform(0.0, 1.0), Uniform(-1.0, 1.0), Uniform(-2.0, -1.0), Discrete((0.0, 1.0)), TruncatedNormal(0.5, 0.2, 0.0, 1.0)],
+    [
+        Uniform(0.0, 1.0),
+        Uniform(-1.0, 1.0),
+        Uniform(-2.0, -1.0),
+        Discrete((0.0, 1.0)),
+        TruncatedNormal(0.5, 0.2, 0.0, 1.0),
+    ],
 )
 def test_beta_support_must_be_positive(beta):
     _raises(ValueError, r"beta's support must lie in \(0, inf\)", lambda: Swarm(Disk(), beta=beta))
@@ -174,7 +192,11 @@ def test_beta_support_must_be_positive(beta):
     [
         (lambda: Swarm(Disk(), beta=1.0), TypeError, "beta must be a ScalarLaw"),
         (lambda: Swarm("disk"), TypeError, "initial must be a Pattern"),
-        (lambda: Swarm(Disk(), heading="north"), TypeError, "heading must be a number or a momentctl.distributions law"),
+        (
+            lambda: Swarm(Disk(), heading="north"),
+            TypeError,
+            "heading must be a number or a momentctl.distributions law",
+        ),
         (lambda: Swarm(Disk(), heading=nan), ValueError, "value must be finite"),
         (lambda: Swarm(Disk(), coupling="random"), ValueError, "coupling must be one of"),
         (lambda: Swarm(Disk(), coupling="monotone"), ValueError, "monotone coupling needs a curve initial pattern"),
@@ -183,7 +205,11 @@ def test_beta_support_must_be_positive(beta):
         (lambda: Uniform(1.2, 0.8), ValueError, "low <= high"),
         (lambda: TruncatedNormal(1.0, 0.0), ValueError, "std must be a positive finite number"),
         (lambda: Discrete((0.9, 1.1), (0.9, 0.9)), ValueError, "probs must be 2 non-negative numbers summing to 1"),
-        (lambda: Discrete((0.9, 1.1), (0.5, 0.500004)), ValueError, "probs must be 2 non-negative numbers summing to 1"),
+        (
+            lambda: Discrete((0.9, 1.1), (0.5, 0.500004)),
+            ValueError,
+            "probs must be 2 non-negative numbers summing to 1",
+        ),
         (lambda: Discrete(()), ValueError, "values must hold at least one"),
         (lambda: Swarm(Disk()).sample(-1, RNG), ValueError, "n must be an integer >= 1"),
         (lambda: Swarm(Disk()).quadrature(n_heading_nodes=0), ValueError, "n_heading_nodes must be an integer >= 1"),
@@ -204,9 +230,17 @@ def test_bad_swarm_arguments(fn, exc, match):
         (lambda: metrics.wasserstein2([[nan, 0.0]], Disk(), RNG), ValueError, "points must contain only finite"),
         (lambda: metrics.wasserstein2(np.zeros((3, 2)), Disk(), RNG, n=0), ValueError, "n must be an integer >= 1"),
         (lambda: metrics.wasserstein2(np.zeros((3, 2)), Disk(), 1), TypeError, "rng must be a numpy.random.Generator"),
-        (lambda: metrics.count_collisions(np.zeros((2, 2, 2)), d_min=0.0), ValueError, "d_min must be a positive finite number"),
+        (
+            lambda: metrics.count_collisions(np.zeros((2, 2, 2)), d_min=0.0),
+            ValueError,
+            "d_min must be a positive finite number",
+        ),
         (lambda: metrics.count_collisions(np.zeros((2, 2))), ValueError, "trajectory must have 3 dimensions"),
-        (lambda: metrics.count_collisions(np.zeros((2, 2, 4))), ValueError, r"trajectory must have shape \(N \+ 1, n, 2 or 3\)"),
+        (
+            lambda: metrics.count_collisions(np.zeros((2, 2, 4))),
+            ValueError,
+            r"trajectory must have shape \(N \+ 1, n, 2 or 3\)",
+        ),
         (lambda: metrics.count_collisions(np.full((2, 2, 2), nan)), ValueError, "trajectory must contain only finite"),
     ],
 )
@@ -221,7 +255,9 @@ def test_no_nan_escapes_from_the_pipeline():
     em = simulate.ensemble_moments(task.swarm, big, task.order)
     assert np.all(np.isfinite(em))
     robots = task.swarm.sample(50, RNG)
-    traj = simulate.simulate_robots(robots, ControlSignal(task.times, np.zeros(task.n_steps), np.full(task.n_steps, -2.0)))
+    traj = simulate.simulate_robots(
+        robots, ControlSignal(task.times, np.zeros(task.n_steps), np.full(task.n_steps, -2.0))
+    )
     assert np.all(np.isfinite(traj))
     assert np.all(np.isfinite(dynamics.moment_rates(traj[-1], robots.beta, 0.0, 2.0, task.order)))
 

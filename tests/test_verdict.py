@@ -31,10 +31,16 @@ from momentctl.tasks import Task, with_reading
 FAR = Task("far-disk", Swarm(Disk((0.0, 0.0), 0.5), beta=Uniform(0.9, 1.1)), Disk((30.0, 0.0), 0.5), order=2, tau=0.1)
 #: The letter T (two rectangles, uniform on their union) from a segment.
 _BAR, _STEM = Rectangle((-1.0, 1.8), (1.0, 2.2)), Rectangle((-0.2, 0.0), (0.2, 1.8))
-LETTER_T = Task("line-to-T", Swarm(Segment((-2.0, -1.0), (2.0, -1.0)), beta=Uniform(0.9, 1.1)),
-                Mixture((_BAR, _STEM), (0.8 / 1.52, 0.72 / 1.52)), order=4)
+LETTER_T = Task(
+    "line-to-T",
+    Swarm(Segment((-2.0, -1.0), (2.0, -1.0)), beta=Uniform(0.9, 1.1)),
+    Mixture((_BAR, _STEM), (0.8 / 1.52, 0.72 / 1.52)),
+    order=4,
+)
 #: Reachable exactly: every robot has beta = 1 and drives 2 to the right.
-SHIFT = Task("disk-shift", Swarm(Disk((0.0, 0.0), 0.5), beta=Fixed(1.0)), Disk((2.0, 0.0), 0.5), order=4, T=4.0, tau=0.1)
+SHIFT = Task(
+    "disk-shift", Swarm(Disk((0.0, 0.0), 0.5), beta=Fixed(1.0)), Disk((2.0, 0.0), 0.5), order=4, T=4.0, tau=0.1
+)
 
 
 def _const(task: Task, u: float, v: float) -> ControlSignal:
@@ -60,7 +66,15 @@ def test_reach_bound_matches_an_assignment_with_the_hinged_cost():
     assert certified
     assert lower == pytest.approx(np.sqrt(C[i, j].mean()), rel=1e-9)
     # A point mass at distance d: exactly d - R.
-    t1 = Task("pt", Swarm(Empirical([[0.0, 0.0]]), beta=Fixed(1.0)), Empirical([[5.0, 0.0]]), order=2, T=2.0, tau=0.1, v_max=1.0)
+    t1 = Task(
+        "pt",
+        Swarm(Empirical([[0.0, 0.0]]), beta=Fixed(1.0)),
+        Empirical([[5.0, 0.0]]),
+        order=2,
+        T=2.0,
+        tau=0.1,
+        v_max=1.0,
+    )
     assert reach_bound(t1)[0] == pytest.approx(3.0, abs=1e-8)
 
 
@@ -106,7 +120,11 @@ def _dist2_to_segment(Y, p, q):
 def test_curve_length_bound_covers_the_simulated_curve():
     task = tasks.get("line-to-rectangle", reading="functional")
     rng = np.random.default_rng(5)
-    c = ControlSignal(task.times, rng.uniform(-task.u_max, task.u_max, task.n_steps), rng.uniform(-task.v_max, task.v_max, task.n_steps))
+    c = ControlSignal(
+        task.times,
+        rng.uniform(-task.u_max, task.u_max, task.n_steps),
+        rng.uniform(-task.v_max, task.v_max, task.n_steps),
+    )
     beta = np.linspace(task.swarm.beta.low, task.swarm.beta.high, 4001)
     s = task.swarm.beta.cdf(beta)
     x0 = task.swarm.initial.curve(s)
@@ -126,12 +144,15 @@ def test_density_max_of_uniform_and_mixed_targets():
 
 
 # ------------------------------------------------------------------ verdicts before a solve
-@pytest.mark.parametrize("name, independent, functional", [
-    ("circle-to-circle", "no-obstruction", "no-obstruction"),
-    ("line-to-cluster", "no-obstruction", "curve-to-area"),
-    ("cluster-to-two-clusters", "no-obstruction", "no-obstruction"),
-    ("line-to-rectangle", "unreachable", "curve-to-area"),
-])
+@pytest.mark.parametrize(
+    "name, independent, functional",
+    [
+        ("circle-to-circle", "no-obstruction", "no-obstruction"),
+        ("line-to-cluster", "no-obstruction", "curve-to-area"),
+        ("cluster-to-two-clusters", "no-obstruction", "no-obstruction"),
+        ("line-to-rectangle", "unreachable", "curve-to-area"),
+    ],
+)
 def test_paper_task_verdicts_under_both_readings(name, independent, functional):
     vi = task_verdict(tasks.get(name, reading="independent"))
     vf = task_verdict(tasks.get(name, reading="functional"))
@@ -164,8 +185,12 @@ def test_target_beyond_reach_under_both_readings():
 
 
 def test_curve_claim_needs_a_fixed_heading():
-    t = with_reading(tasks.get("line-to-rectangle").with_(swarm=Swarm(Segment((-1.2, -1.0), (1.8, -1.0)),
-                                                                        heading=Uniform(0.0, 1.0))), "functional")
+    t = with_reading(
+        tasks.get("line-to-rectangle").with_(
+            swarm=Swarm(Segment((-1.2, -1.0), (1.8, -1.0)), heading=Uniform(0.0, 1.0))
+        ),
+        "functional",
+    )
     v = task_verdict(t)
     assert v.kind == "no-obstruction" and "curve" not in v.bounds
 
@@ -182,8 +207,9 @@ def test_no_false_alarm_on_a_reachable_task():
 
 def test_far_target_warned_after_a_successful_looking_solve():
     pv = task_verdict(FAR)
-    v = solution_verdict(FAR, _const(FAR, 0.0, FAR.v_max), prior=pv, n_robots=3000, w2_n=600,
-                         objective_start=9.0, objective_end=9.5)
+    v = solution_verdict(
+        FAR, _const(FAR, 0.0, FAR.v_max), prior=pv, n_robots=3000, w2_n=600, objective_start=9.0, objective_end=9.5
+    )
     assert v.kind == "far"
     text = "\n".join(v.warnings)
     assert "full speed" in text and "not reduced" in text

@@ -68,8 +68,9 @@ class APGController:
 
     name = "apg"
 
-    def __init__(self, net, task: Task, scaling, n_tracked: int = 30, history: dict | None = None,
-                 law_evidence: bool = False):
+    def __init__(
+        self, net, task: Task, scaling, n_tracked: int = 30, history: dict | None = None, law_evidence: bool = False
+    ):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         self.net = net.eval()
@@ -101,10 +102,18 @@ class APGController:
     def reset(self, task, rng: np.random.Generator) -> None:
         """Policy protocol: refuse a task with another grid, bounds, order or target; restart the law filter."""
         t = self.task
-        if (task.n_steps != t.n_steps or not np.isclose(task.tau, t.tau) or task.u_max != t.u_max or task.v_max != t.v_max
-                or task.order != t.order or not np.allclose(task.target_moments(), t.target_moments())):
-            raise ValueError(f"controller was trained on task {t.name!r} ({t.n_steps} steps of {t.tau}, order {t.order}, "
-                             f"bounds {t.u_max}, {t.v_max}); task {task.name!r} has another grid, bounds, order or target")
+        if (
+            task.n_steps != t.n_steps
+            or not np.isclose(task.tau, t.tau)
+            or task.u_max != t.u_max
+            or task.v_max != t.v_max
+            or task.order != t.order
+            or not np.allclose(task.target_moments(), t.target_moments())
+        ):
+            raise ValueError(
+                f"controller was trained on task {t.name!r} ({t.n_steps} steps of {t.tau}, order {t.order}, "
+                f"bounds {t.u_max}, {t.v_max}); task {task.name!r} has another grid, bounds, order or target"
+            )
         # The filter's prior is the design law of the training task (what the features are relative to).
         self._filter = make_law_filter(self.task, self.law_evidence) if self.observes_law else None
         self._last = None
@@ -171,24 +180,49 @@ class APGController:
         ref = sd.get("ref_features")
         # Version 1 had no "deviation" flag: deviation mode was a non-empty reference.
         deviation = bool(cfg["deviation"]) if "deviation" in cfg else ref is not None and ref.numel() > 0
-        ref = ref.reshape(int(cfg["n_steps"]) if deviation else 0, k_ref) if ref is not None else torch.zeros(0, k_ref, dtype=torch.float64)
+        ref = (
+            ref.reshape(int(cfg["n_steps"]) if deviation else 0, k_ref)
+            if ref is not None
+            else torch.zeros(0, k_ref, dtype=torch.float64)
+        )
         sd["ref_features"] = ref
         if n_law:
             n_feat = make_law_filter(task).n_features
             if n_feat != n_law:
-                raise FormatError(f"{path}: the policy observes {n_law} law features, this momentctl's OnlineBetaFilter gives {n_feat}")
-        net = APGNet(scaling.center, scaling.scale, cfg["obs_clip"], cfg["order"], cfg["n_steps"], cfg["u_max"], cfg["v_max"],
-                     tuple(cfg["hidden"]), sd["base_logits"].numpy(), ref.numpy() if deviation else None,
-                     n_law=n_law, observe_moments=observe_moments,
-                     anchor_features=sd["anchor_features"].numpy() if "anchor_features" in sd else None,
-                     anchor_logits=sd["anchor_logits"].numpy().reshape(-1, int(cfg["n_steps"]), 2) if "anchor_logits" in sd else None,
-                     anchor_scale=sd["anchor_scale"].numpy() if "anchor_scale" in sd else (1.0, 1.0),
-                     design_log_odds=float(cfg.get("design_log_odds", 0.0)))
+                raise FormatError(
+                    f"{path}: the policy observes {n_law} law features, this momentctl's OnlineBetaFilter gives {n_feat}"
+                )
+        net = APGNet(
+            scaling.center,
+            scaling.scale,
+            cfg["obs_clip"],
+            cfg["order"],
+            cfg["n_steps"],
+            cfg["u_max"],
+            cfg["v_max"],
+            tuple(cfg["hidden"]),
+            sd["base_logits"].numpy(),
+            ref.numpy() if deviation else None,
+            n_law=n_law,
+            observe_moments=observe_moments,
+            anchor_features=sd["anchor_features"].numpy() if "anchor_features" in sd else None,
+            anchor_logits=sd["anchor_logits"].numpy().reshape(-1, int(cfg["n_steps"]), 2)
+            if "anchor_logits" in sd
+            else None,
+            anchor_scale=sd["anchor_scale"].numpy() if "anchor_scale" in sd else (1.0, 1.0),
+            design_log_odds=float(cfg.get("design_log_odds", 0.0)),
+        )
         for k in ("anchor_features", "anchor_logits"):
             sd[k] = getattr(net, k)  # the same values, in the shape an empty list lost
         try:
             net.load_state_dict(sd)
         except RuntimeError as exc:
             raise FormatError(f"{path}: weights do not fit the stored network config ({exc})") from exc
-        return cls(net, task, scaling, int(doc["n_tracked"]), history=doc.get("history") or {},
-                   law_evidence=bool(doc.get("law_evidence", False)))
+        return cls(
+            net,
+            task,
+            scaling,
+            int(doc["n_tracked"]),
+            history=doc.get("history") or {},
+            law_evidence=bool(doc.get("law_evidence", False)),
+        )

@@ -72,14 +72,31 @@ class APGNet(nn.Module):
     design_log_odds : float, default 0
     """
 
-    def __init__(self, center, scale, obs_clip: float, order: int, n_steps: int, u_max: float, v_max: float,
-                 hidden: tuple[int, ...] = (64, 64), base_logits=None, ref_features=None, n_law: int = 0,
-                 observe_moments: bool = True, anchor_features=None, anchor_logits=None,
-                 anchor_scale=(1.0, 1.0), design_log_odds: float = 0.0):
+    def __init__(
+        self,
+        center,
+        scale,
+        obs_clip: float,
+        order: int,
+        n_steps: int,
+        u_max: float,
+        v_max: float,
+        hidden: tuple[int, ...] = (64, 64),
+        base_logits=None,
+        ref_features=None,
+        n_law: int = 0,
+        observe_moments: bool = True,
+        anchor_features=None,
+        anchor_logits=None,
+        anchor_scale=(1.0, 1.0),
+        design_log_odds: float = 0.0,
+    ):
         super().__init__()
         self.n_law, self.observe_moments = int(n_law), bool(observe_moments)
         if self.n_law < 0 or (not self.observe_moments and self.n_law == 0):
-            raise ValueError(f"the policy needs an observation: n_law must be >= 0 and > 0 when observe_moments is False, got {n_law}")
+            raise ValueError(
+                f"the policy needs an observation: n_law must be >= 0 and > 0 when observe_moments is False, got {n_law}"
+            )
         self.order, self.n_steps, self.obs_clip = int(order), int(n_steps), float(obs_clip)
         self.hidden = tuple(int(h) for h in hidden)
         self.register_buffer("center", torch.as_tensor(np.asarray(center, float)))
@@ -146,7 +163,11 @@ class APGNet(nn.Module):
             m = weighted_moments_xy(x, y, None, self.order)
             parts.append(torch.clamp((m - self.center) / self.scale, -self.obs_clip, self.obs_clip))
         if self.n_law:
-            law = torch.zeros(batch + (self.n_law,), dtype=x.dtype) if law is None else torch.as_tensor(law, dtype=x.dtype)
+            law = (
+                torch.zeros(batch + (self.n_law,), dtype=x.dtype)
+                if law is None
+                else torch.as_tensor(law, dtype=x.dtype)
+            )
             if law.shape != batch + (self.n_law,):
                 raise ValueError(f"law features must have shape {tuple(batch) + (self.n_law,)}, got {tuple(law.shape)}")
             parts.append(law)
@@ -173,17 +194,26 @@ class APGNet(nn.Module):
         if not self.anchor_features.shape[0]:
             return self.base_logits[step]
         k = self.center.shape[0] if self.observe_moments else 0
-        f = obs[..., k:k + 2]
-        cand = torch.cat([torch.zeros_like(self.anchor_features[:1]), self.anchor_features])            # (A + 1, 2)
-        score = -0.5 * (((f[..., None, :] - cand) / self.anchor_scale) ** 2).sum(-1)                     # (..., A + 1)
+        f = obs[..., k : k + 2]
+        cand = torch.cat([torch.zeros_like(self.anchor_features[:1]), self.anchor_features])  # (A + 1, 2)
+        score = -0.5 * (((f[..., None, :] - cand) / self.anchor_scale) ** 2).sum(-1)  # (..., A + 1)
         score[..., 0] = score[..., 0] + self.design_log_odds
         # A hard choice: the features carry no gradient, and a blend of two plans is neither plan.
         w = torch.nn.functional.one_hot(score.argmax(-1), score.shape[-1]).to(score.dtype)
-        logits = torch.cat([self.base_logits[step][None], self.anchor_logits[:, step]])                 # (A + 1, 2)
+        logits = torch.cat([self.base_logits[step][None], self.anchor_logits[:, step]])  # (A + 1, 2)
         return w @ logits
 
     def config(self) -> dict:
-        return {"order": self.order, "n_steps": self.n_steps, "obs_clip": self.obs_clip, "hidden": list(self.hidden),
-                "u_max": float(self.bounds[0]), "v_max": float(self.bounds[1]), "n_law": self.n_law,
-                "observe_moments": self.observe_moments, "deviation": self.deviation,
-                "n_anchors": int(self.anchor_features.shape[0]), "design_log_odds": self.design_log_odds}
+        return {
+            "order": self.order,
+            "n_steps": self.n_steps,
+            "obs_clip": self.obs_clip,
+            "hidden": list(self.hidden),
+            "u_max": float(self.bounds[0]),
+            "v_max": float(self.bounds[1]),
+            "n_law": self.n_law,
+            "observe_moments": self.observe_moments,
+            "deviation": self.deviation,
+            "n_anchors": int(self.anchor_features.shape[0]),
+            "design_log_odds": self.design_log_odds,
+        }

@@ -21,7 +21,15 @@ import torch
 
 from ..moments import _indices, convolution_operator, rkhs_weights
 
-__all__ = ["sinc", "step_xyt", "unicycle_step", "weighted_moments", "weighted_moments_xy", "sample_moments", "SwarmMoments"]
+__all__ = [
+    "sinc",
+    "step_xyt",
+    "unicycle_step",
+    "weighted_moments",
+    "weighted_moments_xy",
+    "sample_moments",
+    "SwarmMoments",
+]
 
 _TAYLOR = 1e-3
 """Below this |z| sinc uses 1 - z^2/6 + z^4/120 (truncation error < z^6/5040 ~ 2e-22)."""
@@ -116,7 +124,11 @@ class SwarmMoments:
 
     def __init__(self, initial_moments, target_moments, order: int):
         self.order = int(order)
-        self.conv = None if initial_moments is None else torch.as_tensor(convolution_operator(np.asarray(initial_moments, float), order))
+        self.conv = (
+            None
+            if initial_moments is None
+            else torch.as_tensor(convolution_operator(np.asarray(initial_moments, float), order))
+        )
         self.target = torch.as_tensor(np.asarray(target_moments, dtype=float))
         self.w = torch.as_tensor(np.array(rkhs_weights(order)))
 

@@ -45,21 +45,48 @@ from .controller import APGController, make_law_filter
 from .policy import BASE_CLIP, APGNet
 from .torch_sim import SwarmMoments, step_xyt
 
-__all__ = ["APG_FAMILY", "Randomization", "default_anchors", "train_apg", "EFFORT", "MAX_GRAD_NORM", "DESIGN_LOG_ODDS", "LOSS_POWER"]
+__all__ = [
+    "APG_FAMILY",
+    "Randomization",
+    "default_anchors",
+    "train_apg",
+    "EFFORT",
+    "MAX_GRAD_NORM",
+    "DESIGN_LOG_ODDS",
+    "LOSS_POWER",
+]
 
 
-def Randomization(centre=(0.9, 1.1), halfwidth=(0.1, 0.35), std=(0.04, 0.2), truncnormal_fraction: float = 0.5,
-                  nominal_fraction: float = 0.25, measurement_noise: float = 0.0, pool: int = 64) -> DomainRandomization:
+def Randomization(
+    centre=(0.9, 1.1),
+    halfwidth=(0.1, 0.35),
+    std=(0.04, 0.2),
+    truncnormal_fraction: float = 0.5,
+    nominal_fraction: float = 0.25,
+    measurement_noise: float = 0.0,
+    pool: int = 64,
+) -> DomainRandomization:
     """The old spelling of APG's family: :data:`APG_FAMILY` with these fields (deprecated).
 
     Use :class:`momentctl.rl.randomization.DomainRandomization` (``center``, ``half_width``, a
     ``measurement_noise`` range) with ``laws="uniform-truncnormal"``.
     """
-    warnings.warn("momentctl.apg.Randomization(centre, halfwidth, ...) is deprecated: use "
-                  "momentctl.rl.DomainRandomization(center, half_width, laws='uniform-truncnormal', ...)",
-                  DeprecationWarning, stacklevel=2)
-    return replace(APG_FAMILY, center=centre, half_width=halfwidth, std=std, truncnormal_fraction=truncnormal_fraction,
-                   nominal_fraction=nominal_fraction, measurement_noise=(0.0, measurement_noise), pool=pool)
+    warnings.warn(
+        "momentctl.apg.Randomization(centre, halfwidth, ...) is deprecated: use "
+        "momentctl.rl.DomainRandomization(center, half_width, laws='uniform-truncnormal', ...)",
+        DeprecationWarning,
+        stacklevel=2,
+    )
+    return replace(
+        APG_FAMILY,
+        center=centre,
+        half_width=halfwidth,
+        std=std,
+        truncnormal_fraction=truncnormal_fraction,
+        nominal_fraction=nominal_fraction,
+        measurement_noise=(0.0, measurement_noise),
+        pool=pool,
+    )
 
 
 def _as_family(randomize) -> DomainRandomization | None:
@@ -78,15 +105,24 @@ def _base_signal(warm_start, task: Task) -> ControlSignal | None:
     if not isinstance(sig, ControlSignal):
         raise TypeError(f"warm_start must be None, a ControlSignal or an OCPSolution, got {type(warm_start).__name__}")
     if sig.n_steps != task.n_steps or not np.allclose(sig.times, task.times):
-        raise ValueError(f"warm_start must be on the task's grid ({task.n_steps} steps of {task.tau}), got {sig.n_steps} steps")
+        raise ValueError(
+            f"warm_start must be on the task's grid ({task.n_steps} steps of {task.tau}), got {sig.n_steps} steps"
+        )
     return sig
 
 
 class _Episodes:
     """Draws batches of episodes (tracked robots + quadrature ensemble) as torch tensors."""
 
-    def __init__(self, task: Task, laws: list[ScalarLaw], nominal_fraction: float, n_tracked: int, nodes: int,
-                 noise: tuple[float, float]):
+    def __init__(
+        self,
+        task: Task,
+        laws: list[ScalarLaw],
+        nominal_fraction: float,
+        n_tracked: int,
+        nodes: int,
+        noise: tuple[float, float],
+    ):
         self.torch = torch
         self.task, self.n_tracked, self.nodes = task, n_tracked, nodes
         self.noise = (float(noise[0]), float(noise[1]))
@@ -103,16 +139,29 @@ class _Episodes:
         torch = self.torch
         if nominal is None:
             nominal = rng.random(batch) < self.nominal_fraction
-        idx = np.where(nominal, 0, rng.integers(1, len(self.swarms), batch)) if len(self.swarms) > 1 else np.zeros(batch, int)
+        idx = (
+            np.where(nominal, 0, rng.integers(1, len(self.swarms), batch))
+            if len(self.swarms) > 1
+            else np.zeros(batch, int)
+        )
         robots = [self.swarms[i].sample(self.n_tracked, rng) for i in idx]
         states = torch.as_tensor(np.stack([r.states for r in robots]))
         beta = torch.as_tensor(np.stack([r.beta for r in robots]))
         lo, hi = self.noise
         sig = torch.as_tensor(rng.uniform(lo, hi, batch) if hi > 0 else np.zeros(batch))
-        noise = sig[:, None, None] * torch.as_tensor(rng.standard_normal((batch, self.task.n_steps, self.n_tracked, 2)).transpose(1, 0, 2, 3)) \
-            if hi > 0 else None
+        noise = (
+            sig[:, None, None]
+            * torch.as_tensor(rng.standard_normal((batch, self.task.n_steps, self.n_tracked, 2)).transpose(1, 0, 2, 3))
+            if hi > 0
+            else None
+        )
         it = torch.as_tensor(idx)
-        return (torch.cat([states, self.q_states[it]], dim=1), torch.cat([beta, self.q_beta[it]], dim=1), self.q_w[it], noise)
+        return (
+            torch.cat([states, self.q_states[it]], dim=1),
+            torch.cat([beta, self.q_beta[it]], dim=1),
+            self.q_w[it],
+            noise,
+        )
 
 
 def default_anchors(law: ScalarLaw, reading: str = "independent") -> list[ScalarLaw]:
@@ -157,9 +206,20 @@ def _anchor_plans(task: Task, anchors, base_logits, anchor_shared_steps: int = 5
     return np.array(feats), np.stack(logits)
 
 
-def rollout_loss(net, swarm_moments, task: Task, batch_tensors, n_tracked: int, e0: float, effort: float,
-                 running: float = 0.0, detach_obs: bool = False, truncate: int | None = None, power: float = 0.5,
-                 law_filter=None):
+def rollout_loss(
+    net,
+    swarm_moments,
+    task: Task,
+    batch_tensors,
+    n_tracked: int,
+    e0: float,
+    effort: float,
+    running: float = 0.0,
+    detach_obs: bool = False,
+    truncate: int | None = None,
+    power: float = 0.5,
+    law_filter=None,
+):
     """Mean loss of a batch of episodes (see the module docstring) and the final errors (unscaled), shape (batch,).
 
     ``truncate`` detaches the state every ``truncate`` steps (truncated backpropagation);
@@ -198,7 +258,7 @@ def rollout_loss(net, swarm_moments, task: Task, batch_tensors, n_tracked: int, 
             X, Y, TH = X.detach(), Y.detach(), TH.detach()
     final = swarm_moments.sq_error(swarm_moments.moments_xy(X[:, n:], Y[:, n:], w))
     cost = (final + effort * eff + running * run) / e0
-    return (torch.log(cost) if power == 0 else cost ** power).mean(), final.detach()
+    return (torch.log(cost) if power == 0 else cost**power).mean(), final.detach()
 
 
 #: Fixed settings of :func:`train_apg` (measured, docs/experiments.md): the OCP's effort weight on
@@ -210,14 +270,31 @@ DESIGN_LOG_ODDS = 2.0
 LOSS_POWER = 1.0
 
 
-def _check_args(task, iterations, batch, n_tracked, nodes, eval_every, eval_batch, lr, nominal_tolerance, feedback,
-                observe_law, observe_moments) -> None:
+def _check_args(
+    task,
+    iterations,
+    batch,
+    n_tracked,
+    nodes,
+    eval_every,
+    eval_batch,
+    lr,
+    nominal_tolerance,
+    feedback,
+    observe_law,
+    observe_moments,
+) -> None:
     if not isinstance(task, Task):
         raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
     if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 0:
         raise ValueError(f"iterations must be an integer >= 0, got {iterations!r}")
-    for name, val in (("batch", batch), ("n_tracked", n_tracked), ("nodes", nodes), ("eval_every", eval_every),
-                      ("eval_batch", eval_batch)):
+    for name, val in (
+        ("batch", batch),
+        ("n_tracked", n_tracked),
+        ("nodes", nodes),
+        ("eval_every", eval_every),
+        ("eval_batch", eval_batch),
+    ):
         check_positive_int(val, name)
     if not (np.isfinite(lr) and lr > 0):
         raise ValueError(f"lr must be a finite number > 0, got {lr}")
@@ -244,15 +321,28 @@ def _anchor_laws(anchors, task: Task, base, observe_law: bool) -> list[ScalarLaw
     return anchors
 
 
-def _build_net(task: Task, base, scaling, feedback: str, nodes: int, observe_law: bool, observe_moments: bool, hidden,
-               anchors, anchor_shared_steps: int, n_tracked: int):
+def _build_net(
+    task: Task,
+    base,
+    scaling,
+    feedback: str,
+    nodes: int,
+    observe_law: bool,
+    observe_moments: bool,
+    hidden,
+    anchors,
+    anchor_shared_steps: int,
+    n_tracked: int,
+):
     """The policy network on its base plan (and the anchor plans); returns ``(net, (anchor wall s, anchor cpu s))``."""
     base_logits = ref = None
     if base is not None:
         b = base.clipped(task.u_max, task.v_max)
         base_logits = np.arctanh(np.clip(np.column_stack([b.u / task.u_max, b.v / task.v_max]), -BASE_CLIP, BASE_CLIP))
     if base is not None and feedback == "deviation":
-        replay = ControlSignal(task.times, task.u_max * np.tanh(base_logits[:, 0]), task.v_max * np.tanh(base_logits[:, 1]))
+        replay = ControlSignal(
+            task.times, task.u_max * np.tanh(base_logits[:, 0]), task.v_max * np.tanh(base_logits[:, 1])
+        )
         m_ref = ensemble_moments(task.swarm, replay, scaling.order, n_nodes=nodes)[:-1]
         ref = np.clip((m_ref - scaling.center) / scaling.scale, -scaling.obs_clip, scaling.obs_clip)
         if not observe_moments:
@@ -266,17 +356,48 @@ def _build_net(task: Task, base, scaling, feedback: str, nodes: int, observe_law
     kurt = float(w @ (x - m) ** 4) / float(w @ (x - m) ** 2) ** 2
     # Standard errors of n robots' sample mean and sample std, in units of the design std.
     a_scale = (1.0 / np.sqrt(n_tracked), np.sqrt(max(kurt - 1.0, 1e-3) / (4.0 * n_tracked)))
-    net = APGNet(scaling.center, scaling.scale, scaling.obs_clip, scaling.order, task.n_steps, task.u_max, task.v_max,
-                 hidden, base_logits, ref, n_law=n_law, observe_moments=observe_moments,
-                 anchor_features=a_feat, anchor_logits=a_logits, anchor_scale=a_scale, design_log_odds=DESIGN_LOG_ODDS)
+    net = APGNet(
+        scaling.center,
+        scaling.scale,
+        scaling.obs_clip,
+        scaling.order,
+        task.n_steps,
+        task.u_max,
+        task.v_max,
+        hidden,
+        base_logits,
+        ref,
+        n_law=n_law,
+        observe_moments=observe_moments,
+        anchor_features=a_feat,
+        anchor_logits=a_logits,
+        anchor_scale=a_scale,
+        design_log_odds=DESIGN_LOG_ODDS,
+    )
     return net, anchor_time
 
 
-def _fit(net, task: Task, eps: _Episodes, rng, seed: int, iterations: int, batch: int, n_tracked: int, lr: float,
-         eval_every: int, eval_batch: int, nominal_cap_factor, new_filter, progress: bool) -> tuple[dict, tuple]:
+def _fit(
+    net,
+    task: Task,
+    eps: _Episodes,
+    rng,
+    seed: int,
+    iterations: int,
+    batch: int,
+    n_tracked: int,
+    lr: float,
+    eval_every: int,
+    eval_batch: int,
+    nominal_cap_factor,
+    new_filter,
+    progress: bool,
+) -> tuple[dict, tuple]:
     """Adam on the batch loss with periodic validation; returns the history and ``(best loss, iteration, state)``."""
     ens = task.swarm.quadrature(eps.nodes)
-    sm = SwarmMoments(None if ens.initial is None else ens.initial.moments(task.order), task.target_moments(), task.order)
+    sm = SwarmMoments(
+        None if ens.initial is None else ens.initial.moments(task.order), task.target_moments(), task.order
+    )
     e0 = float(rkhs_sq_error(task.initial_moments(), task.target_moments(), task.order)) or 1.0
     # Validation: fixed draws, the first half under the task's own law (the nominal check).
     val_nominal = np.arange(eval_batch) < max(1, eval_batch // 2)
@@ -286,7 +407,9 @@ def _fit(net, task: Task, eps: _Episodes, rng, seed: int, iterations: int, batch
 
     def validate() -> tuple[float, float]:
         with torch.no_grad():
-            loss, final = rollout_loss(net, sm, task, val, n_tracked, e0, EFFORT, power=LOSS_POWER, law_filter=new_filter())
+            loss, final = rollout_loss(
+                net, sm, task, val, n_tracked, e0, EFFORT, power=LOSS_POWER, law_filter=new_filter()
+            )
         return float(loss), float(final[torch.as_tensor(val_nominal)].mean()) / e0
 
     hist = {"loss": [], "final_error": [], "grad_norm": [], "val_iteration": [], "val_loss": [], "val_nominal": []}
@@ -298,8 +421,9 @@ def _fit(net, task: Task, eps: _Episodes, rng, seed: int, iterations: int, batch
     hist["val_nominal"].append(vn)
     bar = tqdm(total=iterations, desc=f"apg {task.name}") if progress else None
     for it in range(1, iterations + 1):
-        loss, final = rollout_loss(net, sm, task, eps.draw(batch, rng), n_tracked, e0, EFFORT, power=LOSS_POWER,
-                                   law_filter=new_filter())
+        loss, final = rollout_loss(
+            net, sm, task, eps.draw(batch, rng), n_tracked, e0, EFFORT, power=LOSS_POWER, law_filter=new_filter()
+        )
         opt.zero_grad()
         loss.backward()
         gn = float(torch.nn.utils.clip_grad_norm_(net.parameters(), MAX_GRAD_NORM))
@@ -413,8 +537,20 @@ def train_apg(
         ``history`` holds the losses, validation scores, ``wall_s`` and ``cpu_s`` (process CPU time; training
         runs on one thread), and of these ``anchor_wall_s`` / ``anchor_cpu_s`` for the anchor plans' solves.
     """
-    _check_args(task, iterations, batch, n_tracked, nodes, eval_every, eval_batch, lr, nominal_tolerance, feedback,
-                observe_law, observe_moments)
+    _check_args(
+        task,
+        iterations,
+        batch,
+        n_tracked,
+        nodes,
+        eval_every,
+        eval_batch,
+        lr,
+        nominal_tolerance,
+        feedback,
+        observe_law,
+        observe_moments,
+    )
     iterations = int(iterations)
     rnd = _as_family(randomize)
     if rnd is not None and rnd.actuation_noise != (0.0, 0.0):
@@ -430,26 +566,75 @@ def train_apg(
         rng = np.random.default_rng(seed)
         gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
         scaling = ObservationScaling.for_task(task)
-        net, anchor_time = _build_net(task, base, scaling, feedback, nodes, observe_law, observe_moments, hidden,
-                                      anchors, anchor_shared_steps, n_tracked)
+        net, anchor_time = _build_net(
+            task,
+            base,
+            scaling,
+            feedback,
+            nodes,
+            observe_law,
+            observe_moments,
+            hidden,
+            anchors,
+            anchor_shared_steps,
+            n_tracked,
+        )
         new_filter = (lambda: make_law_filter(task, law_evidence)) if observe_law else (lambda: None)
         net.init_weights(gen, last_scale=0.0 if base is not None else 0.1)
         laws = rnd.draw_laws(rng) if rnd is not None else []
-        eps = _Episodes(task, laws, rnd.nominal_fraction if rnd else 1.0, n_tracked, nodes,
-                        rnd.measurement_noise if rnd else (0.0, 0.0))
+        eps = _Episodes(
+            task,
+            laws,
+            rnd.nominal_fraction if rnd else 1.0,
+            n_tracked,
+            nodes,
+            rnd.measurement_noise if rnd else (0.0, 0.0),
+        )
         cap = nominal_tolerance if base is not None else None
-        hist, best = _fit(net, task, eps, rng, seed, iterations, batch, n_tracked, lr, eval_every, eval_batch, cap,
-                          new_filter, progress)
+        hist, best = _fit(
+            net,
+            task,
+            eps,
+            rng,
+            seed,
+            iterations,
+            batch,
+            n_tracked,
+            lr,
+            eval_every,
+            eval_batch,
+            cap,
+            new_filter,
+            progress,
+        )
         net.load_state_dict(best[2])
     finally:
         torch.set_num_threads(threads)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    hist.update({"best_iteration": best[1], "best_val_loss": best[0], "wall_s": wall, "cpu_s": cpu, "seed": int(seed),
-                 "iterations": iterations, "batch": batch, "randomize": None if rnd is None else rnd.to_dict(),
-                 "warm_start": base is not None, "lr": lr, "effort": EFFORT, "loss_power": LOSS_POWER,
-                 "nominal_tolerance": nominal_tolerance, "feedback": feedback if base is not None else "observation",
-                 "observe_law": bool(observe_law), "observe_moments": bool(observe_moments),
-                 "anchors": [repr(a) for a in anchors], "design_log_odds": DESIGN_LOG_ODDS,
-                 "anchor_wall_s": anchor_time[0], "anchor_cpu_s": anchor_time[1], "law_evidence": bool(law_evidence),
-                 "anchor_shared_steps": anchor_shared_steps})
+    hist.update(
+        {
+            "best_iteration": best[1],
+            "best_val_loss": best[0],
+            "wall_s": wall,
+            "cpu_s": cpu,
+            "seed": int(seed),
+            "iterations": iterations,
+            "batch": batch,
+            "randomize": None if rnd is None else rnd.to_dict(),
+            "warm_start": base is not None,
+            "lr": lr,
+            "effort": EFFORT,
+            "loss_power": LOSS_POWER,
+            "nominal_tolerance": nominal_tolerance,
+            "feedback": feedback if base is not None else "observation",
+            "observe_law": bool(observe_law),
+            "observe_moments": bool(observe_moments),
+            "anchors": [repr(a) for a in anchors],
+            "design_log_odds": DESIGN_LOG_ODDS,
+            "anchor_wall_s": anchor_time[0],
+            "anchor_cpu_s": anchor_time[1],
+            "law_evidence": bool(law_evidence),
+            "anchor_shared_steps": anchor_shared_steps,
+        }
+    )
     return APGController(net, task, scaling, n_tracked, history=hist, law_evidence=law_evidence and bool(observe_law))

@@ -162,7 +162,9 @@ def _q_rectangle(p: Rectangle, n: int) -> Quantization:
     cy = lo[1] + hy * (np.arange(ny) + 0.5)
     X, Y = np.meshgrid(cx, cy, indexing="ij")
     m = nx * ny
-    return Quantization(np.column_stack([X.ravel(), Y.ravel()]), np.full(m, 1.0 / m), float(np.sqrt((hx**2 + hy**2) / 12.0)))
+    return Quantization(
+        np.column_stack([X.ravel(), Y.ravel()]), np.full(m, 1.0 / m), float(np.sqrt((hx**2 + hy**2) / 12.0))
+    )
 
 
 def _q_disk(p: Disk, n: int) -> Quantization:
@@ -185,7 +187,9 @@ def _q_disk(p: Disk, n: int) -> Quantization:
     return Quantization(np.concatenate(atoms), np.concatenate(weights), float(np.sqrt(max(err2, 0.0))))
 
 
-def _kmeans(points: np.ndarray, n: int, rng: np.random.Generator, iters: int = 30) -> tuple[np.ndarray, np.ndarray, float]:
+def _kmeans(
+    points: np.ndarray, n: int, rng: np.random.Generator, iters: int = 30
+) -> tuple[np.ndarray, np.ndarray, float]:
     """Lloyd's algorithm; returns atoms (cluster means), weights and the exact assignment cost (rms)."""
     from scipy.spatial import cKDTree
 
@@ -240,7 +244,10 @@ def quantize(pattern: Pattern, n_atoms: int = 24, *, n_mc: int = 20_000, seed: i
     if isinstance(pattern, Disk):
         return _q_disk(pattern, n)
     if isinstance(pattern, Mixture):
-        parts = [quantize(c, max(1, int(round(n * w))), n_mc=n_mc, seed=seed) for c, w in zip(pattern.components, pattern.weights)]
+        parts = [
+            quantize(c, max(1, int(round(n * w))), n_mc=n_mc, seed=seed)
+            for c, w in zip(pattern.components, pattern.weights)
+        ]
         ws = np.asarray(pattern.weights)
         return Quantization(
             np.concatenate([q.atoms for q in parts]),
@@ -456,14 +463,18 @@ class BoundResult:
 
     def describe(self) -> str:
         """One paragraph for reports."""
-        s = (f"Reachability bound: no broadcast controller can bring W2 below {self.lower:.4g} "
-             f"(moment/Gelbrich bound {self.gelbrich:.4g}; transport LP {self.lp_lower:.4g} = sqrt({self.lp_value:.4g}) - "
-             f"quantization errors {self.e_initial:.3g} (initial) + {self.e_target:.3g} (target), displacement grid "
-             f"{self.grid_shape[0]}x{self.grid_shape[1]} with rounding {self.delta:.3g} absorbed; LP relaxation optimum "
-             f"<= {self.upper:.4g}; {self.n_variables} variables, {self.solve_time:.2g} s, status {self.status})")
+        s = (
+            f"Reachability bound: no broadcast controller can bring W2 below {self.lower:.4g} "
+            f"(moment/Gelbrich bound {self.gelbrich:.4g}; transport LP {self.lp_lower:.4g} = sqrt({self.lp_value:.4g}) - "
+            f"quantization errors {self.e_initial:.3g} (initial) + {self.e_target:.3g} (target), displacement grid "
+            f"{self.grid_shape[0]}x{self.grid_shape[1]} with rounding {self.delta:.3g} absorbed; LP relaxation optimum "
+            f"<= {self.upper:.4g}; {self.n_variables} variables, {self.solve_time:.2g} s, status {self.status})"
+        )
         if self.speed_limited:
-            s += (f"; displacements limited to the reach v_max T beta per beta bin (at most {self.reach:.4g}), "
-                  "the target lies beyond part of it")
+            s += (
+                f"; displacements limited to the reach v_max T beta per beta bin (at most {self.reach:.4g}), "
+                "the target lies beyond part of it"
+            )
         if not self.certified:
             s += " [quantization from a Monte Carlo sample: not certified]"
         if not self.check.reachable:
@@ -472,12 +483,26 @@ class BoundResult:
 
     def to_dict(self) -> dict:
         return {
-            "lower": self.lower, "gelbrich": self.gelbrich, "lp_lower": self.lp_lower, "lp_value": self.lp_value,
-            "lp_plain": self.lp_plain, "upper": self.upper, "e_initial": self.e_initial, "e_target": self.e_target,
-            "delta": self.delta, "grid_shape": list(self.grid_shape), "n_initial_atoms": self.n_initial_atoms,
-            "n_target_atoms": self.n_target_atoms, "n_variables": self.n_variables, "solve_time": self.solve_time,
-            "status": self.status, "certified": self.certified, "reachable_by_covariance": self.check.reachable,
-            "covariance_message": self.check.message, "speed_limited": self.speed_limited, "reach": self.reach,
+            "lower": self.lower,
+            "gelbrich": self.gelbrich,
+            "lp_lower": self.lp_lower,
+            "lp_value": self.lp_value,
+            "lp_plain": self.lp_plain,
+            "upper": self.upper,
+            "e_initial": self.e_initial,
+            "e_target": self.e_target,
+            "delta": self.delta,
+            "grid_shape": list(self.grid_shape),
+            "n_initial_atoms": self.n_initial_atoms,
+            "n_target_atoms": self.n_target_atoms,
+            "n_variables": self.n_variables,
+            "solve_time": self.solve_time,
+            "status": self.status,
+            "certified": self.certified,
+            "reachable_by_covariance": self.check.reachable,
+            "covariance_message": self.check.message,
+            "speed_limited": self.speed_limited,
+            "reach": self.reach,
         }
 
 
@@ -654,8 +679,9 @@ def reachability_bound(
     # Every relevant displacement within the slowest robot's reach: the limit cannot bind and the
     # plain LP (clamped into the box) is the same problem.
     limited = bool(speed_limit) and float(np.max(np.hypot(corners[:, 0], corners[:, 1]))) > radii[0]
-    axes, hs, j0s = _axes(lo0, hi0, loF, hiF, shift, 2 * n_grid if limited else n_grid,
-                          reach=float(radii[-1]) if limited else None)
+    axes, hs, j0s = _axes(
+        lo0, hi0, loF, hiF, shift, 2 * n_grid if limited else n_grid, reach=float(radii[-1]) if limited else None
+    )
     delta = 0.5 * float(np.hypot(*hs))
     ia, pa, p, e0 = _snap(q0, hs)
     gshape = (axes[0].size, axes[1].size)
@@ -667,8 +693,8 @@ def reachability_bound(
     # Lattice of sums l = ia + k (integer offsets per axis).
     lmin = ia.min(axis=0)
     ext = ia.max(axis=0) - lmin + np.array(gshape)
-    lid = (ia[:, None, :] - lmin) + kidx[None, :, :]            # (A', G, 2)
-    flat = lid[..., 0] * ext[1] + lid[..., 1]                   # (A', G)
+    lid = (ia[:, None, :] - lmin) + kidx[None, :, :]  # (A', G, 2)
+    flat = lid[..., 0] * ext[1] + lid[..., 1]  # (A', G)
     used, inv = np.unique(flat.ravel(), return_inverse=True)
     L = used.size
     # Lattice point coordinates: initial atom + displacement (any (i, k) mapping to l gives the same point).
@@ -718,15 +744,34 @@ def reachability_bound(
     plain = float(c_plain @ xv)
     lp_lower = max(0.0, float(np.sqrt(lp)) - e0 - qF.error)
     if warn and limited and lp_lower > 1e-6:
-        warnings.warn(f"target of task {task.name!r} lies beyond the reach of the swarm (a robot drives at most "
-                      f"v_max beta T <= {radii[-1]:.4g}): no broadcast controller gets W2 below {lp_lower:.4g}",
-                      ReachabilityWarning, stacklevel=2)
+        warnings.warn(
+            f"target of task {task.name!r} lies beyond the reach of the swarm (a robot drives at most "
+            f"v_max beta T <= {radii[-1]:.4g}): no broadcast controller gets W2 below {lp_lower:.4g}",
+            ReachabilityWarning,
+            stacklevel=2,
+        )
     wv = np.maximum(np.asarray(w.value), 0.0)
     keep = wv > 1e-9
     return BoundResult(
-        lower=max(gel, lp_lower), gelbrich=gel, lp_lower=lp_lower, lp_value=lp, lp_plain=plain,
-        upper=float(np.sqrt(plain)) + e0 + qF.error, e_initial=e0, e_target=qF.error, delta=delta,
-        grid_shape=gshape, n_initial_atoms=Ap, n_target_atoms=B, n_variables=nv + G, solve_time=dt,
-        status=str(prob.status), certified=q0.certified and qF.certified, check=check,
-        nu_atoms=Zg[keep], nu_weights=wv[keep] / wv[keep].sum(), speed_limited=limited, reach=float(radii[-1]),
+        lower=max(gel, lp_lower),
+        gelbrich=gel,
+        lp_lower=lp_lower,
+        lp_value=lp,
+        lp_plain=plain,
+        upper=float(np.sqrt(plain)) + e0 + qF.error,
+        e_initial=e0,
+        e_target=qF.error,
+        delta=delta,
+        grid_shape=gshape,
+        n_initial_atoms=Ap,
+        n_target_atoms=B,
+        n_variables=nv + G,
+        solve_time=dt,
+        status=str(prob.status),
+        certified=q0.certified and qF.certified,
+        check=check,
+        nu_atoms=Zg[keep],
+        nu_weights=wv[keep] / wv[keep].sum(),
+        speed_limited=limited,
+        reach=float(radii[-1]),
     )

@@ -37,7 +37,18 @@ from ..controls import ControlSignal
 from ..tasks import Task
 from .core import Controller, Prepared
 
-__all__ = ["ZeroController", "CentroidController", "CentroidPolicy", "OCPController", "OCPOracle", "presolve_shared", "PPO", "AdaptiveMPC", "EnsembleSteering", "APG"]
+__all__ = [
+    "ZeroController",
+    "CentroidController",
+    "CentroidPolicy",
+    "OCPController",
+    "OCPOracle",
+    "presolve_shared",
+    "PPO",
+    "AdaptiveMPC",
+    "EnsembleSteering",
+    "APG",
+]
 
 
 def _wrap(a):
@@ -59,8 +70,11 @@ def _warm_start(ws, task: Task, seed: int):
     learner's cost, even when the same OCP also appears, with that cost, in its own row."""
     if isinstance(ws, OCPController):
         ws = ws.solution(task, seed)
-    extra = 0.0 if isinstance(ws, ControlSignal) or ws is None else (
-        float(getattr(ws, "solve_time", 0.0) or 0.0) + float(getattr(ws, "build_time", 0.0) or 0.0))
+    extra = (
+        0.0
+        if isinstance(ws, ControlSignal) or ws is None
+        else (float(getattr(ws, "solve_time", 0.0) or 0.0) + float(getattr(ws, "build_time", 0.0) or 0.0))
+    )
     return ws, extra
 
 
@@ -232,7 +246,10 @@ class OCPController(Controller):
 
     def prepare(self, task, seed):
         sol = self.solution(task, seed)
-        info = {"solve_time": float(getattr(sol, "solve_time", np.nan)), "build_time": float(getattr(sol, "build_time", np.nan))}
+        info = {
+            "solve_time": float(getattr(sol, "solve_time", np.nan)),
+            "build_time": float(getattr(sol, "build_time", np.nan)),
+        }
         for attr in ("status", "success", "objective"):
             if hasattr(sol, attr):
                 val = getattr(sol, attr)
@@ -293,7 +310,9 @@ class OCPOracle(OCPController):
 
     def prepare(self, task, seed):
         out = super().prepare(task, seed)
-        return Prepared(out.control, out.compute_time, {**out.info, "knows_true_law": True, "law": repr(task.swarm.beta)})
+        return Prepared(
+            out.control, out.compute_time, {**out.info, "knows_true_law": True, "law": repr(task.swarm.beta)}
+        )
 
 
 class PPO(Controller):
@@ -325,8 +344,15 @@ class PPO(Controller):
     :attr:`OCPController.solutions`). ``info`` splits the two.
     """
 
-    def __init__(self, total_timesteps: int = 200_000, warm_start: Any = None, pretrained: Any = None,
-                 name: str | None = None, randomize: Any = None, **train_kwargs):
+    def __init__(
+        self,
+        total_timesteps: int = 200_000,
+        warm_start: Any = None,
+        pretrained: Any = None,
+        name: str | None = None,
+        randomize: Any = None,
+        **train_kwargs,
+    ):
         self.total_timesteps = int(total_timesteps)
         self.warm_start = warm_start
         self.pretrained = pretrained
@@ -356,7 +382,9 @@ class PPO(Controller):
         t0 = time.perf_counter()
         pol = train_ppo(task, self.total_timesteps, warm_start=ws, seed=int(seed), **self.train_kwargs)
         wall = time.perf_counter() - t0
-        return Prepared(pol, wall + extra, {"train_time": wall, "warm_start_time": extra, "total_timesteps": self.total_timesteps})
+        return Prepared(
+            pol, wall + extra, {"train_time": wall, "warm_start_time": extra, "total_timesteps": self.total_timesteps}
+        )
 
 
 class AdaptiveMPC(Controller):
@@ -387,7 +415,9 @@ class AdaptiveMPC(Controller):
     re-plan's time is in the rollout's ``info["replans"]``.
     """
 
-    def __init__(self, replan_every: int = 10, initial: "OCPController | None" = None, name: str = "mpc", **policy_kwargs):
+    def __init__(
+        self, replan_every: int = 10, initial: OCPController | None = None, name: str = "mpc", **policy_kwargs
+    ):
         self.replan_every = int(replan_every)
         if self.replan_every < 1:
             raise ValueError(f"replan_every must be a positive integer, got {replan_every}")
@@ -401,8 +431,13 @@ class AdaptiveMPC(Controller):
 
         sol = self.initial.solution(task, seed)
         ct = float(getattr(sol, "solve_time", 0.0) or 0.0) + float(getattr(sol, "build_time", 0.0) or 0.0)
-        pol = AdaptiveMPCPolicy(sol.controls, replan_every=self.replan_every, name=self.name,
-                                initial_solution=sol if isinstance(sol, OCPSolution) else None, **self.policy_kwargs)
+        pol = AdaptiveMPCPolicy(
+            sol.controls,
+            replan_every=self.replan_every,
+            name=self.name,
+            initial_solution=sol if isinstance(sol, OCPSolution) else None,
+            **self.policy_kwargs,
+        )
         return Prepared(pol, ct, {"initial_plan_time": ct, "replan_every": self.replan_every})
 
 
@@ -425,8 +460,13 @@ class EnsembleSteering(Controller):
 
         t0 = time.perf_counter()
         sol = ensemble_steering(task, **self.kwargs)
-        return Prepared(sol.controls, time.perf_counter() - t0,
-                        {"residual_rms": sol.residual, "ridge": sol.ridge, "steps_used": sol.steps_used})
+        return Prepared(
+            sol.controls,
+            time.perf_counter() - t0,
+            {"residual_rms": sol.residual, "ridge": sol.ridge, "steps_used": sol.steps_used},
+        )
+
+
 class APG(Controller):
     """Analytic policy gradients through the exact swarm (:func:`momentctl.apg.train_apg`).
 
@@ -449,8 +489,14 @@ class APG(Controller):
     The compute time is the training wall time plus the warm-start OCP's build and solve time.
     """
 
-    def __init__(self, iterations: int = 30, warm_start: Any = None, pretrained: Any = None, name: str | None = None,
-                 **train_kwargs):
+    def __init__(
+        self,
+        iterations: int = 30,
+        warm_start: Any = None,
+        pretrained: Any = None,
+        name: str | None = None,
+        **train_kwargs,
+    ):
         self.iterations = int(iterations)
         self.warm_start = warm_start
         self.pretrained = pretrained
@@ -464,14 +510,24 @@ class APG(Controller):
                 from ..apg import APGController  # lazy: torch
 
                 pre = APGController.load(pre)
-            return Prepared(pre, float((getattr(pre, "history", None) or {}).get("wall_s", 0.0) or 0.0), {"pretrained": True})
+            return Prepared(
+                pre, float((getattr(pre, "history", None) or {}).get("wall_s", 0.0) or 0.0), {"pretrained": True}
+            )
         from ..apg import train_apg  # lazy: torch
 
         ws, extra = _warm_start(self.warm_start, task, seed)
         t0 = time.perf_counter()
         pol = train_apg(task, self.iterations, warm_start=ws, seed=int(seed), **self.train_kwargs)
         wall = time.perf_counter() - t0
-        return Prepared(pol, wall + extra, {"train_time": wall, "warm_start_time": extra, "iterations": self.iterations,
-                                            "best_iteration": pol.history.get("best_iteration"),
-                                            "train_cpu_s": pol.history.get("cpu_s"),
-                                            "anchor_cpu_s": pol.history.get("anchor_cpu_s")})
+        return Prepared(
+            pol,
+            wall + extra,
+            {
+                "train_time": wall,
+                "warm_start_time": extra,
+                "iterations": self.iterations,
+                "best_iteration": pol.history.get("best_iteration"),
+                "train_cpu_s": pol.history.get("cpu_s"),
+                "anchor_cpu_s": pol.history.get("anchor_cpu_s"),
+            },
+        )

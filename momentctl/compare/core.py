@@ -25,8 +25,9 @@ import numbers
 import os
 import time
 import warnings
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -37,7 +38,7 @@ from ..metrics import count_collisions, rkhs_error_ratio, wasserstein2
 from ..moments import rkhs_sq_error, sample_moments
 from ..tasks import Task
 from .executors import Executor
-from .scenarios import Scenario, as_scenarios
+from .scenarios import as_scenarios
 from .storage import JobCache, Rollout
 
 __all__ = [
@@ -76,8 +77,18 @@ COLUMNS: dict[str, str] = {
     "compute_time": "seconds the controller needed to be prepared (solve / training time; wall clock, shared machine), plus what a policy spent computing during this episode (MPC re-plans)",
 }
 METRIC_COLUMNS = [
-    "rkhs_initial", "rkhs_final", "rkhs_ratio", "rkhs_initial_hi", "rkhs_final_hi", "rkhs_ratio_hi",
-    "w2", "w2_floor", "w2_bound", "effort", "collisions", "compute_time",
+    "rkhs_initial",
+    "rkhs_final",
+    "rkhs_ratio",
+    "rkhs_initial_hi",
+    "rkhs_final_hi",
+    "rkhs_ratio_hi",
+    "w2",
+    "w2_floor",
+    "w2_bound",
+    "effort",
+    "collisions",
+    "compute_time",
 ]
 
 
@@ -179,7 +190,9 @@ def as_controller(obj, name: str | None = None) -> Controller:
 def _as_controllers(controllers) -> list[Controller]:
     if isinstance(controllers, Mapping):
         out = [as_controller(c, str(k)) for k, c in controllers.items()]
-    elif isinstance(controllers, (Controller, ControlSignal)) or (isinstance(controllers, Policy) and not isinstance(controllers, (list, tuple))):
+    elif isinstance(controllers, (Controller, ControlSignal)) or (
+        isinstance(controllers, Policy) and not isinstance(controllers, (list, tuple))
+    ):
         out = [as_controller(controllers)]
     else:
         out = [as_controller(c) for c in controllers]
@@ -199,7 +212,9 @@ def _prepare(ctrl: Controller, task: Task, seed: int) -> Prepared:
     if not isinstance(out, Prepared):
         out = Prepared(out, None)
     if not isinstance(out.control, (ControlSignal, Policy)):
-        raise TypeError(f"controller {ctrl.name!r}: prepare must return a ControlSignal or a Policy (reset/act), got {type(out.control).__name__}")
+        raise TypeError(
+            f"controller {ctrl.name!r}: prepare must return a ControlSignal or a Policy (reset/act), got {type(out.control).__name__}"
+        )
     if isinstance(out.control, ControlSignal):
         check_grid(out.control, task, f"controller {ctrl.name!r}")
     ct = wall if out.compute_time is None else float(out.compute_time)
@@ -268,7 +283,20 @@ class ComparisonResult:
         out.attrs = dict(df.attrs)
         return out
 
-    def summary(self, metrics: Sequence[str] = ("rkhs_ratio", "rkhs_ratio_hi", "w2", "w2_floor", "w2_bound", "effort", "collisions", "compute_time"), digits: int = 3):
+    def summary(
+        self,
+        metrics: Sequence[str] = (
+            "rkhs_ratio",
+            "rkhs_ratio_hi",
+            "w2",
+            "w2_floor",
+            "w2_bound",
+            "effort",
+            "collisions",
+            "compute_time",
+        ),
+        digits: int = 3,
+    ):
         """A compact text table ``mean ± spread`` per (controller, scenario) (pandas.DataFrame of str)."""
         agg = self.aggregate()
         import pandas as pd
@@ -308,7 +336,9 @@ class ComparisonResult:
         try:
             return self.rollouts[(controller, scenario, seed)].controls
         except KeyError:
-            raise ValueError(f"no run ({controller!r}, {scenario!r}, seed {seed}); runs: {sorted(self.rollouts)}") from None
+            raise ValueError(
+                f"no run ({controller!r}, {scenario!r}, seed {seed}); runs: {sorted(self.rollouts)}"
+            ) from None
 
 
 @dataclass
@@ -356,8 +386,11 @@ def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
         if ctx.on_error == "raise":
             raise
         status = getattr(exc, "status", None)
-        msg = f"controller {c.name!r} failed to prepare for seed {seed} ({type(exc).__name__}: {exc}" + (
-            f"; solver status {status!r})" if status is not None else ")") + "; its rows are left out"
+        msg = (
+            f"controller {c.name!r} failed to prepare for seed {seed} ({type(exc).__name__}: {exc}"
+            + (f"; solver status {status!r})" if status is not None else ")")
+            + "; its rows are left out"
+        )
         return _JobResult(c.name, seed, [], [], msg)
     mF, mF_hi = task.target_moments(), task.target_moments(ctx.high_order)
     rows, rollouts = [], []
@@ -381,14 +414,23 @@ def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
         try:
             if oracle and sc.beta is not None:
                 p_sc = _prepare(c, task.with_(swarm=swarm), seed)  # the one controller told the true law
-            res = run_closed_loop(task, robots, p_sc.control, np.random.default_rng([seed, 1]),
-                                  keep=max(ctx.keep_robots, ctx.collision_robots), on_step=_curve, **kw)
+            res = run_closed_loop(
+                task,
+                robots,
+                p_sc.control,
+                np.random.default_rng([seed, 1]),
+                keep=max(ctx.keep_robots, ctx.collision_robots),
+                on_step=_curve,
+                **kw,
+            )
         except Exception as exc:
             # A policy that raises while acting is a failed controller too.
             if ctx.on_error == "raise":
                 raise
-            scen_notes[len(rows)] = (f"controller {c.name!r} failed in the rollout of scenario {sc.name!r}, seed {seed} "
-                                     f"({type(exc).__name__}: {exc}); its row is left out")
+            scen_notes[len(rows)] = (
+                f"controller {c.name!r} failed in the rollout of scenario {sc.name!r}, seed {seed} "
+                f"({type(exc).__name__}: {exc}); its row is left out"
+            )
             rows.append(None)
             rollouts.append(None)
             continue
@@ -402,37 +444,47 @@ def _run_job(ctx: _JobContext, job: tuple[int, int]) -> _JobResult:
         # controller or the scenario: solve it once (identical numbers, half the transport cost).
         w2 = wasserstein2(fin, task.target, np.random.default_rng([seed, 2]), n=ctx.w2_n, floor=floor)
         floor = w2.floor
-        coll = count_collisions(traj[:, :ctx.collision_robots], ctx.d_min)
-        rows.append({
-            "controller": c.name,
-            "scenario": sc.name,
-            "seed": seed,
-            "kind": "open-loop" if isinstance(p_sc.control, ControlSignal) else "closed-loop",
-            "n_eval": ctx.n_eval,
-            "n_tracked": len(res.tracked),
-            "rkhs_initial": float(rkhs_sq_error(m0, mF, order)),
-            "rkhs_final": float(rkhs_sq_error(m1, mF, order)),
-            "rkhs_ratio": rkhs_error_ratio(m1, m0, mF, order),
-            "rkhs_initial_hi": float(rkhs_sq_error(m0_hi, mF_hi, ctx.high_order)),
-            "rkhs_final_hi": float(rkhs_sq_error(m1_hi, mF_hi, ctx.high_order)),
-            "rkhs_ratio_hi": rkhs_error_ratio(m1_hi, m0_hi, mF_hi, ctx.high_order),
-            "w2": w2.value,
-            "w2_floor": w2.floor,
-            "w2_n": w2.n,
-            "w2_bound": ctx.w2_bound,
-            "effort": res.controls.effort(),
-            "collisions": coll.count,
-            "collision_robots": coll.n_robots,
-            "compute_time": p_sc.compute_time + episode_ct,
-        })
-        rollouts.append(Rollout(
-            c.name, sc.name, seed,
-            ControlSignal(res.controls.times, res.controls.u, res.controls.v,
-                          {"name": c.name, "task": task.name, "scenario": sc.name, "seed": seed}),
-            curve,
-            traj[:, :ctx.keep_robots, :2].astype(np.float32),
-            {**p_sc.info, **episode_info},
-        ))
+        coll = count_collisions(traj[:, : ctx.collision_robots], ctx.d_min)
+        rows.append(
+            {
+                "controller": c.name,
+                "scenario": sc.name,
+                "seed": seed,
+                "kind": "open-loop" if isinstance(p_sc.control, ControlSignal) else "closed-loop",
+                "n_eval": ctx.n_eval,
+                "n_tracked": len(res.tracked),
+                "rkhs_initial": float(rkhs_sq_error(m0, mF, order)),
+                "rkhs_final": float(rkhs_sq_error(m1, mF, order)),
+                "rkhs_ratio": rkhs_error_ratio(m1, m0, mF, order),
+                "rkhs_initial_hi": float(rkhs_sq_error(m0_hi, mF_hi, ctx.high_order)),
+                "rkhs_final_hi": float(rkhs_sq_error(m1_hi, mF_hi, ctx.high_order)),
+                "rkhs_ratio_hi": rkhs_error_ratio(m1_hi, m0_hi, mF_hi, ctx.high_order),
+                "w2": w2.value,
+                "w2_floor": w2.floor,
+                "w2_n": w2.n,
+                "w2_bound": ctx.w2_bound,
+                "effort": res.controls.effort(),
+                "collisions": coll.count,
+                "collision_robots": coll.n_robots,
+                "compute_time": p_sc.compute_time + episode_ct,
+            }
+        )
+        rollouts.append(
+            Rollout(
+                c.name,
+                sc.name,
+                seed,
+                ControlSignal(
+                    res.controls.times,
+                    res.controls.u,
+                    res.controls.v,
+                    {"name": c.name, "task": task.name, "scenario": sc.name, "seed": seed},
+                ),
+                curve,
+                traj[:, : ctx.keep_robots, :2].astype(np.float32),
+                {**p_sc.info, **episode_info},
+            )
+        )
     return _JobResult(c.name, seed, rows, rollouts, None, scen_notes)
 
 
@@ -460,8 +512,14 @@ def _fingerprint(obj, depth: int = 0):
     if state is None:
         return repr(obj)
     # Caches (OCPController.solutions) and private state are not inputs.
-    return {"type": f"{type(obj).__module__}.{type(obj).__qualname__}",
-            **{k: _fingerprint(v, depth + 1) for k, v in sorted(state.items()) if not k.startswith("_") and k != "solutions"}}
+    return {
+        "type": f"{type(obj).__module__}.{type(obj).__qualname__}",
+        **{
+            k: _fingerprint(v, depth + 1)
+            for k, v in sorted(state.items())
+            if not k.startswith("_") and k != "solutions"
+        },
+    }
 
 
 def _hash(*parts) -> str:
@@ -488,8 +546,8 @@ def compare(
     keep_robots: int = 300,
     on_error: str = "raise",
     progress: bool = True,
-    executor: "str | Executor | None" = None,
-    resume: "str | os.PathLike | None" = None,
+    executor: str | Executor | None = None,
+    resume: str | os.PathLike | None = None,
 ) -> ComparisonResult:
     """Evaluate controllers on the same swarms under the same scenarios.
 
@@ -581,8 +639,10 @@ def compare(
     bres = None
     if isinstance(bound, BoundResult) and task.swarm.coupling != "independent":
         # A bound computed under independence would lie here: never show it (w2_bound NaN).
-        msg = (f"no reachability bound: the given bound assumes coupling='independent', but task {task.name!r} has "
-               f"coupling={task.swarm.coupling!r} (functional reading); w2_bound is NaN")
+        msg = (
+            f"no reachability bound: the given bound assumes coupling='independent', but task {task.name!r} has "
+            f"coupling={task.swarm.coupling!r} (functional reading); w2_bound is NaN"
+        )
         notes.append(msg)
         warnings.warn(msg, stacklevel=2)
     elif isinstance(bound, BoundResult):
@@ -610,17 +670,31 @@ def compare(
     w2_bound = float(bres.lower) if bres is not None else float("nan")
 
     order = task.order
-    ctx = _JobContext(task, ctrls, scen, n_eval, n_tracked, w2_n, collision_robots, d_min, high_order, keep_robots,
-                      w2_bound, on_error)
+    ctx = _JobContext(
+        task, ctrls, scen, n_eval, n_tracked, w2_n, collision_robots, d_min, high_order, keep_robots, w2_bound, on_error
+    )
     jobs = [(ci, seed) for seed in seeds for ci in range(len(ctrls))]
     labels = [f"(controller {ctrls[ci].name!r}, seed {seed})" for ci, seed in jobs]
     results: dict[int, _JobResult] = {}
     cache = None
     if resume is not None:
         cache = JobCache(resume)
-        base = _fingerprint({k: getattr(ctx, k) for k in ("n_eval", "n_tracked", "w2_n", "collision_robots", "d_min",
-                                                          "high_order", "keep_robots", "w2_bound")} | {
-            "task": repr(task), "scenarios": [repr(s) for s in scen]})
+        base = _fingerprint(
+            {
+                k: getattr(ctx, k)
+                for k in (
+                    "n_eval",
+                    "n_tracked",
+                    "w2_n",
+                    "collision_robots",
+                    "d_min",
+                    "high_order",
+                    "keep_robots",
+                    "w2_bound",
+                )
+            }
+            | {"task": repr(task), "scenarios": [repr(s) for s in scen]}
+        )
         keys = [f"{ctrls[ci].name}__seed{seed}" for ci, seed in jobs]
         prints = [_hash(base, _fingerprint(ctrls[ci]), seed) for ci, seed in jobs]
         for i in range(len(jobs)):
@@ -631,7 +705,13 @@ def compare(
     from .executors import make_executor
 
     ex = make_executor(executor)
-    bar = tqdm(total=len(jobs), initial=len(results), desc=f"compare {task.name} ({ex.name})", disable=not progress, leave=False)
+    bar = tqdm(
+        total=len(jobs),
+        initial=len(results),
+        desc=f"compare {task.name} ({ex.name})",
+        disable=not progress,
+        leave=False,
+    )
     try:
         for k, res_k in ex.run(_run_job, ctx, [jobs[i] for i in todo], [labels[i] for i in todo]):
             i = todo[k]
@@ -665,8 +745,18 @@ def compare(
                     ro = r.rollouts[si]
                     rollouts[(ro.controller, ro.scenario, ro.seed)] = ro
     table = pd.DataFrame(rows, columns=list(COLUMNS))
-    config = dict(task=task.name, n_eval=n_eval, seeds=seeds, scenarios=[s.name for s in scen], n_tracked=n_tracked,
-                  w2_n=w2_n, collision_robots=collision_robots, d_min=d_min, high_order=high_order, order=order,
-                  controllers=[c.name for c in ctrls])
+    config = dict(
+        task=task.name,
+        n_eval=n_eval,
+        seeds=seeds,
+        scenarios=[s.name for s in scen],
+        n_tracked=n_tracked,
+        w2_n=w2_n,
+        collision_robots=collision_robots,
+        d_min=d_min,
+        high_order=high_order,
+        order=order,
+        controllers=[c.name for c in ctrls],
+    )
     table.attrs = {"config": config, "bound": bres.to_dict() if bres is not None else None, "notes": list(notes)}
     return ComparisonResult(table, bres, rollouts, task, config, notes)

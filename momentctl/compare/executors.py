@@ -26,7 +26,8 @@ from __future__ import annotations
 
 import os
 import sys
-from typing import Any, Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
 
 __all__ = ["Executor", "SerialExecutor", "ProcessExecutor", "RayExecutor", "JobError", "make_executor", "EXECUTORS"]
 
@@ -47,7 +48,9 @@ class Executor:
 
     name = "executor"
 
-    def run(self, fn: Callable[[Any, Any], Any], ctx: Any, jobs: Sequence[Any], labels: Sequence[str]) -> Iterator[tuple[int, Any]]:
+    def run(
+        self, fn: Callable[[Any, Any], Any], ctx: Any, jobs: Sequence[Any], labels: Sequence[str]
+    ) -> Iterator[tuple[int, Any]]:
         raise NotImplementedError
 
     def close(self) -> None:
@@ -123,7 +126,9 @@ class ProcessExecutor(Executor):
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor
 
-            self._pool = ProcessPoolExecutor(max_workers=self.jobs, mp_context=mp.get_context("spawn"), initializer=_single_thread)
+            self._pool = ProcessPoolExecutor(
+                max_workers=self.jobs, mp_context=mp.get_context("spawn"), initializer=_single_thread
+            )
         return self._pool
 
     def run(self, fn, ctx, jobs, labels):
@@ -216,7 +221,9 @@ class RayExecutor(Executor):
         try:
             import ray
         except ImportError:
-            raise ImportError("executor='ray' needs Ray: pip install 'momentctl[distributed]' (or pip install ray)") from None
+            raise ImportError(
+                "executor='ray' needs Ray: pip install 'momentctl[distributed]' (or pip install ray)"
+            ) from None
         if not ray.is_initialized():
             env = {"env_vars": {v: "1" for v in _THREAD_VARS}}
             if self.address is not None:
@@ -224,9 +231,16 @@ class RayExecutor(Executor):
             else:
                 # Local workers import what this process imports (a script's or a test's own
                 # controller classes are pickled by reference), like spawned processes do.
-                env["env_vars"]["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(os.path.abspath(p or os.curdir) for p in sys.path))
-                ray.init(num_cpus=self.jobs or os.cpu_count() or 1, include_dashboard=False, runtime_env=env,
-                         log_to_driver=False, configure_logging=False)
+                env["env_vars"]["PYTHONPATH"] = os.pathsep.join(
+                    dict.fromkeys(os.path.abspath(p or os.curdir) for p in sys.path)
+                )
+                ray.init(
+                    num_cpus=self.jobs or os.cpu_count() or 1,
+                    include_dashboard=False,
+                    runtime_env=env,
+                    log_to_driver=False,
+                    configure_logging=False,
+                )
             self._started = True
         if self._remote is None:
             self._remote = ray.remote(num_cpus=self.cpus_per_job, max_retries=0)(_ray_call)
@@ -264,7 +278,9 @@ class RayExecutor(Executor):
         return f"RayExecutor(address={self.address!r}, jobs={self.jobs})"
 
 
-def make_executor(executor: "str | Executor | None" = None, *, jobs: int | None = None, address: str | None = None) -> Executor:
+def make_executor(
+    executor: str | Executor | None = None, *, jobs: int | None = None, address: str | None = None
+) -> Executor:
     """An executor from its name (``"serial"``, ``"processes"``, ``"ray"``); an Executor is returned as is.
 
     ``jobs``: worker processes / local Ray CPUs; ``address``: a Ray cluster (``"ray"`` only).

@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -30,8 +30,19 @@ from .._validation import check_positive_int
 from ..metrics import wasserstein2
 from ..simulate import simulate
 
-__all__ = ["patterns", "paper_figure", "solution_figure", "animate", "shared_limits", "rkhs_over_time", "w2_over_time",
-           "controls", "summary", "save_all", "save_png"]
+__all__ = [
+    "patterns",
+    "paper_figure",
+    "solution_figure",
+    "animate",
+    "shared_limits",
+    "rkhs_over_time",
+    "w2_over_time",
+    "controls",
+    "summary",
+    "save_all",
+    "save_png",
+]
 
 
 def _figure(w: float, h: float):
@@ -69,7 +80,9 @@ def _pick(res, scenario: str, seed: int | None, controllers: Sequence[str] | Non
     else:
         names = list(controllers)
     if not names:
-        raise ValueError(f"no controller has a rollout for scenario {scenario!r}, seed {seed} (nothing ran): no figure to draw")
+        raise ValueError(
+            f"no controller has a rollout for scenario {scenario!r}, seed {seed} (nothing ran): no figure to draw"
+        )
     for n in names:
         if n not in res.config["controllers"]:
             raise ValueError(f"controller {n!r} is not in this comparison; have {res.config['controllers']}")
@@ -103,8 +116,15 @@ def _colors(n: int):
     return [cmap(i % 10) for i in range(n)]
 
 
-def patterns(res, *, scenario: str = "nominal", seed: int | None = None, controllers: Sequence[str] | None = None,
-             n_show: int = 300, path: str | os.PathLike | None = None):
+def patterns(
+    res,
+    *,
+    scenario: str = "nominal",
+    seed: int | None = None,
+    controllers: Sequence[str] | None = None,
+    n_show: int = 300,
+    path: str | os.PathLike | None = None,
+):
     """Initial (grey), final (colour) and target (light, sampled) positions per controller.
 
     Parameters
@@ -137,9 +157,11 @@ def patterns(res, *, scenario: str = "nominal", seed: int | None = None, control
         ax.set_title(f"{name}: W2 {row['w2']:.3g} (floor {row['w2_floor']:.2g})", fontsize=9)
         ax.tick_params(labelsize=7)
     # One range for every panel: a final pattern far from the target looks far.
-    lims = shared_limits(tgt, *(res.rollouts[(n, scenario, seed)].positions[[0, -1], :n_show].reshape(-1, 2) for n in names))
-    _share(axes[:len(names)], *lims)
-    for ax in axes[len(names):]:
+    lims = shared_limits(
+        tgt, *(res.rollouts[(n, scenario, seed)].positions[[0, -1], :n_show].reshape(-1, 2) for n in names)
+    )
+    _share(axes[: len(names)], *lims)
+    for ax in axes[len(names) :]:
         ax.set_visible(False)
     axes[0].legend(fontsize=7, loc="best", markerscale=2)
     fig.suptitle(f"{task.name} ({scenario}, seed {seed})", fontsize=10)
@@ -148,8 +170,14 @@ def patterns(res, *, scenario: str = "nominal", seed: int | None = None, control
     return fig
 
 
-def rkhs_over_time(res, *, scenario: str = "nominal", seed: int | None = None, controllers: Sequence[str] | None = None,
-                   path: str | os.PathLike | None = None):
+def rkhs_over_time(
+    res,
+    *,
+    scenario: str = "nominal",
+    seed: int | None = None,
+    controllers: Sequence[str] | None = None,
+    path: str | os.PathLike | None = None,
+):
     """RKHS error ``||m_hat(t) - m_F||_H^2`` over time (log scale), all evaluation robots."""
     scenario, seed, names = _pick(res, scenario, seed, controllers)
     times = res.task.times
@@ -167,8 +195,16 @@ def rkhs_over_time(res, *, scenario: str = "nominal", seed: int | None = None, c
     return fig
 
 
-def w2_over_time(res, *, scenario: str = "nominal", seed: int | None = None, controllers: Sequence[str] | None = None,
-                 n_times: int = 6, n: int = 300, path: str | os.PathLike | None = None):
+def w2_over_time(
+    res,
+    *,
+    scenario: str = "nominal",
+    seed: int | None = None,
+    controllers: Sequence[str] | None = None,
+    n_times: int = 6,
+    n: int = 300,
+    path: str | os.PathLike | None = None,
+):
     """W2 to the target at ``n_times`` evenly spaced times, on the kept robots (subsample ``n``).
 
     The grey band is the sampling floor at that subsample size; the dashed line the
@@ -185,7 +221,9 @@ def w2_over_time(res, *, scenario: str = "nominal", seed: int | None = None, con
         vals = []
         for l in steps:
             # Same target draws for every controller at a given time.
-            w = wasserstein2(pos[l].astype(float), task.target, np.random.default_rng([seed, 4, int(l)]), n=min(n, pos.shape[1]))
+            w = wasserstein2(
+                pos[l].astype(float), task.target, np.random.default_rng([seed, 4, int(l)]), n=min(n, pos.shape[1])
+            )
             vals.append(w.value)
             floors.append(w.floor)
         ax.plot(task.times[steps], vals, "o-", color=col, label=name, ms=4)
@@ -195,15 +233,24 @@ def w2_over_time(res, *, scenario: str = "nominal", seed: int | None = None, con
     ax.set_xlabel("t")
     ax.set_ylabel("W2 to target")
     ax.set_ylim(bottom=0)
-    ax.set_title(f"{task.name} ({scenario}, seed {seed}; {min(n, res.rollouts[(names[0], scenario, seed)].positions.shape[1])} robots)", fontsize=10)
+    ax.set_title(
+        f"{task.name} ({scenario}, seed {seed}; {min(n, res.rollouts[(names[0], scenario, seed)].positions.shape[1])} robots)",
+        fontsize=10,
+    )
     ax.legend(fontsize=8)
     if path is not None:
         save_png(fig, path)
     return fig
 
 
-def controls(res, *, scenario: str = "nominal", seed: int | None = None, controllers: Sequence[str] | None = None,
-             path: str | os.PathLike | None = None):
+def controls(
+    res,
+    *,
+    scenario: str = "nominal",
+    seed: int | None = None,
+    controllers: Sequence[str] | None = None,
+    path: str | os.PathLike | None = None,
+):
     """The broadcast inputs actually commanded, u(t) (angular) and v(t) (linear)."""
     scenario, seed, names = _pick(res, scenario, seed, controllers)
     task = res.task
@@ -225,8 +272,14 @@ def controls(res, *, scenario: str = "nominal", seed: int | None = None, control
     return fig
 
 
-def summary(res, *, metric: str = "w2", scenarios: Sequence[str] | None = None, log: bool | None = None,
-            path: str | os.PathLike | None = None):
+def summary(
+    res,
+    *,
+    metric: str = "w2",
+    scenarios: Sequence[str] | None = None,
+    log: bool | None = None,
+    path: str | os.PathLike | None = None,
+):
     """Bar chart of ``metric`` (mean ± spread over seeds) per controller, grouped by scenario.
 
     For ``metric="w2"`` the reachability bound (dashed) and the mean sampling floor (grey)
@@ -243,7 +296,9 @@ def summary(res, *, metric: str = "w2", scenarios: Sequence[str] | None = None, 
     fig = _figure(max(6.0, 1.1 * len(scen) * max(len(names), 2) * 0.45 + 2), 3.8)
     ax = fig.subplots()
     if not names:  # every controller failed (on_error="skip"): say so instead of dividing by zero
-        ax.text(0.5, 0.5, "nothing ran: no controller produced a result", ha="center", va="center", transform=ax.transAxes)
+        ax.text(
+            0.5, 0.5, "nothing ran: no controller produced a result", ha="center", va="center", transform=ax.transAxes
+        )
         ax.set_axis_off()
         if path is not None:
             save_png(fig, path)
@@ -269,8 +324,15 @@ def summary(res, *, metric: str = "w2", scenarios: Sequence[str] | None = None, 
     return fig
 
 
-def paper_figure(res, *, controller: str | None = None, scenario: str = "nominal", seed: int | None = None,
-                 n_highlight: int = 30, path: str | os.PathLike | None = None):
+def paper_figure(
+    res,
+    *,
+    controller: str | None = None,
+    scenario: str = "nominal",
+    seed: int | None = None,
+    n_highlight: int = 30,
+    path: str | os.PathLike | None = None,
+):
     """The paper's Figs. 2-5 style: initial, final and target patterns, ``n_highlight`` robots marked.
 
     The kept robots of one rollout (default controller ``ocp-inf`` if present, else the first)
@@ -295,8 +357,11 @@ def paper_figure(res, *, controller: str | None = None, scenario: str = "nominal
     # neighbours share colours and the reshuffle (or its absence) between panels shows.
     rank = np.argsort(np.argsort(pos[0, :k, 0] + 1e-3 * pos[0, :k, 1]))
     cols = cmap(rank / max(k - 1, 1))
-    for ax, pts, title, marked in ((axes[0], pos[0], "initial", True), (axes[1], pos[-1], f"final ({controller})", True),
-                                   (axes[2], tgt, "target", False)):
+    for ax, pts, title, marked in (
+        (axes[0], pos[0], "initial", True),
+        (axes[1], pos[-1], f"final ({controller})", True),
+        (axes[2], tgt, "target", False),
+    ):
         ax.scatter(pts[:, 0], pts[:, 1], s=5, c="0.6", alpha=0.5, lw=0)
         if marked:
             ax.scatter(pts[:k, 0], pts[:k, 1], s=28, c=cols, edgecolors="k", linewidths=0.4, zorder=3)
@@ -311,8 +376,15 @@ def paper_figure(res, *, controller: str | None = None, scenario: str = "nominal
     return fig
 
 
-def solution_figure(task, controls, *, n_robots: int = 600, seed: int = 0, title: str | None = None,
-                    path: str | os.PathLike | None = None):
+def solution_figure(
+    task,
+    controls,
+    *,
+    n_robots: int = 600,
+    seed: int = 0,
+    title: str | None = None,
+    path: str | os.PathLike | None = None,
+):
     """Initial, final and target patterns of ``controls`` on ``task`` (fresh robots), one shared range.
 
     Parameters
@@ -332,8 +404,11 @@ def solution_figure(task, controls, *, n_robots: int = 600, seed: int = 0, title
     tgt = task.target.sample(int(n_robots), np.random.default_rng([seed, 3]))
     fig = _figure(10.5, 3.6)
     axes = fig.subplots(1, 3)
-    for ax, pts, name, col in ((axes[0], robots.positions, "initial", "0.45"), (axes[1], fin, "final", "tab:blue"),
-                               (axes[2], tgt, "target", "k")):
+    for ax, pts, name, col in (
+        (axes[0], robots.positions, "initial", "0.45"),
+        (axes[1], fin, "final", "tab:blue"),
+        (axes[2], tgt, "target", "k"),
+    ):
         ax.scatter(pts[:, 0], pts[:, 1], s=5, c=col, alpha=0.6, lw=0)
         ax.set_title(name, fontsize=9)
         ax.tick_params(labelsize=7)
@@ -344,8 +419,17 @@ def solution_figure(task, controls, *, n_robots: int = 600, seed: int = 0, title
     return fig
 
 
-def animate(task, controls, path: str | os.PathLike, *, n_robots: int = 400, seed: int = 0, n_frames: int = 40,
-            fps: int = 15, dpi: int = 80) -> Path:
+def animate(
+    task,
+    controls,
+    path: str | os.PathLike,
+    *,
+    n_robots: int = 400,
+    seed: int = 0,
+    n_frames: int = 40,
+    fps: int = 15,
+    dpi: int = 80,
+) -> Path:
     """Animation of the swarm forming the pattern: a GIF (Pillow), or an MP4 when ``path`` ends in .mp4.
 
     The target (light grey) is drawn under the moving robots; every frame has the same range
@@ -382,7 +466,9 @@ def animate(task, controls, path: str | os.PathLike, *, n_robots: int = 400, see
     robots = task.swarm.sample(check_positive_int(n_robots, "n_robots"), np.random.default_rng([seed, 0]))
     traj = simulate(robots.states, robots.beta, controls)[..., :2]
     tgt = task.target.sample(int(n_robots), np.random.default_rng([seed, 3]))
-    steps = np.unique(np.linspace(0, traj.shape[0] - 1, check_positive_int(n_frames, "n_frames", minimum=2)).round().astype(int))
+    steps = np.unique(
+        np.linspace(0, traj.shape[0] - 1, check_positive_int(n_frames, "n_frames", minimum=2)).round().astype(int)
+    )
     fig = Figure(figsize=(4.6, 4.8), layout="constrained")
     ax = fig.subplots()
     ax.scatter(tgt[:, 0], tgt[:, 1], s=6, c="k", alpha=0.15, lw=0, label="target")
@@ -402,12 +488,13 @@ def animate(task, controls, path: str | os.PathLike, *, n_robots: int = 400, see
     if suffix == ".mp4":
         try:
             import imageio_ffmpeg
-
             import matplotlib
 
             matplotlib.rcParams["animation.ffmpeg_path"] = imageio_ffmpeg.get_ffmpeg_exe()
         except ImportError as exc:
-            raise ValueError("an .mp4 animation needs imageio-ffmpeg (pip install imageio-ffmpeg); write a .gif instead") from exc
+            raise ValueError(
+                "an .mp4 animation needs imageio-ffmpeg (pip install imageio-ffmpeg); write a .gif instead"
+            ) from exc
         writer = FFMpegWriter(fps=fps)
     else:
         writer = PillowWriter(fps=fps)

@@ -72,7 +72,9 @@ class Scenario:
             v = float(getattr(self, f))
             if not v >= 0 or v == float("inf"):
                 raise ValueError(f"{f} must be a finite number >= 0, got {getattr(self, f)}")
-        if self.n_tracked is not None and (isinstance(self.n_tracked, bool) or int(self.n_tracked) != self.n_tracked or self.n_tracked < 1):
+        if self.n_tracked is not None and (
+            isinstance(self.n_tracked, bool) or int(self.n_tracked) != self.n_tracked or self.n_tracked < 1
+        ):
             raise ValueError(f"n_tracked must be a positive integer or None, got {self.n_tracked!r}")
         if not 0.0 <= float(self.dropout_fraction) < 1.0:
             raise ValueError(f"dropout_fraction must lie in [0, 1), got {self.dropout_fraction}")
@@ -99,7 +101,11 @@ _BUILTIN = {
     for s in [
         NOMINAL,
         Scenario("beta-wide", beta=Uniform(0.7, 1.3), description="beta ~ U(0.7, 1.3) (design: the task's law)"),
-        Scenario("beta-skewed", beta=TruncatedNormal(1.1, 0.08, 0.8, 1.2), description="beta ~ TruncatedNormal(1.1, 0.08) on [0.8, 1.2]"),
+        Scenario(
+            "beta-skewed",
+            beta=TruncatedNormal(1.1, 0.08, 0.8, 1.2),
+            description="beta ~ TruncatedNormal(1.1, 0.08) on [0.8, 1.2]",
+        ),
         Scenario("meas-noise", measurement_noise=0.1, description="N(0, 0.1^2) noise on each tracked position"),
         Scenario("act-noise", actuation_noise=0.1, description="10 % multiplicative per-robot noise on (u, v)"),
         Scenario("tracked-5", n_tracked=5, description="5 tracked robots"),

@@ -23,9 +23,9 @@ from __future__ import annotations
 import io
 import json
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
 
 import numpy as np
 
@@ -43,7 +43,9 @@ Key = tuple[str, str, int]
 def _as_signal(obj) -> ControlSignal:
     sig = getattr(obj, "controls", obj)  # a Rollout or a ControlSignal
     if not isinstance(sig, ControlSignal):
-        raise TypeError(f"controls must map (controller, scenario, seed) to ControlSignal or Rollout, got {type(obj).__name__}")
+        raise TypeError(
+            f"controls must map (controller, scenario, seed) to ControlSignal or Rollout, got {type(obj).__name__}"
+        )
     return sig
 
 
@@ -78,15 +80,35 @@ def save_controls(path: str | os.PathLike, controls: Mapping[Key, object], metad
             g = len(grids) - 1
         us.append(sig.u)
         vs.append(sig.v)
-        entries.append({"controller": str(ctrl), "scenario": str(scen), "seed": int(seed), "grid": g,
-                        "start": pos, "stop": pos + sig.n_steps, "metadata": _jsonable(sig.metadata)})
+        entries.append(
+            {
+                "controller": str(ctrl),
+                "scenario": str(scen),
+                "seed": int(seed),
+                "grid": g,
+                "start": pos,
+                "stop": pos + sig.n_steps,
+                "metadata": _jsonable(sig.metadata),
+            }
+        )
         pos += sig.n_steps
-    index = {"format": FORMAT, "format_version": FORMAT_VERSION, "signals": entries, "metadata": _jsonable(metadata or {})}
+    index = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "signals": entries,
+        "metadata": _jsonable(metadata or {}),
+    }
     offsets = np.cumsum([0] + [t.size for t in grids]).astype(np.int64)
-    cat = (lambda a: np.concatenate(a).astype(np.float64) if a else np.zeros(0))
+    cat = lambda a: np.concatenate(a).astype(np.float64) if a else np.zeros(0)
     buf = io.BytesIO()
-    np.savez_compressed(buf, index=np.array(json.dumps(index, allow_nan=False)), grids=cat(grids), grid_offsets=offsets,
-                        u=cat(us), v=cat(vs))
+    np.savez_compressed(
+        buf,
+        index=np.array(json.dumps(index, allow_nan=False)),
+        grids=cat(grids),
+        grid_offsets=offsets,
+        u=cat(us),
+        v=cat(vs),
+    )
     with atomic_open(path, "wb") as fh:
         fh.write(buf.getvalue())
     return Path(path)
@@ -94,7 +116,9 @@ def save_controls(path: str | os.PathLike, controls: Mapping[Key, object], metad
 
 def _check_index(path, index) -> None:
     if not isinstance(index, dict) or index.get("format") != FORMAT:
-        raise FormatError(f"{path}: expected format {FORMAT!r}, found {index.get('format') if isinstance(index, dict) else None!r}")
+        raise FormatError(
+            f"{path}: expected format {FORMAT!r}, found {index.get('format') if isinstance(index, dict) else None!r}"
+        )
     ver = index.get("format_version")
     if not isinstance(ver, int) or not 1 <= ver <= FORMAT_VERSION:
         raise FormatError(f"{path}: format_version {ver!r} not supported (1..{FORMAT_VERSION})")
@@ -122,10 +146,11 @@ def load_controls(path: str | os.PathLike) -> dict[Key, ControlSignal]:
     try:
         for e in index["signals"]:
             g = int(e["grid"])
-            times = grids[offsets[g]:offsets[g + 1]]
+            times = grids[offsets[g] : offsets[g + 1]]
             a, b = int(e["start"]), int(e["stop"])
-            out[(e["controller"], e["scenario"], int(e["seed"]))] = ControlSignal(times.copy(), u[a:b].copy(), v[a:b].copy(),
-                                                                                  e.get("metadata") or {})
+            out[(e["controller"], e["scenario"], int(e["seed"]))] = ControlSignal(
+                times.copy(), u[a:b].copy(), v[a:b].copy(), e.get("metadata") or {}
+            )
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise FormatError(f"{path}: corrupted {FORMAT} index ({type(exc).__name__}: {exc})") from exc
     return out
@@ -186,11 +211,25 @@ class JobCache:
         for i, ro in enumerate(rollouts):
             arrays[f"times{i}"], arrays[f"u{i}"], arrays[f"v{i}"] = ro.controls.times, ro.controls.u, ro.controls.v
             arrays[f"curve{i}"], arrays[f"pos{i}"] = ro.rkhs_curve, ro.positions
-            ros.append({"controller": ro.controller, "scenario": ro.scenario, "seed": int(ro.seed),
-                        "metadata": _jsonable(ro.controls.metadata), "info": _jsonable(ro.info)})
+            ros.append(
+                {
+                    "controller": ro.controller,
+                    "scenario": ro.scenario,
+                    "seed": int(ro.seed),
+                    "metadata": _jsonable(ro.controls.metadata),
+                    "info": _jsonable(ro.info),
+                }
+            )
         # NaN (w2_bound without a bound) must survive: Python's json writes and reads it back.
-        meta = {"format": _JOB_FORMAT, "format_version": _JOB_VERSION, "fingerprint": fingerprint,
-                "controller": controller, "seed": int(seed), "rows": _jsonable(rows), "rollouts": ros}
+        meta = {
+            "format": _JOB_FORMAT,
+            "format_version": _JOB_VERSION,
+            "fingerprint": fingerprint,
+            "controller": controller,
+            "seed": int(seed),
+            "rows": _jsonable(rows),
+            "rollouts": ros,
+        }
         buf = io.BytesIO()
         np.savez_compressed(buf, meta=np.array(json.dumps(meta)), **arrays)
         path = self._path(key)
@@ -206,11 +245,24 @@ class JobCache:
         try:
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["meta"][()]))
-                if meta.get("format") != _JOB_FORMAT or meta.get("format_version") != _JOB_VERSION or meta.get("fingerprint") != fingerprint:
+                if (
+                    meta.get("format") != _JOB_FORMAT
+                    or meta.get("format_version") != _JOB_VERSION
+                    or meta.get("fingerprint") != fingerprint
+                ):
                     return None
-                ros = [Rollout(r["controller"], r["scenario"], int(r["seed"]),
-                               ControlSignal(z[f"times{i}"], z[f"u{i}"], z[f"v{i}"], r["metadata"]),
-                               z[f"curve{i}"], z[f"pos{i}"], r["info"]) for i, r in enumerate(meta["rollouts"])]
+                ros = [
+                    Rollout(
+                        r["controller"],
+                        r["scenario"],
+                        int(r["seed"]),
+                        ControlSignal(z[f"times{i}"], z[f"u{i}"], z[f"v{i}"], r["metadata"]),
+                        z[f"curve{i}"],
+                        z[f"pos{i}"],
+                        r["info"],
+                    )
+                    for i, r in enumerate(meta["rollouts"])
+                ]
         except (OSError, ValueError, KeyError, json.JSONDecodeError):
             return None  # a file we cannot trust is a job to redo
         return meta["controller"], int(meta["seed"]), meta["rows"], ros, None

@@ -55,8 +55,21 @@ from ..simulate import simulate_final_moments
 from ..tasks import Task
 from .bound import BoundResult, quantize, reachability_bound
 
-__all__ = ["Verdict", "VerdictReport", "task_verdict", "solution_verdict", "comparison_verdicts", "report_verdicts", "reach_bound", "curve_bound", "curve_length_bound",
-           "density_max", "RATIO_WARN", "FAR_OVER_FLOOR", "FUNCTIONAL_EXAMPLE"]
+__all__ = [
+    "Verdict",
+    "VerdictReport",
+    "task_verdict",
+    "solution_verdict",
+    "comparison_verdicts",
+    "report_verdicts",
+    "reach_bound",
+    "curve_bound",
+    "curve_length_bound",
+    "density_max",
+    "RATIO_WARN",
+    "FAR_OVER_FLOOR",
+    "FUNCTIONAL_EXAMPLE",
+]
 
 #: RKHS error ratio above which a solve is reported as leaving the target far.
 RATIO_WARN = 0.5
@@ -66,8 +79,10 @@ FAR_OVER_FLOOR = 10.0
 _TOL = 1e-6
 #: The measured cost of a curve start under the functional reading, on the paper's rectangle
 #: (benchmarks/results/functional.md: OCP-inf W2 on 10^4 fresh robots, 3 seeds).
-FUNCTIONAL_EXAMPLE = ("the paper's line-to-rectangle under this reading: OCP W2 0.132 at 5.0x its sampling floor 0.026, "
-                      "line-to-cluster 0.265 at 5.2x (benchmarks/results/functional.md)")
+FUNCTIONAL_EXAMPLE = (
+    "the paper's line-to-rectangle under this reading: OCP W2 0.132 at 5.0x its sampling floor 0.026, "
+    "line-to-cluster 0.265 at 5.2x (benchmarks/results/functional.md)"
+)
 
 
 @dataclass(frozen=True)
@@ -115,18 +130,31 @@ class Verdict:
         """Text for the CLI and reports: a headline, the messages, then the warnings."""
         head = f"verdict ({self.stage}, {self.reading} reading): {self.kind}"
         if self.lower is not None and self.lower > _TOL:
-            head += f"; no broadcast controller gets W2 below {self.lower:.3g}" + ("" if self.certified else " (not certified)")
+            head += f"; no broadcast controller gets W2 below {self.lower:.3g}" + (
+                "" if self.certified else " (not certified)"
+            )
         return [head] + [f"  {m}" for m in self.messages] + [f"  WARNING: {w}" for w in self.warnings]
 
     def to_dict(self) -> dict:
         """JSON-able fields."""
-        return {"kind": self.kind, "stage": self.stage, "task": self.task, "reading": self.reading, "lower": self.lower,
-                "certified": self.certified, "bounds": dict(self.bounds), "figures": dict(self.figures),
-                "messages": list(self.messages), "warnings": list(self.warnings)}
+        return {
+            "kind": self.kind,
+            "stage": self.stage,
+            "task": self.task,
+            "reading": self.reading,
+            "lower": self.lower,
+            "certified": self.certified,
+            "bounds": dict(self.bounds),
+            "figures": dict(self.figures),
+            "messages": list(self.messages),
+            "warnings": list(self.warnings),
+        }
 
 
 # --------------------------------------------------------------------------- bounds
-def reach_bound(task: Task, n_initial_atoms: int = 128, n_target_atoms: int = 128, seed: int = 0) -> tuple[float, float, bool]:
+def reach_bound(
+    task: Task, n_initial_atoms: int = 128, n_target_atoms: int = 128, seed: int = 0
+) -> tuple[float, float, bool]:
     """Speed-and-horizon bound, valid under any reading (module docstring).
 
     Returns
@@ -201,7 +229,12 @@ def _is_curve_swarm(task: Task) -> bool:
     """The initial positions are a function of beta alone: functional reading, a built-in curve, a fixed heading."""
     sw = task.swarm
     heading_fixed = not hasattr(sw.heading, "high") or sw.heading.high == sw.heading.low
-    return task.reading == "functional" and isinstance(sw.initial, (Segment, Circle)) and sw.layout is None and heading_fixed
+    return (
+        task.reading == "functional"
+        and isinstance(sw.initial, (Segment, Circle))
+        and sw.layout is None
+        and heading_fixed
+    )
 
 
 def curve_length_bound(task: Task, controls: ControlSignal | None = None) -> float:
@@ -232,7 +265,9 @@ def curve_bound(length: float, rho: float) -> float:
 
 
 # --------------------------------------------------------------------------- verdicts
-def task_verdict(task: Task, *, seed: int = 0, bound: BoundResult | None = None, bound_kwargs: dict | None = None) -> Verdict:
+def task_verdict(
+    task: Task, *, seed: int = 0, bound: BoundResult | None = None, bound_kwargs: dict | None = None
+) -> Verdict:
     """The verdict before any solve (module docstring).
 
     Parameters
@@ -258,16 +293,21 @@ def task_verdict(task: Task, *, seed: int = 0, bound: BoundResult | None = None,
     # Which bounds rest on exact arithmetic (a Monte Carlo quantization of a user shape does not).
     exact = {"reach": cert, "gelbrich": True, "curve": True}
     if rb > _TOL:
-        msgs.append(f"the target lies beyond the reach of the swarm: a robot drives at most v_max beta_max T = {R:.3g}, "
-                    f"so W2 >= {rb:.3g} under any controller and either reading")
+        msgs.append(
+            f"the target lies beyond the reach of the swarm: a robot drives at most v_max beta_max T = {R:.3g}, "
+            f"so W2 >= {rb:.3g} under any controller and either reading"
+        )
     kind = "no-obstruction"
     if task.reading == "independent":
         b = bound if bound is not None else reachability_bound(task, seed=seed, warn=False, **(bound_kwargs or {}))
         bounds.update(gelbrich=b.gelbrich, transport_lp=b.lp_lower)
         exact["transport_lp"] = b.certified
         if b.lp_lower > _TOL or b.gelbrich > _TOL:
-            src = "covariance/Gelbrich" if b.gelbrich >= b.lp_lower else (
-                "transport LP with the speed limit per beta bin" if b.speed_limited else "transport LP")
+            src = (
+                "covariance/Gelbrich"
+                if b.gelbrich >= b.lp_lower
+                else ("transport LP with the speed limit per beta bin" if b.speed_limited else "transport LP")
+            )
             word = "certified unreachable" if b.gelbrich >= b.lp_lower or b.certified else "unreachable (not certified)"
             msgs.append(f"{word} under the independent reading ({src} bound {max(b.gelbrich, b.lp_lower):.3g})")
         if not b.check.reachable:
@@ -281,9 +321,11 @@ def task_verdict(task: Task, *, seed: int = 0, bound: BoundResult | None = None,
                 L = curve_length_bound(task)
                 cb = curve_bound(L, rho)
                 bounds["curve"] = cb
-                msgs.append(f"the swarm stays a curve (each robot's position is a function of its beta, and a broadcast control "
-                            f"maps a curve to a curve), and a curve cannot fill an area target; a priori its length is at most "
-                            f"{L:.3g}, so W2 >= {cb:.2g} (weak before a solve: the curve can wind through the target)")
+                msgs.append(
+                    f"the swarm stays a curve (each robot's position is a function of its beta, and a broadcast control "
+                    f"maps a curve to a curve), and a curve cannot fill an area target; a priori its length is at most "
+                    f"{L:.3g}, so W2 >= {cb:.2g} (weak before a solve: the curve can wind through the target)"
+                )
                 msgs.append(f"what it costs in practice: {FUNCTIONAL_EXAMPLE}")
     sure = [v for k, v in bounds.items() if exact[k]]
     lower = max(sure) if sure else None
@@ -294,8 +336,11 @@ def task_verdict(task: Task, *, seed: int = 0, bound: BoundResult | None = None,
     if lower is not None and lower > _TOL and kind == "no-obstruction":
         kind = "unreachable"
     if kind == "no-obstruction":
-        msgs.append("no certified obstruction (the estimate above is not a proof)" if guess > _TOL else
-                    "no obstruction found (the bounds are necessary conditions only: the target may still be hard to form)")
+        msgs.append(
+            "no certified obstruction (the estimate above is not a proof)"
+            if guess > _TOL
+            else "no obstruction found (the bounds are necessary conditions only: the target may still be hard to form)"
+        )
     return Verdict(kind, "task", task.name, task.reading, lower, certified, bounds, {}, tuple(msgs), ())
 
 
@@ -347,59 +392,106 @@ def solution_verdict(
     m0 = sample_moments(robots.positions, order)
     m1, kept = simulate_final_moments(robots, controls, order, chunk=chunk, n_keep=w2_n)
     w2 = wasserstein2(kept, task.target, np.random.default_rng([seed, 2]), n=w2_n)
-    figures = {"rkhs_initial": float(rkhs_sq_error(m0, mF, order)), "rkhs_final": float(rkhs_sq_error(m1, mF, order)),
-               "n_robots": n_robots}
-    return _quality(task, controls, rkhs_error_ratio(m1, m0, mF, order), w2.value, w2.floor, w2.n, figures, prior,
-                    objective_start, objective_end)
+    figures = {
+        "rkhs_initial": float(rkhs_sq_error(m0, mF, order)),
+        "rkhs_final": float(rkhs_sq_error(m1, mF, order)),
+        "n_robots": n_robots,
+    }
+    return _quality(
+        task,
+        controls,
+        rkhs_error_ratio(m1, m0, mF, order),
+        w2.value,
+        w2.floor,
+        w2.n,
+        figures,
+        prior,
+        objective_start,
+        objective_end,
+    )
 
 
-def _quality(task: Task, controls: ControlSignal, ratio: float, w2: float, floor: float, w2_n: int, figures: dict,
-             prior: Verdict | None, objective_start: float | None = None, objective_end: float | None = None,
-             label: str = "") -> Verdict:
+def _quality(
+    task: Task,
+    controls: ControlSignal,
+    ratio: float,
+    w2: float,
+    floor: float,
+    w2_n: int,
+    figures: dict,
+    prior: Verdict | None,
+    objective_start: float | None = None,
+    objective_end: float | None = None,
+    label: str = "",
+) -> Verdict:
     """The after-solve verdict from measured figures (shared by :func:`solution_verdict` and :func:`comparison_verdicts`)."""
     full = np.abs(controls.v) >= task.v_max * (1.0 - 1e-6)
-    figures = {**figures, "rkhs_ratio": float(ratio), "w2": float(w2), "w2_floor": float(floor),
-               "w2_over_floor": float(w2 / floor) if floor > 0 else float("inf"), "w2_n": int(w2_n),
-               "full_speed_fraction": float(np.mean(full))}
+    figures = {
+        **figures,
+        "rkhs_ratio": float(ratio),
+        "w2": float(w2),
+        "w2_floor": float(floor),
+        "w2_over_floor": float(w2 / floor) if floor > 0 else float("inf"),
+        "w2_n": int(w2_n),
+        "full_speed_fraction": float(np.mean(full)),
+    }
     who = f"{label}: " if label else ""
     n = figures.get("n_robots")
-    msgs = [f"{who}{'fresh swarm of ' + str(n) + ' robots: ' if n else ''}RKHS error ratio {ratio:.3g}, W2 {w2:.3g} against "
-            f"the target's sampling floor {floor:.3g} ({figures['w2_over_floor']:.2g}x, {w2_n}-point samples)"]
+    msgs = [
+        f"{who}{'fresh swarm of ' + str(n) + ' robots: ' if n else ''}RKHS error ratio {ratio:.3g}, W2 {w2:.3g} against "
+        f"the target's sampling floor {floor:.3g} ({figures['w2_over_floor']:.2g}x, {w2_n}-point samples)"
+    ]
     warns = []
     if objective_start is not None and objective_end is not None:
         figures.update(objective_start=float(objective_start), objective_end=float(objective_end))
         if not objective_end < objective_start:
             warns.append(f"{who}the solver's objective was not reduced ({objective_start:.4g} -> {objective_end:.4g})")
     if ratio >= 1.0:
-        warns.append(f"{who}the final moments are no closer to the target's than the initial ones (RKHS ratio {ratio:.3g})")
+        warns.append(
+            f"{who}the final moments are no closer to the target's than the initial ones (RKHS ratio {ratio:.3g})"
+        )
     elif ratio > RATIO_WARN:
         warns.append(f"{who}RKHS error ratio {ratio:.3g} > {RATIO_WARN}: the final moments are far from the target's")
     if np.all(full):
-        warns.append(f"{who}the swarm drove at full speed v_max = {task.v_max:g} for the whole horizon: the target is probably "
-                     "beyond its reach")
+        warns.append(
+            f"{who}the swarm drove at full speed v_max = {task.v_max:g} for the whole horizon: the target is probably "
+            "beyond its reach"
+        )
     if not warns and floor > 0 and w2 > FAR_OVER_FLOOR * floor:
-        warns.append(f"{who}W2 {w2:.3g} is {w2 / floor:.2g}x the sampling floor: the pattern is not formed"
-                     + (f", although the order-{task.order} moments nearly match (RKHS ratio {ratio:.2g})" if ratio < 0.05 else ""))
+        warns.append(
+            f"{who}W2 {w2:.3g} is {w2 / floor:.2g}x the sampling floor: the pattern is not formed"
+            + (
+                f", although the order-{task.order} moments nearly match (RKHS ratio {ratio:.2g})"
+                if ratio < 0.05
+                else ""
+            )
+        )
     bounds = dict(prior.bounds) if prior is not None else {}
     lower = prior.lower if prior is not None else None
     certified = prior.certified if prior is not None else True
     if lower is not None and lower > max(_TOL, floor):
-        msgs.append(f"{who}certified lower bound {lower:.3g}: this W2 is {w2 / lower:.3g}x it (no broadcast controller can do "
-                    "better than the bound)")
+        msgs.append(
+            f"{who}certified lower bound {lower:.3g}: this W2 is {w2 / lower:.3g}x it (no broadcast controller can do "
+            "better than the bound)"
+        )
     if _is_curve_swarm(task) and density_max(task.target) is not None:
         L = curve_length_bound(task, controls)
         cb = curve_bound(L, density_max(task.target))
         figures["curve_length_bound"] = L
         figures["curve_bound_solution"] = cb
-        msgs.append(f"{who}the final swarm lies on a curve of length <= {L:.3g}: no swarm on such a curve is closer than "
-                    f"W2 {cb:.2g} to the target")
+        msgs.append(
+            f"{who}the final swarm lies on a curve of length <= {L:.3g}: no swarm on such a curve is closer than "
+            f"W2 {cb:.2g} to the target"
+        )
     if warns:
         kind = "far"
     elif w2 <= 1.5 * floor:
         kind = "formed"
     else:
         kind = "approximate"
-    return Verdict(kind, "solution", task.name, task.reading, lower, certified, bounds, figures, tuple(msgs), tuple(warns))
+    return Verdict(
+        kind, "solution", task.name, task.reading, lower, certified, bounds, figures, tuple(msgs), tuple(warns)
+    )
 
 
 def comparison_verdicts(res, prior: Verdict | None = None, scenario: str = "nominal") -> list[Verdict]:
@@ -421,8 +513,19 @@ def comparison_verdicts(res, prior: Verdict | None = None, scenario: str = "nomi
         if key not in res.rollouts:
             continue
         figures = {"n_robots": int(rows["n_eval"].iloc[0]), "n_seeds": len(rows)}
-        out.append(_quality(res.task, res.rollouts[key].controls, float(rows["rkhs_ratio"].mean()), float(rows["w2"].mean()),
-                            float(rows["w2_floor"].mean()), int(rows["w2_n"].iloc[0]), figures, prior, label=str(name)))
+        out.append(
+            _quality(
+                res.task,
+                res.rollouts[key].controls,
+                float(rows["rkhs_ratio"].mean()),
+                float(rows["w2"].mean()),
+                float(rows["w2_floor"].mean()),
+                int(rows["w2_n"].iloc[0]),
+                figures,
+                prior,
+                label=str(name),
+            )
+        )
     return out
 
 

@@ -25,8 +25,19 @@ from ..latent import ObservationScaling
 from .env import MomentLatentEnv
 from .registration import ENV_IDS
 
-__all__ = ["MomentLatentEnv", "ObservationScaling", "ENV_IDS", "MomentLatentVecEnv", "train_ppo", "PPOController",
-           "behaviour_clone", "ocp_rollouts", "DomainRandomization", "GatedResidualPolicy", "CONFIGS"]
+__all__ = [
+    "MomentLatentEnv",
+    "ObservationScaling",
+    "ENV_IDS",
+    "MomentLatentVecEnv",
+    "train_ppo",
+    "PPOController",
+    "behaviour_clone",
+    "ocp_rollouts",
+    "DomainRandomization",
+    "GatedResidualPolicy",
+    "CONFIGS",
+]
 
 _LAZY = {
     "MomentLatentVecEnv": "vec_env",

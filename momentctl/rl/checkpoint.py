@@ -65,8 +65,10 @@ def read_train_state(path) -> dict:
     try:
         with zipfile.ZipFile(path) as zf:
             if "train_state.json" not in zf.namelist():
-                raise FormatError(f"{path}: not a training checkpoint (no train_state.json; a final controller "
-                                  "archive cannot be resumed)")
+                raise FormatError(
+                    f"{path}: not a training checkpoint (no train_state.json; a final controller "
+                    "archive cannot be resumed)"
+                )
             state = json.loads(zf.read("train_state.json"))
     except (zipfile.BadZipFile, EOFError) as exc:
         raise FormatError(f"{path}: not a valid zip archive ({exc})") from exc
@@ -96,8 +98,10 @@ def check_resume_settings(path, saved_config: dict, saved_settings: dict, settin
         if not same and isinstance(old, (int, float)) and isinstance(value, (int, float)):
             same = float(old) == float(value)
         if not same:
-            raise ValueError(f"resume {path}: the checkpoint was trained with {key}={old!r}, this call has "
-                             f"{key}={value!r}; pass the same settings to continue it")
+            raise ValueError(
+                f"resume {path}: the checkpoint was trained with {key}={old!r}, this call has "
+                f"{key}={value!r}; pass the same settings to continue it"
+            )
 
 
 def _vec_normalize_state(env):
@@ -105,8 +109,11 @@ def _vec_normalize_state(env):
     if not hasattr(env, "obs_rms") or not hasattr(env, "ret_rms"):
         return None
     o, r = env.obs_rms, env.ret_rms
-    return {"obs": [o.mean.tolist(), o.var.tolist(), float(o.count)], "ret": [float(r.mean), float(r.var), float(r.count)],
-            "returns": env.returns.tolist()}
+    return {
+        "obs": [o.mean.tolist(), o.var.tolist(), float(o.count)],
+        "ret": [float(r.mean), float(r.var), float(r.count)],
+        "returns": env.returns.tolist(),
+    }
 
 
 def _set_vec_normalize_state(env, s) -> None:
@@ -122,8 +129,6 @@ def _np_global_state():
 
 def _set_np_global_state(s):
     np.random.set_state((s[0], np.array(s[1], dtype=np.uint32), s[2], s[3], s[4]))
-
-
 
 
 def restore_train_state(model, ctrl, env, path, state: dict, normalize: bool, n_envs: int) -> None:

@@ -41,8 +41,13 @@ import numpy as np
 __all__ = ["StartConfig", "RobustConfig", "PPOConfig", "CONFIGS", "get_config", "check_log_std"]
 
 #: The cold environment before the state features (``config="moments"``; the functional reading's default).
-_MOMENTS_ENV = {"action_repeat": 10, "reward_on": "swarm", "reward_transform": "log", "potential_gamma": "gamma",
-                "terminal_horizon": True}
+_MOMENTS_ENV = {
+    "action_repeat": 10,
+    "reward_on": "swarm",
+    "reward_transform": "log",
+    "potential_gamma": "gamma",
+    "terminal_horizon": True,
+}
 _BOTH_SIDES = {"max_offset": 0.9, "anneal_fraction": 0.5, "sign": "both"}
 
 
@@ -135,18 +140,40 @@ class PPOConfig:
 
 
 def _default() -> PPOConfig:
-    cold = StartConfig(1e-4, -2.0, {**_MOMENTS_ENV, "observe_state": "nodes+cv"}, n_envs=16, batch_size=160,
-                       gamma=1.0, gae_lambda=1.0, heading_curriculum=dict(_BOTH_SIDES))
+    cold = StartConfig(
+        1e-4,
+        -2.0,
+        {**_MOMENTS_ENV, "observe_state": "nodes+cv"},
+        n_envs=16,
+        batch_size=160,
+        gamma=1.0,
+        gae_lambda=1.0,
+        heading_curriculum=dict(_BOTH_SIDES),
+    )
     # Every warm start: twice the tracked sets per batched step and twice the minibatch (the same
     # gradient steps per epoch, half the updates): ~40 % less PPO time, the same results.
-    warm = StartConfig(3e-5, -3.0, {"reward_on": "swarm", "terminal_weight": 100.0}, n_envs=32, batch_size=800,
-                       bc_coef=1.0)
+    warm = StartConfig(
+        3e-5, -3.0, {"reward_on": "swarm", "terminal_weight": 100.0}, n_envs=32, batch_size=800, bc_coef=1.0
+    )
     # The cloning term and the tiny steps of the plain warm start keep the residual at 0 (open loop).
     robust = replace(warm, learning_rate=1e-4, log_std_init=-2.5, bc_coef=0.0)
     # With the gate in the policy the start fits the critic only: 20 passes and 60 give the same W2 within 0.2 %.
-    robust_law = RobustConfig(3e-5, -3.5, {"observe_law": "evidence", "observe_moments": False, "residual": "plans",
-                                           "reward_on": "swarm", "terminal_weight": 100.0},
-                              n_envs=32, batch_size=800, bc_coef=1.0, bc_epochs=20, wide_plan_starts=1)
+    robust_law = RobustConfig(
+        3e-5,
+        -3.5,
+        {
+            "observe_law": "evidence",
+            "observe_moments": False,
+            "residual": "plans",
+            "reward_on": "swarm",
+            "terminal_weight": 100.0,
+        },
+        n_envs=32,
+        batch_size=800,
+        bc_coef=1.0,
+        bc_epochs=20,
+        wide_plan_starts=1,
+    )
     functional = replace(cold, env_kwargs=dict(_MOMENTS_ENV), heading_curriculum=None)
     return PPOConfig(cold, warm, robust, robust_law, functional_cold=functional)
 
@@ -154,8 +181,12 @@ def _default() -> PPOConfig:
 def _paper() -> PPOConfig:
     d = _default()
     small = dict(n_envs=16, batch_size=400)
-    return PPOConfig(StartConfig(1e-4, -2.0, {}, n_envs=16, batch_size=400), replace(d.warm, **small),
-                     replace(d.robust, **small), replace(d.robust_law, **small))
+    return PPOConfig(
+        StartConfig(1e-4, -2.0, {}, n_envs=16, batch_size=400),
+        replace(d.warm, **small),
+        replace(d.robust, **small),
+        replace(d.robust_law, **small),
+    )
 
 
 def _moments() -> PPOConfig:
@@ -188,7 +219,7 @@ def check_log_std(x: Any, name: str = "log_std_init") -> float | tuple[float, fl
     action only); every value a finite number in [-20, 2]."""
     if x is None:
         return None
-    msg = (f"{name} must be None, a number in [-20, 2] or a pair of them (turn, speed), got {x!r}")
+    msg = f"{name} must be None, a number in [-20, 2] or a pair of them (turn, speed), got {x!r}"
 
     def ok(v):
         return not isinstance(v, bool) and isinstance(v, numbers.Real) and np.isfinite(v) and -20 <= v <= 2

@@ -98,11 +98,24 @@ class PPOController:
         nodes under the inputs it returned and observes their features.
     """
 
-    def __init__(self, model, task: Task, scaling: ObservationScaling, n_tracked: int = 30, *,
-                 deterministic: bool = True, history: dict | None = None, base_controls: ControlSignal | None = None,
-                 obs_normalizer=None, residual: str = "add", action_repeat: int = 1,
-                 alt_controls: ControlSignal | None = None, heading: HeadingFeature | None = None,
-                 law_evidence: bool = False, observe_state=None):
+    def __init__(
+        self,
+        model,
+        task: Task,
+        scaling: ObservationScaling,
+        n_tracked: int = 30,
+        *,
+        deterministic: bool = True,
+        history: dict | None = None,
+        base_controls: ControlSignal | None = None,
+        obs_normalizer=None,
+        residual: str = "add",
+        action_repeat: int = 1,
+        alt_controls: ControlSignal | None = None,
+        heading: HeadingFeature | None = None,
+        law_evidence: bool = False,
+        observe_state=None,
+    ):
         if not isinstance(task, Task):
             raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
         if not isinstance(scaling, ObservationScaling):
@@ -124,16 +137,23 @@ class PPOController:
         if heading is not None and not isinstance(heading, HeadingFeature):
             raise TypeError(f"heading must be a HeadingFeature, got {type(heading).__name__}")
         if (0 if heading is None else heading.n_features) != scaling.heading:
-            raise ValueError(f"scaling observes {scaling.heading} heading features, heading= gives "
-                             f"{0 if heading is None else heading.n_features}")
+            raise ValueError(
+                f"scaling observes {scaling.heading} heading features, heading= gives "
+                f"{0 if heading is None else heading.n_features}"
+            )
         self.heading = heading
         if observe_state is not None and (base_controls is not None or heading is not None or scaling.law):
             raise ValueError("observe_state is for cold policies without base_controls, heading or law features")
         # The closed loop computes the observation as the training environments did (one episode).
-        self._features = ObservationFeatures(task, scaling, 1,
-                                             observe_law=("evidence" if self.law_evidence else True) if scaling.law else False,
-                                             observe_moments=scaling.moments, observe_heading=heading is not None,
-                                             observe_state=observe_state)
+        self._features = ObservationFeatures(
+            task,
+            scaling,
+            1,
+            observe_law=("evidence" if self.law_evidence else True) if scaling.law else False,
+            observe_moments=scaling.moments,
+            observe_heading=heading is not None,
+            observe_state=observe_state,
+        )
         if heading is not None:
             self._features.heading = heading
         self.observe_state = self._features.spec
@@ -159,8 +179,14 @@ class PPOController:
         act, _ = self.model.policy.predict(flat, deterministic=det)
         return np.clip(act, -1.0, 1.0).reshape(obs.shape[:-1] + (2,))
 
-    def actions(self, tracked_positions: np.ndarray, step, deterministic: bool | None = None,
-                law: np.ndarray | None = None, heading: np.ndarray | None = None) -> np.ndarray:
+    def actions(
+        self,
+        tracked_positions: np.ndarray,
+        step,
+        deterministic: bool | None = None,
+        law: np.ndarray | None = None,
+        heading: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Physical ``(u, v)`` for tracked positions ``(..., n, 2)`` at ``step``, shape (..., 2).
 
         A fresh decision from these positions (no action repeat: :meth:`act` holds decisions).
@@ -170,28 +196,47 @@ class PPOController:
         policy observes them (:meth:`act` integrates them itself).
         """
         if self.observe_state is not None:
-            raise ValueError("a policy with observe_state keeps the design swarm's node state: use act() over an episode")
+            raise ValueError(
+                "a policy with observe_state keeps the design swarm's node state: use act() over an episode"
+            )
         a = self.normalized_actions(self.scaling.observe(tracked_positions, step, law, heading), deterministic)
         return self._physical(a, step)
 
     def _physical(self, a: np.ndarray, step) -> np.ndarray:
-        u, v = scale_actions(a, self.task.u_max, self.task.v_max, self.base_controls, int(step), self.residual,
-                             self.alt_controls, warp_from=self.warp_from)
+        u, v = scale_actions(
+            a,
+            self.task.u_max,
+            self.task.v_max,
+            self.base_controls,
+            int(step),
+            self.residual,
+            self.alt_controls,
+            warp_from=self.warp_from,
+        )
         return np.stack([u, v], axis=-1)
 
     def reset(self, task, rng: np.random.Generator) -> None:
         """Policy protocol: check the task is compatible (same grid and moment scaling)."""
         if task.n_steps != self.scaling.n_steps:
-            raise ValueError(f"controller was trained for {self.scaling.n_steps} steps, task {task.name!r} has {task.n_steps}")
+            raise ValueError(
+                f"controller was trained for {self.scaling.n_steps} steps, task {task.name!r} has {task.n_steps}"
+            )
         if task.u_max != self.task.u_max or task.v_max != self.task.v_max:
-            raise ValueError(f"controller was trained with bounds u_max={self.task.u_max}, v_max={self.task.v_max}; "
-                             f"task {task.name!r} has u_max={task.u_max}, v_max={task.v_max}")
+            raise ValueError(
+                f"controller was trained with bounds u_max={self.task.u_max}, v_max={self.task.v_max}; "
+                f"task {task.name!r} has u_max={task.u_max}, v_max={task.v_max}"
+            )
         # Its observation is the moment error to ITS target at ITS order: on another target or
         # grid the policy would act on a meaningless input.
-        if (task.order != self.task.order or not np.isclose(task.tau, self.task.tau)
-                or not np.allclose(task.target_moments(), self.task.target_moments())):
-            raise ValueError(f"controller was trained on task {self.task.name!r} (order {self.task.order}, tau {self.task.tau}); "
-                             f"task {task.name!r} (order {task.order}, tau {task.tau}) has another target, order or grid")
+        if (
+            task.order != self.task.order
+            or not np.isclose(task.tau, self.task.tau)
+            or not np.allclose(task.target_moments(), self.task.target_moments())
+        ):
+            raise ValueError(
+                f"controller was trained on task {self.task.name!r} (order {self.task.order}, tau {self.task.tau}); "
+                f"task {task.name!r} (order {task.order}, tau {task.tau}) has another target, order or grid"
+            )
         # A fresh observation state per episode: it is (re)started on the first observation in act().
         self._last_input = None
         if not self.deterministic:
@@ -247,8 +292,12 @@ class PPOController:
         robots = task.swarm.sample(self.n_tracked, rng)
         res = run_closed_loop(task, robots, self, rng, n_tracked=self.n_tracked)
         c = res.controls
-        return ControlSignal(c.times, c.u, c.v, {"controller": "momentctl.rl.PPOController", "task": task.name,
-                                                  "n_tracked": self.n_tracked})
+        return ControlSignal(
+            c.times,
+            c.u,
+            c.v,
+            {"controller": "momentctl.rl.PPOController", "task": task.name, "n_tracked": self.n_tracked},
+        )
 
     # ------------------------------------------------------------------ files
     def _meta(self) -> dict[str, Any]:
@@ -258,11 +307,15 @@ class PPOController:
         return {
             "format": _FORMAT,
             # The lowest version that holds the policy's fields (older momentctl reads a plain policy).
-            "format_version": (_VERSION if gate is not None and gate.mean_check is not None else
-                               _VERSION_GATE if gate is not None else
-                               _VERSION_OPTIONS if self.heading is not None or self.law_evidence
-                               or self.observe_state is not None
-                               else _VERSION_PLAIN),
+            "format_version": (
+                _VERSION
+                if gate is not None and gate.mean_check is not None
+                else _VERSION_GATE
+                if gate is not None
+                else _VERSION_OPTIONS
+                if self.heading is not None or self.law_evidence or self.observe_state is not None
+                else _VERSION_PLAIN
+            ),
             # (descriptive: the SB3 model carries the gate itself; load checks the two agree)
             "policy_gate": None if gate is None else gate.to_dict(),
             "task": task_record(t),
@@ -275,9 +328,14 @@ class PPOController:
             "obs_normalization": None if self.obs_normalizer is None else self._frozen_normalizer().to_dict(),
             "action_repeat": self.action_repeat,
             "alt_controls": signal(self.alt_controls),
-            "law_filter": None if not self.observe_law else
-            {"class": "momentctl.identification.OnlineBetaFilter", "prior": "task.swarm.beta", "n_features": self.scaling.law,
-             "evidence": self.law_evidence},
+            "law_filter": None
+            if not self.observe_law
+            else {
+                "class": "momentctl.identification.OnlineBetaFilter",
+                "prior": "task.swarm.beta",
+                "n_features": self.scaling.law,
+                "evidence": self.law_evidence,
+            },
             **({} if self.heading is None else {"heading_feature": self.heading.to_dict()}),
             **({} if self.observe_state is None else {"observe_state": self.observe_state.to_dict()}),
         }
@@ -336,14 +394,17 @@ class PPOController:
             model = ppo_class().load(io.BytesIO(model_bytes), env=env, device="cpu", **load_kwargs)
         except (ValueError, KeyError, TypeError, RuntimeError, EOFError, AssertionError, zipfile.BadZipFile) as exc:
             # (SB3 reports a zip without its "data" member by an assert.)
-            raise FormatError(f"{path}: member sb3_model.zip is not a loadable SB3 model ({type(exc).__name__}: "
-                              f"{_short(exc)})") from exc
+            raise FormatError(
+                f"{path}: member sb3_model.zip is not a loadable SB3 model ({type(exc).__name__}: {_short(exc)})"
+            ) from exc
         _check_finite_parameters(model, path)
         gate = getattr(model.policy, "gate", None)
         stored = optional("policy_gate", lambda d: GatePrior.from_dict(d).to_dict(), "law gate")
         if (None if gate is None else gate.to_dict()) != stored:
-            raise FormatError(f"{path}: field policy_gate {meta.get('policy_gate')!r:.120} does not match the gate of the "
-                              f"stored policy ({None if gate is None else gate.to_dict()!r:.120})")
+            raise FormatError(
+                f"{path}: field policy_gate {meta.get('policy_gate')!r:.120} does not match the gate of the "
+                f"stored policy ({None if gate is None else gate.to_dict()!r:.120})"
+            )
 
         def signal(b):
             return ControlSignal(np.array(b["times"]), np.array(b["u"]), np.array(b["v"]))
@@ -354,11 +415,22 @@ class PPOController:
         heading = optional("heading_feature", HeadingFeature.from_dict, "nominal-heading feature")
         observe_state = optional("observe_state", StateSpec.from_dict, "state spec")
         scaling = optional("scaling", ObservationScaling.from_dict, "observation scaling")
-        return cls(model, task, scaling, int(meta["n_tracked"]),
-                   deterministic=bool(meta.get("deterministic", True)), history=meta.get("history") or {},
-                   base_controls=base, obs_normalizer=normalizer, residual=meta.get("residual", "add"),
-                   action_repeat=meta.get("action_repeat", 1), alt_controls=alt, heading=heading,
-                   law_evidence=bool((meta.get("law_filter") or {}).get("evidence", False)), observe_state=observe_state)
+        return cls(
+            model,
+            task,
+            scaling,
+            int(meta["n_tracked"]),
+            deterministic=bool(meta.get("deterministic", True)),
+            history=meta.get("history") or {},
+            base_controls=base,
+            obs_normalizer=normalizer,
+            residual=meta.get("residual", "add"),
+            action_repeat=meta.get("action_repeat", 1),
+            alt_controls=alt,
+            heading=heading,
+            law_evidence=bool((meta.get("law_filter") or {}).get("evidence", False)),
+            observe_state=observe_state,
+        )
 
 
 # ------------------------------------------------------------------ archive validation
@@ -401,20 +473,27 @@ def _read_archive(path) -> tuple[dict, bytes]:
         if not isinstance(obj, dict) or key not in obj:
             raise FormatError(f"{path}: field {where}{key} is missing")
         v = obj[key]
-        ok = {"int": isinstance(v, int) and not isinstance(v, bool) and v >= 1,
-              "pos": isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and v > 0,
-              "str": isinstance(v, str),
-              "dict": isinstance(v, dict),
-              "bool": isinstance(v, bool)}[kind]
+        ok = {
+            "int": isinstance(v, int) and not isinstance(v, bool) and v >= 1,
+            "pos": isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and v > 0,
+            "str": isinstance(v, str),
+            "dict": isinstance(v, dict),
+            "bool": isinstance(v, bool),
+        }[kind]
         if not ok:
-            want = {"int": "an integer >= 1", "pos": "a positive finite number", "str": "a string", "dict": "an object",
-                    "bool": "true or false"}[kind]
+            want = {
+                "int": "an integer >= 1",
+                "pos": "a positive finite number",
+                "str": "a string",
+                "dict": "an object",
+                "bool": "true or false",
+            }[kind]
             raise FormatError(f"{path}: field {where}{key} must be {want}, got {v!r:.80}")
         return v
 
     tm = field(meta, "task", "", "dict")
     field(tm, "name", "task.", "str")
-    for k in ("order", ):
+    for k in ("order",):
         field(tm, k, "task.", "int")
     for k in ("T", "tau", "u_max", "v_max"):
         field(tm, k, "task.", "pos")
@@ -431,10 +510,14 @@ def _read_archive(path) -> tuple[dict, bytes]:
         raise FormatError(f"{path}: field scaling.law needs format_version 3, the file says {version}")
     for k in _REMOVED_FIELDS:
         if meta.get(k) not in (None, False):
-            raise FormatError(f"{path}: field {k} holds an option that is no longer supported (see docs/experiments.md)")
+            raise FormatError(
+                f"{path}: field {k} holds an option that is no longer supported (see docs/experiments.md)"
+            )
     if meta.get("residual", "add") not in RESIDUALS:
-        raise FormatError(f"{path}: field residual must be one of {RESIDUALS} (other residuals are no longer "
-                          f"supported, see docs/experiments.md), got {meta.get('residual')!r:.80}")
+        raise FormatError(
+            f"{path}: field residual must be one of {RESIDUALS} (other residuals are no longer "
+            f"supported, see docs/experiments.md), got {meta.get('residual')!r:.80}"
+        )
     hd = sc.get("heading", 0)
     if isinstance(hd, bool) or not isinstance(hd, int) or hd not in (0, 3):
         raise FormatError(f"{path}: field scaling.heading must be 0 or 3, got {hd!r:.80}")
@@ -447,8 +530,10 @@ def _read_archive(path) -> tuple[dict, bytes]:
             raise FormatError(f"{path}: field {k} needs format_version 4, the file says {version}")
     pg = meta.get("policy_gate")
     if pg is not None and (not isinstance(pg, dict) or version < _VERSION_GATE):
-        raise FormatError(f"{path}: field policy_gate must be a dict and needs format_version 5, the file says "
-                          f"{version} with {type(pg).__name__}")
+        raise FormatError(
+            f"{path}: field policy_gate must be a dict and needs format_version 5, the file says "
+            f"{version} with {type(pg).__name__}"
+        )
     if isinstance(pg, dict) and pg.get("mean_check") is not None and version < 6:
         raise FormatError(f"{path}: field policy_gate.mean_check needs format_version 6, the file says {version}")
     if not isinstance(sc.get("moments", True), bool):
@@ -466,8 +551,10 @@ def _read_archive(path) -> tuple[dict, bytes]:
     if arrays["center"].shape != arrays["scale"].shape:
         raise FormatError(f"{path}: fields scaling.center and scaling.scale differ in length")
     if not np.all(arrays["scale"] > 0):
-        raise FormatError(f"{path}: field scaling.scale must be positive (observations are divided by it), "
-                          f"found {int(np.sum(arrays['scale'] <= 0))} entries <= 0")
+        raise FormatError(
+            f"{path}: field scaling.scale must be positive (observations are divided by it), "
+            f"found {int(np.sum(arrays['scale'] <= 0))} entries <= 0"
+        )
     field(meta, "n_tracked", "", "int")
     if "action_repeat" in meta:
         field(meta, "action_repeat", "", "int")

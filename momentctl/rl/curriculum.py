@@ -25,8 +25,14 @@ __all__ = ["HeadingCurriculum", "as_heading_curriculum", "is_both_sides"]
 
 
 def _real(x, name: str, low: float, high: float, *, low_open: bool = False) -> float:
-    if isinstance(x, bool) or not isinstance(x, numbers.Real) or not np.isfinite(x) or x > high or x < low or (
-            low_open and x <= low):
+    if (
+        isinstance(x, bool)
+        or not isinstance(x, numbers.Real)
+        or not np.isfinite(x)
+        or x > high
+        or x < low
+        or (low_open and x <= low)
+    ):
         side = "(" if low_open else "["
         raise ValueError(f"{name} must be a number in {side}{low}, {high}], got {x!r}")
     return float(x)
@@ -64,11 +70,17 @@ class HeadingCurriculum:
             raise ValueError(f"heading_curriculum sign must be 1 or -1, got {self.sign!r}")
         object.__setattr__(self, "sign", int(self.sign))
         object.__setattr__(self, "max_offset", _real(self.max_offset, "heading_curriculum max_offset", 0.0, np.pi))
-        object.__setattr__(self, "anneal_fraction",
-                           _real(self.anneal_fraction, "heading_curriculum anneal_fraction", 0.0, 1.0, low_open=True))
-        object.__setattr__(self, "final_offset",
-                           _real(self.final_offset, "heading_curriculum final_offset", 0.0, self.max_offset))
-        object.__setattr__(self, "zero_fraction", _real(self.zero_fraction, "heading_curriculum zero_fraction", 0.0, 1.0))
+        object.__setattr__(
+            self,
+            "anneal_fraction",
+            _real(self.anneal_fraction, "heading_curriculum anneal_fraction", 0.0, 1.0, low_open=True),
+        )
+        object.__setattr__(
+            self, "final_offset", _real(self.final_offset, "heading_curriculum final_offset", 0.0, self.max_offset)
+        )
+        object.__setattr__(
+            self, "zero_fraction", _real(self.zero_fraction, "heading_curriculum zero_fraction", 0.0, 1.0)
+        )
 
     def bound(self, progress: float) -> float:
         """``Delta`` at training progress ``progress`` in [0, 1] (clipped)."""
@@ -99,10 +111,13 @@ def as_heading_curriculum(x) -> HeadingCurriculum | None:
         try:
             return HeadingCurriculum(**x)
         except TypeError as exc:
-            raise TypeError(f"heading_curriculum: {exc} (keys: max_offset, anneal_fraction, final_offset, "
-                            "zero_fraction, sign)") from None
-    raise TypeError(f"heading_curriculum must be None, a bool, a number (max offset, rad), a dict or a "
-                    f"HeadingCurriculum, got {type(x).__name__}")
+            raise TypeError(
+                f"heading_curriculum: {exc} (keys: max_offset, anneal_fraction, final_offset, zero_fraction, sign)"
+            ) from None
+    raise TypeError(
+        f"heading_curriculum must be None, a bool, a number (max offset, rad), a dict or a "
+        f"HeadingCurriculum, got {type(x).__name__}"
+    )
 
 
 def is_both_sides(x) -> bool:

@@ -133,7 +133,9 @@ def check_collision_penalty(p: Any) -> float:
     return float(p)
 
 
-def step_reward(m: np.ndarray, target: np.ndarray, order: int, reward_scale: float, collision_penalty: float) -> np.ndarray:
+def step_reward(
+    m: np.ndarray, target: np.ndarray, order: int, reward_scale: float, collision_penalty: float
+) -> np.ndarray:
     """Reward from moments ``(..., K)`` (see the module docstring), shape (...)."""
     cost = rkhs_sq_error(m, target, order)
     if collision_penalty > 0:
@@ -147,7 +149,9 @@ def _check_action(action) -> np.ndarray:
     try:
         a = np.asarray(action, dtype=float)
     except (TypeError, ValueError):
-        raise TypeError(f"action must be an array of shape (2,) (u, v in [-1, 1]), got {type(action).__name__}") from None
+        raise TypeError(
+            f"action must be an array of shape (2,) (u, v in [-1, 1]), got {type(action).__name__}"
+        ) from None
     if a.shape != (2,):
         raise ValueError(f"action must have shape (2,) (u, v in [-1, 1]), got shape {a.shape}")
     if not np.all(np.isfinite(a)):
@@ -162,8 +166,10 @@ def check_base_controls(base, task: Task):
     if not isinstance(base, ControlSignal):
         raise TypeError(f"base_controls must be a ControlSignal, got {type(base).__name__}")
     if base.n_steps != task.n_steps or not np.allclose(base.times, task.times):
-        raise ValueError(f"base_controls must be on the task's grid ({task.n_steps} steps of {task.tau}); "
-                         f"got {base.n_steps} steps (use ControlSignal.resample(task.times))")
+        raise ValueError(
+            f"base_controls must be on the task's grid ({task.n_steps} steps of {task.tau}); "
+            f"got {base.n_steps} steps (use ControlSignal.resample(task.times))"
+        )
     return base.clipped(task.u_max, task.v_max)
 
 
@@ -293,8 +299,9 @@ class MomentLatentEnv(gym.Env):
             if n_population < self.n_tracked:
                 raise ValueError(f"n_population must be >= n_tracked={self.n_tracked}, got {n_population}")
         self.n_population = n_population
-        self._check_reward(reward_on, terminal_weight, potential_gamma, terminal_horizon, reward_transform,
-                           collision_penalty)
+        self._check_reward(
+            reward_on, terminal_weight, potential_gamma, terminal_horizon, reward_transform, collision_penalty
+        )
         self.base_controls = check_base_controls(base_controls, self.task)
         if residual not in RESIDUALS:
             raise ValueError(f"residual must be one of {RESIDUALS}, got {residual!r}")
@@ -303,23 +310,35 @@ class MomentLatentEnv(gym.Env):
         if self.action_repeat > self.task.n_steps:
             raise ValueError(f"action_repeat must be in [1, n_steps={self.task.n_steps}], got {action_repeat}")
         self.alt_controls = check_base_controls(alt_controls, self.task)
-        if (residual == "plans") != (self.alt_controls is not None) or (residual == "plans" and self.base_controls is None):
+        if (residual == "plans") != (self.alt_controls is not None) or (
+            residual == "plans" and self.base_controls is None
+        ):
             raise ValueError("residual='plans' needs base_controls and alt_controls (and alt_controls needs it)")
         self.ensemble = self.task.swarm.quadrature(check_positive_int(swarm_nodes, "swarm_nodes"))
         self.swarm_states = self.ensemble.states0.copy()
         self.swarm_nodes = int(swarm_nodes)
         self.randomize = as_randomization(randomize)
         if self.randomize is not None and (self.randomize.laws != "scaled-beta" or self.randomize.nominal_fraction):
-            raise ValueError("randomize: PPO draws a ScaledBeta law every episode (its quadrature shares the task's "
-                             "weights); pass laws='scaled-beta' and nominal_fraction=0")
+            raise ValueError(
+                "randomize: PPO draws a ScaledBeta law every episode (its quadrature shares the task's "
+                "weights); pass laws='scaled-beta' and nominal_fraction=0"
+            )
         self.swarm_beta = self.ensemble.beta
         self.measurement_noise = self.actuation_noise = 0.0
         if as_state_spec(observe_state) is not None and (self.base_controls is not None or randomize):
-            raise ValueError("observe_state is for cold policies: it cannot be combined with base_controls or randomize")
+            raise ValueError(
+                "observe_state is for cold policies: it cannot be combined with base_controls or randomize"
+            )
         #: Observation options, as the trainer and the controller build them (one episode here).
-        self.features = ObservationFeatures(self.task, ObservationScaling.for_task(self.task, order, obs_clip), 1,
-                                            observe_law=observe_law, observe_moments=observe_moments,
-                                            observe_heading=observe_heading, observe_state=observe_state)
+        self.features = ObservationFeatures(
+            self.task,
+            ObservationScaling.for_task(self.task, order, obs_clip),
+            1,
+            observe_law=observe_law,
+            observe_moments=observe_moments,
+            observe_heading=observe_heading,
+            observe_state=observe_state,
+        )
         self.scaling = self.features.scaling
         self.order = self.scaling.order
         self.observe_law, self.observe_moments = bool(observe_law), bool(observe_moments)
@@ -334,7 +353,9 @@ class MomentLatentEnv(gym.Env):
         self.target_moments = self.task.target_moments(self.order)
         self.reward_scale = resolve_reward_scale(reward_scale, self.task, self.order)
         if self.collision_penalty > 0 and self.order < 2:
-            raise ValueError(f"collision_penalty acts on the order-2 moments and needs order >= 2, got order {self.order}")
+            raise ValueError(
+                f"collision_penalty acts on the order-2 moments and needs order >= 2, got order {self.order}"
+            )
         low, high = self.features.bounds()
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
@@ -343,8 +364,9 @@ class MomentLatentEnv(gym.Env):
         self.step_index = 0
         self._phi = 0.0
 
-    def _check_reward(self, reward_on, terminal_weight, potential_gamma, terminal_horizon, reward_transform,
-                      collision_penalty) -> None:
+    def _check_reward(
+        self, reward_on, terminal_weight, potential_gamma, terminal_horizon, reward_transform, collision_penalty
+    ) -> None:
         if reward_on not in REWARD_ON:
             raise ValueError(f"reward_on must be one of {REWARD_ON}, got {reward_on!r}")
         if reward_on == "population" and self.n_population is None:
@@ -435,7 +457,8 @@ class MomentLatentEnv(gym.Env):
         swarm = self.task.swarm
         if self.randomize is not None:
             swarm, self.swarm_beta, self.measurement_noise, self.actuation_noise = randomized_episode(
-                self.randomize, swarm, self.ensemble, self.swarm_nodes, self.np_random)
+                self.randomize, swarm, self.ensemble, self.swarm_nodes, self.np_random
+            )
         robots = swarm.sample(self.n_population or self.n_tracked, self.np_random)
         delta = 0.0
         if self.heading_curriculum is not None:
@@ -458,8 +481,16 @@ class MomentLatentEnv(gym.Env):
         n_sub = min(self.action_repeat, self.task.n_steps - self.step_index)
         f = self.features
         for sub in range(n_sub):
-            u, v = scale_actions(action, self.task.u_max, self.task.v_max, self.base_controls, self.step_index,
-                                 self.residual, self.alt_controls, self.warp_from)
+            u, v = scale_actions(
+                action,
+                self.task.u_max,
+                self.task.v_max,
+                self.base_controls,
+                self.step_index,
+                self.residual,
+                self.alt_controls,
+                self.warp_from,
+            )
             u, v = float(u), float(v)
             ui, vi = u, v
             if self.randomize is not None:
@@ -490,8 +521,12 @@ class MomentLatentEnv(gym.Env):
             pos = self._observed_positions()
             f.filter(np.array([u]), np.array([v]), pos)
             obs = f.observe(pos, self.step_index)[0]
-        info = {"rkhs_error": float(rkhs_sq_error(m, self.target_moments, self.order)), "u": u, "v": v,
-                "swarm_rkhs_error": float(rkhs_sq_error(m_swarm, self.target_moments, self.order))}
+        info = {
+            "rkhs_error": float(rkhs_sq_error(m, self.target_moments, self.order)),
+            "u": u,
+            "v": v,
+            "swarm_rkhs_error": float(rkhs_sq_error(m_swarm, self.target_moments, self.order)),
+        }
         if self.n_population is not None:
             info["population_rkhs_error"] = float(rkhs_sq_error(m_pop, self.target_moments, self.order))
         if self.terminal_horizon:

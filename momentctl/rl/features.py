@@ -60,8 +60,9 @@ class HeadingFeature:
         """The feature of ``task``; ValueError when its initial heading is not a fixed value."""
         heading = task.swarm.heading
         if not isinstance(heading, Fixed):
-            raise ValueError(f"observe_heading needs a fixed initial heading (a known theta0), task {task.name!r} has "
-                             f"{heading!r}")
+            raise ValueError(
+                f"observe_heading needs a fixed initial heading (a known theta0), task {task.name!r} has {heading!r}"
+            )
         return cls(float(heading.value), float(task.swarm.beta.mean()), float(task.tau))
 
     n_features = 3
@@ -110,9 +111,22 @@ class ObservationFeatures:
         initial-heading offsets (a training curriculum; 0 in closed loop).
     """
 
-    def __init__(self, task: Task, scaling: ObservationScaling, n: int = 1, *, observe_law=False,
-                 observe_moments: bool = True, observe_heading: bool = False, observe_state=None):
-        if observe_law not in LAW_OPTIONS or isinstance(observe_law, (int, float)) and not isinstance(observe_law, bool):
+    def __init__(
+        self,
+        task: Task,
+        scaling: ObservationScaling,
+        n: int = 1,
+        *,
+        observe_law=False,
+        observe_moments: bool = True,
+        observe_heading: bool = False,
+        observe_state=None,
+    ):
+        if (
+            observe_law not in LAW_OPTIONS
+            or isinstance(observe_law, (int, float))
+            and not isinstance(observe_law, bool)
+        ):
             raise ValueError(f"observe_law must be True, False or 'evidence', got {observe_law!r}")
         if not isinstance(observe_heading, (bool, np.bool_)):
             raise TypeError("observe_heading must be a bool")
@@ -186,9 +200,12 @@ class ObservationFeatures:
         return self.scaling.observe(positions, step, self._law, heading)
 
     def get_state(self) -> dict:
-        return {"turn": self.turn.tolist(), "heading_offset": self.offset.tolist(),
-                "law_tracker": None if self.law is None else self.law.get_state(),
-                "state_tracker": None if self.state is None else self.state.get_state()}
+        return {
+            "turn": self.turn.tolist(),
+            "heading_offset": self.offset.tolist(),
+            "law_tracker": None if self.law is None else self.law.get_state(),
+            "state_tracker": None if self.state is None else self.state.get_state(),
+        }
 
     def set_state(self, d: dict) -> None:
         self.turn = np.array(d["turn"], dtype=float)

@@ -61,7 +61,9 @@ class GatePrior:
 
     def __post_init__(self):
         if not 0 <= self.law_start < self.law_stop:
-            raise ValueError(f"law_start/law_stop must satisfy 0 <= start < stop, got {self.law_start}, {self.law_stop}")
+            raise ValueError(
+                f"law_start/law_stop must satisfy 0 <= start < stop, got {self.law_start}, {self.law_stop}"
+            )
         if not (np.isfinite(self.mu0) and np.isfinite(self.s0) and self.s0 > 0):
             raise ValueError(f"mu0 must be finite and s0 finite and > 0, got {self.mu0}, {self.s0}")
         if self.n_tracked < 1:
@@ -71,19 +73,28 @@ class GatePrior:
             if not isinstance(t, dict) or set(t) != {"f0", "f1", "log_ratio"}:
                 raise ValueError(f"mean_check must be a dict with keys 'f0', 'f1', 'log_ratio', got {t!r:.200}")
             f0, f1, z = (np.asarray(t[k], dtype=float) for k in ("f0", "f1", "log_ratio"))
-            if f0.ndim != 1 or f1.ndim != 1 or f0.size < 2 or f1.size < 2 or np.any(np.diff(f0) <= 0) \
-                    or np.any(np.diff(f1) <= 0):
+            if (
+                f0.ndim != 1
+                or f1.ndim != 1
+                or f0.size < 2
+                or f1.size < 2
+                or np.any(np.diff(f0) <= 0)
+                or np.any(np.diff(f1) <= 0)
+            ):
                 raise ValueError("mean_check 'f0' and 'f1' must be increasing grids of at least 2 points")
             if z.shape != (f0.size, f1.size) or not np.all(np.isfinite(z)):
                 raise ValueError(f"mean_check 'log_ratio' must be finite, of shape {(f0.size, f1.size)}, got {z.shape}")
             # Canonical lists for equality and the archive; the gate reads the arrays (every policy forward).
             object.__setattr__(self, "mean_check", {"f0": f0.tolist(), "f1": f1.tolist(), "log_ratio": z.tolist()})
-        object.__setattr__(self, "_table", None if self.mean_check is None else
-                           {k: np.asarray(v, dtype=float) for k, v in self.mean_check.items()})
+        object.__setattr__(
+            self,
+            "_table",
+            None if self.mean_check is None else {k: np.asarray(v, dtype=float) for k, v in self.mean_check.items()},
+        )
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Gate actions ``(..., 2)`` (float32, in [-1, 1]) of observations ``(..., D)``."""
-        f = np.asarray(obs)[..., self.law_start:self.law_stop]
+        f = np.asarray(obs)[..., self.law_start : self.law_stop]
         return labels_from_moments(f, self.mu0, self.s0, self.n_tracked, tested=self.tested, mean_check=self._table)
 
     def to_dict(self) -> dict[str, Any]:
@@ -97,8 +108,9 @@ class GatePrior:
         d = dict(d)
         # Archives written while the gate had shifted-plan options store them at their defaults.
         if d.pop("shift_means", None) is not None or not d.pop("mean_gate", True):
-            raise ValueError("a law gate with shifted plans or without the mean gate is no longer supported "
-                             "(docs/experiments.md)")
+            raise ValueError(
+                "a law gate with shifted plans or without the mean gate is no longer supported (docs/experiments.md)"
+            )
         return cls(**d)
 
 
@@ -147,8 +159,13 @@ class GatedResidualPolicy(ActorCriticPolicy):
         super().__init__(*args, **kwargs)
 
     def _build_mlp_extractor(self) -> None:
-        self.mlp_extractor = _GatedMlpExtractor(self.features_dim, net_arch=self.net_arch, activation_fn=self.activation_fn,
-                                                device=self.device, gate=self.gate)
+        self.mlp_extractor = _GatedMlpExtractor(
+            self.features_dim,
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
+            device=self.device,
+            gate=self.gate,
+        )
 
     def _build(self, lr_schedule) -> None:
         super()._build(lr_schedule)

@@ -27,8 +27,15 @@ from .checkpoint import save_checkpoint
 from .vec_env import MomentLatentVecEnv
 from .warmstart import policy_mean_action
 
-__all__ = ["ObsNormalizer", "ppo_class", "evaluate_policy_batch", "History", "Checkpoint", "CurriculumProgress",
-           "simulator_steps"]
+__all__ = [
+    "ObsNormalizer",
+    "ppo_class",
+    "evaluate_policy_batch",
+    "History",
+    "Checkpoint",
+    "CurriculumProgress",
+    "simulator_steps",
+]
 
 
 class ObsNormalizer:
@@ -49,12 +56,19 @@ class ObsNormalizer:
         return cls(vn.obs_rms.mean, vn.obs_rms.var, vn.obs_rms.count, vn.clip_obs, vn.epsilon)
 
     def normalize_obs(self, obs: np.ndarray) -> np.ndarray:
-        return np.clip((obs - self.mean) / np.sqrt(self.var + self.epsilon), -self.clip_obs, self.clip_obs).astype(np.float32)
+        return np.clip((obs - self.mean) / np.sqrt(self.var + self.epsilon), -self.clip_obs, self.clip_obs).astype(
+            np.float32
+        )
 
     def to_dict(self) -> dict:
         # JSON floats round-trip exactly (shortest repr), so loading gives the same actions bit for bit.
-        return {"mean": self.mean.tolist(), "var": self.var.tolist(), "count": self.count, "clip_obs": self.clip_obs,
-                "epsilon": self.epsilon}
+        return {
+            "mean": self.mean.tolist(),
+            "var": self.var.tolist(),
+            "count": self.count,
+            "clip_obs": self.clip_obs,
+            "epsilon": self.epsilon,
+        }
 
     @classmethod
     def from_dict(cls, d: dict) -> ObsNormalizer:
@@ -70,6 +84,7 @@ def ppo_class():
     optimizer: the clipped surrogate moves the policy where the advantage points, the cloning
     term pulls it back toward the OCP where the advantage is flat or noisy.
     """
+
     class MomentPPO(PPO):
         bc_obs = None
         bc_actions = None
@@ -110,8 +125,9 @@ def ppo_class():
     return MomentPPO
 
 
-def evaluate_policy_batch(controller, n_sets: int = 32, seed: int = 10_000, *,
-                          n_population: int | None = None, **env_kwargs) -> dict:
+def evaluate_policy_batch(
+    controller, n_sets: int = 32, seed: int = 10_000, *, n_population: int | None = None, **env_kwargs
+) -> dict:
     """Deterministic episodes of ``controller`` on ``n_sets`` tracked sets in one batched pass.
 
     Parameters
@@ -139,9 +155,16 @@ def evaluate_policy_batch(controller, n_sets: int = 32, seed: int = 10_000, *,
     env_kwargs = {**env_kwargs, "action_repeat": env_kwargs.get("action_repeat", controller.action_repeat)}
     if getattr(controller, "observe_state", None) is not None:
         env_kwargs.setdefault("observe_state", controller.observe_state)
-    env = MomentLatentVecEnv(controller.task, n_envs=n_sets, seed=seed, n_tracked=controller.n_tracked,
-                             n_population=n_population, base_controls=controller.base_controls,
-                             alt_controls=controller.alt_controls, **env_kwargs)
+    env = MomentLatentVecEnv(
+        controller.task,
+        n_envs=n_sets,
+        seed=seed,
+        n_tracked=controller.n_tracked,
+        n_population=n_population,
+        base_controls=controller.base_controls,
+        alt_controls=controller.alt_controls,
+        **env_kwargs,
+    )
     obs = env.reset()
     ret = np.zeros(n_sets)
     t = env.template
@@ -150,9 +173,13 @@ def evaluate_policy_batch(controller, n_sets: int = 32, seed: int = 10_000, *,
         ret += r
     e0 = float(rkhs_sq_error(controller.task.initial_moments(t.order), t.target_moments, t.order))
     final = np.array([i["rkhs_error"] for i in infos]) / e0
-    out = {"mean_return": float(ret.mean()), "returns": ret.tolist(), "final_ratio": float(final.mean()),
-           "final_ratio_median": float(np.median(final)),
-           "swarm_final_ratio": float(np.mean([i["swarm_rkhs_error"] for i in infos]) / e0)}
+    out = {
+        "mean_return": float(ret.mean()),
+        "returns": ret.tolist(),
+        "final_ratio": float(final.mean()),
+        "final_ratio_median": float(np.median(final)),
+        "swarm_final_ratio": float(np.mean([i["swarm_rkhs_error"] for i in infos]) / e0),
+    }
     if n_population is not None:
         out["population_final_ratio"] = float(np.mean([i["population_rkhs_error"] for i in infos]) / e0)
     return out
@@ -172,8 +199,16 @@ class History(BaseCallback):
     inputs chosen from the tracked robots) are kept and restored at the end.
     """
 
-    def __init__(self, controller, eval_freq: int, eval_sets: int, eval_seed: int, env_kwargs: dict,
-                 history: dict, select_best: bool):
+    def __init__(
+        self,
+        controller,
+        eval_freq: int,
+        eval_sets: int,
+        eval_seed: int,
+        env_kwargs: dict,
+        history: dict,
+        select_best: bool,
+    ):
         super().__init__()
         self.controller, self.eval_freq, self.eval_sets, self.eval_seed = controller, eval_freq, eval_sets, eval_seed
         self.env_kwargs = env_kwargs
@@ -205,8 +240,11 @@ class History(BaseCallback):
                 self.controller._best = (score, self._sim_steps(), copy.deepcopy(self.controller.policy.state_dict()))
                 # The policy acts on normalized observations: keep the statistics it was evaluated with.
                 n = self.controller.obs_normalizer
-                self.controller._best_normalizer = (None if n is None else
-                                                    (n if isinstance(n, ObsNormalizer) else ObsNormalizer.from_vec_normalize(n)).to_dict())
+                self.controller._best_normalizer = (
+                    None
+                    if n is None
+                    else (n if isinstance(n, ObsNormalizer) else ObsNormalizer.from_vec_normalize(n)).to_dict()
+                )
 
     def _on_training_start(self):
         if not self.h["evals"]:
@@ -247,6 +285,7 @@ class History(BaseCallback):
             if bn is not None:
                 self.controller.obs_normalizer = ObsNormalizer.from_dict(bn)
 
+
 class Checkpoint(BaseCallback):
     """Save a resumable checkpoint between rollouts every ``freq`` timesteps."""
 
@@ -267,7 +306,6 @@ class Checkpoint(BaseCallback):
 
     def _on_step(self):
         return True
-
 
 
 class CurriculumProgress(BaseCallback):

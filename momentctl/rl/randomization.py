@@ -49,8 +49,10 @@ class ScaledBeta(ScalarLaw):
     def __post_init__(self):
         c, h, a = float(self.center), float(self.half_width), float(self.a)
         if not (np.isfinite(c) and np.isfinite(h) and h >= 0 and np.isfinite(a) and a > 0):
-            raise ValueError(f"ScaledBeta needs finite center, half_width >= 0 and a > 0, got {self.center}, "
-                             f"{self.half_width}, {self.a}")
+            raise ValueError(
+                f"ScaledBeta needs finite center, half_width >= 0 and a > 0, got {self.center}, "
+                f"{self.half_width}, {self.a}"
+            )
         if not c - h > 0:
             raise ValueError(f"ScaledBeta's support [{c - h}, {c + h}] must lie in (0, inf)")
         object.__setattr__(self, "center", c)
@@ -166,28 +168,41 @@ class DomainRandomization:
         """One PPO episode's draw (four uniform numbers from ``rng``, in a fixed order)."""
         u = rng.random(4)
         lerp = lambda r, x: r[0] + (r[1] - r[0]) * x  # noqa: E731
-        return EpisodeDraw(ScaledBeta(lerp(self.center, u[0]), lerp(self.half_width, u[1]), self.shape),
-                           lerp(self.measurement_noise, u[2]), lerp(self.actuation_noise, u[3]))
+        return EpisodeDraw(
+            ScaledBeta(lerp(self.center, u[0]), lerp(self.half_width, u[1]), self.shape),
+            lerp(self.measurement_noise, u[2]),
+            lerp(self.actuation_noise, u[3]),
+        )
 
     def draw_laws(self, rng: np.random.Generator) -> list[ScalarLaw]:
         """``pool`` laws of the family (APG's training laws)."""
         if self.laws == "scaled-beta":
-            return [ScaledBeta(rng.uniform(*self.center), rng.uniform(*self.half_width), self.shape)
-                    for _ in range(self.pool)]
+            return [
+                ScaledBeta(rng.uniform(*self.center), rng.uniform(*self.half_width), self.shape)
+                for _ in range(self.pool)
+            ]
         laws: list[ScalarLaw] = []
         for _ in range(self.pool):
             c = rng.uniform(*self.center)
             h = max(rng.uniform(*self.half_width), 1e-3)
             if rng.random() < self.truncnormal_fraction:
-                laws.append(TruncatedNormal(float(rng.uniform(c - h, c + h)), float(max(rng.uniform(*self.std), 1e-3)),
-                                            c - h, c + h))
+                laws.append(
+                    TruncatedNormal(
+                        float(rng.uniform(c - h, c + h)), float(max(rng.uniform(*self.std), 1e-3)), c - h, c + h
+                    )
+                )
             else:
                 laws.append(Uniform(c - h, c + h))
         return laws
 
     def to_dict(self) -> dict[str, Any]:
-        d = {"center": list(self.center), "half_width": list(self.half_width), "shape": self.shape,
-             "measurement_noise": list(self.measurement_noise), "actuation_noise": list(self.actuation_noise)}
+        d = {
+            "center": list(self.center),
+            "half_width": list(self.half_width),
+            "shape": self.shape,
+            "measurement_noise": list(self.measurement_noise),
+            "actuation_noise": list(self.actuation_noise),
+        }
         # The fields of APG's law kind only where they are not the defaults (PPO's records stay as they were).
         for f in ("laws", "std", "truncnormal_fraction", "nominal_fraction", "pool"):
             v, default = getattr(self, f), getattr(DomainRandomization, f)
@@ -198,8 +213,14 @@ class DomainRandomization:
 
 #: APG's training family (``train_apg(randomize=True)``): Uniform and TruncatedNormal laws around the design
 #: law, a quarter of the episodes at the task's own law, no noise.
-APG_FAMILY = DomainRandomization(center=(0.9, 1.1), half_width=(0.1, 0.35), measurement_noise=(0.0, 0.0),
-                                 actuation_noise=(0.0, 0.0), laws="uniform-truncnormal", nominal_fraction=0.25)
+APG_FAMILY = DomainRandomization(
+    center=(0.9, 1.1),
+    half_width=(0.1, 0.35),
+    measurement_noise=(0.0, 0.0),
+    actuation_noise=(0.0, 0.0),
+    laws="uniform-truncnormal",
+    nominal_fraction=0.25,
+)
 
 
 def as_randomization(r) -> DomainRandomization | None:

@@ -40,7 +40,9 @@ def wide_plan(task, signal, randomize, *, seed: int = 0, prefix: int = WIDE_PREF
     """
     mu0, _ = design_moments(task.swarm.beta)
     law = ScaledBeta(mu0, randomize.half_width[1], randomize.shape)
-    return law, plan_for_law(task, law, signal, prefix, initial_guess=signal, seed=seed, full_solve=False, **solve_kwargs)
+    return law, plan_for_law(
+        task, law, signal, prefix, initial_guess=signal, seed=seed, full_solve=False, **solve_kwargs
+    )
 
 
 def mean_gain_check(task, base, alt, randomize, *, n_mean: int = 13, n_spread: int = 9) -> dict:
@@ -83,8 +85,10 @@ def mean_gain_check(task, base, alt, randomize, *, n_mean: int = 13, n_spread: i
     f1 = np.linspace(randomize.half_width[0] / k / s0 - 1.0, randomize.half_width[1] / k / s0 - 1.0, n_spread)
     F0, F1 = np.meshgrid(f0, f1, indexing="ij")
     nodes = quadrature_nodes(task)
-    ens = [replace(task.swarm, beta=ScaledBeta(mu0 + s0 * x, s0 * (1.0 + y) * k, a)).quadrature(*nodes)
-           for x, y in zip(F0.ravel(), F1.ravel())]
+    ens = [
+        replace(task.swarm, beta=ScaledBeta(mu0 + s0 * x, s0 * (1.0 + y) * k, a)).quadrature(*nodes)
+        for x, y in zip(F0.ravel(), F1.ravel())
+    ]
     states0 = np.stack([e.states0 for e in ens])  # (cells, q, 3): the cells are batched like environments
     beta = np.stack([e.beta for e in ens])
     K = decision_step(task)
@@ -97,16 +101,18 @@ def mean_gain_check(task, base, alt, randomize, *, n_mean: int = 13, n_spread: i
         design = labels_from_moments(np.zeros_like(feats), mu0, s0, 1, tested=True)
         s = states0
         for step in range(task.n_steps):
-            u, v = scale_actions(held if step >= K else design, task.u_max, task.v_max, base, step, "plans", alt,
-                                 warp_from=K)
+            u, v = scale_actions(
+                held if step >= K else design, task.u_max, task.v_max, base, step, "plans", alt, warp_from=K
+            )
             s = unicycle_step(s, beta, u[:, None], v[:, None], task.tau)
         err.append([rkhs_sq_error(e.moments(x[:, :2], task.order), target, task.order) for e, x in zip(ens, s)])
     ratio = np.log(np.maximum(np.asarray(err[0]), 1e-300) / np.maximum(np.asarray(err[1]), 1e-300)).reshape(F0.shape)
     return {"f0": f0.tolist(), "f1": f1.tolist(), "log_ratio": ratio.tolist()}
 
 
-def plan_labels(law_features: np.ndarray, prior, n_tracked: int, *, tested: bool = False,
-                mean_check: dict | None = None) -> np.ndarray:
+def plan_labels(
+    law_features: np.ndarray, prior, n_tracked: int, *, tested: bool = False, mean_check: dict | None = None
+) -> np.ndarray:
     """Actions ``(..., 2)`` of ``residual="plans"`` that realize the law gate for the design law ``prior``
     (:func:`momentctl.latent.labels_from_moments` with its mean and std)."""
     return labels_from_moments(law_features, *design_moments(prior), n_tracked, tested=tested, mean_check=mean_check)

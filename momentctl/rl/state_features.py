@@ -115,9 +115,13 @@ def as_state_spec(spec) -> StateSpec | None:
     if isinstance(spec, dict):
         unknown = set(spec) - {"features", "moments", "nodes"}
         if unknown or "features" not in spec:
-            raise ValueError(f"observe_state dict needs 'features' and may have 'moments', 'nodes'; got keys {sorted(spec)}")
+            raise ValueError(
+                f"observe_state dict needs 'features' and may have 'moments', 'nodes'; got keys {sorted(spec)}"
+            )
         return StateSpec(spec["features"], spec.get("moments", "none"), spec.get("nodes", 8))
-    raise ValueError(f"observe_state must be None, a string such as 'sensitivity+cv', a dict or a StateSpec, got {spec!r}")
+    raise ValueError(
+        f"observe_state must be None, a string such as 'sensitivity+cv', a dict or a StateSpec, got {spec!r}"
+    )
 
 
 class StateTracker:
@@ -134,10 +138,14 @@ class StateTracker:
 
     def __init__(self, spec: StateSpec, task: Task, n: int = 1):
         if not isinstance(task.swarm.heading, Fixed):
-            raise ValueError(f"observe_state needs a fixed initial heading, task {task.name!r} has {task.swarm.heading!r}")
+            raise ValueError(
+                f"observe_state needs a fixed initial heading, task {task.name!r} has {task.swarm.heading!r}"
+            )
         if spec.moments in ("prediction", "cv") and task.swarm.coupling != "independent":
-            raise ValueError(f"observe_state moments={spec.moments!r} convolves with the initial pattern (the independent "
-                             f"reading); task {task.name!r} has coupling {task.swarm.coupling!r}: use 'none' or 'tracked'")
+            raise ValueError(
+                f"observe_state moments={spec.moments!r} convolves with the initial pattern (the independent "
+                f"reading); task {task.name!r} has coupling {task.swarm.coupling!r}: use 'none' or 'tracked'"
+            )
         self.spec, self.task, self.n = spec, task, int(n)
         self.order = task.order
         self.beta, self.weights = (np.asarray(a, dtype=float) for a in task.swarm.beta.quadrature(spec.nodes))
@@ -175,7 +183,12 @@ class StateTracker:
         self.turn = self.turn + u[:, 0] * tau
 
     def get_state(self) -> dict:
-        return {"states": self.states.tolist(), "turn": self.turn.tolist(), "offset": self.offset.tolist(), "tracked0": None if self.tracked0 is None else self.tracked0.tolist()}
+        return {
+            "states": self.states.tolist(),
+            "turn": self.turn.tolist(),
+            "offset": self.offset.tolist(),
+            "tracked0": None if self.tracked0 is None else self.tracked0.tolist(),
+        }
 
     def set_state(self, d: dict) -> None:
         self.states = np.array(d["states"], dtype=float)
@@ -204,13 +217,20 @@ class StateTracker:
             d = self.displacements / self.length
             return np.concatenate([d[..., 0], d[..., 1], np.cos(th), np.sin(th)], axis=-1)
         h = self.theta0 + self.offset + self.mu * self.turn
-        return np.concatenate([self.mean_displacement() / self.length, self.sensitivity() / self.length,
-                               np.stack([np.cos(h), np.sin(h)], axis=-1)], axis=-1)
+        return np.concatenate(
+            [
+                self.mean_displacement() / self.length,
+                self.sensitivity() / self.length,
+                np.stack([np.cos(h), np.sin(h)], axis=-1),
+            ],
+            axis=-1,
+        )
 
     def predicted_moments(self) -> np.ndarray:
         """The infinite design swarm's moments (n, K) on the G nodes (independent reading)."""
-        return convolve_moments(self._initial_moments, weighted_moments(self.displacements, self.weights, self.order),
-                                self.order)
+        return convolve_moments(
+            self._initial_moments, weighted_moments(self.displacements, self.weights, self.order), self.order
+        )
 
     def same_robots_moments(self) -> np.ndarray:
         """``(1/n_t) sum_i E_beta[phi(z0_i + d(beta))]``, (n, K): the tracked robots' expected moments given their start."""
@@ -242,7 +262,9 @@ class StateTracker:
         head = [] if m is None else [base[:, :K]]
         return np.concatenate(head + [f, base[:, K:]], axis=-1).astype(np.float32)
 
-    def observation_bounds(self, low: np.ndarray, high: np.ndarray, K: int, clip: float) -> tuple[np.ndarray, np.ndarray]:
+    def observation_bounds(
+        self, low: np.ndarray, high: np.ndarray, K: int, clip: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Observation-space bounds from the moment observation's ``low``/``high`` (moments first, then time)."""
         c = np.full(self.n_features, clip, dtype=np.float32)
         head = self.spec.moments != "none"

@@ -111,14 +111,23 @@ def _robust_plans(task: Task, plans: _Plans, rand, env_kwargs: dict, start: Star
     prefix = decision_step(task) if evidence else WIDE_PREFIX
     starts = start.wide_plan_starts
     try:
-        wide_law, plans.alt = wide_plan(task, plans.signal, rand, seed=seed, prefix=prefix,
-                                        **({} if starts is None else {"n_starts": check_positive_int(starts, "wide_plan_starts")}))
+        wide_law, plans.alt = wide_plan(
+            task,
+            plans.signal,
+            rand,
+            seed=seed,
+            prefix=prefix,
+            **({} if starts is None else {"n_starts": check_positive_int(starts, "wide_plan_starts")}),
+        )
         plans.record = {"law": [wide_law.center, wide_law.half_width, wide_law.a], "status": "ok"}
     except RuntimeError as exc:  # OCPSolveError included: the gate then has nothing to switch to
         plans.alt = plans.signal.clipped(task.u_max, task.v_max)
         plans.record = {"law": None, "status": f"failed, the second plan is the design plan ({exc})"[:300]}
-        warnings.warn(f"wide-law plan failed ({exc}); the robust policy's second plan is the design plan",
-                      RuntimeWarning, stacklevel=3)
+        warnings.warn(
+            f"wide-law plan failed ({exc}); the robust policy's second plan is the design plan",
+            RuntimeWarning,
+            stacklevel=3,
+        )
     if evidence and task.reading == "functional":
         # Under the functional reading the speed gain is not exact: applied only where the model says it helps.
         plans.mean_check = mean_gain_check(task, plans.signal, plans.alt, rand)
@@ -135,8 +144,9 @@ def _tensorboard_dir(tensorboard, log_dir: Path | None) -> str | None:
     try:
         import tensorboard as _tb  # noqa: F401  (an optional extra: checked before training starts)
     except ImportError:
-        raise ImportError("tensorboard=True needs the 'tensorboard' package, which is not installed "
-                          "(pip install tensorboard)") from None
+        raise ImportError(
+            "tensorboard=True needs the 'tensorboard' package, which is not installed (pip install tensorboard)"
+        ) from None
     return str(log_dir / "tb") if tensorboard is True else os.fspath(tensorboard)
 
 
@@ -147,21 +157,32 @@ def _zero_action_net(model) -> None:
         model.policy.action_net.bias.zero_()
 
 
-def _residual_start(model, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history, *,
-                    progress_bar: bool) -> Demonstrations:
+def _residual_start(
+    model, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history, *, progress_bar: bool
+) -> Demonstrations:
     """Zero the actor's output layer (the residual policy starts as the OCP) and fit the critic on OCP rollouts."""
     _zero_action_net(model)
     zeros = lambda o: np.zeros((o.shape[0], 2), dtype=np.float32)  # noqa: E731
-    d = ocp_rollouts(task, signal, n_sets, seed=seed + 1_000_000, gamma=gamma, policy=zeros, n_tracked=n_tracked,
-                     base_controls=signal, **env_kwargs)
+    d = ocp_rollouts(
+        task,
+        signal,
+        n_sets,
+        seed=seed + 1_000_000,
+        gamma=gamma,
+        policy=zeros,
+        n_tracked=n_tracked,
+        base_controls=signal,
+        **env_kwargs,
+    )
     d = Demonstrations(d.obs, np.zeros_like(d.actions), d.rewards, d.returns)  # residual labels: 0 = the OCP
     th.manual_seed(seed)
     history["bc_critic"] = behaviour_clone(model, d, epochs=epochs, seed=seed, actor=False, progress_bar=progress_bar)
     return d
 
 
-def _gated_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history, *,
-                 progress_bar: bool, alt) -> Demonstrations:
+def _gated_start(
+    model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history, *, progress_bar: bool, alt
+) -> Demonstrations:
     """Robust start with the gate in the policy: zero residual (the policy is the gate), critic fit on its own rollouts.
 
     Returns the rollouts labelled with the gate's actions (the cloning term of PPO then pulls the
@@ -169,27 +190,48 @@ def _gated_start(model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, 
     _zero_action_net(model)
     th.manual_seed(seed)  # (PPO's action noise afterwards starts from the seed, as after the residual start)
     pol = lambda o: ctrl.normalized_actions(o, deterministic=True)  # noqa: E731
-    own = ocp_rollouts(task, signal, n_sets, seed=seed + 1_500_000, gamma=gamma, policy=pol, n_tracked=n_tracked,
-                       base_controls=signal, alt_controls=alt, **env_kwargs)
-    history["bc_critic"] = behaviour_clone(model, own, epochs=epochs, seed=seed + 99, actor=False,
-                                           progress_bar=progress_bar)
+    own = ocp_rollouts(
+        task,
+        signal,
+        n_sets,
+        seed=seed + 1_500_000,
+        gamma=gamma,
+        policy=pol,
+        n_tracked=n_tracked,
+        base_controls=signal,
+        alt_controls=alt,
+        **env_kwargs,
+    )
+    history["bc_critic"] = behaviour_clone(
+        model, own, epochs=epochs, seed=seed + 99, actor=False, progress_bar=progress_bar
+    )
     return Demonstrations(own.obs, model.policy.mlp_extractor.gate(own.obs), own.rewards, own.returns)
 
 
-def _new_model(env, raw_env, task, plans: _Plans, n_tracked: int, gated: bool, ppo: dict, log_std, net_arch,
-               ppo_kwargs: dict):
+def _new_model(
+    env, raw_env, task, plans: _Plans, n_tracked: int, gated: bool, ppo: dict, log_std, net_arch, ppo_kwargs: dict
+):
     """A fresh PPO model (with the law gate inside the policy for the robust start)."""
     per_component = isinstance(log_std, tuple)
-    policy_kwargs = dict(net_arch=dict(pi=list(net_arch), vf=list(net_arch)),
-                         log_std_init=log_std[0] if per_component else log_std)
+    policy_kwargs = dict(
+        net_arch=dict(pi=list(net_arch), vf=list(net_arch)), log_std_init=log_std[0] if per_component else log_std
+    )
     policy_kwargs.update(ppo_kwargs.pop("policy_kwargs", {}))
     policy = "MlpPolicy"
     if gated:
         law = raw_env.scaling.law_slice
         evidence = raw_env.template.law_evidence
-        policy, policy_kwargs["gate"] = GatedResidualPolicy, GatePrior(
-            law.start, law.stop, *design_moments(task.swarm.beta), n_tracked, tested=evidence,
-            mean_check=plans.mean_check).to_dict()
+        policy, policy_kwargs["gate"] = (
+            GatedResidualPolicy,
+            GatePrior(
+                law.start,
+                law.stop,
+                *design_moments(task.swarm.beta),
+                n_tracked,
+                tested=evidence,
+                mean_check=plans.mean_check,
+            ).to_dict(),
+        )
     model = ppo_class()(policy, env, device="cpu", policy_kwargs=policy_kwargs, **ppo, **ppo_kwargs)
     if per_component:
         with th.no_grad():  # (the optimizer holds the parameter itself: set it in place)
@@ -197,8 +239,21 @@ def _new_model(env, raw_env, task, plans: _Plans, n_tracked: int, gated: bool, p
     return model
 
 
-def _run_start(name: str, model, ctrl, task, plans: _Plans, seed: int, gamma: float, n_tracked: int, env_kwargs: dict,
-               bc: dict, history: dict, resume, progress_bar: bool) -> None:
+def _run_start(
+    name: str,
+    model,
+    ctrl,
+    task,
+    plans: _Plans,
+    seed: int,
+    gamma: float,
+    n_tracked: int,
+    env_kwargs: dict,
+    bc: dict,
+    history: dict,
+    resume,
+    progress_bar: bool,
+) -> None:
     """The start strategy before PPO: a residual or gated start with its cloning data, or the resumed ones."""
     if name == "cold":
         return
@@ -217,7 +272,9 @@ def _run_start(name: str, model, ctrl, task, plans: _Plans, seed: int, gamma: fl
     model.set_cloning(obs, acts, bc["coef"], bc["steps"], 512, seed)
 
 
-def _learn(model, ctrl, raw_env, task, total_timesteps: int, history: dict, callbacks: list, resume, progress_bar) -> float:
+def _learn(
+    model, ctrl, raw_env, task, total_timesteps: int, history: dict, callbacks: list, resume, progress_bar
+) -> float:
     """PPO up to ``total_timesteps`` simulator steps (SB3 counts decisions); returns its wall time."""
     done = simulator_steps(model.num_timesteps, ctrl)
     n_dec = raw_env.template.n_decisions
@@ -225,8 +282,9 @@ def _learn(model, ctrl, raw_env, task, total_timesteps: int, history: dict, call
     if remaining <= 0:
         return 0.0
     t0 = time.perf_counter()
-    model.learn(remaining, callback=callbacks, progress_bar=progress_bar, reset_num_timesteps=resume is None,
-                tb_log_name="ppo")
+    model.learn(
+        remaining, callback=callbacks, progress_bar=progress_bar, reset_num_timesteps=resume is None, tb_log_name="ppo"
+    )
     return time.perf_counter() - t0
 
 
@@ -258,13 +316,22 @@ def _resolve(task: Task, cfg: PPOConfig, a: dict) -> _Run:
     start: StartConfig = getattr(cfg, name)
     pick = lambda key, default: default if a[key] is None else a[key]  # noqa: E731
     gamma = float(pick("gamma", start.gamma))
-    ppo = dict(learning_rate=pick("learning_rate", start.learning_rate),
-               batch_size=check_positive_int(pick("batch_size", start.batch_size), "batch_size"),
-               n_epochs=check_positive_int(pick("n_epochs", cfg.n_epochs), "n_epochs"),
-               gamma=gamma, gae_lambda=float(pick("gae_lambda", start.gae_lambda)),
-               clip_range=a["clip_range"], seed=a["seed"], verbose=a["verbose"])
-    bc = {"coef": float(pick("bc_coef", start.bc_coef)), "steps": a["bc_steps"], "n_sets": a["bc_n_sets"],
-          "epochs": check_positive_int(pick("bc_epochs", start.bc_epochs), "bc_epochs")}
+    ppo = dict(
+        learning_rate=pick("learning_rate", start.learning_rate),
+        batch_size=check_positive_int(pick("batch_size", start.batch_size), "batch_size"),
+        n_epochs=check_positive_int(pick("n_epochs", cfg.n_epochs), "n_epochs"),
+        gamma=gamma,
+        gae_lambda=float(pick("gae_lambda", start.gae_lambda)),
+        clip_range=a["clip_range"],
+        seed=a["seed"],
+        verbose=a["verbose"],
+    )
+    bc = {
+        "coef": float(pick("bc_coef", start.bc_coef)),
+        "steps": a["bc_steps"],
+        "n_sets": a["bc_n_sets"],
+        "epochs": check_positive_int(pick("bc_epochs", start.bc_epochs), "bc_epochs"),
+    }
     env_kwargs = _environment_kwargs(start, a["env_kwargs"], gamma, rand)
     log_dir = Path(a["log_dir"]) if a["log_dir"] is not None else None
     checkpoint_freq = a["checkpoint_freq"]
@@ -276,47 +343,90 @@ def _resolve(task: Task, cfg: PPOConfig, a: dict) -> _Run:
     plans = _Plans(as_control_signal(a["warm_start"], task) if warm else None)
     if env_kwargs.get("residual") == "plans":
         if (warm_correction != "gated" and a["resume"] is None) or rand is None or not warm:
-            raise ValueError("residual='plans' is the law-gated robust start: pass warm_start, randomize and "
-                             "warm_correction='gated'")
+            raise ValueError(
+                "residual='plans' is the law-gated robust start: pass warm_start, randomize and warm_correction='gated'"
+            )
         _robust_plans(task, plans, rand, env_kwargs, start, a["seed"])
-    if warm_correction == "gated" and (rand is None or not env_kwargs.get("observe_law")
-                                       or env_kwargs.get("residual", "add") != "plans"):
-        raise ValueError("warm_correction='gated' needs warm_start, randomize and env_kwargs with observe_law=True "
-                         "and residual='plans'")
-    return _Run(name, warm_correction, (cfg.normalize and not warm) if a["normalize"] is None else bool(a["normalize"]),
-                check_positive_int(pick("n_envs", start.n_envs), "n_envs"), gamma, ppo,
-                check_log_std(pick("log_std_init", start.log_std_init)), bc, env_kwargs,
-                as_heading_curriculum(a["heading_curriculum"]), log_dir, checkpoint_freq, plans)
+    if warm_correction == "gated" and (
+        rand is None or not env_kwargs.get("observe_law") or env_kwargs.get("residual", "add") != "plans"
+    ):
+        raise ValueError(
+            "warm_correction='gated' needs warm_start, randomize and env_kwargs with observe_law=True "
+            "and residual='plans'"
+        )
+    return _Run(
+        name,
+        warm_correction,
+        (cfg.normalize and not warm) if a["normalize"] is None else bool(a["normalize"]),
+        check_positive_int(pick("n_envs", start.n_envs), "n_envs"),
+        gamma,
+        ppo,
+        check_log_std(pick("log_std_init", start.log_std_init)),
+        bc,
+        env_kwargs,
+        as_heading_curriculum(a["heading_curriculum"]),
+        log_dir,
+        checkpoint_freq,
+        plans,
+    )
 
 
 def _build_env(task: Task, run: _Run, a: dict):
     """The training VecEnv (behind ``VecNormalize`` when asked), the raw one, and the settings a checkpoint and
     ``history["config"]`` record: ``(env, raw_env, env_config, settings)``."""
     warm = run.plans.signal is not None
-    raw_env = env = MomentLatentVecEnv(task, n_envs=run.n_envs, seed=a["seed"], n_tracked=a["n_tracked"],
-                                       base_controls=run.plans.signal, alt_controls=run.plans.alt,
-                                       heading_curriculum=run.curriculum, **run.env_kwargs)
+    raw_env = env = MomentLatentVecEnv(
+        task,
+        n_envs=run.n_envs,
+        seed=a["seed"],
+        n_tracked=a["n_tracked"],
+        base_controls=run.plans.signal,
+        alt_controls=run.plans.alt,
+        heading_curriculum=run.curriculum,
+        **run.env_kwargs,
+    )
     repeat = raw_env.template.action_repeat
     if warm and repeat > 1:
-        raise ValueError(f"action_repeat={repeat} is for cold starts; a warm start replays the OCP per simulator step "
-                         "(pass env_kwargs without action_repeat, or action_repeat=1)")
+        raise ValueError(
+            f"action_repeat={repeat} is for cold starts; a warm start replays the OCP per simulator step "
+            "(pass env_kwargs without action_repeat, or action_repeat=1)"
+        )
     ppo = run.ppo
-    ppo["n_steps"] = raw_env.template.n_decisions if a["n_steps"] is None else check_positive_int(a["n_steps"], "n_steps")
+    ppo["n_steps"] = (
+        raw_env.template.n_decisions if a["n_steps"] is None else check_positive_int(a["n_steps"], "n_steps")
+    )
     if run.normalize:
         env = VecNormalize(env, norm_obs=True, norm_reward=True, clip_obs=10.0, clip_reward=10.0, gamma=run.gamma)
     # A minibatch larger than the rollout would only be truncated (and SB3 warns).
     ppo["batch_size"] = min(ppo["batch_size"], run.n_envs * ppo["n_steps"])
-    env_config = {"task": task.name, "n_envs": run.n_envs, "n_tracked": a["n_tracked"], "env_kwargs": run.env_kwargs,
-                  "seed": a["seed"], "warm_start": warm, "n_steps": ppo["n_steps"],
-                  "heading_curriculum": None if run.curriculum is None else run.curriculum.to_dict()}
+    env_config = {
+        "task": task.name,
+        "n_envs": run.n_envs,
+        "n_tracked": a["n_tracked"],
+        "env_kwargs": run.env_kwargs,
+        "seed": a["seed"],
+        "warm_start": warm,
+        "n_steps": ppo["n_steps"],
+        "heading_curriculum": None if run.curriculum is None else run.curriculum.to_dict(),
+    }
     lr, log_std = ppo["learning_rate"], run.log_std
-    settings = {**env_config, "learning_rate": lr if not callable(lr) else "schedule",
-                # (pairs as lists: the settings are compared with their JSON copy on resume)
-                "log_std_init": list(log_std) if isinstance(log_std, tuple) else log_std,
-                "net_arch": list(a["net_arch"]), "batch_size": ppo["batch_size"], "n_epochs": ppo["n_epochs"],
-                "gamma": run.gamma, "gae_lambda": ppo["gae_lambda"], "clip_range": a["clip_range"],
-                "bc_coef": run.bc["coef"] if warm else None, "config_name": a["config"], "normalize": run.normalize,
-                "start": run.name, "warm_correction": run.warm_correction}
+    settings = {
+        **env_config,
+        "learning_rate": lr if not callable(lr) else "schedule",
+        # (pairs as lists: the settings are compared with their JSON copy on resume)
+        "log_std_init": list(log_std) if isinstance(log_std, tuple) else log_std,
+        "net_arch": list(a["net_arch"]),
+        "batch_size": ppo["batch_size"],
+        "n_epochs": ppo["n_epochs"],
+        "gamma": run.gamma,
+        "gae_lambda": ppo["gae_lambda"],
+        "clip_range": a["clip_range"],
+        "bc_coef": run.bc["coef"] if warm else None,
+        "config_name": a["config"],
+        "normalize": run.normalize,
+        "start": run.name,
+        "warm_correction": run.warm_correction,
+    }
     return env, raw_env, env_config, settings
 
 
@@ -333,17 +443,28 @@ def train_ppo(
     checkpoint_freq: int | None = None,
     resume: str | os.PathLike | None = None,
     tensorboard: bool | str | os.PathLike = False,
-    n_tracked: int = 30, env_kwargs: dict | None = None,
+    n_tracked: int = 30,
+    env_kwargs: dict | None = None,
     learning_rate: float | Callable | None = None,
     log_std_init: float | tuple[float, float] | None = None,
     net_arch: tuple[int, ...] = (64, 64, 64),
-    n_steps: int | None = None, batch_size: int | None = None, n_epochs: int | None = None,
-    gamma: float | None = None, gae_lambda: float | None = None, clip_range: float = 0.2,
-    bc_coef: float | None = None, bc_n_sets: int = 256, bc_epochs: int | None = None, bc_steps: int = 20,
-    eval_freq: int = 4, eval_sets: int = 16, select_best: bool = True,
+    n_steps: int | None = None,
+    batch_size: int | None = None,
+    n_epochs: int | None = None,
+    gamma: float | None = None,
+    gae_lambda: float | None = None,
+    clip_range: float = 0.2,
+    bc_coef: float | None = None,
+    bc_n_sets: int = 256,
+    bc_epochs: int | None = None,
+    bc_steps: int = 20,
+    eval_freq: int = 4,
+    eval_sets: int = 16,
+    select_best: bool = True,
     verbose: int = 0,
     config: str = "default",
-    normalize: bool | None = None, randomize=None,
+    normalize: bool | None = None,
+    randomize=None,
     warm_correction: str | bool | None = None,
     heading_curriculum=None,
     **ppo_kwargs: Any,
@@ -433,25 +554,62 @@ def train_ppo(
         check_resume_settings(resume, resume_state["config"], ctrl.history.get("config") or {}, settings)
         model, history = ctrl.model, ctrl.history
     else:
-        model = _new_model(env, raw_env, task, run.plans, n_tracked, run.name == "robust_law", run.ppo, run.log_std,
-                           net_arch, ppo_kwargs)
+        model = _new_model(
+            env,
+            raw_env,
+            task,
+            run.plans,
+            n_tracked,
+            run.name == "robust_law",
+            run.ppo,
+            run.log_std,
+            net_arch,
+            ppo_kwargs,
+        )
     t = raw_env.template
-    ctrl = PPOController(model, task, raw_env.scaling, n_tracked, history=history, base_controls=run.plans.signal,
-                         obs_normalizer=env if run.normalize else None, residual=t.residual,
-                         action_repeat=t.action_repeat, alt_controls=run.plans.alt, heading=t.features.heading,
-                         law_evidence=t.law_evidence, observe_state=t.observe_state)
+    ctrl = PPOController(
+        model,
+        task,
+        raw_env.scaling,
+        n_tracked,
+        history=history,
+        base_controls=run.plans.signal,
+        obs_normalizer=env if run.normalize else None,
+        residual=t.residual,
+        action_repeat=t.action_repeat,
+        alt_controls=run.plans.alt,
+        heading=t.features.heading,
+        law_evidence=t.law_evidence,
+        observe_state=t.observe_state,
+    )
     history = ctrl.history
     if run.plans.record is not None:
         history.setdefault("wide_plan", run.plans.record)
     history.setdefault("config", settings)
 
     t_warm = time.perf_counter()
-    _run_start(run.name, model, ctrl, task, run.plans, seed, run.gamma, n_tracked, run.env_kwargs, run.bc, history,
-               resume, progress_bar)
+    _run_start(
+        run.name,
+        model,
+        ctrl,
+        task,
+        run.plans,
+        seed,
+        run.gamma,
+        n_tracked,
+        run.env_kwargs,
+        run.bc,
+        history,
+        resume,
+        progress_bar,
+    )
     # Where a training's time goes (benchmarks/bench_rl.py --train-speed): the learner's own OCP solves,
     # its warm start (rollouts + critic fit), PPO itself (rollouts, updates, periodic evaluations).
-    timing = {"plans_s": float(run.plans.record["solve_s"]) if run.plans.record is not None else 0.0,
-              "warm_start_s": time.perf_counter() - t_warm, "learn_s": 0.0}
+    timing = {
+        "plans_s": float(run.plans.record["solve_s"]) if run.plans.record is not None else 0.0,
+        "warm_start_s": time.perf_counter() - t_warm,
+        "learn_s": 0.0,
+    }
     if resume_state is not None:
         restore_train_state(model, ctrl, env, resume, resume_state, run.normalize, run.n_envs)
     cbs = [History(ctrl, eval_freq, eval_sets, seed + 2_000_000, run.env_kwargs, history, select_best)]
@@ -503,7 +661,9 @@ def train_both_sides(train, task, total_timesteps: int, curriculum: dict, kwargs
             raise ValueError(f"resume {str(resume)!r}: no such checkpoint file")
         saved = (read_train_state(resume)["config"].get("heading_curriculum") or {}).get("sign")
         if saved not in (1, -1):
-            raise ValueError(f"resume {resume}: not a checkpoint of a two-sided heading curriculum run (no side stored)")
+            raise ValueError(
+                f"resume {resume}: not a checkpoint of a two-sided heading curriculum run (no side stored)"
+            )
         resumed_sign = int(saved)
         if log_dir is None:  # the checkpoint sits in log_dir/side<s>/checkpoints
             log_dir = Path(resume).resolve().parent.parent.parent
@@ -514,29 +674,50 @@ def train_both_sides(train, task, total_timesteps: int, curriculum: dict, kwargs
         side_dir = None if log_dir is None else Path(log_dir) / f"side{sign:+d}"
         side_tb = tb if tb is False or tb is None else (True if tb is True else Path(tb) / f"side{sign:+d}")
         if sign == resumed_sign:
-            ctrl = train(task, steps[sign], heading_curriculum={**curriculum, "sign": sign}, log_dir=side_dir,
-                         resume=resume, tensorboard=side_tb, **kwargs)
+            ctrl = train(
+                task,
+                steps[sign],
+                heading_curriculum={**curriculum, "sign": sign},
+                log_dir=side_dir,
+                resume=resume,
+                tensorboard=side_tb,
+                **kwargs,
+            )
         elif resume is not None and side_dir is not None and (side_dir / "final.zip").is_file():
             ctrl = PPOController.load(side_dir / "final.zip", task)
         else:
-            ctrl = train(task, steps[sign], heading_curriculum={**curriculum, "sign": sign}, log_dir=side_dir,
-                         tensorboard=side_tb, **kwargs)
+            ctrl = train(
+                task,
+                steps[sign],
+                heading_curriculum={**curriculum, "sign": sign},
+                log_dir=side_dir,
+                tensorboard=side_tb,
+                **kwargs,
+            )
         sel = ctrl.history.get("selected")
         if final_only:
-            scores[sign] = float(evaluate_policy_batch(ctrl, int(kwargs.get("eval_sets", 16)),
-                                                       int(kwargs.get("seed", 0)) + 2_000_000)["swarm_final_ratio"])
+            scores[sign] = float(
+                evaluate_policy_batch(ctrl, int(kwargs.get("eval_sets", 16)), int(kwargs.get("seed", 0)) + 2_000_000)[
+                    "swarm_final_ratio"
+                ]
+            )
         else:
             scores[sign] = float(sel["swarm_final_ratio"] if sel else ctrl.history["evals"][-1]["swarm_final_ratio"])
         out[sign] = ctrl
     best = min(scores, key=lambda s: (scores[s], -s))
     ctrl = out[best]
-    ctrl.history["sides"] = {"scores": {str(s): v for s, v in scores.items()}, "chosen": best,
-                             "timesteps": {"1": half, "-1": int(total_timesteps) - half},
-                             "wall_s": sum(c.history.get("wall_s", 0.0) for c in out.values()),
-                             "timing": {str(s): c.history.get("timing", {}) for s, c in out.items()}}
+    ctrl.history["sides"] = {
+        "scores": {str(s): v for s, v in scores.items()},
+        "chosen": best,
+        "timesteps": {"1": half, "-1": int(total_timesteps) - half},
+        "wall_s": sum(c.history.get("wall_s", 0.0) for c in out.values()),
+        "timing": {str(s): c.history.get("timing", {}) for s, c in out.items()},
+    }
     # The call trained both sides: its time split is the sum of theirs.
     keys = {k for c in out.values() for k, v in c.history.get("timing", {}).items() if isinstance(v, (int, float))}
-    ctrl.history["timing"] = {k: sum(float(c.history.get("timing", {}).get(k) or 0.0) for c in out.values()) for k in keys}
+    ctrl.history["timing"] = {
+        k: sum(float(c.history.get("timing", {}).get(k) or 0.0) for c in out.values()) for k in keys
+    }
     if log_dir is not None:
         ctrl.save(Path(log_dir) / "final.zip")
         write_json(Path(log_dir) / "history.json", "momentctl.rl.history", 1, {"history": ctrl.history})

@@ -54,7 +54,9 @@ class MomentLatentVecEnv(VecEnv):
         (:class:`~momentctl.rl.features.ObservationFeatures`).
     """
 
-    def __init__(self, task: Task | str = "circle-to-circle", n_envs: int = 16, seed: int | None = None, **env_kwargs: Any):
+    def __init__(
+        self, task: Task | str = "circle-to-circle", n_envs: int = 16, seed: int | None = None, **env_kwargs: Any
+    ):
         n_envs = check_positive_int(n_envs, "n_envs")
         # One template env validates the arguments and holds the spaces, scaling and reward.
         self.template = MomentLatentEnv(task, **env_kwargs)
@@ -63,10 +65,15 @@ class MomentLatentVecEnv(VecEnv):
         t = self.template
         self.task, self.n_tracked, self.order = t.task, t.n_tracked, t.order
         self.n_robots = t.n_population or t.n_tracked
-        self.features = ObservationFeatures(self.task, t.features.scaling, n_envs,
-                                            observe_law="evidence" if t.law_evidence else t.observe_law,
-                                            observe_moments=t.observe_moments, observe_heading=t.observe_heading,
-                                            observe_state=t.observe_state)
+        self.features = ObservationFeatures(
+            self.task,
+            t.features.scaling,
+            n_envs,
+            observe_law="evidence" if t.law_evidence else t.observe_law,
+            observe_moments=t.observe_moments,
+            observe_heading=t.observe_heading,
+            observe_state=t.observe_state,
+        )
         self.scaling = t.scaling
         self._rngs: list[np.random.Generator] = [None] * n_envs  # type: ignore[list-item]
         self.states = np.zeros((n_envs, self.n_robots, 3))
@@ -92,7 +99,8 @@ class MomentLatentVecEnv(VecEnv):
         swarm = self.task.swarm
         if self.randomize is not None:
             swarm, self.swarm_beta[i], self.measurement_noise[i], self.actuation_noise[i] = randomized_episode(
-                self.randomize, swarm, self.ensemble, self.template.swarm_nodes, self._rngs[i])
+                self.randomize, swarm, self.ensemble, self.template.swarm_nodes, self._rngs[i]
+            )
         robots = swarm.sample(self.n_robots, self._rngs[i])
         self.states[i] = robots.states
         self.beta[i] = robots.beta
@@ -140,7 +148,9 @@ class MomentLatentVecEnv(VecEnv):
         states = np.array(states, dtype=float)
         beta = np.array(beta, dtype=float)
         if states.shape != self.states.shape or beta.shape != self.beta.shape:
-            raise ValueError(f"states/beta must have shapes {self.states.shape}/{self.beta.shape}, got {states.shape}/{beta.shape}")
+            raise ValueError(
+                f"states/beta must have shapes {self.states.shape}/{self.beta.shape}, got {states.shape}/{beta.shape}"
+            )
         self.states, self.beta, self.step_index = states, beta, 0
         self.swarm_states[:] = self.ensemble.states0
         self.features.offset[:] = 0.0
@@ -171,11 +181,21 @@ class MomentLatentVecEnv(VecEnv):
         # Action repeat: the decision is held for up to k simulator steps, their rewards summed.
         n_sub = min(t.action_repeat, self.task.n_steps - self.step_index)
         for sub in range(n_sub):
-            u, v = scale_actions(actions, self.task.u_max, self.task.v_max, t.base_controls, self.step_index, t.residual,
-                                 t.alt_controls, t.warp_from)
+            u, v = scale_actions(
+                actions,
+                self.task.u_max,
+                self.task.v_max,
+                t.base_controls,
+                self.step_index,
+                t.residual,
+                t.alt_controls,
+                t.warp_from,
+            )
             ui, vi = u[:, None], v[:, None]
             if self.randomize is not None:
-                eps = self.actuation_noise[:, None, None] * np.stack([r.standard_normal((2, self.n_robots)) for r in self._rngs])
+                eps = self.actuation_noise[:, None, None] * np.stack(
+                    [r.standard_normal((2, self.n_robots)) for r in self._rngs]
+                )
                 ui, vi = ui * (1 + eps[:, 0]), vi * (1 + eps[:, 1])
             self.states = unicycle_step(self.states, self.beta, ui, vi, self.task.tau)
             self.swarm_states = unicycle_step(self.swarm_states, self.swarm_beta, u[:, None], v[:, None], self.task.tau)
@@ -226,8 +246,10 @@ class MomentLatentVecEnv(VecEnv):
         self._returns += rewards
         errors = rkhs_sq_error(m, t.target_moments, self.order)
         sw_errors = rkhs_sq_error(m_swarm, t.target_moments, self.order)
-        infos: list[dict] = [{"rkhs_error": float(e), "u": float(a), "v": float(b), "swarm_rkhs_error": float(es)}
-                             for e, a, b, es in zip(errors, u, v, sw_errors)]
+        infos: list[dict] = [
+            {"rkhs_error": float(e), "u": float(a), "v": float(b), "swarm_rkhs_error": float(es)}
+            for e, a, b, es in zip(errors, u, v, sw_errors)
+        ]
         if t.n_population is not None:
             for info, e in zip(infos, rkhs_sq_error(m_pop, t.target_moments, self.order)):
                 info["population_rkhs_error"] = float(e)
@@ -277,16 +299,22 @@ class MomentLatentVecEnv(VecEnv):
 
     # Generator state, for checkpoints that resume bit-for-bit.
     def get_state(self) -> dict:
-        return {"rng": [r.bit_generator.state if r is not None else None for r in self._rngs],
-                "states": self.states.tolist(), "beta": self.beta.tolist(), "step_index": self.step_index,
-                "swarm_states": self.swarm_states.tolist(),
-                "returns": self._returns.tolist(), "swarm_beta": self.swarm_beta.tolist(),
-                "measurement_noise": self.measurement_noise.tolist(), "actuation_noise": self.actuation_noise.tolist(),
-                # A noisy observation cannot be recomputed without drawing again: store it.
-                "last_obs": self._last_obs.tolist(),
-                "curriculum_progress": self.curriculum_progress,
-                # The filter's state is rebuilt by replaying what it saw since the episodes began.
-                "features": self.features.get_state()}
+        return {
+            "rng": [r.bit_generator.state if r is not None else None for r in self._rngs],
+            "states": self.states.tolist(),
+            "beta": self.beta.tolist(),
+            "step_index": self.step_index,
+            "swarm_states": self.swarm_states.tolist(),
+            "returns": self._returns.tolist(),
+            "swarm_beta": self.swarm_beta.tolist(),
+            "measurement_noise": self.measurement_noise.tolist(),
+            "actuation_noise": self.actuation_noise.tolist(),
+            # A noisy observation cannot be recomputed without drawing again: store it.
+            "last_obs": self._last_obs.tolist(),
+            "curriculum_progress": self.curriculum_progress,
+            # The filter's state is rebuilt by replaying what it saw since the episodes began.
+            "features": self.features.get_state(),
+        }
 
     def set_state(self, state: dict) -> np.ndarray:
         for i, s in enumerate(state["rng"]):

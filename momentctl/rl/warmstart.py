@@ -68,8 +68,10 @@ def as_control_signal(warm_start, task: Task) -> ControlSignal:
     if not isinstance(signal, ControlSignal) and hasattr(signal, "controls"):
         signal = signal.controls
     if not isinstance(signal, ControlSignal):
-        raise TypeError(f"warm_start must be a ControlSignal or have a .controls ControlSignal (e.g. an OCPSolution), "
-                        f"got {type(warm_start).__name__}")
+        raise TypeError(
+            f"warm_start must be a ControlSignal or have a .controls ControlSignal (e.g. an OCPSolution), "
+            f"got {type(warm_start).__name__}"
+        )
     if signal.n_steps != task.n_steps or not np.allclose(signal.times, task.times):
         signal = signal.resample(task.times)
     return signal
@@ -89,8 +91,17 @@ def discounted_returns(rewards: np.ndarray, gamma: float, terminal_weight: float
     return out
 
 
-def ocp_rollouts(task: Task, signal: ControlSignal, n_sets: int = 256, *, seed: int = 0, gamma: float = 0.995,
-                 action_noise: float = 0.0, policy=None, **env_kwargs) -> Demonstrations:
+def ocp_rollouts(
+    task: Task,
+    signal: ControlSignal,
+    n_sets: int = 256,
+    *,
+    seed: int = 0,
+    gamma: float = 0.995,
+    action_noise: float = 0.0,
+    policy=None,
+    **env_kwargs,
+) -> Demonstrations:
     """Run ``n_sets`` fresh tracked sets and label every visited observation with the OCP's action.
 
     By default the OCP signal itself is executed. With ``action_noise`` the executed action is
@@ -149,8 +160,9 @@ def policy_mean_action(policy):
     """``obs -> mean action`` of an SB3 actor-critic policy without building its distribution: the same
     operations as ``policy.get_distribution(obs).distribution.mean`` (bit-identical values and gradients),
     which the cloning steps call tens of thousands of times."""
-    if (type(policy).get_distribution is not ActorCriticPolicy.get_distribution
-            or not isinstance(policy.action_dist, DiagGaussianDistribution)):
+    if type(policy).get_distribution is not ActorCriticPolicy.get_distribution or not isinstance(
+        policy.action_dist, DiagGaussianDistribution
+    ):
         return lambda o: policy.get_distribution(o).distribution.mean
 
     def mean_action(o):
@@ -161,9 +173,18 @@ def policy_mean_action(policy):
     return mean_action
 
 
-def behaviour_clone(model, demos: Demonstrations, *, epochs: int = 30, batch_size: int = 512,
-                    learning_rate: float = 1e-3, critic: bool = True, actor: bool = True, seed: int = 0,
-                    progress_bar: bool = False) -> dict:
+def behaviour_clone(
+    model,
+    demos: Demonstrations,
+    *,
+    epochs: int = 30,
+    batch_size: int = 512,
+    learning_rate: float = 1e-3,
+    critic: bool = True,
+    actor: bool = True,
+    seed: int = 0,
+    progress_bar: bool = False,
+) -> dict:
     """Fit the actor's mean action to the OCP actions and (optionally) the critic to the returns.
 
     Parameters
@@ -222,7 +243,7 @@ def behaviour_clone(model, demos: Demonstrations, *, epochs: int = 30, batch_siz
     for _ in it:
         perm = rng.permutation(n)
         for start in range(0, n, batch_size):
-            idx = th.as_tensor(perm[start:start + batch_size])
+            idx = th.as_tensor(perm[start : start + batch_size])
             loss = th.mean((mean_action(obs_t[idx]) - acts_t[idx]) ** 2) if actor else 0.0
             if critic:
                 loss = loss + th.mean((policy.predict_values(obs_t[idx]).flatten() - rets_t[idx]) ** 2) / ret_scale

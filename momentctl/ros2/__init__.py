@@ -27,5 +27,17 @@ from .bag import (
 )
 from .node_logic import BroadcastTwist, SwarmCommander, twist_for
 
-__all__ = ["BroadcastTwist", "SwarmCommander", "twist_for", "ROS2Export", "export_ros2", "broadcast_commands",
-           "robot_streams", "write_command_bag", "read_sidecar", "Distro", "DISTROS", "DEFAULT_DISTRO"]
+__all__ = [
+    "BroadcastTwist",
+    "SwarmCommander",
+    "twist_for",
+    "ROS2Export",
+    "export_ros2",
+    "broadcast_commands",
+    "robot_streams",
+    "write_command_bag",
+    "read_sidecar",
+    "Distro",
+    "DISTROS",
+    "DEFAULT_DISTRO",
+]

@@ -60,9 +60,21 @@ from ..sim3d.scale import DEFAULT_SCALE, Scale, robot_commands
 from ..simulate import unicycle_step
 from ..swarm import Robots
 
-__all__ = ["ROS2Export", "Distro", "DISTROS", "DEFAULT_DISTRO", "broadcast_commands", "robot_streams",
-           "write_command_bag", "export_ros2", "read_sidecar", "write_robots_yaml", "SIDECAR_FORMAT", "TWIST",
-           "TWIST_STAMPED"]
+__all__ = [
+    "ROS2Export",
+    "Distro",
+    "DISTROS",
+    "DEFAULT_DISTRO",
+    "broadcast_commands",
+    "robot_streams",
+    "write_command_bag",
+    "export_ros2",
+    "read_sidecar",
+    "write_robots_yaml",
+    "SIDECAR_FORMAT",
+    "TWIST",
+    "TWIST_STAMPED",
+]
 
 SIDECAR_FORMAT = "momentctl.ros2.export"
 _SIDECAR_VERSION = 2
@@ -125,8 +137,17 @@ def _rosbags():
         raise ImportError("momentctl.ros2 needs rosbags: pip install 'momentctl[ros2]' (rosbags>=0.10)") from exc
     zero = QosTime(0, 0)  # RMW_DURATION_UNSPECIFIED: the middleware's default (no deadline, lifespan, lease)
     # what a cmd_vel publisher offers (rclcpp's default: reliable, volatile, keep last 10)
-    qos = Qos(QosHistory.KEEP_LAST, 10, QosReliability.RELIABLE, QosDurability.VOLATILE, zero, zero,
-              QosLiveliness.AUTOMATIC, zero, False)
+    qos = Qos(
+        QosHistory.KEEP_LAST,
+        10,
+        QosReliability.RELIABLE,
+        QosDurability.VOLATILE,
+        zero,
+        zero,
+        QosLiveliness.AUTOMATIC,
+        zero,
+        False,
+    )
     return Writer, StoragePlugin, lambda name: get_typestore(Stores(name)), qos
 
 
@@ -139,8 +160,9 @@ def _topics(topic: str, n: int) -> list[str]:
     return names
 
 
-def robot_streams(signal: ControlSignal, gain=None, *, scale: Scale = DEFAULT_SCALE, spec: BurgerSpec = BURGER,
-                  saturate: bool = True) -> dict[str, np.ndarray]:
+def robot_streams(
+    signal: ControlSignal, gain=None, *, scale: Scale = DEFAULT_SCALE, spec: BurgerSpec = BURGER, saturate: bool = True
+) -> dict[str, np.ndarray]:
     """The robot-unit commands a broadcast becomes on each Burger.
 
     Parameters
@@ -174,13 +196,19 @@ def robot_streams(signal: ControlSignal, gain=None, *, scale: Scale = DEFAULT_SC
         bad = robot_commands(U.ravel(), V.ravel(), spec)[4].reshape(U.shape)
         i, l = (int(a[0]) for a in np.nonzero(bad))
         raise ValueError(f"step {l}{f' (robot {i}, gain {g[i]:.4g})' if g.size > 1 else ''}: {exc}") from None
-    return {"time_s": np.asarray(signal.times[:-1], dtype=float) * scale.time,
-            "linear_x": v.reshape(U.shape), "angular_z": u.reshape(U.shape),
-            "requested_linear_x": V, "requested_angular_z": U, "saturated": sat.reshape(U.shape)}
+    return {
+        "time_s": np.asarray(signal.times[:-1], dtype=float) * scale.time,
+        "linear_x": v.reshape(U.shape),
+        "angular_z": u.reshape(U.shape),
+        "requested_linear_x": V,
+        "requested_angular_z": U,
+        "saturated": sat.reshape(U.shape),
+    }
 
 
-def broadcast_commands(signal: ControlSignal, *, scale: Scale = DEFAULT_SCALE, spec: BurgerSpec = BURGER,
-                       saturate: bool = True) -> dict[str, np.ndarray]:
+def broadcast_commands(
+    signal: ControlSignal, *, scale: Scale = DEFAULT_SCALE, spec: BurgerSpec = BURGER, saturate: bool = True
+) -> dict[str, np.ndarray]:
     """The one stream every Burger gets from a broadcast (no per-robot gain).
 
     Returns
@@ -188,8 +216,10 @@ def broadcast_commands(signal: ControlSignal, *, scale: Scale = DEFAULT_SCALE, s
     dict of ndarray, each shape (N,)
         As :func:`robot_streams` for one robot, plus ``u`` / ``v`` (applied, paper units).
     """
-    c = {k: (v if k == "time_s" else v[0]) for k, v in robot_streams(signal, scale=scale, spec=spec,
-                                                                      saturate=saturate).items()}
+    c = {
+        k: (v if k == "time_s" else v[0])
+        for k, v in robot_streams(signal, scale=scale, spec=spec, saturate=saturate).items()
+    }
     c["u"], c["v"] = scale.to_paper(c["angular_z"], c["linear_x"])
     return c
 
@@ -197,14 +227,27 @@ def broadcast_commands(signal: ControlSignal, *, scale: Scale = DEFAULT_SCALE, s
 def _v5_metadata(doc: dict) -> dict:
     """rosbags' version-8 ``rosbag2_bagfile_information`` -> the version-5 fields Humble decodes."""
     info = doc["rosbag2_bagfile_information"]
-    topics = [{"topic_metadata": {k: t["topic_metadata"][k] for k in ("name", "type", "serialization_format",
-                                                                       "offered_qos_profiles")},
-               "message_count": t["message_count"]} for t in info["topics_with_message_count"]]
+    topics = [
+        {
+            "topic_metadata": {
+                k: t["topic_metadata"][k] for k in ("name", "type", "serialization_format", "offered_qos_profiles")
+            },
+            "message_count": t["message_count"],
+        }
+        for t in info["topics_with_message_count"]
+    ]
     keep = ("storage_identifier", "duration", "starting_time", "message_count")
-    return {"rosbag2_bagfile_information": {
-        "version": 5, **{k: info[k] for k in keep}, "topics_with_message_count": topics,
-        "compression_format": info["compression_format"], "compression_mode": info["compression_mode"],
-        "relative_file_paths": info["relative_file_paths"], "files": info["files"]}}
+    return {
+        "rosbag2_bagfile_information": {
+            "version": 5,
+            **{k: info[k] for k in keep},
+            "topics_with_message_count": topics,
+            "compression_format": info["compression_format"],
+            "compression_mode": info["compression_mode"],
+            "relative_file_paths": info["relative_file_paths"],
+            "files": info["files"],
+        }
+    }
 
 
 def _to_humble(bag: Path) -> None:
@@ -229,10 +272,20 @@ def _to_humble(bag: Path) -> None:
         con.close()
 
 
-def write_command_bag(path, commands: dict[str, np.ndarray], duration_s: float, n_robots: int, *,
-                      distro: str | Distro = DEFAULT_DISTRO, stamped: bool | None = None,
-                      frame_id: str = DEFAULT_FRAME_ID, topic: str = DEFAULT_TOPIC, rate_hz: float | None = 10.0,
-                      start_ns: int = 0, overwrite: bool = False) -> dict:
+def write_command_bag(
+    path,
+    commands: dict[str, np.ndarray],
+    duration_s: float,
+    n_robots: int,
+    *,
+    distro: str | Distro = DEFAULT_DISTRO,
+    stamped: bool | None = None,
+    frame_id: str = DEFAULT_FRAME_ID,
+    topic: str = DEFAULT_TOPIC,
+    rate_hz: float | None = 10.0,
+    start_ns: int = 0,
+    overwrite: bool = False,
+) -> dict:
     """Write commands (from :func:`robot_streams` or :func:`broadcast_commands`) as a rosbag2 folder.
 
     Parameters
@@ -301,12 +354,15 @@ def write_command_bag(path, commands: dict[str, np.ndarray], duration_s: float, 
     Vector3 = T["geometry_msgs/msg/Vector3"]
 
     def message(i: int, j: int, stamp: int):
-        tw = T[TWIST](linear=Vector3(x=float(lin[i, j]), y=0.0, z=0.0), angular=Vector3(x=0.0, y=0.0, z=float(ang[i, j])))
+        tw = T[TWIST](
+            linear=Vector3(x=float(lin[i, j]), y=0.0, z=0.0), angular=Vector3(x=0.0, y=0.0, z=float(ang[i, j]))
+        )
         if not stamped:
             return tw
-        hdr = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=int(stamp // 1_000_000_000),
-                                                                              nanosec=int(stamp % 1_000_000_000)),
-                                       frame_id=frame_id)
+        hdr = T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=int(stamp // 1_000_000_000), nanosec=int(stamp % 1_000_000_000)),
+            frame_id=frame_id,
+        )
         return T[TWIST_STAMPED](header=hdr, twist=tw)
 
     # one serialization per distinct (stream, command) when robots share the stream (the broadcast)
@@ -335,8 +391,14 @@ def write_command_bag(path, commands: dict[str, np.ndarray], duration_s: float, 
         os.replace(tmp, path)
     finally:
         shutil.rmtree(tmpdir, ignore_errors=True)
-    return {"topics": topics, "msgtype": msgtype, "storage": d.storage, "metadata_version": d.metadata_version,
-            "messages_per_topic": int(ns.size), "timestamps_ns": ns}
+    return {
+        "topics": topics,
+        "msgtype": msgtype,
+        "storage": d.storage,
+        "metadata_version": d.metadata_version,
+        "messages_per_topic": int(ns.size),
+        "timestamps_ns": ns,
+    }
 
 
 @dataclass(frozen=True)
@@ -380,7 +442,9 @@ class ROS2Export:
     physics: dict | None = None
 
 
-def _signal_for(task, controller, robots: Robots, rng: np.random.Generator, n_tracked: int) -> tuple[ControlSignal, str]:
+def _signal_for(
+    task, controller, robots: Robots, rng: np.random.Generator, n_tracked: int
+) -> tuple[ControlSignal, str]:
     """An open-loop signal from a ControlSignal or a closed-loop policy run on the kinematic model."""
     if isinstance(controller, ControlSignal):
         return controller, "open-loop signal"
@@ -389,8 +453,10 @@ def _signal_for(task, controller, robots: Robots, rng: np.random.Generator, n_tr
     if not isinstance(controller, Policy):
         raise TypeError(f"controller must be a ControlSignal or a Policy (reset/act), got {type(controller).__name__}")
     res = run_closed_loop(task, robots, controller, rng, n_tracked=n_tracked)
-    return res.controls, (f"{type(controller).__name__} run closed loop on the kinematic model of these robots "
-                          f"({min(n_tracked, robots.n)} tracked), recorded open loop")
+    return res.controls, (
+        f"{type(controller).__name__} run closed loop on the kinematic model of these robots "
+        f"({min(n_tracked, robots.n)} tracked), recorded open loop"
+    )
 
 
 def _integrate(states0: np.ndarray, u: np.ndarray, v: np.ndarray, dt: np.ndarray) -> np.ndarray:
@@ -491,8 +557,10 @@ def export_ros2(
     topics = _topics(topic, robots.n)
     signal, how = _signal_for(task, controller, robots, np.random.default_rng(0) if rng is None else rng, n_tracked)
     if signal.n_steps != task.n_steps or not np.allclose(signal.times, task.times):
-        raise ValueError(f"controller's grid ({signal.n_steps} steps up to {signal.times[-1]:g}) differs from task "
-                         f"{task.name!r}'s ({task.n_steps} steps up to {task.T:g}); use ControlSignal.resample(task.times)")
+        raise ValueError(
+            f"controller's grid ({signal.n_steps} steps up to {signal.times[-1]:g}) differs from task "
+            f"{task.name!r}'s ({task.n_steps} steps up to {task.T:g}); use ControlSignal.resample(task.times)"
+        )
     gain = np.asarray(robots.beta, dtype=float) if emulate_beta else None
     cmds = robot_streams(signal, gain, scale=scale, spec=spec, saturate=saturate)  # raises before writing anything
     sat = cmds["saturated"].any(axis=0)
@@ -513,50 +581,111 @@ def export_ros2(
         p = res.trajectory[-1]
         final_phys = np.column_stack([p[:, :2] * scale.length, p[:, 2]])
         gap = float(np.sqrt(np.mean(np.sum((final_phys[:, :2] - final_kin[:, :2]) ** 2, 1))))
-        phys_info = {"contact_onsets": res.contact_onsets, "tipped": int(res.tipped.sum()),
-                     "robot_contacts": bool(robot_contacts), "final_rms_gap_to_kinematic_m": gap}
-        phys_info["max_gap_m"] = check_physics(task, scale, res.contact_onsets, gap, max_gap_m)  # raises: nothing written
+        phys_info = {
+            "contact_onsets": res.contact_onsets,
+            "tipped": int(res.tipped.sum()),
+            "robot_contacts": bool(robot_contacts),
+            "final_rms_gap_to_kinematic_m": gap,
+        }
+        phys_info["max_gap_m"] = check_physics(
+            task, scale, res.contact_onsets, gap, max_gap_m
+        )  # raises: nothing written
     duration = float(signal.times[-1] * scale.time)
-    info = write_command_bag(out / "cmd_vel", cmds, duration, robots.n, distro=d, stamped=stamped, frame_id=frame_id,
-                             topic=topic, rate_hz=rate_hz, start_ns=start_ns, overwrite=overwrite)
+    info = write_command_bag(
+        out / "cmd_vel",
+        cmds,
+        duration,
+        robots.n,
+        distro=d,
+        stamped=stamped,
+        frame_id=frame_id,
+        topic=topic,
+        rate_hz=rate_hz,
+        start_ns=start_ns,
+        overwrite=overwrite,
+    )
     s0 = robots.states
-    robots_doc = [{
-        "index": i, "topic": topics[i], "beta": float(robots.beta[i]),
-        "wheel_radius_m": float(spec.wheel_radius * (1.0 if emulate_beta else robots.beta[i])),
-        "command_gain": float(robots.beta[i]) if emulate_beta else 1.0,
-        "saturated_steps": int(cmds["saturated"][min(i, cmds["saturated"].shape[0] - 1)].sum()),
-        "initial_pose": [float(s0[i, 0] * scale.length), float(s0[i, 1] * scale.length), float(s0[i, 2])],
-        "expected_final_pose_kinematic": final_kin[i].tolist(),
-        **({} if final_phys is None else {"expected_final_pose_physics": final_phys[i].tolist()}),
-    } for i in range(robots.n)]
+    robots_doc = [
+        {
+            "index": i,
+            "topic": topics[i],
+            "beta": float(robots.beta[i]),
+            "wheel_radius_m": float(spec.wheel_radius * (1.0 if emulate_beta else robots.beta[i])),
+            "command_gain": float(robots.beta[i]) if emulate_beta else 1.0,
+            "saturated_steps": int(cmds["saturated"][min(i, cmds["saturated"].shape[0] - 1)].sum()),
+            "initial_pose": [float(s0[i, 0] * scale.length), float(s0[i, 1] * scale.length), float(s0[i, 2])],
+            "expected_final_pose_kinematic": final_kin[i].tolist(),
+            **({} if final_phys is None else {"expected_final_pose_physics": final_phys[i].tolist()}),
+        }
+        for i in range(robots.n)
+    ]
     one = lambda a: a[0].tolist() if a.shape[0] == 1 else a.tolist()  # noqa: E731  (broadcast: one stream)
-    sidecar = write_json(out / "export.json", SIDECAR_FORMAT, _SIDECAR_VERSION, {
-        "task": task.name, "reading": getattr(task.swarm, "coupling", None),
-        "controller": controller_name or type(controller).__name__, "controller_mode": how,
-        "distro": d.name, "emulate_beta": bool(emulate_beta),
-        "bag": {"path": "cmd_vel", "storage": d.storage, "rosbag2_version": d.metadata_version,
-                "msgtype": info["msgtype"], "frame_id": frame_id if info["msgtype"] == TWIST_STAMPED else None,
-                "topics": topics, "messages_per_topic": info["messages_per_topic"],
-                "rate_hz": rate_hz, "start_ns": int(start_ns), "duration_s": duration,
-                "last_message": "zero command at the horizon (stop)"},
-        "units": {"pose": "[x m, y m, yaw rad] in the frame of the task's patterns scaled by length_m_per_unit",
-                  "linear_x": "m/s", "angular_z": "rad/s"},
-        "scale": {"length_m_per_unit": scale.length, "time_s_per_unit": scale.time,
-                  "command_period_s": float(task.tau * scale.time)},
-        "robot_spec": asdict(spec),
-        "firmware": "wheel speeds (v -+ u b/2) / r_nominal; |v| <= max_linear, |u| <= max_angular, wheels scaled "
-                    "together to max_wheel_speed (momentctl.sim3d.scale.robot_commands)",
-        "saturate": bool(saturate), "saturated_steps": int(sat.sum()),
-        "robots": robots_doc,
-        "physics_replay": phys_info,
-        "commands": {"time_s": cmds["time_s"].tolist(), "per_robot": bool(emulate_beta),
-                     **{k: one(cmds[k].astype(int) if k == "saturated" else cmds[k])
-                        for k in ("linear_x", "angular_z", "requested_linear_x", "requested_angular_z", "saturated")}},
-        "metadata": run_metadata(),
-    })
+    sidecar = write_json(
+        out / "export.json",
+        SIDECAR_FORMAT,
+        _SIDECAR_VERSION,
+        {
+            "task": task.name,
+            "reading": getattr(task.swarm, "coupling", None),
+            "controller": controller_name or type(controller).__name__,
+            "controller_mode": how,
+            "distro": d.name,
+            "emulate_beta": bool(emulate_beta),
+            "bag": {
+                "path": "cmd_vel",
+                "storage": d.storage,
+                "rosbag2_version": d.metadata_version,
+                "msgtype": info["msgtype"],
+                "frame_id": frame_id if info["msgtype"] == TWIST_STAMPED else None,
+                "topics": topics,
+                "messages_per_topic": info["messages_per_topic"],
+                "rate_hz": rate_hz,
+                "start_ns": int(start_ns),
+                "duration_s": duration,
+                "last_message": "zero command at the horizon (stop)",
+            },
+            "units": {
+                "pose": "[x m, y m, yaw rad] in the frame of the task's patterns scaled by length_m_per_unit",
+                "linear_x": "m/s",
+                "angular_z": "rad/s",
+            },
+            "scale": {
+                "length_m_per_unit": scale.length,
+                "time_s_per_unit": scale.time,
+                "command_period_s": float(task.tau * scale.time),
+            },
+            "robot_spec": asdict(spec),
+            "firmware": "wheel speeds (v -+ u b/2) / r_nominal; |v| <= max_linear, |u| <= max_angular, wheels scaled "
+            "together to max_wheel_speed (momentctl.sim3d.scale.robot_commands)",
+            "saturate": bool(saturate),
+            "saturated_steps": int(sat.sum()),
+            "robots": robots_doc,
+            "physics_replay": phys_info,
+            "commands": {
+                "time_s": cmds["time_s"].tolist(),
+                "per_robot": bool(emulate_beta),
+                **{
+                    k: one(cmds[k].astype(int) if k == "saturated" else cmds[k])
+                    for k in ("linear_x", "angular_z", "requested_linear_x", "requested_angular_z", "saturated")
+                },
+            },
+            "metadata": run_metadata(),
+        },
+    )
     write_robots_yaml(out / "robots.yaml", robots_doc)
-    return ROS2Export(out / "cmd_vel", sidecar, signal, applied, int(sat.sum()), final_kin, final_phys, topics, d,
-                      info["msgtype"], phys_info)
+    return ROS2Export(
+        out / "cmd_vel",
+        sidecar,
+        signal,
+        applied,
+        int(sat.sum()),
+        final_kin,
+        final_phys,
+        topics,
+        d,
+        info["msgtype"],
+        phys_info,
+    )
 
 
 ROBOTS_FORMAT = "momentctl.ros2.robots"
@@ -576,13 +705,22 @@ def write_robots_yaml(path, robots_doc: list[dict]) -> Path:
     -------
     Path
     """
-    lines = [f"format: {ROBOTS_FORMAT}", "version: 1",
-             "# place robot i at start_pose [x m, y m, yaw rad] (world frame), then launch", "robots:"]
+    lines = [
+        f"format: {ROBOTS_FORMAT}",
+        "version: 1",
+        "# place robot i at start_pose [x m, y m, yaw rad] (world frame), then launch",
+        "robots:",
+    ]
     for r in robots_doc:  # a handful of lines per robot, written once
         ns = r["topic"].strip("/").split("/")[0] if r["topic"].count("/") >= 2 else ""
         x, y, th = r["initial_pose"]
-        lines += [f"  - namespace: {ns}", f"    cmd_vel: {r['topic']}", f"    odom: /{ns}/odom" if ns else "    odom: /odom",
-                  f"    start_pose: [{x:.4f}, {y:.4f}, {th:.4f}]", f"    beta: {r['beta']:.6f}"]
+        lines += [
+            f"  - namespace: {ns}",
+            f"    cmd_vel: {r['topic']}",
+            f"    odom: /{ns}/odom" if ns else "    odom: /odom",
+            f"    start_pose: [{x:.4f}, {y:.4f}, {th:.4f}]",
+            f"    beta: {r['beta']:.6f}",
+        ]
     with atomic_open(path, "w") as fh:
         fh.write("\n".join(lines) + "\n")
     return Path(path)

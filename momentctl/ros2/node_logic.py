@@ -42,9 +42,20 @@ from ..taskfile import write as write_task_file
 from ..tasks import from_record, resolve, task_record
 from ..tasks import names as task_names
 
-__all__ = ["BroadcastTwist", "RobotTwists", "twist_for", "SwarmCommander", "PoseTracker", "yaw_from_quaternion",
-           "POSE_SOURCES", "NODE_CONFIG_FORMAT", "MPC_DEFAULTS", "write_node_config", "read_node_config",
-           "commander_from_config"]
+__all__ = [
+    "BroadcastTwist",
+    "RobotTwists",
+    "twist_for",
+    "SwarmCommander",
+    "PoseTracker",
+    "yaw_from_quaternion",
+    "POSE_SOURCES",
+    "NODE_CONFIG_FORMAT",
+    "MPC_DEFAULTS",
+    "write_node_config",
+    "read_node_config",
+    "commander_from_config",
+]
 
 NODE_CONFIG_FORMAT = "momentctl.ros2.node_config"
 _NODE_CONFIG_VERSION = 1
@@ -108,8 +119,9 @@ class RobotTwists:
     step: int
 
 
-def twist_for(u: float, v: float, *, scale: Scale = DEFAULT_SCALE, spec: BurgerSpec = BURGER,
-              saturate: bool = True, step: int = 0) -> BroadcastTwist:
+def twist_for(
+    u: float, v: float, *, scale: Scale = DEFAULT_SCALE, spec: BurgerSpec = BURGER, saturate: bool = True, step: int = 0
+) -> BroadcastTwist:
     """Paper-unit broadcast ``(u, v)`` -> the Twist every robot receives (firmware limits applied).
 
     Parameters
@@ -159,9 +171,19 @@ class SwarmCommander:
     (scaled by ``scale.length``). Only positions are used, as in :func:`run_policy`.
     """
 
-    def __init__(self, task, policy: Policy | ControlSignal, n_robots: int, *, tracked=None,
-                 scale: Scale = DEFAULT_SCALE, spec: BurgerSpec = BURGER, saturate: bool = True,
-                 rng: np.random.Generator | None = None, gain=None):
+    def __init__(
+        self,
+        task,
+        policy: Policy | ControlSignal,
+        n_robots: int,
+        *,
+        tracked=None,
+        scale: Scale = DEFAULT_SCALE,
+        spec: BurgerSpec = BURGER,
+        saturate: bool = True,
+        rng: np.random.Generator | None = None,
+        gain=None,
+    ):
         if isinstance(policy, ControlSignal):
             policy = OpenLoopPolicy(policy)
         if not isinstance(policy, Policy):
@@ -216,7 +238,9 @@ class SwarmCommander:
         u, v = float(u), float(v)
         if not (np.isfinite(u) and np.isfinite(v)):
             raise ValueError(f"policy returned a non-finite input at step {step}: u={u}, v={v}")
-        return float(np.clip(u, -self.task.u_max, self.task.u_max)), float(np.clip(v, -self.task.v_max, self.task.v_max))
+        return float(np.clip(u, -self.task.u_max, self.task.u_max)), float(
+            np.clip(v, -self.task.v_max, self.task.v_max)
+        )
 
     def command(self, step: int, poses_m) -> BroadcastTwist:
         """The broadcast Twist for control interval ``step`` given every robot's pose (no gain).
@@ -252,8 +276,9 @@ class SwarmCommander:
         """Like ``__call__``, one command per robot: the broadcast times each robot's ``gain``, then the limits."""
         step, u, v = self._cached(elapsed_s, poses_m)
         ur, vr = self.scale.to_robot(u, v)
-        uu, vv, _, _, sat = robot_commands(self.gain * ur, self.gain * vr, self.spec, saturate=self.saturate,
-                                           where=f"step {step}")
+        uu, vv, _, _, sat = robot_commands(
+            self.gain * ur, self.gain * vr, self.spec, saturate=self.saturate, where=f"step {step}"
+        )
         return RobotTwists(vv, uu, sat, u, v, step)
 
 
@@ -314,9 +339,18 @@ class PoseTracker:
         return self._poses.copy()
 
 
-def write_node_config(path, task, plan: ControlSignal, sidecar: dict, *, pose_source: str = "odometry",
-                      pose_topic: str | None = None, tracked=None, mpc: dict | None = None,
-                      rate_hz: float = 10.0) -> Path:
+def write_node_config(
+    path,
+    task,
+    plan: ControlSignal,
+    sidecar: dict,
+    *,
+    pose_source: str = "odometry",
+    pose_topic: str | None = None,
+    tracked=None,
+    mpc: dict | None = None,
+    rate_hz: float = 10.0,
+) -> Path:
     """Write the closed-loop node's configuration (:data:`NODE_CONFIG_FORMAT`, atomically).
 
     Parameters
@@ -366,21 +400,35 @@ def write_node_config(path, task, plan: ControlSignal, sidecar: dict, *, pose_so
     else:  # a user's task (a task file): written next to the configuration, the node reads it back
         write_task_file(Path(path).parent / "task.toml", task_file_text(task, Path(path).parent))
         task_doc = {"file": "task.toml"}
-    return write_json(path, NODE_CONFIG_FORMAT, _NODE_CONFIG_VERSION, {
-        "task": task_doc,
-        "controller": "mpc",
-        "mpc": settings,
-        "plan": {"times": plan.times.tolist(), "u": plan.u.tolist(), "v": plan.v.tolist(),
-                 "metadata": dict(plan.metadata)},
-        "tracked": tracked,
-        "pose": {"source": pose_source, "msgtype": POSE_SOURCES[pose_source][0], "topic": topic},
-        "command": {"distro": sidecar["distro"], "msgtype": bag["msgtype"], "frame_id": bag.get("frame_id"),
-                    "topics": [r["topic"] for r in sidecar["robots"]], "rate_hz": float(rate_hz),
-                    "emulate_beta": bool(sidecar.get("emulate_beta", False)),
-                    "gain": [r.get("command_gain", 1.0) for r in sidecar["robots"]]},
-        "scale": sidecar["scale"],
-        "start_poses_m": [r["initial_pose"] for r in sidecar["robots"]],
-    })
+    return write_json(
+        path,
+        NODE_CONFIG_FORMAT,
+        _NODE_CONFIG_VERSION,
+        {
+            "task": task_doc,
+            "controller": "mpc",
+            "mpc": settings,
+            "plan": {
+                "times": plan.times.tolist(),
+                "u": plan.u.tolist(),
+                "v": plan.v.tolist(),
+                "metadata": dict(plan.metadata),
+            },
+            "tracked": tracked,
+            "pose": {"source": pose_source, "msgtype": POSE_SOURCES[pose_source][0], "topic": topic},
+            "command": {
+                "distro": sidecar["distro"],
+                "msgtype": bag["msgtype"],
+                "frame_id": bag.get("frame_id"),
+                "topics": [r["topic"] for r in sidecar["robots"]],
+                "rate_hz": float(rate_hz),
+                "emulate_beta": bool(sidecar.get("emulate_beta", False)),
+                "gain": [r.get("command_gain", 1.0) for r in sidecar["robots"]],
+            },
+            "scale": sidecar["scale"],
+            "start_poses_m": [r["initial_pose"] for r in sidecar["robots"]],
+        },
+    )
 
 
 def read_node_config(path) -> dict:
@@ -388,8 +436,9 @@ def read_node_config(path) -> dict:
     return read_json(path, NODE_CONFIG_FORMAT, _NODE_CONFIG_VERSION)
 
 
-def commander_from_config(doc: dict, task=None, *, rng: np.random.Generator | None = None,
-                          spec: BurgerSpec = BURGER, folder=".") -> tuple[SwarmCommander, PoseTracker]:
+def commander_from_config(
+    doc: dict, task=None, *, rng: np.random.Generator | None = None, spec: BurgerSpec = BURGER, folder="."
+) -> tuple[SwarmCommander, PoseTracker]:
     """The node's commander (adaptive MPC from the first plan) and pose tracker from a node configuration.
 
     Parameters
@@ -412,13 +461,24 @@ def commander_from_config(doc: dict, task=None, *, rng: np.random.Generator | No
         rec = doc["task"]
         task = resolve(Path(folder) / rec["file"]) if "file" in rec else from_record(rec, "node configuration")
     p = doc["plan"]
-    plan = ControlSignal(np.asarray(p["times"], dtype=float), np.asarray(p["u"], dtype=float),
-                         np.asarray(p["v"], dtype=float), p.get("metadata") or {})
+    plan = ControlSignal(
+        np.asarray(p["times"], dtype=float),
+        np.asarray(p["u"], dtype=float),
+        np.asarray(p["v"], dtype=float),
+        p.get("metadata") or {},
+    )
     policy = AdaptiveMPCPolicy(plan, **doc["mpc"])
     sc = doc["scale"]
     cmd = doc["command"]
     n = len(cmd["topics"])
-    commander = SwarmCommander(task, policy, n, tracked=np.asarray(doc["tracked"], dtype=int),
-                               scale=Scale(sc["length_m_per_unit"], sc["time_s_per_unit"]), spec=spec, rng=rng,
-                               gain=np.asarray(cmd["gain"], dtype=float))
+    commander = SwarmCommander(
+        task,
+        policy,
+        n,
+        tracked=np.asarray(doc["tracked"], dtype=int),
+        scale=Scale(sc["length_m_per_unit"], sc["time_s_per_unit"]),
+        spec=spec,
+        rng=rng,
+        gain=np.asarray(cmd["gain"], dtype=float),
+    )
     return commander, PoseTracker(n, doc["pose"]["source"], np.asarray(doc["start_poses_m"], dtype=float))

@@ -29,23 +29,34 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
         "and counted unless --no-saturate.",
     )
     p.add_argument("task", help="registered task name (see `momentctl tasks`) or a .toml task file")
-    p.add_argument("--controller", default="zero",
-                   help="'zero', 'ocp' (solve with momentctl.ocp), 'mpc' (the adaptive MPC closed loop on the physics, "
-                        "first plan 'ocp' or, with --separate, the separated plan; reported next to that plan replayed "
-                        "open loop), a ControlSignal .json file, or a PPO model .zip (closed loop; needs momentctl.rl) "
-                        "[default: zero]")
+    p.add_argument(
+        "--controller",
+        default="zero",
+        help="'zero', 'ocp' (solve with momentctl.ocp), 'mpc' (the adaptive MPC closed loop on the physics, "
+        "first plan 'ocp' or, with --separate, the separated plan; reported next to that plan replayed "
+        "open loop), a ControlSignal .json file, or a PPO model .zip (closed loop; needs momentctl.rl) "
+        "[default: zero]",
+    )
     p.add_argument("--robots", type=int, default=10, help="number of robots [default: 10]")
     # str, not Path: an empty --out must be refused (Path("") is the current folder).
     p.add_argument("--out", required=True, type=str, help="output folder (replaced as a whole by the new run)")
     p.add_argument("--seed", type=int, default=0, help="seed for robots, tracked set and metrics [default: 0]")
     add_robot_options(p)
     p.add_argument("--n-tracked", type=int, default=30, help="robots a closed-loop policy observes [default: 30]")
-    p.add_argument("--open-loop", action="store_true",
-                   help="PPO model: replay the open-loop signal it produces on a kinematic tracked set (as the paper "
-                        "replays learned inputs) instead of running it closed loop on the physics")
-    p.add_argument("--no-contacts", action="store_true",
-                   help="robots pass through each other (isolates collisions from the rest of the physics)")
-    p.add_argument("--video", action="store_true", help="also write an animated GIF and an MP4 video (H.264; needs imageio-ffmpeg)")
+    p.add_argument(
+        "--open-loop",
+        action="store_true",
+        help="PPO model: replay the open-loop signal it produces on a kinematic tracked set (as the paper "
+        "replays learned inputs) instead of running it closed loop on the physics",
+    )
+    p.add_argument(
+        "--no-contacts",
+        action="store_true",
+        help="robots pass through each other (isolates collisions from the rest of the physics)",
+    )
+    p.add_argument(
+        "--video", action="store_true", help="also write an animated GIF and an MP4 video (H.264; needs imageio-ffmpeg)"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
@@ -62,21 +73,44 @@ def add_robot_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--length-scale", type=float, default=2.0, help="metres per pattern unit [default: 2]")
     p.add_argument("--time-scale", type=float, default=20.0, help="seconds per task time unit [default: 20]")
     p.add_argument("--no-saturate", action="store_true", help="fail on commands beyond the Burger's limits")
-    p.add_argument("--placement", choices=("auto", "stratified", "sample"), default="auto",
-                   help="initial placement (see momentctl.sim3d.place_robots) [default: auto]")
-    p.add_argument("--separate", type=float, nargs="?", const=0.3, default=None, metavar="CLEARANCE_M",
-                   help="replan the open-loop controls for these robots with a pairwise separation penalty "
-                        "(momentctl.sim3d.plan.plan_separated; clearance in m, default 0.3; use with "
-                        "--length-scale 4 --time-scale 40 on line-to-cluster); exit 3 if IPOPT does not converge")
-    p.add_argument("--max-gap", type=float, default=None, metavar="M",
-                   help="physics check: exit 3 when the MuJoCo run has a contact onset or a final RMS gap to the "
-                        "kinematic model above M metres [default: 5%% of the target pattern's size]")
-    p.add_argument("--beta-law", default=None, metavar="SCENARIO",
-                   help="draw the robots' beta (wheel factors, or with --emulate-beta command gains) from this scenario's beta law instead of the task's (e.g. "
-                        "beta-skewed, momentctl.compare.scenarios); plans are still made for the task's law")
-    p.add_argument("--emulate-beta", action="store_true",
-                   help="identical robots: scale each robot's (v, omega) by its drawn beta before the firmware limits "
-                        "(use for a lab's identical Burgers; leave off for robots whose wheels really differ)")
+    p.add_argument(
+        "--placement",
+        choices=("auto", "stratified", "sample"),
+        default="auto",
+        help="initial placement (see momentctl.sim3d.place_robots) [default: auto]",
+    )
+    p.add_argument(
+        "--separate",
+        type=float,
+        nargs="?",
+        const=0.3,
+        default=None,
+        metavar="CLEARANCE_M",
+        help="replan the open-loop controls for these robots with a pairwise separation penalty "
+        "(momentctl.sim3d.plan.plan_separated; clearance in m, default 0.3; use with "
+        "--length-scale 4 --time-scale 40 on line-to-cluster); exit 3 if IPOPT does not converge",
+    )
+    p.add_argument(
+        "--max-gap",
+        type=float,
+        default=None,
+        metavar="M",
+        help="physics check: exit 3 when the MuJoCo run has a contact onset or a final RMS gap to the "
+        "kinematic model above M metres [default: 5%% of the target pattern's size]",
+    )
+    p.add_argument(
+        "--beta-law",
+        default=None,
+        metavar="SCENARIO",
+        help="draw the robots' beta (wheel factors, or with --emulate-beta command gains) from this scenario's beta law instead of the task's (e.g. "
+        "beta-skewed, momentctl.compare.scenarios); plans are still made for the task's law",
+    )
+    p.add_argument(
+        "--emulate-beta",
+        action="store_true",
+        help="identical robots: scale each robot's (v, omega) by its drawn beta before the firmware limits "
+        "(use for a lab's identical Burgers; leave off for robots whose wheels really differ)",
+    )
 
 
 def check_args(args: argparse.Namespace) -> None:
@@ -100,7 +134,9 @@ def check_args(args: argparse.Namespace) -> None:
 
         if args.beta_law not in names() or scenario(args.beta_law).beta is None:
             allowed = [n for n in names() if scenario(n).beta is not None]
-            raise ValueError(f"--beta-law must be a scenario with a beta law ({', '.join(allowed)}), got {args.beta_law!r}")
+            raise ValueError(
+                f"--beta-law must be a scenario with a beta law ({', '.join(allowed)}), got {args.beta_law!r}"
+            )
 
 
 def place(task, args, rng, scale):
@@ -143,7 +179,9 @@ def load_controller(spec: str, task, seed: int = 0):
         except ImportError as exc:
             raise ValueError(f"a PPO model needs momentctl.rl, which is not available here ({exc})") from exc
         return PPOController.load(path)
-    raise ValueError(f"--controller: unknown file type {path.suffix!r} (expected .json ControlSignal or .zip PPO model)")
+    raise ValueError(
+        f"--controller: unknown file type {path.suffix!r} (expected .json ControlSignal or .zip PPO model)"
+    )
 
 
 def separated(task, robots, ctrl, scale, clearance: float):
@@ -154,10 +192,12 @@ def separated(task, robots, ctrl, scale, clearance: float):
     if not isinstance(ctrl, ControlSignal):
         raise ValueError("--separate replans an open-loop signal ('ocp', 'zero' or a .json), not a closed-loop policy")
     p = plan_separated(task, robots, scale=scale, clearance=clearance, initial_guess=ctrl)  # OCPSolveError: exit 3
-    print(f"  separated plan: {p.status} after {p.iterations} iterations ({p.solve_time:.0f} s, IPOPT CPU "
-          f"{p.solve_cpu_time:.0f} s, {p.guesses} guess(es)); "
-          f"kinematic minimum centre distance {p.min_distance_initial_m:.3f} m -> {p.min_distance_m:.3f} m "
-          f"(clearance {clearance} m)")
+    print(
+        f"  separated plan: {p.status} after {p.iterations} iterations ({p.solve_time:.0f} s, IPOPT CPU "
+        f"{p.solve_cpu_time:.0f} s, {p.guesses} guess(es)); "
+        f"kinematic minimum centre distance {p.min_distance_initial_m:.3f} m -> {p.min_distance_m:.3f} m "
+        f"(clearance {clearance} m)"
+    )
     return p.controls
 
 
@@ -195,12 +235,19 @@ def run(args: argparse.Namespace) -> int:
     if args.separate is not None:
         ctrl = separated(task, design, ctrl, scale, args.separate)  # planned for the robots as designed
     contacts = not args.no_contacts
-    common = dict(scale=scale, saturate=not args.no_saturate, robot_contacts=contacts, progress=progress,
-                  emulate_beta=args.emulate_beta)
+    common = dict(
+        scale=scale,
+        saturate=not args.no_saturate,
+        robot_contacts=contacts,
+        progress=progress,
+        emulate_beta=args.emulate_beta,
+    )
     rows = []
     if args.controller == "mpc":
         first = replay(robots, ctrl, **common)
-        rows.append(("first plan, open loop", first, compare_kinematic(first, task, np.random.default_rng(args.seed + 1))))
+        rows.append(
+            ("first plan, open loop", first, compare_kinematic(first, task, np.random.default_rng(args.seed + 1)))
+        )
         result = run_policy(task, robots, mpc_policy(ctrl, task), rng, n_tracked=args.n_tracked, **common)
     elif isinstance(ctrl, ControlSignal):
         result = replay(robots, ctrl, **common)
@@ -212,21 +259,33 @@ def run(args: argparse.Namespace) -> int:
         backend = _write(args, task, scale, robots, result, dev, out, rows)
     out = Path(args.out)
     law = f"beta from {args.beta_law}" if args.beta_law else "beta from the task's law"
-    print(f"{task.name}: {args.robots} robots ({law}{', emulated' if args.emulate_beta else ''}), controller "
-          f"{args.controller}; renderer {backend}")
-    print(f"  saturated steps {result.n_saturated}, physical contact onsets {result.contact_onsets}, "
-          f"tipped {int(result.tipped.sum())}, {result.real_time_factor:.0f}x real time")
-    print(f"  final position gap physics vs kinematic: RMS {dev.rms_final:.4f} units ({dev.rms_final_m:.3f} m), "
-          f"max {dev.max_final:.4f}")
-    print(f"  RKHS error (order {task.order}): physics {dev.rkhs_physics:.4g}, kinematic {dev.rkhs_kinematic:.4g} "
-          f"(initial {dev.rkhs_initial:.4g})")
-    print(f"  W2 to target: physics {dev.w2_physics.value:.4f}, kinematic {dev.w2_kinematic.value:.4f} "
-          f"(floor for {dev.w2_physics.n} robots {dev.w2_physics.floor:.4f})")
+    print(
+        f"{task.name}: {args.robots} robots ({law}{', emulated' if args.emulate_beta else ''}), controller "
+        f"{args.controller}; renderer {backend}"
+    )
+    print(
+        f"  saturated steps {result.n_saturated}, physical contact onsets {result.contact_onsets}, "
+        f"tipped {int(result.tipped.sum())}, {result.real_time_factor:.0f}x real time"
+    )
+    print(
+        f"  final position gap physics vs kinematic: RMS {dev.rms_final:.4f} units ({dev.rms_final_m:.3f} m), "
+        f"max {dev.max_final:.4f}"
+    )
+    print(
+        f"  RKHS error (order {task.order}): physics {dev.rkhs_physics:.4g}, kinematic {dev.rkhs_kinematic:.4g} "
+        f"(initial {dev.rkhs_initial:.4g})"
+    )
+    print(
+        f"  W2 to target: physics {dev.w2_physics.value:.4f}, kinematic {dev.w2_kinematic.value:.4f} "
+        f"(floor for {dev.w2_physics.n} robots {dev.w2_physics.floor:.4f})"
+    )
     if len(rows) > 1:
         print("  | controller | W2 physics | W2 kinematic | RKHS physics | contact onsets | final gap (m) |")
         for name, r, d in rows:
-            print(f"  | {name} | {d.w2_physics.value:.4f} | {d.w2_kinematic.value:.4f} | {d.rkhs_physics:.4g} | "
-                  f"{r.contact_onsets} | {d.rms_final_m:.3f} |")
+            print(
+                f"  | {name} | {d.w2_physics.value:.4f} | {d.w2_kinematic.value:.4f} | {d.rkhs_physics:.4g} | "
+                f"{r.contact_onsets} | {d.rms_final_m:.3f} |"
+            )
     print(f"  wrote {out}/")
     try:
         check_physics(task, scale, result.contact_onsets, dev.rms_final_m, args.max_gap)
@@ -247,16 +306,33 @@ def _write(args, task, scale, robots, result, dev, out: Path, rows=()) -> str:
     result.save(out / "run.json")
     result.requested.save(out / "controls.json")
     metrics = dev.as_dict()
-    metrics.update(real_time_factor=result.real_time_factor, robot_seconds=result.robot_seconds,
-                   wall_time=result.wall_time, tipped=int(result.tipped.sum()))
+    metrics.update(
+        real_time_factor=result.real_time_factor,
+        robot_seconds=result.robot_seconds,
+        wall_time=result.wall_time,
+        tipped=int(result.tipped.sum()),
+    )
     table = [{"controller": name, "contact_onsets": r.contact_onsets, **d.as_dict()} for name, r, d in rows]
-    write_json(out / "metrics.json", "momentctl.sim3d.metrics", 1, {
-        "task": task.name, "controller": args.controller, "robots": args.robots, "seed": args.seed,
-        "beta_law": args.beta_law, "emulate_beta": bool(args.emulate_beta), "separate": args.separate,
-        "scale": {"length_m_per_unit": scale.length, "time_s_per_unit": scale.time}, "metrics": metrics,
-        "table": table})
-    fig, backend = snapshot_figure(result, task, kinematic=dev.kinematic_trajectory,
-                                   title=f"{task.name}, controller {args.controller}")
+    write_json(
+        out / "metrics.json",
+        "momentctl.sim3d.metrics",
+        1,
+        {
+            "task": task.name,
+            "controller": args.controller,
+            "robots": args.robots,
+            "seed": args.seed,
+            "beta_law": args.beta_law,
+            "emulate_beta": bool(args.emulate_beta),
+            "separate": args.separate,
+            "scale": {"length_m_per_unit": scale.length, "time_s_per_unit": scale.time},
+            "metrics": metrics,
+            "table": table,
+        },
+    )
+    fig, backend = snapshot_figure(
+        result, task, kinematic=dev.kinematic_trajectory, title=f"{task.name}, controller {args.controller}"
+    )
     save_snapshot(fig, out / "figure.png")
     if backend == "mujoco":
         cloud = task.target.sample(400, np.random.default_rng(12345))

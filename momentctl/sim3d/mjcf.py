@@ -104,9 +104,22 @@ class BurgerSpec:
     motor_armature: float = 0.005
 
     def __post_init__(self):
-        for name in ("wheel_radius", "wheel_separation", "wheel_width", "base_clearance", "caster_radius", "base_mass",
-                     "wheel_mass", "max_wheel_speed", "max_linear", "max_angular", "motor_kv",
-                     "wheel_friction", "robot_friction", "motor_armature"):
+        for name in (
+            "wheel_radius",
+            "wheel_separation",
+            "wheel_width",
+            "base_clearance",
+            "caster_radius",
+            "base_mass",
+            "wheel_mass",
+            "max_wheel_speed",
+            "max_linear",
+            "max_angular",
+            "motor_kv",
+            "wheel_friction",
+            "robot_friction",
+            "motor_armature",
+        ):
             check_positive(getattr(self, name), name)
         if len(self.base_size) != 3:
             raise ValueError(f"base_size must be (length, width, height), got {self.base_size}")
@@ -203,20 +216,20 @@ def swarm_mjcf(
         '<mujoco model="turtlebot3_burger_swarm">',
         '  <compiler angle="radian" autolimits="true"/>',
         f'  <option timestep="{_f(timestep)}" integrator="implicitfast" cone="elliptic"/>',
-        '  <visual>',
+        "  <visual>",
         '    <global offwidth="1600" offheight="1600"/>',
         '    <headlight ambient="0.55 0.55 0.55" diffuse="0.5 0.5 0.5" specular="0.05 0.05 0.05"/>',
         '    <quality shadowsize="0"/>',
-        '  </visual>',
-        '  <asset>',
+        "  </visual>",
+        "  <asset>",
         '    <texture name="grid" type="2d" builtin="checker" width="256" height="256" rgb1="0.93 0.93 0.93" '
         'rgb2="0.87 0.87 0.87" mark="edge" markrgb="0.75 0.75 0.75"/>',
         f'    <material name="floor" texture="grid" texrepeat="{_f(floor_half_size)} {_f(floor_half_size)}"/>',
-        '  </asset>',
-        '  <default>',
+        "  </asset>",
+        "  <default>",
         f'    <joint damping="0" frictionloss="{_f(spec.joint_friction)}" armature="{_f(spec.motor_armature)}"/>',
-        '  </default>',
-        '  <worldbody>',
+        "  </default>",
+        "  <worldbody>",
         f'    <camera name="top" mode="fixed" pos="0 0 {_f(camera_height)}" xyaxes="1 0 0 0 1 0" '
         'projection="orthographic" fovy="10"/>',
         f'    <geom name="floor" type="plane" size="{_f(floor_half_size)} {_f(floor_half_size)} 0.1" material="floor" '
@@ -225,8 +238,10 @@ def swarm_mjcf(
     if target_points is not None:
         tp = check_finite_array(target_points, "target_points", shape_tail=(2,), ndim=2)
         for j, (x, y) in enumerate(tp):
-            out.append(f'    <site name="target{j}" type="cylinder" size="{_f(target_marker_radius)} 0.0005" '
-                       f'pos="{_f(x)} {_f(y)} 0.0006" rgba="0.1 0.7 0.2 0.55"/>')
+            out.append(
+                f'    <site name="target{j}" type="cylinder" size="{_f(target_marker_radius)} 0.0005" '
+                f'pos="{_f(x)} {_f(y)} 0.0006" rgba="0.1 0.7 0.2 0.55"/>'
+            )
     for i in range(n):
         r = spec.wheel_radius * beta[i]
         x, y, th = states[i]
@@ -263,15 +278,17 @@ def swarm_mjcf(
                 'group="3"/>',
                 f'        <geom name="robot{i}_{side}_wheel" type="cylinder" size="{_f(r)} {_f(spec.wheel_width / 2)}" '
                 f'zaxis="0 1 0" mass="0" contype="0" conaffinity="0" rgba="0.12 0.12 0.12 1"/>',
-                '      </body>',
+                "      </body>",
             ]
-        out.append('    </body>')
-    out += ['  </worldbody>', '  <actuator>']
+        out.append("    </body>")
+    out += ["  </worldbody>", "  <actuator>"]
     w = spec.max_wheel_speed
     tq = "" if spec.motor_torque is None else f' forcerange="{_f(-spec.motor_torque)} {_f(spec.motor_torque)}"'
     for i in range(n):
         for side in ("left", "right"):
-            out.append(f'    <velocity name="robot{i}_{side}" joint="robot{i}_{side}" kv="{_f(spec.motor_kv)}" '
-                       f'ctrlrange="{_f(-w)} {_f(w)}"{tq}/>')
-    out += ['  </actuator>', '</mujoco>']
+            out.append(
+                f'    <velocity name="robot{i}_{side}" joint="robot{i}_{side}" kv="{_f(spec.motor_kv)}" '
+                f'ctrlrange="{_f(-w)} {_f(w)}"{tq}/>'
+            )
+    out += ["  </actuator>", "</mujoco>"]
     return "\n".join(out)

@@ -37,7 +37,14 @@ from ..controls import ControlSignal
 from ..swarm import Robots
 from .scale import Scale
 
-__all__ = ["ROOMY_SCALE", "SEPARATION_EFFORT", "SEPARATION_TOLERANCE", "SeparationPlan", "plan_separated", "min_separation"]
+__all__ = [
+    "ROOMY_SCALE",
+    "SEPARATION_EFFORT",
+    "SEPARATION_TOLERANCE",
+    "SeparationPlan",
+    "plan_separated",
+    "min_separation",
+]
 
 SEPARATION_EFFORT = 1e-2
 """Effort weight of :func:`plan_separated` (the OCP's default is 1e-4; see the module docstring)."""
@@ -179,8 +186,10 @@ def plan_separated(
     max_iter = check_positive_int(max_iter, "max_iter")
     d0, _, pair = min_separation(robots.states[None])
     if clearance >= d0 * scale.length:
-        raise ValueError(f"clearance={clearance} m is not below the robots' start spacing "
-                         f"({d0 * scale.length:.3f} m, robots {pair}); use a larger length scale or a smaller clearance")
+        raise ValueError(
+            f"clearance={clearance} m is not below the robots' start spacing "
+            f"({d0 * scale.length:.3f} m, robots {pair}); use a larger length scale or a smaller clearance"
+        )
     if initial_guess is None:
         initial_guess = solve_ocp(task).controls
     w = {"separation": weight, "d_min": clearance / scale.length, "effort": effort}
@@ -193,29 +202,67 @@ def plan_separated(
     guesses = [initial_guess, default_initial_guess(task)]
     tries, best = [], None
     for guess in guesses:
-        sol = solve_ocp(task, ensemble="samples", robots=robots, initial_guess=guess, weights=w,
-                        solver_options={"max_iter": max_iter}, allow_unconverged=True, retries=0)
+        sol = solve_ocp(
+            task,
+            ensemble="samples",
+            robots=robots,
+            initial_guess=guess,
+            weights=w,
+            solver_options={"max_iter": max_iter},
+            allow_unconverged=True,
+            retries=0,
+        )
         d = min_separation(simulate(robots.states, robots.beta, sol.controls))[0] * scale.length
         tries.append((sol, d))
-        if best is None or (sol.success, d >= SEPARATION_TOLERANCE * clearance) > (best[0].success, best[1] >= SEPARATION_TOLERANCE * clearance):
+        if best is None or (sol.success, d >= SEPARATION_TOLERANCE * clearance) > (
+            best[0].success,
+            best[1] >= SEPARATION_TOLERANCE * clearance,
+        ):
             best = (sol, d)
         if sol.success and d >= SEPARATION_TOLERANCE * clearance:
             break
     sol, m_after = best
     seconds = float(sum(t.build_time + t.solve_time for t, _ in tries))
     if not sol.success and not allow_unconverged:
-        raise OCPSolveError(f"plan_separated: IPOPT did not converge (status {sol.status!r} after {sol.iterations} "
-                            f"iterations, {len(tries)} guess(es), {seconds:.0f} s)", sol.status, sol)
+        raise OCPSolveError(
+            f"plan_separated: IPOPT did not converge (status {sol.status!r} after {sol.iterations} "
+            f"iterations, {len(tries)} guess(es), {seconds:.0f} s)",
+            sol.status,
+            sol,
+        )
     if m_after < SEPARATION_TOLERANCE * clearance and not allow_unconverged:
-        raise OCPSolveError(f"plan_separated: converged ({sol.status}) but robots come {m_after:.3f} m close, below "
-                            f"{SEPARATION_TOLERANCE:g} x the clearance {clearance} m, from {len(tries)} guesses",
-                            "Separation_Not_Reached", sol)
+        raise OCPSolveError(
+            f"plan_separated: converged ({sol.status}) but robots come {m_after:.3f} m close, below "
+            f"{SEPARATION_TOLERANCE:g} x the clearance {clearance} m, from {len(tries)} guesses",
+            "Separation_Not_Reached",
+            sol,
+        )
     c = sol.controls
-    c = ControlSignal(c.times, c.u, c.v, {**c.metadata, "planner": "momentctl.sim3d.plan.plan_separated",
-                                          "clearance_m": clearance, "scale_length": scale.length,
-                                          "separation_weight": weight, "effort_weight": effort,
-                                          "guess": ["given", "default_initial_guess"][len(tries) - 1]})
+    c = ControlSignal(
+        c.times,
+        c.u,
+        c.v,
+        {
+            **c.metadata,
+            "planner": "momentctl.sim3d.plan.plan_separated",
+            "clearance_m": clearance,
+            "scale_length": scale.length,
+            "separation_weight": weight,
+            "effort_weight": effort,
+            "guess": ["given", "default_initial_guess"][len(tries) - 1],
+        },
+    )
     m_before = min_separation(simulate(robots.states, robots.beta, initial_guess))[0] * scale.length
-    return SeparationPlan(c, m_after, m_before, clearance, sol.status, bool(sol.success), int(sum(t.iterations for t, _ in tries)),
-                          seconds, float(sol.terms["final_error"]), len(tries),
-                          float(sum(t.solve_cpu_time for t, _ in tries)))
+    return SeparationPlan(
+        c,
+        m_after,
+        m_before,
+        clearance,
+        sol.status,
+        bool(sol.success),
+        int(sum(t.iterations for t, _ in tries)),
+        seconds,
+        float(sol.terms["final_error"]),
+        len(tries),
+        float(sum(t.solve_cpu_time for t, _ in tries)),
+    )

@@ -30,8 +30,7 @@ def view_extent(*point_sets, margin: float = 0.3, square: bool = True) -> tuple[
     return float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])
 
 
-def render_topdown(sim: TurtleBotSwarm, states, extent, *, width: int = 640, height: int | None = None,
-                   renderer=None):
+def render_topdown(sim: TurtleBotSwarm, states, extent, *, width: int = 640, height: int | None = None, renderer=None):
     """MuJoCo picture of the robots posed at ``states`` seen from straight above.
 
     Parameters
@@ -60,8 +59,10 @@ def render_topdown(sim: TurtleBotSwarm, states, extent, *, width: int = 640, hei
     gl = os.environ.get("MUJOCO_GL", "").lower()
     if gl not in ("egl", "osmesa") and not os.environ.get("DISPLAY"):
         # GLFW without a display aborts the process instead of raising: do not try
-        raise RuntimeError(f"no headless GL backend (MUJOCO_GL={gl or 'unset'}, no DISPLAY); set MUJOCO_GL=egl or osmesa "
-                           "before importing mujoco")
+        raise RuntimeError(
+            f"no headless GL backend (MUJOCO_GL={gl or 'unset'}, no DISPLAY); set MUJOCO_GL=egl or osmesa "
+            "before importing mujoco"
+        )
     import mujoco
 
     x0, x1, y0, y1 = extent
@@ -127,8 +128,16 @@ def _panel(ax, sim, states, extent, task, title, backend, width):
     return used
 
 
-def snapshot_figure(result: Sim3DResult, task=None, *, kinematic=None, title: str | None = None,
-                    backend: str = "auto", width: int = 520, sim: TurtleBotSwarm | None = None):
+def snapshot_figure(
+    result: Sim3DResult,
+    task=None,
+    *,
+    kinematic=None,
+    title: str | None = None,
+    backend: str = "auto",
+    width: int = 520,
+    sim: TurtleBotSwarm | None = None,
+):
     """Three panels in the style of the paper's Figs. 6-7: initial pattern, final pattern, paths.
 
     Parameters
@@ -171,8 +180,16 @@ def snapshot_figure(result: Sim3DResult, task=None, *, kinematic=None, title: st
     _panel(axes[1], sim, traj[-1], extent, task, f"t = T = {T:g} (final, physics)", used, width)
     if kinematic is not None:
         kin = np.asarray(kinematic)
-        axes[1].scatter(kin[-1, :, 0], kin[-1, :, 1], s=40, facecolors="none", edgecolors="k", lw=0.8, zorder=4,
-                        label="kinematic model")
+        axes[1].scatter(
+            kin[-1, :, 0],
+            kin[-1, :, 1],
+            s=40,
+            facecolors="none",
+            edgecolors="k",
+            lw=0.8,
+            zorder=4,
+            label="kinematic model",
+        )
         axes[1].legend(loc="lower right", fontsize=7, markerscale=1)
     ax = axes[2]
     from .mjcf import _beta_rgba
@@ -193,8 +210,11 @@ def snapshot_figure(result: Sim3DResult, task=None, *, kinematic=None, title: st
     ax.tick_params(labelsize=7)
     ax.set_title("paths: physics (colour = beta), kinematic (dashed)" if kinematic is not None else "paths", fontsize=9)
     L, S = result.scale.length, result.scale.time
-    fig.suptitle((title + "\n" if title else "") + f"{traj.shape[1]} TurtleBot3 Burgers in MuJoCo; 1 unit = {L:g} m, "
-                 f"1 time unit = {S:g} s; saturated steps {result.n_saturated}; renderer: {used}", fontsize=9)
+    fig.suptitle(
+        (title + "\n" if title else "") + f"{traj.shape[1]} TurtleBot3 Burgers in MuJoCo; 1 unit = {L:g} m, "
+        f"1 time unit = {S:g} s; saturated steps {result.n_saturated}; renderer: {used}",
+        fontsize=9,
+    )
     fig.tight_layout()
     return fig, used
 
@@ -220,12 +240,23 @@ def save_render(sim: TurtleBotSwarm, states, extent, path, *, width: int = 640) 
         fh.write(buf.getvalue())
 
 
-def _frames(result: Sim3DResult, task=None, *, every: int = 4, width: int = 320,
-            sim: TurtleBotSwarm | None = None, even: bool = False) -> list:
+def _frames(
+    result: Sim3DResult,
+    task=None,
+    *,
+    every: int = 4,
+    width: int = 320,
+    sim: TurtleBotSwarm | None = None,
+    even: bool = False,
+) -> list:
     """MuJoCo top-down frames (uint8 (h, w, 3)) every ``every`` control steps, the last one included."""
     if sim is None:
-        sim = TurtleBotSwarm(result.robots, scale=result.scale, calibrate_tyres=False,
-                             target_points=None if task is None else _target_cloud(task, 300))
+        sim = TurtleBotSwarm(
+            result.robots,
+            scale=result.scale,
+            calibrate_tyres=False,
+            target_points=None if task is None else _target_cloud(task, 300),
+        )
     traj = result.trajectory
     sets = [traj[..., :2]] + ([_target_cloud(task, 400)] if task is not None else [])
     extent = view_extent(*sets, margin=0.3)
@@ -243,13 +274,23 @@ def _frames(result: Sim3DResult, task=None, *, every: int = 4, width: int = 320,
         return [render_topdown(sim, traj[k], extent, width=width, height=height, renderer=r) for k in idx]
 
 
-def save_gif(result: Sim3DResult, path, task=None, *, every: int = 4, width: int = 320, fps: int = 12,
-             sim: TurtleBotSwarm | None = None) -> int:
+def save_gif(
+    result: Sim3DResult,
+    path,
+    task=None,
+    *,
+    every: int = 4,
+    width: int = 320,
+    fps: int = 12,
+    sim: TurtleBotSwarm | None = None,
+) -> int:
     """Animated top-down GIF of a run (MuJoCo frames every ``every`` control steps). Returns frames written."""
     from PIL import Image
 
-    frames = [Image.fromarray(f).convert("P", palette=Image.ADAPTIVE)
-              for f in _frames(result, task, every=every, width=width, sim=sim)]
+    frames = [
+        Image.fromarray(f).convert("P", palette=Image.ADAPTIVE)
+        for f in _frames(result, task, every=every, width=width, sim=sim)
+    ]
     buf = io.BytesIO()
     frames[0].save(buf, format="GIF", save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
     with atomic_open(path, "wb") as fh:
@@ -257,8 +298,17 @@ def save_gif(result: Sim3DResult, path, task=None, *, every: int = 4, width: int
     return len(frames)
 
 
-def save_mp4(result: Sim3DResult, path, task=None, *, every: int = 1, width: int = 480, fps: int = 20,
-             sim: TurtleBotSwarm | None = None, frames: list | None = None) -> int:
+def save_mp4(
+    result: Sim3DResult,
+    path,
+    task=None,
+    *,
+    every: int = 1,
+    width: int = 480,
+    fps: int = 20,
+    sim: TurtleBotSwarm | None = None,
+    frames: list | None = None,
+) -> int:
     """Top-down MP4 video (H.264, yuv420p) of a run through imageio-ffmpeg, written atomically.
 
     Parameters
@@ -299,8 +349,16 @@ def save_mp4(result: Sim3DResult, path, task=None, *, every: int = 1, width: int
     os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600 files; give what a plain open() would
     os.close(fd)
     try:
-        with iio.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264", pixelformat="yuv420p",
-                            macro_block_size=16, ffmpeg_log_level="error") as w:
+        with iio.get_writer(
+            tmp,
+            format="FFMPEG",
+            mode="I",
+            fps=fps,
+            codec="libx264",
+            pixelformat="yuv420p",
+            macro_block_size=16,
+            ffmpeg_log_level="error",
+        ) as w:
             for f in frames:
                 w.append_data(f)
         os.replace(tmp, path)

@@ -71,8 +71,11 @@ class Scale:
     def fits(self, u_max: float, v_max: float, spec: BurgerSpec = BURGER) -> bool:
         """Whether every control within the given paper bounds respects the robot's limits."""
         ur, vr = self.to_robot(u_max, v_max)
-        return bool(abs(vr) <= spec.max_linear * (1 + _EPS) and abs(ur) <= spec.max_angular * (1 + _EPS)
-                    and self.max_wheel_speed(u_max, v_max, spec) <= spec.max_wheel_speed * (1 + _EPS))
+        return bool(
+            abs(vr) <= spec.max_linear * (1 + _EPS)
+            and abs(ur) <= spec.max_angular * (1 + _EPS)
+            and self.max_wheel_speed(u_max, v_max, spec) <= spec.max_wheel_speed * (1 + _EPS)
+        )
 
 
 DEFAULT_SCALE = Scale()
@@ -99,8 +102,9 @@ class Command:
     saturated: bool
 
 
-def robot_command(u_robot: float, v_robot: float, spec: BurgerSpec = BURGER, *, saturate: bool = True,
-                  where: str = "") -> Command:
+def robot_command(
+    u_robot: float, v_robot: float, spec: BurgerSpec = BURGER, *, saturate: bool = True, where: str = ""
+) -> Command:
     """Turn a robot-unit command into wheel speeds as the TurtleBot3 firmware does.
 
     The firmware clips the linear velocity to ``max_linear`` and the yaw rate to
@@ -131,8 +135,9 @@ def robot_command(u_robot: float, v_robot: float, spec: BurgerSpec = BURGER, *, 
     return Command(float(uu[0]), float(vv[0]), float(wl[0]), float(wr[0]), bool(over[0]))
 
 
-def robot_commands(u_robot, v_robot, spec: BurgerSpec = BURGER, *, saturate: bool = True,
-                   where: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def robot_commands(
+    u_robot, v_robot, spec: BurgerSpec = BURGER, *, saturate: bool = True, where: str = ""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`robot_command` for many commands at once (one per robot, or per time step).
 
     Parameters
@@ -152,21 +157,26 @@ def robot_commands(u_robot, v_robot, spec: BurgerSpec = BURGER, *, saturate: boo
         (rad/s) from the NOMINAL radius.
     saturated : ndarray of bool, shape (n,)
     """
-    u, v = np.broadcast_arrays(np.atleast_1d(np.asarray(u_robot, dtype=float)),
-                               np.atleast_1d(np.asarray(v_robot, dtype=float)))
+    u, v = np.broadcast_arrays(
+        np.atleast_1d(np.asarray(u_robot, dtype=float)), np.atleast_1d(np.asarray(v_robot, dtype=float))
+    )
     if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v))):
         raise ValueError(f"command{(' at ' + where) if where else ''} is not finite")
     b2, r = spec.wheel_separation / 2, spec.wheel_radius
     wheel = (np.abs(v) + np.abs(u) * b2) / r
-    over = ((np.abs(v) > spec.max_linear * (1 + _EPS)) | (np.abs(u) > spec.max_angular * (1 + _EPS))
-            | (wheel > spec.max_wheel_speed * (1 + _EPS)))
+    over = (
+        (np.abs(v) > spec.max_linear * (1 + _EPS))
+        | (np.abs(u) > spec.max_angular * (1 + _EPS))
+        | (wheel > spec.max_wheel_speed * (1 + _EPS))
+    )
     if np.any(over) and not saturate:
         k = int(np.flatnonzero(over)[0])
         raise ValueError(
             f"command{(' at ' + where) if where else ''}{f' (row {k})' if u.size > 1 else ''} exceeds the Burger's "
             f"limits: linear {v[k]:.4g} m/s (limit {spec.max_linear}), yaw rate {u[k]:.4g} rad/s (limit "
             f"{spec.max_angular}), wheel speed {wheel[k]:.4g} rad/s (limit {spec.max_wheel_speed:.4g}); use "
-            "saturate=True or a larger time scale")
+            "saturate=True or a larger time scale"
+        )
     v = np.clip(v, -spec.max_linear, spec.max_linear)
     u = np.clip(u, -spec.max_angular, spec.max_angular)
     wl, wr = (v - u * b2) / r, (v + u * b2) / r

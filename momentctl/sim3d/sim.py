@@ -27,8 +27,18 @@ from .mjcf import BURGER, BurgerSpec, swarm_mjcf
 from .scale import DEFAULT_SCALE, Scale, robot_command, robot_commands
 
 __all__ = [
-    "TurtleBotSwarm", "Sim3DResult", "Deviation", "place_robots", "replay", "run_policy", "compare_kinematic",
-    "ROBOT_SIZE", "PhysicsCheckError", "check_physics", "default_max_gap", "MAX_GAP_FRACTION",
+    "TurtleBotSwarm",
+    "Sim3DResult",
+    "Deviation",
+    "place_robots",
+    "replay",
+    "run_policy",
+    "compare_kinematic",
+    "ROBOT_SIZE",
+    "PhysicsCheckError",
+    "check_physics",
+    "default_max_gap",
+    "MAX_GAP_FRACTION",
 ]
 
 ROBOT_SIZE = 0.2
@@ -107,7 +117,11 @@ def check_physics(task, scale: Scale, contact_onsets: int, gap_m: float, max_gap
         raise PhysicsCheckError(
             f"physics check failed: {contact_onsets} contact onsets, final RMS gap to the kinematic model "
             f"{gap_m:.3f} m (limit {limit:.3f} m); the plan drives robots into each other: re-plan with --separate "
-            "(on a roomy scale, e.g. --length-scale 4 --time-scale 40)", contact_onsets, gap_m, limit)
+            "(on a roomy scale, e.g. --length-scale 4 --time-scale 40)",
+            contact_onsets,
+            gap_m,
+            limit,
+        )
     return limit
 
 
@@ -176,7 +190,9 @@ def place_robots(
         method = "stratified" if pattern.is_curve else "sample"
     if method == "stratified":
         if not pattern.is_curve:
-            raise ValueError(f"method='stratified' needs a curve pattern (Circle, Segment), got {type(pattern).__name__}")
+            raise ValueError(
+                f"method='stratified' needs a curve pattern (Circle, Segment), got {type(pattern).__name__}"
+            )
         closed = isinstance(pattern, Circle)
         s = ((np.arange(n) + rng.uniform()) / n) % 1.0 if closed else (np.arange(n) + 0.5) / n
         if swarm.coupling != "independent" and swarm.layout is None:
@@ -187,12 +203,16 @@ def place_robots(
         if n > 1:
             gaps = np.linalg.norm(pos[:, None] - pos[None], axis=-1)[np.triu_indices(n, 1)]
             if gaps.min() < d * (1 - 1e-9):
-                raise ValueError(f"{n} robots on this {type(pattern).__name__} are {gaps.min() * scale.length:.3f} m apart, "
-                                 f"less than min_distance={min_distance} m; use fewer robots or a larger length scale")
+                raise ValueError(
+                    f"{n} robots on this {type(pattern).__name__} are {gaps.min() * scale.length:.3f} m apart, "
+                    f"less than min_distance={min_distance} m; use fewer robots or a larger length scale"
+                )
     else:
         if swarm.coupling != "independent":
-            raise ValueError("method='sample' is for independent coupling; under the functional reading beta fixes the "
-                             "position (use method='stratified' on a curve pattern; area layouts are not placed in 3-D yet)")
+            raise ValueError(
+                "method='sample' is for independent coupling; under the functional reading beta fixes the "
+                "position (use method='stratified' on a curve pattern; area layouts are not placed in 3-D yet)"
+            )
         pos = np.empty((n, 2))
         for i in range(n):
             for _ in range(max_tries):
@@ -200,9 +220,11 @@ def place_robots(
                 if i == 0 or np.min(np.linalg.norm(pos[:i] - p, axis=1)) >= d:
                     break
             else:
-                raise ValueError(f"could not place robot {i + 1} of {n} at least {min_distance} m from the others in "
-                                 f"{max_tries} draws; the pattern is too small for {n} robots at length scale "
-                                 f"{scale.length} m per unit")
+                raise ValueError(
+                    f"could not place robot {i + 1} of {n} at least {min_distance} m from the others in "
+                    f"{max_tries} draws; the pattern is too small for {n} robots at length scale "
+                    f"{scale.length} m per unit"
+                )
             pos[i] = p
         beta = swarm.beta.sample(n, rng)
     theta = swarm.heading.sample(n, rng)
@@ -233,9 +255,17 @@ class TurtleBotSwarm:
     model, data : mujoco.MjModel, mujoco.MjData
     """
 
-    def __init__(self, robots: Robots, *, scale: Scale = DEFAULT_SCALE, spec: BurgerSpec = BURGER,
-                 timestep: float = 0.005, target_points=None, robot_contacts: bool = True,
-                 calibrate_tyres: bool = True):
+    def __init__(
+        self,
+        robots: Robots,
+        *,
+        scale: Scale = DEFAULT_SCALE,
+        spec: BurgerSpec = BURGER,
+        timestep: float = 0.005,
+        target_points=None,
+        robot_contacts: bool = True,
+        calibrate_tyres: bool = True,
+    ):
         mujoco = _mujoco()
         robots = _check_robots(robots)
         if not isinstance(scale, Scale):
@@ -244,12 +274,23 @@ class TurtleBotSwarm:
         L = scale.length
         world = robots.states.copy()
         world[:, :2] *= L
-        tp = None if target_points is None else check_finite_array(target_points, "target_points", shape_tail=(2,), ndim=2) * L
+        tp = (
+            None
+            if target_points is None
+            else check_finite_array(target_points, "target_points", shape_tail=(2,), ndim=2) * L
+        )
         lo = np.min(world[:, :2], axis=0) if tp is None else np.minimum(world[:, :2].min(0), tp.min(0))
         hi = np.max(world[:, :2], axis=0) if tp is None else np.maximum(world[:, :2].max(0), tp.max(0))
         floor = float(max(20.0, 2 * np.max(np.abs(np.concatenate([lo, hi]))) + 5))
-        self.xml = swarm_mjcf(robots.beta, world, spec=spec, timestep=timestep, floor_half_size=floor,
-                              target_points=tp, robot_contacts=robot_contacts)
+        self.xml = swarm_mjcf(
+            robots.beta,
+            world,
+            spec=spec,
+            timestep=timestep,
+            floor_half_size=floor,
+            target_points=tp,
+            robot_contacts=robot_contacts,
+        )
         self.robot_contacts = bool(robot_contacts)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
@@ -281,8 +322,13 @@ class TurtleBotSwarm:
         """
         mujoco = _mujoco()
         m, d = self.model, self.data
-        tyres = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"robot{i}_{side}_tyre")
-                          for i in range(self.n) for side in ("left", "right")])
+        tyres = np.array(
+            [
+                mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"robot{i}_{side}_tyre")
+                for i in range(self.n)
+                for side in ("left", "right")
+            ]
+        )
         mujoco.mj_step(m, d, nstep=max(1, int(round(0.3 / m.opt.timestep))))
         g = np.asarray(d.contact.geom[: d.ncon])
         dist = np.asarray(d.contact.dist[: d.ncon])
@@ -357,7 +403,8 @@ class TurtleBotSwarm:
         q[self._qadr + 1] = states[:, 1] * self.scale.length
         q[self._qadr + 2] = self.model.qpos0[self._qadr + 2]
         q[self._qadr[:, None] + np.arange(3, 7)] = np.column_stack(
-            [np.cos(states[:, 2] / 2), np.zeros(self.n), np.zeros(self.n), np.sin(states[:, 2] / 2)])
+            [np.cos(states[:, 2] / 2), np.zeros(self.n), np.zeros(self.n), np.sin(states[:, 2] / 2)]
+        )
         mujoco.mj_forward(self.model, d)
         return d
 
@@ -419,25 +466,33 @@ class Sim3DResult:
 
     def save(self, path) -> Path:
         """Write the run as versioned JSON (atomically)."""
-        return write_json(path, _FORMAT, _VERSION, {
-            "description": "physics run of TurtleBot3 Burgers (MuJoCo); trajectory (N+1, n, 3) [x, y, theta] in paper "
-                           "units at the control grid times; controls in paper units",
-            "scale": {"length_m_per_unit": self.scale.length, "time_s_per_unit": self.scale.time},
-            "times": self.applied.times.tolist(),
-            "trajectory": self.trajectory.tolist(),
-            "beta": self.robots.beta.tolist(),
-            "requested_u": self.requested.u.tolist(), "requested_v": self.requested.v.tolist(),
-            "applied_u": self.applied.u.tolist(), "applied_v": self.applied.v.tolist(),
-            "saturated": self.saturated.astype(int).tolist(),
-            "tracked": None if self.tracked is None else self.tracked.tolist(),
-            "contact_onsets": self.contact_onsets,
-            "tipped": self.tipped.astype(int).tolist(),
-            "wall_time": self.wall_time, "physics_steps": self.physics_steps,
-            "metadata": dict(self.requested.metadata),
-        })
+        return write_json(
+            path,
+            _FORMAT,
+            _VERSION,
+            {
+                "description": "physics run of TurtleBot3 Burgers (MuJoCo); trajectory (N+1, n, 3) [x, y, theta] in paper "
+                "units at the control grid times; controls in paper units",
+                "scale": {"length_m_per_unit": self.scale.length, "time_s_per_unit": self.scale.time},
+                "times": self.applied.times.tolist(),
+                "trajectory": self.trajectory.tolist(),
+                "beta": self.robots.beta.tolist(),
+                "requested_u": self.requested.u.tolist(),
+                "requested_v": self.requested.v.tolist(),
+                "applied_u": self.applied.u.tolist(),
+                "applied_v": self.applied.v.tolist(),
+                "saturated": self.saturated.astype(int).tolist(),
+                "tracked": None if self.tracked is None else self.tracked.tolist(),
+                "contact_onsets": self.contact_onsets,
+                "tipped": self.tipped.astype(int).tolist(),
+                "wall_time": self.wall_time,
+                "physics_steps": self.physics_steps,
+                "metadata": dict(self.requested.metadata),
+            },
+        )
 
     @classmethod
-    def load(cls, path) -> "Sim3DResult":
+    def load(cls, path) -> Sim3DResult:
         doc = read_json(path, _FORMAT, _VERSION)
         traj = np.array(doc["trajectory"], dtype=float)
         times = np.array(doc["times"])
@@ -449,7 +504,9 @@ class Sim3DResult:
             Robots(traj[0].copy(), np.array(doc["beta"], dtype=float)),
             Scale(doc["scale"]["length_m_per_unit"], doc["scale"]["time_s_per_unit"]),
             None if doc["tracked"] is None else np.array(doc["tracked"], dtype=int),
-            int(doc["contact_onsets"]), np.array(doc["tipped"], dtype=bool), float(doc["wall_time"]),
+            int(doc["contact_onsets"]),
+            np.array(doc["tipped"], dtype=bool),
+            float(doc["wall_time"]),
             int(doc["physics_steps"]),
         )
 
@@ -461,13 +518,25 @@ def _substeps(times: np.ndarray, scale: Scale, max_timestep: float) -> tuple[flo
     h = dt[0] / n0
     k = np.rint(dt / h).astype(int)
     if np.any(k < 1) or np.any(np.abs(k * h - dt) > 1e-6 * dt):
-        raise ValueError("the control grid must be uniform (every interval a whole number of physics steps); "
-                         "resample the signal with ControlSignal.resample onto a uniform grid")
+        raise ValueError(
+            "the control grid must be uniform (every interval a whole number of physics steps); "
+            "resample the signal with ControlSignal.resample onto a uniform grid"
+        )
     return h, k
 
 
-def _run(sim: TurtleBotSwarm, times: np.ndarray, decide, *, saturate: bool, substeps: np.ndarray,
-         progress: bool, metadata: dict, robots: Robots | None = None, gain: np.ndarray | None = None) -> Sim3DResult:
+def _run(
+    sim: TurtleBotSwarm,
+    times: np.ndarray,
+    decide,
+    *,
+    saturate: bool,
+    substeps: np.ndarray,
+    progress: bool,
+    metadata: dict,
+    robots: Robots | None = None,
+    gain: np.ndarray | None = None,
+) -> Sim3DResult:
     """Shared loop: ``decide(l, t, states) -> (u, v)`` in paper units, then the firmware, then physics.
 
     ``gain`` (n,): each robot's command is scaled by its own factor before the firmware's limits
@@ -521,8 +590,19 @@ def _run(sim: TurtleBotSwarm, times: np.ndarray, decide, *, saturate: bool, subs
         raise RuntimeError("the physics diverged (non-finite state); try a smaller timestep")
     meta = dict(metadata)
     meta.update(scale_length=scale.length, scale_time=scale.time, saturated_steps=int(sat.sum()))
-    return Sim3DResult(traj, ControlSignal(times, req[:, 0], req[:, 1], meta), ControlSignal(times, app[:, 0], app[:, 1]),
-                       sat, robots, scale, None, onsets, tipped, wall, int(np.sum(substeps)))
+    return Sim3DResult(
+        traj,
+        ControlSignal(times, req[:, 0], req[:, 1], meta),
+        ControlSignal(times, app[:, 0], app[:, 1]),
+        sat,
+        robots,
+        scale,
+        None,
+        onsets,
+        tipped,
+        wall,
+        int(np.sum(substeps)),
+    )
 
 
 def _physical(robots: Robots, emulate_beta: bool) -> tuple[Robots, np.ndarray | None]:
@@ -586,12 +666,25 @@ def replay(
         for l, (u, v) in enumerate(zip(*scale.to_robot(signal.u, signal.v))):  # over time steps, not robots
             robot_commands(g * u, g * v, spec, saturate=False, where=f"step {l} (t={signal.times[l]:.4g})")
     h, k = _substeps(signal.times, scale, check_positive(max_timestep, "max_timestep"))
-    sim = TurtleBotSwarm(body, scale=scale, spec=spec, timestep=h, target_points=target_points,
-                         robot_contacts=robot_contacts)
-    return _run(sim, signal.times, lambda l, t, s: (signal.u[l], signal.v[l]), saturate=saturate, substeps=k,
-                progress=progress, metadata={**signal.metadata, "mode": "open-loop replay",
-                                             "robot_contacts": bool(robot_contacts), "emulate_beta": bool(emulate_beta)},
-                robots=robots, gain=gain)
+    sim = TurtleBotSwarm(
+        body, scale=scale, spec=spec, timestep=h, target_points=target_points, robot_contacts=robot_contacts
+    )
+    return _run(
+        sim,
+        signal.times,
+        lambda l, t, s: (signal.u[l], signal.v[l]),
+        saturate=saturate,
+        substeps=k,
+        progress=progress,
+        metadata={
+            **signal.metadata,
+            "mode": "open-loop replay",
+            "robot_contacts": bool(robot_contacts),
+            "emulate_beta": bool(emulate_beta),
+        },
+        robots=robots,
+        gain=gain,
+    )
 
 
 def run_policy(
@@ -649,8 +742,9 @@ def run_policy(
     times = task.times
     h, k = _substeps(times, scale, check_positive(max_timestep, "max_timestep"))
     body, gain = _physical(robots, emulate_beta)
-    sim = TurtleBotSwarm(body, scale=scale, spec=spec, timestep=h, target_points=target_points,
-                         robot_contacts=robot_contacts)
+    sim = TurtleBotSwarm(
+        body, scale=scale, spec=spec, timestep=h, target_points=target_points, robot_contacts=robot_contacts
+    )
     policy.reset(task, rng)
 
     def decide(l, t, states):
@@ -663,12 +757,36 @@ def run_policy(
             raise ValueError(f"policy returned a non-finite input at step {l}: u={u}, v={v}")
         return float(np.clip(u, -task.u_max, task.u_max)), float(np.clip(v, -task.v_max, task.v_max))
 
-    res = _run(sim, times, decide, saturate=saturate, substeps=k, progress=progress,
-               metadata={"mode": "closed loop", "policy": type(policy).__name__, "task": task.name,
-                         "robot_contacts": bool(robot_contacts), "emulate_beta": bool(emulate_beta)},
-               robots=robots, gain=gain)
-    return Sim3DResult(res.trajectory, res.requested, res.applied, res.saturated, res.robots, res.scale, tracked,
-                       res.contact_onsets, res.tipped, res.wall_time, res.physics_steps)
+    res = _run(
+        sim,
+        times,
+        decide,
+        saturate=saturate,
+        substeps=k,
+        progress=progress,
+        metadata={
+            "mode": "closed loop",
+            "policy": type(policy).__name__,
+            "task": task.name,
+            "robot_contacts": bool(robot_contacts),
+            "emulate_beta": bool(emulate_beta),
+        },
+        robots=robots,
+        gain=gain,
+    )
+    return Sim3DResult(
+        res.trajectory,
+        res.requested,
+        res.applied,
+        res.saturated,
+        res.robots,
+        res.scale,
+        tracked,
+        res.contact_onsets,
+        res.tipped,
+        res.wall_time,
+        res.physics_steps,
+    )
 
 
 @dataclass(frozen=True)
@@ -716,12 +834,20 @@ class Deviation:
 
     def as_dict(self) -> dict:
         return {
-            "final_rms_gap": self.rms_final, "final_rms_gap_m": self.rms_final_m, "final_max_gap": self.max_final,
+            "final_rms_gap": self.rms_final,
+            "final_rms_gap_m": self.rms_final_m,
+            "final_max_gap": self.max_final,
             "final_heading_rms": self.heading_rms,
-            "rkhs_initial": self.rkhs_initial, "rkhs_physics": self.rkhs_physics, "rkhs_kinematic": self.rkhs_kinematic,
-            "w2_physics": self.w2_physics.value, "w2_kinematic": self.w2_kinematic.value, "w2_floor": self.w2_physics.floor,
-            "collisions_physics": self.collisions_physics.count, "collisions_kinematic": self.collisions_kinematic.count,
-            "contact_onsets_physics": self.contact_onsets, "saturated_steps": self.n_saturated,
+            "rkhs_initial": self.rkhs_initial,
+            "rkhs_physics": self.rkhs_physics,
+            "rkhs_kinematic": self.rkhs_kinematic,
+            "w2_physics": self.w2_physics.value,
+            "w2_kinematic": self.w2_kinematic.value,
+            "w2_floor": self.w2_physics.floor,
+            "collisions_physics": self.collisions_physics.count,
+            "collisions_kinematic": self.collisions_kinematic.count,
+            "contact_onsets_physics": self.contact_onsets,
+            "saturated_steps": self.n_saturated,
         }
 
 
@@ -732,8 +858,9 @@ def _w2_mean(points, target, seeds, n):
     return W2Result(float(np.mean([r.value for r in rs])), float(np.mean([r.floor for r in rs])), rs[0].n)
 
 
-def compare_kinematic(result: Sim3DResult, task, rng: np.random.Generator, *, n_w2: int = 2000,
-                      w2_draws: int = 20, policy=None) -> Deviation:
+def compare_kinematic(
+    result: Sim3DResult, task, rng: np.random.Generator, *, n_w2: int = 2000, w2_draws: int = 20, policy=None
+) -> Deviation:
     """Run the same robots (beta, initial states) through :func:`momentctl.simulate.simulate`
     under the controls the physics applied, and score both runs.
 
@@ -771,7 +898,9 @@ def compare_kinematic(result: Sim3DResult, task, rng: np.random.Generator, *, n_
         from ..controllers import run_closed_loop
 
         n_tr = result.robots.n if result.tracked is None else result.tracked.size
-        kin = run_closed_loop(task, result.robots, policy, np.random.default_rng(int(seeds[0])), n_tracked=n_tr).trajectory
+        kin = run_closed_loop(
+            task, result.robots, policy, np.random.default_rng(int(seeds[0])), n_tracked=n_tr
+        ).trajectory
     phys = result.trajectory
     gap = np.linalg.norm(phys[-1, :, :2] - kin[-1, :, :2], axis=1)
     dth = (phys[-1, :, 2] - kin[-1, :, 2] + np.pi) % (2 * np.pi) - np.pi

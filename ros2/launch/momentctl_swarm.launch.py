@@ -49,10 +49,14 @@ def _actions(context):
     with open(os.path.join(export, "export.json")) as fh:
         topics = [r["topic"] for r in json.load(fh)["robots"]]
     if len(topics) != len(robots) or any(not t.startswith(f"/{r['namespace']}/") for t, r in zip(topics, robots)):
-        raise RuntimeError(f"{robots_file}: namespaces {[r['namespace'] for r in robots]} do not match the export's "
-                           f"topics {topics}")
-    info = [LogInfo(msg=f"momentctl: {len(robots)} robots ({robots[0]['namespace']} .. {robots[-1]['namespace']}), "
-                        f"mode {mode}")]
+        raise RuntimeError(
+            f"{robots_file}: namespaces {[r['namespace'] for r in robots]} do not match the export's topics {topics}"
+        )
+    info = [
+        LogInfo(
+            msg=f"momentctl: {len(robots)} robots ({robots[0]['namespace']} .. {robots[-1]['namespace']}), mode {mode}"
+        )
+    ]
     if mode == "play":
         return info + [ExecuteProcess(cmd=["ros2", "bag", "play", os.path.join(export, "cmd_vel")], output="screen")]
     if mode == "node":
@@ -62,9 +66,11 @@ def _actions(context):
 
 
 def generate_launch_description():
-    return LaunchDescription([
-        DeclareLaunchArgument("export", description="folder written by `momentctl export-ros2 --out`"),
-        DeclareLaunchArgument("mode", default_value="play", description="'play' (the bag) or 'node' (closed loop)"),
-        DeclareLaunchArgument("robots", default_value="", description="robots YAML [default: EXPORT/robots.yaml]"),
-        OpaqueFunction(function=_actions),
-    ])
+    return LaunchDescription(
+        [
+            DeclareLaunchArgument("export", description="folder written by `momentctl export-ros2 --out`"),
+            DeclareLaunchArgument("mode", default_value="play", description="'play' (the bag) or 'node' (closed loop)"),
+            DeclareLaunchArgument("robots", default_value="", description="robots YAML [default: EXPORT/robots.yaml]"),
+            OpaqueFunction(function=_actions),
+        ]
+    )
