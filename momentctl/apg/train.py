@@ -27,6 +27,7 @@ from __future__ import annotations
 import time
 import warnings
 from dataclasses import replace
+from types import SimpleNamespace
 
 import numpy as np
 import torch
@@ -214,15 +215,11 @@ def rollout_loss(
     n_tracked: int,
     e0: float,
     effort: float,
-    running: float = 0.0,
-    detach_obs: bool = False,
-    truncate: int | None = None,
     power: float = 0.5,
     law_filter=None,
 ):
     """Mean loss of a batch of episodes (see the module docstring) and the final errors (unscaled), shape (batch,).
 
-    ``truncate`` detaches the state every ``truncate`` steps (truncated backpropagation);
     ``power`` is the exponent applied to each episode's cost (0: its logarithm); ``law_filter``
     (a fresh :class:`~momentctl.identification.OnlineBetaFilter` for the batch, or None) is
     run on the detached observed positions and the applied inputs, and its law features join
@@ -232,14 +229,11 @@ def rollout_loss(
     X, Y, TH = S[..., 0], S[..., 1], S[..., 2]
     N, tau, n = task.n_steps, task.tau, n_tracked
     eff = torch.zeros(S.shape[0], dtype=S.dtype)
-    run = torch.zeros(S.shape[0], dtype=S.dtype)
     prev = None
     for l in range(N):
         ox, oy = X[:, :n], Y[:, :n]
         if noise is not None:
             ox, oy = ox + noise[l, ..., 0], oy + noise[l, ..., 1]
-        if detach_obs:
-            ox, oy = ox.detach(), oy.detach()
         law = None
         if law_filter is not None:
             seen = torch.stack([ox.detach(), oy.detach()], dim=-1).numpy()
@@ -252,12 +246,8 @@ def rollout_loss(
         prev = a.detach().numpy()
         X, Y, TH = step_xyt(X, Y, TH, b, a[:, 0:1], a[:, 1:2], tau)
         eff = eff + (a * a).sum(-1) * tau
-        if running > 0:
-            run = run + swarm_moments.sq_error(swarm_moments.moments_xy(X[:, n:], Y[:, n:], w)) / N
-        if truncate and (l + 1) % truncate == 0:
-            X, Y, TH = X.detach(), Y.detach(), TH.detach()
     final = swarm_moments.sq_error(swarm_moments.moments_xy(X[:, n:], Y[:, n:], w))
-    cost = (final + effort * eff + running * run) / e0
+    cost = (final + effort * eff) / e0
     return (torch.log(cost) if power == 0 else cost**power).mean(), final.detach()
 
 
@@ -270,41 +260,26 @@ DESIGN_LOG_ODDS = 2.0
 LOSS_POWER = 1.0
 
 
-def _check_args(
-    task,
-    iterations,
-    batch,
-    n_tracked,
-    nodes,
-    eval_every,
-    eval_batch,
-    lr,
-    nominal_tolerance,
-    feedback,
-    observe_law,
-    observe_moments,
-) -> None:
-    if not isinstance(task, Task):
-        raise TypeError(f"task must be a momentctl.tasks.Task, got {type(task).__name__}")
-    if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 0:
-        raise ValueError(f"iterations must be an integer >= 0, got {iterations!r}")
-    for name, val in (
-        ("batch", batch),
-        ("n_tracked", n_tracked),
-        ("nodes", nodes),
-        ("eval_every", eval_every),
-        ("eval_batch", eval_batch),
-    ):
-        check_positive_int(val, name)
-    if not (np.isfinite(lr) and lr > 0):
-        raise ValueError(f"lr must be a finite number > 0, got {lr}")
-    if nominal_tolerance is not None and not (np.isfinite(nominal_tolerance) and nominal_tolerance >= 0):
-        raise ValueError(f"nominal_tolerance must be a finite number >= 0, got {nominal_tolerance}")
-    if feedback not in ("deviation", "observation"):
-        raise ValueError(f"feedback must be 'deviation' or 'observation', got {feedback!r}")
-    if not isinstance(observe_law, (bool, np.bool_)) or not isinstance(observe_moments, (bool, np.bool_)):
-        raise TypeError(f"observe_law and observe_moments must be bools, got {observe_law!r}, {observe_moments!r}")
-    if not observe_law and not observe_moments:
+def _check_args(args) -> None:
+    """Refuse the invalid arguments of a :func:`train_apg` call (``args``), naming the argument."""
+    if not isinstance(args.task, Task):
+        raise TypeError(f"task must be a momentctl.tasks.Task, got {type(args.task).__name__}")
+    it = args.iterations
+    if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < 0:
+        raise ValueError(f"iterations must be an integer >= 0, got {it!r}")
+    for name in ("batch", "n_tracked", "nodes", "eval_every", "eval_batch"):
+        check_positive_int(getattr(args, name), name)
+    if not (np.isfinite(args.lr) and args.lr > 0):
+        raise ValueError(f"lr must be a finite number > 0, got {args.lr}")
+    tol = args.nominal_tolerance
+    if tol is not None and not (np.isfinite(tol) and tol >= 0):
+        raise ValueError(f"nominal_tolerance must be a finite number >= 0, got {tol}")
+    if args.feedback not in ("deviation", "observation"):
+        raise ValueError(f"feedback must be 'deviation' or 'observation', got {args.feedback!r}")
+    law, moments = args.observe_law, args.observe_moments
+    if not isinstance(law, (bool, np.bool_)) or not isinstance(moments, (bool, np.bool_)):
+        raise TypeError(f"observe_law and observe_moments must be bools, got {law!r}, {moments!r}")
+    if not law and not moments:
         raise ValueError("observe_moments=False needs observe_law=True (the policy must observe something)")
 
 
@@ -321,41 +296,29 @@ def _anchor_laws(anchors, task: Task, base, observe_law: bool) -> list[ScalarLaw
     return anchors
 
 
-def _build_net(
-    task: Task,
-    base,
-    scaling,
-    feedback: str,
-    nodes: int,
-    observe_law: bool,
-    observe_moments: bool,
-    hidden,
-    anchors,
-    anchor_shared_steps: int,
-    n_tracked: int,
-):
+def _build_net(task: Task, base, scaling, anchors, args):
     """The policy network on its base plan (and the anchor plans); returns ``(net, (anchor wall s, anchor cpu s))``."""
     base_logits = ref = None
     if base is not None:
         b = base.clipped(task.u_max, task.v_max)
         base_logits = np.arctanh(np.clip(np.column_stack([b.u / task.u_max, b.v / task.v_max]), -BASE_CLIP, BASE_CLIP))
-    if base is not None and feedback == "deviation":
+    if base is not None and args.feedback == "deviation":
         replay = ControlSignal(
             task.times, task.u_max * np.tanh(base_logits[:, 0]), task.v_max * np.tanh(base_logits[:, 1])
         )
-        m_ref = ensemble_moments(task.swarm, replay, scaling.order, n_nodes=nodes)[:-1]
+        m_ref = ensemble_moments(task.swarm, replay, scaling.order, n_nodes=args.nodes)[:-1]
         ref = np.clip((m_ref - scaling.center) / scaling.scale, -scaling.obs_clip, scaling.obs_clip)
-        if not observe_moments:
+        if not args.observe_moments:
             ref = ref[:, :0]
-    n_law = make_law_filter(task).n_features if observe_law else 0
+    n_law = make_law_filter(task).n_features if args.observe_law else 0
     ta, ca = time.perf_counter(), time.process_time()
-    a_feat, a_logits = _anchor_plans(task, anchors, base_logits, anchor_shared_steps) if anchors else (None, None)
+    a_feat, a_logits = _anchor_plans(task, anchors, base_logits, args.anchor_shared_steps) if anchors else (None, None)
     anchor_time = (time.perf_counter() - ta, time.process_time() - ca)
     x, w = task.swarm.beta.quadrature(64)
     m = float(w @ x)
     kurt = float(w @ (x - m) ** 4) / float(w @ (x - m) ** 2) ** 2
     # Standard errors of n robots' sample mean and sample std, in units of the design std.
-    a_scale = (1.0 / np.sqrt(n_tracked), np.sqrt(max(kurt - 1.0, 1e-3) / (4.0 * n_tracked)))
+    a_scale = (1.0 / np.sqrt(args.n_tracked), np.sqrt(max(kurt - 1.0, 1e-3) / (4.0 * args.n_tracked)))
     net = APGNet(
         scaling.center,
         scaling.scale,
@@ -364,11 +327,11 @@ def _build_net(
         task.n_steps,
         task.u_max,
         task.v_max,
-        hidden,
+        args.hidden,
         base_logits,
         ref,
         n_law=n_law,
-        observe_moments=observe_moments,
+        observe_moments=args.observe_moments,
         anchor_features=a_feat,
         anchor_logits=a_logits,
         anchor_scale=a_scale,
@@ -377,22 +340,7 @@ def _build_net(
     return net, anchor_time
 
 
-def _fit(
-    net,
-    task: Task,
-    eps: _Episodes,
-    rng,
-    seed: int,
-    iterations: int,
-    batch: int,
-    n_tracked: int,
-    lr: float,
-    eval_every: int,
-    eval_batch: int,
-    nominal_cap_factor,
-    new_filter,
-    progress: bool,
-) -> tuple[dict, tuple]:
+def _fit(net, task: Task, eps: _Episodes, rng, nominal_cap_factor, new_filter, args) -> tuple[dict, tuple]:
     """Adam on the batch loss with periodic validation; returns the history and ``(best loss, iteration, state)``."""
     ens = task.swarm.quadrature(eps.nodes)
     sm = SwarmMoments(
@@ -400,29 +348,31 @@ def _fit(
     )
     e0 = float(rkhs_sq_error(task.initial_moments(), task.target_moments(), task.order)) or 1.0
     # Validation: fixed draws, the first half under the task's own law (the nominal check).
-    val_nominal = np.arange(eval_batch) < max(1, eval_batch // 2)
-    val = eps.draw(eval_batch, np.random.default_rng([seed, 1]), nominal=val_nominal)
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(iterations, 1))
-
-    def validate() -> tuple[float, float]:
-        with torch.no_grad():
-            loss, final = rollout_loss(
-                net, sm, task, val, n_tracked, e0, EFFORT, power=LOSS_POWER, law_filter=new_filter()
-            )
-        return float(loss), float(final[torch.as_tensor(val_nominal)].mean()) / e0
+    val_nominal = np.arange(args.eval_batch) < max(1, args.eval_batch // 2)
+    val = eps.draw(args.eval_batch, np.random.default_rng([args.seed, 1]), nominal=val_nominal)
+    opt = torch.optim.Adam(net.parameters(), lr=args.lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(args.iterations, 1))
 
     hist = {"loss": [], "final_error": [], "grad_norm": [], "val_iteration": [], "val_loss": [], "val_nominal": []}
-    vl, vn = validate()
+
+    def validate(it: int) -> tuple[float, float]:
+        with torch.no_grad():
+            loss, final = rollout_loss(
+                net, sm, task, val, args.n_tracked, e0, EFFORT, power=LOSS_POWER, law_filter=new_filter()
+            )
+        vl, vn = float(loss), float(final[torch.as_tensor(val_nominal)].mean()) / e0
+        for key, value in (("val_iteration", it), ("val_loss", vl), ("val_nominal", vn)):
+            hist[key].append(value)
+        return vl, vn
+
+    vl, vn = validate(0)
     nominal_cap = np.inf if nominal_cap_factor is None else vn * nominal_cap_factor
     best = (vl, 0, {k: v.clone() for k, v in net.state_dict().items()})
-    hist["val_iteration"].append(0)
-    hist["val_loss"].append(vl)
-    hist["val_nominal"].append(vn)
-    bar = tqdm(total=iterations, desc=f"apg {task.name}") if progress else None
-    for it in range(1, iterations + 1):
+    bar = tqdm(total=args.iterations, desc=f"apg {task.name}") if args.progress else None
+    for it in range(1, args.iterations + 1):
+        episodes = eps.draw(args.batch, rng)
         loss, final = rollout_loss(
-            net, sm, task, eps.draw(batch, rng), n_tracked, e0, EFFORT, power=LOSS_POWER, law_filter=new_filter()
+            net, sm, task, episodes, args.n_tracked, e0, EFFORT, power=LOSS_POWER, law_filter=new_filter()
         )
         opt.zero_grad()
         loss.backward()
@@ -432,11 +382,8 @@ def _fit(
         hist["loss"].append(float(loss.detach()))
         hist["final_error"].append(float(final.mean()))
         hist["grad_norm"].append(gn)
-        if it % eval_every == 0 or it == iterations:
-            vl, vn = validate()
-            hist["val_iteration"].append(it)
-            hist["val_loss"].append(vl)
-            hist["val_nominal"].append(vn)
+        if it % args.eval_every == 0 or it == args.iterations:
+            vl, vn = validate(it)
             if vl < best[0] and vn <= nominal_cap:
                 best = (vl, it, {k: v.clone() for k, v in net.state_dict().items()})
         if bar is not None:
@@ -537,28 +484,16 @@ def train_apg(
         ``history`` holds the losses, validation scores, ``wall_s`` and ``cpu_s`` (process CPU time; training
         runs on one thread), and of these ``anchor_wall_s`` / ``anchor_cpu_s`` for the anchor plans' solves.
     """
-    _check_args(
-        task,
-        iterations,
-        batch,
-        n_tracked,
-        nodes,
-        eval_every,
-        eval_batch,
-        lr,
-        nominal_tolerance,
-        feedback,
-        observe_law,
-        observe_moments,
-    )
-    iterations = int(iterations)
+    args = SimpleNamespace(**locals())  # the call's arguments, as the steps below read them
+    _check_args(args)
+    args.iterations = int(iterations)
     rnd = _as_family(randomize)
     if rnd is not None and rnd.actuation_noise != (0.0, 0.0):
         raise ValueError("randomize: APG does not simulate actuation noise; pass actuation_noise=(0, 0)")
     base = _base_signal(warm_start, task)
     anchors = _anchor_laws(anchors, task, base, observe_law)
     if anchor_shared_steps is None:
-        anchor_shared_steps = decision_step(task) if law_evidence else 5
+        args.anchor_shared_steps = decision_step(task) if law_evidence else 5
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     t0, c0 = time.perf_counter(), time.process_time()
@@ -566,75 +501,44 @@ def train_apg(
         rng = np.random.default_rng(seed)
         gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
         scaling = ObservationScaling.for_task(task)
-        net, anchor_time = _build_net(
-            task,
-            base,
-            scaling,
-            feedback,
-            nodes,
-            observe_law,
-            observe_moments,
-            hidden,
-            anchors,
-            anchor_shared_steps,
-            n_tracked,
-        )
+        net, anchor_time = _build_net(task, base, scaling, anchors, args)
         new_filter = (lambda: make_law_filter(task, law_evidence)) if observe_law else (lambda: None)
         net.init_weights(gen, last_scale=0.0 if base is not None else 0.1)
         laws = rnd.draw_laws(rng) if rnd is not None else []
-        eps = _Episodes(
-            task,
-            laws,
-            rnd.nominal_fraction if rnd else 1.0,
-            n_tracked,
-            nodes,
-            rnd.measurement_noise if rnd else (0.0, 0.0),
-        )
-        cap = nominal_tolerance if base is not None else None
-        hist, best = _fit(
-            net,
-            task,
-            eps,
-            rng,
-            seed,
-            iterations,
-            batch,
-            n_tracked,
-            lr,
-            eval_every,
-            eval_batch,
-            cap,
-            new_filter,
-            progress,
-        )
+        noise = rnd.measurement_noise if rnd else (0.0, 0.0)
+        eps = _Episodes(task, laws, rnd.nominal_fraction if rnd else 1.0, n_tracked, nodes, noise)
+        hist, best = _fit(net, task, eps, rng, nominal_tolerance if base is not None else None, new_filter, args)
         net.load_state_dict(best[2])
     finally:
         torch.set_num_threads(threads)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    hist.update(
-        {
-            "best_iteration": best[1],
-            "best_val_loss": best[0],
-            "wall_s": wall,
-            "cpu_s": cpu,
-            "seed": int(seed),
-            "iterations": iterations,
-            "batch": batch,
-            "randomize": None if rnd is None else rnd.to_dict(),
-            "warm_start": base is not None,
-            "lr": lr,
-            "effort": EFFORT,
-            "loss_power": LOSS_POWER,
-            "nominal_tolerance": nominal_tolerance,
-            "feedback": feedback if base is not None else "observation",
-            "observe_law": bool(observe_law),
-            "observe_moments": bool(observe_moments),
-            "anchors": [repr(a) for a in anchors],
-            "design_log_odds": DESIGN_LOG_ODDS,
-            "anchor_wall_s": anchor_time[0],
-            "anchor_cpu_s": anchor_time[1],
-            "law_evidence": bool(law_evidence),
-            "anchor_shared_steps": anchor_shared_steps,
-        }
-    )
+    hist.update(_record(args, base, rnd, anchors, best, anchor_time, wall, cpu))
     return APGController(net, task, scaling, n_tracked, history=hist, law_evidence=law_evidence and bool(observe_law))
+
+
+def _record(args, base, rnd, anchors, best, anchor_time, wall: float, cpu: float) -> dict:
+    """What ``history`` records of a training: its selection, costs and settings."""
+    return {
+        "best_iteration": best[1],
+        "best_val_loss": best[0],
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "seed": int(args.seed),
+        "iterations": args.iterations,
+        "batch": args.batch,
+        "randomize": None if rnd is None else rnd.to_dict(),
+        "warm_start": base is not None,
+        "lr": args.lr,
+        "effort": EFFORT,
+        "loss_power": LOSS_POWER,
+        "nominal_tolerance": args.nominal_tolerance,
+        "feedback": args.feedback if base is not None else "observation",
+        "observe_law": bool(args.observe_law),
+        "observe_moments": bool(args.observe_moments),
+        "anchors": [repr(a) for a in anchors],
+        "design_log_odds": DESIGN_LOG_ODDS,
+        "anchor_wall_s": anchor_time[0],
+        "anchor_cpu_s": anchor_time[1],
+        "law_evidence": bool(args.law_evidence),
+        "anchor_shared_steps": args.anchor_shared_steps,
+    }

@@ -28,7 +28,7 @@ import time
 import warnings
 import zipfile
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -148,144 +148,6 @@ def _tensorboard_dir(tensorboard, log_dir: Path | None) -> str | None:
             "tensorboard=True needs the 'tensorboard' package, which is not installed (pip install tensorboard)"
         ) from None
     return str(log_dir / "tb") if tensorboard is True else os.fspath(tensorboard)
-
-
-def _zero_action_net(model) -> None:
-    """Zero the actor's output layer: a residual policy then starts exactly at its base."""
-    with th.no_grad():
-        model.policy.action_net.weight.zero_()
-        model.policy.action_net.bias.zero_()
-
-
-def _residual_start(
-    model, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history, *, progress_bar: bool
-) -> Demonstrations:
-    """Zero the actor's output layer (the residual policy starts as the OCP) and fit the critic on OCP rollouts."""
-    _zero_action_net(model)
-    zeros = lambda o: np.zeros((o.shape[0], 2), dtype=np.float32)  # noqa: E731
-    d = ocp_rollouts(
-        task,
-        signal,
-        n_sets,
-        seed=seed + 1_000_000,
-        gamma=gamma,
-        policy=zeros,
-        n_tracked=n_tracked,
-        base_controls=signal,
-        **env_kwargs,
-    )
-    d = Demonstrations(d.obs, np.zeros_like(d.actions), d.rewards, d.returns)  # residual labels: 0 = the OCP
-    th.manual_seed(seed)
-    history["bc_critic"] = behaviour_clone(model, d, epochs=epochs, seed=seed, actor=False, progress_bar=progress_bar)
-    return d
-
-
-def _gated_start(
-    model, ctrl, task, signal, seed, gamma, n_tracked, env_kwargs, n_sets, epochs, history, *, progress_bar: bool, alt
-) -> Demonstrations:
-    """Robust start with the gate in the policy: zero residual (the policy is the gate), critic fit on its own rollouts.
-
-    Returns the rollouts labelled with the gate's actions (the cloning term of PPO then pulls the
-    residual back to 0)."""
-    _zero_action_net(model)
-    th.manual_seed(seed)  # (PPO's action noise afterwards starts from the seed, as after the residual start)
-    pol = lambda o: ctrl.normalized_actions(o, deterministic=True)  # noqa: E731
-    own = ocp_rollouts(
-        task,
-        signal,
-        n_sets,
-        seed=seed + 1_500_000,
-        gamma=gamma,
-        policy=pol,
-        n_tracked=n_tracked,
-        base_controls=signal,
-        alt_controls=alt,
-        **env_kwargs,
-    )
-    history["bc_critic"] = behaviour_clone(
-        model, own, epochs=epochs, seed=seed + 99, actor=False, progress_bar=progress_bar
-    )
-    return Demonstrations(own.obs, model.policy.mlp_extractor.gate(own.obs), own.rewards, own.returns)
-
-
-def _new_model(
-    env, raw_env, task, plans: _Plans, n_tracked: int, gated: bool, ppo: dict, log_std, net_arch, ppo_kwargs: dict
-):
-    """A fresh PPO model (with the law gate inside the policy for the robust start)."""
-    per_component = isinstance(log_std, tuple)
-    policy_kwargs = dict(
-        net_arch=dict(pi=list(net_arch), vf=list(net_arch)), log_std_init=log_std[0] if per_component else log_std
-    )
-    policy_kwargs.update(ppo_kwargs.pop("policy_kwargs", {}))
-    policy = "MlpPolicy"
-    if gated:
-        law = raw_env.scaling.law_slice
-        evidence = raw_env.template.law_evidence
-        policy, policy_kwargs["gate"] = (
-            GatedResidualPolicy,
-            GatePrior(
-                law.start,
-                law.stop,
-                *design_moments(task.swarm.beta),
-                n_tracked,
-                tested=evidence,
-                mean_check=plans.mean_check,
-            ).to_dict(),
-        )
-    model = ppo_class()(policy, env, device="cpu", policy_kwargs=policy_kwargs, **ppo, **ppo_kwargs)
-    if per_component:
-        with th.no_grad():  # (the optimizer holds the parameter itself: set it in place)
-            model.policy.log_std.copy_(th.as_tensor(log_std, dtype=model.policy.log_std.dtype))
-    return model
-
-
-def _run_start(
-    name: str,
-    model,
-    ctrl,
-    task,
-    plans: _Plans,
-    seed: int,
-    gamma: float,
-    n_tracked: int,
-    env_kwargs: dict,
-    bc: dict,
-    history: dict,
-    resume,
-    progress_bar: bool,
-) -> None:
-    """The start strategy before PPO: a residual or gated start with its cloning data, or the resumed ones."""
-    if name == "cold":
-        return
-    if resume is not None:
-        with zipfile.ZipFile(resume) as zf:
-            if "bc_data.npz" in zf.namelist():
-                with np.load(io.BytesIO(zf.read("bc_data.npz"))) as d:
-                    model.set_cloning(d["obs"], d["actions"], bc["coef"], bc["steps"], 512, seed)
-        return
-    args = (model, task, plans.signal, seed, gamma, n_tracked, env_kwargs, bc["n_sets"], bc["epochs"], history)
-    if name == "robust_law":
-        demos = _gated_start(model, ctrl, *args[1:], progress_bar=progress_bar, alt=plans.alt)
-    else:
-        demos = _residual_start(*args, progress_bar=progress_bar)
-    obs, acts, _ = demos.flat()
-    model.set_cloning(obs, acts, bc["coef"], bc["steps"], 512, seed)
-
-
-def _learn(
-    model, ctrl, raw_env, task, total_timesteps: int, history: dict, callbacks: list, resume, progress_bar
-) -> float:
-    """PPO up to ``total_timesteps`` simulator steps (SB3 counts decisions); returns its wall time."""
-    done = simulator_steps(model.num_timesteps, ctrl)
-    n_dec = raw_env.template.n_decisions
-    remaining = -(-max(0, total_timesteps - done) * n_dec // task.n_steps)
-    if remaining <= 0:
-        return 0.0
-    t0 = time.perf_counter()
-    model.learn(
-        remaining, callback=callbacks, progress_bar=progress_bar, reset_num_timesteps=resume is None, tb_log_name="ppo"
-    )
-    return time.perf_counter() - t0
 
 
 @dataclass
@@ -430,6 +292,162 @@ def _build_env(task: Task, run: _Run, a: dict):
     return env, raw_env, env_config, settings
 
 
+def _new_model(env, raw_env, task, run: _Run, n_tracked: int, net_arch, ppo_kwargs: dict):
+    """A fresh PPO model (with the law gate inside the policy for the robust start)."""
+    log_std = run.log_std
+    per_component = isinstance(log_std, tuple)
+    policy_kwargs = dict(
+        net_arch=dict(pi=list(net_arch), vf=list(net_arch)), log_std_init=log_std[0] if per_component else log_std
+    )
+    policy_kwargs.update(ppo_kwargs.pop("policy_kwargs", {}))
+    policy = "MlpPolicy"
+    if run.name == "robust_law":
+        law = raw_env.scaling.law_slice
+        evidence = raw_env.template.law_evidence
+        policy, policy_kwargs["gate"] = (
+            GatedResidualPolicy,
+            GatePrior(
+                law.start,
+                law.stop,
+                *design_moments(task.swarm.beta),
+                n_tracked,
+                tested=evidence,
+                mean_check=run.plans.mean_check,
+            ).to_dict(),
+        )
+    model = ppo_class()(policy, env, device="cpu", policy_kwargs=policy_kwargs, **run.ppo, **ppo_kwargs)
+    if per_component:
+        with th.no_grad():  # (the optimizer holds the parameter itself: set it in place)
+            model.policy.log_std.copy_(th.as_tensor(log_std, dtype=model.policy.log_std.dtype))
+    return model
+
+
+def _controller(task: Task, run: _Run, env, raw_env, settings: dict, a: dict) -> tuple[PPOController, dict | None]:
+    """The controller being trained, on a new model or on the checkpoint's; ``(controller, resume state or None)``."""
+    history, resume_state = {}, None
+    if a["resume"] is not None:
+        resume_state = read_train_state(a["resume"])
+        ctrl = PPOController.load(
+            a["resume"], task, env=env, tensorboard_log=run.ppo["tensorboard_log"], verbose=a["verbose"]
+        )
+        check_resume_settings(a["resume"], resume_state["config"], ctrl.history.get("config") or {}, settings)
+        model, history = ctrl.model, ctrl.history
+    else:
+        model = _new_model(env, raw_env, task, run, a["n_tracked"], a["net_arch"], a["ppo_kwargs"])
+    t = raw_env.template
+    ctrl = PPOController(
+        model,
+        task,
+        raw_env.scaling,
+        a["n_tracked"],
+        history=history,
+        base_controls=run.plans.signal,
+        obs_normalizer=env if run.normalize else None,
+        residual=t.residual,
+        action_repeat=t.action_repeat,
+        alt_controls=run.plans.alt,
+        heading=t.features.heading,
+        law_evidence=t.law_evidence,
+        observe_state=t.observe_state,
+    )
+    if run.plans.record is not None:
+        ctrl.history.setdefault("wide_plan", run.plans.record)
+    ctrl.history.setdefault("config", settings)
+    return ctrl, resume_state
+
+
+def _start_demonstrations(ctrl: PPOController, task: Task, run: _Run, a: dict) -> Demonstrations:
+    """Zero the actor's output layer, so that the policy starts exactly at its base (the OCP plan, or the law gate
+    of the robust start), and fit the critic on rollouts of that start.
+
+    Returns the rollouts labelled with the cloning targets: residual 0 (the plan), or the gate's actions (the
+    cloning term of PPO then pulls the residual back to 0)."""
+    model, seed, gated = ctrl.model, a["seed"], run.name == "robust_law"
+    with th.no_grad():
+        model.policy.action_net.weight.zero_()
+        model.policy.action_net.bias.zero_()
+    if gated:
+        th.manual_seed(seed)  # (PPO's action noise afterwards starts from the seed, as after the residual start)
+        policy = lambda o: ctrl.normalized_actions(o, deterministic=True)  # noqa: E731
+    else:
+        policy = lambda o: np.zeros((o.shape[0], 2), dtype=np.float32)  # noqa: E731
+    d = ocp_rollouts(
+        task,
+        run.plans.signal,
+        run.bc["n_sets"],
+        seed=seed + (1_500_000 if gated else 1_000_000),
+        gamma=run.gamma,
+        policy=policy,
+        n_tracked=a["n_tracked"],
+        base_controls=run.plans.signal,
+        alt_controls=run.plans.alt,
+        **run.env_kwargs,
+    )
+    if not gated:
+        d = replace(d, actions=np.zeros_like(d.actions))
+        th.manual_seed(seed)
+    ctrl.history["bc_critic"] = behaviour_clone(
+        model, d, epochs=run.bc["epochs"], seed=seed + (99 if gated else 0), actor=False, progress_bar=a["progress_bar"]
+    )
+    return replace(d, actions=model.policy.mlp_extractor.gate(d.obs)) if gated else d
+
+
+def _run_start(ctrl: PPOController, task: Task, run: _Run, a: dict) -> None:
+    """The start before PPO: the cloning data of a warm start (the checkpoint's on resume); nothing when cold."""
+    if run.name == "cold":
+        return
+    if a["resume"] is None:
+        obs, acts, _ = _start_demonstrations(ctrl, task, run, a).flat()
+    else:
+        with zipfile.ZipFile(a["resume"]) as zf:
+            if "bc_data.npz" not in zf.namelist():
+                return
+            with np.load(io.BytesIO(zf.read("bc_data.npz"))) as d:
+                obs, acts = d["obs"], d["actions"]
+    ctrl.model.set_cloning(obs, acts, run.bc["coef"], run.bc["steps"], 512, a["seed"])
+
+
+def _callbacks(ctrl: PPOController, raw_env, task: Task, run: _Run, env_config: dict, total: int, a: dict) -> list:
+    """Periodic evaluations (and the best policy's selection), the curriculum's progress, checkpoints, the caller's."""
+    cbs = [
+        History(
+            ctrl, a["eval_freq"], a["eval_sets"], a["seed"] + 2_000_000, run.env_kwargs, ctrl.history, a["select_best"]
+        )
+    ]
+    if run.curriculum is not None:
+        cbs.insert(0, CurriculumProgress(raw_env, -(-total * raw_env.template.n_decisions // task.n_steps)))
+    if run.checkpoint_freq is not None:
+        cbs.append(Checkpoint(ctrl, run.log_dir / "checkpoints", run.checkpoint_freq, env_config))
+    callback = a["callback"]
+    if callback is not None:
+        cbs.extend(callback if isinstance(callback, list) else [callback])
+    return cbs
+
+
+def _learn(ctrl: PPOController, raw_env, task: Task, total_timesteps: int, callbacks: list, a: dict) -> float:
+    """PPO up to ``total_timesteps`` simulator steps (SB3 counts decisions); returns its wall time."""
+    model = ctrl.model
+    done = simulator_steps(model.num_timesteps, ctrl)
+    remaining = -(-max(0, total_timesteps - done) * raw_env.template.n_decisions // task.n_steps)
+    if remaining <= 0:
+        return 0.0
+    t0 = time.perf_counter()
+    model.learn(
+        remaining,
+        callback=callbacks,
+        progress_bar=a["progress_bar"],
+        reset_num_timesteps=a["resume"] is None,
+        tb_log_name="ppo",
+    )
+    return time.perf_counter() - t0
+
+
+def _save_run(ctrl: PPOController, log_dir) -> None:
+    """``final.zip`` and ``history.json`` of a run in ``log_dir``."""
+    ctrl.save(Path(log_dir) / "final.zip")
+    write_json(Path(log_dir) / "history.json", "momentctl.rl.history", 1, {"history": ctrl.history})
+
+
 def train_ppo(
     task: Task | str,
     total_timesteps: int = 200_000,
@@ -546,63 +564,9 @@ def train_ppo(
     th.set_num_threads(1)
     run = _resolve(task, cfg, {**call, "heading_curriculum": heading_curriculum})
     env, raw_env, env_config, settings = _build_env(task, run, call)
-    history: dict = {}
-    resume_state = None
-    if resume is not None:
-        resume_state = read_train_state(resume)
-        ctrl = PPOController.load(resume, task, env=env, tensorboard_log=run.ppo["tensorboard_log"], verbose=verbose)
-        check_resume_settings(resume, resume_state["config"], ctrl.history.get("config") or {}, settings)
-        model, history = ctrl.model, ctrl.history
-    else:
-        model = _new_model(
-            env,
-            raw_env,
-            task,
-            run.plans,
-            n_tracked,
-            run.name == "robust_law",
-            run.ppo,
-            run.log_std,
-            net_arch,
-            ppo_kwargs,
-        )
-    t = raw_env.template
-    ctrl = PPOController(
-        model,
-        task,
-        raw_env.scaling,
-        n_tracked,
-        history=history,
-        base_controls=run.plans.signal,
-        obs_normalizer=env if run.normalize else None,
-        residual=t.residual,
-        action_repeat=t.action_repeat,
-        alt_controls=run.plans.alt,
-        heading=t.features.heading,
-        law_evidence=t.law_evidence,
-        observe_state=t.observe_state,
-    )
-    history = ctrl.history
-    if run.plans.record is not None:
-        history.setdefault("wide_plan", run.plans.record)
-    history.setdefault("config", settings)
-
+    ctrl, resume_state = _controller(task, run, env, raw_env, settings, call)
     t_warm = time.perf_counter()
-    _run_start(
-        run.name,
-        model,
-        ctrl,
-        task,
-        run.plans,
-        seed,
-        run.gamma,
-        n_tracked,
-        run.env_kwargs,
-        run.bc,
-        history,
-        resume,
-        progress_bar,
-    )
+    _run_start(ctrl, task, run, call)
     # Where a training's time goes (benchmarks/bench_rl.py --train-speed): the learner's own OCP solves,
     # its warm start (rollouts + critic fit), PPO itself (rollouts, updates, periodic evaluations).
     timing = {
@@ -611,21 +575,15 @@ def train_ppo(
         "learn_s": 0.0,
     }
     if resume_state is not None:
-        restore_train_state(model, ctrl, env, resume, resume_state, run.normalize, run.n_envs)
-    cbs = [History(ctrl, eval_freq, eval_sets, seed + 2_000_000, run.env_kwargs, history, select_best)]
-    if run.curriculum is not None:
-        cbs.insert(0, CurriculumProgress(raw_env, -(-total_timesteps * t.n_decisions // task.n_steps)))
-    if run.checkpoint_freq is not None:
-        cbs.append(Checkpoint(ctrl, run.log_dir / "checkpoints", run.checkpoint_freq, env_config))
-    if callback is not None:
-        cbs.extend(callback if isinstance(callback, list) else [callback])
-    timing["learn_s"] = _learn(model, ctrl, raw_env, task, total_timesteps, history, cbs, resume, progress_bar)
+        restore_train_state(ctrl.model, ctrl, env, resume, resume_state, run.normalize, run.n_envs)
+    callbacks = _callbacks(ctrl, raw_env, task, run, env_config, total_timesteps, call)
+    timing["learn_s"] = _learn(ctrl, raw_env, task, total_timesteps, callbacks, call)
+    history = ctrl.history
     history["timing"] = timing
     history["wall_s"] = history.get("wall_s", 0.0) + time.perf_counter() - t_start
-    history["timesteps"] = simulator_steps(model.num_timesteps, ctrl)
+    history["timesteps"] = simulator_steps(ctrl.model.num_timesteps, ctrl)
     if run.log_dir is not None:
-        ctrl.save(run.log_dir / "final.zip")
-        write_json(run.log_dir / "history.json", "momentctl.rl.history", 1, {"history": history})
+        _save_run(ctrl, run.log_dir)
     return ctrl
 
 
@@ -673,17 +631,7 @@ def train_both_sides(train, task, total_timesteps: int, curriculum: dict, kwargs
     for sign in (1, -1):
         side_dir = None if log_dir is None else Path(log_dir) / f"side{sign:+d}"
         side_tb = tb if tb is False or tb is None else (True if tb is True else Path(tb) / f"side{sign:+d}")
-        if sign == resumed_sign:
-            ctrl = train(
-                task,
-                steps[sign],
-                heading_curriculum={**curriculum, "sign": sign},
-                log_dir=side_dir,
-                resume=resume,
-                tensorboard=side_tb,
-                **kwargs,
-            )
-        elif resume is not None and side_dir is not None and (side_dir / "final.zip").is_file():
+        if sign != resumed_sign and resume is not None and side_dir is not None and (side_dir / "final.zip").is_file():
             ctrl = PPOController.load(side_dir / "final.zip", task)
         else:
             ctrl = train(
@@ -691,18 +639,18 @@ def train_both_sides(train, task, total_timesteps: int, curriculum: dict, kwargs
                 steps[sign],
                 heading_curriculum={**curriculum, "sign": sign},
                 log_dir=side_dir,
+                resume=resume if sign == resumed_sign else None,
                 tensorboard=side_tb,
                 **kwargs,
             )
-        sel = ctrl.history.get("selected")
         if final_only:
+            seed = int(kwargs.get("seed", 0)) + 2_000_000
             scores[sign] = float(
-                evaluate_policy_batch(ctrl, int(kwargs.get("eval_sets", 16)), int(kwargs.get("seed", 0)) + 2_000_000)[
-                    "swarm_final_ratio"
-                ]
+                evaluate_policy_batch(ctrl, int(kwargs.get("eval_sets", 16)), seed)["swarm_final_ratio"]
             )
         else:
-            scores[sign] = float(sel["swarm_final_ratio"] if sel else ctrl.history["evals"][-1]["swarm_final_ratio"])
+            sel = ctrl.history.get("selected") or ctrl.history["evals"][-1]
+            scores[sign] = float(sel["swarm_final_ratio"])
         out[sign] = ctrl
     best = min(scores, key=lambda s: (scores[s], -s))
     ctrl = out[best]
@@ -719,6 +667,5 @@ def train_both_sides(train, task, total_timesteps: int, curriculum: dict, kwargs
         k: sum(float(c.history.get("timing", {}).get(k) or 0.0) for c in out.values()) for k in keys
     }
     if log_dir is not None:
-        ctrl.save(Path(log_dir) / "final.zip")
-        write_json(Path(log_dir) / "history.json", "momentctl.rl.history", 1, {"history": ctrl.history})
+        _save_run(ctrl, log_dir)
     return ctrl
