@@ -325,7 +325,9 @@ class PPOController:
             "history": _jsonable(self.history),
             "base_controls": signal(self.base_controls),
             "residual": self.residual,
-            "obs_normalization": None if self.obs_normalizer is None else self._frozen_normalizer().to_dict(),
+            "obs_normalization": None
+            if self.obs_normalizer is None
+            else ObsNormalizer.frozen(self.obs_normalizer).to_dict(),
             "action_repeat": self.action_repeat,
             "alt_controls": signal(self.alt_controls),
             "law_filter": None
@@ -343,10 +345,6 @@ class PPOController:
     def _policy_gate(self):
         """The :class:`~momentctl.rl.gated_policy.GatePrior` inside the policy, or None."""
         return getattr(self.model.policy, "gate", None)
-
-    def _frozen_normalizer(self) -> ObsNormalizer:
-        n = self.obs_normalizer
-        return n if isinstance(n, ObsNormalizer) else ObsNormalizer.from_vec_normalize(n)
 
     def save_to(self, fileobj) -> None:
         """Write the archive to an open binary file object."""
@@ -439,6 +437,19 @@ def _short(exc: BaseException, n: int = 200) -> str:
     return text if len(text) <= n else text[: n - 3] + "..."
 
 
+#: Kinds of the archive's scalar fields: what a reader is told it must be, and the check.
+_KINDS = {
+    "int": ("an integer >= 1", lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1),
+    "pos": (
+        "a positive finite number",
+        lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and v > 0,
+    ),
+    "str": ("a string", lambda v: isinstance(v, str)),
+    "dict": ("an object", lambda v: isinstance(v, dict)),
+    "bool": ("true or false", lambda v: isinstance(v, bool)),
+}
+
+
 def _read_archive(path) -> tuple[dict, bytes]:
     """Members of a controller archive, every field :meth:`PPOController.load` reads checked.
 
@@ -472,37 +483,21 @@ def _read_archive(path) -> tuple[dict, bytes]:
     def field(obj, key, where, kind):
         if not isinstance(obj, dict) or key not in obj:
             raise FormatError(f"{path}: field {where}{key} is missing")
-        v = obj[key]
-        ok = {
-            "int": isinstance(v, int) and not isinstance(v, bool) and v >= 1,
-            "pos": isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and v > 0,
-            "str": isinstance(v, str),
-            "dict": isinstance(v, dict),
-            "bool": isinstance(v, bool),
-        }[kind]
-        if not ok:
-            want = {
-                "int": "an integer >= 1",
-                "pos": "a positive finite number",
-                "str": "a string",
-                "dict": "an object",
-                "bool": "true or false",
-            }[kind]
-            raise FormatError(f"{path}: field {where}{key} must be {want}, got {v!r:.80}")
-        return v
+        want, ok = _KINDS[kind]
+        if not ok(obj[key]):
+            raise FormatError(f"{path}: field {where}{key} must be {want}, got {obj[key]!r:.80}")
+        return obj[key]
 
     tm = field(meta, "task", "", "dict")
     field(tm, "name", "task.", "str")
-    for k in ("order",):
-        field(tm, k, "task.", "int")
+    field(tm, "order", "task.", "int")
     for k in ("T", "tau", "u_max", "v_max"):
         field(tm, k, "task.", "pos")
     if tm.get("reading", "independent") not in READINGS:
         raise FormatError(f"{path}: field task.reading must be one of {READINGS}, got {tm.get('reading')!r:.80}")
     sc = field(meta, "scaling", "", "dict")
-    field(sc, "order", "scaling.", "int")
-    field(sc, "n_steps", "scaling.", "int")
-    field(sc, "obs_clip", "scaling.", "pos")
+    for key, kind in (("order", "int"), ("n_steps", "int"), ("obs_clip", "pos")):
+        field(sc, key, "scaling.", kind)
     law = sc.get("law", 0)
     if isinstance(law, bool) or not isinstance(law, int) or law < 0:
         raise FormatError(f"{path}: field scaling.law must be an integer >= 0, got {law!r:.80}")
@@ -525,9 +520,8 @@ def _read_archive(path) -> tuple[dict, bytes]:
         raise FormatError(f"{path}: field scaling.heading needs format_version 4, the file says {version}")
     if bool(hd) != isinstance(meta.get("heading_feature"), dict):
         raise FormatError(f"{path}: fields scaling.heading and heading_feature must come together")
-    for k in ("observe_state",):
-        if meta.get(k) not in (None, False) and version < 4:
-            raise FormatError(f"{path}: field {k} needs format_version 4, the file says {version}")
+    if meta.get("observe_state") not in (None, False) and version < 4:
+        raise FormatError(f"{path}: field observe_state needs format_version 4, the file says {version}")
     pg = meta.get("policy_gate")
     if pg is not None and (not isinstance(pg, dict) or version < _VERSION_GATE):
         raise FormatError(
@@ -556,10 +550,9 @@ def _read_archive(path) -> tuple[dict, bytes]:
             f"found {int(np.sum(arrays['scale'] <= 0))} entries <= 0"
         )
     field(meta, "n_tracked", "", "int")
-    if "action_repeat" in meta:
-        field(meta, "action_repeat", "", "int")
-    if "deterministic" in meta:
-        field(meta, "deterministic", "", "bool")
+    for key, kind in (("action_repeat", "int"), ("deterministic", "bool")):
+        if key in meta:
+            field(meta, key, "", kind)
     h = meta.get("history")
     if h is not None and not isinstance(h, dict):
         raise FormatError(f"{path}: field history must be an object, got {type(h).__name__}")

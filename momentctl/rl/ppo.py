@@ -55,6 +55,11 @@ class ObsNormalizer:
         """A frozen copy of a ``VecNormalize``'s current observation statistics."""
         return cls(vn.obs_rms.mean, vn.obs_rms.var, vn.obs_rms.count, vn.clip_obs, vn.epsilon)
 
+    @classmethod
+    def frozen(cls, normalizer) -> ObsNormalizer:
+        """``normalizer`` itself if frozen, else a frozen copy of the live ``VecNormalize``."""
+        return normalizer if isinstance(normalizer, cls) else cls.from_vec_normalize(normalizer)
+
     def normalize_obs(self, obs: np.ndarray) -> np.ndarray:
         return np.clip((obs - self.mean) / np.sqrt(self.var + self.epsilon), -self.clip_obs, self.clip_obs).astype(
             np.float32
@@ -240,11 +245,7 @@ class History(BaseCallback):
                 self.controller._best = (score, self._sim_steps(), copy.deepcopy(self.controller.policy.state_dict()))
                 # The policy acts on normalized observations: keep the statistics it was evaluated with.
                 n = self.controller.obs_normalizer
-                self.controller._best_normalizer = (
-                    None
-                    if n is None
-                    else (n if isinstance(n, ObsNormalizer) else ObsNormalizer.from_vec_normalize(n)).to_dict()
-                )
+                self.controller._best_normalizer = None if n is None else ObsNormalizer.frozen(n).to_dict()
 
     def _on_training_start(self):
         if not self.h["evals"]:
@@ -275,9 +276,9 @@ class History(BaseCallback):
             self._eval()
             self.logger.dump(step=self.num_timesteps)  # no rollout follows to dump it
         best = getattr(self.controller, "_best", None)
-        if self.controller.obs_normalizer is not None and not isinstance(self.controller.obs_normalizer, ObsNormalizer):
+        if self.controller.obs_normalizer is not None:
             # Freeze the statistics: the returned controller acts the same whatever the env does next.
-            self.controller.obs_normalizer = ObsNormalizer.from_vec_normalize(self.controller.obs_normalizer)
+            self.controller.obs_normalizer = ObsNormalizer.frozen(self.controller.obs_normalizer)
         if self.select_best and best is not None:
             self.controller.policy.load_state_dict(best[2])
             self.h["selected"] = {"timesteps": best[1], "swarm_final_ratio": best[0]}
