@@ -35,6 +35,9 @@ from .features import ObservationFeatures
 
 __all__ = ["MomentLatentVecEnv"]
 
+#: The per-environment arrays a checkpoint stores (robots, the infinite swarm's nodes, the episodes' noise).
+_STATE_ARRAYS = ("states", "beta", "swarm_states", "swarm_beta", "measurement_noise", "actuation_noise")
+
 
 class MomentLatentVecEnv(VecEnv):
     """Batched :class:`~momentctl.rl.env.MomentLatentEnv` (all keyword arguments are the env's).
@@ -301,14 +304,9 @@ class MomentLatentVecEnv(VecEnv):
     def get_state(self) -> dict:
         return {
             "rng": [r.bit_generator.state if r is not None else None for r in self._rngs],
-            "states": self.states.tolist(),
-            "beta": self.beta.tolist(),
+            **{k: getattr(self, k).tolist() for k in _STATE_ARRAYS},
             "step_index": self.step_index,
-            "swarm_states": self.swarm_states.tolist(),
             "returns": self._returns.tolist(),
-            "swarm_beta": self.swarm_beta.tolist(),
-            "measurement_noise": self.measurement_noise.tolist(),
-            "actuation_noise": self.actuation_noise.tolist(),
             # A noisy observation cannot be recomputed without drawing again: store it.
             "last_obs": self._last_obs.tolist(),
             "curriculum_progress": self.curriculum_progress,
@@ -321,14 +319,10 @@ class MomentLatentVecEnv(VecEnv):
             if s is not None:
                 self._rngs[i] = np.random.Generator(np.random.PCG64())
                 self._rngs[i].bit_generator.state = s
-        self.states = np.array(state["states"], dtype=float)
-        self.beta = np.array(state["beta"], dtype=float)
+        for k in _STATE_ARRAYS:
+            setattr(self, k, np.array(state[k], dtype=float))
         self.step_index = int(state["step_index"])
-        self.swarm_states = np.array(state["swarm_states"], dtype=float)
         self._returns = np.array(state["returns"], dtype=float)
-        self.swarm_beta = np.array(state["swarm_beta"], dtype=float)
-        self.measurement_noise = np.array(state["measurement_noise"], dtype=float)
-        self.actuation_noise = np.array(state["actuation_noise"], dtype=float)
         self.curriculum_progress = float(state["curriculum_progress"])
         self._phi = self._potential()  # a function of the states
         self.features.set_state(state["features"])
