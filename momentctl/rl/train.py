@@ -392,8 +392,8 @@ def _start_demonstrations(ctrl: PPOController, task: Task, run: _Run, a: dict) -
     return replace(d, actions=model.policy.mlp_extractor.gate(d.obs)) if gated else d
 
 
-def _run_start(ctrl: PPOController, task: Task, run: _Run, a: dict) -> None:
-    """The start before PPO: the cloning data of a warm start (the checkpoint's on resume); nothing when cold."""
+def _start_cloning(ctrl: PPOController, task: Task, run: _Run, a: dict) -> None:
+    """The cloning data of a warm start (the checkpoint's on resume); nothing for a cold start."""
     if run.name == "cold":
         return
     if a["resume"] is None:
@@ -405,6 +405,19 @@ def _run_start(ctrl: PPOController, task: Task, run: _Run, a: dict) -> None:
             with np.load(io.BytesIO(zf.read("bc_data.npz"))) as d:
                 obs, acts = d["obs"], d["actions"]
     ctrl.model.set_cloning(obs, acts, run.bc["coef"], run.bc["steps"], 512, a["seed"])
+
+
+def _run_start(ctrl: PPOController, task: Task, run: _Run, a: dict) -> dict:
+    """The start before PPO (:func:`_start_cloning`); returns the ``timing`` record it begins."""
+    t0 = time.perf_counter()
+    _start_cloning(ctrl, task, run, a)
+    # Where a training's time goes (benchmarks/bench_rl.py --train-speed): the learner's own OCP solves,
+    # its warm start (rollouts + critic fit), PPO itself (rollouts, updates, periodic evaluations).
+    return {
+        "plans_s": float(run.plans.record["solve_s"]) if run.plans.record is not None else 0.0,
+        "warm_start_s": time.perf_counter() - t0,
+        "learn_s": 0.0,
+    }
 
 
 def _callbacks(ctrl: PPOController, raw_env, task: Task, run: _Run, env_config: dict, total: int, a: dict) -> list:
@@ -440,6 +453,17 @@ def _learn(ctrl: PPOController, raw_env, task: Task, total_timesteps: int, callb
         tb_log_name="ppo",
     )
     return time.perf_counter() - t0
+
+
+def _finish(ctrl: PPOController, run: _Run, timing: dict, t_start: float) -> PPOController:
+    """Record the run's time and length in ``history`` and save it to ``log_dir``."""
+    history = ctrl.history
+    history["timing"] = timing
+    history["wall_s"] = history.get("wall_s", 0.0) + time.perf_counter() - t_start
+    history["timesteps"] = simulator_steps(ctrl.model.num_timesteps, ctrl)
+    if run.log_dir is not None:
+        _save_run(ctrl, run.log_dir)
+    return ctrl
 
 
 def _save_run(ctrl: PPOController, log_dir) -> None:
@@ -565,26 +589,12 @@ def train_ppo(
     run = _resolve(task, cfg, {**call, "heading_curriculum": heading_curriculum})
     env, raw_env, env_config, settings = _build_env(task, run, call)
     ctrl, resume_state = _controller(task, run, env, raw_env, settings, call)
-    t_warm = time.perf_counter()
-    _run_start(ctrl, task, run, call)
-    # Where a training's time goes (benchmarks/bench_rl.py --train-speed): the learner's own OCP solves,
-    # its warm start (rollouts + critic fit), PPO itself (rollouts, updates, periodic evaluations).
-    timing = {
-        "plans_s": float(run.plans.record["solve_s"]) if run.plans.record is not None else 0.0,
-        "warm_start_s": time.perf_counter() - t_warm,
-        "learn_s": 0.0,
-    }
+    timing = _run_start(ctrl, task, run, call)
     if resume_state is not None:
         restore_train_state(ctrl.model, ctrl, env, resume, resume_state, run.normalize, run.n_envs)
     callbacks = _callbacks(ctrl, raw_env, task, run, env_config, total_timesteps, call)
     timing["learn_s"] = _learn(ctrl, raw_env, task, total_timesteps, callbacks, call)
-    history = ctrl.history
-    history["timing"] = timing
-    history["wall_s"] = history.get("wall_s", 0.0) + time.perf_counter() - t_start
-    history["timesteps"] = simulator_steps(ctrl.model.num_timesteps, ctrl)
-    if run.log_dir is not None:
-        _save_run(ctrl, run.log_dir)
-    return ctrl
+    return _finish(ctrl, run, timing, t_start)
 
 
 def train_both_sides(train, task, total_timesteps: int, curriculum: dict, kwargs: dict):
