@@ -36,7 +36,7 @@ from tqdm.auto import tqdm
 from .._validation import check_positive_int
 from ..controls import ControlSignal
 from ..distributions import ScalarLaw, Uniform
-from ..latent import ObservationScaling, decision_step
+from ..latent import ObservationScaling, decision_step, design_moments
 from ..moments import rkhs_sq_error
 from ..mpc import plan_for_law
 from ..rl.randomization import APG_FAMILY, DomainRandomization, as_randomization
@@ -176,14 +176,23 @@ def default_anchors(law: ScalarLaw, reading: str = "independent") -> list[Scalar
     mean-shifted laws measured worse than the design plan on a batch with a shifted mean
     (line-to-cluster beta-skewed: 0.54-0.55 against 0.497; docs/experiments.md).
     """
-    x, w = law.quadrature(64)
-    m = float(w @ x)
-    s = float(np.sqrt(w @ (x - m) ** 2))
+    m, s = design_moments(law)
     h = np.sqrt(3.0) * s
     wider = Uniform(m - 1.4 * h, m + 1.4 * h)
     if reading == "functional":
         return [wider]
     return [wider, Uniform(m + 0.7 * s - h, m + 0.7 * s + h), Uniform(m - 0.7 * s - h, m - 0.7 * s + h)]
+
+
+def _logits(task: Task, u, v) -> np.ndarray:
+    """Inputs ``u``, ``v`` (n_steps,) as base logits of the policy, (n_steps, 2): saturated, then ``atanh``."""
+    u, v = np.clip(u, -task.u_max, task.u_max), np.clip(v, -task.v_max, task.v_max)
+    return np.arctanh(np.clip(np.column_stack([u / task.u_max, v / task.v_max]), -BASE_CLIP, BASE_CLIP))
+
+
+def _replay(task: Task, logits) -> ControlSignal:
+    """The inputs base logits (n_steps, 2) stand for."""
+    return ControlSignal(task.times, task.u_max * np.tanh(logits[:, 0]), task.v_max * np.tanh(logits[:, 1]))
 
 
 def _anchor_plans(task: Task, anchors, base_logits, anchor_shared_steps: int = 5):
@@ -193,17 +202,12 @@ def _anchor_plans(task: Task, anchors, base_logits, anchor_shared_steps: int = 5
     # anchor plan are the design plan's, and the rest is planned from the state they reach (a plan
     # from scratch would assume other first steps than the ones the robots took).
     shared = min(anchor_shared_steps, task.n_steps - 1)
-    ub = task.u_max * np.tanh(base_logits)[:, 0]
-    vb = task.v_max * np.tanh(base_logits)[:, 1]
     feats, logits = [], []
     for law in anchors:
-        x, w = law.quadrature(64)
-        m = float(w @ x)
-        feats.append([(m - f.mu0) / f.s0, (float(np.sqrt(w @ (x - m) ** 2)) - f.s0) / f.s0])
-        plan = plan_for_law(task, law, ControlSignal(task.times, ub, vb), shared)
-        u, v = plan.u, plan.v
-        u, v = np.clip(u, -task.u_max, task.u_max), np.clip(v, -task.v_max, task.v_max)
-        logits.append(np.arctanh(np.clip(np.column_stack([u / task.u_max, v / task.v_max]), -BASE_CLIP, BASE_CLIP)))
+        m, s = design_moments(law)
+        feats.append([(m - f.mu0) / f.s0, (s - f.s0) / f.s0])
+        plan = plan_for_law(task, law, _replay(task, base_logits), shared)
+        logits.append(_logits(task, plan.u, plan.v))
     return np.array(feats), np.stack(logits)
 
 
@@ -300,13 +304,9 @@ def _build_net(task: Task, base, scaling, anchors, args):
     """The policy network on its base plan (and the anchor plans); returns ``(net, (anchor wall s, anchor cpu s))``."""
     base_logits = ref = None
     if base is not None:
-        b = base.clipped(task.u_max, task.v_max)
-        base_logits = np.arctanh(np.clip(np.column_stack([b.u / task.u_max, b.v / task.v_max]), -BASE_CLIP, BASE_CLIP))
+        base_logits = _logits(task, base.u, base.v)
     if base is not None and args.feedback == "deviation":
-        replay = ControlSignal(
-            task.times, task.u_max * np.tanh(base_logits[:, 0]), task.v_max * np.tanh(base_logits[:, 1])
-        )
-        m_ref = ensemble_moments(task.swarm, replay, scaling.order, n_nodes=args.nodes)[:-1]
+        m_ref = ensemble_moments(task.swarm, _replay(task, base_logits), scaling.order, n_nodes=args.nodes)[:-1]
         ref = np.clip((m_ref - scaling.center) / scaling.scale, -scaling.obs_clip, scaling.obs_clip)
         if not args.observe_moments:
             ref = ref[:, :0]
