@@ -1,28 +1,13 @@
 """Typed settings of :func:`momentctl.rl.train.train_ppo`: one dataclass per start, the named configurations.
 
-:func:`~momentctl.rl.train.train_ppo` trains from one of four starts, each with its own
-hyperparameters (:class:`StartConfig`):
-
-``cold``
-    No warm start. The default decides every 10 simulator steps (``action_repeat=10``: 20
-    decisions per episode), rewards the infinite swarm's progress in log error through a
-    potential (``r = Phi(s') - Phi(s)``, ``Phi = -log(e / e0)``: an episode returns ``-log`` of the
-    FINAL error, the OCP's objective), undiscounted with Monte Carlo advantages, observes the
-    design swarm's beta-resolved state with control-variate moments (``observe_state="nodes+cv"``)
-    and trains on both sides of the initial-heading curriculum. Under the functional reading
-    (which the control variate does not model) it keeps the moment observation and no curriculum.
-``warm``
-    A residual on the OCP plan (the policy's output layer starts at zero, so training starts from
-    the OCP exactly; the critic is fitted on OCP rollouts), small steps and exploration, a cloning
-    term toward the plan, a reward aligned with the OCP's objective (the infinite swarm's error,
-    terminal weight 100), the best periodic evaluation returned.
-``robust``
-    ``randomize=`` with an explicit ``env_kwargs`` (or ``warm_correction=False``): the residual
-    start on domain-randomized episodes, with a larger step and exploration and no cloning term.
-``robust_law``
-    The default robust start (``randomize=`` with ``env_kwargs`` left at None): the residual acts
-    on the identified law only and starts as the law gate of :mod:`momentctl.latent` computed
-    inside the policy (:mod:`momentctl.rl.gated_policy`).
+:func:`~momentctl.rl.train.train_ppo` trains from one of four starts (docs/learners.md describes
+them), each with its own hyperparameters (:class:`StartConfig`): ``cold`` (no warm start: action
+repeat 10, a potential-based log-error reward of the infinite swarm, undiscounted, the design
+swarm's state features ``observe_state="nodes+cv"`` and both sides of the heading curriculum; under
+the functional reading the moment observation and no curriculum), ``warm`` (a residual on the OCP
+plan, starting at it exactly, with a cloning term toward it), ``robust`` (the residual start on
+domain-randomized episodes) and ``robust_law`` (the default robust start: the law gate of
+:mod:`momentctl.latent` inside the policy, :mod:`momentctl.rl.gated_policy`).
 
 Every value was chosen by measurement (docs/experiments.md; benchmarks/results/rl.md,
 rl_tuning.md). :data:`CONFIGS` holds the named alternatives: ``"default"``, ``"paper"`` (the

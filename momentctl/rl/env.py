@@ -2,80 +2,62 @@
 
 One episode is one pass of the paper's *episodic latent space--workspace interaction*:
 
-1. ``reset`` draws a FRESH set of ``n_tracked`` robots (states and factors beta) from the
-   task's swarm with the environment's seeded generator (optionally the first ``n_tracked``
-   of a larger, unobserved population of ``n_population`` robots: robots are i.i.d., so the
-   first ones are a uniformly random subset);
+1. ``reset`` draws a FRESH set of ``n_tracked`` robots from the task's swarm with the seeded
+   generator (optionally the first ``n_tracked`` of an unobserved population of ``n_population``);
 2. each ``step`` applies one broadcast input ``(u, v)`` to every robot for ``task.tau`` with the
    exact unicycle step (:func:`momentctl.simulate.unicycle_step`);
 3. the agent observes the tracked robots' sample moments (eq. (4)) up to ``order`` and the
    normalized time, and is rewarded with ``-||m_hat(t) - m_F||_H^2`` (eq. (7));
-4. after ``task.n_steps`` (paper: 200) steps the episode is *truncated* (the horizon is a
-   time limit, not a terminal state).
+4. after ``task.n_steps`` (paper: 200) steps the episode is *truncated* (a time limit).
 
 Action repeat (``action_repeat = k``, default 1 = the paper)
-    The agent decides every ``k`` simulator steps and its action is held for those ``k``
-    steps (the last decision holds for the remaining ``n_steps mod k`` steps when ``k`` does
-    not divide ``n_steps``); an episode is ``ceil(n_steps / k)`` decisions. The reward of a
-    decision is the SUM of the ``k`` per-step rewards below, so an episode's undiscounted
-    return is the same function of the applied inputs as with ``k = 1``; the observation is
-    taken after the ``k``-th step. Budgets in :func:`~momentctl.rl.train.train_ppo` count
-    simulator steps, not decisions.
+    The agent decides every ``k`` simulator steps and the action is held (the last decision for
+    the remaining ``n_steps mod k`` steps): ``ceil(n_steps / k)`` decisions per episode. A
+    decision's reward is the SUM of its ``k`` per-step rewards, so an episode's undiscounted
+    return is the same function of the inputs as with ``k = 1``. Budgets in
+    :func:`~momentctl.rl.train.train_ppo` count simulator steps, not decisions.
 
 Observation and action (:mod:`momentctl.latent`)
     The observation is :class:`~momentctl.latent.ObservationScaling`'s: the tracked robots' scaled
-    moment errors to the target, the optional identified-law and nominal-heading features, and
-    ``t / T``. The action in ``[-1, 1]^2`` maps to ``(u, v)`` by
-    :func:`~momentctl.latent.scale_actions`: absolute inputs, or with ``base_controls`` a residual
-    on an open-loop plan (``residual="add"``: action 0 replays the plan) or the law gate over two
-    plans (``residual="plans"``).
+    moment errors, the optional identified-law and nominal-heading features, and ``t / T``. The
+    action in ``[-1, 1]^2`` maps to ``(u, v)`` by :func:`~momentctl.latent.scale_actions`: absolute
+    inputs, or with ``base_controls`` a residual on an open-loop plan (``residual="add"``: action 0
+    replays it) or the law gate over two plans (``residual="plans"``).
 
 Domain randomization (``randomize``, :mod:`momentctl.rl.randomization`)
-    Each episode draws a beta law (for its robots and for the infinite swarm the reward
-    scores), a measurement-noise std (on the positions the observation is computed from) and
-    an actuation-noise std (per robot and step), from the environment's generator.
+    Each episode draws a beta law (for its robots and the infinite swarm the reward scores), a
+    measurement-noise std (on the observed positions) and an actuation-noise std (per robot and step).
 
 Reward
-    ``r = -reward_scale * (||m_hat(t_{l+1}) - m_F||_H^2 - p sum_{|r|=2} m_hat_r(t_{l+1})^2)``
-    with the RKHS error of :func:`momentctl.moments.rkhs_sq_error` at ``order`` and the
-    Remark-1 collision term (raw second moments, as in the paper; ``p = collision_penalty``,
-    default 0). ``m_hat`` is the tracked robots' sample moments (the paper's reward); with
-    ``reward_on="population"`` it is the whole simulated population's (``n_population``
-    robots, of which the agent still observes only ``n_tracked``); with ``reward_on="swarm"``
-    it is the INFINITE swarm's exact moments under the same broadcast inputs, from the
-    swarm's quadrature ensemble (:meth:`momentctl.swarm.Swarm.quadrature`, ``swarm_nodes``
-    virtual robots stepped alongside). The last two no longer pay the policy for fitting the
-    particular 30 robots it sees, only for the pattern of the swarm. Every step reports the
-    infinite swarm's error in ``info["swarm_rkhs_error"]`` whatever the reward.
-    ``terminal_weight = w`` (default 0, the paper's running cost) adds ``w`` times the last
-    step's cost to the last step's reward, for a final-pattern objective like the OCP's. ``reward_scale="initial"`` (default) is ``1 / ||m0 - m_F||_H^2`` with the
-    exact initial moments, so a step at the start costs about 1 and a perfect match 0, on
-    every task alike.
+    ``r = -reward_scale * (||m_hat(t_{l+1}) - m_F||_H^2 - p sum_{|r|=2} m_hat_r(t_{l+1})^2)``: the RKHS
+    error (:func:`momentctl.moments.rkhs_sq_error`) and the Remark-1 collision term (raw second
+    moments; ``p = collision_penalty``, default 0). ``m_hat`` is the tracked robots' sample moments
+    (the paper's); ``reward_on="population"``: the simulated population's; ``reward_on="swarm"``: the
+    INFINITE swarm's exact moments under the same inputs (:meth:`momentctl.swarm.Swarm.quadrature`,
+    ``swarm_nodes`` nodes stepped alongside) -- these two no longer pay the policy for fitting the 30
+    robots it sees. ``info["swarm_rkhs_error"]`` always reports the infinite swarm's error.
+    ``terminal_weight = w`` (default 0) adds ``w`` times the last step's cost to the last reward (a
+    final-pattern objective like the OCP's). ``reward_scale="initial"`` (default) is
+    ``1 / ||m0 - m_F||_H^2`` (exact initial moments): a step at the start costs about 1 on every task.
 
 Log reward (``reward_transform="log"``)
-    ``r = -log(reward_scale * cost)`` (floored at ``1e-12``): 0 at the initial error with
-    ``reward_scale="initial"``, +log(10) per step for every tenfold reduction. A linear cost stops
-    paying for precision once the error is a few per cent of the initial one (an error of 0.5 % or
-    0.05 % of it costs nearly the same); the log keeps paying for each decade, and a swarm
-    driven far away (order-4 moments grow like the distance^4) costs log-many units, not
+    ``r = -log(reward_scale * cost)`` (floored at ``1e-12``): +log(10) per step for every tenfold
+    reduction. A linear cost stops paying for precision once the error is a few per cent of the
+    initial one; the log pays for each decade, and a swarm driven far away costs log-many units, not
     thousands, so returns stay light-tailed.
 
 Potential-based reward (``potential_gamma = g``, default None = the running cost above)
-    With ``Phi(s) = -reward_scale * cost(s)`` (the cost above, of the ``reward_on`` moments) the
-    reward of a decision from ``s`` to ``s'`` is ``g Phi(s') - Phi(s)``, plus
-    ``terminal_weight * Phi(s_T)`` on the last one. Discounted by ``g`` per decision, an
-    episode's return is ``g^n (1 + terminal_weight / g) Phi(s_T) - Phi(s_0)``: the FINAL error
-    alone, which is the OCP's objective (shaping of Ng, Harada & Russell 1999 on a terminal
-    reward: the optimal policies are those of the final error), but paid out as progress at
-    every decision, so early decisions get credit without a critic that has learned the whole
-    horizon. Set ``g`` to the learner's discount (:func:`~momentctl.rl.train.train_ppo` does).
+    With ``Phi(s) = -reward_scale * cost(s)`` a decision from ``s`` to ``s'`` is rewarded
+    ``g Phi(s') - Phi(s)``, plus ``terminal_weight * Phi(s_T)`` on the last one. Discounted by ``g``,
+    an episode returns ``g^n (1 + terminal_weight / g) Phi(s_T) - Phi(s_0)``: the FINAL error alone,
+    the OCP's objective (Ng, Harada & Russell 1999), paid out as progress at every decision, so early
+    decisions get credit without a critic of the whole horizon. Set ``g`` to the learner's discount
+    (:func:`~momentctl.rl.train.train_ppo` does).
 
 Horizon (``terminal_horizon``, default False)
-    The horizon is reported as truncation (Gymnasium's time limit: SB3 bootstraps the critic's
-    value of the last observation). With ``terminal_horizon=True`` it is reported as
-    termination: the task has a fixed horizon and the time is part of the observation, so
-    nothing follows the last step, and bootstrapping it only adds the critic's extrapolation
-    error at ``t = T``.
+    The horizon is reported as truncation (SB3 bootstraps the critic's value of the last
+    observation); ``True`` reports termination: the horizon is fixed and time is observed, so
+    nothing follows the last step and bootstrapping only adds the critic's error at ``t = T``.
 """
 
 from __future__ import annotations
@@ -196,8 +178,7 @@ class MomentLatentEnv(gym.Env):
     order : int, optional
         Moment order of observation and reward (default ``task.order``).
     n_population : int, optional
-        Simulate a population of this many robots of which the first ``n_tracked`` are
-        observed; the rest are unobserved (their RKHS error is reported in ``info``).
+        Simulate this many robots, of which the first ``n_tracked`` are observed.
     reward_scale : float, "initial" or "episode", default "initial"
         Multiplier of the cost; ``"initial"`` is ``1 / ||m0 - m_F||_H^2``.
     collision_penalty : float, default 0.0
@@ -205,10 +186,9 @@ class MomentLatentEnv(gym.Env):
     obs_clip : float, default 10.0
         Bound of the scaled moment features.
     reward_on : {"tracked", "population", "swarm"}, default "tracked"
-        Whose moments the reward scores (see the module docstring); ``"population"`` needs
-        ``n_population``.
+        Whose moments the reward scores (module docstring); ``"population"`` needs ``n_population``.
     terminal_weight : float, default 0.0
-        Extra weight of the final step's cost (see the module docstring).
+        Extra weight of the final step's cost.
     swarm_nodes : int, default 16
         Quadrature nodes of the infinite-swarm moments.
     base_controls : ControlSignal, optional
@@ -216,25 +196,22 @@ class MomentLatentEnv(gym.Env):
     render_mode : None
         No rendering is implemented.
     randomize : DomainRandomization, bool or dict, optional
-        Domain randomization per episode (beta law of the robots and of the infinite swarm,
-        measurement and actuation noise; :mod:`momentctl.rl.randomization`). Default off.
+        Domain randomization per episode (:mod:`momentctl.rl.randomization`). Default off.
     residual : {"add", "plans"}, default "add"
-        How an action modifies ``base_controls`` (:func:`momentctl.latent.scale_actions`;
-        ``"plans"`` needs ``alt_controls``).
+        How an action modifies ``base_controls`` (:func:`momentctl.latent.scale_actions`; ``"plans"``
+        needs ``alt_controls``).
     action_repeat : int, default 1
-        Simulator steps per decision (see the module docstring); in ``[1, task.n_steps]``.
+        Simulator steps per decision, in ``[1, task.n_steps]``.
     reward_transform : {"linear", "log"}, default "linear"
         ``"log"`` rewards ``-log(reward_scale * cost)`` instead of ``-reward_scale * cost``.
     potential_gamma : float, optional
-        Potential-based reward with this discount in ``(0, 1]`` (see the module docstring);
-        default None, the paper's running cost.
+        Potential-based reward with this discount in ``(0, 1]``; default None, the paper's running cost.
     terminal_horizon : bool, default False
-        Report the horizon as termination instead of truncation (see the module docstring).
+        Report the horizon as termination instead of truncation.
     observe_law : bool or "evidence", default False
-        Also observe the identified-law features of an online beta filter run on the tracked
-        robots the policy sees (:class:`~momentctl.rl.features.ObservationFeatures`);
-        ``"evidence"``: decided once, at :func:`momentctl.latent.decision_step`, by a test on the
-        tracked sample (:func:`momentctl.identification.evidence_features`), then held.
+        Also observe the identified-law features of an online beta filter run on the tracked robots
+        (:class:`~momentctl.rl.features.ObservationFeatures`); ``"evidence"``: decided once, at
+        :func:`momentctl.latent.decision_step`, by a test on the tracked sample, then held.
     observe_moments : bool, default True
         ``False`` drops the moment features (needs ``observe_law``).
     alt_controls : ControlSignal, optional
@@ -243,14 +220,11 @@ class MomentLatentEnv(gym.Env):
         Also observe the nominal heading (:class:`~momentctl.rl.features.HeadingFeature`); needs a
         fixed initial heading.
     heading_curriculum : HeadingCurriculum, dict, number or bool, optional
-        Initial-heading offsets per episode (:class:`~momentctl.rl.curriculum.HeadingCurriculum`)
-        at the training progress in :attr:`curriculum_progress` (set by the trainer); default
-        None: every episode starts from the task's heading. A training option: evaluation
-        environments are built without it.
+        Initial-heading offsets per episode (:class:`~momentctl.rl.curriculum.HeadingCurriculum`) at
+        the training progress :attr:`curriculum_progress`; a training option (None: the task's heading).
     observe_state : str, dict or StateSpec, optional
         Observe the design swarm's beta-resolved state (:mod:`momentctl.rl.state_features`), e.g.
-        ``"nodes+cv"``. Cold policies only (no ``base_controls``, ``randomize``, ``observe_law``,
-        ``observe_heading``). Default None.
+        ``"nodes+cv"``; cold policies only. Default None.
 
     Notes
     -----

@@ -1,48 +1,32 @@
 """Beta-resolved state features of the design swarm for cold PPO (the cold default's observation).
 
-Why (benchmarks/results/rl.md, "Cold default: state features of the design swarm"): under the independent
-reading a robot with factor ``beta`` ends at ``z0 + beta D(beta)``, ``D(beta) = int v e^{i(theta0 +
-beta U)} dt``, with ``U`` the integral of the broadcast turn rate. A straight drive spreads the
-swarm along the drive by ``std(beta) |dz/dbeta|``; the OCP cancels that first-order sensitivity by
-turning. The moments of the positions do not show it, so the moment observation is not a
-Markov state of the task and the quantity to cancel is invisible to the policy. The features
-here make it visible:
+Why (benchmarks/results/rl.md, "Cold default: state features of the design swarm"): under the
+independent reading a robot with factor ``beta`` ends at ``z0 + beta D(beta)``, ``D(beta) = int v
+e^{i(theta0 + beta U)} dt``, ``U`` the integral of the broadcast turn rate. A straight drive spreads
+the swarm along the drive by ``std(beta) |dz/dbeta|``, which the OCP cancels by turning; the moments
+of the positions do not show it (they are not a Markov state of the task). These features do:
 
 ``features="nodes"``
-    The design swarm's state on ``G`` quadrature nodes ``beta_g`` of the DESIGN beta law: per node
-    the displacement ``d_g = beta_g D(beta_g)`` (divided by the task's centroid distance ``L``)
-    and the heading ``(cos, sin)(theta0 + beta_g U)``: ``4 G`` features. An exact, noiseless
-    Markov state of the infinite design swarm under the inputs broadcast.
+    The design swarm's state on ``G`` quadrature nodes ``beta_g`` of the design law: per node the
+    displacement ``d_g = beta_g D(beta_g)`` over the task's centroid distance ``L`` and the heading
+    ``(cos, sin)(theta0 + beta_g U)``: ``4 G`` features, an exact Markov state of the design swarm.
 ``features="sensitivity"``
-    Its low-dimensional summary: the mean displacement ``E[d]`` (2), the first-order beta
-    sensitivity ``S = Cov(d, beta) / Var(beta)`` (2; the regression slope of the displacement on
-    beta, 0 when the spread along beta is cancelled), both over ``L``, and the nominal heading
-    ``(cos, sin)(theta0 + E[beta] U)`` (2): 6 features.
+    Its summary: ``E[d]`` (2), the beta sensitivity ``S = Cov(d, beta) / Var(beta)`` (2; 0 when the
+    spread along beta is cancelled), both over ``L``, and the nominal heading (2): 6 features.
 
-Both are computed from the inputs broadcast and the task's known data (design law, fixed initial
-heading) only: a policy on them ALONE is open loop (a function of its own past inputs), like
-the noiseless prediction (docs/experiments.md). The moment block beside them (``moments=``) decides whether the policy
-sees the robots:
+Both follow from the inputs broadcast and the task's design law and fixed initial heading only (a
+policy on them ALONE is open loop). The moment block beside them (``moments=``) decides whether the
+policy sees the robots: ``"none"`` (open loop), ``"prediction"`` (the design swarm's predicted
+moments; open loop), ``"tracked"`` (the tracked robots' sample moments) or ``"cv"`` (those de-noised
+by a control variate: ``m_hat - m_same + m_pred``, ``m_same`` the moments the SAME tracked robots
+would have under the design prediction from their own step-0 positions, ``m_pred`` the infinite
+design swarm's; unbiased, and only the sampling noise of the robots' betas is left).
+``"prediction"`` and ``"cv"`` convolve with the initial pattern's exact moments (the independent
+reading); every option needs a fixed initial heading.
 
-``"none"``      no moment features (open loop);
-``"prediction"`` the design swarm's predicted moments (open loop);
-``"tracked"``   the tracked robots' sample moments (feedback);
-``"cv"``        the tracked moments de-noised by a control variate (feedback):
-                ``m_hat - m_same + m_pred``, where ``m_same = (1/n) sum_i E_beta[phi(z0_i + d(beta))]``
-                are the moments the SAME tracked robots would have under the design prediction from
-                their own initial positions ``z0_i`` (the tracked set is fixed over an episode, in
-                training and in :func:`momentctl.controllers.run_closed_loop`, so its step-0
-                positions are known), and ``m_pred`` the infinite design swarm's. Unbiased for the
-                design swarm's moments; the sampling noise of the initial positions cancels and only
-                that of the 30 robots' betas (and of a law that differs from the design) is left.
-
-``"prediction"`` and ``"cv"`` convolve node displacements with the initial pattern's exact
-moments, which is the independent reading's model; they refuse the functional reading. Every
-option needs a fixed initial heading.
-
-Env option: ``env_kwargs={"observe_state": "sensitivity+cv"}`` (``"FEATURES+MOMENTS"`` or
-``"FEATURES"`` alone = ``moments="none"``), or a dict ``{"features": ..., "moments": ..., "nodes":
-G}``. Observation layout: ``[moment block (K, if any), state features, time (and its hat features)]``.
+Env option: ``env_kwargs={"observe_state": "sensitivity+cv"}`` (``"FEATURES"`` alone: ``moments="none"``)
+or ``{"features": ..., "moments": ..., "nodes": G}``. Observation layout: ``[moment block (K, if any),
+state features, time]``.
 """
 
 from __future__ import annotations
