@@ -48,18 +48,15 @@ def wide_plan(task, signal, randomize, *, seed: int = 0, prefix: int = WIDE_PREF
 def mean_gain_check(task, base, alt, randomize, *, n_mean: int = 13, n_spread: int = 9) -> dict:
     """Where the mean gate's speed gain helps, by the model: a table over identified laws (functional reading).
 
-    Under the independent reading the gain ``mu0 / mean_hat`` is exact (scaling every beta by ``c`` is
-    scaling the inputs by ``1 / c``); under the functional one it is not (a law is a map from position
-    to beta), and whether it helps depends on the law: it cut the W2 of functional two clusters /
+    Under the independent reading the gain ``mu0 / mean_hat`` is exact; under the functional one
+    (a law is a map from position to beta) it is not, and it cut the W2 of functional two clusters /
     line-to-rectangle under beta-skewed by 39 % / 40 % but made line-to-cluster 8 % WORSE
-    (docs/experiments.md). So for every cell of a grid of the features the gate sees -- the mean feature
-    ``f0 = (mean - mu0) / s0`` over the family's centers, the spread feature ``f1 = (std - s0) / s0``
-    over its widths -- the infinite swarm of the law ``ScaledBeta(mu0 + s0 f0, h, a)`` with that mean and
-    std (the family's shape ``a``; quadrature of the task's OCP, :func:`momentctl.ocp.quadrature_nodes`)
-    is driven by the gate's plan (design and wide plan blended by ``f1``, evidence held from the decision
-    step) with and without the speed gain. The table holds ``log(final RKHS error with / without)``;
-    :func:`momentctl.latent.labels_from_moments` applies the gain where its bilinear interpolation is < 0. Uses the
-    task, the plans and the randomization family only (no test scenario).
+    (docs/experiments.md). So on a grid of the features the gate sees -- ``f0 = (mean - mu0) / s0``
+    over the family's centers, ``f1 = (std - s0) / s0`` over its widths -- the infinite swarm of the
+    law ``ScaledBeta(mu0 + s0 f0, h, a)`` with that mean and std (quadrature of the task's OCP,
+    :func:`momentctl.ocp.quadrature_nodes`) is driven by the gate's plan with and without the gain.
+    :func:`momentctl.latent.labels_from_moments` applies the gain where the bilinear interpolation of
+    ``log(final RKHS error with / without)`` is < 0. Uses the task, the plans and the family only.
 
     Parameters
     ----------

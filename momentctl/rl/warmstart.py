@@ -104,11 +104,10 @@ def ocp_rollouts(
 ) -> Demonstrations:
     """Run ``n_sets`` fresh tracked sets and label every visited observation with the OCP's action.
 
-    By default the OCP signal itself is executed. With ``action_noise`` the executed action is
-    the OCP's plus Gaussian noise (the label stays the OCP's), so the data cover a
-    neighbourhood of the OCP trajectories; with ``policy`` (a function from observations
-    ``(S, D)`` to normalized actions ``(S, 2)``) the policy is executed instead (one DAgger
-    round): the critic of a start is fitted on the rollouts of the policy PPO starts from.
+    By default the OCP signal itself is executed; with ``action_noise`` the OCP's action plus
+    Gaussian noise (the data then cover a neighbourhood of the OCP trajectories); with ``policy``
+    that policy (one DAgger round: the critic of a start is fitted on the rollouts of the policy
+    PPO starts from). The labels stay the OCP's.
 
     Parameters
     ----------
@@ -123,7 +122,7 @@ def ocp_rollouts(
     action_noise : float, default 0
         Std of the noise added to executed actions (normalized units).
     policy : callable, optional
-        Executed instead of the OCP (labels stay the OCP's).
+        Observations ``(S, D)`` -> normalized actions ``(S, 2)``, executed instead of the OCP.
     **env_kwargs
         ``n_tracked``, ``order``, ... of :class:`~momentctl.rl.env.MomentLatentEnv`.
 
