@@ -43,6 +43,10 @@ RESULTS = Path(__file__).parent / "results"
 PAPER_TASKS = ["circle-to-circle", "line-to-cluster", "cluster-to-two-clusters", "line-to-rectangle"]
 TIMING_SCENARIOS = ["beta-skewed", "beta-wide"]
 ORACLE_SCENARIOS = ["nominal", "beta-skewed", "beta-wide"]
+#: How the committed tables' machine was loaded (timings mean little without it).
+MACHINE = os.environ.get(
+    "MOMENTCTL_BENCH_MACHINE", "the project's 2-core machine, idle but for the test suite running on the other core"
+)
 
 
 def _load(path: Path):
@@ -211,9 +215,8 @@ def report() -> None:
             f"{TIMING_SCENARIOS} on 2000 fresh robots, seed 0; re-plan every 10 steps, warm start, budget "
             "3 CPU s). `solved`: re-plans that ran IPOPT (`skipped`: the law estimate did not move, no solve; "
             "`overrun`: budget reached, plan kept). Gap: `(J_replan - J_cold) / J_cold`, the cold solve a fresh "
-            "NLP of the same remaining problem from the same guess. Wall clock on a shared 2-core machine "
-            "(load average 10-14: a process got ~10 % of a core, so wall times are ~10x an idle machine's); "
-            "CPU seconds are the steadier figure, and `x first full solve` compares CPU seconds.",
+            "NLP of the same remaining problem from the same guess. Wall clock and CPU seconds on "
+            f"{MACHINE}; `x first full solve` compares CPU seconds.",
             "",
             "| task | reading | first full solve: wall s / CPU s | solved / skipped / overrun / failed | solved re-plan wall s: median / p95 / max "
             "| CPU s median / max | iterations median (max) | x first full solve (CPU, median) | gap median / worst | cold solve wall s median "
