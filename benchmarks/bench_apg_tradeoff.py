@@ -50,7 +50,7 @@ out = {
     "vl": ["%.3f" % x for x in pol.history["val_loss"]],
 }
 for lab, law in [("nom", None), ("skew", TruncatedNormal(1.1, 0.08, 0.8, 1.2)), ("wide", Uniform(0.7, 1.3))]:
-    eps = _Episodes(task, [] if law is None else [law], 0.0, 30, 16, 0.0)
+    eps = _Episodes(task, [] if law is None else [law], 0.0, 30, 16, (0.0, 0.0))
     bt = eps.draw(64, np.random.default_rng(123))
     with torch.no_grad():
         r = []

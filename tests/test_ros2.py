@@ -696,7 +696,7 @@ def test_cli_export_mpc_writes_the_node_configuration(tmp_path, monkeypatch):
     assert doc["command"]["topics"] == [f"/tb3_{i}/cmd_vel" for i in range(3)]
     assert doc["command"]["msgtype"] == "geometry_msgs/msg/TwistStamped" and doc["command"]["emulate_beta"] is True
     assert doc["command"]["gain"] == pytest.approx([r["beta"] for r in side["robots"]])
-    assert doc["mpc"]["replan_every"] == 40 and len(doc["plan"]["u"]) == short.n_steps
+    assert doc["mpc"]["replan_every"] == 10 and len(doc["plan"]["u"]) == short.n_steps
     assert doc["task"]["name"] == short.name and doc["task"]["T"] == 2.0
     # the bag holds the first plan, robot i's command scaled by its beta
     b = side["robots"][1]["beta"]
@@ -789,3 +789,13 @@ def test_node_configuration_of_a_task_file_task_carries_the_task(tmp_path, short
     commander, _ = commander_from_config(doc, folder=tmp_path)
     assert commander.task.name == "my-own-circles" and commander.task.n_steps == mine.n_steps
     np.testing.assert_allclose(commander.task.target_moments(), mine.target_moments(), atol=1e-12)
+
+
+def test_node_mpc_defaults_are_the_policys():
+    import dataclasses
+
+    from momentctl.mpc import AdaptiveMPCPolicy
+    from momentctl.ros2.node_logic import MPC_DEFAULTS
+
+    defaults = {f.name: f.default for f in dataclasses.fields(AdaptiveMPCPolicy)}
+    assert {k: defaults[k] for k in MPC_DEFAULTS} == MPC_DEFAULTS

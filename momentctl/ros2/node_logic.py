@@ -66,8 +66,9 @@ POSE_SOURCES = {
     "mocap": ("geometry_msgs/msg/PoseStamped", "/mocap/tb3_{i}/pose"),
 }
 
-#: Settings of the node's adaptive MPC (:class:`momentctl.mpc.AdaptiveMPCPolicy`'s defaults).
-MPC_DEFAULTS = {"replan_every": 40, "min_remaining": 10, "law_tol": 2e-3}
+#: Settings of the node's adaptive MPC (:class:`momentctl.mpc.AdaptiveMPCPolicy`'s defaults):
+#: a re-plan every 10 steps (0.5 s of swarm time), each bounded by ``budget`` CPU seconds.
+MPC_DEFAULTS = {"replan_every": 10, "min_remaining": 10, "law_tol": 2e-3, "budget": 3.0}
 
 
 @dataclass(frozen=True)
