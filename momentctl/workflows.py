@@ -283,54 +283,83 @@ def _json_safe(obj):
     return str(obj)
 
 
+def _sweep(task: Task, cfg: ReproduceConfig) -> dict:
+    """What makes two runs of a task the same: the task's full definition (hashed) and the sizes."""
+    import hashlib
+    from dataclasses import asdict
+
+    return {
+        "task": task.name,
+        "task_sha256": hashlib.sha256(repr(task).encode()).hexdigest(),
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
+    }
+
+
+def _finished(dest: Path, sweep: dict) -> dict[str, Path] | None:
+    """The files of a task run written by the same sweep, or None."""
+    import json
+
+    if not ((dest / "metadata.json").exists() and (dest / "results.csv").exists()):
+        return None
+    try:
+        done = json.loads((dest / "metadata.json").read_text()).get("sweep") == sweep
+    except (OSError, ValueError):
+        done = False
+    if not done:
+        return None
+    return {
+        "csv": dest / "results.csv",
+        "controls": dest / "controls.npz",
+        "report": dest / "report.md",
+        "metadata": dest / "metadata.json",
+    }
+
+
+def _line_up(task: Task, cfg: ReproduceConfig) -> tuple[dict, float]:
+    """The default line-up with its shared OCP solved once per seed (see presolve_shared); its seconds."""
+    from .compare.builtin import presolve_shared
+
+    line_up = default_controllers(cfg)
+    return line_up, presolve_shared(line_up, task, cfg.seeds)
+
+
 def reproduce_task(
-    task: Task | str, out: Path, cfg: ReproduceConfig, *, progress: bool = True, executor=None, fresh: bool = False
+    task: Task | str,
+    out: Path,
+    cfg: ReproduceConfig,
+    *,
+    progress: bool = True,
+    executor=None,
+    fresh: bool = False,
+    line_up: tuple[dict, float] | None = None,
 ) -> dict[str, Path]:
     """Solve, train, compare and report one task (see the module docstring).
 
     Resumable: finished (controller, seed) jobs are kept in ``<out>/<task>/.jobs/`` while the
     task runs, and a task whose files were written by the same configuration is skipped;
     ``fresh=True`` starts over. ``executor``: see :func:`momentctl.compare.compare`.
+    ``line_up``: the default controllers already prepared by ``_line_up`` for this task and
+    configuration, with the seconds that took (:func:`reproduce` prepares the next task's while
+    this one's jobs run); default: prepared here.
     """
-    import json
-    from dataclasses import asdict
-
     from . import tasks
     from .compare import compare
-    from .compare.builtin import presolve_shared
     from .compare.storage import JobCache
 
     task = tasks.get(task)
     dest = Path(out) / task.name
-    import hashlib
-
-    # What makes two runs the same: the task's full definition (hashed) and the sizes.
-    sweep = {
-        "task": task.name,
-        "task_sha256": hashlib.sha256(repr(task).encode()).hexdigest(),
-        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
-    }
+    sweep = _sweep(task, cfg)
     check_out_dir(dest)  # before hours of work: a folder it may replace
     cache = JobCache(dest / ".jobs")
     if fresh:
         cache.clear()
-    elif (dest / "metadata.json").exists() and (dest / "results.csv").exists():
-        try:
-            done = json.loads((dest / "metadata.json").read_text()).get("sweep") == sweep
-        except (OSError, ValueError):
-            done = False
-        if done:
-            paths = {
-                "csv": dest / "results.csv",
-                "controls": dest / "controls.npz",
-                "report": dest / "report.md",
-                "metadata": dest / "metadata.json",
-            }
-            return paths
+    elif (paths := _finished(dest, sweep)) is not None:
+        return paths
     _mark_run_folder(dest)
     t0 = time.perf_counter()
-    line_up = default_controllers(cfg)
-    presolve_shared(line_up, task, cfg.seeds)  # one OCP solve per seed, not one per controller that starts from it
+    # One OCP solve per seed, not one per controller that starts from it.
+    line_up, presolve_s = line_up if line_up is not None else _line_up(task, cfg)
+    t0 -= presolve_s if presolve_s is not None else 0.0
     res = compare(
         task,
         line_up,
@@ -574,22 +603,40 @@ def reproduce(
     results: dict[str, dict[str, Path]] = {}
     w2: dict[tuple[str, str], dict[str, tuple[float, float]]] = {}
     ex = make_executor(executor)
+    runs = [
+        (reading, n, tasks.with_reading(by_spec[spec], reading))
+        for reading in cfg.readings
+        for spec, n in zip(specs, names)
+    ]
+
+    def prepare(k: int):
+        reading, _, task = runs[k]
+        if not fresh and _finished(out / reading / task.name, _sweep(task, cfg)) is not None:
+            return None  # skipped by reproduce_task: nothing to solve
+        return _line_up(task, cfg)
+
+    # While a task's jobs run in worker processes this process only waits: it solves the next
+    # task's shared OCP meanwhile (IPOPT releases the GIL), so no core idles during that solve.
+    # Not with the serial executor, whose jobs solve OCPs in this process (the NLP cache is not
+    # shared across threads).
+    ahead = ex.name != "serial"
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="momentctl-presolve")
     try:
-        for reading in cfg.readings:
-            for spec, n in zip(specs, names):
-                print(f"== {n} ({reading} reading)", flush=True)
-                paths = reproduce_task(
-                    tasks.with_reading(by_spec[spec], reading),
-                    out / reading,
-                    cfg,
-                    progress=progress,
-                    executor=ex,
-                    fresh=fresh,
-                )
-                results[f"{reading}/{n}"] = paths
-                w2[(reading, n)] = _w2_by_controller(pd.read_csv(paths["csv"]))
-                print(f"   report: {paths['report']}", flush=True)
+        nxt = pool.submit(prepare, 0) if ahead and runs else None
+        for k, (reading, n, task) in enumerate(runs):
+            print(f"== {n} ({reading} reading)", flush=True)
+            line_up = nxt.result() if nxt is not None else None
+            nxt = pool.submit(prepare, k + 1) if ahead and k + 1 < len(runs) else None
+            paths = reproduce_task(
+                task, out / reading, cfg, progress=progress, executor=ex, fresh=fresh, line_up=line_up
+            )
+            results[f"{reading}/{n}"] = paths
+            w2[(reading, n)] = _w2_by_controller(pd.read_csv(paths["csv"]))
+            print(f"   report: {paths['report']}", flush=True)
     finally:
+        pool.shutdown(wait=True, cancel_futures=True)
         if not isinstance(executor, Executor):
             ex.close()
     index = [

@@ -11,15 +11,47 @@ import pytest
 from momentctl import tasks
 from momentctl.workflows import ReproduceConfig, reproduce
 
+TINY = tasks.get("circle-to-circle").with_(name="tiny-circle", T=2.0, tau=0.1)
+CFG = ReproduceConfig(ppo_timesteps=640, seeds=(0,), n_eval=300, w2_n=100, apg_iterations=3)
 
-def test_reproduce_writes_both_readings(tmp_path, monkeypatch):
-    tiny = tasks.get("circle-to-circle").with_(name="tiny-circle", T=2.0, tau=0.1)
-    monkeypatch.setitem(tasks._REGISTRY, "tiny-circle", tiny)
-    cfg = ReproduceConfig(ppo_timesteps=640, seeds=(0,), n_eval=300, w2_n=100, apg_iterations=3)
-    assert cfg.readings == ("independent", "functional")
-    with warnings.catch_warnings():
+
+def _spy_on_line_up(mp: pytest.MonkeyPatch) -> list[str]:
+    """Registers the tiny task; returns the names of the threads that will prepare a line-up."""
+    import threading
+
+    from momentctl import workflows
+
+    mp.setitem(tasks._REGISTRY, "tiny-circle", TINY)
+    names: list[str] = []
+    plain = workflows._line_up
+
+    def spy(task, cfg):
+        names.append(threading.current_thread().name)
+        return plain(task, cfg)
+
+    mp.setattr(workflows, "_line_up", spy)
+    return names
+
+
+@pytest.fixture
+def solved_in(monkeypatch):
+    return _spy_on_line_up(monkeypatch)
+
+
+@pytest.fixture(scope="module")
+def serial_run(tmp_path_factory):
+    """One serial reproduce of the tiny task under both readings, shared by the tests below."""
+    out = tmp_path_factory.mktemp("serial")
+    with pytest.MonkeyPatch.context() as mp, warnings.catch_warnings():
+        names = _spy_on_line_up(mp)
         warnings.simplefilter("ignore")
-        out = reproduce(["tiny-circle"], tmp_path, cfg, progress=False)
+        paths = reproduce(["tiny-circle"], out, CFG, progress=False)
+    return out, paths, names
+
+
+def test_reproduce_writes_both_readings(serial_run):
+    tmp_path, out, _ = serial_run
+    assert CFG.readings == ("independent", "functional")
     assert set(out) == {"independent/tiny-circle", "functional/tiny-circle"}
     ind = pd.read_csv(out["independent/tiny-circle"]["csv"], comment="#")
     fun = pd.read_csv(out["functional/tiny-circle"]["csv"], comment="#")
@@ -37,3 +69,25 @@ def test_reproduce_config_rejects_bad_readings():
         ReproduceConfig(readings=("monotone",))
     with pytest.raises(ValueError, match="readings"):
         ReproduceConfig(readings=())
+
+
+def test_reproduce_with_workers_solves_ahead_and_matches_serial(serial_run, solved_in, tmp_path):
+    # With worker processes the next task's shared OCP is solved in a thread while this task's
+    # jobs run; the tables must be those of the serial run, which solves each in turn.
+    from momentctl.compare.executors import ProcessExecutor
+
+    _, serial, serial_solved_in = serial_run
+    assert serial_solved_in == ["MainThread", "MainThread"]
+    with warnings.catch_warnings(), ProcessExecutor(2) as ex:
+        warnings.simplefilter("ignore")
+        ahead = reproduce(["tiny-circle"], tmp_path, CFG, progress=False, executor=ex)
+    assert len(solved_in) == 2 and all(name.startswith("momentctl-presolve") for name in solved_in)
+    for key in ("independent/tiny-circle", "functional/tiny-circle"):
+        a = pd.read_csv(serial[key]["csv"], comment="#").drop(columns=["compute_time"])
+        b = pd.read_csv(ahead[key]["csv"], comment="#").drop(columns=["compute_time"])
+        pd.testing.assert_frame_equal(a, b)
+    # A finished run is resumed without solving anything again.
+    solved_in.clear()
+    with ProcessExecutor(2) as ex:
+        reproduce(["tiny-circle"], tmp_path, CFG, progress=False, executor=ex)
+    assert solved_in == []
