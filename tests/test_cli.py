@@ -95,8 +95,9 @@ def _tiny_config():
 
 
 def test_reproduce_is_deterministic(tmp_path):
-    # A short-horizon variant keeps the whole solve/train/compare pipeline to seconds.
-    task = tasks.get("circle-to-circle").with_(T=2.0, tau=0.1)
+    # 20 control steps keep the whole solve/train/compare pipeline to seconds; over 4 s the speed
+    # limit does not bind, so the reachability LP stays small (a second, against a minute at T = 2).
+    task = tasks.get("circle-to-circle").with_(T=4.0, tau=0.2)
     a = reproduce_task(task, tmp_path / "a", _tiny_config(), progress=False)
     b = reproduce_task(task, tmp_path / "b", _tiny_config(), progress=False)
     ta = pd.read_csv(a["csv"], comment="#").drop(columns=["compute_time"])

@@ -192,7 +192,9 @@ def test_reproduce_task_resumes_skips_and_starts_fresh(tmp_path, monkeypatch):
 
     monkeypatch.setattr(workflows, "default_controllers", lambda cfg: _counting())
     cfg = workflows.ReproduceConfig(ppo_timesteps=1, seeds=(0, 1), n_eval=300, w2_n=100)
-    run = lambda **kw: workflows.reproduce_task(TASK, tmp_path, cfg, progress=False, **kw)  # noqa: E731
+    # Over 4 s the speed limit does not bind, so the reachability LP of each run stays small.
+    task = TASK.with_(T=4.0, tau=0.2)
+    run = lambda **kw: workflows.reproduce_task(task, tmp_path, cfg, progress=False, **kw)  # noqa: E731
     KILL_AT_SEED[0] = 1
     CALLS.clear()
     try:
@@ -203,7 +205,7 @@ def test_reproduce_task_resumes_skips_and_starts_fresh(tmp_path, monkeypatch):
     CALLS.clear()
     paths = run()
     assert CALLS == [("a", 1), ("b", 1)]
-    assert not (tmp_path / TASK.name / ".jobs").exists()  # per-job files go once the task's files are written
+    assert not (tmp_path / task.name / ".jobs").exists()  # per-job files go once the task's files are written
     assert len(pd.read_csv(paths["csv"])) == 4
     CALLS.clear()
     run()

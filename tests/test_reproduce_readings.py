@@ -11,7 +11,8 @@ import pytest
 from momentctl import tasks
 from momentctl.workflows import ReproduceConfig, reproduce
 
-TINY = tasks.get("circle-to-circle").with_(name="tiny-circle", T=2.0, tau=0.1)
+# 20 control steps; over 4 s the speed limit does not bind, so the reachability LP stays small.
+TINY = tasks.get("circle-to-circle").with_(name="tiny-circle", T=4.0, tau=0.2)
 CFG = ReproduceConfig(ppo_timesteps=640, seeds=(0,), n_eval=300, w2_n=100, apg_iterations=3)
 
 

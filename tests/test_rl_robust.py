@@ -617,19 +617,9 @@ def test_checked_gate_archive_is_format_6_and_round_trips(law_filter, tmp_path):
     from momentctl.rl.train import train_ppo
 
     task = tasks.get("cluster-to-two-clusters", reading="functional").with_(T=0.5)
-    ctrl = train_ppo(
-        task,
-        40,
-        seed=0,
-        n_envs=2,
-        progress_bar=False,
-        eval_freq=0,
-        batch_size=20,
-        randomize=True,
-        warm_start=_smooth_signal(task),
-        bc_n_sets=8,
-        bc_epochs=2,
-    )
+    small = dict(seed=0, n_envs=2, progress_bar=False, eval_freq=0, batch_size=20, randomize=True)
+    small.update(warm_start=_smooth_signal(task), bc_n_sets=8, bc_epochs=2)
+    ctrl = train_ppo(task, 40, **small)
     assert ctrl.policy.gate.mean_check is not None and ctrl.law_evidence
     path = ctrl.save(tmp_path / "checked.zip")
     with zipfile.ZipFile(path) as zf:
@@ -647,17 +637,5 @@ def test_checked_gate_archive_is_format_6_and_round_trips(law_filter, tmp_path):
     b = run_closed_loop(task, robots, back, np.random.default_rng(5)).controls
     np.testing.assert_array_equal(a.u, b.u)
     # Under the independent reading the speed gain is exact: no table.
-    ind = train_ppo(
-        tasks.get("cluster-to-two-clusters").with_(T=0.5),
-        40,
-        seed=0,
-        n_envs=2,
-        progress_bar=False,
-        eval_freq=0,
-        batch_size=20,
-        randomize=True,
-        warm_start=_smooth_signal(task),
-        bc_n_sets=8,
-        bc_epochs=2,
-    )
+    ind = train_ppo(tasks.get("cluster-to-two-clusters").with_(T=0.5), 40, **small)
     assert ind.policy.gate.mean_check is None

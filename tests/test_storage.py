@@ -81,7 +81,8 @@ def test_bad_files_are_refused(tmp_path):
 def written(tmp_path_factory):
     from momentctl.workflows import write_comparison
 
-    task = tasks.get("circle-to-circle").with_(T=2.0, tau=0.1)
+    # 20 steps over 4 s: the speed limit does not bind, so the reachability LP stays small.
+    task = tasks.get("circle-to-circle").with_(T=4.0, tau=0.2)
     res = compare(
         task,
         [ZeroController(), CentroidController()],
