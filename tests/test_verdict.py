@@ -92,6 +92,18 @@ def test_speed_limited_bound_is_positive_below_every_controller_and_tight():
     assert reachability_bound(FAR, warn=False, speed_limit=False).lower == pytest.approx(0.0, abs=1e-6)
 
 
+def test_capped_speed_limited_lp_is_smaller_and_still_a_bound():
+    full = reachability_bound(FAR, warn=False)
+    capped = reachability_bound(FAR, warn=False, max_variables=20_000)
+    assert capped.n_variables <= 20_000 < full.n_variables
+    assert capped.grid_shape[0] < full.grid_shape[0] and capped.delta > full.delta
+    # Coarser grid, larger rounding: a looser bound, but still below what full speed reaches.
+    straight = _w2_of(FAR, _const(FAR, 0.0, FAR.v_max))
+    assert 0.8 * full.lower < capped.lower <= straight
+    with pytest.raises(ValueError, match="max_variables"):
+        reachability_bound(FAR, warn=False, max_variables=0)
+
+
 def test_speed_limit_never_binds_on_the_paper_tasks_so_their_bounds_are_unchanged():
     b = reachability_bound(tasks.get("line-to-rectangle"), warn=False)
     assert not b.speed_limited and b.lower == pytest.approx(0.7506, abs=1e-3)

@@ -611,6 +611,7 @@ def reachability_bound(
     warn: bool = True,
     speed_limit: bool = True,
     n_beta_bins: int = 16,
+    max_variables: int = 250_000,
 ) -> BoundResult:
     """Certified lower bound on the final W2 that any broadcast controller can reach.
 
@@ -642,6 +643,11 @@ def reachability_bound(
         Quantile bins of a continuous beta law for the per-bin reach. Where the limit binds the
         grid has ``2 n_grid`` nodes along its longer side: the reach disk is usually much longer
         than the target, and the rounding ``delta`` comes straight off the bound.
+    max_variables : int, default 250000
+        Where the limit binds, the doubled grid is coarsened (never below ``n_grid`` nodes) until
+        the LP has at most this many variables: the LP's time grows faster than its size (a
+        short-horizon circle-to-circle: 511,497 variables in about 70 s, 128,385 in 5 s on 2 cores),
+        while the bound stays certified (only ``delta`` grows).
 
     Returns
     -------
@@ -679,24 +685,28 @@ def reachability_bound(
     # Every relevant displacement within the slowest robot's reach: the limit cannot bind and the
     # plain LP (clamped into the box) is the same problem.
     limited = bool(speed_limit) and float(np.max(np.hypot(corners[:, 0], corners[:, 1]))) > radii[0]
-    axes, hs, j0s = _axes(
-        lo0, hi0, loF, hiF, shift, 2 * n_grid if limited else n_grid, reach=float(radii[-1]) if limited else None
-    )
+    max_variables = check_positive_int(max_variables, "max_variables")
+    n_nodes = 2 * n_grid if limited else n_grid
+    while True:
+        axes, hs, j0s = _axes(lo0, hi0, loF, hiF, shift, n_nodes, reach=float(radii[-1]) if limited else None)
+        ia, pa, p, e0 = _snap(q0, hs)
+        gshape = (axes[0].size, axes[1].size)
+        # Displacement k = (kx, ky) sits at shift + h * (j0 + k); initial atom at h * ia (+ flat coords).
+        KX, KY = np.meshgrid(np.arange(gshape[0]), np.arange(gshape[1]), indexing="ij")
+        kidx = np.column_stack([KX.ravel(), KY.ravel()])
+        G = kidx.shape[0]
+        # Lattice of sums l = ia + k (integer offsets per axis).
+        lmin = ia.min(axis=0)
+        ext = ia.max(axis=0) - lmin + np.array(gshape)
+        lid = (ia[:, None, :] - lmin) + kidx[None, :, :]  # (A', G, 2)
+        flat = lid[..., 0] * ext[1] + lid[..., 1]  # (A', G)
+        used, inv = np.unique(flat.ravel(), return_inverse=True)
+        L = used.size
+        if n_nodes <= n_grid or L * qF.atoms.shape[0] + G <= max_variables:
+            break
+        n_nodes = max(n_grid, int(0.8 * n_nodes))
     delta = 0.5 * float(np.hypot(*hs))
-    ia, pa, p, e0 = _snap(q0, hs)
-    gshape = (axes[0].size, axes[1].size)
-    # Displacement k = (kx, ky) sits at shift + h * (j0 + k); initial atom at h * ia (+ flat coords).
-    KX, KY = np.meshgrid(np.arange(gshape[0]), np.arange(gshape[1]), indexing="ij")
-    kidx = np.column_stack([KX.ravel(), KY.ravel()])
-    G = kidx.shape[0]
     Zg = np.column_stack([axes[0][kidx[:, 0]], axes[1][kidx[:, 1]]])
-    # Lattice of sums l = ia + k (integer offsets per axis).
-    lmin = ia.min(axis=0)
-    ext = ia.max(axis=0) - lmin + np.array(gshape)
-    lid = (ia[:, None, :] - lmin) + kidx[None, :, :]  # (A', G, 2)
-    flat = lid[..., 0] * ext[1] + lid[..., 1]  # (A', G)
-    used, inv = np.unique(flat.ravel(), return_inverse=True)
-    L = used.size
     # Lattice point coordinates: initial atom + displacement (any (i, k) mapping to l gives the same point).
     pts_all = (pa[:, None, :] + Zg[None, :, :]).reshape(-1, 2)
     lpts = np.zeros((L, 2))
