@@ -359,7 +359,7 @@ def reproduce_task(
     t0 = time.perf_counter()
     # One OCP solve per seed, not one per controller that starts from it.
     line_up, presolve_s = line_up if line_up is not None else _line_up(task, cfg)
-    t0 -= presolve_s if presolve_s is not None else 0.0
+    t0 -= presolve_s  # the task's time includes its shared solve, wherever it ran
     res = compare(
         task,
         line_up,

@@ -645,9 +645,9 @@ def reachability_bound(
         than the target, and the rounding ``delta`` comes straight off the bound.
     max_variables : int, default 250000
         Where the limit binds, the doubled grid is coarsened (never below ``n_grid`` nodes) until
-        the LP has at most this many variables: the LP's time grows faster than its size (a
-        short-horizon circle-to-circle: 511,497 variables in about 70 s, 128,385 in 5 s on 2 cores),
-        while the bound stays certified (only ``delta`` grows).
+        the LP has at most this many variables: the LP's time grows faster than its size
+        (circle-to-circle over T = 2 s: 511,497 variables in 68 s uncapped, 205,681 in 13 s
+        capped, on 2 cores), while the bound stays certified (only ``delta`` grows).
 
     Returns
     -------
